@@ -1,0 +1,274 @@
+//! The model card, `model.toml`: everything needed, beside `encoder.onnx` and `decoder.onnx`,
+//! to run an exported model with any ONNX runtime: z(t) = flow(h(x₀), t), x̂ = ζ(z(t)).
+//!
+//! The top-level keys (`observables`, `dt`, `phases`, `latent_dim`, `omega`, `lambda`) are the
+//! contract; the tables below them record how the model was made.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::latent::{Flow, FlowError};
+
+/// Version of the card format written by this crate.
+pub const CARD_FORMAT: u32 = 1;
+
+#[derive(Debug, Error)]
+pub enum CardError {
+    #[error("cannot read model card {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("model card {path} is not valid TOML for a model card: {source}")]
+    Parse {
+        path: String,
+        source: Box<toml::de::Error>,
+    },
+    #[error("model card {path}: {reason}")]
+    Invalid { path: String, reason: String },
+}
+
+/// Per-observable affine normalisation, applied inside the exported graphs:
+/// x_n = (x − mean) / std. Recorded so that a reader knows the scale the losses saw.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Normalisation {
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+}
+
+/// The network shape.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Network {
+    /// Hidden layer widths of both MLPs, e.g. [512, 512].
+    pub hidden: Vec<usize>,
+    /// Learned phase scale s of the encoder head (φ = s·atan2(b, a)).
+    pub encoder_phase_scale: f64,
+    /// Learned phase scale s′ of the decoder features (cos s′φ, sin s′φ).
+    pub decoder_phase_scale: f64,
+    /// ONNX opset the graphs were written with.
+    pub opset: i64,
+}
+
+/// How ω and λ were chosen.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct Estimation {
+    /// Frequencies (Hz) found by autocorrelation, one per phase.
+    pub autocorr_hz: Vec<f64>,
+    /// Frequencies (Hz) of the FFT peaks, one per phase, as the cross-check.
+    pub fft_hz: Vec<f64>,
+    /// λ range (rad/s) suggested by the FFT spectrum.
+    pub fft_lambda_range: Vec<f64>,
+    /// `estimated`, or `config` when the training config overrode the estimate.
+    pub omega_source: String,
+    pub lambda_source: String,
+}
+
+/// Provenance and results of training.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct Training {
+    /// The training config, verbatim.
+    pub config: String,
+    pub seed: u64,
+    pub iterations: usize,
+    pub gamma: f64,
+    pub horizon: usize,
+    /// SHA-256 of the training data (f64 little-endian, trajectory by trajectory).
+    pub data_hash: String,
+    pub train_trajectories: usize,
+    pub test_trajectories: usize,
+    /// Loss terms at the end of training (mean over the last iterations).
+    pub final_losses: BTreeMap<String, f64>,
+    /// Open-loop rollout RMSE on the held-out trajectories, physical units.
+    pub heldout_rmse: f64,
+    pub wall_seconds: f64,
+}
+
+/// `model.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelCard {
+    pub format: u32,
+    pub name: String,
+    /// Observable names, in the column order of `x`.
+    pub observables: Vec<String>,
+    /// Sampling interval of the data, seconds.
+    pub dt: f64,
+    /// Number of phases P.
+    pub phases: usize,
+    /// Latent dimension M (phases plus amplitudes).
+    pub latent_dim: usize,
+    /// Characteristic frequencies, rad/s, P values.
+    pub omega: Vec<f64>,
+    /// Characteristic exponents, rad/s, M − P values.
+    pub lambda: Vec<f64>,
+    pub encoder: String,
+    pub decoder: String,
+    pub normalisation: Normalisation,
+    pub network: Network,
+    #[serde(default)]
+    pub estimation: Estimation,
+    #[serde(default)]
+    pub training: Training,
+}
+
+impl ModelCard {
+    pub fn n_obs(&self) -> usize {
+        self.observables.len()
+    }
+
+    /// The latent flow this card describes.
+    pub fn flow(&self) -> Result<Flow, FlowError> {
+        Flow::new(self.omega.clone(), self.lambda.clone())
+    }
+
+    /// Reads and validates a card.
+    pub fn load(path: &Path) -> Result<Self, CardError> {
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| CardError::Io {
+            path: p.clone(),
+            source,
+        })?;
+        Self::parse(&text, &p)
+    }
+
+    /// Parses and validates a card; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<Self, CardError> {
+        let card: ModelCard = toml::from_str(text).map_err(|e| CardError::Parse {
+            path: origin.to_string(),
+            source: Box::new(e),
+        })?;
+        card.validate().map_err(|reason| CardError::Invalid {
+            path: origin.to_string(),
+            reason,
+        })?;
+        Ok(card)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("a model card always serialises")
+    }
+
+    /// Internal consistency: counts agree, rates are finite, the normalisation is usable.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.format != CARD_FORMAT {
+            return Err(format!(
+                "format {} is not supported (expected {CARD_FORMAT})",
+                self.format
+            ));
+        }
+        let n = self.observables.len();
+        if n == 0 {
+            return Err("no observables".into());
+        }
+        if !(self.dt.is_finite() && self.dt > 0.0) {
+            return Err(format!(
+                "dt must be a positive number of seconds, got {}",
+                self.dt
+            ));
+        }
+        if self.phases == 0 || self.phases > self.latent_dim {
+            return Err(format!(
+                "phases = {} must be between 1 and latent_dim = {}",
+                self.phases, self.latent_dim
+            ));
+        }
+        if self.omega.len() != self.phases {
+            return Err(format!(
+                "omega has {} values, phases = {}",
+                self.omega.len(),
+                self.phases
+            ));
+        }
+        if self.lambda.len() != self.latent_dim - self.phases {
+            return Err(format!(
+                "lambda has {} values, latent_dim − phases = {}",
+                self.lambda.len(),
+                self.latent_dim - self.phases
+            ));
+        }
+        self.flow().map_err(|e| e.to_string())?;
+        let norm = &self.normalisation;
+        if norm.mean.len() != n || norm.std.len() != n {
+            return Err(format!(
+                "normalisation has {} means and {} stds for {n} observables",
+                norm.mean.len(),
+                norm.std.len()
+            ));
+        }
+        if norm.mean.iter().any(|v| !v.is_finite())
+            || norm.std.iter().any(|v| !(v.is_finite() && *v > 0.0))
+        {
+            return Err("normalisation means must be finite and stds positive".into());
+        }
+        if self.encoder.is_empty() || self.decoder.is_empty() {
+            return Err("encoder and decoder file names must be given".into());
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    pub(crate) fn sample_card() -> ModelCard {
+        ModelCard {
+            format: CARD_FORMAT,
+            name: "test".into(),
+            observables: vec!["x1".into(), "x2".into()],
+            dt: 0.01,
+            phases: 1,
+            latent_dim: 3,
+            omega: vec![2.0],
+            lambda: vec![1.0, 2.0],
+            encoder: "encoder.onnx".into(),
+            decoder: "decoder.onnx".into(),
+            normalisation: Normalisation {
+                mean: vec![0.0, 0.0],
+                std: vec![1.0, 1.0],
+            },
+            network: Network {
+                hidden: vec![8, 8],
+                encoder_phase_scale: 1.0,
+                decoder_phase_scale: 1.0,
+                opset: 17,
+            },
+            estimation: Estimation::default(),
+            training: Training::default(),
+        }
+    }
+
+    #[test]
+    fn round_trip() {
+        let card = sample_card();
+        let back = ModelCard::parse(&card.to_toml(), "mem").unwrap();
+        assert_eq!(card, back);
+    }
+
+    #[test]
+    fn inconsistent_counts_are_refused() {
+        let mut card = sample_card();
+        card.lambda.pop();
+        let err = ModelCard::parse(&card.to_toml(), "m.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("lambda has 1 values"), "{err}");
+
+        let mut card = sample_card();
+        card.normalisation.std[1] = 0.0;
+        assert!(card.validate().unwrap_err().contains("stds positive"));
+
+        let mut card = sample_card();
+        card.phases = 0;
+        assert!(card.validate().unwrap_err().contains("phases = 0"));
+    }
+
+    #[test]
+    fn garbage_is_a_parse_error() {
+        let err = ModelCard::parse("observables = 3", "bad.toml").unwrap_err();
+        assert!(matches!(err, CardError::Parse { .. }), "{err}");
+        assert!(err.to_string().contains("bad.toml"));
+    }
+}

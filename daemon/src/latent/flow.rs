@@ -1,0 +1,146 @@
+//! The analytic solution of the phase-amplitude latent dynamics:
+//! φᵢ(t) = φᵢ(0) + ωᵢ t and r_j(t) = r_j(0) · e^{−λ_j t}. No numerical integration: any horizon
+//! can be evaluated in closed form, which is what makes a 50 Hz CPU controller cheap.
+
+use thiserror::Error;
+
+/// Why a [`Flow`] could not be built.
+#[derive(Debug, Error, PartialEq)]
+pub enum FlowError {
+    #[error("a latent space needs at least one phase")]
+    NoPhase,
+    #[error("{what} has a non-finite or negative value {value}")]
+    BadRate { what: &'static str, value: f64 },
+}
+
+/// The characteristic frequencies ω (rad/s, one per phase) and exponents λ (rad/s, one per
+/// amplitude) of a latent space z = [φ, r] of dimension M = P + len(λ).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Flow {
+    omega: Vec<f64>,
+    lambda: Vec<f64>,
+}
+
+impl Flow {
+    pub fn new(omega: Vec<f64>, lambda: Vec<f64>) -> Result<Self, FlowError> {
+        if omega.is_empty() {
+            return Err(FlowError::NoPhase);
+        }
+        for (what, values) in [("omega", &omega), ("lambda", &lambda)] {
+            if let Some(&value) = values.iter().find(|v| !v.is_finite() || **v < 0.0) {
+                return Err(FlowError::BadRate { what, value });
+            }
+        }
+        Ok(Self { omega, lambda })
+    }
+
+    /// Number of phases P.
+    pub fn phases(&self) -> usize {
+        self.omega.len()
+    }
+
+    /// Latent dimension M.
+    pub fn latent_dim(&self) -> usize {
+        self.omega.len() + self.lambda.len()
+    }
+
+    pub fn omega(&self) -> &[f64] {
+        &self.omega
+    }
+
+    pub fn lambda(&self) -> &[f64] {
+        &self.lambda
+    }
+
+    /// Advances `z` by `t` seconds in place. Phases are not wrapped: callers that need
+    /// (−π, π] use [`super::phase::wrap`].
+    ///
+    /// # Panics
+    /// If `z.len()` is not the latent dimension (a programming error, not an input error).
+    pub fn advance(&self, z: &mut [f64], t: f64) {
+        assert_eq!(z.len(), self.latent_dim(), "latent vector length");
+        let (phi, r) = z.split_at_mut(self.omega.len());
+        for (p, w) in phi.iter_mut().zip(&self.omega) {
+            *p += w * t;
+        }
+        for (a, l) in r.iter_mut().zip(&self.lambda) {
+            *a *= (-l * t).exp();
+        }
+    }
+
+    /// z(t) for a copy of `z0`.
+    pub fn at(&self, z0: &[f64], t: f64) -> Vec<f64> {
+        let mut z = z0.to_vec();
+        self.advance(&mut z, t);
+        z
+    }
+
+    /// The open-loop rollout z_k = flow(z₀, k·dt) for k = 0..steps, row-major [steps, M].
+    pub fn rollout(&self, z0: &[f64], dt: f64, steps: usize) -> Vec<f64> {
+        let m = self.latent_dim();
+        let mut out = Vec::with_capacity(steps * m);
+        for k in 0..steps {
+            out.extend(self.at(z0, k as f64 * dt));
+        }
+        out
+    }
+}
+
+/// `n` values evenly spaced on a log scale from `lo` to `hi` inclusive (the reference's fixed λ).
+pub fn log_spaced(lo: f64, hi: f64, n: usize) -> Vec<f64> {
+    match n {
+        0 => vec![],
+        1 => vec![lo],
+        _ => {
+            let (a, b) = (lo.ln(), hi.ln());
+            (0..n)
+                .map(|i| (a + (b - a) * i as f64 / (n - 1) as f64).exp())
+                .collect()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flow_is_a_semigroup() {
+        let f = Flow::new(vec![2.0, 0.5], vec![0.3, 1.0, 4.0]).unwrap();
+        let z0 = [0.1, -1.0, 1.0, -2.0, 0.5];
+        let direct = f.at(&z0, 0.7);
+        let twice = f.at(&f.at(&z0, 0.3), 0.4);
+        for (a, b) in direct.iter().zip(&twice) {
+            assert!((a - b).abs() < 1e-12);
+        }
+        assert!((direct[0] - (0.1 + 1.4)).abs() < 1e-12);
+        assert!((direct[2] - (-0.3f64 * 0.7).exp()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn rollout_rows_match_at() {
+        let f = Flow::new(vec![2.0], vec![2.0]).unwrap();
+        let r = f.rollout(&[0.0, 1.0], 0.1, 5);
+        assert_eq!(r.len(), 10);
+        assert!((r[8] - 0.8).abs() < 1e-12);
+        assert!((r[9] - (-0.8f64).exp()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn bad_rates_are_refused() {
+        assert_eq!(Flow::new(vec![], vec![1.0]), Err(FlowError::NoPhase));
+        assert!(matches!(
+            Flow::new(vec![1.0], vec![f64::NAN]),
+            Err(FlowError::BadRate { what: "lambda", .. })
+        ));
+    }
+
+    #[test]
+    fn log_spacing_endpoints() {
+        let v = log_spaced(0.039, 6.283, 31);
+        assert_eq!(v.len(), 31);
+        assert!((v[0] - 0.039).abs() < 1e-12 && (v[30] - 6.283).abs() < 1e-9);
+        assert!(v.windows(2).all(|w| w[1] > w[0]));
+        assert_eq!(log_spaced(2.0, 2.0, 1), vec![2.0]);
+    }
+}

@@ -1,0 +1,90 @@
+//! Phase arithmetic on the circle, with the convention that wrapped phases lie in (−π, π].
+
+use std::f64::consts::{PI, TAU};
+
+/// Wraps an angle into (−π, π].
+pub fn wrap(angle: f64) -> f64 {
+    // rem_euclid gives [0, 2π); shift so that exactly −π maps to +π.
+    let a = (angle + PI).rem_euclid(TAU) - PI;
+    if a <= -PI { a + TAU } else { a }
+}
+
+/// Shortest signed angle from `from` to `to`, in (−π, π].
+pub fn shortest(from: f64, to: f64) -> f64 {
+    wrap(to - from)
+}
+
+/// Unwraps a sequence of angles in place: whenever consecutive samples jump by more than half a
+/// `period`, whole periods are added so that the sequence becomes continuous. `period` is 2π
+/// for a plain angle (and 2π·s for a phase head scaled by s).
+pub fn unwrap_in_place(angles: &mut [f64], period: f64) {
+    let mut offset = 0.0;
+    for k in 1..angles.len() {
+        let raw_prev = angles[k - 1] - offset;
+        let jump = angles[k] - raw_prev;
+        offset += -period * (jump / period).round();
+        angles[k] += offset;
+    }
+}
+
+/// The offsets (multiples of `period`) that [`unwrap_in_place`] would add to each sample,
+/// without touching the input. Used by the trainer, where the offsets are constants of the
+/// graph (their gradient is zero).
+pub fn unwrap_offsets(angles: &[f64], period: f64) -> Vec<f64> {
+    let mut out = vec![0.0; angles.len()];
+    let mut offset = 0.0;
+    for k in 1..angles.len() {
+        let jump = angles[k] - angles[k - 1];
+        offset -= period * (jump / period).round();
+        out[k] = offset;
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wrap_range_and_edges() {
+        assert_eq!(wrap(PI), PI);
+        assert_eq!(wrap(-PI), PI);
+        assert!((wrap(3.0 * PI) - PI).abs() < 1e-12);
+        assert!((wrap(-0.5) + 0.5).abs() < 1e-15);
+        for i in -1000..1000 {
+            let a = i as f64 * 0.37;
+            let w = wrap(a);
+            assert!(w > -PI && w <= PI, "{a} -> {w}");
+            assert!(((a - w) / TAU - ((a - w) / TAU).round()).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn shortest_crosses_the_cut() {
+        assert!((shortest(3.0, -3.0) - (TAU - 6.0)).abs() < 1e-12);
+        assert!((shortest(-3.0, 3.0) + (TAU - 6.0)).abs() < 1e-12);
+        assert!((shortest(0.1, 0.3) - 0.2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn unwrap_recovers_a_ramp() {
+        let truth: Vec<f64> = (0..200).map(|k| -2.0 + 0.3 * k as f64).collect();
+        let mut w: Vec<f64> = truth.iter().map(|&a| wrap(a)).collect();
+        let offsets = unwrap_offsets(&w, TAU);
+        let via_offsets: Vec<f64> = w.iter().zip(&offsets).map(|(a, o)| a + o).collect();
+        unwrap_in_place(&mut w, TAU);
+        for ((a, b), t) in w.iter().zip(&via_offsets).zip(&truth) {
+            assert!((a - t).abs() < 1e-9 && (b - t).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn unwrap_descending_ramp() {
+        let truth: Vec<f64> = (0..100).map(|k| 1.0 - 0.5 * k as f64).collect();
+        let mut w: Vec<f64> = truth.iter().map(|&a| wrap(a)).collect();
+        unwrap_in_place(&mut w, TAU);
+        for (a, t) in w.iter().zip(&truth) {
+            assert!((a - t).abs() < 1e-9);
+        }
+    }
+}

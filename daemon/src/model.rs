@@ -1,0 +1,283 @@
+//! Loading and evaluating an exported model with tract.
+//!
+//! A model directory holds `model.toml` (the [`ModelCard`]), `encoder.onnx` (x [N, n_obs] in
+//! physical units → z [N, M], phases first, radians) and `decoder.onnx` (z [N, M] → x
+//! [N, n_obs]). Loading checks the graphs against the card, so a card that disagrees with its
+//! files is refused before anything runs.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use thiserror::Error;
+use tract_onnx::prelude::*;
+
+use crate::card::{CardError, ModelCard};
+use crate::latent::Flow;
+
+/// Why a model directory could not be loaded.
+#[derive(Debug, Error)]
+pub enum LoadError {
+    #[error(transparent)]
+    Card(#[from] CardError),
+    #[error("cannot load {path}: {reason}")]
+    Onnx { path: PathBuf, reason: String },
+    #[error("{path} disagrees with its model card: {reason}")]
+    Mismatch { path: PathBuf, reason: String },
+}
+
+/// Why an evaluation failed (wrong input length, or a runtime error inside tract).
+#[derive(Debug, Error)]
+pub enum EvalError {
+    #[error("{what} expects {expected} values per row, got a buffer of {got}")]
+    Shape {
+        what: &'static str,
+        expected: usize,
+        got: usize,
+    },
+    #[error("{what} failed: {reason}")]
+    Runtime { what: &'static str, reason: String },
+}
+
+type Plan = Arc<TypedRunnableModel>;
+
+/// One exported graph, planned twice: for a single row (the controller's hot path) and for a
+/// symbolic batch (rollouts, evaluation).
+struct Graph {
+    single: Plan,
+    batch: Plan,
+    cols_in: usize,
+    cols_out: usize,
+    what: &'static str,
+}
+
+impl Graph {
+    fn load(
+        path: &Path,
+        what: &'static str,
+        cols_in: usize,
+        cols_out: usize,
+    ) -> Result<Self, LoadError> {
+        let onnx_err = |e: TractError| LoadError::Onnx {
+            path: path.to_path_buf(),
+            reason: format!("{e:#}"),
+        };
+        let mismatch = |reason: String| LoadError::Mismatch {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let model = tract_onnx::onnx().model_for_path(path).map_err(onnx_err)?;
+        if model.inputs.len() != 1 || model.outputs.len() != 1 {
+            return Err(mismatch(format!(
+                "expected one input and one output, found {} and {}",
+                model.inputs.len(),
+                model.outputs.len()
+            )));
+        }
+        let typed = model.clone().into_typed().map_err(onnx_err)?;
+        let in_fact = typed.input_fact(0).map_err(onnx_err)?.clone();
+        let out_fact = typed.output_fact(0).map_err(onnx_err)?.clone();
+        check_shape(&in_fact, cols_in, "input").map_err(mismatch)?;
+        check_shape(&out_fact, cols_out, "output").map_err(mismatch)?;
+        if in_fact.datum_type != f32::datum_type() {
+            return Err(mismatch(format!(
+                "input type is {:?}, expected f32",
+                in_fact.datum_type
+            )));
+        }
+        let batch = typed
+            .into_optimized()
+            .map_err(onnx_err)?
+            .into_runnable()
+            .map_err(onnx_err)?;
+        let single = model
+            .with_input_fact(0, f32::fact([1, cols_in]).into())
+            .and_then(|m| m.into_optimized())
+            .and_then(|m| m.into_runnable())
+            .map_err(onnx_err)?;
+        Ok(Self {
+            single,
+            batch,
+            cols_in,
+            cols_out,
+            what,
+        })
+    }
+
+    fn run(&self, plan: &Plan, rows: usize, input: Vec<f32>) -> Result<Vec<f32>, EvalError> {
+        let runtime = |e: TractError| EvalError::Runtime {
+            what: self.what,
+            reason: format!("{e:#}"),
+        };
+        let t = Tensor::from_shape(&[rows, self.cols_in], &input).map_err(runtime)?;
+        let out = plan.run(tvec!(t.into_tvalue())).map_err(runtime)?;
+        let view = out[0].to_plain_array_view::<f32>().map_err(runtime)?;
+        if view.len() != rows * self.cols_out {
+            return Err(EvalError::Shape {
+                what: self.what,
+                expected: rows * self.cols_out,
+                got: view.len(),
+            });
+        }
+        Ok(view.iter().copied().collect())
+    }
+
+    fn eval_one(&self, input: &[f64]) -> Result<Vec<f64>, EvalError> {
+        if input.len() != self.cols_in {
+            return Err(EvalError::Shape {
+                what: self.what,
+                expected: self.cols_in,
+                got: input.len(),
+            });
+        }
+        let out = self.run(&self.single, 1, input.iter().map(|&v| v as f32).collect())?;
+        Ok(out.into_iter().map(f64::from).collect())
+    }
+
+    fn eval_batch(&self, input: &[f32]) -> Result<Vec<f32>, EvalError> {
+        if input.len() % self.cols_in != 0 {
+            return Err(EvalError::Shape {
+                what: self.what,
+                expected: self.cols_in,
+                got: input.len(),
+            });
+        }
+        self.run(&self.batch, input.len() / self.cols_in, input.to_vec())
+    }
+}
+
+/// Checks a rank-2 fact whose second dimension must be `cols` (the first may be symbolic).
+fn check_shape(fact: &TypedFact, cols: usize, which: &str) -> Result<(), String> {
+    let dims: Vec<String> = fact.shape.iter().map(|d| d.to_string()).collect();
+    if fact.rank() != 2 {
+        return Err(format!(
+            "{which} has shape [{}], expected rank 2",
+            dims.join(", ")
+        ));
+    }
+    match fact.shape[1].to_i64() {
+        Ok(c) if c as usize == cols => Ok(()),
+        _ => Err(format!(
+            "{which} has shape [{}], the card implies [N, {cols}]",
+            dims.join(", ")
+        )),
+    }
+}
+
+/// An exported phase-amplitude model: encoder h, decoder ζ and the latent flow of its card.
+pub struct PhaseAmplitudeModel {
+    card: ModelCard,
+    flow: Flow,
+    encoder: Graph,
+    decoder: Graph,
+    dir: PathBuf,
+}
+
+impl std::fmt::Debug for PhaseAmplitudeModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PhaseAmplitudeModel")
+            .field("dir", &self.dir)
+            .field("card", &self.card.name)
+            .finish()
+    }
+}
+
+impl PhaseAmplitudeModel {
+    /// Loads `dir/model.toml` and the two graphs it names, checking each against the card.
+    pub fn load(dir: &Path) -> Result<Self, LoadError> {
+        let card = ModelCard::load(&dir.join("model.toml"))?;
+        Self::from_card(card, dir)
+    }
+
+    /// Loads the graphs named by an already-parsed card, relative to `dir`.
+    pub fn from_card(card: ModelCard, dir: &Path) -> Result<Self, LoadError> {
+        card.validate().map_err(|reason| {
+            LoadError::Card(CardError::Invalid {
+                path: dir.join("model.toml").display().to_string(),
+                reason,
+            })
+        })?;
+        let (n, m) = (card.n_obs(), card.latent_dim);
+        let encoder = Graph::load(&dir.join(&card.encoder), "encoder", n, m)?;
+        let decoder = Graph::load(&dir.join(&card.decoder), "decoder", m, n)?;
+        let flow = card.flow().expect("validated card has a valid flow");
+        Ok(Self {
+            card,
+            flow,
+            encoder,
+            decoder,
+            dir: dir.to_path_buf(),
+        })
+    }
+
+    pub fn card(&self) -> &ModelCard {
+        &self.card
+    }
+
+    pub fn flow(&self) -> &Flow {
+        &self.flow
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// z = h(x) for one observation in physical units.
+    pub fn encode(&self, x: &[f64]) -> Result<Vec<f64>, EvalError> {
+        self.encoder.eval_one(x)
+    }
+
+    /// x = ζ(z) for one latent vector.
+    pub fn decode(&self, z: &[f64]) -> Result<Vec<f64>, EvalError> {
+        self.decoder.eval_one(z)
+    }
+
+    /// h over a row-major batch [N, n_obs].
+    pub fn encode_batch(&self, x: &[f32]) -> Result<Vec<f32>, EvalError> {
+        self.encoder.eval_batch(x)
+    }
+
+    /// ζ over a row-major batch [N, M].
+    pub fn decode_batch(&self, z: &[f32]) -> Result<Vec<f32>, EvalError> {
+        self.decoder.eval_batch(z)
+    }
+
+    /// The open-loop prediction from x₀: x̂_k = ζ(flow(h(x₀), k·dt)) for k = 0..steps, decoded
+    /// in one batched pass. Row-major [steps, n_obs].
+    pub fn rollout(&self, x0: &[f64], steps: usize) -> Result<Vec<f64>, EvalError> {
+        let z0 = self.encode(x0)?;
+        let z: Vec<f32> = self
+            .flow
+            .rollout(&z0, self.card.dt, steps)
+            .into_iter()
+            .map(|v| v as f32)
+            .collect();
+        Ok(self.decode_batch(&z)?.into_iter().map(f64::from).collect())
+    }
+}
+
+/// RMSE of one trajectory as the reference defines it: sqrt(mean over time of ‖x_k − x̂_k‖²).
+/// Both buffers are row-major [T, n].
+pub fn trajectory_rmse(truth: &[f64], pred: &[f64], n: usize) -> f64 {
+    assert_eq!(truth.len(), pred.len());
+    let steps = truth.len() / n;
+    let sq: f64 = truth.iter().zip(pred).map(|(a, b)| (a - b) * (a - b)).sum();
+    (sq / steps as f64).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rmse_definition() {
+        // Two steps, 2-D: errors (3,4) and (0,0): sqrt((25 + 0)/2).
+        let r = trajectory_rmse(&[0.0, 0.0, 1.0, 1.0], &[3.0, 4.0, 1.0, 1.0], 2);
+        assert!((r - (12.5f64).sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn missing_dir_is_a_card_error() {
+        let err = PhaseAmplitudeModel::load(Path::new("/nonexistent/model")).unwrap_err();
+        assert!(err.to_string().contains("cannot read model card"), "{err}");
+    }
+}

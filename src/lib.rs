@@ -1,0 +1,1 @@
+//! Umbrella package for cross-crate tests and benchmarks.

@@ -1,0 +1,182 @@
+//! The exported model directory: `encoder.onnx`, `decoder.onnx`, `model.toml`, plus the loss
+//! curves (`losses.csv`, `losses.png`). After writing, the graphs are reloaded with tract and
+//! compared to the trained network; export fails if they disagree.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use burn::tensor::{Device, Tensor, TensorData};
+use isochron::card::{CARD_FORMAT, Estimation, ModelCard, Network, Normalisation, Training};
+use isochron::{PhaseAmplitudeModel, latent::phase};
+
+use crate::export;
+use crate::loss::Terms;
+use crate::net::to_vec;
+use crate::problem::Problem;
+use crate::train::Trained;
+
+/// Largest tolerated difference between tract and the trained network: radians or amplitude
+/// units for z, normalised units (physical / std) for x.
+pub const PARITY_TOLERANCE: f64 = 1e-4;
+
+/// The card for a trained model.
+pub fn card(pb: &Problem, tr: &Trained, heldout_rmse: f64) -> ModelCard {
+    let (s_enc, s_dec) = tr.net.scales();
+    let tail = tr.history.len().min(50).max(1);
+    let mut final_losses = BTreeMap::new();
+    for (i, name) in Terms::NAMES.iter().enumerate() {
+        let v = tr
+            .history
+            .iter()
+            .rev()
+            .take(tail)
+            .map(|r| r.terms.values()[i])
+            .sum::<f64>()
+            / tail as f64;
+        final_losses.insert(name.to_string(), v);
+    }
+    final_losses.insert(
+        "total".into(),
+        tr.history
+            .iter()
+            .rev()
+            .take(tail)
+            .map(|r| r.total)
+            .sum::<f64>()
+            / tail as f64,
+    );
+    ModelCard {
+        format: CARD_FORMAT,
+        name: pb.cfg.name.clone(),
+        observables: pb.train.observables.clone(),
+        dt: pb.dt,
+        phases: pb.spec.phases,
+        latent_dim: pb.spec.latent_dim,
+        omega: pb.omega.clone(),
+        lambda: pb.lambda.clone(),
+        encoder: "encoder.onnx".into(),
+        decoder: "decoder.onnx".into(),
+        normalisation: Normalisation {
+            mean: pb.mean.clone(),
+            std: pb.std.clone(),
+        },
+        network: Network {
+            hidden: pb.spec.hidden.clone(),
+            encoder_phase_scale: s_enc,
+            decoder_phase_scale: s_dec,
+            opset: export::OPSET,
+        },
+        estimation: Estimation {
+            autocorr_hz: pb.estimate.autocorr_hz.clone(),
+            fft_hz: pb.estimate.fft_hz.clone(),
+            fft_lambda_range: pb.estimate.lambda_range.to_vec(),
+            omega_source: pb.omega_source.into(),
+            lambda_source: pb.lambda_source.into(),
+        },
+        training: Training {
+            config: pb.config_text.clone(),
+            seed: tr.seed,
+            iterations: tr.iterations,
+            gamma: pb.cfg.train.gamma,
+            horizon: pb.cfg.train.horizon,
+            data_hash: pb.data_hash.clone(),
+            train_trajectories: pb.train.trajectories.len(),
+            test_trajectories: pb.test.trajectories.len(),
+            final_losses,
+            heldout_rmse,
+            wall_seconds: tr.wall_seconds,
+        },
+    }
+}
+
+/// Writes the model directory and checks tract parity. Returns the loaded model.
+pub fn write(
+    dir: &Path,
+    pb: &Problem,
+    tr: &Trained,
+    heldout_rmse: f64,
+) -> Result<PhaseAmplitudeModel> {
+    export::write(dir, &tr.net, &pb.spec, &pb.mean, &pb.std)?;
+    let card = card(pb, tr, heldout_rmse);
+    std::fs::write(dir.join("model.toml"), card.to_toml()).context("cannot write model.toml")?;
+    write_history(dir, tr)?;
+    crate::plot::loss_curves(&dir.join("losses.png"), tr).context("cannot plot the loss curves")?;
+    let model = PhaseAmplitudeModel::load(dir).context("the exported model does not load")?;
+    check_parity(&model, pb, tr)?;
+    Ok(model)
+}
+
+fn write_history(dir: &Path, tr: &Trained) -> Result<()> {
+    let mut w = csv::Writer::from_path(dir.join("losses.csv"))?;
+    let mut header = vec!["iteration", "lr", "total"];
+    header.extend(Terms::NAMES);
+    w.write_record(&header)?;
+    for r in &tr.history {
+        let mut row = vec![
+            r.iteration.to_string(),
+            format!("{:e}", r.lr),
+            r.total.to_string(),
+        ];
+        row.extend(r.terms.values().iter().map(|v| v.to_string()));
+        w.write_record(&row)?;
+    }
+    w.flush()?;
+    let mut w = csv::Writer::from_path(dir.join("heldout.csv"))?;
+    w.write_record(["iteration", "heldout_rmse"])?;
+    for (it, r) in &tr.evals {
+        w.write_record([it.to_string(), r.to_string()])?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+/// Compares tract's encoder and decoder with the burn network on every held-out sample.
+pub fn check_parity(model: &PhaseAmplitudeModel, pb: &Problem, tr: &Trained) -> Result<f64> {
+    let (n, m, p) = (pb.spec.n_obs, pb.spec.latent_dim, pb.spec.phases);
+    let device = Device::flex();
+    let net = burn::module::Module::valid(&tr.net);
+    let xs: Vec<f64> = pb
+        .test
+        .trajectories
+        .iter()
+        .flat_map(|t| t.data.iter().copied())
+        .take(20_000 * n)
+        .collect();
+    let rows = xs.len() / n;
+    let xn: Vec<f32> = xs
+        .iter()
+        .enumerate()
+        .map(|(j, v)| ((v - pb.mean[j % n]) / pb.std[j % n]) as f32)
+        .collect();
+    let z_burn = to_vec(net.encode(
+        Tensor::from_data(TensorData::new(xn, [rows, n]), &device),
+        p,
+    ));
+    let xs32: Vec<f32> = xs.iter().map(|&v| v as f32).collect();
+    let z_tract = model.encode_batch(&xs32)?;
+    let mut worst: f64 = 0.0;
+    for (j, (a, b)) in z_burn.iter().zip(&z_tract).enumerate() {
+        let d = if j % m < p {
+            phase::shortest(*a as f64, *b as f64).abs()
+        } else {
+            (a - b).abs() as f64
+        };
+        worst = worst.max(d);
+    }
+    let x_burn = to_vec(net.decode(
+        Tensor::from_data(TensorData::new(z_burn.clone(), [rows, m]), &device),
+        p,
+    ));
+    let x_tract = model.decode_batch(&z_burn)?;
+    for (j, (a, b)) in x_burn.iter().zip(&x_tract).enumerate() {
+        let physical = *a as f64 * pb.std[j % n] + pb.mean[j % n];
+        worst = worst.max((physical - *b as f64).abs() / pb.std[j % n]);
+    }
+    if !(worst <= PARITY_TOLERANCE) {
+        bail!(
+            "tract and the trained network differ by {worst:.3e} (> {PARITY_TOLERANCE:e}) on held-out inputs"
+        );
+    }
+    Ok(worst)
+}

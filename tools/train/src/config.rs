@@ -1,0 +1,258 @@
+//! The training config (`config/train/*.toml`).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+
+use crate::systems::System;
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Model name, written into the card.
+    pub name: String,
+    #[serde(default)]
+    pub seed: u64,
+    pub data: DataConfig,
+    pub model: ModelConfig,
+    #[serde(default)]
+    pub estimation: EstimationConfig,
+    pub train: TrainParams,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataConfig {
+    /// A built-in generator (`limit_cycle`, `stuart_landau`, `rossler`) ...
+    pub system: Option<SystemKind>,
+    /// Limit-cycle parameters α and ω (rad/s); defaults 1 and 2.
+    pub alpha: Option<f64>,
+    pub omega: Option<f64>,
+    /// ... or CSV files, relative to the config file.
+    #[serde(default)]
+    pub csv: Vec<PathBuf>,
+    pub observables: Option<Vec<String>>,
+    pub time_column: Option<String>,
+    pub trajectory_column: Option<String>,
+    /// Δt (s) for CSV without a time column, or for a generator (default: its reference Δt).
+    pub dt: Option<f64>,
+    /// Generator: number of trajectories and samples per trajectory (default: reference).
+    pub trajectories: Option<usize>,
+    pub steps: Option<usize>,
+    /// Generator seed (default: the config's seed, so data and initial weights move together).
+    pub seed: Option<u64>,
+    /// Fraction of trajectories (the first ones) used for training; the rest are held out.
+    #[serde(default = "half")]
+    pub train_fraction: f64,
+}
+
+/// The built-in generators by name.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SystemKind {
+    LimitCycle,
+    StuartLandau,
+    Rossler,
+}
+
+impl DataConfig {
+    /// The generator this config names, with its parameters.
+    pub fn generator(&self) -> Option<System> {
+        self.system.map(|k| match k {
+            SystemKind::LimitCycle => System::LimitCycle {
+                alpha: self.alpha.unwrap_or(1.0),
+                omega: self.omega.unwrap_or(2.0),
+            },
+            SystemKind::StuartLandau => System::StuartLandau,
+            SystemKind::Rossler => System::Rossler,
+        })
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    pub phases: usize,
+    pub latent_dim: usize,
+    pub hidden: Vec<usize>,
+    /// Normalise observables by their training mean/std (inside the exported graph).
+    #[serde(default = "yes")]
+    pub normalise: bool,
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimationConfig {
+    /// Override the estimated characteristic frequencies, rad/s.
+    pub omega: Option<Vec<f64>>,
+    /// Override the estimated λ range, rad/s.
+    pub lambda_range: Option<[f64; 2]>,
+}
+
+/// Which of the six loss terms are on (all by default; the ablation turns some off).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LossSwitches {
+    #[serde(default = "yes")]
+    pub rec: bool,
+    #[serde(default = "yes")]
+    pub enc: bool,
+    #[serde(default = "yes")]
+    pub dec: bool,
+    #[serde(default = "yes")]
+    pub lat: bool,
+    #[serde(default = "yes")]
+    pub rec_diff: bool,
+    #[serde(default = "yes")]
+    pub dec_diff: bool,
+}
+
+impl Default for LossSwitches {
+    fn default() -> Self {
+        Self {
+            rec: true,
+            enc: true,
+            dec: true,
+            lat: true,
+            rec_diff: true,
+            dec_diff: true,
+        }
+    }
+}
+
+impl LossSwitches {
+    /// Parses "all" or a list of terms to switch off, e.g. "-rec,-rec_diff".
+    pub fn without(terms: &[&str]) -> Result<Self> {
+        let mut s = Self::default();
+        for t in terms {
+            match *t {
+                "rec" => s.rec = false,
+                "enc" => s.enc = false,
+                "dec" => s.dec = false,
+                "lat" => s.lat = false,
+                "rec_diff" => s.rec_diff = false,
+                "dec_diff" => s.dec_diff = false,
+                other => {
+                    bail!("unknown loss term '{other}' (rec, enc, dec, lat, rec_diff, dec_diff)")
+                }
+            }
+        }
+        Ok(s)
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainParams {
+    pub iterations: usize,
+    /// Trajectory windows per batch, sampled with replacement.
+    #[serde(default = "batch")]
+    pub batch: usize,
+    /// Window length in samples.
+    pub horizon: usize,
+    #[serde(default = "lr")]
+    pub lr: f64,
+    /// Final learning rate of a cosine decay (equal to `lr` for a constant rate).
+    pub lr_final: Option<f64>,
+    pub gamma: f64,
+    /// Intensity κ of the filtering terms (the reference keeps sigmoid(0) = 0.5).
+    #[serde(default = "kappa")]
+    pub kappa: f64,
+    /// Scale of the Laplace latent noise ε.
+    #[serde(default = "noise")]
+    pub noise: f64,
+    #[serde(default = "eps")]
+    pub adam_epsilon: f64,
+    #[serde(default)]
+    pub losses: LossSwitches,
+    /// Held-out rollout length for evaluation (default: the horizon).
+    pub eval_steps: Option<usize>,
+    /// Evaluate the held-out RMSE every this many iterations (0: only at the end).
+    #[serde(default)]
+    pub eval_every: usize,
+}
+
+fn half() -> f64 {
+    0.5
+}
+fn yes() -> bool {
+    true
+}
+fn batch() -> usize {
+    255
+}
+fn lr() -> f64 {
+    1e-3
+}
+fn kappa() -> f64 {
+    0.5
+}
+fn noise() -> f64 {
+    1e-5
+}
+fn eps() -> f64 {
+    1e-8
+}
+
+impl TrainConfig {
+    pub fn load(path: &Path) -> Result<(Self, String)> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read config {}", path.display()))?;
+        let mut cfg: TrainConfig =
+            toml::from_str(&text).with_context(|| format!("invalid config {}", path.display()))?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        for p in &mut cfg.data.csv {
+            if p.is_relative() {
+                *p = base.join(&*p);
+            }
+        }
+        cfg.validate()
+            .with_context(|| format!("invalid config {}", path.display()))?;
+        Ok((cfg, text))
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let m = &self.model;
+        if m.phases == 0 || m.latent_dim < m.phases {
+            bail!(
+                "model: need 1 ≤ phases ≤ latent_dim, got phases = {}, latent_dim = {}",
+                m.phases,
+                m.latent_dim
+            );
+        }
+        if m.hidden.is_empty() || m.hidden.contains(&0) {
+            bail!("model.hidden must list positive layer widths");
+        }
+        if self.data.system.is_none() == self.data.csv.is_empty() {
+            bail!("data: give exactly one of `system` or `csv`");
+        }
+        let t = &self.train;
+        if !(0.0 < t.gamma && t.gamma < 1.0) {
+            bail!("train.gamma must be in (0, 1), got {}", t.gamma);
+        }
+        if t.horizon < 2 || t.batch == 0 {
+            bail!("train.horizon must be ≥ 2 and train.batch ≥ 1");
+        }
+        if !(0.0..=1.0).contains(&t.kappa) {
+            bail!("train.kappa must be in [0, 1]");
+        }
+        if let Some(w) = &self.estimation.omega {
+            if w.len() != m.phases || w.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+                bail!(
+                    "estimation.omega needs {} positive values (rad/s)",
+                    m.phases
+                );
+            }
+        }
+        if let Some([lo, hi]) = self.estimation.lambda_range {
+            if !(lo > 0.0 && hi >= lo && hi.is_finite()) {
+                bail!("estimation.lambda_range must be 0 < min ≤ max, got [{lo}, {hi}]");
+            }
+        }
+        if !(0.0 < self.data.train_fraction && self.data.train_fraction < 1.0) {
+            bail!("data.train_fraction must be in (0, 1)");
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,23 @@
+//! # isochron-train: the offline trainer
+//!
+//! Learns the phase-amplitude encoder h and decoder ζ from demonstrations and exports them as
+//! standalone ONNX graphs with a model card (see the `isochron` crate for the runtime side).
+//!
+//! Pipeline: [`data`] / [`systems`] (demonstrations) → [`estimate`] (ω, λ range) →
+//! [`problem`] (split, normalise, fix ω and λ) → [`net`] + [`loss`] + [`train`] (burn, Flex CPU
+//! backend) → [`export`] + [`artifact`] (ONNX, model card, tract parity check).
+
+pub mod artifact;
+pub mod config;
+pub mod data;
+pub mod estimate;
+pub mod export;
+pub mod loss;
+pub mod net;
+pub mod plot;
+pub mod problem;
+pub mod systems;
+pub mod train;
+
+pub use config::TrainConfig;
+pub use problem::Problem;

@@ -1,0 +1,300 @@
+//! `isochron-train`: train a phase-amplitude model from a config, or evaluate an exported one.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use isochron::PhaseAmplitudeModel;
+use isochron::model::trajectory_rmse;
+use isochron_train::config::LossSwitches;
+use isochron_train::data::{CsvOptions, load_csv};
+use isochron_train::{Problem, TrainConfig, artifact, train};
+
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+#[derive(Parser)]
+#[command(
+    name = "isochron-train",
+    version,
+    about = "Learn a phase-amplitude model from demonstrations and export it as ONNX + model card"
+)]
+#[command(args_conflicts_with_subcommands = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    #[command(flatten)]
+    train: TrainArgs,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train a model (the default when no subcommand is given).
+    Train(TrainArgs),
+    /// Held-out open-loop RMSE of an exported model, computed with tract.
+    Eval(EvalArgs),
+    /// Write a config's demonstrations (generated or loaded) to CSV.
+    Data(DataArgs),
+}
+
+#[derive(Args, Clone)]
+struct TrainArgs {
+    /// Training config (TOML), e.g. config/train/limit_cycle.toml.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Seed for the data generator, the initial weights and the batches (default: the config's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Number of iterations (default: the config's).
+    #[arg(long)]
+    iters: Option<usize>,
+    /// Output directory (default: out/<name>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Switch loss terms off, e.g. --without rec,rec_diff (for the ablation).
+    #[arg(long, value_delimiter = ',')]
+    without: Vec<String>,
+    /// No progress bar (logs every 10 % instead).
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    /// Model directory holding model.toml, encoder.onnx and decoder.onnx.
+    #[arg(long)]
+    model: PathBuf,
+    /// Held-out trajectories as CSV (same format as training data) ...
+    #[arg(long, num_args = 1..)]
+    data: Vec<PathBuf>,
+    /// ... or a training config, whose held-out split is used (seed from the model card).
+    #[arg(long, conflicts_with = "data")]
+    config: Option<PathBuf>,
+    /// CSV time column (default "t" when present).
+    #[arg(long, default_value = "t")]
+    time_column: String,
+    /// CSV trajectory-id column (default "trajectory" when present).
+    #[arg(long, default_value = "trajectory")]
+    trajectory_column: String,
+    /// Rollout length (default: the card's training horizon, or the whole trajectory).
+    #[arg(long)]
+    steps: Option<usize>,
+}
+
+#[derive(Args)]
+struct DataArgs {
+    #[arg(long)]
+    config: PathBuf,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Which split: all, train or test.
+    #[arg(long, default_value = "all")]
+    split: String,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Some(Command::Train(a)) => run_train(a),
+        Some(Command::Eval(a)) => run_eval(a),
+        Some(Command::Data(a)) => run_data(a),
+        None => run_train(cli.train),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn problem(config: &std::path::Path, seed: Option<u64>) -> Result<Problem> {
+    let (mut cfg, text) = TrainConfig::load(config)?;
+    if let Some(s) = seed {
+        cfg.seed = s;
+    }
+    Problem::new(cfg, text)
+}
+
+fn run_train(a: TrainArgs) -> Result<()> {
+    let Some(config) = a.config else {
+        bail!("--config is required (e.g. --config config/train/limit_cycle.toml)")
+    };
+    let mut pb = problem(&config, a.seed)?;
+    if !a.without.is_empty() {
+        let terms: Vec<&str> = a.without.iter().map(String::as_str).collect();
+        pb.cfg.train.losses = LossSwitches::without(&terms)?;
+        if pb.cfg.train.losses
+            == LossSwitches::without(&["rec", "enc", "dec", "lat", "rec_diff", "dec_diff"])?
+        {
+            bail!("--without switched every loss term off");
+        }
+    }
+    let iters = a.iters.unwrap_or(pb.cfg.train.iterations);
+    let out = a
+        .out
+        .unwrap_or_else(|| PathBuf::from("out").join(&pb.cfg.name));
+    let est = &pb.estimate;
+    println!(
+        "data: {} train / {} test trajectories, dt = {:.6} s, hash {}",
+        pb.train.trajectories.len(),
+        pb.test.trajectories.len(),
+        pb.dt,
+        &pb.data_hash[..12]
+    );
+    println!(
+        "estimate: autocorrelation {:?} Hz, FFT peaks {:?} Hz, FFT λ range [{:.4}, {:.4}] rad/s",
+        est.autocorr_hz, est.fft_hz, est.lambda_range[0], est.lambda_range[1]
+    );
+    println!(
+        "using: ω = {:?} rad/s ({}), λ ∈ [{:.4}, {:.4}] rad/s × {} ({})",
+        pb.omega,
+        pb.omega_source,
+        pb.lambda_range[0],
+        pb.lambda_range[1],
+        pb.lambda.len(),
+        pb.lambda_source
+    );
+    println!(
+        "model: hidden {:?}, P = {}, M = {}; {iters} iterations, seed {}",
+        pb.spec.hidden, pb.spec.phases, pb.spec.latent_dim, pb.cfg.seed
+    );
+
+    let bar = if a.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(iters as u64)
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} [{elapsed_precise}<{eta_precise}] {msg}",
+        )
+        .expect("valid template"),
+    );
+    let tenth = (iters / 10).max(1);
+    let quiet = a.quiet;
+    let trained = train::train(
+        &pb,
+        pb.cfg.seed,
+        iters,
+        |r| {
+            bar.inc(1);
+            if r.iteration % 10 == 0 {
+                bar.set_message(format!("loss {:.4}", r.total));
+            }
+            if quiet && (r.iteration + 1) % tenth == 0 {
+                eprintln!("iteration {} loss {:.5}", r.iteration + 1, r.total);
+            }
+        },
+        |it, rmse| bar.println(format!("iteration {it}: held-out RMSE {rmse:.4}")),
+    );
+    bar.finish_and_clear();
+    let burn_rmse = trained.evals.last().map(|e| e.1).unwrap_or(f64::NAN);
+    let model = artifact::write(&out, &pb, &trained, burn_rmse)?;
+    let tract_rmse = heldout_rmse(
+        &model,
+        &pb.test
+            .trajectories
+            .iter()
+            .map(|t| t.data.as_slice())
+            .collect::<Vec<_>>(),
+        pb.cfg.train.eval_steps.unwrap_or(pb.cfg.train.horizon),
+    )?;
+    println!(
+        "trained {iters} iterations in {:.1} s ({:.1} ms/iteration)",
+        trained.wall_seconds,
+        1e3 * trained.wall_seconds / iters.max(1) as f64
+    );
+    println!(
+        "held-out RMSE {tract_rmse:.5} (tract, {} trajectories); burn gives {burn_rmse:.5}",
+        pb.test.trajectories.len()
+    );
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+/// Mean over trajectories of the open-loop rollout RMSE (reference definition), via tract.
+fn heldout_rmse(model: &PhaseAmplitudeModel, trajectories: &[&[f64]], steps: usize) -> Result<f64> {
+    let n = model.card().n_obs();
+    let mut sum = 0.0;
+    for t in trajectories {
+        let len = (t.len() / n).min(steps);
+        let pred = model.rollout(&t[..n], len)?;
+        sum += trajectory_rmse(&t[..len * n], &pred, n);
+    }
+    Ok(sum / trajectories.len() as f64)
+}
+
+fn run_eval(a: EvalArgs) -> Result<()> {
+    let model = PhaseAmplitudeModel::load(&a.model)?;
+    let card = model.card();
+    let trajectories: Vec<Vec<f64>> = if let Some(config) = &a.config {
+        let pb = problem(config, Some(card.training.seed))?;
+        if pb.data_hash != card.training.data_hash {
+            eprintln!(
+                "warning: the config's data hash differs from the model card's (not the data it was trained on)"
+            );
+        }
+        pb.test.trajectories.into_iter().map(|t| t.data).collect()
+    } else {
+        if a.data.is_empty() {
+            bail!("give held-out data with --data FILE.csv ... or --config CONFIG.toml");
+        }
+        let header = csv::Reader::from_path(&a.data[0])
+            .with_context(|| format!("cannot read {}", a.data[0].display()))?
+            .headers()?
+            .clone();
+        let has = |c: &str| header.iter().any(|h| h == c);
+        let opts = CsvOptions {
+            observables: Some(card.observables.clone()),
+            time_column: has(&a.time_column).then(|| a.time_column.clone()),
+            trajectory_column: has(&a.trajectory_column).then(|| a.trajectory_column.clone()),
+            dt: Some(card.dt),
+        };
+        load_csv(&a.data, &opts)?
+            .trajectories
+            .into_iter()
+            .map(|t| t.data)
+            .collect()
+    };
+    if trajectories.is_empty() {
+        bail!("no held-out trajectories");
+    }
+    let steps = a.steps.unwrap_or(if card.training.horizon > 0 {
+        card.training.horizon
+    } else {
+        usize::MAX
+    });
+    let refs: Vec<&[f64]> = trajectories.iter().map(Vec::as_slice).collect();
+    let rmse = heldout_rmse(&model, &refs, steps)?;
+    println!(
+        "model {} ({}): held-out open-loop RMSE {rmse:.5} over {} trajectories",
+        card.name,
+        a.model.display(),
+        refs.len()
+    );
+    Ok(())
+}
+
+fn run_data(a: DataArgs) -> Result<()> {
+    let pb = problem(&a.config, a.seed)?;
+    let ds = match a.split.as_str() {
+        "train" => pb.train,
+        "test" => pb.test,
+        "all" => {
+            let mut all = pb.train;
+            all.trajectories.extend(pb.test.trajectories);
+            all
+        }
+        other => bail!("--split must be all, train or test, not '{other}'"),
+    };
+    ds.write_csv(&a.out)
+        .with_context(|| format!("cannot write {}", a.out.display()))?;
+    println!(
+        "wrote {} trajectories to {}",
+        ds.trajectories.len(),
+        a.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,202 @@
+//! The training loop: batches of trajectory windows, the six losses, Adam.
+
+use std::time::Instant;
+
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::{Rng, SeedableRng, rngs::StdRng};
+
+use crate::config::TrainParams;
+use crate::loss::{Batch, LossConsts, Terms, loss};
+use crate::net::{PaNet, to_vec};
+use crate::problem::Problem;
+
+/// One logged iteration.
+#[derive(Debug, Clone, Copy)]
+pub struct Record {
+    pub iteration: usize,
+    pub lr: f64,
+    pub total: f64,
+    pub terms: Terms,
+}
+
+/// The outcome of training.
+pub struct Trained {
+    pub net: PaNet,
+    pub history: Vec<Record>,
+    /// (iteration, held-out RMSE) at each evaluation.
+    pub evals: Vec<(usize, f64)>,
+    pub wall_seconds: f64,
+    pub seed: u64,
+    pub iterations: usize,
+}
+
+/// The device training runs on: Flex (pure-Rust CPU) with autodiff.
+pub fn device() -> Device {
+    Device::flex().autodiff()
+}
+
+/// A Laplace(0, b) draw.
+fn laplace(rng: &mut StdRng, b: f64) -> f32 {
+    let u: f64 = rng.random_range(-0.5..0.5);
+    (-b * u.signum() * (1.0 - 2.0 * u.abs()).max(f64::MIN_POSITIVE).ln()) as f32
+}
+
+fn noise(rng: &mut StdRng, b: f64, len: usize) -> Vec<f32> {
+    (0..len).map(|_| laplace(rng, b)).collect()
+}
+
+/// Samples B windows of H samples (trajectories with replacement, uniform start), normalised.
+fn sample_batch(pb: &Problem, t: &TrainParams, rng: &mut StdRng, device: &Device) -> Batch {
+    let (n, h, b, m) = (pb.spec.n_obs, t.horizon, t.batch, pb.spec.latent_dim);
+    let mut x = Vec::with_capacity(b * h * n);
+    for _ in 0..b {
+        let traj = &pb.train.trajectories[rng.random_range(0..pb.train.trajectories.len())];
+        let start = rng.random_range(0..=traj.len(n) - h);
+        for row in traj.data[start * n..(start + h) * n].chunks_exact(n) {
+            x.extend(
+                row.iter()
+                    .enumerate()
+                    .map(|(i, v)| ((v - pb.mean[i]) / pb.std[i]) as f32),
+            );
+        }
+    }
+    Batch {
+        x: Tensor::from_data(TensorData::new(x, [b * h, n]), device),
+        b,
+        eps_z0: Tensor::from_data(
+            TensorData::new(noise(rng, t.noise, b * m), [b, 1, m]),
+            device,
+        ),
+        eps_dec: Tensor::from_data(
+            TensorData::new(noise(rng, t.noise, b * h * m), [b * h, m]),
+            device,
+        ),
+        eps_lat: Tensor::from_data(
+            TensorData::new(noise(rng, t.noise, b * (h - 1) * m), [b, h - 1, m]),
+            device,
+        ),
+    }
+}
+
+/// Cosine decay from `lr` to `lr_final` over the run (constant when they are equal).
+pub fn learning_rate(t: &TrainParams, it: usize, total: usize) -> f64 {
+    let end = t.lr_final.unwrap_or(t.lr);
+    let progress = it as f64 / total.max(1) as f64;
+    end + 0.5 * (t.lr - end) * (1.0 + (std::f64::consts::PI * progress).cos())
+}
+
+/// Trains from scratch. `on_step` sees every iteration (progress bars, logs); `on_eval` every
+/// held-out evaluation.
+pub fn train(
+    pb: &Problem,
+    seed: u64,
+    iterations: usize,
+    mut on_step: impl FnMut(&Record),
+    mut on_eval: impl FnMut(usize, f64),
+) -> Trained {
+    let t = &pb.cfg.train;
+    let device = device();
+    device.seed(seed);
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut net = PaNet::init(&pb.spec, seed, &device);
+    let consts = LossConsts::new(
+        &pb.spec, t.horizon, t.gamma, t.kappa, &pb.omega, &pb.lambda, pb.dt, &device,
+    );
+    let mut optim = AdamConfig::new().with_epsilon(t.adam_epsilon as f32).init();
+    let started = Instant::now();
+    let mut history = Vec::with_capacity(iterations);
+    let mut evals = Vec::new();
+    for it in 0..iterations {
+        let batch = sample_batch(pb, t, &mut rng, &device);
+        let (total, terms) = loss(&net, &pb.spec, &consts, &batch, t.losses);
+        let total_value = to_vec(total.clone().detach())[0] as f64;
+        let grads = GradientsParams::from_grads(total.backward(), &net);
+        let lr = learning_rate(t, it, iterations);
+        net = optim.step(lr, net, grads);
+        let rec = Record {
+            iteration: it,
+            lr,
+            total: total_value,
+            terms,
+        };
+        on_step(&rec);
+        history.push(rec);
+        if t.eval_every > 0 && (it + 1) % t.eval_every == 0 && it + 1 < iterations {
+            let r = heldout_rmse(&net, pb);
+            on_eval(it + 1, r);
+            evals.push((it + 1, r));
+        }
+    }
+    let r = heldout_rmse(&net, pb);
+    on_eval(iterations, r);
+    evals.push((iterations, r));
+    Trained {
+        net,
+        history,
+        evals,
+        wall_seconds: started.elapsed().as_secs_f64(),
+        seed,
+        iterations,
+    }
+}
+
+/// Open-loop rollout RMSE on the held-out trajectories (first `eval_steps` samples of each),
+/// in physical units, computed with the burn network.
+pub fn heldout_rmse(net: &PaNet, pb: &Problem) -> f64 {
+    let pred = rollout(
+        net,
+        pb,
+        &pb.test
+            .trajectories
+            .iter()
+            .map(|t| &t.data[..pb.spec.n_obs])
+            .collect::<Vec<_>>(),
+    );
+    let steps = pb.cfg.train.eval_steps.unwrap_or(pb.cfg.train.horizon);
+    let n = pb.spec.n_obs;
+    let mut sum = 0.0;
+    for (traj, p) in pb.test.trajectories.iter().zip(&pred) {
+        sum += isochron::model::trajectory_rmse(&traj.data[..steps * n], p, n);
+    }
+    sum / pb.test.trajectories.len() as f64
+}
+
+/// x̂_k = ζ(flow(h(x₀), kΔt)) for each initial state, `eval_steps` samples, physical units.
+pub fn rollout(net: &PaNet, pb: &Problem, x0s: &[&[f64]]) -> Vec<Vec<f64>> {
+    let (n, m, p) = (pb.spec.n_obs, pb.spec.latent_dim, pb.spec.phases);
+    let steps = pb.cfg.train.eval_steps.unwrap_or(pb.cfg.train.horizon);
+    let device = Device::flex();
+    let net = burn::module::Module::valid(net);
+    let x: Vec<f32> = x0s
+        .iter()
+        .flat_map(|x0| {
+            x0.iter()
+                .enumerate()
+                .map(|(i, v)| ((v - pb.mean[i]) / pb.std[i]) as f32)
+        })
+        .collect();
+    let z0 = to_vec(net.encode(
+        Tensor::from_data(TensorData::new(x, [x0s.len(), n]), &device),
+        p,
+    ));
+    let flow =
+        isochron::latent::Flow::new(pb.omega.clone(), pb.lambda.clone()).expect("valid rates");
+    let mut zs = Vec::with_capacity(x0s.len() * steps * m);
+    for z in z0.chunks_exact(m) {
+        let z: Vec<f64> = z.iter().map(|&v| v as f64).collect();
+        zs.extend(flow.rollout(&z, pb.dt, steps).into_iter().map(|v| v as f32));
+    }
+    let xs = to_vec(net.decode(
+        Tensor::from_data(TensorData::new(zs, [x0s.len() * steps, m]), &device),
+        p,
+    ));
+    xs.chunks_exact(steps * n)
+        .map(|c| {
+            c.iter()
+                .enumerate()
+                .map(|(j, &v)| v as f64 * pb.std[j % n] + pb.mean[j % n])
+                .collect()
+        })
+        .collect()
+}
