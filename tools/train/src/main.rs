@@ -187,7 +187,14 @@ fn run_train(a: TrainArgs) -> Result<()> {
                 eprintln!("iteration {} loss {:.5}", r.iteration + 1, r.total);
             }
         },
-        |it, rmse| bar.println(format!("iteration {it}: held-out RMSE {rmse:.4}")),
+        |it, rmse| {
+            let line = format!("iteration {it}: held-out RMSE {rmse:.4}");
+            if quiet {
+                eprintln!("{line}")
+            } else {
+                bar.println(line)
+            }
+        },
     );
     bar.finish_and_clear();
     let burn_rmse = trained.evals.last().map(|e| e.1).unwrap_or(f64::NAN);

@@ -86,6 +86,51 @@ pub fn learning_rate(t: &TrainParams, it: usize, total: usize) -> f64 {
     end + 0.5 * (t.lr - end) * (1.0 + (std::f64::consts::PI * progress).cos())
 }
 
+/// The state of a run: network, optimiser, batch sampler.
+pub struct Trainer<'a> {
+    pb: &'a Problem,
+    pub net: PaNet,
+    optim: burn::optim::ModuleOptimizer,
+    consts: LossConsts,
+    rng: StdRng,
+    device: Device,
+}
+
+impl<'a> Trainer<'a> {
+    pub fn new(pb: &'a Problem, seed: u64) -> Self {
+        let t = &pb.cfg.train;
+        let device = device();
+        device.seed(seed);
+        Self {
+            pb,
+            net: PaNet::init(&pb.spec, seed, &device),
+            optim: AdamConfig::new().with_epsilon(t.adam_epsilon as f32).init(),
+            consts: LossConsts::new(
+                &pb.spec, t.horizon, t.gamma, t.kappa, &pb.omega, &pb.lambda, pb.dt, &device,
+            ),
+            rng: StdRng::seed_from_u64(seed),
+            device,
+        }
+    }
+
+    /// One iteration: sample a batch, evaluate the losses, one Adam step at `lr`.
+    pub fn step(&mut self, iteration: usize, lr: f64) -> Record {
+        let t = &self.pb.cfg.train;
+        let batch = sample_batch(self.pb, t, &mut self.rng, &self.device);
+        let (total, terms) = loss(&self.net, &self.pb.spec, &self.consts, &batch, t.losses);
+        let total_value = to_vec(total.clone().detach())[0] as f64;
+        let grads = GradientsParams::from_grads(total.backward(), &self.net);
+        // Module clones share their parameter tensors; the step returns the updated module.
+        self.net = self.optim.step(lr, self.net.clone(), grads);
+        Record {
+            iteration,
+            lr,
+            total: total_value,
+            terms,
+        }
+    }
+}
+
 /// Trains from scratch. `on_step` sees every iteration (progress bars, logs); `on_eval` every
 /// held-out evaluation.
 pub fn train(
@@ -96,38 +141,21 @@ pub fn train(
     mut on_eval: impl FnMut(usize, f64),
 ) -> Trained {
     let t = &pb.cfg.train;
-    let device = device();
-    device.seed(seed);
-    let mut rng = StdRng::seed_from_u64(seed);
-    let mut net = PaNet::init(&pb.spec, seed, &device);
-    let consts = LossConsts::new(
-        &pb.spec, t.horizon, t.gamma, t.kappa, &pb.omega, &pb.lambda, pb.dt, &device,
-    );
-    let mut optim = AdamConfig::new().with_epsilon(t.adam_epsilon as f32).init();
+    let mut trainer = Trainer::new(pb, seed);
     let started = Instant::now();
     let mut history = Vec::with_capacity(iterations);
     let mut evals = Vec::new();
     for it in 0..iterations {
-        let batch = sample_batch(pb, t, &mut rng, &device);
-        let (total, terms) = loss(&net, &pb.spec, &consts, &batch, t.losses);
-        let total_value = to_vec(total.clone().detach())[0] as f64;
-        let grads = GradientsParams::from_grads(total.backward(), &net);
-        let lr = learning_rate(t, it, iterations);
-        net = optim.step(lr, net, grads);
-        let rec = Record {
-            iteration: it,
-            lr,
-            total: total_value,
-            terms,
-        };
+        let rec = trainer.step(it, learning_rate(t, it, iterations));
         on_step(&rec);
         history.push(rec);
         if t.eval_every > 0 && (it + 1) % t.eval_every == 0 && it + 1 < iterations {
-            let r = heldout_rmse(&net, pb);
+            let r = heldout_rmse(&trainer.net, pb);
             on_eval(it + 1, r);
             evals.push((it + 1, r));
         }
     }
+    let net = trainer.net;
     let r = heldout_rmse(&net, pb);
     on_eval(iterations, r);
     evals.push((iterations, r));
