@@ -1,0 +1,166 @@
+//! `config/ur5e-sim.toml`: physics, servo, IPC and initial state.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    pub physics: Physics,
+    pub servo: ServoConfig,
+    pub ipc: IpcConfig,
+    /// Initial joint positions, rad (default: the home keyframe).
+    pub initial_q: [f64; 6],
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Physics {
+    /// Integration rate, Hz (500 as the Menagerie model; 1000 also works).
+    pub rate_hz: f64,
+    pub gravity: bool,
+    pub joint_limits: bool,
+    pub integrator: Integrator,
+}
+
+/// How a physics step integrates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Integrator {
+    /// MuJoCo's `implicitfast`: velocity gains implicit, then semi-implicit Euler. Stable with
+    /// the Menagerie gains at 500 Hz.
+    Implicit,
+    /// Classic explicit RK4: for conservation checks with the servo off.
+    Rk4,
+}
+
+/// Servo gains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Gains {
+    /// kp 2000 / kv 400 (shoulder, elbow) and 500 / 100 (wrists): heavily over-damped.
+    Menagerie,
+    /// Same kp, kv for ζ = 1 at the home pose's joint inertia.
+    CriticallyDamped,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServoConfig {
+    pub gains: Gains,
+    /// Feed the target velocity q̇* forward: τ = kp (q* − q) + kv (q̇* − q̇).
+    pub velocity_feedforward: bool,
+    /// Interpolate linearly from the previous target to the new one over one target period
+    /// (causal: one period of delay), instead of holding each target.
+    pub interpolate: bool,
+    /// Add the gravity torques g(q) to the servo output.
+    pub gravity_compensation: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Paced by the wall clock; states published at `state_rate_hz`.
+    Realtime,
+    /// Advances exactly one control period per received target, then publishes one state.
+    Lockstep,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IpcConfig {
+    pub mode: Mode,
+    pub state_rate_hz: f64,
+    /// Hold the current position when no target arrives for this long (real time), s.
+    pub target_timeout_s: f64,
+    /// The controller's period (lockstep step, and the interpolation span), s.
+    pub control_period_s: f64,
+    /// Stop after this much simulated time (0: run until stopped).
+    pub duration_s: f64,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            physics: Physics::default(),
+            servo: ServoConfig::default(),
+            ipc: IpcConfig::default(),
+            initial_q: ur5e::HOME,
+        }
+    }
+}
+
+impl Default for Physics {
+    fn default() -> Self {
+        Self {
+            rate_hz: 500.0,
+            gravity: true,
+            joint_limits: true,
+            integrator: Integrator::Implicit,
+        }
+    }
+}
+
+impl Default for ServoConfig {
+    fn default() -> Self {
+        Self {
+            gains: Gains::Menagerie,
+            velocity_feedforward: false,
+            interpolate: false,
+            gravity_compensation: false,
+        }
+    }
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        Self {
+            mode: Mode::Realtime,
+            state_rate_hz: 500.0,
+            target_timeout_s: 0.2,
+            control_period_s: 0.02,
+            duration_s: 0.0,
+        }
+    }
+}
+
+impl SimConfig {
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let cfg: SimConfig = toml::from_str(&text)
+            .with_context(|| format!("invalid simulator config {}", path.display()))?;
+        cfg.validate()
+            .with_context(|| format!("invalid simulator config {}", path.display()))?;
+        Ok(cfg)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let p = &self.physics;
+        if !(p.rate_hz.is_finite() && (50.0..=20_000.0).contains(&p.rate_hz)) {
+            bail!(
+                "physics.rate_hz must be within 50..20000 Hz, got {}",
+                p.rate_hz
+            );
+        }
+        let i = &self.ipc;
+        if !(i.state_rate_hz > 0.0 && i.state_rate_hz <= p.rate_hz) {
+            bail!("ipc.state_rate_hz must be positive and at most physics.rate_hz");
+        }
+        if !(i.control_period_s > 0.0 && i.control_period_s >= 1.0 / p.rate_hz - 1e-12) {
+            bail!("ipc.control_period_s must be at least one physics step");
+        }
+        if !(i.target_timeout_s > 0.0) || !(i.duration_s >= 0.0) {
+            bail!("ipc.target_timeout_s must be positive and ipc.duration_s non-negative");
+        }
+        for (k, q) in self.initial_q.iter().enumerate() {
+            let (lo, hi) = ur5e::UR5E.joints[k].range;
+            if !(q.is_finite() && *q >= lo && *q <= hi) {
+                bail!("initial_q[{k}] = {q} is outside the joint range [{lo}, {hi}]");
+            }
+        }
+        Ok(())
+    }
+}

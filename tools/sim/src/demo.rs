@@ -1,0 +1,188 @@
+//! Demonstrations: a figure-eight (lemniscate of Gerono) through the home tool position,
+//! turned into joint targets by closed-form IK at the control rate and tracked by the servo.
+
+use glam::DVec3;
+use nalgebra::{Isometry3, Translation3, Vector3};
+use rand::{SeedableRng, rngs::StdRng};
+use rand_distr::{Distribution, Normal};
+use ur5e::{DOF, JointVec};
+
+use crate::config::SimConfig;
+use crate::sim::Sim;
+
+/// x = (W/2)·sin ωt, y = (H/2)·sin 2ωt in a plane through `centre`.
+#[derive(Debug, Clone, Copy)]
+pub struct Lemniscate {
+    pub freq_hz: f64,
+    /// Extents (m): width along `u`, height along `v`.
+    pub width: f64,
+    pub height: f64,
+    pub centre: DVec3,
+    pub u: DVec3,
+    pub v: DVec3,
+}
+
+impl Lemniscate {
+    /// The paper's figure-eight: 0.2 × 0.1 m at 0.2 Hz, horizontal, through the home tool position.
+    pub fn paper() -> Self {
+        let p = ur5e::tool_pose(&JointVec::from(ur5e::HOME))
+            .translation
+            .vector;
+        Self {
+            freq_hz: 0.2,
+            width: 0.2,
+            height: 0.1,
+            centre: DVec3::new(p.x, p.y, p.z),
+            u: DVec3::X,
+            v: DVec3::Y,
+        }
+    }
+
+    pub fn position(&self, t: f64) -> DVec3 {
+        let w = std::f64::consts::TAU * self.freq_hz;
+        self.centre
+            + self.u * (0.5 * self.width * (w * t).sin())
+            + self.v * (0.5 * self.height * (2.0 * w * t).sin())
+    }
+
+    pub fn velocity(&self, t: f64) -> DVec3 {
+        let w = std::f64::consts::TAU * self.freq_hz;
+        self.u * (0.5 * self.width * w * (w * t).cos())
+            + self.v * (self.height * w * (2.0 * w * t).cos())
+    }
+}
+
+/// The home tool orientation, held throughout the figure-eight.
+pub fn home_orientation() -> nalgebra::UnitQuaternion<f64> {
+    ur5e::tool_pose(&JointVec::from(ur5e::HOME)).rotation
+}
+
+/// A tool position (home orientation) as a pose.
+pub fn pose_at(p: DVec3) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::from(Vector3::new(p.x, p.y, p.z)),
+        home_orientation(),
+    )
+}
+
+/// One recorded run: at each sample, the time, measured tool position and velocity, and the
+/// desired position.
+#[derive(Debug, Clone, Default)]
+pub struct Recording {
+    pub t: Vec<f64>,
+    pub pos: Vec<[f64; 3]>,
+    pub vel: Vec<[f64; 3]>,
+    pub desired: Vec<[f64; 3]>,
+}
+
+impl Recording {
+    /// RMS and maximum of ‖pos − desired‖ over samples with t in [from, to], m.
+    pub fn tracking_error(&self, from: f64, to: f64) -> (f64, f64) {
+        let errs: Vec<f64> = (0..self.t.len())
+            .filter(|&k| self.t[k] >= from && self.t[k] <= to)
+            .map(|k| {
+                (0..3)
+                    .map(|i| (self.pos[k][i] - self.desired[k][i]).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            })
+            .collect();
+        let rms = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len().max(1) as f64).sqrt();
+        (rms, errs.iter().cloned().fold(0.0, f64::max))
+    }
+}
+
+/// How a demonstration starts.
+#[derive(Debug, Clone, Copy)]
+pub struct Start {
+    /// Joint-space perturbation of the initial configuration (rad, standard deviation).
+    pub joint_sigma: f64,
+    pub seed: u64,
+}
+
+/// Tracks `lem` for `duration` s with targets every `cfg.ipc.control_period_s`, sampling every
+/// `sample_dt`. The robot starts at rest at the first path point's IK (perturbed by `start`).
+pub fn track(
+    cfg: &SimConfig,
+    lem: &Lemniscate,
+    duration: f64,
+    sample_dt: f64,
+    start: Start,
+) -> anyhow::Result<Recording> {
+    let mut cfg = cfg.clone();
+    let q_home = JointVec::from(ur5e::HOME);
+    let q0 = ur5e::ik_nearest(&pose_at(lem.position(0.0)), &q_home)
+        .ok_or_else(|| anyhow::anyhow!("the lemniscate's start is out of reach"))?;
+    let mut rng = StdRng::seed_from_u64(start.seed);
+    let mut q_init = q0;
+    if start.joint_sigma > 0.0 {
+        let n = Normal::new(0.0, start.joint_sigma)?;
+        for i in 0..DOF {
+            q_init[i] += n.sample(&mut rng);
+        }
+    }
+    cfg.initial_q = q_init.into();
+    let mut sim = Sim::new(&cfg, start.seed);
+    let period = cfg.ipc.control_period_s;
+    let substeps = (period / sim.dt).round() as usize;
+    let sample_every = (sample_dt / sim.dt).round() as usize;
+    let mut q_prev = q0;
+    let mut rec = Recording::default();
+    let steps = (duration / sim.dt).round() as usize;
+    for step in 0..steps {
+        if step % substeps == 0 {
+            let t = sim.t;
+            let q = ur5e::ik_nearest(&pose_at(lem.position(t)), &q_prev).ok_or_else(|| {
+                anyhow::anyhow!("the lemniscate leaves the workspace at t = {t:.2} s")
+            })?;
+            let qd = if step == 0 {
+                JointVec::zeros()
+            } else {
+                (q - q_prev) / period
+            };
+            sim.offer_target(q, qd);
+            q_prev = q;
+        }
+        if step % sample_every == 0 {
+            let (p, _, v) = sim.tool();
+            let d = lem.position(sim.t);
+            rec.t.push(sim.t);
+            rec.pos.push(p);
+            rec.vel.push(v);
+            rec.desired.push([d.x, d.y, d.z]);
+        }
+        sim.step();
+    }
+    Ok(rec)
+}
+
+/// Writes recordings in the trainer's CSV format (trajectory, t, six observables).
+pub fn write_csv(path: &std::path::Path, recs: &[Recording]) -> anyhow::Result<()> {
+    let mut w = csv::Writer::from_path(path)?;
+    w.write_record(["trajectory", "t", "x", "y", "z", "vx", "vy", "vz"])?;
+    for (i, r) in recs.iter().enumerate() {
+        for k in 0..r.t.len() {
+            let mut row = vec![i.to_string(), format!("{:.6}", r.t[k])];
+            row.extend(r.pos[k].iter().chain(&r.vel[k]).map(|v| format!("{v:.9}")));
+            w.write_record(&row)?;
+        }
+    }
+    w.flush()?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lemniscate_velocity_is_the_derivative() {
+        let l = Lemniscate::paper();
+        for k in 0..50 {
+            let t = k as f64 * 0.1;
+            let fd = (l.position(t + 1e-6) - l.position(t - 1e-6)) / 2e-6;
+            assert!((fd - l.velocity(t)).length() < 1e-7);
+        }
+        assert!((l.position(0.0) - l.centre).length() < 1e-12);
+    }
+}

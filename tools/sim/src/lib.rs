@@ -1,0 +1,12 @@
+//! # ur5e-sim: the robot every experiment runs on
+//!
+//! A simulator process for the Menagerie UR5e: the rigid-body dynamics of the `ur5e` crate
+//! integrated as MuJoCo's `implicitfast` does ([`sim`]), the joint PD servo ([`servo`]),
+//! disturbances (tool forces, control cuts), the iceoryx2 loop in real-time or lockstep mode
+//! ([`run`]) and the lemniscate demonstrations ([`demo`]).
+
+pub mod config;
+pub mod demo;
+pub mod run;
+pub mod servo;
+pub mod sim;

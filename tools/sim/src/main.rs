@@ -1,0 +1,265 @@
+//! `ur5e-sim`: the UR5e simulator process.
+
+use std::io::{BufRead, Write};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use glam::DVec3;
+use serde::{Deserialize, Serialize};
+use ur5e::JointVec;
+use ur5e_sim::config::{Mode, SimConfig};
+use ur5e_sim::demo::{self, Lemniscate, Start};
+
+#[derive(Parser)]
+#[command(
+    name = "ur5e-sim",
+    version,
+    about = "UR5e simulator: rigid-body dynamics, joint PD servo, disturbances, iceoryx2 IPC"
+)]
+#[command(args_conflicts_with_subcommands = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the simulator process (the default): publish states, follow PD targets.
+    Run(RunArgs),
+    /// Read JSON lines {"q":[6],"qdot":[6],"tau":[6]} on stdin; write {"qacc","mass_matrix",
+    /// "site_pos"} per line (gravity on; servo, contacts and limits off; armature in M).
+    Dynamics,
+    /// Record demonstrations.
+    #[command(subcommand)]
+    Demo(DemoCommand),
+}
+
+#[derive(Args, Clone)]
+struct RunArgs {
+    /// Simulator config (default: built-in defaults, as in config/ur5e-sim.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override the config's mode: realtime or lockstep.
+    #[arg(long)]
+    mode: Option<String>,
+    /// Stop after this much simulated time, s.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Seed of the force-noise generator.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+#[derive(Subcommand)]
+enum DemoCommand {
+    /// IK of a figure-eight through the home tool position → joint PD tracking → tool position
+    /// and velocity recorded as CSV (trajectory, t, x, y, z, vx, vy, vz).
+    Lemniscate(LemniscateArgs),
+}
+
+#[derive(Args)]
+struct LemniscateArgs {
+    #[arg(long, default_value_t = 0.2)]
+    freq: f64,
+    /// Recorded length per trajectory, s.
+    #[arg(long, default_value_t = 20.0)]
+    duration: f64,
+    /// Sampling interval of the recording, s.
+    #[arg(long, default_value_t = 0.05)]
+    dt: f64,
+    /// Width and height of the figure-eight, m.
+    #[arg(long, default_value_t = 0.2)]
+    width: f64,
+    #[arg(long, default_value_t = 0.1)]
+    height: f64,
+    /// Centre offset from the home tool position, m (x,y,z).
+    #[arg(long, value_delimiter = ',', default_value = "0,0,0")]
+    offset: Vec<f64>,
+    /// Plane: xy (horizontal), xz or yz.
+    #[arg(long, default_value = "xy")]
+    plane: String,
+    /// Number of trajectories; all but the first start from perturbed joint states.
+    #[arg(long, default_value_t = 1)]
+    trajectories: usize,
+    /// Standard deviation of the initial joint perturbation, rad.
+    #[arg(long, default_value_t = 0.1)]
+    perturb: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Simulator config for the servo (gains, feed-forward, interpolation).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Some(Command::Run(a)) => run(a),
+        Some(Command::Dynamics) => dynamics(),
+        Some(Command::Demo(DemoCommand::Lemniscate(a))) => lemniscate(a),
+        None => run(cli.run),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn load(config: &Option<PathBuf>) -> Result<SimConfig> {
+    match config {
+        Some(p) => SimConfig::load(p),
+        None => Ok(SimConfig::default()),
+    }
+}
+
+fn run(a: RunArgs) -> Result<()> {
+    let mut cfg = load(&a.config)?;
+    match a.mode.as_deref() {
+        Some("realtime") => cfg.ipc.mode = Mode::Realtime,
+        Some("lockstep") => cfg.ipc.mode = Mode::Lockstep,
+        Some(other) => bail!("--mode must be realtime or lockstep, not '{other}'"),
+        None => {}
+    }
+    if let Some(d) = a.duration {
+        cfg.ipc.duration_s = d;
+    }
+    cfg.validate()?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
+        .context("cannot install the signal handler")?;
+    let summary = ur5e_sim::run::run(&cfg, a.seed, stop)?;
+    println!(
+        "ur5e-sim: {:.2} s simulated, {} steps, {} states, {} targets ({} rejected), {} holds",
+        summary.sim_time,
+        summary.steps,
+        summary.states,
+        summary.targets,
+        summary.rejected_targets,
+        summary.holds
+    );
+    Ok(())
+}
+
+#[derive(Deserialize)]
+struct DynIn {
+    q: [f64; 6],
+    qdot: [f64; 6],
+    tau: [f64; 6],
+}
+
+#[derive(Serialize)]
+struct DynOut {
+    qacc: [f64; 6],
+    mass_matrix: [[f64; 6]; 6],
+    site_pos: [f64; 3],
+}
+
+fn dynamics() -> Result<()> {
+    let stdin = std::io::stdin();
+    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    for (n, line) in stdin.lock().lines().enumerate() {
+        let line = line.context("cannot read stdin")?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let input: DynIn = serde_json::from_str(&line).with_context(|| {
+            format!(
+                "line {}: expected {{\"q\":[6],\"qdot\":[6],\"tau\":[6]}}",
+                n + 1
+            )
+        })?;
+        if input
+            .q
+            .iter()
+            .chain(&input.qdot)
+            .chain(&input.tau)
+            .any(|v| !v.is_finite())
+        {
+            bail!("line {}: non-finite number", n + 1);
+        }
+        let (q, qd, tau) = (
+            JointVec::from(input.q),
+            JointVec::from(input.qdot),
+            JointVec::from(input.tau),
+        );
+        let m = ur5e::mass_matrix(&q);
+        let p = ur5e::tool_pose(&q).translation.vector;
+        let o = DynOut {
+            qacc: ur5e::forward_dynamics(&q, &qd, &tau).into(),
+            mass_matrix: std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)])),
+            site_pos: [p.x, p.y, p.z],
+        };
+        serde_json::to_writer(&mut out, &o)?;
+        writeln!(out)?;
+    }
+    out.flush()?;
+    Ok(())
+}
+
+fn lemniscate(a: LemniscateArgs) -> Result<()> {
+    let cfg = load(&a.config)?;
+    let (u, v) = match a.plane.as_str() {
+        "xy" => (DVec3::X, DVec3::Y),
+        "xz" => (DVec3::X, DVec3::Z),
+        "yz" => (DVec3::Y, DVec3::Z),
+        other => bail!("--plane must be xy, xz or yz, not '{other}'"),
+    };
+    if a.offset.len() != 3 {
+        bail!("--offset takes three comma-separated numbers (m)");
+    }
+    if !(a.freq > 0.0 && a.duration > 0.0 && a.dt > 0.0 && a.trajectories > 0) {
+        bail!("--freq, --duration, --dt and --trajectories must be positive");
+    }
+    let mut lem = Lemniscate {
+        freq_hz: a.freq,
+        width: a.width,
+        height: a.height,
+        u,
+        v,
+        ..Lemniscate::paper()
+    };
+    lem.centre += DVec3::new(a.offset[0], a.offset[1], a.offset[2]);
+    let mut recs = Vec::new();
+    for i in 0..a.trajectories {
+        let sigma = if i == 0 { 0.0 } else { a.perturb };
+        let rec = demo::track(
+            &cfg,
+            &lem,
+            a.duration,
+            a.dt,
+            Start {
+                joint_sigma: sigma,
+                seed: a.seed + i as u64,
+            },
+        )?;
+        let (rms, max) = rec.tracking_error(5.0, 15.0f64.min(a.duration));
+        eprintln!(
+            "trajectory {i}: tool error over 5–15 s RMS {:.1} mm, max {:.1} mm",
+            rms * 1e3,
+            max * 1e3
+        );
+        recs.push(rec);
+    }
+    demo::write_csv(&a.out, &recs)?;
+    println!(
+        "wrote {} trajectories × {} samples to {}",
+        recs.len(),
+        recs[0].t.len(),
+        a.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,246 @@
+//! The simulator process: receive PD targets and commands over iceoryx2, step the physics,
+//! publish robot states (with event notification).
+//!
+//! Real-time mode paces the physics by CLOCK_MONOTONIC and holds the current position when no
+//! target arrives within `target_timeout_s`. Lockstep mode advances exactly one control period
+//! per received target and then publishes one state: deterministic and as fast as the peers.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use anyhow::Result;
+use ipc_types::{PdTarget, RobotState, SimCommandKind, clock, ports, state_flags};
+use nalgebra::Vector3;
+use tracing::{info, warn};
+use ur5e::{DOF, JointVec, UR5E};
+
+use crate::config::{Mode, SimConfig};
+use crate::sim::Sim;
+
+/// What a run did, for the log and for tests.
+#[derive(Debug, Clone, Default)]
+pub struct Summary {
+    pub steps: u64,
+    pub states: u64,
+    pub targets: u64,
+    pub rejected_targets: u64,
+    pub holds: u64,
+    pub sim_time: f64,
+}
+
+/// Builds the state message.
+pub fn state_message(sim: &Sim, seq: u64, flags: u32, target_seq: u64) -> RobotState {
+    let (tool_pos, tool_quat, tool_vel) = sim.tool();
+    RobotState {
+        version: ipc_types::VERSION,
+        flags,
+        seq,
+        sim_time: sim.t,
+        q: sim.q.into(),
+        qd: sim.qd.into(),
+        tau: sim.tau.into(),
+        tool_pos,
+        tool_quat,
+        tool_vel,
+        target_seq,
+    }
+}
+
+/// A target is usable if it is well-formed and inside the joint ranges.
+fn check_target(t: &PdTarget) -> Result<(JointVec, JointVec), String> {
+    if !t.is_valid() {
+        return Err(format!(
+            "target {} is malformed (version {} or non-finite values)",
+            t.seq, t.version
+        ));
+    }
+    for i in 0..DOF {
+        let (lo, hi) = UR5E.joints[i].range;
+        if t.q[i] < lo || t.q[i] > hi {
+            return Err(format!(
+                "target {} joint {i} = {} is outside [{lo}, {hi}]",
+                t.seq, t.q[i]
+            ));
+        }
+    }
+    Ok((JointVec::from(t.q), JointVec::from(t.qd)))
+}
+
+fn apply_command(sim: &mut Sim, c: &ipc_types::SimCommand) {
+    if c.version != ipc_types::VERSION || c.value.iter().any(|v| !v.is_finite()) {
+        warn!(
+            "ignoring malformed simulator command (version {})",
+            c.version
+        );
+        return;
+    }
+    let d = &mut sim.disturbance;
+    match c.kind() {
+        Ok(SimCommandKind::ControlCut) => {
+            d.cut_until = sim.t + c.value[0].max(0.0);
+            info!(
+                "control cut for {:.2} s from t = {:.2} s",
+                c.value[0], sim.t
+            );
+        }
+        Ok(SimCommandKind::ForceNoise) => {
+            d.noise_sigma = c.value[0].max(0.0);
+            d.noise_rate_hz = if c.value[1] > 0.0 { c.value[1] } else { 50.0 };
+            info!(
+                "force noise σ = {} N at {} Hz",
+                d.noise_sigma, d.noise_rate_hz
+            );
+        }
+        Ok(SimCommandKind::ForceConstant) => {
+            d.constant = Vector3::new(c.value[0], c.value[1], c.value[2]);
+            d.constant_until = if c.value[3] > 0.0 {
+                sim.t + c.value[3]
+            } else {
+                f64::INFINITY
+            };
+        }
+        Ok(SimCommandKind::ClearDisturbances) => *d = Default::default(),
+        Ok(SimCommandKind::Shutdown) => {}
+        Err(k) => warn!("ignoring unknown simulator command kind {k}"),
+    }
+}
+
+/// Runs until `stop` is set, a Shutdown command arrives, or `duration_s` of simulated time.
+pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>) -> Result<Summary> {
+    let node = ports::node("ur5e-sim")?;
+    let states = ports::robot_state(&node)?.sender()?;
+    let targets = ports::pd_target(&node)?.receiver()?;
+    let commands = ports::sim_command(&node)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("iceoryx2: create command subscriber: {e:?}"))?;
+    let mut sim = Sim::new(cfg, seed);
+    let mut summary = Summary::default();
+    let mut seq = 0u64;
+    let mut target_seq = 0u64;
+    let mut flags = 0u32;
+    let period_steps = ((cfg.ipc.control_period_s / sim.dt).round() as u64).max(1);
+    let state_every = ((cfg.physics.rate_hz / cfg.ipc.state_rate_hz).round() as u64).max(1);
+    let done = |sim: &Sim| cfg.ipc.duration_s > 0.0 && sim.t >= cfg.ipc.duration_s - 1e-9;
+    info!(
+        "ur5e-sim: {:?} mode, physics {} Hz, states every {} steps",
+        cfg.ipc.mode, cfg.physics.rate_hz, state_every
+    );
+    states.send(state_message(&sim, seq, flags, 0))?;
+    summary.states += 1;
+
+    // Applies pending commands; true when one asked for shutdown.
+    let handle_commands = |sim: &mut Sim| -> Result<bool> {
+        let mut shutdown = false;
+        while let Some(c) = commands
+            .receive()
+            .map_err(|e| anyhow::anyhow!("iceoryx2: receive command: {e:?}"))?
+        {
+            shutdown |= c.kind() == Ok(SimCommandKind::Shutdown);
+            apply_command(sim, &c);
+        }
+        Ok(shutdown)
+    };
+
+    let accept = |sim: &mut Sim, t: &PdTarget, summary: &mut Summary, target_seq: &mut u64| {
+        match check_target(t) {
+            Ok((q, qd)) => {
+                summary.targets += 1;
+                if sim.offer_target(q, qd) {
+                    *target_seq = t.seq;
+                }
+            }
+            Err(why) => {
+                summary.rejected_targets += 1;
+                warn!("{why}; holding position");
+                sim.hold();
+            }
+        }
+    };
+
+    match cfg.ipc.mode {
+        Mode::Lockstep => {
+            while !stop.load(Ordering::Relaxed) && !done(&sim) {
+                let Some(t) = targets.wait_latest(Duration::from_millis(100))? else {
+                    continue;
+                };
+                if handle_commands(&mut sim)? {
+                    break;
+                }
+                accept(&mut sim, &t, &mut summary, &mut target_seq);
+                for _ in 0..period_steps {
+                    sim.step();
+                    summary.steps += 1;
+                }
+                flags = status_flags(&sim, false);
+                seq += 1;
+                states.send(state_message(&sim, seq, flags, target_seq))?;
+                summary.states += 1;
+            }
+        }
+        Mode::Realtime => {
+            let dt_ns = (sim.dt * 1e9).round() as u64;
+            let timeout_ns = (cfg.ipc.target_timeout_s * 1e9) as u64;
+            let mut next = clock::now_ns();
+            let mut last_target_ns = next;
+            let mut holding = false;
+            while !stop.load(Ordering::Relaxed) && !done(&sim) {
+                if handle_commands(&mut sim)? {
+                    break;
+                }
+                let now = clock::now_ns();
+                if let Some(t) = targets.latest()? {
+                    accept(&mut sim, &t, &mut summary, &mut target_seq);
+                    last_target_ns = now;
+                    holding = false;
+                } else if !holding && now.saturating_sub(last_target_ns) > timeout_ns {
+                    if summary.targets > 0 {
+                        warn!(
+                            "no target for {:.0} ms: holding position",
+                            cfg.ipc.target_timeout_s * 1e3
+                        );
+                    }
+                    sim.hold();
+                    summary.holds += 1;
+                    holding = true;
+                }
+                sim.step();
+                summary.steps += 1;
+                if summary.steps % state_every == 0 {
+                    flags = status_flags(&sim, holding);
+                    seq += 1;
+                    states.send(state_message(&sim, seq, flags, target_seq))?;
+                    summary.states += 1;
+                }
+                next += dt_ns;
+                let now = clock::now_ns();
+                if now > next + 10 * dt_ns {
+                    // Far behind (suspended, overloaded): skip ahead instead of racing.
+                    next = now;
+                }
+                clock::sleep_until(next);
+            }
+        }
+    }
+    summary.sim_time = sim.t;
+    info!("ur5e-sim stopped: {summary:?}");
+    Ok(summary)
+}
+
+fn status_flags(sim: &Sim, holding: bool) -> u32 {
+    let mut f = 0;
+    if holding {
+        f |= state_flags::HOLDING;
+    }
+    if sim.disturbance.control_cut(sim.t) {
+        f |= state_flags::CONTROL_CUT;
+    }
+    if sim.at_limit {
+        f |= state_flags::AT_LIMIT;
+    }
+    if sim.disturbance.force(sim.t).norm_squared() > 0.0 {
+        f |= state_flags::FORCE;
+    }
+    f
+}
