@@ -28,3 +28,65 @@ pub fn train_and_export(pb: &Problem, dir: &Path) -> (train::Trained, f64) {
     artifact::write(dir, pb, &trained, rmse).expect("export passes the parity check");
     (trained, rmse)
 }
+
+/// A built binary of the workspace (`cargo test --workspace` builds them all).
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable");
+    let dir = exe.parent().and_then(|d| d.parent()).expect("target/<profile>");
+    let p = dir.join(name);
+    assert!(p.exists(), "{} is not built: run `cargo build --release --workspace` first", p.display());
+    p
+}
+
+/// Gives this test its own iceoryx2 namespace, so parallel tests do not meet.
+pub fn namespace(test: &str) -> String {
+    let ns = format!("isochron-test-{test}-{}", std::process::id());
+    // SAFETY: set once per test before any thread of this test reads the environment; tests
+    // in this binary that use IPC each run in their own process namespace.
+    unsafe { std::env::set_var(ipc_types::service::NAMESPACE_ENV, &ns) };
+    ns
+}
+
+/// A child process that is killed when dropped (a failing test must not leak it).
+pub struct Child(pub std::process::Child);
+
+impl Drop for Child {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Starts a workspace binary with this process's namespace.
+pub fn spawn(name: &str, args: &[&str]) -> Child {
+    let child = std::process::Command::new(bin(name))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
+    Child(child)
+}
+
+/// Polls `f` until it returns Some or `timeout` passes.
+pub fn wait_for<T>(mut f: impl FnMut() -> Option<T>, timeout: std::time::Duration) -> Option<T> {
+    let start = std::time::Instant::now();
+    while start.elapsed() < timeout {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+    }
+    None
+}
+
+/// Waits for a child to exit on its own.
+pub fn wait_exit(child: &mut Child, timeout: std::time::Duration) -> std::process::ExitStatus {
+    let start = std::time::Instant::now();
+    loop {
+        if let Some(s) = child.0.try_wait().expect("wait") {
+            return s;
+        }
+        assert!(start.elapsed() < timeout, "process did not exit within {timeout:?}");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}

@@ -19,22 +19,32 @@ pub const VERSION: u32 = 1;
 /// Joint count of the UR5e.
 pub const DOF: usize = 6;
 
-/// Service names.
+/// Service names, relative to a namespace (see [`service::namespaced`]).
 pub mod service {
     /// Simulator → controller: [`super::RobotState`].
-    pub const ROBOT_STATE: &str = "isochron/robot/state";
+    pub const ROBOT_STATE: &str = "robot/state";
     /// Event paired with `ROBOT_STATE`, notified after each state.
-    pub const ROBOT_STATE_EVENT: &str = "isochron/robot/state/event";
+    pub const ROBOT_STATE_EVENT: &str = "robot/state/event";
     /// Controller → simulator: [`super::PdTarget`].
-    pub const PD_TARGET: &str = "isochron/robot/target";
+    pub const PD_TARGET: &str = "robot/target";
     /// Event paired with `PD_TARGET`.
-    pub const PD_TARGET_EVENT: &str = "isochron/robot/target/event";
+    pub const PD_TARGET_EVENT: &str = "robot/target/event";
     /// Anyone → simulator: [`super::SimCommand`].
-    pub const SIM_COMMAND: &str = "isochron/sim/command";
+    pub const SIM_COMMAND: &str = "sim/command";
     /// CLI → controller request/response: [`super::ControlCommand`] → [`super::CommandReply`].
-    pub const CONTROL: &str = "isochron/control";
+    pub const CONTROL: &str = "control";
     /// Controller → anyone: [`super::Telemetry`], once a second.
-    pub const TELEMETRY: &str = "isochron/telemetry";
+    pub const TELEMETRY: &str = "telemetry";
+
+    /// Environment variable naming the namespace, so that several robot/controller pairs (or
+    /// parallel tests) can share one machine. Default `isochron`.
+    pub const NAMESPACE_ENV: &str = "ISOCHRON_NAMESPACE";
+
+    /// `<namespace>/<name>`.
+    pub fn namespaced(name: &str) -> String {
+        let ns = std::env::var(NAMESPACE_ENV).unwrap_or_else(|_| "isochron".into());
+        format!("{ns}/{name}")
+    }
 }
 
 /// Bits of [`RobotState::flags`].

@@ -69,7 +69,8 @@ fn pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
     history: usize,
     buffer: usize,
 ) -> Result<publish_subscribe::PortFactory<Svc, T, ()>, IpcError> {
-    let svc: ServiceName = try_ipc!(name.try_into(), format!("service name '{name}'"));
+    let name = &service::namespaced(name);
+    let svc: ServiceName = try_ipc!(name.as_str().try_into(), format!("service name '{name}'"));
     Ok(try_ipc!(
         node.service_builder(&svc)
             .publish_subscribe::<T>()
@@ -84,7 +85,8 @@ fn pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
 }
 
 fn event(node: &Node<Svc>, name: &str) -> Result<event::PortFactory<Svc>, IpcError> {
-    let svc: ServiceName = try_ipc!(name.try_into(), format!("service name '{name}'"));
+    let name = &service::namespaced(name);
+    let svc: ServiceName = try_ipc!(name.as_str().try_into(), format!("service name '{name}'"));
     Ok(try_ipc!(
         node.service_builder(&svc)
             .event()
@@ -191,3 +193,19 @@ pub fn telemetry(
 
 /// How long CLI requests wait for the controller by default.
 pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// The controller's command service (request-response).
+pub fn control(
+    node: &Node<Svc>,
+) -> Result<iceoryx2::service::port_factory::request_response::PortFactory<Svc, crate::ControlCommand, (), crate::CommandReply, ()>, IpcError> {
+    let name = &service::namespaced(service::CONTROL);
+    let svc: ServiceName = try_ipc!(name.as_str().try_into(), format!("service name '{name}'"));
+    Ok(try_ipc!(
+        node.service_builder(&svc)
+            .request_response::<crate::ControlCommand, crate::CommandReply>()
+            .max_clients(8)
+            .max_servers(1)
+            .open_or_create(),
+        format!("open service '{name}'")
+    ))
+}

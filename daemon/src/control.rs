@@ -1,0 +1,180 @@
+//! The controller's tick, with its safety rules: robot state → observation → policy →
+//! desired tool position and velocity → inverse kinematics → a bounded PD target.
+//!
+//! Fail safe: a stale, malformed or out-of-range state, a policy error, or a desired motion
+//! that IK cannot reach holds the last safe target (never a jump) and raises a fault bit; the
+//! controller recovers by itself when good states return.
+
+use ipc_types::{RobotState, fault};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector6};
+use ur5e::{DOF, JointVec, UR5E};
+
+use crate::observe::Observation;
+use crate::policy::{Policy, TickParams};
+
+/// Limits on what the controller may ask of the robot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Limits {
+    /// Axis-aligned workspace box for the tool position (m, world frame).
+    pub workspace_min: [f64; 3],
+    pub workspace_max: [f64; 3],
+    /// Joint speed bound (rad/s) for q̇* and for the step between successive q*.
+    pub max_joint_speed: f64,
+    /// A state older than this (s) is stale.
+    pub stale_after_s: f64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self { workspace_min: [-0.7, 0.0, 0.1], workspace_max: [0.7, 0.9, 1.0], max_joint_speed: 2.0, stale_after_s: 0.1 }
+    }
+}
+
+/// What one tick produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickOutput {
+    /// False when there is nothing safe to send (no target yet and no usable measurement):
+    /// the simulator's own timeout then holds the robot.
+    pub send: bool,
+    pub q: [f64; DOF],
+    pub qd: [f64; DOF],
+    pub faults: u32,
+    /// Desired tool position (m) and the measured one, for telemetry.
+    pub desired_pos: [f64; 3],
+    pub measured_pos: [f64; 3],
+    pub phase: f64,
+}
+
+pub struct Controller {
+    policy: Box<dyn Policy>,
+    obs: Observation,
+    pub limits: Limits,
+    orientation: UnitQuaternion<f64>,
+    /// The last target sent, safe by construction.
+    last: Option<([f64; DOF], [f64; DOF])>,
+    /// The policy was reset from a good state and has not seen a fault since.
+    synced: bool,
+    x: Vec<f64>,
+    x_des: Vec<f64>,
+}
+
+impl Controller {
+    /// `orientation`: the tool orientation held while following positions.
+    pub fn new(policy: Box<dyn Policy>, obs: Observation, limits: Limits, orientation: UnitQuaternion<f64>) -> Self {
+        let n = obs.len();
+        Self { policy, obs, limits, orientation, last: None, synced: false, x: vec![0.0; n], x_des: vec![0.0; n] }
+    }
+
+    pub fn policy(&self) -> &dyn Policy {
+        self.policy.as_ref()
+    }
+
+    pub fn set_policy(&mut self, policy: Box<dyn Policy>) {
+        self.policy = policy;
+        self.synced = false;
+    }
+
+    fn in_range(q: &[f64; DOF]) -> bool {
+        q.iter().zip(&UR5E.joints).all(|(v, j)| *v >= j.range.0 && *v <= j.range.1)
+    }
+
+    fn hold(&self, state: Option<&RobotState>, faults: u32) -> TickOutput {
+        // Hold the last safe target; with none yet, the measured position; with no usable
+        // measurement either, send nothing.
+        let (send, q) = match (self.last, state) {
+            (Some(t), _) => (true, t.0),
+            (None, Some(s)) if s.is_valid() && Self::in_range(&s.q) => (true, s.q),
+            _ => (false, [0.0; DOF]),
+        };
+        TickOutput {
+            send,
+            q,
+            qd: [0.0; DOF],
+            faults,
+            desired_pos: [f64::NAN; 3],
+            measured_pos: state.map(|s| s.tool_pos).unwrap_or([f64::NAN; 3]),
+            phase: self.policy.phase(),
+        }
+    }
+
+    /// One tick on `state`, received `age_s` ago, advancing the policy by `dt`.
+    pub fn tick(&mut self, state: Option<&RobotState>, age_s: f64, dt: f64, p: &TickParams) -> TickOutput {
+        let Some(s) = state else {
+            self.synced = false;
+            return self.hold(None, fault::STALE_STATE);
+        };
+        if age_s > self.limits.stale_after_s {
+            self.synced = false;
+            return self.hold(Some(s), fault::STALE_STATE);
+        }
+        if !s.is_valid() || !Self::in_range(&s.q) {
+            self.synced = false;
+            return self.hold(Some(s), fault::BAD_STATE);
+        }
+        self.obs.measure(&s.tool_pos, &s.tool_vel, &mut self.x);
+        if !self.synced {
+            // First good state, or the first after a fault: z = h(x), no jump.
+            if self.policy.reset(&self.x).is_err() {
+                return self.hold(Some(s), fault::BAD_STATE);
+            }
+            self.synced = true;
+        }
+        if self.policy.tick(&self.x, dt, p, &mut self.x_des).is_err() || self.x_des.iter().any(|v| !v.is_finite()) {
+            self.synced = false;
+            return self.hold(Some(s), fault::LIMIT);
+        }
+        let mut faults = 0;
+        let mut pos = [0.0; 3];
+        let mut vel = [0.0; 3];
+        for a in 0..3 {
+            pos[a] = match self.obs.position_index[a] {
+                Some(i) => self.x_des[i],
+                None => s.tool_pos[a],
+            };
+            vel[a] = self.obs.velocity_index[a].map(|i| self.x_des[i]).unwrap_or(0.0);
+            let clamped = pos[a].clamp(self.limits.workspace_min[a], self.limits.workspace_max[a]);
+            if clamped != pos[a] {
+                faults |= fault::LIMIT;
+                pos[a] = clamped;
+                vel[a] = 0.0;
+            }
+        }
+        let q_ref = JointVec::from(self.last.map(|t| t.0).unwrap_or(s.q));
+        let pose = Isometry3::from_parts(Translation3::new(pos[0], pos[1], pos[2]), self.orientation);
+        let Some(q_star) = ur5e::ik_nearest(&pose, &q_ref) else {
+            return self.hold(Some(s), faults | fault::LIMIT);
+        };
+        // q̇* from the desired tool velocity (orientation held): J q̇ = [v; 0].
+        let jac = ur5e::jacobian(&q_star);
+        let twist = Vector6::new(vel[0], vel[1], vel[2], 0.0, 0.0, 0.0);
+        let mut qd_star = jac.lu().solve(&twist).filter(|v| v.iter().all(|x| x.is_finite())).unwrap_or(JointVec::zeros());
+        // Bound the joint speed, and the step from the previous target.
+        let vmax = self.limits.max_joint_speed;
+        let peak = qd_star.amax();
+        if peak > vmax {
+            qd_star *= vmax / peak;
+            faults |= fault::LIMIT;
+        }
+        let mut q_out = q_star;
+        if let Some((prev, _)) = self.last {
+            let step = q_star - JointVec::from(prev);
+            let peak = step.amax();
+            if peak > vmax * dt {
+                q_out = JointVec::from(prev) + step * (vmax * dt / peak);
+                faults |= fault::LIMIT;
+            }
+        }
+        let q_arr: [f64; DOF] = q_out.into();
+        if !Self::in_range(&q_arr) {
+            return self.hold(Some(s), faults | fault::LIMIT);
+        }
+        self.last = Some((q_arr, qd_star.into()));
+        TickOutput { send: true, q: q_arr, qd: qd_star.into(), faults, desired_pos: pos, measured_pos: s.tool_pos, phase: self.policy.phase() }
+    }
+}
+
+/// The tool orientation of the home pose: the figure-eight is followed with it.
+pub fn home_orientation() -> UnitQuaternion<f64> {
+    ur5e::tool_pose(&JointVec::from(ur5e::HOME)).rotation
+}
+
