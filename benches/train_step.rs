@@ -10,8 +10,7 @@ use isochron_train::{Problem, TrainConfig, train::Trainer};
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn problem(hidden: usize) -> Problem {
-    let path =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/train/limit_cycle.toml");
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/train/limit_cycle.toml");
     let (mut cfg, text) = TrainConfig::load(&path).expect("config");
     cfg.model.hidden = vec![hidden, hidden];
     Problem::new(cfg, text).expect("problem")

@@ -9,11 +9,7 @@ use isochron_train::artifact;
 
 #[test]
 fn exported_model_matches_the_trained_network() {
-    let pb = common::problem(
-        "config/train/limit_cycle_ci.toml",
-        Some(30),
-        Some(vec![32, 32]),
-    );
+    let pb = common::problem("config/train/limit_cycle_ci.toml", Some(30), Some(vec![32, 32]));
     let dir = tempfile::tempdir().unwrap();
     let (trained, burn_rmse) = common::train_and_export(&pb, dir.path());
 
@@ -30,10 +26,7 @@ fn exported_model_matches_the_trained_network() {
         sum += trajectory_rmse(&t.data[..steps * n], &pred, n);
     }
     let tract_rmse = sum / pb.test.trajectories.len() as f64;
-    assert!(
-        (tract_rmse - burn_rmse).abs() < 1e-4,
-        "tract {tract_rmse} vs burn {burn_rmse}"
-    );
+    assert!((tract_rmse - burn_rmse).abs() < 1e-4, "tract {tract_rmse} vs burn {burn_rmse}");
 
     // The card records what a standalone runtime needs.
     let card = model.card();
@@ -49,20 +42,14 @@ fn exported_model_matches_the_trained_network() {
 
 #[test]
 fn card_that_disagrees_with_its_graphs_is_refused() {
-    let pb = common::problem(
-        "config/train/limit_cycle_ci.toml",
-        Some(2),
-        Some(vec![8, 8]),
-    );
+    let pb = common::problem("config/train/limit_cycle_ci.toml", Some(2), Some(vec![8, 8]));
     let dir = tempfile::tempdir().unwrap();
     common::train_and_export(&pb, dir.path());
     let card_path = dir.path().join("model.toml");
     let good = ModelCard::load(&card_path).unwrap();
     let refused = |card: &ModelCard| {
         std::fs::write(&card_path, card.to_toml()).unwrap();
-        PhaseAmplitudeModel::load(dir.path())
-            .unwrap_err()
-            .to_string()
+        PhaseAmplitudeModel::load(dir.path()).unwrap_err().to_string()
     };
 
     // One more latent dimension (and λ, so the card itself is consistent): the graphs say M = 2.
@@ -70,10 +57,7 @@ fn card_that_disagrees_with_its_graphs_is_refused() {
     card.latent_dim = 3;
     card.lambda.push(3.0);
     let err = refused(&card);
-    assert!(
-        err.contains("encoder.onnx disagrees with its model card") && err.contains("[N, 3]"),
-        "{err}"
-    );
+    assert!(err.contains("encoder.onnx disagrees with its model card") && err.contains("[N, 3]"), "{err}");
 
     // A third observable: the encoder takes two columns.
     let mut card = good.clone();
@@ -81,29 +65,18 @@ fn card_that_disagrees_with_its_graphs_is_refused() {
     card.normalisation.mean.push(0.0);
     card.normalisation.std.push(1.0);
     let err = refused(&card);
-    assert!(
-        err.contains("encoder.onnx disagrees") && err.contains("input has shape [N, 2]"),
-        "{err}"
-    );
+    assert!(err.contains("encoder.onnx disagrees") && err.contains("input has shape [N, 2]"), "{err}");
 
     // Two phases and one amplitude: counts add up to M = 2, but the decoder's features would
     // not; the graphs still agree on shapes, so the card is refused by its own λ count.
     let mut card = good.clone();
     card.phases = 2;
     let err = refused(&card);
-    assert!(
-        err.contains("model.toml") && err.contains("omega has 1 values, phases = 2"),
-        "{err}"
-    );
+    assert!(err.contains("model.toml") && err.contains("omega has 1 values, phases = 2"), "{err}");
 
     // A corrupt graph.
     std::fs::write(&card_path, good.to_toml()).unwrap();
     std::fs::write(dir.path().join("decoder.onnx"), b"not a protobuf").unwrap();
-    let err = PhaseAmplitudeModel::load(dir.path())
-        .unwrap_err()
-        .to_string();
-    assert!(
-        err.contains("cannot load") && err.contains("decoder.onnx"),
-        "{err}"
-    );
+    let err = PhaseAmplitudeModel::load(dir.path()).unwrap_err().to_string();
+    assert!(err.contains("cannot load") && err.contains("decoder.onnx"), "{err}");
 }

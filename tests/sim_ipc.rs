@@ -66,7 +66,8 @@ fn simulator_refuses_a_bad_config() {
     let dir = tempfile::tempdir().unwrap();
     let bad = dir.path().join("sim.toml");
     std::fs::write(&bad, "[physics]\nrate_hz = -5\n").unwrap();
-    let out = std::process::Command::new(common::bin("ur5e-sim")).args(["--config", bad.to_str().unwrap()]).output().unwrap();
+    let out =
+        std::process::Command::new(common::bin("ur5e-sim")).args(["--config", bad.to_str().unwrap()]).output().unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("physics.rate_hz") && err.contains("sim.toml"), "{err}");

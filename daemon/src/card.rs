@@ -18,15 +18,9 @@ pub const CARD_FORMAT: u32 = 1;
 #[derive(Debug, Error)]
 pub enum CardError {
     #[error("cannot read model card {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    Io { path: String, source: std::io::Error },
     #[error("model card {path} is not valid TOML for a model card: {source}")]
-    Parse {
-        path: String,
-        source: Box<toml::de::Error>,
-    },
+    Parse { path: String, source: Box<toml::de::Error> },
     #[error("model card {path}: {reason}")]
     Invalid { path: String, reason: String },
 }
@@ -126,23 +120,15 @@ impl ModelCard {
     /// Reads and validates a card.
     pub fn load(path: &Path) -> Result<Self, CardError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| CardError::Io {
-            path: p.clone(),
-            source,
-        })?;
+        let text = std::fs::read_to_string(path).map_err(|source| CardError::Io { path: p.clone(), source })?;
         Self::parse(&text, &p)
     }
 
     /// Parses and validates a card; `origin` names it in errors.
     pub fn parse(text: &str, origin: &str) -> Result<Self, CardError> {
-        let card: ModelCard = toml::from_str(text).map_err(|e| CardError::Parse {
-            path: origin.to_string(),
-            source: Box::new(e),
-        })?;
-        card.validate().map_err(|reason| CardError::Invalid {
-            path: origin.to_string(),
-            reason,
-        })?;
+        let card: ModelCard =
+            toml::from_str(text).map_err(|e| CardError::Parse { path: origin.to_string(), source: Box::new(e) })?;
+        card.validate().map_err(|reason| CardError::Invalid { path: origin.to_string(), reason })?;
         Ok(card)
     }
 
@@ -153,33 +139,20 @@ impl ModelCard {
     /// Internal consistency: counts agree, rates are finite, the normalisation is usable.
     pub fn validate(&self) -> Result<(), String> {
         if self.format != CARD_FORMAT {
-            return Err(format!(
-                "format {} is not supported (expected {CARD_FORMAT})",
-                self.format
-            ));
+            return Err(format!("format {} is not supported (expected {CARD_FORMAT})", self.format));
         }
         let n = self.observables.len();
         if n == 0 {
             return Err("no observables".into());
         }
         if !(self.dt.is_finite() && self.dt > 0.0) {
-            return Err(format!(
-                "dt must be a positive number of seconds, got {}",
-                self.dt
-            ));
+            return Err(format!("dt must be a positive number of seconds, got {}", self.dt));
         }
         if self.phases == 0 || self.phases > self.latent_dim {
-            return Err(format!(
-                "phases = {} must be between 1 and latent_dim = {}",
-                self.phases, self.latent_dim
-            ));
+            return Err(format!("phases = {} must be between 1 and latent_dim = {}", self.phases, self.latent_dim));
         }
         if self.omega.len() != self.phases {
-            return Err(format!(
-                "omega has {} values, phases = {}",
-                self.omega.len(),
-                self.phases
-            ));
+            return Err(format!("omega has {} values, phases = {}", self.omega.len(), self.phases));
         }
         if self.lambda.len() != self.latent_dim - self.phases {
             return Err(format!(
@@ -197,9 +170,7 @@ impl ModelCard {
                 norm.std.len()
             ));
         }
-        if norm.mean.iter().any(|v| !v.is_finite())
-            || norm.std.iter().any(|v| !(v.is_finite() && *v > 0.0))
-        {
+        if norm.mean.iter().any(|v| !v.is_finite()) || norm.std.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
             return Err("normalisation means must be finite and stds positive".into());
         }
         if self.encoder.is_empty() || self.decoder.is_empty() {
@@ -225,16 +196,8 @@ pub(crate) mod tests {
             lambda: vec![1.0, 2.0],
             encoder: "encoder.onnx".into(),
             decoder: "decoder.onnx".into(),
-            normalisation: Normalisation {
-                mean: vec![0.0, 0.0],
-                std: vec![1.0, 1.0],
-            },
-            network: Network {
-                hidden: vec![8, 8],
-                encoder_phase_scale: 1.0,
-                decoder_phase_scale: 1.0,
-                opset: 17,
-            },
+            normalisation: Normalisation { mean: vec![0.0, 0.0], std: vec![1.0, 1.0] },
+            network: Network { hidden: vec![8, 8], encoder_phase_scale: 1.0, decoder_phase_scale: 1.0, opset: 17 },
             estimation: Estimation::default(),
             training: Training::default(),
         }
@@ -251,9 +214,7 @@ pub(crate) mod tests {
     fn inconsistent_counts_are_refused() {
         let mut card = sample_card();
         card.lambda.pop();
-        let err = ModelCard::parse(&card.to_toml(), "m.toml")
-            .unwrap_err()
-            .to_string();
+        let err = ModelCard::parse(&card.to_toml(), "m.toml").unwrap_err().to_string();
         assert!(err.contains("lambda has 1 values"), "{err}");
 
         let mut card = sample_card();

@@ -26,7 +26,12 @@ pub struct Limits {
 
 impl Default for Limits {
     fn default() -> Self {
-        Self { workspace_min: [-0.7, 0.0, 0.1], workspace_max: [0.7, 0.9, 1.0], max_joint_speed: 2.0, stale_after_s: 0.1 }
+        Self {
+            workspace_min: [-0.7, 0.0, 0.1],
+            workspace_max: [0.7, 0.9, 1.0],
+            max_joint_speed: 2.0,
+            stale_after_s: 0.1,
+        }
     }
 }
 
@@ -67,6 +72,10 @@ impl Controller {
 
     pub fn policy(&self) -> &dyn Policy {
         self.policy.as_ref()
+    }
+
+    pub fn policy_mut(&mut self) -> &mut dyn Policy {
+        self.policy.as_mut()
     }
 
     pub fn set_policy(&mut self, policy: Box<dyn Policy>) {
@@ -117,6 +126,8 @@ impl Controller {
             if self.policy.reset(&self.x).is_err() {
                 return self.hold(Some(s), fault::BAD_STATE);
             }
+            // Move on from where the robot is, not from a target held while it was away.
+            self.last = None;
             self.synced = true;
         }
         if self.policy.tick(&self.x, dt, p, &mut self.x_des).is_err() || self.x_des.iter().any(|v| !v.is_finite()) {
@@ -147,7 +158,8 @@ impl Controller {
         // q̇* from the desired tool velocity (orientation held): J q̇ = [v; 0].
         let jac = ur5e::jacobian(&q_star);
         let twist = Vector6::new(vel[0], vel[1], vel[2], 0.0, 0.0, 0.0);
-        let mut qd_star = jac.lu().solve(&twist).filter(|v| v.iter().all(|x| x.is_finite())).unwrap_or(JointVec::zeros());
+        let mut qd_star =
+            jac.lu().solve(&twist).filter(|v| v.iter().all(|x| x.is_finite())).unwrap_or(JointVec::zeros());
         // Bound the joint speed, and the step from the previous target.
         let vmax = self.limits.max_joint_speed;
         let peak = qd_star.amax();
@@ -155,21 +167,29 @@ impl Controller {
             qd_star *= vmax / peak;
             faults |= fault::LIMIT;
         }
+        // From the last target, or on the first tick from the measured position.
+        let prev = JointVec::from(self.last.map(|t| t.0).unwrap_or(s.q));
         let mut q_out = q_star;
-        if let Some((prev, _)) = self.last {
-            let step = q_star - JointVec::from(prev);
-            let peak = step.amax();
-            if peak > vmax * dt {
-                q_out = JointVec::from(prev) + step * (vmax * dt / peak);
-                faults |= fault::LIMIT;
-            }
+        let step = q_star - prev;
+        let peak = step.amax();
+        if peak > vmax * dt {
+            q_out = prev + step * (vmax * dt / peak);
+            faults |= fault::LIMIT;
         }
         let q_arr: [f64; DOF] = q_out.into();
         if !Self::in_range(&q_arr) {
             return self.hold(Some(s), faults | fault::LIMIT);
         }
         self.last = Some((q_arr, qd_star.into()));
-        TickOutput { send: true, q: q_arr, qd: qd_star.into(), faults, desired_pos: pos, measured_pos: s.tool_pos, phase: self.policy.phase() }
+        TickOutput {
+            send: true,
+            q: q_arr,
+            qd: qd_star.into(),
+            faults,
+            desired_pos: pos,
+            measured_pos: s.tool_pos,
+            phase: self.policy.phase(),
+        }
     }
 }
 
@@ -178,3 +198,112 @@ pub fn home_orientation() -> UnitQuaternion<f64> {
     ur5e::tool_pose(&JointVec::from(ur5e::HOME)).rotation
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::EvalError;
+
+    /// A policy that asks for a fixed tool position (the test is about the controller's rules).
+    struct Fixed {
+        pos: [f64; 3],
+        fail: bool,
+    }
+
+    impl Policy for Fixed {
+        fn reset(&mut self, _x: &[f64]) -> Result<(), EvalError> {
+            Ok(())
+        }
+        fn tick(&mut self, _x: &[f64], _dt: f64, _p: &TickParams, out: &mut [f64]) -> Result<(), EvalError> {
+            if self.fail {
+                return Err(EvalError::Runtime { what: "test", reason: "broken".into() });
+            }
+            out[..3].copy_from_slice(&self.pos);
+            out[3..].fill(0.0);
+            Ok(())
+        }
+        fn phase(&self) -> f64 {
+            0.0
+        }
+        fn name(&self) -> &'static str {
+            "fixed"
+        }
+    }
+
+    fn home_state() -> RobotState {
+        let q = JointVec::from(ur5e::HOME);
+        let p = ur5e::tool_pose(&q).translation.vector;
+        RobotState { q: ur5e::HOME, tool_pos: [p.x, p.y, p.z], ..Default::default() }
+    }
+
+    fn controller(pos: [f64; 3], fail: bool) -> Controller {
+        let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
+        let obs = Observation::new(&names, &[0.0; 6]).unwrap();
+        Controller::new(Box::new(Fixed { pos, fail }), obs, Limits::default(), home_orientation())
+    }
+
+    #[test]
+    fn follows_a_reachable_position_within_the_speed_bound() {
+        let s = home_state();
+        let mut target = s.tool_pos;
+        target[0] += 0.005;
+        let mut c = controller(target, false);
+        let out = c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
+        assert!(out.send && out.faults == 0, "{out:?}");
+        let reached = ur5e::tool_pose(&JointVec::from(out.q)).translation.vector;
+        assert!((reached.x - target[0]).abs() < 1e-9);
+        // A far jump is rate-limited: no joint moves more than max_joint_speed · dt per tick.
+        let mut c = controller([s.tool_pos[0] + 0.4, s.tool_pos[1], s.tool_pos[2]], false);
+        c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
+        let first = c.last.unwrap().0;
+        assert!((JointVec::from(first) - JointVec::from(s.q)).amax() <= 2.0 * 0.02 + 1e-12, "first tick limited");
+        let out = c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
+        let step = (JointVec::from(out.q) - JointVec::from(first)).amax();
+        assert!(step > 0.0 && step <= 2.0 * 0.02 + 1e-12 && out.faults & fault::LIMIT != 0, "step {step}");
+    }
+
+    #[test]
+    fn nan_stale_and_missing_states_hold_the_last_safe_target() {
+        let s = home_state();
+        let mut target = s.tool_pos;
+        target[1] += 0.02;
+        let mut c = controller(target, false);
+        let good = c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
+        let mut bad = s;
+        bad.qd[2] = f64::NAN;
+        let held = c.tick(Some(&bad), 0.0, 0.02, &TickParams::default());
+        assert_eq!((held.q, held.faults), (good.q, fault::BAD_STATE));
+        assert_eq!(held.qd, [0.0; DOF]);
+        let stale = c.tick(Some(&s), 1.0, 0.02, &TickParams::default());
+        assert_eq!((stale.q, stale.faults), (good.q, fault::STALE_STATE));
+        let none = c.tick(None, 0.0, 0.02, &TickParams::default());
+        assert_eq!((none.q, none.faults), (good.q, fault::STALE_STATE));
+        // Recovery: a good state clears the fault.
+        assert_eq!(c.tick(Some(&s), 0.0, 0.02, &TickParams::default()).faults, 0);
+    }
+
+    #[test]
+    fn without_any_good_state_nothing_is_sent() {
+        let mut c = controller([0.0; 3], false);
+        let mut bad = home_state();
+        bad.version += 1;
+        assert!(!c.tick(Some(&bad), 0.0, 0.02, &TickParams::default()).send);
+        assert!(!c.tick(None, 0.0, 0.02, &TickParams::default()).send);
+    }
+
+    #[test]
+    fn unreachable_or_failing_policies_hold() {
+        let s = home_state();
+        // Below the workspace floor: clamped (LIMIT), still a valid target.
+        let mut c = controller([s.tool_pos[0], s.tool_pos[1], 0.0], false);
+        let out = c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
+        assert!(out.send && out.faults & fault::LIMIT != 0, "{out:?}");
+        assert_eq!(out.desired_pos[2], Limits::default().workspace_min[2]);
+        // Out of reach: IK fails, the measured position is held.
+        let mut c = controller([0.7, 0.9, 0.2], false);
+        let out = c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
+        assert!(out.send && out.q == s.q && out.faults & fault::LIMIT != 0, "{out:?}");
+        let mut c = controller([0.0; 3], true);
+        let out = c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
+        assert!(out.send && out.q == s.q && out.faults & fault::LIMIT != 0);
+    }
+}

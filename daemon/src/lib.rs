@@ -9,11 +9,23 @@
 //! - [`model`]: the tract-based loader and evaluator of the exported `encoder.onnx` /
 //!   `decoder.onnx`, checked against the card when loaded.
 //!
-//! Everything here is deliberately free of training dependencies so that the daemon stays lean.
+//! On top of those, the controller side:
+//!
+//! - [`observe`]: robot state → observation, and the slow-motion / reshape transforms;
+//! - [`policy`]: the phase-amplitude policy with interactive feedback;
+//! - [`control`]: the tick with its safety rules (IK, limits, fail-safe hold);
+//! - [`stats`]: HDR histograms of the loop's timing.
+//!
+//! The `isochrond` binary (the 50 Hz daemon) is built from these. Everything here is free of
+//! training dependencies so that the daemon stays lean.
 
 pub mod card;
+pub mod control;
 pub mod latent;
 pub mod model;
+pub mod observe;
+pub mod policy;
+pub mod stats;
 
 pub use card::ModelCard;
 pub use model::{LoadError, PhaseAmplitudeModel};

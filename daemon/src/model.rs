@@ -29,11 +29,7 @@ pub enum LoadError {
 #[derive(Debug, Error)]
 pub enum EvalError {
     #[error("{what} expects {expected} values per row, got a buffer of {got}")]
-    Shape {
-        what: &'static str,
-        expected: usize,
-        got: usize,
-    },
+    Shape { what: &'static str, expected: usize, got: usize },
     #[error("{what} failed: {reason}")]
     Runtime { what: &'static str, reason: String },
 }
@@ -51,20 +47,9 @@ struct Graph {
 }
 
 impl Graph {
-    fn load(
-        path: &Path,
-        what: &'static str,
-        cols_in: usize,
-        cols_out: usize,
-    ) -> Result<Self, LoadError> {
-        let onnx_err = |e: TractError| LoadError::Onnx {
-            path: path.to_path_buf(),
-            reason: format!("{e:#}"),
-        };
-        let mismatch = |reason: String| LoadError::Mismatch {
-            path: path.to_path_buf(),
-            reason,
-        };
+    fn load(path: &Path, what: &'static str, cols_in: usize, cols_out: usize) -> Result<Self, LoadError> {
+        let onnx_err = |e: TractError| LoadError::Onnx { path: path.to_path_buf(), reason: format!("{e:#}") };
+        let mismatch = |reason: String| LoadError::Mismatch { path: path.to_path_buf(), reason };
         let model = tract_onnx::onnx().model_for_path(path).map_err(onnx_err)?;
         if model.inputs.len() != 1 || model.outputs.len() != 1 {
             return Err(mismatch(format!(
@@ -79,55 +64,31 @@ impl Graph {
         check_shape(&in_fact, cols_in, "input").map_err(mismatch)?;
         check_shape(&out_fact, cols_out, "output").map_err(mismatch)?;
         if in_fact.datum_type != f32::datum_type() {
-            return Err(mismatch(format!(
-                "input type is {:?}, expected f32",
-                in_fact.datum_type
-            )));
+            return Err(mismatch(format!("input type is {:?}, expected f32", in_fact.datum_type)));
         }
-        let batch = typed
-            .into_optimized()
-            .map_err(onnx_err)?
-            .into_runnable()
-            .map_err(onnx_err)?;
+        let batch = typed.into_optimized().map_err(onnx_err)?.into_runnable().map_err(onnx_err)?;
         let single = model
             .with_input_fact(0, f32::fact([1, cols_in]).into())
             .and_then(|m| m.into_optimized())
             .and_then(|m| m.into_runnable())
             .map_err(onnx_err)?;
-        Ok(Self {
-            single,
-            batch,
-            cols_in,
-            cols_out,
-            what,
-        })
+        Ok(Self { single, batch, cols_in, cols_out, what })
     }
 
     fn run(&self, plan: &Plan, rows: usize, input: Vec<f32>) -> Result<Vec<f32>, EvalError> {
-        let runtime = |e: TractError| EvalError::Runtime {
-            what: self.what,
-            reason: format!("{e:#}"),
-        };
+        let runtime = |e: TractError| EvalError::Runtime { what: self.what, reason: format!("{e:#}") };
         let t = Tensor::from_shape(&[rows, self.cols_in], &input).map_err(runtime)?;
         let out = plan.run(tvec!(t.into_tvalue())).map_err(runtime)?;
         let view = out[0].to_plain_array_view::<f32>().map_err(runtime)?;
         if view.len() != rows * self.cols_out {
-            return Err(EvalError::Shape {
-                what: self.what,
-                expected: rows * self.cols_out,
-                got: view.len(),
-            });
+            return Err(EvalError::Shape { what: self.what, expected: rows * self.cols_out, got: view.len() });
         }
         Ok(view.iter().copied().collect())
     }
 
     fn eval_one(&self, input: &[f64]) -> Result<Vec<f64>, EvalError> {
         if input.len() != self.cols_in {
-            return Err(EvalError::Shape {
-                what: self.what,
-                expected: self.cols_in,
-                got: input.len(),
-            });
+            return Err(EvalError::Shape { what: self.what, expected: self.cols_in, got: input.len() });
         }
         let out = self.run(&self.single, 1, input.iter().map(|&v| v as f32).collect())?;
         Ok(out.into_iter().map(f64::from).collect())
@@ -135,11 +96,7 @@ impl Graph {
 
     fn eval_batch(&self, input: &[f32]) -> Result<Vec<f32>, EvalError> {
         if input.len() % self.cols_in != 0 {
-            return Err(EvalError::Shape {
-                what: self.what,
-                expected: self.cols_in,
-                got: input.len(),
-            });
+            return Err(EvalError::Shape { what: self.what, expected: self.cols_in, got: input.len() });
         }
         self.run(&self.batch, input.len() / self.cols_in, input.to_vec())
     }
@@ -149,17 +106,11 @@ impl Graph {
 fn check_shape(fact: &TypedFact, cols: usize, which: &str) -> Result<(), String> {
     let dims: Vec<String> = fact.shape.iter().map(|d| d.to_string()).collect();
     if fact.rank() != 2 {
-        return Err(format!(
-            "{which} has shape [{}], expected rank 2",
-            dims.join(", ")
-        ));
+        return Err(format!("{which} has shape [{}], expected rank 2", dims.join(", ")));
     }
     match fact.shape[1].to_i64() {
         Ok(c) if c as usize == cols => Ok(()),
-        _ => Err(format!(
-            "{which} has shape [{}], the card implies [N, {cols}]",
-            dims.join(", ")
-        )),
+        _ => Err(format!("{which} has shape [{}], the card implies [N, {cols}]", dims.join(", "))),
     }
 }
 
@@ -174,10 +125,7 @@ pub struct PhaseAmplitudeModel {
 
 impl std::fmt::Debug for PhaseAmplitudeModel {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("PhaseAmplitudeModel")
-            .field("dir", &self.dir)
-            .field("card", &self.card.name)
-            .finish()
+        f.debug_struct("PhaseAmplitudeModel").field("dir", &self.dir).field("card", &self.card.name).finish()
     }
 }
 
@@ -191,22 +139,13 @@ impl PhaseAmplitudeModel {
     /// Loads the graphs named by an already-parsed card, relative to `dir`.
     pub fn from_card(card: ModelCard, dir: &Path) -> Result<Self, LoadError> {
         card.validate().map_err(|reason| {
-            LoadError::Card(CardError::Invalid {
-                path: dir.join("model.toml").display().to_string(),
-                reason,
-            })
+            LoadError::Card(CardError::Invalid { path: dir.join("model.toml").display().to_string(), reason })
         })?;
         let (n, m) = (card.n_obs(), card.latent_dim);
         let encoder = Graph::load(&dir.join(&card.encoder), "encoder", n, m)?;
         let decoder = Graph::load(&dir.join(&card.decoder), "decoder", m, n)?;
         let flow = card.flow().expect("validated card has a valid flow");
-        Ok(Self {
-            card,
-            flow,
-            encoder,
-            decoder,
-            dir: dir.to_path_buf(),
-        })
+        Ok(Self { card, flow, encoder, decoder, dir: dir.to_path_buf() })
     }
 
     pub fn card(&self) -> &ModelCard {
@@ -245,12 +184,7 @@ impl PhaseAmplitudeModel {
     /// in one batched pass. Row-major [steps, n_obs].
     pub fn rollout(&self, x0: &[f64], steps: usize) -> Result<Vec<f64>, EvalError> {
         let z0 = self.encode(x0)?;
-        let z: Vec<f32> = self
-            .flow
-            .rollout(&z0, self.card.dt, steps)
-            .into_iter()
-            .map(|v| v as f32)
-            .collect();
+        let z: Vec<f32> = self.flow.rollout(&z0, self.card.dt, steps).into_iter().map(|v| v as f32).collect();
         Ok(self.decode_batch(&z)?.into_iter().map(f64::from).collect())
     }
 }

@@ -30,6 +30,8 @@ pub trait Policy: Send {
     /// The first phase, unwrapped (rad), for telemetry.
     fn phase(&self) -> f64;
     fn name(&self) -> &'static str;
+    /// New feedback gains (policies without feedback ignore them).
+    fn set_gains(&mut self, _gains: Gains) {}
 }
 
 /// Feedback gains in continuous time (1/s), one per latent; the per-tick gain is
@@ -105,11 +107,8 @@ impl Policy for PhaseAmplitudePolicy {
             let h = self.model.encode(&self.scratch_x)?;
             for i in 0..self.z.len() {
                 let k = 1.0 - (-self.gains.g[i] * dt).exp();
-                let dz = if i < phases {
-                    phase::shortest(self.z[i], h[i]) + self.gains.phi_ff[i]
-                } else {
-                    h[i] - self.z[i]
-                };
+                let dz =
+                    if i < phases { phase::shortest(self.z[i], h[i]) + self.gains.phi_ff[i] } else { h[i] - self.z[i] };
                 self.z[i] += k * dz;
             }
         }
@@ -129,6 +128,12 @@ impl Policy for PhaseAmplitudePolicy {
 
     fn name(&self) -> &'static str {
         "phase-amplitude"
+    }
+
+    fn set_gains(&mut self, gains: Gains) {
+        if gains.g.len() == self.z.len() && gains.phi_ff.len() == self.model.card().phases {
+            self.gains = gains;
+        }
     }
 }
 

@@ -104,16 +104,9 @@ impl RobotState {
     pub fn is_valid(&self) -> bool {
         self.version == VERSION
             && self.sim_time.is_finite()
-            && [
-                &self.q[..],
-                &self.qd,
-                &self.tau,
-                &self.tool_pos,
-                &self.tool_quat,
-                &self.tool_vel,
-            ]
-            .iter()
-            .all(|s| s.iter().all(|v| v.is_finite()))
+            && [&self.q[..], &self.qd, &self.tau, &self.tool_pos, &self.tool_quat, &self.tool_vel]
+                .iter()
+                .all(|s| s.iter().all(|v| v.is_finite()))
     }
 }
 
@@ -134,14 +127,7 @@ pub struct PdTarget {
 
 impl Default for PdTarget {
     fn default() -> Self {
-        Self {
-            version: VERSION,
-            flags: 0,
-            seq: 0,
-            state_seq: 0,
-            q: [0.0; DOF],
-            qd: [0.0; DOF],
-        }
+        Self { version: VERSION, flags: 0, seq: 0, state_seq: 0, q: [0.0; DOF], qd: [0.0; DOF] }
     }
 }
 
@@ -155,7 +141,8 @@ impl PdTarget {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]
 pub enum SimCommandKind {
-    /// Ignore new targets and keep the last one for `value[0]` seconds (the paper's anomaly).
+    /// Ignore new targets and keep the last one for `value[0]` seconds (the paper's anomaly),
+    /// from simulated time `value[1]` (0 or past: now).
     ControlCut = 1,
     /// Gaussian force noise at the tool, σ = `value[0]` N per axis, resampled at `value[1]` Hz.
     ForceNoise = 2,
@@ -180,26 +167,16 @@ pub struct SimCommand {
 
 impl SimCommand {
     pub fn new(kind: SimCommandKind, value: [f64; 4]) -> Self {
-        Self {
-            version: VERSION,
-            kind: kind as u32,
-            value,
-        }
+        Self { version: VERSION, kind: kind as u32, value }
     }
 
     /// The command's kind, or the unknown discriminant.
     pub fn kind(&self) -> Result<SimCommandKind, u32> {
         use SimCommandKind::*;
-        [
-            ControlCut,
-            ForceNoise,
-            ForceConstant,
-            ClearDisturbances,
-            Shutdown,
-        ]
-        .into_iter()
-        .find(|k| *k as u32 == self.kind)
-        .ok_or(self.kind)
+        [ControlCut, ForceNoise, ForceConstant, ClearDisturbances, Shutdown]
+            .into_iter()
+            .find(|k| *k as u32 == self.kind)
+            .ok_or(self.kind)
     }
 }
 
@@ -230,31 +207,22 @@ pub struct ControlCommand {
     /// A [`ControlKind`] discriminant (a plain integer, as for [`SimCommand::kind`]).
     pub kind: u32,
     pub value: f64,
+    /// For `Anomaly`: the simulated time at which it starts (0: now). Lets experiments in
+    /// lockstep place it exactly.
+    pub at: f64,
 }
 
 impl ControlCommand {
     pub fn new(kind: ControlKind, value: f64) -> Self {
-        Self {
-            version: VERSION,
-            kind: kind as u32,
-            value,
-        }
+        Self { version: VERSION, kind: kind as u32, value, at: 0.0 }
     }
 
     pub fn kind(&self) -> Result<ControlKind, u32> {
         use ControlKind::*;
-        [
-            Status,
-            Anomaly,
-            SlowMotion,
-            Reshape,
-            Feedback,
-            FeedbackGain,
-            ForceNoise,
-        ]
-        .into_iter()
-        .find(|k| *k as u32 == self.kind)
-        .ok_or(self.kind)
+        [Status, Anomaly, SlowMotion, Reshape, Feedback, FeedbackGain, ForceNoise]
+            .into_iter()
+            .find(|k| *k as u32 == self.kind)
+            .ok_or(self.kind)
     }
 }
 
@@ -361,10 +329,7 @@ mod tests {
         assert!(s.is_valid());
         s.qd[3] = f64::NAN;
         assert!(!s.is_valid());
-        let s = RobotState {
-            version: VERSION + 1,
-            ..Default::default()
-        };
+        let s = RobotState { version: VERSION + 1, ..Default::default() };
         assert!(!s.is_valid());
     }
 
@@ -373,9 +338,6 @@ mod tests {
         let long = "é".repeat(80);
         let t = text(&long);
         assert_eq!(text_str(&t).chars().count(), 48);
-        assert_eq!(
-            text_str(&text("refused: speed 3 > 2")),
-            "refused: speed 3 > 2"
-        );
+        assert_eq!(text_str(&text("refused: speed 3 > 2")), "refused: speed 3 > 2");
     }
 }

@@ -27,10 +27,7 @@ pub struct IpcError {
 
 fn err(what: impl Into<String>) -> impl FnOnce(&dyn std::fmt::Debug) -> IpcError {
     let what = what.into();
-    move |e| IpcError {
-        what,
-        reason: format!("{e:?}"),
-    }
+    move |e| IpcError { what, reason: format!("{e:?}") }
 }
 
 macro_rules! try_ipc {
@@ -42,13 +39,12 @@ macro_rules! try_ipc {
 /// A node named `name` that leaves SIGINT/SIGTERM to the application, after removing what
 /// crashed processes left behind.
 pub fn node(name: &str) -> Result<Node<Svc>, IpcError> {
+    // iceoryx2's own logger: errors only, unless IOX2_LOG_LEVEL says otherwise.
+    set_log_level_from_env_or(LogLevel::Error);
     clean_stale_nodes();
     let node_name: NodeName = try_ipc!(name.try_into(), format!("node name '{name}'"));
     Ok(try_ipc!(
-        NodeBuilder::new()
-            .name(&node_name)
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<Svc>(),
+        NodeBuilder::new().name(&node_name).signal_handling_mode(SignalHandlingMode::Disabled).create::<Svc>(),
         format!("create node '{name}'")
     ))
 }
@@ -88,11 +84,7 @@ fn event(node: &Node<Svc>, name: &str) -> Result<event::PortFactory<Svc>, IpcErr
     let name = &service::namespaced(name);
     let svc: ServiceName = try_ipc!(name.as_str().try_into(), format!("service name '{name}'"));
     Ok(try_ipc!(
-        node.service_builder(&svc)
-            .event()
-            .max_notifiers(8)
-            .max_listeners(8)
-            .open_or_create(),
+        node.service_builder(&svc).event().max_notifiers(8).max_listeners(8).open_or_create(),
         format!("open event '{name}'")
     ))
 }
@@ -105,28 +97,19 @@ pub struct Channel<T: std::fmt::Debug + ZeroCopySend + 'static> {
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Channel<T> {
     fn open(node: &Node<Svc>, data: &str, ev: &str) -> Result<Self, IpcError> {
-        Ok(Self {
-            data: pubsub::<T>(node, data, 1, 8)?,
-            event: event(node, ev)?,
-        })
+        Ok(Self { data: pubsub::<T>(node, data, 1, 8)?, event: event(node, ev)? })
     }
 
     pub fn sender(&self) -> Result<Sender<T>, IpcError> {
         let publisher = try_ipc!(self.data.publisher_builder().create(), "create publisher");
         let notifier = try_ipc!(self.event.notifier_builder().create(), "create notifier");
-        Ok(Sender {
-            publisher,
-            notifier,
-        })
+        Ok(Sender { publisher, notifier })
     }
 
     pub fn receiver(&self) -> Result<Receiver<T>, IpcError> {
         let subscriber = try_ipc!(self.data.subscriber_builder().create(), "create subscriber");
         let listener = try_ipc!(self.event.listener_builder().create(), "create listener");
-        Ok(Receiver {
-            subscriber,
-            listener,
-        })
+        Ok(Receiver { subscriber, listener })
     }
 }
 
@@ -162,10 +145,15 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
 
     /// Waits up to `timeout` for a notification, then returns the newest sample, if any.
     pub fn wait_latest(&self, timeout: Duration) -> Result<Option<T>, IpcError> {
+        // Clear notifications of samples already taken, so a stale one cannot end the wait
+        // early. A sample that arrives after this still notifies, so none is missed.
+        let _ = self.listener.try_wait(|_| {});
         if let Some(v) = self.latest()? {
             return Ok(Some(v));
         }
-        try_ipc!(self.listener.timed_wait(|_| {}, timeout), "wait for event");
+        // A signal may interrupt the wait; that is only an early wake-up, and a real fault
+        // of the channel shows in the receive that follows.
+        let _ = self.listener.timed_wait(|_| {}, timeout);
         self.latest()
     }
 }
@@ -179,15 +167,11 @@ pub fn pd_target(node: &Node<Svc>) -> Result<Channel<crate::PdTarget>, IpcError>
 }
 
 /// Commands to the simulator: every command matters, so the buffer keeps several.
-pub fn sim_command(
-    node: &Node<Svc>,
-) -> Result<publish_subscribe::PortFactory<Svc, crate::SimCommand, ()>, IpcError> {
+pub fn sim_command(node: &Node<Svc>) -> Result<publish_subscribe::PortFactory<Svc, crate::SimCommand, ()>, IpcError> {
     pubsub::<crate::SimCommand>(node, service::SIM_COMMAND, 0, 16)
 }
 
-pub fn telemetry(
-    node: &Node<Svc>,
-) -> Result<publish_subscribe::PortFactory<Svc, crate::Telemetry, ()>, IpcError> {
+pub fn telemetry(node: &Node<Svc>) -> Result<publish_subscribe::PortFactory<Svc, crate::Telemetry, ()>, IpcError> {
     pubsub::<crate::Telemetry>(node, service::TELEMETRY, 1, 4)
 }
 
@@ -197,7 +181,16 @@ pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(2);
 /// The controller's command service (request-response).
 pub fn control(
     node: &Node<Svc>,
-) -> Result<iceoryx2::service::port_factory::request_response::PortFactory<Svc, crate::ControlCommand, (), crate::CommandReply, ()>, IpcError> {
+) -> Result<
+    iceoryx2::service::port_factory::request_response::PortFactory<
+        Svc,
+        crate::ControlCommand,
+        (),
+        crate::CommandReply,
+        (),
+    >,
+    IpcError,
+> {
     let name = &service::namespaced(service::CONTROL);
     let svc: ServiceName = try_ipc!(name.as_str().try_into(), format!("service name '{name}'"));
     Ok(try_ipc!(

@@ -93,9 +93,7 @@ pub fn log_spaced(lo: f64, hi: f64, n: usize) -> Vec<f64> {
         1 => vec![lo],
         _ => {
             let (a, b) = (lo.ln(), hi.ln());
-            (0..n)
-                .map(|i| (a + (b - a) * i as f64 / (n - 1) as f64).exp())
-                .collect()
+            (0..n).map(|i| (a + (b - a) * i as f64 / (n - 1) as f64).exp()).collect()
         }
     }
 }
@@ -129,10 +127,7 @@ mod tests {
     #[test]
     fn bad_rates_are_refused() {
         assert_eq!(Flow::new(vec![], vec![1.0]), Err(FlowError::NoPhase));
-        assert!(matches!(
-            Flow::new(vec![1.0], vec![f64::NAN]),
-            Err(FlowError::BadRate { what: "lambda", .. })
-        ));
+        assert!(matches!(Flow::new(vec![1.0], vec![f64::NAN]), Err(FlowError::BadRate { what: "lambda", .. })));
     }
 
     #[test]

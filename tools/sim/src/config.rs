@@ -94,23 +94,13 @@ impl Default for SimConfig {
 
 impl Default for Physics {
     fn default() -> Self {
-        Self {
-            rate_hz: 500.0,
-            gravity: true,
-            joint_limits: true,
-            integrator: Integrator::Implicit,
-        }
+        Self { rate_hz: 500.0, gravity: true, joint_limits: true, integrator: Integrator::Implicit }
     }
 }
 
 impl Default for ServoConfig {
     fn default() -> Self {
-        Self {
-            gains: Gains::Menagerie,
-            velocity_feedforward: false,
-            interpolate: false,
-            gravity_compensation: false,
-        }
+        Self { gains: Gains::Menagerie, velocity_feedforward: false, interpolate: false, gravity_compensation: false }
     }
 }
 
@@ -128,22 +118,17 @@ impl Default for IpcConfig {
 
 impl SimConfig {
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
-        let cfg: SimConfig = toml::from_str(&text)
-            .with_context(|| format!("invalid simulator config {}", path.display()))?;
-        cfg.validate()
-            .with_context(|| format!("invalid simulator config {}", path.display()))?;
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let cfg: SimConfig =
+            toml::from_str(&text).with_context(|| format!("invalid simulator config {}", path.display()))?;
+        cfg.validate().with_context(|| format!("invalid simulator config {}", path.display()))?;
         Ok(cfg)
     }
 
     pub fn validate(&self) -> Result<()> {
         let p = &self.physics;
         if !(p.rate_hz.is_finite() && (50.0..=20_000.0).contains(&p.rate_hz)) {
-            bail!(
-                "physics.rate_hz must be within 50..20000 Hz, got {}",
-                p.rate_hz
-            );
+            bail!("physics.rate_hz must be within 50..20000 Hz, got {}", p.rate_hz);
         }
         let i = &self.ipc;
         if !(i.state_rate_hz > 0.0 && i.state_rate_hz <= p.rate_hz) {

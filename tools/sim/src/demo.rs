@@ -25,30 +25,18 @@ pub struct Lemniscate {
 impl Lemniscate {
     /// The paper's figure-eight: 0.2 × 0.1 m at 0.2 Hz, horizontal, through the home tool position.
     pub fn paper() -> Self {
-        let p = ur5e::tool_pose(&JointVec::from(ur5e::HOME))
-            .translation
-            .vector;
-        Self {
-            freq_hz: 0.2,
-            width: 0.2,
-            height: 0.1,
-            centre: DVec3::new(p.x, p.y, p.z),
-            u: DVec3::X,
-            v: DVec3::Y,
-        }
+        let p = ur5e::tool_pose(&JointVec::from(ur5e::HOME)).translation.vector;
+        Self { freq_hz: 0.2, width: 0.2, height: 0.1, centre: DVec3::new(p.x, p.y, p.z), u: DVec3::X, v: DVec3::Y }
     }
 
     pub fn position(&self, t: f64) -> DVec3 {
         let w = std::f64::consts::TAU * self.freq_hz;
-        self.centre
-            + self.u * (0.5 * self.width * (w * t).sin())
-            + self.v * (0.5 * self.height * (2.0 * w * t).sin())
+        self.centre + self.u * (0.5 * self.width * (w * t).sin()) + self.v * (0.5 * self.height * (2.0 * w * t).sin())
     }
 
     pub fn velocity(&self, t: f64) -> DVec3 {
         let w = std::f64::consts::TAU * self.freq_hz;
-        self.u * (0.5 * self.width * w * (w * t).cos())
-            + self.v * (self.height * w * (2.0 * w * t).cos())
+        self.u * (0.5 * self.width * w * (w * t).cos()) + self.v * (self.height * w * (2.0 * w * t).cos())
     }
 }
 
@@ -59,10 +47,7 @@ pub fn home_orientation() -> nalgebra::UnitQuaternion<f64> {
 
 /// A tool position (home orientation) as a pose.
 pub fn pose_at(p: DVec3) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::from(Vector3::new(p.x, p.y, p.z)),
-        home_orientation(),
-    )
+    Isometry3::from_parts(Translation3::from(Vector3::new(p.x, p.y, p.z)), home_orientation())
 }
 
 /// One recorded run: at each sample, the time, measured tool position and velocity, and the
@@ -80,12 +65,7 @@ impl Recording {
     pub fn tracking_error(&self, from: f64, to: f64) -> (f64, f64) {
         let errs: Vec<f64> = (0..self.t.len())
             .filter(|&k| self.t[k] >= from && self.t[k] <= to)
-            .map(|k| {
-                (0..3)
-                    .map(|i| (self.pos[k][i] - self.desired[k][i]).powi(2))
-                    .sum::<f64>()
-                    .sqrt()
-            })
+            .map(|k| (0..3).map(|i| (self.pos[k][i] - self.desired[k][i]).powi(2)).sum::<f64>().sqrt())
             .collect();
         let rms = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len().max(1) as f64).sqrt();
         (rms, errs.iter().cloned().fold(0.0, f64::max))
@@ -97,11 +77,14 @@ impl Recording {
 pub struct Start {
     /// Joint-space perturbation of the initial configuration (rad, standard deviation).
     pub joint_sigma: f64,
+    /// Where on the figure-eight the run starts, as a fraction of a period. (Starting at the
+    /// self-crossing at rest, 0 or 0.5, leaves the phase ambiguous to any encoder.)
+    pub phase: f64,
     pub seed: u64,
 }
 
 /// Tracks `lem` for `duration` s with targets every `cfg.ipc.control_period_s`, sampling every
-/// `sample_dt`. The robot starts at rest at the first path point's IK (perturbed by `start`).
+/// `sample_dt`. The robot starts at rest at the start point's IK (perturbed by `start`).
 pub fn track(
     cfg: &SimConfig,
     lem: &Lemniscate,
@@ -111,7 +94,8 @@ pub fn track(
 ) -> anyhow::Result<Recording> {
     let mut cfg = cfg.clone();
     let q_home = JointVec::from(ur5e::HOME);
-    let q0 = ur5e::ik_nearest(&pose_at(lem.position(0.0)), &q_home)
+    let t_off = start.phase / lem.freq_hz;
+    let q0 = ur5e::ik_nearest(&pose_at(lem.position(t_off)), &q_home)
         .ok_or_else(|| anyhow::anyhow!("the lemniscate's start is out of reach"))?;
     let mut rng = StdRng::seed_from_u64(start.seed);
     let mut q_init = q0;
@@ -132,20 +116,15 @@ pub fn track(
     for step in 0..steps {
         if step % substeps == 0 {
             let t = sim.t;
-            let q = ur5e::ik_nearest(&pose_at(lem.position(t)), &q_prev).ok_or_else(|| {
-                anyhow::anyhow!("the lemniscate leaves the workspace at t = {t:.2} s")
-            })?;
-            let qd = if step == 0 {
-                JointVec::zeros()
-            } else {
-                (q - q_prev) / period
-            };
+            let q = ur5e::ik_nearest(&pose_at(lem.position(t + t_off)), &q_prev)
+                .ok_or_else(|| anyhow::anyhow!("the lemniscate leaves the workspace at t = {t:.2} s"))?;
+            let qd = if step == 0 { JointVec::zeros() } else { (q - q_prev) / period };
             sim.offer_target(q, qd);
             q_prev = q;
         }
         if step % sample_every == 0 {
             let (p, _, v) = sim.tool();
-            let d = lem.position(sim.t);
+            let d = lem.position(sim.t + t_off);
             rec.t.push(sim.t);
             rec.pos.push(p);
             rec.vel.push(v);

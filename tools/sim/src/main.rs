@@ -53,6 +53,9 @@ struct RunArgs {
     /// Seed of the force-noise generator.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Write every published state to this CSV file.
+    #[arg(long)]
+    record: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -89,6 +92,10 @@ struct LemniscateArgs {
     /// Standard deviation of the initial joint perturbation, rad.
     #[arg(long, default_value_t = 0.1)]
     perturb: f64,
+    /// Spread the starting points evenly over the cycle, interleaved so that any split into
+    /// first and last trajectories covers the whole cycle, none at the self-crossing.
+    #[arg(long)]
+    spread: bool,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Simulator config for the servo (gains, feed-forward, interpolation).
@@ -100,9 +107,7 @@ struct LemniscateArgs {
 
 fn main() {
     tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
@@ -139,17 +144,12 @@ fn run(a: RunArgs) -> Result<()> {
     cfg.validate()?;
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
-    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
-        .context("cannot install the signal handler")?;
-    let summary = ur5e_sim::run::run(&cfg, a.seed, stop)?;
+    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed)).context("cannot install the signal handler")?;
+    let recorder = a.record.as_deref().map(ur5e_sim::run::Recorder::create).transpose()?;
+    let summary = ur5e_sim::run::run(&cfg, a.seed, stop, recorder)?;
     println!(
         "ur5e-sim: {:.2} s simulated, {} steps, {} states, {} targets ({} rejected), {} holds",
-        summary.sim_time,
-        summary.steps,
-        summary.states,
-        summary.targets,
-        summary.rejected_targets,
-        summary.holds
+        summary.sim_time, summary.steps, summary.states, summary.targets, summary.rejected_targets, summary.holds
     );
     Ok(())
 }
@@ -176,26 +176,12 @@ fn dynamics() -> Result<()> {
         if line.trim().is_empty() {
             continue;
         }
-        let input: DynIn = serde_json::from_str(&line).with_context(|| {
-            format!(
-                "line {}: expected {{\"q\":[6],\"qdot\":[6],\"tau\":[6]}}",
-                n + 1
-            )
-        })?;
-        if input
-            .q
-            .iter()
-            .chain(&input.qdot)
-            .chain(&input.tau)
-            .any(|v| !v.is_finite())
-        {
+        let input: DynIn = serde_json::from_str(&line)
+            .with_context(|| format!("line {}: expected {{\"q\":[6],\"qdot\":[6],\"tau\":[6]}}", n + 1))?;
+        if input.q.iter().chain(&input.qdot).chain(&input.tau).any(|v| !v.is_finite()) {
             bail!("line {}: non-finite number", n + 1);
         }
-        let (q, qd, tau) = (
-            JointVec::from(input.q),
-            JointVec::from(input.qdot),
-            JointVec::from(input.tau),
-        );
+        let (q, qd, tau) = (JointVec::from(input.q), JointVec::from(input.qdot), JointVec::from(input.tau));
         let m = ur5e::mass_matrix(&q);
         let p = ur5e::tool_pose(&q).translation.vector;
         let o = DynOut {
@@ -224,42 +210,22 @@ fn lemniscate(a: LemniscateArgs) -> Result<()> {
     if !(a.freq > 0.0 && a.duration > 0.0 && a.dt > 0.0 && a.trajectories > 0) {
         bail!("--freq, --duration, --dt and --trajectories must be positive");
     }
-    let mut lem = Lemniscate {
-        freq_hz: a.freq,
-        width: a.width,
-        height: a.height,
-        u,
-        v,
-        ..Lemniscate::paper()
-    };
+    let mut lem = Lemniscate { freq_hz: a.freq, width: a.width, height: a.height, u, v, ..Lemniscate::paper() };
     lem.centre += DVec3::new(a.offset[0], a.offset[1], a.offset[2]);
     let mut recs = Vec::new();
     for i in 0..a.trajectories {
         let sigma = if i == 0 { 0.0 } else { a.perturb };
-        let rec = demo::track(
-            &cfg,
-            &lem,
-            a.duration,
-            a.dt,
-            Start {
-                joint_sigma: sigma,
-                seed: a.seed + i as u64,
-            },
-        )?;
+        // Stride 3 interleaves the phases of the first (training) and last (held-out) runs;
+        // the 1/16 offset keeps every start off the self-crossing (phases 0 and 1/2).
+        let n = a.trajectories;
+        let phase = if a.spread { 1.0 / 16.0 + ((3 * i) % n) as f64 / n as f64 } else { 0.0 };
+        let start = Start { joint_sigma: sigma, phase, seed: a.seed + i as u64 };
+        let rec = demo::track(&cfg, &lem, a.duration, a.dt, start)?;
         let (rms, max) = rec.tracking_error(5.0, 15.0f64.min(a.duration));
-        eprintln!(
-            "trajectory {i}: tool error over 5–15 s RMS {:.1} mm, max {:.1} mm",
-            rms * 1e3,
-            max * 1e3
-        );
+        eprintln!("trajectory {i}: tool error over 5–15 s RMS {:.1} mm, max {:.1} mm", rms * 1e3, max * 1e3);
         recs.push(rec);
     }
     demo::write_csv(&a.out, &recs)?;
-    println!(
-        "wrote {} trajectories × {} samples to {}",
-        recs.len(),
-        recs[0].t.len(),
-        a.out.display()
-    );
+    println!("wrote {} trajectories × {} samples to {}", recs.len(), recs[0].t.len(), a.out.display());
     Ok(())
 }

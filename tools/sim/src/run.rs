@@ -50,18 +50,12 @@ pub fn state_message(sim: &Sim, seq: u64, flags: u32, target_seq: u64) -> RobotS
 /// A target is usable if it is well-formed and inside the joint ranges.
 fn check_target(t: &PdTarget) -> Result<(JointVec, JointVec), String> {
     if !t.is_valid() {
-        return Err(format!(
-            "target {} is malformed (version {} or non-finite values)",
-            t.seq, t.version
-        ));
+        return Err(format!("target {} is malformed (version {} or non-finite values)", t.seq, t.version));
     }
     for i in 0..DOF {
         let (lo, hi) = UR5E.joints[i].range;
         if t.q[i] < lo || t.q[i] > hi {
-            return Err(format!(
-                "target {} joint {i} = {} is outside [{lo}, {hi}]",
-                t.seq, t.q[i]
-            ));
+            return Err(format!("target {} joint {i} = {} is outside [{lo}, {hi}]", t.seq, t.q[i]));
         }
     }
     Ok((JointVec::from(t.q), JointVec::from(t.qd)))
@@ -69,36 +63,25 @@ fn check_target(t: &PdTarget) -> Result<(JointVec, JointVec), String> {
 
 fn apply_command(sim: &mut Sim, c: &ipc_types::SimCommand) {
     if c.version != ipc_types::VERSION || c.value.iter().any(|v| !v.is_finite()) {
-        warn!(
-            "ignoring malformed simulator command (version {})",
-            c.version
-        );
+        warn!("ignoring malformed simulator command (version {})", c.version);
         return;
     }
     let d = &mut sim.disturbance;
     match c.kind() {
         Ok(SimCommandKind::ControlCut) => {
-            d.cut_until = sim.t + c.value[0].max(0.0);
-            info!(
-                "control cut for {:.2} s from t = {:.2} s",
-                c.value[0], sim.t
-            );
+            let from = c.value[1].max(sim.t);
+            d.cut_from = from;
+            d.cut_until = from + c.value[0].max(0.0);
+            info!("control cut for {:.2} s from t = {:.2} s", c.value[0], from);
         }
         Ok(SimCommandKind::ForceNoise) => {
             d.noise_sigma = c.value[0].max(0.0);
             d.noise_rate_hz = if c.value[1] > 0.0 { c.value[1] } else { 50.0 };
-            info!(
-                "force noise σ = {} N at {} Hz",
-                d.noise_sigma, d.noise_rate_hz
-            );
+            info!("force noise σ = {} N at {} Hz", d.noise_sigma, d.noise_rate_hz);
         }
         Ok(SimCommandKind::ForceConstant) => {
             d.constant = Vector3::new(c.value[0], c.value[1], c.value[2]);
-            d.constant_until = if c.value[3] > 0.0 {
-                sim.t + c.value[3]
-            } else {
-                f64::INFINITY
-            };
+            d.constant_until = if c.value[3] > 0.0 { sim.t + c.value[3] } else { f64::INFINITY };
         }
         Ok(SimCommandKind::ClearDisturbances) => *d = Default::default(),
         Ok(SimCommandKind::Shutdown) => {}
@@ -107,7 +90,44 @@ fn apply_command(sim: &mut Sim, c: &ipc_types::SimCommand) {
 }
 
 /// Runs until `stop` is set, a Shutdown command arrives, or `duration_s` of simulated time.
-pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>) -> Result<Summary> {
+/// Writes every published state as CSV (for experiments and the demo's summary).
+pub struct Recorder(csv::Writer<std::io::BufWriter<std::fs::File>>);
+
+impl Recorder {
+    pub fn create(path: &std::path::Path) -> Result<Self> {
+        let f = std::fs::File::create(path).map_err(|e| anyhow::anyhow!("cannot create {}: {e}", path.display()))?;
+        let mut w = csv::Writer::from_writer(std::io::BufWriter::new(f));
+        w.write_record([
+            "seq",
+            "t",
+            "flags",
+            "target_seq",
+            "x",
+            "y",
+            "z",
+            "vx",
+            "vy",
+            "vz",
+            "q0",
+            "q1",
+            "q2",
+            "q3",
+            "q4",
+            "q5",
+        ])?;
+        Ok(Self(w))
+    }
+
+    fn write(&mut self, s: &RobotState) -> Result<()> {
+        let mut row =
+            vec![s.seq.to_string(), format!("{:.4}", s.sim_time), s.flags.to_string(), s.target_seq.to_string()];
+        row.extend(s.tool_pos.iter().chain(&s.tool_vel).chain(&s.q).map(|v| format!("{v:.6}")));
+        self.0.write_record(&row)?;
+        Ok(())
+    }
+}
+
+pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Option<Recorder>) -> Result<Summary> {
     let node = ports::node("ur5e-sim")?;
     let states = ports::robot_state(&node)?.sender()?;
     let targets = ports::pd_target(&node)?.receiver()?;
@@ -123,39 +143,39 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>) -> Result<Summary>
     let period_steps = ((cfg.ipc.control_period_s / sim.dt).round() as u64).max(1);
     let state_every = ((cfg.physics.rate_hz / cfg.ipc.state_rate_hz).round() as u64).max(1);
     let done = |sim: &Sim| cfg.ipc.duration_s > 0.0 && sim.t >= cfg.ipc.duration_s - 1e-9;
-    info!(
-        "ur5e-sim: {:?} mode, physics {} Hz, states every {} steps",
-        cfg.ipc.mode, cfg.physics.rate_hz, state_every
-    );
-    states.send(state_message(&sim, seq, flags, 0))?;
-    summary.states += 1;
+    info!("ur5e-sim: {:?} mode, physics {} Hz, states every {} steps", cfg.ipc.mode, cfg.physics.rate_hz, state_every);
+    let mut last_msg = state_message(&sim, seq, flags, 0);
+    let mut publish = |msg: RobotState, summary: &mut Summary| -> Result<()> {
+        states.send(msg)?;
+        if let Some(r) = recorder.as_mut() {
+            r.write(&msg)?;
+        }
+        summary.states += 1;
+        Ok(())
+    };
+    publish(last_msg, &mut summary)?;
 
     // Applies pending commands; true when one asked for shutdown.
     let handle_commands = |sim: &mut Sim| -> Result<bool> {
         let mut shutdown = false;
-        while let Some(c) = commands
-            .receive()
-            .map_err(|e| anyhow::anyhow!("iceoryx2: receive command: {e:?}"))?
-        {
+        while let Some(c) = commands.receive().map_err(|e| anyhow::anyhow!("iceoryx2: receive command: {e:?}"))? {
             shutdown |= c.kind() == Ok(SimCommandKind::Shutdown);
             apply_command(sim, &c);
         }
         Ok(shutdown)
     };
 
-    let accept = |sim: &mut Sim, t: &PdTarget, summary: &mut Summary, target_seq: &mut u64| {
-        match check_target(t) {
-            Ok((q, qd)) => {
-                summary.targets += 1;
-                if sim.offer_target(q, qd) {
-                    *target_seq = t.seq;
-                }
+    let accept = |sim: &mut Sim, t: &PdTarget, summary: &mut Summary, target_seq: &mut u64| match check_target(t) {
+        Ok((q, qd)) => {
+            summary.targets += 1;
+            if sim.offer_target(q, qd) {
+                *target_seq = t.seq;
             }
-            Err(why) => {
-                summary.rejected_targets += 1;
-                warn!("{why}; holding position");
-                sim.hold();
-            }
+        }
+        Err(why) => {
+            summary.rejected_targets += 1;
+            warn!("{why}; holding position");
+            sim.hold();
         }
     };
 
@@ -163,6 +183,12 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>) -> Result<Summary>
         Mode::Lockstep => {
             while !stop.load(Ordering::Relaxed) && !done(&sim) {
                 let Some(t) = targets.wait_latest(Duration::from_millis(100))? else {
+                    // Nobody answered: re-send the current state (same seq) so that a
+                    // controller that subscribed late gets one to answer.
+                    states.send(last_msg)?;
+                    if handle_commands(&mut sim)? {
+                        break;
+                    }
                     continue;
                 };
                 if handle_commands(&mut sim)? {
@@ -175,8 +201,8 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>) -> Result<Summary>
                 }
                 flags = status_flags(&sim, false);
                 seq += 1;
-                states.send(state_message(&sim, seq, flags, target_seq))?;
-                summary.states += 1;
+                last_msg = state_message(&sim, seq, flags, target_seq);
+                publish(last_msg, &mut summary)?;
             }
         }
         Mode::Realtime => {
@@ -196,10 +222,7 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>) -> Result<Summary>
                     holding = false;
                 } else if !holding && now.saturating_sub(last_target_ns) > timeout_ns {
                     if summary.targets > 0 {
-                        warn!(
-                            "no target for {:.0} ms: holding position",
-                            cfg.ipc.target_timeout_s * 1e3
-                        );
+                        warn!("no target for {:.0} ms: holding position", cfg.ipc.target_timeout_s * 1e3);
                     }
                     sim.hold();
                     summary.holds += 1;
@@ -210,8 +233,7 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>) -> Result<Summary>
                 if summary.steps % state_every == 0 {
                     flags = status_flags(&sim, holding);
                     seq += 1;
-                    states.send(state_message(&sim, seq, flags, target_seq))?;
-                    summary.states += 1;
+                    publish(state_message(&sim, seq, flags, target_seq), &mut summary)?;
                 }
                 next += dt_ns;
                 let now = clock::now_ns();
@@ -223,6 +245,7 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>) -> Result<Summary>
             }
         }
     }
+    drop(publish);
     summary.sim_time = sim.t;
     info!("ur5e-sim stopped: {summary:?}");
     Ok(summary)

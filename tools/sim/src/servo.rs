@@ -40,17 +40,7 @@ impl Servo {
             }
         };
         let limit = JointVec::from_fn(|i, _| UR5E.joints[i].torque_limit);
-        Self {
-            cfg,
-            kp,
-            kv,
-            limit,
-            from: q0,
-            to: q0,
-            to_vel: JointVec::zeros(),
-            since: 0.0,
-            span,
-        }
+        Self { cfg, kp, kv, limit, from: q0, to: q0, to_vel: JointVec::zeros(), since: 0.0, span }
     }
 
     /// A new target (q*, q̇*) arrives.
@@ -67,17 +57,10 @@ impl Servo {
 
     /// The reference now: the latest target, or the interpolation towards it.
     pub fn reference(&self) -> Reference {
-        let qd = if self.cfg.velocity_feedforward {
-            self.to_vel
-        } else {
-            JointVec::zeros()
-        };
+        let qd = if self.cfg.velocity_feedforward { self.to_vel } else { JointVec::zeros() };
         if self.cfg.interpolate && self.since < self.span {
             let s = self.since / self.span;
-            Reference {
-                q: self.from + (self.to - self.from) * s,
-                qd,
-            }
+            Reference { q: self.from + (self.to - self.from) * s, qd }
         } else {
             Reference { q: self.to, qd }
         }

@@ -24,21 +24,18 @@ pub struct Disturbance {
     pub noise_rate_hz: f64,
     noise: Vector3<f64>,
     next_resample: f64,
-    /// Control cut: targets are ignored until this time (s).
+    /// Control cut: targets are ignored from `cut_from` until `cut_until` (s).
+    pub cut_from: f64,
     pub cut_until: f64,
 }
 
 impl Disturbance {
     pub fn force(&self, t: f64) -> Vector3<f64> {
-        let c = if t < self.constant_until {
-            self.constant
-        } else {
-            Vector3::zeros()
-        };
+        let c = if t < self.constant_until { self.constant } else { Vector3::zeros() };
         c + self.noise
     }
     pub fn control_cut(&self, t: f64) -> bool {
-        t < self.cut_until
+        t >= self.cut_from && t < self.cut_until
     }
 }
 
@@ -95,11 +92,7 @@ impl Sim {
         let d = &mut self.disturbance;
         if d.noise_sigma > 0.0 && self.t >= d.next_resample {
             let n = Normal::new(0.0, d.noise_sigma).expect("finite sigma");
-            d.noise = Vector3::new(
-                n.sample(&mut self.rng),
-                n.sample(&mut self.rng),
-                n.sample(&mut self.rng),
-            );
+            d.noise = Vector3::new(n.sample(&mut self.rng), n.sample(&mut self.rng), n.sample(&mut self.rng));
             d.next_resample = self.t + 1.0 / d.noise_rate_hz.max(1e-3);
         } else if d.noise_sigma == 0.0 {
             d.noise = Vector3::zeros();
@@ -107,11 +100,7 @@ impl Sim {
     }
 
     fn bias(&self, q: &JointVec, qd: &JointVec) -> JointVec {
-        let g = if self.gravity {
-            UR5E.gravity
-        } else {
-            Vector3::zeros()
-        };
+        let g = if self.gravity { UR5E.gravity } else { Vector3::zeros() };
         ur5e::dynamics::rnea_with(&UR5E, q, qd, &JointVec::zeros(), g)
     }
 
@@ -125,13 +114,7 @@ impl Sim {
     }
 
     /// q̈ = (M + Δt·K̃)⁻¹ (τ − b), with K̃ the velocity gains treated implicitly (none for RK4).
-    fn acceleration(
-        &self,
-        q: &JointVec,
-        qd: &JointVec,
-        f: &Vector3<f64>,
-        implicit: bool,
-    ) -> (JointVec, JointVec) {
+    fn acceleration(&self, q: &JointVec, qd: &JointVec, f: &Vector3<f64>, implicit: bool) -> (JointVec, JointVec) {
         let (tau, active) = self.servo.torque(q, qd);
         let mut m = ur5e::mass_matrix(q);
         if implicit {
@@ -141,12 +124,7 @@ impl Sim {
             }
         }
         let rhs = tau + self.external(q, f) - self.bias(q, qd);
-        (
-            m.cholesky()
-                .expect("the mass matrix is positive definite")
-                .solve(&rhs),
-            tau,
-        )
+        (m.cholesky().expect("the mass matrix is positive definite").solve(&rhs), tau)
     }
 
     /// One physics step of `dt`.

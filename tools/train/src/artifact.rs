@@ -26,26 +26,10 @@ pub fn card(pb: &Problem, tr: &Trained, heldout_rmse: f64) -> ModelCard {
     let tail = tr.history.len().min(50).max(1);
     let mut final_losses = BTreeMap::new();
     for (i, name) in Terms::NAMES.iter().enumerate() {
-        let v = tr
-            .history
-            .iter()
-            .rev()
-            .take(tail)
-            .map(|r| r.terms.values()[i])
-            .sum::<f64>()
-            / tail as f64;
+        let v = tr.history.iter().rev().take(tail).map(|r| r.terms.values()[i]).sum::<f64>() / tail as f64;
         final_losses.insert(name.to_string(), v);
     }
-    final_losses.insert(
-        "total".into(),
-        tr.history
-            .iter()
-            .rev()
-            .take(tail)
-            .map(|r| r.total)
-            .sum::<f64>()
-            / tail as f64,
-    );
+    final_losses.insert("total".into(), tr.history.iter().rev().take(tail).map(|r| r.total).sum::<f64>() / tail as f64);
     ModelCard {
         format: CARD_FORMAT,
         name: pb.cfg.name.clone(),
@@ -57,10 +41,7 @@ pub fn card(pb: &Problem, tr: &Trained, heldout_rmse: f64) -> ModelCard {
         lambda: pb.lambda.clone(),
         encoder: "encoder.onnx".into(),
         decoder: "decoder.onnx".into(),
-        normalisation: Normalisation {
-            mean: pb.mean.clone(),
-            std: pb.std.clone(),
-        },
+        normalisation: Normalisation { mean: pb.mean.clone(), std: pb.std.clone() },
         network: Network {
             hidden: pb.spec.hidden.clone(),
             encoder_phase_scale: s_enc,
@@ -91,12 +72,7 @@ pub fn card(pb: &Problem, tr: &Trained, heldout_rmse: f64) -> ModelCard {
 }
 
 /// Writes the model directory and checks tract parity. Returns the loaded model.
-pub fn write(
-    dir: &Path,
-    pb: &Problem,
-    tr: &Trained,
-    heldout_rmse: f64,
-) -> Result<PhaseAmplitudeModel> {
+pub fn write(dir: &Path, pb: &Problem, tr: &Trained, heldout_rmse: f64) -> Result<PhaseAmplitudeModel> {
     export::write(dir, &tr.net, &pb.spec, &pb.mean, &pb.std)?;
     let card = card(pb, tr, heldout_rmse);
     std::fs::write(dir.join("model.toml"), card.to_toml()).context("cannot write model.toml")?;
@@ -113,11 +89,7 @@ fn write_history(dir: &Path, tr: &Trained) -> Result<()> {
     header.extend(Terms::NAMES);
     w.write_record(&header)?;
     for r in &tr.history {
-        let mut row = vec![
-            r.iteration.to_string(),
-            format!("{:e}", r.lr),
-            r.total.to_string(),
-        ];
+        let mut row = vec![r.iteration.to_string(), format!("{:e}", r.lr), r.total.to_string()];
         row.extend(r.terms.values().iter().map(|v| v.to_string()));
         w.write_record(&row)?;
     }
@@ -136,47 +108,25 @@ pub fn check_parity(model: &PhaseAmplitudeModel, pb: &Problem, tr: &Trained) -> 
     let (n, m, p) = (pb.spec.n_obs, pb.spec.latent_dim, pb.spec.phases);
     let device = Device::flex();
     let net = burn::module::Module::valid(&tr.net);
-    let xs: Vec<f64> = pb
-        .test
-        .trajectories
-        .iter()
-        .flat_map(|t| t.data.iter().copied())
-        .take(20_000 * n)
-        .collect();
+    let xs: Vec<f64> = pb.test.trajectories.iter().flat_map(|t| t.data.iter().copied()).take(20_000 * n).collect();
     let rows = xs.len() / n;
-    let xn: Vec<f32> = xs
-        .iter()
-        .enumerate()
-        .map(|(j, v)| ((v - pb.mean[j % n]) / pb.std[j % n]) as f32)
-        .collect();
-    let z_burn = to_vec(net.encode(
-        Tensor::from_data(TensorData::new(xn, [rows, n]), &device),
-        p,
-    ));
+    let xn: Vec<f32> = xs.iter().enumerate().map(|(j, v)| ((v - pb.mean[j % n]) / pb.std[j % n]) as f32).collect();
+    let z_burn = to_vec(net.encode(Tensor::from_data(TensorData::new(xn, [rows, n]), &device), p));
     let xs32: Vec<f32> = xs.iter().map(|&v| v as f32).collect();
     let z_tract = model.encode_batch(&xs32)?;
     let mut worst: f64 = 0.0;
     for (j, (a, b)) in z_burn.iter().zip(&z_tract).enumerate() {
-        let d = if j % m < p {
-            phase::shortest(*a as f64, *b as f64).abs()
-        } else {
-            (a - b).abs() as f64
-        };
+        let d = if j % m < p { phase::shortest(*a as f64, *b as f64).abs() } else { (a - b).abs() as f64 };
         worst = worst.max(d);
     }
-    let x_burn = to_vec(net.decode(
-        Tensor::from_data(TensorData::new(z_burn.clone(), [rows, m]), &device),
-        p,
-    ));
+    let x_burn = to_vec(net.decode(Tensor::from_data(TensorData::new(z_burn.clone(), [rows, m]), &device), p));
     let x_tract = model.decode_batch(&z_burn)?;
     for (j, (a, b)) in x_burn.iter().zip(&x_tract).enumerate() {
         let physical = *a as f64 * pb.std[j % n] + pb.mean[j % n];
         worst = worst.max((physical - *b as f64).abs() / pb.std[j % n]);
     }
     if !(worst <= PARITY_TOLERANCE) {
-        bail!(
-            "tract and the trained network differ by {worst:.3e} (> {PARITY_TOLERANCE:e}) on held-out inputs"
-        );
+        bail!("tract and the trained network differ by {worst:.3e} (> {PARITY_TOLERANCE:e}) on held-out inputs");
     }
     Ok(worst)
 }

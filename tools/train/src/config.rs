@@ -60,10 +60,9 @@ impl DataConfig {
     /// The generator this config names, with its parameters.
     pub fn generator(&self) -> Option<System> {
         self.system.map(|k| match k {
-            SystemKind::LimitCycle => System::LimitCycle {
-                alpha: self.alpha.unwrap_or(1.0),
-                omega: self.omega.unwrap_or(2.0),
-            },
+            SystemKind::LimitCycle => {
+                System::LimitCycle { alpha: self.alpha.unwrap_or(1.0), omega: self.omega.unwrap_or(2.0) }
+            }
             SystemKind::StuartLandau => System::StuartLandau,
             SystemKind::Rossler => System::Rossler,
         })
@@ -110,14 +109,7 @@ pub struct LossSwitches {
 
 impl Default for LossSwitches {
     fn default() -> Self {
-        Self {
-            rec: true,
-            enc: true,
-            dec: true,
-            lat: true,
-            rec_diff: true,
-            dec_diff: true,
-        }
+        Self { rec: true, enc: true, dec: true, lat: true, rec_diff: true, dec_diff: true }
     }
 }
 
@@ -197,8 +189,7 @@ fn eps() -> f64 {
 
 impl TrainConfig {
     pub fn load(path: &Path) -> Result<(Self, String)> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read config {}", path.display()))?;
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
         let mut cfg: TrainConfig =
             toml::from_str(&text).with_context(|| format!("invalid config {}", path.display()))?;
         let base = path.parent().unwrap_or(Path::new("."));
@@ -207,19 +198,14 @@ impl TrainConfig {
                 *p = base.join(&*p);
             }
         }
-        cfg.validate()
-            .with_context(|| format!("invalid config {}", path.display()))?;
+        cfg.validate().with_context(|| format!("invalid config {}", path.display()))?;
         Ok((cfg, text))
     }
 
     pub fn validate(&self) -> Result<()> {
         let m = &self.model;
         if m.phases == 0 || m.latent_dim < m.phases {
-            bail!(
-                "model: need 1 ≤ phases ≤ latent_dim, got phases = {}, latent_dim = {}",
-                m.phases,
-                m.latent_dim
-            );
+            bail!("model: need 1 ≤ phases ≤ latent_dim, got phases = {}, latent_dim = {}", m.phases, m.latent_dim);
         }
         if m.hidden.is_empty() || m.hidden.contains(&0) {
             bail!("model.hidden must list positive layer widths");
@@ -239,10 +225,7 @@ impl TrainConfig {
         }
         if let Some(w) = &self.estimation.omega {
             if w.len() != m.phases || w.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
-                bail!(
-                    "estimation.omega needs {} positive values (rad/s)",
-                    m.phases
-                );
+                bail!("estimation.omega needs {} positive values (rad/s)", m.phases);
             }
         }
         if let Some([lo, hi]) = self.estimation.lambda_range {

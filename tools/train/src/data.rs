@@ -12,44 +12,19 @@ pub enum DataError {
     #[error("{file}: {source}")]
     Csv { file: String, source: csv::Error },
     #[error("{file}: no column named '{column}' (the header has: {header})")]
-    MissingColumn {
-        file: String,
-        column: String,
-        header: String,
-    },
+    MissingColumn { file: String, column: String, header: String },
     #[error("{file}:{line}: column '{column}' holds '{value}', which is not a finite number")]
-    NotFinite {
-        file: String,
-        line: u64,
-        column: String,
-        value: String,
-    },
-    #[error(
-        "{file}:{line}: time step {got} s differs from the file's Δt {expected} s (uneven sampling)"
-    )]
-    UnevenDt {
-        file: String,
-        line: u64,
-        got: f64,
-        expected: f64,
-    },
+    NotFinite { file: String, line: u64, column: String, value: String },
+    #[error("{file}:{line}: time step {got} s differs from the file's Δt {expected} s (uneven sampling)")]
+    UnevenDt { file: String, line: u64, got: f64, expected: f64 },
     #[error("{file}: Δt {got} s differs from {expected} s of the other files")]
-    DtMismatch {
-        file: String,
-        got: f64,
-        expected: f64,
-    },
+    DtMismatch { file: String, got: f64, expected: f64 },
     #[error("{file}: no Δt: give a time column or `dt` in the config")]
     NoDt { file: String },
     #[error("{file}: header differs from the first file's observables {expected:?}")]
     Observables { file: String, expected: Vec<String> },
     #[error("{origin}: trajectory {index} has {len} samples, shorter than the horizon {horizon}")]
-    TooShort {
-        origin: String,
-        index: usize,
-        len: usize,
-        horizon: usize,
-    },
+    TooShort { origin: String, index: usize, len: usize, horizon: usize },
     #[error("{0}")]
     Empty(String),
 }
@@ -111,20 +86,12 @@ impl Dataset {
     /// Every trajectory must hold at least `horizon` samples.
     pub fn check_horizon(&self, horizon: usize) -> Result<(), DataError> {
         if self.trajectories.is_empty() {
-            return Err(DataError::Empty(format!(
-                "{}: no trajectories",
-                self.origin
-            )));
+            return Err(DataError::Empty(format!("{}: no trajectories", self.origin)));
         }
         let n = self.n_obs();
         for (index, t) in self.trajectories.iter().enumerate() {
             if t.len(n) < horizon {
-                return Err(DataError::TooShort {
-                    origin: self.origin.clone(),
-                    index,
-                    len: t.len(n),
-                    horizon,
-                });
+                return Err(DataError::TooShort { origin: self.origin.clone(), index, len: t.len(n), horizon });
             }
         }
         Ok(())
@@ -163,11 +130,7 @@ impl Dataset {
             }
         }
         let mean: Vec<f64> = sum.iter().map(|s| s / count as f64).collect();
-        let std = sq
-            .iter()
-            .zip(&mean)
-            .map(|(s, m)| (s / count as f64 - m * m).max(0.0).sqrt().max(1e-9))
-            .collect();
+        let std = sq.iter().zip(&mean).map(|(s, m)| (s / count as f64 - m * m).max(0.0).sqrt().max(1e-9)).collect();
         (mean, std)
     }
 
@@ -204,66 +167,36 @@ pub fn load_csv(paths: &[PathBuf], opts: &CsvOptions) -> Result<Dataset, DataErr
         match &observables {
             None => observables = Some(names),
             Some(expected) if *expected != names => {
-                return Err(DataError::Observables {
-                    file,
-                    expected: expected.clone(),
-                });
+                return Err(DataError::Observables { file, expected: expected.clone() });
             }
             _ => {}
         }
         match (dt, file_dt) {
             (None, Some(d)) => dt = Some(d),
             (Some(expected), Some(got)) if (got - expected).abs() > 1e-6 * expected.abs() => {
-                return Err(DataError::DtMismatch {
-                    file,
-                    got,
-                    expected,
-                });
+                return Err(DataError::DtMismatch { file, got, expected });
             }
             (None, None) => return Err(DataError::NoDt { file }),
             _ => {}
         }
         trajectories.extend(trajs);
     }
-    let origin = paths
-        .iter()
-        .map(|p| p.display().to_string())
-        .collect::<Vec<_>>()
-        .join(", ");
-    Ok(Dataset {
-        observables: observables.unwrap_or_default(),
-        dt: dt.unwrap_or(0.0),
-        trajectories,
-        origin,
-    })
+    let origin = paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ");
+    Ok(Dataset { observables: observables.unwrap_or_default(), dt: dt.unwrap_or(0.0), trajectories, origin })
 }
 
 type FileContents = (Vec<String>, Option<f64>, Vec<Trajectory>);
 
 fn read_one(path: &Path, opts: &CsvOptions, file: &str) -> Result<FileContents, DataError> {
-    let csv_err = |source| DataError::Csv {
-        file: file.to_string(),
-        source,
-    };
-    let mut rdr = csv::ReaderBuilder::new()
-        .trim(csv::Trim::All)
-        .from_path(path)
-        .map_err(csv_err)?;
-    let header: Vec<String> = rdr
-        .headers()
-        .map_err(csv_err)?
-        .iter()
-        .map(str::to_string)
-        .collect();
+    let csv_err = |source| DataError::Csv { file: file.to_string(), source };
+    let mut rdr = csv::ReaderBuilder::new().trim(csv::Trim::All).from_path(path).map_err(csv_err)?;
+    let header: Vec<String> = rdr.headers().map_err(csv_err)?.iter().map(str::to_string).collect();
     let find = |column: &str| {
-        header
-            .iter()
-            .position(|h| h == column)
-            .ok_or_else(|| DataError::MissingColumn {
-                file: file.to_string(),
-                column: column.to_string(),
-                header: header.join(", "),
-            })
+        header.iter().position(|h| h == column).ok_or_else(|| DataError::MissingColumn {
+            file: file.to_string(),
+            column: column.to_string(),
+            header: header.join(", "),
+        })
     };
     let time_ix = opts.time_column.as_deref().map(find).transpose()?;
     let traj_ix = opts.trajectory_column.as_deref().map(find).transpose()?;
@@ -296,9 +229,7 @@ fn read_one(path: &Path, opts: &CsvOptions, file: &str) -> Result<FileContents, 
                 }),
             }
         };
-        let key = traj_ix
-            .map(|i| rec.get(i).unwrap_or("").to_string())
-            .unwrap_or_default();
+        let key = traj_ix.map(|i| rec.get(i).unwrap_or("").to_string()).unwrap_or_default();
         if !rows.contains_key(&key) {
             order.push(key.clone());
         }
@@ -327,12 +258,7 @@ fn read_one(path: &Path, opts: &CsvOptions, file: &str) -> Result<FileContents, 
             for w in times.windows(2) {
                 let got = w[1].1 - w[0].1;
                 if (got - expected).abs() > 1e-3 * expected {
-                    return Err(DataError::UnevenDt {
-                        file: file.to_string(),
-                        line: w[1].0,
-                        got,
-                        expected,
-                    });
+                    return Err(DataError::UnevenDt { file: file.to_string(), line: w[1].0, got, expected });
                 }
             }
             file_dt.get_or_insert(expected);
@@ -349,19 +275,12 @@ mod tests {
 
     fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
         let p = dir.join(name);
-        std::fs::File::create(&p)
-            .unwrap()
-            .write_all(text.as_bytes())
-            .unwrap();
+        std::fs::File::create(&p).unwrap().write_all(text.as_bytes()).unwrap();
         p
     }
 
     fn opts() -> CsvOptions {
-        CsvOptions {
-            time_column: Some("t".into()),
-            trajectory_column: Some("trajectory".into()),
-            ..Default::default()
-        }
+        CsvOptions { time_column: Some("t".into()), trajectory_column: Some("trajectory".into()), ..Default::default() }
     }
 
     #[test]
@@ -371,12 +290,8 @@ mod tests {
             observables: vec!["a".into(), "b".into()],
             dt: 0.05,
             trajectories: vec![
-                Trajectory {
-                    data: vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0],
-                },
-                Trajectory {
-                    data: vec![0.5, -1.0, 0.25, 1e-3],
-                },
+                Trajectory { data: vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0] },
+                Trajectory { data: vec![0.5, -1.0, 0.25, 1e-3] },
             ],
             origin: "mem".into(),
         };
@@ -392,22 +307,10 @@ mod tests {
     fn bad_files_name_file_and_line() {
         let dir = tempfile::tempdir().unwrap();
         let cases = [
-            (
-                "nan.csv",
-                "trajectory,t,a\n0,0,1\n0,0.1,NaN\n",
-                "nan.csv:3: column 'a' holds 'NaN'",
-            ),
+            ("nan.csv", "trajectory,t,a\n0,0,1\n0,0.1,NaN\n", "nan.csv:3: column 'a' holds 'NaN'"),
             ("ragged.csv", "trajectory,t,a\n0,0,1\n0,0.1\n", "ragged.csv"),
-            (
-                "uneven.csv",
-                "trajectory,t,a\n0,0,1\n0,0.1,2\n0,0.3,3\n",
-                "uneven.csv:4: time step",
-            ),
-            (
-                "text.csv",
-                "trajectory,t,a\n0,0,1\n0,0.1,abc\n",
-                "holds 'abc'",
-            ),
+            ("uneven.csv", "trajectory,t,a\n0,0,1\n0,0.1,2\n0,0.3,3\n", "uneven.csv:4: time step"),
+            ("text.csv", "trajectory,t,a\n0,0,1\n0,0.1,abc\n", "holds 'abc'"),
         ];
         for (name, text, want) in cases {
             let p = write(dir.path(), name, text);
@@ -415,15 +318,9 @@ mod tests {
             assert!(err.contains(want), "{name}: {err}");
         }
         let p = write(dir.path(), "missing.csv", "trajectory,t,a\n0,0,1\n");
-        let o = CsvOptions {
-            observables: Some(vec!["b".into()]),
-            ..opts()
-        };
+        let o = CsvOptions { observables: Some(vec!["b".into()]), ..opts() };
         let err = load_csv(&[p], &o).unwrap_err().to_string();
-        assert!(
-            err.contains("no column named 'b'") && err.contains("trajectory, t, a"),
-            "{err}"
-        );
+        assert!(err.contains("no column named 'b'") && err.contains("trajectory, t, a"), "{err}");
     }
 
     #[test]
@@ -431,16 +328,11 @@ mod tests {
         let ds = Dataset {
             observables: vec!["a".into()],
             dt: 0.1,
-            trajectories: vec![Trajectory {
-                data: vec![0.0; 10],
-            }],
+            trajectories: vec![Trajectory { data: vec![0.0; 10] }],
             origin: "demo.csv".into(),
         };
         let err = ds.check_horizon(20).unwrap_err().to_string();
-        assert!(
-            err.contains("demo.csv") && err.contains("10 samples"),
-            "{err}"
-        );
+        assert!(err.contains("demo.csv") && err.contains("10 samples"), "{err}");
         assert!(ds.check_horizon(10).is_ok());
     }
 
@@ -448,9 +340,7 @@ mod tests {
     fn no_dt_is_an_error() {
         let dir = tempfile::tempdir().unwrap();
         let p = write(dir.path(), "nodt.csv", "a\n1\n2\n");
-        let err = load_csv(&[p], &CsvOptions::default())
-            .unwrap_err()
-            .to_string();
+        let err = load_csv(&[p], &CsvOptions::default()).unwrap_err().to_string();
         assert!(err.contains("no Δt"), "{err}");
     }
 }

@@ -35,17 +35,13 @@ fn spectra(ds: &Dataset) -> (Vec<f64>, Vec<f64>, usize) {
         for i in 0..n {
             let col: Vec<f64> = t.data.chunks_exact(n).take(len).map(|r| r[i]).collect();
             let mean = col.iter().sum::<f64>() / len as f64;
-            let mut buf: Vec<Complex<f64>> =
-                col.iter().map(|v| Complex::new(v - mean, 0.0)).collect();
+            let mut buf: Vec<Complex<f64>> = col.iter().map(|v| Complex::new(v - mean, 0.0)).collect();
             buf.resize(padded, Complex::new(0.0, 0.0));
             fwd.process(&mut buf);
             for (p, c) in power.iter_mut().zip(&buf) {
                 *p += c.norm_sqr();
             }
-            let mut ac: Vec<Complex<f64>> = buf
-                .iter()
-                .map(|c| Complex::new(c.norm_sqr(), 0.0))
-                .collect();
+            let mut ac: Vec<Complex<f64>> = buf.iter().map(|c| Complex::new(c.norm_sqr(), 0.0)).collect();
             inv.process(&mut ac);
             let zero = ac[0].re;
             if zero > 0.0 {
@@ -66,20 +62,15 @@ fn spectra(ds: &Dataset) -> (Vec<f64>, Vec<f64>, usize) {
 
 /// Local maxima (index, value) of a sequence, excluding the end points.
 fn peaks(v: &[f64]) -> Vec<(usize, f64)> {
-    (1..v.len().saturating_sub(1))
-        .filter(|&i| v[i] > v[i - 1] && v[i] >= v[i + 1])
-        .map(|i| (i, v[i]))
-        .collect()
+    (1..v.len().saturating_sub(1)).filter(|&i| v[i] > v[i - 1] && v[i] >= v[i + 1]).map(|i| (i, v[i])).collect()
 }
 
 /// Picks `count` periods (as lags) from autocorrelation peaks: highest first, skipping a peak
 /// whose lag is a whole multiple of one already chosen (a harmonic of a faster rhythm).
 fn pick_lags(acf: &[f64], count: usize) -> Vec<usize> {
     let first_zero = acf.iter().position(|&a| a < 0.0).unwrap_or(acf.len());
-    let mut cands: Vec<(usize, f64)> = peaks(acf)
-        .into_iter()
-        .filter(|&(i, a)| i > first_zero && a > 0.05 && i < acf.len() * 3 / 4)
-        .collect();
+    let mut cands: Vec<(usize, f64)> =
+        peaks(acf).into_iter().filter(|&(i, a)| i > first_zero && a > 0.05 && i < acf.len() * 3 / 4).collect();
     cands.sort_by(|a, b| b.1.total_cmp(&a.1));
     let mut chosen: Vec<usize> = Vec::new();
     for (lag, _) in cands {
@@ -105,21 +96,14 @@ pub fn estimate(ds: &Dataset, phases: usize) -> Estimate {
     let lags = pick_lags(&acf, phases);
     let autocorr_hz: Vec<f64> = lags.iter().map(|&l| 1.0 / (l as f64 * ds.dt)).collect();
 
-    let mut fft_peaks: Vec<(usize, f64)> =
-        peaks(&power).into_iter().filter(|&(i, _)| i > 0).collect();
+    let mut fft_peaks: Vec<(usize, f64)> = peaks(&power).into_iter().filter(|&(i, _)| i > 0).collect();
     fft_peaks.sort_by(|a, b| b.1.total_cmp(&a.1));
-    let mut fft_hz: Vec<f64> = fft_peaks
-        .iter()
-        .take(phases)
-        .map(|&(i, _)| i as f64 * df)
-        .collect();
+    let mut fft_hz: Vec<f64> = fft_peaks.iter().take(phases).map(|&(i, _)| i as f64 * df).collect();
     fft_hz.sort_by(f64::total_cmp);
 
     let total: f64 = power[1..].iter().sum();
     let peak = power[1..].iter().cloned().fold(0.0, f64::max);
-    let lo_bin = (1..power.len())
-        .find(|&i| power[i] >= 0.01 * peak)
-        .unwrap_or(1);
+    let lo_bin = (1..power.len()).find(|&i| power[i] >= 0.01 * peak).unwrap_or(1);
     let mut acc = 0.0;
     let hi_bin = (1..power.len())
         .find(|&i| {
@@ -128,11 +112,7 @@ pub fn estimate(ds: &Dataset, phases: usize) -> Estimate {
         })
         .unwrap_or(power.len() - 1);
     let to_rad = |bin: usize| std::f64::consts::TAU * bin as f64 * df;
-    Estimate {
-        autocorr_hz,
-        fft_hz,
-        lambda_range: [to_rad(lo_bin), to_rad(hi_bin.max(lo_bin))],
-    }
+    Estimate { autocorr_hz, fft_hz, lambda_range: [to_rad(lo_bin), to_rad(hi_bin.max(lo_bin))] }
 }
 
 #[cfg(test)]
@@ -153,34 +133,19 @@ mod tests {
     #[test]
     fn finds_a_single_rhythm() {
         let tau = std::f64::consts::TAU;
-        let ds = signal(
-            |t| [(tau * 0.2 * t).sin(), (2.0 * tau * 0.2 * t).cos()],
-            0.05,
-            400,
-        );
+        let ds = signal(|t| [(tau * 0.2 * t).sin(), (2.0 * tau * 0.2 * t).cos()], 0.05, 400);
         let e = estimate(&ds, 1);
         assert_eq!(e.autocorr_hz.len(), 1);
         assert!((e.autocorr_hz[0] - 0.2).abs() < 0.005, "{e:?}");
-        assert!(
-            (e.fft_hz[0] - 0.2).abs() < 0.02 || (e.fft_hz[0] - 0.4).abs() < 0.02,
-            "{e:?}"
-        );
+        assert!((e.fft_hz[0] - 0.2).abs() < 0.02 || (e.fft_hz[0] - 0.4).abs() < 0.02, "{e:?}");
         assert!(e.lambda_range[0] <= e.lambda_range[1]);
     }
 
     #[test]
     fn finds_two_rhythms_of_a_torus() {
         let tau = std::f64::consts::TAU;
-        let ds = signal(
-            |t| {
-                [
-                    (tau * 0.17 * t).sin() + 0.6 * (tau * 0.51 * t).sin(),
-                    (tau * 0.51 * t).cos(),
-                ]
-            },
-            0.02,
-            3000,
-        );
+        let ds =
+            signal(|t| [(tau * 0.17 * t).sin() + 0.6 * (tau * 0.51 * t).sin(), (tau * 0.51 * t).cos()], 0.02, 3000);
         let e = estimate(&ds, 2);
         assert_eq!(e.autocorr_hz.len(), 2, "{e:?}");
         assert!((e.autocorr_hz[0] - 0.17).abs() < 0.01, "{e:?}");
@@ -189,11 +154,7 @@ mod tests {
 
     #[test]
     fn half_a_period_gives_no_autocorrelation_estimate() {
-        let ds = signal(
-            |t| [(2.0 * t).cos(), (2.0 * t).sin()],
-            std::f64::consts::PI / 200.0,
-            100,
-        );
+        let ds = signal(|t| [(2.0 * t).cos(), (2.0 * t).sin()], std::f64::consts::PI / 200.0, 100);
         assert!(estimate(&ds, 1).autocorr_hz.is_empty());
     }
 }

@@ -8,9 +8,9 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use prost::Message;
 use tract_onnx::pb::{
-    self, AttributeProto, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, TensorProto,
-    TypeProto, ValueInfoProto, tensor_shape_proto::Dimension,
-    tensor_shape_proto::dimension::Value as Dim, type_proto::Value as TypeValue,
+    self, AttributeProto, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, TensorProto, TypeProto,
+    ValueInfoProto, tensor_shape_proto::Dimension, tensor_shape_proto::dimension::Value as Dim,
+    type_proto::Value as TypeValue,
 };
 
 use crate::net::{Dense, NetSpec, PaNet, to_vec};
@@ -32,12 +32,7 @@ impl Weights {
     fn of(layer: &Dense) -> Self {
         let w = to_vec(layer.w.val());
         let b = to_vec(layer.b.val());
-        Self {
-            d_in: w.len() / b.len(),
-            d_out: b.len(),
-            w,
-            b,
-        }
+        Self { d_in: w.len() / b.len(), d_out: b.len(), w, b }
     }
 
     /// The sub-layer made of the given output columns.
@@ -46,12 +41,7 @@ impl Weights {
         for r in 0..self.d_in {
             w.extend(cols.iter().map(|&c| self.w[r * self.d_out + c]));
         }
-        Self {
-            d_in: self.d_in,
-            d_out: cols.len(),
-            w,
-            b: cols.iter().map(|&c| self.b[c]).collect(),
-        }
+        Self { d_in: self.d_in, d_out: cols.len(), w, b: cols.iter().map(|&c| self.b[c]).collect() }
     }
 }
 
@@ -161,10 +151,7 @@ impl Builder {
         };
         ModelProto {
             ir_version: IR_VERSION,
-            opset_import: vec![OperatorSetIdProto {
-                domain: String::new(),
-                version: OPSET,
-            }],
+            opset_import: vec![OperatorSetIdProto { domain: String::new(), version: OPSET }],
             producer_name: "isochron-train".into(),
             producer_version: env!("CARGO_PKG_VERSION").into(),
             graph: Some(graph),
@@ -176,14 +163,8 @@ impl Builder {
 
 fn value_info(name: &str, cols: usize) -> ValueInfoProto {
     let dims = vec![
-        Dimension {
-            value: Some(Dim::DimParam("N".into())),
-            ..Default::default()
-        },
-        Dimension {
-            value: Some(Dim::DimValue(cols as i64)),
-            ..Default::default()
-        },
+        Dimension { value: Some(Dim::DimParam("N".into())), ..Default::default() },
+        Dimension { value: Some(Dim::DimValue(cols as i64)), ..Default::default() },
     ];
     ValueInfoProto {
         name: name.into(),
@@ -214,14 +195,8 @@ pub fn onnx_bytes(net: &PaNet, spec: &NetSpec, mean: &[f64], std: &[f64]) -> (Ve
     let centred = e.op("Sub", &["x", &mu], vec![]);
     let xn = e.op("Div", &[&centred, &sd], vec![]);
     let h = e.mlp(xn, hidden);
-    let a = e.dense(
-        &h,
-        &last.columns(&(0..p).map(|i| 2 * i).collect::<Vec<_>>()),
-    );
-    let b = e.dense(
-        &h,
-        &last.columns(&(0..p).map(|i| 2 * i + 1).collect::<Vec<_>>()),
-    );
+    let a = e.dense(&h, &last.columns(&(0..p).map(|i| 2 * i).collect::<Vec<_>>()));
+    let b = e.dense(&h, &last.columns(&(0..p).map(|i| 2 * i + 1).collect::<Vec<_>>()));
     let angle = e.atan2(&b, &a);
     let s = e.scalar("phase_scale", s_enc as f32);
     let mut z = e.op("Mul", &[&angle, &s], vec![]);
@@ -236,11 +211,7 @@ pub fn onnx_bytes(net: &PaNet, spec: &NetSpec, mean: &[f64], std: &[f64]) -> (Ve
     let (last, hidden) = layers.split_last().expect("an MLP has a last layer");
     let mut d = Builder::default();
     let axes = d.ints("axes", &[1]);
-    let (p0, p1, p2) = (
-        d.ints("start", &[0]),
-        d.ints("end", &[p as i64]),
-        d.ints("end", &[m as i64]),
-    );
+    let (p0, p1, p2) = (d.ints("start", &[0]), d.ints("end", &[p as i64]), d.ints("end", &[m as i64]));
     let phi = d.op("Slice", &["z", &p0, &p1, &axes], vec![]);
     let s = d.scalar("phase_scale", s_dec as f32);
     let phi = d.op("Mul", &[&phi, &s], vec![]);

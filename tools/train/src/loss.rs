@@ -63,21 +63,10 @@ impl LossConsts {
                 }
             }
         }
-        let step_mult: Vec<f32> = (0..m)
-            .map(|i| {
-                if i < p {
-                    1.0
-                } else {
-                    (-lambda[i - p] * dt).exp() as f32
-                }
-            })
-            .collect();
-        let step_add: Vec<f32> = (0..m)
-            .map(|i| if i < p { (omega[i] * dt) as f32 } else { 0.0 })
-            .collect();
-        let w: Vec<f32> = (0..horizon)
-            .map(|k| ((1.0 - gamma) * gamma.powi(k as i32)) as f32)
-            .collect();
+        let step_mult: Vec<f32> =
+            (0..m).map(|i| if i < p { 1.0 } else { (-lambda[i - p] * dt).exp() as f32 }).collect();
+        let step_add: Vec<f32> = (0..m).map(|i| if i < p { (omega[i] * dt) as f32 } else { 0.0 }).collect();
+        let w: Vec<f32> = (0..horizon).map(|k| ((1.0 - gamma) * gamma.powi(k as i32)) as f32).collect();
         let mut w1 = w.clone();
         w1[0] = 0.0;
         Self {
@@ -124,14 +113,7 @@ impl Terms {
     pub const NAMES: [&'static str; 6] = ["rec", "enc", "dec", "lat", "rec_diff", "dec_diff"];
 
     pub fn values(&self) -> [f64; 6] {
-        [
-            self.rec,
-            self.enc,
-            self.dec,
-            self.lat,
-            self.rec_diff,
-            self.dec_diff,
-        ]
+        [self.rec, self.enc, self.dec, self.lat, self.rec_diff, self.dec_diff]
     }
 }
 
@@ -141,13 +123,7 @@ fn discounted(err: Tensor<3>, w: Tensor<3>, b: usize) -> Tensor<1> {
 }
 
 /// The total loss (switched-on terms) and each term's value.
-pub fn loss(
-    net: &PaNet,
-    spec: &NetSpec,
-    k: &LossConsts,
-    batch: &Batch,
-    on: LossSwitches,
-) -> (Tensor<1>, Terms) {
+pub fn loss(net: &PaNet, spec: &NetSpec, k: &LossConsts, batch: &Batch, on: LossSwitches) -> (Tensor<1>, Terms) {
     let (p, m, h, b, n) = (k.phases, k.m, k.horizon, batch.b, spec.n_obs);
     let device = batch.x.device();
     let z = net.encode(batch.x.clone(), p); // [B·H, M]
@@ -164,10 +140,7 @@ pub fn loss(
             for ki in 0..h {
                 seq[ki] = raw[(bi * h + ki) * p + pi] as f64;
             }
-            for (ki, o) in isochron::latent::phase::unwrap_offsets(&seq, period)
-                .into_iter()
-                .enumerate()
-            {
+            for (ki, o) in isochron::latent::phase::unwrap_offsets(&seq, period).into_iter().enumerate() {
                 offsets[(bi * h + ki) * p + pi] = o as f32;
             }
         }
@@ -192,37 +165,23 @@ pub fn loss(
     let dec = discounted((x.clone() - xdec.clone()).abs(), k.w.clone(), b);
 
     // Velocity terms: Δ(x_{k+1}, x_k) = (x_{k+1} − x_k)/Δt, weighted by √Δt, k = 0..H−2.
-    let vel = |y: Tensor<3>| {
-        (y.clone().narrow(1, 1, h - 1) - y.narrow(1, 0, h - 1)).div_scalar(k.dt as f32)
-    };
+    let vel = |y: Tensor<3>| (y.clone().narrow(1, 1, h - 1) - y.narrow(1, 0, h - 1)).div_scalar(k.dt as f32);
     let w_head = k.w.clone().narrow(1, 0, h - 1);
     let sqrt_dt = k.dt.sqrt() as f32;
     let vx = vel(x);
-    let rec_diff =
-        discounted((vx.clone() - vel(xrec)).abs(), w_head.clone(), b).mul_scalar(sqrt_dt);
+    let rec_diff = discounted((vx.clone() - vel(xrec)).abs(), w_head.clone(), b).mul_scalar(sqrt_dt);
     let dec_diff = discounted((vx - vel(xdec)).abs(), w_head, b).mul_scalar(sqrt_dt);
 
     // Latent consistency: κ·|c ⊙ (h(x_k) − flow(z₀, k))| and (2−κ)·|c ⊙ (h(x_k) − flow(z′_{k−1}, Δt))|.
-    let enc = discounted((zu.clone() - zf).abs() * k.c.clone(), k.w_from1.clone(), b)
-        .mul_scalar(k.kappa as f32);
+    let enc = discounted((zu.clone() - zf).abs() * k.c.clone(), k.w_from1.clone(), b).mul_scalar(k.kappa as f32);
     let prev = zu.clone().narrow(1, 0, h - 1) + batch.eps_lat.clone();
     let one_step = prev * k.step_mult.clone() + k.step_add.clone();
     let lat_err = (zu.narrow(1, 1, h - 1) - one_step).abs() * k.c.clone().narrow(1, 1, h - 1);
-    let lat = discounted(lat_err, k.w_from1.clone().narrow(1, 1, h - 1), b)
-        .mul_scalar(2.0 - k.kappa as f32);
+    let lat = discounted(lat_err, k.w_from1.clone().narrow(1, 1, h - 1), b).mul_scalar(2.0 - k.kappa as f32);
 
-    let named = [
-        (on.rec, rec),
-        (on.enc, enc),
-        (on.dec, dec),
-        (on.lat, lat),
-        (on.rec_diff, rec_diff),
-        (on.dec_diff, dec_diff),
-    ];
-    let values: Vec<f64> = named
-        .iter()
-        .map(|(_, t)| to_vec(t.clone().detach())[0] as f64)
-        .collect();
+    let named =
+        [(on.rec, rec), (on.enc, enc), (on.dec, dec), (on.lat, lat), (on.rec_diff, rec_diff), (on.dec_diff, dec_diff)];
+    let values: Vec<f64> = named.iter().map(|(_, t)| to_vec(t.clone().detach())[0] as f64).collect();
     let total = named
         .into_iter()
         .filter(|(enabled, _)| *enabled)

@@ -118,23 +118,17 @@ fn problem(config: &std::path::Path, seed: Option<u64>) -> Result<Problem> {
 }
 
 fn run_train(a: TrainArgs) -> Result<()> {
-    let Some(config) = a.config else {
-        bail!("--config is required (e.g. --config config/train/limit_cycle.toml)")
-    };
+    let Some(config) = a.config else { bail!("--config is required (e.g. --config config/train/limit_cycle.toml)") };
     let mut pb = problem(&config, a.seed)?;
     if !a.without.is_empty() {
         let terms: Vec<&str> = a.without.iter().map(String::as_str).collect();
         pb.cfg.train.losses = LossSwitches::without(&terms)?;
-        if pb.cfg.train.losses
-            == LossSwitches::without(&["rec", "enc", "dec", "lat", "rec_diff", "dec_diff"])?
-        {
+        if pb.cfg.train.losses == LossSwitches::without(&["rec", "enc", "dec", "lat", "rec_diff", "dec_diff"])? {
             bail!("--without switched every loss term off");
         }
     }
     let iters = a.iters.unwrap_or(pb.cfg.train.iterations);
-    let out = a
-        .out
-        .unwrap_or_else(|| PathBuf::from("out").join(&pb.cfg.name));
+    let out = a.out.unwrap_or_else(|| PathBuf::from("out").join(&pb.cfg.name));
     let est = &pb.estimate;
     println!(
         "data: {} train / {} test trajectories, dt = {:.6} s, hash {}",
@@ -161,16 +155,10 @@ fn run_train(a: TrainArgs) -> Result<()> {
         pb.spec.hidden, pb.spec.phases, pb.spec.latent_dim, pb.cfg.seed
     );
 
-    let bar = if a.quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(iters as u64)
-    };
+    let bar = if a.quiet { ProgressBar::hidden() } else { ProgressBar::new(iters as u64) };
     bar.set_style(
-        ProgressStyle::with_template(
-            "{bar:40} {pos}/{len} [{elapsed_precise}<{eta_precise}] {msg}",
-        )
-        .expect("valid template"),
+        ProgressStyle::with_template("{bar:40} {pos}/{len} [{elapsed_precise}<{eta_precise}] {msg}")
+            .expect("valid template"),
     );
     let tenth = (iters / 10).max(1);
     let quiet = a.quiet;
@@ -189,11 +177,7 @@ fn run_train(a: TrainArgs) -> Result<()> {
         },
         |it, rmse| {
             let line = format!("iteration {it}: held-out RMSE {rmse:.4}");
-            if quiet {
-                eprintln!("{line}")
-            } else {
-                bar.println(line)
-            }
+            if quiet { eprintln!("{line}") } else { bar.println(line) }
         },
     );
     bar.finish_and_clear();
@@ -201,11 +185,7 @@ fn run_train(a: TrainArgs) -> Result<()> {
     let model = artifact::write(&out, &pb, &trained, burn_rmse)?;
     let tract_rmse = heldout_rmse(
         &model,
-        &pb.test
-            .trajectories
-            .iter()
-            .map(|t| t.data.as_slice())
-            .collect::<Vec<_>>(),
+        &pb.test.trajectories.iter().map(|t| t.data.as_slice()).collect::<Vec<_>>(),
         pb.cfg.train.eval_steps.unwrap_or(pb.cfg.train.horizon),
     )?;
     println!(
@@ -239,9 +219,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     let trajectories: Vec<Vec<f64>> = if let Some(config) = &a.config {
         let pb = problem(config, Some(card.training.seed))?;
         if pb.data_hash != card.training.data_hash {
-            eprintln!(
-                "warning: the config's data hash differs from the model card's (not the data it was trained on)"
-            );
+            eprintln!("warning: the config's data hash differs from the model card's (not the data it was trained on)");
         }
         pb.test.trajectories.into_iter().map(|t| t.data).collect()
     } else {
@@ -259,20 +237,12 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             trajectory_column: has(&a.trajectory_column).then(|| a.trajectory_column.clone()),
             dt: Some(card.dt),
         };
-        load_csv(&a.data, &opts)?
-            .trajectories
-            .into_iter()
-            .map(|t| t.data)
-            .collect()
+        load_csv(&a.data, &opts)?.trajectories.into_iter().map(|t| t.data).collect()
     };
     if trajectories.is_empty() {
         bail!("no held-out trajectories");
     }
-    let steps = a.steps.unwrap_or(if card.training.horizon > 0 {
-        card.training.horizon
-    } else {
-        usize::MAX
-    });
+    let steps = a.steps.unwrap_or(if card.training.horizon > 0 { card.training.horizon } else { usize::MAX });
     let refs: Vec<&[f64]> = trajectories.iter().map(Vec::as_slice).collect();
     let rmse = heldout_rmse(&model, &refs, steps)?;
     println!(
@@ -296,12 +266,7 @@ fn run_data(a: DataArgs) -> Result<()> {
         }
         other => bail!("--split must be all, train or test, not '{other}'"),
     };
-    ds.write_csv(&a.out)
-        .with_context(|| format!("cannot write {}", a.out.display()))?;
-    println!(
-        "wrote {} trajectories to {}",
-        ds.trajectories.len(),
-        a.out.display()
-    );
+    ds.write_csv(&a.out).with_context(|| format!("cannot write {}", a.out.display()))?;
+    println!("wrote {} trajectories to {}", ds.trajectories.len(), a.out.display());
     Ok(())
 }

@@ -65,12 +65,7 @@ pub struct Mlp {
 
 impl Mlp {
     fn init(sizes: &[usize], rng: &mut StdRng, device: &Device) -> Self {
-        Self {
-            layers: sizes
-                .windows(2)
-                .map(|w| Dense::init(w[0], w[1], rng, device))
-                .collect(),
-        }
+        Self { layers: sizes.windows(2).map(|w| Dense::init(w[0], w[1], rng, device)).collect() }
     }
 
     fn forward(&self, mut x: Tensor<2>) -> Tensor<2> {
@@ -148,8 +143,5 @@ impl PaNet {
 
 /// Reads a tensor back as f32 values.
 pub fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data()
-        .convert::<f32>()
-        .try_to_vec::<f32>()
-        .expect("f32 tensor")
+    t.into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 tensor")
 }

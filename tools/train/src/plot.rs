@@ -23,21 +23,11 @@ pub fn loss_curves(path: &Path, tr: &Trained) -> Result<()> {
             })
             .collect()
     };
-    let mut series: Vec<(String, Vec<(f64, f64)>)> =
-        vec![("total".into(), smooth(&|i| tr.history[i].total))];
+    let mut series: Vec<(String, Vec<(f64, f64)>)> = vec![("total".into(), smooth(&|i| tr.history[i].total))];
     for (k, name) in Terms::NAMES.iter().enumerate() {
-        series.push((
-            name.to_string(),
-            smooth(&|i| tr.history[i].terms.values()[k]),
-        ));
+        series.push((name.to_string(), smooth(&|i| tr.history[i].terms.values()[k])));
     }
-    series.push((
-        "held-out RMSE".into(),
-        tr.evals
-            .iter()
-            .map(|&(i, r)| (i as f64, r.max(1e-12)))
-            .collect(),
-    ));
+    series.push(("held-out RMSE".into(), tr.evals.iter().map(|&(i, r)| (i as f64, r.max(1e-12))).collect()));
     let (lo, hi) = series
         .iter()
         .flat_map(|(_, s)| s.iter().map(|p| p.1))
@@ -50,21 +40,14 @@ pub fn loss_curves(path: &Path, tr: &Trained) -> Result<()> {
         .y_label_area_size(64)
         .build_cartesian_2d(0f64..x_max, (lo * 0.8..hi * 1.25).log_scale())
         .map_err(|e| anyhow!("{e}"))?;
-    chart
-        .configure_mesh()
-        .x_desc("iteration")
-        .y_desc("value")
-        .draw()
-        .map_err(|e| anyhow!("{e}"))?;
+    chart.configure_mesh().x_desc("iteration").y_desc("value").draw().map_err(|e| anyhow!("{e}"))?;
     for (i, (name, pts)) in series.into_iter().enumerate() {
         let color = Palette99::pick(i).to_rgba();
         chart
             .draw_series(LineSeries::new(pts, color.stroke_width(2)))
             .map_err(|e| anyhow!("{e}"))?
             .label(name)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
-            });
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
     }
     chart
         .configure_series_labels()

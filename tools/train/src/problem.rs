@@ -43,13 +43,9 @@ impl Problem {
 
         let (omega, omega_source) = match &cfg.estimation.omega {
             Some(w) => (w.clone(), "config"),
-            None if est.autocorr_hz.len() == phases => (
-                est.autocorr_hz
-                    .iter()
-                    .map(|f| std::f64::consts::TAU * f)
-                    .collect(),
-                "estimated",
-            ),
+            None if est.autocorr_hz.len() == phases => {
+                (est.autocorr_hz.iter().map(|f| std::f64::consts::TAU * f).collect(), "estimated")
+            }
             None => bail!(
                 "could not estimate {phases} characteristic frequencies by autocorrelation from {} \
                  (found {:?} Hz; trajectories may be shorter than a period): set estimation.omega",
@@ -61,16 +57,9 @@ impl Problem {
             Some(r) => (r, "config"),
             None => (est.lambda_range, "estimated"),
         };
-        let lambda = log_spaced(
-            lambda_range[0],
-            lambda_range[1],
-            cfg.model.latent_dim - phases,
-        );
-        let (mean, std) = if cfg.model.normalise {
-            train.moments()
-        } else {
-            (vec![0.0; train.n_obs()], vec![1.0; train.n_obs()])
-        };
+        let lambda = log_spaced(lambda_range[0], lambda_range[1], cfg.model.latent_dim - phases);
+        let (mean, std) =
+            if cfg.model.normalise { train.moments() } else { (vec![0.0; train.n_obs()], vec![1.0; train.n_obs()]) };
         let spec = NetSpec {
             n_obs: train.n_obs(),
             phases,
@@ -117,10 +106,7 @@ pub fn load_data(cfg: &TrainConfig) -> Result<Dataset> {
     };
     let ds = load_csv(&d.csv, &opts).context("cannot load the demonstrations")?;
     if ds.trajectories.len() < 2 {
-        bail!(
-            "{}: need at least two trajectories (one to train on, one to hold out)",
-            ds.origin
-        );
+        bail!("{}: need at least two trajectories (one to train on, one to hold out)", ds.origin);
     }
     Ok(ds)
 }

@@ -37,21 +37,11 @@ impl System {
     /// The reference's data protocol for this system.
     pub fn reference_protocol(&self) -> Protocol {
         match self {
-            System::LimitCycle { .. } => Protocol {
-                trajectories: 500,
-                steps: 100,
-                dt: std::f64::consts::PI / 200.0,
-            },
-            System::StuartLandau => Protocol {
-                trajectories: 50,
-                steps: 500,
-                dt: 10.0 * std::f64::consts::TAU / 1.9 / 500.0,
-            },
-            System::Rossler => Protocol {
-                trajectories: 50,
-                steps: 500,
-                dt: 0.16,
-            },
+            System::LimitCycle { .. } => Protocol { trajectories: 500, steps: 100, dt: std::f64::consts::PI / 200.0 },
+            System::StuartLandau => {
+                Protocol { trajectories: 50, steps: 500, dt: 10.0 * std::f64::consts::TAU / 1.9 / 500.0 }
+            }
+            System::Rossler => Protocol { trajectories: 50, steps: 500, dt: 0.16 },
         }
     }
 
@@ -68,21 +58,14 @@ impl System {
                 Trajectory { data }
             })
             .collect();
-        Dataset {
-            observables: self.observables(),
-            dt: p.dt,
-            trajectories,
-            origin: format!("{self:?}"),
-        }
+        Dataset { observables: self.observables(), dt: p.dt, trajectories, origin: format!("{self:?}") }
     }
 }
 
 /// The limit cycle has a closed-form solution in polar coordinates:
 /// ρ(t)² = α / (1 + (α/ρ₀² − 1) e^{−2αt}), θ(t) = θ₀ + ωt. Sampling it is exact.
 fn limit_cycle(rng: &mut StdRng, alpha: f64, omega: f64, p: Protocol) -> Vec<f64> {
-    let angle = Uniform::new(-std::f64::consts::PI, std::f64::consts::PI)
-        .unwrap()
-        .sample(rng);
+    let angle = Uniform::new(-std::f64::consts::PI, std::f64::consts::PI).unwrap().sample(rng);
     let n: f64 = StandardNormal.sample(rng);
     let radius = alpha.sqrt() + 2.0 * n;
     let (x0, y0) = (radius * angle.cos(), radius * angle.sin());
@@ -108,11 +91,7 @@ fn stuart_landau(y: &[f64; 3]) -> [f64; 3] {
     let rho = rho2.sqrt();
     let rho_xy = (y[0] * y[0] + y[1] * y[1]).sqrt();
     // The y₃ coupling is singular on the z axis; it is bounded there (|y₁|/ρ_xy ≤ 1), so skip it.
-    let coupling = if rho_xy > 1e-12 {
-        c * y[2] * y[2] / (rho_xy * rho)
-    } else {
-        0.0
-    };
+    let coupling = if rho_xy > 1e-12 { c * y[2] * y[2] / (rho_xy * rho) } else { 0.0 };
     [
         y[0] - a * y[1] - rho2 * (y[0] - b * y[1]) + coupling * y[0],
         a * y[0] + y[1] - rho2 * (b * y[0] + y[1]) + coupling * y[1],
@@ -159,15 +138,8 @@ mod tests {
 
     #[test]
     fn limit_cycle_converges_to_radius_sqrt_alpha() {
-        let sys = System::LimitCycle {
-            alpha: 1.0,
-            omega: 2.0,
-        };
-        let p = Protocol {
-            trajectories: 20,
-            steps: 2000,
-            dt: 0.01,
-        };
+        let sys = System::LimitCycle { alpha: 1.0, omega: 2.0 };
+        let p = Protocol { trajectories: 20, steps: 2000, dt: 0.01 };
         let d = sys.generate(p, 7);
         for t in &d.trajectories {
             let last = &t.data[t.data.len() - 2..];
@@ -177,19 +149,9 @@ mod tests {
 
     #[test]
     fn limit_cycle_closed_form_satisfies_the_ode() {
-        let sys = System::LimitCycle {
-            alpha: 1.0,
-            omega: 2.0,
-        };
+        let sys = System::LimitCycle { alpha: 1.0, omega: 2.0 };
         let dt = 1e-4;
-        let d = sys.generate(
-            Protocol {
-                trajectories: 3,
-                steps: 200,
-                dt,
-            },
-            1,
-        );
+        let d = sys.generate(Protocol { trajectories: 3, steps: 200, dt }, 1);
         for t in &d.trajectories {
             for k in 1..199 {
                 let (x, y) = (t.data[2 * k], t.data[2 * k + 1]);
@@ -204,19 +166,9 @@ mod tests {
     #[test]
     fn generation_is_seeded() {
         let sys = System::Rossler;
-        let p = Protocol {
-            trajectories: 2,
-            steps: 50,
-            dt: 0.16,
-        };
-        assert_eq!(
-            sys.generate(p, 3).trajectories,
-            sys.generate(p, 3).trajectories
-        );
-        assert_ne!(
-            sys.generate(p, 3).trajectories,
-            sys.generate(p, 4).trajectories
-        );
+        let p = Protocol { trajectories: 2, steps: 50, dt: 0.16 };
+        assert_eq!(sys.generate(p, 3).trajectories, sys.generate(p, 3).trajectories);
+        assert_ne!(sys.generate(p, 3).trajectories, sys.generate(p, 4).trajectories);
     }
 
     #[test]

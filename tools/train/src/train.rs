@@ -54,28 +54,15 @@ fn sample_batch(pb: &Problem, t: &TrainParams, rng: &mut StdRng, device: &Device
         let traj = &pb.train.trajectories[rng.random_range(0..pb.train.trajectories.len())];
         let start = rng.random_range(0..=traj.len(n) - h);
         for row in traj.data[start * n..(start + h) * n].chunks_exact(n) {
-            x.extend(
-                row.iter()
-                    .enumerate()
-                    .map(|(i, v)| ((v - pb.mean[i]) / pb.std[i]) as f32),
-            );
+            x.extend(row.iter().enumerate().map(|(i, v)| ((v - pb.mean[i]) / pb.std[i]) as f32));
         }
     }
     Batch {
         x: Tensor::from_data(TensorData::new(x, [b * h, n]), device),
         b,
-        eps_z0: Tensor::from_data(
-            TensorData::new(noise(rng, t.noise, b * m), [b, 1, m]),
-            device,
-        ),
-        eps_dec: Tensor::from_data(
-            TensorData::new(noise(rng, t.noise, b * h * m), [b * h, m]),
-            device,
-        ),
-        eps_lat: Tensor::from_data(
-            TensorData::new(noise(rng, t.noise, b * (h - 1) * m), [b, h - 1, m]),
-            device,
-        ),
+        eps_z0: Tensor::from_data(TensorData::new(noise(rng, t.noise, b * m), [b, 1, m]), device),
+        eps_dec: Tensor::from_data(TensorData::new(noise(rng, t.noise, b * h * m), [b * h, m]), device),
+        eps_lat: Tensor::from_data(TensorData::new(noise(rng, t.noise, b * (h - 1) * m), [b, h - 1, m]), device),
     }
 }
 
@@ -105,9 +92,7 @@ impl<'a> Trainer<'a> {
             pb,
             net: PaNet::init(&pb.spec, seed, &device),
             optim: AdamConfig::new().with_epsilon(t.adam_epsilon as f32).init(),
-            consts: LossConsts::new(
-                &pb.spec, t.horizon, t.gamma, t.kappa, &pb.omega, &pb.lambda, pb.dt, &device,
-            ),
+            consts: LossConsts::new(&pb.spec, t.horizon, t.gamma, t.kappa, &pb.omega, &pb.lambda, pb.dt, &device),
             rng: StdRng::seed_from_u64(seed),
             device,
         }
@@ -122,12 +107,7 @@ impl<'a> Trainer<'a> {
         let grads = GradientsParams::from_grads(total.backward(), &self.net);
         // Module clones share their parameter tensors; the step returns the updated module.
         self.net = self.optim.step(lr, self.net.clone(), grads);
-        Record {
-            iteration,
-            lr,
-            total: total_value,
-            terms,
-        }
+        Record { iteration, lr, total: total_value, terms }
     }
 }
 
@@ -159,28 +139,13 @@ pub fn train(
     let r = heldout_rmse(&net, pb);
     on_eval(iterations, r);
     evals.push((iterations, r));
-    Trained {
-        net,
-        history,
-        evals,
-        wall_seconds: started.elapsed().as_secs_f64(),
-        seed,
-        iterations,
-    }
+    Trained { net, history, evals, wall_seconds: started.elapsed().as_secs_f64(), seed, iterations }
 }
 
 /// Open-loop rollout RMSE on the held-out trajectories (first `eval_steps` samples of each),
 /// in physical units, computed with the burn network.
 pub fn heldout_rmse(net: &PaNet, pb: &Problem) -> f64 {
-    let pred = rollout(
-        net,
-        pb,
-        &pb.test
-            .trajectories
-            .iter()
-            .map(|t| &t.data[..pb.spec.n_obs])
-            .collect::<Vec<_>>(),
-    );
+    let pred = rollout(net, pb, &pb.test.trajectories.iter().map(|t| &t.data[..pb.spec.n_obs]).collect::<Vec<_>>());
     let steps = pb.cfg.train.eval_steps.unwrap_or(pb.cfg.train.horizon);
     let n = pb.spec.n_obs;
     let mut sum = 0.0;
@@ -196,35 +161,17 @@ pub fn rollout(net: &PaNet, pb: &Problem, x0s: &[&[f64]]) -> Vec<Vec<f64>> {
     let steps = pb.cfg.train.eval_steps.unwrap_or(pb.cfg.train.horizon);
     let device = Device::flex();
     let net = burn::module::Module::valid(net);
-    let x: Vec<f32> = x0s
-        .iter()
-        .flat_map(|x0| {
-            x0.iter()
-                .enumerate()
-                .map(|(i, v)| ((v - pb.mean[i]) / pb.std[i]) as f32)
-        })
-        .collect();
-    let z0 = to_vec(net.encode(
-        Tensor::from_data(TensorData::new(x, [x0s.len(), n]), &device),
-        p,
-    ));
-    let flow =
-        isochron::latent::Flow::new(pb.omega.clone(), pb.lambda.clone()).expect("valid rates");
+    let x: Vec<f32> =
+        x0s.iter().flat_map(|x0| x0.iter().enumerate().map(|(i, v)| ((v - pb.mean[i]) / pb.std[i]) as f32)).collect();
+    let z0 = to_vec(net.encode(Tensor::from_data(TensorData::new(x, [x0s.len(), n]), &device), p));
+    let flow = isochron::latent::Flow::new(pb.omega.clone(), pb.lambda.clone()).expect("valid rates");
     let mut zs = Vec::with_capacity(x0s.len() * steps * m);
     for z in z0.chunks_exact(m) {
         let z: Vec<f64> = z.iter().map(|&v| v as f64).collect();
         zs.extend(flow.rollout(&z, pb.dt, steps).into_iter().map(|v| v as f32));
     }
-    let xs = to_vec(net.decode(
-        Tensor::from_data(TensorData::new(zs, [x0s.len() * steps, m]), &device),
-        p,
-    ));
+    let xs = to_vec(net.decode(Tensor::from_data(TensorData::new(zs, [x0s.len() * steps, m]), &device), p));
     xs.chunks_exact(steps * n)
-        .map(|c| {
-            c.iter()
-                .enumerate()
-                .map(|(j, &v)| v as f64 * pb.std[j % n] + pb.mean[j % n])
-                .collect()
-        })
+        .map(|c| c.iter().enumerate().map(|(j, &v)| v as f64 * pb.std[j % n] + pb.mean[j % n]).collect())
         .collect()
 }

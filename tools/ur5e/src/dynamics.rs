@@ -20,43 +20,26 @@ fn chain(robot: &Robot, q: &JointVec) -> Chain {
     let x = std::array::from_fn(|i| {
         let j = &robot.joints[i];
         // Body orientation in the parent: the fixed placement, then the joint rotation.
-        let mut rot = j.quat
-            * nalgebra::UnitQuaternion::from_axis_angle(
-                &nalgebra::Unit::new_unchecked(j.axis),
-                q[i],
-            );
+        let mut rot = j.quat * nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_unchecked(j.axis), q[i]);
         let mut pos = j.pos;
         if i == 0 {
             // The fixed base body sits at the world origin, turned by base_quat.
             rot = robot.base_quat * rot;
             pos = robot.base_quat * pos;
         }
-        Transform {
-            e: rot.to_rotation_matrix().matrix().transpose(),
-            r: pos,
-        }
+        Transform { e: rot.to_rotation_matrix().matrix().transpose(), r: pos }
     });
     let s = std::array::from_fn(|i| Motion::new(robot.joints[i].axis, Vector3::zeros()));
     let inertia = std::array::from_fn(|i| {
         let j = &robot.joints[i];
-        Inertia {
-            mass: j.mass,
-            com: j.com,
-            i_com: j.inertia,
-        }
+        Inertia { mass: j.mass, com: j.com, i_com: j.inertia }
     });
     Chain { x, s, inertia }
 }
 
 /// Recursive Newton–Euler: τ = M(q) q̈ + C(q, q̇) q̇ + g(q) (without armature), with gravity
 /// `gravity` in world coordinates.
-pub fn rnea_with(
-    robot: &Robot,
-    q: &JointVec,
-    qd: &JointVec,
-    qdd: &JointVec,
-    gravity: Vector3<f64>,
-) -> JointVec {
+pub fn rnea_with(robot: &Robot, q: &JointVec, qd: &JointVec, qdd: &JointVec, gravity: Vector3<f64>) -> JointVec {
     let c = chain(robot, q);
     let mut v = [Motion::default(); DOF];
     let mut f = [Force::default(); DOF];
@@ -90,13 +73,7 @@ pub fn bias(q: &JointVec, qd: &JointVec) -> JointVec {
 
 /// Gravity torques g(q).
 pub fn gravity(q: &JointVec) -> JointVec {
-    rnea_with(
-        &UR5E,
-        q,
-        &JointVec::zeros(),
-        &JointVec::zeros(),
-        UR5E.gravity,
-    )
+    rnea_with(&UR5E, q, &JointVec::zeros(), &JointVec::zeros(), UR5E.gravity)
 }
 
 /// Composite-rigid-body algorithm: the joint-space mass matrix, armature included.
@@ -133,9 +110,7 @@ pub fn mass_matrix(q: &JointVec) -> SMatrix<f64, DOF, DOF> {
 pub fn forward_dynamics(q: &JointVec, qd: &JointVec, tau: &JointVec) -> JointVec {
     let m = mass_matrix(q);
     let rhs = tau - bias(q, qd);
-    m.cholesky()
-        .expect("the mass matrix is positive definite")
-        .solve(&rhs)
+    m.cholesky().expect("the mass matrix is positive definite").solve(&rhs)
 }
 
 /// Kinetic energy ½ q̇ᵀ M q̇ and potential energy of the arm (world z up).
@@ -146,12 +121,7 @@ pub fn energy(q: &JointVec, qd: &JointVec) -> (f64, f64) {
         .joints
         .iter()
         .zip(&poses)
-        .map(|(j, pose)| {
-            -j.mass
-                * UR5E
-                    .gravity
-                    .dot(&(pose.translation.vector + pose.rotation * j.com))
-        })
+        .map(|(j, pose)| -j.mass * UR5E.gravity.dot(&(pose.translation.vector + pose.rotation * j.com)))
         .sum();
     (kinetic, potential)
 }
@@ -188,11 +158,7 @@ mod tests {
     fn forward_and_inverse_dynamics_agree() {
         let mut rng = StdRng::seed_from_u64(2);
         for _ in 0..20 {
-            let (q, qd, tau) = (
-                random(&mut rng, 3.0),
-                random(&mut rng, 2.0),
-                random(&mut rng, 20.0),
-            );
+            let (q, qd, tau) = (random(&mut rng, 3.0), random(&mut rng, 2.0), random(&mut rng, 20.0));
             let qdd = forward_dynamics(&q, &qd, &tau);
             let back = rnea_with(&UR5E, &q, &qd, &qdd, UR5E.gravity)
                 + JointVec::from_fn(|i, _| UR5E.joints[i].armature * qdd[i]);
@@ -221,9 +187,7 @@ mod tests {
         for i in 0..DOF {
             let mut dq = JointVec::zeros();
             dq[i] = 1e-6;
-            let grad = (energy(&(q + dq), &JointVec::zeros()).1
-                - energy(&(q - dq), &JointVec::zeros()).1)
-                / 2e-6;
+            let grad = (energy(&(q + dq), &JointVec::zeros()).1 - energy(&(q - dq), &JointVec::zeros()).1) / 2e-6;
             assert!((grad - g[i]).abs() < 1e-6, "joint {i}: {grad} vs {}", g[i]);
         }
     }

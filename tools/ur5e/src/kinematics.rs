@@ -55,42 +55,17 @@ const A3: f64 = -0.392;
 const D4: f64 = 0.134;
 const D5: f64 = 0.1;
 const D6: f64 = 0.1;
-const DH: [(f64, f64, f64); DOF] = [
-    (D1, 0.0, FRAC_PI_2),
-    (0.0, A2, 0.0),
-    (0.0, A3, 0.0),
-    (D4, 0.0, FRAC_PI_2),
-    (D5, 0.0, -FRAC_PI_2),
-    (D6, 0.0, 0.0),
-];
+const DH: [(f64, f64, f64); DOF] =
+    [(D1, 0.0, FRAC_PI_2), (0.0, A2, 0.0), (0.0, A3, 0.0), (D4, 0.0, FRAC_PI_2), (D5, 0.0, -FRAC_PI_2), (D6, 0.0, 0.0)];
 
 fn dh(theta: f64, d: f64, a: f64, alpha: f64) -> Matrix4<f64> {
     let (st, ct) = theta.sin_cos();
     let (sa, ca) = alpha.sin_cos();
-    Matrix4::new(
-        ct,
-        -st * ca,
-        st * sa,
-        a * ct,
-        st,
-        ct * ca,
-        -ct * sa,
-        a * st,
-        0.0,
-        sa,
-        ca,
-        d,
-        0.0,
-        0.0,
-        0.0,
-        1.0,
-    )
+    Matrix4::new(ct, -st * ca, st * sa, a * ct, st, ct * ca, -ct * sa, a * st, 0.0, sa, ca, d, 0.0, 0.0, 0.0, 1.0)
 }
 
 fn dh_chain(q: &JointVec) -> Matrix4<f64> {
-    (0..DOF).fold(Matrix4::identity(), |t, i| {
-        t * dh(q[i], DH[i].0, DH[i].1, DH[i].2)
-    })
+    (0..DOF).fold(Matrix4::identity(), |t, i| t * dh(q[i], DH[i].0, DH[i].1, DH[i].2))
 }
 
 /// The fixed transforms world ← DH base and DH flange ← tool site.
@@ -104,10 +79,7 @@ static OFFSETS: std::sync::LazyLock<Offsets> = std::sync::LazyLock::new(|| {
     // the base body's placement. Both are read off q = 0 (a test checks they hold everywhere).
     let q0 = JointVec::zeros();
     let base = tool_pose(&q0).to_homogeneous() * dh_chain(&q0).try_inverse().expect("rigid");
-    Offsets {
-        base,
-        tool: Matrix4::identity(),
-    }
+    Offsets { base, tool: Matrix4::identity() }
 });
 
 fn wrap(a: f64) -> f64 {
@@ -120,9 +92,7 @@ fn wrap(a: f64) -> f64 {
 /// θ₆ is set to `q6_hint`.
 pub fn ik(pose: &Pose, q6_hint: f64) -> Vec<JointVec> {
     let off = &*OFFSETS;
-    let t = off.base.try_inverse().expect("rigid")
-        * pose.to_homogeneous()
-        * off.tool.try_inverse().expect("rigid");
+    let t = off.base.try_inverse().expect("rigid") * pose.to_homogeneous() * off.tool.try_inverse().expect("rigid");
     let (n, o, a, p) = (
         t.fixed_view::<3, 1>(0, 0).into_owned(),
         t.fixed_view::<3, 1>(0, 1).into_owned(),
@@ -149,16 +119,10 @@ pub fn ik(pose: &Pose, q6_hint: f64) -> Vec<JointVec> {
                 (-(o.x * s1 - o.y * c1) / s5).atan2((n.x * s1 - n.y * c1) / s5)
             };
             // The planar 3R chain (joints 2–4) from frame 1 to frame 4.
-            let t14 = dh(t1, DH[0].0, DH[0].1, DH[0].2)
-                .try_inverse()
-                .expect("rigid")
+            let t14 = dh(t1, DH[0].0, DH[0].1, DH[0].2).try_inverse().expect("rigid")
                 * t
-                * dh(t6, DH[5].0, DH[5].1, DH[5].2)
-                    .try_inverse()
-                    .expect("rigid")
-                * dh(t5, DH[4].0, DH[4].1, DH[4].2)
-                    .try_inverse()
-                    .expect("rigid");
+                * dh(t6, DH[5].0, DH[5].1, DH[5].2).try_inverse().expect("rigid")
+                * dh(t5, DH[4].0, DH[4].1, DH[4].2).try_inverse().expect("rigid");
             let (px, py) = (t14[(0, 3)], t14[(1, 3)]);
             let c3 = (px * px + py * py - A2 * A2 - A3 * A3) / (2.0 * A2 * A3);
             if c3.abs() > 1.0 + 1e-9 {
@@ -191,11 +155,7 @@ pub fn ik_nearest(pose: &Pose, q_ref: &JointVec) -> Option<JointVec> {
             }
             q
         })
-        .min_by(|a, b| {
-            (a - q_ref)
-                .norm_squared()
-                .total_cmp(&(b - q_ref).norm_squared())
-        })
+        .min_by(|a, b| (a - q_ref).norm_squared().total_cmp(&(b - q_ref).norm_squared()))
 }
 
 #[cfg(test)]
@@ -241,13 +201,8 @@ mod tests {
             for s in &sols {
                 worst = worst.max(pose_error(&tool_pose(s), &pose));
             }
-            let found = sols
-                .iter()
-                .any(|s| (0..DOF).all(|i| wrap(s[i] - q[i]).abs() < 1e-6));
-            assert!(
-                found,
-                "the generating configuration {q} is one of the branches"
-            );
+            let found = sols.iter().any(|s| (0..DOF).all(|i| wrap(s[i] - q[i]).abs() < 1e-6));
+            assert!(found, "the generating configuration {q} is one of the branches");
         }
         assert!(worst < 1e-9, "worst residual {worst}");
     }
@@ -260,9 +215,7 @@ mod tests {
         for i in 0..DOF {
             let mut dq = JointVec::zeros();
             dq[i] = 1e-7;
-            let dp = (tool_pose(&(q + dq)).translation.vector
-                - tool_pose(&(q - dq)).translation.vector)
-                / 2e-7;
+            let dp = (tool_pose(&(q + dq)).translation.vector - tool_pose(&(q - dq)).translation.vector) / 2e-7;
             assert!((dp - jac.fixed_view::<3, 1>(0, i)).norm() < 1e-6);
         }
     }

@@ -22,23 +22,14 @@ impl Motion {
     }
     /// Motion cross product self ×ₘ m.
     pub fn cross_motion(&self, m: &Motion) -> Motion {
-        Motion {
-            w: self.w.cross(&m.w),
-            v: self.w.cross(&m.v) + self.v.cross(&m.w),
-        }
+        Motion { w: self.w.cross(&m.w), v: self.w.cross(&m.v) + self.v.cross(&m.w) }
     }
     /// Force cross product self ×_f f.
     pub fn cross_force(&self, f: &Force) -> Force {
-        Force {
-            n: self.w.cross(&f.n) + self.v.cross(&f.f),
-            f: self.w.cross(&f.f),
-        }
+        Force { n: self.w.cross(&f.n) + self.v.cross(&f.f), f: self.w.cross(&f.f) }
     }
     pub fn scale(&self, s: f64) -> Motion {
-        Motion {
-            w: self.w * s,
-            v: self.v * s,
-        }
+        Motion { w: self.w * s, v: self.v * s }
     }
     pub fn dot(&self, f: &Force) -> f64 {
         self.w.dot(&f.n) + self.v.dot(&f.f)
@@ -51,20 +42,14 @@ impl Motion {
 impl std::ops::Add for Motion {
     type Output = Motion;
     fn add(self, o: Motion) -> Motion {
-        Motion {
-            w: self.w + o.w,
-            v: self.v + o.v,
-        }
+        Motion { w: self.w + o.w, v: self.v + o.v }
     }
 }
 
 impl std::ops::Add for Force {
     type Output = Force;
     fn add(self, o: Force) -> Force {
-        Force {
-            n: self.n + o.n,
-            f: self.f + o.f,
-        }
+        Force { n: self.n + o.n, f: self.f + o.f }
     }
 }
 
@@ -79,26 +64,19 @@ pub struct Transform {
 impl Transform {
     /// Parent → child for motion vectors.
     pub fn apply_motion(&self, m: &Motion) -> Motion {
-        Motion {
-            w: self.e * m.w,
-            v: self.e * (m.v - self.r.cross(&m.w)),
-        }
+        Motion { w: self.e * m.w, v: self.e * (m.v - self.r.cross(&m.w)) }
     }
     /// Child → parent for force vectors (the transpose of the motion transform).
     pub fn apply_force_transpose(&self, f: &Force) -> Force {
         let fp = self.e.transpose() * f.f;
-        Force {
-            n: self.e.transpose() * f.n + self.r.cross(&fp),
-            f: fp,
-        }
+        Force { n: self.e.transpose() * f.n + self.r.cross(&fp), f: fp }
     }
     /// The 6×6 motion transform [[E, 0], [−E[r]ₓ, E]].
     pub fn matrix(&self) -> Matrix6<f64> {
         let mut x = Matrix6::zeros();
         x.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.e);
         x.fixed_view_mut::<3, 3>(3, 3).copy_from(&self.e);
-        x.fixed_view_mut::<3, 3>(3, 0)
-            .copy_from(&(-self.e * skew(&self.r)));
+        x.fixed_view_mut::<3, 3>(3, 0).copy_from(&(-self.e * skew(&self.r)));
         x
     }
 }
@@ -120,22 +98,16 @@ impl Inertia {
     /// I · (ω, v): momentum h = m (v − c × ω), angular momentum I_c ω + c × h.
     pub fn apply(&self, m: &Motion) -> Force {
         let h = (m.v - self.com.cross(&m.w)) * self.mass;
-        Force {
-            n: self.i_com * m.w + self.com.cross(&h),
-            f: h,
-        }
+        Force { n: self.i_com * m.w + self.com.cross(&h), f: h }
     }
     /// [[I_c + m[c][c]ᵀ, m[c]], [m[c]ᵀ, m·1]].
     pub fn matrix(&self) -> Matrix6<f64> {
         let c = skew(&self.com);
         let mut out = Matrix6::zeros();
-        out.fixed_view_mut::<3, 3>(0, 0)
-            .copy_from(&(self.i_com + c * c.transpose() * self.mass));
+        out.fixed_view_mut::<3, 3>(0, 0).copy_from(&(self.i_com + c * c.transpose() * self.mass));
         out.fixed_view_mut::<3, 3>(0, 3).copy_from(&(c * self.mass));
-        out.fixed_view_mut::<3, 3>(3, 0)
-            .copy_from(&(c.transpose() * self.mass));
-        out.fixed_view_mut::<3, 3>(3, 3)
-            .copy_from(&(Matrix3::identity() * self.mass));
+        out.fixed_view_mut::<3, 3>(3, 0).copy_from(&(c.transpose() * self.mass));
+        out.fixed_view_mut::<3, 3>(3, 3).copy_from(&(Matrix3::identity() * self.mass));
         out
     }
 }

@@ -1,1 +1,240 @@
-fn main(){}
+//! `isochrond`: the real-time controller daemon.
+//!
+//! Lifecycle: load config and model (refuse clearly if either is bad) → open the iceoryx2
+//! ports → start the side thread (commands, telemetry, logs) → apply the optional real-time
+//! hardening → run the loop thread → READY to systemd → on SIGHUP reload gains and limits,
+//! on SIGTERM/SIGINT stop the loop, print the jitter table, write the HDR log, exit 0.
+
+mod config;
+mod io;
+mod notify;
+mod rt;
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use isochron::control::{Controller, home_orientation};
+use isochron::observe::Observation;
+use isochron::policy::{Gains, PhaseAmplitudePolicy, TickParams};
+use isochron::{ModelCard, PhaseAmplitudeModel};
+use tracing::{info, warn};
+
+use crate::config::DaemonConfig;
+
+#[derive(Parser)]
+#[command(
+    name = "isochrond",
+    version,
+    about = "Real-time phase-amplitude controller: 50 Hz loop, ONNX model via tract, iceoryx2 IPC"
+)]
+struct Cli {
+    /// Daemon config (TOML).
+    #[arg(long, default_value = "config/isochrond.toml")]
+    config: PathBuf,
+    /// Override the config's model directory.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Override the loop rate, Hz.
+    #[arg(long)]
+    rate: Option<f64>,
+    /// Override the mode: realtime or lockstep.
+    #[arg(long)]
+    mode: Option<String>,
+    /// Override the feedback gain g (1/s).
+    #[arg(long)]
+    gain: Option<f64>,
+    /// Start with feedback off.
+    #[arg(long)]
+    no_feedback: bool,
+    /// Write the jitter table and HDR log here on shutdown.
+    #[arg(long)]
+    report_dir: Option<PathBuf>,
+    /// Record every tick (state seq, sim time, phase, desired position, faults) to this CSV.
+    #[arg(long)]
+    record: Option<PathBuf>,
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("isochrond: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn load_config(cli: &Cli) -> Result<DaemonConfig> {
+    let mut cfg = DaemonConfig::load(&cli.config)?;
+    if let Some(m) = &cli.model {
+        cfg.model = m.clone();
+    }
+    if let Some(r) = cli.rate {
+        cfg.rate_hz = r;
+    }
+    if let Some(m) = &cli.mode {
+        cfg.mode = m.clone();
+    }
+    if let Some(g) = cli.gain {
+        cfg.feedback.gain = g;
+    }
+    if cli.no_feedback {
+        cfg.feedback.enabled = false;
+    }
+    if cli.report_dir.is_some() {
+        cfg.report_dir = cli.report_dir.clone();
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+pub fn gains(cfg: &DaemonConfig, card: &ModelCard) -> Result<Gains> {
+    let mut g = if cfg.feedback.scaled {
+        Gains::scaled(cfg.feedback.gain, &card.omega, &card.lambda)
+    } else {
+        Gains::uniform(cfg.feedback.gain, card.latent_dim, card.phases)
+    };
+    if !cfg.feedback.phi_ff.is_empty() {
+        if cfg.feedback.phi_ff.len() != card.phases {
+            bail!("feedback.phi_ff has {} values for a model with {} phases", cfg.feedback.phi_ff.len(), card.phases);
+        }
+        g.phi_ff = cfg.feedback.phi_ff.clone();
+    }
+    Ok(g)
+}
+
+fn harden(rt: &config::RealtimeConfig) {
+    // SAFETY: plain libc calls on the current thread/process with valid arguments.
+    unsafe {
+        if rt.mlockall && libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) != 0 {
+            warn!("mlockall failed ({}); continuing without locked memory", std::io::Error::last_os_error());
+        }
+        if let Some(cpu) = rt.cpu {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                warn!("cannot pin the loop to CPU {cpu} ({}); continuing unpinned", std::io::Error::last_os_error());
+            }
+        }
+        if rt.fifo_priority > 0 {
+            let p = libc::sched_param { sched_priority: rt.fifo_priority };
+            if libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) != 0 {
+                warn!(
+                    "SCHED_FIFO {} not permitted ({}); continuing with normal scheduling",
+                    rt.fifo_priority,
+                    std::io::Error::last_os_error()
+                );
+            }
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    let cfg = load_config(&cli)?;
+    let model = PhaseAmplitudeModel::load(&cfg.model)
+        .with_context(|| format!("cannot load the model in {}", cfg.model.display()))?;
+    let card = model.card().clone();
+    let obs = Observation::new(&card.observables, &card.normalisation.mean).context("the model's observables")?;
+    let policy = PhaseAmplitudePolicy::new(model, obs.clone(), gains(&cfg, &card)?);
+    let controller = Controller::new(Box::new(policy), obs, cfg.limits.limits(), home_orientation());
+    info!(
+        "model {} ({}): P = {}, M = {}, ω = {:?} rad/s",
+        card.name,
+        cfg.model.display(),
+        card.phases,
+        card.latent_dim,
+        card.omega
+    );
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let hup = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, stop.clone()).context("cannot install signal handlers")?;
+    }
+    signal_hook::flag::register(signal_hook::consts::SIGHUP, hup.clone()).context("cannot install SIGHUP handler")?;
+
+    let (update_tx, update_rx) = crossbeam_channel::bounded(16);
+    let (event_tx, event_rx) = crossbeam_channel::bounded(64);
+    let params = TickParams { speed: 1.0, scale: 1.0, feedback: cfg.feedback.enabled };
+    let (tick_tx, tick_rx) = crossbeam_channel::bounded(65_536);
+    let record = cli.record.clone().map(|p| (p, tick_rx));
+    let side =
+        io::Side::start(update_tx.clone(), event_rx, record, stop.clone(), params, cfg.feedback.gain, card.clone())?;
+
+    let period_ns = (1e9 / cfg.rate_hz).round() as u64;
+    let lockstep = cfg.mode == "lockstep";
+    let watchdog = notify::Watchdog::from_env();
+    let rt_cfg = cfg.realtime.clone();
+    let ticks = cli.record.as_ref().map(|_| tick_tx);
+    let looped = rt::Loop { controller, params, period_ns, lockstep, feedback_gain: cfg.feedback.gain, ticks };
+    let stop_loop = stop.clone();
+    // iceoryx2 ports belong to the thread that made them: the loop opens its own.
+    let (started_tx, started_rx) = crossbeam_channel::bounded::<Result<(), String>>(1);
+    let handle = std::thread::Builder::new()
+        .name("isochrond-rt".into())
+        .spawn(move || {
+            let ports = (|| -> Result<_, ipc_types::ports::IpcError> {
+                let node = ipc_types::ports::node("isochrond")?;
+                let states = ipc_types::ports::robot_state(&node)?.receiver()?;
+                let targets = ipc_types::ports::pd_target(&node)?.sender()?;
+                Ok((node, states, targets))
+            })();
+            let (_node, states, targets) = match ports {
+                Ok(p) => p,
+                Err(e) => {
+                    let _ = started_tx.send(Err(e.to_string()));
+                    return isochron::stats::LoopStats::new();
+                }
+            };
+            harden(&rt_cfg);
+            let _ = started_tx.send(Ok(()));
+            looped.run(states, targets, update_rx, event_tx, stop_loop, watchdog)
+        })
+        .context("cannot start the loop thread")?;
+    match started_rx.recv() {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => bail!("the loop cannot open its shared-memory ports: {e}"),
+        Err(_) => bail!("the loop thread ended during start-up"),
+    }
+    let status = format!("{} Hz {} loop, model {}", cfg.rate_hz, cfg.mode, card.name);
+    info!("ready: {status}");
+    notify::ready(&status);
+
+    while !stop.load(Ordering::Relaxed) && !handle.is_finished() {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        if hup.swap(false, Ordering::Relaxed) {
+            notify::reloading();
+            match load_config(&cli).and_then(|c| Ok((gains(&c, &card)?, c))) {
+                Ok((g, c)) => {
+                    let _ = update_tx.try_send(rt::Update::Gains(g));
+                    let _ = update_tx.try_send(rt::Update::Limits(c.limits.limits()));
+                    info!(
+                        "SIGHUP: reloaded gains (g = {} 1/s) and limits from {}",
+                        c.feedback.gain,
+                        cli.config.display()
+                    );
+                }
+                Err(e) => warn!("SIGHUP: keeping the running gains and limits: {e:#}"),
+            }
+            notify::reloaded();
+        }
+    }
+    notify::stopping();
+    stop.store(true, Ordering::Relaxed);
+    let stats = handle.join().map_err(|_| anyhow::anyhow!("the loop thread panicked"))?;
+    side.join();
+    let table = stats.table();
+    println!("isochrond: {} Hz {} loop stopped\n{table}", cfg.rate_hz, cfg.mode);
+    if let Some(dir) = &cfg.report_dir {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        std::fs::write(dir.join("jitter.txt"), &table)?;
+        stats.write_hdr_log(&dir.join("jitter.hlog"))?;
+        info!("wrote {}/jitter.txt and jitter.hlog", dir.display());
+    }
+    notify::status("stopped");
+    Ok(())
+}

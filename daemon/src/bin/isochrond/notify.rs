@@ -1,0 +1,56 @@
+//! systemd notifications. READY/STATUS/STOPPING/RELOADING go through `sd-notify` from the
+//! main thread; the watchdog ping comes from the loop itself (a stalled loop must trip it), so
+//! it uses a socket connected at start-up and a fixed message: no allocation in the loop.
+
+use std::os::unix::net::UnixDatagram;
+
+pub struct Watchdog {
+    socket: UnixDatagram,
+    /// Ping every this many ns (half of WatchdogSec).
+    pub interval_ns: u64,
+}
+
+impl Watchdog {
+    /// Connects to $NOTIFY_SOCKET when systemd asked for a watchdog.
+    pub fn from_env() -> Option<Self> {
+        let mut usec = 0;
+        if !sd_notify::watchdog_enabled(false, &mut usec) || usec == 0 {
+            return None;
+        }
+        let path = std::env::var("NOTIFY_SOCKET").ok()?;
+        let socket = UnixDatagram::unbound().ok()?;
+        let connected = if let Some(name) = path.strip_prefix('@') {
+            use std::os::linux::net::SocketAddrExt;
+            let addr = std::os::unix::net::SocketAddr::from_abstract_name(name.as_bytes()).ok()?;
+            socket.connect_addr(&addr)
+        } else {
+            socket.connect(&path)
+        };
+        connected.ok()?;
+        Some(Self { socket, interval_ns: usec * 1000 / 2 })
+    }
+
+    pub fn ping(&self) {
+        let _ = self.socket.send(b"WATCHDOG=1");
+    }
+}
+
+pub fn ready(status: &str) {
+    let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Ready, sd_notify::NotifyState::Status(status)]);
+}
+
+pub fn status(status: &str) {
+    let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Status(status)]);
+}
+
+pub fn reloading() {
+    let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Reloading]);
+}
+
+pub fn reloaded() {
+    let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Ready]);
+}
+
+pub fn stopping() {
+    let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Stopping]);
+}

@@ -1,0 +1,103 @@
+//! Bad input and vanished peers, with real processes: each is a clear error or a safe hold.
+
+mod common;
+
+use std::process::Command;
+use std::time::Duration;
+
+fn ctl(args: &[&str]) -> (i32, String) {
+    let out = Command::new(common::bin("isochronctl")).args(args).args(["--timeout", "1"]).output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    (out.status.code().unwrap_or(-1), text)
+}
+
+fn daemon_fails(model: &std::path::Path) -> String {
+    let out = Command::new(common::bin("isochrond"))
+        .current_dir(common::repo())
+        .args(["--model", model.to_str().unwrap(), "--mode", "lockstep"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1), "isochrond should refuse {}", model.display());
+    String::from_utf8_lossy(&out.stderr).to_string()
+}
+
+#[test]
+fn bad_models_refused_commands_and_vanished_peers() {
+    let _ns = common::namespace("daemon_faults");
+    let dir = tempfile::tempdir().unwrap();
+
+    // A missing model, and one whose encoder is not ONNX: clear errors naming the file.
+    let err = daemon_fails(&dir.path().join("nowhere"));
+    assert!(err.contains("cannot load the model") && err.contains("model.toml"), "{err}");
+    let bad = dir.path().join("bad");
+    std::fs::create_dir(&bad).unwrap();
+    for f in ["model.toml", "decoder.onnx"] {
+        std::fs::copy(common::repo().join("models/lemniscate").join(f), bad.join(f)).unwrap();
+    }
+    std::fs::write(bad.join("encoder.onnx"), b"\x08\x07garbage").unwrap();
+    let err = daemon_fails(&bad);
+    assert!(err.contains("encoder.onnx"), "{err}");
+
+    // No daemon: exit code 3 and a message that says so.
+    let (code, text) = ctl(&["status"]);
+    assert_eq!(code, 3, "{text}");
+    assert!(text.contains("not running"), "{text}");
+
+    // Simulator and daemon in lockstep.
+    let sim = common::spawn("ur5e-sim", &["--mode", "lockstep"]);
+    let mut daemon = common::Child(
+        Command::new(common::bin("isochrond"))
+            .current_dir(common::repo())
+            .args(["--mode", "lockstep"])
+            .env("RUST_LOG", "warn")
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let ok = common::wait_for(|| (ctl(&["status"]).0 == 0).then_some(()), Duration::from_secs(20));
+    assert!(ok.is_some(), "daemon answers");
+
+    // Out-of-range values are refused with a reason (exit 4); in-range ones are applied.
+    let (code, text) = ctl(&["slow", "--factor", "5"]);
+    assert_eq!(code, 4, "{text}");
+    assert!(text.contains("refused") && text.contains("[0.1, 2]"), "{text}");
+    let (code, text) = ctl(&["reshape", "--scale", "0.01"]);
+    assert_eq!(code, 4, "{text}");
+    let (code, text) = ctl(&["slow", "--factor", "0.5"]);
+    assert_eq!(code, 0, "{text}");
+    let (code, text) = ctl(&["--json", "status"]);
+    assert_eq!(code, 0, "{text}");
+    let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+    assert_eq!(v["speed"].as_f64(), Some(0.5));
+
+    // The simulator vanishes: the daemon keeps running and reports a stale state.
+    drop(sim);
+    let stale = common::wait_for(
+        || {
+            let (_, t) = ctl(&["--json", "status"]);
+            let v: serde_json::Value = serde_json::from_str(t.trim()).ok()?;
+            (v["faults"].as_u64()? & ipc_types::fault::STALE_STATE as u64 != 0).then_some(())
+        },
+        Duration::from_secs(10),
+    );
+    assert!(stale.is_some(), "stale fault raised after the simulator died");
+    assert!(daemon.0.try_wait().unwrap().is_none(), "the daemon survives its peer");
+
+    // A new simulator: the daemon recovers by itself.
+    let _sim2 = common::spawn("ur5e-sim", &["--mode", "lockstep"]);
+    let recovered = common::wait_for(
+        || {
+            let (_, t) = ctl(&["--json", "status"]);
+            let v: serde_json::Value = serde_json::from_str(t.trim()).ok()?;
+            (v["faults"].as_u64()? & ipc_types::fault::STALE_STATE as u64 == 0).then_some(())
+        },
+        Duration::from_secs(15),
+    );
+    assert!(recovered.is_some(), "faults cleared once states return");
+
+    // SIGTERM: a clean exit with the jitter table.
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(daemon.0.id() as i32, libc::SIGTERM) };
+    let status = common::wait_exit(&mut daemon, Duration::from_secs(10));
+    assert!(status.success(), "{status:?}");
+}
