@@ -36,5 +36,7 @@ fn figure_eight_with_anomaly_feedback_on_and_off() {
     assert!((f(&off, "phase_advance_during_cut") - f(&off, "open_loop_phase_advance")).abs() < 0.2, "{off}");
     // After recovery the tool stays within 1.5x the demonstration's peak speed with feedback.
     assert!(f(&on, "recovery_speed_ratio") <= 1.5, "{on}");
+    // ... and it does move again (no stall in a spurious equilibrium).
+    assert!(f(&on, "recovery_speed_ratio") >= 0.5, "{on}");
     assert!(f(&off, "recovery_speed_ratio") > f(&on, "recovery_speed_ratio"), "without feedback it jumps: {off}");
 }

@@ -3,9 +3,9 @@
 
 mod common;
 
-/// Measured: seed 1, config/train/limit_cycle_ci.toml gives THRESHOLD_MEASURED; the bound
-/// leaves headroom for floating-point differences between machines.
-const THRESHOLD: f64 = 0.0;
+/// Measured: seed 1, config/train/limit_cycle_ci.toml gives 0.1228 here (an untrained network
+/// gives about 0.35); the bound leaves headroom for floating-point differences between machines.
+const THRESHOLD: f64 = 0.15;
 
 #[test]
 fn short_training_reaches_the_measured_rmse() {

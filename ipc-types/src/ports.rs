@@ -151,6 +151,11 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
         if let Some(v) = self.latest()? {
             return Ok(Some(v));
         }
+        // The socket underneath takes its timeout in whole microseconds, and zero means "no
+        // timeout": never wait less than a millisecond there.
+        if timeout < Duration::from_millis(1) {
+            return Ok(None);
+        }
         // A signal may interrupt the wait; that is only an early wake-up, and a real fault
         // of the channel shows in the receive that follows.
         let _ = self.listener.timed_wait(|_| {}, timeout);

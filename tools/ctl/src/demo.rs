@@ -206,7 +206,8 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     // Wait for the simulator's first state, so its command channel is connected.
     let node = ports::node(&format!("isochron-demo-{}", std::process::id()))?;
     let states = ports::robot_state(&node)?.receiver()?;
-    let sim_cmd = ports::sim_command(&node)?.publisher_builder().create().map_err(|e| anyhow::anyhow!("iceoryx2: {e:?}"))?;
+    let sim_cmd =
+        ports::sim_command(&node)?.publisher_builder().create().map_err(|e| anyhow::anyhow!("iceoryx2: {e:?}"))?;
     let t0 = Instant::now();
     while states.wait_latest(Duration::from_millis(100))?.is_none() {
         if t0.elapsed() > Duration::from_secs(10) {
@@ -217,7 +218,9 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     // to the simulator before the controller starts; in real time it goes through the daemon
     // like an operator's `isochronctl anomaly`. Either way it is placed in simulated time.
     if a.mode == "lockstep" && a.anomaly > 0.0 {
-        sim_cmd.send_copy(SimCommand::new(SimCommandKind::ControlCut, [a.anomaly, a.anomaly_at, 0.0, 0.0])).map_err(|e| anyhow::anyhow!("iceoryx2: {e:?}"))?;
+        sim_cmd
+            .send_copy(SimCommand::new(SimCommandKind::ControlCut, [a.anomaly, a.anomaly_at, 0.0, 0.0]))
+            .map_err(|e| anyhow::anyhow!("iceoryx2: {e:?}"))?;
     }
     let mut dargs = vec![
         "--config".into(),

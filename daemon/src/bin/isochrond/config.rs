@@ -33,7 +33,7 @@ pub struct DaemonConfig {
 pub struct FeedbackConfig {
     pub enabled: bool,
     /// Continuous-time gain g (1/s); per tick k = 1 − e^{−gΔt}. The paper's per-step gain
-    /// 5e-2 at Δt = 50 ms is g = 1.026.
+    /// 5e-2 at Δt = 50 ms is g = 1.026; the shipped default 1.5 is measured (docs/RESULTS.md).
     pub gain: f64,
     /// Scale per latent as g/ω₀ · [ω, λ] (the baton experiment).
     pub scaled: bool,
@@ -43,7 +43,7 @@ pub struct FeedbackConfig {
 
 impl Default for FeedbackConfig {
     fn default() -> Self {
-        Self { enabled: true, gain: 1.026, scaled: false, phi_ff: vec![] }
+        Self { enabled: true, gain: 1.5, scaled: false, phi_ff: vec![] }
     }
 }
 
