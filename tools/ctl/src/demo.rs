@@ -36,6 +36,9 @@ pub struct DemoArgs {
     /// Feedback gain g (1/s); default: the daemon config's.
     #[arg(long)]
     pub gain: Option<f64>,
+    /// Loop rate of the daemon, Hz; default: the daemon config's.
+    #[arg(long)]
+    pub rate: Option<f64>,
     /// lockstep: deterministic and faster than real time; realtime: wall-clock paced.
     #[arg(long, default_value = "realtime")]
     pub mode: String,
@@ -236,6 +239,9 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     ];
     if a.no_feedback {
         dargs.push("--no-feedback".into());
+    }
+    if let Some(r) = a.rate {
+        dargs.extend(["--rate".into(), r.to_string()]);
     }
     if let Some(g) = a.gain {
         dargs.extend(["--gain".into(), g.to_string()]);

@@ -204,6 +204,7 @@ mod tests {
             let found = sols.iter().any(|s| (0..DOF).all(|i| wrap(s[i] - q[i]).abs() < 1e-6));
             assert!(found, "the generating configuration {q} is one of the branches");
         }
+        println!("IK over 10 000 random poses: worst FK(IK) residual {worst:.2e} (m + rad)");
         assert!(worst < 1e-9, "worst residual {worst}");
     }
 
