@@ -7,10 +7,10 @@
 use std::time::Instant;
 
 use ipc_types::RobotState;
+use isochron::PhaseAmplitudeModel;
 use isochron::control::{Controller, Limits, home_orientation};
 use isochron::observe::Observation;
 use isochron::policy::{Gains, PhaseAmplitudePolicy, TickParams};
-use isochron::PhaseAmplitudeModel;
 use isochron_train::{Problem, TrainConfig, artifact, train};
 
 fn controller(model: PhaseAmplitudeModel) -> Controller {
@@ -24,7 +24,13 @@ fn state(t: f64) -> RobotState {
     let mut q = ur5e::JointVec::from(ur5e::HOME);
     q[0] += 0.1 * (1.2566 * t).sin();
     let p = ur5e::tool_pose(&q).translation.vector;
-    RobotState { q: q.into(), tool_pos: [p.x, p.y, p.z], tool_vel: [0.05, 0.02, 0.0], sim_time: t, ..Default::default() }
+    RobotState {
+        q: q.into(),
+        tool_pos: [p.x, p.y, p.z],
+        tool_vel: [0.05, 0.02, 0.0],
+        sim_time: t,
+        ..Default::default()
+    }
 }
 
 fn measure(name: &str, model: PhaseAmplitudeModel) {
@@ -41,7 +47,13 @@ fn measure(name: &str, model: PhaseAmplitudeModel) {
         h.saturating_record(t0.elapsed().as_nanos() as u64 / 100);
     }
     let us = |q: f64| h.value_at_quantile(q) as f64 / 10.0;
-    println!("tick {name}: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs", us(0.5), us(0.99), us(0.999), h.max() as f64 / 10.0);
+    println!(
+        "tick {name}: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs",
+        us(0.5),
+        us(0.99),
+        us(0.999),
+        h.max() as f64 / 10.0
+    );
 }
 
 fn main() {

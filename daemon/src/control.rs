@@ -277,8 +277,9 @@ mod tests {
         assert_eq!((stale.q, stale.faults), (good.q, fault::STALE_STATE));
         let none = c.tick(None, 0.0, 0.02, &TickParams::default());
         assert_eq!((none.q, none.faults), (good.q, fault::STALE_STATE));
-        // Recovery: a good state clears the fault.
-        assert_eq!(c.tick(Some(&s), 0.0, 0.02, &TickParams::default()).faults, 0);
+        // Recovery: a good state clears the state faults (the move may be rate-limited).
+        let back = c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
+        assert_eq!(back.faults & (fault::STALE_STATE | fault::BAD_STATE), 0);
     }
 
     #[test]
