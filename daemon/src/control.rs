@@ -12,8 +12,9 @@ use ur5e::{DOF, JointVec, UR5E};
 use crate::observe::Observation;
 use crate::policy::{Policy, TickParams};
 
-/// Limits on what the controller may ask of the robot.
-#[derive(Debug, Clone, PartialEq)]
+/// Limits on what the controller may ask of the robot (`[limits]` of the daemon config).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct Limits {
     /// Axis-aligned workspace box for the tool position (m, world frame).
     pub workspace_min: [f64; 3],

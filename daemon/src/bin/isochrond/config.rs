@@ -21,7 +21,7 @@ pub struct DaemonConfig {
     #[serde(default)]
     pub feedback: FeedbackConfig,
     #[serde(default)]
-    pub limits: LimitsConfig,
+    pub limits: Limits,
     #[serde(default)]
     pub realtime: RealtimeConfig,
     /// Where to write the jitter percentile table and HDR log on shutdown (optional).
@@ -44,38 +44,6 @@ pub struct FeedbackConfig {
 impl Default for FeedbackConfig {
     fn default() -> Self {
         Self { enabled: true, gain: 1.5, scaled: false, phi_ff: vec![] }
-    }
-}
-
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct LimitsConfig {
-    pub workspace_min: [f64; 3],
-    pub workspace_max: [f64; 3],
-    pub max_joint_speed: f64,
-    pub stale_after_s: f64,
-}
-
-impl Default for LimitsConfig {
-    fn default() -> Self {
-        let l = Limits::default();
-        Self {
-            workspace_min: l.workspace_min,
-            workspace_max: l.workspace_max,
-            max_joint_speed: l.max_joint_speed,
-            stale_after_s: l.stale_after_s,
-        }
-    }
-}
-
-impl LimitsConfig {
-    pub fn limits(&self) -> Limits {
-        Limits {
-            workspace_min: self.workspace_min,
-            workspace_max: self.workspace_max,
-            max_joint_speed: self.max_joint_speed,
-            stale_after_s: self.stale_after_s,
-        }
     }
 }
 

@@ -71,9 +71,10 @@ fn handle(
     }
     let v = cmd.value;
     let refuse = |what: &str, (lo, hi): (f64, f64)| (false, format!("refused: {what} {v} is outside [{lo}, {hi}]"));
-    let to_sim = |c: SimCommand| match sim.loan_uninit().and_then(|s| Ok(s.write_payload(c))).map(|s| s.send()) {
-        Ok(Ok(_)) => true,
-        _ => false,
+    // Forwards a command to the simulator; the reply says whether it could be sent.
+    let to_sim = |c: SimCommand, what: String| match sim.loan_uninit().map(|s| s.write_payload(c).send()) {
+        Ok(Ok(_)) => (true, format!("{what} sent to the simulator")),
+        _ => (false, "the simulator's command channel is not available".to_string()),
     };
     match cmd.kind() {
         Ok(ControlKind::Status) => (true, "status".into()),
@@ -84,21 +85,13 @@ fn handle(
             if !(cmd.at.is_finite() && cmd.at >= 0.0) {
                 return (false, format!("refused: anomaly start time {} is not a time", cmd.at));
             }
-            if to_sim(SimCommand::new(SimCommandKind::ControlCut, [v, cmd.at, 0.0, 0.0])) {
-                (true, format!("control cut of {v} s sent to the simulator"))
-            } else {
-                (false, "the simulator's command channel is not available".into())
-            }
+            to_sim(SimCommand::new(SimCommandKind::ControlCut, [v, cmd.at, 0.0, 0.0]), format!("control cut of {v} s"))
         }
         Ok(ControlKind::ForceNoise) => {
             if !within(v, NOISE_N) {
                 return refuse("force noise σ (N)", NOISE_N);
             }
-            if to_sim(SimCommand::new(SimCommandKind::ForceNoise, [v, 50.0, 0.0, 0.0])) {
-                (true, format!("force noise σ = {v} N sent to the simulator"))
-            } else {
-                (false, "the simulator's command channel is not available".into())
-            }
+            to_sim(SimCommand::new(SimCommandKind::ForceNoise, [v, 50.0, 0.0, 0.0]), format!("force noise σ = {v} N"))
         }
         Ok(ControlKind::SlowMotion) => {
             if !within(v, SPEED) {

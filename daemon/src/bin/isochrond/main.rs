@@ -140,7 +140,7 @@ fn run(cli: Cli) -> Result<()> {
     let card = model.card().clone();
     let obs = Observation::new(&card.observables, &card.normalisation.mean).context("the model's observables")?;
     let policy = PhaseAmplitudePolicy::new(model, obs.clone(), gains(&cfg, &card)?);
-    let controller = Controller::new(Box::new(policy), obs, cfg.limits.limits(), home_orientation());
+    let controller = Controller::new(Box::new(policy), obs, cfg.limits.clone(), home_orientation());
     info!(
         "model {} ({}): P = {}, M = {}, ω = {:?} rad/s",
         card.name,
@@ -211,7 +211,7 @@ fn run(cli: Cli) -> Result<()> {
             match load_config(&cli).and_then(|c| Ok((gains(&c, &card)?, c))) {
                 Ok((g, c)) => {
                     let _ = update_tx.try_send(rt::Update::Gains(g));
-                    let _ = update_tx.try_send(rt::Update::Limits(c.limits.limits()));
+                    let _ = update_tx.try_send(rt::Update::Limits(c.limits.clone()));
                     info!(
                         "SIGHUP: reloaded gains (g = {} 1/s) and limits from {}",
                         c.feedback.gain,
