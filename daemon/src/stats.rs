@@ -55,18 +55,14 @@ impl LoopStats {
 
     /// A percentile table, as printed on shutdown.
     pub fn table(&self) -> String {
-        let mut s = String::from("histogram          count       p50       p90       p99     p99.9       max   (µs)\n");
-        for (name, h) in
-            [("wake latency", &self.wake_latency), ("tick compute", &self.compute), ("state age", &self.state_age)]
-        {
-            let p = Self::percentiles(h);
-            s += &format!(
-                "{name:<14} {:>9} {:>9.0} {:>9.0} {:>9.0} {:>9.0} {:>9.0}\n",
-                p.count, p.p50, p.p90, p.p99, p.p999, p.max
-            );
-        }
-        s += &format!("ticks {}, overruns {}\n", self.ticks, self.overruns);
-        s
+        let p = Self::percentiles;
+        ipc_types::jitter_table(
+            &p(&self.wake_latency),
+            &p(&self.compute),
+            &p(&self.state_age),
+            self.ticks,
+            self.overruns,
+        ) + "\n"
     }
 
     /// Writes the three histograms in HdrHistogram's interval-log format.

@@ -286,6 +286,19 @@ pub struct Percentiles {
     pub max: f64,
 }
 
+/// The percentile table of the loop's three histograms (µs), as isochrond prints it on
+/// shutdown and `isochronctl stats` prints it from telemetry.
+pub fn jitter_table(wake: &Percentiles, compute: &Percentiles, age: &Percentiles, ticks: u64, overruns: u64) -> String {
+    let mut s = String::from("histogram          count       p50       p90       p99     p99.9       max   (µs)\n");
+    for (name, p) in [("wake latency", wake), ("tick compute", compute), ("state age", age)] {
+        s += &format!(
+            "{name:<14} {:>9} {:>9.0} {:>9.0} {:>9.0} {:>9.0} {:>9.0}\n",
+            p.count, p.p50, p.p90, p.p99, p.p999, p.max
+        );
+    }
+    s + &format!("ticks {ticks}, overruns {overruns}")
+}
+
 /// The controller's status, published once a second and returned with every reply.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]

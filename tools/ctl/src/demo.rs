@@ -188,10 +188,11 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
     let card = std::fs::read_to_string(a.model.join("model.toml"))
         .with_context(|| format!("no model in {} (train one: see README)", a.model.display()))?;
-    let omega: f64 = card
-        .lines()
-        .skip_while(|l| !l.starts_with("omega"))
-        .find_map(|l| l.split(['[', ',', ']']).filter_map(|v| v.trim().parse().ok()).next())
+    // Only the first characteristic frequency is needed (for the open-loop phase advance).
+    let omega = card
+        .parse::<toml::Table>()
+        .ok()
+        .and_then(|t| t.get("omega")?.as_array()?.first()?.as_float())
         .unwrap_or(f64::NAN);
     let (path, demo_peak) = reference_path(&a.demo)?;
     let states_csv = a.out.join("states.csv");

@@ -118,14 +118,7 @@ fn status_text(t: &Telemetry) -> String {
 }
 
 fn stats_text(t: &Telemetry) -> String {
-    let mut s = String::from("histogram          count       p50       p90       p99     p99.9       max   (µs)\n");
-    for (name, p) in [("wake latency", &t.wake_latency), ("tick compute", &t.compute), ("state age", &t.state_age)] {
-        s += &format!(
-            "{name:<14} {:>9} {:>9.0} {:>9.0} {:>9.0} {:>9.0} {:>9.0}\n",
-            p.count, p.p50, p.p90, p.p99, p.p999, p.max
-        );
-    }
-    s + &format!("ticks {}, overruns {}", t.ticks, t.overruns)
+    ipc_types::jitter_table(&t.wake_latency, &t.compute, &t.state_age, t.ticks, t.overruns)
 }
 
 fn main() {
