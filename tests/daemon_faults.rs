@@ -38,6 +38,28 @@ fn bad_models_refused_commands_and_vanished_peers() {
     let err = daemon_fails(&bad);
     assert!(err.contains("encoder.onnx"), "{err}");
 
+    // The DMP policy without its file, and an unknown policy: clear errors.
+    let nodmp = dir.path().join("nodmp");
+    std::fs::create_dir(&nodmp).unwrap();
+    for f in ["model.toml", "encoder.onnx", "decoder.onnx"] {
+        std::fs::copy(common::repo().join("models/lemniscate").join(f), nodmp.join(f)).unwrap();
+    }
+    let out = Command::new(common::bin("isochrond"))
+        .current_dir(common::repo())
+        .args(["--model", nodmp.to_str().unwrap(), "--mode", "lockstep", "--policy", "dmp"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(err.contains("dmp.toml") && err.contains("cannot read the DMP file"), "{err}");
+    let out = Command::new(common::bin("isochrond"))
+        .current_dir(common::repo())
+        .args(["--mode", "lockstep", "--policy", "spline"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("policy must be phase_amplitude or dmp"));
+
     // No daemon: exit code 3 and a message that says so.
     let (code, text) = ctl(&["status"]);
     assert_eq!(code, 3, "{text}");

@@ -12,7 +12,8 @@
 //! On top of those, the controller side:
 //!
 //! - [`observe`]: robot state → observation, and the slow-motion / reshape transforms;
-//! - [`policy`]: the phase-amplitude policy with interactive feedback;
+//! - [`policy`]: the phase-amplitude policy with interactive feedback, and the rhythmic DMP
+//!   baseline ([`dmp`]) behind the same interface;
 //! - [`control`]: the tick with its safety rules (IK, limits, fail-safe hold);
 //! - [`stats`]: HDR histograms of the loop's timing.
 //!
@@ -21,6 +22,7 @@
 
 pub mod card;
 pub mod control;
+pub mod dmp;
 pub mod latent;
 pub mod model;
 pub mod observe;

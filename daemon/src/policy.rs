@@ -2,6 +2,7 @@
 //! one for this tick. The phase-amplitude policy integrates the analytic latent flow and
 //! couples the latent to the robot with interactive feedback.
 
+use crate::dmp::{Dmp, DmpState};
 use crate::latent::phase;
 use crate::model::{EvalError, PhaseAmplitudeModel};
 use crate::observe::Observation;
@@ -137,9 +138,100 @@ impl Policy for PhaseAmplitudePolicy {
     }
 }
 
+/// The rhythmic DMP baseline behind the same interface: no coupling to the robot (the
+/// classical DMP runs open loop once started); slow motion scales τ and reshape scales the
+/// amplitude r, velocity observables by speed × scale so that they stay the derivatives of
+/// the positions.
+pub struct DmpPolicy {
+    dmp: Dmp,
+    obs: Observation,
+    state: DmpState,
+    r: Vec<f64>,
+    start_phase: Option<f64>,
+}
+
+impl DmpPolicy {
+    pub fn new(dmp: Dmp, obs: Observation) -> Result<Self, EvalError> {
+        if dmp.n_obs() != obs.len() {
+            return Err(EvalError::Shape { what: "dmp", expected: obs.len(), got: dmp.n_obs() });
+        }
+        let n = dmp.n_obs();
+        let state = DmpState { phi: 0.0, y: dmp.goal.clone(), z: vec![0.0; n] };
+        Ok(Self { dmp, obs, state, r: vec![1.0; n], start_phase: None })
+    }
+
+    /// Starts at this phase instead of the nearest demonstrated sample: a run that begins
+    /// where the demonstration began replays it from φ = 0, as a DMP is meant to.
+    pub fn starting_at_phase(mut self, phi: f64) -> Self {
+        self.start_phase = Some(phi);
+        self
+    }
+
+    pub fn dmp(&self) -> &Dmp {
+        &self.dmp
+    }
+}
+
+impl Policy for DmpPolicy {
+    fn reset(&mut self, x: &[f64]) -> Result<(), EvalError> {
+        if x.len() != self.dmp.n_obs() {
+            return Err(EvalError::Shape { what: "dmp", expected: self.dmp.n_obs(), got: x.len() });
+        }
+        self.state = self.dmp.start(x);
+        if let Some(phi) = self.start_phase.take() {
+            self.state.phi = phi;
+        }
+        Ok(())
+    }
+
+    fn tick(&mut self, _x: &[f64], dt: f64, p: &TickParams, out: &mut [f64]) -> Result<(), EvalError> {
+        for (j, r) in self.r.iter_mut().enumerate() {
+            *r = if self.obs.velocity_of[j].is_some() { p.scale * p.speed } else { p.scale };
+        }
+        self.dmp.step(&mut self.state, dt, p.speed, &self.r);
+        out.copy_from_slice(&self.state.y);
+        Ok(())
+    }
+
+    fn phase(&self) -> f64 {
+        self.state.phi
+    }
+
+    fn name(&self) -> &'static str {
+        "dmp"
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn dmp_policy_keeps_velocities_the_derivatives_of_positions_in_slow_motion() {
+        let (omega, dt) = (2.0, 0.01);
+        let names: Vec<String> = ["x", "vx"].iter().map(|s| s.to_string()).collect();
+        let demo: Vec<f64> =
+            (0..700).flat_map(|k| [0.3 * (omega * dt * k as f64).sin(), 0.6 * (omega * dt * k as f64).cos()]).collect();
+        let dmp = Dmp::fit(&names, &demo, dt, omega, 0.0, Default::default()).unwrap();
+        let obs = Observation::new(&names, &[0.0, 0.0]).unwrap();
+        let mut p = DmpPolicy::new(dmp, obs).unwrap().starting_at_phase(0.0);
+        p.reset(&[0.0, 0.6]).unwrap();
+        let params = TickParams { speed: 0.5, scale: 0.5, feedback: false };
+        let mut out = [0.0; 2];
+        let mut xs = Vec::new();
+        for _ in 0..2000 {
+            p.tick(&[0.0, 0.0], dt, &params, &mut out).unwrap();
+            xs.push(out);
+        }
+        // After the transient: x swings ±0.3·0.5 and vx is its derivative (±0.15·ω·0.5).
+        let tail = &xs[1000..];
+        let amp = tail.iter().map(|o| o[0].abs()).fold(0.0, f64::max);
+        assert!((amp - 0.15).abs() < 0.005, "amplitude {amp}");
+        for k in 1..tail.len() - 1 {
+            let fd = (tail[k + 1][0] - tail[k - 1][0]) / (2.0 * dt);
+            assert!((fd - tail[k][1]).abs() < 0.01, "dx/dt {fd} vs vx {}", tail[k][1]);
+        }
+    }
 
     #[test]
     fn gain_conversion_round_trips() {

@@ -310,6 +310,7 @@ pub struct Telemetry {
     pub overruns: u64,
     pub rate_hz: f64,
     pub feedback_on: u32,
+    /// 0: phase-amplitude model, 1: rhythmic DMP baseline.
     pub policy: u32,
     pub feedback_gain: f64,
     pub speed: f64,

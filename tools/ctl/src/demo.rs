@@ -33,6 +33,9 @@ pub struct DemoArgs {
     /// Run the daemon with feedback off.
     #[arg(long)]
     pub no_feedback: bool,
+    /// The daemon's policy: phase_amplitude or dmp (the baseline); default: the daemon config's.
+    #[arg(long)]
+    pub policy: Option<String>,
     /// Feedback gain g (1/s); default: the daemon config's.
     #[arg(long)]
     pub gain: Option<f64>,
@@ -243,6 +246,9 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     }
     if let Some(r) = a.rate {
         dargs.extend(["--rate".into(), r.to_string()]);
+    }
+    if let Some(p) = &a.policy {
+        dargs.extend(["--policy".into(), p.clone()]);
     }
     if let Some(g) = a.gain {
         dargs.extend(["--gain".into(), g.to_string()]);

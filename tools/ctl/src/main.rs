@@ -95,15 +95,20 @@ fn telemetry_json(r: &CommandReply) -> serde_json::Value {
         "accepted": r.accepted == 1,
         "message": text_str(&r.message),
         "ticks": t.ticks, "overruns": t.overruns, "rate_hz": t.rate_hz, "faults": t.faults,
-        "feedback": t.feedback_on == 1, "feedback_gain": t.feedback_gain, "speed": t.speed, "scale": t.scale,
+        "policy": policy_name(t), "feedback": t.feedback_on == 1, "feedback_gain": t.feedback_gain, "speed": t.speed, "scale": t.scale,
         "phase": t.phase, "tracking_error_m": t.tracking_error,
         "wake_latency": pct(&t.wake_latency), "compute": pct(&t.compute), "state_age": pct(&t.state_age),
     })
 }
 
+fn policy_name(t: &Telemetry) -> &'static str {
+    if t.policy == 1 { "dmp" } else { "phase-amplitude" }
+}
+
 fn status_text(t: &Telemetry) -> String {
     format!(
-        "rate {:.0} Hz, {} ticks, {} overruns, faults {:#x}\nfeedback {} (g = {} 1/s), speed {}, scale {}\nphase {:.3} rad, tracking error {:.1} mm",
+        "policy {}, rate {:.0} Hz, {} ticks, {} overruns, faults {:#x}\nfeedback {} (g = {} 1/s), speed {}, scale {}\nphase {:.3} rad, tracking error {:.1} mm",
+        policy_name(t),
         t.rate_hz,
         t.ticks,
         t.overruns,

@@ -6,8 +6,10 @@
 //! Pipeline: [`data`] / [`systems`] (demonstrations) → [`estimate`] (ω, λ range) →
 //! [`problem`] (split, normalise, fix ω and λ) → [`net`] + [`loss`] + [`train`] (burn, Flex CPU
 //! backend) → [`export`] + [`artifact`] (ONNX, model card, tract parity check).
+//! [`baseline`] fits the rhythmic DMP to the same demonstrations.
 
 pub mod artifact;
+pub mod baseline;
 pub mod config;
 pub mod data;
 pub mod estimate;

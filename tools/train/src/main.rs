@@ -36,6 +36,22 @@ enum Command {
     Eval(EvalArgs),
     /// Write a config's demonstrations (generated or loaded) to CSV.
     Data(DataArgs),
+    /// Fit the rhythmic DMP baseline to a config's first training trajectory (dmp.toml).
+    Dmp(DmpArgs),
+}
+
+#[derive(Args)]
+struct DmpArgs {
+    #[arg(long)]
+    config: PathBuf,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Number of basis functions (width h = N).
+    #[arg(long, default_value_t = 50)]
+    basis: usize,
+    /// Output file, e.g. models/lemniscate/dmp.toml.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Args, Clone)]
@@ -101,6 +117,7 @@ fn main() {
         Some(Command::Train(a)) => run_train(a),
         Some(Command::Eval(a)) => run_eval(a),
         Some(Command::Data(a)) => run_data(a),
+        Some(Command::Dmp(a)) => run_dmp(a),
         None => run_train(cli.train),
     };
     if let Err(e) = result {
@@ -268,5 +285,31 @@ fn run_data(a: DataArgs) -> Result<()> {
     };
     ds.write_csv(&a.out).with_context(|| format!("cannot write {}", a.out.display()))?;
     println!("wrote {} trajectories to {}", ds.trajectories.len(), a.out.display());
+    Ok(())
+}
+
+fn run_dmp(a: DmpArgs) -> Result<()> {
+    let pb = problem(&a.config, a.seed)?;
+    let omega = pb.omega.iter().cloned().fold(f64::INFINITY, f64::min);
+    let params = isochron::dmp::DmpParams { n_basis: a.basis, ..Default::default() };
+    let dmp = isochron_train::baseline::fit_dmp(&pb.train, 0, omega, params)?;
+    // Open-loop rollout RMSE on the held-out trajectories, as for the model.
+    let n = dmp.n_obs();
+    let steps = pb.cfg.train.eval_steps.unwrap_or(pb.cfg.train.horizon);
+    let mut sum = 0.0;
+    for t in &pb.test.trajectories {
+        let len = (t.data.len() / n).min(steps);
+        let start = dmp.start(&t.data[..n]);
+        let pred = dmp.rollout(&start, len, pb.dt, 1.0, &vec![1.0; n]);
+        sum += trajectory_rmse(&t.data[..len * n], &pred, n);
+    }
+    dmp.save(&a.out).with_context(|| format!("cannot write {}", a.out.display()))?;
+    println!(
+        "DMP: {} observables, {} basis functions, ω = {omega:.4} rad/s; held-out open-loop RMSE {:.5}; wrote {}",
+        n,
+        a.basis,
+        sum / pb.test.trajectories.len().max(1) as f64,
+        a.out.display()
+    );
     Ok(())
 }

@@ -104,16 +104,32 @@ fn rossler(y: &[f64; 3]) -> [f64; 3] {
     [-y[1] - y[2], y[0] + a * y[1], b + y[0] * y[2] - c * y[2]]
 }
 
-/// Fixed-step RK4 with 20 sub-steps per sample, from a N(0, I) initial state.
+/// Fixed-step RK4 with 20 sub-steps per sample, from a N(0, I) initial state. Some N(0, I)
+/// states escape to infinity (Rössler's ż = b + z(x − c) grows without bound once x stays
+/// above c): such a draw is rejected and another taken, so every trajectory is an orbit of
+/// the attractor.
 fn integrate(rng: &mut StdRng, f: fn(&[f64; 3]) -> [f64; 3], p: Protocol) -> Vec<f64> {
-    let mut y = [0.0; 3];
-    for v in &mut y {
-        *v = rng.sample(StandardNormal);
+    for _ in 0..1000 {
+        let mut y = [0.0; 3];
+        for v in &mut y {
+            *v = rng.sample(StandardNormal);
+        }
+        if let Some(out) = integrate_from(y, f, p) {
+            return out;
+        }
     }
+    panic!("1000 initial states in a row escaped: the system has no attractor near the origin");
+}
+
+/// The trajectory from `y`, or `None` when it leaves |y| < 1e3.
+fn integrate_from(mut y: [f64; 3], f: fn(&[f64; 3]) -> [f64; 3], p: Protocol) -> Option<Vec<f64>> {
     const SUB: usize = 20;
     let h = p.dt / SUB as f64;
     let mut out = Vec::with_capacity(p.steps * 3);
     for _ in 0..p.steps {
+        if !y.iter().all(|v| v.abs() < 1e3) {
+            return None;
+        }
         out.extend_from_slice(&y);
         for _ in 0..SUB {
             let k1 = f(&y);
@@ -125,7 +141,7 @@ fn integrate(rng: &mut StdRng, f: fn(&[f64; 3]) -> [f64; 3], p: Protocol) -> Vec
             }
         }
     }
-    out
+    Some(out)
 }
 
 fn add(y: &[f64; 3], k: &[f64; 3], h: f64) -> [f64; 3] {
@@ -169,6 +185,15 @@ mod tests {
         let p = Protocol { trajectories: 2, steps: 50, dt: 0.16 };
         assert_eq!(sys.generate(p, 3).trajectories, sys.generate(p, 3).trajectories);
         assert_ne!(sys.generate(p, 3).trajectories, sys.generate(p, 4).trajectories);
+    }
+
+    #[test]
+    fn rossler_trajectories_stay_on_the_attractor() {
+        let d = System::Rossler.generate(System::Rossler.reference_protocol(), 0);
+        assert_eq!(d.trajectories.len(), 50);
+        for t in &d.trajectories {
+            assert!(t.data.iter().all(|v| v.is_finite() && v.abs() < 1e3));
+        }
     }
 
     #[test]

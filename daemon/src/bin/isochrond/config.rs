@@ -18,6 +18,11 @@ pub struct DaemonConfig {
     /// lockstep simulator: deterministic experiments).
     #[serde(default = "realtime")]
     pub mode: String,
+    /// `phase_amplitude` (the model) or `dmp` (the rhythmic DMP baseline in `dmp`).
+    #[serde(default = "phase_amplitude")]
+    pub policy: String,
+    /// The DMP file for `policy = "dmp"` (default: `dmp.toml` in the model directory).
+    pub dmp: Option<PathBuf>,
     #[serde(default)]
     pub feedback: FeedbackConfig,
     #[serde(default)]
@@ -65,8 +70,15 @@ fn rate() -> f64 {
 fn realtime() -> String {
     "realtime".into()
 }
+fn phase_amplitude() -> String {
+    "phase_amplitude".into()
+}
 
 impl DaemonConfig {
+    pub fn dmp_path(&self) -> PathBuf {
+        self.dmp.clone().unwrap_or_else(|| self.model.join("dmp.toml"))
+    }
+
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
         let cfg: DaemonConfig =
@@ -81,6 +93,9 @@ impl DaemonConfig {
         }
         if self.mode != "realtime" && self.mode != "lockstep" {
             bail!("mode must be realtime or lockstep, not '{}'", self.mode);
+        }
+        if self.policy != "phase_amplitude" && self.policy != "dmp" {
+            bail!("policy must be phase_amplitude or dmp, not '{}'", self.policy);
         }
         let f = &self.feedback;
         if !(f.gain.is_finite() && f.gain >= 0.0 && f.gain <= 1000.0) {

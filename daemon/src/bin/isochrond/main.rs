@@ -17,8 +17,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use isochron::control::{Controller, home_orientation};
+use isochron::dmp::Dmp;
 use isochron::observe::Observation;
-use isochron::policy::{Gains, PhaseAmplitudePolicy, TickParams};
+use isochron::policy::{DmpPolicy, Gains, PhaseAmplitudePolicy, Policy, TickParams};
 use isochron::{ModelCard, PhaseAmplitudeModel};
 use tracing::{info, warn};
 
@@ -37,6 +38,9 @@ struct Cli {
     /// Override the config's model directory.
     #[arg(long)]
     model: Option<PathBuf>,
+    /// Override the policy: phase_amplitude or dmp (the baseline).
+    #[arg(long)]
+    policy: Option<String>,
     /// Override the loop rate, Hz.
     #[arg(long)]
     rate: Option<f64>,
@@ -72,6 +76,9 @@ fn load_config(cli: &Cli) -> Result<DaemonConfig> {
     let mut cfg = DaemonConfig::load(&cli.config)?;
     if let Some(m) = &cli.model {
         cfg.model = m.clone();
+    }
+    if let Some(p) = &cli.policy {
+        cfg.policy = p.clone();
     }
     if let Some(r) = cli.rate {
         cfg.rate_hz = r;
@@ -139,16 +146,31 @@ fn run(cli: Cli) -> Result<()> {
         .with_context(|| format!("cannot load the model in {}", cfg.model.display()))?;
     let card = model.card().clone();
     let obs = Observation::new(&card.observables, &card.normalisation.mean).context("the model's observables")?;
-    let policy = PhaseAmplitudePolicy::new(model, obs.clone(), gains(&cfg, &card)?);
-    let controller = Controller::new(Box::new(policy), obs, cfg.limits.clone(), home_orientation());
-    info!(
-        "model {} ({}): P = {}, M = {}, ω = {:?} rad/s",
-        card.name,
-        cfg.model.display(),
-        card.phases,
-        card.latent_dim,
-        card.omega
-    );
+    let policy: Box<dyn Policy> = if cfg.policy == "dmp" {
+        let path = cfg.dmp_path();
+        let dmp = Dmp::load(&path).with_context(|| format!("policy = \"dmp\" needs {}", path.display()))?;
+        if dmp.observables != card.observables {
+            bail!("{} observes {:?}, the model {:?}", path.display(), dmp.observables, card.observables);
+        }
+        info!(
+            "policy: rhythmic DMP {} ({} basis functions, ω = {:.4} rad/s)",
+            path.display(),
+            dmp.centres.len(),
+            dmp.omega
+        );
+        Box::new(DmpPolicy::new(dmp, obs.clone())?)
+    } else {
+        info!(
+            "policy: model {} ({}): P = {}, M = {}, ω = {:?} rad/s",
+            card.name,
+            cfg.model.display(),
+            card.phases,
+            card.latent_dim,
+            card.omega
+        );
+        Box::new(PhaseAmplitudePolicy::new(model, obs.clone(), gains(&cfg, &card)?))
+    };
+    let controller = Controller::new(policy, obs, cfg.limits.clone(), home_orientation());
 
     let stop = Arc::new(AtomicBool::new(false));
     let hup = Arc::new(AtomicBool::new(false));

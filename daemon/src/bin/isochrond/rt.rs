@@ -199,7 +199,7 @@ impl Loop {
             overruns: stats.overruns,
             rate_hz: 1e9 / self.period_ns as f64,
             feedback_on: self.params.feedback as u32,
-            policy: 0,
+            policy: (self.controller.policy().name() == "dmp") as u32,
             feedback_gain: self.feedback_gain,
             speed: self.params.speed,
             scale: self.params.scale,

@@ -1,0 +1,258 @@
+//! The baton task. The paper's motion-capture data is not public, so a synthetic conductor
+//! stands in: a 3-beat bar at 30 beats per minute (bar 0.17 Hz, beat 0.51 Hz), the head and
+//! tail of a 0.35 m rod, with human-like variability (tempo and amplitude drift as slow
+//! Ornstein–Uhlenbeck processes) and 0.5 mm marker noise, captured at 360 Hz. Then the paper's
+//! preprocessing: resample to 50 Hz, low-pass at 5 Hz (2nd-order Butterworth, run forward and
+//! backward), velocities by central differences. Observables (12-D): head and tail positions
+//! and velocities. Phase-amplitude with two phases against the DMP on held-out takes.
+
+use std::f64::consts::TAU;
+use std::path::Path;
+
+use anyhow::Result;
+use biquad::{Biquad, Coefficients, DirectForm2Transposed, Q_BUTTERWORTH_F64, ToHertz, Type};
+use isochron::PhaseAmplitudeModel;
+use isochron::dmp::DmpParams;
+use isochron::model::trajectory_rmse;
+use rand::{SeedableRng, rngs::StdRng};
+use rand_distr::{Distribution, Normal};
+
+use crate::figure::{self, Plot, Series};
+use crate::jobs::{self, Job};
+use crate::{Budget, results};
+
+pub const CAPTURE_HZ: f64 = 360.0;
+pub const CONTROL_HZ: f64 = 50.0;
+pub const TAKE_S: f64 = 24.16;
+pub const BAR_HZ: f64 = 0.17;
+const ROD: f64 = 0.35;
+pub const OBSERVABLES: [&str; 12] = [
+    "head_x", "head_y", "head_z", "tail_x", "tail_y", "tail_z", "vhead_x", "vhead_y", "vhead_z", "vtail_x", "vtail_y",
+    "vtail_z",
+];
+
+/// A slow Ornstein–Uhlenbeck process (unit variance, time constant `tau` s), sampled at `dt`.
+fn ou(rng: &mut StdRng, n: usize, dt: f64, tau: f64) -> Vec<f64> {
+    let normal = Normal::new(0.0, 1.0).expect("unit normal");
+    let a = (-dt / tau).exp();
+    let s = (1.0 - a * a).sqrt();
+    let mut x = normal.sample(rng);
+    (0..n)
+        .map(|_| {
+            x = a * x + s * normal.sample(rng);
+            x
+        })
+        .collect()
+}
+
+/// One capture at 360 Hz: rows of [head xyz, tail xyz] in metres.
+pub fn capture(seed: u64) -> Vec<[f64; 6]> {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let n = (TAKE_S * CAPTURE_HZ).round() as usize;
+    let dt = 1.0 / CAPTURE_HZ;
+    let tempo = ou(&mut rng, n, dt, 4.0);
+    let amp = ou(&mut rng, n, dt, 3.0);
+    let noise = Normal::new(0.0, 5e-4).expect("noise");
+    let mut phi = Normal::new(0.0, 1.0).expect("normal").sample(&mut rng) * 0.5;
+    let centre = [0.0, 0.45, 0.35];
+    (0..n)
+        .map(|k| {
+            // Tempo drifts by ±3 % and the gesture's size by ±6 % (1σ).
+            phi += TAU * BAR_HZ * (1.0 + 0.03 * tempo[k]) * dt;
+            let (p0, p1) = (phi, 3.0 * phi);
+            let a = 1.0 + 0.06 * amp[k];
+            // Beat 1 down, 2 out to the right, 3 up and back: bar-rate sweep plus beat-rate bounce.
+            let head = [
+                centre[0] + a * (0.12 * p0.sin() + 0.035 * (p1 + 0.5).sin()),
+                centre[1] + a * 0.03 * p0.cos(),
+                centre[2] + a * (0.07 * p1.cos() + 0.03 * (p0 + 0.3).cos()),
+            ];
+            let u = [0.25 * (p0 + 0.4).sin(), -0.3 + 0.12 * p1.cos(), -1.0];
+            let norm = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
+            let mut row = [0.0; 6];
+            for i in 0..3 {
+                row[i] = head[i] + noise.sample(&mut rng);
+                row[3 + i] = head[i] + ROD * u[i] / norm + noise.sample(&mut rng);
+            }
+            row
+        })
+        .collect()
+}
+
+/// Zero-phase low-pass: the biquad forward then backward, edges padded by odd reflection.
+pub fn filtfilt(x: &[f64], cutoff_hz: f64, fs_hz: f64) -> Vec<f64> {
+    let coeffs = Coefficients::<f64>::from_params(Type::LowPass, fs_hz.hz(), cutoff_hz.hz(), Q_BUTTERWORTH_F64)
+        .expect("cutoff below Nyquist");
+    let pad = (3 * (fs_hz / cutoff_hz) as usize).min(x.len() - 1);
+    let mut ext = Vec::with_capacity(x.len() + 2 * pad);
+    ext.extend((1..=pad).rev().map(|k| 2.0 * x[0] - x[k]));
+    ext.extend_from_slice(x);
+    ext.extend((1..=pad).map(|k| 2.0 * x[x.len() - 1] - x[x.len() - 1 - k]));
+    let pass = |v: &mut Vec<f64>| {
+        let mut f = DirectForm2Transposed::<f64>::new(coeffs);
+        // Start from the steady state of the first sample, so the edge does not ring.
+        for _ in 0..200 {
+            f.run(v[0]);
+        }
+        for s in v.iter_mut() {
+            *s = f.run(*s);
+        }
+        v.reverse();
+    };
+    pass(&mut ext);
+    pass(&mut ext);
+    ext[pad..pad + x.len()].to_vec()
+}
+
+/// The paper's preprocessing: 360 Hz capture → 50 Hz, low-pass 5 Hz, velocities. Rows of the
+/// 12 observables.
+pub fn preprocess(cap: &[[f64; 6]]) -> Vec<[f64; 12]> {
+    let n_out = ((cap.len() - 1) as f64 * CONTROL_HZ / CAPTURE_HZ).floor() as usize + 1;
+    let mut cols: Vec<Vec<f64>> = (0..6)
+        .map(|i| {
+            (0..n_out)
+                .map(|k| {
+                    let u = k as f64 * CAPTURE_HZ / CONTROL_HZ;
+                    let j = (u.floor() as usize).min(cap.len() - 2);
+                    let f = u - j as f64;
+                    cap[j][i] + f * (cap[j + 1][i] - cap[j][i])
+                })
+                .collect()
+        })
+        .collect();
+    for c in &mut cols {
+        *c = filtfilt(c, 5.0, CONTROL_HZ);
+    }
+    let dt = 1.0 / CONTROL_HZ;
+    (0..n_out)
+        .map(|k| {
+            let mut row = [0.0; 12];
+            for i in 0..6 {
+                row[i] = cols[i][k];
+                let (a, b) = (k.saturating_sub(1), (k + 1).min(n_out - 1));
+                row[6 + i] = (cols[i][b] - cols[i][a]) / ((b - a) as f64 * dt);
+            }
+            row
+        })
+        .collect()
+}
+
+/// Writes `takes` preprocessed takes in the trainer's CSV format.
+pub fn write_csv(path: &Path, takes: usize) -> Result<()> {
+    if let Some(d) = path.parent() {
+        std::fs::create_dir_all(d)?;
+    }
+    let mut w = csv::Writer::from_path(path)?;
+    let mut header = vec!["trajectory".to_string(), "t".to_string()];
+    header.extend(OBSERVABLES.iter().map(|s| s.to_string()));
+    w.write_record(&header)?;
+    for take in 0..takes {
+        for (k, row) in preprocess(&capture(take as u64)).iter().enumerate() {
+            let mut r = vec![take.to_string(), format!("{:.2}", k as f64 / CONTROL_HZ)];
+            r.extend(row.iter().map(|v| format!("{v:.6}")));
+            w.write_record(&r)?;
+        }
+    }
+    w.flush()?;
+    Ok(())
+}
+
+pub fn run(b: &Budget, figures: &Path, work: &Path) -> Result<String> {
+    let csv_path = Path::new("data/baton.csv");
+    write_csv(csv_path, 8)?;
+    let (mut cfg, text) = jobs::load("config/train/baton.toml")?;
+    cfg.train.eval_every = 0;
+    let model_dir = work.join("baton");
+    let job = Job {
+        label: "baton".into(),
+        cfg: cfg.clone(),
+        config_text: text.clone(),
+        iterations: b.baton_iters,
+        out: Some(model_dir.clone()),
+    };
+    let outcome = jobs::run(vec![job], 1)?.remove(0);
+    let model = PhaseAmplitudeModel::load(&model_dir)?;
+    let pb = isochron_train::Problem::new(cfg, text)?;
+    let omega0 = pb.omega.iter().cloned().fold(f64::INFINITY, f64::min);
+    let dmp = isochron_train::baseline::fit_dmp(&pb.train, 0, omega0, DmpParams::default())?;
+    let n = OBSERVABLES.len();
+    let horizon = pb.cfg.train.eval_steps.unwrap_or(pb.cfg.train.horizon);
+    let (mut pa_sum, mut dmp_sum, mut windows) = (0.0, 0.0, 0);
+    let mut fig = None;
+    for t in &pb.test.trajectories {
+        let len = t.data.len() / n;
+        for start in (0..len.saturating_sub(horizon) + 1).step_by(100) {
+            let truth = &t.data[start * n..(start + horizon) * n];
+            let x0 = &truth[..n];
+            let pa = model.rollout(x0, horizon)?;
+            let dm = dmp.rollout(&dmp.start(x0), horizon, pb.dt, 1.0, &vec![1.0; n]);
+            pa_sum += trajectory_rmse(truth, &pa, n);
+            dmp_sum += trajectory_rmse(truth, &dm, n);
+            windows += 1;
+            if fig.is_none() {
+                fig = Some((truth.to_vec(), pa, dm));
+            }
+        }
+    }
+    if let Some((truth, pa, dm)) = fig {
+        let xz = |v: &[f64]| v.chunks_exact(n).map(|r| (r[0], r[2])).collect::<Vec<_>>();
+        figure::write(
+            &figures.join("baton_prediction"),
+            &Plot {
+                title: format!("Baton (synthetic): rod head, held-out take, {horizon}-step open-loop prediction"),
+                x_label: "head x (m)".into(),
+                y_label: "head z (m)".into(),
+                series: vec![
+                    Series::line("capture (preprocessed)", xz(&truth)),
+                    Series::line("phase-amplitude", xz(&pa)),
+                    Series::line("DMP", xz(&dm)),
+                ],
+            },
+        )?;
+    }
+    let rows = vec![
+        vec!["phase-amplitude (P = 2, M = 32)".into(), format!("{:.4}", pa_sum / windows as f64)],
+        vec!["DMP (one phase at ω₀)".into(), format!("{:.4}", dmp_sum / windows as f64)],
+    ];
+    Ok(format!(
+        "Baton (synthetic conductor, see `tools/experiments/src/baton.rs`): 8 takes of {TAKE_S} s \
+         (`data/baton.csv`), 6 train and 2 held out; config/train/baton.toml, {} iterations \
+         ({:.0} s); estimated ω = {:?} Hz. Open-loop prediction RMSE over {windows} windows of \
+         {horizon} steps (every 100 steps of the held-out takes), all 12 observables (m, m/s); \
+         the paper's figures (proposed 0.080, DMP 0.094) are on its own capture. Figure: \
+         `docs/figures/baton_prediction.*`.\n\n{}",
+        b.baton_iters,
+        outcome.seconds,
+        pb.omega.iter().map(|w| format!("{:.3}", w / TAU)).collect::<Vec<_>>(),
+        results::table(&["policy", "prediction RMSE"], &rows)
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_low_pass_keeps_the_motion_and_removes_the_noise() {
+        let fs = 50.0;
+        let x: Vec<f64> =
+            (0..1000).map(|k| (TAU * 0.5 * k as f64 / fs).sin() + 0.2 * (TAU * 15.0 * k as f64 / fs).sin()).collect();
+        let y = filtfilt(&x, 5.0, fs);
+        let slow: Vec<f64> = (0..1000).map(|k| (TAU * 0.5 * k as f64 / fs).sin()).collect();
+        let err = (100..900).map(|k| (y[k] - slow[k]).abs()).fold(0.0, f64::max);
+        assert!(err < 0.01, "residual {err}");
+    }
+
+    #[test]
+    fn preprocessing_gives_50_hz_rows_with_consistent_velocities() {
+        let rows = preprocess(&capture(0));
+        assert_eq!(rows.len(), (TAKE_S * CONTROL_HZ).round() as usize);
+        // Rod length is kept (up to noise and filtering).
+        for r in &rows {
+            let l = ((r[0] - r[3]).powi(2) + (r[1] - r[4]).powi(2) + (r[2] - r[5]).powi(2)).sqrt();
+            assert!((l - ROD).abs() < 0.01, "rod length {l}");
+        }
+        let k = 300;
+        assert!(((rows[k + 1][0] - rows[k - 1][0]) * 25.0 - rows[k][6]).abs() < 1e-9);
+    }
+}

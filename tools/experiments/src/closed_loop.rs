@@ -1,0 +1,130 @@
+//! The controller and the simulated UR5e in one process, stepped in lockstep: every 20 ms of
+//! simulated time the controller (`isochron::control::Controller`, the same code isochrond
+//! runs) sees the robot state and offers a PD target, then the physics runs 10 steps of
+//! 2 ms. Deterministic for a seed; the cross-process path is covered by the integration tests.
+
+use anyhow::Result;
+use isochron::control::{Controller, Limits, home_orientation};
+use isochron::observe::Observation;
+use isochron::policy::{Policy, TickParams};
+use ur5e::JointVec;
+use ur5e_sim::config::SimConfig;
+use ur5e_sim::sim::Sim;
+
+/// What happens to the robot during a run.
+#[derive(Debug, Clone, Copy)]
+pub struct Conditions {
+    pub duration: f64,
+    /// Tool force noise σ (N per axis), resampled at the control rate.
+    pub noise_sigma: f64,
+    /// Control cut [from, until) in s (targets ignored: the servo holds the last one).
+    pub cut: Option<(f64, f64)>,
+    pub params: TickParams,
+    pub seed: u64,
+}
+
+/// Samples every `sample_dt` s: time, measured tool position and velocity, desired position,
+/// first phase.
+#[derive(Debug, Clone, Default)]
+pub struct Trace {
+    pub t: Vec<f64>,
+    pub pos: Vec<[f64; 3]>,
+    pub vel: Vec<[f64; 3]>,
+    pub desired: Vec<[f64; 3]>,
+    pub phase: Vec<f64>,
+    /// Ticks on which the controller held the robot (a fault bit was raised).
+    pub fault_ticks: usize,
+}
+
+impl Trace {
+    pub fn speed(&self, k: usize) -> f64 {
+        self.vel[k].iter().map(|v| v * v).sum::<f64>().sqrt()
+    }
+}
+
+pub const CONTROL_PERIOD: f64 = 0.02;
+
+/// Runs `policy` on the robot from joint configuration `q0` at rest.
+pub fn run(policy: Box<dyn Policy>, obs: Observation, q0: JointVec, c: &Conditions, sample_dt: f64) -> Result<Trace> {
+    let mut cfg = SimConfig::default();
+    cfg.initial_q = q0.into();
+    cfg.ipc.control_period_s = CONTROL_PERIOD;
+    let mut sim = Sim::new(&cfg, c.seed);
+    if c.noise_sigma > 0.0 {
+        sim.disturbance.noise_sigma = c.noise_sigma;
+        sim.disturbance.noise_rate_hz = 1.0 / CONTROL_PERIOD;
+    }
+    if let Some((a, b)) = c.cut {
+        sim.disturbance.cut_from = a;
+        sim.disturbance.cut_until = b;
+    }
+    let mut ctl = Controller::new(policy, obs, Limits::default(), home_orientation());
+    let substeps = (CONTROL_PERIOD / sim.dt).round() as usize;
+    let sample_every = (sample_dt / sim.dt).round() as usize;
+    let steps = (c.duration / sim.dt).round() as usize;
+    let mut trace = Trace::default();
+    let mut desired = [f64::NAN; 3];
+    let mut phase = 0.0;
+    for step in 0..steps {
+        if step % substeps == 0 {
+            let state = ur5e_sim::run::state_message(&sim, (step / substeps) as u64 + 1, 0, 0);
+            let out = ctl.tick(Some(&state), 0.0, CONTROL_PERIOD, &c.params);
+            if out.faults != 0 {
+                trace.fault_ticks += 1;
+            }
+            if out.send {
+                sim.offer_target(JointVec::from(out.q), JointVec::from(out.qd));
+            }
+            if out.desired_pos[0].is_finite() {
+                desired = out.desired_pos;
+            }
+            phase = out.phase;
+        }
+        if step % sample_every == 0 {
+            let (p, _, v) = sim.tool();
+            trace.t.push(sim.t);
+            trace.pos.push(p);
+            trace.vel.push(v);
+            trace.desired.push(desired);
+            trace.phase.push(phase);
+        }
+        sim.step();
+    }
+    Ok(trace)
+}
+
+/// RMS of ‖a_k − b_k‖ (m) over the samples where both exist.
+pub fn rms_distance(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
+    let n = a.len().min(b.len());
+    let s: f64 = (0..n).map(|k| (0..3).map(|i| (a[k][i] - b[k][i]).powi(2)).sum::<f64>()).sum();
+    (s / n.max(1) as f64).sqrt()
+}
+
+/// Distance from `p` to the closed polyline `orbit`.
+pub fn distance_to_orbit(p: &[f64; 3], orbit: &[[f64; 3]]) -> f64 {
+    let mut best = f64::INFINITY;
+    for k in 0..orbit.len() {
+        let (a, b) = (orbit[k], orbit[(k + 1) % orbit.len()]);
+        let ab: Vec<f64> = (0..3).map(|i| b[i] - a[i]).collect();
+        let ap: Vec<f64> = (0..3).map(|i| p[i] - a[i]).collect();
+        let len2: f64 = ab.iter().map(|v| v * v).sum();
+        let s =
+            if len2 > 0.0 { (ab.iter().zip(&ap).map(|(x, y)| x * y).sum::<f64>() / len2).clamp(0.0, 1.0) } else { 0.0 };
+        let d: f64 = (0..3).map(|i| (ap[i] - s * ab[i]).powi(2)).sum::<f64>().sqrt();
+        best = best.min(d);
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn orbit_distance_is_the_distance_to_the_nearest_segment() {
+        let square = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]];
+        assert!((distance_to_orbit(&[0.5, 0.2, 0.0], &square) - 0.2).abs() < 1e-12);
+        assert!((distance_to_orbit(&[0.5, 0.5, 0.3], &square) - (0.25f64 + 0.09).sqrt()).abs() < 1e-12);
+        assert!((rms_distance(&[[0.0; 3], [3.0, 4.0, 0.0]], &[[0.0; 3], [0.0; 3]]) - (12.5f64).sqrt()).abs() < 1e-12);
+    }
+}

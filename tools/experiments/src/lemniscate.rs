@@ -1,0 +1,311 @@
+//! The lemniscate on the UR5e (the paper's Figs. 6–7): the shipped phase-amplitude model
+//! (trained by config/train/lemniscate.toml on data/lemniscate.csv) against the rhythmic DMP
+//! fitted to the same demonstration, in four scenarios, in lockstep.
+//!
+//! The reference of every scenario is demonstration 0 (the unperturbed 20 s run, sampled every
+//! 50 ms), transformed as the scenario demands:
+//! - nominal and force noise: the demonstration itself, time-aligned;
+//! - slow motion ×0.5: the demonstration played at half speed, ref(t) = demo(t/2);
+//! - reshape ×0.5: the demonstration scaled by ½ about the model's centre (its mean position);
+//! - control cut (6 s from t = 5 s, 30 s run): time alignment means nothing once the phase is
+//!   meant to wait, so the score is the RMS distance from the demonstrated orbit after the cut,
+//!   plus the peak tool speed after the cut relative to the demonstration's.
+//!
+//! Errors are tool-position errors in mm. Feedback gains are the paper's, converted to
+//! continuous time: per-step 1e-3 (g = 0.020 1/s) in noise, slow and reshape; in the cut, the
+//! paper's 5e-2 (g = 1.026 1/s) and the shipped daemon's 1.5 1/s.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use isochron::PhaseAmplitudeModel;
+use isochron::dmp::{Dmp, DmpParams};
+use isochron::observe::Observation;
+use isochron::policy::{DmpPolicy, Gains, PhaseAmplitudePolicy, Policy, TickParams};
+use isochron_train::data::{CsvOptions, load_csv};
+use ur5e::JointVec;
+
+use crate::closed_loop::{self, Conditions, Trace};
+use crate::figure::{self, Plot, Series};
+use crate::{Budget, results};
+
+const SAMPLE_DT: f64 = 0.05;
+
+struct Setup {
+    model_dir: std::path::PathBuf,
+    obs: Observation,
+    latent_dim: usize,
+    dmp: Dmp,
+    /// Demonstration 0: positions and velocities every 50 ms.
+    demo_pos: Vec<[f64; 3]>,
+    demo_vel: Vec<[f64; 3]>,
+    q0: JointVec,
+    centre: [f64; 3],
+    /// The held-out demonstrations (perturbed starts): positions every 50 ms.
+    heldout: Vec<Vec<[f64; 3]>>,
+}
+
+fn setup(model_dir: &Path) -> Result<Setup> {
+    let model = PhaseAmplitudeModel::load(model_dir)?;
+    let card = model.card().clone();
+    let obs = Observation::new(&card.observables, &card.normalisation.mean)?;
+    let opts = CsvOptions {
+        observables: Some(card.observables.clone()),
+        time_column: Some("t".into()),
+        trajectory_column: Some("trajectory".into()),
+        dt: None,
+    };
+    let ds = load_csv(&["data/lemniscate.csv".into()], &opts).context("the lemniscate demonstrations")?;
+    if (ds.dt - SAMPLE_DT).abs() > 1e-9 || card.observables.len() != 6 {
+        bail!("expected 6 observables at 50 ms in data/lemniscate.csv");
+    }
+    let omega = card.omega[0];
+    let dmp = isochron_train::baseline::fit_dmp(&ds, 0, omega, DmpParams::default())?;
+    let d = &ds.trajectories[0].data;
+    let demo_pos: Vec<[f64; 3]> = d.chunks_exact(6).map(|r| [r[0], r[1], r[2]]).collect();
+    let demo_vel: Vec<[f64; 3]> = d.chunks_exact(6).map(|r| [r[3], r[4], r[5]]).collect();
+    let q0 = joints_at(demo_pos[0])?;
+    let m = &card.normalisation.mean;
+    let heldout = ds.trajectories[card.training.train_trajectories..]
+        .iter()
+        .map(|t| t.data.chunks_exact(6).map(|r| [r[0], r[1], r[2]]).collect())
+        .collect();
+    Ok(Setup {
+        model_dir: model_dir.to_path_buf(),
+        obs,
+        latent_dim: card.latent_dim,
+        dmp,
+        demo_pos,
+        demo_vel,
+        q0,
+        centre: [m[0], m[1], m[2]],
+        heldout,
+    })
+}
+
+fn pa(s: &Setup, g: f64) -> Result<Box<dyn Policy>> {
+    let model = PhaseAmplitudeModel::load(&s.model_dir)?;
+    Ok(Box::new(PhaseAmplitudePolicy::new(model, s.obs.clone(), Gains::uniform(g, s.latent_dim, 1))))
+}
+
+fn dmp(s: &Setup, phase: f64) -> Result<Box<dyn Policy>> {
+    Ok(Box::new(DmpPolicy::new(s.dmp.clone(), s.obs.clone())?.starting_at_phase(phase)))
+}
+
+/// The DMP phase at the start of `demo`: its steady second half matched against
+/// demonstration 0's (φ = ω t in demonstration 0's time), by the lag with the least squared
+/// distance. Gives the baseline its best possible start.
+fn start_phase(s: &Setup, demo: &[[f64; 3]]) -> f64 {
+    let period = (std::f64::consts::TAU / s.dmp.omega / SAMPLE_DT).round() as usize;
+    let window = 200..300;
+    let lag = (0..period)
+        .min_by(|&a, &b| {
+            let cost = |l: usize| -> f64 {
+                window.clone().map(|k| (0..3).map(|i| (demo[k][i] - s.demo_pos[k + l][i]).powi(2)).sum::<f64>()).sum()
+            };
+            cost(a).total_cmp(&cost(b))
+        })
+        .unwrap_or(0);
+    s.dmp.omega * SAMPLE_DT * lag as f64
+}
+
+fn joints_at(p: [f64; 3]) -> Result<JointVec> {
+    let pose = ur5e_sim::demo::pose_at(glam::DVec3::new(p[0], p[1], p[2]));
+    ur5e::ik_nearest(&pose, &JointVec::from(ur5e::HOME)).context("a demonstration's start is out of reach")
+}
+
+/// Linear interpolation of the demonstration at time t.
+fn demo_at(s: &Setup, t: f64) -> Option<[f64; 3]> {
+    let u = t / SAMPLE_DT;
+    let k = u.floor() as usize;
+    if k + 1 >= s.demo_pos.len() {
+        return None;
+    }
+    let f = u - k as f64;
+    let (a, b) = (s.demo_pos[k], s.demo_pos[k + 1]);
+    Some([a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), a[2] + f * (b[2] - a[2])])
+}
+
+fn reference(s: &Setup, t: &[f64], speed: f64, scale: f64) -> Vec<[f64; 3]> {
+    t.iter()
+        .map_while(|&t| demo_at(s, t * speed))
+        .map(|p| [0, 1, 2].map(|i| s.centre[i] + scale * (p[i] - s.centre[i])))
+        .collect()
+}
+
+struct Row {
+    scenario: &'static str,
+    policy: String,
+    /// The measured tool against the reference, and the policy's desired position against it.
+    robot_mm: f64,
+    desired_mm: f64,
+    extra: String,
+}
+
+fn xy(tr: &[[f64; 3]]) -> Vec<(f64, f64)> {
+    tr.iter().map(|p| (p[0], p[1])).collect()
+}
+
+pub fn run(b: &Budget, figures: &Path) -> Result<String> {
+    let s = setup(Path::new("models/lemniscate"))?;
+    let paper_other = Gains::continuous_from_step(1e-3, 0.05);
+    let paper_anomaly = Gains::continuous_from_step(5e-2, 0.05);
+    let duration = if b.quick { 8.0 } else { 20.0 };
+    let params = |speed: f64, scale: f64, feedback: bool| TickParams { speed, scale, feedback };
+    let cond = |noise: f64, speed: f64, scale: f64| Conditions {
+        duration,
+        noise_sigma: noise,
+        cut: None,
+        params: params(speed, scale, true),
+        seed: 7,
+    };
+    let mut rows = Vec::new();
+    // Time-aligned scenarios.
+    for (name, stem, noise, speed, scale) in [
+        ("nominal", "lemniscate_nominal", 0.0, 1.0, 1.0),
+        ("force noise N(0, 100 N)", "lemniscate_noise", 100.0, 1.0, 1.0),
+        ("slow motion ×0.5", "lemniscate_slow", 0.0, 0.5, 1.0),
+        ("reshape ×0.5", "lemniscate_reshape", 0.0, 1.0, 0.5),
+    ] {
+        let c = cond(noise, speed, scale);
+        let tr_pa = closed_loop::run(pa(&s, paper_other)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
+        let tr_dmp = closed_loop::run(dmp(&s, 0.0)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
+        let r = reference(&s, &tr_pa.t, speed, scale);
+        for (policy, tr) in [("phase-amplitude", &tr_pa), ("DMP", &tr_dmp)] {
+            rows.push(Row {
+                scenario: name,
+                policy: policy.into(),
+                robot_mm: 1e3 * closed_loop::rms_distance(&tr.pos, &r),
+                desired_mm: 1e3 * closed_loop::rms_distance(&tr.desired[1..], &r[1..]),
+                extra: format!("{} held ticks", tr.fault_ticks),
+            });
+        }
+        figure::write(
+            &figures.join(stem),
+            &Plot {
+                title: format!("Lemniscate, {name}: tool path (top view)"),
+                x_label: "x (m)".into(),
+                y_label: "y (m)".into(),
+                series: vec![
+                    Series::line("reference", xy(&r)),
+                    Series::line("phase-amplitude", xy(&tr_pa.pos)),
+                    Series::line("DMP", xy(&tr_dmp.pos)),
+                ],
+            },
+        )?;
+    }
+    // Perturbed starts: the held-out demonstrations began from perturbed joint states; the
+    // robot starts at rest where each began and is scored against it, transient included.
+    for (i, demo) in s.heldout.iter().enumerate() {
+        let c = cond(0.0, 1.0, 1.0);
+        let q = joints_at(demo[0])?;
+        let tr_pa = closed_loop::run(pa(&s, paper_other)?, s.obs.clone(), q, &c, SAMPLE_DT)?;
+        let tr_dmp = closed_loop::run(dmp(&s, start_phase(&s, demo))?, s.obs.clone(), q, &c, SAMPLE_DT)?;
+        let own = Box::new(DmpPolicy::new(s.dmp.clone(), s.obs.clone())?);
+        let tr_own = closed_loop::run(own, s.obs.clone(), q, &c, SAMPLE_DT)?;
+        for (policy, tr) in [
+            ("phase-amplitude", &tr_pa),
+            ("DMP, phase given by the demonstration", &tr_dmp),
+            ("DMP, phase of the nearest sample", &tr_own),
+        ] {
+            rows.push(Row {
+                scenario: if i == 0 { "held-out start A" } else { "held-out start B" },
+                policy: policy.into(),
+                robot_mm: 1e3 * closed_loop::rms_distance(&tr.pos, demo),
+                desired_mm: 1e3 * closed_loop::rms_distance(&tr.desired[1..], &demo[1..]),
+                extra: format!(
+                    "first 5 s: robot {:.1} mm",
+                    1e3 * closed_loop::rms_distance(&tr.pos[..100], &demo[..100])
+                ),
+            });
+        }
+        if i == 0 {
+            figure::write(
+                &figures.join("lemniscate_heldout_start"),
+                &Plot {
+                    title: "Lemniscate, held-out perturbed start: tool path (top view)".into(),
+                    x_label: "x (m)".into(),
+                    y_label: "y (m)".into(),
+                    series: vec![
+                        Series::line("held-out demonstration", xy(demo)),
+                        Series::line("phase-amplitude", xy(&tr_pa.pos)),
+                        Series::line("DMP", xy(&tr_dmp.pos)),
+                    ],
+                },
+            )?;
+        }
+    }
+    // The control cut.
+    let (cut_from, cut_len) = (5.0, 6.0);
+    let cut_duration = if b.quick { 14.0 } else { 30.0 };
+    let orbit: Vec<[f64; 3]> = s.demo_pos[100..].to_vec(); // after the first period
+    let demo_peak =
+        (100..s.demo_vel.len()).map(|k| s.demo_vel[k].iter().map(|v| v * v).sum::<f64>().sqrt()).fold(0.0, f64::max);
+    let mut cut_traces: Vec<(String, Trace)> = Vec::new();
+    for (label, policy, feedback) in [
+        (format!("phase-amplitude, feedback g = {paper_anomaly:.3} (paper)"), pa(&s, paper_anomaly)?, true),
+        ("phase-amplitude, feedback g = 1.5 (shipped)".to_string(), pa(&s, 1.5)?, true),
+        ("phase-amplitude, no feedback".to_string(), pa(&s, 0.0)?, false),
+        ("DMP".to_string(), dmp(&s, 0.0)?, true),
+    ] {
+        let c = Conditions {
+            duration: cut_duration,
+            noise_sigma: 0.0,
+            cut: Some((cut_from, cut_from + cut_len)),
+            params: params(1.0, 1.0, feedback),
+            seed: 7,
+        };
+        let tr = closed_loop::run(policy, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
+        let after: Vec<usize> = (0..tr.t.len()).filter(|&k| tr.t[k] >= cut_from + cut_len).collect();
+        let orbit_rms = |p: &[[f64; 3]]| -> f64 {
+            let d2: f64 = after.iter().map(|&k| closed_loop::distance_to_orbit(&p[k], &orbit).powi(2)).sum();
+            (d2 / after.len().max(1) as f64).sqrt()
+        };
+        let peak = after.iter().map(|&k| tr.speed(k)).fold(0.0, f64::max);
+        let k_from = tr.t.iter().position(|&t| t >= cut_from).unwrap_or(0);
+        let k_until = tr.t.iter().position(|&t| t >= cut_from + cut_len).unwrap_or(tr.t.len() - 1);
+        rows.push(Row {
+            scenario: "control cut 6 s",
+            policy: label.clone(),
+            robot_mm: 1e3 * orbit_rms(&tr.pos),
+            desired_mm: 1e3 * orbit_rms(&tr.desired),
+            extra: format!(
+                "peak speed after the cut {:.2}× demo; phase advanced {:.2} rad during the cut",
+                peak / demo_peak,
+                tr.phase[k_until] - tr.phase[k_from]
+            ),
+        });
+        cut_traces.push((label, tr));
+    }
+    figure::write(
+        &figures.join("lemniscate_cut"),
+        &Plot {
+            title: format!("Lemniscate, control cut {cut_from}–{} s: tool x(t)", cut_from + cut_len),
+            x_label: "t (s)".into(),
+            y_label: "x (m)".into(),
+            series: cut_traces
+                .iter()
+                .map(|(l, tr)| Series::line(l.clone(), tr.t.iter().zip(&tr.pos).map(|(t, p)| (*t, p[0])).collect()))
+                .collect(),
+        },
+    )?;
+    let table_rows: Vec<Vec<String>> = rows
+        .iter()
+        .map(|r| {
+            let (a, b) = (format!("{:.1}", r.robot_mm), format!("{:.1}", r.desired_mm));
+            vec![r.scenario.to_string(), r.policy.clone(), a, b, r.extra.clone()]
+        })
+        .collect();
+    Ok(format!(
+        "Lemniscate on the simulated UR5e, in-process lockstep (controller at 50 Hz, physics at \
+         500 Hz), {duration} s runs from the demonstration's start at rest; the cut runs {cut_duration} s. \
+         Phase-amplitude: `models/lemniscate`; DMP: {} basis functions fitted to demonstration 0 \
+         (first period skipped) at the model's ω. Score: RMS tool-position error (mm) against the \
+         scenario's reference (see `tools/experiments/src/lemniscate.rs` for the definitions), of the \
+         measured tool (robot) and of the policy's desired position (desired); for the cut, RMS \
+         distance from the demonstrated orbit after the cut. Figures: \
+         `docs/figures/lemniscate_*.{{png,svg}}`.\n\n{}",
+        s.dmp.centres.len(),
+        results::table(&["scenario", "policy", "robot (mm)", "desired (mm)", "notes"], &table_rows)
+    ))
+}

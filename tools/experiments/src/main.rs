@@ -1,0 +1,119 @@
+//! `isochron-experiments`: regenerates the paper's experiments on this machine — the results
+//! sections of docs/RESULTS.md and the figures in docs/figures/.
+//!
+//! Each subcommand runs one experiment and rewrites its own section; `all` runs them in turn.
+//! `--quick` is the reduced version CI runs (a few iterations, shorter runs): it checks that
+//! every experiment runs end to end, and its numbers mean nothing.
+
+mod ablation;
+mod baton;
+mod closed_loop;
+mod figure;
+mod jobs;
+mod lemniscate;
+mod limit_cycle;
+mod results;
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+#[derive(Parser)]
+#[command(name = "isochron-experiments", version, about = "Reproduce the paper's experiments: results and figures")]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+    /// Reduced runs (CI): checks the pipeline, not the numbers.
+    #[arg(long, global = true)]
+    quick: bool,
+    /// The results file whose sections are rewritten.
+    #[arg(long, global = true, default_value = "docs/RESULTS.md")]
+    results: PathBuf,
+    /// Where figures go (PNG and SVG).
+    #[arg(long, global = true, default_value = "docs/figures")]
+    figures: PathBuf,
+    /// Scratch directory for trained models.
+    #[arg(long, global = true, default_value = "out/experiments")]
+    work: PathBuf,
+    /// Training runs in parallel (one burn run keeps about one core busy).
+    #[arg(long, global = true, default_value_t = 2)]
+    threads: usize,
+}
+
+#[derive(Subcommand, Clone, Copy, PartialEq)]
+enum Cmd {
+    /// Limit cycle: RMSE vs data size and vs α, learned vector field.
+    LimitCycle,
+    /// Lemniscate on the UR5e: phase-amplitude vs DMP in four scenarios.
+    Lemniscate,
+    /// Baton (synthetic 3-beat conductor): two-phase model vs DMP.
+    Baton,
+    /// Loss ablation on the limit cycle (10 variants, 2 seeds).
+    Ablation,
+    /// Everything above, in turn.
+    All,
+}
+
+/// How much each experiment may spend.
+pub struct Budget {
+    pub quick: bool,
+    pub threads: usize,
+    pub seeds: Vec<u64>,
+    pub study_iters: usize,
+    pub ablation_iters: usize,
+    pub baton_iters: usize,
+}
+
+impl Budget {
+    fn new(quick: bool, threads: usize) -> Self {
+        if quick {
+            Self { quick, threads, seeds: vec![0], study_iters: 30, ablation_iters: 30, baton_iters: 20 }
+        } else {
+            Self { quick, threads, seeds: vec![0, 1], study_iters: 3000, ablation_iters: 2000, baton_iters: 1500 }
+        }
+    }
+}
+
+fn main() {
+    let cli = Cli::parse();
+    if let Err(e) = run(&cli) {
+        eprintln!("isochron-experiments: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let b = Budget::new(cli.quick, cli.threads);
+    let all = cli.command == Cmd::All;
+    let quick = if cli.quick { " --quick" } else { "" };
+    let started = Instant::now();
+    let step = |name: &str, f: &dyn Fn() -> Result<String>| -> Result<()> {
+        let t = Instant::now();
+        eprintln!("experiment {name}…");
+        let body = f()?;
+        let secs = t.elapsed().as_secs_f64();
+        let body = format!("{body}\n({name}: {secs:.0} s on this machine.)\n");
+        results::write_section(&cli.results, name, &format!("isochron-experiments {name}{quick}"), &body)?;
+        println!("{body}");
+        Ok(())
+    };
+    if all || cli.command == Cmd::LimitCycle {
+        step("limit-cycle", &|| limit_cycle::run(&b, &cli.figures, &cli.work))?;
+    }
+    if all || cli.command == Cmd::Lemniscate {
+        step("lemniscate", &|| lemniscate::run(&b, &cli.figures))?;
+    }
+    if all || cli.command == Cmd::Baton {
+        step("baton", &|| baton::run(&b, &cli.figures, &cli.work))?;
+    }
+    if all || cli.command == Cmd::Ablation {
+        step("ablation", &|| ablation::run(&b))?;
+    }
+    eprintln!("done in {:.1} min", started.elapsed().as_secs_f64() / 60.0);
+    Ok(())
+}
