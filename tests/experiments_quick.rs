@@ -29,8 +29,14 @@ fn every_experiment_runs_in_its_reduced_form() {
     for name in ["limit-cycle", "lemniscate", "baton", "ablation"] {
         assert!(text.contains(&format!("<!-- BEGIN isochron-experiments {name} -->")), "no {name} section");
     }
-    for fig in ["limit_cycle_data_size", "limit_cycle_field", "lemniscate_noise", "lemniscate_cut", "baton_prediction"]
-    {
+    for fig in [
+        "limit_cycle_data_size",
+        "limit_cycle_field",
+        "lemniscate_noise",
+        "lemniscate_cut",
+        "baton_prediction",
+        "baton_follow",
+    ] {
         for ext in ["png", "svg"] {
             let p = figures.join(format!("{fig}.{ext}"));
             assert!(std::fs::metadata(&p).map(|m| m.len() > 1000).unwrap_or(false), "{} missing", p.display());

@@ -9,14 +9,20 @@
 use std::f64::consts::TAU;
 use std::path::Path;
 
+use anyhow::Context;
 use anyhow::Result;
 use biquad::{Biquad, Coefficients, DirectForm2Transposed, Q_BUTTERWORTH_F64, ToHertz, Type};
 use isochron::PhaseAmplitudeModel;
 use isochron::dmp::DmpParams;
 use isochron::model::trajectory_rmse;
+use isochron::observe::Observation;
+use isochron::policy::{DmpPolicy, Gains, PhaseAmplitudePolicy, Policy, TickParams};
+use isochron_train::data::{CsvOptions, load_csv};
 use rand::{SeedableRng, rngs::StdRng};
 use rand_distr::{Distribution, Normal};
+use ur5e::JointVec;
 
+use crate::closed_loop::{self, Conditions};
 use crate::figure::{self, Plot, Series};
 use crate::jobs::{self, Job};
 use crate::{Budget, results};
@@ -54,7 +60,9 @@ pub fn capture(seed: u64) -> Vec<[f64; 6]> {
     let amp = ou(&mut rng, n, dt, 3.0);
     let noise = Normal::new(0.0, 5e-4).expect("noise");
     let mut phi = Normal::new(0.0, 1.0).expect("normal").sample(&mut rng) * 0.5;
-    let centre = [0.0, 0.45, 0.35];
+    // The rod's head moves about the UR5e's home tool position, so the robot can carry it.
+    let home = ur5e::tool_pose(&ur5e::JointVec::from(ur5e::HOME)).translation.vector;
+    let centre = [home.x, home.y, home.z];
     (0..n)
         .map(|k| {
             // Tempo drifts by ±3 % and the gesture's size by ±6 % (1σ).
@@ -137,40 +145,65 @@ pub fn preprocess(cap: &[[f64; 6]]) -> Vec<[f64; 12]> {
         .collect()
 }
 
-/// Writes `takes` preprocessed takes in the trainer's CSV format.
-pub fn write_csv(path: &Path, takes: usize) -> Result<()> {
+/// The head's position and velocity columns, under the names the controller measures (the
+/// robot carries the rod by its head: tool = head).
+const HEAD: [(usize, &str); 6] = [(0, "x"), (1, "y"), (2, "z"), (6, "vx"), (7, "vy"), (8, "vz")];
+
+/// Writes `takes` preprocessed takes in the trainer's CSV format: all 12 observables to
+/// `path`, and the head alone (as x, y, z, vx, vy, vz) to `head_path`.
+pub fn write_csv(path: &Path, head_path: &Path, takes: usize) -> Result<()> {
     if let Some(d) = path.parent() {
         std::fs::create_dir_all(d)?;
     }
     let mut w = csv::Writer::from_path(path)?;
+    let mut wh = csv::Writer::from_path(head_path)?;
     let mut header = vec!["trajectory".to_string(), "t".to_string()];
+    let mut head_header = header.clone();
     header.extend(OBSERVABLES.iter().map(|s| s.to_string()));
+    head_header.extend(HEAD.iter().map(|h| h.1.to_string()));
     w.write_record(&header)?;
+    wh.write_record(&head_header)?;
     for take in 0..takes {
         for (k, row) in preprocess(&capture(take as u64)).iter().enumerate() {
             let mut r = vec![take.to_string(), format!("{:.2}", k as f64 / CONTROL_HZ)];
+            let mut rh = r.clone();
             r.extend(row.iter().map(|v| format!("{v:.6}")));
+            rh.extend(HEAD.iter().map(|h| format!("{:.6}", row[h.0])));
             w.write_record(&r)?;
+            wh.write_record(&rh)?;
         }
     }
     w.flush()?;
+    wh.flush()?;
     Ok(())
 }
 
 pub fn run(b: &Budget, figures: &Path, work: &Path) -> Result<String> {
-    let csv_path = Path::new("data/baton.csv");
-    write_csv(csv_path, 8)?;
+    write_csv(Path::new("data/baton.csv"), Path::new("data/baton_head.csv"), 8)?;
     let (mut cfg, text) = jobs::load("config/train/baton.toml")?;
     cfg.train.eval_every = 0;
+    let (mut head_cfg, head_text) = jobs::load("config/train/baton_head.toml")?;
+    head_cfg.train.eval_every = 0;
     let model_dir = work.join("baton");
-    let job = Job {
-        label: "baton".into(),
-        cfg: cfg.clone(),
-        config_text: text.clone(),
-        iterations: b.baton_iters,
-        out: Some(model_dir.clone()),
-    };
-    let outcome = jobs::run(vec![job], 1)?.remove(0);
+    let head_dir = work.join("baton_head");
+    let list = vec![
+        Job {
+            label: "baton".into(),
+            cfg: cfg.clone(),
+            config_text: text.clone(),
+            iterations: b.baton_iters,
+            out: Some(model_dir.clone()),
+        },
+        Job {
+            label: "baton head".into(),
+            cfg: head_cfg,
+            config_text: head_text,
+            iterations: b.baton_iters,
+            out: Some(head_dir.clone()),
+        },
+    ];
+    let outcomes = jobs::run(list, b.threads)?;
+    let outcome = &outcomes[0];
     let model = PhaseAmplitudeModel::load(&model_dir)?;
     let pb = isochron_train::Problem::new(cfg, text)?;
     let omega0 = pb.omega.iter().cloned().fold(f64::INFINITY, f64::min);
@@ -214,17 +247,118 @@ pub fn run(b: &Budget, figures: &Path, work: &Path) -> Result<String> {
         vec!["phase-amplitude (P = 2, M = 32)".into(), format!("{:.4}", pa_sum / windows as f64)],
         vec!["DMP (one phase at ω₀)".into(), format!("{:.4}", dmp_sum / windows as f64)],
     ];
+    let follow = follow(b, &head_dir, figures)?;
     Ok(format!(
         "Baton (synthetic conductor, see `tools/experiments/src/baton.rs`): 8 takes of {TAKE_S} s \
          (`data/baton.csv`), 6 train and 2 held out; config/train/baton.toml, {} iterations \
          ({:.0} s); estimated ω = {:?} Hz. Open-loop prediction RMSE over {windows} windows of \
          {horizon} steps (every 100 steps of the held-out takes), all 12 observables (m, m/s); \
          the paper's figures (proposed 0.080, DMP 0.094) are on its own capture. Figure: \
-         `docs/figures/baton_prediction.*`.\n\n{}",
+         `docs/figures/baton_prediction.*`.\n\n{}\n{follow}",
         b.baton_iters,
         outcome.seconds,
         pb.omega.iter().map(|w| format!("{:.3}", w / TAU)).collect::<Vec<_>>(),
         results::table(&["policy", "prediction RMSE"], &rows)
+    ))
+}
+
+/// The robot carries the rod by its head and follows the head model (trained on the head's
+/// position and velocity) with the paper's scaled feedback (per-step g = 0.02 at 20 ms, scaled
+/// by [ω, λ]/ω₀) and φ_ff = [0.3, 1.2] rad, through a 6 s control cut; against the same model
+/// without feedback and the DMP.
+fn follow(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
+    let model = PhaseAmplitudeModel::load(head_dir)?;
+    let card = model.card().clone();
+    let obs = Observation::new(&card.observables, &card.normalisation.mean)?;
+    let opts = CsvOptions {
+        observables: Some(card.observables.clone()),
+        time_column: Some("t".into()),
+        trajectory_column: Some("trajectory".into()),
+        dt: None,
+    };
+    let ds = load_csv(&["data/baton_head.csv".into()], &opts)?;
+    let take = &ds.trajectories[card.training.train_trajectories].data;
+    let path: Vec<[f64; 3]> = take.chunks_exact(6).map(|r| [r[0], r[1], r[2]]).collect();
+    let peak = take.chunks_exact(6).map(|r| (r[3] * r[3] + r[4] * r[4] + r[5] * r[5]).sqrt()).fold(0.0, f64::max);
+    let omega0 = card.omega.iter().cloned().fold(f64::INFINITY, f64::min);
+    let dmp = isochron_train::baseline::fit_dmp(&ds, 0, omega0, DmpParams::default())?;
+    let start = ur5e_sim::demo::pose_at(glam::DVec3::new(path[0][0], path[0][1], path[0][2]));
+    let q0 = ur5e::ik_nearest(&start, &JointVec::from(ur5e::HOME)).context("the take's start is out of reach")?;
+    let g = Gains::continuous_from_step(0.02, 1.0 / CONTROL_HZ);
+    let mut scaled = Gains::scaled(g, &card.omega, &card.lambda);
+    scaled.phi_ff = vec![0.3, 1.2];
+    let (cut_from, cut_len) = (8.0, 6.0);
+    let duration = if b.quick { 16.0 } else { TAKE_S };
+    let off = Gains::uniform(0.0, card.latent_dim, card.phases);
+    let policies: Vec<(&str, Box<dyn Policy>, bool)> = vec![
+        (
+            "phase-amplitude, scaled feedback + φ_ff",
+            Box::new(PhaseAmplitudePolicy::new(PhaseAmplitudeModel::load(head_dir)?, obs.clone(), scaled)),
+            true,
+        ),
+        ("phase-amplitude, no feedback", Box::new(PhaseAmplitudePolicy::new(model, obs.clone(), off)), false),
+        ("DMP (phase of the nearest sample)", Box::new(DmpPolicy::new(dmp, obs.clone())?), false),
+    ];
+    let mut rows = Vec::new();
+    let mut traces = Vec::new();
+    for (label, policy, feedback) in policies {
+        let c = Conditions {
+            duration,
+            noise_sigma: 0.0,
+            cut: Some((cut_from, cut_from + cut_len)),
+            params: TickParams { speed: 1.0, scale: 1.0, feedback },
+            seed: 3,
+        };
+        let tr = closed_loop::run(policy, obs.clone(), q0, &c, 1.0 / CONTROL_HZ)?;
+        let span =
+            |a: f64, z: f64| -> Vec<usize> { (0..tr.t.len()).filter(|&k| tr.t[k] >= a && tr.t[k] < z).collect() };
+        let rms = |ks: &[usize]| -> f64 {
+            let s: f64 = ks.iter().map(|&k| closed_loop::distance_to_orbit(&tr.pos[k], &path).powi(2)).sum();
+            1e3 * (s / ks.len().max(1) as f64).sqrt()
+        };
+        let (before, after) = (span(2.0, cut_from), span(cut_from + cut_len, duration));
+        let peak_after = after.iter().map(|&k| tr.speed(k)).fold(0.0, f64::max);
+        let ka = tr.t.iter().position(|&t| t >= cut_from).unwrap_or(0);
+        let kb = tr.t.iter().position(|&t| t >= cut_from + cut_len).unwrap_or(tr.t.len() - 1);
+        rows.push(vec![
+            label.to_string(),
+            format!("{:.1}", rms(&before)),
+            format!("{:.1}", rms(&after)),
+            format!("{:.2}×", peak_after / peak),
+            format!("{:.2}", tr.phase[kb] - tr.phase[ka]),
+        ]);
+        traces.push((label, tr));
+    }
+    figure::write(
+        &figures.join("baton_follow"),
+        &Plot {
+            title: format!("Baton head on the UR5e, control cut {cut_from}–{} s: tool z(t)", cut_from + cut_len),
+            x_label: "t (s)".into(),
+            y_label: "z (m)".into(),
+            series: traces
+                .iter()
+                .map(|(l, tr)| Series::line(*l, tr.t.iter().zip(&tr.pos).map(|(t, p)| (*t, p[2])).collect()))
+                .collect(),
+        },
+    )?;
+    Ok(format!(
+        "**The robot follows the baton** (head model: config/train/baton_head.toml on \
+         `data/baton_head.csv`, the head's position and velocity; the tool carries the head), \
+         {duration} s from the held-out take's start at rest, control cut {cut_from}–{} s. Distances \
+         are RMS distances (mm) of the tool from the held-out take's path; the phase column is the \
+         first (bar) phase's advance during the cut (open loop: {:.2} rad).\n\n{}",
+        cut_from + cut_len,
+        omega0 * cut_len,
+        results::table(
+            &[
+                "policy",
+                "before the cut (2 s on)",
+                "after the cut",
+                "peak speed after / take's",
+                "phase during cut (rad)"
+            ],
+            &rows
+        )
     ))
 }
 
