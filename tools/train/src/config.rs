@@ -158,11 +158,27 @@ pub struct TrainParams {
     pub adam_epsilon: f64,
     #[serde(default)]
     pub losses: LossSwitches,
+    /// How training windows are cut from the trajectories (default `random`).
+    #[serde(default)]
+    pub windows: Windows,
     /// Held-out rollout length for evaluation (default: the horizon).
     pub eval_steps: Option<usize>,
     /// Evaluate the held-out RMSE every this many iterations (0: only at the end).
     #[serde(default)]
     pub eval_every: usize,
+}
+
+/// Where a training window of `horizon` samples starts.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Windows {
+    /// Anywhere (uniform start): every sample is equally likely to be in a window, so a
+    /// trajectory's first samples (its transient) are rarely at a window's start.
+    #[default]
+    Random,
+    /// At 0, H, 2H, … (the reference's split of each trajectory into horizon-long chunks): a
+    /// trajectory's start begins one window in every len/H.
+    Split,
 }
 
 fn half() -> f64 {

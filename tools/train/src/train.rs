@@ -6,7 +6,7 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::{Rng, SeedableRng, rngs::StdRng};
 
-use crate::config::TrainParams;
+use crate::config::{TrainParams, Windows};
 use crate::loss::{Batch, LossConsts, Terms, loss};
 use crate::net::{PaNet, to_vec};
 use crate::problem::Problem;
@@ -52,7 +52,7 @@ fn sample_batch(pb: &Problem, t: &TrainParams, rng: &mut StdRng, device: &Device
     let mut x = Vec::with_capacity(b * h * n);
     for _ in 0..b {
         let traj = &pb.train.trajectories[rng.random_range(0..pb.train.trajectories.len())];
-        let start = rng.random_range(0..=traj.len(n) - h);
+        let start = window_start(t.windows, traj.len(n), h, rng);
         for row in traj.data[start * n..(start + h) * n].chunks_exact(n) {
             x.extend(row.iter().enumerate().map(|(i, v)| ((v - pb.mean[i]) / pb.std[i]) as f32));
         }
@@ -63,6 +63,14 @@ fn sample_batch(pb: &Problem, t: &TrainParams, rng: &mut StdRng, device: &Device
         eps_z0: Tensor::from_data(TensorData::new(noise(rng, t.noise, b * m), [b, 1, m]), device),
         eps_dec: Tensor::from_data(TensorData::new(noise(rng, t.noise, b * h * m), [b * h, m]), device),
         eps_lat: Tensor::from_data(TensorData::new(noise(rng, t.noise, b * (h - 1) * m), [b, h - 1, m]), device),
+    }
+}
+
+/// The first sample of a window of `h` samples in a trajectory of `len` (≥ h).
+fn window_start(w: Windows, len: usize, h: usize, rng: &mut StdRng) -> usize {
+    match w {
+        Windows::Random => rng.random_range(0..=len - h),
+        Windows::Split => h * rng.random_range(0..len / h),
     }
 }
 
@@ -174,4 +182,20 @@ pub fn rollout(net: &PaNet, pb: &Problem, x0s: &[&[f64]]) -> Vec<Vec<f64>> {
     xs.chunks_exact(steps * n)
         .map(|c| c.iter().enumerate().map(|(j, &v)| v as f64 * pb.std[j % n] + pb.mean[j % n]).collect())
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn split_windows_are_the_reference_chunks_and_random_ones_cover_everything() {
+        let mut rng = StdRng::seed_from_u64(1);
+        let split: std::collections::BTreeSet<usize> =
+            (0..200).map(|_| window_start(Windows::Split, 500, 250, &mut rng)).collect();
+        assert_eq!(split.into_iter().collect::<Vec<_>>(), vec![0, 250]);
+        let random: Vec<usize> = (0..2000).map(|_| window_start(Windows::Random, 500, 250, &mut rng)).collect();
+        assert!(random.iter().all(|&s| s <= 250));
+        assert!(random.iter().filter(|&&s| s == 0).count() < 30, "a trajectory's start rarely starts a window");
+    }
 }
