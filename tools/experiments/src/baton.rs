@@ -11,7 +11,7 @@ use std::path::Path;
 
 use anyhow::Context;
 use anyhow::Result;
-use biquad::{Biquad, Coefficients, DirectForm2Transposed, Q_BUTTERWORTH_F64, ToHertz, Type};
+use biquad::{Biquad, Coefficients, DirectForm2Transposed, Q_BUTTERWORTH_F64, Type};
 use isochron::PhaseAmplitudeModel;
 use isochron::dmp::DmpParams;
 use isochron::model::trajectory_rmse;
@@ -89,7 +89,9 @@ pub fn capture(seed: u64) -> Vec<[f64; 6]> {
 
 /// Zero-phase low-pass: the biquad forward then backward, edges padded by odd reflection.
 pub fn filtfilt(x: &[f64], cutoff_hz: f64, fs_hz: f64) -> Vec<f64> {
-    let coeffs = Coefficients::<f64>::from_params(Type::LowPass, fs_hz.hz(), cutoff_hz.hz(), Q_BUTTERWORTH_F64)
+    // biquad 0.5.0's `from_params` divides f0 by 2·fs where it means fs/2 (a cutoff 4× too
+    // low, caught by the test below); the Nyquist-normalised constructor is right.
+    let coeffs = Coefficients::<f64>::from_normalized_params(Type::LowPass, 2.0 * cutoff_hz / fs_hz, Q_BUTTERWORTH_F64)
         .expect("cutoff below Nyquist");
     let pad = (3 * (fs_hz / cutoff_hz) as usize).min(x.len() - 1);
     let mut ext = Vec::with_capacity(x.len() + 2 * pad);
@@ -375,6 +377,11 @@ mod tests {
         let slow: Vec<f64> = (0..1000).map(|k| (TAU * 0.5 * k as f64 / fs).sin()).collect();
         let err = (100..900).map(|k| (y[k] - slow[k]).abs()).fold(0.0, f64::max);
         assert!(err < 0.01, "residual {err}");
+        // At the cutoff, forward + backward halves the amplitude (−3 dB twice).
+        let at: Vec<f64> = (0..1000).map(|k| (TAU * 5.0 * k as f64 / fs).sin()).collect();
+        let y = filtfilt(&at, 5.0, fs);
+        let gain = (2.0 * y[200..800].iter().map(|v| v * v).sum::<f64>() / 600.0).sqrt();
+        assert!((gain - 0.5).abs() < 0.02, "gain at the cutoff {gain}");
     }
 
     #[test]
