@@ -12,8 +12,8 @@
 //!   plus the peak tool speed after the cut relative to the demonstration's.
 //!
 //! Errors are tool-position errors in mm. Feedback gains are the paper's, converted to
-//! continuous time: per-step 1e-3 (g = 0.020 1/s) in noise, slow and reshape; in the cut, the
-//! paper's 5e-2 (g = 1.026 1/s) and the shipped daemon's 1.5 1/s.
+//! continuous time: per-step 1e-3 (g = 0.020 1/s) in the time-aligned scenarios; in the cut, the
+//! paper's 5e-2 (g = 1.026 1/s); in every scenario also the shipped daemon's 1.5 1/s.
 
 use std::path::Path;
 
@@ -170,8 +170,12 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         let c = cond(noise, speed, scale);
         let tr_pa = closed_loop::run(pa(&s, paper_other)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
         let tr_dmp = closed_loop::run(dmp(&s, 0.0)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
+        // The shipped daemon's gain, to see what stronger coupling does in the same scenario.
+        let tr_pa_g = closed_loop::run(pa(&s, 1.5)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
         let r = reference(&s, &tr_pa.t, speed, scale);
-        for (policy, tr) in [("phase-amplitude", &tr_pa), ("DMP", &tr_dmp)] {
+        for (policy, tr) in
+            [("phase-amplitude", &tr_pa), ("phase-amplitude, g = 1.5 (shipped)", &tr_pa_g), ("DMP", &tr_dmp)]
+        {
             rows.push(Row {
                 scenario: name,
                 policy: policy.into(),
