@@ -1,5 +1,6 @@
 //! Training runs for the studies, two at a time: one burn run keeps about one core busy here
-//! (measured: 157 ms/iteration alone, 205 ms each with two in parallel on the 2-core machine).
+//! (measured on the Stuart–Landau workload: 157 ms/iteration alone, 205 ms each with two in
+//! parallel on the 2-core machine).
 
 use std::path::PathBuf;
 use std::sync::Mutex;
