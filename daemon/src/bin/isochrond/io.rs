@@ -25,18 +25,22 @@ pub struct Side {
     handle: JoinHandle<()>,
 }
 
+/// What the side thread is given: its channels to the loop and the starting settings.
+pub struct SideArgs {
+    pub updates: Sender<Update>,
+    pub events: Receiver<Event>,
+    /// Where to record every tick, and the channel the ticks arrive on.
+    pub record: Option<(std::path::PathBuf, Receiver<Event>)>,
+    pub stop: Arc<AtomicBool>,
+    pub params: TickParams,
+    pub gain: f64,
+    pub card: ModelCard,
+}
+
 impl Side {
-    pub fn start(
-        updates: Sender<Update>,
-        events: Receiver<Event>,
-        record: Option<(std::path::PathBuf, Receiver<Event>)>,
-        stop: Arc<AtomicBool>,
-        params: TickParams,
-        gain: f64,
-        card: ModelCard,
-    ) -> Result<Self> {
+    pub fn start(args: SideArgs) -> Result<Self> {
         let handle = std::thread::Builder::new().name("isochrond-io".into()).spawn(move || {
-            if let Err(e) = serve(updates, events, record, stop.clone(), params, gain, card) {
+            if let Err(e) = serve(args) {
                 warn!("command/telemetry thread stopped: {e:#}");
             }
         })?;
@@ -138,15 +142,8 @@ fn push(updates: &Sender<Update>, u: Update, what: String) -> (bool, String) {
     }
 }
 
-fn serve(
-    updates: Sender<Update>,
-    events: Receiver<Event>,
-    record: Option<(std::path::PathBuf, Receiver<Event>)>,
-    stop: Arc<AtomicBool>,
-    params: TickParams,
-    gain: f64,
-    card: ModelCard,
-) -> Result<()> {
+fn serve(args: SideArgs) -> Result<()> {
+    let SideArgs { updates, events, record, stop, params, gain, card } = args;
     let node = ports::node("isochrond-io")?;
     let server = ports::control(&node)?
         .server_builder()

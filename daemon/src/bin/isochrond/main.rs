@@ -184,8 +184,15 @@ fn run(cli: Cli) -> Result<()> {
     let params = TickParams { speed: 1.0, scale: 1.0, feedback: cfg.feedback.enabled };
     let (tick_tx, tick_rx) = crossbeam_channel::bounded(65_536);
     let record = cli.record.clone().map(|p| (p, tick_rx));
-    let side =
-        io::Side::start(update_tx.clone(), event_rx, record, stop.clone(), params, cfg.feedback.gain, card.clone())?;
+    let side = io::Side::start(io::SideArgs {
+        updates: update_tx.clone(),
+        events: event_rx,
+        record,
+        stop: stop.clone(),
+        params,
+        gain: cfg.feedback.gain,
+        card: card.clone(),
+    })?;
 
     let period_ns = (1e9 / cfg.rate_hz).round() as u64;
     let lockstep = cfg.mode == "lockstep";
