@@ -312,22 +312,14 @@ fn follow(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
             seed: 3,
         };
         let tr = closed_loop::run(policy, obs.clone(), q0, &c, 1.0 / CONTROL_HZ)?;
-        let span =
-            |a: f64, z: f64| -> Vec<usize> { (0..tr.t.len()).filter(|&k| tr.t[k] >= a && tr.t[k] < z).collect() };
-        let rms = |ks: &[usize]| -> f64 {
-            let s: f64 = ks.iter().map(|&k| closed_loop::distance_to_orbit(&tr.pos[k], &path).powi(2)).sum();
-            1e3 * (s / ks.len().max(1) as f64).sqrt()
-        };
-        let (before, after) = (span(2.0, cut_from), span(cut_from + cut_len, duration));
-        let peak_after = after.iter().map(|&k| tr.speed(k)).fold(0.0, f64::max);
-        let ka = tr.t.iter().position(|&t| t >= cut_from).unwrap_or(0);
-        let kb = tr.t.iter().position(|&t| t >= cut_from + cut_len).unwrap_or(tr.t.len() - 1);
+        let (before, after) = (tr.during(2.0, cut_from), tr.during(cut_from + cut_len, duration));
+        let rms = |ks: &[usize]| 1e3 * closed_loop::orbit_rms(&tr.pos, ks, &path);
         rows.push(vec![
             label.to_string(),
             format!("{:.1}", rms(&before)),
             format!("{:.1}", rms(&after)),
-            format!("{:.2}×", peak_after / peak),
-            format!("{:.2}", tr.phase[kb] - tr.phase[ka]),
+            format!("{:.2}×", tr.peak_speed(&after) / peak),
+            format!("{:.2}", tr.phase_advance(cut_from, cut_from + cut_len)),
         ]);
         traces.push((label, tr));
     }
@@ -337,10 +329,7 @@ fn follow(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
             title: format!("Baton head on the UR5e, control cut {cut_from}–{} s: tool z(t)", cut_from + cut_len),
             x_label: "t (s)".into(),
             y_label: "z (m)".into(),
-            series: traces
-                .iter()
-                .map(|(l, tr)| Series::line(*l, tr.t.iter().zip(&tr.pos).map(|(t, p)| (*t, p[2])).collect()))
-                .collect(),
+            series: traces.iter().map(|(l, tr)| Series::line(*l, tr.series(2))).collect(),
         },
     )?;
     Ok(format!(

@@ -40,6 +40,29 @@ impl Trace {
     pub fn speed(&self, k: usize) -> f64 {
         self.vel[k].iter().map(|v| v * v).sum::<f64>().sqrt()
     }
+
+    /// The samples with t in [from, until).
+    pub fn during(&self, from: f64, until: f64) -> Vec<usize> {
+        (0..self.t.len()).filter(|&k| self.t[k] >= from && self.t[k] < until).collect()
+    }
+
+    /// The highest tool speed over the samples `ks`.
+    pub fn peak_speed(&self, ks: &[usize]) -> f64 {
+        ks.iter().map(|&k| self.speed(k)).fold(0.0, f64::max)
+    }
+
+    /// How far the first phase advanced between the first samples at `from` and at `until`
+    /// (the first and the last sample where there is none).
+    pub fn phase_advance(&self, from: f64, until: f64) -> f64 {
+        let a = self.t.iter().position(|&t| t >= from).unwrap_or(0);
+        let b = self.t.iter().position(|&t| t >= until).unwrap_or(self.t.len() - 1);
+        self.phase[b] - self.phase[a]
+    }
+
+    /// One coordinate of the tool position against time, for plots.
+    pub fn series(&self, axis: usize) -> Vec<(f64, f64)> {
+        self.t.iter().zip(&self.pos).map(|(t, p)| (*t, p[axis])).collect()
+    }
 }
 
 pub const CONTROL_PERIOD: f64 = 0.02;
@@ -98,6 +121,12 @@ pub fn rms_distance(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
     let n = a.len().min(b.len());
     let s: f64 = (0..n).map(|k| (0..3).map(|i| (a[k][i] - b[k][i]).powi(2)).sum::<f64>()).sum();
     (s / n.max(1) as f64).sqrt()
+}
+
+/// RMS distance (m) of `points[k]`, k in `ks`, from the closed polyline `orbit`.
+pub fn orbit_rms(points: &[[f64; 3]], ks: &[usize], orbit: &[[f64; 3]]) -> f64 {
+    let d2: f64 = ks.iter().map(|&k| distance_to_orbit(&points[k], orbit).powi(2)).sum();
+    (d2 / ks.len().max(1) as f64).sqrt()
 }
 
 /// Distance from `p` to the closed polyline `orbit`.

@@ -260,23 +260,16 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
             seed: 7,
         };
         let tr = closed_loop::run(policy, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
-        let after: Vec<usize> = (0..tr.t.len()).filter(|&k| tr.t[k] >= cut_from + cut_len).collect();
-        let orbit_rms = |p: &[[f64; 3]]| -> f64 {
-            let d2: f64 = after.iter().map(|&k| closed_loop::distance_to_orbit(&p[k], &orbit).powi(2)).sum();
-            (d2 / after.len().max(1) as f64).sqrt()
-        };
-        let peak = after.iter().map(|&k| tr.speed(k)).fold(0.0, f64::max);
-        let k_from = tr.t.iter().position(|&t| t >= cut_from).unwrap_or(0);
-        let k_until = tr.t.iter().position(|&t| t >= cut_from + cut_len).unwrap_or(tr.t.len() - 1);
+        let after = tr.during(cut_from + cut_len, f64::INFINITY);
         rows.push(Row {
             scenario: "control cut 6 s",
             policy: label.clone(),
-            robot_mm: 1e3 * orbit_rms(&tr.pos),
-            desired_mm: 1e3 * orbit_rms(&tr.desired),
+            robot_mm: 1e3 * closed_loop::orbit_rms(&tr.pos, &after, &orbit),
+            desired_mm: 1e3 * closed_loop::orbit_rms(&tr.desired, &after, &orbit),
             extra: format!(
                 "peak speed after the cut {:.2}× demo; phase advanced {:.2} rad during the cut",
-                peak / demo_peak,
-                tr.phase[k_until] - tr.phase[k_from]
+                tr.peak_speed(&after) / demo_peak,
+                tr.phase_advance(cut_from, cut_from + cut_len)
             ),
         });
         cut_traces.push((label, tr));
@@ -287,10 +280,7 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
             title: format!("Lemniscate, control cut {cut_from}–{} s: tool x(t)", cut_from + cut_len),
             x_label: "t (s)".into(),
             y_label: "x (m)".into(),
-            series: cut_traces
-                .iter()
-                .map(|(l, tr)| Series::line(l.clone(), tr.t.iter().zip(&tr.pos).map(|(t, p)| (*t, p[0])).collect()))
-                .collect(),
+            series: cut_traces.iter().map(|(l, tr)| Series::line(l.clone(), tr.series(0))).collect(),
         },
     )?;
     let table_rows: Vec<Vec<String>> = rows
