@@ -324,6 +324,11 @@ mod tests {
         (0..steps).map(|k| 0.3 + 0.5 * (omega * dt * k as f64).sin()).collect()
     }
 
+    /// A DMP fitted to two periods of that sine.
+    fn fit_sine(omega: f64, dt: f64) -> Dmp {
+        Dmp::fit(&names(1), &sine(omega, dt, 2.0), dt, omega, 0.0, DmpParams::default()).unwrap()
+    }
+
     fn steady(d: &Dmp, speed: f64, r: f64, dt: f64, secs: f64) -> (DmpState, Vec<f64>) {
         // Start on the demonstrated orbit at phase 0, let it run, return the state.
         let mut s = DmpState { phi: 0.0, y: vec![0.3], z: vec![0.5] };
@@ -339,7 +344,7 @@ mod tests {
     #[test]
     fn a_pure_sine_is_reproduced() {
         let (omega, dt) = (2.0, 0.01);
-        let d = Dmp::fit(&names(1), &sine(omega, dt, 2.0), dt, omega, 0.0, DmpParams::default()).unwrap();
+        let d = fit_sine(omega, dt);
         assert!((d.goal[0] - 0.3).abs() < 1e-3);
         // From the demonstration's first state, the rollout follows the sine for 3 periods.
         let start = DmpState { phi: 0.0, y: vec![0.3], z: vec![0.5] };
@@ -354,7 +359,7 @@ mod tests {
     #[test]
     fn temporal_scaling_stretches_time() {
         let (omega, dt) = (2.0, 0.005);
-        let d = Dmp::fit(&names(1), &sine(omega, dt, 2.0), dt, omega, 0.0, DmpParams::default()).unwrap();
+        let d = fit_sine(omega, dt);
         let (_, fast) = steady(&d, 1.0, 1.0, dt, 10.0);
         let (_, slow) = steady(&d, 0.5, 1.0, dt, 20.0);
         // y_slow(t) = y_fast(t/2): compare every other slow sample.
@@ -365,7 +370,7 @@ mod tests {
     #[test]
     fn amplitude_scaling_scales_the_orbit_about_the_goal() {
         let (omega, dt) = (2.0, 0.005);
-        let d = Dmp::fit(&names(1), &sine(omega, dt, 2.0), dt, omega, 0.0, DmpParams::default()).unwrap();
+        let d = fit_sine(omega, dt);
         // After the transient, amplitude r = 0.5 halves the swing about g.
         let (_, full) = steady(&d, 1.0, 1.0, dt, 20.0);
         let (_, half) = steady(&d, 1.0, 0.5, dt, 20.0);
@@ -380,7 +385,7 @@ mod tests {
     #[test]
     fn start_finds_the_phase_of_the_nearest_sample() {
         let (omega, dt) = (2.0, 0.01);
-        let d = Dmp::fit(&names(1), &sine(omega, dt, 2.0), dt, omega, 0.0, DmpParams::default()).unwrap();
+        let d = fit_sine(omega, dt);
         let s = d.start(&[0.8]);
         assert!((s.phi - std::f64::consts::FRAC_PI_2).abs() < 0.05, "phi {}", s.phi);
         assert_eq!(s.z, vec![0.0]);
@@ -394,7 +399,7 @@ mod tests {
         let mut nan = sine(omega, dt, 2.0);
         nan[10] = f64::NAN;
         assert!(Dmp::fit(&names(1), &nan, dt, omega, 0.0, DmpParams::default()).is_err());
-        let d = Dmp::fit(&names(1), &sine(omega, dt, 2.0), dt, omega, 0.0, DmpParams::default()).unwrap();
+        let d = fit_sine(omega, dt);
         let dir = std::env::temp_dir().join(format!("isochron-dmp-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("dmp.toml");
