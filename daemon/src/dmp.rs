@@ -76,6 +76,9 @@ pub struct DmpState {
     pub phi: f64,
     pub y: Vec<f64>,
     pub z: Vec<f64>,
+    /// The basis activations ψ_i(φ), shared by every observable within a sub-step (scratch,
+    /// so that a step neither allocates nor evaluates the basis once per observable).
+    psi: Vec<f64>,
 }
 
 impl Dmp {
@@ -168,15 +171,9 @@ impl Dmp {
         self.observables.len()
     }
 
-    /// f_j(φ) at amplitude r = 1.
-    pub fn forcing(&self, j: usize, phi: f64) -> f64 {
-        let (mut num, mut den) = (0.0, 0.0);
-        for (c, w) in self.centres.iter().zip(&self.weights[j]) {
-            let psi = basis(self.h, *c, phi);
-            num += psi * w;
-            den += psi;
-        }
-        num / den
+    /// A state at phase `phi` with positions `y` and scaled velocities `z`.
+    pub fn state(&self, phi: f64, y: Vec<f64>, z: Vec<f64>) -> DmpState {
+        DmpState { phi, y, z, psi: vec![0.0; self.centres.len()] }
     }
 
     /// The state that starts from observation x: y = x; z = τ·ẏ where x holds the velocity
@@ -213,7 +210,7 @@ impl Dmp {
                 self.observables.iter().position(|o| *o == v).map_or(0.0, |k| x[k] / self.omega)
             })
             .collect();
-        DmpState { phi, y: x.to_vec(), z }
+        self.state(phi, x.to_vec(), z)
     }
 
     /// Advances by `dt` s with temporal scaling `speed` (τ → τ/speed) and amplitude `r` per
@@ -224,8 +221,15 @@ impl Dmp {
         let subs = ((dt * stiff / 0.05).ceil() as usize).clamp(1, 1000);
         let h = dt / subs as f64;
         for _ in 0..subs {
+            let mut den = 0.0;
+            for (p, c) in s.psi.iter_mut().zip(&self.centres) {
+                *p = basis(self.h, *c, s.phi);
+                den += *p;
+            }
             for j in 0..self.n_obs() {
-                let f = r[j] * self.forcing(j, s.phi);
+                // f_j = r_j Σψ_i w_ji / Σψ_i
+                let num: f64 = s.psi.iter().zip(&self.weights[j]).map(|(p, w)| p * w).sum();
+                let f = r[j] * (num / den);
                 let zd = rate * (self.alpha_z * (self.beta_z * (self.goal[j] - s.y[j]) - s.z[j]) + f);
                 s.z[j] += h * zd;
                 s.y[j] += h * rate * s.z[j];
@@ -331,7 +335,7 @@ mod tests {
 
     fn steady(d: &Dmp, speed: f64, r: f64, dt: f64, secs: f64) -> (DmpState, Vec<f64>) {
         // Start on the demonstrated orbit at phase 0, let it run, return the state.
-        let mut s = DmpState { phi: 0.0, y: vec![0.3], z: vec![0.5] };
+        let mut s = d.state(0.0, vec![0.3], vec![0.5]);
         let steps = (secs / dt) as usize;
         let mut ys = Vec::new();
         for _ in 0..steps {
@@ -347,7 +351,7 @@ mod tests {
         let d = fit_sine(omega, dt);
         assert!((d.goal[0] - 0.3).abs() < 1e-3);
         // From the demonstration's first state, the rollout follows the sine for 3 periods.
-        let start = DmpState { phi: 0.0, y: vec![0.3], z: vec![0.5] };
+        let start = d.state(0.0, vec![0.3], vec![0.5]);
         let steps = (3.0 * TAU / omega / dt) as usize;
         let y = d.rollout(&start, steps, dt, 1.0, &[1.0]);
         let err = (0..steps).map(|k| (y[k] - (0.3 + 0.5 * (omega * dt * k as f64).sin())).abs()).fold(0.0, f64::max);

@@ -156,7 +156,7 @@ impl DmpPolicy {
             return Err(EvalError::Shape { what: "dmp", expected: obs.len(), got: dmp.n_obs() });
         }
         let n = dmp.n_obs();
-        let state = DmpState { phi: 0.0, y: dmp.goal.clone(), z: vec![0.0; n] };
+        let state = dmp.state(0.0, dmp.goal.clone(), vec![0.0; n]);
         Ok(Self { dmp, obs, state, r: vec![1.0; n], start_phase: None })
     }
 
