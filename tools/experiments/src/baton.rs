@@ -9,7 +9,6 @@
 use std::f64::consts::TAU;
 use std::path::Path;
 
-use anyhow::Context;
 use anyhow::Result;
 use biquad::{Biquad, Coefficients, DirectForm2Transposed, Q_BUTTERWORTH_F64, Type};
 use isochron::PhaseAmplitudeModel;
@@ -17,10 +16,8 @@ use isochron::dmp::DmpParams;
 use isochron::model::trajectory_rmse;
 use isochron::observe::Observation;
 use isochron::policy::{DmpPolicy, Gains, PhaseAmplitudePolicy, Policy, TickParams};
-use isochron_train::data::{CsvOptions, load_csv};
 use rand::{SeedableRng, rngs::StdRng};
 use rand_distr::{Distribution, Normal};
-use ur5e::JointVec;
 
 use crate::closed_loop::{self, Conditions};
 use crate::figure::{self, Plot, Series};
@@ -272,20 +269,13 @@ fn follow(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
     let model = PhaseAmplitudeModel::load(head_dir)?;
     let card = model.card().clone();
     let obs = Observation::new(&card.observables, &card.normalisation.mean)?;
-    let opts = CsvOptions {
-        observables: Some(card.observables.clone()),
-        time_column: Some("t".into()),
-        trajectory_column: Some("trajectory".into()),
-        dt: None,
-    };
-    let ds = load_csv(&["data/baton_head.csv".into()], &opts)?;
+    let ds = closed_loop::demonstrations(&card, "data/baton_head.csv")?;
     let take = &ds.trajectories[card.training.train_trajectories].data;
     let path: Vec<[f64; 3]> = take.chunks_exact(6).map(|r| [r[0], r[1], r[2]]).collect();
     let peak = take.chunks_exact(6).map(|r| (r[3] * r[3] + r[4] * r[4] + r[5] * r[5]).sqrt()).fold(0.0, f64::max);
     let omega0 = card.omega.iter().cloned().fold(f64::INFINITY, f64::min);
     let dmp = isochron_train::baseline::fit_dmp(&ds, 0, omega0, DmpParams::default())?;
-    let start = ur5e_sim::demo::pose_at(glam::DVec3::new(path[0][0], path[0][1], path[0][2]));
-    let q0 = ur5e::ik_nearest(&start, &JointVec::from(ur5e::HOME)).context("the take's start is out of reach")?;
+    let q0 = closed_loop::joints_at(path[0])?;
     let g = Gains::continuous_from_step(0.02, 1.0 / CONTROL_HZ);
     let mut scaled = Gains::scaled(g, &card.omega, &card.lambda);
     scaled.phi_ff = vec![0.3, 1.2];

@@ -3,10 +3,12 @@
 //! runs) sees the robot state and offers a PD target, then the physics runs 10 steps of
 //! 2 ms. Deterministic for a seed; the cross-process path is covered by the integration tests.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
+use isochron::ModelCard;
 use isochron::control::{Controller, Limits, home_orientation};
 use isochron::observe::Observation;
 use isochron::policy::{Policy, TickParams};
+use isochron_train::data::{CsvOptions, Dataset, load_csv};
 use ur5e::JointVec;
 use ur5e_sim::config::SimConfig;
 use ur5e_sim::sim::Sim;
@@ -114,6 +116,25 @@ pub fn run(policy: Box<dyn Policy>, obs: Observation, q0: JointVec, c: &Conditio
         sim.step();
     }
     Ok(trace)
+}
+
+/// The demonstrations in a trainer-format CSV (`trajectory`, `t`, then columns), reading the
+/// observables of `card`.
+pub fn demonstrations(card: &ModelCard, csv: &str) -> Result<Dataset> {
+    let opts = CsvOptions {
+        observables: Some(card.observables.clone()),
+        time_column: Some("t".into()),
+        trajectory_column: Some("trajectory".into()),
+        dt: None,
+    };
+    load_csv(&[csv.into()], &opts).with_context(|| format!("the demonstrations in {csv}"))
+}
+
+/// The joints (the IK branch nearest home) that put the tool at `p` in the home orientation.
+pub fn joints_at(p: [f64; 3]) -> Result<JointVec> {
+    let pose = ur5e_sim::demo::pose_at(glam::DVec3::new(p[0], p[1], p[2]));
+    ur5e::ik_nearest(&pose, &JointVec::from(ur5e::HOME))
+        .with_context(|| format!("the tool position {p:?} is out of reach"))
 }
 
 /// RMS of ‖a_k − b_k‖ (m) over the samples where both exist.

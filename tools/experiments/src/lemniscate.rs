@@ -17,12 +17,11 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use isochron::PhaseAmplitudeModel;
 use isochron::dmp::{Dmp, DmpParams};
 use isochron::observe::Observation;
 use isochron::policy::{DmpPolicy, Gains, PhaseAmplitudePolicy, Policy, TickParams};
-use isochron_train::data::{CsvOptions, load_csv};
 use ur5e::JointVec;
 
 use crate::closed_loop::{self, Conditions, Trace};
@@ -49,13 +48,7 @@ fn setup(model_dir: &Path) -> Result<Setup> {
     let model = PhaseAmplitudeModel::load(model_dir)?;
     let card = model.card().clone();
     let obs = Observation::new(&card.observables, &card.normalisation.mean)?;
-    let opts = CsvOptions {
-        observables: Some(card.observables.clone()),
-        time_column: Some("t".into()),
-        trajectory_column: Some("trajectory".into()),
-        dt: None,
-    };
-    let ds = load_csv(&["data/lemniscate.csv".into()], &opts).context("the lemniscate demonstrations")?;
+    let ds = closed_loop::demonstrations(&card, "data/lemniscate.csv")?;
     if (ds.dt - SAMPLE_DT).abs() > 1e-9 || card.observables.len() != 6 {
         bail!("expected 6 observables at 50 ms in data/lemniscate.csv");
     }
@@ -64,7 +57,7 @@ fn setup(model_dir: &Path) -> Result<Setup> {
     let d = &ds.trajectories[0].data;
     let demo_pos: Vec<[f64; 3]> = d.chunks_exact(6).map(|r| [r[0], r[1], r[2]]).collect();
     let demo_vel: Vec<[f64; 3]> = d.chunks_exact(6).map(|r| [r[3], r[4], r[5]]).collect();
-    let q0 = joints_at(demo_pos[0])?;
+    let q0 = closed_loop::joints_at(demo_pos[0])?;
     let m = &card.normalisation.mean;
     let heldout = ds.trajectories[card.training.train_trajectories..]
         .iter()
@@ -107,11 +100,6 @@ fn start_phase(s: &Setup, demo: &[[f64; 3]]) -> f64 {
         })
         .unwrap_or(0);
     s.dmp.omega * SAMPLE_DT * lag as f64
-}
-
-fn joints_at(p: [f64; 3]) -> Result<JointVec> {
-    let pose = ur5e_sim::demo::pose_at(glam::DVec3::new(p[0], p[1], p[2]));
-    ur5e::ik_nearest(&pose, &JointVec::from(ur5e::HOME)).context("a demonstration's start is out of reach")
 }
 
 /// Linear interpolation of the demonstration at time t.
@@ -202,7 +190,7 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
     // robot starts at rest where each began and is scored against it, transient included.
     for (i, demo) in s.heldout.iter().enumerate() {
         let c = cond(0.0, 1.0, 1.0);
-        let q = joints_at(demo[0])?;
+        let q = closed_loop::joints_at(demo[0])?;
         let tr_pa = closed_loop::run(pa(&s, paper_other)?, s.obs.clone(), q, &c, SAMPLE_DT)?;
         let tr_dmp = closed_loop::run(dmp(&s, start_phase(&s, demo))?, s.obs.clone(), q, &c, SAMPLE_DT)?;
         let own = Box::new(DmpPolicy::new(s.dmp.clone(), s.obs.clone())?);
