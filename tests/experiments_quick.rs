@@ -26,7 +26,7 @@ fn every_experiment_runs_in_its_reduced_form() {
     assert!(out.status.success(), "isochron-experiments failed:\n{stderr}");
     let text = std::fs::read_to_string(&results).unwrap();
     assert!(text.starts_with("# Results\n\nkept as it is\n"));
-    for name in ["limit-cycle", "lemniscate", "baton", "ablation"] {
+    for name in ["limit-cycle", "lemniscate", "tempo", "baton", "ablation"] {
         assert!(text.contains(&format!("<!-- BEGIN isochron-experiments {name} -->")), "no {name} section");
     }
     for fig in [
@@ -51,4 +51,24 @@ fn every_experiment_runs_in_its_reduced_form() {
     };
     assert!(speed("(paper)") < 1.5, "with feedback: {}", speed("(paper)"));
     assert!(speed("no feedback") > 1.7, "without feedback: {}", speed("no feedback"));
+    // Tempo: the shipped feedback keeps the period (measured −0.04 % over 60 s) where the
+    // paper's plain feedback at g = 1.5 runs 56 % slow; every figure of the row is finite.
+    let row = |label: &str| -> Vec<String> {
+        let line = text.lines().find(|l| l.starts_with(&format!("| {label} |"))).expect(label);
+        line.split('|').map(|c| c.trim().to_string()).filter(|c| !c.is_empty()).collect()
+    };
+    let num = |c: &str| -> f64 { c.trim_end_matches(['%', '×', ' ']).parse().unwrap_or(f64::NAN) };
+    let shipped = row("shipped config");
+    for c in &shipped[3..11] {
+        let figures: Vec<f64> = c
+            .split(['→', '/', ' '])
+            .map(|t| t.trim_end_matches(['%', '×']))
+            .filter(|t| !t.is_empty())
+            .map(num)
+            .collect();
+        assert!(!figures.is_empty() && figures.iter().all(|v| v.is_finite()), "tempo figure '{c}' in {shipped:?}");
+    }
+    assert!(num(&shipped[4]).abs() < 1.0, "shipped period error {} %", shipped[4]);
+    assert!(num(&row("plain")[4]) > 20.0, "plain g = 1.5 is slow: {:?}", row("plain"));
+    assert!(num(&shipped[9]) < 15.0 && num(&shipped[10]) < 1.5, "cut hold and recovery: {shipped:?}");
 }

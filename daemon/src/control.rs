@@ -109,6 +109,17 @@ impl Controller {
 
     /// One tick on `state`, received `age_s` ago, advancing the policy by `dt`.
     pub fn tick(&mut self, state: Option<&RobotState>, age_s: f64, dt: f64, p: &TickParams) -> TickOutput {
+        let out = self.step(state, age_s, dt, p);
+        // A lag measured through a fault or a control cut would be wrong: such a window ends
+        // without a result (the last good lag is kept).
+        let cut = state.is_some_and(|s| s.flags & ipc_types::state_flags::CONTROL_CUT != 0);
+        if cut || out.faults & (fault::STALE_STATE | fault::BAD_STATE) != 0 {
+            self.policy.interrupt_calibration();
+        }
+        out
+    }
+
+    fn step(&mut self, state: Option<&RobotState>, age_s: f64, dt: f64, p: &TickParams) -> TickOutput {
         let Some(s) = state else {
             self.synced = false;
             return self.hold(None, fault::STALE_STATE);

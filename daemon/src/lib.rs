@@ -14,19 +14,27 @@
 //! - [`observe`]: robot state → observation, and the slow-motion / reshape transforms;
 //! - [`policy`]: the phase-amplitude policy with interactive feedback, and the rhythmic DMP
 //!   baseline ([`dmp`]) behind the same interface;
+//! - [`feedback`]: lag-aware interactive feedback: gains and their schedule, the lag and its
+//!   calibration;
 //! - [`control`]: the tick with its safety rules (IK, limits, fail-safe hold);
+//! - [`config`]: the daemon's config and the policy it describes;
+//! - [`run_metrics`]: scores of a run (realised period, time-aligned error and drift, orbit
+//!   distance, peak speed);
 //! - [`stats`]: HDR histograms of the loop's timing.
 //!
 //! The `isochrond` binary (the 50 Hz daemon) is built from these. Everything here is free of
 //! training dependencies so that the daemon stays lean.
 
 pub mod card;
+pub mod config;
 pub mod control;
 pub mod dmp;
+pub mod feedback;
 pub mod latent;
 pub mod model;
 pub mod observe;
 pub mod policy;
+pub mod run_metrics;
 pub mod stats;
 
 pub use card::ModelCard;

@@ -1,8 +1,10 @@
 //! Motion policies behind one interface: given the measured observation, produce the desired
 //! one for this tick. The phase-amplitude policy integrates the analytic latent flow and
-//! couples the latent to the robot with interactive feedback.
+//! couples the latent to the robot with lag-aware interactive feedback ([`crate::feedback`]).
 
 use crate::dmp::{Dmp, DmpState};
+use crate::feedback::{Calibration, CalibrationConfig, CalibrationState, Lag, LagSource};
+pub use crate::feedback::Gains;
 use crate::latent::phase;
 use crate::model::{EvalError, PhaseAmplitudeModel};
 use crate::observe::Observation;
@@ -23,6 +25,23 @@ impl Default for TickParams {
     }
 }
 
+/// What the feedback of a policy is doing, for status and telemetry.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FeedbackStatus {
+    /// The full gain g (1/s) and the multiplier the schedule applied on the last tick.
+    pub gain: f64,
+    pub schedule: f64,
+    /// The lag τ (s) in use and where it came from.
+    pub lag: f64,
+    pub lag_source: crate::feedback::LagSource,
+    /// The bias subtracted from the first phase's residual (rad) and φ_ff of the first phase.
+    pub phase_bias: f64,
+    pub phi_ff: f64,
+    /// The first phase's residual on the last tick (rad, after bias and φ_ff).
+    pub phase_residual: f64,
+    pub calibration: CalibrationState,
+}
+
 /// A motion policy: reset from the first observation, then one step per tick.
 pub trait Policy: Send {
     fn reset(&mut self, x: &[f64]) -> Result<(), EvalError>;
@@ -31,55 +50,118 @@ pub trait Policy: Send {
     /// The first phase, unwrapped (rad), for telemetry.
     fn phase(&self) -> f64;
     fn name(&self) -> &'static str;
-    /// New feedback gains (policies without feedback ignore them).
+    /// New feedback gains, shape and schedule (policies without feedback ignore them).
     fn set_gains(&mut self, _gains: Gains) {}
-}
-
-/// Feedback gains in continuous time (1/s), one per latent; the per-tick gain is
-/// k = 1 − e^{−gΔt}, so behaviour does not depend on the loop rate.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Gains {
-    pub g: Vec<f64>,
-    /// Phase feed-forward φ_ff (rad), one per phase.
-    pub phi_ff: Vec<f64>,
-}
-
-impl Gains {
-    /// The same gain g for every latent.
-    pub fn uniform(g: f64, latent_dim: usize, phases: usize) -> Self {
-        Self { g: vec![g; latent_dim], phi_ff: vec![0.0; phases] }
+    /// A new full gain g (1/s) that keeps the configured shape, φ_ff and schedule.
+    fn set_gain(&mut self, _g: f64) -> Result<(), &'static str> {
+        Err("this policy has no feedback")
     }
-
-    /// The baton experiment's scaling: g_i = g/ω₀ · [ω, λ]_i with ω₀ the slowest frequency.
-    pub fn scaled(g: f64, omega: &[f64], lambda: &[f64]) -> Self {
-        let w0 = omega.iter().cloned().fold(f64::INFINITY, f64::min);
-        Self { g: omega.iter().chain(lambda).map(|r| g / w0 * r).collect(), phi_ff: vec![0.0; omega.len()] }
+    /// A lag set by hand (SIGHUP with `lag_s`).
+    fn set_lag(&mut self, _lag: Lag) {}
+    /// Starts measuring the lag (feedback held off meanwhile).
+    fn calibrate(&mut self) -> Result<(), &'static str> {
+        Err("this policy has no feedback to calibrate")
     }
-
-    /// Converts a per-step gain k of a discrete filter with step `dt` (as the paper gives
-    /// them) into the continuous gain: g = −ln(1 − k)/dt.
-    pub fn continuous_from_step(k: f64, dt: f64) -> f64 {
-        -(1.0 - k).ln() / dt
+    /// A fault or a control cut: a running calibration ends without a result.
+    fn interrupt_calibration(&mut self) {}
+    /// What the feedback is doing (None: the policy has none).
+    fn feedback(&self) -> Option<FeedbackStatus> {
+        None
     }
 }
 
-/// The phase-amplitude policy: z_pred = flow(z, Δt·speed); z = z_pred + k ⊙ (h(x̃) − z_pred)
-/// (phases by the shortest wrapped angle, plus φ_ff); x_des = ζ(z).
+/// The first wait before a refused start-up calibration is tried again (s).
+const FIRST_RETRY_S: f64 = 2.0;
+
+/// The phase-amplitude policy. Per tick:
+/// z ← flow(z, Δt·speed); with feedback, e = h(x̃) ⊖ flow(z, −τ·speed) − bias (+ φ_ff on the
+/// phases); z ← z + k(ρ) ⊙ e, the amplitudes' correction flowed forward by τ; x_des = ζ(z).
+/// ρ is the largest low-passed phase residual, k(ρ) the scheduled per-tick gain
+/// ([`Gains::effective`]).
 pub struct PhaseAmplitudePolicy {
     model: PhaseAmplitudeModel,
     obs: Observation,
-    pub gains: Gains,
+    gains: Gains,
+    lag: Lag,
+    calibration: Calibration,
+    /// Start a calibration on the first reset.
+    calibrate_on_reset: bool,
+    /// While no lag is known, a refused start-up calibration is tried again after this many
+    /// seconds of ticks (doubling each time, at most a minute); None: no retry.
+    retry_after: Option<f64>,
+    retry_in: f64,
+    /// RMS size of the demonstrated tool motion (m), from the card's normalisation.
+    demo_motion_m: f64,
     /// The latent, phases unwrapped.
     z: Vec<f64>,
+    z_lag: Vec<f64>,
+    residual: Vec<f64>,
+    /// The phase residuals low-passed for the schedule (see [`Gains::filter_s`]).
+    residual_lp: Vec<f64>,
+    /// The phase residuals' white-noise variance (see [`Gains::noise_rad`]): minus the
+    /// low-passed product of successive tick-to-tick changes, which is −σ² for white noise,
+    /// ≥ 0 for a smooth ramp and ≈ 0 for a single step (a stall's onset). `residual_prev` and
+    /// `step_prev`: last tick's residual and change (NaN after a reset).
+    residual_var: Vec<f64>,
+    residual_prev: Vec<f64>,
+    step_prev: Vec<f64>,
+    /// The feedback acted on the last tick.
+    fed_back: bool,
+    schedule: f64,
     scratch_x: Vec<f64>,
     scratch_z: Vec<f64>,
 }
 
 impl PhaseAmplitudePolicy {
+    /// Plain feedback (no lag compensation, no calibration) with `gains`.
     pub fn new(model: PhaseAmplitudeModel, obs: Observation, gains: Gains) -> Self {
-        let m = model.card().latent_dim;
-        let n = model.card().n_obs();
-        Self { model, obs, gains, z: vec![0.0; m], scratch_x: vec![0.0; n], scratch_z: vec![0.0; m] }
+        let card = model.card();
+        let (m, n, p) = (card.latent_dim, card.n_obs(), card.phases);
+        let demo_motion_m = obs
+            .position_index
+            .iter()
+            .flatten()
+            .map(|&i| card.normalisation.std.get(i).copied().unwrap_or(0.0).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        Self {
+            lag: Lag::none(m),
+            calibration: Calibration::new(CalibrationConfig { at_startup: false, ..Default::default() }, p, m),
+            calibrate_on_reset: false,
+            retry_after: None,
+            retry_in: 0.0,
+            demo_motion_m,
+            z: vec![0.0; m],
+            z_lag: vec![0.0; m],
+            residual: vec![0.0; m],
+            residual_lp: vec![0.0; m],
+            residual_var: vec![0.0; p],
+            residual_prev: vec![f64::NAN; p],
+            step_prev: vec![f64::NAN; p],
+            fed_back: false,
+            schedule: 1.0,
+            scratch_x: vec![0.0; n],
+            scratch_z: vec![0.0; m],
+            model,
+            obs,
+            gains,
+        }
+    }
+
+    /// Compensates the lag `lag` (by hand or from an earlier calibration).
+    pub fn with_lag(mut self, lag: Lag) -> Self {
+        self.set_lag(lag);
+        self
+    }
+
+    /// Calibrates as `cfg` says; with `cfg.at_startup`, on the first reset.
+    pub fn with_calibration(mut self, cfg: CalibrationConfig) -> Self {
+        let card = self.model.card();
+        self.calibration = Calibration::new(cfg, card.phases, card.latent_dim);
+        self.calibrate_on_reset = cfg.at_startup;
+        self.retry_after = cfg.at_startup.then_some(FIRST_RETRY_S);
+        self.retry_in = FIRST_RETRY_S;
+        self
     }
 
     pub fn latent(&self) -> &[f64] {
@@ -89,6 +171,50 @@ impl PhaseAmplitudePolicy {
     pub fn model(&self) -> &PhaseAmplitudeModel {
         &self.model
     }
+
+    pub fn gains(&self) -> &Gains {
+        &self.gains
+    }
+
+    pub fn lag(&self) -> &Lag {
+        &self.lag
+    }
+
+    /// A start-up calibration that was refused is tried again while no lag is known: without
+    /// one the feedback would slow the robot. The wait doubles after each refusal.
+    fn retry_startup_calibration(&mut self, dt: f64) {
+        let Some(after) = self.retry_after else { return };
+        if self.lag.source != LagSource::None {
+            self.retry_after = None;
+            return;
+        }
+        if !matches!(self.calibration.state, CalibrationState::Refused(_)) {
+            return;
+        }
+        self.retry_in -= dt;
+        if self.retry_in <= 0.0 {
+            let next = (2.0 * after).min(60.0);
+            self.retry_after = Some(next);
+            self.retry_in = next;
+            self.calibration.start(self.slowest_omega());
+        }
+    }
+
+    fn clear_residual_filters(&mut self) {
+        self.residual_lp.fill(0.0);
+        self.residual_var.fill(0.0);
+        self.residual_prev.fill(f64::NAN);
+        self.step_prev.fill(f64::NAN);
+    }
+
+    fn slowest_omega(&self) -> f64 {
+        self.model.card().omega.iter().cloned().fold(f64::INFINITY, f64::min)
+    }
+
+    fn desired_position(&self, x_des: &[f64]) -> [f64; 3] {
+        let p = self.obs.position_index;
+        [0, 1, 2].map(|a| p[a].map(|i| x_des[i]).unwrap_or(0.0))
+    }
 }
 
 impl Policy for PhaseAmplitudePolicy {
@@ -96,21 +222,71 @@ impl Policy for PhaseAmplitudePolicy {
         self.scratch_x.copy_from_slice(x);
         self.obs.to_model(&mut self.scratch_x, 1.0, 1.0);
         self.z = self.model.encode(&self.scratch_x)?;
+        self.clear_residual_filters();
+        // A resync ends a window that was measuring the motion before it.
+        self.calibration.interrupt();
+        if self.calibrate_on_reset {
+            self.calibrate_on_reset = false;
+            self.calibration.start(self.slowest_omega());
+        }
         Ok(())
     }
 
     fn tick(&mut self, x: &[f64], dt: f64, p: &TickParams, out: &mut [f64]) -> Result<(), EvalError> {
-        let phases = self.model.card().phases;
+        self.retry_startup_calibration(dt);
+        let card = self.model.card();
+        let phases = card.phases;
         self.model.flow().advance(&mut self.z, dt * p.speed);
-        if p.feedback {
+        let calibrating = self.calibration.is_running();
+        let h = if p.feedback || calibrating {
             self.scratch_x.copy_from_slice(x);
             self.obs.to_model(&mut self.scratch_x, p.speed, p.scale);
-            let h = self.model.encode(&self.scratch_x)?;
+            Some(self.model.encode(&self.scratch_x)?)
+        } else {
+            None
+        };
+        self.schedule = 0.0;
+        let feeding_back = h.is_some() && !calibrating && p.feedback;
+        if feeding_back && !self.fed_back {
+            // The residual's filters start afresh whenever the feedback (re)starts.
+            self.clear_residual_filters();
+        }
+        self.fed_back = feeding_back;
+        if let (Some(h), true) = (&h, feeding_back) {
+            // Compare with where the latent was τ ago: that is what the lagging robot shows.
+            let back = self.lag.tau * p.speed;
+            self.z_lag.copy_from_slice(&self.z);
+            self.model.flow().advance(&mut self.z_lag, -back);
+            let mut rho: f64 = 0.0;
+            let mut var: f64 = 0.0;
+            let lp = if self.gains.filter_s > 0.0 { 1.0 - (-dt / self.gains.filter_s).exp() } else { 1.0 };
             for i in 0..self.z.len() {
-                let k = 1.0 - (-self.gains.g[i] * dt).exp();
-                let dz =
-                    if i < phases { phase::shortest(self.z[i], h[i]) + self.gains.phi_ff[i] } else { h[i] - self.z[i] };
-                self.z[i] += k * dz;
+                self.residual[i] = if i < phases {
+                    phase::shortest(self.z_lag[i], h[i]) + self.gains.phi_ff[i] - self.lag.bias_at(i, self.z_lag[i])
+                } else {
+                    h[i] - self.z_lag[i] - self.lag.bias[i]
+                };
+                self.residual_lp[i] += lp * (self.residual[i] - self.residual_lp[i]);
+                if i < phases {
+                    let step = phase::shortest(self.residual_prev[i], self.residual[i]);
+                    let product = -step * self.step_prev[i];
+                    if product.is_finite() {
+                        self.residual_var[i] += lp * (product - self.residual_var[i]);
+                    }
+                    self.residual_prev[i] = self.residual[i];
+                    self.step_prev[i] = step;
+                    rho = rho.max(self.residual_lp[i].abs());
+                    var = var.max(self.residual_var[i].max(0.0));
+                }
+            }
+            let weight = self.gains.noise_weight(var);
+            self.schedule = self.gains.schedule(rho) * weight;
+            let lambda = self.model.flow().lambda();
+            for i in 0..self.z.len() {
+                let k = 1.0 - (-self.gains.effective(i, rho) * weight * dt).exp();
+                // A correction of the past latent, carried to now by the flow.
+                let carry = if i < phases { 1.0 } else { (-lambda[i - phases] * back).exp() };
+                self.z[i] += k * self.residual_lp[i] * carry;
             }
         }
         // The graphs run in f32: feed them wrapped phases so precision does not decay.
@@ -120,6 +296,28 @@ impl Policy for PhaseAmplitudePolicy {
         let x_des = self.model.decode(&self.scratch_z)?;
         out.copy_from_slice(&x_des);
         self.obs.to_robot(out, p.speed, p.scale);
+        if let (Some(h), true) = (&h, calibrating) {
+            let mut measured = [0.0; 3];
+            for (a, m) in measured.iter_mut().enumerate() {
+                *m = self.obs.position_index[a].map(|i| x[i]).unwrap_or(0.0);
+            }
+            let desired = self.desired_position(out);
+            let flow = self.model.flow();
+            if let Some(lag) = self.calibration.observe(
+                dt,
+                p.speed,
+                p.scale,
+                measured,
+                desired,
+                &self.z,
+                h,
+                flow.omega(),
+                flow.lambda(),
+                self.demo_motion_m,
+            ) {
+                self.lag = lag;
+            }
+        }
         Ok(())
     }
 
@@ -132,9 +330,48 @@ impl Policy for PhaseAmplitudePolicy {
     }
 
     fn set_gains(&mut self, gains: Gains) {
-        if gains.g.len() == self.z.len() && gains.phi_ff.len() == self.model.card().phases {
+        if gains.shape.len() == self.z.len() && gains.phi_ff.len() == self.model.card().phases {
             self.gains = gains;
         }
+    }
+
+    fn set_gain(&mut self, g: f64) -> Result<(), &'static str> {
+        if !(g.is_finite() && g >= 0.0) {
+            return Err("a gain is finite and non-negative");
+        }
+        self.gains.g = g;
+        Ok(())
+    }
+
+    fn set_lag(&mut self, lag: Lag) {
+        if lag.bias.len() == self.z.len() && lag.tau.is_finite() && lag.tau >= 0.0 {
+            self.lag = lag;
+        }
+    }
+
+    fn calibrate(&mut self) -> Result<(), &'static str> {
+        if self.calibration.is_running() {
+            return Err("a calibration is already running");
+        }
+        self.calibration.start(self.slowest_omega());
+        Ok(())
+    }
+
+    fn interrupt_calibration(&mut self) {
+        self.calibration.interrupt();
+    }
+
+    fn feedback(&self) -> Option<FeedbackStatus> {
+        Some(FeedbackStatus {
+            gain: self.gains.g,
+            schedule: self.schedule,
+            lag: self.lag.tau,
+            lag_source: self.lag.source,
+            phase_bias: self.lag.bias[0],
+            phi_ff: self.gains.phi_ff[0],
+            phase_residual: self.residual[0],
+            calibration: self.calibration.state,
+        })
     }
 }
 
@@ -232,13 +469,91 @@ mod tests {
             assert!((fd - tail[k][1]).abs() < 0.01, "dx/dt {fd} vs vx {}", tail[k][1]);
         }
     }
+}
+
+#[cfg(test)]
+mod feedback_tests {
+    use std::collections::VecDeque;
+    use std::path::Path;
+
+    use super::*;
+
+    fn shipped() -> (PhaseAmplitudeModel, Observation) {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/lemniscate");
+        let model = PhaseAmplitudeModel::load(&dir).expect("the shipped lemniscate model loads");
+        let obs = Observation::new(&model.card().observables, &model.card().normalisation.mean).unwrap();
+        (model, obs)
+    }
+
+    /// Runs `p` for `seconds` against a "robot" that shows, each tick, the policy's own
+    /// desired observation of `delay` ≥ 1 ticks before (a pure servo lag). Returns the phase
+    /// speed (rad/s) over the last `measure` seconds.
+    fn phase_speed(p: &mut PhaseAmplitudePolicy, delay: usize, seconds: f64, measure: f64) -> f64 {
+        let dt = 0.02;
+        let n = p.model().card().n_obs();
+        let start = p.model().decode(&vec![0.0; p.model().card().latent_dim]).unwrap();
+        p.reset(&start).unwrap();
+        let mut past: VecDeque<Vec<f64>> = std::iter::repeat_n(start.clone(), delay).collect();
+        let mut out = vec![0.0; n];
+        let ticks = (seconds / dt) as usize;
+        let from = ticks - (measure / dt) as usize;
+        let mut phase_from = 0.0;
+        for k in 0..ticks {
+            let x = past.pop_front().unwrap();
+            p.tick(&x, dt, &TickParams::default(), &mut out).unwrap();
+            past.push_back(out.clone());
+            if k == from {
+                phase_from = p.phase();
+            }
+        }
+        (p.phase() - phase_from) / (measure - dt)
+    }
 
     #[test]
-    fn gain_conversion_round_trips() {
-        let g = Gains::continuous_from_step(5e-2, 0.05);
-        assert!((1.0 - (-g * 0.05f64).exp() - 5e-2).abs() < 1e-12);
-        let s = Gains::scaled(0.02, &[1.0, 3.0], &[3.19, 9.42]);
-        assert_eq!(s.g.len(), 4);
-        assert!((s.g[0] - 0.02).abs() < 1e-12 && (s.g[1] - 0.06).abs() < 1e-12);
+    fn lag_aware_feedback_keeps_the_tempo_of_a_lagging_robot() {
+        // 5 ticks = 100 ms of lag; g = 1.5 1/s constant; the phase crosses ±π eight times.
+        let (model, obs) = shipped();
+        let omega = model.card().omega[0];
+        let m = model.card().latent_dim;
+        let mut plain = PhaseAmplitudePolicy::new(model, obs.clone(), Gains::uniform(1.5, m, 1));
+        let slow = phase_speed(&mut plain, 5, 40.0, 20.0);
+        assert!(slow < 0.93 * omega, "plain feedback is pulled back by the lag: {slow} vs ω {omega}");
+
+        let (model, _) = shipped();
+        let mut aware = PhaseAmplitudePolicy::new(model, obs, Gains::uniform(1.5, m, 1))
+            .with_calibration(CalibrationConfig { at_startup: true, ..Default::default() });
+        let kept = phase_speed(&mut aware, 5, 40.0, 20.0);
+        let lag = aware.lag().clone();
+        assert_eq!(lag.source, LagSource::Calibrated);
+        // The robot shows the desired of 5 ticks before; the desired is sent one tick later.
+        assert!((lag.tau - 0.1).abs() < 0.01, "τ {}", lag.tau);
+        assert!((kept / omega - 1.0).abs() < 0.01, "lag-aware: {kept} vs ω {omega}");
+    }
+
+    #[test]
+    fn phi_ff_shifts_the_tempo_by_g_times_the_offset_and_gain_changes_keep_the_shape() {
+        let (model, obs) = shipped();
+        let (omega, lambda) = (model.card().omega.clone(), model.card().lambda.clone());
+        let m = model.card().latent_dim;
+        let lag = Lag::by_hand(0.0, m);
+        // The same robot with and without an offset of 0.05 rad at g = 1 1/s: the phase runs
+        // ahead by g × φ_ff = 0.05 rad/s.
+        let mut g = Gains::uniform(1.0, m, 1);
+        g.phi_ff = vec![0.05];
+        let mut p = PhaseAmplitudePolicy::new(model, obs.clone(), g).with_lag(lag.clone());
+        let ahead = phase_speed(&mut p, 1, 30.0, 20.0);
+        let (model, _) = shipped();
+        let mut p0 = PhaseAmplitudePolicy::new(model, obs, Gains::uniform(1.0, m, 1)).with_lag(lag);
+        let base = phase_speed(&mut p0, 1, 30.0, 20.0);
+        assert!((ahead - base - 0.05).abs() < 0.01, "φ_ff: {ahead} vs {base}");
+        // set_gain rescales and keeps the scaled shape and φ_ff.
+        let mut s = Gains::scaled(0.5, &omega, &lambda);
+        s.phi_ff = vec![0.3];
+        p.set_gains(s.clone());
+        p.set_gain(2.0).unwrap();
+        assert_eq!(p.gains().shape, s.shape);
+        assert_eq!(p.gains().phi_ff, vec![0.3]);
+        assert!((p.gains().effective(1, 0.0) - 2.0 * lambda[0] / omega[0]).abs() < 1e-12);
+        assert!(p.set_gain(f64::NAN).is_err());
     }
 }

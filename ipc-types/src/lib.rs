@@ -14,7 +14,7 @@ pub mod clock;
 pub mod ports;
 
 /// Message layout version. Bump on any change to a type below.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 
 /// Joint count of the UR5e.
 pub const DOF: usize = 6;
@@ -197,6 +197,8 @@ pub enum ControlKind {
     FeedbackGain = 6,
     /// Force noise σ (N), forwarded to the simulator.
     ForceNoise = 7,
+    /// Measure the feedback's lag τ now (feedback held off for the window).
+    Calibrate = 8,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -219,7 +221,7 @@ impl ControlCommand {
 
     pub fn kind(&self) -> Result<ControlKind, u32> {
         use ControlKind::*;
-        [Status, Anomaly, SlowMotion, Reshape, Feedback, FeedbackGain, ForceNoise]
+        [Status, Anomaly, SlowMotion, Reshape, Feedback, FeedbackGain, ForceNoise, Calibrate]
             .into_iter()
             .find(|k| *k as u32 == self.kind)
             .ok_or(self.kind)
@@ -318,6 +320,16 @@ pub struct Telemetry {
     /// First phase φ₁ (unwrapped, rad) and the latest tracking error (m).
     pub phase: f64,
     pub tracking_error: f64,
+    /// Where the feedback's lag came from: 0 none, 1 config, 2 calibrated.
+    pub lag_source: u32,
+    /// Calibration: 0 not run, 1 running, 2 done, 3 refused (the log says why).
+    pub calibration: u32,
+    /// The lag τ in use (s), the bias subtracted from the first phase's residual (rad), and
+    /// on the last tick the first phase's residual (rad) and the schedule's multiplier of g.
+    pub lag_s: f64,
+    pub phase_bias: f64,
+    pub phase_residual: f64,
+    pub gain_schedule: f64,
     pub wake_latency: Percentiles,
     pub compute: Percentiles,
     pub state_age: Percentiles,

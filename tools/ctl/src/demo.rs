@@ -8,6 +8,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use ipc_types::{ControlKind, SimCommand, SimCommandKind, ports, state_flags};
+use isochron::ModelCard;
+use isochron::run_metrics::{self, PeriodicReference};
 
 use crate::client::Client;
 
@@ -23,10 +25,10 @@ pub struct DemoArgs {
     #[arg(long, default_value = "config/isochrond.toml")]
     pub daemon_config: PathBuf,
     /// Simulated seconds to run.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 40.0)]
     pub duration: f64,
     /// When the control cut starts (s of simulated time) and how long it lasts (0: none).
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 18.0)]
     pub anomaly_at: f64,
     #[arg(long, default_value_t = 6.0)]
     pub anomaly: f64,
@@ -104,59 +106,78 @@ fn wait_exit(p: &mut Proc, timeout: Duration) -> Result<()> {
     bail!("{} did not exit within {timeout:?}", p.name)
 }
 
-/// Per-sample state records written by `ur5e-sim --record`.
+/// Per-sample state records written by `ur5e-sim --record`, read by column name.
+#[derive(serde::Deserialize)]
 struct Sample {
     t: f64,
     flags: u32,
-    pos: [f64; 3],
-    vel: [f64; 3],
+    x: f64,
+    y: f64,
+    z: f64,
+    vx: f64,
+    vy: f64,
+    vz: f64,
 }
 
 fn read_states(path: &Path) -> Result<Vec<Sample>> {
     let mut r = csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let mut out = Vec::new();
-    for rec in r.records() {
-        let rec = rec?;
-        let f = |i: usize| rec.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(f64::NAN);
-        out.push(Sample { t: f(1), flags: f(2) as u32, pos: [f(4), f(5), f(6)], vel: [f(7), f(8), f(9)] });
-    }
-    Ok(out)
+    r.deserialize().map(|s| s.with_context(|| format!("{}: a malformed row", path.display()))).collect()
 }
 
-/// Trajectory 0 of the demonstration from t ≥ 5 s (on the cycle): positions and peak speed.
-fn reference_path(path: &Path) -> Result<(Vec<[f64; 3]>, f64)> {
+/// One row of the daemon's tick record (`isochrond --record`).
+#[derive(serde::Deserialize)]
+struct TickRow {
+    t: f64,
+    phase: f64,
+}
+
+/// Trajectory 0 of the demonstration, every `dt`: positions, and its peak speed from t ≥ 5 s
+/// (on the cycle).
+struct Demonstration {
+    pos: Vec<[f64; 3]>,
+    dt: f64,
+    peak_speed: f64,
+}
+
+fn read_demonstration(path: &Path, card: &ModelCard) -> Result<Demonstration> {
     let mut r =
         csv::Reader::from_path(path).with_context(|| format!("cannot read the demonstration {}", path.display()))?;
-    let mut pts = Vec::new();
+    let header = r.headers()?.clone();
+    let col = |name: &str| {
+        header.iter().position(|h| h == name).with_context(|| format!("{}: no column '{name}'", path.display()))
+    };
+    let (traj, t) = (col("trajectory")?, col("t")?);
+    let cols: Vec<usize> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|n| col(n)).collect::<Result<_>>()?;
+    let mut pos = Vec::new();
+    let mut times = Vec::new();
     let mut peak: f64 = 0.0;
     for rec in r.records() {
         let rec = rec?;
-        let f = |i: usize| rec.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(f64::NAN);
-        if rec.get(0) != Some("0") || f(1) < 5.0 {
+        if rec.get(traj) != Some("0") {
             continue;
         }
-        pts.push([f(2), f(3), f(4)]);
-        peak = peak.max((f(5).powi(2) + f(6).powi(2) + f(7).powi(2)).sqrt());
+        let f = |i: usize| rec.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(f64::NAN);
+        let tt = f(t);
+        times.push(tt);
+        pos.push([f(cols[0]), f(cols[1]), f(cols[2])]);
+        if tt >= 5.0 {
+            peak = peak.max((f(cols[3]).powi(2) + f(cols[4]).powi(2) + f(cols[5]).powi(2)).sqrt());
+        }
     }
-    if pts.len() < 10 {
-        bail!("{}: trajectory 0 has too few samples after 5 s", path.display());
+    if pos.len() < 10 {
+        bail!("{}: trajectory 0 has too few samples", path.display());
     }
-    Ok((pts, peak))
+    let dt = if times.len() > 1 { times[1] - times[0] } else { card.dt };
+    Ok(Demonstration { pos, dt, peak_speed: peak })
 }
 
-/// Distance from `p` to the closed polyline `path`.
-fn path_distance(p: &[f64; 3], path: &[[f64; 3]]) -> f64 {
-    let mut best = f64::INFINITY;
-    for i in 0..path.len() {
-        let (a, b) = (path[i], path[(i + 1) % path.len()]);
-        let ab = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-        let ap = [p[0] - a[0], p[1] - a[1], p[2] - a[2]];
-        let len2 = ab.iter().map(|v| v * v).sum::<f64>().max(1e-18);
-        let s = (ap.iter().zip(&ab).map(|(x, y)| x * y).sum::<f64>() / len2).clamp(0.0, 1.0);
-        let d = (0..3).map(|k| (ap[k] - s * ab[k]).powi(2)).sum::<f64>().sqrt();
-        best = best.min(d);
-    }
-    best
+/// The tempo over one stretch of the run: its realised period and time-aligned error.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Stretch {
+    pub from_s: f64,
+    pub until_s: f64,
+    pub period_s: Option<f64>,
+    pub alignment: Option<run_metrics::Alignment>,
 }
 
 /// The figures the demo reports.
@@ -165,8 +186,16 @@ pub struct Summary {
     pub feedback: bool,
     pub mode: String,
     /// RMS distance from the tool to the demonstrated figure-eight, outside the cut and the
-    /// 3 s after it, from 5 s on (m).
+    /// 3 s after it, from 5 s on (m). Time-free: it cannot see a slow robot.
     pub path_rmse_m: f64,
+    /// The demonstration's period and the robot's, over the stretches before and after the
+    /// cut (s), and their relative difference.
+    pub demo_period_s: f64,
+    pub period_s: f64,
+    pub period_error: f64,
+    /// The stretches scored: before the cut (from the end of the start-up calibration) and
+    /// after it (5 s after it ends).
+    pub stretches: Vec<Stretch>,
     pub demo_peak_speed: f64,
     /// Peak tool speed in the 5 s after the cut ends, and its ratio to the demonstration's.
     pub recovery_peak_speed: f64,
@@ -176,12 +205,28 @@ pub struct Summary {
     pub open_loop_phase_advance: f64,
     pub cut_start: f64,
     pub cut_end: f64,
+    /// The feedback's lag τ at the end of the run (s) and where it came from.
+    pub lag_s: f64,
+    pub lag_source: String,
     pub jitter: String,
 }
 
-/// Phase at time t from the daemon's tick record (t, phase).
-fn phase_at(ticks: &[(f64, f64)], t: f64) -> f64 {
-    ticks.iter().find(|(tt, _)| *tt >= t).or(ticks.last()).map(|x| x.1).unwrap_or(f64::NAN)
+/// Phase at time t from the daemon's tick record.
+fn phase_at(ticks: &[TickRow], t: f64) -> f64 {
+    ticks.iter().find(|r| r.t >= t).or(ticks.last()).map(|r| r.phase).unwrap_or(f64::NAN)
+}
+
+/// Scores the stretch [from, until) of the run.
+fn stretch(t: &[f64], pos: &[[f64; 3]], r: &PeriodicReference, from: f64, until: f64) -> Stretch {
+    let ks: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= from && t[k] < until).collect();
+    let tt: Vec<f64> = ks.iter().map(|&k| t[k]).collect();
+    let x: Vec<f64> = ks.iter().map(|&k| pos[k][0]).collect();
+    Stretch {
+        from_s: from,
+        until_s: until,
+        period_s: run_metrics::realised_period(&tt, &x),
+        alignment: run_metrics::time_aligned(t, pos, r, from, until),
+    }
 }
 
 pub fn run(a: &DemoArgs) -> Result<()> {
@@ -189,15 +234,12 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         bail!("--mode must be realtime or lockstep");
     }
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
-    let card = std::fs::read_to_string(a.model.join("model.toml"))
-        .with_context(|| format!("no model in {} (train one: see README)", a.model.display()))?;
-    // Only the first characteristic frequency is needed (for the open-loop phase advance).
-    let omega = card
-        .parse::<toml::Table>()
-        .ok()
-        .and_then(|t| t.get("omega")?.as_array()?.first()?.as_float())
-        .unwrap_or(f64::NAN);
-    let (path, demo_peak) = reference_path(&a.demo)?;
+    let card = ModelCard::load(&a.model.join("model.toml"))
+        .with_context(|| format!("no usable model in {} (train one: see README)", a.model.display()))?;
+    let omega = card.omega[0];
+    let demo = read_demonstration(&a.demo, &card)?;
+    let reference = PeriodicReference::from_demonstration(&demo.pos, demo.dt, 5.0)
+        .with_context(|| format!("{}: trajectory 0 needs two periods after 5 s", a.demo.display()))?;
     let states_csv = a.out.join("states.csv");
     let ticks_csv = a.out.join("ticks.csv");
     // A namespace of its own, so a demo never drives another robot on this machine.
@@ -304,6 +346,8 @@ pub fn run(a: &DemoArgs) -> Result<()> {
             bail!("ur5e-sim exited early ({s})");
         }
     }
+    // The lag the feedback ended with, before the daemon goes.
+    let status = client.request(ControlKind::Status, 0.0, Duration::from_secs(2)).ok();
     // Stop the daemon with SIGTERM (its jitter table goes to its log), then the simulator.
     // SAFETY: kill(2) on our own child's pid.
     unsafe { libc::kill(daemon.child.id() as i32, libc::SIGTERM) };
@@ -316,36 +360,70 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     }
 
     let samples: Vec<Sample> = read_states(&states_csv)?.into_iter().filter(|s| s.t <= a.duration).collect();
-    let mut ticks: Vec<(f64, f64)> = Vec::new(); // (sim time, phase)
-    let mut r = csv::Reader::from_path(&ticks_csv)?;
-    for rec in r.records() {
-        let rec = rec?;
-        if let (Some(Ok(t)), Some(Ok(p))) = (rec.get(1).map(str::parse::<f64>), rec.get(2).map(str::parse::<f64>)) {
-            if t.is_finite() {
-                ticks.push((t, p));
+    let mut ticks: Vec<TickRow> = Vec::new();
+    let mut r = csv::Reader::from_path(&ticks_csv).with_context(|| format!("cannot read {}", ticks_csv.display()))?;
+    for row in r.deserialize::<TickRow>() {
+        // Ticks without a state have no time (NaN): skip them.
+        if let Ok(row) = row {
+            if row.t.is_finite() {
+                ticks.push(row);
             }
         }
     }
+    let t: Vec<f64> = samples.iter().map(|s| s.t).collect();
+    let pos: Vec<[f64; 3]> = samples.iter().map(|s| [s.x, s.y, s.z]).collect();
+    let vel: Vec<[f64; 3]> = samples.iter().map(|s| [s.vx, s.vy, s.vz]).collect();
     let cut: Vec<f64> = samples.iter().filter(|s| s.flags & state_flags::CONTROL_CUT != 0).map(|s| s.t).collect();
     let (cut_start, cut_end) = (cut.first().copied().unwrap_or(f64::NAN), cut.last().copied().unwrap_or(f64::NAN));
     let excluded = |t: f64| cut_start.is_finite() && t >= cut_start && t <= cut_end + 3.0;
-    let errs: Vec<f64> =
-        samples.iter().filter(|s| s.t >= 5.0 && !excluded(s.t)).map(|s| path_distance(&s.pos, &path)).collect();
-    let path_rmse = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len().max(1) as f64).sqrt();
-    let speed = |s: &Sample| (s.vel[0].powi(2) + s.vel[1].powi(2) + s.vel[2].powi(2)).sqrt();
-    let recovery_peak = samples.iter().filter(|s| s.t > cut_end && s.t <= cut_end + 5.0).map(speed).fold(0.0, f64::max);
+    let on_path: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= 5.0 && !excluded(t[k])).collect();
+    let path_rmse = run_metrics::orbit_rms(&pos, &on_path, reference.orbit());
+    let after: Vec<usize> = (0..t.len()).filter(|&k| t[k] > cut_end && t[k] <= cut_end + 5.0).collect();
+    let recovery_peak = run_metrics::peak_speed(&vel, &after);
+    // The tempo is scored where the feedback runs as on the nominal cycle: from the end of
+    // the start-up calibration (1 s + one period, plus 1 s) to the cut, and from 5 s after it.
+    let settled = 1.0 + std::f64::consts::TAU / omega + 1.0;
+    let stretches: Vec<Stretch> = if cut_start.is_finite() {
+        vec![stretch(&t, &pos, &reference, settled, cut_start), stretch(&t, &pos, &reference, cut_end + 5.0, a.duration)]
+    } else {
+        vec![stretch(&t, &pos, &reference, settled, a.duration)]
+    };
+    // The period over the stretches together: whole periods counted in each.
+    let (mut span, mut periods) = (0.0, 0.0);
+    for st in &stretches {
+        let ks: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= st.from_s && t[k] < st.until_s).collect();
+        let c = run_metrics::upward_crossings(&ks.iter().map(|&k| t[k]).collect::<Vec<_>>(), &ks.iter().map(|&k| pos[k][0]).collect::<Vec<_>>());
+        if c.len() >= 2 {
+            span += c[c.len() - 1] - c[0];
+            periods += (c.len() - 1) as f64;
+        }
+    }
+    let period = if periods > 0.0 { span / periods } else { f64::NAN };
     let jitter = std::fs::read_to_string(a.out.join("jitter.txt")).unwrap_or_default();
+    let tel = status.map(|r| r.telemetry);
     let s = Summary {
         feedback: !a.no_feedback,
         mode: a.mode.clone(),
         path_rmse_m: path_rmse,
-        demo_peak_speed: demo_peak,
+        demo_period_s: reference.period,
+        period_s: period,
+        period_error: period / reference.period - 1.0,
+        stretches,
+        demo_peak_speed: demo.peak_speed,
         recovery_peak_speed: recovery_peak,
-        recovery_speed_ratio: recovery_peak / demo_peak,
+        recovery_speed_ratio: recovery_peak / demo.peak_speed,
         phase_advance_during_cut: phase_at(&ticks, cut_end) - phase_at(&ticks, cut_start),
         open_loop_phase_advance: omega * (cut_end - cut_start),
         cut_start,
         cut_end,
+        lag_s: tel.map(|t| t.lag_s).unwrap_or(f64::NAN),
+        lag_source: match tel.map(|t| t.lag_source) {
+            Some(1) => "config",
+            Some(2) => "calibrated",
+            Some(_) => "none",
+            None => "unknown",
+        }
+        .into(),
         jitter,
     };
     println!(
@@ -355,7 +433,29 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         samples.len()
     );
     println!(
-        "  tracking: RMS distance from the demonstrated figure-eight {:.1} mm (t ≥ 5 s, outside the cut and 3 s after it)",
+        "  tempo: period {:.3} s against the demonstration's {:.3} s ({:+.2} %); feedback lag τ = {:.0} ms ({})",
+        s.period_s,
+        s.demo_period_s,
+        100.0 * s.period_error,
+        s.lag_s * 1e3,
+        s.lag_source
+    );
+    for st in &s.stretches {
+        if let Some(al) = &st.alignment {
+            println!(
+                "  time-aligned error {:.1}–{:.1} s: {:.1} mm after a best shift of {:.0} ms ({:.1} mm → {:.1} mm first to last third, drift {:+.0} ms)",
+                st.from_s,
+                st.until_s,
+                al.rms_m * 1e3,
+                al.shift_s * 1e3,
+                al.first_rms_m * 1e3,
+                al.last_rms_m * 1e3,
+                al.drift_s * 1e3
+            );
+        }
+    }
+    println!(
+        "  path: RMS distance from the demonstrated figure-eight {:.1} mm (time-free; t ≥ 5 s, outside the cut and 3 s after it)",
         s.path_rmse_m * 1e3
     );
     if cut_start.is_finite() {

@@ -5,7 +5,8 @@
 mod client;
 mod demo;
 
-use std::time::Duration;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
 
 use clap::{Parser, Subcommand, ValueEnum};
 use ipc_types::{CommandReply, ControlKind, Telemetry, text_str};
@@ -13,7 +14,12 @@ use ipc_types::{CommandReply, ControlKind, Telemetry, text_str};
 use crate::client::{Client, RequestError};
 
 #[derive(Parser)]
-#[command(name = "isochronctl", version, about = "Control the isochrond daemon over iceoryx2, or run the demo")]
+#[command(
+    name = "isochronctl",
+    version,
+    about = "Control the isochrond daemon over iceoryx2, or run the demo",
+    after_help = "Exit codes: 0 done, 1 error, 2 usage, 3 the daemon is not running, 4 command refused."
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -63,6 +69,13 @@ enum Command {
         #[arg(long)]
         sigma: f64,
     },
+    /// Measure the feedback's lag τ on the running robot (feedback held off for about one
+    /// period) and wait for the result; a refused calibration keeps the last good τ.
+    Calibrate {
+        /// Return as soon as the daemon accepted, without waiting for the result.
+        #[arg(long)]
+        no_wait: bool,
+    },
     /// The main job: start ur5e-sim and isochrond with the shipped lemniscate model, run the
     /// figure-eight with an injected anomaly, print tracking RMSE, recovery and jitter.
     Demo(demo::DemoArgs),
@@ -97,6 +110,8 @@ fn telemetry_json(r: &CommandReply) -> serde_json::Value {
         "ticks": t.ticks, "overruns": t.overruns, "rate_hz": t.rate_hz, "faults": t.faults,
         "policy": policy_name(t), "feedback": t.feedback_on == 1, "feedback_gain": t.feedback_gain, "speed": t.speed, "scale": t.scale,
         "phase": t.phase, "tracking_error_m": t.tracking_error,
+        "lag_s": t.lag_s, "lag_source": lag_source(t), "calibration": calibration_name(t), "phase_bias": t.phase_bias,
+        "phase_residual": t.phase_residual, "gain_schedule": t.gain_schedule,
         "wake_latency": pct(&t.wake_latency), "compute": pct(&t.compute), "state_age": pct(&t.state_age),
     })
 }
@@ -105,66 +120,127 @@ fn policy_name(t: &Telemetry) -> &'static str {
     if t.policy == 1 { "dmp" } else { "phase-amplitude" }
 }
 
+fn lag_source(t: &Telemetry) -> &'static str {
+    match t.lag_source {
+        1 => "config",
+        2 => "calibrated",
+        _ => "none",
+    }
+}
+
+fn calibration_name(t: &Telemetry) -> &'static str {
+    match t.calibration {
+        1 => "running",
+        2 => "done",
+        3 => "refused",
+        _ => "not run",
+    }
+}
+
 fn status_text(t: &Telemetry) -> String {
-    format!(
-        "policy {}, rate {:.0} Hz, {} ticks, {} overruns, faults {:#x}\nfeedback {} (g = {} 1/s), speed {}, scale {}\nphase {:.3} rad, tracking error {:.1} mm",
+    let mut s = format!(
+        "policy {}, rate {:.0} Hz, {} ticks, {} overruns, faults {:#x}\nfeedback {}, speed {}, scale {}\nphase {:.3} rad, tracking error {:.1} mm",
         policy_name(t),
         t.rate_hz,
         t.ticks,
         t.overruns,
         t.faults,
         if t.feedback_on == 1 { "on" } else { "off" },
-        t.feedback_gain,
         t.speed,
         t.scale,
         t.phase,
         t.tracking_error * 1e3
-    )
+    );
+    if t.policy == 0 {
+        s += &format!(
+            "\ngain g = {} 1/s (schedule now ×{:.2}), lag τ = {:.0} ms ({}), phase bias {:+.3} rad, residual {:+.3} rad; calibration {}",
+            t.feedback_gain,
+            t.gain_schedule,
+            t.lag_s * 1e3,
+            lag_source(t),
+            t.phase_bias,
+            t.phase_residual,
+            calibration_name(t)
+        );
+    }
+    s
 }
 
 fn stats_text(t: &Telemetry) -> String {
     ipc_types::jitter_table(&t.wake_latency, &t.compute, &t.state_age, t.ticks, t.overruns)
 }
 
-fn main() {
+fn main() -> ExitCode {
     let cli = Cli::parse();
-    let timeout = Duration::from_secs_f64(cli.timeout.max(0.05));
-    let (kind, value) = match &cli.command {
-        Command::Demo(a) => std::process::exit(match demo::run(a) {
-            Ok(()) => 0,
+    if let Command::Demo(a) = &cli.command {
+        return match demo::run(a) {
+            Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("isochronctl demo: error: {e:#}");
-                1
+                ExitCode::from(1)
             }
-        }),
+        };
+    }
+    match run(&cli) {
+        Ok(code) => code,
+        Err(e @ RequestError::NotRunning(_)) => {
+            eprintln!("isochronctl: {e}");
+            ExitCode::from(3)
+        }
+        Err(e) => {
+            eprintln!("isochronctl: error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
+    let timeout = Duration::from_secs_f64(cli.timeout.max(0.05));
+    let (kind, value) = match &cli.command {
+        Command::Demo(_) => unreachable!("handled in main"),
         Command::Status | Command::Stats => (ControlKind::Status, 0.0),
         Command::Anomaly { duration } => (ControlKind::Anomaly, *duration),
         Command::Slow { factor } => (ControlKind::SlowMotion, *factor),
         Command::Reshape { scale } => (ControlKind::Reshape, *scale),
         Command::Feedback { state, .. } => (ControlKind::Feedback, if matches!(state, OnOff::On) { 1.0 } else { 0.0 }),
         Command::Noise { sigma } => (ControlKind::ForceNoise, *sigma),
+        Command::Calibrate { .. } => (ControlKind::Calibrate, 0.0),
     };
-    let client = match Client::new() {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("isochronctl: error: {e:#}");
-            std::process::exit(1);
-        }
-    };
-    let ask = |kind, value| match client.request(kind, value, timeout) {
-        Ok(r) => r,
-        Err(e @ RequestError::NotRunning(_)) => {
-            eprintln!("isochronctl: {e}");
-            std::process::exit(3);
-        }
-        Err(e) => {
-            eprintln!("isochronctl: error: {e}");
-            std::process::exit(1);
-        }
-    };
-    let mut reply = ask(kind, value);
+    let client = Client::new().map_err(RequestError::Ipc)?;
+    let mut reply = client.request(kind, value, timeout)?;
     if let (Command::Feedback { gain: Some(g), .. }, true) = (&cli.command, reply.accepted == 1) {
-        reply = ask(ControlKind::FeedbackGain, *g);
+        reply = client.request(ControlKind::FeedbackGain, *g, timeout)?;
+    }
+    if let (Command::Calibrate { no_wait: false }, true) = (&cli.command, reply.accepted == 1) {
+        // The window is about one period of the model plus the settle time: poll until the
+        // loop reports a result (or give up after a minute).
+        let start = Instant::now();
+        loop {
+            std::thread::sleep(Duration::from_millis(200));
+            reply = client.request(ControlKind::Status, 0.0, timeout)?;
+            if reply.telemetry.calibration != 1 || start.elapsed() > Duration::from_secs(60) {
+                break;
+            }
+        }
+        let t = &reply.telemetry;
+        if !cli.json {
+            match t.calibration {
+                2 => println!(
+                    "calibrated: lag τ = {:.0} ms, phase bias {:+.3} rad (see the daemon's log for the residual spread)",
+                    t.lag_s * 1e3,
+                    t.phase_bias
+                ),
+                3 => println!(
+                    "calibration refused (the daemon's log says why); keeping τ = {:.0} ms ({})",
+                    t.lag_s * 1e3,
+                    lag_source(t)
+                ),
+                _ => println!("calibration still running after 60 s"),
+            }
+        } else {
+            print_reply(&reply, true);
+        }
+        return Ok(ExitCode::from(if t.calibration == 2 { 0 } else { 4 }));
     }
     match (&cli.command, cli.json) {
         (_, true) => print_reply(&reply, true),
@@ -172,7 +248,5 @@ fn main() {
         (Command::Stats, false) => println!("{}", stats_text(&reply.telemetry)),
         _ => print_reply(&reply, false),
     }
-    if reply.accepted != 1 {
-        std::process::exit(4);
-    }
+    Ok(if reply.accepted == 1 { ExitCode::SUCCESS } else { ExitCode::from(4) })
 }

@@ -12,6 +12,7 @@ use std::path::Path;
 use anyhow::Result;
 use biquad::{Biquad, Coefficients, DirectForm2Transposed, Q_BUTTERWORTH_F64, Type};
 use isochron::PhaseAmplitudeModel;
+use isochron::run_metrics;
 use isochron::dmp::DmpParams;
 use isochron::model::trajectory_rmse;
 use isochron::observe::Observation;
@@ -303,7 +304,7 @@ fn follow(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
         };
         let tr = closed_loop::run(policy, obs.clone(), q0, &c, 1.0 / CONTROL_HZ)?;
         let (before, after) = (tr.during(2.0, cut_from), tr.during(cut_from + cut_len, duration));
-        let rms = |ks: &[usize]| 1e3 * closed_loop::orbit_rms(&tr.pos, ks, &path);
+        let rms = |ks: &[usize]| 1e3 * run_metrics::orbit_rms(&tr.pos, ks, &path);
         rows.push(vec![
             label.to_string(),
             format!("{:.1}", rms(&before)),

@@ -36,13 +36,11 @@ pub struct Trace {
     pub phase: Vec<f64>,
     /// Ticks on which the controller held the robot (a fault bit was raised).
     pub fault_ticks: usize,
+    /// How the policy's lag calibration ended (None: the policy has no feedback).
+    pub calibration: Option<String>,
 }
 
 impl Trace {
-    pub fn speed(&self, k: usize) -> f64 {
-        self.vel[k].iter().map(|v| v * v).sum::<f64>().sqrt()
-    }
-
     /// The samples with t in [from, until).
     pub fn during(&self, from: f64, until: f64) -> Vec<usize> {
         (0..self.t.len()).filter(|&k| self.t[k] >= from && self.t[k] < until).collect()
@@ -50,7 +48,7 @@ impl Trace {
 
     /// The highest tool speed over the samples `ks`.
     pub fn peak_speed(&self, ks: &[usize]) -> f64 {
-        ks.iter().map(|&k| self.speed(k)).fold(0.0, f64::max)
+        isochron::run_metrics::peak_speed(&self.vel, ks)
     }
 
     /// How far the first phase advanced between the first samples at `from` and at `until`
@@ -92,7 +90,8 @@ pub fn run(policy: Box<dyn Policy>, obs: Observation, q0: JointVec, c: &Conditio
     let mut phase = 0.0;
     for step in 0..steps {
         if step % substeps == 0 {
-            let state = ur5e_sim::run::state_message(&sim, (step / substeps) as u64 + 1, 0, 0);
+            let flags = ur5e_sim::run::status_flags(&sim, false);
+            let state = ur5e_sim::run::state_message(&sim, (step / substeps) as u64 + 1, flags, 0);
             let out = ctl.tick(Some(&state), 0.0, CONTROL_PERIOD, &c.params);
             if out.faults != 0 {
                 trace.fault_ticks += 1;
@@ -115,6 +114,7 @@ pub fn run(policy: Box<dyn Policy>, obs: Observation, q0: JointVec, c: &Conditio
         }
         sim.step();
     }
+    trace.calibration = ctl.policy().feedback().map(|f| f.calibration.to_string());
     Ok(trace)
 }
 
@@ -135,46 +135,4 @@ pub fn joints_at(p: [f64; 3]) -> Result<JointVec> {
     let pose = ur5e_sim::demo::pose_at(glam::DVec3::new(p[0], p[1], p[2]));
     ur5e::ik_nearest(&pose, &JointVec::from(ur5e::HOME))
         .with_context(|| format!("the tool position {p:?} is out of reach"))
-}
-
-/// RMS of ‖a_k − b_k‖ (m) over the samples where both exist.
-pub fn rms_distance(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
-    let n = a.len().min(b.len());
-    let s: f64 = (0..n).map(|k| (0..3).map(|i| (a[k][i] - b[k][i]).powi(2)).sum::<f64>()).sum();
-    (s / n.max(1) as f64).sqrt()
-}
-
-/// RMS distance (m) of `points[k]`, k in `ks`, from the closed polyline `orbit`.
-pub fn orbit_rms(points: &[[f64; 3]], ks: &[usize], orbit: &[[f64; 3]]) -> f64 {
-    let d2: f64 = ks.iter().map(|&k| distance_to_orbit(&points[k], orbit).powi(2)).sum();
-    (d2 / ks.len().max(1) as f64).sqrt()
-}
-
-/// Distance from `p` to the closed polyline `orbit`.
-pub fn distance_to_orbit(p: &[f64; 3], orbit: &[[f64; 3]]) -> f64 {
-    let mut best = f64::INFINITY;
-    for k in 0..orbit.len() {
-        let (a, b) = (orbit[k], orbit[(k + 1) % orbit.len()]);
-        let ab: Vec<f64> = (0..3).map(|i| b[i] - a[i]).collect();
-        let ap: Vec<f64> = (0..3).map(|i| p[i] - a[i]).collect();
-        let len2: f64 = ab.iter().map(|v| v * v).sum();
-        let s =
-            if len2 > 0.0 { (ab.iter().zip(&ap).map(|(x, y)| x * y).sum::<f64>() / len2).clamp(0.0, 1.0) } else { 0.0 };
-        let d: f64 = (0..3).map(|i| (ap[i] - s * ab[i]).powi(2)).sum::<f64>().sqrt();
-        best = best.min(d);
-    }
-    best
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn orbit_distance_is_the_distance_to_the_nearest_segment() {
-        let square = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]];
-        assert!((distance_to_orbit(&[0.5, 0.2, 0.0], &square) - 0.2).abs() < 1e-12);
-        assert!((distance_to_orbit(&[0.5, 0.5, 0.3], &square) - (0.25f64 + 0.09).sqrt()).abs() < 1e-12);
-        assert!((rms_distance(&[[0.0; 3], [3.0, 4.0, 0.0]], &[[0.0; 3], [0.0; 3]]) - (12.5f64).sqrt()).abs() < 1e-12);
-    }
 }

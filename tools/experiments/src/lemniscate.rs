@@ -13,12 +13,14 @@
 //!
 //! Errors are tool-position errors in mm. Feedback gains are the paper's, converted to
 //! continuous time: per-step 1e-3 (g = 0.020 1/s) in the time-aligned scenarios; in the cut, the
-//! paper's 5e-2 (g = 1.026 1/s); in every scenario also the shipped daemon's 1.5 1/s.
+//! paper's 5e-2 (g = 1.026 1/s); in every scenario also the shipped daemon's feedback
+//! (`config/isochrond.toml`: lag-aware, calibrated at start-up, scheduled gain).
 
 use std::path::Path;
 
 use anyhow::{Result, bail};
 use isochron::PhaseAmplitudeModel;
+use isochron::run_metrics;
 use isochron::dmp::{Dmp, DmpParams};
 use isochron::observe::Observation;
 use isochron::policy::{DmpPolicy, Gains, PhaseAmplitudePolicy, Policy, TickParams};
@@ -48,7 +50,7 @@ fn setup(model_dir: &Path) -> Result<Setup> {
     let model = PhaseAmplitudeModel::load(model_dir)?;
     let card = model.card().clone();
     let obs = Observation::new(&card.observables, &card.normalisation.mean)?;
-    let ds = closed_loop::demonstrations(&card, "data/lemniscate.csv")?;
+    let ds = closed_loop::demonstrations(&card, &crate::repo_path("data/lemniscate.csv").display().to_string())?;
     if (ds.dt - SAMPLE_DT).abs() > 1e-9 || card.observables.len() != 6 {
         bail!("expected 6 observables at 50 ms in data/lemniscate.csv");
     }
@@ -79,6 +81,12 @@ fn setup(model_dir: &Path) -> Result<Setup> {
 fn pa(s: &Setup, g: f64) -> Result<Box<dyn Policy>> {
     let model = PhaseAmplitudeModel::load(&s.model_dir)?;
     Ok(Box::new(PhaseAmplitudePolicy::new(model, s.obs.clone(), Gains::uniform(g, s.latent_dim, 1))))
+}
+
+/// The phase-amplitude policy with the feedback of `config/isochrond.toml`.
+fn shipped(s: &Setup) -> Result<Box<dyn Policy>> {
+    let cfg = isochron::config::DaemonConfig::load(&crate::repo_path("config/isochrond.toml"))?;
+    Ok(Box::new(cfg.feedback.phase_amplitude(PhaseAmplitudeModel::load(&s.model_dir)?, s.obs.clone())?))
 }
 
 fn dmp(s: &Setup, phase: f64) -> Result<Box<dyn Policy>> {
@@ -135,7 +143,7 @@ fn xy(tr: &[[f64; 3]]) -> Vec<(f64, f64)> {
 }
 
 pub fn run(b: &Budget, figures: &Path) -> Result<String> {
-    let s = setup(Path::new("models/lemniscate"))?;
+    let s = setup(&crate::repo_path("models/lemniscate"))?;
     let paper_other = Gains::continuous_from_step(1e-3, 0.05);
     let paper_anomaly = Gains::continuous_from_step(5e-2, 0.05);
     let duration = if b.quick { 8.0 } else { 20.0 };
@@ -158,18 +166,21 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         let c = cond(noise, speed, scale);
         let tr_pa = closed_loop::run(pa(&s, paper_other)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
         let tr_dmp = closed_loop::run(dmp(&s, 0.0)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
-        // The shipped daemon's gain, to see what stronger coupling does in the same scenario.
-        let tr_pa_g = closed_loop::run(pa(&s, 1.5)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
+        // The shipped daemon's feedback in the same scenario.
+        let tr_pa_g = closed_loop::run(shipped(&s)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
         let r = reference(&s, &tr_pa.t, speed, scale);
         for (policy, tr) in
-            [("phase-amplitude", &tr_pa), ("phase-amplitude, g = 1.5 (shipped)", &tr_pa_g), ("DMP", &tr_dmp)]
+            [("phase-amplitude", &tr_pa), ("phase-amplitude, shipped feedback", &tr_pa_g), ("DMP", &tr_dmp)]
         {
             rows.push(Row {
                 scenario: name,
                 policy: policy.into(),
-                robot_mm: 1e3 * closed_loop::rms_distance(&tr.pos, &r),
-                desired_mm: 1e3 * closed_loop::rms_distance(&tr.desired[1..], &r[1..]),
-                extra: format!("{} held ticks", tr.fault_ticks),
+                robot_mm: 1e3 * run_metrics::rms_distance(&tr.pos, &r),
+                desired_mm: 1e3 * run_metrics::rms_distance(&tr.desired[1..], &r[1..]),
+                extra: match (&tr.calibration, policy.contains("shipped")) {
+                    (Some(c), true) => format!("{} held ticks; calibration {c}", tr.fault_ticks),
+                    _ => format!("{} held ticks", tr.fault_ticks),
+                },
             });
         }
         figure::write(
@@ -203,11 +214,11 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
             rows.push(Row {
                 scenario: if i == 0 { "held-out start A" } else { "held-out start B" },
                 policy: policy.into(),
-                robot_mm: 1e3 * closed_loop::rms_distance(&tr.pos, demo),
-                desired_mm: 1e3 * closed_loop::rms_distance(&tr.desired[1..], &demo[1..]),
+                robot_mm: 1e3 * run_metrics::rms_distance(&tr.pos, demo),
+                desired_mm: 1e3 * run_metrics::rms_distance(&tr.desired[1..], &demo[1..]),
                 extra: format!(
                     "first 5 s: robot {:.1} mm",
-                    1e3 * closed_loop::rms_distance(&tr.pos[..100], &demo[..100])
+                    1e3 * run_metrics::rms_distance(&tr.pos[..100], &demo[..100])
                 ),
             });
         }
@@ -236,7 +247,7 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
     let mut cut_traces: Vec<(String, Trace)> = Vec::new();
     for (label, policy, feedback) in [
         (format!("phase-amplitude, feedback g = {paper_anomaly:.3} (paper)"), pa(&s, paper_anomaly)?, true),
-        ("phase-amplitude, feedback g = 1.5 (shipped)".to_string(), pa(&s, 1.5)?, true),
+        ("phase-amplitude, shipped feedback".to_string(), shipped(&s)?, true),
         ("phase-amplitude, no feedback".to_string(), pa(&s, 0.0)?, false),
         ("DMP".to_string(), dmp(&s, 0.0)?, true),
     ] {
@@ -252,12 +263,16 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         rows.push(Row {
             scenario: "control cut 6 s",
             policy: label.clone(),
-            robot_mm: 1e3 * closed_loop::orbit_rms(&tr.pos, &after, &orbit),
-            desired_mm: 1e3 * closed_loop::orbit_rms(&tr.desired, &after, &orbit),
+            robot_mm: 1e3 * run_metrics::orbit_rms(&tr.pos, &after, &orbit),
+            desired_mm: 1e3 * run_metrics::orbit_rms(&tr.desired, &after, &orbit),
             extra: format!(
-                "peak speed after the cut {:.2}× demo; phase advanced {:.2} rad during the cut",
+                "peak speed after the cut {:.2}× demo; phase advanced {:.2} rad during the cut{}",
                 tr.peak_speed(&after) / demo_peak,
-                tr.phase_advance(cut_from, cut_from + cut_len)
+                tr.phase_advance(cut_from, cut_from + cut_len),
+                match (&tr.calibration, label.contains("shipped")) {
+                    (Some(c), true) => format!("; calibration {c}"),
+                    _ => String::new(),
+                }
             ),
         });
         cut_traces.push((label, tr));

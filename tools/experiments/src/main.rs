@@ -13,6 +13,7 @@ mod jobs;
 mod lemniscate;
 mod limit_cycle;
 mod results;
+mod tempo;
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -55,8 +56,17 @@ enum Cmd {
     Baton,
     /// Loss ablation on the limit cycle (10 variants, 2 seeds).
     Ablation,
+    /// Feedback and tempo on the lemniscate: period, time-aligned error and drift against the
+    /// cut's phase hold and recovery, across gains, lag compensation and the schedule.
+    Tempo,
     /// Everything above, in turn.
     All,
+}
+
+/// A path in the repository, wherever the command runs from (the experiments read the
+/// shipped models, data and configs).
+pub fn repo_path(rel: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..").join(rel)
 }
 
 /// How much each experiment may spend.
@@ -107,6 +117,9 @@ fn run(cli: &Cli) -> Result<()> {
     }
     if all || cli.command == Cmd::Lemniscate {
         step("lemniscate", &|| lemniscate::run(&b, &cli.figures))?;
+    }
+    if all || cli.command == Cmd::Tempo {
+        step("tempo", &|| tempo::run(&b))?;
     }
     if all || cli.command == Cmd::Baton {
         step("baton", &|| baton::run(&b, &cli.figures, &cli.work))?;

@@ -251,7 +251,8 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
     Ok(summary)
 }
 
-fn status_flags(sim: &Sim, holding: bool) -> u32 {
+/// The [`RobotState::flags`] of the simulator's state now.
+pub fn status_flags(sim: &Sim, holding: bool) -> u32 {
     let mut f = 0;
     if holding {
         f |= state_flags::HOLDING;

@@ -8,8 +8,8 @@ use std::thread::JoinHandle;
 use anyhow::Result;
 use crossbeam_channel::{Receiver, Sender};
 use ipc_types::{CommandReply, ControlCommand, ControlKind, SimCommand, SimCommandKind, Telemetry, fault, ports, text};
-use isochron::ModelCard;
-use isochron::policy::{Gains, TickParams};
+use isochron::feedback::CalibrationState;
+use isochron::policy::TickParams;
 use tracing::{info, warn};
 
 use crate::rt::{Event, Update};
@@ -33,8 +33,8 @@ pub struct SideArgs {
     pub record: Option<(std::path::PathBuf, Receiver<Event>)>,
     pub stop: Arc<AtomicBool>,
     pub params: TickParams,
-    pub gain: f64,
-    pub card: ModelCard,
+    /// The policy has feedback (the DMP baseline has none to calibrate).
+    pub has_feedback: bool,
 }
 
 impl Side {
@@ -58,8 +58,8 @@ fn within(v: f64, (lo, hi): (f64, f64)) -> bool {
 
 struct State {
     params: TickParams,
-    gain: f64,
-    card: ModelCard,
+    has_feedback: bool,
+    /// The loop's latest snapshot (it sends one after every change it applies).
     telemetry: Telemetry,
 }
 
@@ -126,10 +126,29 @@ fn handle(
             if !within(v, GAIN) {
                 return refuse("feedback gain (1/s)", GAIN);
             }
-            st.gain = v;
-            let mut g = Gains::uniform(v, st.card.latent_dim, st.card.phases);
-            g.phi_ff = vec![0.0; st.card.phases];
-            push(updates, Update::Gains(g), format!("feedback gain {v} 1/s"))
+            if !st.has_feedback {
+                return (false, "refused: the DMP baseline has no feedback gain".into());
+            }
+            // The loop rescales the configured gains (uniform or scaled) and keeps φ_ff and
+            // the schedule.
+            let r = push(updates, Update::Gain(v), format!("feedback gain {v} 1/s (shape and φ_ff kept)"));
+            if r.0 {
+                st.telemetry.feedback_gain = v;
+            }
+            r
+        }
+        Ok(ControlKind::Calibrate) => {
+            if !st.has_feedback {
+                return (false, "refused: the DMP baseline has no feedback to calibrate".into());
+            }
+            if st.telemetry.calibration == 1 {
+                return (false, "refused: a calibration is already running".into());
+            }
+            let r = push(updates, Update::Calibrate, "calibration (feedback held off for the window)".into());
+            if r.0 {
+                st.telemetry.calibration = 1;
+            }
+            r
         }
         Err(k) => (false, format!("refused: unknown command kind {k}")),
     }
@@ -143,7 +162,7 @@ fn push(updates: &Sender<Update>, u: Update, what: String) -> (bool, String) {
 }
 
 fn serve(args: SideArgs) -> Result<()> {
-    let SideArgs { updates, events, record, stop, params, gain, card } = args;
+    let SideArgs { updates, events, record, stop, params, has_feedback } = args;
     let node = ports::node("isochrond-io")?;
     let server = ports::control(&node)?
         .server_builder()
@@ -157,7 +176,7 @@ fn serve(args: SideArgs) -> Result<()> {
         .publisher_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("iceoryx2: create publisher: {e:?}"))?;
-    let mut st = State { params, gain, card, telemetry: Telemetry::default() };
+    let mut st = State { params, has_feedback, telemetry: Telemetry::default() };
     let mut recorder = match record {
         Some((path, rx)) => {
             let mut w =
@@ -196,6 +215,10 @@ fn serve(args: SideArgs) -> Result<()> {
                     }
                 }
                 Event::Tick { .. } => {}
+                Event::Calibration(c) => match c {
+                    CalibrationState::Refused(_) => warn!("lag calibration {c}; keeping the last good lag"),
+                    _ => info!("lag calibration {c}"),
+                },
                 Event::Overrun { missed } => {
                     overrun_log += missed;
                     if last_overrun_warn.elapsed().as_secs() >= 5 {
@@ -238,7 +261,6 @@ fn serve(args: SideArgs) -> Result<()> {
             t.speed = st.params.speed;
             t.scale = st.params.scale;
             t.feedback_on = st.params.feedback as u32;
-            t.feedback_gain = st.gain;
             let reply = CommandReply {
                 version: ipc_types::VERSION,
                 accepted: accepted as u32,

@@ -5,7 +5,6 @@
 //! hardening → run the loop thread → READY to systemd → on SIGHUP reload gains and limits,
 //! on SIGTERM/SIGINT stop the loop, print the jitter table, write the HDR log, exit 0.
 
-mod config;
 mod io;
 mod notify;
 mod rt;
@@ -17,13 +16,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use isochron::control::{Controller, home_orientation};
-use isochron::dmp::Dmp;
-use isochron::observe::Observation;
-use isochron::policy::{DmpPolicy, Gains, PhaseAmplitudePolicy, Policy, TickParams};
-use isochron::{ModelCard, PhaseAmplitudeModel};
+use isochron::policy::TickParams;
 use tracing::{info, warn};
 
-use crate::config::DaemonConfig;
+use isochron::config::{DaemonConfig, RealtimeConfig};
 
 #[derive(Parser)]
 #[command(
@@ -99,22 +95,7 @@ fn load_config(cli: &Cli) -> Result<DaemonConfig> {
     Ok(cfg)
 }
 
-pub fn gains(cfg: &DaemonConfig, card: &ModelCard) -> Result<Gains> {
-    let mut g = if cfg.feedback.scaled {
-        Gains::scaled(cfg.feedback.gain, &card.omega, &card.lambda)
-    } else {
-        Gains::uniform(cfg.feedback.gain, card.latent_dim, card.phases)
-    };
-    if !cfg.feedback.phi_ff.is_empty() {
-        if cfg.feedback.phi_ff.len() != card.phases {
-            bail!("feedback.phi_ff has {} values for a model with {} phases", cfg.feedback.phi_ff.len(), card.phases);
-        }
-        g.phi_ff = cfg.feedback.phi_ff.clone();
-    }
-    Ok(g)
-}
-
-fn harden(rt: &config::RealtimeConfig) {
+fn harden(rt: &RealtimeConfig) {
     // SAFETY: plain libc calls on the current thread/process with valid arguments.
     unsafe {
         if rt.mlockall && libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) != 0 {
@@ -142,34 +123,7 @@ fn harden(rt: &config::RealtimeConfig) {
 
 fn run(cli: Cli) -> Result<()> {
     let cfg = load_config(&cli)?;
-    let model = PhaseAmplitudeModel::load(&cfg.model)
-        .with_context(|| format!("cannot load the model in {}", cfg.model.display()))?;
-    let card = model.card().clone();
-    let obs = Observation::new(&card.observables, &card.normalisation.mean).context("the model's observables")?;
-    let policy: Box<dyn Policy> = if cfg.policy == "dmp" {
-        let path = cfg.dmp_path();
-        let dmp = Dmp::load(&path).with_context(|| format!("policy = \"dmp\" needs {}", path.display()))?;
-        if dmp.observables != card.observables {
-            bail!("{} observes {:?}, the model {:?}", path.display(), dmp.observables, card.observables);
-        }
-        info!(
-            "policy: rhythmic DMP {} ({} basis functions, ω = {:.4} rad/s)",
-            path.display(),
-            dmp.centres.len(),
-            dmp.omega
-        );
-        Box::new(DmpPolicy::new(dmp, obs.clone())?)
-    } else {
-        info!(
-            "policy: model {} ({}): P = {}, M = {}, ω = {:?} rad/s",
-            card.name,
-            cfg.model.display(),
-            card.phases,
-            card.latent_dim,
-            card.omega
-        );
-        Box::new(PhaseAmplitudePolicy::new(model, obs.clone(), gains(&cfg, &card)?))
-    };
+    let (policy, card, obs) = cfg.build_policy()?;
     let controller = Controller::new(policy, obs, cfg.limits.clone(), home_orientation());
 
     let stop = Arc::new(AtomicBool::new(false));
@@ -190,8 +144,7 @@ fn run(cli: Cli) -> Result<()> {
         record,
         stop: stop.clone(),
         params,
-        gain: cfg.feedback.gain,
-        card: card.clone(),
+        has_feedback: cfg.policy != "dmp",
     })?;
 
     let period_ns = (1e9 / cfg.rate_hz).round() as u64;
@@ -199,7 +152,7 @@ fn run(cli: Cli) -> Result<()> {
     let watchdog = notify::Watchdog::from_env();
     let rt_cfg = cfg.realtime.clone();
     let ticks = cli.record.as_ref().map(|_| tick_tx);
-    let looped = rt::Loop { controller, params, period_ns, lockstep, feedback_gain: cfg.feedback.gain, ticks };
+    let looped = rt::Loop { controller, params, period_ns, lockstep, ticks };
     let stop_loop = stop.clone();
     // iceoryx2 ports belong to the thread that made them: the loop opens its own.
     let (started_tx, started_rx) = crossbeam_channel::bounded::<Result<(), String>>(1);
@@ -237,9 +190,12 @@ fn run(cli: Cli) -> Result<()> {
         std::thread::sleep(std::time::Duration::from_millis(50));
         if hup.swap(false, Ordering::Relaxed) {
             notify::reloading();
-            match load_config(&cli).and_then(|c| Ok((gains(&c, &card)?, c))) {
+            match load_config(&cli).and_then(|c| Ok((c.feedback.gains(&card)?, c))) {
                 Ok((g, c)) => {
                     let _ = update_tx.try_send(rt::Update::Gains(g));
+                    if let Some(lag) = c.feedback.lag(&card) {
+                        let _ = update_tx.try_send(rt::Update::Lag(lag));
+                    }
                     let _ = update_tx.try_send(rt::Update::Limits(c.limits.clone()));
                     info!(
                         "SIGHUP: reloaded gains (g = {} 1/s) and limits from {}",

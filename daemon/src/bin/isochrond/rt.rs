@@ -9,6 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use crossbeam_channel::{Receiver, Sender, TrySendError};
 use ipc_types::{PdTarget, RobotState, Telemetry, clock, fault, ports};
 use isochron::control::{Controller, Limits};
+use isochron::feedback::{CalibrationState, Lag};
 use isochron::policy::{Gains, TickParams};
 use isochron::stats::LoopStats;
 
@@ -18,7 +19,14 @@ use crate::notify::Watchdog;
 #[derive(Debug, Clone)]
 pub enum Update {
     Params(TickParams),
+    /// The whole feedback shape (SIGHUP).
     Gains(Gains),
+    /// A new full gain g that keeps the shape (`isochronctl feedback on --gain`).
+    Gain(f64),
+    /// A lag set by hand (SIGHUP with `lag_s`).
+    Lag(Lag),
+    /// Measure the lag now.
+    Calibrate,
     Limits(Limits),
 }
 
@@ -41,6 +49,8 @@ pub enum Event {
         now: u32,
         before: u32,
     },
+    /// The lag calibration changed state (started, finished, refused).
+    Calibration(CalibrationState),
 }
 
 pub struct Loop {
@@ -48,7 +58,6 @@ pub struct Loop {
     pub params: TickParams,
     pub period_ns: u64,
     pub lockstep: bool,
-    pub feedback_gain: f64,
     /// Per-tick records go to this channel (recording on).
     pub ticks: Option<Sender<Event>>,
 }
@@ -79,6 +88,7 @@ impl Loop {
         let mut next = clock::now_ns() + self.period_ns;
         let mut next_telemetry = next + 1_000_000_000;
         let mut next_watchdog = next;
+        let mut calibration = CalibrationState::Idle;
         while !stop.load(Ordering::Relaxed) {
             let wake_late;
             if self.lockstep {
@@ -119,12 +129,19 @@ impl Loop {
                 }
             }
             let wake = clock::now_ns();
+            let mut updated = false;
             while let Ok(u) = updates.try_recv() {
+                updated = true;
+                let policy = self.controller.policy_mut();
                 match u {
                     Update::Params(p) => self.params = p,
-                    Update::Gains(g) => {
-                        self.feedback_gain = g.g.first().copied().unwrap_or(0.0);
-                        self.controller.policy_mut().set_gains(g);
+                    Update::Gains(g) => policy.set_gains(g),
+                    Update::Gain(g) => {
+                        let _ = policy.set_gain(g);
+                    }
+                    Update::Lag(l) => policy.set_lag(l),
+                    Update::Calibrate => {
+                        let _ = policy.calibrate();
                     }
                     Update::Limits(l) => self.controller.limits = l,
                 }
@@ -157,13 +174,28 @@ impl Loop {
                 send(&events, Event::Faults { now: out.faults, before: faults_before });
                 faults_before = out.faults;
             }
+            if let Some(f) = self.controller.policy().feedback() {
+                if f.calibration != calibration {
+                    // Progress is not news; a start, a result or a refusal is.
+                    let progress_only = matches!(
+                        (calibration, f.calibration),
+                        (CalibrationState::Running { .. }, CalibrationState::Running { .. })
+                    );
+                    calibration = f.calibration;
+                    if !progress_only {
+                        send(&events, Event::Calibration(calibration));
+                        updated = true;
+                    }
+                }
+            }
             if let Some(w) = &watchdog {
                 if wake >= next_watchdog {
                     w.ping();
                     next_watchdog = wake + w.interval_ns;
                 }
             }
-            if wake >= next_telemetry {
+            // After a change the side thread's snapshot must show what the loop now uses.
+            if wake >= next_telemetry || updated {
                 let mut t = self.telemetry(&stats, out.faults);
                 if overruns_window > 0 {
                     t.faults |= fault::OVERRUN;
@@ -192,6 +224,7 @@ impl Loop {
     }
 
     fn telemetry(&self, stats: &LoopStats, faults: u32) -> Telemetry {
+        let fb = self.controller.policy().feedback();
         Telemetry {
             version: ipc_types::VERSION,
             faults,
@@ -200,7 +233,13 @@ impl Loop {
             rate_hz: 1e9 / self.period_ns as f64,
             feedback_on: self.params.feedback as u32,
             policy: (self.controller.policy().name() == "dmp") as u32,
-            feedback_gain: self.feedback_gain,
+            feedback_gain: fb.map(|f| f.gain).unwrap_or(0.0),
+            lag_source: fb.map(|f| f.lag_source as u32).unwrap_or(0),
+            calibration: fb.map(|f| f.calibration.code()).unwrap_or(0),
+            lag_s: fb.map(|f| f.lag).unwrap_or(0.0),
+            phase_bias: fb.map(|f| f.phase_bias).unwrap_or(0.0),
+            phase_residual: fb.map(|f| f.phase_residual).unwrap_or(0.0),
+            gain_schedule: fb.map(|f| f.schedule).unwrap_or(0.0),
             speed: self.params.speed,
             scale: self.params.scale,
             phase: 0.0,

@@ -1,0 +1,255 @@
+//! The daemon's config (`config/isochrond.toml`) and the policy it describes. In the library,
+//! so that the experiments build exactly the policy the daemon ships.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+use tracing::info;
+
+use crate::control::Limits;
+use crate::dmp::Dmp;
+use crate::feedback::{CalibrationConfig, Gains, Lag, MAX_LAG_S};
+use crate::observe::Observation;
+use crate::policy::{DmpPolicy, PhaseAmplitudePolicy, Policy};
+use crate::{ModelCard, PhaseAmplitudeModel};
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DaemonConfig {
+    /// Model directory (model.toml, encoder.onnx, decoder.onnx), relative to the working directory.
+    pub model: PathBuf,
+    /// Loop rate, Hz (1 to 1000).
+    #[serde(default = "rate")]
+    pub rate_hz: f64,
+    /// `realtime`: tick on the clock. `lockstep`: tick once per new robot state (with a
+    /// lockstep simulator: deterministic experiments).
+    #[serde(default = "realtime")]
+    pub mode: String,
+    /// `phase_amplitude` (the model) or `dmp` (the rhythmic DMP baseline in `dmp`).
+    #[serde(default = "phase_amplitude")]
+    pub policy: String,
+    /// The DMP file for `policy = "dmp"` (default: `dmp.toml` in the model directory).
+    pub dmp: Option<PathBuf>,
+    #[serde(default)]
+    pub feedback: FeedbackConfig,
+    #[serde(default)]
+    pub limits: Limits,
+    #[serde(default)]
+    pub realtime: RealtimeConfig,
+    /// Where to write the jitter percentile table and HDR log on shutdown (optional).
+    pub report_dir: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FeedbackConfig {
+    pub enabled: bool,
+    /// Full continuous-time gain g (1/s), for large residuals (a stall, a push); per tick
+    /// k = 1 − e^{−g(ρ)Δt}.
+    pub gain: f64,
+    /// Scale per latent as g/ω₀ · [ω, λ] (the baton experiment).
+    pub scaled: bool,
+    /// Phase feed-forward φ_ff (rad), one per phase (empty: zeros), on top of the lag
+    /// compensation.
+    pub phi_ff: Vec<f64>,
+    /// Fraction of g applied to a zero phase residual (1: a constant gain).
+    pub nominal_fraction: f64,
+    /// Phase residual (rad) at which the gain is half-way between the nominal and the full.
+    pub threshold_rad: f64,
+    /// Time constant (s) of the low-pass on the phase residual that the schedule reads.
+    pub schedule_filter_s: f64,
+    /// The residual's tick-to-tick noise (rad) at which the gain is halved (0: no weighting).
+    pub noise_rad: f64,
+    /// The servo's lag τ (s) by hand; unset: measured by the start-up calibration.
+    pub lag_s: Option<f64>,
+    pub calibration: CalibrationConfig,
+}
+
+impl Default for FeedbackConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            gain: 5.0,
+            scaled: false,
+            phi_ff: vec![],
+            nominal_fraction: 0.015,
+            threshold_rad: 0.15,
+            schedule_filter_s: 0.3,
+            noise_rad: 0.02,
+            lag_s: None,
+            calibration: CalibrationConfig::default(),
+        }
+    }
+}
+
+/// Optional hardening; each falls back with a warning when not permitted.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RealtimeConfig {
+    /// SCHED_FIFO priority of the loop thread (1–99; 0: normal scheduling).
+    pub fifo_priority: i32,
+    /// Pin the loop thread to this CPU.
+    pub cpu: Option<usize>,
+    /// Lock all pages in memory.
+    pub mlockall: bool,
+}
+
+fn rate() -> f64 {
+    50.0
+}
+fn realtime() -> String {
+    "realtime".into()
+}
+fn phase_amplitude() -> String {
+    "phase_amplitude".into()
+}
+
+impl DaemonConfig {
+    pub fn dmp_path(&self) -> PathBuf {
+        self.dmp.clone().unwrap_or_else(|| self.model.join("dmp.toml"))
+    }
+
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let cfg: DaemonConfig =
+            toml::from_str(&text).with_context(|| format!("invalid daemon config {}", path.display()))?;
+        cfg.validate().with_context(|| format!("invalid daemon config {}", path.display()))?;
+        Ok(cfg)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if !(self.rate_hz.is_finite() && (1.0..=1000.0).contains(&self.rate_hz)) {
+            bail!("rate_hz must be within 1..1000, got {}", self.rate_hz);
+        }
+        if self.mode != "realtime" && self.mode != "lockstep" {
+            bail!("mode must be realtime or lockstep, not '{}'", self.mode);
+        }
+        if self.policy != "phase_amplitude" && self.policy != "dmp" {
+            bail!("policy must be phase_amplitude or dmp, not '{}'", self.policy);
+        }
+        let f = &self.feedback;
+        if !(f.gain.is_finite() && f.gain >= 0.0 && f.gain <= 1000.0) {
+            bail!("feedback.gain must be within 0..1000 (1/s), got {}", f.gain);
+        }
+        if f.phi_ff.iter().any(|v| !v.is_finite()) {
+            bail!("feedback.phi_ff must be finite");
+        }
+        if !(f.nominal_fraction.is_finite() && (0.0..=1.0).contains(&f.nominal_fraction)) {
+            bail!("feedback.nominal_fraction must be within [0, 1] (1: a constant gain), got {}", f.nominal_fraction);
+        }
+        if !(f.threshold_rad.is_finite() && f.threshold_rad > 0.0 && f.threshold_rad <= std::f64::consts::PI) {
+            bail!("feedback.threshold_rad must be within (0, π] rad, got {}", f.threshold_rad);
+        }
+        if !(f.schedule_filter_s.is_finite() && (0.0..=2.0).contains(&f.schedule_filter_s)) {
+            bail!("feedback.schedule_filter_s must be within [0, 2] s, got {}", f.schedule_filter_s);
+        }
+        if !(f.noise_rad.is_finite() && (0.0..=1.0).contains(&f.noise_rad)) {
+            bail!("feedback.noise_rad must be within [0, 1] rad (0: no noise weighting), got {}", f.noise_rad);
+        }
+        if let Some(l) = f.lag_s {
+            if !(l.is_finite() && (0.0..=MAX_LAG_S).contains(&l)) {
+                bail!("feedback.lag_s must be within [0, {MAX_LAG_S}] s (or left out to calibrate), got {l}");
+            }
+        }
+        f.calibration.validate().map_err(anyhow::Error::msg)?;
+        let l = &self.limits;
+        for a in 0..3 {
+            if !(l.workspace_min[a].is_finite()
+                && l.workspace_max[a].is_finite()
+                && l.workspace_min[a] < l.workspace_max[a])
+            {
+                bail!("limits.workspace_min must be below limits.workspace_max on every axis");
+            }
+        }
+        if !(l.max_joint_speed > 0.0 && l.max_joint_speed.is_finite()) || !(l.stale_after_s > 0.0) {
+            bail!("limits.max_joint_speed and limits.stale_after_s must be positive");
+        }
+        if !(0..=99).contains(&self.realtime.fifo_priority) {
+            bail!("realtime.fifo_priority must be within 0..99");
+        }
+        Ok(())
+    }
+}
+
+impl FeedbackConfig {
+    /// The gains this section describes for a model with `card`: uniform or scaled, scheduled,
+    /// with φ_ff.
+    pub fn gains(&self, card: &ModelCard) -> Result<Gains> {
+        let mut g = if self.scaled {
+            Gains::scaled(self.gain, &card.omega, &card.lambda)
+        } else {
+            Gains::uniform(self.gain, card.latent_dim, card.phases)
+        }
+        .scheduled(self.nominal_fraction, self.threshold_rad, self.schedule_filter_s)
+        .noise_weighted(self.noise_rad);
+        if !self.phi_ff.is_empty() {
+            if self.phi_ff.len() != card.phases {
+                bail!("feedback.phi_ff has {} values for a model with {} phases", self.phi_ff.len(), card.phases);
+            }
+            g.phi_ff = self.phi_ff.clone();
+        }
+        Ok(g)
+    }
+
+    /// The lag set by hand, if any.
+    pub fn lag(&self, card: &ModelCard) -> Option<Lag> {
+        self.lag_s.map(|tau| Lag::by_hand(tau, card.latent_dim))
+    }
+
+    /// The phase-amplitude policy with this feedback: the gains, a lag by hand or the start-up
+    /// calibration (a lag given by hand is the operator's choice: no calibration then).
+    pub fn phase_amplitude(&self, model: PhaseAmplitudeModel, obs: Observation) -> Result<PhaseAmplitudePolicy> {
+        let card = model.card().clone();
+        let mut pa = PhaseAmplitudePolicy::new(model, obs, self.gains(&card)?);
+        if let Some(lag) = self.lag(&card) {
+            info!("feedback: lag τ = {:.0} ms by hand (feedback.lag_s)", lag.tau * 1e3);
+            pa = pa.with_lag(lag);
+        }
+        let at_startup = self.calibration.at_startup && self.lag_s.is_none();
+        if at_startup {
+            info!(
+                "feedback: calibrating the lag at start-up (feedback held off for {} s + {} period(s))",
+                self.calibration.settle_s, self.calibration.periods
+            );
+        }
+        Ok(pa.with_calibration(CalibrationConfig { at_startup, ..self.calibration }))
+    }
+}
+
+impl DaemonConfig {
+    /// Loads the model and builds the configured policy; returns it with the model's card and
+    /// observation layout.
+    pub fn build_policy(&self) -> Result<(Box<dyn Policy>, ModelCard, Observation)> {
+        let model = PhaseAmplitudeModel::load(&self.model)
+            .with_context(|| format!("cannot load the model in {}", self.model.display()))?;
+        let card = model.card().clone();
+        let obs =
+            Observation::new(&card.observables, &card.normalisation.mean).context("the model's observables")?;
+        let policy: Box<dyn Policy> = if self.policy == "dmp" {
+            let path = self.dmp_path();
+            let dmp = Dmp::load(&path).with_context(|| format!("policy = \"dmp\" needs {}", path.display()))?;
+            if dmp.observables != card.observables {
+                bail!("{} observes {:?}, the model {:?}", path.display(), dmp.observables, card.observables);
+            }
+            info!(
+                "policy: rhythmic DMP {} ({} basis functions, ω = {:.4} rad/s)",
+                path.display(),
+                dmp.centres.len(),
+                dmp.omega
+            );
+            Box::new(DmpPolicy::new(dmp, obs.clone())?)
+        } else {
+            info!(
+                "policy: model {} ({}): P = {}, M = {}, ω = {:?} rad/s",
+                card.name,
+                self.model.display(),
+                card.phases,
+                card.latent_dim,
+                card.omega
+            );
+            Box::new(self.feedback.phase_amplitude(model, obs.clone())?)
+        };
+        Ok((policy, card, obs))
+    }
+}

@@ -1,0 +1,690 @@
+//! Interactive feedback that keeps the tempo.
+//!
+//! The PD servo follows the desired motion with a lag τ: the robot at time t is where the
+//! desired motion was at t − τ. Comparing h(x(t)) with the latent z(t) would therefore see a
+//! phase error of −ωτ on every tick, and feedback would pull the phase back and slow the robot
+//! (36 % at g = 1.5 1/s with the shipped model). Since the flow is analytic, the policy
+//! compares h(x(t)) with the latent's own past, flow(z, −τ) (phases − ωτ, amplitudes ·e^{λτ}),
+//! and corrects the latent by what that comparison finds.
+//!
+//! What remains in the comparison on the nominal cycle (the encoder's bias along the cycle, the
+//! servo's shrinking of the orbit) is measured too: [`Calibration`] runs with the feedback held
+//! off, estimates τ by the shift that best aligns the measured tool with the desired one, and
+//! takes the lag-compensated residual's mean (per latent) and, for the phases, its first
+//! harmonics along the cycle as the bias to subtract. The tempo is very sensitive to what is
+//! left: the phase speed changes by g × bias to first order, and a residual that swings by σ
+//! along the cycle slows a constant-gain loop by about (gσ/ω)² to second order. So the gain is
+//! also scheduled on the size of the phase residual ([`Gains::effective`]): a small fraction
+//! of g for the small residuals of the nominal cycle, the full g for the large ones of a stall
+//! or a push.
+
+use std::f64::consts::TAU;
+
+use crate::latent::phase;
+
+/// Feedback gains in continuous time (1/s): g · shape_i for latent i, so that a run-time change
+/// of g keeps the configured shape. The per-tick gain is k = 1 − e^{−g_i(ρ)Δt}, so behaviour does
+/// not depend on the loop rate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gains {
+    /// The full gain g (1/s): what a large residual (a stall, a push) is corrected with.
+    pub g: f64,
+    /// Per-latent multipliers of g (all 1: uniform; g/ω₀ · [ω, λ]: scaled).
+    pub shape: Vec<f64>,
+    /// Phase feed-forward φ_ff (rad), one per phase: an explicit offset added to the phase
+    /// residual on top of the lag compensation.
+    pub phi_ff: Vec<f64>,
+    /// The fraction of g used on a zero residual (1: a constant gain).
+    pub nominal_fraction: f64,
+    /// The phase residual (rad) at which the gain is half-way between nominal and full.
+    pub threshold: f64,
+    /// Time constant (s) of the low-pass on the phase residual that the schedule reads: a
+    /// noisy measurement (force noise moves the tool's velocity, and h is sensitive to it)
+    /// must not raise the gain, a stall's steadily growing residual must.
+    pub filter_s: f64,
+    /// The phase residual's white noise (rad) at which the gain is halved: the gain is
+    /// weighted by σ₀²/(σ₀² + var), var the residual's white-noise variance estimated from the
+    /// product of successive tick-to-tick changes (−σ² for white noise, ≈ 0 for the single
+    /// step of a stall's onset, ≥ 0 for a smooth drift). A noisy measurement lowers the gain;
+    /// a stall or a push does not. 0: no weighting.
+    pub noise_rad: f64,
+}
+
+impl Gains {
+    /// The same gain g for every latent, constant (no schedule).
+    pub fn uniform(g: f64, latent_dim: usize, phases: usize) -> Self {
+        Self {
+            g,
+            shape: vec![1.0; latent_dim],
+            phi_ff: vec![0.0; phases],
+            nominal_fraction: 1.0,
+            threshold: 1.0,
+            filter_s: 0.0,
+            noise_rad: 0.0,
+        }
+    }
+
+    /// The baton experiment's scaling: g_i = g/ω₀ · [ω, λ]_i with ω₀ the slowest frequency.
+    pub fn scaled(g: f64, omega: &[f64], lambda: &[f64]) -> Self {
+        let w0 = omega.iter().cloned().fold(f64::INFINITY, f64::min);
+        Self {
+            g,
+            shape: omega.iter().chain(lambda).map(|r| r / w0).collect(),
+            phi_ff: vec![0.0; omega.len()],
+            nominal_fraction: 1.0,
+            threshold: 1.0,
+            filter_s: 0.0,
+            noise_rad: 0.0,
+        }
+    }
+
+    /// With the residual-dependent schedule: `fraction` of g on small residuals, rising to g
+    /// beyond `threshold` rad of the phase residual low-passed with time constant `filter_s`.
+    pub fn scheduled(mut self, fraction: f64, threshold: f64, filter_s: f64) -> Self {
+        self.nominal_fraction = fraction;
+        self.threshold = threshold;
+        self.filter_s = filter_s;
+        self
+    }
+
+    /// With the gain weighted down by the residual's tick-to-tick noise (σ₀ = `noise_rad`).
+    pub fn noise_weighted(mut self, noise_rad: f64) -> Self {
+        self.noise_rad = noise_rad;
+        self
+    }
+
+    /// The multiplier of g for a phase residual of size ρ (rad):
+    /// β + (1 − β) ρ²/(ρ² + ρ₀²), β the nominal fraction and ρ₀ the threshold. Smooth, even,
+    /// β at 0 and 1 for ρ ≫ ρ₀.
+    pub fn schedule(&self, rho: f64) -> f64 {
+        let b = self.nominal_fraction;
+        if b >= 1.0 {
+            return 1.0;
+        }
+        let r2 = rho * rho;
+        b + (1.0 - b) * r2 / (r2 + self.threshold * self.threshold)
+    }
+
+    /// The gain of latent i (1/s) for a phase residual of size ρ.
+    pub fn effective(&self, i: usize, rho: f64) -> f64 {
+        self.g * self.shape[i] * self.schedule(rho)
+    }
+
+    /// The weight σ₀²/(σ₀² + var) of a residual whose variance about its low-pass is `var`.
+    pub fn noise_weight(&self, var: f64) -> f64 {
+        if self.noise_rad <= 0.0 {
+            return 1.0;
+        }
+        let s2 = self.noise_rad * self.noise_rad;
+        s2 / (s2 + var)
+    }
+
+    /// Converts a per-step gain k of a discrete filter with step `dt` (as the paper gives
+    /// them) into the continuous gain: g = −ln(1 − k)/dt.
+    pub fn continuous_from_step(k: f64, dt: f64) -> f64 {
+        -(1.0 - k).ln() / dt
+    }
+}
+
+/// Where the lag τ in use came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u32)]
+pub enum LagSource {
+    /// No lag compensation (τ = 0, no bias): the paper's plain feedback.
+    #[default]
+    None = 0,
+    /// `[feedback] lag_s` by hand.
+    Config = 1,
+    /// Measured by a calibration on this robot.
+    Calibrated = 2,
+}
+
+impl LagSource {
+    pub fn from_u32(v: u32) -> Option<Self> {
+        [Self::None, Self::Config, Self::Calibrated].into_iter().find(|s| *s as u32 == v)
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::Config => "config",
+            Self::Calibrated => "calibrated",
+        }
+    }
+}
+
+/// The lag compensation in use: τ and the bias subtracted from the residual.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Lag {
+    /// τ (s of robot time).
+    pub tau: f64,
+    /// Mean lag-compensated residual on the nominal cycle, one per latent (phases in rad).
+    pub bias: Vec<f64>,
+    /// The phases' residual along the cycle about that mean: for phase i and harmonic n
+    /// (1-based), `wave[i][n - 1] = (a, b)` of a·cos(nφ) + b·sin(nφ), φ the lagged phase.
+    pub wave: Vec<Vec<(f64, f64)>>,
+    pub source: LagSource,
+}
+
+impl Lag {
+    pub fn none(latent_dim: usize) -> Self {
+        Self { tau: 0.0, bias: vec![0.0; latent_dim], wave: Vec::new(), source: LagSource::None }
+    }
+
+    pub fn by_hand(tau: f64, latent_dim: usize) -> Self {
+        Self { tau, bias: vec![0.0; latent_dim], wave: Vec::new(), source: LagSource::Config }
+    }
+
+    /// The bias of latent i's residual (phases: at the lagged phase φ).
+    pub fn bias_at(&self, i: usize, phi: f64) -> f64 {
+        let mut b = self.bias[i];
+        if let Some(w) = self.wave.get(i) {
+            for (n, (a, s)) in w.iter().enumerate() {
+                let (sin, cos) = ((n + 1) as f64 * phi).sin_cos();
+                b += a * cos + s * sin;
+            }
+        }
+        b
+    }
+}
+
+/// How a calibration window is run (`[feedback.calibration]`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CalibrationConfig {
+    /// Calibrate when the loop starts (feedback held off meanwhile).
+    pub at_startup: bool,
+    /// Seconds to let the robot settle onto the motion before measuring.
+    pub settle_s: f64,
+    /// Measure over this many periods of the slowest phase (whole periods: the encoder's bias
+    /// along the cycle averages out).
+    pub periods: f64,
+    /// Longest lag searched (s).
+    pub max_lag_s: f64,
+    /// Harmonics of the phase residual along the cycle to subtract (0: its mean only).
+    pub harmonics: usize,
+}
+
+impl Default for CalibrationConfig {
+    fn default() -> Self {
+        Self { at_startup: true, settle_s: 1.0, periods: 1.0, max_lag_s: 0.5, harmonics: 4 }
+    }
+}
+
+impl CalibrationConfig {
+    /// The config's values within their ranges, or a message naming the field.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.settle_s.is_finite() && (0.0..=30.0).contains(&self.settle_s)) {
+            return Err(format!("feedback.calibration.settle_s must be within [0, 30] s, got {}", self.settle_s));
+        }
+        if !(self.periods.is_finite() && (0.5..=10.0).contains(&self.periods)) {
+            return Err(format!("feedback.calibration.periods must be within [0.5, 10], got {}", self.periods));
+        }
+        if !(self.max_lag_s.is_finite() && (0.05..=MAX_LAG_S).contains(&self.max_lag_s)) {
+            return Err(format!("feedback.calibration.max_lag_s must be within [0.05, {MAX_LAG_S}] s, got {}", self.max_lag_s));
+        }
+        if self.harmonics > MAX_HARMONICS {
+            return Err(format!("feedback.calibration.harmonics must be within [0, {MAX_HARMONICS}], got {}", self.harmonics));
+        }
+        Ok(())
+    }
+}
+
+/// The most harmonics a calibration fits (one period at 50 Hz has 250 samples).
+pub const MAX_HARMONICS: usize = 8;
+
+/// The longest lag a calibration can search (s); with the fastest loop (1 kHz) it sizes the
+/// preallocated history.
+pub const MAX_LAG_S: f64 = 1.0;
+const MAX_RATE_HZ: f64 = 1000.0;
+const HISTORY: usize = (MAX_LAG_S * MAX_RATE_HZ) as usize + 3;
+
+/// Why a calibration gave no lag (the last good one is kept).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Refusal {
+    /// The measured tool barely moved: RMS motion (m) against the demonstration's.
+    AtRest { motion_m: f64, demo_m: f64 },
+    /// The robot does not follow the desired motion: residual after the best shift, as a
+    /// fraction of the motion (a control cut, a hand on the robot, a collision).
+    NotFollowing { residual: f64 },
+    /// The best shift lies on the edge of the searched range [0, max] s.
+    LagOutOfRange { max_s: f64 },
+    /// The measured tool got further from the desired one than the longest lag explains
+    /// (m): the robot is held, stopped or pushed. Ends the window at once, so the feedback
+    /// is back on.
+    FarFromDesired { distance_m: f64, bound_m: f64 },
+    /// A fault, a control cut or a resync during the window.
+    Interrupted,
+    /// The tick rate or the speed/scale changed during the window.
+    ConditionsChanged,
+}
+
+impl std::fmt::Display for Refusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            Self::AtRest { motion_m, demo_m } => write!(
+                f,
+                "the robot barely moved ({:.1} mm RMS against the demonstration's {:.1} mm): at rest?",
+                motion_m * 1e3,
+                demo_m * 1e3
+            ),
+            Self::NotFollowing { residual } => write!(
+                f,
+                "the robot does not follow the desired motion (residual {:.0} % of the motion after the best shift)",
+                residual * 100.0
+            ),
+            Self::LagOutOfRange { max_s } => write!(f, "the best lag is at the edge of the searched range [0, {max_s}] s"),
+            Self::FarFromDesired { distance_m, bound_m } => write!(
+                f,
+                "the robot got {:.0} mm from the desired motion (more than the {:.0} mm a lag explains): held, stopped or pushed?",
+                distance_m * 1e3,
+                bound_m * 1e3
+            ),
+            Self::Interrupted => write!(f, "interrupted by a fault, a control cut or a resync"),
+            Self::ConditionsChanged => write!(f, "the tick rate, speed or scale changed during the window"),
+        }
+    }
+}
+
+/// Where a calibration stands.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum CalibrationState {
+    /// None asked for yet.
+    #[default]
+    Idle,
+    /// Measuring; feedback is held off. `progress` in [0, 1].
+    Running { progress: f64 },
+    /// Done: τ (s), the mean phase bias (rad, first phase), the spread of the phase residual
+    /// about it (rad RMS) and what is left of the spread once the harmonics are subtracted.
+    Done { tau: f64, phase_bias: f64, phase_spread: f64, spread_left: f64 },
+    Refused(Refusal),
+}
+
+impl CalibrationState {
+    /// The telemetry code: 0 idle, 1 running, 2 done, 3 refused.
+    pub fn code(&self) -> u32 {
+        match self {
+            Self::Idle => 0,
+            Self::Running { .. } => 1,
+            Self::Done { .. } => 2,
+            Self::Refused(_) => 3,
+        }
+    }
+}
+
+impl std::fmt::Display for CalibrationState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Idle => write!(f, "not run"),
+            Self::Running { progress } => write!(f, "running ({:.0} %)", progress * 100.0),
+            Self::Done { tau, phase_bias, phase_spread, spread_left } => write!(
+                f,
+                "τ = {:.0} ms, phase bias {:+.3} rad, residual swing {:.3} → {:.3} rad after the harmonics",
+                tau * 1e3,
+                phase_bias,
+                phase_spread,
+                spread_left
+            ),
+            Self::Refused(r) => write!(f, "refused: {r}"),
+        }
+    }
+}
+
+/// A calibration in progress: streaming sums only, preallocated, so a tick stays cheap.
+///
+/// Per tick it receives the measured and the desired tool position (robot world), the latent
+/// z and the encoding h(x) of the measurement, with the feedback off. τ is the shift j·Δt (refined
+/// between ticks by a parabola) that minimises Σ‖p(t) − p_des(t − jΔt)‖². The residual that the
+/// feedback will compare is linear in what is summed: for a phase, wrap(h − z) + ωτ; for an
+/// amplitude, h − z·e^{λτ}. So its mean for the τ found at the end needs no stored history.
+#[derive(Debug, Clone)]
+pub struct Calibration {
+    cfg: CalibrationConfig,
+    /// The slowest phase's ω (rad/s): the window covers whole periods of it.
+    omega0: f64,
+    /// Window: settle, then measure (s of robot time; set on the first tick, from the speed).
+    measure_s: f64,
+    elapsed: f64,
+    dt: f64,
+    speed: f64,
+    scale: f64,
+    /// Desired positions, newest first, as a ring.
+    history: Vec<[f64; 3]>,
+    head: usize,
+    filled: usize,
+    /// Σ‖p − p_des(−j)‖² per candidate shift j.
+    cost: Vec<f64>,
+    /// Σ p and Σ‖p‖² (motion size).
+    sum_p: [f64; 3],
+    sum_p2: f64,
+    n: usize,
+    /// Σ wrap(h − z) and Σ wrap(h − z)² per phase; Σ h and Σ z per amplitude.
+    sum_dphi: Vec<f64>,
+    sum_dphi2: Vec<f64>,
+    /// Σ wrap(h − z)·(cos nφ, sin nφ) and Σ (cos nφ, sin nφ) per phase and harmonic, φ = z
+    /// (row-major [phase][n]): the second removes the mean's leakage from a window that is
+    /// not exactly whole periods.
+    sum_wave: Vec<(f64, f64)>,
+    sum_basis: Vec<(f64, f64)>,
+    sum_h: Vec<f64>,
+    sum_z: Vec<f64>,
+    pub state: CalibrationState,
+}
+
+impl Calibration {
+    pub fn new(cfg: CalibrationConfig, phases: usize, latent_dim: usize) -> Self {
+        Self {
+            cfg,
+            omega0: 1.0,
+            measure_s: 0.0,
+            elapsed: 0.0,
+            dt: 0.0,
+            speed: 1.0,
+            scale: 1.0,
+            history: vec![[0.0; 3]; HISTORY],
+            head: 0,
+            filled: 0,
+            cost: vec![0.0; HISTORY],
+            sum_p: [0.0; 3],
+            sum_p2: 0.0,
+            n: 0,
+            sum_dphi: vec![0.0; phases],
+            sum_dphi2: vec![0.0; phases],
+            sum_wave: vec![(0.0, 0.0); phases * cfg.harmonics],
+            sum_basis: vec![(0.0, 0.0); phases * cfg.harmonics],
+            sum_h: vec![0.0; latent_dim - phases],
+            sum_z: vec![0.0; latent_dim - phases],
+            state: CalibrationState::Idle,
+        }
+    }
+
+    pub fn config(&self) -> &CalibrationConfig {
+        &self.cfg
+    }
+
+    pub fn is_running(&self) -> bool {
+        matches!(self.state, CalibrationState::Running { .. })
+    }
+
+    /// Starts a window of `settle_s` + `periods` × 2π/(ω₀ · speed).
+    pub fn start(&mut self, slowest_omega: f64) {
+        self.omega0 = slowest_omega;
+        self.elapsed = 0.0;
+        self.dt = 0.0;
+        self.head = 0;
+        self.filled = 0;
+        self.cost.fill(0.0);
+        self.sum_p = [0.0; 3];
+        self.sum_p2 = 0.0;
+        self.n = 0;
+        for v in [&mut self.sum_dphi, &mut self.sum_dphi2, &mut self.sum_h, &mut self.sum_z] {
+            v.fill(0.0);
+        }
+        self.sum_wave.fill((0.0, 0.0));
+        self.sum_basis.fill((0.0, 0.0));
+        self.state = CalibrationState::Running { progress: 0.0 };
+    }
+
+    /// Ends a running window without a result.
+    pub fn interrupt(&mut self) {
+        if self.is_running() {
+            self.state = CalibrationState::Refused(Refusal::Interrupted);
+        }
+    }
+
+    /// Shifts searched: 0..=max_shift ticks.
+    fn max_shift(&self) -> usize {
+        ((self.cfg.max_lag_s / self.dt).ceil() as usize + 1).min(HISTORY - 2)
+    }
+
+    /// One tick of the window (feedback off). `p`/`p_des`: measured and desired tool position;
+    /// `z`: the latent (phases unwrapped); `h`: h(x). Returns the lag when the window completes
+    /// with one. `omega`, `lambda`: the flow's rates; `demo_motion_m`: RMS size of the
+    /// demonstrated motion, to judge "at rest".
+    #[allow(clippy::too_many_arguments)]
+    pub fn observe(
+        &mut self,
+        dt: f64,
+        speed: f64,
+        scale: f64,
+        p: [f64; 3],
+        p_des: [f64; 3],
+        z: &[f64],
+        h: &[f64],
+        omega: &[f64],
+        lambda: &[f64],
+        demo_motion_m: f64,
+    ) -> Option<Lag> {
+        if !self.is_running() {
+            return None;
+        }
+        if self.elapsed == 0.0 {
+            (self.dt, self.speed, self.scale) = (dt, speed, scale);
+            self.measure_s = self.cfg.periods * TAU / (self.omega0 * speed);
+        } else if (dt - self.dt).abs() > 1e-9 * self.dt.max(1e-9) || speed != self.speed || scale != self.scale {
+            self.state = CalibrationState::Refused(Refusal::ConditionsChanged);
+            return None;
+        }
+        self.elapsed += dt;
+        // Keep the desired history through the settle time, so the first measured tick has
+        // its past.
+        // Further from the desired motion than a lag of max_lag_s can explain (the motion's
+        // speed is about ω₀·√2·its RMS size): stop now rather than run on with feedback off.
+        let bound = 2.0 * self.omega0 * self.speed * demo_motion_m * self.scale * self.cfg.max_lag_s + 0.02;
+        let distance = (0..3).map(|a| (p[a] - p_des[a]).powi(2)).sum::<f64>().sqrt();
+        if distance > bound {
+            self.state = CalibrationState::Refused(Refusal::FarFromDesired { distance_m: distance, bound_m: bound });
+            return None;
+        }
+        self.head = (self.head + HISTORY - 1) % HISTORY;
+        self.history[self.head] = p_des;
+        self.filled = (self.filled + 1).min(HISTORY);
+        let measuring = self.elapsed > self.cfg.settle_s;
+        let total = self.cfg.settle_s + self.measure_s;
+        self.state = CalibrationState::Running { progress: (self.elapsed / total).min(1.0) };
+        if measuring {
+            let jmax = self.max_shift();
+            if self.filled > jmax {
+                for j in 0..=jmax {
+                    let d = self.history[(self.head + j) % HISTORY];
+                    self.cost[j] += (0..3).map(|a| (p[a] - d[a]).powi(2)).sum::<f64>();
+                }
+                for a in 0..3 {
+                    self.sum_p[a] += p[a];
+                }
+                self.sum_p2 += p.iter().map(|v| v * v).sum::<f64>();
+                let phases = omega.len();
+                let nh = self.cfg.harmonics;
+                for i in 0..phases {
+                    let d = phase::shortest(z[i], h[i]);
+                    self.sum_dphi[i] += d;
+                    self.sum_dphi2[i] += d * d;
+                    for n in 0..nh {
+                        let (sin, cos) = ((n + 1) as f64 * z[i]).sin_cos();
+                        let w = &mut self.sum_wave[i * nh + n];
+                        w.0 += d * cos;
+                        w.1 += d * sin;
+                        let b = &mut self.sum_basis[i * nh + n];
+                        b.0 += cos;
+                        b.1 += sin;
+                    }
+                }
+                for j in 0..lambda.len() {
+                    self.sum_h[j] += h[phases + j];
+                    self.sum_z[j] += z[phases + j];
+                }
+                self.n += 1;
+            }
+        }
+        if self.elapsed + 0.5 * dt < total {
+            return None;
+        }
+        match self.finish(omega, lambda, demo_motion_m) {
+            Ok((lag, spread, spread_left)) => {
+                self.state = CalibrationState::Done {
+                    tau: lag.tau,
+                    phase_bias: lag.bias[0],
+                    phase_spread: spread,
+                    spread_left,
+                };
+                Some(lag)
+            }
+            Err(r) => {
+                self.state = CalibrationState::Refused(r);
+                None
+            }
+        }
+    }
+
+    fn finish(&self, omega: &[f64], lambda: &[f64], demo_motion_m: f64) -> Result<(Lag, f64, f64), Refusal> {
+        let n = self.n.max(1) as f64;
+        let mean2: f64 = self.sum_p.iter().map(|s| (s / n).powi(2)).sum();
+        let motion = (self.sum_p2 / n - mean2).max(0.0).sqrt();
+        if self.n < 10 || motion < 0.2 * demo_motion_m {
+            return Err(Refusal::AtRest { motion_m: motion, demo_m: demo_motion_m });
+        }
+        let jmax = self.max_shift();
+        let (j, c) =
+            self.cost[..=jmax].iter().copied().enumerate().min_by(|a, b| a.1.total_cmp(&b.1)).unwrap_or((0, 0.0));
+        let residual = (c / n).sqrt() / motion;
+        if residual > 0.5 {
+            return Err(Refusal::NotFollowing { residual });
+        }
+        if j == 0 || j == jmax {
+            return Err(Refusal::LagOutOfRange { max_s: self.cfg.max_lag_s });
+        }
+        // The parabola through the three costs about the minimum.
+        let (a, b, cc) = (self.cost[j - 1], self.cost[j], self.cost[j + 1]);
+        let den = a - 2.0 * b + cc;
+        let frac = if den > 0.0 { (0.5 * (a - cc) / den).clamp(-0.5, 0.5) } else { 0.0 };
+        let tau = (j as f64 + frac) * self.dt;
+        // The lagged latent is flow(z, −τ·speed): the latent ran at `speed`.
+        let t = tau * self.speed;
+        let phases = omega.len();
+        let mut bias = Vec::with_capacity(phases + lambda.len());
+        for i in 0..phases {
+            bias.push(self.sum_dphi[i] / n + omega[i] * t);
+        }
+        for (k, l) in lambda.iter().enumerate() {
+            bias.push((self.sum_h[k] - self.sum_z[k] * (l * t).exp()) / n);
+        }
+        // Over whole periods of a uniformly advancing phase, the harmonics are projections:
+        // a_n = 2/N Σ (d − d̄) cos nφ. They were summed against φ = z; the feedback evaluates
+        // them at the lagged phase φ − ωτ, so each is rotated by nωτ.
+        let nh = self.cfg.harmonics;
+        let mut wave = vec![Vec::with_capacity(nh); phases];
+        for (i, w) in wave.iter_mut().enumerate() {
+            let mean = self.sum_dphi[i] / n;
+            for k in 0..nh {
+                let ((a, b), (bc, bs)) = (self.sum_wave[i * nh + k], self.sum_basis[i * nh + k]);
+                let (a, b) = (2.0 * (a - mean * bc) / n, 2.0 * (b - mean * bs) / n);
+                let (sin, cos) = ((k + 1) as f64 * omega[i] * t).sin_cos();
+                w.push((a * cos + b * sin, b * cos - a * sin));
+            }
+        }
+        let m0 = self.sum_dphi[0] / n;
+        let var = (self.sum_dphi2[0] / n - m0 * m0).max(0.0);
+        let captured: f64 = wave[0].iter().map(|(a, b)| 0.5 * (a * a + b * b)).sum();
+        let spread_left = (var - captured).max(0.0).sqrt();
+        Ok((Lag { tau, bias, wave, source: LagSource::Calibrated }, var.sqrt(), spread_left))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_schedule_runs_from_the_nominal_fraction_to_the_full_gain() {
+        let g = Gains::uniform(2.0, 3, 1).scheduled(0.1, 0.2, 0.3);
+        assert!((g.effective(0, 0.0) - 0.2).abs() < 1e-12);
+        assert!((g.schedule(0.2) - 0.55).abs() < 1e-12, "half-way at the threshold");
+        assert!(g.schedule(5.0) > 0.998 && g.schedule(-0.3) == g.schedule(0.3));
+        assert_eq!(Gains::uniform(2.0, 3, 1).schedule(0.01), 1.0, "unscheduled: constant");
+        let s = Gains::scaled(0.02, &[1.0, 3.0], &[3.19, 9.42]);
+        assert!((s.effective(1, 0.0) - 0.06).abs() < 1e-12 && (s.effective(3, 0.0) - 0.1884).abs() < 1e-12);
+        let k = Gains::continuous_from_step(5e-2, 0.05);
+        assert!((1.0 - (-k * 0.05f64).exp() - 5e-2).abs() < 1e-12);
+    }
+
+    /// Drives a calibration with a sinusoidal "robot" that lags a sinusoidal desired motion by
+    /// `lag` s, and a latent whose encoding trails it by a known phase.
+    fn drive(cal: &mut Calibration, lag: f64, amp: f64, dt: f64, cut_from: f64) -> Option<Lag> {
+        drive_wave(cal, lag, amp, dt, cut_from, 0.0)
+    }
+
+    /// As [`drive`], with an encoder bias that also swings by `wave` rad along the cycle.
+    fn drive_wave(cal: &mut Calibration, lag: f64, amp: f64, dt: f64, cut_from: f64, wave: f64) -> Option<Lag> {
+        let (w, lam) = (1.2566, 0.5);
+        let mut t = 0.0;
+        for _ in 0..100_000 {
+            t += dt;
+            let des = |t: f64| [0.1 * (w * t).sin(), 0.05 * (2.0 * w * t).sin(), 0.4];
+            let mut p = des(t - lag);
+            if t > cut_from {
+                p = des(cut_from - lag);
+            }
+            let p = [amp * p[0], amp * p[1], p[2]];
+            let z = [w * t, 0.3 * (-lam * t).exp()];
+            // h(x) encodes the robot's lagged phase, plus an encoder bias of 0.05 rad (and a
+            // swing along the cycle), and the lagged amplitude.
+            let phi = w * (t - lag);
+            let h = [phi + 0.05 + wave * (phi + 0.4).cos(), 0.3 * (-lam * (t - lag)).exp()];
+            if let Some(l) = cal.observe(dt, 1.0, 1.0, p, des(t), &z, &h, &[w], &[lam], 0.08) {
+                return Some(l);
+            }
+            if !cal.is_running() {
+                return None;
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn calibration_finds_the_lag_between_ticks_and_the_encoder_bias() {
+        for (dt, lag) in [(0.02, 0.093), (0.001, 0.0414), (0.02, 0.25)] {
+            let mut cal = Calibration::new(CalibrationConfig::default(), 1, 2);
+            cal.start(1.2566);
+            let l = drive_wave(&mut cal, lag, 1.0, dt, f64::INFINITY, 0.1).expect("a lag");
+            assert!((l.tau - lag).abs() < 0.05 * dt, "dt {dt}: τ {} vs {lag}", l.tau);
+            // Residual of h against flow(z, −τ): the encoder's 0.05 rad and its swing along
+            // the lagged phase; the amplitude's 0.
+            assert!((l.bias[0] - 0.05).abs() < 0.002, "{l:?}");
+            for phi in [0.0, 1.0, 2.5, -2.0] {
+                let want = 0.05 + 0.1 * (phi + 0.4f64).cos();
+                assert!((l.bias_at(0, phi) - want).abs() < 0.004, "dt {dt} at {phi}: {} vs {want}; {l:?}", l.bias_at(0, phi));
+            }
+            assert!(l.bias[1].abs() < 1e-3, "{l:?}");
+            let CalibrationState::Done { phase_spread, spread_left, .. } = cal.state else { panic!() };
+            assert!((phase_spread - 0.1 / 2f64.sqrt()).abs() < 0.005 && spread_left < 0.01, "{:?}", cal.state);
+            assert_eq!(l.source, LagSource::Calibrated);
+            assert!(matches!(cal.state, CalibrationState::Done { .. }));
+        }
+    }
+
+    #[test]
+    fn calibration_refuses_a_robot_at_rest_a_cut_and_changed_conditions() {
+        let mut cal = Calibration::new(CalibrationConfig::default(), 1, 2);
+        cal.start(1.2566);
+        assert!(drive(&mut cal, 0.1, 0.01, 0.02, f64::INFINITY).is_none());
+        assert!(matches!(cal.state, CalibrationState::Refused(Refusal::AtRest { .. })), "{:?}", cal.state);
+        cal.start(1.2566);
+        assert!(drive(&mut cal, 0.1, 1.0, 0.02, 2.5).is_none(), "a cut from 2.5 s");
+        assert!(
+            matches!(cal.state, CalibrationState::Refused(Refusal::FarFromDesired { .. } | Refusal::NotFollowing { .. })),
+            "{:?}",
+            cal.state
+        );
+        cal.start(1.2566);
+        assert!(drive(&mut cal, 0.7, 1.0, 0.02, f64::INFINITY).is_none(), "beyond max_lag_s");
+        assert!(matches!(cal.state, CalibrationState::Refused(Refusal::LagOutOfRange { .. })), "{:?}", cal.state);
+        cal.start(1.2566);
+        let z = [0.0, 0.0];
+        cal.observe(0.02, 1.0, 1.0, [0.0; 3], [0.0; 3], &z, &z, &[1.0], &[1.0], 0.05);
+        cal.observe(0.02, 0.5, 1.0, [0.0; 3], [0.0; 3], &z, &z, &[1.0], &[1.0], 0.05);
+        assert_eq!(cal.state, CalibrationState::Refused(Refusal::ConditionsChanged));
+        cal.start(1.2566);
+        cal.interrupt();
+        assert_eq!(cal.state, CalibrationState::Refused(Refusal::Interrupted));
+    }
+}

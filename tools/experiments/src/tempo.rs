@@ -1,0 +1,309 @@
+//! Feedback and tempo on the lemniscate: the trade-off between keeping the demonstrated
+//! period on the nominal cycle and holding the phase in a control cut, for constant gains with
+//! and without lag compensation and for the residual-scheduled, noise-weighted gain the
+//! daemon ships (`config/isochrond.toml`, read as it is).
+//!
+//! Each feedback setting runs from the demonstration's start at rest, in lockstep:
+//! - nominal, `duration` s: the realised period of the tool's x (upward crossings), the
+//!   time-aligned error against the periodic demonstration after one best shift, and the drift
+//!   of the best shift from the first to the last third (scored from t = 10 s, after the
+//!   start-up calibration);
+//! - the same under 100 N force noise at the tool: period and time-aligned error;
+//! - a 6 s control cut from t = 12 s and from a quarter, a half and three quarters of a period
+//!   later: the largest latent phase advance during the cut against open loop (ω · 6 s), and
+//!   the largest peak tool speed in the 5 s after it against the demonstration's.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use isochron::PhaseAmplitudeModel;
+use isochron::config::DaemonConfig;
+use isochron::feedback::{CalibrationConfig, Gains};
+use isochron::observe::Observation;
+use isochron::policy::{PhaseAmplitudePolicy, Policy, TickParams};
+use isochron::run_metrics::{self, PeriodicReference};
+use ur5e::JointVec;
+
+use crate::closed_loop::{self, Conditions, Trace};
+use crate::{Budget, results};
+
+const SAMPLE_DT: f64 = 0.02;
+
+/// One feedback setting of the sweep.
+#[derive(Debug, Clone, Copy)]
+pub struct Setting {
+    pub label: &'static str,
+    /// None: feedback off.
+    pub gain: Option<f64>,
+    /// Compensate the calibrated lag (start-up calibration).
+    pub lag_aware: bool,
+    /// Schedule: fraction of g on small residuals, the threshold (rad) and the residual's
+    /// low-pass (s); None: constant.
+    pub schedule: Option<(f64, f64, f64)>,
+    /// Harmonics of the phase residual the calibration subtracts (0: its mean only).
+    pub harmonics: usize,
+    /// Gains per latent as g/ω₀ · [ω, λ] instead of uniform.
+    pub scaled: bool,
+    /// The feedback of `config/isochrond.toml` as it ships (the fields above are ignored).
+    pub shipped: bool,
+    /// Noise weighting of the gain (rad; 0: none).
+    pub noise_rad: f64,
+}
+
+/// What one setting scored.
+#[derive(Debug, Clone)]
+pub struct Score {
+    pub period_s: f64,
+    pub alignment: run_metrics::Alignment,
+    /// The nominal run under 100 N force noise: period and time-aligned error.
+    pub noise_period_s: f64,
+    pub noise_rms_m: f64,
+    pub cut_advance: f64,
+    pub open_loop_advance: f64,
+    pub recovery_ratio: f64,
+    pub calibration: String,
+}
+
+pub struct Setup {
+    model_dir: std::path::PathBuf,
+    obs: Observation,
+    latent_dim: usize,
+    phases: usize,
+    omega: f64,
+    omega_all: Vec<f64>,
+    lambda: Vec<f64>,
+    reference: PeriodicReference,
+    demo_peak: f64,
+    /// The daemon's shipped config.
+    shipped: DaemonConfig,
+    q0: JointVec,
+}
+
+pub fn setup(model_dir: &Path, demo_csv: &Path) -> Result<Setup> {
+    let model = PhaseAmplitudeModel::load(model_dir)?;
+    let card = model.card().clone();
+    let obs = Observation::new(&card.observables, &card.normalisation.mean)?;
+    let ds = closed_loop::demonstrations(&card, &demo_csv.display().to_string())?;
+    let d = &ds.trajectories[0].data;
+    let n = card.observables.len();
+    let pos: Vec<[f64; 3]> = d.chunks_exact(n).map(|r| [r[0], r[1], r[2]]).collect();
+    let reference = PeriodicReference::from_demonstration(&pos, ds.dt, 5.0)
+        .context("demonstration 0 needs two periods after 5 s")?;
+    let k5 = (5.0 / ds.dt) as usize;
+    let vel: Vec<[f64; 3]> = d.chunks_exact(n).map(|r| [r[3], r[4], r[5]]).collect();
+    let demo_peak = run_metrics::peak_speed(&vel, &(k5..vel.len()).collect::<Vec<_>>());
+    Ok(Setup {
+        model_dir: model_dir.to_path_buf(),
+        obs,
+        latent_dim: card.latent_dim,
+        phases: card.phases,
+        omega: card.omega[0],
+        omega_all: card.omega.clone(),
+        lambda: card.lambda.clone(),
+        reference,
+        demo_peak,
+        shipped: DaemonConfig::load(&crate::repo_path("config/isochrond.toml"))?,
+        q0: closed_loop::joints_at(pos[0])?,
+    })
+}
+
+fn policy(s: &Setup, set: &Setting) -> Result<Box<dyn Policy>> {
+    let model = PhaseAmplitudeModel::load(&s.model_dir)?;
+    if set.shipped {
+        return Ok(Box::new(s.shipped.feedback.phase_amplitude(model, s.obs.clone())?));
+    }
+    let g = set.gain.unwrap_or(0.0);
+    let mut gains =
+        if set.scaled { Gains::scaled(g, &s.omega_all, &s.lambda) } else { Gains::uniform(g, s.latent_dim, s.phases) };
+    if let Some((fraction, threshold, filter)) = set.schedule {
+        gains = gains.scheduled(fraction, threshold, filter);
+    }
+    gains.noise_rad = set.noise_rad;
+    let p = PhaseAmplitudePolicy::new(model, s.obs.clone(), gains);
+    Ok(Box::new(if set.lag_aware {
+        p.with_calibration(CalibrationConfig { at_startup: true, harmonics: set.harmonics, ..Default::default() })
+    } else {
+        p
+    }))
+}
+
+fn calibration_note(tr: &Trace) -> String {
+    tr.calibration.clone().unwrap_or_else(|| "—".into())
+}
+
+/// Runs one setting: nominal and cut.
+pub fn score(s: &Setup, set: &Setting, duration: f64, cuts: usize) -> Result<Score> {
+    let params = TickParams { speed: 1.0, scale: 1.0, feedback: set.gain.is_some() || set.shipped };
+    let nominal = Conditions { duration, noise_sigma: 0.0, cut: None, params, seed: 7 };
+    let tr = closed_loop::run(policy(s, set)?, s.obs.clone(), s.q0, &nominal, SAMPLE_DT)?;
+    let from = 10.0;
+    let ks = tr.during(from, f64::INFINITY);
+    let t: Vec<f64> = ks.iter().map(|&k| tr.t[k]).collect();
+    let x: Vec<f64> = ks.iter().map(|&k| tr.pos[k][0]).collect();
+    let period_s = run_metrics::realised_period(&t, &x).unwrap_or(f64::NAN);
+    let alignment = run_metrics::time_aligned(&tr.t, &tr.pos, &s.reference, from, f64::INFINITY)
+        .context("the nominal run is too short to score")?;
+    let noisy = Conditions { noise_sigma: 100.0, ..nominal };
+    let tn = closed_loop::run(policy(s, set)?, s.obs.clone(), s.q0, &noisy, SAMPLE_DT)?;
+    let kn = tn.during(from, f64::INFINITY);
+    let noise_period_s = run_metrics::realised_period(
+        &kn.iter().map(|&k| tn.t[k]).collect::<Vec<_>>(),
+        &kn.iter().map(|&k| tn.pos[k][0]).collect::<Vec<_>>(),
+    )
+    .unwrap_or(f64::NAN);
+    let noise_rms_m = run_metrics::time_aligned(&tn.t, &tn.pos, &s.reference, from, f64::INFINITY)
+        .map(|a| a.rms_m)
+        .unwrap_or(f64::NAN);
+    // The cut at four points of the cycle (quarter periods from t = 12 s): the worst counts.
+    let cut_len = 6.0;
+    let (mut cut_advance, mut recovery_ratio) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
+    for quarter in 0..cuts {
+        let cut_from = 12.0 + quarter as f64 * s.reference.period / 4.0;
+        let cut = Conditions { duration: cut_from + cut_len + 8.0, cut: Some((cut_from, cut_from + cut_len)), ..nominal };
+        let tc = closed_loop::run(policy(s, set)?, s.obs.clone(), s.q0, &cut, SAMPLE_DT)?;
+        let after = tc.during(cut_from + cut_len, cut_from + cut_len + 5.0);
+        cut_advance = cut_advance.max(tc.phase_advance(cut_from, cut_from + cut_len));
+        recovery_ratio = recovery_ratio.max(run_metrics::peak_speed(&tc.vel, &after) / s.demo_peak);
+    }
+    Ok(Score {
+        period_s,
+        alignment,
+        noise_period_s,
+        noise_rms_m,
+        cut_advance,
+        open_loop_advance: s.omega * cut_len,
+        recovery_ratio,
+        calibration: calibration_note(&tr),
+    })
+}
+
+/// The settings of the sweep: the paper's plain feedback, the lag compensation with a mean
+/// bias and with the harmonics, constant and scheduled gains, and the shipped config.
+pub fn settings(quick: bool) -> Vec<Setting> {
+    let base = Setting {
+        label: "off",
+        gain: None,
+        lag_aware: false,
+        schedule: None,
+        harmonics: 0,
+        scaled: false,
+        shipped: false,
+        noise_rad: 0.0,
+    };
+    let plain = |g| Setting { label: "plain", gain: Some(g), ..base };
+    let mean = |g, schedule| Setting { label: "lag-aware, mean bias", gain: Some(g), lag_aware: true, schedule, ..base };
+    // The rows below subtract four harmonics of the residual.
+    let wave = |g, schedule| Setting {
+        label: "lag-aware",
+        gain: Some(g),
+        lag_aware: true,
+        schedule,
+        harmonics: 4,
+        ..base
+    };
+    let shipped = Setting { label: "shipped config", shipped: true, ..base };
+    // Scheduled rows keep the nominal gain β·g at 0.075 1/s and low-pass the residual over
+    // 0.3 s; `weighted` adds the noise weighting.
+    let sched = |g: f64, rho0| Setting { label: "+ schedule", ..wave(g, Some((0.075 / g, rho0, 0.3))) };
+    let weighted = |sigma0| Setting { label: "+ schedule + noise weight", noise_rad: sigma0, ..sched(5.0, 0.15) };
+    if quick {
+        return vec![base, plain(1.5), shipped];
+    }
+    vec![
+        base,
+        plain(Gains::continuous_from_step(1e-3, 0.05)),
+        plain(Gains::continuous_from_step(5e-2, 0.05)),
+        plain(1.5),
+        mean(0.3, None),
+        mean(1.5, None),
+        wave(0.3, None),
+        wave(1.5, None),
+        wave(5.0, None),
+        sched(1.5, 0.15),
+        sched(3.0, 0.15),
+        sched(5.0, 0.15),
+        sched(7.0, 0.15),
+        sched(10.0, 0.15),
+        sched(5.0, 0.1),
+        sched(5.0, 0.25),
+        Setting { label: "+ schedule", ..wave(5.0, Some((0.005, 0.15, 0.3))) },
+        Setting { label: "+ schedule", ..wave(5.0, Some((0.03, 0.15, 0.3))) },
+        Setting { label: "+ schedule", ..wave(5.0, Some((0.015, 0.15, 0.1))) },
+        Setting { label: "+ schedule", ..wave(5.0, Some((0.015, 0.15, 0.6))) },
+        weighted(0.01),
+        weighted(0.02),
+        weighted(0.05),
+        weighted(0.1),
+        Setting { label: "+ schedule + noise weight, scaled", scaled: true, ..weighted(0.02) },
+        shipped,
+    ]
+}
+
+fn gain_text(s: &Setup, set: &Setting) -> String {
+    match (set.shipped, set.gain) {
+        (true, _) => format!("{}", s.shipped.feedback.gain),
+        (false, Some(g)) => format!("{}", (g * 1e3).round() / 1e3),
+        (false, None) => "—".into(),
+    }
+}
+
+fn schedule_text(s: &Setup, set: &Setting) -> String {
+    let f = &s.shipped.feedback;
+    match (set.shipped, set.schedule) {
+        (true, _) => format!("{} / {} / {} / {}", f.nominal_fraction, f.threshold_rad, f.schedule_filter_s, f.noise_rad),
+        (false, Some((b, r, lp))) => format!("{} / {r} / {lp} / {}", (b * 1e4).round() / 1e4, set.noise_rad),
+        (false, None) => "—".into(),
+    }
+}
+
+pub fn run(b: &Budget) -> Result<String> {
+    let s = setup(&crate::repo_path("models/lemniscate"), &crate::repo_path("data/lemniscate.csv"))?;
+    let duration = if b.quick { 30.0 } else { 60.0 };
+    let mut rows = Vec::new();
+    for set in settings(b.quick) {
+        let sc = score(&s, &set, duration, if b.quick { 1 } else { 4 })?;
+        let a = sc.alignment;
+        rows.push(vec![
+            set.label.to_string(),
+            gain_text(&s, &set),
+            schedule_text(&s, &set),
+            format!("{:.3}", sc.period_s),
+            format!("{:+.2}", 100.0 * (sc.period_s / s.reference.period - 1.0)),
+            format!("{:.1}", 1e3 * a.rms_m),
+            format!("{:.1} → {:.1}", 1e3 * a.first_rms_m, 1e3 * a.last_rms_m),
+            format!("{:+.0}", 1e3 * a.drift_s),
+            format!("{:+.2} % / {:.1}", 100.0 * (sc.noise_period_s / s.reference.period - 1.0), 1e3 * sc.noise_rms_m),
+            format!("{:.0} %", 100.0 * sc.cut_advance / sc.open_loop_advance),
+            format!("{:.2}×", sc.recovery_ratio),
+            sc.calibration,
+        ]);
+    }
+    Ok(format!(
+        "Lemniscate, shipped model, in-process lockstep (50 Hz control, 500 Hz physics), from the \
+         demonstration's start at rest. Nominal: {duration} s, scored from t = 10 s against \
+         demonstration 0 repeated with its period {:.3} s. Cut: 6 s from t = 12 s and from a quarter, a half and three quarters of a period later (the worst of the four is shown). Lag-aware rows \
+         calibrate at start-up (feedback off for 1 s + one period). \"time-aligned\": RMS tool error \
+         after the one best shift; \"first → last third\": the same at that shift over the first and \
+         last third; drift: best shift of the last third minus the first's (positive: falling \
+         behind). Cut advance: latent phase advance during the cut against open loop; recovery: peak \
+         tool speed in the 5 s after the cut against the demonstration's.\n\n{}",
+        s.reference.period,
+        results::table(
+            &[
+                "feedback",
+                "g (1/s)",
+                "schedule β / ρ₀ (rad) / low-pass (s) / σ₀ (rad)",
+                "period (s)",
+                "period error (%)",
+                "time-aligned (mm)",
+                "first → last third (mm)",
+                "drift (ms)",
+                "100 N noise: period error / time-aligned (mm)",
+                "cut advance",
+                "recovery",
+                "calibration",
+            ],
+            &rows
+        )
+    ))
+}
