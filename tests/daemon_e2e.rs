@@ -50,3 +50,60 @@ fn figure_eight_with_anomaly_feedback_on_and_off() {
     assert!((0.5..=1.2).contains(&f(&on, "recovery_speed_ratio")), "{on}");
     assert!(f(&off, "recovery_speed_ratio") > 2.0, "without feedback it jumps: {off}");
 }
+
+fn ctl(args: &[&str]) -> (i32, String) {
+    let out = Command::new(common::bin("isochronctl")).args(args).args(["--timeout", "2"]).output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    (out.status.code().unwrap_or(-1), text)
+}
+
+fn status() -> Option<serde_json::Value> {
+    let (code, text) = ctl(&["--json", "status"]);
+    if code != 0 {
+        return None;
+    }
+    serde_json::from_str(text.trim()).ok()
+}
+
+/// Real time, both processes: the start-up calibration measures τ; `isochronctl calibrate`
+/// measures it again on the running robot; a control cut during a calibration refuses it and
+/// the last good τ stays in use.
+#[test]
+fn calibrate_on_a_running_daemon_and_refuse_through_a_cut() {
+    use std::time::Duration;
+    let _ns = common::namespace("calibrate");
+    let _sim = common::spawn("ur5e-sim", &["--mode", "realtime"]);
+    let _daemon = common::Child(
+        Command::new(common::bin("isochrond"))
+            .current_dir(common::repo())
+            .args(["--mode", "realtime"])
+            .env("RUST_LOG", "warn")
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    // The start-up window is 1 s + one period (5 s) of the shipped model.
+    let calibrated = common::wait_for(
+        || status().filter(|v| v["calibration"] == "done" && v["lag_source"] == "calibrated"),
+        Duration::from_secs(30),
+    )
+    .expect("the start-up calibration finishes");
+    let tau = calibrated["lag_s"].as_f64().unwrap();
+    assert!((0.1..0.4).contains(&tau), "τ {tau} s");
+
+    let (code, text) = ctl(&["calibrate"]);
+    assert_eq!(code, 0, "{text}");
+    assert!(text.contains("calibrated: lag τ ="), "{text}");
+
+    // A cut one second into a new window: refused (exit 4), the last τ kept.
+    let mut cal = common::Child(Command::new(common::bin("isochronctl")).arg("calibrate").spawn().unwrap());
+    std::thread::sleep(Duration::from_secs(1));
+    let (code, text) = ctl(&["anomaly", "--duration", "3s"]);
+    assert_eq!(code, 0, "{text}");
+    let refused = common::wait_exit(&mut cal, Duration::from_secs(20));
+    assert_eq!(refused.code(), Some(4), "a calibration through a cut is refused");
+    let v = status().unwrap();
+    assert_eq!(v["calibration"], "refused", "{v}");
+    assert_eq!(v["lag_source"], "calibrated", "{v}");
+    assert!((v["lag_s"].as_f64().unwrap() - tau).abs() < 0.03, "the last good τ is kept: {v}");
+}
