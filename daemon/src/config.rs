@@ -224,8 +224,7 @@ impl DaemonConfig {
         let model = PhaseAmplitudeModel::load(&self.model)
             .with_context(|| format!("cannot load the model in {}", self.model.display()))?;
         let card = model.card().clone();
-        let obs =
-            Observation::new(&card.observables, &card.normalisation.mean).context("the model's observables")?;
+        let obs = Observation::new(&card.observables, &card.normalisation.mean).context("the model's observables")?;
         let policy: Box<dyn Policy> = if self.policy == "dmp" {
             let path = self.dmp_path();
             let dmp = Dmp::load(&path).with_context(|| format!("policy = \"dmp\" needs {}", path.display()))?;

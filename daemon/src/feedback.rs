@@ -221,10 +221,16 @@ impl CalibrationConfig {
             return Err(format!("feedback.calibration.periods must be within [0.5, 10], got {}", self.periods));
         }
         if !(self.max_lag_s.is_finite() && (0.05..=MAX_LAG_S).contains(&self.max_lag_s)) {
-            return Err(format!("feedback.calibration.max_lag_s must be within [0.05, {MAX_LAG_S}] s, got {}", self.max_lag_s));
+            return Err(format!(
+                "feedback.calibration.max_lag_s must be within [0.05, {MAX_LAG_S}] s, got {}",
+                self.max_lag_s
+            ));
         }
         if self.harmonics > MAX_HARMONICS {
-            return Err(format!("feedback.calibration.harmonics must be within [0, {MAX_HARMONICS}], got {}", self.harmonics));
+            return Err(format!(
+                "feedback.calibration.harmonics must be within [0, {MAX_HARMONICS}], got {}",
+                self.harmonics
+            ));
         }
         Ok(())
     }
@@ -273,7 +279,9 @@ impl std::fmt::Display for Refusal {
                 "the robot does not follow the desired motion (residual {:.0} % of the motion after the best shift)",
                 residual * 100.0
             ),
-            Self::LagOutOfRange { max_s } => write!(f, "the best lag is at the edge of the searched range [0, {max_s}] s"),
+            Self::LagOutOfRange { max_s } => {
+                write!(f, "the best lag is at the edge of the searched range [0, {max_s}] s")
+            }
             Self::FarFromDesired { distance_m, bound_m } => write!(
                 f,
                 "the robot got {:.0} mm from the desired motion (more than the {:.0} mm a lag explains): held, stopped or pushed?",
@@ -293,10 +301,17 @@ pub enum CalibrationState {
     #[default]
     Idle,
     /// Measuring; feedback is held off. `progress` in [0, 1].
-    Running { progress: f64 },
+    Running {
+        progress: f64,
+    },
     /// Done: τ (s), the mean phase bias (rad, first phase), the spread of the phase residual
     /// about it (rad RMS) and what is left of the spread once the harmonics are subtracted.
-    Done { tau: f64, phase_bias: f64, phase_spread: f64, spread_left: f64 },
+    Done {
+        tau: f64,
+        phase_bias: f64,
+        phase_spread: f64,
+        spread_left: f64,
+    },
     Refused(Refusal),
 }
 
@@ -521,12 +536,8 @@ impl Calibration {
         }
         match self.finish(omega, lambda, demo_motion_m) {
             Ok((lag, spread, spread_left)) => {
-                self.state = CalibrationState::Done {
-                    tau: lag.tau,
-                    phase_bias: lag.bias[0],
-                    phase_spread: spread,
-                    spread_left,
-                };
+                self.state =
+                    CalibrationState::Done { tau: lag.tau, phase_bias: lag.bias[0], phase_spread: spread, spread_left };
                 Some(lag)
             }
             Err(r) => {
@@ -652,7 +663,11 @@ mod tests {
             assert!((l.bias[0] - 0.05).abs() < 0.002, "{l:?}");
             for phi in [0.0, 1.0, 2.5, -2.0] {
                 let want = 0.05 + 0.1 * (phi + 0.4f64).cos();
-                assert!((l.bias_at(0, phi) - want).abs() < 0.004, "dt {dt} at {phi}: {} vs {want}; {l:?}", l.bias_at(0, phi));
+                assert!(
+                    (l.bias_at(0, phi) - want).abs() < 0.004,
+                    "dt {dt} at {phi}: {} vs {want}; {l:?}",
+                    l.bias_at(0, phi)
+                );
             }
             assert!(l.bias[1].abs() < 1e-3, "{l:?}");
             let CalibrationState::Done { phase_spread, spread_left, .. } = cal.state else { panic!() };
@@ -671,7 +686,10 @@ mod tests {
         cal.start(1.2566);
         assert!(drive(&mut cal, 0.1, 1.0, 0.02, 2.5).is_none(), "a cut from 2.5 s");
         assert!(
-            matches!(cal.state, CalibrationState::Refused(Refusal::FarFromDesired { .. } | Refusal::NotFollowing { .. })),
+            matches!(
+                cal.state,
+                CalibrationState::Refused(Refusal::FarFromDesired { .. } | Refusal::NotFollowing { .. })
+            ),
             "{:?}",
             cal.state
         );

@@ -3,8 +3,8 @@
 //! couples the latent to the robot with lag-aware interactive feedback ([`crate::feedback`]).
 
 use crate::dmp::{Dmp, DmpState};
-use crate::feedback::{Calibration, CalibrationConfig, CalibrationState, Lag, LagSource};
 pub use crate::feedback::Gains;
+use crate::feedback::{Calibration, CalibrationConfig, CalibrationState, Lag, LagSource};
 use crate::latent::phase;
 use crate::model::{EvalError, PhaseAmplitudeModel};
 use crate::observe::Observation;

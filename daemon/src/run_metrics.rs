@@ -148,7 +148,8 @@ pub fn distance_to_orbit(p: &[f64; 3], orbit: &[[f64; 3]]) -> f64 {
         let ab = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
         let ap = [p[0] - a[0], p[1] - a[1], p[2] - a[2]];
         let len2: f64 = ab.iter().map(|v| v * v).sum();
-        let s = if len2 > 0.0 { (ab.iter().zip(&ap).map(|(x, y)| x * y).sum::<f64>() / len2).clamp(0.0, 1.0) } else { 0.0 };
+        let s =
+            if len2 > 0.0 { (ab.iter().zip(&ap).map(|(x, y)| x * y).sum::<f64>() / len2).clamp(0.0, 1.0) } else { 0.0 };
         best = best.min((0..3).map(|i| (ap[i] - s * ab[i]).powi(2)).sum::<f64>().sqrt());
     }
     best

@@ -384,7 +384,10 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     // the start-up calibration (1 s + one period, plus 1 s) to the cut, and from 5 s after it.
     let settled = 1.0 + std::f64::consts::TAU / omega + 1.0;
     let stretches: Vec<Stretch> = if cut_start.is_finite() {
-        vec![stretch(&t, &pos, &reference, settled, cut_start), stretch(&t, &pos, &reference, cut_end + 5.0, a.duration)]
+        vec![
+            stretch(&t, &pos, &reference, settled, cut_start),
+            stretch(&t, &pos, &reference, cut_end + 5.0, a.duration),
+        ]
     } else {
         vec![stretch(&t, &pos, &reference, settled, a.duration)]
     };
@@ -392,7 +395,10 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     let (mut span, mut periods) = (0.0, 0.0);
     for st in &stretches {
         let ks: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= st.from_s && t[k] < st.until_s).collect();
-        let c = run_metrics::upward_crossings(&ks.iter().map(|&k| t[k]).collect::<Vec<_>>(), &ks.iter().map(|&k| pos[k][0]).collect::<Vec<_>>());
+        let c = run_metrics::upward_crossings(
+            &ks.iter().map(|&k| t[k]).collect::<Vec<_>>(),
+            &ks.iter().map(|&k| pos[k][0]).collect::<Vec<_>>(),
+        );
         if c.len() >= 2 {
             span += c[c.len() - 1] - c[0];
             periods += (c.len() - 1) as f64;

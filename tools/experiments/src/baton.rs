@@ -12,11 +12,11 @@ use std::path::Path;
 use anyhow::Result;
 use biquad::{Biquad, Coefficients, DirectForm2Transposed, Q_BUTTERWORTH_F64, Type};
 use isochron::PhaseAmplitudeModel;
-use isochron::run_metrics;
 use isochron::dmp::DmpParams;
 use isochron::model::trajectory_rmse;
 use isochron::observe::Observation;
 use isochron::policy::{DmpPolicy, Gains, PhaseAmplitudePolicy, Policy, TickParams};
+use isochron::run_metrics;
 use rand::{SeedableRng, rngs::StdRng};
 use rand_distr::{Distribution, Normal};
 
@@ -299,6 +299,7 @@ fn follow(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
             duration,
             noise_sigma: 0.0,
             cut: Some((cut_from, cut_from + cut_len)),
+            push: None,
             params: TickParams { speed: 1.0, scale: 1.0, feedback },
             seed: 3,
         };

@@ -21,6 +21,8 @@ pub struct Conditions {
     pub noise_sigma: f64,
     /// Control cut [from, until) in s (targets ignored: the servo holds the last one).
     pub cut: Option<(f64, f64)>,
+    /// A push: a constant tool force (N, world frame) over [from, until) s.
+    pub push: Option<(f64, f64, [f64; 3])>,
     pub params: TickParams,
     pub seed: u64,
 }
@@ -80,6 +82,11 @@ pub fn run(policy: Box<dyn Policy>, obs: Observation, q0: JointVec, c: &Conditio
     if let Some((a, b)) = c.cut {
         sim.disturbance.cut_from = a;
         sim.disturbance.cut_until = b;
+    }
+    if let Some((a, b, f)) = c.push {
+        sim.disturbance.constant = f.into();
+        sim.disturbance.constant_from = a;
+        sim.disturbance.constant_until = b;
     }
     let mut ctl = Controller::new(policy, obs, Limits::default(), home_orientation());
     let substeps = (CONTROL_PERIOD / sim.dt).round() as usize;

@@ -20,10 +20,10 @@ use std::path::Path;
 
 use anyhow::{Result, bail};
 use isochron::PhaseAmplitudeModel;
-use isochron::run_metrics;
 use isochron::dmp::{Dmp, DmpParams};
 use isochron::observe::Observation;
 use isochron::policy::{DmpPolicy, Gains, PhaseAmplitudePolicy, Policy, TickParams};
+use isochron::run_metrics;
 use ur5e::JointVec;
 
 use crate::closed_loop::{self, Conditions, Trace};
@@ -138,6 +138,69 @@ struct Row {
     extra: String,
 }
 
+/// The push scenario: for each policy a run without the push (its own orbit and tempo) and
+/// one with it. Scored against the policy's own unpushed path: the peak distance in the 5 s
+/// after the push, the time from the push until the tool stays within 5 mm of that path, and
+/// the change of the best time shift against the demonstration from before the push to 5 s
+/// after it (positive: the robot ends up behind its clock), as a phase (rad).
+fn push_rows(s: &Setup, quick: bool, paper_gain: f64) -> Result<Vec<Row>> {
+    let (t_push, len) = (15.0, 0.2);
+    let duration = if quick { 22.0 } else { 30.0 };
+    let reference = run_metrics::PeriodicReference::from_demonstration(&s.demo_pos, SAMPLE_DT, 5.0)
+        .ok_or_else(|| anyhow::anyhow!("demonstration 0 needs two periods after 5 s"))?;
+    let mut rows = Vec::new();
+    for force in [300.0, 400.0] {
+        for (label, make) in
+            [("phase-amplitude, shipped feedback", 0usize), ("phase-amplitude, paper's nominal gain", 1), ("DMP", 2)]
+        {
+            let policy = || -> Result<Box<dyn Policy>> {
+                match make {
+                    0 => shipped(s),
+                    1 => pa(s, paper_gain),
+                    _ => dmp(s, 0.0),
+                }
+            };
+            let base = Conditions {
+                duration,
+                noise_sigma: 0.0,
+                cut: None,
+                push: None,
+                params: TickParams::default(),
+                seed: 7,
+            };
+            let calm = closed_loop::run(policy()?, s.obs.clone(), s.q0, &base, SAMPLE_DT)?;
+            let pushed = Conditions { push: Some((t_push, t_push + len, [0.0, force, 0.0])), ..base };
+            let tr = closed_loop::run(policy()?, s.obs.clone(), s.q0, &pushed, SAMPLE_DT)?;
+            let own: Vec<[f64; 3]> = calm.during(10.0, t_push).iter().map(|&k| calm.pos[k]).collect();
+            let dist: Vec<(f64, f64)> = tr
+                .during(t_push, duration)
+                .iter()
+                .map(|&k| (tr.t[k], run_metrics::distance_to_orbit(&tr.pos[k], &own)))
+                .collect();
+            let peak = dist.iter().filter(|(t, _)| *t < t_push + 5.0).map(|d| d.1).fold(0.0, f64::max);
+            let back = dist.iter().filter(|(_, d)| *d > 0.005).map(|d| d.0).fold(t_push, f64::max) - t_push;
+            let before = run_metrics::time_aligned(&tr.t, &tr.pos, &reference, 10.0, t_push);
+            let after = run_metrics::time_aligned(&tr.t, &tr.pos, &reference, t_push + 5.0, duration);
+            let phase = match (before, after) {
+                (Some(a), Some(b)) => {
+                    let p = reference.period;
+                    let d = (b.shift_s - a.shift_s + 0.5 * p).rem_euclid(p) - 0.5 * p;
+                    format!("{:+.2} rad", std::f64::consts::TAU * d / p)
+                }
+                _ => "—".into(),
+            };
+            rows.push(Row {
+                scenario: if force < 350.0 { "push 300 N × 0.2 s" } else { "push 400 N × 0.2 s" },
+                policy: label.into(),
+                robot_mm: 1e3 * peak,
+                desired_mm: f64::NAN,
+                extra: format!("back within 5 mm of its own path after {back:.2} s; phase change {phase}"),
+            });
+        }
+    }
+    Ok(rows)
+}
+
 fn xy(tr: &[[f64; 3]]) -> Vec<(f64, f64)> {
     tr.iter().map(|p| (p[0], p[1])).collect()
 }
@@ -152,6 +215,7 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         duration,
         noise_sigma: noise,
         cut: None,
+        push: None,
         params: params(speed, scale, true),
         seed: 7,
     };
@@ -199,26 +263,49 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
     }
     // Perturbed starts: the held-out demonstrations began from perturbed joint states; the
     // robot starts at rest where each began and is scored against it, transient included.
+    // Each policy's steady cycle on the robot (from the demonstration's start, t in [10, 20)
+    // s): the orbit that "on the orbit" means for it (the servo's lag keeps any robot ~9 mm
+    // off the demonstrated one).
+    let steady = |p: Box<dyn Policy>| -> Result<Vec<[f64; 3]>> {
+        let c = Conditions { duration: 20.0, ..cond(0.0, 1.0, 1.0) };
+        let tr = closed_loop::run(p, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
+        Ok(tr.during(10.0, 20.0).iter().map(|&k| tr.pos[k]).collect())
+    };
+    let (orbit_pa, orbit_shipped, orbit_dmp) = (steady(pa(&s, paper_other)?)?, steady(shipped(&s)?)?, steady(dmp(&s, 0.0)?)?);
     for (i, demo) in s.heldout.iter().enumerate() {
         let c = cond(0.0, 1.0, 1.0);
         let q = closed_loop::joints_at(demo[0])?;
         let tr_pa = closed_loop::run(pa(&s, paper_other)?, s.obs.clone(), q, &c, SAMPLE_DT)?;
+        let tr_shipped = closed_loop::run(shipped(&s)?, s.obs.clone(), q, &c, SAMPLE_DT)?;
         let tr_dmp = closed_loop::run(dmp(&s, start_phase(&s, demo))?, s.obs.clone(), q, &c, SAMPLE_DT)?;
         let own = Box::new(DmpPolicy::new(s.dmp.clone(), s.obs.clone())?);
         let tr_own = closed_loop::run(own, s.obs.clone(), q, &c, SAMPLE_DT)?;
-        for (policy, tr) in [
-            ("phase-amplitude", &tr_pa),
-            ("DMP, phase given by the demonstration", &tr_dmp),
-            ("DMP, phase of the nearest sample", &tr_own),
+        for (policy, tr, orbit) in [
+            ("phase-amplitude", &tr_pa, &orbit_pa),
+            ("phase-amplitude, shipped feedback", &tr_shipped, &orbit_shipped),
+            ("DMP, phase given by the demonstration", &tr_dmp, &orbit_dmp),
+            ("DMP, phase of the nearest sample", &tr_own, &orbit_dmp),
         ] {
+            // The time after which the tool stays within 5 mm of the policy's steady cycle.
+            let far: Vec<f64> = (0..tr.t.len())
+                .filter(|&k| run_metrics::distance_to_orbit(&tr.pos[k], orbit) > 0.005)
+                .map(|k| tr.t[k])
+                .collect();
+            let arrival = match far.last() {
+                None => "on its cycle from the start".to_string(),
+                Some(&t) if t + SAMPLE_DT >= duration => "never within 5 mm of its cycle".to_string(),
+                Some(&t) => format!("within 5 mm of its cycle after {:.1} s", t + SAMPLE_DT),
+            };
+            let first5 = tr.during(0.0, 5.0);
             rows.push(Row {
                 scenario: if i == 0 { "held-out start A" } else { "held-out start B" },
                 policy: policy.into(),
                 robot_mm: 1e3 * run_metrics::rms_distance(&tr.pos, demo),
                 desired_mm: 1e3 * run_metrics::rms_distance(&tr.desired[1..], &demo[1..]),
                 extra: format!(
-                    "first 5 s: robot {:.1} mm",
-                    1e3 * run_metrics::rms_distance(&tr.pos[..100], &demo[..100])
+                    "first 5 s: robot {:.1} mm from the demonstration, {:.1} mm RMS from its cycle; {arrival}",
+                    1e3 * run_metrics::rms_distance(&tr.pos[..100], &demo[..100]),
+                    1e3 * run_metrics::orbit_rms(&tr.pos, &first5, orbit)
                 ),
             });
         }
@@ -238,6 +325,8 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
             )?;
         }
     }
+    // Pushes: a 0.2 s tool force pulse in +y at t = 15 s, at two strengths.
+    rows.extend(push_rows(&s, b.quick, paper_other)?);
     // The control cut.
     let (cut_from, cut_len) = (5.0, 6.0);
     let cut_duration = if b.quick { 14.0 } else { 30.0 };
@@ -255,6 +344,7 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
             duration: cut_duration,
             noise_sigma: 0.0,
             cut: Some((cut_from, cut_from + cut_len)),
+            push: None,
             params: params(1.0, 1.0, feedback),
             seed: 7,
         };
@@ -289,7 +379,10 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
     let table_rows: Vec<Vec<String>> = rows
         .iter()
         .map(|r| {
-            let (a, b) = (format!("{:.1}", r.robot_mm), format!("{:.1}", r.desired_mm));
+            let (a, b) = (
+                format!("{:.1}", r.robot_mm),
+                if r.desired_mm.is_nan() { "—".into() } else { format!("{:.1}", r.desired_mm) },
+            );
             vec![r.scenario.to_string(), r.policy.clone(), a, b, r.extra.clone()]
         })
         .collect();
@@ -300,7 +393,9 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
          (first period skipped) at the model's ω. Score: RMS tool-position error (mm) against the \
          scenario's reference (see `tools/experiments/src/lemniscate.rs` for the definitions), of the \
          measured tool (robot) and of the policy's desired position (desired); for the cut, RMS \
-         distance from the demonstrated orbit after the cut. Figures: \
+         distance from the demonstrated orbit after the cut; for the pushes (0.2 s in +y at \
+         t = 15 s, 30 s runs), the peak distance (robot column) from the policy's own unpushed path in \
+         the 5 s after the push. Figures: \
          `docs/figures/lemniscate_*.{{png,svg}}`.\n\n{}",
         s.dmp.centres.len(),
         results::table(&["scenario", "policy", "robot (mm)", "desired (mm)", "notes"], &table_rows)

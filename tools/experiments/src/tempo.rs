@@ -134,7 +134,7 @@ fn calibration_note(tr: &Trace) -> String {
 /// Runs one setting: nominal and cut.
 pub fn score(s: &Setup, set: &Setting, duration: f64, cuts: usize) -> Result<Score> {
     let params = TickParams { speed: 1.0, scale: 1.0, feedback: set.gain.is_some() || set.shipped };
-    let nominal = Conditions { duration, noise_sigma: 0.0, cut: None, params, seed: 7 };
+    let nominal = Conditions { duration, noise_sigma: 0.0, cut: None, push: None, params, seed: 7 };
     let tr = closed_loop::run(policy(s, set)?, s.obs.clone(), s.q0, &nominal, SAMPLE_DT)?;
     let from = 10.0;
     let ks = tr.during(from, f64::INFINITY);
@@ -159,7 +159,8 @@ pub fn score(s: &Setup, set: &Setting, duration: f64, cuts: usize) -> Result<Sco
     let (mut cut_advance, mut recovery_ratio) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
     for quarter in 0..cuts {
         let cut_from = 12.0 + quarter as f64 * s.reference.period / 4.0;
-        let cut = Conditions { duration: cut_from + cut_len + 8.0, cut: Some((cut_from, cut_from + cut_len)), ..nominal };
+        let cut =
+            Conditions { duration: cut_from + cut_len + 8.0, cut: Some((cut_from, cut_from + cut_len)), ..nominal };
         let tc = closed_loop::run(policy(s, set)?, s.obs.clone(), s.q0, &cut, SAMPLE_DT)?;
         let after = tc.during(cut_from + cut_len, cut_from + cut_len + 5.0);
         cut_advance = cut_advance.max(tc.phase_advance(cut_from, cut_from + cut_len));
@@ -191,16 +192,11 @@ pub fn settings(quick: bool) -> Vec<Setting> {
         noise_rad: 0.0,
     };
     let plain = |g| Setting { label: "plain", gain: Some(g), ..base };
-    let mean = |g, schedule| Setting { label: "lag-aware, mean bias", gain: Some(g), lag_aware: true, schedule, ..base };
+    let mean =
+        |g, schedule| Setting { label: "lag-aware, mean bias", gain: Some(g), lag_aware: true, schedule, ..base };
     // The rows below subtract four harmonics of the residual.
-    let wave = |g, schedule| Setting {
-        label: "lag-aware",
-        gain: Some(g),
-        lag_aware: true,
-        schedule,
-        harmonics: 4,
-        ..base
-    };
+    let wave =
+        |g, schedule| Setting { label: "lag-aware", gain: Some(g), lag_aware: true, schedule, harmonics: 4, ..base };
     let shipped = Setting { label: "shipped config", shipped: true, ..base };
     // Scheduled rows keep the nominal gain β·g at 0.075 1/s and low-pass the residual over
     // 0.3 s; `weighted` adds the noise weighting.
@@ -250,7 +246,9 @@ fn gain_text(s: &Setup, set: &Setting) -> String {
 fn schedule_text(s: &Setup, set: &Setting) -> String {
     let f = &s.shipped.feedback;
     match (set.shipped, set.schedule) {
-        (true, _) => format!("{} / {} / {} / {}", f.nominal_fraction, f.threshold_rad, f.schedule_filter_s, f.noise_rad),
+        (true, _) => {
+            format!("{} / {} / {} / {}", f.nominal_fraction, f.threshold_rad, f.schedule_filter_s, f.noise_rad)
+        }
         (false, Some((b, r, lp))) => format!("{} / {r} / {lp} / {}", (b * 1e4).round() / 1e4, set.noise_rad),
         (false, None) => "—".into(),
     }

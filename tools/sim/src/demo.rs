@@ -81,7 +81,12 @@ pub struct Start {
     /// self-crossing at rest, 0 or 0.5, leaves the phase ambiguous to any encoder.)
     pub phase: f64,
     pub seed: u64,
+    /// A push during the run: a constant tool force (N, world frame) over [t, t + 0.2 s).
+    pub push: Option<(f64, [f64; 3])>,
 }
+
+/// How long a demonstration's push lasts (s).
+pub const PUSH_S: f64 = 0.2;
 
 /// Tracks `lem` for `duration` s with targets every `cfg.ipc.control_period_s`, sampling every
 /// `sample_dt`. The robot starts at rest at the start point's IK (perturbed by `start`).
@@ -107,6 +112,11 @@ pub fn track(
     }
     cfg.initial_q = q_init.into();
     let mut sim = Sim::new(&cfg, start.seed);
+    if let Some((t, f)) = start.push {
+        sim.disturbance.constant = f.into();
+        sim.disturbance.constant_from = t;
+        sim.disturbance.constant_until = t + PUSH_S;
+    }
     let period = cfg.ipc.control_period_s;
     let substeps = (period / sim.dt).round() as usize;
     let sample_every = (sample_dt / sim.dt).round() as usize;

@@ -9,6 +9,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
+use rand::{Rng, SeedableRng, rngs::StdRng};
 use ur5e::JointVec;
 use ur5e_sim::config::{Mode, SimConfig};
 use ur5e_sim::demo::{self, Lemniscate, Start};
@@ -89,9 +90,14 @@ struct LemniscateArgs {
     /// Number of trajectories; all but the first start from perturbed joint states.
     #[arg(long, default_value_t = 1)]
     trajectories: usize,
-    /// Standard deviation of the initial joint perturbation, rad.
-    #[arg(long, default_value_t = 0.1)]
-    perturb: f64,
+    /// Standard deviation of the initial joint perturbation, rad; several values (comma-
+    /// separated) are used in turn by trajectories 1, 2, … (starts at several distances).
+    #[arg(long, value_delimiter = ',', default_value = "0.1")]
+    perturb: Vec<f64>,
+    /// Push every other trajectory (2, 4, …) once: a 0.2 s tool force of this size (N), in a
+    /// random direction in the plane, at a random time in the middle of the run (0: none).
+    #[arg(long, default_value_t = 0.0)]
+    push: f64,
     /// Spread the starting points evenly over the cycle, interleaved so that any split into
     /// first and last trajectories covers the whole cycle, none at the self-crossing.
     #[arg(long)]
@@ -212,14 +218,27 @@ fn lemniscate(a: LemniscateArgs) -> Result<()> {
     }
     let mut lem = Lemniscate { freq_hz: a.freq, width: a.width, height: a.height, u, v, ..Lemniscate::paper() };
     lem.centre += DVec3::new(a.offset[0], a.offset[1], a.offset[2]);
+    if a.perturb.is_empty() || a.perturb.iter().any(|p| !(p.is_finite() && *p >= 0.0)) {
+        bail!("--perturb takes non-negative joint perturbations (rad), e.g. 0.1 or 0.03,0.06,0.1");
+    }
+    if !(a.push.is_finite() && (0.0..=1000.0).contains(&a.push)) {
+        bail!("--push is a force in [0, 1000] N, got {}", a.push);
+    }
+    let mut rng = StdRng::seed_from_u64(a.seed ^ 0x7075_7368);
     let mut recs = Vec::new();
     for i in 0..a.trajectories {
-        let sigma = if i == 0 { 0.0 } else { a.perturb };
+        let sigma = if i == 0 { 0.0 } else { a.perturb[(i - 1) % a.perturb.len()] };
+        let push = (a.push > 0.0 && i > 0 && i % 2 == 0 && a.duration > 8.0).then(|| {
+            let t = rng.random_range(4.0..a.duration - 4.0);
+            let angle = rng.random_range(0.0..std::f64::consts::TAU);
+            let d = lem.u * angle.cos() + lem.v * angle.sin();
+            (t, [a.push * d.x, a.push * d.y, a.push * d.z])
+        });
         // Stride 3 interleaves the phases of the first (training) and last (held-out) runs;
         // the 1/16 offset keeps every start off the self-crossing (phases 0 and 1/2).
         let n = a.trajectories;
         let phase = if a.spread { 1.0 / 16.0 + ((3 * i) % n) as f64 / n as f64 } else { 0.0 };
-        let start = Start { joint_sigma: sigma, phase, seed: a.seed + i as u64 };
+        let start = Start { joint_sigma: sigma, phase, seed: a.seed + i as u64, push };
         let rec = demo::track(&cfg, &lem, a.duration, a.dt, start)?;
         let (rms, max) = rec.tracking_error(5.0, 15.0f64.min(a.duration));
         eprintln!("trajectory {i}: tool error over 5–15 s RMS {:.1} mm, max {:.1} mm", rms * 1e3, max * 1e3);

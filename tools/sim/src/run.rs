@@ -81,6 +81,7 @@ fn apply_command(sim: &mut Sim, c: &ipc_types::SimCommand) {
         }
         Ok(SimCommandKind::ForceConstant) => {
             d.constant = Vector3::new(c.value[0], c.value[1], c.value[2]);
+            d.constant_from = sim.t;
             d.constant_until = if c.value[3] > 0.0 { sim.t + c.value[3] } else { f64::INFINITY };
         }
         Ok(SimCommandKind::ClearDisturbances) => *d = Default::default(),

@@ -16,8 +16,9 @@ use crate::servo::Servo;
 /// Forces at the tool.
 #[derive(Debug, Clone, Default)]
 pub struct Disturbance {
-    /// A constant force (N, world frame) until `constant_until` (s).
+    /// A constant force (N, world frame) from `constant_from` until `constant_until` (s).
     pub constant: Vector3<f64>,
+    pub constant_from: f64,
     pub constant_until: f64,
     /// Gaussian noise σ (N per axis) resampled at `noise_rate_hz`.
     pub noise_sigma: f64,
@@ -31,7 +32,7 @@ pub struct Disturbance {
 
 impl Disturbance {
     pub fn force(&self, t: f64) -> Vector3<f64> {
-        let c = if t < self.constant_until { self.constant } else { Vector3::zeros() };
+        let c = if t >= self.constant_from && t < self.constant_until { self.constant } else { Vector3::zeros() };
         c + self.noise
     }
     pub fn control_cut(&self, t: f64) -> bool {
