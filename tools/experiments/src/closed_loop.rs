@@ -137,6 +137,15 @@ pub fn demonstrations(card: &ModelCard, csv: &str) -> Result<Dataset> {
     load_csv(&[csv.into()], &opts).with_context(|| format!("the demonstrations in {csv}"))
 }
 
+/// The demonstration file a model was trained on: the first `data.csv` of the training config
+/// its card embeds (relative to `config/train/`, where the shipped configs live).
+pub fn training_data(card: &ModelCard) -> Result<std::path::PathBuf> {
+    let cfg: isochron_train::TrainConfig =
+        toml::from_str(&card.training.config).context("the training config in the model card")?;
+    let csv = cfg.data.csv.first().context("the model was not trained on a CSV")?;
+    Ok(crate::repo_path("config/train").join(csv))
+}
+
 /// The joints (the IK branch nearest home) that put the tool at `p` in the home orientation.
 pub fn joints_at(p: [f64; 3]) -> Result<JointVec> {
     let pose = ur5e_sim::demo::pose_at(glam::DVec3::new(p[0], p[1], p[2]));

@@ -50,9 +50,12 @@ fn setup(model_dir: &Path) -> Result<Setup> {
     let model = PhaseAmplitudeModel::load(model_dir)?;
     let card = model.card().clone();
     let obs = Observation::new(&card.observables, &card.normalisation.mean)?;
-    let ds = closed_loop::demonstrations(&card, &crate::repo_path("data/lemniscate.csv").display().to_string())?;
+    // The model's own demonstrations: trajectory 0 is the unperturbed run (the reference), the
+    // ones after the training split are held out.
+    let data = closed_loop::training_data(&card)?;
+    let ds = closed_loop::demonstrations(&card, &data.display().to_string())?;
     if (ds.dt - SAMPLE_DT).abs() > 1e-9 || card.observables.len() != 6 {
-        bail!("expected 6 observables at 50 ms in data/lemniscate.csv");
+        bail!("expected 6 observables at 50 ms in {}", data.display());
     }
     let omega = card.omega[0];
     let dmp = isochron_train::baseline::fit_dmp(&ds, 0, omega, DmpParams::default())?;
@@ -272,6 +275,15 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         Ok(tr.during(10.0, 20.0).iter().map(|&k| tr.pos[k]).collect())
     };
     let (orbit_pa, orbit_shipped, orbit_dmp) = (steady(pa(&s, paper_other)?)?, steady(shipped(&s)?)?, steady(dmp(&s, 0.0)?)?);
+    let labels = [
+        "phase-amplitude",
+        "phase-amplitude, shipped feedback",
+        "DMP, phase given by the demonstration",
+        "DMP, phase of the nearest sample",
+    ];
+    // Per policy: Σ robot and desired RMS against the demonstration, Σ first-5-s RMS from it
+    // and from the policy's cycle, and the arrival times on the cycle (None: never).
+    let mut acc = vec![(0.0, 0.0, 0.0, 0.0, Vec::<Option<f64>>::new()); labels.len()];
     for (i, demo) in s.heldout.iter().enumerate() {
         let c = cond(0.0, 1.0, 1.0);
         let q = closed_loop::joints_at(demo[0])?;
@@ -280,34 +292,28 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         let tr_dmp = closed_loop::run(dmp(&s, start_phase(&s, demo))?, s.obs.clone(), q, &c, SAMPLE_DT)?;
         let own = Box::new(DmpPolicy::new(s.dmp.clone(), s.obs.clone())?);
         let tr_own = closed_loop::run(own, s.obs.clone(), q, &c, SAMPLE_DT)?;
-        for (policy, tr, orbit) in [
-            ("phase-amplitude", &tr_pa, &orbit_pa),
-            ("phase-amplitude, shipped feedback", &tr_shipped, &orbit_shipped),
-            ("DMP, phase given by the demonstration", &tr_dmp, &orbit_dmp),
-            ("DMP, phase of the nearest sample", &tr_own, &orbit_dmp),
-        ] {
+        for (j, (tr, orbit)) in
+            [(&tr_pa, &orbit_pa), (&tr_shipped, &orbit_shipped), (&tr_dmp, &orbit_dmp), (&tr_own, &orbit_dmp)]
+                .into_iter()
+                .enumerate()
+        {
             // The time after which the tool stays within 5 mm of the policy's steady cycle.
-            let far: Vec<f64> = (0..tr.t.len())
+            let far = (0..tr.t.len())
                 .filter(|&k| run_metrics::distance_to_orbit(&tr.pos[k], orbit) > 0.005)
                 .map(|k| tr.t[k])
-                .collect();
-            let arrival = match far.last() {
-                None => "on its cycle from the start".to_string(),
-                Some(&t) if t + SAMPLE_DT >= duration => "never within 5 mm of its cycle".to_string(),
-                Some(&t) => format!("within 5 mm of its cycle after {:.1} s", t + SAMPLE_DT),
+                .last();
+            let arrival = match far {
+                None => Some(0.0),
+                Some(t) if t + SAMPLE_DT >= duration => None,
+                Some(t) => Some(t + SAMPLE_DT),
             };
             let first5 = tr.during(0.0, 5.0);
-            rows.push(Row {
-                scenario: if i == 0 { "held-out start A" } else { "held-out start B" },
-                policy: policy.into(),
-                robot_mm: 1e3 * run_metrics::rms_distance(&tr.pos, demo),
-                desired_mm: 1e3 * run_metrics::rms_distance(&tr.desired[1..], &demo[1..]),
-                extra: format!(
-                    "first 5 s: robot {:.1} mm from the demonstration, {:.1} mm RMS from its cycle; {arrival}",
-                    1e3 * run_metrics::rms_distance(&tr.pos[..100], &demo[..100]),
-                    1e3 * run_metrics::orbit_rms(&tr.pos, &first5, orbit)
-                ),
-            });
+            let a = &mut acc[j];
+            a.0 += run_metrics::rms_distance(&tr.pos, demo);
+            a.1 += run_metrics::rms_distance(&tr.desired[1..], &demo[1..]);
+            a.2 += run_metrics::rms_distance(&tr.pos[..first5.len()], &demo[..first5.len()]);
+            a.3 += run_metrics::orbit_rms(&tr.pos, &first5, orbit);
+            a.4.push(arrival);
         }
         if i == 0 {
             figure::write(
@@ -318,12 +324,32 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
                     y_label: "y (m)".into(),
                     series: vec![
                         Series::line("held-out demonstration", xy(demo)),
-                        Series::line("phase-amplitude", xy(&tr_pa.pos)),
+                        Series::line("phase-amplitude, shipped feedback", xy(&tr_shipped.pos)),
                         Series::line("DMP", xy(&tr_dmp.pos)),
                     ],
                 },
             )?;
         }
+    }
+    let n = s.heldout.len().max(1) as f64;
+    for (label, (robot, desired, first_demo, first_cycle, arrivals)) in labels.iter().zip(acc) {
+        let mut on: Vec<f64> = arrivals.iter().flatten().copied().collect();
+        on.sort_by(f64::total_cmp);
+        let never = arrivals.len() - on.len();
+        let median = on.get(on.len().saturating_sub(1) / 2).map(|t| format!("{t:.1} s")).unwrap_or("—".into());
+        let max = on.last().map(|t| format!("{t:.1} s")).unwrap_or("—".into());
+        rows.push(Row {
+            scenario: "held-out starts",
+            policy: label.to_string(),
+            robot_mm: 1e3 * robot / n,
+            desired_mm: 1e3 * desired / n,
+            extra: format!(
+                "mean of {}: first 5 s {:.1} mm from the demonstration, {:.1} mm from its cycle; within 5 mm of its cycle after {median} (median; max {max}; never: {never})",
+                s.heldout.len(),
+                1e3 * first_demo / n,
+                1e3 * first_cycle / n
+            ),
+        });
     }
     // Pushes: a 0.2 s tool force pulse in +y at t = 15 s, at two strengths.
     rows.extend(push_rows(&s, b.quick, paper_other)?);
