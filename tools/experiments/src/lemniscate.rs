@@ -16,6 +16,7 @@
 //! paper's 5e-2 (g = 1.026 1/s); in every scenario also the shipped daemon's feedback
 //! (`config/isochrond.toml`: lag-aware, calibrated at start-up, scheduled gain).
 
+use std::f64::consts::TAU;
 use std::path::Path;
 
 use anyhow::{Result, bail};
@@ -212,7 +213,7 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
     let s = setup(&crate::repo_path("models/lemniscate"))?;
     let paper_other = Gains::continuous_from_step(1e-3, 0.05);
     let paper_anomaly = Gains::continuous_from_step(5e-2, 0.05);
-    let duration = if b.quick { 8.0 } else { 20.0 };
+    let duration = if b.quick { 8.0 } else { 30.0 };
     let params = |speed: f64, scale: f64, feedback: bool| TickParams { speed, scale, feedback };
     let cond = |noise: f64, speed: f64, scale: f64| Conditions {
         duration,
@@ -227,6 +228,7 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
     for (name, stem, noise, speed, scale) in [
         ("nominal", "lemniscate_nominal", 0.0, 1.0, 1.0),
         ("force noise N(0, 100 N)", "lemniscate_noise", 100.0, 1.0, 1.0),
+        ("force noise N(0, 150 N)", "lemniscate_noise_strong", 150.0, 1.0, 1.0),
         ("slow motion ×0.5", "lemniscate_slow", 0.0, 0.5, 1.0),
         ("reshape ×0.5", "lemniscate_reshape", 0.0, 1.0, 0.5),
     ] {
@@ -236,18 +238,41 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         // The shipped daemon's feedback in the same scenario.
         let tr_pa_g = closed_loop::run(shipped(&s)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
         let r = reference(&s, &tr_pa.t, speed, scale);
+        // The tempo and the size: scored from the end of the start-up calibration (1 s + one
+        // period at this speed) plus 1 s, against the demonstration played at `speed` and
+        // scaled by `scale` — period 5 s / speed, the orbit `scale` times the size.
+        let scored_from = 2.0 + TAU / (s.dmp.omega * speed);
+        let about = |p: &[f64; 3]| [0, 1, 2].map(|i| s.centre[i] + scale * (p[i] - s.centre[i]));
+        let ref_pos: Vec<[f64; 3]> = s.demo_pos.iter().map(about).collect();
+        let periodic = run_metrics::PeriodicReference::from_demonstration(&ref_pos, SAMPLE_DT / speed, 5.0 / speed)
+            .ok_or_else(|| anyhow::anyhow!("demonstration 0 needs two periods after 5 s"))?;
+        let size = |pos: &[[f64; 3]]| -> f64 {
+            let d2: f64 = pos.iter().map(|p| (0..2).map(|i| (p[i] - s.centre[i]).powi(2)).sum::<f64>()).sum();
+            (d2 / pos.len().max(1) as f64).sqrt()
+        };
+        let demo_size = size(&s.demo_pos[100..]);
         for (policy, tr) in
             [("phase-amplitude", &tr_pa), ("phase-amplitude, shipped feedback", &tr_pa_g), ("DMP", &tr_dmp)]
         {
+            let ks = tr.during(scored_from, f64::INFINITY);
+            let t: Vec<f64> = ks.iter().map(|&k| tr.t[k]).collect();
+            let x: Vec<f64> = ks.iter().map(|&k| tr.pos[k][0]).collect();
+            let period = run_metrics::realised_period(&t, &x).map(|p| format!("{p:.3} s")).unwrap_or("—".into());
+            let aligned = run_metrics::time_aligned(&tr.t, &tr.pos, &periodic, scored_from, f64::INFINITY)
+                .map(|a| format!("{:.1} mm after the best shift, drift {:+.0} ms", 1e3 * a.rms_m, 1e3 * a.drift_s))
+                .unwrap_or("—".into());
+            let pos: Vec<[f64; 3]> = ks.iter().map(|&k| tr.pos[k]).collect();
             rows.push(Row {
                 scenario: name,
                 policy: policy.into(),
                 robot_mm: 1e3 * run_metrics::rms_distance(&tr.pos, &r),
                 desired_mm: 1e3 * run_metrics::rms_distance(&tr.desired[1..], &r[1..]),
-                extra: match (&tr.calibration, policy.contains("shipped")) {
-                    (Some(c), true) => format!("{} held ticks; calibration {c}", tr.fault_ticks),
-                    _ => format!("{} held ticks", tr.fault_ticks),
-                },
+                extra: format!(
+                    "period {period} (reference {:.3} s), time-aligned {aligned}, size ×{:.2}; {} held ticks",
+                    periodic.period,
+                    size(&pos) / demo_size,
+                    tr.fault_ticks
+                ),
             });
         }
         figure::write(
