@@ -14,9 +14,10 @@
 //! harmonics along the cycle as the bias to subtract. The tempo is very sensitive to what is
 //! left: the phase speed changes by g × bias to first order, and a residual that swings by σ
 //! along the cycle slows a constant-gain loop by about (gσ/ω)² to second order. So the gain is
-//! also scheduled on the size of the phase residual ([`Gains::effective`]): a small fraction
-//! of g for the small residuals of the nominal cycle, the full g for the large ones of a stall
-//! or a push.
+//! also scheduled on the size of the (low-passed) phase residual ([`Gains::effective`]): a
+//! small fraction of g for the small residuals of the nominal cycle, the full g for the large
+//! ones of a stall or a push; and weighted down by the residual's white noise
+//! ([`Gains::noise_weight`]), which force noise at the tool raises and a stall does not.
 
 use std::f64::consts::TAU;
 
@@ -38,9 +39,9 @@ pub struct Gains {
     pub nominal_fraction: f64,
     /// The phase residual (rad) at which the gain is half-way between nominal and full.
     pub threshold: f64,
-    /// Time constant (s) of the low-pass on the phase residual that the schedule reads: a
-    /// noisy measurement (force noise moves the tool's velocity, and h is sensitive to it)
-    /// must not raise the gain, a stall's steadily growing residual must.
+    /// Time constant (s) of the low-pass on the residual that the correction and the schedule
+    /// read (0: none): the encoder's tick-to-tick jitter must not drive the gain, a stall's
+    /// steadily growing residual must.
     pub filter_s: f64,
     /// The phase residual's white noise (rad) at which the gain is halved: the gain is
     /// weighted by σ₀²/(σ₀² + var), var the residual's white-noise variance estimated from the
@@ -87,7 +88,7 @@ impl Gains {
         self
     }
 
-    /// With the gain weighted down by the residual's tick-to-tick noise (σ₀ = `noise_rad`).
+    /// With the gain weighted down by the residual's white noise (σ₀ = `noise_rad`).
     pub fn noise_weighted(mut self, noise_rad: f64) -> Self {
         self.noise_rad = noise_rad;
         self
@@ -110,7 +111,7 @@ impl Gains {
         self.g * self.shape[i] * self.schedule(rho)
     }
 
-    /// The weight σ₀²/(σ₀² + var) of a residual whose variance about its low-pass is `var`.
+    /// The weight σ₀²/(σ₀² + var) of a residual whose white-noise variance is `var`.
     pub fn noise_weight(&self, var: f64) -> f64 {
         if self.noise_rad <= 0.0 {
             return 1.0;
@@ -140,10 +141,12 @@ pub enum LagSource {
 }
 
 impl LagSource {
+    /// The source a telemetry code names (None: an unknown code).
     pub fn from_u32(v: u32) -> Option<Self> {
         [Self::None, Self::Config, Self::Calibrated].into_iter().find(|s| *s as u32 == v)
     }
 
+    /// The name shown by `isochronctl status`.
     pub fn name(self) -> &'static str {
         match self {
             Self::None => "none",
@@ -316,6 +319,16 @@ pub enum CalibrationState {
 }
 
 impl CalibrationState {
+    /// The name of a telemetry code (see [`Self::code`]).
+    pub fn name_of_code(code: u32) -> &'static str {
+        match code {
+            1 => "running",
+            2 => "done",
+            3 => "refused",
+            _ => "not run",
+        }
+    }
+
     /// The telemetry code: 0 idle, 1 running, 2 done, 3 refused.
     pub fn code(&self) -> u32 {
         match self {

@@ -423,13 +423,11 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         cut_start,
         cut_end,
         lag_s: tel.map(|t| t.lag_s).unwrap_or(f64::NAN),
-        lag_source: match tel.map(|t| t.lag_source) {
-            Some(1) => "config",
-            Some(2) => "calibrated",
-            Some(_) => "none",
-            None => "unknown",
-        }
-        .into(),
+        lag_source: tel
+            .and_then(|t| isochron::feedback::LagSource::from_u32(t.lag_source))
+            .map(|s| s.name())
+            .unwrap_or("unknown")
+            .into(),
         jitter,
     };
     println!(

@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 
 use clap::{Parser, Subcommand, ValueEnum};
 use ipc_types::{CommandReply, ControlKind, Telemetry, text_str};
+use isochron::feedback::{CalibrationState, LagSource};
 
 use crate::client::{Client, RequestError};
 
@@ -121,20 +122,11 @@ fn policy_name(t: &Telemetry) -> &'static str {
 }
 
 fn lag_source(t: &Telemetry) -> &'static str {
-    match t.lag_source {
-        1 => "config",
-        2 => "calibrated",
-        _ => "none",
-    }
+    LagSource::from_u32(t.lag_source).map(LagSource::name).unwrap_or("unknown")
 }
 
 fn calibration_name(t: &Telemetry) -> &'static str {
-    match t.calibration {
-        1 => "running",
-        2 => "done",
-        3 => "refused",
-        _ => "not run",
-    }
+    CalibrationState::name_of_code(t.calibration)
 }
 
 fn status_text(t: &Telemetry) -> String {
