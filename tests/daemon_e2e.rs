@@ -29,10 +29,10 @@ fn figure_eight_with_anomaly_feedback_on_and_off() {
     let on = demo(&[], "feedback_on");
     let off = demo(&["--no-feedback"], "feedback_off");
     let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
-    // Thresholds from measured runs (docs/RESULTS.md, "Feedback and tempo"), with headroom
+    // Thresholds from measured runs (docs/RESULTS.md, "Feedback that keeps the tempo"), with headroom
     // where the goal allows it.
     assert!(f(&on, "path_rmse_m") < 0.02, "tracking {}", f(&on, "path_rmse_m"));
-    // The shipped feedback keeps the demonstrated period (measured +0.2 %; the goal is 1 %).
+    // The shipped feedback keeps the demonstrated period (measured +0.04 %; the goal is 1 %).
     assert!(f(&on, "period_error").abs() < 0.01, "period {} s vs {} s", f(&on, "period_s"), f(&on, "demo_period_s"));
     assert!(f(&off, "period_error").abs() < 0.002, "open loop keeps the period: {off}");
     assert_eq!(on["lag_source"], "calibrated", "{on}");
@@ -41,11 +41,11 @@ fn figure_eight_with_anomaly_feedback_on_and_off() {
     let aligned = |v: &serde_json::Value, k: &str| v["stretches"][0]["alignment"][k].as_f64().unwrap_or(f64::NAN);
     assert!(aligned(&on, "rms_m") <= 1.2 * aligned(&off, "rms_m"), "{on}\n{off}");
     assert!(aligned(&on, "drift_s").abs() < 0.1, "drift {}", aligned(&on, "drift_s"));
-    // With feedback the latent phase waits during the cut (≤ 15 % of open loop; measured 1 %);
+    // With feedback the latent phase waits during the cut (≤ 15 % of open loop; measured 0.5 %);
     // without it, it runs on open loop.
     assert!(f(&on, "phase_advance_during_cut") < 0.15 * f(&on, "open_loop_phase_advance"), "{on}");
     assert!((f(&off, "phase_advance_during_cut") - f(&off, "open_loop_phase_advance")).abs() < 0.2, "{off}");
-    // It resumes at no more than 1.2× the demonstration's peak speed (measured 0.92×) and does
+    // It resumes at no more than 1.2× the demonstration's peak speed (measured 0.91×) and does
     // move again (no stall in a spurious equilibrium); without feedback the target jumps.
     assert!((0.5..=1.2).contains(&f(&on, "recovery_speed_ratio")), "{on}");
     assert!(f(&off, "recovery_speed_ratio") > 2.0, "without feedback it jumps: {off}");

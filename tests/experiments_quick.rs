@@ -51,7 +51,7 @@ fn every_experiment_runs_in_its_reduced_form() {
     };
     assert!(speed("(paper)") < 1.5, "with feedback: {}", speed("(paper)"));
     assert!(speed("no feedback") > 1.7, "without feedback: {}", speed("no feedback"));
-    // Tempo: the shipped feedback keeps the period (measured −0.04 % over 60 s) where the
+    // Tempo: the shipped feedback keeps the period (measured −0.09 % over 60 s) where the
     // paper's plain feedback at g = 1.5 runs 56 % slow; every figure of the row is finite.
     let row = |label: &str| -> Vec<String> {
         let line = text.lines().find(|l| l.starts_with(&format!("| {label} |"))).expect(label);
