@@ -252,3 +252,44 @@ impl DaemonConfig {
         Ok((policy, card, obs))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shipped() -> DaemonConfig {
+        DaemonConfig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/isochrond.toml"))
+            .expect("the shipped daemon config loads")
+    }
+
+    #[test]
+    fn the_shipped_config_is_the_documented_feedback() {
+        let f = shipped().feedback;
+        assert_eq!((f.gain, f.nominal_fraction, f.threshold_rad), (5.0, 0.015, 0.15));
+        assert_eq!((f.schedule_filter_s, f.noise_rad, f.lag_s), (0.3, 0.02, None));
+        assert!(f.calibration.at_startup && f.calibration.harmonics == 4);
+        // The built-in defaults are the shipped ones, so a config without [feedback] behaves
+        // the same.
+        let d = FeedbackConfig::default();
+        assert_eq!((d.gain, d.nominal_fraction, d.threshold_rad, d.noise_rad), (5.0, 0.015, 0.15, 0.02));
+    }
+
+    #[test]
+    fn feedback_values_out_of_range_name_their_field() {
+        let edits: [(fn(&mut DaemonConfig), &str); 7] = [
+            (|c| c.feedback.nominal_fraction = 1.5, "feedback.nominal_fraction"),
+            (|c| c.feedback.threshold_rad = 0.0, "feedback.threshold_rad"),
+            (|c| c.feedback.schedule_filter_s = f64::NAN, "feedback.schedule_filter_s"),
+            (|c| c.feedback.noise_rad = -0.1, "feedback.noise_rad"),
+            (|c| c.feedback.lag_s = Some(3.0), "feedback.lag_s"),
+            (|c| c.feedback.calibration.periods = 0.0, "feedback.calibration.periods"),
+            (|c| c.feedback.calibration.harmonics = 99, "feedback.calibration.harmonics"),
+        ];
+        for (edit, field) in edits {
+            let mut c = shipped();
+            edit(&mut c);
+            let err = c.validate().expect_err(field).to_string();
+            assert!(err.contains(field), "{field}: {err}");
+        }
+    }
+}
