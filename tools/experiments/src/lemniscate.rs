@@ -299,7 +299,8 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         let tr = closed_loop::run(p, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
         Ok(tr.during(10.0, 20.0).iter().map(|&k| tr.pos[k]).collect())
     };
-    let (orbit_pa, orbit_shipped, orbit_dmp) = (steady(pa(&s, paper_other)?)?, steady(shipped(&s)?)?, steady(dmp(&s, 0.0)?)?);
+    let (orbit_pa, orbit_shipped, orbit_dmp) =
+        (steady(pa(&s, paper_other)?)?, steady(shipped(&s)?)?, steady(dmp(&s, 0.0)?)?);
     let labels = [
         "phase-amplitude",
         "phase-amplitude, shipped feedback",
