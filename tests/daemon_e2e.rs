@@ -21,6 +21,11 @@ fn demo(extra: &[&str], name: &str) -> serde_json::Value {
     let stdout = String::from_utf8_lossy(&out.stdout);
     println!("{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "demo failed");
+    // The processes' logs are files here, as under journald: plain text, no colour codes.
+    for log in ["isochrond.log", "ur5e-sim.log"] {
+        let text = std::fs::read_to_string(out_dir.path().join(log)).unwrap();
+        assert!(!text.is_empty() && !text.contains('\x1b'), "{log} is empty or has ANSI codes:\n{text}");
+    }
     serde_json::from_str(&std::fs::read_to_string(summary).unwrap()).unwrap()
 }
 
