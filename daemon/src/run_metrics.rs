@@ -34,8 +34,26 @@ pub fn upward_crossings(t: &[f64], x: &[f64]) -> Vec<f64> {
 /// The realised period (s) of `x(t)`: the mean spacing of its upward crossings from the first
 /// to the last. None with fewer than two crossings.
 pub fn realised_period(t: &[f64], x: &[f64]) -> Option<f64> {
-    let c = upward_crossings(t, x);
+    mean_spacing(&upward_crossings(t, x))
+}
+
+/// The mean spacing of crossing times from the first to the last (None with fewer than two).
+fn mean_spacing(c: &[f64]) -> Option<f64> {
     (c.len() >= 2).then(|| (c[c.len() - 1] - c[0]) / (c.len() - 1) as f64)
+}
+
+/// The upward crossings of the first coordinate of `pos(t)` over the samples with t in
+/// [from, until).
+pub fn crossings_between(t: &[f64], pos: &[[f64; 3]], from: f64, until: f64) -> Vec<f64> {
+    let ks: Vec<usize> = (0..t.len().min(pos.len())).filter(|&k| t[k] >= from && t[k] < until).collect();
+    let tt: Vec<f64> = ks.iter().map(|&k| t[k]).collect();
+    let x: Vec<f64> = ks.iter().map(|&k| pos[k][0]).collect();
+    upward_crossings(&tt, &x)
+}
+
+/// The realised period (s) of the first coordinate of `pos(t)` over t in [from, until).
+pub fn period_between(t: &[f64], pos: &[[f64; 3]], from: f64, until: f64) -> Option<f64> {
+    mean_spacing(&crossings_between(t, pos, from, until))
 }
 
 /// One period of a demonstrated motion, repeated: ref(t) for any t.
@@ -70,6 +88,12 @@ impl PeriodicReference {
         let f = u - k as f64;
         let (a, b) = (self.samples[k], self.samples[k + 1]);
         [0, 1, 2].map(|i| a[i] + f * (b[i] - a[i]))
+    }
+
+    /// `to − from` for two time shifts on the circle [0, period): the nearest difference.
+    pub fn shift_change(&self, from: f64, to: f64) -> f64 {
+        let p = self.period;
+        (to - from + 0.5 * p).rem_euclid(p) - 0.5 * p
     }
 
     /// The closed orbit as a polyline (one period of samples).
@@ -128,9 +152,7 @@ pub fn time_aligned(t: &[f64], pos: &[[f64; 3]], r: &PeriodicReference, from: f6
     let (shift, rms) = best_shift(t, pos, &ks, r);
     let (s1, _) = best_shift(t, pos, first, r);
     let (s2, _) = best_shift(t, pos, last, r);
-    // The shifts live on the circle [0, period): take the nearest difference.
-    let p = r.period;
-    let drift = (s2 - s1 + 0.5 * p).rem_euclid(p) - 0.5 * p;
+    let drift = r.shift_change(s1, s2);
     Some(Alignment {
         shift_s: shift,
         rms_m: rms,

@@ -218,13 +218,10 @@ fn phase_at(ticks: &[TickRow], t: f64) -> f64 {
 
 /// Scores the stretch [from, until) of the run.
 fn stretch(t: &[f64], pos: &[[f64; 3]], r: &PeriodicReference, from: f64, until: f64) -> Stretch {
-    let ks: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= from && t[k] < until).collect();
-    let tt: Vec<f64> = ks.iter().map(|&k| t[k]).collect();
-    let x: Vec<f64> = ks.iter().map(|&k| pos[k][0]).collect();
     Stretch {
         from_s: from,
         until_s: until,
-        period_s: run_metrics::realised_period(&tt, &x),
+        period_s: run_metrics::period_between(t, pos, from, until),
         alignment: run_metrics::time_aligned(t, pos, r, from, until),
     }
 }
@@ -394,11 +391,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     // The period over the stretches together: whole periods counted in each.
     let (mut span, mut periods) = (0.0, 0.0);
     for st in &stretches {
-        let ks: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= st.from_s && t[k] < st.until_s).collect();
-        let c = run_metrics::upward_crossings(
-            &ks.iter().map(|&k| t[k]).collect::<Vec<_>>(),
-            &ks.iter().map(|&k| pos[k][0]).collect::<Vec<_>>(),
-        );
+        let c = run_metrics::crossings_between(&t, &pos, st.from_s, st.until_s);
         if c.len() >= 2 {
             span += c[c.len() - 1] - c[0];
             periods += (c.len() - 1) as f64;

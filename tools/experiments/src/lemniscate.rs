@@ -187,9 +187,7 @@ fn push_rows(s: &Setup, quick: bool, paper_gain: f64) -> Result<Vec<Row>> {
             let after = run_metrics::time_aligned(&tr.t, &tr.pos, &reference, t_push + 5.0, duration);
             let phase = match (before, after) {
                 (Some(a), Some(b)) => {
-                    let p = reference.period;
-                    let d = (b.shift_s - a.shift_s + 0.5 * p).rem_euclid(p) - 0.5 * p;
-                    format!("{:+.2} rad", std::f64::consts::TAU * d / p)
+                    format!("{:+.2} rad", TAU * reference.shift_change(a.shift_s, b.shift_s) / reference.period)
                 }
                 _ => "—".into(),
             };
@@ -255,9 +253,9 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
             [("phase-amplitude", &tr_pa), ("phase-amplitude, shipped feedback", &tr_pa_g), ("DMP", &tr_dmp)]
         {
             let ks = tr.during(scored_from, f64::INFINITY);
-            let t: Vec<f64> = ks.iter().map(|&k| tr.t[k]).collect();
-            let x: Vec<f64> = ks.iter().map(|&k| tr.pos[k][0]).collect();
-            let period = run_metrics::realised_period(&t, &x).map(|p| format!("{p:.3} s")).unwrap_or("—".into());
+            let period = run_metrics::period_between(&tr.t, &tr.pos, scored_from, f64::INFINITY)
+                .map(|p| format!("{p:.3} s"))
+                .unwrap_or("—".into());
             let aligned = run_metrics::time_aligned(&tr.t, &tr.pos, &periodic, scored_from, f64::INFINITY)
                 .map(|a| format!("{:.1} mm after the best shift, drift {:+.0} ms", 1e3 * a.rms_m, 1e3 * a.drift_s))
                 .unwrap_or("—".into());

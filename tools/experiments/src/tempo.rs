@@ -137,20 +137,12 @@ pub fn score(s: &Setup, set: &Setting, duration: f64, cuts: usize) -> Result<Sco
     let nominal = Conditions { duration, noise_sigma: 0.0, cut: None, push: None, params, seed: 7 };
     let tr = closed_loop::run(policy(s, set)?, s.obs.clone(), s.q0, &nominal, SAMPLE_DT)?;
     let from = 10.0;
-    let ks = tr.during(from, f64::INFINITY);
-    let t: Vec<f64> = ks.iter().map(|&k| tr.t[k]).collect();
-    let x: Vec<f64> = ks.iter().map(|&k| tr.pos[k][0]).collect();
-    let period_s = run_metrics::realised_period(&t, &x).unwrap_or(f64::NAN);
+    let period_s = run_metrics::period_between(&tr.t, &tr.pos, from, f64::INFINITY).unwrap_or(f64::NAN);
     let alignment = run_metrics::time_aligned(&tr.t, &tr.pos, &s.reference, from, f64::INFINITY)
         .context("the nominal run is too short to score")?;
     let noisy = Conditions { noise_sigma: 100.0, ..nominal };
     let tn = closed_loop::run(policy(s, set)?, s.obs.clone(), s.q0, &noisy, SAMPLE_DT)?;
-    let kn = tn.during(from, f64::INFINITY);
-    let noise_period_s = run_metrics::realised_period(
-        &kn.iter().map(|&k| tn.t[k]).collect::<Vec<_>>(),
-        &kn.iter().map(|&k| tn.pos[k][0]).collect::<Vec<_>>(),
-    )
-    .unwrap_or(f64::NAN);
+    let noise_period_s = run_metrics::period_between(&tn.t, &tn.pos, from, f64::INFINITY).unwrap_or(f64::NAN);
     let noise_rms_m = run_metrics::time_aligned(&tn.t, &tn.pos, &s.reference, from, f64::INFINITY)
         .map(|a| a.rms_m)
         .unwrap_or(f64::NAN);
