@@ -368,8 +368,13 @@ impl std::fmt::Display for CalibrationState {
 #[derive(Debug, Clone)]
 pub struct Calibration {
     cfg: CalibrationConfig,
+    /// The flow's rates (rad/s): ω per phase, λ per amplitude.
+    omega: Vec<f64>,
+    lambda: Vec<f64>,
     /// The slowest phase's ω (rad/s): the window covers whole periods of it.
     omega0: f64,
+    /// RMS size of the demonstrated motion (m), to judge "at rest" and "far from the desired".
+    demo_motion_m: f64,
     /// Window: settle, then measure (s of robot time; set on the first tick, from the speed).
     measure_s: f64,
     elapsed: f64,
@@ -400,10 +405,17 @@ pub struct Calibration {
 }
 
 impl Calibration {
-    pub fn new(cfg: CalibrationConfig, phases: usize, latent_dim: usize) -> Self {
+    /// A calibration of a latent flow with rates `omega` and `lambda`, for a demonstration whose
+    /// tool motion has RMS size `demo_motion_m` (m).
+    pub fn new(cfg: CalibrationConfig, omega: &[f64], lambda: &[f64], demo_motion_m: f64) -> Self {
+        let phases = omega.len();
+        let amplitudes = lambda.len();
         Self {
             cfg,
-            omega0: 1.0,
+            omega: omega.to_vec(),
+            lambda: lambda.to_vec(),
+            omega0: omega.iter().cloned().fold(f64::INFINITY, f64::min),
+            demo_motion_m,
             measure_s: 0.0,
             elapsed: 0.0,
             dt: 0.0,
@@ -420,14 +432,10 @@ impl Calibration {
             sum_dphi2: vec![0.0; phases],
             sum_wave: vec![(0.0, 0.0); phases * cfg.harmonics],
             sum_basis: vec![(0.0, 0.0); phases * cfg.harmonics],
-            sum_h: vec![0.0; latent_dim - phases],
-            sum_z: vec![0.0; latent_dim - phases],
+            sum_h: vec![0.0; amplitudes],
+            sum_z: vec![0.0; amplitudes],
             state: CalibrationState::Idle,
         }
-    }
-
-    pub fn config(&self) -> &CalibrationConfig {
-        &self.cfg
     }
 
     pub fn is_running(&self) -> bool {
@@ -435,8 +443,7 @@ impl Calibration {
     }
 
     /// Starts a window of `settle_s` + `periods` × 2π/(ω₀ · speed).
-    pub fn start(&mut self, slowest_omega: f64) {
-        self.omega0 = slowest_omega;
+    pub fn start(&mut self) {
         self.elapsed = 0.0;
         self.dt = 0.0;
         self.head = 0;
@@ -467,9 +474,7 @@ impl Calibration {
 
     /// One tick of the window (feedback off). `p`/`p_des`: measured and desired tool position;
     /// `z`: the latent (phases unwrapped); `h`: h(x). Returns the lag when the window completes
-    /// with one. `omega`, `lambda`: the flow's rates; `demo_motion_m`: RMS size of the
-    /// demonstrated motion, to judge "at rest".
-    #[allow(clippy::too_many_arguments)]
+    /// with one.
     pub fn observe(
         &mut self,
         dt: f64,
@@ -479,9 +484,6 @@ impl Calibration {
         p_des: [f64; 3],
         z: &[f64],
         h: &[f64],
-        omega: &[f64],
-        lambda: &[f64],
-        demo_motion_m: f64,
     ) -> Option<Lag> {
         if !self.is_running() {
             return None;
@@ -494,16 +496,16 @@ impl Calibration {
             return None;
         }
         self.elapsed += dt;
-        // Keep the desired history through the settle time, so the first measured tick has
-        // its past.
         // Further from the desired motion than a lag of max_lag_s can explain (the motion's
         // speed is about ω₀·√2·its RMS size): stop now rather than run on with feedback off.
-        let bound = 2.0 * self.omega0 * self.speed * demo_motion_m * self.scale * self.cfg.max_lag_s + 0.02;
+        let bound = 2.0 * self.omega0 * self.speed * self.demo_motion_m * self.scale * self.cfg.max_lag_s + 0.02;
         let distance = (0..3).map(|a| (p[a] - p_des[a]).powi(2)).sum::<f64>().sqrt();
         if distance > bound {
             self.state = CalibrationState::Refused(Refusal::FarFromDesired { distance_m: distance, bound_m: bound });
             return None;
         }
+        // Keep the desired history through the settle time, so the first measured tick has
+        // its past.
         self.head = (self.head + HISTORY - 1) % HISTORY;
         self.history[self.head] = p_des;
         self.filled = (self.filled + 1).min(HISTORY);
@@ -521,7 +523,7 @@ impl Calibration {
                     self.sum_p[a] += p[a];
                 }
                 self.sum_p2 += p.iter().map(|v| v * v).sum::<f64>();
-                let phases = omega.len();
+                let phases = self.omega.len();
                 let nh = self.cfg.harmonics;
                 for i in 0..phases {
                     let d = phase::shortest(z[i], h[i]);
@@ -537,7 +539,7 @@ impl Calibration {
                         b.1 += sin;
                     }
                 }
-                for j in 0..lambda.len() {
+                for j in 0..self.lambda.len() {
                     self.sum_h[j] += h[phases + j];
                     self.sum_z[j] += z[phases + j];
                 }
@@ -547,7 +549,7 @@ impl Calibration {
         if self.elapsed + 0.5 * dt < total {
             return None;
         }
-        match self.finish(omega, lambda, demo_motion_m) {
+        match self.finish() {
             Ok((lag, spread, spread_left)) => {
                 self.state =
                     CalibrationState::Done { tau: lag.tau, phase_bias: lag.bias[0], phase_spread: spread, spread_left };
@@ -560,7 +562,8 @@ impl Calibration {
         }
     }
 
-    fn finish(&self, omega: &[f64], lambda: &[f64], demo_motion_m: f64) -> Result<(Lag, f64, f64), Refusal> {
+    fn finish(&self) -> Result<(Lag, f64, f64), Refusal> {
+        let (omega, lambda, demo_motion_m) = (&self.omega, &self.lambda, self.demo_motion_m);
         let n = self.n.max(1) as f64;
         let mean2: f64 = self.sum_p.iter().map(|s| (s / n).powi(2)).sum();
         let motion = (self.sum_p2 / n - mean2).max(0.0).sqrt();
@@ -631,6 +634,12 @@ mod tests {
         assert!((1.0 - (-k * 0.05f64).exp() - 5e-2).abs() < 1e-12);
     }
 
+    /// The calibration `drive` feeds: one phase at ω = 1.2566 rad/s, one amplitude at
+    /// λ = 0.5 rad/s, a demonstrated motion of 0.08 m RMS.
+    fn test_calibration() -> Calibration {
+        Calibration::new(CalibrationConfig::default(), &[1.2566], &[0.5], 0.08)
+    }
+
     /// Drives a calibration with a sinusoidal "robot" that lags a sinusoidal desired motion by
     /// `lag` s, and a latent whose encoding trails it by a known phase.
     fn drive(cal: &mut Calibration, lag: f64, amp: f64, dt: f64, cut_from: f64) -> Option<Lag> {
@@ -654,7 +663,7 @@ mod tests {
             // swing along the cycle), and the lagged amplitude.
             let phi = w * (t - lag);
             let h = [phi + 0.05 + wave * (phi + 0.4).cos(), 0.3 * (-lam * (t - lag)).exp()];
-            if let Some(l) = cal.observe(dt, 1.0, 1.0, p, des(t), &z, &h, &[w], &[lam], 0.08) {
+            if let Some(l) = cal.observe(dt, 1.0, 1.0, p, des(t), &z, &h) {
                 return Some(l);
             }
             if !cal.is_running() {
@@ -667,8 +676,8 @@ mod tests {
     #[test]
     fn calibration_finds_the_lag_between_ticks_and_the_encoder_bias() {
         for (dt, lag) in [(0.02, 0.093), (0.001, 0.0414), (0.02, 0.25)] {
-            let mut cal = Calibration::new(CalibrationConfig::default(), 1, 2);
-            cal.start(1.2566);
+            let mut cal = test_calibration();
+            cal.start();
             let l = drive_wave(&mut cal, lag, 1.0, dt, f64::INFINITY, 0.1).expect("a lag");
             assert!((l.tau - lag).abs() < 0.05 * dt, "dt {dt}: τ {} vs {lag}", l.tau);
             // Residual of h against flow(z, −τ): the encoder's 0.05 rad and its swing along
@@ -692,11 +701,11 @@ mod tests {
 
     #[test]
     fn calibration_refuses_a_robot_at_rest_a_cut_and_changed_conditions() {
-        let mut cal = Calibration::new(CalibrationConfig::default(), 1, 2);
-        cal.start(1.2566);
+        let mut cal = test_calibration();
+        cal.start();
         assert!(drive(&mut cal, 0.1, 0.01, 0.02, f64::INFINITY).is_none());
         assert!(matches!(cal.state, CalibrationState::Refused(Refusal::AtRest { .. })), "{:?}", cal.state);
-        cal.start(1.2566);
+        cal.start();
         assert!(drive(&mut cal, 0.1, 1.0, 0.02, 2.5).is_none(), "a cut from 2.5 s");
         assert!(
             matches!(
@@ -706,15 +715,15 @@ mod tests {
             "{:?}",
             cal.state
         );
-        cal.start(1.2566);
+        cal.start();
         assert!(drive(&mut cal, 0.7, 1.0, 0.02, f64::INFINITY).is_none(), "beyond max_lag_s");
         assert!(matches!(cal.state, CalibrationState::Refused(Refusal::LagOutOfRange { .. })), "{:?}", cal.state);
-        cal.start(1.2566);
+        cal.start();
         let z = [0.0, 0.0];
-        cal.observe(0.02, 1.0, 1.0, [0.0; 3], [0.0; 3], &z, &z, &[1.0], &[1.0], 0.05);
-        cal.observe(0.02, 0.5, 1.0, [0.0; 3], [0.0; 3], &z, &z, &[1.0], &[1.0], 0.05);
+        cal.observe(0.02, 1.0, 1.0, [0.0; 3], [0.0; 3], &z, &z);
+        cal.observe(0.02, 0.5, 1.0, [0.0; 3], [0.0; 3], &z, &z);
         assert_eq!(cal.state, CalibrationState::Refused(Refusal::ConditionsChanged));
-        cal.start(1.2566);
+        cal.start();
         cal.interrupt();
         assert_eq!(cal.state, CalibrationState::Refused(Refusal::Interrupted));
     }

@@ -82,6 +82,11 @@ impl Observation {
         }
     }
 
+    /// The tool position (m) in an observation `x` (0 on axes the model does not observe).
+    pub fn positions(&self, x: &[f64]) -> [f64; 3] {
+        self.position_index.map(|i| i.map(|i| x[i]).unwrap_or(0.0))
+    }
+
     fn is_velocity(&self, i: usize) -> bool {
         self.velocity_of[i].is_some()
     }

@@ -70,6 +70,20 @@ pub trait Policy: Send {
     }
 }
 
+/// A calibration of `model`'s flow; the demonstrated motion's RMS size comes from the card's
+/// normalisation of the position observables.
+fn calibration(model: &PhaseAmplitudeModel, obs: &Observation, cfg: CalibrationConfig) -> Calibration {
+    let card = model.card();
+    let demo_motion_m = obs
+        .position_index
+        .iter()
+        .flatten()
+        .map(|&i| card.normalisation.std.get(i).copied().unwrap_or(0.0).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    Calibration::new(cfg, model.flow().omega(), model.flow().lambda(), demo_motion_m)
+}
+
 /// The first wait before a refused start-up calibration is tried again (s).
 const FIRST_RETRY_S: f64 = 2.0;
 
@@ -90,8 +104,6 @@ pub struct PhaseAmplitudePolicy {
     /// seconds of ticks (doubling each time, at most a minute); None: no retry.
     retry_after: Option<f64>,
     retry_in: f64,
-    /// RMS size of the demonstrated tool motion (m), from the card's normalisation.
-    demo_motion_m: f64,
     /// The latent, phases unwrapped.
     z: Vec<f64>,
     z_lag: Vec<f64>,
@@ -117,20 +129,13 @@ impl PhaseAmplitudePolicy {
     pub fn new(model: PhaseAmplitudeModel, obs: Observation, gains: Gains) -> Self {
         let card = model.card();
         let (m, n, p) = (card.latent_dim, card.n_obs(), card.phases);
-        let demo_motion_m = obs
-            .position_index
-            .iter()
-            .flatten()
-            .map(|&i| card.normalisation.std.get(i).copied().unwrap_or(0.0).powi(2))
-            .sum::<f64>()
-            .sqrt();
+        let calibration = calibration(&model, &obs, CalibrationConfig { at_startup: false, ..Default::default() });
         Self {
             lag: Lag::none(m),
-            calibration: Calibration::new(CalibrationConfig { at_startup: false, ..Default::default() }, p, m),
+            calibration,
             calibrate_on_reset: false,
             retry_after: None,
             retry_in: 0.0,
-            demo_motion_m,
             z: vec![0.0; m],
             z_lag: vec![0.0; m],
             residual: vec![0.0; m],
@@ -156,8 +161,7 @@ impl PhaseAmplitudePolicy {
 
     /// Calibrates as `cfg` says; with `cfg.at_startup`, on the first reset.
     pub fn with_calibration(mut self, cfg: CalibrationConfig) -> Self {
-        let card = self.model.card();
-        self.calibration = Calibration::new(cfg, card.phases, card.latent_dim);
+        self.calibration = calibration(&self.model, &self.obs, cfg);
         self.calibrate_on_reset = cfg.at_startup;
         self.retry_after = cfg.at_startup.then_some(FIRST_RETRY_S);
         self.retry_in = FIRST_RETRY_S;
@@ -196,7 +200,7 @@ impl PhaseAmplitudePolicy {
             let next = (2.0 * after).min(60.0);
             self.retry_after = Some(next);
             self.retry_in = next;
-            self.calibration.start(self.slowest_omega());
+            self.calibration.start();
         }
     }
 
@@ -205,15 +209,6 @@ impl PhaseAmplitudePolicy {
         self.residual_var.fill(0.0);
         self.residual_prev.fill(f64::NAN);
         self.step_prev.fill(f64::NAN);
-    }
-
-    fn slowest_omega(&self) -> f64 {
-        self.model.card().omega.iter().cloned().fold(f64::INFINITY, f64::min)
-    }
-
-    fn desired_position(&self, x_des: &[f64]) -> [f64; 3] {
-        let p = self.obs.position_index;
-        [0, 1, 2].map(|a| p[a].map(|i| x_des[i]).unwrap_or(0.0))
     }
 }
 
@@ -227,7 +222,7 @@ impl Policy for PhaseAmplitudePolicy {
         self.calibration.interrupt();
         if self.calibrate_on_reset {
             self.calibrate_on_reset = false;
-            self.calibration.start(self.slowest_omega());
+            self.calibration.start();
         }
         Ok(())
     }
@@ -297,24 +292,8 @@ impl Policy for PhaseAmplitudePolicy {
         out.copy_from_slice(&x_des);
         self.obs.to_robot(out, p.speed, p.scale);
         if let (Some(h), true) = (&h, calibrating) {
-            let mut measured = [0.0; 3];
-            for (a, m) in measured.iter_mut().enumerate() {
-                *m = self.obs.position_index[a].map(|i| x[i]).unwrap_or(0.0);
-            }
-            let desired = self.desired_position(out);
-            let flow = self.model.flow();
-            if let Some(lag) = self.calibration.observe(
-                dt,
-                p.speed,
-                p.scale,
-                measured,
-                desired,
-                &self.z,
-                h,
-                flow.omega(),
-                flow.lambda(),
-                self.demo_motion_m,
-            ) {
+            let (measured, desired) = (self.obs.positions(x), self.obs.positions(out));
+            if let Some(lag) = self.calibration.observe(dt, p.speed, p.scale, measured, desired, &self.z, h) {
                 self.lag = lag;
             }
         }
@@ -353,7 +332,7 @@ impl Policy for PhaseAmplitudePolicy {
         if self.calibration.is_running() {
             return Err("a calibration is already running");
         }
-        self.calibration.start(self.slowest_omega());
+        self.calibration.start();
         Ok(())
     }
 
