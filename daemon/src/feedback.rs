@@ -68,15 +68,8 @@ impl Gains {
     /// The baton experiment's scaling: g_i = g/ω₀ · [ω, λ]_i with ω₀ the slowest frequency.
     pub fn scaled(g: f64, omega: &[f64], lambda: &[f64]) -> Self {
         let w0 = omega.iter().cloned().fold(f64::INFINITY, f64::min);
-        Self {
-            g,
-            shape: omega.iter().chain(lambda).map(|r| r / w0).collect(),
-            phi_ff: vec![0.0; omega.len()],
-            nominal_fraction: 1.0,
-            threshold: 1.0,
-            filter_s: 0.0,
-            noise_rad: 0.0,
-        }
+        let shape = omega.iter().chain(lambda).map(|r| r / w0).collect();
+        Self { shape, ..Self::uniform(g, omega.len() + lambda.len(), omega.len()) }
     }
 
     /// With the residual-dependent schedule: `fraction` of g on small residuals, rising to g

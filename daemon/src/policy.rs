@@ -34,9 +34,8 @@ pub struct FeedbackStatus {
     /// The lag τ (s) in use and where it came from.
     pub lag: f64,
     pub lag_source: crate::feedback::LagSource,
-    /// The bias subtracted from the first phase's residual (rad) and φ_ff of the first phase.
+    /// The bias subtracted from the first phase's residual (rad).
     pub phase_bias: f64,
-    pub phi_ff: f64,
     /// The first phase's residual on the last tick (rad, after bias and φ_ff).
     pub phase_residual: f64,
     pub calibration: CalibrationState,
@@ -347,7 +346,6 @@ impl Policy for PhaseAmplitudePolicy {
             lag: self.lag.tau,
             lag_source: self.lag.source,
             phase_bias: self.lag.bias[0],
-            phi_ff: self.gains.phi_ff[0],
             phase_residual: self.residual[0],
             calibration: self.calibration.state,
         })
