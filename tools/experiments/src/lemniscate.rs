@@ -45,6 +45,23 @@ struct Setup {
     centre: [f64; 3],
     /// The held-out demonstrations (perturbed starts): positions every 50 ms.
     heldout: Vec<Vec<[f64; 3]>>,
+    /// The daemon's shipped config (`config/isochrond.toml`).
+    shipped: isochron::config::DaemonConfig,
+}
+
+impl Setup {
+    /// A position scaled by `scale` about the cycle's centre (the reshape transform).
+    fn about_centre(&self, p: &[f64; 3], scale: f64) -> [f64; 3] {
+        [0, 1, 2].map(|i| self.centre[i] + scale * (p[i] - self.centre[i]))
+    }
+
+    /// Demonstration 0 played at `speed` and scaled by `scale` about the centre, repeated: the
+    /// reference of the time-aligned scores (period 5 s / speed).
+    fn periodic(&self, speed: f64, scale: f64) -> Result<run_metrics::PeriodicReference> {
+        let pos: Vec<[f64; 3]> = self.demo_pos.iter().map(|p| self.about_centre(p, scale)).collect();
+        run_metrics::PeriodicReference::from_demonstration(&pos, SAMPLE_DT / speed, 5.0 / speed)
+            .ok_or_else(|| anyhow::anyhow!("demonstration 0 needs two periods after 5 s"))
+    }
 }
 
 fn setup(model_dir: &Path) -> Result<Setup> {
@@ -79,6 +96,7 @@ fn setup(model_dir: &Path) -> Result<Setup> {
         q0,
         centre: [m[0], m[1], m[2]],
         heldout,
+        shipped: isochron::config::DaemonConfig::load(&crate::repo_path("config/isochrond.toml"))?,
     })
 }
 
@@ -89,8 +107,7 @@ fn pa(s: &Setup, g: f64) -> Result<Box<dyn Policy>> {
 
 /// The phase-amplitude policy with the feedback of `config/isochrond.toml`.
 fn shipped(s: &Setup) -> Result<Box<dyn Policy>> {
-    let cfg = isochron::config::DaemonConfig::load(&crate::repo_path("config/isochrond.toml"))?;
-    Ok(Box::new(cfg.feedback.phase_amplitude(PhaseAmplitudeModel::load(&s.model_dir)?, s.obs.clone())?))
+    Ok(Box::new(s.shipped.feedback.phase_amplitude(PhaseAmplitudeModel::load(&s.model_dir)?, s.obs.clone())?))
 }
 
 fn dmp(s: &Setup, phase: f64) -> Result<Box<dyn Policy>> {
@@ -127,10 +144,7 @@ fn demo_at(s: &Setup, t: f64) -> Option<[f64; 3]> {
 }
 
 fn reference(s: &Setup, t: &[f64], speed: f64, scale: f64) -> Vec<[f64; 3]> {
-    t.iter()
-        .map_while(|&t| demo_at(s, t * speed))
-        .map(|p| [0, 1, 2].map(|i| s.centre[i] + scale * (p[i] - s.centre[i])))
-        .collect()
+    t.iter().map_while(|&t| demo_at(s, t * speed)).map(|p| s.about_centre(&p, scale)).collect()
 }
 
 struct Row {
@@ -150,8 +164,7 @@ struct Row {
 fn push_rows(s: &Setup, quick: bool, paper_gain: f64) -> Result<Vec<Row>> {
     let (t_push, len) = (15.0, 0.2);
     let duration = if quick { 22.0 } else { 30.0 };
-    let reference = run_metrics::PeriodicReference::from_demonstration(&s.demo_pos, SAMPLE_DT, 5.0)
-        .ok_or_else(|| anyhow::anyhow!("demonstration 0 needs two periods after 5 s"))?;
+    let reference = s.periodic(1.0, 1.0)?;
     let mut rows = Vec::new();
     for force in [300.0, 400.0] {
         for (label, make) in
@@ -240,10 +253,7 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         // period at this speed) plus 1 s, against the demonstration played at `speed` and
         // scaled by `scale` — period 5 s / speed, the orbit `scale` times the size.
         let scored_from = 2.0 + TAU / (s.dmp.omega * speed);
-        let about = |p: &[f64; 3]| [0, 1, 2].map(|i| s.centre[i] + scale * (p[i] - s.centre[i]));
-        let ref_pos: Vec<[f64; 3]> = s.demo_pos.iter().map(about).collect();
-        let periodic = run_metrics::PeriodicReference::from_demonstration(&ref_pos, SAMPLE_DT / speed, 5.0 / speed)
-            .ok_or_else(|| anyhow::anyhow!("demonstration 0 needs two periods after 5 s"))?;
+        let periodic = s.periodic(speed, scale)?;
         let size = |pos: &[[f64; 3]]| -> f64 {
             let d2: f64 = pos.iter().map(|p| (0..2).map(|i| (p[i] - s.centre[i]).powi(2)).sum::<f64>()).sum();
             (d2 / pos.len().max(1) as f64).sqrt()
