@@ -68,6 +68,28 @@ pub fn spawn(name: &str, args: &[&str]) -> Child {
     Child(child)
 }
 
+/// Starts `isochrond` from the repository root (it reads `config/isochrond.toml` and the
+/// shipped model) with this process's namespace.
+pub fn spawn_daemon(args: &[&str]) -> Child {
+    let child = std::process::Command::new(bin("isochrond"))
+        .current_dir(repo())
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot start isochrond: {e}"));
+    Child(child)
+}
+
+/// Runs `isochronctl` with these arguments and a reply timeout of `timeout_s`; its exit code
+/// and everything it printed.
+pub fn ctl(args: &[&str], timeout_s: &str) -> (i32, String) {
+    let out =
+        std::process::Command::new(bin("isochronctl")).args(args).args(["--timeout", timeout_s]).output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    (out.status.code().unwrap_or(-1), text)
+}
+
 /// Polls `f` until it returns Some or `timeout` passes.
 pub fn wait_for<T>(mut f: impl FnMut() -> Option<T>, timeout: std::time::Duration) -> Option<T> {
     let start = std::time::Instant::now();

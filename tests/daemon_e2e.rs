@@ -56,14 +56,8 @@ fn figure_eight_with_anomaly_feedback_on_and_off() {
     assert!(f(&off, "recovery_speed_ratio") > 2.0, "without feedback it jumps: {off}");
 }
 
-fn ctl(args: &[&str]) -> (i32, String) {
-    let out = Command::new(common::bin("isochronctl")).args(args).args(["--timeout", "2"]).output().unwrap();
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    (out.status.code().unwrap_or(-1), text)
-}
-
 fn status() -> Option<serde_json::Value> {
-    let (code, text) = ctl(&["--json", "status"]);
+    let (code, text) = common::ctl(&["--json", "status"], "2");
     if code != 0 {
         return None;
     }
@@ -78,15 +72,7 @@ fn calibrate_on_a_running_daemon_and_refuse_through_a_cut() {
     use std::time::Duration;
     let _ns = common::namespace("calibrate");
     let _sim = common::spawn("ur5e-sim", &["--mode", "realtime"]);
-    let _daemon = common::Child(
-        Command::new(common::bin("isochrond"))
-            .current_dir(common::repo())
-            .args(["--mode", "realtime"])
-            .env("RUST_LOG", "warn")
-            .stdout(std::process::Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
+    let _daemon = common::spawn_daemon(&["--mode", "realtime"]);
     // The start-up window is 1 s + one period (5 s) of the shipped model.
     let calibrated = common::wait_for(
         || status().filter(|v| v["calibration"] == "done" && v["lag_source"] == "calibrated"),
@@ -98,14 +84,15 @@ fn calibrate_on_a_running_daemon_and_refuse_through_a_cut() {
 
     // (Tried up to three times: a stale state while the other test's lockstep pair loads both
     // cores would interrupt a window, which is the refusal working, not the measurement.)
-    let (code, text) = (0..3).map(|_| ctl(&["calibrate"])).find(|(c, _)| *c == 0).unwrap_or((4, String::new()));
+    let (code, text) =
+        (0..3).map(|_| common::ctl(&["calibrate"], "2")).find(|(c, _)| *c == 0).unwrap_or((4, String::new()));
     assert_eq!(code, 0, "{text}");
     assert!(text.contains("calibrated: lag τ ="), "{text}");
 
     // A cut one second into a new window: refused (exit 4), the last τ kept.
     let mut cal = common::Child(Command::new(common::bin("isochronctl")).arg("calibrate").spawn().unwrap());
     std::thread::sleep(Duration::from_secs(1));
-    let (code, text) = ctl(&["anomaly", "--duration", "3s"]);
+    let (code, text) = common::ctl(&["anomaly", "--duration", "3s"], "2");
     assert_eq!(code, 0, "{text}");
     let refused = common::wait_exit(&mut cal, Duration::from_secs(20));
     assert_eq!(refused.code(), Some(4), "a calibration through a cut is refused");

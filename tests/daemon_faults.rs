@@ -5,12 +5,6 @@ mod common;
 use std::process::Command;
 use std::time::Duration;
 
-fn ctl(args: &[&str]) -> (i32, String) {
-    let out = Command::new(common::bin("isochronctl")).args(args).args(["--timeout", "1"]).output().unwrap();
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    (out.status.code().unwrap_or(-1), text)
-}
-
 fn daemon_fails(model: &std::path::Path) -> String {
     let out = Command::new(common::bin("isochrond"))
         .current_dir(common::repo())
@@ -61,33 +55,25 @@ fn bad_models_refused_commands_and_vanished_peers() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("policy must be phase_amplitude or dmp"));
 
     // No daemon: exit code 3 and a message that says so.
-    let (code, text) = ctl(&["status"]);
+    let (code, text) = common::ctl(&["status"], "1");
     assert_eq!(code, 3, "{text}");
     assert!(text.contains("not running"), "{text}");
 
     // Simulator and daemon in lockstep.
     let sim = common::spawn("ur5e-sim", &["--mode", "lockstep"]);
-    let mut daemon = common::Child(
-        Command::new(common::bin("isochrond"))
-            .current_dir(common::repo())
-            .args(["--mode", "lockstep"])
-            .env("RUST_LOG", "warn")
-            .stdout(std::process::Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let ok = common::wait_for(|| (ctl(&["status"]).0 == 0).then_some(()), Duration::from_secs(20));
+    let mut daemon = common::spawn_daemon(&["--mode", "lockstep"]);
+    let ok = common::wait_for(|| (common::ctl(&["status"], "1").0 == 0).then_some(()), Duration::from_secs(20));
     assert!(ok.is_some(), "daemon answers");
 
     // Out-of-range values are refused with a reason (exit 4); in-range ones are applied.
-    let (code, text) = ctl(&["slow", "--factor", "5"]);
+    let (code, text) = common::ctl(&["slow", "--factor", "5"], "1");
     assert_eq!(code, 4, "{text}");
     assert!(text.contains("refused") && text.contains("[0.1, 2]"), "{text}");
-    let (code, text) = ctl(&["reshape", "--scale", "0.01"]);
+    let (code, text) = common::ctl(&["reshape", "--scale", "0.01"], "1");
     assert_eq!(code, 4, "{text}");
-    let (code, text) = ctl(&["slow", "--factor", "0.5"]);
+    let (code, text) = common::ctl(&["slow", "--factor", "0.5"], "1");
     assert_eq!(code, 0, "{text}");
-    let (code, text) = ctl(&["--json", "status"]);
+    let (code, text) = common::ctl(&["--json", "status"], "1");
     assert_eq!(code, 0, "{text}");
     let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
     assert_eq!(v["speed"].as_f64(), Some(0.5));
@@ -96,7 +82,7 @@ fn bad_models_refused_commands_and_vanished_peers() {
     drop(sim);
     let stale = common::wait_for(
         || {
-            let (_, t) = ctl(&["--json", "status"]);
+            let (_, t) = common::ctl(&["--json", "status"], "1");
             let v: serde_json::Value = serde_json::from_str(t.trim()).ok()?;
             (v["faults"].as_u64()? & ipc_types::fault::STALE_STATE as u64 != 0).then_some(())
         },
@@ -109,7 +95,7 @@ fn bad_models_refused_commands_and_vanished_peers() {
     let _sim2 = common::spawn("ur5e-sim", &["--mode", "lockstep"]);
     let recovered = common::wait_for(
         || {
-            let (_, t) = ctl(&["--json", "status"]);
+            let (_, t) = common::ctl(&["--json", "status"], "1");
             let v: serde_json::Value = serde_json::from_str(t.trim()).ok()?;
             (v["faults"].as_u64()? & ipc_types::fault::STALE_STATE as u64 == 0).then_some(())
         },
