@@ -51,8 +51,9 @@ fn bad_models_refused_commands_and_vanished_peers() {
         .args(["--mode", "lockstep", "--policy", "spline"])
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("policy must be phase_amplitude or dmp"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "a bad argument: {err}");
+    assert!(err.contains("phase_amplitude") && err.contains("dmp"), "lists the known policies: {err}");
 
     // No daemon: exit code 3 and a message that says so.
     let (code, text) = common::ctl(&["status"], "1");
@@ -102,6 +103,32 @@ fn bad_models_refused_commands_and_vanished_peers() {
         Duration::from_secs(15),
     );
     assert!(recovered.is_some(), "faults cleared once states return");
+
+    // One controller per robot: a second daemon in the namespace refuses to start, names the
+    // claim, and leaves the first undisturbed.
+    let ticks = |t: &str| -> Option<u64> { serde_json::from_str::<serde_json::Value>(t.trim()).ok()?["ticks"].as_u64() };
+    let before = ticks(&common::ctl(&["--json", "status"], "1").1).expect("status");
+    let out = Command::new(common::bin("isochrond"))
+        .current_dir(common::repo())
+        .args(["--mode", "lockstep"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "{err}");
+    assert!(err.contains("another controller for this robot is running"), "{err}");
+    // The snapshot in replies is refreshed once a second.
+    std::thread::sleep(Duration::from_millis(1500));
+    let after = ticks(&common::ctl(&["--json", "status"], "1").1).expect("the first still answers");
+    assert!(after > before, "the first keeps ticking: {before} → {after}");
+    assert!(daemon.0.try_wait().unwrap().is_none());
+
+    // A SIGKILLed daemon leaves its claim behind; the next one removes it and starts.
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(daemon.0.id() as i32, libc::SIGKILL) };
+    common::wait_exit(&mut daemon, Duration::from_secs(5));
+    let mut daemon = common::spawn_daemon(&["--mode", "lockstep"]);
+    let ok = common::wait_for(|| (common::ctl(&["status"], "1").0 == 0).then_some(()), Duration::from_secs(20));
+    assert!(ok.is_some() && daemon.0.try_wait().unwrap().is_none(), "a restart after SIGKILL is not blocked");
 
     // SIGTERM: a clean exit with the jitter table.
     // SAFETY: kill(2) on our own child.

@@ -1,19 +1,20 @@
-//! Two real processes over iceoryx2: `ur5e-sim` in lockstep, and this test as the controller.
+//! Two real processes over shared memory: `ur5e-sim` in lockstep, and this test as the controller.
 
 mod common;
 
 use std::time::Duration;
 
-use ipc_types::{PdTarget, SimCommand, SimCommandKind, ports, state_flags};
+use ipc_types::ports::Node;
+use ipc_types::{PdTarget, SimCommand, SimCommandKind, state_flags};
 
 #[test]
 fn lockstep_simulator_follows_targets_over_shared_memory() {
     let _ns = common::namespace("sim_ipc");
     let mut sim = common::spawn("ur5e-sim", &["--mode", "lockstep", "--duration", "30"]);
-    let node = ports::node("sim-ipc-test").unwrap();
-    let states = ports::robot_state(&node).unwrap().receiver().unwrap();
-    let targets = ports::pd_target(&node).unwrap().sender().unwrap();
-    let commands = ports::sim_command(&node).unwrap().publisher_builder().create().unwrap();
+    let node = Node::new("sim-ipc-test").unwrap();
+    let states = node.robot_state().unwrap().receiver().unwrap();
+    let targets = node.pd_target().unwrap().sender().unwrap();
+    let commands = node.sim_commands().unwrap().publisher().unwrap();
 
     // The simulator publishes its initial state once; history 1 lets a late subscriber see it.
     let first = common::wait_for(|| states.wait_latest(Duration::from_millis(100)).unwrap(), Duration::from_secs(10))
@@ -39,7 +40,7 @@ fn lockstep_simulator_follows_targets_over_shared_memory() {
 
     // A control cut: targets are ignored and the state says so.
     let cut = SimCommand::new(SimCommandKind::ControlCut, [0.5, 0.0, 0.0, 0.0]);
-    commands.send_copy(cut).unwrap();
+    commands.send(cut).unwrap();
     let mut away = goal;
     away[0] -= 0.2;
     let mut saw_cut = false;
@@ -55,7 +56,7 @@ fn lockstep_simulator_follows_targets_over_shared_memory() {
     assert!(saw_cut, "CONTROL_CUT flag seen");
     assert!((last.q[0] - goal[0]).abs() < 5e-3, "the cut kept the old target");
 
-    commands.send_copy(SimCommand::new(SimCommandKind::Shutdown, [0.0; 4])).unwrap();
+    commands.send(SimCommand::new(SimCommandKind::Shutdown, [0.0; 4])).unwrap();
     targets.send(PdTarget { seq: 999, q: away, ..Default::default() }).unwrap();
     let status = common::wait_exit(&mut sim, Duration::from_secs(10));
     assert!(status.success(), "simulator exit status {status:?}");

@@ -7,7 +7,10 @@ use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use tracing::info;
 
-use crate::control::Limits;
+use ipc_types::{Mode, PolicyKind};
+use ur5e::MAX_JOINT_SPEED;
+
+use crate::control::{Limits, MAX_TARGET_LEAD_RAD};
 use crate::dmp::Dmp;
 use crate::feedback::{CalibrationConfig, Gains, Lag, MAX_LAG_S};
 use crate::observe::Observation;
@@ -25,10 +28,10 @@ pub struct DaemonConfig {
     /// `realtime`: tick on the clock. `lockstep`: tick once per new robot state (with a
     /// lockstep simulator: deterministic experiments).
     #[serde(default = "realtime")]
-    pub mode: String,
+    pub mode: Mode,
     /// `phase_amplitude` (the model) or `dmp` (the rhythmic DMP baseline in `dmp`).
     #[serde(default = "phase_amplitude")]
-    pub policy: String,
+    pub policy: PolicyKind,
     /// The DMP file for `policy = "dmp"` (default: `dmp.toml` in the model directory).
     pub dmp: Option<PathBuf>,
     #[serde(default)]
@@ -98,11 +101,11 @@ pub struct RealtimeConfig {
 fn rate() -> f64 {
     50.0
 }
-fn realtime() -> String {
-    "realtime".into()
+fn realtime() -> Mode {
+    Mode::Realtime
 }
-fn phase_amplitude() -> String {
-    "phase_amplitude".into()
+fn phase_amplitude() -> PolicyKind {
+    PolicyKind::PhaseAmplitude
 }
 
 impl DaemonConfig {
@@ -121,12 +124,6 @@ impl DaemonConfig {
     pub fn validate(&self) -> Result<()> {
         if !(self.rate_hz.is_finite() && (1.0..=1000.0).contains(&self.rate_hz)) {
             bail!("rate_hz must be within 1..1000, got {}", self.rate_hz);
-        }
-        if self.mode != "realtime" && self.mode != "lockstep" {
-            bail!("mode must be realtime or lockstep, not '{}'", self.mode);
-        }
-        if self.policy != "phase_amplitude" && self.policy != "dmp" {
-            bail!("policy must be phase_amplitude or dmp, not '{}'", self.policy);
         }
         let f = &self.feedback;
         if !(f.gain.is_finite() && f.gain >= 0.0 && f.gain <= 1000.0) {
@@ -162,11 +159,34 @@ impl DaemonConfig {
                 bail!("limits.workspace_min must be below limits.workspace_max on every axis");
             }
         }
-        if !(l.max_joint_speed > 0.0 && l.max_joint_speed.is_finite()) || !(l.stale_after_s > 0.0) {
-            bail!("limits.max_joint_speed and limits.stale_after_s must be positive");
+        if !(l.max_joint_speed > 0.0 && l.max_joint_speed <= MAX_JOINT_SPEED) {
+            bail!(
+                "limits.max_joint_speed must be within (0, {MAX_JOINT_SPEED:.4}] rad/s (the UR5e's 180 °/s), got {}",
+                l.max_joint_speed
+            );
+        }
+        // Below one period every state would be stale; above 1 s a vanished peer goes unnoticed.
+        let period = 1.0 / self.rate_hz;
+        if !(l.stale_after_s >= period && l.stale_after_s <= 1.0) {
+            bail!(
+                "limits.stale_after_s must be within [{period}, 1] s (one loop period to one second), got {}",
+                l.stale_after_s
+            );
+        }
+        if !(l.max_target_lead_rad > 0.0 && l.max_target_lead_rad <= MAX_TARGET_LEAD_RAD) {
+            bail!(
+                "limits.max_target_lead_rad must be within (0, {MAX_TARGET_LEAD_RAD}] rad, got {}",
+                l.max_target_lead_rad
+            );
         }
         if !(0..=99).contains(&self.realtime.fifo_priority) {
-            bail!("realtime.fifo_priority must be within 0..99");
+            bail!("realtime.fifo_priority must be within 0..99 (0: normal scheduling), got {}", self.realtime.fifo_priority);
+        }
+        if let Some(cpu) = self.realtime.cpu {
+            let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+            if cpu >= cpus {
+                bail!("realtime.cpu must be a CPU of this machine, 0..{}, got {cpu}", cpus - 1);
+            }
         }
         Ok(())
     }
@@ -225,7 +245,7 @@ impl DaemonConfig {
             .with_context(|| format!("cannot load the model in {}", self.model.display()))?;
         let card = model.card().clone();
         let obs = Observation::new(&card.observables, &card.normalisation.mean).context("the model's observables")?;
-        let policy: Box<dyn Policy> = if self.policy == "dmp" {
+        let policy: Box<dyn Policy> = if self.policy == PolicyKind::Dmp {
             let path = self.dmp_path();
             let dmp = Dmp::load(&path).with_context(|| format!("policy = \"dmp\" needs {}", path.display()))?;
             if dmp.observables != card.observables {
@@ -272,6 +292,40 @@ mod tests {
         // the same.
         let d = FeedbackConfig::default();
         assert_eq!((d.gain, d.nominal_fraction, d.threshold_rad, d.noise_rad), (5.0, 0.015, 0.15, 0.02));
+    }
+
+    #[test]
+    fn values_that_would_switch_a_safety_rule_off_are_refused_with_their_range() {
+        let edits: [(fn(&mut DaemonConfig), &str); 6] = [
+            (|c| c.limits.stale_after_s = 1e6, "limits.stale_after_s must be within [0.02, 1]"),
+            (|c| c.limits.stale_after_s = 0.001, "limits.stale_after_s"),
+            (|c| c.limits.max_joint_speed = 10.0, "limits.max_joint_speed must be within (0, 3.1416]"),
+            (|c| c.limits.max_target_lead_rad = 0.0, "limits.max_target_lead_rad"),
+            (|c| c.realtime.cpu = Some(1024), "realtime.cpu must be a CPU of this machine"),
+            (|c| c.realtime.fifo_priority = 100, "realtime.fifo_priority"),
+        ];
+        for (edit, want) in edits {
+            let mut c = shipped();
+            edit(&mut c);
+            let err = c.validate().expect_err(want).to_string();
+            assert!(err.contains(want), "{want}: {err}");
+        }
+    }
+
+    #[test]
+    fn modes_and_policies_are_read_by_name_and_unknown_ones_list_the_known() {
+        let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/isochrond.toml"))
+            .unwrap();
+        let parse = |mode: &str, policy: &str| {
+            let t = text
+                .replace("mode = \"realtime\"", &format!("mode = \"{mode}\""))
+                .replace("policy = \"phase_amplitude\"", &format!("policy = \"{policy}\""));
+            toml::from_str::<DaemonConfig>(&t)
+        };
+        let c = parse("lockstep", "dmp").unwrap();
+        assert_eq!((c.mode, c.policy), (Mode::Lockstep, PolicyKind::Dmp));
+        let err = parse("realtime", "phase-amplitude").unwrap_err().to_string();
+        assert!(err.contains("phase_amplitude") && err.contains("dmp"), "{err}");
     }
 
     #[test]

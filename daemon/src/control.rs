@@ -16,14 +16,21 @@ use crate::policy::{Policy, TickParams};
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Limits {
-    /// Axis-aligned workspace box for the tool position (m, world frame).
+    /// Lower corner of the axis-aligned workspace box for the tool position (m, world frame).
     pub workspace_min: [f64; 3],
+    /// Upper corner of the workspace box (m, world frame).
     pub workspace_max: [f64; 3],
     /// Joint speed bound (rad/s) for q̇* and for the step between successive q*.
     pub max_joint_speed: f64,
     /// A state older than this (s) is stale.
     pub stale_after_s: f64,
+    /// The most a target may lead the measured joints, per joint (rad). Bounds what the servo
+    /// is asked after a control cut, a push or a stall, whatever the previous targets were.
+    pub max_target_lead_rad: f64,
 }
+
+/// Upper bound of [`Limits::max_target_lead_rad`] in configs, rad.
+pub const MAX_TARGET_LEAD_RAD: f64 = 1.0;
 
 impl Default for Limits {
     fn default() -> Self {
@@ -32,6 +39,7 @@ impl Default for Limits {
             workspace_max: [0.7, 0.9, 1.0],
             max_joint_speed: 2.0,
             stale_after_s: 0.1,
+            max_target_lead_rad: 0.3,
         }
     }
 }
@@ -88,13 +96,33 @@ impl Controller {
         q.iter().zip(&UR5E.joints).all(|(v, j)| *v >= j.range.0 && *v <= j.range.1)
     }
 
-    fn hold(&self, state: Option<&RobotState>, faults: u32) -> TickOutput {
+    /// Clamps `q` to within `max_target_lead_rad` of the measured joints; true if it acted.
+    fn bound_by_measured(&self, q: &mut [f64; DOF], measured: &[f64; DOF]) -> bool {
+        let lead = self.limits.max_target_lead_rad;
+        let mut acted = false;
+        for (v, m) in q.iter_mut().zip(measured) {
+            let c = v.clamp(m - lead, m + lead);
+            acted |= c != *v;
+            *v = c;
+        }
+        acted
+    }
+
+    fn hold(&self, state: Option<&RobotState>, mut faults: u32) -> TickOutput {
         // Hold the last safe target; with none yet, the measured position; with no usable
-        // measurement either, send nothing.
-        let (send, q) = match (self.last, state) {
-            (Some(t), _) => (true, t.0),
-            (None, Some(s)) if s.is_valid() && Self::in_range(&s.q) => (true, s.q),
-            _ => (false, [0.0; DOF]),
+        // measurement either, send nothing. A usable measurement bounds the held target too.
+        let measured = state.filter(|s| s.is_valid() && Self::in_range(&s.q)).map(|s| s.q);
+        let (send, q) = match (self.last, measured) {
+            (Some(t), Some(m)) => {
+                let mut q = t.0;
+                if self.bound_by_measured(&mut q, &m) {
+                    faults |= fault::LIMIT;
+                }
+                (true, q)
+            }
+            (Some(t), None) => (true, t.0),
+            (None, Some(m)) => (true, m),
+            (None, None) => (false, [0.0; DOF]),
         };
         TickOutput {
             send,
@@ -188,7 +216,12 @@ impl Controller {
             q_out = prev + step * (vmax * dt / peak);
             faults |= fault::LIMIT;
         }
-        let q_arr: [f64; DOF] = q_out.into();
+        let mut q_arr: [f64; DOF] = q_out.into();
+        // Bound by where the robot is: after a cut, or while it lags, the servo never gets a
+        // target further away than the configured lead.
+        if self.bound_by_measured(&mut q_arr, &s.q) {
+            faults |= fault::LIMIT;
+        }
         if !Self::in_range(&q_arr) {
             return self.hold(Some(s), faults | fault::LIMIT);
         }
@@ -236,8 +269,9 @@ mod tests {
         fn phase(&self) -> f64 {
             0.0
         }
-        fn name(&self) -> &'static str {
-            "fixed"
+        fn kind(&self) -> ipc_types::PolicyKind {
+            // Telemetry only; like the DMP it has no feedback.
+            ipc_types::PolicyKind::Dmp
         }
     }
 
@@ -292,6 +326,27 @@ mod tests {
         // Recovery: a good state clears the state faults (the move may be rate-limited).
         let back = c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
         assert_eq!(back.faults & (fault::STALE_STATE | fault::BAD_STATE), 0);
+    }
+
+    #[test]
+    fn targets_stay_within_the_lead_of_the_measured_joints() {
+        let s = home_state();
+        let mut c = controller(s.tool_pos, false);
+        let first = c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
+        assert_eq!(first.faults, 0, "{first:?}");
+        // The robot was carried 0.6 rad away on the base joint (a cut, a push): neither the
+        // next target nor a held one asks it to come back further than the lead in one go.
+        let mut away = s;
+        away.q[0] += 0.6;
+        let lead = c.limits.max_target_lead_rad;
+        let out = c.tick(Some(&away), 0.0, 0.02, &TickParams::default());
+        assert!(out.send && out.faults & fault::LIMIT != 0, "{out:?}");
+        assert!((out.q[0] - away.q[0]).abs() <= lead + 1e-12, "lead {}", out.q[0] - away.q[0]);
+        let mut c = controller(s.tool_pos, false);
+        c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
+        let held = c.tick(Some(&away), 1.0, 0.02, &TickParams::default());
+        assert_eq!(held.faults, fault::STALE_STATE | fault::LIMIT, "{held:?}");
+        assert!((held.q[0] - away.q[0]).abs() <= lead + 1e-12, "held {}", held.q[0] - away.q[0]);
     }
 
     #[test]

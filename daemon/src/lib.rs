@@ -18,12 +18,16 @@
 //!   calibration;
 //! - [`control`]: the tick with its safety rules (IK, limits, fail-safe hold);
 //! - [`config`]: the daemon's config and the policy it describes;
+//! - [`runtime`]: the fixed-rate loop (given its clock and ports) and the operator's
+//!   commands;
 //! - [`run_metrics`]: scores of a run (realised period, time-aligned error and drift, orbit
 //!   distance, peak speed);
 //! - [`stats`]: HDR histograms of the loop's timing.
 //!
-//! The `isochrond` binary (the 50 Hz daemon) is built from these. Everything here is free of
-//! training dependencies so that the daemon stays lean.
+//! The `isochrond` binary (the 50 Hz daemon) only parses arguments, loads, wires these to
+//! iceoryx2 and runs them; it and the shared-memory ports come with the `daemon` feature (on by
+//! default). Without it, as the trainer uses it, this crate links no iceoryx2, signal or
+//! systemd code. Everything here is free of training dependencies so that the daemon stays lean.
 
 pub mod card;
 pub mod config;
@@ -35,6 +39,7 @@ pub mod model;
 pub mod observe;
 pub mod policy;
 pub mod run_metrics;
+pub mod runtime;
 pub mod stats;
 
 pub use card::ModelCard;

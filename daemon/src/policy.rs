@@ -2,6 +2,8 @@
 //! one for this tick. The phase-amplitude policy integrates the analytic latent flow and
 //! couples the latent to the robot with lag-aware interactive feedback ([`crate::feedback`]).
 
+use ipc_types::PolicyKind;
+
 use crate::dmp::{Dmp, DmpState};
 pub use crate::feedback::Gains;
 use crate::feedback::{Calibration, CalibrationConfig, CalibrationState, Lag, LagSource};
@@ -48,7 +50,8 @@ pub trait Policy: Send {
     fn tick(&mut self, x: &[f64], dt: f64, p: &TickParams, out: &mut [f64]) -> Result<(), EvalError>;
     /// The first phase, unwrapped (rad), for telemetry.
     fn phase(&self) -> f64;
-    fn name(&self) -> &'static str;
+    /// Which policy this is (telemetry, and what the operator's commands may ask of it).
+    fn kind(&self) -> PolicyKind;
     /// New feedback gains, shape and schedule (policies without feedback ignore them).
     fn set_gains(&mut self, _gains: Gains) {}
     /// A new full gain g (1/s) that keeps the configured shape, φ_ff and schedule.
@@ -303,8 +306,8 @@ impl Policy for PhaseAmplitudePolicy {
         self.z[0]
     }
 
-    fn name(&self) -> &'static str {
-        "phase-amplitude"
+    fn kind(&self) -> PolicyKind {
+        PolicyKind::PhaseAmplitude
     }
 
     fn set_gains(&mut self, gains: Gains) {
@@ -411,8 +414,8 @@ impl Policy for DmpPolicy {
         self.state.phi
     }
 
-    fn name(&self) -> &'static str {
-        "dmp"
+    fn kind(&self) -> PolicyKind {
+        PolicyKind::Dmp
     }
 }
 

@@ -4,8 +4,8 @@
 use std::time::Duration;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let node = ipc_types::ports::node(&format!("watch-states-{}", std::process::id()))?;
-    let states = ipc_types::ports::robot_state(&node)?.receiver()?;
+    let node = ipc_types::ports::Node::new(&format!("watch-states-{}", std::process::id()))?;
+    let states = node.robot_state()?.receiver()?;
     let start = std::time::Instant::now();
     while start.elapsed() < Duration::from_secs(3) {
         if let Some(s) = states.wait_latest(Duration::from_millis(200))? {

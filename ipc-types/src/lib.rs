@@ -6,15 +6,134 @@
 //! struct in two binaries would be incompatible types to iceoryx2.
 //!
 //! Every message carries a `version` field; receivers refuse messages whose version differs
-//! from [`VERSION`] rather than misread them.
+//! from [`VERSION`] rather than misread them. The `const` layout checks at the end of this file
+//! fail to compile when a message changes size without a new [`VERSION`].
+//!
+//! Enums cross shared memory as plain `u32` discriminants (an enum read from shared memory
+//! with an unknown value would be undefined behaviour) and come back through `TryFrom<u32>`.
+//!
+//! With the `shm` feature (on by default), [`ports`] opens every service over iceoryx2: no other
+//! crate names iceoryx2. Without it, this crate is only the message types, for crates that
+//! share the types but never talk over shared memory (the trainer, through `isochron`).
 
+#![warn(missing_docs)]
+
+#[cfg(feature = "shm")]
 use iceoryx2::prelude::ZeroCopySend;
 
 pub mod clock;
+#[cfg(feature = "shm")]
 pub mod ports;
 
-/// Message layout version. Bump on any change to a type below.
-pub const VERSION: u32 = 2;
+/// Message layout version. Bump on any change to a type below (the layout checks at the end
+/// of this file name the sizes they expect).
+pub const VERSION: u32 = 3;
+
+/// A `u32` on the wire that names no variant of the enum it should be.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("unknown {kind} {value}")]
+pub struct UnknownDiscriminant {
+    /// The enum's name.
+    pub kind: &'static str,
+    /// The value received.
+    pub value: u32,
+}
+
+/// A `#[repr(u32)]` enum that crosses shared memory as its discriminant: `TryFrom<u32>`,
+/// `From<Self> for u32` and `ALL`, written once instead of restated per enum.
+macro_rules! wire_enum {
+    ($(#[$meta:meta])* pub enum $name:ident { $($(#[$vmeta:meta])* $variant:ident = $value:literal,)+ }) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        #[repr(u32)]
+        pub enum $name { $($(#[$vmeta])* $variant = $value,)+ }
+
+        impl $name {
+            /// Every variant, in declaration order.
+            pub const ALL: &'static [$name] = &[$($name::$variant,)+];
+        }
+
+        impl TryFrom<u32> for $name {
+            type Error = UnknownDiscriminant;
+            fn try_from(value: u32) -> Result<Self, Self::Error> {
+                match value {
+                    $($value => Ok($name::$variant),)+
+                    _ => Err(UnknownDiscriminant { kind: stringify!($name), value }),
+                }
+            }
+        }
+
+        impl From<$name> for u32 {
+            fn from(v: $name) -> u32 {
+                v as u32
+            }
+        }
+    };
+}
+
+wire_enum! {
+    /// How a process paces itself: the controller's loop and the simulator share it.
+    #[derive(serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+    #[serde(rename_all = "snake_case")]
+    #[value(rename_all = "snake_case")]
+    pub enum Mode {
+        /// Paced by the wall clock (CLOCK_MONOTONIC).
+        Realtime = 1,
+        /// One controller tick per robot state, one simulator period per target: deterministic,
+        /// and as fast as the peers.
+        Lockstep = 2,
+    }
+}
+
+wire_enum! {
+    /// What computes the desired motion in the controller.
+    #[derive(serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+    #[serde(rename_all = "snake_case")]
+    #[value(rename_all = "snake_case")]
+    pub enum PolicyKind {
+        /// The learned phase-amplitude model with interactive feedback.
+        PhaseAmplitude = 1,
+        /// The rhythmic DMP baseline (no feedback).
+        Dmp = 2,
+    }
+}
+
+impl Mode {
+    /// The name configs and the CLI use.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Realtime => "realtime",
+            Mode::Lockstep => "lockstep",
+        }
+    }
+}
+
+impl PolicyKind {
+    /// The name configs and the CLI use.
+    pub fn name(self) -> &'static str {
+        match self {
+            PolicyKind::PhaseAmplitude => "phase_amplitude",
+            PolicyKind::Dmp => "dmp",
+        }
+    }
+
+    /// Whether the policy has interactive feedback (a gain, a lag to calibrate).
+    pub fn has_feedback(self) -> bool {
+        self == PolicyKind::PhaseAmplitude
+    }
+}
+
+impl std::fmt::Display for Mode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::fmt::Display for PolicyKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
 
 /// Joint count of the UR5e.
 pub const DOF: usize = 6;
@@ -60,22 +179,29 @@ pub mod state_flags {
 }
 
 /// The robot's measured state, published by the simulator.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::RobotState"))]
 #[repr(C)]
-#[type_name("isochron::RobotState")]
 pub struct RobotState {
+    /// [`VERSION`] of the sender.
     pub version: u32,
+    /// [`state_flags`] bits.
     pub flags: u32,
+    /// Counts the states of this run, from 0.
     pub seq: u64,
     /// Simulated time, s.
     pub sim_time: f64,
-    /// Joint positions (rad), velocities (rad/s), applied torques (N m).
+    /// Joint positions, rad.
     pub q: [f64; DOF],
+    /// Joint velocities, rad/s.
     pub qd: [f64; DOF],
+    /// Applied joint torques, N m.
     pub tau: [f64; DOF],
-    /// Tool site in the world: position (m), orientation (w, x, y, z), linear velocity (m/s).
+    /// Tool site position in the world, m.
     pub tool_pos: [f64; 3],
+    /// Tool site orientation (w, x, y, z).
     pub tool_quat: [f64; 4],
+    /// Tool site linear velocity, m/s.
     pub tool_vel: [f64; 3],
     /// Sequence number of the last target the servo accepted (0: none yet).
     pub target_seq: u64,
@@ -111,17 +237,21 @@ impl RobotState {
 }
 
 /// A joint-space PD target for the servo, published by the controller.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::PdTarget"))]
 #[repr(C)]
-#[type_name("isochron::PdTarget")]
 pub struct PdTarget {
+    /// [`VERSION`] of the sender.
     pub version: u32,
+    /// Reserved (0).
     pub flags: u32,
+    /// Counts the targets of this controller, from 1.
     pub seq: u64,
     /// The robot state this target answers (its `seq`), for latency accounting.
     pub state_seq: u64,
-    /// Target joint positions (rad) and velocities (rad/s).
+    /// Target joint positions, rad.
     pub q: [f64; DOF],
+    /// Target joint velocities, rad/s.
     pub qd: [f64; DOF],
 }
 
@@ -132,82 +262,86 @@ impl Default for PdTarget {
 }
 
 impl PdTarget {
+    /// Every number is finite and the version matches.
     pub fn is_valid(&self) -> bool {
         self.version == VERSION && self.q.iter().chain(&self.qd).all(|v| v.is_finite())
     }
 }
 
-/// What a [`SimCommand`] asks the simulator to do.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u32)]
-pub enum SimCommandKind {
-    /// Ignore new targets and keep the last one for `value[0]` seconds (the paper's anomaly),
-    /// from simulated time `value[1]` (0 or past: now).
-    ControlCut = 1,
-    /// Gaussian force noise at the tool, σ = `value[0]` N per axis, resampled at `value[1]` Hz.
-    ForceNoise = 2,
-    /// Constant force `value[0..3]` N at the tool for `value[3]` s (0: until changed).
-    ForceConstant = 3,
-    /// Remove all disturbances.
-    ClearDisturbances = 4,
-    /// Stop the simulator process.
-    Shutdown = 5,
+wire_enum! {
+    /// What a [`SimCommand`] asks the simulator to do.
+    pub enum SimCommandKind {
+        /// Ignore new targets and keep the last one for `value[0]` seconds (the paper's anomaly),
+        /// from simulated time `value[1]` (0 or past: now).
+        ControlCut = 1,
+        /// Gaussian force noise at the tool, σ = `value[0]` N per axis, resampled at `value[1]` Hz.
+        ForceNoise = 2,
+        /// Constant force `value[0..3]` N at the tool for `value[3]` s (0: until changed).
+        ForceConstant = 3,
+        /// Remove all disturbances.
+        ClearDisturbances = 4,
+        /// Stop the simulator process.
+        Shutdown = 5,
+    }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+/// A command to the simulator (from the controller, forwarding an operator's, or a test).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::SimCommand"))]
 #[repr(C)]
-#[type_name("isochron::SimCommand")]
 pub struct SimCommand {
+    /// [`VERSION`] of the sender.
     pub version: u32,
-    /// A [`SimCommandKind`] discriminant. Kept as a plain integer: an enum read from shared
-    /// memory with an unknown value would be undefined behaviour.
+    /// A [`SimCommandKind`] discriminant (read it with [`SimCommand::kind`]).
     pub kind: u32,
+    /// The kind's arguments (see [`SimCommandKind`]).
     pub value: [f64; 4],
 }
 
 impl SimCommand {
+    /// A command of this version.
     pub fn new(kind: SimCommandKind, value: [f64; 4]) -> Self {
-        Self { version: VERSION, kind: kind as u32, value }
+        Self { version: VERSION, kind: kind.into(), value }
     }
 
     /// The command's kind, or the unknown discriminant.
-    pub fn kind(&self) -> Result<SimCommandKind, u32> {
-        use SimCommandKind::*;
-        [ControlCut, ForceNoise, ForceConstant, ClearDisturbances, Shutdown]
-            .into_iter()
-            .find(|k| *k as u32 == self.kind)
-            .ok_or(self.kind)
+    pub fn kind(&self) -> Result<SimCommandKind, UnknownDiscriminant> {
+        self.kind.try_into()
     }
 }
 
-/// What a [`ControlCommand`] asks the controller to do.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u32)]
-pub enum ControlKind {
-    Status = 1,
-    /// Control cut of `value` seconds, carried out by the simulator.
-    Anomaly = 2,
-    /// Phase-speed factor.
-    SlowMotion = 3,
-    /// Scale of the decoded motion about the cycle's centre.
-    Reshape = 4,
-    /// Interactive feedback on (`value` = 1) or off (0).
-    Feedback = 5,
-    /// Feedback gain g (1/s).
-    FeedbackGain = 6,
-    /// Force noise σ (N), forwarded to the simulator.
-    ForceNoise = 7,
-    /// Measure the feedback's lag τ now (feedback held off for the window).
-    Calibrate = 8,
+wire_enum! {
+    /// What a [`ControlCommand`] asks the controller to do.
+    pub enum ControlKind {
+        /// Only the status snapshot that every reply carries.
+        Status = 1,
+        /// Control cut of `value` seconds, carried out by the simulator.
+        Anomaly = 2,
+        /// Phase-speed factor.
+        SlowMotion = 3,
+        /// Scale of the decoded motion about the cycle's centre.
+        Reshape = 4,
+        /// Interactive feedback on (`value` = 1) or off (0).
+        Feedback = 5,
+        /// Feedback gain g (1/s).
+        FeedbackGain = 6,
+        /// Force noise σ (N), forwarded to the simulator.
+        ForceNoise = 7,
+        /// Measure the feedback's lag τ now (feedback held off for the window).
+        Calibrate = 8,
+    }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+/// An operator's command to the controller (answered with a [`CommandReply`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::ControlCommand"))]
 #[repr(C)]
-#[type_name("isochron::ControlCommand")]
 pub struct ControlCommand {
+    /// [`VERSION`] of the sender.
     pub version: u32,
-    /// A [`ControlKind`] discriminant (a plain integer, as for [`SimCommand::kind`]).
+    /// A [`ControlKind`] discriminant (read it with [`ControlCommand::kind`]).
     pub kind: u32,
+    /// The kind's argument (see [`ControlKind`]).
     pub value: f64,
     /// For `Anomaly`: the simulated time at which it starts (0: now). Lets experiments in
     /// lockstep place it exactly.
@@ -215,16 +349,14 @@ pub struct ControlCommand {
 }
 
 impl ControlCommand {
+    /// A command of this version, starting now.
     pub fn new(kind: ControlKind, value: f64) -> Self {
-        Self { version: VERSION, kind: kind as u32, value, at: 0.0 }
+        Self { version: VERSION, kind: kind.into(), value, at: 0.0 }
     }
 
-    pub fn kind(&self) -> Result<ControlKind, u32> {
-        use ControlKind::*;
-        [Status, Anomaly, SlowMotion, Reshape, Feedback, FeedbackGain, ForceNoise, Calibrate]
-            .into_iter()
-            .find(|k| *k as u32 == self.kind)
-            .ok_or(self.kind)
+    /// The command's kind, or the unknown discriminant.
+    pub fn kind(&self) -> Result<ControlKind, UnknownDiscriminant> {
+        self.kind.try_into()
     }
 }
 
@@ -249,10 +381,11 @@ pub fn text_str(t: &Text) -> &str {
 }
 
 /// The controller's answer to a [`ControlCommand`].
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::CommandReply"))]
 #[repr(C)]
-#[type_name("isochron::CommandReply")]
 pub struct CommandReply {
+    /// [`VERSION`] of the sender.
     pub version: u32,
     /// 1 accepted, 0 refused.
     pub accepted: u32,
@@ -276,15 +409,21 @@ pub mod fault {
 }
 
 /// Percentiles of one HDR histogram, in microseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::Percentiles"))]
 #[repr(C)]
-#[type_name("isochron::Percentiles")]
 pub struct Percentiles {
+    /// Samples recorded.
     pub count: u64,
+    /// Median, µs.
     pub p50: f64,
+    /// 90th percentile, µs.
     pub p90: f64,
+    /// 99th percentile, µs.
     pub p99: f64,
+    /// 99.9th percentile, µs.
     pub p999: f64,
+    /// Largest sample, µs.
     pub max: f64,
 }
 
@@ -302,38 +441,83 @@ pub fn jitter_table(wake: &Percentiles, compute: &Percentiles, age: &Percentiles
 }
 
 /// The controller's status, published once a second and returned with every reply.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::Telemetry"))]
 #[repr(C)]
-#[type_name("isochron::Telemetry")]
 pub struct Telemetry {
+    /// [`VERSION`] of the sender.
     pub version: u32,
+    /// [`fault`] bits of the last tick (and OVERRUN for the last second).
     pub faults: u32,
+    /// Ticks since start.
     pub ticks: u64,
+    /// Missed deadlines since start.
     pub overruns: u64,
+    /// Loop rate, Hz.
     pub rate_hz: f64,
-    pub feedback_on: u32,
-    /// 0: phase-amplitude model, 1: rhythmic DMP baseline.
+    /// A [`Mode`] discriminant.
+    pub mode: u32,
+    /// A [`PolicyKind`] discriminant.
     pub policy: u32,
+    /// Interactive feedback on (1) or off (0).
+    pub feedback_on: u32,
+    /// Padding, kept zero so the layout is explicit.
+    pub reserved: u32,
+    /// The full feedback gain g in use, 1/s.
     pub feedback_gain: f64,
+    /// Phase-speed factor in use.
     pub speed: f64,
+    /// Motion scale in use.
     pub scale: f64,
-    /// First phase φ₁ (unwrapped, rad) and the latest tracking error (m).
+    /// First phase φ₁ on the last tick, unwrapped, rad.
     pub phase: f64,
+    /// Distance of the measured from the desired tool position on the last tick, m (−1: none).
     pub tracking_error: f64,
     /// Where the feedback's lag came from: 0 none, 1 config, 2 calibrated.
     pub lag_source: u32,
     /// Calibration: 0 not run, 1 running, 2 done, 3 refused (the log says why).
     pub calibration: u32,
-    /// The lag τ in use (s), the bias subtracted from the first phase's residual (rad), and
-    /// on the last tick the first phase's residual (rad) and the schedule's multiplier of g.
+    /// The lag τ in use, s.
     pub lag_s: f64,
+    /// The bias subtracted from the first phase's residual, rad.
     pub phase_bias: f64,
+    /// The first phase's residual on the last tick, rad.
     pub phase_residual: f64,
+    /// The schedule's multiplier of g on the last tick.
     pub gain_schedule: f64,
+    /// Lateness of the loop's wake-ups.
     pub wake_latency: Percentiles,
+    /// Tick compute time (state read to target sent).
     pub compute: Percentiles,
+    /// Age of the state each tick used.
     pub state_age: Percentiles,
 }
+
+impl Telemetry {
+    /// The loop's mode, or the unknown discriminant.
+    pub fn mode(&self) -> Result<Mode, UnknownDiscriminant> {
+        self.mode.try_into()
+    }
+
+    /// The loop's policy, or the unknown discriminant.
+    pub fn policy(&self) -> Result<PolicyKind, UnknownDiscriminant> {
+        self.policy.try_into()
+    }
+}
+
+/// Layout checks: a message whose size or alignment changes fails to compile here until the
+/// expected figures are updated, and they sit beside [`VERSION`], which must change with them.
+const _: () = {
+    use std::mem::{align_of, size_of};
+    assert!(VERSION == 3, "update the sizes below together with VERSION");
+    assert!(size_of::<RobotState>() == 256 && align_of::<RobotState>() == 8);
+    assert!(size_of::<PdTarget>() == 120 && align_of::<PdTarget>() == 8);
+    assert!(size_of::<SimCommand>() == 40 && align_of::<SimCommand>() == 8);
+    assert!(size_of::<ControlCommand>() == 24 && align_of::<ControlCommand>() == 8);
+    assert!(size_of::<Percentiles>() == 48 && align_of::<Percentiles>() == 8);
+    assert!(size_of::<Telemetry>() == 272 && align_of::<Telemetry>() == 8);
+    assert!(size_of::<CommandReply>() == 8 + 96 + size_of::<Telemetry>());
+};
 
 #[cfg(test)]
 mod tests {
@@ -343,10 +527,31 @@ mod tests {
     fn kinds_round_trip_and_unknowns_are_reported() {
         let c = SimCommand::new(SimCommandKind::ForceNoise, [100.0, 50.0, 0.0, 0.0]);
         assert_eq!(c.kind(), Ok(SimCommandKind::ForceNoise));
-        assert_eq!(SimCommand { kind: 99, ..c }.kind(), Err(99));
+        assert_eq!(SimCommand { kind: 99, ..c }.kind(), Err(UnknownDiscriminant { kind: "SimCommandKind", value: 99 }));
         let c = ControlCommand::new(ControlKind::Reshape, 0.5);
         assert_eq!(c.kind(), Ok(ControlKind::Reshape));
-        assert_eq!(ControlCommand { kind: 0, ..c }.kind(), Err(0));
+        assert_eq!(ControlCommand { kind: 0, ..c }.kind().unwrap_err().to_string(), "unknown ControlKind 0");
+        for k in ControlKind::ALL {
+            assert_eq!(ControlKind::try_from(u32::from(*k)), Ok(*k));
+        }
+        for m in Mode::ALL {
+            assert_eq!(Mode::try_from(*m as u32), Ok(*m));
+        }
+        assert!(PolicyKind::try_from(0).is_err(), "a zeroed message names no policy");
+    }
+
+    #[test]
+    fn enum_names_are_one_spelling_in_configs_and_on_the_command_line() {
+        use clap::ValueEnum;
+        for p in PolicyKind::ALL {
+            assert_eq!(p.to_possible_value().unwrap().get_name(), p.name());
+            let toml: PolicyKind = serde::Deserialize::deserialize(serde::de::value::StrDeserializer::<
+                serde::de::value::Error,
+            >::new(p.name()))
+            .unwrap();
+            assert_eq!(toml, *p);
+        }
+        assert_eq!(Mode::Lockstep.to_possible_value().unwrap().get_name(), "lockstep");
     }
 
     #[test]

@@ -1,57 +1,128 @@
-//! Opening the services with one agreed set of options. iceoryx2 refuses to open a service
-//! whose options differ from its creator's, so every process opens them through here.
+//! Every isochron service, opened with one agreed set of options. iceoryx2 refuses to open a
+//! service whose options differ from its creator's, so every process opens them through here,
+//! and only through the typed ports below: no other crate names iceoryx2.
+//!
+//! | service | message | ports |
+//! |---|---|---|
+//! | `robot/state` (+ event) | [`RobotState`] | [`Node::robot_state`] → [`Sender`] / [`Receiver`] |
+//! | `robot/target` (+ event) | [`PdTarget`] | [`Node::pd_target`]: **one** sender per robot |
+//! | `sim/command` | [`SimCommand`] | [`Node::sim_commands`] → [`Publisher`] / [`Subscriber`] |
+//! | `telemetry` | [`Telemetry`] | [`Node::telemetry`] → [`Publisher`] / [`Subscriber`] |
+//! | `control` | [`ControlCommand`] → [`CommandReply`] | [`Node::control`] → [`ControlServer`] (one) / [`ControlClient`] |
+//!
+//! One controller per robot: `robot/target` admits a single publisher and `control` a single
+//! server, so a second controller in the same namespace gets [`IpcError::Claimed`] at start-up
+//! instead of publishing beside the first. The claims of a process that died without closing
+//! them (SIGKILL) are removed by [`Node::new`] before it opens anything.
 
 use core::time::Duration;
+use std::time::Instant;
 
 use iceoryx2::node::NodeListFailure;
+use iceoryx2::port::client::Client;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::publisher::PublisherCreateError;
+use iceoryx2::port::server::Server;
+use iceoryx2::service::port_factory::server::ServerCreateError;
 use iceoryx2::prelude::*;
-use iceoryx2::service::port_factory::{event, publish_subscribe};
+use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
 
-use crate::service;
+use crate::{CommandReply, ControlCommand, PdTarget, RobotState, SimCommand, Telemetry, service};
 
-pub type Svc = ipc::Service;
-pub type Pub<T> = Publisher<Svc, T, ()>;
-pub type Sub<T> = Subscriber<Svc, T, ()>;
+type Svc = ipc::Service;
 
-/// Any failure to set up shared-memory communication, with the service it concerns.
+/// Any failure to set up or use shared-memory communication, with the service it concerns.
 #[derive(Debug, thiserror::Error)]
-#[error("iceoryx2: {what}: {reason}")]
-pub struct IpcError {
-    pub what: String,
-    pub reason: String,
+pub enum IpcError {
+    /// iceoryx2 refused; `cause` is its error.
+    #[error("shared memory: {what}")]
+    Failed {
+        /// What was being done, with the service's full name.
+        what: String,
+        /// iceoryx2's error.
+        #[source]
+        cause: Box<dyn std::error::Error + Send + Sync>,
+    },
+    /// The service's single slot is taken by another live process.
+    #[error(
+        "'{service}' already has its {role} (another controller for this robot is running); stop it first, or give \
+         this one its own namespace with ${}",
+        service::NAMESPACE_ENV
+    )]
+    Claimed {
+        /// The service's full name.
+        service: String,
+        /// The slot: "target publisher" or "command server".
+        role: &'static str,
+    },
 }
 
-fn err(what: impl Into<String>) -> impl FnOnce(&dyn std::fmt::Debug) -> IpcError {
+fn failed<E: std::error::Error + Send + Sync + 'static>(what: impl Into<String>) -> impl FnOnce(E) -> IpcError {
     let what = what.into();
-    move |e| IpcError { what, reason: format!("{e:?}") }
+    move |e| IpcError::Failed { what, cause: Box::new(e) }
 }
 
-macro_rules! try_ipc {
-    ($e:expr, $what:expr) => {
-        $e.map_err(|e| err($what)(&e))?
-    };
+/// A process's membership in the iceoryx2 world: every port is opened from one.
+pub struct Node {
+    node: iceoryx2::node::Node<Svc>,
 }
 
-/// A node named `name` that leaves SIGINT/SIGTERM to the application, after removing what
-/// crashed processes left behind.
-pub fn node(name: &str) -> Result<Node<Svc>, IpcError> {
-    // iceoryx2's own logger: errors only, unless IOX2_LOG_LEVEL says otherwise.
-    set_log_level_from_env_or(LogLevel::Error);
-    clean_stale_nodes();
-    let node_name: NodeName = try_ipc!(name.try_into(), format!("node name '{name}'"));
-    Ok(try_ipc!(
-        NodeBuilder::new().name(&node_name).signal_handling_mode(SignalHandlingMode::Disabled).create::<Svc>(),
-        format!("create node '{name}'")
-    ))
+impl Node {
+    /// A node named `name` that leaves SIGINT/SIGTERM to the application, after removing what
+    /// dead processes left behind (their ports, and so their claims).
+    pub fn new(name: &str) -> Result<Self, IpcError> {
+        // iceoryx2's own logger: errors only, unless IOX2_LOG_LEVEL says otherwise.
+        set_log_level_from_env_or(LogLevel::Error);
+        clean_stale_nodes();
+        let node_name: NodeName = name.try_into().map_err(failed(format!("node name '{name}'")))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Svc>()
+            .map_err(failed(format!("create node '{name}'")))?;
+        Ok(Self { node })
+    }
+
+    /// Robot states, simulator (or robot bridge) → controller: the newest one matters.
+    pub fn robot_state(&self) -> Result<Channel<RobotState>, IpcError> {
+        Channel::open(&self.node, service::ROBOT_STATE, service::ROBOT_STATE_EVENT, 4)
+    }
+
+    /// PD targets, controller → simulator: one publisher per robot (see the module docs).
+    pub fn pd_target(&self) -> Result<Channel<PdTarget>, IpcError> {
+        Channel::open(&self.node, service::PD_TARGET, service::PD_TARGET_EVENT, 1)
+    }
+
+    /// Commands to the simulator: every command matters, so subscribers buffer several.
+    pub fn sim_commands(&self) -> Result<Topic<SimCommand>, IpcError> {
+        Topic::open(&self.node, service::SIM_COMMAND, 0, 16)
+    }
+
+    /// The controller's status, once a second and after every change.
+    pub fn telemetry(&self) -> Result<Topic<Telemetry>, IpcError> {
+        Topic::open(&self.node, service::TELEMETRY, 1, 4)
+    }
+
+    /// The controller's command service (request-response), with one server.
+    pub fn control(&self) -> Result<ControlService, IpcError> {
+        let name = service::namespaced(service::CONTROL);
+        let svc: ServiceName = name.as_str().try_into().map_err(failed(format!("service name '{name}'")))?;
+        let factory = self
+            .node
+            .service_builder(&svc)
+            .request_response::<ControlCommand, CommandReply>()
+            .max_clients(8)
+            .max_servers(1)
+            .open_or_create()
+            .map_err(failed(format!("open service '{name}'")))?;
+        Ok(ControlService { name, factory })
+    }
 }
 
 /// Removes the shared resources of dead nodes (a crashed peer otherwise blocks its slots).
-pub fn clean_stale_nodes() {
-    let _: Result<(), NodeListFailure> = Node::<Svc>::list(Config::global_config(), |state| {
+fn clean_stale_nodes() {
+    let _: Result<(), NodeListFailure> = iceoryx2::node::Node::<Svc>::list(Config::global_config(), |state| {
         if let NodeState::Dead(dead) = state {
             let _ = dead.try_remove_stale_resources();
         }
@@ -60,84 +131,104 @@ pub fn clean_stale_nodes() {
 }
 
 fn pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
-    node: &Node<Svc>,
+    node: &iceoryx2::node::Node<Svc>,
     name: &str,
     history: usize,
     buffer: usize,
+    max_publishers: usize,
 ) -> Result<publish_subscribe::PortFactory<Svc, T, ()>, IpcError> {
-    let name = &service::namespaced(name);
-    let svc: ServiceName = try_ipc!(name.as_str().try_into(), format!("service name '{name}'"));
-    Ok(try_ipc!(
-        node.service_builder(&svc)
-            .publish_subscribe::<T>()
-            .max_publishers(4)
-            .max_subscribers(8)
-            .history_size(history)
-            .subscriber_max_buffer_size(buffer)
-            .enable_safe_overflow(true)
-            .open_or_create(),
-        format!("open service '{name}'")
-    ))
+    let svc: ServiceName = name.try_into().map_err(failed(format!("service name '{name}'")))?;
+    node.service_builder(&svc)
+        .publish_subscribe::<T>()
+        .max_publishers(max_publishers)
+        .max_subscribers(8)
+        .history_size(history)
+        .subscriber_max_buffer_size(buffer)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(failed(format!("open service '{name}'")))
 }
 
-fn event(node: &Node<Svc>, name: &str) -> Result<event::PortFactory<Svc>, IpcError> {
-    let name = &service::namespaced(name);
-    let svc: ServiceName = try_ipc!(name.as_str().try_into(), format!("service name '{name}'"));
-    Ok(try_ipc!(
-        node.service_builder(&svc).event().max_notifiers(8).max_listeners(8).open_or_create(),
-        format!("open event '{name}'")
-    ))
-}
-
-/// A typed publish-subscribe channel paired with an event, so receivers can sleep until data.
+/// A typed publish-subscribe service paired with an event, so receivers can sleep until data.
 pub struct Channel<T: std::fmt::Debug + ZeroCopySend + 'static> {
-    pub data: publish_subscribe::PortFactory<Svc, T, ()>,
-    pub event: event::PortFactory<Svc>,
+    name: String,
+    data: publish_subscribe::PortFactory<Svc, T, ()>,
+    event: event::PortFactory<Svc>,
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Channel<T> {
-    fn open(node: &Node<Svc>, data: &str, ev: &str) -> Result<Self, IpcError> {
-        Ok(Self { data: pubsub::<T>(node, data, 1, 8)?, event: event(node, ev)? })
+    fn open(
+        node: &iceoryx2::node::Node<Svc>,
+        data: &str,
+        ev: &str,
+        max_publishers: usize,
+    ) -> Result<Self, IpcError> {
+        let name = service::namespaced(data);
+        let ev = service::namespaced(ev);
+        let svc: ServiceName = ev.as_str().try_into().map_err(failed(format!("service name '{ev}'")))?;
+        let event = node
+            .service_builder(&svc)
+            .event()
+            .max_notifiers(8)
+            .max_listeners(8)
+            .open_or_create()
+            .map_err(failed(format!("open event '{ev}'")))?;
+        Ok(Self { data: pubsub::<T>(node, &name, 1, 8, max_publishers)?, event, name })
     }
 
+    /// The sending end. On a single-publisher service a second live sender is refused with
+    /// [`IpcError::Claimed`].
     pub fn sender(&self) -> Result<Sender<T>, IpcError> {
-        let publisher = try_ipc!(self.data.publisher_builder().create(), "create publisher");
-        let notifier = try_ipc!(self.event.notifier_builder().create(), "create notifier");
-        Ok(Sender { publisher, notifier })
+        let publisher = self.data.publisher_builder().create().map_err(|e| match e {
+            PublisherCreateError::ExceedsMaxSupportedPublishers => {
+                IpcError::Claimed { service: self.name.clone(), role: "target publisher" }
+            }
+            e => failed(format!("create publisher on '{}'", self.name))(e),
+        })?;
+        let notifier =
+            self.event.notifier_builder().create().map_err(failed(format!("create notifier for '{}'", self.name)))?;
+        Ok(Sender { publisher, notifier, name: self.name.clone() })
     }
 
+    /// The receiving end.
     pub fn receiver(&self) -> Result<Receiver<T>, IpcError> {
-        let subscriber = try_ipc!(self.data.subscriber_builder().create(), "create subscriber");
-        let listener = try_ipc!(self.event.listener_builder().create(), "create listener");
-        Ok(Receiver { subscriber, listener })
+        let subscriber =
+            self.data.subscriber_builder().create().map_err(failed(format!("create subscriber on '{}'", self.name)))?;
+        let listener =
+            self.event.listener_builder().create().map_err(failed(format!("create listener for '{}'", self.name)))?;
+        Ok(Receiver { subscriber, listener, name: self.name.clone() })
     }
 }
 
+/// Sends on a [`Channel`] and wakes its receivers.
 pub struct Sender<T: std::fmt::Debug + ZeroCopySend + 'static> {
-    publisher: Pub<T>,
+    publisher: iceoryx2::port::publisher::Publisher<Svc, T, ()>,
     notifier: Notifier<Svc>,
+    name: String,
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Sender<T> {
     /// Copies `value` into a loaned shared-memory sample, sends it and wakes the listeners.
     pub fn send(&self, value: T) -> Result<(), IpcError> {
-        let sample = try_ipc!(self.publisher.loan_uninit(), "loan sample");
-        try_ipc!(sample.write_payload(value).send(), "send sample");
-        try_ipc!(self.notifier.notify(), "notify");
+        let sample = self.publisher.loan_uninit().map_err(failed(format!("loan a sample on '{}'", self.name)))?;
+        sample.write_payload(value).send().map_err(failed(format!("send on '{}'", self.name)))?;
+        self.notifier.notify().map_err(failed(format!("notify '{}'", self.name)))?;
         Ok(())
     }
 }
 
+/// Receives from a [`Channel`]: the newest sample, or a wait for one.
 pub struct Receiver<T: std::fmt::Debug + ZeroCopySend + 'static> {
-    subscriber: Sub<T>,
+    subscriber: iceoryx2::port::subscriber::Subscriber<Svc, T, ()>,
     listener: Listener<Svc>,
+    name: String,
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
     /// The newest sample waiting, discarding older ones.
     pub fn latest(&self) -> Result<Option<T>, IpcError> {
         let mut last = None;
-        while let Some(sample) = try_ipc!(self.subscriber.receive(), "receive") {
+        while let Some(sample) = self.subscriber.receive().map_err(failed(format!("receive on '{}'", self.name)))? {
             last = Some(*sample);
         }
         Ok(last)
@@ -163,47 +254,235 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
     }
 }
 
-pub fn robot_state(node: &Node<Svc>) -> Result<Channel<crate::RobotState>, IpcError> {
-    Channel::open(node, service::ROBOT_STATE, service::ROBOT_STATE_EVENT)
+/// A typed publish-subscribe service without an event: commands and telemetry, read by
+/// polling.
+pub struct Topic<T: std::fmt::Debug + ZeroCopySend + 'static> {
+    name: String,
+    data: publish_subscribe::PortFactory<Svc, T, ()>,
 }
 
-pub fn pd_target(node: &Node<Svc>) -> Result<Channel<crate::PdTarget>, IpcError> {
-    Channel::open(node, service::PD_TARGET, service::PD_TARGET_EVENT)
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Topic<T> {
+    fn open(node: &iceoryx2::node::Node<Svc>, name: &str, history: usize, buffer: usize) -> Result<Self, IpcError> {
+        let name = service::namespaced(name);
+        Ok(Self { data: pubsub::<T>(node, &name, history, buffer, 4)?, name })
+    }
+
+    /// The sending end.
+    pub fn publisher(&self) -> Result<Publisher<T>, IpcError> {
+        let publisher =
+            self.data.publisher_builder().create().map_err(failed(format!("create publisher on '{}'", self.name)))?;
+        Ok(Publisher { publisher, name: self.name.clone() })
+    }
+
+    /// The receiving end.
+    pub fn subscriber(&self) -> Result<Subscriber<T>, IpcError> {
+        let subscriber =
+            self.data.subscriber_builder().create().map_err(failed(format!("create subscriber on '{}'", self.name)))?;
+        Ok(Subscriber { subscriber, name: self.name.clone() })
+    }
 }
 
-/// Commands to the simulator: every command matters, so the buffer keeps several.
-pub fn sim_command(node: &Node<Svc>) -> Result<publish_subscribe::PortFactory<Svc, crate::SimCommand, ()>, IpcError> {
-    pubsub::<crate::SimCommand>(node, service::SIM_COMMAND, 0, 16)
+/// Sends on a [`Topic`].
+pub struct Publisher<T: std::fmt::Debug + ZeroCopySend + 'static> {
+    publisher: iceoryx2::port::publisher::Publisher<Svc, T, ()>,
+    name: String,
 }
 
-pub fn telemetry(node: &Node<Svc>) -> Result<publish_subscribe::PortFactory<Svc, crate::Telemetry, ()>, IpcError> {
-    pubsub::<crate::Telemetry>(node, service::TELEMETRY, 1, 4)
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Publisher<T> {
+    /// Copies `value` into a loaned shared-memory sample and sends it.
+    pub fn send(&self, value: T) -> Result<(), IpcError> {
+        let sample = self.publisher.loan_uninit().map_err(failed(format!("loan a sample on '{}'", self.name)))?;
+        sample.write_payload(value).send().map_err(failed(format!("send on '{}'", self.name)))?;
+        Ok(())
+    }
+}
+
+/// Receives from a [`Topic`], in order.
+pub struct Subscriber<T: std::fmt::Debug + ZeroCopySend + 'static> {
+    subscriber: iceoryx2::port::subscriber::Subscriber<Svc, T, ()>,
+    name: String,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Subscriber<T> {
+    /// The oldest sample waiting, if any.
+    pub fn receive(&self) -> Result<Option<T>, IpcError> {
+        Ok(self.subscriber.receive().map_err(failed(format!("receive on '{}'", self.name)))?.map(|s| *s))
+    }
+
+    /// The newest sample waiting, discarding older ones.
+    pub fn latest(&self) -> Result<Option<T>, IpcError> {
+        let mut last = None;
+        while let Some(v) = self.receive()? {
+            last = Some(v);
+        }
+        Ok(last)
+    }
 }
 
 /// How long CLI requests wait for the controller by default.
 pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(2);
 
-/// The controller's command service (request-response).
-pub fn control(
-    node: &Node<Svc>,
-) -> Result<
-    iceoryx2::service::port_factory::request_response::PortFactory<
-        Svc,
-        crate::ControlCommand,
-        (),
-        crate::CommandReply,
-        (),
-    >,
-    IpcError,
-> {
-    let name = &service::namespaced(service::CONTROL);
-    let svc: ServiceName = try_ipc!(name.as_str().try_into(), format!("service name '{name}'"));
-    Ok(try_ipc!(
-        node.service_builder(&svc)
-            .request_response::<crate::ControlCommand, crate::CommandReply>()
-            .max_clients(8)
-            .max_servers(1)
-            .open_or_create(),
-        format!("open service '{name}'")
-    ))
+/// The controller's command service.
+pub struct ControlService {
+    name: String,
+    factory: request_response::PortFactory<Svc, ControlCommand, (), CommandReply, ()>,
+}
+
+impl ControlService {
+    /// The controller's end. The service has one: a second live server is refused with
+    /// [`IpcError::Claimed`].
+    pub fn server(&self) -> Result<ControlServer, IpcError> {
+        let server = self.factory.server_builder().create().map_err(|e| match e {
+            ServerCreateError::ExceedsMaxSupportedServers => {
+                IpcError::Claimed { service: self.name.clone(), role: "command server" }
+            }
+            e => failed(format!("create server on '{}'", self.name))(e),
+        })?;
+        Ok(ControlServer { server, name: self.name.clone() })
+    }
+
+    /// An operator's end.
+    pub fn client(&self) -> Result<ControlClient, IpcError> {
+        let client =
+            self.factory.client_builder().create().map_err(failed(format!("create client on '{}'", self.name)))?;
+        Ok(ControlClient { client, name: self.name.clone() })
+    }
+}
+
+/// Serves [`ControlCommand`]s.
+pub struct ControlServer {
+    server: Server<Svc, ControlCommand, (), CommandReply, ()>,
+    name: String,
+}
+
+/// One received command, to be answered with [`ControlRequest::reply`].
+pub struct ControlRequest {
+    /// The command as received.
+    pub command: ControlCommand,
+    active: iceoryx2::active_request::ActiveRequest<Svc, ControlCommand, (), CommandReply, ()>,
+}
+
+impl ControlServer {
+    /// The next command waiting, if any.
+    pub fn receive(&self) -> Result<Option<ControlRequest>, IpcError> {
+        let req = self.server.receive().map_err(failed(format!("receive on '{}'", self.name)))?;
+        Ok(req.map(|active| ControlRequest { command: *active.payload(), active }))
+    }
+}
+
+impl ControlRequest {
+    /// Answers the command. A client that gave up waiting is not an error of the server's.
+    pub fn reply(self, reply: CommandReply) {
+        let _ = self.active.send_copy(reply);
+    }
+}
+
+/// Why a request got no answer.
+#[derive(Debug, thiserror::Error)]
+pub enum RequestError {
+    /// No reply within the timeout: the controller is not running (or is wedged).
+    #[error(
+        "isochrond is not running: no reply on '{service}' within {:.1} s (namespace from ${})",
+        timeout.as_secs_f64(),
+        service::NAMESPACE_ENV
+    )]
+    NoReply {
+        /// The service's full name.
+        service: String,
+        /// How long it waited.
+        timeout: Duration,
+    },
+    /// Shared memory failed.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+}
+
+/// Sends [`ControlCommand`]s and waits for their replies.
+pub struct ControlClient {
+    client: Client<Svc, ControlCommand, (), CommandReply, ()>,
+    name: String,
+}
+
+impl ControlClient {
+    /// Sends `cmd` and waits up to `timeout` for its reply.
+    pub fn request(&self, cmd: ControlCommand, timeout: Duration) -> Result<CommandReply, RequestError> {
+        let pending = self.client.send_copy(cmd).map_err(failed(format!("send a request on '{}'", self.name)))?;
+        let start = Instant::now();
+        while start.elapsed() < timeout {
+            match pending.receive().map_err(failed(format!("receive a reply on '{}'", self.name)))? {
+                Some(r) => return Ok(*r.payload()),
+                None => std::thread::sleep(Duration::from_millis(2)),
+            }
+        }
+        Err(RequestError::NoReply { service: self.name.clone(), timeout })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Gives this test its own namespace (tests in one process share the environment, so
+    /// only this test module sets it, once).
+    fn namespace() {
+        static ONCE: std::sync::Once = std::sync::Once::new();
+        // SAFETY: set once, before any thread of this test binary reads the variable.
+        ONCE.call_once(|| unsafe { std::env::set_var(service::NAMESPACE_ENV, format!("ipc-test-{}", std::process::id())) });
+    }
+
+    #[test]
+    fn a_second_target_publisher_and_command_server_are_refused_until_the_first_goes() {
+        namespace();
+        let a = Node::new("claim-a").unwrap();
+        let b = Node::new("claim-b").unwrap();
+        let first = a.pd_target().unwrap().sender().unwrap();
+        let server = a.control().unwrap().server().unwrap();
+        let err = b.pd_target().unwrap().sender().err().expect("a second target publisher");
+        assert!(matches!(err, IpcError::Claimed { role: "target publisher", .. }), "{err}");
+        assert!(err.to_string().contains("robot/target"), "{err}");
+        let err = b.control().unwrap().server().err().expect("a second command server");
+        assert!(matches!(err, IpcError::Claimed { role: "command server", .. }), "{err}");
+        // Receivers and clients are unlimited by the claim.
+        let _rx = b.pd_target().unwrap().receiver().unwrap();
+        let _client = b.control().unwrap().client().unwrap();
+        drop((first, server));
+        b.pd_target().unwrap().sender().expect("the slot is free again");
+        b.control().unwrap().server().expect("the server slot is free again");
+    }
+
+    #[test]
+    fn a_request_is_answered_and_a_missing_server_is_named() {
+        namespace();
+        let node = Node::new("rr").unwrap();
+        let client = node.control().unwrap().client().unwrap();
+        let status = ControlCommand::new(crate::ControlKind::Status, 0.0);
+        let err = client.request(status, Duration::from_millis(20)).unwrap_err();
+        assert!(matches!(err, RequestError::NoReply { .. }) && err.to_string().contains("control"), "{err}");
+        // Ports belong to the thread that made them: the server lives on its own.
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let server = std::thread::spawn(move || {
+            let node = Node::new("rr-server").unwrap();
+            let server = node.control().unwrap().server().unwrap();
+            ready_tx.send(()).unwrap();
+            let start = Instant::now();
+            while start.elapsed() < Duration::from_secs(5) {
+                if let Some(req) = server.receive().unwrap() {
+                    let mut reply = CommandReply {
+                        version: crate::VERSION,
+                        accepted: 1,
+                        message: crate::text("status"),
+                        telemetry: Default::default(),
+                    };
+                    reply.telemetry.ticks = req.command.kind as u64;
+                    req.reply(reply);
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        });
+        ready_rx.recv().unwrap();
+        let reply = client.request(status, Duration::from_secs(2)).unwrap();
+        assert_eq!((reply.accepted, reply.telemetry.ticks), (1, crate::ControlKind::Status as u64));
+        server.join().unwrap();
+    }
 }

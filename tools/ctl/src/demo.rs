@@ -7,7 +7,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use ipc_types::{ControlKind, SimCommand, SimCommandKind, ports, state_flags};
+use ipc_types::ports::Node;
+use ipc_types::{ControlKind, Mode, PolicyKind, SimCommand, SimCommandKind, state_flags};
 use isochron::ModelCard;
 use isochron::run_metrics::{self, PeriodicReference};
 
@@ -35,9 +36,9 @@ pub struct DemoArgs {
     /// Run the daemon with feedback off.
     #[arg(long)]
     pub no_feedback: bool,
-    /// The daemon's policy: phase_amplitude or dmp (the baseline); default: the daemon config's.
-    #[arg(long)]
-    pub policy: Option<String>,
+    /// The daemon's policy (dmp: the baseline); default: the daemon config's.
+    #[arg(long, value_enum)]
+    pub policy: Option<PolicyKind>,
     /// Feedback gain g (1/s); default: the daemon config's.
     #[arg(long)]
     pub gain: Option<f64>,
@@ -45,8 +46,8 @@ pub struct DemoArgs {
     #[arg(long)]
     pub rate: Option<f64>,
     /// lockstep: deterministic and faster than real time; realtime: wall-clock paced.
-    #[arg(long, default_value = "realtime")]
-    pub mode: String,
+    #[arg(long, value_enum, default_value_t = Mode::Realtime)]
+    pub mode: Mode,
     /// Where the processes' records and reports go.
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
@@ -227,9 +228,6 @@ fn stretch(t: &[f64], pos: &[[f64; 3]], r: &PeriodicReference, from: f64, until:
 }
 
 pub fn run(a: &DemoArgs) -> Result<()> {
-    if a.mode != "realtime" && a.mode != "lockstep" {
-        bail!("--mode must be realtime or lockstep");
-    }
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
     let card = ModelCard::load(&a.model.join("model.toml"))
         .with_context(|| format!("no usable model in {} (train one: see README)", a.model.display()))?;
@@ -246,14 +244,13 @@ pub fn run(a: &DemoArgs) -> Result<()> {
 
     let mut sim = spawn(
         "ur5e-sim",
-        &["--mode".into(), a.mode.clone(), "--record".into(), states_csv.display().to_string()],
+        &["--mode".into(), a.mode.to_string(), "--record".into(), states_csv.display().to_string()],
         &a.out.join("ur5e-sim.log"),
     )?;
     // Wait for the simulator's first state, so its command channel is connected.
-    let node = ports::node(&format!("isochron-demo-{}", std::process::id()))?;
-    let states = ports::robot_state(&node)?.receiver()?;
-    let sim_cmd =
-        ports::sim_command(&node)?.publisher_builder().create().map_err(|e| anyhow::anyhow!("iceoryx2: {e:?}"))?;
+    let node = Node::new(&format!("isochron-demo-{}", std::process::id()))?;
+    let states = node.robot_state()?.receiver()?;
+    let sim_cmd = node.sim_commands()?.publisher()?;
     let t0 = Instant::now();
     while states.wait_latest(Duration::from_millis(100))?.is_none() {
         if t0.elapsed() > Duration::from_secs(10) {
@@ -263,10 +260,8 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     // In lockstep the pair runs far faster than this process can react, so the cut is handed
     // to the simulator before the controller starts; in real time it goes through the daemon
     // like an operator's `isochronctl anomaly`. Either way it is placed in simulated time.
-    if a.mode == "lockstep" && a.anomaly > 0.0 {
-        sim_cmd
-            .send_copy(SimCommand::new(SimCommandKind::ControlCut, [a.anomaly, a.anomaly_at, 0.0, 0.0]))
-            .map_err(|e| anyhow::anyhow!("iceoryx2: {e:?}"))?;
+    if a.mode == Mode::Lockstep && a.anomaly > 0.0 {
+        sim_cmd.send(SimCommand::new(SimCommandKind::ControlCut, [a.anomaly, a.anomaly_at, 0.0, 0.0]))?;
     }
     let mut dargs = vec![
         "--config".into(),
@@ -274,7 +269,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         "--model".into(),
         a.model.display().to_string(),
         "--mode".into(),
-        a.mode.clone(),
+        a.mode.to_string(),
         "--report-dir".into(),
         a.out.display().to_string(),
         "--record".into(),
@@ -286,8 +281,8 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     if let Some(r) = a.rate {
         dargs.extend(["--rate".into(), r.to_string()]);
     }
-    if let Some(p) = &a.policy {
-        dargs.extend(["--policy".into(), p.clone()]);
+    if let Some(p) = a.policy {
+        dargs.extend(["--policy".into(), p.to_string()]);
     }
     if let Some(g) = a.gain {
         dargs.extend(["--gain".into(), g.to_string()]);
@@ -316,11 +311,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         a.anomaly_at
     );
     // Follow simulated time through the state channel; inject the cut at anomaly_at.
-    let node = ports::node(&format!("isochron-demo-{}", std::process::id()))?;
-    let states = ports::robot_state(&node)?.receiver()?;
-    let sim_cmd =
-        ports::sim_command(&node)?.publisher_builder().create().map_err(|e| anyhow::anyhow!("iceoryx2: {e:?}"))?;
-    if a.mode == "realtime" && a.anomaly > 0.0 {
+    if a.mode == Mode::Realtime && a.anomaly > 0.0 {
         let cmd = ipc_types::ControlCommand {
             at: a.anomaly_at,
             ..ipc_types::ControlCommand::new(ControlKind::Anomaly, a.anomaly)
@@ -349,7 +340,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     // SAFETY: kill(2) on our own child's pid.
     unsafe { libc::kill(daemon.child.id() as i32, libc::SIGTERM) };
     wait_exit(&mut daemon, Duration::from_secs(10))?;
-    let _ = sim_cmd.send_copy(SimCommand::new(SimCommandKind::Shutdown, [0.0; 4]));
+    let _ = sim_cmd.send(SimCommand::new(SimCommandKind::Shutdown, [0.0; 4]));
     if wait_exit(&mut sim, Duration::from_secs(3)).is_err() {
         // SAFETY: as above.
         unsafe { libc::kill(sim.child.id() as i32, libc::SIGINT) };
@@ -402,7 +393,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     let tel = status.map(|r| r.telemetry);
     let s = Summary {
         feedback: !a.no_feedback,
-        mode: a.mode.clone(),
+        mode: a.mode.to_string(),
         path_rmse_m: path_rmse,
         demo_period_s: reference.period,
         period_s: period,

@@ -9,10 +9,11 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use clap::{Parser, Subcommand, ValueEnum};
-use ipc_types::{CommandReply, ControlKind, Telemetry, text_str};
+use ipc_types::ports::RequestError;
+use ipc_types::{CommandReply, ControlKind, PolicyKind, Telemetry, text_str};
 use isochron::feedback::{CalibrationState, LagSource};
 
-use crate::client::{Client, RequestError};
+use crate::client::Client;
 
 #[derive(Parser)]
 #[command(
@@ -109,7 +110,7 @@ fn telemetry_json(r: &CommandReply) -> serde_json::Value {
         "accepted": r.accepted == 1,
         "message": text_str(&r.message),
         "ticks": t.ticks, "overruns": t.overruns, "rate_hz": t.rate_hz, "faults": t.faults,
-        "policy": policy_name(t), "feedback": t.feedback_on == 1, "feedback_gain": t.feedback_gain, "speed": t.speed, "scale": t.scale,
+        "mode": t.mode().map(|m| m.name()).unwrap_or("unknown"), "policy": policy_name(t), "feedback": t.feedback_on == 1, "feedback_gain": t.feedback_gain, "speed": t.speed, "scale": t.scale,
         "phase": t.phase, "tracking_error_m": t.tracking_error,
         "lag_s": t.lag_s, "lag_source": lag_source(t), "calibration": calibration_name(t), "phase_bias": t.phase_bias,
         "phase_residual": t.phase_residual, "gain_schedule": t.gain_schedule,
@@ -118,7 +119,7 @@ fn telemetry_json(r: &CommandReply) -> serde_json::Value {
 }
 
 fn policy_name(t: &Telemetry) -> &'static str {
-    if t.policy == 1 { "dmp" } else { "phase-amplitude" }
+    t.policy().map(PolicyKind::name).unwrap_or("unknown")
 }
 
 fn lag_source(t: &Telemetry) -> &'static str {
@@ -143,7 +144,7 @@ fn status_text(t: &Telemetry) -> String {
         t.phase,
         t.tracking_error * 1e3
     );
-    if t.policy == 0 {
+    if t.policy().is_ok_and(PolicyKind::has_feedback) {
         s += &format!(
             "\ngain g = {} 1/s (schedule now ×{:.2}), lag τ = {:.0} ms ({}), phase bias {:+.3} rad, residual {:+.3} rad; calibration {}",
             t.feedback_gain,
@@ -175,7 +176,7 @@ fn main() -> ExitCode {
     }
     match run(&cli) {
         Ok(code) => code,
-        Err(e @ RequestError::NotRunning(_)) => {
+        Err(e @ RequestError::NoReply { .. }) => {
             eprintln!("isochronctl: {e}");
             ExitCode::from(3)
         }
@@ -198,7 +199,7 @@ fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
         Command::Noise { sigma } => (ControlKind::ForceNoise, *sigma),
         Command::Calibrate { .. } => (ControlKind::Calibrate, 0.0),
     };
-    let client = Client::new().map_err(RequestError::Ipc)?;
+    let client = Client::new()?;
     let mut reply = client.request(kind, value, timeout)?;
     if let (Command::Feedback { gain: Some(g), .. }, true) = (&cli.command, reply.accepted == 1) {
         reply = client.request(ControlKind::FeedbackGain, *g, timeout)?;

@@ -59,14 +59,8 @@ pub struct ServoConfig {
     pub gravity_compensation: bool,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Mode {
-    /// Paced by the wall clock; states published at `state_rate_hz`.
-    Realtime,
-    /// Advances exactly one control period per received target, then publishes one state.
-    Lockstep,
-}
+/// How the simulator paces itself (the controller's mode, one enum for both).
+pub use ipc_types::Mode;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

@@ -2,6 +2,7 @@
 
 use std::io::{BufRead, Write};
 use std::path::PathBuf;
+use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -18,7 +19,9 @@ use ur5e_sim::demo::{self, Lemniscate, Start};
 #[command(
     name = "ur5e-sim",
     version,
-    about = "UR5e simulator: rigid-body dynamics, joint PD servo, disturbances, iceoryx2 IPC"
+    about = "UR5e simulator: rigid-body dynamics, joint PD servo, disturbances, shared-memory IPC",
+    after_help = "Exit status: 0 done (duration reached, Shutdown command, SIGTERM/SIGINT); 1 an error (the \
+                  message says which); 2 bad arguments."
 )]
 #[command(args_conflicts_with_subcommands = true)]
 struct Cli {
@@ -45,9 +48,9 @@ struct RunArgs {
     /// Simulator config (default: built-in defaults, as in config/ur5e-sim.toml).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Override the config's mode: realtime or lockstep.
-    #[arg(long)]
-    mode: Option<String>,
+    /// Override the config's mode.
+    #[arg(long, value_enum)]
+    mode: Option<Mode>,
     /// Stop after this much simulated time, s.
     #[arg(long)]
     duration: Option<f64>,
@@ -111,7 +114,7 @@ struct LemniscateArgs {
     out: PathBuf,
 }
 
-fn main() {
+fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
@@ -125,9 +128,12 @@ fn main() {
         Some(Command::Demo(DemoCommand::Lemniscate(a))) => lemniscate(a),
         None => run(cli.run),
     };
-    if let Err(e) = result {
-        eprintln!("error: {e:#}");
-        std::process::exit(1);
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("ur5e-sim: error: {e:#}");
+            ExitCode::FAILURE
+        }
     }
 }
 
@@ -140,11 +146,8 @@ fn load(config: &Option<PathBuf>) -> Result<SimConfig> {
 
 fn run(a: RunArgs) -> Result<()> {
     let mut cfg = load(&a.config)?;
-    match a.mode.as_deref() {
-        Some("realtime") => cfg.ipc.mode = Mode::Realtime,
-        Some("lockstep") => cfg.ipc.mode = Mode::Lockstep,
-        Some(other) => bail!("--mode must be realtime or lockstep, not '{other}'"),
-        None => {}
+    if let Some(m) = a.mode {
+        cfg.ipc.mode = m;
     }
     if let Some(d) = a.duration {
         cfg.ipc.duration_s = d;

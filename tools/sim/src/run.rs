@@ -1,4 +1,4 @@
-//! The simulator process: receive PD targets and commands over iceoryx2, step the physics,
+//! The simulator process: receive PD targets and commands over shared memory, step the physics,
 //! publish robot states (with event notification).
 //!
 //! Real-time mode paces the physics by CLOCK_MONOTONIC and holds the current position when no
@@ -10,12 +10,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::Result;
-use ipc_types::{PdTarget, RobotState, SimCommandKind, clock, ports, state_flags};
+use ipc_types::ports::Node;
+use ipc_types::{Mode, PdTarget, RobotState, SimCommandKind, clock, state_flags};
 use nalgebra::Vector3;
 use tracing::{info, warn};
 use ur5e::{DOF, JointVec, UR5E};
 
-use crate::config::{Mode, SimConfig};
+use crate::config::SimConfig;
 use crate::sim::Sim;
 
 /// What a run did, for the log and for tests.
@@ -129,13 +130,10 @@ impl Recorder {
 }
 
 pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Option<Recorder>) -> Result<Summary> {
-    let node = ports::node("ur5e-sim")?;
-    let states = ports::robot_state(&node)?.sender()?;
-    let targets = ports::pd_target(&node)?.receiver()?;
-    let commands = ports::sim_command(&node)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("iceoryx2: create command subscriber: {e:?}"))?;
+    let node = Node::new("ur5e-sim")?;
+    let states = node.robot_state()?.sender()?;
+    let targets = node.pd_target()?.receiver()?;
+    let commands = node.sim_commands()?.subscriber()?;
     let mut sim = Sim::new(cfg, seed);
     let mut summary = Summary::default();
     let mut seq = 0u64;
@@ -159,7 +157,7 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
     // Applies pending commands; true when one asked for shutdown.
     let handle_commands = |sim: &mut Sim| -> Result<bool> {
         let mut shutdown = false;
-        while let Some(c) = commands.receive().map_err(|e| anyhow::anyhow!("iceoryx2: receive command: {e:?}"))? {
+        while let Some(c) = commands.receive()? {
             shutdown |= c.kind() == Ok(SimCommandKind::Shutdown);
             apply_command(sim, &c);
         }

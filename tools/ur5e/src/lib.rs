@@ -17,7 +17,7 @@ pub mod spatial;
 
 pub use dynamics::{bias, forward_dynamics, mass_matrix};
 pub use kinematics::{Pose, ik, ik_nearest, jacobian, tool_pose};
-pub use model::{DOF, HOME, Joint, UR5E};
+pub use model::{DOF, HOME, Joint, MAX_JOINT_SPEED, UR5E};
 
 /// Joint-space vector.
 pub type JointVec = nalgebra::SVector<f64, DOF>;

@@ -5,6 +5,9 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 /// Degrees of freedom.
 pub const DOF: usize = 6;
 
+/// The UR5e's joint speed limit, rad/s: 180 °/s on every joint (UR5e technical specification).
+pub const MAX_JOINT_SPEED: f64 = std::f64::consts::PI;
+
 /// The home keyframe.
 pub const HOME: [f64; DOF] = [-1.5708, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
 

@@ -1,25 +1,20 @@
-//! The side thread: operator commands (iceoryx2 request-response), forwarding to the
-//! simulator, telemetry publishing and logging. Everything that may block or format lives here.
+//! The side thread: operator commands (the control service), forwarding to the simulator,
+//! telemetry publishing and logging. Everything that may block or format lives here; what a
+//! command does is decided in `isochron::runtime::commands`.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 
-use anyhow::Result;
+use anyhow::{Result, bail};
 use crossbeam_channel::{Receiver, Sender};
-use ipc_types::{CommandReply, ControlCommand, ControlKind, SimCommand, SimCommandKind, Telemetry, fault, ports, text};
+use ipc_types::ports::{ControlServer, IpcError, Node, Publisher};
+use ipc_types::{CommandReply, ControlCommand, PolicyKind, SimCommand, Telemetry, fault, text};
 use isochron::feedback::CalibrationState;
 use isochron::policy::TickParams;
-use tracing::{info, warn};
-
-use crate::rt::{Event, Update};
-
-/// Accepted ranges of the operator's values.
-pub const SPEED: (f64, f64) = (0.1, 2.0);
-pub const SCALE: (f64, f64) = (0.2, 1.5);
-pub const GAIN: (f64, f64) = (0.0, 100.0);
-pub const ANOMALY_S: (f64, f64) = (0.0, 60.0);
-pub const NOISE_N: (f64, f64) = (0.0, 500.0);
+use isochron::runtime::commands::{Action, Commands};
+use isochron::runtime::{Event, Update};
+use tracing::{error, info, warn};
 
 pub struct Side {
     handle: JoinHandle<()>,
@@ -33,18 +28,35 @@ pub struct SideArgs {
     pub record: Option<(std::path::PathBuf, Receiver<Event>)>,
     pub stop: Arc<AtomicBool>,
     pub params: TickParams,
-    /// The policy has feedback (the DMP baseline has none to calibrate).
-    pub has_feedback: bool,
+    pub policy: PolicyKind,
 }
 
 impl Side {
+    /// Starts the side thread and waits until it holds the command service: a second
+    /// controller for the same robot fails here, before its loop sends anything.
     pub fn start(args: SideArgs) -> Result<Self> {
+        let (opened_tx, opened_rx) = crossbeam_channel::bounded::<Result<(), IpcError>>(1);
         let handle = std::thread::Builder::new().name("isochrond-io".into()).spawn(move || {
-            if let Err(e) = serve(args) {
-                warn!("command/telemetry thread stopped: {e:#}");
+            let ports = open_ports();
+            let ports = match ports {
+                Ok(p) => {
+                    let _ = opened_tx.send(Ok(()));
+                    p
+                }
+                Err(e) => {
+                    let _ = opened_tx.send(Err(e));
+                    return;
+                }
+            };
+            if let Err(e) = serve(args, ports) {
+                error!("command/telemetry thread stopped: {e:#}");
             }
         })?;
-        Ok(Self { handle })
+        match opened_rx.recv() {
+            Ok(Ok(())) => Ok(Self { handle }),
+            Ok(Err(e)) => Err(anyhow::Error::new(e).context("cannot open the command service")),
+            Err(_) => bail!("the command thread ended during start-up"),
+        }
     }
 
     pub fn join(self) {
@@ -52,131 +64,51 @@ impl Side {
     }
 }
 
-fn within(v: f64, (lo, hi): (f64, f64)) -> bool {
-    v.is_finite() && v >= lo && v <= hi
+struct SidePorts {
+    _node: Node,
+    server: ControlServer,
+    sim: Publisher<SimCommand>,
+    telemetry: Publisher<Telemetry>,
 }
 
-struct State {
-    params: TickParams,
-    has_feedback: bool,
-    /// The loop's latest snapshot (it sends one after every change it applies).
-    telemetry: Telemetry,
+fn open_ports() -> Result<SidePorts, IpcError> {
+    let node = Node::new("isochrond-io")?;
+    let server = node.control()?.server()?;
+    let sim = node.sim_commands()?.publisher()?;
+    let telemetry = node.telemetry()?.publisher()?;
+    Ok(SidePorts { _node: node, server, sim, telemetry })
 }
 
-/// Validates and carries out one command; the reply text says what happened or why not.
-fn handle(
-    cmd: &ControlCommand,
-    st: &mut State,
-    updates: &Sender<Update>,
-    sim: &ports::Pub<SimCommand>,
-) -> (bool, String) {
-    if cmd.version != ipc_types::VERSION {
-        return (false, format!("message version {} is not {}", cmd.version, ipc_types::VERSION));
-    }
-    let v = cmd.value;
-    let refuse = |what: &str, (lo, hi): (f64, f64)| (false, format!("refused: {what} {v} is outside [{lo}, {hi}]"));
-    // Forwards a command to the simulator; the reply says whether it could be sent.
-    let to_sim = |c: SimCommand, what: String| match sim.loan_uninit().map(|s| s.write_payload(c).send()) {
-        Ok(Ok(_)) => (true, format!("{what} sent to the simulator")),
-        _ => (false, "the simulator's command channel is not available".to_string()),
+/// Carries out one command; the reply text says what happened or why not.
+fn handle(cmd: &ControlCommand, st: &mut Commands, updates: &Sender<Update>, sim: &Publisher<SimCommand>) -> (bool, String) {
+    let decision = st.decide(cmd);
+    let Some(action) = decision.action else {
+        return (false, decision.message);
     };
-    match cmd.kind() {
-        Ok(ControlKind::Status) => (true, "status".into()),
-        Ok(ControlKind::Anomaly) => {
-            if !within(v, ANOMALY_S) {
-                return refuse("anomaly duration (s)", ANOMALY_S);
-            }
-            if !(cmd.at.is_finite() && cmd.at >= 0.0) {
-                return (false, format!("refused: anomaly start time {} is not a time", cmd.at));
-            }
-            to_sim(SimCommand::new(SimCommandKind::ControlCut, [v, cmd.at, 0.0, 0.0]), format!("control cut of {v} s"))
+    let done = match &action {
+        Action::Reply => Ok(decision.message),
+        Action::Loop(u) => match updates.try_send(u.clone()) {
+            Ok(()) => Ok(format!("{} applied", decision.message)),
+            Err(_) => Err("the control loop is busy; try again".to_string()),
+        },
+        Action::Sim(c) => match sim.send(*c) {
+            Ok(()) => Ok(format!("{} sent to the simulator", decision.message)),
+            Err(e) => Err(format!("the simulator's command channel is not available: {e}")),
+        },
+    };
+    match done {
+        Ok(message) => {
+            st.carried_out(&action);
+            (true, message)
         }
-        Ok(ControlKind::ForceNoise) => {
-            if !within(v, NOISE_N) {
-                return refuse("force noise σ (N)", NOISE_N);
-            }
-            to_sim(SimCommand::new(SimCommandKind::ForceNoise, [v, 50.0, 0.0, 0.0]), format!("force noise σ = {v} N"))
-        }
-        Ok(ControlKind::SlowMotion) => {
-            if !within(v, SPEED) {
-                return refuse("speed factor", SPEED);
-            }
-            st.params.speed = v;
-            push(updates, Update::Params(st.params), format!("speed factor {v}"))
-        }
-        Ok(ControlKind::Reshape) => {
-            if !within(v, SCALE) {
-                return refuse("scale", SCALE);
-            }
-            st.params.scale = v;
-            push(updates, Update::Params(st.params), format!("scale {v}"))
-        }
-        Ok(ControlKind::Feedback) => {
-            if v != 0.0 && v != 1.0 {
-                return (false, format!("refused: feedback takes 1 (on) or 0 (off), not {v}"));
-            }
-            st.params.feedback = v == 1.0;
-            push(
-                updates,
-                Update::Params(st.params),
-                format!("feedback {}", if st.params.feedback { "on" } else { "off" }),
-            )
-        }
-        Ok(ControlKind::FeedbackGain) => {
-            if !within(v, GAIN) {
-                return refuse("feedback gain (1/s)", GAIN);
-            }
-            if !st.has_feedback {
-                return (false, "refused: the DMP baseline has no feedback gain".into());
-            }
-            // The loop rescales the configured gains (uniform or scaled) and keeps φ_ff and
-            // the schedule.
-            let r = push(updates, Update::Gain(v), format!("feedback gain {v} 1/s (shape and φ_ff kept)"));
-            if r.0 {
-                st.telemetry.feedback_gain = v;
-            }
-            r
-        }
-        Ok(ControlKind::Calibrate) => {
-            if !st.has_feedback {
-                return (false, "refused: the DMP baseline has no feedback to calibrate".into());
-            }
-            if st.telemetry.calibration == 1 {
-                return (false, "refused: a calibration is already running".into());
-            }
-            let r = push(updates, Update::Calibrate, "calibration (feedback held off for the window)".into());
-            if r.0 {
-                st.telemetry.calibration = 1;
-            }
-            r
-        }
-        Err(k) => (false, format!("refused: unknown command kind {k}")),
+        Err(message) => (false, message),
     }
 }
 
-fn push(updates: &Sender<Update>, u: Update, what: String) -> (bool, String) {
-    match updates.try_send(u) {
-        Ok(()) => (true, format!("{what} applied")),
-        Err(_) => (false, "the control loop is busy; try again".into()),
-    }
-}
-
-fn serve(args: SideArgs) -> Result<()> {
-    let SideArgs { updates, events, record, stop, params, has_feedback } = args;
-    let node = ports::node("isochrond-io")?;
-    let server = ports::control(&node)?
-        .server_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("iceoryx2: create server: {e:?}"))?;
-    let sim = ports::sim_command(&node)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("iceoryx2: create publisher: {e:?}"))?;
-    let telemetry = ports::telemetry(&node)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("iceoryx2: create publisher: {e:?}"))?;
-    let mut st = State { params, has_feedback, telemetry: Telemetry::default() };
+fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
+    let SideArgs { updates, events, record, stop, params, policy } = args;
+    let SidePorts { server, sim, telemetry, .. } = &ports;
+    let mut st = Commands::new(params, policy);
     let mut recorder = match record {
         Some((path, rx)) => {
             let mut w =
@@ -210,10 +142,9 @@ fn serve(args: SideArgs) -> Result<()> {
             match ev {
                 Event::Telemetry(t) => {
                     st.telemetry = t;
-                    if let Ok(s) = telemetry.loan_uninit() {
-                        let _ = s.write_payload(t).send();
-                    }
+                    let _ = telemetry.send(t);
                 }
+                Event::PortFailed(port) => warn!("the {port} failed; holding as for a stale state"),
                 Event::Tick { .. } => {}
                 Event::Calibration(c) => match c {
                     CalibrationState::Refused(_) => warn!("lag calibration {c}; keeping the last good lag"),
@@ -253,21 +184,16 @@ fn serve(args: SideArgs) -> Result<()> {
                 }
             }
         }
-        while let Ok(Some(req)) = server.receive() {
-            let cmd = *req.payload();
-            let (accepted, message) = handle(&cmd, &mut st, &updates, &sim);
+        while let Some(req) = server.receive()? {
+            let cmd = req.command;
+            let (accepted, message) = handle(&cmd, &mut st, &updates, sim);
             info!("command {:?} {} → {}", cmd.kind(), cmd.value, message);
-            let mut t = st.telemetry;
-            t.speed = st.params.speed;
-            t.scale = st.params.scale;
-            t.feedback_on = st.params.feedback as u32;
-            let reply = CommandReply {
+            req.reply(CommandReply {
                 version: ipc_types::VERSION,
                 accepted: accepted as u32,
                 message: text(&message),
-                telemetry: t,
-            };
-            let _ = req.send_copy(reply);
+                telemetry: st.snapshot(),
+            });
         }
         std::thread::sleep(std::time::Duration::from_millis(5));
     }

@@ -7,25 +7,38 @@
 
 mod io;
 mod notify;
-mod rt;
 
 use std::path::PathBuf;
+use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
+use ipc_types::ports::{IpcError, Node};
+use ipc_types::{Mode, PolicyKind};
+use isochron::config::{DaemonConfig, RealtimeConfig};
 use isochron::control::{Controller, home_orientation};
 use isochron::policy::TickParams;
+use isochron::runtime::{Loop, MonotonicClock, Ports, Update};
 use tracing::{info, warn};
 
-use isochron::config::{DaemonConfig, RealtimeConfig};
+/// Exit statuses, as `--help` lists them.
+mod exit {
+    /// A fatal error at start-up or while running: config, model, shared memory.
+    pub const ERROR: u8 = 1;
+    /// Another controller already drives this robot (same namespace).
+    pub const CLAIMED: u8 = 3;
+}
 
 #[derive(Parser)]
 #[command(
     name = "isochrond",
     version,
-    about = "Real-time phase-amplitude controller: 50 Hz loop, ONNX model via tract, iceoryx2 IPC"
+    about = "Real-time phase-amplitude controller: 50 Hz loop, ONNX model via tract, shared-memory IPC",
+    after_help = "Exit status: 0 stopped by SIGTERM/SIGINT; 1 a fatal error (config, model, shared memory; \
+                  the message says which); 2 bad arguments; 3 another controller already drives this robot \
+                  (same namespace, $ISOCHRON_NAMESPACE)."
 )]
 struct Cli {
     /// Daemon config (TOML).
@@ -34,15 +47,15 @@ struct Cli {
     /// Override the config's model directory.
     #[arg(long)]
     model: Option<PathBuf>,
-    /// Override the policy: phase_amplitude or dmp (the baseline).
-    #[arg(long)]
-    policy: Option<String>,
+    /// Override the policy (dmp: the baseline).
+    #[arg(long, value_enum)]
+    policy: Option<PolicyKind>,
     /// Override the loop rate, Hz.
     #[arg(long)]
     rate: Option<f64>,
-    /// Override the mode: realtime or lockstep.
-    #[arg(long)]
-    mode: Option<String>,
+    /// Override the mode.
+    #[arg(long, value_enum)]
+    mode: Option<Mode>,
     /// Override the feedback gain g (1/s).
     #[arg(long)]
     gain: Option<f64>,
@@ -57,16 +70,21 @@ struct Cli {
     record: Option<PathBuf>,
 }
 
-fn main() {
+fn main() -> ExitCode {
+    let cli = Cli::parse();
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
         // journald and log files get plain text; colours only on a terminal.
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
-    if let Err(e) = run(Cli::parse()) {
-        eprintln!("isochrond: error: {e:#}");
-        std::process::exit(1);
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("isochrond: error: {e:#}");
+            let claimed = e.chain().any(|c| matches!(c.downcast_ref::<IpcError>(), Some(IpcError::Claimed { .. })));
+            ExitCode::from(if claimed { exit::CLAIMED } else { exit::ERROR })
+        }
     }
 }
 
@@ -75,14 +93,14 @@ fn load_config(cli: &Cli) -> Result<DaemonConfig> {
     if let Some(m) = &cli.model {
         cfg.model = m.clone();
     }
-    if let Some(p) = &cli.policy {
-        cfg.policy = p.clone();
+    if let Some(p) = cli.policy {
+        cfg.policy = p;
     }
     if let Some(r) = cli.rate {
         cfg.rate_hz = r;
     }
-    if let Some(m) = &cli.mode {
-        cfg.mode = m.clone();
+    if let Some(m) = cli.mode {
+        cfg.mode = m;
     }
     if let Some(g) = cli.gain {
         cfg.feedback.gain = g;
@@ -140,48 +158,61 @@ fn run(cli: Cli) -> Result<()> {
     let params = TickParams { speed: 1.0, scale: 1.0, feedback: cfg.feedback.enabled };
     let (tick_tx, tick_rx) = crossbeam_channel::bounded(65_536);
     let record = cli.record.clone().map(|p| (p, tick_rx));
+    // The command service first: it is this controller's claim on the robot, so a second
+    // controller stops here, before anything of it reaches the robot.
     let side = io::Side::start(io::SideArgs {
         updates: update_tx.clone(),
         events: event_rx,
         record,
         stop: stop.clone(),
         params,
-        has_feedback: cfg.policy != "dmp",
+        policy: cfg.policy,
     })?;
 
     let period_ns = (1e9 / cfg.rate_hz).round() as u64;
-    let lockstep = cfg.mode == "lockstep";
-    let watchdog = notify::Watchdog::from_env();
+    let watchdog = notify::Watchdog::from_env().map(|w| w.into_runtime());
     let rt_cfg = cfg.realtime.clone();
     let ticks = cli.record.as_ref().map(|_| tick_tx);
-    let looped = rt::Loop { controller, params, period_ns, lockstep, ticks };
+    let looped = Loop { controller, params, period_ns, mode: cfg.mode, ticks };
     let stop_loop = stop.clone();
-    // iceoryx2 ports belong to the thread that made them: the loop opens its own.
-    let (started_tx, started_rx) = crossbeam_channel::bounded::<Result<(), String>>(1);
+    // Shared-memory ports belong to the thread that made them: the loop opens its own.
+    let (started_tx, started_rx) = crossbeam_channel::bounded::<Result<(), IpcError>>(1);
     let handle = std::thread::Builder::new()
         .name("isochrond-rt".into())
         .spawn(move || {
-            let ports = (|| -> Result<_, ipc_types::ports::IpcError> {
-                let node = ipc_types::ports::node("isochrond")?;
-                let states = ipc_types::ports::robot_state(&node)?.receiver()?;
-                let targets = ipc_types::ports::pd_target(&node)?.sender()?;
+            let ports = (|| -> Result<_, IpcError> {
+                let node = Node::new("isochrond")?;
+                let states = node.robot_state()?.receiver()?;
+                let targets = node.pd_target()?.sender()?;
                 Ok((node, states, targets))
             })();
             let (_node, states, targets) = match ports {
                 Ok(p) => p,
                 Err(e) => {
-                    let _ = started_tx.send(Err(e.to_string()));
+                    let _ = started_tx.send(Err(e));
                     return isochron::stats::LoopStats::new();
                 }
             };
             harden(&rt_cfg);
             let _ = started_tx.send(Ok(()));
-            looped.run(states, targets, update_rx, event_tx, stop_loop, watchdog)
+            looped.run(Ports {
+                clock: MonotonicClock,
+                states,
+                targets,
+                updates: update_rx,
+                events: event_tx,
+                stop: &stop_loop,
+                watchdog,
+            })
         })
         .context("cannot start the loop thread")?;
     match started_rx.recv() {
         Ok(Ok(())) => {}
-        Ok(Err(e)) => bail!("the loop cannot open its shared-memory ports: {e}"),
+        Ok(Err(e)) => {
+            stop.store(true, Ordering::Relaxed);
+            side.join();
+            return Err(anyhow::Error::new(e).context("the loop cannot open its shared-memory ports"));
+        }
         Err(_) => bail!("the loop thread ended during start-up"),
     }
     let status = format!("{} Hz {} loop, model {}", cfg.rate_hz, cfg.mode, card.name);
@@ -194,11 +225,11 @@ fn run(cli: Cli) -> Result<()> {
             notify::reloading();
             match load_config(&cli).and_then(|c| Ok((c.feedback.gains(&card)?, c))) {
                 Ok((g, c)) => {
-                    let _ = update_tx.try_send(rt::Update::Gains(g));
+                    let _ = update_tx.try_send(Update::Gains(g));
                     if let Some(lag) = c.feedback.lag(&card) {
-                        let _ = update_tx.try_send(rt::Update::Lag(lag));
+                        let _ = update_tx.try_send(Update::Lag(lag));
                     }
-                    let _ = update_tx.try_send(rt::Update::Limits(c.limits.clone()));
+                    let _ = update_tx.try_send(Update::Limits(c.limits.clone()));
                     info!(
                         "SIGHUP: reloaded gains (g = {} 1/s) and limits from {}",
                         c.feedback.gain,

@@ -30,8 +30,15 @@ impl Watchdog {
         Some(Self { socket, interval_ns: usec * 1000 / 2 })
     }
 
-    pub fn ping(&self) {
-        let _ = self.socket.send(b"WATCHDOG=1");
+    /// The loop's watchdog: a fixed datagram on the connected socket, no allocation.
+    pub fn into_runtime(self) -> isochron::runtime::Watchdog {
+        let socket = self.socket;
+        isochron::runtime::Watchdog {
+            interval_ns: self.interval_ns,
+            ping: Box::new(move || {
+                let _ = socket.send(b"WATCHDOG=1");
+            }),
+        }
     }
 }
 

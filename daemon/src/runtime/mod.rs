@@ -1,23 +1,84 @@
-//! The real-time loop thread. After start-up it only reads the newest state from shared
-//! memory, runs the tick, writes the target, records timings into preallocated histograms and
-//! talks to the side thread over bounded channels with non-blocking sends. (The ONNX graphs,
-//! evaluated by tract, allocate their small tensors per call; see docs/RESULTS.md.)
+//! The controller's runtime: the fixed-rate loop and the operator's commands, free of any
+//! transport. The loop is handed its [`Clock`], its [`StateInput`] and its [`TargetOutput`]
+//! (copper-rs style), so `isochrond` runs it on CLOCK_MONOTONIC and iceoryx2 ports, and a unit
+//! test runs the very same loop on a fake clock and scripted states.
+//!
+//! After start-up the loop only reads the newest state, runs the tick, writes the target,
+//! records timings into preallocated histograms and talks to the side thread over bounded
+//! channels with non-blocking sends. (The ONNX graphs, evaluated by tract, allocate their small
+//! tensors per call; see docs/RESULTS.md.)
+//!
+//! Lifecycle of a run: [`Loop::run`] ticks until `stop` is set, then returns its
+//! [`LoopStats`]. In [`Mode::Realtime`] it sleeps to absolute deadlines and counts overruns; in
+//! [`Mode::Lockstep`] it ticks once per new state (and once per stale limit without one, so the
+//! fault is raised and the hold target sent).
 
-use std::sync::Arc;
+pub mod commands;
+#[cfg(feature = "daemon")]
+mod shm;
+
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
 use crossbeam_channel::{Receiver, Sender, TrySendError};
-use ipc_types::{PdTarget, RobotState, Telemetry, clock, fault, ports};
-use isochron::control::{Controller, Limits};
-use isochron::feedback::{CalibrationState, Lag};
-use isochron::policy::{Gains, TickParams};
-use isochron::stats::LoopStats;
+use ipc_types::{Mode, PdTarget, RobotState, Telemetry, fault};
 
-use crate::notify::Watchdog;
+use crate::control::{Controller, Limits};
+use crate::feedback::{CalibrationState, Lag};
+use crate::policy::{Gains, TickParams};
+use crate::stats::LoopStats;
+
+/// The loop's time base, in nanoseconds.
+pub trait Clock {
+    /// Now, ns.
+    fn now_ns(&mut self) -> u64;
+    /// Sleeps until the absolute time `deadline_ns`; returns at once if it has passed.
+    fn sleep_until(&mut self, deadline_ns: u64);
+}
+
+/// CLOCK_MONOTONIC, the time base every isochron process shares.
+pub struct MonotonicClock;
+
+impl Clock for MonotonicClock {
+    fn now_ns(&mut self) -> u64 {
+        ipc_types::clock::now_ns()
+    }
+
+    fn sleep_until(&mut self, deadline_ns: u64) {
+        ipc_types::clock::sleep_until(deadline_ns)
+    }
+}
+
+/// Where the loop reads the robot's state.
+pub trait StateInput {
+    /// Why a read failed.
+    type Error: std::fmt::Display;
+    /// The newest state waiting, if any.
+    fn latest(&mut self) -> Result<Option<RobotState>, Self::Error>;
+    /// Waits up to `timeout` for a state, then returns the newest, if any.
+    fn wait_latest(&mut self, timeout: Duration) -> Result<Option<RobotState>, Self::Error>;
+}
+
+/// Where the loop sends its targets.
+pub trait TargetOutput {
+    /// Why a send failed.
+    type Error: std::fmt::Display;
+    /// Sends one target.
+    fn send(&mut self, target: PdTarget) -> Result<(), Self::Error>;
+}
+
+/// The supervisor's watchdog, pinged from the loop itself: a stalled loop must trip it.
+pub struct Watchdog {
+    /// Ping at least this often, ns.
+    pub interval_ns: u64,
+    /// Sends one ping (must not allocate or block).
+    pub ping: Box<dyn FnMut() + Send>,
+}
 
 /// Changes the side thread asks of the loop.
 #[derive(Debug, Clone)]
 pub enum Update {
+    /// Speed, scale, feedback on/off.
     Params(TickParams),
     /// The whole feedback shape (SIGHUP).
     Gains(Gains),
@@ -27,39 +88,76 @@ pub enum Update {
     Lag(Lag),
     /// Measure the lag now.
     Calibrate,
+    /// New limits (SIGHUP).
     Limits(Limits),
 }
 
 /// What the loop tells the side thread (formatted there, not here).
 #[derive(Debug, Clone, Copy)]
 pub enum Event {
+    /// A status snapshot: once a second and after every change the loop applied.
     Telemetry(Telemetry),
     /// One tick, when recording (`--record`).
     Tick {
+        /// The state the tick used.
         state_seq: u64,
+        /// That state's simulated time, s (NaN: none).
         sim_time: f64,
+        /// First phase, rad.
         phase: f64,
+        /// Desired tool position, m.
         desired: [f64; 3],
+        /// [`fault`] bits.
         faults: u32,
     },
+    /// Deadlines missed by the last tick.
     Overrun {
+        /// Whole periods skipped.
         missed: u64,
     },
+    /// The fault bits changed.
     Faults {
+        /// The bits now.
         now: u32,
+        /// The bits before.
         before: u32,
     },
     /// The lag calibration changed state (started, finished, refused).
     Calibration(CalibrationState),
+    /// A port failed (the tick then holds, as for a stale state).
+    PortFailed(&'static str),
 }
 
+/// The loop: the controller, its settings and its rate.
 pub struct Loop {
+    /// The tick with its safety rules.
     pub controller: Controller,
+    /// Speed, scale, feedback on/off.
     pub params: TickParams,
+    /// Tick period, ns.
     pub period_ns: u64,
-    pub lockstep: bool,
+    /// How the loop paces itself.
+    pub mode: Mode,
     /// Per-tick records go to this channel (recording on).
     pub ticks: Option<Sender<Event>>,
+}
+
+/// What the loop is connected to.
+pub struct Ports<'a, C, S, T> {
+    /// The time base.
+    pub clock: C,
+    /// Robot states in.
+    pub states: S,
+    /// Targets out.
+    pub targets: T,
+    /// Updates from the side thread.
+    pub updates: Receiver<Update>,
+    /// Events to the side thread.
+    pub events: Sender<Event>,
+    /// Set to end the run.
+    pub stop: &'a AtomicBool,
+    /// The supervisor's watchdog, if one asked.
+    pub watchdog: Option<Watchdog>,
 }
 
 fn send<T>(tx: &Sender<T>, v: T) {
@@ -69,44 +167,41 @@ fn send<T>(tx: &Sender<T>, v: T) {
 }
 
 impl Loop {
-    pub fn run(
-        mut self,
-        states: ports::Receiver<RobotState>,
-        targets: ports::Sender<PdTarget>,
-        updates: Receiver<Update>,
-        events: Sender<Event>,
-        stop: Arc<AtomicBool>,
-        watchdog: Option<Watchdog>,
-    ) -> LoopStats {
+    /// Ticks until `ports.stop` is set; returns the run's timing statistics.
+    pub fn run<C: Clock, S: StateInput, T: TargetOutput>(mut self, ports: Ports<'_, C, S, T>) -> LoopStats {
+        let Ports { mut clock, mut states, mut targets, updates, events, stop, mut watchdog } = ports;
         let mut stats = LoopStats::new();
         let dt = self.period_ns as f64 * 1e-9;
+        let lockstep = self.mode == Mode::Lockstep;
         let mut latest: Option<RobotState> = None;
         let mut latest_ns = 0u64;
         let mut seq = 0u64;
         let mut faults_before = 0u32;
         let mut overruns_window = 0u64;
-        let mut next = clock::now_ns() + self.period_ns;
+        let mut port_failed = false;
+        let mut next = clock.now_ns() + self.period_ns;
         let mut next_telemetry = next + 1_000_000_000;
         let mut next_watchdog = next;
         let mut calibration = CalibrationState::Idle;
         while !stop.load(Ordering::Relaxed) {
             let wake_late;
-            if self.lockstep {
+            let mut read_failed = false;
+            if lockstep {
                 // Tick once per new state. With none for longer than the stale limit, tick
                 // anyway, so the fault is raised and the hold target sent.
                 let stale_ns = (self.controller.limits.stale_after_s * 1e9) as u64;
-                let waited = clock::now_ns();
+                let waited = clock.now_ns();
                 loop {
-                    let left = (waited + stale_ns).saturating_sub(clock::now_ns());
-                    match states.wait_latest(std::time::Duration::from_nanos(left)) {
+                    let left = (waited + stale_ns).saturating_sub(clock.now_ns());
+                    match states.wait_latest(Duration::from_nanos(left)) {
                         Ok(Some(s)) if latest.is_none_or(|l| s.seq != l.seq) => {
                             latest = Some(s);
-                            latest_ns = clock::now_ns();
+                            latest_ns = clock.now_ns();
                             break;
                         }
                         Ok(_) => {}
                         Err(_) => {
-                            latest = None;
+                            read_failed = true;
                             break;
                         }
                     }
@@ -116,8 +211,8 @@ impl Loop {
                 }
                 wake_late = 0;
             } else {
-                clock::sleep_until(next);
-                let now = clock::now_ns();
+                clock.sleep_until(next);
+                let now = clock.now_ns();
                 wake_late = now.saturating_sub(next);
                 match states.latest() {
                     Ok(Some(s)) => {
@@ -125,10 +220,18 @@ impl Loop {
                         latest_ns = now;
                     }
                     Ok(None) => {}
-                    Err(_) => latest = None,
+                    Err(_) => read_failed = true,
                 }
             }
-            let wake = clock::now_ns();
+            if read_failed {
+                // Nothing read from a failed port can be trusted: tick as if no state came.
+                latest = None;
+                if !port_failed {
+                    send(&events, Event::PortFailed("robot state input"));
+                }
+            }
+            port_failed = read_failed;
+            let wake = clock.now_ns();
             let mut updated = false;
             while let Ok(u) = updates.try_recv() {
                 updated = true;
@@ -159,9 +262,11 @@ impl Loop {
                     qd: out.qd,
                     ..Default::default()
                 };
-                let _ = targets.send(t);
+                if targets.send(t).is_err() {
+                    send(&events, Event::PortFailed("target output"));
+                }
             }
-            let compute = clock::now_ns().saturating_sub(wake);
+            let compute = clock.now_ns().saturating_sub(wake);
             if let Some(tx) = &self.ticks {
                 let (state_seq, sim_time) = latest.map(|s| (s.seq, s.sim_time)).unwrap_or((0, f64::NAN));
                 send(
@@ -188,9 +293,9 @@ impl Loop {
                     }
                 }
             }
-            if let Some(w) = &watchdog {
+            if let Some(w) = watchdog.as_mut() {
                 if wake >= next_watchdog {
-                    w.ping();
+                    (w.ping)();
                     next_watchdog = wake + w.interval_ns;
                 }
             }
@@ -207,9 +312,9 @@ impl Loop {
                 overruns_window = 0;
                 next_telemetry = wake + 1_000_000_000;
             }
-            if !self.lockstep {
+            if !lockstep {
                 next += self.period_ns;
-                let now = clock::now_ns();
+                let now = clock.now_ns();
                 if now >= next {
                     // Overrun: count the missed cycles and skip ahead by whole periods.
                     let missed = (now - next) / self.period_ns + 1;
@@ -231,8 +336,10 @@ impl Loop {
             ticks: stats.ticks,
             overruns: stats.overruns,
             rate_hz: 1e9 / self.period_ns as f64,
+            mode: self.mode.into(),
+            policy: self.controller.policy().kind().into(),
             feedback_on: self.params.feedback as u32,
-            policy: (self.controller.policy().name() == "dmp") as u32,
+            reserved: 0,
             feedback_gain: fb.map(|f| f.gain).unwrap_or(0.0),
             lag_source: fb.map(|f| f.lag_source as u32).unwrap_or(0),
             calibration: fb.map(|f| f.calibration.code()).unwrap_or(0),
@@ -250,3 +357,6 @@ impl Loop {
         }
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,238 @@
+//! The operator's commands: validate one, decide what it does, and say so in the reply. Pure
+//! decisions: the caller carries out the [`Action`] (an update for the loop, a command for the
+//! simulator) and reports back with [`Commands::carried_out`], so a reply never claims what
+//! did not happen.
+
+use ipc_types::{ControlCommand, ControlKind, PolicyKind, SimCommand, SimCommandKind, Telemetry};
+
+use super::Update;
+use crate::policy::TickParams;
+
+/// Accepted range of the phase-speed factor.
+pub const SPEED: (f64, f64) = (0.1, 2.0);
+/// Accepted range of the motion scale.
+pub const SCALE: (f64, f64) = (0.2, 1.5);
+/// Accepted range of the feedback gain, 1/s.
+pub const GAIN: (f64, f64) = (0.0, 100.0);
+/// Accepted range of a control cut's duration, s.
+pub const ANOMALY_S: (f64, f64) = (0.0, 60.0);
+/// Accepted range of the force noise σ, N.
+pub const NOISE_N: (f64, f64) = (0.0, 500.0);
+/// Resampling rate of forwarded force noise, Hz.
+const NOISE_RATE_HZ: f64 = 50.0;
+
+/// What an accepted command asks the caller to do.
+#[derive(Debug, Clone)]
+pub enum Action {
+    /// Nothing beyond the reply.
+    Reply,
+    /// Hand this to the loop.
+    Loop(Update),
+    /// Forward this to the simulator.
+    Sim(SimCommand),
+}
+
+/// The decision on one command.
+#[derive(Debug, Clone)]
+pub struct Decision {
+    /// What to do; `None`: refused.
+    pub action: Option<Action>,
+    /// What was done once the action succeeds, or why it was refused.
+    pub message: String,
+}
+
+impl Decision {
+    fn refuse(message: String) -> Self {
+        Self { action: None, message }
+    }
+
+    fn accept(action: Action, message: String) -> Self {
+        Self { action: Some(action), message }
+    }
+}
+
+/// The command side's view of the controller: the settings it changes and the loop's latest
+/// snapshot.
+#[derive(Debug, Clone)]
+pub struct Commands {
+    /// Speed, scale and feedback as the loop now uses them.
+    pub params: TickParams,
+    /// The running policy.
+    pub policy: PolicyKind,
+    /// The loop's latest snapshot (it sends one after every change it applies).
+    pub telemetry: Telemetry,
+}
+
+fn within(v: f64, (lo, hi): (f64, f64)) -> bool {
+    v.is_finite() && v >= lo && v <= hi
+}
+
+impl Commands {
+    /// The command side of a loop starting with `params` and `policy`.
+    pub fn new(params: TickParams, policy: PolicyKind) -> Self {
+        Self { params, policy, telemetry: Telemetry::default() }
+    }
+
+    /// Validates `cmd` and decides what it does. Changes nothing: see [`Self::carried_out`].
+    pub fn decide(&self, cmd: &ControlCommand) -> Decision {
+        if cmd.version != ipc_types::VERSION {
+            return Decision::refuse(format!("message version {} is not {}", cmd.version, ipc_types::VERSION));
+        }
+        let v = cmd.value;
+        let out_of = |what: &str, (lo, hi): (f64, f64)| {
+            Decision::refuse(format!("refused: {what} {v} is outside [{lo}, {hi}]"))
+        };
+        let params = |p: TickParams, what: String| Decision::accept(Action::Loop(Update::Params(p)), what);
+        let kind = match cmd.kind() {
+            Ok(k) => k,
+            Err(e) => return Decision::refuse(format!("refused: {e}")),
+        };
+        match kind {
+            ControlKind::Status => Decision::accept(Action::Reply, "status".into()),
+            ControlKind::Anomaly => {
+                if !within(v, ANOMALY_S) {
+                    return out_of("anomaly duration (s)", ANOMALY_S);
+                }
+                if !(cmd.at.is_finite() && cmd.at >= 0.0) {
+                    return Decision::refuse(format!("refused: anomaly start time {} is not a time", cmd.at));
+                }
+                let c = SimCommand::new(SimCommandKind::ControlCut, [v, cmd.at, 0.0, 0.0]);
+                Decision::accept(Action::Sim(c), format!("control cut of {v} s"))
+            }
+            ControlKind::ForceNoise => {
+                if !within(v, NOISE_N) {
+                    return out_of("force noise σ (N)", NOISE_N);
+                }
+                let c = SimCommand::new(SimCommandKind::ForceNoise, [v, NOISE_RATE_HZ, 0.0, 0.0]);
+                Decision::accept(Action::Sim(c), format!("force noise σ = {v} N"))
+            }
+            ControlKind::SlowMotion => {
+                if !within(v, SPEED) {
+                    return out_of("speed factor", SPEED);
+                }
+                params(TickParams { speed: v, ..self.params }, format!("speed factor {v}"))
+            }
+            ControlKind::Reshape => {
+                if !within(v, SCALE) {
+                    return out_of("scale", SCALE);
+                }
+                params(TickParams { scale: v, ..self.params }, format!("scale {v}"))
+            }
+            ControlKind::Feedback => {
+                if v != 0.0 && v != 1.0 {
+                    return Decision::refuse(format!("refused: feedback takes 1 (on) or 0 (off), not {v}"));
+                }
+                let on = v == 1.0;
+                params(TickParams { feedback: on, ..self.params }, format!("feedback {}", if on { "on" } else { "off" }))
+            }
+            ControlKind::FeedbackGain => {
+                if !within(v, GAIN) {
+                    return out_of("feedback gain (1/s)", GAIN);
+                }
+                if !self.policy.has_feedback() {
+                    return Decision::refuse(format!("refused: the {} policy has no feedback gain", self.policy));
+                }
+                // The loop rescales the configured gains (uniform or scaled) and keeps φ_ff and
+                // the schedule.
+                Decision::accept(Action::Loop(Update::Gain(v)), format!("feedback gain {v} 1/s (shape and φ_ff kept)"))
+            }
+            ControlKind::Calibrate => {
+                if !self.policy.has_feedback() {
+                    return Decision::refuse(format!("refused: the {} policy has no feedback to calibrate", self.policy));
+                }
+                if self.telemetry.calibration == 1 {
+                    return Decision::refuse("refused: a calibration is already running".into());
+                }
+                Decision::accept(Action::Loop(Update::Calibrate), "calibration (feedback held off for the window)".into())
+            }
+        }
+    }
+
+    /// Records that `action` was carried out, so that the next decision and the reply's
+    /// snapshot show it before the loop's next telemetry does.
+    pub fn carried_out(&mut self, action: &Action) {
+        match action {
+            Action::Loop(Update::Params(p)) => self.params = *p,
+            Action::Loop(Update::Gain(g)) => self.telemetry.feedback_gain = *g,
+            Action::Loop(Update::Calibrate) => self.telemetry.calibration = 1,
+            _ => {}
+        }
+    }
+
+    /// The snapshot a reply carries: the loop's latest, with the settings as now decided.
+    pub fn snapshot(&self) -> Telemetry {
+        Telemetry {
+            speed: self.params.speed,
+            scale: self.params.scale,
+            feedback_on: self.params.feedback as u32,
+            ..self.telemetry
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn commands(policy: PolicyKind) -> Commands {
+        Commands::new(TickParams { speed: 1.0, scale: 1.0, feedback: true }, policy)
+    }
+
+    #[test]
+    fn values_outside_their_range_are_refused_with_the_range() {
+        let c = commands(PolicyKind::PhaseAmplitude);
+        for (kind, v, range) in [
+            (ControlKind::SlowMotion, 3.0, "[0.1, 2]"),
+            (ControlKind::Reshape, f64::NAN, "[0.2, 1.5]"),
+            (ControlKind::FeedbackGain, -1.0, "[0, 100]"),
+            (ControlKind::Anomaly, 61.0, "[0, 60]"),
+            (ControlKind::ForceNoise, 1e4, "[0, 500]"),
+        ] {
+            let d = c.decide(&ControlCommand::new(kind, v));
+            assert!(d.action.is_none() && d.message.contains(range), "{kind:?}: {}", d.message);
+        }
+        let d = c.decide(&ControlCommand { kind: 42, ..ControlCommand::new(ControlKind::Status, 0.0) });
+        assert_eq!(d.message, "refused: unknown ControlKind 42");
+        let d = c.decide(&ControlCommand { version: 1, ..ControlCommand::new(ControlKind::Status, 0.0) });
+        assert!(d.action.is_none() && d.message.contains("version 1"), "{}", d.message);
+    }
+
+    #[test]
+    fn an_accepted_change_shows_in_the_snapshot_only_once_carried_out() {
+        let mut c = commands(PolicyKind::PhaseAmplitude);
+        let d = c.decide(&ControlCommand::new(ControlKind::SlowMotion, 0.5));
+        let Some(Action::Loop(Update::Params(p))) = &d.action else { panic!("{d:?}") };
+        assert_eq!((p.speed, p.scale, p.feedback), (0.5, 1.0, true));
+        assert_eq!(c.snapshot().speed, 1.0, "not carried out yet");
+        c.carried_out(d.action.as_ref().unwrap());
+        assert_eq!(c.snapshot().speed, 0.5);
+        // The next change starts from the carried-out settings.
+        let d = c.decide(&ControlCommand::new(ControlKind::Feedback, 0.0));
+        let Some(Action::Loop(Update::Params(p))) = d.action else { panic!() };
+        assert_eq!((p.speed, p.feedback), (0.5, false));
+    }
+
+    #[test]
+    fn the_dmp_refuses_feedback_commands_and_a_running_calibration_refuses_another() {
+        let c = commands(PolicyKind::Dmp);
+        for kind in [ControlKind::FeedbackGain, ControlKind::Calibrate] {
+            let d = c.decide(&ControlCommand::new(kind, 1.0));
+            assert!(d.action.is_none() && d.message.contains("dmp policy has no feedback"), "{}", d.message);
+        }
+        let mut c = commands(PolicyKind::PhaseAmplitude);
+        let d = c.decide(&ControlCommand::new(ControlKind::Calibrate, 0.0));
+        c.carried_out(d.action.as_ref().unwrap());
+        let again = c.decide(&ControlCommand::new(ControlKind::Calibrate, 0.0));
+        assert!(again.action.is_none() && again.message.contains("already running"), "{}", again.message);
+    }
+
+    #[test]
+    fn simulator_commands_carry_their_arguments() {
+        let c = commands(PolicyKind::PhaseAmplitude);
+        let d = c.decide(&ControlCommand { at: 12.5, ..ControlCommand::new(ControlKind::Anomaly, 2.0) });
+        let Some(Action::Sim(s)) = d.action else { panic!("{d:?}") };
+        assert_eq!((s.kind(), s.value), (Ok(SimCommandKind::ControlCut), [2.0, 12.5, 0.0, 0.0]));
+        let d = c.decide(&ControlCommand { at: -1.0, ..ControlCommand::new(ControlKind::Anomaly, 2.0) });
+        assert!(d.action.is_none(), "{}", d.message);
+    }
+}

@@ -1,0 +1,291 @@
+//! The real loop on a fake clock and a scripted robot: stale states, overruns, updates and the
+//! watchdog, without processes or sleeps.
+
+use std::cell::{Cell, RefCell};
+use std::rc::Rc;
+use std::sync::atomic::AtomicBool;
+use std::sync::atomic::AtomicUsize;
+use std::sync::Arc;
+
+use ipc_types::PolicyKind;
+use ur5e::JointVec;
+
+use super::*;
+use crate::control::home_orientation;
+use crate::model::EvalError;
+use crate::observe::Observation;
+use crate::policy::Policy;
+
+const PERIOD_NS: u64 = 20_000_000;
+
+/// Asks for the tool to stay where it is measured (the tests are about the loop).
+struct Stay;
+
+impl Policy for Stay {
+    fn reset(&mut self, _x: &[f64]) -> Result<(), EvalError> {
+        Ok(())
+    }
+    fn tick(&mut self, x: &[f64], _dt: f64, _p: &TickParams, out: &mut [f64]) -> Result<(), EvalError> {
+        out[..3].copy_from_slice(&x[..3]);
+        out[3..].fill(0.0);
+        Ok(())
+    }
+    fn phase(&self) -> f64 {
+        0.0
+    }
+    fn kind(&self) -> PolicyKind {
+        PolicyKind::Dmp
+    }
+}
+
+/// Virtual time shared by the clock and the robot; the run stops at `end_ns`.
+struct World {
+    now: Cell<u64>,
+    end_ns: u64,
+    /// The robot publishes no state in [from, until) (a vanished peer).
+    silent: Cell<(u64, u64)>,
+    /// Sending the target with this seq takes this long (an overrun).
+    slow_send: Cell<(u64, u64)>,
+    /// Lockstep: how long the simulator takes from a target to the next state.
+    round_trip_ns: Cell<u64>,
+    seq: Cell<u64>,
+    /// Lockstep: a state is waiting (published after the last target).
+    pending: Cell<bool>,
+    targets: RefCell<Vec<(u64, PdTarget)>>,
+}
+
+impl World {
+    fn new(end_s: f64) -> Rc<Self> {
+        Rc::new(Self {
+            now: Cell::new(1_000_000_000),
+            end_ns: 1_000_000_000 + (end_s * 1e9) as u64,
+            silent: Cell::new((0, 0)),
+            slow_send: Cell::new((0, 0)),
+            round_trip_ns: Cell::new(0),
+            seq: Cell::new(0),
+            pending: Cell::new(true),
+            targets: RefCell::new(vec![]),
+        })
+    }
+
+    fn t(&self) -> u64 {
+        self.now.get() - 1_000_000_000
+    }
+
+    fn state(&self) -> Option<RobotState> {
+        let (from, until) = self.silent.get();
+        if (from..until).contains(&self.t()) {
+            return None;
+        }
+        self.seq.set(self.seq.get() + 1);
+        let q = JointVec::from(ur5e::HOME);
+        let p = ur5e::tool_pose(&q).translation.vector;
+        Some(RobotState {
+            seq: self.seq.get(),
+            sim_time: self.t() as f64 * 1e-9,
+            q: ur5e::HOME,
+            tool_pos: [p.x, p.y, p.z],
+            flags: 0,
+            ..Default::default()
+        })
+    }
+}
+
+struct FakeClock<'a> {
+    world: Rc<World>,
+    stop: &'a AtomicBool,
+}
+
+impl Clock for FakeClock<'_> {
+    fn now_ns(&mut self) -> u64 {
+        if self.world.now.get() >= self.world.end_ns {
+            self.stop.store(true, Ordering::Relaxed);
+        }
+        self.world.now.get()
+    }
+
+    fn sleep_until(&mut self, deadline_ns: u64) {
+        self.world.now.set(self.world.now.get().max(deadline_ns));
+    }
+}
+
+struct FakeStates(Rc<World>);
+
+impl StateInput for FakeStates {
+    type Error = &'static str;
+
+    fn latest(&mut self) -> Result<Option<RobotState>, Self::Error> {
+        Ok(self.0.state())
+    }
+
+    fn wait_latest(&mut self, timeout: Duration) -> Result<Option<RobotState>, Self::Error> {
+        // Lockstep: a state only after a target, as the lockstep simulator does.
+        if self.0.pending.replace(false) {
+            if let Some(s) = self.0.state() {
+                return Ok(Some(s));
+            }
+        }
+        self.0.now.set(self.0.now.get() + timeout.as_nanos() as u64);
+        Ok(None)
+    }
+}
+
+struct FakeTargets(Rc<World>);
+
+impl TargetOutput for FakeTargets {
+    type Error = &'static str;
+
+    fn send(&mut self, target: PdTarget) -> Result<(), Self::Error> {
+        let (seq, takes) = self.0.slow_send.get();
+        if target.seq == seq {
+            self.0.now.set(self.0.now.get() + takes);
+        }
+        self.0.targets.borrow_mut().push((self.0.t(), target));
+        self.0.now.set(self.0.now.get() + self.0.round_trip_ns.get());
+        self.0.pending.set(true);
+        Ok(())
+    }
+}
+
+fn controller() -> Controller {
+    let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
+    let obs = Observation::new(&names, &[0.0; 6]).unwrap();
+    Controller::new(Box::new(Stay), obs, Limits::default(), home_orientation())
+}
+
+struct Run {
+    stats: LoopStats,
+    events: Vec<Event>,
+    pings: usize,
+}
+
+fn run(world: &Rc<World>, mode: Mode, updates: &[Update], watchdog_ns: Option<u64>) -> Run {
+    let stop = AtomicBool::new(false);
+    let (update_tx, update_rx) = crossbeam_channel::bounded(16);
+    for u in updates {
+        update_tx.send(u.clone()).unwrap();
+    }
+    let (event_tx, event_rx) = crossbeam_channel::bounded(10_000);
+    let pings = Arc::new(AtomicUsize::new(0));
+    let counter = pings.clone();
+    let watchdog = watchdog_ns.map(|interval_ns| Watchdog {
+        interval_ns,
+        ping: Box::new(move || {
+            counter.fetch_add(1, Ordering::Relaxed);
+        }),
+    });
+    let looped = Loop { controller: controller(), params: TickParams::default(), period_ns: PERIOD_NS, mode, ticks: None };
+    let stats = looped.run(Ports {
+        clock: FakeClock { world: world.clone(), stop: &stop },
+        states: FakeStates(world.clone()),
+        targets: FakeTargets(world.clone()),
+        updates: update_rx,
+        events: event_tx,
+        stop: &stop,
+        watchdog,
+    });
+    Run { stats, events: event_rx.try_iter().collect(), pings: pings.load(Ordering::Relaxed) }
+}
+
+#[test]
+fn realtime_ticks_on_deadlines_and_answers_each_state() {
+    let world = World::new(2.0);
+    let r = run(&world, Mode::Realtime, &[], None);
+    let targets = world.targets.borrow();
+    assert_eq!((r.stats.ticks, r.stats.overruns), (100, 0));
+    assert_eq!(targets.len(), 100);
+    // One target per 20 ms deadline, each answering the state read on that tick.
+    for (k, (t, target)) in targets.iter().enumerate() {
+        assert_eq!(*t, (k as u64 + 1) * PERIOD_NS, "tick {k} at {t} ns");
+        assert_eq!((target.seq, target.state_seq), (k as u64 + 1, k as u64 + 1));
+        assert!(target.is_valid());
+    }
+    assert_eq!(r.stats.wake_latency.max(), 1, "a fake clock is never late (1 µs: the histogram's floor)");
+}
+
+#[test]
+fn a_silent_robot_raises_stale_holds_the_target_and_recovers() {
+    let world = World::new(3.0);
+    world.silent.set((1_000_000_000, 1_500_000_000));
+    let r = run(&world, Mode::Realtime, &[], None);
+    let faults: Vec<(u32, u32)> = r
+        .events
+        .iter()
+        .filter_map(|e| match e {
+            Event::Faults { now, before } => Some((*now, *before)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(faults, [(fault::STALE_STATE, 0), (0, fault::STALE_STATE)], "{:?}", r.events);
+    let targets = world.targets.borrow();
+    // Targets keep coming while the robot is silent (holding, never a jump), and say which
+    // state they answer: the last one seen.
+    let silent: Vec<_> = targets.iter().filter(|(t, _)| (1_000_000_000..1_500_000_000).contains(t)).collect();
+    assert_eq!(silent.len(), 25);
+    let last_seen = silent[0].1.state_seq;
+    assert!(silent.iter().all(|(_, tg)| tg.state_seq == last_seen && tg.q == silent[0].1.q));
+    // Stale from 100 ms after the last state (the stale limit).
+    let stale_from = targets.iter().position(|(t, _)| *t > 1_100_000_000).unwrap();
+    assert!(stale_from > 0);
+}
+
+#[test]
+fn an_overrun_counts_the_missed_periods_and_keeps_the_grid() {
+    let world = World::new(2.0);
+    // Sending target 10 takes 50 ms: deadlines 11 and 12 pass unserved.
+    world.slow_send.set((10, 50_000_000));
+    let r = run(&world, Mode::Realtime, &[], None);
+    assert_eq!(r.stats.overruns, 2);
+    assert!(r.events.iter().any(|e| matches!(e, Event::Overrun { missed: 2 })), "{:?}", r.events);
+    let targets = world.targets.borrow();
+    // After the overrun the loop is back on the 20 ms grid, not shifted by the delay.
+    let after: Vec<u64> = targets.iter().skip(10).take(3).map(|(t, _)| *t).collect();
+    assert_eq!(after, [13 * PERIOD_NS, 14 * PERIOD_NS, 15 * PERIOD_NS]);
+    assert_eq!(r.stats.ticks, 100 - 2);
+}
+
+#[test]
+fn updates_apply_before_the_tick_and_show_in_the_next_telemetry() {
+    let world = World::new(0.1);
+    let p = TickParams { speed: 0.5, scale: 1.2, feedback: false };
+    let mut limits = Limits::default();
+    limits.stale_after_s = 0.5;
+    let r = run(&world, Mode::Realtime, &[Update::Params(p), Update::Limits(limits)], None);
+    let Some(Event::Telemetry(t)) = r.events.iter().find(|e| matches!(e, Event::Telemetry(_))) else {
+        panic!("no telemetry after an update: {:?}", r.events)
+    };
+    assert_eq!((t.speed, t.scale, t.feedback_on, t.ticks), (0.5, 1.2, 0, 1));
+    assert_eq!((t.mode(), t.policy()), (Ok(Mode::Realtime), Ok(PolicyKind::Dmp)));
+    assert_eq!(t.rate_hz, 50.0);
+}
+
+#[test]
+fn the_watchdog_is_pinged_from_the_loop_at_its_interval() {
+    let world = World::new(2.0);
+    let r = run(&world, Mode::Realtime, &[], Some(100_000_000));
+    assert_eq!(r.pings, 20);
+    let world = World::new(2.0);
+    assert_eq!(run(&world, Mode::Realtime, &[], None).pings, 0);
+}
+
+#[test]
+fn lockstep_ticks_once_per_state_and_on_the_stale_limit_without_one() {
+    let world = World::new(1.0);
+    world.round_trip_ns.set(1_000_000);
+    let r = run(&world, Mode::Lockstep, &[], None);
+    // A state 1 ms after each target: a tick per state, as fast as the pair runs, each
+    // target answering the state before it.
+    assert_eq!(r.stats.ticks, 1000);
+    let targets = world.targets.borrow();
+    assert!(targets.iter().enumerate().all(|(k, (_, t))| t.state_seq == k as u64 + 1));
+    assert!(!r.events.iter().any(|e| matches!(e, Event::Faults { .. })), "{:?}", r.events);
+    drop(targets);
+    let world = World::new(1.0);
+    world.silent.set((0, u64::MAX));
+    let r = run(&world, Mode::Lockstep, &[], None);
+    // With no state at all: one tick per stale limit (100 ms), each raising the fault, and
+    // nothing sent (no safe target without a measurement).
+    assert_eq!(r.stats.ticks, 10);
+    assert!(world.targets.borrow().is_empty());
+    assert!(r.events.iter().any(|e| matches!(e, Event::Faults { now: fault::STALE_STATE, .. })));
+}
