@@ -1,5 +1,5 @@
 //! End to end with real processes: `ur5e-sim` (lockstep), `isochrond` with the shipped
-//! lemniscate model, and `isochronctl demo` driving them over iceoryx2.
+//! lemniscate model, and `isochronctl demo` driving them over shared memory.
 
 mod common;
 
@@ -54,6 +54,13 @@ fn figure_eight_with_anomaly_feedback_on_and_off() {
     // move again (no stall in a spurious equilibrium); without feedback the target jumps.
     assert!((0.5..=1.2).contains(&f(&on, "recovery_speed_ratio")), "{on}");
     assert!(f(&off, "recovery_speed_ratio") > 2.0, "without feedback it jumps: {off}");
+    // Even then no joint moves faster than the daemon's bound (measured 1.28 of 2.0 rad/s):
+    // while the robot does not follow during the cut, the targets are held within
+    // `max_target_lead_rad` of the measured joints (measured: 62 clamped ticks), so the first
+    // targets after it are close. With feedback the targets wait and need no clamp.
+    assert!(f(&off, "recovery_peak_joint_speed") <= f(&off, "max_joint_speed"), "{off}");
+    assert!(off["limit_ticks_during_cut"].as_u64().unwrap() > 0, "{off}");
+    assert_eq!(on["limit_ticks_during_cut"].as_u64(), Some(0), "{on}");
 }
 
 fn status() -> Option<serde_json::Value> {

@@ -195,6 +195,12 @@ pub fn peak_speed(vel: &[[f64; 3]], ks: &[usize]) -> f64 {
     ks.iter().map(|&k| vel[k].iter().map(|v| v * v).sum::<f64>().sqrt()).fold(0.0, f64::max)
 }
 
+/// The largest joint speed |q̇ᵢ| over the samples `ks` (rad/s): what a joint-speed bound is
+/// checked against.
+pub fn peak_joint_speed(qd: &[[f64; 6]], ks: &[usize]) -> f64 {
+    ks.iter().flat_map(|&k| qd[k].iter()).map(|v| v.abs()).fold(0.0, f64::max)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

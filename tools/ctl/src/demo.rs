@@ -118,6 +118,12 @@ struct Sample {
     vx: f64,
     vy: f64,
     vz: f64,
+    qd0: f64,
+    qd1: f64,
+    qd2: f64,
+    qd3: f64,
+    qd4: f64,
+    qd5: f64,
 }
 
 fn read_states(path: &Path) -> Result<Vec<Sample>> {
@@ -130,6 +136,7 @@ fn read_states(path: &Path) -> Result<Vec<Sample>> {
 struct TickRow {
     t: f64,
     phase: f64,
+    faults: u32,
 }
 
 /// Trajectory 0 of the demonstration, every `dt`: positions, and its peak speed from t ≥ 5 s
@@ -201,6 +208,12 @@ pub struct Summary {
     /// Peak tool speed in the 5 s after the cut ends, and its ratio to the demonstration's.
     pub recovery_peak_speed: f64,
     pub recovery_speed_ratio: f64,
+    /// Peak joint speed in the 5 s after the cut ends (rad/s), and the daemon's bound.
+    pub recovery_peak_joint_speed: f64,
+    pub max_joint_speed: f64,
+    /// Ticks during the cut whose target was clamped (the LIMIT fault): the bound by the
+    /// measured joints at work while the robot does not follow.
+    pub limit_ticks_during_cut: usize,
     /// Latent phase advance during the cut (rad) against the open-loop ω·duration.
     pub phase_advance_during_cut: f64,
     pub open_loop_phase_advance: f64,
@@ -233,6 +246,8 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         .with_context(|| format!("no usable model in {} (train one: see README)", a.model.display()))?;
     let omega = card.omega[0];
     let demo = read_demonstration(&a.demo, &card)?;
+    // The daemon reads the same file; its limits are what the run is checked against.
+    let daemon_cfg = isochron::config::DaemonConfig::load(&a.daemon_config)?;
     let reference = PeriodicReference::from_demonstration(&demo.pos, demo.dt, 5.0)
         .with_context(|| format!("{}: trajectory 0 needs two periods after 5 s", a.demo.display()))?;
     let states_csv = a.out.join("states.csv");
@@ -368,6 +383,12 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     let path_rmse = run_metrics::orbit_rms(&pos, &on_path, reference.orbit());
     let after: Vec<usize> = (0..t.len()).filter(|&k| t[k] > cut_end && t[k] <= cut_end + 5.0).collect();
     let recovery_peak = run_metrics::peak_speed(&vel, &after);
+    let qd: Vec<[f64; 6]> = samples.iter().map(|s| [s.qd0, s.qd1, s.qd2, s.qd3, s.qd4, s.qd5]).collect();
+    let recovery_joint_peak = run_metrics::peak_joint_speed(&qd, &after);
+    let limit_ticks_during_cut = ticks
+        .iter()
+        .filter(|r| r.t >= cut_start && r.t <= cut_end && r.faults & ipc_types::fault::LIMIT != 0)
+        .count();
     // The tempo is scored where the feedback runs as on the nominal cycle: from the end of
     // the start-up calibration (1 s + one period, plus 1 s) to the cut, and from 5 s after it.
     let settled = 1.0 + std::f64::consts::TAU / omega + 1.0;
@@ -402,6 +423,9 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         demo_peak_speed: demo.peak_speed,
         recovery_peak_speed: recovery_peak,
         recovery_speed_ratio: recovery_peak / demo.peak_speed,
+        recovery_peak_joint_speed: recovery_joint_peak,
+        max_joint_speed: daemon_cfg.limits.max_joint_speed,
+        limit_ticks_during_cut,
         phase_advance_during_cut: phase_at(&ticks, cut_end) - phase_at(&ticks, cut_start),
         open_loop_phase_advance: omega * (cut_end - cut_start),
         cut_start,
@@ -454,6 +478,10 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         println!(
             "  recovery: peak tool speed {:.3} m/s in the 5 s after the cut = {:.2}× the demonstration's peak {:.3} m/s",
             s.recovery_peak_speed, s.recovery_speed_ratio, s.demo_peak_speed
+        );
+        println!(
+            "  safety: peak joint speed {:.2} rad/s after the cut (bound {:.2}); targets clamped to the measured joints on {} ticks of the cut",
+            s.recovery_peak_joint_speed, s.max_joint_speed, s.limit_ticks_during_cut
         );
     }
     println!(

@@ -25,7 +25,12 @@ use clap::{Parser, Subcommand};
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 #[derive(Parser)]
-#[command(name = "isochron-experiments", version, about = "Reproduce the paper's experiments: results and figures")]
+#[command(
+    name = "isochron-experiments",
+    version,
+    about = "Reproduce the paper's experiments: results and figures",
+    after_help = "Exit status: 0 done; 1 an error (the message says which); 2 bad arguments."
+)]
 struct Cli {
     #[command(subcommand)]
     command: Cmd,
@@ -89,11 +94,14 @@ impl Budget {
     }
 }
 
-fn main() {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    if let Err(e) = run(&cli) {
-        eprintln!("isochron-experiments: error: {e:#}");
-        std::process::exit(1);
+    match run(&cli) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("isochron-experiments: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
     }
 }
 

@@ -116,6 +116,12 @@ impl Recorder {
             "q3",
             "q4",
             "q5",
+            "qd0",
+            "qd1",
+            "qd2",
+            "qd3",
+            "qd4",
+            "qd5",
         ])?;
         Ok(Self(w))
     }
@@ -123,7 +129,7 @@ impl Recorder {
     fn write(&mut self, s: &RobotState) -> Result<()> {
         let mut row =
             vec![s.seq.to_string(), format!("{:.4}", s.sim_time), s.flags.to_string(), s.target_seq.to_string()];
-        row.extend(s.tool_pos.iter().chain(&s.tool_vel).chain(&s.q).map(|v| format!("{v:.6}")));
+        row.extend(s.tool_pos.iter().chain(&s.tool_vel).chain(&s.q).chain(&s.qd).map(|v| format!("{v:.6}")));
         self.0.write_record(&row)?;
         Ok(())
     }

@@ -18,7 +18,9 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 #[command(
     name = "isochron-train",
     version,
-    about = "Learn a phase-amplitude model from demonstrations and export it as ONNX + model card"
+    about = "Learn a phase-amplitude model from demonstrations and export it as ONNX + model card",
+    after_help = "Exit status: 0 done; 1 an error (config, data, training, export or its parity check; the \
+                  message says which); 2 bad arguments."
 )]
 #[command(args_conflicts_with_subcommands = true)]
 struct Cli {
@@ -111,7 +113,7 @@ struct DataArgs {
     out: PathBuf,
 }
 
-fn main() {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Train(a)) => run_train(a),
@@ -120,9 +122,12 @@ fn main() {
         Some(Command::Dmp(a)) => run_dmp(a),
         None => run_train(cli.train),
     };
-    if let Err(e) = result {
-        eprintln!("error: {e:#}");
-        std::process::exit(1);
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("isochron-train: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
     }
 }
 
