@@ -1,5 +1,4 @@
 //! Helpers shared by the cross-crate tests.
-#![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
 
@@ -38,13 +37,58 @@ pub fn bin(name: &str) -> PathBuf {
     p
 }
 
-/// Gives this test its own iceoryx2 namespace, so parallel tests do not meet.
-pub fn namespace(test: &str) -> String {
-    let ns = format!("isochron-test-{test}-{}", std::process::id());
-    // SAFETY: set once per test before any thread of this test reads the environment; tests
-    // in this binary that use IPC each run in their own process namespace.
-    unsafe { std::env::set_var(ipc_types::service::NAMESPACE_ENV, &ns) };
-    ns
+/// A test's own shared-memory namespace: the processes it starts and the ports it opens meet
+/// there and nowhere else, so tests running side by side in this binary never meet.
+pub struct Namespace(pub String);
+
+impl Namespace {
+    pub fn new(test: &str) -> Self {
+        Self(format!("isochron-test-{test}-{}", std::process::id()))
+    }
+
+    /// A command for a workspace binary, in this namespace.
+    pub fn command(&self, name: &str) -> std::process::Command {
+        let mut c = std::process::Command::new(bin(name));
+        c.env(ipc_types::service::NAMESPACE_ENV, &self.0).env("RUST_LOG", "warn");
+        c
+    }
+
+    /// Starts a workspace binary.
+    pub fn spawn(&self, name: &str, args: &[&str]) -> Child {
+        let child = self
+            .command(name)
+            .args(args)
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
+        Child(child)
+    }
+
+    /// Starts `isochrond` from the repository root (it reads `config/isochrond.toml` and the
+    /// shipped model).
+    pub fn spawn_daemon(&self, args: &[&str]) -> Child {
+        let child = self
+            .command("isochrond")
+            .current_dir(repo())
+            .args(args)
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start isochrond: {e}"));
+        Child(child)
+    }
+
+    /// Runs `isochronctl` with these arguments and a reply timeout of `timeout_s`; its exit
+    /// code and everything it printed.
+    pub fn ctl(&self, args: &[&str], timeout_s: &str) -> (i32, String) {
+        let out = self.command("isochronctl").args(args).args(["--timeout", timeout_s]).output().unwrap();
+        let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        (out.status.code().unwrap_or(-1), text)
+    }
+
+    /// A shared-memory node of this test process.
+    pub fn node(&self, name: &str) -> ipc_types::ports::Node {
+        ipc_types::ports::Node::in_namespace(&self.0, name).unwrap()
+    }
 }
 
 /// A child process that is killed when dropped (a failing test must not leak it).
@@ -55,39 +99,6 @@ impl Drop for Child {
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
-}
-
-/// Starts a workspace binary with this process's namespace.
-pub fn spawn(name: &str, args: &[&str]) -> Child {
-    let child = std::process::Command::new(bin(name))
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
-    Child(child)
-}
-
-/// Starts `isochrond` from the repository root (it reads `config/isochrond.toml` and the
-/// shipped model) with this process's namespace.
-pub fn spawn_daemon(args: &[&str]) -> Child {
-    let child = std::process::Command::new(bin("isochrond"))
-        .current_dir(repo())
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .unwrap_or_else(|e| panic!("cannot start isochrond: {e}"));
-    Child(child)
-}
-
-/// Runs `isochronctl` with these arguments and a reply timeout of `timeout_s`; its exit code
-/// and everything it printed.
-pub fn ctl(args: &[&str], timeout_s: &str) -> (i32, String) {
-    let out =
-        std::process::Command::new(bin("isochronctl")).args(args).args(["--timeout", timeout_s]).output().unwrap();
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    (out.status.code().unwrap_or(-1), text)
 }
 
 /// Polls `f` until it returns Some or `timeout` passes.

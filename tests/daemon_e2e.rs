@@ -1,7 +1,7 @@
 //! End to end with real processes: `ur5e-sim` (lockstep), `isochrond` with the shipped
 //! lemniscate model, and `isochronctl demo` driving them over shared memory.
 
-mod common;
+use crate::common;
 
 use std::process::Command;
 
@@ -63,8 +63,8 @@ fn figure_eight_with_anomaly_feedback_on_and_off() {
     assert_eq!(on["limit_ticks_during_cut"].as_u64(), Some(0), "{on}");
 }
 
-fn status() -> Option<serde_json::Value> {
-    let (code, text) = common::ctl(&["--json", "status"], "2");
+fn status(ns: &common::Namespace) -> Option<serde_json::Value> {
+    let (code, text) = ns.ctl(&["--json", "status"], "2");
     if code != 0 {
         return None;
     }
@@ -77,12 +77,12 @@ fn status() -> Option<serde_json::Value> {
 #[test]
 fn calibrate_on_a_running_daemon_and_refuse_through_a_cut() {
     use std::time::Duration;
-    let _ns = common::namespace("calibrate");
-    let _sim = common::spawn("ur5e-sim", &["--mode", "realtime"]);
-    let _daemon = common::spawn_daemon(&["--mode", "realtime"]);
+    let ns = common::Namespace::new("calibrate");
+    let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime"]);
+    let _daemon = ns.spawn_daemon(&["--mode", "realtime"]);
     // The start-up window is 1 s + one period (5 s) of the shipped model.
     let calibrated = common::wait_for(
-        || status().filter(|v| v["calibration"] == "done" && v["lag_source"] == "calibrated"),
+        || status(&ns).filter(|v| v["calibration"] == "done" && v["lag_source"] == "calibrated"),
         Duration::from_secs(30),
     )
     .expect("the start-up calibration finishes");
@@ -92,18 +92,18 @@ fn calibrate_on_a_running_daemon_and_refuse_through_a_cut() {
     // (Tried up to three times: a stale state while the other test's lockstep pair loads both
     // cores would interrupt a window, which is the refusal working, not the measurement.)
     let (code, text) =
-        (0..3).map(|_| common::ctl(&["calibrate"], "2")).find(|(c, _)| *c == 0).unwrap_or((4, String::new()));
+        (0..3).map(|_| ns.ctl(&["calibrate"], "2")).find(|(c, _)| *c == 0).unwrap_or((4, String::new()));
     assert_eq!(code, 0, "{text}");
     assert!(text.contains("calibrated: lag τ ="), "{text}");
 
     // A cut one second into a new window: refused (exit 4), the last τ kept.
-    let mut cal = common::Child(Command::new(common::bin("isochronctl")).arg("calibrate").spawn().unwrap());
+    let mut cal = common::Child(ns.command("isochronctl").arg("calibrate").spawn().unwrap());
     std::thread::sleep(Duration::from_secs(1));
-    let (code, text) = common::ctl(&["anomaly", "--duration", "3s"], "2");
+    let (code, text) = ns.ctl(&["anomaly", "--duration", "3s"], "2");
     assert_eq!(code, 0, "{text}");
     let refused = common::wait_exit(&mut cal, Duration::from_secs(20));
     assert_eq!(refused.code(), Some(4), "a calibration through a cut is refused");
-    let v = status().unwrap();
+    let v = status(&ns).unwrap();
     assert_eq!(v["calibration"], "refused", "{v}");
     assert_eq!(v["lag_source"], "calibrated", "{v}");
     assert!((v["lag_s"].as_f64().unwrap() - tau).abs() < 0.03, "the last good τ is kept: {v}");

@@ -1,12 +1,12 @@
 //! Bad input and vanished peers, with real processes: each is a clear error or a safe hold.
 
-mod common;
+use crate::common;
 
-use std::process::Command;
 use std::time::Duration;
 
-fn daemon_fails(model: &std::path::Path) -> String {
-    let out = Command::new(common::bin("isochrond"))
+fn daemon_fails(ns: &common::Namespace, model: &std::path::Path) -> String {
+    let out = ns
+        .command("isochrond")
         .current_dir(common::repo())
         .args(["--model", model.to_str().unwrap(), "--mode", "lockstep"])
         .output()
@@ -17,11 +17,11 @@ fn daemon_fails(model: &std::path::Path) -> String {
 
 #[test]
 fn bad_models_refused_commands_and_vanished_peers() {
-    let _ns = common::namespace("daemon_faults");
+    let ns = common::Namespace::new("daemon_faults");
     let dir = tempfile::tempdir().unwrap();
 
     // A missing model, and one whose encoder is not ONNX: clear errors naming the file.
-    let err = daemon_fails(&dir.path().join("nowhere"));
+    let err = daemon_fails(&ns, &dir.path().join("nowhere"));
     assert!(err.contains("cannot load the model") && err.contains("model.toml"), "{err}");
     let bad = dir.path().join("bad");
     std::fs::create_dir(&bad).unwrap();
@@ -29,7 +29,7 @@ fn bad_models_refused_commands_and_vanished_peers() {
         std::fs::copy(common::repo().join("models/lemniscate").join(f), bad.join(f)).unwrap();
     }
     std::fs::write(bad.join("encoder.onnx"), b"\x08\x07garbage").unwrap();
-    let err = daemon_fails(&bad);
+    let err = daemon_fails(&ns, &bad);
     assert!(err.contains("encoder.onnx"), "{err}");
 
     // The DMP policy without its file, and an unknown policy: clear errors.
@@ -38,7 +38,8 @@ fn bad_models_refused_commands_and_vanished_peers() {
     for f in ["model.toml", "encoder.onnx", "decoder.onnx"] {
         std::fs::copy(common::repo().join("models/lemniscate").join(f), nodmp.join(f)).unwrap();
     }
-    let out = Command::new(common::bin("isochrond"))
+    let out = ns
+        .command("isochrond")
         .current_dir(common::repo())
         .args(["--model", nodmp.to_str().unwrap(), "--mode", "lockstep", "--policy", "dmp"])
         .output()
@@ -46,7 +47,8 @@ fn bad_models_refused_commands_and_vanished_peers() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1));
     assert!(err.contains("dmp.toml") && err.contains("cannot read the DMP file"), "{err}");
-    let out = Command::new(common::bin("isochrond"))
+    let out = ns
+        .command("isochrond")
         .current_dir(common::repo())
         .args(["--mode", "lockstep", "--policy", "spline"])
         .output()
@@ -56,25 +58,25 @@ fn bad_models_refused_commands_and_vanished_peers() {
     assert!(err.contains("phase_amplitude") && err.contains("dmp"), "lists the known policies: {err}");
 
     // No daemon: exit code 3 and a message that says so.
-    let (code, text) = common::ctl(&["status"], "1");
+    let (code, text) = ns.ctl(&["status"], "1");
     assert_eq!(code, 3, "{text}");
     assert!(text.contains("not running"), "{text}");
 
     // Simulator and daemon in lockstep.
-    let sim = common::spawn("ur5e-sim", &["--mode", "lockstep"]);
-    let mut daemon = common::spawn_daemon(&["--mode", "lockstep"]);
-    let ok = common::wait_for(|| (common::ctl(&["status"], "1").0 == 0).then_some(()), Duration::from_secs(20));
+    let sim = ns.spawn("ur5e-sim", &["--mode", "lockstep"]);
+    let mut daemon = ns.spawn_daemon(&["--mode", "lockstep"]);
+    let ok = common::wait_for(|| (ns.ctl(&["status"], "1").0 == 0).then_some(()), Duration::from_secs(20));
     assert!(ok.is_some(), "daemon answers");
 
     // Out-of-range values are refused with a reason (exit 4); in-range ones are applied.
-    let (code, text) = common::ctl(&["slow", "--factor", "5"], "1");
+    let (code, text) = ns.ctl(&["slow", "--factor", "5"], "1");
     assert_eq!(code, 4, "{text}");
     assert!(text.contains("refused") && text.contains("[0.1, 2]"), "{text}");
-    let (code, text) = common::ctl(&["reshape", "--scale", "0.01"], "1");
+    let (code, text) = ns.ctl(&["reshape", "--scale", "0.01"], "1");
     assert_eq!(code, 4, "{text}");
-    let (code, text) = common::ctl(&["slow", "--factor", "0.5"], "1");
+    let (code, text) = ns.ctl(&["slow", "--factor", "0.5"], "1");
     assert_eq!(code, 0, "{text}");
-    let (code, text) = common::ctl(&["--json", "status"], "1");
+    let (code, text) = ns.ctl(&["--json", "status"], "1");
     assert_eq!(code, 0, "{text}");
     let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
     assert_eq!(v["speed"].as_f64(), Some(0.5));
@@ -83,7 +85,7 @@ fn bad_models_refused_commands_and_vanished_peers() {
     drop(sim);
     let stale = common::wait_for(
         || {
-            let (_, t) = common::ctl(&["--json", "status"], "1");
+            let (_, t) = ns.ctl(&["--json", "status"], "1");
             let v: serde_json::Value = serde_json::from_str(t.trim()).ok()?;
             (v["faults"].as_u64()? & ipc_types::fault::STALE_STATE as u64 != 0).then_some(())
         },
@@ -93,10 +95,10 @@ fn bad_models_refused_commands_and_vanished_peers() {
     assert!(daemon.0.try_wait().unwrap().is_none(), "the daemon survives its peer");
 
     // A new simulator: the daemon recovers by itself.
-    let _sim2 = common::spawn("ur5e-sim", &["--mode", "lockstep"]);
+    let _sim2 = ns.spawn("ur5e-sim", &["--mode", "lockstep"]);
     let recovered = common::wait_for(
         || {
-            let (_, t) = common::ctl(&["--json", "status"], "1");
+            let (_, t) = ns.ctl(&["--json", "status"], "1");
             let v: serde_json::Value = serde_json::from_str(t.trim()).ok()?;
             (v["faults"].as_u64()? & ipc_types::fault::STALE_STATE as u64 == 0).then_some(())
         },
@@ -107,18 +109,14 @@ fn bad_models_refused_commands_and_vanished_peers() {
     // One controller per robot: a second daemon in the namespace refuses to start, names the
     // claim, and leaves the first undisturbed.
     let ticks = |t: &str| -> Option<u64> { serde_json::from_str::<serde_json::Value>(t.trim()).ok()?["ticks"].as_u64() };
-    let before = ticks(&common::ctl(&["--json", "status"], "1").1).expect("status");
-    let out = Command::new(common::bin("isochrond"))
-        .current_dir(common::repo())
-        .args(["--mode", "lockstep"])
-        .output()
-        .unwrap();
+    let before = ticks(&ns.ctl(&["--json", "status"], "1").1).expect("status");
+    let out = ns.command("isochrond").current_dir(common::repo()).args(["--mode", "lockstep"]).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(3), "{err}");
     assert!(err.contains("another controller for this robot is running"), "{err}");
     // The snapshot in replies is refreshed once a second.
     std::thread::sleep(Duration::from_millis(1500));
-    let after = ticks(&common::ctl(&["--json", "status"], "1").1).expect("the first still answers");
+    let after = ticks(&ns.ctl(&["--json", "status"], "1").1).expect("the first still answers");
     assert!(after > before, "the first keeps ticking: {before} → {after}");
     assert!(daemon.0.try_wait().unwrap().is_none());
 
@@ -126,8 +124,8 @@ fn bad_models_refused_commands_and_vanished_peers() {
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(daemon.0.id() as i32, libc::SIGKILL) };
     common::wait_exit(&mut daemon, Duration::from_secs(5));
-    let mut daemon = common::spawn_daemon(&["--mode", "lockstep"]);
-    let ok = common::wait_for(|| (common::ctl(&["status"], "1").0 == 0).then_some(()), Duration::from_secs(20));
+    let mut daemon = ns.spawn_daemon(&["--mode", "lockstep"]);
+    let ok = common::wait_for(|| (ns.ctl(&["status"], "1").0 == 0).then_some(()), Duration::from_secs(20));
     assert!(ok.is_some() && daemon.0.try_wait().unwrap().is_none(), "a restart after SIGKILL is not blocked");
 
     // SIGTERM: a clean exit with the jitter table.

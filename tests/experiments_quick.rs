@@ -2,7 +2,7 @@
 //! end into a scratch results file and figure directory: the pipeline works, the sections and
 //! figures appear, and the lemniscate scenarios (no training involved) give sane numbers.
 
-mod common;
+use crate::common;
 
 use std::process::Command;
 

@@ -1,7 +1,7 @@
 //! Exported ONNX graphs, reloaded with tract, agree with the trained burn network; a model card
 //! that disagrees with its graphs is refused.
 
-mod common;
+use crate::common;
 
 use isochron::model::trajectory_rmse;
 use isochron::{ModelCard, PhaseAmplitudeModel};

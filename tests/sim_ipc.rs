@@ -1,17 +1,16 @@
 //! Two real processes over shared memory: `ur5e-sim` in lockstep, and this test as the controller.
 
-mod common;
+use crate::common;
 
 use std::time::Duration;
 
-use ipc_types::ports::Node;
 use ipc_types::{PdTarget, SimCommand, SimCommandKind, state_flags};
 
 #[test]
 fn lockstep_simulator_follows_targets_over_shared_memory() {
-    let _ns = common::namespace("sim_ipc");
-    let mut sim = common::spawn("ur5e-sim", &["--mode", "lockstep", "--duration", "30"]);
-    let node = Node::new("sim-ipc-test").unwrap();
+    let ns = common::Namespace::new("sim_ipc");
+    let mut sim = ns.spawn("ur5e-sim", &["--mode", "lockstep", "--duration", "30"]);
+    let node = ns.node("sim-ipc-test");
     let states = node.robot_state().unwrap().receiver().unwrap();
     let targets = node.pd_target().unwrap().sender().unwrap();
     let commands = node.sim_commands().unwrap().publisher().unwrap();

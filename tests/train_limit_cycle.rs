@@ -1,7 +1,7 @@
 //! A short fixed-seed limit-cycle training reaches a held-out RMSE measured from real runs
 //! (see docs/RESULTS.md for the measurement and the command).
 
-mod common;
+use crate::common;
 
 /// Measured: seed 1, config/train/limit_cycle_ci.toml gives 0.1228 here (an untrained network
 /// gives about 0.35); the bound leaves headroom for floating-point differences between machines.

@@ -159,10 +159,14 @@ pub mod service {
     /// parallel tests) can share one machine. Default `isochron`.
     pub const NAMESPACE_ENV: &str = "ISOCHRON_NAMESPACE";
 
+    /// The namespace of this process: `$ISOCHRON_NAMESPACE`, default `isochron`.
+    pub fn namespace() -> String {
+        std::env::var(NAMESPACE_ENV).unwrap_or_else(|_| "isochron".into())
+    }
+
     /// `<namespace>/<name>`.
     pub fn namespaced(name: &str) -> String {
-        let ns = std::env::var(NAMESPACE_ENV).unwrap_or_else(|_| "isochron".into());
-        format!("{ns}/{name}")
+        format!("{}/{name}", namespace())
     }
 }
 

@@ -63,15 +63,22 @@ fn failed<E: std::error::Error + Send + Sync + 'static>(what: impl Into<String>)
     move |e| IpcError::Failed { what, cause: Box::new(e) }
 }
 
-/// A process's membership in the iceoryx2 world: every port is opened from one.
+/// A process's membership in the iceoryx2 world: every port is opened from one, in the node's
+/// namespace.
 pub struct Node {
     node: iceoryx2::node::Node<Svc>,
+    namespace: String,
 }
 
 impl Node {
-    /// A node named `name` that leaves SIGINT/SIGTERM to the application, after removing what
-    /// dead processes left behind (their ports, and so their claims).
+    /// A node named `name` in the namespace of `$ISOCHRON_NAMESPACE` (default `isochron`).
     pub fn new(name: &str) -> Result<Self, IpcError> {
+        Self::in_namespace(&service::namespace(), name)
+    }
+
+    /// A node named `name` in `namespace`. It leaves SIGINT/SIGTERM to the application, and
+    /// first removes what dead processes left behind (their ports, and so their claims).
+    pub fn in_namespace(namespace: &str, name: &str) -> Result<Self, IpcError> {
         // iceoryx2's own logger: errors only, unless IOX2_LOG_LEVEL says otherwise.
         set_log_level_from_env_or(LogLevel::Error);
         clean_stale_nodes();
@@ -81,32 +88,37 @@ impl Node {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Svc>()
             .map_err(failed(format!("create node '{name}'")))?;
-        Ok(Self { node })
+        Ok(Self { node, namespace: namespace.to_string() })
+    }
+
+    /// `<namespace>/<name>`: a service's full name.
+    fn service(&self, name: &str) -> String {
+        format!("{}/{name}", self.namespace)
     }
 
     /// Robot states, simulator (or robot bridge) → controller: the newest one matters.
     pub fn robot_state(&self) -> Result<Channel<RobotState>, IpcError> {
-        Channel::open(&self.node, service::ROBOT_STATE, service::ROBOT_STATE_EVENT, 4)
+        Channel::open(&self.node, &self.service(service::ROBOT_STATE), &self.service(service::ROBOT_STATE_EVENT), 4)
     }
 
     /// PD targets, controller → simulator: one publisher per robot (see the module docs).
     pub fn pd_target(&self) -> Result<Channel<PdTarget>, IpcError> {
-        Channel::open(&self.node, service::PD_TARGET, service::PD_TARGET_EVENT, 1)
+        Channel::open(&self.node, &self.service(service::PD_TARGET), &self.service(service::PD_TARGET_EVENT), 1)
     }
 
     /// Commands to the simulator: every command matters, so subscribers buffer several.
     pub fn sim_commands(&self) -> Result<Topic<SimCommand>, IpcError> {
-        Topic::open(&self.node, service::SIM_COMMAND, 0, 16)
+        Topic::open(&self.node, self.service(service::SIM_COMMAND), 0, 16)
     }
 
     /// The controller's status, once a second and after every change.
     pub fn telemetry(&self) -> Result<Topic<Telemetry>, IpcError> {
-        Topic::open(&self.node, service::TELEMETRY, 1, 4)
+        Topic::open(&self.node, self.service(service::TELEMETRY), 1, 4)
     }
 
     /// The controller's command service (request-response), with one server.
     pub fn control(&self) -> Result<ControlService, IpcError> {
-        let name = service::namespaced(service::CONTROL);
+        let name = self.service(service::CONTROL);
         let svc: ServiceName = name.as_str().try_into().map_err(failed(format!("service name '{name}'")))?;
         let factory = self
             .node
@@ -157,15 +169,9 @@ pub struct Channel<T: std::fmt::Debug + ZeroCopySend + 'static> {
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Channel<T> {
-    fn open(
-        node: &iceoryx2::node::Node<Svc>,
-        data: &str,
-        ev: &str,
-        max_publishers: usize,
-    ) -> Result<Self, IpcError> {
-        let name = service::namespaced(data);
-        let ev = service::namespaced(ev);
-        let svc: ServiceName = ev.as_str().try_into().map_err(failed(format!("service name '{ev}'")))?;
+    fn open(node: &iceoryx2::node::Node<Svc>, name: &str, ev: &str, max_publishers: usize) -> Result<Self, IpcError> {
+        let name = name.to_string();
+        let svc: ServiceName = ev.try_into().map_err(failed(format!("service name '{ev}'")))?;
         let event = node
             .service_builder(&svc)
             .event()
@@ -262,8 +268,7 @@ pub struct Topic<T: std::fmt::Debug + ZeroCopySend + 'static> {
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Topic<T> {
-    fn open(node: &iceoryx2::node::Node<Svc>, name: &str, history: usize, buffer: usize) -> Result<Self, IpcError> {
-        let name = service::namespaced(name);
+    fn open(node: &iceoryx2::node::Node<Svc>, name: String, history: usize, buffer: usize) -> Result<Self, IpcError> {
         Ok(Self { data: pubsub::<T>(node, &name, history, buffer, 4)?, name })
     }
 
@@ -422,19 +427,15 @@ impl ControlClient {
 mod tests {
     use super::*;
 
-    /// Gives this test its own namespace (tests in one process share the environment, so
-    /// only this test module sets it, once).
-    fn namespace() {
-        static ONCE: std::sync::Once = std::sync::Once::new();
-        // SAFETY: set once, before any thread of this test binary reads the variable.
-        ONCE.call_once(|| unsafe { std::env::set_var(service::NAMESPACE_ENV, format!("ipc-test-{}", std::process::id())) });
+    /// A node in this test's own namespace.
+    fn node(test: &str, name: &str) -> Node {
+        Node::in_namespace(&format!("ipc-test-{test}-{}", std::process::id()), name).unwrap()
     }
 
     #[test]
     fn a_second_target_publisher_and_command_server_are_refused_until_the_first_goes() {
-        namespace();
-        let a = Node::new("claim-a").unwrap();
-        let b = Node::new("claim-b").unwrap();
+        let a = node("claim", "a");
+        let b = node("claim", "b");
         let first = a.pd_target().unwrap().sender().unwrap();
         let server = a.control().unwrap().server().unwrap();
         let err = b.pd_target().unwrap().sender().err().expect("a second target publisher");
@@ -452,17 +453,16 @@ mod tests {
 
     #[test]
     fn a_request_is_answered_and_a_missing_server_is_named() {
-        namespace();
-        let node = Node::new("rr").unwrap();
-        let client = node.control().unwrap().client().unwrap();
+        let client_node = node("rr", "client");
+        let client = client_node.control().unwrap().client().unwrap();
         let status = ControlCommand::new(crate::ControlKind::Status, 0.0);
         let err = client.request(status, Duration::from_millis(20)).unwrap_err();
         assert!(matches!(err, RequestError::NoReply { .. }) && err.to_string().contains("control"), "{err}");
         // Ports belong to the thread that made them: the server lives on its own.
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let server = std::thread::spawn(move || {
-            let node = Node::new("rr-server").unwrap();
-            let server = node.control().unwrap().server().unwrap();
+            let server_node = node("rr", "server");
+            let server = server_node.control().unwrap().server().unwrap();
             ready_tx.send(()).unwrap();
             let start = Instant::now();
             while start.elapsed() < Duration::from_secs(5) {

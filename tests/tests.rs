@@ -1,0 +1,11 @@
+//! The cross-crate and cross-process tests, in one binary (one release link instead of one
+//! per file), a module per area. Tests that start processes give each its own namespace
+//! (`common::Namespace`), so they run side by side without meeting.
+
+mod common;
+mod daemon_e2e;
+mod daemon_faults;
+mod experiments_quick;
+mod export_parity;
+mod sim_ipc;
+mod train_limit_cycle;
