@@ -108,3 +108,54 @@ fn calibrate_on_a_running_daemon_and_refuse_through_a_cut() {
     assert_eq!(v["lag_source"], "calibrated", "{v}");
     assert!((v["lag_s"].as_f64().unwrap() - tau).abs() < 0.03, "the last good τ is kept: {v}");
 }
+
+/// Real time, both processes, 5 s at 50 Hz: the loop keeps its rate (about 250 ticks and 250
+/// targets taken by the servo), raises no fault once started, and stops cleanly on SIGTERM with
+/// its jitter table.
+#[test]
+fn realtime_loop_keeps_its_rate_and_stops_cleanly() {
+    use std::time::{Duration, Instant};
+    let ns = common::Namespace::new("realtime");
+    let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime"]);
+    let mut daemon = common::Child(
+        ns.command("isochrond")
+            .current_dir(common::repo())
+            .args(["--mode", "realtime"])
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let node = ns.node("realtime-test");
+    let states = node.robot_state().unwrap().receiver().unwrap();
+    let first = common::wait_for(|| status(&ns), Duration::from_secs(20)).expect("the daemon answers");
+    // The reply's snapshot is refreshed once a second: time a tick count from the moment a
+    // fresh one arrives.
+    let fresh = |after: u64| {
+        common::wait_for(
+            || status(&ns).filter(|v| v["ticks"].as_u64() != Some(after)).map(|v| (v, Instant::now())),
+            Duration::from_secs(3),
+        )
+        .expect("a fresh snapshot")
+    };
+    let (first, t_first) = fresh(first["ticks"].as_u64().unwrap());
+    let state0 = common::wait_for(|| states.wait_latest(Duration::from_millis(100)).unwrap(), Duration::from_secs(5))
+        .expect("states");
+    let t0 = Instant::now();
+    std::thread::sleep(Duration::from_secs(5));
+    let state1 = states.wait_latest(Duration::from_millis(100)).unwrap().expect("states");
+    let elapsed = t0.elapsed().as_secs_f64();
+    let (last, t_last) = fresh(status(&ns).unwrap()["ticks"].as_u64().unwrap());
+    let ticks = last["ticks"].as_u64().unwrap() - first["ticks"].as_u64().unwrap();
+    let rate = ticks as f64 / (t_last - t_first).as_secs_f64();
+    assert!((45.0..=55.0).contains(&rate), "{ticks} ticks: {rate:.1} Hz");
+    let targets = (state1.target_seq - state0.target_seq) as f64 / elapsed;
+    assert!((45.0..=55.0).contains(&targets), "the servo took targets at {targets:.1} Hz");
+    assert_eq!(last["faults"].as_u64(), Some(0), "no fault after start-up: {last}");
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(daemon.0.id() as i32, libc::SIGTERM) };
+    let status = common::wait_exit(&mut daemon, Duration::from_secs(10));
+    assert!(status.success(), "{status:?}");
+    let mut out = String::new();
+    std::io::Read::read_to_string(daemon.0.stdout.as_mut().unwrap(), &mut out).unwrap();
+    assert!(out.contains("wake latency") && out.contains("tick compute"), "jitter table on exit:\n{out}");
+}

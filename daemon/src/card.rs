@@ -107,6 +107,9 @@ pub struct ModelCard {
     pub training: Training,
 }
 
+/// How far the learned phase scales may be from 1 (see [`ModelCard::validate`]).
+pub const PHASE_SCALE_TOLERANCE: f64 = 0.05;
+
 impl ModelCard {
     pub fn n_obs(&self) -> usize {
         self.observables.len()
@@ -176,6 +179,22 @@ impl ModelCard {
         if self.encoder.is_empty() || self.decoder.is_empty() {
             return Err("encoder and decoder file names must be given".into());
         }
+        // One cycle is 2π of latent phase (ω = 2π/T). The decoder's input is wrapped with its own
+        // period 2π/s′, which is exact; but the encoder's s·atan2 covers 2πs per cycle, so at
+        // its branch cut h(x) jumps by 2π(s − 1) against the circle the feedback compares on.
+        // Trained models have |s − 1| < 0.002 (0.013 after 30 iterations); a scale far from 1
+        // is a model that has not learned its cycle.
+        for (field, v) in [
+            ("network.encoder_phase_scale", self.network.encoder_phase_scale),
+            ("network.decoder_phase_scale", self.network.decoder_phase_scale),
+        ] {
+            if !(v.is_finite() && (v - 1.0).abs() <= PHASE_SCALE_TOLERANCE) {
+                return Err(format!(
+                    "{field} = {v} is more than {PHASE_SCALE_TOLERANCE} from 1: one cycle of the latent phase (2π, from \
+                     ω) would not be one cycle of the network's; train longer (trained models stay within 0.002)"
+                ));
+            }
+        }
         Ok(())
     }
 }
@@ -224,6 +243,20 @@ pub(crate) mod tests {
         let mut card = sample_card();
         card.phases = 0;
         assert!(card.validate().unwrap_err().contains("phases = 0"));
+    }
+
+    #[test]
+    fn phase_scales_far_from_one_are_refused_with_the_field() {
+        let mut card = sample_card();
+        card.network.decoder_phase_scale = 1.013;
+        card.validate().expect("a briefly trained model (30 iterations) is within the tolerance");
+        card.network.decoder_phase_scale = 1.08;
+        let err = ModelCard::parse(&card.to_toml(), "synthetic/model.toml").unwrap_err().to_string();
+        assert!(err.contains("synthetic/model.toml") && err.contains("network.decoder_phase_scale = 1.08"), "{err}");
+        assert!(err.contains("train longer"), "{err}");
+        let mut card = sample_card();
+        card.network.encoder_phase_scale = f64::NAN;
+        assert!(card.validate().unwrap_err().contains("network.encoder_phase_scale"));
     }
 
     #[test]

@@ -286,9 +286,12 @@ impl Policy for PhaseAmplitudePolicy {
                 self.z[i] += k * self.residual_lp[i] * carry;
             }
         }
-        // The graphs run in f32: feed them wrapped phases so precision does not decay.
+        // The graphs run in f32: feed them wrapped phases so precision does not decay. The
+        // decoder's features repeat every 2π/s′ (its learned scale), so wrapping with that period
+        // changes nothing it computes, whatever s′ is.
+        let period = std::f64::consts::TAU / self.model.card().network.decoder_phase_scale;
         for i in 0..self.z.len() {
-            self.scratch_z[i] = if i < phases { phase::wrap(self.z[i]) } else { self.z[i] };
+            self.scratch_z[i] = if i < phases { phase::wrap_period(self.z[i], period) } else { self.z[i] };
         }
         let x_des = self.model.decode(&self.scratch_z)?;
         out.copy_from_slice(&x_des);

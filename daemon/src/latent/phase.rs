@@ -9,6 +9,14 @@ pub fn wrap(angle: f64) -> f64 {
     if a <= -PI { a + TAU } else { a }
 }
 
+/// Wraps an angle into (−period/2, period/2]: for a decoder whose features cos(s′φ), sin(s′φ)
+/// repeat every 2π/s′, wrapping with that period changes nothing it computes.
+pub fn wrap_period(angle: f64, period: f64) -> f64 {
+    let half = period / 2.0;
+    let a = (angle + half).rem_euclid(period) - half;
+    if a <= -half { a + period } else { a }
+}
+
 /// Shortest signed angle from `from` to `to`, in (−π, π].
 pub fn shortest(from: f64, to: f64) -> f64 {
     wrap(to - from)
@@ -44,6 +52,18 @@ pub fn unwrap_offsets(angles: &[f64], period: f64) -> Vec<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn wrap_period_keeps_the_features_of_its_period() {
+        let s = 1.013;
+        let period = TAU / s;
+        for a in [-40.0, -3.2, 0.0, 3.1, 7.7, 1e4] {
+            let w = wrap_period(a, period);
+            assert!(w > -period / 2.0 && w <= period / 2.0, "{a} -> {w}");
+            assert!(((s * w).cos() - (s * a).cos()).abs() < 1e-9 && ((s * w).sin() - (s * a).sin()).abs() < 1e-9);
+        }
+        assert_eq!(wrap_period(PI, TAU), wrap(PI));
+    }
 
     #[test]
     fn wrap_range_and_edges() {
