@@ -1,6 +1,10 @@
 //! The controller's tick (encode + flow + feedback + decode + IK + limits) on a recorded
 //! robot state, for the shipped lemniscate model (hidden 128) and a hidden-512 model exported
-//! by the trainer; p50/p99 from an HDR histogram over 20 000 ticks each.
+//! by the trainer; p50/p99 from an HDR histogram over 20 000 back-to-back ticks each.
+//!
+//! Then the live pattern of the 50 Hz loop: 1 000 ticks on absolute 20 ms deadlines, each
+//! followed by the publish of its target over shared memory (to a subscriber), so caches and
+//! clocks cool between ticks as they do in the daemon.
 //!
 //! `cargo bench --bench tick`
 
@@ -56,6 +60,43 @@ fn measure(name: &str, model: PhaseAmplitudeModel) {
     );
 }
 
+fn measure_live(name: &str, model: PhaseAmplitudeModel) {
+    use ipc_types::clock;
+    let mut c = controller(model);
+    let p = TickParams::default();
+    let node = ipc_types::ports::Node::in_namespace(&format!("tick-bench-{}", std::process::id()), "bench").unwrap();
+    let channel = node.pd_target().unwrap();
+    let (targets, _subscriber) = (channel.sender().unwrap(), channel.receiver().unwrap());
+    let hist = || hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000, 3).unwrap();
+    let (mut tick, mut total) = (hist(), hist());
+    let mut next = clock::now_ns();
+    for k in 0..1_050u64 {
+        next += 20_000_000;
+        clock::sleep_until(next);
+        let s = state(k as f64 * 0.02);
+        let t0 = clock::now_ns();
+        let out = c.tick(Some(&s), 0.0, 0.02, &p);
+        let t1 = clock::now_ns();
+        targets.send(ipc_types::PdTarget { seq: k + 1, q: out.q, qd: out.qd, ..Default::default() }).unwrap();
+        let t2 = clock::now_ns();
+        if k >= 50 {
+            tick.saturating_record((t1 - t0) / 100);
+            total.saturating_record((t2 - t0) / 100);
+        }
+    }
+    for (what, h) in [("tick", &tick), ("tick + publish", &total)] {
+        let us = |q: f64| h.value_at_quantile(q) as f64 / 10.0;
+        println!(
+            "live 50 Hz {name}, {what}: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs ({} ticks)",
+            us(0.5),
+            us(0.99),
+            us(0.999),
+            h.max() as f64 / 10.0,
+            h.len()
+        );
+    }
+}
+
 fn main() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     // cargo runs benches with --bench; under `cargo test` (no --bench) do a short smoke run.
@@ -67,6 +108,7 @@ fn main() {
         return;
     }
     measure("lemniscate hidden 128", lem);
+    measure_live("lemniscate hidden 128", PhaseAmplitudeModel::load(&root.join("models/lemniscate")).unwrap());
     // A hidden-512 network of the same shape (observables, M = 32), exported by the trainer.
     let (mut cfg, text) = TrainConfig::load(&root.join("config/train/lemniscate.toml")).unwrap();
     cfg.model.hidden = vec![512, 512];

@@ -349,6 +349,51 @@ mod tests {
         assert!((held.q[0] - away.q[0]).abs() <= lead + 1e-12, "held {}", held.q[0] - away.q[0]);
     }
 
+    /// The shipped policy (lag by hand, so no calibration window) on a robot at home.
+    fn shipped_controller() -> Controller {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let mut cfg = crate::config::DaemonConfig::load(&dir.join("config/isochrond.toml")).unwrap();
+        cfg.model = dir.join(&cfg.model);
+        cfg.feedback.lag_s = Some(0.2);
+        let (policy, _, obs) = cfg.build_policy().unwrap();
+        Controller::new(policy, obs, cfg.limits, home_orientation())
+    }
+
+    #[test]
+    fn a_tick_allocates_nothing_besides_tracts_op_outputs() {
+        let mut c = shipped_controller();
+        let s = home_state();
+        let p = TickParams::default();
+        for _ in 0..50 {
+            c.tick(Some(&s), 0.0, 0.02, &p);
+        }
+        let (out, in_ticks) = crate::alloc_count::count(|| {
+            let mut out = c.tick(Some(&s), 0.0, 0.02, &p);
+            for _ in 1..1000 {
+                out = c.tick(Some(&s), 0.0, 0.02, &p);
+            }
+            out
+        });
+        assert!(out.send, "{out:?}");
+        // What tract allocates for the same 1000 encodes and decodes: each op's output tensor.
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/lemniscate");
+        let mut model = crate::PhaseAmplitudeModel::load(&dir).unwrap();
+        let (n, m) = (model.card().n_obs(), model.card().latent_dim);
+        let (x, mut z, mut back) = (model.card().normalisation.mean.clone(), vec![0.0; m], vec![0.0; n]);
+        for _ in 0..3 {
+            model.encode_into(&x, &mut z).unwrap();
+            model.decode_into(&z, &mut back).unwrap();
+        }
+        let (_, in_graphs) = crate::alloc_count::count(|| {
+            for _ in 0..1000 {
+                model.encode_into(&x, &mut z).unwrap();
+                model.decode_into(&z, &mut back).unwrap();
+            }
+        });
+        eprintln!("allocations per tick: {} (tract's op outputs: {})", in_ticks / 1000, in_graphs / 1000);
+        assert_eq!(in_ticks, in_graphs, "the controller's own code allocates in the tick");
+    }
+
     #[test]
     fn without_any_good_state_nothing_is_sent() {
         let mut c = controller([0.0; 3], false);

@@ -42,5 +42,11 @@ pub mod run_metrics;
 pub mod runtime;
 pub mod stats;
 
+#[cfg(test)]
+mod alloc_count;
+#[cfg(test)]
+#[global_allocator]
+static ALLOCATOR: alloc_count::Counting = alloc_count::Counting;
+
 pub use card::ModelCard;
 pub use model::{LoadError, PhaseAmplitudeModel};

@@ -102,6 +102,52 @@ impl Graph {
     }
 }
 
+/// A graph's single-row evaluation kept between calls: tract's run state (built once, not per
+/// call) and the input tensor. What tract still allocates per call is the output tensor of each
+/// op; everything around it writes into the caller's buffers.
+struct Session {
+    state: TypedSimpleState,
+    input: Tensor,
+    cols_in: usize,
+    cols_out: usize,
+    what: &'static str,
+}
+
+impl Session {
+    fn new(g: &Graph) -> TractResult<Self> {
+        Ok(Self {
+            state: g.single.spawn()?,
+            input: Tensor::zero::<f32>(&[1, g.cols_in])?,
+            cols_in: g.cols_in,
+            cols_out: g.cols_out,
+            what: g.what,
+        })
+    }
+
+    fn run(&mut self, input: &[f64], out: &mut [f64]) -> Result<(), EvalError> {
+        if input.len() != self.cols_in || out.len() != self.cols_out {
+            let (expected, got) =
+                if input.len() != self.cols_in { (self.cols_in, input.len()) } else { (self.cols_out, out.len()) };
+            return Err(EvalError::Shape { what: self.what, expected, got });
+        }
+        let what = self.what;
+        let runtime = |e: TractError| EvalError::Runtime { what, reason: format!("{e:#}") };
+        let mut view = self.input.to_plain_array_view_mut::<f32>().map_err(runtime)?;
+        for (dst, src) in view.iter_mut().zip(input) {
+            *dst = *src as f32;
+        }
+        let outputs = self.state.run(tvec!(self.input.clone().into_tvalue())).map_err(runtime)?;
+        let view = outputs[0].to_plain_array_view::<f32>().map_err(runtime)?;
+        if view.len() != self.cols_out {
+            return Err(EvalError::Shape { what: self.what, expected: self.cols_out, got: view.len() });
+        }
+        for (dst, src) in out.iter_mut().zip(view.iter()) {
+            *dst = f64::from(*src);
+        }
+        Ok(())
+    }
+}
+
 /// Checks a rank-2 fact whose second dimension must be `cols` (the first may be symbolic).
 fn check_shape(fact: &TypedFact, cols: usize, which: &str) -> Result<(), String> {
     let dims: Vec<String> = fact.shape.iter().map(|d| d.to_string()).collect();
@@ -120,6 +166,9 @@ pub struct PhaseAmplitudeModel {
     flow: Flow,
     encoder: Graph,
     decoder: Graph,
+    /// The controller's per-tick evaluations ([`Self::encode_into`], [`Self::decode_into`]).
+    encoder_session: Session,
+    decoder_session: Session,
     dir: PathBuf,
 }
 
@@ -145,7 +194,12 @@ impl PhaseAmplitudeModel {
         let encoder = Graph::load(&dir.join(&card.encoder), "encoder", n, m)?;
         let decoder = Graph::load(&dir.join(&card.decoder), "decoder", m, n)?;
         let flow = card.flow().expect("validated card has a valid flow");
-        Ok(Self { card, flow, encoder, decoder, dir: dir.to_path_buf() })
+        let session = |g: &Graph, file: &str| {
+            Session::new(g).map_err(|e| LoadError::Onnx { path: dir.join(file), reason: format!("{e:#}") })
+        };
+        let encoder_session = session(&encoder, &card.encoder)?;
+        let decoder_session = session(&decoder, &card.decoder)?;
+        Ok(Self { card, flow, encoder, decoder, encoder_session, decoder_session, dir: dir.to_path_buf() })
     }
 
     pub fn card(&self) -> &ModelCard {
@@ -168,6 +222,16 @@ impl PhaseAmplitudeModel {
     /// x = ζ(z) for one latent vector.
     pub fn decode(&self, z: &[f64]) -> Result<Vec<f64>, EvalError> {
         self.decoder.eval_one(z)
+    }
+
+    /// z = h(x) into `z` (length M): the controller's per-tick form, on a kept tract state.
+    pub fn encode_into(&mut self, x: &[f64], z: &mut [f64]) -> Result<(), EvalError> {
+        self.encoder_session.run(x, z)
+    }
+
+    /// x = ζ(z) into `x` (length n_obs): the controller's per-tick form, on a kept tract state.
+    pub fn decode_into(&mut self, z: &[f64], x: &mut [f64]) -> Result<(), EvalError> {
+        self.decoder_session.run(z, x)
     }
 
     /// h over a row-major batch [N, n_obs].
@@ -207,6 +271,24 @@ mod tests {
         // Two steps, 2-D: errors (3,4) and (0,0): sqrt((25 + 0)/2).
         let r = trajectory_rmse(&[0.0, 0.0, 1.0, 1.0], &[3.0, 4.0, 1.0, 1.0], 2);
         assert!((r - (12.5f64).sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn kept_sessions_agree_with_the_one_off_evaluation_and_check_lengths() {
+        let mut model =
+            PhaseAmplitudeModel::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/lemniscate")).unwrap();
+        let (n, m) = (model.card().n_obs(), model.card().latent_dim);
+        let x: Vec<f64> = (0..n).map(|i| 0.01 * i as f64 + model.card().normalisation.mean[i]).collect();
+        let (mut z, mut back) = (vec![0.0; m], vec![0.0; n]);
+        for _ in 0..3 {
+            model.encode_into(&x, &mut z).unwrap();
+            model.decode_into(&z, &mut back).unwrap();
+        }
+        assert_eq!(z, model.encode(&x).unwrap());
+        assert_eq!(back, model.decode(&z).unwrap());
+        let err = model.encode_into(&x[1..], &mut z).unwrap_err();
+        assert!(matches!(err, EvalError::Shape { what: "encoder", expected, got } if expected == n && got == n - 1));
+        assert!(model.decode_into(&z, &mut back[1..]).is_err());
     }
 
     #[test]

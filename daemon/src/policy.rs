@@ -124,6 +124,8 @@ pub struct PhaseAmplitudePolicy {
     schedule: f64,
     scratch_x: Vec<f64>,
     scratch_z: Vec<f64>,
+    /// h(x) of this tick.
+    h: Vec<f64>,
 }
 
 impl PhaseAmplitudePolicy {
@@ -149,6 +151,7 @@ impl PhaseAmplitudePolicy {
             schedule: 1.0,
             scratch_x: vec![0.0; n],
             scratch_z: vec![0.0; m],
+            h: vec![0.0; m],
             model,
             obs,
             gains,
@@ -218,7 +221,7 @@ impl Policy for PhaseAmplitudePolicy {
     fn reset(&mut self, x: &[f64]) -> Result<(), EvalError> {
         self.scratch_x.copy_from_slice(x);
         self.obs.to_model(&mut self.scratch_x, 1.0, 1.0);
-        self.z = self.model.encode(&self.scratch_x)?;
+        self.model.encode_into(&self.scratch_x, &mut self.z)?;
         self.clear_residual_filters();
         // A resync ends a window that was measuring the motion before it.
         self.calibration.interrupt();
@@ -235,21 +238,21 @@ impl Policy for PhaseAmplitudePolicy {
         let phases = card.phases;
         self.model.flow().advance(&mut self.z, dt * p.speed);
         let calibrating = self.calibration.is_running();
-        let h = if p.feedback || calibrating {
+        let encoded = p.feedback || calibrating;
+        if encoded {
             self.scratch_x.copy_from_slice(x);
             self.obs.to_model(&mut self.scratch_x, p.speed, p.scale);
-            Some(self.model.encode(&self.scratch_x)?)
-        } else {
-            None
-        };
+            self.model.encode_into(&self.scratch_x, &mut self.h)?;
+        }
         self.schedule = 0.0;
-        let feeding_back = h.is_some() && !calibrating && p.feedback;
+        let feeding_back = encoded && !calibrating && p.feedback;
         if feeding_back && !self.fed_back {
             // The residual's filters start afresh whenever the feedback (re)starts.
             self.clear_residual_filters();
         }
         self.fed_back = feeding_back;
-        if let (Some(h), true) = (&h, feeding_back) {
+        if feeding_back {
+            let h = &self.h;
             // Compare with where the latent was τ ago: that is what the lagging robot shows.
             let back = self.lag.tau * p.speed;
             self.z_lag.copy_from_slice(&self.z);
@@ -293,12 +296,11 @@ impl Policy for PhaseAmplitudePolicy {
         for i in 0..self.z.len() {
             self.scratch_z[i] = if i < phases { phase::wrap_period(self.z[i], period) } else { self.z[i] };
         }
-        let x_des = self.model.decode(&self.scratch_z)?;
-        out.copy_from_slice(&x_des);
+        self.model.decode_into(&self.scratch_z, out)?;
         self.obs.to_robot(out, p.speed, p.scale);
-        if let (Some(h), true) = (&h, calibrating) {
+        if calibrating {
             let (measured, desired) = (self.obs.positions(x), self.obs.positions(out));
-            if let Some(lag) = self.calibration.observe(dt, p.speed, p.scale, measured, desired, &self.z, h) {
+            if let Some(lag) = self.calibration.observe(dt, p.speed, p.scale, measured, desired, &self.z, &self.h) {
                 self.lag = lag;
             }
         }

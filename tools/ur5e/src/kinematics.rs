@@ -87,10 +87,33 @@ fn wrap(a: f64) -> f64 {
     if w <= -PI { w + 2.0 * PI } else { w }
 }
 
+/// Up to 8 IK solutions, held inline: the controller solves IK every tick and must not allocate.
+#[derive(Debug, Clone, Copy)]
+pub struct Solutions {
+    q: [JointVec; 8],
+    len: usize,
+}
+
+impl Solutions {
+    const NONE: Self = Self { q: [JointVec::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0); 8], len: 0 };
+
+    fn push(&mut self, q: JointVec) {
+        self.q[self.len] = q;
+        self.len += 1;
+    }
+}
+
+impl std::ops::Deref for Solutions {
+    type Target = [JointVec];
+    fn deref(&self) -> &[JointVec] {
+        &self.q[..self.len]
+    }
+}
+
 /// All closed-form solutions (up to 8) with FK(q) = `pose`, each joint in (−π, π]. Branches
 /// that do not exist (target out of reach) are left out; at a wrist singularity (θ₅ ≈ 0)
 /// θ₆ is set to `q6_hint`.
-pub fn ik(pose: &Pose, q6_hint: f64) -> Vec<JointVec> {
+pub fn ik(pose: &Pose, q6_hint: f64) -> Solutions {
     let off = &*OFFSETS;
     let t = off.base.try_inverse().expect("rigid") * pose.to_homogeneous() * off.tool.try_inverse().expect("rigid");
     let (n, o, a, p) = (
@@ -102,11 +125,11 @@ pub fn ik(pose: &Pose, q6_hint: f64) -> Vec<JointVec> {
     let p05 = p - a * D6;
     let reach = (p05.x * p05.x + p05.y * p05.y).sqrt();
     if reach < D4 - 1e-12 {
-        return vec![];
+        return Solutions::NONE;
     }
     let psi = p05.y.atan2(p05.x);
     let phi = (D4 / reach).clamp(-1.0, 1.0).asin();
-    let mut out = Vec::with_capacity(8);
+    let mut out = Solutions::NONE;
     for t1 in [psi + phi, psi + PI - phi] {
         let (s1, c1) = t1.sin_cos();
         // z₁ = (sin θ₁, −cos θ₁, 0): p05·z₁ = d₄ and a·z₁ = cos θ₅.
@@ -144,8 +167,9 @@ pub fn ik(pose: &Pose, q6_hint: f64) -> Vec<JointVec> {
 /// the joint range allows (the UR5e joints span ±2π). `None` if the pose is unreachable.
 pub fn ik_nearest(pose: &Pose, q_ref: &JointVec) -> Option<JointVec> {
     ik(pose, q_ref[5])
-        .into_iter()
-        .map(|mut q| {
+        .iter()
+        .map(|&q| {
+            let mut q = q;
             for i in 0..DOF {
                 let (lo, hi) = UR5E.joints[i].range;
                 let shifted = q_ref[i] + wrap(q[i] - q_ref[i]);
@@ -198,7 +222,7 @@ mod tests {
             let pose = tool_pose(&q);
             let sols = ik(&pose, q[5]);
             assert!(!sols.is_empty() && sols.len() <= 8);
-            for s in &sols {
+            for s in sols.iter() {
                 worst = worst.max(pose_error(&tool_pose(s), &pose));
             }
             let found = sols.iter().any(|s| (0..DOF).all(|i| wrap(s[i] - q[i]).abs() < 1e-6));

@@ -16,7 +16,7 @@ pub mod model;
 pub mod spatial;
 
 pub use dynamics::{bias, forward_dynamics, mass_matrix};
-pub use kinematics::{Pose, ik, ik_nearest, jacobian, tool_pose};
+pub use kinematics::{Pose, Solutions, ik, ik_nearest, jacobian, tool_pose};
 pub use model::{DOF, HOME, Joint, MAX_JOINT_SPEED, UR5E};
 
 /// Joint-space vector.
