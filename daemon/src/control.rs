@@ -57,6 +57,9 @@ pub struct TickOutput {
     pub desired_pos: [f64; 3],
     pub measured_pos: [f64; 3],
     pub phase: f64,
+    /// How long the tick's stages took (ns): encode, flow + feedback, decode, IK + limits (the
+    /// middle of `ipc_types::STAGES`; zeros where a stage did not run).
+    pub stage_ns: [u64; 4],
 }
 
 pub struct Controller {
@@ -132,6 +135,7 @@ impl Controller {
             desired_pos: [f64::NAN; 3],
             measured_pos: state.map(|s| s.tool_pos).unwrap_or([f64::NAN; 3]),
             phase: self.policy.phase(),
+            stage_ns: [0; 4],
         }
     }
 
@@ -170,10 +174,14 @@ impl Controller {
             self.last = None;
             self.synced = true;
         }
+        let t_policy = ipc_types::clock::now_ns();
         if self.policy.tick(&self.x, dt, p, &mut self.x_des).is_err() || self.x_des.iter().any(|v| !v.is_finite()) {
             self.synced = false;
             return self.hold(Some(s), fault::LIMIT);
         }
+        let t_ik = ipc_types::clock::now_ns();
+        let (encode, decode) = self.policy.graph_ns();
+        let mut stage_ns = [encode, (t_ik - t_policy).saturating_sub(encode + decode), decode, 0];
         let mut faults = 0;
         let mut pos = [0.0; 3];
         let mut vel = [0.0; 3];
@@ -193,7 +201,7 @@ impl Controller {
         let q_ref = JointVec::from(self.last.map(|t| t.0).unwrap_or(s.q));
         let pose = Isometry3::from_parts(Translation3::new(pos[0], pos[1], pos[2]), self.orientation);
         let Some(q_star) = ur5e::ik_nearest(&pose, &q_ref) else {
-            return self.hold(Some(s), faults | fault::LIMIT);
+            return TickOutput { stage_ns, ..self.hold(Some(s), faults | fault::LIMIT) };
         };
         // q̇* from the desired tool velocity (orientation held): J q̇ = [v; 0].
         let jac = ur5e::jacobian(&q_star);
@@ -222,8 +230,9 @@ impl Controller {
         if self.bound_by_measured(&mut q_arr, &s.q) {
             faults |= fault::LIMIT;
         }
+        stage_ns[3] = ipc_types::clock::now_ns() - t_ik;
         if !Self::in_range(&q_arr) {
-            return self.hold(Some(s), faults | fault::LIMIT);
+            return TickOutput { stage_ns, ..self.hold(Some(s), faults | fault::LIMIT) };
         }
         self.last = Some((q_arr, qd_star.into()));
         TickOutput {
@@ -234,6 +243,7 @@ impl Controller {
             desired_pos: pos,
             measured_pos: s.tool_pos,
             phase: self.policy.phase(),
+            stage_ns,
         }
     }
 }

@@ -2,7 +2,7 @@
 //! one for this tick. The phase-amplitude policy integrates the analytic latent flow and
 //! couples the latent to the robot with lag-aware interactive feedback ([`crate::feedback`]).
 
-use ipc_types::PolicyKind;
+use ipc_types::{PolicyKind, clock};
 
 use crate::dmp::{Dmp, DmpState};
 pub use crate::feedback::Gains;
@@ -52,6 +52,10 @@ pub trait Policy: Send {
     fn phase(&self) -> f64;
     /// Which policy this is (telemetry, and what the operator's commands may ask of it).
     fn kind(&self) -> PolicyKind;
+    /// How long the last tick's encode and decode took (ns); policies without graphs: zeros.
+    fn graph_ns(&self) -> (u64, u64) {
+        (0, 0)
+    }
     /// New feedback gains, shape and schedule (policies without feedback ignore them).
     fn set_gains(&mut self, _gains: Gains) {}
     /// A new full gain g (1/s) that keeps the configured shape, φ_ff and schedule.
@@ -126,6 +130,8 @@ pub struct PhaseAmplitudePolicy {
     scratch_z: Vec<f64>,
     /// h(x) of this tick.
     h: Vec<f64>,
+    /// The last tick's encode and decode times, ns.
+    graph_ns: (u64, u64),
 }
 
 impl PhaseAmplitudePolicy {
@@ -152,6 +158,7 @@ impl PhaseAmplitudePolicy {
             scratch_x: vec![0.0; n],
             scratch_z: vec![0.0; m],
             h: vec![0.0; m],
+            graph_ns: (0, 0),
             model,
             obs,
             gains,
@@ -239,10 +246,13 @@ impl Policy for PhaseAmplitudePolicy {
         self.model.flow().advance(&mut self.z, dt * p.speed);
         let calibrating = self.calibration.is_running();
         let encoded = p.feedback || calibrating;
+        self.graph_ns = (0, 0);
         if encoded {
             self.scratch_x.copy_from_slice(x);
             self.obs.to_model(&mut self.scratch_x, p.speed, p.scale);
+            let t = clock::now_ns();
             self.model.encode_into(&self.scratch_x, &mut self.h)?;
+            self.graph_ns.0 = clock::now_ns() - t;
         }
         self.schedule = 0.0;
         let feeding_back = encoded && !calibrating && p.feedback;
@@ -296,7 +306,9 @@ impl Policy for PhaseAmplitudePolicy {
         for i in 0..self.z.len() {
             self.scratch_z[i] = if i < phases { phase::wrap_period(self.z[i], period) } else { self.z[i] };
         }
+        let t = clock::now_ns();
         self.model.decode_into(&self.scratch_z, out)?;
+        self.graph_ns.1 = clock::now_ns() - t;
         self.obs.to_robot(out, p.speed, p.scale);
         if calibrating {
             let (measured, desired) = (self.obs.positions(x), self.obs.positions(out));
@@ -313,6 +325,10 @@ impl Policy for PhaseAmplitudePolicy {
 
     fn kind(&self) -> PolicyKind {
         PolicyKind::PhaseAmplitude
+    }
+
+    fn graph_ns(&self) -> (u64, u64) {
+        self.graph_ns
     }
 
     fn set_gains(&mut self, gains: Gains) {

@@ -11,6 +11,8 @@ pub struct LoopStats {
     pub wake_latency: Histogram<u64>,
     pub compute: Histogram<u64>,
     pub state_age: Histogram<u64>,
+    /// The compute split by stage (`ipc_types::STAGES`).
+    pub stages: [Histogram<u64>; 6],
     pub ticks: u64,
     pub overruns: u64,
 }
@@ -21,60 +23,76 @@ impl Default for LoopStats {
     }
 }
 
+fn us(ns: u64) -> u64 {
+    (ns / 1000).clamp(1, MAX_US)
+}
+
 fn histogram() -> Histogram<u64> {
     Histogram::new_with_bounds(1, MAX_US, 3).expect("valid histogram bounds")
 }
 
 impl LoopStats {
     pub fn new() -> Self {
-        Self { wake_latency: histogram(), compute: histogram(), state_age: histogram(), ticks: 0, overruns: 0 }
+        Self {
+            wake_latency: histogram(),
+            compute: histogram(),
+            state_age: histogram(),
+            stages: std::array::from_fn(|_| histogram()),
+            ticks: 0,
+            overruns: 0,
+        }
     }
 
     /// Records one tick (nanosecond inputs).
     pub fn record(&mut self, wake_late_ns: u64, compute_ns: u64, state_age_ns: u64) {
-        let us = |ns: u64| (ns / 1000).clamp(1, MAX_US);
         self.wake_latency.saturating_record(us(wake_late_ns));
         self.compute.saturating_record(us(compute_ns));
         self.state_age.saturating_record(us(state_age_ns));
         self.ticks += 1;
     }
 
+    /// Records the stages of one tick (ns each, in `ipc_types::STAGES` order). Sub-microsecond
+    /// stages count as 1 µs, the histograms' floor.
+    pub fn record_stages(&mut self, stage_ns: &[u64; 6]) {
+        for (h, ns) in self.stages.iter_mut().zip(stage_ns) {
+            h.saturating_record(us(*ns));
+        }
+    }
+
+    /// The percentiles of every histogram, as telemetry carries them.
+    pub fn snapshot(&self, t: &mut ipc_types::Telemetry) {
+        t.ticks = self.ticks;
+        t.overruns = self.overruns;
+        t.wake_latency = Self::percentiles(&self.wake_latency);
+        t.compute = Self::percentiles(&self.compute);
+        t.state_age = Self::percentiles(&self.state_age);
+        for (p, h) in t.stages.iter_mut().zip(&self.stages) {
+            *p = Self::percentiles(h);
+        }
+    }
+
     pub fn percentiles(h: &Histogram<u64>) -> Percentiles {
-        if h.is_empty() {
-            return Percentiles::default();
-        }
-        Percentiles {
-            count: h.len(),
-            p50: h.value_at_quantile(0.5) as f64,
-            p90: h.value_at_quantile(0.9) as f64,
-            p99: h.value_at_quantile(0.99) as f64,
-            p999: h.value_at_quantile(0.999) as f64,
-            max: h.max() as f64,
-        }
+        Percentiles::of(h)
     }
 
     /// A percentile table, as printed on shutdown.
     pub fn table(&self) -> String {
-        let p = Self::percentiles;
-        ipc_types::jitter_table(
-            &p(&self.wake_latency),
-            &p(&self.compute),
-            &p(&self.state_age),
-            self.ticks,
-            self.overruns,
-        ) + "\n"
+        let mut t = ipc_types::Telemetry::default();
+        self.snapshot(&mut t);
+        ipc_types::jitter_table(&t) + "\n"
     }
 
-    /// Writes the three histograms in HdrHistogram's interval-log format.
+    /// Writes the histograms in HdrHistogram's interval-log format.
     pub fn write_hdr_log(&self, path: &std::path::Path) -> anyhow::Result<()> {
         use hdrhistogram::serialization::V2Serializer;
         use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
         let mut file = std::fs::File::create(path)?;
         let mut ser = V2Serializer::new();
         let mut w = IntervalLogWriterBuilder::new().with_max_value_divisor(1.0).begin_log_with(&mut file, &mut ser)?;
-        for (tag, h) in
-            [("wake_latency_us", &self.wake_latency), ("compute_us", &self.compute), ("state_age_us", &self.state_age)]
-        {
+        let stage_tags = ["stage_state_read_us", "stage_encode_us", "stage_feedback_us", "stage_decode_us", "stage_ik_us", "stage_publish_us"];
+        let main =
+            [("wake_latency_us", &self.wake_latency), ("compute_us", &self.compute), ("state_age_us", &self.state_age)];
+        for (tag, h) in main.into_iter().chain(stage_tags.into_iter().zip(&self.stages)) {
             w.write_histogram(h, std::time::Duration::ZERO, std::time::Duration::ZERO, Tag::new(tag))?;
         }
         Ok(())
@@ -94,7 +112,12 @@ mod tests {
         let p = LoopStats::percentiles(&s.wake_latency);
         assert_eq!(p.count, 1000);
         assert!((p.p50 - 500.0).abs() <= 1.0 && (p.p99 - 990.0).abs() <= 1.0 && p.max >= 999.0);
-        assert!(s.table().contains("wake latency"));
+        s.record_stages(&[500, 20_000, 3_000, 25_000, 8_000, 2_000]);
+        let table = s.table();
+        assert!(table.contains("wake latency") && table.contains("  decode"), "{table}");
+        let mut t = ipc_types::Telemetry::default();
+        s.snapshot(&mut t);
+        assert_eq!((t.stages[0].max, t.stages[3].p50, t.ticks), (1.0, 25.0, 1000));
         let dir = std::env::temp_dir().join(format!("isochron-hdr-{}", std::process::id()));
         s.write_hdr_log(&dir).unwrap();
         assert!(std::fs::metadata(&dir).unwrap().len() > 100);

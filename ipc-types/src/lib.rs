@@ -27,7 +27,7 @@ pub mod ports;
 
 /// Message layout version. Bump on any change to a type below (the layout checks at the end
 /// of this file name the sizes they expect).
-pub const VERSION: u32 = 3;
+pub const VERSION: u32 = 4;
 
 /// A `u32` on the wire that names no variant of the enum it should be.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -253,6 +253,9 @@ pub struct PdTarget {
     pub seq: u64,
     /// The robot state this target answers (its `seq`), for latency accounting.
     pub state_seq: u64,
+    /// ns from the controller first seeing that state to sending this target (0: unknown), so
+    /// the simulator can tell the transport's share of its round trip from the controller's.
+    pub handling_ns: u64,
     /// Target joint positions, rad.
     pub q: [f64; DOF],
     /// Target joint velocities, rad/s.
@@ -261,7 +264,7 @@ pub struct PdTarget {
 
 impl Default for PdTarget {
     fn default() -> Self {
-        Self { version: VERSION, flags: 0, seq: 0, state_seq: 0, q: [0.0; DOF], qd: [0.0; DOF] }
+        Self { version: VERSION, flags: 0, seq: 0, state_seq: 0, handling_ns: 0, q: [0.0; DOF], qd: [0.0; DOF] }
     }
 }
 
@@ -413,7 +416,7 @@ pub mod fault {
 }
 
 /// Percentiles of one HDR histogram, in microseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
 #[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::Percentiles"))]
 #[repr(C)]
 pub struct Percentiles {
@@ -431,17 +434,41 @@ pub struct Percentiles {
     pub max: f64,
 }
 
-/// The percentile table of the loop's three histograms (µs), as isochrond prints it on
-/// shutdown and `isochronctl stats` prints it from telemetry.
-pub fn jitter_table(wake: &Percentiles, compute: &Percentiles, age: &Percentiles, ticks: u64, overruns: u64) -> String {
-    let mut s = String::from("histogram          count       p50       p90       p99     p99.9       max   (µs)\n");
-    for (name, p) in [("wake latency", wake), ("tick compute", compute), ("state age", age)] {
+impl Percentiles {
+    /// The percentiles of a histogram of microseconds (all zero when it is empty).
+    pub fn of(h: &hdrhistogram::Histogram<u64>) -> Self {
+        if h.is_empty() {
+            return Self::default();
+        }
+        Self {
+            count: h.len(),
+            p50: h.value_at_quantile(0.5) as f64,
+            p90: h.value_at_quantile(0.9) as f64,
+            p99: h.value_at_quantile(0.99) as f64,
+            p999: h.value_at_quantile(0.999) as f64,
+            max: h.max() as f64,
+        }
+    }
+}
+
+/// The stages of one tick, in order, as [`Telemetry::stages`] and the tables name them.
+pub const STAGES: [&str; 6] = ["state read", "encode", "flow + feedback", "decode", "IK + limits", "publish"];
+
+/// The percentile table of the loop's histograms (µs), as isochrond prints it on shutdown and
+/// `isochronctl stats` prints it from telemetry: wake latency, tick compute and state age, then
+/// the compute split by stage.
+pub fn jitter_table(t: &Telemetry) -> String {
+    let mut s = String::from("histogram            count       p50       p90       p99     p99.9       max   (µs)\n");
+    let rows = [("wake latency", &t.wake_latency), ("tick compute", &t.compute), ("state age", &t.state_age)];
+    let stages = STAGES.iter().zip(&t.stages).map(|(n, p)| (*n, p));
+    for (i, (name, p)) in rows.into_iter().chain(stages).enumerate() {
+        let name = if i >= 3 { format!("  {name}") } else { name.to_string() };
         s += &format!(
-            "{name:<14} {:>9} {:>9.0} {:>9.0} {:>9.0} {:>9.0} {:>9.0}\n",
+            "{name:<18} {:>7} {:>9.0} {:>9.0} {:>9.0} {:>9.0} {:>9.0}\n",
             p.count, p.p50, p.p90, p.p99, p.p999, p.max
         );
     }
-    s + &format!("ticks {ticks}, overruns {overruns}")
+    s + &format!("ticks {}, overruns {}", t.ticks, t.overruns)
 }
 
 /// The controller's status, published once a second and returned with every reply.
@@ -495,6 +522,8 @@ pub struct Telemetry {
     pub compute: Percentiles,
     /// Age of the state each tick used.
     pub state_age: Percentiles,
+    /// The tick compute split by stage ([`STAGES`]).
+    pub stages: [Percentiles; 6],
 }
 
 impl Telemetry {
@@ -513,13 +542,13 @@ impl Telemetry {
 /// expected figures are updated, and they sit beside [`VERSION`], which must change with them.
 const _: () = {
     use std::mem::{align_of, size_of};
-    assert!(VERSION == 3, "update the sizes below together with VERSION");
+    assert!(VERSION == 4, "update the sizes below together with VERSION");
     assert!(size_of::<RobotState>() == 256 && align_of::<RobotState>() == 8);
-    assert!(size_of::<PdTarget>() == 120 && align_of::<PdTarget>() == 8);
+    assert!(size_of::<PdTarget>() == 128 && align_of::<PdTarget>() == 8);
     assert!(size_of::<SimCommand>() == 40 && align_of::<SimCommand>() == 8);
     assert!(size_of::<ControlCommand>() == 24 && align_of::<ControlCommand>() == 8);
     assert!(size_of::<Percentiles>() == 48 && align_of::<Percentiles>() == 8);
-    assert!(size_of::<Telemetry>() == 272 && align_of::<Telemetry>() == 8);
+    assert!(size_of::<Telemetry>() == 560 && align_of::<Telemetry>() == 8);
     assert!(size_of::<CommandReply>() == 8 + 96 + size_of::<Telemetry>());
 };
 

@@ -186,6 +186,9 @@ impl Loop {
         while !stop.load(Ordering::Relaxed) {
             let wake_late;
             let mut read_failed = false;
+            // The state read of real time; in lockstep the read is the end of the wait for the
+            // state, which is not compute, so the stage starts when the wait returns.
+            let read_start;
             if lockstep {
                 // Tick once per new state. With none for longer than the stale limit, tick
                 // anyway, so the fault is raised and the hold target sent.
@@ -210,9 +213,11 @@ impl Loop {
                     }
                 }
                 wake_late = 0;
+                read_start = clock.now_ns();
             } else {
                 clock.sleep_until(next);
                 let now = clock.now_ns();
+                read_start = now;
                 wake_late = now.saturating_sub(next);
                 match states.latest() {
                     Ok(Some(s)) => {
@@ -223,6 +228,7 @@ impl Loop {
                     Err(_) => read_failed = true,
                 }
             }
+            let read_ns = clock.now_ns().saturating_sub(read_start);
             if read_failed {
                 // Nothing read from a failed port can be trusted: tick as if no state came.
                 latest = None;
@@ -253,11 +259,13 @@ impl Loop {
             // is its own.
             let age_ns = if latest.is_some() { wake.saturating_sub(latest_ns) } else { u64::MAX };
             let out = self.controller.tick(latest.as_ref(), age_ns as f64 * 1e-9, dt, &self.params);
+            let publish_start = clock.now_ns();
             if out.send {
                 seq += 1;
                 let t = PdTarget {
                     seq,
                     state_seq: latest.map(|s| s.seq).unwrap_or(0),
+                    handling_ns: if latest.is_some() { publish_start.saturating_sub(latest_ns) } else { 0 },
                     q: out.q,
                     qd: out.qd,
                     ..Default::default()
@@ -266,7 +274,10 @@ impl Loop {
                     send(&events, Event::PortFailed("target output"));
                 }
             }
-            let compute = clock.now_ns().saturating_sub(wake);
+            let done = clock.now_ns();
+            let compute = done.saturating_sub(wake);
+            let [encode, feedback, decode, ik] = out.stage_ns;
+            stats.record_stages(&[read_ns, encode, feedback, decode, ik, done.saturating_sub(publish_start)]);
             if let Some(tx) = &self.ticks {
                 let (state_seq, sim_time) = latest.map(|s| (s.seq, s.sim_time)).unwrap_or((0, f64::NAN));
                 send(
@@ -330,11 +341,9 @@ impl Loop {
 
     fn telemetry(&self, stats: &LoopStats, faults: u32) -> Telemetry {
         let fb = self.controller.policy().feedback();
-        Telemetry {
+        let mut t = Telemetry {
             version: ipc_types::VERSION,
             faults,
-            ticks: stats.ticks,
-            overruns: stats.overruns,
             rate_hz: 1e9 / self.period_ns as f64,
             mode: self.mode.into(),
             policy: self.controller.policy().kind().into(),
@@ -349,12 +358,10 @@ impl Loop {
             gain_schedule: fb.map(|f| f.schedule).unwrap_or(0.0),
             speed: self.params.speed,
             scale: self.params.scale,
-            phase: 0.0,
-            tracking_error: 0.0,
-            wake_latency: LoopStats::percentiles(&stats.wake_latency),
-            compute: LoopStats::percentiles(&stats.compute),
-            state_age: LoopStats::percentiles(&stats.state_age),
-        }
+            ..Default::default()
+        };
+        stats.snapshot(&mut t);
+        t
     }
 }
 

@@ -223,6 +223,9 @@ pub struct Summary {
     pub lag_s: f64,
     pub lag_source: String,
     pub jitter: String,
+    /// The simulator's IPC latency percentiles (µs), state published → its target received,
+    /// minus the daemon's handling.
+    pub ipc_latency_us: serde_json::Value,
 }
 
 /// Phase at time t from the daemon's tick record.
@@ -259,7 +262,14 @@ pub fn run(a: &DemoArgs) -> Result<()> {
 
     let mut sim = spawn(
         "ur5e-sim",
-        &["--mode".into(), a.mode.to_string(), "--record".into(), states_csv.display().to_string()],
+        &[
+            "--mode".into(),
+            a.mode.to_string(),
+            "--record".into(),
+            states_csv.display().to_string(),
+            "--report".into(),
+            a.out.join("ur5e-sim.json").display().to_string(),
+        ],
         &a.out.join("ur5e-sim.log"),
     )?;
     // Wait for the simulator's first state, so its command channel is connected.
@@ -411,6 +421,11 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     }
     let period = if periods > 0.0 { span / periods } else { f64::NAN };
     let jitter = std::fs::read_to_string(a.out.join("jitter.txt")).unwrap_or_default();
+    let sim_report: serde_json::Value = std::fs::read_to_string(a.out.join("ur5e-sim.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default();
+    let ipc = sim_report["ipc_latency_us"].clone();
     let tel = status.map(|r| r.telemetry);
     let s = Summary {
         feedback: !a.no_feedback,
@@ -437,6 +452,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
             .unwrap_or("unknown")
             .into(),
         jitter,
+        ipc_latency_us: ipc,
     };
     println!(
         "isochron demo ({} mode, feedback {}), {} states recorded",
@@ -488,6 +504,15 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         "  jitter (isochrond, {} loop):\n{}",
         s.mode,
         s.jitter.lines().map(|l| format!("    {l}")).collect::<Vec<_>>().join("\n")
+    );
+    let l = &s.ipc_latency_us;
+    println!(
+        "  IPC latency (ur5e-sim: state published → its target received, minus the daemon's handling): p50 {} µs, p99 {} µs, p99.9 {} µs, max {} µs{}",
+        l["p50"],
+        l["p99"],
+        l["p999"],
+        l["max"],
+        if a.mode == Mode::Realtime { " (real time: includes the wait for the next 2 ms physics step)" } else { "" }
     );
     println!("  records: {} and {}", states_csv.display(), ticks_csv.display());
     if let Some(p) = &a.summary_json {

@@ -115,6 +115,7 @@ fn telemetry_json(r: &CommandReply) -> serde_json::Value {
         "lag_s": t.lag_s, "lag_source": lag_source(t), "calibration": calibration_name(t), "phase_bias": t.phase_bias,
         "phase_residual": t.phase_residual, "gain_schedule": t.gain_schedule,
         "wake_latency": pct(&t.wake_latency), "compute": pct(&t.compute), "state_age": pct(&t.state_age),
+        "stages": ipc_types::STAGES.iter().zip(&t.stages).map(|(n, p)| (n.to_string(), pct(p))).collect::<serde_json::Map<_, _>>(),
     })
 }
 
@@ -160,7 +161,7 @@ fn status_text(t: &Telemetry) -> String {
 }
 
 fn stats_text(t: &Telemetry) -> String {
-    ipc_types::jitter_table(&t.wake_latency, &t.compute, &t.state_age, t.ticks, t.overruns)
+    ipc_types::jitter_table(t)
 }
 
 fn main() -> ExitCode {

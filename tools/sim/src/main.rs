@@ -60,6 +60,9 @@ struct RunArgs {
     /// Write every published state to this CSV file.
     #[arg(long)]
     record: Option<PathBuf>,
+    /// Write the run's summary (counts, IPC latency percentiles) as JSON here on exit.
+    #[arg(long)]
+    report: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -162,6 +165,16 @@ fn run(a: RunArgs) -> Result<()> {
         "ur5e-sim: {:.2} s simulated, {} steps, {} states, {} targets ({} rejected), {} holds",
         summary.sim_time, summary.steps, summary.states, summary.targets, summary.rejected_targets, summary.holds
     );
+    let l = &summary.ipc_latency_us;
+    println!(
+        "ur5e-sim: IPC latency (state published → its target received, minus the controller's handling), µs: \
+         p50 {} p90 {} p99 {} p99.9 {} max {} ({} targets)",
+        l.p50, l.p90, l.p99, l.p999, l.max, l.count
+    );
+    if let Some(path) = &a.report {
+        std::fs::write(path, serde_json::to_string_pretty(&summary)?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
     Ok(())
 }
 

@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use anyhow::Result;
 use ipc_types::ports::Node;
-use ipc_types::{Mode, PdTarget, RobotState, SimCommandKind, clock, state_flags};
+use ipc_types::{Mode, PdTarget, Percentiles, RobotState, SimCommandKind, clock, state_flags};
 use nalgebra::Vector3;
 use tracing::{info, warn};
 use ur5e::{DOF, JointVec, UR5E};
@@ -19,8 +19,8 @@ use ur5e::{DOF, JointVec, UR5E};
 use crate::config::SimConfig;
 use crate::sim::Sim;
 
-/// What a run did, for the log and for tests.
-#[derive(Debug, Clone, Default)]
+/// What a run did, for the log, the demo and tests.
+#[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct Summary {
     pub steps: u64,
     pub states: u64,
@@ -28,6 +28,36 @@ pub struct Summary {
     pub rejected_targets: u64,
     pub holds: u64,
     pub sim_time: f64,
+    /// Publishing a state to receiving the target that answers it, minus the controller's
+    /// handling of it (the target's `handling_ns`), µs: the transport's share of the round trip.
+    /// In real time it also holds the wait for the next physics step (≤ one step, 2 ms).
+    pub ipc_latency_us: Percentiles,
+}
+
+/// The round trip of states to the targets that answer them ([`Summary::ipc_latency_us`]).
+struct IpcLatency {
+    /// (seq, publish time) of recent states, indexed by seq modulo the length.
+    sent: [(u64, u64); 256],
+    hist: hdrhistogram::Histogram<u64>,
+}
+
+impl IpcLatency {
+    fn new() -> Self {
+        let hist = hdrhistogram::Histogram::new_with_bounds(1, 10_000_000, 3).expect("valid histogram bounds");
+        Self { sent: [(u64::MAX, 0); 256], hist }
+    }
+
+    fn published(&mut self, seq: u64, at_ns: u64) {
+        self.sent[(seq % 256) as usize] = (seq, at_ns);
+    }
+
+    fn answered(&mut self, t: &PdTarget, at_ns: u64) {
+        let (seq, sent_ns) = self.sent[(t.state_seq % 256) as usize];
+        if seq == t.state_seq && t.handling_ns > 0 {
+            let ipc = at_ns.saturating_sub(sent_ns).saturating_sub(t.handling_ns);
+            self.hist.saturating_record((ipc / 1000).max(1));
+        }
+    }
 }
 
 /// Builds the state message.
@@ -150,8 +180,10 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
     let done = |sim: &Sim| cfg.ipc.duration_s > 0.0 && sim.t >= cfg.ipc.duration_s - 1e-9;
     info!("ur5e-sim: {:?} mode, physics {} Hz, states every {} steps", cfg.ipc.mode, cfg.physics.rate_hz, state_every);
     let mut last_msg = state_message(&sim, seq, flags, 0);
+    let latency = std::cell::RefCell::new(IpcLatency::new());
     let mut publish = |msg: RobotState, summary: &mut Summary| -> Result<()> {
         states.send(msg)?;
+        latency.borrow_mut().published(msg.seq, clock::now_ns());
         if let Some(r) = recorder.as_mut() {
             r.write(&msg)?;
         }
@@ -172,6 +204,7 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
 
     let accept = |sim: &mut Sim, t: &PdTarget, summary: &mut Summary, target_seq: &mut u64| match check_target(t) {
         Ok((q, qd)) => {
+            latency.borrow_mut().answered(t, clock::now_ns());
             summary.targets += 1;
             if sim.offer_target(q, qd) {
                 *target_seq = t.seq;
@@ -191,6 +224,7 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
                     // Nobody answered: re-send the current state (same seq) so that a
                     // controller that subscribed late gets one to answer.
                     states.send(last_msg)?;
+                    latency.borrow_mut().published(last_msg.seq, clock::now_ns());
                     if handle_commands(&mut sim)? {
                         break;
                     }
@@ -252,6 +286,7 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
     }
     drop(publish);
     summary.sim_time = sim.t;
+    summary.ipc_latency_us = Percentiles::of(&latency.borrow().hist);
     info!("ur5e-sim stopped: {summary:?}");
     Ok(summary)
 }
