@@ -36,8 +36,13 @@ pub trait Clock {
     fn sleep_until(&mut self, deadline_ns: u64);
 }
 
-/// CLOCK_MONOTONIC, the time base every isochron process shares.
-pub struct MonotonicClock;
+/// CLOCK_MONOTONIC, the time base every isochron process shares. With `spin_ns` > 0 it sleeps
+/// until that long before a deadline and spins on the clock for the rest: the kernel's wake-up
+/// lateness then lands in the spin instead of in the tick.
+pub struct MonotonicClock {
+    /// How long before each deadline to stop sleeping and spin, ns.
+    pub spin_ns: u64,
+}
 
 impl Clock for MonotonicClock {
     fn now_ns(&mut self) -> u64 {
@@ -45,7 +50,14 @@ impl Clock for MonotonicClock {
     }
 
     fn sleep_until(&mut self, deadline_ns: u64) {
-        ipc_types::clock::sleep_until(deadline_ns)
+        if self.spin_ns > 0 {
+            ipc_types::clock::sleep_until(deadline_ns.saturating_sub(self.spin_ns));
+            while ipc_types::clock::now_ns() < deadline_ns {
+                std::hint::spin_loop();
+            }
+        } else {
+            ipc_types::clock::sleep_until(deadline_ns)
+        }
     }
 }
 

@@ -115,33 +115,59 @@ fn load_config(cli: &Cli) -> Result<DaemonConfig> {
     Ok(cfg)
 }
 
+/// Applies the `[realtime]` settings to the loop thread. What is not permitted falls back, with
+/// one warning that lists it and how to grant it.
 fn harden(rt: &RealtimeConfig) {
-    // SAFETY: plain libc calls on the current thread/process with valid arguments.
+    let mut refused: Vec<String> = vec![];
+    // SAFETY: plain libc calls on the current thread/process with valid arguments; the CPU
+    // index was checked against the machine's CPUs (below CPU_SETSIZE) by the config.
     unsafe {
         if rt.mlockall && libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) != 0 {
-            warn!("mlockall failed ({}); continuing without locked memory", std::io::Error::last_os_error());
+            refused.push(format!("mlockall ({}; LimitMEMLOCK=infinity or CAP_IPC_LOCK)", std::io::Error::last_os_error()));
         }
         if let Some(cpu) = rt.cpu {
             let mut set: libc::cpu_set_t = std::mem::zeroed();
             libc::CPU_SET(cpu, &mut set);
             if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-                warn!("cannot pin the loop to CPU {cpu} ({}); continuing unpinned", std::io::Error::last_os_error());
+                refused.push(format!("pinning to CPU {cpu} ({})", std::io::Error::last_os_error()));
             }
         }
         if rt.fifo_priority > 0 {
             let p = libc::sched_param { sched_priority: rt.fifo_priority };
             if libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) != 0 {
-                warn!(
-                    "SCHED_FIFO {} not permitted ({}); continuing with normal scheduling",
+                refused.push(format!(
+                    "SCHED_FIFO {} ({}; LimitRTPRIO={} or CAP_SYS_NICE)",
                     rt.fifo_priority,
-                    std::io::Error::last_os_error()
-                );
+                    std::io::Error::last_os_error(),
+                    rt.fifo_priority
+                ));
             }
         }
     }
+    if refused.is_empty() {
+        info!(
+            "real time: SCHED_FIFO {}, CPU {}, mlockall {}, spin {} µs",
+            rt.fifo_priority,
+            rt.cpu.map(|c| c.to_string()).unwrap_or_else(|| "any".into()),
+            rt.mlockall,
+            rt.spin_us
+        );
+    } else {
+        warn!("real time: not permitted, continuing without: {}", refused.join("; "));
+    }
+}
+
+/// CPU time this process used so far (user, system), s.
+fn cpu_time() -> (f64, f64) {
+    // SAFETY: getrusage writes into the zeroed struct we own.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) };
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    (s(u.ru_utime), s(u.ru_stime))
 }
 
 fn run(cli: Cli) -> Result<()> {
+    let started = std::time::Instant::now();
     let cfg = load_config(&cli)?;
     let (policy, card, obs) = cfg.build_policy()?;
     let controller = Controller::new(policy, obs, cfg.limits.clone(), home_orientation());
@@ -196,7 +222,7 @@ fn run(cli: Cli) -> Result<()> {
             harden(&rt_cfg);
             let _ = started_tx.send(Ok(()));
             looped.run(Ports {
-                clock: MonotonicClock,
+                clock: MonotonicClock { spin_ns: u64::from(rt_cfg.spin_us) * 1000 },
                 states,
                 targets,
                 updates: update_rx,
@@ -245,7 +271,12 @@ fn run(cli: Cli) -> Result<()> {
     stop.store(true, Ordering::Relaxed);
     let stats = handle.join().map_err(|_| anyhow::anyhow!("the loop thread panicked"))?;
     side.join();
-    let table = stats.table();
+    let (user, system) = cpu_time();
+    let table = format!(
+        "{}CPU time: user {user:.2} s, system {system:.2} s in {:.1} s\n",
+        stats.table(),
+        started.elapsed().as_secs_f64()
+    );
     println!("isochrond: {} Hz {} loop stopped\n{table}", cfg.rate_hz, cfg.mode);
     if let Some(dir) = &cfg.report_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;

@@ -1,0 +1,202 @@
+//! Wake-up lateness of the real daemon against this machine's own floor.
+//!
+//! For each setting (50 Hz and 1 kHz; idle and under a two-thread CPU hog; normal scheduling
+//! and the shipped `[realtime]` section) it runs, back to back:
+//! - the floor: a bare loop sleeping to absolute deadlines (clock_nanosleep, and the shipped
+//!   spin where the setting has it) with the same scheduling, in this process;
+//! - the daemon: `isochronctl demo --mode realtime` (simulator and daemon as real processes)
+//!   with a daemon config of that setting, read back from the daemon's jitter report.
+//!
+//! and prints both with their ratio. `cargo bench --bench jitter [-- --seconds S]` (default 10 s
+//! per run, about 4 minutes in all). Under `cargo test` it only checks the floor loop briefly.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use ipc_types::clock;
+
+#[derive(Clone, Copy)]
+struct Setting {
+    rate_hz: u32,
+    hardened: bool,
+}
+
+/// The shipped `[realtime]` values (read from config/isochrond.toml).
+struct Realtime {
+    fifo_priority: i32,
+    cpu: Option<usize>,
+    spin_us: u32,
+}
+
+fn shipped(root: &Path) -> Realtime {
+    let cfg = isochron::config::DaemonConfig::load(&root.join("config/isochrond.toml")).expect("shipped config");
+    Realtime { fifo_priority: cfg.realtime.fifo_priority, cpu: cfg.realtime.cpu, spin_us: cfg.realtime.spin_us }
+}
+
+/// Wake-up lateness percentiles (µs) of a bare fixed-rate sleep loop on its own thread.
+fn floor(rate_hz: u32, rt: Option<&Realtime>, seconds: f64) -> ipc_types::Percentiles {
+    let (prio, cpu, spin_ns) = rt.map(|r| (r.fifo_priority, r.cpu, u64::from(r.spin_us) * 1000)).unwrap_or((0, None, 0));
+    std::thread::spawn(move || {
+        // SAFETY: plain libc calls on this thread with valid arguments (the CPU index comes
+        // from the validated shipped config).
+        unsafe {
+            if let Some(cpu) = cpu {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(cpu, &mut set);
+                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+            }
+            if prio > 0 {
+                let p = libc::sched_param { sched_priority: prio };
+                if libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) != 0 {
+                    eprintln!("floor: SCHED_FIFO not permitted; measuring without it");
+                }
+            }
+        }
+        let period = 1_000_000_000 / u64::from(rate_hz);
+        let mut h = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000, 3).unwrap();
+        let mut next = clock::now_ns() + period;
+        let end = next + (seconds * 1e9) as u64;
+        while next < end {
+            clock::sleep_until(next.saturating_sub(spin_ns));
+            while spin_ns > 0 && clock::now_ns() < next {
+                std::hint::spin_loop();
+            }
+            h.saturating_record((clock::now_ns().saturating_sub(next) / 1000).max(1));
+            next += period;
+        }
+        ipc_types::Percentiles::of(&h)
+    })
+    .join()
+    .unwrap()
+}
+
+/// Two busy threads, one per core of this machine, until dropped.
+struct Hog(Arc<AtomicBool>, Vec<std::thread::JoinHandle<()>>);
+
+impl Hog {
+    fn start() -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let threads = (0..2)
+            .map(|_| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    let mut x = 0u64;
+                    while !stop.load(Ordering::Relaxed) {
+                        x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+                    }
+                })
+            })
+            .collect();
+        Self(stop, threads)
+    }
+}
+
+impl Drop for Hog {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+        for t in self.1.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The daemon's wake latency (µs) from `isochronctl demo` with this setting.
+fn daemon(root: &Path, s: Setting, seconds: f64, out: &Path) -> Option<ipc_types::Percentiles> {
+    let text = std::fs::read_to_string(root.join("config/isochrond.toml")).unwrap();
+    let text = if s.hardened {
+        text
+    } else {
+        let mut t = String::new();
+        for line in text.lines() {
+            let key = line.split('=').next().unwrap_or("").trim();
+            let line = match key {
+                "fifo_priority" => "fifo_priority = 0",
+                "cpu" => "",
+                "mlockall" => "mlockall = false",
+                "spin_us" => "spin_us = 0",
+                _ => line,
+            };
+            t += line;
+            t += "\n";
+        }
+        t
+    };
+    let cfg = out.join("isochrond.toml");
+    std::fs::create_dir_all(out).unwrap();
+    std::fs::write(&cfg, text).unwrap();
+    let status = std::process::Command::new(root.join("target/release/isochronctl"))
+        .current_dir(root)
+        .args(["demo", "--mode", "realtime", "--anomaly", "0", "--duration"])
+        .arg(seconds.to_string())
+        .arg("--rate")
+        .arg(s.rate_hz.to_string())
+        .arg("--daemon-config")
+        .arg(&cfg)
+        .arg("--out")
+        .arg(out)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .ok()?;
+    if !status.success() {
+        eprintln!("isochronctl demo failed ({status}); see {}", out.display());
+        return None;
+    }
+    let report = std::fs::read_to_string(out.join("jitter.txt")).ok()?;
+    let line = report.lines().find(|l| l.starts_with("wake latency"))?;
+    let v: Vec<f64> = line.split_whitespace().skip(2).filter_map(|w| w.parse().ok()).collect();
+    (v.len() == 6).then(|| ipc_types::Percentiles {
+        count: v[0] as u64,
+        p50: v[1],
+        p90: v[2],
+        p99: v[3],
+        p999: v[4],
+        max: v[5],
+    })
+}
+
+fn main() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let full = std::env::args().any(|a| a == "--bench");
+    let rt = shipped(&root);
+    if !full {
+        let p = floor(1000, None, 0.05);
+        assert!(p.count > 10 && p.max > 0.0, "the floor loop ran: {p:?}");
+        return;
+    }
+    let args: Vec<String> = std::env::args().collect();
+    let seconds: f64 =
+        args.iter().position(|a| a == "--seconds").and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(10.0);
+    let out = std::env::temp_dir().join(format!("isochron-jitter-{}", std::process::id()));
+    println!(
+        "wake-up lateness, µs (p50 / p99 / p99.9 / max), {seconds} s per run; hardened = the shipped [realtime]: \
+         SCHED_FIFO {}, CPU {:?}, spin {} µs",
+        rt.fifo_priority, rt.cpu, rt.spin_us
+    );
+    println!("| rate | load | scheduling | floor | daemon | daemon / floor (p99, p99.9) |");
+    println!("|---|---|---|---|---|---|");
+    let f = |p: &ipc_types::Percentiles| format!("{:.0} / {:.0} / {:.0} / {:.0}", p.p50, p.p99, p.p999, p.max);
+    for rate_hz in [50, 1000] {
+        for hog in [false, true] {
+            for hardened in [false, true] {
+                let s = Setting { rate_hz, hardened };
+                let _hog = hog.then(Hog::start);
+                let fl = floor(rate_hz, hardened.then_some(&rt), seconds);
+                let dir = out.join(format!("{rate_hz}-{hog}-{hardened}"));
+                let Some(d) = daemon(&root, s, seconds, &dir) else { continue };
+                let ratio = |a: f64, b: f64| if b > 0.0 { format!("{:.1}×", a / b) } else { "–".into() };
+                println!(
+                    "| {rate_hz} Hz | {} | {} | {} | {} | {}, {} |",
+                    if hog { "2-core hog" } else { "idle" },
+                    if hardened { "hardened" } else { "normal" },
+                    f(&fl),
+                    f(&d),
+                    ratio(d.p99, fl.p99),
+                    ratio(d.p999, fl.p999)
+                );
+            }
+        }
+    }
+    std::fs::remove_dir_all(out).ok();
+}
