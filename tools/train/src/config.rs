@@ -130,7 +130,16 @@ impl LossSwitches {
                 }
             }
         }
+        s.check()?;
         Ok(s)
+    }
+
+    /// At least one term must be on: a loss of nothing trains nothing.
+    pub fn check(&self) -> Result<()> {
+        if !(self.rec || self.enc || self.dec || self.lat || self.rec_diff || self.dec_diff) {
+            bail!("train.losses: every term is off; keep at least one of rec, enc, dec, lat, rec_diff, dec_diff");
+        }
+        Ok(())
     }
 }
 
@@ -252,6 +261,20 @@ impl TrainConfig {
         if !(0.0 < self.data.train_fraction && self.data.train_fraction < 1.0) {
             bail!("data.train_fraction must be in (0, 1)");
         }
+        self.train.losses.check()?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_loss_with_every_term_off_is_refused() {
+        let all = ["rec", "enc", "dec", "lat", "rec_diff", "dec_diff"];
+        let err = LossSwitches::without(&all).unwrap_err().to_string();
+        assert!(err.contains("keep at least one"), "{err}");
+        assert!(LossSwitches::without(&all[1..]).is_ok(), "one term left is a loss");
     }
 }

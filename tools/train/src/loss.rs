@@ -187,7 +187,7 @@ pub fn loss(net: &PaNet, spec: &NetSpec, k: &LossConsts, batch: &Batch, on: Loss
         .filter(|(enabled, _)| *enabled)
         .map(|(_, t)| t)
         .reduce(|a, b| a + b)
-        .expect("at least one loss term is on");
+        .expect("at least one loss term is on (LossSwitches::check, run by the config)");
     let terms = Terms {
         rec: values[0],
         enc: values[1],
@@ -197,4 +197,154 @@ pub fn loss(net: &PaNet, spec: &NetSpec, k: &LossConsts, batch: &Batch, on: Loss
         dec_diff: values[5],
     };
     (total, terms)
+}
+
+#[cfg(test)]
+mod tests {
+    //! The six terms against a scalar re-computation from the network's own encoder and
+    //! decoder outputs: the weights, the ranges of k, κ, the λ-scaled c_k, the unwrapping with
+    //! the learned scale and the noise draws, on a tiny batch whose phases cross the branch cut.
+
+    use burn::module::Param;
+
+    use super::*;
+
+    const B: usize = 2;
+    const H: usize = 8;
+    const N: usize = 2;
+    const M: usize = 2;
+    const P: usize = 1;
+    const GAMMA: f64 = 0.9;
+    const KAPPA: f64 = 0.7;
+    const OMEGA: f64 = 2.0;
+    const LAMBDA: f64 = 3.0;
+    const DT: f64 = 0.1;
+
+    fn t2(v: Vec<f32>, shape: [usize; 2], device: &Device) -> Tensor<2> {
+        Tensor::from_data(TensorData::new(v, shape), device)
+    }
+
+    fn rows(t: Tensor<2>, width: usize) -> Vec<Vec<f64>> {
+        to_vec(t).chunks(width).map(|r| r.iter().map(|&v| v as f64).collect()).collect()
+    }
+
+    #[test]
+    fn each_term_matches_a_hand_computation() {
+        let device = Device::flex();
+        let spec = NetSpec { n_obs: N, phases: P, latent_dim: M, hidden: vec![6] };
+        // Windows along circles of the observation plane, so that the encoded phase turns
+        // with them; the first seed whose phases cross the branch cut exercises unwrapping.
+        let xs: Vec<f32> = (0..B * H)
+            .flat_map(|i| {
+                let (b, k) = (i / H, i % H);
+                let th = 0.9 * k as f64 + 1.3 * b as f64;
+                [(2.0 * th.cos()) as f32, (2.0 * th.sin() + 0.3) as f32]
+            })
+            .collect();
+        let x = t2(xs.clone(), [B * H, N], &device);
+        let scale = 1.2f32;
+        let (net, z) = (0..200)
+            .find_map(|seed| {
+                let mut net = PaNet::init(&spec, seed, &device);
+                net.encoder_scale = Param::from_data(TensorData::new(vec![scale], [1]), &device);
+                net.decoder_scale = Param::from_data(TensorData::new(vec![0.9f32], [1]), &device);
+                let z = rows(net.encode(x.clone(), P), M);
+                let wraps = (0..B * H)
+                    .filter(|&i| i % H > 0 && (z[i][0] - z[i - 1][0]).abs() > std::f64::consts::PI * scale as f64)
+                    .count();
+                (wraps > 0).then_some((net, z))
+            })
+            .expect("a seed whose encoded phases wrap");
+        let k = LossConsts::new(&spec, H, GAMMA, KAPPA, &[OMEGA], &[LAMBDA], DT, &device);
+        let eps = |len: usize, f: f32| (0..len).map(|i| f * ((i % 5) as f32 - 2.0)).collect::<Vec<f32>>();
+        let batch = Batch {
+            x: x.clone(),
+            b: B,
+            eps_z0: t3(eps(B * M, 0.01), [B, 1, M], &device),
+            eps_dec: t2(eps(B * H * M, 0.02), [B * H, M], &device),
+            eps_lat: t3(eps(B * (H - 1) * M, 0.03), [B, H - 1, M], &device),
+        };
+        let on = LossSwitches { rec: true, enc: true, dec: true, lat: true, rec_diff: true, dec_diff: true };
+        let (total, terms) = loss(&net, &spec, &k, &batch, on);
+
+        // By hand, in f64.
+        let (e0, ed, el) = (eps(B * M, 0.01), eps(B * H * M, 0.02), eps(B * (H - 1) * M, 0.03));
+        let period = std::f64::consts::TAU * scale as f64;
+        let mut zu = z.clone();
+        for b in 0..B {
+            let mut offset = 0.0;
+            for kk in 1..H {
+                let jump = z[b * H + kk][0] - z[b * H + kk - 1][0];
+                if jump > period / 2.0 {
+                    offset -= period;
+                } else if jump < -period / 2.0 {
+                    offset += period;
+                }
+                zu[b * H + kk][0] = z[b * H + kk][0] + offset;
+            }
+        }
+        let w = |kk: usize| (1.0 - GAMMA) * GAMMA.powi(kk as i32);
+        let d = (-LAMBDA * DT).exp();
+        let c = |kk: usize, i: usize| if i < P { 1.0 } else { (1.0 - GAMMA * d) / (1.0 - GAMMA) * d.powi(kk as i32) };
+        let flow = |z: &[f64], t: f64| vec![z[0] + OMEGA * t, z[1] * (-LAMBDA * t).exp()];
+        let mut zf = vec![];
+        for b in 0..B {
+            let z0: Vec<f64> = (0..M).map(|i| zu[b * H][i] + e0[b * M + i] as f64).collect();
+            for kk in 0..H {
+                zf.push(flow(&z0, kk as f64 * DT));
+            }
+        }
+        let decode = |zs: &[Vec<f64>]| {
+            let flat: Vec<f32> = zs.iter().flatten().map(|&v| v as f32).collect();
+            rows(net.decode(t2(flat, [zs.len(), M], &device), P), N)
+        };
+        let xrec = decode(&zf);
+        // The decoder's second input is h(x) + ε as encoded (wrapped), not unwrapped.
+        let zq2: Vec<Vec<f64>> = (0..B * H).map(|r| (0..M).map(|i| z[r][i] + ed[r * M + i] as f64).collect()).collect();
+        let xdec = decode(&zq2);
+        let xr: Vec<Vec<f64>> = xs.chunks(N).map(|r| r.iter().map(|&v| v as f64).collect()).collect();
+        let mean_abs = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(p, q)| (p - q).abs()).sum::<f64>() / a.len() as f64;
+        let (mut rec, mut dec, mut rec_diff, mut dec_diff, mut enc, mut lat) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for b in 0..B {
+            for kk in 0..H {
+                let r = b * H + kk;
+                rec += w(kk) * mean_abs(&xr[r], &xrec[r]);
+                dec += w(kk) * mean_abs(&xr[r], &xdec[r]);
+                if kk + 1 < H {
+                    let v = |y: &[Vec<f64>]| (0..N).map(|j| (y[r + 1][j] - y[r][j]) / DT).collect::<Vec<f64>>();
+                    rec_diff += w(kk) * mean_abs(&v(&xr), &v(&xrec));
+                    dec_diff += w(kk) * mean_abs(&v(&xr), &v(&xdec));
+                }
+                if kk >= 1 {
+                    let e: Vec<f64> = (0..M).map(|i| (zu[r][i] - zf[r][i]).abs() * c(kk, i)).collect();
+                    enc += w(kk) * e.iter().sum::<f64>() / M as f64;
+                    let prev: Vec<f64> =
+                        (0..M).map(|i| zu[r - 1][i] + el[(b * (H - 1) + kk - 1) * M + i] as f64).collect();
+                    let one = flow(&prev, DT);
+                    let e: Vec<f64> = (0..M).map(|i| (zu[r][i] - one[i]).abs() * c(kk, i)).collect();
+                    lat += w(kk) * e.iter().sum::<f64>() / M as f64;
+                }
+            }
+        }
+        let n = B as f64;
+        let want = Terms {
+            rec: rec / n,
+            dec: dec / n,
+            rec_diff: rec_diff / n * DT.sqrt(),
+            dec_diff: dec_diff / n * DT.sqrt(),
+            enc: KAPPA * enc / n,
+            lat: (2.0 - KAPPA) * lat / n,
+        };
+        for ((name, got), want) in Terms::NAMES.iter().zip(terms.values()).zip(want.values()) {
+            assert!((got - want).abs() <= 1e-4 * want.abs().max(1e-3), "{name}: loss {got}, by hand {want}");
+        }
+        let sum: f64 = want.values().iter().sum();
+        let total = to_vec(total)[0] as f64;
+        assert!((total - sum).abs() <= 1e-4 * sum, "total {total} vs {sum}");
+        // A switched-off term leaves the total but is still reported.
+        let off = LossSwitches { lat: false, ..on };
+        let (total_off, terms_off) = loss(&net, &spec, &k, &batch, off);
+        assert!((to_vec(total_off)[0] as f64 - (sum - want.lat)).abs() <= 1e-4 * sum);
+        assert_eq!(terms_off.lat, terms.lat);
+    }
 }
