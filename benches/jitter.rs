@@ -125,7 +125,10 @@ fn daemon(root: &Path, s: Setting, seconds: f64, out: &Path) -> Option<ipc_types
     let cfg = out.join("isochrond.toml");
     std::fs::create_dir_all(out).unwrap();
     std::fs::write(&cfg, text).unwrap();
-    let status = std::process::Command::new(root.join("target/release/isochronctl"))
+    // The workspace's binaries sit beside this bench's directory (target/<profile>/deps/..).
+    let exe = std::env::current_exe().unwrap();
+    let ctl = exe.parent().and_then(|d| d.parent()).unwrap().join("isochronctl");
+    let status = std::process::Command::new(ctl)
         .current_dir(root)
         .args(["demo", "--mode", "realtime", "--anomaly", "0", "--duration"])
         .arg(seconds.to_string())

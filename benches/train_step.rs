@@ -1,5 +1,6 @@
-//! One training step of the limit-cycle workload (255 windows × 100 steps, encoder + two
-//! decoder passes in one batch, six losses, Adam), at hidden 128 and 512.
+//! One training step of the limit-cycle workload of `config/train/limit_cycle.toml` (64
+//! windows × 100 steps, the encoder and one batched decoder pass over both latent sets, six
+//! losses, Adam), at hidden 128 and 512.
 //!
 //! `cargo bench --bench train_step`
 

@@ -5,8 +5,8 @@
 //!
 //! After start-up the loop only reads the newest state, runs the tick, writes the target,
 //! records timings into preallocated histograms and talks to the side thread over bounded
-//! channels with non-blocking sends. (The ONNX graphs, evaluated by tract, allocate their small
-//! tensors per call; see docs/RESULTS.md.)
+//! channels with non-blocking sends. Its own code allocates nothing; tract allocates each op's
+//! output tensor (67 allocations per tick for the shipped model; docs/DESIGN.md).
 //!
 //! Lifecycle of a run: [`Loop::run`] ticks until `stop` is set, then returns its
 //! [`LoopStats`]. In [`Mode::Realtime`] it sleeps to absolute deadlines and counts overruns; in
