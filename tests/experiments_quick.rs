@@ -29,6 +29,12 @@ fn every_experiment_runs_in_its_reduced_form() {
     for name in ["limit-cycle", "lemniscate", "tempo", "baton", "ablation"] {
         assert!(text.contains(&format!("<!-- BEGIN isochron-experiments {name} -->")), "no {name} section");
     }
+    // No figure of any generated table is NaN or infinite (an experiment that diverged or
+    // divided by an empty count would print one).
+    for line in text.lines().filter(|l| l.starts_with('|')) {
+        let lower = line.to_lowercase();
+        assert!(!lower.contains("nan") && !lower.contains("inf"), "a non-finite figure: {line}");
+    }
     for fig in [
         "limit_cycle_data_size",
         "limit_cycle_field",

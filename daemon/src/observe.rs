@@ -87,7 +87,7 @@ impl Observation {
         self.position_index.map(|i| i.map(|i| x[i]).unwrap_or(0.0))
     }
 
-    fn is_velocity(&self, i: usize) -> bool {
+    pub fn is_velocity(&self, i: usize) -> bool {
         self.velocity_of[i].is_some()
     }
 

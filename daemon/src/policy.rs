@@ -532,6 +532,50 @@ mod feedback_tests {
     }
 
     #[test]
+    fn slow_motion_and_reshape_scale_time_and_space_and_the_phase_wraps_continuously() {
+        let dt = 0.02;
+        let run = |speed: f64, scale: f64, ticks: usize| {
+            let (model, obs) = shipped();
+            let m = model.card().latent_dim;
+            let n = model.card().n_obs();
+            let mut p = PhaseAmplitudePolicy::new(model, obs, Gains::uniform(1.0, m, 1));
+            let start = p.model().decode(&vec![0.0; m]).unwrap();
+            p.reset(&start).unwrap();
+            let z0 = p.phase();
+            let params = TickParams { speed, scale, feedback: false };
+            let mut out = vec![0.0; n];
+            let mut outs = vec![];
+            for _ in 0..ticks {
+                p.tick(&start, dt, &params, &mut out).unwrap();
+                outs.push(out.clone());
+            }
+            (z0, p.phase(), outs, p.model().card().omega[0], p.obs.clone())
+        };
+        // 2 000 ticks at half speed: the phase advances by ω·dt·speed per tick, unwrapped.
+        let (z0, z1, slow, omega, obs) = run(0.5, 0.8, 2000);
+        assert!((z1 - z0 - 0.5 * omega * dt * 2000.0).abs() < 1e-9, "phase {z0} → {z1}");
+        let (_, _, full, _, _) = run(1.0, 1.0, 1000);
+        // Half speed for twice the ticks reaches the same latent: positions scaled by 0.8
+        // about the cycle's centre, velocities by 0.8 · 0.5.
+        let (a, b) = (slow.last().unwrap(), full.last().unwrap());
+        for i in 0..a.len() {
+            let want = if obs.is_velocity(i) { 0.4 * b[i] } else { obs.centre[i] + 0.8 * (b[i] - obs.centre[i]) };
+            assert!((a[i] - want).abs() < 1e-6, "observable {i}: {} vs {want}", a[i]);
+        }
+        // The phase crossed ±π (z1 − z0 = 4 turns) and the decoded motion never jumped: the
+        // largest position step stays within what its own velocity explains.
+        assert!(z1 - z0 > 3.0 * std::f64::consts::TAU);
+        let pos = obs.position_index.iter().flatten().copied().collect::<Vec<_>>();
+        let vel = obs.velocity_index.iter().flatten().copied().collect::<Vec<_>>();
+        let peak_speed = slow.iter().flat_map(|o| vel.iter().map(move |&j| o[j].abs())).fold(0.0, f64::max);
+        for w in slow.windows(2) {
+            for &i in &pos {
+                assert!((w[1][i] - w[0][i]).abs() <= 2.0 * peak_speed * dt + 1e-4, "a jump in observable {i}");
+            }
+        }
+    }
+
+    #[test]
     fn phi_ff_shifts_the_tempo_by_g_times_the_offset_and_gain_changes_keep_the_shape() {
         let (model, obs) = shipped();
         let (omega, lambda) = (model.card().omega.clone(), model.card().lambda.clone());

@@ -145,3 +145,72 @@ impl PaNet {
 pub fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 tensor")
 }
+
+#[cfg(test)]
+mod tests {
+    //! The encoder's atan2 head and the decoder's features against a scalar evaluation of the
+    //! same weights: x W + b with W [in, out], ReLU between layers only, φ = s·atan2(b, a) of
+    //! each output pair (a, b), amplitudes passed through, and the decoder fed
+    //! [cos s′φ, sin s′φ, r].
+
+    use super::*;
+
+    fn scalar_mlp(mlp: &Mlp, x: &[f64]) -> Vec<f64> {
+        let mut h = x.to_vec();
+        for (i, layer) in mlp.layers.iter().enumerate() {
+            let w = to_vec(layer.w.val());
+            let b = to_vec(layer.b.val());
+            let out = b.len();
+            let mut y: Vec<f64> = (0..out)
+                .map(|o| b[o] as f64 + h.iter().enumerate().map(|(k, v)| v * w[k * out + o] as f64).sum::<f64>())
+                .collect();
+            if i + 1 < mlp.layers.len() {
+                y.iter_mut().for_each(|v| *v = v.max(0.0));
+            }
+            h = y;
+        }
+        h
+    }
+
+    #[test]
+    fn the_phase_head_and_the_decoder_features_are_the_papers() {
+        let device = Device::flex();
+        let spec = NetSpec { n_obs: 3, phases: 2, latent_dim: 5, hidden: vec![7, 5] };
+        let mut net = PaNet::init(&spec, 3, &device);
+        let (s, s2) = (1.3f32, 0.8f32);
+        net.encoder_scale = Param::from_data(TensorData::new(vec![s], [1]), &device);
+        net.decoder_scale = Param::from_data(TensorData::new(vec![s2], [1]), &device);
+        // Biases start at zero; give them values so that their path is checked too.
+        for layer in net.encoder.layers.iter_mut().chain(net.decoder.layers.iter_mut()) {
+            let n = layer.b.val().dims()[0];
+            let b: Vec<f32> = (0..n).map(|i| 0.1 * ((i % 3) as f32 - 1.0)).collect();
+            layer.b = Param::from_data(TensorData::new(b, [n]), &device);
+        }
+        let xs = [[0.3, -1.2, 0.5], [-2.0, 0.1, 1.7], [0.0, 0.0, 0.0], [1.5, 2.5, -0.7]];
+        let flat: Vec<f32> = xs.iter().flatten().map(|&v| v as f32).collect();
+        let z = to_vec(net.encode(Tensor::from_data(TensorData::new(flat, [4, 3]), &device), spec.phases));
+        for (r, x) in xs.iter().enumerate() {
+            let out = scalar_mlp(&net.encoder, x);
+            assert_eq!(out.len(), spec.encoder_out());
+            for p in 0..spec.phases {
+                let phi = s as f64 * out[2 * p + 1].atan2(out[2 * p]);
+                assert!((z[r * 5 + p] as f64 - phi).abs() < 1e-5, "phase {p} of row {r}");
+                assert!(phi.abs() <= s as f64 * std::f64::consts::PI + 1e-6);
+            }
+            for a in 0..3 {
+                assert!((z[r * 5 + 2 + a] as f64 - out[4 + a]).abs() < 1e-5, "amplitude {a} of row {r}");
+            }
+        }
+        let zs = [[0.4, -2.9, 0.1, -0.3, 1.0], [3.1, 1.0, 0.0, 0.5, -1.5]];
+        let flat: Vec<f32> = zs.iter().flatten().map(|&v| v as f32).collect();
+        let x = to_vec(net.decode(Tensor::from_data(TensorData::new(flat, [2, 5]), &device), spec.phases));
+        for (r, z) in zs.iter().enumerate() {
+            let s2 = s2 as f64;
+            let feats = [(s2 * z[0]).cos(), (s2 * z[1]).cos(), (s2 * z[0]).sin(), (s2 * z[1]).sin(), z[2], z[3], z[4]];
+            let want = scalar_mlp(&net.decoder, &feats);
+            for j in 0..3 {
+                assert!((x[r * 3 + j] as f64 - want[j]).abs() < 1e-4, "decoded {j} of row {r}");
+            }
+        }
+    }
+}
