@@ -15,21 +15,42 @@ use crate::latent::{Flow, FlowError};
 /// Version of the card format written by this crate.
 pub const CARD_FORMAT: u32 = 1;
 
+/// Why a model card was refused; each names the file.
 #[derive(Debug, Error)]
 pub enum CardError {
+    /// The file could not be read.
     #[error("cannot read model card {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        /// The card's path.
+        path: String,
+        /// The read error.
+        source: std::io::Error,
+    },
+    /// Not TOML of a model card (a missing or unknown field, a wrong type).
     #[error("model card {path} is not valid TOML for a model card: {source}")]
-    Parse { path: String, source: Box<toml::de::Error> },
+    Parse {
+        /// The card's path.
+        path: String,
+        /// The parser's error, with the field.
+        source: Box<toml::de::Error>,
+    },
+    /// Well-formed but inconsistent (counts, rates, normalisation, phase scales).
     #[error("model card {path}: {reason}")]
-    Invalid { path: String, reason: String },
+    Invalid {
+        /// The card's path.
+        path: String,
+        /// What is wrong, naming the field.
+        reason: String,
+    },
 }
 
 /// Per-observable affine normalisation, applied inside the exported graphs:
 /// x_n = (x − mean) / std. Recorded so that a reader knows the scale the losses saw.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Normalisation {
+    /// Mean of each observable (also the centre reshape scales about).
     pub mean: Vec<f64>,
+    /// Standard deviation of each observable.
     pub std: Vec<f64>,
 }
 
@@ -57,6 +78,7 @@ pub struct Estimation {
     pub fft_lambda_range: Vec<f64>,
     /// `estimated`, or `config` when the training config overrode the estimate.
     pub omega_source: String,
+    /// The same for λ.
     pub lambda_source: String,
 }
 
@@ -65,25 +87,34 @@ pub struct Estimation {
 pub struct Training {
     /// The training config, verbatim.
     pub config: String,
+    /// The training seed.
     pub seed: u64,
+    /// Optimiser steps.
     pub iterations: usize,
+    /// Discount γ of the losses.
     pub gamma: f64,
+    /// Window length H, steps.
     pub horizon: usize,
     /// SHA-256 of the training data (f64 little-endian, trajectory by trajectory).
     pub data_hash: String,
+    /// Trajectories trained on.
     pub train_trajectories: usize,
+    /// Trajectories held out.
     pub test_trajectories: usize,
     /// Loss terms at the end of training (mean over the last iterations).
     pub final_losses: BTreeMap<String, f64>,
     /// Open-loop rollout RMSE on the held-out trajectories, physical units.
     pub heldout_rmse: f64,
+    /// Training wall time, s.
     pub wall_seconds: f64,
 }
 
 /// `model.toml`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelCard {
+    /// Card format version (`CARD_FORMAT`).
     pub format: u32,
+    /// The model's name.
     pub name: String,
     /// Observable names, in the column order of `x`.
     pub observables: Vec<String>,
@@ -97,12 +128,18 @@ pub struct ModelCard {
     pub omega: Vec<f64>,
     /// Characteristic exponents, rad/s, M − P values.
     pub lambda: Vec<f64>,
+    /// The encoder's ONNX file, relative to the card.
     pub encoder: String,
+    /// The decoder's ONNX file, relative to the card.
     pub decoder: String,
+    /// How observations were normalised for training.
     pub normalisation: Normalisation,
+    /// The network's shape and learned phase scales.
     pub network: Network,
+    /// How ω and λ were estimated.
     #[serde(default)]
     pub estimation: Estimation,
+    /// How the model was trained.
     #[serde(default)]
     pub training: Training,
 }
@@ -111,6 +148,7 @@ pub struct ModelCard {
 pub const PHASE_SCALE_TOLERANCE: f64 = 0.05;
 
 impl ModelCard {
+    /// Number of observables.
     pub fn n_obs(&self) -> usize {
         self.observables.len()
     }
@@ -135,6 +173,7 @@ impl ModelCard {
         Ok(card)
     }
 
+    /// The card as `model.toml` text.
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("a model card always serialises")
     }

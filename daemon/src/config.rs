@@ -17,6 +17,7 @@ use crate::observe::Observation;
 use crate::policy::{DmpPolicy, PhaseAmplitudePolicy, Policy};
 use crate::{ModelCard, PhaseAmplitudeModel};
 
+/// The daemon's config file (`config/isochrond.toml`), strict: unknown fields are refused.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DaemonConfig {
@@ -34,19 +35,24 @@ pub struct DaemonConfig {
     pub policy: PolicyKind,
     /// The DMP file for `policy = "dmp"` (default: `dmp.toml` in the model directory).
     pub dmp: Option<PathBuf>,
+    /// `[feedback]`: the interactive feedback and its calibration.
     #[serde(default)]
     pub feedback: FeedbackConfig,
+    /// `[limits]`: the controller's safety limits.
     #[serde(default)]
     pub limits: Limits,
+    /// `[realtime]`: the loop thread's scheduling.
     #[serde(default)]
     pub realtime: RealtimeConfig,
     /// Where to write the jitter percentile table and HDR log on shutdown (optional).
     pub report_dir: Option<PathBuf>,
 }
 
+/// `[feedback]` of the daemon config.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FeedbackConfig {
+    /// Feedback on at start (`isochronctl feedback on|off` changes it at run time).
     pub enabled: bool,
     /// Full continuous-time gain g (1/s), for large residuals (a stall, a push); per tick
     /// k = 1 − e^{−g(ρ)Δt}.
@@ -66,6 +72,7 @@ pub struct FeedbackConfig {
     pub noise_rad: f64,
     /// The servo's lag τ (s) by hand; unset: measured by the start-up calibration.
     pub lag_s: Option<f64>,
+    /// `[feedback.calibration]`: measuring the lag τ.
     pub calibration: CalibrationConfig,
 }
 
@@ -115,10 +122,12 @@ fn phase_amplitude() -> PolicyKind {
 }
 
 impl DaemonConfig {
+    /// The DMP file for `policy = "dmp"`: `dmp`, or `dmp.toml` in the model directory.
     pub fn dmp_path(&self) -> PathBuf {
         self.dmp.clone().unwrap_or_else(|| self.model.join("dmp.toml"))
     }
 
+    /// Reads and validates a config; errors name the file and the field.
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
         let cfg: DaemonConfig =
@@ -127,6 +136,7 @@ impl DaemonConfig {
         Ok(cfg)
     }
 
+    /// Checks every value that could switch a safety rule off or panic, naming the field and its range.
     pub fn validate(&self) -> Result<()> {
         if !(self.rate_hz.is_finite() && (1.0..=1000.0).contains(&self.rate_hz)) {
             bail!("rate_hz must be within 1..1000, got {}", self.rate_hz);

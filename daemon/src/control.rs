@@ -3,7 +3,9 @@
 //!
 //! Fail safe: a stale, malformed or out-of-range state, a policy error, or a desired motion
 //! that IK cannot reach holds the last safe target (never a jump) and raises a fault bit; the
-//! controller recovers by itself when good states return.
+//! controller recovers by itself when good states return. Every target, held ones too, stays
+//! within `max_target_lead_rad` of the measured joints and within the joint-speed step of the
+//! last target.
 
 use ipc_types::{RobotState, fault};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector6};
@@ -50,21 +52,28 @@ pub struct TickOutput {
     /// False when there is nothing safe to send (no target yet and no usable measurement):
     /// the simulator's own timeout then holds the robot.
     pub send: bool,
+    /// Target joint positions, rad.
     pub q: [f64; DOF],
+    /// Target joint velocities, rad/s.
     pub qd: [f64; DOF],
+    /// `ipc_types::fault` bits of this tick.
     pub faults: u32,
     /// Desired tool position (m) and the measured one, for telemetry.
     pub desired_pos: [f64; 3],
+    /// The measured tool position (m), for telemetry.
     pub measured_pos: [f64; 3],
+    /// The policy's first phase after the tick (rad, unwrapped).
     pub phase: f64,
     /// How long the tick's stages took (ns): encode, flow + feedback, decode, IK + limits (the
     /// middle of `ipc_types::STAGES`; zeros where a stage did not run).
     pub stage_ns: [u64; 4],
 }
 
+/// The tick with its safety rules, around one policy.
 pub struct Controller {
     policy: Box<dyn Policy>,
     obs: Observation,
+    /// The limits in force (SIGHUP replaces them).
     pub limits: Limits,
     orientation: UnitQuaternion<f64>,
     /// The last target sent, safe by construction.
@@ -82,14 +91,17 @@ impl Controller {
         Self { policy, obs, limits, orientation, last: None, synced: false, x: vec![0.0; n], x_des: vec![0.0; n] }
     }
 
+    /// The policy, for status.
     pub fn policy(&self) -> &dyn Policy {
         self.policy.as_ref()
     }
 
+    /// The policy, for the operator's changes (gains, lag, calibration).
     pub fn policy_mut(&mut self) -> &mut dyn Policy {
         self.policy.as_mut()
     }
 
+    /// Replaces the policy; the next good state re-initialises it from the robot.
     pub fn set_policy(&mut self, policy: Box<dyn Policy>) {
         self.policy = policy;
         self.synced = false;

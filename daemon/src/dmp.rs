@@ -20,14 +20,29 @@ use thiserror::Error;
 
 use crate::latent::phase;
 
+/// Format version of `dmp.toml`.
 pub const FORMAT: u32 = 1;
 
+/// Why a DMP could not be read or fitted.
 #[derive(Debug, Error)]
 pub enum DmpError {
+    /// The file could not be read or parsed.
     #[error("cannot read the DMP file {path}: {reason}")]
-    Read { path: String, reason: String },
+    Read {
+        /// The file.
+        path: String,
+        /// Why.
+        reason: String,
+    },
+    /// Read, but inconsistent.
     #[error("invalid DMP {path}: {reason}")]
-    Invalid { path: String, reason: String },
+    Invalid {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The demonstration cannot be fitted (too short, non-finite).
     #[error("cannot fit a DMP: {0}")]
     Fit(String),
 }
@@ -35,9 +50,11 @@ pub enum DmpError {
 /// Fitting choices (pydmps' defaults for the gains, h = N).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DmpParams {
+    /// α_z of the transformation system.
     pub alpha_z: f64,
     /// β_z; `None` = α_z/4 (critically damped).
     pub beta_z: Option<f64>,
+    /// Number of basis functions N.
     pub n_basis: usize,
 }
 
@@ -51,14 +68,19 @@ impl Default for DmpParams {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Dmp {
+    /// [`FORMAT`].
     pub format: u32,
+    /// The observables, as in the model card.
     pub observables: Vec<String>,
     /// Frequency of the shared phase, rad/s (τ = 1/ω).
     pub omega: f64,
+    /// α_z of the transformation system.
     pub alpha_z: f64,
+    /// β_z of the transformation system.
     pub beta_z: f64,
     /// Basis width.
     pub h: f64,
+    /// Basis centres on [0, 2π).
     pub centres: Vec<f64>,
     /// Goal (centre of oscillation), one per observable.
     pub goal: Vec<f64>,
@@ -67,14 +89,18 @@ pub struct Dmp {
     /// The demonstrated period, subsampled: phases (rad, wrapped) and observations, used to
     /// start the phase where the robot is.
     pub orbit_phase: Vec<f64>,
+    /// The observations at those phases.
     pub orbit: Vec<Vec<f64>>,
 }
 
 /// The integrator's state: phase (unwrapped), positions y and scaled velocities z = τẏ.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DmpState {
+    /// Phase, unwrapped, rad.
     pub phi: f64,
+    /// Positions, one per observable.
     pub y: Vec<f64>,
+    /// Scaled velocities τẏ, one per observable.
     pub z: Vec<f64>,
     /// The basis activations ψ_i(φ), shared by every observable within a sub-step (scratch,
     /// so that a step neither allocates nor evaluates the basis once per observable).
@@ -167,6 +193,7 @@ impl Dmp {
         })
     }
 
+    /// Number of observables.
     pub fn n_obs(&self) -> usize {
         self.observables.len()
     }
@@ -251,6 +278,7 @@ impl Dmp {
         out
     }
 
+    /// Counts agree and every number is finite.
     pub fn validate(&self) -> Result<(), String> {
         let n = self.n_obs();
         let nb = self.centres.len();
@@ -277,6 +305,7 @@ impl Dmp {
         Ok(())
     }
 
+    /// Reads and validates a `dmp.toml`.
     pub fn load(path: &Path) -> Result<Self, DmpError> {
         let p = path.display().to_string();
         let text =
@@ -286,6 +315,7 @@ impl Dmp {
         Ok(d)
     }
 
+    /// Writes it as `dmp.toml`.
     pub fn save(&self, path: &Path) -> std::io::Result<()> {
         let text = toml::to_string(self).map_err(std::io::Error::other)?;
         std::fs::write(path, format!("# Rhythmic DMP (isochron::dmp), fitted by isochron-train dmp\n{text}"))

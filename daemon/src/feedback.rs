@@ -159,14 +159,17 @@ pub struct Lag {
     /// The phases' residual along the cycle about that mean: for phase i and harmonic n
     /// (1-based), `wave[i][n - 1] = (a, b)` of a·cos(nφ) + b·sin(nφ), φ the lagged phase.
     pub wave: Vec<Vec<(f64, f64)>>,
+    /// Where τ came from.
     pub source: LagSource,
 }
 
 impl Lag {
+    /// No lag known: τ = 0, no bias.
     pub fn none(latent_dim: usize) -> Self {
         Self { tau: 0.0, bias: vec![0.0; latent_dim], wave: Vec::new(), source: LagSource::None }
     }
 
+    /// τ set by hand (`[feedback] lag_s`), no bias.
     pub fn by_hand(tau: f64, latent_dim: usize) -> Self {
         Self { tau, bias: vec![0.0; latent_dim], wave: Vec::new(), source: LagSource::Config }
     }
@@ -245,16 +248,32 @@ const HISTORY: usize = (MAX_LAG_S * MAX_RATE_HZ) as usize + 3;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Refusal {
     /// The measured tool barely moved: RMS motion (m) against the demonstration's.
-    AtRest { motion_m: f64, demo_m: f64 },
+    AtRest {
+        /// The measured RMS motion, m.
+        motion_m: f64,
+        /// The demonstration's, m.
+        demo_m: f64,
+    },
     /// The robot does not follow the desired motion: residual after the best shift, as a
     /// fraction of the motion (a control cut, a hand on the robot, a collision).
-    NotFollowing { residual: f64 },
+    NotFollowing {
+        /// Residual over motion.
+        residual: f64,
+    },
     /// The best shift lies on the edge of the searched range [0, max] s.
-    LagOutOfRange { max_s: f64 },
+    LagOutOfRange {
+        /// The range's end, s.
+        max_s: f64,
+    },
     /// The measured tool got further from the desired one than the longest lag explains
     /// (m): the robot is held, stopped or pushed. Ends the window at once, so the feedback
     /// is back on.
-    FarFromDesired { distance_m: f64, bound_m: f64 },
+    FarFromDesired {
+        /// How far, m.
+        distance_m: f64,
+        /// The most the longest lag explains, m.
+        bound_m: f64,
+    },
     /// A fault, a control cut or a resync during the window.
     Interrupted,
     /// The tick rate or the speed/scale changed during the window.
@@ -298,16 +317,22 @@ pub enum CalibrationState {
     Idle,
     /// Measuring; feedback is held off. `progress` in [0, 1].
     Running {
+        /// The window's fraction done, [0, 1].
         progress: f64,
     },
     /// Done: τ (s), the mean phase bias (rad, first phase), the spread of the phase residual
     /// about it (rad RMS) and what is left of the spread once the harmonics are subtracted.
     Done {
+        /// The lag τ, s.
         tau: f64,
+        /// Mean bias of the first phase's residual, rad.
         phase_bias: f64,
+        /// The residual's spread about it, rad RMS.
         phase_spread: f64,
+        /// The spread left after the harmonics, rad RMS.
         spread_left: f64,
     },
+    /// No lag from this window (the last good one is kept).
     Refused(Refusal),
 }
 
@@ -394,6 +419,7 @@ pub struct Calibration {
     sum_basis: Vec<(f64, f64)>,
     sum_h: Vec<f64>,
     sum_z: Vec<f64>,
+    /// Where the calibration stands.
     pub state: CalibrationState,
 }
 
@@ -431,6 +457,7 @@ impl Calibration {
         }
     }
 
+    /// A window is being measured (feedback held off).
     pub fn is_running(&self) -> bool {
         matches!(self.state, CalibrationState::Running { .. })
     }

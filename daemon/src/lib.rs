@@ -29,6 +29,8 @@
 //! default). Without it, as the trainer uses it, this crate links no iceoryx2, signal or
 //! systemd code. Everything here is free of training dependencies so that the daemon stays lean.
 
+#![warn(missing_docs)]
+
 pub mod card;
 pub mod config;
 pub mod control;

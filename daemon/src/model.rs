@@ -17,21 +17,48 @@ use crate::latent::Flow;
 /// Why a model directory could not be loaded.
 #[derive(Debug, Error)]
 pub enum LoadError {
+    /// The model card was refused.
     #[error(transparent)]
     Card(#[from] CardError),
+    /// tract could not load or plan a graph.
     #[error("cannot load {path}: {reason}")]
-    Onnx { path: PathBuf, reason: String },
+    Onnx {
+        /// The ONNX file.
+        path: PathBuf,
+        /// tract's error.
+        reason: String,
+    },
+    /// A graph's inputs or outputs disagree with the card.
     #[error("{path} disagrees with its model card: {reason}")]
-    Mismatch { path: PathBuf, reason: String },
+    Mismatch {
+        /// The ONNX file.
+        path: PathBuf,
+        /// What disagrees.
+        reason: String,
+    },
 }
 
 /// Why an evaluation failed (wrong input length, or a runtime error inside tract).
 #[derive(Debug, Error)]
 pub enum EvalError {
+    /// A buffer of the wrong length.
     #[error("{what} expects {expected} values per row, got a buffer of {got}")]
-    Shape { what: &'static str, expected: usize, got: usize },
+    Shape {
+        /// "encoder" or "decoder".
+        what: &'static str,
+        /// The length the graph needs.
+        expected: usize,
+        /// The length given.
+        got: usize,
+    },
+    /// tract failed while running the graph.
     #[error("{what} failed: {reason}")]
-    Runtime { what: &'static str, reason: String },
+    Runtime {
+        /// "encoder" or "decoder".
+        what: &'static str,
+        /// tract's error.
+        reason: String,
+    },
 }
 
 type Plan = Arc<TypedRunnableModel>;
@@ -202,14 +229,17 @@ impl PhaseAmplitudeModel {
         Ok(Self { card, flow, encoder, decoder, encoder_session, decoder_session, dir: dir.to_path_buf() })
     }
 
+    /// The model's card.
     pub fn card(&self) -> &ModelCard {
         &self.card
     }
 
+    /// The analytic latent flow of the card.
     pub fn flow(&self) -> &Flow {
         &self.flow
     }
 
+    /// The directory it was loaded from.
     pub fn dir(&self) -> &Path {
         &self.dir
     }

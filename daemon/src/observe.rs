@@ -10,14 +10,19 @@ use thiserror::Error;
 /// Where each observable comes from in the robot state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Source {
+    /// Tool position along world axis 0, 1 or 2.
     ToolPos(usize),
+    /// Tool linear velocity along world axis 0, 1 or 2.
     ToolVel(usize),
 }
 
+/// Why a model's observables cannot be measured by the controller.
 #[derive(Debug, Error, PartialEq)]
 pub enum ObserveError {
+    /// An observable name the controller does not know.
     #[error("observable '{0}' is not one the controller can measure (known: x, y, z, vx, vy, vz)")]
     Unknown(String),
+    /// No position observable: nothing to track.
     #[error("the model has no tool position observables (x, y, z): the controller cannot track it")]
     NoPosition,
 }
@@ -25,17 +30,20 @@ pub enum ObserveError {
 /// The observation layout of a model and the transforms of slow motion and reshape.
 #[derive(Debug, Clone)]
 pub struct Observation {
+    /// Where each observable comes from.
     pub sources: Vec<Source>,
     /// For each observable, the index of the observable it is the velocity of.
     pub velocity_of: Vec<Option<usize>>,
     /// Indices of x, y, z in the observation, where present.
     pub position_index: [Option<usize>; 3],
+    /// Indices of vx, vy, vz in the observation, where present.
     pub velocity_index: [Option<usize>; 3],
     /// The cycle's centre (mean of the demonstration), about which reshape scales.
     pub centre: Vec<f64>,
 }
 
 impl Observation {
+    /// The layout of observables `names`, reshaped about `centre` (the demonstration's mean).
     pub fn new(names: &[String], centre: &[f64]) -> Result<Self, ObserveError> {
         let mut sources = Vec::new();
         let mut position_index = [None; 3];
@@ -64,10 +72,12 @@ impl Observation {
         Ok(Self { sources, velocity_of, position_index, velocity_index, centre: centre.to_vec() })
     }
 
+    /// Number of observables.
     pub fn len(&self) -> usize {
         self.sources.len()
     }
 
+    /// True when there are no observables.
     pub fn is_empty(&self) -> bool {
         self.sources.is_empty()
     }
@@ -87,6 +97,7 @@ impl Observation {
         self.position_index.map(|i| i.map(|i| x[i]).unwrap_or(0.0))
     }
 
+    /// Observable `i` is the velocity of another (slow motion and reshape scale it).
     pub fn is_velocity(&self, i: usize) -> bool {
         self.velocity_of[i].is_some()
     }

@@ -18,6 +18,7 @@ pub struct TickParams {
     pub speed: f64,
     /// Scale of the motion about the cycle's centre.
     pub scale: f64,
+    /// Interactive feedback on.
     pub feedback: bool,
 }
 
@@ -32,19 +33,23 @@ impl Default for TickParams {
 pub struct FeedbackStatus {
     /// The full gain g (1/s) and the multiplier the schedule applied on the last tick.
     pub gain: f64,
+    /// The schedule's multiplier of g on the last tick.
     pub schedule: f64,
     /// The lag τ (s) in use and where it came from.
     pub lag: f64,
+    /// Where the lag came from.
     pub lag_source: crate::feedback::LagSource,
     /// The bias subtracted from the first phase's residual (rad).
     pub phase_bias: f64,
     /// The first phase's residual on the last tick (rad, after bias and φ_ff).
     pub phase_residual: f64,
+    /// The lag calibration's state.
     pub calibration: CalibrationState,
 }
 
 /// A motion policy: reset from the first observation, then one step per tick.
 pub trait Policy: Send {
+    /// Starts from the observation `x`: z = h(x), no jump.
     fn reset(&mut self, x: &[f64]) -> Result<(), EvalError>;
     /// Advances by `dt` seconds of robot time and writes the desired observation into `out`.
     fn tick(&mut self, x: &[f64], dt: f64, p: &TickParams, out: &mut [f64]) -> Result<(), EvalError>;
@@ -180,18 +185,22 @@ impl PhaseAmplitudePolicy {
         self
     }
 
+    /// The latent z, phases unwrapped.
     pub fn latent(&self) -> &[f64] {
         &self.z
     }
 
+    /// The model it runs.
     pub fn model(&self) -> &PhaseAmplitudeModel {
         &self.model
     }
 
+    /// The feedback gains in use.
     pub fn gains(&self) -> &Gains {
         &self.gains
     }
 
+    /// The lag in use.
     pub fn lag(&self) -> &Lag {
         &self.lag
     }
@@ -389,6 +398,7 @@ pub struct DmpPolicy {
 }
 
 impl DmpPolicy {
+    /// The DMP baseline on the observation layout `obs`.
     pub fn new(dmp: Dmp, obs: Observation) -> Result<Self, EvalError> {
         if dmp.n_obs() != obs.len() {
             return Err(EvalError::Shape { what: "dmp", expected: obs.len(), got: dmp.n_obs() });
@@ -405,6 +415,7 @@ impl DmpPolicy {
         self
     }
 
+    /// The DMP it runs.
     pub fn dmp(&self) -> &Dmp {
         &self.dmp
     }

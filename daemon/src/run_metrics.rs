@@ -132,9 +132,11 @@ pub struct Alignment {
     /// The one shift (s) that best aligns the whole run with the reference, and the RMS error
     /// at it (m).
     pub shift_s: f64,
+    /// RMS error at that shift, m.
     pub rms_m: f64,
     /// RMS error at that shift over the first and the last third of the run (m).
     pub first_rms_m: f64,
+    /// RMS error at that shift over the last third, m.
     pub last_rms_m: f64,
     /// The best shift of the last third minus that of the first (s): how far the run fell
     /// behind (positive) or ran ahead of the reference's tempo. Zero drift: the tempo is kept.

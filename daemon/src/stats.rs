@@ -7,13 +7,19 @@ use ipc_types::Percentiles;
 /// Values above this (µs) are clamped into the top bucket rather than lost.
 const MAX_US: u64 = 10_000_000;
 
+/// The loop's timing: HDR histograms (µs), allocated once, and counters.
 pub struct LoopStats {
+    /// Lateness of each wake-up against its deadline.
     pub wake_latency: Histogram<u64>,
+    /// Tick compute, from after the state read to the target sent.
     pub compute: Histogram<u64>,
+    /// Age of the state each tick used.
     pub state_age: Histogram<u64>,
     /// The compute split by stage (`ipc_types::STAGES`).
     pub stages: [Histogram<u64>; 6],
+    /// Ticks run.
     pub ticks: u64,
+    /// Deadlines missed.
     pub overruns: u64,
 }
 
@@ -32,6 +38,7 @@ fn histogram() -> Histogram<u64> {
 }
 
 impl LoopStats {
+    /// Empty histograms.
     pub fn new() -> Self {
         Self {
             wake_latency: histogram(),
@@ -71,6 +78,7 @@ impl LoopStats {
         }
     }
 
+    /// The percentiles of one histogram.
     pub fn percentiles(h: &Histogram<u64>) -> Percentiles {
         Percentiles::of(h)
     }

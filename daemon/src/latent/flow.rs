@@ -7,10 +7,17 @@ use thiserror::Error;
 /// Why a [`Flow`] could not be built.
 #[derive(Debug, Error, PartialEq)]
 pub enum FlowError {
+    /// No phase coordinate.
     #[error("a latent space needs at least one phase")]
     NoPhase,
+    /// A rate that is not a finite non-negative number.
     #[error("{what} has a non-finite or negative value {value}")]
-    BadRate { what: &'static str, value: f64 },
+    BadRate {
+        /// Which rates: ω or λ.
+        what: &'static str,
+        /// The value.
+        value: f64,
+    },
 }
 
 /// The characteristic frequencies ω (rad/s, one per phase) and exponents λ (rad/s, one per
@@ -22,6 +29,7 @@ pub struct Flow {
 }
 
 impl Flow {
+    /// A flow with these phase frequencies ω and amplitude rates λ (rad/s).
     pub fn new(omega: Vec<f64>, lambda: Vec<f64>) -> Result<Self, FlowError> {
         if omega.is_empty() {
             return Err(FlowError::NoPhase);
@@ -44,10 +52,12 @@ impl Flow {
         self.omega.len() + self.lambda.len()
     }
 
+    /// The phase frequencies ω, rad/s.
     pub fn omega(&self) -> &[f64] {
         &self.omega
     }
 
+    /// The amplitude rates λ, 1/s.
     pub fn lambda(&self) -> &[f64] {
         &self.lambda
     }
