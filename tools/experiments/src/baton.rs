@@ -179,7 +179,7 @@ pub fn write_csv(path: &Path, head_path: &Path, takes: usize) -> Result<()> {
 }
 
 pub fn run(b: &Budget, figures: &Path, work: &Path) -> Result<String> {
-    write_csv(Path::new("data/baton.csv"), Path::new("data/baton_head.csv"), 8)?;
+    write_csv(&crate::repo_path("data/baton.csv"), &crate::repo_path("data/baton_head.csv"), 8)?;
     let (mut cfg, text) = jobs::load("config/train/baton.toml")?;
     cfg.train.eval_every = 0;
     let (mut head_cfg, head_text) = jobs::load("config/train/baton_head.toml")?;
@@ -270,7 +270,7 @@ fn follow(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
     let model = PhaseAmplitudeModel::load(head_dir)?;
     let card = model.card().clone();
     let obs = Observation::new(&card.observables, &card.normalisation.mean)?;
-    let ds = closed_loop::demonstrations(&card, "data/baton_head.csv")?;
+    let ds = closed_loop::demonstrations(&card, &crate::repo_path("data/baton_head.csv"))?;
     let take = &ds.trajectories[card.training.train_trajectories].data;
     let path: Vec<[f64; 3]> = take.chunks_exact(6).map(|r| [r[0], r[1], r[2]]).collect();
     let peak = take.chunks_exact(6).map(|r| (r[3] * r[3] + r[4] * r[4] + r[5] * r[5]).sqrt()).fold(0.0, f64::max);

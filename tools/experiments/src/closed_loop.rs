@@ -127,14 +127,14 @@ pub fn run(policy: Box<dyn Policy>, obs: Observation, q0: JointVec, c: &Conditio
 
 /// The demonstrations in a trainer-format CSV (`trajectory`, `t`, then columns), reading the
 /// observables of `card`.
-pub fn demonstrations(card: &ModelCard, csv: &str) -> Result<Dataset> {
+pub fn demonstrations(card: &ModelCard, csv: &std::path::Path) -> Result<Dataset> {
     let opts = CsvOptions {
         observables: Some(card.observables.clone()),
         time_column: Some("t".into()),
         trajectory_column: Some("trajectory".into()),
         dt: None,
     };
-    load_csv(&[csv.into()], &opts).with_context(|| format!("the demonstrations in {csv}"))
+    load_csv(&[csv.to_path_buf()], &opts).with_context(|| format!("the demonstrations in {}", csv.display()))
 }
 
 /// The demonstration file a model was trained on: the first `data.csv` of the training config

@@ -66,5 +66,5 @@ fn run_one(job: &Job) -> Result<Outcome> {
 
 /// A config file and its text, for jobs derived from it.
 pub fn load(path: &str) -> Result<(TrainConfig, String)> {
-    TrainConfig::load(std::path::Path::new(path))
+    TrainConfig::load(&crate::repo_path(path))
 }

@@ -71,7 +71,7 @@ fn setup(model_dir: &Path) -> Result<Setup> {
     // The model's own demonstrations: trajectory 0 is the unperturbed run (the reference), the
     // ones after the training split are held out.
     let data = closed_loop::training_data(&card)?;
-    let ds = closed_loop::demonstrations(&card, &data.display().to_string())?;
+    let ds = closed_loop::demonstrations(&card, &data)?;
     if (ds.dt - SAMPLE_DT).abs() > 1e-9 || card.observables.len() != 6 {
         bail!("expected 6 observables at 50 ms in {}", data.display());
     }

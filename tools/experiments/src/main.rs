@@ -37,15 +37,16 @@ struct Cli {
     /// Reduced runs (CI): checks the pipeline, not the numbers.
     #[arg(long, global = true)]
     quick: bool,
-    /// The results file whose sections are rewritten.
-    #[arg(long, global = true, default_value = "docs/RESULTS.md")]
-    results: PathBuf,
-    /// Where figures go (PNG and SVG).
-    #[arg(long, global = true, default_value = "docs/figures")]
-    figures: PathBuf,
-    /// Scratch directory for trained models.
-    #[arg(long, global = true, default_value = "out/experiments")]
-    work: PathBuf,
+    /// The results file whose sections are rewritten (default: the repository's
+    /// docs/RESULTS.md, wherever this runs from).
+    #[arg(long, global = true)]
+    results: Option<PathBuf>,
+    /// Where figures go, PNG and SVG (default: the repository's docs/figures).
+    #[arg(long, global = true)]
+    figures: Option<PathBuf>,
+    /// Scratch directory for trained models (default: the repository's out/experiments).
+    #[arg(long, global = true)]
+    work: Option<PathBuf>,
     /// Training runs in parallel (one burn run keeps about one core busy).
     #[arg(long, global = true, default_value_t = 2)]
     threads: usize,
@@ -109,6 +110,9 @@ fn run(cli: &Cli) -> Result<()> {
     let b = Budget::new(cli.quick, cli.threads);
     let all = cli.command == Cmd::All;
     let quick = if cli.quick { " --quick" } else { "" };
+    let or_repo = |p: &Option<PathBuf>, rel: &str| p.clone().unwrap_or_else(|| repo_path(rel));
+    let (results_path, figures, work) =
+        (or_repo(&cli.results, "docs/RESULTS.md"), or_repo(&cli.figures, "docs/figures"), or_repo(&cli.work, "out/experiments"));
     let started = Instant::now();
     let step = |name: &str, f: &dyn Fn() -> Result<String>| -> Result<()> {
         let t = Instant::now();
@@ -116,21 +120,21 @@ fn run(cli: &Cli) -> Result<()> {
         let body = f()?;
         let secs = t.elapsed().as_secs_f64();
         let body = format!("{body}\n({name}: {secs:.0} s on this machine.)\n");
-        results::write_section(&cli.results, name, &format!("isochron-experiments {name}{quick}"), &body)?;
+        results::write_section(&results_path, name, &format!("isochron-experiments {name}{quick}"), &body)?;
         println!("{body}");
         Ok(())
     };
     if all || cli.command == Cmd::LimitCycle {
-        step("limit-cycle", &|| limit_cycle::run(&b, &cli.figures, &cli.work))?;
+        step("limit-cycle", &|| limit_cycle::run(&b, &figures, &work))?;
     }
     if all || cli.command == Cmd::Lemniscate {
-        step("lemniscate", &|| lemniscate::run(&b, &cli.figures))?;
+        step("lemniscate", &|| lemniscate::run(&b, &figures))?;
     }
     if all || cli.command == Cmd::Tempo {
         step("tempo", &|| tempo::run(&b))?;
     }
     if all || cli.command == Cmd::Baton {
-        step("baton", &|| baton::run(&b, &cli.figures, &cli.work))?;
+        step("baton", &|| baton::run(&b, &figures, &work))?;
     }
     if all || cli.command == Cmd::Ablation {
         step("ablation", &|| ablation::run(&b))?;

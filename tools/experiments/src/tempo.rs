@@ -83,7 +83,7 @@ pub fn setup(model_dir: &Path, demo_csv: &Path) -> Result<Setup> {
     let model = PhaseAmplitudeModel::load(model_dir)?;
     let card = model.card().clone();
     let obs = Observation::new(&card.observables, &card.normalisation.mean)?;
-    let ds = closed_loop::demonstrations(&card, &demo_csv.display().to_string())?;
+    let ds = closed_loop::demonstrations(&card, demo_csv)?;
     let d = &ds.trajectories[0].data;
     let n = card.observables.len();
     let pos: Vec<[f64; 3]> = d.chunks_exact(n).map(|r| [r[0], r[1], r[2]]).collect();
