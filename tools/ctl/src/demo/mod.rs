@@ -1,0 +1,244 @@
+//! The one-command demo: `ur5e-sim` and `isochrond` as real processes, the shipped
+//! lemniscate model, an injected control cut, and a summary of what happened. This file runs
+//! the processes and their ports; `analysis` scores and prints what they recorded.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use ipc_types::ports::Node;
+use ipc_types::{ControlKind, Mode, PolicyKind, SimCommand, SimCommandKind};
+use isochron::ModelCard;
+use isochron::run_metrics::PeriodicReference;
+
+use crate::client::Client;
+
+mod analysis;
+
+use analysis::read_demonstration;
+
+#[derive(Args, Clone)]
+pub struct DemoArgs {
+    /// Model directory.
+    #[arg(long, default_value = "models/lemniscate")]
+    pub model: PathBuf,
+    /// The demonstration the model was trained on (its trajectory 0 is the reference path).
+    #[arg(long, default_value = "data/lemniscate.csv")]
+    pub demo: PathBuf,
+    /// Daemon config.
+    #[arg(long, default_value = "config/isochrond.toml")]
+    pub daemon_config: PathBuf,
+    /// Simulated seconds to run.
+    #[arg(long, default_value_t = 40.0)]
+    pub duration: f64,
+    /// When the control cut starts (s of simulated time) and how long it lasts (0: none).
+    #[arg(long, default_value_t = 18.0)]
+    pub anomaly_at: f64,
+    #[arg(long, default_value_t = 6.0)]
+    pub anomaly: f64,
+    /// Run the daemon with feedback off.
+    #[arg(long)]
+    pub no_feedback: bool,
+    /// The daemon's policy (dmp: the baseline); default: the daemon config's.
+    #[arg(long, value_enum)]
+    pub policy: Option<PolicyKind>,
+    /// Feedback gain g (1/s); default: the daemon config's.
+    #[arg(long)]
+    pub gain: Option<f64>,
+    /// Loop rate of the daemon, Hz; default: the daemon config's.
+    #[arg(long)]
+    pub rate: Option<f64>,
+    /// lockstep: deterministic and faster than real time; realtime: wall-clock paced.
+    #[arg(long, value_enum, default_value_t = Mode::Realtime)]
+    pub mode: Mode,
+    /// Where the processes' records and reports go.
+    #[arg(long, default_value = "out/demo")]
+    pub out: PathBuf,
+    /// Also write the summary as JSON here.
+    #[arg(long)]
+    pub summary_json: Option<PathBuf>,
+}
+
+/// A child process, terminated when dropped.
+struct Proc {
+    name: &'static str,
+    child: Child,
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+fn sibling(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe()?;
+    let p = exe.parent().context("executable directory")?.join(name);
+    if !p.exists() {
+        bail!("{} is not built (cargo build --release --workspace)", p.display());
+    }
+    Ok(p)
+}
+
+fn spawn(name: &'static str, args: &[String], log: &Path) -> Result<Proc> {
+    let out = std::fs::File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
+    let err = out.try_clone()?;
+    let child = Command::new(sibling(name)?)
+        .args(args)
+        .env("RUST_LOG", std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()))
+        .stdout(Stdio::from(out))
+        .stderr(Stdio::from(err))
+        .spawn()
+        .with_context(|| format!("cannot start {name}"))?;
+    Ok(Proc { name, child })
+}
+
+fn wait_exit(p: &mut Proc, timeout: Duration) -> Result<()> {
+    let start = Instant::now();
+    while start.elapsed() < timeout {
+        if let Some(s) = p.child.try_wait()? {
+            if !s.success() {
+                bail!("{} exited with {s}", p.name);
+            }
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    bail!("{} did not exit within {timeout:?}", p.name)
+}
+
+pub fn run(a: &DemoArgs) -> Result<()> {
+    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    let card = ModelCard::load(&a.model.join("model.toml"))
+        .with_context(|| format!("no usable model in {} (train one: see README)", a.model.display()))?;
+    let demo = read_demonstration(&a.demo, &card)?;
+    // The daemon reads the same file; its limits are what the run is checked against.
+    let daemon_cfg = isochron::config::DaemonConfig::load(&a.daemon_config)?;
+    let reference = PeriodicReference::from_demonstration(&demo.pos, demo.dt, 5.0)
+        .with_context(|| format!("{}: trajectory 0 needs two periods after 5 s", a.demo.display()))?;
+    let states_csv = a.out.join("states.csv");
+    let ticks_csv = a.out.join("ticks.csv");
+    // A namespace of its own, so a demo never drives another robot on this machine.
+    let ns = format!("isochron-demo-{}", std::process::id());
+    // SAFETY: set before any other thread exists in this process.
+    unsafe { std::env::set_var(ipc_types::service::NAMESPACE_ENV, &ns) };
+
+    let mut sim = spawn(
+        "ur5e-sim",
+        &[
+            "--mode".into(),
+            a.mode.to_string(),
+            "--record".into(),
+            states_csv.display().to_string(),
+            "--report".into(),
+            a.out.join("ur5e-sim.json").display().to_string(),
+        ],
+        &a.out.join("ur5e-sim.log"),
+    )?;
+    // Wait for the simulator's first state, so its command channel is connected.
+    let node = Node::new(&format!("isochron-demo-{}", std::process::id()))?;
+    let states = node.robot_state()?.receiver()?;
+    let sim_cmd = node.sim_commands()?.publisher()?;
+    let t0 = Instant::now();
+    while states.wait_latest(Duration::from_millis(100))?.is_none() {
+        if t0.elapsed() > Duration::from_secs(10) {
+            bail!("ur5e-sim published no state within 10 s; see {}", a.out.join("ur5e-sim.log").display());
+        }
+    }
+    // In lockstep the pair runs far faster than this process can react, so the cut is handed
+    // to the simulator before the controller starts; in real time it goes through the daemon
+    // like an operator's `isochronctl anomaly`. Either way it is placed in simulated time.
+    if a.mode == Mode::Lockstep && a.anomaly > 0.0 {
+        sim_cmd.send(SimCommand::new(SimCommandKind::ControlCut, [a.anomaly, a.anomaly_at, 0.0, 0.0]))?;
+    }
+    let mut dargs = vec![
+        "--config".into(),
+        a.daemon_config.display().to_string(),
+        "--model".into(),
+        a.model.display().to_string(),
+        "--mode".into(),
+        a.mode.to_string(),
+        "--report-dir".into(),
+        a.out.display().to_string(),
+        "--record".into(),
+        ticks_csv.display().to_string(),
+    ];
+    if a.no_feedback {
+        dargs.push("--no-feedback".into());
+    }
+    if let Some(r) = a.rate {
+        dargs.extend(["--rate".into(), r.to_string()]);
+    }
+    if let Some(p) = a.policy {
+        dargs.extend(["--policy".into(), p.to_string()]);
+    }
+    if let Some(g) = a.gain {
+        dargs.extend(["--gain".into(), g.to_string()]);
+    }
+    let mut daemon = spawn("isochrond", &dargs, &a.out.join("isochrond.log"))?;
+
+    let client = Client::new()?;
+    let start = Instant::now();
+    loop {
+        match client.request(ControlKind::Status, 0.0, Duration::from_millis(500)) {
+            Ok(_) => break,
+            Err(_) if start.elapsed() < Duration::from_secs(20) => {
+                if let Some(s) = daemon.child.try_wait()? {
+                    bail!("isochrond exited during start-up ({s}); see {}", a.out.join("isochrond.log").display());
+                }
+            }
+            Err(e) => bail!("{e}"),
+        }
+    }
+    eprintln!(
+        "demo: ur5e-sim and isochrond running ({} mode, feedback {}); {} s of figure-eight, control cut of {} s at t = {} s",
+        a.mode,
+        if a.no_feedback { "off" } else { "on" },
+        a.duration,
+        a.anomaly,
+        a.anomaly_at
+    );
+    // Follow simulated time through the state channel; inject the cut at anomaly_at.
+    if a.mode == Mode::Realtime && a.anomaly > 0.0 {
+        let cmd = ipc_types::ControlCommand {
+            at: a.anomaly_at,
+            ..ipc_types::ControlCommand::new(ControlKind::Anomaly, a.anomaly)
+        };
+        let r = client.send(cmd, Duration::from_secs(2)).map_err(|e| anyhow::anyhow!("{e}"))?;
+        if r.accepted != 1 {
+            bail!("the daemon refused the anomaly: {}", ipc_types::text_str(&r.message));
+        }
+    }
+    let mut last_t = 0.0;
+    let wall = Instant::now();
+    while last_t < a.duration {
+        if let Some(s) = states.wait_latest(Duration::from_millis(50))? {
+            last_t = s.sim_time;
+        }
+        if wall.elapsed() > Duration::from_secs_f64(a.duration * 3.0 + 30.0) {
+            bail!("the run did not reach t = {} s (stuck at {last_t:.2} s)", a.duration);
+        }
+        if let Some(s) = sim.child.try_wait()? {
+            bail!("ur5e-sim exited early ({s})");
+        }
+    }
+    // The lag the feedback ended with, before the daemon goes.
+    let status = client.request(ControlKind::Status, 0.0, Duration::from_secs(2)).ok();
+    // Stop the daemon with SIGTERM (its jitter table goes to its log), then the simulator.
+    // SAFETY: kill(2) on our own child's pid.
+    unsafe { libc::kill(daemon.child.id() as i32, libc::SIGTERM) };
+    wait_exit(&mut daemon, Duration::from_secs(10))?;
+    let _ = sim_cmd.send(SimCommand::new(SimCommandKind::Shutdown, [0.0; 4]));
+    if wait_exit(&mut sim, Duration::from_secs(3)).is_err() {
+        // SAFETY: as above.
+        unsafe { libc::kill(sim.child.id() as i32, libc::SIGINT) };
+        wait_exit(&mut sim, Duration::from_secs(5))?;
+    }
+
+    analysis::report(a, &card, &demo, &reference, &daemon_cfg, &states_csv, &ticks_csv, status)
+}
