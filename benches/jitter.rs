@@ -36,7 +36,8 @@ fn shipped(root: &Path) -> Realtime {
 
 /// Wake-up lateness percentiles (µs) of a bare fixed-rate sleep loop on its own thread.
 fn floor(rate_hz: u32, rt: Option<&Realtime>, seconds: f64) -> ipc_types::Percentiles {
-    let (prio, cpu, spin_ns) = rt.map(|r| (r.fifo_priority, r.cpu, u64::from(r.spin_us) * 1000)).unwrap_or((0, None, 0));
+    let (prio, cpu, spin_ns) =
+        rt.map(|r| (r.fifo_priority, r.cpu, u64::from(r.spin_us) * 1000)).unwrap_or((0, None, 0));
     std::thread::spawn(move || {
         // SAFETY: plain libc calls on this thread with valid arguments (the CPU index comes
         // from the validated shipped config).
@@ -169,8 +170,12 @@ fn main() {
         return;
     }
     let args: Vec<String> = std::env::args().collect();
-    let seconds: f64 =
-        args.iter().position(|a| a == "--seconds").and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(10.0);
+    let seconds: f64 = args
+        .iter()
+        .position(|a| a == "--seconds")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(10.0);
     let out = std::env::temp_dir().join(format!("isochron-jitter-{}", std::process::id()));
     println!(
         "wake-up lateness, µs (p50 / p99 / p99.9 / max), {seconds} s per run; hardened = the shipped [realtime]: \

@@ -91,8 +91,7 @@ fn calibrate_on_a_running_daemon_and_refuse_through_a_cut() {
 
     // (Tried up to three times: a stale state while the other test's lockstep pair loads both
     // cores would interrupt a window, which is the refusal working, not the measurement.)
-    let (code, text) =
-        (0..3).map(|_| ns.ctl(&["calibrate"], "2")).find(|(c, _)| *c == 0).unwrap_or((4, String::new()));
+    let (code, text) = (0..3).map(|_| ns.ctl(&["calibrate"], "2")).find(|(c, _)| *c == 0).unwrap_or((4, String::new()));
     assert_eq!(code, 0, "{text}");
     assert!(text.contains("calibrated: lag τ ="), "{text}");
 

@@ -108,7 +108,8 @@ fn bad_models_refused_commands_and_vanished_peers() {
 
     // One controller per robot: a second daemon in the namespace refuses to start, names the
     // claim, and leaves the first undisturbed.
-    let ticks = |t: &str| -> Option<u64> { serde_json::from_str::<serde_json::Value>(t.trim()).ok()?["ticks"].as_u64() };
+    let ticks =
+        |t: &str| -> Option<u64> { serde_json::from_str::<serde_json::Value>(t.trim()).ok()?["ticks"].as_u64() };
     let before = ticks(&ns.ctl(&["--json", "status"], "1").1).expect("status");
     let out = ns.command("isochrond").current_dir(common::repo()).args(["--mode", "lockstep"]).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);

@@ -196,7 +196,10 @@ impl DaemonConfig {
             );
         }
         if !(0..=99).contains(&self.realtime.fifo_priority) {
-            bail!("realtime.fifo_priority must be within 0..99 (0: normal scheduling), got {}", self.realtime.fifo_priority);
+            bail!(
+                "realtime.fifo_priority must be within 0..99 (0: normal scheduling), got {}",
+                self.realtime.fifo_priority
+            );
         }
         let period_us = 1e6 / self.rate_hz;
         if self.realtime.spin_us > MAX_SPIN_US || f64::from(self.realtime.spin_us) >= 0.5 * period_us {
@@ -338,8 +341,8 @@ mod tests {
 
     #[test]
     fn modes_and_policies_are_read_by_name_and_unknown_ones_list_the_known() {
-        let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/isochrond.toml"))
-            .unwrap();
+        let text =
+            std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/isochrond.toml")).unwrap();
         let parse = |mode: &str, policy: &str| {
             let t = text
                 .replace("mode = \"realtime\"", &format!("mode = \"{mode}\""))

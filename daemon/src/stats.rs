@@ -97,7 +97,14 @@ impl LoopStats {
         let mut file = std::fs::File::create(path)?;
         let mut ser = V2Serializer::new();
         let mut w = IntervalLogWriterBuilder::new().with_max_value_divisor(1.0).begin_log_with(&mut file, &mut ser)?;
-        let stage_tags = ["stage_state_read_us", "stage_encode_us", "stage_feedback_us", "stage_decode_us", "stage_ik_us", "stage_publish_us"];
+        let stage_tags = [
+            "stage_state_read_us",
+            "stage_encode_us",
+            "stage_feedback_us",
+            "stage_decode_us",
+            "stage_ik_us",
+            "stage_publish_us",
+        ];
         let main =
             [("wake_latency_us", &self.wake_latency), ("compute_us", &self.compute), ("state_age_us", &self.state_age)];
         for (tag, h) in main.into_iter().chain(stage_tags.into_iter().zip(&self.stages)) {

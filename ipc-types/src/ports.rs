@@ -24,8 +24,8 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::port::server::Server;
-use iceoryx2::service::port_factory::server::ServerCreateError;
 use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::server::ServerCreateError;
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
 
 use crate::{CommandReply, ControlCommand, PdTarget, RobotState, SimCommand, Telemetry, service};

@@ -79,9 +79,8 @@ impl Commands {
             return Decision::refuse(format!("message version {} is not {}", cmd.version, ipc_types::VERSION));
         }
         let v = cmd.value;
-        let out_of = |what: &str, (lo, hi): (f64, f64)| {
-            Decision::refuse(format!("refused: {what} {v} is outside [{lo}, {hi}]"))
-        };
+        let out_of =
+            |what: &str, (lo, hi): (f64, f64)| Decision::refuse(format!("refused: {what} {v} is outside [{lo}, {hi}]"));
         let params = |p: TickParams, what: String| Decision::accept(Action::Loop(Update::Params(p)), what);
         let kind = match cmd.kind() {
             Ok(k) => k,
@@ -123,7 +122,10 @@ impl Commands {
                     return Decision::refuse(format!("refused: feedback takes 1 (on) or 0 (off), not {v}"));
                 }
                 let on = v == 1.0;
-                params(TickParams { feedback: on, ..self.params }, format!("feedback {}", if on { "on" } else { "off" }))
+                params(
+                    TickParams { feedback: on, ..self.params },
+                    format!("feedback {}", if on { "on" } else { "off" }),
+                )
             }
             ControlKind::FeedbackGain => {
                 if !within(v, GAIN) {
@@ -138,12 +140,18 @@ impl Commands {
             }
             ControlKind::Calibrate => {
                 if !self.policy.has_feedback() {
-                    return Decision::refuse(format!("refused: the {} policy has no feedback to calibrate", self.policy));
+                    return Decision::refuse(format!(
+                        "refused: the {} policy has no feedback to calibrate",
+                        self.policy
+                    ));
                 }
                 if self.telemetry.calibration == 1 {
                     return Decision::refuse("refused: a calibration is already running".into());
                 }
-                Decision::accept(Action::Loop(Update::Calibrate), "calibration (feedback held off for the window)".into())
+                Decision::accept(
+                    Action::Loop(Update::Calibrate),
+                    "calibration (feedback held off for the window)".into(),
+                )
             }
         }
     }

@@ -3,9 +3,9 @@
 
 use std::cell::{Cell, RefCell};
 use std::rc::Rc;
+use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::sync::atomic::AtomicUsize;
-use std::sync::Arc;
 
 use ipc_types::PolicyKind;
 use ur5e::JointVec;
@@ -174,7 +174,8 @@ fn run(world: &Rc<World>, mode: Mode, updates: &[Update], watchdog_ns: Option<u6
             counter.fetch_add(1, Ordering::Relaxed);
         }),
     });
-    let looped = Loop { controller: controller(), params: TickParams::default(), period_ns: PERIOD_NS, mode, ticks: None };
+    let looped =
+        Loop { controller: controller(), params: TickParams::default(), period_ns: PERIOD_NS, mode, ticks: None };
     let stats = looped.run(Ports {
         clock: FakeClock { world: world.clone(), stop: &stop },
         states: FakeStates(world.clone()),

@@ -111,8 +111,11 @@ fn run(cli: &Cli) -> Result<()> {
     let all = cli.command == Cmd::All;
     let quick = if cli.quick { " --quick" } else { "" };
     let or_repo = |p: &Option<PathBuf>, rel: &str| p.clone().unwrap_or_else(|| repo_path(rel));
-    let (results_path, figures, work) =
-        (or_repo(&cli.results, "docs/RESULTS.md"), or_repo(&cli.figures, "docs/figures"), or_repo(&cli.work, "out/experiments"));
+    let (results_path, figures, work) = (
+        or_repo(&cli.results, "docs/RESULTS.md"),
+        or_repo(&cli.figures, "docs/figures"),
+        or_repo(&cli.work, "out/experiments"),
+    );
     let started = Instant::now();
     let step = |name: &str, f: &dyn Fn() -> Result<String>| -> Result<()> {
         let t = Instant::now();

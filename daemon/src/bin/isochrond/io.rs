@@ -80,7 +80,12 @@ fn open_ports() -> Result<SidePorts, IpcError> {
 }
 
 /// Carries out one command; the reply text says what happened or why not.
-fn handle(cmd: &ControlCommand, st: &mut Commands, updates: &Sender<Update>, sim: &Publisher<SimCommand>) -> (bool, String) {
+fn handle(
+    cmd: &ControlCommand,
+    st: &mut Commands,
+    updates: &Sender<Update>,
+    sim: &Publisher<SimCommand>,
+) -> (bool, String) {
     let decision = st.decide(cmd);
     let Some(action) = decision.action else {
         return (false, decision.message);

@@ -123,7 +123,8 @@ fn harden(rt: &RealtimeConfig) {
     // index was checked against the machine's CPUs (below CPU_SETSIZE) by the config.
     unsafe {
         if rt.mlockall && libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) != 0 {
-            refused.push(format!("mlockall ({}; LimitMEMLOCK=infinity or CAP_IPC_LOCK)", std::io::Error::last_os_error()));
+            refused
+                .push(format!("mlockall ({}; LimitMEMLOCK=infinity or CAP_IPC_LOCK)", std::io::Error::last_os_error()));
         }
         if let Some(cpu) = rt.cpu {
             let mut set: libc::cpu_set_t = std::mem::zeroed();

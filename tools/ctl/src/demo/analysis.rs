@@ -184,10 +184,8 @@ pub fn report(
     let recovery_peak = run_metrics::peak_speed(&vel, &after);
     let qd: Vec<[f64; 6]> = samples.iter().map(|s| [s.qd0, s.qd1, s.qd2, s.qd3, s.qd4, s.qd5]).collect();
     let recovery_joint_peak = run_metrics::peak_joint_speed(&qd, &after);
-    let limit_ticks_during_cut = ticks
-        .iter()
-        .filter(|r| r.t >= cut_start && r.t <= cut_end && r.faults & ipc_types::fault::LIMIT != 0)
-        .count();
+    let limit_ticks_during_cut =
+        ticks.iter().filter(|r| r.t >= cut_start && r.t <= cut_end && r.faults & ipc_types::fault::LIMIT != 0).count();
     // The tempo is scored where the feedback runs as on the nominal cycle: from the end of
     // the start-up calibration (1 s + one period, plus 1 s) to the cut, and from 5 s after it.
     let settled = 1.0 + std::f64::consts::TAU / omega + 1.0;
