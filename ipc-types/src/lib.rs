@@ -138,7 +138,7 @@ impl std::fmt::Display for PolicyKind {
 /// Joint count of the UR5e.
 pub const DOF: usize = 6;
 
-/// Service names, relative to a namespace (see [`service::namespaced`]).
+/// Service names, relative to a namespace (see [`service::namespace`]).
 pub mod service {
     /// Simulator → controller: [`super::RobotState`].
     pub const ROBOT_STATE: &str = "robot/state";
@@ -162,11 +162,6 @@ pub mod service {
     /// The namespace of this process: `$ISOCHRON_NAMESPACE`, default `isochron`.
     pub fn namespace() -> String {
         std::env::var(NAMESPACE_ENV).unwrap_or_else(|_| "isochron".into())
-    }
-
-    /// `<namespace>/<name>`.
-    pub fn namespaced(name: &str) -> String {
-        format!("{}/{name}", namespace())
     }
 }
 

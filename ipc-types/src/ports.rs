@@ -98,22 +98,27 @@ impl Node {
 
     /// Robot states, simulator (or robot bridge) → controller: the newest one matters.
     pub fn robot_state(&self) -> Result<Channel<RobotState>, IpcError> {
-        Channel::open(&self.node, &self.service(service::ROBOT_STATE), &self.service(service::ROBOT_STATE_EVENT), 4)
+        Channel::open(&self.node, self.service(service::ROBOT_STATE), &self.service(service::ROBOT_STATE_EVENT), None)
     }
 
     /// PD targets, controller → simulator: one publisher per robot (see the module docs).
     pub fn pd_target(&self) -> Result<Channel<PdTarget>, IpcError> {
-        Channel::open(&self.node, &self.service(service::PD_TARGET), &self.service(service::PD_TARGET_EVENT), 1)
+        Channel::open(
+            &self.node,
+            self.service(service::PD_TARGET),
+            &self.service(service::PD_TARGET_EVENT),
+            Some("target publisher"),
+        )
     }
 
     /// Commands to the simulator: every command matters, so subscribers buffer several.
     pub fn sim_commands(&self) -> Result<Topic<SimCommand>, IpcError> {
-        Topic::open(&self.node, self.service(service::SIM_COMMAND), 0, 16)
+        Topic::open(&self.node, self.service(service::SIM_COMMAND), 0, 16, None)
     }
 
     /// The controller's status, once a second and after every change.
     pub fn telemetry(&self) -> Result<Topic<Telemetry>, IpcError> {
-        Topic::open(&self.node, self.service(service::TELEMETRY), 1, 4)
+        Topic::open(&self.node, self.service(service::TELEMETRY), 1, 4, None)
     }
 
     /// The controller's command service (request-response), with one server.
@@ -161,16 +166,21 @@ fn pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
         .map_err(failed(format!("open service '{name}'")))
 }
 
-/// A typed publish-subscribe service paired with an event, so receivers can sleep until data.
+/// A typed publish-subscribe service paired with an event, so receivers can sleep until data:
+/// a [`Topic`] whose ends also notify and listen.
 pub struct Channel<T: std::fmt::Debug + ZeroCopySend + 'static> {
-    name: String,
-    data: publish_subscribe::PortFactory<Svc, T, ()>,
+    topic: Topic<T>,
     event: event::PortFactory<Svc>,
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Channel<T> {
-    fn open(node: &iceoryx2::node::Node<Svc>, name: &str, ev: &str, max_publishers: usize) -> Result<Self, IpcError> {
-        let name = name.to_string();
+    /// `sole_publisher`: the role named when a second publisher is refused (one per robot).
+    fn open(
+        node: &iceoryx2::node::Node<Svc>,
+        name: String,
+        ev: &str,
+        sole_publisher: Option<&'static str>,
+    ) -> Result<Self, IpcError> {
         let svc: ServiceName = ev.try_into().map_err(failed(format!("service name '{ev}'")))?;
         let event = node
             .service_builder(&svc)
@@ -179,65 +189,58 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Channel<T> {
             .max_listeners(8)
             .open_or_create()
             .map_err(failed(format!("open event '{ev}'")))?;
-        Ok(Self { data: pubsub::<T>(node, &name, 1, 8, max_publishers)?, event, name })
+        Ok(Self { topic: Topic::open(node, name, 1, 8, sole_publisher)?, event })
     }
 
     /// The sending end. On a single-publisher service a second live sender is refused with
     /// [`IpcError::Claimed`].
     pub fn sender(&self) -> Result<Sender<T>, IpcError> {
-        let publisher = self.data.publisher_builder().create().map_err(|e| match e {
-            PublisherCreateError::ExceedsMaxSupportedPublishers => {
-                IpcError::Claimed { service: self.name.clone(), role: "target publisher" }
-            }
-            e => failed(format!("create publisher on '{}'", self.name))(e),
-        })?;
-        let notifier =
-            self.event.notifier_builder().create().map_err(failed(format!("create notifier for '{}'", self.name)))?;
-        Ok(Sender { publisher, notifier, name: self.name.clone() })
+        let publisher = self.topic.publisher()?;
+        let notifier = self
+            .event
+            .notifier_builder()
+            .create()
+            .map_err(failed(format!("create notifier for '{}'", self.topic.name)))?;
+        Ok(Sender { publisher, notifier })
     }
 
     /// The receiving end.
     pub fn receiver(&self) -> Result<Receiver<T>, IpcError> {
-        let subscriber =
-            self.data.subscriber_builder().create().map_err(failed(format!("create subscriber on '{}'", self.name)))?;
-        let listener =
-            self.event.listener_builder().create().map_err(failed(format!("create listener for '{}'", self.name)))?;
-        Ok(Receiver { subscriber, listener, name: self.name.clone() })
+        let subscriber = self.topic.subscriber()?;
+        let listener = self
+            .event
+            .listener_builder()
+            .create()
+            .map_err(failed(format!("create listener for '{}'", self.topic.name)))?;
+        Ok(Receiver { subscriber, listener })
     }
 }
 
 /// Sends on a [`Channel`] and wakes its receivers.
 pub struct Sender<T: std::fmt::Debug + ZeroCopySend + 'static> {
-    publisher: iceoryx2::port::publisher::Publisher<Svc, T, ()>,
+    publisher: Publisher<T>,
     notifier: Notifier<Svc>,
-    name: String,
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Sender<T> {
     /// Copies `value` into a loaned shared-memory sample, sends it and wakes the listeners.
     pub fn send(&self, value: T) -> Result<(), IpcError> {
-        let sample = self.publisher.loan_uninit().map_err(failed(format!("loan a sample on '{}'", self.name)))?;
-        sample.write_payload(value).send().map_err(failed(format!("send on '{}'", self.name)))?;
-        self.notifier.notify().map_err(failed(format!("notify '{}'", self.name)))?;
+        self.publisher.send(value)?;
+        self.notifier.notify().map_err(failed(format!("notify '{}'", self.publisher.name)))?;
         Ok(())
     }
 }
 
 /// Receives from a [`Channel`]: the newest sample, or a wait for one.
 pub struct Receiver<T: std::fmt::Debug + ZeroCopySend + 'static> {
-    subscriber: iceoryx2::port::subscriber::Subscriber<Svc, T, ()>,
+    subscriber: Subscriber<T>,
     listener: Listener<Svc>,
-    name: String,
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
     /// The newest sample waiting, discarding older ones.
     pub fn latest(&self) -> Result<Option<T>, IpcError> {
-        let mut last = None;
-        while let Some(sample) = self.subscriber.receive().map_err(failed(format!("receive on '{}'", self.name)))? {
-            last = Some(*sample);
-        }
-        Ok(last)
+        self.subscriber.latest()
     }
 
     /// Waits up to `timeout` for a notification, then returns the newest sample, if any.
@@ -265,17 +268,31 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
 pub struct Topic<T: std::fmt::Debug + ZeroCopySend + 'static> {
     name: String,
     data: publish_subscribe::PortFactory<Svc, T, ()>,
+    /// Some(role): the service admits one publisher, and a second is refused as that role.
+    sole_publisher: Option<&'static str>,
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Topic<T> {
-    fn open(node: &iceoryx2::node::Node<Svc>, name: String, history: usize, buffer: usize) -> Result<Self, IpcError> {
-        Ok(Self { data: pubsub::<T>(node, &name, history, buffer, 4)?, name })
+    fn open(
+        node: &iceoryx2::node::Node<Svc>,
+        name: String,
+        history: usize,
+        buffer: usize,
+        sole_publisher: Option<&'static str>,
+    ) -> Result<Self, IpcError> {
+        let max_publishers = if sole_publisher.is_some() { 1 } else { 4 };
+        Ok(Self { data: pubsub::<T>(node, &name, history, buffer, max_publishers)?, name, sole_publisher })
     }
 
-    /// The sending end.
+    /// The sending end (refused with [`IpcError::Claimed`] where the service has one and it
+    /// is taken).
     pub fn publisher(&self) -> Result<Publisher<T>, IpcError> {
-        let publisher =
-            self.data.publisher_builder().create().map_err(failed(format!("create publisher on '{}'", self.name)))?;
+        let publisher = self.data.publisher_builder().create().map_err(|e| match (e, self.sole_publisher) {
+            (PublisherCreateError::ExceedsMaxSupportedPublishers, Some(role)) => {
+                IpcError::Claimed { service: self.name.clone(), role }
+            }
+            (e, _) => failed(format!("create publisher on '{}'", self.name))(e),
+        })?;
         Ok(Publisher { publisher, name: self.name.clone() })
     }
 
