@@ -14,7 +14,8 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use ipc_types::clock;
+use isochron::config::RealtimeConfig;
+use isochron::runtime::{Clock, MonotonicClock};
 
 #[derive(Clone, Copy)]
 struct Setting {
@@ -22,48 +23,30 @@ struct Setting {
     hardened: bool,
 }
 
-/// The shipped `[realtime]` values (read from config/isochrond.toml).
-struct Realtime {
-    fifo_priority: i32,
-    cpu: Option<usize>,
-    spin_us: u32,
+/// The shipped `[realtime]` section (config/isochrond.toml).
+fn shipped(root: &Path) -> RealtimeConfig {
+    isochron::config::DaemonConfig::load(&root.join("config/isochrond.toml")).expect("shipped config").realtime
 }
 
-fn shipped(root: &Path) -> Realtime {
-    let cfg = isochron::config::DaemonConfig::load(&root.join("config/isochrond.toml")).expect("shipped config");
-    Realtime { fifo_priority: cfg.realtime.fifo_priority, cpu: cfg.realtime.cpu, spin_us: cfg.realtime.spin_us }
-}
-
-/// Wake-up lateness percentiles (µs) of a bare fixed-rate sleep loop on its own thread.
-fn floor(rate_hz: u32, rt: Option<&Realtime>, seconds: f64) -> ipc_types::Percentiles {
-    let (prio, cpu, spin_ns) =
-        rt.map(|r| (r.fifo_priority, r.cpu, u64::from(r.spin_us) * 1000)).unwrap_or((0, None, 0));
+/// Wake-up lateness percentiles (µs) of a bare fixed-rate sleep loop on its own thread, with
+/// the daemon's own scheduling and clock (`rt`; memory is not locked: this process is no
+/// controller).
+fn floor(rate_hz: u32, rt: Option<&RealtimeConfig>, seconds: f64) -> ipc_types::Percentiles {
+    let rt = rt.map(|r| RealtimeConfig { mlockall: false, ..r.clone() });
     std::thread::spawn(move || {
-        // SAFETY: plain libc calls on this thread with valid arguments (the CPU index comes
-        // from the validated shipped config).
-        unsafe {
-            if let Some(cpu) = cpu {
-                let mut set: libc::cpu_set_t = std::mem::zeroed();
-                libc::CPU_SET(cpu, &mut set);
-                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
-            }
-            if prio > 0 {
-                let p = libc::sched_param { sched_priority: prio };
-                if libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) != 0 {
-                    eprintln!("floor: SCHED_FIFO not permitted; measuring without it");
-                }
+        let mut clock = MonotonicClock { spin_ns: rt.as_ref().map(|r| u64::from(r.spin_us) * 1000).unwrap_or(0) };
+        if let Some(rt) = &rt {
+            for refused in isochron::runtime::apply_realtime(rt) {
+                eprintln!("floor: not permitted, measuring without: {refused}");
             }
         }
         let period = 1_000_000_000 / u64::from(rate_hz);
         let mut h = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000, 3).unwrap();
-        let mut next = clock::now_ns() + period;
+        let mut next = clock.now_ns() + period;
         let end = next + (seconds * 1e9) as u64;
         while next < end {
-            clock::sleep_until(next.saturating_sub(spin_ns));
-            while spin_ns > 0 && clock::now_ns() < next {
-                std::hint::spin_loop();
-            }
-            h.saturating_record((clock::now_ns().saturating_sub(next) / 1000).max(1));
+            clock.sleep_until(next);
+            h.saturating_record((clock.now_ns().saturating_sub(next) / 1000).max(1));
             next += period;
         }
         ipc_types::Percentiles::of(&h)

@@ -70,17 +70,12 @@ impl LoopStats {
     pub fn snapshot(&self, t: &mut ipc_types::Telemetry) {
         t.ticks = self.ticks;
         t.overruns = self.overruns;
-        t.wake_latency = Self::percentiles(&self.wake_latency);
-        t.compute = Self::percentiles(&self.compute);
-        t.state_age = Self::percentiles(&self.state_age);
+        t.wake_latency = Percentiles::of(&self.wake_latency);
+        t.compute = Percentiles::of(&self.compute);
+        t.state_age = Percentiles::of(&self.state_age);
         for (p, h) in t.stages.iter_mut().zip(&self.stages) {
-            *p = Self::percentiles(h);
+            *p = Percentiles::of(h);
         }
-    }
-
-    /// The percentiles of one histogram.
-    pub fn percentiles(h: &Histogram<u64>) -> Percentiles {
-        Percentiles::of(h)
     }
 
     /// A percentile table, as printed on shutdown.
@@ -124,7 +119,7 @@ mod tests {
         for i in 1..=1000u64 {
             s.record(i * 1000, 10_000, 5_000);
         }
-        let p = LoopStats::percentiles(&s.wake_latency);
+        let p = Percentiles::of(&s.wake_latency);
         assert_eq!(p.count, 1000);
         assert!((p.p50 - 500.0).abs() <= 1.0 && (p.p99 - 990.0).abs() <= 1.0 && p.max >= 999.0);
         s.record_stages(&[500, 20_000, 3_000, 25_000, 8_000, 2_000]);

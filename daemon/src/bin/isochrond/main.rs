@@ -118,33 +118,7 @@ fn load_config(cli: &Cli) -> Result<DaemonConfig> {
 /// Applies the `[realtime]` settings to the loop thread. What is not permitted falls back, with
 /// one warning that lists it and how to grant it.
 fn harden(rt: &RealtimeConfig) {
-    let mut refused: Vec<String> = vec![];
-    // SAFETY: plain libc calls on the current thread/process with valid arguments; the CPU
-    // index was checked against the machine's CPUs (below CPU_SETSIZE) by the config.
-    unsafe {
-        if rt.mlockall && libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) != 0 {
-            refused
-                .push(format!("mlockall ({}; LimitMEMLOCK=infinity or CAP_IPC_LOCK)", std::io::Error::last_os_error()));
-        }
-        if let Some(cpu) = rt.cpu {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            libc::CPU_SET(cpu, &mut set);
-            if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-                refused.push(format!("pinning to CPU {cpu} ({})", std::io::Error::last_os_error()));
-            }
-        }
-        if rt.fifo_priority > 0 {
-            let p = libc::sched_param { sched_priority: rt.fifo_priority };
-            if libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) != 0 {
-                refused.push(format!(
-                    "SCHED_FIFO {} ({}; LimitRTPRIO={} or CAP_SYS_NICE)",
-                    rt.fifo_priority,
-                    std::io::Error::last_os_error(),
-                    rt.fifo_priority
-                ));
-            }
-        }
-    }
+    let refused = isochron::runtime::apply_realtime(rt);
     if refused.is_empty() {
         info!(
             "real time: SCHED_FIFO {}, CPU {}, mlockall {}, spin {} µs",
