@@ -46,10 +46,12 @@ impl Namespace {
         Self(format!("isochron-test-{test}-{}", std::process::id()))
     }
 
-    /// A command for a workspace binary, in this namespace.
+    /// A command for a workspace binary, in this namespace, run from the repository root.
     pub fn command(&self, name: &str) -> std::process::Command {
         let mut c = std::process::Command::new(bin(name));
-        c.env(ipc_types::service::NAMESPACE_ENV, &self.0).env("RUST_LOG", "warn");
+        // From the repository root: the daemon reads `config/isochrond.toml` and the shipped
+        // model from there.
+        c.current_dir(repo()).env(ipc_types::service::NAMESPACE_ENV, &self.0).env("RUST_LOG", "warn");
         c
     }
 
@@ -67,14 +69,7 @@ impl Namespace {
     /// Starts `isochrond` from the repository root (it reads `config/isochrond.toml` and the
     /// shipped model).
     pub fn spawn_daemon(&self, args: &[&str]) -> Child {
-        let child = self
-            .command("isochrond")
-            .current_dir(repo())
-            .args(args)
-            .stdout(std::process::Stdio::null())
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start isochrond: {e}"));
-        Child(child)
+        self.spawn("isochrond", args)
     }
 
     /// Runs `isochronctl` with these arguments and a reply timeout of `timeout_s`; its exit

@@ -117,12 +117,7 @@ fn realtime_loop_keeps_its_rate_and_stops_cleanly() {
     let ns = common::Namespace::new("realtime");
     let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime"]);
     let mut daemon = common::Child(
-        ns.command("isochrond")
-            .current_dir(common::repo())
-            .args(["--mode", "realtime"])
-            .stdout(std::process::Stdio::piped())
-            .spawn()
-            .unwrap(),
+        ns.command("isochrond").args(["--mode", "realtime"]).stdout(std::process::Stdio::piped()).spawn().unwrap(),
     );
     let node = ns.node("realtime-test");
     let states = node.robot_state().unwrap().receiver().unwrap();

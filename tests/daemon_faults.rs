@@ -5,12 +5,8 @@ use crate::common;
 use std::time::Duration;
 
 fn daemon_fails(ns: &common::Namespace, model: &std::path::Path) -> String {
-    let out = ns
-        .command("isochrond")
-        .current_dir(common::repo())
-        .args(["--model", model.to_str().unwrap(), "--mode", "lockstep"])
-        .output()
-        .unwrap();
+    let out =
+        ns.command("isochrond").args(["--model", model.to_str().unwrap(), "--mode", "lockstep"]).output().unwrap();
     assert_eq!(out.status.code(), Some(1), "isochrond should refuse {}", model.display());
     String::from_utf8_lossy(&out.stderr).to_string()
 }
@@ -40,19 +36,13 @@ fn bad_models_refused_commands_and_vanished_peers() {
     }
     let out = ns
         .command("isochrond")
-        .current_dir(common::repo())
         .args(["--model", nodmp.to_str().unwrap(), "--mode", "lockstep", "--policy", "dmp"])
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1));
     assert!(err.contains("dmp.toml") && err.contains("cannot read the DMP file"), "{err}");
-    let out = ns
-        .command("isochrond")
-        .current_dir(common::repo())
-        .args(["--mode", "lockstep", "--policy", "spline"])
-        .output()
-        .unwrap();
+    let out = ns.command("isochrond").args(["--mode", "lockstep", "--policy", "spline"]).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "a bad argument: {err}");
     assert!(err.contains("phase_amplitude") && err.contains("dmp"), "lists the known policies: {err}");
@@ -111,7 +101,7 @@ fn bad_models_refused_commands_and_vanished_peers() {
     let ticks =
         |t: &str| -> Option<u64> { serde_json::from_str::<serde_json::Value>(t.trim()).ok()?["ticks"].as_u64() };
     let before = ticks(&ns.ctl(&["--json", "status"], "1").1).expect("status");
-    let out = ns.command("isochrond").current_dir(common::repo()).args(["--mode", "lockstep"]).output().unwrap();
+    let out = ns.command("isochrond").args(["--mode", "lockstep"]).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(3), "{err}");
     assert!(err.contains("another controller for this robot is running"), "{err}");
