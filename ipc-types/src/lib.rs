@@ -69,6 +69,25 @@ macro_rules! wire_enum {
             }
         }
     };
+    // Variants with the name configs and the CLI use: also `name()` and `Display`.
+    ($(#[$meta:meta])* pub enum $name:ident { $($(#[$vmeta:meta])* $variant:ident = $value:literal => $text:literal,)+ }) => {
+        wire_enum! { $(#[$meta])* pub enum $name { $($(#[$vmeta])* $variant = $value,)+ } }
+
+        impl $name {
+            /// The name configs and the CLI use.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $($name::$variant => $text,)+
+                }
+            }
+        }
+
+        impl std::fmt::Display for $name {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(self.name())
+            }
+        }
+    };
 }
 
 wire_enum! {
@@ -78,10 +97,10 @@ wire_enum! {
     #[value(rename_all = "snake_case")]
     pub enum Mode {
         /// Paced by the wall clock (CLOCK_MONOTONIC).
-        Realtime = 1,
+        Realtime = 1 => "realtime",
         /// One controller tick per robot state, one simulator period per target: deterministic,
         /// and as fast as the peers.
-        Lockstep = 2,
+        Lockstep = 2 => "lockstep",
     }
 }
 
@@ -92,46 +111,16 @@ wire_enum! {
     #[value(rename_all = "snake_case")]
     pub enum PolicyKind {
         /// The learned phase-amplitude model with interactive feedback.
-        PhaseAmplitude = 1,
+        PhaseAmplitude = 1 => "phase_amplitude",
         /// The rhythmic DMP baseline (no feedback).
-        Dmp = 2,
-    }
-}
-
-impl Mode {
-    /// The name configs and the CLI use.
-    pub fn name(self) -> &'static str {
-        match self {
-            Mode::Realtime => "realtime",
-            Mode::Lockstep => "lockstep",
-        }
+        Dmp = 2 => "dmp",
     }
 }
 
 impl PolicyKind {
-    /// The name configs and the CLI use.
-    pub fn name(self) -> &'static str {
-        match self {
-            PolicyKind::PhaseAmplitude => "phase_amplitude",
-            PolicyKind::Dmp => "dmp",
-        }
-    }
-
     /// Whether the policy has interactive feedback (a gain, a lag to calibrate).
     pub fn has_feedback(self) -> bool {
         self == PolicyKind::PhaseAmplitude
-    }
-}
-
-impl std::fmt::Display for Mode {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::fmt::Display for PolicyKind {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
     }
 }
 
