@@ -41,7 +41,7 @@ fn floor(rate_hz: u32, rt: Option<&RealtimeConfig>, seconds: f64) -> ipc_types::
             }
         }
         let period = 1_000_000_000 / u64::from(rate_hz);
-        let mut h = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000, 3).unwrap();
+        let mut h = ipc_types::latency_histogram();
         let mut next = clock.now_ns() + period;
         let end = next + (seconds * 1e9) as u64;
         while next < end {

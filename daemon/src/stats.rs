@@ -4,9 +4,6 @@
 use hdrhistogram::Histogram;
 use ipc_types::Percentiles;
 
-/// Values above this (µs) are clamped into the top bucket rather than lost.
-const MAX_US: u64 = 10_000_000;
-
 /// The loop's timing: HDR histograms (µs), allocated once, and counters.
 pub struct LoopStats {
     /// Lateness of each wake-up against its deadline.
@@ -30,21 +27,18 @@ impl Default for LoopStats {
 }
 
 fn us(ns: u64) -> u64 {
-    (ns / 1000).clamp(1, MAX_US)
-}
-
-fn histogram() -> Histogram<u64> {
-    Histogram::new_with_bounds(1, MAX_US, 3).expect("valid histogram bounds")
+    // Values above the top are clamped into it rather than lost.
+    (ns / 1000).clamp(1, ipc_types::HISTOGRAM_MAX_US)
 }
 
 impl LoopStats {
     /// Empty histograms.
     pub fn new() -> Self {
         Self {
-            wake_latency: histogram(),
-            compute: histogram(),
-            state_age: histogram(),
-            stages: std::array::from_fn(|_| histogram()),
+            wake_latency: ipc_types::latency_histogram(),
+            compute: ipc_types::latency_histogram(),
+            state_age: ipc_types::latency_histogram(),
+            stages: std::array::from_fn(|_| ipc_types::latency_histogram()),
             ticks: 0,
             overruns: 0,
         }

@@ -418,6 +418,15 @@ pub struct Percentiles {
     pub max: f64,
 }
 
+/// The largest value a latency histogram holds, µs (10 s); larger ones saturate into it.
+pub const HISTOGRAM_MAX_US: u64 = 10_000_000;
+
+/// An empty histogram of microseconds, 1 µs to [`HISTOGRAM_MAX_US`] at 3 significant digits:
+/// the one every latency figure of isochron is recorded in.
+pub fn latency_histogram() -> hdrhistogram::Histogram<u64> {
+    hdrhistogram::Histogram::new_with_bounds(1, HISTOGRAM_MAX_US, 3).expect("valid histogram bounds")
+}
+
 impl Percentiles {
     /// The percentiles of a histogram of microseconds (all zero when it is empty).
     pub fn of(h: &hdrhistogram::Histogram<u64>) -> Self {

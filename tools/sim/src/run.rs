@@ -43,8 +43,7 @@ struct IpcLatency {
 
 impl IpcLatency {
     fn new() -> Self {
-        let hist = hdrhistogram::Histogram::new_with_bounds(1, 10_000_000, 3).expect("valid histogram bounds");
-        Self { sent: [(u64::MAX, 0); 256], hist }
+        Self { sent: [(u64::MAX, 0); 256], hist: ipc_types::latency_histogram() }
     }
 
     fn published(&mut self, seq: u64, at_ns: u64) {
