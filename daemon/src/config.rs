@@ -127,6 +127,52 @@ impl DaemonConfig {
         self.dmp.clone().unwrap_or_else(|| self.model.join("dmp.toml"))
     }
 
+    /// The loop period, ns (the tick's `dt`, which a replay must use bit for bit).
+    pub fn period_ns(&self) -> u64 {
+        (1e9 / self.rate_hz).round() as u64
+    }
+
+    /// The files the configured policy is built from: the model's card and graphs, and the DMP
+    /// file for `policy = "dmp"`.
+    pub fn model_files(&self) -> Vec<PathBuf> {
+        let mut files: Vec<PathBuf> =
+            ["model.toml", "encoder.onnx", "decoder.onnx"].iter().map(|f| self.model.join(f)).collect();
+        if self.policy == PolicyKind::Dmp {
+            files.push(self.dmp_path());
+        }
+        files
+    }
+
+    /// SHA-256 of [`Self::model_files`], each one's length and bytes in turn, lower-case hex:
+    /// the identity of what runs, for a recording's replay.
+    pub fn model_sha256(&self) -> Result<String> {
+        use sha2::Digest;
+        let mut h = sha2::Sha256::new();
+        for f in self.model_files() {
+            let bytes = std::fs::read(&f).with_context(|| format!("cannot read {}", f.display()))?;
+            h.update((bytes.len() as u64).to_le_bytes());
+            h.update(&bytes);
+        }
+        Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
+    }
+
+    /// The config as TOML, with the model and DMP paths made absolute so that it loads from any
+    /// directory (a recording's manifest).
+    pub fn to_toml(&self) -> Result<String> {
+        let mut c = self.clone();
+        let abs = |p: &Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+        c.model = abs(&c.model);
+        c.dmp = c.dmp.as_deref().map(abs);
+        toml::to_string(&c).context("cannot write the config as TOML")
+    }
+
+    /// Parses and validates a config from TOML text; `origin` names it in errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
+        let cfg: DaemonConfig = toml::from_str(text).with_context(|| format!("invalid daemon config {origin}"))?;
+        cfg.validate().with_context(|| format!("invalid daemon config {origin}"))?;
+        Ok(cfg)
+    }
+
     /// Reads and validates a config; errors name the file and the field.
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;

@@ -163,7 +163,15 @@ impl Controller {
         out
     }
 
+    /// The last tick's measured and desired observations (robot units; NaN where the tick did
+    /// not get that far), for introspection.
+    pub fn observations(&self) -> (&[f64], &[f64]) {
+        (&self.x, &self.x_des)
+    }
+
     fn step(&mut self, state: Option<&RobotState>, age_s: f64, dt: f64, p: &TickParams) -> TickOutput {
+        self.x.fill(f64::NAN);
+        self.x_des.fill(f64::NAN);
         let Some(s) = state else {
             self.synced = false;
             return self.hold(None, fault::STALE_STATE);

@@ -55,6 +55,15 @@ pub trait Policy: Send {
     fn tick(&mut self, x: &[f64], dt: f64, p: &TickParams, out: &mut [f64]) -> Result<(), EvalError>;
     /// The first phase, unwrapped (rad), for telemetry.
     fn phase(&self) -> f64;
+    /// The latent after the last tick's flow and before its feedback, and after both (phases
+    /// unwrapped), for introspection; empty for a policy without one.
+    fn latents(&self) -> (&[f64], &[f64]) {
+        (&[], &[])
+    }
+    /// How many of the latent's first entries are phases.
+    fn phases(&self) -> usize {
+        0
+    }
     /// Which policy this is (telemetry, and what the operator's commands may ask of it).
     fn kind(&self) -> PolicyKind;
     /// How long the last tick's encode and decode took (ns); policies without graphs: zeros.
@@ -117,6 +126,8 @@ pub struct PhaseAmplitudePolicy {
     retry_in: f64,
     /// The latent, phases unwrapped.
     z: Vec<f64>,
+    /// The latent after this tick's flow, before the feedback.
+    z_flowed: Vec<f64>,
     z_lag: Vec<f64>,
     residual: Vec<f64>,
     /// The phase residuals low-passed for the schedule (see [`Gains::filter_s`]).
@@ -152,6 +163,7 @@ impl PhaseAmplitudePolicy {
             retry_after: None,
             retry_in: 0.0,
             z: vec![0.0; m],
+            z_flowed: vec![0.0; m],
             z_lag: vec![0.0; m],
             residual: vec![0.0; m],
             residual_lp: vec![0.0; m],
@@ -238,6 +250,7 @@ impl Policy for PhaseAmplitudePolicy {
         self.scratch_x.copy_from_slice(x);
         self.obs.to_model(&mut self.scratch_x, 1.0, 1.0);
         self.model.encode_into(&self.scratch_x, &mut self.z)?;
+        self.z_flowed.copy_from_slice(&self.z);
         self.clear_residual_filters();
         // A resync ends a window that was measuring the motion before it.
         self.calibration.interrupt();
@@ -253,6 +266,7 @@ impl Policy for PhaseAmplitudePolicy {
         let card = self.model.card();
         let phases = card.phases;
         self.model.flow().advance(&mut self.z, dt * p.speed);
+        self.z_flowed.copy_from_slice(&self.z);
         let calibrating = self.calibration.is_running();
         let encoded = p.feedback || calibrating;
         self.graph_ns = (0, 0);
@@ -332,6 +346,14 @@ impl Policy for PhaseAmplitudePolicy {
         self.z[0]
     }
 
+    fn latents(&self) -> (&[f64], &[f64]) {
+        (&self.z_flowed, &self.z)
+    }
+
+    fn phases(&self) -> usize {
+        self.model.card().phases
+    }
+
     fn kind(&self) -> PolicyKind {
         PolicyKind::PhaseAmplitude
     }
@@ -395,6 +417,8 @@ pub struct DmpPolicy {
     state: DmpState,
     r: Vec<f64>,
     start_phase: Option<f64>,
+    /// The phase, as the DMP's one-entry latent (no feedback: before = after).
+    latent: [f64; 1],
 }
 
 impl DmpPolicy {
@@ -405,7 +429,7 @@ impl DmpPolicy {
         }
         let n = dmp.n_obs();
         let state = dmp.state(0.0, dmp.goal.clone(), vec![0.0; n]);
-        Ok(Self { dmp, obs, state, r: vec![1.0; n], start_phase: None })
+        Ok(Self { dmp, obs, state, r: vec![1.0; n], start_phase: None, latent: [0.0] })
     }
 
     /// Starts at this phase instead of the nearest demonstrated sample: a run that begins
@@ -439,11 +463,20 @@ impl Policy for DmpPolicy {
         }
         self.dmp.step(&mut self.state, dt, p.speed, &self.r);
         out.copy_from_slice(&self.state.y);
+        self.latent[0] = self.state.phi;
         Ok(())
     }
 
     fn phase(&self) -> f64 {
         self.state.phi
+    }
+
+    fn latents(&self) -> (&[f64], &[f64]) {
+        (&self.latent, &self.latent)
+    }
+
+    fn phases(&self) -> usize {
+        1
     }
 
     fn kind(&self) -> PolicyKind {

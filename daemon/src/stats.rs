@@ -13,7 +13,7 @@ pub struct LoopStats {
     /// Age of the state each tick used.
     pub state_age: Histogram<u64>,
     /// The compute split by stage (`ipc_types::STAGES`).
-    pub stages: [Histogram<u64>; 6],
+    pub stages: [Histogram<u64>; 7],
     /// Ticks run.
     pub ticks: u64,
     /// Deadlines missed.
@@ -54,7 +54,7 @@ impl LoopStats {
 
     /// Records the stages of one tick (ns each, in `ipc_types::STAGES` order). Sub-microsecond
     /// stages count as 1 µs, the histograms' floor.
-    pub fn record_stages(&mut self, stage_ns: &[u64; 6]) {
+    pub fn record_stages(&mut self, stage_ns: &[u64; 7]) {
         for (h, ns) in self.stages.iter_mut().zip(stage_ns) {
             h.saturating_record(us(*ns));
         }
@@ -93,6 +93,7 @@ impl LoopStats {
             "stage_decode_us",
             "stage_ik_us",
             "stage_publish_us",
+            "stage_tick_record_us",
         ];
         let main =
             [("wake_latency_us", &self.wake_latency), ("compute_us", &self.compute), ("state_age_us", &self.state_age)];
@@ -116,7 +117,7 @@ mod tests {
         let p = Percentiles::of(&s.wake_latency);
         assert_eq!(p.count, 1000);
         assert!((p.p50 - 500.0).abs() <= 1.0 && (p.p99 - 990.0).abs() <= 1.0 && p.max >= 999.0);
-        s.record_stages(&[500, 20_000, 3_000, 25_000, 8_000, 2_000]);
+        s.record_stages(&[500, 20_000, 3_000, 25_000, 8_000, 2_000, 1_500]);
         let table = s.table();
         assert!(table.contains("wake latency") && table.contains("  decode"), "{table}");
         let mut t = ipc_types::Telemetry::default();

@@ -27,7 +27,7 @@ pub mod ports;
 
 /// Message layout version. Bump on any change to a type below (the layout checks at the end
 /// of this file name the sizes they expect).
-pub const VERSION: u32 = 4;
+pub const VERSION: u32 = 5;
 
 /// A `u32` on the wire that names no variant of the enum it should be.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -143,6 +143,13 @@ pub mod service {
     pub const CONTROL: &str = "control";
     /// Controller → anyone: [`super::Telemetry`], once a second.
     pub const TELEMETRY: &str = "telemetry";
+    /// Controller → anyone: one [`super::TickRecord`] per tick (introspection, recording).
+    pub const TICKS: &str = "controller/ticks";
+    /// Controller → anyone: every [`super::ControlCommand`] with its answer ([`super::CommandRecord`]).
+    pub const CONTROL_LOG: &str = "control/log";
+    /// Controller → anyone: what the controller runs ([`super::RunManifest`]), kept for late
+    /// subscribers.
+    pub const MANIFEST: &str = "controller/manifest";
 
     /// Environment variable naming the namespace, so that several robot/controller pairs (or
     /// parallel tests) can share one machine. Default `isochron`.
@@ -177,6 +184,8 @@ pub struct RobotState {
     pub flags: u32,
     /// Counts the states of this run, from 0.
     pub seq: u64,
+    /// When it was published, CLOCK_MONOTONIC ns ([`clock::now_ns`]; 0: unknown).
+    pub stamp_ns: u64,
     /// Simulated time, s.
     pub sim_time: f64,
     /// Joint positions, rad.
@@ -201,6 +210,7 @@ impl Default for RobotState {
             version: VERSION,
             flags: 0,
             seq: 0,
+            stamp_ns: 0,
             sim_time: 0.0,
             q: [0.0; DOF],
             qd: [0.0; DOF],
@@ -235,6 +245,8 @@ pub struct PdTarget {
     pub flags: u32,
     /// Counts the targets of this controller, from 1.
     pub seq: u64,
+    /// When it was published, CLOCK_MONOTONIC ns ([`clock::now_ns`]; 0: unknown).
+    pub stamp_ns: u64,
     /// The robot state this target answers (its `seq`), for latency accounting.
     pub state_seq: u64,
     /// ns from the controller first seeing that state to sending this target (0: unknown), so
@@ -248,7 +260,16 @@ pub struct PdTarget {
 
 impl Default for PdTarget {
     fn default() -> Self {
-        Self { version: VERSION, flags: 0, seq: 0, state_seq: 0, handling_ns: 0, q: [0.0; DOF], qd: [0.0; DOF] }
+        Self {
+            version: VERSION,
+            flags: 0,
+            seq: 0,
+            stamp_ns: 0,
+            state_seq: 0,
+            handling_ns: 0,
+            q: [0.0; DOF],
+            qd: [0.0; DOF],
+        }
     }
 }
 
@@ -445,7 +466,8 @@ impl Percentiles {
 }
 
 /// The stages of one tick, in order, as [`Telemetry::stages`] and the tables name them.
-pub const STAGES: [&str; 6] = ["state read", "encode", "flow + feedback", "decode", "IK + limits", "publish"];
+pub const STAGES: [&str; 7] =
+    ["state read", "encode", "flow + feedback", "decode", "IK + limits", "publish", "tick record"];
 
 /// The percentile table of the loop's histograms (µs), as isochrond prints it on shutdown and
 /// `isochronctl stats` prints it from telemetry: wake latency, tick compute and state age, then
@@ -516,7 +538,7 @@ pub struct Telemetry {
     /// Age of the state each tick used.
     pub state_age: Percentiles,
     /// The tick compute split by stage ([`STAGES`]).
-    pub stages: [Percentiles; 6],
+    pub stages: [Percentiles; 7],
 }
 
 impl Telemetry {
@@ -531,18 +553,196 @@ impl Telemetry {
     }
 }
 
+/// The largest latent a [`TickRecord`] carries (the shipped models: 3 to 32).
+pub const MAX_LATENT: usize = 32;
+/// The most observables a [`TickRecord`] carries (the baton: 12).
+pub const MAX_OBS: usize = 12;
+
+/// Bits of [`TickRecord::flags`].
+pub mod tick_flags {
+    /// The tick had a state (`state_seq` and `state_age_ns` are valid).
+    pub const HAS_STATE: u32 = 1 << 0;
+    /// The tick sent a target (`target_seq`, `target_q`, `target_qd` are valid).
+    pub const SENT: u32 = 1 << 1;
+    /// Interactive feedback was on.
+    pub const FEEDBACK_ON: u32 = 1 << 2;
+    /// An operator's calibration request was applied before this tick.
+    pub const CALIBRATE: u32 = 1 << 3;
+    /// Gains, lag or limits were reloaded (SIGHUP) before this tick.
+    pub const RELOADED: u32 = 1 << 4;
+}
+
+/// One tick of the controller, as it happened: what it read, what it computed and what it
+/// sent. Published on [`service::TICKS`] after every tick; with the recorded states it is
+/// enough to replay the run through the same controller ([`RunManifest`] says which).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::TickRecord"))]
+#[repr(C)]
+pub struct TickRecord {
+    /// [`VERSION`] of the sender.
+    pub version: u32,
+    /// [`fault`] bits of the tick.
+    pub faults: u32,
+    /// Counts the ticks of this controller, from 1.
+    pub seq: u64,
+    /// When it was published, CLOCK_MONOTONIC ns.
+    pub stamp_ns: u64,
+    /// The state the tick used (its `seq`; see [`tick_flags::HAS_STATE`]).
+    pub state_seq: u64,
+    /// How long the controller had held that state, ns (its staleness).
+    pub state_age_ns: u64,
+    /// The target sent (its `seq`; see [`tick_flags::SENT`]).
+    pub target_seq: u64,
+    /// [`tick_flags`] bits.
+    pub flags: u32,
+    /// Entries of `latent_*` in use (the rest are zero).
+    pub latent_dim: u32,
+    /// Entries of `desired` and `measured` in use.
+    pub obs_dim: u32,
+    /// Of the latent, how many entries are phases (first).
+    pub phases: u32,
+    /// Phase-speed factor in force.
+    pub speed: f64,
+    /// Motion scale in force.
+    pub scale: f64,
+    /// Full feedback gain g in force, 1/s (0: no feedback).
+    pub gain: f64,
+    /// The latent after the flow, before the feedback (phases unwrapped, rad).
+    pub latent_flowed: [f64; MAX_LATENT],
+    /// The latent after the feedback: what was decoded (phases unwrapped).
+    pub latent: [f64; MAX_LATENT],
+    /// The feedback's correction, `latent − latent_flowed`.
+    pub correction: [f64; MAX_LATENT],
+    /// The desired observation (robot units).
+    pub desired: [f64; MAX_OBS],
+    /// The measured observation (robot units).
+    pub measured: [f64; MAX_OBS],
+    /// Target joint positions sent, rad.
+    pub target_q: [f64; DOF],
+    /// Target joint velocities sent, rad/s.
+    pub target_qd: [f64; DOF],
+    /// The tick's stages ([`STAGES`]), ns; the last, this record's own, is the previous tick's.
+    pub stage_ns: [u64; 7],
+}
+
+impl Default for TickRecord {
+    fn default() -> Self {
+        Self {
+            version: VERSION,
+            faults: 0,
+            seq: 0,
+            stamp_ns: 0,
+            state_seq: 0,
+            state_age_ns: 0,
+            target_seq: 0,
+            flags: 0,
+            latent_dim: 0,
+            obs_dim: 0,
+            phases: 0,
+            speed: 1.0,
+            scale: 1.0,
+            gain: 0.0,
+            latent_flowed: [0.0; MAX_LATENT],
+            latent: [0.0; MAX_LATENT],
+            correction: [0.0; MAX_LATENT],
+            desired: [0.0; MAX_OBS],
+            measured: [0.0; MAX_OBS],
+            target_q: [0.0; DOF],
+            target_qd: [0.0; DOF],
+            stage_ns: [0; 7],
+        }
+    }
+}
+
+/// An operator's command as the controller answered it, published on [`service::CONTROL_LOG`]
+/// (request-response is private to its two ends; this makes it visible to a recorder).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::CommandRecord"))]
+#[repr(C)]
+pub struct CommandRecord {
+    /// [`VERSION`] of the sender.
+    pub version: u32,
+    /// 1 accepted, 0 refused.
+    pub accepted: u32,
+    /// Counts the commands this controller answered, from 1.
+    pub seq: u64,
+    /// When it was answered, CLOCK_MONOTONIC ns.
+    pub stamp_ns: u64,
+    /// The command as received.
+    pub command: ControlCommand,
+    /// The reply's text.
+    pub message: Text,
+}
+
+/// Capacity of [`RunManifest::config`], bytes.
+pub const MANIFEST_TEXT: usize = 8192;
+
+/// What a controller runs: its effective config and its model's hash, published once at start
+/// on [`service::MANIFEST`] (kept for late subscribers) so that a recording can be replayed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::RunManifest"))]
+#[repr(C)]
+pub struct RunManifest {
+    /// [`VERSION`] of the sender.
+    pub version: u32,
+    /// Bytes of `config` in use.
+    pub config_len: u32,
+    /// When the controller started, CLOCK_MONOTONIC ns.
+    pub started_ns: u64,
+    /// The loop period, ns.
+    pub period_ns: u64,
+    /// The effective daemon config (after command-line overrides) as TOML, UTF-8.
+    pub config: [u8; MANIFEST_TEXT],
+    /// SHA-256 of the model's files, lower-case hex.
+    pub model_sha256: [u8; 64],
+}
+
+impl RunManifest {
+    /// A manifest of this version; None when the config text does not fit.
+    pub fn new(started_ns: u64, period_ns: u64, config: &str, model_sha256: &str) -> Option<Self> {
+        if config.len() > MANIFEST_TEXT || model_sha256.len() != 64 {
+            return None;
+        }
+        let mut m = Self {
+            version: VERSION,
+            config_len: config.len() as u32,
+            started_ns,
+            period_ns,
+            config: [0; MANIFEST_TEXT],
+            model_sha256: [0; 64],
+        };
+        m.config[..config.len()].copy_from_slice(config.as_bytes());
+        m.model_sha256.copy_from_slice(model_sha256.as_bytes());
+        Some(m)
+    }
+
+    /// The config text (empty if it is not UTF-8).
+    pub fn config_text(&self) -> &str {
+        let n = (self.config_len as usize).min(MANIFEST_TEXT);
+        std::str::from_utf8(&self.config[..n]).unwrap_or("")
+    }
+
+    /// The model's hash.
+    pub fn model_sha256(&self) -> &str {
+        std::str::from_utf8(&self.model_sha256).unwrap_or("")
+    }
+}
+
 /// Layout checks: a message whose size or alignment changes fails to compile here until the
 /// expected figures are updated, and they sit beside [`VERSION`], which must change with them.
 const _: () = {
     use std::mem::{align_of, size_of};
-    assert!(VERSION == 4, "update the sizes below together with VERSION");
-    assert!(size_of::<RobotState>() == 256 && align_of::<RobotState>() == 8);
-    assert!(size_of::<PdTarget>() == 128 && align_of::<PdTarget>() == 8);
+    assert!(VERSION == 5, "update the sizes below together with VERSION");
+    assert!(size_of::<RobotState>() == 264 && align_of::<RobotState>() == 8);
+    assert!(size_of::<PdTarget>() == 136 && align_of::<PdTarget>() == 8);
     assert!(size_of::<SimCommand>() == 40 && align_of::<SimCommand>() == 8);
     assert!(size_of::<ControlCommand>() == 24 && align_of::<ControlCommand>() == 8);
     assert!(size_of::<Percentiles>() == 48 && align_of::<Percentiles>() == 8);
-    assert!(size_of::<Telemetry>() == 560 && align_of::<Telemetry>() == 8);
+    assert!(size_of::<Telemetry>() == 608 && align_of::<Telemetry>() == 8);
     assert!(size_of::<CommandReply>() == 8 + 96 + size_of::<Telemetry>());
+    assert!(size_of::<TickRecord>() == 1200 && align_of::<TickRecord>() == 8);
+    assert!(size_of::<CommandRecord>() == 144 && align_of::<CommandRecord>() == 8);
+    assert!(size_of::<RunManifest>() == 24 + MANIFEST_TEXT + 64 && align_of::<RunManifest>() == 8);
 };
 
 #[cfg(test)]

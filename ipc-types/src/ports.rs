@@ -9,6 +9,13 @@
 //! | `sim/command` | [`SimCommand`] | [`Node::sim_commands`] → [`Publisher`] / [`Subscriber`] |
 //! | `telemetry` | [`Telemetry`] | [`Node::telemetry`] → [`Publisher`] / [`Subscriber`] |
 //! | `control` | [`ControlCommand`] → [`CommandReply`] | [`Node::control`] → [`ControlServer`] (one) / [`ControlClient`] |
+//! | `controller/ticks` | [`TickRecord`] | [`Node::ticks`] → [`Publisher`] (one) / [`Subscriber`] |
+//! | `control/log` | [`CommandRecord`] | [`Node::control_log`] → [`Publisher`] / [`Subscriber`] |
+//! | `controller/manifest` | [`RunManifest`] | [`Node::manifest`] → [`Publisher`] / [`Subscriber`] (history 1) |
+//!
+//! Receivers of the state and target channels see the newest sample ([`Channel::receiver`]), or
+//! every sample in order with room for [`RECORD_BUFFER`] of them ([`Channel::recording_receiver`],
+//! for recorders): the services keep that room for each subscriber.
 //!
 //! One controller per robot: `robot/target` admits a single publisher and `control` a single
 //! server, so a second controller in the same namespace gets [`IpcError::Claimed`] at start-up
@@ -28,9 +35,17 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::server::ServerCreateError;
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
 
-use crate::{CommandReply, ControlCommand, PdTarget, RobotState, SimCommand, Telemetry, service};
+use crate::{
+    CommandRecord, CommandReply, ControlCommand, PdTarget, RobotState, RunManifest, SimCommand, Telemetry, TickRecord,
+    service,
+};
 
 type Svc = ipc::Service;
+
+/// Samples a recording subscriber can hold before the oldest is overwritten: 2 s of states at
+/// 500 Hz, 1 s of ticks at 1 kHz. A recorder that falls further behind loses samples, and tells
+/// (by their sequence numbers).
+pub const RECORD_BUFFER: usize = 1024;
 
 /// Any failure to set up or use shared-memory communication, with the service it concerns.
 #[derive(Debug, thiserror::Error)]
@@ -121,6 +136,21 @@ impl Node {
         Topic::open(&self.node, self.service(service::TELEMETRY), 1, 4, None)
     }
 
+    /// One record per tick of the controller (introspection and recording): one publisher.
+    pub fn ticks(&self) -> Result<Topic<TickRecord>, IpcError> {
+        Topic::open(&self.node, self.service(service::TICKS), 0, RECORD_BUFFER, Some("tick publisher"))
+    }
+
+    /// Every operator's command with the controller's answer.
+    pub fn control_log(&self) -> Result<Topic<CommandRecord>, IpcError> {
+        Topic::open(&self.node, self.service(service::CONTROL_LOG), 0, 64, None)
+    }
+
+    /// What the controller runs; the last one is kept for late subscribers.
+    pub fn manifest(&self) -> Result<Topic<RunManifest>, IpcError> {
+        Topic::open(&self.node, self.service(service::MANIFEST), 1, 2, None)
+    }
+
     /// The controller's command service (request-response), with one server.
     pub fn control(&self) -> Result<ControlService, IpcError> {
         let name = self.service(service::CONTROL);
@@ -189,7 +219,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Channel<T> {
             .max_listeners(8)
             .open_or_create()
             .map_err(failed(format!("open event '{ev}'")))?;
-        Ok(Self { topic: Topic::open(node, name, 1, 8, sole_publisher)?, event })
+        Ok(Self { topic: Topic::open(node, name, 1, RECORD_BUFFER, sole_publisher)?, event })
     }
 
     /// The sending end. On a single-publisher service a second live sender is refused with
@@ -204,9 +234,19 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Channel<T> {
         Ok(Sender { publisher, notifier })
     }
 
-    /// The receiving end.
+    /// The receiving end for the newest sample: it keeps only the last two.
     pub fn receiver(&self) -> Result<Receiver<T>, IpcError> {
-        let subscriber = self.topic.subscriber()?;
+        self.receiver_buffered(2)
+    }
+
+    /// The receiving end for every sample, in order ([`Receiver::receive`]), with room for
+    /// [`RECORD_BUFFER`] unread ones.
+    pub fn recording_receiver(&self) -> Result<Receiver<T>, IpcError> {
+        self.receiver_buffered(RECORD_BUFFER)
+    }
+
+    fn receiver_buffered(&self, buffer: usize) -> Result<Receiver<T>, IpcError> {
+        let subscriber = self.topic.subscriber_buffered(buffer)?;
         let listener = self
             .event
             .listener_builder()
@@ -238,6 +278,11 @@ pub struct Receiver<T: std::fmt::Debug + ZeroCopySend + 'static> {
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
+    /// The oldest sample waiting, if any.
+    pub fn receive(&self) -> Result<Option<T>, IpcError> {
+        self.subscriber.receive()
+    }
+
     /// The newest sample waiting, discarding older ones.
     pub fn latest(&self) -> Result<Option<T>, IpcError> {
         self.subscriber.latest()
@@ -296,10 +341,20 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Topic<T> {
         Ok(Publisher { publisher, name: self.name.clone() })
     }
 
-    /// The receiving end.
+    /// The receiving end, with room for as many unread samples as the service allows.
     pub fn subscriber(&self) -> Result<Subscriber<T>, IpcError> {
         let subscriber =
             self.data.subscriber_builder().create().map_err(failed(format!("create subscriber on '{}'", self.name)))?;
+        Ok(Subscriber { subscriber, name: self.name.clone() })
+    }
+
+    fn subscriber_buffered(&self, buffer: usize) -> Result<Subscriber<T>, IpcError> {
+        let subscriber = self
+            .data
+            .subscriber_builder()
+            .buffer_size(buffer)
+            .create()
+            .map_err(failed(format!("create subscriber on '{}'", self.name)))?;
         Ok(Subscriber { subscriber, name: self.name.clone() })
     }
 }

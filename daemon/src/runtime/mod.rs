@@ -3,9 +3,10 @@
 //! (copper-rs style), so `isochrond` runs it on CLOCK_MONOTONIC and iceoryx2 ports, and a unit
 //! test runs the very same loop on a fake clock and scripted states.
 //!
-//! After start-up the loop only reads the newest state, runs the tick, writes the target,
-//! records timings into preallocated histograms and talks to the side thread over bounded
-//! channels with non-blocking sends. Its own code allocates nothing; tract allocates each op's
+//! After start-up the loop only reads the newest state, runs the tick, writes the target and
+//! the tick's [`TickRecord`] (introspection: what it read, computed and sent), records timings
+//! into preallocated histograms and talks to the side thread over bounded channels with
+//! non-blocking sends. Its own code allocates nothing; tract allocates each op's
 //! output tensor (67 allocations per tick for the shipped model; docs/DESIGN.md).
 //!
 //! Lifecycle of a run: [`Loop::run`] ticks until `stop` is set, then returns its
@@ -21,7 +22,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use crossbeam_channel::{Receiver, Sender, TrySendError};
-use ipc_types::{Mode, PdTarget, RobotState, Telemetry, fault};
+use ipc_types::{MAX_LATENT, MAX_OBS, Mode, PdTarget, RobotState, Telemetry, TickRecord, fault, tick_flags};
 
 use crate::config::RealtimeConfig;
 use crate::control::{Controller, Limits};
@@ -113,6 +114,24 @@ pub trait TargetOutput {
     fn send(&mut self, target: PdTarget) -> Result<(), Self::Error>;
 }
 
+/// Where the loop publishes one [`TickRecord`] per tick.
+pub trait TickRecords {
+    /// Why a send failed.
+    type Error: std::fmt::Display;
+    /// Sends one record (must not allocate or block).
+    fn send(&mut self, record: &TickRecord) -> Result<(), Self::Error>;
+}
+
+/// Tick records kept nowhere (a loop nobody introspects).
+pub struct NoTickRecords;
+
+impl TickRecords for NoTickRecords {
+    type Error = std::convert::Infallible;
+    fn send(&mut self, _record: &TickRecord) -> Result<(), Self::Error> {
+        Ok(())
+    }
+}
+
 /// The supervisor's watchdog, pinged from the loop itself: a stalled loop must trip it.
 pub struct Watchdog {
     /// Ping at least this often, ns.
@@ -143,19 +162,6 @@ pub enum Update {
 pub enum Event {
     /// A status snapshot: once a second and after every change the loop applied.
     Telemetry(Telemetry),
-    /// One tick, when recording (`--record`).
-    Tick {
-        /// The state the tick used.
-        state_seq: u64,
-        /// That state's simulated time, s (NaN: none).
-        sim_time: f64,
-        /// First phase, rad.
-        phase: f64,
-        /// Desired tool position, m.
-        desired: [f64; 3],
-        /// [`fault`] bits.
-        faults: u32,
-    },
     /// Deadlines missed by the last tick.
     Overrun {
         /// Whole periods skipped.
@@ -184,18 +190,18 @@ pub struct Loop {
     pub period_ns: u64,
     /// How the loop paces itself.
     pub mode: Mode,
-    /// Per-tick records go to this channel (recording on).
-    pub ticks: Option<Sender<Event>>,
 }
 
 /// What the loop is connected to.
-pub struct Ports<'a, C, S, T> {
+pub struct Ports<'a, C, S, T, R> {
     /// The time base.
     pub clock: C,
     /// Robot states in.
     pub states: S,
     /// Targets out.
     pub targets: T,
+    /// Tick records out.
+    pub records: R,
     /// Updates from the side thread.
     pub updates: Receiver<Update>,
     /// Events to the side thread.
@@ -214,8 +220,11 @@ fn send<T>(tx: &Sender<T>, v: T) {
 
 impl Loop {
     /// Ticks until `ports.stop` is set; returns the run's timing statistics.
-    pub fn run<C: Clock, S: StateInput, T: TargetOutput>(mut self, ports: Ports<'_, C, S, T>) -> LoopStats {
-        let Ports { mut clock, mut states, mut targets, updates, events, stop, mut watchdog } = ports;
+    pub fn run<C: Clock, S: StateInput, T: TargetOutput, R: TickRecords>(
+        mut self,
+        ports: Ports<'_, C, S, T, R>,
+    ) -> LoopStats {
+        let Ports { mut clock, mut states, mut targets, mut records, updates, events, stop, mut watchdog } = ports;
         let mut stats = LoopStats::new();
         let dt = self.period_ns as f64 * 1e-9;
         let lockstep = self.mode == Mode::Lockstep;
@@ -229,6 +238,8 @@ impl Loop {
         let mut next_telemetry = next + 1_000_000_000;
         let mut next_watchdog = next;
         let mut calibration = CalibrationState::Idle;
+        let mut record_ns = 0u64;
+        let mut records_failed = false;
         while !stop.load(Ordering::Relaxed) {
             let wake_late;
             let mut read_failed = false;
@@ -285,20 +296,32 @@ impl Loop {
             port_failed = read_failed;
             let wake = clock.now_ns();
             let mut updated = false;
+            // What a replay must redo before this tick, beyond the params it records.
+            let mut update_flags = 0;
             while let Ok(u) = updates.try_recv() {
                 updated = true;
                 let policy = self.controller.policy_mut();
                 match u {
                     Update::Params(p) => self.params = p,
-                    Update::Gains(g) => policy.set_gains(g),
+                    Update::Gains(g) => {
+                        policy.set_gains(g);
+                        update_flags |= tick_flags::RELOADED;
+                    }
                     Update::Gain(g) => {
                         let _ = policy.set_gain(g);
                     }
-                    Update::Lag(l) => policy.set_lag(l),
+                    Update::Lag(l) => {
+                        policy.set_lag(l);
+                        update_flags |= tick_flags::RELOADED;
+                    }
                     Update::Calibrate => {
                         let _ = policy.calibrate();
+                        update_flags |= tick_flags::CALIBRATE;
                     }
-                    Update::Limits(l) => self.controller.limits = l,
+                    Update::Limits(l) => {
+                        self.controller.limits = l;
+                        update_flags |= tick_flags::RELOADED;
+                    }
                 }
             }
             // The state's age counts from when this loop first saw it: the simulator's clock
@@ -310,6 +333,7 @@ impl Loop {
                 seq += 1;
                 let t = PdTarget {
                     seq,
+                    stamp_ns: publish_start,
                     state_seq: latest.map(|s| s.seq).unwrap_or(0),
                     handling_ns: if latest.is_some() { publish_start.saturating_sub(latest_ns) } else { 0 },
                     q: out.q,
@@ -320,17 +344,29 @@ impl Loop {
                     send(&events, Event::PortFailed("target output"));
                 }
             }
-            let done = clock.now_ns();
-            let compute = done.saturating_sub(wake);
+            let published = clock.now_ns();
             let [encode, feedback, decode, ik] = out.stage_ns;
-            stats.record_stages(&[read_ns, encode, feedback, decode, ik, done.saturating_sub(publish_start)]);
-            if let Some(tx) = &self.ticks {
-                let (state_seq, sim_time) = latest.map(|s| (s.seq, s.sim_time)).unwrap_or((0, f64::NAN));
-                send(
-                    tx,
-                    Event::Tick { state_seq, sim_time, phase: out.phase, desired: out.desired_pos, faults: out.faults },
-                );
+            let stage_ns = [read_ns, encode, feedback, decode, ik, published.saturating_sub(publish_start), record_ns];
+            let mut flags = update_flags;
+            if latest.is_some() {
+                flags |= tick_flags::HAS_STATE;
             }
+            if out.send {
+                flags |= tick_flags::SENT;
+            }
+            if self.params.feedback {
+                flags |= tick_flags::FEEDBACK_ON;
+            }
+            let tick = stats.ticks + 1;
+            let record = self.tick_record(tick, &out, seq, latest.map(|s| s.seq), age_ns, flags, stage_ns, &mut clock);
+            if records.send(&record).is_err() && !records_failed {
+                send(&events, Event::PortFailed("tick record output"));
+                records_failed = true;
+            }
+            let done = clock.now_ns();
+            record_ns = done.saturating_sub(published);
+            let compute = done.saturating_sub(wake);
+            stats.record_stages(&[read_ns, encode, feedback, decode, ik, stage_ns[5], record_ns]);
             stats.record(wake_late, compute, if age_ns == u64::MAX { 0 } else { age_ns });
             if out.faults != faults_before {
                 send(&events, Event::Faults { now: out.faults, before: faults_before });
@@ -383,6 +419,55 @@ impl Loop {
             }
         }
         stats
+    }
+
+    /// The tick's record. `tick`: its number, from 1; `target_seq`: the last target's sequence number (this tick's when it
+    /// sent one); `state_seq`: the state it used, if any.
+    #[allow(clippy::too_many_arguments)]
+    fn tick_record<C: Clock>(
+        &self,
+        tick: u64,
+        out: &crate::control::TickOutput,
+        target_seq: u64,
+        state_seq: Option<u64>,
+        age_ns: u64,
+        flags: u32,
+        stage_ns: [u64; 7],
+        clock: &mut C,
+    ) -> TickRecord {
+        let policy = self.controller.policy();
+        let (flowed, latent) = policy.latents();
+        let (measured, desired) = self.controller.observations();
+        let (m, n) = (latent.len().min(MAX_LATENT), measured.len().min(MAX_OBS));
+        let mut r = TickRecord {
+            faults: out.faults,
+            seq: tick,
+            state_seq: state_seq.unwrap_or(0),
+            state_age_ns: if state_seq.is_some() { age_ns } else { 0 },
+            target_seq: if out.send { target_seq } else { 0 },
+            flags,
+            latent_dim: m as u32,
+            obs_dim: n as u32,
+            phases: policy.phases() as u32,
+            speed: self.params.speed,
+            scale: self.params.scale,
+            gain: policy.feedback().map(|f| f.gain).unwrap_or(0.0),
+            stage_ns,
+            ..Default::default()
+        };
+        r.latent_flowed[..m].copy_from_slice(&flowed[..m]);
+        r.latent[..m].copy_from_slice(&latent[..m]);
+        for i in 0..m {
+            r.correction[i] = latent[i] - flowed[i];
+        }
+        r.measured[..n].copy_from_slice(&measured[..n]);
+        r.desired[..n].copy_from_slice(&desired[..n.min(desired.len())]);
+        if out.send {
+            r.target_q = out.q;
+            r.target_qd = out.qd;
+        }
+        r.stamp_ns = clock.now_ns();
+        r
     }
 
     fn telemetry(&self, stats: &LoopStats, faults: u32) -> Telemetry {

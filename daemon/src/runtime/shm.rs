@@ -2,10 +2,10 @@
 
 use std::time::Duration;
 
-use ipc_types::ports::{IpcError, Receiver, Sender};
-use ipc_types::{PdTarget, RobotState};
+use ipc_types::ports::{IpcError, Publisher, Receiver, Sender};
+use ipc_types::{PdTarget, RobotState, TickRecord};
 
-use super::{StateInput, TargetOutput};
+use super::{StateInput, TargetOutput, TickRecords};
 
 impl StateInput for Receiver<RobotState> {
     type Error = IpcError;
@@ -24,5 +24,13 @@ impl TargetOutput for Sender<PdTarget> {
 
     fn send(&mut self, target: PdTarget) -> Result<(), IpcError> {
         Sender::send(self, target)
+    }
+}
+
+impl TickRecords for Publisher<TickRecord> {
+    type Error = IpcError;
+
+    fn send(&mut self, record: &TickRecord) -> Result<(), IpcError> {
+        Publisher::send(self, *record)
     }
 }

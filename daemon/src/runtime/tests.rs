@@ -52,6 +52,7 @@ struct World {
     /// Lockstep: a state is waiting (published after the last target).
     pending: Cell<bool>,
     targets: RefCell<Vec<(u64, PdTarget)>>,
+    records: RefCell<Vec<TickRecord>>,
 }
 
 impl World {
@@ -65,6 +66,7 @@ impl World {
             seq: Cell::new(0),
             pending: Cell::new(true),
             targets: RefCell::new(vec![]),
+            records: RefCell::new(vec![]),
         })
     }
 
@@ -147,6 +149,17 @@ impl TargetOutput for FakeTargets {
     }
 }
 
+struct FakeRecords(Rc<World>);
+
+impl TickRecords for FakeRecords {
+    type Error = &'static str;
+
+    fn send(&mut self, record: &TickRecord) -> Result<(), Self::Error> {
+        self.0.records.borrow_mut().push(*record);
+        Ok(())
+    }
+}
+
 fn controller() -> Controller {
     let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
     let obs = Observation::new(&names, &[0.0; 6]).unwrap();
@@ -174,12 +187,12 @@ fn run(world: &Rc<World>, mode: Mode, updates: &[Update], watchdog_ns: Option<u6
             counter.fetch_add(1, Ordering::Relaxed);
         }),
     });
-    let looped =
-        Loop { controller: controller(), params: TickParams::default(), period_ns: PERIOD_NS, mode, ticks: None };
+    let looped = Loop { controller: controller(), params: TickParams::default(), period_ns: PERIOD_NS, mode };
     let stats = looped.run(Ports {
         clock: FakeClock { world: world.clone(), stop: &stop },
         states: FakeStates(world.clone()),
         targets: FakeTargets(world.clone()),
+        records: FakeRecords(world.clone()),
         updates: update_rx,
         events: event_tx,
         stop: &stop,
@@ -289,4 +302,42 @@ fn lockstep_ticks_once_per_state_and_on_the_stale_limit_without_one() {
     assert_eq!(r.stats.ticks, 10);
     assert!(world.targets.borrow().is_empty());
     assert!(r.events.iter().any(|e| matches!(e, Event::Faults { now: fault::STALE_STATE, .. })));
+}
+
+#[test]
+fn every_tick_is_recorded_with_what_it_read_computed_and_sent() {
+    let world = World::new(1.0);
+    world.silent.set((400_000_000, 600_000_000));
+    let p = TickParams { speed: 0.5, scale: 1.0, feedback: false };
+    let r = run(&world, Mode::Realtime, &[Update::Params(p)], None);
+    let records = world.records.borrow();
+    let targets = world.targets.borrow();
+    assert_eq!(records.len() as u64, r.stats.ticks);
+    assert!(records.iter().enumerate().all(|(k, rec)| rec.seq == k as u64 + 1 && rec.version == ipc_types::VERSION));
+    // Each sent target is in its tick's record, bit for bit, with the state it answered.
+    let sent: Vec<&TickRecord> = records.iter().filter(|r| r.flags & tick_flags::SENT != 0).collect();
+    assert_eq!(sent.len(), targets.len());
+    for (rec, (_, t)) in sent.iter().zip(targets.iter()) {
+        assert_eq!((rec.target_seq, rec.state_seq, rec.target_q, rec.target_qd), (t.seq, t.state_seq, t.q, t.qd));
+    }
+    // The params in force, and the measured/desired observations (Stay: desired = measured).
+    let first = &records[0];
+    assert_eq!((first.speed, first.flags & tick_flags::FEEDBACK_ON, first.obs_dim), (0.5, 0, 6));
+    assert_eq!(&first.desired[..3], &first.measured[..3]);
+    // While the robot is silent the state ages; once stale, the record carries the fault.
+    let stale: Vec<&TickRecord> = records.iter().filter(|r| r.faults & fault::STALE_STATE != 0).collect();
+    assert!(!stale.is_empty() && stale.iter().all(|r| r.state_age_ns > 100_000_000), "{}", stale.len());
+    assert!(stale.iter().all(|r| r.desired[0].is_nan()), "a hold computes no desired motion");
+    // Every stage is timed, the record's own (the previous tick's) from the second tick on.
+    assert!(records[1..].iter().all(|r| r.stage_ns.len() == ipc_types::STAGES.len()));
+}
+
+#[test]
+fn a_calibration_request_is_flagged_on_the_tick_it_was_applied() {
+    let world = World::new(0.1);
+    let r = run(&world, Mode::Realtime, &[Update::Calibrate], None);
+    let records = world.records.borrow();
+    assert_eq!(records.len() as u64, r.stats.ticks);
+    assert_ne!(records[0].flags & tick_flags::CALIBRATE, 0);
+    assert!(records[1..].iter().all(|r| r.flags & tick_flags::CALIBRATE == 0));
 }

@@ -1,9 +1,12 @@
-//! `isochronctl`: operate isochrond from the shell, and run the one-command demo.
+//! `isochronctl`: operate isochrond from the shell, record, export and replay runs, and run the
+//! one-command demo.
 //!
-//! Exit codes: 0 done, 1 error, 2 usage, 3 the daemon is not running, 4 command refused.
+//! Exit codes: 0 done, 1 error, 2 usage, 3 the daemon is not running, 4 command refused, 5 a
+//! replay that does not match its recording.
 
 mod client;
 mod demo;
+mod recording;
 
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -19,8 +22,9 @@ use crate::client::Client;
 #[command(
     name = "isochronctl",
     version,
-    about = "Control the isochrond daemon over iceoryx2, or run the demo",
-    after_help = "Exit codes: 0 done, 1 error, 2 usage, 3 the daemon is not running, 4 command refused."
+    about = "Control the isochrond daemon over iceoryx2, record and replay runs, or run the demo",
+    after_help = "Exit codes: 0 done, 1 error, 2 usage, 3 the daemon is not running, 4 command refused, 5 a replay \
+                  that does not match its recording."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -78,12 +82,20 @@ enum Command {
         #[arg(long)]
         no_wait: bool,
     },
+    /// Record every service (states, targets, ticks, telemetry, commands) to MCAP; start it
+    /// before isochrond to make the recording replayable.
+    Record(recording::RecordArgs),
+    /// Export a recording as CSV files.
+    Export(recording::ExportArgs),
+    /// Replay a recording through the controller it recorded (bit for bit), or a what-if
+    /// through another model or gain.
+    Replay(recording::ReplayArgs),
     /// The main job: start ur5e-sim and isochrond with the shipped lemniscate model, run the
     /// figure-eight with an injected anomaly, print tracking RMSE, recovery and jitter.
     Demo(demo::DemoArgs),
 }
 
-fn parse_seconds(s: &str) -> Result<f64, String> {
+pub(crate) fn parse_seconds(s: &str) -> Result<f64, String> {
     let t = s.trim();
     let (num, mult) = if let Some(v) = t.strip_suffix("ms") {
         (v, 1e-3)
@@ -166,14 +178,18 @@ fn stats_text(t: &Telemetry) -> String {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    if let Command::Demo(a) = &cli.command {
-        return match demo::run(a) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("isochronctl demo: error: {e:#}");
-                ExitCode::from(1)
-            }
-        };
+    let offline = match &cli.command {
+        Command::Demo(a) => Some(("demo", demo::run(a).map(|()| ExitCode::SUCCESS))),
+        Command::Record(a) => Some(("record", recording::record(a))),
+        Command::Export(a) => Some(("export", recording::export(a))),
+        Command::Replay(a) => Some(("replay", recording::replay(a, cli.json))),
+        _ => None,
+    };
+    if let Some((name, result)) = offline {
+        return result.unwrap_or_else(|e| {
+            eprintln!("isochronctl {name}: error: {e:#}");
+            ExitCode::from(1)
+        });
     }
     match run(&cli) {
         Ok(code) => code,
@@ -191,7 +207,9 @@ fn main() -> ExitCode {
 fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
     let timeout = Duration::from_secs_f64(cli.timeout.max(0.05));
     let (kind, value) = match &cli.command {
-        Command::Demo(_) => unreachable!("handled in main"),
+        Command::Demo(_) | Command::Record(_) | Command::Export(_) | Command::Replay(_) => {
+            unreachable!("handled in main")
+        }
         Command::Status | Command::Stats => (ControlKind::Status, 0.0),
         Command::Anomaly { duration } => (ControlKind::Anomaly, *duration),
         Command::Slow { factor } => (ControlKind::SlowMotion, *factor),

@@ -66,6 +66,7 @@ pub fn state_message(sim: &Sim, seq: u64, flags: u32, target_seq: u64) -> RobotS
         version: ipc_types::VERSION,
         flags,
         seq,
+        stamp_ns: clock::now_ns(),
         sim_time: sim.t,
         q: sim.q.into(),
         qd: sim.qd.into(),

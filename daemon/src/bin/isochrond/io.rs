@@ -1,5 +1,5 @@
-//! The side thread: operator commands (the control service), forwarding to the simulator,
-//! telemetry publishing and logging. Everything that may block or format lives here; what a
+//! The side thread: operator commands (the control service) and their log, forwarding to the
+//! simulator, the run's manifest, telemetry publishing and logging. Everything that may block or format lives here; what a
 //! command does is decided in `isochron::runtime::commands`.
 
 use std::sync::Arc;
@@ -9,7 +9,9 @@ use std::thread::JoinHandle;
 use anyhow::{Result, bail};
 use crossbeam_channel::{Receiver, Sender};
 use ipc_types::ports::{ControlServer, IpcError, Node, Publisher};
-use ipc_types::{CommandReply, ControlCommand, PolicyKind, SimCommand, Telemetry, fault, text};
+use ipc_types::{
+    CommandRecord, CommandReply, ControlCommand, PolicyKind, RunManifest, SimCommand, Telemetry, fault, text,
+};
 use isochron::feedback::CalibrationState;
 use isochron::policy::TickParams;
 use isochron::runtime::commands::{Action, Commands};
@@ -24,8 +26,8 @@ pub struct Side {
 pub struct SideArgs {
     pub updates: Sender<Update>,
     pub events: Receiver<Event>,
-    /// Where to record every tick, and the channel the ticks arrive on.
-    pub record: Option<(std::path::PathBuf, Receiver<Event>)>,
+    /// What this controller runs, published once for recorders (None: too large to publish).
+    pub manifest: Option<Box<RunManifest>>,
     pub stop: Arc<AtomicBool>,
     pub params: TickParams,
     pub policy: PolicyKind,
@@ -69,6 +71,8 @@ struct SidePorts {
     server: ControlServer,
     sim: Publisher<SimCommand>,
     telemetry: Publisher<Telemetry>,
+    control_log: Publisher<CommandRecord>,
+    manifest: Publisher<RunManifest>,
 }
 
 fn open_ports() -> Result<SidePorts, IpcError> {
@@ -76,7 +80,9 @@ fn open_ports() -> Result<SidePorts, IpcError> {
     let server = node.control()?.server()?;
     let sim = node.sim_commands()?.publisher()?;
     let telemetry = node.telemetry()?.publisher()?;
-    Ok(SidePorts { _node: node, server, sim, telemetry })
+    let control_log = node.control_log()?.publisher()?;
+    let manifest = node.manifest()?.publisher()?;
+    Ok(SidePorts { _node: node, server, sim, telemetry, control_log, manifest })
 }
 
 /// Carries out one command; the reply text says what happened or why not.
@@ -111,46 +117,26 @@ fn handle(
 }
 
 fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
-    let SideArgs { updates, events, record, stop, params, policy } = args;
-    let SidePorts { server, sim, telemetry, .. } = &ports;
+    let SideArgs { updates, events, manifest, stop, params, policy } = args;
+    let SidePorts { server, sim, telemetry, control_log, manifest: manifest_port, .. } = &ports;
+    if let Some(m) = manifest {
+        manifest_port.send(*m)?;
+    }
     let mut st = Commands::new(params, policy);
-    let mut recorder = match record {
-        Some((path, rx)) => {
-            let mut w =
-                csv::Writer::from_path(&path).map_err(|e| anyhow::anyhow!("cannot create {}: {e}", path.display()))?;
-            w.write_record(["state_seq", "t", "phase", "x_des", "y_des", "z_des", "faults"])?;
-            Some((w, rx))
-        }
-        None => None,
-    };
+    let mut commands_answered = 0u64;
     let mut overrun_log = 0u64;
     let mut last_overrun_warn = std::time::Instant::now() - std::time::Duration::from_secs(10);
-    let drain_ticks = |recorder: &mut Option<(csv::Writer<std::fs::File>, Receiver<Event>)>| -> Result<()> {
-        if let Some((w, rx)) = recorder.as_mut() {
-            while let Ok(Event::Tick { state_seq, sim_time, phase, desired, faults }) = rx.try_recv() {
-                w.write_record([
-                    state_seq.to_string(),
-                    format!("{sim_time:.4}"),
-                    format!("{phase:.6}"),
-                    format!("{:.6}", desired[0]),
-                    format!("{:.6}", desired[1]),
-                    format!("{:.6}", desired[2]),
-                    faults.to_string(),
-                ])?;
-            }
-        }
-        Ok(())
-    };
     while !stop.load(Ordering::Relaxed) {
-        drain_ticks(&mut recorder)?;
         while let Ok(ev) = events.try_recv() {
             match ev {
                 Event::Telemetry(t) => {
                     st.telemetry = t;
                     let _ = telemetry.send(t);
                 }
+                Event::PortFailed(port) if port == "tick record output" => {
+                    warn!("the {port} failed; the loop runs on without introspection")
+                }
                 Event::PortFailed(port) => warn!("the {port} failed; holding as for a stale state"),
-                Event::Tick { .. } => {}
                 Event::Calibration(c) => match c {
                     CalibrationState::Refused(_) => warn!("lag calibration {c}; keeping the last good lag"),
                     _ => info!("lag calibration {c}"),
@@ -193,6 +179,18 @@ fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
             let cmd = req.command;
             let (accepted, message) = handle(&cmd, &mut st, &updates, sim);
             info!("command {:?} {} → {}", cmd.kind(), cmd.value, message);
+            commands_answered += 1;
+            let record = CommandRecord {
+                version: ipc_types::VERSION,
+                accepted: accepted as u32,
+                seq: commands_answered,
+                stamp_ns: ipc_types::clock::now_ns(),
+                command: cmd,
+                message: text(&message),
+            };
+            if let Err(e) = control_log.send(record) {
+                warn!("cannot publish the command on the control log: {e}");
+            }
             req.reply(CommandReply {
                 version: ipc_types::VERSION,
                 accepted: accepted as u32,
@@ -201,12 +199,6 @@ fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
             });
         }
         std::thread::sleep(std::time::Duration::from_millis(5));
-    }
-    // The loop has stopped or is stopping: keep what it recorded.
-    std::thread::sleep(std::time::Duration::from_millis(20));
-    drain_ticks(&mut recorder)?;
-    if let Some((w, _)) = recorder.as_mut() {
-        w.flush()?;
     }
     Ok(())
 }

@@ -65,9 +65,6 @@ struct Cli {
     /// Write the jitter table and HDR log here on shutdown.
     #[arg(long)]
     report_dir: Option<PathBuf>,
-    /// Record every tick (state seq, sim time, phase, desired position, faults) to this CSV.
-    #[arg(long)]
-    record: Option<PathBuf>,
 }
 
 fn main() -> ExitCode {
@@ -145,6 +142,21 @@ fn run(cli: Cli) -> Result<()> {
     let started = std::time::Instant::now();
     let cfg = load_config(&cli)?;
     let (policy, card, obs) = cfg.build_policy()?;
+    let period_ns = cfg.period_ns();
+    // What runs, for recorders: a replay rebuilds this controller from it.
+    let manifest = {
+        let text = cfg.to_toml()?;
+        let hash = cfg.model_sha256()?;
+        let m = ipc_types::RunManifest::new(ipc_types::clock::now_ns(), period_ns, &text, &hash);
+        if m.is_none() {
+            warn!(
+                "the effective config is {} bytes, over the manifest's {}: recordings of this run cannot be replayed",
+                text.len(),
+                ipc_types::MANIFEST_TEXT
+            );
+        }
+        m.map(Box::new)
+    };
     let controller = Controller::new(policy, obs, cfg.limits.clone(), home_orientation());
 
     let stop = Arc::new(AtomicBool::new(false));
@@ -157,24 +169,20 @@ fn run(cli: Cli) -> Result<()> {
     let (update_tx, update_rx) = crossbeam_channel::bounded(16);
     let (event_tx, event_rx) = crossbeam_channel::bounded(64);
     let params = TickParams { speed: 1.0, scale: 1.0, feedback: cfg.feedback.enabled };
-    let (tick_tx, tick_rx) = crossbeam_channel::bounded(65_536);
-    let record = cli.record.clone().map(|p| (p, tick_rx));
     // The command service first: it is this controller's claim on the robot, so a second
     // controller stops here, before anything of it reaches the robot.
     let side = io::Side::start(io::SideArgs {
         updates: update_tx.clone(),
         events: event_rx,
-        record,
+        manifest,
         stop: stop.clone(),
         params,
         policy: cfg.policy,
     })?;
 
-    let period_ns = (1e9 / cfg.rate_hz).round() as u64;
     let watchdog = notify::Watchdog::from_env().map(|w| w.into_runtime());
     let rt_cfg = cfg.realtime.clone();
-    let ticks = cli.record.as_ref().map(|_| tick_tx);
-    let looped = Loop { controller, params, period_ns, mode: cfg.mode, ticks };
+    let looped = Loop { controller, params, period_ns, mode: cfg.mode };
     let stop_loop = stop.clone();
     // Shared-memory ports belong to the thread that made them: the loop opens its own.
     let (started_tx, started_rx) = crossbeam_channel::bounded::<Result<(), IpcError>>(1);
@@ -185,9 +193,10 @@ fn run(cli: Cli) -> Result<()> {
                 let node = Node::new("isochrond")?;
                 let states = node.robot_state()?.receiver()?;
                 let targets = node.pd_target()?.sender()?;
-                Ok((node, states, targets))
+                let records = node.ticks()?.publisher()?;
+                Ok((node, states, targets, records))
             })();
-            let (_node, states, targets) = match ports {
+            let (_node, states, targets, records) = match ports {
                 Ok(p) => p,
                 Err(e) => {
                     let _ = started_tx.send(Err(e));
@@ -200,6 +209,7 @@ fn run(cli: Cli) -> Result<()> {
                 clock: MonotonicClock { spin_ns: u64::from(rt_cfg.spin_us) * 1000 },
                 states,
                 targets,
+                records,
                 updates: update_rx,
                 events: event_tx,
                 stop: &stop_loop,

@@ -1,42 +1,29 @@
-//! The demo's analysis: read what the processes recorded (the simulator's states, the
-//! daemon's ticks and reports) and score it with `isochron::run_metrics`.
+//! The demo's analysis: read what was recorded (the run's MCAP and the processes' reports),
+//! score it with `isochron::run_metrics`, and replay it through the controller.
 
 use std::path::Path;
 
+use std::collections::HashMap;
+
 use anyhow::{Context, Result, bail};
-use ipc_types::{CommandReply, Mode, state_flags};
+use ipc_types::{CommandReply, Mode, state_flags, tick_flags};
 use isochron::ModelCard;
 use isochron::config::DaemonConfig;
 use isochron::run_metrics::{self, PeriodicReference};
+use isochron_record::{Recording, RecordingSummary, ReplayOptions};
 
 use super::DemoArgs;
 
-/// Per-sample state records written by `ur5e-sim --record`, read by column name.
-#[derive(serde::Deserialize)]
+/// One recorded state, as the scores read it.
 struct Sample {
     t: f64,
     flags: u32,
-    x: f64,
-    y: f64,
-    z: f64,
-    vx: f64,
-    vy: f64,
-    vz: f64,
-    qd0: f64,
-    qd1: f64,
-    qd2: f64,
-    qd3: f64,
-    qd4: f64,
-    qd5: f64,
+    pos: [f64; 3],
+    vel: [f64; 3],
+    qd: [f64; 6],
 }
 
-fn read_states(path: &Path) -> Result<Vec<Sample>> {
-    let mut r = csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
-    r.deserialize().map(|s| s.with_context(|| format!("{}: a malformed row", path.display()))).collect()
-}
-
-/// One row of the daemon's tick record (`isochrond --record`).
-#[derive(serde::Deserialize)]
+/// One recorded tick: the simulated time of the state it used, its first phase and faults.
 struct TickRow {
     t: f64,
     phase: f64,
@@ -127,6 +114,10 @@ pub struct Summary {
     pub lag_s: f64,
     pub lag_source: String,
     pub jitter: String,
+    /// Messages the recorder lost (by sequence numbers), over every service.
+    pub recording_lost: u64,
+    /// The replay of the recording through the same controller.
+    pub replay: Option<isochron_record::ReplayReport>,
     /// The simulator's IPC latency percentiles (µs), state published → its target received,
     /// minus the daemon's handling.
     pub ipc_latency_us: serde_json::Value,
@@ -147,8 +138,8 @@ fn stretch(t: &[f64], pos: &[[f64; 3]], r: &PeriodicReference, from: f64, until:
     }
 }
 
-/// Scores the run recorded in `states_csv` and `ticks_csv`, prints the summary and writes it as
-/// JSON where asked. `status`: the daemon's last reply before it stopped.
+/// Scores the run recorded in `mcap`, replays it, prints the summary and writes it as JSON
+/// where asked. `status`: the daemon's last reply before it stopped.
 #[allow(clippy::too_many_arguments)]
 pub fn report(
     a: &DemoArgs,
@@ -156,25 +147,38 @@ pub fn report(
     demo: &Demonstration,
     reference: &PeriodicReference,
     daemon_cfg: &DaemonConfig,
-    states_csv: &Path,
-    ticks_csv: &Path,
+    mcap: &Path,
+    recorded: &RecordingSummary,
     status: Option<CommandReply>,
 ) -> Result<()> {
     let omega = card.omega[0];
-    let samples: Vec<Sample> = read_states(&states_csv)?.into_iter().filter(|s| s.t <= a.duration).collect();
-    let mut ticks: Vec<TickRow> = Vec::new();
-    let mut r = csv::Reader::from_path(&ticks_csv).with_context(|| format!("cannot read {}", ticks_csv.display()))?;
-    for row in r.deserialize::<TickRow>() {
-        // Ticks without a state have no time (NaN): skip them.
-        if let Ok(row) = row {
-            if row.t.is_finite() {
-                ticks.push(row);
-            }
+    let rec = Recording::read(mcap)?;
+    let samples: Vec<Sample> = rec
+        .states
+        .iter()
+        .map(|s| &s.msg)
+        .filter(|s| s.sim_time <= a.duration)
+        .map(|s| Sample { t: s.sim_time, flags: s.flags, pos: s.tool_pos, vel: s.tool_vel, qd: s.qd })
+        .collect();
+    let sim_time: HashMap<u64, f64> = rec.states.iter().map(|s| (s.msg.seq, s.msg.sim_time)).collect();
+    // Ticks without a state have no time: skip them.
+    let ticks: Vec<TickRow> = rec
+        .ticks
+        .iter()
+        .map(|r| &r.msg)
+        .filter(|r| r.flags & tick_flags::HAS_STATE != 0)
+        .filter_map(|r| sim_time.get(&r.state_seq).map(|&t| TickRow { t, phase: r.latent[0], faults: r.faults }))
+        .collect();
+    let replay = match isochron_record::replay(&rec, &ReplayOptions::default()) {
+        Ok(r) => Some(r),
+        Err(e) => {
+            eprintln!("demo: cannot replay {}: {e:#}", mcap.display());
+            None
         }
-    }
+    };
     let t: Vec<f64> = samples.iter().map(|s| s.t).collect();
-    let pos: Vec<[f64; 3]> = samples.iter().map(|s| [s.x, s.y, s.z]).collect();
-    let vel: Vec<[f64; 3]> = samples.iter().map(|s| [s.vx, s.vy, s.vz]).collect();
+    let pos: Vec<[f64; 3]> = samples.iter().map(|s| s.pos).collect();
+    let vel: Vec<[f64; 3]> = samples.iter().map(|s| s.vel).collect();
     let cut: Vec<f64> = samples.iter().filter(|s| s.flags & state_flags::CONTROL_CUT != 0).map(|s| s.t).collect();
     let (cut_start, cut_end) = (cut.first().copied().unwrap_or(f64::NAN), cut.last().copied().unwrap_or(f64::NAN));
     let excluded = |t: f64| cut_start.is_finite() && t >= cut_start && t <= cut_end + 3.0;
@@ -182,7 +186,7 @@ pub fn report(
     let path_rmse = run_metrics::orbit_rms(&pos, &on_path, reference.orbit());
     let after: Vec<usize> = (0..t.len()).filter(|&k| t[k] > cut_end && t[k] <= cut_end + 5.0).collect();
     let recovery_peak = run_metrics::peak_speed(&vel, &after);
-    let qd: Vec<[f64; 6]> = samples.iter().map(|s| [s.qd0, s.qd1, s.qd2, s.qd3, s.qd4, s.qd5]).collect();
+    let qd: Vec<[f64; 6]> = samples.iter().map(|s| s.qd).collect();
     let recovery_joint_peak = run_metrics::peak_joint_speed(&qd, &after);
     let limit_ticks_during_cut =
         ticks.iter().filter(|r| r.t >= cut_start && r.t <= cut_end && r.faults & ipc_types::fault::LIMIT != 0).count();
@@ -239,6 +243,8 @@ pub fn report(
             .unwrap_or("unknown")
             .into(),
         jitter,
+        recording_lost: recorded.lost(),
+        replay,
         ipc_latency_us: ipc,
     };
     println!(
@@ -301,7 +307,24 @@ pub fn report(
         l["max"],
         if a.mode == Mode::Realtime { " (real time: includes the wait for the next 2 ms physics step)" } else { "" }
     );
-    println!("  records: {} and {}", states_csv.display(), ticks_csv.display());
+    if let Some(r) = &s.replay {
+        println!(
+            "  replay through the same controller: {} of {} targets bit for bit, {} within 1e-9 rad{}",
+            r.bit_exact,
+            r.targets_compared,
+            r.within_1e9,
+            r.stopped.as_deref().map(|w| format!(" (stopped early: {w})")).unwrap_or_default()
+        );
+    }
+    println!(
+        "  recorded: {} ({} states, {} ticks, {} targets, {} lost; `isochronctl export {} --csv DIR` for CSV)",
+        mcap.display(),
+        recorded.states.received,
+        recorded.ticks.received,
+        recorded.targets.received,
+        recorded.lost(),
+        mcap.display()
+    );
     if let Some(p) = &a.summary_json {
         std::fs::write(p, serde_json::to_string_pretty(&s)?)?;
     }

@@ -1,9 +1,12 @@
 //! The one-command demo: `ur5e-sim` and `isochrond` as real processes, the shipped
 //! lemniscate model, an injected control cut, and a summary of what happened. This file runs
-//! the processes and their ports; `analysis` scores and prints what they recorded.
+//! the processes, their ports and the recorder (`run.mcap`, every service from the first
+//! state); `analysis` scores and prints what was recorded, and replays it.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
@@ -12,6 +15,7 @@ use ipc_types::ports::Node;
 use ipc_types::{ControlKind, Mode, PolicyKind, SimCommand, SimCommandKind};
 use isochron::ModelCard;
 use isochron::run_metrics::PeriodicReference;
+use isochron_record::RecordingSummary;
 
 use crate::client::Client;
 
@@ -76,6 +80,50 @@ impl Drop for Proc {
     }
 }
 
+/// The recorder on its own thread (its ports belong to it); stopped when finished or dropped.
+struct RecordingThread {
+    stop: Arc<AtomicBool>,
+    handle: Option<std::thread::JoinHandle<Result<RecordingSummary>>>,
+}
+
+impl RecordingThread {
+    /// Starts recording into `path` and returns once every service is subscribed.
+    fn start(path: &Path) -> Result<Self> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let (p, s) = (path.to_path_buf(), stop.clone());
+        let handle = std::thread::Builder::new().name("recorder".into()).spawn(move || {
+            isochron_record::record(&p, None, &s, || {
+                let _ = ready_tx.send(());
+            })
+        })?;
+        let mut rec = Self { stop, handle: Some(handle) };
+        if ready_rx.recv_timeout(Duration::from_secs(10)).is_err() {
+            let err = rec.finish().err().map(|e| format!("{e:#}")).unwrap_or_else(|| "it did not start".into());
+            bail!("cannot record {}: {err}", path.display());
+        }
+        Ok(rec)
+    }
+
+    /// Stops, writes what is still waiting and closes the file.
+    fn finish(&mut self) -> Result<RecordingSummary> {
+        self.stop.store(true, Ordering::Relaxed);
+        match self.handle.take().map(|h| h.join()) {
+            Some(Ok(r)) => r,
+            Some(Err(_)) => bail!("the recorder panicked"),
+            None => bail!("the recorder already stopped"),
+        }
+    }
+}
+
+impl Drop for RecordingThread {
+    fn drop(&mut self) {
+        if self.handle.is_some() {
+            let _ = self.finish();
+        }
+    }
+}
+
 fn sibling(name: &str) -> Result<PathBuf> {
     let exe = std::env::current_exe()?;
     let p = exe.parent().context("executable directory")?.join(name);
@@ -121,23 +169,19 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     let daemon_cfg = isochron::config::DaemonConfig::load(&a.daemon_config)?;
     let reference = PeriodicReference::from_demonstration(&demo.pos, demo.dt, 5.0)
         .with_context(|| format!("{}: trajectory 0 needs two periods after 5 s", a.demo.display()))?;
-    let states_csv = a.out.join("states.csv");
-    let ticks_csv = a.out.join("ticks.csv");
+    let mcap = a.out.join("run.mcap");
     // A namespace of its own, so a demo never drives another robot on this machine.
     let ns = format!("isochron-demo-{}", std::process::id());
     // SAFETY: set before any other thread exists in this process.
     unsafe { std::env::set_var(ipc_types::service::NAMESPACE_ENV, &ns) };
 
+    // The recorder subscribes before the peers start, so it has every state and tick from the
+    // first: what a replay needs.
+    let mut recorder = RecordingThread::start(&mcap)?;
+
     let mut sim = spawn(
         "ur5e-sim",
-        &[
-            "--mode".into(),
-            a.mode.to_string(),
-            "--record".into(),
-            states_csv.display().to_string(),
-            "--report".into(),
-            a.out.join("ur5e-sim.json").display().to_string(),
-        ],
+        &["--mode".into(), a.mode.to_string(), "--report".into(), a.out.join("ur5e-sim.json").display().to_string()],
         &a.out.join("ur5e-sim.log"),
     )?;
     // Wait for the simulator's first state, so its command channel is connected.
@@ -165,8 +209,6 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         a.mode.to_string(),
         "--report-dir".into(),
         a.out.display().to_string(),
-        "--record".into(),
-        ticks_csv.display().to_string(),
     ];
     if a.no_feedback {
         dargs.push("--no-feedback".into());
@@ -239,6 +281,9 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         unsafe { libc::kill(sim.child.id() as i32, libc::SIGINT) };
         wait_exit(&mut sim, Duration::from_secs(5))?;
     }
-
-    analysis::report(a, &card, &demo, &reference, &daemon_cfg, &states_csv, &ticks_csv, status)
+    let recorded = recorder.finish()?;
+    if recorded.lost() > 0 {
+        eprintln!("demo: the recorder lost {} messages:\n{}", recorded.lost(), recorded.table());
+    }
+    analysis::report(a, &card, &demo, &reference, &daemon_cfg, &mcap, &recorded, status)
 }

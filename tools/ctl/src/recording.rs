@@ -1,0 +1,86 @@
+//! `isochronctl record`, `export` and `replay`: thin wrappers around `isochron_record`.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use isochron_record::{Recording, ReplayOptions};
+
+/// Exit status of a replay that does not match its recording.
+pub const REPLAY_DIFFERS: u8 = 5;
+
+#[derive(Args)]
+pub struct RecordArgs {
+    /// The MCAP file to write.
+    #[arg(long, default_value = "run.mcap")]
+    pub out: PathBuf,
+    /// Stop after this long (e.g. 60s); default: on SIGINT/SIGTERM.
+    #[arg(long, value_parser = crate::parse_seconds)]
+    pub duration: Option<f64>,
+}
+
+#[derive(Args)]
+pub struct ExportArgs {
+    /// The recording.
+    pub recording: PathBuf,
+    /// Write states.csv, targets.csv, ticks.csv and commands.csv here.
+    #[arg(long)]
+    pub csv: PathBuf,
+}
+
+#[derive(Args)]
+pub struct ReplayArgs {
+    /// The recording (from `isochronctl record` or `demo`).
+    pub recording: PathBuf,
+    /// What-if: replay the recorded states through this model instead.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// What-if: replay with this full feedback gain g (1/s) throughout.
+    #[arg(long)]
+    pub gain: Option<f64>,
+}
+
+pub fn record(a: &RecordArgs) -> Result<ExitCode> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, stop.clone()).context("cannot install signal handlers")?;
+    }
+    let duration = a.duration.map(Duration::from_secs_f64);
+    let summary = isochron_record::record(&a.out, duration, &stop, || {
+        eprintln!(
+            "recording namespace '{}' into {} ({}; Ctrl-C stops)",
+            ipc_types::service::namespace(),
+            a.out.display(),
+            a.duration.map(|d| format!("for {d} s")).unwrap_or_else(|| "until stopped".into())
+        )
+    })?;
+    println!("recorded {:.1} s into {}:\n{}", summary.seconds, a.out.display(), summary.table());
+    if summary.lost() > 0 {
+        println!("lost {} messages (the recorder fell behind; see the file's metadata)", summary.lost());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn export(a: &ExportArgs) -> Result<ExitCode> {
+    let rec = Recording::read(&a.recording)?;
+    for f in isochron_record::export::export_csv(&rec, &a.csv)? {
+        println!("{}", f.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn replay(a: &ReplayArgs, json: bool) -> Result<ExitCode> {
+    let rec = Recording::read(&a.recording)?;
+    let opts = ReplayOptions { model: a.model.clone(), gain: a.gain };
+    let report = isochron_record::replay(&rec, &opts)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!("{}", report.text());
+    }
+    Ok(if opts.is_what_if() || report.all_bit_exact() { ExitCode::SUCCESS } else { ExitCode::from(REPLAY_DIFFERS) })
+}

@@ -1,0 +1,46 @@
+//! # isochron-record: record, read, export and replay isochron runs
+//!
+//! - [`recorder`]: subscribes to every service of a namespace and writes MCAP (JSON messages
+//!   with JSON Schemas, so Foxglove and the standard MCAP readers show named fields), counting
+//!   lost messages by their sequence numbers.
+//! - [`reader`]: reads a recording back into the wire types.
+//! - [`export`]: CSV files for spreadsheets and scripts.
+//! - [`replay`]: the recorded states through the controller the recording's manifest
+//!   describes, target by target against what was sent; or a what-if through another model or
+//!   gain.
+//!
+//! `isochronctl record`, `export` and `replay` are thin wrappers around these, and
+//! `isochronctl demo` records every run.
+
+#![warn(missing_docs)]
+
+pub mod export;
+pub mod reader;
+pub mod recorder;
+pub mod replay;
+pub mod schema;
+
+pub use reader::Recording;
+pub use recorder::{Recorder, RecordingSummary, record};
+pub use replay::{ReplayOptions, ReplayReport, replay};
+
+/// The MCAP topic of each service: its iceoryx2 service name.
+pub mod topic {
+    /// Robot states.
+    pub const STATE: &str = ipc_types::service::ROBOT_STATE;
+    /// PD targets.
+    pub const TARGET: &str = ipc_types::service::PD_TARGET;
+    /// The controller's tick records.
+    pub const TICKS: &str = ipc_types::service::TICKS;
+    /// The controller's status.
+    pub const TELEMETRY: &str = ipc_types::service::TELEMETRY;
+    /// Commands to the simulator.
+    pub const SIM_COMMAND: &str = ipc_types::service::SIM_COMMAND;
+    /// Operators' commands with their answers.
+    pub const CONTROL_LOG: &str = ipc_types::service::CONTROL_LOG;
+    /// What the controller runs.
+    pub const MANIFEST: &str = ipc_types::service::MANIFEST;
+}
+
+/// Name of the recorder's metadata record (its per-service counts and losses).
+pub const METADATA: &str = "isochron.recording";
