@@ -61,6 +61,16 @@ fn figure_eight_with_anomaly_feedback_on_and_off() {
     assert!(f(&off, "recovery_peak_joint_speed") <= f(&off, "max_joint_speed"), "{off}");
     assert!(off["limit_ticks_during_cut"].as_u64().unwrap() > 0, "{off}");
     assert_eq!(on["limit_ticks_during_cut"].as_u64(), Some(0), "{on}");
+    // Every run is recorded without a loss and replays bit for bit through the same controller
+    // (40 s at 50 Hz: about 2000 targets each).
+    for v in [&on, &off] {
+        assert_eq!(v["recording_lost"].as_u64(), Some(0), "{v}");
+        let r = &v["replay"];
+        let compared = r["targets_compared"].as_u64().unwrap();
+        assert!(compared >= 1990, "{r}");
+        assert_eq!(r["bit_exact"].as_u64(), Some(compared), "{r}");
+        assert!(r["stopped"].is_null() && r["send_mismatches"] == 0 && r["fault_mismatches"] == 0, "{r}");
+    }
 }
 
 fn status(ns: &common::Namespace) -> Option<serde_json::Value> {
@@ -108,13 +118,29 @@ fn calibrate_on_a_running_daemon_and_refuse_through_a_cut() {
     assert!((v["lag_s"].as_f64().unwrap() - tau).abs() < 0.03, "the last good τ is kept: {v}");
 }
 
-/// Real time, both processes, 5 s at 50 Hz: the loop keeps its rate (about 250 ticks and 250
+/// Real time, both processes, 6 s at 50 Hz: the loop keeps its rate (about 300 ticks and 300
 /// targets taken by the servo), raises no fault once started, and stops cleanly on SIGTERM with
-/// its jitter table.
+/// its jitter table. `isochronctl record`, started first, records it without a loss; the
+/// recording replays bit for bit, exports as CSV, and a what-if through another gain differs.
 #[test]
 fn realtime_loop_keeps_its_rate_and_stops_cleanly() {
     use std::time::{Duration, Instant};
     let ns = common::Namespace::new("realtime");
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = dir.path().join("run.mcap");
+    let mut recorder = common::Child(
+        ns.command("isochronctl")
+            .args(["record", "--out"])
+            .arg(&mcap)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    // The recorder says when it has subscribed.
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(recorder.0.stderr.as_mut().unwrap()), &mut line).unwrap();
+    assert!(line.starts_with("recording namespace"), "{line}");
     let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime"]);
     let mut daemon = common::Child(
         ns.command("isochrond").args(["--mode", "realtime"]).stdout(std::process::Stdio::piped()).spawn().unwrap(),
@@ -135,7 +161,8 @@ fn realtime_loop_keeps_its_rate_and_stops_cleanly() {
     let state0 = common::wait_for(|| states.wait_latest(Duration::from_millis(100)).unwrap(), Duration::from_secs(5))
         .expect("states");
     let t0 = Instant::now();
-    std::thread::sleep(Duration::from_secs(5));
+    // 6 s: past the start-up calibration (1 s + one 5 s period), so the feedback acts.
+    std::thread::sleep(Duration::from_secs(6));
     let state1 = states.wait_latest(Duration::from_millis(100)).unwrap().expect("states");
     let elapsed = t0.elapsed().as_secs_f64();
     let (last, t_last) = fresh(status(&ns).unwrap()["ticks"].as_u64().unwrap());
@@ -151,5 +178,35 @@ fn realtime_loop_keeps_its_rate_and_stops_cleanly() {
     assert!(status.success(), "{status:?}");
     let mut out = String::new();
     std::io::Read::read_to_string(daemon.0.stdout.as_mut().unwrap(), &mut out).unwrap();
-    assert!(out.contains("wake latency") && out.contains("tick compute"), "jitter table on exit:\n{out}");
+    assert!(out.contains("wake latency") && out.contains("tick record"), "jitter table on exit:\n{out}");
+
+    // SAFETY: as above.
+    unsafe { libc::kill(recorder.0.id() as i32, libc::SIGINT) };
+    assert!(common::wait_exit(&mut recorder, Duration::from_secs(10)).success());
+    let mut out = String::new();
+    std::io::Read::read_to_string(recorder.0.stdout.as_mut().unwrap(), &mut out).unwrap();
+    assert!(out.contains("robot/state") && !out.contains("lost "), "{out}");
+    let path = mcap.to_str().unwrap();
+    let (code, text) = ns.ctl(&["--json", "replay", path], "2");
+    assert_eq!(code, 0, "{text}");
+    let r: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let compared = r["targets_compared"].as_u64().unwrap();
+    assert!(compared as f64 >= 0.9 * ticks as f64, "{r}");
+    assert_eq!(r["bit_exact"].as_u64(), Some(compared), "a real-time run replays bit for bit: {r}");
+    let (code, text) = ns.ctl(&["--json", "replay", path, "--gain", "0"], "2");
+    assert_eq!(code, 0, "{text}");
+    let w: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert!(
+        w["what_if"] == true && w["bit_exact"].as_u64() < Some(compared) && w["max_q_diff_rad"].as_f64() > Some(0.0),
+        "{w}"
+    );
+    let csv = dir.path().join("csv");
+    let (code, text) = ns.ctl(&["export", path, "--csv", csv.to_str().unwrap()], "2");
+    assert_eq!(code, 0, "{text}");
+    let ticks_csv = std::fs::read_to_string(csv.join("ticks.csv")).unwrap();
+    assert!(
+        ticks_csv.starts_with("seq,state_seq,t,") && ticks_csv.lines().count() as u64 > compared,
+        "{}",
+        &ticks_csv[..200]
+    );
 }

@@ -165,13 +165,6 @@ fn tool_distance(a: &[f64; 6], b: &[f64; 6]) -> f64 {
 
 /// Replays `rec` through its own controller (or the what-if of `opts`).
 pub fn replay(rec: &Recording, opts: &ReplayOptions) -> Result<ReplayReport> {
-    let (mut controller, cfg, period_ns) = rebuild(rec, opts)?;
-    let mut report = ReplayReport {
-        model: cfg.model.display().to_string(),
-        what_if: opts.is_what_if(),
-        ticks_recorded: rec.ticks.len(),
-        ..Default::default()
-    };
     let Some(first) = rec.ticks.first() else { bail!("the recording has no tick records") };
     if first.msg.seq != 1 {
         bail!(
@@ -180,6 +173,13 @@ pub fn replay(rec: &Recording, opts: &ReplayOptions) -> Result<ReplayReport> {
             first.msg.seq
         );
     }
+    let (mut controller, cfg, period_ns) = rebuild(rec, opts)?;
+    let mut report = ReplayReport {
+        model: cfg.model.display().to_string(),
+        what_if: opts.is_what_if(),
+        ticks_recorded: rec.ticks.len(),
+        ..Default::default()
+    };
     let states: HashMap<u64, &RobotState> = rec.states.iter().map(|s| (s.msg.seq, &s.msg)).collect();
     let targets: HashMap<u64, &PdTarget> = rec.targets.iter().map(|t| (t.msg.seq, &t.msg)).collect();
     let dt = period_ns as f64 * 1e-9;
@@ -267,4 +267,26 @@ pub fn replay(rec: &Recording, opts: &ReplayOptions) -> Result<ReplayReport> {
         report.rms_tool_diff_m = (sum_tool2 / report.targets_compared as f64).sqrt();
     }
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::reader::Logged;
+    use ipc_types::TickRecord;
+
+    fn ticks(from: u64) -> Recording {
+        let tick = |seq| Logged { log_time: 0, msg: TickRecord { seq, ..Default::default() } };
+        Recording { ticks: vec![tick(from), tick(from + 1)], ..Default::default() }
+    }
+
+    #[test]
+    fn a_recording_from_mid_run_or_without_a_manifest_is_refused_with_the_fix() {
+        let err = replay(&ticks(5), &ReplayOptions::default()).unwrap_err().to_string();
+        assert!(err.contains("starts at tick 5") && err.contains("start the recorder before isochrond"), "{err}");
+        let err = replay(&ticks(1), &ReplayOptions::default()).unwrap_err().to_string();
+        assert!(err.contains("no controller manifest"), "{err}");
+        let err = replay(&Recording::default(), &ReplayOptions::default()).unwrap_err().to_string();
+        assert!(err.contains("no tick records"), "{err}");
+    }
 }
