@@ -7,5 +7,6 @@ mod daemon_e2e;
 mod daemon_faults;
 mod experiments_quick;
 mod export_parity;
+mod python_client;
 mod sim_ipc;
 mod train_limit_cycle;

@@ -728,6 +728,51 @@ impl RunManifest {
     }
 }
 
+/// The size, alignment and field offsets of one message type: what a client in another
+/// language checks its mirror against (`isochronctl layouts` prints them as JSON).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Layout {
+    /// The type's iceoryx2 type name (`isochron::RobotState`, …).
+    pub type_name: &'static str,
+    /// `size_of`, bytes.
+    pub size: usize,
+    /// `align_of`, bytes.
+    pub align: usize,
+    /// Each field's name and byte offset, in declaration order.
+    pub fields: Vec<(&'static str, usize)>,
+}
+
+macro_rules! layout {
+    ($t:ty, $name:literal: $($field:ident),+ $(,)?) => {
+        Layout {
+            type_name: $name,
+            size: std::mem::size_of::<$t>(),
+            align: std::mem::align_of::<$t>(),
+            fields: vec![$((stringify!($field), std::mem::offset_of!($t, $field)),)+],
+        }
+    };
+}
+
+/// The layouts of every message type, for clients in other languages.
+pub fn layouts() -> Vec<Layout> {
+    vec![
+        layout!(RobotState, "isochron::RobotState": version, flags, seq, stamp_ns, sim_time, q, qd, tau, tool_pos, tool_quat, tool_vel, target_seq),
+        layout!(PdTarget, "isochron::PdTarget": version, flags, seq, stamp_ns, state_seq, handling_ns, q, qd),
+        layout!(SimCommand, "isochron::SimCommand": version, kind, value),
+        layout!(ControlCommand, "isochron::ControlCommand": version, kind, value, at),
+        layout!(Percentiles, "isochron::Percentiles": count, p50, p90, p99, p999, max),
+        layout!(Telemetry, "isochron::Telemetry": version, faults, ticks, overruns, rate_hz, mode, policy, feedback_on, reserved,
+            feedback_gain, speed, scale, phase, tracking_error, lag_source, calibration, lag_s, phase_bias, phase_residual,
+            gain_schedule, wake_latency, compute, state_age, stages),
+        layout!(CommandReply, "isochron::CommandReply": version, accepted, message, telemetry),
+        layout!(TickRecord, "isochron::TickRecord": version, faults, seq, stamp_ns, state_seq, state_age_ns, target_seq, flags,
+            latent_dim, obs_dim, phases, speed, scale, gain, latent_flowed, latent, correction, desired, measured, target_q,
+            target_qd, stage_ns),
+        layout!(CommandRecord, "isochron::CommandRecord": version, accepted, seq, stamp_ns, command, message),
+        layout!(RunManifest, "isochron::RunManifest": version, config_len, started_ns, period_ns, config, model_sha256),
+    ]
+}
+
 /// Layout checks: a message whose size or alignment changes fails to compile here until the
 /// expected figures are updated, and they sit beside [`VERSION`], which must change with them.
 const _: () = {

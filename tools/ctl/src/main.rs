@@ -90,6 +90,9 @@ enum Command {
     /// Replay a recording through the controller it recorded (bit for bit), or a what-if
     /// through another model or gain.
     Replay(recording::ReplayArgs),
+    /// The size, alignment and field offsets of every message, as JSON: what a client in
+    /// another language checks its mirrors against (clients/python does).
+    Layouts,
     /// The main job: start ur5e-sim and isochrond with the shipped lemniscate model, run the
     /// figure-eight with an injected anomaly, print tracking RMSE, recovery and jitter.
     Demo(demo::DemoArgs),
@@ -183,6 +186,13 @@ fn main() -> ExitCode {
         Command::Record(a) => Some(("record", recording::record(a))),
         Command::Export(a) => Some(("export", recording::export(a))),
         Command::Replay(a) => Some(("replay", recording::replay(a, cli.json))),
+        Command::Layouts => Some((
+            "layouts",
+            serde_json::to_string_pretty(&ipc_types::layouts()).map_err(Into::into).map(|j| {
+                println!("{j}");
+                ExitCode::SUCCESS
+            }),
+        )),
         _ => None,
     };
     if let Some((name, result)) = offline {
@@ -207,7 +217,7 @@ fn main() -> ExitCode {
 fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
     let timeout = Duration::from_secs_f64(cli.timeout.max(0.05));
     let (kind, value) = match &cli.command {
-        Command::Demo(_) | Command::Record(_) | Command::Export(_) | Command::Replay(_) => {
+        Command::Demo(_) | Command::Record(_) | Command::Export(_) | Command::Replay(_) | Command::Layouts => {
             unreachable!("handled in main")
         }
         Command::Status | Command::Stats => (ControlKind::Status, 0.0),

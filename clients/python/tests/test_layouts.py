@@ -1,0 +1,45 @@
+"""The ctypes mirrors against the Rust layouts: every size, alignment and field offset.
+
+The layouts come from ``isochronctl layouts`` (as JSON), in the file named by
+``$ISOCHRON_LAYOUTS`` or by running ``$ISOCHRONCTL layouts``.
+"""
+
+import ctypes
+import json
+import os
+import subprocess
+import unittest
+
+from isochron import messages
+
+
+def rust_layouts():
+    path = os.environ.get("ISOCHRON_LAYOUTS")
+    if path:
+        with open(path) as f:
+            return json.load(f)
+    ctl = os.environ.get("ISOCHRONCTL")
+    if not ctl:
+        raise unittest.SkipTest("set $ISOCHRON_LAYOUTS or $ISOCHRONCTL to check the layouts")
+    return json.loads(subprocess.run([ctl, "layouts"], check=True, capture_output=True, text=True).stdout)
+
+
+class Layouts(unittest.TestCase):
+    def test_every_rust_message_has_a_mirror_with_its_layout(self):
+        layouts = rust_layouts()
+        self.assertEqual(len(layouts), len(messages.ALL))
+        for layout in layouts:
+            name = layout["type_name"]
+            with self.subTest(name):
+                mirror = messages.ALL.get(name)
+                self.assertIsNotNone(mirror, f"no mirror of {name}")
+                self.assertEqual(ctypes.sizeof(mirror), layout["size"], f"{name} size")
+                self.assertEqual(ctypes.alignment(mirror), layout["align"], f"{name} alignment")
+                mirrored = [f for f, _ in mirror._fields_]
+                self.assertEqual(mirrored, [f for f, _ in layout["fields"]], f"{name} fields")
+                for field, offset in layout["fields"]:
+                    self.assertEqual(getattr(mirror, field).offset, offset, f"{name}.{field} offset")
+
+
+if __name__ == "__main__":
+    unittest.main()
