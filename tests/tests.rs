@@ -8,5 +8,6 @@ mod daemon_faults;
 mod experiments_quick;
 mod export_parity;
 mod python_client;
+mod rtde;
 mod sim_ipc;
 mod train_limit_cycle;

@@ -11,6 +11,7 @@ pub struct SimConfig {
     pub physics: Physics,
     pub servo: ServoConfig,
     pub ipc: IpcConfig,
+    pub rtde: RtdeConfig,
     /// Initial joint positions, rad (default: the home keyframe).
     pub initial_q: [f64; 6],
 }
@@ -75,12 +76,31 @@ pub struct IpcConfig {
     pub duration_s: f64,
 }
 
+/// `[rtde]`: answer on UR's RTDE protocol, as the robot's controller does.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RtdeConfig {
+    /// Serve RTDE (also `ur5e-sim --rtde`).
+    pub enabled: bool,
+    /// The address to listen on.
+    pub host: String,
+    /// The RTDE port (a UR controller's is 30004).
+    pub port: u16,
+}
+
+impl Default for RtdeConfig {
+    fn default() -> Self {
+        Self { enabled: false, host: "127.0.0.1".into(), port: isochron_rtde::protocol::PORT }
+    }
+}
+
 impl Default for SimConfig {
     fn default() -> Self {
         Self {
             physics: Physics::default(),
             servo: ServoConfig::default(),
             ipc: IpcConfig::default(),
+            rtde: RtdeConfig::default(),
             initial_q: ur5e::HOME,
         }
     }

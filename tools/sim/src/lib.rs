@@ -7,6 +7,7 @@
 
 pub mod config;
 pub mod demo;
+pub mod rtde;
 pub mod run;
 pub mod servo;
 pub mod sim;

@@ -63,6 +63,12 @@ struct RunArgs {
     /// Write the run's summary (counts, IPC latency percentiles) as JSON here on exit.
     #[arg(long)]
     report: Option<PathBuf>,
+    /// Also answer on UR's RTDE protocol (the config's `[rtde]` host, default 127.0.0.1:30004).
+    #[arg(long)]
+    rtde: bool,
+    /// Override the RTDE port.
+    #[arg(long)]
+    rtde_port: Option<u16>,
 }
 
 #[derive(Subcommand)]
@@ -154,6 +160,10 @@ fn run(a: RunArgs) -> Result<()> {
     }
     if let Some(d) = a.duration {
         cfg.ipc.duration_s = d;
+    }
+    cfg.rtde.enabled |= a.rtde;
+    if let Some(p) = a.rtde_port {
+        cfg.rtde.port = p;
     }
     cfg.validate()?;
     let stop = Arc::new(AtomicBool::new(false));

@@ -171,6 +171,7 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
     let targets = node.pd_target()?.receiver()?;
     let commands = node.sim_commands()?.subscriber()?;
     let mut sim = Sim::new(cfg, seed);
+    let rtde = cfg.rtde.enabled.then(|| crate::rtde::RtdeSide::start(&cfg.rtde)).transpose()?;
     let mut summary = Summary::default();
     let mut seq = 0u64;
     let mut target_seq = 0u64;
@@ -181,8 +182,11 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
     info!("ur5e-sim: {:?} mode, physics {} Hz, states every {} steps", cfg.ipc.mode, cfg.physics.rate_hz, state_every);
     let mut last_msg = state_message(&sim, seq, flags, 0);
     let latency = std::cell::RefCell::new(IpcLatency::new());
-    let mut publish = |msg: RobotState, summary: &mut Summary| -> Result<()> {
+    let mut publish = |msg: RobotState, sim: &Sim, summary: &mut Summary| -> Result<()> {
         states.send(msg)?;
+        if let Some(r) = &rtde {
+            r.update(sim);
+        }
         latency.borrow_mut().published(msg.seq, clock::now_ns());
         if let Some(r) = recorder.as_mut() {
             r.write(&msg)?;
@@ -190,7 +194,7 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
         summary.states += 1;
         Ok(())
     };
-    publish(last_msg, &mut summary)?;
+    publish(last_msg, &sim, &mut summary)?;
 
     // Applies pending commands; true when one asked for shutdown.
     let handle_commands = |sim: &mut Sim| -> Result<bool> {
@@ -241,7 +245,7 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
                 flags = status_flags(&sim, false);
                 seq += 1;
                 last_msg = state_message(&sim, seq, flags, target_seq);
-                publish(last_msg, &mut summary)?;
+                publish(last_msg, &sim, &mut summary)?;
             }
         }
         Mode::Realtime => {
@@ -272,7 +276,7 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
                 if summary.steps % state_every == 0 {
                     flags = status_flags(&sim, holding);
                     seq += 1;
-                    publish(state_message(&sim, seq, flags, target_seq), &mut summary)?;
+                    publish(state_message(&sim, seq, flags, target_seq), &sim, &mut summary)?;
                 }
                 next += dt_ns;
                 let now = clock::now_ns();
