@@ -1,7 +1,8 @@
-//! The Python client (`clients/python`) in a fresh venv, against the real simulator and daemon:
-//! its ctypes mirrors against the Rust layouts, then subscriptions and commands live.
+//! Python against the real processes, in a fresh venv: the client (`clients/python`), its ctypes
+//! mirrors against the Rust layouts, then subscriptions and commands live; and SDU's `ur_rtde`,
+//! a standard RTDE client, streaming from `ur5e-sim --rtde`.
 //!
-//! Needs `python3` with `venv` and PyPI (for `iceoryx2` at the crate's version); `.ci/run`
+//! Needs `python3` with `venv` and PyPI (`iceoryx2` at the crate's version, `ur_rtde`); `.ci/run`
 //! installs python3-venv where it is missing. The venv lives in the target directory and is
 //! reused; the package itself is reinstalled on every run.
 
@@ -18,13 +19,21 @@ fn run(cmd: &mut Command, what: &str) -> String {
     text
 }
 
-/// `target/python-venv` with iceoryx2 (created once) and this checkout's package (every run).
+/// `target/python-venv` with iceoryx2 and ur_rtde (created once) and this checkout's package
+/// (every run), made once per test binary however many tests ask.
 fn venv() -> PathBuf {
+    static VENV: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    VENV.get_or_init(make_venv).clone()
+}
+
+fn make_venv() -> PathBuf {
     let exe = std::env::current_exe().unwrap();
     let target = exe.ancestors().nth(3).expect("target directory").to_path_buf();
     let venv = target.join("python-venv");
     let python = venv.join("bin/python");
-    let marker = venv.join("iceoryx2-0.10.0");
+    // iceoryx2 at the crate's version; SDU's ur_rtde, the RTDE client most robot code uses, to
+    // check the simulator's RTDE server against.
+    let marker = venv.join("iceoryx2-0.10.0+ur_rtde-1.6.5");
     if !marker.exists() {
         let _ = std::fs::remove_dir_all(&venv);
         run(Command::new("python3").args(["-m", "venv"]).arg(&venv), "python3 -m venv (apt-get install python3-venv)");
@@ -36,8 +45,9 @@ fn venv() -> PathBuf {
                 "-q",
                 "--disable-pip-version-check",
                 "iceoryx2==0.10.0",
+                "ur_rtde==1.6.5",
             ]),
-            "pip install iceoryx2==0.10.0",
+            "pip install iceoryx2==0.10.0 ur_rtde==1.6.5",
         );
         std::fs::write(&marker, "").unwrap();
     }
@@ -107,4 +117,46 @@ fn python_client_mirrors_the_layouts_and_talks_to_the_live_daemon() {
         "examples/live_phase.py",
     );
     assert_eq!(text.lines().filter(|l| l.starts_with("tick ")).count(), 5, "{text}");
+}
+
+/// `ur_rtde` connects to port 30004 of its host only: the simulator serves on a loopback address
+/// of this test run's own (127.x.y.z), so a robot client or another run on this machine never
+/// meets it.
+#[test]
+fn sdu_ur_rtde_streams_actual_q_from_the_simulator() {
+    let python = venv();
+    let pid = std::process::id();
+    let host = format!("127.{}.{}.{}", 1 + pid % 250, (pid / 250) % 250, 2 + (pid / 62_500) % 250);
+    let ns = common::Namespace::new("ur-rtde");
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("ur5e-sim.toml");
+    std::fs::write(&cfg, format!("[rtde]\nenabled = true\nhost = \"{host}\"\n")).unwrap();
+    let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime", "--config", cfg.to_str().unwrap()]);
+    let node = ns.node("ur-rtde-test");
+    let states = node.robot_state().unwrap().receiver().unwrap();
+    common::wait_for(|| states.wait_latest(Duration::from_millis(100)).unwrap(), Duration::from_secs(10))
+        .expect("the simulator runs");
+    let script = r#"
+import sys, time, rtde_receive
+fields = ["timestamp", "actual_q", "actual_qd", "actual_TCP_pose", "robot_mode", "safety_mode"]
+r = rtde_receive.RTDEReceiveInterface(sys.argv[1], 500.0, fields)
+time.sleep(0.2)
+t0 = r.getTimestamp()
+time.sleep(1.0)
+print("connected", r.isConnected(), "advanced", r.getTimestamp() - t0, "mode", r.getRobotMode(), "safety", r.getSafetyMode())
+print("q", *r.getActualQ())
+r.disconnect()
+"#;
+    let text = run(Command::new(&python).args(["-c", script, &host]), "ur_rtde against ur5e-sim --rtde");
+    let line =
+        |key: &str| text.lines().find(|l| l.starts_with(key)).unwrap_or_else(|| panic!("no '{key}' in:\n{text}"));
+    let words: Vec<&str> = line("connected").split_whitespace().collect();
+    assert_eq!((words[1], words[5], words[7]), ("True", "7", "1"), "connected, running, normal safety:\n{text}");
+    let advanced: f64 = words[3].parse().unwrap();
+    assert!((0.9..1.1).contains(&advanced), "the robot's timestamp advanced {advanced} s in 1 s:\n{text}");
+    let q: Vec<f64> = line("q ").split_whitespace().skip(1).map(|v| v.parse().unwrap()).collect();
+    let now = states.wait_latest(Duration::from_millis(100)).unwrap().expect("a state");
+    for k in 0..6 {
+        assert!((q[k] - now.q[k]).abs() < 0.02, "joint {k}: ur_rtde {} vs iceoryx2 {}", q[k], now.q[k]);
+    }
 }

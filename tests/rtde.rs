@@ -14,8 +14,11 @@ fn free_port() -> u16 {
 }
 
 fn connect(port: u16) -> Client {
-    common::wait_for(|| Client::connect(format!("127.0.0.1:{port}"), Duration::from_millis(500)).ok(), Duration::from_secs(10))
-        .expect("ur5e-sim answers on RTDE")
+    common::wait_for(
+        || Client::connect(format!("127.0.0.1:{port}"), Duration::from_millis(500)).ok(),
+        Duration::from_secs(10),
+    )
+    .expect("ur5e-sim answers on RTDE")
 }
 
 #[test]
@@ -27,7 +30,8 @@ fn the_simulator_speaks_rtde_at_500_hz_and_survives_malformed_packets() {
     assert_eq!(c.controller_version().unwrap().major, 5);
     let err = c.setup_outputs(&["actual_q", "actual_joint_happiness"], 500.0).unwrap_err();
     assert!(matches!(&err, RtdeError::NotFound { names, .. } if names == &["actual_joint_happiness"]), "{err}");
-    let fields = ["timestamp", "actual_q", "actual_qd", "actual_TCP_pose", "robot_mode", "safety_mode", "speed_scaling"];
+    let fields =
+        ["timestamp", "actual_q", "actual_qd", "actual_TCP_pose", "robot_mode", "safety_mode", "speed_scaling"];
     let recipe = c.setup_outputs(&fields, 500.0).unwrap();
     assert_eq!(recipe.types[3], FieldType::Vector6d);
     c.start().unwrap();
@@ -51,7 +55,10 @@ fn the_simulator_speaks_rtde_at_500_hz_and_survives_malformed_packets() {
         panic!("{last:?}")
     };
     assert!(t > state.sim_time, "the timestamp is the simulated time: {t} vs {}", state.sim_time);
-    assert_eq!((mode, safety), (isochron_rtde::fields::robot_mode::RUNNING, isochron_rtde::fields::safety_mode::NORMAL));
+    assert_eq!(
+        (mode, safety),
+        (isochron_rtde::fields::robot_mode::RUNNING, isochron_rtde::fields::safety_mode::NORMAL)
+    );
     // The same robot as the iceoryx2 state of the same moment (settling under gravity without a
     // controller: a few mrad per 10 ms at most).
     for k in 0..6 {

@@ -162,7 +162,10 @@ impl Client {
                 Ok(None) => {}
                 // A packet type we do not know is skipped; the stream stays framed.
                 Err(ProtocolError::UnknownType { kind, size }) => {
-                    tracing::warn!("RTDE: skipped a packet of unknown type {kind:#04x} ({size} bytes) from {}", self.peer);
+                    tracing::warn!(
+                        "RTDE: skipped a packet of unknown type {kind:#04x} ({size} bytes) from {}",
+                        self.peer
+                    );
                     continue;
                 }
                 Err(source) => return Err(RtdeError::Protocol { peer: self.peer.clone(), source }),
@@ -291,7 +294,8 @@ impl Client {
                 if recipe != r.id {
                     continue;
                 }
-                let values = r.decode(&bytes).map_err(|source| RtdeError::Protocol { peer: self.peer.clone(), source })?;
+                let values =
+                    r.decode(&bytes).map_err(|source| RtdeError::Protocol { peer: self.peer.clone(), source })?;
                 return Ok(DataPackage { values, received: Instant::now() });
             }
         }
@@ -305,7 +309,12 @@ impl Client {
     }
 
     /// Sends a text message to the controller's log.
-    pub fn send_message(&mut self, message: &str, source: &str, level: crate::protocol::Level) -> Result<(), RtdeError> {
+    pub fn send_message(
+        &mut self,
+        message: &str,
+        source: &str,
+        level: crate::protocol::Level,
+    ) -> Result<(), RtdeError> {
         self.send(&Request::Text(TextMessage { message: message.into(), source: source.into(), level: level as u8 }))
     }
 

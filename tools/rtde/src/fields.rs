@@ -102,7 +102,11 @@ pub fn output_type(name: &str) -> Option<FieldType> {
 
 /// The type of input `name`, if the tables know it.
 pub fn input_type(name: &str) -> Option<FieldType> {
-    INPUTS.iter().find(|(n, _)| *n == name).map(|(_, t)| *t).or_else(|| register(name, "input").map(Register::field_type))
+    INPUTS
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, t)| *t)
+        .or_else(|| register(name, "input").map(Register::field_type))
 }
 
 /// `robot_mode` values.

@@ -114,7 +114,10 @@ mod loopback {
         // A size below the header cannot be framed: the connection is closed, with a reason.
         c.send_raw(&[0, 1, b'V']).unwrap();
         let err = c.controller_version().unwrap_err();
-        assert!(matches!(&err, RtdeError::Closed { last: Some(m), .. } if m.contains("below the 3-byte header")), "{err}");
+        assert!(
+            matches!(&err, RtdeError::Closed { last: Some(m), .. } if m.contains("below the 3-byte header")),
+            "{err}"
+        );
         // Random garbage from another client does not disturb a third.
         let mut rng = fastrand::Rng::with_seed(3);
         for _ in 0..20 {

@@ -469,6 +469,8 @@ pub struct ControllerVersion {
 
 fn names(p: &[u8], what: &'static str) -> Result<Vec<String>, ProtocolError> {
     let s = std::str::from_utf8(p).map_err(|_| ProtocolError::BadText(what))?;
+    // A trailing comma ends the list (SDU's ur_rtde sends "a,b,"), as a controller reads it.
+    let s = s.strip_suffix(',').unwrap_or(s);
     Ok(if s.is_empty() { vec![] } else { s.split(',').map(str::to_string).collect() })
 }
 
@@ -646,11 +648,8 @@ impl Reply {
             Ok(p[0] != 0)
         };
         let recipe = |what: &'static str| -> Result<(u8, Vec<String>), ProtocolError> {
-            let (&id, rest) = p.split_first().ok_or(ProtocolError::PayloadSize {
-                what,
-                expected: "at least 1".into(),
-                got: 0,
-            })?;
+            let (&id, rest) =
+                p.split_first().ok_or(ProtocolError::PayloadSize { what, expected: "at least 1".into(), got: 0 })?;
             Ok((id, names(rest, what)?))
         };
         Ok(match kind {
@@ -699,7 +698,11 @@ impl Reply {
             Reply::SetupOutputs { recipe, types } | Reply::SetupInputs { recipe, types } => {
                 p.push(*recipe);
                 p.extend_from_slice(types.join(",").as_bytes());
-                if matches!(self, Reply::SetupOutputs { .. }) { PacketType::SetupOutputs } else { PacketType::SetupInputs }
+                if matches!(self, Reply::SetupOutputs { .. }) {
+                    PacketType::SetupOutputs
+                } else {
+                    PacketType::SetupInputs
+                }
             }
             Reply::Start { accepted } => {
                 p.push(*accepted as u8);
@@ -836,7 +839,17 @@ mod tests {
         assert!(Request::decode(PacketType::SetupOutputs, &[0; 7]).is_err());
         assert!(Request::decode(PacketType::TextMessage, &[200, b'a']).is_err());
         assert!(Request::decode(PacketType::SetupInputs, &[0xff, 0xfe]).is_err());
-        assert!(matches!(encode_packet(PacketType::DataPackage, &vec![0; 70_000], &mut vec![]), Err(ProtocolError::TooLong(_))));
+        // A trailing comma ends the list; an empty name inside it stays (and is not found).
+        let names = |p: &[u8]| match Request::decode(PacketType::SetupInputs, p).unwrap() {
+            Request::SetupInputs { names } => names,
+            _ => unreachable!(),
+        };
+        assert_eq!(names(b"a,b,"), ["a", "b"]);
+        assert_eq!(names(b"a,,b"), ["a", "", "b"]);
+        assert!(matches!(
+            encode_packet(PacketType::DataPackage, &vec![0; 70_000], &mut vec![]),
+            Err(ProtocolError::TooLong(_))
+        ));
     }
 
     /// Property: no byte stream makes the framer or the decoders panic, and whatever frames
@@ -865,9 +878,13 @@ mod tests {
                     let mut again = vec![];
                     let exact = matches!(
                         r,
-                        Reply::Data { .. } | Reply::SetupOutputs { .. } | Reply::SetupInputs { .. } | Reply::ControllerVersion(_)
+                        Reply::Data { .. }
+                            | Reply::SetupOutputs { .. }
+                            | Reply::SetupInputs { .. }
+                            | Reply::ControllerVersion(_)
                     );
-                    if exact && r.encode(&mut again).is_ok() {
+                    let trailing_comma = payload.last() == Some(&b',');
+                    if exact && !trailing_comma && r.encode(&mut again).is_ok() {
                         assert_eq!(&again[HEADER..], &payload[..], "{r:?}");
                     }
                 }

@@ -224,7 +224,9 @@ fn read_output(o: Output, s: &RobotSnapshot, i: &InputRegisters) -> Value {
             "actual_TCP_pose" | "target_TCP_pose" => Value::Vector6d(s.actual_tcp_pose),
             "actual_TCP_speed" | "target_TCP_speed" => Value::Vector6d(s.actual_tcp_speed),
             "robot_mode" => Value::Int32(s.robot_mode),
-            "joint_mode" => Value::Vector6Int32([if s.robot_mode == fields::robot_mode::RUNNING { 253 } else { 255 }; 6]),
+            "joint_mode" => {
+                Value::Vector6Int32([if s.robot_mode == fields::robot_mode::RUNNING { 253 } else { 255 }; 6])
+            }
             "safety_mode" | "safety_status" => Value::Int32(s.safety_mode),
             "speed_scaling" => Value::Double(s.speed_scaling),
             "target_speed_fraction" => Value::Double(i.speed_slider_fraction),
@@ -476,7 +478,8 @@ impl Connection {
             }
             Request::Data { recipe, bytes } => {
                 let Some(r) = self.inputs.iter().find(|r| r.id == recipe) else {
-                    return self.error_text(format!("input package for recipe {recipe}, which this client did not set up"));
+                    return self
+                        .error_text(format!("input package for recipe {recipe}, which this client did not set up"));
                 };
                 match r.decode(&bytes) {
                     Ok(values) => {
