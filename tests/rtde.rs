@@ -1,9 +1,12 @@
 //! `ur5e-sim --rtde` across processes over loopback: an RTDE client negotiates with the
 //! simulator, is told which fields it does not know, streams the standard outputs at 500 Hz
-//! (the same robot the iceoryx2 state shows), and the simulator survives malformed packets.
+//! (the same robot the iceoryx2 state shows), and the simulator survives malformed packets; the
+//! servo program uploaded on the secondary port drives the robot through the input registers.
 
 use std::time::{Duration, Instant};
 
+use isochron_rtde::fields::runtime_state;
+use isochron_rtde::servo::{self, ServoParams};
 use isochron_rtde::{Client, FieldType, RtdeError, Value};
 
 use crate::common;
@@ -80,4 +83,78 @@ fn the_simulator_speaks_rtde_at_500_hz_and_survives_malformed_packets() {
     }
     assert!(c.receive().is_ok(), "the first client streams on");
     assert!(states.wait_latest(Duration::from_millis(200)).unwrap().is_some(), "the simulator runs on");
+}
+
+/// The simulator's config serving RTDE and URScript on free loopback ports.
+fn rtde_config(dir: &std::path::Path) -> (std::path::PathBuf, u16, u16) {
+    let (port, script_port) = (free_port(), free_port());
+    let cfg = dir.join("ur5e-sim.toml");
+    std::fs::write(&cfg, format!("[rtde]\nenabled = true\nport = {port}\nscript_port = {script_port}\n")).unwrap();
+    (cfg, port, script_port)
+}
+
+fn wait_until(c: &mut Client, what: &str, timeout: Duration, f: impl Fn(&[Value]) -> bool) -> Vec<Value> {
+    let t0 = Instant::now();
+    loop {
+        let p = c.receive().unwrap();
+        if f(&p.values) {
+            return p.values;
+        }
+        assert!(t0.elapsed() < timeout, "{what} within {timeout:?}; last {:?}", p.values);
+    }
+}
+
+#[test]
+fn the_servo_program_drives_the_simulated_robot_through_its_registers() {
+    let ns = common::Namespace::new("rtde-servo");
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, port, script_port) = rtde_config(dir.path());
+    let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime", "--config", cfg.to_str().unwrap()]);
+    let mut watch = connect(port);
+    watch.setup_outputs(&["actual_q", "actual_qd", "runtime_state", "output_int_register_24"], 500.0).unwrap();
+    watch.start().unwrap();
+    let q0 = watch.receive().unwrap().values[0].as_vector6d().unwrap();
+    let script_addr = format!("127.0.0.1:{script_port}");
+
+    // Anything but the servo program is refused: the program stays stopped.
+    isochron_rtde::secondary::send_script(&script_addr, "def main():\n  movej([0,0,0,0,0,0])\nend\n", Duration::from_secs(1))
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(400));
+    assert_eq!(watch.receive().unwrap().values[2], Value::Uint32(runtime_state::STOPPED));
+
+    // The bridge's side: the inputs, a target 0.1 rad away on the base joint, then the program.
+    let mut bridge = connect(port);
+    let fields = servo::input_fields();
+    let names: Vec<&str> = fields.iter().map(String::as_str).collect();
+    let inputs = bridge.setup_inputs(&names).unwrap();
+    let send = |b: &mut Client, q: [f64; 6], counter: i32, command: i32| {
+        let mut v: Vec<Value> = q.iter().map(|x| Value::Double(*x)).collect();
+        v.extend([Value::Int32(counter), Value::Int32(command)]);
+        b.send_inputs(&inputs, &v).unwrap();
+    };
+    let mut target = q0;
+    target[0] += 0.1;
+    send(&mut bridge, target, 1, servo::COMMAND_SERVO);
+    isochron_rtde::secondary::send_script(&script_addr, &ServoParams::default().program(), Duration::from_secs(1)).unwrap();
+    let v = wait_until(&mut watch, "the program plays", Duration::from_secs(2), |v| {
+        v[2] == Value::Uint32(runtime_state::PLAYING)
+    });
+    assert_eq!(v[2], Value::Uint32(runtime_state::PLAYING));
+    // The robot goes there, and the program echoes the target's counter.
+    let v = wait_until(&mut watch, "the base joint reaches the target", Duration::from_secs(3), |v| {
+        (v[0].as_vector6d().unwrap()[0] - target[0]).abs() < 5e-3
+    });
+    assert_eq!(v[3], Value::Int32(1), "echo of the applied target");
+
+    // Stop: a new target is not taken; the robot holds where it is.
+    let mut far = target;
+    far[0] += 0.3;
+    send(&mut bridge, far, 2, servo::COMMAND_STOP);
+    std::thread::sleep(Duration::from_millis(500));
+    let v = wait_until(&mut watch, "a fresh package", Duration::from_secs(1), |_| true);
+    let (q, qd) = (v[0].as_vector6d().unwrap(), v[1].as_vector6d().unwrap());
+    // (The over-damped Menagerie servo settles over a few tenths of a second: within 0.02 rad of
+    // where it stopped, nowhere near the new target 0.3 rad on.)
+    assert!((q[0] - target[0]).abs() < 0.02 && qd[0].abs() < 0.05, "held at {} ({} rad/s)", q[0], qd[0]);
+    assert_eq!(v[3], Value::Int32(1), "the stopped program applied no new target");
 }

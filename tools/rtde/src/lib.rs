@@ -8,14 +8,19 @@
 //! - [`fields`]: the standard field names and types, and the robot/safety/runtime codes;
 //! - [`client`]: a client (negotiation, recipes, start/pause, data both ways, text messages);
 //! - [`server`]: the controller side, which `ur5e-sim --rtde` serves so that the chain can run
-//!   over the robot's own protocol without a robot.
+//!   over the robot's own protocol without a robot;
+//! - [`servo`]: the URScript servo program (`servoj` on targets in input registers, with a
+//!   handshake counter) and its register protocol;
+//! - [`secondary`]: uploading URScript on port 30002, and the simulator's listener for it.
 
 #![warn(missing_docs)]
 
 pub mod client;
 pub mod fields;
 pub mod protocol;
+pub mod secondary;
 pub mod server;
+pub mod servo;
 
 pub use client::{Client, DataPackage, RtdeError};
 pub use protocol::{FieldType, Recipe, Value};

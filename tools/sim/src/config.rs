@@ -86,11 +86,18 @@ pub struct RtdeConfig {
     pub host: String,
     /// The RTDE port (a UR controller's is 30004).
     pub port: u16,
+    /// The secondary interface's port, where URScript programs arrive (a UR's is 30002).
+    pub script_port: u16,
 }
 
 impl Default for RtdeConfig {
     fn default() -> Self {
-        Self { enabled: false, host: "127.0.0.1".into(), port: isochron_rtde::protocol::PORT }
+        Self {
+            enabled: false,
+            host: "127.0.0.1".into(),
+            port: isochron_rtde::protocol::PORT,
+            script_port: isochron_rtde::secondary::PORT,
+        }
     }
 }
 
@@ -153,6 +160,9 @@ impl SimConfig {
         }
         if !(i.target_timeout_s > 0.0) || !(i.duration_s >= 0.0) {
             bail!("ipc.target_timeout_s must be positive and ipc.duration_s non-negative");
+        }
+        if self.rtde.enabled && i.mode != Mode::Realtime {
+            bail!("[rtde] needs ipc.mode = \"realtime\": a robot's controller runs on its own clock");
         }
         for (k, q) in self.initial_q.iter().enumerate() {
             let (lo, hi) = ur5e::UR5E.joints[k].range;

@@ -1,33 +1,97 @@
-//! `ur5e-sim --rtde`: the simulated UR5e answering on RTDE (TCP 30004) as a controller does,
-//! its outputs refreshed from the simulation at every state it publishes.
+//! `ur5e-sim --rtde`: the simulated UR5e answering on its controller's own interfaces: RTDE
+//! (TCP 30004, outputs refreshed from the simulation at every state it publishes) and URScript
+//! on the secondary port (30002).
+//!
+//! The simulator does not interpret URScript. It recognises the bridge's servo program by its
+//! first line ([`isochron_rtde::servo::MARKER`]) and runs that program's register protocol
+//! natively; any other script is refused (logged, `runtime_state` stays STOPPED). While the
+//! program plays, the robot follows its registers, not iceoryx2 targets, as a real UR does.
+//!
+//! `servoj` is modelled as the commanded positions smoothed to first order with time constant
+//! `lookahead_time`, the commanded velocity fed forward, into the simulator's own PD servo;
+//! `gain` is checked against URScript's range but not modelled (the servo's gains apply).
+//! `stopj` holds where the robot is (the PD servo stops it; the deceleration is not modelled).
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use anyhow::{Context, Result};
+use isochron_rtde::fields::runtime_state;
+use isochron_rtde::secondary::ScriptListener;
+use isochron_rtde::servo::{self, ServoParams};
 use isochron_rtde::{RobotSnapshot, Server, Shared};
-use ur5e::DOF;
+use ur5e::{DOF, JointVec, UR5E};
 
 use crate::config::RtdeConfig;
 use crate::sim::Sim;
 
-/// The RTDE server and what it shows.
+/// The servo program's state in the simulator.
+#[derive(Debug, Default)]
+struct Program {
+    /// The program playing, with its parameters.
+    params: Option<ServoParams>,
+    /// Set by the listener when a new program arrived (the loop restarts its state).
+    fresh: bool,
+}
+
+/// The register protocol's state between physics steps.
+#[derive(Debug, Default)]
+struct Follow {
+    params: Option<ServoParams>,
+    last_counter: Option<i32>,
+    last_cmd: Option<JointVec>,
+    /// The smoothed reference and the commanded velocity.
+    reference: Option<JointVec>,
+    velocity: JointVec,
+    stopped: bool,
+}
+
+/// The RTDE server, the script listener and what they share with the simulation.
 pub struct RtdeSide {
     server: Server,
+    _scripts: ScriptListener,
     shared: Arc<Shared>,
+    program: Arc<Mutex<Program>>,
+    follow: Follow,
 }
 
 impl RtdeSide {
-    /// Listens on the configured host and port.
+    /// Listens on the configured host and ports.
     pub fn start(cfg: &RtdeConfig) -> Result<Self> {
         let shared = Arc::new(Shared::default());
         let addr = format!("{}:{}", cfg.host, cfg.port);
         let server = Server::start(&addr, shared.clone())
             .with_context(|| format!("cannot serve RTDE on {addr} (is another simulator or robot client on it?)"))?;
-        tracing::info!("RTDE: serving on {}", server.local_addr());
-        Ok(Self { server, shared })
+        let program = Arc::new(Mutex::new(Program::default()));
+        let p = program.clone();
+        let script_addr = format!("{}:{}", cfg.host, cfg.script_port);
+        let scripts = ScriptListener::start(&script_addr, move |text| {
+            let mut p = p.lock().unwrap_or_else(|e| e.into_inner());
+            match ServoParams::parse(&text) {
+                Some(Ok(params)) => {
+                    tracing::info!("URScript: the isochron servo program plays ({params:?})");
+                    *p = Program { params: Some(params), fresh: true };
+                }
+                Some(Err(e)) => {
+                    tracing::warn!("URScript: refused the servo program: {e}");
+                    *p = Program { params: None, fresh: true };
+                }
+                None => {
+                    let first = text.lines().find(|l| !l.trim().is_empty()).unwrap_or("").trim();
+                    tracing::warn!(
+                        "URScript: refused a script starting '{first}': the simulator runs only the isochron servo \
+                         program ('{}')",
+                        servo::MARKER
+                    );
+                    *p = Program { params: None, fresh: true };
+                }
+            }
+        })
+        .with_context(|| format!("cannot listen for URScript on {script_addr}"))?;
+        tracing::info!("RTDE: serving on {}, URScript on {}", server.local_addr(), scripts.local_addr());
+        Ok(Self { server, _scripts: scripts, shared, program, follow: Follow::default() })
     }
 
-    /// The address it serves on.
+    /// The RTDE address it serves on.
     pub fn local_addr(&self) -> std::net::SocketAddr {
         self.server.local_addr()
     }
@@ -35,6 +99,62 @@ impl RtdeSide {
     /// What clients wrote to the inputs.
     pub fn shared(&self) -> &Shared {
         &self.shared
+    }
+
+    /// The servo program drives the robot (iceoryx2 targets are ignored meanwhile).
+    pub fn driving(&self) -> bool {
+        self.follow.params.is_some()
+    }
+
+    /// One physics step of the servo program: reads the registers and sets the servo's target.
+    pub fn servo_step(&mut self, sim: &mut Sim) {
+        {
+            let mut p = self.program.lock().unwrap_or_else(|e| e.into_inner());
+            if p.fresh {
+                p.fresh = false;
+                self.follow = Follow { params: p.params, ..Default::default() };
+                if p.params.is_none() {
+                    sim.hold();
+                }
+            }
+        }
+        let Some(params) = self.follow.params else { return };
+        let inputs = self.shared.inputs();
+        let f = &mut self.follow;
+        if inputs.int[servo::COMMAND_REGISTER] != servo::COMMAND_SERVO {
+            if !f.stopped {
+                sim.hold();
+                f.stopped = true;
+                f.reference = None;
+            }
+            return;
+        }
+        f.stopped = false;
+        let counter = inputs.int[servo::COUNTER_REGISTER];
+        if f.last_counter != Some(counter) {
+            let q = JointVec::from_fn(|i, _| inputs.double[servo::TARGET_REGISTER + i]);
+            let in_range = q.iter().zip(&UR5E.joints).all(|(v, j)| v.is_finite() && *v >= j.range.0 && *v <= j.range.1);
+            if !in_range {
+                tracing::warn!("servo program: target {counter} is outside the joint ranges; stopping");
+                sim.hold();
+                f.stopped = true;
+                return;
+            }
+            f.velocity = match f.last_cmd {
+                Some(prev) => (q - prev) / params.period_s,
+                None => JointVec::zeros(),
+            };
+            f.last_cmd = Some(q);
+            f.last_counter = Some(counter);
+            self.shared.update_snapshot(|s| s.output_int[servo::ECHO_REGISTER] = counter);
+        }
+        let Some(cmd) = f.last_cmd else { return };
+        // servoj: the commanded position, smoothed over the lookahead time.
+        let r = f.reference.get_or_insert(sim.q);
+        let alpha = (sim.dt / params.lookahead_s).min(1.0);
+        *r += (cmd - *r) * alpha + f.velocity * sim.dt * (1.0 - alpha);
+        let (r, v) = (*r, f.velocity);
+        sim.offer_target(r, v);
     }
 
     /// Shows the simulation's state now on the outputs.
@@ -45,7 +165,8 @@ impl RtdeSide {
         let p = pose.translation.vector;
         let r = pose.rotation.scaled_axis();
         let reference = sim.servo.reference();
-        let arr = |v: &ur5e::JointVec| -> [f64; DOF] { (*v).into() };
+        let playing = self.follow.params.is_some();
+        let arr = |v: &JointVec| -> [f64; DOF] { (*v).into() };
         self.shared.update_snapshot(|s: &mut RobotSnapshot| {
             s.timestamp = sim.t;
             s.actual_q = arr(&sim.q);
@@ -56,6 +177,9 @@ impl RtdeSide {
             s.target_qd = arr(&reference.qd);
             s.actual_tcp_pose = [p.x, p.y, p.z, r.x, r.y, r.z];
             s.actual_tcp_speed = [twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]];
+            s.runtime_state = if playing { runtime_state::PLAYING } else { runtime_state::STOPPED };
+            // Bit 1 of robot_status_bits: a program is running.
+            s.robot_status_bits = if playing { 0b11 } else { 0b01 };
         });
     }
 }

@@ -171,7 +171,8 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
     let targets = node.pd_target()?.receiver()?;
     let commands = node.sim_commands()?.subscriber()?;
     let mut sim = Sim::new(cfg, seed);
-    let rtde = cfg.rtde.enabled.then(|| crate::rtde::RtdeSide::start(&cfg.rtde)).transpose()?;
+    // Shared by the publish closure (outputs) and the loop (the servo program's steps).
+    let rtde = std::cell::RefCell::new(cfg.rtde.enabled.then(|| crate::rtde::RtdeSide::start(&cfg.rtde)).transpose()?);
     let mut summary = Summary::default();
     let mut seq = 0u64;
     let mut target_seq = 0u64;
@@ -184,7 +185,7 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
     let latency = std::cell::RefCell::new(IpcLatency::new());
     let mut publish = |msg: RobotState, sim: &Sim, summary: &mut Summary| -> Result<()> {
         states.send(msg)?;
-        if let Some(r) = &rtde {
+        if let Some(r) = rtde.borrow().as_ref() {
             r.update(sim);
         }
         latency.borrow_mut().published(msg.seq, clock::now_ns());
@@ -259,7 +260,16 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
                     break;
                 }
                 let now = clock::now_ns();
-                if let Some(t) = targets.latest()? {
+                // While the RTDE servo program plays, it drives the robot (as on a real UR).
+                let driven = rtde.borrow_mut().as_mut().is_some_and(|r| {
+                    r.servo_step(&mut sim);
+                    r.driving()
+                });
+                if driven {
+                    let _ = targets.latest()?;
+                    last_target_ns = now;
+                    holding = false;
+                } else if let Some(t) = targets.latest()? {
                     accept(&mut sim, &t, &mut summary, &mut target_seq);
                     last_target_ns = now;
                     holding = false;
