@@ -1,6 +1,6 @@
 //! `ur5e-sim --rtde` across processes over loopback: an RTDE client negotiates with the
-//! simulator, is told which fields it does not know, streams the standard outputs at 500 Hz
-//! (the same robot the iceoryx2 state shows), and the simulator survives malformed packets; the
+//! simulator, is told which fields it does not know, streams the standard outputs at 500 Hz,
+//! and the simulator survives malformed packets; the
 //! servo program uploaded on the secondary port drives the robot through the input registers.
 
 use std::time::{Duration, Instant};
@@ -38,11 +38,8 @@ fn the_simulator_speaks_rtde_at_500_hz_and_survives_malformed_packets() {
     let recipe = c.setup_outputs(&fields, 500.0).unwrap();
     assert_eq!(recipe.types[3], FieldType::Vector6d);
     c.start().unwrap();
+    c.receive().unwrap();
 
-    let node = ns.node("rtde-test");
-    let states = node.robot_state().unwrap().receiver().unwrap();
-    let state = common::wait_for(|| states.wait_latest(Duration::from_millis(100)).unwrap(), Duration::from_secs(5))
-        .expect("iceoryx2 states");
     let t0 = Instant::now();
     let mut packages = vec![];
     while t0.elapsed() < Duration::from_secs(1) {
@@ -50,23 +47,25 @@ fn the_simulator_speaks_rtde_at_500_hz_and_survives_malformed_packets() {
     }
     // 500 Hz, give or take the scheduling of a loaded 2-core machine.
     assert!((450..=510).contains(&packages.len()), "{} packages in 1 s", packages.len());
-    let now = states.wait_latest(Duration::from_millis(100)).unwrap().expect("iceoryx2 states");
     let last = &packages.last().unwrap().values;
     let (Value::Double(t), Some(q), Value::Int32(mode), Value::Int32(safety)) =
         (last[0], last[1].as_vector6d(), last[4], last[5])
     else {
         panic!("{last:?}")
     };
-    assert!(t > state.sim_time, "the timestamp is the simulated time: {t} vs {}", state.sim_time);
+    assert!(t > 0.9, "the timestamp is the simulated time: {t}");
     assert_eq!(
         (mode, safety),
         (isochron_rtde::fields::robot_mode::RUNNING, isochron_rtde::fields::safety_mode::NORMAL)
     );
-    // The same robot as the iceoryx2 state of the same moment (settling under gravity without a
-    // controller: a few mrad per 10 ms at most).
+    // Holding its initial pose (home) without a program, settling under gravity by < 0.05 rad.
     for k in 0..6 {
-        assert!((q[k] - now.q[k]).abs() < 5e-3, "joint {k}: RTDE {} vs iceoryx2 {}", q[k], now.q[k]);
+        assert!((q[k] - ur5e::HOME[k]).abs() < 0.05, "joint {k}: {} vs home {}", q[k], ur5e::HOME[k]);
     }
+    // Serving RTDE it is a robot: nothing on iceoryx2's robot/state (the bridge publishes that).
+    let node = ns.node("rtde-test");
+    let states = node.robot_state().unwrap().receiver().unwrap();
+    assert!(states.wait_latest(Duration::from_millis(200)).unwrap().is_none(), "no iceoryx2 state from an RTDE robot");
     // Timestamps advance by the simulator's 2 ms state period.
     let ts: Vec<f64> = packages.iter().filter_map(|p| p.values[0].as_f64()).collect();
     let steps = ts.windows(2).filter(|w| w[1] > w[0]).count();
@@ -81,8 +80,10 @@ fn the_simulator_speaks_rtde_at_500_hz_and_survives_malformed_packets() {
         let junk: Vec<u8> = (0..rng.usize(1..300)).map(|_| rng.u8(..)).collect();
         let _ = g.send_raw(&junk);
     }
-    assert!(c.receive().is_ok(), "the first client streams on");
-    assert!(states.wait_latest(Duration::from_millis(200)).unwrap().is_some(), "the simulator runs on");
+    // The first client streams on, and the simulation with it: 100 packages span 0.2 s of it.
+    let before = c.receive().unwrap().values[0].as_f64().unwrap();
+    let after = (0..100).map(|_| c.receive().unwrap().values[0].as_f64().unwrap()).last().unwrap();
+    assert!((after - before - 0.2).abs() < 0.03, "{before} → {after}");
 }
 
 /// The simulator's config serving RTDE and URScript on free loopback ports.
@@ -117,8 +118,12 @@ fn the_servo_program_drives_the_simulated_robot_through_its_registers() {
     let script_addr = format!("127.0.0.1:{script_port}");
 
     // Anything but the servo program is refused: the program stays stopped.
-    isochron_rtde::secondary::send_script(&script_addr, "def main():\n  movej([0,0,0,0,0,0])\nend\n", Duration::from_secs(1))
-        .unwrap();
+    isochron_rtde::secondary::send_script(
+        &script_addr,
+        "def main():\n  movej([0,0,0,0,0,0])\nend\n",
+        Duration::from_secs(1),
+    )
+    .unwrap();
     std::thread::sleep(Duration::from_millis(400));
     assert_eq!(watch.receive().unwrap().values[2], Value::Uint32(runtime_state::STOPPED));
 
@@ -135,7 +140,8 @@ fn the_servo_program_drives_the_simulated_robot_through_its_registers() {
     let mut target = q0;
     target[0] += 0.1;
     send(&mut bridge, target, 1, servo::COMMAND_SERVO);
-    isochron_rtde::secondary::send_script(&script_addr, &ServoParams::default().program(), Duration::from_secs(1)).unwrap();
+    isochron_rtde::secondary::send_script(&script_addr, &ServoParams::default().program(), Duration::from_secs(1))
+        .unwrap();
     let v = wait_until(&mut watch, "the program plays", Duration::from_secs(2), |v| {
         v[2] == Value::Uint32(runtime_state::PLAYING)
     });
@@ -157,4 +163,72 @@ fn the_servo_program_drives_the_simulated_robot_through_its_registers() {
     // where it stopped, nowhere near the new target 0.3 rad on.)
     assert!((q[0] - target[0]).abs() < 0.02 && qd[0].abs() < 0.05, "held at {} ({} rad/s)", q[0], qd[0]);
     assert_eq!(v[3], Value::Int32(1), "the stopped program applied no new target");
+}
+
+/// The whole chain over RTDE: `isochronctl demo --via rtde` (the main job's 40 s with its 6 s
+/// cut at 18 s) runs ur5e-sim --rtde, isochron-rtde and isochrond as processes; the cut is a
+/// safeguard stop on the RTDE side.
+/// Thresholds from measured runs (docs/RESULTS.md, "Over RTDE"), with headroom.
+#[test]
+fn the_demo_runs_through_the_rtde_bridge_and_keeps_the_tempo() {
+    let dir = tempfile::tempdir().unwrap();
+    let summary = dir.path().join("summary.json");
+    let ns = common::Namespace::new("demo-rtde");
+    let out = ns
+        .command("isochronctl")
+        .args(["demo", "--via", "rtde", "--duration", "40", "--anomaly-at", "18", "--anomaly", "6", "--out"])
+        .arg(dir.path())
+        .arg("--summary-json")
+        .arg(&summary)
+        .output()
+        .unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{text}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(summary).unwrap()).unwrap();
+    let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    assert!(f("period_error").abs() < 0.02, "period {} s: {text}", f("period_s"));
+    assert_eq!(v["lag_source"], "calibrated", "{text}");
+    assert!(
+        (f("cut_start") - 18.0).abs() < 0.1 && (f("cut_end") - 24.0).abs() < 0.1,
+        "the cut, seen through RTDE: {text}"
+    );
+    assert!(f("phase_advance_during_cut") < 0.15 * f("open_loop_phase_advance"), "the phase waits: {text}");
+    assert!((0.5..=1.5).contains(&f("recovery_speed_ratio")), "{text}");
+    assert_eq!(v["recording_lost"].as_u64(), Some(0), "{text}");
+    let r = &v["replay"];
+    assert!(r["targets_compared"].as_u64().unwrap() > 1000 && r["bit_exact"] == r["targets_compared"], "{r}");
+}
+
+/// The bridge's safety: a second bridge is refused (the registers are held, exit 3); when the
+/// daemon is SIGKILLed the robot is stopped within the target timeout.
+#[test]
+fn the_bridge_stops_the_robot_when_the_daemon_dies_and_refuses_a_second_bridge() {
+    let ns = common::Namespace::new("bridge-safety");
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, port, script_port) = rtde_config(dir.path());
+    let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime", "--config", cfg.to_str().unwrap()]);
+    let ports = ["--rtde-port".to_string(), port.to_string(), "--script-port".into(), script_port.to_string()];
+    let bridge_args: Vec<&str> = ["bridge"].into_iter().chain(ports.iter().map(String::as_str)).collect();
+    let _bridge = ns.spawn("isochron-rtde", &bridge_args);
+    let mut watch = connect(port);
+    watch.setup_outputs(&["actual_qd", "runtime_state"], 500.0).unwrap();
+    watch.start().unwrap();
+    wait_until(&mut watch, "the servo program plays", Duration::from_secs(10), |v| {
+        v[1] == Value::Uint32(runtime_state::PLAYING)
+    });
+    let second = ns.command("isochron-rtde").args(&bridge_args).output().unwrap();
+    let text = String::from_utf8_lossy(&second.stderr);
+    assert_eq!(second.status.code(), Some(3), "{text}");
+    assert!(text.contains("holds the servo registers"), "{text}");
+
+    let mut daemon = ns.spawn_daemon(&["--mode", "realtime"]);
+    let speed = |v: &[Value]| v[0].as_vector6d().unwrap().iter().map(|x| x * x).sum::<f64>().sqrt();
+    // The figure-eight moves the joints at ~0.3 rad/s; at rest under the servo, < 0.01.
+    wait_until(&mut watch, "the robot moves", Duration::from_secs(20), |v| speed(v) > 0.1);
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(daemon.0.id() as i32, libc::SIGKILL) };
+    let _ = daemon.0.wait();
+    let killed = Instant::now();
+    wait_until(&mut watch, "the robot stops", Duration::from_secs(2), |v| speed(v) < 0.02);
+    assert!(killed.elapsed() < Duration::from_secs(1), "stopped {:?} after the daemon died", killed.elapsed());
 }

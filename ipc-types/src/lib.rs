@@ -171,6 +171,17 @@ pub mod state_flags {
     pub const AT_LIMIT: u32 = 1 << 2;
     /// An external force acts on the tool.
     pub const FORCE: u32 = 1 << 3;
+    /// A real robot (through the RTDE bridge) is in a protective or safeguard stop; set with
+    /// `CONTROL_CUT`, since it does not follow targets.
+    pub const PROTECTIVE_STOP: u32 = 1 << 4;
+    /// A real robot is emergency-stopped (or faulted); set with `CONTROL_CUT`.
+    pub const EMERGENCY_STOP: u32 = 1 << 5;
+    /// The robot is not running the servo program (powered off, brakes on, program stopped);
+    /// set with `CONTROL_CUT`.
+    pub const NOT_RUNNING: u32 = 1 << 6;
+    /// The robot's speed scaling is below 1 (the teach pendant's slider or a safety limit):
+    /// it follows targets slower than asked.
+    pub const SPEED_SCALED: u32 = 1 << 7;
 }
 
 /// The robot's measured state, published by the simulator.

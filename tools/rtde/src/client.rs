@@ -185,7 +185,12 @@ impl Client {
                     });
                 }
                 Ok(n) => self.framer.push(&self.buf[..n]),
-                Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
+                // A signal (SIGTERM to stop) is not an error of the connection.
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut | std::io::ErrorKind::Interrupted
+                    ) => {}
                 Err(source) => return Err(RtdeError::Io { peer: self.peer.clone(), source }),
             }
         }

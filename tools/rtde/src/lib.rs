@@ -11,10 +11,13 @@
 //!   over the robot's own protocol without a robot;
 //! - [`servo`]: the URScript servo program (`servoj` on targets in input registers, with a
 //!   handshake counter) and its register protocol;
-//! - [`secondary`]: uploading URScript on port 30002, and the simulator's listener for it.
+//! - [`secondary`]: uploading URScript on port 30002, and the simulator's listener for it;
+//! - [`bridge`]: `isochron-rtde bridge`, which makes a UR robot (or `ur5e-sim --rtde`) the
+//!   robot isochrond drives: RTDE outputs → `robot/state`, `robot/target` → the servo program.
 
 #![warn(missing_docs)]
 
+pub mod bridge;
 pub mod client;
 pub mod fields;
 pub mod protocol;

@@ -17,7 +17,11 @@ pub const PORT: u16 = 30002;
 pub const MAX_SCRIPT: usize = 64 * 1024;
 
 /// Uploads `script` to the controller at `addr` and closes the connection.
-pub fn send_script(addr: impl ToSocketAddrs + std::fmt::Display, script: &str, timeout: Duration) -> std::io::Result<()> {
+pub fn send_script(
+    addr: impl ToSocketAddrs + std::fmt::Display,
+    script: &str,
+    timeout: Duration,
+) -> std::io::Result<()> {
     let sock = addr
         .to_socket_addrs()?
         .next()
@@ -67,7 +71,9 @@ impl ScriptListener {
                         tracing::info!("URScript: {} bytes from {peer}", text.len());
                         on_script(String::from_utf8_lossy(&text).into_owned());
                     }
-                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => std::thread::sleep(Duration::from_millis(5)),
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                        std::thread::sleep(Duration::from_millis(5))
+                    }
                     Err(e) => {
                         tracing::warn!("URScript: accept failed: {e}");
                         std::thread::sleep(Duration::from_millis(50));

@@ -31,8 +31,7 @@ pub const COMMAND_SERVO: i32 = 1;
 
 /// The input fields a bridge sets up, in this order: six targets, counter, command.
 pub fn input_fields() -> Vec<String> {
-    let mut v: Vec<String> =
-        (0..6).map(|i| format!("input_double_register_{}", TARGET_REGISTER + i)).collect();
+    let mut v: Vec<String> = (0..6).map(|i| format!("input_double_register_{}", TARGET_REGISTER + i)).collect();
     v.push(format!("input_int_register_{COUNTER_REGISTER}"));
     v.push(format!("input_int_register_{COMMAND_REGISTER}"));
     v
@@ -61,7 +60,11 @@ impl ServoParams {
     /// Checks the ranges URScript accepts, naming the parameter.
     pub fn validate(&self) -> Result<(), String> {
         let check = |name: &str, v: f64, lo: f64, hi: f64| {
-            if v.is_finite() && (lo..=hi).contains(&v) { Ok(()) } else { Err(format!("{name} = {v} is outside [{lo}, {hi}]")) }
+            if v.is_finite() && (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("{name} = {v} is outside [{lo}, {hi}]"))
+            }
         };
         check("servo period_s", self.period_s, 0.002, 0.1)?;
         check("servo lookahead_s", self.lookahead_s, 0.03, 0.2)?;

@@ -11,11 +11,12 @@
 //! `lookahead_time`, the commanded velocity fed forward, into the simulator's own PD servo;
 //! `gain` is checked against URScript's range but not modelled (the servo's gains apply).
 //! `stopj` holds where the robot is (the PD servo stops it; the deceleration is not modelled).
+//! A control cut (`SimCommand::ControlCut`) shows as a safeguard stop in `safety_mode`.
 
 use std::sync::{Arc, Mutex};
 
 use anyhow::{Context, Result};
-use isochron_rtde::fields::runtime_state;
+use isochron_rtde::fields::{runtime_state, safety_mode};
 use isochron_rtde::secondary::ScriptListener;
 use isochron_rtde::servo::{self, ServoParams};
 use isochron_rtde::{RobotSnapshot, Server, Shared};
@@ -178,6 +179,11 @@ impl RtdeSide {
             s.actual_tcp_pose = [p.x, p.y, p.z, r.x, r.y, r.z];
             s.actual_tcp_speed = [twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]];
             s.runtime_state = if playing { runtime_state::PLAYING } else { runtime_state::STOPPED };
+            // A control cut (the paper's anomaly) is what a safeguard stop is on a real UR: the
+            // arm ignores its program's motion until the stop clears, then resumes.
+            let cut = sim.disturbance.control_cut(sim.t);
+            s.safety_mode = if cut { safety_mode::SAFEGUARD_STOP } else { safety_mode::NORMAL };
+            s.safety_status_bits = if cut { 1 << 4 } else { 1 };
             // Bit 1 of robot_status_bits: a program is running.
             s.robot_status_bits = if playing { 0b11 } else { 0b01 };
         });

@@ -183,10 +183,12 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
     info!("ur5e-sim: {:?} mode, physics {} Hz, states every {} steps", cfg.ipc.mode, cfg.physics.rate_hz, state_every);
     let mut last_msg = state_message(&sim, seq, flags, 0);
     let latency = std::cell::RefCell::new(IpcLatency::new());
+    // Serving RTDE, the simulator is a robot: it speaks only the robot's protocols, and the
+    // bridge (`isochron-rtde`) publishes its state for the controller.
     let mut publish = |msg: RobotState, sim: &Sim, summary: &mut Summary| -> Result<()> {
-        states.send(msg)?;
-        if let Some(r) = rtde.borrow().as_ref() {
-            r.update(sim);
+        match rtde.borrow().as_ref() {
+            Some(r) => r.update(sim),
+            None => states.send(msg)?,
         }
         latency.borrow_mut().published(msg.seq, clock::now_ns());
         if let Some(r) = recorder.as_mut() {
@@ -265,8 +267,9 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
                     r.servo_step(&mut sim);
                     r.driving()
                 });
-                if driven {
-                    let _ = targets.latest()?;
+                let serving_rtde = rtde.borrow().is_some();
+                if driven || serving_rtde {
+                    // Held by its own servo until the program plays; no iceoryx2 targets.
                     last_target_ns = now;
                     holding = false;
                 } else if let Some(t) = targets.latest()? {

@@ -179,7 +179,13 @@ pub fn report(
     let t: Vec<f64> = samples.iter().map(|s| s.t).collect();
     let pos: Vec<[f64; 3]> = samples.iter().map(|s| s.pos).collect();
     let vel: Vec<[f64; 3]> = samples.iter().map(|s| s.vel).collect();
-    let cut: Vec<f64> = samples.iter().filter(|s| s.flags & state_flags::CONTROL_CUT != 0).map(|s| s.t).collect();
+    // The injected cut: flagged states from shortly before its start on (through RTDE the
+    // robot also reads as cut before its servo program plays, at the very start).
+    let cut: Vec<f64> = samples
+        .iter()
+        .filter(|s| s.flags & state_flags::CONTROL_CUT != 0 && s.t >= a.anomaly_at - 1.0)
+        .map(|s| s.t)
+        .collect();
     let (cut_start, cut_end) = (cut.first().copied().unwrap_or(f64::NAN), cut.last().copied().unwrap_or(f64::NAN));
     let excluded = |t: f64| cut_start.is_finite() && t >= cut_start && t <= cut_end + 3.0;
     let on_path: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= 5.0 && !excluded(t[k])).collect();
@@ -299,14 +305,24 @@ pub fn report(
         s.jitter.lines().map(|l| format!("    {l}")).collect::<Vec<_>>().join("\n")
     );
     let l = &s.ipc_latency_us;
-    println!(
-        "  IPC latency (ur5e-sim: state published → its target received, minus the daemon's handling): p50 {} µs, p99 {} µs, p99.9 {} µs, max {} µs{}",
-        l["p50"],
-        l["p99"],
-        l["p999"],
-        l["max"],
-        if a.mode == Mode::Realtime { " (real time: includes the wait for the next 2 ms physics step)" } else { "" }
-    );
+    if a.via == super::Via::Rtde {
+        println!(
+            "  path: isochrond ↔ isochron-rtde (iceoryx2) ↔ ur5e-sim --rtde (RTDE + URScript over loopback TCP); its latency is not measured yet"
+        );
+    } else {
+        println!(
+            "  IPC latency (ur5e-sim: state published → its target received, minus the daemon's handling): p50 {} µs, p99 {} µs, p99.9 {} µs, max {} µs{}",
+            l["p50"],
+            l["p99"],
+            l["p999"],
+            l["max"],
+            if a.mode == Mode::Realtime {
+                " (real time: includes the wait for the next 2 ms physics step)"
+            } else {
+                ""
+            }
+        );
+    }
     if let Some(r) = &s.replay {
         println!(
             "  replay through the same controller: {} of {} targets bit for bit, {} within 1e-9 rad{}",

@@ -63,6 +63,27 @@ pub struct DemoArgs {
     /// Also write the summary as JSON here.
     #[arg(long)]
     pub summary_json: Option<PathBuf>,
+    /// How the daemon reaches the robot: iceoryx2 straight to the simulator, or through
+    /// `isochron-rtde` and the simulator speaking UR's RTDE (real time only).
+    #[arg(long, value_enum, default_value_t = Via::Iceoryx2)]
+    pub via: Via,
+    /// The bridge's config, for `--via rtde` (its ports are replaced by free ones).
+    #[arg(long, default_value = "config/isochron-rtde.toml")]
+    pub bridge_config: PathBuf,
+}
+
+/// The path between the controller and the robot.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Via {
+    /// Shared memory between isochrond and ur5e-sim.
+    Iceoryx2,
+    /// isochrond ↔ isochron-rtde (shared memory) ↔ ur5e-sim --rtde (RTDE and URScript over TCP).
+    Rtde,
+}
+
+/// A TCP port free on loopback now.
+fn free_port() -> Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
 }
 
 /// A child process, terminated when dropped.
@@ -179,11 +200,34 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     // first: what a replay needs.
     let mut recorder = RecordingThread::start(&mcap)?;
 
-    let mut sim = spawn(
-        "ur5e-sim",
-        &["--mode".into(), a.mode.to_string(), "--report".into(), a.out.join("ur5e-sim.json").display().to_string()],
-        &a.out.join("ur5e-sim.log"),
-    )?;
+    let mut sim_args =
+        vec!["--mode".into(), a.mode.to_string(), "--report".into(), a.out.join("ur5e-sim.json").display().to_string()];
+    let mut bridge = None;
+    if a.via == Via::Rtde {
+        if a.mode != Mode::Realtime {
+            bail!("--via rtde runs in real time (a robot keeps its own clock): drop --mode lockstep");
+        }
+        let (port, script_port) = (free_port()?, free_port()?);
+        let cfg = a.out.join("ur5e-sim-rtde.toml");
+        std::fs::write(&cfg, format!("[rtde]\nenabled = true\nport = {port}\nscript_port = {script_port}\n"))?;
+        sim_args.extend(["--config".into(), cfg.display().to_string()]);
+        let bridge_args = vec![
+            "bridge".into(),
+            "--config".into(),
+            a.bridge_config.display().to_string(),
+            "--rtde-port".into(),
+            port.to_string(),
+            "--script-port".into(),
+            script_port.to_string(),
+        ];
+        bridge = Some(bridge_args);
+    }
+    let mut sim = spawn("ur5e-sim", &sim_args, &a.out.join("ur5e-sim.log"))?;
+    // Through RTDE the state comes from the bridge, which connects to the simulator.
+    let mut bridge = match bridge {
+        Some(args) => Some(spawn("isochron-rtde", &args, &a.out.join("isochron-rtde.log"))?),
+        None => None,
+    };
     // Wait for the simulator's first state, so its command channel is connected.
     let node = Node::new(&format!("isochron-demo-{}", std::process::id()))?;
     let states = node.robot_state()?.receiver()?;
@@ -191,7 +235,8 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     let t0 = Instant::now();
     while states.wait_latest(Duration::from_millis(100))?.is_none() {
         if t0.elapsed() > Duration::from_secs(10) {
-            bail!("ur5e-sim published no state within 10 s; see {}", a.out.join("ur5e-sim.log").display());
+            let log = if a.via == Via::Rtde { "isochron-rtde.log" } else { "ur5e-sim.log" };
+            bail!("no robot state within 10 s; see {}", a.out.join(log).display());
         }
     }
     // In lockstep the pair runs far faster than this process can react, so the cut is handed
@@ -268,6 +313,9 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         if let Some(s) = sim.child.try_wait()? {
             bail!("ur5e-sim exited early ({s})");
         }
+        if let Some(s) = bridge.as_mut().map(|b| b.child.try_wait()).transpose()?.flatten() {
+            bail!("isochron-rtde exited early ({s}); see {}", a.out.join("isochron-rtde.log").display());
+        }
     }
     // The lag the feedback ended with, before the daemon goes.
     let status = client.request(ControlKind::Status, 0.0, Duration::from_secs(2)).ok();
@@ -275,6 +323,11 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     // SAFETY: kill(2) on our own child's pid.
     unsafe { libc::kill(daemon.child.id() as i32, libc::SIGTERM) };
     wait_exit(&mut daemon, Duration::from_secs(10))?;
+    if let Some(b) = bridge.as_mut() {
+        // SAFETY: as above.
+        unsafe { libc::kill(b.child.id() as i32, libc::SIGTERM) };
+        wait_exit(b, Duration::from_secs(5))?;
+    }
     let _ = sim_cmd.send(SimCommand::new(SimCommandKind::Shutdown, [0.0; 4]));
     if wait_exit(&mut sim, Duration::from_secs(3)).is_err() {
         // SAFETY: as above.

@@ -1,0 +1,434 @@
+//! The bridge between isochrond and a UR robot: RTDE outputs → [`RobotState`] on
+//! `robot/state`; [`ipc_types::PdTarget`]s from `robot/target` → interpolated to the servo rate → the
+//! servo program's input registers. The daemon is unchanged: to it the bridge is the robot.
+//!
+//! Its loop is paced by the robot's own 500 Hz data packages. Safety:
+//! - no target for longer than `target_timeout_s` (the daemon stalled or died): the program
+//!   is told to stop (`stopj` with the configured deceleration), and resumes from where the
+//!   robot is when targets return;
+//! - a protective stop, an emergency stop or a robot not running the program raise
+//!   `CONTROL_CUT` with their own state flag, so the controller treats them as a cut (its
+//!   targets wait for the robot), and the bridge commands a stop until the robot runs again;
+//! - another RTDE client holding the servo registers refuses the start ([`RtdeError::InUse`]);
+//! - targets stay within the joint ranges (the daemon's own rule); others are dropped.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use ipc_types::ports::Node;
+use ipc_types::{DOF, RobotState, clock, state_flags};
+use nalgebra::{UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::fields::{robot_mode, runtime_state, safety_mode};
+use crate::servo::{self, ServoParams};
+use crate::{Client, RtdeError, Value};
+
+/// The output recipe the bridge streams, in this order.
+pub const OUTPUTS: [&str; 11] = [
+    "timestamp",
+    "actual_q",
+    "actual_qd",
+    "actual_current",
+    "actual_TCP_pose",
+    "actual_TCP_speed",
+    "robot_mode",
+    "safety_mode",
+    "runtime_state",
+    "speed_scaling",
+    "output_int_register_24",
+];
+
+/// `config/isochron-rtde.toml`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BridgeConfig {
+    /// The robot's (or the simulator's) address.
+    pub host: String,
+    /// Its RTDE port.
+    pub rtde_port: u16,
+    /// Its secondary (URScript) port.
+    pub script_port: u16,
+    /// Data packages per second asked of the robot (≤ 500).
+    pub frequency_hz: f64,
+    /// The controller's target period, s: targets are interpolated over it.
+    pub control_period_s: f64,
+    /// No target for this long: stop the robot, s.
+    pub target_timeout_s: f64,
+    /// The robot's TCP relative to the tool site the controller's model uses, in the TCP frame,
+    /// m (zero when the robot's TCP is set to the tool site).
+    pub tcp_offset: [f64; 3],
+    /// `[servo]`: servoj's parameters.
+    pub servo: ServoConfig,
+}
+
+/// `[servo]` of the bridge's config.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServoConfig {
+    /// servoj's blocking time, s (the servo period).
+    pub period_s: f64,
+    /// servoj's `lookahead_time`, s (0.03..0.2).
+    pub lookahead_s: f64,
+    /// servoj's `gain` (100..2000).
+    pub gain: f64,
+    /// stopj's deceleration, rad/s².
+    pub stop_decel: f64,
+}
+
+impl Default for ServoConfig {
+    fn default() -> Self {
+        let p = ServoParams::default();
+        Self { period_s: p.period_s, lookahead_s: p.lookahead_s, gain: p.gain, stop_decel: p.stop_decel }
+    }
+}
+
+impl Default for BridgeConfig {
+    fn default() -> Self {
+        Self {
+            host: "127.0.0.1".into(),
+            rtde_port: crate::protocol::PORT,
+            script_port: crate::secondary::PORT,
+            frequency_hz: 500.0,
+            control_period_s: 0.02,
+            target_timeout_s: 0.1,
+            tcp_offset: [0.0; 3],
+            servo: ServoConfig::default(),
+        }
+    }
+}
+
+impl BridgeConfig {
+    /// Reads and checks a config; errors name the file and the field.
+    pub fn load(path: &std::path::Path) -> anyhow::Result<Self> {
+        use anyhow::Context;
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let cfg: Self = toml::from_str(&text).with_context(|| format!("invalid bridge config {}", path.display()))?;
+        cfg.validate().with_context(|| format!("invalid bridge config {}", path.display()))?;
+        Ok(cfg)
+    }
+
+    /// servoj's parameters.
+    pub fn servo_params(&self) -> ServoParams {
+        let s = &self.servo;
+        ServoParams { period_s: s.period_s, lookahead_s: s.lookahead_s, gain: s.gain, stop_decel: s.stop_decel }
+    }
+
+    /// Checks every value, naming the field and its range.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        use anyhow::bail;
+        if !(self.frequency_hz > 0.0 && self.frequency_hz <= crate::protocol::MAX_FREQUENCY) {
+            bail!("frequency_hz must be within (0, 500], got {}", self.frequency_hz);
+        }
+        if !(self.control_period_s.is_finite() && (0.001..=0.1).contains(&self.control_period_s)) {
+            bail!("control_period_s must be within [0.001, 0.1] s, got {}", self.control_period_s);
+        }
+        if !(self.target_timeout_s.is_finite() && (0.004..=1.0).contains(&self.target_timeout_s)) {
+            bail!("target_timeout_s must be within [0.004, 1] s, got {}", self.target_timeout_s);
+        }
+        if self.tcp_offset.iter().any(|v| !v.is_finite() || v.abs() > 0.5) {
+            bail!("tcp_offset must be finite and within 0.5 m per axis");
+        }
+        self.servo_params().validate().map_err(|e| anyhow::anyhow!("[servo] {e}"))
+    }
+}
+
+/// The [`state_flags`] of a robot's modes.
+pub fn flags(robot: i32, safety: i32, runtime: u32, speed_scaling: f64, stopped_by_bridge: bool) -> u32 {
+    let mut f = 0;
+    match safety {
+        safety_mode::NORMAL | safety_mode::REDUCED => {}
+        safety_mode::PROTECTIVE_STOP | safety_mode::SAFEGUARD_STOP | safety_mode::RECOVERY => {
+            f |= state_flags::PROTECTIVE_STOP | state_flags::CONTROL_CUT
+        }
+        _ => f |= state_flags::EMERGENCY_STOP | state_flags::CONTROL_CUT,
+    }
+    if robot != robot_mode::RUNNING || runtime != runtime_state::PLAYING {
+        f |= state_flags::NOT_RUNNING | state_flags::CONTROL_CUT;
+    }
+    if speed_scaling < 0.999 {
+        f |= state_flags::SPEED_SCALED;
+    }
+    if stopped_by_bridge {
+        f |= state_flags::HOLDING;
+    }
+    f
+}
+
+/// One data package of [`OUTPUTS`] as the controller's state (`seq`, `flags`, `target_seq`
+/// filled by the caller). The tool site is the TCP moved back by `tcp_offset` (TCP frame).
+pub fn robot_state(values: &[Value], tcp_offset: &[f64; 3]) -> Option<RobotState> {
+    let v6 = |i: usize| values.get(i).and_then(Value::as_vector6d);
+    let (q, qd, current, pose, speed) = (v6(1)?, v6(2)?, v6(3)?, v6(4)?, v6(5)?);
+    let rot = UnitQuaternion::from_scaled_axis(Vector3::new(pose[3], pose[4], pose[5]));
+    let offset = rot * Vector3::from(*tcp_offset);
+    let pos = Vector3::new(pose[0], pose[1], pose[2]) - offset;
+    // v_site = v_tcp − ω × offset.
+    let omega = Vector3::new(speed[3], speed[4], speed[5]);
+    let vel = Vector3::new(speed[0], speed[1], speed[2]) - omega.cross(&offset);
+    Some(RobotState {
+        sim_time: values.first()?.as_f64()?,
+        q,
+        qd,
+        tau: current,
+        tool_pos: [pos.x, pos.y, pos.z],
+        tool_quat: [rot.w, rot.i, rot.j, rot.k],
+        tool_vel: [vel.x, vel.y, vel.z],
+        ..Default::default()
+    })
+}
+
+/// Linear interpolation from the servo's last command to each new target over one control
+/// period (causal: a period of delay, no overshoot).
+#[derive(Debug, Clone)]
+pub struct Interpolator {
+    from: [f64; DOF],
+    to: [f64; DOF],
+    elapsed: f64,
+    span: f64,
+}
+
+impl Interpolator {
+    /// Starting (and resting) at `q`.
+    pub fn at(q: [f64; DOF], span: f64) -> Self {
+        Self { from: q, to: q, elapsed: span, span }
+    }
+
+    /// A new target: move from where the interpolation is now.
+    pub fn retarget(&mut self, to: [f64; DOF]) {
+        self.from = self.now();
+        self.to = to;
+        self.elapsed = 0.0;
+    }
+
+    /// Rest at `q` (after a stop: resume from where the robot is).
+    pub fn reset(&mut self, q: [f64; DOF]) {
+        *self = Self::at(q, self.span);
+    }
+
+    /// Advances by `dt` and returns the command.
+    pub fn step(&mut self, dt: f64) -> [f64; DOF] {
+        self.elapsed = (self.elapsed + dt).min(self.span);
+        self.now()
+    }
+
+    fn now(&self) -> [f64; DOF] {
+        let a = if self.span > 0.0 { self.elapsed / self.span } else { 1.0 };
+        std::array::from_fn(|i| self.from[i] + (self.to[i] - self.from[i]) * a)
+    }
+}
+
+/// What the bridge did, for its exit line.
+#[derive(Debug, Clone, Default)]
+pub struct BridgeSummary {
+    /// Data packages received.
+    pub packages: u64,
+    /// States published.
+    pub states: u64,
+    /// Targets taken from the controller.
+    pub targets: u64,
+    /// Targets dropped (malformed or out of range).
+    pub dropped: u64,
+    /// Times the bridge stopped the robot for lack of targets.
+    pub timeouts: u64,
+}
+
+fn joint_ranges_ok(q: &[f64; DOF]) -> bool {
+    // The UR5e's ±2π on every joint (the elbow ±π).
+    q.iter()
+        .enumerate()
+        .all(|(i, v)| v.is_finite() && v.abs() <= if i == 2 { std::f64::consts::PI } else { std::f64::consts::TAU })
+}
+
+/// Runs the bridge until `stop` is set or the robot goes away.
+pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeSummary> {
+    use anyhow::Context;
+    let addr = format!("{}:{}", cfg.host, cfg.rtde_port);
+    // A robot that is still booting (or a simulator still starting) refuses for a while.
+    let started = Instant::now();
+    let mut client = loop {
+        match Client::connect(addr.as_str(), Duration::from_secs(2)) {
+            Ok(c) => break c,
+            Err(RtdeError::Io { .. })
+                if started.elapsed() < Duration::from_secs(10) && !stop.load(Ordering::Relaxed) =>
+            {
+                std::thread::sleep(Duration::from_millis(100))
+            }
+            Err(e) => return Err(e.into()),
+        }
+    };
+    let version = client.controller_version()?;
+    tracing::info!("RTDE: {addr}, controller {}.{}.{}.{}", version.major, version.minor, version.bugfix, version.build);
+    let outputs = client.setup_outputs(&OUTPUTS, cfg.frequency_hz)?;
+    let fields = servo::input_fields();
+    let names: Vec<&str> = fields.iter().map(String::as_str).collect();
+    let inputs = client.setup_inputs(&names).map_err(|e| match e {
+        RtdeError::InUse { .. } => anyhow::Error::new(e).context(
+            "another RTDE client (ur_rtde, a second bridge, a URCap?) holds the servo registers: stop it first",
+        ),
+        e => e.into(),
+    })?;
+    client.start()?;
+    let first = client.receive()?;
+    let q0 = first.values[1].as_vector6d().context("actual_q")?;
+    let send = |client: &mut Client, q: [f64; DOF], counter: i32, command: i32| -> Result<(), RtdeError> {
+        let mut v: Vec<Value> = q.iter().map(|x| Value::Double(*x)).collect();
+        v.extend([Value::Int32(counter), Value::Int32(command)]);
+        client.send_inputs(&inputs, &v)
+    };
+    // Registers first (stopped, at the robot), then the program that reads them.
+    send(&mut client, q0, 0, servo::COMMAND_STOP)?;
+    let script_addr = format!("{}:{}", cfg.host, cfg.script_port);
+    crate::secondary::send_script(script_addr.as_str(), &cfg.servo_params().program(), Duration::from_secs(2))
+        .with_context(|| format!("cannot upload the servo program to {script_addr}"))?;
+    tracing::info!(
+        "servo program sent to {script_addr} ({:?}); {} outputs at {} Hz",
+        cfg.servo_params(),
+        outputs.names.len(),
+        cfg.frequency_hz
+    );
+
+    let node = Node::new("isochron-rtde")?;
+    let states = node.robot_state()?.sender()?;
+    let targets = node.pd_target()?.receiver()?;
+    let mut summary = BridgeSummary::default();
+    let mut interp = Interpolator::at(q0, cfg.control_period_s);
+    let mut counter: i32 = 0;
+    let mut seq = 0u64;
+    let mut last_target = Instant::now();
+    let mut any_target = false;
+    let mut stopped = true;
+    // Target seq by the counter that carried its first interpolated command, for target_seq.
+    let mut applied_target_seq = 0u64;
+    let mut pending: Option<(i32, u64)> = None;
+    let dt = 1.0 / cfg.frequency_hz;
+    while !stop.load(Ordering::Relaxed) {
+        let pkg = client.receive()?;
+        summary.packages += 1;
+        let v = &pkg.values;
+        let (mode, safety, runtime, scaling, echo) = match (v[6], v[7], v[8], v[9], v[10]) {
+            (Value::Int32(m), Value::Int32(s), Value::Uint32(r), Value::Double(k), Value::Int32(e)) => (m, s, r, k, e),
+            _ => anyhow::bail!("the robot's data package does not match the recipe: {v:?}"),
+        };
+        if let Some((c, t)) = pending {
+            if echo.wrapping_sub(c) >= 0 {
+                applied_target_seq = t;
+                pending = None;
+            }
+        }
+        let Some(mut state) = robot_state(v, &cfg.tcp_offset) else {
+            anyhow::bail!("the robot's data package lacks a field: {v:?}");
+        };
+        let robot_follows = flags(mode, safety, runtime, scaling, false) & state_flags::CONTROL_CUT == 0;
+        seq += 1;
+        state.seq = seq;
+        state.stamp_ns = clock::now_ns();
+        state.flags = flags(mode, safety, runtime, scaling, stopped);
+        state.target_seq = applied_target_seq;
+        states.send(state)?;
+        summary.states += 1;
+
+        if let Some(t) = targets.latest()? {
+            if t.is_valid() && joint_ranges_ok(&t.q) {
+                if stopped {
+                    interp.reset(state.q);
+                }
+                interp.retarget(t.q);
+                last_target = Instant::now();
+                any_target = true;
+                summary.targets += 1;
+                pending = Some((counter.wrapping_add(1), t.seq));
+            } else {
+                summary.dropped += 1;
+                tracing::warn!("dropped target {} (malformed or outside the joint ranges)", t.seq);
+            }
+        }
+        let timed_out = any_target && last_target.elapsed().as_secs_f64() > cfg.target_timeout_s;
+        if timed_out && !stopped {
+            summary.timeouts += 1;
+            tracing::warn!("no target for {:.0} ms: stopping the robot", cfg.target_timeout_s * 1e3);
+        }
+        let servo = any_target && !timed_out && robot_follows;
+        counter = counter.wrapping_add(1);
+        if servo {
+            send(&mut client, interp.step(dt), counter, servo::COMMAND_SERVO)?;
+        } else {
+            if !stopped {
+                interp.reset(state.q);
+            }
+            send(&mut client, state.q, counter, servo::COMMAND_STOP)?;
+        }
+        stopped = !servo;
+    }
+    // Leave the robot stopped.
+    let _ = send(&mut client, interp.step(0.0), counter.wrapping_add(1), servo::COMMAND_STOP);
+    Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn robot_modes_map_to_state_flags() {
+        let f = |r, s, rt, k| flags(r, s, rt, k, false);
+        assert_eq!(f(robot_mode::RUNNING, safety_mode::NORMAL, runtime_state::PLAYING, 1.0), 0);
+        let p = f(robot_mode::RUNNING, safety_mode::PROTECTIVE_STOP, runtime_state::PLAYING, 1.0);
+        assert_eq!(p, state_flags::PROTECTIVE_STOP | state_flags::CONTROL_CUT);
+        let e = f(robot_mode::RUNNING, safety_mode::ROBOT_EMERGENCY_STOP, runtime_state::PLAYING, 1.0);
+        assert_eq!(e & state_flags::EMERGENCY_STOP, state_flags::EMERGENCY_STOP);
+        let n = f(robot_mode::IDLE, safety_mode::NORMAL, runtime_state::STOPPED, 0.5);
+        assert_eq!(n, state_flags::NOT_RUNNING | state_flags::CONTROL_CUT | state_flags::SPEED_SCALED);
+        assert_eq!(
+            flags(robot_mode::RUNNING, safety_mode::NORMAL, runtime_state::PLAYING, 1.0, true),
+            state_flags::HOLDING
+        );
+    }
+
+    #[test]
+    fn the_tool_site_is_the_tcp_moved_back_by_the_offset() {
+        // TCP 0.1 m along its own z, rotated 90° about x: the site sits 0.1 m behind along the
+        // rotated z (world −y).
+        let pose = [0.3, 0.2, 0.5, std::f64::consts::FRAC_PI_2, 0.0, 0.0];
+        let values = [
+            Value::Double(1.5),
+            Value::Vector6d([0.0; 6]),
+            Value::Vector6d([0.0; 6]),
+            Value::Vector6d([0.0; 6]),
+            Value::Vector6d(pose),
+            Value::Vector6d([0.0, 0.0, 0.0, 1.0, 0.0, 0.0]),
+        ];
+        let s = robot_state(&values, &[0.0, 0.0, 0.1]).unwrap();
+        assert!((s.tool_pos[0] - 0.3).abs() < 1e-12 && (s.tool_pos[1] - 0.3).abs() < 1e-12, "{:?}", s.tool_pos);
+        assert!((s.tool_pos[2] - 0.5).abs() < 1e-12);
+        // Spinning about x at 1 rad/s, the site (0.1 m from the TCP) moves at 0.1 m/s.
+        let speed: f64 = s.tool_vel.iter().map(|v| v * v).sum::<f64>().sqrt();
+        assert!((speed - 0.1).abs() < 1e-12, "{:?}", s.tool_vel);
+        assert_eq!(s.sim_time, 1.5);
+        let zero = robot_state(&values, &[0.0; 3]).unwrap();
+        assert_eq!(zero.tool_pos, [0.3, 0.2, 0.5]);
+    }
+
+    #[test]
+    fn interpolation_reaches_each_target_in_one_period_from_where_it_was() {
+        let mut i = Interpolator::at([0.0; 6], 0.02);
+        i.retarget([1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        let steps: Vec<f64> = (0..12).map(|_| i.step(0.002)[0]).collect();
+        assert!((steps[4] - 0.5).abs() < 1e-9 && (steps[9] - 1.0).abs() < 1e-9 && steps[11] == 1.0, "{steps:?}");
+        // A new target mid-way starts from the interpolated point, not the old target.
+        let mut i = Interpolator::at([0.0; 6], 0.02);
+        i.retarget([1.0; 6]);
+        let mid = i.step(0.01)[0];
+        i.retarget([0.0; 6]);
+        assert!((i.step(0.0)[0] - mid).abs() < 1e-12);
+    }
+
+    #[test]
+    fn config_values_name_their_field() {
+        assert!(BridgeConfig::default().validate().is_ok());
+        let bad = BridgeConfig { target_timeout_s: 5.0, ..Default::default() };
+        assert!(bad.validate().unwrap_err().to_string().contains("target_timeout_s"));
+        let bad = BridgeConfig { servo: ServoConfig { gain: 50.0, ..Default::default() }, ..Default::default() };
+        assert!(bad.validate().unwrap_err().to_string().contains("[servo] servo gain = 50"));
+    }
+}

@@ -1,0 +1,84 @@
+//! `isochron-rtde`: the bridge between isochrond and a UR robot over RTDE.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use isochron_rtde::RtdeError;
+use isochron_rtde::bridge::{self, BridgeConfig};
+
+#[derive(Parser)]
+#[command(
+    name = "isochron-rtde",
+    version,
+    about = "Bridge isochrond (iceoryx2) to a UR robot (RTDE 30004, URScript 30002)",
+    after_help = "Exit status: 0 stopped by SIGTERM/SIGINT; 1 an error (connection, config, robot; the message says \
+                  which); 2 bad arguments; 3 another RTDE client holds the servo registers."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Publish the robot's state on robot/state and drive it with the targets of robot/target.
+    Bridge {
+        /// Bridge config (TOML).
+        #[arg(long, default_value = "config/isochron-rtde.toml")]
+        config: PathBuf,
+        /// Override the robot's address.
+        #[arg(long)]
+        host: Option<String>,
+        /// Override the RTDE port.
+        #[arg(long)]
+        rtde_port: Option<u16>,
+        /// Override the URScript (secondary) port.
+        #[arg(long)]
+        script_port: Option<u16>,
+    },
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
+    let Command::Bridge { config, host, rtde_port, script_port } = Cli::parse().command;
+    match run(config, host, rtde_port, script_port) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("isochron-rtde: error: {e:#}");
+            let in_use = e.chain().any(|c| matches!(c.downcast_ref::<RtdeError>(), Some(RtdeError::InUse { .. })));
+            ExitCode::from(if in_use { 3 } else { 1 })
+        }
+    }
+}
+
+fn run(config: PathBuf, host: Option<String>, rtde_port: Option<u16>, script_port: Option<u16>) -> Result<()> {
+    let mut cfg = BridgeConfig::load(&config)?;
+    if let Some(h) = host {
+        cfg.host = h;
+    }
+    if let Some(p) = rtde_port {
+        cfg.rtde_port = p;
+    }
+    if let Some(p) = script_port {
+        cfg.script_port = p;
+    }
+    cfg.validate()?;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, stop.clone()).context("cannot install signal handlers")?;
+    }
+    let s = bridge::run(&cfg, &stop)?;
+    println!(
+        "isochron-rtde: {} packages, {} states, {} targets ({} dropped), {} stops for lack of targets",
+        s.packages, s.states, s.targets, s.dropped, s.timeouts
+    );
+    Ok(())
+}
