@@ -218,8 +218,8 @@ impl Interpolator {
     }
 }
 
-/// What the bridge did, for its exit line.
-#[derive(Debug, Clone, Default)]
+/// What the bridge did, for its exit line and `--report`.
+#[derive(Debug, Clone, Default, Serialize)]
 pub struct BridgeSummary {
     /// Data packages received.
     pub packages: u64,
@@ -231,7 +231,14 @@ pub struct BridgeSummary {
     pub dropped: u64,
     /// Times the bridge stopped the robot for lack of targets.
     pub timeouts: u64,
+    /// The RTDE path's latency, µs: from the bridge receiving a state's package to the package
+    /// that shows the robot applied the first command toward the target answering it, minus
+    /// the controller's handling (the target's `handling_ns`). Resolution: the package period.
+    pub rtde_latency_us: ipc_types::Percentiles,
 }
+
+/// How many recent states' receive times the latency account keeps.
+const RECEIVED_RING: usize = 1024;
 
 fn joint_ranges_ok(q: &[f64; DOF]) -> bool {
     // The UR5e's ±2π on every joint (the elbow ±π).
@@ -300,7 +307,10 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeSummar
     let mut stopped = true;
     // Target seq by the counter that carried its first interpolated command, for target_seq.
     let mut applied_target_seq = 0u64;
-    let mut pending: Option<(i32, u64)> = None;
+    // (counter of the first command toward it, target seq, its state's receive time, handling).
+    let mut pending: Option<(i32, u64, Option<u64>, u64)> = None;
+    let mut received_ns = vec![(u64::MAX, 0u64); RECEIVED_RING];
+    let mut latency = ipc_types::latency_histogram();
     let dt = 1.0 / cfg.frequency_hz;
     while !stop.load(Ordering::Relaxed) {
         let pkg = client.receive()?;
@@ -310,10 +320,15 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeSummar
             (Value::Int32(m), Value::Int32(s), Value::Uint32(r), Value::Double(k), Value::Int32(e)) => (m, s, r, k, e),
             _ => anyhow::bail!("the robot's data package does not match the recipe: {v:?}"),
         };
-        if let Some((c, t)) = pending {
+        let now_ns = clock::now_ns();
+        if let Some((c, t, received, handling)) = pending {
             if echo.wrapping_sub(c) >= 0 {
                 applied_target_seq = t;
                 pending = None;
+                if let Some(r) = received {
+                    let us = now_ns.saturating_sub(r).saturating_sub(handling) / 1000;
+                    latency.saturating_record(us.max(1));
+                }
             }
         }
         let Some(mut state) = robot_state(v, &cfg.tcp_offset) else {
@@ -322,7 +337,8 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeSummar
         let robot_follows = flags(mode, safety, runtime, scaling, false) & state_flags::CONTROL_CUT == 0;
         seq += 1;
         state.seq = seq;
-        state.stamp_ns = clock::now_ns();
+        state.stamp_ns = now_ns;
+        received_ns[(seq as usize) % RECEIVED_RING] = (seq, now_ns);
         state.flags = flags(mode, safety, runtime, scaling, stopped);
         state.target_seq = applied_target_seq;
         states.send(state)?;
@@ -337,7 +353,9 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeSummar
                 last_target = Instant::now();
                 any_target = true;
                 summary.targets += 1;
-                pending = Some((counter.wrapping_add(1), t.seq));
+                let (s, at) = received_ns[(t.state_seq as usize) % RECEIVED_RING];
+                let received = (s == t.state_seq).then_some(at);
+                pending = Some((counter.wrapping_add(1), t.seq, received, t.handling_ns));
             } else {
                 summary.dropped += 1;
                 tracing::warn!("dropped target {} (malformed or outside the joint ranges)", t.seq);
@@ -362,6 +380,7 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeSummar
     }
     // Leave the robot stopped.
     let _ = send(&mut client, interp.step(0.0), counter.wrapping_add(1), servo::COMMAND_STOP);
+    summary.rtde_latency_us = ipc_types::Percentiles::of(&latency);
     Ok(summary)
 }
 

@@ -39,6 +39,9 @@ enum Command {
         /// Override the URScript (secondary) port.
         #[arg(long)]
         script_port: Option<u16>,
+        /// Write the run's summary (counts, the RTDE path's latency percentiles) as JSON here.
+        #[arg(long)]
+        report: Option<PathBuf>,
     },
 }
 
@@ -48,8 +51,8 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
-    let Command::Bridge { config, host, rtde_port, script_port } = Cli::parse().command;
-    match run(config, host, rtde_port, script_port) {
+    let Command::Bridge { config, host, rtde_port, script_port, report } = Cli::parse().command;
+    match run(config, host, rtde_port, script_port, report) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("isochron-rtde: error: {e:#}");
@@ -59,7 +62,13 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(config: PathBuf, host: Option<String>, rtde_port: Option<u16>, script_port: Option<u16>) -> Result<()> {
+fn run(
+    config: PathBuf,
+    host: Option<String>,
+    rtde_port: Option<u16>,
+    script_port: Option<u16>,
+    report: Option<PathBuf>,
+) -> Result<()> {
     let mut cfg = BridgeConfig::load(&config)?;
     if let Some(h) = host {
         cfg.host = h;
@@ -76,9 +85,15 @@ fn run(config: PathBuf, host: Option<String>, rtde_port: Option<u16>, script_por
         signal_hook::flag::register(sig, stop.clone()).context("cannot install signal handlers")?;
     }
     let s = bridge::run(&cfg, &stop)?;
+    let l = &s.rtde_latency_us;
     println!(
-        "isochron-rtde: {} packages, {} states, {} targets ({} dropped), {} stops for lack of targets",
-        s.packages, s.states, s.targets, s.dropped, s.timeouts
+        "isochron-rtde: {} packages, {} states, {} targets ({} dropped), {} stops for lack of targets; RTDE path \
+         latency (state received → its target applied, minus the controller's handling) p50 {} µs, p99 {} µs",
+        s.packages, s.states, s.targets, s.dropped, s.timeouts, l.p50, l.p99
     );
+    if let Some(path) = report {
+        std::fs::write(&path, serde_json::to_string_pretty(&s)?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
     Ok(())
 }

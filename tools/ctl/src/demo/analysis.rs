@@ -118,8 +118,9 @@ pub struct Summary {
     pub recording_lost: u64,
     /// The replay of the recording through the same controller.
     pub replay: Option<isochron_record::ReplayReport>,
-    /// The simulator's IPC latency percentiles (µs), state published → its target received,
-    /// minus the daemon's handling.
+    /// The IPC latency percentiles (µs) minus the daemon's handling: over iceoryx2 the
+    /// simulator's (state published → its target received), through RTDE the bridge's (state
+    /// package received → the package showing its target applied).
     pub ipc_latency_us: serde_json::Value,
 }
 
@@ -222,7 +223,16 @@ pub fn report(
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok())
         .unwrap_or_default();
-    let ipc = sim_report["ipc_latency_us"].clone();
+    // Through RTDE the bridge measures the path (the simulator sees no iceoryx2 target).
+    let ipc = if a.via == super::Via::Rtde {
+        std::fs::read_to_string(a.out.join("isochron-rtde.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .map(|v| v["rtde_latency_us"].clone())
+            .unwrap_or_default()
+    } else {
+        sim_report["ipc_latency_us"].clone()
+    };
     let tel = status.map(|r| r.telemetry);
     let s = Summary {
         feedback: !a.no_feedback,
@@ -307,7 +317,8 @@ pub fn report(
     let l = &s.ipc_latency_us;
     if a.via == super::Via::Rtde {
         println!(
-            "  path: isochrond ↔ isochron-rtde (iceoryx2) ↔ ur5e-sim --rtde (RTDE + URScript over loopback TCP); its latency is not measured yet"
+            "  RTDE path (isochron-rtde: state package received → the package showing its target applied, minus the daemon's handling; resolution 2 ms): p50 {} µs, p99 {} µs, max {} µs",
+            l["p50"], l["p99"], l["max"]
         );
     } else {
         println!(

@@ -219,6 +219,8 @@ pub fn run(a: &DemoArgs) -> Result<()> {
             port.to_string(),
             "--script-port".into(),
             script_port.to_string(),
+            "--report".into(),
+            a.out.join("isochron-rtde.json").display().to_string(),
         ];
         bridge = Some(bridge_args);
     }
