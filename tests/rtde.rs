@@ -86,12 +86,23 @@ fn the_simulator_speaks_rtde_at_500_hz_and_survives_malformed_packets() {
     assert!((after - before - 0.2).abs() < 0.03, "{before} → {after}");
 }
 
-/// The simulator's config serving RTDE and URScript on free loopback ports.
+/// The simulator's config serving RTDE, URScript and the dashboard on free loopback ports.
 fn rtde_config(dir: &std::path::Path) -> (std::path::PathBuf, u16, u16) {
-    let (port, script_port) = (free_port(), free_port());
-    let cfg = dir.join("ur5e-sim.toml");
-    std::fs::write(&cfg, format!("[rtde]\nenabled = true\nport = {port}\nscript_port = {script_port}\n")).unwrap();
+    let (cfg, port, script_port, _) = rtde_config_with_dashboard(dir);
     (cfg, port, script_port)
+}
+
+fn rtde_config_with_dashboard(dir: &std::path::Path) -> (std::path::PathBuf, u16, u16, u16) {
+    let (port, script_port, dashboard_port) = (free_port(), free_port(), free_port());
+    let cfg = dir.join("ur5e-sim.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[rtde]\nenabled = true\nport = {port}\nscript_port = {script_port}\ndashboard_port = {dashboard_port}\n"
+        ),
+    )
+    .unwrap();
+    (cfg, port, script_port, dashboard_port)
 }
 
 fn wait_until(c: &mut Client, what: &str, timeout: Duration, f: impl Fn(&[Value]) -> bool) -> Vec<Value> {
@@ -231,4 +242,59 @@ fn the_bridge_stops_the_robot_when_the_daemon_dies_and_refuses_a_second_bridge()
     let killed = Instant::now();
     wait_until(&mut watch, "the robot stops", Duration::from_secs(2), |v| speed(v) < 0.02);
     assert!(killed.elapsed() < Duration::from_secs(1), "stopped {:?} after the daemon died", killed.elapsed());
+}
+
+/// A protective stop raises the flag and stops the robot; the bridge holds; after the dashboard
+/// unlocks it, the bridge uploads the program again and the robot follows the daemon again.
+#[test]
+fn a_protective_stop_holds_the_robot_until_the_dashboard_unlocks_it() {
+    let ns = common::Namespace::new("protective-stop");
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, port, script_port, dashboard_port) = rtde_config_with_dashboard(dir.path());
+    let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime", "--config", cfg.to_str().unwrap()]);
+    let (p, sp) = (port.to_string(), script_port.to_string());
+    let _bridge = ns.spawn("isochron-rtde", &["bridge", "--rtde-port", &p, "--script-port", &sp]);
+    let _daemon = ns.spawn_daemon(&["--mode", "realtime"]);
+    let mut watch = connect(port);
+    watch.setup_outputs(&["actual_qd", "runtime_state", "safety_mode"], 500.0).unwrap();
+    watch.start().unwrap();
+    let speed = |v: &[Value]| v[0].as_vector6d().unwrap().iter().map(|x| x * x).sum::<f64>().sqrt();
+    wait_until(&mut watch, "the robot moves", Duration::from_secs(20), |v| speed(v) > 0.1);
+
+    let node = ns.node("protective-stop-test");
+    let sim_cmd = node.sim_commands().unwrap().publisher().unwrap();
+    sim_cmd.send(ipc_types::SimCommand::new(ipc_types::SimCommandKind::ProtectiveStop, [0.0; 4])).unwrap();
+    let protective = Value::Int32(isochron_rtde::fields::safety_mode::PROTECTIVE_STOP);
+    wait_until(&mut watch, "the protective stop shows", Duration::from_secs(2), |v| v[2] == protective);
+    let v = wait_until(&mut watch, "the robot stops", Duration::from_secs(2), |v| speed(v) < 0.02);
+    assert_eq!(v[1], Value::Uint32(runtime_state::STOPPED), "a protective stop stops the program");
+    // The bridge publishes the stop to the controller as a cut.
+    let states = node.robot_state().unwrap().receiver().unwrap();
+    let s =
+        common::wait_for(|| states.wait_latest(Duration::from_millis(100)).unwrap(), Duration::from_secs(2)).unwrap();
+    let cut = ipc_types::state_flags::PROTECTIVE_STOP | ipc_types::state_flags::CONTROL_CUT;
+    assert_eq!(s.flags & cut, cut, "state flags {:#x}", s.flags);
+    // Held: still stopped a second later.
+    std::thread::sleep(Duration::from_secs(1));
+    let v = wait_until(&mut watch, "a package", Duration::from_secs(1), |_| true);
+    assert!(speed(&v) < 0.02 && v[2] == protective, "{v:?}");
+
+    let dashboard = |cmd: &[&str]| {
+        let out = ns
+            .command("isochron-rtde")
+            .arg("dashboard")
+            .args(cmd)
+            .args(["--port", &dashboard_port.to_string()])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stdout).trim().to_string()
+    };
+    assert_eq!(dashboard(&["safetystatus"]), "Safetystatus: PROTECTIVE_STOP");
+    assert_eq!(dashboard(&["unlock", "protective", "stop"]), "Protective stop releasing");
+    wait_until(&mut watch, "the program plays again", Duration::from_secs(6), |v| {
+        v[1] == Value::Uint32(runtime_state::PLAYING)
+    });
+    wait_until(&mut watch, "the robot follows the daemon again", Duration::from_secs(10), |v| speed(v) > 0.1);
+    assert_eq!(dashboard(&["robotmode"]), "Robotmode: RUNNING");
 }

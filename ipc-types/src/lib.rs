@@ -305,6 +305,9 @@ wire_enum! {
         ClearDisturbances = 4,
         /// Stop the simulator process.
         Shutdown = 5,
+        /// A protective stop, as a UR raises one: the arm stops and ignores targets until it is
+        /// unlocked (the dashboard's `unlock protective stop`, or `ClearDisturbances`).
+        ProtectiveStop = 6,
     }
 }
 

@@ -10,6 +10,8 @@
 //!   `CONTROL_CUT` with their own state flag, so the controller treats them as a cut (its
 //!   targets wait for the robot), and the bridge commands a stop until the robot runs again;
 //! - another RTDE client holding the servo registers refuses the start ([`RtdeError::InUse`]);
+//! - after a protective stop is unlocked (`isochron-rtde dashboard unlock protective stop`),
+//!   the program is uploaded again and the robot resumes from where it is;
 //! - targets stay within the joint ranges (the daemon's own rule); others are dropped.
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -49,6 +51,8 @@ pub struct BridgeConfig {
     pub rtde_port: u16,
     /// Its secondary (URScript) port.
     pub script_port: u16,
+    /// Its dashboard port (`isochron-rtde dashboard …`).
+    pub dashboard_port: u16,
     /// Data packages per second asked of the robot (≤ 500).
     pub frequency_hz: f64,
     /// The controller's target period, s: targets are interpolated over it.
@@ -89,6 +93,7 @@ impl Default for BridgeConfig {
             host: "127.0.0.1".into(),
             rtde_port: crate::protocol::PORT,
             script_port: crate::secondary::PORT,
+            dashboard_port: crate::dashboard::PORT,
             frequency_hz: 500.0,
             control_period_s: 0.02,
             target_timeout_s: 0.1,
@@ -286,8 +291,10 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeSummar
     // Registers first (stopped, at the robot), then the program that reads them.
     send(&mut client, q0, 0, servo::COMMAND_STOP)?;
     let script_addr = format!("{}:{}", cfg.host, cfg.script_port);
-    crate::secondary::send_script(script_addr.as_str(), &cfg.servo_params().program(), Duration::from_secs(2))
+    let program = cfg.servo_params().program();
+    crate::secondary::send_script(script_addr.as_str(), &program, Duration::from_secs(2))
         .with_context(|| format!("cannot upload the servo program to {script_addr}"))?;
+    let mut last_upload = Instant::now();
     tracing::info!(
         "servo program sent to {script_addr} ({:?}); {} outputs at {} Hz",
         cfg.servo_params(),
@@ -335,6 +342,16 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeSummar
             anyhow::bail!("the robot's data package lacks a field: {v:?}");
         };
         let robot_follows = flags(mode, safety, runtime, scaling, false) & state_flags::CONTROL_CUT == 0;
+        // After a protective stop is unlocked (or the program was stopped) the robot runs
+        // without the program: upload it again, at most every two seconds.
+        let ready = mode == robot_mode::RUNNING && matches!(safety, safety_mode::NORMAL | safety_mode::REDUCED);
+        if ready && runtime != runtime_state::PLAYING && last_upload.elapsed() > Duration::from_secs(2) {
+            tracing::info!("the robot runs without the servo program: uploading it again");
+            if let Err(e) = crate::secondary::send_script(script_addr.as_str(), &program, Duration::from_secs(1)) {
+                tracing::warn!("cannot upload the servo program to {script_addr}: {e}");
+            }
+            last_upload = Instant::now();
+        }
         seq += 1;
         state.seq = seq;
         state.stamp_ns = now_ns;

@@ -12,6 +12,7 @@
 //! - [`servo`]: the URScript servo program (`servoj` on targets in input registers, with a
 //!   handshake counter) and its register protocol;
 //! - [`secondary`]: uploading URScript on port 30002, and the simulator's listener for it;
+//! - [`dashboard`]: the dashboard server's line protocol (port 29999), client and listener;
 //! - [`bridge`]: `isochron-rtde bridge`, which makes a UR robot (or `ur5e-sim --rtde`) the
 //!   robot isochrond drives: RTDE outputs → `robot/state`, `robot/target` → the servo program.
 
@@ -19,6 +20,7 @@
 
 pub mod bridge;
 pub mod client;
+pub mod dashboard;
 pub mod fields;
 pub mod protocol;
 pub mod secondary;

@@ -14,7 +14,7 @@ use isochron_rtde::bridge::{self, BridgeConfig};
 #[command(
     name = "isochron-rtde",
     version,
-    about = "Bridge isochrond (iceoryx2) to a UR robot (RTDE 30004, URScript 30002)",
+    about = "Bridge isochrond (iceoryx2) to a UR robot (RTDE 30004, URScript 30002), and its dashboard (29999)",
     after_help = "Exit status: 0 stopped by SIGTERM/SIGINT; 1 an error (connection, config, robot; the message says \
                   which); 2 bad arguments; 3 another RTDE client holds the servo registers."
 )]
@@ -43,6 +43,23 @@ enum Command {
         #[arg(long)]
         report: Option<PathBuf>,
     },
+    /// Send one command to the robot's dashboard server (29999) and print its reply, e.g.
+    /// `power on`, `brake release`, `unlock protective stop`, `play`, `stop`, `robotmode`,
+    /// `safetystatus`, `programState`.
+    Dashboard {
+        /// The command's words.
+        #[arg(required = true, num_args = 1..)]
+        command: Vec<String>,
+        /// Bridge config (TOML), for the robot's host and dashboard port.
+        #[arg(long, default_value = "config/isochron-rtde.toml")]
+        config: PathBuf,
+        /// Override the robot's address.
+        #[arg(long)]
+        host: Option<String>,
+        /// Override the dashboard port.
+        #[arg(long)]
+        port: Option<u16>,
+    },
 }
 
 fn main() -> ExitCode {
@@ -51,8 +68,13 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
-    let Command::Bridge { config, host, rtde_port, script_port, report } = Cli::parse().command;
-    match run(config, host, rtde_port, script_port, report) {
+    let result = match Cli::parse().command {
+        Command::Bridge { config, host, rtde_port, script_port, report } => {
+            run(config, host, rtde_port, script_port, report)
+        }
+        Command::Dashboard { command, config, host, port } => dashboard(&command.join(" "), config, host, port),
+    };
+    match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("isochron-rtde: error: {e:#}");
@@ -95,5 +117,14 @@ fn run(
         std::fs::write(&path, serde_json::to_string_pretty(&s)?)
             .with_context(|| format!("cannot write {}", path.display()))?;
     }
+    Ok(())
+}
+
+fn dashboard(command: &str, config: PathBuf, host: Option<String>, port: Option<u16>) -> Result<()> {
+    let cfg = BridgeConfig::load(&config)?;
+    let addr = format!("{}:{}", host.unwrap_or(cfg.host), port.unwrap_or(cfg.dashboard_port));
+    let reply = isochron_rtde::dashboard::command(addr.as_str(), command, std::time::Duration::from_secs(3))
+        .with_context(|| format!("the dashboard server at {addr}"))?;
+    println!("{reply}");
     Ok(())
 }

@@ -88,6 +88,8 @@ pub struct RtdeConfig {
     pub port: u16,
     /// The secondary interface's port, where URScript programs arrive (a UR's is 30002).
     pub script_port: u16,
+    /// The dashboard server's port (a UR's is 29999).
+    pub dashboard_port: u16,
 }
 
 impl Default for RtdeConfig {
@@ -97,6 +99,7 @@ impl Default for RtdeConfig {
             host: "127.0.0.1".into(),
             port: isochron_rtde::protocol::PORT,
             script_port: isochron_rtde::secondary::PORT,
+            dashboard_port: isochron_rtde::dashboard::PORT,
         }
     }
 }

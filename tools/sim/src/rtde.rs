@@ -11,12 +11,16 @@
 //! `lookahead_time`, the commanded velocity fed forward, into the simulator's own PD servo;
 //! `gain` is checked against URScript's range but not modelled (the servo's gains apply).
 //! `stopj` holds where the robot is (the PD servo stops it; the deceleration is not modelled).
-//! A control cut (`SimCommand::ControlCut`) shows as a safeguard stop in `safety_mode`.
+//! A control cut (`SimCommand::ControlCut`) shows as a safeguard stop in `safety_mode`; a
+//! protective stop (`SimCommand::ProtectiveStop`) stops the program and holds the arm until the
+//! dashboard (TCP 29999) unlocks it. The dashboard also powers the arm off and on, releases the
+//! brakes, and plays or stops the last program received.
 
 use std::sync::{Arc, Mutex};
 
 use anyhow::{Context, Result};
-use isochron_rtde::fields::{runtime_state, safety_mode};
+use isochron_rtde::dashboard::DashboardListener;
+use isochron_rtde::fields::{robot_mode, runtime_state, safety_mode};
 use isochron_rtde::secondary::ScriptListener;
 use isochron_rtde::servo::{self, ServoParams};
 use isochron_rtde::{RobotSnapshot, Server, Shared};
@@ -25,13 +29,82 @@ use ur5e::{DOF, JointVec, UR5E};
 use crate::config::RtdeConfig;
 use crate::sim::Sim;
 
-/// The servo program's state in the simulator.
-#[derive(Debug, Default)]
-struct Program {
-    /// The program playing, with its parameters.
-    params: Option<ServoParams>,
-    /// Set by the listener when a new program arrived (the loop restarts its state).
+/// What the secondary interface and the dashboard ask of the arm, and what they report:
+/// shared between their threads and the physics loop.
+#[derive(Debug)]
+struct Control {
+    robot_mode: i32,
+    /// Mirrored from the simulation for the dashboard's answers.
+    protective_stop: bool,
+    playing: bool,
+    /// The last servo program received (for `play`), and whether it just arrived.
+    loaded: Option<ServoParams>,
     fresh: bool,
+    requests: Vec<Ask>,
+}
+
+impl Default for Control {
+    fn default() -> Self {
+        Self {
+            robot_mode: robot_mode::RUNNING,
+            protective_stop: false,
+            playing: false,
+            loaded: None,
+            fresh: false,
+            requests: vec![],
+        }
+    }
+}
+
+/// A dashboard request, carried out by the physics loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Ask {
+    PowerOn,
+    PowerOff,
+    BrakeRelease,
+    Unlock,
+    Play,
+    Stop,
+}
+
+fn mode_name(m: i32) -> &'static str {
+    match m {
+        robot_mode::POWER_OFF => "POWER_OFF",
+        robot_mode::POWER_ON => "POWER_ON",
+        robot_mode::IDLE => "IDLE",
+        robot_mode::RUNNING => "RUNNING",
+        _ => "UNKNOWN",
+    }
+}
+
+/// The dashboard's answer to `cmd` (UR's wording for the commands the bridge's users need).
+fn dashboard_reply(c: &mut Control, cmd: &str) -> String {
+    let ask = |c: &mut Control, a: Ask, reply: &str| {
+        c.requests.push(a);
+        reply.to_string()
+    };
+    match cmd {
+        "power on" => ask(c, Ask::PowerOn, "Powering on"),
+        "power off" => ask(c, Ask::PowerOff, "Powering off"),
+        "brake release" => ask(c, Ask::BrakeRelease, "Brake releasing"),
+        "unlock protective stop" => ask(c, Ask::Unlock, "Protective stop releasing"),
+        "play" if c.loaded.is_some() => ask(c, Ask::Play, "Starting program"),
+        "play" => "Failed to execute: play".into(),
+        "stop" => ask(c, Ask::Stop, "Stopped"),
+        "robotmode" => format!("Robotmode: {}", mode_name(c.robot_mode)),
+        "safetystatus" | "safetymode" => {
+            let s = if c.protective_stop { "PROTECTIVE_STOP" } else { "NORMAL" };
+            format!("{}: {s}", if cmd == "safetystatus" { "Safetystatus" } else { "Safetymode" })
+        }
+        "programState" => {
+            if c.playing {
+                "PLAYING isochron_servo".into()
+            } else {
+                "STOPPED".into()
+            }
+        }
+        other => format!("could not understand: '{other}'"),
+    }
 }
 
 /// The register protocol's state between physics steps.
@@ -50,8 +123,9 @@ struct Follow {
 pub struct RtdeSide {
     server: Server,
     _scripts: ScriptListener,
+    _dashboard: DashboardListener,
     shared: Arc<Shared>,
-    program: Arc<Mutex<Program>>,
+    control: Arc<Mutex<Control>>,
     follow: Follow,
 }
 
@@ -62,20 +136,18 @@ impl RtdeSide {
         let addr = format!("{}:{}", cfg.host, cfg.port);
         let server = Server::start(&addr, shared.clone())
             .with_context(|| format!("cannot serve RTDE on {addr} (is another simulator or robot client on it?)"))?;
-        let program = Arc::new(Mutex::new(Program::default()));
-        let p = program.clone();
+        let control = Arc::new(Mutex::new(Control::default()));
+        let c = control.clone();
         let script_addr = format!("{}:{}", cfg.host, cfg.script_port);
         let scripts = ScriptListener::start(&script_addr, move |text| {
-            let mut p = p.lock().unwrap_or_else(|e| e.into_inner());
+            let mut c = c.lock().unwrap_or_else(|e| e.into_inner());
             match ServoParams::parse(&text) {
                 Some(Ok(params)) => {
-                    tracing::info!("URScript: the isochron servo program plays ({params:?})");
-                    *p = Program { params: Some(params), fresh: true };
+                    tracing::info!("URScript: the isochron servo program arrived ({params:?})");
+                    c.loaded = Some(params);
+                    c.fresh = true;
                 }
-                Some(Err(e)) => {
-                    tracing::warn!("URScript: refused the servo program: {e}");
-                    *p = Program { params: None, fresh: true };
-                }
+                Some(Err(e)) => tracing::warn!("URScript: refused the servo program: {e}"),
                 None => {
                     let first = text.lines().find(|l| !l.trim().is_empty()).unwrap_or("").trim();
                     tracing::warn!(
@@ -83,13 +155,23 @@ impl RtdeSide {
                          program ('{}')",
                         servo::MARKER
                     );
-                    *p = Program { params: None, fresh: true };
                 }
             }
         })
         .with_context(|| format!("cannot listen for URScript on {script_addr}"))?;
-        tracing::info!("RTDE: serving on {}, URScript on {}", server.local_addr(), scripts.local_addr());
-        Ok(Self { server, _scripts: scripts, shared, program, follow: Follow::default() })
+        let c = control.clone();
+        let dashboard_addr = format!("{}:{}", cfg.host, cfg.dashboard_port);
+        let dashboard = DashboardListener::start(&dashboard_addr, move |cmd| {
+            dashboard_reply(&mut c.lock().unwrap_or_else(|e| e.into_inner()), cmd)
+        })
+        .with_context(|| format!("cannot serve the dashboard on {dashboard_addr}"))?;
+        tracing::info!(
+            "RTDE: serving on {}, URScript on {}, dashboard on {}",
+            server.local_addr(),
+            scripts.local_addr(),
+            dashboard.local_addr()
+        );
+        Ok(Self { server, _scripts: scripts, _dashboard: dashboard, shared, control, follow: Follow::default() })
     }
 
     /// The RTDE address it serves on.
@@ -107,17 +189,55 @@ impl RtdeSide {
         self.follow.params.is_some()
     }
 
-    /// One physics step of the servo program: reads the registers and sets the servo's target.
+    /// One physics step of the arm's controller: the dashboard's requests, the servo program's
+    /// start and stop, then the program's registers → the servo's target.
     pub fn servo_step(&mut self, sim: &mut Sim) {
         {
-            let mut p = self.program.lock().unwrap_or_else(|e| e.into_inner());
-            if p.fresh {
-                p.fresh = false;
-                self.follow = Follow { params: p.params, ..Default::default() };
-                if p.params.is_none() {
+            let mut c = self.control.lock().unwrap_or_else(|e| e.into_inner());
+            let stop_program = |f: &mut Follow, sim: &mut Sim| {
+                if f.params.take().is_some() {
                     sim.hold();
                 }
+            };
+            for ask in std::mem::take(&mut c.requests) {
+                match ask {
+                    Ask::Unlock if sim.disturbance.protective_stop => {
+                        sim.disturbance.protective_stop = false;
+                        tracing::info!("dashboard: protective stop unlocked");
+                    }
+                    Ask::Unlock => {}
+                    Ask::PowerOff => {
+                        c.robot_mode = robot_mode::POWER_OFF;
+                        stop_program(&mut self.follow, sim);
+                        sim.hold();
+                    }
+                    Ask::PowerOn if c.robot_mode == robot_mode::POWER_OFF => c.robot_mode = robot_mode::POWER_ON,
+                    Ask::BrakeRelease if c.robot_mode == robot_mode::POWER_ON => c.robot_mode = robot_mode::RUNNING,
+                    Ask::PowerOn | Ask::BrakeRelease => {}
+                    Ask::Play => c.fresh = true,
+                    Ask::Stop => stop_program(&mut self.follow, sim),
+                }
             }
+            // A protective stop stops the program, as on a UR; it is started again after the unlock.
+            if sim.disturbance.protective_stop && self.follow.params.is_some() {
+                tracing::warn!("protective stop: the servo program stops");
+                stop_program(&mut self.follow, sim);
+            }
+            if c.fresh {
+                c.fresh = false;
+                if c.robot_mode != robot_mode::RUNNING || sim.disturbance.protective_stop {
+                    tracing::warn!(
+                        "URScript: the servo program cannot start: robot {}{}",
+                        mode_name(c.robot_mode),
+                        if sim.disturbance.protective_stop { ", in a protective stop" } else { "" }
+                    );
+                } else {
+                    tracing::info!("URScript: the servo program plays");
+                    self.follow = Follow { params: c.loaded, ..Default::default() };
+                }
+            }
+            c.protective_stop = sim.disturbance.protective_stop;
+            c.playing = self.follow.params.is_some();
         }
         let Some(params) = self.follow.params else { return };
         let inputs = self.shared.inputs();
@@ -167,6 +287,7 @@ impl RtdeSide {
         let r = pose.rotation.scaled_axis();
         let reference = sim.servo.reference();
         let playing = self.follow.params.is_some();
+        let robot = self.control.lock().unwrap_or_else(|e| e.into_inner()).robot_mode;
         let arr = |v: &JointVec| -> [f64; DOF] { (*v).into() };
         self.shared.update_snapshot(|s: &mut RobotSnapshot| {
             s.timestamp = sim.t;
@@ -182,8 +303,14 @@ impl RtdeSide {
             // A control cut (the paper's anomaly) is what a safeguard stop is on a real UR: the
             // arm ignores its program's motion until the stop clears, then resumes.
             let cut = sim.disturbance.control_cut(sim.t);
-            s.safety_mode = if cut { safety_mode::SAFEGUARD_STOP } else { safety_mode::NORMAL };
-            s.safety_status_bits = if cut { 1 << 4 } else { 1 };
+            (s.safety_mode, s.safety_status_bits) = if sim.disturbance.protective_stop {
+                (safety_mode::PROTECTIVE_STOP, 1 << 2)
+            } else if cut {
+                (safety_mode::SAFEGUARD_STOP, 1 << 4)
+            } else {
+                (safety_mode::NORMAL, 1)
+            };
+            s.robot_mode = robot;
             // Bit 1 of robot_status_bits: a program is running.
             s.robot_status_bits = if playing { 0b11 } else { 0b01 };
         });

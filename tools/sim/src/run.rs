@@ -117,6 +117,11 @@ fn apply_command(sim: &mut Sim, c: &ipc_types::SimCommand) {
         }
         Ok(SimCommandKind::ClearDisturbances) => *d = Default::default(),
         Ok(SimCommandKind::Shutdown) => {}
+        Ok(SimCommandKind::ProtectiveStop) => {
+            d.protective_stop = true;
+            warn!("protective stop at t = {:.2} s: holding until unlocked", sim.t);
+            sim.hold();
+        }
         Err(k) => warn!("ignoring unknown simulator command kind {k}"),
     }
 }
@@ -316,6 +321,9 @@ pub fn status_flags(sim: &Sim, holding: bool) -> u32 {
     }
     if sim.disturbance.control_cut(sim.t) {
         f |= state_flags::CONTROL_CUT;
+    }
+    if sim.disturbance.protective_stop {
+        f |= state_flags::PROTECTIVE_STOP | state_flags::CONTROL_CUT;
     }
     if sim.at_limit {
         f |= state_flags::AT_LIMIT;

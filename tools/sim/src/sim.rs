@@ -28,6 +28,8 @@ pub struct Disturbance {
     /// Control cut: targets are ignored from `cut_from` until `cut_until` (s).
     pub cut_from: f64,
     pub cut_until: f64,
+    /// A protective stop: the arm holds and ignores targets until it is unlocked.
+    pub protective_stop: bool,
 }
 
 impl Disturbance {
@@ -77,7 +79,7 @@ impl Sim {
 
     /// Offers a target to the servo; ignored (false) during a control cut.
     pub fn offer_target(&mut self, q: JointVec, qd: JointVec) -> bool {
-        if self.disturbance.control_cut(self.t) {
+        if self.disturbance.control_cut(self.t) || self.disturbance.protective_stop {
             return false;
         }
         self.servo.set_target(q, qd);
