@@ -109,6 +109,48 @@ mod loopback {
         assert!(b.setup_inputs(&["input_double_register_24"]).is_ok(), "freed when its holder disconnects");
     }
 
+    /// A server that accepts the protocol version, then answers every later request with
+    /// `reply`.
+    fn hostile_server(reply: Vec<u8>) -> String {
+        use std::io::{Read, Write};
+        let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = l.local_addr().unwrap().to_string();
+        std::thread::spawn(move || {
+            let (mut s, _) = l.accept().unwrap();
+            let mut buf = [0u8; 64];
+            let _ = s.read(&mut buf);
+            let mut ok = vec![];
+            protocol::Reply::ProtocolVersion { accepted: true }.encode(&mut ok).unwrap();
+            let _ = s.write_all(&ok);
+            while s.read(&mut buf).is_ok_and(|n| n > 0) {
+                let _ = s.write_all(&reply);
+            }
+        });
+        addr
+    }
+
+    #[test]
+    fn a_malformed_controller_is_an_error_not_a_panic() {
+        let mut short_version = vec![0, 18, b'v'];
+        short_version.extend([0u8; 15]);
+        let err = connect(&hostile_server(short_version)).controller_version().unwrap_err();
+        assert!(err.to_string().contains("controller version: payload of 15 bytes, expected 16"), "{err}");
+        let err = connect(&hostile_server(vec![0, 1, b'U'])).controller_version().unwrap_err();
+        assert!(err.to_string().contains("below the 3-byte header"), "{err}");
+        // A recipe answer naming a type RTDE does not have.
+        let mut bad_type = vec![];
+        protocol::Reply::SetupOutputs { recipe: 1, types: vec!["DOUBLE6".into()] }.encode(&mut bad_type).unwrap();
+        let err = connect(&hostile_server(bad_type)).setup_outputs(&["timestamp"], 10.0).unwrap_err();
+        assert!(err.to_string().contains("unknown field type 'DOUBLE6'"), "{err}");
+        let mut rng = fastrand::Rng::with_seed(5);
+        for _ in 0..10 {
+            let junk: Vec<u8> = (0..rng.usize(1..100)).map(|_| rng.u8(..)).collect();
+            let mut c = Client::connect(hostile_server(junk).as_str(), Duration::from_millis(100)).unwrap();
+            let _ = c.controller_version();
+            let _ = c.setup_outputs(&["actual_q"], 125.0);
+        }
+    }
+
     #[test]
     fn malformed_bytes_get_an_error_text_or_a_closed_connection_and_the_server_serves_on() {
         let (_server, _shared, addr) = server();
