@@ -240,6 +240,12 @@ pub struct BridgeSummary {
     /// that shows the robot applied the first command toward the target answering it, minus
     /// the controller's handling (the target's `handling_ns`). Resolution: the package period.
     pub rtde_latency_us: ipc_types::Percentiles,
+    /// The bridge's own share, µs: from reading a package off the socket to sending the
+    /// registers it computed from it.
+    pub handling_us: ipc_types::Percentiles,
+    /// How far the packages' arrival intervals stray from the period asked for, µs (|Δt − T|):
+    /// the robot's pacing as this machine sees it.
+    pub interval_error_us: ipc_types::Percentiles,
 }
 
 /// How many recent states' receive times the latency account keeps.
@@ -318,10 +324,20 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeSummar
     let mut pending: Option<(i32, u64, Option<u64>, u64)> = None;
     let mut received_ns = vec![(u64::MAX, 0u64); RECEIVED_RING];
     let mut latency = ipc_types::latency_histogram();
+    let mut handling = ipc_types::latency_histogram();
+    let mut interval_error = ipc_types::latency_histogram();
+    let mut last_arrival: Option<Instant> = None;
+    let period = Duration::from_secs_f64(1.0 / cfg.frequency_hz);
     let dt = 1.0 / cfg.frequency_hz;
     while !stop.load(Ordering::Relaxed) {
         let pkg = client.receive()?;
         summary.packages += 1;
+        if let Some(prev) = last_arrival {
+            let d = pkg.received.saturating_duration_since(prev);
+            let err = if d > period { d - period } else { period - d };
+            interval_error.saturating_record((err.as_micros() as u64).max(1));
+        }
+        last_arrival = Some(pkg.received);
         let v = &pkg.values;
         let (mode, safety, runtime, scaling, echo) = match (v[6], v[7], v[8], v[9], v[10]) {
             (Value::Int32(m), Value::Int32(s), Value::Uint32(r), Value::Double(k), Value::Int32(e)) => (m, s, r, k, e),
@@ -393,11 +409,14 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeSummar
             }
             send(&mut client, state.q, counter, servo::COMMAND_STOP)?;
         }
+        handling.saturating_record((pkg.received.elapsed().as_micros() as u64).max(1));
         stopped = !servo;
     }
     // Leave the robot stopped.
     let _ = send(&mut client, interp.step(0.0), counter.wrapping_add(1), servo::COMMAND_STOP);
     summary.rtde_latency_us = ipc_types::Percentiles::of(&latency);
+    summary.handling_us = ipc_types::Percentiles::of(&handling);
+    summary.interval_error_us = ipc_types::Percentiles::of(&interval_error);
     Ok(summary)
 }
 
