@@ -180,6 +180,9 @@ fn stats_text(t: &Telemetry) -> String {
 }
 
 fn main() -> ExitCode {
+    // Piped into `head` and the like, end quietly as shell tools do instead of panicking on
+    // the closed pipe. SAFETY: restores a signal's default action before any thread exists.
+    unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     let cli = Cli::parse();
     let offline = match &cli.command {
         Command::Demo(a) => Some(("demo", demo::run(a).map(|()| ExitCode::SUCCESS))),
