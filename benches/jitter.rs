@@ -36,7 +36,7 @@ fn floor(rate_hz: u32, rt: Option<&RealtimeConfig>, seconds: f64) -> ipc_types::
     std::thread::spawn(move || {
         let mut clock = MonotonicClock { spin_ns: rt.as_ref().map(|r| u64::from(r.spin_us) * 1000).unwrap_or(0) };
         if let Some(rt) = &rt {
-            for refused in isochron::runtime::apply_realtime(rt) {
+            for refused in rt.apply() {
                 eprintln!("floor: not permitted, measuring without: {refused}");
             }
         }

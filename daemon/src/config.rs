@@ -93,23 +93,7 @@ impl Default for FeedbackConfig {
     }
 }
 
-/// Optional hardening; each falls back with a warning when not permitted.
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RealtimeConfig {
-    /// SCHED_FIFO priority of the loop thread (1–99; 0: normal scheduling).
-    pub fifo_priority: i32,
-    /// Pin the loop thread to this CPU.
-    pub cpu: Option<usize>,
-    /// Lock all pages in memory.
-    pub mlockall: bool,
-    /// Sleep until this long before each deadline, then spin on the clock to it (µs; 0: sleep
-    /// all the way). Trades CPU (spin_us per period) for wake-up lateness.
-    pub spin_us: u32,
-}
-
-/// Upper bound of [`RealtimeConfig::spin_us`], µs.
-pub const MAX_SPIN_US: u32 = 2_000;
+pub use ipc_types::realtime::RealtimeConfig;
 
 fn rate() -> f64 {
     50.0
@@ -241,26 +225,7 @@ impl DaemonConfig {
                 l.max_target_lead_rad
             );
         }
-        if !(0..=99).contains(&self.realtime.fifo_priority) {
-            bail!(
-                "realtime.fifo_priority must be within 0..99 (0: normal scheduling), got {}",
-                self.realtime.fifo_priority
-            );
-        }
-        let period_us = 1e6 / self.rate_hz;
-        if self.realtime.spin_us > MAX_SPIN_US || f64::from(self.realtime.spin_us) >= 0.5 * period_us {
-            bail!(
-                "realtime.spin_us must be within 0..{MAX_SPIN_US} µs and under half the loop period ({:.0} µs), got {}",
-                0.5 * period_us,
-                self.realtime.spin_us
-            );
-        }
-        if let Some(cpu) = self.realtime.cpu {
-            let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-            if cpu >= cpus {
-                bail!("realtime.cpu must be a CPU of this machine, 0..{}, got {cpu}", cpus - 1);
-            }
-        }
+        self.realtime.validate(1e6 / self.rate_hz).map_err(|e| anyhow::anyhow!(e))?;
         Ok(())
     }
 }

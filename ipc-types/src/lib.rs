@@ -13,7 +13,8 @@
 //! with an unknown value would be undefined behaviour) and come back through `TryFrom<u32>`.
 //!
 //! With the `shm` feature (on by default), [`ports`] opens every service over iceoryx2: no other
-//! crate names iceoryx2. Without it, this crate is only the message types, for crates that
+//! crate names iceoryx2. Beside the messages, the two pieces of process plumbing every isochron
+//! process shares: [`clock`] (CLOCK_MONOTONIC) and [`realtime`] (scheduling a hot thread). Without it, this crate is only the message types, for crates that
 //! share the types but never talk over shared memory (the trainer, through `isochron`).
 
 #![warn(missing_docs)]
@@ -24,6 +25,7 @@ use iceoryx2::prelude::ZeroCopySend;
 pub mod clock;
 #[cfg(feature = "shm")]
 pub mod ports;
+pub mod realtime;
 
 /// Message layout version. Bump on any change to a type below (the layout checks at the end
 /// of this file name the sizes they expect).

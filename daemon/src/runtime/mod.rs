@@ -24,7 +24,6 @@ use std::time::Duration;
 use crossbeam_channel::{Receiver, Sender, TrySendError};
 use ipc_types::{MAX_LATENT, MAX_OBS, Mode, PdTarget, RobotState, Telemetry, TickRecord, fault, tick_flags};
 
-use crate::config::RealtimeConfig;
 use crate::control::{Controller, Limits};
 use crate::feedback::{CalibrationState, Lag};
 use crate::policy::{Gains, TickParams};
@@ -61,39 +60,6 @@ impl Clock for MonotonicClock {
             ipc_types::clock::sleep_until(deadline_ns)
         }
     }
-}
-
-/// Applies `[realtime]` to the calling thread (pinning, SCHED_FIFO) and process (mlockall).
-/// Returns what was not permitted, each with how to grant it; the rest stays applied.
-pub fn apply_realtime(rt: &RealtimeConfig) -> Vec<String> {
-    let mut refused = vec![];
-    // SAFETY: plain libc calls on the current thread/process with valid arguments; the CPU
-    // index was checked against the machine's CPUs (below CPU_SETSIZE) by the config.
-    unsafe {
-        if rt.mlockall && libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) != 0 {
-            refused
-                .push(format!("mlockall ({}; LimitMEMLOCK=infinity or CAP_IPC_LOCK)", std::io::Error::last_os_error()));
-        }
-        if let Some(cpu) = rt.cpu {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            libc::CPU_SET(cpu, &mut set);
-            if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-                refused.push(format!("pinning to CPU {cpu} ({})", std::io::Error::last_os_error()));
-            }
-        }
-        if rt.fifo_priority > 0 {
-            let p = libc::sched_param { sched_priority: rt.fifo_priority };
-            if libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) != 0 {
-                refused.push(format!(
-                    "SCHED_FIFO {} ({}; LimitRTPRIO={} or CAP_SYS_NICE)",
-                    rt.fifo_priority,
-                    std::io::Error::last_os_error(),
-                    rt.fifo_priority
-                ));
-            }
-        }
-    }
-    refused
 }
 
 /// Where the loop reads the robot's state.

@@ -64,6 +64,9 @@ pub struct BridgeConfig {
     pub tcp_offset: [f64; 3],
     /// `[servo]`: servoj's parameters.
     pub servo: ServoConfig,
+    /// `[realtime]`: the bridge's loop thread's scheduling (`spin_us` stays 0: the loop waits
+    /// on the robot's packages, not on a clock).
+    pub realtime: ipc_types::realtime::RealtimeConfig,
 }
 
 /// `[servo]` of the bridge's config.
@@ -99,6 +102,7 @@ impl Default for BridgeConfig {
             target_timeout_s: 0.1,
             tcp_offset: [0.0; 3],
             servo: ServoConfig::default(),
+            realtime: Default::default(),
         }
     }
 }
@@ -134,6 +138,10 @@ impl BridgeConfig {
         if self.tcp_offset.iter().any(|v| !v.is_finite() || v.abs() > 0.5) {
             bail!("tcp_offset must be finite and within 0.5 m per axis");
         }
+        if self.realtime.spin_us != 0 {
+            bail!("realtime.spin_us must be 0: the bridge waits on the robot's packages, not on a clock");
+        }
+        self.realtime.validate(1e6 / self.frequency_hz).map_err(|e| anyhow::anyhow!(e))?;
         self.servo_params().validate().map_err(|e| anyhow::anyhow!("[servo] {e}"))
     }
 }
@@ -308,6 +316,17 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeSummar
         cfg.frequency_hz
     );
 
+    let refused = cfg.realtime.apply();
+    if refused.is_empty() {
+        tracing::info!(
+            "real time: SCHED_FIFO {}, CPU {}, mlockall {}",
+            cfg.realtime.fifo_priority,
+            cfg.realtime.cpu.map(|c| c.to_string()).unwrap_or_else(|| "any".into()),
+            cfg.realtime.mlockall
+        );
+    } else {
+        tracing::warn!("real time: not permitted, continuing without: {}", refused.join("; "));
+    }
     let node = Node::new("isochron-rtde")?;
     let states = node.robot_state()?.sender()?;
     let targets = node.pd_target()?.receiver()?;

@@ -115,7 +115,7 @@ fn load_config(cli: &Cli) -> Result<DaemonConfig> {
 /// Applies the `[realtime]` settings to the loop thread. What is not permitted falls back, with
 /// one warning that lists it and how to grant it.
 fn harden(rt: &RealtimeConfig) {
-    let refused = isochron::runtime::apply_realtime(rt);
+    let refused = rt.apply();
     if refused.is_empty() {
         info!(
             "real time: SCHED_FIFO {}, CPU {}, mlockall {}, spin {} µs",
