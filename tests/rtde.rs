@@ -27,8 +27,13 @@ fn connect(port: u16) -> Client {
 #[test]
 fn the_simulator_speaks_rtde_at_500_hz_and_survives_malformed_packets() {
     let ns = common::Namespace::new("rtde");
+    // Every port free, the RTDE one given on the command line (the others from a config).
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, _, _, _) = rtde_config_with_dashboard(dir.path());
     let port = free_port();
-    let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime", "--rtde", "--rtde-port", &port.to_string()]);
+    let (cfg, port) = (cfg.to_str().unwrap().to_string(), port.to_string());
+    let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime", "--config", &cfg, "--rtde", "--rtde-port", &port]);
+    let port: u16 = port.parse().unwrap();
     let mut c = connect(port);
     assert_eq!(c.controller_version().unwrap().major, 5);
     let err = c.setup_outputs(&["actual_q", "actual_joint_happiness"], 500.0).unwrap_err();

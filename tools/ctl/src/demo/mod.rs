@@ -207,9 +207,14 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         if a.mode != Mode::Realtime {
             bail!("--via rtde runs in real time (a robot keeps its own clock): drop --mode lockstep");
         }
-        let (port, script_port) = (free_port()?, free_port()?);
+        let (port, script_port, dashboard_port) = (free_port()?, free_port()?, free_port()?);
         let cfg = a.out.join("ur5e-sim-rtde.toml");
-        std::fs::write(&cfg, format!("[rtde]\nenabled = true\nport = {port}\nscript_port = {script_port}\n"))?;
+        std::fs::write(
+            &cfg,
+            format!(
+                "[rtde]\nenabled = true\nport = {port}\nscript_port = {script_port}\ndashboard_port = {dashboard_port}\n"
+            ),
+        )?;
         sim_args.extend(["--config".into(), cfg.display().to_string()]);
         let bridge_args = vec![
             "bridge".into(),
