@@ -88,16 +88,6 @@ pub trait TickRecords {
     fn send(&mut self, record: &TickRecord) -> Result<(), Self::Error>;
 }
 
-/// Tick records kept nowhere (a loop nobody introspects).
-pub struct NoTickRecords;
-
-impl TickRecords for NoTickRecords {
-    type Error = std::convert::Infallible;
-    fn send(&mut self, _record: &TickRecord) -> Result<(), Self::Error> {
-        Ok(())
-    }
-}
-
 /// The supervisor's watchdog, pinged from the loop itself: a stalled loop must trip it.
 pub struct Watchdog {
     /// Ping at least this often, ns.

@@ -1,6 +1,6 @@
 //! The side thread: operator commands (the control service) and their log, forwarding to the
-//! simulator, the run's manifest, telemetry publishing and logging. Everything that may block or format lives here; what a
-//! command does is decided in `isochron::runtime::commands`.
+//! simulator, the run's manifest, telemetry publishing and logging. Everything that may block
+//! or format lives here; what a command does is decided in `isochron::runtime::commands`.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
