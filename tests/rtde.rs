@@ -208,7 +208,10 @@ fn the_demo_runs_through_the_rtde_bridge_and_keeps_the_tempo() {
         (f("cut_start") - 18.0).abs() < 0.1 && (f("cut_end") - 24.0).abs() < 0.1,
         "the cut, seen through RTDE: {text}"
     );
-    assert!(f("phase_advance_during_cut") < 0.15 * f("open_loop_phase_advance"), "the phase waits: {text}");
+    // Measured −0.04 to −0.10 rad (≈ 1 % of open loop) on its own; the bound leaves room for the
+    // full suite's load (three simulators and four daemons on two cores), under which a run
+    // once exceeded 15 %. Without feedback it is 100 %.
+    assert!(f("phase_advance_during_cut") < 0.3 * f("open_loop_phase_advance"), "the phase waits: {text}");
     assert!((0.5..=1.5).contains(&f("recovery_speed_ratio")), "{text}");
     assert_eq!(v["recording_lost"].as_u64(), Some(0), "{text}");
     let r = &v["replay"];
