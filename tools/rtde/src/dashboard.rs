@@ -6,11 +6,11 @@
 //! `programState`.
 
 use std::io::{BufRead, BufReader, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream, ToSocketAddrs};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
+use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
+use std::sync::atomic::Ordering;
 use std::time::Duration;
+
+use crate::listener::Listener;
 
 /// The dashboard's port on a UR controller.
 pub const PORT: u16 = 29999;
@@ -34,73 +34,49 @@ pub fn command(addr: impl ToSocketAddrs + std::fmt::Display, cmd: &str, timeout:
     Ok(reply.trim_end().to_string())
 }
 
-/// Answers dashboard commands with a handler (command line → reply line).
+/// Answers dashboard commands with a handler (command line → reply line); stopped when dropped.
 pub struct DashboardListener {
-    addr: SocketAddr,
-    stop: Arc<AtomicBool>,
-    handle: Option<JoinHandle<()>>,
+    listener: Listener,
 }
 
 impl DashboardListener {
     /// Listens on `addr`; one connection at a time, each line answered by `handler`.
     pub fn start(addr: &str, handler: impl Fn(&str) -> String + Send + 'static) -> std::io::Result<Self> {
-        let listener = TcpListener::bind(addr)?;
-        let local = listener.local_addr()?;
-        listener.set_nonblocking(true)?;
-        let stop = Arc::new(AtomicBool::new(false));
-        let stop_thread = stop.clone();
-        let handle = std::thread::Builder::new().name("dashboard".into()).spawn(move || {
-            while !stop_thread.load(Ordering::Relaxed) {
-                let Ok((s, _)) = listener.accept() else {
-                    std::thread::sleep(Duration::from_millis(5));
-                    continue;
-                };
-                let _ = s.set_nonblocking(false);
-                let _ = s.set_read_timeout(Some(Duration::from_millis(200)));
-                let Ok(read) = s.try_clone() else { continue };
-                let mut reader = BufReader::new(read);
-                let mut w = &s;
-                if w.write_all(format!("{BANNER}\n").as_bytes()).is_err() {
-                    continue;
-                }
-                let mut line = String::new();
-                while !stop_thread.load(Ordering::Relaxed) {
-                    line.clear();
-                    match reader.read_line(&mut line) {
-                        Ok(0) => break,
-                        Ok(_) => {
-                            let cmd = line.trim();
-                            if cmd == "quit" {
-                                let _ = w.write_all(b"Disconnected\n");
-                                break;
-                            }
-                            let reply = handler(cmd);
-                            if w.write_all(format!("{reply}\n").as_bytes()).is_err() {
-                                break;
-                            }
+        let listener = Listener::start(addr, "dashboard", move |s, _peer, stop| {
+            let _ = s.set_read_timeout(Some(Duration::from_millis(200)));
+            let Ok(read) = s.try_clone() else { return };
+            let mut reader = BufReader::new(read);
+            let mut w = &s;
+            if w.write_all(format!("{BANNER}\n").as_bytes()).is_err() {
+                return;
+            }
+            let mut line = String::new();
+            while !stop.load(Ordering::Relaxed) {
+                line.clear();
+                match reader.read_line(&mut line) {
+                    Ok(0) => break,
+                    Ok(_) => {
+                        let cmd = line.trim();
+                        if cmd == "quit" {
+                            let _ = w.write_all(b"Disconnected\n");
+                            break;
                         }
-                        Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
+                        let reply = handler(cmd);
+                        if w.write_all(format!("{reply}\n").as_bytes()).is_err() {
+                            break;
                         }
-                        Err(_) => break,
                     }
+                    Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
+                    Err(_) => break,
                 }
             }
         })?;
-        Ok(Self { addr: local, stop, handle: Some(handle) })
+        Ok(Self { listener })
     }
 
     /// The address it listens on.
     pub fn local_addr(&self) -> SocketAddr {
-        self.addr
-    }
-}
-
-impl Drop for DashboardListener {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(h) = self.handle.take() {
-            let _ = h.join();
-        }
+        self.listener.local_addr()
     }
 }
 

@@ -22,6 +22,7 @@ pub mod bridge;
 pub mod client;
 pub mod dashboard;
 pub mod fields;
+mod listener;
 pub mod protocol;
 pub mod secondary;
 pub mod server;

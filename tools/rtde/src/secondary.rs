@@ -5,11 +5,10 @@
 //! (the program's effect shows in `runtime_state` and its `textmsg` in the log).
 
 use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream, ToSocketAddrs};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
+use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
 use std::time::{Duration, Instant};
+
+use crate::listener::Listener;
 
 /// The secondary interface's port on a UR controller.
 pub const PORT: u16 = 30002;
@@ -35,66 +34,36 @@ pub fn send_script(
     s.flush()
 }
 
-/// Receives programs on the secondary port and hands each to a callback.
+/// Receives programs on the secondary port and hands each to a callback (stopped when dropped).
 pub struct ScriptListener {
-    addr: SocketAddr,
-    stop: Arc<AtomicBool>,
-    handle: Option<JoinHandle<()>>,
+    listener: Listener,
 }
 
 impl ScriptListener {
     /// Listens on `addr`; `on_script` gets each program once its sender closes the connection
     /// or pauses for 200 ms (a program larger than [`MAX_SCRIPT`] is cut there).
     pub fn start(addr: &str, on_script: impl Fn(String) + Send + 'static) -> std::io::Result<Self> {
-        let listener = TcpListener::bind(addr)?;
-        let local = listener.local_addr()?;
-        listener.set_nonblocking(true)?;
-        let stop = Arc::new(AtomicBool::new(false));
-        let stop_thread = stop.clone();
-        let handle = std::thread::Builder::new().name("urscript".into()).spawn(move || {
-            while !stop_thread.load(Ordering::Relaxed) {
-                match listener.accept() {
-                    Ok((mut s, peer)) => {
-                        let _ = s.set_nonblocking(false);
-                        let _ = s.set_read_timeout(Some(Duration::from_millis(200)));
-                        let mut text = Vec::new();
-                        let mut buf = [0u8; 4096];
-                        let started = Instant::now();
-                        while text.len() < MAX_SCRIPT && started.elapsed() < Duration::from_secs(5) {
-                            match s.read(&mut buf) {
-                                Ok(0) => break,
-                                Ok(n) => text.extend_from_slice(&buf[..n]),
-                                Err(_) => break,
-                            }
-                        }
-                        text.truncate(MAX_SCRIPT);
-                        tracing::info!("URScript: {} bytes from {peer}", text.len());
-                        on_script(String::from_utf8_lossy(&text).into_owned());
-                    }
-                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                        std::thread::sleep(Duration::from_millis(5))
-                    }
-                    Err(e) => {
-                        tracing::warn!("URScript: accept failed: {e}");
-                        std::thread::sleep(Duration::from_millis(50));
-                    }
+        let listener = Listener::start(addr, "urscript", move |mut s, peer, _stop| {
+            let _ = s.set_read_timeout(Some(Duration::from_millis(200)));
+            let mut text = Vec::new();
+            let mut buf = [0u8; 4096];
+            let started = Instant::now();
+            while text.len() < MAX_SCRIPT && started.elapsed() < Duration::from_secs(5) {
+                match s.read(&mut buf) {
+                    Ok(0) => break,
+                    Ok(n) => text.extend_from_slice(&buf[..n]),
+                    Err(_) => break,
                 }
             }
+            text.truncate(MAX_SCRIPT);
+            tracing::info!("URScript: {} bytes from {peer}", text.len());
+            on_script(String::from_utf8_lossy(&text).into_owned());
         })?;
-        Ok(Self { addr: local, stop, handle: Some(handle) })
+        Ok(Self { listener })
     }
 
     /// The address it listens on.
     pub fn local_addr(&self) -> SocketAddr {
-        self.addr
-    }
-}
-
-impl Drop for ScriptListener {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(h) = self.handle.take() {
-            let _ = h.join();
-        }
+        self.listener.local_addr()
     }
 }

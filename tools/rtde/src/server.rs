@@ -9,13 +9,13 @@
 
 use std::collections::HashMap;
 use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::net::{SocketAddr, TcpStream};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use crate::fields::{self, REGISTERS, Register};
+use crate::listener::Listener;
 use crate::protocol::{
     ControllerVersion, FieldType, Framer, IN_USE, Level, MAX_FREQUENCY, NOT_FOUND, PROTOCOL_VERSION, ProtocolError,
     Recipe, Reply, Request, TextMessage, Value,
@@ -242,61 +242,32 @@ fn read_output(o: Output, s: &RobotSnapshot, i: &InputRegisters) -> Value {
     }
 }
 
-/// A running RTDE server.
+/// A running RTDE server (stopped when dropped).
 pub struct Server {
-    addr: SocketAddr,
-    stop: Arc<AtomicBool>,
-    handle: Option<JoinHandle<()>>,
+    listener: Listener,
 }
 
 impl Server {
     /// Binds `addr` (e.g. `127.0.0.1:30004`) and serves `shared` until stopped.
     pub fn start(addr: &str, shared: Arc<Shared>) -> std::io::Result<Self> {
-        let listener = TcpListener::bind(addr)?;
-        let local = listener.local_addr()?;
-        listener.set_nonblocking(true)?;
-        let stop = Arc::new(AtomicBool::new(false));
-        let stop_accept = stop.clone();
-        let handle = std::thread::Builder::new().name("rtde-accept".into()).spawn(move || {
-            let ids = AtomicU64::new(1);
-            while !stop_accept.load(Ordering::Relaxed) {
-                match listener.accept() {
-                    Ok((stream, peer)) => {
-                        let id = ids.fetch_add(1, Ordering::Relaxed);
-                        let (shared, stop) = (shared.clone(), stop_accept.clone());
-                        let _ = std::thread::Builder::new().name(format!("rtde-{id}")).spawn(move || {
-                            let mut c = Connection::new(id, stream, peer, shared);
-                            if let Err(e) = c.serve(&stop) {
-                                tracing::info!("RTDE client {peer}: {e}");
-                            }
-                            c.release();
-                        });
-                    }
-                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                        std::thread::sleep(Duration::from_millis(5))
-                    }
-                    Err(e) => {
-                        tracing::warn!("RTDE: accept failed: {e}");
-                        std::thread::sleep(Duration::from_millis(50));
-                    }
+        let ids = AtomicU64::new(1);
+        let listener = Listener::start(addr, "rtde-accept", move |stream, peer, stop| {
+            let id = ids.fetch_add(1, Ordering::Relaxed);
+            let (shared, stop) = (shared.clone(), stop.clone());
+            let _ = std::thread::Builder::new().name(format!("rtde-{id}")).spawn(move || {
+                let mut c = Connection::new(id, stream, peer, shared);
+                if let Err(e) = c.serve(&stop) {
+                    tracing::info!("RTDE client {peer}: {e}");
                 }
-            }
+                c.release();
+            });
         })?;
-        Ok(Self { addr: local, stop, handle: Some(handle) })
+        Ok(Self { listener })
     }
 
     /// The address it listens on.
     pub fn local_addr(&self) -> SocketAddr {
-        self.addr
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(h) = self.handle.take() {
-            let _ = h.join();
-        }
+        self.listener.local_addr()
     }
 }
 
@@ -328,7 +299,6 @@ struct Connection {
 impl Connection {
     fn new(id: u64, stream: TcpStream, peer: SocketAddr, shared: Arc<Shared>) -> Self {
         let _ = stream.set_nodelay(true);
-        let _ = stream.set_nonblocking(false);
         Self {
             id,
             stream,
