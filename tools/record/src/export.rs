@@ -102,7 +102,7 @@ pub fn export_csv(rec: &Recording, dir: &Path) -> Result<Vec<PathBuf>> {
     w.write_record(["seq", "accepted", "kind", "value", "at", "message"])?;
     for c in &rec.commands {
         let c = &c.msg;
-        let kind = c.command.kind().map(|k| format!("{k:?}")).unwrap_or_else(|e| e.to_string());
+        let kind = crate::schema::kind_name(c.command.kind());
         w.write_record([
             c.seq.to_string(),
             (c.accepted == 1).to_string(),

@@ -263,11 +263,6 @@ impl Recorder {
         Ok(n)
     }
 
-    /// What was recorded so far.
-    pub fn summary(&self) -> &RecordingSummary {
-        &self.summary
-    }
-
     /// Writes what is still waiting, the losses as metadata, and closes the file.
     pub fn finish(mut self) -> Result<RecordingSummary> {
         self.poll()?;

@@ -20,6 +20,11 @@ fn nans_if_null<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
     Ok(Vec::<Option<f64>>::deserialize(d)?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect())
 }
 
+/// A wire enum's variant name, or the unknown discriminant's description.
+pub fn kind_name<K: std::fmt::Debug>(kind: Result<K, ipc_types::UnknownDiscriminant>) -> String {
+    kind.map(|k| format!("{k:?}")).unwrap_or_else(|e| e.to_string())
+}
+
 /// `v` as an array of `N`, or an error naming the field.
 fn array<const N: usize>(v: &[f64], what: &str) -> Result<[f64; N]> {
     match v.try_into() {
@@ -417,12 +422,7 @@ pub struct SimCommandMsg {
 
 impl From<&SimCommand> for SimCommandMsg {
     fn from(c: &SimCommand) -> Self {
-        Self {
-            version: c.version,
-            kind: c.kind().map(|k| format!("{k:?}")).unwrap_or_else(|e| e.to_string()),
-            kind_code: c.kind,
-            value: c.value.to_vec(),
-        }
+        Self { version: c.version, kind: kind_name(c.kind()), kind_code: c.kind, value: c.value.to_vec() }
     }
 }
 
@@ -456,7 +456,7 @@ impl From<&CommandRecord> for CommandMsg {
             seq: c.seq,
             stamp_ns: c.stamp_ns,
             accepted: c.accepted == 1,
-            kind: c.command.kind().map(|k| format!("{k:?}")).unwrap_or_else(|e| e.to_string()),
+            kind: kind_name(c.command.kind()),
             kind_code: c.command.kind,
             value: c.command.value,
             at: c.command.at,

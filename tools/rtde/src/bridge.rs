@@ -376,7 +376,8 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeSummar
         let Some(mut state) = robot_state(v, &cfg.tcp_offset) else {
             anyhow::bail!("the robot's data package lacks a field: {v:?}");
         };
-        let robot_follows = flags(mode, safety, runtime, scaling, false) & state_flags::CONTROL_CUT == 0;
+        let robot_flags = flags(mode, safety, runtime, scaling, stopped);
+        let robot_follows = robot_flags & state_flags::CONTROL_CUT == 0;
         // After a protective stop is unlocked (or the program was stopped) the robot runs
         // without the program: upload it again, at most every two seconds.
         let ready = mode == robot_mode::RUNNING && matches!(safety, safety_mode::NORMAL | safety_mode::REDUCED);
@@ -391,7 +392,7 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeSummar
         state.seq = seq;
         state.stamp_ns = now_ns;
         received_ns[(seq as usize) % RECEIVED_RING] = (seq, now_ns);
-        state.flags = flags(mode, safety, runtime, scaling, stopped);
+        state.flags = robot_flags;
         state.target_seq = applied_target_seq;
         states.send(state)?;
         summary.states += 1;

@@ -133,8 +133,6 @@ pub struct Shared {
     owners: Mutex<HashMap<String, u64>>,
     /// The version answered to clients.
     pub version: ControllerVersion,
-    /// Text messages from clients, newest last (at most 64 kept).
-    messages: Mutex<Vec<TextMessage>>,
 }
 
 impl Default for Shared {
@@ -144,17 +142,11 @@ impl Default for Shared {
             inputs: Mutex::default(),
             owners: Mutex::default(),
             version: ControllerVersion { major: 5, minor: 15, bugfix: 0, build: 0 },
-            messages: Mutex::default(),
         }
     }
 }
 
 impl Shared {
-    /// Replaces what the outputs show.
-    pub fn set_snapshot(&self, s: RobotSnapshot) {
-        *lock(&self.snapshot) = s;
-    }
-
     /// Changes what the outputs show in place.
     pub fn update_snapshot(&self, f: impl FnOnce(&mut RobotSnapshot)) {
         f(&mut lock(&self.snapshot));
@@ -168,11 +160,6 @@ impl Shared {
     /// Whether any client holds input `name`.
     pub fn input_held(&self, name: &str) -> bool {
         lock(&self.owners).contains_key(name)
-    }
-
-    /// Text messages clients sent (taken).
-    pub fn take_messages(&self) -> Vec<TextMessage> {
-        std::mem::take(&mut lock(&self.messages))
     }
 }
 
@@ -468,11 +455,6 @@ impl Connection {
             }
             Request::Text(t) => {
                 tracing::info!("RTDE client {} says ({}): {}", self.peer, t.source, t.message);
-                let mut m = lock(&self.shared.messages);
-                m.push(t);
-                if m.len() > 64 {
-                    m.remove(0);
-                }
                 Ok(())
             }
         }

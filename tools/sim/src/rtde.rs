@@ -4,8 +4,8 @@
 //!
 //! The simulator does not interpret URScript. It recognises the bridge's servo program by its
 //! first line ([`isochron_rtde::servo::MARKER`]) and runs that program's register protocol
-//! natively; any other script is refused (logged, `runtime_state` stays STOPPED). While the
-//! program plays, the robot follows its registers, not iceoryx2 targets, as a real UR does.
+//! natively; any other script is refused (logged, `runtime_state` stays STOPPED). The robot
+//! follows the program's registers, never iceoryx2 targets, as a real UR does.
 //!
 //! `servoj` is modelled as the commanded positions smoothed to first order with time constant
 //! `lookahead_time`, the commanded velocity fed forward, into the simulator's own PD servo;
@@ -121,7 +121,7 @@ struct Follow {
 
 /// The RTDE server, the script listener and what they share with the simulation.
 pub struct RtdeSide {
-    server: Server,
+    _server: Server,
     _scripts: ScriptListener,
     _dashboard: DashboardListener,
     shared: Arc<Shared>,
@@ -171,22 +171,14 @@ impl RtdeSide {
             scripts.local_addr(),
             dashboard.local_addr()
         );
-        Ok(Self { server, _scripts: scripts, _dashboard: dashboard, shared, control, follow: Follow::default() })
-    }
-
-    /// The RTDE address it serves on.
-    pub fn local_addr(&self) -> std::net::SocketAddr {
-        self.server.local_addr()
-    }
-
-    /// What clients wrote to the inputs.
-    pub fn shared(&self) -> &Shared {
-        &self.shared
-    }
-
-    /// The servo program drives the robot (iceoryx2 targets are ignored meanwhile).
-    pub fn driving(&self) -> bool {
-        self.follow.params.is_some()
+        Ok(Self {
+            _server: server,
+            _scripts: scripts,
+            _dashboard: dashboard,
+            shared,
+            control,
+            follow: Follow::default(),
+        })
     }
 
     /// One physics step of the arm's controller: the dashboard's requests, the servo program's

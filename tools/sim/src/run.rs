@@ -267,14 +267,10 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
                     break;
                 }
                 let now = clock::now_ns();
-                // While the RTDE servo program plays, it drives the robot (as on a real UR).
-                let driven = rtde.borrow_mut().as_mut().is_some_and(|r| {
-                    r.servo_step(&mut sim);
-                    r.driving()
-                });
-                let serving_rtde = rtde.borrow().is_some();
-                if driven || serving_rtde {
-                    // Held by its own servo until the program plays; no iceoryx2 targets.
+                // Serving RTDE, the robot follows its servo program (holding until it plays), as
+                // a real UR does; no iceoryx2 targets.
+                let serving_rtde = rtde.borrow_mut().as_mut().map(|r| r.servo_step(&mut sim)).is_some();
+                if serving_rtde {
                     last_target_ns = now;
                     holding = false;
                 } else if let Some(t) = targets.latest()? {
