@@ -72,6 +72,10 @@ pub struct Network {
 pub struct Estimation {
     /// Frequencies (Hz) found by autocorrelation, one per phase.
     pub autocorr_hz: Vec<f64>,
+    /// The same rhythms at their peaks of the fine spectrum: the estimate ω was taken from
+    /// (cards written before it existed leave it empty).
+    #[serde(default)]
+    pub refined_hz: Vec<f64>,
     /// Frequencies (Hz) of the FFT peaks, one per phase, as the cross-check.
     pub fft_hz: Vec<f64>,
     /// λ range (rad/s) suggested by the FFT spectrum.

@@ -50,6 +50,7 @@ pub fn card(pb: &Problem, tr: &Trained, heldout_rmse: f64) -> ModelCard {
         },
         estimation: Estimation {
             autocorr_hz: pb.estimate.autocorr_hz.clone(),
+            refined_hz: pb.estimate.hz.clone(),
             fft_hz: pb.estimate.fft_hz.clone(),
             fft_lambda_range: pb.estimate.lambda_range.to_vec(),
             omega_source: pb.omega_source.into(),

@@ -1,6 +1,12 @@
 //! Characteristic frequencies and the λ range, estimated from the demonstrations as the paper
 //! does: frequencies by autocorrelation (cross-checked by the FFT peak), the exponent range from
 //! the FFT spectrum.
+//!
+//! The autocorrelation says which rhythms there are, but where two rhythms mix, its peak at one
+//! rhythm's period sits on the slope of the other's and moves: on the baton (bar 0.17 Hz, beat
+//! 0.51 Hz) the beat's peak lies at lag 1.86 s, not 1.96 s, which reads 0.538 Hz. Each rhythm is
+//! therefore refined to the nearest peak of a finely sampled, Hann-windowed power spectrum,
+//! where a sinusoid's peak stays at its own frequency (0.5105 Hz there).
 
 use rustfft::{FftPlanner, num_complex::Complex};
 
@@ -12,6 +18,9 @@ pub struct Estimate {
     /// One frequency per phase from the autocorrelation, slowest first. Empty where the
     /// trajectories are too short to hold a full period.
     pub autocorr_hz: Vec<f64>,
+    /// The estimate: each of `autocorr_hz` moved to the highest peak of the fine spectrum within
+    /// ±[`REFINE_BAND`] of it (left as it is where the spectrum has no peak there).
+    pub hz: Vec<f64>,
     /// The strongest FFT peaks, slowest first.
     pub fft_hz: Vec<f64>,
     /// [λ_min, λ_max], rad/s: from the lowest non-DC frequency with significant spectral
@@ -60,6 +69,57 @@ fn spectra(ds: &Dataset) -> (Vec<f64>, Vec<f64>, usize) {
     (acf, power, padded)
 }
 
+/// How far (relative) from an autocorrelation rhythm its spectral peak is looked for: wide
+/// enough for the autocorrelation's bias (5 % on the baton), narrow enough to exclude the
+/// neighbouring harmonics (×2/3, ×3/2 and beyond).
+pub const REFINE_BAND: f64 = 0.15;
+
+/// Mean power spectrum of the mean-removed, Hann-windowed signals, zero-padded to at least 16×
+/// their length so that a peak is sampled finely; returns it with its bin width (Hz).
+fn fine_spectrum(ds: &Dataset) -> (Vec<f64>, f64) {
+    let n = ds.n_obs();
+    let len = ds.trajectories.iter().map(|t| t.len(n)).min().unwrap_or(0);
+    if len < 2 {
+        return (Vec::new(), 0.0);
+    }
+    let padded = (16 * len).next_power_of_two();
+    let fwd = FftPlanner::<f64>::new().plan_fft_forward(padded);
+    let hann: Vec<f64> =
+        (0..len).map(|k| 0.5 - 0.5 * (std::f64::consts::TAU * k as f64 / (len - 1) as f64).cos()).collect();
+    let mut power = vec![0.0; padded / 2 + 1];
+    let mut buf = vec![Complex::new(0.0, 0.0); padded];
+    for t in &ds.trajectories {
+        for i in 0..n {
+            let col: Vec<f64> = t.data.chunks_exact(n).take(len).map(|r| r[i]).collect();
+            let mean = col.iter().sum::<f64>() / len as f64;
+            buf.iter_mut().for_each(|c| *c = Complex::new(0.0, 0.0));
+            for (b, (v, w)) in buf.iter_mut().zip(col.iter().zip(&hann)) {
+                *b = Complex::new((v - mean) * w, 0.0);
+            }
+            fwd.process(&mut buf);
+            for (p, c) in power.iter_mut().zip(&buf) {
+                *p += c.norm_sqr();
+            }
+        }
+    }
+    (power, 1.0 / (padded as f64 * ds.dt))
+}
+
+/// The highest spectral peak within ±[`REFINE_BAND`] of `hz`, placed between bins by a parabola
+/// through the log power of its bin and the two beside it; None where the band holds no peak.
+fn refine(power: &[f64], df: f64, hz: f64) -> Option<f64> {
+    if power.len() < 3 || df <= 0.0 {
+        return None;
+    }
+    let lo = (((1.0 - REFINE_BAND) * hz / df).floor() as usize).max(1);
+    let hi = (((1.0 + REFINE_BAND) * hz / df).ceil() as usize).min(power.len() - 2);
+    let (i, _) = peaks(power).into_iter().filter(|&(i, _)| i >= lo && i <= hi).max_by(|a, b| a.1.total_cmp(&b.1))?;
+    let (a, b, c) = (power[i - 1].max(1e-300).ln(), power[i].ln(), power[i + 1].max(1e-300).ln());
+    let denom = a - 2.0 * b + c;
+    let shift = if denom < 0.0 { (0.5 * (a - c) / denom).clamp(-0.5, 0.5) } else { 0.0 };
+    Some((i as f64 + shift) * df)
+}
+
 /// Local maxima (index, value) of a sequence, excluding the end points.
 fn peaks(v: &[f64]) -> Vec<(usize, f64)> {
     (1..v.len().saturating_sub(1)).filter(|&i| v[i] > v[i - 1] && v[i] >= v[i + 1]).map(|i| (i, v[i])).collect()
@@ -95,6 +155,8 @@ pub fn estimate(ds: &Dataset, phases: usize) -> Estimate {
     let df = 1.0 / (padded as f64 * ds.dt);
     let lags = pick_lags(&acf, phases);
     let autocorr_hz: Vec<f64> = lags.iter().map(|&l| 1.0 / (l as f64 * ds.dt)).collect();
+    let (fine, fine_df) = fine_spectrum(ds);
+    let hz = autocorr_hz.iter().map(|&f| refine(&fine, fine_df, f).unwrap_or(f)).collect();
 
     let mut fft_peaks: Vec<(usize, f64)> = peaks(&power).into_iter().filter(|&(i, _)| i > 0).collect();
     fft_peaks.sort_by(|a, b| b.1.total_cmp(&a.1));
@@ -112,7 +174,7 @@ pub fn estimate(ds: &Dataset, phases: usize) -> Estimate {
         })
         .unwrap_or(power.len() - 1);
     let to_rad = |bin: usize| std::f64::consts::TAU * bin as f64 * df;
-    Estimate { autocorr_hz, fft_hz, lambda_range: [to_rad(lo_bin), to_rad(hi_bin.max(lo_bin))] }
+    Estimate { autocorr_hz, hz, fft_hz, lambda_range: [to_rad(lo_bin), to_rad(hi_bin.max(lo_bin))] }
 }
 
 #[cfg(test)]
@@ -137,6 +199,7 @@ mod tests {
         let e = estimate(&ds, 1);
         assert_eq!(e.autocorr_hz.len(), 1);
         assert!((e.autocorr_hz[0] - 0.2).abs() < 0.005, "{e:?}");
+        assert!((e.hz[0] - 0.2).abs() < 0.001, "{e:?}");
         assert!((e.fft_hz[0] - 0.2).abs() < 0.02 || (e.fft_hz[0] - 0.4).abs() < 0.02, "{e:?}");
         assert!(e.lambda_range[0] <= e.lambda_range[1]);
     }
@@ -148,13 +211,18 @@ mod tests {
             signal(|t| [(tau * 0.17 * t).sin() + 0.6 * (tau * 0.51 * t).sin(), (tau * 0.51 * t).cos()], 0.02, 3000);
         let e = estimate(&ds, 2);
         assert_eq!(e.autocorr_hz.len(), 2, "{e:?}");
+        // The autocorrelation finds both rhythms; the beat's peak is pulled off by the bar's.
         assert!((e.autocorr_hz[0] - 0.17).abs() < 0.01, "{e:?}");
         assert!((e.autocorr_hz[1] - 0.51).abs() < 0.02, "{e:?}");
+        // The spectrum puts each where it is.
+        assert!((e.hz[0] - 0.17).abs() < 0.002, "{e:?}");
+        assert!((e.hz[1] - 0.51).abs() < 0.002, "{e:?}");
     }
 
     #[test]
     fn half_a_period_gives_no_autocorrelation_estimate() {
         let ds = signal(|t| [(2.0 * t).cos(), (2.0 * t).sin()], std::f64::consts::PI / 200.0, 100);
-        assert!(estimate(&ds, 1).autocorr_hz.is_empty());
+        let e = estimate(&ds, 1);
+        assert!(e.autocorr_hz.is_empty() && e.hz.is_empty());
     }
 }

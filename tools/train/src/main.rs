@@ -160,8 +160,8 @@ fn run_train(a: TrainArgs) -> Result<()> {
         &pb.data_hash[..12]
     );
     println!(
-        "estimate: autocorrelation {:?} Hz, FFT peaks {:?} Hz, FFT λ range [{:.4}, {:.4}] rad/s",
-        est.autocorr_hz, est.fft_hz, est.lambda_range[0], est.lambda_range[1]
+        "estimate: autocorrelation {:?} Hz, at the spectrum's peaks {:?} Hz, FFT peaks {:?} Hz, FFT λ range [{:.4}, {:.4}] rad/s",
+        est.autocorr_hz, est.hz, est.fft_hz, est.lambda_range[0], est.lambda_range[1]
     );
     println!(
         "using: ω = {:?} rad/s ({}), λ ∈ [{:.4}, {:.4}] rad/s × {} ({})",

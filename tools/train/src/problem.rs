@@ -43,9 +43,7 @@ impl Problem {
 
         let (omega, omega_source) = match &cfg.estimation.omega {
             Some(w) => (w.clone(), "config"),
-            None if est.autocorr_hz.len() == phases => {
-                (est.autocorr_hz.iter().map(|f| std::f64::consts::TAU * f).collect(), "estimated")
-            }
+            None if est.hz.len() == phases => (est.hz.iter().map(|f| std::f64::consts::TAU * f).collect(), "estimated"),
             None => bail!(
                 "could not estimate {phases} characteristic frequencies by autocorrelation from {} \
                  (found {:?} Hz; trajectories may be shorter than a period): set estimation.omega",
