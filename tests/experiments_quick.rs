@@ -49,16 +49,17 @@ fn every_experiment_runs_in_its_reduced_form() {
         }
     }
     // The cut: without feedback the robot rushes back (peak speed well above the demo's), with
-    // feedback it does not. Quick runs are 14 s, the cut 5–11 s. Measured: 1.13× / 2.03×.
+    // the shipped feedback it does not. Quick runs are 14 s, the cut 5–11 s. Measured: 1.35× /
+    // 1.98× (the paper's constant gain: 2.57×, RESULTS).
     let speed = |label: &str| -> f64 {
         let line = text.lines().find(|l| l.contains("control cut") && l.contains(label)).expect(label);
         let after = line.split("peak speed after the cut ").nth(1).expect("peak speed");
         after.split('×').next().unwrap().trim().parse().unwrap()
     };
-    assert!(speed("(paper)") < 1.5, "with feedback: {}", speed("(paper)"));
+    assert!(speed("shipped feedback") < 1.5, "with feedback: {}", speed("shipped feedback"));
     assert!(speed("no feedback") > 1.7, "without feedback: {}", speed("no feedback"));
-    // Tempo: the shipped feedback keeps the period (measured −0.09 % over 60 s) where the
-    // paper's plain feedback at g = 1.5 runs 56 % slow; every figure of the row is finite.
+    // Tempo: the shipped feedback keeps the period (measured +0.02 % over 30 s) where the
+    // paper's plain feedback at g = 1.5 does not; every figure of the row is finite.
     let row = |label: &str| -> Vec<String> {
         let line = text.lines().find(|l| l.starts_with(&format!("| {label} |"))).expect(label);
         line.split('|').map(|c| c.trim().to_string()).filter(|c| !c.is_empty()).collect()
@@ -75,6 +76,10 @@ fn every_experiment_runs_in_its_reduced_form() {
         assert!(!figures.is_empty() && figures.iter().all(|v| v.is_finite()), "tempo figure '{c}' in {shipped:?}");
     }
     assert!(num(&shipped[4]).abs() < 1.0, "shipped period error {} %", shipped[4]);
-    assert!(num(&row("plain")[4]) > 20.0, "plain g = 1.5 is slow: {:?}", row("plain"));
-    assert!(num(&shipped[9]) < 15.0 && num(&shipped[10]) < 1.5, "cut hold and recovery: {shipped:?}");
+    // The paper's plain feedback at g = 1.5 loses the tempo (measured −70 %: the motion breaks
+    // up; with the earlier model it ran 56 % slow).
+    assert!(num(&row("plain")[4]).abs() > 20.0, "plain g = 1.5 loses the tempo: {:?}", row("plain"));
+    // Quick: one cut, from t = 12 s (measured 5 % and 0.91×); "worst / best" of one.
+    let worst_recovery = num(shipped[10].split('/').next().unwrap_or(""));
+    assert!(num(&shipped[9]) < 15.0 && worst_recovery < 1.5, "cut hold and recovery: {shipped:?}");
 }

@@ -3,15 +3,16 @@
 //! and without lag compensation and for the residual-scheduled, noise-weighted gain the
 //! daemon ships (`config/isochrond.toml`, read as it is).
 //!
-//! Each feedback setting runs from the demonstration's start at rest, in lockstep:
+//! Each feedback setting runs from the simulator config's `initial_q` at rest (where
+//! `isochronctl demo` starts the robot), in lockstep:
 //! - nominal, `duration` s: the realised period of the tool's x (upward crossings), the
 //!   time-aligned error against the periodic demonstration after one best shift, and the drift
 //!   of the best shift from the first to the last third (scored from t = 10 s, after the
 //!   start-up calibration);
 //! - the same under 100 N force noise at the tool: period and time-aligned error;
-//! - a 6 s control cut from t = 12 s and from a quarter, a half and three quarters of a period
-//!   later: the largest latent phase advance during the cut against open loop (ω · 6 s), and
-//!   the largest peak tool speed in the 5 s after it against the demonstration's.
+//! - a 6 s control cut from t = 12 s and from every eighth of a period after it: the largest
+//!   latent phase advance during the cut against open loop (ω · 6 s), and the largest peak tool
+//!   speed in the 5 s after it against the demonstration's.
 
 use std::path::Path;
 
@@ -28,6 +29,10 @@ use crate::closed_loop::{self, Conditions, Trace};
 use crate::{Budget, results};
 
 const SAMPLE_DT: f64 = 0.02;
+/// Where in the cycle the cuts start: this many points, evenly over one period. How the robot
+/// resumes depends strongly on where it stopped (in eighths of a period the shipped model's
+/// recovery ranges from 0.87× to 1.93×), and four points missed the worst.
+const CUT_PHASES: usize = 8;
 
 /// One feedback setting of the sweep.
 #[derive(Debug, Clone, Copy)]
@@ -61,6 +66,8 @@ pub struct Score {
     pub cut_advance: f64,
     pub open_loop_advance: f64,
     pub recovery_ratio: f64,
+    /// Every cut: its start (s), the phase advance during it (rad) and the recovery ratio.
+    pub cuts: Vec<(f64, f64, f64)>,
     pub calibration: String,
 }
 
@@ -103,7 +110,11 @@ pub fn setup(model_dir: &Path, demo_csv: &Path) -> Result<Setup> {
         reference,
         demo_peak,
         shipped: DaemonConfig::load(&crate::repo_path("config/isochrond.toml"))?,
-        q0: closed_loop::joints_at(pos[0])?,
+        // Where `isochronctl demo` starts the robot, so that the two give the same figures.
+        q0: {
+            let path = crate::repo_path("config/ur5e-sim.toml");
+            JointVec::from(ur5e_sim::config::SimConfig::load(&path)?.initial_q)
+        },
     })
 }
 
@@ -146,17 +157,21 @@ pub fn score(s: &Setup, set: &Setting, duration: f64, cuts: usize) -> Result<Sco
     let noise_rms_m = run_metrics::time_aligned(&tn.t, &tn.pos, &s.reference, from, f64::INFINITY)
         .map(|a| a.rms_m)
         .unwrap_or(f64::NAN);
-    // The cut at four points of the cycle (quarter periods from t = 12 s): the worst counts.
+    // The cut at `cuts` points spread over one period from t = 12 s: the worst counts.
     let cut_len = 6.0;
     let (mut cut_advance, mut recovery_ratio) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
-    for quarter in 0..cuts {
-        let cut_from = 12.0 + quarter as f64 * s.reference.period / 4.0;
+    let mut each = Vec::new();
+    for k in 0..cuts {
+        let cut_from = 12.0 + k as f64 * s.reference.period / cuts as f64;
         let cut =
             Conditions { duration: cut_from + cut_len + 8.0, cut: Some((cut_from, cut_from + cut_len)), ..nominal };
         let tc = closed_loop::run(policy(s, set)?, s.obs.clone(), s.q0, &cut, SAMPLE_DT)?;
         let after = tc.during(cut_from + cut_len, cut_from + cut_len + 5.0);
-        cut_advance = cut_advance.max(tc.phase_advance(cut_from, cut_from + cut_len));
-        recovery_ratio = recovery_ratio.max(run_metrics::peak_speed(&tc.vel, &after) / s.demo_peak);
+        let advance = tc.phase_advance(cut_from, cut_from + cut_len);
+        let recovery = run_metrics::peak_speed(&tc.vel, &after) / s.demo_peak;
+        cut_advance = cut_advance.max(advance);
+        recovery_ratio = recovery_ratio.max(recovery);
+        each.push((cut_from, advance, recovery));
     }
     Ok(Score {
         period_s,
@@ -166,6 +181,7 @@ pub fn score(s: &Setup, set: &Setting, duration: f64, cuts: usize) -> Result<Sco
         cut_advance,
         open_loop_advance: s.omega * cut_len,
         recovery_ratio,
+        cuts: each,
         calibration: calibration_note(&tr),
     })
 }
@@ -250,8 +266,9 @@ pub fn run(b: &Budget) -> Result<String> {
     let s = setup(&crate::repo_path("models/lemniscate"), &crate::repo_path("data/lemniscate.csv"))?;
     let duration = if b.quick { 30.0 } else { 60.0 };
     let mut rows = Vec::new();
+    let mut shipped_cuts = Vec::new();
     for set in settings(b.quick) {
-        let sc = score(&s, &set, duration, if b.quick { 1 } else { 4 })?;
+        let sc = score(&s, &set, duration, if b.quick { 1 } else { CUT_PHASES })?;
         let a = sc.alignment;
         rows.push(vec![
             set.label.to_string(),
@@ -264,19 +281,34 @@ pub fn run(b: &Budget) -> Result<String> {
             format!("{:+.0}", 1e3 * a.drift_s),
             format!("{:+.2} % / {:.1}", 100.0 * (sc.noise_period_s / s.reference.period - 1.0), 1e3 * sc.noise_rms_m),
             format!("{:.0} %", 100.0 * sc.cut_advance / sc.open_loop_advance),
-            format!("{:.2}×", sc.recovery_ratio),
+            format!("{:.2}× / {:.2}×", sc.recovery_ratio, sc.cuts.iter().map(|c| c.2).fold(f64::INFINITY, f64::min)),
             sc.calibration,
         ]);
+        if set.shipped {
+            shipped_cuts = sc
+                .cuts
+                .iter()
+                .map(|&(from, advance, recovery)| {
+                    vec![
+                        format!("{from:.3}"),
+                        format!("{advance:+.2} ({:.0} %)", 100.0 * advance / sc.open_loop_advance),
+                        format!("{recovery:.2}×"),
+                    ]
+                })
+                .collect();
+        }
     }
     Ok(format!(
         "Lemniscate, shipped model, in-process lockstep (50 Hz control, 500 Hz physics), from the \
-         demonstration's start at rest. Nominal: {duration} s, scored from t = 10 s against \
-         demonstration 0 repeated with its period {:.3} s. Cut: 6 s from t = 12 s and from a quarter, a half and three quarters of a period later (the worst of the four is shown). Lag-aware rows \
+         simulator config's `initial_q` (config/ur5e-sim.toml, where `isochronctl demo` starts), at rest. Nominal: {duration} s, scored from t = 10 s against \
+         demonstration 0 repeated with its period {:.3} s. Cut: 6 s from t = 12 s and from every eighth of a period after it up to seven eighths (the worst of the eight is shown; `isochronctl demo --mode lockstep --anomaly-at T` with the same T gives the same figures). Lag-aware rows \
          calibrate at start-up (feedback off for 1 s + one period). \"time-aligned\": RMS tool error \
          after the one best shift; \"first → last third\": the same at that shift over the first and \
          last third; drift: best shift of the last third minus the first's (positive: falling \
          behind). Cut advance: latent phase advance during the cut against open loop; recovery: peak \
-         tool speed in the 5 s after the cut against the demonstration's.\n\n{}",
+         tool speed in the 5 s after the cut against the demonstration's, at the worst and the best \
+         of the cut points (a best far below 1× would be a robot that does not resume).\n\n{}\n\nThe shipped \
+         config at each cut point:\n\n{}",
         s.reference.period,
         results::table(
             &[
@@ -290,10 +322,11 @@ pub fn run(b: &Budget) -> Result<String> {
                 "drift (ms)",
                 "100 N noise: period error / time-aligned (mm)",
                 "cut advance",
-                "recovery",
+                "recovery worst / best",
                 "calibration",
             ],
             &rows
-        )
+        ),
+        results::table(&["cut from (s)", "phase advance (rad)", "recovery"], &shipped_cuts)
     ))
 }

@@ -83,6 +83,27 @@ pub struct Start {
     pub seed: u64,
     /// A push during the run: a constant tool force (N, world frame) over [t, t + 0.2 s).
     pub push: Option<(f64, [f64; 3])>,
+    /// Ease in over this many seconds (0: none): the reference starts where the tool is, at
+    /// rest, and blends onto the figure-eight while the figure-eight's own clock speeds up
+    /// from 0 to 1, as a person starts a movement. Without it the reference runs at full speed
+    /// from the first tick and the servo lunges after it.
+    pub ease_s: f64,
+}
+
+/// 3x² − 2x³ on [0, 1], 0 before and 1 after.
+fn smoothstep(x: f64) -> f64 {
+    let x = x.clamp(0.0, 1.0);
+    x * x * (3.0 - 2.0 * x)
+}
+
+/// The figure-eight's clock after `t` s of a run that eases in over `ease` s: its speed is
+/// smoothstep(t / ease), so it lags the wall clock by ease / 2 once eased in.
+fn eased_clock(t: f64, ease: f64) -> f64 {
+    if ease <= 0.0 || t >= ease {
+        return t - 0.5 * ease.max(0.0);
+    }
+    let x = t / ease;
+    ease * (x * x * x - 0.5 * x * x * x * x)
 }
 
 /// How long a demonstration's push lasts (s).
@@ -121,12 +142,22 @@ pub fn track(
     let substeps = (period / sim.dt).round() as usize;
     let sample_every = (sample_dt / sim.dt).round() as usize;
     let mut q_prev = q0;
+    let start_pos = {
+        let p = ur5e::tool_pose(&q_init).translation.vector;
+        DVec3::new(p.x, p.y, p.z)
+    };
+    // Where the reference is at time t: the figure-eight on its (eased) clock, blended in from
+    // the start position.
+    let reference = |t: f64| {
+        let on = lem.position(eased_clock(t, start.ease_s) + t_off);
+        if start.ease_s > 0.0 { start_pos.lerp(on, smoothstep(t / start.ease_s)) } else { on }
+    };
     let mut rec = Recording::default();
     let steps = (duration / sim.dt).round() as usize;
     for step in 0..steps {
         if step % substeps == 0 {
             let t = sim.t;
-            let q = ur5e::ik_nearest(&pose_at(lem.position(t + t_off)), &q_prev)
+            let q = ur5e::ik_nearest(&pose_at(reference(t)), &q_prev)
                 .ok_or_else(|| anyhow::anyhow!("the lemniscate leaves the workspace at t = {t:.2} s"))?;
             let qd = if step == 0 { JointVec::zeros() } else { (q - q_prev) / period };
             sim.offer_target(q, qd);
@@ -134,7 +165,7 @@ pub fn track(
         }
         if step % sample_every == 0 {
             let (p, _, v) = sim.tool();
-            let d = lem.position(sim.t + t_off);
+            let d = reference(sim.t);
             rec.t.push(sim.t);
             rec.pos.push(p);
             rec.vel.push(v);
@@ -173,5 +204,16 @@ mod tests {
             assert!((fd - l.velocity(t)).length() < 1e-7);
         }
         assert!((l.position(0.0) - l.centre).length() < 1e-12);
+    }
+
+    #[test]
+    fn the_eased_clock_starts_at_rest_and_joins_the_wall_clock_smoothly() {
+        let ease = 1.5;
+        let speed = |t: f64| (eased_clock(t + 1e-6, ease) - eased_clock(t - 1e-6, ease)) / 2e-6;
+        assert_eq!(eased_clock(0.0, ease), 0.0);
+        assert!(speed(1e-5).abs() < 1e-6);
+        assert!((eased_clock(ease, ease) - 0.5 * ease).abs() < 1e-12);
+        assert!((speed(ease) - 1.0).abs() < 1e-6 && (speed(ease + 1.0) - 1.0).abs() < 1e-9);
+        assert!((eased_clock(3.0, 0.0) - 3.0).abs() < 1e-12);
     }
 }

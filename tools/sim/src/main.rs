@@ -114,6 +114,11 @@ struct LemniscateArgs {
     /// first and last trajectories covers the whole cycle, none at the self-crossing.
     #[arg(long)]
     spread: bool,
+    /// Start every run gently: the reference begins at the tool's start position, at rest, and
+    /// eases onto the figure-eight over this many seconds (0: it runs at full speed from the
+    /// first tick, and the servo lunges after it).
+    #[arg(long, default_value_t = 0.0)]
+    ease: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Simulator config for the servo (gains, feed-forward, interpolation).
@@ -249,6 +254,9 @@ fn lemniscate(a: LemniscateArgs) -> Result<()> {
     if a.perturb.is_empty() || a.perturb.iter().any(|p| !(p.is_finite() && *p >= 0.0)) {
         bail!("--perturb takes non-negative joint perturbations (rad), e.g. 0.1 or 0.03,0.06,0.1");
     }
+    if !(a.ease.is_finite() && (0.0..=10.0).contains(&a.ease)) {
+        bail!("--ease is a time in [0, 10] s, got {}", a.ease);
+    }
     if !(a.push.is_finite() && (0.0..=1000.0).contains(&a.push)) {
         bail!("--push is a force in [0, 1000] N, got {}", a.push);
     }
@@ -266,7 +274,7 @@ fn lemniscate(a: LemniscateArgs) -> Result<()> {
         // the 1/16 offset keeps every start off the self-crossing (phases 0 and 1/2).
         let n = a.trajectories;
         let phase = if a.spread { 1.0 / 16.0 + ((3 * i) % n) as f64 / n as f64 } else { 0.0 };
-        let start = Start { joint_sigma: sigma, phase, seed: a.seed + i as u64, push };
+        let start = Start { joint_sigma: sigma, phase, seed: a.seed + i as u64, push, ease_s: a.ease };
         let rec = demo::track(&cfg, &lem, a.duration, a.dt, start)?;
         let (rms, max) = rec.tracking_error(5.0, 15.0f64.min(a.duration));
         eprintln!("trajectory {i}: tool error over 5–15 s RMS {:.1} mm, max {:.1} mm", rms * 1e3, max * 1e3);
