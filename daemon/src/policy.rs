@@ -249,7 +249,15 @@ impl Policy for PhaseAmplitudePolicy {
     fn reset(&mut self, x: &[f64]) -> Result<(), EvalError> {
         self.scratch_x.copy_from_slice(x);
         self.obs.to_model(&mut self.scratch_x, 1.0, 1.0);
+        // The latent before, so that a resync mid-run keeps each phase on its unwrapped branch
+        // (telemetry and phase-advance scores read the unwrapped phase).
+        self.scratch_z.copy_from_slice(&self.z);
         self.model.encode_into(&self.scratch_x, &mut self.z)?;
+        for i in 0..self.model.card().phases {
+            if self.scratch_z[i].is_finite() {
+                self.z[i] = self.scratch_z[i] + phase::shortest(self.scratch_z[i], self.z[i]);
+            }
+        }
         self.z_flowed.copy_from_slice(&self.z);
         self.clear_residual_filters();
         // A resync ends a window that was measuring the motion before it.
@@ -552,6 +560,28 @@ mod feedback_tests {
             }
         }
         (p.phase() - phase_from) / (measure - dt)
+    }
+
+    #[test]
+    fn a_resync_keeps_the_phase_on_its_unwrapped_branch() {
+        let (model, obs) = shipped();
+        let n = model.card().n_obs();
+        let x = model.decode(&vec![0.0; model.card().latent_dim]).unwrap();
+        let mut p = PhaseAmplitudePolicy::new(model, obs, Gains::uniform(0.0, 32, 1));
+        p.reset(&x).unwrap();
+        let first = p.phase();
+        assert!(first.abs() <= std::f64::consts::PI + 1e-3, "the first reset starts near 0: {first}");
+        let mut out = vec![0.0; n];
+        // Three and a half periods on: the unwrapped phase is about 22 rad.
+        let omega = p.model().card().omega[0];
+        let dt = 0.02;
+        let ticks = (3.5 * std::f64::consts::TAU / omega / dt) as usize;
+        for _ in 0..ticks {
+            p.tick(&x, dt, &TickParams { feedback: false, ..Default::default() }, &mut out).unwrap();
+        }
+        let before = p.phase();
+        p.reset(&out).unwrap();
+        assert!((p.phase() - before).abs() < std::f64::consts::PI, "resync jumped branch: {before} -> {}", p.phase());
     }
 
     #[test]
