@@ -31,7 +31,7 @@ use crate::{Budget, results};
 const SAMPLE_DT: f64 = 0.02;
 /// Where in the cycle the cuts start: this many points, evenly over one period. How the robot
 /// resumes depends strongly on where it stopped (in eighths of a period the shipped model's
-/// recovery ranges from 0.87× to 1.93×), and four points missed the worst.
+/// recovery ranges from 0.91× to 2.09×), and four points missed the worst.
 const CUT_PHASES: usize = 8;
 
 /// One feedback setting of the sweep.

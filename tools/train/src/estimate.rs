@@ -6,7 +6,8 @@
 //! rhythm's period sits on the slope of the other's and moves: on the baton (bar 0.17 Hz, beat
 //! 0.51 Hz) the beat's peak lies at lag 1.86 s, not 1.96 s, which reads 0.538 Hz. Each rhythm is
 //! therefore refined to the nearest peak of a finely sampled, Hann-windowed power spectrum,
-//! where a sinusoid's peak stays at its own frequency (0.5105 Hz there).
+//! where a sinusoid's peak stays at its own frequency (0.507 Hz there: the takes' tempo drifts
+//! about the nominal 0.51 Hz).
 
 use rustfft::{FftPlanner, num_complex::Complex};
 
