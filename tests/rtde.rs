@@ -214,7 +214,11 @@ fn the_demo_runs_through_the_rtde_bridge_and_keeps_the_tempo() {
     // full suite's load (three simulators and four daemons on two cores), under which a run
     // once exceeded 15 %. Without feedback it is 100 %.
     assert!(f("phase_advance_during_cut") < 0.3 * f("open_loop_phase_advance"), "the phase waits: {text}");
-    assert!((0.5..=1.5).contains(&f("recovery_speed_ratio")), "{text}");
+    // Where the robot stops at 18 s of wall clock varies from run to run, and with it the
+    // restart: 0.91–2.09× over eight stopping points in lockstep (docs/RESULTS.md, "Feedback
+    // that keeps the tempo"); 1.63× in one run here, 0.96× in a real-time demo without RTDE.
+    // The bound says it resumes and does not race beyond that range.
+    assert!((0.5..=2.5).contains(&f("recovery_speed_ratio")), "{text}");
     assert_eq!(v["recording_lost"].as_u64(), Some(0), "{text}");
     let r = &v["replay"];
     assert!(r["targets_compared"].as_u64().unwrap() > 1000 && r["bit_exact"] == r["targets_compared"], "{r}");
