@@ -1,8 +1,12 @@
-//! One training step of the limit-cycle workload of `config/train/limit_cycle.toml` (64
-//! windows × 100 steps, the encoder and one batched decoder pass over both latent sets, six
-//! losses, Adam), at hidden 128 and 512.
+//! One training step (the encoder and one batched decoder pass over both latent sets, six
+//! losses, Adam) of both shipped workload shapes, at hidden 128 and 512:
+//! - the limit cycle of `config/train/limit_cycle.toml`: 64 windows × 100 steps, 2 observables,
+//!   a latent of 2;
+//! - the lemniscate of `config/train/lemniscate.toml`: 64 windows × 300 steps, 6 observables,
+//!   a latent of 32 (`lemniscate_transients.toml` has the same shapes).
 //!
-//! `cargo bench --bench train_step`
+//! `cargo bench --bench train_step` (`-- lemniscate` for one workload). The PyTorch anchor for
+//! the same shapes is `../shared/bench/torch_train_step.py`; docs/RESULTS.md has both.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use isochron_train::{Problem, TrainConfig, train::Trainer};
@@ -10,8 +14,8 @@ use isochron_train::{Problem, TrainConfig, train::Trainer};
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-fn problem(hidden: usize) -> Problem {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/train/limit_cycle.toml");
+fn problem(config: &str, hidden: usize) -> Problem {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/train").join(config);
     let (mut cfg, text) = TrainConfig::load(&path).expect("config");
     cfg.model.hidden = vec![hidden, hidden];
     Problem::new(cfg, text).expect("problem")
@@ -20,16 +24,18 @@ fn problem(hidden: usize) -> Problem {
 fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("train_step");
     group.sample_size(10);
-    for hidden in [128, 512] {
-        let pb = problem(hidden);
-        let mut trainer = Trainer::new(&pb, 0);
-        let mut it = 0;
-        group.bench_function(format!("limit_cycle_hidden{hidden}"), |b| {
-            b.iter(|| {
-                it += 1;
-                trainer.step(it, 1e-3)
-            })
-        });
+    for (name, config) in [("limit_cycle", "limit_cycle.toml"), ("lemniscate", "lemniscate.toml")] {
+        for hidden in [128, 512] {
+            let pb = problem(config, hidden);
+            let mut trainer = Trainer::new(&pb, 0);
+            let mut it = 0;
+            group.bench_function(format!("{name}_hidden{hidden}"), |b| {
+                b.iter(|| {
+                    it += 1;
+                    trainer.step(it, 1e-3)
+                })
+            });
+        }
     }
     group.finish();
 }
