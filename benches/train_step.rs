@@ -22,6 +22,8 @@ fn problem(config: &str, hidden: usize) -> Problem {
 }
 
 fn bench(c: &mut Criterion) {
+    // As isochron-train does (its `main`): freed pages are kept for the next step.
+    isochron_train::alloc::keep_freed_pages();
     let mut group = c.benchmark_group("train_step");
     group.sample_size(10);
     for (name, config) in [("limit_cycle", "limit_cycle.toml"), ("lemniscate", "lemniscate.toml")] {

@@ -96,6 +96,8 @@ impl Budget {
 }
 
 fn main() -> std::process::ExitCode {
+    // The experiments train models: freed pages are kept for the next step, as in isochron-train.
+    isochron_train::alloc::keep_freed_pages();
     let cli = Cli::parse();
     match run(&cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -8,6 +8,7 @@
 //! backend) → [`export`] + [`artifact`] (ONNX, model card, tract parity check).
 //! [`baseline`] fits the rhythmic DMP to the same demonstrations.
 
+pub mod alloc;
 pub mod artifact;
 pub mod baseline;
 pub mod config;

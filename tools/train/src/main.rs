@@ -114,6 +114,7 @@ struct DataArgs {
 }
 
 fn main() -> std::process::ExitCode {
+    isochron_train::alloc::keep_freed_pages();
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Train(a)) => run_train(a),
