@@ -15,3 +15,18 @@ fn short_training_reaches_the_measured_rmse() {
     println!("held-out RMSE {rmse:.5}");
     assert!(rmse <= THRESHOLD, "held-out RMSE {rmse} above {THRESHOLD}");
 }
+
+/// Two trainings of the same config and seed write bit-identical ONNX graphs (measured: also
+/// for the full 1000 iterations of this config, and the shipped lemniscate model retrained on
+/// another day reproduced every closed-loop figure; docs/RESULTS.md).
+#[test]
+fn the_same_seed_gives_bit_identical_graphs() {
+    let pb = common::problem("config/train/limit_cycle_ci.toml", Some(60), None);
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    common::train_and_export(&pb, a.path());
+    common::train_and_export(&pb, b.path());
+    for graph in ["encoder.onnx", "decoder.onnx"] {
+        let read = |d: &tempfile::TempDir| std::fs::read(d.path().join(graph)).unwrap();
+        assert!(read(&a) == read(&b), "{graph} differs between two runs of one seed");
+    }
+}
