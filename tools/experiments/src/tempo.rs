@@ -63,12 +63,27 @@ pub struct Score {
     /// The nominal run under 100 N force noise: period and time-aligned error.
     pub noise_period_s: f64,
     pub noise_rms_m: f64,
-    pub cut_advance: f64,
     pub open_loop_advance: f64,
-    pub recovery_ratio: f64,
     /// Every cut: its start (s), the phase advance during it (rad) and the recovery ratio.
     pub cuts: Vec<(f64, f64, f64)>,
     pub calibration: String,
+}
+
+impl Score {
+    /// The largest phase advance over the cuts (rad).
+    pub fn worst_advance(&self) -> f64 {
+        self.cuts.iter().map(|c| c.1).fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    /// The highest recovery ratio over the cuts.
+    pub fn worst_recovery(&self) -> f64 {
+        self.cuts.iter().map(|c| c.2).fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    /// The lowest recovery ratio over the cuts (far below 1: a robot that did not resume).
+    pub fn best_recovery(&self) -> f64 {
+        self.cuts.iter().map(|c| c.2).fold(f64::INFINITY, f64::min)
+    }
 }
 
 pub struct Setup {
@@ -159,7 +174,6 @@ pub fn score(s: &Setup, set: &Setting, duration: f64, cuts: usize) -> Result<Sco
         .unwrap_or(f64::NAN);
     // The cut at `cuts` points spread over one period from t = 12 s: the worst counts.
     let cut_len = 6.0;
-    let (mut cut_advance, mut recovery_ratio) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
     let mut each = Vec::new();
     for k in 0..cuts {
         let cut_from = 12.0 + k as f64 * s.reference.period / cuts as f64;
@@ -169,8 +183,6 @@ pub fn score(s: &Setup, set: &Setting, duration: f64, cuts: usize) -> Result<Sco
         let after = tc.during(cut_from + cut_len, cut_from + cut_len + 5.0);
         let advance = tc.phase_advance(cut_from, cut_from + cut_len);
         let recovery = run_metrics::peak_speed(&tc.vel, &after) / s.demo_peak;
-        cut_advance = cut_advance.max(advance);
-        recovery_ratio = recovery_ratio.max(recovery);
         each.push((cut_from, advance, recovery));
     }
     Ok(Score {
@@ -178,9 +190,7 @@ pub fn score(s: &Setup, set: &Setting, duration: f64, cuts: usize) -> Result<Sco
         alignment,
         noise_period_s,
         noise_rms_m,
-        cut_advance,
         open_loop_advance: s.omega * cut_len,
-        recovery_ratio,
         cuts: each,
         calibration: calibration_note(&tr),
     })
@@ -280,8 +290,8 @@ pub fn run(b: &Budget) -> Result<String> {
             format!("{:.1} → {:.1}", 1e3 * a.first_rms_m, 1e3 * a.last_rms_m),
             format!("{:+.0}", 1e3 * a.drift_s),
             format!("{:+.2} % / {:.1}", 100.0 * (sc.noise_period_s / s.reference.period - 1.0), 1e3 * sc.noise_rms_m),
-            format!("{:.0} %", 100.0 * sc.cut_advance / sc.open_loop_advance),
-            format!("{:.2}× / {:.2}×", sc.recovery_ratio, sc.cuts.iter().map(|c| c.2).fold(f64::INFINITY, f64::min)),
+            format!("{:.0} %", 100.0 * sc.worst_advance() / sc.open_loop_advance),
+            format!("{:.2}× / {:.2}×", sc.worst_recovery(), sc.best_recovery()),
             sc.calibration,
         ]);
         if set.shipped {
