@@ -50,21 +50,19 @@ fn figure_eight_with_anomaly_feedback_on_and_off() {
     // without it, it runs on open loop.
     assert!(f(&on, "phase_advance_during_cut") < 0.15 * f(&on, "open_loop_phase_advance"), "{on}");
     assert!((f(&off, "phase_advance_during_cut") - f(&off, "open_loop_phase_advance")).abs() < 0.2, "{off}");
-    // It moves again (no stall in a spurious equilibrium) and resumes more gently than without
-    // feedback. Measured 2.19× the demonstration's peak speed against 2.89×: where the robot
-    // stops at t = 18 s the goal's 1.2× is not met (at six of eight stopping points it is;
-    // docs/RESULTS.md, "Feedback that keeps the tempo"), and the joints stay within the bound.
-    assert!((0.5..=2.5).contains(&f(&on, "recovery_speed_ratio")), "{on}");
-    assert!(f(&on, "recovery_speed_ratio") < f(&off, "recovery_speed_ratio"), "{on}\n{off}");
+    // It moves again (no stall in a spurious equilibrium) and resumes within the goal's 1.2×
+    // the demonstration's peak speed (measured 1.10×), the joints within their bound.
+    assert!((0.5..=1.2).contains(&f(&on, "recovery_speed_ratio")), "{on}");
     assert!(f(&on, "recovery_peak_joint_speed") <= f(&on, "max_joint_speed"), "{on}");
-    assert!(f(&off, "recovery_speed_ratio") > 2.0, "without feedback it jumps: {off}");
-    // Even then no joint moves faster than the daemon's bound: while the robot does not follow
-    // during the cut, the targets are held within `max_target_lead_rad` of the measured joints
-    // (`control::tests::targets_stay_within_the_lead_of_the_measured_joints`; this model's open
-    // loop stays inside the lead here, 0 clamped ticks, the earlier one's took 62). With
-    // feedback the targets wait and need no clamp.
+    // Without feedback the desired motion ran on through the cut. The tool-lead bound keeps
+    // the released robot from rushing (measured 1.18×), so the difference shows in where it
+    // goes: it cuts across the figure-eight to catch up (measured 37.9 mm off the path in the
+    // 5 s after the cut, against 10.8 mm with feedback). During the cut both runs' targets are
+    // bounded by the measured robot (`control::tests::the_desired_tool_stays_within_the_tool_lead_of_the_measured_tool`).
     assert!(f(&off, "recovery_peak_joint_speed") <= f(&off, "max_joint_speed"), "{off}");
-    assert_eq!(on["limit_ticks_during_cut"].as_u64(), Some(0), "{on}");
+    assert!(f(&on, "recovery_off_path_m") < 0.02, "{on}");
+    assert!(f(&off, "recovery_off_path_m") > 2.0 * f(&on, "recovery_off_path_m"), "{on}\n{off}");
+    assert!(f(&on, "limit_ticks_during_cut") > 0.0 && f(&off, "limit_ticks_during_cut") > 0.0, "{on}\n{off}");
     // Every run is recorded without a loss and replays bit for bit through the same controller
     // (40 s at 50 Hz: about 2000 targets each).
     for v in [&on, &off] {

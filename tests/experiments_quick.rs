@@ -48,16 +48,24 @@ fn every_experiment_runs_in_its_reduced_form() {
             assert!(std::fs::metadata(&p).map(|m| m.len() > 1000).unwrap_or(false), "{} missing", p.display());
         }
     }
-    // The cut: without feedback the robot rushes back (peak speed well above the demo's), with
-    // the shipped feedback it does not. Quick runs are 14 s, the cut 5–11 s. Measured: 1.35× /
-    // 1.98× (the paper's constant gain: 2.57×, RESULTS).
-    let speed = |label: &str| -> f64 {
+    // The cut (quick runs are 14 s, the cut 5–11 s): with the shipped feedback the robot
+    // resumes near the demonstration's speed and stays near the path; without feedback the
+    // desired motion ran on, and the robot, its speed bounded by the tool lead, cuts across
+    // the figure-eight to catch up. Measured: 0.96× and 15.0 mm against 1.27× and 32.5 mm.
+    let cut_figure = |label: &str, before: &str, after: char| -> f64 {
         let line = text.lines().find(|l| l.contains("control cut") && l.contains(label)).expect(label);
-        let after = line.split("peak speed after the cut ").nth(1).expect("peak speed");
-        after.split('×').next().unwrap().trim().parse().unwrap()
+        let rest = line.split(before).nth(1).expect(before);
+        rest.split(after).next().unwrap().trim().parse().unwrap()
     };
-    assert!(speed("shipped feedback") < 1.5, "with feedback: {}", speed("shipped feedback"));
-    assert!(speed("no feedback") > 1.7, "without feedback: {}", speed("no feedback"));
+    let speed = |label: &str| cut_figure(label, "peak speed after the cut ", '×');
+    let off_path = |label: &str| cut_figure(label, "at most ", 'm');
+    assert!(speed("shipped feedback") < 1.2, "with feedback: {}", speed("shipped feedback"));
+    assert!(
+        off_path("shipped feedback") < 0.6 * off_path("no feedback"),
+        "off the path after the cut: {} mm with feedback, {} mm without",
+        off_path("shipped feedback"),
+        off_path("no feedback")
+    );
     // Tempo: the shipped feedback keeps the period (measured +0.02 % over 30 s) where the
     // paper's plain feedback at g = 1.5 does not; every figure of the row is finite.
     let row = |label: &str| -> Vec<String> {

@@ -3,9 +3,12 @@
 //!
 //! Fail safe: a stale, malformed or out-of-range state, a policy error, or a desired motion
 //! that IK cannot reach holds the last safe target (never a jump) and raises a fault bit; the
-//! controller recovers by itself when good states return. Every target, held ones too, stays
+//! controller recovers by itself when good states return. A robot that reports a stop
+//! (`state_flags::STOPPED`) is held where it is, and the policy restarts from it, z = h(x),
+//! when the stop ends. Every target, held ones too, stays
 //! within `max_target_lead_rad` of the measured joints and within the joint-speed step of the
-//! last target.
+//! last target; a followed tool position stays within `max_tool_lead_m` + `max_tool_lead_s` ×
+//! the desired tool speed of the measured tool.
 
 use ipc_types::{RobotState, fault};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector6};
@@ -29,10 +32,22 @@ pub struct Limits {
     /// The most a target may lead the measured joints, per joint (rad). Bounds what the servo
     /// is asked after a control cut, a push or a stall, whatever the previous targets were.
     pub max_target_lead_rad: f64,
+    /// The most the desired tool position may lead the measured tool (m) at rest; the bound
+    /// grows by `max_tool_lead_s` × the desired tool speed. Following at speed v, a servo that
+    /// lags by τ needs a lead of τ·v (τ ≈ 0.2 s for the simulator's PD servo, the calibrated
+    /// lag in `isochronctl status`), so `max_tool_lead_s` must exceed τ. Bounds how fast the
+    /// robot resumes after a stall or a push: the decoded motion may then be far ahead.
+    pub max_tool_lead_m: f64,
+    /// See `max_tool_lead_m` (s).
+    pub max_tool_lead_s: f64,
 }
 
 /// Upper bound of [`Limits::max_target_lead_rad`] in configs, rad.
 pub const MAX_TARGET_LEAD_RAD: f64 = 1.0;
+/// Upper bound of [`Limits::max_tool_lead_m`] in configs, m.
+pub const MAX_TOOL_LEAD_M: f64 = 1.0;
+/// Upper bound of [`Limits::max_tool_lead_s`] in configs, s.
+pub const MAX_TOOL_LEAD_S: f64 = 2.0;
 
 impl Default for Limits {
     fn default() -> Self {
@@ -42,6 +57,8 @@ impl Default for Limits {
             max_joint_speed: 2.0,
             stale_after_s: 0.1,
             max_target_lead_rad: 0.3,
+            max_tool_lead_m: 0.01,
+            max_tool_lead_s: 0.3,
         }
     }
 }
@@ -123,6 +140,24 @@ impl Controller {
         acted
     }
 
+    /// Pulls the desired tool position `pos` to within the tool-lead bound of the measured
+    /// `tool`, scaling the desired velocity `vel` by the same factor; true if it acted.
+    fn bound_tool_lead(&self, pos: &mut [f64; 3], vel: &mut [f64; 3], tool: &[f64; 3]) -> bool {
+        let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        let bound = self.limits.max_tool_lead_m + self.limits.max_tool_lead_s * norm(*vel);
+        let lead = [pos[0] - tool[0], pos[1] - tool[1], pos[2] - tool[2]];
+        let dist = norm(lead);
+        if dist <= bound {
+            return false;
+        }
+        let k = bound / dist;
+        for a in 0..3 {
+            pos[a] = tool[a] + lead[a] * k;
+            vel[a] *= k;
+        }
+        true
+    }
+
     fn hold(&self, state: Option<&RobotState>, mut faults: u32) -> TickOutput {
         // Hold the last safe target; with none yet, the measured position; with no usable
         // measurement either, send nothing. A usable measurement bounds the held target too.
@@ -157,7 +192,7 @@ impl Controller {
         // A lag measured through a fault or a control cut would be wrong: such a window ends
         // without a result (the last good lag is kept).
         let cut = state.is_some_and(|s| s.flags & ipc_types::state_flags::CONTROL_CUT != 0);
-        if cut || out.faults & (fault::STALE_STATE | fault::BAD_STATE) != 0 {
+        if cut || out.faults & (fault::STALE_STATE | fault::BAD_STATE | fault::ROBOT_STOPPED) != 0 {
             self.policy.interrupt_calibration();
         }
         out
@@ -183,6 +218,14 @@ impl Controller {
         if !s.is_valid() || !Self::in_range(&s.q) {
             self.synced = false;
             return self.hold(Some(s), fault::BAD_STATE);
+        }
+        if s.flags & ipc_types::state_flags::STOPPED != 0 {
+            // A stop the robot reports lasts until someone resumes it: hold where it is (not a
+            // target from before), and restart from where it is then. A latent kept running
+            // with the feedback would resume ahead of the robot.
+            self.synced = false;
+            self.last = None;
+            return self.hold(Some(s), fault::ROBOT_STOPPED);
         }
         self.obs.measure(&s.tool_pos, &s.tool_vel, &mut self.x);
         if !self.synced {
@@ -217,6 +260,12 @@ impl Controller {
                 pos[a] = clamped;
                 vel[a] = 0.0;
             }
+        }
+        // Bound the lead over the measured tool (where the policy follows positions): a robot
+        // released from a stall is asked to catch up no faster than it follows at speed.
+        if self.obs.position_index.iter().any(Option::is_some) && self.bound_tool_lead(&mut pos, &mut vel, &s.tool_pos)
+        {
+            faults |= fault::LIMIT;
         }
         let q_ref = JointVec::from(self.last.map(|t| t.0).unwrap_or(s.q));
         let pose = Isometry3::from_parts(Translation3::new(pos[0], pos[1], pos[2]), self.orientation);
@@ -277,15 +326,19 @@ pub fn home_orientation() -> UnitQuaternion<f64> {
 mod tests {
     use super::*;
     use crate::model::EvalError;
+    use ipc_types::state_flags;
 
     /// A policy that asks for a fixed tool position (the test is about the controller's rules).
     struct Fixed {
         pos: [f64; 3],
         fail: bool,
+        /// How often the controller re-initialised the policy from the robot.
+        resets: std::sync::Arc<std::sync::atomic::AtomicUsize>,
     }
 
     impl Policy for Fixed {
         fn reset(&mut self, _x: &[f64]) -> Result<(), EvalError> {
+            self.resets.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             Ok(())
         }
         fn tick(&mut self, _x: &[f64], _dt: f64, _p: &TickParams, out: &mut [f64]) -> Result<(), EvalError> {
@@ -314,7 +367,46 @@ mod tests {
     fn controller(pos: [f64; 3], fail: bool) -> Controller {
         let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
         let obs = Observation::new(&names, &[0.0; 6]).unwrap();
-        Controller::new(Box::new(Fixed { pos, fail }), obs, Limits::default(), home_orientation())
+        Controller::new(
+            Box::new(Fixed { pos, fail, resets: Default::default() }),
+            obs,
+            Limits::default(),
+            home_orientation(),
+        )
+    }
+
+    #[test]
+    fn a_reported_stop_holds_the_robot_where_it_is_and_restarts_the_policy_from_it() {
+        use std::sync::atomic::Ordering;
+        let s = home_state();
+        let resets = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
+        let obs = Observation::new(&names, &[0.0; 6]).unwrap();
+        let target = [s.tool_pos[0] + 0.005, s.tool_pos[1], s.tool_pos[2]];
+        let policy = Fixed { pos: target, fail: false, resets: resets.clone() };
+        let mut c = Controller::new(Box::new(policy), obs, Limits::default(), home_orientation());
+        let p = TickParams::default();
+        let moving = c.tick(Some(&s), 0.0, 0.02, &p);
+        assert_eq!((moving.faults, resets.load(Ordering::Relaxed)), (0, 1));
+        // Stopped a little away from the last target: the measured joints are held, not the
+        // old target; each reported stop bit does it, CONTROL_CUT alone (the silent stall of
+        // the paper's anomaly, ridden out by the feedback) does not.
+        let mut stopped = s;
+        stopped.q[0] += 0.01;
+        for bit in [state_flags::PROTECTIVE_STOP, state_flags::EMERGENCY_STOP, state_flags::NOT_RUNNING] {
+            stopped.flags = bit | state_flags::CONTROL_CUT;
+            let held = c.tick(Some(&stopped), 0.0, 0.02, &p);
+            assert!(held.send && held.q == stopped.q && held.qd == [0.0; DOF], "{held:?}");
+            assert_eq!(held.faults, fault::ROBOT_STOPPED, "{held:?}");
+        }
+        assert_eq!(resets.load(Ordering::Relaxed), 1, "no restart while stopped");
+        // Released: one restart from the robot, and the motion goes on from there.
+        let resumed = c.tick(Some(&s), 0.0, 0.02, &p);
+        assert_eq!((resumed.faults, resumed.q == moving.q, resets.load(Ordering::Relaxed)), (0, true, 2));
+        let mut cut = s;
+        cut.flags = state_flags::CONTROL_CUT;
+        let silent = c.tick(Some(&cut), 0.0, 0.02, &p);
+        assert_eq!((silent.faults, resets.load(Ordering::Relaxed)), (0, 2), "{silent:?}");
     }
 
     #[test]
@@ -327,8 +419,10 @@ mod tests {
         assert!(out.send && out.faults == 0, "{out:?}");
         let reached = ur5e::tool_pose(&JointVec::from(out.q)).translation.vector;
         assert!((reached.x - target[0]).abs() < 1e-9);
-        // A far jump is rate-limited: no joint moves more than max_joint_speed · dt per tick.
+        // A far jump is rate-limited: no joint moves more than max_joint_speed · dt per tick
+        // (the tool-lead bound opened so that the step bound acts alone).
         let mut c = controller([s.tool_pos[0] + 0.4, s.tool_pos[1], s.tool_pos[2]], false);
+        c.limits.max_tool_lead_m = 1.0;
         c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
         let first = c.last.unwrap().0;
         assert!((JointVec::from(first) - JointVec::from(s.q)).amax() <= 2.0 * 0.02 + 1e-12, "first tick limited");
@@ -377,6 +471,25 @@ mod tests {
         let held = c.tick(Some(&away), 1.0, 0.02, &TickParams::default());
         assert_eq!(held.faults, fault::STALE_STATE | fault::LIMIT, "{held:?}");
         assert!((held.q[0] - away.q[0]).abs() <= lead + 1e-12, "held {}", held.q[0] - away.q[0]);
+    }
+
+    #[test]
+    fn the_desired_tool_stays_within_the_tool_lead_of_the_measured_tool() {
+        let s = home_state();
+        // 5 cm ahead at rest: pulled to 1 cm (the bound at zero desired speed), on the line to it.
+        let mut c = controller([s.tool_pos[0] + 0.03, s.tool_pos[1] + 0.04, s.tool_pos[2]], false);
+        let out = c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
+        assert!(out.send && out.faults & fault::LIMIT != 0, "{out:?}");
+        let lead: Vec<f64> = (0..3).map(|a| out.desired_pos[a] - s.tool_pos[a]).collect();
+        let dist = lead.iter().map(|v| v * v).sum::<f64>().sqrt();
+        assert!((dist - c.limits.max_tool_lead_m).abs() < 1e-12, "lead {dist}");
+        assert!((lead[0] / lead[1] - 0.75).abs() < 1e-9, "not on the line to the desired point: {lead:?}");
+        let reached = ur5e::tool_pose(&JointVec::from(out.q)).translation.vector;
+        assert!((reached.x - out.desired_pos[0]).abs() < 1e-9, "the target is the bounded position");
+        // Within the bound: untouched.
+        let mut c = controller([s.tool_pos[0] + 0.005, s.tool_pos[1], s.tool_pos[2]], false);
+        let out = c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
+        assert_eq!((out.faults, out.desired_pos[0]), (0, s.tool_pos[0] + 0.005));
     }
 
     /// The shipped policy (lag by hand, so no calibration window) on a robot at home.
@@ -436,13 +549,16 @@ mod tests {
     #[test]
     fn unreachable_or_failing_policies_hold() {
         let s = home_state();
-        // Below the workspace floor: clamped (LIMIT), still a valid target.
+        // Below the workspace floor: clamped (LIMIT), still a valid target. (The tool-lead
+        // bound opened here and below, so that these rules act alone.)
         let mut c = controller([s.tool_pos[0], s.tool_pos[1], 0.0], false);
+        c.limits.max_tool_lead_m = 1.0;
         let out = c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
         assert!(out.send && out.faults & fault::LIMIT != 0, "{out:?}");
         assert_eq!(out.desired_pos[2], Limits::default().workspace_min[2]);
         // Out of reach: IK fails, the measured position is held.
         let mut c = controller([0.7, 0.9, 0.2], false);
+        c.limits.max_tool_lead_m = 1.0;
         let out = c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
         assert!(out.send && out.q == s.q && out.faults & fault::LIMIT != 0, "{out:?}");
         let mut c = controller([0.0; 3], true);

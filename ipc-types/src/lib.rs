@@ -184,6 +184,10 @@ pub mod state_flags {
     /// The robot's speed scaling is below 1 (the teach pendant's slider or a safety limit):
     /// it follows targets slower than asked.
     pub const SPEED_SCALED: u32 = 1 << 7;
+    /// The bits by which a robot reports that it is stopped and will not follow targets until
+    /// an operator (or the program) resumes it. `CONTROL_CUT` alone is not among them: the
+    /// simulator's anomaly is the paper's silent stall, which the feedback must ride out.
+    pub const STOPPED: u32 = PROTECTIVE_STOP | EMERGENCY_STOP | NOT_RUNNING;
 }
 
 /// The robot's measured state, published by the simulator.
@@ -434,6 +438,10 @@ pub mod fault {
     pub const LIMIT: u32 = 1 << 2;
     /// Deadline overruns in the last second.
     pub const OVERRUN: u32 = 1 << 3;
+    /// The robot reports that it is stopped (protective, safeguard or emergency stop, or not
+    /// running its servo program): the measured position is held, and the policy restarts
+    /// from the robot when the stop ends.
+    pub const ROBOT_STOPPED: u32 = 1 << 4;
 }
 
 /// Percentiles of one HDR histogram, in microseconds.

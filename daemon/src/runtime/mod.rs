@@ -134,6 +134,14 @@ pub enum Event {
     Calibration(CalibrationState),
     /// A port failed (the tick then holds, as for a stale state).
     PortFailed(&'static str),
+    /// The calibrated lag τ (s) is at least `[limits] max_tool_lead_s` (s): the tool-lead
+    /// bound will hold the robot back on the nominal motion.
+    LagExceedsToolLead {
+        /// The calibrated lag, s.
+        tau: f64,
+        /// The bound's speed term, s.
+        lead_s: f64,
+    },
 }
 
 /// The loop: the controller, its settings and its rate.
@@ -339,6 +347,12 @@ impl Loop {
                     if !progress_only {
                         send(&events, Event::Calibration(calibration));
                         updated = true;
+                    }
+                    let lead_s = self.controller.limits.max_tool_lead_s;
+                    if let CalibrationState::Done { tau, .. } = calibration {
+                        if tau >= lead_s {
+                            send(&events, Event::LagExceedsToolLead { tau, lead_s });
+                        }
                     }
                 }
             }

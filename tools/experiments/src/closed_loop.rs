@@ -36,7 +36,8 @@ pub struct Trace {
     pub vel: Vec<[f64; 3]>,
     pub desired: Vec<[f64; 3]>,
     pub phase: Vec<f64>,
-    /// Ticks on which the controller held the robot (a fault bit was raised).
+    /// Ticks on which the controller raised a fault bit: it held the robot, or a limit (the
+    /// workspace, the joint speed, the tool or joint lead over the measured robot) acted.
     pub fault_ticks: usize,
     /// How the policy's lag calibration ended (None: the policy has no feedback).
     pub calibration: Option<String>,

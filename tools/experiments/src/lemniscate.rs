@@ -276,7 +276,7 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
                 robot_mm: 1e3 * run_metrics::rms_distance(&tr.pos, &r),
                 desired_mm: 1e3 * run_metrics::rms_distance(&tr.desired[1..], &r[1..]),
                 extra: format!(
-                    "period {period} (reference {:.3} s), time-aligned {aligned}, size ×{:.2}; {} held ticks",
+                    "period {period} (reference {:.3} s), time-aligned {aligned}, size ×{:.2}; {} ticks held or limited",
                     periodic.period,
                     size(&pos) / demo_size,
                     tr.fault_ticks
@@ -410,14 +410,21 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         };
         let tr = closed_loop::run(policy, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
         let after = tr.during(cut_from + cut_len, f64::INFINITY);
+        // How far the robot strays to catch up a desired motion that ran on.
+        let off_path = tr
+            .during(cut_from + cut_len, cut_from + cut_len + 5.0)
+            .iter()
+            .map(|&k| run_metrics::distance_to_orbit(&tr.pos[k], &orbit))
+            .fold(0.0, f64::max);
         rows.push(Row {
             scenario: "control cut 6 s",
             policy: label.clone(),
             robot_mm: 1e3 * run_metrics::orbit_rms(&tr.pos, &after, &orbit),
             desired_mm: 1e3 * run_metrics::orbit_rms(&tr.desired, &after, &orbit),
             extra: format!(
-                "peak speed after the cut {:.2}× demo; phase advanced {:.2} rad during the cut{}",
+                "peak speed after the cut {:.2}× demo, at most {:.1} mm off the path in the 5 s after it; phase advanced {:.2} rad during the cut{}",
                 tr.peak_speed(&after) / demo_peak,
+                1e3 * off_path,
                 tr.phase_advance(cut_from, cut_from + cut_len),
                 match (&tr.calibration, label.contains("shipped")) {
                     (Some(c), true) => format!("; calibration {c}"),

@@ -11,8 +11,10 @@
 //!   start-up calibration);
 //! - the same under 100 N force noise at the tool: period and time-aligned error;
 //! - a 6 s control cut from t = 12 s and from every eighth of a period after it: the largest
-//!   latent phase advance during the cut against open loop (ω · 6 s), and the largest peak tool
-//!   speed in the 5 s after it against the demonstration's.
+//!   latent phase advance during the cut against open loop (ω · 6 s), the largest peak tool
+//!   speed in the 5 s after it against the demonstration's, and the farthest the tool strays
+//!   from the demonstrated figure-eight in those 5 s (a robot catching up a desired motion that
+//!   ran on cuts across it).
 
 use std::path::Path;
 
@@ -31,7 +33,8 @@ use crate::{Budget, results};
 const SAMPLE_DT: f64 = 0.02;
 /// Where in the cycle the cuts start: this many points, evenly over one period. How the robot
 /// resumes depends strongly on where it stopped (in eighths of a period the shipped model's
-/// recovery ranges from 0.91× to 2.09×), and four points missed the worst.
+/// recovery ranged from 0.91× to 2.09× before the tool-lead bound), and four points missed
+/// the worst.
 const CUT_PHASES: usize = 8;
 
 /// One feedback setting of the sweep.
@@ -64,25 +67,47 @@ pub struct Score {
     pub noise_period_s: f64,
     pub noise_rms_m: f64,
     pub open_loop_advance: f64,
-    /// Every cut: its start (s), the phase advance during it (rad) and the recovery ratio.
-    pub cuts: Vec<(f64, f64, f64)>,
+    /// Every cut, in the order of its start.
+    pub cuts: Vec<Cut>,
     pub calibration: String,
 }
 
+/// One control cut of a setting.
+#[derive(Debug, Clone, Copy)]
+pub struct Cut {
+    /// When it started, s.
+    pub from: f64,
+    /// The latent phase advance during it, rad.
+    pub advance: f64,
+    /// The peak tool speed in the 5 s after it against the demonstration's.
+    pub recovery: f64,
+    /// The farthest the tool strayed from the demonstrated orbit in those 5 s, m.
+    pub off_path_m: f64,
+}
+
 impl Score {
+    fn worst(&self, f: impl Fn(&Cut) -> f64) -> f64 {
+        self.cuts.iter().map(f).fold(f64::NEG_INFINITY, f64::max)
+    }
+
     /// The largest phase advance over the cuts (rad).
     pub fn worst_advance(&self) -> f64 {
-        self.cuts.iter().map(|c| c.1).fold(f64::NEG_INFINITY, f64::max)
+        self.worst(|c| c.advance)
     }
 
     /// The highest recovery ratio over the cuts.
     pub fn worst_recovery(&self) -> f64 {
-        self.cuts.iter().map(|c| c.2).fold(f64::NEG_INFINITY, f64::max)
+        self.worst(|c| c.recovery)
     }
 
     /// The lowest recovery ratio over the cuts (far below 1: a robot that did not resume).
     pub fn best_recovery(&self) -> f64 {
-        self.cuts.iter().map(|c| c.2).fold(f64::INFINITY, f64::min)
+        -self.worst(|c| -c.recovery)
+    }
+
+    /// The farthest the tool strayed from the path after any cut (m).
+    pub fn worst_off_path(&self) -> f64 {
+        self.worst(|c| c.off_path_m)
     }
 }
 
@@ -183,7 +208,9 @@ pub fn score(s: &Setup, set: &Setting, duration: f64, cuts: usize) -> Result<Sco
         let after = tc.during(cut_from + cut_len, cut_from + cut_len + 5.0);
         let advance = tc.phase_advance(cut_from, cut_from + cut_len);
         let recovery = run_metrics::peak_speed(&tc.vel, &after) / s.demo_peak;
-        each.push((cut_from, advance, recovery));
+        let off_path_m =
+            after.iter().map(|&k| run_metrics::distance_to_orbit(&tc.pos[k], s.reference.orbit())).fold(0.0, f64::max);
+        each.push(Cut { from: cut_from, advance, recovery, off_path_m });
     }
     Ok(Score {
         period_s,
@@ -292,17 +319,19 @@ pub fn run(b: &Budget) -> Result<String> {
             format!("{:+.2} % / {:.1}", 100.0 * (sc.noise_period_s / s.reference.period - 1.0), 1e3 * sc.noise_rms_m),
             format!("{:.0} %", 100.0 * sc.worst_advance() / sc.open_loop_advance),
             format!("{:.2}× / {:.2}×", sc.worst_recovery(), sc.best_recovery()),
+            format!("{:.1}", 1e3 * sc.worst_off_path()),
             sc.calibration,
         ]);
         if set.shipped {
             shipped_cuts = sc
                 .cuts
                 .iter()
-                .map(|&(from, advance, recovery)| {
+                .map(|c| {
                     vec![
-                        format!("{from:.3}"),
-                        format!("{advance:+.2} ({:.0} %)", 100.0 * advance / sc.open_loop_advance),
-                        format!("{recovery:.2}×"),
+                        format!("{:.3}", c.from),
+                        format!("{:+.2} ({:.0} %)", c.advance, 100.0 * c.advance / sc.open_loop_advance),
+                        format!("{:.2}×", c.recovery),
+                        format!("{:.1}", 1e3 * c.off_path_m),
                     ]
                 })
                 .collect();
@@ -317,7 +346,7 @@ pub fn run(b: &Budget) -> Result<String> {
          last third; drift: best shift of the last third minus the first's (positive: falling \
          behind). Cut advance: latent phase advance during the cut against open loop; recovery: peak \
          tool speed in the 5 s after the cut against the demonstration's, at the worst and the best \
-         of the cut points (a best far below 1× would be a robot that does not resume).\n\n{}\n\nThe shipped \
+         of the cut points (a best far below 1× would be a robot that does not resume); off the path: the farthest the tool strays from the demonstrated figure-eight in those 5 s (a robot catching up a desired motion that ran on cuts across it). Every run has the daemon's limits, the tool-lead bound among them (config/isochrond.toml `[limits]`).\n\n{}\n\nThe shipped \
          config at each cut point:\n\n{}",
         s.reference.period,
         results::table(
@@ -333,10 +362,14 @@ pub fn run(b: &Budget) -> Result<String> {
                 "100 N noise: period error / time-aligned (mm)",
                 "cut advance",
                 "recovery worst / best",
+                "off the path after the cut, worst (mm)",
                 "calibration",
             ],
             &rows
         ),
-        results::table(&["cut from (s)", "phase advance (rad)", "recovery"], &shipped_cuts)
+        results::table(
+            &["cut from (s)", "phase advance (rad)", "recovery", "off the path after it (mm)"],
+            &shipped_cuts
+        )
     ))
 }

@@ -137,6 +137,12 @@ fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
                     warn!("the {port} failed; the loop runs on without introspection")
                 }
                 Event::PortFailed(port) => warn!("the {port} failed; holding as for a stale state"),
+                Event::LagExceedsToolLead { tau, lead_s } => warn!(
+                    "the calibrated lag τ = {:.0} ms is at least [limits] max_tool_lead_s = {:.0} ms: the tool-lead \
+                     bound will slow the robot; raise max_tool_lead_s above τ",
+                    tau * 1e3,
+                    lead_s * 1e3
+                ),
                 Event::Calibration(c) => match c {
                     CalibrationState::Refused(_) => warn!("lag calibration {c}; keeping the last good lag"),
                     _ => info!("lag calibration {c}"),
@@ -160,6 +166,7 @@ fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
                             (fault::BAD_STATE, "bad state"),
                             (fault::LIMIT, "limit"),
                             (fault::OVERRUN, "overrun"),
+                            (fault::ROBOT_STOPPED, "robot stopped"),
                         ] {
                             if f & bit != 0 {
                                 v.push(n);

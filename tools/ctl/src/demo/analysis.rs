@@ -99,6 +99,9 @@ pub struct Summary {
     /// Peak tool speed in the 5 s after the cut ends, and its ratio to the demonstration's.
     pub recovery_peak_speed: f64,
     pub recovery_speed_ratio: f64,
+    /// The farthest the tool strays from the demonstrated figure-eight in the 5 s after the cut
+    /// (m): a desired motion that ran on during the cut makes the robot cut across to catch up.
+    pub recovery_off_path_m: f64,
     /// Peak joint speed in the 5 s after the cut ends (rad/s), and the daemon's bound.
     pub recovery_peak_joint_speed: f64,
     pub max_joint_speed: f64,
@@ -193,6 +196,8 @@ pub fn report(
     let path_rmse = run_metrics::orbit_rms(&pos, &on_path, reference.orbit());
     let after: Vec<usize> = (0..t.len()).filter(|&k| t[k] > cut_end && t[k] <= cut_end + 5.0).collect();
     let recovery_peak = run_metrics::peak_speed(&vel, &after);
+    let recovery_off_path =
+        after.iter().map(|&k| run_metrics::distance_to_orbit(&pos[k], reference.orbit())).fold(0.0, f64::max);
     let qd: Vec<[f64; 6]> = samples.iter().map(|s| s.qd).collect();
     let recovery_joint_peak = run_metrics::peak_joint_speed(&qd, &after);
     let limit_ticks_during_cut =
@@ -245,6 +250,7 @@ pub fn report(
         demo_peak_speed: demo.peak_speed,
         recovery_peak_speed: recovery_peak,
         recovery_speed_ratio: recovery_peak / demo.peak_speed,
+        recovery_off_path_m: recovery_off_path,
         recovery_peak_joint_speed: recovery_joint_peak,
         max_joint_speed: daemon_cfg.limits.max_joint_speed,
         limit_ticks_during_cut,
@@ -301,11 +307,14 @@ pub fn report(
             s.cut_start, s.cut_end, s.phase_advance_during_cut, s.open_loop_phase_advance
         );
         println!(
-            "  recovery: peak tool speed {:.3} m/s in the 5 s after the cut = {:.2}× the demonstration's peak {:.3} m/s",
-            s.recovery_peak_speed, s.recovery_speed_ratio, s.demo_peak_speed
+            "  recovery: in the 5 s after the cut, peak tool speed {:.3} m/s = {:.2}× the demonstration's peak {:.3} m/s; at most {:.1} mm off the figure-eight",
+            s.recovery_peak_speed,
+            s.recovery_speed_ratio,
+            s.demo_peak_speed,
+            s.recovery_off_path_m * 1e3
         );
         println!(
-            "  safety: peak joint speed {:.2} rad/s after the cut (bound {:.2}); targets clamped to the measured joints on {} ticks of the cut",
+            "  safety: peak joint speed {:.2} rad/s after the cut (bound {:.2}); targets bounded by the measured robot (tool lead, joint lead) on {} ticks of the cut",
             s.recovery_peak_joint_speed, s.max_joint_speed, s.limit_ticks_during_cut
         );
     }
