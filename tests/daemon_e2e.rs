@@ -92,7 +92,7 @@ fn calibrate_on_a_running_daemon_and_refuse_through_a_cut() {
     let ns = common::Namespace::new("calibrate");
     let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime"]);
     let _daemon = ns.spawn_daemon(&["--mode", "realtime"]);
-    // The start-up window is 1 s + one period (5 s) of the shipped model.
+    // The start-up window is 1 s, until the motion is on the cycle, + one period (5 s) of the shipped model.
     let calibrated = common::wait_for(
         || status(&ns).filter(|v| v["calibration"] == "done" && v["lag_source"] == "calibrated"),
         Duration::from_secs(30),

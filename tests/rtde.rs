@@ -210,15 +210,16 @@ fn the_demo_runs_through_the_rtde_bridge_and_keeps_the_tempo() {
         (f("cut_start") - 18.0).abs() < 0.1 && (f("cut_end") - 24.0).abs() < 0.1,
         "the cut, seen through RTDE: {text}"
     );
-    // Measured −0.04 to −0.10 rad (≈ 1 % of open loop) on its own; the bound leaves room for the
-    // full suite's load (three simulators and four daemons on two cores), under which a run
-    // once exceeded 15 %. Without feedback it is 100 %.
+    // The safeguard stop is reported, so the controller holds the robot and restarts the latent
+    // from it, z = h(x), when the stop ends: the phase moves by what the resting tool encodes,
+    // measured +0.44 to +0.71 rad (6–9 % of open loop). The bound leaves room for the full
+    // suite's load (three simulators and four daemons on two cores).
     assert!(f("phase_advance_during_cut") < 0.3 * f("open_loop_phase_advance"), "the phase waits: {text}");
     // Where the robot stops at 18 s of wall clock varies from run to run, and with it the
-    // restart: 0.91–2.09× over eight stopping points in lockstep (docs/RESULTS.md, "Feedback
-    // that keeps the tempo"); 1.63× in one run here, 0.96× in a real-time demo without RTDE.
-    // The bound says it resumes and does not race beyond that range.
-    assert!((0.5..=2.5).contains(&f("recovery_speed_ratio")), "{text}");
+    // restart; the tool-lead bound keeps it from racing: measured 0.91× and 1.01× (before the
+    // restart from the robot and the bound: 1.29× and 1.63×). It resumes, and within 1.6×.
+    assert!(f("recovery_peak_joint_speed") <= f("max_joint_speed"), "{text}");
+    assert!((0.5..=1.6).contains(&f("recovery_speed_ratio")), "{text}");
     assert_eq!(v["recording_lost"].as_u64(), Some(0), "{text}");
     let r = &v["replay"];
     assert!(r["targets_compared"].as_u64().unwrap() > 1000 && r["bit_exact"] == r["targets_compared"], "{r}");

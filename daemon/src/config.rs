@@ -277,8 +277,9 @@ impl FeedbackConfig {
         let at_startup = self.calibration.at_startup && self.lag_s.is_none();
         if at_startup {
             info!(
-                "feedback: calibrating the lag at start-up (feedback held off for {} s + {} period(s))",
-                self.calibration.settle_s, self.calibration.periods
+                "feedback: calibrating the lag at start-up (feedback held off for {} s and until the motion is on \
+                 the model's cycle, at most {} s, then {} period(s))",
+                self.calibration.settle_s, self.calibration.settle_max_s, self.calibration.periods
             );
         }
         Ok(pa.with_calibration(CalibrationConfig { at_startup, ..self.calibration }))
@@ -380,7 +381,7 @@ mod tests {
 
     #[test]
     fn feedback_values_out_of_range_name_their_field() {
-        let edits: [(fn(&mut DaemonConfig), &str); 7] = [
+        let edits: [(fn(&mut DaemonConfig), &str); 8] = [
             (|c| c.feedback.nominal_fraction = 1.5, "feedback.nominal_fraction"),
             (|c| c.feedback.threshold_rad = 0.0, "feedback.threshold_rad"),
             (|c| c.feedback.schedule_filter_s = f64::NAN, "feedback.schedule_filter_s"),
@@ -388,6 +389,7 @@ mod tests {
             (|c| c.feedback.lag_s = Some(3.0), "feedback.lag_s"),
             (|c| c.feedback.calibration.periods = 0.0, "feedback.calibration.periods"),
             (|c| c.feedback.calibration.harmonics = 99, "feedback.calibration.harmonics"),
+            (|c| c.feedback.calibration.settle_max_s = 0.5, "feedback.calibration.settle_max_s"),
         ];
         for (edit, field) in edits {
             let mut c = shipped();

@@ -193,8 +193,14 @@ impl Lag {
 pub struct CalibrationConfig {
     /// Calibrate when the loop starts (feedback held off meanwhile).
     pub at_startup: bool,
-    /// Seconds to let the robot settle onto the motion before measuring.
+    /// Seconds to let the robot settle onto the motion before measuring, at least; then the
+    /// window waits until the desired motion is on the model's cycle (see
+    /// [`ON_CYCLE_FRACTION`]), at most `settle_max_s` in all. A window measured on the way to
+    /// the cycle, from a start off it, calibrates the transient: its bias then holds the robot
+    /// on a distorted cycle for the whole run.
     pub settle_s: f64,
+    /// The longest wait for the cycle, s (from the window's start).
+    pub settle_max_s: f64,
     /// Measure over this many periods of the slowest phase (whole periods: the encoder's bias
     /// along the cycle averages out).
     pub periods: f64,
@@ -206,7 +212,7 @@ pub struct CalibrationConfig {
 
 impl Default for CalibrationConfig {
     fn default() -> Self {
-        Self { at_startup: true, settle_s: 1.0, periods: 1.0, max_lag_s: 0.5, harmonics: 4 }
+        Self { at_startup: true, settle_s: 1.0, settle_max_s: 20.0, periods: 1.0, max_lag_s: 0.5, harmonics: 4 }
     }
 }
 
@@ -215,6 +221,12 @@ impl CalibrationConfig {
     pub fn validate(&self) -> Result<(), String> {
         if !(self.settle_s.is_finite() && (0.0..=30.0).contains(&self.settle_s)) {
             return Err(format!("feedback.calibration.settle_s must be within [0, 30] s, got {}", self.settle_s));
+        }
+        if !(self.settle_max_s.is_finite() && (self.settle_s..=60.0).contains(&self.settle_max_s)) {
+            return Err(format!(
+                "feedback.calibration.settle_max_s must be within [settle_s, 60] s = [{}, 60] s, got {}",
+                self.settle_s, self.settle_max_s
+            ));
         }
         if !(self.periods.is_finite() && (0.5..=10.0).contains(&self.periods)) {
             return Err(format!("feedback.calibration.periods must be within [0.5, 10], got {}", self.periods));
@@ -237,6 +249,9 @@ impl CalibrationConfig {
 
 /// The most harmonics a calibration fits (one period at 50 Hz has 250 samples).
 pub const MAX_HARMONICS: usize = 8;
+/// The desired tool counts as on the model's cycle within this fraction of the demonstrated
+/// motion's RMS size (5 mm for the shipped figure-eight) of the cycle's point at its phases.
+pub const ON_CYCLE_FRACTION: f64 = 0.05;
 
 /// The longest lag a calibration can search (s); with the fastest loop (1 kHz) it sizes the
 /// preallocated history.
@@ -396,6 +411,8 @@ pub struct Calibration {
     /// Window: settle, then measure (s of robot time; set on the first tick, from the speed).
     measure_s: f64,
     elapsed: f64,
+    /// When the measuring began (s into the window); None while settling.
+    measuring_since: Option<f64>,
     dt: f64,
     speed: f64,
     scale: f64,
@@ -437,6 +454,7 @@ impl Calibration {
             demo_motion_m,
             measure_s: 0.0,
             elapsed: 0.0,
+            measuring_since: None,
             dt: 0.0,
             speed: 1.0,
             scale: 1.0,
@@ -462,9 +480,22 @@ impl Calibration {
         matches!(self.state, CalibrationState::Running { .. })
     }
 
-    /// Starts a window of `settle_s` + `periods` × 2π/(ω₀ · speed).
+    /// The window is waiting for the robot to settle onto the cycle (not yet measuring).
+    pub fn is_settling(&self) -> bool {
+        self.is_running() && self.measuring_since.is_none()
+    }
+
+    /// How far (m) the desired tool may be from the model's cycle to count as on it: a
+    /// fraction [`ON_CYCLE_FRACTION`] of the demonstrated motion's RMS size (× the reshape scale).
+    pub fn on_cycle_tolerance_m(&self) -> f64 {
+        ON_CYCLE_FRACTION * self.demo_motion_m * self.scale
+    }
+
+    /// Starts a window: settle (at least `settle_s`, then until on the cycle, at most
+    /// `settle_max_s`), then measure `periods` × 2π/(ω₀ · speed).
     pub fn start(&mut self) {
         self.elapsed = 0.0;
+        self.measuring_since = None;
         self.dt = 0.0;
         self.head = 0;
         self.filled = 0;
@@ -493,8 +524,10 @@ impl Calibration {
     }
 
     /// One tick of the window (feedback off). `p`/`p_des`: measured and desired tool position;
-    /// `z`: the latent (phases unwrapped); `h`: h(x). Returns the lag when the window completes
-    /// with one.
+    /// `z`: the latent (phases unwrapped); `h`: h(x); `off_cycle_m`: how far the desired tool
+    /// is from the model's cycle at the same phases (only read while settling). Returns the
+    /// lag when the window completes with one.
+    #[allow(clippy::too_many_arguments)]
     pub fn observe(
         &mut self,
         dt: f64,
@@ -504,6 +537,7 @@ impl Calibration {
         p_des: [f64; 3],
         z: &[f64],
         h: &[f64],
+        off_cycle_m: f64,
     ) -> Option<Lag> {
         if !self.is_running() {
             return None;
@@ -529,10 +563,18 @@ impl Calibration {
         self.head = (self.head + HISTORY - 1) % HISTORY;
         self.history[self.head] = p_des;
         self.filled = (self.filled + 1).min(HISTORY);
-        let measuring = self.elapsed > self.cfg.settle_s;
-        let total = self.cfg.settle_s + self.measure_s;
-        self.state = CalibrationState::Running { progress: (self.elapsed / total).min(1.0) };
-        if measuring {
+        if self.measuring_since.is_none()
+            && self.elapsed > self.cfg.settle_s
+            && (off_cycle_m <= self.on_cycle_tolerance_m() || self.elapsed > self.cfg.settle_max_s)
+        {
+            // From the start of this tick's interval, so that a window that settles at once
+            // measures exactly `measure_s` after `settle_s`.
+            self.measuring_since = Some(self.elapsed - dt);
+        }
+        // Progress counts the measuring (the settling's length is not known ahead).
+        let measured_s = self.measuring_since.map(|t0| self.elapsed - t0).unwrap_or(0.0);
+        self.state = CalibrationState::Running { progress: (measured_s / self.measure_s).min(1.0) };
+        if self.measuring_since.is_some() {
             let jmax = self.max_shift();
             if self.filled > jmax {
                 for j in 0..=jmax {
@@ -566,7 +608,7 @@ impl Calibration {
                 self.n += 1;
             }
         }
-        if self.elapsed + 0.5 * dt < total {
+        if self.measuring_since.is_none() || measured_s + 0.5 * dt < self.measure_s {
             return None;
         }
         match self.finish() {
@@ -668,6 +710,20 @@ mod tests {
 
     /// As [`drive`], with an encoder bias that also swings by `wave` rad along the cycle.
     fn drive_wave(cal: &mut Calibration, lag: f64, amp: f64, dt: f64, cut_from: f64, wave: f64) -> Option<Lag> {
+        drive_off_cycle(cal, lag, amp, dt, cut_from, wave, &|_| 0.0).0
+    }
+
+    /// As [`drive_wave`], with the desired motion `off_cycle(t)` m from the model's cycle;
+    /// also returns when the window ended (s).
+    fn drive_off_cycle(
+        cal: &mut Calibration,
+        lag: f64,
+        amp: f64,
+        dt: f64,
+        cut_from: f64,
+        wave: f64,
+        off_cycle: &dyn Fn(f64) -> f64,
+    ) -> (Option<Lag>, f64) {
         let (w, lam) = (1.2566, 0.5);
         let mut t = 0.0;
         for _ in 0..100_000 {
@@ -683,14 +739,47 @@ mod tests {
             // swing along the cycle), and the lagged amplitude.
             let phi = w * (t - lag);
             let h = [phi + 0.05 + wave * (phi + 0.4).cos(), 0.3 * (-lam * (t - lag)).exp()];
-            if let Some(l) = cal.observe(dt, 1.0, 1.0, p, des(t), &z, &h) {
-                return Some(l);
+            if let Some(l) = cal.observe(dt, 1.0, 1.0, p, des(t), &z, &h, off_cycle(t)) {
+                return (Some(l), t);
             }
             if !cal.is_running() {
-                return None;
+                return (None, t);
             }
         }
-        None
+        (None, t)
+    }
+
+    #[test]
+    fn the_window_measures_once_the_motion_is_on_the_cycle_and_at_most_after_settle_max_s() {
+        let (dt, lag) = (0.02, 0.2);
+        let period = TAU / 1.2566;
+        // On the cycle from the start: settle_s (1 s), then one period.
+        let mut cal = test_calibration();
+        cal.start();
+        let (l, done) = drive_off_cycle(&mut cal, lag, 1.0, dt, f64::INFINITY, 0.0, &|_| 0.0);
+        assert!(l.is_some() && (done - (1.0 + period)).abs() < 1.5 * dt, "done at {done}");
+        // A transient 20 mm off the cycle decaying over 2 s: within the 4 mm tolerance (5 % of
+        // 0.08 m) after 2 ln 5 = 3.2 s; settling meanwhile shows no progress.
+        let tol = cal.on_cycle_tolerance_m();
+        assert!((tol - 0.004).abs() < 1e-12);
+        let mut cal = test_calibration();
+        cal.start();
+        let off = |t: f64| 0.02 * (-t / 2.0).exp();
+        for k in 1..=100 {
+            cal.observe(dt, 1.0, 1.0, [0.0, 0.0, 0.4], [0.0, 0.0, 0.4], &[0.0, 0.1], &[0.0, 0.1], off(k as f64 * dt));
+        }
+        assert!(cal.is_settling() && matches!(cal.state, CalibrationState::Running { progress } if progress == 0.0));
+        let mut cal = test_calibration();
+        cal.start();
+        let (l, done) = drive_off_cycle(&mut cal, lag, 1.0, dt, f64::INFINITY, 0.0, &off);
+        let on_at = 2.0 * (0.02 / tol).ln();
+        assert!(l.is_some() && (done - (on_at + period)).abs() < 1.5 * dt, "done at {done}, on the cycle at {on_at}");
+        assert!((l.unwrap().tau - lag).abs() < 0.01);
+        // Never on the cycle: measured from settle_max_s (20 s) anyway.
+        let mut cal = test_calibration();
+        cal.start();
+        let (l, done) = drive_off_cycle(&mut cal, lag, 1.0, dt, f64::INFINITY, 0.0, &|_| 0.05);
+        assert!(l.is_some() && (done - (20.0 + period)).abs() < 1.5 * dt, "done at {done}");
     }
 
     #[test]
@@ -740,8 +829,8 @@ mod tests {
         assert!(matches!(cal.state, CalibrationState::Refused(Refusal::LagOutOfRange { .. })), "{:?}", cal.state);
         cal.start();
         let z = [0.0, 0.0];
-        cal.observe(0.02, 1.0, 1.0, [0.0; 3], [0.0; 3], &z, &z);
-        cal.observe(0.02, 0.5, 1.0, [0.0; 3], [0.0; 3], &z, &z);
+        cal.observe(0.02, 1.0, 1.0, [0.0; 3], [0.0; 3], &z, &z, 0.0);
+        cal.observe(0.02, 0.5, 1.0, [0.0; 3], [0.0; 3], &z, &z, 0.0);
         assert_eq!(cal.state, CalibrationState::Refused(Refusal::ConditionsChanged));
         cal.start();
         cal.interrupt();

@@ -144,6 +144,8 @@ pub struct PhaseAmplitudePolicy {
     schedule: f64,
     scratch_x: Vec<f64>,
     scratch_z: Vec<f64>,
+    /// The model's cycle at this tick's phases, ζ(φ, 0), while a calibration waits for it.
+    scratch_cycle: Vec<f64>,
     /// h(x) of this tick.
     h: Vec<f64>,
     /// The last tick's encode and decode times, ns.
@@ -174,6 +176,7 @@ impl PhaseAmplitudePolicy {
             schedule: 1.0,
             scratch_x: vec![0.0; n],
             scratch_z: vec![0.0; m],
+            scratch_cycle: vec![0.0; n],
             h: vec![0.0; m],
             graph_ns: (0, 0),
             model,
@@ -343,7 +346,19 @@ impl Policy for PhaseAmplitudePolicy {
         self.obs.to_robot(out, p.speed, p.scale);
         if calibrating {
             let (measured, desired) = (self.obs.positions(x), self.obs.positions(out));
-            if let Some(lag) = self.calibration.observe(dt, p.speed, p.scale, measured, desired, &self.z, &self.h) {
+            // While the window waits for the cycle: how far the desired tool is from the
+            // cycle's point at the same phases (amplitudes zero), one more decode per tick.
+            let mut off_cycle_m = 0.0;
+            if self.calibration.is_settling() {
+                self.scratch_z[phases..].fill(0.0);
+                self.model.decode_into(&self.scratch_z, &mut self.scratch_cycle)?;
+                self.obs.to_robot(&mut self.scratch_cycle, p.speed, p.scale);
+                let cycle = self.obs.positions(&self.scratch_cycle);
+                off_cycle_m = (0..3).map(|a| (desired[a] - cycle[a]).powi(2)).sum::<f64>().sqrt();
+            }
+            if let Some(lag) =
+                self.calibration.observe(dt, p.speed, p.scale, measured, desired, &self.z, &self.h, off_cycle_m)
+            {
                 self.lag = lag;
             }
         }

@@ -341,7 +341,7 @@ pub fn run(b: &Budget) -> Result<String> {
         "Lemniscate, shipped model, in-process lockstep (50 Hz control, 500 Hz physics), from the \
          simulator config's `initial_q` (config/ur5e-sim.toml, where `isochronctl demo` starts), at rest. Nominal: {duration} s, scored from t = 10 s against \
          demonstration 0 repeated with its period {:.3} s. Cut: 6 s from t = 12 s and from every eighth of a period after it up to seven eighths (the worst of the eight is shown; `isochronctl demo --mode lockstep --anomaly-at T` with the same T gives the same figures). Lag-aware rows \
-         calibrate at start-up (feedback off for 1 s + one period). \"time-aligned\": RMS tool error \
+         calibrate at start-up (feedback off for at least 1 s and until the motion is on the model's cycle, then one period). \"time-aligned\": RMS tool error \
          after the one best shift; \"first → last third\": the same at that shift over the first and \
          last third; drift: best shift of the last third minus the first's (positive: falling \
          behind). Cut advance: latent phase advance during the cut against open loop; recovery: peak \
