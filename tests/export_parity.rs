@@ -80,3 +80,35 @@ fn card_that_disagrees_with_its_graphs_is_refused() {
     let err = PhaseAmplitudeModel::load(dir.path()).unwrap_err().to_string();
     assert!(err.contains("cannot load") && err.contains("decoder.onnx"), "{err}");
 }
+
+/// `isochron-train` reports the time to accuracy: every evaluation with the training time so
+/// far (evaluations not counted), in the log and in `heldout.csv`, and the first evaluation at
+/// or below `--target-rmse`.
+#[test]
+fn the_trainer_reports_the_time_to_each_evaluations_rmse() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |target: &str| {
+        let out = std::process::Command::new(common::bin("isochron-train"))
+            .current_dir(common::repo())
+            .args(["--config", "config/train/limit_cycle_ci.toml", "--iters", "30", "--eval-every", "10", "--quiet"])
+            .args(["--target-rmse", target, "--out"])
+            .arg(dir.path())
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        (String::from_utf8_lossy(&out.stdout).to_string(), String::from_utf8_lossy(&out.stderr).to_string())
+    };
+    let (stdout, log) = run("100");
+    for it in [10, 20, 30] {
+        assert!(log.contains(&format!("iteration {it}: held-out RMSE ")), "{log}");
+    }
+    assert!(log.contains("s of training"), "{log}");
+    assert!(stdout.contains("time to accuracy: held-out RMSE ≤ 100 first at iteration 10 "), "{stdout}");
+    let csv = std::fs::read_to_string(dir.path().join("heldout.csv")).unwrap();
+    let rows: Vec<Vec<f64>> =
+        csv.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    assert_eq!(rows.iter().map(|r| r[0]).collect::<Vec<_>>(), vec![10.0, 20.0, 30.0], "{csv}");
+    assert!(rows.windows(2).all(|w| w[1][2] > w[0][2]) && rows[0][2] > 0.0, "training time grows: {csv}");
+    let (stdout, _) = run("1e-9");
+    assert!(stdout.contains("time to accuracy: held-out RMSE never ≤ 0.000000001 in 30 iterations"), "{stdout}");
+}

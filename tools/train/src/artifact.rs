@@ -96,9 +96,9 @@ fn write_history(dir: &Path, tr: &Trained) -> Result<()> {
     }
     w.flush()?;
     let mut w = csv::Writer::from_path(dir.join("heldout.csv"))?;
-    w.write_record(["iteration", "heldout_rmse"])?;
-    for (it, r) in &tr.evals {
-        w.write_record([it.to_string(), r.to_string()])?;
+    w.write_record(["iteration", "heldout_rmse", "train_seconds"])?;
+    for e in &tr.evals {
+        w.write_record([e.iteration.to_string(), e.rmse.to_string(), format!("{:.3}", e.train_seconds)])?;
     }
     w.flush()?;
     Ok(())

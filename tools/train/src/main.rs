@@ -76,6 +76,14 @@ struct TrainArgs {
     /// No progress bar (logs every 10 % instead).
     #[arg(long)]
     quiet: bool,
+    /// Evaluate on the held-out trajectories every N iterations (default: the config's
+    /// `eval_every`; 0: only at the end). Each evaluation prints the training time so far.
+    #[arg(long)]
+    eval_every: Option<usize>,
+    /// Also print the training time to the first evaluation at or below this held-out RMSE
+    /// (time to accuracy; the reference's limit cycle: 0.048).
+    #[arg(long)]
+    target_rmse: Option<f64>,
 }
 
 #[derive(Args)]
@@ -151,6 +159,14 @@ fn run_train(a: TrainArgs) -> Result<()> {
         }
     }
     let iters = a.iters.unwrap_or(pb.cfg.train.iterations);
+    if let Some(n) = a.eval_every {
+        pb.cfg.train.eval_every = n;
+    }
+    if let Some(r) = a.target_rmse {
+        if !(r.is_finite() && r > 0.0) {
+            bail!("--target-rmse must be a positive number, got {r}");
+        }
+    }
     let out = a.out.unwrap_or_else(|| PathBuf::from("out").join(&pb.cfg.name));
     let est = &pb.estimate;
     println!(
@@ -198,13 +214,16 @@ fn run_train(a: TrainArgs) -> Result<()> {
                 eprintln!("iteration {} loss {:.5}", r.iteration + 1, r.total);
             }
         },
-        |it, rmse| {
-            let line = format!("iteration {it}: held-out RMSE {rmse:.4}");
+        |e| {
+            let line = format!(
+                "iteration {}: held-out RMSE {:.4} after {:.1} s of training",
+                e.iteration, e.rmse, e.train_seconds
+            );
             if quiet { eprintln!("{line}") } else { bar.println(line) }
         },
     );
     bar.finish_and_clear();
-    let burn_rmse = trained.evals.last().map(|e| e.1).unwrap_or(f64::NAN);
+    let burn_rmse = trained.final_rmse();
     let model = artifact::write(&out, &pb, &trained, burn_rmse)?;
     let tract_rmse = heldout_rmse(
         &model,
@@ -220,6 +239,18 @@ fn run_train(a: TrainArgs) -> Result<()> {
         "held-out RMSE {tract_rmse:.5} (tract, {} trajectories); burn gives {burn_rmse:.5}",
         pb.test.trajectories.len()
     );
+    if let Some(target) = a.target_rmse {
+        match trained.first_at_or_below(target) {
+            Some(e) => println!(
+                "time to accuracy: held-out RMSE ≤ {target} first at iteration {} ({:.4}), after {:.1} s of training",
+                e.iteration, e.rmse, e.train_seconds
+            ),
+            None => println!(
+                "time to accuracy: held-out RMSE never ≤ {target} in {iters} iterations (best {:.4})",
+                trained.evals.iter().map(|e| e.rmse).fold(f64::INFINITY, f64::min)
+            ),
+        }
+    }
     println!("wrote {}", out.display());
     Ok(())
 }

@@ -27,7 +27,7 @@ pub fn loss_curves(path: &Path, tr: &Trained) -> Result<()> {
     for (k, name) in Terms::NAMES.iter().enumerate() {
         series.push((name.to_string(), smooth(&|i| tr.history[i].terms.values()[k])));
     }
-    series.push(("held-out RMSE".into(), tr.evals.iter().map(|&(i, r)| (i as f64, r.max(1e-12))).collect()));
+    series.push(("held-out RMSE".into(), tr.evals.iter().map(|e| (e.iteration as f64, e.rmse.max(1e-12))).collect()));
     let (lo, hi) = series
         .iter()
         .flat_map(|(_, s)| s.iter().map(|p| p.1))

@@ -24,11 +24,35 @@ pub struct Record {
 pub struct Trained {
     pub net: PaNet,
     pub history: Vec<Record>,
-    /// (iteration, held-out RMSE) at each evaluation.
-    pub evals: Vec<(usize, f64)>,
+    /// Every held-out evaluation, in order.
+    pub evals: Vec<Eval>,
     pub wall_seconds: f64,
     pub seed: u64,
     pub iterations: usize,
+}
+
+/// One held-out evaluation during a run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Eval {
+    /// Iterations done.
+    pub iteration: usize,
+    /// Held-out open-loop RMSE (physical units).
+    pub rmse: f64,
+    /// Wall time spent in training steps so far, s (the evaluations themselves not counted:
+    /// the time a run without them takes to get here).
+    pub train_seconds: f64,
+}
+
+impl Trained {
+    /// The final held-out RMSE.
+    pub fn final_rmse(&self) -> f64 {
+        self.evals.last().map(|e| e.rmse).unwrap_or(f64::NAN)
+    }
+
+    /// The first evaluation at or below `rmse`: time to accuracy.
+    pub fn first_at_or_below(&self, rmse: f64) -> Option<Eval> {
+        self.evals.iter().find(|e| e.rmse <= rmse).copied()
+    }
 }
 
 /// The device training runs on: Flex (pure-Rust CPU) with autodiff.
@@ -126,27 +150,31 @@ pub fn train(
     seed: u64,
     iterations: usize,
     mut on_step: impl FnMut(&Record),
-    mut on_eval: impl FnMut(usize, f64),
+    mut on_eval: impl FnMut(&Eval),
 ) -> Trained {
     let t = &pb.cfg.train;
     let mut trainer = Trainer::new(pb, seed);
     let started = Instant::now();
+    let mut in_evals = 0.0;
     let mut history = Vec::with_capacity(iterations);
     let mut evals = Vec::new();
+    let mut evaluate = |net: &PaNet, iteration: usize, in_evals: &mut f64| {
+        let before = started.elapsed().as_secs_f64();
+        let e = Eval { iteration, rmse: heldout_rmse(net, pb), train_seconds: before - *in_evals };
+        *in_evals += started.elapsed().as_secs_f64() - before;
+        on_eval(&e);
+        e
+    };
     for it in 0..iterations {
         let rec = trainer.step(it, learning_rate(t, it, iterations));
         on_step(&rec);
         history.push(rec);
         if t.eval_every > 0 && (it + 1) % t.eval_every == 0 && it + 1 < iterations {
-            let r = heldout_rmse(&trainer.net, pb);
-            on_eval(it + 1, r);
-            evals.push((it + 1, r));
+            evals.push(evaluate(&trainer.net, it + 1, &mut in_evals));
         }
     }
     let net = trainer.net;
-    let r = heldout_rmse(&net, pb);
-    on_eval(iterations, r);
-    evals.push((iterations, r));
+    evals.push(evaluate(&net, iterations, &mut in_evals));
     Trained { net, history, evals, wall_seconds: started.elapsed().as_secs_f64(), seed, iterations }
 }
 
