@@ -29,6 +29,7 @@ fn every_experiment_runs_in_its_reduced_form() {
     for name in ["limit-cycle", "lemniscate", "tempo", "baton", "ablation"] {
         assert!(text.contains(&format!("<!-- BEGIN isochron-experiments {name} -->")), "no {name} section");
     }
+    assert!(text.contains("| phase-amplitude, scaled feedback from the marker |"), "no tempo-follow row");
     // No figure of any generated table is NaN or infinite (an experiment that diverged or
     // divided by an empty count would print one).
     for line in text.lines().filter(|l| l.starts_with('|')) {
@@ -42,6 +43,7 @@ fn every_experiment_runs_in_its_reduced_form() {
         "lemniscate_cut",
         "baton_prediction",
         "baton_follow",
+        "baton_tempo_follow",
     ] {
         for ext in ["png", "svg"] {
             let p = figures.join(format!("{fig}.{ext}"));

@@ -105,8 +105,7 @@ fn the_trainer_reports_the_time_to_each_evaluations_rmse() {
     assert!(log.contains("s of training"), "{log}");
     assert!(stdout.contains("time to accuracy: held-out RMSE ≤ 100 first at iteration 10 "), "{stdout}");
     let csv = std::fs::read_to_string(dir.path().join("heldout.csv")).unwrap();
-    let rows: Vec<Vec<f64>> =
-        csv.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    let rows: Vec<Vec<f64>> = csv.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
     assert_eq!(rows.iter().map(|r| r[0]).collect::<Vec<_>>(), vec![10.0, 20.0, 30.0], "{csv}");
     assert!(rows.windows(2).all(|w| w[1][2] > w[0][2]) && rows[0][2] > 0.0, "training time grows: {csv}");
     let (stdout, _) = run("1e-9");

@@ -5,10 +5,10 @@
 //! that IK cannot reach holds the last safe target (never a jump) and raises a fault bit; the
 //! controller recovers by itself when good states return. A robot that reports a stop
 //! (`state_flags::STOPPED`) is held where it is, and the policy restarts from it, z = h(x),
-//! when the stop ends. Every target, held ones too, stays
-//! within `max_target_lead_rad` of the measured joints and within the joint-speed step of the
-//! last target; a followed tool position stays within `max_tool_lead_m` + `max_tool_lead_s` ×
-//! the desired tool speed of the measured tool.
+//! when the stop ends. Every target, held ones too, stays within `max_target_lead_rad` of the
+//! measured joints and within the joint-speed step of the last target; a followed tool
+//! position stays within `max_tool_lead_m` + `max_tool_lead_s` × the desired tool speed of
+//! the measured tool.
 
 use ipc_types::{RobotState, fault};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector6};

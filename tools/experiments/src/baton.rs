@@ -5,6 +5,10 @@
 //! preprocessing: resample to 50 Hz, low-pass at 5 Hz (2nd-order Butterworth, run forward and
 //! backward), velocities by central differences. Observables (12-D): head and tail positions
 //! and velocities. Phase-amplitude with two phases against the DMP on held-out takes.
+//!
+//! Then the robot: it carries the rod by its head and follows the head model through a control
+//! cut, and it follows a conductor whose tempo changes (accelerando and ritardando within
+//! ±15 %), the latent fed back from the conductor's own marker.
 
 use std::f64::consts::TAU;
 use std::path::Path;
@@ -51,8 +55,20 @@ fn ou(rng: &mut StdRng, n: usize, dt: f64, tau: f64) -> Vec<f64> {
 
 /// One capture at 360 Hz: rows of [head xyz, tail xyz] in metres.
 pub fn capture(seed: u64) -> Vec<[f64; 6]> {
+    capture_with(seed, TAKE_S, &|_| 1.0).0
+}
+
+/// The follow scenario's conductor: one sine of ±15 % over 40 s (accelerando to +15 % at 10 s,
+/// back, ritardando to −15 % at 30 s, back), a human conductor's range.
+pub fn tempo_profile(t: f64) -> f64 {
+    1.0 + 0.15 * (TAU * t / 40.0).sin()
+}
+
+/// A capture of `duration_s` whose tempo is also scaled by `tempo(t)`: the rows at 360 Hz and
+/// the bar phase (rad, unwrapped) after each row.
+pub fn capture_with(seed: u64, duration_s: f64, tempo_factor: &dyn Fn(f64) -> f64) -> (Vec<[f64; 6]>, Vec<f64>) {
     let mut rng = StdRng::seed_from_u64(seed);
-    let n = (TAKE_S * CAPTURE_HZ).round() as usize;
+    let n = (duration_s * CAPTURE_HZ).round() as usize;
     let dt = 1.0 / CAPTURE_HZ;
     let tempo = ou(&mut rng, n, dt, 4.0);
     let amp = ou(&mut rng, n, dt, 3.0);
@@ -61,10 +77,13 @@ pub fn capture(seed: u64) -> Vec<[f64; 6]> {
     // The rod's head moves about the UR5e's home tool position, so the robot can carry it.
     let home = ur5e::tool_pose(&ur5e::JointVec::from(ur5e::HOME)).translation.vector;
     let centre = [home.x, home.y, home.z];
-    (0..n)
+    let mut bar = Vec::with_capacity(n);
+    let rows = (0..n)
         .map(|k| {
-            // Tempo drifts by ±3 % and the gesture's size by ±6 % (1σ).
-            phi += TAU * BAR_HZ * (1.0 + 0.03 * tempo[k]) * dt;
+            // Tempo drifts by ±3 % and the gesture's size by ±6 % (1σ); the profile on top
+            // (× 1 for the training takes, bit for bit).
+            phi += TAU * BAR_HZ * (1.0 + 0.03 * tempo[k]) * tempo_factor(k as f64 * dt) * dt;
+            bar.push(phi);
             let (p0, p1) = (phi, 3.0 * phi);
             let a = 1.0 + 0.06 * amp[k];
             // Beat 1 down, 2 out to the right, 3 up and back: bar-rate sweep plus beat-rate bounce.
@@ -81,6 +100,19 @@ pub fn capture(seed: u64) -> Vec<[f64; 6]> {
                 row[3 + i] = head[i] + ROD * u[i] / norm + noise.sample(&mut rng);
             }
             row
+        })
+        .collect();
+    (rows, bar)
+}
+
+/// `x` (one value per 360 Hz capture row) at the 50 Hz samples [`preprocess`] makes.
+fn at_control_rate(x: &[f64]) -> Vec<f64> {
+    let n_out = ((x.len() - 1) as f64 * CONTROL_HZ / CAPTURE_HZ).floor() as usize + 1;
+    (0..n_out)
+        .map(|k| {
+            let u = k as f64 * CAPTURE_HZ / CONTROL_HZ;
+            let j = (u.floor() as usize).min(x.len() - 2);
+            x[j] + (u - j as f64) * (x[j + 1] - x[j])
         })
         .collect()
 }
@@ -248,13 +280,14 @@ pub fn run(b: &Budget, figures: &Path, work: &Path) -> Result<String> {
         vec!["DMP (one phase at ω₀)".into(), format!("{:.4}", dmp_sum / windows as f64)],
     ];
     let follow = follow(b, &head_dir, figures)?;
+    let tempo = follow_tempo(b, &head_dir, figures)?;
     Ok(format!(
         "Baton (synthetic conductor, see `tools/experiments/src/baton.rs`): 8 takes of {TAKE_S} s \
          (`data/baton.csv`), 6 train and 2 held out; config/train/baton.toml, {} iterations \
          ({:.0} s); estimated ω = {:?} Hz. Open-loop prediction RMSE over {windows} windows of \
          {horizon} steps (every 100 steps of the held-out takes), all 12 observables (m, m/s); \
          the paper's figures (proposed 0.080, DMP 0.094) are on its own capture. Figure: \
-         `docs/figures/baton_prediction.*`.\n\n{}\n{follow}",
+         `docs/figures/baton_prediction.*`.\n\n{}\n{follow}\n\n{tempo}",
         b.baton_iters,
         outcome.seconds,
         pb.omega.iter().map(|w| format!("{:.3}", w / TAU)).collect::<Vec<_>>(),
@@ -345,6 +378,142 @@ fn follow(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
     ))
 }
 
+/// A policy fed by the conductor's marker instead of the robot: at control tick k it sees
+/// `marker[k]` (the head's position and velocity, 50 Hz), whatever the robot does. The robot
+/// then executes the decoded motion; the feedback couples the latent to the conductor.
+struct FedByMarker {
+    inner: Box<dyn Policy>,
+    marker: Vec<[f64; 6]>,
+    tick: usize,
+}
+
+impl FedByMarker {
+    fn now(&self) -> [f64; 6] {
+        self.marker[self.tick.min(self.marker.len() - 1)]
+    }
+}
+
+impl Policy for FedByMarker {
+    fn reset(&mut self, _robot: &[f64]) -> Result<(), isochron::model::EvalError> {
+        let x = self.now();
+        self.inner.reset(&x)
+    }
+    fn tick(
+        &mut self,
+        _robot: &[f64],
+        dt: f64,
+        p: &TickParams,
+        out: &mut [f64],
+    ) -> Result<(), isochron::model::EvalError> {
+        let x = self.now();
+        self.tick += 1;
+        self.inner.tick(&x, dt, p, out)
+    }
+    fn phase(&self) -> f64 {
+        self.inner.phase()
+    }
+    fn kind(&self) -> ipc_types::PolicyKind {
+        self.inner.kind()
+    }
+    fn feedback(&self) -> Option<isochron::policy::FeedbackStatus> {
+        self.inner.feedback()
+    }
+}
+
+/// How long the tempo-changing conductor conducts (s): one profile period and a bit.
+const FOLLOW_S: f64 = 44.0;
+/// The seed of its capture (not one of the training or held-out takes).
+const FOLLOW_SEED: u64 = 100;
+
+/// The robot follows a conductor whose tempo changes (`tempo_profile`): the head model's latent
+/// is fed back from the conductor's marker (scaled feedback as in the cut scenario, φ_ff = 0:
+/// the marker is read now, no servo lies between it and the latent), and the robot executes
+/// the decoded head. Scored by the bar phase's error against the conductor's over time, the
+/// phase-amplitude model with and without the feedback and the DMP (open loop once started).
+fn follow_tempo(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
+    let model = PhaseAmplitudeModel::load(head_dir)?;
+    let card = model.card().clone();
+    let obs = Observation::new(&card.observables, &card.normalisation.mean)?;
+    let duration = if b.quick { 12.0 } else { FOLLOW_S };
+    let (cap, bar) = capture_with(FOLLOW_SEED, duration, &tempo_profile);
+    let rows = preprocess(&cap);
+    let bar = at_control_rate(&bar);
+    let marker: Vec<[f64; 6]> = rows.iter().map(|r| [r[0], r[1], r[2], r[6], r[7], r[8]]).collect();
+    let ds = closed_loop::demonstrations(&card, &crate::repo_path("data/baton_head.csv"))?;
+    let omega0 = card.omega.iter().cloned().fold(f64::INFINITY, f64::min);
+    let dmp = isochron_train::baseline::fit_dmp(&ds, 0, omega0, DmpParams::default())?;
+    let q0 = closed_loop::joints_at([marker[0][0], marker[0][1], marker[0][2]])?;
+    let g = Gains::continuous_from_step(0.02, 1.0 / CONTROL_HZ);
+    let scaled = Gains::scaled(g, &card.omega, &card.lambda);
+    let off = Gains::uniform(0.0, card.latent_dim, card.phases);
+    let fed = |inner: Box<dyn Policy>| -> Box<dyn Policy> {
+        Box::new(FedByMarker { inner, marker: marker.clone(), tick: 0 })
+    };
+    let policies: Vec<(&str, Box<dyn Policy>, bool)> = vec![
+        (
+            "phase-amplitude, scaled feedback from the marker",
+            fed(Box::new(PhaseAmplitudePolicy::new(PhaseAmplitudeModel::load(head_dir)?, obs.clone(), scaled))),
+            true,
+        ),
+        ("phase-amplitude, no feedback", fed(Box::new(PhaseAmplitudePolicy::new(model, obs.clone(), off))), false),
+        ("DMP (phase of the marker's first sample)", fed(Box::new(DmpPolicy::new(dmp, obs.clone())?)), false),
+    ];
+    // The phase error is counted from t0 (the start's transient over): each policy's bar phase
+    // advance against the conductor's, in rad (one bar is 2π).
+    let t0 = 4.0;
+    let k0 = (t0 * CONTROL_HZ) as usize;
+    let mut rows_out = Vec::new();
+    let mut series = Vec::new();
+    for (label, policy, feedback) in policies {
+        let c = Conditions {
+            duration,
+            noise_sigma: 0.0,
+            cut: None,
+            push: None,
+            params: TickParams { speed: 1.0, scale: 1.0, feedback },
+            seed: 3,
+        };
+        let tr = closed_loop::run(policy, obs.clone(), q0, &c, 1.0 / CONTROL_HZ)?;
+        let n = tr.t.len().min(bar.len());
+        let err: Vec<(f64, f64)> =
+            (k0..n).map(|k| (tr.t[k], (tr.phase[k] - tr.phase[k0]) - (bar[k] - bar[k0]))).collect();
+        let worst = err.iter().map(|e| e.1.abs()).fold(0.0, f64::max);
+        let rms = (err.iter().map(|e| e.1 * e.1).sum::<f64>() / err.len().max(1) as f64).sqrt();
+        let end = err.last().map(|e| e.1).unwrap_or(f64::NAN);
+        let ks: Vec<usize> = (k0..n).collect();
+        let to_marker =
+            (ks.iter().map(|&k| (0..3).map(|a| (tr.pos[k][a] - marker[k][a]).powi(2)).sum::<f64>()).sum::<f64>()
+                / ks.len().max(1) as f64)
+                .sqrt();
+        rows_out.push(vec![
+            label.to_string(),
+            format!("{rms:.2}"),
+            format!("{worst:.2}"),
+            format!("{end:+.2}"),
+            format!("{:.1}", 1e3 * to_marker),
+        ]);
+        series.push(Series::line(label, err));
+    }
+    figure::write(
+        &figures.join("baton_tempo_follow"),
+        &Plot {
+            title: "Baton, a conductor who speeds up and slows down (±15 %): bar phase error against the conductor"
+                .into(),
+            x_label: "t (s)".into(),
+            y_label: "phase error (rad)".into(),
+            series,
+        },
+    )?;
+    let nominal_drift = 0.15 * BAR_HZ * 40.0 * 2.0;
+    Ok(format!(
+        "**The robot follows a conductor who changes tempo** (a new take, seed {FOLLOW_SEED}, {duration} s, the          tempo × (1 + 0.15 sin(2π t / 40 s)) on top of the takes' drift: at constant tempo the bar phase would          fall up to {nominal_drift:.2} rad behind or ahead). The head model's latent is fed back from the          conductor's marker (per-step g = 0.02 at 20 ms scaled by [ω, λ]/ω₀, φ_ff = 0); the robot, starting at          rest at the marker's first point, executes the decoded head. Phase error: each policy's bar-phase          advance since t = {t0} s minus the conductor's (rad; one bar is 2π); tool to marker: RMS distance of          the robot's tool from the conductor's head at the same time, from t = {t0} s (the servo's lag is          in it). Figure: `docs/figures/baton_tempo_follow.*`.\n\n{}",
+        results::table(
+            &["policy", "phase error RMS (rad)", "worst (rad)", "at the end (rad)", "tool to marker (mm)"],
+            &rows_out
+        )
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -363,6 +532,20 @@ mod tests {
         let y = filtfilt(&at, 5.0, fs);
         let gain = (2.0 * y[200..800].iter().map(|v| v * v).sum::<f64>() / 600.0).sqrt();
         assert!((gain - 0.5).abs() < 0.02, "gain at the cutoff {gain}");
+    }
+
+    #[test]
+    fn the_tempo_profile_moves_the_bar_phase_by_its_integral_and_the_takes_are_unchanged() {
+        // A profile of 1 gives the training takes bit for bit.
+        assert_eq!(capture_with(3, TAKE_S, &|_| 1.0).0, capture(3));
+        // ±15 % over 40 s: after 20 s the bar is ahead of the plain take by ∫ 0.15 sin = 0.15 ·
+        // 40/π of bar-time (the takes' own drift is the same draw in both).
+        let (_, plain) = capture_with(7, 20.0, &|_| 1.0);
+        let (_, fast) = capture_with(7, 20.0, &tempo_profile);
+        let want = 0.15 * 40.0 / std::f64::consts::PI;
+        let got = (fast.last().unwrap() - plain.last().unwrap()) / (TAU * BAR_HZ);
+        assert!((got - want).abs() < 0.1 * want, "{got} s of bar-time ahead, want {want}");
+        assert_eq!(at_control_rate(&plain).len(), preprocess(&capture_with(7, 20.0, &|_| 1.0).0).len());
     }
 
     #[test]
