@@ -506,7 +506,15 @@ fn follow_tempo(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
     )?;
     let nominal_drift = 0.15 * BAR_HZ * 40.0 * 2.0;
     Ok(format!(
-        "**The robot follows a conductor who changes tempo** (a new take, seed {FOLLOW_SEED}, {duration} s, the          tempo × (1 + 0.15 sin(2π t / 40 s)) on top of the takes' drift: at constant tempo the bar phase would          fall up to {nominal_drift:.2} rad behind or ahead). The head model's latent is fed back from the          conductor's marker (per-step g = 0.02 at 20 ms scaled by [ω, λ]/ω₀, φ_ff = 0); the robot, starting at          rest at the marker's first point, executes the decoded head. Phase error: each policy's bar-phase          advance since t = {t0} s minus the conductor's (rad; one bar is 2π); tool to marker: RMS distance of          the robot's tool from the conductor's head at the same time, from t = {t0} s (the servo's lag is          in it). Figure: `docs/figures/baton_tempo_follow.*`.\n\n{}",
+        "**The robot follows a conductor who changes tempo** (a new take, seed {FOLLOW_SEED}, \
+         {duration} s, the tempo × (1 + 0.15 sin(2π t / 40 s)) on top of the takes' drift: at \
+         constant tempo the bar phase would fall up to {nominal_drift:.2} rad behind or ahead). The \
+         head model's latent is fed back from the conductor's marker (per-step g = 0.02 at 20 ms \
+         scaled by [ω, λ]/ω₀, φ_ff = 0); the robot, starting at rest at the marker's first point, \
+         executes the decoded head. Phase error: each policy's bar-phase advance since t = {t0} s \
+         minus the conductor's (rad; one bar is 2π); tool to marker: RMS distance of the robot's \
+         tool from the conductor's head at the same time, from t = {t0} s (the servo's lag is in \
+         it). Figure: `docs/figures/baton_tempo_follow.*`.\n\n{}",
         results::table(
             &["policy", "phase error RMS (rad)", "worst (rad)", "at the end (rad)", "tool to marker (mm)"],
             &rows_out
