@@ -10,7 +10,7 @@ use tracing::info;
 use ipc_types::{Mode, PolicyKind};
 use ur5e::MAX_JOINT_SPEED;
 
-use crate::control::{Limits, MAX_TARGET_LEAD_RAD, MAX_TOOL_LEAD_M, MAX_TOOL_LEAD_S};
+use crate::control::{Limits, MAX_RESUME_RAMP_S, MAX_TARGET_LEAD_RAD, MAX_TOOL_LEAD_M, MAX_TOOL_LEAD_S};
 use crate::dmp::Dmp;
 use crate::feedback::{CalibrationConfig, Gains, Lag, MAX_LAG_S};
 use crate::observe::Observation;
@@ -228,6 +228,9 @@ impl DaemonConfig {
         if !(l.max_tool_lead_m > 0.0 && l.max_tool_lead_m <= MAX_TOOL_LEAD_M) {
             bail!("limits.max_tool_lead_m must be within (0, {MAX_TOOL_LEAD_M}] m, got {}", l.max_tool_lead_m);
         }
+        if !(l.resume_ramp_s >= 0.0 && l.resume_ramp_s <= MAX_RESUME_RAMP_S) {
+            bail!("limits.resume_ramp_s must be within [0, {MAX_RESUME_RAMP_S}] s, got {}", l.resume_ramp_s);
+        }
         if !(l.max_tool_lead_s >= 0.0 && l.max_tool_lead_s <= MAX_TOOL_LEAD_S) {
             bail!(
                 "limits.max_tool_lead_s must be within [0, {MAX_TOOL_LEAD_S}] s (at least the servo's lag, see \
@@ -345,13 +348,14 @@ mod tests {
 
     #[test]
     fn values_that_would_switch_a_safety_rule_off_are_refused_with_their_range() {
-        let edits: [(fn(&mut DaemonConfig), &str); 8] = [
+        let edits: [(fn(&mut DaemonConfig), &str); 9] = [
             (|c| c.limits.stale_after_s = 1e6, "limits.stale_after_s must be within [0.02, 1]"),
             (|c| c.limits.stale_after_s = 0.001, "limits.stale_after_s"),
             (|c| c.limits.max_joint_speed = 10.0, "limits.max_joint_speed must be within (0, 3.1416]"),
             (|c| c.limits.max_target_lead_rad = 0.0, "limits.max_target_lead_rad"),
             (|c| c.limits.max_tool_lead_m = f64::NAN, "limits.max_tool_lead_m must be within (0, 1] m"),
             (|c| c.limits.max_tool_lead_s = -0.1, "limits.max_tool_lead_s must be within [0, 2] s"),
+            (|c| c.limits.resume_ramp_s = 11.0, "limits.resume_ramp_s must be within [0, 10] s"),
             (|c| c.realtime.cpu = Some(1024), "realtime.cpu must be a CPU of this machine"),
             (|c| c.realtime.fifo_priority = 100, "realtime.fifo_priority"),
         ];

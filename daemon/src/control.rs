@@ -40,6 +40,10 @@ pub struct Limits {
     pub max_tool_lead_m: f64,
     /// See `max_tool_lead_m` (s).
     pub max_tool_lead_s: f64,
+    /// After a stop the robot reported, the motion restarts slowly: its speed ramps from 0 to
+    /// the operator's over this time (s; 0: at once). The policy restarts from the robot at
+    /// rest, and the transient it learned from rest may lunge.
+    pub resume_ramp_s: f64,
 }
 
 /// Upper bound of [`Limits::max_target_lead_rad`] in configs, rad.
@@ -48,6 +52,8 @@ pub const MAX_TARGET_LEAD_RAD: f64 = 1.0;
 pub const MAX_TOOL_LEAD_M: f64 = 1.0;
 /// Upper bound of [`Limits::max_tool_lead_s`] in configs, s.
 pub const MAX_TOOL_LEAD_S: f64 = 2.0;
+/// Upper bound of [`Limits::resume_ramp_s`] in configs, s.
+pub const MAX_RESUME_RAMP_S: f64 = 10.0;
 
 impl Default for Limits {
     fn default() -> Self {
@@ -59,6 +65,7 @@ impl Default for Limits {
             max_target_lead_rad: 0.3,
             max_tool_lead_m: 0.01,
             max_tool_lead_s: 0.3,
+            resume_ramp_s: 1.0,
         }
     }
 }
@@ -97,6 +104,10 @@ pub struct Controller {
     last: Option<([f64; DOF], [f64; DOF])>,
     /// The policy was reset from a good state and has not seen a fault since.
     synced: bool,
+    /// The robot reported a stop on the last state.
+    stopped: bool,
+    /// Seconds since a reported stop ended, while the resume ramp runs.
+    resuming: Option<f64>,
     x: Vec<f64>,
     x_des: Vec<f64>,
 }
@@ -105,7 +116,18 @@ impl Controller {
     /// `orientation`: the tool orientation held while following positions.
     pub fn new(policy: Box<dyn Policy>, obs: Observation, limits: Limits, orientation: UnitQuaternion<f64>) -> Self {
         let n = obs.len();
-        Self { policy, obs, limits, orientation, last: None, synced: false, x: vec![0.0; n], x_des: vec![0.0; n] }
+        Self {
+            policy,
+            obs,
+            limits,
+            orientation,
+            last: None,
+            synced: false,
+            stopped: false,
+            resuming: None,
+            x: vec![0.0; n],
+            x_des: vec![0.0; n],
+        }
     }
 
     /// The policy, for status.
@@ -225,8 +247,22 @@ impl Controller {
             // with the feedback would resume ahead of the robot.
             self.synced = false;
             self.last = None;
+            self.stopped = true;
             return self.hold(Some(s), fault::ROBOT_STOPPED);
         }
+        if std::mem::take(&mut self.stopped) && self.limits.resume_ramp_s > 0.0 {
+            self.resuming = Some(0.0);
+        }
+        // The resume ramp: the speed rises from dt/ramp to the operator's (never 0, which the
+        // velocity observables divide by).
+        let mut params = *p;
+        if let Some(t) = self.resuming {
+            let t = t + dt;
+            let ramp = (t / self.limits.resume_ramp_s).min(1.0);
+            params.speed *= ramp;
+            self.resuming = (ramp < 1.0).then_some(t);
+        }
+        let p = &params;
         self.obs.measure(&s.tool_pos, &s.tool_vel, &mut self.x);
         if !self.synced {
             // First good state, or the first after a fault: z = h(x), no jump.
@@ -334,6 +370,8 @@ mod tests {
         fail: bool,
         /// How often the controller re-initialised the policy from the robot.
         resets: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+        /// The speed of every tick.
+        speeds: std::sync::Arc<std::sync::Mutex<Vec<f64>>>,
     }
 
     impl Policy for Fixed {
@@ -341,7 +379,8 @@ mod tests {
             self.resets.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             Ok(())
         }
-        fn tick(&mut self, _x: &[f64], _dt: f64, _p: &TickParams, out: &mut [f64]) -> Result<(), EvalError> {
+        fn tick(&mut self, _x: &[f64], _dt: f64, p: &TickParams, out: &mut [f64]) -> Result<(), EvalError> {
+            self.speeds.lock().unwrap().push(p.speed);
             if self.fail {
                 return Err(EvalError::Runtime { what: "test", reason: "broken".into() });
             }
@@ -368,7 +407,7 @@ mod tests {
         let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
         let obs = Observation::new(&names, &[0.0; 6]).unwrap();
         Controller::new(
-            Box::new(Fixed { pos, fail, resets: Default::default() }),
+            Box::new(Fixed { pos, fail, resets: Default::default(), speeds: Default::default() }),
             obs,
             Limits::default(),
             home_orientation(),
@@ -383,7 +422,8 @@ mod tests {
         let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
         let obs = Observation::new(&names, &[0.0; 6]).unwrap();
         let target = [s.tool_pos[0] + 0.005, s.tool_pos[1], s.tool_pos[2]];
-        let policy = Fixed { pos: target, fail: false, resets: resets.clone() };
+        let speeds = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let policy = Fixed { pos: target, fail: false, resets: resets.clone(), speeds: speeds.clone() };
         let mut c = Controller::new(Box::new(policy), obs, Limits::default(), home_orientation());
         let p = TickParams::default();
         let moving = c.tick(Some(&s), 0.0, 0.02, &p);
@@ -403,10 +443,21 @@ mod tests {
         // Released: one restart from the robot, and the motion goes on from there.
         let resumed = c.tick(Some(&s), 0.0, 0.02, &p);
         assert_eq!((resumed.faults, resumed.q == moving.q, resets.load(Ordering::Relaxed)), (0, true, 2));
+        // The motion restarts slowly: the speed ramps over resume_ramp_s (1 s = 50 ticks), then
+        // stays at the operator's.
+        for _ in 0..60 {
+            c.tick(Some(&s), 0.0, 0.02, &p);
+        }
+        let v = speeds.lock().unwrap().clone();
+        let after: Vec<f64> = v[1..].to_vec();
+        assert_eq!(v[0], 1.0, "before the stop");
+        assert!((after[0] - 0.02).abs() < 1e-12 && (after[24] - 0.5).abs() < 1e-12, "{after:?}");
+        assert!(after.windows(2).all(|w| w[1] >= w[0]) && after[49..].iter().all(|&x| x == 1.0), "{after:?}");
         let mut cut = s;
         cut.flags = state_flags::CONTROL_CUT;
         let silent = c.tick(Some(&cut), 0.0, 0.02, &p);
         assert_eq!((silent.faults, resets.load(Ordering::Relaxed)), (0, 2), "{silent:?}");
+        assert_eq!(*speeds.lock().unwrap().last().unwrap(), 1.0, "a silent cut does not ramp");
     }
 
     #[test]
