@@ -185,6 +185,12 @@ pub fn orbit_rms(points: &[[f64; 3]], ks: &[usize], orbit: &[[f64; 3]]) -> f64 {
     (d2 / ks.len().max(1) as f64).sqrt()
 }
 
+/// The largest distance (m) of `points[k]`, k in `ks`, from the closed polyline `orbit` (0
+/// when `ks` is empty): how far a robot strays from its path, e.g. catching up after a cut.
+pub fn orbit_max(points: &[[f64; 3]], ks: &[usize], orbit: &[[f64; 3]]) -> f64 {
+    ks.iter().map(|&k| distance_to_orbit(&points[k], orbit)).fold(0.0, f64::max)
+}
+
 /// RMS of ‖a_k − b_k‖ (m) over the samples where both exist.
 pub fn rms_distance(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
     let n = a.len().min(b.len());
@@ -242,6 +248,10 @@ mod tests {
         let square = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]];
         assert!((distance_to_orbit(&[0.5, 0.2, 0.0], &square) - 0.2).abs() < 1e-12);
         assert!((distance_to_orbit(&[0.5, 0.5, 0.3], &square) - (0.25f64 + 0.09).sqrt()).abs() < 1e-12);
+        let points = [[0.5, 0.2, 0.0], [0.5, 0.5, 0.3], [0.0, 0.0, 0.0]];
+        assert!((orbit_max(&points, &[0, 2], &square) - 0.2).abs() < 1e-12);
+        assert!((orbit_max(&points, &[0, 1, 2], &square) - (0.25f64 + 0.09).sqrt()).abs() < 1e-12);
+        assert_eq!(orbit_max(&points, &[], &square), 0.0);
         assert!((rms_distance(&[[0.0; 3], [3.0, 4.0, 0.0]], &[[0.0; 3], [0.0; 3]]) - (12.5f64).sqrt()).abs() < 1e-12);
         assert!((peak_speed(&[[3.0, 4.0, 0.0], [1.0, 0.0, 0.0]], &[0, 1]) - 5.0).abs() < 1e-12);
     }

@@ -295,35 +295,61 @@ pub fn run(b: &Budget, figures: &Path, work: &Path) -> Result<String> {
     ))
 }
 
+/// What both robot scenarios run: the head model with the paper's scaled feedback (per-step
+/// g = 0.02 at 20 ms, scaled by [ω, λ]/ω₀) plus `phi_ff` (None: zeros), the same model without
+/// feedback, and the DMP fitted to the first head take; with the model's observation layout,
+/// its slowest ω and the head takes.
+struct HeadPolicies {
+    obs: Observation,
+    omega0: f64,
+    takes: isochron_train::data::Dataset,
+    train_takes: usize,
+    with_feedback: Box<dyn Policy>,
+    without: Box<dyn Policy>,
+    dmp: Box<dyn Policy>,
+}
+
+fn head_policies(head_dir: &Path, phi_ff: Option<Vec<f64>>) -> Result<HeadPolicies> {
+    let model = PhaseAmplitudeModel::load(head_dir)?;
+    let card = model.card().clone();
+    let obs = Observation::new(&card.observables, &card.normalisation.mean)?;
+    let takes = closed_loop::demonstrations(&card, &crate::repo_path("data/baton_head.csv"))?;
+    let omega0 = card.omega.iter().cloned().fold(f64::INFINITY, f64::min);
+    let dmp = isochron_train::baseline::fit_dmp(&takes, 0, omega0, DmpParams::default())?;
+    let g = Gains::continuous_from_step(0.02, 1.0 / CONTROL_HZ);
+    let mut scaled = Gains::scaled(g, &card.omega, &card.lambda);
+    if let Some(phi_ff) = phi_ff {
+        scaled.phi_ff = phi_ff;
+    }
+    let off = Gains::uniform(0.0, card.latent_dim, card.phases);
+    Ok(HeadPolicies {
+        with_feedback: Box::new(PhaseAmplitudePolicy::new(PhaseAmplitudeModel::load(head_dir)?, obs.clone(), scaled)),
+        without: Box::new(PhaseAmplitudePolicy::new(model, obs.clone(), off)),
+        dmp: Box::new(DmpPolicy::new(dmp, obs.clone())?),
+        obs,
+        omega0,
+        takes,
+        train_takes: card.training.train_trajectories,
+    })
+}
+
 /// The robot carries the rod by its head and follows the head model (trained on the head's
 /// position and velocity) with the paper's scaled feedback (per-step g = 0.02 at 20 ms, scaled
 /// by [ω, λ]/ω₀) and φ_ff = [0.3, 1.2] rad, through a 6 s control cut; against the same model
 /// without feedback and the DMP.
 fn follow(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
-    let model = PhaseAmplitudeModel::load(head_dir)?;
-    let card = model.card().clone();
-    let obs = Observation::new(&card.observables, &card.normalisation.mean)?;
-    let ds = closed_loop::demonstrations(&card, &crate::repo_path("data/baton_head.csv"))?;
-    let take = &ds.trajectories[card.training.train_trajectories].data;
+    let HeadPolicies { obs, omega0, takes, train_takes, with_feedback, without, dmp } =
+        head_policies(head_dir, Some(vec![0.3, 1.2]))?;
+    let take = &takes.trajectories[train_takes].data;
     let path: Vec<[f64; 3]> = take.chunks_exact(6).map(|r| [r[0], r[1], r[2]]).collect();
     let peak = take.chunks_exact(6).map(|r| (r[3] * r[3] + r[4] * r[4] + r[5] * r[5]).sqrt()).fold(0.0, f64::max);
-    let omega0 = card.omega.iter().cloned().fold(f64::INFINITY, f64::min);
-    let dmp = isochron_train::baseline::fit_dmp(&ds, 0, omega0, DmpParams::default())?;
     let q0 = closed_loop::joints_at(path[0])?;
-    let g = Gains::continuous_from_step(0.02, 1.0 / CONTROL_HZ);
-    let mut scaled = Gains::scaled(g, &card.omega, &card.lambda);
-    scaled.phi_ff = vec![0.3, 1.2];
     let (cut_from, cut_len) = (8.0, 6.0);
     let duration = if b.quick { 16.0 } else { TAKE_S };
-    let off = Gains::uniform(0.0, card.latent_dim, card.phases);
     let policies: Vec<(&str, Box<dyn Policy>, bool)> = vec![
-        (
-            "phase-amplitude, scaled feedback + φ_ff",
-            Box::new(PhaseAmplitudePolicy::new(PhaseAmplitudeModel::load(head_dir)?, obs.clone(), scaled)),
-            true,
-        ),
-        ("phase-amplitude, no feedback", Box::new(PhaseAmplitudePolicy::new(model, obs.clone(), off)), false),
-        ("DMP (phase of the nearest sample)", Box::new(DmpPolicy::new(dmp, obs.clone())?), false),
+        ("phase-amplitude, scaled feedback + φ_ff", with_feedback, true),
+        ("phase-amplitude, no feedback", without, false),
+        ("DMP (phase of the nearest sample)", dmp, false),
     ];
     let mut rows = Vec::new();
     let mut traces = Vec::new();
@@ -431,32 +457,20 @@ const FOLLOW_SEED: u64 = 100;
 /// the decoded head. Scored by the bar phase's error against the conductor's over time, the
 /// phase-amplitude model with and without the feedback and the DMP (open loop once started).
 fn follow_tempo(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
-    let model = PhaseAmplitudeModel::load(head_dir)?;
-    let card = model.card().clone();
-    let obs = Observation::new(&card.observables, &card.normalisation.mean)?;
+    let HeadPolicies { obs, with_feedback, without, dmp, .. } = head_policies(head_dir, None)?;
     let duration = if b.quick { 12.0 } else { FOLLOW_S };
     let (cap, bar) = capture_with(FOLLOW_SEED, duration, &tempo_profile);
     let rows = preprocess(&cap);
     let bar = at_control_rate(&bar);
     let marker: Vec<[f64; 6]> = rows.iter().map(|r| [r[0], r[1], r[2], r[6], r[7], r[8]]).collect();
-    let ds = closed_loop::demonstrations(&card, &crate::repo_path("data/baton_head.csv"))?;
-    let omega0 = card.omega.iter().cloned().fold(f64::INFINITY, f64::min);
-    let dmp = isochron_train::baseline::fit_dmp(&ds, 0, omega0, DmpParams::default())?;
     let q0 = closed_loop::joints_at([marker[0][0], marker[0][1], marker[0][2]])?;
-    let g = Gains::continuous_from_step(0.02, 1.0 / CONTROL_HZ);
-    let scaled = Gains::scaled(g, &card.omega, &card.lambda);
-    let off = Gains::uniform(0.0, card.latent_dim, card.phases);
     let fed = |inner: Box<dyn Policy>| -> Box<dyn Policy> {
         Box::new(FedByMarker { inner, marker: marker.clone(), tick: 0 })
     };
     let policies: Vec<(&str, Box<dyn Policy>, bool)> = vec![
-        (
-            "phase-amplitude, scaled feedback from the marker",
-            fed(Box::new(PhaseAmplitudePolicy::new(PhaseAmplitudeModel::load(head_dir)?, obs.clone(), scaled))),
-            true,
-        ),
-        ("phase-amplitude, no feedback", fed(Box::new(PhaseAmplitudePolicy::new(model, obs.clone(), off))), false),
-        ("DMP (phase of the marker's first sample)", fed(Box::new(DmpPolicy::new(dmp, obs.clone())?)), false),
+        ("phase-amplitude, scaled feedback from the marker", fed(with_feedback), true),
+        ("phase-amplitude, no feedback", fed(without), false),
+        ("DMP (phase of the marker's first sample)", fed(dmp), false),
     ];
     // The phase error is counted from t0 (the start's transient over): each policy's bar phase
     // advance against the conductor's, in rad (one bar is 2π).

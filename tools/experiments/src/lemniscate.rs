@@ -411,11 +411,8 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         let tr = closed_loop::run(policy, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
         let after = tr.during(cut_from + cut_len, f64::INFINITY);
         // How far the robot strays to catch up a desired motion that ran on.
-        let off_path = tr
-            .during(cut_from + cut_len, cut_from + cut_len + 5.0)
-            .iter()
-            .map(|&k| run_metrics::distance_to_orbit(&tr.pos[k], &orbit))
-            .fold(0.0, f64::max);
+        let off_path =
+            run_metrics::orbit_max(&tr.pos, &tr.during(cut_from + cut_len, cut_from + cut_len + 5.0), &orbit);
         rows.push(Row {
             scenario: "control cut 6 s",
             policy: label.clone(),

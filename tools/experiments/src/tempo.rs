@@ -208,8 +208,7 @@ pub fn score(s: &Setup, set: &Setting, duration: f64, cuts: usize) -> Result<Sco
         let after = tc.during(cut_from + cut_len, cut_from + cut_len + 5.0);
         let advance = tc.phase_advance(cut_from, cut_from + cut_len);
         let recovery = run_metrics::peak_speed(&tc.vel, &after) / s.demo_peak;
-        let off_path_m =
-            after.iter().map(|&k| run_metrics::distance_to_orbit(&tc.pos[k], s.reference.orbit())).fold(0.0, f64::max);
+        let off_path_m = run_metrics::orbit_max(&tc.pos, &after, s.reference.orbit());
         each.push(Cut { from: cut_from, advance, recovery, off_path_m });
     }
     Ok(Score {

@@ -155,13 +155,14 @@ pub fn train(
     let t = &pb.cfg.train;
     let mut trainer = Trainer::new(pb, seed);
     let started = Instant::now();
-    let mut in_evals = 0.0;
     let mut history = Vec::with_capacity(iterations);
     let mut evals = Vec::new();
-    let mut evaluate = |net: &PaNet, iteration: usize, in_evals: &mut f64| {
+    // Seconds spent evaluating, not counted as training.
+    let mut in_evals = 0.0;
+    let mut evaluate = |net: &PaNet, iteration: usize| {
         let before = started.elapsed().as_secs_f64();
-        let e = Eval { iteration, rmse: heldout_rmse(net, pb), train_seconds: before - *in_evals };
-        *in_evals += started.elapsed().as_secs_f64() - before;
+        let e = Eval { iteration, rmse: heldout_rmse(net, pb), train_seconds: before - in_evals };
+        in_evals += started.elapsed().as_secs_f64() - before;
         on_eval(&e);
         e
     };
@@ -170,11 +171,11 @@ pub fn train(
         on_step(&rec);
         history.push(rec);
         if t.eval_every > 0 && (it + 1) % t.eval_every == 0 && it + 1 < iterations {
-            evals.push(evaluate(&trainer.net, it + 1, &mut in_evals));
+            evals.push(evaluate(&trainer.net, it + 1));
         }
     }
     let net = trainer.net;
-    evals.push(evaluate(&net, iterations, &mut in_evals));
+    evals.push(evaluate(&net, iterations));
     Trained { net, history, evals, wall_seconds: started.elapsed().as_secs_f64(), seed, iterations }
 }
 

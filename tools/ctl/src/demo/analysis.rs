@@ -196,8 +196,7 @@ pub fn report(
     let path_rmse = run_metrics::orbit_rms(&pos, &on_path, reference.orbit());
     let after: Vec<usize> = (0..t.len()).filter(|&k| t[k] > cut_end && t[k] <= cut_end + 5.0).collect();
     let recovery_peak = run_metrics::peak_speed(&vel, &after);
-    let recovery_off_path =
-        after.iter().map(|&k| run_metrics::distance_to_orbit(&pos[k], reference.orbit())).fold(0.0, f64::max);
+    let recovery_off_path = run_metrics::orbit_max(&pos, &after, reference.orbit());
     let qd: Vec<[f64; 6]> = samples.iter().map(|s| s.qd).collect();
     let recovery_joint_peak = run_metrics::peak_joint_speed(&qd, &after);
     let limit_ticks_during_cut =
