@@ -19,7 +19,7 @@ use isochron_train::{Problem, TrainConfig, artifact, train};
 
 fn controller(model: PhaseAmplitudeModel) -> Controller {
     let card = model.card().clone();
-    let obs = Observation::new(&card.observables, &card.normalisation.mean).unwrap();
+    let obs = Observation::for_card(&card, isochron::observe::DEFAULT_ROD_AXIS).unwrap();
     let policy = PhaseAmplitudePolicy::new(model, obs.clone(), Gains::uniform(1.5, card.latent_dim, card.phases));
     Controller::new(Box::new(policy), obs, Limits::default(), home_orientation())
 }

@@ -136,6 +136,10 @@ pub struct ModelCard {
     pub encoder: String,
     /// The decoder's ONNX file, relative to the card.
     pub decoder: String,
+    /// For observables of a rod's head and tail: its length (m), the mean head–tail distance
+    /// of the training data.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rod_length_m: Option<f64>,
     /// How observations were normalised for training.
     pub normalisation: Normalisation,
     /// The network's shape and learned phase scales.
@@ -219,6 +223,11 @@ impl ModelCard {
         if norm.mean.iter().any(|v| !v.is_finite()) || norm.std.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
             return Err("normalisation means must be finite and stds positive".into());
         }
+        if let Some(l) = self.rod_length_m
+            && !(l.is_finite() && l > 0.0)
+        {
+            return Err(format!("rod_length_m = {l} must be a positive length in metres"));
+        }
         if self.encoder.is_empty() || self.decoder.is_empty() {
             return Err("encoder and decoder file names must be given".into());
         }
@@ -258,6 +267,7 @@ pub(crate) mod tests {
             lambda: vec![1.0, 2.0],
             encoder: "encoder.onnx".into(),
             decoder: "decoder.onnx".into(),
+            rod_length_m: None,
             normalisation: Normalisation { mean: vec![0.0, 0.0], std: vec![1.0, 1.0] },
             network: Network { hidden: vec![8, 8], encoder_phase_scale: 1.0, decoder_phase_scale: 1.0, opset: 17 },
             estimation: Estimation::default(),

@@ -10,10 +10,12 @@ use tracing::info;
 use ipc_types::{Mode, PolicyKind};
 use ur5e::MAX_JOINT_SPEED;
 
-use crate::control::{Limits, MAX_RESUME_RAMP_S, MAX_TARGET_LEAD_RAD, MAX_TOOL_LEAD_M, MAX_TOOL_LEAD_S};
+use crate::control::{
+    Limits, MAX_RESUME_RAMP_S, MAX_ROD_TILT_DEG, MAX_TARGET_LEAD_RAD, MAX_TOOL_LEAD_M, MAX_TOOL_LEAD_S,
+};
 use crate::dmp::Dmp;
 use crate::feedback::{CalibrationConfig, Gains, Lag, MAX_LAG_S};
-use crate::observe::Observation;
+use crate::observe::{DEFAULT_ROD_AXIS, Observation, Rod};
 use crate::policy::{DmpPolicy, PhaseAmplitudePolicy, Policy};
 use crate::{ModelCard, PhaseAmplitudeModel};
 
@@ -41,6 +43,9 @@ pub struct DaemonConfig {
     /// `[limits]`: the controller's safety limits.
     #[serde(default)]
     pub limits: Limits,
+    /// `[tool]`: what the robot holds.
+    #[serde(default)]
+    pub tool: ToolConfig,
     /// `[realtime]`: the loop thread's scheduling.
     #[serde(default)]
     pub realtime: RealtimeConfig,
@@ -90,6 +95,22 @@ impl Default for FeedbackConfig {
             lag_s: None,
             calibration: CalibrationConfig::default(),
         }
+    }
+}
+
+/// `[tool]` of the daemon config: what the robot holds, for models that observe more than the
+/// tool site.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ToolConfig {
+    /// The direction from a rod's head (held at the tool site) to its tail, in the tool-site
+    /// frame (normalised). Its length comes from the model card.
+    pub rod_axis: [f64; 3],
+}
+
+impl Default for ToolConfig {
+    fn default() -> Self {
+        Self { rod_axis: DEFAULT_ROD_AXIS }
     }
 }
 
@@ -238,6 +259,15 @@ impl DaemonConfig {
                 l.max_tool_lead_s
             );
         }
+        if !(l.max_rod_tilt_deg > 0.0 && l.max_rod_tilt_deg <= MAX_ROD_TILT_DEG) {
+            bail!(
+                "limits.max_rod_tilt_deg must be within (0, {MAX_ROD_TILT_DEG}] degrees, got {}",
+                l.max_rod_tilt_deg
+            );
+        }
+        if let Err(e) = Rod::new(1.0, self.tool.rod_axis) {
+            bail!("tool.rod_axis = {:?}: {e}; give the rod's direction in the tool-site frame", self.tool.rod_axis);
+        }
         self.realtime.validate(1e6 / self.rate_hz).map_err(|e| anyhow::anyhow!(e))?;
         Ok(())
     }
@@ -296,7 +326,8 @@ impl DaemonConfig {
         let model = PhaseAmplitudeModel::load(&self.model)
             .with_context(|| format!("cannot load the model in {}", self.model.display()))?;
         let card = model.card().clone();
-        let obs = Observation::new(&card.observables, &card.normalisation.mean).context("the model's observables")?;
+        let obs = Observation::for_card(&card, self.tool.rod_axis)
+            .with_context(|| format!("the observables of {}", self.model.join("model.toml").display()))?;
         let policy: Box<dyn Policy> = if self.policy == PolicyKind::Dmp {
             let path = self.dmp_path();
             let dmp = Dmp::load(&path).with_context(|| format!("policy = \"dmp\" needs {}", path.display()))?;

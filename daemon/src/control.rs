@@ -9,12 +9,17 @@
 //! measured joints and within the joint-speed step of the last target; a followed tool
 //! position stays within `max_tool_lead_m` + `max_tool_lead_s` × the desired tool speed of
 //! the measured tool.
+//!
+//! Models of a rod held by its head (`observe`) give a desired head and tail: the tool goes to
+//! the head with the rod's axis along head → tail (the roll about the axis held, as in the
+//! reference orientation), within a cone of `max_rod_tilt_deg` about the reference axis; both
+//! points obey the workspace box and the tool-lead bound.
 
 use ipc_types::{RobotState, fault};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector6};
+use nalgebra::{Isometry3, Quaternion, Translation3, Unit, UnitQuaternion, Vector3, Vector6};
 use ur5e::{DOF, JointVec, UR5E};
 
-use crate::observe::Observation;
+use crate::observe::{Observation, Rod, ToolState};
 use crate::policy::{Policy, TickParams};
 
 /// Limits on what the controller may ask of the robot (`[limits]` of the daemon config).
@@ -44,6 +49,9 @@ pub struct Limits {
     /// the operator's over this time (s; 0: at once). The policy restarts from the robot at
     /// rest, and the transient it learned from rest may lunge.
     pub resume_ramp_s: f64,
+    /// For rod models: the most the rod's axis may tilt from the reference orientation's
+    /// (degrees); a desired axis beyond is brought back to the cone's edge.
+    pub max_rod_tilt_deg: f64,
 }
 
 /// Upper bound of [`Limits::max_target_lead_rad`] in configs, rad.
@@ -54,6 +62,9 @@ pub const MAX_TOOL_LEAD_M: f64 = 1.0;
 pub const MAX_TOOL_LEAD_S: f64 = 2.0;
 /// Upper bound of [`Limits::resume_ramp_s`] in configs, s.
 pub const MAX_RESUME_RAMP_S: f64 = 10.0;
+/// Upper bound of [`Limits::max_rod_tilt_deg`] in configs, degrees (a rod turned beyond would
+/// point back through the tool's flange).
+pub const MAX_ROD_TILT_DEG: f64 = 90.0;
 
 impl Default for Limits {
     fn default() -> Self {
@@ -66,6 +77,7 @@ impl Default for Limits {
             max_tool_lead_m: 0.01,
             max_tool_lead_s: 0.3,
             resume_ramp_s: 1.0,
+            max_rod_tilt_deg: 45.0,
         }
     }
 }
@@ -113,7 +125,8 @@ pub struct Controller {
 }
 
 impl Controller {
-    /// `orientation`: the tool orientation held while following positions.
+    /// `orientation`: the reference orientation of the tool, held while following positions;
+    /// for rod models the centre of the tilt cone and the roll held.
     pub fn new(policy: Box<dyn Policy>, obs: Observation, limits: Limits, orientation: UnitQuaternion<f64>) -> Self {
         let n = obs.len();
         Self {
@@ -178,6 +191,41 @@ impl Controller {
             vel[a] *= k;
         }
         true
+    }
+
+    /// The tool orientation that points `rod` from the desired head to the desired tail (the
+    /// roll held as in the reference orientation), within the tilt cone, and the angular
+    /// velocity that turns the axis as the points move; true if the cone acted.
+    fn rod_orientation(
+        &self,
+        rod: &Rod,
+        head: &[f64; 3],
+        head_vel: &[f64; 3],
+        tail: &[f64; 3],
+        tail_vel: &[f64; 3],
+    ) -> (UnitQuaternion<f64>, Vector3<f64>, bool) {
+        let reference = self.orientation * rod.axis_in_tool;
+        let d = Vector3::from(*tail) - Vector3::from(*head);
+        let n = d.norm();
+        let Some(mut axis) = Unit::try_new(d, 1e-6).filter(|_| n.is_finite()) else {
+            // Head and tail together: no axis to follow; keep the reference's.
+            return (self.orientation, Vector3::zeros(), true);
+        };
+        // Only the axis turns: ω = d × ḋ / |d|², the part of the turn that moves the tail.
+        let mut omega = d.cross(&(Vector3::from(*tail_vel) - Vector3::from(*head_vel))) / (n * n);
+        let max = self.limits.max_rod_tilt_deg.to_radians();
+        let tilt = reference.angle(&axis);
+        let limited = tilt > max;
+        if limited {
+            let about = Unit::try_new(reference.cross(&axis), 1e-9)
+                .or_else(|| Unit::try_new(reference.cross(&Vector3::x()), 1e-9))
+                .unwrap_or_else(Vector3::y_axis);
+            axis = Unit::new_normalize(UnitQuaternion::from_axis_angle(&about, max) * reference);
+            omega = Vector3::zeros();
+        }
+        // The cone is at most 90°, so the two axes are never opposite.
+        let swing = UnitQuaternion::rotation_between(&reference, &axis).unwrap_or_else(UnitQuaternion::identity);
+        (swing * self.orientation, omega, limited)
     }
 
     fn hold(&self, state: Option<&RobotState>, mut faults: u32) -> TickOutput {
@@ -263,7 +311,24 @@ impl Controller {
             self.resuming = (ramp < 1.0).then_some(t);
         }
         let p = &params;
-        self.obs.measure(&s.tool_pos, &s.tool_vel, &mut self.x);
+        let [w, i, j, k] = s.tool_quat;
+        let mut tool = ToolState {
+            pos: s.tool_pos,
+            vel: s.tool_vel,
+            rot: UnitQuaternion::from_quaternion(Quaternion::new(w, i, j, k)),
+            omega: [0.0; 3],
+        };
+        if self.obs.rod.is_some() {
+            // The tool's angular velocity, for the tail's: the Jacobian's angular rows.
+            let w = ur5e::jacobian(&JointVec::from(s.q)).fixed_rows::<3>(3) * JointVec::from(s.qd);
+            tool.omega = w.into();
+        }
+        self.obs.measure(&tool, &mut self.x);
+        if self.x.iter().any(|v| !v.is_finite()) {
+            // A zero orientation quaternion, for one.
+            self.synced = false;
+            return self.hold(Some(s), fault::BAD_STATE);
+        }
         if !self.synced {
             // First good state, or the first after a fault: z = h(x), no jump.
             if self.policy.reset(&self.x).is_err() {
@@ -303,14 +368,43 @@ impl Controller {
         {
             faults |= fault::LIMIT;
         }
+        // A rod: the tail as the head, then the orientation from the two.
+        let (orientation, omega) = match self.obs.rod {
+            Some(rod) => {
+                let (mut tail, mut tail_vel) = ([0.0; 3], [0.0; 3]);
+                let mut measured_tail = [0.0; 3];
+                for a in 0..3 {
+                    // Rod models observe all three tail coordinates (checked by `Observation`).
+                    let i = self.obs.tail_index[a].unwrap_or(0);
+                    tail[a] = self.x_des[i];
+                    measured_tail[a] = self.x[i];
+                    tail_vel[a] = self.obs.tail_velocity_index[a].map(|i| self.x_des[i]).unwrap_or(0.0);
+                    let clamped = tail[a].clamp(self.limits.workspace_min[a], self.limits.workspace_max[a]);
+                    if clamped != tail[a] {
+                        faults |= fault::LIMIT;
+                        tail[a] = clamped;
+                        tail_vel[a] = 0.0;
+                    }
+                }
+                if self.bound_tool_lead(&mut tail, &mut tail_vel, &measured_tail) {
+                    faults |= fault::LIMIT;
+                }
+                let (r, w, limited) = self.rod_orientation(&rod, &pos, &vel, &tail, &tail_vel);
+                if limited {
+                    faults |= fault::LIMIT;
+                }
+                (r, w)
+            }
+            None => (self.orientation, Vector3::zeros()),
+        };
         let q_ref = JointVec::from(self.last.map(|t| t.0).unwrap_or(s.q));
-        let pose = Isometry3::from_parts(Translation3::new(pos[0], pos[1], pos[2]), self.orientation);
+        let pose = Isometry3::from_parts(Translation3::new(pos[0], pos[1], pos[2]), orientation);
         let Some(q_star) = ur5e::ik_nearest(&pose, &q_ref) else {
             return TickOutput { stage_ns, ..self.hold(Some(s), faults | fault::LIMIT) };
         };
-        // q̇* from the desired tool velocity (orientation held): J q̇ = [v; 0].
+        // q̇* from the desired tool velocity and turn: J q̇ = [v; ω] (ω = 0: orientation held).
         let jac = ur5e::jacobian(&q_star);
-        let twist = Vector6::new(vel[0], vel[1], vel[2], 0.0, 0.0, 0.0);
+        let twist = Vector6::new(vel[0], vel[1], vel[2], omega.x, omega.y, omega.z);
         let mut qd_star =
             jac.lu().solve(&twist).filter(|v| v.iter().all(|x| x.is_finite())).unwrap_or(JointVec::zeros());
         // Bound the joint speed, and the step from the previous target.
@@ -405,7 +499,7 @@ mod tests {
 
     fn controller(pos: [f64; 3], fail: bool) -> Controller {
         let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
-        let obs = Observation::new(&names, &[0.0; 6]).unwrap();
+        let obs = Observation::new(&names, &[0.0; 6], None).unwrap();
         Controller::new(
             Box::new(Fixed { pos, fail, resets: Default::default(), speeds: Default::default() }),
             obs,
@@ -420,7 +514,7 @@ mod tests {
         let s = home_state();
         let resets = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
         let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
-        let obs = Observation::new(&names, &[0.0; 6]).unwrap();
+        let obs = Observation::new(&names, &[0.0; 6], None).unwrap();
         let target = [s.tool_pos[0] + 0.005, s.tool_pos[1], s.tool_pos[2]];
         let speeds = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
         let policy = Fixed { pos: target, fail: false, resets: resets.clone(), speeds: speeds.clone() };
@@ -458,6 +552,85 @@ mod tests {
         let silent = c.tick(Some(&cut), 0.0, 0.02, &p);
         assert_eq!((silent.faults, resets.load(Ordering::Relaxed)), (0, 2), "{silent:?}");
         assert_eq!(*speeds.lock().unwrap().last().unwrap(), 1.0, "a silent cut does not ramp");
+    }
+
+    /// A policy that asks for a fixed observation.
+    struct FixedObservation(Vec<f64>);
+
+    impl Policy for FixedObservation {
+        fn reset(&mut self, _x: &[f64]) -> Result<(), EvalError> {
+            Ok(())
+        }
+        fn tick(&mut self, _x: &[f64], _dt: f64, _p: &TickParams, out: &mut [f64]) -> Result<(), EvalError> {
+            out.copy_from_slice(&self.0);
+            Ok(())
+        }
+        fn phase(&self) -> f64 {
+            0.0
+        }
+        fn kind(&self) -> ipc_types::PolicyKind {
+            ipc_types::PolicyKind::Dmp
+        }
+    }
+
+    /// A controller of a 0.35 m rod along the tool's z, asking for the head `head` and the axis
+    /// `axis` (world), both points at rest; and the robot at home, its orientation reported.
+    fn rod_controller(head: [f64; 3], axis: Vector3<f64>) -> (Controller, RobotState) {
+        let names: Vec<String> = crate::observe::tests::ROD_NAMES.iter().map(|s| s.to_string()).collect();
+        let rod = Rod::new(0.35, crate::observe::DEFAULT_ROD_AXIS).unwrap();
+        let obs = Observation::new(&names, &[0.0; 12], Some(rod)).unwrap();
+        let tail = Vector3::from(head) + axis.normalize() * 0.35;
+        let mut x = vec![0.0; 12];
+        x[..3].copy_from_slice(&head);
+        x[3..6].copy_from_slice(tail.as_slice());
+        let mut s = home_state();
+        let r = ur5e::tool_pose(&JointVec::from(s.q)).rotation;
+        s.tool_quat = [r.w, r.i, r.j, r.k];
+        (Controller::new(Box::new(FixedObservation(x)), obs, Limits::default(), home_orientation()), s)
+    }
+
+    #[test]
+    fn a_rod_model_points_the_tool_along_head_to_tail_with_the_roll_held() {
+        let s = home_state();
+        let down = home_orientation() * Vector3::z();
+        // 20° from straight down, about world x, the head 5 mm aside: reached exactly.
+        let tilted = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 20f64.to_radians()) * down;
+        let head = [s.tool_pos[0] + 0.005, s.tool_pos[1], s.tool_pos[2]];
+        let (mut c, state) = rod_controller(head, tilted);
+        // The measured tail hangs 0.35 m below the tool at home.
+        let out = c.tick(Some(&state), 0.0, 0.02, &TickParams::default());
+        let (measured, _) = c.observations();
+        assert!((measured[5] - (state.tool_pos[2] - 0.35)).abs() < 1e-9, "{measured:?}");
+        // The tilt is reached over a few ticks (the joint-step bound): run until it settles.
+        let mut out = out;
+        let mut st = state;
+        for _ in 0..40 {
+            let pose = ur5e::tool_pose(&JointVec::from(out.q));
+            st.q = out.q;
+            st.tool_pos = pose.translation.vector.into();
+            st.tool_quat = [pose.rotation.w, pose.rotation.i, pose.rotation.j, pose.rotation.k];
+            out = c.tick(Some(&st), 0.0, 0.02, &TickParams::default());
+        }
+        assert_eq!(out.faults, 0, "{out:?}");
+        let pose = ur5e::tool_pose(&JointVec::from(out.q));
+        assert!((pose.translation.vector - Vector3::from(head)).norm() < 1e-9, "head {:?}", pose.translation);
+        let axis = pose.rotation * Vector3::z();
+        assert!(axis.angle(&tilted) < 1e-9, "axis off by {} rad", axis.angle(&tilted));
+        // The roll held: the turn from the reference is a pure swing (its axis ⟂ the rod's).
+        let swing = pose.rotation * home_orientation().inverse();
+        let about = swing.axis().unwrap();
+        assert!(about.dot(&down).abs() < 1e-9, "a roll of {} about the rod", about.dot(&down));
+        // 60° from down: brought back to the 45° cone, LIMIT raised.
+        let far = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 60f64.to_radians()) * down;
+        let (mut c, state) = rod_controller(state.tool_pos, far);
+        c.limits.max_target_lead_rad = 1.0;
+        c.limits.max_joint_speed = 100.0;
+        c.limits.max_tool_lead_m = 1.0;
+        let out = c.tick(Some(&state), 0.0, 0.02, &TickParams::default());
+        assert!(out.send && out.faults & fault::LIMIT != 0, "{out:?}");
+        let axis = ur5e::tool_pose(&JointVec::from(out.q)).rotation * Vector3::z();
+        assert!((axis.angle(&down) - 45f64.to_radians()).abs() < 1e-9, "tilt {}", axis.angle(&down).to_degrees());
+        assert!(axis.cross(&far).norm() < axis.cross(&down).norm(), "towards the desired axis");
     }
 
     #[test]

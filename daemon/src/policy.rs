@@ -518,7 +518,7 @@ mod tests {
         let demo: Vec<f64> =
             (0..700).flat_map(|k| [0.3 * (omega * dt * k as f64).sin(), 0.6 * (omega * dt * k as f64).cos()]).collect();
         let dmp = Dmp::fit(&names, &demo, dt, omega, 0.0, Default::default()).unwrap();
-        let obs = Observation::new(&names, &[0.0, 0.0]).unwrap();
+        let obs = Observation::new(&names, &[0.0, 0.0], None).unwrap();
         let mut p = DmpPolicy::new(dmp, obs).unwrap().starting_at_phase(0.0);
         p.reset(&[0.0, 0.6]).unwrap();
         let params = TickParams { speed: 0.5, scale: 0.5, feedback: false };
@@ -549,7 +549,7 @@ mod feedback_tests {
     fn shipped() -> (PhaseAmplitudeModel, Observation) {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/lemniscate");
         let model = PhaseAmplitudeModel::load(&dir).expect("the shipped lemniscate model loads");
-        let obs = Observation::new(&model.card().observables, &model.card().normalisation.mean).unwrap();
+        let obs = Observation::for_card(model.card(), crate::observe::DEFAULT_ROD_AXIS).unwrap();
         (model, obs)
     }
 

@@ -162,7 +162,7 @@ impl TickRecords for FakeRecords {
 
 fn controller() -> Controller {
     let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
-    let obs = Observation::new(&names, &[0.0; 6]).unwrap();
+    let obs = Observation::new(&names, &[0.0; 6], None).unwrap();
     Controller::new(Box::new(Stay), obs, Limits::default(), home_orientation())
 }
 

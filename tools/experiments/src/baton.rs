@@ -312,7 +312,7 @@ struct HeadPolicies {
 fn head_policies(head_dir: &Path, phi_ff: Option<Vec<f64>>) -> Result<HeadPolicies> {
     let model = PhaseAmplitudeModel::load(head_dir)?;
     let card = model.card().clone();
-    let obs = Observation::new(&card.observables, &card.normalisation.mean)?;
+    let obs = Observation::for_card(&card, isochron::observe::DEFAULT_ROD_AXIS)?;
     let takes = closed_loop::demonstrations(&card, &crate::repo_path("data/baton_head.csv"))?;
     let omega0 = card.omega.iter().cloned().fold(f64::INFINITY, f64::min);
     let dmp = isochron_train::baseline::fit_dmp(&takes, 0, omega0, DmpParams::default())?;

@@ -67,7 +67,7 @@ impl Setup {
 fn setup(model_dir: &Path) -> Result<Setup> {
     let model = PhaseAmplitudeModel::load(model_dir)?;
     let card = model.card().clone();
-    let obs = Observation::new(&card.observables, &card.normalisation.mean)?;
+    let obs = Observation::for_card(&card, isochron::observe::DEFAULT_ROD_AXIS)?;
     // The model's own demonstrations: trajectory 0 is the unperturbed run (the reference), the
     // ones after the training split are held out.
     let data = closed_loop::training_data(&card)?;

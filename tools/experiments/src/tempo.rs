@@ -129,7 +129,7 @@ pub struct Setup {
 pub fn setup(model_dir: &Path, demo_csv: &Path) -> Result<Setup> {
     let model = PhaseAmplitudeModel::load(model_dir)?;
     let card = model.card().clone();
-    let obs = Observation::new(&card.observables, &card.normalisation.mean)?;
+    let obs = Observation::for_card(&card, isochron::observe::DEFAULT_ROD_AXIS)?;
     let ds = closed_loop::demonstrations(&card, demo_csv)?;
     let d = &ds.trajectories[0].data;
     let n = card.observables.len();

@@ -41,6 +41,7 @@ pub fn card(pb: &Problem, tr: &Trained, heldout_rmse: f64) -> ModelCard {
         lambda: pb.lambda.clone(),
         encoder: "encoder.onnx".into(),
         decoder: "decoder.onnx".into(),
+        rod_length_m: pb.rod_length_m,
         normalisation: Normalisation { mean: pb.mean.clone(), std: pb.std.clone() },
         network: Network {
             hidden: pb.spec.hidden.clone(),

@@ -30,6 +30,8 @@ pub struct Problem {
     pub omega_source: &'static str,
     pub lambda_source: &'static str,
     pub data_hash: String,
+    /// The head–tail distance (m) where the observables are a rod's (`isochron::observe`).
+    pub rod_length_m: Option<f64>,
 }
 
 impl Problem {
@@ -58,6 +60,8 @@ impl Problem {
         let lambda = log_spaced(lambda_range[0], lambda_range[1], cfg.model.latent_dim - phases);
         let (mean, std) =
             if cfg.model.normalise { train.moments() } else { (vec![0.0; train.n_obs()], vec![1.0; train.n_obs()]) };
+        let rows: Vec<f64> = train.trajectories.iter().flat_map(|t| t.data.iter().copied()).collect();
+        let rod_length_m = isochron::observe::rod_length(&train.observables, &rows, &train.origin)?;
         let spec = NetSpec {
             n_obs: train.n_obs(),
             phases,
@@ -80,6 +84,7 @@ impl Problem {
             estimate: est,
             omega_source,
             lambda_source,
+            rod_length_m,
         })
     }
 }
