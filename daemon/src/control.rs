@@ -223,9 +223,7 @@ impl Controller {
             axis = Unit::new_normalize(UnitQuaternion::from_axis_angle(&about, max) * reference);
             omega = Vector3::zeros();
         }
-        // The cone is at most 90°, so the two axes are never opposite.
-        let swing = UnitQuaternion::rotation_between(&reference, &axis).unwrap_or_else(UnitQuaternion::identity);
-        (swing * self.orientation, omega, limited)
+        (rod_orientation(&self.orientation, rod, &axis), omega, limited)
     }
 
     fn hold(&self, state: Option<&RobotState>, mut faults: u32) -> TickOutput {
@@ -445,6 +443,25 @@ impl Controller {
             stage_ns,
         }
     }
+}
+
+/// The tool orientation that points `rod` along `axis` (world) with the roll of `reference`:
+/// the smallest turn of `reference` that does it. Within a tilt of 90° from the reference's
+/// axis (the controller's cone), the two axes are never opposite and it is unique.
+pub fn rod_orientation(reference: &UnitQuaternion<f64>, rod: &Rod, axis: &Unit<Vector3<f64>>) -> UnitQuaternion<f64> {
+    let from = reference * rod.axis_in_tool;
+    let swing = UnitQuaternion::rotation_between(&from, axis).unwrap_or_else(UnitQuaternion::identity);
+    swing * reference
+}
+
+/// The joints (the IK branch nearest home) that hold `rod` by its head at `head`, pointing at
+/// `tail`, with the home pose's roll: where a run of a rod model starts on its demonstration.
+/// None when the pose is out of reach.
+pub fn joints_holding_rod(rod: &Rod, head: [f64; 3], tail: [f64; 3]) -> Option<[f64; DOF]> {
+    let axis = Unit::try_new(Vector3::from(tail) - Vector3::from(head), 1e-9)?;
+    let r = rod_orientation(&home_orientation(), rod, &axis);
+    let pose = Isometry3::from_parts(Translation3::new(head[0], head[1], head[2]), r);
+    ur5e::ik_nearest(&pose, &JointVec::from(ur5e::HOME)).map(Into::into)
 }
 
 /// The tool orientation of the home pose: the figure-eight is followed with it.

@@ -102,6 +102,14 @@ impl Rod {
     }
 }
 
+impl Rod {
+    /// The rod's direction (world, unit) for a tool in orientation `tool_quat` (w, x, y, z).
+    pub fn axis_of(&self, tool_quat: &[f64; 4]) -> [f64; 3] {
+        let [w, i, j, k] = *tool_quat;
+        (UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, i, j, k)) * self.axis_in_tool).into()
+    }
+}
+
 /// The tool as measured: what every observable is computed from.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ToolState {

@@ -191,6 +191,40 @@ pub fn orbit_max(points: &[[f64; 3]], ks: &[usize], orbit: &[[f64; 3]]) -> f64 {
     ks.iter().map(|&k| distance_to_orbit(&points[k], orbit)).fold(0.0, f64::max)
 }
 
+/// RMS angle (rad) between a robot's rod and a demonstrated one: at each sample k of `ks`, the
+/// robot's rod runs from `heads[k]` along the unit `axes[k]` for `length` m, and is compared
+/// with the take's sample nearest in head and tail together (time-free, like [`orbit_rms`]).
+pub fn rod_axis_rms(
+    heads: &[[f64; 3]],
+    axes: &[[f64; 3]],
+    ks: &[usize],
+    take_heads: &[[f64; 3]],
+    take_tails: &[[f64; 3]],
+    length: f64,
+) -> f64 {
+    let angle = |a: [f64; 3], b: [f64; 3]| {
+        let dot: f64 = (0..3).map(|i| a[i] * b[i]).sum();
+        let cross = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+        cross.iter().map(|v| v * v).sum::<f64>().sqrt().atan2(dot)
+    };
+    let s: f64 = ks
+        .iter()
+        .map(|&k| {
+            let (h, a) = (heads[k], axes[k]);
+            let tail = [h[0] + length * a[0], h[1] + length * a[1], h[2] + length * a[2]];
+            let near = (0..take_heads.len().min(take_tails.len()))
+                .min_by(|&i, &j| {
+                    let d = |i: usize| dist2(&h, &take_heads[i]) + dist2(&tail, &take_tails[i]);
+                    d(i).total_cmp(&d(j))
+                })
+                .unwrap_or(0);
+            let (th, tt) = (take_heads[near], take_tails[near]);
+            angle(a, [tt[0] - th[0], tt[1] - th[1], tt[2] - th[2]]).powi(2)
+        })
+        .sum();
+    (s / ks.len().max(1) as f64).sqrt()
+}
+
 /// RMS of ‖a_k − b_k‖ (m) over the samples where both exist.
 pub fn rms_distance(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
     let n = a.len().min(b.len());
@@ -212,6 +246,19 @@ pub fn peak_joint_speed(qd: &[[f64; 6]], ks: &[usize]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_rod_axis_error_is_the_angle_to_the_nearest_demonstrated_rod() {
+        // A take of a vertical rod moving along x; the robot's rod at x = 0.5 tilted by 0.1 rad
+        // (its head on the take's path): its nearest sample is the one under it.
+        let heads: Vec<[f64; 3]> = (0..11).map(|i| [0.1 * i as f64, 0.0, 1.0]).collect();
+        let tails: Vec<[f64; 3]> = heads.iter().map(|h| [h[0], 0.0, 0.65]).collect();
+        let tilt = [0.1f64.sin(), 0.0, -0.1f64.cos()];
+        let e = rod_axis_rms(&[[0.5, 0.0, 1.0]], &[tilt], &[0], &heads, &tails, 0.35);
+        assert!((e - 0.1).abs() < 1e-12, "{e}");
+        let e = rod_axis_rms(&[[0.5, 0.0, 1.0]], &[[0.0, 0.0, -1.0]], &[0], &heads, &tails, 0.35);
+        assert!(e.abs() < 1e-12, "{e}");
+    }
 
     fn figure_eight(t: f64, period: f64) -> [f64; 3] {
         let w = std::f64::consts::TAU / period;

@@ -13,7 +13,7 @@
 use std::f64::consts::TAU;
 use std::path::Path;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use biquad::{Biquad, Coefficients, DirectForm2Transposed, Q_BUTTERWORTH_F64, Type};
 use isochron::PhaseAmplitudeModel;
 use isochron::dmp::DmpParams;
@@ -279,7 +279,7 @@ pub fn run(b: &Budget, figures: &Path, work: &Path) -> Result<String> {
         vec!["phase-amplitude (P = 2, M = 32)".into(), format!("{:.4}", pa_sum / windows as f64)],
         vec!["DMP (one phase at ω₀)".into(), format!("{:.4}", dmp_sum / windows as f64)],
     ];
-    let follow = follow(b, &head_dir, figures)?;
+    let follow = follow(b, &head_dir, &model_dir, figures)?;
     let tempo = follow_tempo(b, &head_dir, figures)?;
     Ok(format!(
         "Baton (synthetic conductor, see `tools/experiments/src/baton.rs`): 8 takes of {TAKE_S} s \
@@ -309,6 +309,17 @@ struct HeadPolicies {
     dmp: Box<dyn Policy>,
 }
 
+/// The paper's baton feedback: per-step g = 0.02 at 20 ms, scaled by [ω, λ]/ω₀, plus `phi_ff`
+/// (None: zeros).
+fn paper_gains(card: &isochron::ModelCard, phi_ff: Option<Vec<f64>>) -> Gains {
+    let g = Gains::continuous_from_step(0.02, 1.0 / CONTROL_HZ);
+    let mut scaled = Gains::scaled(g, &card.omega, &card.lambda);
+    if let Some(phi_ff) = phi_ff {
+        scaled.phi_ff = phi_ff;
+    }
+    scaled
+}
+
 fn head_policies(head_dir: &Path, phi_ff: Option<Vec<f64>>) -> Result<HeadPolicies> {
     let model = PhaseAmplitudeModel::load(head_dir)?;
     let card = model.card().clone();
@@ -316,11 +327,7 @@ fn head_policies(head_dir: &Path, phi_ff: Option<Vec<f64>>) -> Result<HeadPolici
     let takes = closed_loop::demonstrations(&card, &crate::repo_path("data/baton_head.csv"))?;
     let omega0 = card.omega.iter().cloned().fold(f64::INFINITY, f64::min);
     let dmp = isochron_train::baseline::fit_dmp(&takes, 0, omega0, DmpParams::default())?;
-    let g = Gains::continuous_from_step(0.02, 1.0 / CONTROL_HZ);
-    let mut scaled = Gains::scaled(g, &card.omega, &card.lambda);
-    if let Some(phi_ff) = phi_ff {
-        scaled.phi_ff = phi_ff;
-    }
+    let scaled = paper_gains(&card, phi_ff);
     let off = Gains::uniform(0.0, card.latent_dim, card.phases);
     Ok(HeadPolicies {
         with_feedback: Box::new(PhaseAmplitudePolicy::new(PhaseAmplitudeModel::load(head_dir)?, obs.clone(), scaled)),
@@ -337,23 +344,40 @@ fn head_policies(head_dir: &Path, phi_ff: Option<Vec<f64>>) -> Result<HeadPolici
 /// position and velocity) with the paper's scaled feedback (per-step g = 0.02 at 20 ms, scaled
 /// by [ω, λ]/ω₀) and φ_ff = [0.3, 1.2] rad, through a 6 s control cut; against the same model
 /// without feedback and the DMP.
-fn follow(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
+fn follow(b: &Budget, head_dir: &Path, pose_dir: &Path, figures: &Path) -> Result<String> {
+    let phi_ff = vec![0.3, 1.2];
     let HeadPolicies { obs, omega0, takes, train_takes, with_feedback, without, dmp } =
-        head_policies(head_dir, Some(vec![0.3, 1.2]))?;
+        head_policies(head_dir, Some(phi_ff.clone()))?;
+    // The 12-D model: the rod's head and tail, so the robot orients the rod too.
+    let pose_model = PhaseAmplitudeModel::load(pose_dir)?;
+    let pose_card = pose_model.card().clone();
+    let pose_obs = Observation::for_card(&pose_card, isochron::observe::DEFAULT_ROD_AXIS)?;
+    let pose_gains = paper_gains(&pose_card, Some(phi_ff));
+    let pose_takes = closed_loop::demonstrations(&pose_card, &crate::repo_path("data/baton.csv"))?;
+    let rod = pose_obs.rod.context("the baton model observes a rod")?;
+    let rows = pose_takes.trajectories[train_takes].data.chunks_exact(pose_card.n_obs());
+    let take_heads: Vec<[f64; 3]> = rows.clone().map(|r| [r[0], r[1], r[2]]).collect();
+    let take_tails: Vec<[f64; 3]> = rows.map(|r| [r[3], r[4], r[5]]).collect();
     let take = &takes.trajectories[train_takes].data;
     let path: Vec<[f64; 3]> = take.chunks_exact(6).map(|r| [r[0], r[1], r[2]]).collect();
     let peak = take.chunks_exact(6).map(|r| (r[3] * r[3] + r[4] * r[4] + r[5] * r[5]).sqrt()).fold(0.0, f64::max);
     let q0 = closed_loop::joints_at(path[0])?;
     let (cut_from, cut_len) = (8.0, 6.0);
     let duration = if b.quick { 16.0 } else { TAKE_S };
-    let policies: Vec<(&str, Box<dyn Policy>, bool)> = vec![
-        ("phase-amplitude, scaled feedback + φ_ff", with_feedback, true),
-        ("phase-amplitude, no feedback", without, false),
-        ("DMP (phase of the nearest sample)", dmp, false),
+    let policies: Vec<(&str, Box<dyn Policy>, &Observation, bool)> = vec![
+        (
+            "phase-amplitude, head and tail (12-D), scaled feedback + φ_ff",
+            Box::new(PhaseAmplitudePolicy::new(pose_model, pose_obs.clone(), pose_gains)),
+            &pose_obs,
+            true,
+        ),
+        ("phase-amplitude, head (6-D), scaled feedback + φ_ff", with_feedback, &obs, true),
+        ("phase-amplitude, head (6-D), no feedback", without, &obs, false),
+        ("DMP, head (6-D; phase of the nearest sample)", dmp, &obs, false),
     ];
     let mut rows = Vec::new();
     let mut traces = Vec::new();
-    for (label, policy, feedback) in policies {
+    for (label, policy, obs, feedback) in policies {
         let c = Conditions {
             duration,
             noise_sigma: 0.0,
@@ -365,10 +389,16 @@ fn follow(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
         let tr = closed_loop::run(policy, obs.clone(), q0, &c, 1.0 / CONTROL_HZ)?;
         let (before, after) = (tr.during(2.0, cut_from), tr.during(cut_from + cut_len, duration));
         let rms = |ks: &[usize]| 1e3 * run_metrics::orbit_rms(&tr.pos, ks, &path);
+        let axes: Vec<[f64; 3]> = tr.rot.iter().map(|q| rod.axis_of(q)).collect();
+        let axis = |ks: &[usize]| {
+            run_metrics::rod_axis_rms(&tr.pos, &axes, ks, &take_heads, &take_tails, rod.length_m).to_degrees()
+        };
         rows.push(vec![
             label.to_string(),
             format!("{:.1}", rms(&before)),
             format!("{:.1}", rms(&after)),
+            format!("{:.1}", axis(&before)),
+            format!("{:.1}", axis(&after)),
             format!("{:.2}×", tr.peak_speed(&after) / peak),
             format!("{:.2}", tr.phase_advance(cut_from, cut_from + cut_len)),
         ]);
@@ -384,18 +414,25 @@ fn follow(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
         },
     )?;
     Ok(format!(
-        "**The robot follows the baton** (head model: config/train/baton_head.toml on \
-         `data/baton_head.csv`, the head's position and velocity; the tool carries the head), \
-         {duration} s from the held-out take's start at rest, control cut {cut_from}–{} s. Distances \
-         are RMS distances (mm) of the tool from the held-out take's path; the phase column is the \
-         first (bar) phase's advance during the cut (open loop: {:.2} rad).\n\n{}",
+        "**The robot follows the baton**, holding the rod by its head at the tool site (the rod \
+         along the tool's z, straight down at home): the 12-D model above (head and tail: the \
+         controller points the rod from head to tail, the roll held, within a 45° cone), and a \
+         head model (config/train/baton_head.toml on `data/baton_head.csv`, the head's position \
+         and velocity; the rod held straight down). {duration} s from the held-out take's first \
+         head position at rest, the rod straight down, control cut {cut_from}–{} s. Head: RMS \
+         distance (mm) of the tool from the held-out take's head path; axis: RMS angle (°) \
+         between the robot's rod and the take's at the take's sample nearest in both head and \
+         tail; the phase column is the first (bar) phase's advance during the cut (open loop: \
+         {:.2} rad).\n\n{}",
         cut_from + cut_len,
         omega0 * cut_len,
         results::table(
             &[
                 "policy",
-                "before the cut (2 s on)",
-                "after the cut",
+                "head before the cut (2 s on)",
+                "head after the cut",
+                "axis before (°)",
+                "axis after (°)",
                 "peak speed after / take's",
                 "phase during cut (rad)"
             ],

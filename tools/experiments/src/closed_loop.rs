@@ -27,13 +27,15 @@ pub struct Conditions {
     pub seed: u64,
 }
 
-/// Samples every `sample_dt` s: time, measured tool position and velocity, desired position,
-/// first phase.
+/// Samples every `sample_dt` s: time, measured tool position, velocity and orientation,
+/// desired position, first phase.
 #[derive(Debug, Clone, Default)]
 pub struct Trace {
     pub t: Vec<f64>,
     pub pos: Vec<[f64; 3]>,
     pub vel: Vec<[f64; 3]>,
+    /// The tool's orientation (w, x, y, z).
+    pub rot: Vec<[f64; 4]>,
     pub desired: Vec<[f64; 3]>,
     pub phase: Vec<f64>,
     /// Ticks on which the controller raised a fault bit: it held the robot, or a limit (the
@@ -113,9 +115,10 @@ pub fn run(policy: Box<dyn Policy>, obs: Observation, q0: JointVec, c: &Conditio
             phase = out.phase;
         }
         if step % sample_every == 0 {
-            let (p, _, v) = sim.tool();
+            let (p, r, v) = sim.tool();
             trace.t.push(sim.t);
             trace.pos.push(p);
+            trace.rot.push(r);
             trace.vel.push(v);
             trace.desired.push(desired);
             trace.phase.push(phase);

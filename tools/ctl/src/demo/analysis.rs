@@ -19,26 +19,38 @@ struct Sample {
     t: f64,
     flags: u32,
     pos: [f64; 3],
+    quat: [f64; 4],
     vel: [f64; 3],
     qd: [f64; 6],
 }
 
-/// One recorded tick: the simulated time of the state it used, its first phase and faults.
+/// One recorded tick: the simulated time of the state it used, its phases and faults.
 struct TickRow {
     t: f64,
-    phase: f64,
+    phases: Vec<f64>,
     faults: u32,
 }
 
-/// Trajectory 0 of the demonstration, every `dt`: positions, and its peak speed from t ≥ 5 s
-/// (on the cycle).
+/// One take of the demonstration, every `dt`: the tool (or rod head) positions, the rod's tail
+/// for rod models, and its peak speed from t ≥ 5 s (on the cycle).
 pub struct Demonstration {
+    /// The trajectory id read.
+    pub take: usize,
     pub pos: Vec<[f64; 3]>,
+    /// The rod's tail at each sample (rod models only).
+    pub tail: Option<Vec<[f64; 3]>>,
     pub dt: f64,
     peak_speed: f64,
 }
 
-pub fn read_demonstration(path: &Path, card: &ModelCard) -> Result<Demonstration> {
+/// The take the demo follows unless told: trajectory 0 for tool models (every run of the
+/// lemniscate converges to one cycle); for rod models, whose takes differ as a conductor's
+/// bars do, the first take the model did not train on.
+pub fn default_take(card: &ModelCard) -> usize {
+    if card.rod_length_m.is_some() { card.training.train_trajectories } else { 0 }
+}
+
+pub fn read_demonstration(path: &Path, card: &ModelCard, take: usize) -> Result<Demonstration> {
     let mut r =
         csv::Reader::from_path(path).with_context(|| format!("cannot read the demonstration {}", path.display()))?;
     let header = r.headers()?.clone();
@@ -46,28 +58,53 @@ pub fn read_demonstration(path: &Path, card: &ModelCard) -> Result<Demonstration
         header.iter().position(|h| h == name).with_context(|| format!("{}: no column '{name}'", path.display()))
     };
     let (traj, t) = (col("trajectory")?, col("t")?);
-    let cols: Vec<usize> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|n| col(n)).collect::<Result<_>>()?;
-    let mut pos = Vec::new();
-    let mut times = Vec::new();
+    let rod = card.rod_length_m.is_some();
+    let names: &[&str] = if rod {
+        &["head_x", "head_y", "head_z", "vhead_x", "vhead_y", "vhead_z", "tail_x", "tail_y", "tail_z"]
+    } else {
+        &["x", "y", "z", "vx", "vy", "vz"]
+    };
+    let cols: Vec<usize> = names.iter().map(|n| col(n)).collect::<Result<_>>()?;
+    let id = take.to_string();
+    let (mut pos, mut tail, mut times) = (Vec::new(), Vec::new(), Vec::new());
     let mut peak: f64 = 0.0;
     for rec in r.records() {
         let rec = rec?;
-        if rec.get(traj) != Some("0") {
+        if rec.get(traj) != Some(id.as_str()) {
             continue;
         }
         let f = |i: usize| rec.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(f64::NAN);
         let tt = f(t);
         times.push(tt);
         pos.push([f(cols[0]), f(cols[1]), f(cols[2])]);
+        if rod {
+            tail.push([f(cols[6]), f(cols[7]), f(cols[8])]);
+        }
         if tt >= 5.0 {
             peak = peak.max((f(cols[3]).powi(2) + f(cols[4]).powi(2) + f(cols[5]).powi(2)).sqrt());
         }
     }
     if pos.len() < 10 {
-        bail!("{}: trajectory 0 has too few samples", path.display());
+        bail!("{}: trajectory {take} has too few samples", path.display());
     }
+    let tail = if let Some(length) = card.rod_length_m {
+        // The rod the robot holds is the card's: the take must be of the same rod.
+        let rows: Vec<f64> = pos.iter().zip(&tail).flat_map(|(h, t)| h.iter().chain(t).copied()).collect();
+        let six: Vec<String> = names[..3].iter().chain(&names[6..]).map(|s| s.to_string()).collect();
+        let origin = format!("{} (trajectory {take})", path.display());
+        let measured = isochron::observe::rod_length(&six, &rows, &origin)?.unwrap_or(f64::NAN);
+        if !((measured - length).abs() <= isochron::observe::RIGID_TOLERANCE * length) {
+            bail!(
+                "{origin}: its rod is {measured:.4} m from head to tail, the model's {length:.4} m \
+                 (rod_length_m in the card): not the rod the model was trained on"
+            );
+        }
+        Some(tail)
+    } else {
+        None
+    };
     let dt = if times.len() > 1 { times[1] - times[0] } else { card.dt };
-    Ok(Demonstration { pos, dt, peak_speed: peak })
+    Ok(Demonstration { take, pos, tail, dt, peak_speed: peak })
 }
 
 /// The tempo over one stretch of the run: its realised period and time-aligned error.
@@ -95,6 +132,12 @@ pub struct Summary {
     /// The stretches scored: before the cut (from the end of the start-up calibration) and
     /// after it (5 s after it ends).
     pub stretches: Vec<Stretch>,
+    /// Each latent phase's period (s) over the stretches scored, 2π over its mean rate, against
+    /// the model's 2π/ω: the tempo the controller ran each rhythm at.
+    pub phase_periods_s: Vec<f64>,
+    pub model_periods_s: Vec<f64>,
+    /// For rod models: how well the robot held the rod's pose.
+    pub rod: Option<RodScores>,
     pub demo_peak_speed: f64,
     /// Peak tool speed in the 5 s after the cut ends, and its ratio to the demonstration's.
     pub recovery_peak_speed: f64,
@@ -127,9 +170,20 @@ pub struct Summary {
     pub ipc_latency_us: serde_json::Value,
 }
 
-/// Phase at time t from the daemon's tick record.
-fn phase_at(ticks: &[TickRow], t: f64) -> f64 {
-    ticks.iter().find(|r| r.t >= t).or(ticks.last()).map(|r| r.phase).unwrap_or(f64::NAN)
+/// How well a robot holding a rod followed the take's rod: RMS distance of the head from the
+/// take's head path (m) and RMS angle between the rods (degrees, at the take's sample nearest
+/// in head and tail), before the cut (from the end of the calibration) and from 3 s after it.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RodScores {
+    pub head_before_m: f64,
+    pub head_after_m: f64,
+    pub axis_before_deg: f64,
+    pub axis_after_deg: f64,
+}
+
+/// Phase `i` at time t from the daemon's tick record.
+fn phase_at(ticks: &[TickRow], i: usize, t: f64) -> f64 {
+    ticks.iter().find(|r| r.t >= t).or(ticks.last()).and_then(|r| r.phases.get(i).copied()).unwrap_or(f64::NAN)
 }
 
 /// Scores the stretch [from, until) of the run.
@@ -162,7 +216,14 @@ pub fn report(
         .iter()
         .map(|s| &s.msg)
         .filter(|s| s.sim_time <= a.duration)
-        .map(|s| Sample { t: s.sim_time, flags: s.flags, pos: s.tool_pos, vel: s.tool_vel, qd: s.qd })
+        .map(|s| Sample {
+            t: s.sim_time,
+            flags: s.flags,
+            pos: s.tool_pos,
+            quat: s.tool_quat,
+            vel: s.tool_vel,
+            qd: s.qd,
+        })
         .collect();
     let sim_time: HashMap<u64, f64> = rec.states.iter().map(|s| (s.msg.seq, s.msg.sim_time)).collect();
     // Ticks without a state have no time: skip them.
@@ -171,7 +232,13 @@ pub fn report(
         .iter()
         .map(|r| &r.msg)
         .filter(|r| r.flags & tick_flags::HAS_STATE != 0)
-        .filter_map(|r| sim_time.get(&r.state_seq).map(|&t| TickRow { t, phase: r.latent[0], faults: r.faults }))
+        .filter_map(|r| {
+            sim_time.get(&r.state_seq).map(|&t| TickRow {
+                t,
+                phases: r.latent[..card.phases.min(r.latent.len())].to_vec(),
+                faults: r.faults,
+            })
+        })
         .collect();
     let replay = match isochron_record::replay(&rec, &ReplayOptions::default()) {
         Ok(r) => Some(r),
@@ -192,6 +259,8 @@ pub fn report(
         .collect();
     let (cut_start, cut_end) = (cut.first().copied().unwrap_or(f64::NAN), cut.last().copied().unwrap_or(f64::NAN));
     let excluded = |t: f64| cut_start.is_finite() && t >= cut_start && t <= cut_end + 3.0;
+    // After the cut and the 3 s of its recovery (every t past the start when there is no cut).
+    let excluded_until = |t: f64| if cut_start.is_finite() { t > cut_end + 3.0 } else { false };
     let on_path: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= 5.0 && !excluded(t[k])).collect();
     let path_rmse = run_metrics::orbit_rms(&pos, &on_path, reference.orbit());
     let after: Vec<usize> = (0..t.len()).filter(|&k| t[k] > cut_end && t[k] <= cut_end + 5.0).collect();
@@ -222,6 +291,32 @@ pub fn report(
         }
     }
     let period = if periods > 0.0 { span / periods } else { f64::NAN };
+    let phase_periods_s: Vec<f64> = (0..card.phases)
+        .map(|i| {
+            let (mut advance, mut time) = (0.0, 0.0);
+            for st in &stretches {
+                advance += phase_at(&ticks, i, st.until_s) - phase_at(&ticks, i, st.from_s);
+                time += st.until_s - st.from_s;
+            }
+            std::f64::consts::TAU * time / advance
+        })
+        .collect();
+    let rod_scores = match (&demo.tail, card.rod_length_m) {
+        (Some(tails), Some(length)) => {
+            let rod = isochron::observe::Rod::new(length, daemon_cfg.tool.rod_axis)?;
+            let axes: Vec<[f64; 3]> = samples.iter().map(|s| rod.axis_of(&s.quat)).collect();
+            let before: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= settled && !(t[k] >= cut_start)).collect();
+            let after: Vec<usize> = (0..t.len()).filter(|&k| excluded_until(t[k])).collect();
+            let axis = |ks: &[usize]| run_metrics::rod_axis_rms(&pos, &axes, ks, &demo.pos, tails, length).to_degrees();
+            Some(RodScores {
+                head_before_m: run_metrics::orbit_rms(&pos, &before, &demo.pos),
+                head_after_m: run_metrics::orbit_rms(&pos, &after, &demo.pos),
+                axis_before_deg: axis(&before),
+                axis_after_deg: axis(&after),
+            })
+        }
+        _ => None,
+    };
     let jitter = std::fs::read_to_string(a.out.join("jitter.txt")).unwrap_or_default();
     let sim_report: serde_json::Value = std::fs::read_to_string(a.out.join("ur5e-sim.json"))
         .ok()
@@ -253,7 +348,10 @@ pub fn report(
         recovery_peak_joint_speed: recovery_joint_peak,
         max_joint_speed: daemon_cfg.limits.max_joint_speed,
         limit_ticks_during_cut,
-        phase_advance_during_cut: phase_at(&ticks, cut_end) - phase_at(&ticks, cut_start),
+        phase_advance_during_cut: phase_at(&ticks, 0, cut_end) - phase_at(&ticks, 0, cut_start),
+        model_periods_s: card.omega.iter().map(|w| std::f64::consts::TAU / w).collect(),
+        phase_periods_s,
+        rod: rod_scores,
         open_loop_phase_advance: omega * (cut_end - cut_start),
         cut_start,
         cut_end,
@@ -282,6 +380,12 @@ pub fn report(
         s.lag_s * 1e3,
         s.lag_source
     );
+    let list = |v: &[f64]| v.iter().map(|p| format!("{p:.3}")).collect::<Vec<_>>().join(" / ");
+    println!(
+        "  phases: realised periods {} s against the model's {} s (2π/ω), over the stretches scored below",
+        list(&s.phase_periods_s),
+        list(&s.model_periods_s)
+    );
     for st in &s.stretches {
         if let Some(al) = &st.alignment {
             println!(
@@ -296,17 +400,28 @@ pub fn report(
             );
         }
     }
+    let path = if demo.tail.is_some() { format!("take {}'s path", demo.take) } else { "figure-eight".to_string() };
     println!(
-        "  path: RMS distance from the demonstrated figure-eight {:.1} mm (time-free; t ≥ 5 s, outside the cut and 3 s after it)",
+        "  path: RMS distance from the demonstrated {path} {:.1} mm (time-free; t ≥ 5 s, outside the cut and 3 s after it)",
         s.path_rmse_m * 1e3
     );
+    if let Some(r) = &s.rod {
+        println!(
+            "  rod: head {:.1} mm from take {}'s head path before the cut, {:.1} mm after; axis {:.1}° / {:.1}° RMS from the take's rod (at its nearest pose)",
+            r.head_before_m * 1e3,
+            demo.take,
+            r.head_after_m * 1e3,
+            r.axis_before_deg,
+            r.axis_after_deg
+        );
+    }
     if cut_start.is_finite() {
         println!(
             "  anomaly: control cut {:.2}–{:.2} s; latent phase advanced {:.2} rad during it (open loop: {:.2} rad)",
             s.cut_start, s.cut_end, s.phase_advance_during_cut, s.open_loop_phase_advance
         );
         println!(
-            "  recovery: in the 5 s after the cut, peak tool speed {:.3} m/s = {:.2}× the demonstration's peak {:.3} m/s; at most {:.1} mm off the figure-eight",
+            "  recovery: in the 5 s after the cut, peak tool speed {:.3} m/s = {:.2}× the demonstration's peak {:.3} m/s; at most {:.1} mm off the {path}",
             s.recovery_peak_speed,
             s.recovery_speed_ratio,
             s.demo_peak_speed,

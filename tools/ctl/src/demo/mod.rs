@@ -28,9 +28,13 @@ pub struct DemoArgs {
     /// Model directory.
     #[arg(long, default_value = "models/lemniscate")]
     pub model: PathBuf,
-    /// The demonstration the model was trained on (its trajectory 0 is the reference path).
+    /// The demonstration the model was trained on: one of its takes is the reference path.
     #[arg(long, default_value = "data/lemniscate.csv")]
     pub demo: PathBuf,
+    /// The take (trajectory id) of the demonstration to score against; default: 0 for tool
+    /// models, the first held-out take for rod models (the baton).
+    #[arg(long)]
+    pub take: Option<usize>,
     /// Daemon config.
     #[arg(long, default_value = "config/isochrond.toml")]
     pub daemon_config: PathBuf,
@@ -185,11 +189,11 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
     let card = ModelCard::load(&a.model.join("model.toml"))
         .with_context(|| format!("no usable model in {} (train one: see README)", a.model.display()))?;
-    let demo = read_demonstration(&a.demo, &card)?;
+    let demo = read_demonstration(&a.demo, &card, a.take.unwrap_or_else(|| analysis::default_take(&card)))?;
     // The daemon reads the same file; its limits are what the run is checked against.
     let daemon_cfg = isochron::config::DaemonConfig::load(&a.daemon_config)?;
     let reference = PeriodicReference::from_demonstration(&demo.pos, demo.dt, 5.0)
-        .with_context(|| format!("{}: trajectory 0 needs two periods after 5 s", a.demo.display()))?;
+        .with_context(|| format!("{}: trajectory {} needs two periods after 5 s", a.demo.display(), demo.take))?;
     let mcap = a.out.join("run.mcap");
     // A namespace of its own, so a demo never drives another robot on this machine.
     let ns = format!("isochron-demo-{}", std::process::id());
@@ -203,19 +207,25 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     let mut sim_args =
         vec!["--mode".into(), a.mode.to_string(), "--report".into(), a.out.join("ur5e-sim.json").display().to_string()];
     let mut bridge = None;
+    // The simulator's config, where the defaults (at home, iceoryx2) will not do.
+    let mut sim_toml = String::new();
+    if let (Some(tails), Some(length)) = (&demo.tail, card.rod_length_m) {
+        // A rod model starts holding the rod as the take does at its start: at home its rod
+        // would point elsewhere, and a two-phase latent encoded there can start out of step.
+        let rod = isochron::observe::Rod::new(length, daemon_cfg.tool.rod_axis)?;
+        let q = isochron::control::joints_holding_rod(&rod, demo.pos[0], tails[0]).with_context(|| {
+            format!("{} (trajectory {}): the take's first pose is out of the robot's reach", a.demo.display(), demo.take)
+        })?;
+        sim_toml += &format!("initial_q = {q:?}\n");
+    }
     if a.via == Via::Rtde {
         if a.mode != Mode::Realtime {
             bail!("--via rtde runs in real time (a robot keeps its own clock): drop --mode lockstep");
         }
         let (port, script_port, dashboard_port) = (free_port()?, free_port()?, free_port()?);
-        let cfg = a.out.join("ur5e-sim-rtde.toml");
-        std::fs::write(
-            &cfg,
-            format!(
-                "[rtde]\nenabled = true\nport = {port}\nscript_port = {script_port}\ndashboard_port = {dashboard_port}\n"
-            ),
-        )?;
-        sim_args.extend(["--config".into(), cfg.display().to_string()]);
+        sim_toml += &format!(
+            "[rtde]\nenabled = true\nport = {port}\nscript_port = {script_port}\ndashboard_port = {dashboard_port}\n"
+        );
         let bridge_args = vec![
             "bridge".into(),
             "--config".into(),
@@ -228,6 +238,11 @@ pub fn run(a: &DemoArgs) -> Result<()> {
             a.out.join("isochron-rtde.json").display().to_string(),
         ];
         bridge = Some(bridge_args);
+    }
+    if !sim_toml.is_empty() {
+        let cfg = a.out.join("ur5e-sim-demo.toml");
+        std::fs::write(&cfg, sim_toml).with_context(|| format!("cannot write {}", cfg.display()))?;
+        sim_args.extend(["--config".into(), cfg.display().to_string()]);
     }
     let mut sim = spawn("ur5e-sim", &sim_args, &a.out.join("ur5e-sim.log"))?;
     // Through RTDE the state comes from the bridge, which connects to the simulator.
@@ -290,10 +305,11 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         }
     }
     eprintln!(
-        "demo: ur5e-sim and isochrond running ({} mode, feedback {}); {} s of figure-eight, control cut of {} s at t = {} s",
+        "demo: ur5e-sim and isochrond running ({} mode, feedback {}); {} s of {}, control cut of {} s at t = {} s",
         a.mode,
         if a.no_feedback { "off" } else { "on" },
         a.duration,
+        card.name,
         a.anomaly,
         a.anomaly_at
     );
