@@ -75,6 +75,36 @@ fn figure_eight_with_anomaly_feedback_on_and_off() {
     }
 }
 
+/// The baton as in the paper's last experiment: the 12-D two-phase model of the rod's head and
+/// tail run by isochrond under its own config, the robot holding the rod, through the cut.
+#[test]
+fn the_baton_model_points_the_rod_and_keeps_both_rhythms() {
+    let v = demo(
+        &["--daemon-config", "config/isochrond-baton.toml", "--model", "models/baton", "--demo", "data/baton.csv"],
+        "baton",
+    );
+    let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    let rod = |k: &str| v["rod"][k].as_f64().unwrap_or(f64::NAN);
+    // Thresholds from the measured run (docs/RESULTS.md, "The baton in isochrond"), with headroom.
+    // Both phases keep the model's tempo (measured +0.05 % and +0.46 %), and so does the robot
+    // (+0.69 % on the head's period against the take's).
+    for (i, name) in ["bar", "beat"].into_iter().enumerate() {
+        let (got, want) = (v["phase_periods_s"][i].as_f64().unwrap(), v["model_periods_s"][i].as_f64().unwrap());
+        assert!((got / want - 1.0).abs() < 0.01, "{name}: {got} s against the model's {want} s");
+    }
+    assert!(f("period_error").abs() < 0.01, "robot period {} s vs {} s", f("period_s"), f("demo_period_s"));
+    // The rod's pose before and after the cut: measured 7.3 / 6.6 mm and 1.2 / 1.1° (the
+    // issue's goal for the angle: ≤ 5° RMS).
+    assert!(rod("head_before_m") < 0.012 && rod("head_after_m") < 0.012, "{}", v["rod"]);
+    assert!(rod("axis_before_deg") < 2.5 && rod("axis_after_deg") < 2.5, "{}", v["rod"]);
+    // The bar waits during the cut (measured 10 % of the open loop's advance) and resumes
+    // gently (measured 0.79× the take's peak speed).
+    assert!(f("phase_advance_during_cut") < 0.15 * f("open_loop_phase_advance"), "{v}");
+    assert!((0.5..=1.2).contains(&f("recovery_speed_ratio")), "{v}");
+    let r = &v["replay"];
+    assert_eq!(r["bit_exact"].as_u64(), r["targets_compared"].as_u64(), "{r}");
+}
+
 fn status(ns: &common::Namespace) -> Option<serde_json::Value> {
     let (code, text) = ns.ctl(&["--json", "status"], "2");
     if code != 0 {

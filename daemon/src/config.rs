@@ -260,10 +260,7 @@ impl DaemonConfig {
             );
         }
         if !(l.max_rod_tilt_deg > 0.0 && l.max_rod_tilt_deg <= MAX_ROD_TILT_DEG) {
-            bail!(
-                "limits.max_rod_tilt_deg must be within (0, {MAX_ROD_TILT_DEG}] degrees, got {}",
-                l.max_rod_tilt_deg
-            );
+            bail!("limits.max_rod_tilt_deg must be within (0, {MAX_ROD_TILT_DEG}] degrees, got {}", l.max_rod_tilt_deg);
         }
         if let Err(e) = Rod::new(1.0, self.tool.rod_axis) {
             bail!("tool.rod_axis = {:?}: {e}; give the rod's direction in the tool-site frame", self.tool.rod_axis);
@@ -379,7 +376,7 @@ mod tests {
 
     #[test]
     fn values_that_would_switch_a_safety_rule_off_are_refused_with_their_range() {
-        let edits: [(fn(&mut DaemonConfig), &str); 9] = [
+        let edits: [(fn(&mut DaemonConfig), &str); 11] = [
             (|c| c.limits.stale_after_s = 1e6, "limits.stale_after_s must be within [0.02, 1]"),
             (|c| c.limits.stale_after_s = 0.001, "limits.stale_after_s"),
             (|c| c.limits.max_joint_speed = 10.0, "limits.max_joint_speed must be within (0, 3.1416]"),
@@ -387,6 +384,8 @@ mod tests {
             (|c| c.limits.max_tool_lead_m = f64::NAN, "limits.max_tool_lead_m must be within (0, 1] m"),
             (|c| c.limits.max_tool_lead_s = -0.1, "limits.max_tool_lead_s must be within [0, 2] s"),
             (|c| c.limits.resume_ramp_s = 11.0, "limits.resume_ramp_s must be within [0, 10] s"),
+            (|c| c.limits.max_rod_tilt_deg = 120.0, "limits.max_rod_tilt_deg must be within (0, 90] degrees"),
+            (|c| c.tool.rod_axis = [0.0; 3], "tool.rod_axis = [0.0, 0.0, 0.0]: the rod is unusable"),
             (|c| c.realtime.cpu = Some(1024), "realtime.cpu must be a CPU of this machine"),
             (|c| c.realtime.fifo_priority = 100, "realtime.fifo_priority"),
         ];
@@ -432,5 +431,21 @@ mod tests {
             let err = c.validate().expect_err(field).to_string();
             assert!(err.contains(field), "{field}: {err}");
         }
+    }
+
+    #[test]
+    fn the_shipped_baton_config_runs_the_rod_model_and_a_tool_model_refuses_a_rod_card() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let mut c = DaemonConfig::load(&dir.join("config/isochrond-baton.toml")).expect("the baton config loads");
+        c.model = dir.join(&c.model);
+        let (_, card, obs) = c.build_policy().expect("the baton policy builds");
+        let rod = obs.rod.expect("the baton model observes a rod");
+        assert_eq!((card.phases, card.latent_dim, obs.len()), (2, 32, 12));
+        assert!((rod.length_m - 0.35).abs() < 1e-3, "{rod:?}");
+        // The card's rod length is what makes its tail observables usable.
+        let mut card = card;
+        card.rod_length_m = None;
+        let err = Observation::for_card(&card, c.tool.rod_axis).unwrap_err().to_string();
+        assert!(err.contains("rod_length_m"), "{err}");
     }
 }

@@ -52,13 +52,17 @@ pub enum ObserveError {
     #[error("observables '{0}' and '{1}' are the same quantity (the rod's head is the tool site)")]
     Duplicate(String, String),
     /// No position observable: nothing to track.
-    #[error("the model has no tool position observables (x, y, z or head_x, head_y, head_z): the controller cannot track it")]
+    #[error(
+        "the model has no tool position observables (x, y, z or head_x, head_y, head_z): the controller cannot track it"
+    )]
     NoPosition,
     /// Rod observables without all six coordinates of both points.
     #[error("a rod needs all of head_x, head_y, head_z, tail_x, tail_y, tail_z; '{0}' is missing")]
     IncompleteRod(&'static str),
     /// Rod observables, but the card gives no rod length.
-    #[error("the model observes a rod's tail but its card has no rod_length_m (retrain with this isochron, which measures it on the data)")]
+    #[error(
+        "the model observes a rod's tail but its card has no rod_length_m (retrain with this isochron, which measures it on the data)"
+    )]
     NoRodLength,
     /// The rod's length or axis is unusable.
     #[error("the rod is unusable: {0}")]

@@ -1,7 +1,8 @@
 //! The baton task. The paper's motion-capture data is not public, so a synthetic conductor
 //! stands in: a 3-beat bar at 30 beats per minute (bar 0.17 Hz, beat 0.51 Hz), the head and
 //! tail of a 0.35 m rod, with human-like variability (tempo and amplitude drift as slow
-//! Ornstein–Uhlenbeck processes) and 0.5 mm marker noise, captured at 360 Hz. Then the paper's
+//! Ornstein–Uhlenbeck processes) and 0.5 mm marker noise, captured at 360 Hz; each take starts
+//! at rest and comes up to tempo in 1.5 s, as a conductor's preparatory gesture. Then the paper's
 //! preprocessing: resample to 50 Hz, low-pass at 5 Hz (2nd-order Butterworth, run forward and
 //! backward), velocities by central differences. Observables (12-D): head and tail positions
 //! and velocities. Phase-amplitude with two phases against the DMP on held-out takes.
@@ -64,6 +65,19 @@ pub fn tempo_profile(t: f64) -> f64 {
     1.0 + 0.15 * (TAU * t / 40.0).sin()
 }
 
+/// How long the conductor takes to come up to tempo from rest (s).
+pub const EASE_S: f64 = 1.5;
+
+/// The conductor starts each take at rest: the bar's phase speed rises from 0 to the tempo
+/// over [`EASE_S`] (a smoothstep), as a preparatory gesture does. So the takes hold the
+/// transient from rest that a robot starts with; without it a two-phase model encodes a
+/// robot at rest with its beat out of step with its bar (docs/RESULTS.md, "The baton in
+/// isochrond").
+fn ease_in(t: f64) -> f64 {
+    let u = (t / EASE_S).clamp(0.0, 1.0);
+    u * u * (3.0 - 2.0 * u)
+}
+
 /// A capture of `duration_s` whose tempo is also scaled by `tempo(t)`: the rows at 360 Hz and
 /// the bar phase (rad, unwrapped) after each row.
 pub fn capture_with(seed: u64, duration_s: f64, tempo_factor: &dyn Fn(f64) -> f64) -> (Vec<[f64; 6]>, Vec<f64>) {
@@ -82,7 +96,8 @@ pub fn capture_with(seed: u64, duration_s: f64, tempo_factor: &dyn Fn(f64) -> f6
         .map(|k| {
             // Tempo drifts by ±3 % and the gesture's size by ±6 % (1σ); the profile on top
             // (× 1 for the training takes, bit for bit).
-            phi += TAU * BAR_HZ * (1.0 + 0.03 * tempo[k]) * tempo_factor(k as f64 * dt) * dt;
+            let t = k as f64 * dt;
+            phi += TAU * BAR_HZ * (1.0 + 0.03 * tempo[k]) * tempo_factor(t) * ease_in(t) * dt;
             bar.push(phi);
             let (p0, p1) = (phi, 3.0 * phi);
             let a = 1.0 + 0.06 * amp[k];
@@ -364,13 +379,21 @@ fn follow(b: &Budget, head_dir: &Path, pose_dir: &Path, figures: &Path) -> Resul
     let q0 = closed_loop::joints_at(path[0])?;
     let (cut_from, cut_len) = (8.0, 6.0);
     let duration = if b.quick { 16.0 } else { TAKE_S };
+    // And the same model under the daemon's shipped baton config (lag-aware feedback).
+    let mut shipped_cfg = isochron::config::DaemonConfig::load(&crate::repo_path("config/isochrond-baton.toml"))?;
+    shipped_cfg.model = pose_dir.to_path_buf();
+    let (shipped, _, shipped_obs) = shipped_cfg.build_policy()?;
+    shipped_cfg.model = head_dir.to_path_buf();
+    let (shipped_head, _, _) = shipped_cfg.build_policy()?;
     let policies: Vec<(&str, Box<dyn Policy>, &Observation, bool)> = vec![
+        ("phase-amplitude, head and tail (12-D), config/isochrond-baton.toml", shipped, &shipped_obs, true),
         (
             "phase-amplitude, head and tail (12-D), scaled feedback + φ_ff",
             Box::new(PhaseAmplitudePolicy::new(pose_model, pose_obs.clone(), pose_gains)),
             &pose_obs,
             true,
         ),
+        ("phase-amplitude, head (6-D), config/isochrond-baton.toml", shipped_head, &obs, true),
         ("phase-amplitude, head (6-D), scaled feedback + φ_ff", with_feedback, &obs, true),
         ("phase-amplitude, head (6-D), no feedback", without, &obs, false),
         ("DMP, head (6-D; phase of the nearest sample)", dmp, &obs, false),

@@ -214,7 +214,11 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         // would point elsewhere, and a two-phase latent encoded there can start out of step.
         let rod = isochron::observe::Rod::new(length, daemon_cfg.tool.rod_axis)?;
         let q = isochron::control::joints_holding_rod(&rod, demo.pos[0], tails[0]).with_context(|| {
-            format!("{} (trajectory {}): the take's first pose is out of the robot's reach", a.demo.display(), demo.take)
+            format!(
+                "{} (trajectory {}): the take's first pose is out of the robot's reach",
+                a.demo.display(),
+                demo.take
+            )
         })?;
         sim_toml += &format!("initial_q = {q:?}\n");
     }
