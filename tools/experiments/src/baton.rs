@@ -406,6 +406,7 @@ fn follow(b: &Budget, head_dir: &Path, pose_dir: &Path, figures: &Path) -> Resul
             noise_sigma: 0.0,
             cut: Some((cut_from, cut_from + cut_len)),
             push: None,
+            stop: None,
             params: TickParams { speed: 1.0, scale: 1.0, feedback },
             seed: 3,
         };
@@ -544,6 +545,7 @@ fn follow_tempo(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
             noise_sigma: 0.0,
             cut: None,
             push: None,
+            stop: None,
             params: TickParams { speed: 1.0, scale: 1.0, feedback },
             seed: 3,
         };

@@ -23,6 +23,9 @@ pub struct Conditions {
     pub cut: Option<(f64, f64)>,
     /// A push: a constant tool force (N, world frame) over [from, until) s.
     pub push: Option<(f64, f64, [f64; 3])>,
+    /// A protective stop over [from, until) s, as a UR raises one and the dashboard's unlock
+    /// ends it: the arm holds where it is, ignores targets and reports the stop.
+    pub stop: Option<(f64, f64)>,
     pub params: TickParams,
     pub seed: u64,
 }
@@ -41,6 +44,8 @@ pub struct Trace {
     /// Ticks on which the controller raised a fault bit: it held the robot, or a limit (the
     /// workspace, the joint speed, the tool or joint lead over the measured robot) acted.
     pub fault_ticks: usize,
+    /// Ticks on which the controller held a robot that reported a stop (`ROBOT_STOPPED`).
+    pub stopped_ticks: usize,
     /// How the policy's lag calibration ended (None: the policy has no feedback).
     pub calibration: Option<String>,
 }
@@ -100,11 +105,21 @@ pub fn run(policy: Box<dyn Policy>, obs: Observation, q0: JointVec, c: &Conditio
     let mut phase = 0.0;
     for step in 0..steps {
         if step % substeps == 0 {
+            if let Some((a, b)) = c.stop {
+                let stopped = sim.t >= a && sim.t < b;
+                if stopped && !sim.disturbance.protective_stop {
+                    sim.hold();
+                }
+                sim.disturbance.protective_stop = stopped;
+            }
             let flags = ur5e_sim::run::status_flags(&sim, false);
             let state = ur5e_sim::run::state_message(&sim, (step / substeps) as u64 + 1, flags, 0);
             let out = ctl.tick(Some(&state), 0.0, CONTROL_PERIOD, &c.params);
             if out.faults != 0 {
                 trace.fault_ticks += 1;
+            }
+            if out.faults & ipc_types::fault::ROBOT_STOPPED != 0 {
+                trace.stopped_ticks += 1;
             }
             if out.send {
                 sim.offer_target(JointVec::from(out.q), JointVec::from(out.qd));
@@ -155,4 +170,53 @@ pub fn joints_at(p: [f64; 3]) -> Result<JointVec> {
     let pose = ur5e_sim::demo::pose_at(glam::DVec3::new(p[0], p[1], p[2]));
     ur5e::ik_nearest(&pose, &JointVec::from(ur5e::HOME))
         .with_context(|| format!("the tool position {p:?} is out of reach"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use isochron::run_metrics;
+
+    /// A protective stop in lockstep, deterministic: the shipped daemon config's policy and
+    /// limits on the shipped lemniscate model, from where `isochronctl demo` starts the robot,
+    /// stopped for 6 s at 14.5 s (the stopping point where a silent cut's recovery was worst
+    /// before the tool-lead bound).
+    #[test]
+    fn a_protective_stop_holds_the_robot_and_the_motion_resumes_gently_in_tempo() {
+        let s = crate::tempo::setup(&crate::repo_path("models/lemniscate"), &crate::repo_path("data/lemniscate.csv"))
+            .unwrap();
+        let model = isochron::PhaseAmplitudeModel::load(&s.model_dir).unwrap();
+        let policy = Box::new(s.shipped.feedback.phase_amplitude(model, s.obs.clone()).unwrap());
+        let (from, until) = (14.5, 20.5);
+        let c = Conditions {
+            duration: 45.0,
+            noise_sigma: 0.0,
+            cut: None,
+            push: None,
+            stop: Some((from, until)),
+            params: TickParams::default(),
+            seed: 7,
+        };
+        let tr = run(policy, s.obs.clone(), s.q0, &c, 0.02).unwrap();
+        // Held: the arm stops and stays stopped (the simulator's servo holds where it was,
+        // settling within a second; the controller holds the measured joints, ROBOT_STOPPED).
+        let held = tr.during(from + 1.0, until);
+        let creep = tr.peak_speed(&held);
+        // After the unlock the policy restarts from the robot at rest, its speed ramped over
+        // 1 s: no lunge, back on the figure-eight, in tempo.
+        let after = tr.during(until, until + 5.0);
+        let recovery = tr.peak_speed(&after) / s.demo_peak;
+        let off = run_metrics::orbit_max(&tr.pos, &after, s.reference.orbit());
+        let period = run_metrics::period_between(&tr.t, &tr.pos, until + 5.0, f64::INFINITY).unwrap();
+        let rms = run_metrics::orbit_rms(&tr.pos, &tr.during(until + 5.0, 45.0), s.reference.orbit());
+        // Measured: creep 0.3 mm/s, recovery 0.92×, 24.0 mm off the path (the
+        // transient the model learned from rest cuts a chord to the cycle), period +0.03 %,
+        // 8.9 mm RMS from the figure-eight after it.
+        assert!(creep < 1e-3, "the arm moved at {creep} m/s while stopped");
+        assert!((299..=301).contains(&tr.stopped_ticks), "{} ticks held for a stop of 300", tr.stopped_ticks);
+        assert!((0.5..=1.2).contains(&recovery), "resumed at {recovery}× the demonstration's peak");
+        assert!(off < 0.035, "{} mm off the figure-eight after the stop", off * 1e3);
+        assert!((period / s.reference.period - 1.0).abs() < 0.01, "period {period} s");
+        assert!(rms < 0.012, "{} mm from the figure-eight", rms * 1e3);
+    }
 }

@@ -182,6 +182,7 @@ fn push_rows(s: &Setup, quick: bool, paper_gain: f64) -> Result<Vec<Row>> {
                 noise_sigma: 0.0,
                 cut: None,
                 push: None,
+                stop: None,
                 params: TickParams::default(),
                 seed: 7,
             };
@@ -231,6 +232,7 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         noise_sigma: noise,
         cut: None,
         push: None,
+        stop: None,
         params: params(speed, scale, true),
         seed: 7,
     };
@@ -405,6 +407,7 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
             noise_sigma: 0.0,
             cut: Some((cut_from, cut_from + cut_len)),
             push: None,
+            stop: None,
             params: params(1.0, 1.0, feedback),
             seed: 7,
         };

@@ -112,18 +112,18 @@ impl Score {
 }
 
 pub struct Setup {
-    model_dir: std::path::PathBuf,
-    obs: Observation,
+    pub(crate) model_dir: std::path::PathBuf,
+    pub(crate) obs: Observation,
     latent_dim: usize,
     phases: usize,
     omega: f64,
     omega_all: Vec<f64>,
     lambda: Vec<f64>,
-    reference: PeriodicReference,
-    demo_peak: f64,
+    pub(crate) reference: PeriodicReference,
+    pub(crate) demo_peak: f64,
     /// The daemon's shipped config.
-    shipped: DaemonConfig,
-    q0: JointVec,
+    pub(crate) shipped: DaemonConfig,
+    pub(crate) q0: JointVec,
 }
 
 pub fn setup(model_dir: &Path, demo_csv: &Path) -> Result<Setup> {
@@ -185,7 +185,7 @@ fn calibration_note(tr: &Trace) -> String {
 /// Runs one setting: nominal and cut.
 pub fn score(s: &Setup, set: &Setting, duration: f64, cuts: usize) -> Result<Score> {
     let params = TickParams { speed: 1.0, scale: 1.0, feedback: set.gain.is_some() || set.shipped };
-    let nominal = Conditions { duration, noise_sigma: 0.0, cut: None, push: None, params, seed: 7 };
+    let nominal = Conditions { duration, noise_sigma: 0.0, cut: None, push: None, stop: None, params, seed: 7 };
     let tr = closed_loop::run(policy(s, set)?, s.obs.clone(), s.q0, &nominal, SAMPLE_DT)?;
     let from = 10.0;
     let period_s = run_metrics::period_between(&tr.t, &tr.pos, from, f64::INFINITY).unwrap_or(f64::NAN);
