@@ -10,7 +10,9 @@
 //! `servoj` is modelled as the commanded positions smoothed to first order with time constant
 //! `lookahead_time`, the commanded velocity fed forward, into the simulator's own PD servo;
 //! `gain` is checked against URScript's range but not modelled (the servo's gains apply).
-//! `stopj` holds where the robot is (the PD servo stops it; the deceleration is not modelled).
+//! `stopj(a)` decelerates the arm on its path from where it is: the fastest joint at `a`, the
+//! others in proportion, so all stop together (URScript: "joint acceleration of leading
+//! axis"), the decelerating positions fed to the PD servo.
 //! A control cut (`SimCommand::ControlCut`) shows as a safeguard stop in `safety_mode`; a
 //! protective stop (`SimCommand::ProtectiveStop`) stops the program and holds the arm until the
 //! dashboard (TCP 29999) unlocks it. The dashboard also powers the arm off and on, releases the
@@ -116,7 +118,36 @@ struct Follow {
     /// The smoothed reference and the commanded velocity.
     reference: Option<JointVec>,
     velocity: JointVec,
-    stopped: bool,
+    /// Not following: stopping or stopped (`stopj`).
+    stopping: Option<Stopping>,
+}
+
+/// `stopj(a)` from joints `from` at velocity `v0`: v(t) = v0 (1 − t/T), T = max|v0ᵢ| / a, so the
+/// leading joint decelerates at `a`, every joint stops at T, and the arm stays on its path.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Stopping {
+    from: JointVec,
+    v0: JointVec,
+    duration: f64,
+    elapsed: f64,
+}
+
+impl Stopping {
+    fn new(from: JointVec, v0: JointVec, decel: f64) -> Self {
+        let duration = if decel > 0.0 { v0.amax() / decel } else { 0.0 };
+        Self { from, v0, duration, elapsed: 0.0 }
+    }
+
+    /// Advances by `dt`: the positions and velocities the servo is given.
+    fn step(&mut self, dt: f64) -> (JointVec, JointVec) {
+        self.elapsed += dt;
+        let t = self.elapsed.min(self.duration);
+        if self.duration <= 0.0 {
+            return (self.from, JointVec::zeros());
+        }
+        let q = self.from + self.v0 * (t - t * t / (2.0 * self.duration));
+        (q, self.v0 * (1.0 - t / self.duration))
+    }
 }
 
 /// The RTDE server, the script listener and what they share with the simulation.
@@ -235,14 +266,16 @@ impl RtdeSide {
         let inputs = self.shared.inputs();
         let f = &mut self.follow;
         if inputs.int[servo::COMMAND_REGISTER] != servo::COMMAND_SERVO {
-            if !f.stopped {
-                sim.hold();
-                f.stopped = true;
+            if f.stopping.is_none() {
                 f.reference = None;
+                f.stopping = Some(Stopping::new(sim.q, sim.qd, params.stop_decel));
+            }
+            if let Some((q, v)) = f.stopping.as_mut().map(|s| s.step(sim.dt)) {
+                sim.offer_target(q, v);
             }
             return;
         }
-        f.stopped = false;
+        f.stopping = None;
         let counter = inputs.int[servo::COUNTER_REGISTER];
         if f.last_counter != Some(counter) {
             let q = JointVec::from_fn(|i, _| inputs.double[servo::TARGET_REGISTER + i]);
@@ -250,7 +283,7 @@ impl RtdeSide {
             if !in_range {
                 tracing::warn!("servo program: target {counter} is outside the joint ranges; stopping");
                 sim.hold();
-                f.stopped = true;
+                f.stopping = Some(Stopping::new(sim.q, JointVec::zeros(), params.stop_decel));
                 return;
             }
             f.velocity = match f.last_cmd {
@@ -306,5 +339,36 @@ impl RtdeSide {
             // Bit 1 of robot_status_bits: a program is running.
             s.robot_status_bits = if playing { 0b11 } else { 0b01 };
         });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stopj_decelerates_the_leading_joint_at_its_rate_and_stops_every_joint_on_the_path() {
+        // Joint 0 at 0.6 rad/s leads, joint 3 at −0.2 rad/s; a = 3 rad/s²: both stop at 0.2 s.
+        let v0 = JointVec::from([0.6, 0.0, 0.0, -0.2, 0.0, 0.0]);
+        let from = JointVec::from(ur5e::HOME);
+        let mut s = Stopping::new(from, v0, 3.0);
+        let dt = 0.002;
+        let (mut q, mut v) = (from, v0);
+        let mut steps = 0;
+        while v.amax() > 0.0 {
+            let before = v;
+            (q, v) = s.step(dt);
+            // The leading joint's speed falls by a·dt per step, the others in proportion.
+            assert!((before[0] - v[0] - 3.0 * dt).abs() < 1e-12, "{before} → {v}");
+            assert!((v[3] / v[0] + 1.0 / 3.0).abs() < 1e-9 || v[0] == 0.0, "{v}");
+            steps += 1;
+        }
+        assert_eq!(steps, 100, "0.2 s at 2 ms");
+        // v0² / (2a) on the leading joint, and on the line from the start along v0.
+        let d = q - from;
+        assert!((d[0] - 0.6 * 0.6 / 6.0).abs() < 1e-9 && (d[3] + 0.2 * 0.2 / 6.0 * 3.0).abs() < 1e-9, "{d}");
+        assert_eq!(s.step(dt), (q, JointVec::zeros()), "then it holds");
+        // At rest (or with no deceleration given) it holds where it is.
+        assert_eq!(Stopping::new(from, JointVec::zeros(), 3.0).step(dt), (from, JointVec::zeros()));
     }
 }
