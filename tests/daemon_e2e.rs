@@ -37,7 +37,7 @@ fn figure_eight_with_anomaly_feedback_on_and_off() {
     // Thresholds from measured runs (docs/RESULTS.md, "Feedback that keeps the tempo"), with headroom
     // where the goal allows it.
     assert!(f(&on, "path_rmse_m") < 0.02, "tracking {}", f(&on, "path_rmse_m"));
-    // The shipped feedback keeps the demonstrated period (measured +0.04 %; the goal is 1 %).
+    // The shipped feedback keeps the demonstrated period (measured +0.01 %; the goal is 1 %).
     assert!(f(&on, "period_error").abs() < 0.01, "period {} s vs {} s", f(&on, "period_s"), f(&on, "demo_period_s"));
     assert!(f(&off, "period_error").abs() < 0.002, "open loop keeps the period: {off}");
     assert_eq!(on["lag_source"], "calibrated", "{on}");
@@ -46,18 +46,18 @@ fn figure_eight_with_anomaly_feedback_on_and_off() {
     let aligned = |v: &serde_json::Value, k: &str| v["stretches"][0]["alignment"][k].as_f64().unwrap_or(f64::NAN);
     assert!(aligned(&on, "rms_m") <= 1.2 * aligned(&off, "rms_m"), "{on}\n{off}");
     assert!(aligned(&on, "drift_s").abs() < 0.1, "drift {}", aligned(&on, "drift_s"));
-    // With feedback the latent phase waits during the cut (≤ 15 % of open loop; measured 8.9 %);
+    // With feedback the latent phase waits during the cut (≤ 15 % of open loop; measured 9.0 %);
     // without it, it runs on open loop.
     assert!(f(&on, "phase_advance_during_cut") < 0.15 * f(&on, "open_loop_phase_advance"), "{on}");
     assert!((f(&off, "phase_advance_during_cut") - f(&off, "open_loop_phase_advance")).abs() < 0.2, "{off}");
     // It moves again (no stall in a spurious equilibrium) and resumes within the goal's 1.2×
-    // the demonstration's peak speed (measured 1.10×), the joints within their bound.
+    // the demonstration's peak speed (measured 1.06×), the joints within their bound.
     assert!((0.5..=1.2).contains(&f(&on, "recovery_speed_ratio")), "{on}");
     assert!(f(&on, "recovery_peak_joint_speed") <= f(&on, "max_joint_speed"), "{on}");
     // Without feedback the desired motion ran on through the cut. The tool-lead bound keeps
     // the released robot from rushing (measured 1.18×), so the difference shows in where it
     // goes: it cuts across the figure-eight to catch up (measured 37.9 mm off the path in the
-    // 5 s after the cut, against 10.8 mm with feedback). During the cut both runs' targets are
+    // 5 s after the cut, against 10.7 mm with feedback). During the cut both runs' targets are
     // bounded by the measured robot (`control::tests::the_desired_tool_stays_within_the_tool_lead_of_the_measured_tool`).
     assert!(f(&off, "recovery_peak_joint_speed") <= f(&off, "max_joint_speed"), "{off}");
     assert!(f(&on, "recovery_off_path_m") < 0.02, "{on}");

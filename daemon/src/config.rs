@@ -90,7 +90,7 @@ impl Default for FeedbackConfig {
             phi_ff: vec![],
             nominal_fraction: 0.015,
             threshold_rad: 0.15,
-            schedule_filter_s: 0.3,
+            schedule_filter_s: 1.0,
             noise_rad: 0.02,
             lag_s: None,
             calibration: CalibrationConfig::default(),
@@ -366,7 +366,7 @@ mod tests {
     fn the_shipped_config_is_the_documented_feedback() {
         let f = shipped().feedback;
         assert_eq!((f.gain, f.nominal_fraction, f.threshold_rad), (5.0, 0.015, 0.15));
-        assert_eq!((f.schedule_filter_s, f.noise_rad, f.lag_s), (0.3, 0.02, None));
+        assert_eq!((f.schedule_filter_s, f.noise_rad, f.lag_s), (1.0, 0.02, None));
         assert!(f.calibration.at_startup && f.calibration.harmonics == 4);
         // The built-in defaults are the shipped ones, so a config without [feedback] behaves
         // the same.

@@ -246,6 +246,7 @@ pub fn settings(quick: bool) -> Vec<Setting> {
     // 0.3 s; `weighted` adds the noise weighting.
     let sched = |g: f64, rho0| Setting { label: "+ schedule", ..wave(g, Some((0.075 / g, rho0, 0.3))) };
     let weighted = |sigma0| Setting { label: "+ schedule + noise weight", noise_rad: sigma0, ..sched(5.0, 0.15) };
+    let filtered = |filter_s| Setting { schedule: Some((0.015, 0.15, filter_s)), ..weighted(0.02) };
     if quick {
         return vec![base, plain(1.5), shipped];
     }
@@ -275,6 +276,10 @@ pub fn settings(quick: bool) -> Vec<Setting> {
         weighted(0.05),
         weighted(0.1),
         Setting { label: "+ schedule + noise weight, scaled", scaled: true, ..weighted(0.02) },
+        // The residual's filter with the noise weight: 0.3 s was shipped before 1 s.
+        filtered(0.6),
+        filtered(1.5),
+        filtered(2.0),
         shipped,
     ]
 }
