@@ -619,6 +619,20 @@ mod tests {
     }
 
     #[test]
+    fn a_take_starts_at_rest_and_comes_up_to_tempo() {
+        // The head's travel over the first 0.1 s, against its mean over 0.1 s windows of a bar
+        // at tempo (the marker noise, 0.5 mm, is on both).
+        let cap = capture(3);
+        let n = (0.1 * CAPTURE_HZ) as usize;
+        let travel = |k: usize| (0..3).map(|a| (cap[k + n][a] - cap[k][a]).powi(2)).sum::<f64>().sqrt();
+        let windows: Vec<usize> = (0..59).map(|w| (5.0 * CAPTURE_HZ) as usize + w * n).collect();
+        let at_tempo = windows.iter().map(|&k| travel(k)).sum::<f64>() / windows.len() as f64;
+        assert!(travel(0) < 0.1 * at_tempo, "start {} m, at tempo {at_tempo} m", travel(0));
+        assert_eq!(ease_in(0.0), 0.0);
+        assert_eq!(ease_in(EASE_S), 1.0);
+    }
+
+    #[test]
     fn the_tempo_profile_moves_the_bar_phase_by_its_integral_and_the_takes_are_unchanged() {
         // A profile of 1 gives the training takes bit for bit.
         assert_eq!(capture_with(3, TAKE_S, &|_| 1.0).0, capture(3));

@@ -259,8 +259,8 @@ pub fn report(
         .collect();
     let (cut_start, cut_end) = (cut.first().copied().unwrap_or(f64::NAN), cut.last().copied().unwrap_or(f64::NAN));
     let excluded = |t: f64| cut_start.is_finite() && t >= cut_start && t <= cut_end + 3.0;
-    // After the cut and the 3 s of its recovery (every t past the start when there is no cut).
-    let excluded_until = |t: f64| if cut_start.is_finite() { t > cut_end + 3.0 } else { false };
+    // After the cut and the 3 s of its recovery (none without a cut).
+    let after_recovery = |t: f64| cut_start.is_finite() && t > cut_end + 3.0;
     let on_path: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= 5.0 && !excluded(t[k])).collect();
     let path_rmse = run_metrics::orbit_rms(&pos, &on_path, reference.orbit());
     let after: Vec<usize> = (0..t.len()).filter(|&k| t[k] > cut_end && t[k] <= cut_end + 5.0).collect();
@@ -305,8 +305,9 @@ pub fn report(
         (Some(tails), Some(length)) => {
             let rod = isochron::observe::Rod::new(length, daemon_cfg.tool.rod_axis)?;
             let axes: Vec<[f64; 3]> = samples.iter().map(|s| rod.axis_of(&s.quat)).collect();
+            // Before the cut: from the end of the calibration (all of the run without a cut).
             let before: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= settled && !(t[k] >= cut_start)).collect();
-            let after: Vec<usize> = (0..t.len()).filter(|&k| excluded_until(t[k])).collect();
+            let after: Vec<usize> = (0..t.len()).filter(|&k| after_recovery(t[k])).collect();
             let axis = |ks: &[usize]| run_metrics::rod_axis_rms(&pos, &axes, ks, &demo.pos, tails, length).to_degrees();
             Some(RodScores {
                 head_before_m: run_metrics::orbit_rms(&pos, &before, &demo.pos),
