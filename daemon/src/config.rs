@@ -434,7 +434,7 @@ mod tests {
     }
 
     #[test]
-    fn the_shipped_baton_config_runs_the_rod_model_and_a_tool_model_refuses_a_rod_card() {
+    fn the_shipped_baton_config_runs_the_rod_model_and_a_rod_card_needs_its_length() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
         let mut c = DaemonConfig::load(&dir.join("config/isochrond-baton.toml")).expect("the baton config loads");
         c.model = dir.join(&c.model);
