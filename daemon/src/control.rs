@@ -16,7 +16,7 @@
 //! points obey the workspace box and the tool-lead bound.
 
 use ipc_types::{RobotState, fault};
-use nalgebra::{Isometry3, Quaternion, Translation3, Unit, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3, Vector6};
 use ur5e::{DOF, JointVec, UR5E};
 
 use crate::observe::{Observation, Rod, ToolState};
@@ -175,6 +175,21 @@ impl Controller {
         acted
     }
 
+    /// Clamps a desired point `pos` into the workspace box, stopping `vel` on each axis that
+    /// was clamped; true if it acted.
+    fn clamp_to_workspace(&self, pos: &mut [f64; 3], vel: &mut [f64; 3]) -> bool {
+        let mut acted = false;
+        for a in 0..3 {
+            let clamped = pos[a].clamp(self.limits.workspace_min[a], self.limits.workspace_max[a]);
+            if clamped != pos[a] {
+                acted = true;
+                pos[a] = clamped;
+                vel[a] = 0.0;
+            }
+        }
+        acted
+    }
+
     /// Pulls the desired tool position `pos` to within the tool-lead bound of the measured
     /// `tool`, scaling the desired velocity `vel` by the same factor; true if it acted.
     fn bound_tool_lead(&self, pos: &mut [f64; 3], vel: &mut [f64; 3], tool: &[f64; 3]) -> bool {
@@ -309,15 +324,10 @@ impl Controller {
             self.resuming = (ramp < 1.0).then_some(t);
         }
         let p = &params;
-        let [w, i, j, k] = s.tool_quat;
-        let mut tool = ToolState {
-            pos: s.tool_pos,
-            vel: s.tool_vel,
-            rot: UnitQuaternion::from_quaternion(Quaternion::new(w, i, j, k)),
-            omega: [0.0; 3],
-        };
+        let mut tool = ToolState::at(s.tool_pos, s.tool_vel);
         if self.obs.rod.is_some() {
-            // The tool's angular velocity, for the tail's: the Jacobian's angular rows.
+            // Only a rod reads the tool's orientation and its turn (the Jacobian's angular rows).
+            tool.rot = crate::observe::rotation(&s.tool_quat);
             let w = ur5e::jacobian(&JointVec::from(s.q)).fixed_rows::<3>(3) * JointVec::from(s.qd);
             tool.omega = w.into();
         }
@@ -353,12 +363,9 @@ impl Controller {
                 None => s.tool_pos[a],
             };
             vel[a] = self.obs.velocity_index[a].map(|i| self.x_des[i]).unwrap_or(0.0);
-            let clamped = pos[a].clamp(self.limits.workspace_min[a], self.limits.workspace_max[a]);
-            if clamped != pos[a] {
-                faults |= fault::LIMIT;
-                pos[a] = clamped;
-                vel[a] = 0.0;
-            }
+        }
+        if self.clamp_to_workspace(&mut pos, &mut vel) {
+            faults |= fault::LIMIT;
         }
         // Bound the lead over the measured tool (where the policy follows positions): a robot
         // released from a stall is asked to catch up no faster than it follows at speed.
@@ -377,14 +384,11 @@ impl Controller {
                     tail[a] = self.x_des[i];
                     measured_tail[a] = self.x[i];
                     tail_vel[a] = self.obs.tail_velocity_index[a].map(|i| self.x_des[i]).unwrap_or(0.0);
-                    let clamped = tail[a].clamp(self.limits.workspace_min[a], self.limits.workspace_max[a]);
-                    if clamped != tail[a] {
-                        faults |= fault::LIMIT;
-                        tail[a] = clamped;
-                        tail_vel[a] = 0.0;
-                    }
                 }
-                if self.bound_tool_lead(&mut tail, &mut tail_vel, &measured_tail) {
+                // Both bounds act (`|`, not `||`): the lead is bounded from the clamped tail.
+                if self.clamp_to_workspace(&mut tail, &mut tail_vel)
+                    | self.bound_tool_lead(&mut tail, &mut tail_vel, &measured_tail)
+                {
                     faults |= fault::LIMIT;
                 }
                 let (r, w, limited) = self.rod_orientation(&rod, &pos, &vel, &tail, &tail_vel);

@@ -106,11 +106,16 @@ impl Rod {
     }
 }
 
+/// The orientation of a state's `tool_quat` (w, x, y, z), normalised (NaN for a zero one).
+pub fn rotation(tool_quat: &[f64; 4]) -> UnitQuaternion<f64> {
+    let [w, i, j, k] = *tool_quat;
+    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, i, j, k))
+}
+
 impl Rod {
     /// The rod's direction (world, unit) for a tool in orientation `tool_quat` (w, x, y, z).
     pub fn axis_of(&self, tool_quat: &[f64; 4]) -> [f64; 3] {
-        let [w, i, j, k] = *tool_quat;
-        (UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, i, j, k)) * self.axis_in_tool).into()
+        (rotation(tool_quat) * self.axis_in_tool).into()
     }
 }
 
