@@ -313,6 +313,27 @@ impl Connection {
         self.reply(Reply::Text(TextMessage { message, source: "isochron ur5e-sim".into(), level: Level::Error as u8 }))
     }
 
+    /// Closes gently after a fatal error: ends the sending side, then reads and drops what the
+    /// client still sends (for at most 200 ms) until it closes too. A socket closed with
+    /// unread input sends a reset, and the client would lose the error text before it.
+    fn linger(&mut self) {
+        let _ = self.stream.flush();
+        let _ = self.stream.shutdown(std::net::Shutdown::Write);
+        let until = Instant::now() + Duration::from_millis(200);
+        let mut buf = [0u8; 4096];
+        while let Some(left) = until.checked_duration_since(Instant::now()) {
+            match readable_within(&self.stream, left) {
+                Ok(true) => match self.stream.read(&mut buf) {
+                    Ok(0) => return,
+                    Ok(_) => {}
+                    Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::Interrupted) => {}
+                    Err(_) => return,
+                },
+                _ => return,
+            }
+        }
+    }
+
     fn serve(&mut self, stop: &AtomicBool) -> Result<(), End> {
         let mut buf = [0u8; 4096];
         while !stop.load(Ordering::Relaxed) {
@@ -340,6 +361,7 @@ impl Connection {
                     Ok(None) => break,
                     Err(e) if e.is_fatal() => {
                         let _ = self.error_text(format!("{e}; closing the connection"));
+                        self.linger();
                         return Err(End::Malformed(e));
                     }
                     Err(e) => self.error_text(e.to_string())?,
