@@ -5,11 +5,16 @@
 //! - the lemniscate of `config/train/lemniscate.toml`: 64 windows × 300 steps, 6 observables,
 //!   a latent of 32 (`lemniscate_transients.toml` has the same shapes).
 //!
-//! `cargo bench --bench train_step` (`-- lemniscate` for one workload). The PyTorch anchor for
-//! the same shapes is `../shared/bench/torch_train_step.py`; docs/RESULTS.md has both.
+//! Each through the trainer's fused step (`fused`, hand-derived gradients) and through burn's
+//! autodiff (`autodiff`, the reference it is checked against).
+//!
+//! `cargo bench --bench train_step` (`-- lemniscate` for one workload, `-- fused` for one
+//! engine). The PyTorch anchor for the same shapes is `../shared/bench/torch_train_step.py`;
+//! docs/RESULTS.md has both.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use isochron_train::{Problem, TrainConfig, train::Trainer};
+use isochron_train::train::{AutodiffTrainer, Trainer};
+use isochron_train::{Problem, TrainConfig};
 
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
@@ -31,10 +36,17 @@ fn bench(c: &mut Criterion) {
             let pb = problem(config, hidden);
             let mut trainer = Trainer::new(&pb, 0);
             let mut it = 0;
-            group.bench_function(format!("{name}_hidden{hidden}"), |b| {
+            group.bench_function(format!("{name}_hidden{hidden}_fused"), |b| {
                 b.iter(|| {
                     it += 1;
                     trainer.step(it, 1e-3)
+                })
+            });
+            let mut reference = AutodiffTrainer::new(&pb, 0);
+            group.bench_function(format!("{name}_hidden{hidden}_autodiff"), |b| {
+                b.iter(|| {
+                    it += 1;
+                    reference.step(it, 1e-3)
                 })
             });
         }

@@ -4,8 +4,10 @@
 //! standalone ONNX graphs with a model card (see the `isochron` crate for the runtime side).
 //!
 //! Pipeline: [`data`] / [`systems`] (demonstrations) → [`estimate`] (ω, λ range) →
-//! [`problem`] (split, normalise, fix ω and λ) → [`net`] + [`loss`] + [`train`] (burn, Flex CPU
-//! backend) → [`export`] + [`artifact`] (ONNX, model card, tract parity check).
+//! [`problem`] (split, normalise, fix ω and λ) → [`net`] + [`loss`] (burn modules, the Flex CPU
+//! backend and its autodiff: the reference) → [`fused`] (the same step with hand-derived
+//! gradients, which [`train`] runs) → [`export`] + [`artifact`] (ONNX, model card, tract
+//! parity check).
 //! [`baseline`] fits the rhythmic DMP to the same demonstrations.
 
 pub mod alloc;
@@ -15,6 +17,7 @@ pub mod config;
 pub mod data;
 pub mod estimate;
 pub mod export;
+pub mod fused;
 pub mod loss;
 pub mod net;
 pub mod plot;

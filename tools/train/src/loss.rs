@@ -10,42 +10,31 @@ use burn::tensor::{Device, Tensor, TensorData};
 use crate::config::LossSwitches;
 use crate::net::{NetSpec, PaNet, to_vec};
 
-/// The constant tensors of the loss for one (horizon, γ, ω, λ, Δt).
-pub struct LossConsts {
-    horizon: usize,
-    phases: usize,
-    m: usize,
-    dt: f64,
-    kappa: f64,
-    /// Rollout z_k = z₀ ⊙ mult_k + add_k, [1, H, M].
-    mult: Tensor<3>,
-    add: Tensor<3>,
-    /// One step of the flow, [1, 1, M].
-    step_mult: Tensor<3>,
-    step_add: Tensor<3>,
-    /// Discount weights (1 − γ)γ^k, [1, H, 1].
-    w: Tensor<3>,
-    /// The same with w₀ = 0 (terms that sum from k = 1), [1, H, 1].
-    w_from1: Tensor<3>,
-    /// λ-scaled factor c_k = (1 − γd)/(1 − γ) ⊙ d^k, d = [1, e^{−λΔt}], [1, H, M].
-    c: Tensor<3>,
+/// The loss's constants for one (horizon, γ, κ, ω, λ, Δt), flat and row-major: the burn loss
+/// makes tensors of them ([`LossConsts`]), [`crate::fused`] reads them as they are.
+#[derive(Debug, Clone)]
+pub struct LossTables {
+    pub horizon: usize,
+    pub phases: usize,
+    pub m: usize,
+    pub dt: f64,
+    pub kappa: f64,
+    /// Rollout z_k = z₀ ⊙ mult_k + add_k, [H, M].
+    pub mult: Vec<f32>,
+    pub add: Vec<f32>,
+    /// One step of the flow, [M].
+    pub step_mult: Vec<f32>,
+    pub step_add: Vec<f32>,
+    /// Discount weights (1 − γ)γ^k, [H].
+    pub w: Vec<f32>,
+    /// The same with w₀ = 0 (terms that sum from k = 1), [H].
+    pub w_from1: Vec<f32>,
+    /// λ-scaled factor c_k = (1 − γd)/(1 − γ) ⊙ d^k, d = [1, e^{−λΔt}], [H, M].
+    pub c: Vec<f32>,
 }
 
-fn t3(v: Vec<f32>, shape: [usize; 3], device: &Device) -> Tensor<3> {
-    Tensor::from_data(TensorData::new(v, shape), device)
-}
-
-impl LossConsts {
-    pub fn new(
-        spec: &NetSpec,
-        horizon: usize,
-        gamma: f64,
-        kappa: f64,
-        omega: &[f64],
-        lambda: &[f64],
-        dt: f64,
-        device: &Device,
-    ) -> Self {
+impl LossTables {
+    pub fn new(spec: &NetSpec, horizon: usize, gamma: f64, kappa: f64, omega: &[f64], lambda: &[f64], dt: f64) -> Self {
         let (p, m) = (spec.phases, spec.latent_dim);
         let (mut mult, mut add, mut c) = (Vec::new(), Vec::new(), Vec::new());
         for k in 0..horizon {
@@ -63,25 +52,55 @@ impl LossConsts {
                 }
             }
         }
-        let step_mult: Vec<f32> =
-            (0..m).map(|i| if i < p { 1.0 } else { (-lambda[i - p] * dt).exp() as f32 }).collect();
-        let step_add: Vec<f32> = (0..m).map(|i| if i < p { (omega[i] * dt) as f32 } else { 0.0 }).collect();
+        let step_mult = (0..m).map(|i| if i < p { 1.0 } else { (-lambda[i - p] * dt).exp() as f32 }).collect();
+        let step_add = (0..m).map(|i| if i < p { (omega[i] * dt) as f32 } else { 0.0 }).collect();
         let w: Vec<f32> = (0..horizon).map(|k| ((1.0 - gamma) * gamma.powi(k as i32)) as f32).collect();
-        let mut w1 = w.clone();
-        w1[0] = 0.0;
+        let mut w_from1 = w.clone();
+        w_from1[0] = 0.0;
+        Self { horizon, phases: p, m, dt, kappa, mult, add, step_mult, step_add, w, w_from1, c }
+    }
+}
+
+/// The constant tensors of the loss (the shapes broadcast over the batch).
+pub struct LossConsts {
+    horizon: usize,
+    phases: usize,
+    m: usize,
+    dt: f64,
+    kappa: f64,
+    /// [1, H, M].
+    mult: Tensor<3>,
+    add: Tensor<3>,
+    /// [1, 1, M].
+    step_mult: Tensor<3>,
+    step_add: Tensor<3>,
+    /// [1, H, 1].
+    w: Tensor<3>,
+    w_from1: Tensor<3>,
+    /// [1, H, M].
+    c: Tensor<3>,
+}
+
+fn t3(v: Vec<f32>, shape: [usize; 3], device: &Device) -> Tensor<3> {
+    Tensor::from_data(TensorData::new(v, shape), device)
+}
+
+impl LossConsts {
+    pub fn new(t: &LossTables, device: &Device) -> Self {
+        let (h, m) = (t.horizon, t.m);
         Self {
-            horizon,
-            phases: p,
+            horizon: h,
+            phases: t.phases,
             m,
-            dt,
-            kappa,
-            mult: t3(mult, [1, horizon, m], device),
-            add: t3(add, [1, horizon, m], device),
-            step_mult: t3(step_mult, [1, 1, m], device),
-            step_add: t3(step_add, [1, 1, m], device),
-            w: t3(w, [1, horizon, 1], device),
-            w_from1: t3(w1, [1, horizon, 1], device),
-            c: t3(c, [1, horizon, m], device),
+            dt: t.dt,
+            kappa: t.kappa,
+            mult: t3(t.mult.clone(), [1, h, m], device),
+            add: t3(t.add.clone(), [1, h, m], device),
+            step_mult: t3(t.step_mult.clone(), [1, 1, m], device),
+            step_add: t3(t.step_add.clone(), [1, 1, m], device),
+            w: t3(t.w.clone(), [1, h, 1], device),
+            w_from1: t3(t.w_from1.clone(), [1, h, 1], device),
+            c: t3(t.c.clone(), [1, h, m], device),
         }
     }
 }
@@ -96,6 +115,20 @@ pub struct Batch {
     pub eps_z0: Tensor<3>,
     pub eps_dec: Tensor<2>,
     pub eps_lat: Tensor<3>,
+}
+
+impl Batch {
+    /// The tensors of a batch of draws.
+    pub fn new(d: &crate::fused::Draws, h: usize, m: usize, n_obs: usize, device: &Device) -> Self {
+        let (b, tensor) = (d.b, |v: &[f32], shape: [usize; 3]| t3(v.to_vec(), shape, device));
+        Self {
+            x: Tensor::from_data(TensorData::new(d.x.clone(), [b * h, n_obs]), device),
+            b,
+            eps_z0: tensor(&d.eps_z0, [b, 1, m]),
+            eps_dec: Tensor::from_data(TensorData::new(d.eps_dec.clone(), [b * h, m]), device),
+            eps_lat: tensor(&d.eps_lat, [b, h - 1, m]),
+        }
+    }
 }
 
 /// Values of the six terms (each before its on/off switch).
@@ -255,7 +288,7 @@ mod tests {
                 (wraps > 0).then_some((net, z))
             })
             .expect("a seed whose encoded phases wrap");
-        let k = LossConsts::new(&spec, H, GAMMA, KAPPA, &[OMEGA], &[LAMBDA], DT, &device);
+        let k = LossConsts::new(&LossTables::new(&spec, H, GAMMA, KAPPA, &[OMEGA], &[LAMBDA], DT), &device);
         let eps = |len: usize, f: f32| (0..len).map(|i| f * ((i % 5) as f32 - 2.0)).collect::<Vec<f32>>();
         let batch = Batch {
             x: x.clone(),

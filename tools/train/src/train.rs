@@ -7,7 +7,8 @@ use burn::tensor::{Device, Tensor, TensorData};
 use rand::{Rng, SeedableRng, rngs::StdRng};
 
 use crate::config::{TrainParams, Windows};
-use crate::loss::{Batch, LossConsts, Terms, loss};
+use crate::fused::{self, Adam, Draws, Params, Workspace};
+use crate::loss::{Batch, LossConsts, LossTables, Terms, loss};
 use crate::net::{PaNet, to_vec};
 use crate::problem::Problem;
 
@@ -66,27 +67,22 @@ fn laplace(rng: &mut StdRng, b: f64) -> f32 {
     (-b * u.signum() * (1.0 - 2.0 * u.abs()).max(f64::MIN_POSITIVE).ln()) as f32
 }
 
-fn noise(rng: &mut StdRng, b: f64, len: usize) -> Vec<f32> {
-    (0..len).map(|_| laplace(rng, b)).collect()
-}
-
-/// Samples B windows of H samples (trajectories with replacement, uniform start), normalised.
-fn sample_batch(pb: &Problem, t: &TrainParams, rng: &mut StdRng, device: &Device) -> Batch {
+/// Samples B windows of H samples (trajectories with replacement, uniform start), normalised,
+/// and their noise draws, into `d` (its buffers reused).
+fn sample_batch(pb: &Problem, t: &TrainParams, rng: &mut StdRng, d: &mut Draws) {
     let (n, h, b, m) = (pb.spec.n_obs, t.horizon, t.batch, pb.spec.latent_dim);
-    let mut x = Vec::with_capacity(b * h * n);
+    d.b = b;
+    d.x.clear();
     for _ in 0..b {
         let traj = &pb.train.trajectories[rng.random_range(0..pb.train.trajectories.len())];
         let start = window_start(t.windows, traj.len(n), h, rng);
         for row in traj.data[start * n..(start + h) * n].chunks_exact(n) {
-            x.extend(row.iter().enumerate().map(|(i, v)| ((v - pb.mean[i]) / pb.std[i]) as f32));
+            d.x.extend(row.iter().enumerate().map(|(i, v)| ((v - pb.mean[i]) / pb.std[i]) as f32));
         }
     }
-    Batch {
-        x: Tensor::from_data(TensorData::new(x, [b * h, n]), device),
-        b,
-        eps_z0: Tensor::from_data(TensorData::new(noise(rng, t.noise, b * m), [b, 1, m]), device),
-        eps_dec: Tensor::from_data(TensorData::new(noise(rng, t.noise, b * h * m), [b * h, m]), device),
-        eps_lat: Tensor::from_data(TensorData::new(noise(rng, t.noise, b * (h - 1) * m), [b, h - 1, m]), device),
+    for (buf, len) in [(&mut d.eps_z0, b * m), (&mut d.eps_dec, b * h * m), (&mut d.eps_lat, b * (h - 1) * m)] {
+        buf.clear();
+        buf.extend((0..len).map(|_| laplace(rng, t.noise)));
     }
 }
 
@@ -105,35 +101,84 @@ pub fn learning_rate(t: &TrainParams, it: usize, total: usize) -> f64 {
     end + 0.5 * (t.lr - end) * (1.0 + (std::f64::consts::PI * progress).cos())
 }
 
-/// The state of a run: network, optimiser, batch sampler.
+/// The state of a run: parameters, optimiser, batch sampler. Its step is [`fused`]'s, with
+/// gradients derived by hand.
 pub struct Trainer<'a> {
     pb: &'a Problem,
-    pub net: PaNet,
-    optim: burn::optim::ModuleOptimizer,
-    consts: LossConsts,
+    params: Params,
+    adam: Adam,
+    tables: LossTables,
+    work: Workspace,
+    draws: Draws,
     rng: StdRng,
-    device: Device,
 }
 
 impl<'a> Trainer<'a> {
     pub fn new(pb: &'a Problem, seed: u64) -> Self {
         let t = &pb.cfg.train;
+        let params = Params::from_net(&PaNet::init(&pb.spec, seed, &Device::flex()));
+        Self {
+            pb,
+            adam: Adam::new(params.len(), t.adam_epsilon as f32),
+            params,
+            tables: LossTables::new(&pb.spec, t.horizon, t.gamma, t.kappa, &pb.omega, &pb.lambda, pb.dt),
+            work: Workspace::default(),
+            draws: Draws::default(),
+            rng: StdRng::seed_from_u64(seed),
+        }
+    }
+
+    /// One iteration: sample a batch, evaluate the losses and their gradient, one Adam step at
+    /// `lr`.
+    pub fn step(&mut self, iteration: usize, lr: f64) -> Record {
+        let t = &self.pb.cfg.train;
+        sample_batch(self.pb, t, &mut self.rng, &mut self.draws);
+        let (total, terms) =
+            fused::loss_and_grad(&self.params, &self.pb.spec, &self.tables, &self.draws, t.losses, &mut self.work);
+        self.adam.step(&mut self.params.values, &self.work.grad, lr as f32);
+        Record { iteration, lr, total, terms }
+    }
+
+    /// The network as it stands, as burn modules (for evaluation and export).
+    pub fn net(&self) -> PaNet {
+        self.params.to_net(&Device::flex())
+    }
+}
+
+/// The same run through burn's autodiff and Adam: the reference [`fused`] is checked against
+/// in the tests, and the baseline of `cargo bench --bench train_step`.
+pub struct AutodiffTrainer<'a> {
+    pb: &'a Problem,
+    pub net: PaNet,
+    optim: burn::optim::ModuleOptimizer,
+    consts: LossConsts,
+    draws: Draws,
+    rng: StdRng,
+    device: Device,
+}
+
+impl<'a> AutodiffTrainer<'a> {
+    pub fn new(pb: &'a Problem, seed: u64) -> Self {
+        let t = &pb.cfg.train;
         let device = device();
         device.seed(seed);
+        let tables = LossTables::new(&pb.spec, t.horizon, t.gamma, t.kappa, &pb.omega, &pb.lambda, pb.dt);
         Self {
             pb,
             net: PaNet::init(&pb.spec, seed, &device),
             optim: AdamConfig::new().with_epsilon(t.adam_epsilon as f32).init(),
-            consts: LossConsts::new(&pb.spec, t.horizon, t.gamma, t.kappa, &pb.omega, &pb.lambda, pb.dt, &device),
+            consts: LossConsts::new(&tables, &device),
+            draws: Draws::default(),
             rng: StdRng::seed_from_u64(seed),
             device,
         }
     }
 
-    /// One iteration: sample a batch, evaluate the losses, one Adam step at `lr`.
+    /// As [`Trainer::step`].
     pub fn step(&mut self, iteration: usize, lr: f64) -> Record {
         let t = &self.pb.cfg.train;
-        let batch = sample_batch(self.pb, t, &mut self.rng, &self.device);
+        sample_batch(self.pb, t, &mut self.rng, &mut self.draws);
+        let batch = Batch::new(&self.draws, t.horizon, self.pb.spec.latent_dim, self.pb.spec.n_obs, &self.device);
         let (total, terms) = loss(&self.net, &self.pb.spec, &self.consts, &batch, t.losses);
         let total_value = to_vec(total.clone().detach())[0] as f64;
         let grads = GradientsParams::from_grads(total.backward(), &self.net);
@@ -171,10 +216,10 @@ pub fn train(
         on_step(&rec);
         history.push(rec);
         if t.eval_every > 0 && (it + 1) % t.eval_every == 0 && it + 1 < iterations {
-            evals.push(evaluate(&trainer.net, it + 1));
+            evals.push(evaluate(&trainer.net(), it + 1));
         }
     }
-    let net = trainer.net;
+    let net = trainer.net();
     evals.push(evaluate(&net, iterations));
     Trained { net, history, evals, wall_seconds: started.elapsed().as_secs_f64(), seed, iterations }
 }

@@ -1,0 +1,813 @@
+//! The training step with hand-derived gradients: the network of [`crate::net`] and the six
+//! losses of [`crate::loss`], forward and backward, on flat f32 buffers that are allocated once
+//! and reused, with the matrix products through the `gemm` crate.
+//!
+//! Why: burn's autodiff step spends about half its time outside the matrix products
+//! (fresh zero-filled tensors, copies for narrow/cat, one pass per elementwise op), and each
+//! of its products streams the whole batch through memory. Here the batch is processed a few
+//! windows at a time ([`GROUP_SAMPLES`]), so a group's activations stay in the core's cache;
+//! bias and ReLU run in place on the products' outputs; the loss gradients are written in one
+//! pass; and the two cores each take half the windows, with their own buffers.
+//!
+//! [`crate::loss::loss`] with burn's autodiff stays the reference: the tests check this step's
+//! loss values and every parameter's gradient against it on fixed batches.
+
+use crate::config::LossSwitches;
+use crate::loss::LossTables;
+use crate::net::{Dense, Mlp, NetSpec, PaNet, to_vec};
+use burn::module::Param;
+use burn::tensor::{Device, TensorData};
+
+use crate::loss::Terms;
+
+/// One batch of training windows and its noise draws, flat and row-major (the shapes of
+/// [`crate::loss::Batch`]).
+#[derive(Debug, Clone, Default)]
+pub struct Draws {
+    /// Windows.
+    pub b: usize,
+    /// [B·H, n_obs], normalised.
+    pub x: Vec<f32>,
+    /// [B, M].
+    pub eps_z0: Vec<f32>,
+    /// [B·H, M].
+    pub eps_dec: Vec<f32>,
+    /// [B, H−1, M].
+    pub eps_lat: Vec<f32>,
+}
+
+/// Where one affine layer lives in the flat parameter vector: W [d_in, d_out] row-major,
+/// then b [d_out].
+#[derive(Debug, Clone, Copy)]
+struct LayerAt {
+    w: usize,
+    b: usize,
+    d_in: usize,
+    d_out: usize,
+}
+
+/// Every parameter of the encoder and decoder in one flat vector, so that the gradient and
+/// Adam's moments share its layout.
+#[derive(Debug, Clone)]
+pub struct Params {
+    pub values: Vec<f32>,
+    enc: Vec<LayerAt>,
+    dec: Vec<LayerAt>,
+    s_enc: usize,
+    s_dec: usize,
+}
+
+impl Params {
+    /// The parameters of `net`, copied.
+    pub fn from_net(net: &PaNet) -> Self {
+        let mut values = Vec::new();
+        let take = |mlp: &Mlp, values: &mut Vec<f32>| -> Vec<LayerAt> {
+            mlp.layers
+                .iter()
+                .map(|l| {
+                    let [d_in, d_out] = l.w.val().dims();
+                    let w = values.len();
+                    values.extend(to_vec(l.w.val()));
+                    let b = values.len();
+                    values.extend(to_vec(l.b.val()));
+                    LayerAt { w, b, d_in, d_out }
+                })
+                .collect()
+        };
+        let enc = take(&net.encoder, &mut values);
+        let dec = take(&net.decoder, &mut values);
+        let (s, s2) = net.scales();
+        let s_enc = values.len();
+        values.push(s as f32);
+        let s_dec = values.len();
+        values.push(s2 as f32);
+        Self { values, enc, dec, s_enc, s_dec }
+    }
+
+    /// A burn network with these parameters (for evaluation and export).
+    pub fn to_net(&self, device: &Device) -> PaNet {
+        let v = &self.values;
+        let mlp = |layers: &[LayerAt]| Mlp {
+            layers: layers
+                .iter()
+                .map(|l| Dense {
+                    w: Param::from_data(
+                        TensorData::new(v[l.w..l.w + l.d_in * l.d_out].to_vec(), [l.d_in, l.d_out]),
+                        device,
+                    ),
+                    b: Param::from_data(TensorData::new(v[l.b..l.b + l.d_out].to_vec(), [l.d_out]), device),
+                })
+                .collect(),
+        };
+        let scalar = |i: usize| Param::from_data(TensorData::new(vec![v[i]], [1]), device);
+        PaNet {
+            encoder: mlp(&self.enc),
+            decoder: mlp(&self.dec),
+            encoder_scale: scalar(self.s_enc),
+            decoder_scale: scalar(self.s_dec),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.values.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.values.is_empty()
+    }
+
+    /// Each parameter tensor's name and range in the flat layout, in the order of
+    /// [`Params::from_net`]: `encoder.{i}.w`, `encoder.{i}.b`, …, `encoder_scale`,
+    /// `decoder_scale`.
+    pub fn ranges(&self) -> Vec<(String, std::ops::Range<usize>)> {
+        let mut out = Vec::new();
+        for (name, layers) in [("encoder", &self.enc), ("decoder", &self.dec)] {
+            for (i, l) in layers.iter().enumerate() {
+                out.push((format!("{name}.{i}.w"), l.w..l.w + l.d_in * l.d_out));
+                out.push((format!("{name}.{i}.b"), l.b..l.b + l.d_out));
+            }
+        }
+        out.push(("encoder_scale".into(), self.s_enc..self.s_enc + 1));
+        out.push(("decoder_scale".into(), self.s_dec..self.s_dec + 1));
+        out
+    }
+}
+
+/// Adam as burn's `AdamConfig` defines it (β₁ 0.9, β₂ 0.999, ε scaled by the second moment's
+/// bias correction), on the flat layout.
+#[derive(Debug, Clone)]
+pub struct Adam {
+    epsilon: f32,
+    time: i32,
+    m: Vec<f32>,
+    v: Vec<f32>,
+}
+
+impl Adam {
+    const BETA_1: f32 = 0.9;
+    const BETA_2: f32 = 0.999;
+
+    pub fn new(len: usize, epsilon: f32) -> Self {
+        Self { epsilon, time: 0, m: vec![0.0; len], v: vec![0.0; len] }
+    }
+
+    /// One update of `params` along `grad` at learning rate `lr`.
+    pub fn step(&mut self, params: &mut [f32], grad: &[f32], lr: f32) {
+        self.time += 1;
+        let bc2 = (1.0 - Self::BETA_2.powi(self.time)).sqrt();
+        let factor = bc2 / (1.0 - Self::BETA_1.powi(self.time));
+        let eps = self.epsilon * bc2;
+        for (((p, &g), m), v) in params.iter_mut().zip(grad).zip(&mut self.m).zip(&mut self.v) {
+            *m = *m * Self::BETA_1 + g * (1.0 - Self::BETA_1);
+            *v = *v * Self::BETA_2 + g * g * (1.0 - Self::BETA_2);
+            *p -= lr * (*m * factor / (v.sqrt() + eps));
+        }
+    }
+}
+
+/// A row-major or transposed view of a matrix for [`matmul`].
+#[derive(Clone, Copy)]
+struct View<'a> {
+    data: &'a [f32],
+    /// Distance between rows, between columns.
+    rs: usize,
+    cs: usize,
+}
+
+impl<'a> View<'a> {
+    /// `data` as a row-major matrix of `cols` columns.
+    fn rows(data: &'a [f32], cols: usize) -> Self {
+        Self { data, rs: cols, cs: 1 }
+    }
+    /// The transpose of `data` read as a row-major matrix of `cols` columns.
+    fn transposed(data: &'a [f32], cols: usize) -> Self {
+        Self { data, rs: 1, cs: cols }
+    }
+    fn holds(&self, rows: usize, cols: usize) -> bool {
+        rows == 0 || cols == 0 || (rows - 1) * self.rs + (cols - 1) * self.cs < self.data.len()
+    }
+}
+
+/// dst [m, n] (row-major) = a [m, k] · b [k, n], or dst += a · b when `accumulate`; on the
+/// calling thread (the step runs its lanes in parallel instead).
+fn matmul(dst: &mut [f32], accumulate: bool, a: View, b: View, m: usize, k: usize, n: usize) {
+    assert!(dst.len() >= m * n && a.holds(m, k) && b.holds(k, n), "matmul: a view outside its buffer");
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            dst[..m * n].fill(0.0);
+        }
+        return;
+    }
+    // SAFETY: the assert above keeps every element gemm reads (a, b: (m−1)·rs + (k−1)·cs and
+    // the like) and writes (dst: m·n, row-major) inside its slice; dst is borrowed mutably, so
+    // it aliases neither input.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.data.as_ptr(),
+            a.cs as isize,
+            a.rs as isize,
+            b.data.as_ptr(),
+            b.cs as isize,
+            b.rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        )
+    }
+}
+
+fn resize(buf: &mut Vec<f32>, len: usize) {
+    if buf.len() != len {
+        buf.resize(len, 0.0);
+    }
+}
+
+/// burn's `abs` gradient: the sign, 0 at 0.
+fn sign(x: f32) -> f32 {
+    if x > 0.0 {
+        1.0
+    } else if x < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}
+
+/// The activations of one MLP pass: `acts[i]` is layer i's output (after ReLU but for the
+/// last layer), [rows, d_out].
+#[derive(Default)]
+struct Pass {
+    acts: Vec<Vec<f32>>,
+}
+
+fn mlp_forward(pass: &mut Pass, values: &[f32], layers: &[LayerAt], input: &[f32], rows: usize) {
+    pass.acts.resize_with(layers.len(), Vec::new);
+    let last = layers.len() - 1;
+    for (i, l) in layers.iter().enumerate() {
+        let (before, after) = pass.acts.split_at_mut(i);
+        let src: &[f32] = if i == 0 { input } else { &before[i - 1] };
+        let dst = &mut after[0];
+        resize(dst, rows * l.d_out);
+        let bias = &values[l.b..l.b + l.d_out];
+        dst.chunks_exact_mut(l.d_out).for_each(|row| row.copy_from_slice(bias));
+        let w = &values[l.w..l.w + l.d_in * l.d_out];
+        matmul(dst, true, View::rows(src, l.d_in), View::rows(w, l.d_out), rows, l.d_in, l.d_out);
+        if i < last {
+            dst.iter_mut().for_each(|v| *v = v.max(0.0));
+        }
+    }
+}
+
+/// Where a backward pass writes: `g` holds the gradient by the last layer's output on entry
+/// and is then overwritten, like `spare` (the two alternate); each layer's W and b gradients
+/// are added to `params`.
+struct Grads<'a> {
+    g: &'a mut Vec<f32>,
+    spare: &'a mut Vec<f32>,
+    params: &'a mut [f32],
+}
+
+/// Backpropagates through the MLP of `pass`, writing the input's gradient into `g_input`
+/// when asked.
+fn mlp_backward(
+    pass: &Pass,
+    values: &[f32],
+    layers: &[LayerAt],
+    input: &[f32],
+    rows: usize,
+    grads: Grads,
+    g_input: Option<&mut Vec<f32>>,
+) {
+    let Grads { g, spare, params } = grads;
+    let mut g_input = g_input;
+    for (i, l) in layers.iter().enumerate().rev() {
+        let src: &[f32] = if i == 0 { input } else { &pass.acts[i - 1] };
+        let (d_in, d_out) = (l.d_in, l.d_out);
+        // dW += srcᵀ · g, db += Σ_rows g.
+        matmul(
+            &mut params[l.w..l.w + d_in * d_out],
+            true,
+            View::transposed(src, d_in),
+            View::rows(g, d_out),
+            d_in,
+            rows,
+            d_out,
+        );
+        let gb = &mut params[l.b..l.b + d_out];
+        for row in g.chunks_exact(d_out) {
+            gb.iter_mut().zip(row).for_each(|(a, b)| *a += b);
+        }
+        let w = View::transposed(&values[l.w..l.w + d_in * d_out], d_out);
+        if i > 0 {
+            resize(spare, rows * d_in);
+            matmul(spare, false, View::rows(g, d_out), w, rows, d_out, d_in);
+            // ReLU's gradient: only where the layer below was positive.
+            spare.iter_mut().zip(src).for_each(|(d, &a)| {
+                if a <= 0.0 {
+                    *d = 0.0
+                }
+            });
+            std::mem::swap(g, spare);
+        } else if let Some(out) = g_input.take() {
+            resize(out, rows * d_in);
+            matmul(out, false, View::rows(g, d_out), w, rows, d_out, d_in);
+        }
+    }
+}
+
+/// Samples per group of windows: the batch is processed a few windows at a time, so that
+/// a group's activations and gradients stay in the core's L2 cache (about 1.5 MB at hidden
+/// 128) instead of streaming every layer through memory.
+const GROUP_SAMPLES: usize = 512;
+
+/// One thread's buffers, kept from step to step (allocated on the first), and its share of
+/// the gradient.
+#[derive(Default)]
+struct Lane {
+    enc: Pass,
+    dec: Pass,
+    /// Encoded latents (wrapped) and unwrapped, [G·H, M].
+    z: Vec<f32>,
+    zu: Vec<f32>,
+    /// Decoder inputs [2·G·H, M]: the rollout flow(z₀, k), then h(x_k) + ε; their features
+    /// [2·G·H, 2P + A].
+    dec_in: Vec<f32>,
+    feats: Vec<f32>,
+    /// Backpropagated gradients: two buffers the MLP passes alternate between; by the
+    /// decoder's features and inputs; by the rollout and the unwrapped latents, [G·H, M].
+    g_a: Vec<f32>,
+    g_b: Vec<f32>,
+    g_feats: Vec<f32>,
+    g_in: Vec<f32>,
+    g_zf: Vec<f32>,
+    g_zu: Vec<f32>,
+    phase_seq: Vec<f64>,
+    /// This lane's windows' gradient, in the layout of [`Params`]; the six terms' sums.
+    grad: Vec<f32>,
+    terms: [f64; 6],
+}
+
+/// Buffers kept from step to step: one lane per thread.
+#[derive(Default)]
+pub struct Workspace {
+    lanes: Vec<Lane>,
+    /// The gradient of the last [`loss_and_grad`], in the layout of [`Params`].
+    pub grad: Vec<f32>,
+}
+
+/// The loss of one batch and its gradient (left in `work.grad`, in the layout of `params`).
+/// Returns the total of the switched-on terms and every term's value.
+///
+/// The windows are split in two fixed halves, one per thread (rayon's pool), and the halves'
+/// gradients are summed in a fixed order: the result does not depend on scheduling.
+pub fn loss_and_grad(
+    params: &Params,
+    spec: &NetSpec,
+    k: &LossTables,
+    draws: &Draws,
+    on: LossSwitches,
+    work: &mut Workspace,
+) -> (f64, Terms) {
+    let b = draws.b;
+    assert_eq!(draws.x.len(), b * k.horizon * spec.n_obs, "a batch of B·H samples of n_obs");
+    let lanes = if b >= 2 { 2 } else { 1 };
+    work.lanes.resize_with(lanes, Lane::default);
+    let group = (GROUP_SAMPLES / k.horizon).max(1);
+    let run = |lane: &mut Lane, windows: std::ops::Range<usize>| {
+        resize(&mut lane.grad, params.len());
+        lane.grad.fill(0.0);
+        lane.terms = [0.0; 6];
+        let mut start = windows.start;
+        while start < windows.end {
+            let end = (start + group).min(windows.end);
+            windows_loss_and_grad(params, spec, k, draws, start..end, on, lane);
+            start = end;
+        }
+    };
+    match work.lanes.as_mut_slice() {
+        [one] => run(one, 0..b),
+        [first, second] => {
+            rayon::join(|| run(first, 0..b / 2), || run(second, b / 2..b));
+        }
+        _ => unreachable!("one or two lanes"),
+    }
+    resize(&mut work.grad, params.len());
+    work.grad.copy_from_slice(&work.lanes[0].grad);
+    let mut sums = work.lanes[0].terms;
+    for lane in &work.lanes[1..] {
+        work.grad.iter_mut().zip(&lane.grad).for_each(|(a, b)| *a += b);
+        sums.iter_mut().zip(&lane.terms).for_each(|(a, b)| *a += b);
+    }
+    let t = Terms { rec: sums[0], enc: sums[1], dec: sums[2], lat: sums[3], rec_diff: sums[4], dec_diff: sums[5] };
+    let named = [
+        (on.rec, t.rec),
+        (on.enc, t.enc),
+        (on.dec, t.dec),
+        (on.lat, t.lat),
+        (on.rec_diff, t.rec_diff),
+        (on.dec_diff, t.dec_diff),
+    ];
+    let total = named.iter().filter(|(enabled, _)| *enabled).map(|(_, v)| v).sum();
+    (total, t)
+}
+
+/// The loss terms of `windows` (normalised by the whole batch, so that groups add up) and
+/// their gradient, added to the lane's.
+fn windows_loss_and_grad(
+    params: &Params,
+    spec: &NetSpec,
+    k: &LossTables,
+    draws: &Draws,
+    windows: std::ops::Range<usize>,
+    on: LossSwitches,
+    work: &mut Lane,
+) {
+    let (p, m, h, n) = (spec.phases, spec.latent_dim, k.horizon, spec.n_obs);
+    // This group's windows, and its slices of the draws.
+    let (w0, b) = (windows.start, windows.len());
+    let rows = b * h;
+    let x = &draws.x[w0 * h * n..(w0 + b) * h * n];
+    let eps_z0 = &draws.eps_z0[w0 * m..(w0 + b) * m];
+    let eps_dec = &draws.eps_dec[w0 * h * m..(w0 + b) * h * m];
+    let eps_lat = &draws.eps_lat[w0 * (h - 1) * m..(w0 + b) * (h - 1) * m];
+    let v = &params.values;
+    let (s_enc, s_dec) = (v[params.s_enc], v[params.s_dec]);
+    let (e_out, d_in) = (spec.encoder_out(), spec.decoder_in());
+
+    // Encoder and the atan2 head.
+    mlp_forward(&mut work.enc, v, &params.enc, x, rows);
+    let out = work.enc.acts.last().expect("an encoder layer");
+    resize(&mut work.z, rows * m);
+    for (zr, o) in work.z.chunks_exact_mut(m).zip(out.chunks_exact(e_out)) {
+        for pi in 0..p {
+            zr[pi] = o[2 * pi + 1].atan2(o[2 * pi]) * s_enc;
+        }
+        zr[p..].copy_from_slice(&o[2 * p..]);
+    }
+
+    // Unwrapped along each window by whole periods 2π|s|: constants, no gradient (loss.rs).
+    let period = std::f64::consts::TAU * (s_enc as f64).abs().max(1e-6);
+    work.zu.clone_from(&work.z);
+    work.phase_seq.resize(h, 0.0);
+    for bi in 0..b {
+        for pi in 0..p {
+            for ki in 0..h {
+                work.phase_seq[ki] = work.z[(bi * h + ki) * m + pi] as f64;
+            }
+            for (ki, o) in isochron::latent::phase::unwrap_offsets(&work.phase_seq, period).into_iter().enumerate() {
+                work.zu[(bi * h + ki) * m + pi] += o as f32;
+            }
+        }
+    }
+
+    // Decoder inputs: q₁'s rollout from z₀ = h(x₀) + ε, then q₂'s h(x_k) + ε (wrapped).
+    resize(&mut work.dec_in, 2 * rows * m);
+    let (zf, zq2) = work.dec_in.split_at_mut(rows * m);
+    for bi in 0..b {
+        for ki in 0..h {
+            let r = (bi * h + ki) * m;
+            for i in 0..m {
+                let z0 = work.zu[bi * h * m + i] + eps_z0[bi * m + i];
+                zf[r + i] = z0 * k.mult[ki * m + i] + k.add[ki * m + i];
+            }
+        }
+    }
+    zq2.iter_mut().zip(work.z.iter().zip(eps_dec)).for_each(|(d, (z, e))| *d = z + e);
+    resize(&mut work.feats, 2 * rows * d_in);
+    for (f, z) in work.feats.chunks_exact_mut(d_in).zip(work.dec_in.chunks_exact(m)) {
+        for pi in 0..p {
+            let (sin, cos) = (z[pi] * s_dec).sin_cos();
+            f[pi] = cos;
+            f[p + pi] = sin;
+        }
+        f[2 * p..].copy_from_slice(&z[p..]);
+    }
+    mlp_forward(&mut work.dec, v, &params.dec, &work.feats, 2 * rows);
+
+    // The four observation terms and their gradient by the decoder's outputs (rollout rows
+    // first, then q₂'s): the L1 gradient is the sign, each weighted as the loss weights it.
+    let y = work.dec.acts.last().expect("a decoder layer");
+    let g_y = &mut work.g_a;
+    resize(g_y, 2 * rows * n);
+    g_y.fill(0.0);
+    let per_obs = 1.0 / (draws.b * n) as f64;
+    let (dt, sqrt_dt) = (k.dt as f32, k.dt.sqrt());
+    let gate = |flag: bool| if flag { 1.0f32 } else { 0.0 };
+    let mut sums = [[0.0f64; 2]; 2];
+    for (half, (on_abs, on_diff)) in [(on.rec, on.rec_diff), (on.dec, on.dec_diff)].into_iter().enumerate() {
+        let off = half * rows * n;
+        let [sum, sum_diff] = &mut sums[half];
+        for bi in 0..b {
+            for ki in 0..h {
+                let r = (bi * h + ki) * n;
+                let w = k.w[ki] as f64;
+                let coef = (w * per_obs) as f32 * gate(on_abs);
+                for j in 0..n {
+                    let e = y[off + r + j] - x[r + j];
+                    *sum += w * e.abs() as f64;
+                    g_y[off + r + j] += coef * sign(e);
+                }
+                if ki + 1 < h {
+                    // Δ(y)_k = (y_{k+1} − y_k)/Δt against the data's, weighted by √Δt.
+                    let coef = (w * per_obs * sqrt_dt / k.dt) as f32 * gate(on_diff);
+                    for j in 0..n {
+                        let e = (x[r + n + j] - x[r + j]) / dt - (y[off + r + n + j] - y[off + r + j]) / dt;
+                        *sum_diff += w * e.abs() as f64;
+                        let g = coef * sign(e);
+                        g_y[off + r + n + j] -= g;
+                        g_y[off + r + j] += g;
+                    }
+                }
+            }
+        }
+    }
+    // In the order of Terms::values.
+    let terms = &mut work.terms;
+    terms[0] += sums[0][0] * per_obs;
+    terms[4] += sums[0][1] * per_obs * sqrt_dt;
+    terms[2] += sums[1][0] * per_obs;
+    terms[5] += sums[1][1] * per_obs * sqrt_dt;
+
+    // The latent terms, by the unwrapped latents and by the rollout.
+    let (g_zu, g_zf) = (&mut work.g_zu, &mut work.g_zf);
+    resize(g_zu, rows * m);
+    resize(g_zf, rows * m);
+    g_zu.fill(0.0);
+    g_zf.fill(0.0);
+    let per_latent = 1.0 / (draws.b * m) as f64;
+    let (mut enc_sum, mut lat_sum) = (0.0f64, 0.0f64);
+    let (zf, zu) = (&work.dec_in[..rows * m], &work.zu);
+    for bi in 0..b {
+        for ki in 0..h {
+            let r = (bi * h + ki) * m;
+            let w1 = k.w_from1[ki] as f64;
+            for i in 0..m {
+                let c = k.c[ki * m + i] as f64;
+                // κ·|c ⊙ (h(x_k) − flow(z₀, k))|
+                let e = zu[r + i] - zf[r + i];
+                enc_sum += w1 * c * e.abs() as f64;
+                let g = (k.kappa * w1 * c * per_latent) as f32 * gate(on.enc) * sign(e);
+                g_zu[r + i] += g;
+                g_zf[r + i] -= g;
+                if ki >= 1 {
+                    // (2 − κ)·|c ⊙ (h(x_k) − flow(h(x_{k−1}) + ε, Δt))|
+                    let prev = zu[r - m + i] + eps_lat[(bi * (h - 1) + ki - 1) * m + i];
+                    let e = zu[r + i] - (prev * k.step_mult[i] + k.step_add[i]);
+                    lat_sum += w1 * c * e.abs() as f64;
+                    let g = ((2.0 - k.kappa) * w1 * c * per_latent) as f32 * gate(on.lat) * sign(e);
+                    g_zu[r + i] += g;
+                    g_zu[r - m + i] -= g * k.step_mult[i];
+                }
+            }
+        }
+    }
+    work.terms[1] += k.kappa * enc_sum * per_latent;
+    work.terms[3] += (2.0 - k.kappa) * lat_sum * per_latent;
+
+    // Back through the decoder to its features, then to its inputs (the cos/sin features).
+    let dec_rows = 2 * rows;
+    mlp_backward(
+        &work.dec,
+        v,
+        &params.dec,
+        &work.feats,
+        dec_rows,
+        Grads { g: &mut work.g_a, spare: &mut work.g_b, params: &mut work.grad },
+        Some(&mut work.g_feats),
+    );
+    resize(&mut work.g_in, dec_rows * m);
+    let mut g_s_dec = 0.0f64;
+    for ((gi, gf), z) in
+        work.g_in.chunks_exact_mut(m).zip(work.g_feats.chunks_exact(d_in)).zip(work.dec_in.chunks_exact(m))
+    {
+        for pi in 0..p {
+            let (sin, cos) = (z[pi] * s_dec).sin_cos();
+            let g = -sin * gf[pi] + cos * gf[p + pi];
+            gi[pi] = g * s_dec;
+            g_s_dec += (z[pi] * g) as f64;
+        }
+        gi[p..].copy_from_slice(&gf[2 * p..]);
+    }
+    work.grad[params.s_dec] += g_s_dec as f32;
+
+    // To the encoded latent: the rollout's gradient flows back to z₀ = zu at k = 0 (plus ε),
+    // q₂'s and the latent terms' to z (the unwrapping offsets are constants).
+    let (g_rollout, g_q2) = work.g_in.split_at(rows * m);
+    let (g_zu, g_zf) = (&mut work.g_zu, &mut work.g_zf);
+    g_zf.iter_mut().zip(g_rollout).for_each(|(a, b)| *a += b);
+    for bi in 0..b {
+        for i in 0..m {
+            let g0: f32 = (0..h).map(|ki| g_zf[(bi * h + ki) * m + i] * k.mult[ki * m + i]).sum();
+            g_zu[bi * h * m + i] += g0;
+        }
+    }
+    g_zu.iter_mut().zip(g_q2).for_each(|(a, b)| *a += b);
+
+    // Through the atan2 head, φ = s·atan2(b, a), into the encoder's outputs.
+    let out = work.enc.acts.last().expect("an encoder layer");
+    let g_out = &mut work.g_a;
+    resize(g_out, rows * e_out);
+    let mut g_s_enc = 0.0f64;
+    for ((go, o), gz) in g_out.chunks_exact_mut(e_out).zip(out.chunks_exact(e_out)).zip(work.g_zu.chunks_exact(m)) {
+        for pi in 0..p {
+            let (a, bb) = (o[2 * pi], o[2 * pi + 1]);
+            let den = a * a + bb * bb;
+            go[2 * pi] = gz[pi] * s_enc * (-bb / den);
+            go[2 * pi + 1] = gz[pi] * s_enc * (a / den);
+            g_s_enc += (gz[pi] * bb.atan2(a)) as f64;
+        }
+        go[2 * p..].copy_from_slice(&gz[p..]);
+    }
+    work.grad[params.s_enc] += g_s_enc as f32;
+    mlp_backward(
+        &work.enc,
+        v,
+        &params.enc,
+        x,
+        rows,
+        Grads { g: &mut work.g_a, spare: &mut work.g_b, params: &mut work.grad },
+        None,
+    );
+}
+
+#[cfg(test)]
+mod tests {
+    //! The fused step against burn's autodiff of [`crate::loss::loss`] on fixed batches: the six
+    //! loss values, and every parameter's gradient to 1e-5 of that tensor's largest entry; and
+    //! Adam against burn's.
+
+    use burn::optim::{AdamConfig, GradientsParams};
+    use rand::{Rng, SeedableRng, rngs::StdRng};
+
+    use super::*;
+    use crate::loss::{Batch, LossConsts, loss};
+
+    fn spec() -> NetSpec {
+        NetSpec { n_obs: 3, phases: 2, latent_dim: 5, hidden: vec![7, 6] }
+    }
+
+    /// A network with non-trivial biases and scales, on `device`.
+    fn net(device: &Device) -> PaNet {
+        let mut net = PaNet::init(&spec(), 11, device);
+        for layer in net.encoder.layers.iter_mut().chain(net.decoder.layers.iter_mut()) {
+            let n = layer.b.val().dims()[0];
+            let b: Vec<f32> = (0..n).map(|i| 0.1 * ((i % 3) as f32 - 0.8)).collect();
+            layer.b = Param::from_data(TensorData::new(b, [n]), device);
+        }
+        net.encoder_scale = Param::from_data(TensorData::new(vec![1.2f32], [1]), device);
+        net.decoder_scale = Param::from_data(TensorData::new(vec![0.9f32], [1]), device);
+        net
+    }
+
+    fn draws(b: usize, h: usize, seed: u64) -> Draws {
+        let m = spec().latent_dim;
+        let mut rng = StdRng::seed_from_u64(seed);
+        let mut uniform = |len: usize, scale: f32| (0..len).map(|_| scale * rng.random_range(-1.0f32..1.0)).collect();
+        // Smooth windows (circles in the first two observables), so velocities are sensible.
+        let x = (0..b * h)
+            .flat_map(|i| {
+                let th = 0.7 * (i % h) as f32 + 1.9 * (i / h) as f32;
+                [1.5 * th.cos(), 1.5 * th.sin(), 0.3 * (2.0 * th).sin()]
+            })
+            .collect();
+        Draws {
+            b,
+            x,
+            eps_z0: uniform(b * m, 0.05),
+            eps_dec: uniform(b * h * m, 0.05),
+            eps_lat: uniform(b * (h - 1) * m, 0.05),
+        }
+    }
+
+    fn tables(h: usize) -> LossTables {
+        LossTables::new(&spec(), h, 0.9, 0.7, &[2.0, 5.0], &[3.0, 1.0, 0.5], 0.1)
+    }
+
+    #[test]
+    fn the_fused_gradient_is_autodiffs_for_every_parameter() {
+        // 5 windows of 9 samples: two lanes (2 and 3 windows), each a single group.
+        let (b, h) = (5, 9);
+        let device = Device::flex().autodiff();
+        let net = net(&device);
+        let k = tables(h);
+        let all = LossSwitches { rec: true, enc: true, dec: true, lat: true, rec_diff: true, dec_diff: true };
+        let some = LossSwitches { enc: false, rec_diff: false, ..all };
+        for (seed, on) in [(1, all), (2, all), (3, some)] {
+            let d = draws(b, h, seed);
+            let batch = Batch::new(&d, h, spec().latent_dim, spec().n_obs, &device);
+            let (total, terms) = loss(&net, &spec(), &LossConsts::new(&k, &device), &batch, on);
+            let want_total = to_vec(total.clone().detach())[0] as f64;
+            let grads = total.backward();
+
+            let params = Params::from_net(&net);
+            let mut work = Workspace::default();
+            let (got_total, got_terms) = loss_and_grad(&params, &spec(), &k, &d, on, &mut work);
+            for ((name, got), want) in Terms::NAMES.iter().zip(got_terms.values()).zip(terms.values()) {
+                assert!((got - want).abs() <= 1e-5 * want.abs().max(1e-3), "seed {seed}, {name}: {got} vs {want}");
+            }
+            assert!((got_total - want_total).abs() <= 1e-5 * want_total, "total {got_total} vs {want_total}");
+
+            let mut want = Vec::new();
+            let mut push = |t: Option<Vec<f32>>, len: usize| want.extend(t.unwrap_or(vec![0.0; len]));
+            for mlp in [&net.encoder, &net.decoder] {
+                for l in &mlp.layers {
+                    let [i, o] = l.w.val().dims();
+                    push(l.w.val().grad(&grads).map(to_vec), i * o);
+                    push(l.b.val().grad(&grads).map(to_vec), o);
+                }
+            }
+            push(net.encoder_scale.val().grad(&grads).map(to_vec), 1);
+            push(net.decoder_scale.val().grad(&grads).map(to_vec), 1);
+            assert_eq!(want.len(), work.grad.len());
+            for (name, range) in params.ranges() {
+                let (got, want) = (&work.grad[range.clone()], &want[range]);
+                let scale = want.iter().fold(0f32, |a, v| a.max(v.abs()));
+                assert!(scale > 0.0 || !on.enc, "seed {seed}: {name} has a gradient");
+                for (j, (g, w)) in got.iter().zip(want).enumerate() {
+                    assert!((g - w).abs() <= 1e-5 * scale.max(1e-6), "seed {seed}, {name}[{j}]: {g} vs autodiff {w}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_batch_in_several_groups_per_lane_has_the_same_gradient() {
+        // H = 100 makes groups of 5 windows: each lane of 6 windows runs a group of 5 and one
+        // of 1, and their gradients add up to autodiff's over the whole batch.
+        let (b, h) = (12, 100);
+        assert_eq!(GROUP_SAMPLES / h, 5);
+        let device = Device::flex().autodiff();
+        let net = net(&device);
+        let k = tables(h);
+        let on = LossSwitches { rec: true, enc: true, dec: true, lat: true, rec_diff: true, dec_diff: true };
+        let d = draws(b, h, 5);
+        let batch = Batch::new(&d, h, spec().latent_dim, spec().n_obs, &device);
+        let (total, terms) = loss(&net, &spec(), &LossConsts::new(&k, &device), &batch, on);
+        let grads = total.backward();
+        let params = Params::from_net(&net);
+        let mut work = Workspace::default();
+        let (_, got) = loss_and_grad(&params, &spec(), &k, &d, on, &mut work);
+        for (g, w) in got.values().iter().zip(terms.values()) {
+            assert!((g - w).abs() <= 1e-5 * w.abs(), "{g} vs {w}");
+        }
+        for (layer, at) in net.decoder.layers.iter().zip(&params.dec) {
+            let want = to_vec(layer.w.val().grad(&grads).expect("a gradient"));
+            let scale = want.iter().fold(0f32, |a, v| a.max(v.abs()));
+            for (g, w) in work.grad[at.w..at.w + want.len()].iter().zip(&want) {
+                assert!((g - w).abs() <= 1e-5 * scale, "{g} vs autodiff {w}");
+            }
+        }
+    }
+
+    #[test]
+    fn adam_matches_burns_adam() {
+        let device = Device::flex().autodiff();
+        let mut net = net(&device);
+        let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
+        let mut params = Params::from_net(&net);
+        let mut adam = Adam::new(params.len(), 1e-8);
+        let k = tables(6);
+        let on = LossSwitches { rec: true, enc: true, dec: true, lat: true, rec_diff: true, dec_diff: true };
+        for step in 0..3 {
+            let d = draws(2, 6, 20 + step);
+            let batch = Batch::new(&d, 6, spec().latent_dim, spec().n_obs, &device);
+            let (total, _) = loss(&net, &spec(), &LossConsts::new(&k, &device), &batch, on);
+            let grads = GradientsParams::from_grads(total.backward(), &net);
+            // Both step along burn's gradient, so only the optimisers are compared.
+            let flat = Params::from_net(&net);
+            let mut g = Vec::new();
+            for mlp in [&net.encoder, &net.decoder] {
+                for l in &mlp.layers {
+                    g.extend(to_vec(grads.get::<2>(l.w.id).expect("w grad")));
+                    g.extend(to_vec(grads.get::<1>(l.b.id).expect("b grad")));
+                }
+            }
+            g.extend(to_vec(grads.get::<1>(net.encoder_scale.id).expect("s grad")));
+            g.extend(to_vec(grads.get::<1>(net.decoder_scale.id).expect("s' grad")));
+            assert_eq!(flat.values, params.values, "step {step}: the two start equal");
+            net = optim.step(1e-2, net.clone(), grads);
+            adam.step(&mut params.values, &g, 1e-2);
+            let burn = Params::from_net(&net);
+            for (a, b) in params.values.iter().zip(&burn.values) {
+                assert!((a - b).abs() <= 1e-6, "step {step}: {a} vs burn {b}");
+            }
+            params = burn;
+        }
+        // The flat parameters come back as the same network.
+        let back = Params::from_net(&params.to_net(&Device::flex()));
+        assert_eq!(back.values, params.values);
+    }
+}
