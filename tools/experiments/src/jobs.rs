@@ -1,6 +1,6 @@
-//! Training runs for the studies, two at a time: one burn run keeps about one core busy here
-//! (measured on the Stuart–Landau workload: 157 ms/iteration alone, 205 ms each with two in
-//! parallel on the 2-core machine).
+//! Training runs for the studies, `threads` at a time (two by default). Each step also splits
+//! its batch over rayon's two-thread pool, which the runs share, so two runs share the two
+//! cores rather than oversubscribe them.
 
 use std::path::PathBuf;
 use std::sync::Mutex;

@@ -47,7 +47,7 @@ struct Cli {
     /// Scratch directory for trained models (default: the repository's out/experiments).
     #[arg(long, global = true)]
     work: Option<PathBuf>,
-    /// Training runs in parallel (one burn run keeps about one core busy).
+    /// Training runs in parallel (their steps share rayon's two-thread pool).
     #[arg(long, global = true, default_value_t = 2)]
     threads: usize,
 }

@@ -12,13 +12,12 @@
 //! [`crate::loss::loss`] with burn's autodiff stays the reference: the tests check this step's
 //! loss values and every parameter's gradient against it on fixed batches.
 
-use crate::config::LossSwitches;
-use crate::loss::LossTables;
-use crate::net::{Dense, Mlp, NetSpec, PaNet, to_vec};
 use burn::module::Param;
 use burn::tensor::{Device, TensorData};
 
-use crate::loss::Terms;
+use crate::config::LossSwitches;
+use crate::loss::{LossTables, Terms};
+use crate::net::{Dense, Mlp, NetSpec, PaNet, to_vec};
 
 /// One batch of training windows and its noise draws, flat and row-major (the shapes of
 /// [`crate::loss::Batch`]).
