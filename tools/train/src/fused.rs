@@ -313,12 +313,9 @@ fn mlp_backward(
         if i > 0 {
             resize(spare, rows * d_in);
             matmul(spare, false, View::rows(g, d_out), w, rows, d_out, d_in);
-            // ReLU's gradient: only where the layer below was positive.
-            spare.iter_mut().zip(src).for_each(|(d, &a)| {
-                if a <= 0.0 {
-                    *d = 0.0
-                }
-            });
+            // ReLU's gradient: only where the layer below was positive (a select, not a
+            // conditional store, so that it vectorises).
+            spare.iter_mut().zip(src).for_each(|(d, &a)| *d = if a > 0.0 { *d } else { 0.0 });
             std::mem::swap(g, spare);
         } else if let Some(out) = g_input.take() {
             resize(out, rows * d_in);
