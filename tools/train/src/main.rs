@@ -84,6 +84,11 @@ struct TrainArgs {
     /// (time to accuracy; the reference's limit cycle: 0.048).
     #[arg(long)]
     target_rmse: Option<f64>,
+    /// Score these trajectories (CSV in the config's columns) instead of the config's held-out
+    /// split, e.g. only its unpushed runs: every evaluation, the final RMSE and the card use
+    /// them. What trains stays the config's training split.
+    #[arg(long, num_args = 1..)]
+    eval_data: Vec<PathBuf>,
 }
 
 #[derive(Args)]
@@ -157,6 +162,9 @@ fn run_train(a: TrainArgs) -> Result<()> {
         if pb.cfg.train.losses == LossSwitches::without(&["rec", "enc", "dec", "lat", "rec_diff", "dec_diff"])? {
             bail!("--without switched every loss term off");
         }
+    }
+    if !a.eval_data.is_empty() {
+        pb.hold_out(&a.eval_data)?;
     }
     let iters = a.iters.unwrap_or(pb.cfg.train.iterations);
     if let Some(n) = a.eval_every {

@@ -1,6 +1,8 @@
 //! A training problem: the data, split and normalised, with ω and λ fixed — everything that is
 //! decided before the first gradient step.
 
+use std::path::PathBuf;
+
 use anyhow::{Context, Result, bail};
 use isochron::latent::flow::log_spaced;
 
@@ -87,6 +89,26 @@ impl Problem {
             rod_length_m,
         })
     }
+
+    /// Holds out `paths` (CSV in the config's columns) instead of the config's split: the
+    /// trajectories every evaluation, the final RMSE and the model card then score. The data
+    /// must match the training data's observables and Δt.
+    pub fn hold_out(&mut self, paths: &[PathBuf]) -> Result<()> {
+        let d = &self.cfg.data;
+        let opts = CsvOptions {
+            observables: Some(self.train.observables.clone()),
+            time_column: d.time_column.clone(),
+            trajectory_column: d.trajectory_column.clone(),
+            dt: d.dt,
+        };
+        let test = load_csv(paths, &opts).context("cannot load the held-out data")?;
+        if (test.dt - self.dt).abs() > 1e-9 * self.dt {
+            bail!("{}: Δt = {} s, but the training data's is {} s", test.origin, test.dt, self.dt);
+        }
+        test.check_horizon(self.cfg.train.eval_steps.unwrap_or(self.cfg.train.horizon))?;
+        self.test = test;
+        Ok(())
+    }
 }
 
 /// The config's data: a generator run with its seed, or CSV files.
@@ -112,4 +134,60 @@ pub fn load_data(cfg: &TrainConfig) -> Result<Dataset> {
         bail!("{}: need at least two trajectories (one to train on, one to hold out)", ds.origin);
     }
     Ok(ds)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lemniscate() -> Problem {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/train/lemniscate.toml");
+        let (cfg, text) = TrainConfig::load(&path).expect("the shipped config");
+        Problem::new(cfg, text).expect("its problem")
+    }
+
+    #[test]
+    fn a_held_out_file_replaces_the_split_and_must_match_the_training_data() {
+        let mut pb = lemniscate();
+        assert_eq!((pb.train.trajectories.len(), pb.test.trajectories.len()), (6, 2));
+        let csv = std::fs::read_to_string(pb.cfg.data.csv[0].clone()).expect("the data");
+        let dir = tempfile::tempdir().unwrap();
+        // One run (trajectory 7), its columns reordered: matched by name.
+        let mut lines = csv.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let run7: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect::<Vec<_>>()).filter(|r| r[0] == "7").collect();
+        let order = [1, 0, 7, 6, 5, 4, 3, 2];
+        let write = |name: &str, rows: &[Vec<String>]| {
+            let path = dir.path().join(name);
+            let mut text = order.iter().map(|&i| header[i]).collect::<Vec<_>>().join(",") + "\n";
+            for r in rows {
+                text += &(order.iter().map(|&i| r[i].as_str()).collect::<Vec<_>>().join(",") + "\n");
+            }
+            std::fs::write(&path, text).unwrap();
+            path
+        };
+        let rows: Vec<Vec<String>> = run7.iter().map(|r| r.iter().map(|s| s.to_string()).collect()).collect();
+        pb.hold_out(&[write("run7.csv", &rows)]).expect("one held-out run");
+        assert_eq!(pb.test.trajectories.len(), 1);
+        assert_eq!(pb.test.observables, pb.train.observables);
+        // Its first sample in the config's order x, y, z, vx, vy, vz (columns 2–7 of the data).
+        let first: Vec<f64> = run7[0][2..8].iter().map(|v| v.parse().unwrap()).collect();
+        assert_eq!(pb.test.trajectories[0].data[..6], first[..]);
+
+        // Twice the time step: refused, naming both.
+        let slow: Vec<Vec<String>> = rows
+            .iter()
+            .map(|r| {
+                let mut r = r.clone();
+                r[1] = format!("{:.6}", 2.0 * r[1].parse::<f64>().unwrap());
+                r
+            })
+            .collect();
+        let err = pb.hold_out(&[write("slow.csv", &slow)]).unwrap_err().to_string();
+        assert!(err.contains("Δt = 0.1") && err.contains("0.05"), "{err}");
+        // Too short for the evaluation's rollout.
+        let err = format!("{:#}", pb.hold_out(&[write("short.csv", &rows[..50])]).unwrap_err());
+        assert!(err.contains("300"), "{err}");
+        assert_eq!(pb.test.trajectories.len(), 1, "a refused file leaves the held-out set as it was");
+    }
 }
