@@ -9,8 +9,9 @@
 //! autodiff (`autodiff`, the reference it is checked against).
 //!
 //! `cargo bench --bench train_step` (`-- lemniscate` for one workload, `-- fused` for one
-//! engine). The PyTorch anchor for the same shapes is `../shared/bench/torch_train_step.py`;
-//! docs/RESULTS.md has both.
+//! engine). criterion keeps each figure in `target/criterion/train_step/<name>/new/
+//! estimates.json`. The PyTorch anchor for the same shapes is
+//! `../shared/bench/torch_train_step.py`; docs/RESULTS.md has both.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use isochron_train::train::{AutodiffTrainer, Trainer};
