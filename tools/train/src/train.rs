@@ -273,3 +273,32 @@ mod tests {
         assert!(random.iter().filter(|&&s| s == 0).count() < 30, "a trajectory's start rarely starts a window");
     }
 }
+
+#[cfg(test)]
+mod engine_tests {
+    //! The fused trainer against burn's autodiff trainer on the shipped lemniscate recipe
+    //! (64 windows of 300 samples, 6 observables, M = 32; one window per group): the same
+    //! batches, so the same losses step by step until rounding makes the runs part.
+
+    use super::*;
+    use crate::config::TrainConfig;
+
+    /// Measured (seed 3): the six terms agree to 6e-8 relative after the first step, 1e-6
+    /// after the fourth; then Adam, which scales every parameter's step to about lr whatever
+    /// its gradient's size, turns rounding in near-zero gradients into full steps, and the
+    /// difference grows about tenfold per step (3e-5, 2e-4, 2e-3, then the runs part).
+    #[test]
+    fn the_fused_and_the_autodiff_trainer_take_the_same_first_steps() {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/train/lemniscate_transients.toml");
+        let (cfg, text) = TrainConfig::load(&path).expect("the shipped config");
+        let pb = Problem::new(cfg, text).expect("its problem");
+        let (mut fused, mut reference) = (Trainer::new(&pb, 3), AutodiffTrainer::new(&pb, 3));
+        for it in 0..4 {
+            let (a, b) = (fused.step(it, 3e-3), reference.step(it, 3e-3));
+            for (name, (x, y)) in Terms::NAMES.iter().zip(a.terms.values().into_iter().zip(b.terms.values())) {
+                assert!((x - y).abs() <= 1e-5 * y.abs(), "step {it}, {name}: fused {x}, autodiff {y}");
+            }
+        }
+    }
+}
