@@ -19,9 +19,7 @@
 //! ones of a stall or a push; and weighted down by the residual's white noise
 //! ([`Gains::noise_weight`]), which force noise at the tool raises and a stall does not.
 
-use std::f64::consts::TAU;
-
-use crate::latent::phase;
+use crate::latent::phase::Cycle;
 
 /// Feedback gains in continuous time (1/s): g · shape_i for latent i, so that a run-time change
 /// of g keeps the configured shape. The per-tick gain is k = 1 − e^{−g_i(ρ)Δt}, so behaviour does
@@ -174,7 +172,8 @@ impl Lag {
         Self { tau, bias: vec![0.0; latent_dim], wave: Vec::new(), source: LagSource::Config }
     }
 
-    /// The bias of latent i's residual (phases: at the lagged phase φ).
+    /// The bias of latent i's residual (phases: at the lagged phase's cycle angle φ,
+    /// [`Cycle::angle`]).
     pub fn bias_at(&self, i: usize, phi: f64) -> f64 {
         let mut b = self.bias[i];
         if let Some(w) = self.wave.get(i) {
@@ -396,8 +395,8 @@ impl std::fmt::Display for CalibrationState {
 /// Per tick it receives the measured and the desired tool position (robot world), the latent
 /// z and the encoding h(x) of the measurement, with the feedback off. τ is the shift j·Δt (refined
 /// between ticks by a parabola) that minimises Σ‖p(t) − p_des(t − jΔt)‖². The residual that the
-/// feedback will compare is linear in what is summed: for a phase, wrap(h − z) + ωτ; for an
-/// amplitude, h − z·e^{λτ}. So its mean for the τ found at the end needs no stored history.
+/// feedback will compare is linear in what is summed: for a phase, the residual from z to h on
+/// the model's cycle ([`Cycle::residual`]) + ωτ; for an amplitude, h − z·e^{λτ}. So its mean for the τ found at the end needs no stored history.
 #[derive(Debug, Clone)]
 pub struct Calibration {
     cfg: CalibrationConfig,
@@ -406,6 +405,8 @@ pub struct Calibration {
     lambda: Vec<f64>,
     /// The slowest phase's ω (rad/s): the window covers whole periods of it.
     omega0: f64,
+    /// How latent and encoded phases compare, and the cycle's angle of a latent phase.
+    cycle: Cycle,
     /// RMS size of the demonstrated motion (m), to judge "at rest" and "far from the desired".
     demo_motion_m: f64,
     /// Window: settle, then measure (s of robot time; set on the first tick, from the speed).
@@ -426,10 +427,11 @@ pub struct Calibration {
     sum_p: [f64; 3],
     sum_p2: f64,
     n: usize,
-    /// Σ wrap(h − z) and Σ wrap(h − z)² per phase; Σ h and Σ z per amplitude.
+    /// Σ d and Σ d² per phase, d the residual from z to h on the cycle; Σ h and Σ z per
+    /// amplitude.
     sum_dphi: Vec<f64>,
     sum_dphi2: Vec<f64>,
-    /// Σ wrap(h − z)·(cos nφ, sin nφ) and Σ (cos nφ, sin nφ) per phase and harmonic, φ = z
+    /// Σ d·(cos nφ, sin nφ) and Σ (cos nφ, sin nφ) per phase and harmonic, φ = s′z
     /// (row-major [phase][n]): the second removes the mean's leakage from a window that is
     /// not exactly whole periods.
     sum_wave: Vec<(f64, f64)>,
@@ -441,9 +443,9 @@ pub struct Calibration {
 }
 
 impl Calibration {
-    /// A calibration of a latent flow with rates `omega` and `lambda`, for a demonstration whose
-    /// tool motion has RMS size `demo_motion_m` (m).
-    pub fn new(cfg: CalibrationConfig, omega: &[f64], lambda: &[f64], demo_motion_m: f64) -> Self {
+    /// A calibration of a latent flow with rates `omega` and `lambda` on the phase cycle
+    /// `cycle`, for a demonstration whose tool motion has RMS size `demo_motion_m` (m).
+    pub fn new(cfg: CalibrationConfig, omega: &[f64], lambda: &[f64], cycle: Cycle, demo_motion_m: f64) -> Self {
         let phases = omega.len();
         let amplitudes = lambda.len();
         Self {
@@ -451,6 +453,7 @@ impl Calibration {
             omega: omega.to_vec(),
             lambda: lambda.to_vec(),
             omega0: omega.iter().cloned().fold(f64::INFINITY, f64::min),
+            cycle,
             demo_motion_m,
             measure_s: 0.0,
             elapsed: 0.0,
@@ -492,7 +495,7 @@ impl Calibration {
     }
 
     /// Starts a window: settle (at least `settle_s`, then until on the cycle, at most
-    /// `settle_max_s`), then measure `periods` × 2π/(ω₀ · speed).
+    /// `settle_max_s`), then measure `periods` × 2π/(s′ω₀ · speed), whole periods of the motion.
     pub fn start(&mut self) {
         self.elapsed = 0.0;
         self.measuring_since = None;
@@ -544,7 +547,7 @@ impl Calibration {
         }
         if self.elapsed == 0.0 {
             (self.dt, self.speed, self.scale) = (dt, speed, scale);
-            self.measure_s = self.cfg.periods * TAU / (self.omega0 * speed);
+            self.measure_s = self.cfg.periods * self.cycle.period() / (self.omega0 * speed);
         } else if (dt - self.dt).abs() > 1e-9 * self.dt.max(1e-9) || speed != self.speed || scale != self.scale {
             self.state = CalibrationState::Refused(Refusal::ConditionsChanged);
             return None;
@@ -588,11 +591,12 @@ impl Calibration {
                 let phases = self.omega.len();
                 let nh = self.cfg.harmonics;
                 for i in 0..phases {
-                    let d = phase::shortest(z[i], h[i]);
+                    let d = self.cycle.residual(z[i], h[i]);
                     self.sum_dphi[i] += d;
                     self.sum_dphi2[i] += d * d;
+                    let angle = self.cycle.angle(z[i]);
                     for n in 0..nh {
-                        let (sin, cos) = ((n + 1) as f64 * z[i]).sin_cos();
+                        let (sin, cos) = ((n + 1) as f64 * angle).sin_cos();
                         let w = &mut self.sum_wave[i * nh + n];
                         w.0 += d * cos;
                         w.1 += d * sin;
@@ -658,8 +662,8 @@ impl Calibration {
             bias.push((self.sum_h[k] - self.sum_z[k] * (l * t).exp()) / n);
         }
         // Over whole periods of a uniformly advancing phase, the harmonics are projections:
-        // a_n = 2/N Σ (d − d̄) cos nφ. They were summed against φ = z; the feedback evaluates
-        // them at the lagged phase φ − ωτ, so each is rotated by nωτ.
+        // a_n = 2/N Σ (d − d̄) cos nφ. They were summed against the cycle's angle φ = s′z; the
+        // feedback evaluates them at the lagged phase's, φ − s′ωτ, so each is rotated by ns′ωτ.
         let nh = self.cfg.harmonics;
         let mut wave = vec![Vec::with_capacity(nh); phases];
         for (i, w) in wave.iter_mut().enumerate() {
@@ -667,7 +671,7 @@ impl Calibration {
             for k in 0..nh {
                 let ((a, b), (bc, bs)) = (self.sum_wave[i * nh + k], self.sum_basis[i * nh + k]);
                 let (a, b) = (2.0 * (a - mean * bc) / n, 2.0 * (b - mean * bs) / n);
-                let (sin, cos) = ((k + 1) as f64 * omega[i] * t).sin_cos();
+                let (sin, cos) = ((k + 1) as f64 * self.cycle.angle(omega[i] * t)).sin_cos();
                 w.push((a * cos + b * sin, b * cos - a * sin));
             }
         }
@@ -682,6 +686,7 @@ impl Calibration {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::TAU;
 
     #[test]
     fn the_schedule_runs_from_the_nominal_fraction_to_the_full_gain() {
@@ -699,7 +704,7 @@ mod tests {
     /// The calibration `drive` feeds: one phase at ω = 1.2566 rad/s, one amplitude at
     /// λ = 0.5 rad/s, a demonstrated motion of 0.08 m RMS.
     fn test_calibration() -> Calibration {
-        Calibration::new(CalibrationConfig::default(), &[1.2566], &[0.5], 0.08)
+        Calibration::new(CalibrationConfig::default(), &[1.2566], &[0.5], Cycle::UNIT, 0.08)
     }
 
     /// Drives a calibration with a sinusoidal "robot" that lags a sinusoidal desired motion by

@@ -13,6 +13,7 @@ use tract_onnx::prelude::*;
 
 use crate::card::{CardError, ModelCard};
 use crate::latent::Flow;
+use crate::latent::phase::Cycle;
 
 /// Why a model directory could not be loaded.
 #[derive(Debug, Error)]
@@ -237,6 +238,12 @@ impl PhaseAmplitudeModel {
     /// The analytic latent flow of the card.
     pub fn flow(&self) -> &Flow {
         &self.flow
+    }
+
+    /// The phase cycle of the card's learned phase scales: how latent and encoded phases compare.
+    pub fn cycle(&self) -> Cycle {
+        let n = &self.card.network;
+        Cycle { s_enc: n.encoder_phase_scale, s_dec: n.decoder_phase_scale }
     }
 
     /// The directory it was loaded from.

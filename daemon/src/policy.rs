@@ -101,7 +101,7 @@ fn calibration(model: &PhaseAmplitudeModel, obs: &Observation, cfg: CalibrationC
         .map(|&i| card.normalisation.std.get(i).copied().unwrap_or(0.0).powi(2))
         .sum::<f64>()
         .sqrt();
-    Calibration::new(cfg, model.flow().omega(), model.flow().lambda(), demo_motion_m)
+    Calibration::new(cfg, model.flow().omega(), model.flow().lambda(), model.cycle(), demo_motion_m)
 }
 
 /// The first wait before a refused start-up calibration is tried again (s).
@@ -256,9 +256,10 @@ impl Policy for PhaseAmplitudePolicy {
         // (telemetry and phase-advance scores read the unwrapped phase).
         self.scratch_z.copy_from_slice(&self.z);
         self.model.encode_into(&self.scratch_x, &mut self.z)?;
+        let cycle = self.model.cycle();
         for i in 0..self.model.card().phases {
             if self.scratch_z[i].is_finite() {
-                self.z[i] = self.scratch_z[i] + phase::shortest(self.scratch_z[i], self.z[i]);
+                self.z[i] = self.scratch_z[i] + cycle.residual(self.scratch_z[i], self.z[i]);
             }
         }
         self.z_flowed.copy_from_slice(&self.z);
@@ -304,9 +305,11 @@ impl Policy for PhaseAmplitudePolicy {
             let mut rho: f64 = 0.0;
             let mut var: f64 = 0.0;
             let lp = if self.gains.filter_s > 0.0 { 1.0 - (-dt / self.gains.filter_s).exp() } else { 1.0 };
+            let cycle = self.model.cycle();
             for i in 0..self.z.len() {
                 self.residual[i] = if i < phases {
-                    phase::shortest(self.z_lag[i], h[i]) + self.gains.phi_ff[i] - self.lag.bias_at(i, self.z_lag[i])
+                    cycle.residual(self.z_lag[i], h[i]) + self.gains.phi_ff[i]
+                        - self.lag.bias_at(i, cycle.angle(self.z_lag[i]))
                 } else {
                     h[i] - self.z_lag[i] - self.lag.bias[i]
                 };
@@ -415,6 +418,11 @@ impl Policy for PhaseAmplitudePolicy {
 
     fn interrupt_calibration(&mut self) {
         self.calibration.interrupt();
+        // A retry waits for its full wait after the last cut or fault: one started at a cut's
+        // end would hold the feedback off through the robot's restart.
+        if let Some(after) = self.retry_after {
+            self.retry_in = after;
+        }
     }
 
     fn feedback(&self) -> Option<FeedbackStatus> {
@@ -617,7 +625,39 @@ mod feedback_tests {
         assert_eq!(lag.source, LagSource::Calibrated);
         // The robot shows the desired of 5 ticks before; the desired is sent one tick later.
         assert!((lag.tau - 0.1).abs() < 0.01, "τ {}", lag.tau);
-        assert!((kept / omega - 1.0).abs() < 0.01, "lag-aware: {kept} vs ω {omega}");
+        // Measured 5e-5. Compared on a plain 2π circle instead of the model's cycle, the phase
+        // would lose 2π(1/s′ − 1) per cycle to the feedback: −6.7e-4 with s′ = 0.99933.
+        assert!((kept / omega - 1.0).abs() < 2e-4, "lag-aware: {kept} vs ω {omega}");
+    }
+
+    #[test]
+    fn a_start_up_calibration_cut_short_is_tried_again_only_once_the_cut_is_over() {
+        let (model, obs) = shipped();
+        let (n, m) = (model.card().n_obs(), model.card().latent_dim);
+        let x = model.decode(&vec![0.0; m]).unwrap();
+        let mut p = PhaseAmplitudePolicy::new(model, obs, Gains::uniform(1.0, m, 1))
+            .with_calibration(CalibrationConfig { at_startup: true, ..Default::default() });
+        p.reset(&x).unwrap();
+        let (dt, mut out) = (0.02, vec![0.0; n]);
+        let tick =
+            |p: &mut PhaseAmplitudePolicy, out: &mut Vec<f64>| p.tick(&x, dt, &TickParams::default(), out).unwrap();
+        tick(&mut p, &mut out);
+        assert!(p.calibration.is_running(), "the start-up window runs");
+        // A cut of 5 s, reported every tick (as the controller does): no window starts during it,
+        // however long it lasts past the first wait of FIRST_RETRY_S.
+        for _ in 0..250 {
+            tick(&mut p, &mut out);
+            p.interrupt_calibration();
+            assert!(!p.calibration.is_running(), "a window started during the cut");
+        }
+        // After it, the retry waits its full FIRST_RETRY_S, then starts.
+        let mut waited = 0.0;
+        while !p.calibration.is_running() {
+            tick(&mut p, &mut out);
+            waited += dt;
+            assert!(waited < FIRST_RETRY_S + 0.1, "no retry after the cut");
+        }
+        assert!(waited > FIRST_RETRY_S - 2.0 * dt, "retried {waited} s after the cut, not {FIRST_RETRY_S} s");
     }
 
     #[test]

@@ -22,6 +22,42 @@ pub fn shortest(from: f64, to: f64) -> f64 {
     wrap(to - from)
 }
 
+/// A model's phase cycle. The decoder's features cos(s′φ), sin(s′φ) repeat every 2π/s′ of
+/// latent phase; the encoder emits s·atan2, which repeats every 2π·s. Training brings s·s′
+/// near 1 but not to it, and s′ absorbs the error of the estimated ω (the decoded motion runs
+/// at s′ω). Comparing z with h on a plain 2π circle then drifts by 2π(1/s′ − 1) per cycle,
+/// 4 mrad per cycle at s′ = 0.99933, which the feedback turns into lost tempo (0.5 %). On the
+/// cycle's own angle, s′z against h/s, both advance exactly 2π per cycle of the motion.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cycle {
+    /// The encoder's phase scale s.
+    pub s_enc: f64,
+    /// The decoder's phase scale s′.
+    pub s_dec: f64,
+}
+
+impl Cycle {
+    /// Scales of exactly 1: latent phase and cycle angle coincide.
+    pub const UNIT: Cycle = Cycle { s_enc: 1.0, s_dec: 1.0 };
+
+    /// The angle on the cycle (the decoder's) of latent phase `z`.
+    pub fn angle(&self, z: f64) -> f64 {
+        self.s_dec * z
+    }
+
+    /// Latent phase per cycle, 2π/s′.
+    pub fn period(&self) -> f64 {
+        TAU / self.s_dec
+    }
+
+    /// The shortest residual, in latent phase, from latent phase `z` to encoded phase `h`,
+    /// compared on the cycle's angle: a motion decoded at z and encoded back gives 0 on every
+    /// cycle, not a residual that grows by 2π(1/s′ − 1) per cycle.
+    pub fn residual(&self, z: f64, h: f64) -> f64 {
+        shortest(self.s_dec * z, h / self.s_enc) / self.s_dec
+    }
+}
+
 /// Unwraps a sequence of angles in place: whenever consecutive samples jump by more than half a
 /// `period`, whole periods are added so that the sequence becomes continuous. `period` is 2π
 /// for a plain angle (and 2π·s for a phase head scaled by s).
@@ -63,6 +99,24 @@ mod tests {
             assert!(((s * w).cos() - (s * a).cos()).abs() < 1e-9 && ((s * w).sin() - (s * a).sin()).abs() < 1e-9);
         }
         assert_eq!(wrap_period(PI, TAU), wrap(PI));
+    }
+
+    #[test]
+    fn a_cycle_with_learned_scales_compares_without_drift() {
+        // The shipped baton's scales; the latent runs 40 cycles of the decoded motion, and the
+        // encoder reads back the decoder's angle, as a consistent pair does.
+        let c = Cycle { s_enc: 1.000776, s_dec: 0.999318 };
+        for k in 0..4000 {
+            let z = -1.0 + k as f64 * 40.0 * c.period() / 4000.0;
+            let h = c.s_enc * wrap(c.angle(z));
+            assert!(c.residual(z, h).abs() < 1e-9, "z = {z}: residual {}", c.residual(z, h));
+        }
+        // A 2π wrap would have drifted by 40 · 2π(1/s′ − 1) = 0.17 rad.
+        let z = -1.0 + 40.0 * c.period();
+        assert!((shortest(z, c.s_enc * wrap(c.angle(z))) - shortest(-1.0, c.s_enc * wrap(c.angle(-1.0)))).abs() > 0.1);
+        // An offset shows as itself, in latent phase.
+        assert!((c.residual(2.0, c.s_enc * wrap(c.angle(2.0 + 0.05))) - 0.05).abs() < 1e-9);
+        assert_eq!(Cycle::UNIT.residual(3.0, -3.0), shortest(3.0, -3.0));
     }
 
     #[test]

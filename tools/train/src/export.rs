@@ -1,7 +1,7 @@
 //! Writes the trained networks as standalone ONNX graphs (opset 17, symbolic batch `N`):
 //! `encoder.onnx` maps x [N, n_obs] in physical units to z [N, M] (phases first, radians);
 //! `decoder.onnx` maps z [N, M] back to x [N, n_obs]. Normalisation lives inside the graphs,
-//! and atan2 is composed from Div/Atan/Less/Equal/Where/Add so any ONNX runtime can run them.
+//! and atan2 is composed from Sign/Abs/Div/Atan and arithmetic so any ONNX runtime can run them.
 
 use std::path::Path;
 
@@ -115,20 +115,32 @@ impl Builder {
         x
     }
 
-    /// atan2(y, x) in (−π, π] from standard operators.
+    /// atan2(y, x) in (−π, π] from standard operators, elementwise arithmetic only: the same
+    /// values as the usual Equal/Less/Where form, at a third of its cost in tract, whose
+    /// boolean ops are slow on the controller's single row (`examples` in RESULTS, "Tick").
+    /// With s = Sign(x) (0 at ±0):
+    ///   base  = atan(y / (x + tiny·(1 − |s|)))   (x = 0: y / tiny, ±π/2, or 0 at the origin)
+    ///   shift = π/2 · (1 − Sign(s + ½)) · Sign(Sign(y) + ½)   (π·sign(y) where x < 0, y = 0 → +π)
     fn atan2(&mut self, y: &str, x: &str) -> String {
-        let zero = self.scalar("zero", 0.0);
-        let tiny = self.scalar("tiny", 1e-30);
-        let pi = self.scalar("pi", std::f32::consts::PI);
-        let minus_pi = self.scalar("minus_pi", -std::f32::consts::PI);
-        let x_is_zero = self.op("Equal", &[x, &zero], vec![]);
-        let safe_x = self.op("Where", &[&x_is_zero, &tiny, x], vec![]);
+        let one = self.scalar("one", 1.0);
+        let half = self.scalar("half", 0.5);
+        let tiny = self.scalar("tiny", f32::MIN_POSITIVE);
+        let half_pi = self.scalar("half_pi", std::f32::consts::FRAC_PI_2);
+        let sx = self.op("Sign", &[x], vec![]);
+        let x_nonzero = self.op("Abs", &[&sx], vec![]);
+        let x_zero = self.op("Sub", &[&one, &x_nonzero], vec![]);
+        let nudge = self.op("Mul", &[&x_zero, &tiny], vec![]);
+        let safe_x = self.op("Add", &[x, &nudge], vec![]);
         let ratio = self.op("Div", &[y, &safe_x], vec![]);
         let base = self.op("Atan", &[&ratio], vec![]);
-        let x_neg = self.op("Less", &[x, &zero], vec![]);
-        let y_neg = self.op("Less", &[y, &zero], vec![]);
-        let branch = self.op("Where", &[&y_neg, &minus_pi, &pi], vec![]);
-        let shift = self.op("Where", &[&x_neg, &branch, &zero], vec![]);
+        let sx_up = self.op("Add", &[&sx, &half], vec![]);
+        let x_nonneg = self.op("Sign", &[&sx_up], vec![]);
+        let x_neg_twice = self.op("Sub", &[&one, &x_nonneg], vec![]);
+        let sy = self.op("Sign", &[y], vec![]);
+        let sy_up = self.op("Add", &[&sy, &half], vec![]);
+        let y_side = self.op("Sign", &[&sy_up], vec![]);
+        let turns = self.op("Mul", &[&x_neg_twice, &y_side], vec![]);
+        let shift = self.op("Mul", &[&turns, &half_pi], vec![]);
         self.op("Add", &[&base, &shift], vec![])
     }
 
@@ -195,13 +207,19 @@ pub fn onnx_bytes(net: &PaNet, spec: &NetSpec, mean: &[f64], std: &[f64]) -> (Ve
     let centred = e.op("Sub", &["x", &mu], vec![]);
     let xn = e.op("Div", &[&centred, &sd], vec![]);
     let h = e.mlp(xn, hidden);
-    let a = e.dense(&h, &last.columns(&(0..p).map(|i| 2 * i).collect::<Vec<_>>()));
-    let b = e.dense(&h, &last.columns(&(0..p).map(|i| 2 * i + 1).collect::<Vec<_>>()));
+    // The head in one product, its columns ordered [a | b | r] (the net interleaves a and b),
+    // then sliced: one product of a row costs about as much as each of three.
+    let order: Vec<usize> = (0..p).map(|i| 2 * i).chain((0..p).map(|i| 2 * i + 1)).chain(2 * p..m + p).collect();
+    let head = e.dense(&h, &last.columns(&order));
+    let axes = e.ints("axes", &[1]);
+    let bounds: Vec<String> = [0, p, 2 * p, m + p].iter().map(|&c| e.ints("at", &[c as i64])).collect();
+    let a = e.op("Slice", &[&head, &bounds[0], &bounds[1], &axes], vec![]);
+    let b = e.op("Slice", &[&head, &bounds[1], &bounds[2], &axes], vec![]);
     let angle = e.atan2(&b, &a);
     let s = e.scalar("phase_scale", s_enc as f32);
     let mut z = e.op("Mul", &[&angle, &s], vec![]);
     if m > p {
-        let r = e.dense(&h, &last.columns(&(2 * p..m + p).collect::<Vec<_>>()));
+        let r = e.op("Slice", &[&head, &bounds[2], &bounds[3], &axes], vec![]);
         z = e.op("Concat", &[&z, &r], vec![attr_int("axis", 1)]);
     }
     let encoder = e.finish("isochron_encoder", ("x", n), ("z", &z, m));
@@ -251,4 +269,46 @@ pub fn write(dir: &Path, net: &PaNet, spec: &NetSpec, mean: &[f64], std: &[f64])
         std::fs::write(&p, bytes).with_context(|| format!("cannot write {}", p.display()))?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tract_onnx::prelude::*;
+
+    #[test]
+    fn the_atan2_graph_is_atan2_on_the_axes_at_zero_and_between() {
+        // A graph [y, x] → atan2(y, x), run by tract as the controller runs the encoder.
+        let mut g = Builder::default();
+        let axes = g.ints("axes", &[1]);
+        let (c0, c1, c2) = (g.ints("at", &[0]), g.ints("at", &[1]), g.ints("at", &[2]));
+        let y = g.op("Slice", &["yx", &c0, &c1, &axes], vec![]);
+        let x = g.op("Slice", &["yx", &c1, &c2, &axes], vec![]);
+        let angle = g.atan2(&y, &x);
+        let bytes = g.finish("atan2", ("yx", 2), ("angle", &angle, 1));
+        let plan = tract_onnx::onnx()
+            .model_for_read(&mut bytes.as_slice())
+            .and_then(|m| m.into_optimized())
+            .and_then(|m| m.into_runnable())
+            .expect("the graph loads");
+
+        let values = [0.0f32, -0.0, 1e-30, -1e-30, 1e-7, -1e-7, 0.3, -0.3, 1.0, -1.0, 2.5, -2.5, 1e8, -1e8];
+        let pairs: Vec<(f32, f32)> = values.iter().flat_map(|&y| values.iter().map(move |&x| (y, x))).collect();
+        let input: Vec<f32> = pairs.iter().flat_map(|&(y, x)| [y, x]).collect();
+        let t = Tensor::from_shape(&[pairs.len(), 2], &input).unwrap();
+        let out = plan.run(tvec!(t.into_tvalue())).expect("the graph runs");
+        let got = out[0].to_plain_array_view::<f32>().unwrap();
+        for (&(y, x), &a) in pairs.iter().zip(got.iter()) {
+            if y == 0.0 && x == 0.0 {
+                assert_eq!(a, 0.0, "the origin has no angle: the graph gives 0");
+                continue;
+            }
+            let want = y.atan2(x);
+            // On the negative x axis ±π are one angle (a phase): compare on the circle.
+            let d = (a - want).rem_euclid(std::f32::consts::TAU);
+            let off = d.min(std::f32::consts::TAU - d);
+            assert!(a.is_finite() && off <= 1e-6, "atan2({y:e}, {x:e}) = {a} from the graph, {want} expected");
+            assert!(a > -std::f32::consts::PI - 1e-6 && a <= std::f32::consts::PI + 1e-6, "{a} outside (−π, π]");
+        }
+    }
 }

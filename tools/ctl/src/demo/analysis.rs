@@ -132,8 +132,9 @@ pub struct Summary {
     /// The stretches scored: before the cut (from the end of the start-up calibration) and
     /// after it (5 s after it ends).
     pub stretches: Vec<Stretch>,
-    /// Each latent phase's period (s) over the stretches scored, 2π over its mean rate, against
-    /// the model's 2π/ω: the tempo the controller ran each rhythm at.
+    /// Each latent phase's period (s) over the stretches scored, one cycle (2π/s′ of latent
+    /// phase, s′ the decoder's phase scale) over its mean rate, against the model's 2π/(s′ω):
+    /// the tempo the controller ran each rhythm at.
     pub phase_periods_s: Vec<f64>,
     pub model_periods_s: Vec<f64>,
     /// For rod models: how well the robot held the rod's pose.
@@ -291,6 +292,8 @@ pub fn report(
         }
     }
     let period = if periods > 0.0 { span / periods } else { f64::NAN };
+    // One cycle of the decoded motion in latent phase (the decoder's features repeat every 2π/s′).
+    let cycle = std::f64::consts::TAU / card.network.decoder_phase_scale;
     let phase_periods_s: Vec<f64> = (0..card.phases)
         .map(|i| {
             let (mut advance, mut time) = (0.0, 0.0);
@@ -298,7 +301,7 @@ pub fn report(
                 advance += phase_at(&ticks, i, st.until_s) - phase_at(&ticks, i, st.from_s);
                 time += st.until_s - st.from_s;
             }
-            std::f64::consts::TAU * time / advance
+            cycle * time / advance
         })
         .collect();
     let rod_scores = match (&demo.tail, card.rod_length_m) {
@@ -350,7 +353,7 @@ pub fn report(
         max_joint_speed: daemon_cfg.limits.max_joint_speed,
         limit_ticks_during_cut,
         phase_advance_during_cut: phase_at(&ticks, 0, cut_end) - phase_at(&ticks, 0, cut_start),
-        model_periods_s: card.omega.iter().map(|w| std::f64::consts::TAU / w).collect(),
+        model_periods_s: card.omega.iter().map(|w| cycle / w).collect(),
         phase_periods_s,
         rod: rod_scores,
         open_loop_phase_advance: omega * (cut_end - cut_start),
@@ -383,7 +386,7 @@ pub fn report(
     );
     let list = |v: &[f64]| v.iter().map(|p| format!("{p:.3}")).collect::<Vec<_>>().join(" / ");
     println!(
-        "  phases: realised periods {} s against the model's {} s (2π/ω), over the stretches scored below",
+        "  phases: realised periods {} s against the model's {} s (2π/(s′ω)), over the stretches scored below",
         list(&s.phase_periods_s),
         list(&s.model_periods_s)
     );
