@@ -106,7 +106,9 @@ impl Graph {
     fn run(&self, plan: &Plan, rows: usize, input: Vec<f32>) -> Result<Vec<f32>, EvalError> {
         let runtime = |e: TractError| EvalError::Runtime { what: self.what, reason: format!("{e:#}") };
         let t = Tensor::from_shape(&[rows, self.cols_in], &input).map_err(runtime)?;
-        let out = plan.run(tvec!(t.into_tvalue())).map_err(runtime)?;
+        let out = plan.run(tvec!(t.into_tvalue())).map_err(runtime);
+        clear_upper_vector_state();
+        let out = out?;
         let view = out[0].to_plain_array_view::<f32>().map_err(runtime)?;
         if view.len() != rows * self.cols_out {
             return Err(EvalError::Shape { what: self.what, expected: rows * self.cols_out, got: view.len() });
@@ -164,7 +166,15 @@ impl Session {
         for (dst, src) in view.iter_mut().zip(input) {
             *dst = *src as f32;
         }
-        let outputs = self.state.run(tvec!(self.input.clone().into_tvalue())).map_err(runtime)?;
+        // Per op, not only per graph: tract's own scalar code between its kernels pays too.
+        let outputs = self
+            .state
+            .run_plan_with_eval(tvec!(self.input.clone().into_tvalue()), |ctx, op_state, node, inputs| {
+                let out = tract_onnx::tract_core::plan::eval(ctx, op_state, node, inputs);
+                clear_upper_vector_state();
+                out
+            })
+            .map_err(runtime)?;
         let view = outputs[0].to_plain_array_view::<f32>().map_err(runtime)?;
         if view.len() != self.cols_out {
             return Err(EvalError::Shape { what: self.what, expected: self.cols_out, got: view.len() });
@@ -174,6 +184,26 @@ impl Session {
         }
         Ok(())
     }
+}
+
+/// Ends the dirty upper state of the vector registers that tract's hand-written AVX-512
+/// kernels return with (they issue no `vzeroupper`). Until it ends, every SSE-encoded
+/// instruction after them pays a state-transition penalty: glibc's `exp`, `atan2` and `sincos`,
+/// which the flow, the feedback and the IK call a few hundred times a tick, ran 25× slower
+/// (measured: 180–200 ns per `exp` against 4–8 ns; docs/RESULTS.md, "Tick benchmark").
+#[inline]
+pub fn clear_upper_vector_state() {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        // SAFETY: `zero_upper` needs AVX, which the CPU was just checked to have.
+        unsafe { zero_upper() }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn zero_upper() {
+    std::arch::x86_64::_mm256_zeroupper();
 }
 
 /// Checks a rank-2 fact whose second dimension must be `cols` (the first may be symbolic).
