@@ -396,7 +396,8 @@ impl std::fmt::Display for CalibrationState {
 /// z and the encoding h(x) of the measurement, with the feedback off. τ is the shift j·Δt (refined
 /// between ticks by a parabola) that minimises Σ‖p(t) − p_des(t − jΔt)‖². The residual that the
 /// feedback will compare is linear in what is summed: for a phase, the residual from z to h on
-/// the model's cycle ([`Cycle::residual`]) + ωτ; for an amplitude, h − z·e^{λτ}. So its mean for the τ found at the end needs no stored history.
+/// the model's cycle ([`Cycle::residual`]) + ωτ; for an amplitude, h − z·e^{λτ}. So its mean
+/// for the τ found at the end needs no stored history.
 #[derive(Debug, Clone)]
 pub struct Calibration {
     cfg: CalibrationConfig,

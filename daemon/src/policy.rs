@@ -643,12 +643,13 @@ mod feedback_tests {
             |p: &mut PhaseAmplitudePolicy, out: &mut Vec<f64>| p.tick(&x, dt, &TickParams::default(), out).unwrap();
         tick(&mut p, &mut out);
         assert!(p.calibration.is_running(), "the start-up window runs");
-        // A cut of 5 s, reported every tick (as the controller does): no window starts during it,
-        // however long it lasts past the first wait of FIRST_RETRY_S.
-        for _ in 0..250 {
+        // A cut of 5 s from here, reported after every tick (as the controller does): no window
+        // starts during it, however long it lasts past the first wait of FIRST_RETRY_S.
+        p.interrupt_calibration();
+        for k in 0..250 {
             tick(&mut p, &mut out);
+            assert!(!p.calibration.is_running(), "a window started {} s into the cut", k as f64 * dt);
             p.interrupt_calibration();
-            assert!(!p.calibration.is_running(), "a window started during the cut");
         }
         // After it, the retry waits its full FIRST_RETRY_S, then starts.
         let mut waited = 0.0;

@@ -116,8 +116,8 @@ impl Builder {
     }
 
     /// atan2(y, x) in (−π, π] from standard operators, elementwise arithmetic only: the same
-    /// values as the usual Equal/Less/Where form, at a third of its cost in tract, whose
-    /// boolean ops are slow on the controller's single row (`examples` in RESULTS, "Tick").
+    /// values as the usual Equal/Less/Where form, about 2 µs cheaper per encode in tract, whose
+    /// boolean ops cost 3–4× its arithmetic ones on a single row (docs/DESIGN.md, "Export").
     /// With s = Sign(x) (0 at ±0):
     ///   base  = atan(y / (x + tiny·(1 − |s|)))   (x = 0: y / tiny, ±π/2, or 0 at the origin)
     ///   shift = π/2 · (1 − Sign(s + ½)) · Sign(Sign(y) + ½)   (π·sign(y) where x < 0, y = 0 → +π)
@@ -208,7 +208,7 @@ pub fn onnx_bytes(net: &PaNet, spec: &NetSpec, mean: &[f64], std: &[f64]) -> (Ve
     let xn = e.op("Div", &[&centred, &sd], vec![]);
     let h = e.mlp(xn, hidden);
     // The head in one product, its columns ordered [a | b | r] (the net interleaves a and b),
-    // then sliced: one product of a row costs about as much as each of three.
+    // then sliced: one weight matrix in the file (tract splits the product again by slice).
     let order: Vec<usize> = (0..p).map(|i| 2 * i).chain((0..p).map(|i| 2 * i + 1)).chain(2 * p..m + p).collect();
     let head = e.dense(&h, &last.columns(&order));
     let axes = e.ints("axes", &[1]);
