@@ -209,14 +209,13 @@ mod tests {
         let off = run_metrics::orbit_max(&tr.pos, &after, s.reference.orbit());
         let period = run_metrics::period_between(&tr.t, &tr.pos, until + 5.0, f64::INFINITY).unwrap();
         let rms = run_metrics::orbit_rms(&tr.pos, &tr.during(until + 5.0, 45.0), s.reference.orbit());
-        // Measured with the model shipped since the tenth session: creep 0.25 mm/s, recovery
-        // 0.91×, 43.0 mm off the path (the transient the model learned from rest cuts a chord
-        // to the cycle; 24.0 mm with the model before it), period +0.002 %, 8.9 mm RMS from the
-        // figure-eight after it.
+        // Measured: creep 0.3 mm/s, recovery 0.92×, 24.0 mm off the path (the
+        // transient the model learned from rest cuts a chord to the cycle), period +0.03 %,
+        // 8.9 mm RMS from the figure-eight after it.
         assert!(creep < 1e-3, "the arm moved at {creep} m/s while stopped");
         assert!((299..=301).contains(&tr.stopped_ticks), "{} ticks held for a stop of 300", tr.stopped_ticks);
         assert!((0.5..=1.2).contains(&recovery), "resumed at {recovery}× the demonstration's peak");
-        assert!(off < 0.05, "{} mm off the figure-eight after the stop", off * 1e3);
+        assert!(off < 0.035, "{} mm off the figure-eight after the stop", off * 1e3);
         assert!((period / s.reference.period - 1.0).abs() < 0.01, "period {period} s");
         assert!(rms < 0.012, "{} mm from the figure-eight", rms * 1e3);
     }
