@@ -10,6 +10,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::latent::phase::Cycle;
 use crate::latent::{Flow, FlowError};
 
 /// Version of the card format written by this crate.
@@ -164,6 +165,11 @@ impl ModelCard {
     /// The latent flow this card describes.
     pub fn flow(&self) -> Result<Flow, FlowError> {
         Flow::new(self.omega.clone(), self.lambda.clone())
+    }
+
+    /// The phase cycle of the learned phase scales: how latent and encoded phases compare.
+    pub fn cycle(&self) -> Cycle {
+        Cycle { s_enc: self.network.encoder_phase_scale, s_dec: self.network.decoder_phase_scale }
     }
 
     /// Reads and validates a card.

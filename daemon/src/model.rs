@@ -270,10 +270,9 @@ impl PhaseAmplitudeModel {
         &self.flow
     }
 
-    /// The phase cycle of the card's learned phase scales: how latent and encoded phases compare.
+    /// The phase cycle of the card's learned phase scales ([`ModelCard::cycle`]).
     pub fn cycle(&self) -> Cycle {
-        let n = &self.card.network;
-        Cycle { s_enc: n.encoder_phase_scale, s_dec: n.decoder_phase_scale }
+        self.card.cycle()
     }
 
     /// The directory it was loaded from.

@@ -276,7 +276,7 @@ impl Policy for PhaseAmplitudePolicy {
     fn tick(&mut self, x: &[f64], dt: f64, p: &TickParams, out: &mut [f64]) -> Result<(), EvalError> {
         self.retry_startup_calibration(dt);
         let card = self.model.card();
-        let phases = card.phases;
+        let (phases, cycle) = (card.phases, card.cycle());
         self.model.flow().advance(&mut self.z, dt * p.speed);
         self.z_flowed.copy_from_slice(&self.z);
         let calibrating = self.calibration.is_running();
@@ -305,7 +305,6 @@ impl Policy for PhaseAmplitudePolicy {
             let mut rho: f64 = 0.0;
             let mut var: f64 = 0.0;
             let lp = if self.gains.filter_s > 0.0 { 1.0 - (-dt / self.gains.filter_s).exp() } else { 1.0 };
-            let cycle = self.model.cycle();
             for i in 0..self.z.len() {
                 self.residual[i] = if i < phases {
                     cycle.residual(self.z_lag[i], h[i]) + self.gains.phi_ff[i]
@@ -339,7 +338,7 @@ impl Policy for PhaseAmplitudePolicy {
         // The graphs run in f32: feed them wrapped phases so precision does not decay. The
         // decoder's features repeat every 2π/s′ (its learned scale), so wrapping with that period
         // changes nothing it computes, whatever s′ is.
-        let period = std::f64::consts::TAU / self.model.card().network.decoder_phase_scale;
+        let period = cycle.period();
         for i in 0..self.z.len() {
             self.scratch_z[i] = if i < phases { phase::wrap_period(self.z[i], period) } else { self.z[i] };
         }

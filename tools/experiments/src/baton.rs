@@ -256,7 +256,7 @@ pub fn run(b: &Budget, figures: &Path, work: &Path) -> Result<String> {
     let omega0 = pb.omega.iter().cloned().fold(f64::INFINITY, f64::min);
     let dmp = isochron_train::baseline::fit_dmp(&pb.train, 0, omega0, DmpParams::default())?;
     let n = OBSERVABLES.len();
-    let horizon = pb.cfg.train.eval_steps.unwrap_or(pb.cfg.train.horizon);
+    let horizon = pb.cfg.train.eval_horizon();
     let (mut pa_sum, mut dmp_sum, mut windows) = (0.0, 0.0, 0);
     let mut fig = None;
     for t in &pb.test.trajectories {

@@ -134,9 +134,14 @@ impl LossSwitches {
         Ok(s)
     }
 
+    /// The switches in the order of `loss::Terms::NAMES`.
+    pub fn flags(&self) -> [bool; 6] {
+        [self.rec, self.enc, self.dec, self.lat, self.rec_diff, self.dec_diff]
+    }
+
     /// At least one term must be on: a loss of nothing trains nothing.
     pub fn check(&self) -> Result<()> {
-        if !(self.rec || self.enc || self.dec || self.lat || self.rec_diff || self.dec_diff) {
+        if !self.flags().contains(&true) {
             bail!("train.losses: every term is off; keep at least one of rec, enc, dec, lat, rec_diff, dec_diff");
         }
         Ok(())
@@ -175,6 +180,13 @@ pub struct TrainParams {
     /// Evaluate the held-out RMSE every this many iterations (0: only at the end).
     #[serde(default)]
     pub eval_every: usize,
+}
+
+impl TrainParams {
+    /// The held-out rollout's length: `eval_steps`, or the horizon.
+    pub fn eval_horizon(&self) -> usize {
+        self.eval_steps.unwrap_or(self.horizon)
+    }
 }
 
 /// Where a training window of `horizon` samples starts.

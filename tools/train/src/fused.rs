@@ -407,17 +407,8 @@ pub fn loss_and_grad(
         work.grad.iter_mut().zip(&lane.grad).for_each(|(a, b)| *a += b);
         sums.iter_mut().zip(&lane.terms).for_each(|(a, b)| *a += b);
     }
-    let t = Terms { rec: sums[0], enc: sums[1], dec: sums[2], lat: sums[3], rec_diff: sums[4], dec_diff: sums[5] };
-    let named = [
-        (on.rec, t.rec),
-        (on.enc, t.enc),
-        (on.dec, t.dec),
-        (on.lat, t.lat),
-        (on.rec_diff, t.rec_diff),
-        (on.dec_diff, t.dec_diff),
-    ];
-    let total = named.iter().filter(|(enabled, _)| *enabled).map(|(_, v)| v).sum();
-    (total, t)
+    let terms = Terms::from_values(sums);
+    (terms.total(on), terms)
 }
 
 /// The loss terms of `windows` (normalised by the whole batch, so that groups add up) and

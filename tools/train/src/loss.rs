@@ -148,6 +148,16 @@ impl Terms {
     pub fn values(&self) -> [f64; 6] {
         [self.rec, self.enc, self.dec, self.lat, self.rec_diff, self.dec_diff]
     }
+
+    /// The terms from their values in the order of [`Terms::NAMES`].
+    pub fn from_values([rec, enc, dec, lat, rec_diff, dec_diff]: [f64; 6]) -> Self {
+        Self { rec, enc, dec, lat, rec_diff, dec_diff }
+    }
+
+    /// The sum of the terms `on` switches on.
+    pub fn total(&self, on: LossSwitches) -> f64 {
+        self.values().iter().zip(on.flags()).filter(|(_, enabled)| *enabled).map(|(v, _)| v).sum()
+    }
 }
 
 /// Σ_k w_k · mean over the last axis of `err`, averaged over the batch: [B, H', F] → [1].
@@ -212,23 +222,15 @@ pub fn loss(net: &PaNet, spec: &NetSpec, k: &LossConsts, batch: &Batch, on: Loss
     let lat_err = (zu.narrow(1, 1, h - 1) - one_step).abs() * k.c.clone().narrow(1, 1, h - 1);
     let lat = discounted(lat_err, k.w_from1.clone().narrow(1, 1, h - 1), b).mul_scalar(2.0 - k.kappa as f32);
 
-    let named =
-        [(on.rec, rec), (on.enc, enc), (on.dec, dec), (on.lat, lat), (on.rec_diff, rec_diff), (on.dec_diff, dec_diff)];
-    let values: Vec<f64> = named.iter().map(|(_, t)| to_vec(t.clone().detach())[0] as f64).collect();
+    let named = [rec, enc, dec, lat, rec_diff, dec_diff];
+    let terms = Terms::from_values(named.clone().map(|t| to_vec(t.detach())[0] as f64));
     let total = named
         .into_iter()
-        .filter(|(enabled, _)| *enabled)
-        .map(|(_, t)| t)
+        .zip(on.flags())
+        .filter(|(_, enabled)| *enabled)
+        .map(|(t, _)| t)
         .reduce(|a, b| a + b)
         .expect("at least one loss term is on (LossSwitches::check, run by the config)");
-    let terms = Terms {
-        rec: values[0],
-        enc: values[1],
-        dec: values[2],
-        lat: values[3],
-        rec_diff: values[4],
-        dec_diff: values[5],
-    };
     (total, terms)
 }
 

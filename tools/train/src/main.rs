@@ -236,7 +236,7 @@ fn run_train(a: TrainArgs) -> Result<()> {
     let tract_rmse = heldout_rmse(
         &model,
         &pb.test.trajectories.iter().map(|t| t.data.as_slice()).collect::<Vec<_>>(),
-        pb.cfg.train.eval_steps.unwrap_or(pb.cfg.train.horizon),
+        pb.cfg.train.eval_horizon(),
     )?;
     println!(
         "trained {iters} iterations in {:.1} s ({:.1} ms/iteration)",
@@ -340,7 +340,7 @@ fn run_dmp(a: DmpArgs) -> Result<()> {
     let dmp = isochron_train::baseline::fit_dmp(&pb.train, 0, omega, params)?;
     // Open-loop rollout RMSE on the held-out trajectories, as for the model.
     let n = dmp.n_obs();
-    let steps = pb.cfg.train.eval_steps.unwrap_or(pb.cfg.train.horizon);
+    let steps = pb.cfg.train.eval_horizon();
     let mut sum = 0.0;
     for t in &pb.test.trajectories {
         let len = (t.data.len() / n).min(steps);

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use isochron::latent::flow::log_spaced;
 
-use crate::config::TrainConfig;
+use crate::config::{DataConfig, TrainConfig};
 use crate::data::{CsvOptions, Dataset, load_csv};
 use crate::estimate::{Estimate, estimate};
 use crate::net::NetSpec;
@@ -41,7 +41,7 @@ impl Problem {
         let data = load_data(&cfg)?;
         let (train, test) = data.split(cfg.data.train_fraction);
         train.check_horizon(cfg.train.horizon)?;
-        test.check_horizon(cfg.train.eval_steps.unwrap_or(cfg.train.horizon))?;
+        test.check_horizon(cfg.train.eval_horizon())?;
         let phases = cfg.model.phases;
         let est = estimate(&train, phases);
 
@@ -94,20 +94,24 @@ impl Problem {
     /// trajectories every evaluation, the final RMSE and the model card then score. The data
     /// must match the training data's observables and Δt.
     pub fn hold_out(&mut self, paths: &[PathBuf]) -> Result<()> {
-        let d = &self.cfg.data;
-        let opts = CsvOptions {
-            observables: Some(self.train.observables.clone()),
-            time_column: d.time_column.clone(),
-            trajectory_column: d.trajectory_column.clone(),
-            dt: d.dt,
-        };
+        let opts = csv_options(&self.cfg.data, Some(self.train.observables.clone()));
         let test = load_csv(paths, &opts).context("cannot load the held-out data")?;
         if (test.dt - self.dt).abs() > 1e-9 * self.dt {
             bail!("{}: Δt = {} s, but the training data's is {} s", test.origin, test.dt, self.dt);
         }
-        test.check_horizon(self.cfg.train.eval_steps.unwrap_or(self.cfg.train.horizon))?;
+        test.check_horizon(self.cfg.train.eval_horizon())?;
         self.test = test;
         Ok(())
+    }
+}
+
+/// How the config reads CSV files, for these observables (None: every column but time and id).
+fn csv_options(d: &DataConfig, observables: Option<Vec<String>>) -> CsvOptions {
+    CsvOptions {
+        observables,
+        time_column: d.time_column.clone(),
+        trajectory_column: d.trajectory_column.clone(),
+        dt: d.dt,
     }
 }
 
@@ -123,13 +127,7 @@ pub fn load_data(cfg: &TrainConfig) -> Result<Dataset> {
         };
         return Ok(system.generate(p, d.seed.unwrap_or(cfg.seed)));
     }
-    let opts = CsvOptions {
-        observables: d.observables.clone(),
-        time_column: d.time_column.clone(),
-        trajectory_column: d.trajectory_column.clone(),
-        dt: d.dt,
-    };
-    let ds = load_csv(&d.csv, &opts).context("cannot load the demonstrations")?;
+    let ds = load_csv(&d.csv, &csv_options(d, d.observables.clone())).context("cannot load the demonstrations")?;
     if ds.trajectories.len() < 2 {
         bail!("{}: need at least two trajectories (one to train on, one to hold out)", ds.origin);
     }

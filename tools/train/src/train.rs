@@ -228,7 +228,7 @@ pub fn train(
 /// in physical units, computed with the burn network.
 pub fn heldout_rmse(net: &PaNet, pb: &Problem) -> f64 {
     let pred = rollout(net, pb, &pb.test.trajectories.iter().map(|t| &t.data[..pb.spec.n_obs]).collect::<Vec<_>>());
-    let steps = pb.cfg.train.eval_steps.unwrap_or(pb.cfg.train.horizon);
+    let steps = pb.cfg.train.eval_horizon();
     let n = pb.spec.n_obs;
     let mut sum = 0.0;
     for (traj, p) in pb.test.trajectories.iter().zip(&pred) {
@@ -240,7 +240,7 @@ pub fn heldout_rmse(net: &PaNet, pb: &Problem) -> f64 {
 /// x̂_k = ζ(flow(h(x₀), kΔt)) for each initial state, `eval_steps` samples, physical units.
 pub fn rollout(net: &PaNet, pb: &Problem, x0s: &[&[f64]]) -> Vec<Vec<f64>> {
     let (n, m, p) = (pb.spec.n_obs, pb.spec.latent_dim, pb.spec.phases);
-    let steps = pb.cfg.train.eval_steps.unwrap_or(pb.cfg.train.horizon);
+    let steps = pb.cfg.train.eval_horizon();
     let device = Device::flex();
     let net = burn::module::Module::valid(net);
     let x: Vec<f32> =

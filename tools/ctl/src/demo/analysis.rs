@@ -293,7 +293,7 @@ pub fn report(
     }
     let period = if periods > 0.0 { span / periods } else { f64::NAN };
     // One cycle of the decoded motion in latent phase (the decoder's features repeat every 2π/s′).
-    let cycle = std::f64::consts::TAU / card.network.decoder_phase_scale;
+    let cycle = card.cycle().period();
     let phase_periods_s: Vec<f64> = (0..card.phases)
         .map(|i| {
             let (mut advance, mut time) = (0.0, 0.0);
