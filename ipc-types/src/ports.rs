@@ -252,7 +252,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Channel<T> {
             .listener_builder()
             .create()
             .map_err(failed(format!("create listener for '{}'", self.topic.name)))?;
-        Ok(Receiver { subscriber, listener })
+        Ok(Receiver { subscriber, listener, spin: Duration::ZERO })
     }
 }
 
@@ -275,9 +275,22 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Sender<T> {
 pub struct Receiver<T: std::fmt::Debug + ZeroCopySend + 'static> {
     subscriber: Subscriber<T>,
     listener: Listener<Svc>,
+    /// How long [`Receiver::wait_latest`] polls before it sleeps on the event.
+    spin: Duration,
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
+    /// Makes [`Receiver::wait_latest`] poll the channel for up to `spin` before it sleeps on
+    /// the event. A sleeping thread is woken by the kernel, which on a loaded or virtual
+    /// machine takes tens to hundreds of µs; a sample that comes within the spin is taken
+    /// within a poll (docs/RESULTS.md, "IPC latency"). Costs up to `spin` of CPU per wait, and
+    /// is for threads of normal priority: a SCHED_FIFO thread spinning for a peer that shares
+    /// its CPU keeps that peer from running until the spin ends.
+    pub fn spinning(mut self, spin: Duration) -> Self {
+        self.spin = spin;
+        self
+    }
+
     /// The oldest sample waiting, if any.
     pub fn receive(&self) -> Result<Option<T>, IpcError> {
         self.subscriber.receive()
@@ -296,6 +309,17 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
         if let Some(v) = self.latest()? {
             return Ok(Some(v));
         }
+        let spin = self.spin.min(timeout);
+        if !spin.is_zero() {
+            let start = std::time::Instant::now();
+            while start.elapsed() < spin {
+                if let Some(v) = self.latest()? {
+                    return Ok(Some(v));
+                }
+                std::hint::spin_loop();
+            }
+        }
+        let timeout = timeout - spin;
         // The socket underneath takes its timeout in whole microseconds, and zero means "no
         // timeout": never wait less than a millisecond there.
         if timeout < Duration::from_millis(1) {
@@ -521,6 +545,33 @@ mod tests {
         drop((first, server));
         b.pd_target().unwrap().sender().expect("the slot is free again");
         b.control().unwrap().server().expect("the server slot is free again");
+    }
+
+    #[test]
+    fn a_spinning_wait_takes_a_sample_sent_during_the_spin_and_otherwise_waits_its_timeout_out() {
+        let rx_node = node("spin", "rx");
+        let rx = rx_node.pd_target().unwrap().receiver().unwrap().spinning(Duration::from_millis(30));
+        // Nothing sent: the wait lasts its whole timeout, spin included, and finds nothing.
+        let start = Instant::now();
+        assert!(rx.wait_latest(Duration::from_millis(60)).unwrap().is_none());
+        let waited = start.elapsed();
+        assert!(waited >= Duration::from_millis(59), "gave up after {waited:?} of 60 ms");
+        // A sample sent 5 ms into the spin is the one returned. Ports belong to their thread.
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let sender = std::thread::spawn(move || {
+            let tx_node = node("spin", "tx");
+            let tx = tx_node.pd_target().unwrap().sender().unwrap();
+            ready_rx.recv().unwrap();
+            std::thread::sleep(Duration::from_millis(5));
+            tx.send(PdTarget { seq: 7, ..PdTarget::default() }).unwrap();
+            // Keep the publisher until the sample is read.
+            ready_rx.recv().unwrap();
+        });
+        ready_tx.send(()).unwrap();
+        let got = rx.wait_latest(Duration::from_secs(2)).unwrap().expect("the sample");
+        assert_eq!(got.seq, 7);
+        ready_tx.send(()).unwrap();
+        sender.join().unwrap();
     }
 
     #[test]

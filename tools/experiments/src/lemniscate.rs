@@ -222,7 +222,7 @@ fn xy(tr: &[[f64; 3]]) -> Vec<(f64, f64)> {
 }
 
 pub fn run(b: &Budget, figures: &Path) -> Result<String> {
-    let s = setup(&crate::repo_path("models/lemniscate"))?;
+    let s = setup(&b.lemniscate_model)?;
     let paper_other = Gains::continuous_from_step(1e-3, 0.05);
     let paper_anomaly = Gains::continuous_from_step(5e-2, 0.05);
     let duration = if b.quick { 8.0 } else { 30.0 };
@@ -456,7 +456,7 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
     Ok(format!(
         "Lemniscate on the simulated UR5e, in-process lockstep (controller at 50 Hz, physics at \
          500 Hz), {duration} s runs from the demonstration's start at rest; the cut runs {cut_duration} s. \
-         Phase-amplitude: `models/lemniscate`; DMP: {} basis functions fitted to demonstration 0 \
+         Phase-amplitude: `{}`; DMP: {} basis functions fitted to demonstration 0 \
          (first period skipped) at the model's ω. Score: RMS tool-position error (mm) against the \
          scenario's reference (see `tools/experiments/src/lemniscate.rs` for the definitions), of the \
          measured tool (robot) and of the policy's desired position (desired); for the cut, RMS \
@@ -464,6 +464,7 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
          t = 15 s, 30 s runs), the peak distance (robot column) from the policy's own unpushed path in \
          the 5 s after the push. Figures: \
          `docs/figures/lemniscate_*.{{png,svg}}`.\n\n{}",
+        b.lemniscate_model_name(),
         s.dmp.centres.len(),
         results::table(&["scenario", "policy", "robot (mm)", "desired (mm)", "notes"], &table_rows)
     ))

@@ -50,6 +50,11 @@ struct Cli {
     /// Training runs in parallel (their steps share rayon's two-thread pool).
     #[arg(long, global = true, default_value_t = 2)]
     threads: usize,
+    /// The lemniscate model that `lemniscate` and `tempo` score (default: the shipped
+    /// models/lemniscate), to compare a candidate with the same scenarios. Needs `--results`
+    /// and `--figures`, so that a candidate's figures never overwrite the shipped model's.
+    #[arg(long, global = true)]
+    lemniscate_model: Option<PathBuf>,
 }
 
 #[derive(Subcommand, Clone, Copy, PartialEq)]
@@ -78,6 +83,8 @@ pub fn repo_path(rel: &str) -> PathBuf {
 /// How much each experiment may spend.
 pub struct Budget {
     pub quick: bool,
+    /// The lemniscate model scored by `lemniscate` and `tempo`.
+    pub lemniscate_model: PathBuf,
     pub threads: usize,
     pub seeds: Vec<u64>,
     pub study_iters: usize,
@@ -86,11 +93,37 @@ pub struct Budget {
 }
 
 impl Budget {
-    fn new(quick: bool, threads: usize) -> Self {
-        if quick {
-            Self { quick, threads, seeds: vec![0], study_iters: 30, ablation_iters: 30, baton_iters: 20 }
+    /// How the results name the lemniscate model: as given, or the shipped one's repository path.
+    pub fn lemniscate_model_name(&self) -> String {
+        if self.lemniscate_model == repo_path("models/lemniscate") {
+            "models/lemniscate".into()
         } else {
-            Self { quick, threads, seeds: vec![0, 1], study_iters: 3000, ablation_iters: 2000, baton_iters: 1500 }
+            self.lemniscate_model.display().to_string()
+        }
+    }
+
+    fn new(quick: bool, threads: usize, lemniscate_model: PathBuf) -> Self {
+        let lm = lemniscate_model;
+        if quick {
+            Self {
+                quick,
+                lemniscate_model: lm,
+                threads,
+                seeds: vec![0],
+                study_iters: 30,
+                ablation_iters: 30,
+                baton_iters: 20,
+            }
+        } else {
+            Self {
+                quick,
+                lemniscate_model: lm,
+                threads,
+                seeds: vec![0, 1],
+                study_iters: 3000,
+                ablation_iters: 2000,
+                baton_iters: 1500,
+            }
         }
     }
 }
@@ -109,10 +142,19 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(cli: &Cli) -> Result<()> {
-    let b = Budget::new(cli.quick, cli.threads);
-    let all = cli.command == Cmd::All;
-    let quick = if cli.quick { " --quick" } else { "" };
+    if cli.lemniscate_model.is_some() && (cli.results.is_none() || cli.figures.is_none()) {
+        anyhow::bail!(
+            "--lemniscate-model needs --results and --figures: a candidate's results go beside docs/RESULTS.md, \
+             not into it (e.g. --results out/candidate.md --figures out/candidate-figures)"
+        );
+    }
     let or_repo = |p: &Option<PathBuf>, rel: &str| p.clone().unwrap_or_else(|| repo_path(rel));
+    let b = Budget::new(cli.quick, cli.threads, or_repo(&cli.lemniscate_model, "models/lemniscate"));
+    let all = cli.command == Cmd::All;
+    let mut flags = if cli.quick { " --quick".to_string() } else { String::new() };
+    if let Some(m) = &cli.lemniscate_model {
+        flags += &format!(" --lemniscate-model {}", m.display());
+    }
     let (results_path, figures, work) = (
         or_repo(&cli.results, "docs/RESULTS.md"),
         or_repo(&cli.figures, "docs/figures"),
@@ -125,7 +167,7 @@ fn run(cli: &Cli) -> Result<()> {
         let body = f()?;
         let secs = t.elapsed().as_secs_f64();
         let body = format!("{body}\n({name}: {secs:.0} s on this machine.)\n");
-        results::write_section(&results_path, name, &format!("isochron-experiments {name}{quick}"), &body)?;
+        results::write_section(&results_path, name, &format!("isochron-experiments {name}{flags}"), &body)?;
         println!("{body}");
         Ok(())
     };

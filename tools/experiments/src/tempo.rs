@@ -10,7 +10,7 @@
 //!   of the best shift from the first to the last third (scored from t = 10 s, after the
 //!   start-up calibration);
 //! - the same under 100 N force noise at the tool: period and time-aligned error;
-//! - a 6 s control cut from t = 12 s and from every eighth of a period after it: the largest
+//! - a 6 s control cut from t = 12 s and from every twentieth of a period after it: the largest
 //!   latent phase advance during the cut against open loop (ω · 6 s), the largest peak tool
 //!   speed in the 5 s after it against the demonstration's, and the farthest the tool strays
 //!   from the demonstrated figure-eight in those 5 s (a robot catching up a desired motion that
@@ -31,11 +31,12 @@ use crate::closed_loop::{self, Conditions, Trace};
 use crate::{Budget, results};
 
 const SAMPLE_DT: f64 = 0.02;
-/// Where in the cycle the cuts start: this many points, evenly over one period. How the robot
-/// resumes depends strongly on where it stopped (in eighths of a period the shipped model's
-/// recovery ranged from 0.91× to 2.09× before the tool-lead bound), and four points missed
-/// the worst.
-const CUT_PHASES: usize = 8;
+/// Where in the cycle the cuts start: this many points, evenly over one period (every 0.25 s
+/// of the 5 s figure-eight). How the robot resumes depends strongly on where it stopped (in
+/// eighths of a period the shipped model's recovery ranged from 0.91× to 2.09× before the
+/// tool-lead bound); four points missed the worst, and eight missed a stalled restart of a
+/// faster-amplitude model that twenty found (docs/RESULTS.md).
+const CUT_PHASES: usize = 20;
 
 /// One feedback setting of the sweep.
 #[derive(Debug, Clone, Copy)]
@@ -304,7 +305,7 @@ fn schedule_text(s: &Setup, set: &Setting) -> String {
 }
 
 pub fn run(b: &Budget) -> Result<String> {
-    let s = setup(&crate::repo_path("models/lemniscate"), &crate::repo_path("data/lemniscate.csv"))?;
+    let s = setup(&b.lemniscate_model, &crate::repo_path("data/lemniscate.csv"))?;
     let duration = if b.quick { 30.0 } else { 60.0 };
     let mut rows = Vec::new();
     let mut shipped_cuts = Vec::new();
@@ -342,9 +343,9 @@ pub fn run(b: &Budget) -> Result<String> {
         }
     }
     Ok(format!(
-        "Lemniscate, shipped model, in-process lockstep (50 Hz control, 500 Hz physics), from the \
+        "Lemniscate, `{}`, in-process lockstep (50 Hz control, 500 Hz physics), from the \
          simulator config's `initial_q` (config/ur5e-sim.toml, where `isochronctl demo` starts), at rest. Nominal: {duration} s, scored from t = 10 s against \
-         demonstration 0 repeated with its period {:.3} s. Cut: 6 s from t = 12 s and from every eighth of a period after it up to seven eighths (the worst of the eight is shown; `isochronctl demo --mode lockstep --anomaly-at T` with the same T gives the same figures). Lag-aware rows \
+         demonstration 0 repeated with its period {:.3} s. Cut: 6 s from t = 12 s and from every twentieth of a period after it, {CUT_PHASES} points (the worst is shown; `isochronctl demo --mode lockstep --anomaly-at T` with the same T gives the same figures). Lag-aware rows \
          calibrate at start-up (feedback off for at least 1 s and until the motion is on the model's cycle, then one period). \"time-aligned\": RMS tool error \
          after the one best shift; \"first → last third\": the same at that shift over the first and \
          last third; drift: best shift of the last third minus the first's (positive: falling \
@@ -352,6 +353,7 @@ pub fn run(b: &Budget) -> Result<String> {
          tool speed in the 5 s after the cut against the demonstration's, at the worst and the best \
          of the cut points (a best far below 1× would be a robot that does not resume); off the path: the farthest the tool strays from the demonstrated figure-eight in those 5 s (a robot catching up a desired motion that ran on cuts across it). Every run has the daemon's limits, the tool-lead bound among them (config/isochrond.toml `[limits]`).\n\n{}\n\nThe shipped \
          config at each cut point:\n\n{}",
+        b.lemniscate_model_name(),
         s.reference.period,
         results::table(
             &[

@@ -74,6 +74,10 @@ pub struct IpcConfig {
     pub control_period_s: f64,
     /// Stop after this much simulated time (0: run until stopped).
     pub duration_s: f64,
+    /// Lockstep: poll for the answering target this long before sleeping on its event, µs
+    /// (0: sleep at once). The controller answers within its tick, so a spin a little longer
+    /// than the tick takes the target without a kernel wake-up (docs/RESULTS.md, "IPC latency").
+    pub lockstep_spin_us: u32,
 }
 
 /// `[rtde]`: answer on UR's RTDE protocol, as the robot's controller does.
@@ -136,6 +140,7 @@ impl Default for IpcConfig {
             target_timeout_s: 0.2,
             control_period_s: 0.02,
             duration_s: 0.0,
+            lockstep_spin_us: 400,
         }
     }
 }
@@ -164,6 +169,13 @@ impl SimConfig {
         if !(i.target_timeout_s > 0.0) || !(i.duration_s >= 0.0) {
             bail!("ipc.target_timeout_s must be positive and ipc.duration_s non-negative");
         }
+        if i.lockstep_spin_us > ipc_types::realtime::MAX_SPIN_US {
+            bail!(
+                "ipc.lockstep_spin_us must be within 0..{} µs, got {}",
+                ipc_types::realtime::MAX_SPIN_US,
+                i.lockstep_spin_us
+            );
+        }
         if self.rtde.enabled && i.mode != Mode::Realtime {
             bail!("[rtde] needs ipc.mode = \"realtime\": a robot's controller runs on its own clock");
         }
@@ -174,5 +186,23 @@ impl SimConfig {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `ur5e-sim` without `--config` runs the built-in defaults, and the shipped file says
+    /// it is the same: it must be, value for value.
+    #[test]
+    fn the_shipped_config_is_the_built_in_defaults() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/ur5e-sim.toml");
+        let shipped = SimConfig::load(&path).unwrap();
+        let as_toml = |c: &SimConfig| toml::Value::try_from(c).unwrap();
+        assert_eq!(as_toml(&shipped), as_toml(&SimConfig::default()));
+        let bad = SimConfig { ipc: IpcConfig { lockstep_spin_us: 5_000, ..IpcConfig::default() }, ..shipped };
+        let err = bad.validate().unwrap_err().to_string();
+        assert!(err.contains("ipc.lockstep_spin_us"), "{err}");
     }
 }

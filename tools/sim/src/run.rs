@@ -173,7 +173,7 @@ impl Recorder {
 pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Option<Recorder>) -> Result<Summary> {
     let node = Node::new("ur5e-sim")?;
     let states = node.robot_state()?.sender()?;
-    let targets = node.pd_target()?.receiver()?;
+    let targets = node.pd_target()?.receiver()?.spinning(Duration::from_micros(cfg.ipc.lockstep_spin_us.into()));
     let commands = node.sim_commands()?.subscriber()?;
     let mut sim = Sim::new(cfg, seed);
     // Shared by the publish closure (outputs) and the loop (the servo program's steps).

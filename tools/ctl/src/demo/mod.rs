@@ -222,6 +222,12 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         })?;
         sim_toml += &format!("initial_q = {q:?}\n");
     }
+    if a.mode == Mode::Lockstep {
+        // The pair runs far faster than this process can follow (more so with their waits
+        // spinning), so the simulator itself stops at the end: the run is exactly as long as
+        // asked, and so are the jitter and latency tables.
+        sim_toml += &format!("[ipc]\nmode = \"lockstep\"\nduration_s = {}\n", a.duration);
+    }
     if a.via == Via::Rtde {
         if a.mode != Mode::Realtime {
             bail!("--via rtde runs in real time (a robot keeps its own clock): drop --mode lockstep");
@@ -338,6 +344,10 @@ pub fn run(a: &DemoArgs) -> Result<()> {
             bail!("the run did not reach t = {} s (stuck at {last_t:.2} s)", a.duration);
         }
         if let Some(s) = sim.child.try_wait()? {
+            // In lockstep the simulator ends the run itself at the duration.
+            if a.mode == Mode::Lockstep && s.success() {
+                break;
+            }
             bail!("ur5e-sim exited early ({s})");
         }
         if let Some(s) = bridge.as_mut().map(|b| b.child.try_wait()).transpose()?.flatten() {
