@@ -39,9 +39,9 @@ pub fn jacobian(q: &JointVec) -> SMatrix<f64, 6, DOF> {
     let poses = body_poses(q);
     let p = tool_pose(q).translation.vector;
     let mut jac = SMatrix::<f64, 6, DOF>::zeros();
-    for i in 0..DOF {
-        let z = poses[i].rotation * UR5E.joints[i].axis;
-        let lin = z.cross(&(p - poses[i].translation.vector));
+    for (i, (pose, joint)) in poses.iter().zip(&UR5E.joints).enumerate() {
+        let z = pose.rotation * joint.axis;
+        let lin = z.cross(&(p - pose.translation.vector));
         jac.fixed_view_mut::<3, 1>(0, i).copy_from(&lin);
         jac.fixed_view_mut::<3, 1>(3, i).copy_from(&z);
     }

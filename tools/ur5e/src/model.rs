@@ -9,6 +9,8 @@ pub const DOF: usize = 6;
 pub const MAX_JOINT_SPEED: f64 = std::f64::consts::PI;
 
 /// The home keyframe.
+// The Menagerie file's own literals, not π/2: the model must equal MuJoCo's to the last bit.
+#[allow(clippy::approx_constant)]
 pub const HOME: [f64; DOF] = [-1.5708, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
 
 /// One moving body and the revolute joint that connects it to its parent.
@@ -96,6 +98,9 @@ fn joint(
 
 impl Robot {
     /// The Menagerie UR5e.
+    // The joint ranges are the Menagerie file's literals (6.28319, 3.1415), not 2π and π: the
+    // model must equal MuJoCo's to the last bit.
+    #[allow(clippy::approx_constant)]
     pub fn ur5e() -> Self {
         let id = UnitQuaternion::identity();
         let y90 = q(1.0, 0.0, 1.0, 0.0);
