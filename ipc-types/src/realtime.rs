@@ -19,6 +19,17 @@ pub struct RealtimeConfig {
     pub spin_us: u32,
 }
 
+/// The machine's online CPUs, at most `CPU_SETSIZE`. Not this process's affinity
+/// (`available_parallelism`): a process started under `taskset` or systemd's `CPUAffinity=` may
+/// still pin its hot thread to any online CPU.
+fn online_cpus() -> usize {
+    // SAFETY: sysconf has no preconditions.
+    let online = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    let n =
+        if online > 0 { online as usize } else { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) };
+    n.min(libc::CPU_SETSIZE as usize)
+}
+
 /// Upper bound of [`RealtimeConfig::spin_us`], µs.
 pub const MAX_SPIN_US: u32 = 2_000;
 
@@ -40,7 +51,7 @@ impl RealtimeConfig {
             ));
         }
         if let Some(cpu) = self.cpu {
-            let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+            let cpus = online_cpus();
             if cpu >= cpus {
                 return Err(format!("realtime.cpu must be a CPU of this machine, 0..{}, got {cpu}", cpus - 1));
             }
