@@ -103,28 +103,9 @@ impl Budget {
     }
 
     fn new(quick: bool, threads: usize, lemniscate_model: PathBuf) -> Self {
-        let lm = lemniscate_model;
-        if quick {
-            Self {
-                quick,
-                lemniscate_model: lm,
-                threads,
-                seeds: vec![0],
-                study_iters: 30,
-                ablation_iters: 30,
-                baton_iters: 20,
-            }
-        } else {
-            Self {
-                quick,
-                lemniscate_model: lm,
-                threads,
-                seeds: vec![0, 1],
-                study_iters: 3000,
-                ablation_iters: 2000,
-                baton_iters: 1500,
-            }
-        }
+        let (seeds, study_iters, ablation_iters, baton_iters) =
+            if quick { (vec![0], 30, 30, 20) } else { (vec![0, 1], 3000, 2000, 1500) };
+        Self { quick, lemniscate_model, threads, seeds, study_iters, ablation_iters, baton_iters }
     }
 }
 
