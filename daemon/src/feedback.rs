@@ -207,11 +207,25 @@ pub struct CalibrationConfig {
     pub max_lag_s: f64,
     /// Harmonics of the phase residual along the cycle to subtract (0: its mean only).
     pub harmonics: usize,
+    /// The most the phase residual may still swing along the cycle once the mean, the
+    /// harmonics and its white noise (estimated from successive tick-to-tick changes) are
+    /// subtracted (rad RMS). More means the model's encoder and decoder disagree
+    /// about the phase along the cycle, which no bias corrects: the feedback would cost the
+    /// tempo, so the calibration is refused and the feedback stays off.
+    pub max_swing_rad: f64,
 }
 
 impl Default for CalibrationConfig {
     fn default() -> Self {
-        Self { at_startup: true, settle_s: 1.0, settle_max_s: 20.0, periods: 1.0, max_lag_s: 0.5, harmonics: 4 }
+        Self {
+            at_startup: true,
+            settle_s: 1.0,
+            settle_max_s: 20.0,
+            periods: 1.0,
+            max_lag_s: 0.5,
+            harmonics: 4,
+            max_swing_rad: 0.1,
+        }
     }
 }
 
@@ -240,6 +254,12 @@ impl CalibrationConfig {
             return Err(format!(
                 "feedback.calibration.harmonics must be within [0, {MAX_HARMONICS}], got {}",
                 self.harmonics
+            ));
+        }
+        if !(self.max_swing_rad.is_finite() && self.max_swing_rad > 0.0 && self.max_swing_rad <= std::f64::consts::PI) {
+            return Err(format!(
+                "feedback.calibration.max_swing_rad must be within (0, π] rad, got {}",
+                self.max_swing_rad
             ));
         }
         Ok(())
@@ -292,6 +312,15 @@ pub enum Refusal {
     Interrupted,
     /// The tick rate or the speed/scale changed during the window.
     ConditionsChanged,
+    /// The phase residual still swings along the cycle after the mean, the harmonics and its
+    /// white noise are subtracted: the encoder and the decoder disagree about the phase (a
+    /// badly trained model).
+    EncoderDisagrees {
+        /// What is left of the swing, rad RMS.
+        swing_rad: f64,
+        /// The configured most, rad RMS.
+        max_rad: f64,
+    },
 }
 
 impl std::fmt::Display for Refusal {
@@ -319,6 +348,13 @@ impl std::fmt::Display for Refusal {
             ),
             Self::Interrupted => write!(f, "interrupted by a fault, a control cut or a resync"),
             Self::ConditionsChanged => write!(f, "the tick rate, speed or scale changed during the window"),
+            Self::EncoderDisagrees { swing_rad, max_rad } => write!(
+                f,
+                "the phase residual still swings {swing_rad:.3} rad RMS along the cycle after the harmonics and its noise \
+                 (feedback.calibration.max_swing_rad = {max_rad}): the model's encoder and decoder disagree about \
+                 the phase, and feedback on it would cost the tempo; feedback stays off (retrain the model, \
+                 e.g. with another seed)"
+            ),
         }
     }
 }
@@ -432,6 +468,12 @@ pub struct Calibration {
     /// amplitude.
     sum_dphi: Vec<f64>,
     sum_dphi2: Vec<f64>,
+    /// The first phase's last residual and its change, and the sum of the products of
+    /// successive changes: minus the residual's white-noise variance, per product.
+    prev_dphi: f64,
+    prev_step: f64,
+    sum_step_products: f64,
+    n_products: usize,
     /// Σ d·(cos nφ, sin nφ) and Σ (cos nφ, sin nφ) per phase and harmonic, φ = s′z
     /// (row-major [phase][n]): the second removes the mean's leakage from a window that is
     /// not exactly whole periods.
@@ -471,6 +513,10 @@ impl Calibration {
             n: 0,
             sum_dphi: vec![0.0; phases],
             sum_dphi2: vec![0.0; phases],
+            prev_dphi: f64::NAN,
+            prev_step: f64::NAN,
+            sum_step_products: 0.0,
+            n_products: 0,
             sum_wave: vec![(0.0, 0.0); phases * cfg.harmonics],
             sum_basis: vec![(0.0, 0.0); phases * cfg.harmonics],
             sum_h: vec![0.0; amplitudes],
@@ -510,6 +556,7 @@ impl Calibration {
         for v in [&mut self.sum_dphi, &mut self.sum_dphi2, &mut self.sum_h, &mut self.sum_z] {
             v.fill(0.0);
         }
+        (self.prev_dphi, self.prev_step, self.sum_step_products, self.n_products) = (f64::NAN, f64::NAN, 0.0, 0);
         self.sum_wave.fill((0.0, 0.0));
         self.sum_basis.fill((0.0, 0.0));
         self.state = CalibrationState::Running { progress: 0.0 };
@@ -595,6 +642,14 @@ impl Calibration {
                     let d = self.cycle.residual(z[i], h[i]);
                     self.sum_dphi[i] += d;
                     self.sum_dphi2[i] += d * d;
+                    if i == 0 {
+                        let step = d - self.prev_dphi;
+                        if (step * self.prev_step).is_finite() {
+                            self.sum_step_products += step * self.prev_step;
+                            self.n_products += 1;
+                        }
+                        (self.prev_dphi, self.prev_step) = (d, step);
+                    }
                     let angle = self.cycle.angle(z[i]);
                     for n in 0..nh {
                         let (sin, cos) = ((n + 1) as f64 * angle).sin_cos();
@@ -680,6 +735,14 @@ impl Calibration {
         let var = (self.sum_dphi2[0] / n - m0 * m0).max(0.0);
         let captured: f64 = wave[0].iter().map(|(a, b)| 0.5 * (a * a + b * b)).sum();
         let spread_left = (var - captured).max(0.0).sqrt();
+        // What is left without the residual's white noise (force noise kicks the encoder's phase
+        // from tick to tick, 0.5 rad RMS at 100 N): a disagreement of encoder and decoder is
+        // smooth along the cycle, so it stays.
+        let white = (-self.sum_step_products / self.n_products.max(1) as f64).max(0.0);
+        let smooth_left = (var - captured - white).max(0.0).sqrt();
+        if smooth_left > self.cfg.max_swing_rad {
+            return Err(Refusal::EncoderDisagrees { swing_rad: smooth_left, max_rad: self.cfg.max_swing_rad });
+        }
         Ok((Lag { tau, bias, wave, source: LagSource::Calibrated }, var.sqrt(), spread_left))
     }
 }
@@ -786,6 +849,46 @@ mod tests {
         cal.start();
         let (l, done) = drive_off_cycle(&mut cal, lag, 1.0, dt, f64::INFINITY, 0.0, &|_| 0.05);
         assert!(l.is_some() && (done - (20.0 + period)).abs() < 1.5 * dt, "done at {done}");
+    }
+
+    #[test]
+    fn a_swing_the_harmonics_do_not_remove_is_refused() {
+        // An encoder bias swinging 0.3 rad along the cycle (0.21 rad RMS): subtracted by the
+        // harmonics, accepted; with the mean only, refused as a model whose encoder and decoder
+        // disagree.
+        let (dt, lag) = (0.02, 0.2);
+        let mut cal = test_calibration();
+        cal.start();
+        assert!(drive_wave(&mut cal, lag, 1.0, dt, f64::INFINITY, 0.3).is_some(), "{:?}", cal.state);
+        let cfg = CalibrationConfig { harmonics: 0, ..Default::default() };
+        let mut cal = Calibration::new(cfg, &[1.2566], &[0.5], Cycle::UNIT, 0.08);
+        cal.start();
+        assert!(drive_wave(&mut cal, lag, 1.0, dt, f64::INFINITY, 0.3).is_none());
+        let CalibrationState::Refused(Refusal::EncoderDisagrees { swing_rad, max_rad }) = cal.state else {
+            panic!("{:?}", cal.state)
+        };
+        assert!((swing_rad - 0.3 / 2f64.sqrt()).abs() < 0.01 && max_rad == 0.1, "{swing_rad} {max_rad}");
+        assert!(cal.state.to_string().contains("feedback.calibration.max_swing_rad"), "{}", cal.state);
+        let bad = CalibrationConfig { max_swing_rad: 0.0, ..Default::default() };
+        assert!(bad.validate().unwrap_err().contains("feedback.calibration.max_swing_rad"));
+        // White noise of 0.3 rad RMS on the encoder's phase (force noise kicks it so) is not a
+        // disagreement: accepted, its mean bias found.
+        let mut cal = test_calibration();
+        cal.start();
+        let (w, mut t, mut seed) = (1.2566, 0.0, 12345u64);
+        let mut lag_found = None;
+        while cal.is_running() && t < 60.0 {
+            t += dt;
+            // A uniform draw of variance 0.09 from a 64-bit LCG.
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let noise = 0.3 * 3f64.sqrt() * (2.0 * (seed >> 11) as f64 / (1u64 << 53) as f64 - 1.0);
+            let des = |t: f64| [0.1 * (w * t).sin(), 0.05 * (2.0 * w * t).sin(), 0.4];
+            let h = [w * (t - lag) + 0.05 + noise, 0.3 * (-0.5 * (t - lag)).exp()];
+            let z = [w * t, 0.3 * (-0.5 * t).exp()];
+            lag_found = lag_found.or(cal.observe(dt, 1.0, 1.0, des(t - lag), des(t), &z, &h, 0.0));
+        }
+        let l = lag_found.unwrap_or_else(|| panic!("refused: {:?}", cal.state));
+        assert!((l.tau - lag).abs() < 0.01 && (l.bias[0] - 0.05).abs() < 0.05, "{l:?}");
     }
 
     #[test]

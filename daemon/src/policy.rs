@@ -6,7 +6,7 @@ use ipc_types::{PolicyKind, clock};
 
 use crate::dmp::{Dmp, DmpState};
 pub use crate::feedback::Gains;
-use crate::feedback::{Calibration, CalibrationConfig, CalibrationState, Lag, LagSource};
+use crate::feedback::{Calibration, CalibrationConfig, CalibrationState, Lag, LagSource, Refusal};
 use crate::latent::phase;
 use crate::model::{EvalError, PhaseAmplitudeModel};
 use crate::observe::Observation;
@@ -124,6 +124,10 @@ pub struct PhaseAmplitudePolicy {
     /// seconds of ticks (doubling each time, at most a minute); None: no retry.
     retry_after: Option<f64>,
     retry_in: f64,
+    /// A calibration found the model's encoder and decoder disagreeing about the phase
+    /// ([`Refusal::EncoderDisagrees`]): the feedback stays off (no retry) until a lag is set by
+    /// hand or a calibration succeeds.
+    unfit: bool,
     /// The latent, phases unwrapped.
     z: Vec<f64>,
     /// The latent after this tick's flow, before the feedback.
@@ -164,6 +168,7 @@ impl PhaseAmplitudePolicy {
             calibrate_on_reset: false,
             retry_after: None,
             retry_in: 0.0,
+            unfit: false,
             z: vec![0.0; m],
             z_flowed: vec![0.0; m],
             z_lag: vec![0.0; m],
@@ -290,7 +295,7 @@ impl Policy for PhaseAmplitudePolicy {
             self.graph_ns.0 = clock::now_ns() - t;
         }
         self.schedule = 0.0;
-        let feeding_back = encoded && !calibrating && p.feedback;
+        let feeding_back = encoded && !calibrating && p.feedback && !self.unfit;
         if feeding_back && !self.fed_back {
             // The residual's filters start afresh whenever the feedback (re)starts.
             self.clear_residual_filters();
@@ -362,6 +367,11 @@ impl Policy for PhaseAmplitudePolicy {
                 self.calibration.observe(dt, p.speed, p.scale, measured, desired, &self.z, &self.h, off_cycle_m)
             {
                 self.lag = lag;
+                self.unfit = false;
+            } else if matches!(self.calibration.state, CalibrationState::Refused(Refusal::EncoderDisagrees { .. })) {
+                // A property of the model, not of the moment: trying again would not help.
+                self.unfit = true;
+                self.retry_after = None;
             }
         }
         Ok(())
@@ -404,6 +414,7 @@ impl Policy for PhaseAmplitudePolicy {
     fn set_lag(&mut self, lag: Lag) {
         if lag.bias.len() == self.z.len() && lag.tau.is_finite() && lag.tau >= 0.0 {
             self.lag = lag;
+            self.unfit = false;
         }
     }
 
@@ -625,6 +636,30 @@ mod feedback_tests {
         // The robot shows the desired of 5 ticks before; the desired is sent one tick later.
         assert!((lag.tau - 0.1).abs() < 0.01, "τ {}", lag.tau);
         assert!((kept / omega - 1.0).abs() < 0.01, "lag-aware: {kept} vs ω {omega}");
+    }
+
+    #[test]
+    fn a_model_whose_encoder_disagrees_along_the_cycle_gets_no_feedback_and_keeps_its_tempo() {
+        // Against a robot that shows the model's own decoded motion the shipped model's residual
+        // swings 1e-3 rad after the harmonics (0.02 rad on the simulated UR5e); a limit below
+        // that makes it "unfit". Without the refusal the policy would run plain feedback (no lag
+        // known), which the lag slows (lag_aware_feedback_keeps_the_tempo_of_a_lagging_robot).
+        let (model, obs) = shipped();
+        let (omega, m) = (model.card().omega[0], model.card().latent_dim);
+        let strict = CalibrationConfig { at_startup: true, max_swing_rad: 1e-4, ..Default::default() };
+        let mut p = PhaseAmplitudePolicy::new(model, obs, Gains::uniform(1.5, m, 1)).with_calibration(strict);
+        let kept = phase_speed(&mut p, 5, 40.0, 20.0);
+        assert!(
+            matches!(p.calibration.state, CalibrationState::Refused(Refusal::EncoderDisagrees { .. })),
+            "{:?}",
+            p.calibration.state
+        );
+        assert_eq!(p.lag().source, LagSource::None);
+        assert!(p.retry_after.is_none() && !p.calibration.is_running(), "no retry for a property of the model");
+        assert!((kept / omega - 1.0).abs() < 1e-6, "feedback off: the latent runs at ω ({kept} vs {omega})");
+        // A lag given by hand is the operator's decision: the feedback is on again.
+        p.set_lag(Lag::by_hand(0.1, m));
+        assert!(!p.unfit);
     }
 
     #[test]
