@@ -211,7 +211,7 @@ pub struct CalibrationConfig {
     /// harmonics and its white noise (estimated from successive tick-to-tick changes) are
     /// subtracted (rad RMS). More means the model's encoder and decoder disagree
     /// about the phase along the cycle, which no bias corrects: the feedback would cost the
-    /// tempo, so the calibration is refused and the feedback stays off.
+    /// tempo, so the calibration is refused and, with no lag known, the feedback stays off.
     pub max_swing_rad: f64,
 }
 
@@ -352,8 +352,8 @@ impl std::fmt::Display for Refusal {
                 f,
                 "the phase residual still swings {swing_rad:.3} rad RMS along the cycle after the harmonics and its noise \
                  (feedback.calibration.max_swing_rad = {max_rad}): the model's encoder and decoder disagree about \
-                 the phase, and feedback on it would cost the tempo; feedback stays off (retrain the model, \
-                 e.g. with another seed)"
+                 the phase, and feedback on it would cost the tempo; with no lag known the feedback stays off \
+                 (retrain the model, e.g. with another seed)"
             ),
         }
     }

@@ -124,8 +124,8 @@ pub struct PhaseAmplitudePolicy {
     /// seconds of ticks (doubling each time, at most a minute); None: no retry.
     retry_after: Option<f64>,
     retry_in: f64,
-    /// A calibration found the model's encoder and decoder disagreeing about the phase
-    /// ([`Refusal::EncoderDisagrees`]): the feedback stays off (no retry) until a lag is set by
+    /// A calibration with no lag known found the model's encoder and decoder disagreeing about
+    /// the phase ([`Refusal::EncoderDisagrees`]): the feedback stays off until a lag is set by
     /// hand or a calibration succeeds.
     unfit: bool,
     /// The latent, phases unwrapped.
@@ -368,10 +368,14 @@ impl Policy for PhaseAmplitudePolicy {
             {
                 self.lag = lag;
                 self.unfit = false;
-            } else if matches!(self.calibration.state, CalibrationState::Refused(Refusal::EncoderDisagrees { .. })) {
-                // A property of the model, not of the moment: trying again would not help.
+            } else if matches!(self.calibration.state, CalibrationState::Refused(Refusal::EncoderDisagrees { .. }))
+                && self.lag.source == LagSource::None
+            {
+                // With no lag known the feedback would run plain on a model whose encoder
+                // disagrees with its decoder: off until a calibration succeeds (retried as after
+                // any refusal; strong noise that is not white can look the same). With a good
+                // lag from before, the refusal keeps it, as every refusal does.
                 self.unfit = true;
-                self.retry_after = None;
             }
         }
         Ok(())
@@ -655,7 +659,7 @@ mod feedback_tests {
             p.calibration.state
         );
         assert_eq!(p.lag().source, LagSource::None);
-        assert!(p.retry_after.is_none() && !p.calibration.is_running(), "no retry for a property of the model");
+        assert!(p.retry_after.is_some(), "retried as after any refusal");
         assert!((kept / omega - 1.0).abs() < 1e-6, "feedback off: the latent runs at ω ({kept} vs {omega})");
         // A lag given by hand is the operator's decision: the feedback is on again.
         p.set_lag(Lag::by_hand(0.1, m));
