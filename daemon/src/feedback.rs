@@ -735,9 +735,12 @@ impl Calibration {
         let var = (self.sum_dphi2[0] / n - m0 * m0).max(0.0);
         let captured: f64 = wave[0].iter().map(|(a, b)| 0.5 * (a * a + b * b)).sum();
         let spread_left = (var - captured).max(0.0).sqrt();
-        // What is left without the residual's white noise (force noise kicks the encoder's phase
-        // from tick to tick, 0.5 rad RMS at 100 N): a disagreement of encoder and decoder is
-        // smooth along the cycle, so it stays.
+        // What is left without the residual's white noise: a disagreement of encoder and
+        // decoder is smooth along the cycle, so it stays. The changes are taken unwrapped, so a
+        // residual that jumps across ±π counts each jump as a change of about 2π; force noise
+        // makes it jump often, and that is most of what passes 100 N of noise (0.485 rad of
+        // "white" on the shipped model, 0.120 with wrapped changes, which would refuse it:
+        // docs/RESULTS.md, "The amplitudes' range against twenty stopping points").
         let white = (-self.sum_step_products / self.n_products.max(1) as f64).max(0.0);
         let smooth_left = (var - captured - white).max(0.0).sqrt();
         if smooth_left > self.cfg.max_swing_rad {
