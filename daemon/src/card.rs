@@ -249,7 +249,8 @@ impl ModelCard {
             if !(v.is_finite() && (v - 1.0).abs() <= PHASE_SCALE_TOLERANCE) {
                 return Err(format!(
                     "{field} = {v} is more than {PHASE_SCALE_TOLERANCE} from 1: one cycle of the latent phase (2π, from \
-                     ω) would not be one cycle of the network's; train longer (trained models stay within 0.002)"
+                     ω) would not be one cycle of the network's; train longer or with another seed (trainings usually \
+                     stay within 0.002, but a seed can fail: one lemniscate training ended at 0.926)"
                 ));
             }
         }

@@ -321,6 +321,15 @@ pub enum Refusal {
         /// The configured most, rad RMS.
         max_rad: f64,
     },
+    /// The model's own cycle, decoded and encoded back, strays from its phase
+    /// ([`crate::PhaseAmplitudeModel::cycle_round_trip_rad`]): found when the policy is built,
+    /// with no robot and no noise involved, and final for that model.
+    CycleRoundTrip {
+        /// The round trip's swing, rad RMS.
+        swing_rad: f64,
+        /// The configured most (the same `max_swing_rad`), rad RMS.
+        max_rad: f64,
+    },
 }
 
 impl std::fmt::Display for Refusal {
@@ -354,6 +363,13 @@ impl std::fmt::Display for Refusal {
                  (feedback.calibration.max_swing_rad = {max_rad}): the model's encoder and decoder disagree about \
                  the phase, and feedback on it would cost the tempo; with no lag known the feedback stays off \
                  (retrain the model, e.g. with another seed)"
+            ),
+            Self::CycleRoundTrip { swing_rad, max_rad } => write!(
+                f,
+                "the model's own cycle, decoded and encoded back, strays {swing_rad:.3} rad RMS from its phase \
+                 (feedback.calibration.max_swing_rad = {max_rad}): the model's encoder and decoder disagree about \
+                 the phase, and feedback on it would cost the tempo, so it runs without feedback (retrain the \
+                 model, e.g. with another seed)"
             ),
         }
     }
@@ -483,6 +499,10 @@ pub struct Calibration {
     sum_z: Vec<f64>,
     /// Where the calibration stands.
     pub state: CalibrationState,
+    /// Refuse a residual that still swings along the cycle ([`Refusal::EncoderDisagrees`]).
+    /// Off for a one-phase model whose own cycle round-trips (the policy checks that when it
+    /// is built): under strong force noise this estimate errs both ways, the round trip does not.
+    pub check_swing: bool,
 }
 
 impl Calibration {
@@ -522,6 +542,7 @@ impl Calibration {
             sum_h: vec![0.0; amplitudes],
             sum_z: vec![0.0; amplitudes],
             state: CalibrationState::Idle,
+            check_swing: true,
         }
     }
 
@@ -740,10 +761,12 @@ impl Calibration {
         // residual that jumps across ±π counts each jump as a change of about 2π; force noise
         // makes it jump often, and that is most of what passes 100 N of noise (0.485 rad of
         // "white" on the shipped model, 0.120 with wrapped changes, which would refuse it:
-        // docs/RESULTS.md, "The amplitudes' range against twenty stopping points").
+        // docs/RESULTS.md, "The amplitudes' range against twenty stopping points"). Under 100 N
+        // it still refused the shipped model in some windows (0.128 rad left) and passed a
+        // broken one (0.000), hence `check_swing`.
         let white = (-self.sum_step_products / self.n_products.max(1) as f64).max(0.0);
         let smooth_left = (var - captured - white).max(0.0).sqrt();
-        if smooth_left > self.cfg.max_swing_rad {
+        if self.check_swing && smooth_left > self.cfg.max_swing_rad {
             return Err(Refusal::EncoderDisagrees { swing_rad: smooth_left, max_rad: self.cfg.max_swing_rad });
         }
         Ok((Lag { tau, bias, wave, source: LagSource::Calibrated }, var.sqrt(), spread_left))

@@ -310,6 +310,28 @@ impl PhaseAmplitudeModel {
         self.decoder.eval_batch(z)
     }
 
+    /// How far the encoder's phase strays from the latent's along the model's own cycle
+    /// (rad RMS): the cycle decoded at [`ROUND_TRIP_PHASES`] evenly spaced phases with the
+    /// amplitudes at zero and encoded back, h(ζ(φ, 0)) against φ on the cycle's angle, about
+    /// its circular mean. A well-trained model gives about 0.001 rad; a training whose encoder
+    /// skips part of the circle (it runs open loop well but its feedback costs the tempo) more
+    /// than 1. None for a torus (two or more phases): most of its grid lies off the motion,
+    /// where the encoder was never trained.
+    pub fn cycle_round_trip_rad(&self) -> Result<Option<f64>, EvalError> {
+        if self.card.phases != 1 {
+            return Ok(None);
+        }
+        let (m, cycle) = (self.card.latent_dim, self.cycle());
+        let mut z = vec![0f32; ROUND_TRIP_PHASES * m];
+        for k in 0..ROUND_TRIP_PHASES {
+            z[k * m] = (cycle.period() * k as f64 / ROUND_TRIP_PHASES as f64) as f32;
+        }
+        let h = self.encode_batch(&self.decode_batch(&z)?)?;
+        let residuals: Vec<f64> =
+            (0..ROUND_TRIP_PHASES).map(|k| cycle.residual(f64::from(z[k * m]), f64::from(h[k * m]))).collect();
+        Ok(Some(crate::latent::phase::swing_about_circular_mean(&residuals)))
+    }
+
     /// The open-loop prediction from x₀: x̂_k = ζ(flow(h(x₀), k·dt)) for k = 0..steps, decoded
     /// in one batched pass. Row-major [steps, n_obs].
     pub fn rollout(&self, x0: &[f64], steps: usize) -> Result<Vec<f64>, EvalError> {
@@ -318,6 +340,9 @@ impl PhaseAmplitudeModel {
         Ok(self.decode_batch(&z)?.into_iter().map(f64::from).collect())
     }
 }
+
+/// Phases at which [`PhaseAmplitudeModel::cycle_round_trip_rad`] samples the cycle.
+pub const ROUND_TRIP_PHASES: usize = 256;
 
 /// RMSE of one trajectory as the reference defines it: sqrt(mean over time of ‖x_k − x̂_k‖²).
 /// Both buffers are row-major [T, n].

@@ -128,6 +128,11 @@ pub struct PhaseAmplitudePolicy {
     /// the phase ([`Refusal::EncoderDisagrees`]): the feedback stays off until a lag is set by
     /// hand or a calibration succeeds.
     unfit: bool,
+    /// The model's own cycle decoded and encoded back, rad RMS
+    /// ([`PhaseAmplitudeModel::cycle_round_trip_rad`]; NaN if the graphs failed; None for a
+    /// torus). Beyond the calibration's `max_swing_rad` the model is unfit for feedback for good.
+    round_trip_rad: Option<f64>,
+    model_unfit: bool,
     /// The latent, phases unwrapped.
     z: Vec<f64>,
     /// The latent after this tick's flow, before the feedback.
@@ -161,14 +166,18 @@ impl PhaseAmplitudePolicy {
     pub fn new(model: PhaseAmplitudeModel, obs: Observation, gains: Gains) -> Self {
         let card = model.card();
         let (m, n, p) = (card.latent_dim, card.n_obs(), card.phases);
-        let calibration = calibration(&model, &obs, CalibrationConfig { at_startup: false, ..Default::default() });
-        Self {
+        let cal_cfg = CalibrationConfig { at_startup: false, ..Default::default() };
+        let calibration = calibration(&model, &obs, cal_cfg);
+        let round_trip_rad = model.cycle_round_trip_rad().unwrap_or(Some(f64::NAN));
+        let mut policy = Self {
             lag: Lag::none(m),
             calibration,
             calibrate_on_reset: false,
             retry_after: None,
             retry_in: 0.0,
             unfit: false,
+            round_trip_rad,
+            model_unfit: false,
             z: vec![0.0; m],
             z_flowed: vec![0.0; m],
             z_lag: vec![0.0; m],
@@ -187,6 +196,23 @@ impl PhaseAmplitudePolicy {
             model,
             obs,
             gains,
+        };
+        policy.check_round_trip(cal_cfg.max_swing_rad);
+        policy
+    }
+
+    /// Refuses the feedback for good if the model's own cycle, decoded and encoded back,
+    /// strays more than `max_rad`: no calibration, lag or command turns it on. A model that
+    /// passes needs no swing check in its calibrations.
+    fn check_round_trip(&mut self, max_rad: f64) {
+        let Some(swing_rad) = self.round_trip_rad else { return };
+        self.model_unfit = !(swing_rad <= max_rad);
+        // The round trip settles what the calibration's noisy swing estimate would guess at.
+        self.calibration.check_swing = false;
+        if self.model_unfit {
+            self.calibrate_on_reset = false;
+            self.retry_after = None;
+            self.calibration.state = CalibrationState::Refused(Refusal::CycleRoundTrip { swing_rad, max_rad });
         }
     }
 
@@ -202,6 +228,7 @@ impl PhaseAmplitudePolicy {
         self.calibrate_on_reset = cfg.at_startup;
         self.retry_after = cfg.at_startup.then_some(FIRST_RETRY_S);
         self.retry_in = FIRST_RETRY_S;
+        self.check_round_trip(cfg.max_swing_rad);
         self
     }
 
@@ -295,7 +322,7 @@ impl Policy for PhaseAmplitudePolicy {
             self.graph_ns.0 = clock::now_ns() - t;
         }
         self.schedule = 0.0;
-        let feeding_back = encoded && !calibrating && p.feedback && !self.unfit;
+        let feeding_back = encoded && !calibrating && p.feedback && !self.unfit && !self.model_unfit;
         if feeding_back && !self.fed_back {
             // The residual's filters start afresh whenever the feedback (re)starts.
             self.clear_residual_filters();
@@ -423,6 +450,11 @@ impl Policy for PhaseAmplitudePolicy {
     }
 
     fn calibrate(&mut self) -> Result<(), &'static str> {
+        if self.model_unfit {
+            return Err(
+                "this model's encoder and decoder disagree along its cycle (see the calibration's refusal): it runs without feedback",
+            );
+        }
         if self.calibration.is_running() {
             return Err("a calibration is already running");
         }
@@ -651,7 +683,12 @@ mod feedback_tests {
         let (model, obs) = shipped();
         let (omega, m) = (model.card().omega[0], model.card().latent_dim);
         let strict = CalibrationConfig { at_startup: true, max_swing_rad: 1e-4, ..Default::default() };
-        let mut p = PhaseAmplitudePolicy::new(model, obs, Gains::uniform(1.5, m, 1)).with_calibration(strict);
+        let mut p = PhaseAmplitudePolicy::new(model, obs, Gains::uniform(1.5, m, 1));
+        // The model's own round trip (1e-3 rad) would refuse it first at this limit: this test
+        // is about the calibration's check, which models with several phases rely on.
+        p.round_trip_rad = None;
+        let mut p = p.with_calibration(strict);
+        assert!(p.calibration.check_swing);
         let kept = phase_speed(&mut p, 5, 40.0, 20.0);
         assert!(
             matches!(p.calibration.state, CalibrationState::Refused(Refusal::EncoderDisagrees { .. })),
@@ -664,6 +701,37 @@ mod feedback_tests {
         // A lag given by hand is the operator's decision: the feedback is on again.
         p.set_lag(Lag::by_hand(0.1, m));
         assert!(!p.unfit);
+    }
+
+    #[test]
+    fn a_model_whose_own_cycle_does_not_round_trip_runs_without_feedback_for_good() {
+        // A real training of the shipped recipe (seed 2) whose encoder skips part of the
+        // circle; its feedback ran 26.8 % fast on the simulated UR5e.
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/lemniscate-encoder-disagrees");
+        let model = PhaseAmplitudeModel::load(&dir).expect("the fixture loads");
+        let obs = Observation::for_card(model.card(), crate::observe::DEFAULT_ROD_AXIS).unwrap();
+        let (omega, m) = (model.card().omega[0], model.card().latent_dim);
+        let swing = model.cycle_round_trip_rad().unwrap().unwrap();
+        assert!(swing > 1.0, "{swing}");
+        let cfg = CalibrationConfig { at_startup: true, ..Default::default() };
+        let mut p = PhaseAmplitudePolicy::new(model, obs, Gains::uniform(1.5, m, 1)).with_calibration(cfg);
+        let CalibrationState::Refused(Refusal::CycleRoundTrip { swing_rad, max_rad }) = p.calibration.state else {
+            panic!("{:?}", p.calibration.state)
+        };
+        assert!(swing_rad == swing && max_rad == 0.1);
+        assert!(p.calibration.state.to_string().contains("feedback.calibration.max_swing_rad"));
+        // No start-up window, no retry, no calibration by command, and a lag by hand does not
+        // turn the feedback on: the latent runs at ω against a lagging robot.
+        assert!(p.calibrate().is_err());
+        p.set_lag(Lag::by_hand(0.1, m));
+        let kept = phase_speed(&mut p, 5, 20.0, 10.0);
+        assert!(!p.calibration.is_running() && p.retry_after.is_none());
+        assert!((kept / omega - 1.0).abs() < 1e-6, "feedback off: the latent runs at ω ({kept} vs {omega})");
+        // The shipped model reads its cycle back within a few mrad, and keeps its feedback.
+        let (model, obs) = shipped();
+        assert!(model.cycle_round_trip_rad().unwrap().unwrap() < 0.005);
+        let p = PhaseAmplitudePolicy::new(model, obs, Gains::uniform(1.5, m, 1)).with_calibration(cfg);
+        assert!(!p.model_unfit && p.calibrate_on_reset && !p.calibration.check_swing);
     }
 
     #[test]

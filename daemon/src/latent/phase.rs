@@ -22,6 +22,17 @@ pub fn shortest(from: f64, to: f64) -> f64 {
     wrap(to - from)
 }
 
+/// RMS of angles about their circular mean (rad): each taken as the shortest angle from the
+/// mean, so that values on both sides of ±π count as close. 0 for an empty slice.
+pub fn swing_about_circular_mean(angles: &[f64]) -> f64 {
+    if angles.is_empty() {
+        return 0.0;
+    }
+    let (s, c) = angles.iter().fold((0.0, 0.0), |(s, c), a| (s + a.sin(), c + a.cos()));
+    let mean = s.atan2(c);
+    (angles.iter().map(|a| shortest(mean, *a).powi(2)).sum::<f64>() / angles.len() as f64).sqrt()
+}
+
 /// A model's phase cycle. The decoder's features cos(s′φ), sin(s′φ) repeat every 2π/s′ of
 /// latent phase; the encoder emits s·atan2, which repeats every 2π·s. Training brings s·s′
 /// near 1 but not to it, and s′ absorbs the error of the estimated ω (the decoded motion runs
@@ -88,6 +99,17 @@ pub fn unwrap_offsets(angles: &[f64], period: f64) -> Vec<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_swing_about_the_circular_mean_counts_both_sides_of_pi_as_close() {
+        // ±0.1 about π: 0.1 RMS, where a plain RMS about the mean (0) would read about π.
+        let a: Vec<f64> = (0..100).map(|k| wrap(PI + if k % 2 == 0 { 0.1 } else { -0.1 })).collect();
+        assert!((swing_about_circular_mean(&a) - 0.1).abs() < 1e-9, "{}", swing_about_circular_mean(&a));
+        // A sinusoid of amplitude 0.5 about 1 rad: 0.5/√2.
+        let b: Vec<f64> = (0..256).map(|k| 1.0 + 0.5 * (TAU * k as f64 / 256.0).sin()).collect();
+        assert!((swing_about_circular_mean(&b) - 0.5 / 2f64.sqrt()).abs() < 0.01);
+        assert_eq!(swing_about_circular_mean(&[]), 0.0);
+    }
 
     #[test]
     fn wrap_period_keeps_the_features_of_its_period() {

@@ -126,6 +126,22 @@ struct DataArgs {
     out: PathBuf,
 }
 
+/// Prints how well the encoder reads the model's own cycle back, and warns when isochrond would
+/// run the model without feedback for it (one phase only; see
+/// `PhaseAmplitudeModel::cycle_round_trip_rad`).
+fn report_round_trip(model: &isochron::PhaseAmplitudeModel) -> Result<()> {
+    let Some(swing) = model.cycle_round_trip_rad()? else { return Ok(()) };
+    let max = isochron::feedback::CalibrationConfig::default().max_swing_rad;
+    println!("cycle round trip: the encoder reads the decoded cycle back within {swing:.3} rad RMS");
+    if !(swing <= max) {
+        eprintln!(
+            "warning: that is more than feedback.calibration.max_swing_rad = {max} rad: the encoder and the decoder \
+             disagree about the phase, so isochrond runs this model without feedback; retrain it with another --seed"
+        );
+    }
+    Ok(())
+}
+
 fn main() -> std::process::ExitCode {
     isochron_train::alloc::keep_freed_pages();
     let cli = Cli::parse();
@@ -259,6 +275,7 @@ fn run_train(a: TrainArgs) -> Result<()> {
             ),
         }
     }
+    report_round_trip(&model)?;
     println!("wrote {}", out.display());
     Ok(())
 }
@@ -313,6 +330,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
         a.model.display(),
         refs.len()
     );
+    report_round_trip(&model)?;
     Ok(())
 }
 
