@@ -250,7 +250,7 @@ impl ModelCard {
                 return Err(format!(
                     "{field} = {v} is more than {PHASE_SCALE_TOLERANCE} from 1: one cycle of the latent phase (2π, from \
                      ω) would not be one cycle of the network's; train longer or with another seed (trainings usually \
-                     stay within 0.002, but a seed can fail: one lemniscate training ended at 0.926)"
+                     stay within 0.002, but a seed can fail: two lemniscate trainings ended at 0.926 and 0.946)"
                 ));
             }
         }
