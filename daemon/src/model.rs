@@ -332,52 +332,6 @@ impl PhaseAmplitudeModel {
         Ok(Some(crate::latent::phase::swing_about_circular_mean(&residuals)))
     }
 
-    /// How far the demonstrations' own cycle lies from the model's: for each trajectory
-    /// (row-major [T, n_obs], physical units) at least a period long, the RMS over its last
-    /// period of each sample's distance to the nearest of [`ROUND_TRIP_PHASES`] points of the
-    /// decoded cycle ζ(φ, 0), in units of the card's standard deviations; the median over the
-    /// trajectories (so that a run pushed near its end does not decide). A model whose cycle is
-    /// the demonstrations' gives a few hundredths; one that keeps the demonstrated motion at a
-    /// slow amplitude that never decays (its r = 0 cycle is another, smaller curve) about 1.
-    /// None for a torus (its grid is not one curve) or when no trajectory spans a period.
-    pub fn cycle_distance(&self, trajectories: &[&[f64]]) -> Result<Option<f64>, EvalError> {
-        if self.card.phases != 1 {
-            return Ok(None);
-        }
-        let (m, n, cycle) = (self.card.latent_dim, self.card.n_obs(), self.cycle());
-        let mut z = vec![0f32; ROUND_TRIP_PHASES * m];
-        for k in 0..ROUND_TRIP_PHASES {
-            z[k * m] = (cycle.period() * k as f64 / ROUND_TRIP_PHASES as f64) as f32;
-        }
-        let decoded = self.decode_batch(&z)?;
-        let std = &self.card.normalisation.std;
-        let period = (std::f64::consts::TAU / self.card.omega[0] / self.card.dt).round() as usize;
-        let mut per_run: Vec<f64> = trajectories
-            .iter()
-            .filter(|t| period > 0 && t.len() >= period * n)
-            .map(|t| {
-                let last = &t[t.len() - period * n..];
-                let sq: f64 = last
-                    .chunks_exact(n)
-                    .map(|x| {
-                        decoded
-                            .chunks_exact(n)
-                            .map(|c| {
-                                x.iter().zip(c).zip(std).map(|((a, b), s)| ((a - f64::from(*b)) / s).powi(2)).sum()
-                            })
-                            .fold(f64::INFINITY, f64::min)
-                    })
-                    .sum();
-                (sq / period as f64).sqrt()
-            })
-            .collect();
-        if per_run.is_empty() {
-            return Ok(None);
-        }
-        per_run.sort_by(f64::total_cmp);
-        Ok(Some(per_run[per_run.len() / 2]))
-    }
-
     /// The open-loop prediction from x₀: x̂_k = ζ(flow(h(x₀), k·dt)) for k = 0..steps, decoded
     /// in one batched pass. Row-major [steps, n_obs].
     pub fn rollout(&self, x0: &[f64], steps: usize) -> Result<Vec<f64>, EvalError> {
@@ -408,29 +362,6 @@ mod tests {
         // Two steps, 2-D: errors (3,4) and (0,0): sqrt((25 + 0)/2).
         let r = trajectory_rmse(&[0.0, 0.0, 1.0, 1.0], &[3.0, 4.0, 1.0, 1.0], 2);
         assert!((r - (12.5f64).sqrt()).abs() < 1e-12);
-    }
-
-    #[test]
-    fn the_cycle_distance_is_small_on_the_models_own_cycle_and_large_on_a_shrunk_one() {
-        let model =
-            PhaseAmplitudeModel::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/lemniscate")).unwrap();
-        let (m, n, dt) = (model.card().latent_dim, model.card().n_obs(), model.card().dt);
-        let period = (std::f64::consts::TAU / model.card().omega[0] / dt).round() as usize;
-        // Two periods of the model's own open loop from its cycle, at a phase off its grid.
-        let mut z0 = vec![0.0; m];
-        z0[0] = 0.3;
-        let z: Vec<f32> = model.flow().rollout(&z0, dt, 2 * period).into_iter().map(|v| v as f32).collect();
-        let on: Vec<f64> = model.decode_batch(&z).unwrap().into_iter().map(f64::from).collect();
-        let d_on = model.cycle_distance(&[&on]).unwrap().unwrap();
-        assert!(d_on < 0.05, "its own cycle: {d_on}");
-        // The same motion at 0.4 of its size about its mean (the failure the trainer warns of).
-        let mean: Vec<f64> = (0..n).map(|j| on.iter().skip(j).step_by(n).sum::<f64>() / (2 * period) as f64).collect();
-        let shrunk: Vec<f64> = on.iter().enumerate().map(|(i, v)| mean[i % n] + 0.4 * (v - mean[i % n])).collect();
-        let d_shrunk = model.cycle_distance(&[&shrunk, &shrunk, &on]).unwrap().unwrap();
-        assert!(d_shrunk > 0.25, "shrunk: {d_shrunk}");
-        // The median: one shrunk run of three does not decide.
-        assert!(model.cycle_distance(&[&shrunk, &on, &on]).unwrap().unwrap() < 0.05);
-        assert_eq!(model.cycle_distance(&[&on[..(period - 1) * n]]).unwrap(), None, "shorter than a period");
     }
 
     #[test]

@@ -29,10 +29,6 @@ pub fn card(pb: &Problem, tr: &Trained, heldout_rmse: f64) -> ModelCard {
         let v = tr.history.iter().rev().take(tail).map(|r| r.terms.values()[i]).sum::<f64>() / tail as f64;
         final_losses.insert(name.to_string(), v);
     }
-    if pb.cfg.train.cycle_weight > 0.0 {
-        final_losses
-            .insert("cycle".into(), tr.history.iter().rev().take(tail).map(|r| r.cycle).sum::<f64>() / tail as f64);
-    }
     final_losses.insert("total".into(), tr.history.iter().rev().take(tail).map(|r| r.total).sum::<f64>() / tail as f64);
     ModelCard {
         format: CARD_FORMAT,
@@ -93,12 +89,10 @@ fn write_history(dir: &Path, tr: &Trained) -> Result<()> {
     let mut w = csv::Writer::from_path(dir.join("losses.csv"))?;
     let mut header = vec!["iteration", "lr", "total"];
     header.extend(Terms::NAMES);
-    header.push("cycle");
     w.write_record(&header)?;
     for r in &tr.history {
         let mut row = vec![r.iteration.to_string(), format!("{:e}", r.lr), r.total.to_string()];
         row.extend(r.terms.values().iter().map(|v| v.to_string()));
-        row.push(r.cycle.to_string());
         w.write_record(&row)?;
     }
     w.flush()?;

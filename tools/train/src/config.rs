@@ -172,11 +172,6 @@ pub struct TrainParams {
     pub adam_epsilon: f64,
     #[serde(default)]
     pub losses: LossSwitches,
-    /// Weight of the cycle term, a seventh loss not in the paper: the encoder reads the decoded
-    /// cycle back, mean |h(ζ(φ, 0)) − (φ, 0)| over 64 random phases per step (0, the default:
-    /// the paper's six terms; `fused::cycle_loss_and_grad` says why).
-    #[serde(default)]
-    pub cycle_weight: f64,
     /// How training windows are cut from the trajectories (default `random`).
     #[serde(default)]
     pub windows: Windows,
@@ -265,12 +260,6 @@ impl TrainConfig {
         if !(0.0..=1.0).contains(&t.kappa) {
             bail!("train.kappa must be in [0, 1]");
         }
-        if !(t.cycle_weight >= 0.0 && t.cycle_weight.is_finite()) {
-            bail!(
-                "train.cycle_weight must be a finite weight ≥ 0 (0 turns the cycle term off), got {}",
-                t.cycle_weight
-            );
-        }
         if let Some(w) = &self.estimation.omega {
             if w.len() != m.phases || w.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
                 bail!("estimation.omega needs {} positive values (rad/s)", m.phases);
@@ -299,15 +288,5 @@ mod tests {
         let err = LossSwitches::without(&all).unwrap_err().to_string();
         assert!(err.contains("keep at least one"), "{err}");
         assert!(LossSwitches::without(&all[1..]).is_ok(), "one term left is a loss");
-    }
-
-    #[test]
-    fn the_cycle_weight_is_off_by_default_and_a_negative_one_is_refused() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/train/limit_cycle.toml");
-        let (mut cfg, _) = TrainConfig::load(&path).expect("the shipped config");
-        assert_eq!(cfg.train.cycle_weight, 0.0, "the paper's six terms unless a config asks");
-        cfg.train.cycle_weight = -1.0;
-        let err = cfg.validate().unwrap_err().to_string();
-        assert!(err.contains("train.cycle_weight"), "{err}");
     }
 }

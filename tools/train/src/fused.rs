@@ -33,8 +33,6 @@ pub struct Draws {
     pub eps_dec: Vec<f32>,
     /// [B, H−1, M].
     pub eps_lat: Vec<f32>,
-    /// The cycle term's latent phases, [K, P] (empty when the term is off).
-    pub cycle_phases: Vec<f32>,
 }
 
 /// Where one affine layer lives in the flat parameter vector: W [d_in, d_out] row-major,
@@ -353,8 +351,6 @@ struct Lane {
     g_zf: Vec<f32>,
     g_zu: Vec<f32>,
     phase_seq: Vec<f64>,
-    /// The cycle term's decoded states, [K, n_obs].
-    cycle_x: Vec<f32>,
     /// This lane's windows' gradient, in the layout of [`Params`]; the six terms' sums.
     grad: Vec<f32>,
     terms: [f64; 6],
@@ -634,103 +630,6 @@ fn windows_loss_and_grad(
     );
 }
 
-/// Phases per step of the cycle term ([`cycle_loss_and_grad`]).
-pub const CYCLE_PHASES: usize = 64;
-
-/// φ − 2π·round(φ/2π): the difference on the flow's circle, in [−π, π].
-fn wrap(phi: f32) -> f32 {
-    phi - std::f32::consts::TAU * (phi / std::f32::consts::TAU).round()
-}
-
-/// The cycle term (isochron's, not the paper's; `[train] cycle_weight`): the decoded cycle
-/// read back by the encoder, w · mean over the K phases and the M latents of
-/// |h(ζ(φ, 0)) − (φ, 0)|, the phases' difference wrapped onto the flow's circle (the
-/// wrapping offsets are constants). Adds its gradient to `work.grad`, so it runs after
-/// [`loss_and_grad`], and returns its value.
-///
-/// Why: L_Dec asks ζ to invert h on the data, nothing asks h to invert ζ on the cycle, and a
-/// third of the lemniscate trainings without it read part of one lobe of the figure-eight
-/// as the other lobe's phases (φ − π) with a large slow amplitude (docs/RESULTS.md).
-pub fn cycle_loss_and_grad(params: &Params, spec: &NetSpec, phases: &[f32], weight: f64, work: &mut Workspace) -> f64 {
-    let (p, m) = (spec.phases, spec.latent_dim);
-    let rows = phases.len() / p;
-    assert!(rows > 0 && rows * p == phases.len(), "K rows of P phases");
-    let (e_out, d_in) = (spec.encoder_out(), spec.decoder_in());
-    let v = &params.values;
-    let (s_enc, s_dec) = (v[params.s_enc], v[params.s_dec]);
-    work.lanes.resize_with(work.lanes.len().max(1), Lane::default);
-    resize(&mut work.grad, params.len());
-    let Workspace { lanes, grad } = work;
-    let lane = &mut lanes[0];
-
-    // ζ(φ, 0), then h of it.
-    resize(&mut lane.feats, rows * d_in);
-    for (f, phi) in lane.feats.chunks_exact_mut(d_in).zip(phases.chunks_exact(p)) {
-        for pi in 0..p {
-            let (sin, cos) = (phi[pi] * s_dec).sin_cos();
-            f[pi] = cos;
-            f[p + pi] = sin;
-        }
-        f[2 * p..].fill(0.0);
-    }
-    mlp_forward(&mut lane.dec, v, &params.dec, &lane.feats, rows);
-    lane.cycle_x.clone_from(lane.dec.acts.last().expect("a decoder layer"));
-    mlp_forward(&mut lane.enc, v, &params.enc, &lane.cycle_x, rows);
-
-    // The L1 errors and their gradient by the encoder's outputs, through the atan2 head.
-    let out = lane.enc.acts.last().expect("an encoder layer");
-    let coef = (weight / (rows * m) as f64) as f32;
-    resize(&mut lane.g_a, rows * e_out);
-    let (mut sum, mut g_s_enc) = (0.0f64, 0.0f64);
-    for ((g, o), phi) in lane.g_a.chunks_exact_mut(e_out).zip(out.chunks_exact(e_out)).zip(phases.chunks_exact(p)) {
-        for pi in 0..p {
-            let (a, b) = (o[2 * pi], o[2 * pi + 1]);
-            let e = wrap(s_enc * b.atan2(a) - phi[pi]);
-            sum += e.abs() as f64;
-            let gz = coef * sign(e);
-            let den = a * a + b * b;
-            g[2 * pi] = gz * s_enc * (-b / den);
-            g[2 * pi + 1] = gz * s_enc * (a / den);
-            g_s_enc += (gz * b.atan2(a)) as f64;
-        }
-        for (gr, &r) in g[2 * p..].iter_mut().zip(&o[2 * p..]) {
-            sum += r.abs() as f64;
-            *gr = coef * sign(r);
-        }
-    }
-    grad[params.s_enc] += g_s_enc as f32;
-
-    // Back through the encoder to the decoded states, then through the decoder.
-    mlp_backward(
-        &lane.enc,
-        v,
-        &params.enc,
-        &lane.cycle_x,
-        rows,
-        Grads { g: &mut lane.g_a, spare: &mut lane.g_b, params: grad },
-        Some(&mut lane.g_in),
-    );
-    std::mem::swap(&mut lane.g_a, &mut lane.g_in);
-    mlp_backward(
-        &lane.dec,
-        v,
-        &params.dec,
-        &lane.feats,
-        rows,
-        Grads { g: &mut lane.g_a, spare: &mut lane.g_b, params: grad },
-        Some(&mut lane.g_feats),
-    );
-    let mut g_s_dec = 0.0f64;
-    for (gf, phi) in lane.g_feats.chunks_exact(d_in).zip(phases.chunks_exact(p)) {
-        for pi in 0..p {
-            let (sin, cos) = (phi[pi] * s_dec).sin_cos();
-            g_s_dec += (phi[pi] * (-sin * gf[pi] + cos * gf[p + pi])) as f64;
-        }
-    }
-    grad[params.s_dec] += g_s_dec as f32;
-    weight * sum / (rows * m) as f64
-}
-
 #[cfg(test)]
 mod tests {
     //! The fused step against burn's autodiff of [`crate::loss::loss`] on fixed batches: the six
@@ -741,7 +640,7 @@ mod tests {
     use rand::{Rng, SeedableRng, rngs::StdRng};
 
     use super::*;
-    use crate::loss::{Batch, LossConsts, cycle_loss, loss};
+    use crate::loss::{Batch, LossConsts, loss};
 
     fn spec() -> NetSpec {
         NetSpec { n_obs: 3, phases: 2, latent_dim: 5, hidden: vec![7, 6] }
@@ -777,7 +676,6 @@ mod tests {
             eps_z0: uniform(b * m, 0.05),
             eps_dec: uniform(b * h * m, 0.05),
             eps_lat: uniform(b * (h - 1) * m, 0.05),
-            cycle_phases: Vec::new(),
         }
     }
 
@@ -809,7 +707,17 @@ mod tests {
             }
             assert!((got_total - want_total).abs() <= 1e-5 * want_total, "total {got_total} vs {want_total}");
 
-            let want = flat_grad(&net, &grads);
+            let mut want = Vec::new();
+            let mut push = |t: Option<Vec<f32>>, len: usize| want.extend(t.unwrap_or(vec![0.0; len]));
+            for mlp in [&net.encoder, &net.decoder] {
+                for l in &mlp.layers {
+                    let [i, o] = l.w.val().dims();
+                    push(l.w.val().grad(&grads).map(to_vec), i * o);
+                    push(l.b.val().grad(&grads).map(to_vec), o);
+                }
+            }
+            push(net.encoder_scale.val().grad(&grads).map(to_vec), 1);
+            push(net.decoder_scale.val().grad(&grads).map(to_vec), 1);
             assert_eq!(want.len(), work.grad.len());
             for (name, range) in params.ranges() {
                 let (got, want) = (&work.grad[range.clone()], &want[range]);
@@ -847,49 +755,6 @@ mod tests {
             let scale = want.iter().fold(0f32, |a, v| a.max(v.abs()));
             for (g, w) in work.grad[at.w..at.w + want.len()].iter().zip(&want) {
                 assert!((g - w).abs() <= 1e-5 * scale, "{g} vs autodiff {w}");
-            }
-        }
-    }
-
-    /// Every parameter's gradient by autodiff, in the layout of [`Params`] (zeros where a
-    /// parameter has none).
-    fn flat_grad(net: &PaNet, grads: &burn::tensor::Gradients) -> Vec<f32> {
-        let mut want = Vec::new();
-        let mut push = |t: Option<Vec<f32>>, len: usize| want.extend(t.unwrap_or(vec![0.0; len]));
-        for mlp in [&net.encoder, &net.decoder] {
-            for l in &mlp.layers {
-                let [i, o] = l.w.val().dims();
-                push(l.w.val().grad(grads).map(to_vec), i * o);
-                push(l.b.val().grad(grads).map(to_vec), o);
-            }
-        }
-        push(net.encoder_scale.val().grad(grads).map(to_vec), 1);
-        push(net.decoder_scale.val().grad(grads).map(to_vec), 1);
-        want
-    }
-
-    #[test]
-    fn the_cycle_terms_gradient_is_autodiffs_for_every_parameter() {
-        let device = Device::flex().autodiff();
-        let net = net(&device);
-        let mut rng = StdRng::seed_from_u64(5);
-        // Phases over several turns, so that the wrapping offsets are exercised.
-        let phases: Vec<f32> = (0..2 * 13).map(|_| rng.random_range(-9.0f32..9.0)).collect();
-        let weight = 0.7;
-        let total = cycle_loss(&net, &spec(), &phases, weight, &device);
-        let want_total = to_vec(total.clone().detach())[0] as f64;
-        let grads = total.backward();
-        let params = Params::from_net(&net);
-        let mut work = Workspace::default();
-        let got_total = cycle_loss_and_grad(&params, &spec(), &phases, weight, &mut work);
-        assert!(want_total > 0.0 && (got_total - want_total).abs() <= 1e-5 * want_total, "{got_total} vs {want_total}");
-        let want = flat_grad(&net, &grads);
-        for (name, range) in params.ranges() {
-            let (got, want) = (&work.grad[range.clone()], &want[range]);
-            let scale = want.iter().fold(0f32, |a, v| a.max(v.abs()));
-            assert!(scale > 0.0, "{name} has a gradient");
-            for (j, (g, w)) in got.iter().zip(want).enumerate() {
-                assert!((g - w).abs() <= 1e-5 * scale, "{name}[{j}]: {g} vs autodiff {w}");
             }
         }
     }

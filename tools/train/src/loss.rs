@@ -234,29 +234,6 @@ pub fn loss(net: &PaNet, spec: &NetSpec, k: &LossConsts, batch: &Batch, on: Loss
     (total, terms)
 }
 
-/// The cycle term, as [`crate::fused::cycle_loss_and_grad`] defines it, through burn's
-/// autodiff: w · mean |h(ζ(φ, 0)) − (φ, 0)| over `phases` [K, P], the phases' difference
-/// wrapped onto the flow's circle by constant offsets.
-pub fn cycle_loss(net: &PaNet, spec: &NetSpec, phases: &[f32], weight: f64, device: &Device) -> Tensor<1> {
-    let (p, m) = (spec.phases, spec.latent_dim);
-    let rows = phases.len() / p;
-    let phi = Tensor::<2>::from_data(TensorData::new(phases.to_vec(), [rows, p]), device);
-    let mut z = vec![phi.clone()];
-    if m > p {
-        z.push(Tensor::zeros([rows, m - p], device));
-    }
-    let h = net.encode(net.decode(Tensor::cat(z, 1), p), p);
-    let tau = std::f32::consts::TAU;
-    let offsets: Vec<f32> =
-        to_vec(h.clone().narrow(1, 0, p) - phi.clone()).into_iter().map(|d| -tau * (d / tau).round()).collect();
-    let offsets = Tensor::<2>::from_data(TensorData::new(offsets, [rows, p]), device);
-    let mut err = vec![h.clone().narrow(1, 0, p) - phi + offsets];
-    if m > p {
-        err.push(h.narrow(1, p, m - p));
-    }
-    Tensor::cat(err, 1).abs().mean().mul_scalar(weight as f32)
-}
-
 #[cfg(test)]
 mod tests {
     //! The six terms against a scalar re-computation from the network's own encoder and

@@ -142,31 +142,6 @@ fn report_round_trip(model: &isochron::PhaseAmplitudeModel) -> Result<()> {
     Ok(())
 }
 
-/// Largest [`isochron::PhaseAmplitudeModel::cycle_distance`] the trainer accepts without a
-/// warning (measured on the lemniscate: 0.03 for trainings whose cycle is the demonstrations',
-/// 0.97 for one whose cycle shrank to a third of it).
-const MAX_CYCLE_DISTANCE: f64 = 0.25;
-
-/// Prints how far the runs' last periods lie from the model's own cycle, and warns when the
-/// model's cycle is not the demonstrated one.
-fn report_cycle_distance(model: &isochron::PhaseAmplitudeModel, trajectories: &[&[f64]]) -> Result<()> {
-    let Some(d) = model.cycle_distance(trajectories)? else { return Ok(()) };
-    println!(
-        "cycle distance: the last period of the runs lies within {d:.3} (normalised RMS, median over {} runs) \
-         of the model's own cycle",
-        trajectories.len()
-    );
-    if !(d <= MAX_CYCLE_DISTANCE) {
-        eprintln!(
-            "warning: that is more than {MAX_CYCLE_DISTANCE}: the model's limit cycle is not the demonstrations' (it \
-             keeps the demonstrated motion at an amplitude that does not decay within the runs); its open loop drifts \
-             off the motion. Raise the lower end of estimation.lambda_range so that the slowest amplitude decays \
-             within a run, or retrain with another --seed"
-        );
-    }
-    Ok(())
-}
-
 fn main() -> std::process::ExitCode {
     isochron_train::alloc::keep_freed_pages();
     let cli = Cli::parse();
@@ -301,7 +276,6 @@ fn run_train(a: TrainArgs) -> Result<()> {
         }
     }
     report_round_trip(&model)?;
-    report_cycle_distance(&model, &pb.train.trajectories.iter().map(|t| t.data.as_slice()).collect::<Vec<_>>())?;
     println!("wrote {}", out.display());
     Ok(())
 }
@@ -357,7 +331,6 @@ fn run_eval(a: EvalArgs) -> Result<()> {
         refs.len()
     );
     report_round_trip(&model)?;
-    report_cycle_distance(&model, &refs)?;
     Ok(())
 }
 

@@ -27,9 +27,6 @@ pub fn loss_curves(path: &Path, tr: &Trained) -> Result<()> {
     for (k, name) in Terms::NAMES.iter().enumerate() {
         series.push((name.to_string(), smooth(&|i| tr.history[i].terms.values()[k])));
     }
-    if tr.history.iter().any(|r| r.cycle > 0.0) {
-        series.push(("cycle".into(), smooth(&|i| tr.history[i].cycle)));
-    }
     series.push(("held-out RMSE".into(), tr.evals.iter().map(|e| (e.iteration as f64, e.rmse.max(1e-12))).collect()));
     let (lo, hi) = series
         .iter()

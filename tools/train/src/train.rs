@@ -8,7 +8,7 @@ use rand::{Rng, SeedableRng, rngs::StdRng};
 
 use crate::config::{TrainParams, Windows};
 use crate::fused::{self, Adam, Draws, Params, Workspace};
-use crate::loss::{Batch, LossConsts, LossTables, Terms, cycle_loss, loss};
+use crate::loss::{Batch, LossConsts, LossTables, Terms, loss};
 use crate::net::{PaNet, to_vec};
 use crate::problem::Problem;
 
@@ -19,8 +19,6 @@ pub struct Record {
     pub lr: f64,
     pub total: f64,
     pub terms: Terms,
-    /// The cycle term (0 when `cycle_weight` is 0), in `total` too.
-    pub cycle: f64,
 }
 
 /// The outcome of training.
@@ -86,12 +84,6 @@ fn sample_batch(pb: &Problem, t: &TrainParams, rng: &mut StdRng, d: &mut Draws) 
         buf.clear();
         buf.extend((0..len).map(|_| laplace(rng, t.noise)));
     }
-    // Drawn only when the term is on, so that a run without it takes the draws it always took.
-    d.cycle_phases.clear();
-    if t.cycle_weight > 0.0 {
-        let len = fused::CYCLE_PHASES * pb.spec.phases;
-        d.cycle_phases.extend((0..len).map(|_| rng.random_range(0.0..std::f32::consts::TAU)));
-    }
 }
 
 /// The first sample of a window of `h` samples in a trajectory of `len` (≥ h).
@@ -143,19 +135,8 @@ impl<'a> Trainer<'a> {
         sample_batch(self.pb, t, &mut self.rng, &mut self.draws);
         let (total, terms) =
             fused::loss_and_grad(&self.params, &self.pb.spec, &self.tables, &self.draws, t.losses, &mut self.work);
-        let cycle = if self.draws.cycle_phases.is_empty() {
-            0.0
-        } else {
-            fused::cycle_loss_and_grad(
-                &self.params,
-                &self.pb.spec,
-                &self.draws.cycle_phases,
-                t.cycle_weight,
-                &mut self.work,
-            )
-        };
         self.adam.step(&mut self.params.values, &self.work.grad, lr as f32);
-        Record { iteration, lr, total: total + cycle, terms, cycle }
+        Record { iteration, lr, total, terms }
     }
 
     /// The network as it stands, as burn modules (for evaluation and export).
@@ -198,18 +179,12 @@ impl<'a> AutodiffTrainer<'a> {
         let t = &self.pb.cfg.train;
         sample_batch(self.pb, t, &mut self.rng, &mut self.draws);
         let batch = Batch::new(&self.draws, t.horizon, self.pb.spec.latent_dim, self.pb.spec.n_obs, &self.device);
-        let (mut total, terms) = loss(&self.net, &self.pb.spec, &self.consts, &batch, t.losses);
-        let mut cycle = 0.0;
-        if !self.draws.cycle_phases.is_empty() {
-            let c = cycle_loss(&self.net, &self.pb.spec, &self.draws.cycle_phases, t.cycle_weight, &self.device);
-            cycle = to_vec(c.clone().detach())[0] as f64;
-            total = total + c;
-        }
+        let (total, terms) = loss(&self.net, &self.pb.spec, &self.consts, &batch, t.losses);
         let total_value = to_vec(total.clone().detach())[0] as f64;
         let grads = GradientsParams::from_grads(total.backward(), &self.net);
         // Module clones share their parameter tensors; the step returns the updated module.
         self.net = self.optim.step(lr, self.net.clone(), grads);
-        Record { iteration, lr, total: total_value, terms, cycle }
+        Record { iteration, lr, total: total_value, terms }
     }
 }
 
