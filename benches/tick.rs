@@ -113,7 +113,7 @@ fn main() {
     let (mut cfg, text) = TrainConfig::load(&root.join("config/train/lemniscate.toml")).unwrap();
     cfg.model.hidden = vec![512, 512];
     let pb = Problem::new(cfg, text).unwrap();
-    let trained = train::train(&pb, 0, 1, |_| {}, |_| {});
+    let trained = train::train(&pb, 0, 1, |_| {}, |_| {}, |_| {});
     let dir = std::env::temp_dir().join(format!("isochron-tick-bench-{}", std::process::id()));
     artifact::write(&dir, &pb, &trained, f64::NAN).unwrap();
     measure("hidden 512", PhaseAmplitudeModel::load(&dir).unwrap());

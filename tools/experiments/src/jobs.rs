@@ -54,7 +54,7 @@ fn run_one(job: &Job) -> Result<Outcome> {
     let started = Instant::now();
     eprintln!("  training {} ({} iterations)", job.label, job.iterations);
     let pb = Problem::new(job.cfg.clone(), job.config_text.clone())?;
-    let trained = train::train(&pb, job.cfg.seed, job.iterations, |_| {}, |_| {});
+    let trained = train::train(&pb, job.cfg.seed, job.iterations, |_| {}, |_| {}, |_| {});
     let rmse = trained.final_rmse();
     if let Some(out) = &job.out {
         artifact::write(out, &pb, &trained, rmse)?;

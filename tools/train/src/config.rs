@@ -180,6 +180,15 @@ pub struct TrainParams {
     /// Evaluate the held-out RMSE every this many iterations (0: only at the end).
     #[serde(default)]
     pub eval_every: usize,
+    /// After this many iterations, read the decoded cycle back (one-phase models) and restart
+    /// with the next seed if the encoder reads any of it half a turn off, the early sign of a
+    /// training that fails (0, the default: never; docs/RESULTS.md, "Why a third of the
+    /// trainings fail").
+    #[serde(default)]
+    pub restart_check: usize,
+    /// At most this many restarts; the last seed then trains to the end whatever it reads.
+    #[serde(default = "max_restarts")]
+    pub max_restarts: usize,
 }
 
 impl TrainParams {
@@ -223,6 +232,9 @@ fn noise() -> f64 {
 fn eps() -> f64 {
     1e-8
 }
+fn max_restarts() -> usize {
+    4
+}
 
 impl TrainConfig {
     pub fn load(path: &Path) -> Result<(Self, String)> {
@@ -260,6 +272,13 @@ impl TrainConfig {
         if !(0.0..=1.0).contains(&t.kappa) {
             bail!("train.kappa must be in [0, 1]");
         }
+        if t.restart_check >= t.iterations && t.restart_check > 0 {
+            bail!(
+                "train.restart_check ({}) must come before the end of the run (iterations = {}); 0 turns it off",
+                t.restart_check,
+                t.iterations
+            );
+        }
         if let Some(w) = &self.estimation.omega {
             if w.len() != m.phases || w.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
                 bail!("estimation.omega needs {} positive values (rad/s)", m.phases);
@@ -288,5 +307,17 @@ mod tests {
         let err = LossSwitches::without(&all).unwrap_err().to_string();
         assert!(err.contains("keep at least one"), "{err}");
         assert!(LossSwitches::without(&all[1..]).is_ok(), "one term left is a loss");
+    }
+
+    #[test]
+    fn a_restart_check_after_the_end_of_the_run_is_refused() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/train/limit_cycle_ci.toml");
+        let (mut cfg, _) = TrainConfig::load(&path).expect("the shipped config");
+        assert_eq!(cfg.train.restart_check, 0, "off unless a config asks");
+        cfg.train.restart_check = cfg.train.iterations;
+        let err = cfg.validate().unwrap_err().to_string();
+        assert!(err.contains("train.restart_check") && err.contains("0 turns it off"), "{err}");
+        cfg.train.restart_check = cfg.train.iterations - 1;
+        assert!(cfg.validate().is_ok());
     }
 }

@@ -230,7 +230,7 @@ fn run_train(a: TrainArgs) -> Result<()> {
         pb.cfg.seed,
         iters,
         |r| {
-            bar.inc(1);
+            bar.set_position(r.iteration as u64 + 1);
             if r.iteration % 10 == 0 {
                 bar.set_message(format!("loss {:.4}", r.total));
             }
@@ -245,6 +245,19 @@ fn run_train(a: TrainArgs) -> Result<()> {
             );
             if quiet { eprintln!("{line}") } else { bar.println(line) }
         },
+        |r| {
+            let line = format!(
+                "seed {}: at iteration {} the encoder reads {} of {} phases of the decoded cycle more than a quarter \
+                 turn off, the start of a training that fails; restarting with seed {} ({:.0} s spent)",
+                r.seed,
+                r.iteration,
+                r.misreads,
+                isochron::model::ROUND_TRIP_PHASES,
+                r.seed + 1,
+                r.seconds
+            );
+            if quiet { eprintln!("{line}") } else { bar.println(line) }
+        },
     );
     bar.finish_and_clear();
     let burn_rmse = trained.final_rmse();
@@ -255,10 +268,20 @@ fn run_train(a: TrainArgs) -> Result<()> {
         pb.cfg.train.eval_horizon(),
     )?;
     println!(
-        "trained {iters} iterations in {:.1} s ({:.1} ms/iteration)",
+        "trained {iters} iterations in {:.1} s ({:.1} ms/iteration), seed {}",
         trained.wall_seconds,
-        1e3 * trained.wall_seconds / iters.max(1) as f64
+        1e3 * trained.wall_seconds / iters.max(1) as f64,
+        trained.seed
     );
+    if !trained.restarts.is_empty() {
+        let spent: f64 = trained.restarts.iter().map(|r| r.seconds).sum();
+        println!(
+            "  after {} restart(s) at the cycle check ({:.0} s more); `--seed {}` trains this model directly",
+            trained.restarts.len(),
+            spent,
+            trained.seed
+        );
+    }
     println!(
         "held-out RMSE {tract_rmse:.5} (tract, {} trajectories); burn gives {burn_rmse:.5}",
         pb.test.trajectories.len()

@@ -28,8 +28,25 @@ pub struct Trained {
     /// Every held-out evaluation, in order.
     pub evals: Vec<Eval>,
     pub wall_seconds: f64,
+    /// The seed of this run: the one asked for, plus one per restart.
     pub seed: u64,
     pub iterations: usize,
+    /// The runs given up before this one (`[train] restart_check`), in order.
+    pub restarts: Vec<Restart>,
+}
+
+/// A run given up at the restart check: its encoder read part of the decoded cycle more than a
+/// quarter turn off ([`cycle_misreads`]), the early sign of a training whose encoder describes
+/// part of one lobe of the cycle as another's phases (docs/RESULTS.md, "Why a third of the
+/// trainings fail").
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Restart {
+    pub seed: u64,
+    pub iteration: usize,
+    /// Phases misread, of [`isochron::model::ROUND_TRIP_PHASES`].
+    pub misreads: usize,
+    /// Wall time the run took, s.
+    pub seconds: f64,
 }
 
 /// One held-out evaluation during a run.
@@ -188,15 +205,60 @@ impl<'a> AutodiffTrainer<'a> {
     }
 }
 
-/// Trains from scratch. `on_step` sees every iteration (progress bars, logs); `on_eval` every
-/// held-out evaluation.
+/// Trains from scratch. `on_step` sees every iteration (progress bars, logs), `on_eval` every
+/// held-out evaluation, `on_restart` every run given up at the config's restart check (the
+/// next seed then starts from scratch).
 pub fn train(
     pb: &Problem,
     seed: u64,
     iterations: usize,
+    on_step: impl FnMut(&Record),
+    on_eval: impl FnMut(&Eval),
+    on_restart: impl FnMut(&Restart),
+) -> Trained {
+    train_with(pb, seed, iterations, cycle_misreads, on_step, on_eval, on_restart)
+}
+
+/// [`train`] with the restart check's reading passed in (the tests give it their own).
+fn train_with(
+    pb: &Problem,
+    seed: u64,
+    iterations: usize,
+    misreads: impl Fn(&PaNet, &crate::net::NetSpec) -> Option<usize>,
     mut on_step: impl FnMut(&Record),
     mut on_eval: impl FnMut(&Eval),
+    mut on_restart: impl FnMut(&Restart),
 ) -> Trained {
+    let t = &pb.cfg.train;
+    let mut restarts = Vec::new();
+    let mut seed = seed;
+    loop {
+        let check = (t.restart_check > 0 && restarts.len() < t.max_restarts).then_some(t.restart_check);
+        match run(pb, seed, iterations, check, &misreads, &mut on_step, &mut on_eval) {
+            Ok(mut trained) => {
+                trained.restarts = restarts;
+                return trained;
+            }
+            Err(r) => {
+                on_restart(&r);
+                restarts.push(r);
+                seed += 1;
+            }
+        }
+    }
+}
+
+/// One run from `seed`; given up (`Err`) when, after `check` iterations, the encoder misreads
+/// part of the decoded cycle.
+fn run(
+    pb: &Problem,
+    seed: u64,
+    iterations: usize,
+    check: Option<usize>,
+    misreads: &impl Fn(&PaNet, &crate::net::NetSpec) -> Option<usize>,
+    on_step: &mut impl FnMut(&Record),
+    on_eval: &mut impl FnMut(&Eval),
+) -> Result<Trained, Restart> {
     let t = &pb.cfg.train;
     let mut trainer = Trainer::new(pb, seed);
     let started = Instant::now();
@@ -218,10 +280,52 @@ pub fn train(
         if t.eval_every > 0 && (it + 1) % t.eval_every == 0 && it + 1 < iterations {
             evals.push(evaluate(&trainer.net(), it + 1));
         }
+        if check == Some(it + 1) {
+            if let Some(n @ 1..) = misreads(&trainer.net(), &pb.spec) {
+                let seconds = started.elapsed().as_secs_f64();
+                return Err(Restart { seed, iteration: it + 1, misreads: n, seconds });
+            }
+        }
     }
     let net = trainer.net();
     evals.push(evaluate(&net, iterations));
-    Trained { net, history, evals, wall_seconds: started.elapsed().as_secs_f64(), seed, iterations }
+    let wall_seconds = started.elapsed().as_secs_f64();
+    Ok(Trained { net, history, evals, wall_seconds, seed, iterations, restarts: Vec::new() })
+}
+
+/// How many of [`isochron::model::ROUND_TRIP_PHASES`] evenly spaced phases of the decoded
+/// cycle ζ(φ, 0) the encoder reads back more than a quarter turn off (None for a torus: its
+/// grid lies mostly off the motion). A training that ends well reads none from early on; one
+/// that ends with its encoder describing part of a lobe as another's phases reads a stretch
+/// of them half a turn off from its first few hundred steps (docs/RESULTS.md).
+pub fn cycle_misreads(net: &PaNet, spec: &crate::net::NetSpec) -> Option<usize> {
+    if spec.phases != 1 {
+        return None;
+    }
+    let (m, k) = (spec.latent_dim, isochron::model::ROUND_TRIP_PHASES);
+    let (_, s_dec) = net.scales();
+    let phases: Vec<f32> = (0..k).map(|j| (std::f64::consts::TAU * j as f64 / k as f64 / s_dec) as f32).collect();
+    let mut z = vec![0f32; k * m];
+    for (row, phi) in z.chunks_exact_mut(m).zip(&phases) {
+        row[0] = *phi;
+    }
+    let device = Device::flex();
+    let net = burn::module::Module::valid(net);
+    let x = net.decode(Tensor::from_data(TensorData::new(z, [k, m]), &device), 1);
+    let read = to_vec(net.encode(x, 1));
+    Some(quarter_turns_off(&phases, read.iter().step_by(m).copied()))
+}
+
+/// How many `read` phases lie more than a quarter turn from `phases` on the flow's circle.
+fn quarter_turns_off(phases: &[f32], read: impl Iterator<Item = f32>) -> usize {
+    phases
+        .iter()
+        .zip(read)
+        .filter(|&(&phi, r)| {
+            let d = f64::from(r - phi);
+            !((d - std::f64::consts::TAU * (d / std::f64::consts::TAU).round()).abs() <= std::f64::consts::FRAC_PI_2)
+        })
+        .count()
 }
 
 /// Open-loop rollout RMSE on the held-out trajectories (first `eval_steps` samples of each),
@@ -261,6 +365,56 @@ pub fn rollout(net: &PaNet, pb: &Problem, x0s: &[&[f64]]) -> Vec<Vec<f64>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_phase_counts_as_misread_beyond_a_quarter_turn_on_the_flows_circle() {
+        let phases: Vec<f32> = (0..8).map(|j| j as f32 * 0.8).collect();
+        // Read back right, some of them a whole turn away (the same phase).
+        let right =
+            phases.iter().enumerate().map(|(j, p)| p + 0.3 - if j % 3 == 0 { std::f32::consts::TAU } else { 0.0 });
+        assert_eq!(quarter_turns_off(&phases, right), 0);
+        // A stretch of three read half a turn off, and a NaN.
+        let wrong = phases.iter().enumerate().map(|(j, p)| match j {
+            2..=4 => p + std::f32::consts::PI,
+            6 => f32::NAN,
+            _ => *p,
+        });
+        assert_eq!(quarter_turns_off(&phases, wrong), 4);
+    }
+
+    #[test]
+    fn a_run_that_misreads_its_cycle_at_the_check_restarts_with_the_next_seed() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/train/limit_cycle_ci.toml");
+        let (mut cfg, text) = crate::TrainConfig::load(&path).expect("the shipped config");
+        cfg.train.iterations = 4;
+        cfg.train.restart_check = 2;
+        cfg.train.max_restarts = 3;
+        let pb = Problem::new(cfg, text).expect("its problem");
+        // The first two runs misread, the third reads its cycle back.
+        let calls = std::cell::Cell::new(0);
+        let fake = |_: &PaNet, _: &crate::net::NetSpec| {
+            calls.set(calls.get() + 1);
+            Some(if calls.get() <= 2 { 7 } else { 0 })
+        };
+        let (mut steps, mut seen) = (0, Vec::new());
+        let trained = train_with(&pb, 10, 4, fake, |_| steps += 1, |_| {}, |r| seen.push(*r));
+        assert_eq!((trained.seed, calls.get()), (12, 3));
+        assert_eq!(seen, trained.restarts);
+        assert_eq!(
+            trained.restarts.iter().map(|r| (r.seed, r.iteration, r.misreads)).collect::<Vec<_>>(),
+            [(10, 2, 7), (11, 2, 7)]
+        );
+        assert_eq!(steps, 2 + 2 + 4, "two given-up runs of two steps, then the whole run");
+        // The kept run is the one that seed gives without a check.
+        let plain = train_with(&pb, 12, 4, |_: &PaNet, _: &crate::net::NetSpec| None, |_| {}, |_| {}, |_| {});
+        let totals = |t: &Trained| t.history.iter().map(|r| r.total).collect::<Vec<_>>();
+        assert_eq!(totals(&trained), totals(&plain));
+        assert!(plain.restarts.is_empty(), "a torus (no reading) never restarts");
+        // Out of restarts, the last seed trains to the end whatever it reads.
+        let always = |_: &PaNet, _: &crate::net::NetSpec| Some(5);
+        let last = train_with(&pb, 10, 4, always, |_| {}, |_| {}, |_| {});
+        assert_eq!((last.seed, last.restarts.len(), last.history.len()), (13, 3, 4));
+    }
 
     #[test]
     fn split_windows_are_the_reference_chunks_and_random_ones_cover_everything() {
