@@ -322,10 +322,7 @@ impl PhaseAmplitudeModel {
             return Ok(None);
         }
         let (m, cycle) = (self.card.latent_dim, self.cycle());
-        let mut z = vec![0f32; ROUND_TRIP_PHASES * m];
-        for k in 0..ROUND_TRIP_PHASES {
-            z[k * m] = (cycle.period() * k as f64 / ROUND_TRIP_PHASES as f64) as f32;
-        }
+        let z = round_trip_latents(&cycle, m);
         let h = self.encode_batch(&self.decode_batch(&z)?)?;
         let residuals: Vec<f64> =
             (0..ROUND_TRIP_PHASES).map(|k| cycle.residual(f64::from(z[k * m]), f64::from(h[k * m]))).collect();
@@ -343,6 +340,17 @@ impl PhaseAmplitudeModel {
 
 /// Phases at which [`PhaseAmplitudeModel::cycle_round_trip_rad`] samples the cycle.
 pub const ROUND_TRIP_PHASES: usize = 256;
+
+/// The latents the round trip decodes: [`ROUND_TRIP_PHASES`] evenly spaced phases over one
+/// period of `cycle`, amplitudes at zero, row-major [K, M] (one-phase models). The trainer's
+/// restart check reads the same points back on its own network.
+pub fn round_trip_latents(cycle: &Cycle, latent_dim: usize) -> Vec<f32> {
+    let mut z = vec![0f32; ROUND_TRIP_PHASES * latent_dim];
+    for (k, row) in z.chunks_exact_mut(latent_dim).enumerate() {
+        row[0] = (cycle.period() * k as f64 / ROUND_TRIP_PHASES as f64) as f32;
+    }
+    z
+}
 
 /// RMSE of one trajectory as the reference defines it: sqrt(mean over time of ‖x_k − x̂_k‖²).
 /// Both buffers are row-major [T, n].

@@ -302,29 +302,23 @@ pub fn cycle_misreads(net: &PaNet, spec: &crate::net::NetSpec) -> Option<usize> 
     if spec.phases != 1 {
         return None;
     }
-    let (m, k) = (spec.latent_dim, isochron::model::ROUND_TRIP_PHASES);
-    let (_, s_dec) = net.scales();
-    let phases: Vec<f32> = (0..k).map(|j| (std::f64::consts::TAU * j as f64 / k as f64 / s_dec) as f32).collect();
-    let mut z = vec![0f32; k * m];
-    for (row, phi) in z.chunks_exact_mut(m).zip(&phases) {
-        row[0] = *phi;
-    }
+    let m = spec.latent_dim;
+    let (s_enc, s_dec) = net.scales();
+    let z = isochron::model::round_trip_latents(&isochron::latent::phase::Cycle { s_enc, s_dec }, m);
+    let rows = z.len() / m;
     let device = Device::flex();
     let net = burn::module::Module::valid(net);
-    let x = net.decode(Tensor::from_data(TensorData::new(z, [k, m]), &device), 1);
+    let x = net.decode(Tensor::from_data(TensorData::new(z.clone(), [rows, m]), &device), 1);
     let read = to_vec(net.encode(x, 1));
-    Some(quarter_turns_off(&phases, read.iter().step_by(m).copied()))
+    Some(quarter_turns_off(z.iter().step_by(m).copied(), read.iter().step_by(m).copied()))
 }
 
 /// How many `read` phases lie more than a quarter turn from `phases` on the flow's circle.
-fn quarter_turns_off(phases: &[f32], read: impl Iterator<Item = f32>) -> usize {
+fn quarter_turns_off(phases: impl Iterator<Item = f32>, read: impl Iterator<Item = f32>) -> usize {
+    use isochron::latent::phase::shortest;
     phases
-        .iter()
         .zip(read)
-        .filter(|&(&phi, r)| {
-            let d = f64::from(r - phi);
-            !((d - std::f64::consts::TAU * (d / std::f64::consts::TAU).round()).abs() <= std::f64::consts::FRAC_PI_2)
-        })
+        .filter(|&(phi, r)| !(shortest(f64::from(phi), f64::from(r)).abs() <= std::f64::consts::FRAC_PI_2))
         .count()
 }
 
@@ -372,14 +366,14 @@ mod tests {
         // Read back right, some of them a whole turn away (the same phase).
         let right =
             phases.iter().enumerate().map(|(j, p)| p + 0.3 - if j % 3 == 0 { std::f32::consts::TAU } else { 0.0 });
-        assert_eq!(quarter_turns_off(&phases, right), 0);
+        assert_eq!(quarter_turns_off(phases.iter().copied(), right), 0);
         // A stretch of three read half a turn off, and a NaN.
         let wrong = phases.iter().enumerate().map(|(j, p)| match j {
             2..=4 => p + std::f32::consts::PI,
             6 => f32::NAN,
             _ => *p,
         });
-        assert_eq!(quarter_turns_off(&phases, wrong), 4);
+        assert_eq!(quarter_turns_off(phases.iter().copied(), wrong), 4);
     }
 
     #[test]
