@@ -15,6 +15,7 @@ use crate::control::{
 };
 use crate::dmp::Dmp;
 use crate::feedback::{CalibrationConfig, Gains, Lag, MAX_LAG_S};
+use crate::latent::Flow;
 use crate::observe::{DEFAULT_ROD_AXIS, Observation, Rod};
 use crate::policy::{DmpPolicy, PhaseAmplitudePolicy, Policy};
 use crate::{ModelCard, PhaseAmplitudeModel};
@@ -37,6 +38,11 @@ pub struct DaemonConfig {
     pub policy: PolicyKind,
     /// The DMP file for `policy = "dmp"` (default: `dmp.toml` in the model directory).
     pub dmp: Option<PathBuf>,
+    /// The slowest rate (1/s) at which the model's amplitudes decay at run time: slower λ of
+    /// the card are raised to it ([`crate::latent::Flow::with_min_decay`]; 0: the flow as
+    /// trained).
+    #[serde(default = "min_decay_rate")]
+    pub min_decay_rate: f64,
     /// `[feedback]`: the interactive feedback and its calibration.
     #[serde(default)]
     pub feedback: FeedbackConfig,
@@ -125,6 +131,15 @@ fn realtime() -> Mode {
 fn phase_amplitude() -> PolicyKind {
     PolicyKind::PhaseAmplitude
 }
+fn min_decay_rate() -> f64 {
+    DEFAULT_MIN_DECAY_RATE
+}
+
+/// The shipped `min_decay_rate` (1/s), chosen by `isochron-experiments lemniscate` and `tempo`
+/// (docs/RESULTS.md, "A floor under the amplitudes' decay").
+pub const DEFAULT_MIN_DECAY_RATE: f64 = 1.0;
+/// The largest `min_decay_rate` (1/s): the fastest amplitude the shipped recipe trains.
+pub const MAX_MIN_DECAY_RATE: f64 = 2.0 * std::f64::consts::PI;
 
 impl DaemonConfig {
     /// The DMP file for `policy = "dmp"`: `dmp`, or `dmp.toml` in the model directory.
@@ -191,6 +206,12 @@ impl DaemonConfig {
     pub fn validate(&self) -> Result<()> {
         if !(self.rate_hz.is_finite() && (1.0..=1000.0).contains(&self.rate_hz)) {
             bail!("rate_hz must be within 1..1000, got {}", self.rate_hz);
+        }
+        if !(self.min_decay_rate.is_finite() && (0.0..=MAX_MIN_DECAY_RATE).contains(&self.min_decay_rate)) {
+            bail!(
+                "min_decay_rate must be within [0, {MAX_MIN_DECAY_RATE:.3}] 1/s (0: the model's flow as trained), got {}",
+                self.min_decay_rate
+            );
         }
         let f = &self.feedback;
         if !(f.gain.is_finite() && f.gain >= 0.0 && f.gain <= 1000.0) {
@@ -271,19 +292,19 @@ impl DaemonConfig {
 }
 
 impl FeedbackConfig {
-    /// The gains this section describes for a model with `card`: uniform or scaled, scheduled,
-    /// with φ_ff.
-    pub fn gains(&self, card: &ModelCard) -> Result<Gains> {
+    /// The gains this section describes for a model running `flow`: uniform or scaled (by the
+    /// rates it runs), scheduled, with φ_ff.
+    pub fn gains(&self, flow: &Flow) -> Result<Gains> {
         let mut g = if self.scaled {
-            Gains::scaled(self.gain, &card.omega, &card.lambda)
+            Gains::scaled(self.gain, flow.omega(), flow.lambda())
         } else {
-            Gains::uniform(self.gain, card.latent_dim, card.phases)
+            Gains::uniform(self.gain, flow.latent_dim(), flow.phases())
         }
         .scheduled(self.nominal_fraction, self.threshold_rad, self.schedule_filter_s)
         .noise_weighted(self.noise_rad);
         if !self.phi_ff.is_empty() {
-            if self.phi_ff.len() != card.phases {
-                bail!("feedback.phi_ff has {} values for a model with {} phases", self.phi_ff.len(), card.phases);
+            if self.phi_ff.len() != flow.phases() {
+                bail!("feedback.phi_ff has {} values for a model with {} phases", self.phi_ff.len(), flow.phases());
             }
             g.phi_ff = self.phi_ff.clone();
         }
@@ -296,10 +317,12 @@ impl FeedbackConfig {
     }
 
     /// The phase-amplitude policy with this feedback: the gains, a lag by hand or the start-up
-    /// calibration (a lag given by hand is the operator's choice: no calibration then).
-    pub fn phase_amplitude(&self, model: PhaseAmplitudeModel, obs: Observation) -> Result<PhaseAmplitudePolicy> {
+    /// calibration (a lag given by hand is the operator's choice: no calibration then). Built
+    /// through [`DaemonConfig::phase_amplitude`], which sets the model's flow first.
+    fn phase_amplitude(&self, model: PhaseAmplitudeModel, obs: Observation) -> Result<PhaseAmplitudePolicy> {
         let card = model.card().clone();
-        let mut pa = PhaseAmplitudePolicy::new(model, obs, self.gains(&card)?);
+        let gains = self.gains(model.flow())?;
+        let mut pa = PhaseAmplitudePolicy::new(model, obs, gains);
         if let Some(lag) = self.lag(&card) {
             info!("feedback: lag τ = {:.0} ms by hand (feedback.lag_s)", lag.tau * 1e3);
             pa = pa.with_lag(lag);
@@ -317,6 +340,21 @@ impl FeedbackConfig {
 }
 
 impl DaemonConfig {
+    /// The phase-amplitude policy this config describes for `model`: its flow with the decay
+    /// floor, and the feedback of `[feedback]`. The daemon and the experiments build it here.
+    pub fn phase_amplitude(&self, model: PhaseAmplitudeModel, obs: Observation) -> Result<PhaseAmplitudePolicy> {
+        let raised = model.flow().slower_than(self.min_decay_rate);
+        if raised > 0 {
+            info!(
+                "flow: {raised} of the model's {} amplitudes (λ from {:.3} 1/s) decay at {} 1/s (min_decay_rate)",
+                model.flow().lambda().len(),
+                model.flow().lambda().iter().copied().fold(f64::INFINITY, f64::min),
+                self.min_decay_rate
+            );
+        }
+        self.feedback.phase_amplitude(model.with_min_decay(self.min_decay_rate), obs)
+    }
+
     /// Loads the model and builds the configured policy; returns it with the model's card and
     /// observation layout.
     pub fn build_policy(&self) -> Result<(Box<dyn Policy>, ModelCard, Observation)> {
@@ -347,7 +385,7 @@ impl DaemonConfig {
                 card.latent_dim,
                 card.omega
             );
-            Box::new(self.feedback.phase_amplitude(model, obs.clone())?)
+            Box::new(self.phase_amplitude(model, obs.clone())?)
         };
         Ok((policy, card, obs))
     }
@@ -394,6 +432,34 @@ mod tests {
             edit(&mut c);
             let err = c.validate().expect_err(want).to_string();
             assert!(err.contains(want), "{want}: {err}");
+        }
+    }
+
+    #[test]
+    fn the_shipped_policy_runs_its_amplitudes_at_the_decay_floor_and_the_card_keeps_the_trained_rates() {
+        let mut c = shipped();
+        assert_eq!(c.min_decay_rate, DEFAULT_MIN_DECAY_RATE);
+        let without: DaemonConfig = toml::from_str("model = \"m\"").unwrap();
+        assert_eq!(without.min_decay_rate, DEFAULT_MIN_DECAY_RATE, "a config without the key runs the shipped floor");
+        c.model = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(&c.model);
+        let model = PhaseAmplitudeModel::load(&c.model).unwrap();
+        let trained = model.card().lambda.clone();
+        assert!(trained[0] < 0.05, "the shipped model's slowest amplitude: {}", trained[0]);
+        let obs = Observation::for_card(model.card(), DEFAULT_ROD_AXIS).unwrap();
+        let policy = c.phase_amplitude(model, obs).unwrap();
+        let running = policy.model().flow().lambda();
+        assert_eq!(policy.model().card().lambda, trained);
+        for (r, t) in running.iter().zip(&trained) {
+            assert_eq!(*r, t.max(c.min_decay_rate));
+        }
+        c.min_decay_rate = 0.0;
+        let model = PhaseAmplitudeModel::load(&c.model).unwrap();
+        let obs = Observation::for_card(model.card(), DEFAULT_ROD_AXIS).unwrap();
+        assert_eq!(c.phase_amplitude(model, obs).unwrap().model().flow().lambda(), &trained[..]);
+        for bad in [-0.1, f64::NAN, 7.0] {
+            c.min_decay_rate = bad;
+            let err = c.validate().unwrap_err().to_string();
+            assert!(err.contains("min_decay_rate must be within [0, 6.283] 1/s"), "{err}");
         }
     }
 

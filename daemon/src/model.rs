@@ -265,9 +265,18 @@ impl PhaseAmplitudeModel {
         &self.card
     }
 
-    /// The analytic latent flow of the card.
+    /// The analytic latent flow the model runs: the card's, unless
+    /// [`Self::with_min_decay`] raised its slowest amplitudes.
     pub fn flow(&self) -> &Flow {
         &self.flow
+    }
+
+    /// This model running its amplitudes at least at `rate` (1/s) ([`Flow::with_min_decay`]).
+    /// The card keeps the trained λ; everything that flows the latent (the policy, its lag
+    /// compensation and calibration) reads [`Self::flow`].
+    pub fn with_min_decay(mut self, rate: f64) -> Self {
+        self.flow = self.flow.with_min_decay(rate);
+        self
     }
 
     /// The phase cycle of the card's learned phase scales ([`ModelCard::cycle`]).

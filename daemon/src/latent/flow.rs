@@ -62,6 +62,20 @@ impl Flow {
         &self.lambda
     }
 
+    /// This flow with every amplitude decaying at least at `rate` (1/s): λ_j ← max(λ_j, rate).
+    /// A run-time choice ([`crate::config::DaemonConfig::min_decay_rate`]), not the trained
+    /// flow: a mode slower than anything in the demonstrations holds a transient for tens of
+    /// seconds that the demonstrator's robot ended in one. Non-finite or negative: unchanged.
+    pub fn with_min_decay(&self, rate: f64) -> Self {
+        let rate = if rate.is_finite() { rate.max(0.0) } else { 0.0 };
+        Self { omega: self.omega.clone(), lambda: self.lambda.iter().map(|l| l.max(rate)).collect() }
+    }
+
+    /// How many amplitudes decay slower than `rate` (1/s): those [`Self::with_min_decay`] raises.
+    pub fn slower_than(&self, rate: f64) -> usize {
+        self.lambda.iter().filter(|&&l| l < rate).count()
+    }
+
     /// Advances `z` by `t` seconds in place. Phases are not wrapped: callers that need
     /// (−π, π] use [`super::phase::wrap`].
     ///
@@ -138,6 +152,21 @@ mod tests {
     fn bad_rates_are_refused() {
         assert_eq!(Flow::new(vec![], vec![1.0]), Err(FlowError::NoPhase));
         assert!(matches!(Flow::new(vec![1.0], vec![f64::NAN]), Err(FlowError::BadRate { what: "lambda", .. })));
+    }
+
+    #[test]
+    fn a_decay_floor_raises_only_the_slower_amplitudes_and_leaves_the_phases() {
+        let f = Flow::new(vec![1.25], vec![0.039, 0.3, 0.6, 2.0]).unwrap();
+        let g = f.with_min_decay(0.6);
+        assert_eq!(g.lambda(), &[0.6, 0.6, 0.6, 2.0]);
+        assert_eq!(g.omega(), f.omega());
+        assert_eq!(f.slower_than(0.6), 2);
+        assert_eq!(f.with_min_decay(0.0), f);
+        assert_eq!(f.with_min_decay(f64::NAN), f);
+        // An amplitude at the floor halves in ln 2 / 0.6 s, not ln 2 / 0.039.
+        let z = g.at(&[0.0, 1.0, 1.0, 1.0, 1.0], 2f64.ln() / 0.6);
+        assert!((z[1] - 0.5).abs() < 1e-12 && (z[3] - 0.5).abs() < 1e-12 && z[4] < 0.5);
+        assert!((z[0] - 1.25 * 2f64.ln() / 0.6).abs() < 1e-12);
     }
 
     #[test]

@@ -186,7 +186,7 @@ mod tests {
         let s = crate::tempo::setup(&crate::repo_path("models/lemniscate"), &crate::repo_path("data/lemniscate.csv"))
             .unwrap();
         let model = isochron::PhaseAmplitudeModel::load(&s.model_dir).unwrap();
-        let policy = Box::new(s.shipped.feedback.phase_amplitude(model, s.obs.clone()).unwrap());
+        let policy = Box::new(s.shipped.phase_amplitude(model, s.obs.clone()).unwrap());
         let (from, until) = (14.5, 20.5);
         let c = Conditions {
             duration: 45.0,

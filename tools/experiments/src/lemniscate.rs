@@ -14,7 +14,12 @@
 //! Errors are tool-position errors in mm. Feedback gains are the paper's, converted to
 //! continuous time: per-step 1e-3 (g = 0.020 1/s) in the time-aligned scenarios; in the cut, the
 //! paper's 5e-2 (g = 1.026 1/s); in every scenario also the shipped daemon's feedback
-//! (`config/isochrond.toml`: lag-aware, calibrated at start-up, scheduled gain).
+//! (`config/isochrond.toml`: lag-aware, calibrated at start-up, scheduled gain, and its floor
+//! under the amplitudes' decay). The paper-gain rows run the model's flow as trained.
+//!
+//! Beside the two policies, the servo's floor: demonstration 0 replayed as the desired motion
+//! on its own clock ([`Replay`]), what a perfect imitation that ignores the forces on the tool
+//! gets from this servo.
 
 use std::f64::consts::TAU;
 use std::path::Path;
@@ -32,6 +37,11 @@ use crate::figure::{self, Plot, Series};
 use crate::{Budget, results};
 
 const SAMPLE_DT: f64 = 0.05;
+/// How long every demonstration runs before any push (`ur5e-sim demo lemniscate --push`
+/// pushes from 4 s on).
+const DEMO_UNPUSHED_S: f64 = 4.0;
+/// The label of the servo's floor ([`Replay`]).
+const REPLAY: &str = "demonstration replayed on its clock (the servo's floor)";
 
 struct Setup {
     model_dir: std::path::PathBuf,
@@ -105,13 +115,88 @@ fn pa(s: &Setup, g: f64) -> Result<Box<dyn Policy>> {
     Ok(Box::new(PhaseAmplitudePolicy::new(model, s.obs.clone(), Gains::uniform(g, s.latent_dim, 1))))
 }
 
-/// The phase-amplitude policy with the feedback of `config/isochrond.toml`.
+/// The phase-amplitude policy of `config/isochrond.toml`: its feedback and its floor under the
+/// amplitudes' decay.
 fn shipped(s: &Setup) -> Result<Box<dyn Policy>> {
-    Ok(Box::new(s.shipped.feedback.phase_amplitude(PhaseAmplitudeModel::load(&s.model_dir)?, s.obs.clone())?))
+    Ok(Box::new(s.shipped.phase_amplitude(PhaseAmplitudeModel::load(&s.model_dir)?, s.obs.clone())?))
+}
+
+/// The same with the model's amplitudes decaying as trained (`min_decay_rate = 0`).
+fn shipped_as_trained(s: &Setup) -> Result<Box<dyn Policy>> {
+    let cfg = isochron::config::DaemonConfig { min_decay_rate: 0.0, ..s.shipped.clone() };
+    Ok(Box::new(cfg.phase_amplitude(PhaseAmplitudeModel::load(&s.model_dir)?, s.obs.clone())?))
 }
 
 fn dmp(s: &Setup, phase: f64) -> Result<Box<dyn Policy>> {
     Ok(Box::new(DmpPolicy::new(s.dmp.clone(), s.obs.clone())?.starting_at_phase(phase)))
+}
+
+/// The servo's floor: demonstration 0 itself as the desired motion, on its own clock (its first
+/// period as recorded, then its steady period repeated), played at the tick's speed and scaled
+/// about the centre by its scale. A perfect open-loop imitation with a perfect phase: what any
+/// policy that asks for the demonstrated motion, and does not fight the forces on the tool, can
+/// at best get from this servo. Its velocities are the positions' central differences.
+struct Replay {
+    steady: run_metrics::PeriodicReference,
+    first: Vec<[f64; 3]>,
+    centre: [f64; 3],
+    clock: f64,
+}
+
+impl Replay {
+    /// Starting on the demonstration's clock at `clock` (s; 0: its start at rest).
+    fn new(s: &Setup, clock: f64) -> Result<Self> {
+        Ok(Self {
+            steady: s.periodic(1.0, 1.0)?,
+            first: s.demo_pos[..=(5.0 / SAMPLE_DT).round() as usize].to_vec(),
+            centre: s.centre,
+            clock,
+        })
+    }
+
+    fn at(&self, t: f64) -> [f64; 3] {
+        let u = t / SAMPLE_DT;
+        let k = u.floor() as usize;
+        if t < 0.0 || k + 1 >= self.first.len() {
+            return self.steady.at(t);
+        }
+        let (a, b, f) = (self.first[k], self.first[k + 1], u - k as f64);
+        [0, 1, 2].map(|i| a[i] + f * (b[i] - a[i]))
+    }
+
+    fn write(&self, p: &TickParams, out: &mut [f64]) {
+        let h = 0.5 * SAMPLE_DT;
+        let (x, a, b) = (self.at(self.clock), self.at(self.clock - h), self.at(self.clock + h));
+        for i in 0..3 {
+            out[i] = self.centre[i] + p.scale * (x[i] - self.centre[i]);
+            out[3 + i] = p.scale * p.speed * (b[i] - a[i]) / (2.0 * h);
+        }
+    }
+}
+
+impl Policy for Replay {
+    fn reset(&mut self, _x: &[f64]) -> Result<(), isochron::model::EvalError> {
+        Ok(())
+    }
+    fn tick(&mut self, _x: &[f64], dt: f64, p: &TickParams, out: &mut [f64]) -> Result<(), isochron::model::EvalError> {
+        self.clock += p.speed * dt;
+        self.write(p, out);
+        Ok(())
+    }
+    fn phase(&self) -> f64 {
+        TAU * self.clock / self.steady.period
+    }
+    /// Reported as the DMP is: a clock-driven motion without feedback.
+    fn kind(&self) -> ipc_types::PolicyKind {
+        ipc_types::PolicyKind::Dmp
+    }
+}
+
+/// The replay from the demonstration's start at rest, or (`Some(φ)`) on its steady cycle at
+/// the DMP phase φ.
+fn replay(s: &Setup, phase: Option<f64>) -> Result<Box<dyn Policy>> {
+    let clock = phase.map_or(0.0, |phase| 5.0 + phase / s.dmp.omega);
+    Ok(Box::new(Replay::new(s, clock)?))
 }
 
 /// The DMP phase at the start of `demo`: its steady second half matched against
@@ -167,14 +252,18 @@ fn push_rows(s: &Setup, quick: bool, paper_gain: f64) -> Result<Vec<Row>> {
     let reference = s.periodic(1.0, 1.0)?;
     let mut rows = Vec::new();
     for force in [300.0, 400.0] {
-        for (label, make) in
-            [("phase-amplitude, shipped feedback", 0usize), ("phase-amplitude, paper's nominal gain", 1), ("DMP", 2)]
-        {
+        for (label, make) in [
+            ("phase-amplitude, shipped feedback", 0usize),
+            ("phase-amplitude, paper's nominal gain", 1),
+            ("DMP", 2),
+            (REPLAY, 3),
+        ] {
             let policy = || -> Result<Box<dyn Policy>> {
                 match make {
                     0 => shipped(s),
                     1 => pa(s, paper_gain),
-                    _ => dmp(s, 0.0),
+                    2 => dmp(s, 0.0),
+                    _ => replay(s, None),
                 }
             };
             let base = Conditions {
@@ -217,6 +306,27 @@ fn push_rows(s: &Setup, quick: bool, paper_gain: f64) -> Result<Vec<Row>> {
     Ok(rows)
 }
 
+/// The time after which the path `pos` (sampled every 50 ms over `duration` s) stays within
+/// 5 mm of `orbit`; None if it never settles there.
+fn arrival(pos: &[[f64; 3]], orbit: &[[f64; 3]], duration: f64) -> Option<f64> {
+    let far = (0..pos.len()).filter(|&k| run_metrics::distance_to_orbit(&pos[k], orbit) > 0.005).last();
+    match far {
+        None => Some(0.0),
+        Some(k) if (k + 1) as f64 * SAMPLE_DT >= duration - 1e-9 => None,
+        Some(k) => Some((k + 1) as f64 * SAMPLE_DT),
+    }
+}
+
+/// "0.8 s (median; max 12.7 s; never: 0)".
+fn arrivals_summary(arrivals: &[Option<f64>]) -> String {
+    let mut on: Vec<f64> = arrivals.iter().flatten().copied().collect();
+    on.sort_by(f64::total_cmp);
+    let never = arrivals.len() - on.len();
+    let median = on.get(on.len().saturating_sub(1) / 2).map(|t| format!("{t:.1} s")).unwrap_or("—".into());
+    let max = on.last().map(|t| format!("{t:.1} s")).unwrap_or("—".into());
+    format!("{median} (median; max {max}; never: {never})")
+}
+
 fn xy(tr: &[[f64; 3]]) -> Vec<(f64, f64)> {
     tr.iter().map(|p| (p[0], p[1])).collect()
 }
@@ -250,6 +360,7 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         let tr_dmp = closed_loop::run(dmp(&s, 0.0)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
         // The shipped daemon's feedback in the same scenario.
         let tr_pa_g = closed_loop::run(shipped(&s)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
+        let tr_replay = closed_loop::run(replay(&s, None)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
         let r = reference(&s, &tr_pa.t, speed, scale);
         // The tempo and the size: scored from the end of the start-up calibration (1 s + one
         // period at this speed) plus 1 s, against the demonstration played at `speed` and
@@ -261,9 +372,12 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
             (d2 / pos.len().max(1) as f64).sqrt()
         };
         let demo_size = size(&s.demo_pos[100..]);
-        for (policy, tr) in
-            [("phase-amplitude", &tr_pa), ("phase-amplitude, shipped feedback", &tr_pa_g), ("DMP", &tr_dmp)]
-        {
+        for (policy, tr) in [
+            ("phase-amplitude", &tr_pa),
+            ("phase-amplitude, shipped feedback", &tr_pa_g),
+            ("DMP", &tr_dmp),
+            (REPLAY, &tr_replay),
+        ] {
             let ks = tr.during(scored_from, f64::INFINITY);
             let period = run_metrics::period_between(&tr.t, &tr.pos, scored_from, f64::INFINITY)
                 .map(|p| format!("{p:.3} s"))
@@ -309,40 +423,52 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         let tr = closed_loop::run(p, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
         Ok(tr.during(10.0, 20.0).iter().map(|&k| tr.pos[k]).collect())
     };
-    let (orbit_pa, orbit_shipped, orbit_dmp) =
-        (steady(pa(&s, paper_other)?)?, steady(shipped(&s)?)?, steady(dmp(&s, 0.0)?)?);
+    let (orbit_pa, orbit_shipped, orbit_trained, orbit_dmp, orbit_replay) = (
+        steady(pa(&s, paper_other)?)?,
+        steady(shipped(&s)?)?,
+        steady(shipped_as_trained(&s)?)?,
+        steady(dmp(&s, 0.0)?)?,
+        steady(replay(&s, None)?)?,
+    );
     let labels = [
         "phase-amplitude",
         "phase-amplitude, shipped feedback",
+        "phase-amplitude, shipped feedback, amplitudes decaying as trained",
         "DMP, phase given by the demonstration",
         "DMP, phase of the nearest sample",
+        "demonstration 0 replayed at the phase given by the demonstration (the servo's floor)",
     ];
     // Per policy: Σ robot and desired RMS against the demonstration, Σ first-5-s RMS from it
     // and from the policy's cycle, and the arrival times on the cycle (None: never).
     let mut acc = vec![(0.0, 0.0, 0.0, 0.0, Vec::<Option<f64>>::new()); labels.len()];
+    let mut demonstrated = Vec::new();
     for (i, demo) in s.heldout.iter().enumerate() {
         let c = cond(0.0, 1.0, 1.0);
         let q = closed_loop::joints_at(demo[0])?;
         let tr_pa = closed_loop::run(pa(&s, paper_other)?, s.obs.clone(), q, &c, SAMPLE_DT)?;
         let tr_shipped = closed_loop::run(shipped(&s)?, s.obs.clone(), q, &c, SAMPLE_DT)?;
+        let tr_trained = closed_loop::run(shipped_as_trained(&s)?, s.obs.clone(), q, &c, SAMPLE_DT)?;
         let tr_dmp = closed_loop::run(dmp(&s, start_phase(&s, demo))?, s.obs.clone(), q, &c, SAMPLE_DT)?;
         let own = Box::new(DmpPolicy::new(s.dmp.clone(), s.obs.clone())?);
         let tr_own = closed_loop::run(own, s.obs.clone(), q, &c, SAMPLE_DT)?;
-        for (j, (tr, orbit)) in
-            [(&tr_pa, &orbit_pa), (&tr_shipped, &orbit_shipped), (&tr_dmp, &orbit_dmp), (&tr_own, &orbit_dmp)]
-                .into_iter()
-                .enumerate()
+        let tr_replay = closed_loop::run(replay(&s, Some(start_phase(&s, demo)))?, s.obs.clone(), q, &c, SAMPLE_DT)?;
+        // The demonstration itself: how soon the demonstrator's robot reached the cycle, the
+        // transient the model imitates. Over its first 4 s only: half the runs were pushed,
+        // from 4 s on (`ur5e-sim demo lemniscate --push`).
+        let first4 = &demo[..demo.len().min((DEMO_UNPUSHED_S / SAMPLE_DT).round() as usize)];
+        demonstrated.push(arrival(first4, &s.demo_pos[100..], SAMPLE_DT * first4.len() as f64));
+        for (j, (tr, orbit)) in [
+            (&tr_pa, &orbit_pa),
+            (&tr_shipped, &orbit_shipped),
+            (&tr_trained, &orbit_trained),
+            (&tr_dmp, &orbit_dmp),
+            (&tr_own, &orbit_dmp),
+            (&tr_replay, &orbit_replay),
+        ]
+        .into_iter()
+        .enumerate()
         {
-            // The time after which the tool stays within 5 mm of the policy's steady cycle.
-            let far = (0..tr.t.len())
-                .filter(|&k| run_metrics::distance_to_orbit(&tr.pos[k], orbit) > 0.005)
-                .map(|k| tr.t[k])
-                .last();
-            let arrival = match far {
-                None => Some(0.0),
-                Some(t) if t + SAMPLE_DT >= duration => None,
-                Some(t) => Some(t + SAMPLE_DT),
-            };
+            let arrival = arrival(&tr.pos, orbit, duration);
             let first5 = tr.during(0.0, 5.0);
             let a = &mut acc[j];
             a.0 += run_metrics::rms_distance(&tr.pos, demo);
@@ -368,22 +494,28 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         }
     }
     let n = s.heldout.len().max(1) as f64;
+    rows.push(Row {
+        scenario: "held-out starts",
+        policy: "the held-out demonstrations themselves (what the model imitates)".into(),
+        robot_mm: f64::NAN,
+        desired_mm: f64::NAN,
+        extra: format!(
+            "within 5 mm of demonstration 0's cycle after {}, scored over the first {DEMO_UNPUSHED_S} s (never: not by then)",
+            arrivals_summary(&demonstrated)
+        ),
+    });
     for (label, (robot, desired, first_demo, first_cycle, arrivals)) in labels.iter().zip(acc) {
-        let mut on: Vec<f64> = arrivals.iter().flatten().copied().collect();
-        on.sort_by(f64::total_cmp);
-        let never = arrivals.len() - on.len();
-        let median = on.get(on.len().saturating_sub(1) / 2).map(|t| format!("{t:.1} s")).unwrap_or("—".into());
-        let max = on.last().map(|t| format!("{t:.1} s")).unwrap_or("—".into());
         rows.push(Row {
             scenario: "held-out starts",
             policy: label.to_string(),
             robot_mm: 1e3 * robot / n,
             desired_mm: 1e3 * desired / n,
             extra: format!(
-                "mean of {}: first 5 s {:.1} mm from the demonstration, {:.1} mm from its cycle; within 5 mm of its cycle after {median} (median; max {max}; never: {never})",
+                "mean of {}: first 5 s {:.1} mm from the demonstration, {:.1} mm from its cycle; within 5 mm of its cycle after {}",
                 s.heldout.len(),
                 1e3 * first_demo / n,
-                1e3 * first_cycle / n
+                1e3 * first_cycle / n,
+                arrivals_summary(&arrivals)
             ),
         });
     }
@@ -446,10 +578,8 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
     let table_rows: Vec<Vec<String>> = rows
         .iter()
         .map(|r| {
-            let (a, b) = (
-                format!("{:.1}", r.robot_mm),
-                if r.desired_mm.is_nan() { "—".into() } else { format!("{:.1}", r.desired_mm) },
-            );
+            let mm = |v: f64| if v.is_nan() { "—".to_string() } else { format!("{v:.1}") };
+            let (a, b) = (mm(r.robot_mm), mm(r.desired_mm));
             vec![r.scenario.to_string(), r.policy.clone(), a, b, r.extra.clone()]
         })
         .collect();
@@ -457,7 +587,7 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         "Lemniscate on the simulated UR5e, in-process lockstep (controller at 50 Hz, physics at \
          500 Hz), {duration} s runs from the demonstration's start at rest; the cut runs {cut_duration} s. \
          Phase-amplitude: `{}`; DMP: {} basis functions fitted to demonstration 0 \
-         (first period skipped) at the model's ω. Score: RMS tool-position error (mm) against the \
+         (first period skipped) at the model's ω. \"Shipped feedback\": the policy of          `config/isochrond.toml`, its floor under the amplitudes' decay included; the other          phase-amplitude rows run the model's flow as trained. The servo's floor: demonstration 0          replayed as the desired motion on its own clock, a perfect open-loop imitation. Score: RMS tool-position error (mm) against the \
          scenario's reference (see `tools/experiments/src/lemniscate.rs` for the definitions), of the \
          measured tool (robot) and of the policy's desired position (desired); for the cut, RMS \
          distance from the demonstrated orbit after the cut; for the pushes (0.2 s in +y at \
@@ -468,4 +598,40 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         s.dmp.centres.len(),
         results::table(&["scenario", "policy", "robot (mm)", "desired (mm)", "notes"], &table_rows)
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The slowest of the held-out starts (held-out run 4), in lockstep with the shipped
+    /// config: with its floor under the amplitudes' decay the robot settles on its cycle within
+    /// a second or two; with the flow as trained the slowest amplitude (λ = 0.039 1/s, a 26 s
+    /// time constant) holds it off the cycle for most of the 30 s run.
+    #[test]
+    fn the_decay_floor_brings_the_slowest_held_out_start_onto_its_cycle_in_seconds() {
+        let s = setup(&crate::repo_path("models/lemniscate")).unwrap();
+        let c = Conditions {
+            duration: 30.0,
+            noise_sigma: 0.0,
+            cut: None,
+            push: None,
+            stop: None,
+            params: TickParams::default(),
+            seed: 7,
+        };
+        let q = closed_loop::joints_at(s.heldout[4][0]).unwrap();
+        let time_to_cycle = |policy: fn(&Setup) -> Result<Box<dyn Policy>>| {
+            // The policy's own cycle: its steady motion from the demonstration's start.
+            let calm = Conditions { duration: 20.0, ..c };
+            let tr = closed_loop::run(policy(&s).unwrap(), s.obs.clone(), s.q0, &calm, SAMPLE_DT).unwrap();
+            let orbit: Vec<[f64; 3]> = tr.during(10.0, 20.0).iter().map(|&k| tr.pos[k]).collect();
+            let tr = closed_loop::run(policy(&s).unwrap(), s.obs.clone(), q, &c, SAMPLE_DT).unwrap();
+            arrival(&tr.pos, &orbit, c.duration)
+        };
+        let (floored, trained) = (time_to_cycle(shipped), time_to_cycle(shipped_as_trained));
+        // Measured: 1.00 s with the floor (1 1/s), 26.55 s as trained.
+        assert!(floored.is_some_and(|t| t < 2.0), "with the floor: on the cycle after {floored:?} s");
+        assert!(trained.is_none_or(|t| t > 15.0), "as trained: on the cycle after {trained:?} s");
+    }
 }

@@ -57,6 +57,9 @@ pub struct Setting {
     pub shipped: bool,
     /// Noise weighting of the gain (rad; 0: none).
     pub noise_rad: f64,
+    /// The model's amplitudes decay as trained (`min_decay_rate = 0`) instead of the shipped
+    /// config's floor, which every other row runs.
+    pub as_trained: bool,
 }
 
 /// What one setting scored.
@@ -118,8 +121,6 @@ pub struct Setup {
     latent_dim: usize,
     phases: usize,
     omega: f64,
-    omega_all: Vec<f64>,
-    lambda: Vec<f64>,
     pub(crate) reference: PeriodicReference,
     pub(crate) demo_peak: f64,
     /// The daemon's shipped config.
@@ -146,8 +147,6 @@ pub fn setup(model_dir: &Path, demo_csv: &Path) -> Result<Setup> {
         latent_dim: card.latent_dim,
         phases: card.phases,
         omega: card.omega[0],
-        omega_all: card.omega.clone(),
-        lambda: card.lambda.clone(),
         reference,
         demo_peak,
         shipped: DaemonConfig::load(&crate::repo_path("config/isochrond.toml"))?,
@@ -161,12 +160,18 @@ pub fn setup(model_dir: &Path, demo_csv: &Path) -> Result<Setup> {
 
 fn policy(s: &Setup, set: &Setting) -> Result<Box<dyn Policy>> {
     let model = PhaseAmplitudeModel::load(&s.model_dir)?;
+    let min_decay_rate = if set.as_trained { 0.0 } else { s.shipped.min_decay_rate };
     if set.shipped {
-        return Ok(Box::new(s.shipped.feedback.phase_amplitude(model, s.obs.clone())?));
+        let cfg = DaemonConfig { min_decay_rate, ..s.shipped.clone() };
+        return Ok(Box::new(cfg.phase_amplitude(model, s.obs.clone())?));
     }
+    let model = model.with_min_decay(min_decay_rate);
     let g = set.gain.unwrap_or(0.0);
-    let mut gains =
-        if set.scaled { Gains::scaled(g, &s.omega_all, &s.lambda) } else { Gains::uniform(g, s.latent_dim, s.phases) };
+    let mut gains = if set.scaled {
+        Gains::scaled(g, model.flow().omega(), model.flow().lambda())
+    } else {
+        Gains::uniform(g, s.latent_dim, s.phases)
+    };
     if let Some((fraction, threshold, filter)) = set.schedule {
         gains = gains.scheduled(fraction, threshold, filter);
     }
@@ -235,6 +240,7 @@ pub fn settings(quick: bool) -> Vec<Setting> {
         scaled: false,
         shipped: false,
         noise_rad: 0.0,
+        as_trained: false,
     };
     let plain = |g| Setting { label: "plain", gain: Some(g), ..base };
     let mean =
@@ -281,6 +287,7 @@ pub fn settings(quick: bool) -> Vec<Setting> {
         filtered(0.6),
         filtered(1.5),
         filtered(2.0),
+        Setting { label: "shipped config, amplitudes as trained", as_trained: true, ..shipped },
         shipped,
     ]
 }
@@ -327,7 +334,7 @@ pub fn run(b: &Budget) -> Result<String> {
             format!("{:.1}", 1e3 * sc.worst_off_path()),
             sc.calibration,
         ]);
-        if set.shipped {
+        if set.shipped && !set.as_trained {
             shipped_cuts = sc
                 .cuts
                 .iter()
@@ -351,10 +358,11 @@ pub fn run(b: &Budget) -> Result<String> {
          last third; drift: best shift of the last third minus the first's (positive: falling \
          behind). Cut advance: latent phase advance during the cut against open loop; recovery: peak \
          tool speed in the 5 s after the cut against the demonstration's, at the worst and the best \
-         of the cut points (a best far below 1× would be a robot that does not resume); off the path: the farthest the tool strays from the demonstrated figure-eight in those 5 s (a robot catching up a desired motion that ran on cuts across it). Every run has the daemon's limits, the tool-lead bound among them (config/isochrond.toml `[limits]`).\n\n{}\n\nThe shipped \
+         of the cut points (a best far below 1× would be a robot that does not resume); off the path: the farthest the tool strays from the demonstrated figure-eight in those 5 s (a robot catching up a desired motion that ran on cuts across it). Every run has the daemon's limits, the tool-lead bound among them (config/isochrond.toml `[limits]`), and its floor under the amplitudes' decay (`min_decay_rate` = {} 1/s) unless the row says \"as trained\".\n\n{}\n\nThe shipped \
          config at each cut point:\n\n{}",
         b.lemniscate_model_name(),
         s.reference.period,
+        s.shipped.min_decay_rate,
         results::table(
             &[
                 "feedback",

@@ -142,6 +142,8 @@ fn run(cli: Cli) -> Result<()> {
     let started = std::time::Instant::now();
     let cfg = load_config(&cli)?;
     let (policy, card, obs) = cfg.build_policy()?;
+    // The flow the policy runs, for gains reloaded on SIGHUP (scaled gains follow its rates).
+    let flow = card.flow()?.with_min_decay(cfg.min_decay_rate);
     let period_ns = cfg.period_ns();
     // What runs, for recorders: a replay rebuilds this controller from it.
     let manifest = {
@@ -234,8 +236,14 @@ fn run(cli: Cli) -> Result<()> {
         std::thread::sleep(std::time::Duration::from_millis(50));
         if hup.swap(false, Ordering::Relaxed) {
             notify::reloading();
-            match load_config(&cli).and_then(|c| Ok((c.feedback.gains(&card)?, c))) {
+            match load_config(&cli).and_then(|c| Ok((c.feedback.gains(&flow)?, c))) {
                 Ok((g, c)) => {
+                    if c.min_decay_rate != cfg.min_decay_rate {
+                        warn!(
+                            "SIGHUP: min_decay_rate changes the model's flow and needs a restart; keeping {} 1/s",
+                            cfg.min_decay_rate
+                        );
+                    }
                     let _ = update_tx.try_send(Update::Gains(g));
                     if let Some(lag) = c.feedback.lag(&card) {
                         let _ = update_tx.try_send(Update::Lag(lag));
