@@ -24,7 +24,7 @@
 use std::f64::consts::TAU;
 use std::path::Path;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use isochron::PhaseAmplitudeModel;
 use isochron::dmp::{Dmp, DmpParams};
 use isochron::observe::Observation;
@@ -439,9 +439,12 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         "demonstration 0 replayed at the phase given by the demonstration (the servo's floor)",
     ];
     // Per policy: Σ robot and desired RMS against the demonstration, Σ first-5-s RMS from it
-    // and from the policy's cycle, and the arrival times on the cycle (None: never).
-    let mut acc = vec![(0.0, 0.0, 0.0, 0.0, Vec::<Option<f64>>::new()); labels.len()];
+    // and from the policy's cycle, the arrival times on the cycle (None: never), and the phase
+    // errors once on it.
+    let mut acc = vec![(0.0, 0.0, 0.0, 0.0, Vec::<Option<f64>>::new(), Vec::<f64>::new()); labels.len()];
     let mut demonstrated = Vec::new();
+    let clock = s.periodic(1.0, 1.0)?;
+    let demo_t: Vec<f64> = (0..s.demo_pos.len()).map(|k| k as f64 * SAMPLE_DT).collect();
     for (i, demo) in s.heldout.iter().enumerate() {
         let c = cond(0.0, 1.0, 1.0);
         let q = closed_loop::joints_at(demo[0])?;
@@ -457,6 +460,12 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         // from 4 s on (`ur5e-sim demo lemniscate --push`).
         let first4 = &demo[..demo.len().min((DEMO_UNPUSHED_S / SAMPLE_DT).round() as usize)];
         demonstrated.push(arrival(first4, &s.demo_pos[100..], SAMPLE_DT * first4.len() as f64));
+        // The demonstration's phase on demonstration 0's clock: its best time shift over 1–4 s,
+        // on the cycle and before any push (the demonstrator tracked a clock-driven reference,
+        // so the shift holds for the whole run).
+        let demo_shift = run_metrics::time_aligned(&demo_t[..demo.len()], demo, &clock, 1.0, DEMO_UNPUSHED_S)
+            .context("a held-out demonstration shorter than 4 s")?
+            .shift_s;
         for (j, (tr, orbit)) in [
             (&tr_pa, &orbit_pa),
             (&tr_shipped, &orbit_shipped),
@@ -476,6 +485,11 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
             a.2 += run_metrics::rms_distance(&tr.pos[..first5.len()], &demo[..first5.len()]);
             a.3 += run_metrics::orbit_rms(&tr.pos, &first5, orbit);
             a.4.push(arrival);
+            // The phase error once on the cycle (10 s to the end): the run's best shift on the
+            // same clock against the demonstration's (positive: behind it).
+            if let Some(al) = run_metrics::time_aligned(&tr.t, &tr.pos, &clock, 10.0, duration) {
+                a.5.push(TAU * clock.shift_change(demo_shift, al.shift_s) / clock.period);
+            }
         }
         if i == 0 {
             figure::write(
@@ -504,18 +518,22 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
             arrivals_summary(&demonstrated)
         ),
     });
-    for (label, (robot, desired, first_demo, first_cycle, arrivals)) in labels.iter().zip(acc) {
+    for (label, (robot, desired, first_demo, first_cycle, arrivals, phase_errors)) in labels.iter().zip(acc) {
+        let mean_abs = phase_errors.iter().map(|e| e.abs()).sum::<f64>() / phase_errors.len().max(1) as f64;
+        let worst = phase_errors.iter().copied().fold(0.0f64, |w, e| if e.abs() > w.abs() { e } else { w });
         rows.push(Row {
             scenario: "held-out starts",
             policy: label.to_string(),
             robot_mm: 1e3 * robot / n,
             desired_mm: 1e3 * desired / n,
             extra: format!(
-                "mean of {}: first 5 s {:.1} mm from the demonstration, {:.1} mm from its cycle; within 5 mm of its cycle after {}",
+                "mean of {}: first 5 s {:.1} mm from the demonstration, {:.1} mm from its cycle; within 5 mm of its cycle after {}; phase on the cycle (10 s on) against the demonstration's: {:.2} rad off in the mean, worst {:+.2} (positive: behind)",
                 s.heldout.len(),
                 1e3 * first_demo / n,
                 1e3 * first_cycle / n,
-                arrivals_summary(&arrivals)
+                arrivals_summary(&arrivals),
+                mean_abs,
+                worst
             ),
         });
     }

@@ -224,6 +224,8 @@ fn run_train(a: TrainArgs) -> Result<()> {
             .expect("valid template"),
     );
     let tenth = (iters / 10).max(1);
+    // Off a terminal indicatif hides the bar and drops its `println` with it: the held-out and
+    // restart lines then go to stderr, as with --quiet.
     let quiet = a.quiet;
     let trained = train::train(
         &pb,
@@ -243,7 +245,7 @@ fn run_train(a: TrainArgs) -> Result<()> {
                 "iteration {}: held-out RMSE {:.4} after {:.1} s of training",
                 e.iteration, e.rmse, e.train_seconds
             );
-            if quiet { eprintln!("{line}") } else { bar.println(line) }
+            if quiet || bar.is_hidden() { eprintln!("{line}") } else { bar.println(line) }
         },
         |r| {
             let line = format!(
@@ -256,7 +258,7 @@ fn run_train(a: TrainArgs) -> Result<()> {
                 r.seed + 1,
                 r.seconds
             );
-            if quiet { eprintln!("{line}") } else { bar.println(line) }
+            if quiet || bar.is_hidden() { eprintln!("{line}") } else { bar.println(line) }
         },
     );
     bar.finish_and_clear();

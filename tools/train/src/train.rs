@@ -304,21 +304,31 @@ pub fn cycle_misreads(net: &PaNet, spec: &crate::net::NetSpec) -> Option<usize> 
     }
     let m = spec.latent_dim;
     let (s_enc, s_dec) = net.scales();
-    let z = isochron::model::round_trip_latents(&isochron::latent::phase::Cycle { s_enc, s_dec }, m);
+    let cycle = isochron::latent::phase::Cycle { s_enc, s_dec };
+    let z = isochron::model::round_trip_latents(&cycle, m);
     let rows = z.len() / m;
     let device = Device::flex();
     let net = burn::module::Module::valid(net);
     let x = net.decode(Tensor::from_data(TensorData::new(z.clone(), [rows, m]), &device), 1);
     let read = to_vec(net.encode(x, 1));
-    Some(quarter_turns_off(z.iter().step_by(m).copied(), read.iter().step_by(m).copied()))
+    Some(quarter_turns_off(&cycle, z.iter().step_by(m).copied(), read.iter().step_by(m).copied()))
 }
 
-/// How many `read` phases lie more than a quarter turn from `phases` on the flow's circle.
-fn quarter_turns_off(phases: impl Iterator<Item = f32>, read: impl Iterator<Item = f32>) -> usize {
-    use isochron::latent::phase::shortest;
+/// How many `read` phases lie more than a quarter turn of the cycle from `phases`, compared on
+/// the cycle's own angle as the daemon's feedback compares them ([`Cycle::residual`]).
+///
+/// [`Cycle::residual`]: isochron::latent::phase::Cycle::residual
+fn quarter_turns_off(
+    cycle: &isochron::latent::phase::Cycle,
+    phases: impl Iterator<Item = f32>,
+    read: impl Iterator<Item = f32>,
+) -> usize {
     phases
         .zip(read)
-        .filter(|&(phi, r)| !(shortest(f64::from(phi), f64::from(r)).abs() <= std::f64::consts::FRAC_PI_2))
+        .filter(|&(phi, r)| {
+            let turn = cycle.s_dec * cycle.residual(f64::from(phi), f64::from(r));
+            !(turn.abs() <= std::f64::consts::FRAC_PI_2)
+        })
         .count()
 }
 
@@ -361,19 +371,30 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_phase_counts_as_misread_beyond_a_quarter_turn_on_the_flows_circle() {
+    fn a_phase_counts_as_misread_beyond_a_quarter_turn_on_the_cycles_own_angle() {
+        use isochron::latent::phase::Cycle;
+        use std::f32::consts::{PI, TAU};
+        let plain = Cycle { s_enc: 1.0, s_dec: 1.0 };
         let phases: Vec<f32> = (0..8).map(|j| j as f32 * 0.8).collect();
         // Read back right, some of them a whole turn away (the same phase).
-        let right =
-            phases.iter().enumerate().map(|(j, p)| p + 0.3 - if j % 3 == 0 { std::f32::consts::TAU } else { 0.0 });
-        assert_eq!(quarter_turns_off(phases.iter().copied(), right), 0);
+        let right = phases.iter().enumerate().map(|(j, p)| p + 0.3 - if j % 3 == 0 { TAU } else { 0.0 });
+        assert_eq!(quarter_turns_off(&plain, phases.iter().copied(), right), 0);
         // A stretch of three read half a turn off, and a NaN.
         let wrong = phases.iter().enumerate().map(|(j, p)| match j {
-            2..=4 => p + std::f32::consts::PI,
+            2..=4 => p + PI,
             6 => f32::NAN,
             _ => *p,
         });
-        assert_eq!(quarter_turns_off(phases.iter().copied(), wrong), 4);
+        assert_eq!(quarter_turns_off(&plain, phases.iter().copied(), wrong), 4);
+        // A cycle with learned scales: the decoded motion at z encodes to s·(s′z) (mod 2π·s).
+        // Read right on its angle, though a plain circle would see up to 2.7 rad of difference.
+        let scaled = Cycle { s_enc: 1.0, s_dec: 0.7 };
+        let phases: Vec<f32> = (0..8).map(|j| j as f32 * TAU / 0.7 / 8.0).collect();
+        let read: Vec<f32> = phases.iter().map(|p| (0.7 * p).rem_euclid(TAU)).collect();
+        assert_eq!(quarter_turns_off(&scaled, phases.iter().copied(), read.iter().copied()), 0);
+        assert!(quarter_turns_off(&plain, phases.iter().copied(), read.iter().copied()) >= 2);
+        let half = read.iter().map(|r| r + PI);
+        assert_eq!(quarter_turns_off(&scaled, phases.iter().copied(), half), 8);
     }
 
     #[test]
