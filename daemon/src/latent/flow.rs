@@ -170,6 +170,8 @@ mod tests {
     }
 
     #[test]
+    // 6.283 is the reference implementation's λ bound as it writes it, not 2π.
+    #[allow(clippy::approx_constant)]
     fn log_spacing_endpoints() {
         let v = log_spaced(0.039, 6.283, 31);
         assert_eq!(v.len(), 31);
