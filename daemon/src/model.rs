@@ -361,6 +361,42 @@ pub fn round_trip_latents(cycle: &Cycle, latent_dim: usize) -> Vec<f32> {
     z
 }
 
+/// The phase error (rad) of an open-loop prediction once past the transient: the time shift
+/// that best aligns `pred` with `truth` (row-major [T, n], sampled every `dt`) over the second
+/// half of the rollout, searched within half a period 2π/`omega` either way and refined by a
+/// parabola, times ω. Positive: the prediction runs behind the truth. None when the rollout is
+/// shorter than two periods. An RMSE averaged over trajectories hides a few half-turn misses
+/// among many good starts; this reads each start on its own.
+pub fn rollout_phase_error(truth: &[f64], pred: &[f64], n: usize, dt: f64, omega: f64) -> Option<f64> {
+    let steps = truth.len().min(pred.len()) / n;
+    let half = (std::f64::consts::PI / omega / dt).round() as usize;
+    if half == 0 || steps < 4 * half {
+        return None;
+    }
+    // pred(k) against truth(k − lag), k over [steps/2, steps − half): every lag stays in range.
+    let window = steps / 2..steps - half;
+    let cost = |lag: isize| -> f64 {
+        window
+            .clone()
+            .map(|k| {
+                let j = (k as isize - lag) as usize;
+                (0..n).map(|i| (pred[k * n + i] - truth[j * n + i]).powi(2)).sum::<f64>()
+            })
+            .sum()
+    };
+    let h = half as isize;
+    let costs: Vec<f64> = (-h..=h).map(cost).collect();
+    let best = (0..costs.len()).min_by(|&a, &b| costs[a].total_cmp(&costs[b]))?;
+    let frac = if best > 0 && best + 1 < costs.len() {
+        let (a, b, c) = (costs[best - 1], costs[best], costs[best + 1]);
+        let den = a - 2.0 * b + c;
+        if den > 0.0 { (0.5 * (a - c) / den).clamp(-0.5, 0.5) } else { 0.0 }
+    } else {
+        0.0
+    };
+    Some(omega * dt * (best as f64 - h as f64 + frac))
+}
+
 /// RMSE of one trajectory as the reference defines it: sqrt(mean over time of ‖x_k − x̂_k‖²).
 /// Both buffers are row-major [T, n].
 pub fn trajectory_rmse(truth: &[f64], pred: &[f64], n: usize) -> f64 {
@@ -373,6 +409,20 @@ pub fn trajectory_rmse(truth: &[f64], pred: &[f64], n: usize) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_rollout_that_runs_behind_its_truth_reads_as_a_positive_phase_error() {
+        let (dt, omega) = (0.05, 1.25);
+        let signal = |t: f64| [(omega * t).sin(), (2.0 * omega * t).cos()];
+        let truth: Vec<f64> = (0..300).flat_map(|k| signal(k as f64 * dt)).collect();
+        for lag in [0.0, 0.7, -2.3] {
+            // pred(t) = truth(t − lag/ω): behind by `lag` rad.
+            let pred: Vec<f64> = (0..300).flat_map(|k| signal(k as f64 * dt - lag / omega)).collect();
+            let e = rollout_phase_error(&truth, &pred, 2, dt, omega).unwrap();
+            assert!((e - lag).abs() < 0.01, "{lag} rad read as {e}");
+        }
+        assert_eq!(rollout_phase_error(&truth[..200], &truth[..200], 2, dt, omega), None, "under two periods");
+    }
 
     #[test]
     fn rmse_definition() {

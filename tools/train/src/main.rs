@@ -264,7 +264,7 @@ fn run_train(a: TrainArgs) -> Result<()> {
     bar.finish_and_clear();
     let burn_rmse = trained.final_rmse();
     let model = artifact::write(&out, &pb, &trained, burn_rmse)?;
-    let tract_rmse = heldout_rmse(
+    let (tract_rmse, phase) = heldout_rmse(
         &model,
         &pb.test.trajectories.iter().map(|t| t.data.as_slice()).collect::<Vec<_>>(),
         pb.cfg.train.eval_horizon(),
@@ -288,6 +288,7 @@ fn run_train(a: TrainArgs) -> Result<()> {
         "held-out RMSE {tract_rmse:.5} (tract, {} trajectories); burn gives {burn_rmse:.5}",
         pb.test.trajectories.len()
     );
+    report_phase(&phase);
     if let Some(target) = a.target_rmse {
         match trained.first_at_or_below(target) {
             Some(e) => println!(
@@ -305,16 +306,40 @@ fn run_train(a: TrainArgs) -> Result<()> {
     Ok(())
 }
 
-/// Mean over trajectories of the open-loop rollout RMSE (reference definition), via tract.
-fn heldout_rmse(model: &PhaseAmplitudeModel, trajectories: &[&[f64]], steps: usize) -> Result<f64> {
-    let n = model.card().n_obs();
+/// Mean over trajectories of the open-loop rollout RMSE (reference definition), via tract,
+/// and for a one-phase model each rollout's phase error past the transient
+/// ([`isochron::model::rollout_phase_error`]; None where a rollout is under two periods).
+fn heldout_rmse(model: &PhaseAmplitudeModel, trajectories: &[&[f64]], steps: usize) -> Result<(f64, Vec<Option<f64>>)> {
+    let card = model.card();
+    let n = card.n_obs();
     let mut sum = 0.0;
+    let mut phase = Vec::new();
     for t in trajectories {
         let len = (t.len() / n).min(steps);
         let pred = model.rollout(&t[..n], len)?;
         sum += trajectory_rmse(&t[..len * n], &pred, n);
+        if card.phases == 1 {
+            phase.push(isochron::model::rollout_phase_error(&t[..len * n], &pred, n, card.dt, card.omega[0]));
+        }
     }
-    Ok(sum / trajectories.len() as f64)
+    Ok((sum / trajectories.len() as f64, phase))
+}
+
+/// Prints the rollouts' phase errors past the transient (one-phase models).
+fn report_phase(phase: &[Option<f64>]) {
+    let read: Vec<f64> = phase.iter().flatten().copied().collect();
+    if !read.is_empty() {
+        let mean = read.iter().map(|e| e.abs()).sum::<f64>() / read.len() as f64;
+        let worst = read.iter().copied().fold(0.0f64, |w, e| if e.abs() > w.abs() { e } else { w });
+        let off = read.iter().filter(|e| e.abs() > std::f64::consts::FRAC_PI_2).count();
+        println!(
+            "phase past the transient (second half of each rollout against its truth): {mean:.2} rad off in the mean, \
+             worst {worst:+.2} (positive: behind); {off} of {} more than a quarter turn off",
+            read.len()
+        );
+    } else if !phase.is_empty() {
+        println!("phase past the transient: not read (the rollouts are shorter than two periods)");
+    }
 }
 
 fn run_eval(a: EvalArgs) -> Result<()> {
@@ -348,13 +373,14 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     }
     let steps = a.steps.unwrap_or(if card.training.horizon > 0 { card.training.horizon } else { usize::MAX });
     let refs: Vec<&[f64]> = trajectories.iter().map(Vec::as_slice).collect();
-    let rmse = heldout_rmse(&model, &refs, steps)?;
+    let (rmse, phase) = heldout_rmse(&model, &refs, steps)?;
     println!(
         "model {} ({}): held-out open-loop RMSE {rmse:.5} over {} trajectories",
         card.name,
         a.model.display(),
         refs.len()
     );
+    report_phase(&phase);
     report_round_trip(&model)?;
     Ok(())
 }
