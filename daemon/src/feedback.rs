@@ -724,9 +724,7 @@ impl Calibration {
             return Err(Refusal::LagOutOfRange { max_s: self.cfg.max_lag_s });
         }
         // The parabola through the three costs about the minimum.
-        let (a, b, cc) = (self.cost[j - 1], self.cost[j], self.cost[j + 1]);
-        let den = a - 2.0 * b + cc;
-        let frac = if den > 0.0 { (0.5 * (a - cc) / den).clamp(-0.5, 0.5) } else { 0.0 };
+        let frac = crate::run_metrics::parabola_min_offset(self.cost[j - 1], self.cost[j], self.cost[j + 1]);
         let tau = (j as f64 + frac) * self.dt;
         // The lagged latent is flow(z, −τ·speed): the latent ran at `speed`.
         let t = tau * self.speed;

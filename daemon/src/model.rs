@@ -388,9 +388,7 @@ pub fn rollout_phase_error(truth: &[f64], pred: &[f64], n: usize, dt: f64, omega
     let costs: Vec<f64> = (-h..=h).map(cost).collect();
     let best = (0..costs.len()).min_by(|&a, &b| costs[a].total_cmp(&costs[b]))?;
     let frac = if best > 0 && best + 1 < costs.len() {
-        let (a, b, c) = (costs[best - 1], costs[best], costs[best + 1]);
-        let den = a - 2.0 * b + c;
-        if den > 0.0 { (0.5 * (a - c) / den).clamp(-0.5, 0.5) } else { 0.0 }
+        crate::run_metrics::parabola_min_offset(costs[best - 1], costs[best], costs[best + 1])
     } else {
         0.0
     };

@@ -112,6 +112,14 @@ fn shifted_rms(t: &[f64], pos: &[[f64; 3]], ks: &[usize], r: &PeriodicReference,
     (s / ks.len().max(1) as f64).sqrt()
 }
 
+/// Where the parabola through (−1, a), (0, b), (1, c) has its minimum, within [−0.5, 0.5]
+/// (0 if it is not convex): the sub-sample refinement of a scan whose least sample is b. Every
+/// scan for a best shift or lag refines with it.
+pub fn parabola_min_offset(a: f64, b: f64, c: f64) -> f64 {
+    let den = a - 2.0 * b + c;
+    if den > 0.0 { (0.5 * (a - c) / den).clamp(-0.5, 0.5) } else { 0.0 }
+}
+
 /// The shift in [0, period) with the least RMS error over `ks`: a scan every `dt/4`, refined by
 /// a parabola.
 fn best_shift(t: &[f64], pos: &[[f64; 3]], ks: &[usize], r: &PeriodicReference) -> (f64, f64) {
@@ -119,9 +127,7 @@ fn best_shift(t: &[f64], pos: &[[f64; 3]], ks: &[usize], r: &PeriodicReference) 
     let n = (r.period / step).round() as usize;
     let cost: Vec<f64> = (0..n).map(|j| shifted_rms(t, pos, ks, r, j as f64 * step).powi(2)).collect();
     let j = (0..n).min_by(|&a, &b| cost[a].total_cmp(&cost[b])).unwrap_or(0);
-    let (a, b, c) = (cost[(j + n - 1) % n], cost[j], cost[(j + 1) % n]);
-    let den = a - 2.0 * b + c;
-    let frac = if den > 0.0 { (0.5 * (a - c) / den).clamp(-0.5, 0.5) } else { 0.0 };
+    let frac = parabola_min_offset(cost[(j + n - 1) % n], cost[j], cost[(j + 1) % n]);
     let shift = (j as f64 + frac) * step;
     (shift, shifted_rms(t, pos, ks, r, shift))
 }

@@ -110,6 +110,20 @@ fn setup(model_dir: &Path) -> Result<Setup> {
     })
 }
 
+/// A run of `duration` s without noise, cut, push or stop, at the default tick (speed and
+/// scale 1, feedback on), noise seed 7: what each scenario varies from.
+fn calm(duration: f64) -> Conditions {
+    Conditions { duration, noise_sigma: 0.0, cut: None, push: None, stop: None, params: TickParams::default(), seed: 7 }
+}
+
+/// A policy's own steady cycle on the robot: its motion over 10–20 s from the demonstration's
+/// start, the orbit that "on the cycle" means for it (the servo's lag keeps any robot ~9 mm off
+/// the demonstrated one).
+fn own_cycle(s: &Setup, policy: Box<dyn Policy>) -> Result<Vec<[f64; 3]>> {
+    let tr = closed_loop::run(policy, s.obs.clone(), s.q0, &calm(20.0), SAMPLE_DT)?;
+    Ok(tr.during(10.0, 20.0).iter().map(|&k| tr.pos[k]).collect())
+}
+
 fn pa(s: &Setup, g: f64) -> Result<Box<dyn Policy>> {
     let model = PhaseAmplitudeModel::load(&s.model_dir)?;
     Ok(Box::new(PhaseAmplitudePolicy::new(model, s.obs.clone(), Gains::uniform(g, s.latent_dim, 1))))
@@ -155,13 +169,7 @@ impl Replay {
     }
 
     fn at(&self, t: f64) -> [f64; 3] {
-        let u = t / SAMPLE_DT;
-        let k = u.floor() as usize;
-        if t < 0.0 || k + 1 >= self.first.len() {
-            return self.steady.at(t);
-        }
-        let (a, b, f) = (self.first[k], self.first[k + 1], u - k as f64);
-        [0, 1, 2].map(|i| a[i] + f * (b[i] - a[i]))
+        interpolate(&self.first, t).unwrap_or_else(|| self.steady.at(t))
     }
 
     fn write(&self, p: &TickParams, out: &mut [f64]) {
@@ -216,16 +224,21 @@ fn start_phase(s: &Setup, demo: &[[f64; 3]]) -> f64 {
     s.dmp.omega * SAMPLE_DT * lag as f64
 }
 
-/// Linear interpolation of the demonstration at time t.
-fn demo_at(s: &Setup, t: f64) -> Option<[f64; 3]> {
+/// Linear interpolation of positions sampled every 50 ms from t = 0, at time t (None outside
+/// them).
+fn interpolate(samples: &[[f64; 3]], t: f64) -> Option<[f64; 3]> {
     let u = t / SAMPLE_DT;
     let k = u.floor() as usize;
-    if k + 1 >= s.demo_pos.len() {
+    if t < 0.0 || k + 1 >= samples.len() {
         return None;
     }
-    let f = u - k as f64;
-    let (a, b) = (s.demo_pos[k], s.demo_pos[k + 1]);
-    Some([a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), a[2] + f * (b[2] - a[2])])
+    let (a, b, f) = (samples[k], samples[k + 1], u - k as f64);
+    Some([0, 1, 2].map(|i| a[i] + f * (b[i] - a[i])))
+}
+
+/// Linear interpolation of the demonstration at time t.
+fn demo_at(s: &Setup, t: f64) -> Option<[f64; 3]> {
+    interpolate(&s.demo_pos, t)
 }
 
 fn reference(s: &Setup, t: &[f64], speed: f64, scale: f64) -> Vec<[f64; 3]> {
@@ -266,15 +279,7 @@ fn push_rows(s: &Setup, quick: bool, paper_gain: f64) -> Result<Vec<Row>> {
                     _ => replay(s, None),
                 }
             };
-            let base = Conditions {
-                duration,
-                noise_sigma: 0.0,
-                cut: None,
-                push: None,
-                stop: None,
-                params: TickParams::default(),
-                seed: 7,
-            };
+            let base = calm(duration);
             let calm = closed_loop::run(policy()?, s.obs.clone(), s.q0, &base, SAMPLE_DT)?;
             let pushed = Conditions { push: Some((t_push, t_push + len, [0.0, force, 0.0])), ..base };
             let tr = closed_loop::run(policy()?, s.obs.clone(), s.q0, &pushed, SAMPLE_DT)?;
@@ -338,13 +343,9 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
     let duration = if b.quick { 8.0 } else { 30.0 };
     let params = |speed: f64, scale: f64, feedback: bool| TickParams { speed, scale, feedback };
     let cond = |noise: f64, speed: f64, scale: f64| Conditions {
-        duration,
         noise_sigma: noise,
-        cut: None,
-        push: None,
-        stop: None,
         params: params(speed, scale, true),
-        seed: 7,
+        ..calm(duration)
     };
     let mut rows = Vec::new();
     // Time-aligned scenarios.
@@ -415,20 +416,13 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
     }
     // Perturbed starts: the held-out demonstrations began from perturbed joint states; the
     // robot starts at rest where each began and is scored against it, transient included.
-    // Each policy's steady cycle on the robot (from the demonstration's start, t in [10, 20)
-    // s): the orbit that "on the orbit" means for it (the servo's lag keeps any robot ~9 mm
-    // off the demonstrated one).
-    let steady = |p: Box<dyn Policy>| -> Result<Vec<[f64; 3]>> {
-        let c = Conditions { duration: 20.0, ..cond(0.0, 1.0, 1.0) };
-        let tr = closed_loop::run(p, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
-        Ok(tr.during(10.0, 20.0).iter().map(|&k| tr.pos[k]).collect())
-    };
+    // Each policy's own cycle ([`own_cycle`]).
     let (orbit_pa, orbit_shipped, orbit_trained, orbit_dmp, orbit_replay) = (
-        steady(pa(&s, paper_other)?)?,
-        steady(shipped(&s)?)?,
-        steady(shipped_as_trained(&s)?)?,
-        steady(dmp(&s, 0.0)?)?,
-        steady(replay(&s, None)?)?,
+        own_cycle(&s, pa(&s, paper_other)?)?,
+        own_cycle(&s, shipped(&s)?)?,
+        own_cycle(&s, shipped_as_trained(&s)?)?,
+        own_cycle(&s, dmp(&s, 0.0)?)?,
+        own_cycle(&s, replay(&s, None)?)?,
     );
     let labels = [
         "phase-amplitude",
@@ -553,13 +547,9 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         ("DMP".to_string(), dmp(&s, 0.0)?, true),
     ] {
         let c = Conditions {
-            duration: cut_duration,
-            noise_sigma: 0.0,
             cut: Some((cut_from, cut_from + cut_len)),
-            push: None,
-            stop: None,
             params: params(1.0, 1.0, feedback),
-            seed: 7,
+            ..calm(cut_duration)
         };
         let tr = closed_loop::run(policy, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
         let after = tr.during(cut_from + cut_len, f64::INFINITY);
@@ -629,21 +619,10 @@ mod tests {
     #[test]
     fn the_decay_floor_brings_the_slowest_held_out_start_onto_its_cycle_in_seconds() {
         let s = setup(&crate::repo_path("models/lemniscate")).unwrap();
-        let c = Conditions {
-            duration: 30.0,
-            noise_sigma: 0.0,
-            cut: None,
-            push: None,
-            stop: None,
-            params: TickParams::default(),
-            seed: 7,
-        };
+        let c = calm(30.0);
         let q = closed_loop::joints_at(s.heldout[4][0]).unwrap();
         let time_to_cycle = |policy: fn(&Setup) -> Result<Box<dyn Policy>>| {
-            // The policy's own cycle: its steady motion from the demonstration's start.
-            let calm = Conditions { duration: 20.0, ..c };
-            let tr = closed_loop::run(policy(&s).unwrap(), s.obs.clone(), s.q0, &calm, SAMPLE_DT).unwrap();
-            let orbit: Vec<[f64; 3]> = tr.during(10.0, 20.0).iter().map(|&k| tr.pos[k]).collect();
+            let orbit = own_cycle(&s, policy(&s).unwrap()).unwrap();
             let tr = closed_loop::run(policy(&s).unwrap(), s.obs.clone(), q, &c, SAMPLE_DT).unwrap();
             arrival(&tr.pos, &orbit, c.duration)
         };

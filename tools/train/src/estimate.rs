@@ -116,8 +116,8 @@ fn refine(power: &[f64], df: f64, hz: f64) -> Option<f64> {
     let hi = (((1.0 + REFINE_BAND) * hz / df).ceil() as usize).min(power.len() - 2);
     let (i, _) = peaks(power).into_iter().filter(|&(i, _)| i >= lo && i <= hi).max_by(|a, b| a.1.total_cmp(&b.1))?;
     let (a, b, c) = (power[i - 1].max(1e-300).ln(), power[i].ln(), power[i + 1].max(1e-300).ln());
-    let denom = a - 2.0 * b + c;
-    let shift = if denom < 0.0 { (0.5 * (a - c) / denom).clamp(-0.5, 0.5) } else { 0.0 };
+    // The peak of the log power: the minimum of its negative.
+    let shift = isochron::run_metrics::parabola_min_offset(-a, -b, -c);
     Some((i as f64 + shift) * df)
 }
 
