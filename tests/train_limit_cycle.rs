@@ -31,3 +31,28 @@ fn the_same_seed_gives_bit_identical_graphs() {
         assert!(read(&a) == read(&b), "{graph} differs between two runs of one seed");
     }
 }
+
+/// The shipped lemniscate recipe (its phase anchor included) trains the same bits from the
+/// same seed: every step's losses and both exported graphs, at a short length (10 steps after
+/// 50 of the anchor).
+#[test]
+fn the_lemniscate_recipe_gives_the_same_bits_for_the_same_seed() {
+    let mut pb = common::problem("config/train/lemniscate_transients.toml", Some(10), None);
+    assert!(pb.anchor.is_some(), "the shipped recipe anchors the phase");
+    // 50 anchor steps of the recipe's 500: the same code, a lighter load beside the real-time
+    // tests that share the two cores.
+    if let Some(a) = pb.cfg.train.anchor.as_mut() {
+        a.pretrain = 50;
+    }
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (ta, _) = common::train_and_export(&pb, a.path());
+    let (tb, _) = common::train_and_export(&pb, b.path());
+    let losses = |t: &isochron_train::train::Trained| {
+        t.history.iter().map(|r| (r.total.to_bits(), r.anchor.to_bits())).collect::<Vec<_>>()
+    };
+    assert_eq!(losses(&ta), losses(&tb), "the losses of two runs of one seed");
+    for graph in ["encoder.onnx", "decoder.onnx"] {
+        let read = |d: &tempfile::TempDir| std::fs::read(d.path().join(graph)).unwrap();
+        assert!(read(&a) == read(&b), "{graph} differs between two runs of one seed");
+    }
+}

@@ -89,10 +89,12 @@ fn write_history(dir: &Path, tr: &Trained) -> Result<()> {
     let mut w = csv::Writer::from_path(dir.join("losses.csv"))?;
     let mut header = vec!["iteration", "lr", "total"];
     header.extend(Terms::NAMES);
+    header.push("anchor");
     w.write_record(&header)?;
     for r in &tr.history {
         let mut row = vec![r.iteration.to_string(), format!("{:e}", r.lr), r.total.to_string()];
         row.extend(r.terms.values().iter().map(|v| v.to_string()));
+        row.push(r.anchor.to_string());
         w.write_record(&row)?;
     }
     w.flush()?;

@@ -189,6 +189,51 @@ pub struct TrainParams {
     /// At most this many restarts; the last seed then trains to the end whatever it reads.
     #[serde(default = "max_restarts")]
     pub max_restarts: usize,
+    /// The phase anchor (one-phase models, [`crate::anchor`]): the encoder's phase head fitted
+    /// to the phase the demonstrations themselves show. Off unless a config asks.
+    pub anchor: Option<AnchorParams>,
+}
+
+/// `[train.anchor]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AnchorParams {
+    /// Steps of the anchor term alone (at `lr`) before the six losses start: training starts
+    /// from an encoder whose phase covers the circle as the data does.
+    #[serde(default)]
+    pub pretrain: usize,
+    /// The term's weight beside the six losses, every step (0: the anchored start only).
+    #[serde(default)]
+    pub weight: f64,
+    /// Anchored samples drawn per step.
+    #[serde(default = "anchor_samples")]
+    pub samples: usize,
+    /// The share of them drawn from the runs' first periods (their resting starts and the
+    /// transients from them), the rest from every sample: a few hundred starts among tens of
+    /// thousands of samples would otherwise hardly count.
+    #[serde(default = "half")]
+    pub start_share: f64,
+}
+
+impl AnchorParams {
+    fn check(&self, phases: usize) -> Result<()> {
+        if phases != 1 {
+            bail!("train.anchor reads one phase from the data; this model has {phases} (remove [train.anchor])");
+        }
+        if !(self.weight.is_finite() && self.weight >= 0.0) {
+            bail!("train.anchor.weight must be a finite number ≥ 0, got {}", self.weight);
+        }
+        if self.samples == 0 {
+            bail!("train.anchor.samples must be ≥ 1");
+        }
+        if !(0.0..=1.0).contains(&self.start_share) {
+            bail!("train.anchor.start_share must be in [0, 1], got {}", self.start_share);
+        }
+        if self.pretrain == 0 && self.weight == 0.0 {
+            bail!("train.anchor does nothing with pretrain = 0 and weight = 0: set one, or remove [train.anchor]");
+        }
+        Ok(())
+    }
 }
 
 impl TrainParams {
@@ -234,6 +279,9 @@ fn eps() -> f64 {
 }
 fn max_restarts() -> usize {
     4
+}
+fn anchor_samples() -> usize {
+    1024
 }
 
 impl TrainConfig {
@@ -293,6 +341,9 @@ impl TrainConfig {
             bail!("data.train_fraction must be in (0, 1)");
         }
         self.train.losses.check()?;
+        if let Some(a) = &self.train.anchor {
+            a.check(m.phases)?;
+        }
         Ok(())
     }
 }
@@ -319,5 +370,34 @@ mod tests {
         assert!(err.contains("train.restart_check") && err.contains("0 turns it off"), "{err}");
         cfg.train.restart_check = cfg.train.iterations - 1;
         assert!(cfg.validate().is_ok());
+    }
+
+    #[test]
+    fn a_phase_anchor_that_cannot_work_or_does_nothing_is_refused_with_the_field() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/train/lemniscate_transients.toml");
+        let (cfg, _) = TrainConfig::load(&path).expect("the shipped config");
+        let a = cfg.train.anchor.expect("the shipped recipe anchors the phase");
+        let with = |f: &dyn Fn(&mut TrainConfig)| {
+            let mut c = cfg.clone();
+            f(&mut c);
+            c.validate().err().map(|e| e.to_string())
+        };
+        assert_eq!(with(&|_| {}), None);
+        let torus = with(&|c| {
+            c.model.phases = 2;
+        });
+        assert!(torus.as_deref().is_some_and(|e| e.contains("train.anchor") && e.contains("has 2")), "{torus:?}");
+        for (bad, field) in [
+            (AnchorParams { weight: f64::NAN, ..a }, "train.anchor.weight"),
+            (AnchorParams { weight: -1.0, ..a }, "train.anchor.weight"),
+            (AnchorParams { samples: 0, ..a }, "train.anchor.samples"),
+            (AnchorParams { start_share: 1.5, ..a }, "train.anchor.start_share"),
+            (AnchorParams { pretrain: 0, weight: 0.0, ..a }, "does nothing"),
+        ] {
+            let err = with(&|c| c.train.anchor = Some(bad));
+            assert!(err.as_deref().is_some_and(|e| e.contains(field)), "{bad:?}: {err:?}");
+        }
+        let unknown = toml::from_str::<AnchorParams>("pretrain = 5\nwieght = 1.0").unwrap_err().to_string();
+        assert!(unknown.contains("wieght"), "{unknown}");
     }
 }

@@ -324,6 +324,51 @@ fn mlp_backward(
     }
 }
 
+/// Buffers of [`anchor_loss_and_grad`], kept from step to step.
+#[derive(Default)]
+pub struct AnchorWork {
+    pass: Pass,
+    g: Vec<f32>,
+    spare: Vec<f32>,
+}
+
+/// The phase anchor's term (one-phase models, [`crate::anchor`]): `weight` · the mean over the
+/// rows of (a − cos θ)² + (b − sin θ)², with (a, b) the encoder's phase pair before its atan2
+/// and `target` the rows' (cos θ, sin θ). Its gradient is added to `grad` (the layout of
+/// `params`); only the encoder gets one. Returns the term's value.
+pub fn anchor_loss_and_grad(
+    params: &Params,
+    x: &[f32],
+    target: &[f32],
+    weight: f32,
+    work: &mut AnchorWork,
+    grad: &mut [f32],
+) -> f64 {
+    let rows = target.len() / 2;
+    let layers = &params.enc;
+    assert_eq!(x.len(), rows * layers[0].d_in, "the anchor's rows and targets");
+    assert_eq!(grad.len(), params.len(), "a gradient in the layout of the parameters");
+    if rows == 0 {
+        return 0.0;
+    }
+    mlp_forward(&mut work.pass, &params.values, layers, x, rows);
+    let width = layers[layers.len() - 1].d_out;
+    let out = &work.pass.acts[layers.len() - 1];
+    resize(&mut work.g, rows * width);
+    work.g.fill(0.0);
+    let scale = weight / rows as f32;
+    let mut sum = 0.0f64;
+    for ((o, t), g) in out.chunks_exact(width).zip(target.chunks_exact(2)).zip(work.g.chunks_exact_mut(width)) {
+        let (da, db) = (o[0] - t[0], o[1] - t[1]);
+        sum += f64::from(da * da + db * db);
+        g[0] = 2.0 * scale * da;
+        g[1] = 2.0 * scale * db;
+    }
+    let grads = Grads { g: &mut work.g, spare: &mut work.spare, params: grad };
+    mlp_backward(&work.pass, &params.values, layers, x, rows, grads, None);
+    f64::from(weight) * sum / rows as f64
+}
+
 /// Samples per group of windows: the batch is processed a few windows at a time, so that
 /// a group's activations and gradients stay in the core's L2 cache (about 1.5 MB at hidden
 /// 128) instead of streaming every layer through memory.
@@ -637,6 +682,7 @@ mod tests {
     //! Adam against burn's.
 
     use burn::optim::{AdamConfig, GradientsParams};
+    use burn::tensor::Tensor;
     use rand::{Rng, SeedableRng, rngs::StdRng};
 
     use super::*;
@@ -757,6 +803,50 @@ mod tests {
                 assert!((g - w).abs() <= 1e-5 * scale, "{g} vs autodiff {w}");
             }
         }
+    }
+
+    #[test]
+    fn the_anchors_gradient_is_autodiffs_and_reaches_only_the_encoder() {
+        let device = Device::flex().autodiff();
+        let net = net(&device);
+        let rows = 37;
+        let mut rng = StdRng::seed_from_u64(4);
+        let x: Vec<f32> = (0..rows * spec().n_obs).map(|_| rng.random_range(-2.0f32..2.0)).collect();
+        let target: Vec<f32> = (0..rows)
+            .flat_map(|_| {
+                let th: f32 = rng.random_range(-3.2f32..3.2);
+                [th.cos(), th.sin()]
+            })
+            .collect();
+        let weight = 0.7f32;
+        // The reference: weight · mean over rows of the squared distance of the first pair.
+        let out =
+            net.encoder.forward(Tensor::<2>::from_data(TensorData::new(x.clone(), [rows, spec().n_obs]), &device));
+        let pair = out.narrow(1, 0, 2);
+        let t = Tensor::<2>::from_data(TensorData::new(target.clone(), [rows, 2]), &device);
+        let d = pair - t;
+        let total = (d.clone() * d).sum_dim(1).mean().mul_scalar(weight);
+        let want_total = to_vec(total.clone().detach())[0] as f64;
+        let grads = total.backward();
+
+        let params = Params::from_net(&net);
+        let mut grad = vec![0.0; params.len()];
+        let got = anchor_loss_and_grad(&params, &x, &target, weight, &mut AnchorWork::default(), &mut grad);
+        assert!((got - want_total).abs() <= 1e-5 * want_total, "{got} vs autodiff {want_total}");
+        for (i, (l, at)) in net.encoder.layers.iter().zip(&params.enc).enumerate() {
+            for (want, range) in [
+                (l.w.val().grad(&grads).map(to_vec).unwrap(), at.w..at.w + at.d_in * at.d_out),
+                (l.b.val().grad(&grads).map(to_vec).unwrap(), at.b..at.b + at.d_out),
+            ] {
+                let scale = want.iter().fold(0f32, |a, v| a.max(v.abs()));
+                assert!(scale > 0.0, "layer {i} has a gradient");
+                for (g, w) in grad[range].iter().zip(&want) {
+                    assert!((g - w).abs() <= 1e-5 * scale, "encoder layer {i}: {g} vs autodiff {w}");
+                }
+            }
+        }
+        let decoder_start = params.dec[0].w;
+        assert!(grad[decoder_start..].iter().all(|&g| g == 0.0), "no gradient reaches the decoder or the scales");
     }
 
     #[test]

@@ -4,13 +4,15 @@
 //! standalone ONNX graphs with a model card (see the `isochron` crate for the runtime side).
 //!
 //! Pipeline: [`data`] / [`systems`] (demonstrations) → [`estimate`] (ω, λ range) →
-//! [`problem`] (split, normalise, fix ω and λ) → [`net`] + [`loss`] (burn modules, the Flex CPU
+//! [`problem`] (split, normalise, fix ω and λ; [`anchor`]: the data's own phase) → [`net`] + [`loss`] (burn modules, the Flex CPU
 //! backend and its autodiff: the reference) → [`fused`] (the same step with hand-derived
 //! gradients, which [`train`] runs) → [`export`] + [`artifact`] (ONNX, model card, tract
 //! parity check).
+//! [`verdict`] judges the result (usable or not, and why).
 //! [`baseline`] fits the rhythmic DMP to the same demonstrations.
 
 pub mod alloc;
+pub mod anchor;
 pub mod artifact;
 pub mod baseline;
 pub mod config;
@@ -24,6 +26,7 @@ pub mod plot;
 pub mod problem;
 pub mod systems;
 pub mod train;
+pub mod verdict;
 
 pub use config::TrainConfig;
 pub use problem::Problem;

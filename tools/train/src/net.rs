@@ -68,7 +68,7 @@ impl Mlp {
         Self { layers: sizes.windows(2).map(|w| Dense::init(w[0], w[1], rng, device)).collect() }
     }
 
-    fn forward(&self, mut x: Tensor<2>) -> Tensor<2> {
+    pub(crate) fn forward(&self, mut x: Tensor<2>) -> Tensor<2> {
         let last = self.layers.len() - 1;
         for (i, layer) in self.layers.iter().enumerate() {
             x = layer.forward(x);

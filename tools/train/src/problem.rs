@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use isochron::latent::flow::log_spaced;
 
+use crate::anchor::PhaseAnchor;
 use crate::config::{DataConfig, TrainConfig};
 use crate::data::{CsvOptions, Dataset, load_csv};
 use crate::estimate::{Estimate, estimate};
@@ -34,6 +35,8 @@ pub struct Problem {
     pub data_hash: String,
     /// The head–tail distance (m) where the observables are a rod's (`isochron::observe`).
     pub rod_length_m: Option<f64>,
+    /// The training runs' phases, where the config asks for the anchor (`[train.anchor]`).
+    pub anchor: Option<PhaseAnchor>,
 }
 
 impl Problem {
@@ -70,7 +73,12 @@ impl Problem {
             latent_dim: cfg.model.latent_dim,
             hidden: cfg.model.hidden.clone(),
         };
+        let anchor = match cfg.train.anchor {
+            Some(_) => Some(PhaseAnchor::new(&train, omega[0], &mean, &std).context("train.anchor")?),
+            None => None,
+        };
         Ok(Self {
+            anchor,
             data_hash: data.hash(),
             dt: data.dt,
             cfg,

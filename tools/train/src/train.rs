@@ -6,7 +6,8 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::{Rng, SeedableRng, rngs::StdRng};
 
-use crate::config::{TrainParams, Windows};
+use crate::anchor::PhaseAnchor;
+use crate::config::{AnchorParams, TrainParams, Windows};
 use crate::fused::{self, Adam, Draws, Params, Workspace};
 use crate::loss::{Batch, LossConsts, LossTables, Terms, loss};
 use crate::net::{PaNet, to_vec};
@@ -17,8 +18,11 @@ use crate::problem::Problem;
 pub struct Record {
     pub iteration: usize,
     pub lr: f64,
+    /// The six terms' total (switched-on ones), without the anchor.
     pub total: f64,
     pub terms: Terms,
+    /// The phase anchor's term (weighted; 0 without one).
+    pub anchor: f64,
 }
 
 /// The outcome of training.
@@ -128,6 +132,45 @@ pub struct Trainer<'a> {
     work: Workspace,
     draws: Draws,
     rng: StdRng,
+    anchor: AnchorDraws,
+}
+
+/// The phase anchor's rows of one step, their buffers and their own random stream (so that
+/// the six losses' batches are those of the same seed without an anchor).
+struct AnchorDraws {
+    rng: StdRng,
+    x: Vec<f32>,
+    target: Vec<f32>,
+    work: fused::AnchorWork,
+}
+
+impl AnchorDraws {
+    fn new(seed: u64) -> Self {
+        Self {
+            rng: StdRng::seed_from_u64(seed ^ 0x616e_6368_6f72),
+            x: Vec::new(),
+            target: Vec::new(),
+            work: Default::default(),
+        }
+    }
+
+    /// Draws `p.samples` anchored rows (with replacement; `p.start_share` of them from the runs'
+    /// first periods), adds weight × the term's gradient to `grad` and returns the term.
+    fn add(&mut self, a: &PhaseAnchor, p: AnchorParams, weight: f64, params: &Params, grad: &mut [f32]) -> f64 {
+        let n = a.n_obs;
+        self.x.clear();
+        self.target.clear();
+        for _ in 0..p.samples {
+            let i = if self.rng.random::<f64>() < p.start_share {
+                a.first_period[self.rng.random_range(0..a.first_period.len())]
+            } else {
+                self.rng.random_range(0..a.len())
+            };
+            self.x.extend_from_slice(&a.x[i * n..(i + 1) * n]);
+            self.target.extend_from_slice(&a.target[2 * i..2 * i + 2]);
+        }
+        fused::anchor_loss_and_grad(params, &self.x, &self.target, weight as f32, &mut self.work, grad)
+    }
 }
 
 impl<'a> Trainer<'a> {
@@ -142,18 +185,36 @@ impl<'a> Trainer<'a> {
             work: Workspace::default(),
             draws: Draws::default(),
             rng: StdRng::seed_from_u64(seed),
+            anchor: AnchorDraws::new(seed),
         }
     }
 
-    /// One iteration: sample a batch, evaluate the losses and their gradient, one Adam step at
-    /// `lr`.
+    /// One iteration: sample a batch, evaluate the losses (and the anchor's term, where the
+    /// config weights it) and their gradient, one Adam step at `lr`.
     pub fn step(&mut self, iteration: usize, lr: f64) -> Record {
         let t = &self.pb.cfg.train;
         sample_batch(self.pb, t, &mut self.rng, &mut self.draws);
         let (total, terms) =
             fused::loss_and_grad(&self.params, &self.pb.spec, &self.tables, &self.draws, t.losses, &mut self.work);
+        let anchor = match (&self.pb.anchor, t.anchor) {
+            (Some(a), Some(p)) if p.weight > 0.0 => self.anchor.add(a, p, p.weight, &self.params, &mut self.work.grad),
+            _ => 0.0,
+        };
         self.adam.step(&mut self.params.values, &self.work.grad, lr as f32);
-        Record { iteration, lr, total, terms }
+        Record { iteration, lr, total, terms, anchor }
+    }
+
+    /// The anchored start (`[train.anchor] pretrain`): that many steps of the anchor's term
+    /// alone (weight 1) at the config's `lr`, before the six losses. Nothing without an anchor.
+    pub fn anchored_start(&mut self) {
+        let (Some(a), Some(p)) = (&self.pb.anchor, self.pb.cfg.train.anchor) else { return };
+        let lr = self.pb.cfg.train.lr as f32;
+        for _ in 0..p.pretrain {
+            self.work.grad.resize(self.params.len(), 0.0);
+            self.work.grad.fill(0.0);
+            self.anchor.add(a, p, 1.0, &self.params, &mut self.work.grad);
+            self.adam.step(&mut self.params.values, &self.work.grad, lr);
+        }
     }
 
     /// The network as it stands, as burn modules (for evaluation and export).
@@ -201,7 +262,7 @@ impl<'a> AutodiffTrainer<'a> {
         let grads = GradientsParams::from_grads(total.backward(), &self.net);
         // Module clones share their parameter tensors; the step returns the updated module.
         self.net = self.optim.step(lr, self.net.clone(), grads);
-        Record { iteration, lr, total: total_value, terms }
+        Record { iteration, lr, total: total_value, terms, anchor: 0.0 }
     }
 }
 
@@ -262,6 +323,7 @@ fn run(
     let t = &pb.cfg.train;
     let mut trainer = Trainer::new(pb, seed);
     let started = Instant::now();
+    trainer.anchored_start();
     let mut history = Vec::with_capacity(iterations);
     let mut evals = Vec::new();
     // Seconds spent evaluating, not counted as training.
