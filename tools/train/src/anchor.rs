@@ -82,14 +82,14 @@ impl PhaseAnchor {
         // earlier (none in the first period: the start's transient), of each run two periods
         // long or more; the run's phase is read on the window nearest the cycle (a late push
         // leaves earlier windows on it).
-        let windows: Vec<Vec<Late>> = runs
+        let windows: Vec<Vec<Window>> = runs
             .iter()
             .map(|r| {
                 let len = r.len() / n;
                 let mut w = Vec::new();
                 let mut end = len;
                 while len >= 2 * period && end >= 2 * period {
-                    w.push(Late { first: end - period, x: &r[(end - period) * n..end * n] });
+                    w.push(Window { first: end - period, x: &r[(end - period) * n..end * n] });
                     end -= period / 2;
                 }
                 w
@@ -121,11 +121,18 @@ impl PhaseAnchor {
         };
         let cycle = Cycle::fit(&[(first, 0.0)], n, w, harmonics)?;
         let read = read_all(&cycle);
-        let on: Vec<(&Late, f64)> = windows
+        let on: Vec<(&Window, f64)> = windows
             .iter()
             .zip(&read)
             .filter_map(|(ws, r)| r.filter(|r| r.2 <= MAX_RESIDUAL).map(|(i, theta, _)| (&ws[i], theta)))
             .collect();
+        if on.is_empty() {
+            bail!(
+                "the phase anchor found no run of {} on a common cycle (no period of any run lies within \
+                 {MAX_RESIDUAL} standard deviations of it): switch train.anchor off for this data",
+                data.origin
+            );
+        }
         let cycle = Cycle::fit(&on, n, w, harmonics)?;
         let read: Vec<Option<(f64, f64)>> =
             read_all(&cycle).into_iter().map(|r| r.map(|(_, t, res)| (t, res))).collect();
@@ -177,7 +184,7 @@ impl PhaseAnchor {
 }
 
 /// One period of a run: where they start (sample index) and their normalised samples.
-struct Late<'a> {
+struct Window<'a> {
     first: usize,
     x: &'a [f64],
 }
@@ -190,8 +197,8 @@ struct Cycle {
 }
 
 impl Cycle {
-    /// Least squares Fourier series through the runs' late samples, each at ψ = θ + w·k.
-    fn fit(runs: &[(&Late, f64)], n: usize, w: f64, harmonics: usize) -> Result<Self> {
+    /// Least squares Fourier series through the windows' samples, each at ψ = θ + w·k.
+    fn fit(runs: &[(&Window, f64)], n: usize, w: f64, harmonics: usize) -> Result<Self> {
         let width = 2 * harmonics + 1;
         let basis = |psi: f64, out: &mut [f64]| {
             out[0] = 1.0;
@@ -204,9 +211,9 @@ impl Cycle {
         let mut ata = DMatrix::<f64>::zeros(width, width);
         let mut atx = DMatrix::<f64>::zeros(width, n);
         let mut b = vec![0.0; width];
-        for (late, theta) in runs {
-            for (j, row) in late.x.chunks_exact(n).enumerate() {
-                basis(theta + w * (late.first + j) as f64, &mut b);
+        for (window, theta) in runs {
+            for (j, row) in window.x.chunks_exact(n).enumerate() {
+                basis(theta + w * (window.first + j) as f64, &mut b);
                 let bv = DVector::from_column_slice(&b);
                 ata += &bv * bv.transpose();
                 for (i, &v) in row.iter().enumerate() {
@@ -217,7 +224,7 @@ impl Cycle {
             }
         }
         let Some(chol) = ata.cholesky() else {
-            bail!("the phase anchor's cycle fit is singular (too few late samples)")
+            bail!("the phase anchor's cycle fit is singular (too few samples on the cycle)")
         };
         let coef = chol.solve(&atx);
         let mut table = vec![0.0; TABLE * n];
@@ -241,21 +248,21 @@ impl Cycle {
         }
     }
 
-    /// Mean squared distance per observable of the late samples from c(θ + w·k).
-    fn cost(&self, late: &Late, w: f64, theta: f64) -> f64 {
+    /// Mean squared distance per observable of the window's samples from c(θ + w·k).
+    fn cost(&self, window: &Window, w: f64, theta: f64) -> f64 {
         let mut c = vec![0.0; self.n];
         let mut sum = 0.0;
-        for (j, row) in late.x.chunks_exact(self.n).enumerate() {
-            self.at(theta + w * (late.first + j) as f64, &mut c);
+        for (j, row) in window.x.chunks_exact(self.n).enumerate() {
+            self.at(theta + w * (window.first + j) as f64, &mut c);
             sum += row.iter().zip(&c).map(|(a, b)| (a - b) * (a - b)).sum::<f64>();
         }
-        sum / late.x.len() as f64
+        sum / window.x.len() as f64
     }
 
-    /// The θ in [0, 2π) that puts the late samples nearest the cycle, and the RMS distance there.
-    fn best_theta(&self, late: &Late, w: f64) -> (f64, f64) {
+    /// The θ in [0, 2π) that puts the window's samples nearest the cycle, and the RMS distance there.
+    fn best_theta(&self, window: &Window, w: f64) -> (f64, f64) {
         let step = TAU / SHIFTS as f64;
-        let costs: Vec<f64> = (0..SHIFTS).map(|s| self.cost(late, w, s as f64 * step)).collect();
+        let costs: Vec<f64> = (0..SHIFTS).map(|s| self.cost(window, w, s as f64 * step)).collect();
         let s = (0..SHIFTS).min_by(|&a, &b| costs[a].total_cmp(&costs[b])).unwrap_or(0);
         let frac = isochron::run_metrics::parabola_min_offset(
             costs[(s + SHIFTS - 1) % SHIFTS],
@@ -263,7 +270,7 @@ impl Cycle {
             costs[(s + 1) % SHIFTS],
         );
         let theta = ((s as f64 + frac) * step).rem_euclid(TAU);
-        (theta, self.cost(late, w, theta).sqrt())
+        (theta, self.cost(window, w, theta).sqrt())
     }
 }
 

@@ -312,7 +312,7 @@ fn run_train(a: TrainArgs) -> Result<()> {
         let test: Vec<&[f64]> = pb.test.trajectories.iter().map(|t| t.data.as_slice()).collect();
         let scores = Scores {
             rmse: burn_rmse,
-            data_spread: verdict::spread(&test, pb.spec.n_obs),
+            data_spread: scored_spread(&test, pb.spec.n_obs, pb.cfg.train.eval_horizon()),
             trajectories: test.len(),
             scales: (s_enc, s_dec),
             scale_tolerance: tol,
@@ -380,11 +380,9 @@ fn judge(
     restarts: Option<usize>,
 ) -> Result<Verdict> {
     let card = model.card();
-    let n = card.n_obs();
-    let scored: Vec<&[f64]> = trajectories.iter().map(|t| &t[..(t.len() / n).min(steps) * n]).collect();
     Ok(Verdict::new(&Scores {
         rmse,
-        data_spread: verdict::spread(&scored, n),
+        data_spread: scored_spread(trajectories, card.n_obs(), steps),
         trajectories: trajectories.len(),
         start_phase,
         round_trip: model.cycle_round_trip_rad()?,
@@ -393,6 +391,13 @@ fn judge(
         scale_tolerance: isochron::card::PHASE_SCALE_TOLERANCE,
         restarts,
     }))
+}
+
+/// The spread ([`verdict::spread`]) of the samples a held-out score reads: each trajectory's
+/// first `steps`.
+fn scored_spread(trajectories: &[&[f64]], n: usize, steps: usize) -> f64 {
+    let scored: Vec<&[f64]> = trajectories.iter().map(|t| &t[..(t.len() / n).min(steps) * n]).collect();
+    verdict::spread(&scored, n)
 }
 
 /// With `--require-usable`, an error for a verdict that is not usable.
