@@ -8,13 +8,13 @@
 //!     --config config/train/lemniscate_transients.toml --seeds 0..20
 //! ```
 
-use std::f64::consts::FRAC_PI_2;
 use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Result, bail};
 use clap::Parser;
 use isochron_train::train::{Trainer, cycle_misreads, learning_rate, rollout};
+use isochron_train::verdict::StartPhases;
 use isochron_train::{Problem, TrainConfig};
 
 #[derive(Parser)]
@@ -31,23 +31,20 @@ struct Args {
     at: Option<usize>,
 }
 
-/// Each start's phase error past the transient: (mean |error|, how many beyond a quarter turn,
-/// how many read).
-fn start_phases(
-    pb: &Problem,
-    net: &isochron_train::net::PaNet,
-    runs: &[isochron_train::data::Trajectory],
-) -> (f64, usize, usize) {
+/// Each start's phase error past the transient, summed up as "mean rad / beyond π/2 of read".
+fn start_phases(pb: &Problem, net: &isochron_train::net::PaNet, runs: &[isochron_train::data::Trajectory]) -> String {
     let n = pb.spec.n_obs;
     let steps = pb.cfg.train.eval_horizon();
     let pred = rollout(net, pb, &runs.iter().map(|t| &t.data[..n]).collect::<Vec<_>>());
-    let errs: Vec<f64> = runs
+    let errors: Vec<Option<f64>> = runs
         .iter()
         .zip(&pred)
-        .filter_map(|(t, p)| isochron::model::rollout_phase_error(&t.data[..steps * n], p, n, pb.dt, pb.omega[0]))
+        .map(|(t, p)| isochron::model::rollout_phase_error(&t.data[..steps * n], p, n, pb.dt, pb.omega[0]))
         .collect();
-    let mean = errs.iter().map(|e| e.abs()).sum::<f64>() / errs.len().max(1) as f64;
-    (mean, errs.iter().filter(|e| e.abs() > FRAC_PI_2).count(), errs.len())
+    match StartPhases::of(&errors) {
+        Some(p) => format!("{:.2} rad / {} of {}", p.mean, p.off, p.read),
+        None => "not read".into(),
+    }
 }
 
 fn main() -> Result<()> {
@@ -72,12 +69,9 @@ fn main() -> Result<()> {
         let net = trainer.net();
         let misread = cycle_misreads(&net, &pb.spec).unwrap_or(0);
         clean += usize::from(misread == 0);
-        let (tm, to, tn) = start_phases(&pb, &net, &pb.train.trajectories);
-        let (hm, ho, hn) = start_phases(&pb, &net, &pb.test.trajectories);
-        println!(
-            "{seed} | {misread} | {tm:.2} rad / {to} of {tn} | {hm:.2} rad / {ho} of {hn} | {:.0}",
-            started.elapsed().as_secs_f64()
-        );
+        let (train, held_out) =
+            (start_phases(&pb, &net, &pb.train.trajectories), start_phases(&pb, &net, &pb.test.trajectories));
+        println!("{seed} | {misread} | {train} | {held_out} | {:.0}", started.elapsed().as_secs_f64());
     }
     println!("{clean} of {} seeds read their decoded cycle back at iteration {at}", hi - lo);
     Ok(())

@@ -9,47 +9,25 @@
 //!     config/train/lemniscate_transients.toml models/lemniscate
 //! ```
 
-use std::f64::consts::{FRAC_PI_2, PI, TAU};
+use std::f64::consts::TAU;
 use std::path::Path;
 
 use anyhow::{Context, Result};
 use isochron::PhaseAmplitudeModel;
+use isochron::latent::phase::shortest;
 use isochron_train::anchor::PhaseAnchor;
+use isochron_train::verdict::StartPhases;
 use isochron_train::{Problem, TrainConfig};
 
-/// The signed difference a − b on the circle, in (−π, π].
-fn circ(a: f64, b: f64) -> f64 {
-    (a - b + PI).rem_euclid(TAU) - PI
-}
-
-#[derive(Default)]
-struct Tally {
-    runs: usize,
-    read: f64,
-    read_off: usize,
-    nearest: f64,
-    nearest_off: usize,
-}
-
-impl Tally {
-    fn add(&mut self, read: f64, nearest: f64) {
-        self.runs += 1;
-        self.read += read.abs();
-        self.read_off += usize::from(read.abs() > FRAC_PI_2);
-        self.nearest += nearest.abs();
-        self.nearest_off += usize::from(nearest.abs() > FRAC_PI_2);
-    }
-    fn line(&self, name: &str) -> String {
-        let n = self.runs.max(1) as f64;
-        format!(
+/// One line of a summary: the encoder's readings against the nearest cycle point's.
+fn line(name: &str, read: &[Option<f64>], nearest: &[Option<f64>]) -> String {
+    match (StartPhases::of(read), StartPhases::of(nearest)) {
+        (Some(r), Some(c)) => format!(
             "{name}: {} starts; the encoder {:.2} rad off in the mean, {} beyond a quarter turn; the nearest point of \
              the decoded cycle {:.2} rad, {}",
-            self.runs,
-            self.read / n,
-            self.read_off,
-            self.nearest / n,
-            self.nearest_off
-        )
+            r.read, r.mean, r.off, c.mean, c.off
+        ),
+        _ => format!("{name}: no start read"),
     }
 }
 
@@ -76,51 +54,49 @@ fn main() -> Result<()> {
         .collect();
     let cycle = model.decode_batch(&z)?;
     let w = pb.omega[0] * pb.dt;
-    let theta_at = |i: usize| f64::from(anchor.target[2 * i + 1]).atan2(f64::from(anchor.target[2 * i]));
-    let (mut first, mut sin, mut cos) = (0, 0.0, 0.0);
-    for (run, phase) in all.trajectories.iter().zip(&anchor.runs) {
+    let on_cycle = || {
+        all.trajectories
+            .iter()
+            .zip(&anchor.runs)
+            .enumerate()
+            .filter_map(|(j, (run, p))| Some((j, run, p.filter(|p| p.anchored())?)))
+    };
+    let (mut sin, mut cos) = (0.0, 0.0);
+    for (_, run, p) in on_cycle() {
         let len = run.data.len() / n;
-        if phase.is_some_and(|p| p.anchored) {
-            let off = model.encode(&run.data[(len - 1) * n..])?[0] - theta_at(first) - w * (len - 1) as f64;
-            (sin, cos) = (sin + off.sin(), cos + off.cos());
-            first += len;
-        }
+        let off = shortest(p.theta + w * (len - 1) as f64, model.encode(&run.data[(len - 1) * n..])?[0]);
+        (sin, cos) = (sin + off.sin(), cos + off.cos());
     }
     let origin = f64::atan2(sin, cos);
     println!("the model's phase origin lies {origin:+.3} rad from the data's (read at the runs' last samples)");
-    let mut first = 0;
-    let (mut train, mut held_out) = (Tally::default(), Tally::default());
-    for (j, (run, phase)) in all.trajectories.iter().zip(&anchor.runs).enumerate() {
+    let (mut read, mut nearest) = ([Vec::new(), Vec::new()], [Vec::new(), Vec::new()]);
+    for (j, run, p) in on_cycle() {
         let len = run.data.len() / n;
-        let at = first;
-        if phase.is_some_and(|p| p.anchored) {
-            first += len;
-        }
-        let Some(p) = phase.filter(|p| p.anchored) else { continue };
-        let theta = theta_at(at) + origin;
-        let read = circ(model.encode(&run.data[..n])?[0], theta);
+        let theta = p.theta + origin;
+        let start = shortest(theta, model.encode(&run.data[..n])?[0]);
         let pos = &run.data[..3.min(n)];
-        let nearest = (0..grid)
+        let near = (0..grid)
             .min_by(|&a, &b| {
                 let d = |k: usize| (0..pos.len()).map(|i| (f64::from(cycle[k * n + i]) - pos[i]).powi(2)).sum::<f64>();
                 d(a).total_cmp(&d(b))
             })
-            .map(|k| circ(k as f64 * TAU / grid as f64, theta))
+            .map(|k| shortest(theta, k as f64 * TAU / grid as f64))
             .unwrap_or(f64::NAN);
         let steps = len.min(pb.cfg.train.eval_horizon());
         let pred = model.rollout(&run.data[..n], steps)?;
         let rollout = isochron::model::rollout_phase_error(&run.data[..steps * n], &pred, n, pb.dt, pb.omega[0]);
         let held = j >= pb.train.trajectories.len();
         println!(
-            "run {j}{}: start read {read:+.2} rad, nearest cycle point {nearest:+.2}, rollout {} (run on the cycle \
+            "run {j}{}: start read {start:+.2} rad, nearest cycle point {near:+.2}, rollout {} (run on the cycle \
              within {:.3} std)",
             if held { " (held out)" } else { "" },
             rollout.map_or("not read".into(), |e| format!("{e:+.2}")),
             p.residual
         );
-        if held { &mut held_out } else { &mut train }.add(read, nearest);
+        read[usize::from(held)].push(Some(start));
+        nearest[usize::from(held)].push(Some(near));
     }
-    println!("{}", train.line("training runs"));
-    println!("{}", held_out.line("held-out runs"));
+    println!("{}", line("training runs", &read[0], &nearest[0]));
+    println!("{}", line("held-out runs", &read[1], &nearest[1]));
     Ok(())
 }

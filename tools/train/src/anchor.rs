@@ -44,8 +44,22 @@ pub struct RunPhase {
     /// RMS distance of its window nearest the cycle from the common cycle at θ_j, in training
     /// standard deviations (per observable).
     pub residual: f64,
-    /// Whether its samples are anchored.
-    pub anchored: bool,
+}
+
+impl RunPhase {
+    /// Whether the run reaches the common cycle, so that its samples are anchored.
+    pub fn anchored(&self) -> bool {
+        self.residual <= MAX_RESIDUAL
+    }
+}
+
+/// The refusal of data none of whose runs reaches a common cycle.
+fn no_common_cycle(data: &Dataset) -> anyhow::Error {
+    anyhow::anyhow!(
+        "the phase anchor found no run of {} on a common cycle (no period of any run lies within {MAX_RESIDUAL} \
+         standard deviations of it): switch train.anchor off for this data",
+        data.origin
+    )
 }
 
 /// Every anchored sample, normalised, with its phase as (cos θ, sin θ).
@@ -105,7 +119,8 @@ impl PhaseAnchor {
         };
         let w = omega * data.dt;
         let harmonics = HARMONICS.min(period / 3);
-        let read_all = |cycle: &Cycle| -> Vec<Option<(usize, f64, f64)>> {
+        // Each run's phase on its window nearest `cycle`, and which window that is.
+        let read_all = |cycle: &Cycle| -> Vec<Option<(usize, RunPhase)>> {
             windows
                 .iter()
                 .map(|ws| {
@@ -113,29 +128,22 @@ impl PhaseAnchor {
                         .enumerate()
                         .map(|(i, l)| {
                             let (theta, residual) = cycle.best_theta(l, w);
-                            (i, theta, residual)
+                            (i, RunPhase { theta, residual })
                         })
-                        .min_by(|a, b| a.2.total_cmp(&b.2))
+                        .min_by(|a, b| a.1.residual.total_cmp(&b.1.residual))
                 })
                 .collect()
         };
         let cycle = Cycle::fit(&[(first, 0.0)], n, w, harmonics)?;
-        let read = read_all(&cycle);
         let on: Vec<(&Window, f64)> = windows
             .iter()
-            .zip(&read)
-            .filter_map(|(ws, r)| r.filter(|r| r.2 <= MAX_RESIDUAL).map(|(i, theta, _)| (&ws[i], theta)))
+            .zip(read_all(&cycle))
+            .filter_map(|(ws, r)| r.filter(|(_, p)| p.anchored()).map(|(i, p)| (&ws[i], p.theta)))
             .collect();
         if on.is_empty() {
-            bail!(
-                "the phase anchor found no run of {} on a common cycle (no period of any run lies within \
-                 {MAX_RESIDUAL} standard deviations of it): switch train.anchor off for this data",
-                data.origin
-            );
+            return Err(no_common_cycle(data));
         }
         let cycle = Cycle::fit(&on, n, w, harmonics)?;
-        let read: Vec<Option<(f64, f64)>> =
-            read_all(&cycle).into_iter().map(|r| r.map(|(_, t, res)| (t, res))).collect();
 
         let mut anchor = Self {
             n_obs: n,
@@ -144,9 +152,9 @@ impl PhaseAnchor {
             first_period: Vec::new(),
             runs: Vec::with_capacity(runs.len()),
         };
-        for (run, r) in runs.iter().zip(read) {
-            let phase = r.map(|(theta, residual)| RunPhase { theta, residual, anchored: residual <= MAX_RESIDUAL });
-            if let Some(RunPhase { theta, anchored: true, .. }) = phase {
+        for (run, r) in runs.iter().zip(read_all(&cycle)) {
+            let phase = r.map(|(_, p)| p);
+            if let Some(RunPhase { theta, .. }) = phase.filter(RunPhase::anchored) {
                 for (k, row) in run.chunks_exact(n).enumerate() {
                     let phi = theta + w * k as f64;
                     if k < period {
@@ -159,11 +167,7 @@ impl PhaseAnchor {
             anchor.runs.push(phase);
         }
         if anchor.x.is_empty() {
-            bail!(
-                "the phase anchor found no run of {} on a common cycle (no period of any run lies within \
-                 {MAX_RESIDUAL} standard deviations of it): switch train.anchor off for this data",
-                data.origin
-            );
+            return Err(no_common_cycle(data));
         }
         Ok(anchor)
     }
@@ -179,7 +183,7 @@ impl PhaseAnchor {
 
     /// Runs anchored, of those read.
     pub fn anchored_runs(&self) -> usize {
-        self.runs.iter().flatten().filter(|r| r.anchored).count()
+        self.runs.iter().flatten().filter(|r| r.anchored()).count()
     }
 }
 
@@ -278,6 +282,7 @@ impl Cycle {
 mod tests {
     use super::*;
     use crate::data::Trajectory;
+    use isochron::latent::phase::shortest;
 
     /// A figure-eight in (x, y) with velocities, every run started at its own phase θ_j from
     /// rest-like offsets that decay, and one run that never reaches the cycle.
@@ -320,11 +325,11 @@ mod tests {
         let base = anchor.runs[0].unwrap().theta - thetas[0];
         for (j, th) in thetas.iter().enumerate() {
             let r = anchor.runs[j].unwrap();
-            let off = (r.theta - th - base + 0.5 * TAU).rem_euclid(TAU) - 0.5 * TAU;
-            assert!(off.abs() < 0.01 && r.residual < 0.01 && r.anchored, "run {j}: {r:?}, {off:+.4} off");
+            let off = shortest(th + base, r.theta);
+            assert!(off.abs() < 0.01 && r.residual < 0.01 && r.anchored(), "run {j}: {r:?}, {off:+.4} off");
         }
         let off_cycle = anchor.runs[5].unwrap();
-        assert!(!off_cycle.anchored && off_cycle.residual > MAX_RESIDUAL, "{off_cycle:?}");
+        assert!(!off_cycle.anchored() && off_cycle.residual > MAX_RESIDUAL, "{off_cycle:?}");
         assert_eq!(anchor.runs[6], None);
         assert_eq!((anchor.anchored_runs(), anchor.len()), (5, 5 * 400));
         assert_eq!(anchor.first_period.len(), 5 * 97);
@@ -333,7 +338,7 @@ mod tests {
         let at = |k: usize| f64::from(anchor.target[2 * k + 1]).atan2(f64::from(anchor.target[2 * k]));
         for k in [2 * 400, 2 * 400 + 99] {
             let want = thetas[2] + base + omega * dt * (k - 800) as f64;
-            let off = (at(k) - want + 0.5 * TAU).rem_euclid(TAU) - 0.5 * TAU;
+            let off = shortest(want, at(k));
             assert!(off.abs() < 0.01, "sample {k}: {off:+.4}");
         }
     }

@@ -142,9 +142,9 @@ struct DataArgs {
 
 /// Prints how well the encoder reads the model's own cycle back, and warns when isochrond would
 /// run the model without feedback for it (one phase only; see
-/// `PhaseAmplitudeModel::cycle_round_trip_rad`).
-fn report_round_trip(model: &isochron::PhaseAmplitudeModel) -> Result<()> {
-    let Some(swing) = model.cycle_round_trip_rad()? else { return Ok(()) };
+/// `PhaseAmplitudeModel::cycle_round_trip_rad`). Returns the round trip (None for a torus).
+fn report_round_trip(model: &isochron::PhaseAmplitudeModel) -> Result<Option<f64>> {
+    let Some(swing) = model.cycle_round_trip_rad()? else { return Ok(None) };
     let max = isochron::feedback::CalibrationConfig::default().max_swing_rad;
     println!("cycle round trip: the encoder reads the decoded cycle back within {swing:.3} rad RMS");
     if !(swing <= max) {
@@ -153,7 +153,7 @@ fn report_round_trip(model: &isochron::PhaseAmplitudeModel) -> Result<()> {
              disagree about the phase, so isochrond runs this model without feedback; retrain it with another --seed"
         );
     }
-    Ok(())
+    Ok(Some(swing))
 }
 
 fn main() -> std::process::ExitCode {
@@ -229,7 +229,7 @@ fn run_train(a: TrainArgs) -> Result<()> {
     );
     if let (Some(anchor), Some(p)) = (&pb.anchor, pb.cfg.train.anchor) {
         let read: Vec<_> = anchor.runs.iter().flatten().collect();
-        let worst = read.iter().filter(|r| r.anchored).map(|r| r.residual).fold(0.0, f64::max);
+        let worst = read.iter().filter(|r| r.anchored()).map(|r| r.residual).fold(0.0, f64::max);
         println!(
             "phase anchor: {} of {} training runs reach one cycle (worst {worst:.3} std from it) and anchor {} samples; \
              {} steps alone, then {}",
@@ -246,7 +246,7 @@ fn run_train(a: TrainArgs) -> Result<()> {
         for (j, r) in anchor.runs.iter().enumerate() {
             match r {
                 None => println!("  run {j}: shorter than two periods, not anchored"),
-                Some(r) if !r.anchored => println!(
+                Some(r) if !r.anchored() => println!(
                     "  run {j}: no period of it comes within {1} std of the common cycle (nearest {0:.3}), not anchored",
                     r.residual,
                     isochron_train::anchor::MAX_RESIDUAL
@@ -362,35 +362,38 @@ fn run_train(a: TrainArgs) -> Result<()> {
             ),
         }
     }
-    report_round_trip(&model)?;
+    let round_trip = report_round_trip(&model)?;
     println!("wrote {}", out.display());
     let test: Vec<&[f64]> = pb.test.trajectories.iter().map(|t| t.data.as_slice()).collect();
-    let verdict = judge(&model, &test, pb.cfg.train.eval_horizon(), tract_rmse, phase, Some(trained.restarts.len()))?;
+    let verdict =
+        judge(&model, &test, pb.cfg.train.eval_horizon(), tract_rmse, phase, round_trip, Some(trained.restarts.len()));
     println!("{verdict}");
     require(a.require_usable, &verdict)
 }
 
-/// Every check of [`isochron_train::verdict`] on an exported model and its held-out scores.
+/// Every check of [`isochron_train::verdict`] on an exported model, its held-out scores and its
+/// cycle round trip.
 fn judge(
     model: &PhaseAmplitudeModel,
     trajectories: &[&[f64]],
     steps: usize,
     rmse: f64,
     start_phase: Vec<Option<f64>>,
+    round_trip: Option<f64>,
     restarts: Option<usize>,
-) -> Result<Verdict> {
+) -> Verdict {
     let card = model.card();
-    Ok(Verdict::new(&Scores {
+    Verdict::new(&Scores {
         rmse,
         data_spread: scored_spread(trajectories, card.n_obs(), steps),
         trajectories: trajectories.len(),
         start_phase,
-        round_trip: model.cycle_round_trip_rad()?,
+        round_trip,
         max_round_trip: isochron::feedback::CalibrationConfig::default().max_swing_rad,
         scales: (card.network.encoder_phase_scale, card.network.decoder_phase_scale),
         scale_tolerance: isochron::card::PHASE_SCALE_TOLERANCE,
         restarts,
-    }))
+    })
 }
 
 /// The spread ([`verdict::spread`]) of the samples a held-out score reads: each trajectory's
@@ -429,15 +432,11 @@ fn heldout_rmse(model: &PhaseAmplitudeModel, trajectories: &[&[f64]], steps: usi
 
 /// Prints the rollouts' phase errors past the transient (one-phase models).
 fn report_phase(phase: &[Option<f64>]) {
-    let read: Vec<f64> = phase.iter().flatten().copied().collect();
-    if !read.is_empty() {
-        let mean = read.iter().map(|e| e.abs()).sum::<f64>() / read.len() as f64;
-        let worst = read.iter().copied().fold(0.0f64, |w, e| if e.abs() > w.abs() { e } else { w });
-        let off = read.iter().filter(|e| e.abs() > std::f64::consts::FRAC_PI_2).count();
+    if let Some(p) = verdict::StartPhases::of(phase) {
         println!(
-            "phase past the transient (second half of each rollout against its truth): {mean:.2} rad off in the mean, \
-             worst {worst:+.2} (positive: behind); {off} of {} more than a quarter turn off",
-            read.len()
+            "phase past the transient (second half of each rollout against its truth): {:.2} rad off in the mean, \
+             worst {:+.2} (positive: behind); {} of {} more than a quarter turn off",
+            p.mean, p.worst, p.off, p.read
         );
     } else if !phase.is_empty() {
         println!("phase past the transient: not read (the rollouts are shorter than two periods)");
@@ -503,8 +502,8 @@ fn run_eval(a: EvalArgs) -> Result<()> {
         refs.len()
     );
     report_phase(&phase);
-    report_round_trip(&model)?;
-    let verdict = judge(&model, &refs, steps, rmse, phase, None)?;
+    let round_trip = report_round_trip(&model)?;
+    let verdict = judge(&model, &refs, steps, rmse, phase, round_trip, None);
     println!("{verdict}");
     require(a.require_usable, &verdict)
 }

@@ -31,6 +31,34 @@ pub struct Scores {
     pub restarts: Option<usize>,
 }
 
+/// The starts' phase errors past the transient, summed up.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StartPhases {
+    /// Mean |error| (rad).
+    pub mean: f64,
+    /// The error of largest magnitude, signed (positive: behind).
+    pub worst: f64,
+    /// How many lie beyond a quarter turn (a NaN counts as beyond), of how many read.
+    pub off: usize,
+    pub read: usize,
+}
+
+impl StartPhases {
+    /// The summary of the errors that were read (None where none was).
+    pub fn of(errors: &[Option<f64>]) -> Option<Self> {
+        let read: Vec<f64> = errors.iter().flatten().copied().collect();
+        if read.is_empty() {
+            return None;
+        }
+        Some(Self {
+            mean: read.iter().map(|e| e.abs()).sum::<f64>() / read.len() as f64,
+            worst: read.iter().copied().fold(0.0, |w: f64, e| if e.abs() > w.abs() { e } else { w }),
+            off: read.iter().filter(|e| !(e.abs() <= FRAC_PI_2)).count(),
+            read: read.len(),
+        })
+    }
+}
+
 /// One row of the table.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Check {
@@ -64,25 +92,26 @@ impl Verdict {
             pass: Some(rel <= MAX_RELATIVE_RMSE),
         });
         if !s.start_phase.is_empty() {
-            let read: Vec<f64> = s.start_phase.iter().flatten().copied().collect();
-            if read.is_empty() {
-                checks.push(Check {
+            checks.push(match StartPhases::of(&s.start_phase) {
+                None => Check {
                     name: "per-start phase",
                     value: "not read (rollouts shorter than two periods)".into(),
                     limit: String::new(),
                     pass: None,
-                });
-            } else {
-                let mean = read.iter().map(|e| e.abs()).sum::<f64>() / read.len() as f64;
-                let off = read.iter().filter(|e| !(e.abs() <= FRAC_PI_2)).count();
-                let allowed = (MAX_SHARE_STARTS_OFF * read.len() as f64).floor() as usize;
-                checks.push(Check {
-                    name: "per-start phase",
-                    value: format!("{mean:.2} rad off in the mean, {off} of {} more than a quarter turn", read.len()),
-                    limit: format!("≤ {MAX_MEAN_START_PHASE_RAD} rad, ≤ {allowed} of {}", read.len()),
-                    pass: Some(mean <= MAX_MEAN_START_PHASE_RAD && off <= allowed),
-                });
-            }
+                },
+                Some(p) => {
+                    let allowed = (MAX_SHARE_STARTS_OFF * p.read as f64).floor() as usize;
+                    Check {
+                        name: "per-start phase",
+                        value: format!(
+                            "{:.2} rad off in the mean, {} of {} more than a quarter turn",
+                            p.mean, p.off, p.read
+                        ),
+                        limit: format!("≤ {MAX_MEAN_START_PHASE_RAD} rad, ≤ {allowed} of {}", p.read),
+                        pass: Some(p.mean <= MAX_MEAN_START_PHASE_RAD && p.off <= allowed),
+                    }
+                }
+            });
         }
         if let Some(rt) = s.round_trip {
             checks.push(Check {
@@ -221,6 +250,14 @@ mod tests {
         let v = Verdict::new(&s);
         assert_eq!(v.checks[0].pass, Some(false));
         assert_eq!(v.checks[1].pass, Some(false), "a NaN phase counts as off");
+    }
+
+    #[test]
+    fn the_starts_summary_reads_only_what_was_read() {
+        assert_eq!(StartPhases::of(&[None, None]), None);
+        let p = StartPhases::of(&[Some(0.2), None, Some(-3.0), Some(1.0)]).unwrap();
+        assert_eq!((p.off, p.read, p.worst), (1, 3, -3.0));
+        assert!((p.mean - 4.2 / 3.0).abs() < 1e-12);
     }
 
     #[test]
