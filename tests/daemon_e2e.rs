@@ -145,9 +145,32 @@ fn calibrate_on_a_running_daemon_and_refuse_through_a_cut() {
     let refused = common::wait_exit(&mut cal, Duration::from_secs(20));
     assert_eq!(refused.code(), Some(4), "a calibration through a cut is refused");
     let v = status(&ns).unwrap();
+    let gain = v["feedback_gain"].as_f64().unwrap();
     assert_eq!(v["calibration"], "refused", "{v}");
     assert_eq!(v["lag_source"], "calibrated", "{v}");
     assert!((v["lag_s"].as_f64().unwrap() - tau).abs() < 0.03, "the last good τ is kept: {v}");
+
+    // A recorder started long after the daemon still gets the run's manifest (kept, history 1).
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = dir.path().join("late.mcap");
+    let (code, text) = ns.ctl(&["record", "--duration", "1s", "--out", mcap.to_str().unwrap()], "2");
+    assert_eq!(code, 0, "{text}");
+    let manifests = text.lines().find(|l| l.contains("controller/manifest")).unwrap_or_default().to_string();
+    assert!(manifests.split_whitespace().nth(1) == Some("1"), "a late recorder gets the manifest: {text}");
+
+    // A refused command changes nothing: feedback off, then on with a gain out of range.
+    assert_eq!(ns.ctl(&["feedback", "off"], "2").0, 0);
+    for bad in ["--gain=-1", "--gain=inf", "--gain=NaN"] {
+        let (code, text) = ns.ctl(&["feedback", "on", bad], "2");
+        assert_eq!(code, 4, "{bad}: {text}");
+        let v = status(&ns).unwrap();
+        assert_eq!((v["feedback"].as_bool(), v["feedback_gain"].as_f64()), (Some(false), Some(gain)), "{bad}: {v}");
+    }
+    let (code, text) = ns.ctl(&["feedback", "off", "--gain", "2"], "2");
+    assert_eq!(code, 2, "a gain for feedback that is off is a usage error: {text}");
+    assert_eq!(ns.ctl(&["feedback", "on", "--gain", "2.5"], "2").0, 0);
+    let v = status(&ns).unwrap();
+    assert_eq!((v["feedback"].as_bool(), v["feedback_gain"].as_f64()), (Some(true), Some(2.5)), "{v}");
 }
 
 /// Real time, both processes, 6 s at 50 Hz: the loop keeps its rate (about 300 ticks and 300

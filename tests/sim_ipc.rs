@@ -21,6 +21,12 @@ fn lockstep_simulator_follows_targets_over_shared_memory() {
     assert_eq!(first.seq, 0);
     assert!(first.is_valid());
 
+    // One robot per namespace: a second simulator is refused (exit 3) and the first runs on.
+    let second = ns.command("ur5e-sim").args(["--mode", "lockstep", "--duration", "30"]).output().unwrap();
+    let text = String::from_utf8_lossy(&second.stderr);
+    assert_eq!(second.status.code(), Some(3), "{text}");
+    assert!(text.contains("robot/state") && text.contains("another robot"), "{text}");
+
     // Move joint 0 by 0.2 rad and hold; lockstep advances 20 ms per target.
     let mut goal = first.q;
     goal[0] += 0.2;
@@ -71,4 +77,35 @@ fn simulator_refuses_a_bad_config() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("physics.rate_hz") && err.contains("sim.toml"), "{err}");
+}
+
+/// `ur5e-sim` in real time stops cleanly on SIGTERM (how systemd stops a service) and on
+/// SIGINT: exit 0, its summary printed and its `--report` written.
+#[test]
+fn simulator_stops_cleanly_on_sigterm_and_sigint() {
+    let dir = tempfile::tempdir().unwrap();
+    for (signal, name) in [(libc::SIGTERM, "sigterm"), (libc::SIGINT, "sigint")] {
+        let ns = common::Namespace::new(&format!("sim_{name}"));
+        let report = dir.path().join(format!("{name}.json"));
+        let mut sim = common::Child(
+            ns.command("ur5e-sim")
+                .args(["--mode", "realtime", "--report", report.to_str().unwrap()])
+                .stdout(std::process::Stdio::piped())
+                .spawn()
+                .unwrap(),
+        );
+        let node = ns.node("sim-signal-test");
+        let states = node.robot_state().unwrap().receiver().unwrap();
+        common::wait_for(|| states.wait_latest(Duration::from_millis(100)).unwrap(), Duration::from_secs(10))
+            .expect("the simulator runs");
+        // SAFETY: signals a child process this test started and still owns.
+        unsafe { libc::kill(sim.0.id() as i32, signal) };
+        let status = common::wait_exit(&mut sim, Duration::from_secs(10));
+        let mut out = String::new();
+        std::io::Read::read_to_string(sim.0.stdout.as_mut().unwrap(), &mut out).unwrap();
+        assert_eq!(status.code(), Some(0), "{name}: {status:?}; {out}");
+        assert!(out.contains("ur5e-sim:") && out.contains("simulated"), "{name}: the summary: {out}");
+        let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+        assert!(json.is_object(), "{name}: {json}");
+    }
 }

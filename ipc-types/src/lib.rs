@@ -361,6 +361,9 @@ wire_enum! {
         ForceNoise = 7,
         /// Measure the feedback's lag τ now (feedback held off for the window).
         Calibrate = 8,
+        /// Interactive feedback on with the gain g = `value` (1/s), in one request: a refused
+        /// gain leaves the feedback as it was.
+        FeedbackOn = 9,
     }
 }
 

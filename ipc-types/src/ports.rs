@@ -4,7 +4,7 @@
 //!
 //! | service | message | ports |
 //! |---|---|---|
-//! | `robot/state` (+ event) | [`RobotState`] | [`Node::robot_state`] → [`Sender`] / [`Receiver`] |
+//! | `robot/state` (+ event) | [`RobotState`] | [`Node::robot_state`]: **one** sender per robot |
 //! | `robot/target` (+ event) | [`PdTarget`] | [`Node::pd_target`]: **one** sender per robot |
 //! | `sim/command` | [`SimCommand`] | [`Node::sim_commands`] → [`Publisher`] / [`Subscriber`] |
 //! | `telemetry` | [`Telemetry`] | [`Node::telemetry`] → [`Publisher`] / [`Subscriber`] |
@@ -17,10 +17,16 @@
 //! every sample in order with room for [`RECORD_BUFFER`] of them ([`Channel::recording_receiver`],
 //! for recorders): the services keep that room for each subscriber.
 //!
-//! One controller per robot: `robot/target` admits a single publisher and `control` a single
-//! server, so a second controller in the same namespace gets [`IpcError::Claimed`] at start-up
-//! instead of publishing beside the first. The claims of a process that died without closing
-//! them (SIGKILL) are removed by [`Node::new`] before it opens anything.
+//! One robot and one controller per namespace: `robot/state` admits a single publisher (the
+//! simulator or the robot's bridge), `robot/target` and `controller/ticks` a single publisher and
+//! `control` a single server (the controller), so a second robot or controller in the same
+//! namespace gets [`IpcError::Claimed`] at start-up instead of publishing beside the first. The
+//! claims of a process that died without closing them (SIGKILL) are removed by [`Node::new`]
+//! before it opens anything.
+//!
+//! iceoryx2 hands a service's history to a new subscriber only when a publisher sends or calls
+//! [`Publisher::update_connections`]; a publisher that sends once and keeps it (the manifest)
+//! calls the latter regularly.
 
 use core::time::Duration;
 use std::time::Instant;
@@ -61,16 +67,53 @@ pub enum IpcError {
     },
     /// The service's single slot is taken by another live process.
     #[error(
-        "'{service}' already has its {role} (another controller for this robot is running); stop it first, or give \
-         this one its own namespace with ${}",
+        "'{service}' already has its {} ({}); stop it first, or give this one its own namespace with ${}",
+        role.slot(),
+        role.holder(),
         service::NAMESPACE_ENV
     )]
     Claimed {
         /// The service's full name.
         service: String,
-        /// The slot: "target publisher" or "command server".
-        role: &'static str,
+        /// The slot.
+        role: Role,
     },
+}
+
+/// A single-holder slot of a service: what makes a robot and its controller one of each per
+/// namespace.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// `robot/state`'s publisher: the robot (simulator or bridge).
+    StatePublisher,
+    /// `robot/target`'s publisher: the controller.
+    TargetPublisher,
+    /// `controller/ticks`' publisher: the controller.
+    TickPublisher,
+    /// `control`'s server: the controller.
+    CommandServer,
+}
+
+impl Role {
+    /// The slot, as the error names it.
+    pub fn slot(self) -> &'static str {
+        match self {
+            Role::StatePublisher => "state publisher",
+            Role::TargetPublisher => "target publisher",
+            Role::TickPublisher => "tick publisher",
+            Role::CommandServer => "command server",
+        }
+    }
+
+    /// Who holds it.
+    pub fn holder(self) -> &'static str {
+        match self {
+            Role::StatePublisher => "another robot, simulator or bridge, publishes this robot's states",
+            Role::TargetPublisher | Role::TickPublisher | Role::CommandServer => {
+                "another controller for this robot is running"
+            }
+        }
+    }
 }
 
 fn failed<E: std::error::Error + Send + Sync + 'static>(what: impl Into<String>) -> impl FnOnce(E) -> IpcError {
@@ -111,9 +154,15 @@ impl Node {
         format!("{}/{name}", self.namespace)
     }
 
-    /// Robot states, simulator (or robot bridge) → controller: the newest one matters.
+    /// Robot states, simulator (or robot bridge) → controller: the newest one matters. One
+    /// publisher per robot (see the module docs).
     pub fn robot_state(&self) -> Result<Channel<RobotState>, IpcError> {
-        Channel::open(&self.node, self.service(service::ROBOT_STATE), &self.service(service::ROBOT_STATE_EVENT), None)
+        Channel::open(
+            &self.node,
+            self.service(service::ROBOT_STATE),
+            &self.service(service::ROBOT_STATE_EVENT),
+            Some(Role::StatePublisher),
+        )
     }
 
     /// PD targets, controller → simulator: one publisher per robot (see the module docs).
@@ -122,7 +171,7 @@ impl Node {
             &self.node,
             self.service(service::PD_TARGET),
             &self.service(service::PD_TARGET_EVENT),
-            Some("target publisher"),
+            Some(Role::TargetPublisher),
         )
     }
 
@@ -138,7 +187,7 @@ impl Node {
 
     /// One record per tick of the controller (introspection and recording): one publisher.
     pub fn ticks(&self) -> Result<Topic<TickRecord>, IpcError> {
-        Topic::open(&self.node, self.service(service::TICKS), 0, RECORD_BUFFER, Some("tick publisher"))
+        Topic::open(&self.node, self.service(service::TICKS), 0, RECORD_BUFFER, Some(Role::TickPublisher))
     }
 
     /// Every operator's command with the controller's answer.
@@ -209,7 +258,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Channel<T> {
         node: &iceoryx2::node::Node<Svc>,
         name: String,
         ev: &str,
-        sole_publisher: Option<&'static str>,
+        sole_publisher: Option<Role>,
     ) -> Result<Self, IpcError> {
         let svc: ServiceName = ev.try_into().map_err(failed(format!("service name '{ev}'")))?;
         let event = node
@@ -338,7 +387,7 @@ pub struct Topic<T: std::fmt::Debug + ZeroCopySend + 'static> {
     name: String,
     data: publish_subscribe::PortFactory<Svc, T, ()>,
     /// Some(role): the service admits one publisher, and a second is refused as that role.
-    sole_publisher: Option<&'static str>,
+    sole_publisher: Option<Role>,
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Topic<T> {
@@ -347,7 +396,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Topic<T> {
         name: String,
         history: usize,
         buffer: usize,
-        sole_publisher: Option<&'static str>,
+        sole_publisher: Option<Role>,
     ) -> Result<Self, IpcError> {
         let max_publishers = if sole_publisher.is_some() { 1 } else { 4 };
         Ok(Self { data: pubsub::<T>(node, &name, history, buffer, max_publishers)?, name, sole_publisher })
@@ -396,6 +445,14 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Publisher<T> {
         sample.write_payload(value).send().map_err(failed(format!("send on '{}'", self.name)))?;
         Ok(())
     }
+
+    /// Connects subscribers that arrived since the last send and hands them the service's
+    /// history. iceoryx2 does this only on a send, so a publisher that sends once (the run's
+    /// manifest) calls this regularly for late subscribers to see what it keeps.
+    pub fn update_connections(&self) -> Result<(), IpcError> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        self.publisher.update_connections().map_err(failed(format!("connect new subscribers of '{}'", self.name)))
+    }
 }
 
 /// Receives from a [`Topic`], in order.
@@ -435,7 +492,7 @@ impl ControlService {
     pub fn server(&self) -> Result<ControlServer, IpcError> {
         let server = self.factory.server_builder().create().map_err(|e| match e {
             ServerCreateError::ExceedsMaxSupportedServers => {
-                IpcError::Claimed { service: self.name.clone(), role: "command server" }
+                IpcError::Claimed { service: self.name.clone(), role: Role::CommandServer }
             }
             e => failed(format!("create server on '{}'", self.name))(e),
         })?;
@@ -529,22 +586,41 @@ mod tests {
     }
 
     #[test]
-    fn a_second_target_publisher_and_command_server_are_refused_until_the_first_goes() {
+    fn a_second_robot_target_publisher_and_command_server_are_refused_until_the_first_goes() {
         let a = node("claim", "a");
         let b = node("claim", "b");
+        let robot = a.robot_state().unwrap().sender().unwrap();
         let first = a.pd_target().unwrap().sender().unwrap();
         let server = a.control().unwrap().server().unwrap();
+        let err = b.robot_state().unwrap().sender().err().expect("a second robot");
+        assert!(matches!(err, IpcError::Claimed { role: Role::StatePublisher, .. }), "{err}");
+        assert!(err.to_string().contains("robot/state") && err.to_string().contains("another robot"), "{err}");
         let err = b.pd_target().unwrap().sender().err().expect("a second target publisher");
-        assert!(matches!(err, IpcError::Claimed { role: "target publisher", .. }), "{err}");
+        assert!(matches!(err, IpcError::Claimed { role: Role::TargetPublisher, .. }), "{err}");
         assert!(err.to_string().contains("robot/target"), "{err}");
         let err = b.control().unwrap().server().err().expect("a second command server");
-        assert!(matches!(err, IpcError::Claimed { role: "command server", .. }), "{err}");
+        assert!(matches!(err, IpcError::Claimed { role: Role::CommandServer, .. }), "{err}");
         // Receivers and clients are unlimited by the claim.
         let _rx = b.pd_target().unwrap().receiver().unwrap();
         let _client = b.control().unwrap().client().unwrap();
-        drop((first, server));
+        drop((robot, first, server));
+        b.robot_state().unwrap().sender().expect("the robot's slot is free again");
         b.pd_target().unwrap().sender().expect("the slot is free again");
         b.control().unwrap().server().expect("the server slot is free again");
+    }
+
+    #[test]
+    fn a_late_subscriber_gets_the_kept_manifest_once_the_publisher_updates_its_connections() {
+        let a = node("manifest", "a");
+        let b = node("manifest", "b");
+        let publisher = a.manifest().unwrap().publisher().unwrap();
+        let sent = RunManifest::new(7, 20_000_000, "[loop]\n", &"a".repeat(64)).unwrap();
+        publisher.send(sent).unwrap();
+        let late = b.manifest().unwrap().subscriber().unwrap();
+        assert_eq!(late.receive().unwrap(), None, "iceoryx2 hands history over only when the publisher acts");
+        publisher.update_connections().unwrap();
+        let got = late.receive().unwrap().expect("the kept manifest");
+        assert_eq!((got.started_ns, got.period_ns), (7, 20_000_000));
     }
 
     #[test]

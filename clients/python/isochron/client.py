@@ -20,7 +20,7 @@ NAMESPACE_ENV = "ISOCHRON_NAMESPACE"
 
 # (service, message, history, subscriber buffer, max publishers): as ipc-types opens them.
 _TOPICS = {
-    "state": ("robot/state", m.RobotState, 1, 1024, 4),
+    "state": ("robot/state", m.RobotState, 1, 1024, 1),
     "target": ("robot/target", m.PdTarget, 1, 1024, 1),
     "ticks": ("controller/ticks", m.TickRecord, 0, 1024, 1),
     "telemetry": ("telemetry", m.Telemetry, 1, 4, 4),

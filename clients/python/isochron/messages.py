@@ -215,6 +215,7 @@ CONTROL_KINDS = {
     "feedback_gain": 6,
     "force_noise": 7,
     "calibrate": 8,
+    "feedback_on": 9,
 }
 
 #: Bits of ``TickRecord.flags``.

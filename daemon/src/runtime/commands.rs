@@ -127,7 +127,7 @@ impl Commands {
                     format!("feedback {}", if on { "on" } else { "off" }),
                 )
             }
-            ControlKind::FeedbackGain => {
+            ControlKind::FeedbackGain | ControlKind::FeedbackOn => {
                 if !within(v, GAIN) {
                     return out_of("feedback gain (1/s)", GAIN);
                 }
@@ -136,6 +136,13 @@ impl Commands {
                 }
                 // The loop rescales the configured gains (uniform or scaled) and keeps φ_ff and
                 // the schedule.
+                if kind == ControlKind::FeedbackOn {
+                    let params = TickParams { feedback: true, ..self.params };
+                    return Decision::accept(
+                        Action::Loop(Update::FeedbackOn { params, gain: v }),
+                        format!("feedback on, gain {v} 1/s (shape and φ_ff kept)"),
+                    );
+                }
                 Decision::accept(Action::Loop(Update::Gain(v)), format!("feedback gain {v} 1/s (shape and φ_ff kept)"))
             }
             ControlKind::Calibrate => {
@@ -162,6 +169,10 @@ impl Commands {
         match action {
             Action::Loop(Update::Params(p)) => self.params = *p,
             Action::Loop(Update::Gain(g)) => self.telemetry.feedback_gain = *g,
+            Action::Loop(Update::FeedbackOn { params, gain }) => {
+                self.params = *params;
+                self.telemetry.feedback_gain = *gain;
+            }
             Action::Loop(Update::Calibrate) => self.telemetry.calibration = 1,
             _ => {}
         }
@@ -221,9 +232,25 @@ mod tests {
     }
 
     #[test]
+    fn feedback_on_with_a_gain_is_all_or_nothing() {
+        let mut c = Commands::new(TickParams { speed: 1.0, scale: 1.0, feedback: false }, PolicyKind::PhaseAmplitude);
+        for bad in [-1.0, f64::INFINITY, f64::NAN, 101.0] {
+            let d = c.decide(&ControlCommand::new(ControlKind::FeedbackOn, bad));
+            assert!(d.action.is_none() && d.message.contains("[0, 100]"), "{bad}: {}", d.message);
+        }
+        assert_eq!(c.snapshot().feedback_on, 0, "a refused gain leaves the feedback off");
+        let d = c.decide(&ControlCommand::new(ControlKind::FeedbackOn, 2.5));
+        let Some(Action::Loop(Update::FeedbackOn { params, gain })) = &d.action else { panic!("{d:?}") };
+        assert_eq!((params.feedback, params.speed, *gain), (true, 1.0, 2.5));
+        c.carried_out(d.action.as_ref().unwrap());
+        let t = c.snapshot();
+        assert_eq!((t.feedback_on, t.feedback_gain), (1, 2.5));
+    }
+
+    #[test]
     fn the_dmp_refuses_feedback_commands_and_a_running_calibration_refuses_another() {
         let c = commands(PolicyKind::Dmp);
-        for kind in [ControlKind::FeedbackGain, ControlKind::Calibrate] {
+        for kind in [ControlKind::FeedbackGain, ControlKind::FeedbackOn, ControlKind::Calibrate] {
             let d = c.decide(&ControlCommand::new(kind, 1.0));
             assert!(d.action.is_none() && d.message.contains("dmp policy has no feedback"), "{}", d.message);
         }

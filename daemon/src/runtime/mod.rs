@@ -103,8 +103,15 @@ pub enum Update {
     Params(TickParams),
     /// The whole feedback shape (SIGHUP).
     Gains(Gains),
-    /// A new full gain g that keeps the shape (`isochronctl feedback on --gain`).
+    /// A new full gain g that keeps the shape.
     Gain(f64),
+    /// Feedback on with a new full gain, together (`isochronctl feedback on --gain`).
+    FeedbackOn {
+        /// The settings, feedback on.
+        params: TickParams,
+        /// The full gain g (1/s).
+        gain: f64,
+    },
     /// A lag set by hand (SIGHUP with `lag_s`).
     Lag(Lag),
     /// Measure the lag now.
@@ -273,6 +280,10 @@ impl Loop {
                     }
                     Update::Gain(g) => {
                         let _ = policy.set_gain(g);
+                    }
+                    Update::FeedbackOn { params, gain } => {
+                        let _ = policy.set_gain(gain);
+                        self.params = params;
                     }
                     Update::Lag(l) => {
                         policy.set_lag(l);

@@ -11,7 +11,7 @@ mod recording;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
 use ipc_types::ports::RequestError;
 use ipc_types::{CommandReply, ControlKind, PolicyKind, Telemetry, text_str};
 use isochron::feedback::{CalibrationState, LagSource};
@@ -64,7 +64,8 @@ enum Command {
         #[arg(long)]
         scale: f64,
     },
-    /// Interactive feedback on or off, optionally with a new gain g (1/s).
+    /// Interactive feedback on or off; on optionally with a new gain g (1/s), in one request
+    /// (a refused gain changes nothing).
     Feedback {
         state: OnOff,
         #[arg(long)]
@@ -184,6 +185,14 @@ fn main() -> ExitCode {
     // the closed pipe. SAFETY: restores a signal's default action before any thread exists.
     unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     let cli = Cli::parse();
+    if let Command::Feedback { state: OnOff::Off, gain: Some(_) } = &cli.command {
+        Cli::command()
+            .error(
+                clap::error::ErrorKind::ArgumentConflict,
+                "--gain goes with `feedback on`: a gain for feedback that is off would take a second request",
+            )
+            .exit();
+    }
     let offline = match &cli.command {
         Command::Demo(a) => Some(("demo", demo::run(a).map(|()| ExitCode::SUCCESS))),
         Command::Record(a) => Some(("record", recording::record(a))),
@@ -227,15 +236,14 @@ fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
         Command::Anomaly { duration } => (ControlKind::Anomaly, *duration),
         Command::Slow { factor } => (ControlKind::SlowMotion, *factor),
         Command::Reshape { scale } => (ControlKind::Reshape, *scale),
+        // On with a gain is one request, so that a refused gain leaves the feedback as it was.
+        Command::Feedback { state: OnOff::On, gain: Some(g) } => (ControlKind::FeedbackOn, *g),
         Command::Feedback { state, .. } => (ControlKind::Feedback, if matches!(state, OnOff::On) { 1.0 } else { 0.0 }),
         Command::Noise { sigma } => (ControlKind::ForceNoise, *sigma),
         Command::Calibrate { .. } => (ControlKind::Calibrate, 0.0),
     };
     let client = Client::new()?;
     let mut reply = client.request(kind, value, timeout)?;
-    if let (Command::Feedback { gain: Some(g), .. }, true) = (&cli.command, reply.accepted == 1) {
-        reply = client.request(ControlKind::FeedbackGain, *g, timeout)?;
-    }
     if let (Command::Calibrate { no_wait: false }, true) = (&cli.command, reply.accepted == 1) {
         // The window is about one period of the model plus the settle time: poll until the
         // loop reports a result (or give up after a minute).

@@ -7,6 +7,7 @@ use std::sync::atomic::AtomicBool;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use ipc_types::ports::IpcError;
 use isochron_rtde::RtdeError;
 use isochron_rtde::bridge::{self, BridgeConfig};
 
@@ -16,7 +17,8 @@ use isochron_rtde::bridge::{self, BridgeConfig};
     version,
     about = "Bridge isochrond (iceoryx2) to a UR robot (RTDE 30004, URScript 30002), and its dashboard (29999)",
     after_help = "Exit status: 0 stopped by SIGTERM/SIGINT; 1 an error (connection, config, robot; the message says \
-                  which); 2 bad arguments; 3 another RTDE client holds the servo registers."
+                  which); 2 bad arguments; 3 the robot is taken: another RTDE client holds the servo registers, or \
+                  another robot (simulator or bridge) already publishes states in this namespace."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -78,7 +80,10 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("isochron-rtde: error: {e:#}");
-            let in_use = e.chain().any(|c| matches!(c.downcast_ref::<RtdeError>(), Some(RtdeError::InUse { .. })));
+            let in_use = e.chain().any(|c| {
+                matches!(c.downcast_ref::<RtdeError>(), Some(RtdeError::InUse { .. }))
+                    || matches!(c.downcast_ref::<IpcError>(), Some(IpcError::Claimed { .. }))
+            });
             ExitCode::from(if in_use { 3 } else { 1 })
         }
     }

@@ -4,11 +4,12 @@ use std::io::{BufRead, Write};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use glam::DVec3;
+use ipc_types::ports::IpcError;
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use serde::{Deserialize, Serialize};
 use ur5e::JointVec;
@@ -21,7 +22,8 @@ use ur5e_sim::demo::{self, Lemniscate, Start};
     version,
     about = "UR5e simulator: rigid-body dynamics, joint PD servo, disturbances, shared-memory IPC",
     after_help = "Exit status: 0 done (duration reached, Shutdown command, SIGTERM/SIGINT); 1 an error (the \
-                  message says which); 2 bad arguments."
+                  message says which); 2 bad arguments; 3 another robot (simulator or bridge) already publishes \
+                  states in this namespace."
 )]
 #[command(args_conflicts_with_subcommands = true)]
 struct Cli {
@@ -146,7 +148,8 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("ur5e-sim: error: {e:#}");
-            ExitCode::FAILURE
+            let claimed = e.chain().any(|c| matches!(c.downcast_ref::<IpcError>(), Some(IpcError::Claimed { .. })));
+            ExitCode::from(if claimed { 3 } else { 1 })
         }
     }
 }
@@ -172,8 +175,10 @@ fn run(a: RunArgs) -> Result<()> {
     }
     cfg.validate()?;
     let stop = Arc::new(AtomicBool::new(false));
-    let s = stop.clone();
-    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed)).context("cannot install the signal handler")?;
+    // Both: systemd stops a service with SIGTERM, a terminal with SIGINT.
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, stop.clone()).context("cannot install signal handlers")?;
+    }
     let recorder = a.record.as_deref().map(ur5e_sim::run::Recorder::create).transpose()?;
     let summary = ur5e_sim::run::run(&cfg, a.seed, stop, recorder)?;
     println!(

@@ -172,7 +172,14 @@ impl Recorder {
 
 pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Option<Recorder>) -> Result<Summary> {
     let node = Node::new("ur5e-sim")?;
-    let states = node.robot_state()?.sender()?;
+    // Serving RTDE, the bridge is the robot on robot/state (one publisher per robot).
+    let states = if cfg.rtde.enabled { None } else { Some(node.robot_state()?.sender()?) };
+    let send_state = |msg: RobotState| -> Result<()> {
+        if let Some(s) = &states {
+            s.send(msg)?;
+        }
+        Ok(())
+    };
     let targets = node.pd_target()?.receiver()?.spinning(Duration::from_micros(cfg.ipc.lockstep_spin_us.into()));
     let commands = node.sim_commands()?.subscriber()?;
     let mut sim = Sim::new(cfg, seed);
@@ -193,7 +200,7 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
     let mut publish = |msg: RobotState, sim: &Sim, summary: &mut Summary| -> Result<()> {
         match rtde.borrow().as_ref() {
             Some(r) => r.update(sim),
-            None => states.send(msg)?,
+            None => send_state(msg)?,
         }
         latency.borrow_mut().published(msg.seq, clock::now_ns());
         if let Some(r) = recorder.as_mut() {
@@ -235,7 +242,7 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
                 let Some(t) = targets.wait_latest(Duration::from_millis(100))? else {
                     // Nobody answered: re-send the current state (same seq) so that a
                     // controller that subscribed late gets one to answer.
-                    states.send(last_msg)?;
+                    send_state(last_msg)?;
                     latency.borrow_mut().published(last_msg.seq, clock::now_ns());
                     if handle_commands(&mut sim)? {
                         break;

@@ -119,6 +119,8 @@ fn handle(
 fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
     let SideArgs { updates, events, manifest, stop, params, policy } = args;
     let SidePorts { server, sim, telemetry, control_log, manifest: manifest_port, .. } = &ports;
+    // Until it fails once: a warning every pass would bury the log.
+    let mut keep_manifest = manifest.is_some();
     if let Some(m) = manifest {
         manifest_port.send(*m)?;
     }
@@ -204,6 +206,10 @@ fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
                 message: text(&message),
                 telemetry: st.snapshot(),
             });
+        }
+        if keep_manifest && let Err(e) = manifest_port.update_connections() {
+            warn!("cannot hand the run manifest to new subscribers: {e}; late recorders will lack it");
+            keep_manifest = false;
         }
         std::thread::sleep(std::time::Duration::from_millis(5));
     }
