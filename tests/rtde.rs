@@ -228,7 +228,8 @@ fn the_demo_runs_through_the_rtde_bridge_and_keeps_the_tempo() {
 }
 
 /// The bridge's safety: a second bridge is refused (the registers are held, exit 3); when the
-/// daemon is SIGKILLed the robot is stopped within the target timeout.
+/// daemon is SIGKILLed the robot is stopped within the target timeout; SIGTERM (how systemd
+/// stops it) ends the bridge cleanly, exit 0 with its report.
 #[test]
 fn the_bridge_stops_the_robot_when_the_daemon_dies_and_refuses_a_second_bridge() {
     let ns = common::Namespace::new("bridge-safety");
@@ -237,7 +238,9 @@ fn the_bridge_stops_the_robot_when_the_daemon_dies_and_refuses_a_second_bridge()
     let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime", "--config", cfg.to_str().unwrap()]);
     let ports = ["--rtde-port".to_string(), port.to_string(), "--script-port".into(), script_port.to_string()];
     let bridge_args: Vec<&str> = ["bridge"].into_iter().chain(ports.iter().map(String::as_str)).collect();
-    let _bridge = ns.spawn("isochron-rtde", &bridge_args);
+    let report = dir.path().join("bridge.json");
+    let report_args = ["--report", report.to_str().unwrap()];
+    let mut bridge = ns.spawn("isochron-rtde", &[&bridge_args[..], &report_args[..]].concat());
     let mut watch = connect(port);
     watch.setup_outputs(&["actual_qd", "runtime_state"], 500.0).unwrap();
     watch.start().unwrap();
@@ -259,6 +262,13 @@ fn the_bridge_stops_the_robot_when_the_daemon_dies_and_refuses_a_second_bridge()
     let killed = Instant::now();
     wait_until(&mut watch, "the robot stops", Duration::from_secs(2), |v| speed(v) < 0.02);
     assert!(killed.elapsed() < Duration::from_secs(1), "stopped {:?} after the daemon died", killed.elapsed());
+
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(bridge.0.id() as i32, libc::SIGTERM) };
+    let status = common::wait_exit(&mut bridge, Duration::from_secs(10));
+    assert_eq!(status.code(), Some(0), "{status:?}");
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    assert!(json.is_object(), "{json}");
 }
 
 /// A protective stop raises the flag and stops the robot; the bridge holds; after the dashboard

@@ -105,6 +105,10 @@ pub struct TickOutput {
     pub stage_ns: [u64; 4],
 }
 
+/// How long states must run forward after their sequence ran backwards before the policy
+/// restarts from the robot, s.
+pub const SOURCE_HOLD_S: f64 = 1.0;
+
 /// The tick with its safety rules, around one policy.
 pub struct Controller {
     policy: Box<dyn Policy>,
@@ -120,6 +124,10 @@ pub struct Controller {
     stopped: bool,
     /// Seconds since a reported stop ended, while the resume ramp runs.
     resuming: Option<f64>,
+    /// The newest state's sequence number.
+    last_seq: Option<u64>,
+    /// Seconds left of the hold after the states' sequence ran backwards.
+    source_hold_s: f64,
     x: Vec<f64>,
     x_des: Vec<f64>,
 }
@@ -138,6 +146,8 @@ impl Controller {
             synced: false,
             stopped: false,
             resuming: None,
+            last_seq: None,
+            source_hold_s: 0.0,
             x: vec![0.0; n],
             x_des: vec![0.0; n],
         }
@@ -275,7 +285,8 @@ impl Controller {
         // A lag measured through a fault or a control cut would be wrong: such a window ends
         // without a result (the last good lag is kept).
         let cut = state.is_some_and(|s| s.flags & ipc_types::state_flags::CONTROL_CUT != 0);
-        if cut || out.faults & (fault::STALE_STATE | fault::BAD_STATE | fault::ROBOT_STOPPED) != 0 {
+        if cut || out.faults & (fault::STALE_STATE | fault::BAD_STATE | fault::ROBOT_STOPPED | fault::STATE_SOURCE) != 0
+        {
             self.policy.interrupt_calibration();
         }
         out
@@ -301,6 +312,21 @@ impl Controller {
         if !s.is_valid() || !Self::in_range(&s.q) {
             self.synced = false;
             return self.hold(Some(s), fault::BAD_STATE);
+        }
+        // A sequence that runs backwards is a second robot publishing states or a robot that
+        // restarted: either way the states are not one robot's. Hold where it is, as for a
+        // stop, until they have run forward for SOURCE_HOLD_S, then restart from the robot.
+        // (The same number again is a state re-sent, as lockstep does.)
+        if self.last_seq.is_some_and(|last| s.seq < last) {
+            self.source_hold_s = SOURCE_HOLD_S;
+        }
+        self.last_seq = Some(s.seq);
+        if self.source_hold_s > 0.0 {
+            self.source_hold_s -= dt;
+            self.synced = false;
+            self.last = None;
+            self.stopped = true;
+            return self.hold(Some(s), fault::STATE_SOURCE);
         }
         if s.flags & ipc_types::state_flags::STOPPED != 0 {
             // A stop the robot reports lasts until someone resumes it: hold where it is (not a
@@ -527,6 +553,40 @@ mod tests {
             Limits::default(),
             home_orientation(),
         )
+    }
+
+    #[test]
+    fn states_whose_sequence_runs_backwards_hold_the_robot_until_they_run_forward_for_a_second() {
+        use std::sync::atomic::Ordering;
+        let resets = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
+        let obs = Observation::new(&names, &[0.0; 6], None).unwrap();
+        let s = home_state();
+        let target = [s.tool_pos[0] + 0.005, s.tool_pos[1], s.tool_pos[2]];
+        let policy = Fixed { pos: target, fail: false, resets: resets.clone(), speeds: Default::default() };
+        let mut c = Controller::new(Box::new(policy), obs, Limits::default(), home_orientation());
+        let p = TickParams::default();
+        let at = |seq: u64, dq: f64| {
+            let mut st = s;
+            st.seq = seq;
+            st.q[0] += dq;
+            st
+        };
+        for seq in [10, 11, 11] {
+            assert_eq!(c.tick(Some(&at(seq, 0.0)), 0.0, 0.02, &p).faults, 0, "forward, or the same state again");
+        }
+        // Two robots interleaved (or a restart): held at the measured joints, not the last target.
+        let back = at(3, 0.01);
+        let held = c.tick(Some(&back), 0.0, 0.02, &p);
+        assert_eq!(held.faults, fault::STATE_SOURCE, "{held:?}");
+        assert!(held.send && held.q == back.q, "{held:?}");
+        // A second of states running forward (50 ticks) ends the hold; one restart from the robot.
+        for k in 0..49 {
+            assert_eq!(c.tick(Some(&at(4 + k, 0.01)), 0.0, 0.02, &p).faults, fault::STATE_SOURCE, "tick {k}");
+        }
+        assert_eq!(resets.load(Ordering::Relaxed), 1, "no restart while held");
+        assert_eq!(c.tick(Some(&at(60, 0.01)), 0.0, 0.02, &p).faults, 0);
+        assert_eq!(resets.load(Ordering::Relaxed), 2);
     }
 
     #[test]

@@ -445,6 +445,10 @@ pub mod fault {
     /// running its servo program): the measured position is held, and the policy restarts
     /// from the robot when the stop ends.
     pub const ROBOT_STOPPED: u32 = 1 << 4;
+    /// The robot states' sequence ran backwards in the last second: a second source of states
+    /// or a robot that restarted. The measured position is held, and the policy restarts from
+    /// the robot once the states have run forward for a second.
+    pub const STATE_SOURCE: u32 = 1 << 5;
 }
 
 /// Percentiles of one HDR histogram, in microseconds.

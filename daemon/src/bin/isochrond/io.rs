@@ -169,6 +169,7 @@ fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
                             (fault::LIMIT, "limit"),
                             (fault::OVERRUN, "overrun"),
                             (fault::ROBOT_STOPPED, "robot stopped"),
+                            (fault::STATE_SOURCE, "states not from one robot"),
                         ] {
                             if f & bit != 0 {
                                 v.push(n);
