@@ -11,13 +11,14 @@ use ipc_types::{Mode, PolicyKind};
 use ur5e::MAX_JOINT_SPEED;
 
 use crate::control::{
-    Limits, MAX_RESUME_RAMP_S, MAX_ROD_TILT_DEG, MAX_TARGET_LEAD_RAD, MAX_TOOL_LEAD_M, MAX_TOOL_LEAD_S,
+    Controller, Limits, MAX_RESUME_RAMP_S, MAX_ROD_TILT_DEG, MAX_TARGET_LEAD_RAD, MAX_TOOL_LEAD_M, MAX_TOOL_LEAD_S,
+    home_orientation,
 };
 use crate::dmp::Dmp;
 use crate::feedback::{CalibrationConfig, Gains, Lag, MAX_LAG_S};
 use crate::latent::Flow;
 use crate::observe::{DEFAULT_ROD_AXIS, Observation, Rod};
-use crate::policy::{DmpPolicy, PhaseAmplitudePolicy, Policy};
+use crate::policy::{DmpPolicy, PhaseAmplitudePolicy, Policy, TickParams};
 use crate::{ModelCard, PhaseAmplitudeModel};
 
 /// The daemon's config file (`config/isochrond.toml`), strict: unknown fields are refused.
@@ -357,6 +358,20 @@ impl DaemonConfig {
 
     /// Loads the model and builds the configured policy; returns it with the model's card and
     /// observation layout.
+    /// The controller this config describes (its policy, observables and limits, the tool held
+    /// at the home orientation) and the model's card: the one place a daemon, a replay or a
+    /// test builds the daemon's controller.
+    pub fn build_controller(&self) -> Result<(Controller, ModelCard)> {
+        let (policy, card, obs) = self.build_policy()?;
+        Ok((Controller::new(policy, obs, self.limits.clone(), home_orientation()), card))
+    }
+
+    /// The operator's settings at start: the model's speed and size, feedback as configured.
+    pub fn initial_params(&self) -> TickParams {
+        TickParams { speed: 1.0, scale: 1.0, feedback: self.feedback.enabled }
+    }
+
+    /// The policy alone, its card and observables (see [`Self::build_controller`]).
     pub fn build_policy(&self) -> Result<(Box<dyn Policy>, ModelCard, Observation)> {
         let model = PhaseAmplitudeModel::load(&self.model)
             .with_context(|| format!("cannot load the model in {}", self.model.display()))?;
@@ -398,6 +413,13 @@ mod tests {
     fn shipped() -> DaemonConfig {
         DaemonConfig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/isochrond.toml"))
             .expect("the shipped daemon config loads")
+    }
+
+    /// The experiments' closed loop runs `Limits::default()`: the shipped limits, as long as
+    /// this holds.
+    #[test]
+    fn the_shipped_config_is_the_built_in_defaults() {
+        assert_eq!(shipped().limits, Limits::default());
     }
 
     #[test]

@@ -803,8 +803,7 @@ mod tests {
         let mut cfg = crate::config::DaemonConfig::load(&dir.join("config/isochrond.toml")).unwrap();
         cfg.model = dir.join(&cfg.model);
         cfg.feedback.lag_s = Some(0.2);
-        let (policy, _, obs) = cfg.build_policy().unwrap();
-        Controller::new(policy, obs, cfg.limits, home_orientation())
+        cfg.build_controller().unwrap().0
     }
 
     #[test]

@@ -9,6 +9,9 @@
 //! non-blocking sends. Its own code allocates nothing; tract allocates each op's
 //! output tensor (67 allocations per tick for the shipped model; docs/DESIGN.md).
 //!
+//! [`Step`] is the tick as every driver runs it, updates applied in one way: this loop, the
+//! replay of a recording (`isochron-record`) and the experiments' closed loop.
+//!
 //! Lifecycle of a run: [`Loop::run`] ticks until `stop` is set, then returns its
 //! [`LoopStats`]. In [`Mode::Realtime`] it sleeps to absolute deadlines and counts overruns; in
 //! [`Mode::Lockstep`] it ticks once per new state (and once per stale limit without one, so the
@@ -24,7 +27,7 @@ use std::time::Duration;
 use crossbeam_channel::{Receiver, Sender, TrySendError};
 use ipc_types::{MAX_LATENT, MAX_OBS, Mode, PdTarget, RobotState, Telemetry, TickRecord, fault, tick_flags};
 
-use crate::control::{Controller, Limits};
+use crate::control::{Controller, Limits, TickOutput};
 use crate::feedback::{CalibrationState, Lag};
 use crate::policy::{Gains, TickParams};
 use crate::stats::LoopStats;
@@ -141,6 +144,8 @@ pub enum Event {
     Calibration(CalibrationState),
     /// A port failed (the tick then holds, as for a stale state).
     PortFailed(&'static str),
+    /// The policy refused an update the side thread had accepted (why).
+    UpdateRefused(&'static str),
     /// The calibrated lag τ (s) is at least `[limits] max_tool_lead_s` (s): the tool-lead
     /// bound will hold the robot back on the nominal motion.
     LagExceedsToolLead {
@@ -151,12 +156,71 @@ pub enum Event {
     },
 }
 
-/// The loop: the controller, its settings and its rate.
-pub struct Loop {
+/// One tick as every driver runs it (the daemon's [`Loop`], a recording's replay, the
+/// experiments' closed loop): the controller and the operator's settings, with the updates
+/// applied between ticks in one way.
+pub struct Step {
     /// The tick with its safety rules.
     pub controller: Controller,
     /// Speed, scale, feedback on/off.
     pub params: TickParams,
+}
+
+/// What applying an [`Update`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Applied {
+    /// The [`tick_flags`] a recording needs to redo it beyond the params it records
+    /// (`RELOADED`, `CALIBRATE`).
+    pub flags: u32,
+    /// The policy's refusal, if it refused (the settings stay as they were).
+    pub refused: Option<&'static str>,
+}
+
+impl Step {
+    /// Applies `u` before the next tick.
+    pub fn apply(&mut self, u: Update) -> Applied {
+        let policy = self.controller.policy_mut();
+        let (flags, result) = match u {
+            Update::Params(p) => {
+                self.params = p;
+                (0, Ok(()))
+            }
+            Update::Gains(g) => {
+                policy.set_gains(g);
+                (tick_flags::RELOADED, Ok(()))
+            }
+            Update::Gain(g) => (0, policy.set_gain(g)),
+            Update::FeedbackOn { params, gain } => {
+                let r = policy.set_gain(gain);
+                if r.is_ok() {
+                    self.params = params;
+                }
+                (0, r)
+            }
+            Update::Lag(l) => {
+                policy.set_lag(l);
+                (tick_flags::RELOADED, Ok(()))
+            }
+            // Flagged even when refused: a replay redoes the request and meets the same refusal.
+            Update::Calibrate => (tick_flags::CALIBRATE, policy.calibrate()),
+            Update::Limits(l) => {
+                self.controller.limits = l;
+                (tick_flags::RELOADED, Ok(()))
+            }
+        };
+        Applied { flags, refused: result.err() }
+    }
+
+    /// One tick on `state`, received `age_s` ago, advancing by `dt`.
+    pub fn tick(&mut self, state: Option<&RobotState>, age_s: f64, dt: f64) -> TickOutput {
+        self.controller.tick(state, age_s, dt, &self.params)
+    }
+}
+
+/// The loop: the tick and its rate.
+pub struct Loop {
+    /// The controller and the operator's settings.
+    pub step: Step,
     /// Tick period, ns.
     pub period_ns: u64,
     /// How the loop paces itself.
@@ -220,7 +284,7 @@ impl Loop {
             if lockstep {
                 // Tick once per new state. With none for longer than the stale limit, tick
                 // anyway, so the fault is raised and the hold target sent.
-                let stale_ns = (self.controller.limits.stale_after_s * 1e9) as u64;
+                let stale_ns = (self.step.controller.limits.stale_after_s * 1e9) as u64;
                 let waited = clock.now_ns();
                 loop {
                     let left = (waited + stale_ns).saturating_sub(clock.now_ns());
@@ -271,38 +335,16 @@ impl Loop {
             let mut update_flags = 0;
             while let Ok(u) = updates.try_recv() {
                 updated = true;
-                let policy = self.controller.policy_mut();
-                match u {
-                    Update::Params(p) => self.params = p,
-                    Update::Gains(g) => {
-                        policy.set_gains(g);
-                        update_flags |= tick_flags::RELOADED;
-                    }
-                    Update::Gain(g) => {
-                        let _ = policy.set_gain(g);
-                    }
-                    Update::FeedbackOn { params, gain } => {
-                        let _ = policy.set_gain(gain);
-                        self.params = params;
-                    }
-                    Update::Lag(l) => {
-                        policy.set_lag(l);
-                        update_flags |= tick_flags::RELOADED;
-                    }
-                    Update::Calibrate => {
-                        let _ = policy.calibrate();
-                        update_flags |= tick_flags::CALIBRATE;
-                    }
-                    Update::Limits(l) => {
-                        self.controller.limits = l;
-                        update_flags |= tick_flags::RELOADED;
-                    }
+                let applied = self.step.apply(u);
+                update_flags |= applied.flags;
+                if let Some(why) = applied.refused {
+                    send(&events, Event::UpdateRefused(why));
                 }
             }
             // The state's age counts from when this loop first saw it: the simulator's clock
             // is its own.
             let age_ns = if latest.is_some() { wake.saturating_sub(latest_ns) } else { u64::MAX };
-            let out = self.controller.tick(latest.as_ref(), age_ns as f64 * 1e-9, dt, &self.params);
+            let out = self.step.tick(latest.as_ref(), age_ns as f64 * 1e-9, dt);
             let publish_start = clock.now_ns();
             if out.send {
                 seq += 1;
@@ -329,7 +371,7 @@ impl Loop {
             if out.send {
                 flags |= tick_flags::SENT;
             }
-            if self.params.feedback {
+            if self.step.params.feedback {
                 flags |= tick_flags::FEEDBACK_ON;
             }
             let tick = stats.ticks + 1;
@@ -347,7 +389,7 @@ impl Loop {
                 send(&events, Event::Faults { now: out.faults, before: faults_before });
                 faults_before = out.faults;
             }
-            if let Some(f) = self.controller.policy().feedback() {
+            if let Some(f) = self.step.controller.policy().feedback() {
                 if f.calibration != calibration {
                     // Progress is not news; a start, a result or a refusal is.
                     let progress_only = matches!(
@@ -359,7 +401,7 @@ impl Loop {
                         send(&events, Event::Calibration(calibration));
                         updated = true;
                     }
-                    let lead_s = self.controller.limits.max_tool_lead_s;
+                    let lead_s = self.step.controller.limits.max_tool_lead_s;
                     if let CalibrationState::Done { tau, .. } = calibration {
                         if tau >= lead_s {
                             send(&events, Event::LagExceedsToolLead { tau, lead_s });
@@ -408,7 +450,7 @@ impl Loop {
     fn tick_record<C: Clock>(
         &self,
         tick: u64,
-        out: &crate::control::TickOutput,
+        out: &TickOutput,
         target_seq: u64,
         state_seq: Option<u64>,
         age_ns: u64,
@@ -416,9 +458,9 @@ impl Loop {
         stage_ns: [u64; 7],
         clock: &mut C,
     ) -> TickRecord {
-        let policy = self.controller.policy();
+        let policy = self.step.controller.policy();
         let (flowed, latent) = policy.latents();
-        let (measured, desired) = self.controller.observations();
+        let (measured, desired) = self.step.controller.observations();
         let (m, n) = (latent.len().min(MAX_LATENT), measured.len().min(MAX_OBS));
         let mut r = TickRecord {
             faults: out.faults,
@@ -430,8 +472,8 @@ impl Loop {
             latent_dim: m as u32,
             obs_dim: n as u32,
             phases: policy.phases() as u32,
-            speed: self.params.speed,
-            scale: self.params.scale,
+            speed: self.step.params.speed,
+            scale: self.step.params.scale,
             gain: policy.feedback().map(|f| f.gain).unwrap_or(0.0),
             stage_ns,
             ..Default::default()
@@ -452,14 +494,14 @@ impl Loop {
     }
 
     fn telemetry(&self, stats: &LoopStats, faults: u32) -> Telemetry {
-        let fb = self.controller.policy().feedback();
+        let fb = self.step.controller.policy().feedback();
         let mut t = Telemetry {
             version: ipc_types::VERSION,
             faults,
             rate_hz: 1e9 / self.period_ns as f64,
             mode: self.mode.into(),
-            policy: self.controller.policy().kind().into(),
-            feedback_on: self.params.feedback as u32,
+            policy: self.step.controller.policy().kind().into(),
+            feedback_on: self.step.params.feedback as u32,
             reserved: 0,
             feedback_gain: fb.map(|f| f.gain).unwrap_or(0.0),
             lag_source: fb.map(|f| f.lag_source as u32).unwrap_or(0),
@@ -468,8 +510,8 @@ impl Loop {
             phase_bias: fb.map(|f| f.phase_bias).unwrap_or(0.0),
             phase_residual: fb.map(|f| f.phase_residual).unwrap_or(0.0),
             gain_schedule: fb.map(|f| f.schedule).unwrap_or(0.0),
-            speed: self.params.speed,
-            scale: self.params.scale,
+            speed: self.step.params.speed,
+            scale: self.step.params.scale,
             ..Default::default()
         };
         stats.snapshot(&mut t);

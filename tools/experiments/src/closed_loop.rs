@@ -8,6 +8,7 @@ use isochron::ModelCard;
 use isochron::control::{Controller, Limits, home_orientation};
 use isochron::observe::Observation;
 use isochron::policy::{Policy, TickParams};
+use isochron::runtime::Step;
 use isochron_train::data::{CsvOptions, Dataset, load_csv};
 use ur5e::JointVec;
 use ur5e_sim::config::SimConfig;
@@ -96,7 +97,10 @@ pub fn run(policy: Box<dyn Policy>, obs: Observation, q0: JointVec, c: &Conditio
         sim.disturbance.constant_from = a;
         sim.disturbance.constant_until = b;
     }
-    let mut ctl = Controller::new(policy, obs, Limits::default(), home_orientation());
+    // The daemon's limits: the shipped config's equal the built-in defaults
+    // (`config::tests::the_shipped_config_is_the_built_in_defaults`).
+    let controller = Controller::new(policy, obs, Limits::default(), home_orientation());
+    let mut tick = Step { controller, params: c.params };
     let substeps = (CONTROL_PERIOD / sim.dt).round() as usize;
     let sample_every = (sample_dt / sim.dt).round() as usize;
     let steps = (c.duration / sim.dt).round() as usize;
@@ -114,7 +118,7 @@ pub fn run(policy: Box<dyn Policy>, obs: Observation, q0: JointVec, c: &Conditio
             }
             let flags = ur5e_sim::run::status_flags(&sim, false);
             let state = ur5e_sim::run::state_message(&sim, (step / substeps) as u64 + 1, flags, 0);
-            let out = ctl.tick(Some(&state), 0.0, CONTROL_PERIOD, &c.params);
+            let out = tick.tick(Some(&state), 0.0, CONTROL_PERIOD);
             if out.faults != 0 {
                 trace.fault_ticks += 1;
             }
@@ -140,7 +144,7 @@ pub fn run(policy: Box<dyn Policy>, obs: Observation, q0: JointVec, c: &Conditio
         }
         sim.step();
     }
-    trace.calibration = ctl.policy().feedback().map(|f| f.calibration.to_string());
+    trace.calibration = tick.controller.policy().feedback().map(|f| f.calibration.to_string());
     Ok(trace)
 }
 

@@ -17,8 +17,9 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use ipc_types::{PdTarget, RobotState, tick_flags};
 use isochron::config::DaemonConfig;
-use isochron::control::{Controller, home_orientation};
+use isochron::control::Controller;
 use isochron::policy::TickParams;
+use isochron::runtime::{Step, Update};
 use serde::Serialize;
 
 use crate::reader::Recording;
@@ -153,8 +154,7 @@ fn rebuild(rec: &Recording, opts: &ReplayOptions) -> Result<(Controller, DaemonC
     if cfg.period_ns() != m.period_ns {
         bail!("the manifest's period {} ns does not match its config's rate {} Hz", m.period_ns, cfg.rate_hz);
     }
-    let (policy, _card, obs) = cfg.build_policy()?;
-    let controller = Controller::new(policy, obs, cfg.limits.clone(), home_orientation());
+    let (controller, _card) = cfg.build_controller()?;
     Ok((controller, cfg, m.period_ns))
 }
 
@@ -173,7 +173,8 @@ pub fn replay(rec: &Recording, opts: &ReplayOptions) -> Result<ReplayReport> {
             first.msg.seq
         );
     }
-    let (mut controller, cfg, period_ns) = rebuild(rec, opts)?;
+    let (controller, cfg, period_ns) = rebuild(rec, opts)?;
+    let mut step = Step { controller, params: cfg.initial_params() };
     let mut report = ReplayReport {
         model: cfg.model.display().to_string(),
         what_if: opts.is_what_if(),
@@ -211,20 +212,19 @@ pub fn replay(rec: &Recording, opts: &ReplayOptions) -> Result<ReplayReport> {
         } else {
             None
         };
+        // What the daemon applied before this tick, redone through the same updates: the
+        // recorded settings, the gain where it changed, a calibration where one was asked for.
         let params = TickParams { speed: r.speed, scale: r.scale, feedback: r.flags & tick_flags::FEEDBACK_ON != 0 };
-        let policy = controller.policy_mut();
-        if opts.gain.is_none() {
-            if let Some(f) = policy.feedback() {
-                if f.gain != r.gain {
-                    let _ = policy.set_gain(r.gain);
-                }
-            }
+        step.apply(Update::Params(params));
+        let gain_now = step.controller.policy().feedback().map(|f| f.gain);
+        if opts.gain.is_none() && gain_now.is_some_and(|g| g != r.gain) {
+            step.apply(Update::Gain(r.gain));
         }
         if r.flags & tick_flags::CALIBRATE != 0 {
-            let _ = policy.calibrate();
+            step.apply(Update::Calibrate);
         }
         let age_s = if state.is_some() { r.state_age_ns as f64 * 1e-9 } else { u64::MAX as f64 * 1e-9 };
-        let out = controller.tick(state.as_ref(), age_s, dt, &params);
+        let out = step.tick(state.as_ref(), age_s, dt);
         report.ticks_replayed += 1;
         let sent = r.flags & tick_flags::SENT != 0;
         if out.faults != r.faults {

@@ -139,6 +139,7 @@ fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
                     warn!("the {port} failed; the loop runs on without introspection")
                 }
                 Event::PortFailed(port) => warn!("the {port} failed; holding as for a stale state"),
+                Event::UpdateRefused(why) => warn!("the policy refused an accepted command: {why}"),
                 Event::LagExceedsToolLead { tau, lead_s } => warn!(
                     "the calibrated lag τ = {:.0} ms is at least [limits] max_tool_lead_s = {:.0} ms: the tool-lead \
                      bound will slow the robot; raise max_tool_lead_s above τ",

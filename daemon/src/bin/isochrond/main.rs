@@ -18,9 +18,7 @@ use clap::Parser;
 use ipc_types::ports::{IpcError, Node};
 use ipc_types::{Mode, PolicyKind};
 use isochron::config::{DaemonConfig, RealtimeConfig};
-use isochron::control::{Controller, home_orientation};
-use isochron::policy::TickParams;
-use isochron::runtime::{Loop, MonotonicClock, Ports, Update};
+use isochron::runtime::{Loop, MonotonicClock, Ports, Step, Update};
 use tracing::{info, warn};
 
 /// Exit statuses, as `--help` lists them.
@@ -141,7 +139,7 @@ fn cpu_time() -> (f64, f64) {
 fn run(cli: Cli) -> Result<()> {
     let started = std::time::Instant::now();
     let cfg = load_config(&cli)?;
-    let (policy, card, obs) = cfg.build_policy()?;
+    let (controller, card) = cfg.build_controller()?;
     // The flow the policy runs, for gains reloaded on SIGHUP (scaled gains follow its rates).
     let flow = card.flow()?.with_min_decay(cfg.min_decay_rate);
     let period_ns = cfg.period_ns();
@@ -159,7 +157,6 @@ fn run(cli: Cli) -> Result<()> {
         }
         m.map(Box::new)
     };
-    let controller = Controller::new(policy, obs, cfg.limits.clone(), home_orientation());
 
     let stop = Arc::new(AtomicBool::new(false));
     let hup = Arc::new(AtomicBool::new(false));
@@ -170,7 +167,7 @@ fn run(cli: Cli) -> Result<()> {
 
     let (update_tx, update_rx) = crossbeam_channel::bounded(16);
     let (event_tx, event_rx) = crossbeam_channel::bounded(64);
-    let params = TickParams { speed: 1.0, scale: 1.0, feedback: cfg.feedback.enabled };
+    let params = cfg.initial_params();
     // The command service first: it is this controller's claim on the robot, so a second
     // controller stops here, before anything of it reaches the robot.
     let side = io::Side::start(io::SideArgs {
@@ -184,7 +181,7 @@ fn run(cli: Cli) -> Result<()> {
 
     let watchdog = notify::Watchdog::from_env().map(|w| w.into_runtime());
     let rt_cfg = cfg.realtime.clone();
-    let looped = Loop { controller, params, period_ns, mode: cfg.mode };
+    let looped = Loop { step: Step { controller, params }, period_ns, mode: cfg.mode };
     let stop_loop = stop.clone();
     // Shared-memory ports belong to the thread that made them: the loop opens its own.
     let (started_tx, started_rx) = crossbeam_channel::bounded::<Result<(), IpcError>>(1);
