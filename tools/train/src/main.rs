@@ -119,7 +119,8 @@ struct EvalArgs {
     /// CSV trajectory-id column (default "trajectory" when present).
     #[arg(long, default_value = "trajectory")]
     trajectory_column: String,
-    /// Rollout length (default: the card's training horizon, or the whole trajectory).
+    /// Rollout length (default: the config's `eval_steps` or horizon with --config, else the
+    /// card's training horizon, or the whole trajectory).
     #[arg(long)]
     steps: Option<usize>,
     /// Exit with status 1 when the verdict is not usable.
@@ -446,8 +447,11 @@ fn report_phase(phase: &[Option<f64>]) {
 fn run_eval(a: EvalArgs) -> Result<()> {
     let model = PhaseAmplitudeModel::load(&a.model)?;
     let card = model.card();
+    // With a config, its held-out horizon (`eval_steps`, as the training scored it).
+    let mut config_steps = None;
     let trajectories: Vec<Vec<f64>> = if let Some(config) = &a.config {
         let pb = problem(config, Some(card.training.seed))?;
+        config_steps = Some(pb.cfg.train.eval_horizon());
         if let Some(count) = a.fresh {
             let Some(system) = pb.cfg.data.generator() else {
                 bail!("--fresh generates data: {} reads CSV files, not a built-in system", config.display())
@@ -492,7 +496,8 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     if trajectories.is_empty() {
         bail!("no held-out trajectories");
     }
-    let steps = a.steps.unwrap_or(if card.training.horizon > 0 { card.training.horizon } else { usize::MAX });
+    let card_steps = if card.training.horizon > 0 { card.training.horizon } else { usize::MAX };
+    let steps = a.steps.or(config_steps).unwrap_or(card_steps);
     let refs: Vec<&[f64]> = trajectories.iter().map(Vec::as_slice).collect();
     let (rmse, phase) = heldout_rmse(&model, &refs, steps)?;
     println!(
