@@ -500,10 +500,10 @@ impl ControlService {
     }
 
     /// An operator's end.
-    pub fn client(&self) -> Result<ControlClient, IpcError> {
+    pub fn client(self) -> Result<ControlClient, IpcError> {
         let client =
             self.factory.client_builder().create().map_err(failed(format!("create client on '{}'", self.name)))?;
-        Ok(ControlClient { client, name: self.name.clone() })
+        Ok(ControlClient { client, factory: self.factory, name: self.name })
     }
 }
 
@@ -558,14 +558,28 @@ pub enum RequestError {
 /// Sends [`ControlCommand`]s and waits for their replies.
 pub struct ControlClient {
     client: Client<Svc, ControlCommand, (), CommandReply, ()>,
+    factory: request_response::PortFactory<Svc, ControlCommand, (), CommandReply, ()>,
     name: String,
 }
 
 impl ControlClient {
-    /// Sends `cmd` and waits up to `timeout` for its reply.
+    /// Whether a controller serves the commands now.
+    pub fn has_server(&self) -> bool {
+        self.factory.dynamic_config().number_of_servers() > 0
+    }
+
+    /// Sends `cmd` and waits up to `timeout` for its reply. A request sent while no server
+    /// exists would be lost, so it first waits (within the same `timeout`) for a controller
+    /// that is starting.
     pub fn request(&self, cmd: ControlCommand, timeout: Duration) -> Result<CommandReply, RequestError> {
-        let pending = self.client.send_copy(cmd).map_err(failed(format!("send a request on '{}'", self.name)))?;
         let start = Instant::now();
+        while !self.has_server() {
+            if start.elapsed() >= timeout {
+                return Err(RequestError::NoReply { service: self.name.clone(), timeout });
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let pending = self.client.send_copy(cmd).map_err(failed(format!("send a request on '{}'", self.name)))?;
         while start.elapsed() < timeout {
             match pending.receive().map_err(failed(format!("receive a reply on '{}'", self.name)))? {
                 Some(r) => return Ok(*r.payload()),

@@ -187,7 +187,8 @@ fn run(world: &Rc<World>, mode: Mode, updates: &[Update], watchdog_ns: Option<u6
             counter.fetch_add(1, Ordering::Relaxed);
         }),
     });
-    let looped = Loop { step: Step { controller: controller(), params: TickParams::default() }, period_ns: PERIOD_NS, mode };
+    let looped =
+        Loop { step: Step { controller: controller(), params: TickParams::default() }, period_ns: PERIOD_NS, mode };
     let stats = looped.run(Ports {
         clock: FakeClock { world: world.clone(), stop: &stop },
         states: FakeStates(world.clone()),
