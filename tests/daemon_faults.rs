@@ -52,8 +52,9 @@ fn bad_models_refused_commands_and_vanished_peers() {
     assert_eq!(code, 3, "{text}");
     assert!(text.contains("not running"), "{text}");
 
-    // A client started before the daemon waits for it, up to its --timeout.
-    let mut early = common::Child(ns.command("isochronctl").args(["status", "--timeout", "20"]).spawn().unwrap());
+    // A client started before the daemon waits for it, up to its --timeout (every command
+    // does; `wait` does only that).
+    let mut early = common::Child(ns.command("isochronctl").args(["wait", "--timeout", "20"]).spawn().unwrap());
     std::thread::sleep(Duration::from_millis(500));
 
     // Simulator and daemon in lockstep.
@@ -62,7 +63,7 @@ fn bad_models_refused_commands_and_vanished_peers() {
     let ok = common::wait_for(|| (ns.ctl(&["status"], "1").0 == 0).then_some(()), Duration::from_secs(20));
     assert!(ok.is_some(), "daemon answers");
     let early = common::wait_exit(&mut early, Duration::from_secs(20));
-    assert_eq!(early.code(), Some(0), "a status asked before the daemon started is answered once it runs");
+    assert_eq!(early.code(), Some(0), "`isochronctl wait`, started before the daemon, returns once it runs");
 
     // Out-of-range values are refused with a reason (exit 4); in-range ones are applied.
     let (code, text) = ns.ctl(&["slow", "--factor", "5"], "1");

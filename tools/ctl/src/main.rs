@@ -49,6 +49,9 @@ enum Command {
     Status,
     /// Jitter percentiles (wake-up lateness, tick compute, state age).
     Stats,
+    /// Wait until isochrond answers (it is configured and its loop runs), up to --timeout:
+    /// exit 0 when it does, 3 when it does not. For scripts that start it.
+    Wait,
     /// Cut control for a while (the simulator keeps its last target): e.g. --duration 6s.
     Anomaly {
         #[arg(long, value_parser = parse_seconds)]
@@ -232,7 +235,7 @@ fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
         Command::Demo(_) | Command::Record(_) | Command::Export(_) | Command::Replay(_) | Command::Layouts => {
             unreachable!("handled in main")
         }
-        Command::Status | Command::Stats => (ControlKind::Status, 0.0),
+        Command::Status | Command::Stats | Command::Wait => (ControlKind::Status, 0.0),
         Command::Anomaly { duration } => (ControlKind::Anomaly, *duration),
         Command::Slow { factor } => (ControlKind::SlowMotion, *factor),
         Command::Reshape { scale } => (ControlKind::Reshape, *scale),
@@ -279,6 +282,7 @@ fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
         (_, true) => print_reply(&reply, true),
         (Command::Status, false) => println!("{}", status_text(&reply.telemetry)),
         (Command::Stats, false) => println!("{}", stats_text(&reply.telemetry)),
+        (Command::Wait, false) => println!("isochrond is running"),
         _ => print_reply(&reply, false),
     }
     Ok(if reply.accepted == 1 { ExitCode::SUCCESS } else { ExitCode::from(4) })
