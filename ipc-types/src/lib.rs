@@ -449,6 +449,21 @@ pub mod fault {
     /// or a robot that restarted. The measured position is held, and the policy restarts from
     /// the robot once the states have run forward for a second.
     pub const STATE_SOURCE: u32 = 1 << 5;
+
+    /// Every bit with its name, as logs, status and `--json` show it.
+    pub const NAMES: [(u32, &str); 6] = [
+        (STALE_STATE, "stale state"),
+        (BAD_STATE, "bad state"),
+        (LIMIT, "limit"),
+        (OVERRUN, "overrun"),
+        (ROBOT_STOPPED, "robot stopped"),
+        (STATE_SOURCE, "states not from one robot"),
+    ];
+
+    /// The names of the bits set in `bits`, in bit order.
+    pub fn names(bits: u32) -> Vec<&'static str> {
+        NAMES.iter().filter(|(bit, _)| bits & bit != 0).map(|(_, n)| *n).collect()
+    }
 }
 
 /// Percentiles of one HDR histogram, in microseconds.
@@ -830,6 +845,12 @@ mod tests {
         let c = SimCommand::new(SimCommandKind::ForceNoise, [100.0, 50.0, 0.0, 0.0]);
         assert_eq!(c.kind(), Ok(SimCommandKind::ForceNoise));
         assert_eq!(SimCommand { kind: 99, ..c }.kind(), Err(UnknownDiscriminant { kind: "SimCommandKind", value: 99 }));
+        assert_eq!(fault::names(fault::OVERRUN | fault::STATE_SOURCE), ["overrun", "states not from one robot"]);
+        assert_eq!(
+            fault::NAMES.iter().fold(0, |acc, (bit, _)| acc | bit),
+            (1 << fault::NAMES.len()) - 1,
+            "every bit named"
+        );
         let c = ControlCommand::new(ControlKind::Reshape, 0.5);
         assert_eq!(c.kind(), Ok(ControlKind::Reshape));
         assert_eq!(ControlCommand { kind: 0, ..c }.kind().unwrap_err().to_string(), "unknown ControlKind 0");

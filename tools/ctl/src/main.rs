@@ -128,7 +128,7 @@ fn telemetry_json(r: &CommandReply) -> serde_json::Value {
     serde_json::json!({
         "accepted": r.accepted == 1,
         "message": text_str(&r.message),
-        "ticks": t.ticks, "overruns": t.overruns, "rate_hz": t.rate_hz, "faults": t.faults,
+        "ticks": t.ticks, "overruns": t.overruns, "rate_hz": t.rate_hz, "faults": t.faults, "fault_names": ipc_types::fault::names(t.faults),
         "mode": t.mode().map(|m| m.name()).unwrap_or("unknown"), "policy": policy_name(t), "feedback": t.feedback_on == 1, "feedback_gain": t.feedback_gain, "speed": t.speed, "scale": t.scale,
         "phase": t.phase, "tracking_error_m": t.tracking_error,
         "lag_s": t.lag_s, "lag_source": lag_source(t), "calibration": calibration_name(t), "phase_bias": t.phase_bias,
@@ -151,18 +151,28 @@ fn calibration_name(t: &Telemetry) -> &'static str {
 }
 
 fn status_text(t: &Telemetry) -> String {
+    if t.ticks == 0 {
+        // The loop sends its first snapshot after its first second (or first change).
+        return "isochrond is starting: no snapshot from its loop yet (ask again in a second)".into();
+    }
+    let faults = ipc_types::fault::names(t.faults);
+    let tracking = if t.tracking_error >= 0.0 {
+        format!("tracking error {:.1} mm", t.tracking_error * 1e3)
+    } else {
+        "no tracking error (the last tick held the robot or had no state)".into()
+    };
     let mut s = format!(
-        "policy {}, rate {:.0} Hz, {} ticks, {} overruns, faults {:#x}\nfeedback {}, speed {}, scale {}\nphase {:.3} rad, tracking error {:.1} mm",
+        "policy {}, {} mode, rate {:.0} Hz, {} ticks, {} overruns, faults: {}\nfeedback {}, speed {}, scale {}\nphase {:.3} rad, {tracking}",
         policy_name(t),
+        t.mode().map(|m| m.name()).unwrap_or("unknown"),
         t.rate_hz,
         t.ticks,
         t.overruns,
-        t.faults,
+        if faults.is_empty() { "none".to_string() } else { faults.join(", ") },
         if t.feedback_on == 1 { "on" } else { "off" },
         t.speed,
         t.scale,
         t.phase,
-        t.tracking_error * 1e3
     );
     if t.policy().is_ok_and(PolicyKind::has_feedback) {
         s += &format!(
@@ -286,4 +296,25 @@ fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
         _ => print_reply(&reply, false),
     }
     Ok(if reply.accepted == 1 { ExitCode::SUCCESS } else { ExitCode::from(4) })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_status_names_its_faults_and_prints_no_placeholder_numbers() {
+        assert!(status_text(&Telemetry::default()).contains("starting"), "no snapshot yet");
+        let t = Telemetry {
+            ticks: 10,
+            faults: ipc_types::fault::LIMIT | ipc_types::fault::STALE_STATE,
+            tracking_error: -1.0,
+            ..Default::default()
+        };
+        let text = status_text(&t);
+        assert!(text.contains("faults: stale state, limit") && !text.contains("0x"), "{text}");
+        assert!(text.contains("no tracking error") && !text.contains("-1000"), "{text}");
+        let t = Telemetry { ticks: 10, tracking_error: 0.0123, ..Default::default() };
+        assert!(status_text(&t).contains("faults: none") && status_text(&t).contains("12.3 mm"));
+    }
 }

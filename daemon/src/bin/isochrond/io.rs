@@ -163,19 +163,7 @@ fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
                 }
                 Event::Faults { now, before } => {
                     let names = |f: u32| {
-                        let mut v = vec![];
-                        for (bit, n) in [
-                            (fault::STALE_STATE, "stale state"),
-                            (fault::BAD_STATE, "bad state"),
-                            (fault::LIMIT, "limit"),
-                            (fault::OVERRUN, "overrun"),
-                            (fault::ROBOT_STOPPED, "robot stopped"),
-                            (fault::STATE_SOURCE, "states not from one robot"),
-                        ] {
-                            if f & bit != 0 {
-                                v.push(n);
-                            }
-                        }
+                        let v = fault::names(f);
                         if v.is_empty() { "none".to_string() } else { v.join(", ") }
                     };
                     if now != 0 {
