@@ -356,8 +356,6 @@ impl DaemonConfig {
         self.feedback.phase_amplitude(model.with_min_decay(self.min_decay_rate), obs)
     }
 
-    /// Loads the model and builds the configured policy; returns it with the model's card and
-    /// observation layout.
     /// The controller this config describes (its policy, observables and limits, the tool held
     /// at the home orientation) and the model's card: the one place a daemon, a replay or a
     /// test builds the daemon's controller.
@@ -371,7 +369,8 @@ impl DaemonConfig {
         TickParams { speed: 1.0, scale: 1.0, feedback: self.feedback.enabled }
     }
 
-    /// The policy alone, its card and observables (see [`Self::build_controller`]).
+    /// Loads the model and builds the configured policy alone; returns it with the model's card
+    /// and observation layout (see [`Self::build_controller`]).
     pub fn build_policy(&self) -> Result<(Box<dyn Policy>, ModelCard, Observation)> {
         let model = PhaseAmplitudeModel::load(&self.model)
             .with_context(|| format!("cannot load the model in {}", self.model.display()))?;
