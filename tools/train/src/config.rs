@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
-use crate::systems::System;
+use crate::systems::{Protocol, System};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -66,6 +66,19 @@ impl DataConfig {
             SystemKind::StuartLandau => System::StuartLandau,
             SystemKind::Rossler => System::Rossler,
         })
+    }
+
+    /// The generator and its protocol: the reference's, with this config's `trajectories`,
+    /// `steps` and `dt` where set. None for CSV data.
+    pub fn generated(&self) -> Option<(System, Protocol)> {
+        let system = self.generator()?;
+        let r = system.reference_protocol();
+        let p = Protocol {
+            trajectories: self.trajectories.unwrap_or(r.trajectories),
+            steps: self.steps.unwrap_or(r.steps),
+            dt: self.dt.unwrap_or(r.dt),
+        };
+        Some((system, p))
     }
 }
 

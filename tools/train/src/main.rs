@@ -453,19 +453,13 @@ fn run_eval(a: EvalArgs) -> Result<()> {
         let pb = problem(config, Some(card.training.seed))?;
         config_steps = Some(pb.cfg.train.eval_horizon());
         if let Some(count) = a.fresh {
-            let Some(system) = pb.cfg.data.generator() else {
+            let Some((system, protocol)) = pb.cfg.data.generated() else {
                 bail!("--fresh generates data: {} reads CSV files, not a built-in system", config.display())
             };
             if count == 0 {
                 bail!("--fresh needs at least one trajectory");
             }
-            let r = system.reference_protocol();
-            let d = &pb.cfg.data;
-            let p = isochron_train::systems::Protocol {
-                trajectories: count,
-                steps: d.steps.unwrap_or(r.steps),
-                dt: d.dt.unwrap_or(r.dt),
-            };
+            let p = isochron_train::systems::Protocol { trajectories: count, ..protocol };
             println!("fresh held-out set: {count} trajectories of {system:?}, seed {}", a.fresh_seed);
             system.generate(p, a.fresh_seed).trajectories.into_iter().map(|t| t.data).collect()
         } else {

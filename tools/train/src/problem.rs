@@ -11,7 +11,6 @@ use crate::config::{DataConfig, TrainConfig};
 use crate::data::{CsvOptions, Dataset, load_csv};
 use crate::estimate::{Estimate, estimate};
 use crate::net::NetSpec;
-use crate::systems::Protocol;
 
 #[derive(Debug, Clone)]
 pub struct Problem {
@@ -126,13 +125,7 @@ fn csv_options(d: &DataConfig, observables: Option<Vec<String>>) -> CsvOptions {
 /// The config's data: a generator run with its seed, or CSV files.
 pub fn load_data(cfg: &TrainConfig) -> Result<Dataset> {
     let d = &cfg.data;
-    if let Some(system) = d.generator() {
-        let r = system.reference_protocol();
-        let p = Protocol {
-            trajectories: d.trajectories.unwrap_or(r.trajectories),
-            steps: d.steps.unwrap_or(r.steps),
-            dt: d.dt.unwrap_or(r.dt),
-        };
+    if let Some((system, p)) = d.generated() {
         return Ok(system.generate(p, d.seed.unwrap_or(cfg.seed)));
     }
     let ds = load_csv(&d.csv, &csv_options(d, d.observables.clone())).context("cannot load the demonstrations")?;
