@@ -121,7 +121,7 @@ fn calibrate_on_a_running_daemon_and_refuse_through_a_cut() {
     use std::time::Duration;
     let ns = common::Namespace::new("calibrate");
     let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime"]);
-    let _daemon = ns.spawn_daemon(&["--mode", "realtime"]);
+    let _daemon = ns.spawn_daemon(&["--mode", "realtime", "--start"]);
     // The start-up window is 1 s, until the motion is on the cycle, + one period (5 s) of the shipped model.
     let calibrated = common::wait_for(
         || status(&ns).filter(|v| v["calibration"] == "done" && v["lag_source"] == "calibrated"),
@@ -203,6 +203,22 @@ fn realtime_loop_keeps_its_rate_and_stops_cleanly() {
     let node = ns.node("realtime-test");
     let states = node.robot_state().unwrap().receiver().unwrap();
     let first = common::wait_for(|| status(&ns), Duration::from_secs(20)).expect("the daemon answers");
+    // It comes up holding: the robot stays where it is until `isochronctl start`. (The
+    // simulated servo, like MuJoCo's position actuators, has no gravity compensation: each
+    // target latched at the measured joints, the simulator's own hold and this one, lets it
+    // sag by τ_g / kp once, about 13 mm at home, settling within a second.)
+    let tool = |s: &ipc_types::RobotState| s.tool_pos;
+    std::thread::sleep(Duration::from_millis(1500));
+    let rest0 = states.wait_latest(Duration::from_millis(100)).unwrap().expect("states");
+    std::thread::sleep(Duration::from_secs(1));
+    let rest1 = states.wait_latest(Duration::from_millis(100)).unwrap().expect("states");
+    let moved = (0..3).map(|a| (tool(&rest1)[a] - tool(&rest0)[a]).powi(2)).sum::<f64>().sqrt();
+    let held = status(&ns).unwrap();
+    assert_eq!(held["lifecycle"], "holding", "{held}");
+    assert!(moved < 0.001, "the robot moved {moved} m in a second of holding before the start");
+    assert!(held["start_distance_rad"].as_f64().is_some_and(|d| d < 0.05), "at the start pose: {held}");
+    let (code, text) = ns.ctl(&["start"], "2");
+    assert_eq!((code, text.trim()), (0, "running"), "{text}");
     // The reply's snapshot is refreshed once a second: time a tick count from the moment a
     // fresh one arrives.
     let fresh = |after: u64| {
@@ -227,6 +243,16 @@ fn realtime_loop_keeps_its_rate_and_stops_cleanly() {
     let targets = (state1.target_seq - state0.target_seq) as f64 / elapsed;
     assert!((45.0..=55.0).contains(&targets), "the servo took targets at {targets:.1} Hz");
     assert_eq!(last["faults"].as_u64(), Some(0), "no fault after start-up: {last}");
+    // A hold brings the moving robot to rest; the recording below replays it too.
+    let speed = |s: &ipc_types::RobotState| s.tool_vel.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let asked = Instant::now();
+    let (code, text) = ns.ctl(&["hold"], "2");
+    assert_eq!(code, 0, "{text}");
+    assert!(text.starts_with("holding: the robot is"), "{text}");
+    // 0.5 s in lockstep (closed_loop's hold test); here the command's own process start too.
+    std::thread::sleep(Duration::from_millis(700).saturating_sub(asked.elapsed()));
+    let resting = states.wait_latest(Duration::from_millis(100)).unwrap().expect("states");
+    assert!(speed(&resting) < 0.006, "the tool moves at {} m/s 0.7 s after the hold", speed(&resting));
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(daemon.0.id() as i32, libc::SIGTERM) };
     let status = common::wait_exit(&mut daemon, Duration::from_secs(10));

@@ -252,7 +252,7 @@ fn the_bridge_stops_the_robot_when_the_daemon_dies_and_refuses_a_second_bridge()
     assert_eq!(second.status.code(), Some(3), "{text}");
     assert!(text.contains("holds the servo registers"), "{text}");
 
-    let mut daemon = ns.spawn_daemon(&["--mode", "realtime"]);
+    let mut daemon = ns.spawn_daemon(&["--mode", "realtime", "--start"]);
     let speed = |v: &[Value]| v[0].as_vector6d().unwrap().iter().map(|x| x * x).sum::<f64>().sqrt();
     // The figure-eight moves the joints at ~0.3 rad/s; at rest under the servo, < 0.01.
     wait_until(&mut watch, "the robot moves", Duration::from_secs(20), |v| speed(v) > 0.1);
@@ -281,7 +281,7 @@ fn a_protective_stop_holds_the_robot_until_the_dashboard_unlocks_it() {
     let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime", "--config", cfg.to_str().unwrap()]);
     let (p, sp) = (port.to_string(), script_port.to_string());
     let _bridge = ns.spawn("isochron-rtde", &["bridge", "--rtde-port", &p, "--script-port", &sp]);
-    let _daemon = ns.spawn_daemon(&["--mode", "realtime"]);
+    let _daemon = ns.spawn_daemon(&["--mode", "realtime", "--start"]);
     let mut watch = connect(port);
     watch.setup_outputs(&["actual_qd", "runtime_state", "safety_mode"], 500.0).unwrap();
     watch.start().unwrap();

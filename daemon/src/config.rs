@@ -11,8 +11,8 @@ use ipc_types::{Mode, PolicyKind};
 use ur5e::MAX_JOINT_SPEED;
 
 use crate::control::{
-    Controller, Limits, MAX_RESUME_RAMP_S, MAX_ROD_TILT_DEG, MAX_TARGET_LEAD_RAD, MAX_TOOL_LEAD_M, MAX_TOOL_LEAD_S,
-    home_orientation,
+    Controller, LifecycleConfig, Limits, MAX_RESUME_RAMP_S, MAX_ROD_TILT_DEG, MAX_TARGET_LEAD_RAD, MAX_TOOL_LEAD_M,
+    MAX_TOOL_LEAD_S, home_orientation,
 };
 use crate::dmp::Dmp;
 use crate::feedback::{CalibrationConfig, Gains, Lag, MAX_LAG_S};
@@ -53,6 +53,10 @@ pub struct DaemonConfig {
     /// `[tool]`: what the robot holds.
     #[serde(default)]
     pub tool: ToolConfig,
+    /// `[lifecycle]`: how the controller comes up (holding or running) and what a start
+    /// accepts.
+    #[serde(default)]
+    pub lifecycle: LifecycleConfig,
     /// `[realtime]`: the loop thread's scheduling.
     #[serde(default)]
     pub realtime: RealtimeConfig,
@@ -288,6 +292,7 @@ impl DaemonConfig {
             bail!("tool.rod_axis = {:?}: {e}; give the rod's direction in the tool-site frame", self.tool.rod_axis);
         }
         self.realtime.validate(1e6 / self.rate_hz).map_err(|e| anyhow::anyhow!(e))?;
+        self.lifecycle.validate().map_err(|e| anyhow::anyhow!(e))?;
         Ok(())
     }
 }
@@ -356,12 +361,14 @@ impl DaemonConfig {
         self.feedback.phase_amplitude(model.with_min_decay(self.min_decay_rate), obs)
     }
 
-    /// The controller this config describes (its policy, observables and limits, the tool held
-    /// at the home orientation) and the model's card: the one place a daemon, a replay or a
+    /// The controller this config describes (its policy, observables, limits and lifecycle, the
+    /// tool held at the home orientation) and the model's card: the one place a daemon, a replay or a
     /// test builds the daemon's controller.
     pub fn build_controller(&self) -> Result<(Controller, ModelCard)> {
         let (policy, card, obs) = self.build_policy()?;
-        Ok((Controller::new(policy, obs, self.limits.clone(), home_orientation()), card))
+        let controller = Controller::new(policy, obs, self.limits.clone(), home_orientation())
+            .with_lifecycle(self.lifecycle.clone());
+        Ok((controller, card))
     }
 
     /// The operator's settings at start: the model's speed and size, feedback as configured.
@@ -419,6 +426,7 @@ mod tests {
     #[test]
     fn the_shipped_config_is_the_built_in_defaults() {
         assert_eq!(shipped().limits, Limits::default());
+        assert_eq!(shipped().lifecycle, LifecycleConfig::default());
     }
 
     #[test]
@@ -435,7 +443,13 @@ mod tests {
 
     #[test]
     fn values_that_would_switch_a_safety_rule_off_are_refused_with_their_range() {
-        let edits: [(fn(&mut DaemonConfig), &str); 11] = [
+        let edits: [(fn(&mut DaemonConfig), &str); 14] = [
+            (
+                |c| c.lifecycle.max_start_distance_rad = 0.0,
+                "lifecycle.max_start_distance_rad must be within (0, 1] rad",
+            ),
+            (|c| c.lifecycle.stop_s = f64::NAN, "lifecycle.stop_s must be within [0, 2] s"),
+            (|c| c.lifecycle.start_pose[1] = 9.0, "lifecycle.start_pose: shoulder_lift = 9 rad is outside"),
             (|c| c.limits.stale_after_s = 1e6, "limits.stale_after_s must be within [0.02, 1]"),
             (|c| c.limits.stale_after_s = 0.001, "limits.stale_after_s"),
             (|c| c.limits.max_joint_speed = 10.0, "limits.max_joint_speed must be within (0, 3.1416]"),

@@ -10,12 +10,18 @@
 //! position stays within `max_tool_lead_m` + `max_tool_lead_s` × the desired tool speed of
 //! the measured tool.
 //!
+//! The controller has a lifecycle ([`Lifecycle`], `[lifecycle]` of the daemon config): it comes
+//! up holding (the measured joints as its target), starts the motion only when asked and only
+//! with the robot near the start pose, and a hold brings the robot to rest with a bounded
+//! deceleration from the last target. A start, first or after a hold, resumes like the end of
+//! a reported stop: the policy restarts from the robot, its speed ramped.
+//!
 //! Models of a rod held by its head (`observe`) give a desired head and tail: the tool goes to
 //! the head with the rod's axis along head → tail (the roll about the axis held, as in the
 //! reference orientation), within a cone of `max_rod_tilt_deg` about the reference axis; both
 //! points obey the workspace box and the tool-lead bound.
 
-use ipc_types::{RobotState, fault};
+use ipc_types::{Lifecycle, RobotState, fault};
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3, Vector6};
 use ur5e::{DOF, JointVec, UR5E};
 
@@ -82,6 +88,104 @@ impl Default for Limits {
     }
 }
 
+/// `[lifecycle]` of the daemon config: how the controller comes up and what a start accepts.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LifecycleConfig {
+    /// `holding`: come up holding and wait for a start (`isochronctl start`). `running`: start
+    /// on the first good state, if it is near the start pose (else hold, as a refused start).
+    pub initial: Lifecycle,
+    /// The joints (rad) the model's demonstrations start from; a start refuses a robot farther
+    /// than `max_start_distance_rad` from them on any joint (or from where a hold stopped it).
+    pub start_pose: [f64; DOF],
+    /// See `start_pose` (rad, within (0, 1]).
+    pub max_start_distance_rad: f64,
+    /// A hold decelerates the targets from their last velocity to rest over this time (s,
+    /// within [0, 2]; 0: the last target at once).
+    pub stop_s: f64,
+}
+
+/// Upper bound of [`LifecycleConfig::max_start_distance_rad`] in configs, rad.
+pub const MAX_START_DISTANCE_RAD: f64 = 1.0;
+/// Upper bound of [`LifecycleConfig::stop_s`] in configs, s.
+pub const MAX_STOP_S: f64 = 2.0;
+
+impl Default for LifecycleConfig {
+    fn default() -> Self {
+        Self { initial: Lifecycle::Holding, start_pose: ur5e::HOME, max_start_distance_rad: 0.2, stop_s: 0.1 }
+    }
+}
+
+impl LifecycleConfig {
+    /// Checks every value, naming the field and its range.
+    pub fn validate(&self) -> Result<(), String> {
+        let d = self.max_start_distance_rad;
+        if !(d.is_finite() && d > 0.0 && d <= MAX_START_DISTANCE_RAD) {
+            return Err(format!(
+                "lifecycle.max_start_distance_rad must be within (0, {MAX_START_DISTANCE_RAD}] rad, got {d}"
+            ));
+        }
+        if !(self.stop_s.is_finite() && (0.0..=MAX_STOP_S).contains(&self.stop_s)) {
+            return Err(format!("lifecycle.stop_s must be within [0, {MAX_STOP_S}] s, got {}", self.stop_s));
+        }
+        for (v, j) in self.start_pose.iter().zip(&UR5E.joints) {
+            if !(v.is_finite() && *v >= j.range.0 && *v <= j.range.1) {
+                return Err(format!(
+                    "lifecycle.start_pose: {} = {v} rad is outside the joint's range [{:.4}, {:.4}]",
+                    j.name, j.range.0, j.range.1
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Why a start was refused: the robot is too far from every pose a start accepts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StartRefusal {
+    /// The largest joint distance from the nearest accepted pose, rad.
+    pub distance_rad: f64,
+    /// The joint where it is largest.
+    pub joint: usize,
+    /// The bound, `lifecycle.max_start_distance_rad`.
+    pub max_rad: f64,
+}
+
+impl std::fmt::Display for StartRefusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "the robot is {:.3} rad from the start pose on {} (lifecycle.max_start_distance_rad = {}): bring it to \
+             lifecycle.start_pose, then start",
+            self.distance_rad, UR5E.joints[self.joint].name, self.max_rad
+        )
+    }
+}
+
+/// A hold's stop: the targets decelerate uniformly from `q0`, `qd0` to rest.
+#[derive(Debug, Clone, Copy)]
+struct Stop {
+    q0: [f64; DOF],
+    qd0: [f64; DOF],
+    /// Seconds since the hold began.
+    t: f64,
+}
+
+impl Stop {
+    /// The target `t` s into a stop of `span` s: q0 + qd0 (t − t²/2T), q̇0 (1 − t/T).
+    fn at(&self, span: f64) -> ([f64; DOF], [f64; DOF]) {
+        let t = self.t.min(span);
+        let (travel, speed) = if span > 0.0 { (t - t * t / (2.0 * span), 1.0 - t / span) } else { (0.0, 0.0) };
+        let mut q = self.q0;
+        let mut qd = [0.0; DOF];
+        for i in 0..DOF {
+            q[i] += self.qd0[i] * travel;
+            qd[i] = self.qd0[i] * speed;
+        }
+        (q, qd)
+    }
+}
+
 /// What one tick produced.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TickOutput {
@@ -128,6 +232,22 @@ pub struct Controller {
     last_seq: Option<u64>,
     /// Seconds left of the hold after the states' sequence ran backwards.
     source_hold_s: f64,
+    /// How the controller comes up and what a start accepts.
+    lifecycle_cfg: LifecycleConfig,
+    lifecycle: Lifecycle,
+    /// A start asked for, decided on the next good state.
+    start_pending: bool,
+    /// The last start refused, until the driver takes it.
+    start_refused: Option<StartRefusal>,
+    /// The current hold's stop (from the first held tick with a state).
+    stop: Option<Stop>,
+    /// The hold was asked of a running motion: where its stop comes to rest is a pose a
+    /// start accepts (the controller brought the robot there).
+    hold_from_motion: bool,
+    held_at: Option<[f64; DOF]>,
+    /// While holding, the distance from the nearest accepted start pose on the last tick (rad;
+    /// −1 without a state).
+    start_distance_rad: f64,
     x: Vec<f64>,
     x_des: Vec<f64>,
 }
@@ -148,8 +268,117 @@ impl Controller {
             resuming: None,
             last_seq: None,
             source_hold_s: 0.0,
+            lifecycle_cfg: LifecycleConfig { initial: Lifecycle::Running, ..Default::default() },
+            lifecycle: Lifecycle::Running,
+            start_pending: false,
+            start_refused: None,
+            stop: None,
+            hold_from_motion: false,
+            held_at: None,
+            start_distance_rad: -1.0,
             x: vec![0.0; n],
             x_des: vec![0.0; n],
+        }
+    }
+
+    /// The controller with this lifecycle: it comes up holding, or (`initial = running`) starts
+    /// on the first good state near the start pose. [`Self::new`] alone runs at once.
+    pub fn with_lifecycle(mut self, cfg: LifecycleConfig) -> Self {
+        self.lifecycle = Lifecycle::Holding;
+        self.start_pending = cfg.initial == Lifecycle::Running;
+        self.lifecycle_cfg = cfg;
+        self
+    }
+
+    /// Holding or running.
+    pub fn lifecycle(&self) -> Lifecycle {
+        self.lifecycle
+    }
+
+    /// While holding, how far the measured joints were from the nearest pose a start accepts on
+    /// the last tick (rad, largest over the joints); −1 while running or without a state.
+    pub fn start_distance_rad(&self) -> f64 {
+        if self.lifecycle == Lifecycle::Holding { self.start_distance_rad } else { -1.0 }
+    }
+
+    /// Asks for the motion to start on the next good state (decided there against the start
+    /// pose; a refusal is kept for [`Self::take_start_refusal`]).
+    pub fn request_start(&mut self) -> Result<(), &'static str> {
+        if self.lifecycle == Lifecycle::Running {
+            return Err("the motion is already running");
+        }
+        self.start_pending = true;
+        Ok(())
+    }
+
+    /// Brings the robot to rest where it is and holds it there (a start pending is dropped).
+    pub fn request_hold(&mut self) {
+        self.start_pending = false;
+        if self.lifecycle == Lifecycle::Running {
+            self.lifecycle = Lifecycle::Holding;
+            self.stop = None;
+            self.hold_from_motion = true;
+            self.held_at = None;
+            self.start_distance_rad = -1.0;
+        }
+    }
+
+    /// The last start refused since the previous call, if any.
+    pub fn take_start_refusal(&mut self) -> Option<StartRefusal> {
+        self.start_refused.take()
+    }
+
+    /// The largest joint distance of `q` from the nearest pose a start accepts, and its joint.
+    fn distance_to_start(&self, q: &[f64; DOF]) -> (f64, usize) {
+        let from = |p: &[f64; DOF]| {
+            (0..DOF).map(|i| ((q[i] - p[i]).abs(), i)).fold((0.0, 0), |a, b| if b.0 > a.0 { b } else { a })
+        };
+        let mut d = from(&self.lifecycle_cfg.start_pose);
+        if let Some(h) = &self.held_at {
+            let e = from(h);
+            if e.0 < d.0 {
+                d = e;
+            }
+        }
+        d
+    }
+
+    /// A held tick on a good state: the stop's target, decelerating from the measured joints and
+    /// speeds of the first held tick, bounded like every target.
+    fn held(&mut self, s: &RobotState, dt: f64) -> TickOutput {
+        // The start resumes like the end of a reported stop: from the robot, its speed ramped.
+        self.synced = false;
+        self.stopped = true;
+        let vmax = self.limits.max_joint_speed;
+        // From the robot's own joints and speeds, so the targets continue its motion without a
+        // step, and the servo's lag behind the last target does not carry the robot on.
+        let stop = *self.stop.get_or_insert_with(|| Stop { q0: s.q, qd0: s.qd.map(|v| v.clamp(-vmax, vmax)), t: 0.0 });
+        let span = self.lifecycle_cfg.stop_s;
+        if std::mem::take(&mut self.hold_from_motion) {
+            self.held_at = Some(Stop { t: span, ..stop }.at(span).0);
+        }
+        let (mut q, qd) = stop.at(span);
+        if let Some(st) = self.stop.as_mut() {
+            st.t += dt;
+        }
+        for (v, j) in q.iter_mut().zip(&UR5E.joints) {
+            *v = v.clamp(j.range.0, j.range.1);
+        }
+        let mut faults = 0;
+        if self.bound_by_measured(&mut q, &s.q) {
+            faults |= fault::LIMIT;
+        }
+        self.last = Some((q, qd));
+        self.start_distance_rad = self.distance_to_start(&s.q).0;
+        TickOutput {
+            send: true,
+            q,
+            qd,
+            faults,
+            desired_pos: [f64::NAN; 3],
+            measured_pos: s.tool_pos,
+            phase: self.policy.phase(),
+            stage_ns: [0; 4],
         }
     }
 
@@ -285,7 +514,9 @@ impl Controller {
         // A lag measured through a fault or a control cut would be wrong: such a window ends
         // without a result (the last good lag is kept).
         let cut = state.is_some_and(|s| s.flags & ipc_types::state_flags::CONTROL_CUT != 0);
-        if cut || out.faults & (fault::STALE_STATE | fault::BAD_STATE | fault::ROBOT_STOPPED | fault::STATE_SOURCE) != 0
+        if cut
+            || self.lifecycle == Lifecycle::Holding
+            || out.faults & (fault::STALE_STATE | fault::BAD_STATE | fault::ROBOT_STOPPED | fault::STATE_SOURCE) != 0
         {
             self.policy.interrupt_calibration();
         }
@@ -336,6 +567,22 @@ impl Controller {
             self.last = None;
             self.stopped = true;
             return self.hold(Some(s), fault::ROBOT_STOPPED);
+        }
+        if self.lifecycle == Lifecycle::Holding {
+            if std::mem::take(&mut self.start_pending) {
+                let (distance_rad, joint) = self.distance_to_start(&s.q);
+                let max_rad = self.lifecycle_cfg.max_start_distance_rad;
+                if distance_rad <= max_rad {
+                    self.lifecycle = Lifecycle::Running;
+                    self.stop = None;
+                    self.held_at = None;
+                } else {
+                    self.start_refused = Some(StartRefusal { distance_rad, joint, max_rad });
+                }
+            }
+            if self.lifecycle == Lifecycle::Holding {
+                return self.held(s, dt);
+            }
         }
         if std::mem::take(&mut self.stopped) && self.limits.resume_ramp_s > 0.0 {
             self.resuming = Some(0.0);
@@ -590,6 +837,85 @@ mod tests {
     }
 
     #[test]
+    fn the_controller_holds_until_started_near_the_start_pose_and_a_hold_stops_the_robot_smoothly() {
+        use std::sync::atomic::Ordering;
+        let s = home_state();
+        let resets = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
+        let obs = Observation::new(&names, &[0.0; 6], None).unwrap();
+        let target = [s.tool_pos[0] + 0.005, s.tool_pos[1], s.tool_pos[2]];
+        let policy = Fixed { pos: target, fail: false, resets: resets.clone(), speeds: Default::default() };
+        let cfg = LifecycleConfig::default();
+        let mut c = Controller::new(Box::new(policy), obs, Limits::default(), home_orientation()).with_lifecycle(cfg);
+        let p = TickParams::default();
+        assert_eq!((c.lifecycle(), c.start_distance_rad()), (Lifecycle::Holding, -1.0));
+        // Holding: the measured joints, at rest, whatever the policy would ask; no fault.
+        let mut off = s;
+        off.q[1] += 0.3;
+        for _ in 0..3 {
+            let held = c.tick(Some(&off), 0.0, 0.02, &p);
+            assert!(held.send && held.q == off.q && held.qd == [0.0; DOF] && held.faults == 0, "{held:?}");
+        }
+        assert_eq!(resets.load(Ordering::Relaxed), 0, "the policy does not run while holding");
+        assert!((c.start_distance_rad() - 0.3).abs() < 1e-9);
+        // Too far from the start pose: the start is refused on the state, and it holds on.
+        c.request_start().unwrap();
+        c.tick(Some(&off), 0.0, 0.02, &p);
+        let r = c.take_start_refusal().expect("refused");
+        assert_eq!((r.joint, c.lifecycle()), (1, Lifecycle::Holding));
+        assert!(r.to_string().contains("0.300 rad from the start pose on shoulder_lift"), "{r}");
+        // Near it: running, the policy restarted from the robot, its speed ramped.
+        let mut near = s;
+        near.q[1] += 0.05;
+        c.request_start().unwrap();
+        let moving = c.tick(Some(&near), 0.0, 0.02, &p);
+        assert!(moving.send && moving.desired_pos[0].is_finite(), "{moving:?}");
+        assert_eq!((c.lifecycle(), resets.load(Ordering::Relaxed)), (Lifecycle::Running, 1));
+        assert_eq!(c.request_start(), Err("the motion is already running"));
+        assert_eq!(c.start_distance_rad(), -1.0);
+        // A hold of a moving robot: the targets continue its motion from the measured joints and
+        // decelerate uniformly to rest over stop_s (0.1 s = 5 ticks), then stay there.
+        let mut m = near;
+        m.q[1] += 0.25;
+        m.qd = [0.5, -0.2, 0.0, 0.0, 0.0, 0.1];
+        c.request_hold();
+        let stop: Vec<TickOutput> = (0..8).map(|_| c.tick(Some(&m), 0.0, 0.02, &p)).collect();
+        assert_eq!(stop[0].q, m.q, "no step at the hold");
+        for (k, o) in stop.iter().enumerate() {
+            let t = (k as f64 * 0.02_f64).min(0.1);
+            assert!((o.q[0] - (m.q[0] + 0.5 * (t - t * t / 0.2))).abs() < 1e-12, "tick {k}: {o:?}");
+            assert!((o.qd[0] - 0.5 * (1.0 - t / 0.1)).abs() < 1e-12 && o.faults == 0, "tick {k}: {o:?}");
+        }
+        let rest = stop[7].q;
+        assert!((rest[0] - (m.q[0] + 0.025)).abs() < 1e-12 && stop[7].qd == [0.0; DOF]);
+        // Where the hold brought it to rest is a pose a start accepts, far as it is from home.
+        let mut there = m;
+        there.q = rest;
+        there.q[1] += 0.1;
+        there.qd = [0.0; DOF];
+        c.tick(Some(&there), 0.0, 0.02, &p);
+        assert!((c.start_distance_rad() - 0.1).abs() < 1e-9, "{}", c.start_distance_rad());
+        assert_eq!(resets.load(Ordering::Relaxed), 1);
+        c.request_start().unwrap();
+        c.tick(Some(&there), 0.0, 0.02, &p);
+        assert_eq!((c.lifecycle(), resets.load(Ordering::Relaxed)), (Lifecycle::Running, 2));
+    }
+
+    #[test]
+    fn initial_running_starts_on_the_first_state_near_the_start_pose_and_holds_one_far_from_it() {
+        let cfg = LifecycleConfig { initial: Lifecycle::Running, ..Default::default() };
+        let mut far = home_state();
+        far.q[0] += 0.5;
+        let mut c = controller([0.3, 0.3, 0.5], false).with_lifecycle(cfg.clone());
+        let held = c.tick(Some(&far), 0.0, 0.02, &TickParams::default());
+        assert_eq!((c.lifecycle(), held.q), (Lifecycle::Holding, far.q));
+        assert!(c.take_start_refusal().is_some_and(|r| r.joint == 0 && (r.distance_rad - 0.5).abs() < 1e-9));
+        let mut c = controller([0.3, 0.3, 0.5], false).with_lifecycle(cfg);
+        c.tick(Some(&home_state()), 0.0, 0.02, &TickParams::default());
+        assert_eq!((c.lifecycle(), c.take_start_refusal()), (Lifecycle::Running, None));
+    }
+
+    #[test]
     fn a_reported_stop_holds_the_robot_where_it_is_and_restarts_the_policy_from_it() {
         use std::sync::atomic::Ordering;
         let s = home_state();
@@ -797,20 +1123,30 @@ mod tests {
         assert_eq!((out.faults, out.desired_pos[0]), (0, s.tool_pos[0] + 0.005));
     }
 
-    /// The shipped policy (lag by hand, so no calibration window) on a robot at home.
-    fn shipped_controller() -> Controller {
+    /// The shipped policy (lag by hand, so no calibration window) on a robot at home, holding or
+    /// started on the first state.
+    fn shipped_controller(initial: Lifecycle) -> Controller {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
         let mut cfg = crate::config::DaemonConfig::load(&dir.join("config/isochrond.toml")).unwrap();
         cfg.model = dir.join(&cfg.model);
         cfg.feedback.lag_s = Some(0.2);
+        cfg.lifecycle.initial = initial;
         cfg.build_controller().unwrap().0
     }
 
     #[test]
     fn a_tick_allocates_nothing_besides_tracts_op_outputs() {
-        let mut c = shipped_controller();
         let s = home_state();
         let p = TickParams::default();
+        let mut held = shipped_controller(Lifecycle::Holding);
+        held.tick(Some(&s), 0.0, 0.02, &p);
+        let (_, holding) = crate::alloc_count::count(|| {
+            for _ in 0..1000 {
+                held.tick(Some(&s), 0.0, 0.02, &p);
+            }
+        });
+        assert_eq!((holding, held.lifecycle()), (0, Lifecycle::Holding), "a held tick allocates nothing");
+        let mut c = shipped_controller(Lifecycle::Running);
         for _ in 0..50 {
             c.tick(Some(&s), 0.0, 0.02, &p);
         }

@@ -29,7 +29,7 @@ pub mod realtime;
 
 /// Message layout version. Bump on any change to a type below (the layout checks at the end
 /// of this file name the sizes they expect).
-pub const VERSION: u32 = 5;
+pub const VERSION: u32 = 6;
 
 /// A `u32` on the wire that names no variant of the enum it should be.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -103,6 +103,22 @@ wire_enum! {
         /// One controller tick per robot state, one simulator period per target: deterministic,
         /// and as fast as the peers.
         Lockstep = 2 => "lockstep",
+    }
+}
+
+wire_enum! {
+    /// Where the controller stands in its lifecycle (as ros2_control and copper-rs name theirs):
+    /// configured and holding the robot where it is, or running the motion. It comes up as
+    /// `[lifecycle] initial` says; `isochronctl start` and `hold` move it between the two.
+    #[derive(serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+    #[serde(rename_all = "snake_case")]
+    #[value(rename_all = "snake_case")]
+    pub enum Lifecycle {
+        /// Holding the robot at rest where it is (the measured joints, or where a hold brought it
+        /// to rest); the motion waits for a start.
+        Holding = 1 => "holding",
+        /// Running the motion.
+        Running = 2 => "running",
     }
 }
 
@@ -364,6 +380,12 @@ wire_enum! {
         /// Interactive feedback on with the gain g = `value` (1/s), in one request: a refused
         /// gain leaves the feedback as it was.
         FeedbackOn = 9,
+        /// Start the motion (or start it again after a hold) from where the robot is, with the
+        /// gentle resume of a cut; refused unless the robot is within
+        /// `[lifecycle] max_start_distance_rad` of the start pose or of where it was held.
+        Start = 10,
+        /// Bring the robot to rest where it is and hold it there (always accepted).
+        Hold = 11,
     }
 }
 
@@ -553,8 +575,8 @@ pub struct Telemetry {
     pub policy: u32,
     /// Interactive feedback on (1) or off (0).
     pub feedback_on: u32,
-    /// Padding, kept zero so the layout is explicit.
-    pub reserved: u32,
+    /// A [`Lifecycle`] discriminant.
+    pub lifecycle: u32,
     /// The full feedback gain g in use, 1/s.
     pub feedback_gain: f64,
     /// Phase-speed factor in use.
@@ -577,6 +599,10 @@ pub struct Telemetry {
     pub phase_residual: f64,
     /// The schedule's multiplier of g on the last tick.
     pub gain_schedule: f64,
+    /// While holding: how far the measured joints are from the nearest pose a start accepts
+    /// (the start pose, or where a hold brought the robot to rest), rad, the largest over the
+    /// joints; −1 while running or without a robot state.
+    pub start_distance_rad: f64,
     /// Lateness of the loop's wake-ups.
     pub wake_latency: Percentiles,
     /// Tick compute time (state read to target sent).
@@ -597,6 +623,11 @@ impl Telemetry {
     pub fn policy(&self) -> Result<PolicyKind, UnknownDiscriminant> {
         self.policy.try_into()
     }
+
+    /// The controller's lifecycle state, or the unknown discriminant.
+    pub fn lifecycle(&self) -> Result<Lifecycle, UnknownDiscriminant> {
+        self.lifecycle.try_into()
+    }
 }
 
 /// The largest latent a [`TickRecord`] carries (the shipped models: 3 to 32).
@@ -616,6 +647,8 @@ pub mod tick_flags {
     pub const CALIBRATE: u32 = 1 << 3;
     /// Gains, lag or limits were reloaded (SIGHUP) before this tick.
     pub const RELOADED: u32 = 1 << 4;
+    /// The controller was holding after this tick ([`super::Lifecycle::Holding`]).
+    pub const HOLDING: u32 = 1 << 5;
 }
 
 /// One tick of the controller, as it happened: what it read, what it computed and what it
@@ -807,9 +840,9 @@ pub fn layouts() -> Vec<Layout> {
         layout!(SimCommand, "isochron::SimCommand": version, kind, value),
         layout!(ControlCommand, "isochron::ControlCommand": version, kind, value, at),
         layout!(Percentiles, "isochron::Percentiles": count, p50, p90, p99, p999, max),
-        layout!(Telemetry, "isochron::Telemetry": version, faults, ticks, overruns, rate_hz, mode, policy, feedback_on, reserved,
+        layout!(Telemetry, "isochron::Telemetry": version, faults, ticks, overruns, rate_hz, mode, policy, feedback_on, lifecycle,
             feedback_gain, speed, scale, phase, tracking_error, lag_source, calibration, lag_s, phase_bias, phase_residual,
-            gain_schedule, wake_latency, compute, state_age, stages),
+            gain_schedule, start_distance_rad, wake_latency, compute, state_age, stages),
         layout!(CommandReply, "isochron::CommandReply": version, accepted, message, telemetry),
         layout!(TickRecord, "isochron::TickRecord": version, faults, seq, stamp_ns, state_seq, state_age_ns, target_seq, flags,
             latent_dim, obs_dim, phases, speed, scale, gain, latent_flowed, latent, correction, desired, measured, target_q,
@@ -823,13 +856,13 @@ pub fn layouts() -> Vec<Layout> {
 /// expected figures are updated, and they sit beside [`VERSION`], which must change with them.
 const _: () = {
     use std::mem::{align_of, size_of};
-    assert!(VERSION == 5, "update the sizes below together with VERSION");
+    assert!(VERSION == 6, "update the sizes below together with VERSION");
     assert!(size_of::<RobotState>() == 264 && align_of::<RobotState>() == 8);
     assert!(size_of::<PdTarget>() == 136 && align_of::<PdTarget>() == 8);
     assert!(size_of::<SimCommand>() == 40 && align_of::<SimCommand>() == 8);
     assert!(size_of::<ControlCommand>() == 24 && align_of::<ControlCommand>() == 8);
     assert!(size_of::<Percentiles>() == 48 && align_of::<Percentiles>() == 8);
-    assert!(size_of::<Telemetry>() == 608 && align_of::<Telemetry>() == 8);
+    assert!(size_of::<Telemetry>() == 616 && align_of::<Telemetry>() == 8);
     assert!(size_of::<CommandReply>() == 8 + 96 + size_of::<Telemetry>());
     assert!(size_of::<TickRecord>() == 1200 && align_of::<TickRecord>() == 8);
     assert!(size_of::<CommandRecord>() == 144 && align_of::<CommandRecord>() == 8);

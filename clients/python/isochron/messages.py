@@ -9,7 +9,7 @@ on the same service. ``tests/test_layouts.py`` checks every size and field offse
 import ctypes
 
 #: Message layout version (``ipc_types::VERSION``).
-VERSION = 5
+VERSION = 6
 #: Joints of the UR5e.
 DOF = 6
 #: Capacity of a tick record's latent and observation arrays.
@@ -112,7 +112,7 @@ class Telemetry(_Message):
         ("mode", _u32),
         ("policy", _u32),
         ("feedback_on", _u32),
-        ("reserved", _u32),
+        ("lifecycle", _u32),
         ("feedback_gain", _f64),
         ("speed", _f64),
         ("scale", _f64),
@@ -124,6 +124,7 @@ class Telemetry(_Message):
         ("phase_bias", _f64),
         ("phase_residual", _f64),
         ("gain_schedule", _f64),
+        ("start_distance_rad", _f64),
         ("wake_latency", Percentiles),
         ("compute", Percentiles),
         ("state_age", Percentiles),
@@ -216,7 +217,12 @@ CONTROL_KINDS = {
     "force_noise": 7,
     "calibrate": 8,
     "feedback_on": 9,
+    "start": 10,
+    "hold": 11,
 }
 
+#: ``Lifecycle`` discriminants (``ipc_types::Lifecycle``), as ``Telemetry.lifecycle`` carries them.
+LIFECYCLE = {1: "holding", 2: "running"}
+
 #: Bits of ``TickRecord.flags``.
-TICK_HAS_STATE, TICK_SENT, TICK_FEEDBACK_ON, TICK_CALIBRATE, TICK_RELOADED = 1, 2, 4, 8, 16
+TICK_HAS_STATE, TICK_SENT, TICK_FEEDBACK_ON, TICK_CALIBRATE, TICK_RELOADED, TICK_HOLDING = 1, 2, 4, 8, 16, 32

@@ -51,6 +51,28 @@ class Live(unittest.TestCase):
         with self.assertRaises(ValueError):
             self.client.command("jump")
 
+    def test_the_controller_comes_up_holding_and_starts_and_holds_on_command(self):
+        import time
+
+        def wait_for(state):
+            end = time.monotonic() + 3.0
+            while time.monotonic() < end:
+                t = self.client.status()
+                if m.LIFECYCLE.get(t.lifecycle) == state:
+                    return t
+                time.sleep(0.05)
+            self.fail(f"not {state} after 3 s")
+
+        t = wait_for("holding")
+        self.assertGreaterEqual(t.start_distance_rad, 0.0, "holding with a robot state")
+        self.assertEqual(self.client.command("start").accepted, 1)
+        self.assertEqual(wait_for("running").start_distance_rad, -1.0)
+        with self.assertRaises(isochron.CommandRefused) as again:
+            self.client.command("start")
+        self.assertIn("already running", again.exception.message)
+        self.assertEqual(self.client.command("hold").accepted, 1)
+        wait_for("holding")
+
     def test_a_missing_daemon_and_another_version_are_errors(self):
         other = isochron.Client(namespace=self.client.namespace + "-nobody")
         with self.assertRaises(isochron.DaemonNotRunning):

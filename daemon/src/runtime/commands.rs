@@ -3,7 +3,7 @@
 //! simulator) and reports back with [`Commands::carried_out`], so a reply never claims what
 //! did not happen.
 
-use ipc_types::{ControlCommand, ControlKind, PolicyKind, SimCommand, SimCommandKind, Telemetry};
+use ipc_types::{ControlCommand, ControlKind, Lifecycle, PolicyKind, SimCommand, SimCommandKind, Telemetry};
 
 use super::Update;
 use crate::policy::TickParams;
@@ -59,8 +59,11 @@ pub struct Commands {
     pub params: TickParams,
     /// The running policy.
     pub policy: PolicyKind,
-    /// The loop's latest snapshot (it sends one after every change it applies).
+    /// The loop's latest snapshot (it sends one after every change it applies, and at 10 Hz
+    /// while holding).
     pub telemetry: Telemetry,
+    /// `[lifecycle] max_start_distance_rad`: how near a start pose the robot must be.
+    pub max_start_distance_rad: f64,
 }
 
 fn within(v: f64, (lo, hi): (f64, f64)) -> bool {
@@ -68,9 +71,10 @@ fn within(v: f64, (lo, hi): (f64, f64)) -> bool {
 }
 
 impl Commands {
-    /// The command side of a loop starting with `params` and `policy`.
-    pub fn new(params: TickParams, policy: PolicyKind) -> Self {
-        Self { params, policy, telemetry: Telemetry::default() }
+    /// The command side of a loop starting with `params` and `policy`, whose starts accept a
+    /// robot within `max_start_distance_rad` of a start pose.
+    pub fn new(params: TickParams, policy: PolicyKind, max_start_distance_rad: f64) -> Self {
+        Self { params, policy, telemetry: Telemetry::default(), max_start_distance_rad }
     }
 
     /// Validates `cmd` and decides what it does. Changes nothing: see [`Self::carried_out`].
@@ -145,7 +149,34 @@ impl Commands {
                 }
                 Decision::accept(Action::Loop(Update::Gain(v)), format!("feedback gain {v} 1/s (shape and φ_ff kept)"))
             }
+            ControlKind::Start => {
+                if self.telemetry.lifecycle() == Ok(Lifecycle::Running) {
+                    return Decision::refuse("refused: the motion is already running".into());
+                }
+                let d = self.telemetry.start_distance_rad;
+                if self.telemetry.ticks == 0 || d < 0.0 {
+                    return Decision::refuse(
+                        "refused: no robot state yet: start the robot (or ur5e-sim, or the RTDE bridge) first".into(),
+                    );
+                }
+                let max = self.max_start_distance_rad;
+                if d > max {
+                    return Decision::refuse(format!(
+                        "refused: the robot is {d:.3} rad from the start pose (lifecycle.max_start_distance_rad = \
+                         {max}); bring it there first"
+                    ));
+                }
+                Decision::accept(Action::Loop(Update::Start), "start: the motion starts from where the robot is".into())
+            }
+            ControlKind::Hold => {
+                Decision::accept(Action::Loop(Update::Hold), "hold: the robot comes to rest where it is".into())
+            }
             ControlKind::Calibrate => {
+                if self.telemetry.lifecycle() == Ok(Lifecycle::Holding) {
+                    return Decision::refuse(
+                        "refused: the controller is holding; a calibration needs the motion (isochronctl start)".into(),
+                    );
+                }
                 if !self.policy.has_feedback() {
                     return Decision::refuse(format!(
                         "refused: the {} policy has no feedback to calibrate",
@@ -174,6 +205,7 @@ impl Commands {
                 self.telemetry.feedback_gain = *gain;
             }
             Action::Loop(Update::Calibrate) => self.telemetry.calibration = 1,
+            // Start and hold: the loop's next snapshot tells (it decides a start on its state).
             _ => {}
         }
     }
@@ -194,7 +226,9 @@ mod tests {
     use super::*;
 
     fn commands(policy: PolicyKind) -> Commands {
-        Commands::new(TickParams { speed: 1.0, scale: 1.0, feedback: true }, policy)
+        let mut c = Commands::new(TickParams { speed: 1.0, scale: 1.0, feedback: true }, policy, 0.2);
+        c.telemetry.lifecycle = Lifecycle::Running.into();
+        c
     }
 
     #[test]
@@ -233,7 +267,8 @@ mod tests {
 
     #[test]
     fn feedback_on_with_a_gain_is_all_or_nothing() {
-        let mut c = Commands::new(TickParams { speed: 1.0, scale: 1.0, feedback: false }, PolicyKind::PhaseAmplitude);
+        let mut c =
+            Commands::new(TickParams { speed: 1.0, scale: 1.0, feedback: false }, PolicyKind::PhaseAmplitude, 0.2);
         for bad in [-1.0, f64::INFINITY, f64::NAN, 101.0] {
             let d = c.decide(&ControlCommand::new(ControlKind::FeedbackOn, bad));
             assert!(d.action.is_none() && d.message.contains("[0, 100]"), "{bad}: {}", d.message);
@@ -259,6 +294,35 @@ mod tests {
         c.carried_out(d.action.as_ref().unwrap());
         let again = c.decide(&ControlCommand::new(ControlKind::Calibrate, 0.0));
         assert!(again.action.is_none() && again.message.contains("already running"), "{}", again.message);
+    }
+
+    #[test]
+    fn a_start_needs_a_robot_state_near_a_start_pose_and_a_hold_is_always_accepted() {
+        let mut c =
+            Commands::new(TickParams { speed: 1.0, scale: 1.0, feedback: true }, PolicyKind::PhaseAmplitude, 0.2);
+        c.telemetry.lifecycle = Lifecycle::Holding.into();
+        c.telemetry.start_distance_rad = -1.0;
+        let start = ControlCommand::new(ControlKind::Start, 0.0);
+        let d = c.decide(&start);
+        assert!(d.action.is_none() && d.message.contains("no robot state yet"), "{}", d.message);
+        c.telemetry.ticks = 10;
+        c.telemetry.start_distance_rad = 0.35;
+        let d = c.decide(&start);
+        assert!(d.action.is_none() && d.message.contains("0.350 rad from the start pose"), "{}", d.message);
+        let d = c.decide(&ControlCommand::new(ControlKind::Calibrate, 0.0));
+        assert!(d.action.is_none() && d.message.contains("holding"), "{}", d.message);
+        c.telemetry.start_distance_rad = 0.05;
+        let d = c.decide(&start);
+        assert!(matches!(d.action, Some(Action::Loop(Update::Start))), "{}", d.message);
+        c.carried_out(d.action.as_ref().unwrap());
+        assert_eq!(c.snapshot().lifecycle, u32::from(Lifecycle::Holding), "until the loop says it runs");
+        c.telemetry.lifecycle = Lifecycle::Running.into();
+        let again = c.decide(&start);
+        assert!(again.action.is_none() && again.message.contains("already running"), "{}", again.message);
+        for _ in 0..2 {
+            let d = c.decide(&ControlCommand::new(ControlKind::Hold, 0.0));
+            assert!(matches!(d.action, Some(Action::Loop(Update::Hold))), "{}", d.message);
+        }
     }
 
     #[test]

@@ -25,9 +25,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use crossbeam_channel::{Receiver, Sender, TrySendError};
-use ipc_types::{MAX_LATENT, MAX_OBS, Mode, PdTarget, RobotState, Telemetry, TickRecord, fault, tick_flags};
+use ipc_types::{Lifecycle, MAX_LATENT, MAX_OBS, Mode, PdTarget, RobotState, Telemetry, TickRecord, fault, tick_flags};
 
-use crate::control::{Controller, Limits, TickOutput};
+use crate::control::{Controller, Limits, StartRefusal, TickOutput};
 use crate::feedback::{CalibrationState, Lag};
 use crate::policy::{Gains, TickParams};
 use crate::stats::LoopStats;
@@ -121,6 +121,11 @@ pub enum Update {
     Calibrate,
     /// New limits (SIGHUP).
     Limits(Limits),
+    /// Start the motion (`isochronctl start`): decided against the start pose on the next good
+    /// state.
+    Start,
+    /// Bring the robot to rest and hold it (`isochronctl hold`).
+    Hold,
 }
 
 /// What the loop tells the side thread (formatted there, not here).
@@ -146,6 +151,10 @@ pub enum Event {
     PortFailed(&'static str),
     /// The policy refused an update the side thread had accepted (why).
     UpdateRefused(&'static str),
+    /// A start was refused on the robot's state (the controller holds on).
+    StartRefused(StartRefusal),
+    /// The controller started or began to hold.
+    Lifecycle(Lifecycle),
     /// The calibrated lag τ (s) is at least `[limits] max_tool_lead_s` (s): the tool-lead
     /// bound will hold the robot back on the nominal motion.
     LagExceedsToolLead {
@@ -206,6 +215,12 @@ impl Step {
             Update::Limits(l) => {
                 self.controller.limits = l;
                 (tick_flags::RELOADED, Ok(()))
+            }
+            // A recording's HOLDING flag redoes both.
+            Update::Start => (0, self.controller.request_start()),
+            Update::Hold => {
+                self.controller.request_hold();
+                (0, Ok(()))
             }
         };
         Applied { flags, refused: result.err() }
@@ -275,6 +290,7 @@ impl Loop {
         let mut calibration = CalibrationState::Idle;
         let mut record_ns = 0u64;
         let mut records_failed = false;
+        let mut lifecycle = self.step.controller.lifecycle();
         while !stop.load(Ordering::Relaxed) {
             let wake_late;
             let mut read_failed = false;
@@ -374,6 +390,18 @@ impl Loop {
             if self.step.params.feedback {
                 flags |= tick_flags::FEEDBACK_ON;
             }
+            if self.step.controller.lifecycle() == Lifecycle::Holding {
+                flags |= tick_flags::HOLDING;
+            }
+            if let Some(r) = self.step.controller.take_start_refusal() {
+                send(&events, Event::StartRefused(r));
+                updated = true;
+            }
+            if self.step.controller.lifecycle() != lifecycle {
+                lifecycle = self.step.controller.lifecycle();
+                send(&events, Event::Lifecycle(lifecycle));
+                updated = true;
+            }
             let tick = stats.ticks + 1;
             let record = self.tick_record(tick, &out, seq, latest.map(|s| s.seq), age_ns, flags, stage_ns, &mut clock);
             if records.send(&record).is_err() && !records_failed {
@@ -415,8 +443,10 @@ impl Loop {
                     next_watchdog = wake + w.interval_ns;
                 }
             }
-            // After a change the side thread's snapshot must show what the loop now uses.
-            if wake >= next_telemetry || updated {
+            // After a change the side thread's snapshot must show what the loop now uses; while
+            // holding, at 10 Hz, so that a start is decided on a recent distance.
+            let holding = lifecycle == Lifecycle::Holding;
+            if wake >= next_telemetry || updated || (holding && wake + 900_000_000 >= next_telemetry) {
                 let mut t = self.telemetry(&stats, out.faults);
                 if overruns_window > 0 {
                     t.faults |= fault::OVERRUN;
@@ -502,7 +532,8 @@ impl Loop {
             mode: self.mode.into(),
             policy: self.step.controller.policy().kind().into(),
             feedback_on: self.step.params.feedback as u32,
-            reserved: 0,
+            lifecycle: self.step.controller.lifecycle().into(),
+            start_distance_rad: self.step.controller.start_distance_rad(),
             feedback_gain: fb.map(|f| f.gain).unwrap_or(0.0),
             lag_source: fb.map(|f| f.lag_source as u32).unwrap_or(0),
             calibration: fb.map(|f| f.calibration.code()).unwrap_or(0),

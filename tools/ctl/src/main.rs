@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
 use ipc_types::ports::RequestError;
-use ipc_types::{CommandReply, ControlKind, PolicyKind, Telemetry, text_str};
+use ipc_types::{CommandReply, ControlKind, Lifecycle, PolicyKind, Telemetry, text_str};
 use isochron::feedback::{CalibrationState, LagSource};
 
 use crate::client::Client;
@@ -52,7 +52,15 @@ enum Command {
     /// Wait until isochrond answers (it is configured and its loop runs), up to --timeout:
     /// exit 0 when it does, 3 when it does not. For scripts that start it.
     Wait,
+    /// Start the motion from where the robot is (or again after `hold`), with the gentle resume
+    /// of a cut; refused unless the robot is near the start pose or where a hold left it. Waits
+    /// until the daemon runs.
+    #[command(alias = "resume")]
+    Start,
+    /// Bring the robot to rest where it is and hold it there; waits until the daemon holds.
+    Hold,
     /// Cut control for a while (the simulator keeps its last target): e.g. --duration 6s.
+    /// Simulator only: a real robot ignores it.
     Anomaly {
         #[arg(long, value_parser = parse_seconds)]
         duration: f64,
@@ -74,7 +82,7 @@ enum Command {
         #[arg(long)]
         gain: Option<f64>,
     },
-    /// Gaussian force noise at the tool, σ in N (0 stops it).
+    /// Gaussian force noise at the tool, σ in N (0 stops it). Simulator only.
     Noise {
         #[arg(long)]
         sigma: f64,
@@ -129,7 +137,9 @@ fn telemetry_json(r: &CommandReply) -> serde_json::Value {
         "accepted": r.accepted == 1,
         "message": text_str(&r.message),
         "ticks": t.ticks, "overruns": t.overruns, "rate_hz": t.rate_hz, "faults": t.faults, "fault_names": ipc_types::fault::names(t.faults),
-        "mode": t.mode().map(|m| m.name()).unwrap_or("unknown"), "policy": policy_name(t), "feedback": t.feedback_on == 1, "feedback_gain": t.feedback_gain, "speed": t.speed, "scale": t.scale,
+        "mode": t.mode().map(|m| m.name()).unwrap_or("unknown"), "policy": policy_name(t),
+        "lifecycle": t.lifecycle().map(|l| l.name()).unwrap_or("unknown"),
+        "start_distance_rad": (t.start_distance_rad >= 0.0).then_some(t.start_distance_rad), "feedback": t.feedback_on == 1, "feedback_gain": t.feedback_gain, "speed": t.speed, "scale": t.scale,
         "phase": t.phase, "tracking_error_m": t.tracking_error,
         "lag_s": t.lag_s, "lag_source": lag_source(t), "calibration": calibration_name(t), "phase_bias": t.phase_bias,
         "phase_residual": t.phase_residual, "gain_schedule": t.gain_schedule,
@@ -150,6 +160,19 @@ fn calibration_name(t: &Telemetry) -> &'static str {
     CalibrationState::name_of_code(t.calibration)
 }
 
+/// The lifecycle line of the status: running, or holding and whether a start would be taken.
+fn lifecycle_text(t: &Telemetry) -> String {
+    match t.lifecycle() {
+        Ok(Lifecycle::Running) => "running".into(),
+        Ok(Lifecycle::Holding) if t.start_distance_rad < 0.0 => "holding, no recent robot state".into(),
+        Ok(Lifecycle::Holding) => format!(
+            "holding: the robot is {:.3} rad from the start pose (or where it was held); `isochronctl start` starts the motion",
+            t.start_distance_rad
+        ),
+        Err(_) => "lifecycle unknown".into(),
+    }
+}
+
 fn status_text(t: &Telemetry) -> String {
     if t.ticks == 0 {
         // The loop sends its first snapshot after its first second (or first change).
@@ -162,7 +185,8 @@ fn status_text(t: &Telemetry) -> String {
         "no tracking error (the last tick held the robot or had no state)".into()
     };
     let mut s = format!(
-        "policy {}, {} mode, rate {:.0} Hz, {} ticks, {} overruns, faults: {}\nfeedback {}, speed {}, scale {}\nphase {:.3} rad, {tracking}",
+        "{}\npolicy {}, {} mode, rate {:.0} Hz, {} ticks, {} overruns, faults: {}\nfeedback {}, speed {}, scale {}\nphase {:.3} rad, {tracking}",
+        lifecycle_text(t),
         policy_name(t),
         t.mode().map(|m| m.name()).unwrap_or("unknown"),
         t.rate_hz,
@@ -254,6 +278,8 @@ fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
         Command::Feedback { state, .. } => (ControlKind::Feedback, if matches!(state, OnOff::On) { 1.0 } else { 0.0 }),
         Command::Noise { sigma } => (ControlKind::ForceNoise, *sigma),
         Command::Calibrate { .. } => (ControlKind::Calibrate, 0.0),
+        Command::Start => (ControlKind::Start, 0.0),
+        Command::Hold => (ControlKind::Hold, 0.0),
     };
     let client = Client::new()?;
     let mut reply = client.request(kind, value, timeout)?;
@@ -288,6 +314,31 @@ fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
         }
         return Ok(ExitCode::from(if t.calibration == 2 { 0 } else { 4 }));
     }
+    let want = match &cli.command {
+        Command::Start => Some(Lifecycle::Running),
+        Command::Hold => Some(Lifecycle::Holding),
+        _ => None,
+    };
+    if let (Some(want), true) = (want, reply.accepted == 1) {
+        // The loop decides a start on its next state: wait for its snapshot to show it.
+        let start = Instant::now();
+        // Holding: also until a held tick measured the robot (a stale state may come first).
+        let shown =
+            |t: &Telemetry| t.lifecycle() == Ok(want) && (want == Lifecycle::Running || t.start_distance_rad >= 0.0);
+        while !shown(&reply.telemetry) && start.elapsed() < Duration::from_secs(2) {
+            std::thread::sleep(Duration::from_millis(50));
+            reply = client.request(ControlKind::Status, 0.0, timeout)?;
+        }
+        let reached = reply.telemetry.lifecycle() == Ok(want);
+        if cli.json {
+            print_reply(&reply, true);
+        } else if reached {
+            println!("{}", lifecycle_text(&reply.telemetry));
+        } else {
+            println!("the daemon accepted the request but is not {want} after 2 s (its log says why)");
+        }
+        return Ok(ExitCode::from(if reached { 0 } else { 4 }));
+    }
     match (&cli.command, cli.json) {
         (_, true) => print_reply(&reply, true),
         (Command::Status, false) => println!("{}", status_text(&reply.telemetry)),
@@ -316,5 +367,15 @@ mod tests {
         assert!(text.contains("no tracking error") && !text.contains("-1000"), "{text}");
         let t = Telemetry { ticks: 10, tracking_error: 0.0123, ..Default::default() };
         assert!(status_text(&t).contains("faults: none") && status_text(&t).contains("12.3 mm"));
+        let t = Telemetry { ticks: 10, lifecycle: Lifecycle::Holding.into(), start_distance_rad: 0.0123, ..t };
+        assert!(
+            status_text(&t).starts_with("holding: the robot is 0.012 rad from the start pose"),
+            "{}",
+            status_text(&t)
+        );
+        let t = Telemetry { start_distance_rad: -1.0, ..t };
+        assert!(status_text(&t).starts_with("holding, no recent robot state"), "{}", status_text(&t));
+        let t = Telemetry { lifecycle: Lifecycle::Running.into(), ..t };
+        assert!(status_text(&t).starts_with("running\n"), "{}", status_text(&t));
     }
 }

@@ -407,6 +407,7 @@ fn follow(b: &Budget, head_dir: &Path, pose_dir: &Path, figures: &Path) -> Resul
             cut: Some((cut_from, cut_from + cut_len)),
             push: None,
             stop: None,
+            hold: None,
             params: TickParams { speed: 1.0, scale: 1.0, feedback },
             seed: 3,
         };
@@ -546,6 +547,7 @@ fn follow_tempo(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
             cut: None,
             push: None,
             stop: None,
+            hold: None,
             params: TickParams { speed: 1.0, scale: 1.0, feedback },
             seed: 3,
         };

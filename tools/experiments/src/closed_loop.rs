@@ -8,7 +8,7 @@ use isochron::ModelCard;
 use isochron::control::{Controller, Limits, home_orientation};
 use isochron::observe::Observation;
 use isochron::policy::{Policy, TickParams};
-use isochron::runtime::Step;
+use isochron::runtime::{Step, Update};
 use isochron_train::data::{CsvOptions, Dataset, load_csv};
 use ur5e::JointVec;
 use ur5e_sim::config::SimConfig;
@@ -27,6 +27,8 @@ pub struct Conditions {
     /// A protective stop over [from, until) s, as a UR raises one and the dashboard's unlock
     /// ends it: the arm holds where it is, ignores targets and reports the stop.
     pub stop: Option<(f64, f64)>,
+    /// The operator's `isochronctl hold` at `from` and `start` at `until` (s).
+    pub hold: Option<(f64, f64)>,
     pub params: TickParams,
     pub seed: u64,
 }
@@ -42,6 +44,8 @@ pub struct Trace {
     pub rot: Vec<[f64; 4]>,
     pub desired: Vec<[f64; 3]>,
     pub phase: Vec<f64>,
+    /// The fastest joint's speed, rad/s.
+    pub joint_speed: Vec<f64>,
     /// Ticks on which the controller raised a fault bit: it held the robot, or a limit (the
     /// workspace, the joint speed, the tool or joint lead over the measured robot) acted.
     pub fault_ticks: usize,
@@ -116,6 +120,15 @@ pub fn run(policy: Box<dyn Policy>, obs: Observation, q0: JointVec, c: &Conditio
                 }
                 sim.disturbance.protective_stop = stopped;
             }
+            if let Some((a, b)) = c.hold {
+                let t = (step / substeps) as f64 * CONTROL_PERIOD;
+                if (t - a).abs() < CONTROL_PERIOD / 2.0 {
+                    tick.apply(Update::Hold);
+                }
+                if (t - b).abs() < CONTROL_PERIOD / 2.0 {
+                    tick.apply(Update::Start);
+                }
+            }
             let flags = ur5e_sim::run::status_flags(&sim, false);
             let state = ur5e_sim::run::state_message(&sim, (step / substeps) as u64 + 1, flags, 0);
             let out = tick.tick(Some(&state), 0.0, CONTROL_PERIOD);
@@ -141,6 +154,7 @@ pub fn run(policy: Box<dyn Policy>, obs: Observation, q0: JointVec, c: &Conditio
             trace.vel.push(v);
             trace.desired.push(desired);
             trace.phase.push(phase);
+            trace.joint_speed.push(sim.qd.amax());
         }
         sim.step();
     }
@@ -198,6 +212,7 @@ mod tests {
             cut: None,
             push: None,
             stop: Some((from, until)),
+            hold: None,
             params: TickParams::default(),
             seed: 7,
         };
@@ -222,5 +237,46 @@ mod tests {
         assert!(off < 0.035, "{} mm off the figure-eight after the stop", off * 1e3);
         assert!((period / s.reference.period - 1.0).abs() < 0.01, "period {period} s");
         assert!(rms < 0.012, "{} mm from the figure-eight", rms * 1e3);
+    }
+
+    /// The operator's hold and start, in lockstep on the shipped config's policy and limits:
+    /// `isochronctl hold` at six points of the figure-eight's third period, `start` 6 s later.
+    #[test]
+    fn a_hold_brings_the_robot_to_rest_within_half_a_second_and_a_start_resumes_in_tempo() {
+        let s = crate::tempo::setup(&crate::repo_path("models/lemniscate"), &crate::repo_path("data/lemniscate.csv"))
+            .unwrap();
+        for from in [10.0, 11.3, 12.6, 13.9, 15.2, 16.5] {
+            let until = from + 6.0;
+            let model = isochron::PhaseAmplitudeModel::load(&s.model_dir).unwrap();
+            let policy = Box::new(s.shipped.phase_amplitude(model, s.obs.clone()).unwrap());
+            let c = Conditions {
+                duration: until + 25.0,
+                noise_sigma: 0.0,
+                cut: None,
+                push: None,
+                stop: None,
+                hold: Some((from, until)),
+                params: TickParams::default(),
+                seed: 7,
+            };
+            let tr = run(policy, s.obs.clone(), s.q0, &c, 0.02).unwrap();
+            let moving = tr.peak_speed(&tr.during(from - 0.5, from));
+            let rest = tr.peak_speed(&tr.during(from + 0.5, until));
+            let joints = tr.during(from, until).iter().map(|&k| tr.joint_speed[k]).fold(0.0, f64::max);
+            let recovery = tr.peak_speed(&tr.during(until, until + 5.0)) / s.demo_peak;
+            let period =
+                |a: f64| run_metrics::period_between(&tr.t, &tr.pos, a, a + 20.0).unwrap() / s.reference.period - 1.0;
+            let (next, settled) = (period(until), period(until + 5.0));
+            // Measured (stop_s = 0.1 s): moving at up to 0.094-0.152 m/s in the 0.5 s before, at rest 3.3-5.0 mm/s after
+            // 0.5 s (3-4 % of the speed; the last of it decays with the simulated servo's 0.2 s
+            // lag), no joint faster than at the hold, recovery 0.91-1.00x, period over the
+            // next 20 s -0.088 to +0.004 %, from 5 s on +0.005 %.
+            let at = format!("hold at {from} s");
+            assert!(moving > 0.09, "{at}: the robot was moving at {moving} m/s");
+            assert!(rest < 0.05 * moving && rest < 0.006, "{at}: the tool moved at {rest} m/s 0.5 s into the hold");
+            assert!(joints <= s.shipped.limits.max_joint_speed, "{at}: a joint moved at {joints} rad/s");
+            assert!((0.5..=1.2).contains(&recovery), "{at}: resumed at {recovery}x the demonstration's peak");
+            assert!(next.abs() < 0.001 && settled.abs() < 0.0002, "{at}: period {next:+e}, from 5 s on {settled:+e}");
+        }
     }
 }

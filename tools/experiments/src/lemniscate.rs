@@ -113,7 +113,16 @@ fn setup(model_dir: &Path) -> Result<Setup> {
 /// A run of `duration` s without noise, cut, push or stop, at the default tick (speed and
 /// scale 1, feedback on), noise seed 7: what each scenario varies from.
 fn calm(duration: f64) -> Conditions {
-    Conditions { duration, noise_sigma: 0.0, cut: None, push: None, stop: None, params: TickParams::default(), seed: 7 }
+    Conditions {
+        duration,
+        noise_sigma: 0.0,
+        cut: None,
+        push: None,
+        stop: None,
+        hold: None,
+        params: TickParams::default(),
+        seed: 7,
+    }
 }
 
 /// A policy's own steady cycle on the robot: its motion over 10–20 s from the demonstration's

@@ -15,7 +15,7 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use ipc_types::{PdTarget, RobotState, tick_flags};
+use ipc_types::{Lifecycle, PdTarget, RobotState, tick_flags};
 use isochron::config::DaemonConfig;
 use isochron::control::Controller;
 use isochron::policy::TickParams;
@@ -222,6 +222,18 @@ pub fn replay(rec: &Recording, opts: &ReplayOptions) -> Result<ReplayReport> {
         }
         if r.flags & tick_flags::CALIBRATE != 0 {
             step.apply(Update::Calibrate);
+        }
+        // A start or a hold: the recorded tick held, or ran, where the replay's controller
+        // would not. A start is decided on the tick's state, as it was in the daemon.
+        let held = r.flags & tick_flags::HOLDING != 0;
+        match (held, step.controller.lifecycle()) {
+            (true, Lifecycle::Running) => {
+                step.apply(Update::Hold);
+            }
+            (false, Lifecycle::Holding) => {
+                step.apply(Update::Start);
+            }
+            _ => {}
         }
         let age_s = if state.is_some() { r.state_age_ns as f64 * 1e-9 } else { u64::MAX as f64 * 1e-9 };
         let out = step.tick(state.as_ref(), age_s, dt);

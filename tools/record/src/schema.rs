@@ -342,6 +342,11 @@ pub struct TelemetryMsg {
     pub mode: String,
     /// phase_amplitude or dmp.
     pub policy: String,
+    /// holding or running.
+    pub lifecycle: String,
+    /// While holding: the joints' largest distance from the nearest pose a start accepts, rad
+    /// (−1: running, or no robot state).
+    pub start_distance_rad: f64,
     /// Interactive feedback on.
     pub feedback_on: bool,
     /// Full feedback gain g, 1/s.
@@ -387,6 +392,8 @@ impl From<&Telemetry> for TelemetryMsg {
             rate_hz: t.rate_hz,
             mode: name(t.mode().map(|m| m.name())),
             policy: name(t.policy().map(|p| p.name())),
+            lifecycle: name(t.lifecycle().map(|l| l.name())),
+            start_distance_rad: t.start_distance_rad,
             feedback_on: t.feedback_on == 1,
             feedback_gain: t.feedback_gain,
             speed: t.speed,

@@ -10,7 +10,7 @@ use anyhow::{Result, bail};
 use crossbeam_channel::{Receiver, Sender};
 use ipc_types::ports::{ControlServer, IpcError, Node, Publisher};
 use ipc_types::{
-    CommandRecord, CommandReply, ControlCommand, PolicyKind, RunManifest, SimCommand, Telemetry, fault, text,
+    CommandRecord, CommandReply, ControlCommand, Lifecycle, PolicyKind, RunManifest, SimCommand, Telemetry, fault, text,
 };
 use isochron::feedback::CalibrationState;
 use isochron::policy::TickParams;
@@ -31,6 +31,8 @@ pub struct SideArgs {
     pub stop: Arc<AtomicBool>,
     pub params: TickParams,
     pub policy: PolicyKind,
+    /// `[lifecycle] max_start_distance_rad`.
+    pub max_start_distance_rad: f64,
 }
 
 impl Side {
@@ -117,14 +119,14 @@ fn handle(
 }
 
 fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
-    let SideArgs { updates, events, manifest, stop, params, policy } = args;
+    let SideArgs { updates, events, manifest, stop, params, policy, max_start_distance_rad } = args;
     let SidePorts { server, sim, telemetry, control_log, manifest: manifest_port, .. } = &ports;
     // Until it fails once: a warning every pass would bury the log.
     let mut keep_manifest = manifest.is_some();
     if let Some(m) = manifest {
         manifest_port.send(*m)?;
     }
-    let mut st = Commands::new(params, policy);
+    let mut st = Commands::new(params, policy, max_start_distance_rad);
     let mut commands_answered = 0u64;
     let mut overrun_log = 0u64;
     let mut last_overrun_warn = std::time::Instant::now() - std::time::Duration::from_secs(10);
@@ -140,6 +142,11 @@ fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
                 }
                 Event::PortFailed(port) => warn!("the {port} failed; holding as for a stale state"),
                 Event::UpdateRefused(why) => warn!("the policy refused an accepted command: {why}"),
+                Event::StartRefused(r) => warn!("start refused, holding: {r}"),
+                Event::Lifecycle(Lifecycle::Running) => info!("running: the motion starts from where the robot is"),
+                Event::Lifecycle(Lifecycle::Holding) => {
+                    info!("holding: the robot is brought to rest; `isochronctl start` starts the motion again")
+                }
                 Event::LagExceedsToolLead { tau, lead_s } => warn!(
                     "the calibrated lag τ = {:.0} ms is at least [limits] max_tool_lead_s = {:.0} ms: the tool-lead \
                      bound will slow the robot; raise max_tool_lead_s above τ",

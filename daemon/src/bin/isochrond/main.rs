@@ -2,7 +2,8 @@
 //!
 //! Lifecycle: load config and model (refuse clearly if either is bad) → open the iceoryx2
 //! ports → start the side thread (commands, telemetry, logs) → apply the optional real-time
-//! hardening → run the loop thread → READY to systemd → on SIGHUP reload gains and limits,
+//! hardening → run the loop thread, holding → READY to systemd (configured and holding) →
+//! `isochronctl start` / `hold` run and hold the motion → on SIGHUP reload gains and limits,
 //! on SIGTERM/SIGINT stop the loop, print the jitter table, write the HDR log, exit 0.
 
 mod io;
@@ -60,6 +61,10 @@ struct Cli {
     /// Start with feedback off.
     #[arg(long)]
     no_feedback: bool,
+    /// Start the motion on the first robot state near the start pose instead of holding for
+    /// `isochronctl start` (`[lifecycle] initial = "running"`; what the simulator demo uses).
+    #[arg(long)]
+    start: bool,
     /// Write the jitter table and HDR log here on shutdown.
     #[arg(long)]
     report_dir: Option<PathBuf>,
@@ -102,6 +107,9 @@ fn load_config(cli: &Cli) -> Result<DaemonConfig> {
     }
     if cli.no_feedback {
         cfg.feedback.enabled = false;
+    }
+    if cli.start {
+        cfg.lifecycle.initial = ipc_types::Lifecycle::Running;
     }
     if cli.report_dir.is_some() {
         cfg.report_dir = cli.report_dir.clone();
@@ -177,6 +185,7 @@ fn run(cli: Cli) -> Result<()> {
         stop: stop.clone(),
         params,
         policy: cfg.policy,
+        max_start_distance_rad: cfg.lifecycle.max_start_distance_rad,
     })?;
 
     let watchdog = notify::Watchdog::from_env().map(|w| w.into_runtime());
@@ -225,7 +234,18 @@ fn run(cli: Cli) -> Result<()> {
         }
         Err(_) => bail!("the loop thread ended during start-up"),
     }
-    let status = format!("{} Hz {} loop, model {}", cfg.rate_hz, cfg.mode, card.name);
+    // Ready means configured and holding: nothing moves before a start (or, with
+    // `initial = "running"`, before the first state near the start pose).
+    let status = match cfg.lifecycle.initial {
+        ipc_types::Lifecycle::Holding => format!(
+            "{} Hz {} loop, model {}, holding: `isochronctl start` starts the motion",
+            cfg.rate_hz, cfg.mode, card.name
+        ),
+        ipc_types::Lifecycle::Running => format!(
+            "{} Hz {} loop, model {}, starting on the first robot state near the start pose",
+            cfg.rate_hz, cfg.mode, card.name
+        ),
+    };
     info!("ready: {status}");
     notify::ready(&status);
 

@@ -209,6 +209,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     let mut bridge = None;
     // The simulator's config, where the defaults (at home, iceoryx2) will not do.
     let mut sim_toml = String::new();
+    let mut start_q = ur5e::HOME;
     if let (Some(tails), Some(length)) = (&demo.tail, card.rod_length_m) {
         // A rod model starts holding the rod as the take does at its start: at home its rod
         // would point elsewhere, and a two-phase latent encoded there can start out of step.
@@ -221,6 +222,18 @@ pub fn run(a: &DemoArgs) -> Result<()> {
             )
         })?;
         sim_toml += &format!("initial_q = {q:?}\n");
+        start_q = q;
+    }
+    // The daemon starts the motion only near its start pose: refuse a pair that would hold.
+    let lc = &daemon_cfg.lifecycle;
+    let far = (0..6).map(|i| (start_q[i] - lc.start_pose[i]).abs()).fold(0.0, f64::max);
+    if far > lc.max_start_distance_rad {
+        bail!(
+            "the simulator starts {far:.3} rad from [lifecycle] start_pose of {} (max_start_distance_rad = {}): \
+             isochrond would hold; set start_pose to {start_q:.4?}",
+            a.daemon_config.display(),
+            lc.max_start_distance_rad
+        );
     }
     if a.mode == Mode::Lockstep {
         // The pair runs far faster than this process can follow (more so with their waits
@@ -286,6 +299,8 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         a.mode.to_string(),
         "--report-dir".into(),
         a.out.display().to_string(),
+        // The demo starts the motion itself: the simulated robot starts at the start pose.
+        "--start".into(),
     ];
     if a.no_feedback {
         dargs.push("--no-feedback".into());
