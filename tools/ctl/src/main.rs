@@ -282,6 +282,19 @@ fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
         Command::Hold => (ControlKind::Hold, 0.0),
     };
     let client = Client::new()?;
+    if let Command::Start = &cli.command {
+        // A daemon that is starting has not measured the robot yet: wait (up to --timeout) for
+        // a snapshot that has, so that a script may start it right after launching it.
+        let since = Instant::now();
+        loop {
+            let t = client.request(ControlKind::Status, 0.0, timeout)?.telemetry;
+            let measured = t.ticks > 0 && (t.start_distance_rad >= 0.0 || t.lifecycle() == Ok(Lifecycle::Running));
+            if measured || since.elapsed() >= timeout {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
     let mut reply = client.request(kind, value, timeout)?;
     if let (Command::Calibrate { no_wait: false }, true) = (&cli.command, reply.accepted == 1) {
         // The window is about one period of the model plus the settle time: poll until the
