@@ -291,3 +291,23 @@ fn realtime_loop_keeps_its_rate_and_stops_cleanly() {
         &ticks_csv[..200]
     );
 }
+
+/// The demo checks its windows before it starts anything: a cut whose recovery the run would
+/// clip, or a run with no stretch long enough to score the tempo, is refused with what fits.
+#[test]
+fn the_demo_refuses_windows_it_cannot_score() {
+    for (args, want) in [
+        (&["--duration", "20"][..], "need --duration 29 or more"),
+        (&["--duration", "25", "--anomaly-at", "8"][..], "the tempo cannot be scored; use --duration 29.0"),
+    ] {
+        let out = Command::new(common::bin("isochronctl"))
+            .current_dir(common::repo())
+            .arg("demo")
+            .args(args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+}

@@ -13,6 +13,7 @@ use isochron::run_metrics::{self, PeriodicReference};
 use isochron_record::{Recording, RecordingSummary, ReplayOptions};
 
 use super::DemoArgs;
+use super::windows::{RECOVERY_S, Windows};
 
 /// One recorded state, as the scores read it.
 struct Sample {
@@ -112,6 +113,8 @@ pub fn read_demonstration(path: &Path, card: &ModelCard, take: usize) -> Result<
 pub struct Stretch {
     pub from_s: f64,
     pub until_s: f64,
+    /// Long enough to score (two of the model's periods): else no period or error.
+    pub scored: bool,
     pub period_s: Option<f64>,
     pub alignment: Option<run_metrics::Alignment>,
 }
@@ -187,13 +190,148 @@ fn phase_at(ticks: &[TickRow], i: usize, t: f64) -> f64 {
     ticks.iter().find(|r| r.t >= t).or(ticks.last()).and_then(|r| r.phases.get(i).copied()).unwrap_or(f64::NAN)
 }
 
-/// Scores the stretch [from, until) of the run.
-fn stretch(t: &[f64], pos: &[[f64; 3]], r: &PeriodicReference, from: f64, until: f64) -> Stretch {
+/// Scores the stretch [from, until) of the run, if it is long enough (else only its bounds).
+fn stretch(run: &Run, r: &PeriodicReference, w: &Windows, (from, until): (f64, f64)) -> Stretch {
+    let scored = w.scored((from, until));
     Stretch {
         from_s: from,
         until_s: until,
-        period_s: run_metrics::period_between(t, pos, from, until),
-        alignment: run_metrics::time_aligned(t, pos, r, from, until),
+        scored,
+        period_s: scored.then(|| run_metrics::period_between(&run.t, &run.pos, from, until)).flatten(),
+        alignment: scored.then(|| run_metrics::time_aligned(&run.t, &run.pos, r, from, until)).flatten(),
+    }
+}
+
+/// What was recorded, as the scores read it: the states up to the run's end, and the ticks
+/// that had a state, at that state's simulated time.
+struct Run {
+    samples: Vec<Sample>,
+    ticks: Vec<TickRow>,
+    t: Vec<f64>,
+    pos: Vec<[f64; 3]>,
+    vel: Vec<[f64; 3]>,
+}
+
+impl Run {
+    fn read(rec: &Recording, duration: f64, phases: usize) -> Self {
+        let samples: Vec<Sample> = rec
+            .states
+            .iter()
+            .map(|s| &s.msg)
+            .filter(|s| s.sim_time <= duration)
+            .map(|s| Sample {
+                t: s.sim_time,
+                flags: s.flags,
+                pos: s.tool_pos,
+                quat: s.tool_quat,
+                vel: s.tool_vel,
+                qd: s.qd,
+            })
+            .collect();
+        let sim_time: HashMap<u64, f64> = rec.states.iter().map(|s| (s.msg.seq, s.msg.sim_time)).collect();
+        // Ticks without a state have no time: skip them.
+        let ticks = rec
+            .ticks
+            .iter()
+            .map(|r| &r.msg)
+            .filter(|r| r.flags & tick_flags::HAS_STATE != 0)
+            .filter_map(|r| {
+                sim_time.get(&r.state_seq).map(|&t| TickRow {
+                    t,
+                    phases: r.latent[..phases.min(r.latent.len())].to_vec(),
+                    faults: r.faults,
+                })
+            })
+            .collect();
+        Self {
+            t: samples.iter().map(|s| s.t).collect(),
+            pos: samples.iter().map(|s| s.pos).collect(),
+            vel: samples.iter().map(|s| s.vel).collect(),
+            samples,
+            ticks,
+        }
+    }
+
+    /// The injected cut as the states show it: flagged from shortly before its start on
+    /// (through RTDE the robot also reads as cut before its servo program plays, at the very
+    /// start). NaN without one.
+    fn cut(&self, anomaly_at: f64) -> (f64, f64) {
+        let mut cut =
+            self.samples.iter().filter(|s| s.flags & state_flags::CONTROL_CUT != 0 && s.t >= anomaly_at - 1.0);
+        let first = cut.next().map(|s| s.t).unwrap_or(f64::NAN);
+        (first, cut.last().map(|s| s.t).unwrap_or(first))
+    }
+
+    /// The samples with t in (from, until].
+    fn after(&self, from: f64, until: f64) -> Vec<usize> {
+        (0..self.t.len()).filter(|&k| self.t[k] > from && self.t[k] <= until).collect()
+    }
+}
+
+/// The period over the scored stretches together (whole periods counted in each; NaN with
+/// none), and each latent phase's period over them.
+fn tempo(run: &Run, card: &ModelCard, stretches: &[Stretch]) -> (f64, Vec<f64>) {
+    let scored: Vec<&Stretch> = stretches.iter().filter(|s| s.scored).collect();
+    let (mut span, mut periods) = (0.0, 0.0);
+    for st in &scored {
+        let c = run_metrics::crossings_between(&run.t, &run.pos, st.from_s, st.until_s);
+        if c.len() >= 2 {
+            span += c[c.len() - 1] - c[0];
+            periods += (c.len() - 1) as f64;
+        }
+    }
+    let period = if periods > 0.0 { span / periods } else { f64::NAN };
+    // One cycle of the decoded motion in latent phase (the decoder's features repeat every 2π/s′).
+    let cycle = card.cycle().period();
+    let phase_periods = (0..card.phases)
+        .map(|i| {
+            let (mut advance, mut time) = (0.0, 0.0);
+            for st in &scored {
+                advance += phase_at(&run.ticks, i, st.until_s) - phase_at(&run.ticks, i, st.from_s);
+                time += st.until_s - st.from_s;
+            }
+            if time > 0.0 { cycle * time / advance } else { f64::NAN }
+        })
+        .collect();
+    (period, phase_periods)
+}
+
+/// For rod models: the head's and the rod's errors before the cut (from the calibration's end)
+/// and after its recovery.
+fn rod_scores(
+    run: &Run,
+    demo: &Demonstration,
+    card: &ModelCard,
+    cfg: &DaemonConfig,
+    w: &Windows,
+    cut: (f64, f64),
+) -> Result<Option<RodScores>> {
+    let (Some(tails), Some(length)) = (&demo.tail, card.rod_length_m) else { return Ok(None) };
+    let rod = isochron::observe::Rod::new(length, cfg.tool.rod_axis)?;
+    let axes: Vec<[f64; 3]> = run.samples.iter().map(|s| rod.axis_of(&s.quat)).collect();
+    let t = &run.t;
+    // Before the cut: all of the run after the calibration without a cut.
+    let before: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= w.settled && !(t[k] >= cut.0)).collect();
+    let after: Vec<usize> = (0..t.len()).filter(|&k| cut.0.is_finite() && t[k] > cut.1 + 3.0).collect();
+    let axis = |ks: &[usize]| run_metrics::rod_axis_rms(&run.pos, &axes, ks, &demo.pos, tails, length).to_degrees();
+    Ok(Some(RodScores {
+        head_before_m: run_metrics::orbit_rms(&run.pos, &before, &demo.pos),
+        head_after_m: run_metrics::orbit_rms(&run.pos, &after, &demo.pos),
+        axis_before_deg: axis(&before),
+        axis_after_deg: axis(&after),
+    }))
+}
+
+/// The IPC latency the run's reports measured: over iceoryx2 the simulator's, through RTDE
+/// the bridge's.
+fn ipc_latency(a: &DemoArgs) -> serde_json::Value {
+    let read = |file: &str| -> serde_json::Value {
+        std::fs::read_to_string(a.out.join(file)).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default()
+    };
+    if a.via == super::Via::Rtde {
+        read("isochron-rtde.json")["rtde_latency_us"].clone()
+    } else {
+        read("ur5e-sim.json")["ipc_latency_us"].clone()
     }
 }
 
@@ -206,41 +344,13 @@ pub fn report(
     demo: &Demonstration,
     reference: &PeriodicReference,
     daemon_cfg: &DaemonConfig,
+    windows: &Windows,
     mcap: &Path,
     recorded: &RecordingSummary,
     status: Option<CommandReply>,
 ) -> Result<()> {
-    let omega = card.omega[0];
     let rec = Recording::read(mcap)?;
-    let samples: Vec<Sample> = rec
-        .states
-        .iter()
-        .map(|s| &s.msg)
-        .filter(|s| s.sim_time <= a.duration)
-        .map(|s| Sample {
-            t: s.sim_time,
-            flags: s.flags,
-            pos: s.tool_pos,
-            quat: s.tool_quat,
-            vel: s.tool_vel,
-            qd: s.qd,
-        })
-        .collect();
-    let sim_time: HashMap<u64, f64> = rec.states.iter().map(|s| (s.msg.seq, s.msg.sim_time)).collect();
-    // Ticks without a state have no time: skip them.
-    let ticks: Vec<TickRow> = rec
-        .ticks
-        .iter()
-        .map(|r| &r.msg)
-        .filter(|r| r.flags & tick_flags::HAS_STATE != 0)
-        .filter_map(|r| {
-            sim_time.get(&r.state_seq).map(|&t| TickRow {
-                t,
-                phases: r.latent[..card.phases.min(r.latent.len())].to_vec(),
-                faults: r.faults,
-            })
-        })
-        .collect();
+    let run = Run::read(&rec, a.duration, card.phases);
     let replay = match isochron_record::replay(&rec, &ReplayOptions::default()) {
         Ok(r) => Some(r),
         Err(e) => {
@@ -248,99 +358,57 @@ pub fn report(
             None
         }
     };
-    let t: Vec<f64> = samples.iter().map(|s| s.t).collect();
-    let pos: Vec<[f64; 3]> = samples.iter().map(|s| s.pos).collect();
-    let vel: Vec<[f64; 3]> = samples.iter().map(|s| s.vel).collect();
-    // The injected cut: flagged states from shortly before its start on (through RTDE the
-    // robot also reads as cut before its servo program plays, at the very start).
-    let cut: Vec<f64> = samples
-        .iter()
-        .filter(|s| s.flags & state_flags::CONTROL_CUT != 0 && s.t >= a.anomaly_at - 1.0)
-        .map(|s| s.t)
-        .collect();
-    let (cut_start, cut_end) = (cut.first().copied().unwrap_or(f64::NAN), cut.last().copied().unwrap_or(f64::NAN));
-    let excluded = |t: f64| cut_start.is_finite() && t >= cut_start && t <= cut_end + 3.0;
-    // After the cut and the 3 s of its recovery (none without a cut).
-    let after_recovery = |t: f64| cut_start.is_finite() && t > cut_end + 3.0;
-    let on_path: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= 5.0 && !excluded(t[k])).collect();
-    let path_rmse = run_metrics::orbit_rms(&pos, &on_path, reference.orbit());
-    let after: Vec<usize> = (0..t.len()).filter(|&k| t[k] > cut_end && t[k] <= cut_end + 5.0).collect();
-    let recovery_peak = run_metrics::peak_speed(&vel, &after);
-    let recovery_off_path = run_metrics::orbit_max(&pos, &after, reference.orbit());
-    let qd: Vec<[f64; 6]> = samples.iter().map(|s| s.qd).collect();
-    let recovery_joint_peak = run_metrics::peak_joint_speed(&qd, &after);
-    let limit_ticks_during_cut =
-        ticks.iter().filter(|r| r.t >= cut_start && r.t <= cut_end && r.faults & ipc_types::fault::LIMIT != 0).count();
-    // The tempo is scored where the feedback runs as on the nominal cycle: from the end of
-    // the start-up calibration (1 s + one period, plus 1 s) to the cut, and from 5 s after it.
-    let settled = 1.0 + std::f64::consts::TAU / omega + 1.0;
-    let stretches: Vec<Stretch> = if cut_start.is_finite() {
-        vec![
-            stretch(&t, &pos, &reference, settled, cut_start),
-            stretch(&t, &pos, &reference, cut_end + 5.0, a.duration),
-        ]
-    } else {
-        vec![stretch(&t, &pos, &reference, settled, a.duration)]
-    };
-    // The period over the stretches together: whole periods counted in each.
-    let (mut span, mut periods) = (0.0, 0.0);
-    for st in &stretches {
-        let c = run_metrics::crossings_between(&t, &pos, st.from_s, st.until_s);
-        if c.len() >= 2 {
-            span += c[c.len() - 1] - c[0];
-            periods += (c.len() - 1) as f64;
-        }
+    let s = score(a, card, demo, reference, daemon_cfg, windows, &run, recorded, status, replay)?;
+    print_summary(&s, a, demo, run.samples.len(), mcap, recorded);
+    if let Some(p) = &a.summary_json {
+        std::fs::write(p, serde_json::to_string_pretty(&s)?)?;
     }
-    let period = if periods > 0.0 { span / periods } else { f64::NAN };
-    // One cycle of the decoded motion in latent phase (the decoder's features repeat every 2π/s′).
-    let cycle = card.cycle().period();
-    let phase_periods_s: Vec<f64> = (0..card.phases)
-        .map(|i| {
-            let (mut advance, mut time) = (0.0, 0.0);
-            for st in &stretches {
-                advance += phase_at(&ticks, i, st.until_s) - phase_at(&ticks, i, st.from_s);
-                time += st.until_s - st.from_s;
-            }
-            cycle * time / advance
-        })
-        .collect();
-    let rod_scores = match (&demo.tail, card.rod_length_m) {
-        (Some(tails), Some(length)) => {
-            let rod = isochron::observe::Rod::new(length, daemon_cfg.tool.rod_axis)?;
-            let axes: Vec<[f64; 3]> = samples.iter().map(|s| rod.axis_of(&s.quat)).collect();
-            // Before the cut: from the end of the calibration (all of the run without a cut).
-            let before: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= settled && !(t[k] >= cut_start)).collect();
-            let after: Vec<usize> = (0..t.len()).filter(|&k| after_recovery(t[k])).collect();
-            let axis = |ks: &[usize]| run_metrics::rod_axis_rms(&pos, &axes, ks, &demo.pos, tails, length).to_degrees();
-            Some(RodScores {
-                head_before_m: run_metrics::orbit_rms(&pos, &before, &demo.pos),
-                head_after_m: run_metrics::orbit_rms(&pos, &after, &demo.pos),
-                axis_before_deg: axis(&before),
-                axis_after_deg: axis(&after),
-            })
+    Ok(())
+}
+
+/// Every figure of the summary.
+#[allow(clippy::too_many_arguments)]
+fn score(
+    a: &DemoArgs,
+    card: &ModelCard,
+    demo: &Demonstration,
+    reference: &PeriodicReference,
+    daemon_cfg: &DaemonConfig,
+    windows: &Windows,
+    run: &Run,
+    recorded: &RecordingSummary,
+    status: Option<CommandReply>,
+    replay: Option<isochron_record::ReplayReport>,
+) -> Result<Summary> {
+    let omega = card.omega[0];
+    let (cut_start, cut_end) = run.cut(a.anomaly_at);
+    let t = &run.t;
+    let excluded = |t: f64| cut_start.is_finite() && t >= cut_start && t <= cut_end + 3.0;
+    let on_path: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= 5.0 && !excluded(t[k])).collect();
+    let after = run.after(cut_end, cut_end + RECOVERY_S);
+    let recovery_peak = run_metrics::peak_speed(&run.vel, &after);
+    let qd: Vec<[f64; 6]> = run.samples.iter().map(|s| s.qd).collect();
+    let limit_ticks_during_cut = run
+        .ticks
+        .iter()
+        .filter(|r| r.t >= cut_start && r.t <= cut_end && r.faults & ipc_types::fault::LIMIT != 0)
+        .count();
+    // The tempo is scored where the feedback runs as on the nominal cycle: from the end of
+    // the start-up calibration to the cut, and from the end of its recovery (the measured cut).
+    let bounds = match windows.cut {
+        Some(_) if cut_start.is_finite() => {
+            vec![(windows.settled, cut_start), (cut_end + RECOVERY_S, a.duration)]
         }
-        _ => None,
+        _ => windows.stretches(),
     };
-    let jitter = std::fs::read_to_string(a.out.join("jitter.txt")).unwrap_or_default();
-    let sim_report: serde_json::Value = std::fs::read_to_string(a.out.join("ur5e-sim.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or_default();
-    // Through RTDE the bridge measures the path (the simulator sees no iceoryx2 target).
-    let ipc = if a.via == super::Via::Rtde {
-        std::fs::read_to_string(a.out.join("isochron-rtde.json"))
-            .ok()
-            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-            .map(|v| v["rtde_latency_us"].clone())
-            .unwrap_or_default()
-    } else {
-        sim_report["ipc_latency_us"].clone()
-    };
+    let stretches: Vec<Stretch> = bounds.into_iter().map(|b| stretch(run, reference, windows, b)).collect();
+    let (period, phase_periods_s) = tempo(run, card, &stretches);
     let tel = status.map(|r| r.telemetry);
-    let s = Summary {
+    let cycle = card.cycle().period();
+    Ok(Summary {
         feedback: !a.no_feedback,
         mode: a.mode.to_string(),
-        path_rmse_m: path_rmse,
+        path_rmse_m: run_metrics::orbit_rms(&run.pos, &on_path, reference.orbit()),
         demo_period_s: reference.period,
         period_s: period,
         period_error: period / reference.period - 1.0,
@@ -348,14 +416,14 @@ pub fn report(
         demo_peak_speed: demo.peak_speed,
         recovery_peak_speed: recovery_peak,
         recovery_speed_ratio: recovery_peak / demo.peak_speed,
-        recovery_off_path_m: recovery_off_path,
-        recovery_peak_joint_speed: recovery_joint_peak,
+        recovery_off_path_m: run_metrics::orbit_max(&run.pos, &after, reference.orbit()),
+        recovery_peak_joint_speed: run_metrics::peak_joint_speed(&qd, &after),
         max_joint_speed: daemon_cfg.limits.max_joint_speed,
         limit_ticks_during_cut,
-        phase_advance_during_cut: phase_at(&ticks, 0, cut_end) - phase_at(&ticks, 0, cut_start),
+        phase_advance_during_cut: phase_at(&run.ticks, 0, cut_end) - phase_at(&run.ticks, 0, cut_start),
         model_periods_s: card.omega.iter().map(|w| cycle / w).collect(),
         phase_periods_s,
-        rod: rod_scores,
+        rod: rod_scores(run, demo, card, daemon_cfg, windows, (cut_start, cut_end))?,
         open_loop_phase_advance: omega * (cut_end - cut_start),
         cut_start,
         cut_end,
@@ -365,34 +433,36 @@ pub fn report(
             .map(|s| s.name())
             .unwrap_or("unknown")
             .into(),
-        jitter,
+        jitter: std::fs::read_to_string(a.out.join("jitter.txt")).unwrap_or_default(),
         recording_lost: recorded.lost(),
         replay,
-        ipc_latency_us: ipc,
-    };
+        ipc_latency_us: ipc_latency(a),
+    })
+}
+
+/// A figure, or why there is none.
+fn figure(v: f64, f: impl Fn(f64) -> String) -> String {
+    if v.is_finite() { f(v) } else { "not scored (no stretch spans two periods)".into() }
+}
+
+/// The tempo lines: the period, each phase's, and each stretch's time-aligned error.
+fn print_tempo(s: &Summary) {
     println!(
-        "isochron demo ({} mode, feedback {}), {} states recorded",
-        s.mode,
-        if s.feedback { "on" } else { "off" },
-        samples.len()
-    );
-    println!(
-        "  tempo: period {:.3} s against the demonstration's {:.3} s ({:+.2} %); feedback lag τ = {:.0} ms ({})",
-        s.period_s,
+        "  tempo: period {} against the demonstration's {:.3} s; feedback lag τ = {:.0} ms ({})",
+        figure(s.period_s, |p| format!("{p:.3} s ({:+.2} %)", 100.0 * (p / s.demo_period_s - 1.0))),
         s.demo_period_s,
-        100.0 * s.period_error,
         s.lag_s * 1e3,
         s.lag_source
     );
-    let list = |v: &[f64]| v.iter().map(|p| format!("{p:.3}")).collect::<Vec<_>>().join(" / ");
+    let list = |v: &[f64]| v.iter().map(|p| figure(*p, |p| format!("{p:.3}"))).collect::<Vec<_>>().join(" / ");
     println!(
         "  phases: realised periods {} s against the model's {} s (2π/(s′ω)), over the stretches scored below",
         list(&s.phase_periods_s),
         list(&s.model_periods_s)
     );
     for st in &s.stretches {
-        if let Some(al) = &st.alignment {
-            println!(
+        match &st.alignment {
+            Some(al) => println!(
                 "  time-aligned error {:.1}–{:.1} s: {:.1} mm after a best shift of {:.0} ms ({:.1} mm → {:.1} mm first to last third, drift {:+.0} ms)",
                 st.from_s,
                 st.until_s,
@@ -401,41 +471,46 @@ pub fn report(
                 al.first_rms_m * 1e3,
                 al.last_rms_m * 1e3,
                 al.drift_s * 1e3
-            );
+            ),
+            None if st.until_s <= st.from_s => println!(
+                "  before the cut: not scored (the cut starts before the start-up calibration ends at {:.1} s)",
+                st.from_s
+            ),
+            None if !st.scored => println!(
+                "  {:.1}–{:.1} s: not scored ({:.1} s, shorter than two of the model's periods)",
+                st.from_s,
+                st.until_s,
+                (st.until_s - st.from_s).max(0.0)
+            ),
+            None => println!("  {:.1}–{:.1} s: no time-aligned error (no full period recorded)", st.from_s, st.until_s),
         }
     }
-    let path = if demo.tail.is_some() { format!("take {}'s path", demo.take) } else { "figure-eight".to_string() };
+}
+
+/// The cut, the recovery after it and the joint-speed bound.
+fn print_cut(s: &Summary, path: &str) {
+    if !s.cut_start.is_finite() {
+        return;
+    }
     println!(
-        "  path: RMS distance from the demonstrated {path} {:.1} mm (time-free; t ≥ 5 s, outside the cut and 3 s after it)",
-        s.path_rmse_m * 1e3
+        "  anomaly: control cut {:.2}–{:.2} s; latent phase advanced {:.2} rad during it (open loop: {:.2} rad)",
+        s.cut_start, s.cut_end, s.phase_advance_during_cut, s.open_loop_phase_advance
     );
-    if let Some(r) = &s.rod {
-        println!(
-            "  rod: head {:.1} mm from take {}'s head path before the cut, {:.1} mm after; axis {:.1}° / {:.1}° RMS from the take's rod (at its nearest pose)",
-            r.head_before_m * 1e3,
-            demo.take,
-            r.head_after_m * 1e3,
-            r.axis_before_deg,
-            r.axis_after_deg
-        );
-    }
-    if cut_start.is_finite() {
-        println!(
-            "  anomaly: control cut {:.2}–{:.2} s; latent phase advanced {:.2} rad during it (open loop: {:.2} rad)",
-            s.cut_start, s.cut_end, s.phase_advance_during_cut, s.open_loop_phase_advance
-        );
-        println!(
-            "  recovery: in the 5 s after the cut, peak tool speed {:.3} m/s = {:.2}× the demonstration's peak {:.3} m/s; at most {:.1} mm off the {path}",
-            s.recovery_peak_speed,
-            s.recovery_speed_ratio,
-            s.demo_peak_speed,
-            s.recovery_off_path_m * 1e3
-        );
-        println!(
-            "  safety: peak joint speed {:.2} rad/s after the cut (bound {:.2}); targets bounded by the measured robot (tool lead, joint lead) on {} ticks of the cut",
-            s.recovery_peak_joint_speed, s.max_joint_speed, s.limit_ticks_during_cut
-        );
-    }
+    println!(
+        "  recovery: in the 5 s after the cut, peak tool speed {:.3} m/s = {:.2}× the demonstration's peak {:.3} m/s; at most {:.1} mm off the {path}",
+        s.recovery_peak_speed,
+        s.recovery_speed_ratio,
+        s.demo_peak_speed,
+        s.recovery_off_path_m * 1e3
+    );
+    println!(
+        "  safety: peak joint speed {:.2} rad/s after the cut (bound {:.2}); targets bounded by the measured robot (tool lead, joint lead) on {} ticks of the cut",
+        s.recovery_peak_joint_speed, s.max_joint_speed, s.limit_ticks_during_cut
+    );
+}
+
+/// The loop's jitter and the latency of the path to the robot.
+fn print_timing(s: &Summary, a: &DemoArgs) {
     println!(
         "  jitter (isochrond, {} loop):\n{}",
         s.mode,
@@ -461,6 +536,39 @@ pub fn report(
             }
         );
     }
+}
+
+fn print_summary(
+    s: &Summary,
+    a: &DemoArgs,
+    demo: &Demonstration,
+    states: usize,
+    mcap: &Path,
+    recorded: &RecordingSummary,
+) {
+    println!(
+        "isochron demo ({} mode, feedback {}), {states} states recorded",
+        s.mode,
+        if s.feedback { "on" } else { "off" }
+    );
+    print_tempo(s);
+    let path = if demo.tail.is_some() { format!("take {}'s path", demo.take) } else { "figure-eight".to_string() };
+    println!(
+        "  path: RMS distance from the demonstrated {path} {:.1} mm (time-free; t ≥ 5 s, outside the cut and 3 s after it)",
+        s.path_rmse_m * 1e3
+    );
+    if let Some(r) = &s.rod {
+        println!(
+            "  rod: head {:.1} mm from take {}'s head path before the cut, {:.1} mm after; axis {:.1}° / {:.1}° RMS from the take's rod (at its nearest pose)",
+            r.head_before_m * 1e3,
+            demo.take,
+            r.head_after_m * 1e3,
+            r.axis_before_deg,
+            r.axis_after_deg
+        );
+    }
+    print_cut(s, &path);
+    print_timing(s, a);
     if let Some(r) = &s.replay {
         println!(
             "  replay through the same controller: {} of {} targets bit for bit, {} within 1e-9 rad{}",
@@ -479,8 +587,4 @@ pub fn report(
         recorded.lost(),
         mcap.display()
     );
-    if let Some(p) = &a.summary_json {
-        std::fs::write(p, serde_json::to_string_pretty(&s)?)?;
-    }
-    Ok(())
 }

@@ -20,6 +20,7 @@ use isochron_record::RecordingSummary;
 use crate::client::Client;
 
 mod analysis;
+mod windows;
 
 use analysis::read_demonstration;
 
@@ -185,25 +186,14 @@ fn wait_exit(p: &mut Proc, timeout: Duration) -> Result<()> {
     bail!("{} did not exit within {timeout:?}", p.name)
 }
 
-pub fn run(a: &DemoArgs) -> Result<()> {
-    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
-    let card = ModelCard::load(&a.model.join("model.toml"))
-        .with_context(|| format!("no usable model in {} (train one: see README)", a.model.display()))?;
-    let demo = read_demonstration(&a.demo, &card, a.take.unwrap_or_else(|| analysis::default_take(&card)))?;
-    // The daemon reads the same file; its limits are what the run is checked against.
-    let daemon_cfg = isochron::config::DaemonConfig::load(&a.daemon_config)?;
-    let reference = PeriodicReference::from_demonstration(&demo.pos, demo.dt, 5.0)
-        .with_context(|| format!("{}: trajectory {} needs two periods after 5 s", a.demo.display(), demo.take))?;
-    let mcap = a.out.join("run.mcap");
-    // A namespace of its own, so a demo never drives another robot on this machine.
-    let ns = format!("isochron-demo-{}", std::process::id());
-    // SAFETY: set before any other thread exists in this process.
-    unsafe { std::env::set_var(ipc_types::service::NAMESPACE_ENV, &ns) };
-
-    // The recorder subscribes before the peers start, so it has every state and tick from the
-    // first: what a replay needs.
-    let mut recorder = RecordingThread::start(&mcap)?;
-
+/// The simulator's arguments (with a config of its own where the defaults, at home over
+/// iceoryx2, will not do) and, through RTDE, the bridge's.
+fn peer_args(
+    a: &DemoArgs,
+    card: &ModelCard,
+    demo: &analysis::Demonstration,
+    daemon_cfg: &isochron::config::DaemonConfig,
+) -> Result<(Vec<String>, Option<Vec<String>>)> {
     let mut sim_args =
         vec!["--mode".into(), a.mode.to_string(), "--report".into(), a.out.join("ur5e-sim.json").display().to_string()];
     let mut bridge = None;
@@ -230,7 +220,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     if far > lc.max_start_distance_rad {
         bail!(
             "the simulator starts {far:.3} rad from [lifecycle] start_pose of {} (max_start_distance_rad = {}): \
-             isochrond would hold; set start_pose to {start_q:.4?}",
+         isochrond would hold; set start_pose to {start_q:.4?}",
             a.daemon_config.display(),
             lc.max_start_distance_rad
         );
@@ -267,29 +257,11 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         std::fs::write(&cfg, sim_toml).with_context(|| format!("cannot write {}", cfg.display()))?;
         sim_args.extend(["--config".into(), cfg.display().to_string()]);
     }
-    let mut sim = spawn("ur5e-sim", &sim_args, &a.out.join("ur5e-sim.log"))?;
-    // Through RTDE the state comes from the bridge, which connects to the simulator.
-    let mut bridge = match bridge {
-        Some(args) => Some(spawn("isochron-rtde", &args, &a.out.join("isochron-rtde.log"))?),
-        None => None,
-    };
-    // Wait for the simulator's first state, so its command channel is connected.
-    let node = Node::new(&format!("isochron-demo-{}", std::process::id()))?;
-    let states = node.robot_state()?.receiver()?;
-    let sim_cmd = node.sim_commands()?.publisher()?;
-    let t0 = Instant::now();
-    while states.wait_latest(Duration::from_millis(100))?.is_none() {
-        if t0.elapsed() > Duration::from_secs(10) {
-            let log = if a.via == Via::Rtde { "isochron-rtde.log" } else { "ur5e-sim.log" };
-            bail!("no robot state within 10 s; see {}", a.out.join(log).display());
-        }
-    }
-    // In lockstep the pair runs far faster than this process can react, so the cut is handed
-    // to the simulator before the controller starts; in real time it goes through the daemon
-    // like an operator's `isochronctl anomaly`. Either way it is placed in simulated time.
-    if a.mode == Mode::Lockstep && a.anomaly > 0.0 {
-        sim_cmd.send(SimCommand::new(SimCommandKind::ControlCut, [a.anomaly, a.anomaly_at, 0.0, 0.0]))?;
-    }
+    Ok((sim_args, bridge))
+}
+
+/// isochrond's arguments: the demo's overrides of the daemon config.
+fn daemon_args(a: &DemoArgs) -> Vec<String> {
     let mut dargs = vec![
         "--config".into(),
         a.daemon_config.display().to_string(),
@@ -314,6 +286,86 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     if let Some(g) = a.gain {
         dargs.extend(["--gain".into(), g.to_string()]);
     }
+    dargs
+}
+
+/// Follows simulated time through the state channel until the run's end, or fails when a
+/// process exits early or the run stalls.
+fn follow(
+    a: &DemoArgs,
+    states: &ipc_types::ports::Receiver<ipc_types::RobotState>,
+    sim: &mut Proc,
+    bridge: &mut Option<Proc>,
+) -> Result<()> {
+    let mut last_t = 0.0;
+    let wall = Instant::now();
+    while last_t < a.duration {
+        if let Some(s) = states.wait_latest(Duration::from_millis(50))? {
+            last_t = s.sim_time;
+        }
+        if wall.elapsed() > Duration::from_secs_f64(a.duration * 3.0 + 30.0) {
+            bail!("the run did not reach t = {} s (stuck at {last_t:.2} s)", a.duration);
+        }
+        if let Some(s) = sim.child.try_wait()? {
+            // In lockstep the simulator ends the run itself at the duration.
+            if a.mode == Mode::Lockstep && s.success() {
+                break;
+            }
+            bail!("ur5e-sim exited early ({s})");
+        }
+        if let Some(s) = bridge.as_mut().map(|b| b.child.try_wait()).transpose()?.flatten() {
+            bail!("isochron-rtde exited early ({s}); see {}", a.out.join("isochron-rtde.log").display());
+        }
+    }
+    Ok(())
+}
+
+pub fn run(a: &DemoArgs) -> Result<()> {
+    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    let card = ModelCard::load(&a.model.join("model.toml"))
+        .with_context(|| format!("no usable model in {} (train one: see README)", a.model.display()))?;
+    let windows = windows::Windows::plan(a.duration, a.anomaly_at, a.anomaly, card.omega[0])
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let demo = read_demonstration(&a.demo, &card, a.take.unwrap_or_else(|| analysis::default_take(&card)))?;
+    // The daemon reads the same file; its limits are what the run is checked against.
+    let daemon_cfg = isochron::config::DaemonConfig::load(&a.daemon_config)?;
+    let reference = PeriodicReference::from_demonstration(&demo.pos, demo.dt, 5.0)
+        .with_context(|| format!("{}: trajectory {} needs two periods after 5 s", a.demo.display(), demo.take))?;
+    let mcap = a.out.join("run.mcap");
+    // A namespace of its own, so a demo never drives another robot on this machine.
+    let ns = format!("isochron-demo-{}", std::process::id());
+    // SAFETY: set before any other thread exists in this process.
+    unsafe { std::env::set_var(ipc_types::service::NAMESPACE_ENV, &ns) };
+
+    // The recorder subscribes before the peers start, so it has every state and tick from the
+    // first: what a replay needs.
+    let mut recorder = RecordingThread::start(&mcap)?;
+
+    let (sim_args, bridge) = peer_args(a, &card, &demo, &daemon_cfg)?;
+    let mut sim = spawn("ur5e-sim", &sim_args, &a.out.join("ur5e-sim.log"))?;
+    // Through RTDE the state comes from the bridge, which connects to the simulator.
+    let mut bridge = match bridge {
+        Some(args) => Some(spawn("isochron-rtde", &args, &a.out.join("isochron-rtde.log"))?),
+        None => None,
+    };
+    // Wait for the simulator's first state, so its command channel is connected.
+    let node = Node::new(&format!("isochron-demo-{}", std::process::id()))?;
+    let states = node.robot_state()?.receiver()?;
+    let sim_cmd = node.sim_commands()?.publisher()?;
+    let t0 = Instant::now();
+    while states.wait_latest(Duration::from_millis(100))?.is_none() {
+        if t0.elapsed() > Duration::from_secs(10) {
+            let log = if a.via == Via::Rtde { "isochron-rtde.log" } else { "ur5e-sim.log" };
+            bail!("no robot state within 10 s; see {}", a.out.join(log).display());
+        }
+    }
+    // In lockstep the pair runs far faster than this process can react, so the cut is handed
+    // to the simulator before the controller starts; in real time it goes through the daemon
+    // like an operator's `isochronctl anomaly`. Either way it is placed in simulated time.
+    if a.mode == Mode::Lockstep && a.anomaly > 0.0 {
+        sim_cmd.send(SimCommand::new(SimCommandKind::ControlCut, [a.anomaly, a.anomaly_at, 0.0, 0.0]))?;
+    }
+    let dargs = daemon_args(a);
     let mut daemon = spawn("isochrond", &dargs, &a.out.join("isochrond.log"))?;
 
     let client = Client::new()?;
@@ -349,26 +401,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
             bail!("the daemon refused the anomaly: {}", ipc_types::text_str(&r.message));
         }
     }
-    let mut last_t = 0.0;
-    let wall = Instant::now();
-    while last_t < a.duration {
-        if let Some(s) = states.wait_latest(Duration::from_millis(50))? {
-            last_t = s.sim_time;
-        }
-        if wall.elapsed() > Duration::from_secs_f64(a.duration * 3.0 + 30.0) {
-            bail!("the run did not reach t = {} s (stuck at {last_t:.2} s)", a.duration);
-        }
-        if let Some(s) = sim.child.try_wait()? {
-            // In lockstep the simulator ends the run itself at the duration.
-            if a.mode == Mode::Lockstep && s.success() {
-                break;
-            }
-            bail!("ur5e-sim exited early ({s})");
-        }
-        if let Some(s) = bridge.as_mut().map(|b| b.child.try_wait()).transpose()?.flatten() {
-            bail!("isochron-rtde exited early ({s}); see {}", a.out.join("isochron-rtde.log").display());
-        }
-    }
+    follow(a, &states, &mut sim, &mut bridge)?;
     // The lag the feedback ended with, before the daemon goes.
     let status = client.request(ControlKind::Status, 0.0, Duration::from_secs(2)).ok();
     // Stop the daemon with SIGTERM (its jitter table goes to its log), then the simulator.
@@ -390,5 +423,5 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     if recorded.lost() > 0 {
         eprintln!("demo: the recorder lost {} messages:\n{}", recorded.lost(), recorded.table());
     }
-    analysis::report(a, &card, &demo, &reference, &daemon_cfg, &mcap, &recorded, status)
+    analysis::report(a, &card, &demo, &reference, &daemon_cfg, &windows, &mcap, &recorded, status)
 }
