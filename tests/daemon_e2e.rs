@@ -293,12 +293,12 @@ fn realtime_loop_keeps_its_rate_and_stops_cleanly() {
 }
 
 /// The demo checks its windows before it starts anything: a cut whose recovery the run would
-/// clip, or a run with no stretch long enough to score the tempo, is refused with what fits.
+/// clip, or a run with no stretch of 1.5 periods to score the tempo, is refused with what fits.
 #[test]
 fn the_demo_refuses_windows_it_cannot_score() {
     for (args, want) in [
         (&["--duration", "20"][..], "need --duration 29 or more"),
-        (&["--duration", "25", "--anomaly-at", "8"][..], "the tempo cannot be scored; use --duration 29.0"),
+        (&["--duration", "25", "--anomaly-at", "8"][..], "the tempo cannot be scored; use --duration 26.5"),
     ] {
         let out = Command::new(common::bin("isochronctl"))
             .current_dir(common::repo())

@@ -113,7 +113,7 @@ pub fn read_demonstration(path: &Path, card: &ModelCard, take: usize) -> Result<
 pub struct Stretch {
     pub from_s: f64,
     pub until_s: f64,
-    /// Long enough to score (two of the model's periods): else no period or error.
+    /// Long enough to score (1.5 of the model's periods): else no period or error.
     pub scored: bool,
     pub period_s: Option<f64>,
     pub alignment: Option<run_metrics::Alignment>,
@@ -442,7 +442,7 @@ fn score(
 
 /// A figure, or why there is none.
 fn figure(v: f64, f: impl Fn(f64) -> String) -> String {
-    if v.is_finite() { f(v) } else { "not scored (no stretch spans two periods)".into() }
+    if v.is_finite() { f(v) } else { "not scored (no stretch spans 1.5 periods)".into() }
 }
 
 /// The tempo lines: the period, each phase's, and each stretch's time-aligned error.
@@ -477,7 +477,7 @@ fn print_tempo(s: &Summary) {
                 st.from_s
             ),
             None if !st.scored => println!(
-                "  {:.1}–{:.1} s: not scored ({:.1} s, shorter than two of the model's periods)",
+                "  {:.1}–{:.1} s: not scored ({:.1} s, shorter than 1.5 of the model's periods)",
                 st.from_s,
                 st.until_s,
                 (st.until_s - st.from_s).max(0.0)

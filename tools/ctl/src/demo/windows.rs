@@ -4,8 +4,9 @@
 //! figure.
 
 /// A stretch shorter than this many of the model's periods gives no period and no
-/// time-aligned error.
-pub const MIN_PERIODS: f64 = 2.0;
+/// time-aligned error: the period is read between crossings of the same phase, and a stretch
+/// of one period may hold a single one.
+pub const MIN_PERIODS: f64 = 1.5;
 /// The recovery is scored over this long after the cut, and the tempo again from its end.
 pub const RECOVERY_S: f64 = 5.0;
 
@@ -47,14 +48,14 @@ impl Windows {
             )),
             Some((from, until)) if w.stretches().iter().all(|s| !w.scored(*s)) => Err(format!(
                 "neither the stretch before the cut ({settled:.1}–{from} s, after the start-up calibration) nor the one \
-                 after its recovery ({}–{duration} s) spans two of the model's periods ({need:.1} s): the tempo \
+                 after its recovery ({}–{duration} s) spans 1.5 of the model's periods ({need:.1} s): the tempo \
                  cannot be scored; use --duration {:.1} or more",
                 until + RECOVERY_S,
                 until + RECOVERY_S + need
             )),
             None if !w.scored((settled, duration)) => Err(format!(
                 "--duration {duration} leaves {:.1} s after the start-up calibration (until {settled:.1} s); the \
-                 tempo needs two of the model's periods ({need:.1} s): use --duration {:.1} or more",
+                 tempo needs 1.5 of the model's periods ({need:.1} s): use --duration {:.1} or more",
                 (duration - settled).max(0.0),
                 settled + need
             )),
@@ -102,14 +103,14 @@ mod tests {
     fn stretches_too_short_to_score_are_marked_and_a_run_with_none_is_refused() {
         // `demo --duration 25 --anomaly-at 8`: 7–8 s before the cut, 19–25 s after it.
         let e = Windows::plan(25.0, 8.0, 6.0, OMEGA).unwrap_err();
-        assert!(e.contains("neither the stretch before the cut (7.0–8 s") && e.contains("--duration 29.0"), "{e}");
+        assert!(e.contains("neither the stretch before the cut (7.0–8 s") && e.contains("--duration 26.5"), "{e}");
         // A cut during the calibration: only the stretch after it is scored.
         let w = Windows::plan(30.0, 5.0, 6.0, OMEGA).unwrap();
         let s = w.stretches();
         assert_eq!((w.scored(s[0]), w.scored(s[1])), (false, true), "{s:?}");
         let e = Windows::plan(12.0, 0.0, 0.0, OMEGA).unwrap_err();
-        assert!(e.contains("leaves 5.0 s after the start-up calibration") && e.contains("--duration 17.0"), "{e}");
-        assert!(Windows::plan(17.0, 0.0, 0.0, OMEGA).is_ok());
+        assert!(e.contains("leaves 5.0 s after the start-up calibration") && e.contains("--duration 14.5"), "{e}");
+        assert!(Windows::plan(14.5, 0.0, 0.0, OMEGA).is_ok());
         assert!(Windows::plan(f64::NAN, 0.0, 0.0, OMEGA).is_err() && Windows::plan(30.0, -1.0, 6.0, OMEGA).is_err());
     }
 }
