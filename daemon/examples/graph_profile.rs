@@ -20,9 +20,17 @@ const WARM_UP: usize = 200;
 const RUNS: usize = 2000;
 
 fn main() -> ExitCode {
+    const USAGE: &str = "usage: graph_profile <graph.onnx> [sleep_ms]";
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let (Some(path), sleep_ms) = (args.first(), args.get(1).map(|s| s.parse::<u64>())) else {
-        eprintln!("usage: graph_profile <graph.onnx> [sleep_ms]");
+    if args.iter().any(|a| a == "-h" || a == "--help") {
+        println!(
+            "{USAGE}\n\nTimes each op of an exported graph over {RUNS} runs (after {WARM_UP} to warm up), sleeping sleep_ms between runs."
+        );
+        return ExitCode::SUCCESS;
+    }
+    let (Some(path), sleep_ms) = (args.first().filter(|a| !a.starts_with('-')), args.get(1).map(|s| s.parse::<u64>()))
+    else {
+        eprintln!("{USAGE}");
         return ExitCode::from(2);
     };
     let sleep = match sleep_ms.transpose() {

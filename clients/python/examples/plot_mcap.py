@@ -1,6 +1,6 @@
 """Plots a recording: the tool's path, and the latent phase with the feedback's correction.
 
-    pip install "isochron[plot]"       # matplotlib and the mcap reader
+    pip install "./clients/python[plot]"   # this package with matplotlib and the mcap reader
     python examples/plot_mcap.py out/demo/run.mcap [--out run.png]
 """
 

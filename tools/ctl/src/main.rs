@@ -2,7 +2,7 @@
 //! one-command demo.
 //!
 //! Exit codes: 0 done, 1 error, 2 usage, 3 the daemon is not running, 4 command refused, 5 a
-//! replay that does not match its recording.
+//! replay that does not match its recording, 6 a replay that matched until it had to stop.
 
 mod client;
 mod demo;
@@ -24,7 +24,8 @@ use crate::client::Client;
     version,
     about = "Control the isochrond daemon over iceoryx2, record and replay runs, or run the demo",
     after_help = "Exit codes: 0 done, 1 error, 2 usage, 3 the daemon is not running, 4 command refused, 5 a replay \
-                  that does not match its recording."
+                  that does not match its recording, 6 a replay that matched everything it compared but had to \
+                  stop early (a SIGHUP reload, a lost tick)."
 )]
 struct Cli {
     #[command(subcommand)]

@@ -12,6 +12,8 @@ use isochron_record::{Recording, ReplayOptions};
 
 /// Exit status of a replay that does not match its recording.
 pub const REPLAY_DIFFERS: u8 = 5;
+/// Exit status of a replay that matched everything it compared but had to stop early.
+pub const REPLAY_INCOMPLETE: u8 = 6;
 
 #[derive(Args)]
 pub struct RecordArgs {
@@ -82,5 +84,12 @@ pub fn replay(a: &ReplayArgs, json: bool) -> Result<ExitCode> {
     } else {
         println!("{}", report.text());
     }
-    Ok(if opts.is_what_if() || report.all_bit_exact() { ExitCode::SUCCESS } else { ExitCode::from(REPLAY_DIFFERS) })
+    Ok(if opts.is_what_if() || report.all_bit_exact() {
+        ExitCode::SUCCESS
+    } else if report.compared_bit_exact() {
+        // Everything compared matched, but the replay had to stop (a SIGHUP, a lost tick).
+        ExitCode::from(REPLAY_INCOMPLETE)
+    } else {
+        ExitCode::from(REPLAY_DIFFERS)
+    })
 }

@@ -99,12 +99,15 @@ pub fn export_csv(rec: &Recording, dir: &Path) -> Result<Vec<PathBuf>> {
     written.push(path);
 
     let (mut w, path) = writer(dir, "commands.csv")?;
-    w.write_record(["seq", "accepted", "kind", "value", "at", "message"])?;
+    // stamp_ns: when the daemon answered (CLOCK_MONOTONIC); at_sim_s: the simulated time a cut
+    // was placed at (0: at once).
+    w.write_record(["seq", "stamp_ns", "accepted", "kind", "value", "at_sim_s", "message"])?;
     for c in &rec.commands {
         let c = &c.msg;
         let kind = crate::schema::kind_name(c.command.kind());
         w.write_record([
             c.seq.to_string(),
+            c.stamp_ns.to_string(),
             (c.accepted == 1).to_string(),
             kind,
             f(c.command.value),

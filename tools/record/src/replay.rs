@@ -78,8 +78,13 @@ pub struct ReplayReport {
 impl ReplayReport {
     /// Every compared target matched bit for bit, and every tick was replayed.
     pub fn all_bit_exact(&self) -> bool {
-        self.stopped.is_none()
-            && self.targets_compared > 0
+        self.stopped.is_none() && self.compared_bit_exact()
+    }
+
+    /// Every target compared was bit for bit the recorded one, and every tick sent and faulted
+    /// as recorded (the replay may have stopped early: see `stopped`).
+    pub fn compared_bit_exact(&self) -> bool {
+        self.targets_compared > 0
             && self.bit_exact == self.targets_compared
             && self.send_mismatches == 0
             && self.fault_mismatches == 0
@@ -300,5 +305,15 @@ mod tests {
         assert!(err.contains("no controller manifest"), "{err}");
         let err = replay(&Recording::default(), &ReplayOptions::default()).unwrap_err().to_string();
         assert!(err.contains("no tick records"), "{err}");
+    }
+
+    #[test]
+    fn a_replay_that_matched_until_it_stopped_is_not_a_mismatch() {
+        let full = ReplayReport { targets_compared: 601, bit_exact: 601, ..Default::default() };
+        assert!(full.all_bit_exact() && full.compared_bit_exact());
+        let stopped = ReplayReport { stopped: Some("a SIGHUP reload".into()), ..full.clone() };
+        assert!(!stopped.all_bit_exact() && stopped.compared_bit_exact());
+        let differs = ReplayReport { bit_exact: 600, ..stopped };
+        assert!(!differs.compared_bit_exact());
     }
 }
