@@ -8,12 +8,8 @@ use serde::{Deserialize, Serialize};
 use tracing::info;
 
 use ipc_types::{Mode, PolicyKind};
-use ur5e::MAX_JOINT_SPEED;
 
-use crate::control::{
-    Controller, LifecycleConfig, Limits, MAX_RESUME_RAMP_S, MAX_ROD_TILT_DEG, MAX_TARGET_LEAD_RAD, MAX_TOOL_LEAD_M,
-    MAX_TOOL_LEAD_S, home_orientation,
-};
+use crate::control::{Controller, LifecycleConfig, Limits, home_orientation};
 use crate::dmp::Dmp;
 use crate::feedback::{CalibrationConfig, Gains, Lag, MAX_LAG_S};
 use crate::latent::Flow;
@@ -219,8 +215,9 @@ impl DaemonConfig {
             );
         }
         let f = &self.feedback;
-        if !(f.gain.is_finite() && f.gain >= 0.0 && f.gain <= 1000.0) {
-            bail!("feedback.gain must be within 0..1000 (1/s), got {}", f.gain);
+        if !crate::feedback::gain_in_range(f.gain) {
+            let (lo, hi) = crate::feedback::GAIN_RANGE;
+            bail!("feedback.gain must be within [{lo}, {hi}] 1/s, got {}", f.gain);
         }
         if f.phi_ff.iter().any(|v| !v.is_finite()) {
             bail!("feedback.phi_ff must be finite");
@@ -243,51 +240,7 @@ impl DaemonConfig {
             }
         }
         f.calibration.validate().map_err(anyhow::Error::msg)?;
-        let l = &self.limits;
-        for a in 0..3 {
-            if !(l.workspace_min[a].is_finite()
-                && l.workspace_max[a].is_finite()
-                && l.workspace_min[a] < l.workspace_max[a])
-            {
-                bail!("limits.workspace_min must be below limits.workspace_max on every axis");
-            }
-        }
-        if !(l.max_joint_speed > 0.0 && l.max_joint_speed <= MAX_JOINT_SPEED) {
-            bail!(
-                "limits.max_joint_speed must be within (0, {MAX_JOINT_SPEED:.4}] rad/s (the UR5e's 180 °/s), got {}",
-                l.max_joint_speed
-            );
-        }
-        // Below one period every state would be stale; above 1 s a vanished peer goes unnoticed.
-        let period = 1.0 / self.rate_hz;
-        if !(l.stale_after_s >= period && l.stale_after_s <= 1.0) {
-            bail!(
-                "limits.stale_after_s must be within [{period}, 1] s (one loop period to one second), got {}",
-                l.stale_after_s
-            );
-        }
-        if !(l.max_target_lead_rad > 0.0 && l.max_target_lead_rad <= MAX_TARGET_LEAD_RAD) {
-            bail!(
-                "limits.max_target_lead_rad must be within (0, {MAX_TARGET_LEAD_RAD}] rad, got {}",
-                l.max_target_lead_rad
-            );
-        }
-        if !(l.max_tool_lead_m > 0.0 && l.max_tool_lead_m <= MAX_TOOL_LEAD_M) {
-            bail!("limits.max_tool_lead_m must be within (0, {MAX_TOOL_LEAD_M}] m, got {}", l.max_tool_lead_m);
-        }
-        if !(l.resume_ramp_s >= 0.0 && l.resume_ramp_s <= MAX_RESUME_RAMP_S) {
-            bail!("limits.resume_ramp_s must be within [0, {MAX_RESUME_RAMP_S}] s, got {}", l.resume_ramp_s);
-        }
-        if !(l.max_tool_lead_s >= 0.0 && l.max_tool_lead_s <= MAX_TOOL_LEAD_S) {
-            bail!(
-                "limits.max_tool_lead_s must be within [0, {MAX_TOOL_LEAD_S}] s (at least the servo's lag, see \
-                 `isochronctl status`), got {}",
-                l.max_tool_lead_s
-            );
-        }
-        if !(l.max_rod_tilt_deg > 0.0 && l.max_rod_tilt_deg <= MAX_ROD_TILT_DEG) {
-            bail!("limits.max_rod_tilt_deg must be within (0, {MAX_ROD_TILT_DEG}] degrees, got {}", l.max_rod_tilt_deg);
-        }
+        self.limits.validate(1.0 / self.rate_hz).map_err(anyhow::Error::msg)?;
         if let Err(e) = Rod::new(1.0, self.tool.rod_axis) {
             bail!("tool.rod_axis = {:?}: {e}; give the rod's direction in the tool-site frame", self.tool.rod_axis);
         }
@@ -331,7 +284,7 @@ impl FeedbackConfig {
         let mut pa = PhaseAmplitudePolicy::new(model, obs, gains);
         if let Some(lag) = self.lag(&card) {
             info!("feedback: lag τ = {:.0} ms by hand (feedback.lag_s)", lag.tau * 1e3);
-            pa = pa.with_lag(lag);
+            pa = pa.with_lag(lag).map_err(anyhow::Error::msg)?;
         }
         let at_startup = self.calibration.at_startup && self.lag_s.is_none();
         if at_startup {
@@ -516,7 +469,8 @@ mod tests {
 
     #[test]
     fn feedback_values_out_of_range_name_their_field() {
-        let edits: [(fn(&mut DaemonConfig), &str); 8] = [
+        let edits: [(fn(&mut DaemonConfig), &str); 9] = [
+            (|c| c.feedback.gain = 150.0, "feedback.gain must be within [0, 100] 1/s, got 150"),
             (|c| c.feedback.nominal_fraction = 1.5, "feedback.nominal_fraction"),
             (|c| c.feedback.threshold_rad = 0.0, "feedback.threshold_rad"),
             (|c| c.feedback.schedule_filter_s = f64::NAN, "feedback.schedule_filter_s"),

@@ -88,6 +88,68 @@ impl Default for Limits {
     }
 }
 
+impl Limits {
+    /// Checks every value that could switch a safety rule off, naming the field and its range;
+    /// `period_s`: the loop's period (a state is stale no sooner than one period).
+    pub fn validate(&self, period_s: f64) -> Result<(), String> {
+        let l = self;
+        for a in 0..3 {
+            if !(l.workspace_min[a].is_finite()
+                && l.workspace_max[a].is_finite()
+                && l.workspace_min[a] < l.workspace_max[a])
+            {
+                return Err("limits.workspace_min must be below limits.workspace_max on every axis".into());
+            }
+        }
+        if !(l.max_joint_speed > 0.0 && l.max_joint_speed <= ur5e::MAX_JOINT_SPEED) {
+            return Err(format!(
+                "limits.max_joint_speed must be within (0, {:.4}] rad/s (the UR5e's 180 °/s), got {}",
+                ur5e::MAX_JOINT_SPEED,
+                l.max_joint_speed
+            ));
+        }
+        // Below one period every state would be stale; above 1 s a vanished peer goes unnoticed.
+        if !(l.stale_after_s >= period_s && l.stale_after_s <= 1.0) {
+            return Err(format!(
+                "limits.stale_after_s must be within [{period_s}, 1] s (one loop period to one second), got {}",
+                l.stale_after_s
+            ));
+        }
+        if !(l.max_target_lead_rad > 0.0 && l.max_target_lead_rad <= MAX_TARGET_LEAD_RAD) {
+            return Err(format!(
+                "limits.max_target_lead_rad must be within (0, {MAX_TARGET_LEAD_RAD}] rad, got {}",
+                l.max_target_lead_rad
+            ));
+        }
+        if !(l.max_tool_lead_m > 0.0 && l.max_tool_lead_m <= MAX_TOOL_LEAD_M) {
+            return Err(format!(
+                "limits.max_tool_lead_m must be within (0, {MAX_TOOL_LEAD_M}] m, got {}",
+                l.max_tool_lead_m
+            ));
+        }
+        if !(l.resume_ramp_s >= 0.0 && l.resume_ramp_s <= MAX_RESUME_RAMP_S) {
+            return Err(format!(
+                "limits.resume_ramp_s must be within [0, {MAX_RESUME_RAMP_S}] s, got {}",
+                l.resume_ramp_s
+            ));
+        }
+        if !(l.max_tool_lead_s >= 0.0 && l.max_tool_lead_s <= MAX_TOOL_LEAD_S) {
+            return Err(format!(
+                "limits.max_tool_lead_s must be within [0, {MAX_TOOL_LEAD_S}] s (at least the servo's lag, see \
+                 `isochronctl status`), got {}",
+                l.max_tool_lead_s
+            ));
+        }
+        if !(l.max_rod_tilt_deg > 0.0 && l.max_rod_tilt_deg <= MAX_ROD_TILT_DEG) {
+            return Err(format!(
+                "limits.max_rod_tilt_deg must be within (0, {MAX_ROD_TILT_DEG}] degrees, got {}",
+                l.max_rod_tilt_deg
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// `[lifecycle]` of the daemon config: how the controller comes up and what a start accepts.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -217,7 +279,7 @@ pub const SOURCE_HOLD_S: f64 = 1.0;
 pub struct Controller {
     policy: Box<dyn Policy>,
     obs: Observation,
-    /// The limits in force (SIGHUP replaces them).
+    /// The limits in force (SIGHUP replaces them, through [`Self::set_limits`]).
     pub limits: Limits,
     orientation: UnitQuaternion<f64>,
     /// The last target sent, safe by construction.
@@ -288,6 +350,17 @@ impl Controller {
         self.start_pending = cfg.initial == Lifecycle::Running;
         self.lifecycle_cfg = cfg;
         self
+    }
+
+    /// New limits (SIGHUP); refused, keeping the old, unless every value is within its range
+    /// (the config's load names the field: this is the last line of defence).
+    pub fn set_limits(&mut self, limits: Limits) -> Result<(), &'static str> {
+        // A state is stale no sooner than one tick of the fastest loop (1 kHz).
+        if limits.validate(1e-3).is_err() {
+            return Err("the new [limits] are out of range; keeping the old");
+        }
+        self.limits = limits;
+        Ok(())
     }
 
     /// Holding or running.

@@ -275,6 +275,16 @@ pub const ON_CYCLE_FRACTION: f64 = 0.05;
 /// The longest lag a calibration can search (s); with the fastest loop (1 kHz) it sizes the
 /// preallocated history.
 pub const MAX_LAG_S: f64 = 1.0;
+
+/// The one valid range of the full feedback gain g (1/s): in configs, in the operator's
+/// commands and in the policy. Above 100 1/s the correction would close within half a tick
+/// at 50 Hz.
+pub const GAIN_RANGE: (f64, f64) = (0.0, 100.0);
+
+/// Whether `g` is a valid full gain ([`GAIN_RANGE`]).
+pub fn gain_in_range(g: f64) -> bool {
+    g.is_finite() && g >= GAIN_RANGE.0 && g <= GAIN_RANGE.1
+}
 const MAX_RATE_HZ: f64 = 1000.0;
 const HISTORY: usize = (MAX_LAG_S * MAX_RATE_HZ) as usize + 3;
 

@@ -71,13 +71,17 @@ pub trait Policy: Send {
         (0, 0)
     }
     /// New feedback gains, shape and schedule (policies without feedback ignore them).
-    fn set_gains(&mut self, _gains: Gains) {}
+    fn set_gains(&mut self, _gains: Gains) -> Result<(), &'static str> {
+        Err("this policy has no feedback")
+    }
     /// A new full gain g (1/s) that keeps the configured shape, φ_ff and schedule.
     fn set_gain(&mut self, _g: f64) -> Result<(), &'static str> {
         Err("this policy has no feedback")
     }
     /// A lag set by hand (SIGHUP with `lag_s`).
-    fn set_lag(&mut self, _lag: Lag) {}
+    fn set_lag(&mut self, _lag: Lag) -> Result<(), &'static str> {
+        Err("this policy has no feedback")
+    }
     /// Starts measuring the lag (feedback held off meanwhile).
     fn calibrate(&mut self) -> Result<(), &'static str> {
         Err("this policy has no feedback to calibrate")
@@ -216,10 +220,11 @@ impl PhaseAmplitudePolicy {
         }
     }
 
-    /// Compensates the lag `lag` (by hand or from an earlier calibration).
-    pub fn with_lag(mut self, lag: Lag) -> Self {
-        self.set_lag(lag);
-        self
+    /// Compensates the lag `lag` (by hand or from an earlier calibration); refused when it does
+    /// not fit the model.
+    pub fn with_lag(mut self, lag: Lag) -> Result<Self, &'static str> {
+        self.set_lag(lag)?;
+        Ok(self)
     }
 
     /// Calibrates as `cfg` says; with `cfg.at_startup`, on the first reset.
@@ -428,25 +433,34 @@ impl Policy for PhaseAmplitudePolicy {
         self.graph_ns
     }
 
-    fn set_gains(&mut self, gains: Gains) {
-        if gains.shape.len() == self.z.len() && gains.phi_ff.len() == self.model.card().phases {
-            self.gains = gains;
+    fn set_gains(&mut self, gains: Gains) -> Result<(), &'static str> {
+        if gains.shape.len() != self.z.len() || gains.phi_ff.len() != self.model.card().phases {
+            return Err("the new gains do not fit this model's latent (shape or φ_ff of another size)");
         }
+        if !crate::feedback::gain_in_range(gains.g) {
+            return Err("the new gain is outside [0, 100] 1/s");
+        }
+        self.gains = gains;
+        Ok(())
     }
 
     fn set_gain(&mut self, g: f64) -> Result<(), &'static str> {
-        if !(g.is_finite() && g >= 0.0) {
-            return Err("a gain is finite and non-negative");
+        if !crate::feedback::gain_in_range(g) {
+            return Err("a gain is within [0, 100] 1/s");
         }
         self.gains.g = g;
         Ok(())
     }
 
-    fn set_lag(&mut self, lag: Lag) {
-        if lag.bias.len() == self.z.len() && lag.tau.is_finite() && lag.tau >= 0.0 {
-            self.lag = lag;
-            self.unfit = false;
+    fn set_lag(&mut self, lag: Lag) -> Result<(), &'static str> {
+        if lag.bias.len() != self.z.len()
+            || !(lag.tau.is_finite() && (0.0..=crate::feedback::MAX_LAG_S).contains(&lag.tau))
+        {
+            return Err("the new lag does not fit this model's latent or is outside [0, 1] s");
         }
+        self.lag = lag;
+        self.unfit = false;
+        Ok(())
     }
 
     fn calibrate(&mut self) -> Result<(), &'static str> {
@@ -699,7 +713,7 @@ mod feedback_tests {
         assert!(p.retry_after.is_some(), "retried as after any refusal");
         assert!((kept / omega - 1.0).abs() < 1e-6, "feedback off: the latent runs at ω ({kept} vs {omega})");
         // A lag given by hand is the operator's decision: the feedback is on again.
-        p.set_lag(Lag::by_hand(0.1, m));
+        p.set_lag(Lag::by_hand(0.1, m)).unwrap();
         assert!(!p.unfit);
     }
 
@@ -723,7 +737,7 @@ mod feedback_tests {
         // No start-up window, no retry, no calibration by command, and a lag by hand does not
         // turn the feedback on: the latent runs at ω against a lagging robot.
         assert!(p.calibrate().is_err());
-        p.set_lag(Lag::by_hand(0.1, m));
+        p.set_lag(Lag::by_hand(0.1, m)).unwrap();
         let kept = phase_speed(&mut p, 5, 20.0, 10.0);
         assert!(!p.calibration.is_running() && p.retry_after.is_none());
         assert!((kept / omega - 1.0).abs() < 1e-6, "feedback off: the latent runs at ω ({kept} vs {omega})");
@@ -819,16 +833,16 @@ mod feedback_tests {
         // ahead by g × φ_ff = 0.05 rad/s.
         let mut g = Gains::uniform(1.0, m, 1);
         g.phi_ff = vec![0.05];
-        let mut p = PhaseAmplitudePolicy::new(model, obs.clone(), g).with_lag(lag.clone());
+        let mut p = PhaseAmplitudePolicy::new(model, obs.clone(), g).with_lag(lag.clone()).unwrap();
         let ahead = phase_speed(&mut p, 1, 30.0, 20.0);
         let (model, _) = shipped();
-        let mut p0 = PhaseAmplitudePolicy::new(model, obs, Gains::uniform(1.0, m, 1)).with_lag(lag);
+        let mut p0 = PhaseAmplitudePolicy::new(model, obs, Gains::uniform(1.0, m, 1)).with_lag(lag).unwrap();
         let base = phase_speed(&mut p0, 1, 30.0, 20.0);
         assert!((ahead - base - 0.05).abs() < 0.01, "φ_ff: {ahead} vs {base}");
         // set_gain rescales and keeps the scaled shape and φ_ff.
         let mut s = Gains::scaled(0.5, &omega, &lambda);
         s.phi_ff = vec![0.3];
-        p.set_gains(s.clone());
+        p.set_gains(s.clone()).unwrap();
         p.set_gain(2.0).unwrap();
         assert_eq!(p.gains().shape, s.shape);
         assert_eq!(p.gains().phi_ff, vec![0.3]);

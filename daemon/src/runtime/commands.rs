@@ -6,14 +6,13 @@
 use ipc_types::{ControlCommand, ControlKind, Lifecycle, PolicyKind, SimCommand, SimCommandKind, Telemetry};
 
 use super::Update;
+use crate::feedback::GAIN_RANGE;
 use crate::policy::TickParams;
 
 /// Accepted range of the phase-speed factor.
 pub const SPEED: (f64, f64) = (0.1, 2.0);
 /// Accepted range of the motion scale.
 pub const SCALE: (f64, f64) = (0.2, 1.5);
-/// Accepted range of the feedback gain, 1/s.
-pub const GAIN: (f64, f64) = (0.0, 100.0);
 /// Accepted range of a control cut's duration, s.
 pub const ANOMALY_S: (f64, f64) = (0.0, 60.0);
 /// Accepted range of the force noise σ, N.
@@ -132,8 +131,8 @@ impl Commands {
                 )
             }
             ControlKind::FeedbackGain | ControlKind::FeedbackOn => {
-                if !within(v, GAIN) {
-                    return out_of("feedback gain (1/s)", GAIN);
+                if !within(v, GAIN_RANGE) {
+                    return out_of("feedback gain (1/s)", GAIN_RANGE);
                 }
                 if !self.policy.has_feedback() {
                     return Decision::refuse(format!("refused: the {} policy has no feedback gain", self.policy));

@@ -194,10 +194,7 @@ impl Step {
                 self.params = p;
                 (0, Ok(()))
             }
-            Update::Gains(g) => {
-                policy.set_gains(g);
-                (tick_flags::RELOADED, Ok(()))
-            }
+            Update::Gains(g) => (tick_flags::RELOADED, policy.set_gains(g)),
             Update::Gain(g) => (0, policy.set_gain(g)),
             Update::FeedbackOn { params, gain } => {
                 let r = policy.set_gain(gain);
@@ -206,16 +203,10 @@ impl Step {
                 }
                 (0, r)
             }
-            Update::Lag(l) => {
-                policy.set_lag(l);
-                (tick_flags::RELOADED, Ok(()))
-            }
+            Update::Lag(l) => (tick_flags::RELOADED, policy.set_lag(l)),
             // Flagged even when refused: a replay redoes the request and meets the same refusal.
             Update::Calibrate => (tick_flags::CALIBRATE, policy.calibrate()),
-            Update::Limits(l) => {
-                self.controller.limits = l;
-                (tick_flags::RELOADED, Ok(()))
-            }
+            Update::Limits(l) => (tick_flags::RELOADED, self.controller.set_limits(l)),
             // A recording's HOLDING flag redoes both.
             Update::Start => (0, self.controller.request_start()),
             Update::Hold => {

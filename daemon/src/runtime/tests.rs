@@ -342,3 +342,19 @@ fn a_calibration_request_is_flagged_on_the_tick_it_was_applied() {
     assert_ne!(records[0].flags & tick_flags::CALIBRATE, 0);
     assert!(records[1..].iter().all(|r| r.flags & tick_flags::CALIBRATE == 0));
 }
+
+#[test]
+fn an_update_out_of_range_is_refused_and_changes_nothing() {
+    let mut step = Step { controller: controller(), params: TickParams::default() };
+    let bad = Limits { max_target_lead_rad: 5.0, ..Limits::default() };
+    let applied = step.apply(Update::Limits(bad));
+    assert_eq!(applied.refused, Some("the new [limits] are out of range; keeping the old"));
+    assert_eq!(step.controller.limits, Limits::default());
+    let good = Limits { max_target_lead_rad: 0.2, ..Limits::default() };
+    assert_eq!(step.apply(Update::Limits(good.clone())).refused, None);
+    assert_eq!(step.controller.limits, good);
+    // A policy without feedback refuses gains and a lag instead of dropping them.
+    let gains = crate::feedback::Gains::uniform(1.0, 3, 1);
+    assert!(step.apply(Update::Gains(gains)).refused.is_some());
+    assert!(step.apply(Update::Gain(2.0)).refused.is_some());
+}
