@@ -325,3 +325,54 @@ fn a_protective_stop_holds_the_robot_until_the_dashboard_unlocks_it() {
     wait_until(&mut watch, "the robot follows the daemon again", Duration::from_secs(10), |v| speed(v) > 0.1);
     assert_eq!(dashboard(&["robotmode"]), "Robotmode: RUNNING");
 }
+
+/// The bring-up dry run: `isochron-rtde bridge --read-only` beside a daemon told to start
+/// publishes the robot's state (the daemon sees it and measures its start pose), but uploads no
+/// program and claims no register, so the robot stays at rest and another client may take the
+/// registers; its report says how far the targets would have sent the robot.
+#[test]
+fn a_read_only_bridge_shows_the_robot_to_the_daemon_and_never_moves_it() {
+    let ns = common::Namespace::new("read-only");
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, port, script_port) = rtde_config(dir.path());
+    let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime", "--config", cfg.to_str().unwrap()]);
+    let (p, sp) = (port.to_string(), script_port.to_string());
+    let report = dir.path().join("bridge.json");
+    let mut bridge = ns.spawn(
+        "isochron-rtde",
+        &["bridge", "--read-only", "--rtde-port", &p, "--script-port", &sp, "--report", report.to_str().unwrap()],
+    );
+    let _daemon = ns.spawn_daemon(&["--mode", "realtime", "--start"]);
+    let mut watch = connect(port);
+    watch.setup_outputs(&["actual_qd", "runtime_state"], 500.0).unwrap();
+    // The registers are free: the dry run holds none.
+    watch.setup_inputs(&["input_double_register_24"]).expect("the servo registers are free");
+    watch.start().unwrap();
+    let status = common::wait_for(
+        || {
+            let (code, text) = ns.ctl(&["--json", "status"], "1");
+            let v: serde_json::Value = serde_json::from_str(text.trim()).ok()?;
+            (code == 0 && v["ticks"].as_u64() > Some(100)).then_some(v)
+        },
+        Duration::from_secs(20),
+    )
+    .expect("the daemon answers");
+    assert!(status["fault_names"].to_string().contains("robot stopped"), "a robot without the program: {status}");
+    let speed = |v: &[Value]| v[0].as_vector6d().unwrap().iter().map(|x| x * x).sum::<f64>().sqrt();
+    // The simulated arm first settles under gravity at its start (its servo has no gravity
+    // compensation); from then on nothing moves it.
+    wait_until(&mut watch, "the arm settles", Duration::from_secs(10), |v| speed(v) < 0.002);
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(2) {
+        let v = watch.receive().unwrap().values;
+        assert!(speed(&v) < 0.005, "the robot moved: {v:?}");
+        assert_ne!(v[1], Value::Uint32(runtime_state::PLAYING), "no program runs");
+    }
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(bridge.0.id() as i32, libc::SIGTERM) };
+    assert_eq!(common::wait_exit(&mut bridge, Duration::from_secs(10)).code(), Some(0));
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    assert_eq!(json["read_only"], true, "{json}");
+    assert!(json["states"].as_u64() > Some(500) && json["targets"].as_u64() > Some(50), "{json}");
+    assert!(json["largest_target_lead_rad"].as_f64().is_some_and(|d| d < 0.05), "held at the robot: {json}");
+}

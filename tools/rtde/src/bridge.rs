@@ -254,6 +254,13 @@ pub struct BridgeSummary {
     /// How far the packages' arrival intervals stray from the period asked for, µs (|Δt − T|):
     /// the robot's pacing as this machine sees it.
     pub interval_error_us: ipc_types::Percentiles,
+    /// A dry run ([`run`] with `read_only`): nothing was sent to the robot.
+    pub read_only: bool,
+    /// The largest distance of a target taken from the robot's measured joints, rad, and the
+    /// joint: in a dry run, how far the robot would have been sent.
+    pub largest_target_lead_rad: f64,
+    /// The joint of `largest_target_lead_rad` (0: the shoulder pan).
+    pub largest_target_lead_joint: usize,
 }
 
 /// How many recent states' receive times the latency account keeps.
@@ -267,7 +274,11 @@ fn joint_ranges_ok(q: &[f64; DOF]) -> bool {
 }
 
 /// Runs the bridge until `stop` is set or the robot goes away.
-pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeSummary> {
+/// Bridges until `stop` is set. `read_only`: a dry run for a robot's bring-up: the states are
+/// published (flagged `CONTROL_CUT`: the robot does not follow, so the controller treats it
+/// as a cut) and the targets read and measured, but no servo program is uploaded and no
+/// register written, so the robot never moves.
+pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Result<BridgeSummary> {
     use anyhow::Context;
     let addr = format!("{}:{}", cfg.host, cfg.rtde_port);
     // A robot that is still booting (or a simulator still starting) refuses for a while.
@@ -288,33 +299,47 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeSummar
     let outputs = client.setup_outputs(&OUTPUTS, cfg.frequency_hz)?;
     let fields = servo::input_fields();
     let names: Vec<&str> = fields.iter().map(String::as_str).collect();
-    let inputs = client.setup_inputs(&names).map_err(|e| match e {
-        RtdeError::InUse { .. } => anyhow::Error::new(e).context(
-            "another RTDE client (ur_rtde, a second bridge, a URCap?) holds the servo registers: stop it first",
-        ),
-        e => e.into(),
-    })?;
+    // A dry run claims no input register: nothing it could write would reach the robot.
+    let inputs = if read_only {
+        None
+    } else {
+        Some(client.setup_inputs(&names).map_err(|e| match e {
+            RtdeError::InUse { .. } => anyhow::Error::new(e).context(
+                "another RTDE client (ur_rtde, a second bridge, a URCap?) holds the servo registers: stop it first",
+            ),
+            e => e.into(),
+        })?)
+    };
     client.start()?;
     let first = client.receive()?;
     let q0 = first.values[1].as_vector6d().context("actual_q")?;
     let send = |client: &mut Client, q: [f64; DOF], counter: i32, command: i32| -> Result<(), RtdeError> {
+        let Some(inputs) = &inputs else { return Ok(()) };
         let mut v: Vec<Value> = q.iter().map(|x| Value::Double(*x)).collect();
         v.extend([Value::Int32(counter), Value::Int32(command)]);
-        client.send_inputs(&inputs, &v)
+        client.send_inputs(inputs, &v)
     };
     // Registers first (stopped, at the robot), then the program that reads them.
     send(&mut client, q0, 0, servo::COMMAND_STOP)?;
     let script_addr = format!("{}:{}", cfg.host, cfg.script_port);
     let program = cfg.servo_params().program();
-    crate::secondary::send_script(script_addr.as_str(), &program, Duration::from_secs(2))
-        .with_context(|| format!("cannot upload the servo program to {script_addr}"))?;
+    if read_only {
+        tracing::info!(
+            "dry run: no servo program, no register written; {} outputs at {} Hz",
+            outputs.names.len(),
+            cfg.frequency_hz
+        );
+    } else {
+        crate::secondary::send_script(script_addr.as_str(), &program, Duration::from_secs(2))
+            .with_context(|| format!("cannot upload the servo program to {script_addr}"))?;
+        tracing::info!(
+            "servo program sent to {script_addr} ({:?}); {} outputs at {} Hz",
+            cfg.servo_params(),
+            outputs.names.len(),
+            cfg.frequency_hz
+        );
+    }
     let mut last_upload = Instant::now();
-    tracing::info!(
-        "servo program sent to {script_addr} ({:?}); {} outputs at {} Hz",
-        cfg.servo_params(),
-        outputs.names.len(),
-        cfg.frequency_hz
-    );
 
     let refused = cfg.realtime.apply();
     if refused.is_empty() {
@@ -330,7 +355,7 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeSummar
     let node = Node::new("isochron-rtde")?;
     let states = node.robot_state()?.sender()?;
     let targets = node.pd_target()?.receiver()?;
-    let mut summary = BridgeSummary::default();
+    let mut summary = BridgeSummary { read_only, ..Default::default() };
     let mut interp = Interpolator::at(q0, cfg.control_period_s);
     let mut counter: i32 = 0;
     let mut seq = 0u64;
@@ -376,12 +401,15 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeSummar
         let Some(mut state) = robot_state(v, &cfg.tcp_offset) else {
             anyhow::bail!("the robot's data package lacks a field: {v:?}");
         };
-        let robot_flags = flags(mode, safety, runtime, scaling, stopped);
+        let mut robot_flags = flags(mode, safety, runtime, scaling, stopped);
+        if read_only {
+            robot_flags |= state_flags::CONTROL_CUT;
+        }
         let robot_follows = robot_flags & state_flags::CONTROL_CUT == 0;
         // After a protective stop is unlocked (or the program was stopped) the robot runs
         // without the program: upload it again, at most every two seconds.
         let ready = mode == robot_mode::RUNNING && matches!(safety, safety_mode::NORMAL | safety_mode::REDUCED);
-        if ready && runtime != runtime_state::PLAYING && last_upload.elapsed() > Duration::from_secs(2) {
+        if !read_only && ready && runtime != runtime_state::PLAYING && last_upload.elapsed() > Duration::from_secs(2) {
             tracing::info!("the robot runs without the servo program: uploading it again");
             if let Err(e) = crate::secondary::send_script(script_addr.as_str(), &program, Duration::from_secs(1)) {
                 tracing::warn!("cannot upload the servo program to {script_addr}: {e}");
@@ -406,6 +434,12 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeSummar
                 last_target = Instant::now();
                 any_target = true;
                 summary.targets += 1;
+                for (j, (a, b)) in t.q.iter().zip(&state.q).enumerate() {
+                    if (a - b).abs() > summary.largest_target_lead_rad {
+                        summary.largest_target_lead_rad = (a - b).abs();
+                        summary.largest_target_lead_joint = j;
+                    }
+                }
                 let (s, at) = received_ns[(t.state_seq as usize) % RECEIVED_RING];
                 let received = (s == t.state_seq).then_some(at);
                 pending = Some((counter.wrapping_add(1), t.seq, received, t.handling_ns));

@@ -44,6 +44,11 @@ enum Command {
         /// Write the run's summary (counts, the RTDE path's latency percentiles) as JSON here.
         #[arg(long)]
         report: Option<PathBuf>,
+        /// A dry run for bring-up: publish the robot's state and read isochrond's targets, but
+        /// upload no program and write no register (the robot never moves); the summary says
+        /// how far the targets would have sent it.
+        #[arg(long)]
+        read_only: bool,
     },
     /// Send one command to the robot's dashboard server (29999) and print its reply, e.g.
     /// `power on`, `brake release`, `unlock protective stop`, `play`, `stop`, `robotmode`,
@@ -71,8 +76,8 @@ fn main() -> ExitCode {
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let result = match Cli::parse().command {
-        Command::Bridge { config, host, rtde_port, script_port, report } => {
-            run(config, host, rtde_port, script_port, report)
+        Command::Bridge { config, host, rtde_port, script_port, report, read_only } => {
+            run(config, host, rtde_port, script_port, report, read_only)
         }
         Command::Dashboard { command, config, host, port } => dashboard(&command.join(" "), config, host, port),
     };
@@ -95,6 +100,7 @@ fn run(
     rtde_port: Option<u16>,
     script_port: Option<u16>,
     report: Option<PathBuf>,
+    read_only: bool,
 ) -> Result<()> {
     let mut cfg = BridgeConfig::load(&config)?;
     if let Some(h) = host {
@@ -111,7 +117,14 @@ fn run(
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(sig, stop.clone()).context("cannot install signal handlers")?;
     }
-    let s = bridge::run(&cfg, &stop)?;
+    let s = bridge::run(&cfg, &stop, read_only)?;
+    if read_only {
+        println!(
+            "isochron-rtde: dry run, nothing sent to the robot; {} targets read, the farthest {:.3} rad from the \
+             measured joints (joint {})",
+            s.targets, s.largest_target_lead_rad, s.largest_target_lead_joint
+        );
+    }
     let (l, h, i) = (&s.rtde_latency_us, &s.handling_us, &s.interval_error_us);
     println!(
         "isochron-rtde: {} packages, {} states, {} targets ({} dropped), {} stops for lack of targets; RTDE path \
