@@ -132,3 +132,25 @@ fn bad_models_refused_commands_and_vanished_peers() {
     let status = common::wait_exit(&mut daemon, Duration::from_secs(10));
     assert!(status.success(), "{status:?}");
 }
+
+/// A short `isochronctl soak` (the long one is `--duration 1h`; docs/RESULTS.md): real time,
+/// the simulator killed and restarted, a hold and a start, a control cut; every fault recovered
+/// from within its round, no tick lost, a clean exit.
+#[test]
+fn a_short_soak_recovers_from_every_fault_it_meets() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(common::bin("isochronctl"))
+        .current_dir(common::repo())
+        .args(["soak", "--duration", "32s", "--every", "8", "--out"])
+        .arg(dir.path())
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{text}");
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("soak.json")).unwrap()).unwrap();
+    let faults: Vec<&str> = r["rounds"].as_array().unwrap().iter().map(|x| x["fault"].as_str().unwrap()).collect();
+    assert_eq!(faults[..3], ["simulator_restart", "hold_and_start", "control_cut"], "{r}");
+    assert_eq!((r["ticks_lost"].as_u64(), r["clean_exit"].as_bool()), (Some(0), Some(true)), "{r}");
+    assert!(r["ticks_seen"].as_u64() > Some(1000), "{r}");
+}

@@ -6,7 +6,9 @@
 
 mod client;
 mod demo;
+mod procs;
 mod recording;
+mod soak;
 
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -109,18 +111,30 @@ enum Command {
     /// The main job: start ur5e-sim and isochrond with the shipped lemniscate model, run the
     /// figure-eight with an injected anomaly, print tracking RMSE, recovery and jitter.
     Demo(demo::DemoArgs),
+    /// A soak: ur5e-sim and isochrond in real time under a cycle of faults (cut, noise, hold and
+    /// start, slow motion, SIGHUP, calibration, the simulator killed and restarted) for
+    /// --duration; exit 0 when every fault was recovered from within its round, no tick was
+    /// lost, the daemon's memory did not grow and it stopped cleanly, else 1.
+    Soak(soak::SoakArgs),
 }
 
 pub(crate) fn parse_seconds(s: &str) -> Result<f64, String> {
     let t = s.trim();
     let (num, mult) = if let Some(v) = t.strip_suffix("ms") {
         (v, 1e-3)
+    } else if let Some(v) = t.strip_suffix("min") {
+        (v, 60.0)
+    } else if let Some(v) = t.strip_suffix('h') {
+        (v, 3600.0)
     } else if let Some(v) = t.strip_suffix('s') {
         (v, 1.0)
     } else {
         (t, 1.0)
     };
-    num.trim().parse::<f64>().map(|v| v * mult).map_err(|_| format!("'{s}' is not a duration like 6s or 500ms"))
+    num.trim()
+        .parse::<f64>()
+        .map(|v| v * mult)
+        .map_err(|_| format!("'{s}' is not a duration like 6s, 500ms, 10min or 1h"))
 }
 
 fn print_reply(r: &CommandReply, json: bool) {
@@ -233,6 +247,9 @@ fn main() -> ExitCode {
     }
     let offline = match &cli.command {
         Command::Demo(a) => Some(("demo", demo::run(a).map(|()| ExitCode::SUCCESS))),
+        Command::Soak(a) => {
+            Some(("soak", soak::run(a).map(|passed| if passed { ExitCode::SUCCESS } else { ExitCode::from(1) })))
+        }
         Command::Record(a) => Some(("record", recording::record(a))),
         Command::Export(a) => Some(("export", recording::export(a))),
         Command::Replay(a) => Some(("replay", recording::replay(a, cli.json))),
@@ -267,7 +284,12 @@ fn main() -> ExitCode {
 fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
     let timeout = Duration::from_secs_f64(cli.timeout.max(0.05));
     let (kind, value) = match &cli.command {
-        Command::Demo(_) | Command::Record(_) | Command::Export(_) | Command::Replay(_) | Command::Layouts => {
+        Command::Demo(_)
+        | Command::Soak(_)
+        | Command::Record(_)
+        | Command::Export(_)
+        | Command::Replay(_)
+        | Command::Layouts => {
             unreachable!("handled in main")
         }
         Command::Status | Command::Stats | Command::Wait => (ControlKind::Status, 0.0),

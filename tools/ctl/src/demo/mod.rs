@@ -4,7 +4,7 @@
 //! state); `analysis` scores and prints what was recorded, and replays it.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -18,6 +18,7 @@ use isochron::run_metrics::PeriodicReference;
 use isochron_record::RecordingSummary;
 
 use crate::client::Client;
+use crate::procs::{Proc, spawn, wait_exit};
 
 mod analysis;
 mod windows;
@@ -91,21 +92,6 @@ fn free_port() -> Result<u16> {
     Ok(std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
 }
 
-/// A child process, terminated when dropped.
-struct Proc {
-    name: &'static str,
-    child: Child,
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
-}
-
 /// The recorder on its own thread (its ports belong to it); stopped when finished or dropped.
 struct RecordingThread {
     stop: Arc<AtomicBool>,
@@ -148,42 +134,6 @@ impl Drop for RecordingThread {
             let _ = self.finish();
         }
     }
-}
-
-fn sibling(name: &str) -> Result<PathBuf> {
-    let exe = std::env::current_exe()?;
-    let p = exe.parent().context("executable directory")?.join(name);
-    if !p.exists() {
-        bail!("{} is not built (cargo build --release --workspace)", p.display());
-    }
-    Ok(p)
-}
-
-fn spawn(name: &'static str, args: &[String], log: &Path) -> Result<Proc> {
-    let out = std::fs::File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
-    let err = out.try_clone()?;
-    let child = Command::new(sibling(name)?)
-        .args(args)
-        .env("RUST_LOG", std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()))
-        .stdout(Stdio::from(out))
-        .stderr(Stdio::from(err))
-        .spawn()
-        .with_context(|| format!("cannot start {name}"))?;
-    Ok(Proc { name, child })
-}
-
-fn wait_exit(p: &mut Proc, timeout: Duration) -> Result<()> {
-    let start = Instant::now();
-    while start.elapsed() < timeout {
-        if let Some(s) = p.child.try_wait()? {
-            if !s.success() {
-                bail!("{} exited with {s}", p.name);
-            }
-            return Ok(());
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    bail!("{} did not exit within {timeout:?}", p.name)
 }
 
 /// The simulator's arguments (with a config of its own where the defaults, at home over

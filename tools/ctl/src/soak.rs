@@ -1,0 +1,309 @@
+//! `isochronctl soak`: the real processes (ur5e-sim and isochrond, in real time, in a
+//! namespace of their own) under a cycle of faults for as long as asked, watched from outside:
+//! the simulator killed and started again, a hold and a start, a control cut, a SIGHUP
+//! reload, force noise, slow motion and a calibration. After each fault the controller
+//! must be back to no fault and running before the next; over the whole run no tick may be
+//! lost, the daemon must never exit, its memory must not grow, and it must stop cleanly.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use ipc_types::ports::Node;
+use ipc_types::{ControlKind, Lifecycle, Telemetry};
+
+use crate::client::Client;
+use crate::procs::{Proc, spawn, wait_exit};
+
+#[derive(Args)]
+pub struct SoakArgs {
+    /// How long to run: e.g. 1h, 10min, 90s.
+    #[arg(long, value_parser = crate::parse_seconds)]
+    pub duration: f64,
+    /// Seconds from one fault to the next (each must be recovered from within it).
+    #[arg(long, default_value_t = 10.0)]
+    pub every: f64,
+    /// Where the processes' logs and `soak.json` go.
+    #[arg(long, default_value = "out/soak")]
+    pub out: PathBuf,
+}
+
+/// The faults, in the order they come round.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+enum Fault {
+    /// `isochronctl anomaly --duration 3s`.
+    ControlCut,
+    /// Force noise σ = 100 N for 3 s.
+    ForceNoise,
+    /// `hold`, 2 s, `start`.
+    HoldAndStart,
+    /// Half speed for 3 s.
+    SlowMotion,
+    /// SIGHUP: gains and limits reloaded.
+    Reload,
+    /// `calibrate` (feedback held off for a period).
+    Calibrate,
+    /// The simulator killed (SIGKILL) and started again 1 s later: stale states, then states
+    /// from a new robot whose sequence starts again.
+    SimulatorRestart,
+}
+
+/// The hardest first, so that a short soak (the test suite's) meets them.
+const CYCLE: [Fault; 7] = [
+    Fault::SimulatorRestart,
+    Fault::HoldAndStart,
+    Fault::ControlCut,
+    Fault::Reload,
+    Fault::ForceNoise,
+    Fault::SlowMotion,
+    Fault::Calibrate,
+];
+
+/// One fault and what followed it.
+#[derive(Debug, Clone, serde::Serialize)]
+struct Round {
+    fault: Fault,
+    at_s: f64,
+    /// Seconds from the fault's end until the controller was running with no fault (None:
+    /// not within the round).
+    recovered_after_s: Option<f64>,
+}
+
+/// What the soak saw.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+struct Report {
+    duration_s: f64,
+    rounds: Vec<Round>,
+    /// Tick records seen, and the ticks missing between them (sequence gaps).
+    ticks_seen: u64,
+    ticks_lost: u64,
+    /// Deadlines the daemon missed, by its own count.
+    overruns: u64,
+    /// The daemon's resident memory 5 s in and at the end, kB.
+    rss_start_kb: u64,
+    rss_end_kb: u64,
+    /// The daemon's exit on SIGTERM at the end.
+    clean_exit: bool,
+    /// What failed (empty: the soak passed).
+    failures: Vec<String>,
+}
+
+/// Resident memory of `pid`, kB (0 where /proc cannot tell).
+fn rss_kb(pid: u32) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("VmRSS:")).map(str::to_string))
+        .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse().ok()))
+        .unwrap_or(0)
+}
+
+/// The processes under test and the soak's view of them.
+struct Cell {
+    args: SoakArgs,
+    sim: Proc,
+    daemon: Proc,
+    client: Client,
+    ticks: ipc_types::ports::Subscriber<ipc_types::TickRecord>,
+    last_tick: Option<u64>,
+    report: Report,
+    started: Instant,
+    _node: Node,
+}
+
+impl Cell {
+    fn start_sim(args: &SoakArgs, n: usize) -> Result<Proc> {
+        spawn("ur5e-sim", &["--mode".into(), "realtime".into()], &args.out.join(format!("ur5e-sim-{n}.log")))
+    }
+
+    /// Reads every tick record waiting and counts the gaps.
+    fn drain_ticks(&mut self) -> Result<()> {
+        while let Some(t) = self.ticks.receive()? {
+            if let Some(last) = self.last_tick {
+                self.report.ticks_lost += t.seq.saturating_sub(last + 1);
+            }
+            self.last_tick = Some(t.seq);
+            self.report.ticks_seen += 1;
+        }
+        Ok(())
+    }
+
+    fn status(&self) -> Result<Telemetry> {
+        Ok(self.client.request(ControlKind::Status, 0.0, Duration::from_secs(2))?.telemetry)
+    }
+
+    fn command(&self, kind: ControlKind, value: f64) -> Result<()> {
+        let r = self.client.request(kind, value, Duration::from_secs(2))?;
+        if r.accepted != 1 {
+            bail!("{kind:?} {value} refused: {}", ipc_types::text_str(&r.message));
+        }
+        Ok(())
+    }
+
+    /// Waits `secs`, reading ticks and checking that the daemon lives.
+    fn wait(&mut self, secs: f64) -> Result<()> {
+        let until = Instant::now() + Duration::from_secs_f64(secs.max(0.0));
+        while Instant::now() < until {
+            self.drain_ticks()?;
+            if let Some(s) = self.daemon.child.try_wait()? {
+                bail!("isochrond exited during the soak ({s})");
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        Ok(())
+    }
+
+    /// Carries out `fault`; returns when its own disturbance is over.
+    fn inject(&mut self, fault: Fault, sims: &mut usize) -> Result<()> {
+        match fault {
+            Fault::ControlCut => {
+                self.command(ControlKind::Anomaly, 3.0)?;
+                self.wait(3.0)
+            }
+            Fault::ForceNoise => {
+                self.command(ControlKind::ForceNoise, 100.0)?;
+                self.wait(3.0)?;
+                self.command(ControlKind::ForceNoise, 0.0)
+            }
+            Fault::HoldAndStart => {
+                self.command(ControlKind::Hold, 0.0)?;
+                self.wait(2.0)?;
+                self.command(ControlKind::Start, 0.0)
+            }
+            Fault::SlowMotion => {
+                self.command(ControlKind::SlowMotion, 0.5)?;
+                self.wait(3.0)?;
+                self.command(ControlKind::SlowMotion, 1.0)
+            }
+            Fault::Reload => {
+                // SAFETY: kill(2) on our own child.
+                unsafe { libc::kill(self.daemon.child.id() as i32, libc::SIGHUP) };
+                Ok(())
+            }
+            Fault::Calibrate => self.command(ControlKind::Calibrate, 0.0),
+            Fault::SimulatorRestart => {
+                let _ = self.sim.child.kill();
+                let _ = self.sim.child.wait();
+                self.wait(1.0)?;
+                *sims += 1;
+                self.sim = Self::start_sim(&self.args, *sims)?;
+                Ok(())
+            }
+        }
+    }
+
+    /// Waits until the controller runs with no fault, at most until `deadline`; the time it
+    /// took, if it did.
+    fn recovery(&mut self, deadline: Instant) -> Result<Option<f64>> {
+        let from = Instant::now();
+        loop {
+            self.wait(0.1)?;
+            let t = self.status()?;
+            let running = t.lifecycle() == Ok(Lifecycle::Running);
+            // OVERRUN is the last second's deadline misses, counted apart.
+            if running && t.faults & !ipc_types::fault::OVERRUN == 0 && t.calibration != 1 {
+                return Ok(Some(from.elapsed().as_secs_f64()));
+            }
+            if Instant::now() >= deadline {
+                return Ok(None);
+            }
+        }
+    }
+}
+
+pub fn run(a: &SoakArgs) -> Result<bool> {
+    // A calibration holds the feedback off for about 6 s (1 s to settle, one 5 s period).
+    if !(a.every >= 8.0) {
+        bail!("--every {} s leaves no room to recover: a calibration takes about 6 s; give at least 8", a.every);
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    let ns = format!("isochron-soak-{}", std::process::id());
+    // SAFETY: set before any other thread exists in this process.
+    unsafe { std::env::set_var(ipc_types::service::NAMESPACE_ENV, &ns) };
+    let node = Node::new(&format!("isochron-soak-{}", std::process::id()))?;
+    let ticks = node.ticks()?.subscriber()?;
+    let args = SoakArgs { duration: a.duration, every: a.every, out: a.out.clone() };
+    let sim = Cell::start_sim(&args, 0)?;
+    let daemon = spawn("isochrond", &["--start".into()], &a.out.join("isochrond.log"))?;
+    let client = Client::new()?;
+    let mut cell = Cell {
+        args,
+        sim,
+        daemon,
+        client,
+        ticks,
+        last_tick: None,
+        report: Report { duration_s: a.duration, ..Default::default() },
+        started: Instant::now(),
+        _node: node,
+    };
+    eprintln!("soak: ur5e-sim and isochrond in namespace {ns}; a fault every {} s for {} s", a.every, a.duration);
+    // Up, past the start-up calibration (1 s, until on the cycle, one period).
+    let up = Instant::now() + Duration::from_secs(30);
+    if cell.recovery(up)?.is_none() {
+        bail!("isochrond did not run without a fault within 30 s; see {}", a.out.join("isochrond.log").display());
+    }
+    cell.report.rss_start_kb = rss_kb(cell.daemon.child.id());
+    let mut sims = 0;
+    let mut k = 0;
+    while cell.started.elapsed().as_secs_f64() + a.every <= a.duration {
+        let fault = CYCLE[k % CYCLE.len()];
+        k += 1;
+        let round_end = Instant::now() + Duration::from_secs_f64(a.every);
+        let at_s = cell.started.elapsed().as_secs_f64();
+        cell.inject(fault, &mut sims)?;
+        let recovered_after_s = cell.recovery(round_end)?;
+        if recovered_after_s.is_none() {
+            cell.report
+                .failures
+                .push(format!("{fault:?} at {at_s:.0} s: not running without a fault {} s later", a.every));
+        }
+        cell.report.rounds.push(Round { fault, at_s, recovered_after_s });
+        cell.wait(round_end.saturating_duration_since(Instant::now()).as_secs_f64())?;
+    }
+    finish(cell, a)
+}
+
+/// Stops the daemon and the simulator and writes the report; whether the soak passed.
+fn finish(mut cell: Cell, a: &SoakArgs) -> Result<bool> {
+    cell.drain_ticks()?;
+    let t = cell.status()?;
+    cell.report.overruns = t.overruns;
+    cell.report.rss_end_kb = rss_kb(cell.daemon.child.id());
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(cell.daemon.child.id() as i32, libc::SIGTERM) };
+    cell.report.clean_exit = wait_exit(&mut cell.daemon, Duration::from_secs(10)).is_ok();
+    let r = &mut cell.report;
+    if !r.clean_exit {
+        r.failures.push("isochrond did not exit 0 on SIGTERM".into());
+    }
+    if r.ticks_lost > 0 {
+        r.failures.push(format!("{} ticks lost of {}", r.ticks_lost, r.ticks_seen + r.ticks_lost));
+    }
+    // tract's op outputs are freed each tick; anything that accumulates would show here.
+    if r.rss_end_kb > r.rss_start_kb + 4096 {
+        r.failures.push(format!("isochrond's memory grew from {} to {} kB", r.rss_start_kb, r.rss_end_kb));
+    }
+    let worst = r.rounds.iter().filter_map(|x| x.recovered_after_s).fold(0.0, f64::max);
+    println!(
+        "soak: {:.0} s, {} faults ({} recovered, the slowest in {worst:.1} s), {} ticks seen, {} lost, {} overruns, \
+         isochrond {} → {} kB, {}",
+        cell.started.elapsed().as_secs_f64(),
+        r.rounds.len(),
+        r.rounds.iter().filter(|x| x.recovered_after_s.is_some()).count(),
+        r.ticks_seen,
+        r.ticks_lost,
+        r.overruns,
+        r.rss_start_kb,
+        r.rss_end_kb,
+        if r.clean_exit { "clean exit" } else { "no clean exit" }
+    );
+    for f in &r.failures {
+        println!("  FAIL {f}");
+    }
+    let path = a.out.join("soak.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&r)?)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(r.failures.is_empty())
+}
