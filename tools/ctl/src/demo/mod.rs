@@ -273,7 +273,7 @@ fn follow(
 pub fn run(a: &DemoArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
     let card = ModelCard::load(&a.model.join("model.toml"))
-        .with_context(|| format!("no usable model in {} (train one: see README)", a.model.display()))?;
+        .with_context(|| format!("no usable model in {} (train one: see docs/training.md)", a.model.display()))?;
     let windows = windows::Windows::plan(a.duration, a.anomaly_at, a.anomaly, card.omega[0])
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let demo = read_demonstration(&a.demo, &card, a.take.unwrap_or_else(|| analysis::default_take(&card)))?;
