@@ -89,8 +89,21 @@ fn python_client_mirrors_the_layouts_and_talks_to_the_live_daemon() {
     std::fs::write(&layouts, serde_json::to_string(&ipc_types::layouts()).unwrap()).unwrap();
 
     let ns = common::Namespace::new("python");
+    // A client asked before the daemon starts waits for it (up to its timeout).
+    let early = Command::new(&python)
+        .current_dir(dir.path())
+        .args(["-c", "import isochron; print('rate', isochron.Client().status(timeout=20).rate_hz)"])
+        .env(ipc_types::service::NAMESPACE_ENV, &ns.0)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(500));
     let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime"]);
     let _daemon = ns.spawn_daemon(&["--mode", "realtime"]);
+    let early = early.wait_with_output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&early.stdout), String::from_utf8_lossy(&early.stderr));
+    assert!(early.status.success() && text.contains("rate 50.0"), "a client started before the daemon: {text}");
     common::wait_for(|| (ns.ctl(&["status"], "1").0 == 0).then_some(()), Duration::from_secs(20))
         .expect("the daemon answers");
 

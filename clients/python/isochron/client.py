@@ -160,23 +160,27 @@ class Client:
     def command(self, kind: str, value: float = 0.0, at: float = 0.0, timeout: float = 2.0) -> m.CommandReply:
         """Sends a command (a key of :data:`messages.CONTROL_KINDS`) and waits for the answer.
 
-        Raises :class:`CommandRefused` when the controller refuses it and
-        :class:`DaemonNotRunning` when nobody answers within ``timeout`` seconds.
+        A daemon that is starting is waited for, up to ``timeout``: a request sent before its
+        server exists would never be answered. Raises :class:`CommandRefused` when the
+        controller refuses it and :class:`DaemonNotRunning` when nobody answers within
+        ``timeout`` seconds.
         """
         if kind not in m.CONTROL_KINDS:
             raise ValueError(f"unknown command {kind!r}; known: {', '.join(m.CONTROL_KINDS)}")
         if self._control is None:
-            factory = (
+            self._control_factory = (
                 self._node.service_builder(self._service("control"))
                 .request_response(m.ControlCommand, m.CommandReply)
                 .max_clients(8)
                 .max_servers(1)
                 .open_or_create()
             )
-            self._control = factory.client_builder().create()
+            self._control = self._control_factory.client_builder().create()
+        end = time.monotonic() + timeout
+        while self._control_factory.dynamic_config.number_of_servers == 0 and time.monotonic() < end:
+            time.sleep(0.01)
         cmd = m.ControlCommand(version=m.VERSION, kind=m.CONTROL_KINDS[kind], value=value, at=at)
         pending = self._control.send_copy(cmd)
-        end = time.monotonic() + timeout
         while time.monotonic() < end:
             response = pending.receive()
             if response is not None:
@@ -191,5 +195,11 @@ class Client:
         )
 
     def status(self, timeout: float = 2.0) -> m.Telemetry:
-        """The controller's status now."""
-        return self.command("status", timeout=timeout).telemetry
+        """The controller's status now. A daemon that has just started has no snapshot from its
+        loop yet (every figure zero): that is waited for too, up to ``timeout``."""
+        end = time.monotonic() + timeout
+        while True:
+            t = self.command("status", timeout=max(end - time.monotonic(), 0.05)).telemetry
+            if t.ticks > 0 or time.monotonic() >= end:
+                return t
+            time.sleep(0.02)
