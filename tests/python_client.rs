@@ -87,6 +87,8 @@ fn python_client_mirrors_the_layouts_and_talks_to_the_live_daemon() {
     let dir = tempfile::tempdir().unwrap();
     let layouts = dir.path().join("layouts.json");
     std::fs::write(&layouts, serde_json::to_string(&ipc_types::layouts()).unwrap()).unwrap();
+    let services = dir.path().join("services.json");
+    std::fs::write(&services, serde_json::to_string(&ipc_types::service::SPECS).unwrap()).unwrap();
 
     let ns = common::Namespace::new("python");
     // A client asked before the daemon starts waits for it (up to its timeout).
@@ -116,6 +118,7 @@ fn python_client_mirrors_the_layouts_and_talks_to_the_live_daemon() {
             .arg(&tests)
             .env(ipc_types::service::NAMESPACE_ENV, &ns.0)
             .env("ISOCHRON_LAYOUTS", &layouts)
+            .env("ISOCHRON_SERVICES", &services)
             .env("ISOCHRON_LIVE", "1"),
         "the Python client's tests",
     );

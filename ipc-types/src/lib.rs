@@ -177,6 +177,144 @@ pub mod service {
     pub fn namespace() -> String {
         std::env::var(NAMESPACE_ENV).unwrap_or_else(|_| "isochron".into())
     }
+
+    /// Samples a recording subscriber can hold before the oldest is overwritten: 2 s of states
+    /// at 500 Hz, 1 s of ticks at 1 kHz. A recorder that falls further behind loses samples,
+    /// and tells (by their sequence numbers).
+    pub const RECORD_BUFFER: usize = 1024;
+
+    /// A single-holder slot of a service: what makes a robot and its controller one of each
+    /// per namespace.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+    #[serde(rename_all = "snake_case")]
+    pub enum Role {
+        /// `robot/state`'s publisher: the robot (simulator or bridge).
+        StatePublisher,
+        /// `robot/target`'s publisher: the controller.
+        TargetPublisher,
+        /// `controller/ticks`' publisher: the controller.
+        TickPublisher,
+        /// `control`'s server: the controller.
+        CommandServer,
+    }
+
+    impl Role {
+        /// The slot, as the error names it.
+        pub fn slot(self) -> &'static str {
+            match self {
+                Role::StatePublisher => "state publisher",
+                Role::TargetPublisher => "target publisher",
+                Role::TickPublisher => "tick publisher",
+                Role::CommandServer => "command server",
+            }
+        }
+
+        /// Who holds it.
+        pub fn holder(self) -> &'static str {
+            match self {
+                Role::StatePublisher => "another robot, simulator or bridge, publishes this robot's states",
+                Role::TargetPublisher | Role::TickPublisher | Role::CommandServer => {
+                    "another controller for this robot is running"
+                }
+            }
+        }
+    }
+
+    /// One service of a namespace, as every process opens it (iceoryx2 refuses options that
+    /// differ from the creator's): what flows, its QoS, and who alone may publish. The typed
+    /// ports (`ports`), `isochronctl services` and the Python client's table are this one.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+    pub struct Spec {
+        /// The name under the namespace.
+        pub name: &'static str,
+        /// The message's iceoryx2 type name (for `control`, the request's).
+        pub type_name: &'static str,
+        /// For `control` (request-response): the reply's type name.
+        pub response_type: Option<&'static str>,
+        /// Samples kept for a late subscriber.
+        pub history: usize,
+        /// Unread samples a subscriber may hold (the newest win).
+        pub subscriber_buffer: usize,
+        /// Publishers (for `control`: servers) at most.
+        pub max_publishers: usize,
+        /// Subscribers (for `control`: clients) at most.
+        pub max_subscribers: usize,
+        /// The event service paired with it, notified after each sample.
+        pub event: Option<&'static str>,
+        /// The one process that may publish (serve), where only one may.
+        pub sole: Option<Role>,
+    }
+
+    const fn topic(
+        name: &'static str,
+        type_name: &'static str,
+        history: usize,
+        buffer: usize,
+        sole: Option<Role>,
+    ) -> Spec {
+        Spec {
+            name,
+            type_name,
+            response_type: None,
+            history,
+            subscriber_buffer: buffer,
+            max_publishers: if sole.is_some() { 1 } else { 4 },
+            max_subscribers: 8,
+            event: None,
+            sole,
+        }
+    }
+
+    /// Every service of a namespace.
+    pub const SPECS: [Spec; 8] = [
+        Spec {
+            event: Some(ROBOT_STATE_EVENT),
+            ..topic(ROBOT_STATE, "isochron::RobotState", 1, RECORD_BUFFER, Some(Role::StatePublisher))
+        },
+        Spec {
+            event: Some(PD_TARGET_EVENT),
+            ..topic(PD_TARGET, "isochron::PdTarget", 1, RECORD_BUFFER, Some(Role::TargetPublisher))
+        },
+        // Every command matters: subscribers buffer several.
+        topic(SIM_COMMAND, "isochron::SimCommand", 0, 16, None),
+        topic(TELEMETRY, "isochron::Telemetry", 1, 4, None),
+        topic(TICKS, "isochron::TickRecord", 0, RECORD_BUFFER, Some(Role::TickPublisher)),
+        topic(CONTROL_LOG, "isochron::CommandRecord", 0, 64, None),
+        // The last one is kept for late subscribers.
+        topic(MANIFEST, "isochron::RunManifest", 1, 2, None),
+        Spec {
+            response_type: Some("isochron::CommandReply"),
+            max_publishers: 1,
+            ..topic(CONTROL, "isochron::ControlCommand", 0, 0, Some(Role::CommandServer))
+        },
+    ];
+
+    /// The spec of the service `name` (one of the constants above).
+    pub const fn spec(name: &str) -> &'static Spec {
+        let mut i = 0;
+        while i < SPECS.len() {
+            if const_str_eq(SPECS[i].name, name) {
+                return &SPECS[i];
+            }
+            i += 1;
+        }
+        panic!("no such service")
+    }
+
+    const fn const_str_eq(a: &str, b: &str) -> bool {
+        let (a, b) = (a.as_bytes(), b.as_bytes());
+        if a.len() != b.len() {
+            return false;
+        }
+        let mut i = 0;
+        while i < a.len() {
+            if a[i] != b[i] {
+                return false;
+            }
+            i += 1;
+        }
+        true
+    }
 }
 
 /// Bits of [`RobotState::flags`].
@@ -908,6 +1046,20 @@ mod tests {
             assert_eq!(toml, *p);
         }
         assert_eq!(Mode::Lockstep.to_possible_value().unwrap().get_name(), "lockstep");
+    }
+
+    #[test]
+    fn every_service_carries_a_message_of_the_layout_table_and_is_named_once() {
+        let types: Vec<&str> = layouts().iter().map(|l| l.type_name).collect();
+        let mut names = std::collections::HashSet::new();
+        for s in &service::SPECS {
+            assert!(names.insert(s.name), "{} twice", s.name);
+            for t in std::iter::once(s.type_name).chain(s.response_type) {
+                assert!(types.contains(&t), "{}: {t} is not a message", s.name);
+            }
+            assert_eq!(s.sole.is_some(), s.max_publishers == 1, "{}: one publisher exactly when it is claimed", s.name);
+        }
+        assert_eq!(service::spec(service::TICKS).sole, Some(service::Role::TickPublisher));
     }
 
     #[test]

@@ -1,6 +1,8 @@
-//! Every isochron service, opened with one agreed set of options. iceoryx2 refuses to open a
-//! service whose options differ from its creator's, so every process opens them through here,
-//! and only through the typed ports below: no other crate names iceoryx2.
+//! Every isochron service, opened with one agreed set of options: those of its
+//! [`service::SPECS`] entry (history, buffers, how many publishers and who alone may publish).
+//! iceoryx2 refuses to open a service whose options differ from its creator's, so every process
+//! opens them through here, and only through the typed ports below: no other crate names
+//! iceoryx2.
 //!
 //! | service | message | ports |
 //! |---|---|---|
@@ -48,10 +50,7 @@ use crate::{
 
 type Svc = ipc::Service;
 
-/// Samples a recording subscriber can hold before the oldest is overwritten: 2 s of states at
-/// 500 Hz, 1 s of ticks at 1 kHz. A recorder that falls further behind loses samples, and tells
-/// (by their sequence numbers).
-pub const RECORD_BUFFER: usize = 1024;
+pub use crate::service::{RECORD_BUFFER, Role, Spec};
 
 /// Any failure to set up or use shared-memory communication, with the service it concerns.
 #[derive(Debug, thiserror::Error)]
@@ -78,42 +77,6 @@ pub enum IpcError {
         /// The slot.
         role: Role,
     },
-}
-
-/// A single-holder slot of a service: what makes a robot and its controller one of each per
-/// namespace.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Role {
-    /// `robot/state`'s publisher: the robot (simulator or bridge).
-    StatePublisher,
-    /// `robot/target`'s publisher: the controller.
-    TargetPublisher,
-    /// `controller/ticks`' publisher: the controller.
-    TickPublisher,
-    /// `control`'s server: the controller.
-    CommandServer,
-}
-
-impl Role {
-    /// The slot, as the error names it.
-    pub fn slot(self) -> &'static str {
-        match self {
-            Role::StatePublisher => "state publisher",
-            Role::TargetPublisher => "target publisher",
-            Role::TickPublisher => "tick publisher",
-            Role::CommandServer => "command server",
-        }
-    }
-
-    /// Who holds it.
-    pub fn holder(self) -> &'static str {
-        match self {
-            Role::StatePublisher => "another robot, simulator or bridge, publishes this robot's states",
-            Role::TargetPublisher | Role::TickPublisher | Role::CommandServer => {
-                "another controller for this robot is running"
-            }
-        }
-    }
 }
 
 fn failed<E: std::error::Error + Send + Sync + 'static>(what: impl Into<String>) -> impl FnOnce(E) -> IpcError {
@@ -157,59 +120,57 @@ impl Node {
     /// Robot states, simulator (or robot bridge) → controller: the newest one matters. One
     /// publisher per robot (see the module docs).
     pub fn robot_state(&self) -> Result<Channel<RobotState>, IpcError> {
-        Channel::open(
-            &self.node,
-            self.service(service::ROBOT_STATE),
-            &self.service(service::ROBOT_STATE_EVENT),
-            Some(Role::StatePublisher),
-        )
+        const SPEC: &Spec = service::spec(service::ROBOT_STATE);
+        Channel::open(&self.node, self, SPEC)
     }
 
     /// PD targets, controller → simulator: one publisher per robot (see the module docs).
     pub fn pd_target(&self) -> Result<Channel<PdTarget>, IpcError> {
-        Channel::open(
-            &self.node,
-            self.service(service::PD_TARGET),
-            &self.service(service::PD_TARGET_EVENT),
-            Some(Role::TargetPublisher),
-        )
+        const SPEC: &Spec = service::spec(service::PD_TARGET);
+        Channel::open(&self.node, self, SPEC)
     }
 
     /// Commands to the simulator: every command matters, so subscribers buffer several.
     pub fn sim_commands(&self) -> Result<Topic<SimCommand>, IpcError> {
-        Topic::open(&self.node, self.service(service::SIM_COMMAND), 0, 16, None)
+        const SPEC: &Spec = service::spec(service::SIM_COMMAND);
+        Topic::open(&self.node, self.service(SPEC.name), SPEC)
     }
 
     /// The controller's status, once a second and after every change.
     pub fn telemetry(&self) -> Result<Topic<Telemetry>, IpcError> {
-        Topic::open(&self.node, self.service(service::TELEMETRY), 1, 4, None)
+        const SPEC: &Spec = service::spec(service::TELEMETRY);
+        Topic::open(&self.node, self.service(SPEC.name), SPEC)
     }
 
     /// One record per tick of the controller (introspection and recording): one publisher.
     pub fn ticks(&self) -> Result<Topic<TickRecord>, IpcError> {
-        Topic::open(&self.node, self.service(service::TICKS), 0, RECORD_BUFFER, Some(Role::TickPublisher))
+        const SPEC: &Spec = service::spec(service::TICKS);
+        Topic::open(&self.node, self.service(SPEC.name), SPEC)
     }
 
     /// Every operator's command with the controller's answer.
     pub fn control_log(&self) -> Result<Topic<CommandRecord>, IpcError> {
-        Topic::open(&self.node, self.service(service::CONTROL_LOG), 0, 64, None)
+        const SPEC: &Spec = service::spec(service::CONTROL_LOG);
+        Topic::open(&self.node, self.service(SPEC.name), SPEC)
     }
 
     /// What the controller runs; the last one is kept for late subscribers.
     pub fn manifest(&self) -> Result<Topic<RunManifest>, IpcError> {
-        Topic::open(&self.node, self.service(service::MANIFEST), 1, 2, None)
+        const SPEC: &Spec = service::spec(service::MANIFEST);
+        Topic::open(&self.node, self.service(SPEC.name), SPEC)
     }
 
     /// The controller's command service (request-response), with one server.
     pub fn control(&self) -> Result<ControlService, IpcError> {
-        let name = self.service(service::CONTROL);
+        const SPEC: &Spec = service::spec(service::CONTROL);
+        let name = self.service(SPEC.name);
         let svc: ServiceName = name.as_str().try_into().map_err(failed(format!("service name '{name}'")))?;
         let factory = self
             .node
             .service_builder(&svc)
             .request_response::<ControlCommand, CommandReply>()
-            .max_clients(8)
-            .max_servers(1)
+            .max_clients(SPEC.max_subscribers)
+            .max_servers(SPEC.max_publishers)
             .open_or_create()
             .map_err(failed(format!("open service '{name}'")))?;
         Ok(ControlService { name, factory })
@@ -229,17 +190,15 @@ fn clean_stale_nodes() {
 fn pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
     node: &iceoryx2::node::Node<Svc>,
     name: &str,
-    history: usize,
-    buffer: usize,
-    max_publishers: usize,
+    spec: &Spec,
 ) -> Result<publish_subscribe::PortFactory<Svc, T, ()>, IpcError> {
     let svc: ServiceName = name.try_into().map_err(failed(format!("service name '{name}'")))?;
     node.service_builder(&svc)
         .publish_subscribe::<T>()
-        .max_publishers(max_publishers)
-        .max_subscribers(8)
-        .history_size(history)
-        .subscriber_max_buffer_size(buffer)
+        .max_publishers(spec.max_publishers)
+        .max_subscribers(spec.max_subscribers)
+        .history_size(spec.history)
+        .subscriber_max_buffer_size(spec.subscriber_buffer)
         .enable_safe_overflow(true)
         .open_or_create()
         .map_err(failed(format!("open service '{name}'")))
@@ -253,14 +212,11 @@ pub struct Channel<T: std::fmt::Debug + ZeroCopySend + 'static> {
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Channel<T> {
-    /// `sole_publisher`: the role named when a second publisher is refused (one per robot).
-    fn open(
-        node: &iceoryx2::node::Node<Svc>,
-        name: String,
-        ev: &str,
-        sole_publisher: Option<Role>,
-    ) -> Result<Self, IpcError> {
-        let svc: ServiceName = ev.try_into().map_err(failed(format!("service name '{ev}'")))?;
+    /// The service `spec` in `at`'s namespace, and its event.
+    fn open(node: &iceoryx2::node::Node<Svc>, at: &Node, spec: &Spec) -> Result<Self, IpcError> {
+        let name = at.service(spec.name);
+        let ev = at.service(spec.event.unwrap_or_default());
+        let svc: ServiceName = ev.as_str().try_into().map_err(failed(format!("service name '{ev}'")))?;
         let event = node
             .service_builder(&svc)
             .event()
@@ -268,7 +224,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Channel<T> {
             .max_listeners(8)
             .open_or_create()
             .map_err(failed(format!("open event '{ev}'")))?;
-        Ok(Self { topic: Topic::open(node, name, 1, RECORD_BUFFER, sole_publisher)?, event })
+        Ok(Self { topic: Topic::open(node, name, spec)?, event })
     }
 
     /// The sending end. On a single-publisher service a second live sender is refused with
@@ -391,15 +347,8 @@ pub struct Topic<T: std::fmt::Debug + ZeroCopySend + 'static> {
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Topic<T> {
-    fn open(
-        node: &iceoryx2::node::Node<Svc>,
-        name: String,
-        history: usize,
-        buffer: usize,
-        sole_publisher: Option<Role>,
-    ) -> Result<Self, IpcError> {
-        let max_publishers = if sole_publisher.is_some() { 1 } else { 4 };
-        Ok(Self { data: pubsub::<T>(node, &name, history, buffer, max_publishers)?, name, sole_publisher })
+    fn open(node: &iceoryx2::node::Node<Svc>, name: String, spec: &Spec) -> Result<Self, IpcError> {
+        Ok(Self { data: pubsub::<T>(node, &name, spec)?, name, sole_publisher: spec.sole })
     }
 
     /// The sending end (refused with [`IpcError::Claimed`] where the service has one and it

@@ -19,6 +19,8 @@ T = TypeVar("T", bound=ctypes.Structure)
 NAMESPACE_ENV = "ISOCHRON_NAMESPACE"
 
 # (service, message, history, subscriber buffer, max publishers): as ipc-types opens them.
+#: Per topic: its service, message, history, subscriber buffer and most publishers, as the
+#: registry (``ipc_types::service::SPECS``, ``isochronctl services``) says; the tests check it.
 _TOPICS = {
     "state": ("robot/state", m.RobotState, 1, 1024, 1),
     "target": ("robot/target", m.PdTarget, 1, 1024, 1),
@@ -28,6 +30,9 @@ _TOPICS = {
     "control_log": ("control/log", m.CommandRecord, 0, 64, 4),
     "manifest": ("controller/manifest", m.RunManifest, 1, 2, 4),
 }
+
+#: The control service's clients and servers at most (the registry's ``control``).
+CONTROL_CLIENTS, CONTROL_SERVERS = 8, 1
 
 
 class IsochronError(Exception):
@@ -171,8 +176,8 @@ class Client:
             self._control_factory = (
                 self._node.service_builder(self._service("control"))
                 .request_response(m.ControlCommand, m.CommandReply)
-                .max_clients(8)
-                .max_servers(1)
+                .max_clients(CONTROL_CLIENTS)
+                .max_servers(CONTROL_SERVERS)
                 .open_or_create()
             )
             self._control = self._control_factory.client_builder().create()

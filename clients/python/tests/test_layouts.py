@@ -43,3 +43,33 @@ class Layouts(unittest.TestCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+def rust_services():
+    path = os.environ.get("ISOCHRON_SERVICES")
+    if path:
+        with open(path) as f:
+            return json.load(f)
+    ctl = os.environ.get("ISOCHRONCTL")
+    if not ctl:
+        raise unittest.SkipTest("set $ISOCHRON_SERVICES or $ISOCHRONCTL to check the services")
+    return json.loads(subprocess.run([ctl, "services"], check=True, capture_output=True, text=True).stdout)
+
+
+class Services(unittest.TestCase):
+    def test_every_topic_opens_as_the_registry_says(self):
+        from isochron import client
+
+        specs = {s["name"]: s for s in rust_services()}
+        opened = {service for service, *_ in client._TOPICS.values()}
+        self.assertEqual(opened | {"control"}, set(specs), "a topic of the registry without a mirror, or the reverse")
+        for topic, (service, kind, history, buffer, publishers) in client._TOPICS.items():
+            with self.subTest(topic):
+                s = specs[service]
+                self.assertEqual(kind.type_name(), s["type_name"])
+                self.assertEqual((history, buffer, publishers), (s["history"], s["subscriber_buffer"], s["max_publishers"]))
+        control = specs["control"]
+        self.assertEqual(
+            (control["type_name"], control["response_type"], control["max_subscribers"], control["max_publishers"]),
+            (messages.ControlCommand.type_name(), messages.CommandReply.type_name(), client.CONTROL_CLIENTS, client.CONTROL_SERVERS),
+        )

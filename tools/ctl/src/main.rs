@@ -108,6 +108,9 @@ enum Command {
     /// The size, alignment and field offsets of every message, as JSON: what a client in
     /// another language checks its mirrors against (clients/python does).
     Layouts,
+    /// Every service of a namespace as JSON: its name, message type, history, buffers, how
+    /// many may publish and who alone may (the registry the ports open them from).
+    Services,
     /// The main job: start ur5e-sim and isochrond with the shipped lemniscate model, run the
     /// figure-eight with an injected anomaly, print tracking RMSE, recovery and jitter.
     Demo(demo::DemoArgs),
@@ -135,6 +138,11 @@ pub(crate) fn parse_seconds(s: &str) -> Result<f64, String> {
         .parse::<f64>()
         .map(|v| v * mult)
         .map_err(|_| format!("'{s}' is not a duration like 6s, 500ms, 10min or 1h"))
+}
+
+fn print_json(v: &impl serde::Serialize) -> anyhow::Result<ExitCode> {
+    println!("{}", serde_json::to_string_pretty(v)?);
+    Ok(ExitCode::SUCCESS)
 }
 
 fn print_reply(r: &CommandReply, json: bool) {
@@ -253,13 +261,8 @@ fn main() -> ExitCode {
         Command::Record(a) => Some(("record", recording::record(a))),
         Command::Export(a) => Some(("export", recording::export(a))),
         Command::Replay(a) => Some(("replay", recording::replay(a, cli.json))),
-        Command::Layouts => Some((
-            "layouts",
-            serde_json::to_string_pretty(&ipc_types::layouts()).map_err(Into::into).map(|j| {
-                println!("{j}");
-                ExitCode::SUCCESS
-            }),
-        )),
+        Command::Layouts => Some(("layouts", print_json(&ipc_types::layouts()))),
+        Command::Services => Some(("services", print_json(&ipc_types::service::SPECS))),
         _ => None,
     };
     if let Some((name, result)) = offline {
@@ -289,7 +292,8 @@ fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
         | Command::Record(_)
         | Command::Export(_)
         | Command::Replay(_)
-        | Command::Layouts => {
+        | Command::Layouts
+        | Command::Services => {
             unreachable!("handled in main")
         }
         Command::Status | Command::Stats | Command::Wait => (ControlKind::Status, 0.0),
