@@ -293,21 +293,15 @@ fn realtime_loop_keeps_its_rate_and_stops_cleanly() {
 }
 
 /// The demo checks its windows before it starts anything: a cut whose recovery the run would
-/// clip, or a run with no stretch of 1.5 periods to score the tempo, is refused with what fits.
+/// clip is refused with what fits.
 #[test]
-fn the_demo_refuses_windows_it_cannot_score() {
-    for (args, want) in [
-        (&["--duration", "20"][..], "need --duration 29 or more"),
-        (&["--duration", "25", "--anomaly-at", "8"][..], "the tempo cannot be scored; use --duration 26.5"),
-    ] {
-        let out = Command::new(common::bin("isochronctl"))
-            .current_dir(common::repo())
-            .arg("demo")
-            .args(args)
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
-        assert!(err.contains(want), "{args:?}: {err}");
-    }
+fn the_demo_refuses_a_cut_whose_recovery_the_run_would_clip() {
+    let out = Command::new(common::bin("isochronctl"))
+        .current_dir(common::repo())
+        .args(["demo", "--duration", "20"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("need --duration 29 or more") && err.contains("--anomaly-at 9 or less"), "{err}");
 }

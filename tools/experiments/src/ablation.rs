@@ -55,10 +55,11 @@ pub fn run(b: &Budget) -> Result<String> {
     let secs: f64 = out.iter().map(|o| o.seconds).sum();
     Ok(format!(
         "Loss ablation on the simple limit cycle (config/train/limit_cycle.toml, hidden 128, batch 64), \
-         {} iterations per run instead of the shipped 10 000 (time budget: {} runs, {:.0} min of training), \
+         {} iterations per run instead of the shipped {} (time budget: {} runs, {:.0} min of training), \
          seeds {:?}. Held-out open-loop RMSE; the reference column is the reference code's mean over 5 \
          seeds at its full schedule, so compare the ordering, not the level.\n\n{}",
         b.ablation_iters,
+        base.train.iterations,
         out.len(),
         secs / 60.0,
         b.seeds,

@@ -81,7 +81,7 @@ pub fn run(b: &Budget, figures: &Path, work: &Path) -> Result<String> {
     let field = vector_field(&field_dir, figures)?;
     Ok(format!(
         "Simple limit cycle (ω = 2 rad/s), config/train/limit_cycle.toml with {} iterations per run \
-         (shipped: 10 000), seed {}; {TEST_TRAJECTORIES} held-out trajectories of {STEPS} steps in every \
+         (shipped: {}), seed {}; {TEST_TRAJECTORIES} held-out trajectories of {STEPS} steps in every \
          run (the paper tests on 100 × 400). Figures: `docs/figures/limit_cycle_data_size.*`, \
          `docs/figures/limit_cycle_field.*`.\n\n**RMSE vs training data (α = 1)**\n\n{}\n**RMSE vs α \
          ({} k steps)** — the cycle's radius is √α, so the last column divides by it.\n\n{}\n\
@@ -89,6 +89,7 @@ pub fn run(b: &Budget, figures: &Path, work: &Path) -> Result<String> {
          0.3 ≤ |x| ≤ 2, the learned field d/dt ζ(flow(h(x), t)) at t = 0 against the true \
          one: median relative error {:.3}, 90th percentile {:.3}; median angle error {:.1}°.\n",
         b.study_iters,
+        base.train.iterations,
         base.seed,
         results::table(&["training steps", "trajectories", "held-out RMSE"], &size_rows),
         largest / 1000,

@@ -1,7 +1,7 @@
 //! What a demo run can score, decided from its arguments before anything runs: the stretches
-//! the tempo is scored over, and the recovery after the cut. Impossible combinations are
-//! refused with what would fit; a stretch too short to score is marked, never printed as a
-//! figure.
+//! the tempo is scored over, and the recovery after the cut. A cut whose recovery the run would
+//! clip is refused with what would fit; a stretch too short to score is marked, never printed
+//! as a figure.
 
 /// A stretch shorter than this many of the model's periods gives no period and no
 /// time-aligned error: the period is read between crossings of the same phase, and a stretch
@@ -26,8 +26,9 @@ pub struct Windows {
 
 impl Windows {
     /// The windows of a run of `duration` s with a cut of `anomaly` s at `anomaly_at` (0: no
-    /// cut), for a model of frequency `omega`; refused, saying what fits, when the recovery
-    /// does not fit or no stretch is long enough to score the tempo.
+    /// cut), for a model of frequency `omega`; refused, saying what fits, when the cut and its
+    /// recovery do not fit in the run. A run too short to score the tempo (a jitter run) is
+    /// not refused: its stretches are marked.
     pub fn plan(duration: f64, anomaly_at: f64, anomaly: f64, omega: f64) -> Result<Self, String> {
         if !(duration.is_finite() && duration > 0.0) {
             return Err(format!("--duration must be a positive time, got {duration}"));
@@ -38,26 +39,12 @@ impl Windows {
         let period = std::f64::consts::TAU / omega;
         let settled = 1.0 + period + 1.0;
         let w = Self { duration, period, settled, cut: (anomaly > 0.0).then_some((anomaly_at, anomaly_at + anomaly)) };
-        let need = MIN_PERIODS * period;
         match w.cut {
             Some((from, until)) if until + RECOVERY_S > duration => Err(format!(
                 "the cut {from}–{until} s and the {RECOVERY_S} s of recovery scored after it need --duration {} or more \
                  (or --anomaly-at {} or less)",
                 until + RECOVERY_S,
                 (duration - anomaly - RECOVERY_S).max(0.0)
-            )),
-            Some((from, until)) if w.stretches().iter().all(|s| !w.scored(*s)) => Err(format!(
-                "neither the stretch before the cut ({settled:.1}–{from} s, after the start-up calibration) nor the one \
-                 after its recovery ({}–{duration} s) spans 1.5 of the model's periods ({need:.1} s): the tempo \
-                 cannot be scored; use --duration {:.1} or more",
-                until + RECOVERY_S,
-                until + RECOVERY_S + need
-            )),
-            None if !w.scored((settled, duration)) => Err(format!(
-                "--duration {duration} leaves {:.1} s after the start-up calibration (until {settled:.1} s); the \
-                 tempo needs 1.5 of the model's periods ({need:.1} s): use --duration {:.1} or more",
-                (duration - settled).max(0.0),
-                settled + need
             )),
             _ => Ok(w),
         }
@@ -100,17 +87,18 @@ mod tests {
     }
 
     #[test]
-    fn stretches_too_short_to_score_are_marked_and_a_run_with_none_is_refused() {
-        // `demo --duration 25 --anomaly-at 8`: 7–8 s before the cut, 19–25 s after it.
-        let e = Windows::plan(25.0, 8.0, 6.0, OMEGA).unwrap_err();
-        assert!(e.contains("neither the stretch before the cut (7.0–8 s") && e.contains("--duration 26.5"), "{e}");
+    fn stretches_too_short_to_score_are_marked() {
+        // `demo --via rtde --duration 25 --anomaly-at 8`: 7–8 s before the cut, 19–25 s after.
+        let w = Windows::plan(25.0, 8.0, 6.0, OMEGA).unwrap();
+        assert!(w.stretches().iter().all(|s| !w.scored(*s)), "{:?}", w.stretches());
         // A cut during the calibration: only the stretch after it is scored.
         let w = Windows::plan(30.0, 5.0, 6.0, OMEGA).unwrap();
         let s = w.stretches();
         assert_eq!((w.scored(s[0]), w.scored(s[1])), (false, true), "{s:?}");
-        let e = Windows::plan(12.0, 0.0, 0.0, OMEGA).unwrap_err();
-        assert!(e.contains("leaves 5.0 s after the start-up calibration") && e.contains("--duration 14.5"), "{e}");
-        assert!(Windows::plan(14.5, 0.0, 0.0, OMEGA).is_ok());
+        // A 10 s jitter run without a cut: run, its tempo not scored.
+        let w = Windows::plan(10.0, 0.0, 0.0, OMEGA).unwrap();
+        assert!(!w.scored(w.stretches()[0]));
+        assert!(w.scored(Windows::plan(14.5, 0.0, 0.0, OMEGA).unwrap().stretches()[0]));
         assert!(Windows::plan(f64::NAN, 0.0, 0.0, OMEGA).is_err() && Windows::plan(30.0, -1.0, 6.0, OMEGA).is_err());
     }
 }
