@@ -55,6 +55,18 @@ fn floor(rate_hz: u32, rt: Option<&RealtimeConfig>, seconds: f64) -> ipc_types::
     .unwrap()
 }
 
+/// Time the hypervisor took this virtual machine's CPUs away (the `steal` column of
+/// /proc/stat), ms; 0 where the kernel does not say. A steal burst during a run sets its tail:
+/// at 50 Hz a 10 s run has 500 samples, so p99 is its fifth-latest wake-up.
+fn steal_ms() -> f64 {
+    let ticks = std::fs::read_to_string("/proc/stat")
+        .ok()
+        .and_then(|s| s.lines().next().and_then(|l| l.split_whitespace().nth(8)).and_then(|v| v.parse::<f64>().ok()))
+        .unwrap_or(0.0);
+    // USER_HZ is 100 on Linux.
+    ticks * 10.0
+}
+
 /// Two busy threads, one per core of this machine, until dropped.
 struct Hog(Arc<AtomicBool>, Vec<std::thread::JoinHandle<()>>);
 
@@ -165,20 +177,25 @@ fn main() {
          SCHED_FIFO {}, CPU {:?}, spin {} µs",
         rt.fifo_priority, rt.cpu, rt.spin_us
     );
-    println!("| rate | load | scheduling | floor | daemon | daemon / floor (p99, p99.9) |");
-    println!("|---|---|---|---|---|---|");
+    println!(
+        "| rate | load | scheduling | floor | daemon | daemon / floor (p99, p99.9) | CPU stolen by the host, floor / daemon (ms) |"
+    );
+    println!("|---|---|---|---|---|---|---|");
     let f = |p: &ipc_types::Percentiles| format!("{:.0} / {:.0} / {:.0} / {:.0}", p.p50, p.p99, p.p999, p.max);
     for rate_hz in [50, 1000] {
         for hog in [false, true] {
             for hardened in [false, true] {
                 let s = Setting { rate_hz, hardened };
                 let _hog = hog.then(Hog::start);
+                let stolen = steal_ms();
                 let fl = floor(rate_hz, hardened.then_some(&rt), seconds);
+                let (stolen_floor, stolen) = (steal_ms() - stolen, steal_ms());
                 let dir = out.join(format!("{rate_hz}-{hog}-{hardened}"));
                 let Some(d) = daemon(&root, s, seconds, &dir) else { continue };
+                let stolen_daemon = steal_ms() - stolen;
                 let ratio = |a: f64, b: f64| if b > 0.0 { format!("{:.1}×", a / b) } else { "–".into() };
                 println!(
-                    "| {rate_hz} Hz | {} | {} | {} | {} | {}, {} |",
+                    "| {rate_hz} Hz | {} | {} | {} | {} | {}, {} | {stolen_floor:.0} / {stolen_daemon:.0} |",
                     if hog { "2-core hog" } else { "idle" },
                     if hardened { "hardened" } else { "normal" },
                     f(&fl),

@@ -1,11 +1,15 @@
 //! `isochronctl soak`: the real processes (ur5e-sim and isochrond, in real time, in a
-//! namespace of their own) under a cycle of faults for as long as asked, watched from outside:
-//! the simulator killed and started again, a hold and a start, a control cut, a SIGHUP
-//! reload, force noise, slow motion and a calibration. After each fault the controller
-//! must be back to no fault and running before the next; over the whole run no tick may be
-//! lost, the daemon must never exit, its memory must not grow, and it must stop cleanly.
+//! namespace of their own, optionally beside a CPU hog) under a cycle of faults for as long as
+//! asked, watched from outside: the simulator killed and started again, a hold and a start, a
+//! control cut, the daemon and the simulator stopped (SIGSTOP) for a second, commands out of
+//! range, a SIGHUP reload, force noise, slow motion and a calibration. After each fault the
+//! controller must be back to no fault and running before the next, with no joint faster than
+//! its bound; over the whole run no tick may be lost, the daemon must never exit, its memory
+//! and open files must not grow, and it must stop cleanly.
 
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
@@ -27,6 +31,9 @@ pub struct SoakArgs {
     /// Where the processes' logs and `soak.json` go.
     #[arg(long, default_value = "out/soak")]
     pub out: PathBuf,
+    /// Two busy threads (one per core of a 2-core machine) beside the processes all along.
+    #[arg(long)]
+    pub hog: bool,
 }
 
 /// The faults, in the order they come round.
@@ -48,13 +55,25 @@ enum Fault {
     /// The simulator killed (SIGKILL) and started again 1 s later: stale states, then states
     /// from a new robot whose sequence starts again.
     SimulatorRestart,
+    /// The simulator stopped (SIGSTOP) for 1 s and continued: stale states, then the same
+    /// robot again.
+    SimulatorPause,
+    /// The daemon stopped (SIGSTOP) for 1 s and continued: the simulator holds for lack of
+    /// targets; the loop skips the deadlines it missed.
+    DaemonPause,
+    /// Commands out of range (speed 5, gain −1, scale NaN): each must be refused and change
+    /// nothing.
+    InvalidCommands,
 }
 
 /// The hardest first, so that a short soak (the test suite's) meets them.
-const CYCLE: [Fault; 7] = [
+const CYCLE: [Fault; 10] = [
     Fault::SimulatorRestart,
     Fault::HoldAndStart,
     Fault::ControlCut,
+    Fault::DaemonPause,
+    Fault::InvalidCommands,
+    Fault::SimulatorPause,
     Fault::Reload,
     Fault::ForceNoise,
     Fault::SlowMotion,
@@ -69,6 +88,9 @@ struct Round {
     /// Seconds from the fault's end until the controller was running with no fault (None:
     /// not within the round).
     recovered_after_s: Option<f64>,
+    /// The fastest tool (m/s) and joint (rad/s) from the fault's end to the round's.
+    peak_tool_speed: f64,
+    peak_joint_speed: f64,
 }
 
 /// What the soak saw.
@@ -81,9 +103,14 @@ struct Report {
     ticks_lost: u64,
     /// Deadlines the daemon missed, by its own count.
     overruns: u64,
-    /// The daemon's resident memory 5 s in and at the end, kB.
+    /// The daemon's resident memory (kB) and open file descriptors after the start-up
+    /// calibration and at the end.
     rss_start_kb: u64,
     rss_end_kb: u64,
+    fds_start: usize,
+    fds_end: usize,
+    /// The daemon's joint-speed bound (`[limits] max_joint_speed`), rad/s.
+    max_joint_speed: f64,
     /// The daemon's exit on SIGTERM at the end.
     clean_exit: bool,
     /// What failed (empty: the soak passed).
@@ -99,6 +126,41 @@ fn rss_kb(pid: u32) -> u64 {
         .unwrap_or(0)
 }
 
+/// Open file descriptors of `pid` (0 where /proc cannot tell).
+fn fds(pid: u32) -> usize {
+    std::fs::read_dir(format!("/proc/{pid}/fd")).map(|d| d.count()).unwrap_or(0)
+}
+
+/// Two busy threads until dropped.
+struct Hog(Arc<AtomicBool>, Vec<std::thread::JoinHandle<()>>);
+
+impl Hog {
+    fn start() -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let threads = (0..2)
+            .map(|_| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    let mut x = 0u64;
+                    while !stop.load(Ordering::Relaxed) {
+                        x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+                    }
+                })
+            })
+            .collect();
+        Self(stop, threads)
+    }
+}
+
+impl Drop for Hog {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+        for t in self.1.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
 /// The processes under test and the soak's view of them.
 struct Cell {
     args: SoakArgs,
@@ -107,6 +169,9 @@ struct Cell {
     client: Client,
     ticks: ipc_types::ports::Subscriber<ipc_types::TickRecord>,
     last_tick: Option<u64>,
+    states: ipc_types::ports::Receiver<ipc_types::RobotState>,
+    /// The fastest tool and joint since the last reset.
+    peak: (f64, f64),
     report: Report,
     started: Instant,
     _node: Node,
@@ -125,6 +190,11 @@ impl Cell {
             }
             self.last_tick = Some(t.seq);
             self.report.ticks_seen += 1;
+        }
+        while let Some(st) = self.states.receive()? {
+            let tool = st.tool_vel.iter().map(|v| v * v).sum::<f64>().sqrt();
+            let joint = st.qd.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+            self.peak = (self.peak.0.max(tool), self.peak.1.max(joint));
         }
         Ok(())
     }
@@ -182,6 +252,32 @@ impl Cell {
                 Ok(())
             }
             Fault::Calibrate => self.command(ControlKind::Calibrate, 0.0),
+            Fault::SimulatorPause | Fault::DaemonPause => {
+                let pid = if fault == Fault::SimulatorPause { self.sim.child.id() } else { self.daemon.child.id() };
+                // SAFETY: kill(2) on our own child.
+                unsafe { libc::kill(pid as i32, libc::SIGSTOP) };
+                std::thread::sleep(Duration::from_secs(1));
+                // SAFETY: as above.
+                unsafe { libc::kill(pid as i32, libc::SIGCONT) };
+                Ok(())
+            }
+            Fault::InvalidCommands => {
+                let before = self.status()?;
+                for (kind, value) in
+                    [(ControlKind::SlowMotion, 5.0), (ControlKind::FeedbackOn, -1.0), (ControlKind::Reshape, f64::NAN)]
+                {
+                    let r = self.client.request(kind, value, Duration::from_secs(2))?;
+                    if r.accepted == 1 {
+                        bail!("{kind:?} {value} was accepted");
+                    }
+                }
+                let after = self.status()?;
+                let same = |t: &Telemetry| (t.speed, t.scale, t.feedback_on, t.feedback_gain);
+                if same(&before) != same(&after) {
+                    bail!("refused commands changed the settings: {:?} → {:?}", same(&before), same(&after));
+                }
+                Ok(())
+            }
             Fault::SimulatorRestart => {
                 let _ = self.sim.child.kill();
                 let _ = self.sim.child.wait();
@@ -223,7 +319,12 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
     unsafe { std::env::set_var(ipc_types::service::NAMESPACE_ENV, &ns) };
     let node = Node::new(&format!("isochron-soak-{}", std::process::id()))?;
     let ticks = node.ticks()?.subscriber()?;
-    let args = SoakArgs { duration: a.duration, every: a.every, out: a.out.clone() };
+    let states = node.robot_state()?.recording_receiver()?;
+    let args = SoakArgs { duration: a.duration, every: a.every, out: a.out.clone(), hog: a.hog };
+    let _hog = a.hog.then(Hog::start);
+    let max_joint_speed = isochron::config::DaemonConfig::load(std::path::Path::new("config/isochrond.toml"))
+        .map(|c| c.limits.max_joint_speed)
+        .context("the soak runs isochrond on config/isochrond.toml: run it from the repository root")?;
     let sim = Cell::start_sim(&args, 0)?;
     let daemon = spawn("isochrond", &["--start".into()], &a.out.join("isochrond.log"))?;
     let client = Client::new()?;
@@ -234,7 +335,9 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
         client,
         ticks,
         last_tick: None,
-        report: Report { duration_s: a.duration, ..Default::default() },
+        states,
+        peak: (0.0, 0.0),
+        report: Report { duration_s: a.duration, max_joint_speed, ..Default::default() },
         started: Instant::now(),
         _node: node,
     };
@@ -245,6 +348,7 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
         bail!("isochrond did not run without a fault within 30 s; see {}", a.out.join("isochrond.log").display());
     }
     cell.report.rss_start_kb = rss_kb(cell.daemon.child.id());
+    cell.report.fds_start = fds(cell.daemon.child.id());
     let mut sims = 0;
     let mut k = 0;
     while cell.started.elapsed().as_secs_f64() + a.every <= a.duration {
@@ -252,15 +356,26 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
         k += 1;
         let round_end = Instant::now() + Duration::from_secs_f64(a.every);
         let at_s = cell.started.elapsed().as_secs_f64();
-        cell.inject(fault, &mut sims)?;
+        if let Err(e) = cell.inject(fault, &mut sims) {
+            cell.report.failures.push(format!("{fault:?} at {at_s:.0} s: {e:#}"));
+        }
+        cell.drain_ticks()?;
+        cell.peak = (0.0, 0.0);
         let recovered_after_s = cell.recovery(round_end)?;
         if recovered_after_s.is_none() {
             cell.report
                 .failures
                 .push(format!("{fault:?} at {at_s:.0} s: not running without a fault {} s later", a.every));
         }
-        cell.report.rounds.push(Round { fault, at_s, recovered_after_s });
         cell.wait(round_end.saturating_duration_since(Instant::now()).as_secs_f64())?;
+        let (peak_tool_speed, peak_joint_speed) = cell.peak;
+        // The servo may overshoot its target's speed a little; 10 % over the bound is not that.
+        if peak_joint_speed > 1.1 * max_joint_speed {
+            cell.report.failures.push(format!(
+                "{fault:?} at {at_s:.0} s: a joint moved at {peak_joint_speed:.2} rad/s (bound {max_joint_speed})"
+            ));
+        }
+        cell.report.rounds.push(Round { fault, at_s, recovered_after_s, peak_tool_speed, peak_joint_speed });
     }
     finish(cell, a)
 }
@@ -271,6 +386,7 @@ fn finish(mut cell: Cell, a: &SoakArgs) -> Result<bool> {
     let t = cell.status()?;
     cell.report.overruns = t.overruns;
     cell.report.rss_end_kb = rss_kb(cell.daemon.child.id());
+    cell.report.fds_end = fds(cell.daemon.child.id());
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(cell.daemon.child.id() as i32, libc::SIGTERM) };
     cell.report.clean_exit = wait_exit(&mut cell.daemon, Duration::from_secs(10)).is_ok();
@@ -282,21 +398,28 @@ fn finish(mut cell: Cell, a: &SoakArgs) -> Result<bool> {
         r.failures.push(format!("{} ticks lost of {}", r.ticks_lost, r.ticks_seen + r.ticks_lost));
     }
     // tract's op outputs are freed each tick; anything that accumulates would show here.
-    if r.rss_end_kb > r.rss_start_kb + 4096 {
+    if r.fds_end > r.fds_start {
+        r.failures.push(format!("isochrond's open files grew from {} to {}", r.fds_start, r.fds_end));
+    }
+    if r.rss_end_kb > r.rss_start_kb + 1024 {
         r.failures.push(format!("isochrond's memory grew from {} to {} kB", r.rss_start_kb, r.rss_end_kb));
     }
     let worst = r.rounds.iter().filter_map(|x| x.recovered_after_s).fold(0.0, f64::max);
     println!(
-        "soak: {:.0} s, {} faults ({} recovered, the slowest in {worst:.1} s), {} ticks seen, {} lost, {} overruns, \
-         isochrond {} → {} kB, {}",
+        "soak: {:.0} s{}, {} faults ({} recovered, the slowest in {worst:.1} s; fastest joint after one {:.2} rad/s), \
+         {} ticks seen, {} lost, {} overruns, isochrond {} → {} kB and {} → {} open files, {}",
         cell.started.elapsed().as_secs_f64(),
+        if a.hog { " under a 2-thread hog" } else { "" },
         r.rounds.len(),
         r.rounds.iter().filter(|x| x.recovered_after_s.is_some()).count(),
+        r.rounds.iter().map(|x| x.peak_joint_speed).fold(0.0, f64::max),
         r.ticks_seen,
         r.ticks_lost,
         r.overruns,
         r.rss_start_kb,
         r.rss_end_kb,
+        r.fds_start,
+        r.fds_end,
         if r.clean_exit { "clean exit" } else { "no clean exit" }
     );
     for f in &r.failures {
