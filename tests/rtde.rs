@@ -358,6 +358,9 @@ fn a_read_only_bridge_shows_the_robot_to_the_daemon_and_never_moves_it() {
     )
     .expect("the daemon answers");
     assert!(status["fault_names"].to_string().contains("robot stopped"), "a robot without the program: {status}");
+    assert!(status["start_distance_rad"].as_f64().is_some_and(|d| d < 0.05), "at the start pose: {status}");
+    let (code, text) = ns.ctl(&["start"], "2");
+    assert!(code == 4 && text.contains("reports a stop"), "{text}");
     let speed = |v: &[Value]| v[0].as_vector6d().unwrap().iter().map(|x| x * x).sum::<f64>().sqrt();
     // The simulated arm first settles under gravity at its start (its servo has no gravity
     // compensation); from then on nothing moves it.

@@ -12,8 +12,8 @@
 //!
 //! The controller has a lifecycle ([`Lifecycle`], `[lifecycle]` of the daemon config): it comes
 //! up holding (the measured joints as its target), starts the motion only when asked and only
-//! with the robot near the start pose, and a hold brings the robot to rest with a bounded
-//! deceleration from the last target. A start, first or after a hold, resumes like the end of
+//! with the robot near the start pose, and a hold brings the robot to rest with a uniform
+//! deceleration from its measured motion. A start, first or after a hold, resumes like the end of
 //! a reported stop: the policy restarts from the robot, its speed ramped.
 //!
 //! Models of a rod held by its head (`observe`) give a desired head and tail: the tool goes to
@@ -162,8 +162,8 @@ pub struct LifecycleConfig {
     pub start_pose: [f64; DOF],
     /// See `start_pose` (rad, within (0, 1]).
     pub max_start_distance_rad: f64,
-    /// A hold decelerates the targets from their last velocity to rest over this time (s,
-    /// within [0, 2]; 0: the last target at once).
+    /// A hold decelerates the targets from the robot's measured joint speeds to rest over this
+    /// time (s, within [0, 2]; 0: the measured joints at once).
     pub stop_s: f64,
 }
 
@@ -442,7 +442,6 @@ impl Controller {
             faults |= fault::LIMIT;
         }
         self.last = Some((q, qd));
-        self.start_distance_rad = self.distance_to_start(&s.q).0;
         TickOutput {
             send: true,
             q,
@@ -616,6 +615,10 @@ impl Controller {
         if !s.is_valid() || !Self::in_range(&s.q) {
             self.synced = false;
             return self.hold(Some(s), fault::BAD_STATE);
+        }
+        if self.lifecycle == Lifecycle::Holding {
+            // Shown while holding whatever the robot reports (a stopped robot too).
+            self.start_distance_rad = self.distance_to_start(&s.q).0;
         }
         // A sequence that runs backwards is a second robot publishing states or a robot that
         // restarted: either way the states are not one robot's. Hold where it is, as for a

@@ -158,6 +158,13 @@ impl Commands {
                         "refused: no robot state yet: start the robot (or ur5e-sim, or the RTDE bridge) first".into(),
                     );
                 }
+                if self.telemetry.faults & ipc_types::fault::ROBOT_STOPPED != 0 {
+                    return Decision::refuse(
+                        "refused: the robot reports a stop (protective or emergency stop, or not running its program): \
+                         clear it first"
+                            .into(),
+                    );
+                }
                 let max = self.max_start_distance_rad;
                 if d > max {
                     return Decision::refuse(format!(
@@ -311,6 +318,10 @@ mod tests {
         let d = c.decide(&ControlCommand::new(ControlKind::Calibrate, 0.0));
         assert!(d.action.is_none() && d.message.contains("holding"), "{}", d.message);
         c.telemetry.start_distance_rad = 0.05;
+        c.telemetry.faults = ipc_types::fault::ROBOT_STOPPED;
+        let d = c.decide(&start);
+        assert!(d.action.is_none() && d.message.contains("reports a stop"), "{}", d.message);
+        c.telemetry.faults = 0;
         let d = c.decide(&start);
         assert!(matches!(d.action, Some(Action::Loop(Update::Start))), "{}", d.message);
         c.carried_out(d.action.as_ref().unwrap());
