@@ -290,6 +290,13 @@ fn realtime_loop_keeps_its_rate_and_stops_cleanly() {
         "{}",
         &ticks_csv[..200]
     );
+    // Named as in the MCAP's JSON, the bitmasks by name too; the held start shows as such.
+    let header = ticks_csv.lines().next().unwrap();
+    assert!(
+        header.contains(",latent[0],") && header.contains(",fault_names,") && header.contains(",flag_names,"),
+        "{header}"
+    );
+    assert!(ticks_csv.contains("has state|sent|feedback on|holding"), "a held tick names its flags");
 }
 
 /// The demo checks its windows before it starts anything: a cut whose recovery the run would

@@ -787,6 +787,21 @@ pub mod tick_flags {
     pub const RELOADED: u32 = 1 << 4;
     /// The controller was holding after this tick ([`super::Lifecycle::Holding`]).
     pub const HOLDING: u32 = 1 << 5;
+
+    /// Every bit with its name, for exports and logs.
+    pub const NAMES: [(u32, &str); 6] = [
+        (HAS_STATE, "has state"),
+        (SENT, "sent"),
+        (FEEDBACK_ON, "feedback on"),
+        (CALIBRATE, "calibrate"),
+        (RELOADED, "reloaded"),
+        (HOLDING, "holding"),
+    ];
+
+    /// The names of the bits set in `bits`, in bit order.
+    pub fn names(bits: u32) -> Vec<&'static str> {
+        NAMES.iter().filter(|(bit, _)| bits & bit != 0).map(|(_, n)| *n).collect()
+    }
 }
 
 /// One tick of the controller, as it happened: what it read, what it computed and what it
@@ -1021,6 +1036,11 @@ mod tests {
             fault::NAMES.iter().fold(0, |acc, (bit, _)| acc | bit),
             (1 << fault::NAMES.len()) - 1,
             "every bit named"
+        );
+        assert_eq!(
+            tick_flags::NAMES.iter().fold(0, |acc, (bit, _)| acc | bit),
+            (1 << tick_flags::NAMES.len()) - 1,
+            "every tick flag named"
         );
         let c = ControlCommand::new(ControlKind::Reshape, 0.5);
         assert_eq!(c.kind(), Ok(ControlKind::Reshape));

@@ -16,6 +16,11 @@ fn cols(prefix: &str, n: usize) -> Vec<String> {
     (0..n).map(|i| format!("{prefix}{i}")).collect()
 }
 
+/// `name[0]`, `name[1]`, …: an array field's columns, named as in the MCAP's JSON.
+fn indexed(name: &str, n: usize) -> Vec<String> {
+    (0..n).map(|i| format!("{name}[{i}]")).collect()
+}
+
 /// Writes `states.csv` (the columns `ur5e-sim --record` writes), `targets.csv`, `ticks.csv`
 /// and `commands.csv` into `dir`; returns the files written.
 pub fn export_csv(rec: &Recording, dir: &Path) -> Result<Vec<PathBuf>> {
@@ -59,15 +64,16 @@ pub fn export_csv(rec: &Recording, dir: &Path) -> Result<Vec<PathBuf>> {
         rec.states.iter().map(|s| (s.msg.seq, s.msg.sim_time)).collect();
     let (mut w, path) = writer(dir, "ticks.csv")?;
     let mut header: Vec<String> =
-        ["seq", "state_seq", "t", "state_age_ns", "target_seq", "faults", "flags", "speed", "scale", "gain"]
+        ["seq", "state_seq", "t", "state_age_ns", "target_seq", "faults", "fault_names", "flags", "flag_names"]
             .iter()
+            .chain(&["speed", "scale", "gain"])
             .map(|s| s.to_string())
             .collect();
-    header.extend(cols("z_flowed", m));
-    header.extend(cols("z", m));
-    header.extend(cols("correction", m));
-    header.extend(cols("desired", n));
-    header.extend(cols("measured", n));
+    header.extend(indexed("latent_flowed", m));
+    header.extend(indexed("latent", m));
+    header.extend(indexed("correction", m));
+    header.extend(indexed("desired", n));
+    header.extend(indexed("measured", n));
     header.extend(ipc_types::STAGES.iter().map(|s| format!("{}_ns", s.replace([' ', '+'], "_").replace("__", "_"))));
     w.write_record(&header)?;
     for t in &rec.ticks {
@@ -81,7 +87,9 @@ pub fn export_csv(rec: &Recording, dir: &Path) -> Result<Vec<PathBuf>> {
             t.state_age_ns.to_string(),
             t.target_seq.to_string(),
             t.faults.to_string(),
+            ipc_types::fault::names(t.faults).join("|"),
             t.flags.to_string(),
+            ipc_types::tick_flags::names(t.flags).join("|"),
             f(t.speed),
             f(t.scale),
             f(t.gain),
