@@ -18,7 +18,6 @@ T = TypeVar("T", bound=ctypes.Structure)
 #: Environment variable naming the namespace (``ipc_types::service::NAMESPACE_ENV``).
 NAMESPACE_ENV = "ISOCHRON_NAMESPACE"
 
-# (service, message, history, subscriber buffer, max publishers): as ipc-types opens them.
 #: Per topic: its service, message, history, subscriber buffer and most publishers, as the
 #: registry (``ipc_types::service::SPECS``, ``isochronctl services``) says; the tests check it.
 _TOPICS = {

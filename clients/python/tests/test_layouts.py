@@ -41,9 +41,6 @@ class Layouts(unittest.TestCase):
                     self.assertEqual(getattr(mirror, field).offset, offset, f"{name}.{field} offset")
 
 
-if __name__ == "__main__":
-    unittest.main()
-
 
 def rust_services():
     path = os.environ.get("ISOCHRON_SERVICES")
@@ -73,3 +70,7 @@ class Services(unittest.TestCase):
             (control["type_name"], control["response_type"], control["max_subscribers"], control["max_publishers"]),
             (messages.ControlCommand.type_name(), messages.CommandReply.type_name(), client.CONTROL_CLIENTS, client.CONTROL_SERVERS),
         )
+
+
+if __name__ == "__main__":
+    unittest.main()
