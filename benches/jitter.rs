@@ -11,9 +11,8 @@
 //! per run, about 4 minutes in all). Under `cargo test` it only checks the floor loop briefly.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
+use ipc_types::realtime::CpuHog;
 use isochron::config::RealtimeConfig;
 use isochron::runtime::{Clock, MonotonicClock};
 
@@ -65,36 +64,6 @@ fn steal_ms() -> f64 {
         .unwrap_or(0.0);
     // USER_HZ is 100 on Linux.
     ticks * 10.0
-}
-
-/// Two busy threads, one per core of this machine, until dropped.
-struct Hog(Arc<AtomicBool>, Vec<std::thread::JoinHandle<()>>);
-
-impl Hog {
-    fn start() -> Self {
-        let stop = Arc::new(AtomicBool::new(false));
-        let threads = (0..2)
-            .map(|_| {
-                let stop = stop.clone();
-                std::thread::spawn(move || {
-                    let mut x = 0u64;
-                    while !stop.load(Ordering::Relaxed) {
-                        x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
-                    }
-                })
-            })
-            .collect();
-        Self(stop, threads)
-    }
-}
-
-impl Drop for Hog {
-    fn drop(&mut self) {
-        self.0.store(true, Ordering::Relaxed);
-        for t in self.1.drain(..) {
-            let _ = t.join();
-        }
-    }
 }
 
 /// The daemon's wake latency (µs) from `isochronctl demo` with this setting.
@@ -186,7 +155,7 @@ fn main() {
         for hog in [false, true] {
             for hardened in [false, true] {
                 let s = Setting { rate_hz, hardened };
-                let _hog = hog.then(Hog::start);
+                let _hog = hog.then(|| CpuHog::start(2));
                 let stolen = steal_ms();
                 let fl = floor(rate_hz, hardened.then_some(&rt), seconds);
                 let (stolen_floor, stolen) = (steal_ms() - stolen, steal_ms());

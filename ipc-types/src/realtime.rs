@@ -1,6 +1,7 @@
 //! Real-time scheduling of a process's hot thread, one home for every isochron process that
 //! has one (isochrond's loop, isochron-rtde's bridge): the `[realtime]` config section, its
-//! checks, and applying it.
+//! checks, and applying it; and the load its benchmarks and soaks measure it under
+//! ([`CpuHog`]).
 
 use serde::{Deserialize, Serialize};
 
@@ -92,5 +93,41 @@ impl RealtimeConfig {
             }
         }
         refused
+    }
+}
+
+/// Busy threads until dropped: the CPU load under which the jitter bench and `isochronctl
+/// soak --hog` measure the real-time settings (two of them fill a 2-core machine).
+pub struct CpuHog {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl CpuHog {
+    /// Starts `threads` busy threads at normal scheduling.
+    pub fn start(threads: usize) -> Self {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let threads = (0..threads)
+            .map(|_| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    let mut x = 0u64;
+                    while !stop.load(Ordering::Relaxed) {
+                        x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+                    }
+                })
+            })
+            .collect();
+        Self { stop, threads }
+    }
+}
+
+impl Drop for CpuHog {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
     }
 }

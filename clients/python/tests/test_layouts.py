@@ -1,7 +1,8 @@
-"""The ctypes mirrors against the Rust layouts: every size, alignment and field offset.
+"""The ctypes mirrors against the Rust layouts (every size, alignment and field offset) and
+the client's topic table against the service registry.
 
-The layouts come from ``isochronctl layouts`` (as JSON), in the file named by
-``$ISOCHRON_LAYOUTS`` or by running ``$ISOCHRONCTL layouts``.
+Both come from ``isochronctl layouts`` and ``isochronctl services`` (as JSON), in the files named
+by ``$ISOCHRON_LAYOUTS`` and ``$ISOCHRON_SERVICES`` or by running ``$ISOCHRONCTL``.
 """
 
 import ctypes
@@ -13,15 +14,25 @@ import unittest
 from isochron import messages
 
 
-def rust_layouts():
-    path = os.environ.get("ISOCHRON_LAYOUTS")
+def rust_json(env: str, subcommand: str):
+    """What ``isochronctl SUBCOMMAND`` prints, from the file named by ``$ENV`` or by running
+    ``$ISOCHRONCTL``."""
+    path = os.environ.get(env)
     if path:
         with open(path) as f:
             return json.load(f)
     ctl = os.environ.get("ISOCHRONCTL")
     if not ctl:
-        raise unittest.SkipTest("set $ISOCHRON_LAYOUTS or $ISOCHRONCTL to check the layouts")
-    return json.loads(subprocess.run([ctl, "layouts"], check=True, capture_output=True, text=True).stdout)
+        raise unittest.SkipTest(f"set ${env} or $ISOCHRONCTL to check against isochronctl {subcommand}")
+    return json.loads(subprocess.run([ctl, subcommand], check=True, capture_output=True, text=True).stdout)
+
+
+def rust_layouts():
+    return rust_json("ISOCHRON_LAYOUTS", "layouts")
+
+
+def rust_services():
+    return rust_json("ISOCHRON_SERVICES", "services")
 
 
 class Layouts(unittest.TestCase):
@@ -40,17 +51,6 @@ class Layouts(unittest.TestCase):
                 for field, offset in layout["fields"]:
                     self.assertEqual(getattr(mirror, field).offset, offset, f"{name}.{field} offset")
 
-
-
-def rust_services():
-    path = os.environ.get("ISOCHRON_SERVICES")
-    if path:
-        with open(path) as f:
-            return json.load(f)
-    ctl = os.environ.get("ISOCHRONCTL")
-    if not ctl:
-        raise unittest.SkipTest("set $ISOCHRON_SERVICES or $ISOCHRONCTL to check the services")
-    return json.loads(subprocess.run([ctl, "services"], check=True, capture_output=True, text=True).stdout)
 
 
 class Services(unittest.TestCase):

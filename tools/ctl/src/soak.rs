@@ -8,8 +8,6 @@
 //! and open files must not grow, and it must stop cleanly.
 
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
@@ -131,39 +129,10 @@ fn fds(pid: u32) -> usize {
     std::fs::read_dir(format!("/proc/{pid}/fd")).map(|d| d.count()).unwrap_or(0)
 }
 
-/// Two busy threads until dropped.
-struct Hog(Arc<AtomicBool>, Vec<std::thread::JoinHandle<()>>);
-
-impl Hog {
-    fn start() -> Self {
-        let stop = Arc::new(AtomicBool::new(false));
-        let threads = (0..2)
-            .map(|_| {
-                let stop = stop.clone();
-                std::thread::spawn(move || {
-                    let mut x = 0u64;
-                    while !stop.load(Ordering::Relaxed) {
-                        x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
-                    }
-                })
-            })
-            .collect();
-        Self(stop, threads)
-    }
-}
-
-impl Drop for Hog {
-    fn drop(&mut self) {
-        self.0.store(true, Ordering::Relaxed);
-        for t in self.1.drain(..) {
-            let _ = t.join();
-        }
-    }
-}
-
 /// The processes under test and the soak's view of them.
 struct Cell {
-    args: SoakArgs,
+    /// Where the processes' logs go.
+    out: PathBuf,
     sim: Proc,
     daemon: Proc,
     client: Client,
@@ -178,8 +147,8 @@ struct Cell {
 }
 
 impl Cell {
-    fn start_sim(args: &SoakArgs, n: usize) -> Result<Proc> {
-        spawn("ur5e-sim", &["--mode".into(), "realtime".into()], &args.out.join(format!("ur5e-sim-{n}.log")))
+    fn start_sim(out: &std::path::Path, n: usize) -> Result<Proc> {
+        spawn("ur5e-sim", &["--mode".into(), "realtime".into()], &out.join(format!("ur5e-sim-{n}.log")))
     }
 
     /// Reads every tick record waiting and counts the gaps.
@@ -283,7 +252,7 @@ impl Cell {
                 let _ = self.sim.child.wait();
                 self.wait(1.0)?;
                 *sims += 1;
-                self.sim = Self::start_sim(&self.args, *sims)?;
+                self.sim = Self::start_sim(&self.out, *sims)?;
                 Ok(())
             }
         }
@@ -320,16 +289,15 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
     let node = Node::new(&format!("isochron-soak-{}", std::process::id()))?;
     let ticks = node.ticks()?.subscriber()?;
     let states = node.robot_state()?.recording_receiver()?;
-    let args = SoakArgs { duration: a.duration, every: a.every, out: a.out.clone(), hog: a.hog };
-    let _hog = a.hog.then(Hog::start);
+    let _hog = a.hog.then(|| ipc_types::realtime::CpuHog::start(2));
     let max_joint_speed = isochron::config::DaemonConfig::load(std::path::Path::new("config/isochrond.toml"))
         .map(|c| c.limits.max_joint_speed)
         .context("the soak runs isochrond on config/isochrond.toml: run it from the repository root")?;
-    let sim = Cell::start_sim(&args, 0)?;
+    let sim = Cell::start_sim(&a.out, 0)?;
     let daemon = spawn("isochrond", &["--start".into()], &a.out.join("isochrond.log"))?;
     let client = Client::new()?;
     let mut cell = Cell {
-        args,
+        out: a.out.clone(),
         sim,
         daemon,
         client,
