@@ -1,9 +1,12 @@
 //! The controller's tick, with its safety rules: robot state → observation → policy →
 //! desired tool position and velocity → inverse kinematics → a bounded PD target.
 //!
-//! Fail safe: a stale, malformed or out-of-range state, a policy error, or a desired motion
-//! that IK cannot reach holds the last safe target (never a jump) and raises a fault bit; the
-//! controller recovers by itself when good states return. A robot that reports a stop
+//! Fail safe: a policy error or a desired motion that IK cannot reach holds the last safe
+//! target (never a jump) and raises a fault bit. A stale, malformed or out-of-range state
+//! sends no target at all (the robot side holds on its own): nothing bounds a target by a
+//! robot nobody measures, and a kept target would be taken by whatever answers next, a
+//! restarted simulator or another arm. The controller recovers by itself when good states
+//! return. A robot that reports a stop
 //! (`state_flags::STOPPED`) is held where it is, and the policy restarts from it, z = h(x),
 //! when the stop ends. Every target, held ones too, stays within `max_target_lead_rad` of the
 //! measured joints and within the joint-speed step of the last target; a followed tool
@@ -553,9 +556,13 @@ impl Controller {
     }
 
     fn hold(&self, state: Option<&RobotState>, mut faults: u32) -> TickOutput {
-        // Hold the last safe target; with none yet, the measured position; with no usable
-        // measurement either, send nothing. A usable measurement bounds the held target too.
-        let measured = state.filter(|s| s.is_valid() && Self::in_range(&s.q)).map(|s| s.q);
+        // Hold the last safe target, bounded by where the robot is now; with none yet, the
+        // measured position. Without a current, usable measurement send nothing: a target
+        // kept from a robot that is gone would be taken by whatever answers next (a restarted
+        // simulator, a second arm), and no target is bounded by a robot nobody measures. The
+        // robot side then holds on its own (`ur5e-sim`'s and the RTDE bridge's target timeout).
+        let current = faults & fault::STALE_STATE == 0;
+        let measured = state.filter(|s| current && s.is_valid() && Self::in_range(&s.q)).map(|s| s.q);
         let (send, q) = match (self.last, measured) {
             (Some(t), Some(m)) => {
                 let mut q = t.0;
@@ -564,9 +571,8 @@ impl Controller {
                 }
                 (true, q)
             }
-            (Some(t), None) => (true, t.0),
             (None, Some(m)) => (true, m),
-            (None, None) => (false, [0.0; DOF]),
+            (_, None) => (false, [0.0; DOF]),
         };
         TickOutput {
             send,
@@ -1139,24 +1145,45 @@ mod tests {
     }
 
     #[test]
-    fn nan_stale_and_missing_states_hold_the_last_safe_target() {
+    fn nan_stale_and_missing_states_send_no_target() {
         let s = home_state();
         let mut target = s.tool_pos;
         target[1] += 0.02;
         let mut c = controller(target, false);
         let good = c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
+        assert!(good.send);
+        // Nothing bounds a target by a robot that is not measured: each of these sends none.
         let mut bad = s;
         bad.qd[2] = f64::NAN;
         let held = c.tick(Some(&bad), 0.0, 0.02, &TickParams::default());
-        assert_eq!((held.q, held.faults), (good.q, fault::BAD_STATE));
-        assert_eq!(held.qd, [0.0; DOF]);
+        assert_eq!((held.send, held.faults, held.qd), (false, fault::BAD_STATE, [0.0; DOF]));
         let stale = c.tick(Some(&s), 1.0, 0.02, &TickParams::default());
-        assert_eq!((stale.q, stale.faults), (good.q, fault::STALE_STATE));
+        assert_eq!((stale.send, stale.faults), (false, fault::STALE_STATE));
         let none = c.tick(None, 0.0, 0.02, &TickParams::default());
-        assert_eq!((none.q, none.faults), (good.q, fault::STALE_STATE));
+        assert_eq!((none.send, none.faults), (false, fault::STALE_STATE));
         // Recovery: a good state clears the state faults (the move may be rate-limited).
         let back = c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
+        assert!(back.send);
         assert_eq!(back.faults & (fault::STALE_STATE | fault::BAD_STATE), 0);
+    }
+
+    #[test]
+    fn a_robot_that_answers_after_a_gap_gets_a_target_from_where_it_is() {
+        // A simulator restarted (or another arm) 0.4 rad away on the base joint: through the
+        // gap nothing is sent, and the first target after it starts from the new robot, not
+        // from the last target of the old one.
+        let s = home_state();
+        let mut c = controller(s.tool_pos, false);
+        c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
+        let gap = c.tick(Some(&s), 0.5, 0.02, &TickParams::default());
+        assert!(!gap.send, "{gap:?}");
+        let mut elsewhere = s;
+        elsewhere.q[0] += 0.4;
+        elsewhere.tool_pos = ur5e::tool_pose(&JointVec::from(elsewhere.q)).translation.vector.into();
+        let first = c.tick(Some(&elsewhere), 0.0, 0.02, &TickParams::default());
+        assert!(first.send, "{first:?}");
+        let step = (JointVec::from(first.q) - JointVec::from(elsewhere.q)).amax();
+        assert!(step <= 2.0 * 0.02 + 1e-9, "the first target is {step} rad from the new robot");
     }
 
     #[test]
@@ -1175,8 +1202,9 @@ mod tests {
         assert!((out.q[0] - away.q[0]).abs() <= lead + 1e-12, "lead {}", out.q[0] - away.q[0]);
         let mut c = controller(s.tool_pos, false);
         c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
-        let held = c.tick(Some(&away), 1.0, 0.02, &TickParams::default());
-        assert_eq!(held.faults, fault::STALE_STATE | fault::LIMIT, "{held:?}");
+        // Held through a state that is usable but refused (an IK failure), the same bound.
+        let held = c.hold(Some(&away), fault::LIMIT);
+        assert!(held.send && held.faults == fault::LIMIT, "{held:?}");
         assert!((held.q[0] - away.q[0]).abs() <= lead + 1e-12, "held {}", held.q[0] - away.q[0]);
     }
 

@@ -592,7 +592,7 @@ pub struct CommandReply {
 
 /// Bits of [`Telemetry::faults`].
 pub mod fault {
-    /// No state within the stale timeout (peer gone?).
+    /// No state within the stale timeout (peer gone?): no target is sent.
     pub const STALE_STATE: u32 = 1 << 0;
     /// A state held NaN/inf or a wrong version.
     pub const BAD_STATE: u32 = 1 << 1;

@@ -15,7 +15,7 @@
 //! Lifecycle of a run: [`Loop::run`] ticks until `stop` is set, then returns its
 //! [`LoopStats`]. In [`Mode::Realtime`] it sleeps to absolute deadlines and counts overruns; in
 //! [`Mode::Lockstep`] it ticks once per new state (and once per stale limit without one, so the
-//! fault is raised and the hold target sent).
+//! fault is raised; with no current state no target is sent).
 
 pub mod commands;
 #[cfg(feature = "daemon")]
@@ -290,7 +290,7 @@ impl Loop {
             let read_start;
             if lockstep {
                 // Tick once per new state. With none for longer than the stale limit, tick
-                // anyway, so the fault is raised and the hold target sent.
+                // anyway, so the fault is raised (and no target sent).
                 let stale_ns = (self.step.controller.limits.stale_after_s * 1e9) as u64;
                 let waited = clock.now_ns();
                 loop {

@@ -219,7 +219,7 @@ fn realtime_ticks_on_deadlines_and_answers_each_state() {
 }
 
 #[test]
-fn a_silent_robot_raises_stale_holds_the_target_and_recovers() {
+fn a_silent_robot_raises_stale_gets_no_target_and_recovers() {
     let world = World::new(3.0);
     world.silent.set((1_000_000_000, 1_500_000_000));
     let r = run(&world, Mode::Realtime, &[], None);
@@ -233,15 +233,14 @@ fn a_silent_robot_raises_stale_holds_the_target_and_recovers() {
         .collect();
     assert_eq!(faults, [(fault::STALE_STATE, 0), (0, fault::STALE_STATE)], "{:?}", r.events);
     let targets = world.targets.borrow();
-    // Targets keep coming while the robot is silent (holding, never a jump), and say which
-    // state they answer: the last one seen.
+    // Until the last state goes stale (100 ms) the targets answer it; from then on nothing
+    // is sent (no target is bounded by a robot nobody measures) until the robot speaks again.
     let silent: Vec<_> = targets.iter().filter(|(t, _)| (1_000_000_000..1_500_000_000).contains(t)).collect();
-    assert_eq!(silent.len(), 25);
+    assert!(!silent.is_empty() && silent.iter().all(|(t, _)| *t <= 1_100_000_000 + PERIOD_NS), "{silent:?}");
     let last_seen = silent[0].1.state_seq;
-    assert!(silent.iter().all(|(_, tg)| tg.state_seq == last_seen && tg.q == silent[0].1.q));
-    // Stale from 100 ms after the last state (the stale limit).
-    let stale_from = targets.iter().position(|(t, _)| *t > 1_100_000_000).unwrap();
-    assert!(stale_from > 0);
+    assert!(silent.iter().all(|(_, tg)| tg.state_seq == last_seen));
+    let after = targets.iter().filter(|(t, _)| *t >= 1_500_000_000).count();
+    assert!(after >= 70, "targets resume once states do: {after}");
 }
 
 #[test]

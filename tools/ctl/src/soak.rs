@@ -4,7 +4,7 @@
 //! control cut, the daemon and the simulator stopped (SIGSTOP) for a second, commands out of
 //! range, a SIGHUP reload, force noise, slow motion and a calibration. After each fault the
 //! controller must be back to no fault and running before the next, with no joint faster than
-//! its bound; over the whole run no tick may be lost, the daemon must never exit, its memory
+//! its bound and the tool no faster than a quarter over its fastest in the start-up run; over the whole run no tick may be lost, the daemon must never exit, its memory
 //! and open files must not grow, and it must stop cleanly.
 
 use std::path::PathBuf;
@@ -109,6 +109,9 @@ struct Report {
     fds_end: usize,
     /// The daemon's joint-speed bound (`[limits] max_joint_speed`), rad/s.
     max_joint_speed: f64,
+    /// The fastest tool (m/s) from the daemon's start until it first ran with no fault (the
+    /// move onto the cycle and the start-up calibration's period): the motion undisturbed.
+    running_tool_speed: f64,
     /// The daemon's exit on SIGTERM at the end.
     clean_exit: bool,
     /// What failed (empty: the soak passed).
@@ -315,6 +318,8 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
     if cell.recovery(up)?.is_none() {
         bail!("isochrond did not run without a fault within 30 s; see {}", a.out.join("isochrond.log").display());
     }
+    cell.drain_ticks()?;
+    cell.report.running_tool_speed = cell.peak.0;
     cell.report.rss_start_kb = rss_kb(cell.daemon.child.id());
     cell.report.fds_start = fds(cell.daemon.child.id());
     let mut sims = 0;
@@ -341,6 +346,15 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
         if peak_joint_speed > 1.1 * max_joint_speed {
             cell.report.failures.push(format!(
                 "{fault:?} at {at_s:.0} s: a joint moved at {peak_joint_speed:.2} rad/s (bound {max_joint_speed})"
+            ));
+        }
+        // A restarted or released robot must rejoin the motion, not race to where it was.
+        let running = cell.report.running_tool_speed;
+        if peak_tool_speed > 1.25 * running {
+            cell.report.failures.push(format!(
+                "{fault:?} at {at_s:.0} s: the tool moved at {peak_tool_speed:.3} m/s, {:.2}× its {running:.3} m/s \
+                 before any fault (at most 1.25×)",
+                peak_tool_speed / running
             ));
         }
         cell.report.rounds.push(Round { fault, at_s, recovered_after_s, peak_tool_speed, peak_joint_speed });
@@ -374,13 +388,15 @@ fn finish(mut cell: Cell, a: &SoakArgs) -> Result<bool> {
     }
     let worst = r.rounds.iter().filter_map(|x| x.recovered_after_s).fold(0.0, f64::max);
     println!(
-        "soak: {:.0} s{}, {} faults ({} recovered, the slowest in {worst:.1} s; fastest joint after one {:.2} rad/s), \
-         {} ticks seen, {} lost, {} overruns, isochrond {} → {} kB and {} → {} open files, {}",
+        "soak: {:.0} s{}, {} faults ({} recovered, the slowest in {worst:.1} s; fastest joint after one {:.2} rad/s, \
+         fastest tool {:.3} m/s against {:.3} before any), {} ticks seen, {} lost, {} overruns, isochrond {} → {} kB and {} → {} open files, {}",
         cell.started.elapsed().as_secs_f64(),
         if a.hog { " under a 2-thread hog" } else { "" },
         r.rounds.len(),
         r.rounds.iter().filter(|x| x.recovered_after_s.is_some()).count(),
         r.rounds.iter().map(|x| x.peak_joint_speed).fold(0.0, f64::max),
+        r.rounds.iter().map(|x| x.peak_tool_speed).fold(0.0, f64::max),
+        r.running_tool_speed,
         r.ticks_seen,
         r.ticks_lost,
         r.overruns,

@@ -174,7 +174,10 @@ fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
                         if v.is_empty() { "none".to_string() } else { v.join(", ") }
                     };
                     if now != 0 {
-                        warn!("fault: {} (holding the last safe target where needed)", names(now));
+                        warn!(
+                            "fault: {} (holding: the last safe target, or no target without a current state)",
+                            names(now)
+                        );
                     } else {
                         info!("faults cleared (were: {})", names(before));
                     }
