@@ -134,14 +134,16 @@ fn bad_models_refused_commands_and_vanished_peers() {
 }
 
 /// A short `isochronctl soak` (the long one is `--duration 1h`; docs/RESULTS.md): real time,
-/// the simulator killed and restarted, a hold and a start, a control cut; every fault recovered
-/// from within its round, no tick lost, a clean exit.
+/// the simulator killed and restarted, a hold and a start, a control cut, then a calm tail;
+/// every fault recovered from within its round, the restarted arm no faster than the motion
+/// (before the controller sent nothing without a current state, it took the old robot's last
+/// target at 0.48 m/s), no tick lost, the period kept, the recording whole, a clean exit.
 #[test]
 fn a_short_soak_recovers_from_every_fault_it_meets() {
     let dir = tempfile::tempdir().unwrap();
     let out = std::process::Command::new(common::bin("isochronctl"))
         .current_dir(common::repo())
-        .args(["soak", "--duration", "32s", "--every", "8", "--out"])
+        .args(["soak", "--duration", "43s", "--every", "8", "--calm", "11s", "--out"])
         .arg(dir.path())
         .env("RUST_LOG", "warn")
         .output()
@@ -151,6 +153,10 @@ fn a_short_soak_recovers_from_every_fault_it_meets() {
     let r: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("soak.json")).unwrap()).unwrap();
     let faults: Vec<&str> = r["rounds"].as_array().unwrap().iter().map(|x| x["fault"].as_str().unwrap()).collect();
     assert_eq!(faults[..3], ["simulator_restart", "hold_and_start", "control_cut"], "{r}");
+    let restart_tool = r["rounds"][0]["peak_tool_speed"].as_f64().unwrap();
+    assert!(restart_tool < 1.25 * r["running_tool_speed"].as_f64().unwrap() && restart_tool < 0.25, "{r}");
     assert_eq!((r["ticks_lost"].as_u64(), r["clean_exit"].as_bool()), (Some(0), Some(true)), "{r}");
     assert!(r["ticks_seen"].as_u64() > Some(1000), "{r}");
+    assert!(r["calm_period_error_pct"].as_f64().unwrap().abs() <= 0.1, "{r}");
+    assert_eq!(r["recording_lost"].as_u64(), Some(0), "{r}");
 }

@@ -2,10 +2,13 @@
 //! namespace of their own, optionally beside a CPU hog) under a cycle of faults for as long as
 //! asked, watched from outside: the simulator killed and started again, a hold and a start, a
 //! control cut, the daemon and the simulator stopped (SIGSTOP) for a second, commands out of
-//! range, a SIGHUP reload, force noise, slow motion and a calibration. After each fault the
+//! range, a SIGHUP reload, force noise, slow motion, a reshape, the feedback off and on, and a
+//! calibration, in a seeded random order (the first round of twelve in a fixed one) and each at a random moment of its round, recorded
+//! to MCAP. After each fault the
 //! controller must be back to no fault and running before the next, with no joint faster than
 //! its bound and the tool no faster than a quarter over its fastest in the start-up run; over the whole run no tick may be lost, the daemon must never exit, its memory
-//! and open files must not grow, and it must stop cleanly.
+//! and open files must not grow, and it must stop cleanly. A calm tail (`--calm`) ends the run
+//! without faults, and the robot's period over it must be the model's within 0.1 %.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -32,7 +35,20 @@ pub struct SoakArgs {
     /// Two busy threads (one per core of a 2-core machine) beside the processes all along.
     #[arg(long)]
     pub hog: bool,
+    /// The last part of the run without faults, over which the robot's period is scored
+    /// against the model's (e.g. 10min; 0: none). At least two periods of the motion.
+    #[arg(long, value_parser = crate::parse_seconds, default_value = "0")]
+    pub calm: f64,
+    /// Seeds the order of the faults after the first cycle and the moment of each in its round.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Do not record the run to `soak.mcap` (0.6 MB per second of run).
+    #[arg(long)]
+    pub no_record: bool,
 }
+
+/// The fault's moment in its round is drawn from [0, LATEST_START_S) s after the round begins.
+const LATEST_START_S: f64 = 2.0;
 
 /// The faults, in the order they come round.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -46,6 +62,10 @@ enum Fault {
     HoldAndStart,
     /// Half speed for 3 s.
     SlowMotion,
+    /// The motion reshaped to ×0.7 for 3 s.
+    Reshape,
+    /// The feedback off for 3 s, then on again.
+    FeedbackOffAndOn,
     /// SIGHUP: gains and limits reloaded.
     Reload,
     /// `calibrate` (feedback held off for a period).
@@ -65,7 +85,7 @@ enum Fault {
 }
 
 /// The hardest first, so that a short soak (the test suite's) meets them.
-const CYCLE: [Fault; 10] = [
+const CYCLE: [Fault; 12] = [
     Fault::SimulatorRestart,
     Fault::HoldAndStart,
     Fault::ControlCut,
@@ -75,6 +95,8 @@ const CYCLE: [Fault; 10] = [
     Fault::Reload,
     Fault::ForceNoise,
     Fault::SlowMotion,
+    Fault::Reshape,
+    Fault::FeedbackOffAndOn,
     Fault::Calibrate,
 ];
 
@@ -114,6 +136,16 @@ struct Report {
     running_tool_speed: f64,
     /// The daemon's exit on SIGTERM at the end.
     clean_exit: bool,
+    /// The calm tail: its length (s), the robot's period over it and the model's (s), and the
+    /// error (%). None without a calm tail or without two periods in it.
+    calm_s: f64,
+    calm_period_s: Option<f64>,
+    model_period_s: f64,
+    calm_period_error_pct: Option<f64>,
+    /// The recording (None with `--no-record`), its size, and what the recorder lost.
+    recording: Option<PathBuf>,
+    recording_bytes: u64,
+    recording_lost: Option<u64>,
     /// What failed (empty: the soak passed).
     failures: Vec<String>,
 }
@@ -138,12 +170,16 @@ struct Cell {
     out: PathBuf,
     sim: Proc,
     daemon: Proc,
+    /// `isochronctl record`, unless `--no-record`.
+    recorder: Option<Proc>,
     client: Client,
     ticks: ipc_types::ports::Subscriber<ipc_types::TickRecord>,
     last_tick: Option<u64>,
     states: ipc_types::ports::Receiver<ipc_types::RobotState>,
     /// The fastest tool and joint since the last reset.
     peak: (f64, f64),
+    /// While set, the states' simulated time and tool position (the calm tail).
+    calm: Option<(Vec<f64>, Vec<[f64; 3]>)>,
     report: Report,
     started: Instant,
     _node: Node,
@@ -167,6 +203,10 @@ impl Cell {
             let tool = st.tool_vel.iter().map(|v| v * v).sum::<f64>().sqrt();
             let joint = st.qd.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
             self.peak = (self.peak.0.max(tool), self.peak.1.max(joint));
+            if let Some((t, pos)) = self.calm.as_mut() {
+                t.push(st.sim_time);
+                pos.push(st.tool_pos);
+            }
         }
         Ok(())
     }
@@ -218,6 +258,16 @@ impl Cell {
                 self.wait(3.0)?;
                 self.command(ControlKind::SlowMotion, 1.0)
             }
+            Fault::Reshape => {
+                self.command(ControlKind::Reshape, 0.7)?;
+                self.wait(3.0)?;
+                self.command(ControlKind::Reshape, 1.0)
+            }
+            Fault::FeedbackOffAndOn => {
+                self.command(ControlKind::Feedback, 0.0)?;
+                self.wait(3.0)?;
+                self.command(ControlKind::Feedback, 1.0)
+            }
             Fault::Reload => {
                 // SAFETY: kill(2) on our own child.
                 unsafe { libc::kill(self.daemon.child.id() as i32, libc::SIGHUP) };
@@ -261,6 +311,27 @@ impl Cell {
         }
     }
 
+    /// Runs without faults until `duration` s from the start, recording the robot's tool, and
+    /// scores its period against the model's.
+    fn calm_tail(&mut self, duration: f64) -> Result<()> {
+        self.drain_ticks()?;
+        self.calm = Some((Vec::new(), Vec::new()));
+        self.wait(duration - self.started.elapsed().as_secs_f64())?;
+        let (t, pos) = self.calm.take().unwrap_or_default();
+        let r = &mut self.report;
+        let (from, until) = (t.first().copied().unwrap_or(0.0), t.last().copied().unwrap_or(0.0));
+        r.calm_period_s = isochron::run_metrics::period_between(&t, &pos, from, until + 1e-9);
+        r.calm_period_error_pct = r.calm_period_s.map(|p| 100.0 * (p / r.model_period_s - 1.0));
+        match r.calm_period_error_pct {
+            Some(e) if e.abs() <= 0.1 => {}
+            Some(e) => {
+                r.failures.push(format!("the period over the calm tail is {e:+.3} % off the model's (at most 0.1 %)"))
+            }
+            None => r.failures.push("no two periods of motion in the calm tail".into()),
+        }
+        Ok(())
+    }
+
     /// Waits until the controller runs with no fault, at most until `deadline`; the time it
     /// took, if it did.
     fn recovery(&mut self, deadline: Instant) -> Result<Option<f64>> {
@@ -280,10 +351,39 @@ impl Cell {
     }
 }
 
+/// The faults in the order they come: the first cycle as [`CYCLE`] (the hardest first, for a
+/// short soak), then each further one shuffled by `seed`.
+fn order(rounds: usize, seed: u64) -> Vec<Fault> {
+    use rand::{SeedableRng, seq::SliceRandom};
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let mut faults = Vec::with_capacity(rounds + CYCLE.len());
+    while faults.len() < rounds {
+        let mut cycle = CYCLE;
+        if !faults.is_empty() {
+            cycle.shuffle(&mut rng);
+        }
+        faults.extend(cycle);
+    }
+    faults.truncate(rounds);
+    faults
+}
+
 pub fn run(a: &SoakArgs) -> Result<bool> {
+    use rand::{Rng, SeedableRng};
     // A calibration holds the feedback off for about 6 s (1 s to settle, one 5 s period).
     if !(a.every >= 8.0) {
         bail!("--every {} s leaves no room to recover: a calibration takes about 6 s; give at least 8", a.every);
+    }
+    let config = isochron::config::DaemonConfig::load(std::path::Path::new("config/isochrond.toml"))
+        .context("the soak runs isochrond on config/isochrond.toml: run it from the repository root")?;
+    let card = isochron::card::ModelCard::load(&config.model.join("model.toml"))?;
+    // The decoded motion runs one cycle (2π/s′ of latent phase) per cycle.period()/ω s.
+    let model_period_s = card.cycle().period() / card.omega[0];
+    if a.calm > 0.0 && a.calm < 2.0 * model_period_s {
+        bail!("--calm {} s holds less than two periods of the motion ({model_period_s:.2} s each)", a.calm);
+    }
+    if a.calm >= a.duration {
+        bail!("--calm {} s leaves no time for faults in --duration {} s", a.calm, a.duration);
     }
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
     let ns = format!("isochron-soak-{}", std::process::id());
@@ -293,9 +393,17 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
     let ticks = node.ticks()?.subscriber()?;
     let states = node.robot_state()?.recording_receiver()?;
     let _hog = a.hog.then(|| ipc_types::realtime::CpuHog::start(2));
-    let max_joint_speed = isochron::config::DaemonConfig::load(std::path::Path::new("config/isochrond.toml"))
-        .map(|c| c.limits.max_joint_speed)
-        .context("the soak runs isochrond on config/isochrond.toml: run it from the repository root")?;
+    // The recorder first, so that the recording holds the daemon's whole run (replayable).
+    let recording = (!a.no_record).then(|| a.out.join("soak.mcap"));
+    let recorder = match &recording {
+        Some(path) => {
+            let args = ["record".to_string(), "--out".into(), path.display().to_string()];
+            let r = spawn("isochronctl", &args, &a.out.join("record.log"))?;
+            std::thread::sleep(Duration::from_millis(500));
+            Some(r)
+        }
+        None => None,
+    };
     let sim = Cell::start_sim(&a.out, 0)?;
     let daemon = spawn("isochrond", &["--start".into()], &a.out.join("isochrond.log"))?;
     let client = Client::new()?;
@@ -303,16 +411,30 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
         out: a.out.clone(),
         sim,
         daemon,
+        recorder,
         client,
         ticks,
         last_tick: None,
         states,
         peak: (0.0, 0.0),
-        report: Report { duration_s: a.duration, max_joint_speed, ..Default::default() },
+        calm: None,
+        report: Report {
+            duration_s: a.duration,
+            max_joint_speed: config.limits.max_joint_speed,
+            calm_s: a.calm,
+            model_period_s,
+            recording,
+            ..Default::default()
+        },
         started: Instant::now(),
         _node: node,
     };
-    eprintln!("soak: ur5e-sim and isochrond in namespace {ns}; a fault every {} s for {} s", a.every, a.duration);
+    eprintln!(
+        "soak: ur5e-sim and isochrond in namespace {ns}; a fault every {} s for {} s, then {} s calm",
+        a.every,
+        a.duration - a.calm,
+        a.calm
+    );
     // Up, past the start-up calibration (1 s, until on the cycle, one period).
     let up = Instant::now() + Duration::from_secs(30);
     if cell.recovery(up)?.is_none() {
@@ -322,12 +444,13 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
     cell.report.running_tool_speed = cell.peak.0;
     cell.report.rss_start_kb = rss_kb(cell.daemon.child.id());
     cell.report.fds_start = fds(cell.daemon.child.id());
+    let faulty_s = a.duration - a.calm;
+    let rounds = ((faulty_s - cell.started.elapsed().as_secs_f64()) / a.every).floor().max(0.0) as usize;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(a.seed);
     let mut sims = 0;
-    let mut k = 0;
-    while cell.started.elapsed().as_secs_f64() + a.every <= a.duration {
-        let fault = CYCLE[k % CYCLE.len()];
-        k += 1;
+    for fault in order(rounds, a.seed) {
         let round_end = Instant::now() + Duration::from_secs_f64(a.every);
+        cell.wait(rng.random_range(0.0..LATEST_START_S))?;
         let at_s = cell.started.elapsed().as_secs_f64();
         if let Err(e) = cell.inject(fault, &mut sims) {
             cell.report.failures.push(format!("{fault:?} at {at_s:.0} s: {e:#}"));
@@ -338,10 +461,11 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
         if recovered_after_s.is_none() {
             cell.report
                 .failures
-                .push(format!("{fault:?} at {at_s:.0} s: not running without a fault {} s later", a.every));
+                .push(format!("{fault:?} at {at_s:.0} s: not running without a fault by the round's end"));
         }
         cell.wait(round_end.saturating_duration_since(Instant::now()).as_secs_f64())?;
         let (peak_tool_speed, peak_joint_speed) = cell.peak;
+        let max_joint_speed = config.limits.max_joint_speed;
         // The servo may overshoot its target's speed a little; 10 % over the bound is not that.
         if peak_joint_speed > 1.1 * max_joint_speed {
             cell.report.failures.push(format!(
@@ -359,6 +483,9 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
         }
         cell.report.rounds.push(Round { fault, at_s, recovered_after_s, peak_tool_speed, peak_joint_speed });
     }
+    if a.calm > 0.0 {
+        cell.calm_tail(a.duration)?;
+    }
     finish(cell, a)
 }
 
@@ -372,9 +499,27 @@ fn finish(mut cell: Cell, a: &SoakArgs) -> Result<bool> {
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(cell.daemon.child.id() as i32, libc::SIGTERM) };
     cell.report.clean_exit = wait_exit(&mut cell.daemon, Duration::from_secs(10)).is_ok();
+    if let Some(mut rec) = cell.recorder.take() {
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(rec.child.id() as i32, libc::SIGTERM) };
+        let exited = wait_exit(&mut rec, Duration::from_secs(60));
+        let log = std::fs::read_to_string(cell.out.join("record.log")).unwrap_or_default();
+        // The recorder's summary: "lost N messages (…)" when it fell behind, nothing otherwise.
+        let lost = log.lines().find_map(|l| l.strip_prefix("lost ")?.split_whitespace().next()?.parse().ok());
+        cell.report.recording_lost = exited.is_ok().then_some(lost.unwrap_or(0));
+        if let Err(e) = exited {
+            cell.report.failures.push(format!("the recorder did not stop cleanly: {e:#}"));
+        }
+        if let Some(path) = &cell.report.recording {
+            cell.report.recording_bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
+        }
+    }
     let r = &mut cell.report;
     if !r.clean_exit {
         r.failures.push("isochrond did not exit 0 on SIGTERM".into());
+    }
+    if let Some(lost) = r.recording_lost.filter(|&l| l > 0) {
+        r.failures.push(format!("the recording lost {lost} messages"));
     }
     if r.ticks_lost > 0 {
         r.failures.push(format!("{} ticks lost of {}", r.ticks_lost, r.ticks_seen + r.ticks_lost));
@@ -406,6 +551,22 @@ fn finish(mut cell: Cell, a: &SoakArgs) -> Result<bool> {
         r.fds_end,
         if r.clean_exit { "clean exit" } else { "no clean exit" }
     );
+    if let Some(e) = r.calm_period_error_pct {
+        println!(
+            "  calm tail: {:.0} s, period {:.4} s against the model's {:.4} s ({e:+.3} %)",
+            r.calm_s,
+            r.calm_period_s.unwrap_or(f64::NAN),
+            r.model_period_s
+        );
+    }
+    if let Some(path) = &r.recording {
+        println!(
+            "  recorded to {} ({:.0} MB, {} messages lost)",
+            path.display(),
+            r.recording_bytes as f64 / 1e6,
+            r.recording_lost.map(|l| l.to_string()).unwrap_or_else(|| "? (the recorder failed)".into())
+        );
+    }
     for f in &r.failures {
         println!("  FAIL {f}");
     }
