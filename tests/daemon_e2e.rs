@@ -85,7 +85,7 @@ fn the_baton_model_points_the_rod_and_keeps_both_rhythms() {
     );
     let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
     let rod = |k: &str| v["rod"][k].as_f64().unwrap_or(f64::NAN);
-    // Thresholds from the measured run (docs/RESULTS.md, "The baton in isochrond"), with headroom.
+    // Thresholds from the measured run (docs/RESULTS.md, "The baton"), with headroom.
     // Both phases keep the model's tempo (measured +0.05 % and +0.46 %), and so does the robot
     // (+0.69 % on the head's period against the take's).
     for (i, name) in ["bar", "beat"].into_iter().enumerate() {
@@ -164,13 +164,13 @@ fn calibrate_on_a_running_daemon_and_refuse_through_a_cut() {
         let (code, text) = ns.ctl(&["feedback", "on", bad], "2");
         assert_eq!(code, 4, "{bad}: {text}");
         let v = status(&ns).unwrap();
-        assert_eq!((v["feedback"].as_bool(), v["feedback_gain"].as_f64()), (Some(false), Some(gain)), "{bad}: {v}");
+        assert_eq!((v["feedback_on"].as_bool(), v["feedback_gain"].as_f64()), (Some(false), Some(gain)), "{bad}: {v}");
     }
     let (code, text) = ns.ctl(&["feedback", "off", "--gain", "2"], "2");
     assert_eq!(code, 2, "a gain for feedback that is off is a usage error: {text}");
     assert_eq!(ns.ctl(&["feedback", "on", "--gain", "2.5"], "2").0, 0);
     let v = status(&ns).unwrap();
-    assert_eq!((v["feedback"].as_bool(), v["feedback_gain"].as_f64()), (Some(true), Some(2.5)), "{v}");
+    assert_eq!((v["feedback_on"].as_bool(), v["feedback_gain"].as_f64()), (Some(true), Some(2.5)), "{v}");
 }
 
 /// Real time, both processes, 6 s at 50 Hz: the loop keeps its rate (about 300 ticks and 300
@@ -297,6 +297,27 @@ fn realtime_loop_keeps_its_rate_and_stops_cleanly() {
         "{header}"
     );
     assert!(ticks_csv.contains("has state|sent|feedback on|holding"), "a held tick names its flags");
+    let states_csv = std::fs::read_to_string(csv.join("states.csv")).unwrap();
+    assert!(states_csv.starts_with("seq,t,flags,flag_names,target_seq,"), "{}", &states_csv[..100]);
+    // Every column of every file has its unit in columns.csv.
+    let columns = std::fs::read_to_string(csv.join("columns.csv")).unwrap();
+    for file in ["states.csv", "targets.csv", "ticks.csv", "commands.csv"] {
+        let header = std::fs::read_to_string(csv.join(file)).unwrap().lines().next().unwrap().to_string();
+        for col in header.split(',') {
+            let group = col.split('[').next().unwrap().trim_end_matches(|c: char| c.is_ascii_digit());
+            let listed = columns.lines().any(|l| {
+                let mut f = l.splitn(3, ',');
+                f.next() == Some(file)
+                    && f.next().is_some_and(|c| {
+                        c.trim_matches('"').split(' ').any(|w| {
+                            let w = w.split('[').next().unwrap().trim_end_matches("0…q5").trim_end_matches("0…qd5");
+                            w == group || w == col || (w == "*_ns" && col.ends_with("_ns"))
+                        })
+                    })
+            });
+            assert!(listed, "{file}: column {col} has no row in columns.csv");
+        }
+    }
 }
 
 /// The demo checks its windows before it starts anything: a cut whose recovery the run would

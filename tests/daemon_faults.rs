@@ -160,3 +160,116 @@ fn a_short_soak_recovers_from_every_fault_it_meets() {
     assert!(r["calm_period_error_pct"].as_f64().unwrap().abs() <= 0.1, "{r}");
     assert_eq!(r["recording_lost"].as_u64(), Some(0), "{r}");
 }
+
+/// Malformed messages on every service a process reads: a wrong version, and NaN in every
+/// number. Each is ignored, counted and logged, never followed; the process runs on.
+#[test]
+fn malformed_messages_on_every_service_are_ignored_counted_and_never_followed() {
+    use ipc_types::{ControlCommand, ControlKind, PdTarget, RobotState, SimCommand, SimCommandKind, VERSION};
+    let ns = common::Namespace::new("malformed");
+    let dir = tempfile::tempdir().unwrap();
+    let node = ns.node("malformed-test");
+    let nan = f64::NAN;
+
+    // The simulator, with this test as its controller: targets and commands.
+    let report = dir.path().join("sim.json");
+    let mut sim = ns.spawn("ur5e-sim", &["--mode", "realtime", "--report", report.to_str().unwrap()]);
+    let states = node.robot_state().unwrap().receiver().unwrap();
+    let targets = node.pd_target().unwrap().sender().unwrap();
+    let commands = node.sim_commands().unwrap().publisher().unwrap();
+    let first = common::wait_for(|| states.wait_latest(Duration::from_millis(100)).unwrap(), Duration::from_secs(10))
+        .expect("a state from the simulator");
+    let mut far = first.q;
+    far[0] += 0.5;
+    targets.send(PdTarget { version: VERSION + 1, seq: 1, q: far, ..Default::default() }).unwrap();
+    std::thread::sleep(Duration::from_millis(50));
+    targets.send(PdTarget { seq: 2, q: [nan; 6], qd: [nan; 6], ..Default::default() }).unwrap();
+    // A malformed shutdown must not stop it, nor malformed noise shake it.
+    commands.send(SimCommand { version: VERSION + 1, ..SimCommand::new(SimCommandKind::Shutdown, [0.0; 4]) }).unwrap();
+    commands.send(SimCommand::new(SimCommandKind::Shutdown, [nan; 4])).unwrap();
+    commands.send(SimCommand::new(SimCommandKind::ForceNoise, [nan; 4])).unwrap();
+    std::thread::sleep(Duration::from_millis(600));
+    assert!(sim.0.try_wait().unwrap().is_none(), "the simulator runs on");
+    let now = states.wait_latest(Duration::from_millis(100)).unwrap().expect("states go on");
+    assert!((now.q[0] - first.q[0]).abs() < 0.01, "no target followed: joint 0 {} → {}", first.q[0], now.q[0]);
+    assert!(now.is_valid(), "no NaN reached the physics: {now:?}");
+    commands.send(SimCommand::new(SimCommandKind::Shutdown, [0.0; 4])).unwrap();
+    assert!(common::wait_exit(&mut sim, Duration::from_secs(10)).success());
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    assert_eq!((r["rejected_targets"].as_u64(), r["rejected_commands"].as_u64()), (Some(2), Some(3)), "{r}");
+    drop((states, targets, commands));
+
+    // The daemon, with this test as its robot: states, and commands on its control service.
+    let mut daemon = common::Child(
+        ns.command("isochrond").args(["--mode", "realtime"]).stdout(std::process::Stdio::piped()).spawn().unwrap(),
+    );
+    let robot = node.robot_state().unwrap().sender().unwrap();
+    let answers = node.pd_target().unwrap().receiver().unwrap();
+    let control = node.control().unwrap().client().unwrap();
+    let home = ur5e::HOME;
+    let bad = [
+        RobotState { version: VERSION + 1, seq: 1, q: home, ..Default::default() },
+        RobotState {
+            seq: 2,
+            sim_time: nan,
+            q: [nan; 6],
+            qd: [nan; 6],
+            tau: [nan; 6],
+            tool_pos: [nan; 3],
+            tool_quat: [nan; 4],
+            tool_vel: [nan; 3],
+            ..Default::default()
+        },
+    ];
+    let ticks = node.ticks().unwrap().subscriber().unwrap();
+    let served = common::wait_for(|| control.has_server().then_some(()), Duration::from_secs(20));
+    assert!(served.is_some(), "the daemon serves its commands");
+    while ticks.receive().unwrap().is_some() {}
+    for s in bad {
+        for _ in 0..10 {
+            robot.send(s).unwrap();
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    // Every tick on them raised BAD_STATE and sent nothing.
+    let (mut bad_ticks, mut sent) = (0, 0);
+    while let Some(t) = ticks.receive().unwrap() {
+        if t.flags & ipc_types::tick_flags::HAS_STATE != 0 && t.state_seq > 0 {
+            bad_ticks += u32::from(t.faults & ipc_types::fault::BAD_STATE != 0);
+            sent += u32::from(t.flags & ipc_types::tick_flags::SENT != 0);
+        }
+    }
+    assert!(bad_ticks >= 10 && sent == 0, "{bad_ticks} ticks with BAD_STATE, {sent} targets sent");
+    assert!(answers.receive().unwrap().is_none(), "no target answers a malformed state");
+    // A command of another version, and values that are not numbers: refused with a reason.
+    let other = ControlCommand { version: VERSION + 1, ..ControlCommand::new(ControlKind::SlowMotion, 0.5) };
+    let reply = control.request(other, Duration::from_secs(2)).unwrap();
+    assert!(reply.accepted == 0 && ipc_types::text_str(&reply.message).contains("version"), "{reply:?}");
+    for kind in [ControlKind::SlowMotion, ControlKind::Reshape, ControlKind::FeedbackOn, ControlKind::Anomaly] {
+        let reply = control.request(ControlCommand::new(kind, nan), Duration::from_secs(2)).unwrap();
+        assert_eq!(reply.accepted, 0, "{kind:?} NaN: {}", ipc_types::text_str(&reply.message));
+    }
+    let after = control.request(ControlCommand::new(ControlKind::Status, 0.0), Duration::from_secs(2)).unwrap();
+    assert_eq!((after.telemetry.speed, after.telemetry.scale), (1.0, 1.0), "nothing refused was applied");
+    // A good state: the holding daemon answers with the measured joints.
+    let good = RobotState { seq: 3, q: home, ..Default::default() };
+    let answer = common::wait_for(
+        || {
+            robot.send(good).unwrap();
+            std::thread::sleep(Duration::from_millis(20));
+            answers.receive().unwrap()
+        },
+        Duration::from_secs(5),
+    )
+    .expect("a target once a good state comes");
+    assert!(answer.q.iter().zip(&home).all(|(a, b)| (a - b).abs() < 1e-9), "{:?}", answer.q);
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(daemon.0.id() as i32, libc::SIGTERM) };
+    let mut text = String::new();
+    std::io::Read::read_to_string(daemon.0.stdout.as_mut().unwrap(), &mut text).unwrap();
+    assert!(common::wait_exit(&mut daemon, Duration::from_secs(10)).success(), "{text}");
+    // Each message is counted once, as the loop read it (a tick takes the newest waiting).
+    let ignored = text.lines().find_map(|l| l.strip_prefix("malformed robot states ignored: ")).unwrap_or("");
+    let ignored: u64 = ignored.trim().parse().unwrap_or(0);
+    assert!((10..=20).contains(&ignored), "{ignored} counted of 20 sent: {text}");
+}

@@ -186,7 +186,7 @@ fn the_servo_program_drives_the_simulated_robot_through_its_registers() {
 /// The whole chain over RTDE: `isochronctl demo --via rtde` (the main job's 40 s with its 6 s
 /// cut at 18 s) runs ur5e-sim --rtde, isochron-rtde and isochrond as processes; the cut is a
 /// safeguard stop on the RTDE side.
-/// Thresholds from measured runs (docs/RESULTS.md, "Over RTDE"), with headroom.
+/// Thresholds from measured runs (docs/RESULTS.md, "The main job"), with headroom.
 #[test]
 fn the_demo_runs_through_the_rtde_bridge_and_keeps_the_tempo() {
     let dir = tempfile::tempdir().unwrap();

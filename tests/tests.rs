@@ -8,6 +8,7 @@ mod daemon_faults;
 mod experiments_quick;
 mod export_parity;
 mod python_client;
+mod readme;
 mod rtde;
 mod sim_ipc;
 mod train_limit_cycle;

@@ -137,7 +137,7 @@ fn min_decay_rate() -> f64 {
 }
 
 /// The shipped `min_decay_rate` (1/s), chosen by `isochron-experiments lemniscate` and `tempo`
-/// (docs/RESULTS.md, "A floor under the amplitudes' decay").
+/// (docs/RESULTS.md, "Feedback that keeps the tempo").
 pub const DEFAULT_MIN_DECAY_RATE: f64 = 1.0;
 /// The largest `min_decay_rate` (1/s): the fastest amplitude the shipped recipe trains.
 pub const MAX_MIN_DECAY_RATE: f64 = 2.0 * std::f64::consts::PI;

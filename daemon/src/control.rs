@@ -610,17 +610,41 @@ impl Controller {
     fn step(&mut self, state: Option<&RobotState>, age_s: f64, dt: f64, p: &TickParams) -> TickOutput {
         self.x.fill(f64::NAN);
         self.x_des.fill(f64::NAN);
+        let s = match self.admit(state, age_s, dt) {
+            Ok(s) => s,
+            Err(held) => return held,
+        };
+        if self.lifecycle == Lifecycle::Holding {
+            self.start_if_asked(&s);
+            if self.lifecycle == Lifecycle::Holding {
+                return self.held(&s, dt);
+            }
+        }
+        let params = self.resume_ramp(p, dt);
+        let mut stage_ns = match self.run_policy(&s, dt, &params) {
+            Ok(stage_ns) => stage_ns,
+            Err(held) => return held,
+        };
+        let t_ik = ipc_types::clock::now_ns();
+        let (pos, vel, orientation, omega, faults) = self.desired_tool(&s);
+        let out = self.joint_target(&s, dt, (pos, vel, orientation, omega), faults, &mut stage_ns, t_ik);
+        TickOutput { stage_ns, ..out }
+    }
+
+    /// The checks a state must pass before the policy sees it: current, well-formed, from one
+    /// robot, not stopped. A state that fails one gets the hold it calls for.
+    fn admit(&mut self, state: Option<&RobotState>, age_s: f64, dt: f64) -> Result<RobotState, TickOutput> {
         let Some(s) = state else {
             self.synced = false;
-            return self.hold(None, fault::STALE_STATE);
+            return Err(self.hold(None, fault::STALE_STATE));
         };
         if age_s > self.limits.stale_after_s {
             self.synced = false;
-            return self.hold(Some(s), fault::STALE_STATE);
+            return Err(self.hold(Some(s), fault::STALE_STATE));
         }
         if !s.is_valid() || !Self::in_range(&s.q) {
             self.synced = false;
-            return self.hold(Some(s), fault::BAD_STATE);
+            return Err(self.hold(Some(s), fault::BAD_STATE));
         }
         if self.lifecycle == Lifecycle::Holding {
             // Shown while holding whatever the robot reports (a stopped robot too).
@@ -639,7 +663,7 @@ impl Controller {
             self.synced = false;
             self.last = None;
             self.stopped = true;
-            return self.hold(Some(s), fault::STATE_SOURCE);
+            return Err(self.hold(Some(s), fault::STATE_SOURCE));
         }
         if s.flags & ipc_types::state_flags::STOPPED != 0 {
             // A stop the robot reports lasts until someone resumes it: hold where it is (not a
@@ -648,29 +672,34 @@ impl Controller {
             self.synced = false;
             self.last = None;
             self.stopped = true;
-            return self.hold(Some(s), fault::ROBOT_STOPPED);
+            return Err(self.hold(Some(s), fault::ROBOT_STOPPED));
         }
-        if self.lifecycle == Lifecycle::Holding {
-            if std::mem::take(&mut self.start_pending) {
-                let (distance_rad, joint) = self.distance_to_start(&s.q);
-                let max_rad = self.lifecycle_cfg.max_start_distance_rad;
-                if distance_rad <= max_rad {
-                    self.lifecycle = Lifecycle::Running;
-                    self.stop = None;
-                    self.held_at = None;
-                } else {
-                    self.start_refused = Some(StartRefusal { distance_rad, joint, max_rad });
-                }
-            }
-            if self.lifecycle == Lifecycle::Holding {
-                return self.held(s, dt);
-            }
+        Ok(*s)
+    }
+
+    /// While holding: a start asked for is taken if the robot is near enough to the start
+    /// pose, else refused with the joint that is not.
+    fn start_if_asked(&mut self, s: &RobotState) {
+        if !std::mem::take(&mut self.start_pending) {
+            return;
         }
+        let (distance_rad, joint) = self.distance_to_start(&s.q);
+        let max_rad = self.lifecycle_cfg.max_start_distance_rad;
+        if distance_rad <= max_rad {
+            self.lifecycle = Lifecycle::Running;
+            self.stop = None;
+            self.held_at = None;
+        } else {
+            self.start_refused = Some(StartRefusal { distance_rad, joint, max_rad });
+        }
+    }
+
+    /// The operator's settings, with the speed ramped after a stop: from dt/ramp to the
+    /// operator's (never 0, which the velocity observables divide by).
+    fn resume_ramp(&mut self, p: &TickParams, dt: f64) -> TickParams {
         if std::mem::take(&mut self.stopped) && self.limits.resume_ramp_s > 0.0 {
             self.resuming = Some(0.0);
         }
-        // The resume ramp: the speed rises from dt/ramp to the operator's (never 0, which the
-        // velocity observables divide by).
         let mut params = *p;
         if let Some(t) = self.resuming {
             let t = t + dt;
@@ -678,7 +707,12 @@ impl Controller {
             params.speed *= ramp;
             self.resuming = (ramp < 1.0).then_some(t);
         }
-        let p = &params;
+        params
+    }
+
+    /// Measures the observation, re-initialises z = h(x) where needed, and runs the policy into
+    /// `x_des`; the stages' times so far (encode, flow + feedback, decode), or the hold.
+    fn run_policy(&mut self, s: &RobotState, dt: f64, p: &TickParams) -> Result<[u64; 4], TickOutput> {
         let mut tool = ToolState::at(s.tool_pos, s.tool_vel);
         if self.obs.rod.is_some() {
             // Only a rod reads the tool's orientation and its turn (the Jacobian's angular rows).
@@ -690,12 +724,12 @@ impl Controller {
         if self.x.iter().any(|v| !v.is_finite()) {
             // A zero orientation quaternion, for one.
             self.synced = false;
-            return self.hold(Some(s), fault::BAD_STATE);
+            return Err(self.hold(Some(s), fault::BAD_STATE));
         }
         if !self.synced {
             // First good state, or the first after a fault: z = h(x), no jump.
             if self.policy.reset(&self.x).is_err() {
-                return self.hold(Some(s), fault::BAD_STATE);
+                return Err(self.hold(Some(s), fault::BAD_STATE));
             }
             // Move on from where the robot is, not from a target held while it was away.
             self.last = None;
@@ -704,11 +738,16 @@ impl Controller {
         let t_policy = ipc_types::clock::now_ns();
         if self.policy.tick(&self.x, dt, p, &mut self.x_des).is_err() || self.x_des.iter().any(|v| !v.is_finite()) {
             self.synced = false;
-            return self.hold(Some(s), fault::LIMIT);
+            return Err(self.hold(Some(s), fault::LIMIT));
         }
         let t_ik = ipc_types::clock::now_ns();
         let (encode, decode) = self.policy.graph_ns();
-        let mut stage_ns = [encode, (t_ik - t_policy).saturating_sub(encode + decode), decode, 0];
+        Ok([encode, (t_ik - t_policy).saturating_sub(encode + decode), decode, 0])
+    }
+
+    /// The desired tool from the policy's output, bounded by the workspace and by the lead
+    /// over the measured tool: position, velocity, orientation and turn, and the faults raised.
+    fn desired_tool(&self, s: &RobotState) -> ([f64; 3], [f64; 3], UnitQuaternion<f64>, Vector3<f64>, u32) {
         let mut faults = 0;
         let mut pos = [0.0; 3];
         let mut vel = [0.0; 3];
@@ -754,10 +793,24 @@ impl Controller {
             }
             None => (self.orientation, Vector3::zeros()),
         };
+        (pos, vel, orientation, omega, faults)
+    }
+
+    /// The joint target for the desired tool: IK nearest the last target, q̇* from the
+    /// Jacobian, the joint-speed and step bounds, the bound by the measured joints.
+    fn joint_target(
+        &mut self,
+        s: &RobotState,
+        dt: f64,
+        (pos, vel, orientation, omega): ([f64; 3], [f64; 3], UnitQuaternion<f64>, Vector3<f64>),
+        mut faults: u32,
+        stage_ns: &mut [u64; 4],
+        t_ik: u64,
+    ) -> TickOutput {
         let q_ref = JointVec::from(self.last.map(|t| t.0).unwrap_or(s.q));
         let pose = Isometry3::from_parts(Translation3::new(pos[0], pos[1], pos[2]), orientation);
         let Some(q_star) = ur5e::ik_nearest(&pose, &q_ref) else {
-            return TickOutput { stage_ns, ..self.hold(Some(s), faults | fault::LIMIT) };
+            return self.hold(Some(s), faults | fault::LIMIT);
         };
         // q̇* from the desired tool velocity and turn: J q̇ = [v; ω] (ω = 0: orientation held).
         let jac = ur5e::jacobian(&q_star);
@@ -788,7 +841,7 @@ impl Controller {
         }
         stage_ns[3] = ipc_types::clock::now_ns() - t_ik;
         if !Self::in_range(&q_arr) {
-            return TickOutput { stage_ns, ..self.hold(Some(s), faults | fault::LIMIT) };
+            return self.hold(Some(s), faults | fault::LIMIT);
         }
         self.last = Some((q_arr, qd_star.into()));
         TickOutput {
@@ -799,7 +852,7 @@ impl Controller {
             desired_pos: pos,
             measured_pos: s.tool_pos,
             phase: self.policy.phase(),
-            stage_ns,
+            stage_ns: *stage_ns,
         }
     }
 }

@@ -769,7 +769,7 @@ impl Calibration {
         // residual that jumps across ±π counts each jump as a change of about 2π; force noise
         // makes it jump often, and that is most of what passes 100 N of noise (0.485 rad of
         // "white" on the shipped model, 0.120 with wrapped changes, which would refuse it:
-        // docs/RESULTS.md, "The amplitudes' range against twenty stopping points"). Under 100 N
+        // docs/RESULTS.md, "The phase anchor"). Under 100 N
         // it still refused the shipped model in some windows (0.128 rad left) and passed a
         // broken one (0.000), hence `check_swing`.
         let white = (-self.sum_step_products / self.n_products.max(1) as f64).max(0.0);

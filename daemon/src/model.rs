@@ -190,7 +190,7 @@ impl Session {
 /// kernels return with (they issue no `vzeroupper`). Until it ends, every SSE-encoded
 /// instruction after them pays a state-transition penalty: glibc's `exp`, `atan2` and `sincos`,
 /// which the flow, the feedback and the IK call a few hundred times a tick, ran 25× slower
-/// (measured: 180–200 ns per `exp` against 4–8 ns; docs/RESULTS.md, "Tick benchmark").
+/// (measured: 180–200 ns per `exp` against 4–8 ns; docs/RESULTS.md, "The tick").
 #[inline]
 pub fn clear_upper_vector_state() {
     #[cfg(target_arch = "x86_64")]

@@ -18,6 +18,9 @@ pub struct LoopStats {
     pub ticks: u64,
     /// Deadlines missed.
     pub overruns: u64,
+    /// Robot states received of a wrong version or with non-finite values (never followed:
+    /// the controller raises `BAD_STATE` and sends no target on them).
+    pub malformed_states: u64,
 }
 
 impl Default for LoopStats {
@@ -41,6 +44,7 @@ impl LoopStats {
             stages: std::array::from_fn(|_| ipc_types::latency_histogram()),
             ticks: 0,
             overruns: 0,
+            malformed_states: 0,
         }
     }
 

@@ -342,6 +342,23 @@ pub mod state_flags {
     /// an operator (or the program) resumes it. `CONTROL_CUT` alone is not among them: the
     /// simulator's anomaly is the paper's silent stall, which the feedback must ride out.
     pub const STOPPED: u32 = PROTECTIVE_STOP | EMERGENCY_STOP | NOT_RUNNING;
+
+    /// Each bit's name, for logs, exports and status lines.
+    pub const NAMES: [(u32, &str); 8] = [
+        (HOLDING, "holding"),
+        (CONTROL_CUT, "control cut"),
+        (AT_LIMIT, "at limit"),
+        (FORCE, "force"),
+        (PROTECTIVE_STOP, "protective stop"),
+        (EMERGENCY_STOP, "emergency stop"),
+        (NOT_RUNNING, "not running"),
+        (SPEED_SCALED, "speed scaled"),
+    ];
+
+    /// The names of the bits set in `bits`.
+    pub fn names(bits: u32) -> Vec<&'static str> {
+        NAMES.iter().filter(|(bit, _)| bits & bit != 0).map(|(_, n)| *n).collect()
+    }
 }
 
 /// The robot's measured state, published by the simulator.

@@ -148,32 +148,7 @@ impl Commands {
                 }
                 Decision::accept(Action::Loop(Update::Gain(v)), format!("feedback gain {v} 1/s (shape and φ_ff kept)"))
             }
-            ControlKind::Start => {
-                if self.telemetry.lifecycle() == Ok(Lifecycle::Running) {
-                    return Decision::refuse("refused: the motion is already running".into());
-                }
-                let d = self.telemetry.start_distance_rad;
-                if self.telemetry.ticks == 0 || d < 0.0 {
-                    return Decision::refuse(
-                        "refused: no robot state yet: start the robot (or ur5e-sim, or the RTDE bridge) first".into(),
-                    );
-                }
-                if self.telemetry.faults & ipc_types::fault::ROBOT_STOPPED != 0 {
-                    return Decision::refuse(
-                        "refused: the robot reports a stop (protective or emergency stop, or not running its program): \
-                         clear it first"
-                            .into(),
-                    );
-                }
-                let max = self.max_start_distance_rad;
-                if d > max {
-                    return Decision::refuse(format!(
-                        "refused: the robot is {d:.3} rad from the start pose (lifecycle.max_start_distance_rad = \
-                         {max}); bring it there first"
-                    ));
-                }
-                Decision::accept(Action::Loop(Update::Start), "start: the motion starts from where the robot is".into())
-            }
+            ControlKind::Start => self.decide_start(),
             ControlKind::Hold => {
                 Decision::accept(Action::Loop(Update::Hold), "hold: the robot comes to rest where it is".into())
             }
@@ -198,6 +173,35 @@ impl Commands {
                 )
             }
         }
+    }
+
+    /// A start: refused while running, with no robot state, while the robot reports a stop,
+    /// or with the robot too far from the start pose.
+    fn decide_start(&self) -> Decision {
+        if self.telemetry.lifecycle() == Ok(Lifecycle::Running) {
+            return Decision::refuse("refused: the motion is already running".into());
+        }
+        let d = self.telemetry.start_distance_rad;
+        if self.telemetry.ticks == 0 || d < 0.0 {
+            return Decision::refuse(
+                "refused: no robot state yet: start the robot (or ur5e-sim, or the RTDE bridge) first".into(),
+            );
+        }
+        if self.telemetry.faults & ipc_types::fault::ROBOT_STOPPED != 0 {
+            return Decision::refuse(
+                "refused: the robot reports a stop (protective or emergency stop, or not running its program): \
+                 clear it first"
+                    .into(),
+            );
+        }
+        let max = self.max_start_distance_rad;
+        if d > max {
+            return Decision::refuse(format!(
+                "refused: the robot is {d:.3} rad from the start pose (lifecycle.max_start_distance_rad = \
+                 {max}); bring it there first"
+            ));
+        }
+        Decision::accept(Action::Loop(Update::Start), "start: the motion starts from where the robot is".into())
     }
 
     /// Records that `action` was carried out, so that the next decision and the reply's

@@ -259,6 +259,60 @@ fn send<T>(tx: &Sender<T>, v: T) {
     }
 }
 
+/// What the loop carries from one tick to the next.
+struct Carry {
+    stats: LoopStats,
+    /// The newest state read, and when this loop first saw it (the simulator's clock is its
+    /// own, so a state's age counts from here).
+    latest: Option<RobotState>,
+    latest_ns: u64,
+    /// The last target's sequence number.
+    seq: u64,
+    /// The faults of the last tick whose faults were reported.
+    faults_before: u32,
+    /// Deadlines missed since the last telemetry.
+    overruns_window: u64,
+    /// The state port failed on the last read (reported once per failure).
+    port_failed: bool,
+    /// The tick-record port failed (reported once).
+    records_failed: bool,
+    /// The next deadline, telemetry and watchdog ping, ns.
+    next: u64,
+    next_telemetry: u64,
+    next_watchdog: u64,
+    /// The calibration as last reported.
+    calibration: CalibrationState,
+    /// The last tick's record stage (the record carries the stage of the tick before it).
+    record_ns: u64,
+    /// The lifecycle as last reported.
+    lifecycle: Lifecycle,
+}
+
+/// How the state read went: the wake-up's lateness, when the read began (the stage's start),
+/// and whether the port failed.
+struct Read {
+    wake_late_ns: u64,
+    start_ns: u64,
+    failed: bool,
+}
+
+/// Real time: sleeps to the deadline, then reads the newest state, if one came.
+fn read_state<C: Clock, S: StateInput>(c: &mut Carry, clock: &mut C, states: &mut S) -> Read {
+    clock.sleep_until(c.next);
+    let now = clock.now_ns();
+    let mut failed = false;
+    match states.latest() {
+        Ok(Some(s)) => {
+            c.stats.malformed_states += u64::from(!s.is_valid());
+            c.latest = Some(s);
+            c.latest_ns = now;
+        }
+        Ok(None) => {}
+        Err(_) => failed = true,
+    }
+    Read { wake_late_ns: now.saturating_sub(c.next), start_ns: now, failed }
+}
+
 impl Loop {
     /// Ticks until `ports.stop` is set; returns the run's timing statistics.
     pub fn run<C: Clock, S: StateInput, T: TargetOutput, R: TickRecords>(
@@ -266,203 +320,248 @@ impl Loop {
         ports: Ports<'_, C, S, T, R>,
     ) -> LoopStats {
         let Ports { mut clock, mut states, mut targets, mut records, updates, events, stop, mut watchdog } = ports;
-        let mut stats = LoopStats::new();
         let dt = self.period_ns as f64 * 1e-9;
         let lockstep = self.mode == Mode::Lockstep;
-        let mut latest: Option<RobotState> = None;
-        let mut latest_ns = 0u64;
-        let mut seq = 0u64;
-        let mut faults_before = 0u32;
-        let mut overruns_window = 0u64;
-        let mut port_failed = false;
-        let mut next = clock.now_ns() + self.period_ns;
-        let mut next_telemetry = next + 1_000_000_000;
-        let mut next_watchdog = next;
-        let mut calibration = CalibrationState::Idle;
-        let mut record_ns = 0u64;
-        let mut records_failed = false;
-        let mut lifecycle = self.step.controller.lifecycle();
+        let next = clock.now_ns() + self.period_ns;
+        let mut c = Carry {
+            stats: LoopStats::new(),
+            latest: None,
+            latest_ns: 0,
+            seq: 0,
+            faults_before: 0,
+            overruns_window: 0,
+            port_failed: false,
+            records_failed: false,
+            next,
+            next_telemetry: next + 1_000_000_000,
+            next_watchdog: next,
+            calibration: CalibrationState::Idle,
+            record_ns: 0,
+            lifecycle: self.step.controller.lifecycle(),
+        };
         while !stop.load(Ordering::Relaxed) {
-            let wake_late;
-            let mut read_failed = false;
-            // The state read of real time; in lockstep the read is the end of the wait for the
-            // state, which is not compute, so the stage starts when the wait returns.
-            let read_start;
-            if lockstep {
-                // Tick once per new state. With none for longer than the stale limit, tick
-                // anyway, so the fault is raised (and no target sent).
-                let stale_ns = (self.step.controller.limits.stale_after_s * 1e9) as u64;
-                let waited = clock.now_ns();
-                loop {
-                    let left = (waited + stale_ns).saturating_sub(clock.now_ns());
-                    match states.wait_latest(Duration::from_nanos(left)) {
-                        Ok(Some(s)) if latest.is_none_or(|l| s.seq != l.seq) => {
-                            latest = Some(s);
-                            latest_ns = clock.now_ns();
-                            break;
-                        }
-                        Ok(_) => {}
-                        Err(_) => {
-                            read_failed = true;
-                            break;
-                        }
-                    }
-                    if left == 0 || stop.load(Ordering::Relaxed) {
-                        break;
-                    }
-                }
-                wake_late = 0;
-                read_start = clock.now_ns();
+            let read = if lockstep {
+                self.wait_for_state(&mut c, &mut clock, &mut states, stop)
             } else {
-                clock.sleep_until(next);
-                let now = clock.now_ns();
-                read_start = now;
-                wake_late = now.saturating_sub(next);
-                match states.latest() {
-                    Ok(Some(s)) => {
-                        latest = Some(s);
-                        latest_ns = now;
-                    }
-                    Ok(None) => {}
-                    Err(_) => read_failed = true,
-                }
-            }
-            let read_ns = clock.now_ns().saturating_sub(read_start);
-            if read_failed {
+                read_state(&mut c, &mut clock, &mut states)
+            };
+            let read_ns = clock.now_ns().saturating_sub(read.start_ns);
+            if read.failed {
                 // Nothing read from a failed port can be trusted: tick as if no state came.
-                latest = None;
-                if !port_failed {
+                c.latest = None;
+                if !c.port_failed {
                     send(&events, Event::PortFailed("robot state input"));
                 }
             }
-            port_failed = read_failed;
+            c.port_failed = read.failed;
             let wake = clock.now_ns();
-            let mut updated = false;
-            // What a replay must redo before this tick, beyond the params it records.
-            let mut update_flags = 0;
-            while let Ok(u) = updates.try_recv() {
-                updated = true;
-                let applied = self.step.apply(u);
-                update_flags |= applied.flags;
-                if let Some(why) = applied.refused {
-                    send(&events, Event::UpdateRefused(why));
-                }
-            }
-            // The state's age counts from when this loop first saw it: the simulator's clock
-            // is its own.
-            let age_ns = if latest.is_some() { wake.saturating_sub(latest_ns) } else { u64::MAX };
-            let out = self.step.tick(latest.as_ref(), age_ns as f64 * 1e-9, dt);
+            let (mut updated, update_flags) = self.apply_updates(&updates, &events);
+            let age_ns = if c.latest.is_some() { wake.saturating_sub(c.latest_ns) } else { u64::MAX };
+            let out = self.step.tick(c.latest.as_ref(), age_ns as f64 * 1e-9, dt);
             let publish_start = clock.now_ns();
             if out.send {
-                seq += 1;
-                let t = PdTarget {
-                    seq,
-                    stamp_ns: publish_start,
-                    state_seq: latest.map(|s| s.seq).unwrap_or(0),
-                    handling_ns: if latest.is_some() { publish_start.saturating_sub(latest_ns) } else { 0 },
-                    q: out.q,
-                    qd: out.qd,
-                    ..Default::default()
-                };
-                if targets.send(t).is_err() {
-                    send(&events, Event::PortFailed("target output"));
-                }
+                self.publish(&mut c, &out, publish_start, &mut targets, &events);
             }
             let published = clock.now_ns();
             let [encode, feedback, decode, ik] = out.stage_ns;
-            let stage_ns = [read_ns, encode, feedback, decode, ik, published.saturating_sub(publish_start), record_ns];
-            let mut flags = update_flags;
-            if latest.is_some() {
-                flags |= tick_flags::HAS_STATE;
-            }
-            if out.send {
-                flags |= tick_flags::SENT;
-            }
-            if self.step.params.feedback {
-                flags |= tick_flags::FEEDBACK_ON;
-            }
-            if self.step.controller.lifecycle() == Lifecycle::Holding {
-                flags |= tick_flags::HOLDING;
-            }
-            if let Some(r) = self.step.controller.take_start_refusal() {
-                send(&events, Event::StartRefused(r));
-                updated = true;
-            }
-            if self.step.controller.lifecycle() != lifecycle {
-                lifecycle = self.step.controller.lifecycle();
-                send(&events, Event::Lifecycle(lifecycle));
-                updated = true;
-            }
-            let tick = stats.ticks + 1;
-            let record = self.tick_record(tick, &out, seq, latest.map(|s| s.seq), age_ns, flags, stage_ns, &mut clock);
-            if records.send(&record).is_err() && !records_failed {
+            let stage_ns =
+                [read_ns, encode, feedback, decode, ik, published.saturating_sub(publish_start), c.record_ns];
+            let flags = self.flags(&c, &out, update_flags);
+            updated |= self.report_lifecycle(&mut c, &events);
+            let tick = c.stats.ticks + 1;
+            let record =
+                self.tick_record(tick, &out, c.seq, c.latest.map(|s| s.seq), age_ns, flags, stage_ns, &mut clock);
+            if records.send(&record).is_err() && !c.records_failed {
                 send(&events, Event::PortFailed("tick record output"));
-                records_failed = true;
+                c.records_failed = true;
             }
             let done = clock.now_ns();
-            record_ns = done.saturating_sub(published);
-            let compute = done.saturating_sub(wake);
-            stats.record_stages(&[read_ns, encode, feedback, decode, ik, stage_ns[5], record_ns]);
-            stats.record(wake_late, compute, if age_ns == u64::MAX { 0 } else { age_ns });
-            if out.faults != faults_before {
-                send(&events, Event::Faults { now: out.faults, before: faults_before });
-                faults_before = out.faults;
-            }
-            if let Some(f) = self.step.controller.policy().feedback() {
-                if f.calibration != calibration {
-                    // Progress is not news; a start, a result or a refusal is.
-                    let progress_only = matches!(
-                        (calibration, f.calibration),
-                        (CalibrationState::Running { .. }, CalibrationState::Running { .. })
-                    );
-                    calibration = f.calibration;
-                    if !progress_only {
-                        send(&events, Event::Calibration(calibration));
-                        updated = true;
-                    }
-                    let lead_s = self.step.controller.limits.max_tool_lead_s;
-                    if let CalibrationState::Done { tau, .. } = calibration {
-                        if tau >= lead_s {
-                            send(&events, Event::LagExceedsToolLead { tau, lead_s });
-                        }
-                    }
-                }
-            }
+            c.record_ns = done.saturating_sub(published);
+            c.stats.record_stages(&[read_ns, encode, feedback, decode, ik, stage_ns[5], c.record_ns]);
+            c.stats.record(read.wake_late_ns, done.saturating_sub(wake), if age_ns == u64::MAX { 0 } else { age_ns });
+            updated |= self.report_faults_and_calibration(&mut c, &out, &events);
             if let Some(w) = watchdog.as_mut() {
-                if wake >= next_watchdog {
+                if wake >= c.next_watchdog {
                     (w.ping)();
-                    next_watchdog = wake + w.interval_ns;
+                    c.next_watchdog = wake + w.interval_ns;
                 }
             }
-            // After a change the side thread's snapshot must show what the loop now uses; while
-            // holding, at 10 Hz, so that a start is decided on a recent distance.
-            let holding = lifecycle == Lifecycle::Holding;
-            if wake >= next_telemetry || updated || (holding && wake + 900_000_000 >= next_telemetry) {
-                let mut t = self.telemetry(&stats, out.faults);
-                if overruns_window > 0 {
-                    t.faults |= fault::OVERRUN;
-                }
-                t.phase = out.phase;
-                let d: f64 = (0..3).map(|a| (out.desired_pos[a] - out.measured_pos[a]).powi(2)).sum::<f64>().sqrt();
-                t.tracking_error = if d.is_finite() { d } else { -1.0 };
-                send(&events, Event::Telemetry(t));
-                overruns_window = 0;
-                next_telemetry = wake + 1_000_000_000;
-            }
+            self.send_telemetry(&mut c, &out, wake, updated, &events);
             if !lockstep {
-                next += self.period_ns;
-                let now = clock.now_ns();
-                if now >= next {
-                    // Overrun: count the missed cycles and skip ahead by whole periods.
-                    let missed = (now - next) / self.period_ns + 1;
-                    stats.overruns += missed;
-                    overruns_window += missed;
-                    next += missed * self.period_ns;
-                    send(&events, Event::Overrun { missed });
-                }
+                self.pace(&mut c, &mut clock, &events);
             }
         }
-        stats
+        c.stats
+    }
+
+    /// Lockstep: waits for a new state, at most the stale limit (then it ticks anyway, so that
+    /// the fault is raised and no target sent). The read is the end of the wait, not compute,
+    /// so its stage starts when the wait returns.
+    fn wait_for_state<C: Clock, S: StateInput>(
+        &self,
+        c: &mut Carry,
+        clock: &mut C,
+        states: &mut S,
+        stop: &AtomicBool,
+    ) -> Read {
+        let stale_ns = (self.step.controller.limits.stale_after_s * 1e9) as u64;
+        let waited = clock.now_ns();
+        let mut failed = false;
+        loop {
+            let left = (waited + stale_ns).saturating_sub(clock.now_ns());
+            match states.wait_latest(Duration::from_nanos(left)) {
+                Ok(Some(s)) if c.latest.is_none_or(|l| s.seq != l.seq) => {
+                    c.stats.malformed_states += u64::from(!s.is_valid());
+                    c.latest = Some(s);
+                    c.latest_ns = clock.now_ns();
+                    break;
+                }
+                Ok(_) => {}
+                Err(_) => {
+                    failed = true;
+                    break;
+                }
+            }
+            if left == 0 || stop.load(Ordering::Relaxed) {
+                break;
+            }
+        }
+        Read { wake_late_ns: 0, start_ns: clock.now_ns(), failed }
+    }
+
+    /// Applies the side thread's updates; whether there were any, and the [`tick_flags`] a
+    /// replay needs to redo them.
+    fn apply_updates(&mut self, updates: &Receiver<Update>, events: &Sender<Event>) -> (bool, u32) {
+        let (mut updated, mut flags) = (false, 0);
+        while let Ok(u) = updates.try_recv() {
+            updated = true;
+            let applied = self.step.apply(u);
+            flags |= applied.flags;
+            if let Some(why) = applied.refused {
+                send(events, Event::UpdateRefused(why));
+            }
+        }
+        (updated, flags)
+    }
+
+    /// Publishes the tick's target, stamped `now` and naming the state it answers.
+    fn publish<T: TargetOutput>(
+        &self,
+        c: &mut Carry,
+        out: &TickOutput,
+        now: u64,
+        targets: &mut T,
+        events: &Sender<Event>,
+    ) {
+        c.seq += 1;
+        let t = PdTarget {
+            seq: c.seq,
+            stamp_ns: now,
+            state_seq: c.latest.map(|s| s.seq).unwrap_or(0),
+            handling_ns: if c.latest.is_some() { now.saturating_sub(c.latest_ns) } else { 0 },
+            q: out.q,
+            qd: out.qd,
+            ..Default::default()
+        };
+        if targets.send(t).is_err() {
+            send(events, Event::PortFailed("target output"));
+        }
+    }
+
+    /// The tick record's [`tick_flags`].
+    fn flags(&self, c: &Carry, out: &TickOutput, update_flags: u32) -> u32 {
+        let mut flags = update_flags;
+        if c.latest.is_some() {
+            flags |= tick_flags::HAS_STATE;
+        }
+        if out.send {
+            flags |= tick_flags::SENT;
+        }
+        if self.step.params.feedback {
+            flags |= tick_flags::FEEDBACK_ON;
+        }
+        if self.step.controller.lifecycle() == Lifecycle::Holding {
+            flags |= tick_flags::HOLDING;
+        }
+        flags
+    }
+
+    /// Reports a refused start and a change of lifecycle; whether there was one.
+    fn report_lifecycle(&mut self, c: &mut Carry, events: &Sender<Event>) -> bool {
+        let mut changed = false;
+        if let Some(r) = self.step.controller.take_start_refusal() {
+            send(events, Event::StartRefused(r));
+            changed = true;
+        }
+        if self.step.controller.lifecycle() != c.lifecycle {
+            c.lifecycle = self.step.controller.lifecycle();
+            send(events, Event::Lifecycle(c.lifecycle));
+            changed = true;
+        }
+        changed
+    }
+
+    /// Reports changed faults and a calibration's start, result or refusal; whether the
+    /// calibration changed (the snapshot must then show it).
+    fn report_faults_and_calibration(&self, c: &mut Carry, out: &TickOutput, events: &Sender<Event>) -> bool {
+        if out.faults != c.faults_before {
+            send(events, Event::Faults { now: out.faults, before: c.faults_before });
+            c.faults_before = out.faults;
+        }
+        let Some(f) = self.step.controller.policy().feedback() else { return false };
+        if f.calibration == c.calibration {
+            return false;
+        }
+        // Progress is not news; a start, a result or a refusal is.
+        let progress_only = matches!(
+            (c.calibration, f.calibration),
+            (CalibrationState::Running { .. }, CalibrationState::Running { .. })
+        );
+        c.calibration = f.calibration;
+        if progress_only {
+            return false;
+        }
+        send(events, Event::Calibration(c.calibration));
+        let lead_s = self.step.controller.limits.max_tool_lead_s;
+        if let CalibrationState::Done { tau, .. } = c.calibration {
+            if tau >= lead_s {
+                send(events, Event::LagExceedsToolLead { tau, lead_s });
+            }
+        }
+        true
+    }
+
+    /// Sends the side thread a snapshot once a second, after a change, and at 10 Hz while
+    /// holding (so that a start is decided on a recent distance).
+    fn send_telemetry(&self, c: &mut Carry, out: &TickOutput, wake: u64, updated: bool, events: &Sender<Event>) {
+        let holding = c.lifecycle == Lifecycle::Holding;
+        if !(wake >= c.next_telemetry || updated || (holding && wake + 900_000_000 >= c.next_telemetry)) {
+            return;
+        }
+        let mut t = self.telemetry(&c.stats, out.faults);
+        if c.overruns_window > 0 {
+            t.faults |= fault::OVERRUN;
+        }
+        t.phase = out.phase;
+        let d: f64 = (0..3).map(|a| (out.desired_pos[a] - out.measured_pos[a]).powi(2)).sum::<f64>().sqrt();
+        t.tracking_error = if d.is_finite() { d } else { -1.0 };
+        send(events, Event::Telemetry(t));
+        c.overruns_window = 0;
+        c.next_telemetry = wake + 1_000_000_000;
+    }
+
+    /// Real time: the next deadline; after an overrun, count the missed cycles and skip ahead
+    /// by whole periods (the grid stays where it was).
+    fn pace<C: Clock>(&self, c: &mut Carry, clock: &mut C, events: &Sender<Event>) {
+        c.next += self.period_ns;
+        let now = clock.now_ns();
+        if now >= c.next {
+            let missed = (now - c.next) / self.period_ns + 1;
+            c.stats.overruns += missed;
+            c.overruns_window += missed;
+            c.next += missed * self.period_ns;
+            send(events, Event::Overrun { missed });
+        }
     }
 
     /// The tick's record. `tick`: its number, from 1; `target_seq`: the last target's sequence number (this tick's when it

@@ -153,22 +153,18 @@ fn print_reply(r: &CommandReply, json: bool) {
     }
 }
 
+/// A reply as JSON: whether it was accepted, its message, and the status in the one JSON form
+/// the recordings use (`isochron_record::schema::TelemetryMsg`).
 fn telemetry_json(r: &CommandReply) -> serde_json::Value {
-    let t = &r.telemetry;
-    let pct = |p: &ipc_types::Percentiles| serde_json::json!({"count": p.count, "p50_us": p.p50, "p90_us": p.p90, "p99_us": p.p99, "p999_us": p.p999, "max_us": p.max});
-    serde_json::json!({
-        "accepted": r.accepted == 1,
-        "message": text_str(&r.message),
-        "ticks": t.ticks, "overruns": t.overruns, "rate_hz": t.rate_hz, "faults": t.faults, "fault_names": ipc_types::fault::names(t.faults),
-        "mode": t.mode().map(|m| m.name()).unwrap_or("unknown"), "policy": policy_name(t),
-        "lifecycle": t.lifecycle().map(|l| l.name()).unwrap_or("unknown"),
-        "start_distance_rad": (t.start_distance_rad >= 0.0).then_some(t.start_distance_rad), "feedback": t.feedback_on == 1, "feedback_gain": t.feedback_gain, "speed": t.speed, "scale": t.scale,
-        "phase": t.phase, "tracking_error_m": t.tracking_error,
-        "lag_s": t.lag_s, "lag_source": lag_source(t), "calibration": calibration_name(t), "phase_bias": t.phase_bias,
-        "phase_residual": t.phase_residual, "gain_schedule": t.gain_schedule,
-        "wake_latency": pct(&t.wake_latency), "compute": pct(&t.compute), "state_age": pct(&t.state_age),
-        "stages": ipc_types::STAGES.iter().zip(&t.stages).map(|(n, p)| (n.to_string(), pct(p))).collect::<serde_json::Map<_, _>>(),
-    })
+    #[derive(serde::Serialize)]
+    struct Reply<'a> {
+        accepted: bool,
+        message: &'a str,
+        #[serde(flatten)]
+        telemetry: isochron_record::schema::TelemetryMsg,
+    }
+    let reply = Reply { accepted: r.accepted == 1, message: text_str(&r.message), telemetry: (&r.telemetry).into() };
+    serde_json::to_value(reply).unwrap_or_default()
 }
 
 fn policy_name(t: &Telemetry) -> &'static str {

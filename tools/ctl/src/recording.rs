@@ -29,7 +29,8 @@ pub struct RecordArgs {
 pub struct ExportArgs {
     /// The recording.
     pub recording: PathBuf,
-    /// Write states.csv, targets.csv, ticks.csv and commands.csv here.
+    /// Write states.csv, targets.csv, ticks.csv and commands.csv here, and columns.csv: every
+    /// column with its unit.
     #[arg(long)]
     pub csv: PathBuf,
 }

@@ -350,14 +350,50 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
     let paper_other = Gains::continuous_from_step(1e-3, 0.05);
     let paper_anomaly = Gains::continuous_from_step(5e-2, 0.05);
     let duration = if b.quick { 8.0 } else { 30.0 };
-    let params = |speed: f64, scale: f64, feedback: bool| TickParams { speed, scale, feedback };
-    let cond = |noise: f64, speed: f64, scale: f64| Conditions {
-        noise_sigma: noise,
-        params: params(speed, scale, true),
-        ..calm(duration)
-    };
+    let mut rows = time_aligned_rows(&s, figures, duration, paper_other)?;
+    rows.extend(heldout_rows(&s, figures, duration, paper_other)?);
+    // Pushes: a 0.2 s tool force pulse in +y at t = 15 s, at two strengths.
+    rows.extend(push_rows(&s, b.quick, paper_other)?);
+    // The control cut.
+    let (cut_from, cut_len) = (5.0, 6.0);
+    let cut_duration = if b.quick { 14.0 } else { 30.0 };
+    rows.extend(cut_rows(&s, figures, (cut_from, cut_len), cut_duration, paper_anomaly)?);
+    let table_rows: Vec<Vec<String>> = rows
+        .iter()
+        .map(|r| {
+            let mm = |v: f64| if v.is_nan() { "—".to_string() } else { format!("{v:.1}") };
+            let (a, b) = (mm(r.robot_mm), mm(r.desired_mm));
+            vec![r.scenario.to_string(), r.policy.clone(), a, b, r.extra.clone()]
+        })
+        .collect();
+    Ok(format!(
+        "Lemniscate on the simulated UR5e, in-process lockstep (controller at 50 Hz, physics at \
+         500 Hz), {duration} s runs from the demonstration's start at rest; the cut runs {cut_duration} s. \
+         Phase-amplitude: `{}`; DMP: {} basis functions fitted to demonstration 0 \
+         (first period skipped) at the model's ω. \"Shipped feedback\": the policy of          `config/isochrond.toml`, its floor under the amplitudes' decay included; the other          phase-amplitude rows run the model's flow as trained. The servo's floor: demonstration 0          replayed as the desired motion on its own clock, a perfect open-loop imitation. Score: RMS tool-position error (mm) against the \
+         scenario's reference (see `tools/experiments/src/lemniscate.rs` for the definitions), of the \
+         measured tool (robot) and of the policy's desired position (desired); for the cut, RMS \
+         distance from the demonstrated orbit after the cut; for the pushes (0.2 s in +y at \
+         t = 15 s, 30 s runs), the peak distance (robot column) from the policy's own unpushed path in \
+         the 5 s after the push. Figures: \
+         `docs/figures/lemniscate_*.{{png,svg}}`.\n\n{}",
+        b.lemniscate_model_name(),
+        s.dmp.centres.len(),
+        results::table(&["scenario", "policy", "robot (mm)", "desired (mm)", "notes"], &table_rows)
+    ))
+}
+
+/// A scenario's conditions: `noise` N of force noise, the operator's speed and scale, the
+/// feedback on.
+fn conditions(duration: f64, noise: f64, speed: f64, scale: f64) -> Conditions {
+    Conditions { noise_sigma: noise, params: TickParams { speed, scale, feedback: true }, ..calm(duration) }
+}
+
+/// The time-aligned scenarios (nominal, force noise, slow motion, reshape): each policy's
+/// error against the demonstration, its period, time-aligned error and size.
+fn time_aligned_rows(s: &Setup, figures: &Path, duration: f64, paper_other: f64) -> Result<Vec<Row>> {
     let mut rows = Vec::new();
-    // Time-aligned scenarios.
+    let cond = |noise: f64, speed: f64, scale: f64| conditions(duration, noise, speed, scale);
     for (name, stem, noise, speed, scale) in [
         ("nominal", "lemniscate_nominal", 0.0, 1.0, 1.0),
         ("force noise N(0, 100 N)", "lemniscate_noise", 100.0, 1.0, 1.0),
@@ -366,12 +402,12 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         ("reshape ×0.5", "lemniscate_reshape", 0.0, 1.0, 0.5),
     ] {
         let c = cond(noise, speed, scale);
-        let tr_pa = closed_loop::run(pa(&s, paper_other)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
-        let tr_dmp = closed_loop::run(dmp(&s, 0.0)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
+        let tr_pa = closed_loop::run(pa(s, paper_other)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
+        let tr_dmp = closed_loop::run(dmp(s, 0.0)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
         // The shipped daemon's feedback in the same scenario.
-        let tr_pa_g = closed_loop::run(shipped(&s)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
-        let tr_replay = closed_loop::run(replay(&s, None)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
-        let r = reference(&s, &tr_pa.t, speed, scale);
+        let tr_pa_g = closed_loop::run(shipped(s)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
+        let tr_replay = closed_loop::run(replay(s, None)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
+        let r = reference(s, &tr_pa.t, speed, scale);
         // The tempo and the size: scored from the end of the start-up calibration (1 s + one
         // period at this speed) plus 1 s, against the demonstration played at `speed` and
         // scaled by `scale` — period 5 s / speed, the orbit `scale` times the size.
@@ -423,15 +459,21 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
             },
         )?;
     }
-    // Perturbed starts: the held-out demonstrations began from perturbed joint states; the
-    // robot starts at rest where each began and is scored against it, transient included.
+    Ok(rows)
+}
+
+/// Perturbed starts: the held-out demonstrations began from perturbed joint states; the robot
+/// starts at rest where each began and is scored against it, transient included.
+fn heldout_rows(s: &Setup, figures: &Path, duration: f64, paper_other: f64) -> Result<Vec<Row>> {
+    let mut rows = Vec::new();
+    let cond = |noise: f64, speed: f64, scale: f64| conditions(duration, noise, speed, scale);
     // Each policy's own cycle ([`own_cycle`]).
     let (orbit_pa, orbit_shipped, orbit_trained, orbit_dmp, orbit_replay) = (
-        own_cycle(&s, pa(&s, paper_other)?)?,
-        own_cycle(&s, shipped(&s)?)?,
-        own_cycle(&s, shipped_as_trained(&s)?)?,
-        own_cycle(&s, dmp(&s, 0.0)?)?,
-        own_cycle(&s, replay(&s, None)?)?,
+        own_cycle(s, pa(s, paper_other)?)?,
+        own_cycle(s, shipped(s)?)?,
+        own_cycle(s, shipped_as_trained(s)?)?,
+        own_cycle(s, dmp(s, 0.0)?)?,
+        own_cycle(s, replay(s, None)?)?,
     );
     let labels = [
         "phase-amplitude",
@@ -451,13 +493,13 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
     for (i, demo) in s.heldout.iter().enumerate() {
         let c = cond(0.0, 1.0, 1.0);
         let q = closed_loop::joints_at(demo[0])?;
-        let tr_pa = closed_loop::run(pa(&s, paper_other)?, s.obs.clone(), q, &c, SAMPLE_DT)?;
-        let tr_shipped = closed_loop::run(shipped(&s)?, s.obs.clone(), q, &c, SAMPLE_DT)?;
-        let tr_trained = closed_loop::run(shipped_as_trained(&s)?, s.obs.clone(), q, &c, SAMPLE_DT)?;
-        let tr_dmp = closed_loop::run(dmp(&s, start_phase(&s, demo))?, s.obs.clone(), q, &c, SAMPLE_DT)?;
+        let tr_pa = closed_loop::run(pa(s, paper_other)?, s.obs.clone(), q, &c, SAMPLE_DT)?;
+        let tr_shipped = closed_loop::run(shipped(s)?, s.obs.clone(), q, &c, SAMPLE_DT)?;
+        let tr_trained = closed_loop::run(shipped_as_trained(s)?, s.obs.clone(), q, &c, SAMPLE_DT)?;
+        let tr_dmp = closed_loop::run(dmp(s, start_phase(s, demo))?, s.obs.clone(), q, &c, SAMPLE_DT)?;
         let own = Box::new(DmpPolicy::new(s.dmp.clone(), s.obs.clone())?);
         let tr_own = closed_loop::run(own, s.obs.clone(), q, &c, SAMPLE_DT)?;
-        let tr_replay = closed_loop::run(replay(&s, Some(start_phase(&s, demo)))?, s.obs.clone(), q, &c, SAMPLE_DT)?;
+        let tr_replay = closed_loop::run(replay(s, Some(start_phase(s, demo)))?, s.obs.clone(), q, &c, SAMPLE_DT)?;
         // The demonstration itself: how soon the demonstrator's robot reached the cycle, the
         // transient the model imitates. Over its first 4 s only: half the runs were pushed,
         // from 4 s on (`ur5e-sim demo lemniscate --push`).
@@ -540,20 +582,29 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
             ),
         });
     }
-    // Pushes: a 0.2 s tool force pulse in +y at t = 15 s, at two strengths.
-    rows.extend(push_rows(&s, b.quick, paper_other)?);
-    // The control cut.
-    let (cut_from, cut_len) = (5.0, 6.0);
-    let cut_duration = if b.quick { 14.0 } else { 30.0 };
+    Ok(rows)
+}
+
+/// The control cut `cut` = (from, length) s, in runs of `duration` s: how far each policy's
+/// phase runs on, how fast and how far off the path the released robot goes.
+fn cut_rows(
+    s: &Setup,
+    figures: &Path,
+    (cut_from, cut_len): (f64, f64),
+    cut_duration: f64,
+    paper_anomaly: f64,
+) -> Result<Vec<Row>> {
+    let mut rows = Vec::new();
+    let params = |speed: f64, scale: f64, feedback: bool| TickParams { speed, scale, feedback };
     let orbit: Vec<[f64; 3]> = s.demo_pos[100..].to_vec(); // after the first period
     let demo_peak =
         (100..s.demo_vel.len()).map(|k| s.demo_vel[k].iter().map(|v| v * v).sum::<f64>().sqrt()).fold(0.0, f64::max);
     let mut cut_traces: Vec<(String, Trace)> = Vec::new();
     for (label, policy, feedback) in [
-        (format!("phase-amplitude, feedback g = {paper_anomaly:.3} (paper)"), pa(&s, paper_anomaly)?, true),
-        ("phase-amplitude, shipped feedback".to_string(), shipped(&s)?, true),
-        ("phase-amplitude, no feedback".to_string(), pa(&s, 0.0)?, false),
-        ("DMP".to_string(), dmp(&s, 0.0)?, true),
+        (format!("phase-amplitude, feedback g = {paper_anomaly:.3} (paper)"), pa(s, paper_anomaly)?, true),
+        ("phase-amplitude, shipped feedback".to_string(), shipped(s)?, true),
+        ("phase-amplitude, no feedback".to_string(), pa(s, 0.0)?, false),
+        ("DMP".to_string(), dmp(s, 0.0)?, true),
     ] {
         let c = Conditions {
             cut: Some((cut_from, cut_from + cut_len)),
@@ -592,29 +643,7 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
             series: cut_traces.iter().map(|(l, tr)| Series::line(l.clone(), tr.series(0))).collect(),
         },
     )?;
-    let table_rows: Vec<Vec<String>> = rows
-        .iter()
-        .map(|r| {
-            let mm = |v: f64| if v.is_nan() { "—".to_string() } else { format!("{v:.1}") };
-            let (a, b) = (mm(r.robot_mm), mm(r.desired_mm));
-            vec![r.scenario.to_string(), r.policy.clone(), a, b, r.extra.clone()]
-        })
-        .collect();
-    Ok(format!(
-        "Lemniscate on the simulated UR5e, in-process lockstep (controller at 50 Hz, physics at \
-         500 Hz), {duration} s runs from the demonstration's start at rest; the cut runs {cut_duration} s. \
-         Phase-amplitude: `{}`; DMP: {} basis functions fitted to demonstration 0 \
-         (first period skipped) at the model's ω. \"Shipped feedback\": the policy of          `config/isochrond.toml`, its floor under the amplitudes' decay included; the other          phase-amplitude rows run the model's flow as trained. The servo's floor: demonstration 0          replayed as the desired motion on its own clock, a perfect open-loop imitation. Score: RMS tool-position error (mm) against the \
-         scenario's reference (see `tools/experiments/src/lemniscate.rs` for the definitions), of the \
-         measured tool (robot) and of the policy's desired position (desired); for the cut, RMS \
-         distance from the demonstrated orbit after the cut; for the pushes (0.2 s in +y at \
-         t = 15 s, 30 s runs), the peak distance (robot column) from the policy's own unpushed path in \
-         the 5 s after the push. Figures: \
-         `docs/figures/lemniscate_*.{{png,svg}}`.\n\n{}",
-        b.lemniscate_model_name(),
-        s.dmp.centres.len(),
-        results::table(&["scenario", "policy", "robot (mm)", "desired (mm)", "notes"], &table_rows)
-    ))
+    Ok(rows)
 }
 
 #[cfg(test)]

@@ -21,22 +21,31 @@ fn indexed(name: &str, n: usize) -> Vec<String> {
     (0..n).map(|i| format!("{name}[{i}]")).collect()
 }
 
-/// Writes `states.csv` (the columns `ur5e-sim --record` writes), `targets.csv`, `ticks.csv`
-/// and `commands.csv` into `dir`; returns the files written.
+/// Writes `states.csv` (the columns `ur5e-sim --record` writes, and the flags by name),
+/// `targets.csv`, `ticks.csv`, `commands.csv` and `columns.csv` (every column's unit and
+/// meaning) into `dir`; returns the files written.
 pub fn export_csv(rec: &Recording, dir: &Path) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let mut written = vec![];
     let f = |v: f64| format!("{v}");
 
     let (mut w, path) = writer(dir, "states.csv")?;
-    let mut header: Vec<String> =
-        ["seq", "t", "flags", "target_seq", "x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
+    let mut header: Vec<String> = ["seq", "t", "flags", "flag_names", "target_seq", "x", "y", "z", "vx", "vy", "vz"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
     header.extend(cols("q", 6));
     header.extend(cols("qd", 6));
     w.write_record(&header)?;
     for s in &rec.states {
         let s = &s.msg;
-        let mut row = vec![s.seq.to_string(), f(s.sim_time), s.flags.to_string(), s.target_seq.to_string()];
+        let mut row = vec![
+            s.seq.to_string(),
+            f(s.sim_time),
+            s.flags.to_string(),
+            ipc_types::state_flags::names(s.flags).join("|"),
+            s.target_seq.to_string(),
+        ];
         row.extend(s.tool_pos.iter().chain(&s.tool_vel).chain(&s.q).chain(&s.qd).map(|v| f(*v)));
         w.write_record(&row)?;
     }
@@ -125,5 +134,64 @@ pub fn export_csv(rec: &Recording, dir: &Path) -> Result<Vec<PathBuf>> {
     }
     w.flush()?;
     written.push(path);
+
+    let (mut w, path) = writer(dir, "columns.csv")?;
+    w.write_record(["file", "column", "unit", "meaning"])?;
+    for row in COLUMNS {
+        w.write_record(row)?;
+    }
+    w.flush()?;
+    written.push(path);
     Ok(written)
 }
+
+/// `columns.csv`: every column of the other files with its unit (a group like `q0`…`q5` or
+/// `latent[i]` is one row).
+const COLUMNS: [[&str; 4]; 36] = [
+    ["states.csv", "seq", "", "the state's sequence number"],
+    ["states.csv", "t", "s", "the robot's (simulated) time"],
+    ["states.csv", "flags", "bits", "ipc_types::state_flags"],
+    ["states.csv", "flag_names", "", "the bits set, by name, |-separated"],
+    ["states.csv", "target_seq", "", "the last target the robot applied"],
+    ["states.csv", "x y z", "m", "the tool position (base frame)"],
+    ["states.csv", "vx vy vz", "m/s", "the tool velocity"],
+    ["states.csv", "q0…q5", "rad", "the joint positions"],
+    ["states.csv", "qd0…qd5", "rad/s", "the joint velocities"],
+    ["targets.csv", "seq", "", "the target's sequence number"],
+    ["targets.csv", "state_seq", "", "the state it answers"],
+    ["targets.csv", "handling_ns", "ns", "from the state's arrival to the target's publish"],
+    ["targets.csv", "q0…q5", "rad", "the joint targets"],
+    ["targets.csv", "qd0…qd5", "rad/s", "the joint velocity targets"],
+    ["ticks.csv", "seq", "", "the tick's number, from 1"],
+    ["ticks.csv", "state_seq", "", "the state the tick used (0: none)"],
+    ["ticks.csv", "t", "s", "that state's time (empty: no state)"],
+    ["ticks.csv", "state_age_ns", "ns", "the state's age at the tick"],
+    ["ticks.csv", "target_seq", "", "the target the tick sent (0: none)"],
+    ["ticks.csv", "faults", "bits", "ipc_types::fault"],
+    ["ticks.csv", "fault_names", "", "the faults, by name, |-separated"],
+    ["ticks.csv", "flags", "bits", "ipc_types::tick_flags"],
+    ["ticks.csv", "flag_names", "", "the bits set, by name, |-separated"],
+    ["ticks.csv", "speed scale", "", "the operator's speed factor and motion scale"],
+    ["ticks.csv", "gain", "1/s", "the full feedback gain"],
+    [
+        "ticks.csv",
+        "latent_flowed[i] latent[i] correction[i]",
+        "rad (phases), 1 (amplitudes)",
+        "the latent before and after the feedback, and their difference",
+    ],
+    [
+        "ticks.csv",
+        "desired[i] measured[i]",
+        "the observables' (m, m/s)",
+        "the model's observables (model.toml `observables`, in order)",
+    ],
+    ["ticks.csv", "*_ns", "ns", "the tick's stages (ipc_types::STAGES)"],
+    ["commands.csv", "seq", "", "the command's number"],
+    ["commands.csv", "stamp_ns", "ns", "when the daemon answered (CLOCK_MONOTONIC)"],
+    ["commands.csv", "accepted", "", "true or false"],
+    ["commands.csv", "kind", "", "ipc_types::ControlKind"],
+    ["commands.csv", "value", "the kind's (s, N, factor, 1/s)", "the command's argument"],
+    ["commands.csv", "at_sim_s", "s", "the simulated time a cut was placed at (0: at once)"],
+    ["commands.csv", "message", "", "the daemon's answer"],
+    ["columns.csv", "file column unit meaning", "", "this table"],
+];

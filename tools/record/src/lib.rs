@@ -40,6 +40,20 @@ pub mod topic {
     pub const CONTROL_LOG: &str = ipc_types::service::CONTROL_LOG;
     /// What the controller runs.
     pub const MANIFEST: &str = ipc_types::service::MANIFEST;
+    /// Every topic recorded: every publish-subscribe service of the registry
+    /// (`ipc_types::service::SPECS`; the request-response `control` is recorded as its log).
+    pub const ALL: [&str; 7] = [STATE, TARGET, TICKS, TELEMETRY, SIM_COMMAND, CONTROL_LOG, MANIFEST];
+
+    #[cfg(test)]
+    mod tests {
+        #[test]
+        fn every_published_service_of_the_registry_is_recorded() {
+            for spec in ipc_types::service::SPECS {
+                let recorded = super::ALL.contains(&spec.name);
+                assert_eq!(recorded, spec.response_type.is_none(), "{}: recorded {recorded}", spec.name);
+            }
+        }
+    }
 }
 
 /// Name of the recorder's metadata record (its per-service counts and losses).

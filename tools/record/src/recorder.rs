@@ -175,18 +175,21 @@ impl Recorder {
             .library(concat!("isochron-record ", env!("CARGO_PKG_VERSION")))
             .create(BufWriter::new(file))
             .with_context(|| format!("cannot start the MCAP file {}", path.display()))?;
-        let mut channel = |topic: &str, schema_name: &str, schema: Vec<u8>| -> Result<u16> {
-            let id = out.add_schema(schema_name, "jsonschema", &schema)?;
+        // Each schema is named after the registry's message type ("isochron::RobotState" →
+        // "isochron.RobotState").
+        let mut channel = |topic: &str, schema: Vec<u8>| -> Result<u16> {
+            let schema_name = ipc_types::service::spec(topic).type_name.replace("::", ".");
+            let id = out.add_schema(&schema_name, "jsonschema", &schema)?;
             Ok(out.add_channel(id, topic, "json", &BTreeMap::new())?)
         };
         let channels = Channels {
-            state: channel(topic::STATE, "isochron.RobotState", schema_of::<StateMsg>())?,
-            target: channel(topic::TARGET, "isochron.PdTarget", schema_of::<TargetMsg>())?,
-            ticks: channel(topic::TICKS, "isochron.TickRecord", schema_of::<TickMsg>())?,
-            telemetry: channel(topic::TELEMETRY, "isochron.Telemetry", schema_of::<TelemetryMsg>())?,
-            sim_command: channel(topic::SIM_COMMAND, "isochron.SimCommand", schema_of::<SimCommandMsg>())?,
-            control_log: channel(topic::CONTROL_LOG, "isochron.CommandRecord", schema_of::<CommandMsg>())?,
-            manifest: channel(topic::MANIFEST, "isochron.RunManifest", schema_of::<ManifestMsg>())?,
+            state: channel(topic::STATE, schema_of::<StateMsg>())?,
+            target: channel(topic::TARGET, schema_of::<TargetMsg>())?,
+            ticks: channel(topic::TICKS, schema_of::<TickMsg>())?,
+            telemetry: channel(topic::TELEMETRY, schema_of::<TelemetryMsg>())?,
+            sim_command: channel(topic::SIM_COMMAND, schema_of::<SimCommandMsg>())?,
+            control_log: channel(topic::CONTROL_LOG, schema_of::<CommandMsg>())?,
+            manifest: channel(topic::MANIFEST, schema_of::<ManifestMsg>())?,
         };
         let offset_ns = unix_ns() as i128 - clock::now_ns() as i128;
         Ok(Self {

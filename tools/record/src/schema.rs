@@ -302,36 +302,39 @@ impl TickMsg {
     }
 }
 
-/// Percentiles of one latency histogram, µs.
+/// Percentiles of one latency histogram.
 #[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
 pub struct PercentilesMsg {
     /// Samples.
     pub count: u64,
-    /// Median.
-    pub p50: f64,
-    /// 90th percentile.
-    pub p90: f64,
-    /// 99th percentile.
-    pub p99: f64,
-    /// 99.9th percentile.
-    pub p999: f64,
-    /// Largest sample.
-    pub max: f64,
+    /// Median, µs.
+    pub p50_us: f64,
+    /// 90th percentile, µs.
+    pub p90_us: f64,
+    /// 99th percentile, µs.
+    pub p99_us: f64,
+    /// 99.9th percentile, µs.
+    pub p999_us: f64,
+    /// Largest sample, µs.
+    pub max_us: f64,
 }
 
 impl From<&Percentiles> for PercentilesMsg {
     fn from(p: &Percentiles) -> Self {
-        Self { count: p.count, p50: p.p50, p90: p.p90, p99: p.p99, p999: p.p999, max: p.max }
+        Self { count: p.count, p50_us: p.p50, p90_us: p.p90, p99_us: p.p99, p999_us: p.p999, max_us: p.max }
     }
 }
 
-/// `telemetry`: the controller's status, once a second and after every change.
+/// `telemetry`: the controller's status, once a second and after every change. The one JSON
+/// form of [`Telemetry`]: the recording writes it, `isochronctl --json` prints it.
 #[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
 pub struct TelemetryMsg {
     /// Message layout version.
     pub version: u32,
     /// Fault bits of the last tick (and overrun for the last second).
     pub faults: u32,
+    /// The fault bits by name (`ipc_types::fault::NAMES`).
+    pub fault_names: Vec<String>,
     /// Ticks since start.
     pub ticks: u64,
     /// Missed deadlines since start.
@@ -345,8 +348,8 @@ pub struct TelemetryMsg {
     /// holding or running.
     pub lifecycle: String,
     /// While holding: the joints' largest distance from the nearest pose a start accepts, rad
-    /// (−1: running, or no robot state).
-    pub start_distance_rad: f64,
+    /// (null: running, or no robot state).
+    pub start_distance_rad: Option<f64>,
     /// Interactive feedback on.
     pub feedback_on: bool,
     /// Full feedback gain g, 1/s.
@@ -357,59 +360,62 @@ pub struct TelemetryMsg {
     pub scale: f64,
     /// First phase on the last tick, rad.
     pub phase: f64,
-    /// Distance of the measured from the desired tool position, m (−1: none).
-    pub tracking_error: f64,
+    /// Distance of the measured from the desired tool position, m (null: the last tick held
+    /// the robot or had no state).
+    pub tracking_error_m: Option<f64>,
     /// The feedback lag τ in use, s.
     pub lag_s: f64,
-    /// Where the lag came from: 0 none, 1 config, 2 calibrated.
-    pub lag_source: u32,
-    /// Calibration: 0 not run, 1 running, 2 done, 3 refused.
-    pub calibration: u32,
+    /// Where the lag came from: none, config or calibrated.
+    pub lag_source: String,
+    /// The calibration: not run, running, done or refused.
+    pub calibration: String,
     /// The bias subtracted from the first phase's residual, rad.
     pub phase_bias: f64,
     /// The first phase's residual on the last tick, rad.
     pub phase_residual: f64,
     /// The gain schedule's multiplier on the last tick.
     pub gain_schedule: f64,
-    /// Wake-up lateness, µs.
+    /// Wake-up lateness.
     pub wake_latency: PercentilesMsg,
-    /// Tick compute, µs.
+    /// Tick compute.
     pub compute: PercentilesMsg,
-    /// State age, µs.
+    /// State age.
     pub state_age: PercentilesMsg,
-    /// The tick compute by stage, µs (see `controller/ticks` for the names).
-    pub stages: Vec<PercentilesMsg>,
+    /// The tick compute by stage, by the stage's name (`ipc_types::STAGES`).
+    pub stages: std::collections::BTreeMap<String, PercentilesMsg>,
 }
 
 impl From<&Telemetry> for TelemetryMsg {
     fn from(t: &Telemetry) -> Self {
+        use isochron::feedback::{CalibrationState, LagSource};
         let name = |r: Result<&'static str, _>| r.unwrap_or("unknown").to_string();
         Self {
             version: t.version,
             faults: t.faults,
+            fault_names: ipc_types::fault::names(t.faults).iter().map(|n| n.to_string()).collect(),
             ticks: t.ticks,
             overruns: t.overruns,
             rate_hz: t.rate_hz,
             mode: name(t.mode().map(|m| m.name())),
             policy: name(t.policy().map(|p| p.name())),
             lifecycle: name(t.lifecycle().map(|l| l.name())),
-            start_distance_rad: t.start_distance_rad,
+            start_distance_rad: (t.start_distance_rad >= 0.0).then_some(t.start_distance_rad),
             feedback_on: t.feedback_on == 1,
             feedback_gain: t.feedback_gain,
             speed: t.speed,
             scale: t.scale,
             phase: t.phase,
-            tracking_error: t.tracking_error,
+            tracking_error_m: (t.tracking_error >= 0.0).then_some(t.tracking_error),
             lag_s: t.lag_s,
-            lag_source: t.lag_source,
-            calibration: t.calibration,
+            lag_source: LagSource::from_u32(t.lag_source).map(LagSource::name).unwrap_or("unknown").to_string(),
+            calibration: CalibrationState::name_of_code(t.calibration).to_string(),
             phase_bias: t.phase_bias,
             phase_residual: t.phase_residual,
             gain_schedule: t.gain_schedule,
             wake_latency: (&t.wake_latency).into(),
             compute: (&t.compute).into(),
             state_age: (&t.state_age).into(),
-            stages: t.stages.iter().map(Into::into).collect(),
+            stages: ipc_types::STAGES.iter().zip(&t.stages).map(|(n, p)| (n.to_string(), p.into())).collect(),
         }
     }
 }

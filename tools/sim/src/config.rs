@@ -76,7 +76,8 @@ pub struct IpcConfig {
     pub duration_s: f64,
     /// Lockstep: poll for the answering target this long before sleeping on its event, µs
     /// (0: sleep at once). The controller answers within its tick, so a spin a little longer
-    /// than the tick takes the target without a kernel wake-up (docs/RESULTS.md, "IPC latency").
+    /// than the tick takes the target without a kernel wake-up (docs/RESULTS.md, "IPC latency in
+    /// lockstep").
     pub lockstep_spin_us: u32,
 }
 

@@ -182,8 +182,14 @@ fn run(a: RunArgs) -> Result<()> {
     let recorder = a.record.as_deref().map(ur5e_sim::run::Recorder::create).transpose()?;
     let summary = ur5e_sim::run::run(&cfg, a.seed, stop, recorder)?;
     println!(
-        "ur5e-sim: {:.2} s simulated, {} steps, {} states, {} targets ({} rejected), {} holds",
-        summary.sim_time, summary.steps, summary.states, summary.targets, summary.rejected_targets, summary.holds
+        "ur5e-sim: {:.2} s simulated, {} steps, {} states, {} targets ({} rejected), {} holds, {} malformed commands ignored",
+        summary.sim_time,
+        summary.steps,
+        summary.states,
+        summary.targets,
+        summary.rejected_targets,
+        summary.holds,
+        summary.rejected_commands
     );
     let l = &summary.ipc_latency_us;
     println!(

@@ -26,6 +26,8 @@ pub struct Summary {
     pub states: u64,
     pub targets: u64,
     pub rejected_targets: u64,
+    /// Commands of a wrong version or with non-finite values: ignored.
+    pub rejected_commands: u64,
     pub holds: u64,
     pub sim_time: f64,
     /// Publishing a state to receiving the target that answers it, minus the controller's
@@ -92,11 +94,12 @@ fn check_target(t: &PdTarget) -> Result<(JointVec, JointVec), String> {
     Ok((JointVec::from(t.q), JointVec::from(t.qd)))
 }
 
+/// A command is usable if it is of this version and its values are finite.
+fn command_ok(c: &ipc_types::SimCommand) -> bool {
+    c.version == ipc_types::VERSION && c.value.iter().all(|v| v.is_finite())
+}
+
 fn apply_command(sim: &mut Sim, c: &ipc_types::SimCommand) {
-    if c.version != ipc_types::VERSION || c.value.iter().any(|v| !v.is_finite()) {
-        warn!("ignoring malformed simulator command (version {})", c.version);
-        return;
-    }
     let d = &mut sim.disturbance;
     match c.kind() {
         Ok(SimCommandKind::ControlCut) => {
@@ -211,10 +214,16 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
     };
     publish(last_msg, &sim, &mut summary)?;
 
-    // Applies pending commands; true when one asked for shutdown.
-    let handle_commands = |sim: &mut Sim| -> Result<bool> {
+    // Applies pending commands; true when one asked for shutdown. A malformed one is
+    // counted and ignored, a malformed shutdown too.
+    let handle_commands = |sim: &mut Sim, summary: &mut Summary| -> Result<bool> {
         let mut shutdown = false;
         while let Some(c) = commands.receive()? {
+            if !command_ok(&c) {
+                summary.rejected_commands += 1;
+                warn!("ignoring malformed simulator command (version {}, kind {})", c.version, c.kind);
+                continue;
+            }
             shutdown |= c.kind() == Ok(SimCommandKind::Shutdown);
             apply_command(sim, &c);
         }
@@ -244,12 +253,12 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
                     // controller that subscribed late gets one to answer.
                     send_state(last_msg)?;
                     latency.borrow_mut().published(last_msg.seq, clock::now_ns());
-                    if handle_commands(&mut sim)? {
+                    if handle_commands(&mut sim, &mut summary)? {
                         break;
                     }
                     continue;
                 };
-                if handle_commands(&mut sim)? {
+                if handle_commands(&mut sim, &mut summary)? {
                     break;
                 }
                 accept(&mut sim, &t, &mut summary, &mut target_seq);
@@ -270,7 +279,7 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
             let mut last_target_ns = next;
             let mut holding = false;
             while !stop.load(Ordering::Relaxed) && !done(&sim) {
-                if handle_commands(&mut sim)? {
+                if handle_commands(&mut sim, &mut summary)? {
                     break;
                 }
                 let now = clock::now_ns();

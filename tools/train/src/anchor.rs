@@ -4,7 +4,7 @@
 //! Why: the six losses judge the encoder only through the decoder and the flow, and they are
 //! met as well by an encoder whose phase folds (one lobe of a figure-eight read as the other's
 //! phases plus a large amplitude) as by one that covers the circle; a third of lemniscate
-//! trainings settled there (docs/RESULTS.md, "Phase anchor"). Nor do they say where on the
+//! trainings settled there (docs/RESULTS.md, "The phase anchor"). Nor do they say where on the
 //! cycle a resting start goes.
 //!
 //! What: a demonstration that reaches the cycle has, at every sample k, the asymptotic phase

@@ -41,8 +41,8 @@ pub struct Trained {
 
 /// A run given up at the restart check: its encoder read part of the decoded cycle more than a
 /// quarter turn off ([`cycle_misreads`]), the early sign of a training whose encoder describes
-/// part of one lobe of the cycle as another's phases (docs/RESULTS.md, "Why a third of the
-/// trainings fail").
+/// part of one lobe of the cycle as another's phases (docs/RESULTS.md, "The phase
+/// anchor").
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Restart {
     pub seed: u64,

@@ -144,6 +144,65 @@ fn cpu_time() -> (f64, f64) {
     (s(u.ru_utime), s(u.ru_stime))
 }
 
+/// SIGHUP: reloads the gains and limits from the config file (the model and the rate need a
+/// restart); a config that does not load keeps the running ones.
+fn reload(
+    cli: &Cli,
+    cfg: &DaemonConfig,
+    card: &isochron::ModelCard,
+    flow: &isochron::latent::Flow,
+    update_tx: &crossbeam_channel::Sender<Update>,
+) {
+    match load_config(cli).and_then(|c| Ok((c.feedback.gains(flow)?, c))) {
+        Ok((g, c)) => {
+            if c.min_decay_rate != cfg.min_decay_rate {
+                warn!(
+                    "SIGHUP: min_decay_rate changes the model's flow and needs a restart; keeping {} 1/s",
+                    cfg.min_decay_rate
+                );
+            }
+            let _ = update_tx.try_send(Update::Gains(g));
+            if let Some(lag) = c.feedback.lag(card) {
+                let _ = update_tx.try_send(Update::Lag(lag));
+            }
+            let _ = update_tx.try_send(Update::Limits(c.limits.clone()));
+            info!("SIGHUP: reloaded gains (g = {} 1/s) and limits from {}", c.feedback.gain, cli.config.display());
+        }
+        Err(e) => warn!("SIGHUP: keeping the running gains and limits: {e:#}"),
+    }
+}
+
+/// What runs, for recorders: a replay rebuilds this controller from it (None when the
+/// effective config is too long for the manifest).
+fn manifest(cfg: &DaemonConfig, period_ns: u64) -> Result<Option<Box<ipc_types::RunManifest>>> {
+    let text = cfg.to_toml()?;
+    let hash = cfg.model_sha256()?;
+    let m = ipc_types::RunManifest::new(ipc_types::clock::now_ns(), period_ns, &text, &hash);
+    if m.is_none() {
+        warn!(
+            "the effective config is {} bytes, over the manifest's {}: recordings of this run cannot be replayed",
+            text.len(),
+            ipc_types::MANIFEST_TEXT
+        );
+    }
+    Ok(m.map(Box::new))
+}
+
+/// What systemd's READY says. Ready means configured and holding: nothing moves before a
+/// start (or, with `initial = "running"`, before the first state near the start pose).
+fn ready_status(cfg: &DaemonConfig, card: &isochron::ModelCard) -> String {
+    match cfg.lifecycle.initial {
+        ipc_types::Lifecycle::Holding => format!(
+            "{} Hz {} loop, model {}, holding: `isochronctl start` starts the motion",
+            cfg.rate_hz, cfg.mode, card.name
+        ),
+        ipc_types::Lifecycle::Running => format!(
+            "{} Hz {} loop, model {}, starting on the first robot state near the start pose",
+            cfg.rate_hz, cfg.mode, card.name
+        ),
+    }
+}
+
 fn run(cli: Cli) -> Result<()> {
     let started = std::time::Instant::now();
     let cfg = load_config(&cli)?;
@@ -151,20 +210,7 @@ fn run(cli: Cli) -> Result<()> {
     // The flow the policy runs, for gains reloaded on SIGHUP (scaled gains follow its rates).
     let flow = card.flow()?.with_min_decay(cfg.min_decay_rate);
     let period_ns = cfg.period_ns();
-    // What runs, for recorders: a replay rebuilds this controller from it.
-    let manifest = {
-        let text = cfg.to_toml()?;
-        let hash = cfg.model_sha256()?;
-        let m = ipc_types::RunManifest::new(ipc_types::clock::now_ns(), period_ns, &text, &hash);
-        if m.is_none() {
-            warn!(
-                "the effective config is {} bytes, over the manifest's {}: recordings of this run cannot be replayed",
-                text.len(),
-                ipc_types::MANIFEST_TEXT
-            );
-        }
-        m.map(Box::new)
-    };
+    let manifest = manifest(&cfg, period_ns)?;
 
     let stop = Arc::new(AtomicBool::new(false));
     let hup = Arc::new(AtomicBool::new(false));
@@ -234,18 +280,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Err(_) => bail!("the loop thread ended during start-up"),
     }
-    // Ready means configured and holding: nothing moves before a start (or, with
-    // `initial = "running"`, before the first state near the start pose).
-    let status = match cfg.lifecycle.initial {
-        ipc_types::Lifecycle::Holding => format!(
-            "{} Hz {} loop, model {}, holding: `isochronctl start` starts the motion",
-            cfg.rate_hz, cfg.mode, card.name
-        ),
-        ipc_types::Lifecycle::Running => format!(
-            "{} Hz {} loop, model {}, starting on the first robot state near the start pose",
-            cfg.rate_hz, cfg.mode, card.name
-        ),
-    };
+    let status = ready_status(&cfg, &card);
     info!("ready: {status}");
     notify::ready(&status);
 
@@ -253,27 +288,7 @@ fn run(cli: Cli) -> Result<()> {
         std::thread::sleep(std::time::Duration::from_millis(50));
         if hup.swap(false, Ordering::Relaxed) {
             notify::reloading();
-            match load_config(&cli).and_then(|c| Ok((c.feedback.gains(&flow)?, c))) {
-                Ok((g, c)) => {
-                    if c.min_decay_rate != cfg.min_decay_rate {
-                        warn!(
-                            "SIGHUP: min_decay_rate changes the model's flow and needs a restart; keeping {} 1/s",
-                            cfg.min_decay_rate
-                        );
-                    }
-                    let _ = update_tx.try_send(Update::Gains(g));
-                    if let Some(lag) = c.feedback.lag(&card) {
-                        let _ = update_tx.try_send(Update::Lag(lag));
-                    }
-                    let _ = update_tx.try_send(Update::Limits(c.limits.clone()));
-                    info!(
-                        "SIGHUP: reloaded gains (g = {} 1/s) and limits from {}",
-                        c.feedback.gain,
-                        cli.config.display()
-                    );
-                }
-                Err(e) => warn!("SIGHUP: keeping the running gains and limits: {e:#}"),
-            }
+            reload(&cli, &cfg, &card, &flow, &update_tx);
             notify::reloaded();
         }
     }
@@ -283,9 +298,10 @@ fn run(cli: Cli) -> Result<()> {
     side.join();
     let (user, system) = cpu_time();
     let table = format!(
-        "{}CPU time: user {user:.2} s, system {system:.2} s in {:.1} s\n",
+        "{}CPU time: user {user:.2} s, system {system:.2} s in {:.1} s\nmalformed robot states ignored: {}\n",
         stats.table(),
-        started.elapsed().as_secs_f64()
+        started.elapsed().as_secs_f64(),
+        stats.malformed_states
     );
     println!("isochrond: {} Hz {} loop stopped\n{table}", cfg.rate_hz, cfg.mode);
     if let Some(dir) = &cfg.report_dir {
