@@ -288,9 +288,9 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
     /// Makes [`Receiver::wait_latest`] poll the channel for up to `spin` before it sleeps on
     /// the event. A sleeping thread is woken by the kernel, which on a loaded or virtual
     /// machine takes tens to hundreds of µs; a sample that comes within the spin is taken
-    /// within a poll (docs/RESULTS.md, "IPC latency"). Costs up to `spin` of CPU per wait, and
-    /// is for threads of normal priority: a SCHED_FIFO thread spinning for a peer that shares
-    /// its CPU keeps that peer from running until the spin ends.
+    /// within a poll (docs/RESULTS.md, "IPC latency in lockstep"). Costs up to `spin` of CPU
+    /// per wait, and is for threads of normal priority: a SCHED_FIFO thread spinning for a
+    /// peer that shares its CPU keeps that peer from running until the spin ends.
     pub fn spinning(mut self, spin: Duration) -> Self {
         self.spin = spin;
         self

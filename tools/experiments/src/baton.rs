@@ -71,8 +71,8 @@ pub const EASE_S: f64 = 1.5;
 /// The conductor starts each take at rest: the bar's phase speed rises from 0 to the tempo
 /// over [`EASE_S`] (a smoothstep), as a preparatory gesture does. So the takes hold the
 /// transient from rest that a robot starts with; without it a two-phase model encodes a
-/// robot at rest with its beat out of step with its bar (docs/RESULTS.md, "The baton in
-/// isochrond").
+/// robot at rest with its beat out of step with its bar (docs/RESULTS.md, "The
+/// baton").
 fn ease_in(t: f64) -> f64 {
     let u = (t / EASE_S).clamp(0.0, 1.0);
     u * u * (3.0 - 2.0 * u)

@@ -196,7 +196,7 @@ pub struct TrainParams {
     /// After this many iterations, read the decoded cycle back (one-phase models) and restart
     /// with the next seed if the encoder reads any of it more than a quarter turn off, the
     /// early sign of a training that fails (0, the default: never; a run cut shorter by
-    /// `--iters` is not checked; docs/RESULTS.md, "Why a third of the trainings fail").
+    /// `--iters` is not checked; docs/RESULTS.md, "The phase anchor").
     #[serde(default)]
     pub restart_check: usize,
     /// At most this many restarts; the last seed then trains to the end whatever it reads.
