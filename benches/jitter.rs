@@ -4,11 +4,14 @@
 //! and the shipped `[realtime]` section) it runs, back to back:
 //! - the floor: a bare loop sleeping to absolute deadlines (clock_nanosleep, and the shipped
 //!   spin where the setting has it) with the same scheduling, in this process;
+//! - the same floor beside the daemon's neighbours: a real-time `ur5e-sim` (publishing states
+//!   at 500 Hz) running in a namespace of its own, so that the daemon is compared with a loop
+//!   that shares the cores with what it shares them with;
 //! - the daemon: `isochronctl demo --mode realtime` (simulator and daemon as real processes)
 //!   with a daemon config of that setting, read back from the daemon's jitter report.
 //!
-//! and prints both with their ratio. `cargo bench --bench jitter [-- --seconds S]` (default 10 s
-//! per run, about 4 minutes in all). Under `cargo test` it only checks the floor loop briefly.
+//! and prints them with the daemon's ratio to each floor. `cargo bench --bench jitter [--
+//! --seconds S]` (default 10 s per run, about 6 minutes in all). Under `cargo test` it only checks the floor loop briefly.
 
 use std::path::{Path, PathBuf};
 
@@ -52,6 +55,25 @@ fn floor(rate_hz: u32, rt: Option<&RealtimeConfig>, seconds: f64) -> ipc_types::
     })
     .join()
     .unwrap()
+}
+
+/// The floor with a real-time simulator beside it (its own namespace; nobody answers it, so it
+/// holds and publishes states, as it does for the daemon).
+fn floor_beside_the_simulator(rate_hz: u32, rt: Option<&RealtimeConfig>, seconds: f64) -> ipc_types::Percentiles {
+    let exe = std::env::current_exe().unwrap();
+    let sim = exe.parent().and_then(|d| d.parent()).unwrap().join("ur5e-sim");
+    let mut child = std::process::Command::new(sim)
+        .args(["--mode", "realtime"])
+        .env(ipc_types::service::NAMESPACE_ENV, format!("isochron-jitter-floor-{}", std::process::id()))
+        .env("RUST_LOG", "error")
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .expect("ur5e-sim is built (cargo build --release --workspace)");
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let p = floor(rate_hz, rt, seconds);
+    let _ = child.kill();
+    let _ = child.wait();
+    p
 }
 
 /// Time the hypervisor took this virtual machine's CPUs away (the `steal` column of
@@ -147,9 +169,9 @@ fn main() {
         rt.fifo_priority, rt.cpu, rt.spin_us
     );
     println!(
-        "| rate | load | scheduling | floor | daemon | daemon / floor (p99, p99.9) | CPU stolen by the host, floor / daemon (ms) |"
+        "| rate | load | scheduling | floor | floor beside the simulator | daemon | daemon / floor (p99, p99.9) | daemon / floor beside the simulator (p99, p99.9) | CPU stolen by the host, floor / daemon (ms) |"
     );
-    println!("|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|");
     let f = |p: &ipc_types::Percentiles| format!("{:.0} / {:.0} / {:.0} / {:.0}", p.p50, p.p99, p.p999, p.max);
     for rate_hz in [50, 1000] {
         for hog in [false, true] {
@@ -158,19 +180,24 @@ fn main() {
                 let _hog = hog.then(|| CpuHog::start(2));
                 let stolen = steal_ms();
                 let fl = floor(rate_hz, hardened.then_some(&rt), seconds);
-                let (stolen_floor, stolen) = (steal_ms() - stolen, steal_ms());
+                let stolen_floor = steal_ms() - stolen;
+                let beside = floor_beside_the_simulator(rate_hz, hardened.then_some(&rt), seconds);
+                let stolen = steal_ms();
                 let dir = out.join(format!("{rate_hz}-{hog}-{hardened}"));
                 let Some(d) = daemon(&root, s, seconds, &dir) else { continue };
                 let stolen_daemon = steal_ms() - stolen;
                 let ratio = |a: f64, b: f64| if b > 0.0 { format!("{:.1}×", a / b) } else { "–".into() };
                 println!(
-                    "| {rate_hz} Hz | {} | {} | {} | {} | {}, {} | {stolen_floor:.0} / {stolen_daemon:.0} |",
+                    "| {rate_hz} Hz | {} | {} | {} | {} | {} | {}, {} | {}, {} | {stolen_floor:.0} / {stolen_daemon:.0} |",
                     if hog { "2-core hog" } else { "idle" },
                     if hardened { "hardened" } else { "normal" },
                     f(&fl),
+                    f(&beside),
                     f(&d),
                     ratio(d.p99, fl.p99),
-                    ratio(d.p999, fl.p999)
+                    ratio(d.p999, fl.p999),
+                    ratio(d.p99, beside.p99),
+                    ratio(d.p999, beside.p999)
                 );
             }
         }
