@@ -11,7 +11,8 @@
 //!   with a daemon config of that setting, read back from the daemon's jitter report.
 //!
 //! and prints them with the daemon's ratio to each floor. `cargo bench --bench jitter [--
-//! --seconds S]` (default 10 s per run, about 6 minutes in all). Under `cargo test` it only checks the floor loop briefly.
+//! --seconds S]` (default 10 s per run, about 6 minutes in all). Under `cargo test` it only
+//! checks the floor loop briefly.
 
 use std::path::{Path, PathBuf};
 
@@ -57,12 +58,16 @@ fn floor(rate_hz: u32, rt: Option<&RealtimeConfig>, seconds: f64) -> ipc_types::
     .unwrap()
 }
 
+/// A binary of the workspace: they sit beside this bench's directory (target/<profile>/deps/..).
+fn workspace_binary(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    exe.parent().and_then(|d| d.parent()).unwrap().join(name)
+}
+
 /// The floor with a real-time simulator beside it (its own namespace; nobody answers it, so it
 /// holds and publishes states, as it does for the daemon).
 fn floor_beside_the_simulator(rate_hz: u32, rt: Option<&RealtimeConfig>, seconds: f64) -> ipc_types::Percentiles {
-    let exe = std::env::current_exe().unwrap();
-    let sim = exe.parent().and_then(|d| d.parent()).unwrap().join("ur5e-sim");
-    let mut child = std::process::Command::new(sim)
+    let mut child = std::process::Command::new(workspace_binary("ur5e-sim"))
         .args(["--mode", "realtime"])
         .env(ipc_types::service::NAMESPACE_ENV, format!("isochron-jitter-floor-{}", std::process::id()))
         .env("RUST_LOG", "error")
@@ -112,10 +117,7 @@ fn daemon(root: &Path, s: Setting, seconds: f64, out: &Path) -> Option<ipc_types
     let cfg = out.join("isochrond.toml");
     std::fs::create_dir_all(out).unwrap();
     std::fs::write(&cfg, text).unwrap();
-    // The workspace's binaries sit beside this bench's directory (target/<profile>/deps/..).
-    let exe = std::env::current_exe().unwrap();
-    let ctl = exe.parent().and_then(|d| d.parent()).unwrap().join("isochronctl");
-    let status = std::process::Command::new(ctl)
+    let status = std::process::Command::new(workspace_binary("isochronctl"))
         .current_dir(root)
         .args(["demo", "--mode", "realtime", "--anomaly", "0", "--duration"])
         .arg(seconds.to_string())

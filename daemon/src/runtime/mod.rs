@@ -288,6 +288,15 @@ struct Carry {
     lifecycle: Lifecycle,
 }
 
+impl Carry {
+    /// A state read at `now_ns`: the newest, counted if malformed (the tick then holds on it).
+    fn saw(&mut self, s: RobotState, now_ns: u64) {
+        self.stats.malformed_states += u64::from(!s.is_valid());
+        self.latest = Some(s);
+        self.latest_ns = now_ns;
+    }
+}
+
 /// How the state read went: the wake-up's lateness, when the read began (the stage's start),
 /// and whether the port failed.
 struct Read {
@@ -302,11 +311,7 @@ fn read_state<C: Clock, S: StateInput>(c: &mut Carry, clock: &mut C, states: &mu
     let now = clock.now_ns();
     let mut failed = false;
     match states.latest() {
-        Ok(Some(s)) => {
-            c.stats.malformed_states += u64::from(!s.is_valid());
-            c.latest = Some(s);
-            c.latest_ns = now;
-        }
+        Ok(Some(s)) => c.saw(s, now),
         Ok(None) => {}
         Err(_) => failed = true,
     }
@@ -411,9 +416,7 @@ impl Loop {
             let left = (waited + stale_ns).saturating_sub(clock.now_ns());
             match states.wait_latest(Duration::from_nanos(left)) {
                 Ok(Some(s)) if c.latest.is_none_or(|l| s.seq != l.seq) => {
-                    c.stats.malformed_states += u64::from(!s.is_valid());
-                    c.latest = Some(s);
-                    c.latest_ns = clock.now_ns();
+                    c.saw(s, clock.now_ns());
                     break;
                 }
                 Ok(_) => {}

@@ -178,8 +178,8 @@ struct Cell {
     states: ipc_types::ports::Receiver<ipc_types::RobotState>,
     /// The fastest tool and joint since the last reset.
     peak: (f64, f64),
-    /// While set, the states' simulated time and tool position (the calm tail).
-    calm: Option<(Vec<f64>, Vec<[f64; 3]>)>,
+    /// While set, the states' simulated time and tool x (the calm tail).
+    calm: Option<(Vec<f64>, Vec<f64>)>,
     report: Report,
     started: Instant,
     _node: Node,
@@ -203,9 +203,9 @@ impl Cell {
             let tool = st.tool_vel.iter().map(|v| v * v).sum::<f64>().sqrt();
             let joint = st.qd.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
             self.peak = (self.peak.0.max(tool), self.peak.1.max(joint));
-            if let Some((t, pos)) = self.calm.as_mut() {
+            if let Some((t, x)) = self.calm.as_mut() {
                 t.push(st.sim_time);
-                pos.push(st.tool_pos);
+                x.push(st.tool_pos[0]);
             }
         }
         Ok(())
@@ -236,6 +236,13 @@ impl Cell {
         Ok(())
     }
 
+    /// Sends `during`, waits `secs`, then sends `after`.
+    fn for_a_while(&mut self, during: (ControlKind, f64), secs: f64, after: (ControlKind, f64)) -> Result<()> {
+        self.command(during.0, during.1)?;
+        self.wait(secs)?;
+        self.command(after.0, after.1)
+    }
+
     /// Carries out `fault`; returns when its own disturbance is over.
     fn inject(&mut self, fault: Fault, sims: &mut usize) -> Result<()> {
         match fault {
@@ -244,29 +251,13 @@ impl Cell {
                 self.wait(3.0)
             }
             Fault::ForceNoise => {
-                self.command(ControlKind::ForceNoise, 100.0)?;
-                self.wait(3.0)?;
-                self.command(ControlKind::ForceNoise, 0.0)
+                self.for_a_while((ControlKind::ForceNoise, 100.0), 3.0, (ControlKind::ForceNoise, 0.0))
             }
-            Fault::HoldAndStart => {
-                self.command(ControlKind::Hold, 0.0)?;
-                self.wait(2.0)?;
-                self.command(ControlKind::Start, 0.0)
-            }
-            Fault::SlowMotion => {
-                self.command(ControlKind::SlowMotion, 0.5)?;
-                self.wait(3.0)?;
-                self.command(ControlKind::SlowMotion, 1.0)
-            }
-            Fault::Reshape => {
-                self.command(ControlKind::Reshape, 0.7)?;
-                self.wait(3.0)?;
-                self.command(ControlKind::Reshape, 1.0)
-            }
+            Fault::HoldAndStart => self.for_a_while((ControlKind::Hold, 0.0), 2.0, (ControlKind::Start, 0.0)),
+            Fault::SlowMotion => self.for_a_while((ControlKind::SlowMotion, 0.5), 3.0, (ControlKind::SlowMotion, 1.0)),
+            Fault::Reshape => self.for_a_while((ControlKind::Reshape, 0.7), 3.0, (ControlKind::Reshape, 1.0)),
             Fault::FeedbackOffAndOn => {
-                self.command(ControlKind::Feedback, 0.0)?;
-                self.wait(3.0)?;
-                self.command(ControlKind::Feedback, 1.0)
+                self.for_a_while((ControlKind::Feedback, 0.0), 3.0, (ControlKind::Feedback, 1.0))
             }
             Fault::Reload => {
                 // SAFETY: kill(2) on our own child.
@@ -317,10 +308,9 @@ impl Cell {
         self.drain_ticks()?;
         self.calm = Some((Vec::new(), Vec::new()));
         self.wait(duration - self.started.elapsed().as_secs_f64())?;
-        let (t, pos) = self.calm.take().unwrap_or_default();
+        let (t, x) = self.calm.take().unwrap_or_default();
         let r = &mut self.report;
-        let (from, until) = (t.first().copied().unwrap_or(0.0), t.last().copied().unwrap_or(0.0));
-        r.calm_period_s = isochron::run_metrics::period_between(&t, &pos, from, until + 1e-9);
+        r.calm_period_s = isochron::run_metrics::realised_period(&t, &x);
         r.calm_period_error_pct = r.calm_period_s.map(|p| 100.0 * (p / r.model_period_s - 1.0));
         match r.calm_period_error_pct {
             Some(e) if e.abs() <= 0.1 => {}
