@@ -5,16 +5,16 @@
 //! - the lemniscate of `config/train/lemniscate.toml`: 64 windows × 300 steps, 6 observables,
 //!   a latent of 32 (`lemniscate_transients.toml` has the same shapes).
 //!
-//! Each through the trainer's fused step (`fused`, hand-derived gradients) and through burn's
-//! autodiff (`autodiff`, the reference it is checked against).
+//! Each through the trainer's fused step (`fused`, hand-derived gradients) and, with
+//! `--features burn`, through burn's autodiff (`autodiff`, the reference it is checked against).
 //!
-//! `cargo bench --bench train_step` (`-- lemniscate` for one workload, `-- fused` for one
-//! engine). criterion keeps each figure in `target/criterion/train_step/<name>/new/
+//! `cargo bench --bench train_step` (`-- lemniscate` for one workload; `--features burn --
+//! autodiff` for the reference). criterion keeps each figure in `target/criterion/train_step/<name>/new/
 //! estimates.json`. The PyTorch anchor for the same shapes is
 //! `../shared/bench/torch_train_step.py`; docs/RESULTS.md has both.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use isochron_train::train::{AutodiffTrainer, Trainer};
+use isochron_train::train::Trainer;
 use isochron_train::{Problem, TrainConfig};
 
 #[global_allocator]
@@ -43,13 +43,16 @@ fn bench(c: &mut Criterion) {
                     trainer.step(it, 1e-3)
                 })
             });
-            let mut reference = AutodiffTrainer::new(&pb, 0);
-            group.bench_function(format!("{name}_hidden{hidden}_autodiff"), |b| {
-                b.iter(|| {
-                    it += 1;
-                    reference.step(it, 1e-3)
-                })
-            });
+            #[cfg(feature = "burn")]
+            {
+                let mut reference = isochron_train::reference::AutodiffTrainer::new(&pb, 0);
+                group.bench_function(format!("{name}_hidden{hidden}_autodiff"), |b| {
+                    b.iter(|| {
+                        it += 1;
+                        reference.step(it, 1e-3)
+                    })
+                });
+            }
         }
     }
     group.finish();

@@ -20,7 +20,7 @@ pub fn problem(config: &str, iterations: Option<usize>, hidden: Option<Vec<usize
     Problem::new(cfg, text).expect("problem builds")
 }
 
-/// Trains `pb` and writes the model directory into `dir`; returns the burn-side held-out RMSE.
+/// Trains `pb` and writes the model directory into `dir`; returns the trained network's held-out RMSE.
 pub fn train_and_export(pb: &Problem, dir: &Path) -> (train::Trained, f64) {
     let trained = train::train(pb, pb.cfg.seed, pb.cfg.train.iterations, |_| {}, |_| {}, |_| {});
     let rmse = trained.final_rmse();

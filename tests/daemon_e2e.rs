@@ -176,7 +176,8 @@ fn calibrate_on_a_running_daemon_and_refuse_through_a_cut() {
 /// Real time, both processes, 6 s at 50 Hz: the loop keeps its rate (about 300 ticks and 300
 /// targets taken by the servo), raises no fault once started, and stops cleanly on SIGTERM with
 /// its jitter table. `isochronctl record`, started first, records it without a loss; the
-/// recording replays bit for bit, exports as CSV, and a what-if through another gain differs.
+/// recording replays bit for bit, exports as CSV and in the ROS 2 profile (read back by
+/// rosbags), and a what-if through another gain differs.
 #[test]
 fn realtime_loop_keeps_its_rate_and_stops_cleanly() {
     use std::time::{Duration, Instant};
@@ -318,6 +319,7 @@ fn realtime_loop_keeps_its_rate_and_stops_cleanly() {
             assert!(listed, "{file}: column {col} has no row in columns.csv");
         }
     }
+    crate::python_client::the_ros2_export_reads_back_with_rosbags(&ns, &mcap, dir.path());
 }
 
 /// The demo checks its windows before it starts anything: a cut whose recovery the run would

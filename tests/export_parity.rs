@@ -1,4 +1,4 @@
-//! Exported ONNX graphs, reloaded with tract, agree with the trained burn network; a model card
+//! Exported ONNX graphs, reloaded with tract, agree with the trained network; a model card
 //! that disagrees with its graphs is refused.
 
 use crate::common;
@@ -11,13 +11,13 @@ use isochron_train::artifact;
 fn exported_model_matches_the_trained_network() {
     let pb = common::problem("config/train/limit_cycle_ci.toml", Some(30), Some(vec![32, 32]));
     let dir = tempfile::tempdir().unwrap();
-    let (trained, burn_rmse) = common::train_and_export(&pb, dir.path());
+    let (trained, net_rmse) = common::train_and_export(&pb, dir.path());
 
     let model = PhaseAmplitudeModel::load(dir.path()).unwrap();
     let worst = artifact::check_parity(&model, &pb, &trained).unwrap();
     assert!(worst <= artifact::PARITY_TOLERANCE, "parity {worst}");
 
-    // The tract rollout reproduces the burn held-out RMSE.
+    // The tract rollout reproduces the trained network's held-out RMSE.
     let n = pb.spec.n_obs;
     let steps = pb.cfg.train.horizon;
     let mut sum = 0.0;
@@ -26,7 +26,7 @@ fn exported_model_matches_the_trained_network() {
         sum += trajectory_rmse(&t.data[..steps * n], &pred, n);
     }
     let tract_rmse = sum / pb.test.trajectories.len() as f64;
-    assert!((tract_rmse - burn_rmse).abs() < 1e-4, "tract {tract_rmse} vs burn {burn_rmse}");
+    assert!((tract_rmse - net_rmse).abs() < 1e-4, "tract {tract_rmse} vs the network {net_rmse}");
 
     // The card records what a standalone runtime needs.
     let card = model.card();

@@ -1,8 +1,11 @@
 //! Python against the real processes, in a fresh venv: the client (`clients/python`), its ctypes
-//! mirrors against the Rust layouts, then subscriptions and commands live; and SDU's `ur_rtde`,
-//! a standard RTDE client, streaming from `ur5e-sim --rtde`.
+//! mirrors against the Rust layouts, then subscriptions and commands live; SDU's `ur_rtde`,
+//! a standard RTDE client, streaming from `ur5e-sim --rtde`; `rosbags`, a ROS 2 bag library,
+//! reading a recording exported in the ROS 2 profile; and a Foxglove WebSocket client written
+//! from the protocol on `websockets`, watching `isochronctl view`.
 //!
-//! Needs `python3` with `venv` and PyPI (`iceoryx2` at the crate's version, `ur_rtde`); `.ci/run`
+//! Needs `python3` with `venv` and PyPI (`iceoryx2` at the crate's version, `ur_rtde`,
+//! `rosbags`, `websockets`); `.ci/run`
 //! installs python3-venv where it is missing. The venv lives in the target directory and is
 //! reused; the package itself is reinstalled on every run.
 
@@ -19,9 +22,9 @@ fn run(cmd: &mut Command, what: &str) -> String {
     text
 }
 
-/// `target/python-venv` with iceoryx2 and ur_rtde (created once) and this checkout's package
+/// `target/python-venv` with iceoryx2, ur_rtde, rosbags and websockets (created once) and this checkout's package
 /// (every run), made once per test binary however many tests ask.
-fn venv() -> PathBuf {
+pub(crate) fn venv() -> PathBuf {
     static VENV: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
     VENV.get_or_init(make_venv).clone()
 }
@@ -32,8 +35,9 @@ fn make_venv() -> PathBuf {
     let venv = target.join("python-venv");
     let python = venv.join("bin/python");
     // iceoryx2 at the crate's version; SDU's ur_rtde, the RTDE client most robot code uses, to
-    // check the simulator's RTDE server against.
-    let marker = venv.join("iceoryx2-0.10.0+ur_rtde-1.6.5");
+    // check the simulator's RTDE server against; rosbags, to read the ROS 2 export; websockets,
+    // for a Foxglove client.
+    let marker = venv.join("iceoryx2-0.10.0+ur_rtde-1.6.5+rosbags-0.11.9+websockets-17.4");
     if !marker.exists() {
         let _ = std::fs::remove_dir_all(&venv);
         run(Command::new("python3").args(["-m", "venv"]).arg(&venv), "python3 -m venv (apt-get install python3-venv)");
@@ -46,8 +50,10 @@ fn make_venv() -> PathBuf {
                 "--disable-pip-version-check",
                 "iceoryx2==0.10.0",
                 "ur_rtde==1.6.5",
+                "rosbags==0.11.9",
+                "websockets==17.4",
             ]),
-            "pip install iceoryx2==0.10.0 ur_rtde==1.6.5",
+            "pip install iceoryx2==0.10.0 ur_rtde==1.6.5 rosbags==0.11.9 websockets==17.4",
         );
         std::fs::write(&marker, "").unwrap();
     }
@@ -176,4 +182,134 @@ r.disconnect()
     for k in 0..6 {
         assert!((q[k] - ur5e::HOME[k]).abs() < 0.05, "joint {k}: ur_rtde {} vs home {}", q[k], ur5e::HOME[k]);
     }
+}
+
+/// `isochronctl export --ros2` of the recording `mcap`, read back by rosbags (`tests/ros2_bag.py`):
+/// the topics with their ROS 2 types, every robot state on `/joint_states` with the driver's
+/// joint names and the recorded q, q̇, τ and stamps to the bit, the tool pose in `world`, every
+/// target and every tick.
+pub(crate) fn the_ros2_export_reads_back_with_rosbags(ns: &common::Namespace, mcap: &Path, dir: &Path) {
+    use isochron_record::ros2::{JOINT_NAMES, WORLD_FRAME};
+    let out = dir.join("run-ros2.mcap");
+    let (code, text) = ns.ctl(&["export", mcap.to_str().unwrap(), "--ros2", out.to_str().unwrap()], "2");
+    assert_eq!(code, 0, "{text}");
+    assert!(text.contains("/joint_states "), "{text}");
+    let json = run(Command::new(venv()).arg(common::repo().join("tests/ros2_bag.py")).arg(&out), "rosbags");
+    let bag: serde_json::Value =
+        serde_json::from_str(json.trim()).unwrap_or_else(|e| panic!("{e}: {}", &json[..json.len().min(2000)]));
+    let rec = isochron_record::Recording::read(mcap).unwrap();
+    let topics = &bag["topics"];
+    for (topic, ty, n) in [
+        ("/joint_states", "sensor_msgs/msg/JointState", rec.states.len()),
+        ("/isochron/tool_pose", "geometry_msgs/msg/PoseStamped", rec.states.len()),
+        ("/isochron/joint_targets", "sensor_msgs/msg/JointState", rec.targets.len()),
+        ("/isochron/tick", "isochron_msgs/msg/Tick", rec.ticks.len()),
+    ] {
+        assert_eq!(topics[topic]["type"], ty, "{topics}");
+        assert_eq!(topics[topic]["count"].as_u64(), Some(n as u64), "{topic}: {topics}");
+    }
+    assert!(rec.states.len() > 100, "{} states", rec.states.len());
+    // null: NaN (JSON has none), e.g. a holding tick's desired observation.
+    let floats = |v: &serde_json::Value| -> Vec<f64> {
+        v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect()
+    };
+    let bits = |v: &[f64]| -> Vec<u64> {
+        v.iter().map(|x| if x.is_nan() { f64::NAN.to_bits() } else { x.to_bits() }).collect()
+    };
+    for (s, js) in rec.states.iter().zip(bag["joint_states"].as_array().unwrap()) {
+        assert_eq!(js["name"], serde_json::json!(JOINT_NAMES));
+        assert_eq!(floats(&js["position"]), s.msg.q, "state {}", s.msg.seq);
+        assert_eq!(floats(&js["velocity"]), s.msg.qd);
+        assert_eq!(floats(&js["effort"]), s.msg.tau);
+        assert_eq!(js["stamp"].as_u64(), Some(s.publish_time));
+        assert_eq!(js["log_time"].as_u64(), Some(s.log_time));
+    }
+    for (s, pose) in rec.states.iter().zip(bag["tool_pose"].as_array().unwrap()) {
+        let [w, x, y, z] = s.msg.tool_quat;
+        assert_eq!(pose["frame"], WORLD_FRAME);
+        assert_eq!(floats(&pose["position"]), s.msg.tool_pos);
+        assert_eq!(floats(&pose["orientation"]), [x, y, z, w]);
+    }
+    for (t, js) in rec.targets.iter().zip(bag["joint_targets"].as_array().unwrap()) {
+        assert_eq!(floats(&js["position"]), t.msg.q, "target {}", t.msg.seq);
+        assert_eq!(floats(&js["velocity"]), t.msg.qd);
+    }
+    for (t, tick) in rec.ticks.iter().zip(bag["ticks"].as_array().unwrap()) {
+        let phases = t.msg.phases as usize;
+        assert_eq!(tick["seq"].as_u64(), Some(t.msg.seq));
+        assert_eq!(floats(&tick["phase"]), t.msg.latent[..phases]);
+        assert_eq!(
+            bits(&floats(&tick["desired"])),
+            bits(&t.msg.desired[..t.msg.obs_dim as usize]),
+            "tick {}",
+            t.msg.seq
+        );
+    }
+}
+
+/// `isochronctl view` beside a real-time simulator and daemon, watched for 3 s by a Foxglove
+/// WebSocket client written from the protocol (`tests/foxglove_view.py`): the SDK's
+/// subprotocol, the recorder's JSON channels with their schema names and Foxglove's
+/// well-known schemas for the 3D panel, every channel streaming at its rate, the ticks in
+/// order with the latent phase advancing at the model's ω; and a clean stop on SIGINT.
+#[test]
+fn a_foxglove_client_watches_the_live_view() {
+    let python = venv();
+    let ns = common::Namespace::new("view");
+    let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime"]);
+    let _daemon = ns.spawn_daemon(&["--mode", "realtime"]);
+    common::wait_for(|| (ns.ctl(&["status"], "1").0 == 0).then_some(()), Duration::from_secs(20))
+        .expect("the daemon answers");
+    let (code, text) = ns.ctl(&["start"], "2");
+    assert_eq!(code, 0, "{text}");
+    let mut view = common::Child(
+        ns.command("isochronctl")
+            .args(["view", "--port", "0"])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(view.0.stderr.as_mut().unwrap()), &mut line).unwrap();
+    let url = line.split_whitespace().find(|w| w.starts_with("ws://")).unwrap_or_else(|| panic!("{line}"));
+    // Past the start's 1 s speed ramp.
+    std::thread::sleep(Duration::from_millis(1500));
+    let json = run(Command::new(&python).arg(common::repo().join("tests/foxglove_view.py")).args([url, "3"]), "client");
+    let seen: serde_json::Value = serde_json::from_str(json.trim()).unwrap_or_else(|e| panic!("{e}: {json}"));
+    assert_eq!(seen["subprotocol"], "foxglove.sdk.v1");
+    assert_eq!(seen["server"], "isochron");
+    let channels = &seen["channels"];
+    for (topic, encoding, schema) in [
+        ("robot/state", "json", "isochron.RobotState"),
+        ("controller/ticks", "json", "isochron.TickRecord"),
+        ("telemetry", "json", "isochron.Telemetry"),
+        ("/tf", "protobuf", "foxglove.FrameTransforms"),
+        ("/isochron/paths", "protobuf", "foxglove.SceneUpdate"),
+    ] {
+        assert_eq!(channels[topic]["encoding"], encoding, "{topic}: {channels}");
+        assert_eq!(channels[topic]["schemaName"], schema, "{topic}: {channels}");
+    }
+    // 3 s at 500 Hz states, 50 Hz ticks and transforms, 5 Hz paths, 1 Hz telemetry.
+    let received = &seen["received"];
+    for (topic, at_least) in
+        [("robot/state", 1000), ("controller/ticks", 100), ("/tf", 100), ("/isochron/paths", 10), ("telemetry", 1)]
+    {
+        assert!(received[topic].as_u64() >= Some(at_least), "{topic}: {received}");
+    }
+    let ticks = seen["ticks"].as_array().unwrap();
+    let seqs: Vec<u64> = ticks.iter().map(|t| t["seq"].as_u64().unwrap()).collect();
+    assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1), "ticks in order, none lost: {seqs:?}");
+    let (first, last) = (&ticks[0], &ticks[ticks.len() - 1]);
+    let dt = (last["log_time"].as_u64().unwrap() - first["log_time"].as_u64().unwrap()) as f64 * 1e-9;
+    let rate = (last["phase"].as_f64().unwrap() - first["phase"].as_f64().unwrap()) / dt;
+    let omega = std::f64::consts::TAU / 5.0;
+    println!("received in 3 s: {received}; phase {rate:.4} rad/s against ω {omega:.4}");
+    assert!((rate / omega - 1.0).abs() < 0.05, "the phase advances at {rate:.4} rad/s, the model's ω {omega:.4}");
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(view.0.id() as i32, libc::SIGINT) };
+    assert!(common::wait_exit(&mut view, Duration::from_secs(10)).success());
+    let mut out = String::new();
+    std::io::Read::read_to_string(view.0.stdout.as_mut().unwrap(), &mut out).unwrap();
+    assert!(out.starts_with("served "), "{out}");
 }

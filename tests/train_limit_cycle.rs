@@ -3,8 +3,8 @@
 
 use crate::common;
 
-/// Measured: seed 1, config/train/limit_cycle_ci.toml gives 0.1259 here (0.1228 when the
-/// trainer stepped through burn's autodiff; an untrained network gives about 0.35); the bound
+/// Measured: seed 1, config/train/limit_cycle_ci.toml gives 0.1259 here (an untrained
+/// network gives about 0.35); the bound
 /// leaves headroom for floating-point differences between machines.
 const THRESHOLD: f64 = 0.15;
 

@@ -9,6 +9,7 @@ mod demo;
 mod procs;
 mod recording;
 mod soak;
+mod view;
 
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -100,8 +101,11 @@ enum Command {
     /// Record every service (states, targets, ticks, telemetry, commands) to MCAP; start it
     /// before isochrond to make the recording replayable.
     Record(recording::RecordArgs),
-    /// Export a recording as CSV files.
+    /// Export a recording as CSV files, or in MCAP's ROS 2 profile.
     Export(recording::ExportArgs),
+    /// Serve the live run to Foxglove over its WebSocket protocol: the recorder's channels
+    /// (states, ticks, telemetry) and the tool's frame and paths for the 3D panel.
+    View(view::ViewArgs),
     /// Replay a recording through the controller it recorded (bit for bit), or a what-if
     /// through another model or gain.
     Replay(recording::ReplayArgs),
@@ -256,6 +260,7 @@ fn main() -> ExitCode {
         }
         Command::Record(a) => Some(("record", recording::record(a))),
         Command::Export(a) => Some(("export", recording::export(a))),
+        Command::View(a) => Some(("view", view::view(a))),
         Command::Replay(a) => Some(("replay", recording::replay(a, cli.json))),
         Command::Layouts => Some(("layouts", print_json(&ipc_types::layouts()))),
         Command::Services => Some(("services", print_json(&ipc_types::service::SPECS))),
@@ -287,6 +292,7 @@ fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
         | Command::Soak(_)
         | Command::Record(_)
         | Command::Export(_)
+        | Command::View(_)
         | Command::Replay(_)
         | Command::Layouts
         | Command::Services => {

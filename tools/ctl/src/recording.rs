@@ -26,13 +26,19 @@ pub struct RecordArgs {
 }
 
 #[derive(Args)]
+#[command(group(clap::ArgGroup::new("to").required(true).multiple(true).args(["csv", "ros2"])))]
 pub struct ExportArgs {
     /// The recording.
     pub recording: PathBuf,
     /// Write states.csv, targets.csv, ticks.csv and commands.csv here, and columns.csv: every
     /// column with its unit.
-    #[arg(long)]
-    pub csv: PathBuf,
+    #[arg(long, value_name = "DIR")]
+    pub csv: Option<PathBuf>,
+    /// Write the recording in MCAP's ROS 2 profile to this file: /joint_states
+    /// (sensor_msgs/msg/JointState), /isochron/tool_pose (geometry_msgs/msg/PoseStamped),
+    /// /isochron/joint_targets and /isochron/tick, for ROS 2 bag tools and Foxglove.
+    #[arg(long, value_name = "FILE")]
+    pub ros2: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -70,8 +76,15 @@ pub fn record(a: &RecordArgs) -> Result<ExitCode> {
 
 pub fn export(a: &ExportArgs) -> Result<ExitCode> {
     let rec = Recording::read(&a.recording)?;
-    for f in isochron_record::export::export_csv(&rec, &a.csv)? {
-        println!("{}", f.display());
+    if let Some(dir) = &a.csv {
+        for f in isochron_record::export::export_csv(&rec, dir)? {
+            println!("{}", f.display());
+        }
+    }
+    if let Some(path) = &a.ros2 {
+        let summary = isochron_record::ros2::export_ros2(&rec, path)?;
+        let topics: Vec<String> = summary.messages.iter().map(|(t, n)| format!("{t} {n}")).collect();
+        println!("{} (ROS 2 profile: {})", path.display(), topics.join(", "));
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -5,6 +5,8 @@
 //!   lost messages by their sequence numbers.
 //! - [`reader`]: reads a recording back into the wire types.
 //! - [`export`]: CSV files for spreadsheets and scripts.
+//! - [`ros2`]: the recording in MCAP's ROS 2 profile (CDR with `ros2msg` schemas), for ROS 2
+//!   bag tools.
 //! - [`replay`]: the recorded states through the controller the recording's manifest
 //!   describes, target by target against what was sent; or a what-if through another model or
 //!   gain.
@@ -18,6 +20,7 @@ pub mod export;
 pub mod reader;
 pub mod recorder;
 pub mod replay;
+pub mod ros2;
 pub mod schema;
 
 pub use reader::Recording;

@@ -15,6 +15,9 @@ use crate::topic;
 pub struct Logged<T> {
     /// Receive time, Unix ns.
     pub log_time: u64,
+    /// Send time, Unix ns: the sender's stamp shifted to Unix time, or the receive time for
+    /// messages without a stamp.
+    pub publish_time: u64,
     /// The message.
     pub msg: T,
 }
@@ -53,23 +56,37 @@ impl Recording {
             mcap::MessageStream::new(&bytes).with_context(|| format!("{} is not an MCAP file", path.display()))?;
         for m in stream {
             let m = m.with_context(|| format!("{}: a damaged record", path.display()))?;
-            let (t, data, topic) = (m.log_time, &m.data[..], m.channel.topic.as_str());
+            let (t, p, data, topic) = (m.log_time, m.publish_time, &m.data[..], m.channel.topic.as_str());
             match topic {
-                topic::STATE => {
-                    r.states.push(Logged { log_time: t, msg: parse::<StateMsg>(data, topic, path)?.to_wire()? })
+                topic::STATE => r.states.push(Logged {
+                    log_time: t,
+                    publish_time: p,
+                    msg: parse::<StateMsg>(data, topic, path)?.to_wire()?,
+                }),
+                topic::TARGET => r.targets.push(Logged {
+                    log_time: t,
+                    publish_time: p,
+                    msg: parse::<TargetMsg>(data, topic, path)?.to_wire()?,
+                }),
+                topic::TICKS => r.ticks.push(Logged {
+                    log_time: t,
+                    publish_time: p,
+                    msg: parse::<TickMsg>(data, topic, path)?.to_wire()?,
+                }),
+                topic::TELEMETRY => {
+                    r.telemetry.push(Logged { log_time: t, publish_time: p, msg: parse(data, topic, path)? })
                 }
-                topic::TARGET => {
-                    r.targets.push(Logged { log_time: t, msg: parse::<TargetMsg>(data, topic, path)?.to_wire()? })
+                topic::SIM_COMMAND => {
+                    r.sim_commands.push(Logged { log_time: t, publish_time: p, msg: parse(data, topic, path)? })
                 }
-                topic::TICKS => {
-                    r.ticks.push(Logged { log_time: t, msg: parse::<TickMsg>(data, topic, path)?.to_wire()? })
+                topic::CONTROL_LOG => r.commands.push(Logged {
+                    log_time: t,
+                    publish_time: p,
+                    msg: parse::<CommandMsg>(data, topic, path)?.to_wire(),
+                }),
+                topic::MANIFEST => {
+                    r.manifests.push(Logged { log_time: t, publish_time: p, msg: parse(data, topic, path)? })
                 }
-                topic::TELEMETRY => r.telemetry.push(Logged { log_time: t, msg: parse(data, topic, path)? }),
-                topic::SIM_COMMAND => r.sim_commands.push(Logged { log_time: t, msg: parse(data, topic, path)? }),
-                topic::CONTROL_LOG => {
-                    r.commands.push(Logged { log_time: t, msg: parse::<CommandMsg>(data, topic, path)?.to_wire() })
-                }
-                topic::MANIFEST => r.manifests.push(Logged { log_time: t, msg: parse(data, topic, path)? }),
                 _ => {} // another tool's channel: not ours to read
             }
         }

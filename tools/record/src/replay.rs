@@ -293,7 +293,7 @@ mod tests {
     use ipc_types::TickRecord;
 
     fn ticks(from: u64) -> Recording {
-        let tick = |seq| Logged { log_time: 0, msg: TickRecord { seq, ..Default::default() } };
+        let tick = |seq| Logged { log_time: 0, publish_time: 0, msg: TickRecord { seq, ..Default::default() } };
         Recording { ticks: vec![tick(from), tick(from + 1)], ..Default::default() }
     }
 

@@ -6,13 +6,11 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
-use burn::tensor::{Device, Tensor, TensorData};
 use isochron::card::{CARD_FORMAT, Estimation, ModelCard, Network, Normalisation, Training};
 use isochron::{PhaseAmplitudeModel, latent::phase};
 
 use crate::export;
 use crate::loss::Terms;
-use crate::net::to_vec;
 use crate::problem::Problem;
 use crate::train::Trained;
 
@@ -107,25 +105,22 @@ fn write_history(dir: &Path, tr: &Trained) -> Result<()> {
     Ok(())
 }
 
-/// Compares tract's encoder and decoder with the burn network on every held-out sample.
+/// Compares tract's encoder and decoder with the trained network on every held-out sample.
 pub fn check_parity(model: &PhaseAmplitudeModel, pb: &Problem, tr: &Trained) -> Result<f64> {
     let (n, m, p) = (pb.spec.n_obs, pb.spec.latent_dim, pb.spec.phases);
-    let device = Device::flex();
-    let net = burn::module::Module::valid(&tr.net);
     let xs: Vec<f64> = pb.test.trajectories.iter().flat_map(|t| t.data.iter().copied()).take(20_000 * n).collect();
-    let rows = xs.len() / n;
     let xn: Vec<f32> = xs.iter().enumerate().map(|(j, v)| ((v - pb.mean[j % n]) / pb.std[j % n]) as f32).collect();
-    let z_burn = to_vec(net.encode(Tensor::from_data(TensorData::new(xn, [rows, n]), &device), p));
+    let z_net = tr.net.encode(&xn, p);
     let xs32: Vec<f32> = xs.iter().map(|&v| v as f32).collect();
     let z_tract = model.encode_batch(&xs32)?;
     let mut worst: f64 = 0.0;
-    for (j, (a, b)) in z_burn.iter().zip(&z_tract).enumerate() {
+    for (j, (a, b)) in z_net.iter().zip(&z_tract).enumerate() {
         let d = if j % m < p { phase::shortest(*a as f64, *b as f64).abs() } else { (a - b).abs() as f64 };
         worst = worst.max(d);
     }
-    let x_burn = to_vec(net.decode(Tensor::from_data(TensorData::new(z_burn.clone(), [rows, m]), &device), p));
-    let x_tract = model.decode_batch(&z_burn)?;
-    for (j, (a, b)) in x_burn.iter().zip(&x_tract).enumerate() {
+    let x_net = tr.net.decode(&z_net, p);
+    let x_tract = model.decode_batch(&z_net)?;
+    for (j, (a, b)) in x_net.iter().zip(&x_tract).enumerate() {
         let physical = *a as f64 * pb.std[j % n] + pb.mean[j % n];
         worst = worst.max((physical - *b as f64).abs() / pb.std[j % n]);
     }

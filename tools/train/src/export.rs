@@ -13,28 +13,14 @@ use tract_onnx::pb::{
     type_proto::Value as TypeValue,
 };
 
-use crate::net::{Dense, NetSpec, PaNet, to_vec};
+use crate::net::{Dense, NetSpec, PaNet};
 
 pub const OPSET: i64 = 17;
 const IR_VERSION: i64 = 8;
 const FLOAT: i32 = pb::tensor_proto::DataType::Float as i32;
 const INT64: i32 = pb::tensor_proto::DataType::Int64 as i32;
 
-/// Dense weights as plain numbers: w row-major [d_in, d_out].
-struct Weights {
-    d_in: usize,
-    d_out: usize,
-    w: Vec<f32>,
-    b: Vec<f32>,
-}
-
-impl Weights {
-    fn of(layer: &Dense) -> Self {
-        let w = to_vec(layer.w.val());
-        let b = to_vec(layer.b.val());
-        Self { d_in: w.len() / b.len(), d_out: b.len(), w, b }
-    }
-
+impl Dense {
     /// The sub-layer made of the given output columns.
     fn columns(&self, cols: &[usize]) -> Self {
         let mut w = Vec::with_capacity(self.d_in * cols.len());
@@ -100,14 +86,14 @@ impl Builder {
         out
     }
 
-    fn dense(&mut self, x: &str, l: &Weights) -> String {
+    fn dense(&mut self, x: &str, l: &Dense) -> String {
         let w = self.floats("w", &[l.d_in, l.d_out], &l.w);
         let b = self.floats("b", &[l.d_out], &l.b);
         let y = self.op("MatMul", &[x, &w], vec![]);
         self.op("Add", &[&y, &b], vec![])
     }
 
-    fn mlp(&mut self, mut x: String, layers: &[Weights]) -> String {
+    fn mlp(&mut self, mut x: String, layers: &[Dense]) -> String {
         for l in layers {
             let y = self.dense(&x, l);
             x = self.op("Relu", &[&y], vec![]);
@@ -199,8 +185,7 @@ pub fn onnx_bytes(net: &PaNet, spec: &NetSpec, mean: &[f64], std: &[f64]) -> (Ve
     let (n, p, m) = (spec.n_obs, spec.phases, spec.latent_dim);
 
     // Encoder.
-    let layers: Vec<Weights> = net.encoder.layers.iter().map(Weights::of).collect();
-    let (last, hidden) = layers.split_last().expect("an MLP has a last layer");
+    let (last, hidden) = net.encoder.layers.split_last().expect("an MLP has a last layer");
     let mut e = Builder::default();
     let mu = e.floats("mean", &[n], &mean);
     let sd = e.floats("std", &[n], &std);
@@ -225,8 +210,7 @@ pub fn onnx_bytes(net: &PaNet, spec: &NetSpec, mean: &[f64], std: &[f64]) -> (Ve
     let encoder = e.finish("isochron_encoder", ("x", n), ("z", &z, m));
 
     // Decoder.
-    let layers: Vec<Weights> = net.decoder.layers.iter().map(Weights::of).collect();
-    let (last, hidden) = layers.split_last().expect("an MLP has a last layer");
+    let (last, hidden) = net.decoder.layers.split_last().expect("an MLP has a last layer");
     let mut d = Builder::default();
     let axes = d.ints("axes", &[1]);
     let (p0, p1, p2) = (d.ints("start", &[0]), d.ints("end", &[p as i64]), d.ints("end", &[m as i64]));

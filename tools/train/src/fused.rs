@@ -9,15 +9,14 @@
 //! bias and ReLU run in place on the products' outputs; the loss gradients are written in one
 //! pass; and the two cores each take half the windows, with their own buffers.
 //!
-//! [`crate::loss::loss`] with burn's autodiff stays the reference: the tests check this step's
-//! loss values and every parameter's gradient against it on fixed batches.
-
-use burn::module::Param;
-use burn::tensor::{Device, TensorData};
+//! The tests check its loss values by hand and its gradient by central differences; with
+//! `--features burn`, `crate::reference` (burn's autodiff of the same losses) checks every
+//! parameter's gradient entry on fixed batches.
 
 use crate::config::LossSwitches;
+use crate::linalg::{View, matmul};
 use crate::loss::{LossTables, Terms};
-use crate::net::{Dense, Mlp, NetSpec, PaNet, to_vec};
+use crate::net::{Dense, Mlp, NetSpec, PaNet};
 
 /// One batch of training windows and its noise draws, flat and row-major (the shapes of
 /// [`crate::loss::Batch`]).
@@ -64,46 +63,42 @@ impl Params {
             mlp.layers
                 .iter()
                 .map(|l| {
-                    let [d_in, d_out] = l.w.val().dims();
                     let w = values.len();
-                    values.extend(to_vec(l.w.val()));
+                    values.extend(&l.w);
                     let b = values.len();
-                    values.extend(to_vec(l.b.val()));
-                    LayerAt { w, b, d_in, d_out }
+                    values.extend(&l.b);
+                    LayerAt { w, b, d_in: l.d_in, d_out: l.d_out }
                 })
                 .collect()
         };
         let enc = take(&net.encoder, &mut values);
         let dec = take(&net.decoder, &mut values);
-        let (s, s2) = net.scales();
         let s_enc = values.len();
-        values.push(s as f32);
+        values.push(net.encoder_scale);
         let s_dec = values.len();
-        values.push(s2 as f32);
+        values.push(net.decoder_scale);
         Self { values, enc, dec, s_enc, s_dec }
     }
 
-    /// A burn network with these parameters (for evaluation and export).
-    pub fn to_net(&self, device: &Device) -> PaNet {
+    /// The network with these parameters (for evaluation and export).
+    pub fn to_net(&self) -> PaNet {
         let v = &self.values;
         let mlp = |layers: &[LayerAt]| Mlp {
             layers: layers
                 .iter()
                 .map(|l| Dense {
-                    w: Param::from_data(
-                        TensorData::new(v[l.w..l.w + l.d_in * l.d_out].to_vec(), [l.d_in, l.d_out]),
-                        device,
-                    ),
-                    b: Param::from_data(TensorData::new(v[l.b..l.b + l.d_out].to_vec(), [l.d_out]), device),
+                    w: v[l.w..l.w + l.d_in * l.d_out].to_vec(),
+                    b: v[l.b..l.b + l.d_out].to_vec(),
+                    d_in: l.d_in,
+                    d_out: l.d_out,
                 })
                 .collect(),
         };
-        let scalar = |i: usize| Param::from_data(TensorData::new(vec![v[i]], [1]), device);
         PaNet {
             encoder: mlp(&self.enc),
             decoder: mlp(&self.dec),
-            encoder_scale: scalar(self.s_enc),
-            decoder_scale: scalar(self.s_dec),
+            encoder_scale: v[self.s_enc],
+            decoder_scale: v[self.s_dec],
         }
     }
 
@@ -161,70 +156,6 @@ impl Adam {
             *v = *v * Self::BETA_2 + g * g * (1.0 - Self::BETA_2);
             *p -= lr * (*m * factor / (v.sqrt() + eps));
         }
-    }
-}
-
-/// A row-major or transposed view of a matrix for [`matmul`].
-#[derive(Clone, Copy)]
-struct View<'a> {
-    data: &'a [f32],
-    /// Distance between rows, between columns.
-    rs: usize,
-    cs: usize,
-}
-
-impl<'a> View<'a> {
-    /// `data` as a row-major matrix of `cols` columns.
-    fn rows(data: &'a [f32], cols: usize) -> Self {
-        Self { data, rs: cols, cs: 1 }
-    }
-    /// The transpose of `data` read as a row-major matrix of `cols` columns.
-    fn transposed(data: &'a [f32], cols: usize) -> Self {
-        Self { data, rs: 1, cs: cols }
-    }
-    fn holds(&self, rows: usize, cols: usize) -> bool {
-        rows == 0 || cols == 0 || (rows - 1) * self.rs + (cols - 1) * self.cs < self.data.len()
-    }
-}
-
-/// dst [m, n] (row-major) = a [m, k] · b [k, n], or dst += a · b when `accumulate`; on the
-/// calling thread (the step runs its lanes in parallel instead).
-fn matmul(dst: &mut [f32], accumulate: bool, a: View, b: View, m: usize, k: usize, n: usize) {
-    assert!(dst.len() >= m * n && a.holds(m, k) && b.holds(k, n), "matmul: a view outside its buffer");
-    if m == 0 || n == 0 {
-        return;
-    }
-    if k == 0 {
-        if !accumulate {
-            dst[..m * n].fill(0.0);
-        }
-        return;
-    }
-    // SAFETY: the assert above keeps every element gemm reads (a, b: (m−1)·rs + (k−1)·cs and
-    // the like) and writes (dst: m·n, row-major) inside its slice; dst is borrowed mutably, so
-    // it aliases neither input.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
-            accumulate,
-            a.data.as_ptr(),
-            a.cs as isize,
-            a.rs as isize,
-            b.data.as_ptr(),
-            b.cs as isize,
-            b.rs as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        )
     }
 }
 
@@ -676,36 +607,34 @@ fn windows_loss_and_grad(
 }
 
 #[cfg(test)]
-mod tests {
-    //! The fused step against burn's autodiff of [`crate::loss::loss`] on fixed batches: the six
-    //! loss values, and every parameter's gradient to 1e-5 of that tensor's largest entry; and
-    //! Adam against burn's.
+pub(crate) mod tests {
+    //! The fused step checked without another implementation: its six loss values against a
+    //! scalar re-computation from the network's own encoder and decoder outputs, its gradient
+    //! against central differences of its own loss along random directions in each parameter
+    //! tensor, a batch split into groups against the same batch in halves, and Adam against
+    //! its update rule in f64. With `--features burn`, `crate::reference` also checks every
+    //! gradient entry against burn's autodiff.
 
-    use burn::optim::{AdamConfig, GradientsParams};
-    use burn::tensor::Tensor;
     use rand::{Rng, SeedableRng, rngs::StdRng};
 
     use super::*;
-    use crate::loss::{Batch, LossConsts, loss};
 
-    fn spec() -> NetSpec {
+    pub(crate) fn spec() -> NetSpec {
         NetSpec { n_obs: 3, phases: 2, latent_dim: 5, hidden: vec![7, 6] }
     }
 
-    /// A network with non-trivial biases and scales, on `device`.
-    fn net(device: &Device) -> PaNet {
-        let mut net = PaNet::init(&spec(), 11, device);
+    /// A network with non-trivial biases and scales.
+    pub(crate) fn net() -> PaNet {
+        let mut net = PaNet::init(&spec(), 11);
         for layer in net.encoder.layers.iter_mut().chain(net.decoder.layers.iter_mut()) {
-            let n = layer.b.val().dims()[0];
-            let b: Vec<f32> = (0..n).map(|i| 0.1 * ((i % 3) as f32 - 0.8)).collect();
-            layer.b = Param::from_data(TensorData::new(b, [n]), device);
+            layer.b.iter_mut().enumerate().for_each(|(i, b)| *b = 0.1 * ((i % 3) as f32 - 0.8));
         }
-        net.encoder_scale = Param::from_data(TensorData::new(vec![1.2f32], [1]), device);
-        net.decoder_scale = Param::from_data(TensorData::new(vec![0.9f32], [1]), device);
+        net.encoder_scale = 1.2;
+        net.decoder_scale = 0.9;
         net
     }
 
-    fn draws(b: usize, h: usize, seed: u64) -> Draws {
+    pub(crate) fn draws(b: usize, h: usize, seed: u64) -> Draws {
         let m = spec().latent_dim;
         let mut rng = StdRng::seed_from_u64(seed);
         let mut uniform = |len: usize, scale: f32| (0..len).map(|_| scale * rng.random_range(-1.0f32..1.0)).collect();
@@ -725,90 +654,196 @@ mod tests {
         }
     }
 
-    fn tables(h: usize) -> LossTables {
+    pub(crate) fn tables(h: usize) -> LossTables {
         LossTables::new(&spec(), h, 0.9, 0.7, &[2.0, 5.0], &[3.0, 1.0, 0.5], 0.1)
     }
 
+    const ALL: LossSwitches =
+        LossSwitches { rec: true, enc: true, dec: true, lat: true, rec_diff: true, dec_diff: true };
+
+    /// The six terms of a tiny batch whose encoded phases cross the branch cut, against the
+    /// paper's sums in f64 from the network's own h and ζ: the weights, the ranges of k, κ,
+    /// the λ-scaled c_k, the unwrapping with the learned scale and the noise draws.
     #[test]
-    fn the_fused_gradient_is_autodiffs_for_every_parameter() {
-        // 5 windows of 9 samples: two lanes (2 and 3 windows), each a single group.
-        let (b, h) = (5, 9);
-        let device = Device::flex().autodiff();
-        let net = net(&device);
-        let k = tables(h);
-        let all = LossSwitches { rec: true, enc: true, dec: true, lat: true, rec_diff: true, dec_diff: true };
-        let some = LossSwitches { enc: false, rec_diff: false, ..all };
-        for (seed, on) in [(1, all), (2, all), (3, some)] {
-            let d = draws(b, h, seed);
-            let batch = Batch::new(&d, h, spec().latent_dim, spec().n_obs, &device);
-            let (total, terms) = loss(&net, &spec(), &LossConsts::new(&k, &device), &batch, on);
-            let want_total = to_vec(total.clone().detach())[0] as f64;
-            let grads = total.backward();
-
-            let params = Params::from_net(&net);
-            let mut work = Workspace::default();
-            let (got_total, got_terms) = loss_and_grad(&params, &spec(), &k, &d, on, &mut work);
-            for ((name, got), want) in Terms::NAMES.iter().zip(got_terms.values()).zip(terms.values()) {
-                assert!((got - want).abs() <= 1e-5 * want.abs().max(1e-3), "seed {seed}, {name}: {got} vs {want}");
-            }
-            assert!((got_total - want_total).abs() <= 1e-5 * want_total, "total {got_total} vs {want_total}");
-
-            let mut want = Vec::new();
-            let mut push = |t: Option<Vec<f32>>, len: usize| want.extend(t.unwrap_or(vec![0.0; len]));
-            for mlp in [&net.encoder, &net.decoder] {
-                for l in &mlp.layers {
-                    let [i, o] = l.w.val().dims();
-                    push(l.w.val().grad(&grads).map(to_vec), i * o);
-                    push(l.b.val().grad(&grads).map(to_vec), o);
-                }
-            }
-            push(net.encoder_scale.val().grad(&grads).map(to_vec), 1);
-            push(net.decoder_scale.val().grad(&grads).map(to_vec), 1);
-            assert_eq!(want.len(), work.grad.len());
-            for (name, range) in params.ranges() {
-                let (got, want) = (&work.grad[range.clone()], &want[range]);
-                let scale = want.iter().fold(0f32, |a, v| a.max(v.abs()));
-                assert!(scale > 0.0 || !on.enc, "seed {seed}: {name} has a gradient");
-                for (j, (g, w)) in got.iter().zip(want).enumerate() {
-                    assert!((g - w).abs() <= 1e-5 * scale.max(1e-6), "seed {seed}, {name}[{j}]: {g} vs autodiff {w}");
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn a_batch_in_several_groups_per_lane_has_the_same_gradient() {
-        // H = 100 makes groups of 5 windows: each lane of 6 windows runs a group of 5 and one
-        // of 1, and their gradients add up to autodiff's over the whole batch.
-        let (b, h) = (12, 100);
-        assert_eq!(GROUP_SAMPLES / h, 5);
-        let device = Device::flex().autodiff();
-        let net = net(&device);
-        let k = tables(h);
-        let on = LossSwitches { rec: true, enc: true, dec: true, lat: true, rec_diff: true, dec_diff: true };
-        let d = draws(b, h, 5);
-        let batch = Batch::new(&d, h, spec().latent_dim, spec().n_obs, &device);
-        let (total, terms) = loss(&net, &spec(), &LossConsts::new(&k, &device), &batch, on);
-        let grads = total.backward();
+    fn each_term_matches_a_hand_computation() {
+        const B: usize = 2;
+        const H: usize = 8;
+        const N: usize = 2;
+        const M: usize = 2;
+        const P: usize = 1;
+        const GAMMA: f64 = 0.9;
+        const KAPPA: f64 = 0.7;
+        const OMEGA: f64 = 2.0;
+        const LAMBDA: f64 = 3.0;
+        const DT: f64 = 0.1;
+        let spec = NetSpec { n_obs: N, phases: P, latent_dim: M, hidden: vec![6] };
+        // Windows along circles of the observation plane, so that the encoded phase turns
+        // with them; the first seed whose phases cross the branch cut exercises unwrapping.
+        let xs: Vec<f32> = (0..B * H)
+            .flat_map(|i| {
+                let (b, k) = (i / H, i % H);
+                let th = 0.9 * k as f64 + 1.3 * b as f64;
+                [(2.0 * th.cos()) as f32, (2.0 * th.sin() + 0.3) as f32]
+            })
+            .collect();
+        let scale = 1.2f32;
+        let rows = |v: Vec<f32>, width: usize| -> Vec<Vec<f64>> {
+            v.chunks(width).map(|r| r.iter().map(|&v| v as f64).collect()).collect()
+        };
+        let (net, z) = (0..200)
+            .find_map(|seed| {
+                let mut net = PaNet::init(&spec, seed);
+                net.encoder_scale = scale;
+                net.decoder_scale = 0.9;
+                let z = rows(net.encode(&xs, P), M);
+                let wraps = (0..B * H)
+                    .filter(|&i| i % H > 0 && (z[i][0] - z[i - 1][0]).abs() > std::f64::consts::PI * scale as f64)
+                    .count();
+                (wraps > 0).then_some((net, z))
+            })
+            .expect("a seed whose encoded phases wrap");
+        let k = LossTables::new(&spec, H, GAMMA, KAPPA, &[OMEGA], &[LAMBDA], DT);
+        let eps = |len: usize, f: f32| (0..len).map(|i| f * ((i % 5) as f32 - 2.0)).collect::<Vec<f32>>();
+        let (e0, ed, el) = (eps(B * M, 0.01), eps(B * H * M, 0.02), eps(B * (H - 1) * M, 0.03));
+        let d = Draws { b: B, x: xs.clone(), eps_z0: e0.clone(), eps_dec: ed.clone(), eps_lat: el.clone() };
         let params = Params::from_net(&net);
-        let mut work = Workspace::default();
-        let (_, got) = loss_and_grad(&params, &spec(), &k, &d, on, &mut work);
-        for (g, w) in got.values().iter().zip(terms.values()) {
-            assert!((g - w).abs() <= 1e-5 * w.abs(), "{g} vs {w}");
-        }
-        for (layer, at) in net.decoder.layers.iter().zip(&params.dec) {
-            let want = to_vec(layer.w.val().grad(&grads).expect("a gradient"));
-            let scale = want.iter().fold(0f32, |a, v| a.max(v.abs()));
-            for (g, w) in work.grad[at.w..at.w + want.len()].iter().zip(&want) {
-                assert!((g - w).abs() <= 1e-5 * scale, "{g} vs autodiff {w}");
+        let (total, terms) = loss_and_grad(&params, &spec, &k, &d, ALL, &mut Workspace::default());
+
+        // By hand, in f64.
+        let period = std::f64::consts::TAU * scale as f64;
+        let mut zu = z.clone();
+        for b in 0..B {
+            let mut offset = 0.0;
+            for kk in 1..H {
+                let jump = z[b * H + kk][0] - z[b * H + kk - 1][0];
+                if jump > period / 2.0 {
+                    offset -= period;
+                } else if jump < -period / 2.0 {
+                    offset += period;
+                }
+                zu[b * H + kk][0] = z[b * H + kk][0] + offset;
             }
         }
+        let w = |kk: usize| (1.0 - GAMMA) * GAMMA.powi(kk as i32);
+        let dd = (-LAMBDA * DT).exp();
+        let c = |kk: usize, i: usize| if i < P { 1.0 } else { (1.0 - GAMMA * dd) / (1.0 - GAMMA) * dd.powi(kk as i32) };
+        let flow = |z: &[f64], t: f64| vec![z[0] + OMEGA * t, z[1] * (-LAMBDA * t).exp()];
+        let mut zf = vec![];
+        for b in 0..B {
+            let z0: Vec<f64> = (0..M).map(|i| zu[b * H][i] + e0[b * M + i] as f64).collect();
+            for kk in 0..H {
+                zf.push(flow(&z0, kk as f64 * DT));
+            }
+        }
+        let decode = |zs: &[Vec<f64>]| {
+            let flat: Vec<f32> = zs.iter().flatten().map(|&v| v as f32).collect();
+            rows(net.decode(&flat, P), N)
+        };
+        let xrec = decode(&zf);
+        // The decoder's second input is h(x) + ε as encoded (wrapped), not unwrapped.
+        let zq2: Vec<Vec<f64>> = (0..B * H).map(|r| (0..M).map(|i| z[r][i] + ed[r * M + i] as f64).collect()).collect();
+        let xdec = decode(&zq2);
+        let xr = rows(xs, N);
+        let mean_abs = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(p, q)| (p - q).abs()).sum::<f64>() / a.len() as f64;
+        let (mut rec, mut dec, mut rec_diff, mut dec_diff, mut enc, mut lat) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for b in 0..B {
+            for kk in 0..H {
+                let r = b * H + kk;
+                rec += w(kk) * mean_abs(&xr[r], &xrec[r]);
+                dec += w(kk) * mean_abs(&xr[r], &xdec[r]);
+                if kk + 1 < H {
+                    let v = |y: &[Vec<f64>]| (0..N).map(|j| (y[r + 1][j] - y[r][j]) / DT).collect::<Vec<f64>>();
+                    rec_diff += w(kk) * mean_abs(&v(&xr), &v(&xrec));
+                    dec_diff += w(kk) * mean_abs(&v(&xr), &v(&xdec));
+                }
+                if kk >= 1 {
+                    let e: Vec<f64> = (0..M).map(|i| (zu[r][i] - zf[r][i]).abs() * c(kk, i)).collect();
+                    enc += w(kk) * e.iter().sum::<f64>() / M as f64;
+                    let prev: Vec<f64> =
+                        (0..M).map(|i| zu[r - 1][i] + el[(b * (H - 1) + kk - 1) * M + i] as f64).collect();
+                    let one = flow(&prev, DT);
+                    let e: Vec<f64> = (0..M).map(|i| (zu[r][i] - one[i]).abs() * c(kk, i)).collect();
+                    lat += w(kk) * e.iter().sum::<f64>() / M as f64;
+                }
+            }
+        }
+        let n = B as f64;
+        let want = Terms {
+            rec: rec / n,
+            dec: dec / n,
+            rec_diff: rec_diff / n * DT.sqrt(),
+            dec_diff: dec_diff / n * DT.sqrt(),
+            enc: KAPPA * enc / n,
+            lat: (2.0 - KAPPA) * lat / n,
+        };
+        for ((name, got), want) in Terms::NAMES.iter().zip(terms.values()).zip(want.values()) {
+            assert!((got - want).abs() <= 1e-4 * want.abs().max(1e-3), "{name}: fused {got}, by hand {want}");
+        }
+        let sum: f64 = want.values().iter().sum();
+        assert!((total - sum).abs() <= 1e-4 * sum, "total {total} vs {sum}");
+        // A switched-off term leaves the total but is still reported.
+        let off = LossSwitches { lat: false, ..ALL };
+        let (total_off, terms_off) = loss_and_grad(&params, &spec, &k, &d, off, &mut Workspace::default());
+        assert!((total_off - (sum - want.lat)).abs() <= 1e-4 * sum);
+        assert_eq!(terms_off.lat, terms.lat);
     }
 
+    /// The directional derivative of `f` at `params` along ±1 steps in `range`: a central
+    /// difference of step `h`, and the gradient's dot product with the same direction.
+    fn along(
+        params: &Params,
+        range: std::ops::Range<usize>,
+        grad: &[f32],
+        h: f32,
+        seed: u64,
+        mut f: impl FnMut(&Params) -> f64,
+    ) -> (f64, f64) {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let dir: Vec<f32> = range.clone().map(|_| if rng.random_bool(0.5) { 1.0 } else { -1.0 }).collect();
+        let shifted = |sign: f32| {
+            let mut p = params.clone();
+            p.values[range.clone()].iter_mut().zip(&dir).for_each(|(v, d)| *v += sign * h * d);
+            p
+        };
+        let numeric = (f(&shifted(1.0)) - f(&shifted(-1.0))) / (2.0 * h as f64);
+        let analytic = grad[range].iter().zip(&dir).map(|(g, d)| f64::from(g * d)).sum();
+        (numeric, analytic)
+    }
+
+    /// Every parameter tensor's gradient, the six losses' and the anchor's, against central
+    /// differences of the fused loss itself along three random ±1 directions per tensor.
+    /// Measured on this net at a step of 1e-4: at most 4.5e-3 of the directional derivative,
+    /// 1.1e-3 absolute (the f32 loss's rounding: at 3e-5 it grows, at 3e-4 the kinks of the
+    /// ReLUs and |·| and the atan2 head's curvature take over, at 1e-3 up to 4e-2). A missing
+    /// or wrong term is off by far more than the bound, 1 % plus 2e-3.
     #[test]
-    fn the_anchors_gradient_is_autodiffs_and_reaches_only_the_encoder() {
-        let device = Device::flex().autodiff();
-        let net = net(&device);
+    fn the_gradient_matches_central_differences_in_every_tensor() {
+        const STEP: f32 = 1e-4;
+        let within = |numeric: f64, analytic: f64| (numeric - analytic).abs() <= 1e-2 * analytic.abs() + 2e-3;
+        let (b, h) = (5, 9);
+        let k = tables(h);
+        let params = Params::from_net(&net());
+        let some = LossSwitches { enc: false, rec_diff: false, ..ALL };
+        let mut worst = 0f64;
+        for (seed, on) in [(1, ALL), (3, some)] {
+            let d = draws(b, h, seed);
+            let mut work = Workspace::default();
+            loss_and_grad(&params, &spec(), &k, &d, on, &mut work);
+            let grad = work.grad.clone();
+            for (t, (name, range)) in params.ranges().into_iter().enumerate() {
+                for dir in 0..3 {
+                    let (numeric, analytic) = along(&params, range.clone(), &grad, STEP, 100 * t as u64 + dir, |p| {
+                        loss_and_grad(p, &spec(), &k, &d, on, &mut Workspace::default()).0
+                    });
+                    worst = worst.max((numeric - analytic).abs() / analytic.abs().max(1e-3));
+                    assert!(
+                        within(numeric, analytic),
+                        "seed {seed}, {name}, direction {dir}: differences {numeric}, gradient {analytic}"
+                    );
+                }
+            }
+        }
+        // The anchor's term: only the encoder has a gradient.
         let rows = 37;
         let mut rng = StdRng::seed_from_u64(4);
         let x: Vec<f32> = (0..rows * spec().n_obs).map(|_| rng.random_range(-2.0f32..2.0)).collect();
@@ -818,73 +853,88 @@ mod tests {
                 [th.cos(), th.sin()]
             })
             .collect();
-        let weight = 0.7f32;
-        // The reference: weight · mean over rows of the squared distance of the first pair.
-        let out =
-            net.encoder.forward(Tensor::<2>::from_data(TensorData::new(x.clone(), [rows, spec().n_obs]), &device));
-        let pair = out.narrow(1, 0, 2);
-        let t = Tensor::<2>::from_data(TensorData::new(target.clone(), [rows, 2]), &device);
-        let d = pair - t;
-        let total = (d.clone() * d).sum_dim(1).mean().mul_scalar(weight);
-        let want_total = to_vec(total.clone().detach())[0] as f64;
-        let grads = total.backward();
-
-        let params = Params::from_net(&net);
+        let anchor =
+            |p: &Params, grad: &mut [f32]| anchor_loss_and_grad(p, &x, &target, 0.7, &mut AnchorWork::default(), grad);
         let mut grad = vec![0.0; params.len()];
-        let got = anchor_loss_and_grad(&params, &x, &target, weight, &mut AnchorWork::default(), &mut grad);
-        assert!((got - want_total).abs() <= 1e-5 * want_total, "{got} vs autodiff {want_total}");
-        for (i, (l, at)) in net.encoder.layers.iter().zip(&params.enc).enumerate() {
-            for (want, range) in [
-                (l.w.val().grad(&grads).map(to_vec).unwrap(), at.w..at.w + at.d_in * at.d_out),
-                (l.b.val().grad(&grads).map(to_vec).unwrap(), at.b..at.b + at.d_out),
-            ] {
-                let scale = want.iter().fold(0f32, |a, v| a.max(v.abs()));
-                assert!(scale > 0.0, "layer {i} has a gradient");
-                for (g, w) in grad[range].iter().zip(&want) {
-                    assert!((g - w).abs() <= 1e-5 * scale, "encoder layer {i}: {g} vs autodiff {w}");
-                }
+        anchor(&params, &mut grad);
+        for (t, (name, range)) in params.ranges().into_iter().enumerate() {
+            if !name.starts_with("encoder.") {
+                assert!(grad[range].iter().all(|&g| g == 0.0), "{name}: the anchor reaches only the encoder");
+                continue;
             }
+            let (numeric, analytic) =
+                along(&params, range, &grad, STEP, 7 + t as u64, |p| anchor(p, &mut vec![0.0; p.len()]));
+            worst = worst.max((numeric - analytic).abs() / analytic.abs().max(1e-3));
+            assert!(within(numeric, analytic), "anchor, {name}: differences {numeric}, gradient {analytic}");
         }
-        let decoder_start = params.dec[0].w;
-        assert!(grad[decoder_start..].iter().all(|&g| g == 0.0), "no gradient reaches the decoder or the scales");
+        eprintln!("worst relative difference {worst:.2e}");
     }
 
     #[test]
-    fn adam_matches_burns_adam() {
-        let device = Device::flex().autodiff();
-        let mut net = net(&device);
-        let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
-        let mut params = Params::from_net(&net);
-        let mut adam = Adam::new(params.len(), 1e-8);
-        let k = tables(6);
-        let on = LossSwitches { rec: true, enc: true, dec: true, lat: true, rec_diff: true, dec_diff: true };
-        for step in 0..3 {
-            let d = draws(2, 6, 20 + step);
-            let batch = Batch::new(&d, 6, spec().latent_dim, spec().n_obs, &device);
-            let (total, _) = loss(&net, &spec(), &LossConsts::new(&k, &device), &batch, on);
-            let grads = GradientsParams::from_grads(total.backward(), &net);
-            // Both step along burn's gradient, so only the optimisers are compared.
-            let flat = Params::from_net(&net);
-            let mut g = Vec::new();
-            for mlp in [&net.encoder, &net.decoder] {
-                for l in &mlp.layers {
-                    g.extend(to_vec(grads.get::<2>(l.w.id).expect("w grad")));
-                    g.extend(to_vec(grads.get::<1>(l.b.id).expect("b grad")));
-                }
-            }
-            g.extend(to_vec(grads.get::<1>(net.encoder_scale.id).expect("s grad")));
-            g.extend(to_vec(grads.get::<1>(net.decoder_scale.id).expect("s' grad")));
-            assert_eq!(flat.values, params.values, "step {step}: the two start equal");
-            net = optim.step(1e-2, net.clone(), grads);
-            adam.step(&mut params.values, &g, 1e-2);
-            let burn = Params::from_net(&net);
-            for (a, b) in params.values.iter().zip(&burn.values) {
-                assert!((a - b).abs() <= 1e-6, "step {step}: {a} vs burn {b}");
-            }
-            params = burn;
+    fn a_batch_in_several_groups_per_lane_has_the_gradient_of_its_halves() {
+        // H = 100 makes groups of 5 windows: each lane of 6 windows runs a group of 5 and one
+        // of 1. Each half alone (two lanes of 3) is one group per lane; the whole batch's
+        // terms and gradient are the halves' means.
+        let (b, h) = (12, 100);
+        assert_eq!(GROUP_SAMPLES / h, 5);
+        let k = tables(h);
+        let params = Params::from_net(&net());
+        let d = draws(b, h, 5);
+        let (n, m) = (spec().n_obs, spec().latent_dim);
+        let half = |r: std::ops::Range<usize>| Draws {
+            b: r.len(),
+            x: d.x[r.start * h * n..r.end * h * n].to_vec(),
+            eps_z0: d.eps_z0[r.start * m..r.end * m].to_vec(),
+            eps_dec: d.eps_dec[r.start * h * m..r.end * h * m].to_vec(),
+            eps_lat: d.eps_lat[r.start * (h - 1) * m..r.end * (h - 1) * m].to_vec(),
+        };
+        let mut whole = Workspace::default();
+        let (_, terms) = loss_and_grad(&params, &spec(), &k, &d, ALL, &mut whole);
+        let (mut first, mut second) = (Workspace::default(), Workspace::default());
+        let (_, t1) = loss_and_grad(&params, &spec(), &k, &half(0..6), ALL, &mut first);
+        let (_, t2) = loss_and_grad(&params, &spec(), &k, &half(6..12), ALL, &mut second);
+        for ((w, a), b) in terms.values().iter().zip(t1.values()).zip(t2.values()) {
+            let want = (a + b) / 2.0;
+            assert!((w - want).abs() <= 1e-5 * want.abs(), "{w} vs {want}");
         }
-        // The flat parameters come back as the same network.
-        let back = Params::from_net(&params.to_net(&Device::flex()));
-        assert_eq!(back.values, params.values);
+        for (name, range) in params.ranges() {
+            let want: Vec<f32> = range.clone().map(|i| (first.grad[i] + second.grad[i]) / 2.0).collect();
+            let scale = want.iter().fold(0f32, |a, v| a.max(v.abs()));
+            assert!(scale > 0.0, "{name} has a gradient");
+            for (g, w) in whole.grad[range].iter().zip(&want) {
+                assert!((g - w).abs() <= 1e-5 * scale, "{name}: {g} vs halves {w}");
+            }
+        }
+    }
+
+    /// Three steps against Adam's rule in f64 as burn writes it: m ← β₁m + (1−β₁)g,
+    /// v ← β₂v + (1−β₂)g², θ ← θ − lr·m̂/(√v̂ + ε) with m̂, v̂ bias-corrected.
+    #[test]
+    fn adam_follows_its_update_rule() {
+        let (lr, eps) = (1e-2f32, 1e-8f32);
+        let mut theta = vec![0.5f32, -1.0, 2.0, 0.0];
+        let mut adam = Adam::new(theta.len(), eps);
+        let mut want: Vec<f64> = theta.iter().map(|&v| v as f64).collect();
+        let (mut m, mut v) = (vec![0f64; 4], vec![0f64; 4]);
+        for t in 1..=3 {
+            let g: Vec<f32> = theta.iter().enumerate().map(|(i, &p)| p * (i as f32 + 1.0) - 0.3).collect();
+            adam.step(&mut theta, &g, lr);
+            for i in 0..4 {
+                let g = g[i] as f64;
+                m[i] = 0.9 * m[i] + 0.1 * g;
+                v[i] = 0.999 * v[i] + 0.001 * g * g;
+                let (mh, vh) = (m[i] / (1.0 - 0.9f64.powi(t)), v[i] / (1.0 - 0.999f64.powi(t)));
+                want[i] -= lr as f64 * mh / (vh.sqrt() + eps as f64);
+            }
+            for (a, b) in theta.iter().zip(&want) {
+                assert!((*a as f64 - b).abs() <= 1e-6, "step {t}: {a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_flat_parameters_come_back_as_the_same_network() {
+        let net = net();
+        assert_eq!(Params::from_net(&net).to_net(), net);
     }
 }

@@ -4,10 +4,11 @@
 //! standalone ONNX graphs with a model card (see the `isochron` crate for the runtime side).
 //!
 //! Pipeline: [`data`] / [`systems`] (demonstrations) → [`estimate`] (ω, λ range) →
-//! [`problem`] (split, normalise, fix ω and λ; [`anchor`]: the data's own phase) → [`net`] + [`loss`] (burn modules, the Flex CPU
-//! backend and its autodiff: the reference) → [`fused`] (the same step with hand-derived
-//! gradients, which [`train`] runs) → [`export`] + [`artifact`] (ONNX, model card, tract
-//! parity check).
+//! [`problem`] (split, normalise, fix ω and λ; [`anchor`]: the data's own phase) → [`net`]
+//! (plain f32 weights) + [`loss`] → [`fused`] (the step with hand-derived gradients, which
+//! [`train`] runs) → [`export`] + [`artifact`] (ONNX, model card, tract parity check).
+//! With `--features burn`, `reference` holds the same network and losses in burn with its
+//! autodiff, which the tests check the fused step against.
 //! [`verdict`] judges the result (usable or not, and why).
 //! [`baseline`] fits the rhythmic DMP to the same demonstrations.
 
@@ -20,10 +21,13 @@ pub mod data;
 pub mod estimate;
 pub mod export;
 pub mod fused;
+mod linalg;
 pub mod loss;
 pub mod net;
 pub mod plot;
 pub mod problem;
+#[cfg(feature = "burn")]
+pub mod reference;
 pub mod systems;
 pub mod train;
 pub mod verdict;

@@ -305,14 +305,14 @@ fn run_train(a: TrainArgs) -> Result<()> {
         },
     );
     bar.finish_and_clear();
-    let burn_rmse = trained.final_rmse();
+    let net_rmse = trained.final_rmse();
     let tol = isochron::card::PHASE_SCALE_TOLERANCE;
     let (s_enc, s_dec) = trained.net.scales();
     if !((s_enc - 1.0).abs() <= tol && (s_dec - 1.0).abs() <= tol) {
         // The card would refuse these scales: judge what can be judged, then stop.
         let test: Vec<&[f64]> = pb.test.trajectories.iter().map(|t| t.data.as_slice()).collect();
         let scores = Scores {
-            rmse: burn_rmse,
+            rmse: net_rmse,
             data_spread: scored_spread(&test, pb.spec.n_obs, pb.cfg.train.eval_horizon()),
             trajectories: test.len(),
             scales: (s_enc, s_dec),
@@ -325,7 +325,7 @@ fn run_train(a: TrainArgs) -> Result<()> {
             "not exported: the learned phase scales s = {s_enc:.4}, s′ = {s_dec:.4} are more than {tol} from 1; retrain with another --seed"
         );
     }
-    let model = artifact::write(&out, &pb, &trained, burn_rmse)?;
+    let model = artifact::write(&out, &pb, &trained, net_rmse)?;
     let (tract_rmse, phase) = heldout_rmse(
         &model,
         &pb.test.trajectories.iter().map(|t| t.data.as_slice()).collect::<Vec<_>>(),
@@ -347,7 +347,7 @@ fn run_train(a: TrainArgs) -> Result<()> {
         );
     }
     println!(
-        "held-out RMSE {tract_rmse:.5} (tract, {} trajectories); burn gives {burn_rmse:.5}",
+        "held-out RMSE {tract_rmse:.5} (tract, {} trajectories); the trained network gives {net_rmse:.5}",
         pb.test.trajectories.len()
     );
     report_phase(&phase);

@@ -2,15 +2,13 @@
 
 use std::time::Instant;
 
-use burn::optim::{AdamConfig, GradientsParams};
-use burn::tensor::{Device, Tensor, TensorData};
 use rand::{Rng, SeedableRng, rngs::StdRng};
 
 use crate::anchor::PhaseAnchor;
 use crate::config::{AnchorParams, TrainParams, Windows};
 use crate::fused::{self, Adam, Draws, Params, Workspace};
-use crate::loss::{Batch, LossConsts, LossTables, Terms, loss};
-use crate::net::{PaNet, to_vec};
+use crate::loss::{LossTables, Terms};
+use crate::net::PaNet;
 use crate::problem::Problem;
 
 /// One logged iteration.
@@ -77,11 +75,6 @@ impl Trained {
     }
 }
 
-/// The device training runs on: Flex (pure-Rust CPU) with autodiff.
-pub fn device() -> Device {
-    Device::flex().autodiff()
-}
-
 /// A Laplace(0, b) draw.
 fn laplace(rng: &mut StdRng, b: f64) -> f32 {
     let u: f64 = rng.random_range(-0.5..0.5);
@@ -90,7 +83,7 @@ fn laplace(rng: &mut StdRng, b: f64) -> f32 {
 
 /// Samples B windows of H samples (trajectories with replacement, uniform start), normalised,
 /// and their noise draws, into `d` (its buffers reused).
-fn sample_batch(pb: &Problem, t: &TrainParams, rng: &mut StdRng, d: &mut Draws) {
+pub(crate) fn sample_batch(pb: &Problem, t: &TrainParams, rng: &mut StdRng, d: &mut Draws) {
     let (n, h, b, m) = (pb.spec.n_obs, t.horizon, t.batch, pb.spec.latent_dim);
     d.b = b;
     d.x.clear();
@@ -176,7 +169,7 @@ impl AnchorDraws {
 impl<'a> Trainer<'a> {
     pub fn new(pb: &'a Problem, seed: u64) -> Self {
         let t = &pb.cfg.train;
-        let params = Params::from_net(&PaNet::init(&pb.spec, seed, &Device::flex()));
+        let params = Params::from_net(&PaNet::init(&pb.spec, seed));
         Self {
             pb,
             adam: Adam::new(params.len(), t.adam_epsilon as f32),
@@ -217,52 +210,9 @@ impl<'a> Trainer<'a> {
         }
     }
 
-    /// The network as it stands, as burn modules (for evaluation and export).
+    /// The network as it stands (for evaluation and export).
     pub fn net(&self) -> PaNet {
-        self.params.to_net(&Device::flex())
-    }
-}
-
-/// The same run through burn's autodiff and Adam: the reference [`fused`] is checked against
-/// in the tests, and the baseline of `cargo bench --bench train_step`.
-pub struct AutodiffTrainer<'a> {
-    pb: &'a Problem,
-    pub net: PaNet,
-    optim: burn::optim::ModuleOptimizer,
-    consts: LossConsts,
-    draws: Draws,
-    rng: StdRng,
-    device: Device,
-}
-
-impl<'a> AutodiffTrainer<'a> {
-    pub fn new(pb: &'a Problem, seed: u64) -> Self {
-        let t = &pb.cfg.train;
-        let device = device();
-        device.seed(seed);
-        let tables = LossTables::new(&pb.spec, t.horizon, t.gamma, t.kappa, &pb.omega, &pb.lambda, pb.dt);
-        Self {
-            pb,
-            net: PaNet::init(&pb.spec, seed, &device),
-            optim: AdamConfig::new().with_epsilon(t.adam_epsilon as f32).init(),
-            consts: LossConsts::new(&tables, &device),
-            draws: Draws::default(),
-            rng: StdRng::seed_from_u64(seed),
-            device,
-        }
-    }
-
-    /// As [`Trainer::step`].
-    pub fn step(&mut self, iteration: usize, lr: f64) -> Record {
-        let t = &self.pb.cfg.train;
-        sample_batch(self.pb, t, &mut self.rng, &mut self.draws);
-        let batch = Batch::new(&self.draws, t.horizon, self.pb.spec.latent_dim, self.pb.spec.n_obs, &self.device);
-        let (total, terms) = loss(&self.net, &self.pb.spec, &self.consts, &batch, t.losses);
-        let total_value = to_vec(total.clone().detach())[0] as f64;
-        let grads = GradientsParams::from_grads(total.backward(), &self.net);
-        // Module clones share their parameter tensors; the step returns the updated module.
-        self.net = self.optim.step(lr, self.net.clone(), grads);
-        Record { iteration, lr, total: total_value, terms, anchor: 0.0 }
+        self.params.to_net()
     }
 }
 
@@ -368,11 +318,7 @@ pub fn cycle_misreads(net: &PaNet, spec: &crate::net::NetSpec) -> Option<usize> 
     let (s_enc, s_dec) = net.scales();
     let cycle = isochron::latent::phase::Cycle { s_enc, s_dec };
     let z = isochron::model::round_trip_latents(&cycle, m);
-    let rows = z.len() / m;
-    let device = Device::flex();
-    let net = burn::module::Module::valid(net);
-    let x = net.decode(Tensor::from_data(TensorData::new(z.clone(), [rows, m]), &device), 1);
-    let read = to_vec(net.encode(x, 1));
+    let read = net.encode(&net.decode(&z, 1), 1);
     Some(quarter_turns_off(&cycle, z.iter().step_by(m).copied(), read.iter().step_by(m).copied()))
 }
 
@@ -395,7 +341,7 @@ fn quarter_turns_off(
 }
 
 /// Open-loop rollout RMSE on the held-out trajectories (first `eval_steps` samples of each),
-/// in physical units, computed with the burn network.
+/// in physical units.
 pub fn heldout_rmse(net: &PaNet, pb: &Problem) -> f64 {
     let pred = rollout(net, pb, &pb.test.trajectories.iter().map(|t| &t.data[..pb.spec.n_obs]).collect::<Vec<_>>());
     let steps = pb.cfg.train.eval_horizon();
@@ -411,18 +357,16 @@ pub fn heldout_rmse(net: &PaNet, pb: &Problem) -> f64 {
 pub fn rollout(net: &PaNet, pb: &Problem, x0s: &[&[f64]]) -> Vec<Vec<f64>> {
     let (n, m, p) = (pb.spec.n_obs, pb.spec.latent_dim, pb.spec.phases);
     let steps = pb.cfg.train.eval_horizon();
-    let device = Device::flex();
-    let net = burn::module::Module::valid(net);
     let x: Vec<f32> =
         x0s.iter().flat_map(|x0| x0.iter().enumerate().map(|(i, v)| ((v - pb.mean[i]) / pb.std[i]) as f32)).collect();
-    let z0 = to_vec(net.encode(Tensor::from_data(TensorData::new(x, [x0s.len(), n]), &device), p));
+    let z0 = net.encode(&x, p);
     let flow = isochron::latent::Flow::new(pb.omega.clone(), pb.lambda.clone()).expect("valid rates");
     let mut zs = Vec::with_capacity(x0s.len() * steps * m);
     for z in z0.chunks_exact(m) {
         let z: Vec<f64> = z.iter().map(|&v| v as f64).collect();
         zs.extend(flow.rollout(&z, pb.dt, steps).into_iter().map(|v| v as f32));
     }
-    let xs = to_vec(net.decode(Tensor::from_data(TensorData::new(zs, [x0s.len() * steps, m]), &device), p));
+    let xs = net.decode(&zs, p);
     xs.chunks_exact(steps * n)
         .map(|c| c.iter().enumerate().map(|(j, &v)| v as f64 * pb.std[j % n] + pb.mean[j % n]).collect())
         .collect()
@@ -502,34 +446,5 @@ mod tests {
         let random: Vec<usize> = (0..2000).map(|_| window_start(Windows::Random, 500, 250, &mut rng)).collect();
         assert!(random.iter().all(|&s| s <= 250));
         assert!(random.iter().filter(|&&s| s == 0).count() < 30, "a trajectory's start rarely starts a window");
-    }
-}
-
-#[cfg(test)]
-mod engine_tests {
-    //! The fused trainer against burn's autodiff trainer on the shipped lemniscate recipe
-    //! (64 windows of 300 samples, 6 observables, M = 32; one window per group): the same
-    //! batches, so the same losses step by step until rounding makes the runs part.
-
-    use super::*;
-    use crate::config::TrainConfig;
-
-    /// Measured (seed 3): the six terms agree to 6e-8 relative after the first step, 1e-6
-    /// after the fourth; then Adam, which scales every parameter's step to about lr whatever
-    /// its gradient's size, turns rounding in near-zero gradients into full steps, and the
-    /// difference grows about tenfold per step (3e-5, 2e-4, 2e-3, then the runs part).
-    #[test]
-    fn the_fused_and_the_autodiff_trainer_take_the_same_first_steps() {
-        let path =
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/train/lemniscate_transients.toml");
-        let (cfg, text) = TrainConfig::load(&path).expect("the shipped config");
-        let pb = Problem::new(cfg, text).expect("its problem");
-        let (mut fused, mut reference) = (Trainer::new(&pb, 3), AutodiffTrainer::new(&pb, 3));
-        for it in 0..4 {
-            let (a, b) = (fused.step(it, 3e-3), reference.step(it, 3e-3));
-            for (name, (x, y)) in Terms::NAMES.iter().zip(a.terms.values().into_iter().zip(b.terms.values())) {
-                assert!((x - y).abs() <= 1e-5 * y.abs(), "step {it}, {name}: fused {x}, autodiff {y}");
-            }
-        }
     }
 }
