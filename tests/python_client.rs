@@ -230,6 +230,17 @@ pub(crate) fn the_ros2_export_reads_back_with_rosbags(ns: &common::Namespace, mc
         assert_eq!(floats(&pose["position"]), s.msg.tool_pos);
         assert_eq!(floats(&pose["orientation"]), [x, y, z, w]);
     }
+    // The recording's /tf: one transform per 20 ms of states, each a state's tool pose.
+    let span_s = (rec.states.last().unwrap().publish_time - rec.states[0].publish_time) as f64 * 1e-9;
+    let frames = rec.tool_frames.len() as f64;
+    assert!((frames / (span_s * 50.0) - 1.0).abs() < 0.05, "{frames} transforms in {span_s:.2} s");
+    for f in &rec.tool_frames {
+        let tf = &f.msg.transforms[0];
+        let s = rec.states.iter().find(|s| s.publish_time == f.publish_time).expect("the state it was made from");
+        let v = tf.translation.as_ref().unwrap();
+        assert_eq!([v.x, v.y, v.z], s.msg.tool_pos);
+        assert_eq!((tf.parent_frame_id.as_str(), tf.child_frame_id.as_str()), ("world", "tool"));
+    }
     for (t, js) in rec.targets.iter().zip(bag["joint_targets"].as_array().unwrap()) {
         assert_eq!(floats(&js["position"]), t.msg.q, "target {}", t.msg.seq);
         assert_eq!(floats(&js["velocity"]), t.msg.qd);

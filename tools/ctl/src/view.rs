@@ -3,8 +3,8 @@
 //!
 //! The recorder's channels, with the same topics, JSON and JSON Schemas as `isochronctl record`
 //! writes (so one Foxglove layout opens both a live run and a recording): `robot/state`,
-//! `controller/ticks`, `telemetry`. Beside them, Foxglove's well-known schemas for its 3D panel:
-//! `/tf` (`foxglove.FrameTransforms`, `world` → `tool` at 50 Hz) and `/isochron/paths`
+//! `controller/ticks`, `telemetry`, and `/tf` ([`isochron_record::frames`]: `world` → `tool` at 50 Hz). For the 3D
+//! panel, also `/isochron/paths`
 //! (`foxglove.SceneUpdate`, 5 Hz: the tool's path and the desired one over the last
 //! [`PATH_SECONDS`], the desired one from the ticks' first three observables, the tool's or the
 //! rod head's position).
@@ -17,13 +17,11 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context as _, Result};
 use clap::Args;
-use foxglove::messages::{
-    Color, FrameTransform, FrameTransforms, LinePrimitive, Point3, Quaternion, SceneEntity, SceneUpdate, Timestamp,
-    Vector3,
-};
+use foxglove::messages::{Color, FrameTransforms, LinePrimitive, Point3, SceneEntity, SceneUpdate};
 use foxglove::{Channel, ChannelBuilder, PartialMetadata, RawChannel, Schema};
 use ipc_types::ports::{Node, Receiver, Subscriber};
 use ipc_types::{RobotState, Telemetry, TickRecord, clock};
+use isochron_record::frames::{Every50Hz, TF_TOPIC, WORLD_FRAME, timestamp, tool_transform};
 use isochron_record::schema::{StateMsg, TelemetryMsg, TickMsg, schema_of};
 use isochron_record::topic;
 
@@ -46,10 +44,6 @@ pub struct ViewArgs {
 
 fn unix_ns() -> u64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
-}
-
-fn timestamp(unix_ns: u64) -> Timestamp {
-    Timestamp::new((unix_ns / 1_000_000_000) as u32, (unix_ns % 1_000_000_000) as u32)
 }
 
 /// A JSON channel as the recorder writes it: its topic, the registry's type name, the schema.
@@ -78,7 +72,7 @@ struct Live {
     offset_ns: i128,
     tool_path: VecDeque<(u64, [f64; 3])>,
     desired_path: VecDeque<(u64, [f64; 3])>,
-    last_tf_ns: u64,
+    tf_every: Every50Hz,
     last_paths: Instant,
     sent: [u64; 5],
     buf: Vec<u8>,
@@ -95,12 +89,12 @@ impl Live {
             state_ch: json_channel(ctx, topic::STATE, schema_of::<StateMsg>())?,
             tick_ch: json_channel(ctx, topic::TICKS, schema_of::<TickMsg>())?,
             telemetry_ch: json_channel(ctx, topic::TELEMETRY, schema_of::<TelemetryMsg>())?,
-            tf: ChannelBuilder::new("/tf").context(ctx).build(),
+            tf: ChannelBuilder::new(TF_TOPIC).context(ctx).build(),
             paths: ChannelBuilder::new("/isochron/paths").context(ctx).build(),
             offset_ns: unix_ns() as i128 - clock::now_ns() as i128,
             tool_path: VecDeque::new(),
             desired_path: VecDeque::new(),
-            last_tf_ns: 0,
+            tf_every: Every50Hz::default(),
             last_paths: Instant::now(),
             sent: [0; 5],
             buf: Vec::with_capacity(4096),
@@ -128,8 +122,7 @@ impl Live {
             Self::json(&mut self.buf, &self.state_ch, &StateMsg::from(&s), t)?;
             self.sent[0] += 1;
             push(&mut self.tool_path, t, s.tool_pos);
-            if t >= self.last_tf_ns + 20_000_000 {
-                self.last_tf_ns = t;
+            if self.tf_every.due(t) {
                 self.tf.log_with_time(&tool_transform(&s, t), t);
                 self.sent[3] += 1;
             }
@@ -180,25 +173,10 @@ fn blue() -> Color {
     Color { r: 0.2, g: 0.5, b: 1.0, a: 1.0 }
 }
 
-/// The tool site in `world`: the state's position and (w, x, y, z) orientation.
-fn tool_transform(s: &RobotState, t: u64) -> FrameTransforms {
-    let [w, x, y, z] = s.tool_quat;
-    let [px, py, pz] = s.tool_pos;
-    FrameTransforms {
-        transforms: vec![FrameTransform {
-            timestamp: Some(timestamp(t)),
-            parent_frame_id: "world".into(),
-            child_frame_id: "tool".into(),
-            translation: Some(Vector3 { x: px, y: py, z: pz }),
-            rotation: Some(Quaternion { x, y, z, w }),
-        }],
-    }
-}
-
 fn line_entity(id: &str, path: &VecDeque<(u64, [f64; 3])>, color: Color, now: u64) -> SceneEntity {
     SceneEntity {
         timestamp: Some(timestamp(now)),
-        frame_id: "world".into(),
+        frame_id: WORLD_FRAME.into(),
         id: id.into(),
         lines: vec![LinePrimitive {
             // A line strip, 2 px whatever the zoom.

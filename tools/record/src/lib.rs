@@ -4,6 +4,7 @@
 //!   with JSON Schemas, so Foxglove and the standard MCAP readers show named fields), counting
 //!   lost messages by their sequence numbers.
 //! - [`reader`]: reads a recording back into the wire types.
+//! - [`frames`]: the tool's frame in Foxglove's well-known schema, recorded on `/tf`.
 //! - [`export`]: CSV files for spreadsheets and scripts.
 //! - [`ros2`]: the recording in MCAP's ROS 2 profile (CDR with `ros2msg` schemas), for ROS 2
 //!   bag tools.
@@ -17,6 +18,7 @@
 #![warn(missing_docs)]
 
 pub mod export;
+pub mod frames;
 pub mod reader;
 pub mod recorder;
 pub mod replay;

@@ -39,6 +39,8 @@ pub struct Recording {
     pub commands: Vec<Logged<CommandRecord>>,
     /// `controller/manifest`.
     pub manifests: Vec<Logged<ManifestMsg>>,
+    /// `/tf`: the tool's frame at 50 Hz ([`crate::frames`]).
+    pub tool_frames: Vec<Logged<foxglove::messages::FrameTransforms>>,
     /// The recorder's own account (losses), from the file's metadata.
     pub summary: Option<RecordingSummary>,
 }
@@ -87,6 +89,12 @@ impl Recording {
                 topic::MANIFEST => {
                     r.manifests.push(Logged { log_time: t, publish_time: p, msg: parse(data, topic, path)? })
                 }
+                crate::frames::TF_TOPIC => r.tool_frames.push(Logged {
+                    log_time: t,
+                    publish_time: p,
+                    msg: <foxglove::messages::FrameTransforms as foxglove::Decode>::decode(data)
+                        .with_context(|| format!("{}: a malformed {topic} message", path.display()))?,
+                }),
                 _ => {} // another tool's channel: not ours to read
             }
         }

@@ -1,5 +1,6 @@
 //! The recorder: subscribes to every isochron service of a namespace and writes what arrives to
-//! MCAP, one channel per service, JSON messages with a JSON Schema each.
+//! MCAP, one channel per service, JSON messages with a JSON Schema each; beside them the
+//! tool's frame on `/tf` at 50 Hz in Foxglove's well-known schema ([`crate::frames`]).
 //!
 //! The log time of a message is when the recorder received it; its publish time is the stamp
 //! the sender put in it (states, targets, ticks, commands), both on the Unix clock (the
@@ -121,6 +122,8 @@ struct Channels {
     sim_command: u16,
     control_log: u16,
     manifest: u16,
+    /// The tool's frame, `foxglove.FrameTransforms` ([`crate::frames`]).
+    tf: u16,
 }
 
 /// The subscriptions, one per service.
@@ -149,6 +152,8 @@ pub struct Recorder {
     offset_ns: i128,
     started: Instant,
     buf: Vec<u8>,
+    /// Which states' tool frames go on `/tf`.
+    tf_every: crate::frames::Every50Hz,
 }
 
 fn unix_ns() -> u64 {
@@ -190,6 +195,11 @@ impl Recorder {
             sim_command: channel(topic::SIM_COMMAND, schema_of::<SimCommandMsg>())?,
             control_log: channel(topic::CONTROL_LOG, schema_of::<CommandMsg>())?,
             manifest: channel(topic::MANIFEST, schema_of::<ManifestMsg>())?,
+            tf: {
+                let schema = crate::frames::tf_schema();
+                let id = out.add_schema(&schema.name, &schema.encoding, &schema.data)?;
+                out.add_channel(id, crate::frames::TF_TOPIC, "protobuf", &BTreeMap::new())?
+            },
         };
         let offset_ns = unix_ns() as i128 - clock::now_ns() as i128;
         Ok(Self {
@@ -201,17 +211,28 @@ impl Recorder {
             offset_ns,
             started: Instant::now(),
             buf: Vec::with_capacity(4096),
+            tf_every: Default::default(),
         })
     }
 
-    fn write<T: Serialize>(&mut self, channel: u16, stamp_ns: Option<u64>, msg: &T) -> Result<()> {
-        let log_time = unix_ns();
-        let publish_time = match stamp_ns {
+    /// A sender's CLOCK_MONOTONIC stamp on the Unix clock (`log_time` for none).
+    fn publish_time(&self, stamp_ns: Option<u64>, log_time: u64) -> u64 {
+        match stamp_ns {
             Some(s) if s > 0 => (s as i128 + self.offset_ns).max(0) as u64,
             _ => log_time,
-        };
+        }
+    }
+
+    fn write<T: Serialize>(&mut self, channel: u16, stamp_ns: Option<u64>, msg: &T) -> Result<()> {
         self.buf.clear();
         serde_json::to_writer(&mut self.buf, msg)?;
+        self.write_buf(channel, stamp_ns)
+    }
+
+    /// Writes `self.buf` as one message.
+    fn write_buf(&mut self, channel: u16, stamp_ns: Option<u64>) -> Result<()> {
+        let log_time = unix_ns();
+        let publish_time = self.publish_time(stamp_ns, log_time);
         self.out
             .write_to_known_channel(
                 &MessageHeader { channel_id: channel, sequence: 0, log_time, publish_time },
@@ -228,6 +249,11 @@ impl Recorder {
             if self.summary.states.see(s.seq) {
                 self.write(self.channels.state, Some(s.stamp_ns), &StateMsg::from(&s))?;
                 n += 1;
+                let t = self.publish_time(Some(s.stamp_ns), unix_ns());
+                if self.tf_every.due(t) {
+                    crate::frames::encode(&crate::frames::tool_transform(&s, t), &mut self.buf);
+                    self.write_buf(self.channels.tf, Some(s.stamp_ns))?;
+                }
             }
         }
         while let Some(t) = self.subs.targets.receive()? {

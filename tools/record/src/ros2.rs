@@ -29,8 +29,7 @@ use crate::reader::Recording;
 pub const JOINT_NAMES: [&str; DOF] =
     ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint"];
 
-/// The frame of the tool pose: the simulator's world (the robot's base sits at its origin).
-pub const WORLD_FRAME: &str = "world";
+pub use crate::frames::WORLD_FRAME;
 
 /// The ROS 2 topics written, in the order of the table above.
 pub mod topic {
