@@ -654,6 +654,20 @@ pub(crate) mod tests {
         }
     }
 
+    /// 37 rows of observations and the anchor's (cos θ, sin θ) targets for them.
+    pub(crate) fn anchor_rows() -> (Vec<f32>, Vec<f32>) {
+        let rows = 37;
+        let mut rng = StdRng::seed_from_u64(4);
+        let x: Vec<f32> = (0..rows * spec().n_obs).map(|_| rng.random_range(-2.0f32..2.0)).collect();
+        let target: Vec<f32> = (0..rows)
+            .flat_map(|_| {
+                let th: f32 = rng.random_range(-3.2f32..3.2);
+                [th.cos(), th.sin()]
+            })
+            .collect();
+        (x, target)
+    }
+
     pub(crate) fn tables(h: usize) -> LossTables {
         LossTables::new(&spec(), h, 0.9, 0.7, &[2.0, 5.0], &[3.0, 1.0, 0.5], 0.1)
     }
@@ -844,15 +858,7 @@ pub(crate) mod tests {
             }
         }
         // The anchor's term: only the encoder has a gradient.
-        let rows = 37;
-        let mut rng = StdRng::seed_from_u64(4);
-        let x: Vec<f32> = (0..rows * spec().n_obs).map(|_| rng.random_range(-2.0f32..2.0)).collect();
-        let target: Vec<f32> = (0..rows)
-            .flat_map(|_| {
-                let th: f32 = rng.random_range(-3.2f32..3.2);
-                [th.cos(), th.sin()]
-            })
-            .collect();
+        let (x, target) = anchor_rows();
         let anchor =
             |p: &Params, grad: &mut [f32]| anchor_loss_and_grad(p, &x, &target, 0.7, &mut AnchorWork::default(), grad);
         let mut grad = vec![0.0; params.len()];

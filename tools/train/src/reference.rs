@@ -338,14 +338,12 @@ mod tests {
     //! values, and every parameter's gradient to 1e-5 of that tensor's largest entry; Adam
     //! against burn's; and the first steps of the two trainers on the shipped lemniscate recipe.
 
-    use rand::Rng;
-
     use super::*;
     use crate::config::TrainConfig;
     use crate::fused::{Adam, AnchorWork, Params, Workspace, anchor_loss_and_grad, loss_and_grad};
     use crate::train::Trainer;
 
-    use crate::fused::tests::{draws, spec, tables};
+    use crate::fused::tests::{anchor_rows, draws, spec, tables};
 
     /// A network with non-trivial biases and scales, on `device`.
     fn net(device: &Device) -> BurnNet {
@@ -403,15 +401,8 @@ mod tests {
     fn the_anchors_gradient_is_autodiffs_and_reaches_only_the_encoder() {
         let device = Device::flex().autodiff();
         let net = net(&device);
-        let rows = 37;
-        let mut rng = StdRng::seed_from_u64(4);
-        let x: Vec<f32> = (0..rows * spec().n_obs).map(|_| rng.random_range(-2.0f32..2.0)).collect();
-        let target: Vec<f32> = (0..rows)
-            .flat_map(|_| {
-                let th: f32 = rng.random_range(-3.2f32..3.2);
-                [th.cos(), th.sin()]
-            })
-            .collect();
+        let (x, target) = anchor_rows();
+        let rows = target.len() / 2;
         let weight = 0.7f32;
         // The reference: weight · mean over rows of the squared distance of the first pair.
         let out =
