@@ -22,7 +22,7 @@ fn run(cmd: &mut Command, what: &str) -> String {
     text
 }
 
-/// `target/python-venv` with iceoryx2, ur_rtde, rosbags and websockets (created once) and this checkout's package
+/// `target/python-venv` with iceoryx2, ur_rtde, rosbags, websockets and cyclonedds (created once) and this checkout's package
 /// (every run), made once per test binary however many tests ask.
 pub(crate) fn venv() -> PathBuf {
     static VENV: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
@@ -36,8 +36,8 @@ fn make_venv() -> PathBuf {
     let python = venv.join("bin/python");
     // iceoryx2 at the crate's version; SDU's ur_rtde, the RTDE client most robot code uses, to
     // check the simulator's RTDE server against; rosbags, to read the ROS 2 export; websockets,
-    // for a Foxglove client.
-    let marker = venv.join("iceoryx2-0.10.0+ur_rtde-1.6.5+rosbags-0.11.9+websockets-17.4");
+    // for a Foxglove client; Cyclone DDS, a ROS 2 peer that is not the bridge's DDS.
+    let marker = venv.join("iceoryx2-0.10.0+ur_rtde-1.6.5+rosbags-0.11.9+websockets-17.4+cyclonedds-11.0.1");
     if !marker.exists() {
         let _ = std::fs::remove_dir_all(&venv);
         run(Command::new("python3").args(["-m", "venv"]).arg(&venv), "python3 -m venv (apt-get install python3-venv)");
@@ -52,8 +52,9 @@ fn make_venv() -> PathBuf {
                 "ur_rtde==1.6.5",
                 "rosbags==0.11.9",
                 "websockets==17.4",
+                "cyclonedds==11.0.1",
             ]),
-            "pip install iceoryx2==0.10.0 ur_rtde==1.6.5 rosbags==0.11.9 websockets==17.4",
+            "pip install iceoryx2==0.10.0 ur_rtde==1.6.5 rosbags==0.11.9 websockets==17.4 cyclonedds==11.0.1",
         );
         std::fs::write(&marker, "").unwrap();
     }

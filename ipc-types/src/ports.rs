@@ -306,6 +306,20 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Receiver<T> {
         self.subscriber.latest()
     }
 
+    /// Waits up to `timeout` for a sample and returns the oldest waiting, if any: for readers
+    /// that take every sample in order ([`Channel::recording_receiver`]) and sleep between them.
+    pub fn wait_next(&self, timeout: Duration) -> Result<Option<T>, IpcError> {
+        let _ = self.listener.try_wait(|_| {});
+        if let Some(v) = self.receive()? {
+            return Ok(Some(v));
+        }
+        // As in `wait_latest`: the socket's timeout is whole microseconds, zero means none.
+        if timeout >= Duration::from_millis(1) {
+            let _ = self.listener.timed_wait(|_| {}, timeout);
+        }
+        self.receive()
+    }
+
     /// Waits up to `timeout` for a notification, then returns the newest sample, if any.
     pub fn wait_latest(&self, timeout: Duration) -> Result<Option<T>, IpcError> {
         // Clear notifications of samples already taken, so a stale one cannot end the wait

@@ -53,24 +53,9 @@ const TIME_DEPS: &str = "MSG: builtin_interfaces/Time\n\
 int32 sec\n\
 uint32 nanosec\n";
 
-/// `isochron_msgs/msg/Tick`: one tick of isochrond's loop (`ipc_types::TickRecord`).
-pub const TICK_MSG: &str = "\
-# One tick of isochrond's fixed-rate loop (ipc_types::TickRecord).
-std_msgs/Header header
-uint64 seq            # the tick's number, from 1
-uint64 state_seq      # the robot state it used
-uint64 target_seq     # the target it sent
-uint32 faults         # ipc_types::fault bits
-uint32 flags          # ipc_types::tick_flags bits
-float64 speed         # phase-speed factor in force
-float64 scale         # motion scale in force
-float64 gain          # full feedback gain, 1/s (0: no feedback)
-float64[] phase       # the latent's phases after the feedback, rad, unwrapped
-float64[] amplitude   # the latent's amplitudes after the feedback
-float64[] correction  # the feedback's correction of the whole latent (phases first)
-float64[] desired     # the desired observation, robot units (the model card names them)
-float64[] measured    # the measured observation
-";
+/// `isochron_msgs/msg/Tick`: one tick of isochrond's loop (`ipc_types::TickRecord`), as the ROS 2
+/// interface package `tools/ros2/isochron_msgs` defines it.
+pub const TICK_MSG: &str = include_str!("../../ros2/isochron_msgs/msg/Tick.msg");
 
 /// The `ros2msg` schema of each type: its definition, then its dependencies'.
 fn schema(name: &str) -> String {
@@ -100,62 +85,211 @@ fn schema(name: &str) -> String {
     }
 }
 
-#[derive(Serialize)]
-struct Time {
-    sec: i32,
-    nanosec: u32,
-}
+pub use msg::Time;
+use msg::{JointState, PoseStamped, Tick};
 
-impl Time {
-    fn of_unix_ns(ns: u64) -> Self {
-        Self { sec: (ns / 1_000_000_000) as i32, nanosec: (ns % 1_000_000_000) as u32 }
+/// The ROS 2 messages isochron writes (to recordings and, through `isochron-ros2`, to a ROS 2
+/// graph): plain structs whose serde form is their CDR layout, field for field.
+// The fields are the ROS 2 messages' own, named and ordered as their definitions.
+#[allow(missing_docs)]
+pub mod msg {
+    use ipc_types::{PdTarget, RobotState, TickRecord};
+    use serde::{Deserialize, Serialize};
+
+    /// `builtin_interfaces/msg/Time`.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+    pub struct Time {
+        pub sec: i32,
+        pub nanosec: u32,
     }
-}
 
-#[derive(Serialize)]
-struct Header<'a> {
-    stamp: Time,
-    frame_id: &'a str,
-}
+    impl Time {
+        /// A Unix time in nanoseconds.
+        pub fn of_unix_ns(ns: u64) -> Self {
+            Self { sec: (ns / 1_000_000_000) as i32, nanosec: (ns % 1_000_000_000) as u32 }
+        }
 
-#[derive(Serialize)]
-struct JointState<'a> {
-    header: Header<'a>,
-    name: &'a [&'a str],
-    position: &'a [f64],
-    velocity: &'a [f64],
-    effort: &'a [f64],
-}
+        /// A time in seconds (a simulated clock), rounded to the nanosecond.
+        pub fn of_seconds(s: f64) -> Self {
+            Self::of_unix_ns((s.max(0.0) * 1e9).round() as u64)
+        }
+    }
 
-#[derive(Serialize)]
-struct PoseStamped<'a> {
-    header: Header<'a>,
-    position: [f64; 3],
-    /// x, y, z, w.
-    orientation: [f64; 4],
-}
+    /// `std_msgs/msg/Header`.
+    #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+    pub struct Header {
+        pub stamp: Time,
+        pub frame_id: String,
+    }
 
-#[derive(Serialize)]
-struct Tick<'a> {
-    header: Header<'a>,
-    seq: u64,
-    state_seq: u64,
-    target_seq: u64,
-    faults: u32,
-    flags: u32,
-    speed: f64,
-    scale: f64,
-    gain: f64,
-    phase: &'a [f64],
-    amplitude: &'a [f64],
-    correction: &'a [f64],
-    desired: &'a [f64],
-    measured: &'a [f64],
+    impl Header {
+        /// A header of no frame.
+        pub fn at(stamp: Time) -> Self {
+            Self { stamp, frame_id: String::new() }
+        }
+    }
+
+    fn joint_names() -> Vec<String> {
+        super::JOINT_NAMES.iter().map(|n| n.to_string()).collect()
+    }
+
+    /// `sensor_msgs/msg/JointState`.
+    #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+    pub struct JointState {
+        pub header: Header,
+        pub name: Vec<String>,
+        pub position: Vec<f64>,
+        pub velocity: Vec<f64>,
+        pub effort: Vec<f64>,
+    }
+
+    impl JointState {
+        /// A robot state's joints: q (rad), q̇ (rad/s), τ (N m).
+        pub fn of_state(s: &RobotState, stamp: Time) -> Self {
+            Self {
+                header: Header::at(stamp),
+                name: joint_names(),
+                position: s.q.to_vec(),
+                velocity: s.qd.to_vec(),
+                effort: s.tau.to_vec(),
+            }
+        }
+
+        /// A PD target's joints: q (rad), q̇ (rad/s), no effort.
+        pub fn of_target(t: &PdTarget, stamp: Time) -> Self {
+            Self {
+                header: Header::at(stamp),
+                name: joint_names(),
+                position: t.q.to_vec(),
+                velocity: t.qd.to_vec(),
+                effort: Vec::new(),
+            }
+        }
+    }
+
+    /// `geometry_msgs/msg/PoseStamped` (`Pose`'s `Point` and `Quaternion` as arrays: the same
+    /// CDR bytes).
+    #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+    pub struct PoseStamped {
+        pub header: Header,
+        pub position: [f64; 3],
+        /// x, y, z, w.
+        pub orientation: [f64; 4],
+    }
+
+    impl PoseStamped {
+        /// A robot state's tool in [`super::WORLD_FRAME`].
+        pub fn of_state(s: &RobotState, stamp: Time) -> Self {
+            let [w, x, y, z] = s.tool_quat;
+            Self {
+                header: Header { stamp, frame_id: super::WORLD_FRAME.into() },
+                position: s.tool_pos,
+                orientation: [x, y, z, w],
+            }
+        }
+    }
+
+    /// `isochron_msgs/msg/Tick` ([`super::TICK_MSG`]).
+    #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+    pub struct Tick {
+        pub header: Header,
+        pub seq: u64,
+        pub state_seq: u64,
+        pub target_seq: u64,
+        pub faults: u32,
+        pub flags: u32,
+        pub speed: f64,
+        pub scale: f64,
+        pub gain: f64,
+        pub phase: Vec<f64>,
+        pub amplitude: Vec<f64>,
+        pub correction: Vec<f64>,
+        pub desired: Vec<f64>,
+        pub measured: Vec<f64>,
+    }
+
+    impl Tick {
+        /// A tick record, its arrays cut to the model's sizes.
+        pub fn of_record(m: &TickRecord, stamp: Time) -> Self {
+            let latent = (m.latent_dim as usize).min(m.latent.len());
+            let obs = (m.obs_dim as usize).min(m.desired.len());
+            let phases = (m.phases as usize).min(latent);
+            Self {
+                header: Header::at(stamp),
+                seq: m.seq,
+                state_seq: m.state_seq,
+                target_seq: m.target_seq,
+                faults: m.faults,
+                flags: m.flags,
+                speed: m.speed,
+                scale: m.scale,
+                gain: m.gain,
+                phase: m.latent[..phases].to_vec(),
+                amplitude: m.latent[phases..latent].to_vec(),
+                correction: m.correction[..latent].to_vec(),
+                desired: m.desired[..obs].to_vec(),
+                measured: m.measured[..obs].to_vec(),
+            }
+        }
+    }
+
+    /// `std_msgs/msg/MultiArrayDimension`.
+    #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+    pub struct MultiArrayDimension {
+        pub label: String,
+        pub size: u32,
+        pub stride: u32,
+    }
+
+    /// `std_msgs/msg/Float64MultiArray`: what ros2_control's `forward_position_controller` takes.
+    #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+    pub struct Float64MultiArray {
+        pub dim: Vec<MultiArrayDimension>,
+        pub data_offset: u32,
+        pub data: Vec<f64>,
+    }
+
+    impl Float64MultiArray {
+        /// A flat array (no layout, as the forward controllers read it).
+        pub fn of(data: &[f64]) -> Self {
+            Self { dim: Vec::new(), data_offset: 0, data: data.to_vec() }
+        }
+    }
+
+    /// `diagnostic_msgs/msg/KeyValue`.
+    #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+    pub struct KeyValue {
+        pub key: String,
+        pub value: String,
+    }
+
+    /// `diagnostic_msgs/msg/DiagnosticStatus` (`level`: 0 OK, 1 WARN, 2 ERROR, 3 STALE).
+    #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+    pub struct DiagnosticStatus {
+        pub level: u8,
+        pub name: String,
+        pub message: String,
+        pub hardware_id: String,
+        pub values: Vec<KeyValue>,
+    }
+
+    /// `diagnostic_msgs/msg/DiagnosticArray`.
+    #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+    pub struct DiagnosticArray {
+        pub header: Header,
+        pub status: Vec<DiagnosticStatus>,
+    }
+
+    /// `rosgraph_msgs/msg/Clock`.
+    #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+    pub struct Clock {
+        pub clock: Time,
+    }
 }
 
 /// A message's CDR bytes: the encapsulation header of little-endian plain CDR, then the
 /// payload (aligned from its own start, as ROS 2's rmw writes it).
-fn cdr<T: Serialize>(msg: &T) -> Result<Vec<u8>> {
+pub fn cdr<T: Serialize>(msg: &T) -> Result<Vec<u8>> {
     let mut out = vec![0x00, 0x01, 0x00, 0x00];
     out.extend(cdr_encoding::to_vec::<T, LittleEndian>(msg).context("CDR encoding")?);
     Ok(out)
@@ -183,7 +317,7 @@ pub fn export_ros2(rec: &Recording, path: &Path) -> Result<Ros2Summary> {
     let joint_states = channel(topic::JOINT_STATES, "sensor_msgs/msg/JointState")?;
     let tool_pose = channel(topic::TOOL_POSE, "geometry_msgs/msg/PoseStamped")?;
     let joint_targets = channel(topic::JOINT_TARGETS, "sensor_msgs/msg/JointState")?;
-    let tick = channel(topic::TICK, "isochron_msgs/msg/Tick")?;
+    let tick_channel = channel(topic::TICK, "isochron_msgs/msg/Tick")?;
     let mut summary = Ros2Summary::default();
     let mut write =
         |out: &mut mcap::Writer<_>, channel: u16, topic: &'static str, seq: u64, times: (u64, u64), data: Vec<u8>| {
@@ -194,46 +328,27 @@ pub fn export_ros2(rec: &Recording, path: &Path) -> Result<Ros2Summary> {
         };
 
     for s in &rec.states {
-        let (m, times) = (&s.msg, (s.log_time, s.publish_time));
-        let header = || Header { stamp: Time::of_unix_ns(s.publish_time), frame_id: "" };
-        let js = JointState { header: header(), name: &JOINT_NAMES, position: &m.q, velocity: &m.qd, effort: &m.tau };
-        write(&mut out, joint_states, topic::JOINT_STATES, m.seq, times, cdr(&js)?)?;
-        let [w, x, y, z] = m.tool_quat;
-        let pose = PoseStamped {
-            header: Header { frame_id: WORLD_FRAME, ..header() },
-            position: m.tool_pos,
-            orientation: [x, y, z, w],
-        };
-        write(&mut out, tool_pose, topic::TOOL_POSE, m.seq, times, cdr(&pose)?)?;
+        let (state, times) = (s.msg, (s.log_time, s.publish_time));
+        let stamp = Time::of_unix_ns(s.publish_time);
+        write(
+            &mut out,
+            joint_states,
+            topic::JOINT_STATES,
+            state.seq,
+            times,
+            cdr(&JointState::of_state(&state, stamp))?,
+        )?;
+        write(&mut out, tool_pose, topic::TOOL_POSE, state.seq, times, cdr(&PoseStamped::of_state(&state, stamp))?)?;
     }
     for t in &rec.targets {
-        let m = &t.msg;
-        let header = Header { stamp: Time::of_unix_ns(t.publish_time), frame_id: "" };
-        let js = JointState { header, name: &JOINT_NAMES, position: &m.q, velocity: &m.qd, effort: &[] };
-        write(&mut out, joint_targets, topic::JOINT_TARGETS, m.seq, (t.log_time, t.publish_time), cdr(&js)?)?;
+        let (target, times) = (t.msg, (t.log_time, t.publish_time));
+        let js = JointState::of_target(&target, Time::of_unix_ns(t.publish_time));
+        write(&mut out, joint_targets, topic::JOINT_TARGETS, target.seq, times, cdr(&js)?)?;
     }
     for r in &rec.ticks {
-        let m = &r.msg;
-        let (latent, obs, phases) = (m.latent_dim as usize, m.obs_dim as usize, m.phases as usize);
-        let (latent, obs) = (latent.min(m.latent.len()), obs.min(m.desired.len()));
-        let phases = phases.min(latent);
-        let msg = Tick {
-            header: Header { stamp: Time::of_unix_ns(r.publish_time), frame_id: "" },
-            seq: m.seq,
-            state_seq: m.state_seq,
-            target_seq: m.target_seq,
-            faults: m.faults,
-            flags: m.flags,
-            speed: m.speed,
-            scale: m.scale,
-            gain: m.gain,
-            phase: &m.latent[..phases],
-            amplitude: &m.latent[phases..latent],
-            correction: &m.correction[..latent],
-            desired: &m.desired[..obs],
-            measured: &m.measured[..obs],
-        };
-        write(&mut out, tick, topic::TICK, m.seq, (r.log_time, r.publish_time), cdr(&msg)?)?;
+        let (record, times) = (&r.msg, (r.log_time, r.publish_time));
+        let tick = Tick::of_record(record, Time::of_unix_ns(r.publish_time));
+        write(&mut out, tick_channel, topic::TICK, record.seq, times, cdr(&tick)?)?;
     }
     out.finish().with_context(|| format!("cannot finish {}", path.display()))?;
     Ok(summary)
@@ -256,13 +371,11 @@ mod tests {
     /// aligned to 8 bytes from the payload's start.
     #[test]
     fn a_joint_state_is_plain_little_endian_cdr() {
-        let names = ["a"];
         let js = JointState {
-            header: Header { stamp: Time { sec: 3, nanosec: 7 }, frame_id: "" },
-            name: &names,
-            position: &[1.5],
-            velocity: &[],
-            effort: &[],
+            header: msg::Header::at(Time { sec: 3, nanosec: 7 }),
+            name: vec!["a".into()],
+            position: vec![1.5],
+            ..Default::default()
         };
         let bytes = cdr(&js).unwrap();
         let mut want = vec![0, 1, 0, 0];

@@ -95,11 +95,12 @@ fn check_target(t: &PdTarget) -> Result<(JointVec, JointVec), String> {
 }
 
 /// A command is usable if it is of this version and its values are finite.
-fn command_ok(c: &ipc_types::SimCommand) -> bool {
+pub fn command_ok(c: &ipc_types::SimCommand) -> bool {
     c.version == ipc_types::VERSION && c.value.iter().all(|v| v.is_finite())
 }
 
-fn apply_command(sim: &mut Sim, c: &ipc_types::SimCommand) {
+/// Applies a usable command ([`command_ok`]) to the simulation (`Shutdown` is the caller's).
+pub fn apply_command(sim: &mut Sim, c: &ipc_types::SimCommand) {
     let d = &mut sim.disturbance;
     match c.kind() {
         Ok(SimCommandKind::ControlCut) => {

@@ -323,15 +323,15 @@ fn rod_scores(
 }
 
 /// The IPC latency the run's reports measured: over iceoryx2 the simulator's, through RTDE
-/// the bridge's.
+/// the bridge's; none through ROS 2 (the bridge's counts are in its log).
 fn ipc_latency(a: &DemoArgs) -> serde_json::Value {
     let read = |file: &str| -> serde_json::Value {
         std::fs::read_to_string(a.out.join(file)).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default()
     };
-    if a.via == super::Via::Rtde {
-        read("isochron-rtde.json")["rtde_latency_us"].clone()
-    } else {
-        read("ur5e-sim.json")["ipc_latency_us"].clone()
+    match a.via {
+        super::Via::Rtde => read("isochron-rtde.json")["rtde_latency_us"].clone(),
+        super::Via::Iceoryx2 => read("ur5e-sim.json")["ipc_latency_us"].clone(),
+        super::Via::Ros2 => serde_json::Value::Null,
     }
 }
 
@@ -381,7 +381,12 @@ fn score(
     replay: Option<isochron_record::ReplayReport>,
 ) -> Result<Summary> {
     let omega = card.omega[0];
-    let (cut_start, cut_end) = run.cut(a.anomaly_at);
+    let (mut cut_start, mut cut_end) = run.cut(a.anomaly_at);
+    if a.via == super::Via::Ros2 && cut_start.is_nan() && a.anomaly > 0.0 {
+        // A ROS 2 robot's joint states carry no flags: the cut is the one planned, which the
+        // simulated robot applies on its own clock, the clock of the states' stamps.
+        (cut_start, cut_end) = (a.anomaly_at, a.anomaly_at + a.anomaly);
+    }
     let t = &run.t;
     let excluded = |t: f64| cut_start.is_finite() && t >= cut_start && t <= cut_end + 3.0;
     let on_path: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= 5.0 && !excluded(t[k])).collect();
@@ -517,7 +522,12 @@ fn print_timing(s: &Summary, a: &DemoArgs) {
         s.jitter.lines().map(|l| format!("    {l}")).collect::<Vec<_>>().join("\n")
     );
     let l = &s.ipc_latency_us;
-    if a.via == super::Via::Rtde {
+    if a.via == super::Via::Ros2 {
+        println!(
+            "  ROS 2 path (isochron-ros2 --robot ↔ sim-robot over DDS): the bridge's counts are in {}",
+            a.out.join("isochron-ros2.log").display()
+        );
+    } else if a.via == super::Via::Rtde {
         println!(
             "  RTDE path (isochron-rtde: state package received → the package showing its target applied, minus the daemon's handling; resolution 2 ms): p50 {} µs, p99 {} µs, max {} µs",
             l["p50"], l["p99"], l["max"]

@@ -85,6 +85,16 @@ pub enum Via {
     Iceoryx2,
     /// isochrond ↔ isochron-rtde (shared memory) ↔ ur5e-sim --rtde (RTDE and URScript over TCP).
     Rtde,
+    /// isochrond ↔ isochron-ros2 --robot (shared memory) ↔ isochron-ros2 sim-robot (the
+    /// simulator as a ROS 2 robot: joint states and a forward position controller over DDS).
+    Ros2,
+}
+
+/// A process the demo starts: the program beside isochronctl, its arguments, its log's name.
+pub struct Launch {
+    pub program: &'static str,
+    pub args: Vec<String>,
+    pub log: &'static str,
 }
 
 /// A TCP port free on loopback now.
@@ -136,14 +146,14 @@ impl Drop for RecordingThread {
     }
 }
 
-/// The simulator's arguments (with a config of its own where the defaults, at home over
-/// iceoryx2, will not do) and, through RTDE, the bridge's.
+/// The simulator (with a config of its own where the defaults, at home over iceoryx2, will
+/// not do) and, through RTDE or ROS 2, the bridge.
 fn peer_args(
     a: &DemoArgs,
     card: &ModelCard,
     demo: &analysis::Demonstration,
     daemon_cfg: &isochron::config::DaemonConfig,
-) -> Result<(Vec<String>, Option<Vec<String>>)> {
+) -> Result<(Launch, Option<Launch>)> {
     let mut sim_args =
         vec!["--mode".into(), a.mode.to_string(), "--report".into(), a.out.join("ur5e-sim.json").display().to_string()];
     let mut bridge = None;
@@ -200,14 +210,25 @@ fn peer_args(
             "--report".into(),
             a.out.join("isochron-rtde.json").display().to_string(),
         ];
-        bridge = Some(bridge_args);
+        bridge = Some(Launch { program: "isochron-rtde", args: bridge_args, log: "isochron-rtde.log" });
+    }
+    let mut robot = "ur5e-sim";
+    if a.via == Via::Ros2 {
+        if a.mode != Mode::Realtime {
+            bail!("--via ros2 runs in real time (a ROS 2 robot keeps its own clock): drop --mode lockstep");
+        }
+        // The simulator behind a ROS 2 robot's interface, and the bridge as isochrond's robot.
+        robot = "isochron-ros2";
+        sim_args = vec!["sim-robot".into()];
+        bridge = Some(Launch { program: "isochron-ros2", args: vec!["--robot".into()], log: "isochron-ros2.log" });
     }
     if !sim_toml.is_empty() {
         let cfg = a.out.join("ur5e-sim-demo.toml");
         std::fs::write(&cfg, sim_toml).with_context(|| format!("cannot write {}", cfg.display()))?;
         sim_args.extend(["--config".into(), cfg.display().to_string()]);
     }
-    Ok((sim_args, bridge))
+    let log = if a.via == Via::Ros2 { "sim-robot.log" } else { "ur5e-sim.log" };
+    Ok((Launch { program: robot, args: sim_args, log }, bridge))
 }
 
 /// isochrond's arguments: the demo's overrides of the daemon config.
@@ -261,10 +282,12 @@ fn follow(
             if a.mode == Mode::Lockstep && s.success() {
                 break;
             }
-            bail!("ur5e-sim exited early ({s})");
+            bail!("{} exited early ({s})", sim.name);
         }
-        if let Some(s) = bridge.as_mut().map(|b| b.child.try_wait()).transpose()?.flatten() {
-            bail!("isochron-rtde exited early ({s}); see {}", a.out.join("isochron-rtde.log").display());
+        if let Some(b) = bridge.as_mut()
+            && let Some(s) = b.child.try_wait()?
+        {
+            bail!("{} exited early ({s}); see its log in {}", b.name, a.out.display());
         }
     }
     Ok(())
@@ -291,12 +314,13 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     // first: what a replay needs.
     let mut recorder = RecordingThread::start(&mcap)?;
 
-    let (sim_args, bridge) = peer_args(a, &card, &demo, &daemon_cfg)?;
-    let mut sim = spawn("ur5e-sim", &sim_args, &a.out.join("ur5e-sim.log"))?;
-    // Through RTDE the state comes from the bridge, which connects to the simulator.
-    let mut bridge = match bridge {
-        Some(args) => Some(spawn("isochron-rtde", &args, &a.out.join("isochron-rtde.log"))?),
-        None => None,
+    let (robot, bridge) = peer_args(a, &card, &demo, &daemon_cfg)?;
+    let robot_log = a.out.join(robot.log);
+    let mut sim = spawn(robot.program, &robot.args, &robot_log)?;
+    // Through RTDE or ROS 2 the state comes from the bridge, which connects to the simulator.
+    let (mut bridge, bridge_log) = match bridge {
+        Some(b) => (Some(spawn(b.program, &b.args, &a.out.join(b.log))?), Some(a.out.join(b.log))),
+        None => (None, None),
     };
     // Wait for the simulator's first state, so its command channel is connected.
     let node = Node::new(&format!("isochron-demo-{}", std::process::id()))?;
@@ -305,8 +329,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     let t0 = Instant::now();
     while states.wait_latest(Duration::from_millis(100))?.is_none() {
         if t0.elapsed() > Duration::from_secs(10) {
-            let log = if a.via == Via::Rtde { "isochron-rtde.log" } else { "ur5e-sim.log" };
-            bail!("no robot state within 10 s; see {}", a.out.join(log).display());
+            bail!("no robot state within 10 s; see {}", bridge_log.as_ref().unwrap_or(&robot_log).display());
         }
     }
     // In lockstep the pair runs far faster than this process can react, so the cut is handed
@@ -331,8 +354,13 @@ pub fn run(a: &DemoArgs) -> Result<()> {
             Err(e) => bail!("{e}"),
         }
     }
+    let peers = match a.via {
+        Via::Iceoryx2 => "ur5e-sim",
+        Via::Rtde => "ur5e-sim --rtde, isochron-rtde",
+        Via::Ros2 => "isochron-ros2 sim-robot, isochron-ros2 --robot",
+    };
     eprintln!(
-        "demo: ur5e-sim and isochrond running ({} mode, feedback {}); {} s of {}, control cut of {} s at t = {} s",
+        "demo: {peers} and isochrond running ({} mode, feedback {}); {} s of {}, control cut of {} s at t = {} s",
         a.mode,
         if a.no_feedback { "off" } else { "on" },
         a.duration,

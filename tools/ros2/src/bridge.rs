@@ -1,0 +1,357 @@
+//! The bridge's loop: isochrond's services in, ROS 2 topics out (the crate's table).
+//!
+//! It sleeps on the robot state's event and forwards each state as it arrives, so a state
+//! reaches `/joint_states` within a wake-up; ticks, targets and telemetry follow on the same
+//! pass. Reliable topics never block the loop: a sample that a slow subscriber has no room for
+//! is dropped and counted.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::{Context as _, Result};
+use ipc_types::ports::{Node as IpcNode, Receiver, Subscriber};
+use ipc_types::{PdTarget, Percentiles, RobotState, Telemetry, TickRecord, clock, fault};
+use isochron_record::ros2::msg::{
+    Clock, DiagnosticArray, DiagnosticStatus, Header, JointState, KeyValue, PoseStamped, Tick, Time,
+};
+use isochron_record::ros2::topic;
+use ros2_client::qos::{Durability, History, WhenFull};
+use ros2_client::{Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, QosProfile};
+use ros2_client::{ServiceMapping, WriteError};
+
+use crate::commands::Commands;
+use crate::robot::{RobotOptions, RobotSide, RobotSummary};
+
+/// How the bridge joins the ROS 2 graph.
+#[derive(Debug, Clone)]
+pub struct BridgeOptions {
+    /// The ROS 2 namespace of the node and its topics ("/": `/joint_states`, `/isochron/…`).
+    pub namespace: String,
+    /// The ROS 2 domain (`ROS_DOMAIN_ID`).
+    pub domain_id: u16,
+    /// How services map onto DDS topics (the RMW's).
+    pub service_mapping: ServiceMapping,
+    /// Stamp with the simulator's clock and publish `/clock`, for nodes with `use_sim_time`.
+    pub use_sim_time: bool,
+}
+
+/// ROS 2's sensor-data QoS (`rclcpp::SensorDataQoS`): best effort, the last 5.
+pub fn sensor_qos() -> QosProfile {
+    QosProfile::subscription_default().history(History::KeepLast { depth: 5 })
+}
+
+/// Reliable, volatile, the last `depth`; a full send window fails the write instead of waiting.
+pub fn reliable_qos(depth: usize) -> QosProfile {
+    QosProfile::publisher_default()
+        .reliability_reliable(WhenFull::Fail)
+        .durability(Durability::Volatile)
+        .history(History::KeepLast { depth })
+}
+
+/// A ROS 2 node named `name` in the options' domain and namespace.
+pub fn ros_node(opts: &BridgeOptions, name: &str) -> Result<Node> {
+    let ctx = Context::with_options(ContextOptions::new().domain_id(opts.domain_id))
+        .with_context(|| format!("cannot join ROS 2 domain {}", opts.domain_id))?;
+    let name = NodeName::new(&opts.namespace, name)
+        .with_context(|| format!("'{}' is not a ROS 2 namespace", opts.namespace))?;
+    Ok(ctx.new_node(name, NodeOptions::new())?)
+}
+
+/// A publisher of `T` on `namespace` + `topic` (an absolute name such as `/isochron/tick`).
+pub fn publisher<T: serde::Serialize>(
+    node: &mut Node,
+    namespace: &str,
+    topic: &str,
+    type_name: (&str, &str),
+    qos: QosProfile,
+) -> Result<Publisher<T>> {
+    let (dir, base) = topic.rsplit_once('/').unwrap_or(("", topic));
+    let ns = crate::join_namespace(namespace, dir.trim_start_matches('/'));
+    let name = Name::new(&ns, base).with_context(|| format!("topic name {ns}/{base}"))?;
+    let t = node.create_topic(&name, MessageTypeName::new(type_name.0, type_name.1), &qos)?;
+    Ok(node.create_publisher(&t, None)?)
+}
+
+/// What the bridge has forwarded.
+#[derive(Debug, Default, Clone)]
+pub struct BridgeSummary {
+    pub seconds: f64,
+    pub states: u64,
+    pub targets: u64,
+    pub ticks: u64,
+    pub diagnostics: u64,
+    pub service_calls: u64,
+    /// Samples that a reliable topic had no room for.
+    pub dropped: u64,
+    /// From a state's stamp (the robot side's publish) to its `/joint_states` write, µs.
+    pub state_latency: Percentiles,
+}
+
+impl std::fmt::Display for BridgeSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let l = &self.state_latency;
+        let states = match l.count {
+            0 => format!("{} robot states (/joint_states is the robot's own)", self.states),
+            _ => format!(
+                "{} joint states (robot state → /joint_states p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs)",
+                self.states, l.p50, l.p99, l.max
+            ),
+        };
+        write!(
+            f,
+            "bridged {:.1} s: {states}, {} targets, {} ticks, {} diagnostics, {} service calls, {} dropped",
+            self.seconds, self.targets, self.ticks, self.diagnostics, self.service_calls, self.dropped
+        )
+    }
+}
+
+/// The iceoryx2 side: every state, target, tick and telemetry snapshot of the namespace, read
+/// without claiming anything.
+struct Inputs {
+    _node: IpcNode,
+    states: Receiver<RobotState>,
+    targets: Receiver<PdTarget>,
+    ticks: Subscriber<TickRecord>,
+    telemetry: Subscriber<Telemetry>,
+}
+
+impl Inputs {
+    fn open() -> Result<Self> {
+        let node = IpcNode::new(&format!("isochron-ros2-{}", std::process::id()))?;
+        Ok(Self {
+            states: node.robot_state()?.recording_receiver()?,
+            targets: node.pd_target()?.recording_receiver()?,
+            ticks: node.ticks()?.subscriber()?,
+            telemetry: node.telemetry()?.subscriber()?,
+            _node: node,
+        })
+    }
+}
+
+/// The ROS 2 side.
+struct Outputs {
+    /// None where the robot publishes its own ([`crate::robot`]).
+    joint_states: Option<Publisher<JointState>>,
+    tool_pose: Publisher<PoseStamped>,
+    joint_targets: Publisher<JointState>,
+    tick: Publisher<Tick>,
+    diagnostics: Publisher<DiagnosticArray>,
+    clock: Option<Publisher<Clock>>,
+}
+
+impl Outputs {
+    fn create(node: &mut Node, opts: &BridgeOptions, joint_states: bool) -> Result<Self> {
+        let ns = &opts.namespace;
+        Ok(Self {
+            joint_states: match joint_states {
+                true => Some(publisher(node, ns, topic::JOINT_STATES, ("sensor_msgs", "JointState"), sensor_qos())?),
+                false => None,
+            },
+            tool_pose: publisher(node, ns, topic::TOOL_POSE, ("geometry_msgs", "PoseStamped"), sensor_qos())?,
+            joint_targets: publisher(node, ns, topic::JOINT_TARGETS, ("sensor_msgs", "JointState"), reliable_qos(10))?,
+            tick: publisher(node, ns, topic::TICK, ("isochron_msgs", "Tick"), reliable_qos(50))?,
+            diagnostics: publisher(node, ns, "/diagnostics", ("diagnostic_msgs", "DiagnosticArray"), reliable_qos(10))?,
+            clock: match opts.use_sim_time {
+                true => {
+                    Some(publisher(node, ns, "/clock", ("rosgraph_msgs", "Clock"), QosProfile::subscription_default())?)
+                }
+                false => None,
+            },
+        })
+    }
+}
+
+/// A write's outcome: a full reliable window is a drop, anything else an error.
+fn sent<M>(result: Result<(), WriteError<M>>, dropped: &mut u64, topic: &str) -> Result<()> {
+    match result {
+        Ok(()) => Ok(()),
+        Err(WriteError::WouldBlock { .. }) => {
+            *dropped += 1;
+            Ok(())
+        }
+        Err(e) => Err(anyhow::anyhow!("cannot publish on {topic}: {e}")),
+    }
+}
+
+fn unix_ns() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
+}
+
+/// Header stamps: a sender's CLOCK_MONOTONIC stamp on the Unix clock, or the simulator's clock.
+struct Stamps {
+    /// Unix time minus CLOCK_MONOTONIC, ns.
+    offset_ns: i128,
+    sim_time: bool,
+    /// The newest state's simulated time, s.
+    last_sim_time: f64,
+}
+
+impl Stamps {
+    fn of(&self, stamp_ns: u64) -> Time {
+        if self.sim_time {
+            Time::of_seconds(self.last_sim_time)
+        } else if stamp_ns == 0 {
+            Time::of_unix_ns(unix_ns())
+        } else {
+            Time::of_unix_ns((stamp_ns as i128 + self.offset_ns).max(0) as u64)
+        }
+    }
+}
+
+/// The controller's telemetry as one `DiagnosticStatus`: OK without faults, WARN for overruns
+/// or a held limit, ERROR for a robot that is stale, stopped, or not one robot.
+pub fn diagnostic(t: &Telemetry, hardware_id: &str) -> DiagnosticStatus {
+    let serious = t.faults & !(fault::OVERRUN | fault::LIMIT);
+    let level = if t.faults == 0 {
+        0
+    } else if serious == 0 {
+        1
+    } else {
+        2
+    };
+    let lifecycle = t.lifecycle().map(|l| l.name()).unwrap_or("starting");
+    let faults = fault::names(t.faults);
+    let faults = if faults.is_empty() { "none".to_string() } else { faults.join(", ") };
+    let kv = |key: &str, value: String| KeyValue { key: key.into(), value };
+    let p = |p: &Percentiles| format!("{:.0}", p.p99);
+    let mut values = vec![
+        kv("lifecycle", lifecycle.into()),
+        kv("mode", t.mode().map(|m| m.name()).unwrap_or("unknown").into()),
+        kv("policy", t.policy().map(|m| m.name()).unwrap_or("unknown").into()),
+        kv("faults", faults.clone()),
+        kv("loop rate (Hz)", format!("{:.2}", t.rate_hz)),
+        kv("ticks", t.ticks.to_string()),
+        kv("overruns", t.overruns.to_string()),
+        kv("feedback", if t.feedback_on == 1 { "on" } else { "off" }.into()),
+        kv("feedback gain (1/s)", format!("{}", t.feedback_gain)),
+        kv("phase speed", format!("{}", t.speed)),
+        kv("motion scale", format!("{}", t.scale)),
+        kv("phase (rad)", format!("{:.4}", t.phase)),
+        kv("wake latency p99 (µs)", p(&t.wake_latency)),
+        kv("tick compute p99 (µs)", p(&t.compute)),
+        kv("state age p99 (µs)", p(&t.state_age)),
+    ];
+    if t.tracking_error >= 0.0 {
+        values.push(kv("tracking error (mm)", format!("{:.1}", t.tracking_error * 1e3)));
+    }
+    DiagnosticStatus {
+        level,
+        name: "isochron: controller".into(),
+        message: format!("{lifecycle}, faults: {faults}"),
+        hardware_id: hardware_id.into(),
+        values,
+    }
+}
+
+/// Runs the bridge until `stop` (or for `duration`): the topics, the services on their own
+/// thread and, with `robot`, the robot side on another ([`crate::robot`]). With a robot,
+/// `/joint_states` is the robot's own and the bridge does not publish it again.
+pub fn run(
+    opts: &BridgeOptions,
+    robot: Option<RobotOptions>,
+    stop: Arc<AtomicBool>,
+    duration: Option<Duration>,
+) -> Result<(BridgeSummary, Option<RobotSummary>)> {
+    let mut node = ros_node(opts, crate::NODE_NAME)?;
+    let out = Outputs::create(&mut node, opts, robot.is_none())?;
+    let robot = match robot {
+        Some(r) => Some(RobotSide::create(&mut node, r)?.spawn(stop.clone())?),
+        None => None,
+    };
+    let calls = Arc::new(AtomicU64::new(0));
+    let services =
+        Commands::create(&mut node, &opts.namespace, opts.service_mapping)?.spawn(stop.clone(), calls.clone());
+    let result = forward(opts, &out, &stop, duration);
+    stop.store(true, Ordering::Relaxed);
+    let served = services.join().map_err(|_| anyhow::anyhow!("the services' thread panicked"))?;
+    let robot = match robot {
+        Some(h) => Some(h.join().map_err(|_| anyhow::anyhow!("the robot side's thread panicked"))??),
+        None => None,
+    };
+    let mut summary = result?;
+    served?;
+    summary.service_calls = calls.load(Ordering::Relaxed);
+    Ok((summary, robot))
+}
+
+fn forward(
+    opts: &BridgeOptions,
+    out: &Outputs,
+    stop: &AtomicBool,
+    duration: Option<Duration>,
+) -> Result<BridgeSummary> {
+    let inputs = Inputs::open()?;
+    let hardware_id = format!("{} (iceoryx2 namespace '{}')", "ur5e", ipc_types::service::namespace());
+    let mut stamps = Stamps {
+        offset_ns: unix_ns() as i128 - clock::now_ns() as i128,
+        sim_time: opts.use_sim_time,
+        last_sim_time: 0.0,
+    };
+    let mut latency = ipc_types::latency_histogram();
+    let mut s = BridgeSummary::default();
+    let started = Instant::now();
+    while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| started.elapsed() < d) {
+        let mut next = inputs.states.wait_next(Duration::from_millis(5))?;
+        while let Some(state) = next {
+            stamps.last_sim_time = state.sim_time;
+            let t = stamps.of(state.stamp_ns);
+            if let Some(p) = &out.joint_states {
+                sent(p.publish(JointState::of_state(&state, t)), &mut s.dropped, topic::JOINT_STATES)?;
+                let _ = latency.record(clock::now_ns().saturating_sub(state.stamp_ns) / 1000);
+            }
+            sent(out.tool_pose.publish(PoseStamped::of_state(&state, t)), &mut s.dropped, topic::TOOL_POSE)?;
+            if let Some(c) = &out.clock {
+                sent(c.publish(Clock { clock: t }), &mut s.dropped, "/clock")?;
+            }
+            s.states += 1;
+            next = inputs.states.receive()?;
+        }
+        while let Some(target) = inputs.targets.receive()? {
+            let js = JointState::of_target(&target, stamps.of(target.stamp_ns));
+            sent(out.joint_targets.publish(js), &mut s.dropped, topic::JOINT_TARGETS)?;
+            s.targets += 1;
+        }
+        while let Some(r) = inputs.ticks.receive()? {
+            sent(out.tick.publish(Tick::of_record(&r, stamps.of(r.stamp_ns))), &mut s.dropped, topic::TICK)?;
+            s.ticks += 1;
+        }
+        while let Some(t) = inputs.telemetry.receive()? {
+            let array =
+                DiagnosticArray { header: Header::at(stamps.of(0)), status: vec![diagnostic(&t, &hardware_id)] };
+            sent(out.diagnostics.publish(array), &mut s.dropped, "/diagnostics")?;
+            s.diagnostics += 1;
+        }
+    }
+    s.seconds = started.elapsed().as_secs_f64();
+    s.state_latency = Percentiles::of(&latency);
+    Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ipc_types::Lifecycle;
+
+    #[test]
+    fn diagnostics_name_the_faults_and_grade_them() {
+        let t =
+            Telemetry { ticks: 5, lifecycle: Lifecycle::Running.into(), tracking_error: -1.0, ..Default::default() };
+        let d = diagnostic(&t, "ur5e");
+        assert_eq!((d.level, d.message.as_str()), (0, "running, faults: none"));
+        assert!(d.values.iter().all(|kv| kv.key != "tracking error (mm)"), "no placeholder error");
+        let d = diagnostic(&Telemetry { faults: fault::OVERRUN, ..t }, "ur5e");
+        assert_eq!((d.level, d.message.as_str()), (1, "running, faults: overrun"));
+        let d = diagnostic(&Telemetry { faults: fault::OVERRUN | fault::STALE_STATE, ..t }, "ur5e");
+        assert_eq!(d.level, 2);
+        assert!(d.message.ends_with("faults: stale state, overrun"), "{}", d.message);
+    }
+
+    #[test]
+    fn stamps_are_unix_time_or_the_simulators_clock() {
+        let s = Stamps { offset_ns: 1_000_000_000_000, sim_time: false, last_sim_time: 2.5 };
+        assert_eq!(s.of(500), Time::of_unix_ns(1_000_000_000_500));
+        let s = Stamps { sim_time: true, ..s };
+        assert_eq!(s.of(500), Time { sec: 2, nanosec: 500_000_000 });
+    }
+}
