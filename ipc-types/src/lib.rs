@@ -361,6 +361,88 @@ pub mod state_flags {
     }
 }
 
+/// A robot state as a CSV row, the one form of `ur5e-sim --record` and of `isochronctl export`'s
+/// `states.csv`.
+pub mod state_csv {
+    use super::{DOF, RobotState, state_flags};
+
+    /// The columns in order, each with its unit and meaning; `q`, `qd` stand for six columns
+    /// (`q0` … `q5`).
+    pub const COLUMNS: [(&str, &str, &str); 9] = [
+        ("seq", "", "the state's sequence number"),
+        ("t", "s", "the robot's (simulated) time"),
+        ("flags", "bits", "ipc_types::state_flags"),
+        ("flag_names", "", "the bits set, by name, |-separated"),
+        ("target_seq", "", "the last target the robot applied"),
+        ("x y z", "m", "the tool position (base frame)"),
+        ("vx vy vz", "m/s", "the tool velocity"),
+        ("q0…q5", "rad", "the joint positions"),
+        ("qd0…qd5", "rad/s", "the joint velocities"),
+    ];
+
+    /// The header row.
+    pub fn header() -> Vec<String> {
+        let mut h: Vec<String> = ["seq", "t", "flags", "flag_names", "target_seq", "x", "y", "z", "vx", "vy", "vz"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        h.extend((0..DOF).map(|i| format!("q{i}")));
+        h.extend((0..DOF).map(|i| format!("qd{i}")));
+        h
+    }
+
+    /// One state's row, each number through `num`.
+    pub fn row(s: &RobotState, num: impl Fn(f64) -> String) -> Vec<String> {
+        let mut row = vec![
+            s.seq.to_string(),
+            num(s.sim_time),
+            s.flags.to_string(),
+            state_flags::names(s.flags).join("|"),
+            s.target_seq.to_string(),
+        ];
+        row.extend(s.tool_pos.iter().chain(&s.tool_vel).chain(&s.q).chain(&s.qd).map(|v| num(*v)));
+        row
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+
+        /// Every header column has a row in the unit table, and a row has a value per column.
+        #[test]
+        fn the_unit_table_covers_the_header_and_a_row_fills_it() {
+            let named: Vec<String> = COLUMNS
+                .iter()
+                .flat_map(|(c, _, _)| match c.split_once('…') {
+                    Some((first, _)) => {
+                        let stem = first.trim_end_matches('0');
+                        (0..DOF).map(|i| format!("{stem}{i}")).collect::<Vec<_>>()
+                    }
+                    None => c.split(' ').map(str::to_string).collect(),
+                })
+                .collect();
+            assert_eq!(named, header());
+            let s = RobotState {
+                version: crate::VERSION,
+                flags: state_flags::HOLDING,
+                seq: 7,
+                stamp_ns: 0,
+                sim_time: 1.5,
+                q: [0.0; DOF],
+                qd: [0.0; DOF],
+                tau: [0.0; DOF],
+                tool_pos: [0.1, 0.2, 0.3],
+                tool_quat: [1.0, 0.0, 0.0, 0.0],
+                tool_vel: [0.0; 3],
+                target_seq: 3,
+            };
+            let row = row(&s, |v| v.to_string());
+            assert_eq!(row.len(), header().len());
+            assert_eq!(&row[..6], ["7", "1.5", "1", "holding", "3", "0.1"]);
+        }
+    }
+}
+
 /// The robot's measured state, published by the simulator.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::RobotState"))]

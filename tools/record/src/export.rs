@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use ipc_types::state_csv;
 
 use crate::reader::Recording;
 
@@ -30,24 +31,9 @@ pub fn export_csv(rec: &Recording, dir: &Path) -> Result<Vec<PathBuf>> {
     let f = |v: f64| format!("{v}");
 
     let (mut w, path) = writer(dir, "states.csv")?;
-    let mut header: Vec<String> = ["seq", "t", "flags", "flag_names", "target_seq", "x", "y", "z", "vx", "vy", "vz"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-    header.extend(cols("q", 6));
-    header.extend(cols("qd", 6));
-    w.write_record(&header)?;
+    w.write_record(state_csv::header())?;
     for s in &rec.states {
-        let s = &s.msg;
-        let mut row = vec![
-            s.seq.to_string(),
-            f(s.sim_time),
-            s.flags.to_string(),
-            ipc_types::state_flags::names(s.flags).join("|"),
-            s.target_seq.to_string(),
-        ];
-        row.extend(s.tool_pos.iter().chain(&s.tool_vel).chain(&s.q).chain(&s.qd).map(|v| f(*v)));
-        w.write_record(&row)?;
+        w.write_record(state_csv::row(&s.msg, f))?;
     }
     w.flush()?;
     written.push(path);
@@ -137,6 +123,9 @@ pub fn export_csv(rec: &Recording, dir: &Path) -> Result<Vec<PathBuf>> {
 
     let (mut w, path) = writer(dir, "columns.csv")?;
     w.write_record(["file", "column", "unit", "meaning"])?;
+    for (column, unit, meaning) in state_csv::COLUMNS {
+        w.write_record(["states.csv", column, unit, meaning])?;
+    }
     for row in COLUMNS {
         w.write_record(row)?;
     }
@@ -146,17 +135,8 @@ pub fn export_csv(rec: &Recording, dir: &Path) -> Result<Vec<PathBuf>> {
 }
 
 /// `columns.csv`: every column of the other files with its unit (a group like `q0`…`q5` or
-/// `latent[i]` is one row).
-const COLUMNS: [[&str; 4]; 36] = [
-    ["states.csv", "seq", "", "the state's sequence number"],
-    ["states.csv", "t", "s", "the robot's (simulated) time"],
-    ["states.csv", "flags", "bits", "ipc_types::state_flags"],
-    ["states.csv", "flag_names", "", "the bits set, by name, |-separated"],
-    ["states.csv", "target_seq", "", "the last target the robot applied"],
-    ["states.csv", "x y z", "m", "the tool position (base frame)"],
-    ["states.csv", "vx vy vz", "m/s", "the tool velocity"],
-    ["states.csv", "q0…q5", "rad", "the joint positions"],
-    ["states.csv", "qd0…qd5", "rad/s", "the joint velocities"],
+/// `latent[i]` is one row), after `states.csv`'s ([`state_csv::COLUMNS`]).
+const COLUMNS: [[&str; 4]; 27] = [
     ["targets.csv", "seq", "", "the target's sequence number"],
     ["targets.csv", "state_seq", "", "the state it answers"],
     ["targets.csv", "handling_ns", "ns", "from the state's arrival to the target's publish"],

@@ -59,7 +59,8 @@ struct RunArgs {
     /// Seed of the force-noise generator.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Write every published state to this CSV file.
+    /// Write every published state to this CSV file, in the columns of `isochronctl export`'s
+    /// states.csv, with each column's unit and meaning in <name>.columns.csv beside it.
     #[arg(long)]
     record: Option<PathBuf>,
     /// Write the run's summary (counts, IPC latency percentiles) as JSON here on exit.

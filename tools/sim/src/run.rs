@@ -130,50 +130,34 @@ pub fn apply_command(sim: &mut Sim, c: &ipc_types::SimCommand) {
     }
 }
 
-/// Runs until `stop` is set, a Shutdown command arrives, or `duration_s` of simulated time.
-/// Writes every published state as CSV (for experiments and the demo's summary).
+/// Writes every published state as CSV, in the columns of `isochronctl export`'s `states.csv`
+/// ([`ipc_types::state_csv`]), and beside it `<name>.columns.csv`: each column's unit and
+/// meaning.
 pub struct Recorder(csv::Writer<std::io::BufWriter<std::fs::File>>);
 
 impl Recorder {
     pub fn create(path: &std::path::Path) -> Result<Self> {
+        let columns = path.with_extension("columns.csv");
+        let mut c = csv::Writer::from_path(&columns)
+            .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", columns.display()))?;
+        c.write_record(["column", "unit", "meaning"])?;
+        for (column, unit, meaning) in ipc_types::state_csv::COLUMNS {
+            c.write_record([column, unit, meaning])?;
+        }
+        c.flush()?;
         let f = std::fs::File::create(path).map_err(|e| anyhow::anyhow!("cannot create {}: {e}", path.display()))?;
         let mut w = csv::Writer::from_writer(std::io::BufWriter::new(f));
-        w.write_record([
-            "seq",
-            "t",
-            "flags",
-            "target_seq",
-            "x",
-            "y",
-            "z",
-            "vx",
-            "vy",
-            "vz",
-            "q0",
-            "q1",
-            "q2",
-            "q3",
-            "q4",
-            "q5",
-            "qd0",
-            "qd1",
-            "qd2",
-            "qd3",
-            "qd4",
-            "qd5",
-        ])?;
+        w.write_record(ipc_types::state_csv::header())?;
         Ok(Self(w))
     }
 
     fn write(&mut self, s: &RobotState) -> Result<()> {
-        let mut row =
-            vec![s.seq.to_string(), format!("{:.4}", s.sim_time), s.flags.to_string(), s.target_seq.to_string()];
-        row.extend(s.tool_pos.iter().chain(&s.tool_vel).chain(&s.q).chain(&s.qd).map(|v| format!("{v:.6}")));
-        self.0.write_record(&row)?;
+        self.0.write_record(ipc_types::state_csv::row(s, |v| format!("{v:.6}")))?;
         Ok(())
     }
 }
 
+/// Runs until `stop` is set, a Shutdown command arrives, or `duration_s` of simulated time.
 pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Option<Recorder>) -> Result<Summary> {
     let node = Node::new("ur5e-sim")?;
     // Serving RTDE, the bridge is the robot on robot/state (one publisher per robot).
@@ -345,4 +329,27 @@ pub fn status_flags(sim: &Sim, holding: bool) -> u32 {
         f |= state_flags::FORCE;
     }
     f
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_recording_names_its_columns_as_the_export_does_and_gives_their_units() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("states.csv");
+        let mut r = Recorder::create(&path).unwrap();
+        let sim = Sim::new(&SimConfig::default(), 0);
+        r.write(&state_message(&sim, 1, state_flags::HOLDING, 0)).unwrap();
+        drop(r);
+        let text = std::fs::read_to_string(&path).unwrap();
+        let mut lines = text.lines();
+        assert_eq!(lines.next().unwrap(), ipc_types::state_csv::header().join(","));
+        assert!(lines.next().unwrap().starts_with("1,0.000000,1,holding,0,"));
+        let units = std::fs::read_to_string(dir.path().join("states.columns.csv")).unwrap();
+        assert!(
+            units.starts_with("column,unit,meaning\n") && units.contains("x y z,m,") && units.contains("q0…q5,rad,")
+        );
+    }
 }
