@@ -50,10 +50,14 @@ fn every_experiment_runs_in_its_reduced_form() {
             assert!(std::fs::metadata(&p).map(|m| m.len() > 1000).unwrap_or(false), "{} missing", p.display());
         }
     }
-    // The cut (quick runs are 14 s, the cut 5–11 s): with the shipped feedback the robot
+    // Quick nominal runs are 8 s, shorter than a period of the stretch the tempo is scored
+    // over (from 7 s): the table names the window instead of printing figures over it.
+    let nominal = text.lines().find(|l| l.starts_with("| nominal | phase-amplitude, shipped feedback |")).unwrap();
+    assert!(nominal.contains("— (the run covers 1.0 s from t = 7.0 s; it needs 5.0 s)"), "{nominal}");
+    // The cut (quick runs are 16.5 s, the cut 5–11 s): with the shipped feedback the robot
     // resumes near the demonstration's speed and stays near the path; without feedback the
     // desired motion ran on, and the robot, its speed bounded by the tool lead, cuts across
-    // the figure-eight to catch up. Measured: 0.96× and 15.0 mm against 1.27× and 32.5 mm.
+    // the figure-eight to catch up. Measured: 0.98× and 14.4 mm against 1.27× and 32.5 mm.
     let cut_figure = |label: &str, before: &str, after: char| -> f64 {
         let line = text.lines().find(|l| l.contains("control cut") && l.contains(label)).expect(label);
         let rest = line.split(before).nth(1).expect(before);

@@ -378,7 +378,8 @@ fn follow(b: &Budget, head_dir: &Path, pose_dir: &Path, figures: &Path) -> Resul
     let peak = take.chunks_exact(6).map(|r| (r[3] * r[3] + r[4] * r[4] + r[5] * r[5]).sqrt()).fold(0.0, f64::max);
     let q0 = closed_loop::joints_at(path[0])?;
     let (cut_from, cut_len) = (8.0, 6.0);
-    let duration = if b.quick { 16.0 } else { TAKE_S };
+    // Quick: the cut and the 5 s after it that the recovery is scored over.
+    let duration = if b.quick { cut_from + cut_len + 5.5 } else { TAKE_S };
     // And the same model under the daemon's shipped baton config (lag-aware feedback).
     let mut shipped_cfg = isochron::config::DaemonConfig::load(&crate::repo_path("config/isochrond-baton.toml"))?;
     shipped_cfg.model = pose_dir.to_path_buf();

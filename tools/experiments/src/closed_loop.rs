@@ -61,6 +61,18 @@ impl Trace {
         (0..self.t.len()).filter(|&k| self.t[k] >= from && self.t[k] < until).collect()
     }
 
+    /// Why a figure over [from, until) of this run would not be sound: the run covers less than
+    /// `needs_s` of the window (`until` may be infinite: to the run's end). None when it covers
+    /// enough. Tables print the reason in the figure's place, never a number over a clipped
+    /// window.
+    pub fn too_short(&self, from: f64, until: f64, needs_s: f64) -> Option<String> {
+        let step = if self.t.len() >= 2 { self.t[1] - self.t[0] } else { 0.0 };
+        let end = self.t.last().map_or(0.0, |t| t + step);
+        let covered = (until.min(end) - from).max(0.0);
+        (covered + 1e-9 < needs_s)
+            .then(|| format!("— (the run covers {covered:.1} s from t = {from:.1} s; it needs {needs_s:.1} s)"))
+    }
+
     /// The highest tool speed over the samples `ks`.
     pub fn peak_speed(&self, ks: &[usize]) -> f64 {
         isochron::run_metrics::peak_speed(&self.vel, ks)
@@ -199,6 +211,15 @@ mod tests {
     /// limits on the shipped lemniscate model, from where `isochronctl demo` starts the robot,
     /// stopped for 6 s at 14.5 s (the stopping point where a silent cut's recovery was worst
     /// before the tool-lead bound).
+    #[test]
+    fn a_window_the_run_does_not_cover_is_named_not_scored() {
+        let tr = Trace { t: (0..100).map(|k| k as f64 * 0.1).collect(), ..Default::default() };
+        assert_eq!(tr.too_short(2.0, 7.0, 5.0), None);
+        assert_eq!(tr.too_short(5.0, f64::INFINITY, 5.0), None, "to the end: 5.0 s covered");
+        let why = tr.too_short(8.0, 13.0, 5.0).unwrap();
+        assert!(why.contains("covers 2.0 s from t = 8.0 s") && why.contains("needs 5.0 s"), "{why}");
+    }
+
     #[test]
     fn a_protective_stop_holds_the_robot_and_the_motion_resumes_gently_in_tempo() {
         let s = crate::tempo::setup(&crate::repo_path("models/lemniscate"), &crate::repo_path("data/lemniscate.csv"))

@@ -268,9 +268,18 @@ struct Row {
 /// after the push, the time from the push until the tool stays within 5 mm of that path, and
 /// the change of the best time shift against the demonstration from before the push to 5 s
 /// after it (positive: the robot ends up behind its clock), as a phase (rad).
-fn push_rows(s: &Setup, quick: bool, paper_gain: f64) -> Result<Vec<Row>> {
-    let (t_push, len) = (15.0, 0.2);
-    let duration = if quick { 22.0 } else { 30.0 };
+/// When the pushes come, and how long they last.
+const PUSH_AT: f64 = 15.0;
+const PUSH_S: f64 = 0.2;
+
+/// The push runs' length: 30 s, or quick the 5 s after the push and one period after that, the
+/// shortest run its figures fit.
+fn push_duration(s: &Setup, quick: bool) -> f64 {
+    if quick { PUSH_AT + 5.0 + TAU / s.dmp.omega + 0.5 } else { 30.0 }
+}
+
+fn push_rows(s: &Setup, duration: f64, paper_gain: f64) -> Result<Vec<Row>> {
+    let (t_push, len) = (PUSH_AT, PUSH_S);
     let reference = s.periodic(1.0, 1.0)?;
     let mut rows = Vec::new();
     for force in [300.0, 400.0] {
@@ -353,10 +362,12 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
     let mut rows = time_aligned_rows(&s, figures, duration, paper_other)?;
     rows.extend(heldout_rows(&s, figures, duration, paper_other)?);
     // Pushes: a 0.2 s tool force pulse in +y at t = 15 s, at two strengths.
-    rows.extend(push_rows(&s, b.quick, paper_other)?);
+    let push_s = push_duration(&s, b.quick);
+    rows.extend(push_rows(&s, push_s, paper_other)?);
     // The control cut.
     let (cut_from, cut_len) = (5.0, 6.0);
-    let cut_duration = if b.quick { 14.0 } else { 30.0 };
+    // Quick: the cut and the 5 s after it that the recovery is scored over.
+    let cut_duration = if b.quick { cut_from + cut_len + 5.5 } else { 30.0 };
     rows.extend(cut_rows(&s, figures, (cut_from, cut_len), cut_duration, paper_anomaly)?);
     let table_rows: Vec<Vec<String>> = rows
         .iter()
@@ -370,11 +381,14 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         "Lemniscate on the simulated UR5e, in-process lockstep (controller at 50 Hz, physics at \
          500 Hz), {duration} s runs from the demonstration's start at rest; the cut runs {cut_duration} s. \
          Phase-amplitude: `{}`; DMP: {} basis functions fitted to demonstration 0 \
-         (first period skipped) at the model's ω. \"Shipped feedback\": the policy of          `config/isochrond.toml`, its floor under the amplitudes' decay included; the other          phase-amplitude rows run the model's flow as trained. The servo's floor: demonstration 0          replayed as the desired motion on its own clock, a perfect open-loop imitation. Score: RMS tool-position error (mm) against the \
+         (first period skipped) at the model's ω. \"Shipped feedback\": the policy of \
+         `config/isochrond.toml`, its floor under the amplitudes' decay included; the other \
+         phase-amplitude rows run the model's flow as trained. The servo's floor: demonstration 0 \
+         replayed as the desired motion on its own clock, a perfect open-loop imitation. Score: RMS tool-position error (mm) against the \
          scenario's reference (see `tools/experiments/src/lemniscate.rs` for the definitions), of the \
          measured tool (robot) and of the policy's desired position (desired); for the cut, RMS \
-         distance from the demonstrated orbit after the cut; for the pushes (0.2 s in +y at \
-         t = 15 s, 30 s runs), the peak distance (robot column) from the policy's own unpushed path in \
+         distance from the demonstrated orbit after the cut; for the pushes ({PUSH_S} s in +y at \
+         t = {PUSH_AT} s, {push_s} s runs), the peak distance (robot column) from the policy's own unpushed path in \
          the 5 s after the push. Figures: \
          `docs/figures/lemniscate_*.{{png,svg}}`.\n\n{}",
         b.lemniscate_model_name(),
@@ -425,24 +439,32 @@ fn time_aligned_rows(s: &Setup, figures: &Path, duration: f64, paper_other: f64)
             (REPLAY, &tr_replay),
         ] {
             let ks = tr.during(scored_from, f64::INFINITY);
-            let period = run_metrics::period_between(&tr.t, &tr.pos, scored_from, f64::INFINITY)
-                .map(|p| format!("{p:.3} s"))
-                .unwrap_or("—".into());
-            let aligned = run_metrics::time_aligned(&tr.t, &tr.pos, &periodic, scored_from, f64::INFINITY)
-                .map(|a| format!("{:.1} mm after the best shift, drift {:+.0} ms", 1e3 * a.rms_m, 1e3 * a.drift_s))
-                .unwrap_or("—".into());
-            let pos: Vec<[f64; 3]> = ks.iter().map(|&k| tr.pos[k]).collect();
+            // Tempo, alignment and size need at least one period of the scored stretch.
+            let scores = match tr.too_short(scored_from, f64::INFINITY, periodic.period) {
+                Some(why) => format!("period, time-aligned error and size {why}"),
+                None => {
+                    let period = run_metrics::period_between(&tr.t, &tr.pos, scored_from, f64::INFINITY)
+                        .map(|p| format!("{p:.3} s"))
+                        .unwrap_or("—".into());
+                    let aligned = run_metrics::time_aligned(&tr.t, &tr.pos, &periodic, scored_from, f64::INFINITY)
+                        .map(|a| {
+                            format!("{:.1} mm after the best shift, drift {:+.0} ms", 1e3 * a.rms_m, 1e3 * a.drift_s)
+                        })
+                        .unwrap_or("—".into());
+                    let pos: Vec<[f64; 3]> = ks.iter().map(|&k| tr.pos[k]).collect();
+                    format!(
+                        "period {period} (reference {:.3} s), time-aligned {aligned}, size ×{:.2}",
+                        periodic.period,
+                        size(&pos) / demo_size
+                    )
+                }
+            };
             rows.push(Row {
                 scenario: name,
                 policy: policy.into(),
                 robot_mm: 1e3 * run_metrics::rms_distance(&tr.pos, &r),
                 desired_mm: 1e3 * run_metrics::rms_distance(&tr.desired[1..], &r[1..]),
-                extra: format!(
-                    "period {period} (reference {:.3} s), time-aligned {aligned}, size ×{:.2}; {} ticks held or limited",
-                    periodic.period,
-                    size(&pos) / demo_size,
-                    tr.fault_ticks
-                ),
+                extra: format!("{scores}; {} ticks held or limited", tr.fault_ticks),
             });
         }
         figure::write(
