@@ -242,6 +242,13 @@ pub(crate) fn the_ros2_export_reads_back_with_rosbags(ns: &common::Namespace, mc
         assert_eq!([v.x, v.y, v.z], s.msg.tool_pos);
         assert_eq!((tf.parent_frame_id.as_str(), tf.child_frame_id.as_str()), ("world", "tool"));
     }
+    // And its /isochron/paths at 5 Hz: the tool's path ends at the newest state, the desired
+    // one follows the ticks.
+    let updates = rec.paths.len() as f64;
+    assert!((updates / (span_s * 5.0) - 1.0).abs() < 0.1, "{updates} path updates in {span_s:.2} s");
+    let last = &rec.paths.last().unwrap().msg.entities;
+    assert_eq!((last[0].id.as_str(), last[1].id.as_str()), ("tool", "desired"));
+    assert!(last[0].lines[0].points.len() > 2000 && last[1].lines[0].points.len() > 200, "5 s of each");
     for (t, js) in rec.targets.iter().zip(bag["joint_targets"].as_array().unwrap()) {
         assert_eq!(floats(&js["position"]), t.msg.q, "target {}", t.msg.seq);
         assert_eq!(floats(&js["velocity"]), t.msg.qd);

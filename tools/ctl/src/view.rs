@@ -3,13 +3,9 @@
 //!
 //! The recorder's channels, with the same topics, JSON and JSON Schemas as `isochronctl record`
 //! writes (so one Foxglove layout opens both a live run and a recording): `robot/state`,
-//! `controller/ticks`, `telemetry`, and `/tf` ([`isochron_record::frames`]: `world` → `tool` at 50 Hz). For the 3D
-//! panel, also `/isochron/paths`
-//! (`foxglove.SceneUpdate`, 5 Hz: the tool's path and the desired one over the last
-//! [`PATH_SECONDS`], the desired one from the ticks' first three observables, the tool's or the
-//! rod head's position).
+//! `controller/ticks`, `telemetry`, and for the 3D panel `/tf` and `/isochron/paths`
+//! ([`isochron_record::frames`]: the tool's frame at 50 Hz, its path and the desired one at 5 Hz).
 
-use std::collections::VecDeque;
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -17,17 +13,13 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context as _, Result};
 use clap::Args;
-use foxglove::messages::{Color, FrameTransforms, LinePrimitive, Point3, SceneEntity, SceneUpdate};
+use foxglove::messages::{FrameTransforms, SceneUpdate};
 use foxglove::{Channel, ChannelBuilder, PartialMetadata, RawChannel, Schema};
 use ipc_types::ports::{Node, Receiver, Subscriber};
 use ipc_types::{RobotState, Telemetry, TickRecord, clock};
-use isochron_record::frames::{Every50Hz, TF_TOPIC, WORLD_FRAME, timestamp, tool_transform};
+use isochron_record::frames::{Every50Hz, PATHS_TOPIC, Paths, TF_TOPIC, tool_transform};
 use isochron_record::schema::{StateMsg, TelemetryMsg, TickMsg, schema_of};
 use isochron_record::topic;
-
-/// How much of the tool's and the desired path `/isochron/paths` draws: one period of the
-/// shipped figure-eight.
-pub const PATH_SECONDS: f64 = 5.0;
 
 #[derive(Args)]
 pub struct ViewArgs {
@@ -57,6 +49,16 @@ fn json_channel(ctx: &Arc<foxglove::Context>, topic: &str, schema: Vec<u8>) -> R
         .with_context(|| format!("cannot open the Foxglove channel {topic}"))
 }
 
+/// Messages served, per channel.
+#[derive(Debug, Default, Clone, Copy)]
+struct Served {
+    states: u64,
+    ticks: u64,
+    telemetry: u64,
+    transforms: u64,
+    paths: u64,
+}
+
 /// The iceoryx2 subscriptions, the Foxglove channels, and the paths drawn.
 struct Live {
     _node: Node,
@@ -70,11 +72,9 @@ struct Live {
     paths: Channel<SceneUpdate>,
     /// Unix time minus CLOCK_MONOTONIC, ns.
     offset_ns: i128,
-    tool_path: VecDeque<(u64, [f64; 3])>,
-    desired_path: VecDeque<(u64, [f64; 3])>,
+    paths_drawn: Paths,
     tf_every: Every50Hz,
-    last_paths: Instant,
-    sent: [u64; 5],
+    sent: Served,
     buf: Vec<u8>,
 }
 
@@ -90,13 +90,11 @@ impl Live {
             tick_ch: json_channel(ctx, topic::TICKS, schema_of::<TickMsg>())?,
             telemetry_ch: json_channel(ctx, topic::TELEMETRY, schema_of::<TelemetryMsg>())?,
             tf: ChannelBuilder::new(TF_TOPIC).context(ctx).build(),
-            paths: ChannelBuilder::new("/isochron/paths").context(ctx).build(),
+            paths: ChannelBuilder::new(PATHS_TOPIC).context(ctx).build(),
             offset_ns: unix_ns() as i128 - clock::now_ns() as i128,
-            tool_path: VecDeque::new(),
-            desired_path: VecDeque::new(),
+            paths_drawn: Paths::default(),
             tf_every: Every50Hz::default(),
-            last_paths: Instant::now(),
-            sent: [0; 5],
+            sent: Served::default(),
             buf: Vec::with_capacity(4096),
         })
     }
@@ -120,74 +118,31 @@ impl Live {
             n += 1;
             let t = self.unix(s.stamp_ns);
             Self::json(&mut self.buf, &self.state_ch, &StateMsg::from(&s), t)?;
-            self.sent[0] += 1;
-            push(&mut self.tool_path, t, s.tool_pos);
+            self.sent.states += 1;
+            self.paths_drawn.state(&s, t);
             if self.tf_every.due(t) {
                 self.tf.log_with_time(&tool_transform(&s, t), t);
-                self.sent[3] += 1;
+                self.sent.transforms += 1;
             }
         }
         while let Some(r) = self.ticks.receive()? {
             n += 1;
             let t = self.unix(r.stamp_ns);
             Self::json(&mut self.buf, &self.tick_ch, &TickMsg::from(&r), t)?;
-            self.sent[1] += 1;
-            let d = &r.desired;
-            if r.obs_dim >= 3 && d[..3].iter().all(|v| v.is_finite()) {
-                push(&mut self.desired_path, t, [d[0], d[1], d[2]]);
-            }
+            self.sent.ticks += 1;
+            self.paths_drawn.tick(&r, t);
         }
         while let Some(m) = self.telemetry.receive()? {
             n += 1;
             Self::json(&mut self.buf, &self.telemetry_ch, &TelemetryMsg::from(&m), unix_ns())?;
-            self.sent[2] += 1;
+            self.sent.telemetry += 1;
         }
-        if self.last_paths.elapsed() >= Duration::from_millis(200) {
-            self.last_paths = Instant::now();
-            let now = unix_ns();
-            let entities = [("tool", &self.tool_path, orange()), ("desired", &self.desired_path, blue())]
-                .into_iter()
-                .map(|(id, path, color)| line_entity(id, path, color, now))
-                .collect();
-            self.paths.log_with_time(&SceneUpdate { deletions: vec![], entities }, now);
-            self.sent[4] += 1;
+        let now = unix_ns();
+        if let Some(scene) = self.paths_drawn.due(now) {
+            self.paths.log_with_time(&scene, now);
+            self.sent.paths += 1;
         }
         Ok(n)
-    }
-}
-
-/// Appends a point and drops those older than [`PATH_SECONDS`].
-fn push(path: &mut VecDeque<(u64, [f64; 3])>, t: u64, p: [f64; 3]) {
-    path.push_back((t, p));
-    let horizon = (PATH_SECONDS * 1e9) as u64;
-    while path.front().is_some_and(|(t0, _)| t0 + horizon < t) {
-        path.pop_front();
-    }
-}
-
-fn orange() -> Color {
-    Color { r: 1.0, g: 0.55, b: 0.1, a: 1.0 }
-}
-
-fn blue() -> Color {
-    Color { r: 0.2, g: 0.5, b: 1.0, a: 1.0 }
-}
-
-fn line_entity(id: &str, path: &VecDeque<(u64, [f64; 3])>, color: Color, now: u64) -> SceneEntity {
-    SceneEntity {
-        timestamp: Some(timestamp(now)),
-        frame_id: WORLD_FRAME.into(),
-        id: id.into(),
-        lines: vec![LinePrimitive {
-            // A line strip, 2 px whatever the zoom.
-            r#type: 0,
-            thickness: 2.0,
-            scale_invariant: true,
-            points: path.iter().map(|(_, [x, y, z])| Point3 { x: *x, y: *y, z: *z }).collect(),
-            color: Some(color),
-            ..Default::default()
-        }],
-        ..Default::default()
     }
 }
 
@@ -218,7 +173,7 @@ pub fn view(a: &ViewArgs) -> Result<ExitCode> {
         }
     }
     server.stop().wait_blocking();
-    let [states, ticks, telemetry, tf, paths] = live.sent;
+    let Served { states, ticks, telemetry, transforms: tf, paths } = live.sent;
     println!(
         "served {:.1} s: {states} states, {ticks} ticks, {telemetry} telemetry, {tf} transforms, {paths} path updates",
         started.elapsed().as_secs_f64()
@@ -259,7 +214,7 @@ mod tests {
                 assert!(schemas.iter().any(|(t, _)| *t == topic), "{id}: {topic} is not served");
             }
             for topic in panel["topics"].as_object().into_iter().flat_map(|t| t.keys()) {
-                assert_eq!(topic, "/isochron/paths", "{id}: {topic} is not served");
+                assert_eq!(topic, PATHS_TOPIC, "{id}: {topic} is not served");
             }
         }
         assert!(paths >= 5, "the layout plots {paths} paths");

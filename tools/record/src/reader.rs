@@ -41,6 +41,8 @@ pub struct Recording {
     pub manifests: Vec<Logged<ManifestMsg>>,
     /// `/tf`: the tool's frame at 50 Hz ([`crate::frames`]).
     pub tool_frames: Vec<Logged<foxglove::messages::FrameTransforms>>,
+    /// `/isochron/paths`: the tool's and the desired path for the 3D panel (5 Hz).
+    pub paths: Vec<Logged<foxglove::messages::SceneUpdate>>,
     /// The recorder's own account (losses), from the file's metadata.
     pub summary: Option<RecordingSummary>,
 }
@@ -93,6 +95,12 @@ impl Recording {
                     log_time: t,
                     publish_time: p,
                     msg: <foxglove::messages::FrameTransforms as foxglove::Decode>::decode(data)
+                        .with_context(|| format!("{}: a malformed {topic} message", path.display()))?,
+                }),
+                crate::frames::PATHS_TOPIC => r.paths.push(Logged {
+                    log_time: t,
+                    publish_time: p,
+                    msg: <foxglove::messages::SceneUpdate as foxglove::Decode>::decode(data)
                         .with_context(|| format!("{}: a malformed {topic} message", path.display()))?,
                 }),
                 _ => {} // another tool's channel: not ours to read

@@ -124,6 +124,8 @@ struct Channels {
     manifest: u16,
     /// The tool's frame, `foxglove.FrameTransforms` ([`crate::frames`]).
     tf: u16,
+    /// The tool's and the desired path, `foxglove.SceneUpdate`.
+    paths: u16,
 }
 
 /// The subscriptions, one per service.
@@ -154,6 +156,8 @@ pub struct Recorder {
     buf: Vec<u8>,
     /// Which states' tool frames go on `/tf`.
     tf_every: crate::frames::Every50Hz,
+    /// The paths on `/isochron/paths`.
+    paths: crate::frames::Paths,
 }
 
 fn unix_ns() -> u64 {
@@ -200,6 +204,11 @@ impl Recorder {
                 let id = out.add_schema(&schema.name, &schema.encoding, &schema.data)?;
                 out.add_channel(id, crate::frames::TF_TOPIC, "protobuf", &BTreeMap::new())?
             },
+            paths: {
+                let schema = crate::frames::paths_schema();
+                let id = out.add_schema(&schema.name, &schema.encoding, &schema.data)?;
+                out.add_channel(id, crate::frames::PATHS_TOPIC, "protobuf", &BTreeMap::new())?
+            },
         };
         let offset_ns = unix_ns() as i128 - clock::now_ns() as i128;
         Ok(Self {
@@ -212,6 +221,7 @@ impl Recorder {
             started: Instant::now(),
             buf: Vec::with_capacity(4096),
             tf_every: Default::default(),
+            paths: Default::default(),
         })
     }
 
@@ -254,6 +264,11 @@ impl Recorder {
                     crate::frames::encode(&crate::frames::tool_transform(&s, t), &mut self.buf);
                     self.write_buf(self.channels.tf, Some(s.stamp_ns))?;
                 }
+                self.paths.state(&s, t);
+                if let Some(scene) = self.paths.due(t) {
+                    crate::frames::encode(&scene, &mut self.buf);
+                    self.write_buf(self.channels.paths, Some(s.stamp_ns))?;
+                }
             }
         }
         while let Some(t) = self.subs.targets.receive()? {
@@ -265,6 +280,7 @@ impl Recorder {
         while let Some(r) = self.subs.ticks.receive()? {
             if self.summary.ticks.see(r.seq) {
                 self.write(self.channels.ticks, Some(r.stamp_ns), &TickMsg::from(&r))?;
+                self.paths.tick(&r, self.publish_time(Some(r.stamp_ns), unix_ns()));
                 n += 1;
             }
         }
