@@ -152,7 +152,8 @@ impl Outputs {
             joint_targets: publisher(node, ns, topic::JOINT_TARGETS, ("sensor_msgs", "JointState"), reliable_qos(10))?,
             tick: publisher(node, ns, topic::TICK, ("isochron_msgs", "Tick"), reliable_qos(50))?,
             diagnostics: publisher(node, ns, "/diagnostics", ("diagnostic_msgs", "DiagnosticArray"), reliable_qos(10))?,
-            clock: match opts.use_sim_time {
+            // A robot on the graph keeps its own clock: only the simulator's is published.
+            clock: match opts.use_sim_time && joint_states {
                 true => {
                     Some(publisher(node, ns, "/clock", ("rosgraph_msgs", "Clock"), QosProfile::subscription_default())?)
                 }

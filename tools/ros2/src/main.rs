@@ -104,6 +104,12 @@ fn options(cli: &Cli) -> Result<BridgeOptions> {
     })
 }
 
+/// A duration from an option's seconds; an error names the option.
+fn seconds(s: f64, option: &str) -> Result<Duration> {
+    Duration::try_from_secs_f64(s)
+        .map_err(|_| anyhow::anyhow!("{option} must be a non-negative number of seconds, got {s}"))
+}
+
 fn run(cli: &Cli) -> Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -117,29 +123,31 @@ fn run(cli: &Cli) -> Result<()> {
         };
         if let Some(d) = cli.duration {
             cfg.ipc.duration_s = d;
+            cfg.validate().context("--duration")?;
         }
         println!("{}", isochron_ros2::sim_robot::run(&cfg, &opts, &stop)?);
         return Ok(());
     }
-    let duration = cli.duration.map(Duration::from_secs_f64);
+    let duration = cli.duration.map(|d| seconds(d, "--duration")).transpose()?;
+    let robot = match cli.robot {
+        true => Some(RobotOptions {
+            joint_states: cli.robot_joint_states.clone(),
+            commands: cli.robot_commands.clone(),
+            state_timeout: seconds(cli.robot_state_timeout, "--robot-state-timeout")?,
+            max_lead_rad: cli.robot_max_lead,
+        }),
+        false => None,
+    };
+    if let Some(r) = &robot {
+        r.validate()?;
+    }
     eprintln!(
-        "isochron-ros2: node {}{} in ROS 2 domain {} ({:?} service mapping), iceoryx2 namespace '{}'",
-        isochron_ros2::join_namespace(&opts.namespace, ""),
-        if opts.namespace.ends_with('/') {
-            isochron_ros2::NODE_NAME.to_string()
-        } else {
-            format!("/{}", isochron_ros2::NODE_NAME)
-        },
+        "isochron-ros2: node {} in ROS 2 domain {} ({:?} service mapping), iceoryx2 namespace '{}'",
+        isochron_ros2::join_namespace(&opts.namespace, isochron_ros2::NODE_NAME),
         opts.domain_id,
         opts.service_mapping,
         ipc_types::service::namespace()
     );
-    let robot = cli.robot.then(|| RobotOptions {
-        joint_states: cli.robot_joint_states.clone(),
-        commands: cli.robot_commands.clone(),
-        state_timeout: Duration::from_secs_f64(cli.robot_state_timeout.clamp(0.001, 10.0)),
-        max_lead_rad: cli.robot_max_lead,
-    });
     let (summary, robot) = bridge::run(&opts, robot, stop, duration)?;
     if let Some(r) = robot {
         println!("{r}");

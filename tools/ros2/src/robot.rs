@@ -49,8 +49,8 @@ impl RobotOptions {
         if !(self.max_lead_rad.is_finite() && self.max_lead_rad > 0.0 && self.max_lead_rad <= 1.0) {
             bail!("--robot-max-lead must be in (0, 1] rad, got {}", self.max_lead_rad);
         }
-        if self.state_timeout > Duration::from_secs(1) {
-            bail!("--robot-state-timeout must be at most 1 s, got {:?}", self.state_timeout);
+        if self.state_timeout.is_zero() || self.state_timeout > Duration::from_secs(1) {
+            bail!("--robot-state-timeout must be in (0, 1] s, got {:?}", self.state_timeout);
         }
         for (opt, t) in [("--robot-joint-states", &self.joint_states), ("--robot-commands", &self.commands)] {
             if !t.starts_with('/') || t.ends_with('/') {
