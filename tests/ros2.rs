@@ -100,8 +100,8 @@ fn the_demo_drives_a_ros2_robot_through_the_bridge_and_keeps_the_tempo() {
     let ns = common::Namespace::new("demo-ros2");
     let out = ns
         .command("isochronctl")
-        .env("ROS_DOMAIN_ID", domain(1))
-        .args(["demo", "--via", "ros2", "--duration", "40", "--anomaly-at", "18", "--anomaly", "6", "--out"])
+        .args(["demo", "--via", "ros2", "--ros-domain", &domain(1)])
+        .args(["--duration", "40", "--anomaly-at", "18", "--anomaly", "6", "--out"])
         .arg(dir.path())
         .arg("--summary-json")
         .arg(&summary)

@@ -191,6 +191,7 @@ pub fn outcome(client: &ControlClient, kind: ControlKind, value: f64) -> Outcome
     }
 }
 
+/// Answers every call of one service waiting; returns how many.
 fn serve<Req: Message + Clone + 'static>(
     server: &Server<Req, Outcome>,
     spec: &ServiceSpec,
@@ -198,17 +199,23 @@ fn serve<Req: Message + Clone + 'static>(
     value: impl Fn(&Req) -> f64,
 ) -> Result<u64> {
     let mut n = 0;
-    while let Some((id, request)) =
-        server.receive_request().with_context(|| format!("cannot read a call of /isochron/{}", spec.name))?
-    {
+    loop {
+        let (id, request) = match server.receive_request() {
+            Ok(Some(call)) => call,
+            Ok(None) => return Ok(n),
+            // A malformed call is the caller's: it is logged and the service goes on.
+            Err(e) => {
+                eprintln!("isochron-ros2: ignoring a call of /isochron/{} that cannot be read: {e:?}", spec.name);
+                return Ok(n);
+            }
+        };
         let answer = outcome(client, spec.kind, value(&request));
-        // A caller that went away before the answer is not the bridge's fault: it is logged.
+        // So is a caller that went away before the answer.
         if let Err(e) = server.send_response(id, answer) {
             eprintln!("isochron-ros2: cannot answer a call of /isochron/{}: {e:?}", spec.name);
         }
         n += 1;
     }
-    Ok(n)
 }
 
 #[cfg(test)]

@@ -76,6 +76,10 @@ pub struct DemoArgs {
     /// The bridge's config, for `--via rtde` (its ports are replaced by free ones).
     #[arg(long, default_value = "config/isochron-rtde.toml")]
     pub bridge_config: PathBuf,
+    /// The ROS 2 domain for `--via ros2` (default: one of its own, 101–231 by the process id,
+    /// so that the demo never meets a robot on the ROS 2 graph, whatever $ROS_DOMAIN_ID says).
+    #[arg(long, value_parser = clap::value_parser!(u16).range(0..=232))]
+    pub ros_domain: Option<u16>,
 }
 
 /// The path between the controller and the robot.
@@ -309,6 +313,13 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     let ns = format!("isochron-demo-{}", std::process::id());
     // SAFETY: set before any other thread exists in this process.
     unsafe { std::env::set_var(ipc_types::service::NAMESPACE_ENV, &ns) };
+    if a.via == Via::Ros2 {
+        // Its own ROS 2 domain too: the bridge drives whatever robot its domain holds.
+        let domain = a.ros_domain.unwrap_or(101 + (std::process::id() % 131) as u16);
+        eprintln!("demo: ROS 2 domain {domain} (ROS_DOMAIN_ID={domain} to watch it)");
+        // SAFETY: as above, before any other thread exists.
+        unsafe { std::env::set_var("ROS_DOMAIN_ID", domain.to_string()) };
+    }
 
     // The recorder subscribes before the peers start, so it has every state and tick from the
     // first: what a replay needs.
