@@ -11,8 +11,9 @@
 //!   with a daemon config of that setting, read back from the daemon's jitter report.
 //!
 //! and prints them with the daemon's ratio to each floor. `cargo bench --bench jitter [--
-//! --seconds S]` (default 10 s per run, about 6 minutes in all). Under `cargo test` it only
-//! checks the floor loop briefly.
+//! --seconds S]` (default 10 s per run, about 6 minutes in all). `-- --work` instead runs the
+//! floor busy for 0–300 µs after each wake, as a controller computing its tick. Under
+//! `cargo test` it only checks the floor loop briefly.
 
 use std::path::{Path, PathBuf};
 
@@ -35,6 +36,11 @@ fn shipped(root: &Path) -> RealtimeConfig {
 /// the daemon's own scheduling and clock (`rt`; memory is not locked: this process is no
 /// controller).
 fn floor(rate_hz: u32, rt: Option<&RealtimeConfig>, seconds: f64) -> ipc_types::Percentiles {
+    floor_working(rate_hz, rt, seconds, 0)
+}
+
+/// The floor loop, busy for `work_us` after each wake-up, as a controller computing its tick.
+fn floor_working(rate_hz: u32, rt: Option<&RealtimeConfig>, seconds: f64, work_us: u64) -> ipc_types::Percentiles {
     let rt = rt.map(|r| RealtimeConfig { mlockall: false, ..r.clone() });
     std::thread::spawn(move || {
         let mut clock = MonotonicClock { spin_ns: rt.as_ref().map(|r| u64::from(r.spin_us) * 1000).unwrap_or(0) };
@@ -49,7 +55,11 @@ fn floor(rate_hz: u32, rt: Option<&RealtimeConfig>, seconds: f64) -> ipc_types::
         let end = next + (seconds * 1e9) as u64;
         while next < end {
             clock.sleep_until(next);
-            h.saturating_record((clock.now_ns().saturating_sub(next) / 1000).max(1));
+            let woke = clock.now_ns();
+            h.saturating_record((woke.saturating_sub(next) / 1000).max(1));
+            while clock.now_ns() < woke + work_us * 1000 {
+                std::hint::spin_loop();
+            }
             next += period;
         }
         ipc_types::Percentiles::of(&h)
@@ -148,6 +158,35 @@ fn daemon(root: &Path, s: Setting, seconds: f64, out: &Path) -> Option<ipc_types
     })
 }
 
+/// `--work`: what a tick's computing costs the wake-up. The floor loop at 50 Hz, busy for 0 to
+/// 300 µs after each wake (the daemon's tick is about 300 µs), idle and under the 2-core hog,
+/// with normal and the shipped scheduling.
+fn work_study(rt: &RealtimeConfig, seconds: f64) {
+    println!(
+        "wake-up lateness at 50 Hz, µs (p50 / p90 / p99 / max), {seconds} s per run, busy for the given time after each wake"
+    );
+    println!("| load | scheduling | 0 µs | 30 µs | 100 µs | 300 µs |");
+    println!("|---|---|---|---|---|---|");
+    for hog in [false, true] {
+        for hardened in [false, true] {
+            let _hog = hog.then(|| CpuHog::start(2));
+            let cells: Vec<String> = [0, 30, 100, 300]
+                .iter()
+                .map(|&w| {
+                    let p = floor_working(50, hardened.then_some(rt), seconds, w);
+                    format!("{:.0} / {:.0} / {:.0} / {:.0}", p.p50, p.p90, p.p99, p.max)
+                })
+                .collect();
+            println!(
+                "| {} | {} | {} |",
+                if hog { "2-core hog" } else { "idle" },
+                if hardened { "hardened" } else { "normal" },
+                cells.join(" | ")
+            );
+        }
+    }
+}
+
 fn main() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let full = std::env::args().any(|a| a == "--bench");
@@ -164,6 +203,10 @@ fn main() {
         .and_then(|i| args.get(i + 1))
         .and_then(|v| v.parse().ok())
         .unwrap_or(10.0);
+    if args.iter().any(|a| a == "--work") {
+        work_study(&rt, seconds);
+        return;
+    }
     let out = std::env::temp_dir().join(format!("isochron-jitter-{}", std::process::id()));
     println!(
         "wake-up lateness, µs (p50 / p99 / p99.9 / max), {seconds} s per run; hardened = the shipped [realtime]: \
