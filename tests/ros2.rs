@@ -16,7 +16,7 @@ fn domain(k: u32) -> String {
 }
 
 /// Thresholds from measured runs, with headroom for the suite's load: docs/RESULTS.md,
-/// "ROS 2".
+/// "ROS 2 bridge" and "The main job".
 #[test]
 fn a_cyclone_dds_peer_sees_the_robot_on_joint_states_and_calls_a_service() {
     let python = venv();
