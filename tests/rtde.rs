@@ -363,8 +363,13 @@ fn a_read_only_bridge_shows_the_robot_to_the_daemon_and_never_moves_it() {
     assert!(code == 4 && text.contains("reports a stop"), "{text}");
     let speed = |v: &[Value]| v[0].as_vector6d().unwrap().iter().map(|x| x * x).sum::<f64>().sqrt();
     // The simulated arm first settles under gravity at its start (its servo has no gravity
-    // compensation); from then on nothing moves it.
-    wait_until(&mut watch, "the arm settles", Duration::from_secs(10), |v| speed(v) < 0.002);
+    // compensation): settled is 0.5 s of states under 2 mrad/s, not one sample, which the sag's
+    // swing passes at each turn. From then on nothing moves it.
+    let still = std::cell::Cell::new(0);
+    wait_until(&mut watch, "the arm settles", Duration::from_secs(20), |v| {
+        still.set(if speed(v) < 0.002 { still.get() + 1 } else { 0 });
+        still.get() >= 250
+    });
     let t0 = Instant::now();
     while t0.elapsed() < Duration::from_secs(2) {
         let v = watch.receive().unwrap().values;
