@@ -21,7 +21,8 @@
 //!
 //! With `--robot` it also stands in for the robot: it takes a ROS 2 robot's `/joint_states`
 //! (the UR ROS 2 driver's, or any ros2_control robot's) as isochrond's robot states, and forwards
-//! isochrond's targets to a forward position controller ([`robot`]); `isochron-ros2 sim-robot`
+//! isochrond's targets to a forward position controller ([`robot`]), and publishes neither
+//! `/joint_states` (the robot's own) nor `/clock` (the robot keeps its own); `isochron-ros2 sim-robot`
 //! is the simulator behind such a robot's interface ([`sim_robot`]), to try it without one.
 //!
 //! ROS 2 conventions followed: `ROS_DOMAIN_ID` picks the domain; the service mapping follows
