@@ -423,18 +423,12 @@ pub mod state_csv {
                 .collect();
             assert_eq!(named, header());
             let s = RobotState {
-                version: crate::VERSION,
                 flags: state_flags::HOLDING,
                 seq: 7,
-                stamp_ns: 0,
                 sim_time: 1.5,
-                q: [0.0; DOF],
-                qd: [0.0; DOF],
-                tau: [0.0; DOF],
                 tool_pos: [0.1, 0.2, 0.3],
-                tool_quat: [1.0, 0.0, 0.0, 0.0],
-                tool_vel: [0.0; 3],
                 target_seq: 3,
+                ..RobotState::default()
             };
             let row = row(&s, |v| v.to_string());
             assert_eq!(row.len(), header().len());

@@ -17,7 +17,7 @@ use isochron_record::ros2::msg::{
 };
 use isochron_record::ros2::topic;
 use ros2_client::qos::{Durability, History, WhenFull};
-use ros2_client::{Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, QosProfile};
+use ros2_client::{Context, ContextOptions, MessageTypeName, Node, NodeName, NodeOptions, Publisher, QosProfile};
 use ros2_client::{ServiceMapping, WriteError};
 
 use crate::commands::Commands;
@@ -66,9 +66,7 @@ pub fn publisher<T: serde::Serialize>(
     type_name: (&str, &str),
     qos: QosProfile,
 ) -> Result<Publisher<T>> {
-    let (dir, base) = topic.rsplit_once('/').unwrap_or(("", topic));
-    let ns = crate::join_namespace(namespace, dir.trim_start_matches('/'));
-    let name = Name::new(&ns, base).with_context(|| format!("topic name {ns}/{base}"))?;
+    let name = crate::topic_name(namespace, topic)?;
     let t = node.create_topic(&name, MessageTypeName::new(type_name.0, type_name.1), &qos)?;
     Ok(node.create_publisher(&t, None)?)
 }

@@ -68,6 +68,14 @@ pub fn join_namespace(ns: &str, rest: &str) -> String {
     if rest.is_empty() { if ns.is_empty() { "/".into() } else { ns.into() } } else { format!("{ns}/{rest}") }
 }
 
+/// The ROS 2 name of `topic` (an absolute name such as `/isochron/tick`) under `namespace`
+/// ("/" leaves it as it is).
+pub fn topic_name(namespace: &str, topic: &str) -> anyhow::Result<ros2_client::Name> {
+    let (dir, base) = topic.rsplit_once('/').unwrap_or(("", topic));
+    let ns = join_namespace(namespace, dir.trim_start_matches('/'));
+    ros2_client::Name::new(&ns, base).map_err(|e| anyhow::anyhow!("topic name {ns}/{base}: {e:?}"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -94,5 +102,7 @@ mod tests {
         assert_eq!(join_namespace("/robot1", "isochron"), "/robot1/isochron");
         assert_eq!(join_namespace("/", ""), "/");
         assert_eq!(join_namespace("/robot1/", ""), "/robot1");
+        assert!(topic_name("/", "/forward_position_controller/commands").is_ok());
+        assert!(topic_name("/robot1", "/joint_states").is_ok());
     }
 }

@@ -21,7 +21,7 @@ use ipc_types::ports::{IpcError, Node as IpcNode, Receiver, Sender};
 use ipc_types::{DOF, PdTarget, RobotState, clock};
 use isochron_record::ros2::JOINT_NAMES;
 use isochron_record::ros2::msg::{Float64MultiArray, JointState};
-use ros2_client::{MessageTypeName, Name, Node, Publisher, Subscription};
+use ros2_client::{MessageTypeName, Node, Publisher, Subscription};
 
 use crate::bridge::{reliable_qos, sensor_qos};
 
@@ -111,10 +111,8 @@ pub fn robot_state(
     ros_time_s: f64,
     target_seq: u64,
 ) -> RobotState {
-    let qv = ur5e::JointVec::from(q);
-    let pose = ur5e::kinematics::tool_pose(&qv);
-    let v = ur5e::kinematics::jacobian(&qv).fixed_view::<3, DOF>(0, 0) * ur5e::JointVec::from(qd);
-    let (p, r) = (pose.translation.vector, pose.rotation);
+    let (tool_pos, tool_quat, tool_vel) =
+        ur5e::kinematics::tool_motion(&ur5e::JointVec::from(q), &ur5e::JointVec::from(qd));
     RobotState {
         version: ipc_types::VERSION,
         flags: 0,
@@ -124,9 +122,9 @@ pub fn robot_state(
         q,
         qd,
         tau,
-        tool_pos: [p.x, p.y, p.z],
-        tool_quat: [r.w, r.i, r.j, r.k],
-        tool_vel: [v.x, v.y, v.z],
+        tool_pos,
+        tool_quat,
+        tool_vel,
         target_seq,
     }
 }
@@ -157,23 +155,18 @@ pub struct RobotSide {
     commands: Publisher<Float64MultiArray>,
 }
 
-fn name_of(topic: &str) -> Result<Name> {
-    let (dir, base) = topic.rsplit_once('/').unwrap_or(("", topic));
-    Ok(Name::new(if dir.is_empty() { "/" } else { dir }, base)?)
-}
-
 impl RobotSide {
     /// The subscription and the publisher (absolute topic names, as a robot's driver has them).
     pub fn create(node: &mut Node, opts: RobotOptions) -> Result<Self> {
         opts.validate()?;
         let t = node.create_topic(
-            &name_of(&opts.joint_states)?,
+            &crate::topic_name("/", &opts.joint_states)?,
             MessageTypeName::new("sensor_msgs", "JointState"),
             &sensor_qos(),
         )?;
         let joint_states = node.create_subscription(&t, None)?;
         let t = node.create_topic(
-            &name_of(&opts.commands)?,
+            &crate::topic_name("/", &opts.commands)?,
             MessageTypeName::new("std_msgs", "Float64MultiArray"),
             &reliable_qos(1),
         )?;

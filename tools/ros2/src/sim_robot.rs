@@ -20,7 +20,7 @@ use anyhow::Result;
 use ipc_types::{SimCommandKind, clock};
 use isochron_record::ros2::JOINT_NAMES;
 use isochron_record::ros2::msg::{Clock, Float64MultiArray, Header, JointState, Time};
-use ros2_client::{MessageTypeName, Name, QosProfile};
+use ros2_client::{MessageTypeName, QosProfile};
 use ur5e::{DOF, JointVec};
 use ur5e_sim::config::SimConfig;
 use ur5e_sim::run::{apply_command, command_ok};
@@ -61,9 +61,8 @@ pub fn run(cfg: &SimConfig, opts: &BridgeOptions, stop: &AtomicBool) -> Result<S
         publisher::<JointState>(&mut node, ns, JOINT_STATES_IN, ("sensor_msgs", "JointState"), reliable_qos(10))?;
     let clock_pub =
         publisher::<Clock>(&mut node, ns, "/clock", ("rosgraph_msgs", "Clock"), QosProfile::subscription_default())?;
-    let (dir, base) = COMMANDS_OUT.rsplit_once('/').expect("an absolute topic");
     let t = node.create_topic(
-        &Name::new(&crate::join_namespace(ns, dir.trim_start_matches('/')), base)?,
+        &crate::topic_name(ns, COMMANDS_OUT)?,
         MessageTypeName::new("std_msgs", "Float64MultiArray"),
         &reliable_qos(10),
     )?;

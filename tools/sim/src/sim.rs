@@ -173,11 +173,7 @@ impl Sim {
 
     /// Tool position, orientation (w, x, y, z) and linear velocity in the world frame.
     pub fn tool(&self) -> ([f64; 3], [f64; 4], [f64; 3]) {
-        let pose = ur5e::tool_pose(&self.q);
-        let v = ur5e::jacobian(&self.q).fixed_view::<3, DOF>(0, 0) * self.qd;
-        let r = pose.rotation;
-        let p = pose.translation.vector;
-        ([p.x, p.y, p.z], [r.w, r.i, r.j, r.k], [v.x, v.y, v.z])
+        ur5e::kinematics::tool_motion(&self.q, &self.qd)
     }
 }
 

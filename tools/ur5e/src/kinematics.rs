@@ -33,6 +33,15 @@ pub fn tool_pose(q: &JointVec) -> Pose {
     last * Pose::from_parts(Translation3::from(UR5E.site_pos), UR5E.site_quat)
 }
 
+/// The tool site's position, orientation (w, x, y, z) and linear velocity in the world frame
+/// at joints `q` moving at `qd`.
+pub fn tool_motion(q: &JointVec, qd: &JointVec) -> ([f64; 3], [f64; 4], [f64; 3]) {
+    let pose = tool_pose(q);
+    let v = jacobian(q).fixed_view::<3, DOF>(0, 0) * qd;
+    let (p, r) = (pose.translation.vector, pose.rotation);
+    ([p.x, p.y, p.z], [r.w, r.i, r.j, r.k], [v.x, v.y, v.z])
+}
+
 /// Geometric Jacobian of the tool site: rows 0–2 linear velocity, rows 3–5 angular velocity,
 /// both in world coordinates.
 pub fn jacobian(q: &JointVec) -> SMatrix<f64, 6, DOF> {
