@@ -80,9 +80,45 @@ impl Namespace {
         (out.status.code().unwrap_or(-1), text)
     }
 
+    /// Runs `isochronctl demo` in this namespace with `args`, the main job's 40 s and its 6 s
+    /// cut at 18 s, and asserts that it succeeded.
+    pub fn demo(&self, args: &[&str]) -> Demo {
+        let dir = tempfile::tempdir().unwrap();
+        let summary = dir.path().join("summary.json");
+        let out = self
+            .command("isochronctl")
+            .arg("demo")
+            .args(args)
+            .args(["--duration", "40", "--anomaly-at", "18", "--anomaly", "6", "--out"])
+            .arg(dir.path())
+            .arg("--summary-json")
+            .arg(&summary)
+            .output()
+            .unwrap();
+        let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        assert!(out.status.success(), "{text}");
+        let summary = serde_json::from_str(&std::fs::read_to_string(summary).unwrap()).unwrap();
+        Demo { summary, text, dir }
+    }
+
     /// A shared-memory node of this test process.
     pub fn node(&self, name: &str) -> ipc_types::ports::Node {
         ipc_types::ports::Node::in_namespace(&self.0, name).unwrap()
+    }
+}
+
+/// What `Namespace::demo` gives: the summary (`--summary-json`), everything the demo printed and
+/// its `--out` directory (the processes' logs and the recording).
+pub struct Demo {
+    pub summary: serde_json::Value,
+    pub text: String,
+    pub dir: tempfile::TempDir,
+}
+
+impl Demo {
+    /// A number of the summary (NaN where it has none).
+    pub fn f(&self, key: &str) -> f64 {
+        self.summary[key].as_f64().unwrap_or(f64::NAN)
     }
 }
 

@@ -95,22 +95,10 @@ fn a_cyclone_dds_peer_sees_the_robot_on_joint_states_and_calls_a_service() {
 /// isochrond's robot, and isochrond, with the 6 s cut at 18 s.
 #[test]
 fn the_demo_drives_a_ros2_robot_through_the_bridge_and_keeps_the_tempo() {
-    let dir = tempfile::tempdir().unwrap();
-    let summary = dir.path().join("summary.json");
     let ns = common::Namespace::new("demo-ros2");
-    let out = ns
-        .command("isochronctl")
-        .args(["demo", "--via", "ros2", "--ros-domain", &domain(1)])
-        .args(["--duration", "40", "--anomaly-at", "18", "--anomaly", "6", "--out"])
-        .arg(dir.path())
-        .arg("--summary-json")
-        .arg(&summary)
-        .output()
-        .unwrap();
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "{text}");
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(summary).unwrap()).unwrap();
-    let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    let demo = ns.demo(&["--via", "ros2", "--ros-domain", &domain(1)]);
+    let (v, text, dir) = (&demo.summary, &demo.text, &demo.dir);
+    let f = |k: &str| demo.f(k);
     // Measured +0.01 % (the same as over iceoryx2); the goal is 0.1 %.
     assert!(f("period_error").abs() < 0.002, "period {} s: {text}", f("period_s"));
     assert_eq!(v["lag_source"], "calibrated", "{text}");

@@ -189,21 +189,10 @@ fn the_servo_program_drives_the_simulated_robot_through_its_registers() {
 /// Thresholds from measured runs (docs/RESULTS.md, "The main job"), with headroom.
 #[test]
 fn the_demo_runs_through_the_rtde_bridge_and_keeps_the_tempo() {
-    let dir = tempfile::tempdir().unwrap();
-    let summary = dir.path().join("summary.json");
     let ns = common::Namespace::new("demo-rtde");
-    let out = ns
-        .command("isochronctl")
-        .args(["demo", "--via", "rtde", "--duration", "40", "--anomaly-at", "18", "--anomaly", "6", "--out"])
-        .arg(dir.path())
-        .arg("--summary-json")
-        .arg(&summary)
-        .output()
-        .unwrap();
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "{text}");
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(summary).unwrap()).unwrap();
-    let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    let demo = ns.demo(&["--via", "rtde"]);
+    let (v, text) = (&demo.summary, &demo.text);
+    let f = |k: &str| demo.f(k);
     assert!(f("period_error").abs() < 0.02, "period {} s: {text}", f("period_s"));
     assert_eq!(v["lag_source"], "calibrated", "{text}");
     assert!(

@@ -9,7 +9,7 @@
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, Result};
 use clap::Args;
@@ -32,10 +32,6 @@ pub struct ViewArgs {
     /// Stop after this many seconds (default: until SIGINT or SIGTERM).
     #[arg(long)]
     pub duration: Option<f64>,
-}
-
-fn unix_ns() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
 }
 
 /// A JSON channel as the recorder writes it: its topic, the registry's type name, the schema.
@@ -70,8 +66,7 @@ struct Live {
     telemetry_ch: Arc<RawChannel>,
     tf: Channel<FrameTransforms>,
     paths: Channel<SceneUpdate>,
-    /// Unix time minus CLOCK_MONOTONIC, ns.
-    offset_ns: i128,
+    unix: clock::UnixOffset,
     paths_drawn: Paths,
     tf_every: Every50Hz,
     sent: Served,
@@ -91,7 +86,7 @@ impl Live {
             telemetry_ch: json_channel(ctx, topic::TELEMETRY, schema_of::<TelemetryMsg>())?,
             tf: ChannelBuilder::new(TF_TOPIC).context(ctx).build(),
             paths: ChannelBuilder::new(PATHS_TOPIC).context(ctx).build(),
-            offset_ns: unix_ns() as i128 - clock::now_ns() as i128,
+            unix: clock::UnixOffset::now(),
             paths_drawn: Paths::default(),
             tf_every: Every50Hz::default(),
             sent: Served::default(),
@@ -101,7 +96,7 @@ impl Live {
 
     /// A sender's CLOCK_MONOTONIC stamp on the Unix clock (now for none).
     fn unix(&self, stamp_ns: u64) -> u64 {
-        if stamp_ns == 0 { unix_ns() } else { (stamp_ns as i128 + self.offset_ns).max(0) as u64 }
+        if stamp_ns == 0 { clock::unix_now_ns() } else { self.unix.unix_ns(stamp_ns) }
     }
 
     fn json(buf: &mut Vec<u8>, ch: &RawChannel, msg: &impl serde::Serialize, log_time: u64) -> Result<()> {
@@ -134,10 +129,10 @@ impl Live {
         }
         while let Some(m) = self.telemetry.receive()? {
             n += 1;
-            Self::json(&mut self.buf, &self.telemetry_ch, &TelemetryMsg::from(&m), unix_ns())?;
+            Self::json(&mut self.buf, &self.telemetry_ch, &TelemetryMsg::from(&m), clock::unix_now_ns())?;
             self.sent.telemetry += 1;
         }
-        let now = unix_ns();
+        let now = clock::unix_now_ns();
         if let Some(scene) = self.paths_drawn.due(now) {
             self.paths.log_with_time(&scene, now);
             self.sent.paths += 1;

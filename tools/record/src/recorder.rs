@@ -13,7 +13,7 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use ipc_types::ports::{Node, Receiver, Subscriber};
@@ -150,18 +150,14 @@ pub struct Recorder {
     path: PathBuf,
     channels: Channels,
     summary: RecordingSummary,
-    /// Unix time minus CLOCK_MONOTONIC, ns: turns the senders' stamps into Unix time.
-    offset_ns: i128,
+    /// Turns the senders' stamps into Unix time.
+    unix: clock::UnixOffset,
     started: Instant,
     buf: Vec<u8>,
     /// Which states' tool frames go on `/tf`.
     tf_every: crate::frames::Every50Hz,
     /// The paths on `/isochron/paths`.
     paths: crate::frames::Paths,
-}
-
-fn unix_ns() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
 }
 
 impl Recorder {
@@ -210,14 +206,13 @@ impl Recorder {
                 out.add_channel(id, crate::frames::PATHS_TOPIC, "protobuf", &BTreeMap::new())?
             },
         };
-        let offset_ns = unix_ns() as i128 - clock::now_ns() as i128;
         Ok(Self {
             subs,
             out,
             path: path.to_path_buf(),
             channels,
             summary: RecordingSummary::default(),
-            offset_ns,
+            unix: clock::UnixOffset::now(),
             started: Instant::now(),
             buf: Vec::with_capacity(4096),
             tf_every: Default::default(),
@@ -228,7 +223,7 @@ impl Recorder {
     /// A sender's CLOCK_MONOTONIC stamp on the Unix clock (`log_time` for none).
     fn publish_time(&self, stamp_ns: Option<u64>, log_time: u64) -> u64 {
         match stamp_ns {
-            Some(s) if s > 0 => (s as i128 + self.offset_ns).max(0) as u64,
+            Some(s) if s > 0 => self.unix.unix_ns(s),
             _ => log_time,
         }
     }
@@ -241,7 +236,7 @@ impl Recorder {
 
     /// Writes `self.buf` as one message.
     fn write_buf(&mut self, channel: u16, stamp_ns: Option<u64>) -> Result<()> {
-        let log_time = unix_ns();
+        let log_time = clock::unix_now_ns();
         let publish_time = self.publish_time(stamp_ns, log_time);
         self.out
             .write_to_known_channel(
@@ -259,7 +254,7 @@ impl Recorder {
             if self.summary.states.see(s.seq) {
                 self.write(self.channels.state, Some(s.stamp_ns), &StateMsg::from(&s))?;
                 n += 1;
-                let t = self.publish_time(Some(s.stamp_ns), unix_ns());
+                let t = self.publish_time(Some(s.stamp_ns), clock::unix_now_ns());
                 if self.tf_every.due(t) {
                     crate::frames::encode(&crate::frames::tool_transform(&s, t), &mut self.buf);
                     self.write_buf(self.channels.tf, Some(s.stamp_ns))?;
@@ -280,7 +275,7 @@ impl Recorder {
         while let Some(r) = self.subs.ticks.receive()? {
             if self.summary.ticks.see(r.seq) {
                 self.write(self.channels.ticks, Some(r.stamp_ns), &TickMsg::from(&r))?;
-                self.paths.tick(&r, self.publish_time(Some(r.stamp_ns), unix_ns()));
+                self.paths.tick(&r, self.publish_time(Some(r.stamp_ns), clock::unix_now_ns()));
                 n += 1;
             }
         }

@@ -7,7 +7,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, Result};
 use ipc_types::ports::{Node as IpcNode, Receiver, Subscriber};
@@ -173,14 +173,9 @@ fn sent<M>(result: Result<(), WriteError<M>>, dropped: &mut u64, topic: &str) ->
     }
 }
 
-fn unix_ns() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
-}
-
 /// Header stamps: a sender's CLOCK_MONOTONIC stamp on the Unix clock, or the simulator's clock.
 struct Stamps {
-    /// Unix time minus CLOCK_MONOTONIC, ns.
-    offset_ns: i128,
+    unix: clock::UnixOffset,
     sim_time: bool,
     /// The newest state's simulated time, s.
     last_sim_time: f64,
@@ -191,9 +186,9 @@ impl Stamps {
         if self.sim_time {
             Time::of_seconds(self.last_sim_time)
         } else if stamp_ns == 0 {
-            Time::of_unix_ns(unix_ns())
+            Time::of_unix_ns(clock::unix_now_ns())
         } else {
-            Time::of_unix_ns((stamp_ns as i128 + self.offset_ns).max(0) as u64)
+            Time::of_unix_ns(self.unix.unix_ns(stamp_ns))
         }
     }
 }
@@ -282,11 +277,7 @@ fn forward(
 ) -> Result<BridgeSummary> {
     let inputs = Inputs::open()?;
     let hardware_id = format!("{} (iceoryx2 namespace '{}')", "ur5e", ipc_types::service::namespace());
-    let mut stamps = Stamps {
-        offset_ns: unix_ns() as i128 - clock::now_ns() as i128,
-        sim_time: opts.use_sim_time,
-        last_sim_time: 0.0,
-    };
+    let mut stamps = Stamps { unix: clock::UnixOffset::now(), sim_time: opts.use_sim_time, last_sim_time: 0.0 };
     let mut latency = ipc_types::latency_histogram();
     let mut s = BridgeSummary::default();
     let started = Instant::now();
@@ -348,7 +339,7 @@ mod tests {
 
     #[test]
     fn stamps_are_unix_time_or_the_simulators_clock() {
-        let s = Stamps { offset_ns: 1_000_000_000_000, sim_time: false, last_sim_time: 2.5 };
+        let s = Stamps { unix: clock::UnixOffset::from_ns(1_000_000_000_000), sim_time: false, last_sim_time: 2.5 };
         assert_eq!(s.of(500), Time::of_unix_ns(1_000_000_000_500));
         let s = Stamps { sim_time: true, ..s };
         assert_eq!(s.of(500), Time { sec: 2, nanosec: 500_000_000 });
