@@ -94,6 +94,32 @@ impl RealtimeConfig {
         }
         refused
     }
+
+    /// Keeps the calling thread, and every thread it starts from now on, off the hot thread's
+    /// CPU: its affinity less `cpu`. Call it on the main thread before it starts any, then
+    /// [`Self::apply`] on the hot thread. Without it the scheduler puts the process's other
+    /// threads on the hot CPU while the hot thread sleeps, and their wake-ups and timers then
+    /// interrupt its spin. Nothing to do without a pinned CPU, or where that CPU is the only
+    /// one this process may use. Returns what was refused.
+    pub fn keep_other_threads_off_the_cpu(&self) -> Option<String> {
+        let cpu = self.cpu?;
+        // SAFETY: sched_getaffinity/sched_setaffinity on the calling thread with a zeroed,
+        // correctly sized cpu_set_t; `cpu` was checked against the machine's CPUs by `validate`.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+                return Some(format!("reading this thread's CPUs ({})", std::io::Error::last_os_error()));
+            }
+            libc::CPU_CLR(cpu, &mut set);
+            if libc::CPU_COUNT(&set) == 0 {
+                return None;
+            }
+            if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                return Some(format!("keeping the other threads off CPU {cpu} ({})", std::io::Error::last_os_error()));
+            }
+        }
+        None
+    }
 }
 
 /// Busy threads until dropped: the CPU load under which the jitter bench and `isochronctl
@@ -129,5 +155,48 @@ impl Drop for CpuHog {
         for t in self.threads.drain(..) {
             let _ = t.join();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The calling thread's CPUs.
+    fn cpus() -> Vec<usize> {
+        // SAFETY: sched_getaffinity on the calling thread into a zeroed cpu_set_t we own.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            assert_eq!(libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set), 0);
+            (0..libc::CPU_SETSIZE as usize).filter(|&c| libc::CPU_ISSET(c, &set)).collect()
+        }
+    }
+
+    #[test]
+    fn the_other_threads_keep_off_the_hot_cpu_and_what_they_start_inherits_it() {
+        // On a thread of its own: affinity is per thread.
+        std::thread::spawn(|| {
+            let before = cpus();
+            let hot = *before.last().unwrap();
+            let cfg = RealtimeConfig { cpu: Some(hot), ..Default::default() };
+            assert_eq!(cfg.keep_other_threads_off_the_cpu(), None);
+            if before.len() > 1 {
+                let after = cpus();
+                assert!(!after.contains(&hot) && after.len() == before.len() - 1, "{before:?} → {after:?}");
+                let child = std::thread::spawn(cpus).join().unwrap();
+                assert_eq!(child, after, "a thread started later inherits the mask");
+            }
+            // Now the hot CPU is not ours at all, or it was our only one: nothing changes.
+            let now = cpus();
+            let only = RealtimeConfig { cpu: Some(now[0]), ..Default::default() };
+            if now.len() == 1 {
+                assert_eq!(only.keep_other_threads_off_the_cpu(), None);
+                assert_eq!(cpus(), now);
+            }
+            assert_eq!(RealtimeConfig::default().keep_other_threads_off_the_cpu(), None);
+            assert_eq!(cpus(), now, "no pinned CPU: nothing to do");
+        })
+        .join()
+        .unwrap();
     }
 }

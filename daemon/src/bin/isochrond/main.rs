@@ -1,8 +1,9 @@
 //! `isochrond`: the real-time controller daemon.
 //!
 //! Lifecycle: load config and model (refuse clearly if either is bad) → open the iceoryx2
-//! ports → start the side thread (commands, telemetry, logs) → apply the optional real-time
-//! hardening → run the loop thread, holding → READY to systemd (configured and holding) →
+//! ports → keep the process's threads off the loop's CPU (`[realtime] cpu`) → start the side
+//! thread (commands, telemetry, logs) → apply the optional real-time hardening to the loop
+//! thread → run it, holding → READY to systemd (configured and holding) →
 //! `isochronctl start` / `hold` run and hold the motion → on SIGHUP reload gains and limits,
 //! on SIGTERM/SIGINT stop the loop, print the jitter table, write the HDR log, exit 0.
 
@@ -222,6 +223,10 @@ fn run(cli: Cli) -> Result<()> {
     let (update_tx, update_rx) = crossbeam_channel::bounded(16);
     let (event_tx, event_rx) = crossbeam_channel::bounded(64);
     let params = cfg.initial_params();
+    // The loop's CPU is the loop's alone: this thread and those it starts keep off it.
+    if let Some(refused) = cfg.realtime.keep_other_threads_off_the_cpu() {
+        warn!("real time: not permitted, continuing without: {refused}");
+    }
     // The command service first: it is this controller's claim on the robot, so a second
     // controller stops here, before anything of it reaches the robot.
     let side = io::Side::start(io::SideArgs {
