@@ -6,27 +6,14 @@ use crate::common;
 use std::process::Command;
 
 fn demo(extra: &[&str], name: &str) -> serde_json::Value {
-    let out_dir = tempfile::tempdir().unwrap();
-    let summary = out_dir.path().join(format!("{name}.json"));
-    let out = Command::new(common::bin("isochronctl"))
-        .current_dir(common::repo())
-        .args(["demo", "--mode", "lockstep", "--duration", "40", "--anomaly-at", "18", "--anomaly", "6", "--out"])
-        .arg(out_dir.path())
-        .arg("--summary-json")
-        .arg(&summary)
-        .args(extra)
-        .env("RUST_LOG", "warn")
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    println!("{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "demo failed");
+    let demo = common::Namespace::new(name).demo(&[&["--mode", "lockstep"], extra].concat());
+    println!("{}", demo.text);
     // The processes' logs are files here, as under journald: plain text, no colour codes.
     for log in ["isochrond.log", "ur5e-sim.log"] {
-        let text = std::fs::read_to_string(out_dir.path().join(log)).unwrap();
+        let text = std::fs::read_to_string(demo.dir.path().join(log)).unwrap();
         assert!(!text.is_empty() && !text.contains('\x1b'), "{log} is empty or has ANSI codes:\n{text}");
     }
-    serde_json::from_str(&std::fs::read_to_string(summary).unwrap()).unwrap()
+    demo.summary
 }
 
 #[test]

@@ -55,6 +55,11 @@ impl UnixOffset {
     pub fn unix_ns(&self, stamp_ns: u64) -> u64 {
         (stamp_ns as i128 + self.offset_ns).clamp(0, u64::MAX as i128) as u64
     }
+
+    /// The same, with a zero stamp (a sender that set none) read as now.
+    pub fn unix_ns_or_now(&self, stamp_ns: u64) -> u64 {
+        if stamp_ns == 0 { unix_now_ns() } else { self.unix_ns(stamp_ns) }
+    }
 }
 
 #[cfg(test)]
@@ -79,5 +84,7 @@ mod tests {
         assert!((mapped - unix_now_ns() as i128).abs() < 50_000_000, "{mapped} against {}", unix_now_ns());
         assert_eq!(UnixOffset::from_ns(-10).unix_ns(5), 0);
         assert_eq!(UnixOffset::from_ns(1_000).unix_ns(5), 1_005);
+        assert!(offset.unix_ns_or_now(0).abs_diff(unix_now_ns()) < 50_000_000, "no stamp: now");
+        assert_eq!(UnixOffset::from_ns(1_000).unix_ns_or_now(5), 1_005);
     }
 }

@@ -66,6 +66,7 @@ struct Live {
     telemetry_ch: Arc<RawChannel>,
     tf: Channel<FrameTransforms>,
     paths: Channel<SceneUpdate>,
+    /// Turns the senders' stamps into Unix time.
     unix: clock::UnixOffset,
     paths_drawn: Paths,
     tf_every: Every50Hz,
@@ -94,11 +95,6 @@ impl Live {
         })
     }
 
-    /// A sender's CLOCK_MONOTONIC stamp on the Unix clock (now for none).
-    fn unix(&self, stamp_ns: u64) -> u64 {
-        if stamp_ns == 0 { clock::unix_now_ns() } else { self.unix.unix_ns(stamp_ns) }
-    }
-
     fn json(buf: &mut Vec<u8>, ch: &RawChannel, msg: &impl serde::Serialize, log_time: u64) -> Result<()> {
         buf.clear();
         serde_json::to_writer(&mut *buf, msg)?;
@@ -111,7 +107,7 @@ impl Live {
         let mut n = 0;
         while let Some(s) = self.states.receive()? {
             n += 1;
-            let t = self.unix(s.stamp_ns);
+            let t = self.unix.unix_ns_or_now(s.stamp_ns);
             Self::json(&mut self.buf, &self.state_ch, &StateMsg::from(&s), t)?;
             self.sent.states += 1;
             self.paths_drawn.state(&s, t);
@@ -122,7 +118,7 @@ impl Live {
         }
         while let Some(r) = self.ticks.receive()? {
             n += 1;
-            let t = self.unix(r.stamp_ns);
+            let t = self.unix.unix_ns_or_now(r.stamp_ns);
             Self::json(&mut self.buf, &self.tick_ch, &TickMsg::from(&r), t)?;
             self.sent.ticks += 1;
             self.paths_drawn.tick(&r, t);

@@ -175,6 +175,7 @@ fn sent<M>(result: Result<(), WriteError<M>>, dropped: &mut u64, topic: &str) ->
 
 /// Header stamps: a sender's CLOCK_MONOTONIC stamp on the Unix clock, or the simulator's clock.
 struct Stamps {
+    /// Turns the senders' stamps into Unix time.
     unix: clock::UnixOffset,
     sim_time: bool,
     /// The newest state's simulated time, s.
@@ -185,10 +186,8 @@ impl Stamps {
     fn of(&self, stamp_ns: u64) -> Time {
         if self.sim_time {
             Time::of_seconds(self.last_sim_time)
-        } else if stamp_ns == 0 {
-            Time::of_unix_ns(clock::unix_now_ns())
         } else {
-            Time::of_unix_ns(self.unix.unix_ns(stamp_ns))
+            Time::of_unix_ns(self.unix.unix_ns_or_now(stamp_ns))
         }
     }
 }
