@@ -84,6 +84,10 @@ pub struct FeedbackConfig {
     pub noise_rad: f64,
     /// The servo's lag τ (s) by hand; unset: measured by the start-up calibration.
     pub lag_s: Option<f64>,
+    /// While the robot is all but at rest, read its phase from its position near the latent's
+    /// lagged phase rather than by the encoder (one-phase models that observe the tool's
+    /// velocity; see `PhaseAmplitudePolicy::with_rest_reading`).
+    pub rest_phase_from_position: bool,
     /// `[feedback.calibration]`: measuring the lag τ.
     pub calibration: CalibrationConfig,
 }
@@ -100,6 +104,7 @@ impl Default for FeedbackConfig {
             schedule_filter_s: 1.0,
             noise_rad: 0.02,
             lag_s: None,
+            rest_phase_from_position: true,
             calibration: CalibrationConfig::default(),
         }
     }
@@ -282,6 +287,9 @@ impl FeedbackConfig {
         let card = model.card().clone();
         let gains = self.gains(model.flow())?;
         let mut pa = PhaseAmplitudePolicy::new(model, obs, gains);
+        if self.rest_phase_from_position {
+            pa = pa.with_rest_reading();
+        }
         if let Some(lag) = self.lag(&card) {
             info!("feedback: lag τ = {:.0} ms by hand (feedback.lag_s)", lag.tau * 1e3);
             pa = pa.with_lag(lag).map_err(anyhow::Error::msg)?;

@@ -288,6 +288,21 @@ pub fn gain_in_range(g: f64) -> bool {
 const MAX_RATE_HZ: f64 = 1000.0;
 const HISTORY: usize = (MAX_LAG_S * MAX_RATE_HZ) as usize + 3;
 
+/// The stall check of a calibration window: the measured tool's speed and the desired one's,
+/// each low-passed over this long (s).
+const STALL_FILTER_S: f64 = 0.1;
+/// A window is refused as [`Refusal::Stalled`] when the measured tool moves at less than this
+/// fraction of the desired one's speed. Following, the two are within a few tens of percent
+/// (the servo's lag shifts the speed profile by 0.2 s); a stopped robot's falls below it
+/// within about 0.2 s.
+const STALL_SPEED_RATIO: f64 = 0.25;
+/// The desired tool counts as moving above this fraction of the demonstration's typical speed
+/// (√2·ω₀·its RMS size): a desired motion at rest stalls nothing.
+const MOVING_FRACTION: f64 = 0.25;
+/// A window that starts with the robot at rest (on a reset) gives it this long to pick up the
+/// motion before the stall check counts (s).
+const STALL_GRACE_S: f64 = 0.5;
+
 /// Why a calibration gave no lag (the last good one is kept).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Refusal {
@@ -317,6 +332,15 @@ pub enum Refusal {
         distance_m: f64,
         /// The most the longest lag explains, m.
         bound_m: f64,
+    },
+    /// The measured tool all but stopped while the desired one moves (m/s): the robot is held,
+    /// cut off or blocked. Ends the window at once, so the feedback is back on and the
+    /// desired motion waits for the robot.
+    Stalled {
+        /// The measured tool's speed, low-passed, m/s.
+        robot_mps: f64,
+        /// The desired tool's, m/s.
+        desired_mps: f64,
     },
     /// A fault, a control cut or a resync during the window.
     Interrupted,
@@ -364,6 +388,12 @@ impl std::fmt::Display for Refusal {
                 "the robot got {:.0} mm from the desired motion (more than the {:.0} mm a lag explains): held, stopped or pushed?",
                 distance_m * 1e3,
                 bound_m * 1e3
+            ),
+            Self::Stalled { robot_mps, desired_mps } => write!(
+                f,
+                "the robot all but stopped ({:.0} mm/s while the desired motion moves at {:.0} mm/s): held, cut off or blocked?",
+                robot_mps * 1e3,
+                desired_mps * 1e3
             ),
             Self::Interrupted => write!(f, "interrupted by a fault, a control cut or a resync"),
             Self::ConditionsChanged => write!(f, "the tick rate, speed or scale changed during the window"),
@@ -507,6 +537,13 @@ pub struct Calibration {
     sum_basis: Vec<(f64, f64)>,
     sum_h: Vec<f64>,
     sum_z: Vec<f64>,
+    /// The stall check: last tick's measured and desired tool positions, both tools' speeds
+    /// low-passed over [`STALL_FILTER_S`] (NaN until two ticks are in), and how long from the
+    /// window's start it is not counted (s).
+    last_positions: Option<([f64; 3], [f64; 3])>,
+    robot_speed: f64,
+    desired_speed: f64,
+    stall_grace_s: f64,
     /// Where the calibration stands.
     pub state: CalibrationState,
     /// Refuse a residual that still swings along the cycle ([`Refusal::EncoderDisagrees`]).
@@ -551,6 +588,10 @@ impl Calibration {
             sum_basis: vec![(0.0, 0.0); phases * cfg.harmonics],
             sum_h: vec![0.0; amplitudes],
             sum_z: vec![0.0; amplitudes],
+            last_positions: None,
+            robot_speed: f64::NAN,
+            desired_speed: f64::NAN,
+            stall_grace_s: 0.0,
             state: CalibrationState::Idle,
             check_swing: true,
         }
@@ -574,7 +615,20 @@ impl Calibration {
 
     /// Starts a window: settle (at least `settle_s`, then until on the cycle, at most
     /// `settle_max_s`), then measure `periods` × 2π/(s′ω₀ · speed), whole periods of the motion.
+    /// A robot that stops meanwhile ends it at once ([`Refusal::Stalled`]).
     pub fn start(&mut self) {
+        self.start_with_grace(0.0);
+    }
+
+    /// As [`Self::start`], for a robot that starts at rest (a reset): the stall check waits
+    /// [`STALL_GRACE_S`] for it to pick up the motion.
+    pub fn start_from_rest(&mut self) {
+        self.start_with_grace(STALL_GRACE_S);
+    }
+
+    fn start_with_grace(&mut self, grace_s: f64) {
+        (self.last_positions, self.robot_speed, self.desired_speed) = (None, f64::NAN, f64::NAN);
+        self.stall_grace_s = grace_s;
         self.elapsed = 0.0;
         self.measuring_since = None;
         self.dt = 0.0;
@@ -638,6 +692,10 @@ impl Calibration {
         let distance = (0..3).map(|a| (p[a] - p_des[a]).powi(2)).sum::<f64>().sqrt();
         if distance > bound {
             self.state = CalibrationState::Refused(Refusal::FarFromDesired { distance_m: distance, bound_m: bound });
+            return None;
+        }
+        if let Some(refusal) = self.stall(dt, p, p_des) {
+            self.state = CalibrationState::Refused(refusal);
             return None;
         }
         // Keep the desired history through the settle time, so the first measured tick has
@@ -713,6 +771,29 @@ impl Calibration {
                 None
             }
         }
+    }
+
+    /// The stall check of one tick: both tools' speeds low-passed; a robot that all but stopped
+    /// while the desired tool moves is a stall. With the feedback off the latent would run on
+    /// (in a 6 s cut, a whole period) until the desired tool is farther than a lag explains,
+    /// which on a figure-eight depends on where the robot stopped.
+    fn stall(&mut self, dt: f64, p: [f64; 3], p_des: [f64; 3]) -> Option<Refusal> {
+        let speed_from = |a: [f64; 3], b: [f64; 3]| (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt() / dt;
+        if let Some((last_p, last_des)) = self.last_positions.replace((p, p_des)) {
+            let (robot, desired) = (speed_from(p, last_p), speed_from(p_des, last_des));
+            if self.robot_speed.is_nan() {
+                (self.robot_speed, self.desired_speed) = (robot, desired);
+            } else {
+                let a = 1.0 - (-dt / STALL_FILTER_S).exp();
+                self.robot_speed += a * (robot - self.robot_speed);
+                self.desired_speed += a * (desired - self.desired_speed);
+            }
+        }
+        let typical = std::f64::consts::SQRT_2 * self.omega0 * self.speed * self.demo_motion_m * self.scale;
+        let stalled = self.elapsed > self.stall_grace_s
+            && self.desired_speed > MOVING_FRACTION * typical
+            && self.robot_speed < STALL_SPEED_RATIO * self.desired_speed;
+        stalled.then_some(Refusal::Stalled { robot_mps: self.robot_speed, desired_mps: self.desired_speed })
     }
 
     fn finish(&self) -> Result<(Lag, f64, f64), Refusal> {
@@ -955,18 +1036,32 @@ mod tests {
     fn calibration_refuses_a_robot_at_rest_a_cut_and_changed_conditions() {
         let mut cal = test_calibration();
         cal.start();
-        assert!(drive(&mut cal, 0.1, 0.01, 0.02, f64::INFINITY).is_none());
+        let z = [0.0, 0.0];
+        for _ in 0..10_000 {
+            cal.observe(0.02, 1.0, 1.0, [0.0, 0.0, 0.4], [0.0, 0.0, 0.4], &z, &z, 0.0);
+            if !cal.is_running() {
+                break;
+            }
+        }
         assert!(matches!(cal.state, CalibrationState::Refused(Refusal::AtRest { .. })), "{:?}", cal.state);
+        // A robot that barely follows a moving desired motion is stalled, at once.
         cal.start();
-        assert!(drive(&mut cal, 0.1, 1.0, 0.02, 2.5).is_none(), "a cut from 2.5 s");
-        assert!(
-            matches!(
-                cal.state,
-                CalibrationState::Refused(Refusal::FarFromDesired { .. } | Refusal::NotFollowing { .. })
-            ),
-            "{:?}",
-            cal.state
-        );
+        let (lag, ended) = drive_off_cycle(&mut cal, 0.1, 0.01, 0.02, f64::INFINITY, 0.0, &|_| 0.0);
+        assert!(lag.is_none() && ended < 0.1, "ended at {ended} s");
+        assert!(matches!(cal.state, CalibrationState::Refused(Refusal::Stalled { .. })), "{:?}", cal.state);
+        // From rest it is given half a second to pick up the motion.
+        cal.start_from_rest();
+        let (_, ended) = drive_off_cycle(&mut cal, 0.1, 0.01, 0.02, f64::INFINITY, 0.0, &|_| 0.0);
+        assert!((ended - STALL_GRACE_S).abs() < 0.03, "ended at {ended} s");
+        // A cut: the window ends within a fifth of a second of the stop, long before the desired
+        // motion is farther from the stopped robot than a lag explains.
+        cal.start_from_rest();
+        let (lag, ended) = drive_off_cycle(&mut cal, 0.1, 1.0, 0.02, 2.5, 0.0, &|_| 0.0);
+        assert!(lag.is_none() && ended - 2.5 < 0.2, "a cut from 2.5 s ended the window at {ended} s");
+        let CalibrationState::Refused(Refusal::Stalled { robot_mps, desired_mps }) = cal.state else {
+            panic!("{:?}", cal.state)
+        };
+        assert!(robot_mps < STALL_SPEED_RATIO * desired_mps, "{:?}", cal.state);
         cal.start();
         assert!(drive(&mut cal, 0.7, 1.0, 0.02, f64::INFINITY).is_none(), "beyond max_lag_s");
         assert!(matches!(cal.state, CalibrationState::Refused(Refusal::LagOutOfRange { .. })), "{:?}", cal.state);

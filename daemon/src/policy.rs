@@ -111,6 +111,67 @@ fn calibration(model: &PhaseAmplitudeModel, obs: &Observation, cfg: CalibrationC
 /// The first wait before a refused start-up calibration is tried again (s).
 const FIRST_RETRY_S: f64 = 2.0;
 
+/// The rest reading counts fully below this fraction of the cycle's mean tool speed…
+const AT_REST_BELOW: f64 = 0.1;
+/// …and not at all above this one (linear between).
+const MOVING_ABOVE: f64 = 0.3;
+
+/// The phase of a tool at rest, read from its position ([`PhaseAmplitudePolicy::with_rest_reading`]):
+/// the model's cycle ζ(φ, 0) at [`crate::model::ROUND_TRIP_PHASES`] phases, decoded once when
+/// the policy is built. A state at rest carries only its position, which the encoder was never
+/// trained to read alone: where a figure-eight's branches cross, the shipped encoders read a
+/// robot stopped there on the other branch, 1.4–3.1 rad off, and the feedback pulled the
+/// latent there (docs/RESULTS.md, "Feedback that keeps the tempo").
+struct RestReading {
+    /// Each cycle point's latent phase and tool position (model units).
+    phase: Vec<f64>,
+    position: Vec<[f64; 3]>,
+    /// The cycle's mean tool speed (model units).
+    mean_speed: f64,
+}
+
+impl RestReading {
+    /// The cycle of a one-phase model that observes the tool's velocity; None for others.
+    fn of(model: &PhaseAmplitudeModel, obs: &Observation) -> Result<Option<Self>, EvalError> {
+        let card = model.card();
+        if card.phases != 1 || obs.velocity_index.iter().any(Option::is_none) {
+            return Ok(None);
+        }
+        let (m, n) = (card.latent_dim, card.n_obs());
+        let z = crate::model::round_trip_latents(&model.cycle(), m);
+        let x: Vec<f64> = model.decode_batch(&z)?.into_iter().map(f64::from).collect();
+        let phase = z.chunks_exact(m).map(|r| f64::from(r[0])).collect();
+        let position = x.chunks_exact(n).map(|r| obs.positions(r)).collect::<Vec<_>>();
+        let speed = |r: &[f64]| obs.velocity_index.iter().flatten().map(|&i| r[i] * r[i]).sum::<f64>().sqrt();
+        let mean_speed = x.chunks_exact(n).map(speed).sum::<f64>() / position.len().max(1) as f64;
+        Ok((mean_speed.is_finite() && mean_speed > 0.0).then_some(Self { phase, position, mean_speed }))
+    }
+
+    /// How much the position's reading counts for a tool at `speed` (model units): 1 at rest,
+    /// 0 when moving.
+    fn weight(&self, speed: f64) -> f64 {
+        let (lo, hi) = (AT_REST_BELOW * self.mean_speed, MOVING_ABOVE * self.mean_speed);
+        ((hi - speed) / (hi - lo)).clamp(0.0, 1.0)
+    }
+
+    /// The residual from latent phase `near` to the cycle point nearest `pos` among those
+    /// within a quarter period of it: local, so a crossing's other branch is never chosen.
+    fn residual(&self, cycle: &crate::latent::phase::Cycle, near: f64, pos: [f64; 3]) -> f64 {
+        let quarter = 0.25 * cycle.period();
+        let mut best = (f64::INFINITY, 0.0);
+        for (phase, p) in self.phase.iter().zip(&self.position) {
+            let r = cycle.residual(near, *phase);
+            if r.abs() <= quarter {
+                let d = (0..3).map(|a| (p[a] - pos[a]).powi(2)).sum::<f64>();
+                if d < best.0 {
+                    best = (d, r);
+                }
+            }
+        }
+        best.1
+    }
+}
+
 /// The phase-amplitude policy. Per tick:
 /// z ← flow(z, Δt·speed); with feedback, e = h(x̃) ⊖ flow(z, −τ·speed) − bias (+ φ_ff on the
 /// phases); z ← z + k(ρ) ⊙ e, the amplitudes' correction flowed forward by τ; x_des = ζ(z).
@@ -163,6 +224,8 @@ pub struct PhaseAmplitudePolicy {
     h: Vec<f64>,
     /// The last tick's encode and decode times, ns.
     graph_ns: (u64, u64),
+    /// Read a tool at rest by its position (None: always the encoder).
+    rest: Option<RestReading>,
 }
 
 impl PhaseAmplitudePolicy {
@@ -197,6 +260,7 @@ impl PhaseAmplitudePolicy {
             scratch_cycle: vec![0.0; n],
             h: vec![0.0; m],
             graph_ns: (0, 0),
+            rest: None,
             model,
             obs,
             gains,
@@ -218,6 +282,16 @@ impl PhaseAmplitudePolicy {
             self.retry_after = None;
             self.calibration.state = CalibrationState::Refused(Refusal::CycleRoundTrip { swing_rad, max_rad });
         }
+    }
+
+    /// While the measured tool is all but at rest (below 10–30 % of the cycle's mean speed,
+    /// blended), the feedback reads its phase from its position, the nearest point of the
+    /// model's cycle within a quarter period of the latent's lagged phase, instead of the
+    /// encoder's ([`RestReading`]). One-phase models that observe the tool's velocity only;
+    /// the amplitudes stay the encoder's.
+    pub fn with_rest_reading(mut self) -> Self {
+        self.rest = RestReading::of(&self.model, &self.obs).ok().flatten();
+        self
     }
 
     /// Compensates the lag `lag` (by hand or from an earlier calibration); refused when it does
@@ -305,7 +379,7 @@ impl Policy for PhaseAmplitudePolicy {
         self.calibration.interrupt();
         if self.calibrate_on_reset {
             self.calibrate_on_reset = false;
-            self.calibration.start();
+            self.calibration.start_from_rest();
         }
         Ok(())
     }
@@ -342,10 +416,26 @@ impl Policy for PhaseAmplitudePolicy {
             let mut rho: f64 = 0.0;
             let mut var: f64 = 0.0;
             let lp = if self.gains.filter_s > 0.0 { 1.0 - (-dt / self.gains.filter_s).exp() } else { 1.0 };
+            // At rest, the phase the position shows near the lagged latent's.
+            let rest = self.rest.as_ref().map(|r| {
+                let x = &self.scratch_x;
+                let speed = self.obs.velocity_index.iter().flatten().map(|&i| x[i] * x[i]).sum::<f64>().sqrt();
+                (r, r.weight(speed))
+            });
             for i in 0..self.z.len() {
                 self.residual[i] = if i < phases {
-                    cycle.residual(self.z_lag[i], h[i]) + self.gains.phi_ff[i]
-                        - self.lag.bias_at(i, cycle.angle(self.z_lag[i]))
+                    let encoded = cycle.residual(self.z_lag[i], h[i]) - self.lag.bias_at(i, cycle.angle(self.z_lag[i]));
+                    let read = match rest {
+                        Some((r, w)) if w > 0.0 => {
+                            // From the latent now, not τ ago: a robot at rest has no lag to
+                            // make up, and a desired motion τ ahead of it lunges on restart.
+                            let at = r.residual(&cycle, self.z_lag[i], self.obs.positions(&self.scratch_x))
+                                + cycle.residual(self.z[i], self.z_lag[i]);
+                            (1.0 - w) * encoded + w * at
+                        }
+                        _ => encoded,
+                    };
+                    read + self.gains.phi_ff[i]
                 } else {
                     h[i] - self.z_lag[i] - self.lag.bias[i]
                 };
@@ -643,6 +733,39 @@ mod feedback_tests {
             }
         }
         (p.phase() - phase_from) / (measure - dt)
+    }
+
+    /// A robot stopped at rest where the figure-eight's branches cross, 6 s with the shipped
+    /// gains and a 0.2 s lag: with the rest reading the latent waits where it stopped; the
+    /// encoder alone reads the stopped tool on the other branch and pulls the phase away.
+    #[test]
+    fn a_robot_stopped_at_the_crossing_holds_the_phase_where_it_stopped() {
+        let hold = |rest: bool| {
+            let (model, obs) = shipped();
+            let (m, n) = (model.card().latent_dim, model.card().n_obs());
+            let mut z = vec![0.0; m];
+            z[0] = 3.3;
+            let moving = model.decode(&z).unwrap();
+            let gains = Gains::uniform(5.0, m, 1).scheduled(0.015, 0.15, 1.0).noise_weighted(0.02);
+            let mut p = PhaseAmplitudePolicy::new(model, obs, gains).with_lag(Lag::by_hand(0.2, m)).unwrap();
+            if rest {
+                p = p.with_rest_reading();
+            }
+            p.reset(&moving).unwrap();
+            let start = p.phase();
+            let mut stopped = moving.clone();
+            stopped[3..].fill(0.0);
+            let mut out = vec![0.0; n];
+            for _ in 0..300 {
+                p.tick(&stopped, 0.02, &TickParams::default(), &mut out).unwrap();
+            }
+            p.phase() - start
+        };
+        let (with, without) = (hold(true), hold(false));
+        // Measured: with +0.30 rad (the standing lead of a proportional feedback against the
+        // flow's ω), without -1.84 rad.
+        assert!((0.0..0.4).contains(&with), "with the rest reading the phase moved {with:+.3} rad");
+        assert!(without < -1.0, "without it, {without:+.3} rad: the encoder no longer misreads the crossing?");
     }
 
     #[test]

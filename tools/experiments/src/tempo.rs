@@ -60,6 +60,9 @@ pub struct Setting {
     /// The model's amplitudes decay as trained (`min_decay_rate = 0`) instead of the shipped
     /// config's floor, which every other row runs.
     pub as_trained: bool,
+    /// The shipped config with the encoder's own reading of a tool at rest
+    /// (`rest_phase_from_position = false`).
+    pub encoder_at_rest: bool,
 }
 
 /// What one setting scored.
@@ -162,7 +165,8 @@ fn policy(s: &Setup, set: &Setting) -> Result<Box<dyn Policy>> {
     let model = PhaseAmplitudeModel::load(&s.model_dir)?;
     let min_decay_rate = if set.as_trained { 0.0 } else { s.shipped.min_decay_rate };
     if set.shipped {
-        let cfg = DaemonConfig { min_decay_rate, ..s.shipped.clone() };
+        let mut cfg = DaemonConfig { min_decay_rate, ..s.shipped.clone() };
+        cfg.feedback.rest_phase_from_position &= !set.encoder_at_rest;
         return Ok(Box::new(cfg.phase_amplitude(model, s.obs.clone())?));
     }
     let model = model.with_min_decay(min_decay_rate);
@@ -242,6 +246,7 @@ pub fn settings(quick: bool) -> Vec<Setting> {
         shipped: false,
         noise_rad: 0.0,
         as_trained: false,
+        encoder_at_rest: false,
     };
     let plain = |g| Setting { label: "plain", gain: Some(g), ..base };
     let mean =
@@ -289,6 +294,7 @@ pub fn settings(quick: bool) -> Vec<Setting> {
         filtered(1.5),
         filtered(2.0),
         Setting { label: "shipped config, amplitudes as trained", as_trained: true, ..shipped },
+        Setting { label: "shipped config, a tool at rest read by the encoder", encoder_at_rest: true, ..shipped },
         shipped,
     ]
 }
@@ -335,7 +341,7 @@ pub fn run(b: &Budget) -> Result<String> {
             format!("{:.1}", 1e3 * sc.worst_off_path()),
             sc.calibration,
         ]);
-        if set.shipped && !set.as_trained {
+        if set.shipped && !set.as_trained && !set.encoder_at_rest {
             shipped_cuts = sc
                 .cuts
                 .iter()
