@@ -33,12 +33,13 @@ fn figure_eight_with_anomaly_feedback_on_and_off() {
     let aligned = |v: &serde_json::Value, k: &str| v["stretches"][0]["alignment"][k].as_f64().unwrap_or(f64::NAN);
     assert!(aligned(&on, "rms_m") <= 1.2 * aligned(&off, "rms_m"), "{on}\n{off}");
     assert!(aligned(&on, "drift_s").abs() < 0.1, "drift {}", aligned(&on, "drift_s"));
-    // With feedback the latent phase waits during the cut (≤ 15 % of open loop; measured 9.0 %);
-    // without it, it runs on open loop.
-    assert!(f(&on, "phase_advance_during_cut") < 0.15 * f(&on, "open_loop_phase_advance"), "{on}");
+    // With feedback the latent phase waits during the cut (the goal ≤ 15 % of open loop;
+    // measured 2.4 %, with the resting tool read by its position); without it, it runs on open
+    // loop.
+    assert!(f(&on, "phase_advance_during_cut") < 0.05 * f(&on, "open_loop_phase_advance"), "{on}");
     assert!((f(&off, "phase_advance_during_cut") - f(&off, "open_loop_phase_advance")).abs() < 0.2, "{off}");
     // It moves again (no stall in a spurious equilibrium) and resumes within the goal's 1.2×
-    // the demonstration's peak speed (measured 1.06×), the joints within their bound.
+    // the demonstration's peak speed (measured 0.90×), the joints within their bound.
     assert!((0.5..=1.2).contains(&f(&on, "recovery_speed_ratio")), "{on}");
     assert!(f(&on, "recovery_peak_joint_speed") <= f(&on, "max_joint_speed"), "{on}");
     // Without feedback the desired motion ran on through the cut. The tool-lead bound keeps

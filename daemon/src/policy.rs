@@ -116,6 +116,13 @@ const AT_REST_BELOW: f64 = 0.1;
 /// …and not at all above this one (linear between).
 const MOVING_ABOVE: f64 = 0.3;
 
+/// The share of the feedback's standing lead over a resting robot, ω/g, that the rest reading
+/// cancels. All of it rests the desired motion on the robot, which then never restarts (3 of
+/// twenty cut points in `isochron-experiments tempo` resumed at 0.05–0.10×); none of it rests
+/// the desired motion 0.3 rad ahead, which lunges on the restart (1.19×). Half: every point
+/// resumes at 0.90–0.91× (docs/RESULTS.md, "Feedback that keeps the tempo").
+const REST_LEAD_CANCELLED: f64 = 0.5;
+
 /// The phase of a tool at rest, read from its position ([`PhaseAmplitudePolicy::with_rest_reading`]):
 /// the model's cycle ζ(φ, 0) at [`crate::model::ROUND_TRIP_PHASES`] phases, decoded once when
 /// the policy is built. A state at rest carries only its position, which the encoder was never
@@ -417,6 +424,7 @@ impl Policy for PhaseAmplitudePolicy {
             let mut var: f64 = 0.0;
             let lp = if self.gains.filter_s > 0.0 { 1.0 - (-dt / self.gains.filter_s).exp() } else { 1.0 };
             // At rest, the phase the position shows near the lagged latent's.
+            let omega = self.model.flow().omega();
             let rest = self.rest.as_ref().map(|r| {
                 let x = &self.scratch_x;
                 let speed = self.obs.velocity_index.iter().flatten().map(|&i| x[i] * x[i]).sum::<f64>().sqrt();
@@ -429,8 +437,13 @@ impl Policy for PhaseAmplitudePolicy {
                         Some((r, w)) if w > 0.0 => {
                             // From the latent now, not τ ago: a robot at rest has no lag to
                             // make up, and a desired motion τ ahead of it lunges on restart.
+                            // Less part of the standing lead ω/g that a proportional feedback
+                            // keeps against the flow ([`REST_LEAD_CANCELLED`]).
+                            let full = self.gains.g * self.gains.shape[i];
+                            let lead = if full > 0.0 { REST_LEAD_CANCELLED * omega[i] * p.speed / full } else { 0.0 };
                             let at = r.residual(&cycle, self.z_lag[i], self.obs.positions(&self.scratch_x))
-                                + cycle.residual(self.z[i], self.z_lag[i]);
+                                + cycle.residual(self.z[i], self.z_lag[i])
+                                - lead;
                             (1.0 - w) * encoded + w * at
                         }
                         _ => encoded,
@@ -762,8 +775,8 @@ mod feedback_tests {
             p.phase() - start
         };
         let (with, without) = (hold(true), hold(false));
-        // Measured: with +0.30 rad (the standing lead of a proportional feedback against the
-        // flow's ω), without -1.84 rad.
+        // Measured: with +0.18 rad (what is left of the standing lead a proportional feedback
+        // keeps against the flow's ω), without -1.84 rad.
         assert!((0.0..0.4).contains(&with), "with the rest reading the phase moved {with:+.3} rad");
         assert!(without < -1.0, "without it, {without:+.3} rad: the encoder no longer misreads the crossing?");
     }
