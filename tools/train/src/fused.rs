@@ -32,6 +32,8 @@ pub struct Draws {
     pub eps_dec: Vec<f32>,
     /// [B, H−1, M].
     pub eps_lat: Vec<f32>,
+    /// Scratch: the uniform draws behind one of the noise buffers (its allocation reused).
+    pub uniform: Vec<f64>,
 }
 
 /// Where one affine layer lives in the flat parameter vector: W [d_in, d_out] row-major,
@@ -651,6 +653,7 @@ pub(crate) mod tests {
             eps_z0: uniform(b * m, 0.05),
             eps_dec: uniform(b * h * m, 0.05),
             eps_lat: uniform(b * (h - 1) * m, 0.05),
+            uniform: Vec::new(),
         }
     }
 
@@ -719,7 +722,14 @@ pub(crate) mod tests {
         let k = LossTables::new(&spec, H, GAMMA, KAPPA, &[OMEGA], &[LAMBDA], DT);
         let eps = |len: usize, f: f32| (0..len).map(|i| f * ((i % 5) as f32 - 2.0)).collect::<Vec<f32>>();
         let (e0, ed, el) = (eps(B * M, 0.01), eps(B * H * M, 0.02), eps(B * (H - 1) * M, 0.03));
-        let d = Draws { b: B, x: xs.clone(), eps_z0: e0.clone(), eps_dec: ed.clone(), eps_lat: el.clone() };
+        let d = Draws {
+            b: B,
+            x: xs.clone(),
+            eps_z0: e0.clone(),
+            eps_dec: ed.clone(),
+            eps_lat: el.clone(),
+            uniform: Vec::new(),
+        };
         let params = Params::from_net(&net);
         let (total, terms) = loss_and_grad(&params, &spec, &k, &d, ALL, &mut Workspace::default());
 
@@ -893,6 +903,7 @@ pub(crate) mod tests {
             eps_z0: d.eps_z0[r.start * m..r.end * m].to_vec(),
             eps_dec: d.eps_dec[r.start * h * m..r.end * h * m].to_vec(),
             eps_lat: d.eps_lat[r.start * (h - 1) * m..r.end * (h - 1) * m].to_vec(),
+            uniform: Vec::new(),
         };
         let mut whole = Workspace::default();
         let (_, terms) = loss_and_grad(&params, &spec(), &k, &d, ALL, &mut whole);

@@ -75,10 +75,19 @@ impl Trained {
     }
 }
 
-/// A Laplace(0, b) draw.
-fn laplace(rng: &mut StdRng, b: f64) -> f32 {
-    let u: f64 = rng.random_range(-0.5..0.5);
+/// The Laplace(0, b) draw of a uniform draw `u` in [−0.5, 0.5).
+fn laplace(u: f64, b: f64) -> f32 {
     (-b * u.signum() * (1.0 - 2.0 * u.abs()).max(f64::MIN_POSITIVE).ln()) as f32
+}
+
+/// `out[i] = laplace(u[i], b)`, the two halves on the two threads: a batch takes about 1.2
+/// million draws, and their logarithms on one thread were a quarter of a lemniscate step.
+fn laplace_into(u: &[f64], b: f64, out: &mut [f32]) {
+    let fill = |u: &[f64], out: &mut [f32]| out.iter_mut().zip(u).for_each(|(o, &u)| *o = laplace(u, b));
+    let half = u.len() / 2;
+    let (u0, u1) = u.split_at(half);
+    let (o0, o1) = out.split_at_mut(half);
+    rayon::join(|| fill(u0, o0), || fill(u1, o1));
 }
 
 /// Samples B windows of H samples (trajectories with replacement, uniform start), normalised,
@@ -94,9 +103,13 @@ pub(crate) fn sample_batch(pb: &Problem, t: &TrainParams, rng: &mut StdRng, d: &
             d.x.extend(row.iter().enumerate().map(|(i, v)| ((v - pb.mean[i]) / pb.std[i]) as f32));
         }
     }
+    // The uniform draws in the generator's order (so a seed keeps its bits), their transform
+    // in parallel.
     for (buf, len) in [(&mut d.eps_z0, b * m), (&mut d.eps_dec, b * h * m), (&mut d.eps_lat, b * (h - 1) * m)] {
-        buf.clear();
-        buf.extend((0..len).map(|_| laplace(rng, t.noise)));
+        d.uniform.clear();
+        d.uniform.extend((0..len).map(|_| rng.random_range(-0.5..0.5)));
+        buf.resize(len, 0.0);
+        laplace_into(&d.uniform, t.noise, buf);
     }
 }
 
