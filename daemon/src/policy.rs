@@ -117,8 +117,8 @@ const AT_REST_BELOW: f64 = 0.1;
 const MOVING_ABOVE: f64 = 0.3;
 
 /// The share of the feedback's standing lead over a resting robot, ω/g, that the rest reading
-/// cancels. All of it rests the desired motion on the robot, which then never restarts (3 of
-/// twenty cut points in `isochron-experiments tempo` resumed at 0.05–0.10×); none of it rests
+/// cancels. All of it rests the desired motion on the robot, which then barely restarts (2 of
+/// twenty cut points in `isochron-experiments tempo` resumed at 0.05× and 0.59×); none of it rests
 /// the desired motion 0.3 rad ahead, which lunges on the restart (1.19×). Half: every point
 /// resumes at 0.90–0.91× (docs/RESULTS.md, "Feedback that keeps the tempo").
 const REST_LEAD_CANCELLED: f64 = 0.5;
@@ -183,7 +183,8 @@ impl RestReading {
 /// z ← flow(z, Δt·speed); with feedback, e = h(x̃) ⊖ flow(z, −τ·speed) − bias (+ φ_ff on the
 /// phases); z ← z + k(ρ) ⊙ e, the amplitudes' correction flowed forward by τ; x_des = ζ(z).
 /// ρ is the largest low-passed phase residual, k(ρ) the scheduled per-tick gain
-/// ([`Gains::effective`]).
+/// ([`Gains::effective`]). A tool at rest may have its phase read by its position instead
+/// ([`PhaseAmplitudePolicy::with_rest_reading`]).
 pub struct PhaseAmplitudePolicy {
     model: PhaseAmplitudeModel,
     obs: Observation,
@@ -297,6 +298,8 @@ impl PhaseAmplitudePolicy {
     /// encoder's ([`RestReading`]). One-phase models that observe the tool's velocity only;
     /// the amplitudes stay the encoder's.
     pub fn with_rest_reading(mut self) -> Self {
+        // Graphs that fail to decode the cycle have already made the model unfit for feedback
+        // (its round trip is NaN): nothing to read then.
         self.rest = RestReading::of(&self.model, &self.obs).ok().flatten();
         self
     }
