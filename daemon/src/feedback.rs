@@ -94,6 +94,10 @@ impl Gains {
             return 1.0;
         }
         let r2 = rho * rho;
+        if r2.is_infinite() {
+            // ∞/∞ would be NaN: an unbounded residual gets the full gain.
+            return 1.0;
+        }
         b + (1.0 - b) * r2 / (r2 + self.threshold * self.threshold)
     }
 
@@ -873,6 +877,7 @@ mod tests {
         assert!((g.effective(0, 0.0) - 0.2).abs() < 1e-12);
         assert!((g.schedule(0.2) - 0.55).abs() < 1e-12, "half-way at the threshold");
         assert!(g.schedule(5.0) > 0.998 && g.schedule(-0.3) == g.schedule(0.3));
+        assert_eq!(g.schedule(f64::INFINITY), 1.0, "the full gain, not NaN");
         assert_eq!(Gains::uniform(2.0, 3, 1).schedule(0.01), 1.0, "unscheduled: constant");
         let s = Gains::scaled(0.02, &[1.0, 3.0], &[3.19, 9.42]);
         assert!((s.effective(1, 0.0) - 0.06).abs() < 1e-12 && (s.effective(3, 0.0) - 0.1884).abs() < 1e-12);
