@@ -304,6 +304,12 @@ impl Observation {
         self.position_index.map(|i| i.map(|i| x[i]).unwrap_or(0.0))
     }
 
+    /// The tool (rod head) speed in an observation `x`, over the velocity axes the model
+    /// observes (0 where it observes none).
+    pub fn tool_speed(&self, x: &[f64]) -> f64 {
+        self.velocity_index.iter().flatten().map(|&i| x[i] * x[i]).sum::<f64>().sqrt()
+    }
+
     /// Observable `i` is the velocity of another (slow motion and reshape scale it).
     pub fn is_velocity(&self, i: usize) -> bool {
         self.velocity_of[i].is_some()

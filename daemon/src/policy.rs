@@ -149,8 +149,7 @@ impl RestReading {
         let x: Vec<f64> = model.decode_batch(&z)?.into_iter().map(f64::from).collect();
         let phase = z.chunks_exact(m).map(|r| f64::from(r[0])).collect();
         let position = x.chunks_exact(n).map(|r| obs.positions(r)).collect::<Vec<_>>();
-        let speed = |r: &[f64]| obs.velocity_index.iter().flatten().map(|&i| r[i] * r[i]).sum::<f64>().sqrt();
-        let mean_speed = x.chunks_exact(n).map(speed).sum::<f64>() / position.len().max(1) as f64;
+        let mean_speed = x.chunks_exact(n).map(|r| obs.tool_speed(r)).sum::<f64>() / position.len().max(1) as f64;
         Ok((mean_speed.is_finite() && mean_speed > 0.0).then_some(Self { phase, position, mean_speed }))
     }
 
@@ -428,11 +427,7 @@ impl Policy for PhaseAmplitudePolicy {
             let lp = if self.gains.filter_s > 0.0 { 1.0 - (-dt / self.gains.filter_s).exp() } else { 1.0 };
             // At rest, the phase the position shows near the lagged latent's.
             let omega = self.model.flow().omega();
-            let rest = self.rest.as_ref().map(|r| {
-                let x = &self.scratch_x;
-                let speed = self.obs.velocity_index.iter().flatten().map(|&i| x[i] * x[i]).sum::<f64>().sqrt();
-                (r, r.weight(speed))
-            });
+            let rest = self.rest.as_ref().map(|r| (r, r.weight(self.obs.tool_speed(&self.scratch_x))));
             for i in 0..self.z.len() {
                 self.residual[i] = if i < phases {
                     let encoded = cycle.residual(self.z_lag[i], h[i]) - self.lag.bias_at(i, cycle.angle(self.z_lag[i]));

@@ -14,6 +14,7 @@ use std::path::Path;
 use anyhow::{Result, bail};
 use isochron::PhaseAmplitudeModel;
 use isochron::latent::phase::shortest;
+use isochron::observe::{DEFAULT_ROD_AXIS, Observation};
 
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -21,7 +22,8 @@ fn main() -> Result<()> {
     let model = PhaseAmplitudeModel::load(Path::new(dir))?;
     let card = model.card();
     let (m, n) = (card.latent_dim, card.n_obs());
-    let velocities: Vec<usize> = (0..n).filter(|&i| card.observables[i].starts_with('v')).collect();
+    let obs = Observation::for_card(card, DEFAULT_ROD_AXIS)?;
+    let velocities: Vec<usize> = (0..n).filter(|&i| obs.is_velocity(i)).collect();
     if card.phases != 1 || velocities.is_empty() {
         bail!("a one-phase model that observes velocities, please");
     }
