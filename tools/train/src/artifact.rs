@@ -14,8 +14,9 @@ use crate::loss::Terms;
 use crate::problem::Problem;
 use crate::train::Trained;
 
-/// Largest tolerated difference between tract and the trained network: radians or amplitude
-/// units for z, normalised units (physical / std) for x.
+/// Largest tolerated difference between tract and the trained network: amplitude units for z,
+/// normalised units (physical / std) for x, and for a phase the arc between the two angles of
+/// its head's output pair (before the phase scale s) on the pair's circle.
 pub const PARITY_TOLERANCE: f64 = 1e-4;
 
 /// The card for a trained model.
@@ -113,9 +114,23 @@ pub fn check_parity(model: &PhaseAmplitudeModel, pb: &Problem, tr: &Trained) -> 
     let z_net = tr.net.encode(&xn, p);
     let xs32: Vec<f32> = xs.iter().map(|&v| v as f32).collect();
     let z_tract = model.encode_batch(&xs32)?;
+    // A phase is s·atan2(b, a) of a pair (a, b), and what must agree is the pair: so compare
+    // the angle before the scale s, as an arc on the pair. A pair on the branch cut (b = 0)
+    // reads +sπ in the network and −sπ through the graph's composed atan2, 2π(1 − s) apart after
+    // the scale: 0.033 rad in a 20-step baton training with s = 0.995. And where a pair is short,
+    // rounding turns its angle far without meaning anything.
+    let head = tr.net.encoder.forward(&xn);
+    let width = head.len() / (xn.len() / n).max(1);
     let mut worst: f64 = 0.0;
     for (j, (a, b)) in z_net.iter().zip(&z_tract).enumerate() {
-        let d = if j % m < p { phase::shortest(*a as f64, *b as f64).abs() } else { (a - b).abs() as f64 };
+        let d = if j % m < p {
+            let pair = &head[(j / m) * width + 2 * (j % m)..][..2];
+            let length = (pair[0] as f64).hypot(pair[1] as f64);
+            let s = tr.net.encoder_scale as f64;
+            phase::shortest(*a as f64 / s, *b as f64 / s).abs() * length
+        } else {
+            (a - b).abs() as f64
+        };
         worst = worst.max(d);
     }
     let x_net = tr.net.decode(&z_net, p);

@@ -75,11 +75,23 @@ fn spectra(ds: &Dataset) -> (Vec<f64>, Vec<f64>, usize) {
 /// neighbouring harmonics (×2/3, ×3/2 and beyond).
 pub const REFINE_BAND: f64 = 0.15;
 
-/// Mean power spectrum of the mean-removed, Hann-windowed signals, zero-padded to at least 16×
-/// their length so that a peak is sampled finely; returns it with its bin width (Hz).
+/// The share of each run that the fine spectrum leaves out at its start: the transient, whose
+/// rhythm is not the cycle's. Runs start at rest or at random states, and the spectrum of the
+/// whole run puts the cycle's peak where the mix of both lies: Rössler's starts near the unstable
+/// focus spiral out at about 1 rad/s, and over whole runs its peak reads 0.17362 Hz against the
+/// cycle's 0.17394 (−0.18 %, 0.16 rad of drift over its 80 s test horizon); past the first
+/// quarter 0.17394 (−0.004 %). The lemniscate (from rest, 0.2 Hz): 0.20013 → 0.19995;
+/// Stuart–Landau (already on its cycle by then) 0.302394 either way.
+pub const TRANSIENT_SHARE: f64 = 0.25;
+
+/// Mean power spectrum of the mean-removed, Hann-windowed signals past each run's
+/// [`TRANSIENT_SHARE`], zero-padded to at least 16× their length so that a peak is sampled
+/// finely; returns it with its bin width (Hz).
 fn fine_spectrum(ds: &Dataset) -> (Vec<f64>, f64) {
     let n = ds.n_obs();
-    let len = ds.trajectories.iter().map(|t| t.len(n)).min().unwrap_or(0);
+    let full = ds.trajectories.iter().map(|t| t.len(n)).min().unwrap_or(0);
+    let skip = (TRANSIENT_SHARE * full as f64) as usize;
+    let len = full - skip;
     if len < 2 {
         return (Vec::new(), 0.0);
     }
@@ -91,7 +103,7 @@ fn fine_spectrum(ds: &Dataset) -> (Vec<f64>, f64) {
     let mut buf = vec![Complex::new(0.0, 0.0); padded];
     for t in &ds.trajectories {
         for i in 0..n {
-            let col: Vec<f64> = t.data.chunks_exact(n).take(len).map(|r| r[i]).collect();
+            let col: Vec<f64> = t.data.chunks_exact(n).skip(skip).take(len).map(|r| r[i]).collect();
             let mean = col.iter().sum::<f64>() / len as f64;
             buf.iter_mut().for_each(|c| *c = Complex::new(0.0, 0.0));
             for (b, (v, w)) in buf.iter_mut().zip(col.iter().zip(&hann)) {
@@ -218,6 +230,18 @@ mod tests {
         // The spectrum puts each where it is.
         assert!((e.hz[0] - 0.17).abs() < 0.002, "{e:?}");
         assert!((e.hz[1] - 0.51).abs() < 0.002, "{e:?}");
+    }
+
+    #[test]
+    fn reads_the_rhythm_of_the_cycle_not_of_the_transient_towards_it() {
+        // Rössler's training split (the config's seed): starts near the unstable focus spiral
+        // out at about 1 rad/s before they reach the cycle, whose frequency is 0.1739436 Hz
+        // (its period from a tight integration, rtol 1e-11). Over whole runs the peak read
+        // 0.17362 Hz.
+        let system = crate::systems::System::Rossler;
+        let (train, _) = system.generate(system.reference_protocol(), 0).split(0.5);
+        let e = estimate(&train, 1);
+        assert!((e.hz[0] - 0.1739436).abs() < 2e-5, "{e:?}");
     }
 
     #[test]
