@@ -5,9 +5,9 @@
 //! The autocorrelation says which rhythms there are, but where two rhythms mix, its peak at one
 //! rhythm's period sits on the slope of the other's and moves: on the baton (bar 0.17 Hz, beat
 //! 0.51 Hz) the beat's peak lies at lag 1.86 s, not 1.96 s, which reads 0.538 Hz. Each rhythm is
-//! therefore refined to the nearest peak of a finely sampled, Hann-windowed power spectrum,
-//! where a sinusoid's peak stays at its own frequency (0.507 Hz there: the takes' tempo drifts
-//! about the nominal 0.51 Hz).
+//! therefore refined to the nearest peak of a finely sampled, Hann-windowed power spectrum of
+//! each run past its transient ([`TRANSIENT_SHARE`]), where a sinusoid's peak stays at its own
+//! frequency (0.510 Hz there, 0.507 over whole takes: their tempo drifts about the nominal 0.51).
 
 use rustfft::{FftPlanner, num_complex::Complex};
 
