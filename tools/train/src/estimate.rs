@@ -77,11 +77,11 @@ pub const REFINE_BAND: f64 = 0.15;
 
 /// The share of each run that the fine spectrum leaves out at its start: the transient, whose
 /// rhythm is not the cycle's. Runs start at rest or at random states, and the spectrum of the
-/// whole run puts the cycle's peak where the mix of both lies: Rössler's starts near the unstable
-/// focus spiral out at about 1 rad/s, and over whole runs its peak reads 0.17362 Hz against the
-/// cycle's 0.17394 (−0.18 %, 0.16 rad of drift over its 80 s test horizon); past the first
-/// quarter 0.17394 (−0.004 %). The lemniscate (from rest, 0.2 Hz): 0.20013 → 0.19995;
-/// Stuart–Landau (already on its cycle by then) 0.302394 either way.
+/// whole run puts the cycle's peak where the mix of both lies: Rössler's starts near the
+/// unstable focus turn at about 1 rad/s as they spiral out, and over whole runs its peak reads
+/// 0.17362 Hz against the cycle's 0.17394 (−0.18 %, 0.16 rad of drift over its 80 s test
+/// horizon); past the first quarter 0.17394 (−0.004 %). The lemniscate (from rest, 0.2 Hz):
+/// 0.20013 → 0.19995; Stuart–Landau (on its cycle by then) 0.302394 either way.
 pub const TRANSIENT_SHARE: f64 = 0.25;
 
 /// Mean power spectrum of the mean-removed, Hann-windowed signals past each run's
@@ -234,8 +234,8 @@ mod tests {
 
     #[test]
     fn reads_the_rhythm_of_the_cycle_not_of_the_transient_towards_it() {
-        // Rössler's training split (the config's seed): starts near the unstable focus spiral
-        // out at about 1 rad/s before they reach the cycle, whose frequency is 0.1739436 Hz
+        // Rössler's training split (the config's seed): starts near the unstable focus turn at
+        // about 1 rad/s as they spiral out to the cycle, whose frequency is 0.1739436 Hz
         // (its period from a tight integration, rtol 1e-11). Over whole runs the peak read
         // 0.17362 Hz.
         let system = crate::systems::System::Rossler;
