@@ -474,10 +474,11 @@ mod tests {
         assert_eq!(back.values, params.values);
     }
 
-    /// Measured (seed 3): the six terms agree to 6e-8 relative after the first step, 1e-6
-    /// after the fourth; then Adam, which scales every parameter's step to about lr whatever
-    /// its gradient's size, turns rounding in near-zero gradients into full steps, and the
-    /// difference grows about tenfold per step (3e-5, 2e-4, 2e-3, then the runs part).
+    /// Measured (seed 3): the six terms agree to 3e-8 relative at the first step, 9e-8 at the
+    /// second and 4e-6 at the third; then Adam, which scales every parameter's step to about lr
+    /// whatever its gradient's size, turns rounding in near-zero gradients into full steps, and
+    /// the difference grows some thirtyfold per step (1.2e-4 at the fourth, then the runs part;
+    /// how soon depends on the data: with ω read over whole runs the fourth was still 1e-6).
     #[test]
     fn the_fused_and_the_autodiff_trainer_take_the_same_first_steps() {
         let path =
@@ -485,7 +486,7 @@ mod tests {
         let (cfg, text) = TrainConfig::load(&path).expect("the shipped config");
         let pb = Problem::new(cfg, text).expect("its problem");
         let (mut fused, mut reference) = (Trainer::new(&pb, 3), AutodiffTrainer::new(&pb, 3));
-        for it in 0..4 {
+        for it in 0..3 {
             let (a, b) = (fused.step(it, 3e-3), reference.step(it, 3e-3));
             for (name, (x, y)) in Terms::NAMES.iter().zip(a.terms.values().into_iter().zip(b.terms.values())) {
                 assert!((x - y).abs() <= 1e-5 * y.abs(), "step {it}, {name}: fused {x}, autodiff {y}");
