@@ -111,7 +111,8 @@ pub fn check_parity(model: &PhaseAmplitudeModel, pb: &Problem, tr: &Trained) -> 
     let (n, m, p) = (pb.spec.n_obs, pb.spec.latent_dim, pb.spec.phases);
     let xs: Vec<f64> = pb.test.trajectories.iter().flat_map(|t| t.data.iter().copied()).take(20_000 * n).collect();
     let xn: Vec<f32> = xs.iter().enumerate().map(|(j, v)| ((v - pb.mean[j % n]) / pb.std[j % n]) as f32).collect();
-    let z_net = tr.net.encode(&xn, p);
+    let head = tr.net.encoder.forward(&xn);
+    let z_net = tr.net.latent_of_head(&head, p);
     let xs32: Vec<f32> = xs.iter().map(|&v| v as f32).collect();
     let z_tract = model.encode_batch(&xs32)?;
     // A phase is s·atan2(b, a) of a pair (a, b), and what must agree is the pair: so compare
@@ -119,14 +120,12 @@ pub fn check_parity(model: &PhaseAmplitudeModel, pb: &Problem, tr: &Trained) -> 
     // reads +sπ in the network and −sπ through the graph's composed atan2, 2π(1 − s) apart after
     // the scale: 0.033 rad in a 20-step baton training with s = 0.995. And where a pair is short,
     // rounding turns its angle far without meaning anything.
-    let head = tr.net.encoder.forward(&xn);
-    let width = head.len() / (xn.len() / n).max(1);
+    let (width, s) = (pb.spec.encoder_out(), tr.net.encoder_scale as f64);
     let mut worst: f64 = 0.0;
     for (j, (a, b)) in z_net.iter().zip(&z_tract).enumerate() {
         let d = if j % m < p {
             let pair = &head[(j / m) * width + 2 * (j % m)..][..2];
             let length = (pair[0] as f64).hypot(pair[1] as f64);
-            let s = tr.net.encoder_scale as f64;
             phase::shortest(*a as f64 / s, *b as f64 / s).abs() * length
         } else {
             (a - b).abs() as f64

@@ -122,7 +122,12 @@ impl PaNet {
 
     /// z = h(x): [N, n_obs] → [N, M] row-major, phases first, in (−sπ, sπ].
     pub fn encode(&self, x: &[f32], phases: usize) -> Vec<f32> {
-        let out = self.encoder.forward(x);
+        self.latent_of_head(&self.encoder.forward(x), phases)
+    }
+
+    /// z from the encoder's raw output [N, M + P] (each phase's pair (a, b), then the
+    /// amplitudes): φ = s·atan2(b, a).
+    pub fn latent_of_head(&self, out: &[f32], phases: usize) -> Vec<f32> {
         let width = self.encoder.layers[self.encoder.layers.len() - 1].d_out;
         let m = width - phases;
         let mut z = Vec::with_capacity(out.len() / width * m);
