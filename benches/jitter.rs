@@ -10,11 +10,17 @@
 //! - the daemon: `isochronctl demo --mode realtime` (simulator and daemon as real processes)
 //!   with a daemon config of that setting, read back from the daemon's jitter report.
 //!
-//! and prints them with the daemon's ratio to each floor. `cargo bench --bench jitter [--
-//! --seconds S]` (default 10 s per run, about 6 minutes in all). `-- --work` instead runs the
-//! floor busy for 0–300 µs after each wake, as a controller computing its tick. Under
-//! `cargo test` it only checks the floor loop briefly.
+//! `--repeats` times (default 3), interleaved, and prints the median run of each with the
+//! daemon's ratio to each floor, then what interrupted the loop's CPU in the hardened runs
+//! (`/proc/interrupts`). On a shared VM a burst of host preemption sets a run's p99.9 (at 50 Hz
+//! a 10 s run has 500 wake-ups): the median run is the machine's, the steal column says how
+//! much the host took. `cargo bench --bench jitter [-- --seconds S] [--repeats N]
+//! [--cell 50:idle:hardened]... [--out DIR]` (default 10 s per run, about 15 minutes for all
+//! eight cells; `--out`: where the daemon's runs write their recording, default the temporary
+//! directory). `-- --work` instead runs the floor busy for 0–300 µs after each wake, as a
+//! controller computing its tick. Under `cargo test` it only checks the floor loop briefly.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use ipc_types::realtime::CpuHog;
@@ -101,6 +107,37 @@ fn steal_ms() -> f64 {
         .unwrap_or(0.0);
     // USER_HZ is 100 on Linux.
     ticks * 10.0
+}
+
+/// Each percentile's median over runs (the middle run's; the upper middle for an even count).
+fn median(runs: &[ipc_types::Percentiles]) -> ipc_types::Percentiles {
+    let mid = |f: fn(&ipc_types::Percentiles) -> f64| {
+        let mut v: Vec<f64> = runs.iter().map(f).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    ipc_types::Percentiles {
+        count: runs.iter().map(|p| p.count).sum(),
+        p50: mid(|p| p.p50),
+        p90: mid(|p| p.p90),
+        p99: mid(|p| p.p99),
+        p999: mid(|p| p.p999),
+        max: mid(|p| p.max),
+    }
+}
+
+/// Adds one run's interrupt counts to a cell's.
+fn add(total: &mut BTreeMap<String, u64>, run: Vec<(String, u64)>) {
+    for (name, n) in run {
+        *total.entry(name).or_default() += n;
+    }
+}
+
+/// A cell's interrupt counts, the most frequent first.
+fn sorted(total: BTreeMap<String, u64>) -> Vec<(String, u64)> {
+    let mut v: Vec<(String, u64)> = total.into_iter().collect();
+    v.sort_by(|a, b| b.1.cmp(&a.1));
+    v
 }
 
 /// The daemon's wake latency (µs) from `isochronctl demo` with this setting.
@@ -207,35 +244,67 @@ fn main() {
         work_study(&rt, seconds);
         return;
     }
-    let out = std::env::temp_dir().join(format!("isochron-jitter-{}", std::process::id()));
+    let value = |flag: &str| args.iter().position(|a| a == flag).and_then(|i| args.get(i + 1));
+    let cells: Vec<&String> =
+        args.iter().zip(args.iter().skip(1)).filter(|(a, _)| *a == "--cell").map(|(_, c)| c).collect();
+    let repeats: usize = value("--repeats").and_then(|v| v.parse().ok()).filter(|&n| n > 0).unwrap_or(3);
+    let base = value("--out").map(PathBuf::from).unwrap_or_else(std::env::temp_dir);
+    let out = base.join(format!("isochron-jitter-{}", std::process::id()));
     println!(
-        "wake-up lateness, µs (p50 / p99 / p99.9 / max), {seconds} s per run; hardened = the shipped [realtime]: \
-         SCHED_FIFO {}, CPU {:?}, spin {} µs",
-        rt.fifo_priority, rt.cpu, rt.spin_us
+        "wake-up lateness, µs (p50 / p99 / p99.9 / max), the median of {repeats} interleaved runs of {seconds} s; hardened = the shipped [realtime]: \
+         SCHED_FIFO {}, CPU {:?}, spin {} µs; the daemon's runs write to {}",
+        rt.fifo_priority,
+        rt.cpu,
+        rt.spin_us,
+        base.display()
     );
     println!(
-        "| rate | load | scheduling | floor | floor beside the simulator | daemon | daemon / floor (p99, p99.9) | daemon / floor beside the simulator (p99, p99.9) | CPU stolen by the host, floor / daemon (ms) |"
+        "| rate | load | scheduling | floor | floor beside the simulator | daemon | daemon / floor (p99, p99.9) | daemon / floor beside the simulator (p99, p99.9) | CPU stolen by the host in the {repeats} runs, floor / daemon (ms) |"
     );
     println!("|---|---|---|---|---|---|---|---|---|");
     let f = |p: &ipc_types::Percentiles| format!("{:.0} / {:.0} / {:.0} / {:.0}", p.p50, p.p99, p.p999, p.max);
+    // What interrupted the loop's CPU, per hardened cell: (cell, floor's, daemon's).
+    let mut served = vec![];
     for rate_hz in [50, 1000] {
         for hog in [false, true] {
             for hardened in [false, true] {
+                let load = if hog { "2-core hog" } else { "idle" };
+                let scheduling = if hardened { "hardened" } else { "normal" };
+                let cell = format!("{rate_hz}:{}:{scheduling}", if hog { "hog" } else { "idle" });
+                if !cells.is_empty() && !cells.contains(&&cell) {
+                    continue;
+                }
                 let s = Setting { rate_hz, hardened };
                 let _hog = hog.then(|| CpuHog::start(2));
-                let stolen = steal_ms();
-                let fl = floor(rate_hz, hardened.then_some(&rt), seconds);
-                let stolen_floor = steal_ms() - stolen;
-                let beside = floor_beside_the_simulator(rate_hz, hardened.then_some(&rt), seconds);
-                let stolen = steal_ms();
-                let dir = out.join(format!("{rate_hz}-{hog}-{hardened}"));
-                let Some(d) = daemon(&root, s, seconds, &dir) else { continue };
-                let stolen_daemon = steal_ms() - stolen;
+                let loop_cpu = rt.cpu.filter(|_| hardened);
+                let irqs = || loop_cpu.map(ipc_types::realtime::interrupts_on).unwrap_or_default();
+                let (mut fls, mut besides, mut ds) = (vec![], vec![], vec![]);
+                let (mut stolen_floor, mut stolen_daemon) = (0.0, 0.0);
+                let (mut irq_floor, mut irq_daemon) = (BTreeMap::new(), BTreeMap::new());
+                // Interleaved, so that a burst of host preemption lands in one run of one of
+                // them, and the median run sets the cell.
+                for r in 0..repeats {
+                    let stolen = steal_ms();
+                    let before = irqs();
+                    fls.push(floor(rate_hz, hardened.then_some(&rt), seconds));
+                    add(&mut irq_floor, ipc_types::realtime::interrupts_between(&before, &irqs()));
+                    stolen_floor += steal_ms() - stolen;
+                    besides.push(floor_beside_the_simulator(rate_hz, hardened.then_some(&rt), seconds));
+                    let stolen = steal_ms();
+                    let dir = out.join(format!("{rate_hz}-{hog}-{hardened}-{r}"));
+                    let before = irqs();
+                    let Some(d) = daemon(&root, s, seconds, &dir) else { break };
+                    ds.push(d);
+                    add(&mut irq_daemon, ipc_types::realtime::interrupts_between(&before, &irqs()));
+                    stolen_daemon += steal_ms() - stolen;
+                }
+                if ds.len() < repeats {
+                    continue;
+                }
+                let (fl, beside, d) = (median(&fls), median(&besides), median(&ds));
                 let ratio = |a: f64, b: f64| if b > 0.0 { format!("{:.1}×", a / b) } else { "–".into() };
                 println!(
-                    "| {rate_hz} Hz | {} | {} | {} | {} | {} | {}, {} | {}, {} | {stolen_floor:.0} / {stolen_daemon:.0} |",
-                    if hog { "2-core hog" } else { "idle" },
-                    if hardened { "hardened" } else { "normal" },
+                    "| {rate_hz} Hz | {load} | {scheduling} | {} | {} | {} | {}, {} | {}, {} | {stolen_floor:.0} / {stolen_daemon:.0} |",
                     f(&fl),
                     f(&beside),
                     f(&d),
@@ -244,7 +313,24 @@ fn main() {
                     ratio(d.p99, beside.p99),
                     ratio(d.p999, beside.p999)
                 );
+                if loop_cpu.is_some() {
+                    served.push((format!("{rate_hz} Hz | {load}"), sorted(irq_floor), sorted(irq_daemon)));
+                }
             }
+        }
+    }
+    if let (Some(cpu), false) = (rt.cpu, served.is_empty()) {
+        // Counts over the whole run: the daemon's also covers its start-up and the demo's end,
+        // some seconds more than the floor's.
+        println!(
+            "\ninterrupts served by the loop's CPU {cpu} in the hardened runs, the five most frequent (count over the {repeats} runs)"
+        );
+        println!("| rate | load | floor | daemon |");
+        println!("|---|---|---|---|");
+        let top =
+            |v: &[(String, u64)]| v.iter().take(5).map(|(n, c)| format!("{n} {c}")).collect::<Vec<_>>().join(", ");
+        for (cell, fl, d) in &served {
+            println!("| {cell} | {} | {} |", top(fl), top(d));
         }
     }
     std::fs::remove_dir_all(out).ok();

@@ -122,6 +122,50 @@ impl RealtimeConfig {
     }
 }
 
+/// Interrupts a CPU has served, by source, as `/proc/interrupts` counts them: a device line by
+/// its name (`virtio1-req.0`), the kernel's own by their mnemonic (`LOC` timer, `RES`
+/// reschedule, `CAL` function call, `TLB` shootdown). Empty where the file cannot be read.
+/// Two readings around a run say what interrupted a hot thread pinned there.
+pub fn interrupts_on(cpu: usize) -> Vec<(String, u64)> {
+    std::fs::read_to_string("/proc/interrupts").map(|t| parse_interrupts(&t, cpu)).unwrap_or_default()
+}
+
+/// [`interrupts_on`] of a `/proc/interrupts` text.
+fn parse_interrupts(text: &str, cpu: usize) -> Vec<(String, u64)> {
+    let mut lines = text.lines();
+    let cpus = lines.next().map(|h| h.split_whitespace().count()).unwrap_or(0);
+    if cpu >= cpus {
+        return vec![];
+    }
+    lines
+        .filter_map(|line| {
+            let mut words = line.split_whitespace();
+            let label = words.next()?.trim_end_matches(':');
+            let counts: Vec<&str> = words.by_ref().take(cpus).collect();
+            let count = counts.get(cpu)?.parse::<u64>().ok()?;
+            // A numbered line ends with its device's name; the kernel's keep their mnemonic.
+            let rest: Vec<&str> = words.collect();
+            let name =
+                if label.chars().all(|c| c.is_ascii_digit()) { rest.last().copied().unwrap_or(label) } else { label };
+            Some((name.to_string(), count))
+        })
+        .collect()
+}
+
+/// What a CPU served between two [`interrupts_on`] readings, the most frequent first, zeros
+/// left out.
+pub fn interrupts_between(before: &[(String, u64)], after: &[(String, u64)]) -> Vec<(String, u64)> {
+    let mut d: Vec<(String, u64)> = after
+        .iter()
+        .filter_map(|(name, n)| {
+            let was = before.iter().find(|(b, _)| b == name).map_or(0, |(_, b)| *b);
+            (*n > was).then(|| (name.clone(), n - was))
+        })
+        .collect();
+    d.sort_by(|a, b| b.1.cmp(&a.1).then_with(|| a.0.cmp(&b.0)));
+    d
+}
+
 /// Busy threads until dropped: the CPU load under which the jitter bench and `isochronctl
 /// soak --hog` measure the real-time settings (two of them fill a 2-core machine).
 pub struct CpuHog {
@@ -170,6 +214,24 @@ mod tests {
             assert_eq!(libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set), 0);
             (0..libc::CPU_SETSIZE as usize).filter(|&c| libc::CPU_ISSET(c, &set)).collect()
         }
+    }
+
+    #[test]
+    fn interrupts_are_read_per_cpu_by_device_name_or_mnemonic() {
+        let text = "           CPU0       CPU1       \n \
+            36:          0     583886  PCI-MSIX-0000:00:02.0   1-edge      virtio1-req.0\n \
+            39:      52911          0  PCI-MSIX-0000:00:03.0   2-edge      virtio2-output.0\n\
+            LOC:   10324932    8069989   Local timer interrupts\n\
+            ERR:          0\n";
+        let cpu1 = parse_interrupts(text, 1);
+        assert_eq!(
+            cpu1,
+            vec![("virtio1-req.0".into(), 583886), ("virtio2-output.0".into(), 0), ("LOC".into(), 8069989)]
+        );
+        assert_eq!(parse_interrupts(text, 0)[0], ("virtio1-req.0".into(), 0));
+        assert!(parse_interrupts(text, 2).is_empty(), "no such CPU");
+        let later = vec![("virtio1-req.0".into(), 583986), ("virtio2-output.0".into(), 0), ("LOC".into(), 8070989)];
+        assert_eq!(interrupts_between(&cpu1, &later), vec![("LOC".into(), 1000), ("virtio1-req.0".into(), 100)]);
     }
 
     #[test]
