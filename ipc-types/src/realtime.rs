@@ -1,7 +1,7 @@
 //! Real-time scheduling of a process's hot thread, one home for every isochron process that
 //! has one (isochrond's loop, isochron-rtde's bridge): the `[realtime]` config section, its
-//! checks, and applying it; and the load its benchmarks and soaks measure it under
-//! ([`CpuHog`]).
+//! checks, and applying it; the load its benchmarks and soaks measure it under ([`CpuHog`]);
+//! and what interrupted its CPU ([`interrupts_on`]).
 
 use serde::{Deserialize, Serialize};
 
