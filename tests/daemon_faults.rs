@@ -137,7 +137,7 @@ fn bad_models_refused_commands_and_vanished_peers() {
 /// the simulator killed and restarted, a hold and a start, a control cut, then a calm tail;
 /// every fault recovered from within its round, the restarted arm no faster than the motion
 /// (before the controller sent nothing without a current state, it took the old robot's last
-/// target at 0.48 m/s), no tick lost, the period kept, the recording whole, a clean exit.
+/// target at 0.48 m/s), no tick lost, the period kept on the simulated and the wall clock, the recording whole, a clean exit.
 #[test]
 fn a_short_soak_recovers_from_every_fault_it_meets() {
     let dir = tempfile::tempdir().unwrap();
@@ -157,7 +157,9 @@ fn a_short_soak_recovers_from_every_fault_it_meets() {
     assert!(restart_tool < 1.25 * r["running_tool_speed"].as_f64().unwrap() && restart_tool < 0.25, "{r}");
     assert_eq!((r["ticks_lost"].as_u64(), r["clean_exit"].as_bool()), (Some(0), Some(true)), "{r}");
     assert!(r["ticks_seen"].as_u64() > Some(1000), "{r}");
-    assert!(r["calm_period_error_pct"].as_f64().unwrap().abs() <= 0.1, "{r}");
+    for clock in ["calm_period_error_pct", "calm_period_wall_error_pct"] {
+        assert!(r[clock].as_f64().unwrap().abs() <= 0.1, "{clock}: {r}");
+    }
     assert_eq!(r["recording_lost"].as_u64(), Some(0), "{r}");
 }
 

@@ -16,8 +16,11 @@ pub struct LoopStats {
     pub stages: [Histogram<u64>; 7],
     /// Ticks run.
     pub ticks: u64,
-    /// Deadlines missed.
+    /// Deadlines missed: ticked late (the loop catches up) or skipped.
     pub overruns: u64,
+    /// Deadlines skipped, not ticked: the loop was behind by more than the stale limit (it
+    /// was stopped), and the latent did not flow them.
+    pub skipped: u64,
     /// Robot states received of a wrong version or with non-finite values (never followed:
     /// the controller raises `BAD_STATE` and sends no target on them).
     pub malformed_states: u64,
@@ -44,6 +47,7 @@ impl LoopStats {
             stages: std::array::from_fn(|_| ipc_types::latency_histogram()),
             ticks: 0,
             overruns: 0,
+            skipped: 0,
             malformed_states: 0,
         }
     }

@@ -133,10 +133,13 @@ pub enum Update {
 pub enum Event {
     /// A status snapshot: once a second and after every change the loop applied.
     Telemetry(Telemetry),
-    /// Deadlines missed by the last tick.
+    /// Deadlines passed before the loop could tick them.
     Overrun {
-        /// Whole periods skipped.
+        /// Deadlines newly missed (ticked late, or skipped).
         missed: u64,
+        /// Of the deadlines passed, those skipped: the loop fell behind by more than the stale
+        /// limit (it was stopped), and the latent did not flow them.
+        skipped: u64,
     },
     /// The fault bits changed.
     Faults {
@@ -272,6 +275,8 @@ struct Carry {
     faults_before: u32,
     /// Deadlines missed since the last telemetry.
     overruns_window: u64,
+    /// The newest deadline counted as missed, ns (each is counted once while catching up).
+    missed_until: u64,
     /// The state port failed on the last read (reported once per failure).
     port_failed: bool,
     /// The tick-record port failed (reported once).
@@ -335,6 +340,7 @@ impl Loop {
             seq: 0,
             faults_before: 0,
             overruns_window: 0,
+            missed_until: 0,
             port_failed: false,
             records_failed: false,
             next,
@@ -553,17 +559,30 @@ impl Loop {
         c.next_telemetry = wake + 1_000_000_000;
     }
 
-    /// Real time: the next deadline; after an overrun, count the missed cycles and skip ahead
-    /// by whole periods (the grid stays where it was).
+    /// Real time: the next deadline. Past it (an overrun, a late wake-up), the loop catches up:
+    /// it ticks the deadlines it missed at once, in order, each flowing one period, so that the
+    /// latent keeps wall time, as the robot did meanwhile. Behind by more than the stale limit
+    /// (the process was stopped), it skips them instead, and the latent waits the stall out
+    /// (the feedback meets the robot where it is). The grid stays where it was.
     fn pace<C: Clock>(&self, c: &mut Carry, clock: &mut C, events: &Sender<Event>) {
-        c.next += self.period_ns;
+        let p = self.period_ns;
+        c.next += p;
         let now = clock.now_ns();
-        if now >= c.next {
-            let missed = (now - c.next) / self.period_ns + 1;
-            c.stats.overruns += missed;
-            c.overruns_window += missed;
-            c.next += missed * self.period_ns;
-            send(events, Event::Overrun { missed });
+        if now < c.next {
+            return;
+        }
+        let behind = (now - c.next) / p + 1;
+        let newest = c.next + (behind - 1) * p;
+        let missed = if c.missed_until >= c.next { (newest - c.missed_until) / p } else { behind };
+        c.missed_until = newest;
+        let stale_ns = (self.step.controller.limits.stale_after_s * 1e9) as u64;
+        let skipped = if behind > (stale_ns / p).max(1) { behind } else { 0 };
+        c.next += skipped * p;
+        c.stats.overruns += missed;
+        c.stats.skipped += skipped;
+        c.overruns_window += missed;
+        if missed > 0 || skipped > 0 {
+            send(events, Event::Overrun { missed, skipped });
         }
     }
 

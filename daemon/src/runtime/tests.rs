@@ -244,18 +244,33 @@ fn a_silent_robot_raises_stale_gets_no_target_and_recovers() {
 }
 
 #[test]
-fn an_overrun_counts_the_missed_periods_and_keeps_the_grid() {
+fn an_overrun_is_caught_up_tick_by_tick_on_the_grid() {
     let world = World::new(2.0);
-    // Sending target 10 takes 50 ms: deadlines 11 and 12 pass unserved.
+    // Sending target 10 takes 50 ms: deadlines 11 and 12 pass before the loop can tick them.
     world.slow_send.set((10, 50_000_000));
     let r = run(&world, Mode::Realtime, &[], None);
-    assert_eq!(r.stats.overruns, 2);
-    assert!(r.events.iter().any(|e| matches!(e, Event::Overrun { missed: 2 })), "{:?}", r.events);
+    assert_eq!((r.stats.overruns, r.stats.skipped), (2, 0));
+    assert!(r.events.iter().any(|e| matches!(e, Event::Overrun { missed: 2, skipped: 0 })), "{:?}", r.events);
     let targets = world.targets.borrow();
-    // After the overrun the loop is back on the 20 ms grid, not shifted by the delay.
+    // Ticks 11 and 12 run at once, late; 13 is back on the 20 ms grid.
     let after: Vec<u64> = targets.iter().skip(10).take(3).map(|(t, _)| *t).collect();
-    assert_eq!(after, [13 * PERIOD_NS, 14 * PERIOD_NS, 15 * PERIOD_NS]);
-    assert_eq!(r.stats.ticks, 100 - 2);
+    assert_eq!(after, [10 * PERIOD_NS + 50_000_000, 10 * PERIOD_NS + 50_000_000, 13 * PERIOD_NS]);
+    // Every deadline got its tick, each flowing one period: the latent keeps wall time.
+    assert_eq!(r.stats.ticks, 100);
+}
+
+#[test]
+fn a_stall_beyond_the_stale_limit_is_skipped_not_caught_up() {
+    let world = World::new(2.0);
+    // 500 ms in one send (the process stopped): 25 deadlines pass, more than the stale
+    // limit's 5 periods; the loop skips them and resumes on the grid.
+    world.slow_send.set((10, 500_000_000));
+    let r = run(&world, Mode::Realtime, &[], None);
+    assert_eq!((r.stats.overruns, r.stats.skipped), (25, 25));
+    let targets = world.targets.borrow();
+    let after: Vec<u64> = targets.iter().skip(10).take(2).map(|(t, _)| *t).collect();
+    assert_eq!(after, [36 * PERIOD_NS, 37 * PERIOD_NS]);
+    assert_eq!(r.stats.ticks, 100 - 25);
 }
 
 #[test]

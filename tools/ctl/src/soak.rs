@@ -137,11 +137,15 @@ struct Report {
     /// The daemon's exit on SIGTERM at the end.
     clean_exit: bool,
     /// The calm tail: its length (s), the robot's period over it and the model's (s), and the
-    /// error (%). None without a calm tail or without two periods in it.
+    /// error (%), on the simulated clock and on the wall clock (the states' CLOCK_MONOTONIC
+    /// stamps: what an observer of the robot sees). None without a calm tail or without two
+    /// periods in it.
     calm_s: f64,
     calm_period_s: Option<f64>,
+    calm_period_wall_s: Option<f64>,
     model_period_s: f64,
     calm_period_error_pct: Option<f64>,
+    calm_period_wall_error_pct: Option<f64>,
     /// The recording (None with `--no-record`), its size, and what the recorder lost.
     recording: Option<PathBuf>,
     recording_bytes: u64,
@@ -178,8 +182,8 @@ struct Cell {
     states: ipc_types::ports::Receiver<ipc_types::RobotState>,
     /// The fastest tool and joint since the last reset.
     peak: (f64, f64),
-    /// While set, the states' simulated time and tool x (the calm tail).
-    calm: Option<(Vec<f64>, Vec<f64>)>,
+    /// While set, the states' simulated time, wall-clock stamp (s) and tool x (the calm tail).
+    calm: Option<[Vec<f64>; 3]>,
     report: Report,
     started: Instant,
     _node: Node,
@@ -203,8 +207,9 @@ impl Cell {
             let tool = st.tool_vel.iter().map(|v| v * v).sum::<f64>().sqrt();
             let joint = st.qd.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
             self.peak = (self.peak.0.max(tool), self.peak.1.max(joint));
-            if let Some((t, x)) = self.calm.as_mut() {
+            if let Some([t, wall, x]) = self.calm.as_mut() {
                 t.push(st.sim_time);
+                wall.push(st.stamp_ns as f64 * 1e-9);
                 x.push(st.tool_pos[0]);
             }
         }
@@ -306,18 +311,22 @@ impl Cell {
     /// scores its period against the model's.
     fn calm_tail(&mut self, duration: f64) -> Result<()> {
         self.drain_ticks()?;
-        self.calm = Some((Vec::new(), Vec::new()));
+        self.calm = Some(Default::default());
         self.wait(duration - self.started.elapsed().as_secs_f64())?;
-        let (t, x) = self.calm.take().unwrap_or_default();
+        let [t, wall, x] = self.calm.take().unwrap_or_default();
         let r = &mut self.report;
+        let error = |p: Option<f64>| p.map(|p| 100.0 * (p / r.model_period_s - 1.0));
         r.calm_period_s = isochron::run_metrics::realised_period(&t, &x);
-        r.calm_period_error_pct = r.calm_period_s.map(|p| 100.0 * (p / r.model_period_s - 1.0));
-        match r.calm_period_error_pct {
-            Some(e) if e.abs() <= 0.1 => {}
-            Some(e) => {
-                r.failures.push(format!("the period over the calm tail is {e:+.3} % off the model's (at most 0.1 %)"))
+        r.calm_period_wall_s = isochron::run_metrics::realised_period(&wall, &x);
+        (r.calm_period_error_pct, r.calm_period_wall_error_pct) = (error(r.calm_period_s), error(r.calm_period_wall_s));
+        for (clock, e) in [("simulated", r.calm_period_error_pct), ("wall", r.calm_period_wall_error_pct)] {
+            match e {
+                Some(e) if e.abs() <= 0.1 => {}
+                Some(e) => r.failures.push(format!(
+                    "the period over the calm tail is {e:+.3} % off the model's on the {clock} clock (at most 0.1 %)"
+                )),
+                None => r.failures.push(format!("no two periods of motion in the calm tail on the {clock} clock")),
             }
-            None => r.failures.push("no two periods of motion in the calm tail".into()),
         }
         Ok(())
     }
@@ -541,11 +550,13 @@ fn finish(mut cell: Cell, a: &SoakArgs) -> Result<bool> {
         r.fds_end,
         if r.clean_exit { "clean exit" } else { "no clean exit" }
     );
-    if let Some(e) = r.calm_period_error_pct {
+    if let (Some(e), Some(w)) = (r.calm_period_error_pct, r.calm_period_wall_error_pct) {
         println!(
-            "  calm tail: {:.0} s, period {:.4} s against the model's {:.4} s ({e:+.3} %)",
+            "  calm tail: {:.0} s, period {:.4} s simulated ({e:+.3} %), {:.4} s wall-clock ({w:+.3} %), against the \
+             model's {:.4} s",
             r.calm_s,
             r.calm_period_s.unwrap_or(f64::NAN),
+            r.calm_period_wall_s.unwrap_or(f64::NAN),
             r.model_period_s
         );
     }

@@ -19,6 +19,10 @@ use ur5e::{DOF, JointVec, UR5E};
 use crate::config::SimConfig;
 use crate::sim::Sim;
 
+/// Real time: how far behind wall time the simulator catches up by stepping back to back (a
+/// step takes microseconds); further behind, it skips ahead.
+pub const CATCH_UP_NS: u64 = 250_000_000;
+
 /// What a run did, for the log, the demo and tests.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct Summary {
@@ -30,6 +34,9 @@ pub struct Summary {
     pub rejected_commands: u64,
     pub holds: u64,
     pub sim_time: f64,
+    /// Real time: wall time not simulated, s, where the simulator fell more than
+    /// [`CATCH_UP_NS`] behind (it was stopped) and skipped ahead.
+    pub skipped_s: f64,
     /// Publishing a state to receiving the target that answers it, minus the controller's
     /// handling of it (the target's `handling_ns`), µs: the transport's share of the round trip.
     /// In real time it also holds the wait for the next physics step (≤ one step, 2 ms).
@@ -295,10 +302,13 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
                 }
                 next += dt_ns;
                 let now = clock::now_ns();
-                if now > next + 10 * dt_ns {
-                    // Far behind (suspended, overloaded): skip ahead instead of racing.
+                if now > next + CATCH_UP_NS {
+                    // Stopped (SIGSTOP, a debugger): skip ahead instead of racing through it.
+                    summary.skipped_s += (now - next) as f64 * 1e-9;
                     next = now;
                 }
+                // Behind by less (preempted), the steps run back to back until on time again,
+                // so that simulated time keeps wall time.
                 clock::sleep_until(next);
             }
         }

@@ -128,7 +128,7 @@ fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
     }
     let mut st = Commands::new(params, policy, max_start_distance_rad);
     let mut commands_answered = 0u64;
-    let mut overrun_log = 0u64;
+    let (mut overrun_log, mut skipped_log) = (0u64, 0u64);
     let mut last_overrun_warn = std::time::Instant::now() - std::time::Duration::from_secs(10);
     while !stop.load(Ordering::Relaxed) {
         while let Ok(ev) = events.try_recv() {
@@ -157,14 +157,16 @@ fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
                     CalibrationState::Refused(_) => warn!("lag calibration {c}; keeping the last good lag"),
                     _ => info!("lag calibration {c}"),
                 },
-                Event::Overrun { missed } => {
+                Event::Overrun { missed, skipped } => {
                     overrun_log += missed;
+                    skipped_log += skipped;
                     if last_overrun_warn.elapsed().as_secs() >= 5 {
                         warn!(
-                            "deadline overruns: {overrun_log} missed cycles in the last {:.0} s",
+                            "deadline overruns: {overrun_log} missed cycles in the last {:.0} s, {skipped_log} of \
+                             them skipped (a stall beyond the stale limit), the rest ticked late",
                             last_overrun_warn.elapsed().as_secs_f64().min(9999.0)
                         );
-                        overrun_log = 0;
+                        (overrun_log, skipped_log) = (0, 0);
                         last_overrun_warn = std::time::Instant::now();
                     }
                 }
