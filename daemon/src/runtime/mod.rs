@@ -13,7 +13,8 @@
 //! replay of a recording (`isochron-record`) and the experiments' closed loop.
 //!
 //! Lifecycle of a run: [`Loop::run`] ticks until `stop` is set, then returns its
-//! [`LoopStats`]. In [`Mode::Realtime`] it sleeps to absolute deadlines and counts overruns; in
+//! [`LoopStats`]. In [`Mode::Realtime`] it sleeps to absolute deadlines, and after an overrun
+//! ticks the missed ones at once (a stall beyond the stale limit is skipped instead); in
 //! [`Mode::Lockstep`] it ticks once per new state (and once per stale limit without one, so the
 //! fault is raised; with no current state no target is sent).
 
