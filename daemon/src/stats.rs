@@ -80,11 +80,16 @@ impl LoopStats {
         }
     }
 
-    /// A percentile table, as printed on shutdown.
+    /// A percentile table, as printed on shutdown, with the deadlines skipped among the
+    /// overruns (the telemetry carries only the overruns).
     pub fn table(&self) -> String {
         let mut t = ipc_types::Telemetry::default();
         self.snapshot(&mut t);
-        ipc_types::jitter_table(&t) + "\n"
+        format!(
+            "{}, of them skipped {} (stalls beyond the stale limit; the rest were ticked late)\n",
+            ipc_types::jitter_table(&t),
+            self.skipped
+        )
     }
 
     /// Writes the histograms in HdrHistogram's interval-log format.
@@ -128,6 +133,12 @@ mod tests {
         s.record_stages(&[500, 20_000, 3_000, 25_000, 8_000, 2_000, 1_500]);
         let table = s.table();
         assert!(table.contains("wake latency") && table.contains("  decode"), "{table}");
+        assert!(
+            table.ends_with(
+                "overruns 0, of them skipped 0 (stalls beyond the stale limit; the rest were ticked late)\n"
+            ),
+            "{table}"
+        );
         let mut t = ipc_types::Telemetry::default();
         s.snapshot(&mut t);
         assert_eq!((t.stages[0].max, t.stages[3].p50, t.ticks), (1.0, 25.0, 1000));

@@ -303,10 +303,8 @@ fn run(cli: Cli) -> Result<()> {
     side.join();
     let (user, system) = cpu_time();
     let table = format!(
-        "{}, of them skipped {} (stalls beyond the stale limit; the rest were ticked late)\nCPU time: user \
-         {user:.2} s, system {system:.2} s in {:.1} s\nmalformed robot states ignored: {}\n",
-        stats.table().trim_end(),
-        stats.skipped,
+        "{}CPU time: user {user:.2} s, system {system:.2} s in {:.1} s\nmalformed robot states ignored: {}\n",
+        stats.table(),
         started.elapsed().as_secs_f64(),
         stats.malformed_states
     );
