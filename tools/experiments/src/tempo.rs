@@ -68,10 +68,11 @@ pub struct Setting {
 /// What one setting scored.
 #[derive(Debug, Clone)]
 pub struct Score {
-    pub period_s: f64,
+    /// The realised period; None where the run shows fewer than two cycles.
+    pub period_s: Option<f64>,
     pub alignment: run_metrics::Alignment,
     /// The nominal run under 100 N force noise: period and time-aligned error.
-    pub noise_period_s: f64,
+    pub noise_period_s: Option<f64>,
     pub noise_rms_m: f64,
     pub open_loop_advance: f64,
     /// Every cut, in the order of its start.
@@ -199,12 +200,12 @@ pub fn score(s: &Setup, set: &Setting, duration: f64, cuts: usize) -> Result<Sco
         Conditions { duration, noise_sigma: 0.0, cut: None, push: None, stop: None, hold: None, params, seed: 7 };
     let tr = closed_loop::run(policy(s, set)?, s.obs.clone(), s.q0, &nominal, SAMPLE_DT)?;
     let from = 10.0;
-    let period_s = run_metrics::period_between(&tr.t, &tr.pos, from, f64::INFINITY).unwrap_or(f64::NAN);
+    let period_s = run_metrics::period_between(&tr.t, &tr.pos, from, f64::INFINITY);
     let alignment = run_metrics::time_aligned(&tr.t, &tr.pos, &s.reference, from, f64::INFINITY)
         .context("the nominal run is too short to score")?;
     let noisy = Conditions { noise_sigma: 100.0, ..nominal };
     let tn = closed_loop::run(policy(s, set)?, s.obs.clone(), s.q0, &noisy, SAMPLE_DT)?;
-    let noise_period_s = run_metrics::period_between(&tn.t, &tn.pos, from, f64::INFINITY).unwrap_or(f64::NAN);
+    let noise_period_s = run_metrics::period_between(&tn.t, &tn.pos, from, f64::INFINITY);
     let noise_rms_m = run_metrics::time_aligned(&tn.t, &tn.pos, &s.reference, from, f64::INFINITY)
         .map(|a| a.rms_m)
         .unwrap_or(f64::NAN);
@@ -299,6 +300,11 @@ pub fn settings(quick: bool) -> Vec<Setting> {
     ]
 }
 
+/// A realised period against the reference's, in % ("+0.01"), or "—" where none was measured.
+fn period_error(period_s: Option<f64>, reference_s: f64) -> String {
+    period_s.map_or("—".into(), |p| format!("{:+.2}", 100.0 * (p / reference_s - 1.0)))
+}
+
 fn gain_text(s: &Setup, set: &Setting) -> String {
     match (set.shipped, set.gain) {
         (true, _) => format!("{}", s.shipped.feedback.gain),
@@ -330,12 +336,17 @@ pub fn run(b: &Budget) -> Result<String> {
             set.label.to_string(),
             gain_text(&s, &set),
             schedule_text(&s, &set),
-            format!("{:.3}", sc.period_s),
-            format!("{:+.2}", 100.0 * (sc.period_s / s.reference.period - 1.0)),
+            sc.period_s.map_or("—".into(), |p| format!("{p:.3}")),
+            period_error(sc.period_s, s.reference.period),
             format!("{:.1}", 1e3 * a.rms_m),
             format!("{:.1} → {:.1}", 1e3 * a.first_rms_m, 1e3 * a.last_rms_m),
             format!("{:+.0}", 1e3 * a.drift_s),
-            format!("{:+.2} % / {:.1}", 100.0 * (sc.noise_period_s / s.reference.period - 1.0), 1e3 * sc.noise_rms_m),
+            format!(
+                "{}{} / {:.1}",
+                period_error(sc.noise_period_s, s.reference.period),
+                if sc.noise_period_s.is_some() { " %" } else { "" },
+                1e3 * sc.noise_rms_m
+            ),
             format!("{:.0} %", 100.0 * sc.worst_advance() / sc.open_loop_advance),
             format!("{:.2}× / {:.2}×", sc.worst_recovery(), sc.best_recovery()),
             format!("{:.1}", 1e3 * sc.worst_off_path()),
