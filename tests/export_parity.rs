@@ -113,8 +113,8 @@ fn the_trainer_reports_the_time_to_each_evaluations_rmse() {
 }
 
 /// Training and `eval` end with the verdict; `--require-usable` turns "not usable" into exit 1.
-/// The shipped lemniscate model reads 26 of the 100 starts of its data more than a quarter turn
-/// off (docs/RESULTS.md, "The phase anchor"), so its verdict is not usable, and says why.
+/// The shipped lemniscate model reads 24 of the 100 starts of its data more than a quarter turn
+/// off (docs/RESULTS.md, "Resting starts"), so its verdict is not usable, and says why.
 #[test]
 fn the_verdict_names_what_fails_and_require_usable_makes_it_an_exit_status() {
     let eval = |extra: &[&str]| {
@@ -128,7 +128,7 @@ fn the_verdict_names_what_fails_and_require_usable_makes_it_an_exit_status() {
     let out = eval(&[]);
     let stdout = String::from_utf8_lossy(&out.stdout).to_string();
     assert!(out.status.success(), "{stdout}{}", String::from_utf8_lossy(&out.stderr));
-    for row in ["pass  cycle round trip", "FAIL  per-start phase", "26 of 100 more than a quarter turn"] {
+    for row in ["pass  cycle round trip", "FAIL  per-start phase", "24 of 100 more than a quarter turn"] {
         assert!(stdout.contains(row), "{row}: {stdout}");
     }
     assert!(

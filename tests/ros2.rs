@@ -99,7 +99,7 @@ fn the_demo_drives_a_ros2_robot_through_the_bridge_and_keeps_the_tempo() {
     let demo = ns.demo(&["--via", "ros2", "--ros-domain", &domain(1)]);
     let (v, text, dir) = (&demo.summary, &demo.text, &demo.dir);
     let f = |k: &str| demo.f(k);
-    // Measured +0.01 % (the same as over iceoryx2); the goal is 0.1 %.
+    // Measured +0.00 % (the same as over iceoryx2); the goal is 0.1 %.
     assert!(f("period_error").abs() < 0.002, "period {} s: {text}", f("period_s"));
     assert_eq!(v["lag_source"], "calibrated", "{text}");
     // Time-aligned error measured 9.1 and 9.0 mm before and after the cut (iceoryx2: 9.1, 9.0).

@@ -755,7 +755,9 @@ mod feedback_tests {
             let (model, obs) = shipped();
             let (m, n) = (model.card().latent_dim, model.card().n_obs());
             let mut z = vec![0.0; m];
-            z[0] = 3.3;
+            // Where the shipped model's cycle crosses itself (`examples/rest_reading` in
+            // isochron-train reads the tool at rest there 3.1 rad off).
+            z[0] = 3.0;
             let moving = model.decode(&z).unwrap();
             let gains = Gains::uniform(5.0, m, 1).scheduled(0.015, 0.15, 1.0).noise_weighted(0.02);
             let mut p = PhaseAmplitudePolicy::new(model, obs, gains).with_lag(Lag::by_hand(0.2, m)).unwrap();
@@ -774,7 +776,7 @@ mod feedback_tests {
         };
         let (with, without) = (hold(true), hold(false));
         // Measured: with +0.18 rad (what is left of the standing lead a proportional feedback
-        // keeps against the flow's ω), without -1.84 rad.
+        // keeps against the flow's ω), without -2.58 rad.
         assert!((0.0..0.4).contains(&with), "with the rest reading the phase moved {with:+.3} rad");
         assert!(without < -1.0, "without it, {without:+.3} rad: the encoder no longer misreads the crossing?");
     }

@@ -288,10 +288,17 @@ mod tests {
             let period =
                 |a: f64| run_metrics::period_between(&tr.t, &tr.pos, a, a + 20.0).unwrap() / s.reference.period - 1.0;
             let (next, settled) = (period(until), period(until + 5.0));
-            // Measured (stop_s = 0.1 s): moving at up to 0.094-0.152 m/s in the 0.5 s before, at rest 3.3-5.0 mm/s after
-            // 0.5 s (3-4 % of the speed; the last of it decays with the simulated servo's 0.2 s
-            // lag), no joint faster than at the hold, recovery 0.91-1.00x, period over the
-            // next 20 s -0.088 to +0.004 %, from 5 s on +0.005 %.
+            // Measured (stop_s = 0.1 s): moving at up to 0.095-0.131 m/s in the 0.5 s before, at
+            // rest 3.8-4.8 mm/s after 0.5 s (3-4 % of the speed; the last of it decays with the
+            // simulated servo's 0.2 s lag), no joint faster than at the hold, recovery
+            // 0.91-0.93x, period over the next 20 s -0.065 to +0.087 %, from 5 s on -0.001 %.
+            // The row of docs/RESULTS.md "Hold and start" (`-- a_hold_brings --nocapture`).
+            eprintln!(
+                "| {from:.1} | {moving:.3} | {:.1} | {joints:.3} | {recovery:.2}× | {:+.3} % | {:+.3} % |",
+                rest * 1e3,
+                next * 100.0,
+                settled * 100.0
+            );
             let at = format!("hold at {from} s");
             assert!(moving > 0.09, "{at}: the robot was moving at {moving} m/s");
             assert!(rest < 0.05 * moving && rest < 0.006, "{at}: the tool moved at {rest} m/s 0.5 s into the hold");

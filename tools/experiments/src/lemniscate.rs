@@ -672,23 +672,28 @@ fn cut_rows(
 mod tests {
     use super::*;
 
-    /// The slowest of the held-out starts (held-out run 4), in lockstep with the shipped
-    /// config: with its floor under the amplitudes' decay the robot settles on its cycle within
-    /// a second or two; with the flow as trained the slowest amplitude (λ = 0.039 1/s, a 26 s
-    /// time constant) holds it off the cycle for most of the 30 s run.
+    /// The twenty held-out starts, in lockstep with the shipped config: with its floor under
+    /// the amplitudes' decay the robot settles on its cycle within 2 s from every one, and the
+    /// slowest of them settles sooner than with the flow as trained (λ down to 0.039 1/s, a
+    /// 26 s time constant).
     #[test]
-    fn the_decay_floor_brings_the_slowest_held_out_start_onto_its_cycle_in_seconds() {
+    fn the_decay_floor_brings_every_held_out_start_onto_its_cycle_within_two_seconds() {
         let s = setup(&crate::repo_path("models/lemniscate")).unwrap();
         let c = calm(30.0);
-        let q = closed_loop::joints_at(s.heldout[4][0]).unwrap();
-        let time_to_cycle = |policy: fn(&Setup) -> Result<Box<dyn Policy>>| {
+        let slowest = |policy: fn(&Setup) -> Result<Box<dyn Policy>>| {
             let orbit = own_cycle(&s, policy(&s).unwrap()).unwrap();
-            let tr = closed_loop::run(policy(&s).unwrap(), s.obs.clone(), q, &c, SAMPLE_DT).unwrap();
-            arrival(&tr.pos, &orbit, c.duration)
+            let mut worst = 0.0f64;
+            for run in &s.heldout {
+                let q = closed_loop::joints_at(run[0]).unwrap();
+                let tr = closed_loop::run(policy(&s).unwrap(), s.obs.clone(), q, &c, SAMPLE_DT).unwrap();
+                worst = worst.max(arrival(&tr.pos, &orbit, c.duration).unwrap_or(f64::INFINITY));
+            }
+            worst
         };
-        let (floored, trained) = (time_to_cycle(shipped), time_to_cycle(shipped_as_trained));
-        // Measured: 1.00 s with the floor (1 1/s), 26.55 s as trained.
-        assert!(floored.is_some_and(|t| t < 2.0), "with the floor: on the cycle after {floored:?} s");
-        assert!(trained.is_none_or(|t| t > 15.0), "as trained: on the cycle after {trained:?} s");
+        let (floored, trained) = (slowest(shipped), slowest(shipped_as_trained));
+        // Measured: 1.4 s with the floor (1 1/s), 2.7 s as trained (the model trained before the
+        // phase anchor: 1.4 and 28.2 s).
+        assert!(floored < 2.0, "with the floor: the slowest start on its cycle after {floored} s");
+        assert!(trained > floored, "as trained: the slowest start on its cycle after {trained} s, floored {floored} s");
     }
 }
