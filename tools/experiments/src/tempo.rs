@@ -71,9 +71,10 @@ pub struct Score {
     /// The realised period; None where the run shows fewer than two cycles.
     pub period_s: Option<f64>,
     pub alignment: run_metrics::Alignment,
-    /// The nominal run under 100 N force noise: period and time-aligned error.
+    /// The nominal run under 100 N force noise: period and time-aligned error (None where the
+    /// run is too short to show them).
     pub noise_period_s: Option<f64>,
-    pub noise_rms_m: f64,
+    pub noise_rms_m: Option<f64>,
     pub open_loop_advance: f64,
     /// Every cut, in the order of its start.
     pub cuts: Vec<Cut>,
@@ -206,9 +207,7 @@ pub fn score(s: &Setup, set: &Setting, duration: f64, cuts: usize) -> Result<Sco
     let noisy = Conditions { noise_sigma: 100.0, ..nominal };
     let tn = closed_loop::run(policy(s, set)?, s.obs.clone(), s.q0, &noisy, SAMPLE_DT)?;
     let noise_period_s = run_metrics::period_between(&tn.t, &tn.pos, from, f64::INFINITY);
-    let noise_rms_m = run_metrics::time_aligned(&tn.t, &tn.pos, &s.reference, from, f64::INFINITY)
-        .map(|a| a.rms_m)
-        .unwrap_or(f64::NAN);
+    let noise_rms_m = run_metrics::time_aligned(&tn.t, &tn.pos, &s.reference, from, f64::INFINITY).map(|a| a.rms_m);
     // The cut at `cuts` points spread over one period from t = 12 s: the worst counts.
     let cut_len = 6.0;
     let mut each = Vec::new();
@@ -342,10 +341,10 @@ pub fn run(b: &Budget) -> Result<String> {
             format!("{:.1} → {:.1}", 1e3 * a.first_rms_m, 1e3 * a.last_rms_m),
             format!("{:+.0}", 1e3 * a.drift_s),
             format!(
-                "{}{} / {:.1}",
+                "{}{} / {}",
                 period_error(sc.noise_period_s, s.reference.period),
                 if sc.noise_period_s.is_some() { " %" } else { "" },
-                1e3 * sc.noise_rms_m
+                sc.noise_rms_m.map_or("—".into(), |m| format!("{:.1}", 1e3 * m))
             ),
             format!("{:.0} %", 100.0 * sc.worst_advance() / sc.open_loop_advance),
             format!("{:.2}× / {:.2}×", sc.worst_recovery(), sc.best_recovery()),
