@@ -13,10 +13,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use isochron::PhaseAmplitudeModel;
 use isochron_train::TrainConfig;
-use isochron_train::systems::Protocol;
-
-/// `isochron-train eval`'s default `--fresh-seed`.
-const FRESH_SEED: u64 = 1_000_000;
+use isochron_train::systems::{FRESH_SEED, Protocol};
 
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -56,7 +53,7 @@ fn main() -> Result<()> {
         mean(|s| s.1)
     );
     let marks: Vec<usize> =
-        (0..head.min(steps)).step_by(head.div_ceil(5).max(1)).chain((head..steps).step_by(steps / 10)).collect();
+        (0..head.min(steps)).step_by(head.div_ceil(5).max(1)).chain((head..steps).step_by((steps / 10).max(1))).collect();
     for k in marks {
         println!("  step {k:4}: RMS over the trajectories {:.4}", (by_step[k] / count as f64).sqrt());
     }

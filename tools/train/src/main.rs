@@ -111,7 +111,7 @@ struct EvalArgs {
     #[arg(long, requires = "config")]
     fresh: Option<usize>,
     /// The fresh set's generator seed (another seed than any training's).
-    #[arg(long, default_value_t = 1_000_000, requires = "fresh")]
+    #[arg(long, default_value_t = isochron_train::systems::FRESH_SEED, requires = "fresh")]
     fresh_seed: u64,
     /// CSV time column (default "t" when present).
     #[arg(long, default_value = "t")]

@@ -17,6 +17,10 @@ pub enum System {
     Rossler,
 }
 
+/// The generator seed of a fresh held-out set (`isochron-train eval --fresh N`): another seed
+/// than any training's.
+pub const FRESH_SEED: u64 = 1_000_000;
+
 /// How many trajectories of how many samples at which interval.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Protocol {
