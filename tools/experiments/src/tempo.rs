@@ -299,9 +299,10 @@ pub fn settings(quick: bool) -> Vec<Setting> {
     ]
 }
 
-/// A realised period against the reference's, in % ("+0.01"), or "—" where none was measured.
-fn period_error(period_s: Option<f64>, reference_s: f64) -> String {
-    period_s.map_or("—".into(), |p| format!("{:+.2}", 100.0 * (p / reference_s - 1.0)))
+/// A realised period against the reference's in %, followed by `unit` ("+0.01 %" with " %"),
+/// or "—" where none was measured.
+fn period_error(period_s: Option<f64>, reference_s: f64, unit: &str) -> String {
+    period_s.map_or("—".into(), |p| format!("{:+.2}{unit}", 100.0 * (p / reference_s - 1.0)))
 }
 
 fn gain_text(s: &Setup, set: &Setting) -> String {
@@ -336,14 +337,13 @@ pub fn run(b: &Budget) -> Result<String> {
             gain_text(&s, &set),
             schedule_text(&s, &set),
             sc.period_s.map_or("—".into(), |p| format!("{p:.3}")),
-            period_error(sc.period_s, s.reference.period),
+            period_error(sc.period_s, s.reference.period, ""),
             format!("{:.1}", 1e3 * a.rms_m),
             format!("{:.1} → {:.1}", 1e3 * a.first_rms_m, 1e3 * a.last_rms_m),
             format!("{:+.0}", 1e3 * a.drift_s),
             format!(
-                "{}{} / {}",
-                period_error(sc.noise_period_s, s.reference.period),
-                if sc.noise_period_s.is_some() { " %" } else { "" },
+                "{} / {}",
+                period_error(sc.noise_period_s, s.reference.period, " %"),
                 sc.noise_rms_m.map_or("—".into(), |m| format!("{:.1}", 1e3 * m))
             ),
             format!("{:.0} %", 100.0 * sc.worst_advance() / sc.open_loop_advance),
