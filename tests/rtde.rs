@@ -199,18 +199,18 @@ fn the_demo_runs_through_the_rtde_bridge_and_keeps_the_tempo() {
         (f("cut_start") - 18.0).abs() < 0.1 && (f("cut_end") - 24.0).abs() < 0.1,
         "the cut, seen through RTDE: {text}"
     );
-    // The safeguard stop is reported, so the controller holds the robot and restarts the latent
-    // from it, z = h(x), when the stop ends: the phase moves by what the resting tool encodes,
-    // measured +0.44 to +0.71 rad (6–9 % of open loop). The bound leaves room for the full
-    // suite's load (three simulators and four daemons on two cores).
-    assert!(f("phase_advance_during_cut") < 0.3 * f("open_loop_phase_advance"), "the phase waits: {text}");
-    // Where the robot stops at 18 s of wall clock varies from run to run, and with it the
-    // restart from the robot at rest, which follows the transient the model learned from
-    // rest: 0.91×, 1.01× and, in one CI run where the resting tool encoded 1.47 rad ahead,
-    // 2.09× (before the resume ramp); with the 1 s ramp 0.93–0.94× in three runs. The bound
-    // says it resumes and stays within the range measured.
+    // The safeguard stop is reported, so the controller holds the robot and, when the stop ends,
+    // resumes the motion from the cycle's point where the robot rests (`Policy::resume`): the
+    // robot comes to rest near its last target, so the phase barely moves (measured -0.02 rad).
+    // The bound leaves room for the full suite's load (three simulators and four daemons on two
+    // cores).
+    assert!(f("phase_advance_during_cut").abs() < 0.15 * f("open_loop_phase_advance"), "the phase waits: {text}");
+    // Wherever the robot stops at 18 s of wall clock, the restart goes on along the path, its
+    // speed ramped over 1 s: measured 0.93x and 11.8 mm off the figure-eight (from z = h(x) the
+    // restart strayed up to 34 mm, and the resting tool once encoded 1.47 rad ahead: 2.09x).
     assert!(f("recovery_peak_joint_speed") <= f("max_joint_speed"), "{text}");
-    assert!((0.5..=2.5).contains(&f("recovery_speed_ratio")), "{text}");
+    assert!((0.5..=1.2).contains(&f("recovery_speed_ratio")), "{text}");
+    assert!(f("recovery_off_path_m") < 0.025, "{text}");
     assert_eq!(v["recording_lost"].as_u64(), Some(0), "{text}");
     let r = &v["replay"];
     assert!(r["targets_compared"].as_u64().unwrap() > 1000 && r["bit_exact"] == r["targets_compared"], "{r}");

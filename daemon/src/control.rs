@@ -6,9 +6,9 @@
 //! sends no target at all (the robot side holds on its own): nothing bounds a target by a
 //! robot nobody measures, and a kept target would be taken by whatever answers next, a
 //! restarted simulator or another arm. The controller recovers by itself when good states
-//! return. A robot that reports a stop
-//! (`state_flags::STOPPED`) is held where it is, and the policy restarts from it, z = h(x),
-//! when the stop ends. Every target, held ones too, stays within `max_target_lead_rad` of the
+//! return. A robot that reports a stop (`state_flags::STOPPED`) is held where it is; when the
+//! stop ends the motion goes on from where it stopped while the robot is still there
+//! ([`Policy::resume`]), else the policy restarts from it, z = h(x). Every target, held ones too, stays within `max_target_lead_rad` of the
 //! measured joints and within the joint-speed step of the last target; a followed tool
 //! position stays within `max_tool_lead_m` + `max_tool_lead_s` × the desired tool speed of
 //! the measured tool.
@@ -16,8 +16,8 @@
 //! The controller has a lifecycle ([`Lifecycle`], `[lifecycle]` of the daemon config): it comes
 //! up holding (the measured joints as its target), starts the motion only when asked and only
 //! with the robot near the start pose, and a hold brings the robot to rest with a uniform
-//! deceleration from its measured motion. A start, first or after a hold, resumes like the end of
-//! a reported stop: the policy restarts from the robot, its speed ramped.
+//! deceleration from its measured motion. A start resumes like the end of a reported stop, its
+//! speed ramped: the first from the robot, one after a hold from where the motion stopped.
 //!
 //! Models of a rod held by its head (`observe`) give a desired head and tail: the tool goes to
 //! the head with the rod's axis along head → tail (the roll about the axis held, as in the
@@ -54,9 +54,9 @@ pub struct Limits {
     pub max_tool_lead_m: f64,
     /// See `max_tool_lead_m` (s).
     pub max_tool_lead_s: f64,
-    /// After a stop the robot reported, the motion restarts slowly: its speed ramps from 0 to
-    /// the operator's over this time (s; 0: at once). The policy restarts from the robot at
-    /// rest, and the transient it learned from rest may lunge.
+    /// After a stop the robot reported or a hold, the motion restarts slowly: its speed ramps
+    /// from 0 to the operator's over this time (s; 0: at once), open loop meanwhile (the
+    /// encoder misreads a tool this slow, and the robot starts from rest).
     pub resume_ramp_s: f64,
     /// For rod models: the most the rod's axis may tilt from the reference orientation's
     /// (degrees); a desired axis beyond is brought back to the cone's edge.
@@ -291,6 +291,9 @@ pub struct Controller {
     synced: bool,
     /// The robot reported a stop on the last state.
     stopped: bool,
+    /// A motion ran since the policy last started from the robot, and only a reported stop or
+    /// a hold interrupted it: the next resync resumes it ([`Policy::resume`]).
+    resumable: bool,
     /// Seconds since a reported stop ended, while the resume ramp runs.
     resuming: Option<f64>,
     /// The newest state's sequence number.
@@ -330,6 +333,7 @@ impl Controller {
             last: None,
             synced: false,
             stopped: false,
+            resumable: false,
             resuming: None,
             last_seq: None,
             source_hold_s: 0.0,
@@ -471,6 +475,7 @@ impl Controller {
     pub fn set_policy(&mut self, policy: Box<dyn Policy>) {
         self.policy = policy;
         self.synced = false;
+        self.resumable = false;
     }
 
     fn in_range(q: &[f64; DOF]) -> bool {
@@ -621,7 +626,7 @@ impl Controller {
             }
         }
         let params = self.resume_ramp(p, dt);
-        let mut stage_ns = match self.run_policy(&s, dt, &params) {
+        let mut stage_ns = match self.run_policy(&s, dt, &params, p) {
             Ok(stage_ns) => stage_ns,
             Err(held) => return held,
         };
@@ -636,14 +641,17 @@ impl Controller {
     fn admit(&mut self, state: Option<&RobotState>, age_s: f64, dt: f64) -> Result<RobotState, TickOutput> {
         let Some(s) = state else {
             self.synced = false;
+            self.resumable = false;
             return Err(self.hold(None, fault::STALE_STATE));
         };
         if age_s > self.limits.stale_after_s {
             self.synced = false;
+            self.resumable = false;
             return Err(self.hold(Some(s), fault::STALE_STATE));
         }
         if !s.is_valid() || !Self::in_range(&s.q) {
             self.synced = false;
+            self.resumable = false;
             return Err(self.hold(Some(s), fault::BAD_STATE));
         }
         if self.lifecycle == Lifecycle::Holding {
@@ -661,6 +669,7 @@ impl Controller {
         if self.source_hold_s > 0.0 {
             self.source_hold_s -= dt;
             self.synced = false;
+            self.resumable = false;
             self.last = None;
             self.stopped = true;
             return Err(self.hold(Some(s), fault::STATE_SOURCE));
@@ -705,14 +714,25 @@ impl Controller {
             let t = t + dt;
             let ramp = (t / self.limits.resume_ramp_s).min(1.0);
             params.speed *= ramp;
+            // Open loop while the robot gets going: the encoder misreads a slow tool, and the
+            // feedback on that reading turned one of twenty restarts back 2.4 rad, 36 mm off
+            // the path (`closed_loop::tests::a_protective_stop_…`).
+            params.feedback = false;
             self.resuming = (ramp < 1.0).then_some(t);
         }
         params
     }
 
-    /// Measures the observation, re-initialises z = h(x) where needed, and runs the policy into
+    /// Measures the observation, re-initialises the policy from the robot where needed, and runs it into
     /// `x_des`; the stages' times so far (encode, flow + feedback, decode), or the hold.
-    fn run_policy(&mut self, s: &RobotState, dt: f64, p: &TickParams) -> Result<[u64; 4], TickOutput> {
+    /// `p`: this tick's settings (the speed ramped after a stop); `operator`: the operator's.
+    fn run_policy(
+        &mut self,
+        s: &RobotState,
+        dt: f64,
+        p: &TickParams,
+        operator: &TickParams,
+    ) -> Result<[u64; 4], TickOutput> {
         let mut tool = ToolState::at(s.tool_pos, s.tool_vel);
         if self.obs.rod.is_some() {
             // Only a rod reads the tool's orientation and its turn (the Jacobian's angular rows).
@@ -724,11 +744,18 @@ impl Controller {
         if self.x.iter().any(|v| !v.is_finite()) {
             // A zero orientation quaternion, for one.
             self.synced = false;
+            self.resumable = false;
             return Err(self.hold(Some(s), fault::BAD_STATE));
         }
         if !self.synced {
-            // First good state, or the first after a fault: z = h(x), no jump.
-            if self.policy.reset(&self.x).is_err() {
+            // First good state, or the first after a fault: z = h(x), no jump. After a reported
+            // stop or a hold, the motion goes on from where it stopped if the robot is still there.
+            let started = if std::mem::take(&mut self.resumable) {
+                self.policy.resume(&self.x, operator).map(|_| ())
+            } else {
+                self.policy.reset(&self.x)
+            };
+            if started.is_err() {
                 return Err(self.hold(Some(s), fault::BAD_STATE));
             }
             // Move on from where the robot is, not from a target held while it was away.
@@ -740,6 +767,7 @@ impl Controller {
             self.synced = false;
             return Err(self.hold(Some(s), fault::LIMIT));
         }
+        self.resumable = true;
         let t_ik = ipc_types::clock::now_ns();
         let (encode, decode) = self.policy.graph_ns();
         Ok([encode, (t_ik - t_policy).saturating_sub(encode + decode), decode, 0])
@@ -893,8 +921,10 @@ mod tests {
         fail: bool,
         /// How often the controller re-initialised the policy from the robot.
         resets: std::sync::Arc<std::sync::atomic::AtomicUsize>,
-        /// The speed of every tick.
-        speeds: std::sync::Arc<std::sync::Mutex<Vec<f64>>>,
+        /// How many of those resumed a stopped motion ([`Policy::resume`]).
+        resumes: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+        /// The settings of every tick.
+        ticks: std::sync::Arc<std::sync::Mutex<Vec<TickParams>>>,
     }
 
     impl Policy for Fixed {
@@ -902,8 +932,12 @@ mod tests {
             self.resets.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             Ok(())
         }
+        fn resume(&mut self, x: &[f64], _p: &TickParams) -> Result<bool, EvalError> {
+            self.resumes.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            self.reset(x).map(|()| true)
+        }
         fn tick(&mut self, _x: &[f64], _dt: f64, p: &TickParams, out: &mut [f64]) -> Result<(), EvalError> {
-            self.speeds.lock().unwrap().push(p.speed);
+            self.ticks.lock().unwrap().push(*p);
             if self.fail {
                 return Err(EvalError::Runtime { what: "test", reason: "broken".into() });
             }
@@ -930,7 +964,13 @@ mod tests {
         let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
         let obs = Observation::new(&names, &[0.0; 6], None).unwrap();
         Controller::new(
-            Box::new(Fixed { pos, fail, resets: Default::default(), speeds: Default::default() }),
+            Box::new(Fixed {
+                pos,
+                fail,
+                resets: Default::default(),
+                resumes: Default::default(),
+                ticks: Default::default(),
+            }),
             obs,
             Limits::default(),
             home_orientation(),
@@ -945,7 +985,13 @@ mod tests {
         let obs = Observation::new(&names, &[0.0; 6], None).unwrap();
         let s = home_state();
         let target = [s.tool_pos[0] + 0.005, s.tool_pos[1], s.tool_pos[2]];
-        let policy = Fixed { pos: target, fail: false, resets: resets.clone(), speeds: Default::default() };
+        let policy = Fixed {
+            pos: target,
+            fail: false,
+            resets: resets.clone(),
+            resumes: Default::default(),
+            ticks: Default::default(),
+        };
         let mut c = Controller::new(Box::new(policy), obs, Limits::default(), home_orientation());
         let p = TickParams::default();
         let at = |seq: u64, dq: f64| {
@@ -979,7 +1025,13 @@ mod tests {
         let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
         let obs = Observation::new(&names, &[0.0; 6], None).unwrap();
         let target = [s.tool_pos[0] + 0.005, s.tool_pos[1], s.tool_pos[2]];
-        let policy = Fixed { pos: target, fail: false, resets: resets.clone(), speeds: Default::default() };
+        let policy = Fixed {
+            pos: target,
+            fail: false,
+            resets: resets.clone(),
+            resumes: Default::default(),
+            ticks: Default::default(),
+        };
         let cfg = LifecycleConfig::default();
         let mut c = Controller::new(Box::new(policy), obs, Limits::default(), home_orientation()).with_lifecycle(cfg);
         let p = TickParams::default();
@@ -1058,8 +1110,10 @@ mod tests {
         let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
         let obs = Observation::new(&names, &[0.0; 6], None).unwrap();
         let target = [s.tool_pos[0] + 0.005, s.tool_pos[1], s.tool_pos[2]];
-        let speeds = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-        let policy = Fixed { pos: target, fail: false, resets: resets.clone(), speeds: speeds.clone() };
+        let resumes = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let ticks = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let policy =
+            Fixed { pos: target, fail: false, resets: resets.clone(), resumes: resumes.clone(), ticks: ticks.clone() };
         let mut c = Controller::new(Box::new(policy), obs, Limits::default(), home_orientation());
         let p = TickParams::default();
         let moving = c.tick(Some(&s), 0.0, 0.02, &p);
@@ -1076,24 +1130,27 @@ mod tests {
             assert_eq!(held.faults, fault::ROBOT_STOPPED, "{held:?}");
         }
         assert_eq!(resets.load(Ordering::Relaxed), 1, "no restart while stopped");
-        // Released: one restart from the robot, and the motion goes on from there.
+        // Released: one restart, resuming the stopped motion, and the motion goes on from there.
         let resumed = c.tick(Some(&s), 0.0, 0.02, &p);
         assert_eq!((resumed.faults, resumed.q == moving.q, resets.load(Ordering::Relaxed)), (0, true, 2));
+        assert_eq!(resumes.load(Ordering::Relaxed), 1, "the first start is a reset, the restart a resume");
         // The motion restarts slowly: the speed ramps over resume_ramp_s (1 s = 50 ticks), then
-        // stays at the operator's.
+        // stays at the operator's; open loop while it ramps.
         for _ in 0..60 {
             c.tick(Some(&s), 0.0, 0.02, &p);
         }
-        let v = speeds.lock().unwrap().clone();
+        let v: Vec<f64> = ticks.lock().unwrap().iter().map(|t| t.speed).collect();
+        let feedback: Vec<bool> = ticks.lock().unwrap().iter().map(|t| t.feedback).collect();
         let after: Vec<f64> = v[1..].to_vec();
         assert_eq!(v[0], 1.0, "before the stop");
         assert!((after[0] - 0.02).abs() < 1e-12 && (after[24] - 0.5).abs() < 1e-12, "{after:?}");
         assert!(after.windows(2).all(|w| w[1] >= w[0]) && after[49..].iter().all(|&x| x == 1.0), "{after:?}");
+        assert!(feedback[0] && feedback[1..51].iter().all(|f| !f) && feedback[51..].iter().all(|&f| f), "{feedback:?}");
         let mut cut = s;
         cut.flags = state_flags::CONTROL_CUT;
         let silent = c.tick(Some(&cut), 0.0, 0.02, &p);
         assert_eq!((silent.faults, resets.load(Ordering::Relaxed)), (0, 2), "{silent:?}");
-        assert_eq!(*speeds.lock().unwrap().last().unwrap(), 1.0, "a silent cut does not ramp");
+        assert_eq!(ticks.lock().unwrap().last().unwrap().speed, 1.0, "a silent cut does not ramp");
     }
 
     /// A policy that asks for a fixed observation.

@@ -51,6 +51,13 @@ pub struct FeedbackStatus {
 pub trait Policy: Send {
     /// Starts from the observation `x`: z = h(x), no jump.
     fn reset(&mut self, x: &[f64]) -> Result<(), EvalError>;
+    /// Restarts a motion that a stop the robot reported, or an operator's hold, interrupted,
+    /// the robot at rest: a policy that can go on from where its motion left off does so while
+    /// the robot is still there (`p`: the operator's settings before the stop), else it starts
+    /// as [`Policy::reset`] does. True if it went on from where it left off.
+    fn resume(&mut self, x: &[f64], _p: &TickParams) -> Result<bool, EvalError> {
+        self.reset(x).map(|()| false)
+    }
     /// Advances by `dt` seconds of robot time and writes the desired observation into `out`.
     fn tick(&mut self, x: &[f64], dt: f64, p: &TickParams, out: &mut [f64]) -> Result<(), EvalError>;
     /// The first phase, unwrapped (rad), for telemetry.
@@ -122,6 +129,11 @@ const MOVING_ABOVE: f64 = 0.3;
 /// the desired motion 0.3 rad ahead, which lunges on the restart (1.19×). Half: every point
 /// resumes at 0.90–0.91× (docs/RESULTS.md, "Feedback that keeps the tempo").
 const REST_LEAD_CANCELLED: f64 = 0.5;
+
+/// How near the tool must rest to the cycle's point where its motion stopped for
+/// [`Policy::resume`] to go on from there (m). After a stop the shipped model's tool rests
+/// 14–20 mm from its cycle (the servo's tracking error); a tool moved farther is read afresh.
+pub const RESUME_WITHIN_M: f64 = 0.03;
 
 /// The phase of a tool at rest, read from its position ([`PhaseAmplitudePolicy::with_rest_reading`]):
 /// the model's cycle ζ(φ, 0) at [`crate::model::ROUND_TRIP_PHASES`] phases, decoded once when
@@ -391,6 +403,44 @@ impl Policy for PhaseAmplitudePolicy {
             self.calibration.start_from_rest();
         }
         Ok(())
+    }
+
+    /// Goes on from the cycle's point where the tool rests, found near the latent's phase (within
+    /// a quarter period: [`RestReading`]; without one, τ behind the latent's, where a robot that
+    /// holds at once stops), with no amplitude, if that point is within [`RESUME_WITHIN_M`] of
+    /// the tool. Not z = h(x): the encoder reads a tool at rest a quarter turn off and more where
+    /// the figure-eight's branches pass near each other, and the restart then cuts across to
+    /// the phase it read (35 mm off the path at the worst stopping points, against 20).
+    fn resume(&mut self, x: &[f64], p: &TickParams) -> Result<bool, EvalError> {
+        let phases = self.model.card().phases;
+        if !self.z.iter().all(|v| v.is_finite()) {
+            return self.reset(x).map(|()| false);
+        }
+        self.scratch_x.copy_from_slice(x);
+        self.obs.to_model(&mut self.scratch_x, p.speed, p.scale);
+        let tool = self.obs.positions(&self.scratch_x);
+        let cycle = self.model.cycle();
+        let omega = self.model.flow().omega();
+        for i in 0..self.z.len() {
+            self.z_lag[i] = match (i < phases, &self.rest) {
+                (true, Some(rest)) => self.z[i] + rest.residual(&cycle, self.z[i], tool),
+                (true, None) => self.z[i] - omega[i] * self.lag.tau * p.speed,
+                (false, _) => 0.0,
+            };
+            self.scratch_z[i] = if i < phases { phase::wrap_period(self.z_lag[i], cycle.period()) } else { 0.0 };
+        }
+        self.model.decode_into(&self.scratch_z, &mut self.scratch_cycle)?;
+        self.obs.to_robot(&mut self.scratch_cycle, p.speed, p.scale);
+        let (at, tool) = (self.obs.positions(&self.scratch_cycle), self.obs.positions(x));
+        let off_m = (0..3).map(|a| (at[a] - tool[a]).powi(2)).sum::<f64>().sqrt();
+        if !(off_m <= RESUME_WITHIN_M) {
+            return self.reset(x).map(|()| false);
+        }
+        self.z.copy_from_slice(&self.z_lag);
+        self.z_flowed.copy_from_slice(&self.z);
+        self.clear_residual_filters();
+        self.calibration.interrupt();
+        Ok(true)
     }
 
     fn tick(&mut self, x: &[f64], dt: f64, p: &TickParams, out: &mut [f64]) -> Result<(), EvalError> {
@@ -801,6 +851,54 @@ mod feedback_tests {
         let before = p.phase();
         p.reset(&out).unwrap();
         assert!((p.phase() - before).abs() < std::f64::consts::PI, "resync jumped branch: {before} -> {}", p.phase());
+    }
+
+    /// Stopped where the shipped model's cycle crosses itself (phase 3.0, as in
+    /// `a_robot_stopped_at_the_crossing_…`), where z = h(x) reads the tool at rest on the other
+    /// branch: the motion resumes at the phase it stopped, and only while the tool is still there.
+    #[test]
+    fn a_resume_goes_on_from_where_the_motion_stopped_while_the_robot_is_there() {
+        let (model, obs) = shipped();
+        let m = model.card().latent_dim;
+        let x_index = obs.position_index[0].unwrap();
+        let mut z = vec![0.0; m];
+        z[0] = 3.0;
+        let moving = model.decode(&z).unwrap();
+        let mut stopped = moving.clone();
+        stopped[3..].fill(0.0);
+        let read = |x: &[f64]| {
+            let (model, obs) = shipped();
+            let mut p = PhaseAmplitudePolicy::new(model, obs, Gains::uniform(1.0, m, 1));
+            p.reset(x).unwrap();
+            p.phase()
+        };
+        // No lag known (τ = 0): the robot rests at the phase the motion stopped.
+        let mut p = PhaseAmplitudePolicy::new(model, obs, Gains::uniform(1.0, m, 1));
+        p.reset(&moving).unwrap();
+        let at = p.phase();
+        assert!((at - 3.0).abs() < 0.01, "the moving tool reads {at}");
+        assert!(phase::shortest(read(&stopped), at).abs() > 1.5, "h(x) at rest no longer misreads the crossing");
+        assert!(p.resume(&stopped, &TickParams::default()).unwrap(), "the tool is where the motion stopped");
+        assert_eq!(p.phase(), at);
+        assert!(p.latents().1[1..].iter().all(|&r| r == 0.0), "resumed on the cycle: {:?}", p.latents().1);
+        // Moved 5 cm while stopped: read from the robot, as a reset.
+        let mut moved = stopped.clone();
+        moved[x_index] += 0.05;
+        assert!(!p.resume(&moved, &TickParams::default()).unwrap(), "5 cm from where the motion stopped");
+        assert!(phase::shortest(p.phase(), read(&moved)).abs() < 1e-9, "{} against h(x)'s {}", p.phase(), read(&moved));
+        // With the rest reading, the cycle's point nearest the tool near the latent's phase: a
+        // robot that stopped 0.3 rad behind (a servo's lag), or came to rest 0.2 rad ahead.
+        for rested in [2.7, 3.2] {
+            let (model, obs) = shipped();
+            let mut z = vec![0.0; m];
+            z[0] = rested;
+            let mut there = model.decode(&z).unwrap();
+            there[3..].fill(0.0);
+            let mut p = PhaseAmplitudePolicy::new(model, obs, Gains::uniform(1.0, m, 1)).with_rest_reading();
+            p.reset(&moving).unwrap();
+            assert!(p.resume(&there, &TickParams::default()).unwrap(), "at rest at phase {rested}");
+            assert!((p.phase() - rested).abs() < 0.03, "resumed at {} for a tool at rest at {rested}", p.phase());
+        }
     }
 
     #[test]

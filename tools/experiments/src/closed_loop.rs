@@ -207,10 +207,6 @@ mod tests {
     use super::*;
     use isochron::run_metrics;
 
-    /// A protective stop in lockstep, deterministic: the shipped daemon config's policy and
-    /// limits on the shipped lemniscate model, from where `isochronctl demo` starts the robot,
-    /// stopped for 6 s at 14.5 s (the stopping point where a silent cut's recovery was worst
-    /// before the tool-lead bound).
     #[test]
     fn a_window_the_run_does_not_cover_is_named_not_scored() {
         let tr = Trace { t: (0..100).map(|k| k as f64 * 0.1).collect(), ..Default::default() };
@@ -220,44 +216,68 @@ mod tests {
         assert!(why.contains("covers 2.0 s from t = 8.0 s") && why.contains("needs 5.0 s"), "{why}");
     }
 
+    /// A protective stop in lockstep, deterministic: the shipped daemon config's policy and
+    /// limits on the shipped lemniscate model, from where `isochronctl demo` starts the robot,
+    /// stopped for 6 s at 12 s and at every twentieth of a period after it (as tempo's cut).
+    /// `-- a_protective_stop --nocapture` prints each stopping point's figures.
     #[test]
     fn a_protective_stop_holds_the_robot_and_the_motion_resumes_gently_in_tempo() {
         let s = crate::tempo::setup(&crate::repo_path("models/lemniscate"), &crate::repo_path("data/lemniscate.csv"))
             .unwrap();
-        let model = isochron::PhaseAmplitudeModel::load(&s.model_dir).unwrap();
-        let policy = Box::new(s.shipped.phase_amplitude(model, s.obs.clone()).unwrap());
-        let (from, until) = (14.5, 20.5);
-        let c = Conditions {
-            duration: 45.0,
-            noise_sigma: 0.0,
-            cut: None,
-            push: None,
-            stop: Some((from, until)),
-            hold: None,
-            params: TickParams::default(),
-            seed: 7,
-        };
-        let tr = run(policy, s.obs.clone(), s.q0, &c, 0.02).unwrap();
-        // Held: the arm stops and stays stopped (the simulator's servo holds where it was,
-        // settling within a second; the controller holds the measured joints, ROBOT_STOPPED).
-        let held = tr.during(from + 1.0, until);
-        let creep = tr.peak_speed(&held);
-        // After the unlock the policy restarts from the robot at rest, its speed ramped over
-        // 1 s: no lunge, back on the figure-eight, in tempo.
-        let after = tr.during(until, until + 5.0);
-        let recovery = tr.peak_speed(&after) / s.demo_peak;
-        let off = run_metrics::orbit_max(&tr.pos, &after, s.reference.orbit());
-        let period = run_metrics::period_between(&tr.t, &tr.pos, until + 5.0, f64::INFINITY).unwrap();
-        let rms = run_metrics::orbit_rms(&tr.pos, &tr.during(until + 5.0, 45.0), s.reference.orbit());
-        // Measured: creep 0.3 mm/s, recovery 0.92×, 24.0 mm off the path (the
-        // transient the model learned from rest cuts a chord to the cycle), period +0.03 %,
-        // 8.9 mm RMS from the figure-eight after it.
-        assert!(creep < 1e-3, "the arm moved at {creep} m/s while stopped");
-        assert!((299..=301).contains(&tr.stopped_ticks), "{} ticks held for a stop of 300", tr.stopped_ticks);
-        assert!((0.5..=1.2).contains(&recovery), "resumed at {recovery}× the demonstration's peak");
-        assert!(off < 0.035, "{} mm off the figure-eight after the stop", off * 1e3);
-        assert!((period / s.reference.period - 1.0).abs() < 0.01, "period {period} s");
-        assert!(rms < 0.012, "{} mm from the figure-eight", rms * 1e3);
+        let mut failed = Vec::new();
+        for k in 0..20 {
+            let from = 12.0 + k as f64 * s.reference.period / 20.0;
+            let until = from + 6.0;
+            let model = isochron::PhaseAmplitudeModel::load(&s.model_dir).unwrap();
+            let policy = Box::new(s.shipped.phase_amplitude(model, s.obs.clone()).unwrap());
+            let c = Conditions {
+                duration: until + 25.0,
+                noise_sigma: 0.0,
+                cut: None,
+                push: None,
+                stop: Some((from, until)),
+                hold: None,
+                params: TickParams::default(),
+                seed: 7,
+            };
+            let tr = run(policy, s.obs.clone(), s.q0, &c, 0.02).unwrap();
+            // Held: the arm stops and stays stopped (the simulator's servo holds where it was,
+            // settling within a second; the controller holds the measured joints, ROBOT_STOPPED).
+            let creep = tr.peak_speed(&tr.during(from + 1.0, until));
+            // After the unlock the motion goes on from where it stopped, its speed ramped over
+            // 1 s: no lunge, on the figure-eight, in tempo. Measured: creep 0.2-0.3 mm/s,
+            // recovery 0.91x, 14.3-20.4 mm off the path (where the robot rests: the servo's
+            // tracking error when it stopped; restarting from z = h(x) instead, 14.7-35.4),
+            // period -0.001 %, 8.8 mm RMS from the figure-eight after.
+            let after = tr.during(until, until + 5.0);
+            let recovery = tr.peak_speed(&after) / s.demo_peak;
+            let off = run_metrics::orbit_max(&tr.pos, &after, s.reference.orbit());
+            let period = run_metrics::period_between(&tr.t, &tr.pos, until + 5.0, f64::INFINITY).unwrap();
+            let period_error = period / s.reference.period - 1.0;
+            let rms = run_metrics::orbit_rms(&tr.pos, &tr.during(until + 5.0, until + 25.0), s.reference.orbit());
+            eprintln!(
+                "stop at {from:.2} s: creep {:.1} mm/s, recovery {recovery:.2}x, {:.1} mm off the path, \
+                 period {:+.3} %, {:.1} mm RMS from the figure-eight after",
+                creep * 1e3,
+                off * 1e3,
+                period_error * 100.0,
+                rms * 1e3
+            );
+            let at = format!("stop at {from:.2} s");
+            let checks = [
+                (creep < 1e-3, format!("{at}: the arm moved at {creep} m/s while stopped")),
+                (
+                    (299..=301).contains(&tr.stopped_ticks),
+                    format!("{at}: {} ticks held for a stop of 300", tr.stopped_ticks),
+                ),
+                ((0.5..=1.2).contains(&recovery), format!("{at}: resumed at {recovery}× the demonstration's peak")),
+                (off < 0.025, format!("{at}: {:.1} mm off the figure-eight after the stop", off * 1e3)),
+                (period_error.abs() < 0.01, format!("{at}: period {period} s")),
+                (rms < 0.012, format!("{at}: {:.1} mm from the figure-eight", rms * 1e3)),
+            ];
+            failed.extend(checks.into_iter().filter(|(ok, _)| !ok).map(|(_, why)| why));
+        }
+        assert!(failed.is_empty(), "{}", failed.join("\n"));
     }
 
     /// The operator's hold and start, in lockstep on the shipped config's policy and limits:
@@ -287,11 +307,14 @@ mod tests {
             let recovery = tr.peak_speed(&tr.during(until, until + 5.0)) / s.demo_peak;
             let period =
                 |a: f64| run_metrics::period_between(&tr.t, &tr.pos, a, a + 20.0).unwrap() / s.reference.period - 1.0;
-            let (next, settled) = (period(until), period(until + 5.0));
+            // From 2 s after the start: a crossing in the speed ramp's first second comes late
+            // by design (up to half the ramp), which a window from the start counts as tempo.
+            let (next, settled) = (period(until + 2.0), period(until + 5.0));
             // Measured (stop_s = 0.1 s): moving at up to 0.095-0.131 m/s in the 0.5 s before, at
             // rest 3.8-4.8 mm/s after 0.5 s (3-4 % of the speed; the last of it decays with the
             // simulated servo's 0.2 s lag), no joint faster than at the hold, recovery
-            // 0.91-0.93x, period over the next 20 s -0.065 to +0.087 %, from 5 s on -0.001 %.
+            // 0.91x, period over 20 s from 2 s after the start -0.002 to -0.001 %, from 5 s on
+            // -0.001 %.
             // The row of docs/RESULTS.md "Hold and start" (`-- a_hold_brings --nocapture`).
             eprintln!(
                 "| {from:.1} | {moving:.3} | {:.1} | {joints:.3} | {recovery:.2}× | {:+.3} % | {:+.3} % |",
@@ -304,7 +327,7 @@ mod tests {
             assert!(rest < 0.05 * moving && rest < 0.006, "{at}: the tool moved at {rest} m/s 0.5 s into the hold");
             assert!(joints <= s.shipped.limits.max_joint_speed, "{at}: a joint moved at {joints} rad/s");
             assert!((0.5..=1.2).contains(&recovery), "{at}: resumed at {recovery}x the demonstration's peak");
-            assert!(next.abs() < 0.001 && settled.abs() < 0.0002, "{at}: period {next:+e}, from 5 s on {settled:+e}");
+            assert!(next.abs() < 0.0002 && settled.abs() < 0.0002, "{at}: period {next:+e}, from 5 s on {settled:+e}");
         }
     }
 }
