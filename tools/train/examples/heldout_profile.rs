@@ -13,7 +13,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use isochron::PhaseAmplitudeModel;
 use isochron_train::TrainConfig;
-use isochron_train::systems::{FRESH_SEED, Protocol};
+use isochron_train::systems::FRESH_SEED;
 
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -25,7 +25,7 @@ fn main() -> Result<()> {
     let count: usize = count.parse().context("TRAJECTORIES")?;
     let head: usize = head.parse().context("FIRST_STEPS")?;
     let Some((system, protocol)) = cfg.data.generated() else { bail!("{config} reads CSV, not a built-in system") };
-    let fresh = system.generate(Protocol { trajectories: count, ..protocol }, FRESH_SEED);
+    let fresh = system.fresh(protocol, count, FRESH_SEED);
     let n = model.card().n_obs();
     let steps = cfg.train.eval_horizon().min(protocol.steps);
     // Per step, the squared error summed over trajectories; per trajectory, its RMSE whole and
@@ -52,8 +52,10 @@ fn main() -> Result<()> {
         mean(|s| s.0),
         mean(|s| s.1)
     );
-    let marks: Vec<usize> =
-        (0..head.min(steps)).step_by(head.div_ceil(5).max(1)).chain((head..steps).step_by((steps / 10).max(1))).collect();
+    let marks: Vec<usize> = (0..head.min(steps))
+        .step_by(head.div_ceil(5).max(1))
+        .chain((head..steps).step_by((steps / 10).max(1)))
+        .collect();
     for k in marks {
         println!("  step {k:4}: RMS over the trajectories {:.4}", (by_step[k] / count as f64).sqrt());
     }

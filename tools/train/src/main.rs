@@ -459,9 +459,8 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             if count == 0 {
                 bail!("--fresh needs at least one trajectory");
             }
-            let p = isochron_train::systems::Protocol { trajectories: count, ..protocol };
             println!("fresh held-out set: {count} trajectories of {system:?}, seed {}", a.fresh_seed);
-            system.generate(p, a.fresh_seed).trajectories.into_iter().map(|t| t.data).collect()
+            system.fresh(protocol, count, a.fresh_seed).trajectories.into_iter().map(|t| t.data).collect()
         } else {
             if pb.data_hash != card.training.data_hash {
                 eprintln!(

@@ -49,6 +49,12 @@ impl System {
         }
     }
 
+    /// A fresh held-out set (`isochron-train eval --fresh N`): `count` trajectories of the
+    /// protocol's length and interval, from generator seed `seed` ([`FRESH_SEED`] unless asked).
+    pub fn fresh(&self, p: Protocol, count: usize, seed: u64) -> Dataset {
+        self.generate(Protocol { trajectories: count, ..p }, seed)
+    }
+
     /// Generates a dataset; the same seed always gives the same data.
     pub fn generate(&self, p: Protocol, seed: u64) -> Dataset {
         let mut rng = StdRng::seed_from_u64(seed);
