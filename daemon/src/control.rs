@@ -8,10 +8,10 @@
 //! restarted simulator or another arm. The controller recovers by itself when good states
 //! return. A robot that reports a stop (`state_flags::STOPPED`) is held where it is; when the
 //! stop ends the motion goes on from where it stopped while the robot is still there
-//! ([`Policy::resume`]), else the policy restarts from it, z = h(x). Every target, held ones too, stays within `max_target_lead_rad` of the
-//! measured joints and within the joint-speed step of the last target; a followed tool
-//! position stays within `max_tool_lead_m` + `max_tool_lead_s` × the desired tool speed of
-//! the measured tool.
+//! ([`Policy::resume`]), else the policy restarts from it, z = h(x). Every target, held ones
+//! too, stays within `max_target_lead_rad` of the measured joints and within the joint-speed
+//! step of the last target; a followed tool position stays within `max_tool_lead_m` +
+//! `max_tool_lead_s` × the desired tool speed of the measured tool.
 //!
 //! The controller has a lifecycle ([`Lifecycle`], `[lifecycle]` of the daemon config): it comes
 //! up holding (the measured joints as its target), starts the motion only when asked and only
@@ -723,8 +723,8 @@ impl Controller {
         params
     }
 
-    /// Measures the observation, re-initialises the policy from the robot where needed, and runs it into
-    /// `x_des`; the stages' times so far (encode, flow + feedback, decode), or the hold.
+    /// Measures the observation, re-initialises the policy from the robot where needed, and runs
+    /// it into `x_des`; the stages' times so far (encode, flow + feedback, decode), or the hold.
     /// `p`: this tick's settings (the speed ramped after a stop); `operator`: the operator's.
     fn run_policy(
         &mut self,
@@ -764,7 +764,9 @@ impl Controller {
         }
         let t_policy = ipc_types::clock::now_ns();
         if self.policy.tick(&self.x, dt, p, &mut self.x_des).is_err() || self.x_des.iter().any(|v| !v.is_finite()) {
+            // A policy that failed restarts from the robot, not from its latent.
             self.synced = false;
+            self.resumable = false;
             return Err(self.hold(Some(s), fault::LIMIT));
         }
         self.resumable = true;

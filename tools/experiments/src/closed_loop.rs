@@ -272,7 +272,7 @@ mod tests {
                 ),
                 ((0.5..=1.2).contains(&recovery), format!("{at}: resumed at {recovery}× the demonstration's peak")),
                 (off < 0.025, format!("{at}: {:.1} mm off the figure-eight after the stop", off * 1e3)),
-                (period_error.abs() < 0.01, format!("{at}: period {period} s")),
+                (period_error.abs() < 0.0002, format!("{at}: period {period} s")),
                 (rms < 0.012, format!("{at}: {:.1} mm from the figure-eight", rms * 1e3)),
             ];
             failed.extend(checks.into_iter().filter(|(ok, _)| !ok).map(|(_, why)| why));
@@ -315,7 +315,7 @@ mod tests {
             // simulated servo's 0.2 s lag), no joint faster than at the hold, recovery
             // 0.91x, period over 20 s from 2 s after the start -0.002 to -0.001 %, from 5 s on
             // -0.001 %.
-            // The row of docs/RESULTS.md "Hold and start" (`-- a_hold_brings --nocapture`).
+            // The row of docs/RESULTS.md "Stops and restarts" (`-- a_hold_brings --nocapture`).
             eprintln!(
                 "| {from:.1} | {moving:.3} | {:.1} | {joints:.3} | {recovery:.2}× | {:+.3} % | {:+.3} % |",
                 rest * 1e3,
