@@ -929,6 +929,19 @@ mod tests {
         ticks: std::sync::Arc<std::sync::Mutex<Vec<TickParams>>>,
     }
 
+    impl Fixed {
+        /// Asks for `pos`, never fails, counts into fresh counters.
+        fn at(pos: [f64; 3]) -> Self {
+            Self {
+                pos,
+                fail: false,
+                resets: Default::default(),
+                resumes: Default::default(),
+                ticks: Default::default(),
+            }
+        }
+    }
+
     impl Policy for Fixed {
         fn reset(&mut self, _x: &[f64]) -> Result<(), EvalError> {
             self.resets.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -965,18 +978,7 @@ mod tests {
     fn controller(pos: [f64; 3], fail: bool) -> Controller {
         let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
         let obs = Observation::new(&names, &[0.0; 6], None).unwrap();
-        Controller::new(
-            Box::new(Fixed {
-                pos,
-                fail,
-                resets: Default::default(),
-                resumes: Default::default(),
-                ticks: Default::default(),
-            }),
-            obs,
-            Limits::default(),
-            home_orientation(),
-        )
+        Controller::new(Box::new(Fixed { fail, ..Fixed::at(pos) }), obs, Limits::default(), home_orientation())
     }
 
     #[test]
@@ -987,13 +989,7 @@ mod tests {
         let obs = Observation::new(&names, &[0.0; 6], None).unwrap();
         let s = home_state();
         let target = [s.tool_pos[0] + 0.005, s.tool_pos[1], s.tool_pos[2]];
-        let policy = Fixed {
-            pos: target,
-            fail: false,
-            resets: resets.clone(),
-            resumes: Default::default(),
-            ticks: Default::default(),
-        };
+        let policy = Fixed { resets: resets.clone(), ..Fixed::at(target) };
         let mut c = Controller::new(Box::new(policy), obs, Limits::default(), home_orientation());
         let p = TickParams::default();
         let at = |seq: u64, dq: f64| {
@@ -1027,13 +1023,7 @@ mod tests {
         let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
         let obs = Observation::new(&names, &[0.0; 6], None).unwrap();
         let target = [s.tool_pos[0] + 0.005, s.tool_pos[1], s.tool_pos[2]];
-        let policy = Fixed {
-            pos: target,
-            fail: false,
-            resets: resets.clone(),
-            resumes: Default::default(),
-            ticks: Default::default(),
-        };
+        let policy = Fixed { resets: resets.clone(), ..Fixed::at(target) };
         let cfg = LifecycleConfig::default();
         let mut c = Controller::new(Box::new(policy), obs, Limits::default(), home_orientation()).with_lifecycle(cfg);
         let p = TickParams::default();
@@ -1115,7 +1105,7 @@ mod tests {
         let resumes = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
         let ticks = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
         let policy =
-            Fixed { pos: target, fail: false, resets: resets.clone(), resumes: resumes.clone(), ticks: ticks.clone() };
+            Fixed { resets: resets.clone(), resumes: resumes.clone(), ticks: ticks.clone(), ..Fixed::at(target) };
         let mut c = Controller::new(Box::new(policy), obs, Limits::default(), home_orientation());
         let p = TickParams::default();
         let moving = c.tick(Some(&s), 0.0, 0.02, &p);

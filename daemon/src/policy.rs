@@ -372,6 +372,15 @@ impl PhaseAmplitudePolicy {
         }
     }
 
+    /// The cycle's tool position (robot units) at the phases in `scratch_z` (wrapped), its
+    /// amplitudes set to zero.
+    fn cycle_position(&mut self, p: &TickParams) -> Result<[f64; 3], EvalError> {
+        self.scratch_z[self.model.card().phases..].fill(0.0);
+        self.model.decode_into(&self.scratch_z, &mut self.scratch_cycle)?;
+        self.obs.to_robot(&mut self.scratch_cycle, p.speed, p.scale);
+        Ok(self.obs.positions(&self.scratch_cycle))
+    }
+
     fn clear_residual_filters(&mut self) {
         self.residual_lp.fill(0.0);
         self.residual_var.fill(0.0);
@@ -427,11 +436,9 @@ impl Policy for PhaseAmplitudePolicy {
                 (true, None) => self.z[i] - omega[i] * self.lag.tau * p.speed,
                 (false, _) => 0.0,
             };
-            self.scratch_z[i] = if i < phases { phase::wrap_period(self.z_lag[i], cycle.period()) } else { 0.0 };
+            self.scratch_z[i] = phase::wrap_period(self.z_lag[i], cycle.period());
         }
-        self.model.decode_into(&self.scratch_z, &mut self.scratch_cycle)?;
-        self.obs.to_robot(&mut self.scratch_cycle, p.speed, p.scale);
-        let (at, tool) = (self.obs.positions(&self.scratch_cycle), self.obs.positions(x));
+        let (at, tool) = (self.cycle_position(p)?, self.obs.positions(x));
         let off_m = (0..3).map(|a| (at[a] - tool[a]).powi(2)).sum::<f64>().sqrt();
         if !(off_m <= RESUME_WITHIN_M) {
             return self.reset(x).map(|()| false);
@@ -540,10 +547,7 @@ impl Policy for PhaseAmplitudePolicy {
             // cycle's point at the same phases (amplitudes zero), one more decode per tick.
             let mut off_cycle_m = 0.0;
             if self.calibration.is_settling() {
-                self.scratch_z[phases..].fill(0.0);
-                self.model.decode_into(&self.scratch_z, &mut self.scratch_cycle)?;
-                self.obs.to_robot(&mut self.scratch_cycle, p.speed, p.scale);
-                let cycle = self.obs.positions(&self.scratch_cycle);
+                let cycle = self.cycle_position(p)?;
                 off_cycle_m = (0..3).map(|a| (desired[a] - cycle[a]).powi(2)).sum::<f64>().sqrt();
             }
             if let Some(lag) =

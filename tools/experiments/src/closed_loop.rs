@@ -216,6 +216,29 @@ mod tests {
         assert!(why.contains("covers 2.0 s from t = 8.0 s") && why.contains("needs 5.0 s"), "{why}");
     }
 
+    /// The shipped model, daemon policy and limits in lockstep from where `isochronctl demo`
+    /// starts the robot, with a protective stop or an operator's hold over [from, until) s.
+    fn shipped_run(
+        s: &crate::tempo::Setup,
+        duration: f64,
+        stop: Option<(f64, f64)>,
+        hold: Option<(f64, f64)>,
+    ) -> Trace {
+        let model = isochron::PhaseAmplitudeModel::load(&s.model_dir).unwrap();
+        let policy = Box::new(s.shipped.phase_amplitude(model, s.obs.clone()).unwrap());
+        let c = Conditions {
+            duration,
+            noise_sigma: 0.0,
+            cut: None,
+            push: None,
+            stop,
+            hold,
+            params: TickParams::default(),
+            seed: 7,
+        };
+        run(policy, s.obs.clone(), s.q0, &c, 0.02).unwrap()
+    }
+
     /// A protective stop in lockstep, deterministic: the shipped daemon config's policy and
     /// limits on the shipped lemniscate model, from where `isochronctl demo` starts the robot,
     /// stopped for 6 s at 12 s and at every twentieth of a period after it (as tempo's cut).
@@ -228,19 +251,7 @@ mod tests {
         for k in 0..20 {
             let from = 12.0 + k as f64 * s.reference.period / 20.0;
             let until = from + 6.0;
-            let model = isochron::PhaseAmplitudeModel::load(&s.model_dir).unwrap();
-            let policy = Box::new(s.shipped.phase_amplitude(model, s.obs.clone()).unwrap());
-            let c = Conditions {
-                duration: until + 25.0,
-                noise_sigma: 0.0,
-                cut: None,
-                push: None,
-                stop: Some((from, until)),
-                hold: None,
-                params: TickParams::default(),
-                seed: 7,
-            };
-            let tr = run(policy, s.obs.clone(), s.q0, &c, 0.02).unwrap();
+            let tr = shipped_run(&s, until + 25.0, Some((from, until)), None);
             // Held: the arm stops and stays stopped (the simulator's servo holds where it was,
             // settling within a second; the controller holds the measured joints, ROBOT_STOPPED).
             let creep = tr.peak_speed(&tr.during(from + 1.0, until));
@@ -288,19 +299,7 @@ mod tests {
             .unwrap();
         for from in [10.0, 11.3, 12.6, 13.9, 15.2, 16.5] {
             let until = from + 6.0;
-            let model = isochron::PhaseAmplitudeModel::load(&s.model_dir).unwrap();
-            let policy = Box::new(s.shipped.phase_amplitude(model, s.obs.clone()).unwrap());
-            let c = Conditions {
-                duration: until + 25.0,
-                noise_sigma: 0.0,
-                cut: None,
-                push: None,
-                stop: None,
-                hold: Some((from, until)),
-                params: TickParams::default(),
-                seed: 7,
-            };
-            let tr = run(policy, s.obs.clone(), s.q0, &c, 0.02).unwrap();
+            let tr = shipped_run(&s, until + 25.0, None, Some((from, until)));
             let moving = tr.peak_speed(&tr.during(from - 0.5, from));
             let rest = tr.peak_speed(&tr.during(from + 0.5, until));
             let joints = tr.during(from, until).iter().map(|&k| tr.joint_speed[k]).fold(0.0, f64::max);
