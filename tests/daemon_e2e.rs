@@ -310,6 +310,83 @@ fn realtime_loop_keeps_its_rate_and_stops_cleanly() {
     crate::python_client::the_ros2_export_reads_back_with_rosbags(&ns, &mcap, dir.path());
 }
 
+/// A lockstep pair runs 40 s in about a second; a recorder stopped for a second in the middle
+/// (SIGSTOP: a kernel that leaves it unscheduled) still records every state, target and tick,
+/// because the simulator waits for it (`recorder/progress`), and the controller takes the
+/// pause for none of its faults. Without the wait the pair ran on to its end during the stop.
+#[test]
+fn a_lockstep_pair_waits_for_a_recorder_that_falls_behind() {
+    use std::time::Duration;
+    let ns = common::Namespace::new("record-lockstep");
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = dir.path().join("run.mcap");
+    let mut recorder = common::Child(
+        ns.command("isochronctl")
+            .args(["record", "--out"])
+            .arg(&mcap)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(recorder.0.stderr.as_mut().unwrap()), &mut line).unwrap();
+    assert!(line.starts_with("recording namespace"), "{line}");
+    let node = ns.node("record-lockstep-test");
+    let states = node.robot_state().unwrap().receiver().unwrap();
+    let progress = node.record_progress().unwrap().subscriber().unwrap();
+    let mut sim = ns.spawn("ur5e-sim", &["--mode", "lockstep", "--duration", "40"]);
+    let mut daemon = common::Child(
+        ns.command("isochrond")
+            .args(["--mode", "lockstep", "--start"])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    // Once the recorder has said it wrote 100 states (so the simulator knows it), stop it.
+    let heard =
+        common::wait_for(|| progress.receive().unwrap().filter(|p| p.next_state_seq >= 100), Duration::from_secs(20));
+    assert!(heard.is_some(), "the recorder never said it wrote 100 states");
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(recorder.0.id() as i32, libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_millis(100));
+    // The last it said before it stopped: the simulator heard no more, so it publishes no state
+    // a lead past that, however fast or slow the pair runs beside other tests.
+    let written = progress.latest().unwrap().map_or(heard.unwrap().next_state_seq, |p| p.next_state_seq);
+    std::thread::sleep(Duration::from_millis(900));
+    // The newest state yet (this receiver has read none before).
+    let reached = states.latest().unwrap().expect("states").seq;
+    // SAFETY: as above.
+    unsafe { libc::kill(recorder.0.id() as i32, libc::SIGCONT) };
+    assert!(
+        reached < written + ipc_types::service::RECORD_LEAD,
+        "the pair ran on to state {reached} while the recorder, stopped, had written {written}"
+    );
+    assert!(common::wait_exit(&mut sim, Duration::from_secs(60)).success(), "the simulator ends the run at 40 s");
+    // SAFETY: as above.
+    unsafe { libc::kill(daemon.0.id() as i32, libc::SIGTERM) };
+    assert!(common::wait_exit(&mut daemon, Duration::from_secs(10)).success());
+    let mut log = String::new();
+    std::io::Read::read_to_string(daemon.0.stderr.as_mut().unwrap(), &mut log).unwrap();
+    assert!(!log.contains("stale state"), "the robot's pause is not a fault in lockstep:\n{log}");
+    // SAFETY: as above.
+    unsafe { libc::kill(recorder.0.id() as i32, libc::SIGINT) };
+    assert!(common::wait_exit(&mut recorder, Duration::from_secs(10)).success());
+    let mut out = String::new();
+    std::io::Read::read_to_string(recorder.0.stdout.as_mut().unwrap(), &mut out).unwrap();
+    // "  robot/state   2001 written,    0 lost, …"
+    let row = |service: &str| -> (u64, u64) {
+        let l = out.lines().find(|l| l.trim_start().starts_with(service)).unwrap_or_else(|| panic!("{service}: {out}"));
+        let n: Vec<u64> = l.split(|c: char| !c.is_ascii_digit()).filter_map(|w| w.parse().ok()).collect();
+        (n[0], n[1])
+    };
+    for service in ["robot/state", "robot/target", "controller/ticks"] {
+        let (written, lost) = row(service);
+        assert!(written >= 2000 && lost == 0, "{service}: {written} written, {lost} lost\n{out}");
+    }
+}
+
 /// The demo checks its windows before it starts anything: a cut whose recovery the run would
 /// clip is refused with what fits.
 #[test]

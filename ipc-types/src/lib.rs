@@ -168,6 +168,9 @@ pub mod service {
     /// Controller → anyone: what the controller runs ([`super::RunManifest`]), kept for late
     /// subscribers.
     pub const MANIFEST: &str = "controller/manifest";
+    /// Recorder → lockstep robot: how far each recorder has written ([`super::RecordProgress`]),
+    /// so that a robot running faster than real time waits for one that falls behind.
+    pub const RECORD_PROGRESS: &str = "recorder/progress";
 
     /// Environment variable naming the namespace, so that several robot/controller pairs (or
     /// parallel tests) can share one machine. Default `isochron`.
@@ -182,6 +185,15 @@ pub mod service {
     /// at 500 Hz, 1 s of ticks at 1 kHz. A recorder that falls further behind loses samples,
     /// and tells (by their sequence numbers).
     pub const RECORD_BUFFER: usize = 1024;
+
+    /// How many states a lockstep robot may publish past the first one a recorder has not
+    /// written: half of [`RECORD_BUFFER`], so a recorder that it waits for never overflows
+    /// (states, targets and ticks come one each per step).
+    pub const RECORD_LEAD: u64 = RECORD_BUFFER as u64 / 2;
+
+    /// A recorder silent this long (stopped, or gone without finishing) is waited for no more,
+    /// until it is heard again; recorders send their progress at least every tenth of this.
+    pub const RECORD_SILENCE: core::time::Duration = core::time::Duration::from_secs(2);
 
     /// A single-holder slot of a service: what makes a robot and its controller one of each
     /// per namespace.
@@ -266,7 +278,7 @@ pub mod service {
     }
 
     /// Every service of a namespace.
-    pub const SPECS: [Spec; 8] = [
+    pub const SPECS: [Spec; 9] = [
         Spec {
             event: Some(ROBOT_STATE_EVENT),
             ..topic(ROBOT_STATE, "isochron::RobotState", 1, RECORD_BUFFER, Some(Role::StatePublisher))
@@ -282,6 +294,8 @@ pub mod service {
         topic(CONTROL_LOG, "isochron::CommandRecord", 0, 64, None),
         // The last one is kept for late subscribers.
         topic(MANIFEST, "isochron::RunManifest", 1, 2, None),
+        // Several recorders may record one namespace; the robot drains them every step.
+        topic(RECORD_PROGRESS, "isochron::RecordProgress", 0, 16, None),
         Spec {
             response_type: Some("isochron::CommandReply"),
             max_publishers: 1,
@@ -1053,6 +1067,42 @@ impl RunManifest {
     }
 }
 
+/// A recorder's progress, published on [`service::RECORD_PROGRESS`] after each batch it writes
+/// and at least every tenth of [`service::RECORD_SILENCE`]: a lockstep robot keeps within
+/// [`service::RECORD_LEAD`] states of every recorder it hears, so the recording loses nothing
+/// however fast the pair runs (a real-time robot keeps its own clock and does not wait).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::RecordProgress"))]
+#[repr(C)]
+pub struct RecordProgress {
+    /// [`VERSION`] of the sender.
+    pub version: u32,
+    /// The recorder's process id: several recorders may record one namespace.
+    pub pid: u32,
+    /// The first robot-state seq it has not yet written (0 before any).
+    pub next_state_seq: u64,
+    /// When it was sent, CLOCK_MONOTONIC ns.
+    pub stamp_ns: u64,
+    /// 1 when the recorder has finished: wait for it no more.
+    pub finished: u32,
+    /// Zero.
+    pub reserved: u32,
+}
+
+impl RecordProgress {
+    /// This process's progress, stamped now.
+    pub fn now(next_state_seq: u64, finished: bool) -> Self {
+        Self {
+            version: VERSION,
+            pid: std::process::id(),
+            next_state_seq,
+            stamp_ns: clock::now_ns(),
+            finished: finished.into(),
+            reserved: 0,
+        }
+    }
+}
+
 /// The size, alignment and field offsets of one message type: what a client in another
 /// language checks its mirror against (`isochronctl layouts` prints them as JSON).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -1095,6 +1145,7 @@ pub fn layouts() -> Vec<Layout> {
             target_qd, stage_ns),
         layout!(CommandRecord, "isochron::CommandRecord": version, accepted, seq, stamp_ns, command, message),
         layout!(RunManifest, "isochron::RunManifest": version, config_len, started_ns, period_ns, config, model_sha256),
+        layout!(RecordProgress, "isochron::RecordProgress": version, pid, next_state_seq, stamp_ns, finished, reserved),
     ]
 }
 
@@ -1113,6 +1164,7 @@ const _: () = {
     assert!(size_of::<TickRecord>() == 1200 && align_of::<TickRecord>() == 8);
     assert!(size_of::<CommandRecord>() == 144 && align_of::<CommandRecord>() == 8);
     assert!(size_of::<RunManifest>() == 24 + MANIFEST_TEXT + 64 && align_of::<RunManifest>() == 8);
+    assert!(size_of::<RecordProgress>() == 32 && align_of::<RecordProgress>() == 8);
 };
 
 #[cfg(test)]

@@ -14,6 +14,7 @@
 //! | `controller/ticks` | [`TickRecord`] | [`Node::ticks`] → [`Publisher`] (one) / [`Subscriber`] |
 //! | `control/log` | [`CommandRecord`] | [`Node::control_log`] → [`Publisher`] / [`Subscriber`] |
 //! | `controller/manifest` | [`RunManifest`] | [`Node::manifest`] → [`Publisher`] / [`Subscriber`] (history 1) |
+//! | `recorder/progress` | [`RecordProgress`] | [`Node::record_progress`] → [`Publisher`] (recorders) / [`Subscriber`] (a lockstep robot) |
 //!
 //! Receivers of the state and target channels see the newest sample ([`Channel::receiver`]), or
 //! every sample in order with room for [`RECORD_BUFFER`] of them ([`Channel::recording_receiver`],
@@ -44,8 +45,8 @@ use iceoryx2::service::port_factory::server::ServerCreateError;
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
 
 use crate::{
-    CommandRecord, CommandReply, ControlCommand, PdTarget, RobotState, RunManifest, SimCommand, Telemetry, TickRecord,
-    service,
+    CommandRecord, CommandReply, ControlCommand, PdTarget, RecordProgress, RobotState, RunManifest, SimCommand,
+    Telemetry, TickRecord, service,
 };
 
 type Svc = ipc::Service;
@@ -157,6 +158,12 @@ impl Node {
     /// What the controller runs; the last one is kept for late subscribers.
     pub fn manifest(&self) -> Result<Topic<RunManifest>, IpcError> {
         const SPEC: &Spec = service::spec(service::MANIFEST);
+        Topic::open(&self.node, self.service(SPEC.name), SPEC)
+    }
+
+    /// Each recorder's progress, for a lockstep robot to wait on ([`service::RECORD_LEAD`]).
+    pub fn record_progress(&self) -> Result<Topic<RecordProgress>, IpcError> {
+        const SPEC: &Spec = service::spec(service::RECORD_PROGRESS);
         Topic::open(&self.node, self.service(SPEC.name), SPEC)
     }
 

@@ -28,6 +28,7 @@ _TOPICS = {
     "sim_command": ("sim/command", m.SimCommand, 0, 16, 4),
     "control_log": ("control/log", m.CommandRecord, 0, 64, 4),
     "manifest": ("controller/manifest", m.RunManifest, 1, 2, 4),
+    "record_progress": ("recorder/progress", m.RecordProgress, 0, 16, 4),
 }
 
 #: The control service's clients and servers at most (the registry's ``control``).

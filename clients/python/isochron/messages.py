@@ -202,9 +202,22 @@ class RunManifest(_Message):
     ]
 
 
+class RecordProgress(_Message):
+    """``recorder/progress``: how far a recorder has written (a lockstep robot waits for it)."""
+
+    _fields_ = [
+        ("version", _u32),
+        ("pid", _u32),
+        ("next_state_seq", _u64),
+        ("stamp_ns", _u64),
+        ("finished", _u32),
+        ("reserved", _u32),
+    ]
+
+
 #: Every mirror, by its iceoryx2 type name.
 ALL = {m.type_name(): m for m in (RobotState, PdTarget, SimCommand, ControlCommand, Percentiles, Telemetry,
-                                  CommandReply, TickRecord, CommandRecord, RunManifest)}
+                                  CommandReply, TickRecord, CommandRecord, RunManifest, RecordProgress)}
 
 #: ``ControlKind`` discriminants (``ipc_types::ControlKind``).
 CONTROL_KINDS = {

@@ -15,8 +15,9 @@
 //! Lifecycle of a run: [`Loop::run`] ticks until `stop` is set, then returns its
 //! [`LoopStats`]. In [`Mode::Realtime`] it sleeps to absolute deadlines, and after an overrun
 //! ticks the missed ones at once (a stall beyond the stale limit is skipped instead); in
-//! [`Mode::Lockstep`] it ticks once per new state (and once per stale limit without one, so the
-//! fault is raised; with no current state no target is sent).
+//! [`Mode::Lockstep`] it ticks once per new state (and once per stale limit past
+//! [`LOCKSTEP_PAUSE`] without one, so the fault is raised; with no current state no target is
+//! sent).
 
 pub mod commands;
 #[cfg(feature = "daemon")]
@@ -32,6 +33,12 @@ use crate::control::{Controller, Limits, StartRefusal, TickOutput};
 use crate::feedback::{CalibrationState, Lag};
 use crate::policy::{Gains, TickParams};
 use crate::stats::LoopStats;
+
+/// Lockstep runs in the robot's time, and the robot may pause: a lockstep simulator waits for a
+/// recorder that fell behind, up to [`ipc_types::service::RECORD_SILENCE`]. The controller
+/// waits that long past its stale limit before it takes the robot for gone, so that a pause is
+/// not a fault and the run stays as deterministic as without it.
+pub const LOCKSTEP_PAUSE: Duration = ipc_types::service::RECORD_SILENCE;
 
 /// The loop's time base, in nanoseconds.
 pub trait Clock {
@@ -406,9 +413,9 @@ impl Loop {
         c.stats
     }
 
-    /// Lockstep: waits for a new state, at most the stale limit (then it ticks anyway, so that
-    /// the fault is raised and no target sent). The read is the end of the wait, not compute,
-    /// so its stage starts when the wait returns.
+    /// Lockstep: waits for a new state, at most the stale limit past [`LOCKSTEP_PAUSE`] (then
+    /// it ticks anyway, so that the fault is raised and no target sent). The read is the end of
+    /// the wait, not compute, so its stage starts when the wait returns.
     fn wait_for_state<C: Clock, S: StateInput>(
         &self,
         c: &mut Carry,
@@ -416,7 +423,7 @@ impl Loop {
         states: &mut S,
         stop: &AtomicBool,
     ) -> Read {
-        let stale_ns = (self.step.controller.limits.stale_after_s * 1e9) as u64;
+        let stale_ns = (self.step.controller.limits.stale_after_s * 1e9) as u64 + LOCKSTEP_PAUSE.as_nanos() as u64;
         let waited = clock.now_ns();
         let mut failed = false;
         loop {

@@ -309,12 +309,14 @@ fn lockstep_ticks_once_per_state_and_on_the_stale_limit_without_one() {
     assert!(targets.iter().enumerate().all(|(k, (_, t))| t.state_seq == k as u64 + 1));
     assert!(!r.events.iter().any(|e| matches!(e, Event::Faults { .. })), "{:?}", r.events);
     drop(targets);
-    let world = World::new(1.0);
+    let world = World::new(10.0);
     world.silent.set((0, u64::MAX));
     let r = run(&world, Mode::Lockstep, &[], None);
-    // With no state at all: one tick per stale limit (100 ms), each raising the fault, and
-    // nothing sent (no safe target without a measurement).
-    assert_eq!(r.stats.ticks, 10);
+    // With no state at all: one tick per stale limit (100 ms) past the pause a robot may take
+    // for a recorder (2 s), each raising the fault, and nothing sent (no safe target without a
+    // measurement).
+    assert_eq!(super::LOCKSTEP_PAUSE, Duration::from_secs(2));
+    assert_eq!(r.stats.ticks, 5, "at 2.1, 4.2, 6.3 and 8.4 s, and as the run ends at 10 s");
     assert!(world.targets.borrow().is_empty());
     assert!(r.events.iter().any(|e| matches!(e, Event::Faults { now: fault::STALE_STATE, .. })));
 }

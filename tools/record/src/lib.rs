@@ -46,8 +46,12 @@ pub mod topic {
     /// What the controller runs.
     pub const MANIFEST: &str = ipc_types::service::MANIFEST;
     /// Every topic recorded: every publish-subscribe service of the registry
-    /// (`ipc_types::service::SPECS`; the request-response `control` is recorded as its log).
+    /// (`ipc_types::service::SPECS`; the request-response `control` is recorded as its log)
+    /// but [`NOT_RECORDED`].
     pub const ALL: [&str; 7] = [STATE, TARGET, TICKS, TELEMETRY, SIM_COMMAND, CONTROL_LOG, MANIFEST];
+    /// What the recorders themselves say (their progress, for a lockstep robot to wait on): not
+    /// part of the run.
+    pub const NOT_RECORDED: [&str; 1] = [ipc_types::service::RECORD_PROGRESS];
 
     #[cfg(test)]
     mod tests {
@@ -55,7 +59,8 @@ pub mod topic {
         fn every_published_service_of_the_registry_is_recorded() {
             for spec in ipc_types::service::SPECS {
                 let recorded = super::ALL.contains(&spec.name);
-                assert_eq!(recorded, spec.response_type.is_none(), "{}: recorded {recorded}", spec.name);
+                let published = spec.response_type.is_none() && !super::NOT_RECORDED.contains(&spec.name);
+                assert_eq!(recorded, published, "{}: recorded {recorded}", spec.name);
             }
         }
     }

@@ -7,6 +7,11 @@
 //! senders' CLOCK_MONOTONIC stamps are shifted by the offset measured at start). Services with
 //! sequence numbers are checked for gaps: the losses go into the file's metadata
 //! (`isochron.recording`) and the [`RecordingSummary`].
+//!
+//! A lockstep robot runs far faster than real time, and a recorder that the kernel leaves
+//! unscheduled for a fraction of a second would fall more than its buffer behind. So the
+//! recorder publishes how far it has written on `recorder/progress` ([`RecordProgress`]), and
+//! a lockstep robot keeps within [`ipc_types::service::RECORD_LEAD`] states of it.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -16,8 +21,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use ipc_types::ports::{Node, Receiver, Subscriber};
-use ipc_types::{CommandRecord, PdTarget, RobotState, RunManifest, SimCommand, Telemetry, TickRecord, clock};
+use ipc_types::ports::{Node, Publisher, Receiver, Subscriber};
+use ipc_types::{
+    CommandRecord, PdTarget, RecordProgress, RobotState, RunManifest, SimCommand, Telemetry, TickRecord, clock,
+};
 use mcap::records::{MessageHeader, Metadata};
 use serde::Serialize;
 
@@ -138,6 +145,8 @@ struct Subscriptions {
     sim_commands: Subscriber<SimCommand>,
     control_log: Subscriber<CommandRecord>,
     manifest: Subscriber<RunManifest>,
+    /// How far this recorder has written, for a lockstep robot to wait on.
+    progress: Publisher<RecordProgress>,
 }
 
 /// Records every service of this process's namespace into one MCAP file.
@@ -158,6 +167,8 @@ pub struct Recorder {
     tf_every: crate::frames::Every50Hz,
     /// The paths on `/isochron/paths`.
     paths: crate::frames::Paths,
+    /// When `recorder/progress` was last sent.
+    progress_sent: Instant,
 }
 
 impl Recorder {
@@ -172,6 +183,7 @@ impl Recorder {
             sim_commands: node.sim_commands()?.subscriber()?,
             control_log: node.control_log()?.subscriber()?,
             manifest: node.manifest()?.subscriber()?,
+            progress: node.record_progress()?.publisher()?,
             _node: node,
         };
         let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
@@ -217,6 +229,7 @@ impl Recorder {
             buf: Vec::with_capacity(4096),
             tf_every: Default::default(),
             paths: Default::default(),
+            progress_sent: Instant::now(),
         })
     }
 
@@ -247,9 +260,26 @@ impl Recorder {
         Ok(())
     }
 
+    /// The first state seq not yet written.
+    fn next_state_seq(&self) -> u64 {
+        self.summary.states.last.map_or(0, |l| l + 1)
+    }
+
+    /// Says how far this recorder has written: after a batch of states, and at least every
+    /// tenth of [`ipc_types::service::RECORD_SILENCE`], so that a lockstep robot knows it is
+    /// there before it falls behind.
+    fn send_progress(&mut self, wrote_states: bool, finished: bool) -> Result<()> {
+        if wrote_states || finished || self.progress_sent.elapsed() >= ipc_types::service::RECORD_SILENCE / 10 {
+            self.subs.progress.send(RecordProgress::now(self.next_state_seq(), finished))?;
+            self.progress_sent = Instant::now();
+        }
+        Ok(())
+    }
+
     /// Writes everything waiting on every service; returns how many messages it wrote.
     pub fn poll(&mut self) -> Result<usize> {
         let mut n = 0;
+        let states_before = self.summary.states.received;
         while let Some(s) = self.subs.states.receive()? {
             if self.summary.states.see(s.seq) {
                 self.write(self.channels.state, Some(s.stamp_ns), &StateMsg::from(&s))?;
@@ -300,12 +330,15 @@ impl Recorder {
             self.write(self.channels.manifest, Some(m.started_ns), &ManifestMsg::from(&m))?;
             n += 1;
         }
+        // The targets and ticks of those states are written too (drained above, each in order).
+        self.send_progress(self.summary.states.received > states_before, false)?;
         Ok(n)
     }
 
     /// Writes what is still waiting, the losses as metadata, and closes the file.
     pub fn finish(mut self) -> Result<RecordingSummary> {
         self.poll()?;
+        self.send_progress(false, true)?;
         self.summary.seconds = self.started.elapsed().as_secs_f64();
         let json = serde_json::to_string(&self.summary)?;
         let metadata = BTreeMap::from([

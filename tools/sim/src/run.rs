@@ -3,7 +3,8 @@
 //!
 //! Real-time mode paces the physics by CLOCK_MONOTONIC and holds the current position when no
 //! target arrives within `target_timeout_s`. Lockstep mode advances exactly one control period
-//! per received target and then publishes one state: deterministic and as fast as the peers.
+//! per received target and then publishes one state: deterministic and as fast as the peers,
+//! and no faster than the recorders can write ([`crate::recorders`]).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -41,6 +42,9 @@ pub struct Summary {
     /// handling of it (the target's `handling_ns`), µs: the transport's share of the round trip.
     /// In real time it also holds the wait for the next physics step (≤ one step, 2 ms).
     pub ipc_latency_us: Percentiles,
+    /// Lockstep: states held back for a recorder that fell behind, and the time they waited, s.
+    pub recorder_waits: u64,
+    pub recorder_wait_s: f64,
 }
 
 /// The round trip of states to the targets that answer them ([`Summary::ipc_latency_us`]).
@@ -239,6 +243,7 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
 
     match cfg.ipc.mode {
         Mode::Lockstep => {
+            let mut recorders = crate::recorders::Recorders::open(&node)?;
             while !stop.load(Ordering::Relaxed) && !done(&sim) {
                 let Some(t) = targets.wait_latest(Duration::from_millis(100))? else {
                     // Nobody answered: re-send the current state (same seq) so that a
@@ -260,6 +265,10 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Opti
                 }
                 flags = status_flags(&sim, false);
                 seq += 1;
+                if let Some(waited) = recorders.wait_for(seq, &stop)? {
+                    summary.recorder_waits += 1;
+                    summary.recorder_wait_s += waited.as_secs_f64();
+                }
                 last_msg = state_message(&sim, seq, flags, target_seq);
                 publish(last_msg, &sim, &mut summary)?;
             }
