@@ -703,6 +703,36 @@ impl Policy for DmpPolicy {
         Ok(())
     }
 
+    /// Goes on from the robot at rest (y = x) at the demonstrated phase nearest the resting
+    /// tool within a quarter period of the phase where the motion stopped (the robot rests
+    /// behind the DMP's last target, by the servo's lag), if that point of the demonstration
+    /// (reshaped by the operator's scale) is within [`RESUME_WITHIN_M`] of the tool; else starts
+    /// as [`Policy::reset`] does, at the demonstrated sample nearest the tool, which where the
+    /// figure-eight's branches pass near each other may be the other branch's.
+    fn resume(&mut self, x: &[f64], p: &TickParams) -> Result<bool, EvalError> {
+        if x.len() != self.dmp.n_obs() {
+            return Err(EvalError::Shape { what: "dmp", expected: self.dmp.n_obs(), got: x.len() });
+        }
+        let (phi, tool, goal) = (self.state.phi, self.obs.positions(x), self.obs.positions(&self.dmp.goal));
+        let nearest = self
+            .dmp
+            .orbit
+            .iter()
+            .zip(&self.dmp.orbit_phase)
+            .map(|(o, &at)| (phase::wrap(at - phi), self.obs.positions(o)))
+            .filter(|(d, _)| d.abs() <= std::f64::consts::FRAC_PI_2)
+            .map(|(d, o)| (d, (0..3).map(|a| (goal[a] + p.scale * (o[a] - goal[a]) - tool[a]).powi(2)).sum::<f64>()))
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        match nearest {
+            Some((d, off2)) if phi.is_finite() && off2.sqrt() <= RESUME_WITHIN_M => {
+                self.reset(x)?;
+                self.state.phi = phi + d;
+                Ok(true)
+            }
+            _ => self.reset(x).map(|()| false),
+        }
+    }
+
     fn tick(&mut self, _x: &[f64], dt: f64, p: &TickParams, out: &mut [f64]) -> Result<(), EvalError> {
         for (j, r) in self.r.iter_mut().enumerate() {
             *r = if self.obs.velocity_of[j].is_some() { p.scale * p.speed } else { p.scale };
@@ -732,6 +762,8 @@ impl Policy for DmpPolicy {
 
 #[cfg(test)]
 mod tests {
+    use std::collections::VecDeque;
+
     use super::*;
 
     #[test]
@@ -759,6 +791,43 @@ mod tests {
             let fd = (tail[k + 1][0] - tail[k - 1][0]) / (2.0 * dt);
             assert!((fd - tail[k][1]).abs() < 0.01, "dx/dt {fd} vs vx {}", tail[k][1]);
         }
+    }
+
+    /// A figure-eight (x = sin θ, y = sin 2θ / 2, 0.1 m): after a stop the DMP goes on from
+    /// the phase where the robot, 0.2 s behind its targets, came to rest, and restarts from the
+    /// nearest demonstrated sample, as a first start does, when the tool was moved away.
+    #[test]
+    fn dmp_policy_resumes_where_its_motion_stopped_while_the_robot_is_there() {
+        let (omega, dt) = (2.0 * std::f64::consts::PI / 5.0, 0.02);
+        let names: Vec<String> = ["x", "y", "z"].iter().map(|s| s.to_string()).collect();
+        let eight = |th: f64| [0.1 * th.sin(), 0.05 * (2.0 * th).sin(), 0.0];
+        let demo: Vec<f64> = (0..500).flat_map(|k| eight(omega * dt * k as f64)).collect();
+        let dmp = Dmp::fit(&names, &demo, dt, omega, 0.0, Default::default()).unwrap();
+        let obs = Observation::new(&names, &[0.0; 3], None).unwrap();
+        let mut p = DmpPolicy::new(dmp, obs).unwrap().starting_at_phase(0.0);
+        p.reset(&eight(0.0)).unwrap();
+        let params = TickParams::default();
+        let mut out = [0.0; 3];
+        let mut sent = VecDeque::new();
+        // Two and a half periods: the motion stops just past the crossing, at θ = π + 0.1.
+        while p.phase() < 5.0 * std::f64::consts::PI + 0.1 {
+            p.tick(&out.clone(), dt, &params, &mut out).unwrap();
+            sent.push_back(out);
+            if sent.len() > 10 {
+                sent.pop_front();
+            }
+        }
+        let stopped = p.phase();
+        let at_rest = sent[0];
+        assert!(p.resume(&at_rest, &params).unwrap(), "the tool rests on the DMP's path");
+        let behind = stopped - omega * 0.18;
+        assert!((p.phase() - behind).abs() < 0.05, "resumed at {} for a tool resting at {behind}", p.phase());
+        assert_eq!(p.state.y, at_rest.to_vec(), "from the robot at rest");
+        // Moved 5 cm: read afresh, at the demonstrated sample nearest the tool.
+        let moved = [at_rest[0] + 0.05, at_rest[1], at_rest[2]];
+        assert!(!p.resume(&moved, &params).unwrap());
+        assert!((phase::wrap(p.phase()) - phase::wrap(behind)).abs() > 0.05, "a fresh start: {}", p.phase());
+        assert!(p.resume(&[0.0; 2], &params).is_err(), "a wrong shape is an error, not a panic");
     }
 }
 

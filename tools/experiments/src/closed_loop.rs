@@ -225,7 +225,22 @@ mod tests {
         hold: Option<(f64, f64)>,
     ) -> Trace {
         let model = isochron::PhaseAmplitudeModel::load(&s.model_dir).unwrap();
-        let policy = Box::new(s.shipped.phase_amplitude(model, s.obs.clone()).unwrap());
+        policy_run(s, Box::new(s.shipped.phase_amplitude(model, s.obs.clone()).unwrap()), duration, stop, hold)
+    }
+
+    /// The DMP baseline as `isochrond --policy dmp` runs it (the model's `dmp.toml`).
+    fn shipped_dmp(s: &crate::tempo::Setup) -> Box<dyn Policy> {
+        let dmp = isochron::dmp::Dmp::load(&s.model_dir.join("dmp.toml")).unwrap();
+        Box::new(isochron::policy::DmpPolicy::new(dmp, s.obs.clone()).unwrap())
+    }
+
+    fn policy_run(
+        s: &crate::tempo::Setup,
+        policy: Box<dyn Policy>,
+        duration: f64,
+        stop: Option<(f64, f64)>,
+        hold: Option<(f64, f64)>,
+    ) -> Trace {
         let c = Conditions {
             duration,
             noise_sigma: 0.0,
@@ -285,6 +300,41 @@ mod tests {
                 (off < 0.025, format!("{at}: {:.1} mm off the figure-eight after the stop", off * 1e3)),
                 (period_error.abs() < 0.0002, format!("{at}: period {period} s")),
                 (rms < 0.012, format!("{at}: {:.1} mm from the figure-eight", rms * 1e3)),
+            ];
+            failed.extend(checks.into_iter().filter(|(ok, _)| !ok).map(|(_, why)| why));
+        }
+        assert!(failed.is_empty(), "{}", failed.join("\n"));
+    }
+
+    /// The DMP baseline (`isochrond --policy dmp`) stopped as the shipped policy is above, at
+    /// twenty points: it too goes on from where the robot came to rest, in tempo.
+    /// `-- the_dmp_baseline_resumes --nocapture` prints each stopping point's figures.
+    #[test]
+    fn the_dmp_baseline_resumes_from_where_a_stop_left_it() {
+        let s = crate::tempo::setup(&crate::repo_path("models/lemniscate"), &crate::repo_path("data/lemniscate.csv"))
+            .unwrap();
+        let mut failed = Vec::new();
+        for k in 0..20 {
+            let from = 12.0 + k as f64 * s.reference.period / 20.0;
+            let until = from + 6.0;
+            let tr = policy_run(&s, shipped_dmp(&s), until + 25.0, Some((from, until)), None);
+            let after = tr.during(until, until + 5.0);
+            let recovery = tr.peak_speed(&after) / s.demo_peak;
+            let off = run_metrics::orbit_max(&tr.pos, &after, s.reference.orbit());
+            let period = run_metrics::period_between(&tr.t, &tr.pos, until + 5.0, f64::INFINITY).unwrap();
+            let period_error = period / s.reference.period - 1.0;
+            // Measured: recovery 0.86x, 19.6-27.1 mm off the path, period +0.000 %; restarting at
+            // the demonstrated sample nearest the tool instead (Policy::reset), 23.5-47.9 mm.
+            eprintln!(
+                "dmp stop at {from:.2} s: recovery {recovery:.2}x, {:.1} mm off the path, period {:+.3} %",
+                off * 1e3,
+                period_error * 100.0
+            );
+            let at = format!("dmp stop at {from:.2} s");
+            let checks = [
+                ((0.5..=1.2).contains(&recovery), format!("{at}: resumed at {recovery}× the demonstration's peak")),
+                (off < 0.030, format!("{at}: {:.1} mm off the figure-eight after the stop", off * 1e3)),
+                (period_error.abs() < 0.0002, format!("{at}: period {period} s")),
             ];
             failed.extend(checks.into_iter().filter(|(ok, _)| !ok).map(|(_, why)| why));
         }
