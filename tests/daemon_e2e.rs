@@ -74,7 +74,7 @@ fn the_baton_model_points_the_rod_and_keeps_both_rhythms() {
     let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
     let rod = |k: &str| v["rod"][k].as_f64().unwrap_or(f64::NAN);
     // Thresholds from the measured run (docs/RESULTS.md, "The baton"), with headroom.
-    // Both phases keep the model's tempo (measured +0.05 % and +0.46 %), and so does the robot
+    // Both phases keep the model's tempo (measured −0.20 % and +0.05 %), and so does the robot
     // (+0.69 % on the head's period against the take's).
     for (i, name) in ["bar", "beat"].into_iter().enumerate() {
         let (got, want) = (v["phase_periods_s"][i].as_f64().unwrap(), v["model_periods_s"][i].as_f64().unwrap());

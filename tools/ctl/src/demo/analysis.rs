@@ -187,7 +187,14 @@ pub struct RodScores {
 
 /// Phase `i` at time t from the daemon's tick record.
 fn phase_at(ticks: &[TickRow], i: usize, t: f64) -> f64 {
-    ticks.iter().find(|r| r.t >= t).or(ticks.last()).and_then(|r| r.phases.get(i).copied()).unwrap_or(f64::NAN)
+    tick_at(ticks, t).and_then(|r| r.phases.get(i).copied()).unwrap_or(f64::NAN)
+}
+
+/// The first tick at or after `t` (else the last), within a microsecond: simulated time sums
+/// its steps, so the tick "at 7 s" is at 6.99999999999945 s, and a strict comparison would take
+/// the next one, a tick's phase advance (0.025 rad) away.
+fn tick_at(ticks: &[TickRow], t: f64) -> Option<&TickRow> {
+    ticks.iter().find(|r| r.t >= t - 1e-6).or(ticks.last())
 }
 
 /// Scores the stretch [from, until) of the run, if it is long enough (else only its bounds).
@@ -287,8 +294,12 @@ fn tempo(run: &Run, card: &ModelCard, stretches: &[Stretch]) -> (f64, Vec<f64>) 
         .map(|i| {
             let (mut advance, mut time) = (0.0, 0.0);
             for st in &scored {
-                advance += phase_at(&run.ticks, i, st.until_s) - phase_at(&run.ticks, i, st.from_s);
-                time += st.until_s - st.from_s;
+                let (Some(a), Some(b)) = (tick_at(&run.ticks, st.from_s), tick_at(&run.ticks, st.until_s)) else {
+                    continue;
+                };
+                // Over the ticks' own times: a stretch's end may lie past the last tick.
+                advance += b.phases.get(i).copied().unwrap_or(f64::NAN) - a.phases.get(i).copied().unwrap_or(f64::NAN);
+                time += b.t - a.t;
             }
             if time > 0.0 { cycle * time / advance } else { f64::NAN }
         })
