@@ -689,13 +689,18 @@ impl DmpPolicy {
     pub fn dmp(&self) -> &Dmp {
         &self.dmp
     }
+
+    fn check_shape(&self, x: &[f64]) -> Result<(), EvalError> {
+        if x.len() != self.dmp.n_obs() {
+            return Err(EvalError::Shape { what: "dmp", expected: self.dmp.n_obs(), got: x.len() });
+        }
+        Ok(())
+    }
 }
 
 impl Policy for DmpPolicy {
     fn reset(&mut self, x: &[f64]) -> Result<(), EvalError> {
-        if x.len() != self.dmp.n_obs() {
-            return Err(EvalError::Shape { what: "dmp", expected: self.dmp.n_obs(), got: x.len() });
-        }
+        self.check_shape(x)?;
         self.state = self.dmp.start(x);
         if let Some(phi) = self.start_phase.take() {
             self.state.phi = phi;
@@ -710,9 +715,7 @@ impl Policy for DmpPolicy {
     /// as [`Policy::reset`] does, at the demonstrated sample nearest the tool, which where the
     /// figure-eight's branches pass near each other may be the other branch's.
     fn resume(&mut self, x: &[f64], p: &TickParams) -> Result<bool, EvalError> {
-        if x.len() != self.dmp.n_obs() {
-            return Err(EvalError::Shape { what: "dmp", expected: self.dmp.n_obs(), got: x.len() });
-        }
+        self.check_shape(x)?;
         let (phi, tool, goal) = (self.state.phi, self.obs.positions(x), self.obs.positions(&self.dmp.goal));
         let nearest = self
             .dmp
