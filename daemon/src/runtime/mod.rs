@@ -423,11 +423,11 @@ impl Loop {
         states: &mut S,
         stop: &AtomicBool,
     ) -> Read {
-        let stale_ns = (self.step.controller.limits.stale_after_s * 1e9) as u64 + LOCKSTEP_PAUSE.as_nanos() as u64;
+        let limit_ns = (self.step.controller.limits.stale_after_s * 1e9) as u64 + LOCKSTEP_PAUSE.as_nanos() as u64;
         let waited = clock.now_ns();
         let mut failed = false;
         loop {
-            let left = (waited + stale_ns).saturating_sub(clock.now_ns());
+            let left = (waited + limit_ns).saturating_sub(clock.now_ns());
             match states.wait_latest(Duration::from_nanos(left)) {
                 Ok(Some(s)) if c.latest.is_none_or(|l| s.seq != l.seq) => {
                     c.saw(s, clock.now_ns());
