@@ -101,6 +101,25 @@ impl Namespace {
         Demo { summary, text, dir }
     }
 
+    /// Starts `isochronctl record --out mcap` and returns once it has subscribed to every
+    /// service (it says so on stderr), so that it has the run from its first message.
+    pub fn recorder(&self, mcap: &Path) -> Child {
+        let mut recorder = Child(
+            self.command("isochronctl")
+                .args(["record", "--out"])
+                .arg(mcap)
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .unwrap(),
+        );
+        let mut line = String::new();
+        std::io::BufRead::read_line(&mut std::io::BufReader::new(recorder.0.stderr.as_mut().unwrap()), &mut line)
+            .unwrap();
+        assert!(line.starts_with("recording namespace"), "{line}");
+        recorder
+    }
+
     /// A shared-memory node of this test process.
     pub fn node(&self, name: &str) -> ipc_types::ports::Node {
         ipc_types::ports::Node::in_namespace(&self.0, name).unwrap()
@@ -141,6 +160,17 @@ pub fn wait_for<T>(mut f: impl FnMut() -> Option<T>, timeout: std::time::Duratio
         }
     }
     None
+}
+
+/// Stops a recorder of [`Namespace::recorder`] with SIGINT, as Ctrl-C does, and returns what it
+/// printed: per service, what it wrote and lost.
+pub fn finish_recording(mut recorder: Child) -> String {
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(recorder.0.id() as i32, libc::SIGINT) };
+    assert!(wait_exit(&mut recorder, std::time::Duration::from_secs(10)).success());
+    let mut out = String::new();
+    std::io::Read::read_to_string(recorder.0.stdout.as_mut().unwrap(), &mut out).unwrap();
+    out
 }
 
 /// Waits for a child to exit on its own.

@@ -172,19 +172,7 @@ fn realtime_loop_keeps_its_rate_and_stops_cleanly() {
     let ns = common::Namespace::new("realtime");
     let dir = tempfile::tempdir().unwrap();
     let mcap = dir.path().join("run.mcap");
-    let mut recorder = common::Child(
-        ns.command("isochronctl")
-            .args(["record", "--out"])
-            .arg(&mcap)
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
-    // The recorder says when it has subscribed.
-    let mut line = String::new();
-    std::io::BufRead::read_line(&mut std::io::BufReader::new(recorder.0.stderr.as_mut().unwrap()), &mut line).unwrap();
-    assert!(line.starts_with("recording namespace"), "{line}");
+    let recorder = ns.recorder(&mcap);
     let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime"]);
     let mut daemon = common::Child(
         ns.command("isochrond").args(["--mode", "realtime"]).stdout(std::process::Stdio::piped()).spawn().unwrap(),
@@ -250,11 +238,7 @@ fn realtime_loop_keeps_its_rate_and_stops_cleanly() {
     std::io::Read::read_to_string(daemon.0.stdout.as_mut().unwrap(), &mut out).unwrap();
     assert!(out.contains("wake latency") && out.contains("tick record"), "jitter table on exit:\n{out}");
 
-    // SAFETY: as above.
-    unsafe { libc::kill(recorder.0.id() as i32, libc::SIGINT) };
-    assert!(common::wait_exit(&mut recorder, Duration::from_secs(10)).success());
-    let mut out = String::new();
-    std::io::Read::read_to_string(recorder.0.stdout.as_mut().unwrap(), &mut out).unwrap();
+    let out = common::finish_recording(recorder);
     assert!(out.contains("robot/state") && !out.contains("lost "), "{out}");
     let path = mcap.to_str().unwrap();
     let (code, text) = ns.ctl(&["--json", "replay", path], "2");
@@ -320,18 +304,7 @@ fn a_lockstep_pair_waits_for_a_recorder_that_falls_behind() {
     let ns = common::Namespace::new("record-lockstep");
     let dir = tempfile::tempdir().unwrap();
     let mcap = dir.path().join("run.mcap");
-    let mut recorder = common::Child(
-        ns.command("isochronctl")
-            .args(["record", "--out"])
-            .arg(&mcap)
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
-    let mut line = String::new();
-    std::io::BufRead::read_line(&mut std::io::BufReader::new(recorder.0.stderr.as_mut().unwrap()), &mut line).unwrap();
-    assert!(line.starts_with("recording namespace"), "{line}");
+    let recorder = ns.recorder(&mcap);
     let node = ns.node("record-lockstep-test");
     let states = node.robot_state().unwrap().receiver().unwrap();
     let progress = node.record_progress().unwrap().subscriber().unwrap();
@@ -370,11 +343,7 @@ fn a_lockstep_pair_waits_for_a_recorder_that_falls_behind() {
     let mut log = String::new();
     std::io::Read::read_to_string(daemon.0.stderr.as_mut().unwrap(), &mut log).unwrap();
     assert!(!log.contains("stale state"), "the robot's pause is not a fault in lockstep:\n{log}");
-    // SAFETY: as above.
-    unsafe { libc::kill(recorder.0.id() as i32, libc::SIGINT) };
-    assert!(common::wait_exit(&mut recorder, Duration::from_secs(10)).success());
-    let mut out = String::new();
-    std::io::Read::read_to_string(recorder.0.stdout.as_mut().unwrap(), &mut out).unwrap();
+    let out = common::finish_recording(recorder);
     // "  robot/state   2001 written,    0 lost, …"
     let row = |service: &str| -> (u64, u64) {
         let l = out.lines().find(|l| l.trim_start().starts_with(service)).unwrap_or_else(|| panic!("{service}: {out}"));

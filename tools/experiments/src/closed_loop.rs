@@ -234,6 +234,34 @@ mod tests {
         Box::new(isochron::policy::DmpPolicy::new(dmp, s.obs.clone()).unwrap())
     }
 
+    /// The stopping points of the stop sweeps: a 6 s stop at 12 s and at every twentieth of a
+    /// period after it (as tempo's cut), as (from, until).
+    fn stop_points(s: &crate::tempo::Setup) -> impl Iterator<Item = (f64, f64)> + '_ {
+        (0..20).map(|k| 12.0 + k as f64 * s.reference.period / 20.0).map(|from| (from, from + 6.0))
+    }
+
+    /// How the motion went on in the 5 s after a stop that ended at `until`, and its period
+    /// from then on.
+    struct Resumed {
+        /// Peak tool speed, × the demonstration's.
+        recovery: f64,
+        /// The farthest from the figure-eight, m.
+        off: f64,
+        period: f64,
+        period_error: f64,
+    }
+
+    fn resumed(s: &crate::tempo::Setup, tr: &Trace, until: f64) -> Resumed {
+        let after = tr.during(until, until + 5.0);
+        let period = run_metrics::period_between(&tr.t, &tr.pos, until + 5.0, f64::INFINITY).unwrap();
+        Resumed {
+            recovery: tr.peak_speed(&after) / s.demo_peak,
+            off: run_metrics::orbit_max(&tr.pos, &after, s.reference.orbit()),
+            period,
+            period_error: period / s.reference.period - 1.0,
+        }
+    }
+
     fn policy_run(
         s: &crate::tempo::Setup,
         policy: Box<dyn Policy>,
@@ -263,9 +291,7 @@ mod tests {
         let s = crate::tempo::setup(&crate::repo_path("models/lemniscate"), &crate::repo_path("data/lemniscate.csv"))
             .unwrap();
         let mut failed = Vec::new();
-        for k in 0..20 {
-            let from = 12.0 + k as f64 * s.reference.period / 20.0;
-            let until = from + 6.0;
+        for (from, until) in stop_points(&s) {
             let tr = shipped_run(&s, until + 25.0, Some((from, until)), None);
             // Held: the arm stops and stays stopped (the simulator's servo holds where it was,
             // settling within a second; the controller holds the measured joints, ROBOT_STOPPED).
@@ -275,11 +301,7 @@ mod tests {
             // recovery 0.91x, 14.3-20.4 mm off the path (where the robot rests: the servo's
             // tracking error when it stopped; restarting from z = h(x) instead, 14.7-35.4),
             // period -0.001 %, 8.8 mm RMS from the figure-eight after.
-            let after = tr.during(until, until + 5.0);
-            let recovery = tr.peak_speed(&after) / s.demo_peak;
-            let off = run_metrics::orbit_max(&tr.pos, &after, s.reference.orbit());
-            let period = run_metrics::period_between(&tr.t, &tr.pos, until + 5.0, f64::INFINITY).unwrap();
-            let period_error = period / s.reference.period - 1.0;
+            let Resumed { recovery, off, period, period_error } = resumed(&s, &tr, until);
             let rms = run_metrics::orbit_rms(&tr.pos, &tr.during(until + 5.0, until + 25.0), s.reference.orbit());
             eprintln!(
                 "stop at {from:.2} s: creep {:.1} mm/s, recovery {recovery:.2}x, {:.1} mm off the path, \
@@ -314,15 +336,9 @@ mod tests {
         let s = crate::tempo::setup(&crate::repo_path("models/lemniscate"), &crate::repo_path("data/lemniscate.csv"))
             .unwrap();
         let mut failed = Vec::new();
-        for k in 0..20 {
-            let from = 12.0 + k as f64 * s.reference.period / 20.0;
-            let until = from + 6.0;
+        for (from, until) in stop_points(&s) {
             let tr = policy_run(&s, shipped_dmp(&s), until + 25.0, Some((from, until)), None);
-            let after = tr.during(until, until + 5.0);
-            let recovery = tr.peak_speed(&after) / s.demo_peak;
-            let off = run_metrics::orbit_max(&tr.pos, &after, s.reference.orbit());
-            let period = run_metrics::period_between(&tr.t, &tr.pos, until + 5.0, f64::INFINITY).unwrap();
-            let period_error = period / s.reference.period - 1.0;
+            let Resumed { recovery, off, period, period_error } = resumed(&s, &tr, until);
             // Measured: recovery 0.86x, 19.6-27.1 mm off the path, period +0.000 %; restarting at
             // the demonstrated sample nearest the tool instead (Policy::reset), 23.5-47.9 mm.
             eprintln!(

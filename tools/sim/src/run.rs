@@ -42,8 +42,9 @@ pub struct Summary {
     /// handling of it (the target's `handling_ns`), µs: the transport's share of the round trip.
     /// In real time it also holds the wait for the next physics step (≤ one step, 2 ms).
     pub ipc_latency_us: Percentiles,
-    /// Lockstep: states held back for a recorder that fell behind, and the time they waited, s.
+    /// Lockstep: states held back for a recorder that fell behind ([`crate::recorders`]).
     pub recorder_waits: u64,
+    /// Lockstep: the time those states waited, s.
     pub recorder_wait_s: f64,
 }
 
