@@ -426,7 +426,8 @@ impl Controller {
     /// A held tick on a good state: the stop's target, decelerating from the measured joints and
     /// speeds of the first held tick, bounded like every target.
     fn held(&mut self, s: &RobotState, dt: f64) -> TickOutput {
-        // The start resumes like the end of a reported stop: from the robot, its speed ramped.
+        // The start resumes like the end of a reported stop: from where the motion stopped
+        // while the robot is still there, its speed ramped.
         self.synced = false;
         self.stopped = true;
         let vmax = self.limits.max_joint_speed;
@@ -474,6 +475,12 @@ impl Controller {
     /// Replaces the policy; the next good state re-initialises it from the robot.
     pub fn set_policy(&mut self, policy: Box<dyn Policy>) {
         self.policy = policy;
+        self.restart_from_robot();
+    }
+
+    /// The next good state starts the policy afresh from the robot, z = h(x): after a fault, a
+    /// new policy or a changed state source there is no motion to resume.
+    fn restart_from_robot(&mut self) {
         self.synced = false;
         self.resumable = false;
     }
@@ -640,18 +647,15 @@ impl Controller {
     /// robot, not stopped. A state that fails one gets the hold it calls for.
     fn admit(&mut self, state: Option<&RobotState>, age_s: f64, dt: f64) -> Result<RobotState, TickOutput> {
         let Some(s) = state else {
-            self.synced = false;
-            self.resumable = false;
+            self.restart_from_robot();
             return Err(self.hold(None, fault::STALE_STATE));
         };
         if age_s > self.limits.stale_after_s {
-            self.synced = false;
-            self.resumable = false;
+            self.restart_from_robot();
             return Err(self.hold(Some(s), fault::STALE_STATE));
         }
         if !s.is_valid() || !Self::in_range(&s.q) {
-            self.synced = false;
-            self.resumable = false;
+            self.restart_from_robot();
             return Err(self.hold(Some(s), fault::BAD_STATE));
         }
         if self.lifecycle == Lifecycle::Holding {
@@ -668,16 +672,15 @@ impl Controller {
         self.last_seq = Some(s.seq);
         if self.source_hold_s > 0.0 {
             self.source_hold_s -= dt;
-            self.synced = false;
-            self.resumable = false;
+            self.restart_from_robot();
             self.last = None;
             self.stopped = true;
             return Err(self.hold(Some(s), fault::STATE_SOURCE));
         }
         if s.flags & ipc_types::state_flags::STOPPED != 0 {
             // A stop the robot reports lasts until someone resumes it: hold where it is (not a
-            // target from before), and restart from where it is then. A latent kept running
-            // with the feedback would resume ahead of the robot.
+            // target from before), and resume from where the motion stopped when it ends. A
+            // latent kept running with the feedback would resume ahead of the robot.
             self.synced = false;
             self.last = None;
             self.stopped = true;
@@ -743,8 +746,7 @@ impl Controller {
         self.obs.measure(&tool, &mut self.x);
         if self.x.iter().any(|v| !v.is_finite()) {
             // A zero orientation quaternion, for one.
-            self.synced = false;
-            self.resumable = false;
+            self.restart_from_robot();
             return Err(self.hold(Some(s), fault::BAD_STATE));
         }
         if !self.synced {
@@ -765,8 +767,7 @@ impl Controller {
         let t_policy = ipc_types::clock::now_ns();
         if self.policy.tick(&self.x, dt, p, &mut self.x_des).is_err() || self.x_des.iter().any(|v| !v.is_finite()) {
             // A policy that failed restarts from the robot, not from its latent.
-            self.synced = false;
-            self.resumable = false;
+            self.restart_from_robot();
             return Err(self.hold(Some(s), fault::LIMIT));
         }
         self.resumable = true;
