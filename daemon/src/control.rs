@@ -314,8 +314,13 @@ pub struct Controller {
     hold_from_motion: bool,
     held_at: Option<[f64; DOF]>,
     /// While holding, the distance from the nearest accepted start pose on the last tick (rad;
-    /// −1 without a state).
+    /// −1 without a state), and its joint.
     start_distance_rad: f64,
+    start_joint: usize,
+    /// The last state's `state_flags` (0 without one).
+    state_flags: u32,
+    /// The policy has ticked since it was set: its phase is a reading, not its initial value.
+    policy_ran: bool,
     x: Vec<f64>,
     x_des: Vec<f64>,
 }
@@ -345,6 +350,9 @@ impl Controller {
             hold_from_motion: false,
             held_at: None,
             start_distance_rad: -1.0,
+            start_joint: 0,
+            state_flags: 0,
+            policy_ran: false,
             x: vec![0.0; n],
             x_des: vec![0.0; n],
         }
@@ -379,6 +387,28 @@ impl Controller {
     /// the last tick (rad, largest over the joints); −1 while running or without a state.
     pub fn start_distance_rad(&self) -> f64 {
         if self.lifecycle == Lifecycle::Holding { self.start_distance_rad } else { -1.0 }
+    }
+
+    /// The joint of [`Self::start_distance_rad`] (0 = base … 5 = wrist 3).
+    pub fn start_joint(&self) -> usize {
+        self.start_joint
+    }
+
+    /// The lifecycle's settings (what a start accepts).
+    pub fn lifecycle_config(&self) -> &LifecycleConfig {
+        &self.lifecycle_cfg
+    }
+
+    /// The `state_flags` of the last state the controller was given (a control cut, a stop
+    /// the robot reports); 0 on a tick without one.
+    pub fn state_flags(&self) -> u32 {
+        self.state_flags
+    }
+
+    /// The policy's first phase (rad, unwrapped), or None before the policy first ran: until
+    /// then it holds its initial value, which no robot was read for.
+    pub fn phase(&self) -> Option<f64> {
+        self.policy_ran.then(|| self.policy.phase())
     }
 
     /// Asks for the motion to start on the next good state (decided there against the start
@@ -475,6 +505,7 @@ impl Controller {
     /// Replaces the policy; the next good state re-initialises it from the robot.
     pub fn set_policy(&mut self, policy: Box<dyn Policy>) {
         self.policy = policy;
+        self.policy_ran = false;
         self.restart_from_robot();
     }
 
@@ -646,6 +677,7 @@ impl Controller {
     /// The checks a state must pass before the policy sees it: current, well-formed, from one
     /// robot, not stopped. A state that fails one gets the hold it calls for.
     fn admit(&mut self, state: Option<&RobotState>, age_s: f64, dt: f64) -> Result<RobotState, TickOutput> {
+        self.state_flags = state.map(|s| s.flags).unwrap_or(0);
         let Some(s) = state else {
             self.restart_from_robot();
             return Err(self.hold(None, fault::STALE_STATE));
@@ -660,7 +692,7 @@ impl Controller {
         }
         if self.lifecycle == Lifecycle::Holding {
             // Shown while holding whatever the robot reports (a stopped robot too).
-            self.start_distance_rad = self.distance_to_start(&s.q).0;
+            (self.start_distance_rad, self.start_joint) = self.distance_to_start(&s.q);
         }
         // A sequence that runs backwards is a second robot publishing states or a robot that
         // restarted: either way the states are not one robot's. Hold where it is, as for a
@@ -771,6 +803,7 @@ impl Controller {
             return Err(self.hold(Some(s), fault::LIMIT));
         }
         self.resumable = true;
+        self.policy_ran = true;
         let t_ik = ipc_types::clock::now_ns();
         let (encode, decode) = self.policy.graph_ns();
         Ok([encode, (t_ik - t_policy).saturating_sub(encode + decode), decode, 0])

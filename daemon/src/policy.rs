@@ -62,6 +62,11 @@ pub trait Policy: Send {
     fn tick(&mut self, x: &[f64], dt: f64, p: &TickParams, out: &mut [f64]) -> Result<(), EvalError>;
     /// The first phase, unwrapped (rad), for telemetry.
     fn phase(&self) -> f64;
+    /// The first phase's period along the cycle (rad): wrapped to it, the phase is the point
+    /// of the cycle. None for a policy without a phase.
+    fn phase_period(&self) -> Option<f64> {
+        None
+    }
     /// The latent after the last tick's flow and before its feedback, and after both (phases
     /// unwrapped), for introspection; empty for a policy without one.
     fn latents(&self) -> (&[f64], &[f64]) {
@@ -572,6 +577,10 @@ impl Policy for PhaseAmplitudePolicy {
         self.z[0]
     }
 
+    fn phase_period(&self) -> Option<f64> {
+        Some(self.model.cycle().period())
+    }
+
     fn latents(&self) -> (&[f64], &[f64]) {
         (&self.z_flowed, &self.z)
     }
@@ -748,6 +757,10 @@ impl Policy for DmpPolicy {
 
     fn phase(&self) -> f64 {
         self.state.phi
+    }
+
+    fn phase_period(&self) -> Option<f64> {
+        Some(std::f64::consts::TAU)
     }
 
     fn latents(&self) -> (&[f64], &[f64]) {

@@ -22,6 +22,7 @@
 #[cfg(feature = "shm")]
 use iceoryx2::prelude::ZeroCopySend;
 
+pub mod cli;
 pub mod clock;
 #[cfg(feature = "shm")]
 pub mod ports;
@@ -29,7 +30,7 @@ pub mod realtime;
 
 /// Message layout version. Bump on any change to a type below (the layout checks at the end
 /// of this file name the sizes they expect).
-pub const VERSION: u32 = 6;
+pub const VERSION: u32 = 7;
 
 /// A `u32` on the wire that names no variant of the enum it should be.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -662,12 +663,19 @@ impl ControlCommand {
     }
 }
 
-/// A fixed-size UTF-8 text field (no pointers may cross shared memory).
-pub type Text = [u8; 96];
+/// Capacity of a [`Text`], bytes: room for the longest reply a controller gives (a start
+/// refusal that names the joint, its distance, the rule and the fix is about 230), twice over.
+/// `runtime::commands`' tests send every command kind with its extreme values and check that
+/// each reply fits.
+pub const TEXT_LEN: usize = 512;
 
-/// Writes `s` into a [`Text`], truncated at a character boundary.
+/// A fixed-size UTF-8 text field (no pointers may cross shared memory).
+pub type Text = [u8; TEXT_LEN];
+
+/// Writes `s` into a [`Text`], truncated at a character boundary (a reply that would not fit
+/// is a bug the command tests catch; truncating keeps the message valid UTF-8 meanwhile).
 pub fn text(s: &str) -> Text {
-    let mut out = [0u8; 96];
+    let mut out = [0u8; TEXT_LEN];
     let mut end = s.len().min(out.len());
     while !s.is_char_boundary(end) {
         end -= 1;
@@ -828,7 +836,7 @@ pub struct Telemetry {
     pub speed: f64,
     /// Motion scale in use.
     pub scale: f64,
-    /// First phase φ₁ on the last tick, unwrapped, rad.
+    /// First phase φ₁ on the last tick, unwrapped, rad; NaN before the policy first ran.
     pub phase: f64,
     /// Distance of the measured from the desired tool position on the last tick, m (−1: none).
     pub tracking_error: f64,
@@ -848,6 +856,20 @@ pub struct Telemetry {
     /// (the start pose, or where a hold brought the robot to rest), rad, the largest over the
     /// joints; −1 while running or without a robot state.
     pub start_distance_rad: f64,
+    /// The joint (0 = base … 5 = wrist 3) of `start_distance_rad`.
+    pub start_joint: u32,
+    /// The [`state_flags`] of the last robot state (a control cut, a reported stop); 0 without
+    /// one.
+    pub state_flags: u32,
+    /// `[lifecycle] max_start_distance_rad`: a start is taken within this distance, rad.
+    pub max_start_distance_rad: f64,
+    /// While a calibration runs (`calibration` = 1): 0 while it waits for the robot to settle
+    /// onto the cycle, then the fraction of its window measured, (0, 1].
+    pub calibration_progress: f64,
+    /// The period of `phase` along the model's cycle, rad (2π/s′, s′ the decoder's learned
+    /// phase scale): the phase wrapped to it is the point of the cycle, `phase` / it the cycles
+    /// run. 0 for a policy without a phase period (none is known before the first tick).
+    pub phase_period: f64,
     /// Lateness of the loop's wake-ups.
     pub wake_latency: Percentiles,
     /// Tick compute time (state read to target sent).
@@ -1138,7 +1160,8 @@ pub fn layouts() -> Vec<Layout> {
         layout!(Percentiles, "isochron::Percentiles": count, p50, p90, p99, p999, max),
         layout!(Telemetry, "isochron::Telemetry": version, faults, ticks, overruns, rate_hz, mode, policy, feedback_on, lifecycle,
             feedback_gain, speed, scale, phase, tracking_error, lag_source, calibration, lag_s, phase_bias, phase_residual,
-            gain_schedule, start_distance_rad, wake_latency, compute, state_age, stages),
+            gain_schedule, start_distance_rad, start_joint, state_flags, max_start_distance_rad, calibration_progress,
+            phase_period, wake_latency, compute, state_age, stages),
         layout!(CommandReply, "isochron::CommandReply": version, accepted, message, telemetry),
         layout!(TickRecord, "isochron::TickRecord": version, faults, seq, stamp_ns, state_seq, state_age_ns, target_seq, flags,
             latent_dim, obs_dim, phases, speed, scale, gain, latent_flowed, latent, correction, desired, measured, target_q,
@@ -1153,16 +1176,16 @@ pub fn layouts() -> Vec<Layout> {
 /// expected figures are updated, and they sit beside [`VERSION`], which must change with them.
 const _: () = {
     use std::mem::{align_of, size_of};
-    assert!(VERSION == 6, "update the sizes below together with VERSION");
+    assert!(VERSION == 7, "update the sizes below together with VERSION");
     assert!(size_of::<RobotState>() == 264 && align_of::<RobotState>() == 8);
     assert!(size_of::<PdTarget>() == 136 && align_of::<PdTarget>() == 8);
     assert!(size_of::<SimCommand>() == 40 && align_of::<SimCommand>() == 8);
     assert!(size_of::<ControlCommand>() == 24 && align_of::<ControlCommand>() == 8);
     assert!(size_of::<Percentiles>() == 48 && align_of::<Percentiles>() == 8);
-    assert!(size_of::<Telemetry>() == 616 && align_of::<Telemetry>() == 8);
-    assert!(size_of::<CommandReply>() == 8 + 96 + size_of::<Telemetry>());
+    assert!(size_of::<Telemetry>() == 648 && align_of::<Telemetry>() == 8);
+    assert!(size_of::<CommandReply>() == 8 + TEXT_LEN + size_of::<Telemetry>());
     assert!(size_of::<TickRecord>() == 1200 && align_of::<TickRecord>() == 8);
-    assert!(size_of::<CommandRecord>() == 144 && align_of::<CommandRecord>() == 8);
+    assert!(size_of::<CommandRecord>() == 48 + TEXT_LEN && align_of::<CommandRecord>() == 8);
     assert!(size_of::<RunManifest>() == 24 + MANIFEST_TEXT + 64 && align_of::<RunManifest>() == 8);
     assert!(size_of::<RecordProgress>() == 32 && align_of::<RecordProgress>() == 8);
 };
@@ -1239,9 +1262,9 @@ mod tests {
 
     #[test]
     fn text_truncates_on_char_boundaries() {
-        let long = "é".repeat(80);
+        let long = "é".repeat(TEXT_LEN);
         let t = text(&long);
-        assert_eq!(text_str(&t).chars().count(), 48);
+        assert_eq!(text_str(&t).chars().count(), TEXT_LEN / 2);
         assert_eq!(text_str(&text("refused: speed 3 > 2")), "refused: speed 3 > 2");
     }
 }

@@ -9,7 +9,7 @@ on the same service. ``tests/test_layouts.py`` checks every size and field offse
 import ctypes
 
 #: Message layout version (``ipc_types::VERSION``).
-VERSION = 6
+VERSION = 7
 #: Joints of the UR5e.
 DOF = 6
 #: Capacity of a tick record's latent and observation arrays.
@@ -17,6 +17,8 @@ MAX_LATENT = 32
 MAX_OBS = 12
 #: Capacity of a manifest's config text.
 MANIFEST_TEXT = 8192
+#: Capacity of a reply's text (``ipc_types::TEXT_LEN``).
+TEXT_LEN = 512
 
 _f64 = ctypes.c_double
 _u32 = ctypes.c_uint32
@@ -125,6 +127,11 @@ class Telemetry(_Message):
         ("phase_residual", _f64),
         ("gain_schedule", _f64),
         ("start_distance_rad", _f64),
+        ("start_joint", _u32),
+        ("state_flags", _u32),
+        ("max_start_distance_rad", _f64),
+        ("calibration_progress", _f64),
+        ("phase_period", _f64),
         ("wake_latency", Percentiles),
         ("compute", Percentiles),
         ("state_age", Percentiles),
@@ -135,7 +142,7 @@ class Telemetry(_Message):
 class CommandReply(_Message):
     """The controller's answer to a :class:`ControlCommand`."""
 
-    _fields_ = [("version", _u32), ("accepted", _u32), ("message", ctypes.c_uint8 * 96), ("telemetry", Telemetry)]
+    _fields_ = [("version", _u32), ("accepted", _u32), ("message", ctypes.c_uint8 * TEXT_LEN), ("telemetry", Telemetry)]
 
 
 class TickRecord(_Message):
@@ -185,7 +192,7 @@ class CommandRecord(_Message):
         ("seq", _u64),
         ("stamp_ns", _u64),
         ("command", ControlCommand),
-        ("message", ctypes.c_uint8 * 96),
+        ("message", ctypes.c_uint8 * TEXT_LEN),
     ]
 
 

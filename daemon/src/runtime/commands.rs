@@ -69,6 +69,13 @@ fn within(v: f64, (lo, hi): (f64, f64)) -> bool {
     v.is_finite() && v >= lo && v <= hi
 }
 
+/// A value as a reply shows it: as written where that is short, else in exponent form (1e308
+/// written out is 309 digits).
+fn shown(v: f64) -> String {
+    let plain = format!("{v}");
+    if plain.len() <= 16 { plain } else { format!("{v:e}") }
+}
+
 impl Commands {
     /// The command side of a loop starting with `params` and `policy`, whose starts accept a
     /// robot within `max_start_distance_rad` of a start pose.
@@ -79,15 +86,25 @@ impl Commands {
     /// Validates `cmd` and decides what it does. Changes nothing: see [`Self::carried_out`].
     pub fn decide(&self, cmd: &ControlCommand) -> Decision {
         if cmd.version != ipc_types::VERSION {
-            return Decision::refuse(format!("message version {} is not {}", cmd.version, ipc_types::VERSION));
+            return Decision::refuse(format!(
+                "refused: message version {} is not this isochrond's {}: use the isochronctl (or client) of the \
+                 daemon's build",
+                cmd.version,
+                ipc_types::VERSION
+            ));
         }
         let v = cmd.value;
-        let out_of =
-            |what: &str, (lo, hi): (f64, f64)| Decision::refuse(format!("refused: {what} {v} is outside [{lo}, {hi}]"));
+        let out_of = |what: &str, (lo, hi): (f64, f64)| {
+            Decision::refuse(format!("refused: {what} {} is outside [{lo}, {hi}]; give a value within it", shown(v)))
+        };
         let params = |p: TickParams, what: String| Decision::accept(Action::Loop(Update::Params(p)), what);
         let kind = match cmd.kind() {
             Ok(k) => k,
-            Err(e) => return Decision::refuse(format!("refused: {e}")),
+            Err(e) => {
+                return Decision::refuse(format!(
+                    "refused: {e}: this isochrond does not know the command (a client of a newer build?)"
+                ));
+            }
         };
         match kind {
             ControlKind::Status => Decision::accept(Action::Reply, "status".into()),
@@ -96,33 +113,39 @@ impl Commands {
                     return out_of("anomaly duration (s)", ANOMALY_S);
                 }
                 if !(cmd.at.is_finite() && cmd.at >= 0.0) {
-                    return Decision::refuse(format!("refused: anomaly start time {} is not a time", cmd.at));
+                    return Decision::refuse(format!(
+                        "refused: anomaly start time {} s is not a time: give the simulated time, 0 or more (0: now)",
+                        shown(cmd.at)
+                    ));
                 }
                 let c = SimCommand::new(SimCommandKind::ControlCut, [v, cmd.at, 0.0, 0.0]);
-                Decision::accept(Action::Sim(c), format!("control cut of {v} s"))
+                Decision::accept(Action::Sim(c), format!("control cut of {} s", shown(v)))
             }
             ControlKind::ForceNoise => {
                 if !within(v, NOISE_N) {
                     return out_of("force noise σ (N)", NOISE_N);
                 }
                 let c = SimCommand::new(SimCommandKind::ForceNoise, [v, NOISE_RATE_HZ, 0.0, 0.0]);
-                Decision::accept(Action::Sim(c), format!("force noise σ = {v} N"))
+                Decision::accept(Action::Sim(c), format!("force noise σ = {} N", shown(v)))
             }
             ControlKind::SlowMotion => {
                 if !within(v, SPEED) {
                     return out_of("speed factor", SPEED);
                 }
-                params(TickParams { speed: v, ..self.params }, format!("speed factor {v}"))
+                params(TickParams { speed: v, ..self.params }, format!("speed factor {}", shown(v)))
             }
             ControlKind::Reshape => {
                 if !within(v, SCALE) {
                     return out_of("scale", SCALE);
                 }
-                params(TickParams { scale: v, ..self.params }, format!("scale {v}"))
+                params(TickParams { scale: v, ..self.params }, format!("scale {}", shown(v)))
             }
             ControlKind::Feedback => {
                 if v != 0.0 && v != 1.0 {
-                    return Decision::refuse(format!("refused: feedback takes 1 (on) or 0 (off), not {v}"));
+                    return Decision::refuse(format!(
+                        "refused: feedback takes 1 (on) or 0 (off), not {}: isochronctl feedback on|off",
+                        shown(v)
+                    ));
                 }
                 let on = v == 1.0;
                 params(
@@ -135,7 +158,11 @@ impl Commands {
                     return out_of("feedback gain (1/s)", GAIN_RANGE);
                 }
                 if !self.policy.has_feedback() {
-                    return Decision::refuse(format!("refused: the {} policy has no feedback gain", self.policy));
+                    return Decision::refuse(format!(
+                        "refused: the {} policy has no feedback gain; the phase_amplitude policy has (policy in \
+                         the daemon config, or isochrond --policy)",
+                        self.policy
+                    ));
                 }
                 // The loop rescales the configured gains (uniform or scaled) and keeps φ_ff and
                 // the schedule.
@@ -143,10 +170,13 @@ impl Commands {
                     let params = TickParams { feedback: true, ..self.params };
                     return Decision::accept(
                         Action::Loop(Update::FeedbackOn { params, gain: v }),
-                        format!("feedback on, gain {v} 1/s (shape and φ_ff kept)"),
+                        format!("feedback on, gain {} 1/s (shape and φ_ff kept)", shown(v)),
                     );
                 }
-                Decision::accept(Action::Loop(Update::Gain(v)), format!("feedback gain {v} 1/s (shape and φ_ff kept)"))
+                Decision::accept(
+                    Action::Loop(Update::Gain(v)),
+                    format!("feedback gain {} 1/s (shape and φ_ff kept)", shown(v)),
+                )
             }
             ControlKind::Start => self.decide_start(),
             ControlKind::Hold => {
@@ -160,12 +190,14 @@ impl Commands {
                 }
                 if !self.policy.has_feedback() {
                     return Decision::refuse(format!(
-                        "refused: the {} policy has no feedback to calibrate",
+                        "refused: the {} policy has no feedback to calibrate; the phase_amplitude policy has",
                         self.policy
                     ));
                 }
                 if self.telemetry.calibration == 1 {
-                    return Decision::refuse("refused: a calibration is already running".into());
+                    return Decision::refuse(
+                        "refused: a calibration is already running; `isochronctl status` shows its progress".into(),
+                    );
                 }
                 Decision::accept(
                     Action::Loop(Update::Calibrate),
@@ -179,7 +211,7 @@ impl Commands {
     /// or with the robot too far from the start pose.
     fn decide_start(&self) -> Decision {
         if self.telemetry.lifecycle() == Ok(Lifecycle::Running) {
-            return Decision::refuse("refused: the motion is already running".into());
+            return Decision::refuse("refused: the motion is already running (`isochronctl hold` stops it)".into());
         }
         let d = self.telemetry.start_distance_rad;
         if self.telemetry.ticks == 0 || d < 0.0 {
@@ -196,9 +228,12 @@ impl Commands {
         }
         let max = self.max_start_distance_rad;
         if d > max {
+            let joint = self.telemetry.start_joint as usize;
+            let name = ur5e::UR5E.joints.get(joint).map(|j| j.name).unwrap_or("unknown");
             return Decision::refuse(format!(
-                "refused: the robot is {d:.3} rad from the start pose (lifecycle.max_start_distance_rad = \
-                 {max}); bring it there first"
+                "refused: joint {joint} ({name}) is {d:.3} rad from the start pose, or from where a hold left the \
+                 robot (lifecycle.max_start_distance_rad = {max} rad): move the robot there first (by hand, the \
+                 teach pendant, or ur5e-sim's start), or raise max_start_distance_rad"
             ));
         }
         Decision::accept(Action::Loop(Update::Start), "start: the motion starts from where the robot is".into())
@@ -255,7 +290,7 @@ mod tests {
             assert!(d.action.is_none() && d.message.contains(range), "{kind:?}: {}", d.message);
         }
         let d = c.decide(&ControlCommand { kind: 42, ..ControlCommand::new(ControlKind::Status, 0.0) });
-        assert_eq!(d.message, "refused: unknown ControlKind 42");
+        assert!(d.message.starts_with("refused: unknown ControlKind 42: "), "{}", d.message);
         let d = c.decide(&ControlCommand { version: 1, ..ControlCommand::new(ControlKind::Status, 0.0) });
         assert!(d.action.is_none() && d.message.contains("version 1"), "{}", d.message);
     }
@@ -317,8 +352,14 @@ mod tests {
         assert!(d.action.is_none() && d.message.contains("no robot state yet"), "{}", d.message);
         c.telemetry.ticks = 10;
         c.telemetry.start_distance_rad = 0.35;
+        c.telemetry.start_joint = 2;
         let d = c.decide(&start);
-        assert!(d.action.is_none() && d.message.contains("0.350 rad from the start pose"), "{}", d.message);
+        assert!(
+            d.action.is_none() && d.message.contains("joint 2 (elbow) is 0.350 rad from the start pose"),
+            "{}",
+            d.message
+        );
+        assert!(d.message.contains("max_start_distance_rad = 0.2 rad") && d.message.contains("move the robot"));
         let d = c.decide(&ControlCommand::new(ControlKind::Calibrate, 0.0));
         assert!(d.action.is_none() && d.message.contains("holding"), "{}", d.message);
         c.telemetry.start_distance_rad = 0.05;
@@ -337,6 +378,64 @@ mod tests {
             let d = c.decide(&ControlCommand::new(ControlKind::Hold, 0.0));
             assert!(matches!(d.action, Some(Action::Loop(Update::Hold))), "{}", d.message);
         }
+    }
+
+    /// Every command kind, with the extreme values a client can send, in every state the
+    /// controller can be in: each reply is whole (fits a reply's text) and a 1e308 is not
+    /// written out in 309 digits.
+    #[test]
+    fn every_reply_fits_whole() {
+        let values = [
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::MAX,
+            f64::MIN,
+            -f64::MIN_POSITIVE,
+            -0.0,
+            0.0,
+            1.0,
+            0.1234567890123456,
+            -1e-300,
+        ];
+        let mut longest = String::new();
+        let mut replies = 0;
+        for policy in PolicyKind::ALL {
+            for lifecycle in Lifecycle::ALL {
+                for (ticks, distance, joint) in [(0, -1.0, 0), (10, 0.05, 0), (10, 0.999, 5), (10, 0.999, u32::MAX)] {
+                    for (faults, calibration) in [(0, 0), (ipc_types::fault::ROBOT_STOPPED, 1), (0, 3)] {
+                        let mut c = Commands::new(TickParams::default(), *policy, 0.2);
+                        c.telemetry = Telemetry {
+                            lifecycle: (*lifecycle).into(),
+                            ticks,
+                            start_distance_rad: distance,
+                            start_joint: joint,
+                            faults,
+                            calibration,
+                            ..Telemetry::default()
+                        };
+                        let kinds = ControlKind::ALL.iter().map(|k| u32::from(*k)).chain([0, 42, u32::MAX]);
+                        for kind in kinds {
+                            for (v, at) in values.iter().flat_map(|v| values.iter().map(move |a| (*v, *a))) {
+                                for version in [ipc_types::VERSION, 0, u32::MAX] {
+                                    let cmd = ControlCommand { version, kind, value: v, at };
+                                    let m = c.decide(&cmd).message;
+                                    replies += 1;
+                                    if m.len() > longest.len() {
+                                        longest = m;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        println!("{replies} replies, the longest {} bytes: {longest}", longest.len());
+        assert!(longest.len() <= ipc_types::TEXT_LEN, "{} bytes: {longest}", longest.len());
+        assert_eq!(ipc_types::text_str(&ipc_types::text(&longest)), longest, "whole through the wire's text");
+        let d = commands(PolicyKind::PhaseAmplitude).decide(&ControlCommand::new(ControlKind::SlowMotion, 1e308));
+        assert!(d.message.contains("1e308 is outside [0.1, 2]"), "{}", d.message);
     }
 
     #[test]

@@ -559,7 +559,7 @@ impl Loop {
         if c.overruns_window > 0 {
             t.faults |= fault::OVERRUN;
         }
-        t.phase = out.phase;
+        t.phase = self.step.controller.phase().unwrap_or(f64::NAN);
         let d: f64 = (0..3).map(|a| (out.desired_pos[a] - out.measured_pos[a]).powi(2)).sum::<f64>().sqrt();
         t.tracking_error = if d.is_finite() { d } else { -1.0 };
         send(events, Event::Telemetry(t));
@@ -654,6 +654,14 @@ impl Loop {
             feedback_on: self.step.params.feedback as u32,
             lifecycle: self.step.controller.lifecycle().into(),
             start_distance_rad: self.step.controller.start_distance_rad(),
+            start_joint: self.step.controller.start_joint() as u32,
+            state_flags: self.step.controller.state_flags(),
+            max_start_distance_rad: self.step.controller.lifecycle_config().max_start_distance_rad,
+            calibration_progress: match fb.map(|f| f.calibration) {
+                Some(crate::feedback::CalibrationState::Running { progress }) => progress,
+                _ => 0.0,
+            },
+            phase_period: self.step.controller.policy().phase_period().unwrap_or(0.0),
             feedback_gain: fb.map(|f| f.gain).unwrap_or(0.0),
             lag_source: fb.map(|f| f.lag_source as u32).unwrap_or(0),
             calibration: fb.map(|f| f.calibration.code()).unwrap_or(0),

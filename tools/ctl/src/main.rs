@@ -1,7 +1,7 @@
 //! `isochronctl`: operate isochrond from the shell, record, export and replay runs, and run the
 //! one-command demo.
 //!
-//! Exit codes: 0 done, 1 error, 2 usage, 3 the daemon is not running, 4 command refused, 5 a
+//! Exit status: 0 done, 1 error, 2 usage, 3 the daemon is not running, 4 command refused, 5 a
 //! replay that does not match its recording, 6 a replay that matched until it had to stop.
 
 mod client;
@@ -16,8 +16,9 @@ use std::time::{Duration, Instant};
 
 use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
 use ipc_types::ports::RequestError;
-use ipc_types::{CommandReply, ControlKind, Lifecycle, PolicyKind, Telemetry, text_str};
-use isochron::feedback::{CalibrationState, LagSource};
+use ipc_types::{CommandReply, ControlKind, Lifecycle, PolicyKind, Telemetry, cli, text_str};
+use isochron::feedback::{CalibrationState, GAIN_RANGE, LagSource};
+use isochron::runtime::commands::{NOISE_N, SCALE, SPEED};
 
 use crate::client::Client;
 
@@ -26,7 +27,7 @@ use crate::client::Client;
     name = "isochronctl",
     version,
     about = "Control the isochrond daemon over iceoryx2, record and replay runs, or run the demo",
-    after_help = "Exit codes: 0 done, 1 error, 2 usage, 3 the daemon is not running, 4 command refused, 5 a replay \
+    after_help = "Exit status: 0 done, 1 error, 2 usage, 3 the daemon is not running, 4 command refused, 5 a replay \
                   that does not match its recording, 6 a replay that matched everything it compared but had to \
                   stop early (a SIGHUP reload, a lost tick)."
 )]
@@ -36,8 +37,8 @@ struct Cli {
     /// Print the reply as JSON.
     #[arg(long, global = true)]
     json: bool,
-    /// Seconds to wait for the daemon.
-    #[arg(long, global = true, default_value_t = 2.0)]
+    /// How long to wait for the daemon: a duration (2, 500ms, 1min), above 0, at most 1e6 s.
+    #[arg(long, global = true, default_value = "2", value_parser = cli::positive_seconds, allow_negative_numbers = true)]
     timeout: f64,
 }
 
@@ -53,9 +54,15 @@ enum Command {
     Status,
     /// Jitter percentiles (wake-up lateness, tick compute, state age).
     Stats,
-    /// Wait until isochrond answers (it is configured and its loop runs), up to --timeout:
-    /// exit 0 when it does, 3 when it does not. For scripts that start it.
-    Wait,
+    /// Wait until isochrond's loop answers (configured, ticking, its first snapshot sent: what
+    /// `status` then shows), up to --timeout: exit 0 when it does, 3 when it does not. For
+    /// scripts that start it.
+    Wait {
+        /// Also wait until a start would be taken now (a robot state within the start pose's
+        /// distance, no reported stop) or the motion runs; exit 4 if not by --timeout.
+        #[arg(long)]
+        ready: bool,
+    },
     /// Start the motion from where the robot is (or again after `hold`), with the gentle resume
     /// of a cut; refused unless the robot is near the start pose or where a hold left it. Waits
     /// until the daemon runs.
@@ -66,29 +73,34 @@ enum Command {
     /// Cut control for a while (the simulator keeps its last target): e.g. --duration 6s.
     /// Simulator only: a real robot ignores it.
     Anomaly {
-        #[arg(long, value_parser = parse_seconds)]
+        /// How long the cut lasts: a duration (6s, 500ms, 1.5), within [0, 60] s.
+        #[arg(long, value_parser = cli::seconds, allow_negative_numbers = true)]
         duration: f64,
     },
     /// Scale the phase speed (0.1–2).
     Slow {
-        #[arg(long)]
+        #[arg(long, value_parser = cli::number, allow_negative_numbers = true,
+              help = format!("The phase-speed factor, within [{}, {}] (1: the demonstrated tempo)", SPEED.0, SPEED.1))]
         factor: f64,
     },
     /// Scale the motion about the cycle's centre (0.2–1.5).
     Reshape {
-        #[arg(long)]
+        #[arg(long, value_parser = cli::number, allow_negative_numbers = true,
+              help = format!("The motion's scale about the cycle's centre, within [{}, {}] (1: as demonstrated)", SCALE.0, SCALE.1))]
         scale: f64,
     },
     /// Interactive feedback on or off; on optionally with a new gain g (1/s), in one request
     /// (a refused gain changes nothing).
     Feedback {
         state: OnOff,
-        #[arg(long)]
+        #[arg(long, value_parser = cli::number, allow_negative_numbers = true,
+              help = format!("With `on`: the full feedback gain g, 1/s, within [{}, {}]", GAIN_RANGE.0, GAIN_RANGE.1))]
         gain: Option<f64>,
     },
     /// Gaussian force noise at the tool, σ in N (0 stops it). Simulator only.
     Noise {
-        #[arg(long)]
+        #[arg(long, value_parser = cli::number, allow_negative_numbers = true,
+              help = format!("The noise's standard deviation σ, N, within [{}, {}] (0 stops it)", NOISE_N.0, NOISE_N.1))]
         sigma: f64,
     },
     /// Measure the feedback's lag τ on the running robot (feedback held off for about one
@@ -125,24 +137,11 @@ enum Command {
     Soak(soak::SoakArgs),
 }
 
-pub(crate) fn parse_seconds(s: &str) -> Result<f64, String> {
-    let t = s.trim();
-    let (num, mult) = if let Some(v) = t.strip_suffix("ms") {
-        (v, 1e-3)
-    } else if let Some(v) = t.strip_suffix("min") {
-        (v, 60.0)
-    } else if let Some(v) = t.strip_suffix('h') {
-        (v, 3600.0)
-    } else if let Some(v) = t.strip_suffix('s') {
-        (v, 1.0)
-    } else {
-        (t, 1.0)
-    };
-    num.trim()
-        .parse::<f64>()
-        .map(|v| v * mult)
-        .map_err(|_| format!("'{s}' is not a duration like 6s, 500ms, 10min or 1h"))
-}
+/// Arguments that parse one by one but do not fit together (a demo's cut past its end): exit
+/// 2, as for any other usage error.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub(crate) struct UsageError(pub String);
 
 fn print_json(v: &impl serde::Serialize) -> anyhow::Result<ExitCode> {
     println!("{}", serde_json::to_string_pretty(v)?);
@@ -183,16 +182,83 @@ fn calibration_name(t: &Telemetry) -> &'static str {
     CalibrationState::name_of_code(t.calibration)
 }
 
-/// The lifecycle line of the status: running, or holding and whether a start would be taken.
+/// The joint's name (0 = base … 5 = wrist 3).
+fn joint_name(j: u32) -> &'static str {
+    ur5e::UR5E.joints.get(j as usize).map(|j| j.name).unwrap_or("unknown joint")
+}
+
+/// The lifecycle line of the status: running (and what the robot reports while it does), or
+/// holding and what a start would do now.
 fn lifecycle_text(t: &Telemetry) -> String {
+    use ipc_types::state_flags::{CONTROL_CUT, STOPPED};
+    let stopped = t.faults & ipc_types::fault::ROBOT_STOPPED != 0 || t.state_flags & STOPPED != 0;
+    let stop_names = || ipc_types::state_flags::names(t.state_flags & STOPPED).join(", ");
     match t.lifecycle() {
+        Ok(Lifecycle::Running) if stopped => format!(
+            "running, the robot reports a stop ({}): its position is held, and the motion goes on when the stop is \
+             cleared",
+            stop_names()
+        ),
+        Ok(Lifecycle::Running) if t.state_flags & CONTROL_CUT != 0 => {
+            "running, control cut: the robot does not follow targets; the feedback holds the phase until it does".into()
+        }
         Ok(Lifecycle::Running) => "running".into(),
-        Ok(Lifecycle::Holding) if t.start_distance_rad < 0.0 => "holding, no recent robot state".into(),
+        Ok(Lifecycle::Holding) if t.start_distance_rad < 0.0 => {
+            "holding, no recent robot state: a start would be refused until the robot (ur5e-sim, the RTDE bridge) \
+             publishes states"
+                .into()
+        }
+        Ok(Lifecycle::Holding) if stopped => format!(
+            "holding, the robot reports a stop ({}): a start would be refused; clear the stop first",
+            stop_names()
+        ),
+        Ok(Lifecycle::Holding) if t.start_distance_rad > t.max_start_distance_rad => format!(
+            "holding: joint {} ({}) is {:.3} rad from the start pose (or where it was held), beyond \
+             max_start_distance_rad = {} rad: a start would be refused; move the robot there first",
+            t.start_joint,
+            joint_name(t.start_joint),
+            t.start_distance_rad,
+            t.max_start_distance_rad
+        ),
         Ok(Lifecycle::Holding) => format!(
-            "holding: the robot is {:.3} rad from the start pose (or where it was held); `isochronctl start` starts the motion",
-            t.start_distance_rad
+            "holding: the robot is {:.3} rad from the start pose (or where it was held), within {} rad; \
+             `isochronctl start` starts the motion",
+            t.start_distance_rad, t.max_start_distance_rad
         ),
         Err(_) => "lifecycle unknown".into(),
+    }
+}
+
+/// The feedback's state: on, off, or on but held off by a running calibration.
+fn feedback_text(t: &Telemetry) -> &'static str {
+    match (t.feedback_on == 1, t.calibration == 1) {
+        (true, true) => "on, held off while the calibration measures",
+        (true, false) => "on",
+        (false, _) => "off",
+    }
+}
+
+/// The phase as a point of the cycle (wrapped) and the cycles run, or none before the first
+/// start.
+fn phase_text(t: &Telemetry) -> String {
+    if !t.phase.is_finite() {
+        return "no phase yet (the motion has not run)".into();
+    }
+    if t.phase_period > 0.0 {
+        let cycles = (t.phase / t.phase_period).floor();
+        let wrapped = t.phase - cycles * t.phase_period;
+        format!("phase {wrapped:.3} of {:.3} rad, cycle {cycles:.0}", t.phase_period)
+    } else {
+        format!("phase {:.3} rad", t.phase)
+    }
+}
+
+/// The calibration's state, with what a running one is doing.
+fn calibration_text(t: &Telemetry) -> String {
+    match t.calibration {
+        1 if t.calibration_progress <= 0.0 => "running (waiting for the robot to settle onto the cycle)".into(),
+        1 => format!("running ({:.0} % of its window measured)", t.calibration_progress * 100.0),
+        _ => calibration_name(t).into(),
     }
 }
 
@@ -208,7 +274,7 @@ fn status_text(t: &Telemetry) -> String {
         "no tracking error (the last tick held the robot or had no state)".into()
     };
     let mut s = format!(
-        "{}\npolicy {}, {} mode, rate {:.0} Hz, {} ticks, {} overruns, faults: {}\nfeedback {}, speed {}, scale {}\nphase {:.3} rad, {tracking}",
+        "{}\npolicy {}, {} mode, rate {:.0} Hz, {} ticks, {} overruns, faults: {}\nfeedback {}, speed {}, scale {}\n{}, {tracking}",
         lifecycle_text(t),
         policy_name(t),
         t.mode().map(|m| m.name()).unwrap_or("unknown"),
@@ -216,22 +282,25 @@ fn status_text(t: &Telemetry) -> String {
         t.ticks,
         t.overruns,
         if faults.is_empty() { "none".to_string() } else { faults.join(", ") },
-        if t.feedback_on == 1 { "on" } else { "off" },
+        feedback_text(t),
         t.speed,
         t.scale,
-        t.phase,
+        phase_text(t),
     );
     if t.policy().is_ok_and(PolicyKind::has_feedback) {
-        s += &format!(
-            "\ngain g = {} 1/s (schedule now ×{:.2}), lag τ = {:.0} ms ({}), phase bias {:+.3} rad, residual {:+.3} rad; calibration {}",
-            t.feedback_gain,
-            t.gain_schedule,
-            t.lag_s * 1e3,
-            lag_source(t),
-            t.phase_bias,
-            t.phase_residual,
-            calibration_name(t)
-        );
+        s += &format!("\ngain g = {} 1/s (schedule now ×{:.2}), ", t.feedback_gain, t.gain_schedule);
+        if LagSource::from_u32(t.lag_source) == Some(LagSource::None) {
+            s += &format!("lag τ not known yet; calibration {}", calibration_text(t));
+        } else {
+            s += &format!(
+                "lag τ = {:.0} ms ({}), phase bias {:+.3} rad, residual {:+.3} rad; calibration {}",
+                t.lag_s * 1e3,
+                lag_source(t),
+                t.phase_bias,
+                t.phase_residual,
+                calibration_text(t)
+            );
+        }
     }
     s
 }
@@ -267,9 +336,16 @@ fn main() -> ExitCode {
         _ => None,
     };
     if let Some((name, result)) = offline {
-        return result.unwrap_or_else(|e| {
-            eprintln!("isochronctl {name}: error: {e:#}");
-            ExitCode::from(1)
+        return result.unwrap_or_else(|e| match e.downcast_ref::<UsageError>() {
+            // The arguments parsed one by one but do not fit together: a usage error, as clap's.
+            Some(UsageError(why)) => {
+                eprintln!("isochronctl {name}: error: {why}");
+                ExitCode::from(2)
+            }
+            None => {
+                eprintln!("isochronctl {name}: error: {e:#}");
+                ExitCode::from(1)
+            }
         });
     }
     match run(&cli) {
@@ -286,7 +362,7 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
-    let timeout = Duration::from_secs_f64(cli.timeout.max(0.05));
+    let timeout = Duration::from_secs_f64(cli.timeout);
     let (kind, value) = match &cli.command {
         Command::Demo(_)
         | Command::Soak(_)
@@ -298,7 +374,7 @@ fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
         | Command::Services => {
             unreachable!("handled in main")
         }
-        Command::Status | Command::Stats | Command::Wait => (ControlKind::Status, 0.0),
+        Command::Status | Command::Stats | Command::Wait { .. } => (ControlKind::Status, 0.0),
         Command::Anomaly { duration } => (ControlKind::Anomaly, *duration),
         Command::Slow { factor } => (ControlKind::SlowMotion, *factor),
         Command::Reshape { scale } => (ControlKind::Reshape, *scale),
@@ -311,6 +387,9 @@ fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
         Command::Hold => (ControlKind::Hold, 0.0),
     };
     let client = Client::new()?;
+    if let Command::Wait { ready } = &cli.command {
+        return wait(&client, *ready, timeout, cli.json);
+    }
     if let Command::Start = &cli.command {
         // A daemon that is starting has not measured the robot yet: wait (up to --timeout) for
         // a snapshot that has, so that a script may start it right after launching it.
@@ -385,10 +464,56 @@ fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
         (_, true) => print_reply(&reply, true),
         (Command::Status, false) => println!("{}", status_text(&reply.telemetry)),
         (Command::Stats, false) => println!("{}", stats_text(&reply.telemetry)),
-        (Command::Wait, false) => println!("isochrond is running"),
         _ => print_reply(&reply, false),
     }
     Ok(if reply.accepted == 1 { ExitCode::SUCCESS } else { ExitCode::from(4) })
+}
+
+/// Whether a start would be taken now: a robot state near a start pose, no reported stop.
+fn startable(t: &Telemetry) -> bool {
+    t.lifecycle() == Ok(Lifecycle::Holding)
+        && t.start_distance_rad >= 0.0
+        && t.start_distance_rad <= t.max_start_distance_rad
+        && t.faults & ipc_types::fault::ROBOT_STOPPED == 0
+}
+
+/// `wait`: polls until the loop's first snapshot has reached the command side (every `status`
+/// after this shows it), and with `ready` until a start would be taken or the motion runs.
+fn wait(client: &Client, ready: bool, timeout: Duration, json: bool) -> Result<ExitCode, RequestError> {
+    let since = Instant::now();
+    loop {
+        // Each request waits at most what is left of --timeout, so that the whole wait does too.
+        let left = timeout.saturating_sub(since.elapsed()).max(Duration::from_millis(50));
+        let reply = match client.request(ControlKind::Status, 0.0, left) {
+            Ok(r) => Some(r),
+            Err(RequestError::NoReply { .. }) if since.elapsed() < timeout => None,
+            Err(e) => return Err(e),
+        };
+        if let Some(r) = &reply {
+            let t = &r.telemetry;
+            let running = t.lifecycle() == Ok(Lifecycle::Running);
+            let answered = t.ticks > 0;
+            if answered && (!ready || running || startable(t)) {
+                if json {
+                    print_reply(r, true);
+                } else if ready {
+                    println!("isochrond is ready: {}", lifecycle_text(t));
+                } else {
+                    println!("isochrond is running its loop: {}", lifecycle_text(t));
+                }
+                return Ok(ExitCode::SUCCESS);
+            }
+            if since.elapsed() >= timeout {
+                if !answered {
+                    eprintln!("isochronctl: isochrond answers but its loop has sent no snapshot within {timeout:?}");
+                    return Ok(ExitCode::from(3));
+                }
+                eprintln!("isochronctl: not ready within {timeout:?}: {}", lifecycle_text(t));
+                return Ok(ExitCode::from(4));
+            }
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
 
 #[cfg(test)]
@@ -409,15 +534,56 @@ mod tests {
         assert!(text.contains("no tracking error") && !text.contains("-1000"), "{text}");
         let t = Telemetry { ticks: 10, tracking_error: 0.0123, ..Default::default() };
         assert!(status_text(&t).contains("faults: none") && status_text(&t).contains("12.3 mm"));
-        let t = Telemetry { ticks: 10, lifecycle: Lifecycle::Holding.into(), start_distance_rad: 0.0123, ..t };
-        assert!(
-            status_text(&t).starts_with("holding: the robot is 0.012 rad from the start pose"),
-            "{}",
-            status_text(&t)
-        );
+        let t = Telemetry {
+            ticks: 10,
+            lifecycle: Lifecycle::Holding.into(),
+            start_distance_rad: 0.0123,
+            max_start_distance_rad: 0.2,
+            phase: f64::NAN,
+            ..t
+        };
+        let text = status_text(&t);
+        assert!(text.starts_with("holding: the robot is 0.012 rad from the start pose"), "{text}");
+        assert!(text.contains("`isochronctl start` starts the motion") && text.contains("no phase yet"), "{text}");
+        let far = Telemetry { start_distance_rad: 0.5, start_joint: 2, ..t };
+        let text = status_text(&far);
+        assert!(text.contains("joint 2 (elbow) is 0.500 rad") && text.contains("a start would be refused"), "{text}");
+        assert!(!text.contains("`isochronctl start` starts"), "{text}");
+        let stopped = Telemetry { faults: ipc_types::fault::ROBOT_STOPPED, ..t };
+        assert!(status_text(&stopped).contains("a start would be refused; clear the stop"));
         let t = Telemetry { start_distance_rad: -1.0, ..t };
         assert!(status_text(&t).starts_with("holding, no recent robot state"), "{}", status_text(&t));
         let t = Telemetry { lifecycle: Lifecycle::Running.into(), ..t };
         assert!(status_text(&t).starts_with("running\n"), "{}", status_text(&t));
+        let cut = Telemetry { state_flags: ipc_types::state_flags::CONTROL_CUT, ..t };
+        assert!(status_text(&cut).starts_with("running, control cut"), "{}", status_text(&cut));
+    }
+
+    #[test]
+    fn the_status_shows_no_placeholder_as_a_measurement() {
+        let t = Telemetry {
+            ticks: 10,
+            policy: PolicyKind::PhaseAmplitude.into(),
+            lifecycle: Lifecycle::Running.into(),
+            feedback_on: 1,
+            calibration: 1,
+            phase: 4.0 * std::f64::consts::TAU + 1.0,
+            phase_period: std::f64::consts::TAU,
+            ..Default::default()
+        };
+        let text = status_text(&t);
+        assert!(text.contains("feedback on, held off while the calibration measures"), "{text}");
+        assert!(text.contains("phase 1.000 of 6.283 rad, cycle 4"), "{text}");
+        assert!(text.contains("lag τ not known yet; calibration running (waiting for the robot to settle"), "{text}");
+        assert!(!text.contains("τ = 0 ms") && !text.contains("bias"), "{text}");
+        let t = Telemetry { calibration: 2, lag_source: 2, lag_s: 0.2, calibration_progress: 0.0, ..t };
+        let text = status_text(&t);
+        assert!(text.contains("feedback on,") && text.contains("lag τ = 200 ms (calibrated)"), "{text}");
+    }
+
+    #[test]
+    fn every_numeric_option_parses_safely() {
+        let problems = ipc_types::cli::problems(&Cli::command());
+        assert!(problems.is_empty(), "{problems:#?}");
     }
 }

@@ -20,8 +20,9 @@ pub struct RecordArgs {
     /// The MCAP file to write.
     #[arg(long, default_value = "run.mcap")]
     pub out: PathBuf,
-    /// Stop after this long (e.g. 60s); default: on SIGINT/SIGTERM.
-    #[arg(long, value_parser = crate::parse_seconds)]
+    /// Stop after this long: a duration (60s, 10min, 1.5), at most 1e6 s; default: on
+    /// SIGINT/SIGTERM.
+    #[arg(long, value_parser = ipc_types::cli::seconds, allow_negative_numbers = true)]
     pub duration: Option<f64>,
 }
 
@@ -48,8 +49,9 @@ pub struct ReplayArgs {
     /// What-if: replay the recorded states through this model instead.
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// What-if: replay with this full feedback gain g (1/s) throughout.
-    #[arg(long)]
+    /// What-if: replay with this full feedback gain g (1/s, within [0, 100]) throughout.
+    #[arg(long, value_parser = ipc_types::cli::number_in(isochron::feedback::GAIN_RANGE.0, isochron::feedback::GAIN_RANGE.1),
+          allow_negative_numbers = true)]
     pub gain: Option<f64>,
 }
 

@@ -23,11 +23,12 @@ use crate::procs::{Proc, spawn, wait_exit};
 
 #[derive(Args)]
 pub struct SoakArgs {
-    /// How long to run: e.g. 1h, 10min, 90s.
-    #[arg(long, value_parser = crate::parse_seconds)]
+    /// How long to run: a duration (1h, 10min, 90s), at most 1e6 s.
+    #[arg(long, value_parser = ipc_types::cli::seconds, allow_negative_numbers = true)]
     pub duration: f64,
-    /// Seconds from one fault to the next (each must be recovered from within it).
-    #[arg(long, default_value_t = 10.0)]
+    /// From one fault to the next (each must be recovered from within it): a duration (10,
+    /// 10s, 1min), at least 8 s (a calibration takes about 6).
+    #[arg(long, default_value = "10", value_parser = every, allow_negative_numbers = true)]
     pub every: f64,
     /// Where the processes' logs and `soak.json` go.
     #[arg(long, default_value = "out/soak")]
@@ -37,14 +38,26 @@ pub struct SoakArgs {
     pub hog: bool,
     /// The last part of the run without faults, over which the robot's period is scored
     /// against the model's (e.g. 10min; 0: none). At least two periods of the motion.
-    #[arg(long, value_parser = crate::parse_seconds, default_value = "0")]
+    #[arg(long, value_parser = ipc_types::cli::seconds, default_value = "0", allow_negative_numbers = true)]
     pub calm: f64,
     /// Seeds the order of the faults after the first cycle and the moment of each in its round.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     pub seed: u64,
     /// Do not record the run to `soak.mcap` (0.6 MB per second of run).
     #[arg(long)]
     pub no_record: bool,
+}
+
+/// The shortest `--every`, s: a calibration takes about 6 s, and its fault must be recovered
+/// from within the round.
+const MIN_EVERY_S: f64 = 8.0;
+
+/// `--every`: a duration of at least [`MIN_EVERY_S`].
+fn every(s: &str) -> Result<f64, String> {
+    match ipc_types::cli::seconds(s)? {
+        v if v >= MIN_EVERY_S => Ok(v),
+        _ => Err(format!("'{s}' leaves no room to recover: a calibration takes about 6 s; give at least {MIN_EVERY_S} s")),
+    }
 }
 
 /// The fault's moment in its round is drawn from [0, LATEST_START_S) s after the round begins.
@@ -370,19 +383,24 @@ fn order(rounds: usize, seed: u64) -> Vec<Fault> {
 pub fn run(a: &SoakArgs) -> Result<bool> {
     use rand::{Rng, SeedableRng};
     // A calibration holds the feedback off for about 6 s (1 s to settle, one 5 s period).
-    if !(a.every >= 8.0) {
-        bail!("--every {} s leaves no room to recover: a calibration takes about 6 s; give at least 8", a.every);
-    }
     let config = isochron::config::DaemonConfig::load(std::path::Path::new("config/isochrond.toml"))
         .context("the soak runs isochrond on config/isochrond.toml: run it from the repository root")?;
     let card = isochron::card::ModelCard::load(&config.model.join("model.toml"))?;
     // The decoded motion runs one cycle (2π/s′ of latent phase) per cycle.period()/ω s.
     let model_period_s = card.cycle().period() / card.omega[0];
     if a.calm > 0.0 && a.calm < 2.0 * model_period_s {
-        bail!("--calm {} s holds less than two periods of the motion ({model_period_s:.2} s each)", a.calm);
+        return Err(crate::UsageError(format!(
+            "--calm {} s holds less than two periods of the motion ({model_period_s:.2} s each)",
+            a.calm
+        ))
+        .into());
     }
     if a.calm >= a.duration {
-        bail!("--calm {} s leaves no time for faults in --duration {} s", a.calm, a.duration);
+        return Err(crate::UsageError(format!(
+            "--calm {} s leaves no time for faults in --duration {} s",
+            a.calm, a.duration
+        ))
+        .into());
     }
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
     let ns = format!("isochron-soak-{}", std::process::id());

@@ -27,10 +27,11 @@ pub struct ViewArgs {
     #[arg(long, default_value = "127.0.0.1")]
     pub host: String,
     /// Port (0: any free port, printed at start).
-    #[arg(long, default_value_t = 8765)]
+    #[arg(long, default_value_t = 8765, allow_negative_numbers = true)]
     pub port: u16,
-    /// Stop after this many seconds (default: until SIGINT or SIGTERM).
-    #[arg(long)]
+    /// Stop after this long: a duration (60s, 10min, 1.5), at most 1e6 s; default: until
+    /// SIGINT or SIGTERM.
+    #[arg(long, value_parser = ipc_types::cli::seconds, allow_negative_numbers = true)]
     pub duration: Option<f64>,
 }
 

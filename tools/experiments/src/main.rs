@@ -48,7 +48,7 @@ struct Cli {
     #[arg(long, global = true)]
     work: Option<PathBuf>,
     /// Training runs in parallel (their steps share rayon's two-thread pool).
-    #[arg(long, global = true, default_value_t = 2)]
+    #[arg(long, global = true, default_value_t = 2, allow_negative_numbers = true)]
     threads: usize,
     /// The lemniscate model that `lemniscate` and `tempo` score (default: the shipped
     /// models/lemniscate), to compare a candidate with the same scenarios. Needs `--results`
@@ -169,4 +169,17 @@ fn run(cli: &Cli) -> Result<()> {
     }
     eprintln!("done in {:.1} min", started.elapsed().as_secs_f64() / 60.0);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    /// Every numeric option: `-1` reaches its parser, NaN and the infinities are refused, each
+    /// has help (`ipc_types::cli::problems`).
+    #[test]
+    fn every_numeric_option_parses_safely() {
+        let problems = ipc_types::cli::problems(&super::Cli::command());
+        assert!(problems.is_empty(), "{problems:#?}");
+    }
 }

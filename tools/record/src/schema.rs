@@ -350,6 +350,14 @@ pub struct TelemetryMsg {
     /// While holding: the joints' largest distance from the nearest pose a start accepts, rad
     /// (null: running, or no robot state).
     pub start_distance_rad: Option<f64>,
+    /// The joint of `start_distance_rad` (0 = base … 5 = wrist 3; null with it).
+    pub start_joint: Option<u32>,
+    /// A start is taken within this distance, rad (`[lifecycle] max_start_distance_rad`).
+    pub max_start_distance_rad: f64,
+    /// The last robot state's flags (`ipc_types::state_flags`).
+    pub state_flags: u32,
+    /// The flags by name (a control cut, a reported stop, …).
+    pub state_flag_names: Vec<String>,
     /// Interactive feedback on.
     pub feedback_on: bool,
     /// Full feedback gain g, 1/s.
@@ -358,8 +366,8 @@ pub struct TelemetryMsg {
     pub speed: f64,
     /// Motion scale.
     pub scale: f64,
-    /// First phase on the last tick, rad.
-    pub phase: f64,
+    /// First phase on the last tick, unwrapped, rad (null: the motion has not run yet).
+    pub phase: Option<f64>,
     /// Distance of the measured from the desired tool position, m (null: the last tick held
     /// the robot or had no state).
     pub tracking_error_m: Option<f64>,
@@ -369,6 +377,10 @@ pub struct TelemetryMsg {
     pub lag_source: String,
     /// The calibration: not run, running, done or refused.
     pub calibration: String,
+    /// While it runs: 0 settling onto the cycle, then the fraction of its window measured.
+    pub calibration_progress: f64,
+    /// The period of `phase` along the model's cycle, rad (null: none known).
+    pub phase_period: Option<f64>,
     /// The bias subtracted from the first phase's residual, rad.
     pub phase_bias: f64,
     /// The first phase's residual on the last tick, rad.
@@ -400,15 +412,21 @@ impl From<&Telemetry> for TelemetryMsg {
             policy: name(t.policy().map(|p| p.name())),
             lifecycle: name(t.lifecycle().map(|l| l.name())),
             start_distance_rad: (t.start_distance_rad >= 0.0).then_some(t.start_distance_rad),
+            start_joint: (t.start_distance_rad >= 0.0).then_some(t.start_joint),
+            max_start_distance_rad: t.max_start_distance_rad,
+            state_flags: t.state_flags,
+            state_flag_names: ipc_types::state_flags::names(t.state_flags).iter().map(|n| n.to_string()).collect(),
             feedback_on: t.feedback_on == 1,
             feedback_gain: t.feedback_gain,
             speed: t.speed,
             scale: t.scale,
-            phase: t.phase,
+            phase: t.phase.is_finite().then_some(t.phase),
             tracking_error_m: (t.tracking_error >= 0.0).then_some(t.tracking_error),
             lag_s: t.lag_s,
             lag_source: LagSource::from_u32(t.lag_source).map(LagSource::name).unwrap_or("unknown").to_string(),
             calibration: CalibrationState::name_of_code(t.calibration).to_string(),
+            calibration_progress: t.calibration_progress,
+            phase_period: (t.phase_period > 0.0).then_some(t.phase_period),
             phase_bias: t.phase_bias,
             phase_residual: t.phase_residual,
             gain_schedule: t.gain_schedule,

@@ -220,7 +220,7 @@ pub fn diagnostic(t: &Telemetry, hardware_id: &str) -> DiagnosticStatus {
         kv("feedback gain (1/s)", format!("{}", t.feedback_gain)),
         kv("phase speed", format!("{}", t.speed)),
         kv("motion scale", format!("{}", t.scale)),
-        kv("phase (rad)", format!("{:.4}", t.phase)),
+        kv("phase (rad)", if t.phase.is_finite() { format!("{:.4}", t.phase) } else { "none yet".into() }),
         kv("wake latency p99 (µs)", p(&t.wake_latency)),
         kv("tick compute p99 (µs)", p(&t.compute)),
         kv("state age p99 (µs)", p(&t.state_age)),

@@ -55,10 +55,7 @@ pub fn service_mapping_for(rmw: Option<&str>) -> ServiceMapping {
 pub fn domain_id_from(value: Option<&str>) -> anyhow::Result<u16> {
     match value.map(str::trim) {
         None | Some("") => Ok(0),
-        Some(v) => match v.parse::<u16>() {
-            Ok(d) if d <= 232 => Ok(d),
-            _ => anyhow::bail!("ROS_DOMAIN_ID={v} is not a ROS 2 domain (0 to 232)"),
-        },
+        Some(v) => ipc_types::cli::ros_domain_id(v).map_err(|e| anyhow::anyhow!("ROS_DOMAIN_ID={v}: {e}")),
     }
 }
 

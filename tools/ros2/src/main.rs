@@ -39,8 +39,8 @@ struct Cli {
     /// The ROS 2 namespace of the node and its topics.
     #[arg(long, global = true, default_value = "/")]
     ros_namespace: String,
-    /// The ROS 2 domain (default: $ROS_DOMAIN_ID, else 0).
-    #[arg(long, global = true)]
+    /// The ROS 2 domain id, 0 to 232 (default: $ROS_DOMAIN_ID, else 0).
+    #[arg(long, global = true, value_parser = ipc_types::cli::ros_domain_id, allow_negative_numbers = true)]
     domain_id: Option<u16>,
     /// How services map onto DDS (default: the one of $RMW_IMPLEMENTATION's RMW; enhanced
     /// without it).
@@ -50,8 +50,9 @@ struct Cli {
     /// use_sim_time).
     #[arg(long)]
     use_sim_time: bool,
-    /// Stop after this many seconds (default: until SIGINT or SIGTERM).
-    #[arg(long, global = true)]
+    /// Stop after this long: a duration (60s, 10min, 1.5), at most 1e6 s; default: until
+    /// SIGINT or SIGTERM.
+    #[arg(long, global = true, value_parser = ipc_types::cli::seconds, allow_negative_numbers = true)]
     duration: Option<f64>,
     /// Also stand in for the robot: a ROS 2 robot's joint states become isochrond's robot
     /// states, and isochrond's targets go to its forward position controller.
@@ -65,12 +66,12 @@ struct Cli {
     #[arg(long, default_value = robot::COMMANDS_OUT)]
     robot_commands: String,
     /// With --robot: no joint state for this long holds the robot (no target is forwarded,
-    /// and isochrond sees the states stop), s.
-    #[arg(long, default_value_t = 0.1)]
+    /// and isochrond sees the states stop): a duration (0.1, 100ms), above 0.
+    #[arg(long, default_value = "0.1", value_parser = ipc_types::cli::positive_seconds, allow_negative_numbers = true)]
     robot_state_timeout: f64,
-    /// With --robot: a target may lead the measured joints by at most this much, rad (others
-    /// are clamped to it).
-    #[arg(long, default_value_t = 0.2)]
+    /// With --robot: a target may lead the measured joints by at most this much, rad, within
+    /// (0, 1] (others are clamped to it).
+    #[arg(long, default_value = "0.2", value_parser = max_lead, allow_negative_numbers = true)]
     robot_max_lead: f64,
 }
 
@@ -104,10 +105,12 @@ fn options(cli: &Cli) -> Result<BridgeOptions> {
     })
 }
 
-/// A duration from an option's seconds; an error names the option.
-fn seconds(s: f64, option: &str) -> Result<Duration> {
-    Duration::try_from_secs_f64(s)
-        .map_err(|_| anyhow::anyhow!("{option} must be a non-negative number of seconds, got {s}"))
+/// `--robot-max-lead`: within (0, 1] rad.
+fn max_lead(s: &str) -> Result<f64, String> {
+    match ipc_types::cli::number(s)? {
+        v if v > 0.0 && v <= 1.0 => Ok(v),
+        _ => Err(format!("'{s}' is outside (0, 1] rad")),
+    }
 }
 
 fn run(cli: &Cli) -> Result<()> {
@@ -128,12 +131,12 @@ fn run(cli: &Cli) -> Result<()> {
         println!("{}", isochron_ros2::sim_robot::run(&cfg, &opts, &stop)?);
         return Ok(());
     }
-    let duration = cli.duration.map(|d| seconds(d, "--duration")).transpose()?;
+    let duration = cli.duration.map(Duration::from_secs_f64);
     let robot = match cli.robot {
         true => Some(RobotOptions {
             joint_states: cli.robot_joint_states.clone(),
             commands: cli.robot_commands.clone(),
-            state_timeout: seconds(cli.robot_state_timeout, "--robot-state-timeout")?,
+            state_timeout: Duration::from_secs_f64(cli.robot_state_timeout),
             max_lead_rad: cli.robot_max_lead,
         }),
         false => None,
@@ -165,5 +168,18 @@ fn main() -> ExitCode {
             let claimed = e.chain().any(|c| matches!(c.downcast_ref::<IpcError>(), Some(IpcError::Claimed { .. })));
             ExitCode::from(if claimed { 3 } else { 1 })
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    /// Every numeric option: `-1` reaches its parser, NaN and the infinities are refused, each
+    /// has help (`ipc_types::cli::problems`).
+    #[test]
+    fn every_numeric_option_parses_safely() {
+        let problems = ipc_types::cli::problems(&super::Cli::command());
+        assert!(problems.is_empty(), "{problems:#?}");
     }
 }

@@ -36,10 +36,10 @@ enum Command {
         #[arg(long)]
         host: Option<String>,
         /// Override the RTDE port.
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         rtde_port: Option<u16>,
         /// Override the URScript (secondary) port.
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         script_port: Option<u16>,
         /// Write the run's summary (counts, the RTDE path's latency percentiles) as JSON here.
         #[arg(long)]
@@ -64,7 +64,7 @@ enum Command {
         #[arg(long)]
         host: Option<String>,
         /// Override the dashboard port.
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         port: Option<u16>,
     },
 }
@@ -146,4 +146,17 @@ fn dashboard(command: &str, config: PathBuf, host: Option<String>, port: Option<
         .with_context(|| format!("the dashboard server at {addr}"))?;
     println!("{reply}");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    /// Every numeric option: `-1` reaches its parser, NaN and the infinities are refused, each
+    /// has help (`ipc_types::cli::problems`).
+    #[test]
+    fn every_numeric_option_parses_safely() {
+        let problems = ipc_types::cli::problems(&super::Cli::command());
+        assert!(problems.is_empty(), "{problems:#?}");
+    }
 }

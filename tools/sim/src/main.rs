@@ -9,6 +9,7 @@ use std::sync::atomic::AtomicBool;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use glam::DVec3;
+use ipc_types::cli;
 use ipc_types::ports::IpcError;
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use serde::{Deserialize, Serialize};
@@ -53,11 +54,11 @@ struct RunArgs {
     /// Override the config's mode.
     #[arg(long, value_enum)]
     mode: Option<Mode>,
-    /// Stop after this much simulated time, s.
-    #[arg(long)]
+    /// Stop after this much simulated time: a duration (60s, 10min, 1.5), at most 1e6 s.
+    #[arg(long, value_parser = cli::seconds, allow_negative_numbers = true)]
     duration: Option<f64>,
     /// Seed of the force-noise generator.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     seed: u64,
     /// Write every published state to this CSV file, in the columns of `isochronctl export`'s
     /// states.csv, with each column's unit and meaning in <name>.columns.csv beside it.
@@ -70,7 +71,7 @@ struct RunArgs {
     #[arg(long)]
     rtde: bool,
     /// Override the RTDE port.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     rtde_port: Option<u16>,
 }
 
@@ -83,35 +84,41 @@ enum DemoCommand {
 
 #[derive(Args)]
 struct LemniscateArgs {
-    #[arg(long, default_value_t = 0.2)]
+    /// The figure-eight's frequency, Hz, within (0, 5].
+    #[arg(long, default_value = "0.2", value_parser = positive_up_to(5.0), allow_negative_numbers = true)]
     freq: f64,
-    /// Recorded length per trajectory, s.
-    #[arg(long, default_value_t = 20.0)]
+    /// Recorded length per trajectory: a duration (20, 20s, 1min), above 0.
+    #[arg(long, default_value = "20", value_parser = cli::positive_seconds, allow_negative_numbers = true)]
     duration: f64,
-    /// Sampling interval of the recording, s.
-    #[arg(long, default_value_t = 0.05)]
+    /// Sampling interval of the recording: a duration (0.05, 50ms), within (0, 1] s.
+    #[arg(long, default_value = "0.05", value_parser = sample_interval, allow_negative_numbers = true)]
     dt: f64,
-    /// Width and height of the figure-eight, m.
-    #[arg(long, default_value_t = 0.2)]
+    /// Width of the figure-eight, m, within (0, 1].
+    #[arg(long, default_value = "0.2", value_parser = positive_up_to(1.0), allow_negative_numbers = true)]
     width: f64,
-    #[arg(long, default_value_t = 0.1)]
+    /// Height of the figure-eight, m, within (0, 1].
+    #[arg(long, default_value = "0.1", value_parser = positive_up_to(1.0), allow_negative_numbers = true)]
     height: f64,
-    /// Centre offset from the home tool position, m (x,y,z).
-    #[arg(long, value_delimiter = ',', default_value = "0,0,0")]
+    /// Centre offset from the home tool position, m (x,y,z), each within [-1, 1].
+    #[arg(long, value_delimiter = ',', default_value = "0,0,0", value_parser = cli::number_in(-1.0, 1.0),
+          allow_negative_numbers = true)]
     offset: Vec<f64>,
     /// Plane: xy (horizontal), xz or yz.
     #[arg(long, default_value = "xy")]
     plane: String,
     /// Number of trajectories; all but the first start from perturbed joint states.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true)]
     trajectories: usize,
-    /// Standard deviation of the initial joint perturbation, rad; several values (comma-
-    /// separated) are used in turn by trajectories 1, 2, … (starts at several distances).
-    #[arg(long, value_delimiter = ',', default_value = "0.1")]
+    /// Standard deviation of the initial joint perturbation, rad, within [0, 1]; several
+    /// values (comma-separated) are used in turn by trajectories 1, 2, … (starts at several
+    /// distances).
+    #[arg(long, value_delimiter = ',', default_value = "0.1", value_parser = cli::number_in(0.0, 1.0),
+          allow_negative_numbers = true)]
     perturb: Vec<f64>,
-    /// Push every other trajectory (2, 4, …) once: a 0.2 s tool force of this size (N), in a
-    /// random direction in the plane, at a random time in the middle of the run (0: none).
-    #[arg(long, default_value_t = 0.0)]
+    /// Push every other trajectory (2, 4, …) once: a 0.2 s tool force of this size (N, within
+    /// [0, 2000]), in a random direction in the plane, at a random time in the middle of the
+    /// run (0: none).
+    #[arg(long, default_value = "0", value_parser = cli::number_in(0.0, 2000.0), allow_negative_numbers = true)]
     push: f64,
     /// Spread the starting points evenly over the cycle, interleaved so that any split into
     /// first and last trajectories covers the whole cycle, none at the self-crossing.
@@ -119,16 +126,33 @@ struct LemniscateArgs {
     spread: bool,
     /// Start every run gently: the reference begins at the tool's start position, at rest, and
     /// eases onto the figure-eight over this many seconds (0: it runs at full speed from the
-    /// first tick, and the servo lunges after it).
-    #[arg(long, default_value_t = 0.0)]
+    /// first tick, and the servo lunges after it). A duration (2, 2s, 500ms).
+    #[arg(long, default_value = "0", value_parser = cli::seconds, allow_negative_numbers = true)]
     ease: f64,
-    #[arg(long, default_value_t = 0)]
+    /// Seeds the perturbed starts and the pushes.
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     seed: u64,
     /// Simulator config for the servo (gains, feed-forward, interpolation).
     #[arg(long)]
     config: Option<PathBuf>,
     #[arg(long)]
     out: PathBuf,
+}
+
+/// A finite number within (0, hi].
+fn positive_up_to(hi: f64) -> impl Fn(&str) -> Result<f64, String> + Clone + Send + Sync + 'static {
+    move |s| match cli::number(s)? {
+        v if v > 0.0 && v <= hi => Ok(v),
+        _ => Err(format!("'{s}' is outside (0, {hi}]")),
+    }
+}
+
+/// `--dt`: a duration within (0, 1] s.
+fn sample_interval(s: &str) -> Result<f64, String> {
+    match cli::positive_seconds(s)? {
+        v if v <= 1.0 => Ok(v),
+        _ => Err(format!("'{s}' is over 1 s")),
+    }
 }
 
 fn main() -> ExitCode {
@@ -297,4 +321,17 @@ fn lemniscate(a: LemniscateArgs) -> Result<()> {
     demo::write_csv(&a.out, &recs)?;
     println!("wrote {} trajectories × {} samples to {}", recs.len(), recs[0].t.len(), a.out.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    /// Every numeric option: `-1` reaches its parser, NaN and the infinities are refused, each
+    /// has help (`ipc_types::cli::problems`).
+    #[test]
+    fn every_numeric_option_parses_safely() {
+        let problems = ipc_types::cli::problems(&super::Cli::command());
+        assert!(problems.is_empty(), "{problems:#?}");
+    }
 }

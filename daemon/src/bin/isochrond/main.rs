@@ -50,14 +50,14 @@ struct Cli {
     /// Override the policy (dmp: the baseline).
     #[arg(long, value_enum)]
     policy: Option<PolicyKind>,
-    /// Override the loop rate, Hz.
-    #[arg(long)]
+    /// Override the loop rate, Hz (the config checks its range, 1 to 1000).
+    #[arg(long, value_parser = ipc_types::cli::number, allow_negative_numbers = true)]
     rate: Option<f64>,
     /// Override the mode.
     #[arg(long, value_enum)]
     mode: Option<Mode>,
-    /// Override the feedback gain g (1/s).
-    #[arg(long)]
+    /// Override the feedback gain g (1/s; the config checks its range, 0 to 100).
+    #[arg(long, value_parser = ipc_types::cli::number, allow_negative_numbers = true)]
     gain: Option<f64>,
     /// Start with feedback off.
     #[arg(long)]
@@ -317,4 +317,17 @@ fn run(cli: Cli) -> Result<()> {
     }
     notify::status("stopped");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    /// Every numeric option: `-1` reaches its parser, NaN and the infinities are refused, each
+    /// has help (`ipc_types::cli::problems`).
+    #[test]
+    fn every_numeric_option_parses_safely() {
+        let problems = ipc_types::cli::problems(&super::Cli::command());
+        assert!(problems.is_empty(), "{problems:#?}");
+    }
 }

@@ -12,7 +12,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use ipc_types::ports::Node;
-use ipc_types::{ControlKind, Mode, PolicyKind, SimCommand, SimCommandKind};
+use ipc_types::{ControlKind, Mode, PolicyKind, SimCommand, SimCommandKind, cli};
+use isochron::feedback::GAIN_RANGE;
 use isochron::ModelCard;
 use isochron::run_metrics::PeriodicReference;
 use isochron_record::RecordingSummary;
@@ -35,18 +36,19 @@ pub struct DemoArgs {
     pub demo: PathBuf,
     /// The take (trajectory id) of the demonstration to score against; default: 0 for tool
     /// models, the first held-out take for rod models (the baton).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub take: Option<usize>,
     /// Daemon config.
     #[arg(long, default_value = "config/isochrond.toml")]
     pub daemon_config: PathBuf,
-    /// Simulated seconds to run.
-    #[arg(long, default_value_t = 40.0)]
+    /// How long to run, in simulated time: a duration (40, 40s, 2min), at most 1e6 s.
+    #[arg(long, default_value = "40", value_parser = cli::positive_seconds, allow_negative_numbers = true)]
     pub duration: f64,
-    /// When the control cut starts (s of simulated time) and how long it lasts (0: none).
-    #[arg(long, default_value_t = 18.0)]
+    /// When the control cut starts, in simulated time: a duration (18, 18s).
+    #[arg(long, default_value = "18", value_parser = cli::seconds, allow_negative_numbers = true)]
     pub anomaly_at: f64,
-    #[arg(long, default_value_t = 6.0)]
+    /// How long the control cut lasts: a duration (6, 6s, 500ms; 0: no cut).
+    #[arg(long, default_value = "6", value_parser = cli::seconds, allow_negative_numbers = true)]
     pub anomaly: f64,
     /// Run the daemon with feedback off.
     #[arg(long)]
@@ -54,11 +56,11 @@ pub struct DemoArgs {
     /// The daemon's policy (dmp: the baseline); default: the daemon config's.
     #[arg(long, value_enum)]
     pub policy: Option<PolicyKind>,
-    /// Feedback gain g (1/s); default: the daemon config's.
-    #[arg(long)]
+    /// Feedback gain g (1/s, within [0, 100]); default: the daemon config's.
+    #[arg(long, value_parser = cli::number_in(GAIN_RANGE.0, GAIN_RANGE.1), allow_negative_numbers = true)]
     pub gain: Option<f64>,
-    /// Loop rate of the daemon, Hz; default: the daemon config's.
-    #[arg(long)]
+    /// Loop rate of the daemon, Hz (within [1, 1000]); default: the daemon config's.
+    #[arg(long, value_parser = cli::number_in(1.0, 1000.0), allow_negative_numbers = true)]
     pub rate: Option<f64>,
     /// lockstep: deterministic and faster than real time; realtime: wall-clock paced.
     #[arg(long, value_enum, default_value_t = Mode::Realtime)]
@@ -78,8 +80,8 @@ pub struct DemoArgs {
     pub bridge_config: PathBuf,
     /// The ROS 2 domain for `--via ros2` (default: one of its own, 101–231 by the process id,
     /// so that the demo never meets a robot on the ROS 2 graph, whatever $ROS_DOMAIN_ID says).
-    #[arg(long, value_parser = clap::value_parser!(u16).range(0..=232))]
-    pub ros_domain: Option<u16>,
+    #[arg(long, alias = "ros-domain", value_parser = cli::ros_domain_id, allow_negative_numbers = true)]
+    pub domain_id: Option<u16>,
 }
 
 /// The path between the controller and the robot.
@@ -253,13 +255,14 @@ fn daemon_args(a: &DemoArgs) -> Vec<String> {
         dargs.push("--no-feedback".into());
     }
     if let Some(r) = a.rate {
-        dargs.extend(["--rate".into(), r.to_string()]);
+        // One word, `--rate=R`: a value is never read as a flag whatever its sign.
+        dargs.push(format!("--rate={r}"));
     }
     if let Some(p) = a.policy {
         dargs.extend(["--policy".into(), p.to_string()]);
     }
     if let Some(g) = a.gain {
-        dargs.extend(["--gain".into(), g.to_string()]);
+        dargs.push(format!("--gain={g}"));
     }
     dargs
 }
@@ -301,8 +304,8 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
     let card = ModelCard::load(&a.model.join("model.toml"))
         .with_context(|| format!("no usable model in {} (train one: see docs/training.md)", a.model.display()))?;
-    let windows = windows::Windows::plan(a.duration, a.anomaly_at, a.anomaly, card.omega[0])
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let windows =
+        windows::Windows::plan(a.duration, a.anomaly_at, a.anomaly, card.omega[0]).map_err(crate::UsageError)?;
     let demo = read_demonstration(&a.demo, &card, a.take.unwrap_or_else(|| analysis::default_take(&card)))?;
     // The daemon reads the same file; its limits are what the run is checked against.
     let daemon_cfg = isochron::config::DaemonConfig::load(&a.daemon_config)?;
@@ -315,7 +318,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     unsafe { std::env::set_var(ipc_types::service::NAMESPACE_ENV, &ns) };
     if a.via == Via::Ros2 {
         // Its own ROS 2 domain too: the bridge drives whatever robot its domain holds.
-        let domain = a.ros_domain.unwrap_or(101 + (std::process::id() % 131) as u16);
+        let domain = a.domain_id.unwrap_or(101 + (std::process::id() % 131) as u16);
         eprintln!("demo: ROS 2 domain {domain} (ROS_DOMAIN_ID={domain} to watch it)");
         // SAFETY: as above, before any other thread exists.
         unsafe { std::env::set_var("ROS_DOMAIN_ID", domain.to_string()) };
