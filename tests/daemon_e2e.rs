@@ -148,9 +148,11 @@ fn calibrate_on_a_running_daemon_and_refuse_through_a_cut() {
 
     // A refused command changes nothing: feedback off, then on with a gain out of range.
     assert_eq!(ns.ctl(&["feedback", "off"], "2").0, 0);
-    for bad in ["--gain=-1", "--gain=inf", "--gain=NaN"] {
-        let (code, text) = ns.ctl(&["feedback", "on", bad], "2");
-        assert_eq!(code, 4, "{bad}: {text}");
+    // -1 reaches the controller, which refuses it with its range (exit 4); NaN and inf are not
+    // numbers a command can carry (a usage error, exit 2).
+    for (bad, refused) in [("-1", 4), ("-150", 4), ("inf", 2), ("NaN", 2)] {
+        let (code, text) = ns.ctl(&["feedback", "on", "--gain", bad], "2");
+        assert_eq!(code, refused, "{bad}: {text}");
         let v = status(&ns).unwrap();
         assert_eq!((v["feedback_on"].as_bool(), v["feedback_gain"].as_f64()), (Some(false), Some(gain)), "{bad}: {v}");
     }
@@ -366,6 +368,6 @@ fn the_demo_refuses_a_cut_whose_recovery_the_run_would_clip() {
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert_eq!(out.status.code(), Some(2), "a usage error: {err}");
     assert!(err.contains("need --duration 29 or more") && err.contains("--anomaly-at 9 or less"), "{err}");
 }

@@ -275,3 +275,56 @@ fn malformed_messages_on_every_service_are_ignored_counted_and_never_followed() 
     let ignored: u64 = ignored.trim().parse().unwrap_or(0);
     assert!((10..=20).contains(&ignored), "{ignored} counted of 20 sent: {text}");
 }
+
+/// `isochronctl wait` returns only once `status` shows the loop's snapshot: fifty times over a
+/// daemon that has just started (no robot: its loop holds and reports at once).
+#[test]
+fn wait_returns_once_status_shows_the_loop() {
+    let ns = common::Namespace::new("wait_status");
+    for k in 0..50 {
+        let mut daemon = ns.spawn_daemon(&["--mode", "realtime"]);
+        let (code, text) = ns.ctl(&["wait"], "20");
+        assert_eq!(code, 0, "try {k}: {text}");
+        let (code, text) = ns.ctl(&["status"], "2");
+        assert!(code == 0 && !text.contains("no snapshot") && text.contains("ticks"), "try {k}: {text}");
+        // SAFETY: kill(2) on our own child; SIGTERM is its clean shutdown.
+        unsafe { libc::kill(daemon.0.id() as i32, libc::SIGTERM) };
+        assert!(common::wait_exit(&mut daemon, Duration::from_secs(10)).success(), "try {k}");
+    }
+}
+
+/// The numbers a user gets wrong, through the real binaries: each a usage error (exit 2) that
+/// names the value, never a panic. (Every numeric option of every binary is also checked in
+/// process by each binary's `every_numeric_option_parses_safely`.)
+#[test]
+fn bad_numbers_on_the_command_line_are_usage_errors_not_panics() {
+    let ns = common::Namespace::new("bad_numbers");
+    let cases: &[(&str, &[&str])] = &[
+        ("isochronctl", &["view", "--duration"]),
+        ("isochronctl", &["status", "--timeout"]),
+        ("isochronctl", &["anomaly", "--duration"]),
+        ("isochronctl", &["record", "--duration"]),
+        ("isochronctl", &["demo", "--duration"]),
+        ("isochronctl", &["demo", "--anomaly"]),
+        ("isochronctl", &["demo", "--gain"]),
+        ("isochronctl", &["soak", "--every"]),
+        ("ur5e-sim", &["--duration"]),
+        ("isochron-ros2", &["--duration"]),
+        ("isochron-ros2", &["--domain-id"]),
+        ("isochrond", &["--rate"]),
+    ];
+    for (binary, args) in cases {
+        for v in ["-1", "NaN", "inf", "1e30", "abc"] {
+            let out = ns.command(binary).args(*args).arg(v).output().unwrap();
+            let err = String::from_utf8_lossy(&out.stderr);
+            let what = format!("{binary} {} {v}", args.join(" "));
+            assert!(!err.contains("panicked"), "{what}: {err}");
+            assert_eq!(out.status.code(), Some(2), "{what}: {err}");
+            assert!(err.contains(v), "{what} names the value: {err}");
+        }
+    }
+    // A negative value reaches the request (no daemon here: exit 3; the controller's range
+    // check refuses it, `daemon_e2e`).
+    let (code, text) = ns.ctl(&["slow", "--factor", "-1"], "0.2");
+    assert_eq!(code, 3, "{text}");
+}

@@ -23,7 +23,7 @@ fn a_cyclone_dds_peer_sees_the_robot_on_joint_states_and_calls_a_service() {
     let ns = common::Namespace::new("ros2-peer");
     let domain = domain(0);
     let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime"]);
-    let _daemon = ns.spawn_daemon(&["--mode", "realtime"]);
+    let mut daemon = ns.spawn_daemon(&["--mode", "realtime"]);
     common::wait_for(|| (ns.ctl(&["status"], "1").0 == 0).then_some(()), Duration::from_secs(20))
         .expect("the daemon answers");
     let (code, text) = ns.ctl(&["start"], "2");
@@ -82,6 +82,39 @@ fn a_cyclone_dds_peer_sees_the_robot_on_joint_states_and_calls_a_service() {
     let (code, status) = ns.ctl(&["status"], "2");
     assert!(code == 0 && status.contains("speed 0.5"), "{status}");
 
+    // isochrond gone for 3 s and back: the peer reads ERROR within a second of the stop, and OK
+    // again once the new daemon's loop runs (it sends its first snapshot within about 1 s).
+    let watch = Command::new(&python)
+        .arg(common::repo().join("tests/ros2_dds.py"))
+        .args(["watch", "8"])
+        .env("ROS_DOMAIN_ID", &domain)
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(2)); // the peer's discovery
+    let unix = || std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_secs_f64();
+    let stopped = unix();
+    daemon.0.kill().unwrap();
+    daemon.0.wait().unwrap();
+    std::thread::sleep(Duration::from_secs(3));
+    let back = unix();
+    let _daemon = ns.spawn_daemon(&["--mode", "realtime"]);
+    let out = watch.wait_with_output().unwrap();
+    let json = String::from_utf8_lossy(&out.stdout);
+    let watched: serde_json::Value = serde_json::from_str(json.trim()).unwrap_or_else(|e| panic!("{e}: {json}"));
+    let statuses = watched["statuses"].as_array().unwrap();
+    let first = |after: f64, level: u64| {
+        statuses.iter().find(|s| s["t"].as_f64().unwrap() > after && s["level"] == level).map(|s| {
+            (s["t"].as_f64().unwrap() - after, s["message"].as_str().unwrap().to_string())
+        })
+    };
+    let (error_after, message) = first(stopped, 2).unwrap_or_else(|| panic!("no ERROR after the stop: {statuses:?}"));
+    println!("/diagnostics ERROR {error_after:.2} s after isochrond stopped: {message}");
+    assert!(error_after < 1.0 && message.starts_with("controller not answering"), "{error_after} s: {message}");
+    let (ok_after, message) = first(back, 0).unwrap_or_else(|| panic!("no OK after the return: {statuses:?}"));
+    println!("/diagnostics OK {ok_after:.2} s after isochrond was started again: {message}");
+    assert!(ok_after < 3.0, "{ok_after} s: {message}");
+
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(bridge.0.id() as i32, libc::SIGTERM) };
     assert!(common::wait_exit(&mut bridge, Duration::from_secs(10)).success());
@@ -96,7 +129,7 @@ fn a_cyclone_dds_peer_sees_the_robot_on_joint_states_and_calls_a_service() {
 #[test]
 fn the_demo_drives_a_ros2_robot_through_the_bridge_and_keeps_the_tempo() {
     let ns = common::Namespace::new("demo-ros2");
-    let demo = ns.demo(&["--via", "ros2", "--ros-domain", &domain(1)]);
+    let demo = ns.demo(&["--via", "ros2", "--domain-id", &domain(1)]);
     let (v, text, dir) = (&demo.summary, &demo.text, &demo.dir);
     let f = |k: &str| demo.f(k);
     // Measured +0.00 % (the same as over iceoryx2); the goal is 0.1 %.

@@ -4,7 +4,8 @@ with the ROS 2 types declared here from their .msg/.srv definitions and ROS 2's 
 
     python ros2_dds.py SECONDS [SERVICE VALUE ...]
 
-Subscribes to /joint_states, /isochron/tick and /diagnostics for SECONDS, then calls each
+With `watch SECONDS`: every /diagnostics status with the time it arrived. Otherwise:
+subscribes to /joint_states, /isochron/tick and /diagnostics for SECONDS, then calls each
 SERVICE (an `isochron_msgs/srv/SetFloat64` under /isochron/) with VALUE through the Cyclone
 RMW's service mapping, and prints one JSON object: what arrived, the joint states' delay from
 their header stamp (the robot state's, on the Unix clock) to arrival here, and the answers.
@@ -107,7 +108,24 @@ def percentile(values, q):
     return s[min(len(s) - 1, int(q * len(s)))] if s else None
 
 
+def watch(seconds):
+    """Every /diagnostics status for SECONDS, each with the unix time it arrived."""
+    dp = DomainParticipant(int(os.environ.get("ROS_DOMAIN_ID", "0")))
+    cdr = Policy.DataRepresentation(use_cdrv0_representation=True)
+    reliable = Qos(Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100)), Policy.History.KeepLast(50), cdr)
+    diagnostics = DataReader(dp, Topic(dp, "rt/diagnostics", DiagnosticArray), qos=reliable)
+    statuses, end = [], time.time() + seconds
+    while time.time() < end:
+        for d in diagnostics.take(N=10):
+            s = d.status[0]
+            statuses.append({"t": time.time(), "level": s.level, "message": s.message})
+        time.sleep(0.005)
+    print(json.dumps({"statuses": statuses}))
+
+
 def main():
+    if sys.argv[1] == "watch":
+        return watch(float(sys.argv[2]))
     seconds = float(sys.argv[1])
     calls = list(zip(sys.argv[2::2], map(float, sys.argv[3::2])))
     dp = DomainParticipant(int(os.environ.get("ROS_DOMAIN_ID", "0")))

@@ -20,20 +20,23 @@ pub const CARD_FORMAT: u32 = 1;
 #[derive(Debug, Error)]
 pub enum CardError {
     /// The file could not be read.
-    #[error("cannot read model card {path}: {source}")]
+    // The causes are part of the message, not `source()`s: a chain printed whole (anyhow's
+    // `{:#}`) would say them twice ("No such file or directory (os error 2): No such file or
+    // directory (os error 2)").
+    #[error("cannot read model card {path}: {error}")]
     Io {
         /// The card's path.
         path: String,
         /// The read error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// Not TOML of a model card (a missing or unknown field, a wrong type).
-    #[error("model card {path} is not valid TOML for a model card: {source}")]
+    #[error("model card {path} is not valid TOML for a model card: {error}")]
     Parse {
         /// The card's path.
         path: String,
         /// The parser's error, with the field.
-        source: Box<toml::de::Error>,
+        error: Box<toml::de::Error>,
     },
     /// Well-formed but inconsistent (counts, rates, normalisation, phase scales).
     #[error("model card {path}: {reason}")]
@@ -175,14 +178,14 @@ impl ModelCard {
     /// Reads and validates a card.
     pub fn load(path: &Path) -> Result<Self, CardError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| CardError::Io { path: p.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|error| CardError::Io { path: p.clone(), error })?;
         Self::parse(&text, &p)
     }
 
     /// Parses and validates a card; `origin` names it in errors.
     pub fn parse(text: &str, origin: &str) -> Result<Self, CardError> {
         let card: ModelCard =
-            toml::from_str(text).map_err(|e| CardError::Parse { path: origin.to_string(), source: Box::new(e) })?;
+            toml::from_str(text).map_err(|e| CardError::Parse { path: origin.to_string(), error: Box::new(e) })?;
         card.validate().map_err(|reason| CardError::Invalid { path: origin.to_string(), reason })?;
         Ok(card)
     }

@@ -17,6 +17,9 @@ use crate::observe::{DEFAULT_ROD_AXIS, Observation, Rod};
 use crate::policy::{DmpPolicy, PhaseAmplitudePolicy, Policy, TickParams};
 use crate::{ModelCard, PhaseAmplitudeModel};
 
+/// The loop rates a config (or `isochrond --rate`) may ask for, Hz.
+pub const RATE_HZ: (f64, f64) = (1.0, 1000.0);
+
 /// The daemon's config file (`config/isochrond.toml`), strict: unknown fields are refused.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -210,8 +213,8 @@ impl DaemonConfig {
 
     /// Checks every value that could switch a safety rule off or panic, naming the field and its range.
     pub fn validate(&self) -> Result<()> {
-        if !(self.rate_hz.is_finite() && (1.0..=1000.0).contains(&self.rate_hz)) {
-            bail!("rate_hz must be within 1..1000, got {}", self.rate_hz);
+        if !(self.rate_hz.is_finite() && (RATE_HZ.0..=RATE_HZ.1).contains(&self.rate_hz)) {
+            bail!("rate_hz must be within {}..{}, got {}", RATE_HZ.0, RATE_HZ.1, self.rate_hz);
         }
         if !(self.min_decay_rate.is_finite() && (0.0..=MAX_MIN_DECAY_RATE).contains(&self.min_decay_rate)) {
             bail!(

@@ -274,6 +274,77 @@ pub struct TickOutput {
     pub stage_ns: [u64; 4],
 }
 
+/// The desired motion's way out of a restart at rest: it begins at the robot, not where the
+/// policy's first decode lies (the shipped encoder read the simulated robot resting at its start
+/// pose 87 mm away, and the tool-lead bound raised LIMIT at every start), and hands over to the
+/// policy's motion over the resume ramp: x* = ζ(z) + w(t) (x₀ − ζ(z₀)), w falling from 1 to 0
+/// along a smoothstep, its rate added to the velocity observables. A tool's orientation turns
+/// the same way from the measured one to the reference (a robot that sagged while held is
+/// tilted: the reference at once asked a 0.05 rad step of wrist 1, over the joint-speed bound).
+#[derive(Debug, Clone)]
+struct StartBlend {
+    /// x₀ − ζ(z₀) per observable (0 for velocities), robot units.
+    offset: Vec<f64>,
+    /// The tool's orientation at the restart.
+    orientation: UnitQuaternion<f64>,
+    /// Seconds since the restart, the hand-over's length, and this tick's weight w.
+    t: f64,
+    span: f64,
+    w: f64,
+}
+
+impl StartBlend {
+    /// A blend for `n` observables that is over (allocated once: the tick allocates nothing).
+    fn over(n: usize) -> Self {
+        Self { offset: vec![0.0; n], orientation: UnitQuaternion::identity(), t: 0.0, span: 0.0, w: 0.0 }
+    }
+
+    /// Begins the hand-over that puts the first desired observation `x_des` on the measured
+    /// `x`, and the orientation on the measured `orientation`, over `span` s.
+    fn begin(&mut self, obs: &Observation, x: &[f64], x_des: &[f64], orientation: UnitQuaternion<f64>, span: f64) {
+        for i in 0..x.len() {
+            self.offset[i] = if obs.velocity_of[i].is_some() { 0.0 } else { x[i] - x_des[i] };
+        }
+        (self.orientation, self.t, self.span, self.w) = (orientation, 0.0, span, 1.0);
+    }
+
+    /// Ends it at once (a resync from the robot).
+    fn end(&mut self) {
+        (self.t, self.w) = (self.span, 0.0);
+    }
+
+    /// The orientation between the restart's and `reference`, at this tick's weight.
+    fn orientation(&self, reference: &UnitQuaternion<f64>) -> UnitQuaternion<f64> {
+        if self.w <= 0.0 {
+            return *reference;
+        }
+        self.orientation.try_slerp(reference, 1.0 - self.w, 1e-9).unwrap_or(*reference)
+    }
+
+    /// Adds this tick's share of the offset to `x_des` and advances by `dt`; nothing once
+    /// handed over.
+    fn apply(&mut self, obs: &Observation, x_des: &mut [f64], dt: f64) {
+        let s = self.t / self.span;
+        if !(s < 1.0) {
+            self.w = 0.0;
+            return;
+        }
+        let (w, rate) = (1.0 - s * s * (3.0 - 2.0 * s), -6.0 * s * (1.0 - s) / self.span);
+        self.w = w;
+        for i in 0..x_des.len() {
+            x_des[i] += match obs.velocity_of[i] {
+                Some(of) => self.offset[of] * rate,
+                None => self.offset[i] * w,
+            };
+        }
+        self.t += dt;
+    }
+}
+
+/// The longest hand-over from the robot to the policy's motion after a restart at rest, s
+/// (within the resume ramp).
+pub const START_BLEND_S: f64 = 0.4;
+
 /// How long states must run forward after their sequence ran backwards before the policy
 /// restarts from the robot, s.
 pub const SOURCE_HOLD_S: f64 = 1.0;
@@ -321,6 +392,8 @@ pub struct Controller {
     state_flags: u32,
     /// The policy has ticked since it was set: its phase is a reading, not its initial value.
     policy_ran: bool,
+    /// The hand-over from the robot to the policy's motion after a restart at rest.
+    blend: StartBlend,
     x: Vec<f64>,
     x_des: Vec<f64>,
 }
@@ -353,6 +426,7 @@ impl Controller {
             start_joint: 0,
             state_flags: 0,
             policy_ran: false,
+            blend: StartBlend::over(n),
             x: vec![0.0; n],
             x_des: vec![0.0; n],
         }
@@ -663,8 +737,8 @@ impl Controller {
                 return self.held(&s, dt);
             }
         }
-        let params = self.resume_ramp(p, dt);
-        let mut stage_ns = match self.run_policy(&s, dt, &params, p) {
+        let (params, at_rest) = self.resume_ramp(p, dt);
+        let mut stage_ns = match self.run_policy(&s, dt, &params, p, at_rest) {
             Ok(stage_ns) => stage_ns,
             Err(held) => return held,
         };
@@ -740,8 +814,10 @@ impl Controller {
 
     /// The operator's settings, with the speed ramped after a stop: from dt/ramp to the
     /// operator's (never 0, which the velocity observables divide by).
-    fn resume_ramp(&mut self, p: &TickParams, dt: f64) -> TickParams {
-        if std::mem::take(&mut self.stopped) && self.limits.resume_ramp_s > 0.0 {
+    /// Also whether the ramp began on this tick: a restart at rest.
+    fn resume_ramp(&mut self, p: &TickParams, dt: f64) -> (TickParams, bool) {
+        let began = std::mem::take(&mut self.stopped) && self.limits.resume_ramp_s > 0.0;
+        if began {
             self.resuming = Some(0.0);
         }
         let mut params = *p;
@@ -755,18 +831,20 @@ impl Controller {
             params.feedback = false;
             self.resuming = (ramp < 1.0).then_some(t);
         }
-        params
+        (params, began)
     }
 
     /// Measures the observation, re-initialises the policy from the robot where needed, and runs
     /// it into `x_des`; the stages' times so far (encode, flow + feedback, decode), or the hold.
-    /// `p`: this tick's settings (the speed ramped after a stop); `operator`: the operator's.
+    /// `p`: this tick's settings (the speed ramped after a stop); `operator`: the operator's;
+    /// `at_rest`: the robot restarts from rest on this tick (the resume ramp begins).
     fn run_policy(
         &mut self,
         s: &RobotState,
         dt: f64,
         p: &TickParams,
         operator: &TickParams,
+        at_rest: bool,
     ) -> Result<[u64; 4], TickOutput> {
         let mut tool = ToolState::at(s.tool_pos, s.tool_vel);
         if self.obs.rod.is_some() {
@@ -781,11 +859,15 @@ impl Controller {
             self.restart_from_robot();
             return Err(self.hold(Some(s), fault::BAD_STATE));
         }
-        if !self.synced {
+        let restarted = !self.synced;
+        if restarted {
             // First good state, or the first after a fault: z = h(x), no jump. After a reported
-            // stop or a hold, the motion goes on from where it stopped if the robot is still there.
+            // stop or a hold, the motion goes on from where it stopped if the robot is still there;
+            // a first start at rest goes on from the cycle's point where the robot rests.
             let started = if std::mem::take(&mut self.resumable) {
                 self.policy.resume(&self.x, operator).map(|_| ())
+            } else if at_rest {
+                self.policy.start_at_rest(&self.x, operator).map(|_| ())
             } else {
                 self.policy.reset(&self.x)
             };
@@ -795,6 +877,7 @@ impl Controller {
             // Move on from where the robot is, not from a target held while it was away.
             self.last = None;
             self.synced = true;
+            self.blend.end();
         }
         let t_policy = ipc_types::clock::now_ns();
         if self.policy.tick(&self.x, dt, p, &mut self.x_des).is_err() || self.x_des.iter().any(|v| !v.is_finite()) {
@@ -802,6 +885,14 @@ impl Controller {
             self.restart_from_robot();
             return Err(self.hold(Some(s), fault::LIMIT));
         }
+        if restarted && at_rest {
+            // From the measured joints, which the IK starts from (a state's own quaternion may be
+            // of another calibration, or missing).
+            let orientation = ur5e::tool_pose(&JointVec::from(s.q)).rotation;
+            let span = self.limits.resume_ramp_s.min(START_BLEND_S);
+            self.blend.begin(&self.obs, &self.x, &self.x_des, orientation, span);
+        }
+        self.blend.apply(&self.obs, &mut self.x_des, dt);
         self.resumable = true;
         self.policy_ran = true;
         let t_ik = ipc_types::clock::now_ns();
@@ -855,7 +946,8 @@ impl Controller {
                 }
                 (r, w)
             }
-            None => (self.orientation, Vector3::zeros()),
+            // Turning from the restart's orientation to the reference (ω left to the step bound).
+            None => (self.blend.orientation(&self.orientation), Vector3::zeros()),
         };
         (pos, vel, orientation, omega, faults)
     }
@@ -1078,14 +1170,22 @@ mod tests {
         assert_eq!((r.joint, c.lifecycle()), (1, Lifecycle::Holding));
         assert!(r.to_string().contains("0.300 rad from the start pose on shoulder_lift"), "{r}");
         // Near it: running, the policy restarted from the robot, its speed ramped.
+        // (Wrist 3 turned: the tool rolled about its axis, where it was.)
         let mut near = s;
-        near.q[1] += 0.05;
+        near.q[5] += 0.05;
         c.request_start().unwrap();
         let moving = c.tick(Some(&near), 0.0, 0.02, &p);
         assert!(moving.send && moving.desired_pos[0].is_finite(), "{moving:?}");
         assert_eq!((c.lifecycle(), resets.load(Ordering::Relaxed)), (Lifecycle::Running, 1));
         assert_eq!(c.request_start(), Err("the motion is already running"));
         assert_eq!(c.start_distance_rad(), -1.0);
+        // The desired motion begins at the robot and is the policy's after START_BLEND_S (0.4 s
+        // = 20 ticks), with no fault on the way.
+        let at = |o: &TickOutput, p: [f64; 3]| (0..3).all(|a| (o.desired_pos[a] - p[a]).abs() < 1e-12);
+        assert!(at(&moving, near.tool_pos) && moving.faults == 0, "{moving:?}");
+        let on: Vec<TickOutput> = (0..25).map(|_| c.tick(Some(&near), 0.0, 0.02, &p)).collect();
+        assert!(on.iter().all(|o| o.faults == 0), "{on:?}");
+        assert!(!at(&on[5], near.tool_pos) && !at(&on[5], target) && at(&on[24], target), "{on:?}");
         // A hold of a moving robot: the targets continue its motion from the measured joints and
         // decelerate uniformly to rest over stop_s (0.1 s = 5 ticks), then stay there.
         let mut m = near;
@@ -1156,15 +1256,18 @@ mod tests {
             assert_eq!(held.faults, fault::ROBOT_STOPPED, "{held:?}");
         }
         assert_eq!(resets.load(Ordering::Relaxed), 1, "no restart while stopped");
-        // Released: one restart, resuming the stopped motion, and the motion goes on from there.
+        // Released: one restart, resuming the stopped motion, from the robot: the first target is
+        // the measured joints, and the motion goes on from there.
         let resumed = c.tick(Some(&s), 0.0, 0.02, &p);
-        assert_eq!((resumed.faults, resumed.q == moving.q, resets.load(Ordering::Relaxed)), (0, true, 2));
+        assert_eq!((resumed.faults, resets.load(Ordering::Relaxed)), (0, 2), "{resumed:?}");
+        assert!(resumed.q.iter().zip(&s.q).all(|(a, b)| (a - b).abs() < 1e-9), "{resumed:?}");
         assert_eq!(resumes.load(Ordering::Relaxed), 1, "the first start is a reset, the restart a resume");
         // The motion restarts slowly: the speed ramps over resume_ramp_s (1 s = 50 ticks), then
-        // stays at the operator's; open loop while it ramps.
-        for _ in 0..60 {
-            c.tick(Some(&s), 0.0, 0.02, &p);
-        }
+        // stays at the operator's; open loop while it ramps. The policy's target is back after
+        // START_BLEND_S.
+        let on: Vec<TickOutput> = (0..60).map(|_| c.tick(Some(&s), 0.0, 0.02, &p)).collect();
+        assert!(on.iter().all(|o| o.faults == 0), "{on:?}");
+        assert!(on[59].q.iter().zip(&moving.q).all(|(a, b)| (a - b).abs() < 1e-9), "{:?}", on[59]);
         let v: Vec<f64> = ticks.lock().unwrap().iter().map(|t| t.speed).collect();
         let feedback: Vec<bool> = ticks.lock().unwrap().iter().map(|t| t.feedback).collect();
         let after: Vec<f64> = v[1..].to_vec();

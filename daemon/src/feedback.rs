@@ -348,7 +348,8 @@ pub enum Refusal {
     },
     /// A fault, a control cut or a resync during the window.
     Interrupted,
-    /// The tick rate or the speed/scale changed during the window.
+    /// The tick rate or the speed/scale changed while the window measured (a change while it
+    /// settles starts the settle again).
     ConditionsChanged,
     /// The phase residual still swings along the cycle after the mean, the harmonics and its
     /// white noise are subtracted: the encoder and the decoder disagree about the phase (a
@@ -400,7 +401,7 @@ impl std::fmt::Display for Refusal {
                 desired_mps * 1e3
             ),
             Self::Interrupted => write!(f, "interrupted by a fault, a control cut or a resync"),
-            Self::ConditionsChanged => write!(f, "the tick rate, speed or scale changed during the window"),
+            Self::ConditionsChanged => write!(f, "the tick rate, speed or scale changed while it measured"),
             Self::EncoderDisagrees { swing_rad, max_rad } => write!(
                 f,
                 "the phase residual still swings {swing_rad:.3} rad RMS along the cycle after the harmonics and its noise \
@@ -682,10 +683,19 @@ impl Calibration {
         if !self.is_running() {
             return None;
         }
+        let changed =
+            (dt - self.dt).abs() > 1e-9 * self.dt.max(1e-9) || speed != self.speed || scale != self.scale;
+        if changed && self.elapsed > 0.0 && self.measuring_since.is_none() {
+            // Still settling: the settle starts again under the new conditions (a start's speed
+            // ramp changes the speed every tick for its first second; measuring through it was
+            // refused at every start).
+            let grace = self.stall_grace_s;
+            self.start_with_grace(grace);
+        }
         if self.elapsed == 0.0 {
             (self.dt, self.speed, self.scale) = (dt, speed, scale);
             self.measure_s = self.cfg.periods * self.cycle.period() / (self.omega0 * speed);
-        } else if (dt - self.dt).abs() > 1e-9 * self.dt.max(1e-9) || speed != self.speed || scale != self.scale {
+        } else if changed {
             self.state = CalibrationState::Refused(Refusal::ConditionsChanged);
             return None;
         }
@@ -1072,7 +1082,16 @@ mod tests {
         assert!(matches!(cal.state, CalibrationState::Refused(Refusal::LagOutOfRange { .. })), "{:?}", cal.state);
         cal.start();
         let z = [0.0, 0.0];
-        cal.observe(0.02, 1.0, 1.0, [0.0; 3], [0.0; 3], &z, &z, 0.0);
+        // A speed that changes while the window settles (a start's ramp) starts the settle
+        // again; one that changes while it measures ends it.
+        for k in 1..=50 {
+            cal.observe(0.02, k as f64 / 50.0, 1.0, [0.0; 3], [0.0; 3], &z, &z, 0.0);
+        }
+        assert!(cal.is_settling() && cal.state == CalibrationState::Running { progress: 0.0 }, "{:?}", cal.state);
+        for _ in 0..60 {
+            cal.observe(0.02, 1.0, 1.0, [0.0; 3], [0.0; 3], &z, &z, 0.0);
+        }
+        assert!(!cal.is_settling() && cal.is_running(), "measuring after 1.2 s at one speed: {:?}", cal.state);
         cal.observe(0.02, 0.5, 1.0, [0.0; 3], [0.0; 3], &z, &z, 0.0);
         assert_eq!(cal.state, CalibrationState::Refused(Refusal::ConditionsChanged));
         cal.start();

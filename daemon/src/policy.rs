@@ -58,6 +58,12 @@ pub trait Policy: Send {
     fn resume(&mut self, x: &[f64], _p: &TickParams) -> Result<bool, EvalError> {
         self.reset(x).map(|()| false)
     }
+    /// Starts with the robot at rest and no motion to resume (the first start from a hold): a
+    /// policy that can read where on its cycle a resting robot is starts there, else as
+    /// [`Policy::reset`] does. True if it started from the reading.
+    fn start_at_rest(&mut self, x: &[f64], _p: &TickParams) -> Result<bool, EvalError> {
+        self.reset(x).map(|()| false)
+    }
     /// Advances by `dt` seconds of robot time and writes the desired observation into `out`.
     fn tick(&mut self, x: &[f64], dt: f64, p: &TickParams, out: &mut [f64]) -> Result<(), EvalError>;
     /// The first phase, unwrapped (rad), for telemetry.
@@ -175,6 +181,12 @@ impl RestReading {
     fn weight(&self, speed: f64) -> f64 {
         let (lo, hi) = (AT_REST_BELOW * self.mean_speed, MOVING_ABOVE * self.mean_speed);
         ((hi - speed) / (hi - lo)).clamp(0.0, 1.0)
+    }
+
+    /// The phase of the cycle point nearest `pos` (model units), over the whole cycle.
+    fn nearest(&self, pos: [f64; 3]) -> Option<f64> {
+        let d = |p: &[f64; 3]| (0..3).map(|a| (p[a] - pos[a]).powi(2)).sum::<f64>();
+        self.phase.iter().zip(&self.position).min_by(|a, b| d(a.1).total_cmp(&d(b.1))).map(|(phase, _)| *phase)
     }
 
     /// The residual from latent phase `near` to the cycle point nearest `pos` among those
@@ -452,6 +464,31 @@ impl Policy for PhaseAmplitudePolicy {
         self.z_flowed.copy_from_slice(&self.z);
         self.clear_residual_filters();
         self.calibration.interrupt();
+        Ok(true)
+    }
+
+    /// z = h(x), then, where the cycle passes within [`RESUME_WITHIN_M`] of the resting tool, the
+    /// nearest of its points, amplitudes zero: the encoder reads a tool resting off its
+    /// demonstrations poorly (the simulated robot at its start pose decoded 87 mm away, where
+    /// the cycle passes 20 mm from it), and the start then ran to that point first.
+    fn start_at_rest(&mut self, x: &[f64], p: &TickParams) -> Result<bool, EvalError> {
+        self.reset(x)?;
+        let Some(rest) = &self.rest else { return Ok(false) };
+        self.scratch_x.copy_from_slice(x);
+        self.obs.to_model(&mut self.scratch_x, p.speed, p.scale);
+        let Some(nearest) = rest.nearest(self.obs.positions(&self.scratch_x)) else { return Ok(false) };
+        let cycle = self.model.cycle();
+        let phases = self.model.card().phases;
+        self.scratch_z.fill(0.0);
+        self.scratch_z[0] = phase::wrap_period(nearest, cycle.period());
+        let (at, tool) = (self.cycle_position(p)?, self.obs.positions(x));
+        if !((0..3).map(|a| (at[a] - tool[a]).powi(2)).sum::<f64>().sqrt() <= RESUME_WITHIN_M) {
+            return Ok(false);
+        }
+        // On the branch of h(x)'s unwrapped phase, so that telemetry's phase does not jump.
+        self.z[0] += cycle.residual(self.z[0], nearest);
+        self.z[phases..].fill(0.0);
+        self.z_flowed.copy_from_slice(&self.z);
         Ok(true)
     }
 

@@ -202,6 +202,7 @@ mod tests {
         assert!(p.iter().any(|l| l == "t --a NaN: accepted a value that is not finite"), "{p:#?}");
         assert!(!p.iter().any(|l| l.starts_with("t --b")), "{p:#?}");
         assert!(p.iter().any(|l| l == "t s --c: no help (say its unit and range)"), "{p:#?}");
-        assert!(p.iter().any(|l| l.starts_with("t s --c -1: read otherwise")), "{p:#?}");
+        // -0 is a duration the parser takes, which a flag-like reading refuses.
+        assert!(p.iter().any(|l| l.starts_with("t s --c -0: read otherwise")), "{p:#?}");
     }
 }

@@ -13,8 +13,9 @@
 //! with an unknown value would be undefined behaviour) and come back through `TryFrom<u32>`.
 //!
 //! With the `shm` feature (on by default), [`ports`] opens every service over iceoryx2: no other
-//! crate names iceoryx2. Beside the messages, the two pieces of process plumbing every isochron
-//! process shares: [`clock`] (CLOCK_MONOTONIC) and [`realtime`] (scheduling a hot thread). Without it, this crate is only the message types, for crates that
+//! crate names iceoryx2. Beside the messages, the pieces of process plumbing every isochron
+//! process shares: [`clock`] (CLOCK_MONOTONIC), [`realtime`] (scheduling a hot thread) and [`cli`]
+//! (the numbers and durations of every command line). Without it, this crate is only the message types, for crates that
 //! share the types but never talk over shared memory (the trainer, through `isochron`).
 
 #![warn(missing_docs)]
@@ -739,6 +740,26 @@ pub mod fault {
     pub fn names(bits: u32) -> Vec<&'static str> {
         NAMES.iter().filter(|(bit, _)| bits & bit != 0).map(|(_, n)| *n).collect()
     }
+
+    /// What the controller does about each bit, for its log.
+    pub const ACTIONS: [(u32, &str); 6] = [
+        (STALE_STATE, "no current robot state: no target is sent, the robot side holds on its own"),
+        (BAD_STATE, "a malformed robot state: the last safe target is kept"),
+        (LIMIT, "a safety bound shaped the target (workspace, joint speed, lead over the measured robot, or IK)"),
+        (OVERRUN, "the loop missed deadlines"),
+        (ROBOT_STOPPED, "the robot reports a stop: its measured position is the target"),
+        (STATE_SOURCE, "states from more than one robot: held where it is until one remains"),
+    ];
+
+    /// `name (what is done)` for each bit set in `bits`, in bit order.
+    pub fn explained(bits: u32) -> Vec<String> {
+        NAMES
+            .iter()
+            .zip(ACTIONS)
+            .filter(|((bit, _), _)| bits & bit != 0)
+            .map(|((_, name), (_, action))| format!("{name} ({action})"))
+            .collect()
+    }
 }
 
 /// Percentiles of one HDR histogram, in microseconds.
@@ -1258,6 +1279,14 @@ mod tests {
         assert!(!s.is_valid());
         let s = RobotState { version: VERSION + 1, ..Default::default() };
         assert!(!s.is_valid());
+    }
+
+    #[test]
+    fn every_fault_says_what_is_done_about_it() {
+        for ((bit, _), (action_bit, action)) in fault::NAMES.iter().zip(fault::ACTIONS) {
+            assert!(*bit == action_bit && !action.is_empty());
+        }
+        assert_eq!(fault::explained(fault::LIMIT | fault::OVERRUN).len(), 2);
     }
 
     #[test]

@@ -27,7 +27,8 @@ pub struct Conditions {
     /// A protective stop over [from, until) s, as a UR raises one and the dashboard's unlock
     /// ends it: the arm holds where it is, ignores targets and reports the stop.
     pub stop: Option<(f64, f64)>,
-    /// The operator's `isochronctl hold` at `from` and `start` at `until` (s).
+    /// The operator's `isochronctl hold` at `from` and `start` at `until` (s); a hold from 0
+    /// is a controller that comes up holding, and its first start.
     pub hold: Option<(f64, f64)>,
     pub params: TickParams,
     pub seed: u64,
@@ -53,6 +54,10 @@ pub struct Trace {
     pub stopped_ticks: usize,
     /// How the policy's lag calibration ended (None: the policy has no feedback).
     pub calibration: Option<String>,
+    /// How many of its calibrations the policy refused.
+    pub calibrations_refused: usize,
+    /// The fault bits of the tick at each sample (sampled at the control period: every tick's).
+    pub faults: Vec<u32>,
 }
 
 impl Trace {
@@ -123,6 +128,7 @@ pub fn run(policy: Box<dyn Policy>, obs: Observation, q0: JointVec, c: &Conditio
     let mut trace = Trace::default();
     let mut desired = [f64::NAN; 3];
     let mut phase = 0.0;
+    let (mut faults, mut refused) = (0, false);
     for step in 0..steps {
         if step % substeps == 0 {
             if let Some((a, b)) = c.stop {
@@ -147,6 +153,14 @@ pub fn run(policy: Box<dyn Policy>, obs: Observation, q0: JointVec, c: &Conditio
             if out.faults != 0 {
                 trace.fault_ticks += 1;
             }
+            faults = out.faults;
+            let now_refused = tick.controller.policy().feedback().is_some_and(|f| {
+                matches!(f.calibration, isochron::feedback::CalibrationState::Refused(_))
+            });
+            if now_refused && !refused {
+                trace.calibrations_refused += 1;
+            }
+            refused = now_refused;
             if out.faults & ipc_types::fault::ROBOT_STOPPED != 0 {
                 trace.stopped_ticks += 1;
             }
@@ -167,6 +181,7 @@ pub fn run(policy: Box<dyn Policy>, obs: Observation, q0: JointVec, c: &Conditio
             trace.desired.push(desired);
             trace.phase.push(phase);
             trace.joint_speed.push(sim.qd.amax());
+            trace.faults.push(faults);
         }
         sim.step();
     }
@@ -298,9 +313,11 @@ mod tests {
             let creep = tr.peak_speed(&tr.during(from + 1.0, until));
             // After the unlock the motion goes on from where it stopped, its speed ramped over
             // 1 s: no lunge, on the figure-eight, in tempo. Measured: creep 0.2-0.3 mm/s,
-            // recovery 0.91x, 14.3-20.4 mm off the path (where the robot rests: the servo's
-            // tracking error when it stopped; restarting from z = h(x) instead, 14.7-35.4),
-            // period -0.001 %, 8.8 mm RMS from the figure-eight after.
+            // recovery 0.90-0.91x, 17.0-24.8 mm off the path (where the robot rests, 14-20 mm,
+            // the servo's tracking error when it stopped, the desired motion begins and joins
+            // the path over START_BLEND_S = 0.4 s; sent onto the path at once, 14.3-20.4 mm with a
+            // LIMIT fault at every restart; over the whole 1 s ramp, 18.5-27.1), period -0.001 %,
+            // 8.8 mm RMS from the figure-eight after.
             let Resumed { recovery, off, period, period_error } = resumed(&s, &tr, until);
             let rms = run_metrics::orbit_rms(&tr.pos, &tr.during(until + 5.0, until + 25.0), s.reference.orbit());
             eprintln!(
@@ -355,6 +372,42 @@ mod tests {
             failed.extend(checks.into_iter().filter(|(ok, _)| !ok).map(|(_, why)| why));
         }
         assert!(failed.is_empty(), "{}", failed.join("\n"));
+    }
+
+    /// A start from holding at the start pose (after resting 0.3 to 4.1 s) and a start after a
+    /// hold at twenty points of the cycle, in lockstep on the shipped config's policy and limits:
+    /// no fault from the start on, no refused calibration, and one period after the start the
+    /// tracking error (measured to desired) within 1.2× of the steady motion's.
+    /// `-- a_start_raises --nocapture` prints each start's figures.
+    #[test]
+    fn a_start_raises_no_fault_and_tracks_as_in_steady_motion_within_a_period() {
+        let s = crate::tempo::setup(&crate::repo_path("models/lemniscate"), &crate::repo_path("data/lemniscate.csv"))
+            .unwrap();
+        let period = s.reference.period;
+        let starts = (0..20).map(|k| (0.0, 0.3 + 0.2 * k as f64));
+        let after_holds = (0..20).map(|k| 12.0 + k as f64 * period / 20.0).map(|from| (from, from + 3.0));
+        let mut failed = Vec::new();
+        for (from, until) in starts.chain(after_holds) {
+            let tr = shipped_run(&s, until + 6.0 * period, None, Some((from, until)));
+            let tracking = |a: f64, b: f64| {
+                let ks = tr.during(a, b);
+                let d2 = ks.iter().map(|&k| (0..3).map(|i| (tr.pos[k][i] - tr.desired[k][i]).powi(2)).sum::<f64>());
+                (d2.sum::<f64>() / ks.len() as f64).sqrt()
+            };
+            let (first, steady) = (tracking(until + period, until + 2.0 * period), tracking(until + 3.0 * period, until + 6.0 * period));
+            let faults = tr.during(until, f64::INFINITY).iter().filter(|&&k| tr.faults[k] != 0).count();
+            let start = if from == 0.0 { format!("start at {until:.1} s from the start pose") } else { format!("hold at {from:.2} s, start at {until:.2} s") };
+            eprintln!(
+                "{start}: {faults} fault ticks, {} refused calibrations, tracking {:.1} mm a period after the start, {:.1} mm steady",
+                tr.calibrations_refused,
+                first * 1e3,
+                steady * 1e3
+            );
+            if faults > 0 || tr.calibrations_refused > 0 || first > 1.2 * steady {
+                failed.push(start);
+            }
+        }
+        assert!(failed.is_empty(), "{failed:#?}");
     }
 
     /// The operator's hold and start, in lockstep on the shipped config's policy and limits:

@@ -237,6 +237,23 @@ pub fn diagnostic(t: &Telemetry, hardware_id: &str) -> DiagnosticStatus {
     }
 }
 
+/// The controller counts as gone when neither a tick record (50 Hz while it runs) nor a
+/// telemetry snapshot (10 Hz while it holds) came for this long.
+pub const CONTROLLER_SILENT: Duration = Duration::from_millis(500);
+
+/// The status while the controller is silent: ERROR, for how long, so that the ROS 2 graph
+/// does not keep the last OK of a controller that is gone.
+pub fn silent_diagnostic(silent: Duration, heard_before: bool, hardware_id: &str) -> DiagnosticStatus {
+    let since = if heard_before { "nothing heard from it for" } else { "not heard from since the bridge started," };
+    DiagnosticStatus {
+        level: 2,
+        name: "isochron: controller".into(),
+        message: format!("controller not answering: {since} {:.1} s (is isochrond running?)", silent.as_secs_f64()),
+        hardware_id: hardware_id.into(),
+        values: vec![KeyValue { key: "silent (s)".into(), value: format!("{:.1}", silent.as_secs_f64()) }],
+    }
+}
+
 /// Runs the bridge until `stop` (or for `duration`): the topics, the services on their own
 /// thread and, with `robot`, the robot side on another ([`crate::robot`]). With a robot,
 /// `/joint_states` is the robot's own and the bridge does not publish it again.
@@ -280,6 +297,8 @@ fn forward(
     let mut latency = ipc_types::latency_histogram();
     let mut s = BridgeSummary::default();
     let started = Instant::now();
+    // When the controller was last heard from (ticks or telemetry), and the last silence report.
+    let (mut heard, mut heard_before, mut reported) = (started, false, None::<Instant>);
     while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| started.elapsed() < d) {
         let mut next = inputs.states.wait_next(Duration::from_millis(5))?;
         while let Some(state) = next {
@@ -304,12 +323,27 @@ fn forward(
         while let Some(r) = inputs.ticks.receive()? {
             sent(out.tick.publish(Tick::of_record(&r, stamps.of(r.stamp_ns))), &mut s.dropped, topic::TICK)?;
             s.ticks += 1;
+            (heard, heard_before) = (Instant::now(), true);
         }
+        let mut returned = false;
         while let Some(t) = inputs.telemetry.receive()? {
             let array =
                 DiagnosticArray { header: Header::at(stamps.of(0)), status: vec![diagnostic(&t, &hardware_id)] };
             sent(out.diagnostics.publish(array), &mut s.dropped, "/diagnostics")?;
             s.diagnostics += 1;
+            (heard, heard_before, returned) = (Instant::now(), true, true);
+        }
+        if returned {
+            reported = None;
+        }
+        let silent = heard.elapsed();
+        // Silent: ERROR at once, then every CONTROLLER_SILENT, until it is heard again.
+        if silent >= CONTROLLER_SILENT && reported.is_none_or(|r| r.elapsed() >= CONTROLLER_SILENT) {
+            let status = silent_diagnostic(silent, heard_before, &hardware_id);
+            let array = DiagnosticArray { header: Header::at(stamps.of(0)), status: vec![status] };
+            sent(out.diagnostics.publish(array), &mut s.dropped, "/diagnostics")?;
+            s.diagnostics += 1;
+            reported = Some(Instant::now());
         }
     }
     s.seconds = started.elapsed().as_secs_f64();
@@ -334,6 +368,15 @@ mod tests {
         let d = diagnostic(&Telemetry { faults: fault::OVERRUN | fault::STALE_STATE, ..t }, "ur5e");
         assert_eq!(d.level, 2);
         assert!(d.message.ends_with("faults: stale state, overrun"), "{}", d.message);
+    }
+
+    #[test]
+    fn a_silent_controller_is_an_error_that_says_for_how_long() {
+        let d = silent_diagnostic(Duration::from_millis(1500), true, "ur5e");
+        assert_eq!(d.level, 2);
+        assert!(d.message.starts_with("controller not answering: nothing heard from it for 1.5 s"), "{}", d.message);
+        let d = silent_diagnostic(Duration::from_secs(3), false, "ur5e");
+        assert!(d.message.contains("not heard from since the bridge started, 3.0 s"), "{}", d.message);
     }
 
     #[test]

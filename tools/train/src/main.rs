@@ -45,14 +45,16 @@ enum Command {
 
 #[derive(Args)]
 struct DmpArgs {
+    /// The training config whose data it reads.
     #[arg(long)]
     config: PathBuf,
+    /// Seed for a generated system's data (default: the config's).
     #[arg(long, allow_negative_numbers = true)]
     seed: Option<u64>,
     /// Number of basis functions (width h = N).
     #[arg(long, default_value_t = 50, allow_negative_numbers = true)]
     basis: usize,
-    /// Output file, e.g. models/lemniscate/dmp.toml.
+    /// Output file, e.g. out/dmp.toml.
     #[arg(long)]
     out: PathBuf,
 }
@@ -130,8 +132,10 @@ struct EvalArgs {
 
 #[derive(Args)]
 struct DataArgs {
+    /// The training config whose data it reads.
     #[arg(long)]
     config: PathBuf,
+    /// Seed for a generated system's data (default: the config's).
     #[arg(long, allow_negative_numbers = true)]
     seed: Option<u64>,
     /// Which split: all, train or test.

@@ -101,6 +101,8 @@ fn handle(
     let done = match &action {
         Action::Reply => Ok(decision.message),
         Action::Loop(u) => match updates.try_send(u.clone()) {
+            // A start or a hold says what it does; the loop decides it on its next state.
+            Ok(()) if matches!(u, Update::Start | Update::Hold) => Ok(decision.message),
             Ok(()) => Ok(format!("{} applied", decision.message)),
             Err(_) => Err("the control loop is busy; try again".to_string()),
         },
@@ -176,10 +178,7 @@ fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
                         if v.is_empty() { "none".to_string() } else { v.join(", ") }
                     };
                     if now != 0 {
-                        warn!(
-                            "fault: {} (holding: the last safe target, or no target without a current state)",
-                            names(now)
-                        );
+                        warn!("fault: {}", ipc_types::fault::explained(now).join("; "));
                     } else {
                         info!("faults cleared (were: {})", names(before));
                     }

@@ -50,14 +50,16 @@ struct Cli {
     /// Override the policy (dmp: the baseline).
     #[arg(long, value_enum)]
     policy: Option<PolicyKind>,
-    /// Override the loop rate, Hz (the config checks its range, 1 to 1000).
-    #[arg(long, value_parser = ipc_types::cli::number, allow_negative_numbers = true)]
+    /// Override the loop rate, Hz, within [1, 1000].
+    #[arg(long, value_parser = ipc_types::cli::number_in(isochron::config::RATE_HZ.0, isochron::config::RATE_HZ.1),
+          allow_negative_numbers = true)]
     rate: Option<f64>,
     /// Override the mode.
     #[arg(long, value_enum)]
     mode: Option<Mode>,
-    /// Override the feedback gain g (1/s; the config checks its range, 0 to 100).
-    #[arg(long, value_parser = ipc_types::cli::number, allow_negative_numbers = true)]
+    /// Override the feedback gain g, 1/s, within [0, 100].
+    #[arg(long, value_parser = ipc_types::cli::number_in(isochron::feedback::GAIN_RANGE.0, isochron::feedback::GAIN_RANGE.1),
+          allow_negative_numbers = true)]
     gain: Option<f64>,
     /// Start with feedback off.
     #[arg(long)]
