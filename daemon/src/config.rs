@@ -330,9 +330,12 @@ impl DaemonConfig {
     /// test builds the daemon's controller.
     pub fn build_controller(&self) -> Result<(Controller, ModelCard)> {
         let (policy, card, obs) = self.build_policy()?;
-        let controller = Controller::new(policy, obs, self.limits.clone(), home_orientation())
-            .with_lifecycle(self.lifecycle.clone());
-        Ok((controller, card))
+        Ok((self.controller(policy, obs), card))
+    }
+
+    /// The controller isochrond runs `policy` in: this config's limits and lifecycle.
+    pub fn controller(&self, policy: Box<dyn Policy>, obs: Observation) -> Controller {
+        Controller::new(policy, obs, self.limits.clone(), home_orientation()).with_lifecycle(self.lifecycle.clone())
     }
 
     /// The operator's settings at start: the model's speed and size, feedback as configured.

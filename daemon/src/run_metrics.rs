@@ -170,6 +170,38 @@ pub fn time_aligned(t: &[f64], pos: &[[f64; 3]], r: &PeriodicReference, from: f6
     })
 }
 
+/// The period (s) the run keeps against `r`, read from the timing of the whole motion rather
+/// than from single crossings (which force noise multiplies): the best time shift of each
+/// one-period window of [from, until), the windows half a period apart, unwrapped and fitted by
+/// a line of slope s; a run at period p follows r(t·P/p), so that p = P / (1 − s). None with
+/// fewer than three windows.
+pub fn aligned_period(t: &[f64], pos: &[[f64; 3]], r: &PeriodicReference, from: f64, until: f64) -> Option<f64> {
+    let end = t.last().copied().unwrap_or(f64::NEG_INFINITY).min(until);
+    let mut points: Vec<(f64, f64)> = Vec::new();
+    let mut start = from;
+    while start + r.period <= end + 1e-9 {
+        let ks: Vec<usize> = (0..t.len().min(pos.len())).filter(|&k| t[k] >= start && t[k] < start + r.period).collect();
+        if ks.len() < 6 {
+            return None;
+        }
+        let (shift, _) = best_shift(t, pos, &ks, r);
+        let unwrapped = match points.last() {
+            Some(&(_, prev)) => prev + r.shift_change(prev.rem_euclid(r.period), shift),
+            None => shift,
+        };
+        points.push((start + 0.5 * r.period, unwrapped));
+        start += 0.5 * r.period;
+    }
+    if points.len() < 3 {
+        return None;
+    }
+    let n = points.len() as f64;
+    let (mt, ms) = points.iter().fold((0.0, 0.0), |(a, b), (t, s)| (a + t / n, b + s / n));
+    let (num, den) = points.iter().fold((0.0, 0.0), |(a, b), (t, s)| (a + (t - mt) * (s - ms), b + (t - mt).powi(2)));
+    let slope = num / den;
+    (slope < 1.0).then(|| r.period / (1.0 - slope))
+}
+
 /// Distance from `p` to the closed polyline `orbit`.
 pub fn distance_to_orbit(p: &[f64; 3], orbit: &[[f64; 3]]) -> f64 {
     let mut best = f64::INFINITY;
@@ -278,6 +310,35 @@ mod tests {
         let p = realised_period(&t, &x).unwrap();
         assert!((p - 5.05).abs() < 3e-3, "{p}");
         assert!(realised_period(&t[..100], &x[..100]).is_none(), "2 s hold less than two crossings");
+    }
+
+    #[test]
+    fn the_aligned_period_reads_a_run_s_tempo_through_noise_that_breaks_the_crossings() {
+        let demo: Vec<[f64; 3]> = (0..400).map(|k| figure_eight(k as f64 * 0.05, 5.0)).collect();
+        let r = PeriodicReference::from_demonstration(&demo, 0.05, 5.0).unwrap();
+        let t: Vec<f64> = (0..1500).map(|k| k as f64 * 0.02).collect();
+        // Noise of 30 % of the amplitude at the control rate, deterministic.
+        let noisy = |period: f64| -> Vec<[f64; 3]> {
+            t.iter()
+                .enumerate()
+                .map(|(k, &t)| {
+                    let p = figure_eight(t + 0.7, period);
+                    let e = 0.03 * ((k as f64 * 12.9898).sin() * 43758.5453).fract();
+                    [p[0] + e, p[1] - e, p[2]]
+                })
+                .collect()
+        };
+        for period in [5.0, 3.75, 6.25, 5.025] {
+            let pos = noisy(period);
+            let p = aligned_period(&t, &pos, &r, 0.0, 30.0).unwrap();
+            // Within 0.3 % at 25 % off (one window then holds 0.8 or 1.25 of the run's cycles),
+            // 0.1 % within 0.5 % of the reference's period.
+            let tolerance = if (period / 5.0 - 1.0).abs() < 0.01 { 1e-3 } else { 3e-3 };
+            assert!((p / period - 1.0).abs() < tolerance, "period {period}: read {p}");
+            let crossings = period_between(&t, &pos, 0.0, 30.0).unwrap();
+            assert!((crossings / period - 1.0).abs() > 0.02, "the crossings read {crossings} for {period}");
+        }
+        assert_eq!(aligned_period(&t, &noisy(5.0), &r, 0.0, 9.0), None, "under three windows");
     }
 
     #[test]

@@ -74,6 +74,8 @@ pub struct PhaseAnchor {
     pub first_period: Vec<usize>,
     /// One per training run, in order (None: shorter than two periods).
     pub runs: Vec<Option<RunPhase>>,
+    /// The common cycle the runs' phases are read on, normalised.
+    pub cycle: Cycle,
 }
 
 impl PhaseAnchor {
@@ -151,8 +153,9 @@ impl PhaseAnchor {
             target: Vec::new(),
             first_period: Vec::new(),
             runs: Vec::with_capacity(runs.len()),
+            cycle,
         };
-        for (run, r) in runs.iter().zip(read_all(&cycle)) {
+        for (run, r) in runs.iter().zip(read_all(&anchor.cycle)) {
             let phase = r.map(|(_, p)| p);
             if let Some(RunPhase { theta, .. }) = phase.filter(RunPhase::anchored) {
                 for (k, row) in run.chunks_exact(n).enumerate() {
@@ -194,7 +197,8 @@ struct Window<'a> {
 }
 
 /// The common cycle c(ψ), tabulated over one turn.
-struct Cycle {
+#[derive(Debug, Clone)]
+pub struct Cycle {
     n: usize,
     /// [TABLE, n]: c(2π·g/TABLE).
     table: Vec<f64>,
@@ -242,7 +246,7 @@ impl Cycle {
     }
 
     /// c(ψ), linearly interpolated in the table.
-    fn at(&self, psi: f64, out: &mut [f64]) {
+    pub fn at(&self, psi: f64, out: &mut [f64]) {
         let u = psi.rem_euclid(TAU) / TAU * TABLE as f64;
         let g = (u.floor() as usize).min(TABLE - 1);
         let f = u - g as f64;
@@ -250,6 +254,15 @@ impl Cycle {
         for i in 0..self.n {
             out[i] = a[i] + f * (b[i] - a[i]);
         }
+    }
+
+    /// The ψ in [0, 2π) of the table's point nearest `x` (normalised) in the observables `dims`,
+    /// each distance in physical units (times `std`, the normalisation's): an axis along which
+    /// the cycle barely moves must not outweigh the others.
+    pub fn nearest(&self, x: &[f64], dims: std::ops::Range<usize>, std: &[f64]) -> f64 {
+        let d = |g: usize| dims.clone().map(|i| ((self.table[g * self.n + i] - x[i]) * std[i]).powi(2)).sum::<f64>();
+        let g = (0..TABLE).min_by(|&a, &b| d(a).total_cmp(&d(b))).unwrap_or(0);
+        TAU * g as f64 / TABLE as f64
     }
 
     /// Mean squared distance per observable of the window's samples from c(θ + w·k).

@@ -20,6 +20,7 @@ pub mod config;
 pub mod data;
 pub mod estimate;
 pub mod export;
+pub mod floor;
 pub mod fused;
 mod linalg;
 pub mod loss;

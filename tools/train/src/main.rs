@@ -95,6 +95,10 @@ struct TrainArgs {
     /// Exit with status 1 when the verdict is not usable (the model is still written).
     #[arg(long)]
     require_usable: bool,
+    /// The daemon config the verdict's closed loop runs the model in (default:
+    /// config/isochrond.toml where it exists, else the built-in defaults).
+    #[arg(long)]
+    daemon_config: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -128,6 +132,10 @@ struct EvalArgs {
     /// Exit with status 1 when the verdict is not usable.
     #[arg(long)]
     require_usable: bool,
+    /// The daemon config the verdict's closed loop runs the model in (default:
+    /// config/isochrond.toml where it exists, else the built-in defaults).
+    #[arg(long)]
+    daemon_config: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -370,35 +378,58 @@ fn run_train(a: TrainArgs) -> Result<()> {
     let round_trip = report_round_trip(&model)?;
     println!("wrote {}", out.display());
     let test: Vec<&[f64]> = pb.test.trajectories.iter().map(|t| t.data.as_slice()).collect();
-    let verdict =
-        judge(&model, &test, pb.cfg.train.eval_horizon(), tract_rmse, phase, round_trip, Some(trained.restarts.len()));
+    let demonstrations = pb.cfg.data.generated().is_none().then_some((&out, &pb.train));
+    let judged = Judged { rmse: tract_rmse, start_phase: phase, round_trip, restarts: Some(trained.restarts.len()) };
+    let verdict = judge(&model, &test, pb.cfg.train.eval_horizon(), judged, demonstrations, a.daemon_config.as_deref())?;
     println!("{verdict}");
     require(a.require_usable, &verdict)
 }
 
-/// Every check of [`isochron_train::verdict`] on an exported model, its held-out scores and its
-/// cycle round trip.
-fn judge(
-    model: &PhaseAmplitudeModel,
-    trajectories: &[&[f64]],
-    steps: usize,
+/// What the open loop measured of an exported model.
+struct Judged {
     rmse: f64,
     start_phase: Vec<Option<f64>>,
     round_trip: Option<f64>,
     restarts: Option<usize>,
-) -> Verdict {
+}
+
+/// Every check of [`isochron_train::verdict`] on an exported model: its held-out scores and its
+/// cycle round trip, and for a model of demonstrations (`demonstrations`: its directory and the
+/// data it learnt from, the first run the demonstration) the floor of the scored runs and the
+/// closed loop in the daemon config `daemon`.
+fn judge(
+    model: &PhaseAmplitudeModel,
+    trajectories: &[&[f64]],
+    steps: usize,
+    j: Judged,
+    demonstrations: Option<(&PathBuf, &isochron_train::data::Dataset)>,
+    daemon: Option<&std::path::Path>,
+) -> Result<Verdict> {
     let card = model.card();
-    Verdict::new(&Scores {
-        rmse,
+    let (floor, closed_loop) = match demonstrations {
+        None => (None, None),
+        Some((dir, ds)) => {
+            let (cfg, name) = verdict::daemon_config(daemon)?;
+            let closed = verdict::closed_loop(dir, ds, &cfg);
+            if let verdict::ClosedLoop::Ran(a) = &closed {
+                println!("closed loop: {} lockstep runs on the simulated UR5e in {name}, in {:.1} s", a.runs, a.seconds);
+            }
+            (verdict::data_floor(card, trajectories, steps), Some(closed))
+        }
+    };
+    Ok(Verdict::new(&Scores {
+        rmse: j.rmse,
         data_spread: scored_spread(trajectories, card.n_obs(), steps),
         trajectories: trajectories.len(),
-        start_phase,
-        round_trip,
+        start_phase: j.start_phase,
+        round_trip: j.round_trip,
         max_round_trip: isochron::feedback::CalibrationConfig::default().max_swing_rad,
         scales: (card.network.encoder_phase_scale, card.network.decoder_phase_scale),
         scale_tolerance: isochron::card::PHASE_SCALE_TOLERANCE,
-        restarts,
-    })
+        restarts: j.restarts,
+        floor,
+        closed_loop,
+    }))
 }
 
 /// The spread ([`verdict::spread`]) of the samples a held-out score reads: each trajectory's
@@ -453,9 +484,14 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     let card = model.card();
     // With a config, its held-out horizon (`eval_steps`, as the training scored it).
     let mut config_steps = None;
+    // The demonstrations the closed loop is scored against (None: a benchmark system).
+    let mut demonstrations = None;
     let trajectories: Vec<Vec<f64>> = if let Some(config) = &a.config {
         let pb = problem(config, Some(card.training.seed))?;
         config_steps = Some(pb.cfg.train.eval_horizon());
+        if pb.cfg.data.generated().is_none() {
+            demonstrations = Some(pb.train.clone());
+        }
         if let Some(count) = a.fresh {
             let Some((system, protocol)) = pb.cfg.data.generated() else {
                 bail!("--fresh generates data: {} reads CSV files, not a built-in system", config.display())
@@ -488,7 +524,10 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             trajectory_column: has(&a.trajectory_column).then(|| a.trajectory_column.clone()),
             dt: Some(card.dt),
         };
-        load_csv(&a.data, &opts)?.trajectories.into_iter().map(|t| t.data).collect()
+        let ds = load_csv(&a.data, &opts)?;
+        let runs = ds.trajectories.iter().map(|t| t.data.clone()).collect();
+        demonstrations = Some(ds);
+        runs
     };
     if trajectories.is_empty() {
         bail!("no held-out trajectories");
@@ -505,7 +544,9 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     );
     report_phase(&phase);
     let round_trip = report_round_trip(&model)?;
-    let verdict = judge(&model, &refs, steps, rmse, phase, round_trip, None);
+    let judged = Judged { rmse, start_phase: phase, round_trip, restarts: None };
+    let demonstrations = demonstrations.as_ref().map(|ds| (&a.model, ds));
+    let verdict = judge(&model, &refs, steps, judged, demonstrations, a.daemon_config.as_deref())?;
     println!("{verdict}");
     require(a.require_usable, &verdict)
 }

@@ -1,16 +1,42 @@
 //! The verdict at the end of a training or an evaluation: every check a model must pass before
 //! a user brings it to the robot, in one table, and one line that says usable or not and why.
+//!
+//! Two kinds of model, two kinds of verdict:
+//! - the benchmark systems (limit cycle, Stuart–Landau, Rössler: generated data) keep the
+//!   reference protocol's open-loop checks, with absolute thresholds;
+//! - a model of demonstrations (CSV) is judged by what the robot does with it, the closed-loop
+//!   acceptance of `isochron_accept` (tool-position models), and its open-loop scores are read
+//!   against the floor its data allows ([`crate::floor`]): they fail it only where the model is
+//!   clearly worse than that floor.
 
 use std::f64::consts::FRAC_PI_2;
 use std::fmt;
 
-/// Each start's phase past the transient may be off by this much in the mean (rad).
+use isochron_accept::acceptance::Acceptance;
+
+use crate::floor::Floor;
+
+/// Benchmark systems: each start's phase past the transient may be off by this much in the mean
+/// (rad).
 pub const MAX_MEAN_START_PHASE_RAD: f64 = 0.3;
-/// At most this share of starts may be read more than a quarter turn off.
+/// Benchmark systems: at most this share of starts may be read more than a quarter turn off.
 pub const MAX_SHARE_STARTS_OFF: f64 = 0.05;
-/// The held-out RMSE may be at most this share of the held-out data's own spread (RMS about
-/// its mean): above it the model predicts little more than where the data is on average.
+/// Benchmark systems: the held-out RMSE may be at most this share of the held-out data's own
+/// spread (RMS about its mean): above it the model predicts little more than where the data is
+/// on average.
 pub const MAX_RELATIVE_RMSE: f64 = 0.5;
+/// Demonstrations: the held-out RMSE may be at most this many times the floor's.
+pub const MAX_RMSE_OVER_FLOOR: f64 = 1.5;
+/// Demonstrations: the starts' mean phase error may exceed the floor's by at most this (rad) ...
+pub const MAX_PHASE_OVER_FLOOR_RAD: f64 = 0.5;
+/// ... and at most this share of the starts more than the floor's may lie a quarter turn off.
+pub const MAX_EXTRA_SHARE_OFF: f64 = 0.1;
+
+/// What to try, by row.
+const FIX_RMSE: &str = "train longer, or give more demonstrations";
+const FIX_PHASE: &str = "demonstrate starts nearer the cycle or in motion, or train longer";
+const FIX_ROUND_TRIP: &str = "train again with another --seed";
+const FIX_SCALES: &str = "train again with another --seed";
 
 /// What a training or evaluation measured.
 #[derive(Debug, Clone, Default)]
@@ -29,6 +55,22 @@ pub struct Scores {
     pub scale_tolerance: f64,
     /// Seeds given up at the restart check (None: not known, as in `eval`).
     pub restarts: Option<usize>,
+    /// The floor of the scored runs (demonstrations); None: a benchmark system, judged by the
+    /// absolute thresholds.
+    pub floor: Option<Floor>,
+    /// The closed loop: None where it does not apply (a benchmark system).
+    pub closed_loop: Option<ClosedLoop>,
+}
+
+/// The closed-loop acceptance's part in the verdict.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ClosedLoop {
+    /// Its rows.
+    Ran(Acceptance),
+    /// It could not run (a failure), and why.
+    Failed(String),
+    /// Not run for this model, and why (reported, not judged).
+    NotRun(String),
 }
 
 /// The starts' phase errors past the transient, summed up.
@@ -67,6 +109,8 @@ pub struct Check {
     pub limit: String,
     /// None: reported, not judged.
     pub pass: Option<bool>,
+    /// What to try when it fails.
+    pub fix: &'static str,
 }
 
 /// Every check, in order.
@@ -79,27 +123,45 @@ impl Verdict {
     pub fn new(s: &Scores) -> Self {
         let mut checks = Vec::new();
         let rel = s.rmse / s.data_spread;
-        checks.push(Check {
-            name: "held-out RMSE",
-            value: format!(
-                "{:.4} over {} runs ({:.0} % of the data's spread {:.4})",
-                s.rmse,
-                s.trajectories,
-                100.0 * rel,
-                s.data_spread
-            ),
-            limit: format!("≤ {:.0} % of the spread", 100.0 * MAX_RELATIVE_RMSE),
-            pass: Some(rel <= MAX_RELATIVE_RMSE),
+        checks.push(match &s.floor {
+            None => Check {
+                name: "held-out RMSE",
+                value: format!(
+                    "{:.4} over {} runs ({:.0} % of the data's spread {:.4})",
+                    s.rmse,
+                    s.trajectories,
+                    100.0 * rel,
+                    s.data_spread
+                ),
+                limit: format!("≤ {:.0} % of the spread", 100.0 * MAX_RELATIVE_RMSE),
+                pass: Some(rel <= MAX_RELATIVE_RMSE),
+                fix: FIX_RMSE,
+            },
+            Some(f) => Check {
+                name: "held-out RMSE",
+                value: format!(
+                    "{:.4} over {} runs ({:.2}× the floor's {:.4}; {:.0} % of the data's spread)",
+                    s.rmse,
+                    s.trajectories,
+                    s.rmse / f.rmse,
+                    f.rmse,
+                    100.0 * rel
+                ),
+                limit: format!("≤ {MAX_RMSE_OVER_FLOOR}× the floor"),
+                pass: Some(s.rmse <= MAX_RMSE_OVER_FLOOR * f.rmse),
+                fix: FIX_RMSE,
+            },
         });
         if !s.start_phase.is_empty() {
-            checks.push(match StartPhases::of(&s.start_phase) {
-                None => Check {
+            checks.push(match (StartPhases::of(&s.start_phase), &s.floor) {
+                (None, _) => Check {
                     name: "per-start phase",
                     value: "not read (rollouts shorter than two periods)".into(),
                     limit: String::new(),
                     pass: None,
+                    fix: "",
                 },
-                Some(p) => {
+                (Some(p), None) => {
                     let allowed = (MAX_SHARE_STARTS_OFF * p.read as f64).floor() as usize;
                     Check {
                         name: "per-start phase",
@@ -109,8 +171,31 @@ impl Verdict {
                         ),
                         limit: format!("≤ {MAX_MEAN_START_PHASE_RAD} rad, ≤ {allowed} of {}", p.read),
                         pass: Some(p.mean <= MAX_MEAN_START_PHASE_RAD && p.off <= allowed),
+                        fix: FIX_PHASE,
                     }
                 }
+                (Some(p), Some(f)) => match StartPhases::of(&f.start_phase) {
+                    None => Check {
+                        name: "per-start phase",
+                        value: format!("{:.2} rad off in the mean, {} of {} more than a quarter turn; no floor read", p.mean, p.off, p.read),
+                        limit: "reported".into(),
+                        pass: None,
+                        fix: "",
+                    },
+                    Some(fl) => {
+                        let allowed = fl.off + (MAX_EXTRA_SHARE_OFF * p.read as f64).ceil() as usize;
+                        Check {
+                            name: "per-start phase",
+                            value: format!(
+                                "{:.2} rad off in the mean, {} of {} more than a quarter turn; the floor {:.2} rad, {}",
+                                p.mean, p.off, p.read, fl.mean, fl.off
+                            ),
+                            limit: format!("≤ the floor + {MAX_PHASE_OVER_FLOOR_RAD} rad, ≤ {allowed} of {}", p.read),
+                            pass: Some(p.mean <= fl.mean + MAX_PHASE_OVER_FLOOR_RAD && p.off <= allowed),
+                            fix: FIX_PHASE,
+                        }
+                    }
+                },
             });
         }
         if let Some(rt) = s.round_trip {
@@ -119,6 +204,7 @@ impl Verdict {
                 value: format!("{rt:.3} rad RMS"),
                 limit: format!("≤ {} rad (else isochrond runs it without feedback)", s.max_round_trip),
                 pass: Some(rt <= s.max_round_trip),
+                fix: FIX_ROUND_TRIP,
             });
         }
         let (a, b) = s.scales;
@@ -127,6 +213,7 @@ impl Verdict {
             value: format!("s = {a:.4}, s′ = {b:.4}"),
             limit: format!("within {} of 1", s.scale_tolerance),
             pass: Some((a - 1.0).abs() <= s.scale_tolerance && (b - 1.0).abs() <= s.scale_tolerance),
+            fix: FIX_SCALES,
         });
         if let Some(n) = s.restarts {
             checks.push(Check {
@@ -134,7 +221,32 @@ impl Verdict {
                 value: if n == 0 { "none".into() } else { format!("{n} seed(s) given up at the cycle check") },
                 limit: "reported".into(),
                 pass: None,
+                fix: "",
             });
+        }
+        match &s.closed_loop {
+            None => {}
+            Some(ClosedLoop::Ran(a)) => checks.extend(a.rows.iter().map(|r| Check {
+                name: r.name,
+                value: r.value.clone(),
+                limit: r.limit.clone(),
+                pass: Some(r.pass),
+                fix: r.fix,
+            })),
+            Some(ClosedLoop::Failed(why)) => checks.push(Check {
+                name: "closed loop",
+                value: format!("could not run: {why}"),
+                limit: "runs".into(),
+                pass: Some(false),
+                fix: "see the error; --daemon-config names the daemon config the model runs in",
+            }),
+            Some(ClosedLoop::NotRun(why)) => checks.push(Check {
+                name: "closed loop",
+                value: format!("not run: {why}"),
+                limit: "reported".into(),
+                pass: None,
+                fix: "",
+            }),
         }
         Self { checks }
     }
@@ -172,9 +284,84 @@ impl fmt::Display for Verdict {
             };
             let pad = |s: &str, n: usize| format!("{s}{}", " ".repeat(n.saturating_sub(s.chars().count())));
             writeln!(f, "  {mark}  {}  {}  {}", pad(c.name, w), pad(&c.value, v), c.limit)?;
+            if c.pass == Some(false) && !c.fix.is_empty() {
+                writeln!(f, "        {}  try: {}", pad("", w), c.fix)?;
+            }
         }
         write!(f, "{}", self.line())
     }
+}
+
+/// The daemon config the closed loop runs a model in: `path`, else the shipped
+/// `config/isochrond.toml` where it exists (run from the repository), else the built-in
+/// defaults; with the name to print.
+pub fn daemon_config(path: Option<&std::path::Path>) -> anyhow::Result<(isochron::config::DaemonConfig, String)> {
+    let shipped = std::path::Path::new("config/isochrond.toml");
+    match path {
+        Some(p) => Ok((isochron::config::DaemonConfig::load(p)?, p.display().to_string())),
+        None if shipped.exists() => Ok((isochron::config::DaemonConfig::load(shipped)?, shipped.display().to_string())),
+        None => Ok((isochron::config::DaemonConfig::from_toml("model = \".\"", "(built-in defaults)")?, "the built-in defaults".into())),
+    }
+}
+
+/// The observables a start is read by: those before the first velocity (a name starting with
+/// `v`), or all of them.
+pub fn position_dims(observables: &[String]) -> usize {
+    observables.iter().position(|o| o.starts_with('v')).unwrap_or(observables.len()).max(1)
+}
+
+/// The floor of the scored runs for a one-phase model of demonstrations (None for a torus, or
+/// where the runs share no cycle, said on stderr).
+pub fn data_floor(card: &isochron::ModelCard, runs: &[&[f64]], steps: usize) -> Option<Floor> {
+    if card.phases != 1 {
+        return None;
+    }
+    let norm = (card.normalisation.mean.as_slice(), card.normalisation.std.as_slice());
+    match crate::floor::floor(runs, card.n_obs(), card.dt, norm, position_dims(&card.observables), steps) {
+        Ok(f) => Some(f),
+        Err(e) => {
+            eprintln!("warning: no floor for the open-loop scores: {e:#}");
+            None
+        }
+    }
+}
+
+/// The closed-loop acceptance of the model in `model_dir`, trained on `ds`: its first run is the
+/// demonstration it is scored against and the one the DMP baseline is fitted to.
+pub fn closed_loop(model_dir: &std::path::Path, ds: &crate::data::Dataset, daemon: &isochron::config::DaemonConfig) -> ClosedLoop {
+    let run = || -> anyhow::Result<ClosedLoop> {
+        let card = isochron::ModelCard::load(&model_dir.join("model.toml"))?;
+        if !isochron_accept::acceptance::observes_tool_position(&card) {
+            return Ok(ClosedLoop::NotRun(format!(
+                "it judges tool-position models (x, y and z first, in any order); this one observes {}",
+                card.observables.join(", ")
+            )));
+        }
+        let n = ds.n_obs();
+        let first = ds.trajectories.first().ok_or_else(|| anyhow::anyhow!("no demonstration"))?;
+        let rows: Vec<&[f64]> = first.data.chunks_exact(n).collect();
+        // The world frame's axes, wherever the card puts them.
+        let column = |name: &str| card.observables.iter().position(|o| o == name);
+        let axes = |names: [&str; 3]| -> Option<[usize; 3]> { Some([column(names[0])?, column(names[1])?, column(names[2])?]) };
+        let p = axes(["x", "y", "z"]).ok_or_else(|| anyhow::anyhow!("no x, y, z"))?;
+        let pos: Vec<[f64; 3]> = rows.iter().map(|r| p.map(|i| r[i])).collect();
+        let vel: Vec<[f64; 3]> = match axes(["vx", "vy", "vz"]) {
+            Some(v) => rows.iter().map(|r| v.map(|i| r[i])).collect(),
+            None => (0..pos.len())
+                .map(|k| {
+                    let (a, b) = (k.saturating_sub(1), (k + 1).min(pos.len() - 1));
+                    let h = ds.dt * (b - a) as f64;
+                    [0, 1, 2].map(|i| (pos[b][i] - pos[a][i]) / h)
+                })
+                .collect(),
+        };
+        // The baseline at the data's own frequency, not the card's (which is under test).
+        let omega = crate::floor::data_omega(ds)?;
+        let dmp = crate::baseline::fit_dmp(ds, 0, omega, isochron::dmp::DmpParams::default())?;
+        let demo = isochron_accept::acceptance::Demonstration { pos, vel, dt: ds.dt };
+        Ok(ClosedLoop::Ran(isochron_accept::acceptance::accept(model_dir, daemon, &demo, &dmp)?))
+    };
+    run().unwrap_or_else(|e| ClosedLoop::Failed(format!("{e:#}")))
 }
 
 /// RMS distance of the rows of `data` (row-major, `n` columns) from their mean.
@@ -207,6 +394,8 @@ mod tests {
             scales: (1.0005, 0.999),
             scale_tolerance: 0.05,
             restarts: Some(0),
+            floor: None,
+            closed_loop: None,
         }
     }
 
@@ -250,6 +439,30 @@ mod tests {
         let v = Verdict::new(&s);
         assert_eq!(v.checks[0].pass, Some(false));
         assert_eq!(v.checks[1].pass, Some(false), "a NaN phase counts as off");
+    }
+
+    /// A model of demonstrations is read against its data's floor: as good as the floor passes
+    /// however far that is from the absolute goals; clearly worse fails, naming the floor.
+    #[test]
+    fn against_the_floor_only_a_model_clearly_worse_than_it_fails() {
+        let mut s = good();
+        // The shipped lemniscate's kind of figures: 68 % of the spread, a quarter of the starts
+        // beyond a quarter turn, as its floor.
+        s.rmse = 0.68;
+        s.start_phase = (0..100).map(|i| Some(if i < 24 { 2.0 } else { 0.4 })).collect();
+        s.floor = Some(Floor { rmse: 0.6, start_phase: (0..100).map(|i| Some(if i < 15 { 2.5 } else { 0.45 })).collect() });
+        let v = Verdict::new(&s);
+        assert!(v.usable(), "{v}");
+        assert!(v.checks[0].value.contains("the floor's 0.6000"), "{}", v.checks[0].value);
+        // Twice the floor's RMSE fails, and the table says what to try.
+        s.rmse = 1.2;
+        let v = Verdict::new(&s);
+        assert_eq!(v.checks[0].pass, Some(false));
+        assert!(v.to_string().contains("try: train longer"), "{v}");
+        // Starts read a turn worse than the floor fail.
+        s.rmse = 0.68;
+        s.start_phase = (0..100).map(|_| Some(1.4)).collect();
+        assert_eq!(Verdict::new(&s).checks[1].pass, Some(false), "{}", Verdict::new(&s));
     }
 
     #[test]

@@ -1,0 +1,379 @@
+//! The closed-loop acceptance of a model: what the robot does with it, measured before anyone
+//! brings it to a robot. The model runs on the simulated UR5e in lockstep, in the controller
+//! isochrond builds from a daemon config (its feedback, limits and lifecycle), from the config's
+//! start pose, in six scenarios:
+//!
+//! - **nominal**, 30 s after a start from the start pose: the tempo, the time-aligned error and
+//!   drift against the demonstration, the desired path's distance from the demonstrated one, the
+//!   faults and the peak speeds;
+//! - **force noise** N(0, 100 N) at the tool, three seeds: tempo and time-aligned error;
+//! - **a control cut** of 6 s: the phase the latent runs on while the robot stands, the speed
+//!   and the path of the released robot;
+//! - **a push** of 300 N for 0.2 s: how soon the tool is back on its own path;
+//! - **slow motion ×0.5**: the tempo and the error against the demonstration at half speed.
+//!
+//! The rhythmic DMP fitted to the same data runs the nominal, noise and slow scenarios beside it,
+//! through the same controller: the baseline the time-aligned rows are judged against. Each
+//! threshold is a constant below with the measurements it was chosen from (docs/training.md,
+//! "The verdict"; docs/RESULTS.md, "The verdict").
+
+use std::f64::consts::TAU;
+
+use anyhow::{Context, Result, bail};
+use isochron::config::DaemonConfig;
+use isochron::dmp::Dmp;
+use isochron::policy::{DmpPolicy, Policy, TickParams};
+use isochron::run_metrics::{self, PeriodicReference};
+use isochron::{ModelCard, PhaseAmplitudeModel};
+use ur5e::JointVec;
+
+use crate::lockstep::{self, Conditions, Trace};
+
+/// Samples of the scored traces: every control tick.
+const SAMPLE_DT: f64 = lockstep::CONTROL_PERIOD;
+/// The controller comes up holding at the start pose; the operator's start comes at this time
+/// (s), as `isochronctl start` after `isochronctl wait --ready`.
+pub const START_AT_S: f64 = 0.5;
+/// The scored stretch of the nominal, noise and slow runs starts this long after the start:
+/// the start-up calibration's second and one period, and a second more.
+const SETTLE_S: f64 = 9.5;
+/// The nominal, noise and slow runs' length after the start (s).
+const RUN_S: f64 = 30.0;
+/// Force noise σ per axis, N, and the noise seeds its scores are averaged over.
+pub const NOISE_N: f64 = 100.0;
+const NOISE_SEEDS: [u64; 3] = [1, 2, 3];
+/// The cut: from, length (s after the start).
+const CUT: (f64, f64) = (11.5, 6.0);
+/// The push: at (s after the start), length (s), force in +y (N).
+const PUSH: (f64, f64, f64) = (14.5, 0.2, 300.0);
+/// Slow motion: the operator's speed, the run's length after the start and where its scored
+/// stretch starts (s): three periods at half speed after the calibration's period.
+const SLOW: f64 = 0.5;
+const SLOW_RUN_S: f64 = 45.0;
+const SLOW_SETTLE_S: f64 = 15.0;
+
+/// The tempo may be off the demonstration's by this share, nominal, under noise and slowed
+/// (the rule of `isochron-experiments lemniscate`; measured: the shipped model +0.00 %, a card
+/// whose ω is 20 % high −16.7 %).
+pub const MAX_TEMPO_ERROR: f64 = 0.005;
+/// The time-aligned error, nominal, under noise and slowed, may be at most this many times the
+/// DMP's in the same scenario (measured: the shipped model 0.88× nominal, 1.0× under 150 N
+/// noise; a 50-iteration training 3.8× under noise).
+pub const MAX_ALIGNED_RATIO: f64 = 1.2;
+/// The desired path may lie at most this far (m RMS) beyond the DMP's from the demonstrated
+/// path, or at most twice the DMP's distance, whichever allows more (measured: see
+/// docs/RESULTS.md "The verdict").
+pub const MAX_DESIRED_EXCESS_M: f64 = 0.005;
+/// After the cut the robot moves at between these times the demonstration's peak speed (the
+/// rule of `isochron-experiments tempo`: faster, a robot catching up a desired motion that ran
+/// on; slower, one that did not resume).
+pub const MAX_RECOVERY: f64 = 1.2;
+pub const MIN_RECOVERY: f64 = 0.5;
+/// During the cut the latent phase may run on by at most this share of what open loop runs
+/// (ω times the cut; measured: the shipped feedback 2 %, no feedback 100 %).
+pub const MAX_CUT_ADVANCE: f64 = 0.25;
+/// After the push the tool must be back within 5 mm of its own path within this (s; measured:
+/// the shipped model and the DMP 0.40 s).
+pub const MAX_PUSH_RETURN_S: f64 = 2.0;
+/// "Back on its path": within this of it (m).
+const ON_PATH_M: f64 = 0.005;
+
+/// The demonstration the runs are scored against: one run on its cycle, positions and
+/// velocities at `dt`.
+#[derive(Debug, Clone)]
+pub struct Demonstration {
+    pub pos: Vec<[f64; 3]>,
+    pub vel: Vec<[f64; 3]>,
+    pub dt: f64,
+}
+
+/// One row of the acceptance: a figure, the model's and the baseline's, the rule and what to try
+/// when it fails.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    pub name: &'static str,
+    pub value: String,
+    pub limit: String,
+    pub pass: bool,
+    /// What to try when it fails.
+    pub fix: &'static str,
+}
+
+/// Every row of the acceptance, in order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Acceptance {
+    pub rows: Vec<Row>,
+    /// How many lockstep runs it took.
+    pub runs: usize,
+    /// Wall time of the runs, s.
+    pub seconds: f64,
+}
+
+impl Acceptance {
+    pub fn passed(&self) -> bool {
+        self.rows.iter().all(|r| r.pass)
+    }
+}
+
+/// Whether a model observes a tool position (x, y and z, in any order, first): the models the
+/// closed loop judges.
+pub fn observes_tool_position(card: &ModelCard) -> bool {
+    let mut first: Vec<&str> = card.observables.iter().take(3).map(String::as_str).collect();
+    first.sort_unstable();
+    first == ["x", "y", "z"]
+}
+
+/// What to try, by row.
+const FIX_START: &str = "set lifecycle.start_pose to where the demonstrations start, or demonstrate from the start pose";
+const FIX_TEMPO: &str = "train longer, or give more demonstrations on the cycle; check the card's ω against the data's period";
+const FIX_PATH: &str = "train longer, or give more demonstrations; check the order of the card's observables";
+const FIX_NOISE: &str = "train longer, or lower feedback.gain in the daemon config";
+const FIX_CUT: &str = "the feedback must be on (see the cycle round trip); train longer";
+const FIX_PUSH: &str = "give demonstrations with pushes, or train longer";
+const FIX_LIMITS: &str = "demonstrate within the daemon's [limits], or lower the speed";
+
+/// A scenario's run: the policy in the daemon config's controller from the start pose, started
+/// at [`START_AT_S`].
+struct Scenario {
+    duration: f64,
+    noise: f64,
+    cut: Option<(f64, f64)>,
+    push: Option<(f64, f64, [f64; 3])>,
+    speed: f64,
+    seed: u64,
+}
+
+impl Scenario {
+    fn calm() -> Self {
+        Self { duration: START_AT_S + RUN_S, noise: 0.0, cut: None, push: None, speed: 1.0, seed: 7 }
+    }
+}
+
+fn run(cfg: &DaemonConfig, policy: Box<dyn Policy>, card: &ModelCard, s: &Scenario) -> Result<Trace> {
+    let obs = isochron::observe::Observation::for_card(card, cfg.tool.rod_axis)?;
+    let c = Conditions {
+        duration: s.duration,
+        noise_sigma: s.noise,
+        cut: s.cut,
+        push: s.push,
+        stop: None,
+        hold: Some((0.0, START_AT_S)),
+        params: TickParams { speed: s.speed, scale: 1.0, feedback: cfg.feedback.enabled },
+        seed: s.seed,
+    };
+    lockstep::run_controller(cfg.controller(policy, obs), JointVec::from(cfg.lifecycle.start_pose), &c, SAMPLE_DT)
+}
+
+/// The timed scores of one run over [from, ∞) against `r`.
+struct Timed {
+    period: Option<f64>,
+    aligned: Option<run_metrics::Alignment>,
+    /// RMS distance of the desired path from the demonstrated one, m.
+    desired_m: f64,
+}
+
+fn timed(tr: &Trace, r: &PeriodicReference, from: f64) -> Timed {
+    let ks = tr.during(from, f64::INFINITY);
+    let desired: Vec<usize> = ks.iter().copied().filter(|&k| tr.desired[k][0].is_finite()).collect();
+    Timed {
+        period: run_metrics::aligned_period(&tr.t, &tr.pos, r, from, f64::INFINITY),
+        aligned: run_metrics::time_aligned(&tr.t, &tr.pos, r, from, f64::INFINITY),
+        desired_m: if desired.is_empty() { f64::INFINITY } else { run_metrics::orbit_rms(&tr.desired, &desired, r.orbit()) },
+    }
+}
+
+impl Timed {
+    /// The mean of each score over runs (a period or an alignment missing in any run: None).
+    fn mean(all: Vec<Timed>) -> Timed {
+        let n = all.len().max(1) as f64;
+        let period = all.iter().map(|t| t.period).sum::<Option<f64>>().map(|p| p / n);
+        let aligned = all.iter().map(|t| t.aligned).collect::<Option<Vec<_>>>().map(|a| {
+            let mut m = a[0];
+            m.rms_m = a.iter().map(|a| a.rms_m).sum::<f64>() / n;
+            m.drift_s = a.iter().map(|a| a.drift_s).sum::<f64>() / n;
+            m
+        });
+        Timed { period, aligned, desired_m: all.iter().map(|t| t.desired_m).sum::<f64>() / n }
+    }
+}
+
+fn mm(v: f64) -> String {
+    if v.is_finite() { format!("{:.1} mm", 1e3 * v) } else { "—".into() }
+}
+
+/// A tempo row: the period against `expected`.
+fn tempo_row(name: &'static str, t: &Timed, expected: f64) -> Row {
+    let (value, pass) = match t.period {
+        Some(p) => {
+            let e = p / expected - 1.0;
+            (format!("period {p:.3} s ({:+.2} %) against {expected:.3} s", 100.0 * e), e.abs() <= MAX_TEMPO_ERROR)
+        }
+        None => ("no period read (the robot does not cycle)".into(), false),
+    };
+    Row { name, value, limit: format!("within {:.1} %", 100.0 * MAX_TEMPO_ERROR), pass, fix: FIX_TEMPO }
+}
+
+/// A time-aligned row: the model's error against the DMP's.
+fn aligned_row(name: &'static str, model: &Timed, dmp: &Timed, fix: &'static str) -> Row {
+    let (m, d) = (model.aligned.map_or(f64::INFINITY, |a| a.rms_m), dmp.aligned.map_or(f64::INFINITY, |a| a.rms_m));
+    let drift = model.aligned.map_or(String::new(), |a| format!(", drift {:+.0} ms", 1e3 * a.drift_s));
+    Row {
+        name,
+        value: format!("{}{drift}; the DMP {}", mm(m), mm(d)),
+        limit: format!("≤ {MAX_ALIGNED_RATIO}× the DMP's"),
+        pass: m <= MAX_ALIGNED_RATIO * d,
+        fix,
+    }
+}
+
+/// Runs the acceptance of the model in `model_dir`: `cfg` is the daemon config it would run
+/// in (its `model` and `policy` are replaced), `demo` the demonstration it is scored against,
+/// `dmp` the baseline fitted to the same data.
+pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstration, dmp: &Dmp) -> Result<Acceptance> {
+    let started = std::time::Instant::now();
+    let model = PhaseAmplitudeModel::load(model_dir)?;
+    let card = model.card().clone();
+    if !observes_tool_position(&card) {
+        bail!("the closed loop judges models of a tool position (x, y and z first, in any order); {} observes {:?}", card.name, card.observables);
+    }
+    let cfg = DaemonConfig { model: model_dir.to_path_buf(), policy: ipc_types::PolicyKind::PhaseAmplitude, ..cfg.clone() };
+    let period = TAU / card.omega[0];
+    let reference = PeriodicReference::from_demonstration(&demo.pos, demo.dt, period)
+        .context("the demonstration needs two periods after its first")?;
+    let slow_ref = PeriodicReference::from_demonstration(&demo.pos, demo.dt / SLOW, period / SLOW)
+        .context("the demonstration needs two periods after its first")?;
+    let k0 = (period / demo.dt).round() as usize;
+    let demo_peak = run_metrics::peak_speed(&demo.vel, &(k0..demo.vel.len()).collect::<Vec<_>>());
+    let obs = isochron::observe::Observation::for_card(&card, cfg.tool.rod_axis)?;
+
+    let pa = || -> Result<Box<dyn Policy>> { Ok(Box::new(cfg.phase_amplitude(PhaseAmplitudeModel::load(model_dir)?, obs.clone())?)) };
+    let baseline = || -> Result<Box<dyn Policy>> { Ok(Box::new(DmpPolicy::new(dmp.clone(), obs.clone())?)) };
+    let noisy: Vec<Scenario> = NOISE_SEEDS.iter().map(|&seed| Scenario { noise: NOISE_N, seed, ..Scenario::calm() }).collect();
+    let slow = Scenario { speed: SLOW, duration: START_AT_S + SLOW_RUN_S, ..Scenario::calm() };
+    let t = |s: f64| START_AT_S + s;
+    let cut = Scenario { duration: t(CUT.0 + CUT.1 + 5.0), cut: Some((t(CUT.0), t(CUT.0 + CUT.1))), ..Scenario::calm() };
+    let push = Scenario {
+        duration: t(PUSH.0 + 5.0),
+        push: Some((t(PUSH.0), t(PUSH.0 + PUSH.1), [0.0, PUSH.2, 0.0])),
+        ..Scenario::calm()
+    };
+    // Independent runs, on every core: the model's, then the DMP's.
+    let calm = Scenario::calm();
+    let mut jobs: Vec<(bool, &Scenario)> = vec![(true, &calm), (true, &slow), (true, &cut), (true, &push)];
+    jobs.extend(noisy.iter().map(|s| (true, s)));
+    jobs.extend([(false, &calm), (false, &slow)]);
+    jobs.extend(noisy.iter().map(|s| (false, s)));
+    let runs = jobs.len();
+    let traces: Vec<Result<Trace>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = jobs
+            .iter()
+            .map(|&(is_model, s)| {
+                let (pa, baseline, cfg, card) = (&pa, &baseline, &cfg, &card);
+                scope.spawn(move || run(cfg, if is_model { pa()? } else { baseline()? }, card, s))
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a lockstep run panicked")))).collect()
+    });
+    let mut traces = traces.into_iter().collect::<Result<Vec<_>>>()?.into_iter();
+    let mut next = || traces.next().expect("one trace a run");
+    let (nominal, slowed, cut_tr, push_tr) = (next(), next(), next(), next());
+    let noise: Vec<Trace> = noisy.iter().map(|_| next()).collect();
+    let (dmp_nominal, dmp_slow) = (next(), next());
+    let dmp_noise: Vec<Trace> = noisy.iter().map(|_| next()).collect();
+
+    let from = t(SETTLE_S);
+    let (m, d) = (timed(&nominal, &reference, from), timed(&dmp_nominal, &reference, from));
+    let over_seeds = |trs: &[Trace]| Timed::mean(trs.iter().map(|tr| timed(tr, &reference, from)).collect());
+    let (mn, dn) = (over_seeds(&noise), over_seeds(&dmp_noise));
+    let slow_from = t(SLOW_SETTLE_S);
+    let (ms, ds) = (timed(&slowed, &slow_ref, slow_from), timed(&dmp_slow, &slow_ref, slow_from));
+    let mut rows = Vec::new();
+
+    // The start: accepted at the start pose, and no fault in the first seconds.
+    let start_faults = nominal.during(START_AT_S, t(2.0)).iter().filter(|&&k| nominal.faults[k] != 0).count();
+    rows.push(Row {
+        name: "start",
+        value: match &nominal.start_refused {
+            Some(why) => format!("refused: {why}"),
+            None => format!("from the start pose, {start_faults} fault ticks in its first 2 s"),
+        },
+        limit: "accepted, no fault".into(),
+        pass: nominal.start_refused.is_none() && start_faults == 0,
+        fix: FIX_START,
+    });
+    rows.push(tempo_row("tempo", &m, reference.period));
+    rows.push(aligned_row("time-aligned error", &m, &d, FIX_PATH));
+    let allowed = (2.0 * d.desired_m).max(d.desired_m + MAX_DESIRED_EXCESS_M);
+    rows.push(Row {
+        name: "desired path",
+        value: format!("{} from the demonstrated path; the DMP {}", mm(m.desired_m), mm(d.desired_m)),
+        limit: format!("≤ {} (the DMP's + {}, or twice it)", mm(allowed), mm(MAX_DESIRED_EXCESS_M)),
+        pass: m.desired_m <= allowed,
+        fix: FIX_PATH,
+    });
+    // Speeds and limits over the nominal run.
+    let ks = nominal.during(START_AT_S, f64::INFINITY);
+    let faults = ks.iter().filter(|&&k| nominal.faults[k] != 0).count();
+    let joint = ks.iter().map(|&k| nominal.joint_speed[k]).fold(0.0, f64::max);
+    rows.push(Row {
+        name: "limits",
+        value: format!(
+            "{faults} fault ticks; tool up to {:.3} m/s ({:.2}× the demonstration's), joints {joint:.2} rad/s",
+            nominal.peak_speed(&ks),
+            nominal.peak_speed(&ks) / demo_peak
+        ),
+        limit: format!("no fault, joints ≤ {:.2} rad/s", cfg.limits.max_joint_speed),
+        pass: faults == 0 && joint <= cfg.limits.max_joint_speed,
+        fix: FIX_LIMITS,
+    });
+    let mut noise_tempo = tempo_row("tempo under noise", &mn, reference.period);
+    noise_tempo.name = "tempo under noise";
+    noise_tempo.fix = FIX_NOISE;
+    let dmp_noise_period = dn.period.map_or("—".into(), |p| format!("{p:.3} s"));
+    noise_tempo.value = format!("{}; the DMP {dmp_noise_period}", noise_tempo.value);
+    rows.push(noise_tempo);
+    rows.push(aligned_row("error under noise", &mn, &dn, FIX_NOISE));
+    // The cut.
+    let (a, b) = (t(CUT.0), t(CUT.0 + CUT.1));
+    let advance = cut_tr.phase_advance(a, b);
+    let open_loop = card.omega[0] * CUT.1;
+    let after = cut_tr.during(b, b + 5.0);
+    let recovery = cut_tr.peak_speed(&after) / demo_peak;
+    let off = run_metrics::orbit_max(&cut_tr.pos, &after, reference.orbit());
+    rows.push(Row {
+        name: "control cut 6 s",
+        value: format!(
+            "phase ran on {advance:.2} rad ({:.0} % of open loop); then {recovery:.2}× the demonstration's speed, {} off its path",
+            100.0 * advance / open_loop,
+            mm(off)
+        ),
+        limit: format!("≤ {:.0} % of open loop, {MIN_RECOVERY}–{MAX_RECOVERY}×", 100.0 * MAX_CUT_ADVANCE),
+        pass: advance.abs() <= MAX_CUT_ADVANCE * open_loop && (MIN_RECOVERY..=MAX_RECOVERY).contains(&recovery),
+        fix: FIX_CUT,
+    });
+    // The push, against the run's own path before it (the nominal run's, identical until then).
+    let (p0, p1) = (t(PUSH.0), t(PUSH.0 + PUSH.1));
+    let own: Vec<[f64; 3]> = nominal.during(from, p0).iter().map(|&k| nominal.pos[k]).collect();
+    let dist: Vec<(f64, f64)> = push_tr
+        .during(p0, f64::INFINITY)
+        .iter()
+        .map(|&k| (push_tr.t[k], run_metrics::distance_to_orbit(&push_tr.pos[k], &own)))
+        .collect();
+    let peak = dist.iter().map(|d| d.1).fold(0.0, f64::max);
+    let back = dist.iter().filter(|(_, d)| *d > ON_PATH_M).map(|d| d.0).fold(p1, f64::max) - p0;
+    let settled = dist.last().is_some_and(|d| d.1 <= ON_PATH_M);
+    rows.push(Row {
+        name: "push 300 N × 0.2 s",
+        value: if settled {
+            format!("{} off its path at most, back within {} after {back:.2} s", mm(peak), mm(ON_PATH_M))
+        } else {
+            format!("{} off its path at most, not back within {} in 5 s", mm(peak), mm(ON_PATH_M))
+        },
+        limit: format!("back within {MAX_PUSH_RETURN_S} s"),
+        pass: settled && back <= MAX_PUSH_RETURN_S,
+        fix: FIX_PUSH,
+    });
+    rows.push(tempo_row("tempo slowed ×0.5", &ms, slow_ref.period));
+    rows.push(aligned_row("error slowed ×0.5", &ms, &ds, FIX_PATH));
+    Ok(Acceptance { rows, runs, seconds: started.elapsed().as_secs_f64() })
+}
