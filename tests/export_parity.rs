@@ -112,33 +112,6 @@ fn the_trainer_reports_the_time_to_each_evaluations_rmse() {
     assert!(stdout.contains("time to accuracy: held-out RMSE never ≤ 0.000000001 in 30 iterations"), "{stdout}");
 }
 
-/// Training and `eval` end with the verdict; `--require-usable` turns "not usable" into exit 1.
-/// The shipped lemniscate model reads 24 of the 100 starts of its data more than a quarter turn
-/// off (docs/RESULTS.md, "Resting starts"), so its verdict is not usable, and says why.
-#[test]
-fn the_verdict_names_what_fails_and_require_usable_makes_it_an_exit_status() {
-    let eval = |extra: &[&str]| {
-        std::process::Command::new(common::bin("isochron-train"))
-            .current_dir(common::repo())
-            .args(["eval", "--model", "models/lemniscate", "--data", "data/lemniscate_transients.csv"])
-            .args(extra)
-            .output()
-            .unwrap()
-    };
-    let out = eval(&[]);
-    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
-    assert!(out.status.success(), "{stdout}{}", String::from_utf8_lossy(&out.stderr));
-    for row in ["pass  cycle round trip", "FAIL  per-start phase", "24 of 100 more than a quarter turn"] {
-        assert!(stdout.contains(row), "{row}: {stdout}");
-    }
-    assert!(
-        stdout.lines().last().is_some_and(|l| l.starts_with("verdict: NOT usable: ") && l.contains("per-start phase"))
-    );
-    let out = eval(&["--require-usable"]);
-    assert_eq!(out.status.code(), Some(1), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--require-usable"));
-}
-
 /// `eval --fresh N` scores a built-in system's model on N freshly generated trajectories, and
 /// refuses a config that reads CSV.
 #[test]

@@ -6,7 +6,7 @@
 //! - **nominal**, 30 s after a start from the start pose: the tempo, the time-aligned error and
 //!   drift against the demonstration, the desired path's distance from the demonstrated one, the
 //!   faults and the peak speeds;
-//! - **force noise** N(0, 100 N) at the tool, three seeds: tempo and time-aligned error;
+//! - **force noise** N(0, 150 N) at the tool, six seeds: tempo and time-aligned error;
 //! - **a control cut** of 6 s: the phase the latent runs on while the robot stands, the speed
 //!   and the path of the released robot;
 //! - **a push** of 300 N for 0.2 s: how soon the tool is back on its own path;
@@ -39,9 +39,12 @@ pub const START_AT_S: f64 = 0.5;
 const SETTLE_S: f64 = 9.5;
 /// The nominal, noise and slow runs' length after the start (s).
 const RUN_S: f64 = 30.0;
-/// Force noise σ per axis, N, and the noise seeds its scores are averaged over.
-pub const NOISE_N: f64 = 100.0;
-const NOISE_SEEDS: [u64; 3] = [1, 2, 3];
+/// Force noise σ per axis, N (the paper's strongest; at 100 N every model measured kept its
+/// tempo within 0.5 % and its error within 1.1× the DMP's, the undertrained ones included), and
+/// the noise seeds its scores are averaged over (a single seed's tempo varied from −1.7 % to
+/// +4.0 % on the shipped model).
+pub const NOISE_N: f64 = 150.0;
+const NOISE_SEEDS: [u64; 6] = [1, 2, 3, 4, 5, 6];
 /// The cut: from, length (s after the start).
 const CUT: (f64, f64) = (11.5, 6.0);
 /// The push: at (s after the start), length (s), force in +y (N).
@@ -52,18 +55,24 @@ const SLOW: f64 = 0.5;
 const SLOW_RUN_S: f64 = 45.0;
 const SLOW_SETTLE_S: f64 = 15.0;
 
-/// The tempo may be off the demonstration's by this share, nominal, under noise and slowed
+/// The tempo may be off the demonstration's by this share, nominal and slowed
 /// (the rule of `isochron-experiments lemniscate`; measured: the shipped model +0.00 %, a card
 /// whose ω is 20 % high −16.7 %).
 pub const MAX_TEMPO_ERROR: f64 = 0.005;
-/// The time-aligned error, nominal, under noise and slowed, may be at most this many times the
-/// DMP's in the same scenario (measured: the shipped model 0.88× nominal, 1.0× under 150 N
-/// noise; a 50-iteration training 3.8× under noise).
+/// The time-aligned error, nominal and slowed, may be at most this many times the DMP's in the
+/// same scenario (measured: the shipped model 0.88× nominal, 0.93× slowed; a card whose ω is
+/// 20 % high 9.3×).
 pub const MAX_ALIGNED_RATIO: f64 = 1.2;
 /// The desired path may lie at most this far (m RMS) beyond the DMP's from the demonstrated
 /// path, or at most twice the DMP's distance, whichever allows more (measured: see
 /// docs/RESULTS.md "The verdict").
 pub const MAX_DESIRED_EXCESS_M: f64 = 0.005;
+/// Under the noise, the tempo may be off by this share and the time-aligned error may be this
+/// many times the DMP's. Measured over the six seeds: the shipped model +1.56 %, 1.16×, another
+/// seed of its recipe +0.51 %, 1.06×, 200 iterations of it +1.50 %, 1.24×; 20 and 50 iterations
+/// +5.97 % and +5.19 %, 1.79× and 1.76×; the DMP keeps its tempo within 0.1 %.
+pub const MAX_NOISE_TEMPO_ERROR: f64 = 0.03;
+pub const MAX_NOISE_ALIGNED_RATIO: f64 = 1.45;
 /// After the cut the robot moves at between these times the demonstration's peak speed (the
 /// rule of `isochron-experiments tempo`: faster, a robot catching up a desired motion that ran
 /// on; slower, one that did not resume).
@@ -115,12 +124,18 @@ impl Acceptance {
     }
 }
 
-/// Whether a model observes a tool position (x, y and z, in any order, first): the models the
-/// closed loop judges.
-pub fn observes_tool_position(card: &ModelCard) -> bool {
-    let mut first: Vec<&str> = card.observables.iter().take(3).map(String::as_str).collect();
-    first.sort_unstable();
-    first == ["x", "y", "z"]
+/// The observables of the tool position in the world frame, and of its velocity. A rod's
+/// model (the baton: its head at the tool site, the tool pointed along it) is not judged here
+/// yet: its takes drift in tempo by design, and its closed loop is `isochron-experiments baton`.
+pub const TOOL_SITE: [[&str; 3]; 1] = [["x", "y", "z"]];
+pub const TOOL_SITE_VELOCITY: [[&str; 3]; 1] = [["vx", "vy", "vz"]];
+
+/// Where a card holds the tool site's x, y and z (and, where it has them, their velocities):
+/// the models the closed loop judges. None for any other card.
+pub fn tool_site_columns(card: &ModelCard) -> Option<([usize; 3], Option<[usize; 3]>)> {
+    let column = |name: &str| card.observables.iter().position(|o| o == name);
+    let find = |names: &[&str; 3]| -> Option<[usize; 3]> { Some([column(names[0])?, column(names[1])?, column(names[2])?]) };
+    TOOL_SITE.iter().zip(&TOOL_SITE_VELOCITY).find_map(|(p, v)| Some((find(p)?, find(v))))
 }
 
 /// What to try, by row.
@@ -201,27 +216,27 @@ fn mm(v: f64) -> String {
     if v.is_finite() { format!("{:.1} mm", 1e3 * v) } else { "—".into() }
 }
 
-/// A tempo row: the period against `expected`.
-fn tempo_row(name: &'static str, t: &Timed, expected: f64) -> Row {
+/// A tempo row: the period against `expected`, within `max`.
+fn tempo_row(name: &'static str, t: &Timed, expected: f64, max: f64) -> Row {
     let (value, pass) = match t.period {
         Some(p) => {
             let e = p / expected - 1.0;
-            (format!("period {p:.3} s ({:+.2} %) against {expected:.3} s", 100.0 * e), e.abs() <= MAX_TEMPO_ERROR)
+            (format!("period {p:.3} s ({:+.2} %) against {expected:.3} s", 100.0 * e), e.abs() <= max)
         }
         None => ("no period read (the robot does not cycle)".into(), false),
     };
-    Row { name, value, limit: format!("within {:.1} %", 100.0 * MAX_TEMPO_ERROR), pass, fix: FIX_TEMPO }
+    Row { name, value, limit: format!("within {:.1} %", 100.0 * max), pass, fix: FIX_TEMPO }
 }
 
-/// A time-aligned row: the model's error against the DMP's.
-fn aligned_row(name: &'static str, model: &Timed, dmp: &Timed, fix: &'static str) -> Row {
+/// A time-aligned row: the model's error against the DMP's, at most `max` times it.
+fn aligned_row(name: &'static str, model: &Timed, dmp: &Timed, max: f64, fix: &'static str) -> Row {
     let (m, d) = (model.aligned.map_or(f64::INFINITY, |a| a.rms_m), dmp.aligned.map_or(f64::INFINITY, |a| a.rms_m));
     let drift = model.aligned.map_or(String::new(), |a| format!(", drift {:+.0} ms", 1e3 * a.drift_s));
     Row {
         name,
         value: format!("{}{drift}; the DMP {}", mm(m), mm(d)),
-        limit: format!("≤ {MAX_ALIGNED_RATIO}× the DMP's"),
-        pass: m <= MAX_ALIGNED_RATIO * d,
+        limit: format!("≤ {max}× the DMP's"),
+        pass: m <= max * d,
         fix,
     }
 }
@@ -233,11 +248,13 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
     let started = std::time::Instant::now();
     let model = PhaseAmplitudeModel::load(model_dir)?;
     let card = model.card().clone();
-    if !observes_tool_position(&card) {
-        bail!("the closed loop judges models of a tool position (x, y and z first, in any order); {} observes {:?}", card.name, card.observables);
+    if tool_site_columns(&card).is_none() {
+        bail!("the closed loop judges models of the tool site (x, y, z); {} observes {:?}", card.name, card.observables);
     }
     let cfg = DaemonConfig { model: model_dir.to_path_buf(), policy: ipc_types::PolicyKind::PhaseAmplitude, ..cfg.clone() };
-    let period = TAU / card.omega[0];
+    // A torus: the slowest frequency, whose period spans the whole pattern.
+    let omega = card.omega.iter().copied().fold(f64::INFINITY, f64::min);
+    let period = TAU / omega;
     let reference = PeriodicReference::from_demonstration(&demo.pos, demo.dt, period)
         .context("the demonstration needs two periods after its first")?;
     let slow_ref = PeriodicReference::from_demonstration(&demo.pos, demo.dt / SLOW, period / SLOW)
@@ -301,8 +318,8 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
         pass: nominal.start_refused.is_none() && start_faults == 0,
         fix: FIX_START,
     });
-    rows.push(tempo_row("tempo", &m, reference.period));
-    rows.push(aligned_row("time-aligned error", &m, &d, FIX_PATH));
+    rows.push(tempo_row("tempo", &m, reference.period, MAX_TEMPO_ERROR));
+    rows.push(aligned_row("time-aligned error", &m, &d, MAX_ALIGNED_RATIO, FIX_PATH));
     let allowed = (2.0 * d.desired_m).max(d.desired_m + MAX_DESIRED_EXCESS_M);
     rows.push(Row {
         name: "desired path",
@@ -326,17 +343,16 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
         pass: faults == 0 && joint <= cfg.limits.max_joint_speed,
         fix: FIX_LIMITS,
     });
-    let mut noise_tempo = tempo_row("tempo under noise", &mn, reference.period);
-    noise_tempo.name = "tempo under noise";
+    let mut noise_tempo = tempo_row("tempo under noise", &mn, reference.period, MAX_NOISE_TEMPO_ERROR);
     noise_tempo.fix = FIX_NOISE;
     let dmp_noise_period = dn.period.map_or("—".into(), |p| format!("{p:.3} s"));
     noise_tempo.value = format!("{}; the DMP {dmp_noise_period}", noise_tempo.value);
     rows.push(noise_tempo);
-    rows.push(aligned_row("error under noise", &mn, &dn, FIX_NOISE));
+    rows.push(aligned_row("error under noise", &mn, &dn, MAX_NOISE_ALIGNED_RATIO, FIX_NOISE));
     // The cut.
     let (a, b) = (t(CUT.0), t(CUT.0 + CUT.1));
     let advance = cut_tr.phase_advance(a, b);
-    let open_loop = card.omega[0] * CUT.1;
+    let open_loop = omega * CUT.1;
     let after = cut_tr.during(b, b + 5.0);
     let recovery = cut_tr.peak_speed(&after) / demo_peak;
     let off = run_metrics::orbit_max(&cut_tr.pos, &after, reference.orbit());
@@ -373,7 +389,7 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
         pass: settled && back <= MAX_PUSH_RETURN_S,
         fix: FIX_PUSH,
     });
-    rows.push(tempo_row("tempo slowed ×0.5", &ms, slow_ref.period));
-    rows.push(aligned_row("error slowed ×0.5", &ms, &ds, FIX_PATH));
+    rows.push(tempo_row("tempo slowed ×0.5", &ms, slow_ref.period, MAX_TEMPO_ERROR));
+    rows.push(aligned_row("error slowed ×0.5", &ms, &ds, MAX_ALIGNED_RATIO, FIX_PATH));
     Ok(Acceptance { rows, runs, seconds: started.elapsed().as_secs_f64() })
 }

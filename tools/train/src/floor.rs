@@ -12,7 +12,7 @@ use anyhow::Result;
 use isochron::model::{rollout_phase_error, trajectory_rmse};
 
 use crate::anchor::PhaseAnchor;
-use crate::data::{Dataset, Trajectory};
+use crate::data::Dataset;
 
 /// The floor predictor's scores over the runs.
 #[derive(Debug, Clone, PartialEq)]
@@ -23,26 +23,22 @@ pub struct Floor {
     pub start_phase: Vec<Option<f64>>,
 }
 
-/// The floor of `runs` (row-major, `n` observables at `dt`, scored over their first `steps`),
-/// for a one-phase model normalised by `mean` and `std`, at the runs' own frequency (estimated
-/// from them as a training does, not the model's); a start is read by its first
-/// `position_dims` observables. An error where the runs share no cycle.
+/// The floor of the `scored` runs (row-major, `n` observables at `dt`, scored over their first
+/// `steps`) for a one-phase model normalised by `mean` and `std`, on the cycle of `data` (the
+/// demonstrations it learnt from, whose every run the cycle is fitted to) at the data's own
+/// frequency (estimated as a training estimates it, not the model's); a start is read by its
+/// first `position_dims` observables. An error where the data's runs share no cycle.
 pub fn floor(
-    runs: &[&[f64]],
-    n: usize,
-    dt: f64,
+    data: &Dataset,
+    scored: &[&[f64]],
     (mean, std): (&[f64], &[f64]),
     position_dims: usize,
     steps: usize,
 ) -> Result<Floor> {
-    let ds = Dataset {
-        observables: (0..n).map(|i| format!("x{i}")).collect(),
-        dt,
-        trajectories: runs.iter().map(|r| Trajectory { data: r.to_vec() }).collect(),
-        origin: "the scored runs".into(),
-    };
-    let omega = data_omega(&ds)?;
-    let anchor = PhaseAnchor::new(&ds, omega, mean, std)?;
+    let (n, dt) = (data.n_obs(), data.dt);
+    let omega = data_omega(data)?;
+    let anchor = PhaseAnchor::new(data, omega, mean, std)?;
+    let runs = scored;
     let (mut sum, mut start_phase) = (0.0, Vec::with_capacity(runs.len()));
     let mut c = vec![0.0; n];
     for run in runs {
@@ -95,7 +91,13 @@ mod tests {
         let opposite = run(1.1, Some([(1.1 + std::f64::consts::PI).cos(), (1.1 + std::f64::consts::PI).sin()]));
         let runs = [on.as_slice(), run(2.0, None).as_slice(), opposite.as_slice()].map(|r| r.to_vec());
         let refs: Vec<&[f64]> = runs.iter().map(Vec::as_slice).collect();
-        let f = floor(&refs, 4, dt, (&[0.0; 4], &[1.0, 1.0, omega, omega]), 2, 300).unwrap();
+        let data = Dataset {
+            observables: ["x", "y", "vx", "vy"].map(String::from).to_vec(),
+            dt,
+            trajectories: runs.iter().map(|r| crate::data::Trajectory { data: r.clone() }).collect(),
+            origin: "test".into(),
+        };
+        let f = floor(&data, &refs, (&[0.0; 4], &[1.0, 1.0, omega, omega]), 2, 300).unwrap();
         let e: Vec<f64> = f.start_phase.iter().map(|e| e.unwrap()).collect();
         assert!(e[0].abs() < 0.02 && e[1].abs() < 0.02, "{e:?}");
         assert!((e[2].abs() - std::f64::consts::PI).abs() < 0.05, "{e:?}");

@@ -414,7 +414,7 @@ fn judge(
             if let verdict::ClosedLoop::Ran(a) = &closed {
                 println!("closed loop: {} lockstep runs on the simulated UR5e in {name}, in {:.1} s", a.runs, a.seconds);
             }
-            (verdict::data_floor(card, trajectories, steps), Some(closed))
+            (verdict::data_floor(card, ds, trajectories, steps), Some(closed))
         }
     };
     Ok(Verdict::new(&Scores {

@@ -123,7 +123,17 @@ impl Verdict {
     pub fn new(s: &Scores) -> Self {
         let mut checks = Vec::new();
         let rel = s.rmse / s.data_spread;
+        // A model of demonstrations without a floor (a torus): its open-loop rows are reported,
+        // and the closed loop decides.
+        let reported = s.floor.is_none() && s.closed_loop.is_some();
         checks.push(match &s.floor {
+            None if reported => Check {
+                name: "held-out RMSE",
+                value: format!("{:.4} over {} runs ({:.0} % of the data's spread; no floor for a torus)", s.rmse, s.trajectories, 100.0 * rel),
+                limit: "reported".into(),
+                pass: None,
+                fix: "",
+            },
             None => Check {
                 name: "held-out RMSE",
                 value: format!(
@@ -158,6 +168,13 @@ impl Verdict {
                     name: "per-start phase",
                     value: "not read (rollouts shorter than two periods)".into(),
                     limit: String::new(),
+                    pass: None,
+                    fix: "",
+                },
+                (Some(p), None) if reported => Check {
+                    name: "per-start phase",
+                    value: format!("{:.2} rad off in the mean, {} of {} more than a quarter turn; no floor", p.mean, p.off, p.read),
+                    limit: "reported".into(),
                     pass: None,
                     fix: "",
                 },
@@ -264,7 +281,7 @@ impl Verdict {
             .map(|c| format!("{}: {} ({})", c.name, c.value, c.limit))
             .collect();
         if failed.is_empty() {
-            "verdict: usable (every check passed)".into()
+            "verdict: usable (every judged check passed)".into()
         } else {
             format!("verdict: NOT usable: {}", failed.join("; "))
         }
@@ -310,14 +327,14 @@ pub fn position_dims(observables: &[String]) -> usize {
     observables.iter().position(|o| o.starts_with('v')).unwrap_or(observables.len()).max(1)
 }
 
-/// The floor of the scored runs for a one-phase model of demonstrations (None for a torus, or
-/// where the runs share no cycle, said on stderr).
-pub fn data_floor(card: &isochron::ModelCard, runs: &[&[f64]], steps: usize) -> Option<Floor> {
+/// The floor of the scored runs for a one-phase model of the demonstrations `data` (None for a
+/// torus, or where the data's runs share no cycle, said on stderr).
+pub fn data_floor(card: &isochron::ModelCard, data: &crate::data::Dataset, runs: &[&[f64]], steps: usize) -> Option<Floor> {
     if card.phases != 1 {
         return None;
     }
     let norm = (card.normalisation.mean.as_slice(), card.normalisation.std.as_slice());
-    match crate::floor::floor(runs, card.n_obs(), card.dt, norm, position_dims(&card.observables), steps) {
+    match crate::floor::floor(data, runs, norm, position_dims(&card.observables), steps) {
         Ok(f) => Some(f),
         Err(e) => {
             eprintln!("warning: no floor for the open-loop scores: {e:#}");
@@ -331,21 +348,17 @@ pub fn data_floor(card: &isochron::ModelCard, runs: &[&[f64]], steps: usize) -> 
 pub fn closed_loop(model_dir: &std::path::Path, ds: &crate::data::Dataset, daemon: &isochron::config::DaemonConfig) -> ClosedLoop {
     let run = || -> anyhow::Result<ClosedLoop> {
         let card = isochron::ModelCard::load(&model_dir.join("model.toml"))?;
-        if !isochron_accept::acceptance::observes_tool_position(&card) {
+        let Some((p, v)) = isochron_accept::acceptance::tool_site_columns(&card) else {
             return Ok(ClosedLoop::NotRun(format!(
-                "it judges tool-position models (x, y and z first, in any order); this one observes {}",
+                "it judges tool-position models (x, y, z); a rod's model is judged by `isochron-experiments baton`; this one observes {}",
                 card.observables.join(", ")
             )));
-        }
+        };
         let n = ds.n_obs();
         let first = ds.trajectories.first().ok_or_else(|| anyhow::anyhow!("no demonstration"))?;
         let rows: Vec<&[f64]> = first.data.chunks_exact(n).collect();
-        // The world frame's axes, wherever the card puts them.
-        let column = |name: &str| card.observables.iter().position(|o| o == name);
-        let axes = |names: [&str; 3]| -> Option<[usize; 3]> { Some([column(names[0])?, column(names[1])?, column(names[2])?]) };
-        let p = axes(["x", "y", "z"]).ok_or_else(|| anyhow::anyhow!("no x, y, z"))?;
         let pos: Vec<[f64; 3]> = rows.iter().map(|r| p.map(|i| r[i])).collect();
-        let vel: Vec<[f64; 3]> = match axes(["vx", "vy", "vz"]) {
+        let vel: Vec<[f64; 3]> = match v {
             Some(v) => rows.iter().map(|r| v.map(|i| r[i])).collect(),
             None => (0..pos.len())
                 .map(|k| {
@@ -404,7 +417,7 @@ mod tests {
         let v = Verdict::new(&good());
         assert!(v.usable(), "{v}");
         assert_eq!(v.checks.len(), 5);
-        assert_eq!(v.line(), "verdict: usable (every check passed)");
+        assert_eq!(v.line(), "verdict: usable (every judged check passed)");
 
         // Six starts of a hundred half a turn off: more than 5 of 100.
         let mut s = good();
