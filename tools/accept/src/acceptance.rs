@@ -68,11 +68,12 @@ pub const MAX_ALIGNED_RATIO: f64 = 1.2;
 /// docs/RESULTS.md "The verdict").
 pub const MAX_DESIRED_EXCESS_M: f64 = 0.005;
 /// Under the noise, the tempo may be off by this share and the time-aligned error may be this
-/// many times the DMP's. Measured over the six seeds: the shipped model +1.56 %, 1.16×, another
-/// seed of its recipe +0.51 %, 1.06×, 200 iterations of it +1.50 %, 1.24×; 20 and 50 iterations
-/// +5.97 % and +5.19 %, 1.79× and 1.76×; the DMP keeps its tempo within 0.1 %.
-pub const MAX_NOISE_TEMPO_ERROR: f64 = 0.03;
-pub const MAX_NOISE_ALIGNED_RATIO: f64 = 1.45;
+/// many times the DMP's: about midway between good and undertrained models. Measured over the
+/// six seeds: the shipped model and ten other seeds of its recipe −1.83 to +1.90 %, 0.99–1.41×
+/// (200 iterations of it +1.50 %, 1.24×); 20 and 50 iterations +5.97 % and +5.19 %, 1.79× and
+/// 1.76×; the DMP keeps its tempo within 0.1 %.
+pub const MAX_NOISE_TEMPO_ERROR: f64 = 0.035;
+pub const MAX_NOISE_ALIGNED_RATIO: f64 = 1.6;
 /// After the cut the robot moves at between these times the demonstration's peak speed (the
 /// rule of `isochron-experiments tempo`: faster, a robot catching up a desired motion that ran
 /// on; slower, one that did not resume).

@@ -32,6 +32,13 @@ pub const MAX_PHASE_OVER_FLOOR_RAD: f64 = 0.5;
 /// ... and at most this share of the starts more than the floor's may lie a quarter turn off.
 pub const MAX_EXTRA_SHARE_OFF: f64 = 0.1;
 
+/// Demonstrations: the open-loop rows are judged against the floor on at least this many scored
+/// runs. A start's phase error spreads by about a radian from run to run (the shipped model: 24
+/// of 100 beyond a quarter turn), so the mean of fewer runs is not known to better than the
+/// 0.5 rad margin; below it the rows are reported (the quick recipe's two held-out runs read
+/// 3.3× the floor's RMSE, its eight runs 1.08×).
+pub const MIN_RUNS_AGAINST_FLOOR: usize = 10;
+
 /// What to try, by row.
 const FIX_RMSE: &str = "train longer, or give more demonstrations";
 const FIX_PHASE: &str = "demonstrate starts nearer the cycle or in motion, or train longer";
@@ -214,6 +221,12 @@ impl Verdict {
                     }
                 },
             });
+        }
+        if s.floor.is_some() && s.trajectories < MIN_RUNS_AGAINST_FLOOR {
+            for c in checks.iter_mut().filter(|c| c.pass.is_some()) {
+                c.pass = None;
+                c.limit = format!("reported: {} runs, fewer than the {MIN_RUNS_AGAINST_FLOOR} the floor is judged on", s.trajectories);
+            }
         }
         if let Some(rt) = s.round_trip {
             checks.push(Check {
@@ -476,6 +489,11 @@ mod tests {
         s.rmse = 0.68;
         s.start_phase = (0..100).map(|_| Some(1.4)).collect();
         assert_eq!(Verdict::new(&s).checks[1].pass, Some(false), "{}", Verdict::new(&s));
+        // On two runs the same figures are reported, not judged.
+        s.trajectories = 2;
+        let v = Verdict::new(&s);
+        assert_eq!((v.checks[0].pass, v.checks[1].pass), (None, None), "{v}");
+        assert!(v.checks[0].limit.contains("fewer than the 10"), "{v}");
     }
 
     #[test]
