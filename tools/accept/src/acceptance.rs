@@ -1,7 +1,7 @@
 //! The closed-loop acceptance of a model: what the robot does with it, measured before anyone
 //! brings it to a robot. The model runs on the simulated UR5e in lockstep, in the controller
 //! isochrond builds from a daemon config (its feedback, limits and lifecycle), from the config's
-//! start pose, in six scenarios:
+//! start pose, in five scenarios:
 //!
 //! - **nominal**, 30 s after a start from the start pose: the tempo, the time-aligned error and
 //!   drift against the demonstration, the desired path's distance from the demonstrated one, the
@@ -34,8 +34,9 @@ const SAMPLE_DT: f64 = lockstep::CONTROL_PERIOD;
 /// The controller comes up holding at the start pose; the operator's start comes at this time
 /// (s), as `isochronctl start` after `isochronctl wait --ready`.
 pub const START_AT_S: f64 = 0.5;
-/// The scored stretch of the nominal, noise and slow runs starts this long after the start:
-/// the start-up calibration's second and one period, and a second more.
+/// The scored stretch of the nominal and noise runs starts this long after the start, 10 s into
+/// the run as in `isochron-experiments tempo`: the start-up calibration (a second and a period)
+/// done and the start's transient past.
 const SETTLE_S: f64 = 9.5;
 /// The nominal, noise and slow runs' length after the start (s).
 const RUN_S: f64 = 30.0;
@@ -55,17 +56,17 @@ const SLOW: f64 = 0.5;
 const SLOW_RUN_S: f64 = 45.0;
 const SLOW_SETTLE_S: f64 = 15.0;
 
-/// The tempo may be off the demonstration's by this share, nominal and slowed
-/// (the rule of `isochron-experiments lemniscate`; measured: the shipped model +0.00 %, a card
-/// whose ω is 20 % high −16.7 %).
+/// The tempo may be off the demonstration's by this share, nominal and slowed (the rule of
+/// `isochron-experiments lemniscate`; measured: eleven seeds of the shipped recipe within
+/// 0.01 %, a card whose ω is 1 % high −0.99 %, 20 % high −16.75 %).
 pub const MAX_TEMPO_ERROR: f64 = 0.005;
 /// The time-aligned error, nominal and slowed, may be at most this many times the DMP's in the
 /// same scenario (measured: the shipped model 0.88× nominal, 0.93× slowed; a card whose ω is
 /// 20 % high 9.3×).
 pub const MAX_ALIGNED_RATIO: f64 = 1.2;
 /// The desired path may lie at most this far (m RMS) beyond the DMP's from the demonstrated
-/// path, or at most twice the DMP's distance, whichever allows more (measured: see
-/// docs/RESULTS.md "The verdict").
+/// path, or at most twice the DMP's distance, whichever allows more (measured: the shipped model
+/// 0.1 mm, the DMP 2.5 mm; y and z swapped in the card 37.7 mm, x and y 663 mm).
 pub const MAX_DESIRED_EXCESS_M: f64 = 0.005;
 /// Under the noise, the tempo may be off by this share and the time-aligned error may be this
 /// many times the DMP's: about midway between good and undertrained models. Measured over the
@@ -83,7 +84,7 @@ pub const MIN_RECOVERY: f64 = 0.5;
 /// (ω times the cut; measured: the shipped feedback 2 %, no feedback 100 %).
 pub const MAX_CUT_ADVANCE: f64 = 0.25;
 /// After the push the tool must be back within 5 mm of its own path within this (s; measured:
-/// the shipped model and the DMP 0.40 s).
+/// the shipped model 0.52 s, x and y swapped in the card 2.18 s).
 pub const MAX_PUSH_RETURN_S: f64 = 2.0;
 /// "Back on its path": within this of it (m).
 const ON_PATH_M: f64 = 0.005;

@@ -25,11 +25,15 @@ pub const MAX_SHARE_STARTS_OFF: f64 = 0.05;
 /// spread (RMS about its mean): above it the model predicts little more than where the data is
 /// on average.
 pub const MAX_RELATIVE_RMSE: f64 = 0.5;
-/// Demonstrations: the held-out RMSE may be at most this many times the floor's.
+/// Demonstrations: the held-out RMSE may be at most this many times the floor's (measured on
+/// the shipped data's 100 runs: eleven seeds of the shipped recipe 0.98–1.11×; a card whose ω
+/// is 20 % high 1.51×, one with x and y swapped 5.33×).
 pub const MAX_RMSE_OVER_FLOOR: f64 = 1.5;
 /// Demonstrations: the starts' mean phase error may exceed the floor's by at most this (rad) ...
+/// (measured: eleven seeds −0.05 to +0.21 rad; x and y swapped +0.83, ω 20 % high +1.88)
 pub const MAX_PHASE_OVER_FLOOR_RAD: f64 = 0.5;
-/// ... and at most this share of the starts more than the floor's may lie a quarter turn off.
+/// ... and at most this share of the starts more than the floor's may lie a quarter turn off
+/// (eleven seeds 0 to 7 of 100 more; x and y swapped 34 more).
 pub const MAX_EXTRA_SHARE_OFF: f64 = 0.1;
 
 /// Demonstrations: the open-loop rows are judged against the floor on at least this many scored
