@@ -221,8 +221,10 @@ fn replay(s: &Setup, phase: Option<f64>) -> Result<Box<dyn Policy>> {
 /// distance. Gives the baseline its best possible start.
 fn start_phase(s: &Setup, demo: &[[f64; 3]]) -> f64 {
     let period = (std::f64::consts::TAU / s.dmp.omega / SAMPLE_DT).round() as usize;
-    let window = 200..300;
-    let lag = (0..period)
+    let window = 200..300.min(demo.len());
+    // A candidate whose ω is low asks for lags past demonstration 0's end: only those it holds.
+    let lags = period.min((s.demo_pos.len() + 1).saturating_sub(window.end));
+    let lag = (0..lags)
         .min_by(|&a, &b| {
             let cost = |l: usize| -> f64 {
                 window.clone().map(|k| (0..3).map(|i| (demo[k][i] - s.demo_pos[k + l][i]).powi(2)).sum::<f64>()).sum()
