@@ -4,7 +4,8 @@
 //! demonstrator's clock at that moment, which the position may not tell (the figure-eight's
 //! branches pass a few centimetres apart; docs/RESULTS.md, "Resting starts"). The floor
 //! predictor reads each start by its position alone: the point of the data's own cycle nearest
-//! the start (the common cycle of [`crate::anchor`], fitted to the scored runs), run on at ω.
+//! the start (the common cycle of [`crate::anchor`], fitted to the training runs), run on at
+//! the data's ω.
 //! Its RMSE and its per-start phase errors, computed as the model's are, are the floor: no
 //! model reading the same starts from the same positions can be expected to do much better.
 
@@ -38,10 +39,9 @@ pub fn floor(
     let (n, dt) = (data.n_obs(), data.dt);
     let omega = data_omega(data)?;
     let anchor = PhaseAnchor::new(data, omega, mean, std)?;
-    let runs = scored;
-    let (mut sum, mut start_phase) = (0.0, Vec::with_capacity(runs.len()));
+    let (mut sum, mut start_phase) = (0.0, Vec::with_capacity(scored.len()));
     let mut c = vec![0.0; n];
-    for run in runs {
+    for run in scored {
         let len = (run.len() / n).min(steps);
         let x0: Vec<f64> = (0..n).map(|i| (run[i] - mean[i]) / std[i]).collect();
         let psi = anchor.cycle.nearest(&x0, 0..position_dims.min(n), std);
@@ -53,7 +53,7 @@ pub fn floor(
         sum += trajectory_rmse(&run[..len * n], &pred, n);
         start_phase.push(rollout_phase_error(&run[..len * n], &pred, n, dt, omega));
     }
-    Ok(Floor { rmse: sum / runs.len().max(1) as f64, start_phase })
+    Ok(Floor { rmse: sum / scored.len().max(1) as f64, start_phase })
 }
 
 /// The data's own frequency (rad/s), estimated as a training estimates it.
