@@ -104,9 +104,10 @@ fn a_cyclone_dds_peer_sees_the_robot_on_joint_states_and_calls_a_service() {
     let watched: serde_json::Value = serde_json::from_str(json.trim()).unwrap_or_else(|e| panic!("{e}: {json}"));
     let statuses = watched["statuses"].as_array().unwrap();
     let first = |after: f64, level: u64| {
-        statuses.iter().find(|s| s["t"].as_f64().unwrap() > after && s["level"] == level).map(|s| {
-            (s["t"].as_f64().unwrap() - after, s["message"].as_str().unwrap().to_string())
-        })
+        statuses
+            .iter()
+            .find(|s| s["t"].as_f64().unwrap() > after && s["level"] == level)
+            .map(|s| (s["t"].as_f64().unwrap() - after, s["message"].as_str().unwrap().to_string()))
     };
     let (error_after, message) = first(stopped, 2).unwrap_or_else(|| panic!("no ERROR after the stop: {statuses:?}"));
     println!("/diagnostics ERROR {error_after:.2} s after isochrond stopped: {message}");

@@ -12,5 +12,5 @@ mod readme;
 mod ros2;
 mod rtde;
 mod sim_ipc;
-mod verdict;
 mod train_limit_cycle;
+mod verdict;

@@ -23,7 +23,11 @@ fn eval(model: &Path, extra: &[&str]) -> (Output, String) {
 
 /// The rows that failed, by name.
 fn failed(stdout: &str) -> Vec<String> {
-    stdout.lines().filter_map(|l| l.strip_prefix("  FAIL  ")).map(|l| l.split("  ").next().unwrap_or("").to_string()).collect()
+    stdout
+        .lines()
+        .filter_map(|l| l.strip_prefix("  FAIL  "))
+        .map(|l| l.split("  ").next().unwrap_or("").to_string())
+        .collect()
 }
 
 /// The shipped model with its card edited by `edit`, in a temporary directory.
@@ -43,7 +47,8 @@ fn the_shipped_model_is_usable_and_require_usable_exits_0() {
     assert!(out.status.success(), "{stdout}{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(stdout.lines().last(), Some("verdict: usable (every judged check passed)"), "{stdout}");
     // The open loop against its floor, the closed loop beside the DMP.
-    for row in ["pass  held-out RMSE", "the floor's", "pass  per-start phase", "pass  tempo  ", "pass  control cut 6 s"] {
+    for row in ["pass  held-out RMSE", "the floor's", "pass  per-start phase", "pass  tempo  ", "pass  control cut 6 s"]
+    {
         assert!(stdout.contains(row), "{row}: {stdout}");
     }
 }
@@ -84,7 +89,15 @@ fn an_undertrained_model_is_not_usable_for_its_tempo_under_noise() {
     let dir = tempfile::tempdir().unwrap();
     let out = Command::new(common::bin("isochron-train"))
         .current_dir(common::repo())
-        .args(["--config", "config/train/lemniscate_transients.toml", "--iters", "50", "--quiet", "--require-usable", "--out"])
+        .args([
+            "--config",
+            "config/train/lemniscate_transients.toml",
+            "--iters",
+            "50",
+            "--quiet",
+            "--require-usable",
+            "--out",
+        ])
         .arg(dir.path())
         .output()
         .unwrap();

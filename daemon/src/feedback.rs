@@ -683,8 +683,7 @@ impl Calibration {
         if !self.is_running() {
             return None;
         }
-        let changed =
-            (dt - self.dt).abs() > 1e-9 * self.dt.max(1e-9) || speed != self.speed || scale != self.scale;
+        let changed = (dt - self.dt).abs() > 1e-9 * self.dt.max(1e-9) || speed != self.speed || scale != self.scale;
         if changed && self.elapsed > 0.0 && self.measuring_since.is_none() {
             // Still settling: the settle starts again under the new conditions (a start's speed
             // ramp changes the speed every tick for its first second; measuring through it was

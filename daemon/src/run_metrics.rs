@@ -180,7 +180,8 @@ pub fn aligned_period(t: &[f64], pos: &[[f64; 3]], r: &PeriodicReference, from: 
     let mut points: Vec<(f64, f64)> = Vec::new();
     let mut start = from;
     while start + r.period <= end + 1e-9 {
-        let ks: Vec<usize> = (0..t.len().min(pos.len())).filter(|&k| t[k] >= start && t[k] < start + r.period).collect();
+        let ks: Vec<usize> =
+            (0..t.len().min(pos.len())).filter(|&k| t[k] >= start && t[k] < start + r.period).collect();
         if ks.len() < 6 {
             return None;
         }

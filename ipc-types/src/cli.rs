@@ -52,10 +52,7 @@ pub fn positive_seconds(s: &str) -> Result<f64, String> {
 /// A finite number: NaN and the infinities are refused here; the range is checked where the
 /// value is used (a command's range is the controller's, which replies with it).
 pub fn number(s: &str) -> Result<f64, String> {
-    let v = s
-        .trim()
-        .parse::<f64>()
-        .map_err(|_| format!("'{s}' is not a number"))?;
+    let v = s.trim().parse::<f64>().map_err(|_| format!("'{s}' is not a number"))?;
     if !v.is_finite() {
         return Err(format!("'{s}' is not a finite number"));
     }

@@ -22,6 +22,7 @@ use std::f64::consts::TAU;
 use anyhow::{Context, Result, bail};
 use isochron::config::DaemonConfig;
 use isochron::dmp::Dmp;
+use isochron::observe::Observation;
 use isochron::policy::{DmpPolicy, Policy, TickParams};
 use isochron::run_metrics::{self, PeriodicReference};
 use isochron::{ModelCard, PhaseAmplitudeModel};
@@ -120,12 +121,6 @@ pub struct Acceptance {
     pub seconds: f64,
 }
 
-impl Acceptance {
-    pub fn passed(&self) -> bool {
-        self.rows.iter().all(|r| r.pass)
-    }
-}
-
 /// The observables of the tool position in the world frame, and of its velocity. A rod's
 /// model (the baton: its head at the tool site, the tool pointed along it) is not judged here
 /// yet: its takes drift in tempo by design, and its closed loop is `isochron-experiments baton`.
@@ -136,13 +131,16 @@ pub const TOOL_SITE_VELOCITY: [[&str; 3]; 1] = [["vx", "vy", "vz"]];
 /// the models the closed loop judges. None for any other card.
 pub fn tool_site_columns(card: &ModelCard) -> Option<([usize; 3], Option<[usize; 3]>)> {
     let column = |name: &str| card.observables.iter().position(|o| o == name);
-    let find = |names: &[&str; 3]| -> Option<[usize; 3]> { Some([column(names[0])?, column(names[1])?, column(names[2])?]) };
+    let find =
+        |names: &[&str; 3]| -> Option<[usize; 3]> { Some([column(names[0])?, column(names[1])?, column(names[2])?]) };
     TOOL_SITE.iter().zip(&TOOL_SITE_VELOCITY).find_map(|(p, v)| Some((find(p)?, find(v))))
 }
 
 /// What to try, by row.
-const FIX_START: &str = "set lifecycle.start_pose to where the demonstrations start, or demonstrate from the start pose";
-const FIX_TEMPO: &str = "train longer, or give more demonstrations on the cycle; check the card's ω against the data's period";
+const FIX_START: &str =
+    "set lifecycle.start_pose to where the demonstrations start, or demonstrate from the start pose";
+const FIX_TEMPO: &str =
+    "train longer, or give more demonstrations on the cycle; check the card's ω against the data's period";
 const FIX_PATH: &str = "train longer, or give more demonstrations; check the order of the card's observables";
 const FIX_NOISE: &str = "train longer, or lower feedback.gain in the daemon config";
 const FIX_CUT: &str = "the feedback must be on (see the cycle round trip); train longer";
@@ -166,8 +164,7 @@ impl Scenario {
     }
 }
 
-fn run(cfg: &DaemonConfig, policy: Box<dyn Policy>, card: &ModelCard, s: &Scenario) -> Result<Trace> {
-    let obs = isochron::observe::Observation::for_card(card, cfg.tool.rod_axis)?;
+fn run(cfg: &DaemonConfig, policy: Box<dyn Policy>, obs: Observation, s: &Scenario) -> Result<Trace> {
     let c = Conditions {
         duration: s.duration,
         noise_sigma: s.noise,
@@ -195,7 +192,11 @@ fn timed(tr: &Trace, r: &PeriodicReference, from: f64) -> Timed {
     Timed {
         period: run_metrics::aligned_period(&tr.t, &tr.pos, r, from, f64::INFINITY),
         aligned: run_metrics::time_aligned(&tr.t, &tr.pos, r, from, f64::INFINITY),
-        desired_m: if desired.is_empty() { f64::INFINITY } else { run_metrics::orbit_rms(&tr.desired, &desired, r.orbit()) },
+        desired_m: if desired.is_empty() {
+            f64::INFINITY
+        } else {
+            run_metrics::orbit_rms(&tr.desired, &desired, r.orbit())
+        },
     }
 }
 
@@ -251,9 +252,14 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
     let model = PhaseAmplitudeModel::load(model_dir)?;
     let card = model.card().clone();
     if tool_site_columns(&card).is_none() {
-        bail!("the closed loop judges models of the tool site (x, y, z); {} observes {:?}", card.name, card.observables);
+        bail!(
+            "the closed loop judges models of the tool site (x, y, z); {} observes {:?}",
+            card.name,
+            card.observables
+        );
     }
-    let cfg = DaemonConfig { model: model_dir.to_path_buf(), policy: ipc_types::PolicyKind::PhaseAmplitude, ..cfg.clone() };
+    let cfg =
+        DaemonConfig { model: model_dir.to_path_buf(), policy: ipc_types::PolicyKind::PhaseAmplitude, ..cfg.clone() };
     // A torus: the slowest frequency, whose period spans the whole pattern.
     let omega = card.omega.iter().copied().fold(f64::INFINITY, f64::min);
     let period = TAU / omega;
@@ -263,14 +269,18 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
         .context("the demonstration needs two periods after its first")?;
     let k0 = (period / demo.dt).round() as usize;
     let demo_peak = run_metrics::peak_speed(&demo.vel, &(k0..demo.vel.len()).collect::<Vec<_>>());
-    let obs = isochron::observe::Observation::for_card(&card, cfg.tool.rod_axis)?;
+    let obs = Observation::for_card(&card, cfg.tool.rod_axis)?;
 
-    let pa = || -> Result<Box<dyn Policy>> { Ok(Box::new(cfg.phase_amplitude(PhaseAmplitudeModel::load(model_dir)?, obs.clone())?)) };
+    let pa = || -> Result<Box<dyn Policy>> {
+        Ok(Box::new(cfg.phase_amplitude(PhaseAmplitudeModel::load(model_dir)?, obs.clone())?))
+    };
     let baseline = || -> Result<Box<dyn Policy>> { Ok(Box::new(DmpPolicy::new(dmp.clone(), obs.clone())?)) };
-    let noisy: Vec<Scenario> = NOISE_SEEDS.iter().map(|&seed| Scenario { noise: NOISE_N, seed, ..Scenario::calm() }).collect();
+    let noisy: Vec<Scenario> =
+        NOISE_SEEDS.iter().map(|&seed| Scenario { noise: NOISE_N, seed, ..Scenario::calm() }).collect();
     let slow = Scenario { speed: SLOW, duration: START_AT_S + SLOW_RUN_S, ..Scenario::calm() };
     let t = |s: f64| START_AT_S + s;
-    let cut = Scenario { duration: t(CUT.0 + CUT.1 + 5.0), cut: Some((t(CUT.0), t(CUT.0 + CUT.1))), ..Scenario::calm() };
+    let cut =
+        Scenario { duration: t(CUT.0 + CUT.1 + 5.0), cut: Some((t(CUT.0), t(CUT.0 + CUT.1))), ..Scenario::calm() };
     let push = Scenario {
         duration: t(PUSH.0 + 5.0),
         push: Some((t(PUSH.0), t(PUSH.0 + PUSH.1), [0.0, PUSH.2, 0.0])),
@@ -287,11 +297,14 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
         let handles: Vec<_> = jobs
             .iter()
             .map(|&(is_model, s)| {
-                let (pa, baseline, cfg, card) = (&pa, &baseline, &cfg, &card);
-                scope.spawn(move || run(cfg, if is_model { pa()? } else { baseline()? }, card, s))
+                let (pa, baseline, cfg, obs) = (&pa, &baseline, &cfg, &obs);
+                scope.spawn(move || run(cfg, if is_model { pa()? } else { baseline()? }, obs.clone(), s))
             })
             .collect();
-        handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a lockstep run panicked")))).collect()
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a lockstep run panicked"))))
+            .collect()
     });
     let mut traces = traces.into_iter().collect::<Result<Vec<_>>>()?.into_iter();
     let mut next = || traces.next().expect("one trace a run");

@@ -166,9 +166,11 @@ pub fn run_controller(controller: Controller, q0: JointVec, c: &Conditions, samp
                 trace.fault_ticks += 1;
             }
             faults = out.faults;
-            let now_refused = tick.controller.policy().feedback().is_some_and(|f| {
-                matches!(f.calibration, isochron::feedback::CalibrationState::Refused(_))
-            });
+            let now_refused = tick
+                .controller
+                .policy()
+                .feedback()
+                .is_some_and(|f| matches!(f.calibration, isochron::feedback::CalibrationState::Refused(_)));
             if now_refused && !refused {
                 trace.calibrations_refused += 1;
             }
@@ -207,4 +209,3 @@ pub fn joints_at(p: [f64; 3]) -> Result<JointVec> {
     ur5e::ik_nearest(&pose, &JointVec::from(ur5e::HOME))
         .with_context(|| format!("the tool position {p:?} is out of reach"))
 }
-

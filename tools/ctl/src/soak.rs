@@ -56,7 +56,9 @@ const MIN_EVERY_S: f64 = 8.0;
 fn every(s: &str) -> Result<f64, String> {
     match ipc_types::cli::seconds(s)? {
         v if v >= MIN_EVERY_S => Ok(v),
-        _ => Err(format!("'{s}' leaves no room to recover: a calibration takes about 6 s; give at least {MIN_EVERY_S} s")),
+        _ => Err(format!(
+            "'{s}' leaves no room to recover: a calibration takes about 6 s; give at least {MIN_EVERY_S} s"
+        )),
     }
 }
 

@@ -206,9 +206,14 @@ mod tests {
                 let d2 = ks.iter().map(|&k| (0..3).map(|i| (tr.pos[k][i] - tr.desired[k][i]).powi(2)).sum::<f64>());
                 (d2.sum::<f64>() / ks.len() as f64).sqrt()
             };
-            let (first, steady) = (tracking(until + period, until + 2.0 * period), tracking(until + 3.0 * period, until + 6.0 * period));
+            let (first, steady) =
+                (tracking(until + period, until + 2.0 * period), tracking(until + 3.0 * period, until + 6.0 * period));
             let faults = tr.during(until, f64::INFINITY).iter().filter(|&&k| tr.faults[k] != 0).count();
-            let start = if from == 0.0 { format!("start at {until:.1} s from the start pose") } else { format!("hold at {from:.2} s, start at {until:.2} s") };
+            let start = if from == 0.0 {
+                format!("start at {until:.1} s from the start pose")
+            } else {
+                format!("hold at {from:.2} s, start at {until:.2} s")
+            };
             eprintln!(
                 "{start}: {faults} fault ticks, {} refused calibrations, tracking {:.1} mm a period after the start, {:.1} mm steady",
                 tr.calibrations_refused,

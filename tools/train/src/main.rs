@@ -380,7 +380,8 @@ fn run_train(a: TrainArgs) -> Result<()> {
     let test: Vec<&[f64]> = pb.test.trajectories.iter().map(|t| t.data.as_slice()).collect();
     let demonstrations = pb.cfg.data.generated().is_none().then_some((&out, &pb.train));
     let judged = Judged { rmse: tract_rmse, start_phase: phase, round_trip, restarts: Some(trained.restarts.len()) };
-    let verdict = judge(&model, &test, pb.cfg.train.eval_horizon(), judged, demonstrations, a.daemon_config.as_deref())?;
+    let verdict =
+        judge(&model, &test, pb.cfg.train.eval_horizon(), judged, demonstrations, a.daemon_config.as_deref())?;
     println!("{verdict}");
     require(a.require_usable, &verdict)
 }
@@ -412,7 +413,10 @@ fn judge(
             let (cfg, name) = verdict::daemon_config(daemon)?;
             let closed = verdict::closed_loop(dir, ds, &cfg);
             if let verdict::ClosedLoop::Ran(a) = &closed {
-                println!("closed loop: {} lockstep runs on the simulated UR5e in {name}, in {:.1} s", a.runs, a.seconds);
+                println!(
+                    "closed loop: {} lockstep runs on the simulated UR5e in {name}, in {:.1} s",
+                    a.runs, a.seconds
+                );
             }
             (verdict::data_floor(card, ds, trajectories, steps), Some(closed))
         }

@@ -140,7 +140,12 @@ impl Verdict {
         checks.push(match &s.floor {
             None if reported => Check {
                 name: "held-out RMSE",
-                value: format!("{:.4} over {} runs ({:.0} % of the data's spread; no floor for a torus)", s.rmse, s.trajectories, 100.0 * rel),
+                value: format!(
+                    "{:.4} over {} runs ({:.0} % of the data's spread; no floor for a torus)",
+                    s.rmse,
+                    s.trajectories,
+                    100.0 * rel
+                ),
                 limit: "reported".into(),
                 pass: None,
                 fix: "",
@@ -184,7 +189,10 @@ impl Verdict {
                 },
                 (Some(p), None) if reported => Check {
                     name: "per-start phase",
-                    value: format!("{:.2} rad off in the mean, {} of {} more than a quarter turn; no floor", p.mean, p.off, p.read),
+                    value: format!(
+                        "{:.2} rad off in the mean, {} of {} more than a quarter turn; no floor",
+                        p.mean, p.off, p.read
+                    ),
                     limit: "reported".into(),
                     pass: None,
                     fix: "",
@@ -205,7 +213,10 @@ impl Verdict {
                 (Some(p), Some(f)) => match StartPhases::of(&f.start_phase) {
                     None => Check {
                         name: "per-start phase",
-                        value: format!("{:.2} rad off in the mean, {} of {} more than a quarter turn; no floor read", p.mean, p.off, p.read),
+                        value: format!(
+                            "{:.2} rad off in the mean, {} of {} more than a quarter turn; no floor read",
+                            p.mean, p.off, p.read
+                        ),
                         limit: "reported".into(),
                         pass: None,
                         fix: "",
@@ -229,7 +240,10 @@ impl Verdict {
         if s.floor.is_some() && s.trajectories < MIN_RUNS_AGAINST_FLOOR {
             for c in checks.iter_mut().filter(|c| c.pass.is_some()) {
                 c.pass = None;
-                c.limit = format!("reported: {} runs, fewer than the {MIN_RUNS_AGAINST_FLOOR} the floor is judged on", s.trajectories);
+                c.limit = format!(
+                    "reported: {} runs, fewer than the {MIN_RUNS_AGAINST_FLOOR} the floor is judged on",
+                    s.trajectories
+                );
             }
         }
         if let Some(rt) = s.round_trip {
@@ -334,7 +348,10 @@ pub fn daemon_config(path: Option<&std::path::Path>) -> anyhow::Result<(isochron
     match path {
         Some(p) => Ok((isochron::config::DaemonConfig::load(p)?, p.display().to_string())),
         None if shipped.exists() => Ok((isochron::config::DaemonConfig::load(shipped)?, shipped.display().to_string())),
-        None => Ok((isochron::config::DaemonConfig::from_toml("model = \".\"", "(built-in defaults)")?, "the built-in defaults".into())),
+        None => Ok((
+            isochron::config::DaemonConfig::from_toml("model = \".\"", "(built-in defaults)")?,
+            "the built-in defaults".into(),
+        )),
     }
 }
 
@@ -346,7 +363,12 @@ pub fn position_dims(observables: &[String]) -> usize {
 
 /// The floor of the scored runs for a one-phase model of the demonstrations `data` (None for a
 /// torus, or where the data's runs share no cycle, said on stderr).
-pub fn data_floor(card: &isochron::ModelCard, data: &crate::data::Dataset, runs: &[&[f64]], steps: usize) -> Option<Floor> {
+pub fn data_floor(
+    card: &isochron::ModelCard,
+    data: &crate::data::Dataset,
+    runs: &[&[f64]],
+    steps: usize,
+) -> Option<Floor> {
     if card.phases != 1 {
         return None;
     }
@@ -362,7 +384,11 @@ pub fn data_floor(card: &isochron::ModelCard, data: &crate::data::Dataset, runs:
 
 /// The closed-loop acceptance of the model in `model_dir`, trained on `ds`: its first run is the
 /// demonstration it is scored against and the one the DMP baseline is fitted to.
-pub fn closed_loop(model_dir: &std::path::Path, ds: &crate::data::Dataset, daemon: &isochron::config::DaemonConfig) -> ClosedLoop {
+pub fn closed_loop(
+    model_dir: &std::path::Path,
+    ds: &crate::data::Dataset,
+    daemon: &isochron::config::DaemonConfig,
+) -> ClosedLoop {
     let run = || -> anyhow::Result<ClosedLoop> {
         let card = isochron::ModelCard::load(&model_dir.join("model.toml"))?;
         let Some((p, v)) = isochron_accept::acceptance::tool_site_columns(&card) else {
@@ -480,7 +506,8 @@ mod tests {
         // beyond a quarter turn, as its floor.
         s.rmse = 0.68;
         s.start_phase = (0..100).map(|i| Some(if i < 24 { 2.0 } else { 0.4 })).collect();
-        s.floor = Some(Floor { rmse: 0.6, start_phase: (0..100).map(|i| Some(if i < 15 { 2.5 } else { 0.45 })).collect() });
+        s.floor =
+            Some(Floor { rmse: 0.6, start_phase: (0..100).map(|i| Some(if i < 15 { 2.5 } else { 0.45 })).collect() });
         let v = Verdict::new(&s);
         assert!(v.usable(), "{v}");
         assert!(v.checks[0].value.contains("the floor's 0.6000"), "{}", v.checks[0].value);

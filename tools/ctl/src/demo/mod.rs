@@ -13,8 +13,8 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use ipc_types::ports::Node;
 use ipc_types::{ControlKind, Mode, PolicyKind, SimCommand, SimCommandKind, cli};
-use isochron::feedback::GAIN_RANGE;
 use isochron::ModelCard;
+use isochron::feedback::GAIN_RANGE;
 use isochron::run_metrics::PeriodicReference;
 use isochron_record::RecordingSummary;
 
