@@ -24,8 +24,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use ipc_types::realtime::CpuHog;
-use isochron::config::RealtimeConfig;
-use isochron::runtime::{Clock, MonotonicClock};
+use isochron_runtime::config::RealtimeConfig;
+use isochron_runtime::{Clock, MonotonicClock};
 
 #[derive(Clone, Copy)]
 struct Setting {
@@ -35,7 +35,7 @@ struct Setting {
 
 /// The shipped `[realtime]` section (config/isochrond.toml).
 fn shipped(root: &Path) -> RealtimeConfig {
-    isochron::config::DaemonConfig::load(&root.join("config/isochrond.toml")).expect("shipped config").realtime
+    isochron_runtime::config::DaemonConfig::load(&root.join("config/isochrond.toml")).expect("shipped config").realtime
 }
 
 /// Wake-up lateness percentiles (µs) of a bare fixed-rate sleep loop on its own thread, with

@@ -11,15 +11,15 @@
 use std::time::Instant;
 
 use ipc_types::RobotState;
-use isochron::PhaseAmplitudeModel;
-use isochron::control::{Controller, Limits, home_orientation};
-use isochron::observe::Observation;
-use isochron::policy::{Gains, PhaseAmplitudePolicy, TickParams};
+use isochron_control::controller::{Controller, Limits, home_orientation};
+use isochron_control::policy::{Gains, PhaseAmplitudePolicy, TickParams};
+use isochron_model::PhaseAmplitudeModel;
+use isochron_model::observe::Observation;
 use isochron_train::{Problem, TrainConfig, artifact, train};
 
 fn controller(model: PhaseAmplitudeModel) -> Controller {
     let card = model.card().clone();
-    let obs = Observation::for_card(&card, isochron::observe::DEFAULT_ROD_AXIS).unwrap();
+    let obs = Observation::for_card(&card, isochron_model::observe::DEFAULT_ROD_AXIS).unwrap();
     let policy = PhaseAmplitudePolicy::new(model, obs.clone(), Gains::uniform(1.5, card.latent_dim, card.phases));
     Controller::new(Box::new(policy), obs, Limits::default(), home_orientation())
 }

@@ -3,8 +3,8 @@
 
 use crate::common;
 
-use isochron::model::trajectory_rmse;
-use isochron::{ModelCard, PhaseAmplitudeModel};
+use isochron_model::eval::trajectory_rmse;
+use isochron_model::{ModelCard, PhaseAmplitudeModel};
 use isochron_train::artifact;
 
 #[test]

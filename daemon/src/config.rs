@@ -9,13 +9,13 @@ use tracing::info;
 
 use ipc_types::{Mode, PolicyKind};
 
-use crate::control::{Controller, LifecycleConfig, Limits, home_orientation};
-use crate::dmp::Dmp;
-use crate::feedback::{CalibrationConfig, Gains, Lag, MAX_LAG_S};
-use crate::latent::Flow;
-use crate::observe::{DEFAULT_ROD_AXIS, Observation, Rod};
-use crate::policy::{DmpPolicy, PhaseAmplitudePolicy, Policy, TickParams};
-use crate::{ModelCard, PhaseAmplitudeModel};
+use isochron_control::controller::{Controller, LifecycleConfig, Limits, home_orientation};
+use isochron_control::feedback::{CalibrationConfig, Gains, Lag, MAX_LAG_S};
+use isochron_control::policy::{DmpPolicy, PhaseAmplitudePolicy, Policy, TickParams};
+use isochron_model::dmp::Dmp;
+use isochron_model::latent::Flow;
+use isochron_model::observe::{DEFAULT_ROD_AXIS, Observation, Rod};
+use isochron_model::{ModelCard, PhaseAmplitudeModel};
 
 /// The loop rates a config (or `isochrond --rate`) may ask for, Hz.
 pub const RATE_HZ: (f64, f64) = (1.0, 1000.0);
@@ -39,7 +39,7 @@ pub struct DaemonConfig {
     /// The DMP file for `policy = "dmp"` (default: `dmp.toml` in the model directory).
     pub dmp: Option<PathBuf>,
     /// The slowest rate (1/s) at which the model's amplitudes decay at run time: slower λ of
-    /// the card are raised to it ([`crate::latent::Flow::with_min_decay`]; 0: the flow as
+    /// the card are raised to it ([`isochron_model::latent::Flow::with_min_decay`]; 0: the flow as
     /// trained).
     #[serde(default = "min_decay_rate")]
     pub min_decay_rate: f64,
@@ -223,8 +223,8 @@ impl DaemonConfig {
             );
         }
         let f = &self.feedback;
-        if !crate::feedback::gain_in_range(f.gain) {
-            let (lo, hi) = crate::feedback::GAIN_RANGE;
+        if !isochron_control::feedback::gain_in_range(f.gain) {
+            let (lo, hi) = isochron_control::feedback::GAIN_RANGE;
             bail!("feedback.gain must be within [{lo}, {hi}] 1/s, got {}", f.gain);
         }
         if f.phi_ff.iter().any(|v| !v.is_finite()) {
@@ -516,5 +516,65 @@ mod tests {
         card.rod_length_m = None;
         let err = Observation::for_card(&card, c.tool.rod_axis).unwrap_err().to_string();
         assert!(err.contains("rod_length_m"), "{err}");
+    }
+
+    fn home_state() -> ipc_types::RobotState {
+        let q = ur5e::JointVec::from(ur5e::HOME);
+        let p = ur5e::tool_pose(&q).translation.vector;
+        ipc_types::RobotState { q: ur5e::HOME, tool_pos: [p.x, p.y, p.z], ..Default::default() }
+    }
+
+    /// The shipped policy (lag by hand, so no calibration window) on a robot at home, holding or
+    /// started on the first state.
+    fn shipped_controller(initial: ipc_types::Lifecycle) -> Controller {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let mut cfg = DaemonConfig::load(&dir.join("config/isochrond.toml")).unwrap();
+        cfg.model = dir.join(&cfg.model);
+        cfg.feedback.lag_s = Some(0.2);
+        cfg.lifecycle.initial = initial;
+        cfg.build_controller().unwrap().0
+    }
+
+    #[test]
+    fn a_tick_allocates_nothing_besides_tracts_op_outputs() {
+        let s = home_state();
+        let p = TickParams::default();
+        let mut held = shipped_controller(ipc_types::Lifecycle::Holding);
+        held.tick(Some(&s), 0.0, 0.02, &p);
+        let (_, holding) = crate::alloc_count::count(|| {
+            for _ in 0..1000 {
+                held.tick(Some(&s), 0.0, 0.02, &p);
+            }
+        });
+        assert_eq!((holding, held.lifecycle()), (0, ipc_types::Lifecycle::Holding), "a held tick allocates nothing");
+        let mut c = shipped_controller(ipc_types::Lifecycle::Running);
+        for _ in 0..50 {
+            c.tick(Some(&s), 0.0, 0.02, &p);
+        }
+        let (out, in_ticks) = crate::alloc_count::count(|| {
+            let mut out = c.tick(Some(&s), 0.0, 0.02, &p);
+            for _ in 1..1000 {
+                out = c.tick(Some(&s), 0.0, 0.02, &p);
+            }
+            out
+        });
+        assert!(out.send, "{out:?}");
+        // What tract allocates for the same 1000 encodes and decodes: each op's output tensor.
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/lemniscate");
+        let mut model = isochron_model::PhaseAmplitudeModel::load(&dir).unwrap();
+        let (n, m) = (model.card().n_obs(), model.card().latent_dim);
+        let (x, mut z, mut back) = (model.card().normalisation.mean.clone(), vec![0.0; m], vec![0.0; n]);
+        for _ in 0..3 {
+            model.encode_into(&x, &mut z).unwrap();
+            model.decode_into(&z, &mut back).unwrap();
+        }
+        let (_, in_graphs) = crate::alloc_count::count(|| {
+            for _ in 0..1000 {
+                model.encode_into(&x, &mut z).unwrap();
+                model.decode_into(&z, &mut back).unwrap();
+            }
+        });
+        eprintln!("allocations per tick: {} (tract's op outputs: {})", in_ticks / 1000, in_graphs / 1000);
+        assert_eq!(in_ticks, in_graphs, "the controller's own code allocates in the tick");
     }
 }

@@ -636,6 +636,35 @@ wire_enum! {
     }
 }
 
+wire_enum! {
+    /// Where the feedback's lag τ in use came from ([`Telemetry::lag_source`]).
+    #[derive(Default)]
+    pub enum LagSource {
+        /// No lag compensation (τ = 0, no bias): the paper's plain feedback.
+        #[default]
+        None = 0 => "none",
+        /// `[feedback] lag_s` by hand.
+        Config = 1 => "config",
+        /// Measured by a calibration on this robot.
+        Calibrated = 2 => "calibrated",
+    }
+}
+
+wire_enum! {
+    /// Where the lag calibration stands ([`Telemetry::calibration`]); why one was refused is
+    /// in the controller's log.
+    pub enum CalibrationStatus {
+        /// None asked for yet.
+        NotRun = 0 => "not run",
+        /// Measuring; feedback is held off.
+        Running = 1 => "running",
+        /// Done: the lag in use was measured.
+        Done = 2 => "done",
+        /// No lag from the last window (the last good one is kept).
+        Refused = 3 => "refused",
+    }
+}
+
 /// An operator's command to the controller (answered with a [`CommandReply`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::ControlCommand"))]
@@ -861,9 +890,9 @@ pub struct Telemetry {
     pub phase: f64,
     /// Distance of the measured from the desired tool position on the last tick, m (−1: none).
     pub tracking_error: f64,
-    /// Where the feedback's lag came from: 0 none, 1 config, 2 calibrated.
+    /// A [`LagSource`] discriminant (read it with [`Telemetry::lag_source`]).
     pub lag_source: u32,
-    /// Calibration: 0 not run, 1 running, 2 done, 3 refused (the log says why).
+    /// A [`CalibrationStatus`] discriminant (read it with [`Telemetry::calibration`]).
     pub calibration: u32,
     /// The lag τ in use, s.
     pub lag_s: f64,
@@ -915,6 +944,16 @@ impl Telemetry {
     /// The controller's lifecycle state, or the unknown discriminant.
     pub fn lifecycle(&self) -> Result<Lifecycle, UnknownDiscriminant> {
         self.lifecycle.try_into()
+    }
+
+    /// Where the feedback's lag came from, or the unknown discriminant.
+    pub fn lag_source(&self) -> Result<LagSource, UnknownDiscriminant> {
+        self.lag_source.try_into()
+    }
+
+    /// Where the lag calibration stands, or the unknown discriminant.
+    pub fn calibration(&self) -> Result<CalibrationStatus, UnknownDiscriminant> {
+        self.calibration.try_into()
     }
 }
 

@@ -20,12 +20,12 @@
 use std::f64::consts::TAU;
 
 use anyhow::{Context, Result, bail};
-use isochron::config::DaemonConfig;
-use isochron::dmp::Dmp;
-use isochron::observe::Observation;
-use isochron::policy::{DmpPolicy, Policy, TickParams};
-use isochron::run_metrics::{self, PeriodicReference};
-use isochron::{ModelCard, PhaseAmplitudeModel};
+use isochron_control::policy::{DmpPolicy, Policy, TickParams};
+use isochron_model::dmp::Dmp;
+use isochron_model::observe::Observation;
+use isochron_model::run_metrics::{self, PeriodicReference};
+use isochron_model::{ModelCard, PhaseAmplitudeModel};
+use isochron_runtime::config::DaemonConfig;
 use ur5e::JointVec;
 
 use crate::lockstep::{self, Conditions, Trace};

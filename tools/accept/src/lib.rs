@@ -5,3 +5,19 @@
 
 pub mod acceptance;
 pub mod lockstep;
+
+use std::path::Path;
+
+pub use isochron_runtime::config::DaemonConfig;
+
+/// The daemon config the closed loop runs a model in: `path`, else the shipped
+/// `config/isochrond.toml` where it exists (run from the repository), else the built-in
+/// defaults; with the name to print.
+pub fn daemon_config(path: Option<&Path>) -> anyhow::Result<(DaemonConfig, String)> {
+    let shipped = Path::new("config/isochrond.toml");
+    match path {
+        Some(p) => Ok((DaemonConfig::load(p)?, p.display().to_string())),
+        None if shipped.exists() => Ok((DaemonConfig::load(shipped)?, shipped.display().to_string())),
+        None => Ok((DaemonConfig::from_toml("model = \".\"", "(built-in defaults)")?, "the built-in defaults".into())),
+    }
+}

@@ -1,14 +1,14 @@
 //! The controller and the simulated UR5e in one process, stepped in lockstep: every 20 ms of
-//! simulated time the controller (`isochron::control::Controller`, the same code isochrond
-//! runs, through the one tick driver `isochron::runtime::Step`) sees the robot state and offers
+//! simulated time the controller (`isochron_control::controller::Controller`, the same code isochrond
+//! runs, through the one tick driver `isochron_runtime::Step`) sees the robot state and offers
 //! a PD target, then the physics runs 10 steps of 2 ms. Deterministic for a seed; the
 //! cross-process path is covered by the integration tests.
 
 use anyhow::{Context, Result};
-use isochron::control::{Controller, Limits, home_orientation};
-use isochron::observe::Observation;
-use isochron::policy::{Policy, TickParams};
-use isochron::runtime::{Step, Update};
+use isochron_control::controller::{Controller, Limits, home_orientation};
+use isochron_control::policy::{Policy, TickParams};
+use isochron_model::observe::Observation;
+use isochron_runtime::{Step, Update};
 use ur5e::JointVec;
 use ur5e_sim::config::SimConfig;
 use ur5e_sim::sim::Sim;
@@ -81,7 +81,7 @@ impl Trace {
 
     /// The highest tool speed over the samples `ks`.
     pub fn peak_speed(&self, ks: &[usize]) -> f64 {
-        isochron::run_metrics::peak_speed(&self.vel, ks)
+        isochron_model::run_metrics::peak_speed(&self.vel, ks)
     }
 
     /// How far the first phase advanced between the first samples at `from` and at `until`
@@ -170,7 +170,7 @@ pub fn run_controller(controller: Controller, q0: JointVec, c: &Conditions, samp
                 .controller
                 .policy()
                 .feedback()
-                .is_some_and(|f| matches!(f.calibration, isochron::feedback::CalibrationState::Refused(_)));
+                .is_some_and(|f| matches!(f.calibration, isochron_control::feedback::CalibrationState::Refused(_)));
             if now_refused && !refused {
                 trace.calibrations_refused += 1;
             }

@@ -8,6 +8,7 @@ mod client;
 mod demo;
 mod procs;
 mod recording;
+mod replay;
 mod soak;
 mod view;
 
@@ -15,10 +16,11 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
+use ipc_types::LagSource;
 use ipc_types::ports::RequestError;
 use ipc_types::{CommandReply, ControlKind, Lifecycle, PolicyKind, Telemetry, cli, text_str};
-use isochron::feedback::{CalibrationState, GAIN_RANGE, LagSource};
-use isochron::runtime::commands::{NOISE_N, SCALE, SPEED};
+use isochron_control::feedback::GAIN_RANGE;
+use isochron_runtime::commands::{NOISE_N, SCALE, SPEED};
 
 use crate::client::Client;
 
@@ -175,11 +177,11 @@ fn policy_name(t: &Telemetry) -> &'static str {
 }
 
 fn lag_source(t: &Telemetry) -> &'static str {
-    LagSource::from_u32(t.lag_source).map(LagSource::name).unwrap_or("unknown")
+    t.lag_source().map(LagSource::name).unwrap_or("unknown")
 }
 
 fn calibration_name(t: &Telemetry) -> &'static str {
-    CalibrationState::name_of_code(t.calibration)
+    t.calibration().map(ipc_types::CalibrationStatus::name).unwrap_or("unknown")
 }
 
 /// The joint's name (0 = base … 5 = wrist 3).
@@ -289,7 +291,7 @@ fn status_text(t: &Telemetry) -> String {
     );
     if t.policy().is_ok_and(PolicyKind::has_feedback) {
         s += &format!("\ngain g = {} 1/s (schedule now ×{:.2}), ", t.feedback_gain, t.gain_schedule);
-        if LagSource::from_u32(t.lag_source) == Some(LagSource::None) {
+        if t.lag_source() == Ok(LagSource::None) {
             s += &format!("lag τ not known yet; calibration {}", calibration_text(t));
         } else {
             s += &format!(

@@ -8,7 +8,9 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use isochron_record::{Recording, ReplayOptions};
+use isochron_record::Recording;
+
+use crate::replay::ReplayOptions;
 
 /// Exit status of a replay that does not match its recording.
 pub const REPLAY_DIFFERS: u8 = 5;
@@ -50,7 +52,7 @@ pub struct ReplayArgs {
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// What-if: replay with this full feedback gain g (1/s, within [0, 100]) throughout.
-    #[arg(long, value_parser = ipc_types::cli::number_in(isochron::feedback::GAIN_RANGE.0, isochron::feedback::GAIN_RANGE.1),
+    #[arg(long, value_parser = ipc_types::cli::number_in(isochron_control::feedback::GAIN_RANGE.0, isochron_control::feedback::GAIN_RANGE.1),
           allow_negative_numbers = true)]
     pub gain: Option<f64>,
 }
@@ -94,7 +96,7 @@ pub fn export(a: &ExportArgs) -> Result<ExitCode> {
 pub fn replay(a: &ReplayArgs, json: bool) -> Result<ExitCode> {
     let rec = Recording::read(&a.recording)?;
     let opts = ReplayOptions { model: a.model.clone(), gain: a.gain };
-    let report = isochron_record::replay(&rec, &opts)?;
+    let report = crate::replay::replay(&rec, &opts)?;
     if json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

@@ -331,8 +331,8 @@ impl Cell {
         let [t, wall, x] = self.calm.take().unwrap_or_default();
         let r = &mut self.report;
         let error = |p: Option<f64>| p.map(|p| 100.0 * (p / r.model_period_s - 1.0));
-        r.calm_period_s = isochron::run_metrics::realised_period(&t, &x);
-        r.calm_period_wall_s = isochron::run_metrics::realised_period(&wall, &x);
+        r.calm_period_s = isochron_model::run_metrics::realised_period(&t, &x);
+        r.calm_period_wall_s = isochron_model::run_metrics::realised_period(&wall, &x);
         (r.calm_period_error_pct, r.calm_period_wall_error_pct) = (error(r.calm_period_s), error(r.calm_period_wall_s));
         for (clock, e) in [("simulated", r.calm_period_error_pct), ("wall", r.calm_period_wall_error_pct)] {
             match e {
@@ -385,9 +385,9 @@ fn order(rounds: usize, seed: u64) -> Vec<Fault> {
 pub fn run(a: &SoakArgs) -> Result<bool> {
     use rand::{Rng, SeedableRng};
     // A calibration holds the feedback off for about 6 s (1 s to settle, one 5 s period).
-    let config = isochron::config::DaemonConfig::load(std::path::Path::new("config/isochrond.toml"))
+    let config = isochron_runtime::config::DaemonConfig::load(std::path::Path::new("config/isochrond.toml"))
         .context("the soak runs isochrond on config/isochrond.toml: run it from the repository root")?;
-    let card = isochron::card::ModelCard::load(&config.model.join("model.toml"))?;
+    let card = isochron_model::card::ModelCard::load(&config.model.join("model.toml"))?;
     // The decoded motion runs one cycle (2π/s′ of latent phase) per cycle.period()/ω s.
     let model_period_s = card.cycle().period() / card.omega[0];
     if a.calm > 0.0 && a.calm < 2.0 * model_period_s {

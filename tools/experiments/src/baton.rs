@@ -16,12 +16,12 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use biquad::{Biquad, Coefficients, DirectForm2Transposed, Q_BUTTERWORTH_F64, Type};
-use isochron::PhaseAmplitudeModel;
-use isochron::dmp::DmpParams;
-use isochron::model::trajectory_rmse;
-use isochron::observe::Observation;
-use isochron::policy::{DmpPolicy, Gains, PhaseAmplitudePolicy, Policy, TickParams};
-use isochron::run_metrics;
+use isochron_control::policy::{DmpPolicy, Gains, PhaseAmplitudePolicy, Policy, TickParams};
+use isochron_model::PhaseAmplitudeModel;
+use isochron_model::dmp::DmpParams;
+use isochron_model::eval::trajectory_rmse;
+use isochron_model::observe::Observation;
+use isochron_model::run_metrics;
 use rand::{SeedableRng, rngs::StdRng};
 use rand_distr::{Distribution, Normal};
 
@@ -326,7 +326,7 @@ struct HeadPolicies {
 
 /// The paper's baton feedback: per-step g = 0.02 at 20 ms, scaled by [ω, λ]/ω₀, plus `phi_ff`
 /// (None: zeros).
-fn paper_gains(card: &isochron::ModelCard, phi_ff: Option<Vec<f64>>) -> Gains {
+fn paper_gains(card: &isochron_model::ModelCard, phi_ff: Option<Vec<f64>>) -> Gains {
     let g = Gains::continuous_from_step(0.02, 1.0 / CONTROL_HZ);
     let mut scaled = Gains::scaled(g, &card.omega, &card.lambda);
     if let Some(phi_ff) = phi_ff {
@@ -338,7 +338,7 @@ fn paper_gains(card: &isochron::ModelCard, phi_ff: Option<Vec<f64>>) -> Gains {
 fn head_policies(head_dir: &Path, phi_ff: Option<Vec<f64>>) -> Result<HeadPolicies> {
     let model = PhaseAmplitudeModel::load(head_dir)?;
     let card = model.card().clone();
-    let obs = Observation::for_card(&card, isochron::observe::DEFAULT_ROD_AXIS)?;
+    let obs = Observation::for_card(&card, isochron_model::observe::DEFAULT_ROD_AXIS)?;
     let takes = closed_loop::demonstrations(&card, &crate::repo_path("data/baton_head.csv"))?;
     let omega0 = card.omega.iter().cloned().fold(f64::INFINITY, f64::min);
     let dmp = isochron_train::baseline::fit_dmp(&takes, 0, omega0, DmpParams::default())?;
@@ -366,7 +366,7 @@ fn follow(b: &Budget, head_dir: &Path, pose_dir: &Path, figures: &Path) -> Resul
     // The 12-D model: the rod's head and tail, so the robot orients the rod too.
     let pose_model = PhaseAmplitudeModel::load(pose_dir)?;
     let pose_card = pose_model.card().clone();
-    let pose_obs = Observation::for_card(&pose_card, isochron::observe::DEFAULT_ROD_AXIS)?;
+    let pose_obs = Observation::for_card(&pose_card, isochron_model::observe::DEFAULT_ROD_AXIS)?;
     let pose_gains = paper_gains(&pose_card, Some(phi_ff));
     let pose_takes = closed_loop::demonstrations(&pose_card, &crate::repo_path("data/baton.csv"))?;
     let rod = pose_obs.rod.context("the baton model observes a rod")?;
@@ -381,7 +381,8 @@ fn follow(b: &Budget, head_dir: &Path, pose_dir: &Path, figures: &Path) -> Resul
     // Quick: the cut and the 5 s after it that the recovery is scored over.
     let duration = if b.quick { cut_from + cut_len + 5.5 } else { TAKE_S };
     // And the same model under the daemon's shipped baton config (lag-aware feedback).
-    let mut shipped_cfg = isochron::config::DaemonConfig::load(&crate::repo_path("config/isochrond-baton.toml"))?;
+    let mut shipped_cfg =
+        isochron_runtime::config::DaemonConfig::load(&crate::repo_path("config/isochrond-baton.toml"))?;
     shipped_cfg.model = pose_dir.to_path_buf();
     let (shipped, _, shipped_obs) = shipped_cfg.build_policy()?;
     shipped_cfg.model = head_dir.to_path_buf();
@@ -483,7 +484,7 @@ impl FedByMarker {
 }
 
 impl Policy for FedByMarker {
-    fn reset(&mut self, _robot: &[f64]) -> Result<(), isochron::model::EvalError> {
+    fn reset(&mut self, _robot: &[f64]) -> Result<(), isochron_model::eval::EvalError> {
         let x = self.now();
         self.inner.reset(&x)
     }
@@ -493,7 +494,7 @@ impl Policy for FedByMarker {
         dt: f64,
         p: &TickParams,
         out: &mut [f64],
-    ) -> Result<(), isochron::model::EvalError> {
+    ) -> Result<(), isochron_model::eval::EvalError> {
         let x = self.now();
         self.tick += 1;
         self.inner.tick(&x, dt, p, out)
@@ -504,7 +505,7 @@ impl Policy for FedByMarker {
     fn kind(&self) -> ipc_types::PolicyKind {
         self.inner.kind()
     }
-    fn feedback(&self) -> Option<isochron::policy::FeedbackStatus> {
+    fn feedback(&self) -> Option<isochron_control::policy::FeedbackStatus> {
         self.inner.feedback()
     }
 }

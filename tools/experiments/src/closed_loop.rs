@@ -2,7 +2,7 @@
 //! verdict's closed-loop acceptance runs); here, reading the demonstrations it is scored against.
 
 use anyhow::{Context, Result};
-use isochron::ModelCard;
+use isochron_model::ModelCard;
 use isochron_train::data::{CsvOptions, Dataset, load_csv};
 
 pub use isochron_accept::lockstep::*;
@@ -31,8 +31,8 @@ pub fn training_data(card: &ModelCard) -> Result<std::path::PathBuf> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use isochron::policy::{Policy, TickParams};
-    use isochron::run_metrics;
+    use isochron_control::policy::{Policy, TickParams};
+    use isochron_model::run_metrics;
 
     #[test]
     fn a_window_the_run_does_not_cover_is_named_not_scored() {
@@ -51,14 +51,14 @@ mod tests {
         stop: Option<(f64, f64)>,
         hold: Option<(f64, f64)>,
     ) -> Trace {
-        let model = isochron::PhaseAmplitudeModel::load(&s.model_dir).unwrap();
+        let model = isochron_model::PhaseAmplitudeModel::load(&s.model_dir).unwrap();
         policy_run(s, Box::new(s.shipped.phase_amplitude(model, s.obs.clone()).unwrap()), duration, stop, hold)
     }
 
     /// The DMP baseline as `isochrond --policy dmp` runs it (the model's `dmp.toml`).
     fn shipped_dmp(s: &crate::tempo::Setup) -> Box<dyn Policy> {
-        let dmp = isochron::dmp::Dmp::load(&s.model_dir.join("dmp.toml")).unwrap();
-        Box::new(isochron::policy::DmpPolicy::new(dmp, s.obs.clone()).unwrap())
+        let dmp = isochron_model::dmp::Dmp::load(&s.model_dir.join("dmp.toml")).unwrap();
+        Box::new(isochron_control::policy::DmpPolicy::new(dmp, s.obs.clone()).unwrap())
     }
 
     /// The stopping points of the stop sweeps: a 6 s stop at 12 s and at every twentieth of a

@@ -25,11 +25,11 @@ use std::f64::consts::TAU;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
-use isochron::PhaseAmplitudeModel;
-use isochron::dmp::{Dmp, DmpParams};
-use isochron::observe::Observation;
-use isochron::policy::{DmpPolicy, Gains, PhaseAmplitudePolicy, Policy, TickParams};
-use isochron::run_metrics;
+use isochron_control::policy::{DmpPolicy, Gains, PhaseAmplitudePolicy, Policy, TickParams};
+use isochron_model::PhaseAmplitudeModel;
+use isochron_model::dmp::{Dmp, DmpParams};
+use isochron_model::observe::Observation;
+use isochron_model::run_metrics;
 use ur5e::JointVec;
 
 use crate::closed_loop::{self, Conditions, Trace};
@@ -56,7 +56,7 @@ struct Setup {
     /// The held-out demonstrations (perturbed starts): positions every 50 ms.
     heldout: Vec<Vec<[f64; 3]>>,
     /// The daemon's shipped config (`config/isochrond.toml`).
-    shipped: isochron::config::DaemonConfig,
+    shipped: isochron_runtime::config::DaemonConfig,
 }
 
 impl Setup {
@@ -77,7 +77,7 @@ impl Setup {
 fn setup(model_dir: &Path) -> Result<Setup> {
     let model = PhaseAmplitudeModel::load(model_dir)?;
     let card = model.card().clone();
-    let obs = Observation::for_card(&card, isochron::observe::DEFAULT_ROD_AXIS)?;
+    let obs = Observation::for_card(&card, isochron_model::observe::DEFAULT_ROD_AXIS)?;
     // The model's own demonstrations: trajectory 0 is the unperturbed run (the reference), the
     // ones after the training split are held out.
     let data = closed_loop::training_data(&card)?;
@@ -106,7 +106,7 @@ fn setup(model_dir: &Path) -> Result<Setup> {
         q0,
         centre: [m[0], m[1], m[2]],
         heldout,
-        shipped: isochron::config::DaemonConfig::load(&crate::repo_path("config/isochrond.toml"))?,
+        shipped: isochron_runtime::config::DaemonConfig::load(&crate::repo_path("config/isochrond.toml"))?,
     })
 }
 
@@ -146,7 +146,7 @@ fn shipped(s: &Setup) -> Result<Box<dyn Policy>> {
 
 /// The same with the model's amplitudes decaying as trained (`min_decay_rate = 0`).
 fn shipped_as_trained(s: &Setup) -> Result<Box<dyn Policy>> {
-    let cfg = isochron::config::DaemonConfig { min_decay_rate: 0.0, ..s.shipped.clone() };
+    let cfg = isochron_runtime::config::DaemonConfig { min_decay_rate: 0.0, ..s.shipped.clone() };
     Ok(Box::new(cfg.phase_amplitude(PhaseAmplitudeModel::load(&s.model_dir)?, s.obs.clone())?))
 }
 
@@ -192,10 +192,16 @@ impl Replay {
 }
 
 impl Policy for Replay {
-    fn reset(&mut self, _x: &[f64]) -> Result<(), isochron::model::EvalError> {
+    fn reset(&mut self, _x: &[f64]) -> Result<(), isochron_model::eval::EvalError> {
         Ok(())
     }
-    fn tick(&mut self, _x: &[f64], dt: f64, p: &TickParams, out: &mut [f64]) -> Result<(), isochron::model::EvalError> {
+    fn tick(
+        &mut self,
+        _x: &[f64],
+        dt: f64,
+        p: &TickParams,
+        out: &mut [f64],
+    ) -> Result<(), isochron_model::eval::EvalError> {
         self.clock += p.speed * dt;
         self.write(p, out);
         Ok(())

@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use anyhow::Result;
-use isochron::PhaseAmplitudeModel;
+use isochron_model::PhaseAmplitudeModel;
 
 use crate::figure::{self, Plot, Series};
 use crate::jobs::{self, Job};
@@ -170,7 +170,7 @@ fn vector_field(model_dir: &Path, figures: &Path) -> Result<FieldError> {
 }
 
 fn wrap(z: &[f64], phases: usize) -> Vec<f64> {
-    z.iter().enumerate().map(|(i, &v)| if i < phases { isochron::latent::phase::wrap(v) } else { v }).collect()
+    z.iter().enumerate().map(|(i, &v)| if i < phases { isochron_model::latent::phase::wrap(v) } else { v }).collect()
 }
 
 pub fn percentile(v: &mut [f64], q: f64) -> f64 {

@@ -19,12 +19,12 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use isochron::PhaseAmplitudeModel;
-use isochron::config::DaemonConfig;
-use isochron::feedback::{CalibrationConfig, Gains};
-use isochron::observe::Observation;
-use isochron::policy::{PhaseAmplitudePolicy, Policy, TickParams};
-use isochron::run_metrics::{self, PeriodicReference};
+use isochron_control::feedback::{CalibrationConfig, Gains};
+use isochron_control::policy::{PhaseAmplitudePolicy, Policy, TickParams};
+use isochron_model::PhaseAmplitudeModel;
+use isochron_model::observe::Observation;
+use isochron_model::run_metrics::{self, PeriodicReference};
+use isochron_runtime::config::DaemonConfig;
 use ur5e::JointVec;
 
 use crate::closed_loop::{self, Conditions, Trace};
@@ -136,7 +136,7 @@ pub struct Setup {
 pub fn setup(model_dir: &Path, demo_csv: &Path) -> Result<Setup> {
     let model = PhaseAmplitudeModel::load(model_dir)?;
     let card = model.card().clone();
-    let obs = Observation::for_card(&card, isochron::observe::DEFAULT_ROD_AXIS)?;
+    let obs = Observation::for_card(&card, isochron_model::observe::DEFAULT_ROD_AXIS)?;
     let ds = closed_loop::demonstrations(&card, demo_csv)?;
     let d = &ds.trajectories[0].data;
     let n = card.observables.len();

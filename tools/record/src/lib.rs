@@ -1,4 +1,4 @@
-//! # isochron-record: record, read, export and replay isochron runs
+//! # isochron-record: record, read and export isochron runs
 //!
 //! - [`recorder`]: subscribes to every service of a namespace and writes MCAP (JSON messages
 //!   with JSON Schemas, so Foxglove and the standard MCAP readers show named fields), counting
@@ -8,12 +8,10 @@
 //! - [`export`]: CSV files for spreadsheets and scripts.
 //! - [`ros2`]: the recording in MCAP's ROS 2 profile (CDR with `ros2msg` schemas), for ROS 2
 //!   bag tools.
-//! - [`replay`]: the recorded states through the controller the recording's manifest
-//!   describes, target by target against what was sent; or a what-if through another model or
-//!   gain.
 //!
-//! `isochronctl record`, `export` and `replay` are thin wrappers around these, and
-//! `isochronctl demo` records every run.
+//! `isochronctl record` and `export` are thin wrappers around these, `isochronctl demo` records
+//! every run, and `isochronctl replay` reads a recording back through the controller. This
+//! crate links neither the controller nor tract.
 
 #![warn(missing_docs)]
 
@@ -21,13 +19,11 @@ pub mod export;
 pub mod frames;
 pub mod reader;
 pub mod recorder;
-pub mod replay;
 pub mod ros2;
 pub mod schema;
 
 pub use reader::Recording;
 pub use recorder::{Recorder, RecordingSummary, record};
-pub use replay::{ReplayOptions, ReplayReport, replay};
 
 /// The MCAP topic of each service: its iceoryx2 service name.
 pub mod topic {

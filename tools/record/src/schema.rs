@@ -399,7 +399,6 @@ pub struct TelemetryMsg {
 
 impl From<&Telemetry> for TelemetryMsg {
     fn from(t: &Telemetry) -> Self {
-        use isochron::feedback::{CalibrationState, LagSource};
         let name = |r: Result<&'static str, _>| r.unwrap_or("unknown").to_string();
         Self {
             version: t.version,
@@ -423,8 +422,8 @@ impl From<&Telemetry> for TelemetryMsg {
             phase: t.phase.is_finite().then_some(t.phase),
             tracking_error_m: (t.tracking_error >= 0.0).then_some(t.tracking_error),
             lag_s: t.lag_s,
-            lag_source: LagSource::from_u32(t.lag_source).map(LagSource::name).unwrap_or("unknown").to_string(),
-            calibration: CalibrationState::name_of_code(t.calibration).to_string(),
+            lag_source: name(t.lag_source().map(|s| s.name())),
+            calibration: name(t.calibration().map(|c| c.name())),
             calibration_progress: t.calibration_progress,
             phase_period: (t.phase_period > 0.0).then_some(t.phase_period),
             phase_bias: t.phase_bias,

@@ -11,7 +11,7 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
-use isochron::PhaseAmplitudeModel;
+use isochron_model::PhaseAmplitudeModel;
 use isochron_train::TrainConfig;
 use isochron_train::systems::FRESH_SEED;
 

@@ -12,9 +12,9 @@ use std::f64::consts::TAU;
 use std::path::Path;
 
 use anyhow::{Result, bail};
-use isochron::PhaseAmplitudeModel;
-use isochron::latent::phase::shortest;
-use isochron::observe::{DEFAULT_ROD_AXIS, Observation};
+use isochron_model::PhaseAmplitudeModel;
+use isochron_model::latent::phase::shortest;
+use isochron_model::observe::{DEFAULT_ROD_AXIS, Observation};
 
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();

@@ -39,7 +39,7 @@ fn start_phases(pb: &Problem, net: &isochron_train::net::PaNet, runs: &[isochron
     let errors: Vec<Option<f64>> = runs
         .iter()
         .zip(&pred)
-        .map(|(t, p)| isochron::model::rollout_phase_error(&t.data[..steps * n], p, n, pb.dt, pb.omega[0]))
+        .map(|(t, p)| isochron_model::eval::rollout_phase_error(&t.data[..steps * n], p, n, pb.dt, pb.omega[0]))
         .collect();
     match StartPhases::of(&errors) {
         Some(p) => format!("{:.2} rad / {} of {}", p.mean, p.off, p.read),

@@ -13,8 +13,8 @@ use std::f64::consts::TAU;
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use isochron::PhaseAmplitudeModel;
-use isochron::latent::phase::shortest;
+use isochron_model::PhaseAmplitudeModel;
+use isochron_model::latent::phase::shortest;
 use isochron_train::anchor::PhaseAnchor;
 use isochron_train::verdict::StartPhases;
 use isochron_train::{Problem, TrainConfig};
@@ -84,7 +84,7 @@ fn main() -> Result<()> {
             .unwrap_or(f64::NAN);
         let steps = len.min(pb.cfg.train.eval_horizon());
         let pred = model.rollout(&run.data[..n], steps)?;
-        let rollout = isochron::model::rollout_phase_error(&run.data[..steps * n], &pred, n, pb.dt, pb.omega[0]);
+        let rollout = isochron_model::eval::rollout_phase_error(&run.data[..steps * n], &pred, n, pb.dt, pb.omega[0]);
         let held = j >= pb.train.trajectories.len();
         println!(
             "run {j}{}: start read {start:+.2} rad, nearest cycle point {near:+.2}, rollout {} (run on the cycle \

@@ -281,7 +281,7 @@ impl Cycle {
         let step = TAU / SHIFTS as f64;
         let costs: Vec<f64> = (0..SHIFTS).map(|s| self.cost(window, w, s as f64 * step)).collect();
         let s = (0..SHIFTS).min_by(|&a, &b| costs[a].total_cmp(&costs[b])).unwrap_or(0);
-        let frac = isochron::run_metrics::parabola_min_offset(
+        let frac = isochron_model::run_metrics::parabola_min_offset(
             costs[(s + SHIFTS - 1) % SHIFTS],
             costs[s],
             costs[(s + 1) % SHIFTS],
@@ -295,7 +295,7 @@ impl Cycle {
 mod tests {
     use super::*;
     use crate::data::Trajectory;
-    use isochron::latent::phase::shortest;
+    use isochron_model::latent::phase::shortest;
 
     /// A figure-eight in (x, y) with velocities, every run started at its own phase θ_j from
     /// rest-like offsets that decay, and one run that never reaches the cycle.

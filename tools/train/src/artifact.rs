@@ -6,8 +6,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
-use isochron::card::{CARD_FORMAT, Estimation, ModelCard, Network, Normalisation, Training};
-use isochron::{PhaseAmplitudeModel, latent::phase};
+use isochron_model::card::{CARD_FORMAT, Estimation, ModelCard, Network, Normalisation, Training};
+use isochron_model::{PhaseAmplitudeModel, latent::phase};
 
 use crate::export;
 use crate::loss::Terms;

@@ -1,8 +1,8 @@
-//! Fits the rhythmic DMP baseline ([`isochron::dmp`]) to a training problem's demonstration,
+//! Fits the rhythmic DMP baseline ([`isochron_model::dmp`]) to a training problem's demonstration,
 //! with the frequency the trainer estimated, so that both policies see the same data.
 
 use anyhow::{Result, bail};
-use isochron::dmp::{Dmp, DmpParams};
+use isochron_model::dmp::{Dmp, DmpParams};
 
 use crate::data::Dataset;
 

@@ -129,7 +129,7 @@ fn refine(power: &[f64], df: f64, hz: f64) -> Option<f64> {
     let (i, _) = peaks(power).into_iter().filter(|&(i, _)| i >= lo && i <= hi).max_by(|a, b| a.1.total_cmp(&b.1))?;
     let (a, b, c) = (power[i - 1].max(1e-300).ln(), power[i].ln(), power[i + 1].max(1e-300).ln());
     // The peak of the log power: the minimum of its negative.
-    let shift = isochron::run_metrics::parabola_min_offset(-a, -b, -c);
+    let shift = isochron_model::run_metrics::parabola_min_offset(-a, -b, -c);
     Some((i as f64 + shift) * df)
 }
 

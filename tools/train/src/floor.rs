@@ -10,7 +10,7 @@
 //! model reading the same starts from the same positions can be expected to do much better.
 
 use anyhow::Result;
-use isochron::model::{rollout_phase_error, trajectory_rmse};
+use isochron_model::eval::{rollout_phase_error, trajectory_rmse};
 
 use crate::anchor::PhaseAnchor;
 use crate::data::Dataset;

@@ -432,7 +432,9 @@ fn windows_loss_and_grad(
             for ki in 0..h {
                 work.phase_seq[ki] = work.z[(bi * h + ki) * m + pi] as f64;
             }
-            for (ki, o) in isochron::latent::phase::unwrap_offsets(&work.phase_seq, period).into_iter().enumerate() {
+            for (ki, o) in
+                isochron_model::latent::phase::unwrap_offsets(&work.phase_seq, period).into_iter().enumerate()
+            {
                 work.zu[(bi * h + ki) * m + pi] += o as f32;
             }
         }

@@ -5,8 +5,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use isochron::PhaseAmplitudeModel;
-use isochron::model::trajectory_rmse;
+use isochron_model::PhaseAmplitudeModel;
+use isochron_model::eval::trajectory_rmse;
 use isochron_train::config::LossSwitches;
 use isochron_train::data::{CsvOptions, load_csv};
 use isochron_train::verdict::{self, Scores, Verdict};
@@ -156,9 +156,9 @@ struct DataArgs {
 /// Prints how well the encoder reads the model's own cycle back, and warns when isochrond would
 /// run the model without feedback for it (one phase only; see
 /// `PhaseAmplitudeModel::cycle_round_trip_rad`). Returns the round trip (None for a torus).
-fn report_round_trip(model: &isochron::PhaseAmplitudeModel) -> Result<Option<f64>> {
+fn report_round_trip(model: &isochron_model::PhaseAmplitudeModel) -> Result<Option<f64>> {
     let Some(swing) = model.cycle_round_trip_rad()? else { return Ok(None) };
-    let max = isochron::feedback::CalibrationConfig::default().max_swing_rad;
+    let max = isochron_control::feedback::CalibrationConfig::default().max_swing_rad;
     println!("cycle round trip: the encoder reads the decoded cycle back within {swing:.3} rad RMS");
     if !(swing <= max) {
         eprintln!(
@@ -309,7 +309,7 @@ fn run_train(a: TrainArgs) -> Result<()> {
                 r.seed,
                 r.iteration,
                 r.misreads,
-                isochron::model::ROUND_TRIP_PHASES,
+                isochron_model::eval::ROUND_TRIP_PHASES,
                 r.seed + 1,
                 r.seconds
             );
@@ -318,7 +318,7 @@ fn run_train(a: TrainArgs) -> Result<()> {
     );
     bar.finish_and_clear();
     let net_rmse = trained.final_rmse();
-    let tol = isochron::card::PHASE_SCALE_TOLERANCE;
+    let tol = isochron_model::card::PHASE_SCALE_TOLERANCE;
     let (s_enc, s_dec) = trained.net.scales();
     if !((s_enc - 1.0).abs() <= tol && (s_dec - 1.0).abs() <= tol) {
         // The card would refuse these scales: judge what can be judged, then stop.
@@ -410,7 +410,7 @@ fn judge(
     let (floor, closed_loop) = match demonstrations {
         None => (None, None),
         Some((dir, ds)) => {
-            let (cfg, name) = verdict::daemon_config(daemon)?;
+            let (cfg, name) = isochron_accept::daemon_config(daemon)?;
             let closed = verdict::closed_loop(dir, ds, &cfg);
             if let verdict::ClosedLoop::Ran(a) = &closed {
                 println!(
@@ -427,9 +427,9 @@ fn judge(
         trajectories: trajectories.len(),
         start_phase: j.start_phase,
         round_trip: j.round_trip,
-        max_round_trip: isochron::feedback::CalibrationConfig::default().max_swing_rad,
+        max_round_trip: isochron_control::feedback::CalibrationConfig::default().max_swing_rad,
         scales: (card.network.encoder_phase_scale, card.network.decoder_phase_scale),
-        scale_tolerance: isochron::card::PHASE_SCALE_TOLERANCE,
+        scale_tolerance: isochron_model::card::PHASE_SCALE_TOLERANCE,
         restarts: j.restarts,
         floor,
         closed_loop,
@@ -453,7 +453,7 @@ fn require(required: bool, verdict: &Verdict) -> Result<()> {
 
 /// Mean over trajectories of the open-loop rollout RMSE (reference definition), via tract,
 /// and for a one-phase model each rollout's phase error past the transient
-/// ([`isochron::model::rollout_phase_error`]; None where a rollout is under two periods).
+/// ([`isochron_model::eval::rollout_phase_error`]; None where a rollout is under two periods).
 fn heldout_rmse(model: &PhaseAmplitudeModel, trajectories: &[&[f64]], steps: usize) -> Result<(f64, Vec<Option<f64>>)> {
     let card = model.card();
     let n = card.n_obs();
@@ -464,7 +464,7 @@ fn heldout_rmse(model: &PhaseAmplitudeModel, trajectories: &[&[f64]], steps: usi
         let pred = model.rollout(&t[..n], len)?;
         sum += trajectory_rmse(&t[..len * n], &pred, n);
         if card.phases == 1 {
-            phase.push(isochron::model::rollout_phase_error(&t[..len * n], &pred, n, card.dt, card.omega[0]));
+            phase.push(isochron_model::eval::rollout_phase_error(&t[..len * n], &pred, n, card.dt, card.omega[0]));
         }
     }
     Ok((sum / trajectories.len() as f64, phase))
@@ -575,7 +575,7 @@ fn run_data(a: DataArgs) -> Result<()> {
 fn run_dmp(a: DmpArgs) -> Result<()> {
     let pb = problem(&a.config, a.seed)?;
     let omega = pb.omega.iter().cloned().fold(f64::INFINITY, f64::min);
-    let params = isochron::dmp::DmpParams { n_basis: a.basis, ..Default::default() };
+    let params = isochron_model::dmp::DmpParams { n_basis: a.basis, ..Default::default() };
     let dmp = isochron_train::baseline::fit_dmp(&pb.train, 0, omega, params)?;
     // Open-loop rollout RMSE on the held-out trajectories, as for the model.
     let n = dmp.n_obs();

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use isochron::latent::flow::log_spaced;
+use isochron_model::latent::flow::log_spaced;
 
 use crate::anchor::PhaseAnchor;
 use crate::config::{DataConfig, TrainConfig};
@@ -32,7 +32,7 @@ pub struct Problem {
     pub omega_source: &'static str,
     pub lambda_source: &'static str,
     pub data_hash: String,
-    /// The head–tail distance (m) where the observables are a rod's (`isochron::observe`).
+    /// The head–tail distance (m) where the observables are a rod's (`isochron_model::observe`).
     pub rod_length_m: Option<f64>,
     /// The training runs' phases, where the config asks for the anchor (`[train.anchor]`).
     pub anchor: Option<PhaseAnchor>,
@@ -65,7 +65,7 @@ impl Problem {
         let (mean, std) =
             if cfg.model.normalise { train.moments() } else { (vec![0.0; train.n_obs()], vec![1.0; train.n_obs()]) };
         let rows: Vec<f64> = train.trajectories.iter().flat_map(|t| t.data.iter().copied()).collect();
-        let rod_length_m = isochron::observe::rod_length(&train.observables, &rows, &train.origin)?;
+        let rod_length_m = isochron_model::observe::rod_length(&train.observables, &rows, &train.origin)?;
         let spec = NetSpec {
             n_obs: train.n_obs(),
             phases,

@@ -233,7 +233,7 @@ pub fn loss(net: &BurnNet, spec: &NetSpec, k: &LossConsts, batch: &Batch, on: Lo
             for ki in 0..h {
                 seq[ki] = raw[(bi * h + ki) * p + pi] as f64;
             }
-            for (ki, o) in isochron::latent::phase::unwrap_offsets(&seq, period).into_iter().enumerate() {
+            for (ki, o) in isochron_model::latent::phase::unwrap_offsets(&seq, period).into_iter().enumerate() {
                 offsets[(bi * h + ki) * p + pi] = o as f32;
             }
         }

@@ -45,7 +45,7 @@ pub struct Trained {
 pub struct Restart {
     pub seed: u64,
     pub iteration: usize,
-    /// Phases misread, of [`isochron::model::ROUND_TRIP_PHASES`].
+    /// Phases misread, of [`isochron_model::eval::ROUND_TRIP_PHASES`].
     pub misreads: usize,
     /// Wall time the run took, s.
     pub seconds: f64,
@@ -318,7 +318,7 @@ fn run(
     Ok(Trained { net, history, evals, wall_seconds, seed, iterations, restarts: Vec::new() })
 }
 
-/// How many of [`isochron::model::ROUND_TRIP_PHASES`] evenly spaced phases of the decoded
+/// How many of [`isochron_model::eval::ROUND_TRIP_PHASES`] evenly spaced phases of the decoded
 /// cycle ζ(φ, 0) the encoder reads back more than a quarter turn off (None for a torus: its
 /// grid lies mostly off the motion). A training that ends well reads none from early on; one
 /// that ends with its encoder describing part of a lobe as another's phases reads a stretch
@@ -329,8 +329,8 @@ pub fn cycle_misreads(net: &PaNet, spec: &crate::net::NetSpec) -> Option<usize> 
     }
     let m = spec.latent_dim;
     let (s_enc, s_dec) = net.scales();
-    let cycle = isochron::latent::phase::Cycle { s_enc, s_dec };
-    let z = isochron::model::round_trip_latents(&cycle, m);
+    let cycle = isochron_model::latent::phase::Cycle { s_enc, s_dec };
+    let z = isochron_model::eval::round_trip_latents(&cycle, m);
     let read = net.encode(&net.decode(&z, 1), 1);
     Some(quarter_turns_off(&cycle, z.iter().step_by(m).copied(), read.iter().step_by(m).copied()))
 }
@@ -338,9 +338,9 @@ pub fn cycle_misreads(net: &PaNet, spec: &crate::net::NetSpec) -> Option<usize> 
 /// How many `read` phases lie more than a quarter turn of the cycle from `phases`, compared on
 /// the cycle's own angle as the daemon's feedback compares them ([`Cycle::residual`]).
 ///
-/// [`Cycle::residual`]: isochron::latent::phase::Cycle::residual
+/// [`Cycle::residual`]: isochron_model::latent::phase::Cycle::residual
 fn quarter_turns_off(
-    cycle: &isochron::latent::phase::Cycle,
+    cycle: &isochron_model::latent::phase::Cycle,
     phases: impl Iterator<Item = f32>,
     read: impl Iterator<Item = f32>,
 ) -> usize {
@@ -361,7 +361,7 @@ pub fn heldout_rmse(net: &PaNet, pb: &Problem) -> f64 {
     let n = pb.spec.n_obs;
     let mut sum = 0.0;
     for (traj, p) in pb.test.trajectories.iter().zip(&pred) {
-        sum += isochron::model::trajectory_rmse(&traj.data[..steps * n], p, n);
+        sum += isochron_model::eval::trajectory_rmse(&traj.data[..steps * n], p, n);
     }
     sum / pb.test.trajectories.len() as f64
 }
@@ -373,7 +373,7 @@ pub fn rollout(net: &PaNet, pb: &Problem, x0s: &[&[f64]]) -> Vec<Vec<f64>> {
     let x: Vec<f32> =
         x0s.iter().flat_map(|x0| x0.iter().enumerate().map(|(i, v)| ((v - pb.mean[i]) / pb.std[i]) as f32)).collect();
     let z0 = net.encode(&x, p);
-    let flow = isochron::latent::Flow::new(pb.omega.clone(), pb.lambda.clone()).expect("valid rates");
+    let flow = isochron_model::latent::Flow::new(pb.omega.clone(), pb.lambda.clone()).expect("valid rates");
     let mut zs = Vec::with_capacity(x0s.len() * steps * m);
     for z in z0.chunks_exact(m) {
         let z: Vec<f64> = z.iter().map(|&v| v as f64).collect();
@@ -391,7 +391,7 @@ mod tests {
 
     #[test]
     fn a_phase_counts_as_misread_beyond_a_quarter_turn_on_the_cycles_own_angle() {
-        use isochron::latent::phase::Cycle;
+        use isochron_model::latent::phase::Cycle;
         use std::f32::consts::{PI, TAU};
         let plain = Cycle { s_enc: 1.0, s_dec: 1.0 };
         let phases: Vec<f32> = (0..8).map(|j| j as f32 * 0.8).collect();

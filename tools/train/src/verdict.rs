@@ -340,21 +340,6 @@ impl fmt::Display for Verdict {
     }
 }
 
-/// The daemon config the closed loop runs a model in: `path`, else the shipped
-/// `config/isochrond.toml` where it exists (run from the repository), else the built-in
-/// defaults; with the name to print.
-pub fn daemon_config(path: Option<&std::path::Path>) -> anyhow::Result<(isochron::config::DaemonConfig, String)> {
-    let shipped = std::path::Path::new("config/isochrond.toml");
-    match path {
-        Some(p) => Ok((isochron::config::DaemonConfig::load(p)?, p.display().to_string())),
-        None if shipped.exists() => Ok((isochron::config::DaemonConfig::load(shipped)?, shipped.display().to_string())),
-        None => Ok((
-            isochron::config::DaemonConfig::from_toml("model = \".\"", "(built-in defaults)")?,
-            "the built-in defaults".into(),
-        )),
-    }
-}
-
 /// The observables a start is read by: those before the first velocity (a name starting with
 /// `v`), or all of them.
 pub fn position_dims(observables: &[String]) -> usize {
@@ -364,7 +349,7 @@ pub fn position_dims(observables: &[String]) -> usize {
 /// The floor of the scored runs for a one-phase model of the demonstrations `data` (None for a
 /// torus, or where the data's runs share no cycle, said on stderr).
 pub fn data_floor(
-    card: &isochron::ModelCard,
+    card: &isochron_model::ModelCard,
     data: &crate::data::Dataset,
     runs: &[&[f64]],
     steps: usize,
@@ -387,10 +372,10 @@ pub fn data_floor(
 pub fn closed_loop(
     model_dir: &std::path::Path,
     ds: &crate::data::Dataset,
-    daemon: &isochron::config::DaemonConfig,
+    daemon: &isochron_accept::DaemonConfig,
 ) -> ClosedLoop {
     let run = || -> anyhow::Result<ClosedLoop> {
-        let card = isochron::ModelCard::load(&model_dir.join("model.toml"))?;
+        let card = isochron_model::ModelCard::load(&model_dir.join("model.toml"))?;
         let Some((p, v)) = isochron_accept::acceptance::tool_site_columns(&card) else {
             return Ok(ClosedLoop::NotRun(format!(
                 "it judges tool-position models (x, y, z); a rod's model is judged by `isochron-experiments baton`; this one observes {}",
@@ -413,7 +398,7 @@ pub fn closed_loop(
         };
         // The baseline at the data's own frequency, not the card's (which is under test).
         let omega = crate::floor::data_omega(ds)?;
-        let dmp = crate::baseline::fit_dmp(ds, 0, omega, isochron::dmp::DmpParams::default())?;
+        let dmp = crate::baseline::fit_dmp(ds, 0, omega, isochron_model::dmp::DmpParams::default())?;
         let demo = isochron_accept::acceptance::Demonstration { pos, vel, dt: ds.dt };
         Ok(ClosedLoop::Ran(isochron_accept::acceptance::accept(model_dir, daemon, &demo, &dmp)?))
     };

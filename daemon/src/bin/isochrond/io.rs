@@ -1,6 +1,6 @@
 //! The side thread: operator commands (the control service) and their log, forwarding to the
 //! simulator, the run's manifest, telemetry publishing and logging. Everything that may block
-//! or format lives here; what a command does is decided in `isochron::runtime::commands`.
+//! or format lives here; what a command does is decided in `isochron_runtime::commands`.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -12,10 +12,10 @@ use ipc_types::ports::{ControlServer, IpcError, Node, Publisher};
 use ipc_types::{
     CommandRecord, CommandReply, ControlCommand, Lifecycle, PolicyKind, RunManifest, SimCommand, Telemetry, fault, text,
 };
-use isochron::feedback::CalibrationState;
-use isochron::policy::TickParams;
-use isochron::runtime::commands::{Action, Commands};
-use isochron::runtime::{Event, Update};
+use isochron_control::feedback::CalibrationState;
+use isochron_control::policy::TickParams;
+use isochron_runtime::commands::{Action, Commands};
+use isochron_runtime::{Event, Update};
 use tracing::{error, info, warn};
 
 pub struct Side {

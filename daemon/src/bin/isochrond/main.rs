@@ -19,8 +19,8 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use ipc_types::ports::{IpcError, Node};
 use ipc_types::{Mode, PolicyKind};
-use isochron::config::{DaemonConfig, RealtimeConfig};
-use isochron::runtime::{Loop, MonotonicClock, Ports, Step, Update};
+use isochron_runtime::config::{DaemonConfig, RealtimeConfig};
+use isochron_runtime::{Loop, MonotonicClock, Ports, Step, Update};
 use tracing::{info, warn};
 
 /// Exit statuses, as `--help` lists them.
@@ -51,14 +51,14 @@ struct Cli {
     #[arg(long, value_enum)]
     policy: Option<PolicyKind>,
     /// Override the loop rate, Hz, within [1, 1000].
-    #[arg(long, value_parser = ipc_types::cli::number_in(isochron::config::RATE_HZ.0, isochron::config::RATE_HZ.1),
+    #[arg(long, value_parser = ipc_types::cli::number_in(isochron_runtime::config::RATE_HZ.0, isochron_runtime::config::RATE_HZ.1),
           allow_negative_numbers = true)]
     rate: Option<f64>,
     /// Override the mode.
     #[arg(long, value_enum)]
     mode: Option<Mode>,
     /// Override the feedback gain g, 1/s, within [0, 100].
-    #[arg(long, value_parser = ipc_types::cli::number_in(isochron::feedback::GAIN_RANGE.0, isochron::feedback::GAIN_RANGE.1),
+    #[arg(long, value_parser = ipc_types::cli::number_in(isochron_control::feedback::GAIN_RANGE.0, isochron_control::feedback::GAIN_RANGE.1),
           allow_negative_numbers = true)]
     gain: Option<f64>,
     /// Start with feedback off.
@@ -152,8 +152,8 @@ fn cpu_time() -> (f64, f64) {
 fn reload(
     cli: &Cli,
     cfg: &DaemonConfig,
-    card: &isochron::ModelCard,
-    flow: &isochron::latent::Flow,
+    card: &isochron_model::ModelCard,
+    flow: &isochron_model::latent::Flow,
     update_tx: &crossbeam_channel::Sender<Update>,
 ) {
     match load_config(cli).and_then(|c| Ok((c.feedback.gains(flow)?, c))) {
@@ -193,7 +193,7 @@ fn manifest(cfg: &DaemonConfig, period_ns: u64) -> Result<Option<Box<ipc_types::
 
 /// What systemd's READY says. Ready means configured and holding: nothing moves before a
 /// start (or, with `initial = "running"`, before the first state near the start pose).
-fn ready_status(cfg: &DaemonConfig, card: &isochron::ModelCard) -> String {
+fn ready_status(cfg: &DaemonConfig, card: &isochron_model::ModelCard) -> String {
     match cfg.lifecycle.initial {
         ipc_types::Lifecycle::Holding => format!(
             "{} Hz {} loop, model {}, holding: `isochronctl start` starts the motion",
@@ -261,7 +261,7 @@ fn run(cli: Cli) -> Result<()> {
                 Ok(p) => p,
                 Err(e) => {
                     let _ = started_tx.send(Err(e));
-                    return isochron::stats::LoopStats::new();
+                    return isochron_runtime::stats::LoopStats::new();
                 }
             };
             harden(&rt_cfg);

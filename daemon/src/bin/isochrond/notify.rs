@@ -31,9 +31,9 @@ impl Watchdog {
     }
 
     /// The loop's watchdog: a fixed datagram on the connected socket, no allocation.
-    pub fn into_runtime(self) -> isochron::runtime::Watchdog {
+    pub fn into_runtime(self) -> isochron_runtime::Watchdog {
         let socket = self.socket;
-        isochron::runtime::Watchdog {
+        isochron_runtime::Watchdog {
             interval_ns: self.interval_ns,
             ping: Box::new(move || {
                 let _ = socket.send(b"WATCHDOG=1");

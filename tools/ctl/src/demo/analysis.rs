@@ -1,5 +1,5 @@
 //! The demo's analysis: read what was recorded (the run's MCAP and the processes' reports),
-//! score it with `isochron::run_metrics`, and replay it through the controller.
+//! score it with `isochron_model::run_metrics`, and replay it through the controller.
 
 use std::path::Path;
 
@@ -7,10 +7,12 @@ use std::collections::HashMap;
 
 use anyhow::{Context, Result, bail};
 use ipc_types::{CommandReply, Mode, state_flags, tick_flags};
-use isochron::ModelCard;
-use isochron::config::DaemonConfig;
-use isochron::run_metrics::{self, PeriodicReference};
-use isochron_record::{Recording, RecordingSummary, ReplayOptions};
+use isochron_model::ModelCard;
+use isochron_model::run_metrics::{self, PeriodicReference};
+use isochron_record::{Recording, RecordingSummary};
+use isochron_runtime::config::DaemonConfig;
+
+use crate::replay::ReplayOptions;
 
 use super::DemoArgs;
 use super::windows::{RECOVERY_S, Windows};
@@ -93,8 +95,8 @@ pub fn read_demonstration(path: &Path, card: &ModelCard, take: usize) -> Result<
         let rows: Vec<f64> = pos.iter().zip(&tail).flat_map(|(h, t)| h.iter().chain(t).copied()).collect();
         let six: Vec<String> = names[..3].iter().chain(&names[6..]).map(|s| s.to_string()).collect();
         let origin = format!("{} (trajectory {take})", path.display());
-        let measured = isochron::observe::rod_length(&six, &rows, &origin)?.unwrap_or(f64::NAN);
-        if !((measured - length).abs() <= isochron::observe::RIGID_TOLERANCE * length) {
+        let measured = isochron_model::observe::rod_length(&six, &rows, &origin)?.unwrap_or(f64::NAN);
+        if !((measured - length).abs() <= isochron_model::observe::RIGID_TOLERANCE * length) {
             bail!(
                 "{origin}: its rod is {measured:.4} m from head to tail, the model's {length:.4} m \
                  (rod_length_m in the card): not the rod the model was trained on"
@@ -167,7 +169,7 @@ pub struct Summary {
     /// Messages the recorder lost (by sequence numbers), over every service.
     pub recording_lost: u64,
     /// The replay of the recording through the same controller.
-    pub replay: Option<isochron_record::ReplayReport>,
+    pub replay: Option<crate::replay::ReplayReport>,
     /// The IPC latency percentiles (µs) minus the daemon's handling: over iceoryx2 the
     /// simulator's (state published → its target received), through RTDE the bridge's (state
     /// package received → the package showing its target applied).
@@ -318,7 +320,7 @@ fn rod_scores(
     cut: (f64, f64),
 ) -> Result<Option<RodScores>> {
     let (Some(tails), Some(length)) = (&demo.tail, card.rod_length_m) else { return Ok(None) };
-    let rod = isochron::observe::Rod::new(length, cfg.tool.rod_axis)?;
+    let rod = isochron_model::observe::Rod::new(length, cfg.tool.rod_axis)?;
     let axes: Vec<[f64; 3]> = run.samples.iter().map(|s| rod.axis_of(&s.quat)).collect();
     let t = &run.t;
     // Before the cut: all of the run after the calibration without a cut.
@@ -362,7 +364,7 @@ pub fn report(
 ) -> Result<()> {
     let rec = Recording::read(mcap)?;
     let run = Run::read(&rec, a.duration, card.phases);
-    let replay = match isochron_record::replay(&rec, &ReplayOptions::default()) {
+    let replay = match crate::replay::replay(&rec, &ReplayOptions::default()) {
         Ok(r) => Some(r),
         Err(e) => {
             eprintln!("demo: cannot replay {}: {e:#}", mcap.display());
@@ -389,7 +391,7 @@ fn score(
     run: &Run,
     recorded: &RecordingSummary,
     status: Option<CommandReply>,
-    replay: Option<isochron_record::ReplayReport>,
+    replay: Option<crate::replay::ReplayReport>,
 ) -> Result<Summary> {
     let omega = card.omega[0];
     let (mut cut_start, mut cut_end) = run.cut(a.anomaly_at);
@@ -444,11 +446,7 @@ fn score(
         cut_start,
         cut_end,
         lag_s: tel.map(|t| t.lag_s).unwrap_or(f64::NAN),
-        lag_source: tel
-            .and_then(|t| isochron::feedback::LagSource::from_u32(t.lag_source))
-            .map(|s| s.name())
-            .unwrap_or("unknown")
-            .into(),
+        lag_source: tel.and_then(|t| t.lag_source().ok()).map(|s| s.name()).unwrap_or("unknown").into(),
         jitter: std::fs::read_to_string(a.out.join("jitter.txt")).unwrap_or_default(),
         recording_lost: recorded.lost(),
         replay,

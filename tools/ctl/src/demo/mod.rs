@@ -13,9 +13,9 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use ipc_types::ports::Node;
 use ipc_types::{ControlKind, Mode, PolicyKind, SimCommand, SimCommandKind, cli};
-use isochron::ModelCard;
-use isochron::feedback::GAIN_RANGE;
-use isochron::run_metrics::PeriodicReference;
+use isochron_control::feedback::GAIN_RANGE;
+use isochron_model::ModelCard;
+use isochron_model::run_metrics::PeriodicReference;
 use isochron_record::RecordingSummary;
 
 use crate::client::Client;
@@ -158,7 +158,7 @@ fn peer_args(
     a: &DemoArgs,
     card: &ModelCard,
     demo: &analysis::Demonstration,
-    daemon_cfg: &isochron::config::DaemonConfig,
+    daemon_cfg: &isochron_runtime::config::DaemonConfig,
 ) -> Result<(Launch, Option<Launch>)> {
     let mut sim_args =
         vec!["--mode".into(), a.mode.to_string(), "--report".into(), a.out.join("ur5e-sim.json").display().to_string()];
@@ -169,8 +169,8 @@ fn peer_args(
     if let (Some(tails), Some(length)) = (&demo.tail, card.rod_length_m) {
         // A rod model starts holding the rod as the take does at its start: at home its rod
         // would point elsewhere, and a two-phase latent encoded there can start out of step.
-        let rod = isochron::observe::Rod::new(length, daemon_cfg.tool.rod_axis)?;
-        let q = isochron::control::joints_holding_rod(&rod, demo.pos[0], tails[0]).with_context(|| {
+        let rod = isochron_model::observe::Rod::new(length, daemon_cfg.tool.rod_axis)?;
+        let q = isochron_control::controller::joints_holding_rod(&rod, demo.pos[0], tails[0]).with_context(|| {
             format!(
                 "{} (trajectory {}): the take's first pose is out of the robot's reach",
                 a.demo.display(),
@@ -308,7 +308,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         windows::Windows::plan(a.duration, a.anomaly_at, a.anomaly, card.omega[0]).map_err(crate::UsageError)?;
     let demo = read_demonstration(&a.demo, &card, a.take.unwrap_or_else(|| analysis::default_take(&card)))?;
     // The daemon reads the same file; its limits are what the run is checked against.
-    let daemon_cfg = isochron::config::DaemonConfig::load(&a.daemon_config)?;
+    let daemon_cfg = isochron_runtime::config::DaemonConfig::load(&a.daemon_config)?;
     let reference = PeriodicReference::from_demonstration(&demo.pos, demo.dt, 5.0)
         .with_context(|| format!("{}: trajectory {} needs two periods after 5 s", a.demo.display(), demo.take))?;
     let mcap = a.out.join("run.mcap");

@@ -16,13 +16,13 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use ipc_types::{Lifecycle, PdTarget, RobotState, tick_flags};
-use isochron::config::DaemonConfig;
-use isochron::control::Controller;
-use isochron::policy::TickParams;
-use isochron::runtime::{Step, Update};
+use isochron_control::controller::Controller;
+use isochron_control::policy::TickParams;
+use isochron_runtime::config::DaemonConfig;
+use isochron_runtime::{Step, Update};
 use serde::Serialize;
 
-use crate::reader::Recording;
+use isochron_record::Recording;
 
 /// What to replay through.
 #[derive(Debug, Clone, Default)]
@@ -289,8 +289,8 @@ pub fn replay(rec: &Recording, opts: &ReplayOptions) -> Result<ReplayReport> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::reader::Logged;
     use ipc_types::TickRecord;
+    use isochron_record::reader::Logged;
 
     fn ticks(from: u64) -> Recording {
         let tick = |seq| Logged { log_time: 0, publish_time: 0, msg: TickRecord { seq, ..Default::default() } };

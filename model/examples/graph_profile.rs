@@ -1,8 +1,8 @@
 //! Where an exported graph's time goes, op by op, on the controller's single row.
 //!
 //! ```sh
-//! cargo run --release -p isochron --example graph_profile -- models/lemniscate/encoder.onnx
-//! cargo run --release -p isochron --example graph_profile -- models/lemniscate/decoder.onnx 20
+//! cargo run --release -p isochron-model --example graph_profile -- models/lemniscate/encoder.onnx
+//! cargo run --release -p isochron-model --example graph_profile -- models/lemniscate/decoder.onnx 20
 //! ```
 //!
 //! Loads the graph as the controller does (tract, one row, optimised), runs it 200 times to
@@ -68,8 +68,8 @@ fn profile(path: &str, sleep: Duration) -> TractResult<()> {
         state.run_plan_with_eval(tvec!(input.clone().into_tvalue()), |ctx, op_state, node, inputs| {
             let t = Instant::now();
             let out = eval(ctx, op_state, node, inputs);
-            // As the controller does after every op (isochron::model::clear_upper_vector_state).
-            isochron::model::clear_upper_vector_state();
+            // As the controller does after every op (isochron_model::eval::clear_upper_vector_state).
+            isochron_model::eval::clear_upper_vector_state();
             if measured {
                 per_op[node.id] += t.elapsed().as_nanos();
             }

@@ -63,7 +63,7 @@ impl Flow {
     }
 
     /// This flow with every amplitude decaying at least at `rate` (1/s): λ_j ← max(λ_j, rate).
-    /// A run-time choice ([`crate::config::DaemonConfig::min_decay_rate`]), not the trained
+    /// A run-time choice (`isochron_runtime::config::DaemonConfig::min_decay_rate`), not the trained
     /// flow: a mode slower than anything in the demonstrations holds a transient for tens of
     /// seconds that the demonstrator's robot ended in one. Non-finite or negative: unchanged.
     pub fn with_min_decay(&self, rate: f64) -> Self {

@@ -318,7 +318,7 @@ impl Dmp {
     /// Writes it as `dmp.toml`.
     pub fn save(&self, path: &Path) -> std::io::Result<()> {
         let text = toml::to_string(self).map_err(std::io::Error::other)?;
-        std::fs::write(path, format!("# Rhythmic DMP (isochron::dmp), fitted by isochron-train dmp\n{text}"))
+        std::fs::write(path, format!("# Rhythmic DMP (isochron_model::dmp), fitted by isochron-train dmp\n{text}"))
     }
 }
 

@@ -4,12 +4,12 @@
 
 use ipc_types::{PolicyKind, clock};
 
-use crate::dmp::{Dmp, DmpState};
 pub use crate::feedback::Gains;
 use crate::feedback::{Calibration, CalibrationConfig, CalibrationState, Lag, LagSource, Refusal};
-use crate::latent::phase;
-use crate::model::{EvalError, PhaseAmplitudeModel};
-use crate::observe::Observation;
+use isochron_model::dmp::{Dmp, DmpState};
+use isochron_model::eval::{EvalError, PhaseAmplitudeModel};
+use isochron_model::latent::phase;
+use isochron_model::observe::Observation;
 
 /// Per-tick parameters the operator can change at run time.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -147,7 +147,7 @@ const REST_LEAD_CANCELLED: f64 = 0.5;
 pub const RESUME_WITHIN_M: f64 = 0.03;
 
 /// The phase of a tool at rest, read from its position ([`PhaseAmplitudePolicy::with_rest_reading`]):
-/// the model's cycle ζ(φ, 0) at [`crate::model::ROUND_TRIP_PHASES`] phases, decoded once when
+/// the model's cycle ζ(φ, 0) at [`isochron_model::eval::ROUND_TRIP_PHASES`] phases, decoded once when
 /// the policy is built. A state at rest carries only its position, which the encoder was never
 /// trained to read alone: where a figure-eight's branches cross, the shipped encoders read a
 /// robot stopped there on the other branch, 1.4–3.1 rad off, and the feedback pulled the
@@ -168,7 +168,7 @@ impl RestReading {
             return Ok(None);
         }
         let (m, n) = (card.latent_dim, card.n_obs());
-        let z = crate::model::round_trip_latents(&model.cycle(), m);
+        let z = isochron_model::eval::round_trip_latents(&model.cycle(), m);
         let x: Vec<f64> = model.decode_batch(&z)?.into_iter().map(f64::from).collect();
         let phase = z.chunks_exact(m).map(|r| f64::from(r[0])).collect();
         let position = x.chunks_exact(n).map(|r| obs.positions(r)).collect::<Vec<_>>();
@@ -191,7 +191,7 @@ impl RestReading {
 
     /// The residual from latent phase `near` to the cycle point nearest `pos` among those
     /// within a quarter period of it: local, so a crossing's other branch is never chosen.
-    fn residual(&self, cycle: &crate::latent::phase::Cycle, near: f64, pos: [f64; 3]) -> f64 {
+    fn residual(&self, cycle: &isochron_model::latent::phase::Cycle, near: f64, pos: [f64; 3]) -> f64 {
         let quarter = 0.25 * cycle.period();
         let mut best = (f64::INFINITY, 0.0);
         for (phase, p) in self.phase.iter().zip(&self.position) {
@@ -894,7 +894,7 @@ mod feedback_tests {
     fn shipped() -> (PhaseAmplitudeModel, Observation) {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/lemniscate");
         let model = PhaseAmplitudeModel::load(&dir).expect("the shipped lemniscate model loads");
-        let obs = Observation::for_card(model.card(), crate::observe::DEFAULT_ROD_AXIS).unwrap();
+        let obs = Observation::for_card(model.card(), isochron_model::observe::DEFAULT_ROD_AXIS).unwrap();
         (model, obs)
     }
 
@@ -1083,7 +1083,7 @@ mod feedback_tests {
         // circle; its feedback ran 26.8 % fast on the simulated UR5e.
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/lemniscate-encoder-disagrees");
         let model = PhaseAmplitudeModel::load(&dir).expect("the fixture loads");
-        let obs = Observation::for_card(model.card(), crate::observe::DEFAULT_ROD_AXIS).unwrap();
+        let obs = Observation::for_card(model.card(), isochron_model::observe::DEFAULT_ROD_AXIS).unwrap();
         let (omega, m) = (model.card().omega[0], model.card().latent_dim);
         let swing = model.cycle_round_trip_rad().unwrap().unwrap();
         assert!(swing > 1.0, "{swing}");

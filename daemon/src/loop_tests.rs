@@ -11,10 +11,10 @@ use ipc_types::PolicyKind;
 use ur5e::JointVec;
 
 use super::*;
-use crate::control::home_orientation;
-use crate::model::EvalError;
-use crate::observe::Observation;
-use crate::policy::Policy;
+use isochron_control::controller::home_orientation;
+use isochron_control::policy::Policy;
+use isochron_model::eval::EvalError;
+use isochron_model::observe::Observation;
 
 const PERIOD_NS: u64 = 20_000_000;
 
@@ -370,7 +370,7 @@ fn an_update_out_of_range_is_refused_and_changes_nothing() {
     assert_eq!(step.apply(Update::Limits(good.clone())).refused, None);
     assert_eq!(step.controller.limits, good);
     // A policy without feedback refuses gains and a lag instead of dropping them.
-    let gains = crate::feedback::Gains::uniform(1.0, 3, 1);
+    let gains = isochron_control::feedback::Gains::uniform(1.0, 3, 1);
     assert!(step.apply(Update::Gains(gains)).refused.is_some());
     assert!(step.apply(Update::Gain(2.0)).refused.is_some());
 }

@@ -6,8 +6,8 @@
 use ipc_types::{ControlCommand, ControlKind, Lifecycle, PolicyKind, SimCommand, SimCommandKind, Telemetry};
 
 use super::Update;
-use crate::feedback::GAIN_RANGE;
-use crate::policy::TickParams;
+use isochron_control::feedback::GAIN_RANGE;
+use isochron_control::policy::TickParams;
 
 /// Accepted range of the phase-speed factor.
 pub const SPEED: (f64, f64) = (0.1, 2.0);

@@ -28,8 +28,8 @@ use ipc_types::{Lifecycle, RobotState, fault};
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3, Vector6};
 use ur5e::{DOF, JointVec, UR5E};
 
-use crate::observe::{Observation, Rod, ToolState};
 use crate::policy::{Policy, TickParams};
+use isochron_model::observe::{Observation, Rod, ToolState};
 
 /// Limits on what the controller may ask of the robot (`[limits]` of the daemon config).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -849,7 +849,7 @@ impl Controller {
         let mut tool = ToolState::at(s.tool_pos, s.tool_vel);
         if self.obs.rod.is_some() {
             // Only a rod reads the tool's orientation and its turn (the Jacobian's angular rows).
-            tool.rot = crate::observe::rotation(&s.tool_quat);
+            tool.rot = isochron_model::observe::rotation(&s.tool_quat);
             let w = ur5e::jacobian(&JointVec::from(s.q)).fixed_rows::<3>(3) * JointVec::from(s.qd);
             tool.omega = w.into();
         }
@@ -1040,8 +1040,8 @@ pub fn home_orientation() -> UnitQuaternion<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::EvalError;
     use ipc_types::state_flags;
+    use isochron_model::eval::EvalError;
 
     /// A policy that asks for a fixed tool position (the test is about the controller's rules).
     struct Fixed {
@@ -1304,8 +1304,8 @@ mod tests {
     /// A controller of a 0.35 m rod along the tool's z, asking for the head `head` and the axis
     /// `axis` (world), both points at rest; and the robot at home, its orientation reported.
     fn rod_controller(head: [f64; 3], axis: Vector3<f64>) -> (Controller, RobotState) {
-        let names: Vec<String> = crate::observe::tests::ROD_NAMES.iter().map(|s| s.to_string()).collect();
-        let rod = Rod::new(0.35, crate::observe::DEFAULT_ROD_AXIS).unwrap();
+        let names: Vec<String> = isochron_model::observe::ROD_OBSERVABLES.iter().map(|s| s.to_string()).collect();
+        let rod = Rod::new(0.35, isochron_model::observe::DEFAULT_ROD_AXIS).unwrap();
         let obs = Observation::new(&names, &[0.0; 12], Some(rod)).unwrap();
         let tail = Vector3::from(head) + axis.normalize() * 0.35;
         let mut x = vec![0.0; 12];
@@ -1464,60 +1464,6 @@ mod tests {
         let mut c = controller([s.tool_pos[0] + 0.005, s.tool_pos[1], s.tool_pos[2]], false);
         let out = c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
         assert_eq!((out.faults, out.desired_pos[0]), (0, s.tool_pos[0] + 0.005));
-    }
-
-    /// The shipped policy (lag by hand, so no calibration window) on a robot at home, holding or
-    /// started on the first state.
-    fn shipped_controller(initial: Lifecycle) -> Controller {
-        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-        let mut cfg = crate::config::DaemonConfig::load(&dir.join("config/isochrond.toml")).unwrap();
-        cfg.model = dir.join(&cfg.model);
-        cfg.feedback.lag_s = Some(0.2);
-        cfg.lifecycle.initial = initial;
-        cfg.build_controller().unwrap().0
-    }
-
-    #[test]
-    fn a_tick_allocates_nothing_besides_tracts_op_outputs() {
-        let s = home_state();
-        let p = TickParams::default();
-        let mut held = shipped_controller(Lifecycle::Holding);
-        held.tick(Some(&s), 0.0, 0.02, &p);
-        let (_, holding) = crate::alloc_count::count(|| {
-            for _ in 0..1000 {
-                held.tick(Some(&s), 0.0, 0.02, &p);
-            }
-        });
-        assert_eq!((holding, held.lifecycle()), (0, Lifecycle::Holding), "a held tick allocates nothing");
-        let mut c = shipped_controller(Lifecycle::Running);
-        for _ in 0..50 {
-            c.tick(Some(&s), 0.0, 0.02, &p);
-        }
-        let (out, in_ticks) = crate::alloc_count::count(|| {
-            let mut out = c.tick(Some(&s), 0.0, 0.02, &p);
-            for _ in 1..1000 {
-                out = c.tick(Some(&s), 0.0, 0.02, &p);
-            }
-            out
-        });
-        assert!(out.send, "{out:?}");
-        // What tract allocates for the same 1000 encodes and decodes: each op's output tensor.
-        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/lemniscate");
-        let mut model = crate::PhaseAmplitudeModel::load(&dir).unwrap();
-        let (n, m) = (model.card().n_obs(), model.card().latent_dim);
-        let (x, mut z, mut back) = (model.card().normalisation.mean.clone(), vec![0.0; m], vec![0.0; n]);
-        for _ in 0..3 {
-            model.encode_into(&x, &mut z).unwrap();
-            model.decode_into(&z, &mut back).unwrap();
-        }
-        let (_, in_graphs) = crate::alloc_count::count(|| {
-            for _ in 0..1000 {
-                model.encode_into(&x, &mut z).unwrap();
-                model.decode_into(&z, &mut back).unwrap();
-            }
-        });
-        eprintln!("allocations per tick: {} (tract's op outputs: {})", in_ticks / 1000, in_graphs / 1000);
-        assert_eq!(in_ticks, in_graphs, "the controller's own code allocates in the tick");
     }
 
     #[test]

@@ -21,6 +21,12 @@ use crate::card::ModelCard;
 pub const KNOWN: &str = "x, y, z, vx, vy, vz (the tool); head_x, head_y, head_z, tail_x, tail_y, tail_z, vhead_x, \
                          vhead_y, vhead_z, vtail_x, vtail_y, vtail_z (a rod held by its head at the tool)";
 
+/// Every observable of a rod held by its head: positions, then velocities.
+pub const ROD_OBSERVABLES: [&str; 12] = [
+    "head_x", "head_y", "head_z", "tail_x", "tail_y", "tail_z", "vhead_x", "vhead_y", "vhead_z", "vtail_x", "vtail_y",
+    "vtail_z",
+];
+
 /// The rod's direction from head to tail in the tool-site frame, unless the daemon config
 /// says otherwise: along the site's z axis, which points down in the home pose.
 pub const DEFAULT_ROD_AXIS: [f64; 3] = [0.0, 0.0, 1.0];
@@ -376,15 +382,10 @@ pub(crate) mod tests {
         assert_eq!(err, ObserveError::Duplicate("x".into(), "head_x".into()));
     }
 
-    pub(crate) const ROD_NAMES: [&str; 12] = [
-        "head_x", "head_y", "head_z", "tail_x", "tail_y", "tail_z", "vhead_x", "vhead_y", "vhead_z", "vtail_x",
-        "vtail_y", "vtail_z",
-    ];
-
     #[test]
     fn a_rod_is_measured_from_the_tool_pose_and_its_turn() {
         let rod = Rod::new(0.35, [0.0, 0.0, 2.0]).unwrap();
-        let o = Observation::new(&names(&ROD_NAMES), &[0.0; 12], Some(rod)).unwrap();
+        let o = Observation::new(&names(&ROD_OBSERVABLES), &[0.0; 12], Some(rod)).unwrap();
         assert_eq!(o.velocity_of[9], Some(3), "vtail_x is the velocity of tail_x");
         // Tool at (1, 2, 3) turned a quarter about world x: the site's z (the rod) points along
         // −y; turning about x at 2 rad/s moves the tail along −z at 0.7 m/s.
@@ -400,7 +401,7 @@ pub(crate) mod tests {
 
     #[test]
     fn rods_need_both_points_a_length_and_rigid_data() {
-        let err = Observation::new(&names(&ROD_NAMES), &[0.0; 12], None).unwrap_err();
+        let err = Observation::new(&names(&ROD_OBSERVABLES), &[0.0; 12], None).unwrap_err();
         assert_eq!(err, ObserveError::NoRodLength);
         let rod = Rod::new(0.35, DEFAULT_ROD_AXIS).unwrap();
         let err = Observation::new(&names(&["head_x", "head_y", "tail_x", "tail_y", "tail_z"]), &[0.0; 5], Some(rod))
@@ -408,7 +409,7 @@ pub(crate) mod tests {
         assert_eq!(err, ObserveError::IncompleteRod("head_z"));
         assert!(Rod::new(0.0, DEFAULT_ROD_AXIS).is_err() && Rod::new(0.3, [0.0; 3]).is_err());
         // Data: two samples of a 0.35 m rod, then one 5 % longer.
-        let six = names(&ROD_NAMES[..6]);
+        let six = names(&ROD_OBSERVABLES[..6]);
         let mut rows = vec![0.0, 0.0, 0.0, 0.0, 0.0, -0.35, 1.0, 1.0, 1.0, 1.35, 1.0, 1.0];
         let l = rod_length(&six, &rows, "takes.csv").unwrap().unwrap();
         assert!((l - 0.35).abs() < 1e-12, "{l}");

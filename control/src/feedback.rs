@@ -19,7 +19,7 @@
 //! ones of a stall or a push; and weighted down by the residual's white noise
 //! ([`Gains::noise_weight`]), which force noise at the tool raises and a stall does not.
 
-use crate::latent::phase::Cycle;
+use isochron_model::latent::phase::Cycle;
 
 /// Feedback gains in continuous time (1/s): g · shape_i for latent i, so that a run-time change
 /// of g keeps the configured shape. The per-tick gain is k = 1 − e^{−g_i(ρ)Δt}, so behaviour does
@@ -122,34 +122,7 @@ impl Gains {
     }
 }
 
-/// Where the lag τ in use came from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[repr(u32)]
-pub enum LagSource {
-    /// No lag compensation (τ = 0, no bias): the paper's plain feedback.
-    #[default]
-    None = 0,
-    /// `[feedback] lag_s` by hand.
-    Config = 1,
-    /// Measured by a calibration on this robot.
-    Calibrated = 2,
-}
-
-impl LagSource {
-    /// The source a telemetry code names (None: an unknown code).
-    pub fn from_u32(v: u32) -> Option<Self> {
-        [Self::None, Self::Config, Self::Calibrated].into_iter().find(|s| *s as u32 == v)
-    }
-
-    /// The name shown by `isochronctl status`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::None => "none",
-            Self::Config => "config",
-            Self::Calibrated => "calibrated",
-        }
-    }
-}
+pub use ipc_types::LagSource;
 
 /// The lag compensation in use: τ and the bias subtracted from the residual.
 #[derive(Debug, Clone, PartialEq)]
@@ -361,7 +334,7 @@ pub enum Refusal {
         max_rad: f64,
     },
     /// The model's own cycle, decoded and encoded back, strays from its phase
-    /// ([`crate::PhaseAmplitudeModel::cycle_round_trip_rad`]): found when the policy is built,
+    /// ([`isochron_model::PhaseAmplitudeModel::cycle_round_trip_rad`]): found when the policy is built,
     /// with no robot and no noise involved, and final for that model.
     CycleRoundTrip {
         /// The round trip's swing, rad RMS.
@@ -448,23 +421,14 @@ pub enum CalibrationState {
 }
 
 impl CalibrationState {
-    /// The name of a telemetry code (see [`Self::code`]).
-    pub fn name_of_code(code: u32) -> &'static str {
-        match code {
-            1 => "running",
-            2 => "done",
-            3 => "refused",
-            _ => "not run",
-        }
-    }
-
-    /// The telemetry code: 0 idle, 1 running, 2 done, 3 refused.
-    pub fn code(&self) -> u32 {
+    /// What telemetry says of it.
+    pub fn status(&self) -> ipc_types::CalibrationStatus {
+        use ipc_types::CalibrationStatus as S;
         match self {
-            Self::Idle => 0,
-            Self::Running { .. } => 1,
-            Self::Done { .. } => 2,
-            Self::Refused(_) => 3,
+            Self::Idle => S::NotRun,
+            Self::Running { .. } => S::Running,
+            Self::Done { .. } => S::Done,
+            Self::Refused(_) => S::Refused,
         }
     }
 }
@@ -828,7 +792,7 @@ impl Calibration {
             return Err(Refusal::LagOutOfRange { max_s: self.cfg.max_lag_s });
         }
         // The parabola through the three costs about the minimum.
-        let frac = crate::run_metrics::parabola_min_offset(self.cost[j - 1], self.cost[j], self.cost[j + 1]);
+        let frac = isochron_model::run_metrics::parabola_min_offset(self.cost[j - 1], self.cost[j], self.cost[j + 1]);
         let tau = (j as f64 + frac) * self.dt;
         // The lagged latent is flow(z, −τ·speed): the latent ran at `speed`.
         let t = tau * self.speed;
