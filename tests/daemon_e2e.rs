@@ -222,6 +222,11 @@ fn realtime_loop_keeps_its_rate_and_stops_cleanly() {
     let targets = (state1.target_seq - state0.target_seq) as f64 / elapsed;
     assert!((45.0..=55.0).contains(&targets), "the servo took targets at {targets:.1} Hz");
     assert_eq!(last["faults"].as_u64(), Some(0), "no fault after start-up: {last}");
+    // The what-if below needs the feedback to have acted in the recording: the start-up
+    // calibration done (on a loaded machine it ends after the 6 s) and a second after it.
+    common::wait_for(|| status(&ns).filter(|v| v["calibration"] == "done"), Duration::from_secs(15))
+        .expect("the start-up calibration finishes");
+    std::thread::sleep(Duration::from_secs(1));
     // A hold brings the moving robot to rest; the recording below replays it too.
     let speed = |s: &ipc_types::RobotState| s.tool_vel.iter().map(|v| v * v).sum::<f64>().sqrt();
     let asked = Instant::now();

@@ -28,6 +28,7 @@ use ipc_types::{Lifecycle, RobotState, fault};
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3, Vector6};
 use ur5e::{DOF, JointVec, UR5E};
 
+use crate::lifecycle::{Hold, Motion, Pace, PolicySync};
 use crate::policy::{Policy, TickParams};
 use isochron_model::observe::{Observation, Rod, ToolState};
 
@@ -227,30 +228,6 @@ impl std::fmt::Display for StartRefusal {
     }
 }
 
-/// A hold's stop: the targets decelerate uniformly from `q0`, `qd0` to rest.
-#[derive(Debug, Clone, Copy)]
-struct Stop {
-    q0: [f64; DOF],
-    qd0: [f64; DOF],
-    /// Seconds since the hold began.
-    t: f64,
-}
-
-impl Stop {
-    /// The target `t` s into a stop of `span` s: q0 + qd0 (t − t²/2T), q̇0 (1 − t/T).
-    fn at(&self, span: f64) -> ([f64; DOF], [f64; DOF]) {
-        let t = self.t.min(span);
-        let (travel, speed) = if span > 0.0 { (t - t * t / (2.0 * span), 1.0 - t / span) } else { (0.0, 0.0) };
-        let mut q = self.q0;
-        let mut qd = [0.0; DOF];
-        for i in 0..DOF {
-            q[i] += self.qd0[i] * travel;
-            qd[i] = self.qd0[i] * speed;
-        }
-        (q, qd)
-    }
-}
-
 /// What one tick produced.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TickOutput {
@@ -358,40 +335,26 @@ pub struct Controller {
     orientation: UnitQuaternion<f64>,
     /// The last target sent, safe by construction.
     last: Option<([f64; DOF], [f64; DOF])>,
-    /// The policy was reset from a good state and has not seen a fault since.
-    synced: bool,
-    /// The robot reported a stop on the last state.
-    stopped: bool,
-    /// A motion ran since the policy last started from the robot, and only a reported stop or
-    /// a hold interrupted it: the next resync resumes it ([`Policy::resume`]).
-    resumable: bool,
-    /// Seconds since a reported stop ended, while the resume ramp runs.
-    resuming: Option<f64>,
+    /// How the policy stands to the robot.
+    sync: PolicySync,
+    /// The speed ramp after the robot was brought to rest.
+    pace: Pace,
     /// The newest state's sequence number.
     last_seq: Option<u64>,
     /// Seconds left of the hold after the states' sequence ran backwards.
     source_hold_s: f64,
     /// How the controller comes up and what a start accepts.
     lifecycle_cfg: LifecycleConfig,
-    lifecycle: Lifecycle,
-    /// A start asked for, decided on the next good state.
-    start_pending: bool,
+    /// Running, holding, or holding with a start asked for.
+    motion: Motion,
     /// The last start refused, until the driver takes it.
     start_refused: Option<StartRefusal>,
-    /// The current hold's stop (from the first held tick with a state).
-    stop: Option<Stop>,
-    /// The hold was asked of a running motion: where its stop comes to rest is a pose a
-    /// start accepts (the controller brought the robot there).
-    hold_from_motion: bool,
-    held_at: Option<[f64; DOF]>,
     /// While holding, the distance from the nearest accepted start pose on the last tick (rad;
     /// −1 without a state), and its joint.
     start_distance_rad: f64,
     start_joint: usize,
     /// The last state's `state_flags` (0 without one).
     state_flags: u32,
-    /// The policy has ticked since it was set: its phase is a reading, not its initial value.
-    policy_ran: bool,
     /// The hand-over from the robot to the policy's motion after a restart at rest.
     blend: StartBlend,
     x: Vec<f64>,
@@ -409,23 +372,16 @@ impl Controller {
             limits,
             orientation,
             last: None,
-            synced: false,
-            stopped: false,
-            resumable: false,
-            resuming: None,
+            sync: PolicySync::Fresh,
+            pace: Pace::Full,
             last_seq: None,
             source_hold_s: 0.0,
             lifecycle_cfg: LifecycleConfig { initial: Lifecycle::Running, ..Default::default() },
-            lifecycle: Lifecycle::Running,
-            start_pending: false,
+            motion: Motion::Running,
             start_refused: None,
-            stop: None,
-            hold_from_motion: false,
-            held_at: None,
             start_distance_rad: -1.0,
             start_joint: 0,
             state_flags: 0,
-            policy_ran: false,
             blend: StartBlend::over(n),
             x: vec![0.0; n],
             x_des: vec![0.0; n],
@@ -435,8 +391,7 @@ impl Controller {
     /// The controller with this lifecycle: it comes up holding, or (`initial = running`) starts
     /// on the first good state near the start pose. [`Self::new`] alone runs at once.
     pub fn with_lifecycle(mut self, cfg: LifecycleConfig) -> Self {
-        self.lifecycle = Lifecycle::Holding;
-        self.start_pending = cfg.initial == Lifecycle::Running;
+        self.motion = Motion::at_start_up(cfg.initial);
         self.lifecycle_cfg = cfg;
         self
     }
@@ -454,13 +409,13 @@ impl Controller {
 
     /// Holding or running.
     pub fn lifecycle(&self) -> Lifecycle {
-        self.lifecycle
+        self.motion.lifecycle()
     }
 
     /// While holding, how far the measured joints were from the nearest pose a start accepts on
     /// the last tick (rad, largest over the joints); −1 while running or without a state.
     pub fn start_distance_rad(&self) -> f64 {
-        if self.lifecycle == Lifecycle::Holding { self.start_distance_rad } else { -1.0 }
+        if self.motion.is_running() { -1.0 } else { self.start_distance_rad }
     }
 
     /// The joint of [`Self::start_distance_rad`] (0 = base … 5 = wrist 3).
@@ -482,29 +437,22 @@ impl Controller {
     /// The policy's first phase (rad, unwrapped), or None before the policy first ran: until
     /// then it holds its initial value, which no robot was read for.
     pub fn phase(&self) -> Option<f64> {
-        self.policy_ran.then(|| self.policy.phase())
+        self.sync.has_run().then(|| self.policy.phase())
     }
 
     /// Asks for the motion to start on the next good state (decided there against the start
     /// pose; a refusal is kept for [`Self::take_start_refusal`]).
     pub fn request_start(&mut self) -> Result<(), &'static str> {
-        if self.lifecycle == Lifecycle::Running {
-            return Err("the motion is already running");
-        }
-        self.start_pending = true;
+        self.motion = self.motion.ask_start()?;
         Ok(())
     }
 
     /// Brings the robot to rest where it is and holds it there (a start pending is dropped).
     pub fn request_hold(&mut self) {
-        self.start_pending = false;
-        if self.lifecycle == Lifecycle::Running {
-            self.lifecycle = Lifecycle::Holding;
-            self.stop = None;
-            self.hold_from_motion = true;
-            self.held_at = None;
+        if self.motion.is_running() {
             self.start_distance_rad = -1.0;
         }
+        self.motion = self.motion.hold_here();
     }
 
     /// The last start refused since the previous call, if any.
@@ -518,7 +466,7 @@ impl Controller {
             (0..DOF).map(|i| ((q[i] - p[i]).abs(), i)).fold((0.0, 0), |a, b| if b.0 > a.0 { b } else { a })
         };
         let mut d = from(&self.lifecycle_cfg.start_pose);
-        if let Some(h) = &self.held_at {
+        if let Some(h) = self.motion.hold().and_then(Hold::rest_pose) {
             let e = from(h);
             if e.0 < d.0 {
                 d = e;
@@ -532,20 +480,14 @@ impl Controller {
     fn held(&mut self, s: &RobotState, dt: f64) -> TickOutput {
         // The start resumes like the end of a reported stop: from where the motion stopped
         // while the robot is still there, its speed ramped.
-        self.synced = false;
-        self.stopped = true;
+        self.sync = self.sync.pause();
+        self.pace = self.pace.rest();
         let vmax = self.limits.max_joint_speed;
         // From the robot's own joints and speeds, so the targets continue its motion without a
         // step, and the servo's lag behind the last target does not carry the robot on.
-        let stop = *self.stop.get_or_insert_with(|| Stop { q0: s.q, qd0: s.qd.map(|v| v.clamp(-vmax, vmax)), t: 0.0 });
         let span = self.lifecycle_cfg.stop_s;
-        if std::mem::take(&mut self.hold_from_motion) {
-            self.held_at = Some(Stop { t: span, ..stop }.at(span).0);
-        }
-        let (mut q, qd) = stop.at(span);
-        if let Some(st) = self.stop.as_mut() {
-            st.t += dt;
-        }
+        let Some(hold) = self.motion.hold_mut() else { unreachable!("a held tick runs only while holding") };
+        let (mut q, qd) = hold.tick(s.q, s.qd.map(|v| v.clamp(-vmax, vmax)), span, dt);
         for (v, j) in q.iter_mut().zip(&UR5E.joints) {
             *v = v.clamp(j.range.0, j.range.1);
         }
@@ -579,15 +521,13 @@ impl Controller {
     /// Replaces the policy; the next good state re-initialises it from the robot.
     pub fn set_policy(&mut self, policy: Box<dyn Policy>) {
         self.policy = policy;
-        self.policy_ran = false;
-        self.restart_from_robot();
+        self.sync = PolicySync::Fresh;
     }
 
     /// The next good state starts the policy afresh from the robot, z = h(x): after a fault, a
     /// new policy or a changed state source there is no motion to resume.
     fn restart_from_robot(&mut self) {
-        self.synced = false;
-        self.resumable = false;
+        self.sync = self.sync.lose();
     }
 
     fn in_range(q: &[f64; DOF]) -> bool {
@@ -710,10 +650,12 @@ impl Controller {
         // without a result (the last good lag is kept).
         let cut = state.is_some_and(|s| s.flags & ipc_types::state_flags::CONTROL_CUT != 0);
         if cut
-            || self.lifecycle == Lifecycle::Holding
+            || !self.motion.is_running()
             || out.faults & (fault::STALE_STATE | fault::BAD_STATE | fault::ROBOT_STOPPED | fault::STATE_SOURCE) != 0
         {
-            self.policy.interrupt_calibration();
+            if let Some(f) = self.policy.feedback_mut() {
+                f.interrupt_calibration();
+            }
         }
         out
     }
@@ -731,9 +673,9 @@ impl Controller {
             Ok(s) => s,
             Err(held) => return held,
         };
-        if self.lifecycle == Lifecycle::Holding {
+        if !self.motion.is_running() {
             self.start_if_asked(&s);
-            if self.lifecycle == Lifecycle::Holding {
+            if !self.motion.is_running() {
                 return self.held(&s, dt);
             }
         }
@@ -764,7 +706,7 @@ impl Controller {
             self.restart_from_robot();
             return Err(self.hold(Some(s), fault::BAD_STATE));
         }
-        if self.lifecycle == Lifecycle::Holding {
+        if !self.motion.is_running() {
             // Shown while holding whatever the robot reports (a stopped robot too).
             (self.start_distance_rad, self.start_joint) = self.distance_to_start(&s.q);
         }
@@ -780,16 +722,16 @@ impl Controller {
             self.source_hold_s -= dt;
             self.restart_from_robot();
             self.last = None;
-            self.stopped = true;
+            self.pace = self.pace.rest();
             return Err(self.hold(Some(s), fault::STATE_SOURCE));
         }
         if s.flags & ipc_types::state_flags::STOPPED != 0 {
             // A stop the robot reports lasts until someone resumes it: hold where it is (not a
             // target from before), and resume from where the motion stopped when it ends. A
             // latent kept running with the feedback would resume ahead of the robot.
-            self.synced = false;
+            self.sync = self.sync.pause();
             self.last = None;
-            self.stopped = true;
+            self.pace = self.pace.rest();
             return Err(self.hold(Some(s), fault::ROBOT_STOPPED));
         }
         Ok(*s)
@@ -798,38 +740,31 @@ impl Controller {
     /// While holding: a start asked for is taken if the robot is near enough to the start
     /// pose, else refused with the joint that is not.
     fn start_if_asked(&mut self, s: &RobotState) {
-        if !std::mem::take(&mut self.start_pending) {
+        if !matches!(self.motion, Motion::StartAsked(_)) {
             return;
         }
         let (distance_rad, joint) = self.distance_to_start(&s.q);
         let max_rad = self.lifecycle_cfg.max_start_distance_rad;
-        if distance_rad <= max_rad {
-            self.lifecycle = Lifecycle::Running;
-            self.stop = None;
-            self.held_at = None;
-        } else {
+        let near = distance_rad <= max_rad;
+        if !near {
             self.start_refused = Some(StartRefusal { distance_rad, joint, max_rad });
         }
+        self.motion = self.motion.decide_start(near);
     }
 
     /// The operator's settings, with the speed ramped after a stop: from dt/ramp to the
     /// operator's (never 0, which the velocity observables divide by).
     /// Also whether the ramp began on this tick: a restart at rest.
     fn resume_ramp(&mut self, p: &TickParams, dt: f64) -> (TickParams, bool) {
-        let began = std::mem::take(&mut self.stopped) && self.limits.resume_ramp_s > 0.0;
-        if began {
-            self.resuming = Some(0.0);
-        }
+        let (pace, ramp, began) = self.pace.tick(self.limits.resume_ramp_s, dt);
+        self.pace = pace;
         let mut params = *p;
-        if let Some(t) = self.resuming {
-            let t = t + dt;
-            let ramp = (t / self.limits.resume_ramp_s).min(1.0);
+        if let Some(ramp) = ramp {
             params.speed *= ramp;
             // Open loop while the robot gets going: the encoder misreads a slow tool, and the
             // feedback on that reading turned one of twenty restarts back 2.4 rad, 36 mm off
             // the path (`closed_loop::tests::a_protective_stop_…`).
             params.feedback = false;
-            self.resuming = (ramp < 1.0).then_some(t);
         }
         (params, began)
     }
@@ -859,12 +794,12 @@ impl Controller {
             self.restart_from_robot();
             return Err(self.hold(Some(s), fault::BAD_STATE));
         }
-        let restarted = !self.synced;
+        let restarted = self.sync.needs_start();
         if restarted {
             // First good state, or the first after a fault: z = h(x), no jump. After a reported
             // stop or a hold, the motion goes on from where it stopped if the robot is still there;
             // a first start at rest goes on from the cycle's point where the robot rests.
-            let started = if std::mem::take(&mut self.resumable) {
+            let started = if self.sync == PolicySync::Paused {
                 self.policy.resume(&self.x, operator).map(|_| ())
             } else if at_rest {
                 self.policy.start_at_rest(&self.x, operator).map(|_| ())
@@ -872,11 +807,11 @@ impl Controller {
                 self.policy.reset(&self.x)
             };
             if started.is_err() {
+                self.restart_from_robot();
                 return Err(self.hold(Some(s), fault::BAD_STATE));
             }
             // Move on from where the robot is, not from a target held while it was away.
             self.last = None;
-            self.synced = true;
             self.blend.end();
         }
         let t_policy = ipc_types::clock::now_ns();
@@ -893,8 +828,7 @@ impl Controller {
             self.blend.begin(&self.obs, &self.x, &self.x_des, orientation, span);
         }
         self.blend.apply(&self.obs, &mut self.x_des, dt);
-        self.resumable = true;
-        self.policy_ran = true;
+        self.sync = self.sync.ran();
         let t_ik = ipc_types::clock::now_ns();
         let (encode, decode) = self.policy.graph_ns();
         Ok([encode, (t_ik - t_policy).saturating_sub(encode + decode), decode, 0])

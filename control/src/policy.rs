@@ -88,28 +88,31 @@ pub trait Policy: Send {
     fn graph_ns(&self) -> (u64, u64) {
         (0, 0)
     }
-    /// New feedback gains, shape and schedule (policies without feedback ignore them).
-    fn set_gains(&mut self, _gains: Gains) -> Result<(), &'static str> {
-        Err("this policy has no feedback")
-    }
-    /// A new full gain g (1/s) that keeps the configured shape, φ_ff and schedule.
-    fn set_gain(&mut self, _g: f64) -> Result<(), &'static str> {
-        Err("this policy has no feedback")
-    }
-    /// A lag set by hand (SIGHUP with `lag_s`).
-    fn set_lag(&mut self, _lag: Lag) -> Result<(), &'static str> {
-        Err("this policy has no feedback")
-    }
-    /// Starts measuring the lag (feedback held off meanwhile).
-    fn calibrate(&mut self) -> Result<(), &'static str> {
-        Err("this policy has no feedback to calibrate")
-    }
-    /// A fault or a control cut: a running calibration ends without a result.
-    fn interrupt_calibration(&mut self) {}
-    /// What the feedback is doing (None: the policy has none).
-    fn feedback(&self) -> Option<FeedbackStatus> {
+    /// Its interactive feedback (None: a policy without one, as the DMP).
+    fn feedback(&self) -> Option<&dyn Feedback> {
         None
     }
+    /// Its interactive feedback, for the operator's changes.
+    fn feedback_mut(&mut self) -> Option<&mut dyn Feedback> {
+        None
+    }
+}
+
+/// The interactive feedback of a policy that couples its latent to the robot: its gains, its
+/// lag and the lag's calibration.
+pub trait Feedback {
+    /// New feedback gains, shape and schedule.
+    fn set_gains(&mut self, gains: Gains) -> Result<(), &'static str>;
+    /// A new full gain g (1/s) that keeps the configured shape, φ_ff and schedule.
+    fn set_gain(&mut self, g: f64) -> Result<(), &'static str>;
+    /// A lag set by hand (SIGHUP with `lag_s`).
+    fn set_lag(&mut self, lag: Lag) -> Result<(), &'static str>;
+    /// Starts measuring the lag (feedback held off meanwhile).
+    fn calibrate(&mut self) -> Result<(), &'static str>;
+    /// A fault or a control cut: a running calibration ends without a result.
+    fn interrupt_calibration(&mut self);
+    /// What the feedback is doing.
+    fn status(&self) -> FeedbackStatus;
 }
 
 /// A calibration of `model`'s flow; the demonstrated motion's RMS size comes from the card's
@@ -634,6 +637,16 @@ impl Policy for PhaseAmplitudePolicy {
         self.graph_ns
     }
 
+    fn feedback(&self) -> Option<&dyn Feedback> {
+        Some(self)
+    }
+
+    fn feedback_mut(&mut self) -> Option<&mut dyn Feedback> {
+        Some(self)
+    }
+}
+
+impl Feedback for PhaseAmplitudePolicy {
     fn set_gains(&mut self, gains: Gains) -> Result<(), &'static str> {
         if gains.shape.len() != self.z.len() || gains.phi_ff.len() != self.model.card().phases {
             return Err("the new gains do not fit this model's latent (shape or φ_ff of another size)");
@@ -686,8 +699,8 @@ impl Policy for PhaseAmplitudePolicy {
         }
     }
 
-    fn feedback(&self) -> Option<FeedbackStatus> {
-        Some(FeedbackStatus {
+    fn status(&self) -> FeedbackStatus {
+        FeedbackStatus {
             gain: self.gains.g,
             schedule: self.schedule,
             lag: self.lag.tau,
@@ -695,7 +708,7 @@ impl Policy for PhaseAmplitudePolicy {
             phase_bias: self.lag.bias[0],
             phase_residual: self.residual[0],
             calibration: self.calibration.state,
-        })
+        }
     }
 }
 

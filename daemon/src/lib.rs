@@ -221,24 +221,24 @@ pub struct Applied {
 impl Step {
     /// Applies `u` before the next tick.
     pub fn apply(&mut self, u: Update) -> Applied {
-        let policy = self.controller.policy_mut();
+        let feedback = self.controller.policy_mut().feedback_mut().ok_or("this policy has no feedback");
         let (flags, result) = match u {
             Update::Params(p) => {
                 self.params = p;
                 (0, Ok(()))
             }
-            Update::Gains(g) => (tick_flags::RELOADED, policy.set_gains(g)),
-            Update::Gain(g) => (0, policy.set_gain(g)),
+            Update::Gains(g) => (tick_flags::RELOADED, feedback.and_then(|f| f.set_gains(g))),
+            Update::Gain(g) => (0, feedback.and_then(|f| f.set_gain(g))),
             Update::FeedbackOn { params, gain } => {
-                let r = policy.set_gain(gain);
+                let r = feedback.and_then(|f| f.set_gain(gain));
                 if r.is_ok() {
                     self.params = params;
                 }
                 (0, r)
             }
-            Update::Lag(l) => (tick_flags::RELOADED, policy.set_lag(l)),
+            Update::Lag(l) => (tick_flags::RELOADED, feedback.and_then(|f| f.set_lag(l))),
             // Flagged even when refused: a replay redoes the request and meets the same refusal.
-            Update::Calibrate => (tick_flags::CALIBRATE, policy.calibrate()),
+            Update::Calibrate => (tick_flags::CALIBRATE, feedback.and_then(|f| f.calibrate())),
             Update::Limits(l) => (tick_flags::RELOADED, self.controller.set_limits(l)),
             // A recording's HOLDING flag redoes both.
             Update::Start => (0, self.controller.request_start()),
@@ -547,7 +547,7 @@ impl Loop {
             send(events, Event::Faults { now: out.faults, before: c.faults_before });
             c.faults_before = out.faults;
         }
-        let Some(f) = self.step.controller.policy().feedback() else { return false };
+        let Some(f) = self.step.controller.policy().feedback().map(|f| f.status()) else { return false };
         if f.calibration == c.calibration {
             return false;
         }
@@ -646,7 +646,7 @@ impl Loop {
             phases: policy.phases() as u32,
             speed: self.step.params.speed,
             scale: self.step.params.scale,
-            gain: policy.feedback().map(|f| f.gain).unwrap_or(0.0),
+            gain: policy.feedback().map(|f| f.status().gain).unwrap_or(0.0),
             stage_ns,
             ..Default::default()
         };
@@ -666,7 +666,7 @@ impl Loop {
     }
 
     fn telemetry(&self, stats: &LoopStats, faults: u32) -> Telemetry {
-        let fb = self.step.controller.policy().feedback();
+        let fb = self.step.controller.policy().feedback().map(|f| f.status());
         let mut t = Telemetry {
             version: ipc_types::VERSION,
             faults,

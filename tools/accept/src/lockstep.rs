@@ -170,6 +170,7 @@ pub fn run_controller(controller: Controller, q0: JointVec, c: &Conditions, samp
                 .controller
                 .policy()
                 .feedback()
+                .map(|f| f.status())
                 .is_some_and(|f| matches!(f.calibration, isochron_control::feedback::CalibrationState::Refused(_)));
             if now_refused && !refused {
                 trace.calibrations_refused += 1;
@@ -199,7 +200,7 @@ pub fn run_controller(controller: Controller, q0: JointVec, c: &Conditions, samp
         }
         sim.step();
     }
-    trace.calibration = tick.controller.policy().feedback().map(|f| f.calibration.to_string());
+    trace.calibration = tick.controller.policy().feedback().map(|f| f.status().calibration.to_string());
     Ok(trace)
 }
 

@@ -221,7 +221,7 @@ pub fn replay(rec: &Recording, opts: &ReplayOptions) -> Result<ReplayReport> {
         // recorded settings, the gain where it changed, a calibration where one was asked for.
         let params = TickParams { speed: r.speed, scale: r.scale, feedback: r.flags & tick_flags::FEEDBACK_ON != 0 };
         step.apply(Update::Params(params));
-        let gain_now = step.controller.policy().feedback().map(|f| f.gain);
+        let gain_now = step.controller.policy().feedback().map(|f| f.status().gain);
         if opts.gain.is_none() && gain_now.is_some_and(|g| g != r.gain) {
             step.apply(Update::Gain(r.gain));
         }

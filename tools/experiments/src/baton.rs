@@ -505,7 +505,7 @@ impl Policy for FedByMarker {
     fn kind(&self) -> ipc_types::PolicyKind {
         self.inner.kind()
     }
-    fn feedback(&self) -> Option<isochron_control::policy::FeedbackStatus> {
+    fn feedback(&self) -> Option<&dyn isochron_control::policy::Feedback> {
         self.inner.feedback()
     }
 }
