@@ -1,5 +1,6 @@
-//! The controller's tick (encode + flow + feedback + decode + IK + limits) on a recorded
-//! robot state, for the shipped lemniscate model (hidden 128) and a hidden-512 model exported
+//! The controller's tick (encode + flow + feedback + decode + IK + limits), built from the
+//! shipped daemon config as isochrond builds it (its feedback with a lag by hand, so that no
+//! calibration window holds the feedback off), on a synthetic robot state about the start pose, for the shipped lemniscate model (hidden 128) and a hidden-512 model exported
 //! by the trainer; p50/p99 from an HDR histogram over 20 000 back-to-back ticks each.
 //!
 //! Then the live pattern of the 50 Hz loop: 1 000 ticks on absolute 20 ms deadlines, each
@@ -10,22 +11,37 @@
 
 use std::time::Instant;
 
-use ipc_types::RobotState;
-use isochron_control::controller::{Controller, Limits, home_orientation};
-use isochron_control::policy::{Gains, PhaseAmplitudePolicy, TickParams};
-use isochron_model::PhaseAmplitudeModel;
-use isochron_model::observe::Observation;
+use std::path::{Path, PathBuf};
+
+use ipc_types::{Lifecycle, RobotState};
+use isochron_control::controller::Controller;
+use isochron_control::policy::TickParams;
+use isochron_runtime::config::DaemonConfig;
 use isochron_train::{Problem, TrainConfig, artifact, train};
 
-fn controller(model: PhaseAmplitudeModel) -> Controller {
-    let card = model.card().clone();
-    let obs = Observation::for_card(&card, isochron_model::observe::DEFAULT_ROD_AXIS).unwrap();
-    let policy = PhaseAmplitudePolicy::new(model, obs.clone(), Gains::uniform(1.5, card.latent_dim, card.phases));
-    Controller::new(Box::new(policy), obs, Limits::default(), home_orientation())
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
 }
 
-fn state(t: f64) -> RobotState {
-    let mut q = ur5e::JointVec::from(ur5e::HOME);
+/// The shipped daemon config, running the model in `model_dir` from the first state.
+fn config(model_dir: PathBuf) -> DaemonConfig {
+    let mut cfg = DaemonConfig::load(&root().join("config/isochrond.toml")).expect("the shipped daemon config");
+    cfg.model = model_dir;
+    cfg.feedback.lag_s = Some(0.2);
+    cfg.lifecycle.initial = Lifecycle::Running;
+    cfg
+}
+
+/// The controller isochrond builds from that config, and the operator's settings it starts with.
+fn controller(model_dir: PathBuf) -> (Controller, TickParams, [f64; 6]) {
+    let cfg = config(model_dir);
+    let (c, _) = cfg.build_controller().expect("the controller builds");
+    (c, cfg.initial_params(), cfg.lifecycle.start_pose)
+}
+
+/// The robot about the start pose, `t` s into a slow swing of the base joint.
+fn state(start: &[f64; 6], t: f64) -> RobotState {
+    let mut q = ur5e::JointVec::from(*start);
     q[0] += 0.1 * (1.2566 * t).sin();
     let p = ur5e::tool_pose(&q).translation.vector;
     RobotState {
@@ -37,15 +53,15 @@ fn state(t: f64) -> RobotState {
     }
 }
 
-fn measure(name: &str, model: PhaseAmplitudeModel) {
-    let mut c = controller(model);
-    let p = TickParams::default();
+fn measure(name: &str, model_dir: PathBuf) {
+    let (mut c, p, start) = controller(model_dir);
     for k in 0..500 {
-        c.tick(Some(&state(k as f64 * 0.02)), 0.0, 0.02, &p);
+        c.tick(Some(&state(&start, k as f64 * 0.02)), 0.0, 0.02, &p);
     }
+    assert_eq!(c.lifecycle(), Lifecycle::Running, "the bench times a running motion");
     let mut h = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000, 3).unwrap();
     for k in 0..20_000 {
-        let s = state(k as f64 * 0.02);
+        let s = state(&start, k as f64 * 0.02);
         let t0 = Instant::now();
         std::hint::black_box(c.tick(Some(&s), 0.0, 0.02, &p));
         h.saturating_record(t0.elapsed().as_nanos() as u64 / 100);
@@ -60,10 +76,9 @@ fn measure(name: &str, model: PhaseAmplitudeModel) {
     );
 }
 
-fn measure_live(name: &str, model: PhaseAmplitudeModel) {
+fn measure_live(name: &str, model_dir: PathBuf) {
     use ipc_types::clock;
-    let mut c = controller(model);
-    let p = TickParams::default();
+    let (mut c, p, start) = controller(model_dir);
     let node = ipc_types::ports::Node::in_namespace(&format!("tick-bench-{}", std::process::id()), "bench").unwrap();
     let channel = node.pd_target().unwrap();
     let (targets, _subscriber) = (channel.sender().unwrap(), channel.receiver().unwrap());
@@ -73,7 +88,7 @@ fn measure_live(name: &str, model: PhaseAmplitudeModel) {
     for k in 0..1_050u64 {
         next += 20_000_000;
         clock::sleep_until(next);
-        let s = state(k as f64 * 0.02);
+        let s = state(&start, k as f64 * 0.02);
         let t0 = clock::now_ns();
         let out = c.tick(Some(&s), 0.0, 0.02, &p);
         let t1 = clock::now_ns();
@@ -98,17 +113,18 @@ fn measure_live(name: &str, model: PhaseAmplitudeModel) {
 }
 
 fn main() {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let root = root();
     // cargo runs benches with --bench; under `cargo test` (no --bench) do a short smoke run.
     let full = std::env::args().any(|a| a == "--bench");
-    let lem = PhaseAmplitudeModel::load(&root.join("models/lemniscate")).expect("shipped model");
+    let lem = root.join("models/lemniscate");
     if !full {
-        let mut c = controller(lem);
-        c.tick(Some(&state(0.0)), 0.0, 0.02, &TickParams::default());
+        let (mut c, p, start) = controller(lem);
+        let out = c.tick(Some(&state(&start, 0.0)), 0.0, 0.02, &p);
+        assert!(out.send && c.lifecycle() == Lifecycle::Running, "{out:?}");
         return;
     }
-    measure("lemniscate hidden 128", lem);
-    measure_live("lemniscate hidden 128", PhaseAmplitudeModel::load(&root.join("models/lemniscate")).unwrap());
+    measure("lemniscate hidden 128", lem.clone());
+    measure_live("lemniscate hidden 128", lem);
     // A hidden-512 network of the same shape (observables, M = 32), exported by the trainer.
     let (mut cfg, text) = TrainConfig::load(&root.join("config/train/lemniscate.toml")).unwrap();
     cfg.model.hidden = vec![512, 512];
@@ -116,6 +132,6 @@ fn main() {
     let trained = train::train(&pb, 0, 1, |_| {}, |_| {}, |_| {});
     let dir = std::env::temp_dir().join(format!("isochron-tick-bench-{}", std::process::id()));
     artifact::write(&dir, &pb, &trained, f64::NAN).unwrap();
-    measure("hidden 512", PhaseAmplitudeModel::load(&dir).unwrap());
+    measure("hidden 512", dir.clone());
     std::fs::remove_dir_all(dir).ok();
 }

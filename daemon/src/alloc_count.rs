@@ -13,6 +13,7 @@ thread_local! {
 }
 
 fn tally() {
+    // Fails only while the thread's locals are torn down: nothing is being counted then.
     let _ = COUNT.try_with(|c| {
         if let Some(n) = c.get() {
             c.set(Some(n + 1));

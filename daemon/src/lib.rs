@@ -134,8 +134,8 @@ pub struct Watchdog {
 pub enum Update {
     /// Speed, scale, feedback on/off.
     Params(TickParams),
-    /// The whole feedback shape (SIGHUP).
-    Gains(Gains),
+    /// A SIGHUP's reload of the gains, the lag and the limits, applied together.
+    Reload(Reload),
     /// A new full gain g that keeps the shape.
     Gain(f64),
     /// Feedback on with a new full gain, together (`isochronctl feedback on --gain`).
@@ -145,17 +145,48 @@ pub enum Update {
         /// The full gain g (1/s).
         gain: f64,
     },
-    /// A lag set by hand (SIGHUP with `lag_s`).
-    Lag(Lag),
     /// Measure the lag now.
     Calibrate,
-    /// New limits (SIGHUP).
-    Limits(Limits),
     /// Start the motion (`isochronctl start`): decided against the start pose on the next good
     /// state.
     Start,
     /// Bring the robot to rest and hold it (`isochronctl hold`).
     Hold,
+}
+
+/// What a SIGHUP reloads from the config file: what the loop can change while it runs (the
+/// model, the rate and the ports need a restart).
+#[derive(Debug, Clone)]
+pub struct Reload {
+    /// The whole feedback shape.
+    pub gains: Gains,
+    /// A lag set by hand (`lag_s`); None keeps the lag in use (a calibrated one, say).
+    pub lag: Option<Lag>,
+    /// The limits.
+    pub limits: Limits,
+}
+
+/// What a [`Reload`] applied: each part's refusal, if the controller refused it (that part then
+/// stays as it was; the others are applied).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Reloaded {
+    /// The full gain g reloaded, 1/s.
+    pub gain: f64,
+    /// The lag τ reloaded, s (None: none in the file, the lag in use kept).
+    pub lag_s: Option<f64>,
+    /// Why the gains were refused.
+    pub gains_refused: Option<&'static str>,
+    /// Why the lag was refused.
+    pub lag_refused: Option<&'static str>,
+    /// Why the limits were refused.
+    pub limits_refused: Option<&'static str>,
+}
+
+impl Reloaded {
+    /// The first refusal, if any part was refused.
+    pub fn refused(&self) -> Option<&'static str> {
+        self.limits_refused.or(self.gains_refused).or(self.lag_refused)
+    }
 }
 
 /// What the loop tells the side thread (formatted there, not here).
@@ -184,6 +215,8 @@ pub enum Event {
     PortFailed(&'static str),
     /// The policy refused an update the side thread had accepted (why).
     UpdateRefused(&'static str),
+    /// A SIGHUP's reload reached the loop: what it applied.
+    Reloaded(Reloaded),
     /// A start was refused on the robot's state (the controller holds on).
     StartRefused(StartRefusal),
     /// The controller started or began to hold.
@@ -208,14 +241,18 @@ pub struct Step {
     pub params: TickParams,
 }
 
-/// What applying an [`Update`] did.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// What applying an [`Update`] did: a refusal is the operator's to hear (the daemon logs it,
+/// a replay counts it), so it must not be dropped.
+#[must_use = "an update may be refused; say so"]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Applied {
     /// The [`tick_flags`] a recording needs to redo it beyond the params it records
     /// (`RELOADED`, `CALIBRATE`).
     pub flags: u32,
-    /// The policy's refusal, if it refused (the settings stay as they were).
+    /// The refusal, if refused (the settings stay as they were; of a reload, its first).
     pub refused: Option<&'static str>,
+    /// Of a reload, what it applied part by part.
+    pub reloaded: Option<Reloaded>,
 }
 
 impl Step {
@@ -227,7 +264,22 @@ impl Step {
                 self.params = p;
                 (0, Ok(()))
             }
-            Update::Gains(g) => (tick_flags::RELOADED, feedback.and_then(|f| f.set_gains(g))),
+            Update::Reload(r) => {
+                let gain = r.gains.g;
+                let gains_refused = feedback.and_then(|f| f.set_gains(r.gains)).err();
+                let lag_s = r.lag.as_ref().map(|l| l.tau);
+                let lag_refused = r.lag.and_then(|l| {
+                    self.controller
+                        .policy_mut()
+                        .feedback_mut()
+                        .ok_or("this policy has no feedback")
+                        .and_then(|f| f.set_lag(l))
+                        .err()
+                });
+                let limits_refused = self.controller.set_limits(r.limits).err();
+                let reloaded = Reloaded { gain, lag_s, gains_refused, lag_refused, limits_refused };
+                return Applied { flags: tick_flags::RELOADED, refused: reloaded.refused(), reloaded: Some(reloaded) };
+            }
             Update::Gain(g) => (0, feedback.and_then(|f| f.set_gain(g))),
             Update::FeedbackOn { params, gain } => {
                 let r = feedback.and_then(|f| f.set_gain(gain));
@@ -236,10 +288,8 @@ impl Step {
                 }
                 (0, r)
             }
-            Update::Lag(l) => (tick_flags::RELOADED, feedback.and_then(|f| f.set_lag(l))),
             // Flagged even when refused: a replay redoes the request and meets the same refusal.
             Update::Calibrate => (tick_flags::CALIBRATE, feedback.and_then(|f| f.calibrate())),
-            Update::Limits(l) => (tick_flags::RELOADED, self.controller.set_limits(l)),
             // A recording's HOLDING flag redoes both.
             Update::Start => (0, self.controller.request_start()),
             Update::Hold => {
@@ -247,7 +297,7 @@ impl Step {
                 (0, Ok(()))
             }
         };
-        Applied { flags, refused: result.err() }
+        Applied { flags, refused: result.err(), reloaded: None }
     }
 
     /// One tick on `state`, received `age_s` ago, advancing by `dt`.
@@ -476,7 +526,9 @@ impl Loop {
             updated = true;
             let applied = self.step.apply(u);
             flags |= applied.flags;
-            if let Some(why) = applied.refused {
+            if let Some(r) = applied.reloaded {
+                send(events, Event::Reloaded(r));
+            } else if let Some(why) = applied.refused {
                 send(events, Event::UpdateRefused(why));
             }
         }

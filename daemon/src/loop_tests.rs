@@ -279,7 +279,9 @@ fn updates_apply_before_the_tick_and_show_in_the_next_telemetry() {
     let p = TickParams { speed: 0.5, scale: 1.2, feedback: false };
     let mut limits = Limits::default();
     limits.stale_after_s = 0.5;
-    let r = run(&world, Mode::Realtime, &[Update::Params(p), Update::Limits(limits)], None);
+    let gains = isochron_control::feedback::Gains::uniform(1.0, 3, 1);
+    let r =
+        run(&world, Mode::Realtime, &[Update::Params(p), Update::Reload(Reload { gains, lag: None, limits })], None);
     let Some(Event::Telemetry(t)) = r.events.iter().find(|e| matches!(e, Event::Telemetry(_))) else {
         panic!("no telemetry after an update: {:?}", r.events)
     };
@@ -360,17 +362,24 @@ fn a_calibration_request_is_flagged_on_the_tick_it_was_applied() {
 }
 
 #[test]
-fn an_update_out_of_range_is_refused_and_changes_nothing() {
+fn a_reload_reports_each_part_it_applied_and_each_it_refused() {
     let mut step = Step { controller: controller(), params: TickParams::default() };
-    let bad = Limits { max_target_lead_rad: 5.0, ..Limits::default() };
-    let applied = step.apply(Update::Limits(bad));
-    assert_eq!(applied.refused, Some("the new [limits] are out of range; keeping the old"));
-    assert_eq!(step.controller.limits, Limits::default());
-    let good = Limits { max_target_lead_rad: 0.2, ..Limits::default() };
-    assert_eq!(step.apply(Update::Limits(good.clone())).refused, None);
-    assert_eq!(step.controller.limits, good);
-    // A policy without feedback refuses gains and a lag instead of dropping them.
     let gains = isochron_control::feedback::Gains::uniform(1.0, 3, 1);
-    assert!(step.apply(Update::Gains(gains)).refused.is_some());
+    let lag = Some(isochron_control::feedback::Lag::by_hand(0.2, 3));
+    let bad = Limits { max_target_lead_rad: 5.0, ..Limits::default() };
+    let applied = step.apply(Update::Reload(Reload { gains: gains.clone(), lag: lag.clone(), limits: bad }));
+    let r = applied.reloaded.expect("a reload reports what it applied");
+    assert_eq!(r.limits_refused, Some("the new [limits] are out of range; keeping the old"));
+    assert_eq!(step.controller.limits, Limits::default());
+    // The DMP has no feedback: its gains and lag are refused, not dropped.
+    assert_eq!(
+        (r.gains_refused, r.lag_refused),
+        (Some("this policy has no feedback"), Some("this policy has no feedback"))
+    );
+    assert_eq!((applied.refused, applied.flags), (r.limits_refused, tick_flags::RELOADED));
+    let good = Limits { max_target_lead_rad: 0.2, ..Limits::default() };
+    let r = step.apply(Update::Reload(Reload { gains, lag: None, limits: good.clone() })).reloaded.unwrap();
+    assert_eq!((r.limits_refused, r.lag_refused, r.lag_s), (None, None, None), "no lag in the file: none to refuse");
+    assert_eq!(step.controller.limits, good);
     assert!(step.apply(Update::Gain(2.0)).refused.is_some());
 }

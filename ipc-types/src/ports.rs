@@ -188,6 +188,8 @@ impl Node {
 fn clean_stale_nodes() {
     let _: Result<(), NodeListFailure> = iceoryx2::node::Node::<Svc>::list(Config::global_config(), |state| {
         if let NodeState::Dead(dead) = state {
+            // Best effort: what stays behind is cleaned by the next process that opens a node,
+            // and a service it still blocks is refused there with its own error.
             let _ = dead.try_remove_stale_resources();
         }
         CallbackProgression::Continue

@@ -197,6 +197,7 @@ impl Drop for CpuHog {
     fn drop(&mut self) {
         self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
         for t in self.threads.drain(..) {
+            // A hog thread that panicked has stopped hogging: nothing is left to undo.
             let _ = t.join();
         }
     }

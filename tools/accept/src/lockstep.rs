@@ -147,12 +147,17 @@ pub fn run_controller(controller: Controller, q0: JointVec, c: &Conditions, samp
             }
             if let Some((a, b)) = c.hold {
                 let t = (step / substeps) as f64 * CONTROL_PERIOD;
-                if (t - a).abs() < CONTROL_PERIOD / 2.0 {
-                    tick.apply(Update::Hold);
-                }
-                if (t - b).abs() < CONTROL_PERIOD / 2.0
-                    && let Some(why) = tick.apply(Update::Start).refused
-                {
+                // A hold is always accepted; a start may be refused (it is decided on the next
+                // state, where `take_start_refusal` below reads it, or refused at once while
+                // the motion runs).
+                let asked = if (t - a).abs() < CONTROL_PERIOD / 2.0 {
+                    Some(Update::Hold)
+                } else if (t - b).abs() < CONTROL_PERIOD / 2.0 {
+                    Some(Update::Start)
+                } else {
+                    None
+                };
+                if let Some(why) = asked.and_then(|u| tick.apply(u).refused) {
                     trace.start_refused.get_or_insert_with(|| why.to_string());
                 }
             }

@@ -16,6 +16,7 @@ pub struct Proc {
 impl Drop for Proc {
     fn drop(&mut self) {
         if let Ok(None) = self.child.try_wait() {
+            // Cleaning up a child still running: one that exited meanwhile needs neither.
             let _ = self.child.kill();
             let _ = self.child.wait();
         }

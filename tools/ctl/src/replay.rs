@@ -73,6 +73,11 @@ pub struct ReplayReport {
     pub targets_from_tick_records: usize,
     /// Why the replay stopped before the last tick, if it did.
     pub stopped: Option<String>,
+    /// Updates the replay's controller refused (a calibration asked while one ran, as the
+    /// daemon's did; or a what-if's policy without feedback).
+    pub updates_refused: usize,
+    /// The first refusal: its tick and why.
+    pub first_refusal: Option<String>,
 }
 
 impl ReplayReport {
@@ -120,6 +125,12 @@ impl ReplayReport {
         }
         if let Some(why) = &self.stopped {
             s += &format!("\n  stopped early: {why}");
+        }
+        if let Some(first) = &self.first_refusal {
+            s += &format!(
+                "\n  {} updates refused by the replay's controller, the first at {first}",
+                self.updates_refused
+            );
         }
         s
     }
@@ -220,25 +231,27 @@ pub fn replay(rec: &Recording, opts: &ReplayOptions) -> Result<ReplayReport> {
         // What the daemon applied before this tick, redone through the same updates: the
         // recorded settings, the gain where it changed, a calibration where one was asked for.
         let params = TickParams { speed: r.speed, scale: r.scale, feedback: r.flags & tick_flags::FEEDBACK_ON != 0 };
-        step.apply(Update::Params(params));
+        let mut updates = vec![Update::Params(params)];
         let gain_now = step.controller.policy().feedback().map(|f| f.status().gain);
         if opts.gain.is_none() && gain_now.is_some_and(|g| g != r.gain) {
-            step.apply(Update::Gain(r.gain));
+            updates.push(Update::Gain(r.gain));
         }
         if r.flags & tick_flags::CALIBRATE != 0 {
-            step.apply(Update::Calibrate);
+            updates.push(Update::Calibrate);
         }
         // A start or a hold: the recorded tick held, or ran, where the replay's controller
         // would not. A start is decided on the tick's state, as it was in the daemon.
         let held = r.flags & tick_flags::HOLDING != 0;
         match (held, step.controller.lifecycle()) {
-            (true, Lifecycle::Running) => {
-                step.apply(Update::Hold);
-            }
-            (false, Lifecycle::Holding) => {
-                step.apply(Update::Start);
-            }
+            (true, Lifecycle::Running) => updates.push(Update::Hold),
+            (false, Lifecycle::Holding) => updates.push(Update::Start),
             _ => {}
+        }
+        for u in updates {
+            if let Some(why) = step.apply(u).refused {
+                report.updates_refused += 1;
+                report.first_refusal.get_or_insert_with(|| format!("tick {}: {why}", r.seq));
+            }
         }
         let age_s = if state.is_some() { r.state_age_ns as f64 * 1e-9 } else { u64::MAX as f64 * 1e-9 };
         let out = step.tick(state.as_ref(), age_s, dt);

@@ -312,6 +312,7 @@ impl Cell {
                 Ok(())
             }
             Fault::SimulatorRestart => {
+                // The fault is the kill; a simulator that already died is the same fault.
                 let _ = self.sim.child.kill();
                 let _ = self.sim.child.wait();
                 self.wait(1.0)?;

@@ -306,7 +306,7 @@ fn forward(
             let t = stamps.of(state.stamp_ns);
             if let Some(p) = &out.joint_states {
                 sent(p.publish(JointState::of_state(&state, t)), &mut s.dropped, topic::JOINT_STATES)?;
-                let _ = latency.record(clock::now_ns().saturating_sub(state.stamp_ns) / 1000);
+                latency.saturating_record(clock::now_ns().saturating_sub(state.stamp_ns) / 1000);
             }
             sent(out.tool_pose.publish(PoseStamped::of_state(&state, t)), &mut s.dropped, topic::TOOL_POSE)?;
             if let Some(c) = &out.clock {

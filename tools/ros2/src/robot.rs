@@ -190,6 +190,7 @@ impl RobotSide {
                 Ok::<_, IpcError>((node, states, targets))
             })();
             match ports {
+                // `claim` below waits on the other end until it hears.
                 Ok((_node, states, targets)) => {
                     let _ = claimed.send(Ok(()));
                     self.run(&states, &targets, &stop)
@@ -203,6 +204,7 @@ impl RobotSide {
         match claim.recv() {
             Ok(Ok(())) => Ok(handle),
             Ok(Err(e)) => {
+                // The thread ended on the error returned here; its summary is empty.
                 let _ = handle.join();
                 Err(e.into())
             }

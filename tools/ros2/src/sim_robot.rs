@@ -122,6 +122,7 @@ pub fn run(cfg: &SimConfig, opts: &BridgeOptions, stop: &AtomicBool) -> Result<S
             if joint_states.publish(js).is_ok() {
                 s.states += 1;
             }
+            // The same: `/clock` is the reader's loss, as `/joint_states` above.
             let _ = clock_pub.publish(Clock { clock: stamp });
         }
         next += dt_ns;

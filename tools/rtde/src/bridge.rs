@@ -466,8 +466,14 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Re
         handling.saturating_record((pkg.received.elapsed().as_micros() as u64).max(1));
         stopped = !servo;
     }
-    // Leave the robot stopped.
-    let _ = send(&mut client, interp.step(0.0), counter.wrapping_add(1), servo::COMMAND_STOP);
+    // Leave the robot stopped. If this last command fails, the connection is gone and nothing
+    // more can be sent: the servo program keeps `servoj`-ing to the last target it got, so the
+    // arm comes to rest there; the operator must hear that it was not told to stop.
+    if let Err(e) = send(&mut client, interp.step(0.0), counter.wrapping_add(1), servo::COMMAND_STOP) {
+        tracing::warn!(
+            "the final stop command did not reach the robot ({e:#}): its servo program holds the last target; stop it from the pendant or `isochron-rtde dashboard stop`"
+        );
+    }
     summary.rtde_latency_us = ipc_types::Percentiles::of(&latency);
     summary.handling_us = ipc_types::Percentiles::of(&handling);
     summary.interval_error_us = ipc_types::Percentiles::of(&interval_error);

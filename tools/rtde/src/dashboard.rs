@@ -58,6 +58,7 @@ impl DashboardListener {
                     Ok(_) => {
                         let cmd = line.trim();
                         if cmd == "quit" {
+                            // The client is leaving: a goodbye it misses changes nothing.
                             let _ = w.write_all(b"Disconnected\n");
                             break;
                         }

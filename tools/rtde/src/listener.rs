@@ -30,10 +30,11 @@ impl Listener {
         let handle = std::thread::Builder::new().name(label.clone()).spawn(move || {
             while !stop_thread.load(Ordering::Relaxed) {
                 match listener.accept() {
-                    Ok((stream, peer)) => {
-                        let _ = stream.set_nonblocking(false);
-                        on_connection(stream, peer, &stop_thread);
-                    }
+                    Ok((stream, peer)) => match stream.set_nonblocking(false) {
+                        Ok(()) => on_connection(stream, peer, &stop_thread),
+                        // A nonblocking stream would break the blocking reads of every server.
+                        Err(e) => tracing::warn!("{label}: {peer} turned away: {e}"),
+                    },
                     Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
                         std::thread::sleep(Duration::from_millis(5))
                     }
@@ -57,6 +58,7 @@ impl Drop for Listener {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(h) = self.handle.take() {
+            // The accept thread only logs; one that panicked has nothing left to hand back.
             let _ = h.join();
         }
     }

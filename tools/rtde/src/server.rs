@@ -241,13 +241,18 @@ impl Server {
         let listener = Listener::start(addr, "rtde-accept", move |stream, peer, stop| {
             let id = ids.fetch_add(1, Ordering::Relaxed);
             let (shared, stop) = (shared.clone(), stop.clone());
-            let _ = std::thread::Builder::new().name(format!("rtde-{id}")).spawn(move || {
+            let spawned = std::thread::Builder::new().name(format!("rtde-{id}")).spawn(move || {
                 let mut c = Connection::new(id, stream, peer, shared);
                 if let Err(e) = c.serve(&stop) {
                     tracing::info!("RTDE client {peer}: {e}");
                 }
                 c.release();
             });
+            // The stream moved into the closure and is dropped with it: the client sees its
+            // connection closed, and the log says why.
+            if let Err(e) = spawned {
+                tracing::error!("RTDE client {peer} turned away: no thread for its connection ({e})");
+            }
         })?;
         Ok(Self { listener })
     }
@@ -285,7 +290,10 @@ struct Connection {
 
 impl Connection {
     fn new(id: u64, stream: TcpStream, peer: SocketAddr, shared: Arc<Shared>) -> Self {
-        let _ = stream.set_nodelay(true);
+        // Latency only (Nagle would batch small packets): the protocol works without it.
+        if let Err(e) = stream.set_nodelay(true) {
+            tracing::debug!("RTDE client {peer}: TCP_NODELAY not set: {e}");
+        }
         Self {
             id,
             stream,
@@ -360,6 +368,7 @@ impl Connection {
                     },
                     Ok(None) => break,
                     Err(e) if e.is_fatal() => {
+                        // The connection is closed next either way; the error is returned.
                         let _ = self.error_text(format!("{e}; closing the connection"));
                         self.linger();
                         return Err(End::Malformed(e));

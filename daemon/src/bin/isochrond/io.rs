@@ -15,7 +15,7 @@ use ipc_types::{
 use isochron_control::feedback::CalibrationState;
 use isochron_control::policy::TickParams;
 use isochron_runtime::commands::{Action, Commands};
-use isochron_runtime::{Event, Update};
+use isochron_runtime::{Event, Reloaded, Update};
 use tracing::{error, info, warn};
 
 pub struct Side {
@@ -42,6 +42,7 @@ impl Side {
         let (opened_tx, opened_rx) = crossbeam_channel::bounded::<Result<(), IpcError>>(1);
         let handle = std::thread::Builder::new().name("isochrond-io".into()).spawn(move || {
             let ports = open_ports();
+            // `start` waits on the other end until it hears; had it gone, there is nobody to tell.
             let ports = match ports {
                 Ok(p) => {
                     let _ = opened_tx.send(Ok(()));
@@ -64,7 +65,9 @@ impl Side {
     }
 
     pub fn join(self) {
-        let _ = self.handle.join();
+        if self.handle.join().is_err() {
+            error!("the command/telemetry thread panicked: the last commands may not have been answered");
+        }
     }
 }
 
@@ -120,6 +123,22 @@ fn handle(
     }
 }
 
+/// What a SIGHUP's reload changed, as the loop applied it.
+fn log_reload(r: &Reloaded) {
+    let lag = r.lag_s.map(|t| format!(", lag τ = {t:.3} s by hand")).unwrap_or_default();
+    if r.refused().is_none() {
+        info!("SIGHUP: reloaded: gains (g = {} 1/s){lag}, limits", r.gain);
+        return;
+    }
+    for (part, why) in [("gains", r.gains_refused), ("lag", r.lag_refused), ("limits", r.limits_refused)] {
+        match why {
+            Some(why) => warn!("SIGHUP: the {part} were not reloaded, the running ones stay: {why}"),
+            None if part != "lag" || r.lag_s.is_some() => info!("SIGHUP: the {part} were reloaded"),
+            None => {}
+        }
+    }
+}
+
 fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
     let SideArgs { updates, events, manifest, stop, params, policy, max_start_distance_rad } = args;
     let SidePorts { server, sim, telemetry, control_log, manifest: manifest_port, .. } = &ports;
@@ -132,18 +151,25 @@ fn serve(args: SideArgs, ports: SidePorts) -> Result<()> {
     let mut commands_answered = 0u64;
     let (mut overrun_log, mut skipped_log) = (0u64, 0u64);
     let mut last_overrun_warn = std::time::Instant::now() - std::time::Duration::from_secs(10);
+    let mut last_telemetry_warn = last_overrun_warn;
     while !stop.load(Ordering::Relaxed) {
         while let Ok(ev) = events.try_recv() {
             match ev {
                 Event::Telemetry(t) => {
                     st.telemetry = t;
-                    let _ = telemetry.send(t);
+                    if let Err(e) = telemetry.send(t)
+                        && last_telemetry_warn.elapsed().as_secs() >= 5
+                    {
+                        warn!("telemetry not published (status and recordings miss it): {e}");
+                        last_telemetry_warn = std::time::Instant::now();
+                    }
                 }
                 Event::PortFailed(port) if port == "tick record output" => {
                     warn!("the {port} failed; the loop runs on without introspection")
                 }
                 Event::PortFailed(port) => warn!("the {port} failed; holding as for a stale state"),
                 Event::UpdateRefused(why) => warn!("the policy refused an accepted command: {why}"),
+                Event::Reloaded(r) => log_reload(&r),
                 Event::StartRefused(r) => warn!("start refused, holding: {r}"),
                 Event::Lifecycle(Lifecycle::Running) => info!("running: the motion starts from where the robot is"),
                 Event::Lifecycle(Lifecycle::Holding) => {

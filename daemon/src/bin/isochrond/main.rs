@@ -20,7 +20,7 @@ use clap::Parser;
 use ipc_types::ports::{IpcError, Node};
 use ipc_types::{Mode, PolicyKind};
 use isochron_runtime::config::{DaemonConfig, RealtimeConfig};
-use isochron_runtime::{Loop, MonotonicClock, Ports, Step, Update};
+use isochron_runtime::{Loop, MonotonicClock, Ports, Reload, Step, Update};
 use tracing::{info, warn};
 
 /// Exit statuses, as `--help` lists them.
@@ -147,8 +147,9 @@ fn cpu_time() -> (f64, f64) {
     (s(u.ru_utime), s(u.ru_stime))
 }
 
-/// SIGHUP: reloads the gains and limits from the config file (the model and the rate need a
-/// restart); a config that does not load keeps the running ones.
+/// SIGHUP: reloads the gains, the lag and the limits from the config file as one update (the
+/// model and the rate need a restart); a config that does not load keeps the running ones.
+/// What the loop applied is logged when it reports it (`Event::Reloaded`).
 fn reload(
     cli: &Cli,
     cfg: &DaemonConfig,
@@ -164,12 +165,14 @@ fn reload(
                     cfg.min_decay_rate
                 );
             }
-            let _ = update_tx.try_send(Update::Gains(g));
-            if let Some(lag) = c.feedback.lag(card) {
-                let _ = update_tx.try_send(Update::Lag(lag));
+            let update = Update::Reload(Reload { gains: g, lag: c.feedback.lag(card), limits: c.limits.clone() });
+            match update_tx.try_send(update) {
+                Ok(()) => info!("SIGHUP: {} read; the loop applies it before its next tick", cli.config.display()),
+                Err(e) => warn!(
+                    "SIGHUP: the loop did not take the reload ({}); the running gains and limits stay: send SIGHUP again",
+                    if e.is_full() { "its queue of updates is full" } else { "it has stopped" }
+                ),
             }
-            let _ = update_tx.try_send(Update::Limits(c.limits.clone()));
-            info!("SIGHUP: reloaded gains (g = {} 1/s) and limits from {}", c.feedback.gain, cli.config.display());
         }
         Err(e) => warn!("SIGHUP: keeping the running gains and limits: {e:#}"),
     }
@@ -259,12 +262,14 @@ fn run(cli: Cli) -> Result<()> {
             })();
             let (_node, states, targets, records) = match ports {
                 Ok(p) => p,
+                // `main` waits on the other end until it hears; had it gone, there is nobody to tell.
                 Err(e) => {
                     let _ = started_tx.send(Err(e));
                     return isochron_runtime::stats::LoopStats::new();
                 }
             };
             harden(&rt_cfg);
+            // As above.
             let _ = started_tx.send(Ok(()));
             looped.run(Ports {
                 clock: MonotonicClock { spin_ns: u64::from(rt_cfg.spin_us) * 1000 },

@@ -35,6 +35,8 @@ impl Watchdog {
         let socket = self.socket;
         isochron_runtime::Watchdog {
             interval_ns: self.interval_ns,
+            // A ping that does not arrive is what the watchdog is for: systemd restarts a daemon
+            // it stops hearing. (Logging here would allocate in the loop.)
             ping: Box::new(move || {
                 let _ = socket.send(b"WATCHDOG=1");
             }),
@@ -42,22 +44,30 @@ impl Watchdog {
     }
 }
 
+/// Tells systemd (a no-op outside it, without $NOTIFY_SOCKET); a message that does not arrive
+/// is logged, since a unit of `Type=notify` waits for READY.
+fn notify(what: &str, states: &[sd_notify::NotifyState]) {
+    if let Err(e) = sd_notify::notify(false, states) {
+        tracing::warn!("systemd did not get {what}: {e}");
+    }
+}
+
 pub fn ready(status: &str) {
-    let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Ready, sd_notify::NotifyState::Status(status)]);
+    notify("READY", &[sd_notify::NotifyState::Ready, sd_notify::NotifyState::Status(status)]);
 }
 
 pub fn status(status: &str) {
-    let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Status(status)]);
+    notify("STATUS", &[sd_notify::NotifyState::Status(status)]);
 }
 
 pub fn reloading() {
-    let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Reloading]);
+    notify("RELOADING", &[sd_notify::NotifyState::Reloading]);
 }
 
 pub fn reloaded() {
-    let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Ready]);
+    notify("READY after the reload", &[sd_notify::NotifyState::Ready]);
 }
 
 pub fn stopping() {
-    let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Stopping]);
+    notify("STOPPING", &[sd_notify::NotifyState::Stopping]);
 }

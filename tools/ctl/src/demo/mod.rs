@@ -122,6 +122,7 @@ impl RecordingThread {
         let (p, s) = (path.to_path_buf(), stop.clone());
         let handle = std::thread::Builder::new().name("recorder".into()).spawn(move || {
             isochron_record::record(&p, None, &s, || {
+                // `start` waits on the other end, or gave up and says so.
                 let _ = ready_tx.send(());
             })
         })?;
@@ -147,6 +148,7 @@ impl RecordingThread {
 impl Drop for RecordingThread {
     fn drop(&mut self) {
         if self.handle.is_some() {
+            // Only on an error path, which reports its own error; the file is closed either way.
             let _ = self.finish();
         }
     }
@@ -405,6 +407,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         unsafe { libc::kill(b.child.id() as i32, libc::SIGTERM) };
         wait_exit(b, Duration::from_secs(5))?;
     }
+    // A simulator that misses it is killed just below.
     let _ = sim_cmd.send(SimCommand::new(SimCommandKind::Shutdown, [0.0; 4]));
     if wait_exit(&mut sim, Duration::from_secs(3)).is_err() {
         // SAFETY: as above.
