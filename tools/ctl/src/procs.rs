@@ -33,11 +33,26 @@ pub fn sibling(name: &str) -> Result<PathBuf> {
     Ok(p)
 }
 
-/// Starts `name` with `args`, its stdout and stderr in `log`.
-pub fn spawn(name: &'static str, args: &[String], log: &Path) -> Result<Proc> {
+/// The environment of the processes a demo or a soak starts: their own namespace, so that they never drive
+/// another robot on this machine, and for ROS 2 their own domain.
+#[derive(Debug, Clone)]
+pub struct Env {
+    /// The isochron namespace (`$ISOCHRON_NAMESPACE` of every process started).
+    pub namespace: String,
+    /// The ROS 2 domain (`$ROS_DOMAIN_ID`), where ROS 2 processes take part.
+    pub ros_domain: Option<u16>,
+}
+
+/// Starts `name` with `args` in `env`, its stdout and stderr in `log`.
+pub fn spawn(name: &'static str, args: &[String], log: &Path, env: &Env) -> Result<Proc> {
     let out = std::fs::File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
     let err = out.try_clone()?;
-    let child = Command::new(sibling(name)?)
+    let mut cmd = Command::new(sibling(name)?);
+    cmd.env(ipc_types::service::NAMESPACE_ENV, &env.namespace);
+    if let Some(domain) = env.ros_domain {
+        cmd.env("ROS_DOMAIN_ID", domain.to_string());
+    }
+    let child = cmd
         .args(args)
         .env("RUST_LOG", std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()))
         .stdout(Stdio::from(out))

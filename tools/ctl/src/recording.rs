@@ -63,7 +63,7 @@ pub fn record(a: &RecordArgs) -> Result<ExitCode> {
         signal_hook::flag::register(sig, stop.clone()).context("cannot install signal handlers")?;
     }
     let duration = a.duration.map(Duration::from_secs_f64);
-    let summary = isochron_record::record(&a.out, duration, &stop, || {
+    let summary = isochron_record::record(&a.out, &ipc_types::service::namespace(), duration, &stop, || {
         eprintln!(
             "recording namespace '{}' into {} ({}; Ctrl-C stops)",
             ipc_types::service::namespace(),

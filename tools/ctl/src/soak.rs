@@ -19,7 +19,7 @@ use ipc_types::ports::Node;
 use ipc_types::{ControlKind, Lifecycle, Telemetry};
 
 use crate::client::Client;
-use crate::procs::{Proc, spawn, wait_exit};
+use crate::procs::{Env, Proc, spawn, wait_exit};
 
 #[derive(Args)]
 pub struct SoakArgs {
@@ -187,6 +187,8 @@ fn fds(pid: u32) -> usize {
 struct Cell {
     /// Where the processes' logs go.
     out: PathBuf,
+    /// The namespace its processes run in.
+    env: Env,
     sim: Proc,
     daemon: Proc,
     /// `isochronctl record`, unless `--no-record`.
@@ -205,8 +207,8 @@ struct Cell {
 }
 
 impl Cell {
-    fn start_sim(out: &std::path::Path, n: usize) -> Result<Proc> {
-        spawn("ur5e-sim", &["--mode".into(), "realtime".into()], &out.join(format!("ur5e-sim-{n}.log")))
+    fn start_sim(out: &std::path::Path, n: usize, env: &Env) -> Result<Proc> {
+        spawn("ur5e-sim", &["--mode".into(), "realtime".into()], &out.join(format!("ur5e-sim-{n}.log")), env)
     }
 
     /// Reads every tick record waiting and counts the gaps.
@@ -317,7 +319,7 @@ impl Cell {
                 let _ = self.sim.child.wait();
                 self.wait(1.0)?;
                 *sims += 1;
-                self.sim = Self::start_sim(&self.out, *sims)?;
+                self.sim = Self::start_sim(&self.out, *sims, &self.env)?;
                 Ok(())
             }
         }
@@ -406,10 +408,8 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
         .into());
     }
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
-    let ns = format!("isochron-soak-{}", std::process::id());
-    // SAFETY: set before any other thread exists in this process.
-    unsafe { std::env::set_var(ipc_types::service::NAMESPACE_ENV, &ns) };
-    let node = Node::new(&format!("isochron-soak-{}", std::process::id()))?;
+    let env = Env { namespace: format!("isochron-soak-{}", std::process::id()), ros_domain: None };
+    let node = Node::in_namespace(&env.namespace, &format!("isochron-soak-{}", std::process::id()))?;
     let ticks = node.ticks()?.subscriber()?;
     let states = node.robot_state()?.recording_receiver()?;
     let _hog = a.hog.then(|| ipc_types::realtime::CpuHog::start(2));
@@ -418,17 +418,18 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
     let recorder = match &recording {
         Some(path) => {
             let args = ["record".to_string(), "--out".into(), path.display().to_string()];
-            let r = spawn("isochronctl", &args, &a.out.join("record.log"))?;
+            let r = spawn("isochronctl", &args, &a.out.join("record.log"), &env)?;
             std::thread::sleep(Duration::from_millis(500));
             Some(r)
         }
         None => None,
     };
-    let sim = Cell::start_sim(&a.out, 0)?;
-    let daemon = spawn("isochrond", &["--start".into()], &a.out.join("isochrond.log"))?;
-    let client = Client::new()?;
+    let sim = Cell::start_sim(&a.out, 0, &env)?;
+    let daemon = spawn("isochrond", &["--start".into()], &a.out.join("isochrond.log"), &env)?;
+    let client = Client::in_namespace(&env.namespace)?;
     let mut cell = Cell {
         out: a.out.clone(),
+        env,
         sim,
         daemon,
         recorder,
@@ -450,7 +451,8 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
         _node: node,
     };
     eprintln!(
-        "soak: ur5e-sim and isochrond in namespace {ns}; a fault every {} s for {} s, then {} s calm",
+        "soak: ur5e-sim and isochrond in namespace {}; a fault every {} s for {} s, then {} s calm",
+        cell.env.namespace,
         a.every,
         a.duration - a.calm,
         a.calm

@@ -149,7 +149,7 @@ struct Subscriptions {
     progress: Publisher<RecordProgress>,
 }
 
-/// Records every service of this process's namespace into one MCAP file.
+/// Records every service of one namespace into one MCAP file.
 ///
 /// Its shared-memory ports belong to the thread that opened it: create, poll and finish it on
 /// one thread ([`record`] does all three).
@@ -172,9 +172,10 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    /// Subscribes to every service (creating those not yet open) and starts `path`.
-    pub fn create(path: &Path) -> Result<Self> {
-        let node = Node::new(&format!("isochron-record-{}", std::process::id()))?;
+    /// Subscribes to every service of `namespace` (creating those not yet open) and starts
+    /// `path`.
+    pub fn create(path: &Path, namespace: &str) -> Result<Self> {
+        let node = Node::in_namespace(namespace, &format!("isochron-record-{}", std::process::id()))?;
         let subs = Subscriptions {
             states: node.robot_state()?.recording_receiver()?,
             targets: node.pd_target()?.recording_receiver()?,
@@ -356,15 +357,17 @@ impl Recorder {
 /// (64 commands) or [`ipc_types::ports::RECORD_BUFFER`] samples at 1 kHz needs.
 const IDLE_SLEEP: Duration = Duration::from_micros(500);
 
-/// Records into `path` until `stop` is set or `duration` has passed; `ready` is called once
-/// every service is subscribed (start the peers after it, to record their first messages).
+/// Records `namespace` into `path` until `stop` is set or `duration` has passed; `ready` is
+/// called once every service is subscribed (start the peers after it, to record their first
+/// messages).
 pub fn record(
     path: &Path,
+    namespace: &str,
     duration: Option<Duration>,
     stop: &AtomicBool,
     ready: impl FnOnce(),
 ) -> Result<RecordingSummary> {
-    let mut rec = Recorder::create(path)?;
+    let mut rec = Recorder::create(path, namespace)?;
     ready();
     let start = Instant::now();
     while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| start.elapsed() < d) {

@@ -9,67 +9,19 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context as _, Result};
+use anyhow::Result;
 use ipc_types::ports::{Node as IpcNode, Receiver, Subscriber};
 use ipc_types::{PdTarget, Percentiles, RobotState, Telemetry, TickRecord, clock, fault};
 use isochron_record::ros2::msg::{
     Clock, DiagnosticArray, DiagnosticStatus, Header, JointState, KeyValue, PoseStamped, Tick, Time,
 };
 use isochron_record::ros2::topic;
-use ros2_client::qos::{Durability, History, WhenFull};
-use ros2_client::{Context, ContextOptions, MessageTypeName, Node, NodeName, NodeOptions, Publisher, QosProfile};
-use ros2_client::{ServiceMapping, WriteError};
+use ros2_client::WriteError;
+use ros2_client::{Node, Publisher, QosProfile};
 
 use crate::commands::Commands;
+use crate::graph::{BridgeOptions, publisher, reliable_qos, ros_node, sensor_qos};
 use crate::robot::{RobotOptions, RobotSide, RobotSummary};
-
-/// How the bridge joins the ROS 2 graph.
-#[derive(Debug, Clone)]
-pub struct BridgeOptions {
-    /// The ROS 2 namespace of the node and its topics ("/": `/joint_states`, `/isochron/…`).
-    pub namespace: String,
-    /// The ROS 2 domain (`ROS_DOMAIN_ID`).
-    pub domain_id: u16,
-    /// How services map onto DDS topics (the RMW's).
-    pub service_mapping: ServiceMapping,
-    /// Stamp with the simulator's clock and publish `/clock`, for nodes with `use_sim_time`.
-    pub use_sim_time: bool,
-}
-
-/// ROS 2's sensor-data QoS (`rclcpp::SensorDataQoS`): best effort, the last 5.
-pub fn sensor_qos() -> QosProfile {
-    QosProfile::subscription_default().history(History::KeepLast { depth: 5 })
-}
-
-/// Reliable, volatile, the last `depth`; a full send window fails the write instead of waiting.
-pub fn reliable_qos(depth: usize) -> QosProfile {
-    QosProfile::publisher_default()
-        .reliability_reliable(WhenFull::Fail)
-        .durability(Durability::Volatile)
-        .history(History::KeepLast { depth })
-}
-
-/// A ROS 2 node named `name` in the options' domain and namespace.
-pub fn ros_node(opts: &BridgeOptions, name: &str) -> Result<Node> {
-    let ctx = Context::with_options(ContextOptions::new().domain_id(opts.domain_id))
-        .with_context(|| format!("cannot join ROS 2 domain {}", opts.domain_id))?;
-    let name = NodeName::new(&opts.namespace, name)
-        .with_context(|| format!("'{}' is not a ROS 2 namespace", opts.namespace))?;
-    Ok(ctx.new_node(name, NodeOptions::new())?)
-}
-
-/// A publisher of `T` on `namespace` + `topic` (an absolute name such as `/isochron/tick`).
-pub fn publisher<T: serde::Serialize>(
-    node: &mut Node,
-    namespace: &str,
-    topic: &str,
-    type_name: (&str, &str),
-    qos: QosProfile,
-) -> Result<Publisher<T>> {
-    let name = crate::topic_name(namespace, topic)?;
-    let t = node.create_topic(&name, MessageTypeName::new(type_name.0, type_name.1), &qos)?;
-    Ok(node.create_publisher(&t, None)?)
-}
 
 /// What the bridge has forwarded.
 #[derive(Debug, Default, Clone)]

@@ -32,6 +32,7 @@
 
 pub mod bridge;
 pub mod commands;
+pub mod graph;
 pub mod robot;
 pub mod sim_robot;
 

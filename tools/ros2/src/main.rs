@@ -9,7 +9,8 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use ipc_types::ports::IpcError;
-use isochron_ros2::bridge::{self, BridgeOptions};
+use isochron_ros2::bridge;
+use isochron_ros2::graph::BridgeOptions;
 use isochron_ros2::robot::{self, RobotOptions};
 use ros2_client::ServiceMapping;
 

@@ -23,7 +23,7 @@ use isochron_record::ros2::JOINT_NAMES;
 use isochron_record::ros2::msg::{Float64MultiArray, JointState};
 use ros2_client::{MessageTypeName, Node, Publisher, Subscription};
 
-use crate::bridge::{reliable_qos, sensor_qos};
+use crate::graph::{reliable_qos, sensor_qos};
 
 /// The robot's joint states, as ros2_control's `joint_state_broadcaster` publishes them.
 pub const JOINT_STATES_IN: &str = "/joint_states";

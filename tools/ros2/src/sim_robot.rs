@@ -26,7 +26,7 @@ use ur5e_sim::config::SimConfig;
 use ur5e_sim::run::{apply_command, command_ok};
 use ur5e_sim::sim::Sim;
 
-use crate::bridge::{BridgeOptions, publisher, reliable_qos, ros_node};
+use crate::graph::{BridgeOptions, publisher, reliable_qos, ros_node};
 use crate::robot::{COMMANDS_OUT, JOINT_STATES_IN};
 
 /// The simulated robot's node name.

@@ -19,7 +19,7 @@ use isochron_model::run_metrics::PeriodicReference;
 use isochron_record::RecordingSummary;
 
 use crate::client::Client;
-use crate::procs::{Proc, spawn, wait_exit};
+use crate::procs::{Env, Proc, spawn, wait_exit};
 
 mod analysis;
 mod windows;
@@ -116,12 +116,12 @@ struct RecordingThread {
 
 impl RecordingThread {
     /// Starts recording into `path` and returns once every service is subscribed.
-    fn start(path: &Path) -> Result<Self> {
+    fn start(path: &Path, namespace: &str) -> Result<Self> {
         let stop = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-        let (p, s) = (path.to_path_buf(), stop.clone());
+        let (p, s, ns) = (path.to_path_buf(), stop.clone(), namespace.to_string());
         let handle = std::thread::Builder::new().name("recorder".into()).spawn(move || {
-            isochron_record::record(&p, None, &s, || {
+            isochron_record::record(&p, &ns, None, &s, || {
                 // `start` waits on the other end, or gave up and says so.
                 let _ = ready_tx.send(());
             })
@@ -314,32 +314,28 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     let reference = PeriodicReference::from_demonstration(&demo.pos, demo.dt, 5.0)
         .with_context(|| format!("{}: trajectory {} needs two periods after 5 s", a.demo.display(), demo.take))?;
     let mcap = a.out.join("run.mcap");
-    // A namespace of its own, so a demo never drives another robot on this machine.
-    let ns = format!("isochron-demo-{}", std::process::id());
-    // SAFETY: set before any other thread exists in this process.
-    unsafe { std::env::set_var(ipc_types::service::NAMESPACE_ENV, &ns) };
-    if a.via == Via::Ros2 {
-        // Its own ROS 2 domain too: the bridge drives whatever robot its domain holds.
-        let domain = a.domain_id.unwrap_or(101 + (std::process::id() % 131) as u16);
+    // A namespace of its own, so a demo never drives another robot on this machine; through
+    // ROS 2 its own domain too: the bridge drives whatever robot its domain holds.
+    let ros_domain = (a.via == Via::Ros2).then(|| a.domain_id.unwrap_or(101 + (std::process::id() % 131) as u16));
+    if let Some(domain) = ros_domain {
         eprintln!("demo: ROS 2 domain {domain} (ROS_DOMAIN_ID={domain} to watch it)");
-        // SAFETY: as above, before any other thread exists.
-        unsafe { std::env::set_var("ROS_DOMAIN_ID", domain.to_string()) };
     }
+    let env = Env { namespace: format!("isochron-demo-{}", std::process::id()), ros_domain };
 
     // The recorder subscribes before the peers start, so it has every state and tick from the
     // first: what a replay needs.
-    let mut recorder = RecordingThread::start(&mcap)?;
+    let mut recorder = RecordingThread::start(&mcap, &env.namespace)?;
 
     let (robot, bridge) = peer_args(a, &card, &demo, &daemon_cfg)?;
     let robot_log = a.out.join(robot.log);
-    let mut sim = spawn(robot.program, &robot.args, &robot_log)?;
+    let mut sim = spawn(robot.program, &robot.args, &robot_log, &env)?;
     // Through RTDE or ROS 2 the state comes from the bridge, which connects to the simulator.
     let (mut bridge, bridge_log) = match bridge {
-        Some(b) => (Some(spawn(b.program, &b.args, &a.out.join(b.log))?), Some(a.out.join(b.log))),
+        Some(b) => (Some(spawn(b.program, &b.args, &a.out.join(b.log), &env)?), Some(a.out.join(b.log))),
         None => (None, None),
     };
     // Wait for the simulator's first state, so its command channel is connected.
-    let node = Node::new(&format!("isochron-demo-{}", std::process::id()))?;
+    let node = Node::in_namespace(&env.namespace, &format!("isochron-demo-{}", std::process::id()))?;
     let states = node.robot_state()?.receiver()?;
     let sim_cmd = node.sim_commands()?.publisher()?;
     let t0 = Instant::now();
@@ -355,9 +351,9 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         sim_cmd.send(SimCommand::new(SimCommandKind::ControlCut, [a.anomaly, a.anomaly_at, 0.0, 0.0]))?;
     }
     let dargs = daemon_args(a);
-    let mut daemon = spawn("isochrond", &dargs, &a.out.join("isochrond.log"))?;
+    let mut daemon = spawn("isochrond", &dargs, &a.out.join("isochrond.log"), &env)?;
 
-    let client = Client::new()?;
+    let client = Client::in_namespace(&env.namespace)?;
     let start = Instant::now();
     loop {
         match client.request(ControlKind::Status, 0.0, Duration::from_millis(500)) {
