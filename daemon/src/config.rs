@@ -335,7 +335,14 @@ impl DaemonConfig {
 
     /// The controller isochrond runs `policy` in: this config's limits and lifecycle.
     pub fn controller(&self, policy: Box<dyn Policy>, obs: Observation) -> Controller {
-        Controller::new(policy, obs, self.limits.clone(), home_orientation()).with_lifecycle(self.lifecycle.clone())
+        self.running_controller(policy, obs).with_lifecycle(self.lifecycle.clone())
+    }
+
+    /// The controller the experiments run `policy` in: this config's limits, with the motion
+    /// running from the first state (their runs start anywhere on a demonstration, not at the
+    /// start pose, so no start is asked for).
+    pub fn running_controller(&self, policy: Box<dyn Policy>, obs: Observation) -> Controller {
+        Controller::new(policy, obs, self.limits.clone(), home_orientation())
     }
 
     /// The operator's settings at start: the model's speed and size, feedback as configured.

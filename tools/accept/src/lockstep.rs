@@ -5,9 +5,10 @@
 //! cross-process path is covered by the integration tests.
 
 use anyhow::{Context, Result};
-use isochron_control::controller::{Controller, Limits, home_orientation};
+use isochron_control::controller::Controller;
 use isochron_control::policy::{Policy, TickParams};
 use isochron_model::observe::Observation;
+use isochron_runtime::config::DaemonConfig;
 use isochron_runtime::{Step, Update};
 use ur5e::JointVec;
 use ur5e_sim::config::SimConfig;
@@ -100,12 +101,13 @@ impl Trace {
 
 pub const CONTROL_PERIOD: f64 = 0.02;
 
-/// Runs `policy` on the robot from joint configuration `q0` at rest, under the built-in limits
-/// and without a lifecycle (the motion runs from the first tick).
+/// Runs `policy` on the robot from joint configuration `q0` at rest, in the controller of the
+/// built-in daemon config with the motion running from the first tick
+/// ([`DaemonConfig::running_controller`]).
 pub fn run(policy: Box<dyn Policy>, obs: Observation, q0: JointVec, c: &Conditions, sample_dt: f64) -> Result<Trace> {
-    // The daemon's limits: the shipped config's equal the built-in defaults
-    // (`config::tests::the_shipped_config_is_the_built_in_defaults`).
-    run_controller(Controller::new(policy, obs, Limits::default(), home_orientation()), q0, c, sample_dt)
+    // Its limits are the shipped config's (`config::tests::the_shipped_config_is_the_built_in_defaults`).
+    let cfg = DaemonConfig::from_toml("model = \".\"", "(built-in defaults)")?;
+    run_controller(cfg.running_controller(policy, obs), q0, c, sample_dt)
 }
 
 /// Runs `controller` (as `DaemonConfig::controller` builds it for isochrond) on the robot from
