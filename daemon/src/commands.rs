@@ -153,58 +153,63 @@ impl Commands {
                     format!("feedback {}", if on { "on" } else { "off" }),
                 )
             }
-            ControlKind::FeedbackGain | ControlKind::FeedbackOn => {
-                if !within(v, GAIN_RANGE) {
-                    return out_of("feedback gain (1/s)", GAIN_RANGE);
-                }
-                if !self.policy.has_feedback() {
-                    return Decision::refuse(format!(
-                        "refused: the {} policy has no feedback gain; the phase_amplitude policy has (policy in \
-                         the daemon config, or isochrond --policy)",
-                        self.policy
-                    ));
-                }
-                // The loop rescales the configured gains (uniform or scaled) and keeps φ_ff and
-                // the schedule.
-                if kind == ControlKind::FeedbackOn {
-                    let params = TickParams { feedback: true, ..self.params };
-                    return Decision::accept(
-                        Action::Loop(Update::FeedbackOn { params, gain: v }),
-                        format!("feedback on, gain {} 1/s (shape and φ_ff kept)", shown(v)),
-                    );
-                }
-                Decision::accept(
-                    Action::Loop(Update::Gain(v)),
-                    format!("feedback gain {} 1/s (shape and φ_ff kept)", shown(v)),
-                )
-            }
+            ControlKind::FeedbackGain | ControlKind::FeedbackOn => self.decide_gain(kind, v),
             ControlKind::Start => self.decide_start(),
             ControlKind::Hold => {
                 Decision::accept(Action::Loop(Update::Hold), "hold: the robot comes to rest where it is".into())
             }
-            ControlKind::Calibrate => {
-                if self.telemetry.lifecycle() == Ok(Lifecycle::Holding) {
-                    return Decision::refuse(
-                        "refused: the controller is holding; a calibration needs the motion (isochronctl start)".into(),
-                    );
-                }
-                if !self.policy.has_feedback() {
-                    return Decision::refuse(format!(
-                        "refused: the {} policy has no feedback to calibrate; the phase_amplitude policy has",
-                        self.policy
-                    ));
-                }
-                if self.telemetry.calibration == 1 {
-                    return Decision::refuse(
-                        "refused: a calibration is already running; `isochronctl status` shows its progress".into(),
-                    );
-                }
-                Decision::accept(
-                    Action::Loop(Update::Calibrate),
-                    "calibration (feedback held off for the window)".into(),
-                )
-            }
+            ControlKind::Calibrate => self.decide_calibrate(),
         }
+    }
+
+    /// A new feedback gain, alone or with the feedback switched on.
+    fn decide_gain(&self, kind: ControlKind, v: f64) -> Decision {
+        if !within(v, GAIN_RANGE) {
+            return Decision::refuse(format!(
+                "refused: feedback gain (1/s) {} is outside [{}, {}]; give a value within it",
+                shown(v),
+                GAIN_RANGE.0,
+                GAIN_RANGE.1
+            ));
+        }
+        if !self.policy.has_feedback() {
+            return Decision::refuse(format!(
+                "refused: the {} policy has no feedback gain; the phase_amplitude policy has (policy in \
+                 the daemon config, or isochrond --policy)",
+                self.policy
+            ));
+        }
+        // The loop rescales the configured gains (uniform or scaled) and keeps φ_ff and
+        // the schedule.
+        if kind == ControlKind::FeedbackOn {
+            let params = TickParams { feedback: true, ..self.params };
+            return Decision::accept(
+                Action::Loop(Update::FeedbackOn { params, gain: v }),
+                format!("feedback on, gain {} 1/s (shape and φ_ff kept)", shown(v)),
+            );
+        }
+        Decision::accept(Action::Loop(Update::Gain(v)), format!("feedback gain {} 1/s (shape and φ_ff kept)", shown(v)))
+    }
+
+    /// A calibration of the lag: only of a running motion, and one at a time.
+    fn decide_calibrate(&self) -> Decision {
+        if self.telemetry.lifecycle() == Ok(Lifecycle::Holding) {
+            return Decision::refuse(
+                "refused: the controller is holding; a calibration needs the motion (isochronctl start)".into(),
+            );
+        }
+        if !self.policy.has_feedback() {
+            return Decision::refuse(format!(
+                "refused: the {} policy has no feedback to calibrate; the phase_amplitude policy has",
+                self.policy
+            ));
+        }
+        if self.telemetry.calibration() == Ok(ipc_types::CalibrationStatus::Running) {
+            return Decision::refuse(
+                "refused: a calibration is already running; `isochronctl status` shows its progress".into(),
+            );
+        }
+        Decision::accept(Action::Loop(Update::Calibrate), "calibration (feedback held off for the window)".into())
     }
 
     /// A start: refused while running, with no robot state, while the robot reports a stop,
@@ -249,7 +254,9 @@ impl Commands {
                 self.params = *params;
                 self.telemetry.feedback_gain = *gain;
             }
-            Action::Loop(Update::Calibrate) => self.telemetry.calibration = 1,
+            Action::Loop(Update::Calibrate) => {
+                self.telemetry.calibration = ipc_types::CalibrationStatus::Running.into()
+            }
             // Start and hold: the loop's next snapshot tells (it decides a start on its state).
             _ => {}
         }

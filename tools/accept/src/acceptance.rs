@@ -293,20 +293,8 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
     jobs.extend([(false, &calm), (false, &slow)]);
     jobs.extend(noisy.iter().map(|s| (false, s)));
     let runs = jobs.len();
-    let traces: Vec<Result<Trace>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = jobs
-            .iter()
-            .map(|&(is_model, s)| {
-                let (pa, baseline, cfg, obs) = (&pa, &baseline, &cfg, &obs);
-                scope.spawn(move || run(cfg, if is_model { pa()? } else { baseline()? }, obs.clone(), s))
-            })
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a lockstep run panicked"))))
-            .collect()
-    });
-    let mut traces = traces.into_iter().collect::<Result<Vec<_>>>()?.into_iter();
+    let traces = run_all(&jobs, &pa, &baseline, &cfg, &obs);
+    let mut traces = traces?.into_iter();
     let mut next = || traces.next().expect("one trace a run");
     let (nominal, slowed, cut_tr, push_tr) = (next(), next(), next(), next());
     let noise: Vec<Trace> = noisy.iter().map(|_| next()).collect();
@@ -321,18 +309,7 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
     let (ms, ds) = (timed(&slowed, &slow_ref, slow_from), timed(&dmp_slow, &slow_ref, slow_from));
     let mut rows = Vec::new();
 
-    // The start: accepted at the start pose, and no fault in the first seconds.
-    let start_faults = nominal.during(START_AT_S, t(2.0)).iter().filter(|&&k| nominal.faults[k] != 0).count();
-    rows.push(Row {
-        name: "start",
-        value: match &nominal.start_refused {
-            Some(why) => format!("refused: {why}"),
-            None => format!("from the start pose, {start_faults} fault ticks in its first 2 s"),
-        },
-        limit: "accepted, no fault".into(),
-        pass: nominal.start_refused.is_none() && start_faults == 0,
-        fix: FIX_START,
-    });
+    rows.push(start_row(&nominal));
     rows.push(tempo_row("tempo", &m, reference.period, MAX_TEMPO_ERROR));
     rows.push(aligned_row("time-aligned error", &m, &d, MAX_ALIGNED_RATIO, FIX_PATH));
     let allowed = (2.0 * d.desired_m).max(d.desired_m + MAX_DESIRED_EXCESS_M);
@@ -343,35 +320,86 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
         pass: m.desired_m <= allowed,
         fix: FIX_PATH,
     });
-    // Speeds and limits over the nominal run.
-    let ks = nominal.during(START_AT_S, f64::INFINITY);
-    let faults = ks.iter().filter(|&&k| nominal.faults[k] != 0).count();
-    let joint = ks.iter().map(|&k| nominal.joint_speed[k]).fold(0.0, f64::max);
-    rows.push(Row {
-        name: "limits",
-        value: format!(
-            "{faults} fault ticks; tool up to {:.3} m/s ({:.2}× the demonstration's), joints {joint:.2} rad/s",
-            nominal.peak_speed(&ks),
-            nominal.peak_speed(&ks) / demo_peak
-        ),
-        limit: format!("no fault, joints ≤ {:.2} rad/s", cfg.limits.max_joint_speed),
-        pass: faults == 0 && joint <= cfg.limits.max_joint_speed,
-        fix: FIX_LIMITS,
-    });
+    rows.push(limits_row(&nominal, demo_peak, cfg.limits.max_joint_speed));
     let mut noise_tempo = tempo_row("tempo under noise", &mn, reference.period, MAX_NOISE_TEMPO_ERROR);
     noise_tempo.fix = FIX_NOISE;
     let dmp_noise_period = dn.period.map_or("—".into(), |p| format!("{p:.3} s"));
     noise_tempo.value = format!("{}; the DMP {dmp_noise_period}", noise_tempo.value);
     rows.push(noise_tempo);
     rows.push(aligned_row("error under noise", &mn, &dn, MAX_NOISE_ALIGNED_RATIO, FIX_NOISE));
-    // The cut.
+    rows.push(cut_row(&cut_tr, omega, &reference, demo_peak));
+    rows.push(push_row(&nominal, &push_tr, from));
+    rows.push(tempo_row("tempo slowed ×0.5", &ms, slow_ref.period, MAX_TEMPO_ERROR));
+    rows.push(aligned_row("error slowed ×0.5", &ms, &ds, MAX_ALIGNED_RATIO, FIX_PATH));
+    Ok(Acceptance { rows, runs, seconds: started.elapsed().as_secs_f64() })
+}
+
+/// Runs every job at once, on every core: (the model's policy or the DMP's, the scenario).
+fn run_all(
+    jobs: &[(bool, &Scenario)],
+    pa: &(dyn Fn() -> Result<Box<dyn Policy>> + Sync),
+    baseline: &(dyn Fn() -> Result<Box<dyn Policy>> + Sync),
+    cfg: &DaemonConfig,
+    obs: &Observation,
+) -> Result<Vec<Trace>> {
+    let traces: Vec<Result<Trace>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = jobs
+            .iter()
+            .map(|&(is_model, s)| {
+                scope.spawn(move || run(cfg, if is_model { pa()? } else { baseline()? }, obs.clone(), s))
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a lockstep run panicked"))))
+            .collect()
+    });
+    traces.into_iter().collect()
+}
+
+/// The start: accepted at the start pose, and no fault in its first seconds.
+fn start_row(nominal: &Trace) -> Row {
+    let start_faults = nominal.during(START_AT_S, START_AT_S + 2.0).iter().filter(|&&k| nominal.faults[k] != 0).count();
+    Row {
+        name: "start",
+        value: match &nominal.start_refused {
+            Some(why) => format!("refused: {why}"),
+            None => format!("from the start pose, {start_faults} fault ticks in its first 2 s"),
+        },
+        limit: "accepted, no fault".into(),
+        pass: nominal.start_refused.is_none() && start_faults == 0,
+        fix: FIX_START,
+    }
+}
+
+/// Speeds and limits over the nominal run.
+fn limits_row(nominal: &Trace, demo_peak: f64, max_joint_speed: f64) -> Row {
+    let ks = nominal.during(START_AT_S, f64::INFINITY);
+    let faults = ks.iter().filter(|&&k| nominal.faults[k] != 0).count();
+    let joint = ks.iter().map(|&k| nominal.joint_speed[k]).fold(0.0, f64::max);
+    Row {
+        name: "limits",
+        value: format!(
+            "{faults} fault ticks; tool up to {:.3} m/s ({:.2}× the demonstration's), joints {joint:.2} rad/s",
+            nominal.peak_speed(&ks),
+            nominal.peak_speed(&ks) / demo_peak
+        ),
+        limit: format!("no fault, joints ≤ {:.2} rad/s", max_joint_speed),
+        pass: faults == 0 && joint <= max_joint_speed,
+        fix: FIX_LIMITS,
+    }
+}
+
+/// The cut: how far the phase ran on while the robot stood, and how the robot came back.
+fn cut_row(cut_tr: &Trace, omega: f64, reference: &PeriodicReference, demo_peak: f64) -> Row {
+    let t = |s: f64| START_AT_S + s;
     let (a, b) = (t(CUT.0), t(CUT.0 + CUT.1));
     let advance = cut_tr.phase_advance(a, b);
     let open_loop = omega * CUT.1;
     let after = cut_tr.during(b, b + 5.0);
     let recovery = cut_tr.peak_speed(&after) / demo_peak;
     let off = run_metrics::orbit_max(&cut_tr.pos, &after, reference.orbit());
-    rows.push(Row {
+    Row {
         name: "control cut 6 s",
         value: format!(
             "phase ran on {advance:.2} rad ({:.0} % of open loop); then {recovery:.2}× the demonstration's speed, {} off its path",
@@ -381,8 +409,12 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
         limit: format!("≤ {:.0} % of open loop, {MIN_RECOVERY}–{MAX_RECOVERY}×", 100.0 * MAX_CUT_ADVANCE),
         pass: advance.abs() <= MAX_CUT_ADVANCE * open_loop && (MIN_RECOVERY..=MAX_RECOVERY).contains(&recovery),
         fix: FIX_CUT,
-    });
-    // The push, against the run's own path before it (the nominal run's, identical until then).
+    }
+}
+
+/// The push, against the run's own path before it (the nominal run's, identical until then).
+fn push_row(nominal: &Trace, push_tr: &Trace, from: f64) -> Row {
+    let t = |s: f64| START_AT_S + s;
     let (p0, p1) = (t(PUSH.0), t(PUSH.0 + PUSH.1));
     let own: Vec<[f64; 3]> = nominal.during(from, p0).iter().map(|&k| nominal.pos[k]).collect();
     let dist: Vec<(f64, f64)> = push_tr
@@ -393,7 +425,7 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
     let peak = dist.iter().map(|d| d.1).fold(0.0, f64::max);
     let back = dist.iter().filter(|(_, d)| *d > ON_PATH_M).map(|d| d.0).fold(p1, f64::max) - p0;
     let settled = dist.last().is_some_and(|d| d.1 <= ON_PATH_M);
-    rows.push(Row {
+    Row {
         name: "push 300 N × 0.2 s",
         value: if settled {
             format!("{} off its path at most, back within {} after {back:.2} s", mm(peak), mm(ON_PATH_M))
@@ -403,8 +435,5 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
         limit: format!("back within {MAX_PUSH_RETURN_S} s"),
         pass: settled && back <= MAX_PUSH_RETURN_S,
         fix: FIX_PUSH,
-    });
-    rows.push(tempo_row("tempo slowed ×0.5", &ms, slow_ref.period, MAX_TEMPO_ERROR));
-    rows.push(aligned_row("error slowed ×0.5", &ms, &ds, MAX_ALIGNED_RATIO, FIX_PATH));
-    Ok(Acceptance { rows, runs, seconds: started.elapsed().as_secs_f64() })
+    }
 }

@@ -233,7 +233,7 @@ fn lifecycle_text(t: &Telemetry) -> String {
 
 /// The feedback's state: on, off, or on but held off by a running calibration.
 fn feedback_text(t: &Telemetry) -> &'static str {
-    match (t.feedback_on == 1, t.calibration == 1) {
+    match (t.feedback_on == 1, t.calibration() == Ok(ipc_types::CalibrationStatus::Running)) {
         (true, true) => "on, held off while the calibration measures",
         (true, false) => "on",
         (false, _) => "off",

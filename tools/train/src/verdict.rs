@@ -132,110 +132,12 @@ pub struct Verdict {
 
 impl Verdict {
     pub fn new(s: &Scores) -> Self {
-        let mut checks = Vec::new();
-        let rel = s.rmse / s.data_spread;
         // A model of demonstrations without a floor (a torus): its open-loop rows are reported,
         // and the closed loop decides.
         let reported = s.floor.is_none() && s.closed_loop.is_some();
-        checks.push(match &s.floor {
-            None if reported => Check {
-                name: "held-out RMSE",
-                value: format!(
-                    "{:.4} over {} runs ({:.0} % of the data's spread; no floor for a torus)",
-                    s.rmse,
-                    s.trajectories,
-                    100.0 * rel
-                ),
-                limit: "reported".into(),
-                pass: None,
-                fix: "",
-            },
-            None => Check {
-                name: "held-out RMSE",
-                value: format!(
-                    "{:.4} over {} runs ({:.0} % of the data's spread {:.4})",
-                    s.rmse,
-                    s.trajectories,
-                    100.0 * rel,
-                    s.data_spread
-                ),
-                limit: format!("≤ {:.0} % of the spread", 100.0 * MAX_RELATIVE_RMSE),
-                pass: Some(rel <= MAX_RELATIVE_RMSE),
-                fix: FIX_RMSE,
-            },
-            Some(f) => Check {
-                name: "held-out RMSE",
-                value: format!(
-                    "{:.4} over {} runs ({:.2}× the floor's {:.4}; {:.0} % of the data's spread)",
-                    s.rmse,
-                    s.trajectories,
-                    s.rmse / f.rmse,
-                    f.rmse,
-                    100.0 * rel
-                ),
-                limit: format!("≤ {MAX_RMSE_OVER_FLOOR}× the floor"),
-                pass: Some(s.rmse <= MAX_RMSE_OVER_FLOOR * f.rmse),
-                fix: FIX_RMSE,
-            },
-        });
+        let mut checks = vec![rmse_check(s, reported)];
         if !s.start_phase.is_empty() {
-            checks.push(match (StartPhases::of(&s.start_phase), &s.floor) {
-                (None, _) => Check {
-                    name: "per-start phase",
-                    value: "not read (rollouts shorter than two periods)".into(),
-                    limit: String::new(),
-                    pass: None,
-                    fix: "",
-                },
-                (Some(p), None) if reported => Check {
-                    name: "per-start phase",
-                    value: format!(
-                        "{:.2} rad off in the mean, {} of {} more than a quarter turn; no floor",
-                        p.mean, p.off, p.read
-                    ),
-                    limit: "reported".into(),
-                    pass: None,
-                    fix: "",
-                },
-                (Some(p), None) => {
-                    let allowed = (MAX_SHARE_STARTS_OFF * p.read as f64).floor() as usize;
-                    Check {
-                        name: "per-start phase",
-                        value: format!(
-                            "{:.2} rad off in the mean, {} of {} more than a quarter turn",
-                            p.mean, p.off, p.read
-                        ),
-                        limit: format!("≤ {MAX_MEAN_START_PHASE_RAD} rad, ≤ {allowed} of {}", p.read),
-                        pass: Some(p.mean <= MAX_MEAN_START_PHASE_RAD && p.off <= allowed),
-                        fix: FIX_PHASE,
-                    }
-                }
-                (Some(p), Some(f)) => match StartPhases::of(&f.start_phase) {
-                    None => Check {
-                        name: "per-start phase",
-                        value: format!(
-                            "{:.2} rad off in the mean, {} of {} more than a quarter turn; no floor read",
-                            p.mean, p.off, p.read
-                        ),
-                        limit: "reported".into(),
-                        pass: None,
-                        fix: "",
-                    },
-                    Some(fl) => {
-                        let allowed = fl.off + (MAX_EXTRA_SHARE_OFF * p.read as f64).ceil() as usize;
-                        Check {
-                            name: "per-start phase",
-                            value: format!(
-                                "{:.2} rad off in the mean, {} of {} more than a quarter turn; the floor {:.2} rad, {}",
-                                p.mean, p.off, p.read, fl.mean, fl.off
-                            ),
-                            limit: format!("≤ the floor + {MAX_PHASE_OVER_FLOOR_RAD} rad, ≤ {allowed} of {}", p.read),
-                            pass: Some(p.mean <= fl.mean + MAX_PHASE_OVER_FLOOR_RAD && p.off <= allowed),
-                            fix: FIX_PHASE,
-                        }
-                    }
-                },
-            });
+            checks.push(start_phase_check(s, reported));
         }
         if s.floor.is_some() && s.trajectories < MIN_RUNS_AGAINST_FLOOR {
             for c in checks.iter_mut().filter(|c| c.pass.is_some()) {
@@ -272,30 +174,7 @@ impl Verdict {
                 fix: "",
             });
         }
-        match &s.closed_loop {
-            None => {}
-            Some(ClosedLoop::Ran(a)) => checks.extend(a.rows.iter().map(|r| Check {
-                name: r.name,
-                value: r.value.clone(),
-                limit: r.limit.clone(),
-                pass: Some(r.pass),
-                fix: r.fix,
-            })),
-            Some(ClosedLoop::Failed(why)) => checks.push(Check {
-                name: "closed loop",
-                value: format!("could not run: {why}"),
-                limit: "runs".into(),
-                pass: Some(false),
-                fix: "see the error; --daemon-config names the daemon config the model runs in",
-            }),
-            Some(ClosedLoop::NotRun(why)) => checks.push(Check {
-                name: "closed loop",
-                value: format!("not run: {why}"),
-                limit: "reported".into(),
-                pass: None,
-                fix: "",
-            }),
-        }
+        closed_loop_checks(&s.closed_loop, &mut checks);
         Self { checks }
     }
 
@@ -316,6 +195,138 @@ impl Verdict {
         } else {
             format!("verdict: NOT usable: {}", failed.join("; "))
         }
+    }
+}
+
+/// The held-out RMSE, against the floor where there is one (`reported`: the closed loop decides).
+fn rmse_check(s: &Scores, reported: bool) -> Check {
+    let rel = s.rmse / s.data_spread;
+    match &s.floor {
+        None if reported => Check {
+            name: "held-out RMSE",
+            value: format!(
+                "{:.4} over {} runs ({:.0} % of the data's spread; no floor for a torus)",
+                s.rmse,
+                s.trajectories,
+                100.0 * rel
+            ),
+            limit: "reported".into(),
+            pass: None,
+            fix: "",
+        },
+        None => Check {
+            name: "held-out RMSE",
+            value: format!(
+                "{:.4} over {} runs ({:.0} % of the data's spread {:.4})",
+                s.rmse,
+                s.trajectories,
+                100.0 * rel,
+                s.data_spread
+            ),
+            limit: format!("≤ {:.0} % of the spread", 100.0 * MAX_RELATIVE_RMSE),
+            pass: Some(rel <= MAX_RELATIVE_RMSE),
+            fix: FIX_RMSE,
+        },
+        Some(f) => Check {
+            name: "held-out RMSE",
+            value: format!(
+                "{:.4} over {} runs ({:.2}× the floor's {:.4}; {:.0} % of the data's spread)",
+                s.rmse,
+                s.trajectories,
+                s.rmse / f.rmse,
+                f.rmse,
+                100.0 * rel
+            ),
+            limit: format!("≤ {MAX_RMSE_OVER_FLOOR}× the floor"),
+            pass: Some(s.rmse <= MAX_RMSE_OVER_FLOOR * f.rmse),
+            fix: FIX_RMSE,
+        },
+    }
+}
+
+/// Where the encoder reads the held-out starts, against the floor's reading where there is one.
+fn start_phase_check(s: &Scores, reported: bool) -> Check {
+    match (StartPhases::of(&s.start_phase), &s.floor) {
+        (None, _) => Check {
+            name: "per-start phase",
+            value: "not read (rollouts shorter than two periods)".into(),
+            limit: String::new(),
+            pass: None,
+            fix: "",
+        },
+        (Some(p), None) if reported => Check {
+            name: "per-start phase",
+            value: format!(
+                "{:.2} rad off in the mean, {} of {} more than a quarter turn; no floor",
+                p.mean, p.off, p.read
+            ),
+            limit: "reported".into(),
+            pass: None,
+            fix: "",
+        },
+        (Some(p), None) => {
+            let allowed = (MAX_SHARE_STARTS_OFF * p.read as f64).floor() as usize;
+            Check {
+                name: "per-start phase",
+                value: format!("{:.2} rad off in the mean, {} of {} more than a quarter turn", p.mean, p.off, p.read),
+                limit: format!("≤ {MAX_MEAN_START_PHASE_RAD} rad, ≤ {allowed} of {}", p.read),
+                pass: Some(p.mean <= MAX_MEAN_START_PHASE_RAD && p.off <= allowed),
+                fix: FIX_PHASE,
+            }
+        }
+        (Some(p), Some(f)) => match StartPhases::of(&f.start_phase) {
+            None => Check {
+                name: "per-start phase",
+                value: format!(
+                    "{:.2} rad off in the mean, {} of {} more than a quarter turn; no floor read",
+                    p.mean, p.off, p.read
+                ),
+                limit: "reported".into(),
+                pass: None,
+                fix: "",
+            },
+            Some(fl) => {
+                let allowed = fl.off + (MAX_EXTRA_SHARE_OFF * p.read as f64).ceil() as usize;
+                Check {
+                    name: "per-start phase",
+                    value: format!(
+                        "{:.2} rad off in the mean, {} of {} more than a quarter turn; the floor {:.2} rad, {}",
+                        p.mean, p.off, p.read, fl.mean, fl.off
+                    ),
+                    limit: format!("≤ the floor + {MAX_PHASE_OVER_FLOOR_RAD} rad, ≤ {allowed} of {}", p.read),
+                    pass: Some(p.mean <= fl.mean + MAX_PHASE_OVER_FLOOR_RAD && p.off <= allowed),
+                    fix: FIX_PHASE,
+                }
+            }
+        },
+    }
+}
+
+/// The closed loop's rows, or why it did not run.
+fn closed_loop_checks(closed_loop: &Option<ClosedLoop>, checks: &mut Vec<Check>) {
+    match closed_loop {
+        None => {}
+        Some(ClosedLoop::Ran(a)) => checks.extend(a.rows.iter().map(|r| Check {
+            name: r.name,
+            value: r.value.clone(),
+            limit: r.limit.clone(),
+            pass: Some(r.pass),
+            fix: r.fix,
+        })),
+        Some(ClosedLoop::Failed(why)) => checks.push(Check {
+            name: "closed loop",
+            value: format!("could not run: {why}"),
+            limit: "runs".into(),
+            pass: Some(false),
+            fix: "see the error; --daemon-config names the daemon config the model runs in",
+        }),
+        Some(ClosedLoop::NotRun(why)) => checks.push(Check {
+            name: "closed loop",
+            value: format!("not run: {why}"),
+            limit: "reported".into(),
+            pass: None,
+            fix: "",
+        }),
     }
 }
 
