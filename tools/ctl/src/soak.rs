@@ -393,20 +393,7 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
     let card = isochron_model::card::ModelCard::load(&config.model.join("model.toml"))?;
     // The decoded motion runs one cycle (2π/s′ of latent phase) per cycle.period()/ω s.
     let model_period_s = card.cycle().period() / card.omega[0];
-    if a.calm > 0.0 && a.calm < 2.0 * model_period_s {
-        return Err(crate::UsageError(format!(
-            "--calm {} s holds less than two periods of the motion ({model_period_s:.2} s each)",
-            a.calm
-        ))
-        .into());
-    }
-    if a.calm >= a.duration {
-        return Err(crate::UsageError(format!(
-            "--calm {} s leaves no time for faults in --duration {} s",
-            a.calm, a.duration
-        ))
-        .into());
-    }
+    check_calm(a, model_period_s)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
     let env = Env { namespace: format!("isochron-soak-{}", std::process::id()), ros_domain: None };
     let node = Node::in_namespace(&env.namespace, &format!("isochron-soak-{}", std::process::id()))?;
@@ -509,6 +496,25 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
         cell.calm_tail(a.duration)?;
     }
     finish(cell, a)
+}
+
+/// The calm tail holds two periods of the motion at least, and leaves time for faults.
+fn check_calm(a: &SoakArgs, model_period_s: f64) -> Result<()> {
+    if a.calm > 0.0 && a.calm < 2.0 * model_period_s {
+        return Err(crate::UsageError(format!(
+            "--calm {} s holds less than two periods of the motion ({model_period_s:.2} s each)",
+            a.calm
+        ))
+        .into());
+    }
+    if a.calm >= a.duration {
+        return Err(crate::UsageError(format!(
+            "--calm {} s leaves no time for faults in --duration {} s",
+            a.calm, a.duration
+        ))
+        .into());
+    }
+    Ok(())
 }
 
 /// Stops the daemon and the simulator and writes the report; whether the soak passed.
