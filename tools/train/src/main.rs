@@ -219,104 +219,9 @@ fn run_train(a: TrainArgs) -> Result<()> {
         }
     }
     let out = a.out.unwrap_or_else(|| PathBuf::from("out").join(&pb.cfg.name));
-    let est = &pb.estimate;
-    println!(
-        "data: {} train / {} test trajectories, dt = {:.6} s, hash {}",
-        pb.train.trajectories.len(),
-        pb.test.trajectories.len(),
-        pb.dt,
-        &pb.data_hash[..12]
-    );
-    println!(
-        "estimate: autocorrelation {:?} Hz, at the spectrum's peaks {:?} Hz, FFT peaks {:?} Hz, FFT λ range [{:.4}, {:.4}] rad/s",
-        est.autocorr_hz, est.hz, est.fft_hz, est.lambda_range[0], est.lambda_range[1]
-    );
-    println!(
-        "using: ω = {:?} rad/s ({}), λ ∈ [{:.4}, {:.4}] rad/s × {} ({})",
-        pb.omega,
-        pb.omega_source,
-        pb.lambda_range[0],
-        pb.lambda_range[1],
-        pb.lambda.len(),
-        pb.lambda_source
-    );
-    if let (Some(anchor), Some(p)) = (&pb.anchor, pb.cfg.train.anchor) {
-        let read: Vec<_> = anchor.runs.iter().flatten().collect();
-        let worst = read.iter().filter(|r| r.anchored()).map(|r| r.residual).fold(0.0, f64::max);
-        println!(
-            "phase anchor: {} of {} training runs reach one cycle (worst {worst:.3} std from it) and anchor {} samples; \
-             {} steps alone, then {}",
-            anchor.anchored_runs(),
-            anchor.runs.len(),
-            anchor.len(),
-            p.pretrain,
-            if p.weight > 0.0 {
-                format!("weight {} beside the six losses", p.weight)
-            } else {
-                "the six losses alone".into()
-            }
-        );
-        for (j, r) in anchor.runs.iter().enumerate() {
-            match r {
-                None => println!("  run {j}: shorter than two periods, not anchored"),
-                Some(r) if !r.anchored() => println!(
-                    "  run {j}: no period of it comes within {1} std of the common cycle (nearest {0:.3}), not anchored",
-                    r.residual,
-                    isochron_train::anchor::MAX_RESIDUAL
-                ),
-                Some(_) => {}
-            }
-        }
-    }
-    println!(
-        "model: hidden {:?}, P = {}, M = {}; {iters} iterations, seed {}",
-        pb.spec.hidden, pb.spec.phases, pb.spec.latent_dim, pb.cfg.seed
-    );
+    print_problem(&pb, iters);
 
-    let bar = if a.quiet { ProgressBar::hidden() } else { ProgressBar::new(iters as u64) };
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} [{elapsed_precise}<{eta_precise}] {msg}")
-            .expect("valid template"),
-    );
-    let tenth = (iters / 10).max(1);
-    // Off a terminal indicatif hides the bar and drops its `println` with it: the held-out and
-    // restart lines then go to stderr, as with --quiet.
-    let quiet = a.quiet;
-    let trained = train::train(
-        &pb,
-        pb.cfg.seed,
-        iters,
-        |r| {
-            bar.set_position(r.iteration as u64 + 1);
-            if r.iteration % 10 == 0 {
-                bar.set_message(format!("loss {:.4}", r.total));
-            }
-            if quiet && (r.iteration + 1) % tenth == 0 {
-                eprintln!("iteration {} loss {:.5}", r.iteration + 1, r.total);
-            }
-        },
-        |e| {
-            let line = format!(
-                "iteration {}: held-out RMSE {:.4} after {:.1} s of training",
-                e.iteration, e.rmse, e.train_seconds
-            );
-            if quiet || bar.is_hidden() { eprintln!("{line}") } else { bar.println(line) }
-        },
-        |r| {
-            let line = format!(
-                "seed {}: at iteration {} the encoder reads {} of {} phases of the decoded cycle more than a quarter \
-                 turn off, the start of a training that fails; restarting with seed {} ({:.0} s spent)",
-                r.seed,
-                r.iteration,
-                r.misreads,
-                isochron_model::eval::ROUND_TRIP_PHASES,
-                r.seed + 1,
-                r.seconds
-            );
-            if quiet || bar.is_hidden() { eprintln!("{line}") } else { bar.println(line) }
-        },
-    );
-    bar.finish_and_clear();
+    let trained = train_with_progress(&pb, iters, a.quiet);
     let net_rmse = trained.final_rmse();
     let tol = isochron_model::card::PHASE_SCALE_TOLERANCE;
     let (s_enc, s_dec) = trained.net.scales();
@@ -384,6 +289,112 @@ fn run_train(a: TrainArgs) -> Result<()> {
         judge(&model, &test, pb.cfg.train.eval_horizon(), judged, demonstrations, a.daemon_config.as_deref())?;
     println!("{verdict}");
     require(a.require_usable, &verdict)
+}
+
+/// What the training starts from: the data, the estimated ω and λ, the phase anchor, the model.
+fn print_problem(pb: &Problem, iters: usize) {
+    let est = &pb.estimate;
+    println!(
+        "data: {} train / {} test trajectories, dt = {:.6} s, hash {}",
+        pb.train.trajectories.len(),
+        pb.test.trajectories.len(),
+        pb.dt,
+        &pb.data_hash[..12]
+    );
+    println!(
+        "estimate: autocorrelation {:?} Hz, at the spectrum's peaks {:?} Hz, FFT peaks {:?} Hz, FFT λ range [{:.4}, {:.4}] rad/s",
+        est.autocorr_hz, est.hz, est.fft_hz, est.lambda_range[0], est.lambda_range[1]
+    );
+    println!(
+        "using: ω = {:?} rad/s ({}), λ ∈ [{:.4}, {:.4}] rad/s × {} ({})",
+        pb.omega,
+        pb.omega_source,
+        pb.lambda_range[0],
+        pb.lambda_range[1],
+        pb.lambda.len(),
+        pb.lambda_source
+    );
+    if let (Some(anchor), Some(p)) = (&pb.anchor, pb.cfg.train.anchor) {
+        let read: Vec<_> = anchor.runs.iter().flatten().collect();
+        let worst = read.iter().filter(|r| r.anchored()).map(|r| r.residual).fold(0.0, f64::max);
+        println!(
+            "phase anchor: {} of {} training runs reach one cycle (worst {worst:.3} std from it) and anchor {} samples; \
+             {} steps alone, then {}",
+            anchor.anchored_runs(),
+            anchor.runs.len(),
+            anchor.len(),
+            p.pretrain,
+            if p.weight > 0.0 {
+                format!("weight {} beside the six losses", p.weight)
+            } else {
+                "the six losses alone".into()
+            }
+        );
+        for (j, r) in anchor.runs.iter().enumerate() {
+            match r {
+                None => println!("  run {j}: shorter than two periods, not anchored"),
+                Some(r) if !r.anchored() => println!(
+                    "  run {j}: no period of it comes within {1} std of the common cycle (nearest {0:.3}), not anchored",
+                    r.residual,
+                    isochron_train::anchor::MAX_RESIDUAL
+                ),
+                Some(_) => {}
+            }
+        }
+    }
+    println!(
+        "model: hidden {:?}, P = {}, M = {}; {iters} iterations, seed {}",
+        pb.spec.hidden, pb.spec.phases, pb.spec.latent_dim, pb.cfg.seed
+    );
+}
+
+/// Trains `iters` iterations with a progress bar (lines on stderr with `quiet`, or off a
+/// terminal).
+fn train_with_progress(pb: &Problem, iters: usize, quiet: bool) -> train::Trained {
+    let bar = if quiet { ProgressBar::hidden() } else { ProgressBar::new(iters as u64) };
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} [{elapsed_precise}<{eta_precise}] {msg}")
+            .expect("valid template"),
+    );
+    let tenth = (iters / 10).max(1);
+    // Off a terminal indicatif hides the bar and drops its `println` with it: the held-out and
+    // restart lines then go to stderr, as with --quiet.
+    let trained = train::train(
+        &pb,
+        pb.cfg.seed,
+        iters,
+        |r| {
+            bar.set_position(r.iteration as u64 + 1);
+            if r.iteration % 10 == 0 {
+                bar.set_message(format!("loss {:.4}", r.total));
+            }
+            if quiet && (r.iteration + 1) % tenth == 0 {
+                eprintln!("iteration {} loss {:.5}", r.iteration + 1, r.total);
+            }
+        },
+        |e| {
+            let line = format!(
+                "iteration {}: held-out RMSE {:.4} after {:.1} s of training",
+                e.iteration, e.rmse, e.train_seconds
+            );
+            if quiet || bar.is_hidden() { eprintln!("{line}") } else { bar.println(line) }
+        },
+        |r| {
+            let line = format!(
+                "seed {}: at iteration {} the encoder reads {} of {} phases of the decoded cycle more than a quarter \
+                 turn off, the start of a training that fails; restarting with seed {} ({:.0} s spent)",
+                r.seed,
+                r.iteration,
+                r.misreads,
+                isochron_model::eval::ROUND_TRIP_PHASES,
+                r.seed + 1,
+                r.seconds
+            );
+            if quiet || bar.is_hidden() { eprintln!("{line}") } else { bar.println(line) }
+        },
+    );
+    bar.finish_and_clear();
+    trained
 }
 
 /// What the open loop measured of an exported model.
