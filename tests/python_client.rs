@@ -96,6 +96,8 @@ fn python_client_mirrors_the_layouts_and_talks_to_the_live_daemon() {
     std::fs::write(&layouts, serde_json::to_string(&ipc_types::layouts()).unwrap()).unwrap();
     let services = dir.path().join("services.json");
     std::fs::write(&services, serde_json::to_string(&ipc_types::service::SPECS).unwrap()).unwrap();
+    let enums = dir.path().join("enums.json");
+    std::fs::write(&enums, serde_json::to_string(&ipc_types::wire_enums()).unwrap()).unwrap();
 
     let ns = common::Namespace::new("python");
     // A client asked before the daemon starts waits for it (up to its timeout).
@@ -126,6 +128,7 @@ fn python_client_mirrors_the_layouts_and_talks_to_the_live_daemon() {
             .env(ipc_types::service::NAMESPACE_ENV, &ns.0)
             .env("ISOCHRON_LAYOUTS", &layouts)
             .env("ISOCHRON_SERVICES", &services)
+            .env("ISOCHRON_ENUMS", &enums)
             .env("ISOCHRON_LIVE", "1"),
         "the Python client's tests",
     );

@@ -486,8 +486,12 @@ impl Controller {
         // From the robot's own joints and speeds, so the targets continue its motion without a
         // step, and the servo's lag behind the last target does not carry the robot on.
         let span = self.lifecycle_cfg.stop_s;
-        let Some(hold) = self.motion.hold_mut() else { unreachable!("a held tick runs only while holding") };
-        let (mut q, qd) = hold.tick(s.q, s.qd.map(|v| v.clamp(-vmax, vmax)), span, dt);
+        // A held tick runs only while holding; were it ever not, the measured joints at rest
+        // are the safe target, not a panic.
+        let (mut q, qd) = match self.motion.hold_mut() {
+            Some(hold) => hold.tick(s.q, s.qd.map(|v| v.clamp(-vmax, vmax)), span, dt),
+            None => (s.q, [0.0; DOF]),
+        };
         for (v, j) in q.iter_mut().zip(&UR5E.joints) {
             *v = v.clamp(j.range.0, j.range.1);
         }

@@ -134,7 +134,8 @@ pub struct Watchdog {
 pub enum Update {
     /// Speed, scale, feedback on/off.
     Params(TickParams),
-    /// A SIGHUP's reload of the gains, the lag and the limits, applied together.
+    /// A SIGHUP's reload of the gains, the lag and the limits: one update, applied part by part,
+    /// each part's refusal reported ([`Reloaded`]).
     Reload(Reload),
     /// A new full gain g that keeps the shape.
     Gain(f64),

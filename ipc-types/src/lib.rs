@@ -55,6 +55,8 @@ macro_rules! wire_enum {
         impl $name {
             /// Every variant, in declaration order.
             pub const ALL: &'static [$name] = &[$($name::$variant,)+];
+            /// Every variant's Rust name and discriminant ([`wire_enums`]).
+            pub const VARIANTS: &'static [(&'static str, u32)] = &[$((stringify!($variant), $value),)+];
         }
 
         impl TryFrom<u32> for $name {
@@ -1208,6 +1210,23 @@ macro_rules! layout {
             fields: vec![$((stringify!($field), std::mem::offset_of!($t, $field)),)+],
         }
     };
+}
+
+/// Every wire enum's variants (Rust name, discriminant) by the enum's name: what a client in
+/// another language checks its mirrors of the discriminants against (`isochronctl enums`
+/// prints them as JSON).
+pub fn wire_enums() -> std::collections::BTreeMap<&'static str, &'static [(&'static str, u32)]> {
+    [
+        ("Mode", Mode::VARIANTS),
+        ("Lifecycle", Lifecycle::VARIANTS),
+        ("PolicyKind", PolicyKind::VARIANTS),
+        ("SimCommandKind", SimCommandKind::VARIANTS),
+        ("ControlKind", ControlKind::VARIANTS),
+        ("LagSource", LagSource::VARIANTS),
+        ("CalibrationStatus", CalibrationStatus::VARIANTS),
+    ]
+    .into_iter()
+    .collect()
 }
 
 /// The layouts of every message type, for clients in other languages.

@@ -1,8 +1,9 @@
-"""The ctypes mirrors against the Rust layouts (every size, alignment and field offset) and
-the client's topic table against the service registry.
+"""The ctypes mirrors against the Rust layouts (every size, alignment and field offset), the
+client's codes against the wire enums, and its topic table against the service registry.
 
-Both come from ``isochronctl layouts`` and ``isochronctl services`` (as JSON), in the files named
-by ``$ISOCHRON_LAYOUTS`` and ``$ISOCHRON_SERVICES`` or by running ``$ISOCHRONCTL``.
+They come from ``isochronctl layouts``, ``isochronctl enums`` and ``isochronctl services`` (as
+JSON), in the files named by ``$ISOCHRON_LAYOUTS``, ``$ISOCHRON_ENUMS`` and
+``$ISOCHRON_SERVICES`` or by running ``$ISOCHRONCTL``.
 """
 
 import ctypes
@@ -35,6 +36,15 @@ def rust_services():
     return rust_json("ISOCHRON_SERVICES", "services")
 
 
+def rust_enums():
+    return rust_json("ISOCHRON_ENUMS", "enums")
+
+
+def snake(name: str) -> str:
+    """``SlowMotion`` → ``slow_motion``."""
+    return "".join("_" + c.lower() if c.isupper() and i else c.lower() for i, c in enumerate(name))
+
+
 class Layouts(unittest.TestCase):
     def test_every_rust_message_has_a_mirror_with_its_layout(self):
         layouts = rust_layouts()
@@ -51,6 +61,15 @@ class Layouts(unittest.TestCase):
                 for field, offset in layout["fields"]:
                     self.assertEqual(getattr(mirror, field).offset, offset, f"{name}.{field} offset")
 
+
+
+class Enums(unittest.TestCase):
+    def test_the_command_kinds_and_lifecycle_states_are_the_rust_discriminants(self):
+        enums = rust_enums()
+        control = {snake(name): value for name, value in enums["ControlKind"]}
+        self.assertEqual(messages.CONTROL_KINDS, control)
+        lifecycle = {value: snake(name) for name, value in enums["Lifecycle"]}
+        self.assertEqual(messages.LIFECYCLE, lifecycle)
 
 
 class Services(unittest.TestCase):

@@ -126,6 +126,9 @@ enum Command {
     /// The size, alignment and field offsets of every message, as JSON: what a client in
     /// another language checks its mirrors against (clients/python does).
     Layouts,
+    /// Every wire enum's variants and discriminants, as JSON: what a client in another language
+    /// checks its mirrors of the codes against (clients/python does).
+    Enums,
     /// Every service of a namespace as JSON: its name, message type, history, buffers, how
     /// many may publish and who alone may (the registry the ports open them from).
     Services,
@@ -335,6 +338,7 @@ fn main() -> ExitCode {
         Command::Replay(a) => Some(("replay", recording::replay(a, cli.json))),
         Command::Layouts => Some(("layouts", print_json(&ipc_types::layouts()))),
         Command::Services => Some(("services", print_json(&ipc_types::service::SPECS))),
+        Command::Enums => Some(("enums", print_json(&ipc_types::wire_enums()))),
         _ => None,
     };
     if let Some((name, result)) = offline {
@@ -373,6 +377,7 @@ fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
         | Command::View(_)
         | Command::Replay(_)
         | Command::Layouts
+        | Command::Enums
         | Command::Services => {
             unreachable!("handled in main")
         }
