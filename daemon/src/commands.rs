@@ -76,6 +76,11 @@ fn shown(v: f64) -> String {
     if plain.len() <= 16 { plain } else { format!("{v:e}") }
 }
 
+/// The refusal of `v`, a `what` outside `[lo, hi]`.
+fn out_of(what: &str, v: f64, (lo, hi): (f64, f64)) -> Decision {
+    Decision::refuse(format!("refused: {what} {} is outside [{lo}, {hi}]; give a value within it", shown(v)))
+}
+
 impl Commands {
     /// The command side of a loop starting with `params` and `policy`, whose starts accept a
     /// robot within `max_start_distance_rad` of a start pose.
@@ -94,9 +99,6 @@ impl Commands {
             ));
         }
         let v = cmd.value;
-        let out_of = |what: &str, (lo, hi): (f64, f64)| {
-            Decision::refuse(format!("refused: {what} {} is outside [{lo}, {hi}]; give a value within it", shown(v)))
-        };
         let params = |p: TickParams, what: String| Decision::accept(Action::Loop(Update::Params(p)), what);
         let kind = match cmd.kind() {
             Ok(k) => k,
@@ -110,7 +112,7 @@ impl Commands {
             ControlKind::Status => Decision::accept(Action::Reply, "status".into()),
             ControlKind::Anomaly => {
                 if !within(v, ANOMALY_S) {
-                    return out_of("anomaly duration (s)", ANOMALY_S);
+                    return out_of("anomaly duration (s)", v, ANOMALY_S);
                 }
                 if !(cmd.at.is_finite() && cmd.at >= 0.0) {
                     return Decision::refuse(format!(
@@ -123,20 +125,20 @@ impl Commands {
             }
             ControlKind::ForceNoise => {
                 if !within(v, NOISE_N) {
-                    return out_of("force noise σ (N)", NOISE_N);
+                    return out_of("force noise σ (N)", v, NOISE_N);
                 }
                 let c = SimCommand::new(SimCommandKind::ForceNoise, [v, NOISE_RATE_HZ, 0.0, 0.0]);
                 Decision::accept(Action::Sim(c), format!("force noise σ = {} N", shown(v)))
             }
             ControlKind::SlowMotion => {
                 if !within(v, SPEED) {
-                    return out_of("speed factor", SPEED);
+                    return out_of("speed factor", v, SPEED);
                 }
                 params(TickParams { speed: v, ..self.params }, format!("speed factor {}", shown(v)))
             }
             ControlKind::Reshape => {
                 if !within(v, SCALE) {
-                    return out_of("scale", SCALE);
+                    return out_of("scale", v, SCALE);
                 }
                 params(TickParams { scale: v, ..self.params }, format!("scale {}", shown(v)))
             }
@@ -165,12 +167,7 @@ impl Commands {
     /// A new feedback gain, alone or with the feedback switched on.
     fn decide_gain(&self, kind: ControlKind, v: f64) -> Decision {
         if !within(v, GAIN_RANGE) {
-            return Decision::refuse(format!(
-                "refused: feedback gain (1/s) {} is outside [{}, {}]; give a value within it",
-                shown(v),
-                GAIN_RANGE.0,
-                GAIN_RANGE.1
-            ));
+            return out_of("feedback gain (1/s)", v, GAIN_RANGE);
         }
         if !self.policy.has_feedback() {
             return Decision::refuse(format!(

@@ -202,6 +202,12 @@ impl DaemonConfig {
         Ok(cfg)
     }
 
+    /// The built-in defaults, with the model in the current directory (the shipped config's
+    /// limits and lifecycle equal them: `the_shipped_config_is_the_built_in_defaults`).
+    pub fn built_in() -> Self {
+        Self::from_toml("model = \".\"", "(built-in defaults)").expect("the built-in defaults are a valid config")
+    }
+
     /// Reads and validates a config; errors name the file and the field.
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;

@@ -266,17 +266,11 @@ impl Step {
                 (0, Ok(()))
             }
             Update::Reload(r) => {
-                let gain = r.gains.g;
-                let gains_refused = feedback.and_then(|f| f.set_gains(r.gains)).err();
-                let lag_s = r.lag.as_ref().map(|l| l.tau);
-                let lag_refused = r.lag.and_then(|l| {
-                    self.controller
-                        .policy_mut()
-                        .feedback_mut()
-                        .ok_or("this policy has no feedback")
-                        .and_then(|f| f.set_lag(l))
-                        .err()
-                });
+                let (gain, lag_s) = (r.gains.g, r.lag.as_ref().map(|l| l.tau));
+                let (gains_refused, lag_refused) = match feedback {
+                    Ok(f) => (f.set_gains(r.gains).err(), r.lag.and_then(|l| f.set_lag(l).err())),
+                    Err(none) => (Some(none), lag_s.map(|_| none)),
+                };
                 let limits_refused = self.controller.set_limits(r.limits).err();
                 let reloaded = Reloaded { gain, lag_s, gains_refused, lag_refused, limits_refused };
                 return Applied { flags: tick_flags::RELOADED, refused: reloaded.refused(), reloaded: Some(reloaded) };

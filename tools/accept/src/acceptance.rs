@@ -293,8 +293,7 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
     jobs.extend([(false, &calm), (false, &slow)]);
     jobs.extend(noisy.iter().map(|s| (false, s)));
     let runs = jobs.len();
-    let traces = run_all(&jobs, &pa, &baseline, &cfg, &obs);
-    let mut traces = traces?.into_iter();
+    let mut traces = run_all(&jobs, &pa, &baseline, &cfg, &obs)?.into_iter();
     let mut next = || traces.next().expect("one trace a run");
     let (nominal, slowed, cut_tr, push_tr) = (next(), next(), next(), next());
     let noise: Vec<Trace> = noisy.iter().map(|_| next()).collect();

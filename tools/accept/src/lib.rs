@@ -18,6 +18,6 @@ pub fn daemon_config(path: Option<&Path>) -> anyhow::Result<(DaemonConfig, Strin
     match path {
         Some(p) => Ok((DaemonConfig::load(p)?, p.display().to_string())),
         None if shipped.exists() => Ok((DaemonConfig::load(shipped)?, shipped.display().to_string())),
-        None => Ok((DaemonConfig::from_toml("model = \".\"", "(built-in defaults)")?, "the built-in defaults".into())),
+        None => Ok((DaemonConfig::built_in(), "the built-in defaults".into())),
     }
 }

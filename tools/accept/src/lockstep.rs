@@ -105,9 +105,7 @@ pub const CONTROL_PERIOD: f64 = 0.02;
 /// built-in daemon config with the motion running from the first tick
 /// ([`DaemonConfig::running_controller`]).
 pub fn run(policy: Box<dyn Policy>, obs: Observation, q0: JointVec, c: &Conditions, sample_dt: f64) -> Result<Trace> {
-    // Its limits are the shipped config's (`config::tests::the_shipped_config_is_the_built_in_defaults`).
-    let cfg = DaemonConfig::from_toml("model = \".\"", "(built-in defaults)")?;
-    run_controller(cfg.running_controller(policy, obs), q0, c, sample_dt)
+    run_controller(DaemonConfig::built_in().running_controller(policy, obs), q0, c, sample_dt)
 }
 
 /// Runs `controller` (as `DaemonConfig::controller` builds it for isochrond) on the robot from

@@ -130,10 +130,13 @@ fn log_reload(r: &Reloaded) {
         info!("SIGHUP: reloaded: gains (g = {} 1/s){lag}, limits", r.gain);
         return;
     }
-    for (part, why) in [("gains", r.gains_refused), ("lag", r.lag_refused), ("limits", r.limits_refused)] {
-        match why {
-            Some(why) => warn!("SIGHUP: the {part} were not reloaded, the running ones stay: {why}"),
-            None if part != "lag" || r.lag_s.is_some() => info!("SIGHUP: the {part} were reloaded"),
+    // Each part's outcome: refused (why) or reloaded; a lag not in the file is neither.
+    let parts =
+        [("gains", Some(r.gains_refused)), ("lag", r.lag_s.map(|_| r.lag_refused)), ("limits", Some(r.limits_refused))];
+    for (part, outcome) in parts {
+        match outcome {
+            Some(Some(why)) => warn!("SIGHUP: the {part} were not reloaded, the running ones stay: {why}"),
+            Some(None) => info!("SIGHUP: the {part} were reloaded"),
             None => {}
         }
     }
