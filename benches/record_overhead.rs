@@ -63,9 +63,9 @@ fn run(record: bool, rate: f64, seconds: f64, dir: &Path) -> String {
             Ok(Some(s)) => format!(
                 "{} lost of {} states, {} ticks, {} targets",
                 s.lost(),
-                s.states.received,
-                s.ticks.received,
-                s.targets.received
+                s.received(isochron_record::topic::STATE),
+                s.received(isochron_record::topic::TICKS),
+                s.received(isochron_record::topic::TARGET)
             ),
             Ok(None) => "no summary in the file".into(),
             Err(e) => format!("unreadable: {e:#}"),

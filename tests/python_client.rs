@@ -204,15 +204,15 @@ pub(crate) fn the_ros2_export_reads_back_with_rosbags(ns: &common::Namespace, mc
     let rec = isochron_record::Recording::read(mcap).unwrap();
     let topics = &bag["topics"];
     for (topic, ty, n) in [
-        ("/joint_states", "sensor_msgs/msg/JointState", rec.states.len()),
-        ("/isochron/tool_pose", "geometry_msgs/msg/PoseStamped", rec.states.len()),
-        ("/isochron/joint_targets", "sensor_msgs/msg/JointState", rec.targets.len()),
-        ("/isochron/tick", "isochron_msgs/msg/Tick", rec.ticks.len()),
+        ("/joint_states", "sensor_msgs/msg/JointState", rec.states().len()),
+        ("/isochron/tool_pose", "geometry_msgs/msg/PoseStamped", rec.states().len()),
+        ("/isochron/joint_targets", "sensor_msgs/msg/JointState", rec.targets().len()),
+        ("/isochron/tick", "isochron_msgs/msg/Tick", rec.ticks().len()),
     ] {
         assert_eq!(topics[topic]["type"], ty, "{topics}");
         assert_eq!(topics[topic]["count"].as_u64(), Some(n as u64), "{topic}: {topics}");
     }
-    assert!(rec.states.len() > 100, "{} states", rec.states.len());
+    assert!(rec.states().len() > 100, "{} states", rec.states().len());
     // null: NaN (JSON has none), e.g. a holding tick's desired observation.
     let floats = |v: &serde_json::Value| -> Vec<f64> {
         v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect()
@@ -220,7 +220,7 @@ pub(crate) fn the_ros2_export_reads_back_with_rosbags(ns: &common::Namespace, mc
     let bits = |v: &[f64]| -> Vec<u64> {
         v.iter().map(|x| if x.is_nan() { f64::NAN.to_bits() } else { x.to_bits() }).collect()
     };
-    for (s, js) in rec.states.iter().zip(bag["joint_states"].as_array().unwrap()) {
+    for (s, js) in rec.states().iter().zip(bag["joint_states"].as_array().unwrap()) {
         assert_eq!(js["name"], serde_json::json!(JOINT_NAMES));
         assert_eq!(floats(&js["position"]), s.msg.q, "state {}", s.msg.seq);
         assert_eq!(floats(&js["velocity"]), s.msg.qd);
@@ -228,19 +228,19 @@ pub(crate) fn the_ros2_export_reads_back_with_rosbags(ns: &common::Namespace, mc
         assert_eq!(js["stamp"].as_u64(), Some(s.publish_time));
         assert_eq!(js["log_time"].as_u64(), Some(s.log_time));
     }
-    for (s, pose) in rec.states.iter().zip(bag["tool_pose"].as_array().unwrap()) {
+    for (s, pose) in rec.states().iter().zip(bag["tool_pose"].as_array().unwrap()) {
         let [w, x, y, z] = s.msg.tool_quat;
         assert_eq!(pose["frame"], WORLD_FRAME);
         assert_eq!(floats(&pose["position"]), s.msg.tool_pos);
         assert_eq!(floats(&pose["orientation"]), [x, y, z, w]);
     }
     // The recording's /tf: one transform per 20 ms of states, each a state's tool pose.
-    let span_s = (rec.states.last().unwrap().publish_time - rec.states[0].publish_time) as f64 * 1e-9;
+    let span_s = (rec.states().last().unwrap().publish_time - rec.states()[0].publish_time) as f64 * 1e-9;
     let frames = rec.tool_frames.len() as f64;
     assert!((frames / (span_s * 50.0) - 1.0).abs() < 0.05, "{frames} transforms in {span_s:.2} s");
     for f in &rec.tool_frames {
         let tf = &f.msg.transforms[0];
-        let s = rec.states.iter().find(|s| s.publish_time == f.publish_time).expect("the state it was made from");
+        let s = rec.states().iter().find(|s| s.publish_time == f.publish_time).expect("the state it was made from");
         let v = tf.translation.as_ref().unwrap();
         assert_eq!([v.x, v.y, v.z], s.msg.tool_pos);
         assert_eq!((tf.parent_frame_id.as_str(), tf.child_frame_id.as_str()), ("world", "tool"));
@@ -252,11 +252,11 @@ pub(crate) fn the_ros2_export_reads_back_with_rosbags(ns: &common::Namespace, mc
     let last = &rec.paths.last().unwrap().msg.entities;
     assert_eq!((last[0].id.as_str(), last[1].id.as_str()), ("tool", "desired"));
     assert!(last[0].lines[0].points.len() > 2000 && last[1].lines[0].points.len() > 200, "5 s of each");
-    for (t, js) in rec.targets.iter().zip(bag["joint_targets"].as_array().unwrap()) {
+    for (t, js) in rec.targets().iter().zip(bag["joint_targets"].as_array().unwrap()) {
         assert_eq!(floats(&js["position"]), t.msg.q, "target {}", t.msg.seq);
         assert_eq!(floats(&js["velocity"]), t.msg.qd);
     }
-    for (t, tick) in rec.ticks.iter().zip(bag["ticks"].as_array().unwrap()) {
+    for (t, tick) in rec.ticks().iter().zip(bag["ticks"].as_array().unwrap()) {
         let phases = t.msg.phases as usize;
         assert_eq!(tick["seq"].as_u64(), Some(t.msg.seq));
         assert_eq!(floats(&tick["phase"]), t.msg.latent[..phases]);

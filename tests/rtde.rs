@@ -346,7 +346,7 @@ fn a_read_only_bridge_shows_the_robot_to_the_daemon_and_never_moves_it() {
         Duration::from_secs(20),
     )
     .expect("the daemon answers");
-    assert!(status["fault_names"].to_string().contains("robot stopped"), "a robot without the program: {status}");
+    assert!(status["faults_names"].to_string().contains("robot stopped"), "a robot without the program: {status}");
     assert!(status["start_distance_rad"].as_f64().is_some_and(|d| d < 0.05), "at the start pose: {status}");
     let (code, text) = ns.ctl(&["start"], "2");
     assert!(code == 4 && text.contains("reports a stop"), "{text}");

@@ -23,11 +23,16 @@
 #[cfg(feature = "shm")]
 use iceoryx2::prelude::ZeroCopySend;
 
+#[macro_use]
+mod message;
 pub mod cli;
 pub mod clock;
+pub mod json;
 #[cfg(feature = "shm")]
 pub mod ports;
 pub mod realtime;
+
+pub use message::{Message, Wire, WireEnum};
 
 /// Message layout version. Bump on any change to a type below (the layout checks at the end
 /// of this file name the sizes they expect).
@@ -47,6 +52,19 @@ pub struct UnknownDiscriminant {
 /// `From<Self> for u32` and `ALL`, written once instead of restated per enum.
 macro_rules! wire_enum {
     ($(#[$meta:meta])* pub enum $name:ident { $($(#[$vmeta:meta])* $variant:ident = $value:literal,)+ }) => {
+        wire_enum! { @define $(#[$meta])* pub enum $name { $($(#[$vmeta])* $variant = $value,)+ } }
+
+        impl WireEnum for $name {
+            const ENUM_NAME: &'static str = stringify!($name);
+            const ALL_VARIANTS: &'static [Self] = Self::ALL;
+            fn label(self) -> &'static str {
+                match self {
+                    $($name::$variant => stringify!($variant),)+
+                }
+            }
+        }
+    };
+    (@define $(#[$meta:meta])* pub enum $name:ident { $($(#[$vmeta:meta])* $variant:ident = $value:literal,)+ }) => {
         $(#[$meta])*
         #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
         #[repr(u32)]
@@ -77,7 +95,15 @@ macro_rules! wire_enum {
     };
     // Variants with the name configs and the CLI use: also `name()` and `Display`.
     ($(#[$meta:meta])* pub enum $name:ident { $($(#[$vmeta:meta])* $variant:ident = $value:literal => $text:literal,)+ }) => {
-        wire_enum! { $(#[$meta])* pub enum $name { $($(#[$vmeta])* $variant = $value,)+ } }
+        wire_enum! { @define $(#[$meta])* pub enum $name { $($(#[$vmeta])* $variant = $value,)+ } }
+
+        impl WireEnum for $name {
+            const ENUM_NAME: &'static str = stringify!($name);
+            const ALL_VARIANTS: &'static [Self] = Self::ALL;
+            fn label(self) -> &'static str {
+                self.name()
+            }
+        }
 
         impl $name {
             /// The name configs and the CLI use.
@@ -151,6 +177,8 @@ pub const DOF: usize = 6;
 
 /// Service names, relative to a namespace (see [`service::namespace`]).
 pub mod service {
+    use super::Message;
+
     /// Simulator → controller: [`super::RobotState`].
     pub const ROBOT_STATE: &str = "robot/state";
     /// Event paired with `ROBOT_STATE`, notified after each state.
@@ -285,27 +313,52 @@ pub mod service {
     pub const SPECS: [Spec; 9] = [
         Spec {
             event: Some(ROBOT_STATE_EVENT),
-            ..topic(ROBOT_STATE, "isochron::RobotState", 1, RECORD_BUFFER, Some(Role::StatePublisher))
+            ..topic(ROBOT_STATE, super::RobotState::TYPE_NAME, 1, RECORD_BUFFER, Some(Role::StatePublisher))
         },
         Spec {
             event: Some(PD_TARGET_EVENT),
-            ..topic(PD_TARGET, "isochron::PdTarget", 1, RECORD_BUFFER, Some(Role::TargetPublisher))
+            ..topic(PD_TARGET, super::PdTarget::TYPE_NAME, 1, RECORD_BUFFER, Some(Role::TargetPublisher))
         },
         // Every command matters: subscribers buffer several.
-        topic(SIM_COMMAND, "isochron::SimCommand", 0, 16, None),
-        topic(TELEMETRY, "isochron::Telemetry", 1, 4, None),
-        topic(TICKS, "isochron::TickRecord", 0, RECORD_BUFFER, Some(Role::TickPublisher)),
-        topic(CONTROL_LOG, "isochron::CommandRecord", 0, 64, None),
+        topic(SIM_COMMAND, super::SimCommand::TYPE_NAME, 0, 16, None),
+        topic(TELEMETRY, super::Telemetry::TYPE_NAME, 1, 4, None),
+        topic(TICKS, super::TickRecord::TYPE_NAME, 0, RECORD_BUFFER, Some(Role::TickPublisher)),
+        topic(CONTROL_LOG, super::CommandRecord::TYPE_NAME, 0, 64, None),
         // The last one is kept for late subscribers.
-        topic(MANIFEST, "isochron::RunManifest", 1, 2, None),
+        topic(MANIFEST, super::RunManifest::TYPE_NAME, 1, 2, None),
         // Several recorders may record one namespace; the robot drains them every step.
-        topic(RECORD_PROGRESS, "isochron::RecordProgress", 0, 16, None),
+        topic(RECORD_PROGRESS, super::RecordProgress::TYPE_NAME, 0, 16, None),
         Spec {
-            response_type: Some("isochron::CommandReply"),
+            response_type: Some(super::CommandReply::TYPE_NAME),
             max_publishers: 1,
-            ..topic(CONTROL, "isochron::ControlCommand", 0, 0, Some(Role::CommandServer))
+            ..topic(CONTROL, super::ControlCommand::TYPE_NAME, 0, 0, Some(Role::CommandServer))
         },
     ];
+
+    /// What to do with each publish-subscribe service and its message type ([`for_each_topic`]).
+    pub trait TopicVisitor {
+        /// Called once per service, with the type of the message it carries.
+        fn visit<M: Message>(&mut self, spec: &'static Spec);
+    }
+
+    /// Visits every publish-subscribe service of [`SPECS`] with its message type: the one place
+    /// that pairs a service with the Rust type it carries (the recorder and the reader loop over
+    /// it; a test checks it against [`SPECS`]).
+    pub fn for_each_topic(v: &mut impl TopicVisitor) {
+        v.visit::<super::RobotState>(spec(ROBOT_STATE));
+        v.visit::<super::PdTarget>(spec(PD_TARGET));
+        v.visit::<super::SimCommand>(spec(SIM_COMMAND));
+        v.visit::<super::Telemetry>(spec(TELEMETRY));
+        v.visit::<super::TickRecord>(spec(TICKS));
+        v.visit::<super::CommandRecord>(spec(CONTROL_LOG));
+        v.visit::<super::RunManifest>(spec(MANIFEST));
+        v.visit::<super::RecordProgress>(spec(RECORD_PROGRESS));
+    }
+
+    /// The spec of the service `name`, for a name that is not known at compile time.
+    pub fn find(name: &str) -> Option<&'static Spec> {
+        SPECS.iter().find(|s| s.name == name)
+    }
 
     /// The spec of the service `name` (one of the constants above).
     pub const fn spec(name: &str) -> &'static Spec {
@@ -455,35 +508,35 @@ pub mod state_csv {
     }
 }
 
-/// The robot's measured state, published by the simulator.
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::RobotState"))]
-#[repr(C)]
-pub struct RobotState {
-    /// [`VERSION`] of the sender.
-    pub version: u32,
-    /// [`state_flags`] bits.
-    pub flags: u32,
-    /// Counts the states of this run, from 0.
-    pub seq: u64,
-    /// When it was published, CLOCK_MONOTONIC ns ([`clock::now_ns`]; 0: unknown).
-    pub stamp_ns: u64,
-    /// Simulated time, s.
-    pub sim_time: f64,
-    /// Joint positions, rad.
-    pub q: [f64; DOF],
-    /// Joint velocities, rad/s.
-    pub qd: [f64; DOF],
-    /// Applied joint torques, N m.
-    pub tau: [f64; DOF],
-    /// Tool site position in the world, m.
-    pub tool_pos: [f64; 3],
-    /// Tool site orientation (w, x, y, z).
-    pub tool_quat: [f64; 4],
-    /// Tool site linear velocity, m/s.
-    pub tool_vel: [f64; 3],
-    /// Sequence number of the last target the servo accepted (0: none yet).
-    pub target_seq: u64,
+message! {
+    #[message("isochron::RobotState", seq = seq, stamp = stamp_ns)]
+    /// The robot's measured state, published by the simulator.
+    pub struct RobotState {
+        /// [`VERSION`] of the sender.
+        pub version: u32,
+        /// [`state_flags`] bits.
+        pub flags: u32 => bits(state_flags::NAMES),
+        /// Counts the states of this run, from 0.
+        pub seq: u64,
+        /// When it was published, CLOCK_MONOTONIC ns ([`clock::now_ns`]; 0: unknown).
+        pub stamp_ns: u64,
+        /// Simulated time, s.
+        pub sim_time: f64,
+        /// Joint positions, rad.
+        pub q: [f64; DOF],
+        /// Joint velocities, rad/s.
+        pub qd: [f64; DOF],
+        /// Applied joint torques, N m.
+        pub tau: [f64; DOF],
+        /// Tool site position in the world, m.
+        pub tool_pos: [f64; 3],
+        /// Tool site orientation (w, x, y, z).
+        pub tool_quat: [f64; 4],
+        /// Tool site linear velocity, m/s.
+        pub tool_vel: [f64; 3],
+        /// Sequence number of the last target the servo accepted (0: none yet).
+        pub target_seq: u64,
+    }
 }
 
 impl Default for RobotState {
@@ -516,28 +569,28 @@ impl RobotState {
     }
 }
 
-/// A joint-space PD target for the servo, published by the controller.
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::PdTarget"))]
-#[repr(C)]
-pub struct PdTarget {
-    /// [`VERSION`] of the sender.
-    pub version: u32,
-    /// Reserved (0).
-    pub flags: u32,
-    /// Counts the targets of this controller, from 1.
-    pub seq: u64,
-    /// When it was published, CLOCK_MONOTONIC ns ([`clock::now_ns`]; 0: unknown).
-    pub stamp_ns: u64,
-    /// The robot state this target answers (its `seq`), for latency accounting.
-    pub state_seq: u64,
-    /// ns from the controller first seeing that state to sending this target (0: unknown), so
-    /// the simulator can tell the transport's share of its round trip from the controller's.
-    pub handling_ns: u64,
-    /// Target joint positions, rad.
-    pub q: [f64; DOF],
-    /// Target joint velocities, rad/s.
-    pub qd: [f64; DOF],
+message! {
+    #[message("isochron::PdTarget", seq = seq, stamp = stamp_ns)]
+    /// A joint-space PD target for the servo, published by the controller.
+    pub struct PdTarget {
+        /// [`VERSION`] of the sender.
+        pub version: u32,
+        /// Reserved (0).
+        pub flags: u32,
+        /// Counts the targets of this controller, from 1.
+        pub seq: u64,
+        /// When it was published, CLOCK_MONOTONIC ns ([`clock::now_ns`]; 0: unknown).
+        pub stamp_ns: u64,
+        /// The robot state this target answers (its `seq`), for latency accounting.
+        pub state_seq: u64,
+        /// ns from the controller first seeing that state to sending this target (0: unknown), so
+        /// the simulator can tell the transport's share of its round trip from the controller's.
+        pub handling_ns: u64,
+        /// Target joint positions, rad.
+        pub q: [f64; DOF],
+        /// Target joint velocities, rad/s.
+        pub qd: [f64; DOF],
+    }
 }
 
 impl Default for PdTarget {
@@ -582,17 +635,17 @@ wire_enum! {
     }
 }
 
-/// A command to the simulator (from the controller, forwarding an operator's, or a test).
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::SimCommand"))]
-#[repr(C)]
-pub struct SimCommand {
-    /// [`VERSION`] of the sender.
-    pub version: u32,
-    /// A [`SimCommandKind`] discriminant (read it with [`SimCommand::kind`]).
-    pub kind: u32,
-    /// The kind's arguments (see [`SimCommandKind`]).
-    pub value: [f64; 4],
+message! {
+    #[message("isochron::SimCommand")]
+    /// A command to the simulator (from the controller, forwarding an operator's, or a test).
+    pub struct SimCommand {
+        /// [`VERSION`] of the sender.
+        pub version: u32,
+        /// A [`SimCommandKind`] discriminant (read it with [`SimCommand::kind`]).
+        pub kind: u32 => code(SimCommandKind),
+        /// The kind's arguments (see [`SimCommandKind`]).
+        pub value: [f64; 4],
+    }
 }
 
 impl SimCommand {
@@ -667,20 +720,20 @@ wire_enum! {
     }
 }
 
-/// An operator's command to the controller (answered with a [`CommandReply`]).
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::ControlCommand"))]
-#[repr(C)]
-pub struct ControlCommand {
-    /// [`VERSION`] of the sender.
-    pub version: u32,
-    /// A [`ControlKind`] discriminant (read it with [`ControlCommand::kind`]).
-    pub kind: u32,
-    /// The kind's argument (see [`ControlKind`]).
-    pub value: f64,
-    /// For `Anomaly`: the simulated time at which it starts (0: now). Lets experiments in
-    /// lockstep place it exactly.
-    pub at: f64,
+message! {
+    #[message("isochron::ControlCommand")]
+    /// An operator's command to the controller (answered with a [`CommandReply`]).
+    pub struct ControlCommand {
+        /// [`VERSION`] of the sender.
+        pub version: u32,
+        /// A [`ControlKind`] discriminant (read it with [`ControlCommand::kind`]).
+        pub kind: u32 => code(ControlKind),
+        /// The kind's argument (see [`ControlKind`]).
+        pub value: f64,
+        /// For `Anomaly`: the simulated time at which it starts (0: now). Lets experiments in
+        /// lockstep place it exactly.
+        pub at: f64,
+    }
 }
 
 impl ControlCommand {
@@ -722,19 +775,19 @@ pub fn text_str(t: &Text) -> &str {
     std::str::from_utf8(&t[..end]).unwrap_or("<invalid utf-8>")
 }
 
-/// The controller's answer to a [`ControlCommand`].
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::CommandReply"))]
-#[repr(C)]
-pub struct CommandReply {
-    /// [`VERSION`] of the sender.
-    pub version: u32,
-    /// 1 accepted, 0 refused.
-    pub accepted: u32,
-    /// Why it was refused, or what was done.
-    pub message: Text,
-    /// The status snapshot at the time of the reply.
-    pub telemetry: Telemetry,
+message! {
+    #[message("isochron::CommandReply")]
+    /// The controller's answer to a [`ControlCommand`].
+    pub struct CommandReply {
+        /// [`VERSION`] of the sender.
+        pub version: u32,
+        /// 1 accepted, 0 refused.
+        pub accepted: u32 => flag,
+        /// Why it was refused, or what was done.
+        pub message: Text => text,
+        /// The status snapshot at the time of the reply.
+        pub telemetry: Telemetry,
+    }
 }
 
 /// Bits of [`Telemetry::faults`].
@@ -793,23 +846,24 @@ pub mod fault {
     }
 }
 
-/// Percentiles of one HDR histogram, in microseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::Percentiles"))]
-#[repr(C)]
-pub struct Percentiles {
-    /// Samples recorded.
-    pub count: u64,
-    /// Median, µs.
-    pub p50: f64,
-    /// 90th percentile, µs.
-    pub p90: f64,
-    /// 99th percentile, µs.
-    pub p99: f64,
-    /// 99.9th percentile, µs.
-    pub p999: f64,
-    /// Largest sample, µs.
-    pub max: f64,
+message! {
+    #[message("isochron::Percentiles")]
+    /// Percentiles of one HDR histogram, in microseconds.
+    #[derive(Default, serde::Serialize)]
+    pub struct Percentiles {
+        /// Samples recorded.
+        pub count: u64,
+        /// Median, µs.
+        pub p50: f64,
+        /// 90th percentile, µs.
+        pub p90: f64,
+        /// 99th percentile, µs.
+        pub p99: f64,
+        /// 99.9th percentile, µs.
+        pub p999: f64,
+        /// Largest sample, µs.
+        pub max: f64,
+    }
 }
 
 /// The largest value a latency histogram holds, µs (10 s); larger ones saturate into it.
@@ -859,77 +913,78 @@ pub fn jitter_table(t: &Telemetry) -> String {
     s + &format!("ticks {}, overruns {}", t.ticks, t.overruns)
 }
 
-/// The controller's status, published once a second and returned with every reply.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::Telemetry"))]
-#[repr(C)]
-pub struct Telemetry {
-    /// [`VERSION`] of the sender.
-    pub version: u32,
-    /// [`fault`] bits of the last tick (and OVERRUN for the last second).
-    pub faults: u32,
-    /// Ticks since start.
-    pub ticks: u64,
-    /// Missed deadlines since start.
-    pub overruns: u64,
-    /// Loop rate, Hz.
-    pub rate_hz: f64,
-    /// A [`Mode`] discriminant.
-    pub mode: u32,
-    /// A [`PolicyKind`] discriminant.
-    pub policy: u32,
-    /// Interactive feedback on (1) or off (0).
-    pub feedback_on: u32,
-    /// A [`Lifecycle`] discriminant.
-    pub lifecycle: u32,
-    /// The full feedback gain g in use, 1/s.
-    pub feedback_gain: f64,
-    /// Phase-speed factor in use.
-    pub speed: f64,
-    /// Motion scale in use.
-    pub scale: f64,
-    /// First phase φ₁ on the last tick, unwrapped, rad; NaN before the policy first ran.
-    pub phase: f64,
-    /// Distance of the measured from the desired tool position on the last tick, m (−1: none).
-    pub tracking_error: f64,
-    /// A [`LagSource`] discriminant (read it with [`Telemetry::lag_source`]).
-    pub lag_source: u32,
-    /// A [`CalibrationStatus`] discriminant (read it with [`Telemetry::calibration`]).
-    pub calibration: u32,
-    /// The lag τ in use, s.
-    pub lag_s: f64,
-    /// The bias subtracted from the first phase's residual, rad.
-    pub phase_bias: f64,
-    /// The first phase's residual on the last tick, rad.
-    pub phase_residual: f64,
-    /// The schedule's multiplier of g on the last tick.
-    pub gain_schedule: f64,
-    /// While holding: how far the measured joints are from the nearest pose a start accepts
-    /// (the start pose, or where a hold brought the robot to rest), rad, the largest over the
-    /// joints; −1 while running or without a robot state.
-    pub start_distance_rad: f64,
-    /// The joint (0 = base … 5 = wrist 3) of `start_distance_rad`.
-    pub start_joint: u32,
-    /// The [`state_flags`] of the last robot state (a control cut, a reported stop); 0 without
-    /// one.
-    pub state_flags: u32,
-    /// `[lifecycle] max_start_distance_rad`: a start is taken within this distance, rad.
-    pub max_start_distance_rad: f64,
-    /// While a calibration runs (`calibration` = 1): 0 while it waits for the robot to settle
-    /// onto the cycle, then the fraction of its window measured, (0, 1].
-    pub calibration_progress: f64,
-    /// The period of `phase` along the model's cycle, rad (2π/s′, s′ the decoder's learned
-    /// phase scale): the phase wrapped to it is the point of the cycle, `phase` / it the cycles
-    /// run. 0 for a policy without a phase period (none is known before the first tick).
-    pub phase_period: f64,
-    /// Lateness of the loop's wake-ups.
-    pub wake_latency: Percentiles,
-    /// Tick compute time (state read to target sent).
-    pub compute: Percentiles,
-    /// Age of the state each tick used.
-    pub state_age: Percentiles,
-    /// The tick compute split by stage ([`STAGES`]).
-    pub stages: [Percentiles; 7],
+message! {
+    #[message("isochron::Telemetry")]
+    /// The controller's status, published once a second and returned with every reply.
+    #[derive(Default)]
+    pub struct Telemetry {
+        /// [`VERSION`] of the sender.
+        pub version: u32,
+        /// [`fault`] bits of the last tick (and OVERRUN for the last second).
+        pub faults: u32 => bits(fault::NAMES),
+        /// Ticks since start.
+        pub ticks: u64,
+        /// Missed deadlines since start.
+        pub overruns: u64,
+        /// Loop rate, Hz.
+        pub rate_hz: f64,
+        /// A [`Mode`] discriminant.
+        pub mode: u32 => code(Mode),
+        /// A [`PolicyKind`] discriminant.
+        pub policy: u32 => code(PolicyKind),
+        /// Interactive feedback on (1) or off (0).
+        pub feedback_on: u32 => flag,
+        /// A [`Lifecycle`] discriminant.
+        pub lifecycle: u32 => code(Lifecycle),
+        /// The full feedback gain g in use, 1/s.
+        pub feedback_gain: f64,
+        /// Phase-speed factor in use.
+        pub speed: f64,
+        /// Motion scale in use.
+        pub scale: f64,
+        /// First phase φ₁ on the last tick, unwrapped, rad; NaN before the policy first ran.
+        pub phase: f64,
+        /// Distance of the measured from the desired tool position on the last tick, m (−1: none).
+        pub tracking_error: f64,
+        /// A [`LagSource`] discriminant (read it with [`Telemetry::lag_source`]).
+        pub lag_source: u32 => code(LagSource),
+        /// A [`CalibrationStatus`] discriminant (read it with [`Telemetry::calibration`]).
+        pub calibration: u32 => code(CalibrationStatus),
+        /// The lag τ in use, s.
+        pub lag_s: f64,
+        /// The bias subtracted from the first phase's residual, rad.
+        pub phase_bias: f64,
+        /// The first phase's residual on the last tick, rad.
+        pub phase_residual: f64,
+        /// The schedule's multiplier of g on the last tick.
+        pub gain_schedule: f64,
+        /// While holding: how far the measured joints are from the nearest pose a start accepts
+        /// (the start pose, or where a hold brought the robot to rest), rad, the largest over the
+        /// joints; −1 while running or without a robot state.
+        pub start_distance_rad: f64,
+        /// The joint (0 = base … 5 = wrist 3) of `start_distance_rad`.
+        pub start_joint: u32,
+        /// The [`state_flags`] of the last robot state (a control cut, a reported stop); 0 without
+        /// one.
+        pub state_flags: u32 => bits(state_flags::NAMES),
+        /// `[lifecycle] max_start_distance_rad`: a start is taken within this distance, rad.
+        pub max_start_distance_rad: f64,
+        /// While a calibration runs (`calibration` = 1): 0 while it waits for the robot to settle
+        /// onto the cycle, then the fraction of its window measured, (0, 1].
+        pub calibration_progress: f64,
+        /// The period of `phase` along the model's cycle, rad (2π/s′, s′ the decoder's learned
+        /// phase scale): the phase wrapped to it is the point of the cycle, `phase` / it the cycles
+        /// run. 0 for a policy without a phase period (none is known before the first tick).
+        pub phase_period: f64,
+        /// Lateness of the loop's wake-ups.
+        pub wake_latency: Percentiles,
+        /// Tick compute time (state read to target sent).
+        pub compute: Percentiles,
+        /// Age of the state each tick used.
+        pub state_age: Percentiles,
+        /// The tick compute split by stage ([`STAGES`]).
+        pub stages: [Percentiles; 7],
+    }
 }
 
 impl Telemetry {
@@ -995,57 +1050,57 @@ pub mod tick_flags {
     }
 }
 
-/// One tick of the controller, as it happened: what it read, what it computed and what it
-/// sent. Published on [`service::TICKS`] after every tick; with the recorded states it is
-/// enough to replay the run through the same controller ([`RunManifest`] says which).
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::TickRecord"))]
-#[repr(C)]
-pub struct TickRecord {
-    /// [`VERSION`] of the sender.
-    pub version: u32,
-    /// [`fault`] bits of the tick.
-    pub faults: u32,
-    /// Counts the ticks of this controller, from 1.
-    pub seq: u64,
-    /// When it was published, CLOCK_MONOTONIC ns.
-    pub stamp_ns: u64,
-    /// The state the tick used (its `seq`; see [`tick_flags::HAS_STATE`]).
-    pub state_seq: u64,
-    /// How long the controller had held that state, ns (its staleness).
-    pub state_age_ns: u64,
-    /// The target sent (its `seq`; see [`tick_flags::SENT`]).
-    pub target_seq: u64,
-    /// [`tick_flags`] bits.
-    pub flags: u32,
-    /// Entries of `latent_*` in use (the rest are zero).
-    pub latent_dim: u32,
-    /// Entries of `desired` and `measured` in use.
-    pub obs_dim: u32,
-    /// Of the latent, how many entries are phases (first).
-    pub phases: u32,
-    /// Phase-speed factor in force.
-    pub speed: f64,
-    /// Motion scale in force.
-    pub scale: f64,
-    /// Full feedback gain g in force, 1/s (0: no feedback).
-    pub gain: f64,
-    /// The latent after the flow, before the feedback (phases unwrapped, rad).
-    pub latent_flowed: [f64; MAX_LATENT],
-    /// The latent after the feedback: what was decoded (phases unwrapped).
-    pub latent: [f64; MAX_LATENT],
-    /// The feedback's correction, `latent − latent_flowed`.
-    pub correction: [f64; MAX_LATENT],
-    /// The desired observation (robot units).
-    pub desired: [f64; MAX_OBS],
-    /// The measured observation (robot units).
-    pub measured: [f64; MAX_OBS],
-    /// Target joint positions sent, rad.
-    pub target_q: [f64; DOF],
-    /// Target joint velocities sent, rad/s.
-    pub target_qd: [f64; DOF],
-    /// The tick's stages ([`STAGES`]), ns; the last, this record's own, is the previous tick's.
-    pub stage_ns: [u64; 7],
+message! {
+    #[message("isochron::TickRecord", seq = seq, stamp = stamp_ns)]
+    /// One tick of the controller, as it happened: what it read, what it computed and what it
+    /// sent. Published on [`service::TICKS`] after every tick; with the recorded states it is
+    /// enough to replay the run through the same controller ([`RunManifest`] says which).
+    pub struct TickRecord {
+        /// [`VERSION`] of the sender.
+        pub version: u32,
+        /// [`fault`] bits of the tick.
+        pub faults: u32 => bits(fault::NAMES),
+        /// Counts the ticks of this controller, from 1.
+        pub seq: u64,
+        /// When it was published, CLOCK_MONOTONIC ns.
+        pub stamp_ns: u64,
+        /// The state the tick used (its `seq`; see [`tick_flags::HAS_STATE`]).
+        pub state_seq: u64,
+        /// How long the controller had held that state, ns (its staleness).
+        pub state_age_ns: u64,
+        /// The target sent (its `seq`; see [`tick_flags::SENT`]).
+        pub target_seq: u64,
+        /// [`tick_flags`] bits.
+        pub flags: u32 => bits(tick_flags::NAMES),
+        /// Entries of `latent_*` in use (the rest are zero).
+        pub latent_dim: u32,
+        /// Entries of `desired` and `measured` in use.
+        pub obs_dim: u32,
+        /// Of the latent, how many entries are phases (first).
+        pub phases: u32,
+        /// Phase-speed factor in force.
+        pub speed: f64,
+        /// Motion scale in force.
+        pub scale: f64,
+        /// Full feedback gain g in force, 1/s (0: no feedback).
+        pub gain: f64,
+        /// The latent after the flow, before the feedback (phases unwrapped, rad).
+        pub latent_flowed: [f64; MAX_LATENT] => len(latent_dim),
+        /// The latent after the feedback: what was decoded (phases unwrapped).
+        pub latent: [f64; MAX_LATENT] => len(latent_dim),
+        /// The feedback's correction, `latent − latent_flowed`.
+        pub correction: [f64; MAX_LATENT] => len(latent_dim),
+        /// The desired observation (robot units).
+        pub desired: [f64; MAX_OBS] => len(obs_dim),
+        /// The measured observation (robot units).
+        pub measured: [f64; MAX_OBS] => len(obs_dim),
+        /// Target joint positions sent, rad.
+        pub target_q: [f64; DOF],
+        /// Target joint velocities sent, rad/s.
+        pub target_qd: [f64; DOF],
+        /// The tick's stages ([`STAGES`]), ns; the last, this record's own, is the previous tick's.
+        pub stage_ns: [u64; 7],
+    }
 }
 
 impl Default for TickRecord {
@@ -1077,47 +1132,47 @@ impl Default for TickRecord {
     }
 }
 
-/// An operator's command as the controller answered it, published on [`service::CONTROL_LOG`]
-/// (request-response is private to its two ends; this makes it visible to a recorder).
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::CommandRecord"))]
-#[repr(C)]
-pub struct CommandRecord {
-    /// [`VERSION`] of the sender.
-    pub version: u32,
-    /// 1 accepted, 0 refused.
-    pub accepted: u32,
-    /// Counts the commands this controller answered, from 1.
-    pub seq: u64,
-    /// When it was answered, CLOCK_MONOTONIC ns.
-    pub stamp_ns: u64,
-    /// The command as received.
-    pub command: ControlCommand,
-    /// The reply's text.
-    pub message: Text,
+message! {
+    #[message("isochron::CommandRecord", seq = seq, stamp = stamp_ns)]
+    /// An operator's command as the controller answered it, published on [`service::CONTROL_LOG`]
+    /// (request-response is private to its two ends; this makes it visible to a recorder).
+    pub struct CommandRecord {
+        /// [`VERSION`] of the sender.
+        pub version: u32,
+        /// 1 accepted, 0 refused.
+        pub accepted: u32 => flag,
+        /// Counts the commands this controller answered, from 1.
+        pub seq: u64,
+        /// When it was answered, CLOCK_MONOTONIC ns.
+        pub stamp_ns: u64,
+        /// The command as received.
+        pub command: ControlCommand,
+        /// The reply's text.
+        pub message: Text => text,
+    }
 }
 
 /// Capacity of [`RunManifest::config`], bytes.
 pub const MANIFEST_TEXT: usize = 8192;
 
-/// What a controller runs: its effective config and its model's hash, published once at start
-/// on [`service::MANIFEST`] (kept for late subscribers) so that a recording can be replayed.
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::RunManifest"))]
-#[repr(C)]
-pub struct RunManifest {
-    /// [`VERSION`] of the sender.
-    pub version: u32,
-    /// Bytes of `config` in use.
-    pub config_len: u32,
-    /// When the controller started, CLOCK_MONOTONIC ns.
-    pub started_ns: u64,
-    /// The loop period, ns.
-    pub period_ns: u64,
-    /// The effective daemon config (after command-line overrides) as TOML, UTF-8.
-    pub config: [u8; MANIFEST_TEXT],
-    /// SHA-256 of the model's files, lower-case hex.
-    pub model_sha256: [u8; 64],
+message! {
+    #[message("isochron::RunManifest", stamp = started_ns)]
+    /// What a controller runs: its effective config and its model's hash, published once at start
+    /// on [`service::MANIFEST`] (kept for late subscribers) so that a recording can be replayed.
+    pub struct RunManifest {
+        /// [`VERSION`] of the sender.
+        pub version: u32,
+        /// Bytes of `config` in use.
+        pub config_len: u32,
+        /// When the controller started, CLOCK_MONOTONIC ns.
+        pub started_ns: u64,
+        /// The loop period, ns.
+        pub period_ns: u64,
+        /// The effective daemon config (after command-line overrides) as TOML, UTF-8.
+        pub config: [u8; MANIFEST_TEXT] => text,
+        /// SHA-256 of the model's files, lower-case hex.
+        pub model_sha256: [u8; 64] => text,
+    }
 }
 
 impl RunManifest {
@@ -1151,26 +1206,27 @@ impl RunManifest {
     }
 }
 
-/// A recorder's progress, published on [`service::RECORD_PROGRESS`] after each batch it writes
-/// and at least every tenth of [`service::RECORD_SILENCE`]: a lockstep robot keeps within
-/// [`service::RECORD_LEAD`] states of every recorder it hears, so the recording loses nothing
-/// however fast the pair runs (a real-time robot keeps its own clock and does not wait).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("isochron::RecordProgress"))]
-#[repr(C)]
-pub struct RecordProgress {
-    /// [`VERSION`] of the sender.
-    pub version: u32,
-    /// The recorder's process id: several recorders may record one namespace.
-    pub pid: u32,
-    /// The first robot-state seq it has not yet written (0 before any).
-    pub next_state_seq: u64,
-    /// When it was sent, CLOCK_MONOTONIC ns.
-    pub stamp_ns: u64,
-    /// 1 when the recorder has finished: wait for it no more.
-    pub finished: u32,
-    /// Zero.
-    pub reserved: u32,
+message! {
+    #[message("isochron::RecordProgress", stamp = stamp_ns)]
+    /// A recorder's progress, published on [`service::RECORD_PROGRESS`] after each batch it writes
+    /// and at least every tenth of [`service::RECORD_SILENCE`]: a lockstep robot keeps within
+    /// [`service::RECORD_LEAD`] states of every recorder it hears, so the recording loses nothing
+    /// however fast the pair runs (a real-time robot keeps its own clock and does not wait).
+    #[derive(Default)]
+    pub struct RecordProgress {
+        /// [`VERSION`] of the sender.
+        pub version: u32,
+        /// The recorder's process id: several recorders may record one namespace.
+        pub pid: u32,
+        /// The first robot-state seq it has not yet written (0 before any).
+        pub next_state_seq: u64,
+        /// When it was sent, CLOCK_MONOTONIC ns.
+        pub stamp_ns: u64,
+        /// 1 when the recorder has finished: wait for it no more.
+        pub finished: u32 => flag,
+        /// Zero.
+        pub reserved: u32,
+    }
 }
 
 impl RecordProgress {
@@ -1201,17 +1257,6 @@ pub struct Layout {
     pub fields: Vec<(&'static str, usize)>,
 }
 
-macro_rules! layout {
-    ($t:ty, $name:literal: $($field:ident),+ $(,)?) => {
-        Layout {
-            type_name: $name,
-            size: std::mem::size_of::<$t>(),
-            align: std::mem::align_of::<$t>(),
-            fields: vec![$((stringify!($field), std::mem::offset_of!($t, $field)),)+],
-        }
-    };
-}
-
 /// Every wire enum's variants (Rust name, discriminant) by the enum's name: what a client in
 /// another language checks its mirrors of the discriminants against (`isochronctl enums`
 /// prints them as JSON).
@@ -1232,22 +1277,17 @@ pub fn wire_enums() -> std::collections::BTreeMap<&'static str, &'static [(&'sta
 /// The layouts of every message type, for clients in other languages.
 pub fn layouts() -> Vec<Layout> {
     vec![
-        layout!(RobotState, "isochron::RobotState": version, flags, seq, stamp_ns, sim_time, q, qd, tau, tool_pos, tool_quat, tool_vel, target_seq),
-        layout!(PdTarget, "isochron::PdTarget": version, flags, seq, stamp_ns, state_seq, handling_ns, q, qd),
-        layout!(SimCommand, "isochron::SimCommand": version, kind, value),
-        layout!(ControlCommand, "isochron::ControlCommand": version, kind, value, at),
-        layout!(Percentiles, "isochron::Percentiles": count, p50, p90, p99, p999, max),
-        layout!(Telemetry, "isochron::Telemetry": version, faults, ticks, overruns, rate_hz, mode, policy, feedback_on, lifecycle,
-            feedback_gain, speed, scale, phase, tracking_error, lag_source, calibration, lag_s, phase_bias, phase_residual,
-            gain_schedule, start_distance_rad, start_joint, state_flags, max_start_distance_rad, calibration_progress,
-            phase_period, wake_latency, compute, state_age, stages),
-        layout!(CommandReply, "isochron::CommandReply": version, accepted, message, telemetry),
-        layout!(TickRecord, "isochron::TickRecord": version, faults, seq, stamp_ns, state_seq, state_age_ns, target_seq, flags,
-            latent_dim, obs_dim, phases, speed, scale, gain, latent_flowed, latent, correction, desired, measured, target_q,
-            target_qd, stage_ns),
-        layout!(CommandRecord, "isochron::CommandRecord": version, accepted, seq, stamp_ns, command, message),
-        layout!(RunManifest, "isochron::RunManifest": version, config_len, started_ns, period_ns, config, model_sha256),
-        layout!(RecordProgress, "isochron::RecordProgress": version, pid, next_state_seq, stamp_ns, finished, reserved),
+        RobotState::layout(),
+        PdTarget::layout(),
+        SimCommand::layout(),
+        ControlCommand::layout(),
+        Percentiles::layout(),
+        Telemetry::layout(),
+        CommandReply::layout(),
+        TickRecord::layout(),
+        CommandRecord::layout(),
+        RunManifest::layout(),
+        RecordProgress::layout(),
     ]
 }
 
@@ -1272,6 +1312,7 @@ const _: () = {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::json::Field;
 
     #[test]
     fn kinds_round_trip_and_unknowns_are_reported() {
@@ -1327,6 +1368,91 @@ mod tests {
             assert_eq!(s.sole.is_some(), s.max_publishers == 1, "{}: one publisher exactly when it is claimed", s.name);
         }
         assert_eq!(service::spec(service::TICKS).sole, Some(service::Role::TickPublisher));
+    }
+
+    #[test]
+    fn every_publish_subscribe_service_is_visited_once_with_the_type_its_spec_names() {
+        struct Names(Vec<&'static str>);
+        impl service::TopicVisitor for Names {
+            fn visit<M: Message>(&mut self, spec: &'static service::Spec) {
+                assert_eq!(M::TYPE_NAME, spec.type_name, "{}", spec.name);
+                self.0.push(spec.name);
+            }
+        }
+        let mut visited = Names(Vec::new());
+        service::for_each_topic(&mut visited);
+        let pubsub: Vec<&str> = service::SPECS.iter().filter(|s| s.response_type.is_none()).map(|s| s.name).collect();
+        assert_eq!(visited.0, pubsub);
+    }
+
+    #[test]
+    fn every_message_survives_its_json_form_and_a_wrong_field_is_named() {
+        let mut s = RobotState {
+            seq: 7,
+            stamp_ns: 123,
+            sim_time: 0.1 + 0.2,
+            flags: state_flags::HOLDING,
+            ..Default::default()
+        };
+        s.q = [1.0 / 3.0, -2e-300, f64::MIN_POSITIVE, 1e300, std::f64::consts::PI, -0.0];
+        s.qd[2] = f64::NAN;
+        let json = String::from_utf8(s.to_json_vec()).unwrap();
+        assert!(json.contains(r#""flags_names":["holding"]"#), "{json}");
+        let back = RobotState::from_json_slice(json.as_bytes()).unwrap();
+        assert!(back.qd[2].is_nan());
+        assert_eq!(back.q.map(f64::to_bits), s.q.map(f64::to_bits));
+        assert_eq!((back.sim_time.to_bits(), back.seq, back.stamp_ns, back.flags), (s.sim_time.to_bits(), 7, 123, 1));
+
+        let mut r = TickRecord { seq: 3, latent_dim: 3, obs_dim: 6, phases: 1, ..Default::default() };
+        r.latent[..3].copy_from_slice(&[12.566370614359172, 0.1, -0.2]);
+        r.desired[0] = f64::NAN;
+        let v = r.to_json();
+        assert_eq!((v["latent"].as_array().unwrap().len(), v["desired"].as_array().unwrap().len()), (3, 6));
+        let back = TickRecord::from_json_slice(&r.to_json_vec()).unwrap();
+        assert_eq!(back.latent.map(f64::to_bits), r.latent.map(f64::to_bits));
+        assert!(back.desired[0].is_nan());
+
+        let t = Telemetry { mode: Mode::Lockstep.into(), feedback_on: 1, faults: fault::LIMIT, ..Default::default() };
+        let v = t.to_json();
+        assert_eq!(
+            (v["mode"].as_str(), v["feedback_on"].as_bool(), v["lifecycle"].as_u64()),
+            (Some("lockstep"), Some(true), Some(0))
+        );
+        assert_eq!(v["faults_names"], serde_json::json!(["limit"]));
+        assert_eq!(Telemetry::from_json(&v).unwrap(), t);
+
+        let c = CommandRecord {
+            version: VERSION,
+            accepted: 1,
+            seq: 2,
+            stamp_ns: 5,
+            command: ControlCommand::new(ControlKind::SlowMotion, 0.5),
+            message: text("speed 0.5"),
+        };
+        let v = c.to_json();
+        assert_eq!((v["command"]["kind"].as_str(), v["message"].as_str()), (Some("SlowMotion"), Some("speed 0.5")));
+        assert_eq!(CommandRecord::from_json(&v).unwrap(), c);
+        let m = RunManifest::new(1, 20_000_000, "[loop]\nrate_hz = 50\n", &"ab".repeat(32)).unwrap();
+        assert_eq!(RunManifest::from_json_slice(&m.to_json_vec()).unwrap(), m);
+
+        let mut bad = PdTarget::default().to_json();
+        bad["q"] = serde_json::json!([0.0, 0.0, 0.0, 0.0, 0.0]);
+        assert_eq!(PdTarget::from_json(&bad).unwrap_err().to_string(), "q: 5 entries, expected 6");
+        bad["q"] = serde_json::json!("x");
+        bad.as_object_mut().unwrap().remove("qd");
+        assert_eq!(PdTarget::from_json(&bad).unwrap_err().to_string(), "q: \"x\" is not an array");
+    }
+
+    #[test]
+    fn schemas_name_every_field_with_its_doc() {
+        let s = TickRecord::json_schema();
+        assert_eq!((s["type"].as_str(), s["title"].as_str()), (Some("object"), Some("isochron::TickRecord")));
+        assert!(
+            s["properties"]["latent"]["description"].as_str().unwrap().starts_with("The latent after the feedback"),
+            "{s}"
+        );
+        assert_eq!(s["properties"]["stage_ns"]["maxItems"], 7);
+        assert!(s["properties"]["flags_names"].is_object());
     }
 
     #[test]

@@ -16,6 +16,9 @@
 //! | `controller/manifest` | [`RunManifest`] | [`Node::manifest`] → [`Publisher`] / [`Subscriber`] (history 1) |
 //! | `recorder/progress` | [`RecordProgress`] | [`Node::record_progress`] → [`Publisher`] (recorders) / [`Subscriber`] (a lockstep robot) |
 //!
+//! Every topic also opens by name, for any message the registry pairs with it:
+//! [`Node::topic`] (the named openers above are that one call).
+//!
 //! Receivers of the state and target channels see the newest sample ([`Channel::receiver`]), or
 //! every sample in order with room for [`RECORD_BUFFER`] of them ([`Channel::recording_receiver`],
 //! for recorders): the services keep that room for each subscriber.
@@ -45,8 +48,8 @@ use iceoryx2::service::port_factory::server::ServerCreateError;
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
 
 use crate::{
-    CommandRecord, CommandReply, ControlCommand, PdTarget, RecordProgress, RobotState, RunManifest, SimCommand,
-    Telemetry, TickRecord, service,
+    CommandRecord, CommandReply, ControlCommand, Message, PdTarget, RecordProgress, RobotState, RunManifest,
+    SimCommand, Telemetry, TickRecord, service,
 };
 
 type Svc = ipc::Service;
@@ -64,6 +67,14 @@ pub enum IpcError {
         /// iceoryx2's error.
         #[source]
         cause: Box<dyn std::error::Error + Send + Sync>,
+    },
+    /// No publish-subscribe service of that name carries that type in [`service::SPECS`].
+    #[error("'{service}': {why}")]
+    NotRegistered {
+        /// The service's name.
+        service: String,
+        /// What the registry says instead.
+        why: String,
     },
     /// The service's single slot is taken by another live process.
     #[error(
@@ -118,6 +129,21 @@ impl Node {
         format!("{}/{name}", self.namespace)
     }
 
+    /// The publish-subscribe service `name` of [`service::SPECS`], carrying `M`: how every
+    /// topic is opened (the named openers below are this one), so that a new service needs no
+    /// code here. A name the registry lacks, or a type other than the registry's, is refused.
+    pub fn topic<M: Message>(&self, name: &str) -> Result<Topic<M>, IpcError> {
+        let not = |why: String| IpcError::NotRegistered { service: name.to_string(), why };
+        let spec = service::find(name).ok_or_else(|| not("no such service in the registry".into()))?;
+        if spec.response_type.is_some() {
+            return Err(not("a request-response service (open it with `Node::control`)".into()));
+        }
+        if spec.type_name != M::TYPE_NAME {
+            return Err(not(format!("carries {}, not {}", spec.type_name, M::TYPE_NAME)));
+        }
+        Topic::open(&self.node, self.service(spec.name), spec)
+    }
+
     /// Robot states, simulator (or robot bridge) → controller: the newest one matters. One
     /// publisher per robot (see the module docs).
     pub fn robot_state(&self) -> Result<Channel<RobotState>, IpcError> {
@@ -133,38 +159,32 @@ impl Node {
 
     /// Commands to the simulator: every command matters, so subscribers buffer several.
     pub fn sim_commands(&self) -> Result<Topic<SimCommand>, IpcError> {
-        const SPEC: &Spec = service::spec(service::SIM_COMMAND);
-        Topic::open(&self.node, self.service(SPEC.name), SPEC)
+        self.topic(service::SIM_COMMAND)
     }
 
     /// The controller's status, once a second and after every change.
     pub fn telemetry(&self) -> Result<Topic<Telemetry>, IpcError> {
-        const SPEC: &Spec = service::spec(service::TELEMETRY);
-        Topic::open(&self.node, self.service(SPEC.name), SPEC)
+        self.topic(service::TELEMETRY)
     }
 
     /// One record per tick of the controller (introspection and recording): one publisher.
     pub fn ticks(&self) -> Result<Topic<TickRecord>, IpcError> {
-        const SPEC: &Spec = service::spec(service::TICKS);
-        Topic::open(&self.node, self.service(SPEC.name), SPEC)
+        self.topic(service::TICKS)
     }
 
     /// Every operator's command with the controller's answer.
     pub fn control_log(&self) -> Result<Topic<CommandRecord>, IpcError> {
-        const SPEC: &Spec = service::spec(service::CONTROL_LOG);
-        Topic::open(&self.node, self.service(SPEC.name), SPEC)
+        self.topic(service::CONTROL_LOG)
     }
 
     /// What the controller runs; the last one is kept for late subscribers.
     pub fn manifest(&self) -> Result<Topic<RunManifest>, IpcError> {
-        const SPEC: &Spec = service::spec(service::MANIFEST);
-        Topic::open(&self.node, self.service(SPEC.name), SPEC)
+        self.topic(service::MANIFEST)
     }
 
     /// Each recorder's progress, for a lockstep robot to wait on ([`service::RECORD_LEAD`]).
     pub fn record_progress(&self) -> Result<Topic<RecordProgress>, IpcError> {
-        const SPEC: &Spec = service::spec(service::RECORD_PROGRESS);
-        Topic::open(&self.node, self.service(SPEC.name), SPEC)
+        self.topic(service::RECORD_PROGRESS)
     }
 
     /// The controller's command service (request-response), with one server.
@@ -593,6 +613,20 @@ mod tests {
         b.robot_state().unwrap().sender().expect("the robot's slot is free again");
         b.pd_target().unwrap().sender().expect("the slot is free again");
         b.control().unwrap().server().expect("the server slot is free again");
+    }
+
+    #[test]
+    fn any_registered_topic_opens_by_name_and_a_wrong_type_or_name_is_refused() {
+        let a = node("generic", "a");
+        let publisher = a.topic::<Telemetry>(service::TELEMETRY).unwrap().publisher().unwrap();
+        let subscriber = a.topic::<Telemetry>(service::TELEMETRY).unwrap().subscriber().unwrap();
+        publisher.send(Telemetry { ticks: 9, ..Default::default() }).unwrap();
+        assert_eq!(subscriber.receive().unwrap().map(|t| t.ticks), Some(9));
+        let err = a.topic::<RobotState>(service::TELEMETRY).err().expect("the wrong type");
+        assert_eq!(err.to_string(), "'telemetry': carries isochron::Telemetry, not isochron::RobotState");
+        let err = a.topic::<Telemetry>("telemetri").err().expect("no such service");
+        assert!(err.to_string().contains("no such service"), "{err}");
+        assert!(a.topic::<ControlCommand>(service::CONTROL).is_err(), "request-response has its own opener");
     }
 
     #[test]

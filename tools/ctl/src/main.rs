@@ -162,17 +162,15 @@ fn print_reply(r: &CommandReply, json: bool) {
 }
 
 /// A reply as JSON: whether it was accepted, its message, and the status in the one JSON form
-/// the recordings use (`isochron_record::schema::TelemetryMsg`).
+/// the recordings use (the `Telemetry`'s, `ipc_types::json`).
 fn telemetry_json(r: &CommandReply) -> serde_json::Value {
-    #[derive(serde::Serialize)]
-    struct Reply<'a> {
-        accepted: bool,
-        message: &'a str,
-        #[serde(flatten)]
-        telemetry: isochron_record::schema::TelemetryMsg,
+    use ipc_types::json::Field;
+    let mut v = r.telemetry.to_json();
+    if let serde_json::Value::Object(m) = &mut v {
+        m.insert("accepted".into(), (r.accepted == 1).into());
+        m.insert("message".into(), text_str(&r.message).into());
     }
-    let reply = Reply { accepted: r.accepted == 1, message: text_str(&r.message), telemetry: (&r.telemetry).into() };
-    serde_json::to_value(reply).unwrap_or_default()
+    v
 }
 
 fn policy_name(t: &Telemetry) -> &'static str {

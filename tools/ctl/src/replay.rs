@@ -138,14 +138,14 @@ impl ReplayReport {
 
 /// The recorded controller, rebuilt from the recording's manifest (and `opts`).
 fn rebuild(rec: &Recording, opts: &ReplayOptions) -> Result<(Controller, DaemonConfig, u64)> {
-    let Some(manifest) = rec.manifests.first() else {
+    let Some(manifest) = rec.manifests().first() else {
         bail!(
             "the recording has no controller manifest (record before starting isochrond, as `isochronctl demo` does)"
         );
     };
     let m = &manifest.msg;
     let mut cfg: DaemonConfig =
-        toml::from_str(&m.config).context("the recording's manifest holds an unreadable daemon config")?;
+        toml::from_str(m.config_text()).context("the recording's manifest holds an unreadable daemon config")?;
     // The loop thread's scheduling is not the tick's business, and may name CPUs this machine lacks.
     cfg.realtime = Default::default();
     if let Some(model) = &opts.model {
@@ -157,12 +157,12 @@ fn rebuild(rec: &Recording, opts: &ReplayOptions) -> Result<(Controller, DaemonC
     cfg.validate().context("the recording's daemon config")?;
     if opts.model.is_none() {
         let now = cfg.model_sha256()?;
-        if now != m.model_sha256 {
+        if now != m.model_sha256() {
             bail!(
                 "the model in {} changed since the recording (SHA-256 {} then, {} now); pass --model to replay \
                  through it as a what-if",
                 cfg.model.display(),
-                m.model_sha256,
+                m.model_sha256(),
                 now
             );
         }
@@ -181,7 +181,7 @@ fn tool_distance(a: &[f64; 6], b: &[f64; 6]) -> f64 {
 
 /// Replays `rec` through its own controller (or the what-if of `opts`).
 pub fn replay(rec: &Recording, opts: &ReplayOptions) -> Result<ReplayReport> {
-    let Some(first) = rec.ticks.first() else { bail!("the recording has no tick records") };
+    let Some(first) = rec.ticks().first() else { bail!("the recording has no tick records") };
     if first.msg.seq != 1 {
         bail!(
             "the recording starts at tick {} of the controller: its state before that is not recorded (start the \
@@ -194,15 +194,15 @@ pub fn replay(rec: &Recording, opts: &ReplayOptions) -> Result<ReplayReport> {
     let mut report = ReplayReport {
         model: cfg.model.display().to_string(),
         what_if: opts.is_what_if(),
-        ticks_recorded: rec.ticks.len(),
+        ticks_recorded: rec.ticks().len(),
         ..Default::default()
     };
-    let states: HashMap<u64, &RobotState> = rec.states.iter().map(|s| (s.msg.seq, &s.msg)).collect();
-    let targets: HashMap<u64, &PdTarget> = rec.targets.iter().map(|t| (t.msg.seq, &t.msg)).collect();
+    let states: HashMap<u64, &RobotState> = rec.states().iter().map(|s| (s.msg.seq, &s.msg)).collect();
+    let targets: HashMap<u64, &PdTarget> = rec.targets().iter().map(|t| (t.msg.seq, &t.msg)).collect();
     let dt = period_ns as f64 * 1e-9;
     let (mut sum_q2, mut n_q, mut sum_tool2) = (0.0, 0usize, 0.0);
     let mut expected_seq = 1;
-    for logged in &rec.ticks {
+    for logged in rec.ticks() {
         let r = &logged.msg;
         if r.seq != expected_seq {
             report.stopped = Some(format!("tick {expected_seq} is not in the recording (lost), the next is {}", r.seq));
@@ -307,7 +307,10 @@ mod tests {
 
     fn ticks(from: u64) -> Recording {
         let tick = |seq| Logged { log_time: 0, publish_time: 0, msg: TickRecord { seq, ..Default::default() } };
-        Recording { ticks: vec![tick(from), tick(from + 1)], ..Default::default() }
+        let mut r = Recording::default();
+        r.push(tick(from));
+        r.push(tick(from + 1));
+        r
     }
 
     #[test]

@@ -16,10 +16,9 @@ use clap::Args;
 use foxglove::messages::{FrameTransforms, SceneUpdate};
 use foxglove::{Channel, ChannelBuilder, PartialMetadata, RawChannel, Schema};
 use ipc_types::ports::{Node, Receiver, Subscriber};
-use ipc_types::{RobotState, Telemetry, TickRecord, clock};
+use ipc_types::{Message, RobotState, Telemetry, TickRecord, clock};
 use isochron_record::frames::{Every50Hz, PATHS_TOPIC, Paths, TF_TOPIC, tool_transform};
-use isochron_record::schema::{StateMsg, TelemetryMsg, TickMsg, schema_of};
-use isochron_record::topic;
+use isochron_record::{json_schema, topic};
 
 #[derive(Args)]
 pub struct ViewArgs {
@@ -72,7 +71,6 @@ struct Live {
     paths_drawn: Paths,
     tf_every: Every50Hz,
     sent: Served,
-    buf: Vec<u8>,
 }
 
 impl Live {
@@ -83,24 +81,21 @@ impl Live {
             ticks: node.ticks()?.subscriber()?,
             telemetry: node.telemetry()?.subscriber()?,
             _node: node,
-            state_ch: json_channel(ctx, topic::STATE, schema_of::<StateMsg>())?,
-            tick_ch: json_channel(ctx, topic::TICKS, schema_of::<TickMsg>())?,
-            telemetry_ch: json_channel(ctx, topic::TELEMETRY, schema_of::<TelemetryMsg>())?,
+            state_ch: json_channel(ctx, topic::STATE, json_schema::<RobotState>())?,
+            tick_ch: json_channel(ctx, topic::TICKS, json_schema::<TickRecord>())?,
+            telemetry_ch: json_channel(ctx, topic::TELEMETRY, json_schema::<Telemetry>())?,
             tf: ChannelBuilder::new(TF_TOPIC).context(ctx).build(),
             paths: ChannelBuilder::new(PATHS_TOPIC).context(ctx).build(),
             unix: clock::UnixOffset::now(),
             paths_drawn: Paths::default(),
             tf_every: Every50Hz::default(),
             sent: Served::default(),
-            buf: Vec::with_capacity(4096),
         })
     }
 
-    fn json(buf: &mut Vec<u8>, ch: &RawChannel, msg: &impl serde::Serialize, log_time: u64) -> Result<()> {
-        buf.clear();
-        serde_json::to_writer(&mut *buf, msg)?;
-        ch.log_with_meta(buf, PartialMetadata::with_log_time(log_time));
-        Ok(())
+    /// `msg` in its JSON form (the recording's) on `ch`.
+    fn json(ch: &RawChannel, msg: &impl Message, log_time: u64) {
+        ch.log_with_meta(&msg.to_json_vec(), PartialMetadata::with_log_time(log_time));
     }
 
     /// Forwards everything waiting; returns how many messages arrived.
@@ -109,7 +104,7 @@ impl Live {
         while let Some(s) = self.states.receive()? {
             n += 1;
             let t = self.unix.unix_ns_or_now(s.stamp_ns);
-            Self::json(&mut self.buf, &self.state_ch, &StateMsg::from(&s), t)?;
+            Self::json(&self.state_ch, &s, t);
             self.sent.states += 1;
             self.paths_drawn.state(&s, t);
             if self.tf_every.due(t) {
@@ -120,13 +115,13 @@ impl Live {
         while let Some(r) = self.ticks.receive()? {
             n += 1;
             let t = self.unix.unix_ns_or_now(r.stamp_ns);
-            Self::json(&mut self.buf, &self.tick_ch, &TickMsg::from(&r), t)?;
+            Self::json(&self.tick_ch, &r, t);
             self.sent.ticks += 1;
             self.paths_drawn.tick(&r, t);
         }
         while let Some(m) = self.telemetry.receive()? {
             n += 1;
-            Self::json(&mut self.buf, &self.telemetry_ch, &TelemetryMsg::from(&m), clock::unix_now_ns())?;
+            Self::json(&self.telemetry_ch, &m, clock::unix_now_ns());
             self.sent.telemetry += 1;
         }
         let now = clock::unix_now_ns();
@@ -184,9 +179,9 @@ mod tests {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/foxglove/isochron-layout.json");
         let layout: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
         let schemas = [
-            (topic::STATE, schema_of::<StateMsg>()),
-            (topic::TICKS, schema_of::<TickMsg>()),
-            (topic::TELEMETRY, schema_of::<TelemetryMsg>()),
+            (topic::STATE, json_schema::<RobotState>()),
+            (topic::TICKS, json_schema::<TickRecord>()),
+            (topic::TELEMETRY, json_schema::<Telemetry>()),
         ];
         let field_of = |topic: &str, field: &str| {
             let (_, schema) =

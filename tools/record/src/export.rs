@@ -32,7 +32,7 @@ pub fn export_csv(rec: &Recording, dir: &Path) -> Result<Vec<PathBuf>> {
 
     let (mut w, path) = writer(dir, "states.csv")?;
     w.write_record(state_csv::header())?;
-    for s in &rec.states {
+    for s in rec.states() {
         w.write_record(state_csv::row(&s.msg, f))?;
     }
     w.flush()?;
@@ -43,7 +43,7 @@ pub fn export_csv(rec: &Recording, dir: &Path) -> Result<Vec<PathBuf>> {
     header.extend(cols("q", 6));
     header.extend(cols("qd", 6));
     w.write_record(&header)?;
-    for t in &rec.targets {
+    for t in rec.targets() {
         let t = &t.msg;
         let mut row = vec![t.seq.to_string(), t.state_seq.to_string(), t.handling_ns.to_string()];
         row.extend(t.q.iter().chain(&t.qd).map(|v| f(*v)));
@@ -53,10 +53,10 @@ pub fn export_csv(rec: &Recording, dir: &Path) -> Result<Vec<PathBuf>> {
     written.push(path);
 
     // Ticks: the latent and observations as wide as the recording's widest tick.
-    let m = rec.ticks.iter().map(|t| t.msg.latent_dim as usize).max().unwrap_or(0);
-    let n = rec.ticks.iter().map(|t| t.msg.obs_dim as usize).max().unwrap_or(0);
+    let m = rec.ticks().iter().map(|t| t.msg.latent_dim as usize).max().unwrap_or(0);
+    let n = rec.ticks().iter().map(|t| t.msg.obs_dim as usize).max().unwrap_or(0);
     let sim_time: std::collections::HashMap<u64, f64> =
-        rec.states.iter().map(|s| (s.msg.seq, s.msg.sim_time)).collect();
+        rec.states().iter().map(|s| (s.msg.seq, s.msg.sim_time)).collect();
     let (mut w, path) = writer(dir, "ticks.csv")?;
     let mut header: Vec<String> =
         ["seq", "state_seq", "t", "state_age_ns", "target_seq", "faults", "fault_names", "flags", "flag_names"]
@@ -71,7 +71,7 @@ pub fn export_csv(rec: &Recording, dir: &Path) -> Result<Vec<PathBuf>> {
     header.extend(indexed("measured", n));
     header.extend(ipc_types::STAGES.iter().map(|s| format!("{}_ns", s.replace([' ', '+'], "_").replace("__", "_"))));
     w.write_record(&header)?;
-    for t in &rec.ticks {
+    for t in rec.ticks() {
         let t = &t.msg;
         let has_state = t.flags & ipc_types::tick_flags::HAS_STATE != 0;
         let time = if has_state { sim_time.get(&t.state_seq).copied().unwrap_or(f64::NAN) } else { f64::NAN };
@@ -105,9 +105,9 @@ pub fn export_csv(rec: &Recording, dir: &Path) -> Result<Vec<PathBuf>> {
     // stamp_ns: when the daemon answered (CLOCK_MONOTONIC); at_sim_s: the simulated time a cut
     // was placed at (0: at once).
     w.write_record(["seq", "stamp_ns", "accepted", "kind", "value", "at_sim_s", "message"])?;
-    for c in &rec.commands {
+    for c in rec.commands() {
         let c = &c.msg;
-        let kind = crate::schema::kind_name(c.command.kind());
+        let kind = c.command.kind().map(|k| format!("{k:?}")).unwrap_or_else(|e| e.to_string());
         w.write_record([
             c.seq.to_string(),
             c.stamp_ns.to_string(),

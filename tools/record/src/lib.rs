@@ -4,6 +4,10 @@
 //!   with JSON Schemas, so Foxglove and the standard MCAP readers show named fields), counting
 //!   lost messages by their sequence numbers.
 //! - [`reader`]: reads a recording back into the wire types.
+//!
+//! Both loop over the registry (`ipc_types::service::for_each_topic`), and each message's JSON
+//! form and schema come from its one definition (`ipc_types::json`): a new service or field
+//! needs no code here.
 //! - [`frames`]: the tool's frame in Foxglove's well-known schema, recorded on `/tf`.
 //! - [`export`]: CSV files for spreadsheets and scripts.
 //! - [`ros2`]: the recording in MCAP's ROS 2 profile (CDR with `ros2msg` schemas), for ROS 2
@@ -20,7 +24,6 @@ pub mod frames;
 pub mod reader;
 pub mod recorder;
 pub mod ros2;
-pub mod schema;
 
 pub use reader::Recording;
 pub use recorder::{Recorder, RecordingSummary, record};
@@ -41,25 +44,25 @@ pub mod topic {
     pub const CONTROL_LOG: &str = ipc_types::service::CONTROL_LOG;
     /// What the controller runs.
     pub const MANIFEST: &str = ipc_types::service::MANIFEST;
-    /// Every topic recorded: every publish-subscribe service of the registry
-    /// (`ipc_types::service::SPECS`; the request-response `control` is recorded as its log)
-    /// but [`NOT_RECORDED`].
-    pub const ALL: [&str; 7] = [STATE, TARGET, TICKS, TELEMETRY, SIM_COMMAND, CONTROL_LOG, MANIFEST];
     /// What the recorders themselves say (their progress, for a lockstep robot to wait on): not
-    /// part of the run.
+    /// part of the run. Every other publish-subscribe service of the registry is recorded (the
+    /// request-response `control` as its log, `control/log`).
     pub const NOT_RECORDED: [&str; 1] = [ipc_types::service::RECORD_PROGRESS];
 
     #[cfg(test)]
     mod tests {
         #[test]
-        fn every_published_service_of_the_registry_is_recorded() {
-            for spec in ipc_types::service::SPECS {
-                let recorded = super::ALL.contains(&spec.name);
-                let published = spec.response_type.is_none() && !super::NOT_RECORDED.contains(&spec.name);
-                assert_eq!(recorded, published, "{}: recorded {recorded}", spec.name);
+        fn what_is_not_recorded_is_a_service_of_the_registry() {
+            for name in super::NOT_RECORDED {
+                assert!(ipc_types::service::find(name).is_some(), "{name}");
             }
         }
     }
+}
+
+/// The JSON Schema of `M`'s JSON form, as MCAP stores it.
+pub fn json_schema<M: ipc_types::Message>() -> Vec<u8> {
+    M::json_schema().to_string().into_bytes()
 }
 
 /// Name of the recorder's metadata record (its per-service counts and losses).

@@ -1,14 +1,16 @@
-//! Reads a recording back into typed messages, in file order, each with its log time.
+//! Reads a recording back into typed messages, in file order, each with its log time: one
+//! decoder per service of the registry (`ipc_types::service::for_each_topic`), each turning the
+//! JSON back into the wire type with the form its definition derives.
 
+use std::any::{Any, TypeId};
+use std::collections::HashMap;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
-use ipc_types::{CommandRecord, PdTarget, RobotState, TickRecord};
-use serde::de::DeserializeOwned;
+use ipc_types::service::{Spec, TopicVisitor};
+use ipc_types::{CommandRecord, Message, PdTarget, RobotState, RunManifest, SimCommand, Telemetry, TickRecord};
 
 use crate::recorder::RecordingSummary;
-use crate::schema::{CommandMsg, ManifestMsg, SimCommandMsg, StateMsg, TargetMsg, TelemetryMsg, TickMsg};
-use crate::topic;
 
 /// One message and when the recorder received it (Unix ns).
 #[derive(Debug, Clone)]
@@ -22,23 +24,12 @@ pub struct Logged<T> {
     pub msg: T,
 }
 
-/// A whole recording.
+/// A whole recording: every service's messages ([`Recording::of`]), the tool's frames and paths,
+/// and the recorder's account.
 #[derive(Debug, Default)]
 pub struct Recording {
-    /// `robot/state`, in the order received.
-    pub states: Vec<Logged<RobotState>>,
-    /// `robot/target`.
-    pub targets: Vec<Logged<PdTarget>>,
-    /// `controller/ticks`.
-    pub ticks: Vec<Logged<TickRecord>>,
-    /// `telemetry`.
-    pub telemetry: Vec<Logged<TelemetryMsg>>,
-    /// `sim/command`.
-    pub sim_commands: Vec<Logged<SimCommandMsg>>,
-    /// `control/log`.
-    pub commands: Vec<Logged<CommandRecord>>,
-    /// `controller/manifest`.
-    pub manifests: Vec<Logged<ManifestMsg>>,
+    /// Each message type's `Vec<Logged<M>>`, by the type.
+    messages: HashMap<TypeId, Box<dyn Any>>,
     /// `/tf`: the tool's frame at 50 Hz ([`crate::frames`]).
     pub tool_frames: Vec<Logged<foxglove::messages::FrameTransforms>>,
     /// `/isochron/paths`: the tool's and the desired path for the 3D panel (5 Hz).
@@ -47,64 +38,101 @@ pub struct Recording {
     pub summary: Option<RecordingSummary>,
 }
 
-fn parse<T: DeserializeOwned>(data: &[u8], topic: &str, path: &Path) -> Result<T> {
-    serde_json::from_slice(data).with_context(|| format!("{}: a malformed {topic} message", path.display()))
+/// Decodes one message of a service into the recording.
+type Decode = fn(&mut Recording, Logged<&[u8]>) -> Result<(), ipc_types::json::JsonError>;
+
+fn decode<M: Message>(r: &mut Recording, m: Logged<&[u8]>) -> Result<(), ipc_types::json::JsonError> {
+    let msg = M::from_json_slice(m.msg)?;
+    r.list_mut::<M>().push(Logged { log_time: m.log_time, publish_time: m.publish_time, msg });
+    Ok(())
+}
+
+/// The decoder of every service of the registry, by its topic.
+struct Decoders(HashMap<&'static str, Decode>);
+
+impl TopicVisitor for Decoders {
+    fn visit<M: Message>(&mut self, spec: &'static Spec) {
+        self.0.insert(spec.name, decode::<M>);
+    }
 }
 
 impl Recording {
-    /// Reads `path`; a message that does not parse is an error naming its topic.
+    /// The messages of type `M` (of the one service that carries it), in the order received.
+    pub fn of<M: Message>(&self) -> &[Logged<M>] {
+        self.messages
+            .get(&TypeId::of::<M>())
+            .and_then(|v| v.downcast_ref::<Vec<Logged<M>>>())
+            .map_or(&[], Vec::as_slice)
+    }
+
+    /// Adds a message of type `M` after those already held (for recordings made in memory).
+    pub fn push<M: Message>(&mut self, logged: Logged<M>) {
+        self.list_mut::<M>().push(logged);
+    }
+
+    fn list_mut<M: Message>(&mut self) -> &mut Vec<Logged<M>> {
+        let list = self.messages.entry(TypeId::of::<M>()).or_insert_with(|| Box::new(Vec::<Logged<M>>::new()));
+        // The entry of `M`'s TypeId holds a `Vec<Logged<M>>`: only this function inserts one.
+        list.downcast_mut().expect("the list of a type holds that type")
+    }
+
+    /// `robot/state`.
+    pub fn states(&self) -> &[Logged<RobotState>] {
+        self.of()
+    }
+
+    /// `robot/target`.
+    pub fn targets(&self) -> &[Logged<PdTarget>] {
+        self.of()
+    }
+
+    /// `controller/ticks`.
+    pub fn ticks(&self) -> &[Logged<TickRecord>] {
+        self.of()
+    }
+
+    /// `control/log`: the operators' commands with the controller's answers.
+    pub fn commands(&self) -> &[Logged<CommandRecord>] {
+        self.of()
+    }
+
+    /// `telemetry`.
+    pub fn telemetry(&self) -> &[Logged<Telemetry>] {
+        self.of()
+    }
+
+    /// `sim/command`.
+    pub fn sim_commands(&self) -> &[Logged<SimCommand>] {
+        self.of()
+    }
+
+    /// `controller/manifest`.
+    pub fn manifests(&self) -> &[Logged<RunManifest>] {
+        self.of()
+    }
+
+    /// Reads `path`; a message that does not parse is an error naming its topic and field.
     pub fn read(path: &Path) -> Result<Self> {
         let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let mut decoders = Decoders(HashMap::new());
+        ipc_types::service::for_each_topic(&mut decoders);
         let mut r = Recording::default();
         let stream =
             mcap::MessageStream::new(&bytes).with_context(|| format!("{} is not an MCAP file", path.display()))?;
         for m in stream {
             let m = m.with_context(|| format!("{}: a damaged record", path.display()))?;
-            let (t, p, data, topic) = (m.log_time, m.publish_time, &m.data[..], m.channel.topic.as_str());
-            match topic {
-                topic::STATE => r.states.push(Logged {
-                    log_time: t,
-                    publish_time: p,
-                    msg: parse::<StateMsg>(data, topic, path)?.to_wire()?,
-                }),
-                topic::TARGET => r.targets.push(Logged {
-                    log_time: t,
-                    publish_time: p,
-                    msg: parse::<TargetMsg>(data, topic, path)?.to_wire()?,
-                }),
-                topic::TICKS => r.ticks.push(Logged {
-                    log_time: t,
-                    publish_time: p,
-                    msg: parse::<TickMsg>(data, topic, path)?.to_wire()?,
-                }),
-                topic::TELEMETRY => {
-                    r.telemetry.push(Logged { log_time: t, publish_time: p, msg: parse(data, topic, path)? })
-                }
-                topic::SIM_COMMAND => {
-                    r.sim_commands.push(Logged { log_time: t, publish_time: p, msg: parse(data, topic, path)? })
-                }
-                topic::CONTROL_LOG => r.commands.push(Logged {
-                    log_time: t,
-                    publish_time: p,
-                    msg: parse::<CommandMsg>(data, topic, path)?.to_wire(),
-                }),
-                topic::MANIFEST => {
-                    r.manifests.push(Logged { log_time: t, publish_time: p, msg: parse(data, topic, path)? })
-                }
-                crate::frames::TF_TOPIC => r.tool_frames.push(Logged {
-                    log_time: t,
-                    publish_time: p,
-                    msg: <foxglove::messages::FrameTransforms as foxglove::Decode>::decode(data)
-                        .with_context(|| format!("{}: a malformed {topic} message", path.display()))?,
-                }),
-                crate::frames::PATHS_TOPIC => r.paths.push(Logged {
-                    log_time: t,
-                    publish_time: p,
-                    msg: <foxglove::messages::SceneUpdate as foxglove::Decode>::decode(data)
-                        .with_context(|| format!("{}: a malformed {topic} message", path.display()))?,
-                }),
-                _ => {} // another tool's channel: not ours to read
-            }
+            let (log_time, publish_time, data, topic) =
+                (m.log_time, m.publish_time, &m.data[..], m.channel.topic.as_str());
+            let malformed = || format!("{}: a malformed {topic} message", path.display());
+            if let Some(decode) = decoders.0.get(topic) {
+                decode(&mut r, Logged { log_time, publish_time, msg: data }).with_context(malformed)?;
+            } else if topic == crate::frames::TF_TOPIC {
+                let msg = foxglove::Decode::decode(data).with_context(malformed)?;
+                r.tool_frames.push(Logged { log_time, publish_time, msg });
+            } else if topic == crate::frames::PATHS_TOPIC {
+                let msg = foxglove::Decode::decode(data).with_context(malformed)?;
+                r.paths.push(Logged { log_time, publish_time, msg });
+            } // else another tool's channel: not ours to read
         }
         if let Ok(Some(summary)) = mcap::Summary::read(&bytes) {
             for idx in &summary.metadata_indexes {
@@ -116,7 +144,7 @@ impl Recording {
                 }
             }
         }
-        if r.states.is_empty() && r.ticks.is_empty() {
+        if r.states().is_empty() && r.ticks().is_empty() {
             bail!("{}: no isochron states or ticks in it", path.display());
         }
         Ok(r)

@@ -13,6 +13,7 @@
 //! recorder publishes how far it has written on `recorder/progress` ([`RecordProgress`]), and
 //! a lockstep robot keeps within [`ipc_types::service::RECORD_LEAD`] states of it.
 
+use std::any::Any;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
@@ -21,15 +22,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use ipc_types::ports::{Node, Publisher, Receiver, Subscriber};
-use ipc_types::{
-    CommandRecord, PdTarget, RecordProgress, RobotState, RunManifest, SimCommand, Telemetry, TickRecord, clock,
-};
+use ipc_types::ports::{Node, Publisher, Subscriber};
+use ipc_types::service::{Spec, TopicVisitor};
+use ipc_types::{Message, RecordProgress, RobotState, TickRecord, clock};
 use mcap::records::{MessageHeader, Metadata};
 use serde::Serialize;
-
-use crate::schema::{CommandMsg, ManifestMsg, SimCommandMsg, StateMsg, TargetMsg, TelemetryMsg, TickMsg, schema_of};
-use crate::topic;
 
 /// What arrived on one sequenced service, and what did not.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
@@ -68,184 +65,132 @@ impl SeqStats {
 /// What a recording holds, per service, and how much was lost.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct RecordingSummary {
-    /// `robot/state`.
-    pub states: SeqStats,
-    /// `robot/target`.
-    pub targets: SeqStats,
-    /// `controller/ticks`.
-    pub ticks: SeqStats,
-    /// `control/log`.
-    pub commands: SeqStats,
-    /// `telemetry` messages written.
-    pub telemetry: u64,
-    /// `sim/command` messages written.
-    pub sim_commands: u64,
-    /// `controller/manifest` messages written.
-    pub manifests: u64,
+    /// Each recorded service (its topic) with what arrived; the services that number their
+    /// messages ([`Message::seq`]) count losses and repeats too.
+    pub topics: BTreeMap<String, SeqStats>,
     /// Wall-clock seconds recorded.
     pub seconds: f64,
 }
 
 impl RecordingSummary {
+    /// Messages written of the service `topic`.
+    pub fn received(&self, topic: &str) -> u64 {
+        self.topics.get(topic).map_or(0, |s| s.received)
+    }
+
     /// Messages lost over every sequenced service.
     pub fn lost(&self) -> u64 {
-        self.states.lost + self.targets.lost + self.ticks.lost + self.commands.lost
+        self.topics.values().map(|s| s.lost).sum()
     }
 
     /// One line per service, for the terminal.
     pub fn table(&self) -> String {
-        let row = |name: &str, s: &SeqStats| {
-            format!(
-                "  {name:<20} {:>8} written, {:>4} lost, {:>4} repeats (seq {}–{})\n",
-                s.received,
-                s.lost,
-                s.repeats,
-                s.first.map(|v| v.to_string()).unwrap_or_else(|| "-".into()),
-                s.last.map(|v| v.to_string()).unwrap_or_else(|| "-".into())
-            )
-        };
-        row(topic::STATE, &self.states)
-            + &row(topic::TARGET, &self.targets)
-            + &row(topic::TICKS, &self.ticks)
-            + &row(topic::CONTROL_LOG, &self.commands)
-            + &format!(
-                "  {:<20} {:>8} written\n  {:<20} {:>8} written\n  {:<20} {:>8} written",
-                topic::TELEMETRY,
-                self.telemetry,
-                topic::SIM_COMMAND,
-                self.sim_commands,
-                topic::MANIFEST,
-                self.manifests
-            )
+        let lines: Vec<String> = self
+            .topics
+            .iter()
+            .map(|(name, s)| match (s.first, s.last) {
+                (Some(first), Some(last)) => format!(
+                    "  {name:<20} {:>8} written, {:>4} lost, {:>4} repeats (seq {first}–{last})",
+                    s.received, s.lost, s.repeats
+                ),
+                _ => format!("  {name:<20} {:>8} written", s.received),
+            })
+            .collect();
+        lines.join("\n")
     }
 }
 
-/// The MCAP channel ids of the services.
-struct Channels {
-    state: u16,
-    target: u16,
-    ticks: u16,
-    telemetry: u16,
-    sim_command: u16,
-    control_log: u16,
-    manifest: u16,
-    /// The tool's frame, `foxglove.FrameTransforms` ([`crate::frames`]).
-    tf: u16,
-    /// The tool's and the desired path, `foxglove.SceneUpdate`.
-    paths: u16,
+/// The recorder's side of one service: its subscription, its MCAP channel and its counts.
+trait Tap {
+    /// Writes everything waiting; returns how many messages it wrote.
+    fn drain(&mut self, out: &mut Output) -> Result<usize>;
 }
 
-/// The subscriptions, one per service.
-struct Subscriptions {
-    _node: Node,
-    states: Receiver<RobotState>,
-    targets: Receiver<PdTarget>,
-    ticks: Subscriber<TickRecord>,
-    telemetry: Subscriber<Telemetry>,
-    sim_commands: Subscriber<SimCommand>,
-    control_log: Subscriber<CommandRecord>,
-    manifest: Subscriber<RunManifest>,
-    /// How far this recorder has written, for a lockstep robot to wait on.
-    progress: Publisher<RecordProgress>,
+/// A [`Tap`] for one service of the registry, carrying `M`.
+struct TopicTap<M: Message> {
+    name: &'static str,
+    subscriber: Subscriber<M>,
+    channel: u16,
 }
 
-/// Records every service of one namespace into one MCAP file.
-///
-/// Its shared-memory ports belong to the thread that opened it: create, poll and finish it on
-/// one thread ([`record`] does all three).
-pub struct Recorder {
-    subs: Subscriptions,
+impl<M: Message> Tap for TopicTap<M> {
+    fn drain(&mut self, out: &mut Output) -> Result<usize> {
+        let mut n = 0;
+        while let Some(msg) = self.subscriber.receive()? {
+            let stats = out.summary.topics.entry(self.name.to_string()).or_default();
+            match msg.seq() {
+                Some(seq) if !stats.see(seq) => continue,
+                Some(_) => {}
+                None => stats.received += 1,
+            }
+            out.buf.clear();
+            out.buf.extend_from_slice(&msg.to_json_vec());
+            out.write_buf(self.channel, msg.stamp_ns())?;
+            out.derived(&msg as &dyn Any, msg.stamp_ns())?;
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
+/// Opens a [`TopicTap`] and its MCAP channel for every recorded service of the registry.
+struct OpenTaps<'a> {
+    node: &'a Node,
+    out: &'a mut mcap::Writer<BufWriter<File>>,
+    taps: Vec<Box<dyn Tap>>,
+    failed: Option<anyhow::Error>,
+}
+
+impl TopicVisitor for OpenTaps<'_> {
+    fn visit<M: Message>(&mut self, spec: &'static Spec) {
+        if self.failed.is_some() || crate::topic::NOT_RECORDED.contains(&spec.name) {
+            return;
+        }
+        match self.open::<M>(spec) {
+            Ok(tap) => self.taps.push(tap),
+            Err(e) => self.failed = Some(e),
+        }
+    }
+}
+
+impl OpenTaps<'_> {
+    /// The tap of `spec`. Each schema is named after the registry's message type
+    /// ("isochron::RobotState" → "isochron.RobotState").
+    fn open<M: Message>(&mut self, spec: &'static Spec) -> Result<Box<dyn Tap>> {
+        let schema = crate::json_schema::<M>();
+        let id = self.out.add_schema(&spec.type_name.replace("::", "."), "jsonschema", &schema)?;
+        let channel = self.out.add_channel(id, spec.name, "json", &BTreeMap::new())?;
+        let subscriber = self.node.topic::<M>(spec.name)?.subscriber()?;
+        Ok(Box::new(TopicTap { name: spec.name, subscriber, channel }))
+    }
+}
+
+/// The MCAP file being written, and what the recorder derives from the messages: the tool's
+/// frame and the paths for Foxglove's 3D panel.
+struct Output {
     out: mcap::Writer<BufWriter<File>>,
     path: PathBuf,
-    channels: Channels,
     summary: RecordingSummary,
     /// Turns the senders' stamps into Unix time.
     unix: clock::UnixOffset,
-    started: Instant,
     buf: Vec<u8>,
+    /// `/tf`: the tool's frame, `foxglove.FrameTransforms` ([`crate::frames`]).
+    tf: u16,
+    /// `/isochron/paths`: the tool's and the desired path, `foxglove.SceneUpdate`.
+    paths: u16,
     /// Which states' tool frames go on `/tf`.
     tf_every: crate::frames::Every50Hz,
     /// The paths on `/isochron/paths`.
-    paths: crate::frames::Paths,
-    /// When `recorder/progress` was last sent.
-    progress_sent: Instant,
+    paths_drawn: crate::frames::Paths,
 }
 
-impl Recorder {
-    /// Subscribes to every service of `namespace` (creating those not yet open) and starts
-    /// `path`.
-    pub fn create(path: &Path, namespace: &str) -> Result<Self> {
-        let node = Node::in_namespace(namespace, &format!("isochron-record-{}", std::process::id()))?;
-        let subs = Subscriptions {
-            states: node.robot_state()?.recording_receiver()?,
-            targets: node.pd_target()?.recording_receiver()?,
-            ticks: node.ticks()?.subscriber()?,
-            telemetry: node.telemetry()?.subscriber()?,
-            sim_commands: node.sim_commands()?.subscriber()?,
-            control_log: node.control_log()?.subscriber()?,
-            manifest: node.manifest()?.subscriber()?,
-            progress: node.record_progress()?.publisher()?,
-            _node: node,
-        };
-        let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-        let mut out = mcap::WriteOptions::new()
-            .profile("")
-            .library(concat!("isochron-record ", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::new(file))
-            .with_context(|| format!("cannot start the MCAP file {}", path.display()))?;
-        // Each schema is named after the registry's message type ("isochron::RobotState" →
-        // "isochron.RobotState").
-        let mut channel = |topic: &str, schema: Vec<u8>| -> Result<u16> {
-            let schema_name = ipc_types::service::spec(topic).type_name.replace("::", ".");
-            let id = out.add_schema(&schema_name, "jsonschema", &schema)?;
-            Ok(out.add_channel(id, topic, "json", &BTreeMap::new())?)
-        };
-        let channels = Channels {
-            state: channel(topic::STATE, schema_of::<StateMsg>())?,
-            target: channel(topic::TARGET, schema_of::<TargetMsg>())?,
-            ticks: channel(topic::TICKS, schema_of::<TickMsg>())?,
-            telemetry: channel(topic::TELEMETRY, schema_of::<TelemetryMsg>())?,
-            sim_command: channel(topic::SIM_COMMAND, schema_of::<SimCommandMsg>())?,
-            control_log: channel(topic::CONTROL_LOG, schema_of::<CommandMsg>())?,
-            manifest: channel(topic::MANIFEST, schema_of::<ManifestMsg>())?,
-            tf: {
-                let schema = crate::frames::tf_schema();
-                let id = out.add_schema(&schema.name, &schema.encoding, &schema.data)?;
-                out.add_channel(id, crate::frames::TF_TOPIC, "protobuf", &BTreeMap::new())?
-            },
-            paths: {
-                let schema = crate::frames::paths_schema();
-                let id = out.add_schema(&schema.name, &schema.encoding, &schema.data)?;
-                out.add_channel(id, crate::frames::PATHS_TOPIC, "protobuf", &BTreeMap::new())?
-            },
-        };
-        Ok(Self {
-            subs,
-            out,
-            path: path.to_path_buf(),
-            channels,
-            summary: RecordingSummary::default(),
-            unix: clock::UnixOffset::now(),
-            started: Instant::now(),
-            buf: Vec::with_capacity(4096),
-            tf_every: Default::default(),
-            paths: Default::default(),
-            progress_sent: Instant::now(),
-        })
-    }
-
+impl Output {
     /// A sender's CLOCK_MONOTONIC stamp on the Unix clock (`log_time` for none).
     fn publish_time(&self, stamp_ns: Option<u64>, log_time: u64) -> u64 {
         match stamp_ns {
             Some(s) if s > 0 => self.unix.unix_ns(s),
             _ => log_time,
         }
-    }
-
-    fn write<T: Serialize>(&mut self, channel: u16, stamp_ns: Option<u64>, msg: &T) -> Result<()> {
-        self.buf.clear();
-        serde_json::to_writer(&mut self.buf, msg)?;
-        self.write_buf(channel, stamp_ns)
     }
 
     /// Writes `self.buf` as one message.
@@ -261,9 +206,87 @@ impl Recorder {
         Ok(())
     }
 
+    /// The tool's frame and the paths, from the states and ticks written.
+    fn derived(&mut self, msg: &dyn Any, stamp_ns: Option<u64>) -> Result<()> {
+        let t = self.publish_time(stamp_ns, clock::unix_now_ns());
+        if let Some(s) = msg.downcast_ref::<RobotState>() {
+            if self.tf_every.due(t) {
+                crate::frames::encode(&crate::frames::tool_transform(s, t), &mut self.buf);
+                self.write_buf(self.tf, stamp_ns)?;
+            }
+            self.paths_drawn.state(s, t);
+            if let Some(scene) = self.paths_drawn.due(t) {
+                crate::frames::encode(&scene, &mut self.buf);
+                self.write_buf(self.paths, stamp_ns)?;
+            }
+        } else if let Some(r) = msg.downcast_ref::<TickRecord>() {
+            self.paths_drawn.tick(r, t);
+        }
+        Ok(())
+    }
+}
+
+/// Records every service of one namespace into one MCAP file.
+///
+/// Its shared-memory ports belong to the thread that opened it: create, poll and finish it on
+/// one thread ([`record`] does all three).
+pub struct Recorder {
+    _node: Node,
+    taps: Vec<Box<dyn Tap>>,
+    /// How far this recorder has written, for a lockstep robot to wait on.
+    progress: Publisher<RecordProgress>,
+    out: Output,
+    started: Instant,
+    /// When `recorder/progress` was last sent.
+    progress_sent: Instant,
+}
+
+impl Recorder {
+    /// Subscribes to every recorded service of `namespace` (creating those not yet open) and
+    /// starts `path`.
+    pub fn create(path: &Path, namespace: &str) -> Result<Self> {
+        let node = Node::in_namespace(namespace, &format!("isochron-record-{}", std::process::id()))?;
+        let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+        let mut out = mcap::WriteOptions::new()
+            .profile("")
+            .library(concat!("isochron-record ", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::new(file))
+            .with_context(|| format!("cannot start the MCAP file {}", path.display()))?;
+        let mut open = OpenTaps { node: &node, out: &mut out, taps: Vec::new(), failed: None };
+        ipc_types::service::for_each_topic(&mut open);
+        let OpenTaps { taps, failed, .. } = open;
+        if let Some(e) = failed {
+            return Err(e);
+        }
+        let mut protobuf = |topic: &str, schema: foxglove::Schema| -> Result<u16> {
+            let id = out.add_schema(&schema.name, &schema.encoding, &schema.data)?;
+            Ok(out.add_channel(id, topic, "protobuf", &BTreeMap::new())?)
+        };
+        let tf = protobuf(crate::frames::TF_TOPIC, crate::frames::tf_schema())?;
+        let paths = protobuf(crate::frames::PATHS_TOPIC, crate::frames::paths_schema())?;
+        Ok(Self {
+            progress: node.record_progress()?.publisher()?,
+            _node: node,
+            taps,
+            out: Output {
+                out,
+                path: path.to_path_buf(),
+                summary: RecordingSummary::default(),
+                unix: clock::UnixOffset::now(),
+                buf: Vec::with_capacity(4096),
+                tf,
+                paths,
+                tf_every: Default::default(),
+                paths_drawn: Default::default(),
+            },
+            started: Instant::now(),
+            progress_sent: Instant::now(),
+        })
+    }
+
     /// The first state seq not yet written.
     fn next_state_seq(&self) -> u64 {
-        self.summary.states.last.map_or(0, |l| l + 1)
+        self.out.summary.topics.get(crate::topic::STATE).and_then(|s| s.last).map_or(0, |l| l + 1)
     }
 
     /// Says how far this recorder has written: after a batch of states, and at least every
@@ -271,7 +294,7 @@ impl Recorder {
     /// there before it falls behind.
     fn send_progress(&mut self, wrote_states: bool, finished: bool) -> Result<()> {
         if wrote_states || finished || self.progress_sent.elapsed() >= ipc_types::service::RECORD_SILENCE / 10 {
-            self.subs.progress.send(RecordProgress::now(self.next_state_seq(), finished))?;
+            self.progress.send(RecordProgress::now(self.next_state_seq(), finished))?;
             self.progress_sent = Instant::now();
         }
         Ok(())
@@ -279,60 +302,14 @@ impl Recorder {
 
     /// Writes everything waiting on every service; returns how many messages it wrote.
     pub fn poll(&mut self) -> Result<usize> {
+        let next_before = self.next_state_seq();
         let mut n = 0;
-        let states_before = self.summary.states.received;
-        while let Some(s) = self.subs.states.receive()? {
-            if self.summary.states.see(s.seq) {
-                self.write(self.channels.state, Some(s.stamp_ns), &StateMsg::from(&s))?;
-                n += 1;
-                let t = self.publish_time(Some(s.stamp_ns), clock::unix_now_ns());
-                if self.tf_every.due(t) {
-                    crate::frames::encode(&crate::frames::tool_transform(&s, t), &mut self.buf);
-                    self.write_buf(self.channels.tf, Some(s.stamp_ns))?;
-                }
-                self.paths.state(&s, t);
-                if let Some(scene) = self.paths.due(t) {
-                    crate::frames::encode(&scene, &mut self.buf);
-                    self.write_buf(self.channels.paths, Some(s.stamp_ns))?;
-                }
-            }
+        // In the registry's order: the states first, then the targets and ticks that answer
+        // them, each service in its own order.
+        for tap in &mut self.taps {
+            n += tap.drain(&mut self.out)?;
         }
-        while let Some(t) = self.subs.targets.receive()? {
-            if self.summary.targets.see(t.seq) {
-                self.write(self.channels.target, Some(t.stamp_ns), &TargetMsg::from(&t))?;
-                n += 1;
-            }
-        }
-        while let Some(r) = self.subs.ticks.receive()? {
-            if self.summary.ticks.see(r.seq) {
-                self.write(self.channels.ticks, Some(r.stamp_ns), &TickMsg::from(&r))?;
-                self.paths.tick(&r, self.publish_time(Some(r.stamp_ns), clock::unix_now_ns()));
-                n += 1;
-            }
-        }
-        while let Some(c) = self.subs.control_log.receive()? {
-            if self.summary.commands.see(c.seq) {
-                self.write(self.channels.control_log, Some(c.stamp_ns), &CommandMsg::from(&c))?;
-                n += 1;
-            }
-        }
-        while let Some(t) = self.subs.telemetry.receive()? {
-            self.summary.telemetry += 1;
-            self.write(self.channels.telemetry, None, &TelemetryMsg::from(&t))?;
-            n += 1;
-        }
-        while let Some(c) = self.subs.sim_commands.receive()? {
-            self.summary.sim_commands += 1;
-            self.write(self.channels.sim_command, None, &SimCommandMsg::from(&c))?;
-            n += 1;
-        }
-        while let Some(m) = self.subs.manifest.receive()? {
-            self.summary.manifests += 1;
-            self.write(self.channels.manifest, Some(m.started_ns), &ManifestMsg::from(&m))?;
-            n += 1;
-        }
-        // The targets and ticks of those states are written too (drained above, each in order).
-        self.send_progress(self.summary.states.received > states_before, false)?;
+        self.send_progress(self.next_state_seq() != next_before, false)?;
         Ok(n)
     }
 
@@ -340,16 +317,18 @@ impl Recorder {
     pub fn finish(mut self) -> Result<RecordingSummary> {
         self.poll()?;
         self.send_progress(false, true)?;
-        self.summary.seconds = self.started.elapsed().as_secs_f64();
-        let json = serde_json::to_string(&self.summary)?;
+        let mut summary = std::mem::take(&mut self.out.summary);
+        summary.seconds = self.started.elapsed().as_secs_f64();
+        let json = serde_json::to_string(&summary)?;
         let metadata = BTreeMap::from([
             ("summary".to_string(), json),
-            ("lost".to_string(), self.summary.lost().to_string()),
+            ("lost".to_string(), summary.lost().to_string()),
             ("clock".to_string(), "log and publish times: Unix ns (publish: the sender's CLOCK_MONOTONIC stamp shifted by the offset at start)".to_string()),
         ]);
-        self.out.write_metadata(&Metadata { name: crate::METADATA.into(), metadata })?;
-        self.out.finish().with_context(|| format!("cannot finish {}", self.path.display()))?;
-        Ok(self.summary)
+        let path = self.out.path.clone();
+        self.out.out.write_metadata(&Metadata { name: crate::METADATA.into(), metadata })?;
+        self.out.out.finish().with_context(|| format!("cannot finish {}", path.display()))?;
+        Ok(summary)
     }
 }
 

@@ -327,7 +327,7 @@ pub fn export_ros2(rec: &Recording, path: &Path) -> Result<Ros2Summary> {
             out.write_to_known_channel(&header, &data).with_context(|| format!("cannot write to {}", path.display()))
         };
 
-    for s in &rec.states {
+    for s in rec.states() {
         let (state, times) = (s.msg, (s.log_time, s.publish_time));
         let stamp = Time::of_unix_ns(s.publish_time);
         write(
@@ -340,12 +340,12 @@ pub fn export_ros2(rec: &Recording, path: &Path) -> Result<Ros2Summary> {
         )?;
         write(&mut out, tool_pose, topic::TOOL_POSE, state.seq, times, cdr(&PoseStamped::of_state(&state, stamp))?)?;
     }
-    for t in &rec.targets {
+    for t in rec.targets() {
         let (target, times) = (t.msg, (t.log_time, t.publish_time));
         let js = JointState::of_target(&target, Time::of_unix_ns(t.publish_time));
         write(&mut out, joint_targets, topic::JOINT_TARGETS, target.seq, times, cdr(&js)?)?;
     }
-    for r in &rec.ticks {
+    for r in rec.ticks() {
         let (record, times) = (&r.msg, (r.log_time, r.publish_time));
         let tick = Tick::of_record(record, Time::of_unix_ns(r.publish_time));
         write(&mut out, tick_channel, topic::TICK, record.seq, times, cdr(&tick)?)?;

@@ -114,8 +114,6 @@ pub fn robot_state(
     let (tool_pos, tool_quat, tool_vel) =
         ur5e::kinematics::tool_motion(&ur5e::JointVec::from(q), &ur5e::JointVec::from(qd));
     RobotState {
-        version: ipc_types::VERSION,
-        flags: 0,
         seq,
         stamp_ns: clock::now_ns(),
         sim_time: ros_time_s,
@@ -126,6 +124,7 @@ pub fn robot_state(
         tool_quat,
         tool_vel,
         target_seq,
+        ..RobotState::default()
     }
 }
 

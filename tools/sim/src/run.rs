@@ -77,7 +77,6 @@ impl IpcLatency {
 pub fn state_message(sim: &Sim, seq: u64, flags: u32, target_seq: u64) -> RobotState {
     let (tool_pos, tool_quat, tool_vel) = sim.tool();
     RobotState {
-        version: ipc_types::VERSION,
         flags,
         seq,
         stamp_ns: clock::now_ns(),
@@ -89,6 +88,7 @@ pub fn state_message(sim: &Sim, seq: u64, flags: u32, target_seq: u64) -> RobotS
         tool_quat,
         tool_vel,
         target_seq,
+        ..RobotState::default()
     }
 }
 

@@ -224,7 +224,7 @@ struct Run {
 impl Run {
     fn read(rec: &Recording, duration: f64, phases: usize) -> Self {
         let samples: Vec<Sample> = rec
-            .states
+            .states()
             .iter()
             .map(|s| &s.msg)
             .filter(|s| s.sim_time <= duration)
@@ -237,10 +237,10 @@ impl Run {
                 qd: s.qd,
             })
             .collect();
-        let sim_time: HashMap<u64, f64> = rec.states.iter().map(|s| (s.msg.seq, s.msg.sim_time)).collect();
+        let sim_time: HashMap<u64, f64> = rec.states().iter().map(|s| (s.msg.seq, s.msg.sim_time)).collect();
         // Ticks without a state have no time: skip them.
         let ticks = rec
-            .ticks
+            .ticks()
             .iter()
             .map(|r| &r.msg)
             .filter(|r| r.flags & tick_flags::HAS_STATE != 0)
@@ -600,9 +600,9 @@ fn print_summary(
     println!(
         "  recorded: {} ({} states, {} ticks, {} targets, {} lost; `isochronctl export {} --csv DIR` for CSV)",
         mcap.display(),
-        recorded.states.received,
-        recorded.ticks.received,
-        recorded.targets.received,
+        recorded.received(isochron_record::topic::STATE),
+        recorded.received(isochron_record::topic::TICKS),
+        recorded.received(isochron_record::topic::TARGET),
         recorded.lost(),
         mcap.display()
     );
