@@ -869,9 +869,12 @@ message! {
 /// The largest value a latency histogram holds, µs (10 s); larger ones saturate into it.
 pub const HISTOGRAM_MAX_US: u64 = 10_000_000;
 
+/// A histogram of microseconds ([`latency_histogram`]).
+pub type LatencyHistogram = hdrhistogram::Histogram<u64>;
+
 /// An empty histogram of microseconds, 1 µs to [`HISTOGRAM_MAX_US`] at 3 significant digits:
 /// the one every latency figure of isochron is recorded in.
-pub fn latency_histogram() -> hdrhistogram::Histogram<u64> {
+pub fn latency_histogram() -> LatencyHistogram {
     hdrhistogram::Histogram::new_with_bounds(1, HISTOGRAM_MAX_US, 3).expect("valid histogram bounds")
 }
 

@@ -263,6 +263,18 @@ pub struct BridgeSummary {
     pub largest_target_lead_joint: usize,
 }
 
+impl BridgeSummary {
+    /// Keeps the largest lead of a target over the measured joints, and its joint.
+    fn note_lead(&mut self, target: &[f64; DOF], measured: &[f64; DOF]) {
+        for (j, (a, b)) in target.iter().zip(measured).enumerate() {
+            if (a - b).abs() > self.largest_target_lead_rad {
+                self.largest_target_lead_rad = (a - b).abs();
+                self.largest_target_lead_joint = j;
+            }
+        }
+    }
+}
+
 /// How many recent states' receive times the latency account keeps.
 const RECEIVED_RING: usize = 1024;
 
@@ -273,74 +285,130 @@ fn joint_ranges_ok(q: &[f64; DOF]) -> bool {
         .all(|(i, v)| v.is_finite() && v.abs() <= if i == 2 { std::f64::consts::PI } else { std::f64::consts::TAU })
 }
 
-/// Runs the bridge until `stop` is set or the robot goes away.
-/// Bridges until `stop` is set. `read_only`: a dry run for a robot's bring-up: the states are
-/// published (flagged `CONTROL_CUT`: the robot does not follow, so the controller treats it
-/// as a cut) and the targets read and measured, but no servo program is uploaded and no
-/// register written, so the robot never moves.
-pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Result<BridgeSummary> {
-    use anyhow::Context;
-    let addr = format!("{}:{}", cfg.host, cfg.rtde_port);
-    // A robot that is still booting (or a simulator still starting) refuses for a while.
-    let started = Instant::now();
-    let mut client = loop {
-        match Client::connect(addr.as_str(), Duration::from_secs(2)) {
-            Ok(c) => break c,
-            Err(RtdeError::Io { .. })
-                if started.elapsed() < Duration::from_secs(10) && !stop.load(Ordering::Relaxed) =>
-            {
-                std::thread::sleep(Duration::from_millis(100))
+/// A connected robot, streaming its outputs, with the servo program running (unless a dry run).
+struct Session {
+    client: Client,
+    /// The servo registers (None: a dry run, which writes none).
+    inputs: Option<crate::protocol::Recipe>,
+    /// The joints in the first package.
+    q0: [f64; DOF],
+    /// The servo program and where it is uploaded to.
+    program: String,
+    script_addr: String,
+}
+
+impl Session {
+    /// Connects (waiting up to 10 s for a robot that is still booting), sets up the recipes,
+    /// stops the registers at the robot's joints and uploads the program that reads them.
+    fn open(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Result<Self> {
+        use anyhow::Context;
+        let addr = format!("{}:{}", cfg.host, cfg.rtde_port);
+        // A robot that is still booting (or a simulator still starting) refuses for a while.
+        let started = Instant::now();
+        let mut client = loop {
+            match Client::connect(addr.as_str(), Duration::from_secs(2)) {
+                Ok(c) => break c,
+                Err(RtdeError::Io { .. })
+                    if started.elapsed() < Duration::from_secs(10) && !stop.load(Ordering::Relaxed) =>
+                {
+                    std::thread::sleep(Duration::from_millis(100))
+                }
+                Err(e) => return Err(e.into()),
             }
-            Err(e) => return Err(e.into()),
+        };
+        let version = client.controller_version()?;
+        tracing::info!(
+            "RTDE: {addr}, controller {}.{}.{}.{}",
+            version.major,
+            version.minor,
+            version.bugfix,
+            version.build
+        );
+        let outputs = client.setup_outputs(&OUTPUTS, cfg.frequency_hz)?;
+        let fields = servo::input_fields();
+        let names: Vec<&str> = fields.iter().map(String::as_str).collect();
+        // A dry run claims no input register: nothing it could write would reach the robot.
+        let inputs = if read_only {
+            None
+        } else {
+            Some(client.setup_inputs(&names).map_err(|e| match e {
+                RtdeError::InUse { .. } => anyhow::Error::new(e).context(
+                    "another RTDE client (ur_rtde, a second bridge, a URCap?) holds the servo registers: stop it first",
+                ),
+                e => e.into(),
+            })?)
+        };
+        client.start()?;
+        let first = client.receive()?;
+        let q0 = first.values[1].as_vector6d().context("actual_q")?;
+        let script_addr = format!("{}:{}", cfg.host, cfg.script_port);
+        let program = cfg.servo_params().program();
+        let mut session = Self { client, inputs, q0, program, script_addr };
+        if !read_only {
+            // Registers first (stopped, at the robot), then the program that reads them.
+            session.send(q0, 0, servo::COMMAND_STOP)?;
+            let (script_addr, program) = (&session.script_addr, &session.program);
+            crate::secondary::send_script(script_addr.as_str(), program, Duration::from_secs(2))
+                .with_context(|| format!("cannot upload the servo program to {script_addr}"))?;
+            tracing::info!(
+                "servo program sent to {script_addr} ({:?}); {} outputs at {} Hz",
+                cfg.servo_params(),
+                outputs.names.len(),
+                cfg.frequency_hz
+            );
+        } else {
+            tracing::info!(
+                "dry run: no servo program, no register written; {} outputs at {} Hz",
+                outputs.names.len(),
+                cfg.frequency_hz
+            );
         }
-    };
-    let version = client.controller_version()?;
-    tracing::info!("RTDE: {addr}, controller {}.{}.{}.{}", version.major, version.minor, version.bugfix, version.build);
-    let outputs = client.setup_outputs(&OUTPUTS, cfg.frequency_hz)?;
-    let fields = servo::input_fields();
-    let names: Vec<&str> = fields.iter().map(String::as_str).collect();
-    // A dry run claims no input register: nothing it could write would reach the robot.
-    let inputs = if read_only {
-        None
-    } else {
-        Some(client.setup_inputs(&names).map_err(|e| match e {
-            RtdeError::InUse { .. } => anyhow::Error::new(e).context(
-                "another RTDE client (ur_rtde, a second bridge, a URCap?) holds the servo registers: stop it first",
-            ),
-            e => e.into(),
-        })?)
-    };
-    client.start()?;
-    let first = client.receive()?;
-    let q0 = first.values[1].as_vector6d().context("actual_q")?;
-    let send = |client: &mut Client, q: [f64; DOF], counter: i32, command: i32| -> Result<(), RtdeError> {
-        let Some(inputs) = &inputs else { return Ok(()) };
+        Ok(session)
+    }
+
+    /// Writes the servo registers: joints, counter, command (a dry run writes nothing).
+    fn send(&mut self, q: [f64; DOF], counter: i32, command: i32) -> Result<(), RtdeError> {
+        let Some(inputs) = &self.inputs else { return Ok(()) };
         let mut v: Vec<Value> = q.iter().map(|x| Value::Double(*x)).collect();
         v.extend([Value::Int32(counter), Value::Int32(command)]);
-        client.send_inputs(inputs, &v)
-    };
-    // Registers first (stopped, at the robot), then the program that reads them.
-    send(&mut client, q0, 0, servo::COMMAND_STOP)?;
-    let script_addr = format!("{}:{}", cfg.host, cfg.script_port);
-    let program = cfg.servo_params().program();
-    if read_only {
-        tracing::info!(
-            "dry run: no servo program, no register written; {} outputs at {} Hz",
-            outputs.names.len(),
-            cfg.frequency_hz
-        );
-    } else {
-        crate::secondary::send_script(script_addr.as_str(), &program, Duration::from_secs(2))
-            .with_context(|| format!("cannot upload the servo program to {script_addr}"))?;
-        tracing::info!(
-            "servo program sent to {script_addr} ({:?}); {} outputs at {} Hz",
-            cfg.servo_params(),
-            outputs.names.len(),
-            cfg.frequency_hz
-        );
+        self.client.send_inputs(inputs, &v)
     }
-    let mut last_upload = Instant::now();
+}
 
+/// The robot runs without the servo program (after a protective stop was unlocked, or the
+/// program was stopped): upload it again; a failure is logged and retried by the caller later.
+fn upload_again(script_addr: &str, program: &str) {
+    tracing::info!("the robot runs without the servo program: uploading it again");
+    if let Err(e) = crate::secondary::send_script(script_addr, program, Duration::from_secs(1)) {
+        tracing::warn!("cannot upload the servo program to {script_addr}: {e}");
+    }
+}
+
+/// How far the packages' spacing strays from the RTDE period.
+struct Intervals {
+    period: Duration,
+    last: Option<Instant>,
+    /// |spacing − period|, µs.
+    error: ipc_types::LatencyHistogram,
+}
+
+impl Intervals {
+    fn new(frequency_hz: f64) -> Self {
+        Self { period: Duration::from_secs_f64(1.0 / frequency_hz), last: None, error: ipc_types::latency_histogram() }
+    }
+
+    fn arrived(&mut self, at: Instant) {
+        if let Some(prev) = self.last {
+            let d = at.saturating_duration_since(prev);
+            let err = if d > self.period { d - self.period } else { self.period - d };
+            self.error.saturating_record((err.as_micros() as u64).max(1));
+        }
+        self.last = Some(at);
+    }
+}
+
+/// Schedules the bridge's thread as `[realtime]` says, and logs what it got.
+fn apply_realtime(cfg: &BridgeConfig) {
     let refused = cfg.realtime.apply();
     if refused.is_empty() {
         tracing::info!(
@@ -352,11 +420,21 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Re
     } else {
         tracing::warn!("real time: not permitted, continuing without: {}", refused.join("; "));
     }
+}
+
+/// Bridges until `stop` is set. `read_only`: a dry run for a robot's bring-up: the states are
+/// published (flagged `CONTROL_CUT`: the robot does not follow, so the controller treats it
+/// as a cut) and the targets read and measured, but no servo program is uploaded and no
+/// register written, so the robot never moves.
+pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Result<BridgeSummary> {
+    let mut session = Session::open(cfg, stop, read_only)?;
+    let mut last_upload = Instant::now();
+    apply_realtime(cfg);
     let node = Node::new("isochron-rtde")?;
     let states = node.robot_state()?.sender()?;
     let targets = node.pd_target()?.receiver()?;
     let mut summary = BridgeSummary { read_only, ..Default::default() };
-    let mut interp = Interpolator::at(q0, cfg.control_period_s);
+    let mut interp = Interpolator::at(session.q0, cfg.control_period_s);
     let mut counter: i32 = 0;
     let mut seq = 0u64;
     let mut last_target = Instant::now();
@@ -369,19 +447,12 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Re
     let mut received_ns = vec![(u64::MAX, 0u64); RECEIVED_RING];
     let mut latency = ipc_types::latency_histogram();
     let mut handling = ipc_types::latency_histogram();
-    let mut interval_error = ipc_types::latency_histogram();
-    let mut last_arrival: Option<Instant> = None;
-    let period = Duration::from_secs_f64(1.0 / cfg.frequency_hz);
+    let mut intervals = Intervals::new(cfg.frequency_hz);
     let dt = 1.0 / cfg.frequency_hz;
     while !stop.load(Ordering::Relaxed) {
-        let pkg = client.receive()?;
+        let pkg = session.client.receive()?;
         summary.packages += 1;
-        if let Some(prev) = last_arrival {
-            let d = pkg.received.saturating_duration_since(prev);
-            let err = if d > period { d - period } else { period - d };
-            interval_error.saturating_record((err.as_micros() as u64).max(1));
-        }
-        last_arrival = Some(pkg.received);
+        intervals.arrived(pkg.received);
         let v = &pkg.values;
         let (mode, safety, runtime, scaling, echo) = match (v[6], v[7], v[8], v[9], v[10]) {
             (Value::Int32(m), Value::Int32(s), Value::Uint32(r), Value::Double(k), Value::Int32(e)) => (m, s, r, k, e),
@@ -410,10 +481,7 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Re
         // without the program: upload it again, at most every two seconds.
         let ready = mode == robot_mode::RUNNING && matches!(safety, safety_mode::NORMAL | safety_mode::REDUCED);
         if !read_only && ready && runtime != runtime_state::PLAYING && last_upload.elapsed() > Duration::from_secs(2) {
-            tracing::info!("the robot runs without the servo program: uploading it again");
-            if let Err(e) = crate::secondary::send_script(script_addr.as_str(), &program, Duration::from_secs(1)) {
-                tracing::warn!("cannot upload the servo program to {script_addr}: {e}");
-            }
+            upload_again(&session.script_addr, &session.program);
             last_upload = Instant::now();
         }
         seq += 1;
@@ -434,12 +502,7 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Re
                 last_target = Instant::now();
                 any_target = true;
                 summary.targets += 1;
-                for (j, (a, b)) in t.q.iter().zip(&state.q).enumerate() {
-                    if (a - b).abs() > summary.largest_target_lead_rad {
-                        summary.largest_target_lead_rad = (a - b).abs();
-                        summary.largest_target_lead_joint = j;
-                    }
-                }
+                summary.note_lead(&t.q, &state.q);
                 let (s, at) = received_ns[(t.state_seq as usize) % RECEIVED_RING];
                 let received = (s == t.state_seq).then_some(at);
                 pending = Some((counter.wrapping_add(1), t.seq, received, t.handling_ns));
@@ -456,12 +519,12 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Re
         let servo = any_target && !timed_out && robot_follows;
         counter = counter.wrapping_add(1);
         if servo {
-            send(&mut client, interp.step(dt), counter, servo::COMMAND_SERVO)?;
+            session.send(interp.step(dt), counter, servo::COMMAND_SERVO)?;
         } else {
             if !stopped {
                 interp.reset(state.q);
             }
-            send(&mut client, state.q, counter, servo::COMMAND_STOP)?;
+            session.send(state.q, counter, servo::COMMAND_STOP)?;
         }
         handling.saturating_record((pkg.received.elapsed().as_micros() as u64).max(1));
         stopped = !servo;
@@ -469,14 +532,14 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Re
     // Leave the robot stopped. If this last command fails, the connection is gone and nothing
     // more can be sent: the servo program keeps `servoj`-ing to the last target it got, so the
     // arm comes to rest there; the operator must hear that it was not told to stop.
-    if let Err(e) = send(&mut client, interp.step(0.0), counter.wrapping_add(1), servo::COMMAND_STOP) {
+    if let Err(e) = session.send(interp.step(0.0), counter.wrapping_add(1), servo::COMMAND_STOP) {
         tracing::warn!(
             "the final stop command did not reach the robot ({e:#}): its servo program holds the last target; stop it from the pendant or `isochron-rtde dashboard stop`"
         );
     }
     summary.rtde_latency_us = ipc_types::Percentiles::of(&latency);
     summary.handling_us = ipc_types::Percentiles::of(&handling);
-    summary.interval_error_us = ipc_types::Percentiles::of(&interval_error);
+    summary.interval_error_us = ipc_types::Percentiles::of(&intervals.error);
     Ok(summary)
 }
 

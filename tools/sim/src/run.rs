@@ -169,165 +169,212 @@ impl Recorder {
     }
 }
 
-/// Runs until `stop` is set, a Shutdown command arrives, or `duration_s` of simulated time.
-pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, mut recorder: Option<Recorder>) -> Result<Summary> {
-    let node = Node::new("ur5e-sim")?;
-    // Serving RTDE, the bridge is the robot on robot/state (one publisher per robot).
-    let states = if cfg.rtde.enabled { None } else { Some(node.robot_state()?.sender()?) };
-    let send_state = |msg: RobotState| -> Result<()> {
-        if let Some(s) = &states {
+/// The simulator process's ports and its simulation, with what it has done so far.
+struct Process<'a> {
+    cfg: &'a SimConfig,
+    /// `robot/state`'s sender; None while serving RTDE, where the bridge (`isochron-rtde`) is the
+    /// robot on `robot/state` (one publisher per robot).
+    states: Option<ipc_types::ports::Sender<RobotState>>,
+    targets: ipc_types::ports::Receiver<PdTarget>,
+    commands: ipc_types::ports::Subscriber<ipc_types::SimCommand>,
+    /// Serving RTDE: the simulator is a robot and speaks only the robot's protocols.
+    rtde: Option<crate::rtde::RtdeSide>,
+    recorder: Option<Recorder>,
+    sim: Sim,
+    summary: Summary,
+    latency: IpcLatency,
+    seq: u64,
+    target_seq: u64,
+    /// Last: the ports above close before their node does.
+    node: Node,
+}
+
+impl Process<'_> {
+    /// Sends `msg` on `robot/state` (nothing while serving RTDE).
+    fn send_state(&mut self, msg: RobotState) -> Result<()> {
+        if let Some(s) = &self.states {
             s.send(msg)?;
         }
+        self.latency.published(msg.seq, clock::now_ns());
         Ok(())
-    };
-    let targets = node.pd_target()?.receiver()?.spinning(Duration::from_micros(cfg.ipc.lockstep_spin_us.into()));
-    let commands = node.sim_commands()?.subscriber()?;
-    let mut sim = Sim::new(cfg, seed);
-    // Shared by the publish closure (outputs) and the loop (the servo program's steps).
-    let rtde = std::cell::RefCell::new(cfg.rtde.enabled.then(|| crate::rtde::RtdeSide::start(&cfg.rtde)).transpose()?);
-    let mut summary = Summary::default();
-    let mut seq = 0u64;
-    let mut target_seq = 0u64;
-    let mut flags = 0u32;
-    let period_steps = ((cfg.ipc.control_period_s / sim.dt).round() as u64).max(1);
-    let state_every = ((cfg.physics.rate_hz / cfg.ipc.state_rate_hz).round() as u64).max(1);
-    let done = |sim: &Sim| cfg.ipc.duration_s > 0.0 && sim.t >= cfg.ipc.duration_s - 1e-9;
-    info!("ur5e-sim: {:?} mode, physics {} Hz, states every {} steps", cfg.ipc.mode, cfg.physics.rate_hz, state_every);
-    let mut last_msg = state_message(&sim, seq, flags, 0);
-    let latency = std::cell::RefCell::new(IpcLatency::new());
-    // Serving RTDE, the simulator is a robot: it speaks only the robot's protocols, and the
-    // bridge (`isochron-rtde`) publishes its state for the controller.
-    let mut publish = |msg: RobotState, sim: &Sim, summary: &mut Summary| -> Result<()> {
-        match rtde.borrow().as_ref() {
-            Some(r) => r.update(sim),
-            None => send_state(msg)?,
+    }
+
+    /// Publishes the state now as the next one: on `robot/state`, or to the RTDE clients.
+    fn publish(&mut self, holding: bool) -> Result<RobotState> {
+        self.seq += 1;
+        let msg = state_message(&self.sim, self.seq, status_flags(&self.sim, holding), self.target_seq);
+        self.publish_message(msg)?;
+        Ok(msg)
+    }
+
+    fn publish_message(&mut self, msg: RobotState) -> Result<()> {
+        match &self.rtde {
+            Some(r) => {
+                r.update(&self.sim);
+                self.latency.published(msg.seq, clock::now_ns());
+            }
+            None => self.send_state(msg)?,
         }
-        latency.borrow_mut().published(msg.seq, clock::now_ns());
-        if let Some(r) = recorder.as_mut() {
+        if let Some(r) = self.recorder.as_mut() {
             r.write(&msg)?;
         }
-        summary.states += 1;
+        self.summary.states += 1;
         Ok(())
-    };
-    publish(last_msg, &sim, &mut summary)?;
+    }
 
-    // Applies pending commands; true when one asked for shutdown. A malformed one is
-    // counted and ignored, a malformed shutdown too.
-    let handle_commands = |sim: &mut Sim, summary: &mut Summary| -> Result<bool> {
+    /// Applies pending commands; true when one asked for shutdown. A malformed one is
+    /// counted and ignored, a malformed shutdown too.
+    fn handle_commands(&mut self) -> Result<bool> {
         let mut shutdown = false;
-        while let Some(c) = commands.receive()? {
+        while let Some(c) = self.commands.receive()? {
             if !command_ok(&c) {
-                summary.rejected_commands += 1;
+                self.summary.rejected_commands += 1;
                 warn!("ignoring malformed simulator command (version {}, kind {})", c.version, c.kind);
                 continue;
             }
             shutdown |= c.kind() == Ok(SimCommandKind::Shutdown);
-            apply_command(sim, &c);
+            apply_command(&mut self.sim, &c);
         }
         Ok(shutdown)
-    };
+    }
 
-    let accept = |sim: &mut Sim, t: &PdTarget, summary: &mut Summary, target_seq: &mut u64| match check_target(t) {
-        Ok((q, qd)) => {
-            latency.borrow_mut().answered(t, clock::now_ns());
-            summary.targets += 1;
-            if sim.offer_target(q, qd) {
-                *target_seq = t.seq;
+    /// Takes a target, or holds where the arm is if it is unusable.
+    fn accept(&mut self, t: &PdTarget) {
+        match check_target(t) {
+            Ok((q, qd)) => {
+                self.latency.answered(t, clock::now_ns());
+                self.summary.targets += 1;
+                if self.sim.offer_target(q, qd) {
+                    self.target_seq = t.seq;
+                }
             }
-        }
-        Err(why) => {
-            summary.rejected_targets += 1;
-            warn!("{why}; holding position");
-            sim.hold();
-        }
-    };
-
-    match cfg.ipc.mode {
-        Mode::Lockstep => {
-            let mut recorders = crate::recorders::Recorders::open(&node)?;
-            while !stop.load(Ordering::Relaxed) && !done(&sim) {
-                let Some(t) = targets.wait_latest(Duration::from_millis(100))? else {
-                    // Nobody answered: re-send the current state (same seq) so that a
-                    // controller that subscribed late gets one to answer.
-                    send_state(last_msg)?;
-                    latency.borrow_mut().published(last_msg.seq, clock::now_ns());
-                    if handle_commands(&mut sim, &mut summary)? {
-                        break;
-                    }
-                    continue;
-                };
-                if handle_commands(&mut sim, &mut summary)? {
-                    break;
-                }
-                accept(&mut sim, &t, &mut summary, &mut target_seq);
-                for _ in 0..period_steps {
-                    sim.step();
-                    summary.steps += 1;
-                }
-                flags = status_flags(&sim, false);
-                seq += 1;
-                if let Some(waited) = recorders.wait_for(seq, &stop)? {
-                    summary.recorder_waits += 1;
-                    summary.recorder_wait_s += waited.as_secs_f64();
-                }
-                last_msg = state_message(&sim, seq, flags, target_seq);
-                publish(last_msg, &sim, &mut summary)?;
-            }
-        }
-        Mode::Realtime => {
-            let dt_ns = (sim.dt * 1e9).round() as u64;
-            let timeout_ns = (cfg.ipc.target_timeout_s * 1e9) as u64;
-            let mut next = clock::now_ns();
-            let mut last_target_ns = next;
-            let mut holding = false;
-            while !stop.load(Ordering::Relaxed) && !done(&sim) {
-                if handle_commands(&mut sim, &mut summary)? {
-                    break;
-                }
-                let now = clock::now_ns();
-                // Serving RTDE, the robot follows its servo program (holding until it plays), as
-                // a real UR does; no iceoryx2 targets.
-                let serving_rtde = rtde.borrow_mut().as_mut().map(|r| r.servo_step(&mut sim)).is_some();
-                if serving_rtde {
-                    last_target_ns = now;
-                    holding = false;
-                } else if let Some(t) = targets.latest()? {
-                    accept(&mut sim, &t, &mut summary, &mut target_seq);
-                    last_target_ns = now;
-                    holding = false;
-                } else if !holding && now.saturating_sub(last_target_ns) > timeout_ns {
-                    if summary.targets > 0 {
-                        warn!("no target for {:.0} ms: holding position", cfg.ipc.target_timeout_s * 1e3);
-                    }
-                    sim.hold();
-                    summary.holds += 1;
-                    holding = true;
-                }
-                sim.step();
-                summary.steps += 1;
-                if summary.steps % state_every == 0 {
-                    flags = status_flags(&sim, holding);
-                    seq += 1;
-                    publish(state_message(&sim, seq, flags, target_seq), &sim, &mut summary)?;
-                }
-                next += dt_ns;
-                let now = clock::now_ns();
-                if now > next + CATCH_UP_NS {
-                    // Stopped (SIGSTOP, a debugger): skip ahead instead of racing through it.
-                    summary.skipped_s += (now - next) as f64 * 1e-9;
-                    next = now;
-                }
-                // Behind by less (preempted), the steps run back to back until on time again,
-                // so that simulated time keeps wall time.
-                clock::sleep_until(next);
+            Err(why) => {
+                self.summary.rejected_targets += 1;
+                warn!("{why}; holding position");
+                self.sim.hold();
             }
         }
     }
-    drop(publish);
-    summary.sim_time = sim.t;
-    summary.ipc_latency_us = Percentiles::of(&latency.borrow().hist);
-    info!("ur5e-sim stopped: {summary:?}");
-    Ok(summary)
+
+    fn done(&self) -> bool {
+        self.cfg.ipc.duration_s > 0.0 && self.sim.t >= self.cfg.ipc.duration_s - 1e-9
+    }
+
+    /// One control period per target, then one state; no faster than the recorders write.
+    fn lockstep(&mut self, stop: &AtomicBool, mut last_msg: RobotState) -> Result<()> {
+        let period_steps = ((self.cfg.ipc.control_period_s / self.sim.dt).round() as u64).max(1);
+        let mut recorders = crate::recorders::Recorders::open(&self.node)?;
+        while !stop.load(Ordering::Relaxed) && !self.done() {
+            let Some(t) = self.targets.wait_latest(Duration::from_millis(100))? else {
+                // Nobody answered: re-send the current state (same seq) so that a
+                // controller that subscribed late gets one to answer.
+                self.send_state(last_msg)?;
+                if self.handle_commands()? {
+                    break;
+                }
+                continue;
+            };
+            if self.handle_commands()? {
+                break;
+            }
+            self.accept(&t);
+            for _ in 0..period_steps {
+                self.sim.step();
+                self.summary.steps += 1;
+            }
+            if let Some(waited) = recorders.wait_for(self.seq + 1, stop)? {
+                self.summary.recorder_waits += 1;
+                self.summary.recorder_wait_s += waited.as_secs_f64();
+            }
+            last_msg = self.publish(false)?;
+        }
+        Ok(())
+    }
+
+    /// The physics paced by CLOCK_MONOTONIC, holding where no target came within the timeout.
+    fn realtime(&mut self, stop: &AtomicBool) -> Result<()> {
+        let state_every = ((self.cfg.physics.rate_hz / self.cfg.ipc.state_rate_hz).round() as u64).max(1);
+        let dt_ns = (self.sim.dt * 1e9).round() as u64;
+        let timeout_ns = (self.cfg.ipc.target_timeout_s * 1e9) as u64;
+        let mut next = clock::now_ns();
+        let mut last_target_ns = next;
+        let mut holding = false;
+        while !stop.load(Ordering::Relaxed) && !self.done() {
+            if self.handle_commands()? {
+                break;
+            }
+            let now = clock::now_ns();
+            // Serving RTDE, the robot follows its servo program (holding until it plays), as
+            // a real UR does; no iceoryx2 targets.
+            let serving_rtde = self.rtde.as_mut().map(|r| r.servo_step(&mut self.sim)).is_some();
+            if serving_rtde {
+                last_target_ns = now;
+                holding = false;
+            } else if let Some(t) = self.targets.latest()? {
+                self.accept(&t);
+                last_target_ns = now;
+                holding = false;
+            } else if !holding && now.saturating_sub(last_target_ns) > timeout_ns {
+                if self.summary.targets > 0 {
+                    warn!("no target for {:.0} ms: holding position", self.cfg.ipc.target_timeout_s * 1e3);
+                }
+                self.sim.hold();
+                self.summary.holds += 1;
+                holding = true;
+            }
+            self.sim.step();
+            self.summary.steps += 1;
+            if self.summary.steps % state_every == 0 {
+                self.publish(holding)?;
+            }
+            next += dt_ns;
+            let now = clock::now_ns();
+            if now > next + CATCH_UP_NS {
+                // Stopped (SIGSTOP, a debugger): skip ahead instead of racing through it.
+                self.summary.skipped_s += (now - next) as f64 * 1e-9;
+                next = now;
+            }
+            // Behind by less (preempted), the steps run back to back until on time again,
+            // so that simulated time keeps wall time.
+            clock::sleep_until(next);
+        }
+        Ok(())
+    }
+}
+
+/// Runs until `stop` is set, a Shutdown command arrives, or `duration_s` of simulated time.
+pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, recorder: Option<Recorder>) -> Result<Summary> {
+    let node = Node::new("ur5e-sim")?;
+    let states = if cfg.rtde.enabled { None } else { Some(node.robot_state()?.sender()?) };
+    let targets = node.pd_target()?.receiver()?.spinning(Duration::from_micros(cfg.ipc.lockstep_spin_us.into()));
+    let commands = node.sim_commands()?.subscriber()?;
+    let rtde = cfg.rtde.enabled.then(|| crate::rtde::RtdeSide::start(&cfg.rtde)).transpose()?;
+    let mut p = Process {
+        cfg,
+        node,
+        states,
+        targets,
+        commands,
+        rtde,
+        recorder,
+        sim: Sim::new(cfg, seed),
+        summary: Summary::default(),
+        latency: IpcLatency::new(),
+        seq: 0,
+        target_seq: 0,
+    };
+    let state_every = ((cfg.physics.rate_hz / cfg.ipc.state_rate_hz).round() as u64).max(1);
+    info!("ur5e-sim: {:?} mode, physics {} Hz, states every {} steps", cfg.ipc.mode, cfg.physics.rate_hz, state_every);
+    let first = state_message(&p.sim, 0, 0, 0);
+    p.publish_message(first)?;
+    match cfg.ipc.mode {
+        Mode::Lockstep => p.lockstep(&stop, first)?,
+        Mode::Realtime => p.realtime(&stop)?,
+    }
+    p.summary.sim_time = p.sim.t;
+    p.summary.ipc_latency_us = Percentiles::of(&p.latency.hist);
+    info!("ur5e-sim stopped: {:?}", p.summary);
+    Ok(p.summary)
 }
 
 /// The [`RobotState::flags`] of the simulator's state now.

@@ -389,8 +389,31 @@ pub fn loss_and_grad(
     (terms.total(on), terms)
 }
 
+/// One group of windows of a batch: its sizes and its slices of the draws.
+struct Group<'a> {
+    /// Phases, latent size, horizon, observables.
+    p: usize,
+    m: usize,
+    h: usize,
+    n: usize,
+    /// Windows in the group, and their rows (windows × horizon).
+    b: usize,
+    rows: usize,
+    x: &'a [f32],
+    eps_z0: &'a [f32],
+    eps_dec: &'a [f32],
+    eps_lat: &'a [f32],
+    /// The encoder's output and the decoder's input widths.
+    e_out: usize,
+    d_in: usize,
+    /// The encoder's and the decoder's phase scales.
+    s_enc: f32,
+    s_dec: f32,
+}
+
 /// The loss terms of `windows` (normalised by the whole batch, so that groups add up) and
-/// their gradient, added to the lane's.
+/// their gradient, added to the lane's: forward through the encoder and the decoder, the
+/// observation and latent terms with their gradients, and back.
 fn windows_loss_and_grad(
     params: &Params,
     spec: &NetSpec,
@@ -400,18 +423,36 @@ fn windows_loss_and_grad(
     on: LossSwitches,
     work: &mut Lane,
 ) {
-    let (p, m, h, n) = (spec.phases, spec.latent_dim, k.horizon, spec.n_obs);
-    // This group's windows, and its slices of the draws.
+    let (m, h, n) = (spec.latent_dim, k.horizon, spec.n_obs);
     let (w0, b) = (windows.start, windows.len());
-    let rows = b * h;
-    let x = &draws.x[w0 * h * n..(w0 + b) * h * n];
-    let eps_z0 = &draws.eps_z0[w0 * m..(w0 + b) * m];
-    let eps_dec = &draws.eps_dec[w0 * h * m..(w0 + b) * h * m];
-    let eps_lat = &draws.eps_lat[w0 * (h - 1) * m..(w0 + b) * (h - 1) * m];
     let v = &params.values;
-    let (s_enc, s_dec) = (v[params.s_enc], v[params.s_dec]);
-    let (e_out, d_in) = (spec.encoder_out(), spec.decoder_in());
+    let g = Group {
+        p: spec.phases,
+        m,
+        h,
+        n,
+        b,
+        rows: b * h,
+        x: &draws.x[w0 * h * n..(w0 + b) * h * n],
+        eps_z0: &draws.eps_z0[w0 * m..(w0 + b) * m],
+        eps_dec: &draws.eps_dec[w0 * h * m..(w0 + b) * h * m],
+        eps_lat: &draws.eps_lat[w0 * (h - 1) * m..(w0 + b) * (h - 1) * m],
+        e_out: spec.encoder_out(),
+        d_in: spec.decoder_in(),
+        s_enc: v[params.s_enc],
+        s_dec: v[params.s_dec],
+    };
+    encode(&g, params, work);
+    decode(&g, params, k, work);
+    observation_terms(&g, k, draws, on, work);
+    latent_terms(&g, k, draws, on, work);
+    backward(&g, params, k, work);
+}
 
+/// The encoder and its atan2 head, and the phases unwrapped along each window.
+fn encode(g: &Group, params: &Params, work: &mut Lane) {
+    let (p, m, h, b, rows, x, e_out, s_enc) = (g.p, g.m, g.h, g.b, g.rows, g.x, g.e_out, g.s_enc);
+    let v = &params.values;
     // Encoder and the atan2 head.
     mlp_forward(&mut work.enc, v, &params.enc, x, rows);
     let out = work.enc.acts.last().expect("an encoder layer");
@@ -439,7 +480,13 @@ fn windows_loss_and_grad(
             }
         }
     }
+}
 
+/// The decoder's inputs (q₁'s rollout and q₂'s encodings), their features and the decoder.
+fn decode(g: &Group, params: &Params, k: &LossTables, work: &mut Lane) {
+    let (p, m, h, b, rows, eps_z0, eps_dec, d_in, s_dec) =
+        (g.p, g.m, g.h, g.b, g.rows, g.eps_z0, g.eps_dec, g.d_in, g.s_dec);
+    let v = &params.values;
     // Decoder inputs: q₁'s rollout from z₀ = h(x₀) + ε, then q₂'s h(x_k) + ε (wrapped).
     resize(&mut work.dec_in, 2 * rows * m);
     let (zf, zq2) = work.dec_in.split_at_mut(rows * m);
@@ -463,7 +510,11 @@ fn windows_loss_and_grad(
         f[2 * p..].copy_from_slice(&z[p..]);
     }
     mlp_forward(&mut work.dec, v, &params.dec, &work.feats, 2 * rows);
+}
 
+/// The four observation terms, and their gradient by the decoder's outputs.
+fn observation_terms(g: &Group, k: &LossTables, draws: &Draws, on: LossSwitches, work: &mut Lane) {
+    let (h, n, b, rows, x) = (g.h, g.n, g.b, g.rows, g.x);
     // The four observation terms and their gradient by the decoder's outputs (rollout rows
     // first, then q₂'s): the L1 gradient is the sign, each weighted as the loss weights it.
     let y = work.dec.acts.last().expect("a decoder layer");
@@ -507,7 +558,12 @@ fn windows_loss_and_grad(
     terms[4] += sums[0][1] * per_obs * sqrt_dt;
     terms[2] += sums[1][0] * per_obs;
     terms[5] += sums[1][1] * per_obs * sqrt_dt;
+}
 
+/// The latent terms, and their gradient by the unwrapped latents and by the rollout.
+fn latent_terms(g: &Group, k: &LossTables, draws: &Draws, on: LossSwitches, work: &mut Lane) {
+    let (m, h, b, rows, eps_lat) = (g.m, g.h, g.b, g.rows, g.eps_lat);
+    let gate = |flag: bool| if flag { 1.0f32 } else { 0.0 };
     // The latent terms, by the unwrapped latents and by the rollout.
     let (g_zu, g_zf) = (&mut work.g_zu, &mut work.g_zf);
     resize(g_zu, rows * m);
@@ -543,7 +599,13 @@ fn windows_loss_and_grad(
     }
     work.terms[1] += k.kappa * enc_sum * per_latent;
     work.terms[3] += (2.0 - k.kappa) * lat_sum * per_latent;
+}
 
+/// Back through the decoder, the rollout and the encoder, into the parameters' gradient.
+fn backward(g: &Group, params: &Params, k: &LossTables, work: &mut Lane) {
+    let (p, m, h, b, rows, x, e_out, d_in, s_enc, s_dec) =
+        (g.p, g.m, g.h, g.b, g.rows, g.x, g.e_out, g.d_in, g.s_enc, g.s_dec);
+    let v = &params.values;
     // Back through the decoder to its features, then to its inputs (the cos/sin features).
     let dec_rows = 2 * rows;
     mlp_backward(
