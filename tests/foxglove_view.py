@@ -3,7 +3,10 @@ library, no Foxglove code): connects to `isochronctl view`, reads the server's i
 advertisements, subscribes to every channel, collects messages for a while and prints what it
 saw as one JSON object.
 
-    python foxglove_view.py ws://127.0.0.1:PORT SECONDS
+    python foxglove_view.py ws://127.0.0.1:PORT SECONDS [SUBPROTOCOL]
+
+SUBPROTOCOL: the one name of the protocol offered (default foxglove.sdk.v1; the older
+foxglove.websocket.v1 is what @foxglove/ws-protocol's FoxgloveClient offers).
 """
 
 import asyncio
@@ -18,9 +21,9 @@ SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 0x01
 
 
-async def main(url, seconds):
+async def main(url, seconds, subprotocol):
     out = {"server": None, "channels": {}, "received": {}, "ticks": [], "state_q0": []}
-    async with websockets.connect(url, subprotocols=[SUBPROTOCOL], max_size=None) as ws:
+    async with websockets.connect(url, subprotocols=[subprotocol], max_size=None) as ws:
         out["subprotocol"] = ws.subprotocol
         by_sub = {}
         deadline = time.monotonic() + seconds
@@ -61,4 +64,4 @@ async def main(url, seconds):
 
 
 if __name__ == "__main__":
-    asyncio.run(main(sys.argv[1], float(sys.argv[2])))
+    asyncio.run(main(sys.argv[1], float(sys.argv[2]), sys.argv[3] if len(sys.argv) > 3 else SUBPROTOCOL))

@@ -273,7 +273,9 @@ pub(crate) fn the_ros2_export_reads_back_with_rosbags(ns: &common::Namespace, mc
 /// WebSocket client written from the protocol (`tests/foxglove_view.py`): the SDK's
 /// subprotocol, the recorder's JSON channels with their schema names and Foxglove's
 /// well-known schemas for the 3D panel, every channel streaming at its rate, the ticks in
-/// order with the latent phase advancing at the model's ω; and a clean stop on SIGINT.
+/// order with the latent phase advancing at the model's ω; a client that offers only the
+/// protocol's older name (`foxglove.websocket.v1`, as `@foxglove/ws-protocol`'s does) served as
+/// well; and a clean stop on SIGINT.
 #[test]
 fn a_foxglove_client_watches_the_live_view() {
     let python = venv();
@@ -328,6 +330,16 @@ fn a_foxglove_client_watches_the_live_view() {
     let omega = std::f64::consts::TAU / 5.0;
     println!("received in 3 s: {received}; phase {rate:.4} rad/s against ω {omega:.4}");
     assert!((rate / omega - 1.0).abs() < 0.05, "the phase advances at {rate:.4} rad/s, the model's ω {omega:.4}");
+    let legacy = "foxglove.websocket.v1";
+    let json = run(
+        Command::new(&python).arg(common::repo().join("tests/foxglove_view.py")).args([url, "2", legacy]),
+        "a client of the older name",
+    );
+    let seen: serde_json::Value = serde_json::from_str(json.trim()).unwrap_or_else(|e| panic!("{e}: {json}"));
+    assert_eq!((seen["subprotocol"].as_str(), seen["server"].as_str()), (Some(legacy), Some("isochron")), "{seen}");
+    for (topic, at_least) in [("robot/state", 600), ("controller/ticks", 60), ("/tf", 60), ("/isochron/paths", 5)] {
+        assert!(seen["received"][topic].as_u64() >= Some(at_least), "{legacy}: {topic}: {}", seen["received"]);
+    }
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(view.0.id() as i32, libc::SIGINT) };
     assert!(common::wait_exit(&mut view, Duration::from_secs(10)).success());

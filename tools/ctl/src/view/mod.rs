@@ -5,6 +5,10 @@
 //! writes (so one Foxglove layout opens both a live run and a recording): `robot/state`,
 //! `controller/ticks`, `telemetry`, and for the 3D panel `/tf` and `/isochron/paths`
 //! ([`isochron_record::frames`]: the tool's frame at 50 Hz, its path and the desired one at 5 Hz).
+//!
+//! Clients that offer either name of the protocol join ([`subprotocol`]).
+
+pub mod subprotocol;
 
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -138,19 +142,25 @@ pub fn view(a: &ViewArgs) -> Result<ExitCode> {
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, stop.clone()).context("cannot install signal handlers")?;
     }
+    // The clients' port is the front's ([`subprotocol`]); the SDK's server listens on loopback
+    // behind it.
+    let front = std::net::TcpListener::bind((a.host.as_str(), a.port))
+        .with_context(|| format!("cannot serve on {}:{}", a.host, a.port))?;
+    let port = front.local_addr().context("the view's address")?.port();
     let ctx = foxglove::Context::new();
     let server = foxglove::WebSocketServer::new()
         .name("isochron")
-        .bind(a.host.clone(), a.port)
+        .bind("127.0.0.1", 0)
         .context(&ctx)
         .start_blocking()
-        .with_context(|| format!("cannot serve on {}:{}", a.host, a.port))?;
+        .context("cannot start the Foxglove server on loopback")?;
+    let upstream = std::net::SocketAddr::from(([127, 0, 0, 1], server.port()));
+    let front = subprotocol::serve(front, upstream, stop.clone())?;
     let mut live = Live::open(&ctx)?;
     eprintln!(
-        "serving namespace '{}' on ws://{}:{} (in Foxglove: Open connection; Ctrl-C stops)",
+        "serving namespace '{}' on ws://{}:{port} (in Foxglove: Open connection; Ctrl-C stops)",
         ipc_types::service::namespace(),
         a.host,
-        server.port()
     );
     let started = Instant::now();
     let limit = a.duration.map(Duration::from_secs_f64);
@@ -158,6 +168,10 @@ pub fn view(a: &ViewArgs) -> Result<ExitCode> {
         if live.poll()? == 0 {
             std::thread::sleep(Duration::from_millis(1));
         }
+    }
+    stop.store(true, Ordering::Relaxed);
+    if front.join().is_err() {
+        eprintln!("isochronctl view: the listener thread panicked");
     }
     server.stop().wait_blocking();
     let Served { states, ticks, telemetry, transforms: tf, paths } = live.sent;
