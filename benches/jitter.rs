@@ -18,7 +18,9 @@
 //! [--cell 50:idle:hardened]... [--out DIR]` (default 10 s per run, about 15 minutes for all
 //! eight cells; `--out`: where the daemon's runs write their recording, default the temporary
 //! directory). `-- --work` instead runs the floor busy for 0–300 µs after each wake, as a
-//! controller computing its tick. Under `cargo test` it only checks the floor loop briefly.
+//! controller computing its tick; `-- --cell two-robots` a cell of two robots on this host (one
+//! alone, then two at once, each daemon's lateness beside the floor). Under `cargo test` it only
+//! checks the floor loop briefly.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -33,9 +35,18 @@ struct Setting {
     hardened: bool,
 }
 
-/// The shipped `[realtime]` section (config/isochrond.toml).
+/// The shipped `[realtime]` section (config/isochrond.toml), its CPU resolved as the daemon's
+/// claim resolves it (`"auto"`: the CPU a claim takes now, on a host without another
+/// controller), so that the floor runs where the daemon's loop will.
 fn shipped(root: &Path) -> RealtimeConfig {
-    isochron_runtime::config::DaemonConfig::load(&root.join("config/isochrond.toml")).expect("shipped config").realtime
+    let mut rt = isochron_runtime::config::DaemonConfig::load(&root.join("config/isochrond.toml"))
+        .expect("shipped config")
+        .realtime;
+    if let Some(want) = rt.cpu {
+        let claim = ipc_types::realtime::claim_cpu(want, "the jitter bench's probe").expect("a CPU for the loop");
+        rt.cpu = Some(ipc_types::realtime::Cpu::Number(claim.cpu));
+    }
+    rt
 }
 
 /// Wake-up lateness percentiles (µs) of a bare fixed-rate sleep loop on its own thread, with
@@ -164,24 +175,79 @@ fn daemon(root: &Path, s: Setting, seconds: f64, out: &Path) -> Option<ipc_types
     let cfg = out.join("isochrond.toml");
     std::fs::create_dir_all(out).unwrap();
     std::fs::write(&cfg, text).unwrap();
-    let status = std::process::Command::new(workspace_binary("isochronctl"))
-        .current_dir(root)
+    let status = demo(root, s, seconds, &cfg, out).status().ok()?;
+    if !status.success() {
+        eprintln!("isochronctl demo failed ({status}); see {}", out.display());
+        return None;
+    }
+    wake_latency(out)
+}
+
+/// `isochronctl demo` in real time without a cut, for `seconds`, with the daemon config `cfg`,
+/// writing into `out` (each demo runs its robot in a namespace of its own).
+fn demo(root: &Path, s: Setting, seconds: f64, cfg: &Path, out: &Path) -> std::process::Command {
+    let mut c = std::process::Command::new(workspace_binary("isochronctl"));
+    c.current_dir(root)
         .args(["demo", "--mode", "realtime", "--anomaly", "0", "--duration"])
         .arg(seconds.to_string())
         .arg("--rate")
         .arg(s.rate_hz.to_string())
         .arg("--daemon-config")
-        .arg(&cfg)
+        .arg(cfg)
         .arg("--out")
         .arg(out)
         .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .status()
-        .ok()?;
-    if !status.success() {
-        eprintln!("isochronctl demo failed ({status}); see {}", out.display());
-        return None;
+        .stderr(std::process::Stdio::null());
+    c
+}
+
+/// `--cell two-robots`: one robot alone, then two at once (each a simulator and a daemon in a
+/// namespace of its own, the shipped configs: each loop claims a CPU of its own), interleaved,
+/// at 50 Hz; each daemon's wake-up lateness against the floor of the same run.
+fn cell_study(root: &Path, rt: &RealtimeConfig, seconds: f64, repeats: usize, out: &Path) {
+    let s = Setting { rate_hz: 50, hardened: true };
+    let cfg = root.join("config/isochrond.toml");
+    let f = |p: &ipc_types::Percentiles| format!("{:.0} / {:.0} / {:.0} / {:.0}", p.p50, p.p99, p.p999, p.max);
+    let (mut floors, mut alone, mut first, mut second) = (vec![], vec![], vec![], vec![]);
+    for r in 0..repeats {
+        floors.push(floor(s.rate_hz, Some(rt), seconds));
+        let dir = out.join(format!("cell-alone-{r}"));
+        let Some(a) =
+            demo(root, s, seconds, &cfg, &dir).status().ok().filter(|st| st.success()).and_then(|_| wake_latency(&dir))
+        else {
+            eprintln!("the lone robot's demo failed; see {}", dir.display());
+            return;
+        };
+        alone.push(a);
+        let dirs = [out.join(format!("cell-a-{r}")), out.join(format!("cell-b-{r}"))];
+        let children: Vec<_> = dirs.iter().filter_map(|d| demo(root, s, seconds, &cfg, d).spawn().ok()).collect();
+        let ok = children.into_iter().map(|mut c| c.wait().is_ok_and(|st| st.success())).fold(true, |a, b| a && b);
+        match (ok, wake_latency(&dirs[0]), wake_latency(&dirs[1])) {
+            (true, Some(a), Some(b)) => {
+                first.push(a);
+                second.push(b);
+            }
+            _ => {
+                eprintln!("a demo of the pair failed; see {} and {}", dirs[0].display(), dirs[1].display());
+                return;
+            }
+        }
     }
+    println!(
+        "\na cell of robots on one host: isochrond's wake-up lateness at 50 Hz, µs (p50 / p99 / p99.9 / max), the median of {repeats} interleaved runs of {seconds} s, shipped configs"
+    );
+    println!("| run | floor | isochrond | p99 against the lone robot's |");
+    println!("|---|---|---|---|");
+    let (fl, lone) = (median(&floors), median(&alone));
+    println!("| one robot alone | {} | {} | – |", f(&fl), f(&lone));
+    for (name, runs) in [("two robots: the first", &first), ("two robots: the second", &second)] {
+        let d = median(runs);
+        println!("| {name} | {} | {} | {:+.0} µs |", f(&fl), f(&d), d.p99 - lone.p99);
+    }
+}
+
+/// The wake-up lateness in a demo's `jitter.txt`.
+fn wake_latency(out: &Path) -> Option<ipc_types::Percentiles> {
     let report = std::fs::read_to_string(out.join("jitter.txt")).ok()?;
     let line = report.lines().find(|l| l.starts_with("wake latency"))?;
     let v: Vec<f64> = line.split_whitespace().skip(2).filter_map(|w| w.parse().ok()).collect();
@@ -250,11 +316,15 @@ fn main() {
     let repeats: usize = value("--repeats").and_then(|v| v.parse().ok()).filter(|&n| n > 0).unwrap_or(3);
     let base = value("--out").map(PathBuf::from).unwrap_or_else(std::env::temp_dir);
     let out = base.join(format!("isochron-jitter-{}", std::process::id()));
+    if cells.iter().any(|c| *c == "two-robots") {
+        cell_study(&root, &rt, seconds, repeats, &out);
+        return;
+    }
     println!(
         "wake-up lateness, µs (p50 / p99 / p99.9 / max), the median of {repeats} interleaved runs of {seconds} s; hardened = the shipped [realtime]: \
-         SCHED_FIFO {}, CPU {:?}, spin {} µs; the daemon's runs write to {}",
+         SCHED_FIFO {}, CPU {}, spin {} µs; the daemon's runs write to {}",
         rt.fifo_priority,
-        rt.cpu,
+        rt.pinned().map_or("any".into(), |c| c.to_string()),
         rt.spin_us,
         base.display()
     );
@@ -276,7 +346,7 @@ fn main() {
                 }
                 let s = Setting { rate_hz, hardened };
                 let _hog = hog.then(|| CpuHog::start(2));
-                let loop_cpu = rt.cpu.filter(|_| hardened);
+                let loop_cpu = rt.pinned().filter(|_| hardened);
                 let irqs = || loop_cpu.map(ipc_types::realtime::interrupts_on).unwrap_or_default();
                 let (mut fls, mut besides, mut ds) = (vec![], vec![], vec![]);
                 let (mut stolen_floor, mut stolen_daemon) = (0.0, 0.0);
@@ -319,7 +389,7 @@ fn main() {
             }
         }
     }
-    if let (Some(cpu), false) = (rt.cpu, served.is_empty()) {
+    if let (Some(cpu), false) = (rt.pinned(), served.is_empty()) {
         // Counts over the whole run: the daemon's also covers its start-up and the demo's end,
         // some seconds more than the floor's.
         println!(

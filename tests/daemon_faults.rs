@@ -278,6 +278,61 @@ fn malformed_messages_on_every_service_are_ignored_counted_and_never_followed() 
 
 /// `isochronctl wait` returns only once `status` shows the loop's snapshot: fifty times over a
 /// daemon that has just started (no robot: its loop holds and reports at once).
+/// Two controllers on one host: each claims its loop's CPU (`cpu = "auto"`, shipped), and one
+/// configured for the CPU another's loop holds is refused at start, naming the holder and the
+/// fix.
+#[test]
+fn a_cpu_held_by_another_controllers_loop_is_refused_naming_its_holder() {
+    use std::io::BufRead;
+    let a = common::Namespace::new("cpu-a");
+    let mut first = common::Child(
+        a.command("isochrond")
+            .args(["--mode", "lockstep"])
+            .env("RUST_LOG", "info")
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let log = std::io::BufReader::new(first.0.stderr.take().unwrap());
+    let (tx, rx) = std::sync::mpsc::channel();
+    // Drained to the end, so that the daemon never blocks on a full pipe.
+    std::thread::spawn(move || {
+        for line in log.lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    let line = std::iter::from_fn(|| rx.recv_timeout(Duration::from_secs(20)).ok())
+        .find(|l| l.contains("loop CPU "))
+        .expect("the daemon says which CPU its loop took");
+    let cpu: usize = line.split("loop CPU ").nth(1).and_then(|r| r.split(':').next()).unwrap().parse().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("isochrond.toml");
+    let shipped = std::fs::read_to_string(common::repo().join("config/isochrond.toml")).unwrap();
+    assert!(shipped.contains("cpu = \"auto\""), "the shipped config claims a free CPU");
+    std::fs::write(&config, shipped.replace("cpu = \"auto\"", &format!("cpu = {cpu}"))).unwrap();
+    let b = common::Namespace::new("cpu-b");
+    let mut second = common::Child(
+        b.command("isochrond")
+            .args(["--mode", "lockstep", "--config"])
+            .arg(&config)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    // Refused at start, or it would wait for a robot (killed on drop).
+    let status = common::wait_exit(&mut second, Duration::from_secs(10));
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut second.0.stderr.take().unwrap(), &mut err).unwrap();
+    assert!(!status.success(), "{err}");
+    assert!(err.contains(&format!("CPU {cpu} already runs the loop of")) && err.contains("cpu = \"auto\""), "{err}");
+    if line.contains("claimed for this controller") {
+        // (Where every CPU already ran a test's loop, the first shares one and holds no claim.)
+        let holder = format!("isochrond (namespace '{}', pid {})", a.0, first.0.id());
+        assert!(err.contains(&holder), "names {holder}: {err}");
+    }
+    assert!(first.0.try_wait().unwrap().is_none(), "the first runs on");
+}
+
 #[test]
 fn wait_returns_once_status_shows_the_loop() {
     let ns = common::Namespace::new("wait_status");

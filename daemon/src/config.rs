@@ -439,7 +439,10 @@ mod tests {
             (|c| c.limits.resume_ramp_s = 11.0, "limits.resume_ramp_s must be within [0, 10] s"),
             (|c| c.limits.max_rod_tilt_deg = 120.0, "limits.max_rod_tilt_deg must be within (0, 90] degrees"),
             (|c| c.tool.rod_axis = [0.0; 3], "tool.rod_axis = [0.0, 0.0, 0.0]: the rod is unusable"),
-            (|c| c.realtime.cpu = Some(1024), "realtime.cpu must be a CPU of this machine"),
+            (
+                |c| c.realtime.cpu = Some(ipc_types::realtime::Cpu::Number(1024)),
+                "realtime.cpu must be a CPU of this machine",
+            ),
             (|c| c.realtime.fifo_priority = 100, "realtime.fifo_priority"),
         ];
         for (edit, want) in edits {

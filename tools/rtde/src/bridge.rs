@@ -408,14 +408,14 @@ impl Intervals {
 }
 
 /// Schedules the bridge's thread as `[realtime]` says, and logs what it got.
-fn apply_realtime(cfg: &BridgeConfig) {
-    let refused = cfg.realtime.apply();
+fn apply_realtime(rt: &ipc_types::realtime::RealtimeConfig) {
+    let refused = rt.apply();
     if refused.is_empty() {
         tracing::info!(
             "real time: SCHED_FIFO {}, CPU {}, mlockall {}",
-            cfg.realtime.fifo_priority,
-            cfg.realtime.cpu.map(|c| c.to_string()).unwrap_or_else(|| "any".into()),
-            cfg.realtime.mlockall
+            rt.fifo_priority,
+            rt.pinned().map(|c| c.to_string()).unwrap_or_else(|| "any".into()),
+            rt.mlockall
         );
     } else {
         tracing::warn!("real time: not permitted, continuing without: {}", refused.join("; "));
@@ -429,7 +429,10 @@ fn apply_realtime(cfg: &BridgeConfig) {
 pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Result<BridgeSummary> {
     let mut session = Session::open(cfg, stop, read_only)?;
     let mut last_upload = Instant::now();
-    apply_realtime(cfg);
+    let mut rt = cfg.realtime.clone();
+    // Held while the bridge runs: no controller's loop takes this CPU meanwhile.
+    let _cpu_claim = rt.claim(&format!("isochron-rtde (pid {})", std::process::id())).map_err(anyhow::Error::msg)?;
+    apply_realtime(&rt);
     let node = Node::new("isochron-rtde")?;
     let states = node.robot_state()?.sender()?;
     let targets = node.pd_target()?.receiver()?;

@@ -129,7 +129,7 @@ fn harden(rt: &RealtimeConfig) {
         info!(
             "real time: SCHED_FIFO {}, CPU {}, mlockall {}, spin {} µs",
             rt.fifo_priority,
-            rt.cpu.map(|c| c.to_string()).unwrap_or_else(|| "any".into()),
+            rt.pinned().map(|c| c.to_string()).unwrap_or_else(|| "any".into()),
             rt.mlockall,
             rt.spin_us
         );
@@ -211,7 +211,7 @@ fn ready_status(cfg: &DaemonConfig, card: &isochron_model::ModelCard) -> String 
 
 fn run(cli: Cli) -> Result<()> {
     let started = std::time::Instant::now();
-    let cfg = load_config(&cli)?;
+    let mut cfg = load_config(&cli)?;
     let (controller, card) = cfg.build_controller()?;
     // The flow the policy runs, for gains reloaded on SIGHUP (scaled gains follow its rates).
     let flow = card.flow()?.with_min_decay(cfg.min_decay_rate);
@@ -228,8 +228,18 @@ fn run(cli: Cli) -> Result<()> {
     let (update_tx, update_rx) = crossbeam_channel::bounded(16);
     let (event_tx, event_rx) = crossbeam_channel::bounded(64);
     let params = cfg.initial_params();
-    // The loop's CPU is the loop's alone: this thread and those it starts keep off it.
-    if let Some(refused) = cfg.realtime.keep_other_threads_off_the_cpu() {
+    // The loop's CPU is the loop's alone: claimed on the host against other controllers, and
+    // this thread and those it starts keep off it and off the other loops' CPUs.
+    let holder = format!("isochrond (namespace '{}', pid {})", ipc_types::service::namespace(), std::process::id());
+    let cpu_claim = cfg.realtime.claim(&holder).map_err(|e| anyhow::anyhow!("{}: {e}", cli.config.display()))?;
+    match &cpu_claim {
+        Some(c) => match &c.warning {
+            Some(warning) => warn!("loop CPU {}: {warning}", c.cpu),
+            None => info!("loop CPU {}: claimed for this controller", c.cpu),
+        },
+        None => info!("loop CPU: any (`[realtime] cpu` unset)"),
+    }
+    if let Some(refused) = cfg.realtime.keep_other_threads_off(&ipc_types::realtime::claimed_cpus()) {
         warn!("real time: not permitted, continuing without: {refused}");
     }
     // The command service first: it is this controller's claim on the robot, so a second
