@@ -241,7 +241,7 @@ pub fn object(v: &Value) -> Result<&Map<String, Value>, JsonError> {
 
 /// The field `name` of `obj` (a missing field is an error: a recording of another layout version).
 pub fn get<'a>(obj: &'a Map<String, Value>, name: &'static str) -> Result<&'a Value, JsonError> {
-    obj.get(name).ok_or_else(|| JsonError::new("missing").in_field(name))
+    obj.get(name).ok_or_else(|| JsonError::new("missing (written by another version of isochron?)").in_field(name))
 }
 
 #[cfg(test)]

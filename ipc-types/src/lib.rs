@@ -3,7 +3,11 @@
 //! The `#[repr(C)]`, zero-copy message types that the simulator (`ur5e-sim`), the controller
 //! (`isochrond`) and the CLI (`isochronctl`) exchange over iceoryx2 shared memory, and the
 //! service names they meet on. Each type is defined once, here: two copies of the "same"
-//! struct in two binaries would be incompatible types to iceoryx2.
+//! struct in two binaries would be incompatible types to iceoryx2. Each definition is one
+//! `message!` (`message.rs`): from its list of fields come the struct, its [`Layout`] row, its
+//! iceoryx2 type name ([`Message::TYPE_NAME`], which the registry [`service::SPECS`] names) and
+//! its JSON form and schema ([`json`]); [`service::for_each_topic`] pairs each service with its
+//! type, for code that handles every service alike (the recorder, the reader, [`ports`]).
 //!
 //! Every message carries a `version` field; receivers refuse messages whose version differs
 //! from [`VERSION`] rather than misread them. The `const` layout checks at the end of this file
@@ -14,9 +18,10 @@
 //!
 //! With the `shm` feature (on by default), [`ports`] opens every service over iceoryx2: no other
 //! crate names iceoryx2. Beside the messages, the pieces of process plumbing every isochron
-//! process shares: [`clock`] (CLOCK_MONOTONIC), [`realtime`] (scheduling a hot thread) and [`cli`]
-//! (the numbers and durations of every command line). Without it, this crate is only the message types, for crates that
-//! share the types but never talk over shared memory (the trainer, through `isochron`).
+//! process shares: [`clock`] (CLOCK_MONOTONIC), [`realtime`] (scheduling a hot thread and
+//! claiming its CPU) and [`cli`] (the numbers and durations of every command line). Without
+//! `shm`, this crate is only the message types, for crates that share the types but never talk
+//! over shared memory.
 
 #![warn(missing_docs)]
 

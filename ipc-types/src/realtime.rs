@@ -240,7 +240,6 @@ fn try_claim(dir: &Path, cpu: usize, holder: &str) -> Result<Option<File>, Strin
     use std::io::Write;
     use std::os::unix::fs::OpenOptionsExt;
     let path = claim_path(dir, cpu);
-    // Readable and writable by every user: controllers of several users share the host's CPUs.
     let mut file = std::fs::OpenOptions::new()
         .read(true)
         .write(true)
@@ -249,6 +248,9 @@ fn try_claim(dir: &Path, cpu: usize, holder: &str) -> Result<Option<File>, Strin
         .mode(0o666)
         .open(&path)
         .map_err(|e| format!("cannot open the CPU claim {}: {e}", path.display()))?;
+    // Writable by every user (the umask took it away): controllers of several users share the
+    // host's CPUs. Only the file's owner may change it, and it already is for the others.
+    let _ = std::fs::set_permissions(&path, std::os::unix::fs::PermissionsExt::from_mode(0o666));
     // SAFETY: flock on a file descriptor this function owns.
     if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
         let e = std::io::Error::last_os_error();

@@ -113,6 +113,8 @@ fn with_protocol(head: &[u8], protocol: &str) -> Vec<u8> {
 /// One client: the handshake, renamed where the client offers only the older name, then the
 /// bytes both ways until either side closes.
 fn relay(mut client: TcpStream, upstream: SocketAddr) -> Result<()> {
+    // The listener polls; its clients block.
+    client.set_nonblocking(false)?;
     let (head, rest) = read_head(&mut client)?;
     let offers = offered(&head)?;
     let rename = !offers.iter().any(|p| p == SDK) && offers.iter().any(|p| p == LEGACY);
