@@ -60,6 +60,20 @@ pub mod topic {
     }
 }
 
+/// A new MCAP file at `path` in `profile` ("" or "ros2"), written by this crate.
+pub fn create_mcap(
+    path: &std::path::Path,
+    profile: &str,
+) -> anyhow::Result<mcap::Writer<std::io::BufWriter<std::fs::File>>> {
+    use anyhow::Context;
+    let file = std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    mcap::WriteOptions::new()
+        .profile(profile)
+        .library(concat!("isochron-record ", env!("CARGO_PKG_VERSION")))
+        .create(std::io::BufWriter::new(file))
+        .with_context(|| format!("cannot start the MCAP file {}", path.display()))
+}
+
 /// The JSON Schema of `M`'s JSON form, as MCAP stores it.
 pub fn json_schema<M: ipc_types::Message>() -> Vec<u8> {
     M::json_schema().to_string().into_bytes()

@@ -104,6 +104,10 @@ impl RecordingSummary {
 trait Tap {
     /// Writes everything waiting; returns how many messages it wrote.
     fn drain(&mut self, out: &mut Output) -> Result<usize>;
+    /// The service's topic.
+    fn name(&self) -> &'static str;
+    /// What arrived on it so far.
+    fn stats(&self) -> &SeqStats;
 }
 
 /// A [`Tap`] for one service of the registry, carrying `M`.
@@ -111,25 +115,33 @@ struct TopicTap<M: Message> {
     name: &'static str,
     subscriber: Subscriber<M>,
     channel: u16,
+    stats: SeqStats,
 }
 
 impl<M: Message> Tap for TopicTap<M> {
     fn drain(&mut self, out: &mut Output) -> Result<usize> {
         let mut n = 0;
         while let Some(msg) = self.subscriber.receive()? {
-            let stats = out.summary.topics.entry(self.name.to_string()).or_default();
             match msg.seq() {
-                Some(seq) if !stats.see(seq) => continue,
+                Some(seq) if !self.stats.see(seq) => continue,
                 Some(_) => {}
-                None => stats.received += 1,
+                None => self.stats.received += 1,
             }
-            out.buf.clear();
-            out.buf.extend_from_slice(&msg.to_json_vec());
-            out.write_buf(self.channel, msg.stamp_ns())?;
-            out.derived(&msg as &dyn Any, msg.stamp_ns())?;
+            out.buf = msg.to_json_vec();
+            let stamp = msg.stamp_ns();
+            out.write_buf(self.channel, stamp)?;
+            out.derived(&msg as &dyn Any, stamp)?;
             n += 1;
         }
         Ok(n)
+    }
+
+    fn name(&self) -> &'static str {
+        self.name
+    }
+
+    fn stats(&self) -> &SeqStats {
+        &self.stats
     }
 }
 
@@ -161,7 +173,7 @@ impl OpenTaps<'_> {
         let id = self.out.add_schema(&spec.type_name.replace("::", "."), "jsonschema", &schema)?;
         let channel = self.out.add_channel(id, spec.name, "json", &BTreeMap::new())?;
         let subscriber = self.node.topic::<M>(spec.name)?.subscriber()?;
-        Ok(Box::new(TopicTap { name: spec.name, subscriber, channel }))
+        Ok(Box::new(TopicTap { name: spec.name, subscriber, channel, stats: SeqStats::default() }))
     }
 }
 
@@ -170,7 +182,6 @@ impl OpenTaps<'_> {
 struct Output {
     out: mcap::Writer<BufWriter<File>>,
     path: PathBuf,
-    summary: RecordingSummary,
     /// Turns the senders' stamps into Unix time.
     unix: clock::UnixOffset,
     buf: Vec<u8>,
@@ -246,12 +257,7 @@ impl Recorder {
     /// starts `path`.
     pub fn create(path: &Path, namespace: &str) -> Result<Self> {
         let node = Node::in_namespace(namespace, &format!("isochron-record-{}", std::process::id()))?;
-        let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-        let mut out = mcap::WriteOptions::new()
-            .profile("")
-            .library(concat!("isochron-record ", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::new(file))
-            .with_context(|| format!("cannot start the MCAP file {}", path.display()))?;
+        let mut out = crate::create_mcap(path, "")?;
         let mut open = OpenTaps { node: &node, out: &mut out, taps: Vec::new(), failed: None };
         ipc_types::service::for_each_topic(&mut open);
         let OpenTaps { taps, failed, .. } = open;
@@ -271,7 +277,6 @@ impl Recorder {
             out: Output {
                 out,
                 path: path.to_path_buf(),
-                summary: RecordingSummary::default(),
                 unix: clock::UnixOffset::now(),
                 buf: Vec::with_capacity(4096),
                 tf,
@@ -286,7 +291,8 @@ impl Recorder {
 
     /// The first state seq not yet written.
     fn next_state_seq(&self) -> u64 {
-        self.out.summary.topics.get(crate::topic::STATE).and_then(|s| s.last).map_or(0, |l| l + 1)
+        let states = self.taps.iter().find(|t| t.name() == crate::topic::STATE);
+        states.and_then(|t| t.stats().last).map_or(0, |l| l + 1)
     }
 
     /// Says how far this recorder has written: after a batch of states, and at least every
@@ -317,8 +323,10 @@ impl Recorder {
     pub fn finish(mut self) -> Result<RecordingSummary> {
         self.poll()?;
         self.send_progress(false, true)?;
-        let mut summary = std::mem::take(&mut self.out.summary);
-        summary.seconds = self.started.elapsed().as_secs_f64();
+        let summary = RecordingSummary {
+            topics: self.taps.iter().map(|t| (t.name().to_string(), t.stats().clone())).collect(),
+            seconds: self.started.elapsed().as_secs_f64(),
+        };
         let json = serde_json::to_string(&summary)?;
         let metadata = BTreeMap::from([
             ("summary".to_string(), json),

@@ -13,8 +13,6 @@
 //! recorded.
 
 use std::collections::BTreeMap;
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::Path;
 
 use anyhow::{Context, Result};
@@ -304,12 +302,7 @@ pub struct Ros2Summary {
 
 /// Writes `rec` to `path` in the ROS 2 profile (the topics of the module's table).
 pub fn export_ros2(rec: &Recording, path: &Path) -> Result<Ros2Summary> {
-    let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-    let mut out = mcap::WriteOptions::new()
-        .profile("ros2")
-        .library(concat!("isochron-record ", env!("CARGO_PKG_VERSION")))
-        .create(BufWriter::new(file))
-        .with_context(|| format!("cannot start the MCAP file {}", path.display()))?;
+    let mut out = crate::create_mcap(path, "ros2")?;
     let mut channel = |topic: &str, type_name: &str| -> Result<u16> {
         let id = out.add_schema(type_name, "ros2msg", schema(type_name).as_bytes())?;
         Ok(out.add_channel(id, topic, "cdr", &BTreeMap::new())?)

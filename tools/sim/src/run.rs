@@ -208,13 +208,10 @@ impl Process<'_> {
     }
 
     fn publish_message(&mut self, msg: RobotState) -> Result<()> {
-        match &self.rtde {
-            Some(r) => {
-                r.update(&self.sim);
-                self.latency.published(msg.seq, clock::now_ns());
-            }
-            None => self.send_state(msg)?,
+        if let Some(r) = &self.rtde {
+            r.update(&self.sim);
         }
+        self.send_state(msg)?;
         if let Some(r) = self.recorder.as_mut() {
             r.write(&msg)?;
         }
