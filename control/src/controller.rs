@@ -6,7 +6,8 @@
 //! sends no target at all (the robot side holds on its own): nothing bounds a target by a
 //! robot nobody measures, and a kept target would be taken by whatever answers next, a
 //! restarted simulator or another arm. The controller recovers by itself when good states
-//! return. A robot that reports a stop (`state_flags::STOPPED`) is held where it is; when the
+//! return: a gap in them (none, or late) pauses the motion like a reported stop, a malformed
+//! state loses it. A robot that reports a stop (`state_flags::STOPPED`) is held where it is; when the
 //! stop ends the motion goes on from where it stopped while the robot is still there
 //! ([`Policy::resume`]), else the policy restarts from it, z = h(x). Every target, held ones
 //! too, stays within `max_target_lead_rad` of the measured joints and within the joint-speed
@@ -534,6 +535,18 @@ impl Controller {
         self.sync = self.sync.lose();
     }
 
+    /// States stopped coming, or came too late: the motion pauses as for a reported stop (a
+    /// pause already under way stays one). When they return it goes on from the cycle's point
+    /// where the robot is ([`Policy::resume`], which restarts from the robot where that is off
+    /// the cycle), its speed ramped from rest. Lost instead, the motion restarted at full
+    /// speed from z = h(x), and the encoder reads a robot that the gap left mid-cycle up to a
+    /// quarter turn off: after a simulator pause the tool ran at 1.36× the demonstration's
+    /// peak speed, and a bridge that stalled during a safeguard stop 1.37×, 25 mm off the path.
+    fn pause_for_states(&mut self) {
+        self.sync = self.sync.pause();
+        self.pace = self.pace.rest();
+    }
+
     fn in_range(q: &[f64; DOF]) -> bool {
         q.iter().zip(&UR5E.joints).all(|(v, j)| *v >= j.range.0 && *v <= j.range.1)
     }
@@ -699,11 +712,11 @@ impl Controller {
     fn admit(&mut self, state: Option<&RobotState>, age_s: f64, dt: f64) -> Result<RobotState, TickOutput> {
         self.state_flags = state.map(|s| s.flags).unwrap_or(0);
         let Some(s) = state else {
-            self.restart_from_robot();
+            self.pause_for_states();
             return Err(self.hold(None, fault::STALE_STATE));
         };
         if age_s > self.limits.stale_after_s {
-            self.restart_from_robot();
+            self.pause_for_states();
             return Err(self.hold(Some(s), fault::STALE_STATE));
         }
         if !s.is_valid() || !Self::in_range(&s.q) {
@@ -1218,6 +1231,50 @@ mod tests {
         let silent = c.tick(Some(&cut), 0.0, 0.02, &p);
         assert_eq!((silent.faults, resets.load(Ordering::Relaxed)), (0, 2), "{silent:?}");
         assert_eq!(ticks.lock().unwrap().last().unwrap().speed, 1.0, "a silent cut does not ramp");
+    }
+
+    #[test]
+    fn a_gap_in_the_states_pauses_the_motion_and_it_resumes_ramped_even_through_a_stop() {
+        use std::sync::atomic::Ordering;
+        let s = home_state();
+        let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
+        let obs = Observation::new(&names, &[0.0; 6], None).unwrap();
+        let target = [s.tool_pos[0] + 0.005, s.tool_pos[1], s.tool_pos[2]];
+        let resumes = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let ticks = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let policy = Fixed { resumes: resumes.clone(), ticks: ticks.clone(), ..Fixed::at(target) };
+        let mut c = Controller::new(Box::new(policy), obs, Limits::default(), home_orientation());
+        let p = TickParams::default();
+        let speeds = |ticks: &std::sync::Mutex<Vec<TickParams>>| {
+            ticks.lock().unwrap().iter().map(|t| t.speed).collect::<Vec<f64>>()
+        };
+        c.tick(Some(&s), 0.0, 0.02, &p);
+        // States late, then none: nothing sent; when they return the motion resumes, ramped.
+        let late = c.tick(Some(&s), 0.5, 0.02, &p);
+        let none = c.tick(None, 0.0, 0.02, &p);
+        assert!(!late.send && !none.send && late.faults == fault::STALE_STATE, "{late:?}");
+        let back = c.tick(Some(&s), 0.0, 0.02, &p);
+        assert_eq!((back.faults, resumes.load(Ordering::Relaxed)), (0, 1), "{back:?}");
+        assert!((speeds(&ticks)[1] - 0.02).abs() < 1e-12, "{:?}", speeds(&ticks));
+        for _ in 0..60 {
+            c.tick(Some(&s), 0.0, 0.02, &p);
+        }
+        // A gap during a reported stop keeps the stop resumable.
+        let mut stopped = s;
+        stopped.flags = state_flags::PROTECTIVE_STOP | state_flags::CONTROL_CUT;
+        c.tick(Some(&stopped), 0.0, 0.02, &p);
+        assert_eq!(c.tick(Some(&stopped), 0.3, 0.02, &p).faults, fault::STALE_STATE);
+        c.tick(Some(&stopped), 0.0, 0.02, &p);
+        let n = ticks.lock().unwrap().len();
+        assert_eq!(c.tick(Some(&s), 0.0, 0.02, &p).faults, 0);
+        assert_eq!(resumes.load(Ordering::Relaxed), 2, "the end of the stop resumes the motion");
+        assert!((speeds(&ticks)[n] - 0.02).abs() < 1e-12, "{:?}", &speeds(&ticks)[n..]);
+        // A malformed state still loses the motion: the next start is a reset, not a resume.
+        let mut bad = s;
+        bad.q[1] = f64::NAN;
+        assert_eq!(c.tick(Some(&bad), 0.0, 0.02, &p).faults, fault::BAD_STATE);
+        c.tick(Some(&s), 0.0, 0.02, &p);
+        assert_eq!(resumes.load(Ordering::Relaxed), 2);
     }
 
     /// A policy that asks for a fixed observation.

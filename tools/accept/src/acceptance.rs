@@ -172,6 +172,7 @@ fn run(cfg: &DaemonConfig, policy: Box<dyn Policy>, obs: Observation, s: &Scenar
         push: s.push,
         stop: None,
         hold: Some((0.0, START_AT_S)),
+        gap: None,
         params: TickParams { speed: s.speed, scale: 1.0, feedback: cfg.feedback.enabled },
         seed: s.seed,
     };

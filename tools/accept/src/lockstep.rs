@@ -30,6 +30,10 @@ pub struct Conditions {
     /// The operator's `isochronctl hold` at `from` and `start` at `until` (s); a hold from 0
     /// is a controller that comes up holding, and its first start.
     pub hold: Option<(f64, f64)>,
+    /// No state reaches the controller over [from, until) s (a bridge or a network that
+    /// stalled) while the robot runs on: without targets its servo holds where it is after
+    /// the simulator's target timeout, as `ur5e-sim` and the RTDE bridge do.
+    pub gap: Option<(f64, f64)>,
     pub params: TickParams,
     pub seed: u64,
 }
@@ -135,7 +139,7 @@ pub fn run_controller(controller: Controller, q0: JointVec, c: &Conditions, samp
     let mut trace = Trace::default();
     let mut desired = [f64::NAN; 3];
     let mut phase = 0.0;
-    let (mut faults, mut refused) = (0, false);
+    let (mut faults, mut refused, mut gap_held) = (0, false, false);
     for step in 0..steps {
         if step % substeps == 0 {
             if let Some((a, b)) = c.stop {
@@ -163,7 +167,13 @@ pub fn run_controller(controller: Controller, q0: JointVec, c: &Conditions, samp
             }
             let flags = ur5e_sim::run::status_flags(&sim, false);
             let state = ur5e_sim::run::state_message(&sim, (step / substeps) as u64 + 1, flags, 0);
-            let out = tick.tick(Some(&state), 0.0, CONTROL_PERIOD);
+            let in_gap = c.gap.is_some_and(|(a, b)| sim.t >= a && sim.t < b);
+            let out = tick.tick((!in_gap).then_some(&state), 0.0, CONTROL_PERIOD);
+            if let Some((a, _)) = c.gap {
+                if in_gap && sim.t - a >= cfg.ipc.target_timeout_s && !std::mem::replace(&mut gap_held, true) {
+                    sim.hold();
+                }
+            }
             if let Some(r) = tick.controller.take_start_refusal() {
                 trace.start_refused.get_or_insert_with(|| r.to_string());
             }

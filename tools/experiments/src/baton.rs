@@ -410,6 +410,7 @@ fn follow(b: &Budget, head_dir: &Path, pose_dir: &Path, figures: &Path) -> Resul
             push: None,
             stop: None,
             hold: None,
+            gap: None,
             params: TickParams { speed: 1.0, scale: 1.0, feedback },
             seed: 3,
         };
@@ -550,6 +551,7 @@ fn follow_tempo(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
             push: None,
             stop: None,
             hold: None,
+            gap: None,
             params: TickParams { speed: 1.0, scale: 1.0, feedback },
             seed: 3,
         };

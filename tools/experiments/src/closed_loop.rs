@@ -103,6 +103,7 @@ mod tests {
             push: None,
             stop,
             hold,
+            gap: None,
             params: TickParams::default(),
             seed: 7,
         };
@@ -151,6 +152,53 @@ mod tests {
                 (off < 0.025, format!("{at}: {:.1} mm off the figure-eight after the stop", off * 1e3)),
                 (period_error.abs() < 0.0002, format!("{at}: period {period} s")),
                 (rms < 0.012, format!("{at}: {:.1} mm from the figure-eight", rms * 1e3)),
+            ];
+            failed.extend(checks.into_iter().filter(|(ok, _)| !ok).map(|(_, why)| why));
+        }
+        assert!(failed.is_empty(), "{}", failed.join("\n"));
+    }
+
+    /// A gap of 1 s in the states (as when the simulator or the RTDE bridge stalls) at twenty
+    /// points of the cycle, in lockstep on the shipped config: nothing is sent through it, the
+    /// robot holds on its own target timeout, and the motion goes on from where it stands,
+    /// ramped, not from z = h(x) at full speed. `-- a_gap_in_the_states --nocapture` prints
+    /// each gap's figures.
+    #[test]
+    fn a_gap_in_the_states_is_resumed_from_where_the_robot_stands() {
+        let s = crate::tempo::setup(&crate::repo_path("models/lemniscate"), &crate::repo_path("data/lemniscate.csv"))
+            .unwrap();
+        let mut failed = Vec::new();
+        for (from, _) in stop_points(&s) {
+            let until = from + 1.0;
+            let model = isochron_model::PhaseAmplitudeModel::load(&s.model_dir).unwrap();
+            let policy = Box::new(s.shipped.phase_amplitude(model, s.obs.clone()).unwrap());
+            let c = Conditions {
+                duration: until + 25.0,
+                noise_sigma: 0.0,
+                cut: None,
+                push: None,
+                stop: None,
+                hold: None,
+                gap: Some((from, until)),
+                params: TickParams::default(),
+                seed: 7,
+            };
+            let tr = run(policy, s.obs.clone(), s.q0, &c, 0.02).unwrap();
+            // Measured: recovery 0.91x, 16.3-24.9 mm off the path (where the robot holds, the
+            // servo's tracking error as for a stop), period -0.001 %. With the motion lost
+            // instead (restarted at full speed from z = h(x)): 0.91-1.37x, 13.5-25.0 mm, the
+            // 1.37x at 13.00 s as a stalled RTDE bridge gave through a safeguard stop.
+            let Resumed { recovery, off, period, period_error } = resumed(&s, &tr, until);
+            eprintln!(
+                "gap at {from:.2} s: recovery {recovery:.2}x, {:.1} mm off the path, period {:+.3} %",
+                off * 1e3,
+                period_error * 100.0
+            );
+            let at = format!("gap at {from:.2} s");
+            let checks = [
+                ((0.5..=1.2).contains(&recovery), format!("{at}: resumed at {recovery}× the demonstration's peak")),
+                (off < 0.025, format!("{at}: {:.1} mm off the figure-eight after the gap", off * 1e3)),
+                (period_error.abs() < 0.0002, format!("{at}: period {period} s")),
             ];
             failed.extend(checks.into_iter().filter(|(ok, _)| !ok).map(|(_, why)| why));
         }

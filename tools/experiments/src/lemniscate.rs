@@ -120,6 +120,7 @@ fn calm(duration: f64) -> Conditions {
         push: None,
         stop: None,
         hold: None,
+        gap: None,
         params: TickParams::default(),
         seed: 7,
     }
