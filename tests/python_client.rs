@@ -5,7 +5,7 @@
 //! from the protocol on `websockets`, watching `isochronctl view`.
 //!
 //! Needs `python3` with `venv` and PyPI (`iceoryx2` at the crate's version, `ur_rtde`,
-//! `rosbags`, `websockets`); `.ci/run`
+//! `rosbags`, `websockets`, `cyclonedds`, `mcap`); `.ci/run`
 //! installs python3-venv where it is missing. The venv lives in the target directory and is
 //! reused; the package itself is reinstalled on every run.
 
@@ -22,7 +22,7 @@ fn run(cmd: &mut Command, what: &str) -> String {
     text
 }
 
-/// `target/python-venv` with iceoryx2, ur_rtde, rosbags, websockets and cyclonedds (created once) and this checkout's package
+/// `target/python-venv` with iceoryx2, ur_rtde, rosbags, websockets, cyclonedds and mcap (created once) and this checkout's package
 /// (every run), made once per test binary however many tests ask.
 pub(crate) fn venv() -> PathBuf {
     static VENV: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
@@ -36,8 +36,9 @@ fn make_venv() -> PathBuf {
     let python = venv.join("bin/python");
     // iceoryx2 at the crate's version; SDU's ur_rtde, the RTDE client most robot code uses, to
     // check the simulator's RTDE server against; rosbags, to read the ROS 2 export; websockets,
-    // for a Foxglove client; Cyclone DDS, a ROS 2 peer that is not the bridge's DDS.
-    let marker = venv.join("iceoryx2-0.10.0+ur_rtde-1.6.5+rosbags-0.11.9+websockets-17.4+cyclonedds-11.0.1");
+    // for a Foxglove client; Cyclone DDS, a ROS 2 peer that is not the bridge's DDS; mcap,
+    // Foxglove's own MCAP reader, for recordings whose recorder was killed.
+    let marker = venv.join("iceoryx2-0.10.0+ur_rtde-1.6.5+rosbags-0.11.9+websockets-17.4+cyclonedds-11.0.1+mcap-1.6.0");
     if !marker.exists() {
         let _ = std::fs::remove_dir_all(&venv);
         run(Command::new("python3").args(["-m", "venv"]).arg(&venv), "python3 -m venv (apt-get install python3-venv)");
@@ -53,8 +54,9 @@ fn make_venv() -> PathBuf {
                 "rosbags==0.11.9",
                 "websockets==17.4",
                 "cyclonedds==11.0.1",
+                "mcap==1.6.0",
             ]),
-            "pip install iceoryx2==0.10.0 ur_rtde==1.6.5 rosbags==0.11.9 websockets==17.4 cyclonedds==11.0.1",
+            "pip install iceoryx2==0.10.0 ur_rtde==1.6.5 rosbags==0.11.9 websockets==17.4 cyclonedds==11.0.1 mcap==1.6.0",
         );
         std::fs::write(&marker, "").unwrap();
     }

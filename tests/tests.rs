@@ -9,6 +9,7 @@ mod experiments_quick;
 mod export_parity;
 mod python_client;
 mod readme;
+mod recordings;
 mod ros2;
 mod rtde;
 mod sim_ipc;

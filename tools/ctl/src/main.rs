@@ -110,6 +110,9 @@ enum Command {
     Record(recording::RecordArgs),
     /// Export a recording as CSV files, or in MCAP's ROS 2 profile.
     Export(recording::ExportArgs),
+    /// Rewrite a recording that did not end cleanly (the recorder killed, a power cut, a full
+    /// disk) as a finished one with its summary, keeping every whole record.
+    Recover(recording::RecoverArgs),
     /// Serve the live run to Foxglove over its WebSocket protocol: the recorder's channels
     /// (states, ticks, telemetry) and the tool's frame and paths for the 3D panel.
     View(view::ViewArgs),
@@ -160,6 +163,7 @@ fn main() -> ExitCode {
         }
         Command::Record(a) => Some(("record", recording::record(a))),
         Command::Export(a) => Some(("export", recording::export(a))),
+        Command::Recover(a) => Some(("recover", recording::recover(a, cli.json))),
         Command::View(a) => Some(("view", view::view(a))),
         Command::Replay(a) => Some(("replay", recording::replay(a, cli.json))),
         Command::Layouts => Some(("layouts", print_json(&ipc_types::layouts()))),
@@ -200,6 +204,7 @@ fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
         | Command::Soak(_)
         | Command::Record(_)
         | Command::Export(_)
+        | Command::Recover(_)
         | Command::View(_)
         | Command::Replay(_)
         | Command::Layouts

@@ -45,6 +45,15 @@ pub struct ExportArgs {
 }
 
 #[derive(Args)]
+pub struct RecoverArgs {
+    /// The recording to recover (left as it is).
+    pub recording: PathBuf,
+    /// Where to write the recovered file; default: beside it, `NAME.recovered.mcap`.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Args)]
 pub struct ReplayArgs {
     /// The recording (from `isochronctl record` or `demo`).
     pub recording: PathBuf,
@@ -89,6 +98,17 @@ pub fn export(a: &ExportArgs) -> Result<ExitCode> {
         let summary = isochron_record::ros2::export_ros2(&rec, path)?;
         let topics: Vec<String> = summary.messages.iter().map(|(t, n)| format!("{t} {n}")).collect();
         println!("{} (ROS 2 profile: {})", path.display(), topics.join(", "));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn recover(a: &RecoverArgs, json: bool) -> Result<ExitCode> {
+    let out = a.out.clone().unwrap_or_else(|| a.recording.with_extension("recovered.mcap"));
+    let report = isochron_record::recover(&a.recording, &out)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!("{}", report.text(&a.recording, &out));
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -4,6 +4,9 @@
 //!   with JSON Schemas, so Foxglove and the standard MCAP readers show named fields), counting
 //!   lost messages by their sequence numbers.
 //! - [`reader`]: reads a recording back into the wire types.
+//! - [`durable`]: the files are complete MCAP at every commit (once a second), so that a
+//!   recorder killed or a power cut leaves a recording that the standard readers open;
+//!   [`recover`] rewrites one with its summary, or one torn mid-write with what is whole.
 //!
 //! Both loop over the registry (`ipc_types::service::for_each_topic`), and each message's JSON
 //! form and schema come from its one definition (`ipc_types::json`): a new service or field
@@ -19,14 +22,17 @@
 
 #![warn(missing_docs)]
 
+pub mod durable;
 pub mod export;
 pub mod frames;
 pub mod reader;
 pub mod recorder;
+pub mod recover;
 pub mod ros2;
 
 pub use reader::Recording;
 pub use recorder::{Recorder, RecordingSummary, record};
+pub use recover::{Recovered, recover};
 
 /// The MCAP topic of each service: its iceoryx2 service name.
 pub mod topic {
@@ -60,18 +66,29 @@ pub mod topic {
     }
 }
 
-/// A new MCAP file at `path` in `profile` ("" or "ros2"), written by this crate.
-pub fn create_mcap(
-    path: &std::path::Path,
-    profile: &str,
-) -> anyhow::Result<mcap::Writer<std::io::BufWriter<std::fs::File>>> {
+/// An MCAP file being written by this crate: complete at every commit ([`durable`]).
+pub type McapWriter = mcap::Writer<durable::DurableFile>;
+
+/// A new MCAP file at `path` in `profile` ("" or "ros2"), written by this crate: each chunk
+/// whole, the file complete at every `flush` ([`durable::DurableFile`]).
+pub fn create_mcap(path: &std::path::Path, profile: &str) -> anyhow::Result<McapWriter> {
     use anyhow::Context;
     let file = std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     mcap::WriteOptions::new()
         .profile(profile)
         .library(concat!("isochron-record ", env!("CARGO_PKG_VERSION")))
-        .create(std::io::BufWriter::new(file))
+        .disable_seeking(true)
+        .create(durable::DurableFile::new(file))
         .with_context(|| format!("cannot start the MCAP file {}", path.display()))
+}
+
+/// Finishes `out`, a file made by [`create_mcap`] at `path`: its summary and footer replace
+/// the provisional end of the last commit.
+pub fn finish_mcap(mut out: McapWriter, path: &std::path::Path) -> anyhow::Result<mcap::Summary> {
+    use anyhow::Context;
+    let summary = out.finish().with_context(|| format!("cannot finish {}", path.display()))?;
+    out.into_inner().close().with_context(|| format!("cannot finish {}", path.display()))?;
+    Ok(summary)
 }
 
 /// The JSON Schema of `M`'s JSON form, as MCAP stores it.

@@ -120,7 +120,13 @@ impl Recording {
         let stream =
             mcap::MessageStream::new(&bytes).with_context(|| format!("{} is not an MCAP file", path.display()))?;
         for m in stream {
-            let m = m.with_context(|| format!("{}: a damaged record", path.display()))?;
+            let m = m.with_context(|| {
+                format!(
+                    "{}: a damaged record (a recording cut mid-write?); `isochronctl recover {}` keeps every whole one",
+                    path.display(),
+                    path.display()
+                )
+            })?;
             let (log_time, publish_time, data, topic) =
                 (m.log_time, m.publish_time, &m.data[..], m.channel.topic.as_str());
             let malformed = || format!("{}: a malformed {topic} message", path.display());

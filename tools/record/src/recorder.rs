@@ -8,6 +8,9 @@
 //! sequence numbers are checked for gaps: the losses go into the file's metadata
 //! (`isochron.recording`) and the [`RecordingSummary`].
 //!
+//! The file is complete MCAP after every commit, once every [`COMMIT_EVERY`] ([`crate::durable`]):
+//! a recorder killed loses at most that much, and the standard readers open what it leaves.
+//!
 //! A lockstep robot runs far faster than real time, and a recorder that the kernel leaves
 //! unscheduled for a fraction of a second would fall more than its buffer behind. So the
 //! recorder publishes how far it has written on `recorder/progress` ([`RecordProgress`]), and
@@ -15,8 +18,6 @@
 
 use std::any::Any;
 use std::collections::BTreeMap;
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -148,7 +149,7 @@ impl<M: Message> Tap for TopicTap<M> {
 /// Opens a [`TopicTap`] and its MCAP channel for every recorded service of the registry.
 struct OpenTaps<'a> {
     node: &'a Node,
-    out: &'a mut mcap::Writer<BufWriter<File>>,
+    out: &'a mut crate::McapWriter,
     taps: Vec<Box<dyn Tap>>,
     failed: Option<anyhow::Error>,
 }
@@ -180,7 +181,7 @@ impl OpenTaps<'_> {
 /// The MCAP file being written, and what the recorder derives from the messages: the tool's
 /// frame and the paths for Foxglove's 3D panel.
 struct Output {
-    out: mcap::Writer<BufWriter<File>>,
+    out: crate::McapWriter,
     path: PathBuf,
     /// Turns the senders' stamps into Unix time.
     unix: clock::UnixOffset,
@@ -250,7 +251,13 @@ pub struct Recorder {
     started: Instant,
     /// When `recorder/progress` was last sent.
     progress_sent: Instant,
+    /// When the file was last committed.
+    committed: Instant,
 }
+
+/// How often the recorder commits the file (whole chunks and a provisional end, synced to the
+/// disk): what a kill or a power cut may lose.
+pub const COMMIT_EVERY: Duration = Duration::from_secs(1);
 
 impl Recorder {
     /// Subscribes to every recorded service of `namespace` (creating those not yet open) and
@@ -270,6 +277,9 @@ impl Recorder {
         };
         let tf = protobuf(crate::frames::TF_TOPIC, crate::frames::tf_schema())?;
         let paths = protobuf(crate::frames::PATHS_TOPIC, crate::frames::paths_schema())?;
+        // A complete (empty) recording from the start: a kill before the first message leaves
+        // a file that opens.
+        out.flush().with_context(|| format!("cannot write {}", path.display()))?;
         Ok(Self {
             progress: node.record_progress()?.publisher()?,
             _node: node,
@@ -286,6 +296,7 @@ impl Recorder {
             },
             started: Instant::now(),
             progress_sent: Instant::now(),
+            committed: Instant::now(),
         })
     }
 
@@ -316,7 +327,24 @@ impl Recorder {
             n += tap.drain(&mut self.out)?;
         }
         self.send_progress(self.next_state_seq() != next_before, false)?;
+        if self.committed.elapsed() >= COMMIT_EVERY {
+            self.commit()?;
+        }
         Ok(n)
+    }
+
+    /// Puts everything written so far on the disk as a complete file.
+    fn commit(&mut self) -> Result<()> {
+        self.committed = Instant::now();
+        let seconds = self.started.elapsed().as_secs_f64();
+        self.out.out.flush().with_context(|| {
+            format!(
+                "cannot write {} (the recording stops here; the file holds what was written until the last \
+                 commit, at most {} s before {seconds:.1} s)",
+                self.out.path.display(),
+                COMMIT_EVERY.as_secs_f64()
+            )
+        })
     }
 
     /// Writes what is still waiting, the losses as metadata, and closes the file.
@@ -333,9 +361,8 @@ impl Recorder {
             ("lost".to_string(), summary.lost().to_string()),
             ("clock".to_string(), "log and publish times: Unix ns (publish: the sender's CLOCK_MONOTONIC stamp shifted by the offset at start)".to_string()),
         ]);
-        let path = self.out.path.clone();
         self.out.out.write_metadata(&Metadata { name: crate::METADATA.into(), metadata })?;
-        self.out.out.finish().with_context(|| format!("cannot finish {}", path.display()))?;
+        crate::finish_mcap(self.out.out, &self.out.path)?;
         Ok(summary)
     }
 }

@@ -343,7 +343,7 @@ pub fn export_ros2(rec: &Recording, path: &Path) -> Result<Ros2Summary> {
         let tick = Tick::of_record(record, Time::of_unix_ns(r.publish_time));
         write(&mut out, tick_channel, topic::TICK, record.seq, times, cdr(&tick)?)?;
     }
-    out.finish().with_context(|| format!("cannot finish {}", path.display()))?;
+    crate::finish_mcap(out, path)?;
     Ok(summary)
 }
 
