@@ -46,7 +46,7 @@ const RUN_S: f64 = 30.0;
 /// the noise seeds its scores are averaged over (a single seed's tempo varied from −1.7 % to
 /// +4.0 % on the shipped model).
 pub const NOISE_N: f64 = 150.0;
-const NOISE_SEEDS: [u64; 6] = [1, 2, 3, 4, 5, 6];
+pub const NOISE_SEEDS: [u64; 6] = [1, 2, 3, 4, 5, 6];
 /// The cut: from, length (s after the start).
 const CUT: (f64, f64) = (11.5, 6.0);
 /// The push: at (s after the start), length (s), force in +y (N).

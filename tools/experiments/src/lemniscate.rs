@@ -413,10 +413,12 @@ fn conditions(duration: f64, noise: f64, speed: f64, scale: f64) -> Conditions {
 }
 
 /// The time-aligned scenarios (nominal, force noise, slow motion, reshape): each policy's
-/// error against the demonstration, its period, time-aligned error and size.
+/// error against the demonstration, its period, time-aligned error and size. Under force
+/// noise every figure is the mean over the verdict's noise seeds
+/// (`isochron_accept::acceptance::NOISE_SEEDS`): one seed's tempo on the shipped model ranged
+/// from −1.7 % to +4.0 %, so a single run is no measurement there.
 fn time_aligned_rows(s: &Setup, figures: &Path, duration: f64, paper_other: f64) -> Result<Vec<Row>> {
     let mut rows = Vec::new();
-    let cond = |noise: f64, speed: f64, scale: f64| conditions(duration, noise, speed, scale);
     for (name, stem, noise, speed, scale) in [
         ("nominal", "lemniscate_nominal", 0.0, 1.0, 1.0),
         ("force noise N(0, 100 N)", "lemniscate_noise", 100.0, 1.0, 1.0),
@@ -424,13 +426,18 @@ fn time_aligned_rows(s: &Setup, figures: &Path, duration: f64, paper_other: f64)
         ("slow motion ×0.5", "lemniscate_slow", 0.0, 0.5, 1.0),
         ("reshape ×0.5", "lemniscate_reshape", 0.0, 1.0, 0.5),
     ] {
-        let c = cond(noise, speed, scale);
-        let tr_pa = closed_loop::run(pa(s, paper_other)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
-        let tr_dmp = closed_loop::run(dmp(s, 0.0)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
-        // The shipped daemon's feedback in the same scenario.
-        let tr_pa_g = closed_loop::run(shipped(s)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
-        let tr_replay = closed_loop::run(replay(s, None)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
-        let r = reference(s, &tr_pa.t, speed, scale);
+        let seeds: &[u64] = if noise > 0.0 { &isochron_accept::acceptance::NOISE_SEEDS } else { &[7] };
+        // Each policy's runs, one per seed: the paper's feedback, the shipped daemon's, the DMP,
+        // the demonstration replayed.
+        let mut runs: [Vec<Trace>; 4] = Default::default();
+        for &seed in seeds {
+            let c = Conditions { seed, ..conditions(duration, noise, speed, scale) };
+            runs[0].push(closed_loop::run(pa(s, paper_other)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?);
+            runs[1].push(closed_loop::run(shipped(s)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?);
+            runs[2].push(closed_loop::run(dmp(s, 0.0)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?);
+            runs[3].push(closed_loop::run(replay(s, None)?, s.obs.clone(), s.q0, &c, SAMPLE_DT)?);
+        }
+        let r = reference(s, &runs[0][0].t, speed, scale);
         // The tempo and the size: scored from the end of the start-up calibration (1 s + one
         // period at this speed) plus 1 s, against the demonstration played at `speed` and
         // scaled by `scale` — period 5 s / speed, the orbit `scale` times the size.
@@ -441,39 +448,50 @@ fn time_aligned_rows(s: &Setup, figures: &Path, duration: f64, paper_other: f64)
             (d2 / pos.len().max(1) as f64).sqrt()
         };
         let demo_size = size(&s.demo_pos[100..]);
-        for (policy, tr) in [
-            ("phase-amplitude", &tr_pa),
-            ("phase-amplitude, shipped feedback", &tr_pa_g),
-            ("DMP", &tr_dmp),
-            (REPLAY, &tr_replay),
-        ] {
-            let ks = tr.during(scored_from, f64::INFINITY);
+        let over_seeds = if seeds.len() > 1 { format!("; the mean over noise seeds {seeds:?}") } else { String::new() };
+        for (policy, trs) in
+            ["phase-amplitude", "phase-amplitude, shipped feedback", "DMP", REPLAY].into_iter().zip(&runs)
+        {
+            let n = trs.len() as f64;
+            let mean = |f: &dyn Fn(&Trace) -> Option<f64>| trs.iter().map(f).sum::<Option<f64>>().map(|v| v / n);
             // Tempo, alignment and size need at least one period of the scored stretch.
-            let scores = match tr.too_short(scored_from, f64::INFINITY, periodic.period) {
+            let scores = match trs[0].too_short(scored_from, f64::INFINITY, periodic.period) {
                 Some(why) => format!("period, time-aligned error and size {why}"),
                 None => {
-                    let period = run_metrics::period_between(&tr.t, &tr.pos, scored_from, f64::INFINITY)
+                    let period = mean(&|tr| run_metrics::period_between(&tr.t, &tr.pos, scored_from, f64::INFINITY))
                         .map(|p| format!("{p:.3} s"))
                         .unwrap_or("—".into());
-                    let aligned = run_metrics::time_aligned(&tr.t, &tr.pos, &periodic, scored_from, f64::INFINITY)
-                        .map(|a| {
-                            format!("{:.1} mm after the best shift, drift {:+.0} ms", 1e3 * a.rms_m, 1e3 * a.drift_s)
-                        })
-                        .unwrap_or("—".into());
-                    let pos: Vec<[f64; 3]> = ks.iter().map(|&k| tr.pos[k]).collect();
+                    let aligned =
+                        |tr: &Trace| run_metrics::time_aligned(&tr.t, &tr.pos, &periodic, scored_from, f64::INFINITY);
+                    let rms = mean(&|tr| aligned(tr).map(|a| a.rms_m));
+                    let drift = mean(&|tr| aligned(tr).map(|a| a.drift_s));
+                    let aligned = match (rms, drift) {
+                        (Some(rms), Some(drift)) => {
+                            format!("{:.1} mm after the best shift, drift {:+.0} ms", 1e3 * rms, 1e3 * drift)
+                        }
+                        _ => "—".into(),
+                    };
+                    let sized = mean(&|tr| {
+                        let pos: Vec<[f64; 3]> =
+                            tr.during(scored_from, f64::INFINITY).iter().map(|&k| tr.pos[k]).collect();
+                        Some(size(&pos) / demo_size)
+                    });
                     format!(
                         "period {period} (reference {:.3} s), time-aligned {aligned}, size ×{:.2}",
                         periodic.period,
-                        size(&pos) / demo_size
+                        sized.unwrap_or(f64::NAN)
                     )
                 }
             };
+            let faults = trs.iter().map(|tr| tr.fault_ticks).sum::<usize>() as f64 / n;
             rows.push(Row {
                 scenario: name,
                 policy: policy.into(),
-                robot_mm: 1e3 * run_metrics::rms_distance(&tr.pos, &r),
-                desired_mm: 1e3 * run_metrics::rms_distance(&tr.desired[1..], &r[1..]),
-                extra: format!("{scores}; {} ticks held or limited", tr.fault_ticks),
+                robot_mm: 1e3 * trs.iter().map(|tr| run_metrics::rms_distance(&tr.pos, &r)).sum::<f64>() / n,
+                desired_mm: 1e3
+                    * trs.iter().map(|tr| run_metrics::rms_distance(&tr.desired[1..], &r[1..])).sum::<f64>()
+                    / n,
+                extra: format!("{scores}; {faults:.0} ticks held or limited{over_seeds}"),
             });
         }
         figure::write(
@@ -484,8 +502,8 @@ fn time_aligned_rows(s: &Setup, figures: &Path, duration: f64, paper_other: f64)
                 y_label: "y (m)".into(),
                 series: vec![
                     Series::line("reference", xy(&r)),
-                    Series::line("phase-amplitude", xy(&tr_pa.pos)),
-                    Series::line("DMP", xy(&tr_dmp.pos)),
+                    Series::line("phase-amplitude", xy(&runs[0][0].pos)),
+                    Series::line("DMP", xy(&runs[2][0].pos)),
                 ],
             },
         )?;
