@@ -458,9 +458,19 @@ fn time_aligned_rows(s: &Setup, figures: &Path, duration: f64, paper_other: f64)
             let scores = match trs[0].too_short(scored_from, f64::INFINITY, periodic.period) {
                 Some(why) => format!("period, time-aligned error and size {why}"),
                 None => {
-                    let period = mean(&|tr| run_metrics::period_between(&tr.t, &tr.pos, scored_from, f64::INFINITY))
-                        .map(|p| format!("{p:.3} s"))
-                        .unwrap_or("—".into());
+                    // Read from the timing of the whole motion, as the verdict reads it (single
+                    // crossings, which force noise multiplies, read the DMP, on its own clock,
+                    // 3.7 % fast at 150 N); from the crossings where the run holds fewer than
+                    // three half-period windows (slow motion).
+                    let timed =
+                        mean(&|tr| run_metrics::aligned_period(&tr.t, &tr.pos, &periodic, scored_from, f64::INFINITY));
+                    let crossed =
+                        || mean(&|tr| run_metrics::period_between(&tr.t, &tr.pos, scored_from, f64::INFINITY));
+                    let period = match (timed, crossed()) {
+                        (Some(p), _) => format!("{p:.3} s from the time alignment"),
+                        (None, Some(p)) => format!("{p:.3} s from the crossings"),
+                        (None, None) => "—".into(),
+                    };
                     let aligned =
                         |tr: &Trace| run_metrics::time_aligned(&tr.t, &tr.pos, &periodic, scored_from, f64::INFINITY);
                     let rms = mean(&|tr| aligned(tr).map(|a| a.rms_m));
