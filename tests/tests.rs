@@ -13,5 +13,6 @@ mod recordings;
 mod ros2;
 mod rtde;
 mod sim_ipc;
+mod teach;
 mod train_limit_cycle;
 mod verdict;

@@ -414,13 +414,16 @@ pub mod state_flags {
     /// The robot's speed scaling is below 1 (the teach pendant's slider or a safety limit):
     /// it follows targets slower than asked.
     pub const SPEED_SCALED: u32 = 1 << 7;
+    /// The arm is in freedrive (teach mode): guided by hand, it follows no target; set with
+    /// `CONTROL_CUT`.
+    pub const FREEDRIVE: u32 = 1 << 8;
     /// The bits by which a robot reports that it is stopped and will not follow targets until
     /// an operator (or the program) resumes it. `CONTROL_CUT` alone is not among them: the
     /// simulator's anomaly is the paper's silent stall, which the feedback must ride out.
-    pub const STOPPED: u32 = PROTECTIVE_STOP | EMERGENCY_STOP | NOT_RUNNING;
+    pub const STOPPED: u32 = PROTECTIVE_STOP | EMERGENCY_STOP | NOT_RUNNING | FREEDRIVE;
 
     /// Each bit's name, for logs, exports and status lines.
-    pub const NAMES: [(u32, &str); 8] = [
+    pub const NAMES: [(u32, &str); 9] = [
         (HOLDING, "holding"),
         (CONTROL_CUT, "control cut"),
         (AT_LIMIT, "at limit"),
@@ -429,6 +432,7 @@ pub mod state_flags {
         (EMERGENCY_STOP, "emergency stop"),
         (NOT_RUNNING, "not running"),
         (SPEED_SCALED, "speed scaled"),
+        (FREEDRIVE, "freedrive"),
     ];
 
     /// The names of the bits set in `bits`.
@@ -637,6 +641,12 @@ wire_enum! {
         /// A protective stop, as a UR raises one: the arm stops and ignores targets until it is
         /// unlocked (the dashboard's `unlock protective stop`, or `ClearDisturbances`).
         ProtectiveStop = 6,
+        /// Freedrive (teach mode) on (`value[0]` ≠ 0) or off: the servo off, gravity compensated,
+        /// targets ignored; leaving it, the arm holds where it is.
+        Freedrive = 7,
+        /// The simulated hand grasps the tool where it rests and guides it through the
+        /// figure-eight for `value[0]` s (`[hand]` of the simulator config); in freedrive only.
+        HandTake = 8,
     }
 }
 

@@ -9,6 +9,7 @@
 //! - [`view`]: the live run in Foxglove;
 //! - [`demo`]: the one-command demo (processes, the cut, its analysis);
 //! - [`soak`]: faults injected for an hour, and what must hold after each;
+//! - [`teach`]: demonstrations taken on the arm in freedrive, one recording per take;
 //! - [`procs`]: the processes a demo or soak starts, in their namespace.
 
 pub mod client;
@@ -18,6 +19,7 @@ pub mod recording;
 pub mod replay;
 pub mod soak;
 pub mod status;
+pub mod teach;
 pub mod view;
 
 /// Arguments that parse one by one but do not fit together (a demo's cut past its end): exit

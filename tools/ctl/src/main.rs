@@ -15,7 +15,7 @@ use isochron_runtime::commands::{NOISE_N, SCALE, SPEED};
 
 use isochronctl::client::Client;
 use isochronctl::status::{lag_source, lifecycle_text, print_reply, startable, stats_text, status_text};
-use isochronctl::{UsageError, demo, recording, soak, view};
+use isochronctl::{UsageError, demo, recording, soak, teach, view};
 
 #[derive(Parser)]
 #[command(
@@ -110,6 +110,9 @@ enum Command {
     Record(recording::RecordArgs),
     /// Export a recording as CSV files, or in MCAP's ROS 2 profile.
     Export(recording::ExportArgs),
+    /// Teach by hand: freedrive on, one recording per take (DIR/take-N.mcap), freedrive off;
+    /// `--hand`: the simulator's simulated hand guides the takes.
+    Teach(teach::TeachArgs),
     /// Rewrite a recording that did not end cleanly (the recorder killed, a power cut, a full
     /// disk) as a finished one with its summary, keeping every whole record.
     Recover(recording::RecoverArgs),
@@ -164,6 +167,15 @@ fn main() -> ExitCode {
         Command::Record(a) => Some(("record", recording::record(a))),
         Command::Export(a) => Some(("export", recording::export(a))),
         Command::Recover(a) => Some(("recover", recording::recover(a, cli.json))),
+        Command::Teach(a) => Some((
+            "teach",
+            teach::run(a).map(|takes| {
+                let files: Vec<String> = takes.iter().map(|t| t.path.display().to_string()).collect();
+                println!("{} takes: {}", takes.len(), files.join(" "));
+                println!("next: list them in `[data] recordings` of a training config (docs/teach.md) and train it");
+                ExitCode::SUCCESS
+            }),
+        )),
         Command::View(a) => Some(("view", view::view(a))),
         Command::Replay(a) => Some(("replay", recording::replay(a, cli.json))),
         Command::Layouts => Some(("layouts", print_json(&ipc_types::layouts()))),
@@ -205,6 +217,7 @@ fn run(cli: &Cli) -> Result<ExitCode, RequestError> {
         | Command::Record(_)
         | Command::Export(_)
         | Command::Recover(_)
+        | Command::Teach(_)
         | Command::View(_)
         | Command::Replay(_)
         | Command::Layouts

@@ -16,6 +16,9 @@
 //! - [`ros2`]: the recording in MCAP's ROS 2 profile (CDR with `ros2msg` schemas), for ROS 2
 //!   bag tools.
 //!
+//! The recorder needs the shared-memory ports (the default feature `recorder`); without it the
+//! crate reads, recovers and exports files only (the trainer reads recorded takes so).
+//!
 //! `isochronctl record` and `export` are thin wrappers around these, `isochronctl demo` records
 //! every run, and `isochronctl replay` reads a recording back through the controller. This
 //! crate links neither the controller nor tract.
@@ -26,13 +29,17 @@ pub mod durable;
 pub mod export;
 pub mod frames;
 pub mod reader;
+#[cfg(feature = "recorder")]
 pub mod recorder;
 pub mod recover;
 pub mod ros2;
+pub mod summary;
 
 pub use reader::Recording;
-pub use recorder::{Recorder, RecordingSummary, record};
+#[cfg(feature = "recorder")]
+pub use recorder::{Recorder, record};
 pub use recover::{Recovered, recover};
+pub use summary::{RecordingSummary, SeqStats};
 
 /// The MCAP topic of each service: its iceoryx2 service name.
 pub mod topic {

@@ -10,7 +10,7 @@ use anyhow::{Context, Result, bail};
 use ipc_types::service::{Spec, TopicVisitor};
 use ipc_types::{CommandRecord, Message, PdTarget, RobotState, RunManifest, SimCommand, Telemetry, TickRecord};
 
-use crate::recorder::RecordingSummary;
+use crate::summary::RecordingSummary;
 
 /// One message and when the recorder received it (Unix ns).
 #[derive(Debug, Clone)]

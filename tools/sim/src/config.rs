@@ -12,6 +12,8 @@ pub struct SimConfig {
     pub servo: ServoConfig,
     pub ipc: IpcConfig,
     pub rtde: RtdeConfig,
+    /// The simulated hand that guides the arm in freedrive (`SimCommandKind::HandTake`).
+    pub hand: crate::hand::HandConfig,
     /// Initial joint positions, rad (default: the home keyframe).
     pub initial_q: [f64; 6],
 }
@@ -116,6 +118,7 @@ impl Default for SimConfig {
             servo: ServoConfig::default(),
             ipc: IpcConfig::default(),
             rtde: RtdeConfig::default(),
+            hand: crate::hand::HandConfig::default(),
             initial_q: ur5e::HOME,
         }
     }
@@ -160,6 +163,7 @@ impl SimConfig {
         if !(p.rate_hz.is_finite() && (50.0..=20_000.0).contains(&p.rate_hz)) {
             bail!("physics.rate_hz must be within 50..20000 Hz, got {}", p.rate_hz);
         }
+        self.hand.validate().map_err(anyhow::Error::msg)?;
         let i = &self.ipc;
         if !(i.state_rate_hz > 0.0 && i.state_rate_hz <= p.rate_hz) {
             bail!("ipc.state_rate_hz must be positive and at most physics.rate_hz");

@@ -138,6 +138,19 @@ pub fn apply_command(sim: &mut Sim, c: &ipc_types::SimCommand) {
             warn!("protective stop at t = {:.2} s: holding until unlocked", sim.t);
             sim.hold();
         }
+        Ok(SimCommandKind::Freedrive) => {
+            let on = c.value[0] != 0.0;
+            info!("freedrive {} at t = {:.2} s", if on { "on" } else { "off: holding where the arm is" }, sim.t);
+            sim.set_freedrive(on);
+        }
+        Ok(SimCommandKind::HandTake) if !sim.freedrive => {
+            warn!("ignoring a hand take outside freedrive: the servo would hold the arm against the hand")
+        }
+        Ok(SimCommandKind::HandTake) => {
+            let duration = c.value[0].clamp(0.0, 3600.0);
+            info!("the simulated hand guides the arm for {duration:.1} s from t = {:.2} s", sim.t);
+            sim.start_hand_take(duration);
+        }
         Err(k) => warn!("ignoring unknown simulator command kind {k}"),
     }
 }
@@ -385,6 +398,9 @@ pub fn status_flags(sim: &Sim, holding: bool) -> u32 {
     }
     if sim.disturbance.protective_stop {
         f |= state_flags::PROTECTIVE_STOP | state_flags::CONTROL_CUT;
+    }
+    if sim.freedrive {
+        f |= state_flags::FREEDRIVE | state_flags::CONTROL_CUT;
     }
     if sim.at_limit {
         f |= state_flags::AT_LIMIT;

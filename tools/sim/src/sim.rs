@@ -11,6 +11,7 @@ use rand_distr::{Distribution, Normal};
 use ur5e::{DOF, JointVec, UR5E};
 
 use crate::config::{Integrator, SimConfig};
+use crate::hand::{FREEDRIVE_DAMPING, Hand};
 use crate::servo::Servo;
 
 /// Forces at the tool.
@@ -55,6 +56,11 @@ pub struct Sim {
     pub integrator: Integrator,
     /// A joint sat at its limit during the last step.
     pub at_limit: bool,
+    /// Freedrive: the servo off, gravity compensated, lightly damped ([`crate::hand`]); targets
+    /// are ignored.
+    pub freedrive: bool,
+    /// The simulated hand, which guides the tool during its takes.
+    pub hand: Hand,
     rng: StdRng,
 }
 
@@ -73,13 +79,15 @@ impl Sim {
             joint_limits: cfg.physics.joint_limits,
             integrator: cfg.physics.integrator,
             at_limit: false,
+            freedrive: false,
+            hand: Hand::new(cfg.hand.clone()),
             rng: StdRng::seed_from_u64(seed),
         }
     }
 
     /// Offers a target to the servo; ignored (false) during a control cut.
     pub fn offer_target(&mut self, q: JointVec, qd: JointVec) -> bool {
-        if self.disturbance.control_cut(self.t) || self.disturbance.protective_stop {
+        if self.disturbance.control_cut(self.t) || self.disturbance.protective_stop || self.freedrive {
             return false;
         }
         self.servo.set_target(q, qd);
@@ -89,6 +97,21 @@ impl Sim {
     /// Holds the current position (no target, or a stale controller).
     pub fn hold(&mut self) {
         self.servo.set_target(self.q, JointVec::zeros());
+    }
+
+    /// Enters or leaves freedrive. Leaving it, the servo holds where the arm is, at rest.
+    pub fn set_freedrive(&mut self, on: bool) {
+        if self.freedrive && !on {
+            self.hold();
+        }
+        self.freedrive = on;
+    }
+
+    /// The simulated hand grasps the tool where it is and guides it for `duration` s.
+    pub fn start_hand_take(&mut self, duration: f64) {
+        let pose = ur5e::tool_pose(&self.q);
+        let p = pose.translation.vector;
+        self.hand.start_take(self.t, duration, [p.x, p.y, p.z], pose.rotation);
     }
 
     fn resample_noise(&mut self) {
@@ -107,26 +130,50 @@ impl Sim {
         ur5e::dynamics::rnea_with(&UR5E, q, qd, &JointVec::zeros(), g)
     }
 
-    /// Joint torques of the tool force `f` (world frame).
-    fn external(&self, q: &JointVec, f: &Vector3<f64>) -> JointVec {
-        if f.norm_squared() > 0.0 {
-            ur5e::jacobian(q).fixed_view::<3, DOF>(0, 0).transpose() * f
-        } else {
-            JointVec::zeros()
+    /// Joint torques of the tool force `f` (world frame), and of the hand's wrench during a take.
+    fn external(&self, q: &JointVec, qd: &JointVec, f: &Vector3<f64>) -> JointVec {
+        let holds = self.hand.holds(self.t);
+        if f.norm_squared() == 0.0 && !holds {
+            return JointVec::zeros();
         }
+        let j = ur5e::jacobian(q);
+        let mut tau = j.fixed_view::<3, DOF>(0, 0).transpose() * f;
+        if holds {
+            let pose = ur5e::tool_pose(q);
+            let twist = j * qd;
+            let (force, torque) = self.hand.wrench(
+                self.t,
+                &pose.translation.vector,
+                &twist.fixed_rows::<3>(0).into(),
+                &pose.rotation,
+                &twist.fixed_rows::<3>(3).into(),
+            );
+            tau += j.fixed_view::<3, DOF>(0, 0).transpose() * force + j.fixed_view::<3, DOF>(3, 0).transpose() * torque;
+        }
+        tau
+    }
+
+    /// Freedrive's torques: gravity compensated, every joint lightly damped.
+    fn freedrive_torque(&self, q: &JointVec, qd: &JointVec) -> (JointVec, [bool; DOF]) {
+        let g = if self.gravity { ur5e::dynamics::gravity(q) } else { JointVec::zeros() };
+        (g - qd * FREEDRIVE_DAMPING, [true; DOF])
     }
 
     /// q̈ = (M + Δt·K̃)⁻¹ (τ − b), with K̃ the velocity gains treated implicitly (none for RK4).
     fn acceleration(&self, q: &JointVec, qd: &JointVec, f: &Vector3<f64>, implicit: bool) -> (JointVec, JointVec) {
-        let (tau, active) = self.servo.torque(q, qd);
+        let (tau, active) = if self.freedrive { self.freedrive_torque(q, qd) } else { self.servo.torque(q, qd) };
         let mut m = ur5e::mass_matrix(q);
         if implicit {
             for i in 0..DOF {
-                let kv = if active[i] { self.servo.kv[i] } else { 0.0 };
+                let kv = match (self.freedrive, active[i]) {
+                    (true, _) => FREEDRIVE_DAMPING,
+                    (false, true) => self.servo.kv[i],
+                    (false, false) => 0.0,
+                };
                 m[(i, i)] += self.dt * (kv + UR5E.joints[i].damping);
             }
         }
-        let rhs = tau + self.external(q, f) - self.bias(q, qd);
+        let rhs = tau + self.external(q, qd, f) - self.bias(q, qd);
         (m.cholesky().expect("the mass matrix is positive definite").solve(&rhs), tau)
     }
 
@@ -167,6 +214,7 @@ impl Sim {
                 }
             }
         }
+        self.hand.advance(self.t, dt);
         self.t += dt;
         self.servo.advance(dt);
     }

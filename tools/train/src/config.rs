@@ -32,6 +32,18 @@ pub struct DataConfig {
     /// ... or CSV files, relative to the config file.
     #[serde(default)]
     pub csv: Vec<PathBuf>,
+    /// ... or takes recorded on the robot: isochron MCAP recordings (`isochronctl teach`,
+    /// `record`), relative to the config file, one take each ([`crate::takes`]): the tool's
+    /// position and velocity resampled to `dt`.
+    #[serde(default)]
+    pub recordings: Vec<PathBuf>,
+    /// Takes: the rest before and after the motion is trimmed (tool speed at most this, m/s;
+    /// default 0.01).
+    pub trim_speed: Option<f64>,
+    /// Takes: split each into starts of this length (s), one every `start_every` s (default:
+    /// the length); without it each take is one trajectory.
+    pub start_length: Option<f64>,
+    pub start_every: Option<f64>,
     pub observables: Option<Vec<String>>,
     pub time_column: Option<String>,
     pub trajectory_column: Option<String>,
@@ -303,7 +315,7 @@ impl TrainConfig {
         let mut cfg: TrainConfig =
             toml::from_str(&text).with_context(|| format!("invalid config {}", path.display()))?;
         let base = path.parent().unwrap_or(Path::new("."));
-        for p in &mut cfg.data.csv {
+        for p in cfg.data.csv.iter_mut().chain(cfg.data.recordings.iter_mut()) {
             if p.is_relative() {
                 *p = base.join(&*p);
             }
@@ -320,8 +332,30 @@ impl TrainConfig {
         if m.hidden.is_empty() || m.hidden.contains(&0) {
             bail!("model.hidden must list positive layer widths");
         }
-        if self.data.system.is_none() == self.data.csv.is_empty() {
-            bail!("data: give exactly one of `system` or `csv`");
+        let d = &self.data;
+        let sources = [d.system.is_some(), !d.csv.is_empty(), !d.recordings.is_empty()];
+        if sources.iter().filter(|&&s| s).count() != 1 {
+            bail!("data: give exactly one of `system`, `csv` or `recordings`");
+        }
+        if !d.recordings.is_empty() {
+            if !d.dt.is_some_and(|dt| dt > 0.0 && dt.is_finite()) {
+                bail!("data.dt: recordings are resampled to it; give the model's Δt, e.g. dt = 0.05");
+            }
+            if d.observables.is_some() || d.time_column.is_some() || d.trajectory_column.is_some() {
+                bail!(
+                    "data: recordings give x, y, z, vx, vy, vz on the robot's clock; `observables`, `time_column` and `trajectory_column` are for CSV"
+                );
+            }
+            if !d.trim_speed.is_none_or(|v| v >= 0.0 && v.is_finite()) {
+                bail!("data.trim_speed must be a speed ≥ 0 m/s");
+            }
+            if !d.start_length.is_none_or(|v| v > 0.0 && v.is_finite())
+                || !d.start_every.is_none_or(|v| v > 0.0 && v.is_finite())
+            {
+                bail!("data.start_length and data.start_every must be positive durations, s");
+            }
+        } else if d.trim_speed.is_some() || d.start_length.is_some() || d.start_every.is_some() {
+            bail!("data: trim_speed, start_length and start_every apply to `recordings` only");
         }
         let t = &self.train;
         if !(0.0 < t.gamma && t.gamma < 1.0) {

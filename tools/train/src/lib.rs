@@ -3,7 +3,8 @@
 //! Learns the phase-amplitude encoder h and decoder ζ from demonstrations and exports them as
 //! standalone ONNX graphs with a model card (see the `isochron` crate for the runtime side).
 //!
-//! Pipeline: [`data`] / [`systems`] (demonstrations) → [`estimate`] (ω, λ range) →
+//! Pipeline: [`data`] / [`systems`] / [`takes`] (demonstrations: CSV, generated, recorded on
+//! the robot) → [`estimate`] (ω, λ range) →
 //! [`problem`] (split, normalise, fix ω and λ; [`anchor`]: the data's own phase) → [`net`]
 //! (plain f32 weights) + [`loss`] → [`fused`] (the step with hand-derived gradients, which
 //! [`train`] runs) → [`export`] + [`artifact`] (ONNX, model card, tract parity check).
@@ -30,6 +31,7 @@ pub mod problem;
 #[cfg(feature = "burn")]
 pub mod reference;
 pub mod systems;
+pub mod takes;
 pub mod train;
 pub mod verdict;
 

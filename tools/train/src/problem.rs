@@ -122,13 +122,23 @@ fn csv_options(d: &DataConfig, observables: Option<Vec<String>>) -> CsvOptions {
     }
 }
 
-/// The config's data: a generator run with its seed, or CSV files.
+/// The config's data: a generator run with its seed, CSV files, or recorded takes.
 pub fn load_data(cfg: &TrainConfig) -> Result<Dataset> {
     let d = &cfg.data;
     if let Some((system, p)) = d.generated() {
         return Ok(system.generate(p, d.seed.unwrap_or(cfg.seed)));
     }
-    let ds = load_csv(&d.csv, &csv_options(d, d.observables.clone())).context("cannot load the demonstrations")?;
+    let ds = if d.recordings.is_empty() {
+        load_csv(&d.csv, &csv_options(d, d.observables.clone())).context("cannot load the demonstrations")?
+    } else {
+        let opts = crate::takes::TakeOptions {
+            dt: d.dt.unwrap_or_default(),
+            trim_speed: d.trim_speed.unwrap_or(0.01),
+            start_length: d.start_length,
+            start_every: d.start_every.or(d.start_length).unwrap_or(1.0),
+        };
+        crate::takes::load_recordings(&d.recordings, &opts).context("cannot load the takes")?
+    };
     if ds.trajectories.len() < 2 {
         bail!("{}: need at least two trajectories (one to train on, one to hold out)", ds.origin);
     }

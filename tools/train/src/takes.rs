@@ -1,0 +1,160 @@
+//! Demonstrations taken on the robot: isochron recordings (`isochronctl teach`, `record`), one
+//! take per file. Each take's robot states become a trajectory of the tool's position and
+//! velocity (observables x, y, z, vx, vy, vz, world frame, m and m/s) on the robot's own clock
+//! (`sim_time`: the simulator's time, or a real UR's RTDE timestamp), resampled to Δt by
+//! linear interpolation, with the rest before and after the motion trimmed, and optionally split
+//! into starts: the transient losses need trajectories that begin all over the cycle.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+
+use crate::data::{Dataset, Trajectory};
+
+/// The observables of a take.
+pub const OBSERVABLES: [&str; 6] = ["x", "y", "z", "vx", "vy", "vz"];
+
+/// How takes become trajectories (`[data]` of the training config).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TakeOptions {
+    /// The Δt to resample to, s.
+    pub dt: f64,
+    /// The rest trimmed: samples before the tool first moves faster than this, and after it
+    /// last does, m/s.
+    pub trim_speed: f64,
+    /// Split each take into starts this long (s), one every `start_every` s; None: the whole
+    /// take is one trajectory.
+    pub start_length: Option<f64>,
+    pub start_every: f64,
+}
+
+/// One take: times (s) and rows of [`OBSERVABLES`], as recorded.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RawTake {
+    pub t: Vec<f64>,
+    pub rows: Vec<[f64; 6]>,
+}
+
+impl RawTake {
+    /// The robot states of an isochron recording, in order, repeats and reordering dropped.
+    pub fn from_recording(path: &std::path::Path) -> Result<Self> {
+        let rec = isochron_record::Recording::read(path)?;
+        let mut take = RawTake::default();
+        for s in rec.states() {
+            let s = &s.msg;
+            if take.t.last().is_some_and(|&last| s.sim_time <= last) {
+                continue;
+            }
+            take.t.push(s.sim_time);
+            take.rows.push([s.tool_pos[0], s.tool_pos[1], s.tool_pos[2], s.tool_vel[0], s.tool_vel[1], s.tool_vel[2]]);
+        }
+        if take.t.len() < 2 {
+            bail!("{}: fewer than two robot states", path.display());
+        }
+        Ok(take)
+    }
+
+    /// Trimmed of the rest before and after, resampled every `dt` from the first moving sample.
+    fn trimmed_and_resampled(&self, opts: &TakeOptions) -> Option<Vec<[f64; 6]>> {
+        let moving = |r: &[f64; 6]| (r[3] * r[3] + r[4] * r[4] + r[5] * r[5]).sqrt() > opts.trim_speed;
+        let first = self.rows.iter().position(moving)?;
+        let last = self.rows.iter().rposition(moving)?;
+        let (t0, t1) = (self.t[first], self.t[last]);
+        let n = ((t1 - t0) / opts.dt).floor() as usize + 1;
+        let mut out = Vec::with_capacity(n);
+        let mut k = first;
+        for i in 0..n {
+            let t = t0 + i as f64 * opts.dt;
+            while k + 1 < self.t.len() && self.t[k + 1] < t {
+                k += 1;
+            }
+            let (a, b) = (k, (k + 1).min(self.t.len() - 1));
+            let w = if b > a { ((t - self.t[a]) / (self.t[b] - self.t[a])).clamp(0.0, 1.0) } else { 0.0 };
+            out.push(std::array::from_fn(|c| self.rows[a][c] + w * (self.rows[b][c] - self.rows[a][c])));
+        }
+        Some(out)
+    }
+}
+
+/// The takes as one dataset: each take trimmed, resampled and split, in file order.
+pub fn dataset(takes: &[(String, RawTake)], opts: &TakeOptions) -> Result<Dataset> {
+    let mut trajectories = Vec::new();
+    for (name, take) in takes {
+        let rows = take
+            .trimmed_and_resampled(opts)
+            .with_context(|| format!("{name}: the tool never moves faster than {} m/s", opts.trim_speed))?;
+        let windows: Vec<&[[f64; 6]]> = match opts.start_length {
+            None => vec![&rows[..]],
+            Some(len) => {
+                let (len, every) =
+                    ((len / opts.dt).round() as usize, ((opts.start_every / opts.dt).round() as usize).max(1));
+                if rows.len() < len {
+                    bail!(
+                        "{name}: {:.1} s of motion, shorter than a start ({:.1} s)",
+                        rows.len() as f64 * opts.dt,
+                        len as f64 * opts.dt
+                    );
+                }
+                (0..=rows.len() - len).step_by(every).map(|s| &rows[s..s + len]).collect()
+            }
+        };
+        trajectories.extend(windows.into_iter().map(|w| Trajectory { data: w.iter().flatten().copied().collect() }));
+    }
+    Ok(Dataset {
+        observables: OBSERVABLES.iter().map(|s| s.to_string()).collect(),
+        dt: opts.dt,
+        trajectories,
+        origin: takes.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>().join(", "),
+    })
+}
+
+/// Reads the recordings at `paths` as takes ([`dataset`]).
+pub fn load_recordings(paths: &[PathBuf], opts: &TakeOptions) -> Result<Dataset> {
+    let takes =
+        paths.iter().map(|p| Ok((p.display().to_string(), RawTake::from_recording(p)?))).collect::<Result<Vec<_>>>()?;
+    dataset(&takes, opts)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A take at 500 Hz: 1 s at rest, then x = sin t for `moving` s, then 1 s at rest.
+    fn take(moving: f64) -> RawTake {
+        let mut t = RawTake::default();
+        for k in 0..((moving + 2.0) * 500.0) as usize {
+            let s = k as f64 / 500.0;
+            let m = (s - 1.0).clamp(0.0, moving);
+            let v = if (1.0..1.0 + moving).contains(&s) { m.cos() } else { 0.0 };
+            t.t.push(s);
+            t.rows.push([m.sin(), 0.0, 0.0, v, 0.0, 0.0]);
+        }
+        t
+    }
+
+    #[test]
+    fn a_take_is_trimmed_of_its_rest_resampled_and_split_into_starts() {
+        let opts = TakeOptions { dt: 0.05, trim_speed: 0.01, start_length: None, start_every: 1.0 };
+        let ds = dataset(&[("a".into(), take(10.0))], &opts).unwrap();
+        assert_eq!(ds.trajectories.len(), 1);
+        let rows: Vec<&[f64]> = ds.trajectories[0].data.chunks_exact(6).collect();
+        // The motion from its first sample, every 50 ms, interpolated between the 2 ms samples.
+        assert!((rows.len() as i64 - 200).abs() <= 1, "{}", rows.len());
+        for (i, r) in rows.iter().enumerate() {
+            let s = 1.002 + i as f64 * 0.05 - 1.0;
+            assert!((r[0] - s.sin()).abs() < 1e-5 && (r[3] - s.cos()).abs() < 1e-5, "{i}: {r:?}");
+        }
+        let split = TakeOptions { start_length: Some(4.0), start_every: 2.0, ..opts };
+        let ds = dataset(&[("a".into(), take(10.0)), ("b".into(), take(6.0))], &split).unwrap();
+        // 10 s: starts at 0, 2, 4, 6 s; 6 s: at 0 and 2 s.
+        assert_eq!(ds.trajectories.len(), 6);
+        assert!(ds.trajectories.iter().all(|t| t.len(6) == 80));
+        let short = TakeOptions { start_length: Some(8.0), ..split };
+        let err = dataset(&[("b".into(), take(6.0))], &short).unwrap_err().to_string();
+        assert!(err.contains("b: 6.0 s of motion, shorter than a start (8.0 s)"), "{err}");
+        let mut still = take(0.0);
+        still.rows.iter_mut().for_each(|r| r[3] = 0.001);
+        let err = dataset(&[("c".into(), still)], &opts).unwrap_err().to_string();
+        assert!(err.contains("never moves faster than 0.01 m/s"), "{err}");
+    }
+}
