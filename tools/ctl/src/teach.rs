@@ -130,8 +130,9 @@ pub fn run(a: &TeachArgs) -> Result<Vec<Take>> {
     let _freedrive = Freedrive { commands: &commands };
     if wait_state(&states, ROBOT_TIMEOUT, |s| s.flags & state_flags::FREEDRIVE != 0)?.is_none() {
         bail!(
-            "the robot did not report freedrive within {} s (ur5e-sim enters it on `sim/command`; a UR through \
-             isochron-rtde: `isochron-rtde teach`)",
+            "the robot did not report freedrive within {} s: ur5e-sim enters it on `sim/command`; the RTDE and \
+             ROS 2 bridges cannot put an arm in freedrive yet (on a UR: `isochron-rtde bridge --read-only`, which \
+             sends the robot nothing, the pendant's freedrive button, and `isochronctl record` for each take)",
             ROBOT_TIMEOUT.as_secs()
         );
     }
