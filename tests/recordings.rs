@@ -34,9 +34,9 @@ fn a_recorder_killed_at_any_moment_leaves_a_file_the_standard_readers_open() {
         let path = dir.path().join(format!("killed-{k:02}.mcap"));
         let mut recorder = ns.recorder(&path);
         let ready = unix_now_ns();
-        // 0.2 to 2.7 s after it is ready, at steps of the golden ratio: moments in every part
-        // of the recorder's one-second commit interval, before its first commit too.
-        let after = 0.2 + 2.5 * ((k as f64 * 0.618_033_988_75) % 1.0);
+        // 0.2 to 1.7 s after it is ready, at steps of the golden ratio: moments in every part
+        // of the recorder's one-second commit interval, before its first commit and after.
+        let after = 0.2 + 1.5 * ((k as f64 * 0.618_033_988_75) % 1.0);
         std::thread::sleep(Duration::from_secs_f64(after));
         let killed = unix_now_ns();
         recorder.0.kill().unwrap();

@@ -81,6 +81,12 @@ impl PeriodicReference {
         Some(Self { samples: pos[k0..k0 + len].to_vec(), dt, period })
     }
 
+    /// The same cycle kept at `period` s: a demonstration's shape at another tempo (the mean
+    /// of a person's takes, whose tempo drifts from one to the next).
+    pub fn retimed(&self, period: f64) -> Self {
+        Self { samples: self.samples.clone(), dt: self.dt * period / self.period, period }
+    }
+
     /// The reference at time t (linear interpolation, wrapped onto the period).
     pub fn at(&self, t: f64) -> [f64; 3] {
         let u = t.rem_euclid(self.period) / self.dt;

@@ -97,6 +97,9 @@ pub struct Demonstration {
     pub pos: Vec<[f64; 3]>,
     pub vel: Vec<[f64; 3]>,
     pub dt: f64,
+    /// The tempo to keep, s, where it is not this run's own: the mean period of a person's
+    /// takes, whose tempo drifts from one to the next. None: this run's.
+    pub period: Option<f64>,
 }
 
 /// One row of the acceptance: a figure, the model's and the baseline's, the rule and what to try
@@ -264,10 +267,16 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
     // A torus: the slowest frequency, whose period spans the whole pattern.
     let omega = card.omega.iter().copied().fold(f64::INFINITY, f64::min);
     let period = TAU / omega;
+    let retimed = |r: PeriodicReference, speed: f64| match demo.period {
+        Some(p) => r.retimed(p / speed),
+        None => r,
+    };
     let reference = PeriodicReference::from_demonstration(&demo.pos, demo.dt, period)
         .context("the demonstration needs two periods after its first")?;
+    let reference = retimed(reference, 1.0);
     let slow_ref = PeriodicReference::from_demonstration(&demo.pos, demo.dt / SLOW, period / SLOW)
         .context("the demonstration needs two periods after its first")?;
+    let slow_ref = retimed(slow_ref, SLOW);
     let k0 = (period / demo.dt).round() as usize;
     let demo_peak = run_metrics::peak_speed(&demo.vel, &(k0..demo.vel.len()).collect::<Vec<_>>());
     let obs = Observation::for_card(&card, cfg.tool.rod_axis)?;

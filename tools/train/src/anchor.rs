@@ -320,6 +320,7 @@ mod tests {
             dt,
             trajectories,
             origin: "test".into(),
+            tempo_period: None,
         }
     }
 

@@ -42,6 +42,7 @@ mod tests {
             dt,
             trajectories: vec![Trajectory { data }],
             origin: "test".into(),
+            tempo_period: None,
         };
         let d = fit_dmp(&ds, 0, omega, DmpParams::default()).unwrap();
         assert!(d.goal[0].abs() < 0.02 && d.goal[1].abs() < 0.02, "goal {:?}", d.goal);

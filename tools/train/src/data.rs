@@ -49,6 +49,10 @@ pub struct Dataset {
     pub trajectories: Vec<Trajectory>,
     /// Where the data came from (files or generator), for error messages.
     pub origin: String,
+    /// The tempo the runs demonstrate, s, where it is not each run's own: the mean period of a
+    /// person's takes ([`crate::takes`]), whose tempo drifts from one to the next. None: each
+    /// run shows its tempo itself.
+    pub tempo_period: Option<f64>,
 }
 
 /// How to read CSV demonstrations.
@@ -78,6 +82,7 @@ impl Dataset {
             dt: self.dt,
             trajectories: t.to_vec(),
             origin: format!("{} ({what})", self.origin),
+            tempo_period: self.tempo_period,
         };
         let (a, b) = self.trajectories.split_at(n_train);
         (part(a, "train"), part(b, "test"))
@@ -182,7 +187,13 @@ pub fn load_csv(paths: &[PathBuf], opts: &CsvOptions) -> Result<Dataset, DataErr
         trajectories.extend(trajs);
     }
     let origin = paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ");
-    Ok(Dataset { observables: observables.unwrap_or_default(), dt: dt.unwrap_or(0.0), trajectories, origin })
+    Ok(Dataset {
+        observables: observables.unwrap_or_default(),
+        dt: dt.unwrap_or(0.0),
+        trajectories,
+        origin,
+        tempo_period: None,
+    })
 }
 
 type FileContents = (Vec<String>, Option<f64>, Vec<Trajectory>);
@@ -294,6 +305,7 @@ mod tests {
                 Trajectory { data: vec![0.5, -1.0, 0.25, 1e-3] },
             ],
             origin: "mem".into(),
+            tempo_period: None,
         };
         let p = dir.path().join("d.csv");
         ds.write_csv(&p).unwrap();
@@ -330,6 +342,7 @@ mod tests {
             dt: 0.1,
             trajectories: vec![Trajectory { data: vec![0.0; 10] }],
             origin: "demo.csv".into(),
+            tempo_period: None,
         };
         let err = ds.check_horizon(20).unwrap_err().to_string();
         assert!(err.contains("demo.csv") && err.contains("10 samples"), "{err}");

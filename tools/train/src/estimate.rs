@@ -202,6 +202,7 @@ mod tests {
             dt,
             trajectories: vec![Trajectory { data }],
             origin: "t".into(),
+            tempo_period: None,
         }
     }
 

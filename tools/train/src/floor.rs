@@ -96,6 +96,7 @@ mod tests {
             dt,
             trajectories: runs.iter().map(|r| crate::data::Trajectory { data: r.clone() }).collect(),
             origin: "test".into(),
+            tempo_period: None,
         };
         let f = floor(&data, &refs, (&[0.0; 4], &[1.0, 1.0, omega, omega]), 2, 300).unwrap();
         let e: Vec<f64> = f.start_phase.iter().map(|e| e.unwrap()).collect();

@@ -47,10 +47,15 @@ impl Problem {
         let phases = cfg.model.phases;
         let est = estimate(&train, phases);
 
-        let (omega, omega_source) = match &cfg.estimation.omega {
-            Some(w) => (w.clone(), "config"),
-            None if est.hz.len() == phases => (est.hz.iter().map(|f| std::f64::consts::TAU * f).collect(), "estimated"),
-            None => bail!(
+        let (omega, omega_source) = match (&cfg.estimation.omega, data.tempo_period) {
+            (Some(w), _) => (w.clone(), "config"),
+            // A person's takes: their mean period over each whole take, not the spectrum of the
+            // starts cut from them (15 s starts read three takes 1.4 % fast).
+            (None, Some(p)) if phases == 1 => (vec![std::f64::consts::TAU / p], "the takes' mean period"),
+            (None, _) if est.hz.len() == phases => {
+                (est.hz.iter().map(|f| std::f64::consts::TAU * f).collect(), "estimated")
+            }
+            (None, _) => bail!(
                 "could not estimate {phases} characteristic frequencies by autocorrelation from {} \
                  (found {:?} Hz; trajectories may be shorter than a period): set estimation.omega",
                 train.origin,

@@ -68,7 +68,13 @@ impl System {
                 Trajectory { data }
             })
             .collect();
-        Dataset { observables: self.observables(), dt: p.dt, trajectories, origin: format!("{self:?}") }
+        Dataset {
+            observables: self.observables(),
+            dt: p.dt,
+            trajectories,
+            origin: format!("{self:?}"),
+            tempo_period: None,
+        }
     }
 }
 

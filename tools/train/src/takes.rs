@@ -76,13 +76,18 @@ impl RawTake {
     }
 }
 
-/// The takes as one dataset: each take trimmed, resampled and split, in file order.
+/// The takes as one dataset: each take trimmed, resampled and split, in file order; its tempo
+/// the takes' mean period (from the upward crossings of x over each whole take).
 pub fn dataset(takes: &[(String, RawTake)], opts: &TakeOptions) -> Result<Dataset> {
     let mut trajectories = Vec::new();
+    let mut periods = Vec::new();
     for (name, take) in takes {
         let rows = take
             .trimmed_and_resampled(opts)
             .with_context(|| format!("{name}: the tool never moves faster than {} m/s", opts.trim_speed))?;
+        let t: Vec<f64> = (0..rows.len()).map(|k| k as f64 * opts.dt).collect();
+        let x: Vec<f64> = rows.iter().map(|r| r[0]).collect();
+        periods.extend(isochron_model::run_metrics::realised_period(&t, &x));
         let windows: Vec<&[[f64; 6]]> = match opts.start_length {
             None => vec![&rows[..]],
             Some(len) => {
@@ -105,6 +110,7 @@ pub fn dataset(takes: &[(String, RawTake)], opts: &TakeOptions) -> Result<Datase
         dt: opts.dt,
         trajectories,
         origin: takes.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>().join(", "),
+        tempo_period: (!periods.is_empty()).then(|| periods.iter().sum::<f64>() / periods.len() as f64),
     })
 }
 
@@ -141,7 +147,7 @@ mod tests {
         // The motion from its first sample, every 50 ms, interpolated between the 2 ms samples.
         assert!((rows.len() as i64 - 200).abs() <= 1, "{}", rows.len());
         for (i, r) in rows.iter().enumerate() {
-            let s = 1.002 + i as f64 * 0.05 - 1.0;
+            let s = i as f64 * 0.05;
             assert!((r[0] - s.sin()).abs() < 1e-5 && (r[3] - s.cos()).abs() < 1e-5, "{i}: {r:?}");
         }
         let split = TakeOptions { start_length: Some(4.0), start_every: 2.0, ..opts };

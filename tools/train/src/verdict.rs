@@ -379,7 +379,8 @@ pub fn data_floor(
 }
 
 /// The closed-loop acceptance of the model in `model_dir`, trained on `ds`: its first run is the
-/// demonstration it is scored against and the one the DMP baseline is fitted to.
+/// demonstration it is scored against and the one the DMP baseline is fitted to, at the tempo
+/// the data demonstrate (a person's takes: their mean, [`crate::data::Dataset::tempo_period`]).
 pub fn closed_loop(
     model_dir: &std::path::Path,
     ds: &crate::data::Dataset,
@@ -410,7 +411,7 @@ pub fn closed_loop(
         // The baseline at the data's own frequency, not the card's (which is under test).
         let omega = crate::floor::data_omega(ds)?;
         let dmp = crate::baseline::fit_dmp(ds, 0, omega, isochron_model::dmp::DmpParams::default())?;
-        let demo = isochron_accept::acceptance::Demonstration { pos, vel, dt: ds.dt };
+        let demo = isochron_accept::acceptance::Demonstration { pos, vel, dt: ds.dt, period: ds.tempo_period };
         Ok(ClosedLoop::Ran(isochron_accept::acceptance::accept(model_dir, daemon, &demo, &dmp)?))
     };
     run().unwrap_or_else(|e| ClosedLoop::Failed(format!("{e:#}")))

@@ -209,6 +209,25 @@ fn ready_status(cfg: &DaemonConfig, card: &isochron_model::ModelCard) -> String 
     }
 }
 
+/// The loop's CPU is the loop's alone: claimed on the host against other controllers (held
+/// while the claim lives), and this thread and those it starts keep off it and off the other
+/// loops' CPUs.
+fn claim_loop_cpu(cli: &Cli, cfg: &mut DaemonConfig) -> Result<Option<ipc_types::realtime::CpuClaim>> {
+    let holder = format!("isochrond (namespace '{}', pid {})", ipc_types::service::namespace(), std::process::id());
+    let cpu_claim = cfg.realtime.claim(&holder).map_err(|e| anyhow::anyhow!("{}: {e}", cli.config.display()))?;
+    match &cpu_claim {
+        Some(c) => match &c.warning {
+            Some(warning) => warn!("loop CPU {}: {warning}", c.cpu),
+            None => info!("loop CPU {}: claimed for this controller", c.cpu),
+        },
+        None => info!("loop CPU: any (`[realtime] cpu` unset)"),
+    }
+    if let Some(refused) = cfg.realtime.keep_other_threads_off(&ipc_types::realtime::claimed_cpus()) {
+        warn!("real time: not permitted, continuing without: {refused}");
+    }
+    Ok(cpu_claim)
+}
+
 fn run(cli: Cli) -> Result<()> {
     let started = std::time::Instant::now();
     let mut cfg = load_config(&cli)?;
@@ -228,20 +247,7 @@ fn run(cli: Cli) -> Result<()> {
     let (update_tx, update_rx) = crossbeam_channel::bounded(16);
     let (event_tx, event_rx) = crossbeam_channel::bounded(64);
     let params = cfg.initial_params();
-    // The loop's CPU is the loop's alone: claimed on the host against other controllers, and
-    // this thread and those it starts keep off it and off the other loops' CPUs.
-    let holder = format!("isochrond (namespace '{}', pid {})", ipc_types::service::namespace(), std::process::id());
-    let cpu_claim = cfg.realtime.claim(&holder).map_err(|e| anyhow::anyhow!("{}: {e}", cli.config.display()))?;
-    match &cpu_claim {
-        Some(c) => match &c.warning {
-            Some(warning) => warn!("loop CPU {}: {warning}", c.cpu),
-            None => info!("loop CPU {}: claimed for this controller", c.cpu),
-        },
-        None => info!("loop CPU: any (`[realtime] cpu` unset)"),
-    }
-    if let Some(refused) = cfg.realtime.keep_other_threads_off(&ipc_types::realtime::claimed_cpus()) {
-        warn!("real time: not permitted, continuing without: {refused}");
-    }
+    let _cpu_claim = claim_loop_cpu(&cli, &mut cfg)?;
     // The command service first: it is this controller's claim on the robot, so a second
     // controller stops here, before anything of it reaches the robot.
     let side = io::Side::start(io::SideArgs {
