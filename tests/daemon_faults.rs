@@ -331,6 +331,32 @@ fn a_cpu_held_by_another_controllers_loop_is_refused_naming_its_holder() {
         assert!(err.contains(&holder), "names {holder}: {err}");
     }
     assert!(first.0.try_wait().unwrap().is_none(), "the first runs on");
+    if line.contains("claimed for this controller") {
+        // The cell's simulator keeps off the loop's CPU (where some CPU is free of loops).
+        let sim = a.spawn("ur5e-sim", &["--mode", "lockstep"]);
+        let allowed = || -> Option<Vec<usize>> {
+            let status = std::fs::read_to_string(format!("/proc/{}/status", sim.0.id())).ok()?;
+            let list = status.lines().find_map(|l| l.strip_prefix("Cpus_allowed_list:"))?.trim().to_string();
+            Some(
+                list.split(',')
+                    .flat_map(|r| {
+                        let (a, b) = r.split_once('-').unwrap_or((r, r));
+                        a.parse::<usize>().unwrap()..=b.parse::<usize>().unwrap()
+                    })
+                    .collect(),
+            )
+        };
+        let online = std::thread::available_parallelism().unwrap().get();
+        let kept_off = common::wait_for(
+            || {
+                let cpus = allowed()?;
+                let all_claimed = ipc_types::realtime::claimed_cpus().len() >= online;
+                (!cpus.contains(&cpu) || all_claimed).then_some(cpus)
+            },
+            Duration::from_secs(5),
+        );
+        assert!(kept_off.is_some(), "the simulator still may run on loop CPU {cpu}: {:?}", allowed());
+    }
 }
 
 #[test]

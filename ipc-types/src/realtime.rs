@@ -327,6 +327,31 @@ pub fn claimed_cpus() -> Vec<usize> {
     claimed_cpus_in(Path::new(CLAIM_DIR))
 }
 
+/// Keeps the calling thread (and the threads it starts afterwards) off every CPU a
+/// controller's loop holds on this host ([`claimed_cpus`]): its affinity is every online CPU but
+/// those, or every online CPU where the loops hold them all. For a cell's other processes (the
+/// simulator), which call it now and then, since loops come and go. Returns the CPUs it may
+/// run on, or why it could not set them.
+pub fn keep_off_loop_cpus() -> Result<Vec<usize>, String> {
+    let loops = claimed_cpus();
+    let mut cpus: Vec<usize> = (0..online_cpus()).filter(|c| !loops.contains(c)).collect();
+    if cpus.is_empty() {
+        cpus = (0..online_cpus()).collect();
+    }
+    // SAFETY: sched_setaffinity on the calling thread with a zeroed, correctly sized cpu_set_t
+    // holding online CPUs below CPU_SETSIZE.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for &c in cpus.iter().filter(|&&c| c < libc::CPU_SETSIZE as usize) {
+            libc::CPU_SET(c, &mut set);
+        }
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+            return Err(format!("setting this thread's CPUs to {cpus:?} ({})", std::io::Error::last_os_error()));
+        }
+    }
+    Ok(cpus)
+}
+
 /// [`claimed_cpus`] with the claims in `dir`.
 pub fn claimed_cpus_in(dir: &Path) -> Vec<usize> {
     (0..online_cpus())

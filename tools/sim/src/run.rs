@@ -198,8 +198,44 @@ struct Process<'a> {
     latency: IpcLatency,
     seq: u64,
     target_seq: u64,
+    /// Off the controllers' loop CPUs, checked now and then.
+    off_loops: OffLoopCpus,
     /// Last: the ports above close before their node does.
     node: Node,
+}
+
+/// Keeps the simulator off the CPUs that controllers' loops hold on this host
+/// ([`ipc_types::realtime::keep_off_loop_cpus`]), checked once a second since loops come and
+/// go; logs each change.
+struct OffLoopCpus {
+    checked: std::time::Instant,
+    cpus: Vec<usize>,
+}
+
+impl OffLoopCpus {
+    fn new() -> Self {
+        let mut off = Self { checked: std::time::Instant::now(), cpus: Vec::new() };
+        off.check();
+        off
+    }
+
+    fn check(&mut self) {
+        self.checked = std::time::Instant::now();
+        match ipc_types::realtime::keep_off_loop_cpus() {
+            Ok(cpus) if cpus != self.cpus => {
+                info!("running on CPUs {cpus:?}, off the controllers' loops");
+                self.cpus = cpus;
+            }
+            Ok(_) => {}
+            Err(e) => warn!("cannot keep off the controllers' loop CPUs: {e}"),
+        }
+    }
+
+    fn now_and_then(&mut self) {
+        if self.checked.elapsed() >= Duration::from_secs(1) {
+            self.check();
+        }
+    }
 }
 
 impl Process<'_> {
@@ -235,6 +271,7 @@ impl Process<'_> {
     /// Applies pending commands; true when one asked for shutdown. A malformed one is
     /// counted and ignored, a malformed shutdown too.
     fn handle_commands(&mut self) -> Result<bool> {
+        self.off_loops.now_and_then();
         let mut shutdown = false;
         while let Some(c) = self.commands.receive()? {
             if !command_ok(&c) {
@@ -370,6 +407,7 @@ pub fn run(cfg: &SimConfig, seed: u64, stop: Arc<AtomicBool>, recorder: Option<R
         sim: Sim::new(cfg, seed),
         summary: Summary::default(),
         latency: IpcLatency::new(),
+        off_loops: OffLoopCpus::new(),
         seq: 0,
         target_seq: 0,
     };
