@@ -239,6 +239,9 @@ mod tests {
         let mut cfg = SimConfig::default();
         // Off the path: the first take must pick the arm up where it rests.
         cfg.initial_q = [0.1, -1.7, 1.6, -1.5, -1.57, 0.0];
+        // Interpolating between targets, the servo must not blend from the target it had before
+        // freedrive when freedrive ends (below).
+        cfg.servo.interpolate = true;
         let mut sim = Sim::new(&cfg, 0);
         sim.set_freedrive(true);
         let start = tool(&sim).0;
@@ -281,5 +284,22 @@ mod tests {
             assert!((period / 5.0 - 1.0).abs() < 0.06, "take {take}: period {period}");
             assert!(speed < 0.005, "take {take}: the arm still moves at {speed} m/s");
         }
+        // Freedrive off: the servo holds where the hand left the arm, not where the arm was
+        // before; it sags under gravity as a servo started there at rest does.
+        let left = tool(&sim).0;
+        let mut fresh = Sim::new(&SimConfig { initial_q: sim.q.into(), ..cfg.clone() }, 0);
+        sim.set_freedrive(false);
+        let (mut moved, mut sag) = (0.0f64, 0.0f64);
+        for _ in 0..500 {
+            sim.step();
+            fresh.step();
+            moved = moved.max(tool(&sim).0.distance(left));
+            sag = sag.max(tool(&fresh).0.distance(left));
+        }
+        let (_, speed) = tool(&sim);
+        assert!(
+            moved < sag + 1e-3 && speed < 1e-3,
+            "moved up to {moved} m after freedrive; a servo started there sags {sag} m"
+        );
     }
 }

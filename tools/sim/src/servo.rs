@@ -51,6 +51,12 @@ impl Servo {
         self.since = 0.0;
     }
 
+    /// Rests at `q`: the reference `q` at once, with no interpolation from an older target (the
+    /// end of freedrive, where the arm was moved by hand far from any target).
+    pub fn rest_at(&mut self, q: JointVec) {
+        (self.from, self.to, self.to_vel, self.since) = (q, q, JointVec::zeros(), self.span);
+    }
+
     pub fn advance(&mut self, dt: f64) {
         self.since += dt;
     }

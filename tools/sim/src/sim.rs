@@ -102,7 +102,7 @@ impl Sim {
     /// Enters or leaves freedrive. Leaving it, the servo holds where the arm is, at rest.
     pub fn set_freedrive(&mut self, on: bool) {
         if self.freedrive && !on {
-            self.hold();
+            self.servo.rest_at(self.q);
         }
         self.freedrive = on;
     }
