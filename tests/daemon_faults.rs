@@ -409,3 +409,55 @@ fn bad_numbers_on_the_command_line_are_usage_errors_not_panics() {
     let (code, text) = ns.ctl(&["slow", "--factor", "-1"], "0.2");
     assert_eq!(code, 3, "{text}");
 }
+
+/// The simulator stopped (SIGSTOP) for a second, four times at staggered moments, as the soak's
+/// `SimulatorPause`: when it continues, the last target waiting for it was sent before the stop,
+/// for where the arm was then; it is not followed (counted as too old), and the arm rejoins the
+/// motion no faster than it ran (following it once sent the tool at 1.34× in a soak).
+#[test]
+fn a_stopped_simulator_follows_no_target_sent_before_its_stop() {
+    let ns = common::Namespace::new("sim-stop");
+    let mut sim = common::Child(
+        ns.command("ur5e-sim").args(["--mode", "realtime"]).stdout(std::process::Stdio::piped()).spawn().unwrap(),
+    );
+    let _daemon = ns.spawn_daemon(&["--mode", "realtime", "--start"]);
+    let node = ns.node("sim-stop-test");
+    let states = node.robot_state().unwrap().recording_receiver().unwrap();
+    let speed = |s: &ipc_types::RobotState| s.tool_vel.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let peak_over = |d: Duration| {
+        let end = std::time::Instant::now() + d;
+        let mut peak = 0.0f64;
+        while std::time::Instant::now() < end {
+            while let Some(s) = states.receive().unwrap() {
+                peak = peak.max(speed(&s));
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        peak
+    };
+    // Up and past the start-up calibration (one period), then one period of running motion.
+    peak_over(Duration::from_secs(9));
+    let running = peak_over(Duration::from_secs(5));
+    assert!(running > 0.1, "the motion runs: {running} m/s");
+    for k in 0..4 {
+        std::thread::sleep(Duration::from_millis(370 * k));
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(sim.0.id() as i32, libc::SIGSTOP) };
+        std::thread::sleep(Duration::from_secs(1));
+        // SAFETY: as above.
+        unsafe { libc::kill(sim.0.id() as i32, libc::SIGCONT) };
+        let after = peak_over(Duration::from_secs(5));
+        assert!(after <= 1.2 * running, "pause {k}: the tool moved at {after} m/s after it, {running} before");
+    }
+    // SAFETY: as above; SIGTERM is its clean shutdown, which prints its summary.
+    unsafe { libc::kill(sim.0.id() as i32, libc::SIGTERM) };
+    let mut out = String::new();
+    std::io::Read::read_to_string(sim.0.stdout.as_mut().unwrap(), &mut out).unwrap();
+    let stale: u64 = out
+        .split("rejected, ")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no count of old targets in: {out}"));
+    assert!(stale >= 4, "one old target after each stop at least: {out}");
+}

@@ -176,6 +176,7 @@ fn run(cfg: &DaemonConfig, policy: Box<dyn Policy>, obs: Observation, s: &Scenar
         stop: None,
         hold: Some((0.0, START_AT_S)),
         gap: None,
+        freeze: None,
         params: TickParams { speed: s.speed, scale: 1.0, feedback: cfg.feedback.enabled },
         seed: s.seed,
     };

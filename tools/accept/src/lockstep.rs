@@ -34,6 +34,10 @@ pub struct Conditions {
     /// stalled) while the robot runs on: without targets its servo holds where it is after
     /// the simulator's target timeout, as `ur5e-sim` and the RTDE bridge do.
     pub gap: Option<(f64, f64)>,
+    /// The robot stopped (SIGSTOP of `ur5e-sim`) at `at` s for `seconds` s of the controller's
+    /// clock: the physics frozen mid-motion, no state meanwhile; it then continues from where
+    /// it froze, moving, and holds there at once (its target timed out while it was stopped).
+    pub freeze: Option<(f64, f64)>,
     pub params: TickParams,
     pub seed: u64,
 }
@@ -139,7 +143,7 @@ pub fn run_controller(controller: Controller, q0: JointVec, c: &Conditions, samp
     let mut trace = Trace::default();
     let mut desired = [f64::NAN; 3];
     let mut phase = 0.0;
-    let (mut faults, mut refused, mut gap_held) = (0, false, false);
+    let (mut faults, mut refused, mut gap_held, mut frozen) = (0, false, false, false);
     for step in 0..steps {
         if step % substeps == 0 {
             if let Some((a, b)) = c.stop {
@@ -167,6 +171,14 @@ pub fn run_controller(controller: Controller, q0: JointVec, c: &Conditions, samp
             }
             let flags = ur5e_sim::run::status_flags(&sim, false);
             let state = ur5e_sim::run::state_message(&sim, (step / substeps) as u64 + 1, flags, 0);
+            if let Some((at, seconds)) = c.freeze {
+                if sim.t >= at && !std::mem::replace(&mut frozen, true) {
+                    for _ in 0..(seconds / CONTROL_PERIOD).round() as usize {
+                        tick.tick(None, 0.0, CONTROL_PERIOD);
+                    }
+                    sim.hold();
+                }
+            }
             let in_gap = c.gap.is_some_and(|(a, b)| sim.t >= a && sim.t < b);
             let out = tick.tick((!in_gap).then_some(&state), 0.0, CONTROL_PERIOD);
             if let Some((a, _)) = c.gap {

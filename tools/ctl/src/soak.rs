@@ -8,7 +8,9 @@
 //! controller must be back to no fault and running before the next, with no joint faster than
 //! its bound and the tool no faster than a quarter over its fastest in the start-up run; over the whole run no tick may be lost, the daemon must never exit, its memory
 //! and open files must not grow, and it must stop cleanly. A calm tail (`--calm`) ends the run
-//! without faults, and the robot's period over it must be the model's within 0.1 %.
+//! without faults, and the robot's period over it must be the model's within 0.1 %. With
+//! `--cells N`, N such robots run on the host at once, each in its own namespace under its own
+//! faults, as a workcell runs several arms from one PC.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -46,6 +48,11 @@ pub struct SoakArgs {
     /// Do not record the run to `soak.mcap` (0.6 MB per second of run).
     #[arg(long)]
     pub no_record: bool,
+    /// Robots on this host at once, each a simulator and a controller in a namespace of its
+    /// own under its own cycle of faults (cell k: seed + k, logs in OUT/cell-k); the soak
+    /// passes when every cell does.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=8))]
+    pub cells: u32,
 }
 
 /// The shortest `--every`, s: a calibration takes about 6 s, and its fault must be recovered
@@ -386,7 +393,6 @@ fn order(rounds: usize, seed: u64) -> Vec<Fault> {
 }
 
 pub fn run(a: &SoakArgs) -> Result<bool> {
-    use rand::{Rng, SeedableRng};
     // A calibration holds the feedback off for about 6 s (1 s to settle, one 5 s period).
     let config = isochron_runtime::config::DaemonConfig::load(std::path::Path::new("config/isochrond.toml"))
         .context("the soak runs isochrond on config/isochrond.toml: run it from the repository root")?;
@@ -394,28 +400,71 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
     // The decoded motion runs one cycle (2π/s′ of latent phase) per cycle.period()/ω s.
     let model_period_s = card.cycle().period() / card.omega[0];
     check_calm(a, model_period_s)?;
-    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
-    let env = Env { namespace: format!("isochron-soak-{}", std::process::id()), ros_domain: None };
+    let _hog = a.hog.then(|| ipc_types::realtime::CpuHog::start(2));
+    if a.cells == 1 {
+        return run_cell(a, &a.out, a.seed, 0, &config, model_period_s);
+    }
+    // One thread per cell: each opens its own shared-memory ports (they belong to their thread).
+    let results: Vec<Result<bool>> = std::thread::scope(|scope| {
+        let cells: Vec<_> = (0..a.cells)
+            .map(|k| {
+                let (out, config) = (a.out.join(format!("cell-{k}")), &config);
+                scope.spawn(move || run_cell(a, &out, a.seed + u64::from(k), k, config, model_period_s))
+            })
+            .collect();
+        cells
+            .into_iter()
+            .map(|c| c.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a cell's thread panicked"))))
+            .collect()
+    });
+    let mut passed = true;
+    for (k, r) in results.into_iter().enumerate() {
+        match r {
+            Ok(p) => {
+                println!("cell {k}: {}", if p { "passed" } else { "FAILED" });
+                passed &= p;
+            }
+            Err(e) => {
+                println!("cell {k}: error: {e:#}");
+                passed = false;
+            }
+        }
+    }
+    Ok(passed)
+}
+
+/// One cell's soak: its simulator, controller and recorder in namespace `isochron-soak-PID-k`,
+/// their logs in `out`, its faults drawn from `seed`.
+fn run_cell(
+    a: &SoakArgs,
+    out: &std::path::Path,
+    seed: u64,
+    k: u32,
+    config: &isochron_runtime::config::DaemonConfig,
+    model_period_s: f64,
+) -> Result<bool> {
+    use rand::{Rng, SeedableRng};
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let env = Env { namespace: format!("isochron-soak-{}-{k}", std::process::id()), ros_domain: None };
     let node = Node::in_namespace(&env.namespace, &format!("isochron-soak-{}", std::process::id()))?;
     let ticks = node.ticks()?.subscriber()?;
     let states = node.robot_state()?.recording_receiver()?;
-    let _hog = a.hog.then(|| ipc_types::realtime::CpuHog::start(2));
     // The recorder first, so that the recording holds the daemon's whole run (replayable).
-    let recording = (!a.no_record).then(|| a.out.join("soak.mcap"));
+    let recording = (!a.no_record).then(|| out.join("soak.mcap"));
     let recorder = match &recording {
         Some(path) => {
             let args = ["record".to_string(), "--out".into(), path.display().to_string()];
-            let r = spawn("isochronctl", &args, &a.out.join("record.log"), &env)?;
+            let r = spawn("isochronctl", &args, &out.join("record.log"), &env)?;
             std::thread::sleep(Duration::from_millis(500));
             Some(r)
         }
         None => None,
     };
-    let sim = Cell::start_sim(&a.out, 0, &env)?;
-    let daemon = spawn("isochrond", &["--start".into()], &a.out.join("isochrond.log"), &env)?;
+    let sim = Cell::start_sim(out, 0, &env)?;
+    let daemon = spawn("isochrond", &["--start".into()], &out.join("isochrond.log"), &env)?;
     let client = Client::in_namespace(&env.namespace)?;
     let mut cell = Cell {
-        out: a.out.clone(),
+        out: out.to_path_buf(),
         env,
         sim,
         daemon,
@@ -447,7 +496,7 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
     // Up, past the start-up calibration (1 s, until on the cycle, one period).
     let up = Instant::now() + Duration::from_secs(30);
     if cell.recovery(up)?.is_none() {
-        bail!("isochrond did not run without a fault within 30 s; see {}", a.out.join("isochrond.log").display());
+        bail!("isochrond did not run without a fault within 30 s; see {}", out.join("isochrond.log").display());
     }
     cell.drain_ticks()?;
     cell.report.running_tool_speed = cell.peak.0;
@@ -455,9 +504,9 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
     cell.report.fds_start = fds(cell.daemon.child.id());
     let faulty_s = a.duration - a.calm;
     let rounds = ((faulty_s - cell.started.elapsed().as_secs_f64()) / a.every).floor().max(0.0) as usize;
-    let mut rng = rand::rngs::StdRng::seed_from_u64(a.seed);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let mut sims = 0;
-    for fault in order(rounds, a.seed) {
+    for fault in order(rounds, seed) {
         let round_end = Instant::now() + Duration::from_secs_f64(a.every);
         cell.wait(rng.random_range(0.0..LATEST_START_S))?;
         let at_s = cell.started.elapsed().as_secs_f64();
@@ -542,6 +591,7 @@ fn finish(mut cell: Cell, a: &SoakArgs) -> Result<bool> {
             cell.report.recording_bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
         }
     }
+    let path = cell.out.join("soak.json");
     let r = &mut cell.report;
     if !r.clean_exit {
         r.failures.push("isochrond did not exit 0 on SIGTERM".into());
@@ -561,8 +611,9 @@ fn finish(mut cell: Cell, a: &SoakArgs) -> Result<bool> {
     }
     let worst = r.rounds.iter().filter_map(|x| x.recovered_after_s).fold(0.0, f64::max);
     println!(
-        "soak: {:.0} s{}, {} faults ({} recovered, the slowest in {worst:.1} s; fastest joint after one {:.2} rad/s, \
+        "soak {}: {:.0} s{}, {} faults ({} recovered, the slowest in {worst:.1} s; fastest joint after one {:.2} rad/s, \
          fastest tool {:.3} m/s against {:.3} before any), {} ticks seen, {} lost, {} overruns, isochrond {} → {} kB and {} → {} open files, {}",
+        cell.env.namespace,
         cell.started.elapsed().as_secs_f64(),
         if a.hog { " under a 2-thread hog" } else { "" },
         r.rounds.len(),
@@ -600,7 +651,6 @@ fn finish(mut cell: Cell, a: &SoakArgs) -> Result<bool> {
     for f in &r.failures {
         println!("  FAIL {f}");
     }
-    let path = a.out.join("soak.json");
     std::fs::write(&path, serde_json::to_string_pretty(&r)?)
         .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(r.failures.is_empty())

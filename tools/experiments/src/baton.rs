@@ -411,6 +411,7 @@ fn follow(b: &Budget, head_dir: &Path, pose_dir: &Path, figures: &Path) -> Resul
             stop: None,
             hold: None,
             gap: None,
+            freeze: None,
             params: TickParams { speed: 1.0, scale: 1.0, feedback },
             seed: 3,
         };
@@ -552,6 +553,7 @@ fn follow_tempo(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
             stop: None,
             hold: None,
             gap: None,
+            freeze: None,
             params: TickParams { speed: 1.0, scale: 1.0, feedback },
             seed: 3,
         };

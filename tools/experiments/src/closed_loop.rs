@@ -104,6 +104,7 @@ mod tests {
             stop,
             hold,
             gap: None,
+            freeze: None,
             params: TickParams::default(),
             seed: 7,
         };
@@ -180,6 +181,7 @@ mod tests {
                 stop: None,
                 hold: None,
                 gap: Some((from, until)),
+                freeze: None,
                 params: TickParams::default(),
                 seed: 7,
             };
@@ -198,6 +200,47 @@ mod tests {
             let checks = [
                 ((0.5..=1.2).contains(&recovery), format!("{at}: resumed at {recovery}× the demonstration's peak")),
                 (off < 0.025, format!("{at}: {:.1} mm off the figure-eight after the gap", off * 1e3)),
+                (period_error.abs() < 0.0002, format!("{at}: period {period} s")),
+            ];
+            failed.extend(checks.into_iter().filter(|(ok, _)| !ok).map(|(_, why)| why));
+        }
+        assert!(failed.is_empty(), "{}", failed.join("\n"));
+    }
+
+    /// The simulator stopped (SIGSTOP) for 1 s at twenty points of the cycle, as the soak's
+    /// `SimulatorPause`: the arm frozen mid-motion, then moving on from there while it holds.
+    /// `-- a_frozen_robot --nocapture` prints each point's figures.
+    #[test]
+    fn a_frozen_robot_is_resumed_from_where_it_stands() {
+        let s = crate::tempo::setup(&crate::repo_path("models/lemniscate"), &crate::repo_path("data/lemniscate.csv"))
+            .unwrap();
+        let mut failed = Vec::new();
+        for (from, _) in stop_points(&s) {
+            let model = isochron_model::PhaseAmplitudeModel::load(&s.model_dir).unwrap();
+            let policy = Box::new(s.shipped.phase_amplitude(model, s.obs.clone()).unwrap());
+            let c = Conditions {
+                duration: from + 26.0,
+                noise_sigma: 0.0,
+                cut: None,
+                push: None,
+                stop: None,
+                hold: None,
+                gap: None,
+                freeze: Some((from, 1.0)),
+                params: TickParams::default(),
+                seed: 7,
+            };
+            let tr = run(policy, s.obs.clone(), s.q0, &c, 0.02).unwrap();
+            let Resumed { recovery, off, period, period_error } = resumed(&s, &tr, from);
+            eprintln!(
+                "freeze at {from:.2} s: recovery {recovery:.2}x, {:.1} mm off the path, period {:+.3} %",
+                off * 1e3,
+                period_error * 100.0
+            );
+            let at = format!("freeze at {from:.2} s");
+            let checks = [
+                ((0.5..=1.2).contains(&recovery), format!("{at}: resumed at {recovery}× the demonstration's peak")),
+                (off < 0.025, format!("{at}: {:.1} mm off the figure-eight after it", off * 1e3)),
                 (period_error.abs() < 0.0002, format!("{at}: period {period} s")),
             ];
             failed.extend(checks.into_iter().filter(|(ok, _)| !ok).map(|(_, why)| why));

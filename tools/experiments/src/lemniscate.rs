@@ -121,6 +121,7 @@ fn calm(duration: f64) -> Conditions {
         stop: None,
         hold: None,
         gap: None,
+        freeze: None,
         params: TickParams::default(),
         seed: 7,
     }

@@ -205,6 +205,7 @@ pub fn score(s: &Setup, set: &Setting, duration: f64, cuts: usize) -> Result<Sco
         stop: None,
         hold: None,
         gap: None,
+        freeze: None,
         params,
         seed: 7,
     };

@@ -242,6 +242,8 @@ pub struct BridgeSummary {
     pub targets: u64,
     /// Targets dropped (malformed or out of range).
     pub dropped: u64,
+    /// Targets older than `target_timeout_s` when read (sent before a stall): not followed.
+    pub stale: u64,
     /// Times the bridge stopped the robot for lack of targets.
     pub timeouts: u64,
     /// The RTDE path's latency, µs: from the bridge receiving a state's package to the package
@@ -496,8 +498,18 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Re
         states.send(state)?;
         summary.states += 1;
 
+        // A target older than the timeout was sent before a stall (of the bridge or of the
+        // controller), for a robot that has moved since: not followed.
+        let target_timeout_ns = (cfg.target_timeout_s * 1e9) as u64;
         if let Some(t) = targets.latest()? {
-            if t.is_valid() && joint_ranges_ok(&t.q) {
+            if t.stamp_ns != 0 && now_ns.saturating_sub(t.stamp_ns) > target_timeout_ns {
+                summary.stale += 1;
+                tracing::warn!(
+                    "target {} is {:.0} ms old (more than target_timeout_s): not followed",
+                    t.seq,
+                    now_ns.saturating_sub(t.stamp_ns) as f64 * 1e-6
+                );
+            } else if t.is_valid() && joint_ranges_ok(&t.q) {
                 if stopped {
                     interp.reset(state.q);
                 }

@@ -127,10 +127,10 @@ fn run(
     }
     let (l, h, i) = (&s.rtde_latency_us, &s.handling_us, &s.interval_error_us);
     println!(
-        "isochron-rtde: {} packages, {} states, {} targets ({} dropped), {} stops for lack of targets; RTDE path \
+        "isochron-rtde: {} packages, {} states, {} targets ({} dropped, {} too old), {} stops for lack of targets; RTDE path \
          latency (state received → its target applied, minus the controller's handling) p50 {} µs, p99 {} µs; the \
          bridge's handling p50 {} µs, p99 {} µs; package interval error p50 {} µs, p99 {} µs",
-        s.packages, s.states, s.targets, s.dropped, s.timeouts, l.p50, l.p99, h.p50, h.p99, i.p50, i.p99
+        s.packages, s.states, s.targets, s.dropped, s.stale, s.timeouts, l.p50, l.p99, h.p50, h.p99, i.p50, i.p99
     );
     if let Some(path) = report {
         std::fs::write(&path, serde_json::to_string_pretty(&s)?)

@@ -207,14 +207,15 @@ fn run(a: RunArgs) -> Result<()> {
     let recorder = a.record.as_deref().map(ur5e_sim::run::Recorder::create).transpose()?;
     let summary = ur5e_sim::run::run(&cfg, a.seed, stop, recorder)?;
     println!(
-        "ur5e-sim: {:.2} s simulated ({:.2} s skipped while stopped), {} steps, {} states, {} targets ({} rejected), \
-         {} holds, {} malformed commands ignored",
+        "ur5e-sim: {:.2} s simulated ({:.2} s skipped while stopped), {} steps, {} states, {} targets ({} rejected, {} too \
+         old to follow), {} holds, {} malformed commands ignored",
         summary.sim_time,
         summary.skipped_s,
         summary.steps,
         summary.states,
         summary.targets,
         summary.rejected_targets,
+        summary.stale_targets,
         summary.holds,
         summary.rejected_commands
     );

@@ -31,6 +31,9 @@ pub struct Summary {
     pub states: u64,
     pub targets: u64,
     pub rejected_targets: u64,
+    /// Real time: targets older than `ipc.target_timeout_s` when they were read (sent before a
+    /// stall), not followed.
+    pub stale_targets: u64,
     /// Commands of a wrong version or with non-finite values: ignored.
     pub rejected_commands: u64,
     pub holds: u64,
@@ -303,6 +306,23 @@ impl Process<'_> {
         }
     }
 
+    /// A target no older than the timeout (or of unknown age) is followed. An older one was
+    /// sent before a stall of this process (SIGSTOP, a debugger) or of its controller, for a
+    /// robot that has moved since: following it once kicked the tool to 1.34× its running
+    /// speed after the soak's `SimulatorPause`. Counted, and the arm holds instead.
+    fn current(&mut self, t: &PdTarget, now: u64, timeout_ns: u64) -> bool {
+        let current = t.stamp_ns == 0 || now.saturating_sub(t.stamp_ns) <= timeout_ns;
+        if !current {
+            self.summary.stale_targets += 1;
+            warn!(
+                "target {} is {:.0} ms old (more than ipc.target_timeout_s): not followed",
+                t.seq,
+                now.saturating_sub(t.stamp_ns) as f64 * 1e-6
+            );
+        }
+        current
+    }
+
     fn done(&self) -> bool {
         self.cfg.ipc.duration_s > 0.0 && self.sim.t >= self.cfg.ipc.duration_s - 1e-9
     }
@@ -357,7 +377,7 @@ impl Process<'_> {
             if serving_rtde {
                 last_target_ns = now;
                 holding = false;
-            } else if let Some(t) = self.targets.latest()? {
+            } else if let Some(t) = self.targets.latest()?.filter(|t| self.current(t, now, timeout_ns)) {
                 self.accept(&t);
                 last_target_ns = now;
                 holding = false;
