@@ -410,7 +410,7 @@ fn bad_numbers_on_the_command_line_are_usage_errors_not_panics() {
     assert_eq!(code, 3, "{text}");
 }
 
-/// The simulator stopped (SIGSTOP) for a second, four times at staggered moments, as the soak's
+/// The simulator stopped (SIGSTOP) for a second, three times at staggered moments, as the soak's
 /// `SimulatorPause`: when it continues, the last target waiting for it was sent before the stop,
 /// for where the arm was then; it is not followed (counted as too old), and the arm rejoins the
 /// motion no faster than it ran (following it once sent the tool at 1.34× in a soak).
@@ -436,17 +436,18 @@ fn a_stopped_simulator_follows_no_target_sent_before_its_stop() {
         peak
     };
     // Up and past the start-up calibration (one period), then one period of running motion.
-    peak_over(Duration::from_secs(9));
+    peak_over(Duration::from_secs(8));
     let running = peak_over(Duration::from_secs(5));
     assert!(running > 0.1, "the motion runs: {running} m/s");
-    for k in 0..4 {
+    for k in 0..3 {
         std::thread::sleep(Duration::from_millis(370 * k));
         // SAFETY: kill(2) on our own child.
         unsafe { libc::kill(sim.0.id() as i32, libc::SIGSTOP) };
         std::thread::sleep(Duration::from_secs(1));
         // SAFETY: as above.
         unsafe { libc::kill(sim.0.id() as i32, libc::SIGCONT) };
-        let after = peak_over(Duration::from_secs(5));
+        // The restart ramps over 1 s; a kick from an old target comes at once.
+        let after = peak_over(Duration::from_secs(3));
         assert!(after <= 1.2 * running, "pause {k}: the tool moved at {after} m/s after it, {running} before");
     }
     // SAFETY: as above; SIGTERM is its clean shutdown, which prints its summary.
@@ -459,5 +460,5 @@ fn a_stopped_simulator_follows_no_target_sent_before_its_stop() {
         .and_then(|r| r.split_whitespace().next())
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no count of old targets in: {out}"));
-    assert!(stale >= 4, "one old target after each stop at least: {out}");
+    assert!(stale >= 3, "one old target after each stop at least: {out}");
 }

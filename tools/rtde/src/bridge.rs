@@ -266,6 +266,23 @@ pub struct BridgeSummary {
 }
 
 impl BridgeSummary {
+    /// A target no older than `timeout_s` at `now_ns` (or of unknown age). An older one was sent
+    /// before a stall (of the bridge or of the controller), for a robot that has moved since:
+    /// counted and logged, not followed.
+    fn current(&mut self, t: &ipc_types::PdTarget, now_ns: u64, timeout_s: f64) -> bool {
+        let age_ns = now_ns.saturating_sub(t.stamp_ns);
+        let current = t.stamp_ns == 0 || age_ns <= (timeout_s * 1e9) as u64;
+        if !current {
+            self.stale += 1;
+            tracing::warn!(
+                "target {} is {:.0} ms old (more than target_timeout_s): not followed",
+                t.seq,
+                age_ns as f64 * 1e-6
+            );
+        }
+        current
+    }
+
     /// Keeps the largest lead of a target over the measured joints, and its joint.
     fn note_lead(&mut self, target: &[f64; DOF], measured: &[f64; DOF]) {
         for (j, (a, b)) in target.iter().zip(measured).enumerate() {
@@ -498,18 +515,8 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Re
         states.send(state)?;
         summary.states += 1;
 
-        // A target older than the timeout was sent before a stall (of the bridge or of the
-        // controller), for a robot that has moved since: not followed.
-        let target_timeout_ns = (cfg.target_timeout_s * 1e9) as u64;
-        if let Some(t) = targets.latest()? {
-            if t.stamp_ns != 0 && now_ns.saturating_sub(t.stamp_ns) > target_timeout_ns {
-                summary.stale += 1;
-                tracing::warn!(
-                    "target {} is {:.0} ms old (more than target_timeout_s): not followed",
-                    t.seq,
-                    now_ns.saturating_sub(t.stamp_ns) as f64 * 1e-6
-                );
-            } else if t.is_valid() && joint_ranges_ok(&t.q) {
+        if let Some(t) = targets.latest()?.filter(|t| summary.current(t, now_ns, cfg.target_timeout_s)) {
+            if t.is_valid() && joint_ranges_ok(&t.q) {
                 if stopped {
                     interp.reset(state.q);
                 }

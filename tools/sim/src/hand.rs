@@ -14,7 +14,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use serde::{Deserialize, Serialize};
 
-use crate::demo::Lemniscate;
+use crate::lemniscate::Lemniscate;
 
 /// `[hand]` of the simulator config: the simulated hand's grip and imperfections.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -10,6 +10,7 @@
 pub mod config;
 pub mod demo;
 pub mod hand;
+pub mod lemniscate;
 pub mod recorders;
 pub mod rtde;
 pub mod run;
