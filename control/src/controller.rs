@@ -540,8 +540,9 @@ impl Controller {
     /// where the robot is ([`Policy::resume`], which restarts from the robot where that is off
     /// the cycle), its speed ramped from rest. Lost instead, the motion restarted at full
     /// speed from z = h(x), and the encoder reads a robot that the gap left mid-cycle up to a
-    /// quarter turn off: after a simulator pause the tool ran at 1.36× the demonstration's
-    /// peak speed, and a bridge that stalled during a safeguard stop 1.37×, 25 mm off the path.
+    /// quarter turn off: after a bridge stalled during a safeguard stop the tool ran at 1.37×
+    /// the demonstration's peak speed, 25 mm off the path (a lockstep gap at one point of the
+    /// cycle gives the same, `closed_loop::tests::a_gap_in_the_states_…`).
     fn pause_for_states(&mut self) {
         self.sync = self.sync.pause();
         self.pace = self.pace.rest();
