@@ -622,6 +622,14 @@ impl PdTarget {
     pub fn is_valid(&self) -> bool {
         self.version == VERSION && self.q.iter().chain(&self.qd).all(|v| v.is_finite())
     }
+
+    /// Its age at `now_ns` (CLOCK_MONOTONIC), where it is older than `max_ns`; None while it is
+    /// current, or of unknown age (stamp 0). A robot side follows no such target: it was sent
+    /// before a stall, for where the robot was then.
+    pub fn too_old(&self, now_ns: u64, max_ns: u64) -> Option<u64> {
+        let age = now_ns.saturating_sub(self.stamp_ns);
+        (self.stamp_ns != 0 && age > max_ns).then_some(age)
+    }
 }
 
 wire_enum! {
@@ -1330,6 +1338,15 @@ const _: () = {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_target_is_too_old_past_the_limit_and_never_without_a_stamp() {
+        let t = |stamp_ns| PdTarget { stamp_ns, ..Default::default() };
+        assert_eq!(t(0).too_old(u64::MAX, 0), None, "unknown age");
+        assert_eq!(t(1_000).too_old(201_000, 200_000), None, "at the limit");
+        assert_eq!(t(1_000).too_old(201_001, 200_000), Some(200_001));
+        assert_eq!(t(5_000).too_old(1_000, 0), None, "a stamp after now");
+    }
     use crate::json::Field;
 
     #[test]

@@ -42,6 +42,26 @@ pub struct Conditions {
     pub seed: u64,
 }
 
+impl Conditions {
+    /// A run of `duration` s without noise, cut, push, stop, hold, gap or freeze, at the
+    /// default tick (speed and scale 1, feedback on), noise seed 7: what each scenario varies
+    /// from.
+    pub fn calm(duration: f64) -> Self {
+        Self {
+            duration,
+            noise_sigma: 0.0,
+            cut: None,
+            push: None,
+            stop: None,
+            hold: None,
+            gap: None,
+            freeze: None,
+            params: TickParams::default(),
+            seed: 7,
+        }
+    }
+}
+
 /// Samples every `sample_dt` s: time, measured tool position, velocity and orientation,
 /// desired position, first phase.
 #[derive(Debug, Clone, Default)]

@@ -404,16 +404,10 @@ fn follow(b: &Budget, head_dir: &Path, pose_dir: &Path, figures: &Path) -> Resul
     let mut traces = Vec::new();
     for (label, policy, obs, feedback) in policies {
         let c = Conditions {
-            duration,
-            noise_sigma: 0.0,
             cut: Some((cut_from, cut_from + cut_len)),
-            push: None,
-            stop: None,
-            hold: None,
-            gap: None,
-            freeze: None,
             params: TickParams { speed: 1.0, scale: 1.0, feedback },
             seed: 3,
+            ..Conditions::calm(duration)
         };
         let tr = closed_loop::run(policy, obs.clone(), q0, &c, 1.0 / CONTROL_HZ)?;
         let (before, after) = (tr.during(2.0, cut_from), tr.during(cut_from + cut_len, duration));
@@ -546,16 +540,9 @@ fn follow_tempo(b: &Budget, head_dir: &Path, figures: &Path) -> Result<String> {
     let mut series = Vec::new();
     for (label, policy, feedback) in policies {
         let c = Conditions {
-            duration,
-            noise_sigma: 0.0,
-            cut: None,
-            push: None,
-            stop: None,
-            hold: None,
-            gap: None,
-            freeze: None,
             params: TickParams { speed: 1.0, scale: 1.0, feedback },
             seed: 3,
+            ..Conditions::calm(duration)
         };
         let tr = closed_loop::run(policy, obs.clone(), q0, &c, 1.0 / CONTROL_HZ)?;
         let n = tr.t.len().min(bar.len());

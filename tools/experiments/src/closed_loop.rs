@@ -31,7 +31,7 @@ pub fn training_data(card: &ModelCard) -> Result<std::path::PathBuf> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use isochron_control::policy::{Policy, TickParams};
+    use isochron_control::policy::Policy;
     use isochron_model::run_metrics;
 
     #[test]
@@ -96,19 +96,7 @@ mod tests {
         stop: Option<(f64, f64)>,
         hold: Option<(f64, f64)>,
     ) -> Trace {
-        let c = Conditions {
-            duration,
-            noise_sigma: 0.0,
-            cut: None,
-            push: None,
-            stop,
-            hold,
-            gap: None,
-            freeze: None,
-            params: TickParams::default(),
-            seed: 7,
-        };
-        run(policy, s.obs.clone(), s.q0, &c, 0.02).unwrap()
+        run(policy, s.obs.clone(), s.q0, &Conditions { stop, hold, ..Conditions::calm(duration) }, 0.02).unwrap()
     }
 
     /// A protective stop in lockstep, deterministic: the shipped daemon config's policy and
@@ -159,6 +147,39 @@ mod tests {
         assert!(failed.is_empty(), "{}", failed.join("\n"));
     }
 
+    /// One interruption at each stopping point of the stop sweeps, on the shipped model and
+    /// config: `conditions(from)` gives the run and the simulated time the interruption ends.
+    /// Prints each point's figures (`what` at `from`) and returns every failed check, named:
+    /// the motion resumed at 0.5–1.2× the demonstration's peak, within 25 mm of the
+    /// figure-eight, in tempo.
+    fn interruption_sweep(
+        s: &crate::tempo::Setup,
+        what: &str,
+        conditions: impl Fn(f64) -> (Conditions, f64),
+    ) -> Vec<String> {
+        let mut failed = Vec::new();
+        for (from, _) in stop_points(s) {
+            let (c, until) = conditions(from);
+            let model = isochron_model::PhaseAmplitudeModel::load(&s.model_dir).unwrap();
+            let policy = Box::new(s.shipped.phase_amplitude(model, s.obs.clone()).unwrap());
+            let tr = run(policy, s.obs.clone(), s.q0, &c, 0.02).unwrap();
+            let Resumed { recovery, off, period, period_error } = resumed(s, &tr, until);
+            eprintln!(
+                "{what} at {from:.2} s: recovery {recovery:.2}x, {:.1} mm off the path, period {:+.3} %",
+                off * 1e3,
+                period_error * 100.0
+            );
+            let at = format!("{what} at {from:.2} s");
+            let checks = [
+                ((0.5..=1.2).contains(&recovery), format!("{at}: resumed at {recovery}× the demonstration's peak")),
+                (off < 0.025, format!("{at}: {:.1} mm off the figure-eight after it", off * 1e3)),
+                (period_error.abs() < 0.0002, format!("{at}: period {period} s")),
+            ];
+            failed.extend(checks.into_iter().filter(|(ok, _)| !ok).map(|(_, why)| why));
+        }
+        failed
+    }
+
     /// A gap of 1 s in the states (as when the simulator or the RTDE bridge stalls) at twenty
     /// points of the cycle, in lockstep on the shipped config: nothing is sent through it, the
     /// robot holds on its own target timeout, and the motion goes on from where it stands,
@@ -168,83 +189,29 @@ mod tests {
     fn a_gap_in_the_states_is_resumed_from_where_the_robot_stands() {
         let s = crate::tempo::setup(&crate::repo_path("models/lemniscate"), &crate::repo_path("data/lemniscate.csv"))
             .unwrap();
-        let mut failed = Vec::new();
-        for (from, _) in stop_points(&s) {
+        // Measured: recovery 0.91x, 16.3-24.9 mm off the path (where the robot holds, the
+        // servo's tracking error as for a stop), period -0.001 %. With the motion lost instead
+        // (restarted at full speed from z = h(x)): 0.91-1.37x, 13.5-25.0 mm, the 1.37x at
+        // 13.00 s as a stalled RTDE bridge gave through a safeguard stop.
+        let failed = interruption_sweep(&s, "gap", |from| {
             let until = from + 1.0;
-            let model = isochron_model::PhaseAmplitudeModel::load(&s.model_dir).unwrap();
-            let policy = Box::new(s.shipped.phase_amplitude(model, s.obs.clone()).unwrap());
-            let c = Conditions {
-                duration: until + 25.0,
-                noise_sigma: 0.0,
-                cut: None,
-                push: None,
-                stop: None,
-                hold: None,
-                gap: Some((from, until)),
-                freeze: None,
-                params: TickParams::default(),
-                seed: 7,
-            };
-            let tr = run(policy, s.obs.clone(), s.q0, &c, 0.02).unwrap();
-            // Measured: recovery 0.91x, 16.3-24.9 mm off the path (where the robot holds, the
-            // servo's tracking error as for a stop), period -0.001 %. With the motion lost
-            // instead (restarted at full speed from z = h(x)): 0.91-1.37x, 13.5-25.0 mm, the
-            // 1.37x at 13.00 s as a stalled RTDE bridge gave through a safeguard stop.
-            let Resumed { recovery, off, period, period_error } = resumed(&s, &tr, until);
-            eprintln!(
-                "gap at {from:.2} s: recovery {recovery:.2}x, {:.1} mm off the path, period {:+.3} %",
-                off * 1e3,
-                period_error * 100.0
-            );
-            let at = format!("gap at {from:.2} s");
-            let checks = [
-                ((0.5..=1.2).contains(&recovery), format!("{at}: resumed at {recovery}× the demonstration's peak")),
-                (off < 0.025, format!("{at}: {:.1} mm off the figure-eight after the gap", off * 1e3)),
-                (period_error.abs() < 0.0002, format!("{at}: period {period} s")),
-            ];
-            failed.extend(checks.into_iter().filter(|(ok, _)| !ok).map(|(_, why)| why));
-        }
+            (Conditions { gap: Some((from, until)), ..Conditions::calm(until + 25.0) }, until)
+        });
         assert!(failed.is_empty(), "{}", failed.join("\n"));
     }
 
     /// The simulator stopped (SIGSTOP) for 1 s at twenty points of the cycle, as the soak's
-    /// `SimulatorPause`: the arm frozen mid-motion, then moving on from there while it holds.
-    /// `-- a_frozen_robot --nocapture` prints each point's figures.
+    /// `SimulatorPause`: the arm frozen mid-motion, then moving on from there while it holds
+    /// (its simulated time stands still meanwhile). `-- a_frozen_robot --nocapture` prints each
+    /// point's figures.
     #[test]
     fn a_frozen_robot_is_resumed_from_where_it_stands() {
         let s = crate::tempo::setup(&crate::repo_path("models/lemniscate"), &crate::repo_path("data/lemniscate.csv"))
             .unwrap();
-        let mut failed = Vec::new();
-        for (from, _) in stop_points(&s) {
-            let model = isochron_model::PhaseAmplitudeModel::load(&s.model_dir).unwrap();
-            let policy = Box::new(s.shipped.phase_amplitude(model, s.obs.clone()).unwrap());
-            let c = Conditions {
-                duration: from + 26.0,
-                noise_sigma: 0.0,
-                cut: None,
-                push: None,
-                stop: None,
-                hold: None,
-                gap: None,
-                freeze: Some((from, 1.0)),
-                params: TickParams::default(),
-                seed: 7,
-            };
-            let tr = run(policy, s.obs.clone(), s.q0, &c, 0.02).unwrap();
-            let Resumed { recovery, off, period, period_error } = resumed(&s, &tr, from);
-            eprintln!(
-                "freeze at {from:.2} s: recovery {recovery:.2}x, {:.1} mm off the path, period {:+.3} %",
-                off * 1e3,
-                period_error * 100.0
-            );
-            let at = format!("freeze at {from:.2} s");
-            let checks = [
-                ((0.5..=1.2).contains(&recovery), format!("{at}: resumed at {recovery}× the demonstration's peak")),
-                (off < 0.025, format!("{at}: {:.1} mm off the figure-eight after it", off * 1e3)),
-                (period_error.abs() < 0.0002, format!("{at}: period {period} s")),
-            ];
-            failed.extend(checks.into_iter().filter(|(ok, _)| !ok).map(|(_, why)| why));
-        }
+        // Measured: recovery 0.90-0.91x, 10.8-15.3 mm off the path, period -0.001 %.
+        let failed = interruption_sweep(&s, "freeze", |from| {
+            (Conditions { freeze: Some((from, 1.0)), ..Conditions::calm(from + 26.0) }, from)
+        });
         assert!(failed.is_empty(), "{}", failed.join("\n"));
     }
 

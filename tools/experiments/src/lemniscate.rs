@@ -110,28 +110,11 @@ fn setup(model_dir: &Path) -> Result<Setup> {
     })
 }
 
-/// A run of `duration` s without noise, cut, push or stop, at the default tick (speed and
-/// scale 1, feedback on), noise seed 7: what each scenario varies from.
-fn calm(duration: f64) -> Conditions {
-    Conditions {
-        duration,
-        noise_sigma: 0.0,
-        cut: None,
-        push: None,
-        stop: None,
-        hold: None,
-        gap: None,
-        freeze: None,
-        params: TickParams::default(),
-        seed: 7,
-    }
-}
-
 /// A policy's own steady cycle on the robot: its motion over 10–20 s from the demonstration's
 /// start, the orbit that "on the cycle" means for it (the servo's lag keeps any robot ~9 mm off
 /// the demonstrated one).
 fn own_cycle(s: &Setup, policy: Box<dyn Policy>) -> Result<Vec<[f64; 3]>> {
-    let tr = closed_loop::run(policy, s.obs.clone(), s.q0, &calm(20.0), SAMPLE_DT)?;
+    let tr = closed_loop::run(policy, s.obs.clone(), s.q0, &Conditions::calm(20.0), SAMPLE_DT)?;
     Ok(tr.during(10.0, 20.0).iter().map(|&k| tr.pos[k]).collect())
 }
 
@@ -307,7 +290,7 @@ fn push_rows(s: &Setup, duration: f64, paper_gain: f64) -> Result<Vec<Row>> {
                     _ => replay(s, None),
                 }
             };
-            let base = calm(duration);
+            let base = Conditions::calm(duration);
             let calm = closed_loop::run(policy()?, s.obs.clone(), s.q0, &base, SAMPLE_DT)?;
             let pushed = Conditions { push: Some((t_push, t_push + len, [0.0, force, 0.0])), ..base };
             let tr = closed_loop::run(policy()?, s.obs.clone(), s.q0, &pushed, SAMPLE_DT)?;
@@ -410,7 +393,7 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
 /// A scenario's conditions: `noise` N of force noise, the operator's speed and scale, the
 /// feedback on.
 fn conditions(duration: f64, noise: f64, speed: f64, scale: f64) -> Conditions {
-    Conditions { noise_sigma: noise, params: TickParams { speed, scale, feedback: true }, ..calm(duration) }
+    Conditions { noise_sigma: noise, params: TickParams { speed, scale, feedback: true }, ..Conditions::calm(duration) }
 }
 
 /// The time-aligned scenarios (nominal, force noise, slow motion, reshape): each policy's
@@ -669,7 +652,7 @@ fn cut_rows(
         let c = Conditions {
             cut: Some((cut_from, cut_from + cut_len)),
             params: params(1.0, 1.0, feedback),
-            ..calm(cut_duration)
+            ..Conditions::calm(cut_duration)
         };
         let tr = closed_loop::run(policy, s.obs.clone(), s.q0, &c, SAMPLE_DT)?;
         let after = tr.during(cut_from + cut_len, f64::INFINITY);
@@ -717,7 +700,7 @@ mod tests {
     #[test]
     fn the_decay_floor_brings_every_held_out_start_onto_its_cycle_within_two_seconds() {
         let s = setup(&crate::repo_path("models/lemniscate")).unwrap();
-        let c = calm(30.0);
+        let c = Conditions::calm(30.0);
         let slowest = |policy: fn(&Setup) -> Result<Box<dyn Policy>>| {
             let orbit = own_cycle(&s, policy(&s).unwrap()).unwrap();
             let mut worst = 0.0f64;

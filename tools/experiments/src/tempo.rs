@@ -197,18 +197,7 @@ fn calibration_note(tr: &Trace) -> String {
 /// Runs one setting: nominal and cut.
 pub fn score(s: &Setup, set: &Setting, duration: f64, cuts: usize) -> Result<Score> {
     let params = TickParams { speed: 1.0, scale: 1.0, feedback: set.gain.is_some() || set.shipped };
-    let nominal = Conditions {
-        duration,
-        noise_sigma: 0.0,
-        cut: None,
-        push: None,
-        stop: None,
-        hold: None,
-        gap: None,
-        freeze: None,
-        params,
-        seed: 7,
-    };
+    let nominal = Conditions { params, ..Conditions::calm(duration) };
     let tr = closed_loop::run(policy(s, set)?, s.obs.clone(), s.q0, &nominal, SAMPLE_DT)?;
     let from = 10.0;
     let period_s = run_metrics::period_between(&tr.t, &tr.pos, from, f64::INFINITY);

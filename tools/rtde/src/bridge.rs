@@ -270,17 +270,14 @@ impl BridgeSummary {
     /// before a stall (of the bridge or of the controller), for a robot that has moved since:
     /// counted and logged, not followed.
     fn current(&mut self, t: &ipc_types::PdTarget, now_ns: u64, timeout_s: f64) -> bool {
-        let age_ns = now_ns.saturating_sub(t.stamp_ns);
-        let current = t.stamp_ns == 0 || age_ns <= (timeout_s * 1e9) as u64;
-        if !current {
-            self.stale += 1;
-            tracing::warn!(
-                "target {} is {:.0} ms old (more than target_timeout_s): not followed",
-                t.seq,
-                age_ns as f64 * 1e-6
-            );
-        }
-        current
+        let Some(age) = t.too_old(now_ns, (timeout_s * 1e9) as u64) else { return true };
+        self.stale += 1;
+        tracing::warn!(
+            "target {} is {:.0} ms old (more than target_timeout_s): not followed",
+            t.seq,
+            age as f64 * 1e-6
+        );
+        false
     }
 
     /// Keeps the largest lead of a target over the measured joints, and its joint.

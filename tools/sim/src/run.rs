@@ -311,16 +311,10 @@ impl Process<'_> {
     /// robot that has moved since: following it once kicked the tool to 1.34× its running
     /// speed after the soak's `SimulatorPause`. Counted, and the arm holds instead.
     fn current(&mut self, t: &PdTarget, now: u64, timeout_ns: u64) -> bool {
-        let current = t.stamp_ns == 0 || now.saturating_sub(t.stamp_ns) <= timeout_ns;
-        if !current {
-            self.summary.stale_targets += 1;
-            warn!(
-                "target {} is {:.0} ms old (more than ipc.target_timeout_s): not followed",
-                t.seq,
-                now.saturating_sub(t.stamp_ns) as f64 * 1e-6
-            );
-        }
-        current
+        let Some(age) = t.too_old(now, timeout_ns) else { return true };
+        self.summary.stale_targets += 1;
+        warn!("target {} is {:.0} ms old (more than ipc.target_timeout_s): not followed", t.seq, age as f64 * 1e-6);
+        false
     }
 
     fn done(&self) -> bool {
