@@ -373,3 +373,55 @@ fn a_read_only_bridge_shows_the_robot_to_the_daemon_and_never_moves_it() {
     assert!(json["states"].as_u64() > Some(500) && json["targets"].as_u64() > Some(50), "{json}");
     assert!(json["largest_target_lead_rad"].as_f64().is_some_and(|d| d < 0.05), "held at the robot: {json}");
 }
+
+/// Teaching a UR: `isochronctl teach --hand` through `isochron-rtde bridge` to `ur5e-sim --rtde`.
+/// The simulator serving RTDE refuses `sim/command`'s freedrive, so the arm is freed only by the
+/// servo program's `freedrive_mode()`, which the bridge commands; the take holds every RTDE
+/// package at 500 Hz, each in freedrive, and freedrive ends with the teach.
+#[test]
+fn teach_through_the_rtde_bridge_frees_the_arm_by_urscript_and_keeps_every_package() {
+    let ns = common::Namespace::new("teach-rtde");
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, port, script_port) = rtde_config(dir.path());
+    let _sim = ns.spawn("ur5e-sim", &["--mode", "realtime", "--config", cfg.to_str().unwrap()]);
+    let (p, sp) = (port.to_string(), script_port.to_string());
+    let _bridge = ns.spawn("isochron-rtde", &["bridge", "--rtde-port", &p, "--script-port", &sp]);
+    let mut watch = connect(port);
+    watch.setup_outputs(&["runtime_state", "output_int_register_25"], 500.0).unwrap();
+    watch.start().unwrap();
+    wait_until(&mut watch, "the servo program plays", Duration::from_secs(10), |v| {
+        v[0] == Value::Uint32(runtime_state::PLAYING)
+    });
+    let takes = dir.path().join("takes");
+    let (code, text) =
+        ns.ctl(&["teach", "--hand", "--takes", "1", "--take", "6s", "--out", takes.to_str().unwrap()], "2");
+    assert_eq!(code, 0, "{text}");
+    let rec = isochron_record::Recording::read(&takes.join("take-1.mcap")).unwrap();
+    let states = rec.states();
+    // 6.5 s of packages, none lost on the way: consecutive seqs, 2 ms apart on the robot's clock.
+    assert!(states.len() >= 3200, "{} states", states.len());
+    for w in states.windows(2) {
+        assert_eq!(w[1].msg.seq, w[0].msg.seq + 1, "a package lost");
+        let dt = w[1].msg.sim_time - w[0].msg.sim_time;
+        assert!((dt - 0.002).abs() < 1e-6, "packages {dt} s apart");
+    }
+    assert!(states.iter().all(|s| s.msg.flags & ipc_types::state_flags::FREEDRIVE != 0), "a state outside freedrive");
+    // The hand moved the freed arm: the tool's path spans the figure-eight's width.
+    let xs: Vec<f64> = states.iter().map(|s| s.msg.tool_pos[0]).collect();
+    let span = xs.iter().cloned().fold(f64::MIN, f64::max) - xs.iter().cloned().fold(f64::MAX, f64::min);
+    assert!(span > 0.1, "the tool moved {span} m across");
+    // end_freedrive_mode(): the program reports it, and the states no longer carry the flag.
+    wait_until(&mut watch, "freedrive ends", Duration::from_secs(2), |v| v[1] == Value::Int32(0));
+    let node = ns.node("teach-rtde-test");
+    let states = node.robot_state().unwrap().receiver().unwrap();
+    let held = common::wait_for(
+        || {
+            states
+                .wait_latest(Duration::from_millis(100))
+                .unwrap()
+                .filter(|s| s.flags & ipc_types::state_flags::FREEDRIVE == 0)
+        },
+        Duration::from_secs(2),
+    );
+    assert!(held.is_some(), "freedrive is left at the end");
+}

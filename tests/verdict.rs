@@ -81,29 +81,22 @@ fn a_corrupted_card_and_a_disagreeing_encoder_are_not_usable_each_for_its_reason
     }
 }
 
-/// Fifty iterations of the shipped recipe follow the robot's nominal path as well as the shipped
-/// model, but under 150 N of force noise they lose the tempo by 5 % and their error is 1.8× the
-/// DMP's: the training's own verdict says not usable, for that reason.
+/// Feedback without its noise weighting (`noise_rad = 0` in the daemon config) keeps the shipped
+/// model's nominal tempo and holds the cut, but under 150 N of force noise it loses the tempo
+/// by 10 % and its error is 2.4× the DMP's: not usable, for that reason.
 #[test]
-fn an_undertrained_model_is_not_usable_for_its_tempo_under_noise() {
+fn feedback_without_its_noise_weighting_is_not_usable_for_its_tempo_under_noise() {
     let dir = tempfile::tempdir().unwrap();
-    let out = Command::new(common::bin("isochron-train"))
-        .current_dir(common::repo())
-        .args([
-            "--config",
-            "config/train/lemniscate_transients.toml",
-            "--iters",
-            "50",
-            "--quiet",
-            "--require-usable",
-            "--out",
-        ])
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    let config = dir.path().join("isochrond.toml");
+    let shipped = std::fs::read_to_string(common::repo().join("config/isochrond.toml")).unwrap();
+    assert!(shipped.contains("\nnoise_rad = 0.02\n"), "the shipped config's noise weighting");
+    std::fs::write(&config, shipped.replace("\nnoise_rad = 0.02\n", "\nnoise_rad = 0.0\n")).unwrap();
+    let model = common::repo().join("models/lemniscate");
+    let (out, stdout) = eval(&model, &["--daemon-config", config.to_str().unwrap(), "--require-usable"]);
     assert_eq!(out.status.code(), Some(1), "{stdout}{}", String::from_utf8_lossy(&out.stderr));
     let failed = failed(&stdout);
-    assert!(failed.iter().any(|f| f == "tempo under noise" || f == "error under noise"), "{failed:?}\n{stdout}");
-    assert!(!failed.iter().any(|f| f == "tempo"), "its nominal tempo is kept: {stdout}");
+    assert!(failed.iter().any(|f| f == "tempo under noise"), "{failed:?}\n{stdout}");
+    for kept in ["tempo", "time-aligned error", "control cut 6 s"] {
+        assert!(!failed.iter().any(|f| f == kept), "{kept} is kept: {stdout}");
+    }
 }

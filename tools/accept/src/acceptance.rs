@@ -6,7 +6,7 @@
 //! - **nominal**, 30 s after a start from the start pose: the tempo, the time-aligned error and
 //!   drift against the demonstration, the desired path's distance from the demonstrated one, the
 //!   faults and the peak speeds;
-//! - **force noise** N(0, 150 N) at the tool, six seeds: tempo and time-aligned error;
+//! - **force noise** N(0, 150 N) at the tool, twelve seeds of 90 s: tempo and time-aligned error;
 //! - **a control cut** of 6 s: the phase the latent runs on while the robot stands, the speed
 //!   and the path of the released robot;
 //! - **a push** of 300 N for 0.2 s: how soon the tool is back on its own path;
@@ -44,9 +44,19 @@ const RUN_S: f64 = 30.0;
 /// Force noise σ per axis, N (the paper's strongest; at 100 N every model measured kept its
 /// tempo within 0.5 % and its error within 1.1× the DMP's, the undertrained ones included), and
 /// the noise seeds its scores are averaged over (a single seed's tempo varied from −1.7 % to
-/// +4.0 % on the shipped model).
+/// +11 % on the shipped model).
 pub const NOISE_N: f64 = 150.0;
-pub const NOISE_SEEDS: [u64; 6] = [1, 2, 3, 4, 5, 6];
+pub const NOISE_SEEDS: [u64; 12] = [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12];
+/// The noise runs' length after the start (s): 80 s scored, sixteen periods. Under 150 N the
+/// period read from 20 s of a robot's motion is no measurement: the DMP, on its own clock, read
+/// −9.5 % and −22.9 % in 2 of 24 seeds and −1.5 % in their mean; from 80 s it read within
+/// 0.12 % in each of 12.
+pub const NOISE_RUN_S: f64 = 90.0;
+/// Under noise the time-aligned error is the mean over windows of this length (s), each
+/// aligned on its own: how closely the robot follows the motion, apart from the slow wander of
+/// its phase under the pushes, which the tempo row scores (aligned once over 80 s, the shipped
+/// model's error is 1.8× the DMP's, whose phase is a clock; in 20 s windows about 1.1×).
+pub const NOISE_WINDOW_S: f64 = 20.0;
 /// The cut: from, length (s after the start).
 const CUT: (f64, f64) = (11.5, 6.0);
 /// The push: at (s after the start), length (s), force in +y (N).
@@ -70,10 +80,12 @@ pub const MAX_ALIGNED_RATIO: f64 = 1.2;
 /// 0.1 mm, the DMP 2.5 mm; y and z swapped in the card 37.7 mm, x and y 663 mm).
 pub const MAX_DESIRED_EXCESS_M: f64 = 0.005;
 /// Under the noise, the tempo may be off by this share and the time-aligned error may be this
-/// many times the DMP's: about midway between good and undertrained models. Measured over the
-/// six seeds: the shipped model and ten other seeds of its recipe −1.83 to +1.90 %, 0.99–1.41×
-/// (200 iterations of it +1.50 %, 1.24×); 20 and 50 iterations +5.97 % and +5.19 %, 1.79× and
-/// 1.76×; the DMP keeps its tempo within 0.1 %.
+/// many times the DMP's. Measured over the twelve seeds: the shipped model and ten other seeds
+/// of its recipe −0.2 to +2.2 %, 1.0–1.2× (20, 50 and 200 iterations of it +0.8, +2.7, +1.1 %,
+/// 1.3×, 1.3×, 1.1×: on these demonstrations a short training keeps its tempo under noise as
+/// well); the shipped model in daemon configs whose feedback is mistuned: without the noise
+/// weighting (`noise_rad = 0`) +10.4 %, 2.4×, with neither it nor the schedule +14.1 %, 3.3×, with
+/// the residual filtered over 0.3 s instead of 1 s +3.6 %, 1.4×; the DMP within 0.1 %.
 pub const MAX_NOISE_TEMPO_ERROR: f64 = 0.035;
 pub const MAX_NOISE_ALIGNED_RATIO: f64 = 1.6;
 /// After the cut the robot moves at between these times the demonstration's peak speed (the
@@ -189,20 +201,40 @@ struct Timed {
     aligned: Option<run_metrics::Alignment>,
     /// RMS distance of the desired path from the demonstrated one, m.
     desired_m: f64,
+    /// The time-aligned RMS error in [`NOISE_WINDOW_S`] windows, each aligned on its own, m.
+    windowed_m: Option<f64>,
+    /// The periods the mean is of (one a run).
+    periods: Vec<f64>,
 }
 
 fn timed(tr: &Trace, r: &PeriodicReference, from: f64) -> Timed {
     let ks = tr.during(from, f64::INFINITY);
     let desired: Vec<usize> = ks.iter().copied().filter(|&k| tr.desired[k][0].is_finite()).collect();
+    let period = run_metrics::aligned_period(&tr.t, &tr.pos, r, from, f64::INFINITY);
     Timed {
-        period: run_metrics::aligned_period(&tr.t, &tr.pos, r, from, f64::INFINITY),
+        period,
         aligned: run_metrics::time_aligned(&tr.t, &tr.pos, r, from, f64::INFINITY),
         desired_m: if desired.is_empty() {
             f64::INFINITY
         } else {
             run_metrics::orbit_rms(&tr.desired, &desired, r.orbit())
         },
+        windowed_m: windowed_rms(tr, r, from),
+        periods: period.into_iter().collect(),
     }
+}
+
+/// The mean time-aligned RMS error over the whole [`NOISE_WINDOW_S`] windows of the run from
+/// `from` (None: no whole window, or one that cannot be aligned).
+fn windowed_rms(tr: &Trace, r: &PeriodicReference, from: f64) -> Option<f64> {
+    let end = tr.t.last().copied()?;
+    let starts: Vec<f64> =
+        (0..).map(|k| from + k as f64 * NOISE_WINDOW_S).take_while(|a| a + NOISE_WINDOW_S <= end + 1e-9).collect();
+    let rms = starts
+        .iter()
+        .map(|&a| run_metrics::time_aligned(&tr.t, &tr.pos, r, a, a + NOISE_WINDOW_S).map(|al| al.rms_m))
+        .collect::<Option<Vec<f64>>>()?;
+    (!rms.is_empty()).then(|| rms.iter().sum::<f64>() / rms.len() as f64)
 }
 
 impl Timed {
@@ -216,7 +248,14 @@ impl Timed {
             m.drift_s = a.iter().map(|a| a.drift_s).sum::<f64>() / n;
             m
         });
-        Timed { period, aligned, desired_m: all.iter().map(|t| t.desired_m).sum::<f64>() / n }
+        let windowed = all.iter().map(|t| t.windowed_m).sum::<Option<f64>>().map(|w| w / n);
+        Timed {
+            period,
+            aligned,
+            desired_m: all.iter().map(|t| t.desired_m).sum::<f64>() / n,
+            windowed_m: windowed,
+            periods: all.into_iter().flat_map(|t| t.periods).collect(),
+        }
     }
 }
 
@@ -286,8 +325,10 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
         Ok(Box::new(cfg.phase_amplitude(PhaseAmplitudeModel::load(model_dir)?, obs.clone())?))
     };
     let baseline = || -> Result<Box<dyn Policy>> { Ok(Box::new(DmpPolicy::new(dmp.clone(), obs.clone())?)) };
-    let noisy: Vec<Scenario> =
-        NOISE_SEEDS.iter().map(|&seed| Scenario { noise: NOISE_N, seed, ..Scenario::calm() }).collect();
+    let noisy: Vec<Scenario> = NOISE_SEEDS
+        .iter()
+        .map(|&seed| Scenario { noise: NOISE_N, seed, duration: START_AT_S + NOISE_RUN_S, ..Scenario::calm() })
+        .collect();
     let slow = Scenario { speed: SLOW, duration: START_AT_S + SLOW_RUN_S, ..Scenario::calm() };
     let t = |s: f64| START_AT_S + s;
     let cut =
@@ -331,12 +372,8 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
         fix: FIX_PATH,
     });
     rows.push(limits_row(&nominal, demo_peak, cfg.limits.max_joint_speed));
-    let mut noise_tempo = tempo_row("tempo under noise", &mn, reference.period, MAX_NOISE_TEMPO_ERROR);
-    noise_tempo.fix = FIX_NOISE;
-    let dmp_noise_period = dn.period.map_or("—".into(), |p| format!("{p:.3} s"));
-    noise_tempo.value = format!("{}; the DMP {dmp_noise_period}", noise_tempo.value);
-    rows.push(noise_tempo);
-    rows.push(aligned_row("error under noise", &mn, &dn, MAX_NOISE_ALIGNED_RATIO, FIX_NOISE));
+    rows.push(noise_tempo_row(&mn, &dn, reference.period));
+    rows.push(noise_error_row(&mn, &dn));
     rows.push(cut_row(&cut_tr, omega, &reference, demo_peak));
     rows.push(push_row(&nominal, &push_tr, from));
     rows.push(tempo_row("tempo slowed ×0.5", &ms, slow_ref.period, MAX_TEMPO_ERROR));
@@ -344,7 +381,38 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
     Ok(Acceptance { rows, runs, seconds: started.elapsed().as_secs_f64() })
 }
 
-/// Runs every job at once, on every core: (the model's policy or the DMP's, the scenario).
+/// The tempo under noise: the mean period over the seeds, the seed furthest off beside it.
+fn noise_tempo_row(model: &Timed, dmp: &Timed, expected: f64) -> Row {
+    let mut row = tempo_row("tempo under noise", model, expected, MAX_NOISE_TEMPO_ERROR);
+    row.fix = FIX_NOISE;
+    let worst =
+        model.periods.iter().map(|p| p / expected - 1.0).fold(0.0, |w: f64, e| if e.abs() > w.abs() { e } else { w });
+    let dmp_period = dmp.period.map_or("—".into(), |p| format!("{p:.3} s"));
+    row.value = format!(
+        "{}, the mean of {} seeds (furthest {:+.2} %); the DMP {dmp_period}",
+        row.value,
+        NOISE_SEEDS.len(),
+        100.0 * worst
+    );
+    row
+}
+
+/// The error under noise: the model's windowed time-aligned error against the DMP's.
+fn noise_error_row(model: &Timed, dmp: &Timed) -> Row {
+    let (m, d) = (model.windowed_m.unwrap_or(f64::INFINITY), dmp.windowed_m.unwrap_or(f64::INFINITY));
+    Row {
+        name: "error under noise",
+        value: format!("{} in {NOISE_WINDOW_S:.0} s windows, each aligned on its own; the DMP {}", mm(m), mm(d)),
+        limit: format!("≤ {MAX_NOISE_ALIGNED_RATIO}× the DMP's"),
+        pass: m <= MAX_NOISE_ALIGNED_RATIO * d,
+        fix: FIX_NOISE,
+    }
+}
+
+/// Runs the jobs (the model's policy or the DMP's, the scenario) on one worker per core, each
+/// taking the next job when it is done. One thread a core, not one a job: a robot process
+/// beside the verdict (a simulator, a daemon) keeps its share of the CPUs (with a thread per
+/// job it got 2 in 31, fell behind real time and ran the robot slow through the RTDE bridge).
 fn run_all(
     jobs: &[(bool, &Scenario)],
     pa: &(dyn Fn() -> Result<Box<dyn Policy>> + Sync),
@@ -352,19 +420,30 @@ fn run_all(
     cfg: &DaemonConfig,
     obs: &Observation,
 ) -> Result<Vec<Trace>> {
-    let traces: Vec<Result<Trace>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = jobs
-            .iter()
-            .map(|&(is_model, s)| {
-                scope.spawn(move || run(cfg, if is_model { pa()? } else { baseline()? }, obs.clone(), s))
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let workers = std::thread::available_parallelism().map_or(2, |n| n.get()).min(jobs.len()).max(1);
+    let next = AtomicUsize::new(0);
+    let results: Vec<Vec<(usize, Result<Trace>)>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..workers)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut done = Vec::new();
+                    loop {
+                        let k = next.fetch_add(1, Ordering::Relaxed);
+                        let Some(&(is_model, s)) = jobs.get(k) else { break done };
+                        let policy = if is_model { pa() } else { baseline() };
+                        done.push((k, policy.and_then(|p| run(cfg, p, obs.clone(), s))));
+                    }
+                })
             })
             .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a lockstep run panicked"))))
-            .collect()
+        handles.into_iter().map(|h| h.join().unwrap_or_default()).collect()
     });
-    traces.into_iter().collect()
+    let mut traces: Vec<Option<Result<Trace>>> = (0..jobs.len()).map(|_| None).collect();
+    for (k, r) in results.into_iter().flatten() {
+        traces[k] = Some(r);
+    }
+    traces.into_iter().map(|t| t.unwrap_or_else(|| Err(anyhow::anyhow!("a lockstep run panicked")))).collect()
 }
 
 /// The start: accepted at the start pose, and no fault in its first seconds.

@@ -3,6 +3,9 @@
 //! does), with a clear start and stop for each, and leaves freedrive at the end, the arm held
 //! where it was let go. The takes train a model with `[data] recordings` (docs/teach.md).
 //!
+//! The robot side enters freedrive its own way: `ur5e-sim` on `sim/command`, a UR through
+//! `isochron-rtde bridge` (the servo program's `freedrive_mode()`).
+//!
 //! A person guides the arm: each take starts on Enter and ends on Enter or after `--take`. With
 //! `--hand` the simulator's simulated hand guides it instead (`[hand]` of its config): each
 //! take is `--take` long, the next after `--rest`.
@@ -130,9 +133,10 @@ pub fn run(a: &TeachArgs) -> Result<Vec<Take>> {
     let _freedrive = Freedrive { commands: &commands };
     if wait_state(&states, ROBOT_TIMEOUT, |s| s.flags & state_flags::FREEDRIVE != 0)?.is_none() {
         bail!(
-            "the robot did not report freedrive within {} s: ur5e-sim enters it on `sim/command`; the RTDE and \
-             ROS 2 bridges cannot put an arm in freedrive yet (on a UR: `isochron-rtde bridge --read-only`, which \
-             sends the robot nothing, the pendant's freedrive button, and `isochronctl record` for each take)",
+            "the robot did not report freedrive within {} s: ur5e-sim enters it on `sim/command`, a UR through \
+             `isochron-rtde bridge` (its servo program's freedrive_mode(); not a `--read-only` bridge, which sends \
+             the robot nothing); the ROS 2 bridge cannot put an arm in freedrive yet (there: the pendant's \
+             freedrive button, and `isochronctl record` for each take)",
             ROBOT_TIMEOUT.as_secs()
         );
     }

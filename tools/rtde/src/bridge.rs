@@ -13,12 +13,17 @@
 //! - after a protective stop is unlocked (`isochron-rtde dashboard unlock protective stop`),
 //!   the program is uploaded again and the robot resumes from where it is;
 //! - targets stay within the joint ranges (the daemon's own rule); others are dropped.
+//!
+//! Teaching: `SimCommandKind::Freedrive` on `sim/command` (what `isochronctl teach` sends to
+//! any robot) puts the arm in freedrive through the servo program's freedrive command
+//! (`freedrive_mode()` in URScript) until it is asked off; the states carry
+//! `state_flags::FREEDRIVE` while the program reports it, and targets are ignored meanwhile.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use ipc_types::ports::Node;
-use ipc_types::{DOF, RobotState, clock, state_flags};
+use ipc_types::ports::{Node, Subscriber};
+use ipc_types::{DOF, RobotState, SimCommand, SimCommandKind, clock, state_flags};
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -27,7 +32,7 @@ use crate::servo::{self, ServoParams};
 use crate::{Client, RtdeError, Value};
 
 /// The output recipe the bridge streams, in this order.
-pub const OUTPUTS: [&str; 11] = [
+pub const OUTPUTS: [&str; 12] = [
     "timestamp",
     "actual_q",
     "actual_qd",
@@ -39,6 +44,7 @@ pub const OUTPUTS: [&str; 11] = [
     "runtime_state",
     "speed_scaling",
     "output_int_register_24",
+    "output_int_register_25",
 ];
 
 /// `config/isochron-rtde.toml`.
@@ -294,6 +300,90 @@ impl BridgeSummary {
 /// How many recent states' receive times the latency account keeps.
 const RECEIVED_RING: usize = 1024;
 
+/// The RTDE path's latency account: when each recent state was received, and the target whose
+/// first command the robot has yet to echo.
+struct Latency {
+    /// (counter of the first command toward it, target seq, its state's receive time, handling).
+    pending: Option<(i32, u64, Option<u64>, u64)>,
+    received_ns: Vec<(u64, u64)>,
+    /// Target seq by the counter that carried its first interpolated command, for target_seq.
+    applied_target_seq: u64,
+    latency: ipc_types::LatencyHistogram,
+}
+
+impl Latency {
+    fn new() -> Self {
+        Self {
+            pending: None,
+            received_ns: vec![(u64::MAX, 0); RECEIVED_RING],
+            applied_target_seq: 0,
+            latency: ipc_types::latency_histogram(),
+        }
+    }
+
+    /// The robot echoes the counter `echo` at `now_ns`.
+    fn echoed(&mut self, echo: i32, now_ns: u64) {
+        let Some((c, t, received, handling)) = self.pending else { return };
+        if echo.wrapping_sub(c) >= 0 {
+            self.applied_target_seq = t;
+            self.pending = None;
+            if let Some(r) = received {
+                let us = now_ns.saturating_sub(r).saturating_sub(handling) / 1000;
+                self.latency.saturating_record(us.max(1));
+            }
+        }
+    }
+
+    /// State `seq` was received at `now_ns`.
+    fn received(&mut self, seq: u64, now_ns: u64) {
+        self.received_ns[(seq as usize) % RECEIVED_RING] = (seq, now_ns);
+    }
+
+    /// Target `t` goes out with the command of counter `counter`.
+    fn sent(&mut self, t: &ipc_types::PdTarget, counter: i32) {
+        let (s, at) = self.received_ns[(t.state_seq as usize) % RECEIVED_RING];
+        let received = (s == t.state_seq).then_some(at);
+        self.pending = Some((counter, t.seq, received, t.handling_ns));
+    }
+}
+
+/// Freedrive as `sim/command` asks it (`isochronctl teach`); the simulator's other commands are
+/// the simulator's.
+struct FreedriveAsk {
+    commands: Subscriber<SimCommand>,
+    asked: bool,
+}
+
+impl FreedriveAsk {
+    /// Whether freedrive is asked now. A dry run sends the robot nothing: it says so.
+    fn poll(&mut self, read_only: bool) -> anyhow::Result<bool> {
+        while let Some(c) = self.commands.receive()? {
+            if c.version != ipc_types::VERSION || c.kind() != Ok(SimCommandKind::Freedrive) {
+                continue;
+            }
+            let on = c.value[0] != 0.0;
+            if read_only {
+                if on {
+                    tracing::warn!(
+                        "dry run: freedrive asked but not sent (a read-only bridge sends the robot nothing)"
+                    );
+                }
+            } else if on != self.asked {
+                tracing::info!(
+                    "freedrive {}",
+                    if on {
+                        "asked: the servo program stops the arm and frees it"
+                    } else {
+                        "off: the arm holds where it was let go"
+                    }
+                );
+                self.asked = on;
+            }
+        }
+        Ok(self.asked)
+    }
+}
+
 fn joint_ranges_ok(q: &[f64; DOF]) -> bool {
     // The UR5e's ±2π on every joint (the elbow ±π).
     q.iter()
@@ -452,6 +542,7 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Re
     let node = Node::new("isochron-rtde")?;
     let states = node.robot_state()?.sender()?;
     let targets = node.pd_target()?.receiver()?;
+    let mut freedrive = FreedriveAsk { commands: node.sim_commands()?.subscriber()?, asked: false };
     let mut summary = BridgeSummary { read_only, ..Default::default() };
     let mut interp = Interpolator::at(session.q0, cfg.control_period_s);
     let mut counter: i32 = 0;
@@ -459,12 +550,7 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Re
     let mut last_target = Instant::now();
     let mut any_target = false;
     let mut stopped = true;
-    // Target seq by the counter that carried its first interpolated command, for target_seq.
-    let mut applied_target_seq = 0u64;
-    // (counter of the first command toward it, target seq, its state's receive time, handling).
-    let mut pending: Option<(i32, u64, Option<u64>, u64)> = None;
-    let mut received_ns = vec![(u64::MAX, 0u64); RECEIVED_RING];
-    let mut latency = ipc_types::latency_histogram();
+    let mut latency = Latency::new();
     let mut handling = ipc_types::latency_histogram();
     let mut intervals = Intervals::new(cfg.frequency_hz);
     let dt = 1.0 / cfg.frequency_hz;
@@ -473,27 +559,28 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Re
         summary.packages += 1;
         intervals.arrived(pkg.received);
         let v = &pkg.values;
-        let (mode, safety, runtime, scaling, echo) = match (v[6], v[7], v[8], v[9], v[10]) {
-            (Value::Int32(m), Value::Int32(s), Value::Uint32(r), Value::Double(k), Value::Int32(e)) => (m, s, r, k, e),
+        let (mode, safety, runtime, scaling, echo, freed) = match (v[6], v[7], v[8], v[9], v[10], v[11]) {
+            (
+                Value::Int32(m),
+                Value::Int32(s),
+                Value::Uint32(r),
+                Value::Double(k),
+                Value::Int32(e),
+                Value::Int32(f),
+            ) => (m, s, r, k, e, f),
             _ => anyhow::bail!("the robot's data package does not match the recipe: {v:?}"),
         };
         let now_ns = clock::now_ns();
-        if let Some((c, t, received, handling)) = pending {
-            if echo.wrapping_sub(c) >= 0 {
-                applied_target_seq = t;
-                pending = None;
-                if let Some(r) = received {
-                    let us = now_ns.saturating_sub(r).saturating_sub(handling) / 1000;
-                    latency.saturating_record(us.max(1));
-                }
-            }
-        }
+        latency.echoed(echo, now_ns);
         let Some(mut state) = robot_state(v, &cfg.tcp_offset) else {
             anyhow::bail!("the robot's data package lacks a field: {v:?}");
         };
         let mut robot_flags = flags(mode, safety, runtime, scaling, stopped);
         if read_only {
             robot_flags |= state_flags::CONTROL_CUT;
+        }
+        if freed == 1 {
+            robot_flags |= state_flags::FREEDRIVE;
         }
         let robot_follows = robot_flags & state_flags::CONTROL_CUT == 0;
         // After a protective stop is unlocked (or the program was stopped) the robot runs
@@ -506,11 +593,18 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Re
         seq += 1;
         state.seq = seq;
         state.stamp_ns = now_ns;
-        received_ns[(seq as usize) % RECEIVED_RING] = (seq, now_ns);
+        latency.received(seq, now_ns);
         state.flags = robot_flags;
-        state.target_seq = applied_target_seq;
+        state.target_seq = latency.applied_target_seq;
         states.send(state)?;
         summary.states += 1;
+        counter = counter.wrapping_add(1);
+        if freedrive.poll(read_only)? {
+            // Targets wait until freedrive ends; the servo resumes from where the arm was let go.
+            (any_target, stopped) = (false, true);
+            session.send(state.q, counter, servo::COMMAND_FREEDRIVE)?;
+            continue;
+        }
 
         if let Some(t) = targets.latest()?.filter(|t| summary.current(t, now_ns, cfg.target_timeout_s)) {
             if t.is_valid() && joint_ranges_ok(&t.q) {
@@ -522,9 +616,7 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Re
                 any_target = true;
                 summary.targets += 1;
                 summary.note_lead(&t.q, &state.q);
-                let (s, at) = received_ns[(t.state_seq as usize) % RECEIVED_RING];
-                let received = (s == t.state_seq).then_some(at);
-                pending = Some((counter.wrapping_add(1), t.seq, received, t.handling_ns));
+                latency.sent(&t, counter);
             } else {
                 summary.dropped += 1;
                 tracing::warn!("dropped target {} (malformed or outside the joint ranges)", t.seq);
@@ -536,7 +628,6 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Re
             tracing::warn!("no target for {:.0} ms: stopping the robot", cfg.target_timeout_s * 1e3);
         }
         let servo = any_target && !timed_out && robot_follows;
-        counter = counter.wrapping_add(1);
         if servo {
             session.send(interp.step(dt), counter, servo::COMMAND_SERVO)?;
         } else {
@@ -556,7 +647,7 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool, read_only: bool) -> anyhow::Re
             "the final stop command did not reach the robot ({e:#}): its servo program holds the last target; stop it from the pendant or `isochron-rtde dashboard stop`"
         );
     }
-    summary.rtde_latency_us = ipc_types::Percentiles::of(&latency);
+    summary.rtde_latency_us = ipc_types::Percentiles::of(&latency.latency);
     summary.handling_us = ipc_types::Percentiles::of(&handling);
     summary.interval_error_us = ipc_types::Percentiles::of(&intervals.error);
     Ok(summary)

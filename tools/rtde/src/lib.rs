@@ -53,6 +53,43 @@ mod loopback {
         Client::connect(addr, Duration::from_secs(2)).unwrap()
     }
 
+    /// States published in bursts (a simulation that ran late), 2 ms apart on the robot's
+    /// clock: at 500 Hz each goes out once, in order; at 125 Hz every fourth.
+    #[test]
+    fn every_published_state_goes_out_once_on_the_frequency_grid() {
+        for (hz, every) in [(500.0, 1), (125.0, 4)] {
+            let (_server, shared, addr) = server();
+            let mut c = connect(&addr);
+            c.setup_outputs(&["timestamp"], hz).unwrap();
+            c.start().unwrap();
+            let stamp = |p: DataPackage| p.values[0].as_f64().unwrap();
+            // Before any state: the snapshot as it is.
+            assert_eq!(stamp(c.receive().unwrap()), 0.0);
+            let feeder = {
+                let shared = shared.clone();
+                std::thread::spawn(move || {
+                    for burst in 0..40 {
+                        for k in 0..10 {
+                            shared.publish_snapshot(|s| s.timestamp = 0.002 * (10 * burst + k + 1) as f64);
+                        }
+                        std::thread::sleep(Duration::from_millis(20));
+                    }
+                })
+            };
+            let mut seen = Vec::new();
+            while seen.len() < 400 / every {
+                let t = stamp(c.receive().unwrap());
+                if t > 0.0 {
+                    seen.push((t / 0.002).round() as usize);
+                }
+            }
+            feeder.join().unwrap();
+            let first = seen[0];
+            let expected: Vec<usize> = (0..seen.len()).map(|k| first + k * every).collect();
+            assert_eq!(seen, expected, "{hz} Hz");
+        }
+    }
+
     #[test]
     fn handshake_recipe_errors_and_a_500_hz_stream() {
         let (_server, shared, addr) = server();

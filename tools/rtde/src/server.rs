@@ -2,6 +2,14 @@
 //! UR controller does, streams the output recipe at the requested frequency from a shared
 //! [`RobotSnapshot`], and writes clients' input packages into shared [`InputRegisters`].
 //!
+//! Each package shows one state of the robot, once, as a UR controller's do: the states
+//! published ([`Shared::publish_snapshot`]) are kept for [`RECENT_STATES`], and a connection
+//! sends those that fall on its frequency's grid on the robot's clock (every one at the
+//! states' own rate), in order, even when its thread or the simulation's was late, so that
+//! the stream neither repeats nor skips a state; a simulation that stalls stalls the stream.
+//! A server where no state was ever published (fed by [`Shared::update_snapshot`] alone)
+//! sends the snapshot at its frequency on the wall clock.
+//!
 //! One thread per connection. Inputs belong to the connection that set them up: another
 //! connection asking for one is answered [`IN_USE`]; a connection's inputs are released when it
 //! closes. A malformed packet is answered with an error text message; one that breaks the
@@ -128,6 +136,10 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 /// The state the server shares with the simulator.
 pub struct Shared {
     snapshot: Mutex<RobotSnapshot>,
+    /// The states published lately, numbered, oldest first.
+    recent: Mutex<std::collections::VecDeque<(u64, RobotSnapshot)>>,
+    /// States published so far.
+    published: AtomicU64,
     inputs: Mutex<InputRegisters>,
     /// Input field name → the connection holding it.
     owners: Mutex<HashMap<String, u64>>,
@@ -139,6 +151,8 @@ impl Default for Shared {
     fn default() -> Self {
         Self {
             snapshot: Mutex::default(),
+            recent: Mutex::default(),
+            published: AtomicU64::new(0),
             inputs: Mutex::default(),
             owners: Mutex::default(),
             version: ControllerVersion { major: 5, minor: 15, bugfix: 0, build: 0 },
@@ -150,6 +164,26 @@ impl Shared {
     /// Changes what the outputs show in place.
     pub fn update_snapshot(&self, f: impl FnOnce(&mut RobotSnapshot)) {
         f(&mut lock(&self.snapshot));
+    }
+
+    /// Changes the outputs to the robot's next state: the packages due go out with it.
+    pub fn publish_snapshot(&self, f: impl FnOnce(&mut RobotSnapshot)) {
+        let state = {
+            let mut s = lock(&self.snapshot);
+            f(&mut s);
+            s.clone()
+        };
+        let mut recent = lock(&self.recent);
+        let n = self.published.fetch_add(1, Ordering::AcqRel) + 1;
+        if recent.len() == RECENT_STATES {
+            recent.pop_front();
+        }
+        recent.push_back((n, state));
+    }
+
+    /// The states kept that were published after state `after`, oldest first.
+    fn states_after(&self, after: u64) -> Vec<(u64, RobotSnapshot)> {
+        lock(&self.recent).iter().filter(|(n, _)| *n > after).cloned().collect()
     }
 
     /// What clients wrote to the inputs.
@@ -285,8 +319,18 @@ struct Connection {
     next_input_id: u8,
     started: bool,
     next_send: Instant,
+    /// The last published state looked at, and the grid point (robot's time) of the last one
+    /// sent.
+    last_state: u64,
+    last_stamp: Option<f64>,
     out: Vec<u8>,
 }
+
+/// While a package is due, how often its connection looks for the next state.
+const STATE_POLL: Duration = Duration::from_micros(100);
+/// How many published states the server keeps for connections that fall behind: 0.5 s at
+/// 500 Hz.
+pub const RECENT_STATES: usize = 250;
 
 impl Connection {
     fn new(id: u64, stream: TcpStream, peer: SocketAddr, shared: Arc<Shared>) -> Self {
@@ -305,6 +349,8 @@ impl Connection {
             next_input_id: 1,
             started: false,
             next_send: Instant::now(),
+            last_state: 0,
+            last_stamp: None,
             out: Vec::with_capacity(1024),
         }
     }
@@ -377,28 +423,60 @@ impl Connection {
                 }
             }
             if self.started && Instant::now() >= self.next_send {
-                self.send_outputs()?;
+                self.send_when_the_next_state_comes()?;
             }
         }
         Ok(())
     }
 
-    fn send_outputs(&mut self) -> Result<(), End> {
-        let Some((recipe, outputs, period)) = &self.outputs else { return Ok(()) };
+    /// A package is due: every state published since the last one sent that falls on the
+    /// frequency's grid on the robot's clock goes out, in order (none yet: the next poll). A
+    /// server where no state was ever published (no simulation behind it) sends the snapshot
+    /// as it is, on the wall clock's grid.
+    fn send_when_the_next_state_comes(&mut self) -> Result<(), End> {
+        let Some(period) = self.outputs.as_ref().map(|o| o.2) else { return Ok(()) };
+        let now = Instant::now();
+        if self.shared.published.load(Ordering::Acquire) == 0 {
+            let snapshot = lock(&self.shared.snapshot).clone();
+            self.send_outputs(&snapshot)?;
+            // The next package on the grid; after a stall, skip ahead rather than burst.
+            self.next_send += period;
+            if self.next_send < now {
+                self.next_send = now + period;
+            }
+            return Ok(());
+        }
+        let fresh = self.shared.states_after(self.last_state);
+        if fresh.is_empty() {
+            self.next_send = now + STATE_POLL;
+            return Ok(());
+        }
+        let step = period.as_secs_f64();
+        for (n, state) in fresh {
+            self.last_state = n;
+            // The first state at or past the next point of the grid (1 µs for the clock's
+            // rounding); the grid moves on by a period, or to this state after a gap.
+            let due = self.last_stamp.map(|t| t + step);
+            if due.is_none_or(|d| state.timestamp >= d - 1e-6) {
+                let d = due.unwrap_or(state.timestamp);
+                self.last_stamp = Some(if state.timestamp - d < step { d } else { state.timestamp });
+                self.send_outputs(&state)?;
+            }
+        }
+        // Due a little before the state that follows a period on.
+        self.next_send = now + period - (period / 4).min(Duration::from_micros(500));
+        Ok(())
+    }
+
+    fn send_outputs(&mut self, s: &RobotSnapshot) -> Result<(), End> {
+        let Some((recipe, outputs, _)) = &self.outputs else { return Ok(()) };
         let values: Vec<Value> = {
-            let (s, i) = (lock(&self.shared.snapshot), lock(&self.shared.inputs));
-            outputs.iter().map(|&o| read_output(o, &s, &i)).collect()
+            let i = lock(&self.shared.inputs);
+            outputs.iter().map(|&o| read_output(o, s, &i)).collect()
         };
         self.out.clear();
         recipe.encode(&values, &mut self.out).map_err(End::Malformed)?;
-        let period = *period;
         self.stream.write_all(&self.out)?;
-        // The next package on the grid; after a stall, skip ahead rather than burst.
-        self.next_send += period;
-        let now = Instant::now();
-        if self.next_send < now {
-            self.next_send = now + period;
-        }
         Ok(())
     }
 
@@ -456,7 +534,10 @@ impl Connection {
                 let ok = self.outputs.is_some();
                 if ok {
                     self.started = true;
+                    // From the newest state on.
                     self.next_send = Instant::now();
+                    self.last_state = self.shared.published.load(Ordering::Acquire).saturating_sub(1);
+                    self.last_stamp = None;
                 }
                 self.reply(Reply::Start { accepted: ok })
             }

@@ -8,14 +8,15 @@
 //! |---|---|---|
 //! | `input_double_register_24`..`29` | client → robot | target joint positions, rad |
 //! | `input_int_register_24` | client → robot | target counter: the client increments it with every new target |
-//! | `input_int_register_25` | client → robot | [`COMMAND_SERVO`] follow the targets, [`COMMAND_STOP`] decelerate to a stop (`stopj`) and wait |
+//! | `input_int_register_25` | client → robot | [`COMMAND_SERVO`] follow the targets, [`COMMAND_STOP`] decelerate to a stop (`stopj`) and wait, [`COMMAND_FREEDRIVE`] stop, then freedrive (`freedrive_mode()`) until the command changes (`end_freedrive_mode()`: the arm holds where it was let go) |
 //! | `output_int_register_24` | robot → client | the counter of the last target the program applied |
+//! | `output_int_register_25` | robot → client | 1 while the arm is in freedrive, else 0 |
 //!
 //! The program's first line is [`MARKER`]; the simulator runs a script with it natively and
 //! refuses any other, and reads the parameters from the second line ([`ServoParams::parse`]).
 
 /// The first line of the program, with its protocol version.
-pub const MARKER: &str = "# isochron servo program v1";
+pub const MARKER: &str = "# isochron servo program v2";
 /// First target register (doubles, six in a row).
 pub const TARGET_REGISTER: usize = 24;
 /// The counter register (int).
@@ -24,10 +25,14 @@ pub const COUNTER_REGISTER: usize = 24;
 pub const COMMAND_REGISTER: usize = 25;
 /// The echo register (output int).
 pub const ECHO_REGISTER: usize = 24;
+/// The freedrive register (output int): 1 while the arm is in freedrive.
+pub const FREEDRIVE_REGISTER: usize = 25;
 /// Command: decelerate to a stop and wait.
 pub const COMMAND_STOP: i32 = 0;
 /// Command: follow the targets.
 pub const COMMAND_SERVO: i32 = 1;
+/// Command: stop, then freedrive (teach mode) while the command stays.
+pub const COMMAND_FREEDRIVE: i32 = 2;
 
 /// The input fields a bridge sets up, in this order: six targets, counter, command.
 pub fn input_fields() -> Vec<String> {
@@ -109,16 +114,23 @@ impl ServoParams {
         let reads: Vec<String> =
             (0..6).map(|i| format!("read_input_float_register({})", TARGET_REGISTER + i)).collect();
         format!(
-            "{MARKER}\n{params}\ndef isochron_servo():\n  textmsg(\"isochron servo program v1 started\")\n  \
-             write_output_integer_register({echo}, 0)\n  while True:\n    \
+            "{MARKER}\n{params}\ndef isochron_servo():\n  textmsg(\"isochron servo program v2 started\")\n  \
+             write_output_integer_register({echo}, 0)\n  write_output_integer_register({free}, 0)\n  while True:\n    \
              n = read_input_integer_register({counter})\n    \
-             if read_input_integer_register({command}) == {servo}:\n      \
+             command = read_input_integer_register({command})\n    \
+             if command == {servo}:\n      \
              q = [{reads}]\n      \
              servoj(q, 0, 0, {t}, {la}, {gain})\n      \
              write_output_integer_register({echo}, n)\n    \
+             elif command == {freedrive}:\n      stopj({decel})\n      freedrive_mode()\n      \
+             write_output_integer_register({free}, 1)\n      \
+             while read_input_integer_register({command}) == {freedrive}:\n        sync()\n      end\n      \
+             end_freedrive_mode()\n      write_output_integer_register({free}, 0)\n    \
              else:\n      stopj({decel})\n      sync()\n    end\n  end\nend\nisochron_servo()\n",
             params = self.line(),
             echo = ECHO_REGISTER,
+            free = FREEDRIVE_REGISTER,
+            freedrive = COMMAND_FREEDRIVE,
             counter = COUNTER_REGISTER,
             command = COMMAND_REGISTER,
             servo = COMMAND_SERVO,
@@ -141,6 +153,8 @@ mod tests {
         let text = p.program();
         assert!(text.starts_with(MARKER) && text.contains("servoj(q, 0, 0, 0.002, 0.05, 500)"), "{text}");
         assert!(text.contains("read_input_float_register(29)") && text.contains("stopj(3)"), "{text}");
+        assert!(text.contains("elif command == 2:\n      stopj(3)\n      freedrive_mode()"), "{text}");
+        assert!(text.contains("end_freedrive_mode()\n      write_output_integer_register(25, 0)"), "{text}");
         assert_eq!(ServoParams::parse(&text), Some(Ok(p)));
         assert_eq!(ServoParams::parse("def main():\n  movej([0,0,0,0,0,0])\nend"), None);
         let bad = text.replace("gain=500", "gain=5000");

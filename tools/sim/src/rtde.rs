@@ -13,6 +13,10 @@
 //! `stopj(a)` decelerates the arm on its path from where it is: the fastest joint at `a`, the
 //! others in proportion, so all stop together (URScript: "joint acceleration of leading
 //! axis"), the decelerating positions fed to the PD servo.
+//! The program's freedrive command stops the arm as `stopj` does, then floats it
+//! ([`Sim::set_freedrive`]: gravity compensated, lightly damped) until the command changes, as
+//! `freedrive_mode()` / `end_freedrive_mode()` do; stopping the program ends it too. Serving
+//! RTDE, freedrive comes only this way, as on a UR (`SimCommand::Freedrive` is refused).
 //! A control cut (`SimCommand::ControlCut`) shows as a safeguard stop in `safety_mode`; a
 //! protective stop (`SimCommand::ProtectiveStop`) stops the program and holds the arm until the
 //! dashboard (TCP 29999) unlocks it. The dashboard also powers the arm off and on, releases the
@@ -120,6 +124,8 @@ struct Follow {
     velocity: JointVec,
     /// Not following: stopping or stopped (`stopj`).
     stopping: Option<Stopping>,
+    /// In the program's freedrive.
+    freedrive: bool,
 }
 
 /// `stopj(a)` from joints `from` at velocity `v0`: v(t) = v0 (1 − t/T), T = max|v0ᵢ| / a, so the
@@ -136,6 +142,11 @@ impl Stopping {
     fn new(from: JointVec, v0: JointVec, decel: f64) -> Self {
         let duration = if decel > 0.0 { v0.amax() / decel } else { 0.0 };
         Self { from, v0, duration, elapsed: 0.0 }
+    }
+
+    /// Stopped: `stopj` has returned.
+    fn done(&self) -> bool {
+        self.elapsed >= self.duration
     }
 
     /// Advances by `dt`: the positions and velocities the servo is given.
@@ -218,6 +229,10 @@ impl RtdeSide {
         {
             let mut c = self.control.lock().unwrap_or_else(|e| e.into_inner());
             let stop_program = |f: &mut Follow, sim: &mut Sim| {
+                if std::mem::take(&mut f.freedrive) {
+                    tracing::info!("the program stops: freedrive ends");
+                    sim.set_freedrive(false);
+                }
                 if f.params.take().is_some() {
                     sim.hold();
                 }
@@ -265,7 +280,29 @@ impl RtdeSide {
         let Some(params) = self.follow.params else { return };
         let inputs = self.shared.inputs();
         let f = &mut self.follow;
-        if inputs.int[servo::COMMAND_REGISTER] != servo::COMMAND_SERVO {
+        let command = inputs.int[servo::COMMAND_REGISTER];
+        if command == servo::COMMAND_FREEDRIVE {
+            if !f.freedrive {
+                f.reference = None;
+                let s = f.stopping.get_or_insert_with(|| Stopping::new(sim.q, sim.qd, params.stop_decel));
+                let (q, v) = s.step(sim.dt);
+                if s.done() {
+                    // freedrive_mode(), at rest after the program's stopj.
+                    tracing::info!("URScript: freedrive_mode() at t = {:.2} s", sim.t);
+                    f.stopping = None;
+                    f.freedrive = true;
+                    sim.set_freedrive(true);
+                } else {
+                    sim.offer_target(q, v);
+                }
+            }
+            return;
+        }
+        if std::mem::take(&mut f.freedrive) {
+            tracing::info!("URScript: end_freedrive_mode() at t = {:.2} s: the arm holds where it was let go", sim.t);
+            sim.set_freedrive(false);
+        }
+        if command != servo::COMMAND_SERVO {
             if f.stopping.is_none() {
                 f.reference = None;
                 f.stopping = Some(Stopping::new(sim.q, sim.qd, params.stop_decel));
@@ -314,7 +351,7 @@ impl RtdeSide {
         let playing = self.follow.params.is_some();
         let robot = self.control.lock().unwrap_or_else(|e| e.into_inner()).robot_mode;
         let arr = |v: &JointVec| -> [f64; DOF] { (*v).into() };
-        self.shared.update_snapshot(|s: &mut RobotSnapshot| {
+        self.shared.publish_snapshot(|s: &mut RobotSnapshot| {
             s.timestamp = sim.t;
             s.actual_q = arr(&sim.q);
             s.actual_qd = arr(&sim.qd);
@@ -324,6 +361,7 @@ impl RtdeSide {
             s.target_qd = arr(&reference.qd);
             s.actual_tcp_pose = [p.x, p.y, p.z, r.x, r.y, r.z];
             s.actual_tcp_speed = [twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]];
+            s.output_int[servo::FREEDRIVE_REGISTER] = i32::from(self.follow.freedrive);
             s.runtime_state = if playing { runtime_state::PLAYING } else { runtime_state::STOPPED };
             // A control cut (the paper's anomaly) is what a safeguard stop is on a real UR: the
             // arm ignores its program's motion until the stop clears, then resumes.

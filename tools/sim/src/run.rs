@@ -283,6 +283,14 @@ impl Process<'_> {
                 continue;
             }
             shutdown |= c.kind() == Ok(SimCommandKind::Shutdown);
+            if self.rtde.is_some() && c.kind() == Ok(SimCommandKind::Freedrive) {
+                // A UR enters freedrive by its program: the bridge's servo program does.
+                info!(
+                    "serving RTDE, freedrive comes from the robot's program (`isochron-rtde bridge` sends the servo \
+                     program's freedrive command): ignoring sim/command's"
+                );
+                continue;
+            }
             apply_command(&mut self.sim, &c);
         }
         Ok(shutdown)
