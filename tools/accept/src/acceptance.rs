@@ -226,7 +226,7 @@ fn timed(tr: &Trace, r: &PeriodicReference, from: f64) -> Timed {
 
 /// The mean time-aligned RMS error over the whole [`NOISE_WINDOW_S`] windows of the run from
 /// `from` (None: no whole window, or one that cannot be aligned).
-fn windowed_rms(tr: &Trace, r: &PeriodicReference, from: f64) -> Option<f64> {
+pub fn windowed_rms(tr: &Trace, r: &PeriodicReference, from: f64) -> Option<f64> {
     let end = tr.t.last().copied()?;
     let starts: Vec<f64> =
         (0..).map(|k| from + k as f64 * NOISE_WINDOW_S).take_while(|a| a + NOISE_WINDOW_S <= end + 1e-9).collect();

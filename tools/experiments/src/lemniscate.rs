@@ -352,7 +352,7 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
     let paper_other = Gains::continuous_from_step(1e-3, 0.05);
     let paper_anomaly = Gains::continuous_from_step(5e-2, 0.05);
     let duration = if b.quick { 8.0 } else { 30.0 };
-    let mut rows = time_aligned_rows(&s, figures, duration, paper_other)?;
+    let mut rows = time_aligned_rows(&s, figures, duration, paper_other, b.quick)?;
     rows.extend(heldout_rows(&s, figures, duration, paper_other)?);
     // Pushes: a 0.2 s tool force pulse in +y at t = 15 s, at two strengths.
     let push_s = push_duration(&s, b.quick);
@@ -372,7 +372,8 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         .collect();
     Ok(format!(
         "Lemniscate on the simulated UR5e, in-process lockstep (controller at 50 Hz, physics at \
-         500 Hz), {duration} s runs from the demonstration's start at rest; the cut runs {cut_duration} s. \
+         500 Hz), {duration} s runs from the demonstration's start at rest (under force noise the \
+         verdict's runs: {noise_seeds} seeds of {noise_run} s each); the cut runs {cut_duration} s. \
          Phase-amplitude: `{}`; DMP: {} basis functions fitted to demonstration 0 \
          (first period skipped) at the model's ω. \"Shipped feedback\": the policy of \
          `config/isochrond.toml`, its floor under the amplitudes' decay included; the other \
@@ -386,7 +387,9 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
          `docs/figures/lemniscate_*.{{png,svg}}`.\n\n{}",
         b.lemniscate_model_name(),
         s.dmp.centres.len(),
-        results::table(&["scenario", "policy", "robot (mm)", "desired (mm)", "notes"], &table_rows)
+        results::table(&["scenario", "policy", "robot (mm)", "desired (mm)", "notes"], &table_rows),
+        noise_seeds = if b.quick { 2 } else { isochron_accept::acceptance::NOISE_SEEDS.len() },
+        noise_run = if b.quick { duration } else { isochron_accept::acceptance::NOISE_RUN_S },
     ))
 }
 
@@ -398,10 +401,12 @@ fn conditions(duration: f64, noise: f64, speed: f64, scale: f64) -> Conditions {
 
 /// The time-aligned scenarios (nominal, force noise, slow motion, reshape): each policy's
 /// error against the demonstration, its period, time-aligned error and size. Under force
-/// noise every figure is the mean over the verdict's noise seeds
-/// (`isochron_accept::acceptance::NOISE_SEEDS`): one seed's tempo on the shipped model ranged
-/// from −1.7 % to +4.0 %, so a single run is no measurement there.
-fn time_aligned_rows(s: &Setup, figures: &Path, duration: f64, paper_other: f64) -> Result<Vec<Row>> {
+/// noise the runs are the verdict's (`isochron_accept::acceptance`): every figure the mean over
+/// its noise seeds, each run `NOISE_RUN_S` long, the time-aligned error in its windows (one
+/// seed's tempo on the shipped model ranged from −1.7 % to +11 %, so a single run is no
+/// measurement there). `--quick` runs two seeds of `duration`.
+fn time_aligned_rows(s: &Setup, figures: &Path, duration: f64, paper_other: f64, quick: bool) -> Result<Vec<Row>> {
+    use isochron_accept::acceptance::{NOISE_RUN_S, NOISE_SEEDS, NOISE_WINDOW_S, windowed_rms};
     let mut rows = Vec::new();
     for (name, stem, noise, speed, scale) in [
         ("nominal", "lemniscate_nominal", 0.0, 1.0, 1.0),
@@ -410,7 +415,11 @@ fn time_aligned_rows(s: &Setup, figures: &Path, duration: f64, paper_other: f64)
         ("slow motion ×0.5", "lemniscate_slow", 0.0, 0.5, 1.0),
         ("reshape ×0.5", "lemniscate_reshape", 0.0, 1.0, 0.5),
     ] {
-        let seeds: &[u64] = if noise > 0.0 { &isochron_accept::acceptance::NOISE_SEEDS } else { &[7] };
+        let (seeds, duration): (&[u64], f64) = match (noise > 0.0, quick) {
+            (true, false) => (&NOISE_SEEDS, NOISE_RUN_S),
+            (true, true) => (&NOISE_SEEDS[..2], duration),
+            (false, _) => (&[7], duration),
+        };
         // Each policy's runs, one per seed: the paper's feedback, the shipped daemon's, the DMP,
         // the demonstration replayed.
         let mut runs: [Vec<Trace>; 4] = Default::default();
@@ -459,8 +468,16 @@ fn time_aligned_rows(s: &Setup, figures: &Path, duration: f64, paper_other: f64)
                         |tr: &Trace| run_metrics::time_aligned(&tr.t, &tr.pos, &periodic, scored_from, f64::INFINITY);
                     let rms = mean(&|tr| aligned(tr).map(|a| a.rms_m));
                     let drift = mean(&|tr| aligned(tr).map(|a| a.drift_s));
-                    let aligned = match (rms, drift) {
-                        (Some(rms), Some(drift)) => {
+                    let windowed = mean(&|tr| windowed_rms(tr, &periodic, scored_from));
+                    let aligned = match (rms, drift, windowed) {
+                        (_, Some(drift), Some(w)) if noise > 0.0 => {
+                            format!(
+                                "{:.1} mm in {NOISE_WINDOW_S:.0} s windows each aligned on its own, drift {:+.0} ms",
+                                1e3 * w,
+                                1e3 * drift
+                            )
+                        }
+                        (Some(rms), Some(drift), _) => {
                             format!("{:.1} mm after the best shift, drift {:+.0} ms", 1e3 * rms, 1e3 * drift)
                         }
                         _ => "—".into(),
