@@ -677,6 +677,12 @@ impl SimCommand {
         Self { version: VERSION, kind: kind.into(), value }
     }
 
+    /// The version matches and every value is finite: safe to act on (its kind may still be
+    /// unknown: [`SimCommand::kind`]).
+    pub fn is_valid(&self) -> bool {
+        self.version == VERSION && self.value.iter().all(|v| v.is_finite())
+    }
+
     /// The command's kind, or the unknown discriminant.
     pub fn kind(&self) -> Result<SimCommandKind, UnknownDiscriminant> {
         self.kind.try_into()

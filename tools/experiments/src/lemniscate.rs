@@ -388,8 +388,8 @@ pub fn run(b: &Budget, figures: &Path) -> Result<String> {
         b.lemniscate_model_name(),
         s.dmp.centres.len(),
         results::table(&["scenario", "policy", "robot (mm)", "desired (mm)", "notes"], &table_rows),
-        noise_seeds = if b.quick { 2 } else { isochron_accept::acceptance::NOISE_SEEDS.len() },
-        noise_run = if b.quick { duration } else { isochron_accept::acceptance::NOISE_RUN_S },
+        noise_seeds = noise_runs(b.quick, duration).0.len(),
+        noise_run = noise_runs(b.quick, duration).1,
     ))
 }
 
@@ -399,14 +399,21 @@ fn conditions(duration: f64, noise: f64, speed: f64, scale: f64) -> Conditions {
     Conditions { noise_sigma: noise, params: TickParams { speed, scale, feedback: true }, ..Conditions::calm(duration) }
 }
 
+/// The force-noise runs: the verdict's seeds and length (`isochron_accept::acceptance`), or with
+/// `--quick` two of its seeds of `duration`.
+fn noise_runs(quick: bool, duration: f64) -> (&'static [u64], f64) {
+    use isochron_accept::acceptance::{NOISE_RUN_S, NOISE_SEEDS};
+    if quick { (&NOISE_SEEDS[..2], duration) } else { (&NOISE_SEEDS, NOISE_RUN_S) }
+}
+
 /// The time-aligned scenarios (nominal, force noise, slow motion, reshape): each policy's
 /// error against the demonstration, its period, time-aligned error and size. Under force
 /// noise the runs are the verdict's (`isochron_accept::acceptance`): every figure the mean over
 /// its noise seeds, each run `NOISE_RUN_S` long, the time-aligned error in its windows (one
 /// seed's tempo on the shipped model ranged from −1.7 % to +11 %, so a single run is no
-/// measurement there). `--quick` runs two seeds of `duration`.
+/// measurement there); [`noise_runs`].
 fn time_aligned_rows(s: &Setup, figures: &Path, duration: f64, paper_other: f64, quick: bool) -> Result<Vec<Row>> {
-    use isochron_accept::acceptance::{NOISE_RUN_S, NOISE_SEEDS, NOISE_WINDOW_S, windowed_rms};
+    use isochron_accept::acceptance::{NOISE_WINDOW_S, windowed_rms};
     let mut rows = Vec::new();
     for (name, stem, noise, speed, scale) in [
         ("nominal", "lemniscate_nominal", 0.0, 1.0, 1.0),
@@ -415,11 +422,7 @@ fn time_aligned_rows(s: &Setup, figures: &Path, duration: f64, paper_other: f64,
         ("slow motion ×0.5", "lemniscate_slow", 0.0, 0.5, 1.0),
         ("reshape ×0.5", "lemniscate_reshape", 0.0, 1.0, 0.5),
     ] {
-        let (seeds, duration): (&[u64], f64) = match (noise > 0.0, quick) {
-            (true, false) => (&NOISE_SEEDS, NOISE_RUN_S),
-            (true, true) => (&NOISE_SEEDS[..2], duration),
-            (false, _) => (&[7], duration),
-        };
+        let (seeds, duration): (&[u64], f64) = if noise > 0.0 { noise_runs(quick, duration) } else { (&[7], duration) };
         // Each policy's runs, one per seed: the paper's feedback, the shipped daemon's, the DMP,
         // the demonstration replayed.
         let mut runs: [Vec<Trace>; 4] = Default::default();

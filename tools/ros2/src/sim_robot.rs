@@ -23,7 +23,7 @@ use isochron_record::ros2::msg::{Clock, Float64MultiArray, Header, JointState, T
 use ros2_client::{MessageTypeName, QosProfile};
 use ur5e::{DOF, JointVec};
 use ur5e_sim::config::SimConfig;
-use ur5e_sim::run::{apply_command, command_ok};
+use ur5e_sim::run::apply_command;
 use ur5e_sim::sim::Sim;
 
 use crate::graph::{BridgeOptions, publisher, reliable_qos, ros_node};
@@ -82,7 +82,7 @@ pub fn run(cfg: &SimConfig, opts: &BridgeOptions, stop: &AtomicBool) -> Result<S
     let done = |sim: &Sim| cfg.ipc.duration_s > 0.0 && sim.t >= cfg.ipc.duration_s - 1e-9;
     'run: while !stop.load(Ordering::Relaxed) && !done(&sim) {
         while let Some(c) = sim_commands.receive()? {
-            if !command_ok(&c) {
+            if !c.is_valid() {
                 continue;
             }
             if c.kind() == Ok(SimCommandKind::Shutdown) {

@@ -358,7 +358,8 @@ impl FreedriveAsk {
     /// Whether freedrive is asked now. A dry run sends the robot nothing: it says so.
     fn poll(&mut self, read_only: bool) -> anyhow::Result<bool> {
         while let Some(c) = self.commands.receive()? {
-            if c.version != ipc_types::VERSION || c.kind() != Ok(SimCommandKind::Freedrive) {
+            // A malformed command is the simulator's to count; the bridge acts on none.
+            if !c.is_valid() || c.kind() != Ok(SimCommandKind::Freedrive) {
                 continue;
             }
             let on = c.value[0] != 0.0;

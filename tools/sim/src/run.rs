@@ -109,12 +109,7 @@ fn check_target(t: &PdTarget) -> Result<(JointVec, JointVec), String> {
     Ok((JointVec::from(t.q), JointVec::from(t.qd)))
 }
 
-/// A command is usable if it is of this version and its values are finite.
-pub fn command_ok(c: &ipc_types::SimCommand) -> bool {
-    c.version == ipc_types::VERSION && c.value.iter().all(|v| v.is_finite())
-}
-
-/// Applies a usable command ([`command_ok`]) to the simulation (`Shutdown` is the caller's).
+/// Applies a usable command ([`ipc_types::SimCommand::is_valid`]) to the simulation (`Shutdown` is the caller's).
 pub fn apply_command(sim: &mut Sim, c: &ipc_types::SimCommand) {
     let d = &mut sim.disturbance;
     match c.kind() {
@@ -277,7 +272,7 @@ impl Process<'_> {
         self.off_loops.now_and_then();
         let mut shutdown = false;
         while let Some(c) = self.commands.receive()? {
-            if !command_ok(&c) {
+            if !c.is_valid() {
                 self.summary.rejected_commands += 1;
                 warn!("ignoring malformed simulator command (version {}, kind {})", c.version, c.kind);
                 continue;
