@@ -11,8 +11,8 @@
 //! stop ends the motion goes on from where it stopped while the robot is still there
 //! ([`Policy::resume`]), else the policy restarts from it, z = h(x). Every target, held ones
 //! too, stays within `max_target_lead_rad` of the measured joints and within the joint-speed
-//! step of the last target; a followed tool position stays within `max_tool_lead_m` +
-//! `max_tool_lead_s` × the desired tool speed of the measured tool.
+//! step of the last target; a followed tool position stays within `max_tool_lead_m` plus the
+//! path the desired point covered over the last `max_tool_lead_s` seconds of the measured tool.
 //!
 //! The controller has a lifecycle ([`Lifecycle`], `[lifecycle]` of the daemon config): it comes
 //! up holding (the measured joints as its target), starts the motion only when asked and only
@@ -49,10 +49,14 @@ pub struct Limits {
     /// is asked after a control cut, a push or a stall, whatever the previous targets were.
     pub max_target_lead_rad: f64,
     /// The most the desired tool position may lead the measured tool (m) at rest; the bound
-    /// grows by `max_tool_lead_s` × the desired tool speed. Following at speed v, a servo that
-    /// lags by τ needs a lead of τ·v (τ ≈ 0.2 s for the simulator's PD servo, the calibrated
-    /// lag in `isochronctl status`), so `max_tool_lead_s` must exceed τ. Bounds how fast the
-    /// robot resumes after a stall or a push: the decoded motion may then be far ahead.
+    /// grows by the farthest the desired point was from where it is now over the last
+    /// `max_tool_lead_s` seconds: a servo that lags by up to that trails the desired point by
+    /// no more (τ ≈ 0.2 s for the simulator's PD servo, the calibrated lag in `isochronctl
+    /// status`, so `max_tool_lead_s` must exceed τ). Not the speed of the moment: a
+    /// decelerating motion leaves the lag behind it (the baton's beat: the robot 35 mm behind
+    /// while the desired point turned round at 0.1 m/s, where 0.3 s × its speed allowed 13 mm).
+    /// Bounds how fast the robot resumes after a stall or a push: the decoded motion may then
+    /// be far ahead.
     pub max_tool_lead_m: f64,
     /// See `max_tool_lead_m` (s).
     pub max_tool_lead_s: f64,
@@ -327,6 +331,43 @@ pub const START_BLEND_S: f64 = 0.4;
 /// restarts from the robot, s.
 pub const SOURCE_HOLD_S: f64 = 1.0;
 
+/// Where a desired point has been over a sliding window (the last `max_tool_lead_s` seconds of
+/// ticks), allocated once: the lead bound's measure of how far a servo lagging by up to the
+/// window can trail it. Ticks that do not follow (holds) advance the clock without a sample,
+/// so a path from before a stall has left the window when the motion resumes.
+#[derive(Debug, Clone)]
+struct RecentPath {
+    /// (time, position), oldest first.
+    queue: std::collections::VecDeque<(f64, [f64; 3])>,
+}
+
+/// Samples a [`RecentPath`] holds at most: the longest window ([`MAX_TOOL_LEAD_S`]) at the
+/// fastest loop (1 kHz). Beyond it the oldest goes first (a shorter window, never a longer one).
+const RECENT_PATH_SAMPLES: usize = (MAX_TOOL_LEAD_S * 1000.0) as usize + 1;
+
+impl RecentPath {
+    fn new() -> Self {
+        Self { queue: std::collections::VecDeque::with_capacity(RECENT_PATH_SAMPLES) }
+    }
+
+    /// Adds `pos` at time `t` and returns the farthest the point was from `pos` over
+    /// (t − window, t] (m).
+    fn push(&mut self, t: f64, pos: [f64; 3], window: f64) -> f64 {
+        if self.queue.len() == RECENT_PATH_SAMPLES {
+            self.queue.pop_front();
+        }
+        self.queue.push_back((t, pos));
+        while self.queue.front().is_some_and(|&(at, _)| at <= t - window) {
+            self.queue.pop_front();
+        }
+        self.queue.iter().map(|(_, p)| dist(p, &pos)).fold(0.0, f64::max)
+    }
+}
+
+fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
 /// The tick with its safety rules, around one policy.
 pub struct Controller {
     policy: Box<dyn Policy>,
@@ -358,6 +399,11 @@ pub struct Controller {
     state_flags: u32,
     /// The hand-over from the robot to the policy's motion after a restart at rest.
     blend: StartBlend,
+    /// Seconds of ticks since construction (the clock of the lead bound's windows).
+    clock_s: f64,
+    /// The desired tool's (a rod's head's) and a rod's tail's recent paths, for the lead bound.
+    tool_path: RecentPath,
+    tail_path: RecentPath,
     x: Vec<f64>,
     x_des: Vec<f64>,
 }
@@ -384,6 +430,9 @@ impl Controller {
             start_joint: 0,
             state_flags: 0,
             blend: StartBlend::over(n),
+            clock_s: 0.0,
+            tool_path: RecentPath::new(),
+            tail_path: RecentPath::new(),
             x: vec![0.0; n],
             x_des: vec![0.0; n],
         }
@@ -580,10 +629,11 @@ impl Controller {
     }
 
     /// Pulls the desired tool position `pos` to within the tool-lead bound of the measured
-    /// `tool`, scaling the desired velocity `vel` by the same factor; true if it acted.
-    fn bound_tool_lead(&self, pos: &mut [f64; 3], vel: &mut [f64; 3], tool: &[f64; 3]) -> bool {
+    /// `tool` (`travelled`: the farthest the desired point was from `pos` over the window),
+    /// scaling the desired velocity `vel` by the same factor; true if it acted.
+    fn bound_tool_lead(&self, pos: &mut [f64; 3], vel: &mut [f64; 3], tool: &[f64; 3], travelled: f64) -> bool {
         let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-        let bound = self.limits.max_tool_lead_m + self.limits.max_tool_lead_s * norm(*vel);
+        let bound = self.limits.max_tool_lead_m + travelled;
         let lead = [pos[0] - tool[0], pos[1] - tool[1], pos[2] - tool[2]];
         let dist = norm(lead);
         if dist <= bound {
@@ -685,6 +735,7 @@ impl Controller {
     }
 
     fn step(&mut self, state: Option<&RobotState>, age_s: f64, dt: f64, p: &TickParams) -> TickOutput {
+        self.clock_s += dt;
         self.x.fill(f64::NAN);
         self.x_des.fill(f64::NAN);
         let s = match self.admit(state, age_s, dt) {
@@ -854,7 +905,8 @@ impl Controller {
 
     /// The desired tool from the policy's output, bounded by the workspace and by the lead
     /// over the measured tool: position, velocity, orientation and turn, and the faults raised.
-    fn desired_tool(&self, s: &RobotState) -> ([f64; 3], [f64; 3], UnitQuaternion<f64>, Vector3<f64>, u32) {
+    fn desired_tool(&mut self, s: &RobotState) -> ([f64; 3], [f64; 3], UnitQuaternion<f64>, Vector3<f64>, u32) {
+        let (now, window) = (self.clock_s, self.limits.max_tool_lead_s);
         let mut faults = 0;
         let mut pos = [0.0; 3];
         let mut vel = [0.0; 3];
@@ -870,9 +922,11 @@ impl Controller {
         }
         // Bound the lead over the measured tool (where the policy follows positions): a robot
         // released from a stall is asked to catch up no faster than it follows at speed.
-        if self.obs.position_index.iter().any(Option::is_some) && self.bound_tool_lead(&mut pos, &mut vel, &s.tool_pos)
-        {
-            faults |= fault::LIMIT;
+        if self.obs.position_index.iter().any(Option::is_some) {
+            let travelled = self.tool_path.push(now, pos, window);
+            if self.bound_tool_lead(&mut pos, &mut vel, &s.tool_pos, travelled) {
+                faults |= fault::LIMIT;
+            }
         }
         // A rod: the tail as the head, then the orientation from the two.
         let (orientation, omega) = match self.obs.rod {
@@ -887,9 +941,9 @@ impl Controller {
                     tail_vel[a] = self.obs.tail_velocity_index[a].map(|i| self.x_des[i]).unwrap_or(0.0);
                 }
                 // Both bounds act (`|`, not `||`): the lead is bounded from the clamped tail.
-                if self.clamp_to_workspace(&mut tail, &mut tail_vel)
-                    | self.bound_tool_lead(&mut tail, &mut tail_vel, &measured_tail)
-                {
+                let clamped = self.clamp_to_workspace(&mut tail, &mut tail_vel);
+                let travelled = self.tail_path.push(now, tail, window);
+                if clamped | self.bound_tool_lead(&mut tail, &mut tail_vel, &measured_tail, travelled) {
                     faults |= fault::LIMIT;
                 }
                 let (r, w, limited) = self.rod_orientation(&rod, &pos, &vel, &tail, &tail_vel);
@@ -1460,6 +1514,80 @@ mod tests {
         let mut c = controller([s.tool_pos[0] + 0.005, s.tool_pos[1], s.tool_pos[2]], false);
         let out = c.tick(Some(&s), 0.0, 0.02, &TickParams::default());
         assert_eq!((out.faults, out.desired_pos[0]), (0, s.tool_pos[0] + 0.005));
+    }
+
+    /// A policy that asks for whatever observation the test last put in its cell.
+    struct SharedObservation(std::sync::Arc<std::sync::Mutex<Vec<f64>>>);
+
+    impl Policy for SharedObservation {
+        fn reset(&mut self, _x: &[f64]) -> Result<(), EvalError> {
+            Ok(())
+        }
+        fn tick(&mut self, _x: &[f64], _dt: f64, _p: &TickParams, out: &mut [f64]) -> Result<(), EvalError> {
+            out.copy_from_slice(&self.0.lock().unwrap());
+            Ok(())
+        }
+        fn phase(&self) -> f64 {
+            0.0
+        }
+        fn kind(&self) -> ipc_types::PolicyKind {
+            ipc_types::PolicyKind::Dmp
+        }
+    }
+
+    /// A servo that lags trails a decelerating motion by the path it covered, not by the speed
+    /// of the moment: the bound allows the lead of where the desired point was within the
+    /// window, and falls back to the floor once that is older than the window.
+    #[test]
+    fn the_tool_lead_bound_allows_the_path_the_desired_point_covered_over_its_window() {
+        let s = home_state();
+        let names: Vec<String> = ["x", "y", "z", "vx", "vy", "vz"].iter().map(|s| s.to_string()).collect();
+        let obs = Observation::new(&names, &[0.0; 6], None).unwrap();
+        let cell = std::sync::Arc::new(std::sync::Mutex::new(vec![0.0; 6]));
+        let mut c =
+            Controller::new(Box::new(SharedObservation(cell.clone())), obs, Limits::default(), home_orientation());
+        let ask =
+            |dx: f64| cell.lock().unwrap()[..3].copy_from_slice(&[s.tool_pos[0] + dx, s.tool_pos[1], s.tool_pos[2]]);
+        let (dt, window) = (0.02, c.limits.max_tool_lead_s);
+        let tick = |c: &mut Controller| c.tick(Some(&s), 0.0, dt, &TickParams::default());
+        // The desired point moves 1.5 mm a tick from the robot (75 mm/s), then stops 15 mm ahead:
+        // a robot that stood still trails it by 15 mm, within 10 mm + the 15 mm it covered.
+        for k in 1..=10 {
+            ask(0.0015 * k as f64);
+            let out = tick(&mut c);
+            assert_eq!(out.faults & fault::LIMIT, 0, "tick {k}: {out:?}");
+        }
+        // At rest there (the speed of the moment 0): allowed while the path is in the window
+        // (the old rule, 10 mm + 0.3 s × the speed of the moment, pulled it to 10 mm at once).
+        for k in 1..=5 {
+            let out = tick(&mut c);
+            assert_eq!(out.faults & fault::LIMIT, 0, "tick {k} at rest: {out:?}");
+            assert!((out.desired_pos[0] - s.tool_pos[0] - 0.015).abs() < 1e-12, "{out:?}");
+        }
+        // As the path leaves the window the bound shrinks, never under the floor; once all of it
+        // has left, the lead is the floor's 10 mm, on the line to the desired point.
+        let mut last = 0.015;
+        let ticks_in_window = (window / dt).round() as usize;
+        for _ in 0..ticks_in_window + 10 {
+            let out = tick(&mut c);
+            let lead = out.desired_pos[0] - s.tool_pos[0];
+            assert!(lead <= last + 1e-12 && lead >= c.limits.max_tool_lead_m - 1e-12, "{out:?}");
+            last = lead;
+        }
+        assert!((last - c.limits.max_tool_lead_m).abs() < 1e-12, "lead {last}");
+        assert!(tick(&mut c).faults & fault::LIMIT != 0);
+    }
+
+    #[test]
+    fn a_recent_path_reads_how_far_the_point_was_over_its_window() {
+        let mut p = RecentPath::new();
+        assert_eq!(p.push(0.0, [0.0; 3], 0.3), 0.0);
+        assert_eq!(p.push(0.1, [0.3, 0.4, 0.0], 0.3), 0.5);
+        // Back at the start: the farthest point of the window is 0.5 away.
+        assert_eq!(p.push(0.2, [0.0; 3], 0.3), 0.5);
+        // The sample at 0.0 leaves at 0.3, the one at 0.1 at 0.4.
+        assert_eq!(p.push(0.3, [0.0; 3], 0.3), 0.5);
+        assert_eq!(p.push(0.4, [0.0; 3], 0.3), 0.0);
     }
 
     #[test]

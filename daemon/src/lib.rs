@@ -227,7 +227,7 @@ pub enum Event {
     LagExceedsToolLead {
         /// The calibrated lag, s.
         tau: f64,
-        /// The bound's speed term, s.
+        /// The bound's window, s.
         lead_s: f64,
     },
 }

@@ -136,11 +136,11 @@ pub struct Acceptance {
     pub seconds: f64,
 }
 
-/// The observables of the tool position in the world frame, and of its velocity. A rod's
-/// model (the baton: its head at the tool site, the tool pointed along it) is not judged here
-/// yet: its takes drift in tempo by design, and its closed loop is `isochron-experiments baton`.
-pub const TOOL_SITE: [[&str; 3]; 1] = [["x", "y", "z"]];
-pub const TOOL_SITE_VELOCITY: [[&str; 3]; 1] = [["vx", "vy", "vz"]];
+/// The observables of the tool position in the world frame, and of its velocity: a tool-site
+/// model's, and a rod's (the baton: its head held at the tool site, the tool pointed along the
+/// rod to its tail).
+pub const TOOL_SITE: [[&str; 3]; 2] = [["x", "y", "z"], ["head_x", "head_y", "head_z"]];
+pub const TOOL_SITE_VELOCITY: [[&str; 3]; 2] = [["vx", "vy", "vz"], ["vhead_x", "vhead_y", "vhead_z"]];
 
 /// Where a card holds the tool site's x, y and z (and, where it has them, their velocities):
 /// the models the closed loop judges. None for any other card.
@@ -297,7 +297,7 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
     let card = model.card().clone();
     if tool_site_columns(&card).is_none() {
         bail!(
-            "the closed loop judges models of the tool site (x, y, z); {} observes {:?}",
+            "the closed loop judges models of the tool site (x, y, z) or of a rod held by its head (head_x, …); {} observes {:?}",
             card.name,
             card.observables
         );
@@ -375,7 +375,7 @@ pub fn accept(model_dir: &std::path::Path, cfg: &DaemonConfig, demo: &Demonstrat
     rows.push(noise_tempo_row(&mn, &dn, reference.period));
     rows.push(noise_error_row(&mn, &dn));
     rows.push(cut_row(&cut_tr, omega, &reference, demo_peak));
-    rows.push(push_row(&nominal, &push_tr, from));
+    rows.push(push_row(&nominal, &push_tr, from, reference.period));
     rows.push(tempo_row("tempo slowed ×0.5", &ms, slow_ref.period, MAX_TEMPO_ERROR));
     rows.push(aligned_row("error slowed ×0.5", &ms, &ds, MAX_ALIGNED_RATIO, FIX_PATH));
     Ok(Acceptance { rows, runs, seconds: started.elapsed().as_secs_f64() })
@@ -448,17 +448,27 @@ fn run_all(
 
 /// The start: accepted at the start pose, and no fault in its first seconds.
 fn start_row(nominal: &Trace) -> Row {
-    let start_faults = nominal.during(START_AT_S, START_AT_S + 2.0).iter().filter(|&&k| nominal.faults[k] != 0).count();
+    let first = nominal.during(START_AT_S, START_AT_S + 2.0);
+    let start_faults = first.iter().filter(|&&k| nominal.faults[k] != 0).count();
     Row {
         name: "start",
         value: match &nominal.start_refused {
             Some(why) => format!("refused: {why}"),
-            None => format!("from the start pose, {start_faults} fault ticks in its first 2 s"),
+            None => format!(
+                "from the start pose, {start_faults} fault ticks in its first 2 s{}",
+                fault_names(nominal, &first)
+            ),
         },
         limit: "accepted, no fault".into(),
         pass: nominal.start_refused.is_none() && start_faults == 0,
         fix: FIX_START,
     }
+}
+
+/// The faults raised on the samples `ks`, by name (" (limit, …)"), or nothing where none was.
+fn fault_names(tr: &Trace, ks: &[usize]) -> String {
+    let bits = ks.iter().fold(0, |b, &k| b | tr.faults[k]);
+    if bits == 0 { String::new() } else { format!(" ({})", ipc_types::fault::names(bits).join(", ")) }
 }
 
 /// Speeds and limits over the nominal run.
@@ -469,7 +479,8 @@ fn limits_row(nominal: &Trace, demo_peak: f64, max_joint_speed: f64) -> Row {
     Row {
         name: "limits",
         value: format!(
-            "{faults} fault ticks; tool up to {:.3} m/s ({:.2}× the demonstration's), joints {joint:.2} rad/s",
+            "{faults} fault ticks{}; tool up to {:.3} m/s ({:.2}× the demonstration's), joints {joint:.2} rad/s",
+            fault_names(nominal, &ks),
             nominal.peak_speed(&ks),
             nominal.peak_speed(&ks) / demo_peak
         ),
@@ -501,11 +512,13 @@ fn cut_row(cut_tr: &Trace, omega: f64, reference: &PeriodicReference, demo_peak:
     }
 }
 
-/// The push, against the run's own path before it (the nominal run's, identical until then).
-fn push_row(nominal: &Trace, push_tr: &Trace, from: f64) -> Row {
+/// The push, against the run's own path before it (the nominal run's, identical until then):
+/// from the scored stretch's start, or a whole period before the push where that is longer (a
+/// rod's bar is longer than the stretch).
+fn push_row(nominal: &Trace, push_tr: &Trace, from: f64, period: f64) -> Row {
     let t = |s: f64| START_AT_S + s;
     let (p0, p1) = (t(PUSH.0), t(PUSH.0 + PUSH.1));
-    let own: Vec<[f64; 3]> = nominal.during(from, p0).iter().map(|&k| nominal.pos[k]).collect();
+    let own: Vec<[f64; 3]> = nominal.during(from.min(p0 - period), p0).iter().map(|&k| nominal.pos[k]).collect();
     let dist: Vec<(f64, f64)> = push_tr
         .during(p0, f64::INFINITY)
         .iter()

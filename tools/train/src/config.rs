@@ -19,6 +19,18 @@ pub struct TrainConfig {
     #[serde(default)]
     pub estimation: EstimationConfig,
     pub train: TrainParams,
+    #[serde(default)]
+    pub verdict: VerdictConfig,
+}
+
+/// How the verdict judges the trained model (`[verdict]`).
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VerdictConfig {
+    /// The daemon config the closed loop runs the model in, relative to this file (default:
+    /// config/isochrond.toml where it exists); `--daemon-config` overrides it. A rod's model
+    /// needs one with `[tool] rod_axis` and a start pose holding the rod as its takes begin.
+    pub daemon_config: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -315,7 +327,8 @@ impl TrainConfig {
         let mut cfg: TrainConfig =
             toml::from_str(&text).with_context(|| format!("invalid config {}", path.display()))?;
         let base = path.parent().unwrap_or(Path::new("."));
-        for p in cfg.data.csv.iter_mut().chain(cfg.data.recordings.iter_mut()) {
+        for p in cfg.data.csv.iter_mut().chain(cfg.data.recordings.iter_mut()).chain(cfg.verdict.daemon_config.as_mut())
+        {
             if p.is_relative() {
                 *p = base.join(&*p);
             }

@@ -95,8 +95,9 @@ struct TrainArgs {
     /// Exit with status 1 when the verdict is not usable (the model is still written).
     #[arg(long)]
     require_usable: bool,
-    /// The daemon config the verdict's closed loop runs the model in (default:
-    /// config/isochrond.toml where it exists, else the built-in defaults).
+    /// The daemon config the verdict's closed loop runs the model in (default: the training
+    /// config's `[verdict] daemon_config`, else config/isochrond.toml where it exists, else the
+    /// built-in defaults).
     #[arg(long)]
     daemon_config: Option<PathBuf>,
 }
@@ -132,8 +133,9 @@ struct EvalArgs {
     /// Exit with status 1 when the verdict is not usable.
     #[arg(long)]
     require_usable: bool,
-    /// The daemon config the verdict's closed loop runs the model in (default:
-    /// config/isochrond.toml where it exists, else the built-in defaults).
+    /// The daemon config the verdict's closed loop runs the model in (default: the training
+    /// config's `[verdict] daemon_config`, else config/isochrond.toml where it exists, else the
+    /// built-in defaults).
     #[arg(long)]
     daemon_config: Option<PathBuf>,
 }
@@ -285,8 +287,8 @@ fn run_train(a: TrainArgs) -> Result<()> {
     let test: Vec<&[f64]> = pb.test.trajectories.iter().map(|t| t.data.as_slice()).collect();
     let demonstrations = pb.cfg.data.generated().is_none().then_some((&out, &pb.train));
     let judged = Judged { rmse: tract_rmse, start_phase: phase, round_trip, restarts: Some(trained.restarts.len()) };
-    let verdict =
-        judge(&model, &test, pb.cfg.train.eval_horizon(), judged, demonstrations, a.daemon_config.as_deref())?;
+    let daemon = a.daemon_config.as_deref().or(pb.cfg.verdict.daemon_config.as_deref());
+    let verdict = judge(&model, &test, pb.cfg.train.eval_horizon(), judged, demonstrations, daemon)?;
     println!("{verdict}");
     require(a.require_usable, &verdict)
 }
@@ -501,9 +503,12 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     let mut config_steps = None;
     // The demonstrations the closed loop is scored against (None: a benchmark system).
     let mut demonstrations = None;
+    // With a config, its `[verdict] daemon_config` unless `--daemon-config` names one.
+    let mut daemon = a.daemon_config.clone();
     let trajectories: Vec<Vec<f64>> = if let Some(config) = &a.config {
         let pb = problem(config, Some(card.training.seed))?;
         config_steps = Some(pb.cfg.train.eval_horizon());
+        daemon = daemon.or(pb.cfg.verdict.daemon_config.clone());
         if pb.cfg.data.generated().is_none() {
             demonstrations = Some(pb.train.clone());
         }
@@ -561,7 +566,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     let round_trip = report_round_trip(&model)?;
     let judged = Judged { rmse, start_phase: phase, round_trip, restarts: None };
     let demonstrations = demonstrations.as_ref().map(|ds| (&a.model, ds));
-    let verdict = judge(&model, &refs, steps, judged, demonstrations, a.daemon_config.as_deref())?;
+    let verdict = judge(&model, &refs, steps, judged, demonstrations, daemon.as_deref())?;
     println!("{verdict}");
     require(a.require_usable, &verdict)
 }

@@ -380,7 +380,8 @@ pub fn data_floor(
 
 /// The closed-loop acceptance of the model in `model_dir`, trained on `ds`: its first run is the
 /// demonstration it is scored against and the one the DMP baseline is fitted to, at the tempo
-/// the data demonstrate (a person's takes: their mean, [`crate::data::Dataset::tempo_period`]).
+/// the data demonstrate (recorded takes: their mean, [`crate::data::Dataset::tempo_period`];
+/// other data: [`demonstrated_period`]).
 pub fn closed_loop(
     model_dir: &std::path::Path,
     ds: &crate::data::Dataset,
@@ -390,7 +391,7 @@ pub fn closed_loop(
         let card = isochron_model::ModelCard::load(&model_dir.join("model.toml"))?;
         let Some((p, v)) = isochron_accept::acceptance::tool_site_columns(&card) else {
             return Ok(ClosedLoop::NotRun(format!(
-                "it judges tool-position models (x, y, z); a rod's model is judged by `isochron-experiments baton`; this one observes {}",
+                "it judges models of the tool position (x, y, z) or of a rod held by its head (head_x, …); this one observes {}",
                 card.observables.join(", ")
             )));
         };
@@ -411,10 +412,34 @@ pub fn closed_loop(
         // The baseline at the data's own frequency, not the card's (which is under test).
         let omega = crate::floor::data_omega(ds)?;
         let dmp = crate::baseline::fit_dmp(ds, 0, omega, isochron_model::dmp::DmpParams::default())?;
-        let demo = isochron_accept::acceptance::Demonstration { pos, vel, dt: ds.dt, period: ds.tempo_period };
+        let period = ds.tempo_period.or_else(|| demonstrated_period(ds, p[0]));
+        let demo = isochron_accept::acceptance::Demonstration { pos, vel, dt: ds.dt, period };
         Ok(ClosedLoop::Ran(isochron_accept::acceptance::accept(model_dir, daemon, &demo, &dmp)?))
     };
     run().unwrap_or_else(|e| ClosedLoop::Failed(format!("{e:#}")))
+}
+
+/// The demonstrations' tempo: the mean period of their runs (upward crossings of column
+/// `column`), the runs more than 10 % off the median set aside; None where no run shows two
+/// crossings. A person's takes each run at their own tempo (the baton's six: 5.85 to 6.06 s),
+/// so no one of them is the reference; a run from a resting start can read a spurious crossing
+/// in its transient (6 of the lemniscate's 100 runs read 3.3 to 3.8 s; the other 94 average
+/// 5.000 s).
+pub fn demonstrated_period(ds: &crate::data::Dataset, column: usize) -> Option<f64> {
+    let n = ds.n_obs();
+    let mut periods: Vec<f64> = ds
+        .trajectories
+        .iter()
+        .filter_map(|tr| {
+            let x: Vec<f64> = tr.data.chunks_exact(n).map(|r| r[column]).collect();
+            let t: Vec<f64> = (0..x.len()).map(|k| k as f64 * ds.dt).collect();
+            isochron_model::run_metrics::realised_period(&t, &x)
+        })
+        .collect();
+    periods.sort_by(f64::total_cmp);
+    let median = *periods.get(periods.len() / 2)?;
+    let kept: Vec<f64> = periods.into_iter().filter(|p| (p / median - 1.0).abs() <= 0.1).collect();
+    Some(kept.iter().sum::<f64>() / kept.len() as f64)
 }
 
 /// RMS distance of the rows of `data` (row-major, `n` columns) from their mean.
