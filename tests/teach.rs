@@ -40,6 +40,20 @@ fn takes_taught_by_the_simulated_hand_train_a_model_at_their_tempo() {
     let held = common::wait_for(|| states.latest().unwrap(), std::time::Duration::from_secs(2)).unwrap();
     assert_eq!(held.flags & ipc_types::state_flags::FREEDRIVE, 0, "freedrive is left at the end");
 
+    // The same take as a ROS 2 bag (`isochronctl export --ros2`): the tool's motion from its
+    // joints by forward kinematics is the recording's bit for bit; the stamps are the states'
+    // publish times, which follow the real-time simulator's clock to within its publishing
+    // jitter (16 ms at most measured with the machine loaded).
+    let bag = dir.path().join("take-1-bag.mcap");
+    let (code, text) =
+        ns.ctl(&["export", takes.join("take-1.mcap").to_str().unwrap(), "--ros2", bag.to_str().unwrap()], "5");
+    assert_eq!(code, 0, "{text}");
+    let recorded = isochron_train::takes::RawTake::read(&takes.join("take-1.mcap")).unwrap();
+    let bagged = isochron_train::takes::RawTake::read(&bag).unwrap();
+    assert_eq!(bagged.rows, recorded.rows, "the bag's forward kinematics are the simulator's");
+    let clock_gap = bagged.t.iter().zip(&recorded.t).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    assert!(clock_gap < 0.05, "the bag's stamps {clock_gap} s off the robot's clock");
+
     let config = dir.path().join("teach.toml");
     std::fs::write(
         &config,

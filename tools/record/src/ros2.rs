@@ -15,7 +15,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use byteorder::LittleEndian;
 use ipc_types::DOF;
 use mcap::records::MessageHeader;
@@ -347,9 +347,205 @@ pub fn export_ros2(rec: &Recording, path: &Path) -> Result<Ros2Summary> {
     Ok(summary)
 }
 
+/// One `/joint_states` message of a ROS 2 bag: its stamp and the UR joints in [`JOINT_NAMES`]'
+/// order.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointSample {
+    /// The header stamp, ns (the robot driver's clock).
+    pub stamp_ns: i64,
+    /// Joint positions, rad.
+    pub q: [f64; DOF],
+    /// Joint velocities, rad/s, where the message has them.
+    pub qd: Option<[f64; DOF]>,
+}
+
+/// How to make a bag this reads, for its errors.
+const BAG_FIX: &str = "record the arm driver's joint states with `ros2 bag record -s mcap /joint_states`, or export an \
+     isochron recording with `isochronctl export REC --ros2 BAG.mcap`";
+
+/// The `/joint_states` of a ROS 2 bag in MCAP (the `.mcap` file, or the bag's directory holding
+/// one), in order, each message's joints put in [`JOINT_NAMES`]' order by name (a driver may
+/// publish them in any order, and prefix them, as `ur5e_shoulder_pan_joint`). A file that is
+/// no such bag, a message that is no `sensor_msgs/msg/JointState`, or one without the UR's six
+/// joints is an error naming the file and what to record instead.
+pub fn read_joint_states(path: &Path) -> Result<Vec<JointSample>> {
+    let file = bag_file(path)?;
+    let bytes = std::fs::read(&file).with_context(|| format!("cannot read {}", file.display()))?;
+    if !bytes.starts_with(mcap::MAGIC) {
+        bail!("{} is not an MCAP file; {BAG_FIX}", file.display());
+    }
+    let stream = mcap::MessageStream::new(&bytes)
+        .with_context(|| format!("{} is not an MCAP file; {BAG_FIX}", file.display()))?;
+    let mut samples = Vec::new();
+    for (k, m) in stream.enumerate() {
+        let m = m.with_context(|| {
+            format!(
+                "{}: a damaged record (a bag cut mid-write?); `isochronctl recover` keeps every whole one",
+                file.display()
+            )
+        })?;
+        if m.channel.topic != topic::JOINT_STATES {
+            continue;
+        }
+        let schema = m.channel.schema.as_ref().map(|s| s.name.as_str());
+        if m.channel.message_encoding != "cdr" || schema != Some("sensor_msgs/msg/JointState") {
+            bail!(
+                "{}: {} is {} in {:?}, not sensor_msgs/msg/JointState in CDR; {BAG_FIX}",
+                file.display(),
+                topic::JOINT_STATES,
+                schema.unwrap_or("schemaless"),
+                m.channel.message_encoding
+            );
+        }
+        let js = decode_joint_state(&m.data).with_context(|| {
+            format!("{}: /joint_states message {k} is not a sensor_msgs/msg/JointState", file.display())
+        })?;
+        samples.push(ur_joints(&js).with_context(|| format!("{}: /joint_states message {k}", file.display()))?);
+    }
+    if samples.is_empty() {
+        bail!("{}: no {} messages in it; {BAG_FIX}", file.display(), topic::JOINT_STATES);
+    }
+    Ok(samples)
+}
+
+/// The bag's `.mcap`: `path` itself, or the one file of a bag directory (`ros2 bag record`
+/// writes `metadata.yaml` beside it).
+fn bag_file(path: &Path) -> Result<std::path::PathBuf> {
+    if !path.is_dir() {
+        return Ok(path.to_path_buf());
+    }
+    let mut files: Vec<_> = std::fs::read_dir(path)
+        .with_context(|| format!("cannot read the bag directory {}", path.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    match files.len() {
+        1 => Ok(files.remove(0)),
+        0 => bail!("{}: a directory without an .mcap file; {BAG_FIX}", path.display()),
+        n => bail!("{}: {n} .mcap files in the bag directory; name the one to read", path.display()),
+    }
+}
+
+/// A JointState's CDR bytes after their encapsulation header (little- or big-endian plain CDR).
+fn decode_joint_state(data: &[u8]) -> Result<JointState> {
+    let (head, body) = data.split_at_checked(4).context("shorter than the CDR encapsulation header")?;
+    let (js, _) = match head[..2] {
+        [0x00, 0x01] => cdr_encoding::from_bytes::<JointState, LittleEndian>(body),
+        [0x00, 0x00] => cdr_encoding::from_bytes::<JointState, byteorder::BigEndian>(body),
+        _ => bail!("encapsulation {:02x}{:02x} is not plain CDR", head[0], head[1]),
+    }
+    .context("CDR decoding")?;
+    Ok(js)
+}
+
+/// The UR's six joints of `js` by name, in [`JOINT_NAMES`]' order.
+fn ur_joints(js: &JointState) -> Result<JointSample> {
+    if js.position.len() != js.name.len() || !(js.velocity.is_empty() || js.velocity.len() == js.name.len()) {
+        bail!(
+            "{} names, {} positions and {} velocities: a JointState lists one of each per joint",
+            js.name.len(),
+            js.position.len(),
+            js.velocity.len()
+        );
+    }
+    let mut q = [0.0; DOF];
+    let mut qd = [0.0; DOF];
+    let mut missing = Vec::new();
+    for (j, want) in JOINT_NAMES.iter().enumerate() {
+        match js.name.iter().position(|n| n == want || n.ends_with(&format!("_{want}"))) {
+            Some(i) => {
+                q[j] = js.position[i];
+                qd[j] = js.velocity.get(i).copied().unwrap_or(f64::NAN);
+            }
+            None => missing.push(*want),
+        }
+    }
+    if !missing.is_empty() {
+        bail!(
+            "lacks the UR joints {} (it names {}); record the UR driver's joint states, whose joints are {}",
+            missing.join(", "),
+            if js.name.is_empty() { "none".to_string() } else { js.name.join(", ") },
+            JOINT_NAMES.join(", ")
+        );
+    }
+    let stamp_ns = js.header.stamp.sec as i64 * 1_000_000_000 + js.header.stamp.nanosec as i64;
+    Ok(JointSample { stamp_ns, q, qd: (!js.velocity.is_empty()).then_some(qd) })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A bag of `/joint_states` in the layout `ros2 bag record -s mcap` writes: one CDR
+    /// channel with its `ros2msg` schema.
+    fn bag(path: &Path, type_name: &str, messages: &[JointState]) {
+        let mut out = crate::create_mcap(path, "ros2").unwrap();
+        let id = out.add_schema(type_name, "ros2msg", schema("sensor_msgs/msg/JointState").as_bytes()).unwrap();
+        let channel = out.add_channel(id, topic::JOINT_STATES, "cdr", &BTreeMap::new()).unwrap();
+        for (k, js) in messages.iter().enumerate() {
+            let header = MessageHeader { channel_id: channel, sequence: k as u32, log_time: k as u64, publish_time: 0 };
+            out.write_to_known_channel(&header, &cdr(js).unwrap()).unwrap();
+        }
+        crate::finish_mcap(out, path).unwrap();
+    }
+
+    fn joint_state(sec: i32, names: &[&str], q: &[f64]) -> JointState {
+        JointState {
+            header: msg::Header::at(Time { sec, nanosec: 500 }),
+            name: names.iter().map(|n| n.to_string()).collect(),
+            position: q.to_vec(),
+            ..Default::default()
+        }
+    }
+
+    /// A driver's joints in its own order and with a prefix come back in the UR's order; a
+    /// bag's directory reads as its one file.
+    #[test]
+    fn a_bags_joint_states_are_read_by_name_in_the_urs_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("take_0.mcap");
+        let mut names: Vec<String> = JOINT_NAMES.iter().map(|n| format!("ur5e_{n}")).collect();
+        names.reverse();
+        names.push("gripper_finger_joint".into());
+        let names: Vec<&str> = names.iter().map(String::as_str).collect();
+        bag(
+            &path,
+            "sensor_msgs/msg/JointState",
+            &[
+                joint_state(7, &names, &[6.0, 5.0, 4.0, 3.0, 2.0, 1.0, 0.5]),
+                joint_state(8, &names, &[6.5, 5.0, 4.0, 3.0, 2.0, 1.5, 0.5]),
+            ],
+        );
+        let read = read_joint_states(dir.path()).unwrap();
+        assert_eq!(read.len(), 2);
+        assert_eq!(read[0].q, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+        assert_eq!(read[1].q, [1.5, 2.0, 3.0, 4.0, 5.0, 6.5]);
+        assert_eq!((read[0].stamp_ns, read[0].qd), (7_000_000_500, None));
+    }
+
+    /// Whatever is wrong, the error names the file, what is missing and what to record.
+    #[test]
+    fn a_bag_without_the_ur_joints_or_of_another_type_is_refused_with_the_fix() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("b.mcap");
+        let err = |p: &Path| format!("{:#}", read_joint_states(p).unwrap_err());
+        bag(&path, "sensor_msgs/msg/JointState", &[joint_state(1, &JOINT_NAMES[..5], &[0.0; 5])]);
+        let e = err(&path);
+        assert!(
+            e.contains("b.mcap") && e.contains("lacks the UR joints wrist_3_joint") && e.contains("message 0"),
+            "{e}"
+        );
+        bag(&path, "sensor_msgs/msg/JointState", &[joint_state(1, &JOINT_NAMES, &[0.0; 5])]);
+        assert!(err(&path).contains("6 names, 5 positions"), "{}", err(&path));
+        bag(&path, "trajectory_msgs/msg/JointTrajectory", &[joint_state(1, &JOINT_NAMES, &[0.0; 6])]);
+        assert!(err(&path).contains("not sensor_msgs/msg/JointState") && err(&path).contains("ros2 bag record"));
+        bag(&path, "sensor_msgs/msg/JointState", &[]);
+        assert!(err(&path).contains("no /joint_states messages"), "{}", err(&path));
+        std::fs::write(&path, b"not a bag").unwrap();
+        assert!(err(&path).contains("is not an MCAP file"), "{}", err(&path));
+        let empty = tempfile::tempdir().unwrap();
+        assert!(err(empty.path()).contains("without an .mcap file"), "{}", err(empty.path()));
+    }
 
     #[test]
     fn the_joint_names_are_the_ur5e_models_with_the_drivers_suffix() {

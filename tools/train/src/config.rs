@@ -44,9 +44,10 @@ pub struct DataConfig {
     /// ... or CSV files, relative to the config file.
     #[serde(default)]
     pub csv: Vec<PathBuf>,
-    /// ... or takes recorded on the robot: isochron MCAP recordings (`isochronctl teach`,
-    /// `record`), relative to the config file, one take each ([`crate::takes`]): the tool's
-    /// position and velocity resampled to `dt`.
+    /// ... or takes recorded on the robot, relative to the config file, one take each
+    /// ([`crate::takes`]): isochron MCAP recordings (`isochronctl teach`, `record`) or ROS 2
+    /// bags in MCAP (`/joint_states` of the UR's six joints; the `.mcap` or the bag's
+    /// directory): the tool's position and velocity resampled to `dt`.
     #[serde(default)]
     pub recordings: Vec<PathBuf>,
     /// Takes: the rest before and after the motion is trimmed (tool speed at most this, m/s;

@@ -1,9 +1,12 @@
-//! Demonstrations taken on the robot: isochron recordings (`isochronctl teach`, `record`), one
-//! take per file. Each take's robot states become a trajectory of the tool's position and
+//! Demonstrations taken on the robot, one take per file: isochron recordings (`isochronctl
+//! teach`, `record`) and ROS 2 bags in MCAP (`ros2 bag record -s mcap /joint_states`, or
+//! `isochronctl export --ros2`). Each take becomes a trajectory of the tool's position and
 //! velocity (observables x, y, z, vx, vy, vz, world frame, m and m/s) on the robot's own clock
-//! (`sim_time`: the simulator's time, or a real UR's RTDE timestamp), resampled to Δt by
-//! linear interpolation, with the rest before and after the motion trimmed, and optionally split
-//! into starts: the transient losses need trajectories that begin all over the cycle.
+//! (a recording's `sim_time`: the simulator's time, or a real UR's RTDE timestamp; a bag's
+//! header stamps), resampled to Δt by linear interpolation, with the rest before and after the
+//! motion trimmed, and optionally split into starts: the transient losses need trajectories
+//! that begin all over the cycle. A bag's joints become the tool's motion by the UR5e's forward
+//! kinematics, the function the simulator reports its tool with.
 
 use std::path::PathBuf;
 
@@ -52,6 +55,50 @@ impl RawTake {
             bail!("{}: fewer than two robot states", path.display());
         }
         Ok(take)
+    }
+
+    /// The `/joint_states` of a ROS 2 bag, in order, repeats and reordering dropped: the tool's
+    /// position and velocity by forward kinematics (velocities by central differences where the
+    /// bag has none), on the stamps' clock from the first.
+    pub fn from_ros2_bag(path: &std::path::Path) -> Result<Self> {
+        let samples = isochron_record::ros2::read_joint_states(path)?;
+        let mut kept: Vec<isochron_record::ros2::JointSample> = Vec::with_capacity(samples.len());
+        for s in samples {
+            if kept.last().is_none_or(|last| s.stamp_ns > last.stamp_ns) {
+                kept.push(s);
+            }
+        }
+        if kept.len() < 2 {
+            bail!("{}: fewer than two joint states", path.display());
+        }
+        let t0 = kept[0].stamp_ns;
+        let t: Vec<f64> = kept.iter().map(|s| (s.stamp_ns - t0) as f64 * 1e-9).collect();
+        let mut take = RawTake::default();
+        for (k, s) in kept.iter().enumerate() {
+            let qd = s.qd.unwrap_or_else(|| {
+                let (a, b) = (k.saturating_sub(1), (k + 1).min(kept.len() - 1));
+                std::array::from_fn(|j| (kept[b].q[j] - kept[a].q[j]) / (t[b] - t[a]))
+            });
+            let (p, _, v) = ur5e::kinematics::tool_motion(&s.q.into(), &qd.into());
+            take.t.push(t[k]);
+            take.rows.push([p[0], p[1], p[2], v[0], v[1], v[2]]);
+        }
+        Ok(take)
+    }
+
+    /// An isochron recording or a ROS 2 bag, whichever `path` is.
+    pub fn read(path: &std::path::Path) -> Result<Self> {
+        if path.is_dir() {
+            return Self::from_ros2_bag(path);
+        }
+        Self::from_recording(path).or_else(|as_recording| {
+            Self::from_ros2_bag(path).map_err(|as_bag| {
+                anyhow::anyhow!(
+                    "{}: neither an isochron recording ({as_recording:#}) nor a ROS 2 bag ({as_bag:#})",
+                    path.display()
+                )
+            })
+        })
     }
 
     /// Trimmed of the rest before and after, resampled every `dt` from the first moving sample.
@@ -114,10 +161,9 @@ pub fn dataset(takes: &[(String, RawTake)], opts: &TakeOptions) -> Result<Datase
     })
 }
 
-/// Reads the recordings at `paths` as takes ([`dataset`]).
+/// Reads the recordings and bags at `paths` as takes ([`dataset`]).
 pub fn load_recordings(paths: &[PathBuf], opts: &TakeOptions) -> Result<Dataset> {
-    let takes =
-        paths.iter().map(|p| Ok((p.display().to_string(), RawTake::from_recording(p)?))).collect::<Result<Vec<_>>>()?;
+    let takes = paths.iter().map(|p| Ok((p.display().to_string(), RawTake::read(p)?))).collect::<Result<Vec<_>>>()?;
     dataset(&takes, opts)
 }
 

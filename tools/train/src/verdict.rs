@@ -5,7 +5,7 @@
 //! - the benchmark systems (limit cycle, Stuart–Landau, Rössler: generated data) keep the
 //!   reference protocol's open-loop checks, with absolute thresholds;
 //! - a model of demonstrations (CSV) is judged by what the robot does with it, the closed-loop
-//!   acceptance of `isochron_accept` (tool-position models), and its open-loop scores are read
+//!   acceptance of `isochron_accept` (models of the tool or of a rod), and its open-loop scores are read
 //!   against the floor its data allows ([`crate::floor`]): they fail it only where the model is
 //!   clearly worse than that floor.
 
