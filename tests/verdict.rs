@@ -1,5 +1,5 @@
-//! The verdict on real models, through the `isochron-train` binary: the shipped lemniscate model
-//! is usable, and each kind of broken model is not, for its own named reason (docs/RESULTS.md,
+//! The verdict on real models, through the `isochron-train` binary: the shipped lemniscate and
+//! baton models are usable, and each kind of broken model is not, for its own named reason (docs/RESULTS.md,
 //! "The verdict"; the thresholds and what they were chosen from: `isochron_accept::acceptance`
 //! and `isochron_train::verdict`).
 
@@ -53,6 +53,24 @@ fn the_shipped_model_is_usable_and_require_usable_exits_0() {
     }
 }
 
+/// The baton's rod runs the closed loop as a tool's model does, in the daemon config its training
+/// config names (`[verdict] daemon_config`: the rod's axis, the start pose holding it, the
+/// workspace its tail needs), scored by its head at the takes' mean tempo.
+#[test]
+fn the_shipped_baton_is_usable_in_its_own_daemon_config() {
+    let out = Command::new(common::bin("isochron-train"))
+        .current_dir(common::repo())
+        .args(["eval", "--model", "models/baton", "--config", "config/train/baton.toml", "--require-usable"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("lockstep runs on the simulated UR5e in config/train/../isochrond-baton.toml"), "{stdout}");
+    for row in ["pass  tempo  ", "pass  limits  ", "pass  tempo under noise", "pass  control cut 6 s", "pass  push"] {
+        assert!(stdout.contains(row), "{row}: {stdout}");
+    }
+}
+
 /// A card whose ω is 20 % high runs the robot 17 % fast; a card with x and y swapped sends the
 /// robot off the demonstrated path; the fixture whose encoder disagrees with its decoder runs
 /// without feedback and lets the phase run on through a cut. Each fails for that reason, and
@@ -83,7 +101,7 @@ fn a_corrupted_card_and_a_disagreeing_encoder_are_not_usable_each_for_its_reason
 
 /// Feedback without its noise weighting (`noise_rad = 0` in the daemon config) keeps the shipped
 /// model's nominal tempo and holds the cut, but under 150 N of force noise it loses the tempo
-/// by 10 % and its error is 2.4× the DMP's: not usable, for that reason.
+/// by 8 % and its error is 2.5× the DMP's: not usable, for that reason.
 #[test]
 fn feedback_without_its_noise_weighting_is_not_usable_for_its_tempo_under_noise() {
     let dir = tempfile::tempdir().unwrap();

@@ -331,14 +331,15 @@ pub const START_BLEND_S: f64 = 0.4;
 /// restarts from the robot, s.
 pub const SOURCE_HOLD_S: f64 = 1.0;
 
-/// Where a desired point has been over a sliding window (the last `max_tool_lead_s` seconds of
-/// ticks), allocated once: the lead bound's measure of how far a servo lagging by up to the
-/// window can trail it. Ticks that do not follow (holds) advance the clock without a sample,
-/// so a path from before a stall has left the window when the motion resumes.
+/// Where a desired point has been, and how fast it was said to move, over a sliding window (the
+/// last `max_tool_lead_s` seconds of ticks), allocated once: the lead bound's measure of how
+/// far a servo lagging by up to the window can trail it. Ticks that do not follow (holds)
+/// advance the clock without a sample, so a path from before a stall has left the window when
+/// the motion resumes.
 #[derive(Debug, Clone)]
 struct RecentPath {
-    /// (time, position), oldest first.
-    queue: std::collections::VecDeque<(f64, [f64; 3])>,
+    /// (time, position, the desired speed), oldest first.
+    queue: std::collections::VecDeque<(f64, [f64; 3], f64)>,
 }
 
 /// Samples a [`RecentPath`] holds at most: the longest window ([`MAX_TOOL_LEAD_S`]) at the
@@ -350,17 +351,23 @@ impl RecentPath {
         Self { queue: std::collections::VecDeque::with_capacity(RECENT_PATH_SAMPLES) }
     }
 
-    /// Adds `pos` at time `t` and returns the farthest the point was from `pos` over
-    /// (t − window, t] (m).
-    fn push(&mut self, t: f64, pos: [f64; 3], window: f64) -> f64 {
+    /// Adds the desired point `pos` and its desired `speed` at time `t`; returns the lead a
+    /// servo lagging by up to `window` may have on it (m): the lesser of the farthest the point
+    /// was from `pos` over (t − window, t] and `window` × its peak desired speed there. Each
+    /// alone is too loose somewhere: the path lets a jump of the desired point through at once
+    /// (it "covered" the jump), the speed does not see a jump but lets a point that moved
+    /// back and forth lead by more than it is away.
+    fn lag_allowance(&mut self, t: f64, pos: [f64; 3], speed: f64, window: f64) -> f64 {
         if self.queue.len() == RECENT_PATH_SAMPLES {
             self.queue.pop_front();
         }
-        self.queue.push_back((t, pos));
-        while self.queue.front().is_some_and(|&(at, _)| at <= t - window) {
+        self.queue.push_back((t, pos, speed));
+        while self.queue.front().is_some_and(|&(at, _, _)| at <= t - window) {
             self.queue.pop_front();
         }
-        self.queue.iter().map(|(_, p)| dist(p, &pos)).fold(0.0, f64::max)
+        let (away, peak) =
+            self.queue.iter().fold((0.0, 0.0), |(d, v): (f64, f64), (_, p, sp)| (d.max(dist(p, &pos)), v.max(*sp)));
+        away.min(window * peak)
     }
 }
 
@@ -629,11 +636,11 @@ impl Controller {
     }
 
     /// Pulls the desired tool position `pos` to within the tool-lead bound of the measured
-    /// `tool` (`travelled`: the farthest the desired point was from `pos` over the window),
+    /// `tool` (`lag`: the lead a lagging servo may have, [`RecentPath::lag_allowance`]),
     /// scaling the desired velocity `vel` by the same factor; true if it acted.
-    fn bound_tool_lead(&self, pos: &mut [f64; 3], vel: &mut [f64; 3], tool: &[f64; 3], travelled: f64) -> bool {
+    fn bound_tool_lead(&self, pos: &mut [f64; 3], vel: &mut [f64; 3], tool: &[f64; 3], lag: f64) -> bool {
         let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-        let bound = self.limits.max_tool_lead_m + travelled;
+        let bound = self.limits.max_tool_lead_m + lag;
         let lead = [pos[0] - tool[0], pos[1] - tool[1], pos[2] - tool[2]];
         let dist = norm(lead);
         if dist <= bound {
@@ -907,6 +914,7 @@ impl Controller {
     /// over the measured tool: position, velocity, orientation and turn, and the faults raised.
     fn desired_tool(&mut self, s: &RobotState) -> ([f64; 3], [f64; 3], UnitQuaternion<f64>, Vector3<f64>, u32) {
         let (now, window) = (self.clock_s, self.limits.max_tool_lead_s);
+        let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
         let mut faults = 0;
         let mut pos = [0.0; 3];
         let mut vel = [0.0; 3];
@@ -923,8 +931,8 @@ impl Controller {
         // Bound the lead over the measured tool (where the policy follows positions): a robot
         // released from a stall is asked to catch up no faster than it follows at speed.
         if self.obs.position_index.iter().any(Option::is_some) {
-            let travelled = self.tool_path.push(now, pos, window);
-            if self.bound_tool_lead(&mut pos, &mut vel, &s.tool_pos, travelled) {
+            let lag = self.tool_path.lag_allowance(now, pos, norm(vel), window);
+            if self.bound_tool_lead(&mut pos, &mut vel, &s.tool_pos, lag) {
                 faults |= fault::LIMIT;
             }
         }
@@ -942,8 +950,8 @@ impl Controller {
                 }
                 // Both bounds act (`|`, not `||`): the lead is bounded from the clamped tail.
                 let clamped = self.clamp_to_workspace(&mut tail, &mut tail_vel);
-                let travelled = self.tail_path.push(now, tail, window);
-                if clamped | self.bound_tool_lead(&mut tail, &mut tail_vel, &measured_tail, travelled) {
+                let lag = self.tail_path.lag_allowance(now, tail, norm(tail_vel), window);
+                if clamped | self.bound_tool_lead(&mut tail, &mut tail_vel, &measured_tail, lag) {
                     faults |= fault::LIMIT;
                 }
                 let (r, w, limited) = self.rod_orientation(&rod, &pos, &vel, &tail, &tail_vel);
@@ -1546,17 +1554,19 @@ mod tests {
         let cell = std::sync::Arc::new(std::sync::Mutex::new(vec![0.0; 6]));
         let mut c =
             Controller::new(Box::new(SharedObservation(cell.clone())), obs, Limits::default(), home_orientation());
-        let ask =
-            |dx: f64| cell.lock().unwrap()[..3].copy_from_slice(&[s.tool_pos[0] + dx, s.tool_pos[1], s.tool_pos[2]]);
+        let ask = |dx: f64, vx: f64| {
+            cell.lock().unwrap().copy_from_slice(&[s.tool_pos[0] + dx, s.tool_pos[1], s.tool_pos[2], vx, 0.0, 0.0])
+        };
         let (dt, window) = (0.02, c.limits.max_tool_lead_s);
         let tick = |c: &mut Controller| c.tick(Some(&s), 0.0, dt, &TickParams::default());
         // The desired point moves 1.5 mm a tick from the robot (75 mm/s), then stops 15 mm ahead:
         // a robot that stood still trails it by 15 mm, within 10 mm + the 15 mm it covered.
         for k in 1..=10 {
-            ask(0.0015 * k as f64);
+            ask(0.0015 * k as f64, 0.075);
             let out = tick(&mut c);
             assert_eq!(out.faults & fault::LIMIT, 0, "tick {k}: {out:?}");
         }
+        ask(0.015, 0.0);
         // At rest there (the speed of the moment 0): allowed while the path is in the window
         // (the old rule, 10 mm + 0.3 s × the speed of the moment, pulled it to 10 mm at once).
         for k in 1..=5 {
@@ -1579,15 +1589,18 @@ mod tests {
     }
 
     #[test]
-    fn a_recent_path_reads_how_far_the_point_was_over_its_window() {
+    fn the_lag_allowance_is_the_lesser_of_the_path_and_the_peak_speed_over_its_window() {
         let mut p = RecentPath::new();
-        assert_eq!(p.push(0.0, [0.0; 3], 0.3), 0.0);
-        assert_eq!(p.push(0.1, [0.3, 0.4, 0.0], 0.3), 0.5);
-        // Back at the start: the farthest point of the window is 0.5 away.
-        assert_eq!(p.push(0.2, [0.0; 3], 0.3), 0.5);
-        // The sample at 0.0 leaves at 0.3, the one at 0.1 at 0.4.
-        assert_eq!(p.push(0.3, [0.0; 3], 0.3), 0.5);
-        assert_eq!(p.push(0.4, [0.0; 3], 0.3), 0.0);
+        // At 1 m/s, 0.1 s apart: 0.1 m covered, 0.3 s × 1 m/s allowed.
+        assert_eq!(p.lag_allowance(0.0, [0.0; 3], 1.0, 0.3), 0.0);
+        assert!((p.lag_allowance(0.1, [0.1, 0.0, 0.0], 1.0, 0.3) - 0.1).abs() < 1e-12);
+        // Decelerated to rest 0.2 m on: the path (0.2 m) allows it, the peak speed (0.3 m) too.
+        assert!((p.lag_allowance(0.2, [0.2, 0.0, 0.0], 0.0, 0.3) - 0.2).abs() < 1e-12);
+        // The first samples leave the window at 0.3 and 0.4 s.
+        assert!((p.lag_allowance(0.3, [0.2, 0.0, 0.0], 0.0, 0.3) - 0.1).abs() < 1e-12);
+        assert_eq!(p.lag_allowance(0.5, [0.2, 0.0, 0.0], 0.0, 0.3), 0.0);
+        // A jump of 0.5 m said to move at 0.1 m/s: the path covers it, the speed allows 0.03 m.
+        assert!((p.lag_allowance(0.52, [0.7, 0.0, 0.0], 0.1, 0.3) - 0.03).abs() < 1e-12);
     }
 
     #[test]
