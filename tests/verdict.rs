@@ -101,7 +101,7 @@ fn a_corrupted_card_and_a_disagreeing_encoder_are_not_usable_each_for_its_reason
 
 /// Feedback without its noise weighting (`noise_rad = 0` in the daemon config) keeps the shipped
 /// model's nominal tempo and holds the cut, but under 150 N of force noise it loses the tempo
-/// by 8 % and its error is 2.5× the DMP's: not usable, for that reason.
+/// by 9 % and its error is 2.5× the DMP's: not usable, for that reason.
 #[test]
 fn feedback_without_its_noise_weighting_is_not_usable_for_its_tempo_under_noise() {
     let dir = tempfile::tempdir().unwrap();

@@ -11,8 +11,8 @@
 //! stop ends the motion goes on from where it stopped while the robot is still there
 //! ([`Policy::resume`]), else the policy restarts from it, z = h(x). Every target, held ones
 //! too, stays within `max_target_lead_rad` of the measured joints and within the joint-speed
-//! step of the last target; a followed tool position stays within `max_tool_lead_m` plus the
-//! path the desired point covered over the last `max_tool_lead_s` seconds of the measured tool.
+//! step of the last target; a followed tool position stays within `max_tool_lead_m` of the
+//! measured tool, plus what a servo lagging by `max_tool_lead_s` may trail it by.
 //!
 //! The controller has a lifecycle ([`Lifecycle`], `[lifecycle]` of the daemon config): it comes
 //! up holding (the measured joints as its target), starts the motion only when asked and only
@@ -49,14 +49,14 @@ pub struct Limits {
     /// is asked after a control cut, a push or a stall, whatever the previous targets were.
     pub max_target_lead_rad: f64,
     /// The most the desired tool position may lead the measured tool (m) at rest; the bound
-    /// grows by the farthest the desired point was from where it is now over the last
-    /// `max_tool_lead_s` seconds: a servo that lags by up to that trails the desired point by
-    /// no more (τ ≈ 0.2 s for the simulator's PD servo, the calibrated lag in `isochronctl
-    /// status`, so `max_tool_lead_s` must exceed τ). Not the speed of the moment: a
-    /// decelerating motion leaves the lag behind it (the baton's beat: the robot 35 mm behind
-    /// while the desired point turned round at 0.1 m/s, where 0.3 s × its speed allowed 13 mm).
-    /// Bounds how fast the robot resumes after a stall or a push: the decoded motion may then
-    /// be far ahead.
+    /// grows by what a servo lagging by up to `max_tool_lead_s` may trail the desired point by:
+    /// the lesser of the farthest the point was from where it is now over the last
+    /// `max_tool_lead_s` seconds and `max_tool_lead_s` × its peak desired speed there (τ ≈
+    /// 0.2 s for the simulator's PD servo, the calibrated lag in `isochronctl status`, so
+    /// `max_tool_lead_s` must exceed τ). Not the speed of the moment: a decelerating motion
+    /// leaves the lag behind it (the baton's beat: the robot 35 mm behind while the desired
+    /// point turned round at 0.1 m/s, where 0.3 s × its speed allowed 13 mm). Bounds how fast
+    /// the robot resumes after a stall or a push: the decoded motion may then be far ahead.
     pub max_tool_lead_m: f64,
     /// See `max_tool_lead_m` (s).
     pub max_tool_lead_s: f64,

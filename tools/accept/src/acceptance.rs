@@ -81,11 +81,12 @@ pub const MAX_ALIGNED_RATIO: f64 = 1.2;
 pub const MAX_DESIRED_EXCESS_M: f64 = 0.005;
 /// Under the noise, the tempo may be off by this share and the time-aligned error may be this
 /// many times the DMP's. Measured over the twelve seeds: the shipped model and ten other seeds
-/// of its recipe −0.2 to +2.2 %, 1.0–1.2× (20, 50 and 200 iterations of it +0.8, +2.7, +1.1 %,
-/// 1.3×, 1.3×, 1.1×: on these demonstrations a short training keeps its tempo under noise as
-/// well); the shipped model in daemon configs whose feedback is mistuned: without the noise
-/// weighting (`noise_rad = 0`) +10.4 %, 2.4×, with neither it nor the schedule +14.1 %, 3.3×, with
-/// the residual filtered over 0.3 s instead of 1 s +3.6 %, 1.4×; the DMP within 0.1 %.
+/// of its recipe −0.45 to +2.08 %, 1.02–1.26× (20, 50 and 200 iterations of it +0.7, +1.9,
+/// +1.0 %, 1.2×, 1.3×, 1.1×: on these demonstrations a short training keeps its tempo under
+/// noise as well); the shipped model in daemon configs whose feedback is mistuned: without the
+/// noise weighting (`noise_rad = 0`) +8.8 %, 2.5×, a constant gain +3.8 %, 1.4×, neither nor the
+/// schedule's filter +11.3 %, 3.3× (the residual filtered over 0.3 s instead of 1 s +3.2 %, 1.5×,
+/// passes); the DMP within 0.1 %.
 pub const MAX_NOISE_TEMPO_ERROR: f64 = 0.035;
 pub const MAX_NOISE_ALIGNED_RATIO: f64 = 1.6;
 /// After the cut the robot moves at between these times the demonstration's peak speed (the
@@ -97,7 +98,8 @@ pub const MIN_RECOVERY: f64 = 0.5;
 /// (ω times the cut; measured: the shipped feedback 2 %, no feedback 100 %).
 pub const MAX_CUT_ADVANCE: f64 = 0.25;
 /// After the push the tool must be back within 5 mm of its own path within this (s; measured:
-/// the shipped model 0.52 s, x and y swapped in the card 2.18 s).
+/// the shipped model 0.50 s, the baton 0.68 s; x and y swapped in the card 1.94 s, the baton's
+/// card with ω 20 % high not back in 5 s).
 pub const MAX_PUSH_RETURN_S: f64 = 2.0;
 /// "Back on its path": within this of it (m).
 const ON_PATH_M: f64 = 0.005;
