@@ -14,7 +14,7 @@
 //! - [`frames`]: the tool's frame in Foxglove's well-known schema, recorded on `/tf`.
 //! - [`export`]: CSV files for spreadsheets and scripts.
 //! - [`ros2`]: the recording in MCAP's ROS 2 profile (CDR with `ros2msg` schemas), for ROS 2
-//!   bag tools.
+//!   bag tools, and a ROS 2 bag's `/joint_states` read back (the trainer's takes from bags).
 //!
 //! The recorder needs the shared-memory ports (the default feature `recorder`); without it the
 //! crate reads, recovers and exports files only (the trainer reads recorded takes so).
